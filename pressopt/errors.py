@@ -1,0 +1,28 @@
+"""The exception family of pressopt.
+
+Exceptions mean mistakes in what was asked (a bad parameter, a drive that cannot
+assemble, an unknown study key). A numerical method that fails returns a result
+with a status instead of raising (see :mod:`pressopt.scp`).
+"""
+
+from __future__ import annotations
+
+
+class PressoptError(Exception):
+    """Base class of every error raised by pressopt."""
+
+
+class ModelError(PressoptError, ValueError):
+    """A model parameter is invalid (negative length, NaN, out of range)."""
+
+
+class AssemblyError(ModelError):
+    """A drive cannot assemble (e.g. ``l <= r + |e|`` for a crank–slider)."""
+
+
+class StudyError(PressoptError, ValueError):
+    """A study file or study definition is invalid."""
+
+
+class ConvergenceError(PressoptError, RuntimeError):
+    """An inner iteration of the model (friction, loop closure) did not converge."""
