@@ -1,0 +1,386 @@
+"""A press drive: crank–slider stations on one crankshaft, their loads, the shaft.
+
+``Press`` is the model the rest of pressopt evaluates: geometry ``(r, l, e)``,
+crank speed ``omega``, phase ``phi`` between successive stations, masses,
+friction and one process load per station (MODEL.md). Station ``k``'s throw
+leads station 0 by ``k * phi``: at station-0 angle ``theta`` from TDC, station
+``k`` is at ``theta + k * phi``. The crank torque and the main-bearing force are
+the sums over the stations.
+
+Cycle integrals (energies) use Gauss–Legendre quadrature on panels split at
+every angle where an integrand has a kink or a jump (TDC, BDC, the reversal of
+the rod's rotation, the knots of each load profile), so they are accurate to
+about machine precision; the panel ends are analytic functions of the design,
+so complex-step derivatives of the integrals are exact, boundary terms included.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+
+import numpy as np
+import numpy.typing as npt
+
+from .dynamics import Friction, Masses, StationDynamics, norm2, sign, station_dynamics
+from .errors import ModelError
+from .loads import ProcessLoad
+from .mechanism.crank_slider import CrankSlider, _check_finite
+
+Array = npt.NDArray[np.float64]
+
+__all__ = ["Press", "Station", "DriveResponse", "CycleEnergy"]
+
+TWO_PI = 2.0 * np.pi
+N_GAUSS = 20  # Gauss-Legendre nodes per panel
+
+
+@dataclass(frozen=True)
+class Station:
+    """One die station (punch unit): its process load and its phase index ``k``."""
+
+    load: ProcessLoad | None = None
+    index: int = 0
+    name: str = ""
+
+
+@dataclass
+class DriveResponse:
+    """The whole drive at station-0 crank angles ``theta`` (shapes ``batch + (n,)``)."""
+
+    theta: Array
+    omega: Array
+    stations: list[StationDynamics]
+    torque: Array  # total crank torque incl. main-bearing friction and flywheel [N m]
+    main_bearing_force: Array  # (2,) + shape, vector sum of the station loads [N]
+    main_bearing_friction_power: Array  # [W]
+
+    @property
+    def power(self) -> Array:
+        """Input power ``T * psi_dot`` [W]."""
+        return self.torque * self.stations[0].psi_dot
+
+    @property
+    def main_bearing_load(self) -> Array:
+        """Magnitude of the main-bearing force [N]."""
+        return norm2(*self.main_bearing_force)
+
+    @property
+    def friction_power(self) -> Array:
+        """All friction losses [W]."""
+        return self.main_bearing_friction_power + sum(s.friction_power for s in self.stations)
+
+    @property
+    def process_power(self) -> Array:
+        return sum(s.process_power for s in self.stations)
+
+    @property
+    def kinetic_energy(self) -> Array:
+        return sum(s.kinetic_energy for s in self.stations)
+
+    @property
+    def potential_energy(self) -> Array:
+        return sum(s.potential_energy for s in self.stations)
+
+
+@dataclass
+class CycleEnergy:
+    """Energy per cycle at constant crank speed [J] (arrays of the batch shape)."""
+
+    input_work: Array  # cycle integral of T dpsi
+    motor_work: Array  # integral of max(T, 0) dpsi: a motor that cannot regenerate
+    process_work: Array  # the loads' work, exact from the profiles
+    friction_work: Array
+    flywheel_energy: Array  # peak-to-peak of the cumulative integral of (T - T_mean) dpsi
+    mean_torque: Array
+
+    @property
+    def efficiency(self) -> Array:
+        """Mechanical efficiency, process work / input work [1]."""
+        return self.process_work / self.input_work
+
+
+@dataclass(frozen=True)
+class Press:
+    """A crank press drive with one or more crank–slider stations.
+
+    Parameters
+    ----------
+    r, l, e : float or array_like
+        Crank radius, rod length, offset [m] (batch of designs allowed).
+    omega : float or array_like
+        Crank speed [rad/s], > 0.
+    phi : float or array_like
+        Phase lead between successive stations [rad].
+    stations : sequence of Station
+        The die stations; default one idle station.
+    masses, friction : Masses, Friction
+        Per station (the flywheel inertia in ``masses`` once for the shaft).
+    """
+
+    r: Array | float
+    l: Array | float
+    e: Array | float = 0.0
+    omega: Array | float = 1.0
+    phi: Array | float = 0.0
+    stations: Sequence[Station] = field(default_factory=lambda: (Station(),))
+    masses: Masses = field(default_factory=Masses)
+    friction: Friction = field(default_factory=Friction)
+
+    def __post_init__(self):
+        omega = _check_finite("crank speed omega", self.omega)
+        if np.any(np.real(omega) <= 0):
+            raise ModelError(f"crank speed omega must be > 0 rad/s, got {omega!r}")
+        _check_finite("phase angle phi", self.phi)
+        if len(self.stations) == 0:
+            raise ModelError("a press needs at least one station")
+        object.__setattr__(self, "stations", tuple(self.stations))
+        self.geometry  # noqa: B018  (validates r, l, e now)
+
+    @cached_property
+    def geometry(self) -> CrankSlider:
+        return CrankSlider(self.r, self.l, self.e)
+
+    def with_(self, **changes) -> Press:
+        """A copy with some fields replaced (``press.with_(r=0.046)``)."""
+        return replace(self, **changes)
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return np.broadcast_shapes(
+            self.geometry.batch_shape, np.shape(self.omega), np.shape(self.phi)
+        )
+
+    @property
+    def stroke(self) -> Array:
+        return self.geometry.stroke
+
+    def station_offset(self, station: Station) -> Array:
+        """Angle by which a station leads station 0 [rad]."""
+        return station.index * np.asarray(self.phi)
+
+    def kinematics(self, theta, station: int = 0):
+        """Slide motion of station ``station`` at station-0 angles ``theta`` from TDC.
+
+        Station ``k`` is at ``theta + k phi``; returns a
+        :class:`~pressopt.mechanism.Kinematics` (``s, v, a, j`` ...).
+        """
+        off = np.asarray(self.station_offset(self.stations[station]))[..., None]
+        return self.geometry.kinematics(np.atleast_1d(theta) + off, self.omega)
+
+    # ----- inverse dynamics ---------------------------------------------------
+    def response(self, theta, psi_dot=None, psi_ddot=0.0) -> DriveResponse:
+        """Inverse dynamics of the whole drive at station-0 angles ``theta`` from TDC.
+
+        ``psi_dot`` defaults to the constant speed ``omega``.
+        """
+        theta = np.atleast_1d(theta)
+        omega = np.asarray(self.omega)
+        wd = omega[..., None] if psi_dot is None else np.asarray(psi_dot)
+        if np.any(np.real(wd) <= 0):
+            raise ModelError("the crank speed psi_dot must stay > 0 rad/s")
+        stations = []
+        for st in self.stations:
+            off = np.asarray(self.station_offset(st))[..., None]
+            stations.append(
+                station_dynamics(
+                    self.geometry, self.masses, self.friction, st.load, theta + off, wd, psi_ddot
+                )
+            )
+        R_O = sum(s.main_bearing_force for s in stations)
+        load = norm2(*R_O)
+        fr = self.friction
+        t_fric = fr.main_bearing * fr.main_bearing_radius * load * sign(wd)
+        torque = sum(s.torque for s in stations) + t_fric + self.masses.flywheel * np.asarray(
+            psi_ddot
+        )
+        return DriveResponse(
+            theta=np.broadcast_to(theta, torque.shape),
+            omega=omega,
+            stations=stations,
+            torque=torque,
+            main_bearing_force=R_O,
+            main_bearing_friction_power=fr.main_bearing * fr.main_bearing_radius * load * np.sqrt(
+                wd * wd
+            ),
+        )
+
+    def effective_inertia(self, theta) -> Array:
+        """``J(psi)``: kinetic energy = ``J psi_dot^2 / 2`` [kg m^2] at station-0 angles."""
+        resp = self.response(theta)
+        return self.masses.flywheel + sum(s.effective_inertia for s in resp.stations)
+
+    # ----- quadrature over one cycle -----------------------------------------
+    def breakpoints(self) -> Array:
+        """Station-0 angles in ``[0, 2 pi)`` where an integrand may kink [rad].
+
+        Shape ``batch + (n_break,)``, unsorted, analytic in the design.
+        """
+        cs = self.geometry
+        pts = []
+        for st in self.stations:
+            off = self.station_offset(st)
+            local = [0.0 * cs.psi_tdc, cs.theta_bdc, np.pi / 2 - cs.psi_tdc,
+                     1.5 * np.pi - cs.psi_tdc]
+            if st.load is not None:
+                for h in st.load.knots:
+                    if 0.0 < h < np.real(cs.stroke).min():
+                        local.append(self.downstroke_angle(h))
+            for b in local:
+                x = b - off
+                pts.append(x - TWO_PI * np.floor(np.real(x) / TWO_PI))
+        shape = self.batch_shape
+        return np.stack([np.broadcast_to(p, shape) for p in pts], axis=-1)
+
+    def downstroke_angle(self, height) -> Array:
+        """Crank angle from TDC on the down-stroke where the slide is ``height`` above BDC.
+
+        ``height`` [m] is a scalar or a 1-D array (result ``batch`` or
+        ``batch + (n,)``). Newton's method on ``s(theta) = H - height`` from a
+        bisection start; the iteration runs in the dtype of the design, so
+        complex-step derivatives of the root are exact (implicit function theorem).
+        """
+        cs = self.geometry
+        h = np.asarray(height)
+        scalar = h.ndim == 0
+        h = np.atleast_1d(h)
+        target = cs.stroke[..., None] - h
+        if np.any(np.real(h) < 0) or np.any(np.real(target) < 0):
+            raise ModelError(
+                f"height {height!r} m is outside the stroke [0, {np.real(cs.stroke).min()!r}] m"
+            )
+        real_cs = CrankSlider(np.real(cs.r), np.real(cs.l), np.real(cs.e))
+        lo = np.zeros(np.shape(target))
+        hi = np.real(cs.theta_bdc)[..., None] + lo
+        for _ in range(40):  # s is increasing on [0, theta_bdc]
+            mid = 0.5 * (lo + hi)
+            below = real_cs.geometry(mid, order=0)[1][0] < np.real(target)
+            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+        th = (0.5 * (lo + hi)).astype(np.result_type(cs.r, target, float))
+        for _ in range(6):  # Newton: quadratic from a 1e-12 start
+            _, ds, _, _ = cs.geometry(th, order=1)
+            th = th - (ds[0] - target) / ds[1]
+        return th[..., 0] if scalar else th
+
+    def cycle_nodes(self, n_gauss: int = N_GAUSS) -> tuple[Array, Array]:
+        """Quadrature nodes and weights over one cycle, ``batch + (n_panels * n_gauss,)``."""
+        bp = self.breakpoints()
+        order = np.argsort(np.real(bp), axis=-1)
+        bp = np.take_along_axis(bp, order, axis=-1)
+        ends = np.concatenate([bp, bp[..., :1] + TWO_PI], axis=-1)
+        a, b = ends[..., :-1], ends[..., 1:]
+        x, wts = np.polynomial.legendre.leggauss(n_gauss)
+        half = 0.5 * (b - a)
+        nodes = (a + half)[..., None] + half[..., None] * x
+        weights = half[..., None] * wts
+        shape = nodes.shape[:-2] + (-1,)
+        return nodes.reshape(shape), weights.reshape(shape)
+
+    def energy(self, n_gauss: int = N_GAUSS) -> CycleEnergy:
+        """Energy per cycle at constant crank speed (see :class:`CycleEnergy`)."""
+        nodes, weights = self.cycle_nodes(n_gauss)
+        resp = self.response(nodes)
+        T = resp.torque
+        om = np.asarray(self.omega)[..., None]
+        input_work = np.sum(weights * T, axis=-1)
+        motor_work = np.sum(weights * np.where(np.real(T) > 0, T, 0.0), axis=-1)
+        friction_work = np.sum(weights * resp.friction_power / om, axis=-1)
+        process_work = sum(
+            (st.load.work if st.load is not None else 0.0) for st in self.stations
+        ) + 0.0 * input_work
+        mean_torque = input_work / TWO_PI
+        flywheel = self._flywheel_energy(nodes, T - mean_torque[..., None], n_gauss)
+        return CycleEnergy(
+            input_work=input_work,
+            motor_work=motor_work,
+            process_work=process_work,
+            friction_work=friction_work,
+            flywheel_energy=flywheel,
+            mean_torque=mean_torque,
+        )
+
+    @staticmethod
+    def _flywheel_energy(nodes, dT, n_gauss, n_fine: int = 64) -> Array:
+        """Peak-to-peak of ``E(theta) = int_0^theta (T - T_mean) dpsi`` [J].
+
+        On each panel ``dT`` is replaced by its Legendre interpolant through the
+        Gauss nodes and integrated exactly, at ``n_fine`` points per panel.
+        """
+        x, _ = np.polynomial.legendre.leggauss(n_gauss)
+        leg = np.polynomial.legendre
+        V = leg.legvander(x, n_gauss - 1)
+        t = np.linspace(-1.0, 1.0, n_fine)
+        # integral from -1 to t of P_j: legint of the unit coefficient vectors
+        I = np.stack(
+            [leg.legval(t, leg.legint(np.eye(n_gauss)[j], lbnd=-1)) for j in range(n_gauss)],
+            axis=1,
+        )
+        M = I @ np.linalg.inv(V)  # (n_fine, n_gauss): nodal values -> cumulative integral
+        shape = dT.shape[:-1] + (-1, n_gauss)
+        vals = dT.reshape(shape)
+        th = nodes.reshape(shape)
+        # half-width of each panel from its nodes: theta_i = c + h x_i
+        half = (th[..., -1] - th[..., 0]) / (x[-1] - x[0])
+        within = half[..., None] * np.einsum("fg,...pg->...pf", M, vals)  # (..., P, n_fine)
+        panel_total = within[..., -1]
+        start = np.concatenate(
+            [np.zeros_like(panel_total[..., :1]), np.cumsum(panel_total, axis=-1)[..., :-1]],
+            axis=-1,
+        )
+        E = (start[..., None] + within).reshape(dT.shape[:-1] + (-1,))
+        Er = np.real(E)
+        imax = np.argmax(Er, axis=-1)[..., None]
+        imin = np.argmin(Er, axis=-1)[..., None]
+        return (np.take_along_axis(E, imax, -1) - np.take_along_axis(E, imin, -1))[..., 0]
+
+    # ----- press ratings --------------------------------------------------------
+    def allowable_force(self, theta, torque_capacity) -> Array:
+        """Allowable slide force ``M / |ds/dpsi|`` at station crank angles from TDC [N].
+
+        MODEL.md: the largest slide force the drive's torque capacity ``M``
+        [N m] allows; it rises toward BDC (``inf`` at the dead centres).
+        """
+        _, ds, _, _ = self.geometry.geometry(theta, order=1)
+        lever = np.sqrt(ds[1] * ds[1])
+        with np.errstate(divide="ignore"):
+            return np.where(np.real(lever) > 0, torque_capacity / lever, np.inf)
+
+    def rated_force(self, torque_capacity, rating_height) -> Array:
+        """Rated force at the rating point ``rating_height`` above BDC [N]."""
+        th = self.downstroke_angle(np.atleast_1d(rating_height))
+        return self.allowable_force(th, torque_capacity)[..., 0]
+
+    def load_margin(self, torque_capacity, n: int = 721) -> Array:
+        """Smallest ratio allowable force / process load over each station's contact range.
+
+        ``>= 1`` means every station's load stays under the allowable force curve.
+        Shape ``batch + (n_stations,)``; ``inf`` for an idle station.
+        """
+        out = []
+        H = float(np.min(np.real(self.stroke)))
+        for st in self.stations:
+            if st.load is None or st.load.peak_force <= 0:
+                out.append(np.full(self.geometry.batch_shape, np.inf))
+                continue
+            h = np.linspace(0.0, min(st.load.contact_height, H), n)[1:]  # BDC: infinite
+            F = st.load.force(h)
+            allow = np.real(self.allowable_force(self.downstroke_angle(h), torque_capacity))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ratio = np.where(F > 0, allow / np.where(F > 0, F, 1.0), np.inf)
+            out.append(np.min(ratio, axis=-1))
+        return np.stack(out, axis=-1)
+
+    def check_loads(self, torque_capacity) -> list[str]:
+        """Messages for each station whose load exceeds the allowable force curve."""
+        margin = np.atleast_1d(self.load_margin(torque_capacity))
+        msgs = []
+        for k, st in enumerate(self.stations):
+            m = float(np.min(margin[..., k]))
+            if m < 1.0:
+                msgs.append(
+                    f"station {k} ({st.name or (st.load.name if st.load else 'idle')}): the "
+                    f"process load exceeds the allowable force curve of {torque_capacity:.6g} N m "
+                    f"(smallest allowable/load ratio {m:.3f})"
+                )
+        return msgs
