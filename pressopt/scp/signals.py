@@ -1,0 +1,367 @@
+"""Sampled signals, their convex aggregations and the refinement of their extrema.
+
+A :class:`Signal` is a smooth vector function ``s(x, t)`` of the design ``x`` sampled at
+the points of a grid of a scalar coordinate ``t`` (for pressopt, the crank angle). It is
+given by callbacks that accept *arbitrary* points ``t`` (not only the grid), so that a
+maximum over the cycle is the continuous maximum of the smooth signal, found by refining
+each candidate grid peak with a safeguarded Newton iteration on ``ds/dt = 0``, and its
+derivative with respect to ``x`` is the Jacobian at the refined peak (Danskin's theorem;
+Danskin (1967), *The theory of max-min*, Springer).
+
+An :class:`Aggregation` is one of ``max``, ``min``, ``maxabs``, ``ptp`` (peak to peak),
+``mean`` and ``weighted`` (a fixed linear functional of the samples, e.g. quadrature
+weights). ``mean`` and ``weighted`` are smooth and enter the QP linearised; the others
+are kept exact with epigraph variables (:class:`Family`), one per one-signed supremum::
+
+    max s        = tau+                 rows   s(x, t) <= tau+
+    min s        = -tau-                rows  -s(x, t) <= tau-
+    max |s|      = tau                  rows  +-s(x, t) <= tau
+    max s - min s = tau+ + tau-
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from pressopt.errors import ModelError
+
+Array = npt.NDArray[np.float64]
+
+REFINE_MAXITER = 30  # safeguarded Newton-bisection steps; each at least halves the bracket
+REFINE_XTOL = 1e-12  # relative Newton step at which to stop: the next one is at rounding level
+
+_KINDS = ("max", "min", "maxabs", "ptp", "mean", "weighted")
+# kind -> list of (channels, coefficient): the aggregation equals sum(coef * tau_family),
+# tau_family = max over its channels sigma of max_t sigma * s(x, t).
+_FAMILIES: dict[str, list[tuple[tuple[int, ...], float]]] = {
+    "max": [((1,), 1.0)],
+    "min": [((-1,), -1.0)],
+    "maxabs": [((1, -1), 1.0)],
+    "ptp": [((1,), 1.0), ((-1,), 1.0)],
+}
+
+
+class Signal:
+    """A smooth signal ``s(x, t)`` sampled on a grid of the coordinate ``t``.
+
+    Parameters
+    ----------
+    fun : callable ``fun(x, t) -> ndarray, shape (len(t),)``
+        Signal values at the points ``t`` (any points, not only the grid).
+    jac : callable ``jac(x, t) -> ndarray, shape (len(t), n)``
+        Jacobian of the values with respect to the design ``x``.
+    grid : array_like, shape (m,)
+        Sorted sample points of ``t`` [unit of t, e.g. rad].
+    dt, d2t : callable ``(x, t) -> ndarray, shape (len(t),)``, optional
+        First and second derivative of ``s`` with respect to ``t``. With ``dt`` (and
+        ``d2t``, else a secant on ``dt``) the extrema are refined to the continuous ones;
+        without ``dt`` the grid extrema are used as they are (``refine=False``).
+    period : float, optional
+        Period of the signal in ``t`` (e.g. ``2 * pi`` for a crank angle). The grid is then
+        one period, and a point at ``grid[0] + period`` is dropped as a duplicate. Without a
+        period the domain is ``[grid[0], grid[-1]]`` and its ends are candidates as well.
+    name : str
+        Used in messages and in the result.
+    """
+
+    def __init__(
+        self,
+        fun: Callable[[Array, Array], Array],
+        jac: Callable[[Array, Array], Array],
+        grid: npt.ArrayLike,
+        *,
+        dt: Callable[[Array, Array], Array] | None = None,
+        d2t: Callable[[Array, Array], Array] | None = None,
+        period: float | None = None,
+        name: str = "signal",
+    ) -> None:
+        t = np.asarray(grid, dtype=float).ravel()
+        if t.size < 3 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
+            raise ModelError(f"signal {name!r}: grid must hold >= 3 finite increasing points")
+        if period is not None:
+            if not np.isfinite(period) or period <= 0 or t[-1] - t[0] > period * (1 + 1e-12):
+                raise ModelError(f"signal {name!r}: grid spans more than the period {period}")
+            if np.isclose(t[-1] - t[0], period, rtol=1e-12, atol=0.0):
+                t = t[:-1]  # the closing point repeats the first sample
+        self.fun, self.jac, self.dt, self.d2t = fun, jac, dt, d2t
+        self.grid, self.period, self.name = t, period, name
+        self.refine = dt is not None
+
+    # --- aggregations -------------------------------------------------------------------
+    def max(self) -> Aggregation:
+        """Continuous maximum over the domain."""
+        return Aggregation(self, "max")
+
+    def min(self) -> Aggregation:
+        """Continuous minimum over the domain."""
+        return Aggregation(self, "min")
+
+    def maxabs(self) -> Aggregation:
+        """Continuous maximum of ``|s|`` over the domain."""
+        return Aggregation(self, "maxabs")
+
+    def ptp(self) -> Aggregation:
+        """Peak to peak, ``max s - min s``."""
+        return Aggregation(self, "ptp")
+
+    def mean(self) -> Aggregation:
+        """Mean of the grid samples (smooth)."""
+        return Aggregation(self, "mean")
+
+    def weighted(self, weights: npt.ArrayLike) -> Aggregation:
+        """Linear functional ``weights @ s(x, grid)`` (smooth), e.g. quadrature weights."""
+        return Aggregation(self, "weighted", weights)
+
+    # --- checked evaluation -------------------------------------------------------------
+    def values(self, x: Array, t: Array) -> Array:
+        """Signal values at ``t``, shape ``(len(t),)``; raises :class:`ModelError` on bad shape."""
+        v = np.asarray(self.fun(x, t), dtype=float)
+        if v.shape != t.shape:
+            raise ModelError(f"signal {self.name!r}: fun returned shape {v.shape}, want {t.shape}")
+        return v
+
+    def jacobian(self, x: Array, t: Array) -> Array:
+        """Jacobian at ``t``, shape ``(len(t), n)``; raises :class:`ModelError` on bad shape."""
+        J = np.asarray(self.jac(x, t), dtype=float)
+        if J.shape != (t.size, x.size):
+            raise ModelError(
+                f"signal {self.name!r}: jac returned shape {J.shape}, want {(t.size, x.size)}"
+            )
+        return J
+
+    def neighbours(self) -> tuple[Array, Array]:
+        """Indices of the left and right grid neighbours (wrapping if periodic), shape (m,)."""
+        m = self.grid.size
+        i = np.arange(m)
+        left, right = i - 1, i + 1
+        if self.period is not None:
+            left[0], right[-1] = m - 1, 0
+        else:
+            left[0], right[-1] = 0, m - 1
+        return left, right
+
+    def refine_peaks(self, x: Array, idx: Array, sigma: float) -> tuple[Array, Array, int]:
+        """Refine local maxima of ``sigma * s`` that lie at the grid indices ``idx``.
+
+        A safeguarded Newton iteration on ``sigma * ds/dt = 0`` inside the bracket of the
+        two neighbouring grid cells; a step that leaves the bracket or meets non-negative
+        curvature is replaced by bisection on the sign of ``ds/dt`` (Press et al. (2007),
+        *Numerical Recipes*, 3rd ed., §9.4, ``rtsafe``).
+
+        Returns
+        -------
+        t : ndarray, shape (k,)
+            Refined points (the grid point itself where refinement did not improve).
+        value : ndarray, shape (k,)
+            ``sigma * s(x, t)`` at those points.
+        ncalls : int
+            Number of calls of the derivative callbacks (for the evaluation count).
+        """
+        g = self.grid
+        left, right = self.neighbours()
+        t0 = g[idx]
+        lo, hi = g[left[idx]], g[right[idx]]
+        if self.period is not None:
+            lo = np.where(lo > t0, lo - self.period, lo)
+            hi = np.where(hi < t0, hi + self.period, hi)
+        v0 = sigma * self.values(x, t0)
+        if not self.refine or idx.size == 0:
+            return t0, v0, 0
+        t = t0.copy()
+        ncalls = 0
+        tol = REFINE_XTOL * max(1.0, float(g[-1] - g[0]))
+        f_prev = t_prev = None
+        done = np.zeros(t.size, bool)
+        for _ in range(REFINE_MAXITER):
+            f = sigma * np.asarray(self.dt(x, t), dtype=float)
+            ncalls += 1
+            if self.d2t is not None:
+                fp = sigma * np.asarray(self.d2t(x, t), dtype=float)
+            elif f_prev is not None:
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    fp = np.where(t != t_prev, (f - f_prev) / (t - t_prev), -np.inf)
+            else:
+                fp = np.full_like(t, -np.inf)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                newton = t - f / fp
+            # a Newton step at rounding level ends the iteration (bracket tests are noise)
+            small = (fp < 0) & (np.abs(newton - t) <= tol)
+            # keep the bracket around the maximum: f > 0 means the maximum lies to the right
+            lo = np.where(~done & (f > 0), t, lo)
+            hi = np.where(~done & (f < 0), t, hi)
+            ok = (fp < 0) & np.isfinite(newton) & (newton > lo) & (newton < hi)
+            t_new = np.where(ok | small, newton, 0.5 * (lo + hi))
+            t_new = np.where(done | (f == 0), t, t_new)
+            done |= small | (f == 0) | (hi - lo <= tol)
+            f_prev, t_prev = f, t
+            t = t_new
+            if np.all(done):
+                break
+        if self.period is not None:
+            t = g[0] + np.mod(t - g[0], self.period)
+        v = sigma * self.values(x, t)
+        better = np.isfinite(v) & (v >= v0)
+        return np.where(better, t, t0), np.where(better, v, v0), ncalls + 1
+
+
+@dataclass(frozen=True)
+class Aggregation:
+    """A scalar aggregation of a sampled signal.
+
+    Parameters
+    ----------
+    signal : Signal
+    kind : {"max", "min", "maxabs", "ptp", "mean", "weighted"}
+    weights : array_like, shape (m,), optional
+        Sample weights, for ``kind="weighted"`` only.
+    """
+
+    signal: Signal
+    kind: str
+    weights: Array | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in _KINDS:
+            raise ModelError(f"unknown aggregation {self.kind!r}; known: {list(_KINDS)}")
+        m = self.signal.grid.size
+        if self.kind == "weighted":
+            w = np.asarray(self.weights, dtype=float).ravel()
+            if w.shape != (m,) or not np.all(np.isfinite(w)):
+                raise ModelError(f"weighted aggregation needs {m} finite weights")
+            object.__setattr__(self, "weights", w)
+        elif self.kind == "mean":
+            object.__setattr__(self, "weights", np.full(m, 1.0 / m))
+
+    @property
+    def smooth(self) -> bool:
+        """True for the linear functionals of the samples (``mean``, ``weighted``)."""
+        return self.kind in ("mean", "weighted")
+
+    def families(self) -> list[tuple[tuple[int, ...], float]]:
+        """``(channels, coefficient)`` of each epigraph family (empty when smooth)."""
+        return _FAMILIES.get(self.kind, [])
+
+    def __repr__(self) -> str:
+        return f"{self.kind}({self.signal.name})"
+
+
+@dataclass
+class FamilyEval:
+    """One epigraph family evaluated at a design.
+
+    Attributes
+    ----------
+    value : float
+        ``tau = max over channels sigma, over t, of sigma * s(x, t)`` (refined maximum).
+    s : ndarray, shape (c, m)
+        ``sigma * s(x, grid)`` per channel.
+    pt, psig, ps : ndarray, shape (k,)
+        Refined local maxima: coordinate, channel sign, ``sigma * s`` there.
+    pgrid : ndarray of int, shape (k,)
+        Grid index each peak was refined from.
+    J : ndarray, shape (c, m, n) or None
+        ``sigma * ds/dx`` on the grid per channel (at accepted points only).
+    pJ : ndarray, shape (k, n) or None
+        ``sigma * ds/dx`` at the refined peaks.
+    """
+
+    value: float
+    s: Array
+    pt: Array
+    psig: Array
+    ps: Array
+    pgrid: Array
+    channel_signs: Array | None = None
+    J: Array | None = None
+    pJ: Array | None = None
+
+    def rows(
+        self, grid: Array, lo: Array, hi: Array
+    ) -> tuple[Array, Array, Array, Array]:
+        """Candidate QP rows that may be active for a step in the box ``[lo, hi]``.
+
+        A row ``r`` is pruned when its largest linearised value over the box,
+        ``s_r + sum_j max(J_rj lo_j, J_rj hi_j)``, is below the smallest linearised value of
+        another row of the family: for every step in the box it is then dominated, so the QP
+        answer does not change. The refined peaks come first, then the grid rows by
+        decreasing value (the order of row generation).
+
+        Returns
+        -------
+        s : ndarray, shape (r,)   ``sigma * s`` at the rows
+        J : ndarray, shape (r, n) ``sigma * ds/dx``
+        t, sigma : ndarray, shape (r,)  coordinate and channel sign of each row
+        """
+        c, m, n = self.J.shape
+        grid_s = self.s.reshape(-1)
+        grid_J = self.J.reshape(c * m, n)
+        # a peak that did not move stays as its grid row
+        dup = np.zeros((c, m), bool)
+        ch = (self.psig < 0).astype(int) if c == 2 else np.zeros(self.psig.size, int)
+        dup[ch, self.pgrid] = True
+        gmask = ~dup.reshape(-1)
+        S = np.concatenate([self.ps, grid_s[gmask]])
+        Jr = np.concatenate([self.pJ, grid_J[gmask]], axis=0)
+        up = S + np.maximum(Jr * lo, Jr * hi).sum(axis=1)
+        low = S + np.minimum(Jr * lo, Jr * hi).sum(axis=1)
+        keep = up >= low.max()
+        keep[: self.ps.size] = True  # peaks always stay (they carry the multipliers)
+        order = np.concatenate(
+            [np.arange(self.ps.size), self.ps.size + np.argsort(-S[self.ps.size :], kind="stable")]
+        )
+        order = order[keep[order]]
+        T = np.concatenate([self.pt, np.tile(grid, c)[gmask]])
+        sg = np.concatenate([self.psig, np.repeat(self.channel_signs, m)[gmask]])
+        return S[order], Jr[order], T[order], sg[order]
+
+
+class Family:
+    """Epigraph family: one variable ``tau`` bounding ``sigma * s(x, t)`` for all ``t``."""
+
+    def __init__(self, signal: Signal, channels: tuple[int, ...]) -> None:
+        self.signal, self.channels = signal, channels
+
+    def values(self, x: Array) -> FamilyEval:
+        """Grid values and refined peaks at ``x`` (no Jacobians)."""
+        sig = self.signal
+        s = sig.values(x, sig.grid)
+        left, right = sig.neighbours()
+        S = np.array([sgn * s for sgn in self.channels])
+        pt, psig, ps, pgrid = [], [], [], []
+        for sgn, v in zip(self.channels, S, strict=True):
+            is_max = (v > v[left]) & (v >= v[right])
+            if sig.period is None:
+                is_max[0] = v[0] >= v[1]
+                is_max[-1] = v[-1] > v[-2]
+            idx = np.flatnonzero(is_max)
+            if idx.size == 0:  # constant signal
+                idx = np.array([int(np.argmax(v))])
+            if not np.all(np.isfinite(v)):
+                idx = np.zeros(0, int)
+            tp, vp, _ = sig.refine_peaks(x, idx, float(sgn))
+            pt.append(tp)
+            ps.append(vp)
+            psig.append(np.full(tp.size, float(sgn)))
+            pgrid.append(idx)
+        ev = FamilyEval(
+            value=float(max(S.max(), max((a.max(initial=-np.inf) for a in ps)))),
+            s=S,
+            pt=np.concatenate(pt),
+            psig=np.concatenate(psig),
+            ps=np.concatenate(ps),
+            pgrid=np.concatenate(pgrid),
+            channel_signs=np.array(self.channels, float),
+        )
+        return ev
+
+    def jacobians(self, x: Array, ev: FamilyEval) -> None:
+        """Fill ``ev.J`` (grid) and ``ev.pJ`` (peaks) at ``x``."""
+        sig = self.signal
+        J = sig.jacobian(x, sig.grid)
+        ev.J = np.array([sgn * J for sgn in self.channels])
+        pJ = sig.jacobian(x, ev.pt) if ev.pt.size else np.zeros((0, x.size))
+        ev.pJ = pJ * ev.psig[:, None]

@@ -1,0 +1,686 @@
+"""Trust-region sequential convex programming (SCP) with an exact l1 penalty merit.
+
+Each iteration linearises the model at ``x`` and solves the QP of
+:mod:`pressopt.scp.subproblem` (convex aggregations kept exact through epigraph rows at the
+refined signal peaks), then tests the step with the ratio of actual to predicted reduction
+of the merit ``phi(x) = f(x) + sum_k w_k tau_k(x) + mu * ||viol(x)||_1`` (Fletcher's
+Sl1QP; Fletcher (1987), *Practical Methods of Optimization*, 2nd ed., §14.5; Yuan (1985),
+Math. Prog. 31). The penalty follows the steering rules of Byrd, Nocedal & Waltz (2008),
+"Steering exact penalty methods", Optim. Methods Softw. 23. A second-order correction
+(Nocedal & Wright (2006), §18.3, 15.6) avoids the Maratos effect. Curvature: damped BFGS
+(Powell (1978); N&W Procedure 18.2) or the PSD part of an exact Hessian.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from pressopt.errors import ModelError
+from pressopt.scp.backends import QPStatus
+from pressopt.scp.problem import EvaluationError, Model, Point, Problem
+from pressopt.scp.subproblem import QPData, QPResult, QPShape, Subproblem
+
+Array = npt.NDArray[np.float64]
+
+RHO_ACCEPT = 1e-4  # accept a step when actual/predicted > eta; N&W (2006), Alg. 4.1
+RHO_SHRINK, RHO_EXPAND = 0.25, 0.75  # Nocedal & Wright (2006), Alg. 4.1
+GAMMA_SHRINK, GAMMA_EXPAND = 0.25, 2.0  # Nocedal & Wright (2006), Alg. 4.1
+RADIUS_MAX = 1e3  # scaled units: a thousand typical magnitudes
+RADIUS_MIN = 1e-13  # below this the step cannot change x in double precision
+BFGS_DAMP = 0.2  # Powell's damping threshold; N&W (2006), Procedure 18.2
+STEER_EPS1, STEER_EPS2 = 0.1, 0.5  # Byrd, Nocedal & Waltz (2008), eqs. (3.5)-(3.6)
+MU_INIT, MU_GROW, MU_MARGIN, MU_MAX = 10.0, 10.0, 2.0, 1e12
+ROWGEN_ROUNDS = 20  # rounds of row generation per QP
+PRED_TINY = 1e-15  # relative predicted reduction at the level of rounding
+ROUNDING = 1e-14  # merit change within rounding when the predicted reduction is tiny
+STEP_TINY = 1e-14  # scaled step below which x no longer changes
+MAX_EVAL_FAILURES = 20  # consecutive NaN evaluations (radius shrinks each time)
+
+
+class Status(enum.IntEnum):
+    """Outcome of an SCP solve (``int`` values as scipy's ``status``)."""
+
+    CONVERGED = 0
+    MAX_ITER = 1
+    STEP_TOO_SMALL = 2
+    INFEASIBLE = 3
+    SUBPROBLEM_FAILED = 4
+    EVALUATION_FAILED = 5
+
+
+@dataclass(frozen=True)
+class KKT:
+    """First-order optimality residuals (scaled variables and rows, inf-norms)."""
+
+    stationarity: float
+    feasibility: float
+    complementarity: float
+
+    @property
+    def max(self) -> float:
+        """Largest of the three residuals."""
+        return max(self.stationarity, self.feasibility, self.complementarity)
+
+
+@dataclass(frozen=True)
+class IterationLog:
+    """One row per iteration (arrays, index 0 is the start point)."""
+
+    fun: Array
+    merit: Array
+    radius: Array
+    rho: Array
+    max_violation: Array
+    kkt: Array
+    step: Array
+    mu: Array
+    rows: Array
+    x: Array
+    accepted: Array
+
+
+@dataclass(frozen=True)
+class PeakMultipliers:
+    """Multipliers of the pointwise rows of one epigraph family at the solution.
+
+    ``t`` (k,) are the signal coordinates, ``sigma`` the channel signs, ``value`` the
+    multipliers (>= 0, physical units of the objective per unit of the signal).
+    """
+
+    signal: str
+    t: Array
+    sigma: Array
+    value: Array
+
+
+@dataclass(frozen=True)
+class Multipliers:
+    """Lagrange multipliers at the solution, in physical units.
+
+    ``constraints[i]`` (m_i,) belongs to ``Problem.constraints[i]``; ``bounds`` (n,) to the
+    variable bounds. Convention: ``L = f + sum lam_i c_i + sum nu_j x_j``, with ``lam > 0`` at
+    an active upper bound and ``lam < 0`` at an active lower bound, so that the optimal
+    objective changes by ``-lam * delta`` when that bound is relaxed by ``delta``.
+    """
+
+    constraints: list[Array]
+    bounds: Array
+    peaks: list[PeakMultipliers]
+
+
+@dataclass(frozen=True)
+class SCPResult:
+    """Result of :func:`solve` (scipy's field names; ``success`` is a property)."""
+
+    x: Array
+    fun: float
+    status: Status
+    message: str
+    nit: int
+    nfev: int
+    njev: int
+    multipliers: Multipliers
+    kkt: KKT
+    max_violation: float
+    history: IterationLog
+    backend: str
+    timing: dict[str, float] = field(default_factory=dict)
+    tol: float = 1e-8
+
+    @property
+    def success(self) -> bool:
+        """True only when converged and every constraint holds to the tolerance."""
+        return self.status is Status.CONVERGED and self.kkt.feasibility <= self.tol
+
+    def __getitem__(self, key: str) -> object:
+        """Dictionary access as on ``scipy.optimize.OptimizeResult``."""
+        return getattr(self, key)
+
+    def keys(self) -> list[str]:
+        """Field names, as ``OptimizeResult.keys``."""
+        return [*self.__dataclass_fields__, "success"]
+
+
+@dataclass
+class Options:
+    """Options of :func:`solve` (see its docstring)."""
+
+    tol: float = 1e-8
+    max_iter: int = 200
+    radius: float = 1.0
+    hessian: str = "bfgs"
+    max_rows: int = 32
+    soc: bool = True
+    x_scale: Array | None = None
+    mu: float = MU_INIT
+    callback: Callable[[Array], object] | None = None
+
+
+class _State:
+    """Per-solve bookkeeping."""
+
+    def __init__(self) -> None:
+        self.t_model = self.t_update = self.t_qp = 0.0
+        self.nqp = 0
+        self.hist: dict[str, list] = {
+            k: [] for k in IterationLog.__dataclass_fields__
+        }
+
+
+def _box(model: Model, x: Array, radius: float) -> tuple[Array, Array, Array, Array]:
+    """Scaled step box of trust region and bounds, and which side is a real bound."""
+    with np.errstate(invalid="ignore"):
+        blo, bhi = (model.lb - x) / model.D, (model.ub - x) / model.D
+    dlo, dhi = np.maximum(-radius, blo), np.minimum(radius, bhi)
+    return np.minimum(dlo, 0.0), np.maximum(dhi, 0.0), blo >= -radius, bhi <= radius
+
+
+class _Builder:
+    """Builds the QP data at a point: row selection, slots, row generation."""
+
+    def __init__(self, model: Model, opts: Options, backend: str, path: str) -> None:
+        self.model = model
+        slots = []
+        for k, fam in enumerate(model.families):
+            m = fam.signal.grid.size * len(fam.channels)
+            slots.append(np.full(min(opts.max_rows, m), k))
+        slot_family = np.concatenate(slots) if slots else np.zeros(0, int)
+        p = model.p
+        finite_hi, finite_lo = np.isfinite(model.hi), np.isfinite(model.lo)
+        epi = np.zeros(p, bool)
+        for comp, _ in model.epi_rows:
+            epi[comp] = True
+        self.shape = QPShape(
+            n=model.n,
+            K=model.K,
+            p=p,
+            slot_family=slot_family,
+            E_soft=model.E_scaled,
+            iu=np.flatnonzero(finite_hi),
+            il=np.flatnonzero(finite_lo),
+            epi=epi,
+        )
+        self.slots = [np.flatnonzero(slot_family == k) for k in range(model.K)]
+        self.sub = Subproblem(self.shape, backend, path)
+
+    def data(self, pt: Point, B: Array, mu: float, dlo: Array, dhi: Array) -> tuple[QPData, list]:
+        """QP data at ``pt`` and the candidate rows of each family."""
+        m, sh = self.model, self.shape
+        G, c = np.zeros((sh.M, m.n)), np.zeros(sh.M)
+        cands = []
+        for k, ev in enumerate(pt.fam):
+            S, J, T, Sg = ev.rows(m.families[k].signal.grid, dlo, dhi)
+            cands.append([S - ev.value, J, T, Sg, None])
+        q = QPData(
+            g=pt.g,
+            B=B,
+            w=m.w_obj,
+            G=G,
+            c=c,
+            A=pt.A,
+            v=pt.v,
+            lo=m.lo * m.r_scale,
+            hi=m.hi * m.r_scale,
+            dlo=dlo,
+            dhi=dhi,
+            mu=mu,
+        )
+        for k, cand in enumerate(cands):
+            self._fill(q, k, cand, np.arange(min(self.slots[k].size, cand[0].size)))
+        return q, cands
+
+    def _fill(self, q: QPData, k: int, cand: list, chosen: Array) -> None:
+        """Put the candidate rows ``chosen`` into the slots of family ``k`` (pad by repeats)."""
+        sl = self.slots[k]
+        pick = np.resize(chosen, sl.size)  # repeats the chosen rows into unused slots
+        q.c[sl], q.G[sl] = cand[0][pick], cand[1][pick]
+        cand[4] = pick
+
+    def solve(self, q: QPData, cands: list, st: _State) -> QPResult:
+        """Solve with row generation until no candidate row is violated."""
+        for _ in range(ROWGEN_ROUNDS):
+            t0 = time.perf_counter()
+            res = self.sub.solve(q)
+            st.t_qp += time.perf_counter() - t0
+            st.nqp += 1
+            if not res.status.ok:
+                return res
+            changed = False
+            for k, cand in enumerate(cands):
+                S, J, pick = cand[0], cand[1], cand[4]
+                if S.size <= self.slots[k].size:
+                    continue
+                lin = S + J @ res.d - res.e[k]
+                tol = 1e-10 * max(1.0, float(np.abs(res.e[k])))
+                inset = np.zeros(S.size, bool)
+                inset[pick] = True
+                out = np.flatnonzero(~inset & (lin > tol))
+                if out.size == 0:
+                    continue
+                uniq = np.unique(pick)
+                free = uniq[lin[uniq] < -tol]  # strictly inactive rows of the set
+                free = free[np.argsort(lin[free])]  # least active first
+                if free.size == 0 and uniq.size == self.slots[k].size:
+                    continue  # every slot holds an active row: keep this answer
+                room = self.slots[k].size - uniq.size + free.size
+                add = out[np.argsort(-lin[out])][:room]
+                keep = np.setdiff1d(uniq, free[: max(0, add.size - (self.slots[k].size - uniq.size))])
+                chosen = np.concatenate([keep, add])[: self.slots[k].size]
+                self._fill(q, k, cand, chosen)
+                changed = True
+            if not changed:
+                return res
+        return res
+
+
+def _kkt(model: Model, pt: Point, q: QPData, res: QPResult, bsides: tuple[Array, Array],
+         builder: _Builder) -> KKT:
+    """KKT residuals at ``pt`` with the QP multipliers; trust-region duals count as residual."""
+    sh = builder.shape
+    nu = res.nu
+    # a box multiplier is a bound multiplier only where that side of the box is the bound
+    nu_b = np.where(((nu < 0) & bsides[0]) | ((nu > 0) & bsides[1]), nu, 0.0)
+    y = res.y_sig
+    stat_d = pt.g + q.G.T @ y + pt.A.T @ res.lam + nu_b
+    E_sig = np.zeros((sh.M, sh.K))
+    E_sig[np.arange(sh.M), sh.slot_family.astype(int)] = 1.0
+    stat_e = q.w - E_sig.T @ y + sh.E_soft.T @ res.lam
+    stat = float(np.abs(np.concatenate([stat_d, stat_e])).max(initial=0.0))
+    feas = float(pt.viol.max(initial=0.0))
+    lam = res.lam
+    with np.errstate(invalid="ignore"):
+        gap = np.where(lam > 0, q.hi - q.v, np.where(lam < 0, q.v - q.lo, 0.0))
+    comp = [np.abs(lam) * np.abs(np.nan_to_num(gap, posinf=0.0)), y * np.abs(q.c)]
+    dist_lo = np.nan_to_num((pt.x - model.lb) / model.D, posinf=0.0)
+    dist_hi = np.nan_to_num((model.ub - pt.x) / model.D, posinf=0.0)
+    comp.append(np.where(nu_b < 0, -nu_b * dist_lo, nu_b * dist_hi))
+    compl = float(max((a.max(initial=0.0) for a in comp), default=0.0))
+    return KKT(stat, feas, compl)
+
+
+def _bfgs(B: Array, s: Array, y: Array) -> Array:
+    """Damped BFGS update (Powell); N&W (2006), Procedure 18.2."""
+    Bs = B @ s
+    sBs = float(s @ Bs)
+    if sBs <= 0 or not np.all(np.isfinite(y)):
+        return B
+    sy = float(s @ y)
+    theta = 1.0 if sy >= BFGS_DAMP * sBs else (1 - BFGS_DAMP) * sBs / (sBs - sy)
+    r = theta * y + (1 - theta) * Bs
+    Bn = B - np.outer(Bs, Bs) / sBs + np.outer(r, r) / float(s @ r)
+    return 0.5 * (Bn + Bn.T)
+
+
+def _psd(H: Array) -> Array:
+    """Projection onto the PSD cone (eigenvalues clipped at 0): the convex part of H."""
+    w, V = np.linalg.eigh(0.5 * (H + H.T))
+    return (V * np.maximum(w, 0.0)) @ V.T
+
+
+def _row_grad(model: Model, pt_new: Point, k: int, t: Array, sg: Array) -> Array:
+    """``sigma * ds/dx`` (scaled) at the rows ``(t, sg)`` of family ``k`` at a new point.
+
+    A row that sat at a refined peak follows the nearest new peak of its channel (Danskin),
+    so the update sees the curvature of the peak function; a grid row keeps its grid point.
+    """
+    ev = pt_new.fam[k]
+    sig = model.families[k].signal
+    out = np.zeros((t.size, model.n))
+    g = sig.grid
+    for i in range(t.size):
+        same = ev.psig == sg[i]
+        if np.any(same):
+            dist = np.abs(ev.pt[same] - t[i])
+            if sig.period is not None:
+                dist = np.minimum(dist, sig.period - dist)
+            j = int(np.argmin(dist))
+            h = np.max(np.diff(g))
+            if dist[j] <= h:
+                out[i] = ev.pJ[same][j]
+                continue
+        ci = 0 if ev.channel_signs[0] == sg[i] else 1
+        gi = int(np.argmin(np.abs(g - t[i])))
+        out[i] = ev.J[ci, gi]
+    return out
+
+
+def solve(
+    problem: Problem,
+    x0: npt.ArrayLike,
+    *,
+    backend: str = "clarabel",
+    path: str = "direct",
+    tol: float = 1e-8,
+    max_iter: int = 200,
+    radius: float = 1.0,
+    hessian: str = "bfgs",
+    max_rows: int = 32,
+    soc: bool = True,
+    x_scale: npt.ArrayLike | None = None,
+    callback: Callable[[Array], object] | None = None,
+) -> SCPResult:
+    """Minimise a structured :class:`~pressopt.scp.problem.Problem` by trust-region SCP.
+
+    Parameters
+    ----------
+    problem : Problem
+    x0 : array_like, shape (n,)
+        Start point [SI]; moved into the bounds if outside.
+    backend : {"clarabel", "osqp"}
+        First QP back end; the others are the fall-back.
+    path : {"direct", "cvxpy"}
+        Solve the QP through cvxpy (DPP) or hand its data straight to the back end.
+    tol : float
+        Tolerance of the scaled KKT residuals (stationarity, feasibility, complementarity).
+    max_iter : int
+    radius : float
+        Initial trust-region radius (inf-norm, scaled variables).
+    hessian : {"bfgs", "exact"}
+        Curvature term: damped BFGS, or the PSD part of the exact Hessian of the Lagrangian
+        (every term and constraint must then supply ``hess``).
+    max_rows : int
+        Row slots per epigraph family in the QP (more candidates: row generation).
+    soc : bool
+        Try a second-order correction when a step is rejected.
+    x_scale : array_like, shape (n,), optional
+        Typical magnitudes of the variables.
+    callback : callable ``callback(x)``, optional
+        Called after each accepted step.
+
+    Returns
+    -------
+    SCPResult
+    """
+    t_start = time.perf_counter()
+    x0 = np.array(x0, dtype=float).ravel()
+    if x0.shape != (problem.n,):
+        raise ModelError(f"x0 has shape {x0.shape}, the problem has n = {problem.n}")
+    if not np.all(np.isfinite(x0)):
+        raise ModelError(f"x0 holds NaN or inf at indices {np.flatnonzero(~np.isfinite(x0)).tolist()}")
+    if hessian not in ("bfgs", "exact"):
+        raise ValueError(f"unknown hessian {hessian!r}; known: ['bfgs', 'exact']")
+    if not (tol > 0 and radius > 0 and max_iter >= 0 and max_rows >= 1):
+        raise ValueError("tol and radius must be > 0, max_iter >= 0 and max_rows >= 1")
+    xs = None if x_scale is None else np.asarray(x_scale, dtype=float)
+    model = Model(problem, x0, xs)
+    x = np.clip(x0, model.lb, model.ub)
+    st = _State()
+    opts = Options(tol=tol, max_iter=max_iter, radius=radius, hessian=hessian,
+                   max_rows=max_rows, soc=soc)
+    t0 = time.perf_counter()
+    try:
+        pt = model.calibrate(x)
+    except EvaluationError as exc:
+        raise ModelError(f"the model cannot be evaluated at x0: {exc}") from exc
+    st.t_model += time.perf_counter() - t0
+    if hessian == "exact" and model.hessian(x, np.zeros(model.p)) is None:
+        raise ValueError("hessian='exact' needs hess on every objective term and constraint")
+    builder = _Builder(model, opts, backend, path)
+    n = model.n
+    B = np.eye(n)
+    mu = MU_INIT
+    Delta = radius
+    status, message = Status.MAX_ITER, f"iteration limit ({max_iter}) reached"
+    res = None
+    q = None
+    kkt = KKT(np.inf, float(pt.viol.max(initial=0.0)), np.inf)
+    best = (pt.viol.sum(), pt)  # least violation seen
+    nit = 0
+    eval_failures = 0
+    last_rho = np.nan
+    last_step = 0.0
+
+    def log(accepted: bool) -> None:
+        h = st.hist
+        h["fun"].append(_fun(model, pt))
+        h["merit"].append(pt.phi_obj + mu * pt.viol.sum())
+        h["radius"].append(Delta)
+        h["rho"].append(last_rho)
+        h["max_violation"].append(float(pt.viol.max(initial=0.0)))
+        h["kkt"].append(kkt.max)
+        h["step"].append(last_step)
+        h["mu"].append(mu)
+        h["rows"].append(builder.shape.M)
+        h["x"].append(pt.x.copy())
+        h["accepted"].append(accepted)
+
+    while True:
+        # ---------------------------------------------------------------- the QP at x
+        dlo, dhi, blo_on, bhi_on = _box(model, pt.x, Delta)
+        t0 = time.perf_counter()
+        q, cands = builder.data(pt, B, mu, dlo, dhi)
+        st.t_update += time.perf_counter() - t0
+        res = builder.solve(q, cands, st)
+        if not res.status.ok:
+            status = Status.SUBPROBLEM_FAILED
+            message = f"QP solver failure ({res.status.value}) with every back end"
+            break
+        viol_x = float(pt.viol.sum())
+        if model.p:
+            lin = float(res.s.sum())
+            if lin > tol * 1e-2 and viol_x > 0:
+                # steering (BNW 2008): the best linearised violation within the region
+                qf = QPData(**{**q.__dict__, "g": 0 * q.g, "B": 0 * q.B, "w": 0 * q.w, "mu": 1.0})
+                rf = builder.solve(qf, cands, st)
+                if rf.status.ok:
+                    best_lin = float(rf.s.sum())
+                    if viol_x > tol and viol_x - best_lin <= tol * min(1.0, Delta) * max(1.0, viol_x):
+                        if Delta >= 1e-3 * radius or mu >= MU_MAX:
+                            status = Status.INFEASIBLE
+                            break
+                    while mu < MU_MAX and (
+                        viol_x - lin < STEER_EPS1 * (viol_x - best_lin)
+                        or mu * viol_x - res.model(q) < STEER_EPS2 * mu * (viol_x - best_lin)
+                    ):
+                        mu *= MU_GROW
+                        q.mu = mu
+                        res = builder.solve(q, cands, st)
+                        if not res.status.ok:
+                            break
+                        lin = float(res.s.sum())
+                    if not res.status.ok:
+                        status = Status.SUBPROBLEM_FAILED
+                        message = f"QP solver failure ({res.status.value}) with every back end"
+                        break
+            if res.s.sum() <= tol * 1e-2:
+                mu = max(mu, MU_MARGIN * float(np.abs(res.lam).max(initial=0.0)))
+                q.mu = mu
+        kkt = _kkt(model, pt, q, res, (blo_on, bhi_on), builder)
+        if nit == 0:
+            log(True)
+        if kkt.max <= tol:
+            status, message = Status.CONVERGED, f"converged: KKT residual {kkt.max:.2e} <= {tol:g}"
+            break
+        if nit >= max_iter:
+            break
+        # ---------------------------------------------------------------- the step
+        phi_x = pt.phi_obj + mu * viol_x
+        pred = mu * viol_x - res.model(q)
+        tiny = pred <= PRED_TINY * max(1.0, abs(phi_x))
+        if tiny and float(np.abs(res.d).max(initial=0.0)) <= STEP_TINY:
+            status = Status.STEP_TOO_SMALL
+            message = (f"step too small: the QP predicts no decrease of the merit "
+                       f"(KKT residual {kkt.max:.2e} > {tol:g})")
+            break
+        nit += 1
+        d = res.d
+        x_t = np.clip(pt.x + model.D * d, model.lb, model.ub)
+        t0 = time.perf_counter()
+        try:
+            pt_t = model.values(x_t)
+            phi_t = pt_t.phi_obj + mu * float(pt_t.viol.sum())
+            eval_failures = 0
+        except EvaluationError:
+            pt_t, phi_t = None, np.inf
+            eval_failures += 1
+        st.t_model += time.perf_counter() - t0
+        rho = (phi_x - phi_t) / pred if not tiny else (
+            1.0 if phi_t <= phi_x + ROUNDING * max(1.0, abs(phi_x)) else -1.0)
+        if rho < RHO_ACCEPT and opts.soc and pt_t is not None and model.p + model.K > 0:
+            x_c, pt_c, phi_c = _soc(model, builder, pt, pt_t, q, res, cands, st)
+            if pt_c is not None and (phi_x - phi_c) / pred >= RHO_ACCEPT:
+                x_t, pt_t, phi_t = x_c, pt_c, phi_c
+                rho = (phi_x - phi_t) / pred
+        last_rho = float(rho)
+        step = float(np.abs(d).max(initial=0.0))
+        last_step = step
+        accepted = rho >= RHO_ACCEPT
+        if accepted:
+            t0 = time.perf_counter()
+            try:
+                model.derivatives(pt_t)
+            except EvaluationError:
+                accepted = False
+            st.t_model += time.perf_counter() - t0
+        if accepted:
+            s_step = (pt_t.x - pt.x) / model.D
+            if hessian == "exact":
+                H = model.hessian(pt_t.x, res.lam)
+                B = _psd(H)
+            else:
+                yv = _grad_L(model, pt_t, res, q, cands, builder) - _grad_L(
+                    model, pt, res, q, cands, builder)
+                B = _bfgs(B, s_step, yv)
+            pt = pt_t
+            if pt.viol.sum() < best[0]:
+                best = (pt.viol.sum(), pt)
+            if callback is not None:
+                callback(pt.x.copy())
+        if rho < RHO_SHRINK:
+            Delta = GAMMA_SHRINK * min(Delta, step if step > 0 else Delta)
+        elif rho > RHO_EXPAND and step >= 0.99 * Delta:
+            Delta = min(GAMMA_EXPAND * Delta, RADIUS_MAX)
+        log(accepted)
+        if eval_failures >= MAX_EVAL_FAILURES:
+            status = Status.EVALUATION_FAILED
+            message = "the model returned NaN or inf at every trial point near x"
+            break
+        if Delta < RADIUS_MIN:
+            status = Status.STEP_TOO_SMALL
+            message = f"step too small: trust radius {Delta:.1e} (KKT residual {kkt.max:.2e})"
+            break
+    if status is Status.INFEASIBLE:
+        pt = best[1] if best[0] < pt.viol.sum() else pt
+        vmax = float(pt.viol.max(initial=0.0))
+        message = (f"locally infeasible: the linearised constraints cannot reduce the "
+                   f"violation; least violation {vmax:.3e} (scaled max) at x")
+        kkt = KKT(kkt.stationarity, vmax, kkt.complementarity)
+        res_ok = res if res is not None and res.status.ok else None
+    else:
+        res_ok = res if res is not None and res.status.ok else None
+    if status is Status.CONVERGED and kkt.feasibility > tol:  # pragma: no cover - guarded
+        status = Status.MAX_ITER
+    mult = _multipliers(model, pt, q, res_ok, builder, cands if res_ok else None)
+    hist = {k: np.array(v) for k, v in st.hist.items()}
+    timing = {"model": st.t_model, "update": st.t_update, "qp": st.t_qp,
+              "total": time.perf_counter() - t_start, "qp_solves": st.nqp,
+              "fallbacks": builder.sub.fallbacks}
+    return SCPResult(
+        x=pt.x.copy(),
+        fun=_fun(model, pt),
+        status=status,
+        message=message,
+        nit=nit,
+        nfev=model.nfev,
+        njev=model.njev,
+        multipliers=mult,
+        kkt=kkt,
+        max_violation=_phys_violation(model, pt),
+        history=IterationLog(**hist),
+        backend=backend,
+        timing=timing,
+        tol=tol,
+    )
+
+
+def _fun(model: Model, pt: Point) -> float:
+    """Physical objective value at ``pt``."""
+    return float(pt.phi_obj * model.f_scale)
+
+
+def _phys_violation(model: Model, pt: Point) -> float:
+    """Largest constraint violation in physical units."""
+    return float((pt.viol / model.r_scale).max(initial=0.0))
+
+
+def _grad_L(model: Model, pt: Point, res: QPResult, q: QPData, cands: list,
+            builder: _Builder) -> Array:
+    """Scaled gradient of the Lagrangian at ``pt`` with the QP multipliers of ``res``."""
+    gL = pt.g + pt.A.T @ res.lam
+    for k, cand in enumerate(cands):
+        sl = builder.slots[k]
+        y = res.y_sig[sl]
+        act = y > 0
+        if not np.any(act):
+            continue
+        pick = cand[4][act]
+        J = _row_grad(model, pt, k, cand[2][pick], cand[3][pick])
+        gL = gL + J.T @ y[act]
+    return gL
+
+
+def _soc(model: Model, builder: _Builder, pt: Point, pt_t: Point, q: QPData, res: QPResult,
+         cands: list, st: _State) -> tuple[Array, Point | None, float]:
+    """Second-order correction: re-solve with constraint constants taken at the trial point.
+
+    The constants become ``c(x + d) - A d`` (N&W (2006), eq. (18.37)), for the constraint
+    components and for the signal rows, whose values at ``x + d`` are evaluated at the
+    same coordinates.
+    """
+    d = res.d
+    q2 = QPData(**q.__dict__)
+    q2.v = pt_t.v - q.A @ d
+    q2.c = q.c.copy()
+    for k, cand in enumerate(cands):
+        sl = builder.slots[k]
+        pick = cand[4]
+        fam = model.families[k]
+        t, sg = cand[2][pick], cand[3][pick]
+        s_new = fam.signal.values(pt_t.x, t) * sg / model.fam_scale[k]
+        q2.c[sl] = s_new - pt.tau[k] - q.G[sl] @ d
+    # epigraph components use tau at x: their linearisation is exact in e
+    q2.v = np.where(builder.shape.epi, q.v, q2.v)
+    r2 = builder.solve(q2, [[c[0], c[1], c[2], c[3], c[4]] for c in cands], st)
+    if not r2.status.ok:
+        return pt.x, None, np.inf
+    x_c = np.clip(pt.x + model.D * r2.d, model.lb, model.ub)
+    try:
+        pt_c = model.values(x_c)
+    except EvaluationError:
+        return pt.x, None, np.inf
+    return x_c, pt_c, pt_c.phi_obj + q.mu * float(pt_c.viol.sum())
+
+
+def _multipliers(model: Model, pt: Point, q: QPData | None, res: QPResult | None,
+                 builder: _Builder, cands: list | None) -> Multipliers:
+    """Physical multipliers from the scaled QP duals."""
+    lam = np.zeros(model.p) if res is None else res.lam * model.r_scale * model.f_scale
+    cons, row = [], 0
+    for _, _, m in model.blocks:
+        cons.append(lam[row : row + m].copy())
+        row += m
+    nu = np.zeros(model.n)
+    if res is not None:
+        on_lo = np.isfinite(model.lb) & (pt.x <= model.lb)
+        on_hi = np.isfinite(model.ub) & (pt.x >= model.ub)
+        nu = np.where(((res.nu < 0) & on_lo) | ((res.nu > 0) & on_hi), res.nu, 0.0)
+        nu = nu * model.f_scale / model.D
+    peaks = []
+    for k, fam in enumerate(model.families):
+        if res is None or cands is None:
+            peaks.append(PeakMultipliers(fam.signal.name, np.zeros(0), np.zeros(0), np.zeros(0)))
+            continue
+        sl, pick = builder.slots[k], cands[k][4]
+        y = np.zeros(cands[k][0].size)
+        np.add.at(y, pick, res.y_sig[sl])
+        act = y > 0
+        peaks.append(PeakMultipliers(
+            fam.signal.name, cands[k][2][act], cands[k][3][act],
+            y[act] * model.f_scale / model.fam_scale[k]))
+    return Multipliers(cons, nu, peaks)
