@@ -34,6 +34,7 @@ __all__ = ["Press", "Station", "DriveResponse", "CycleEnergy"]
 
 TWO_PI = 2.0 * np.pi
 N_GAUSS = 20  # Gauss-Legendre nodes per panel
+ROOT_TOL = 1e-12  # kink angles [rad]: a kink misplaced by d costs O(d^2) in a cycle integral
 
 
 @dataclass(frozen=True)
@@ -263,9 +264,22 @@ class Press:
             th = th - (ds[0] - target) / ds[1]
         return th[..., 0] if scalar else th
 
-    def cycle_nodes(self, n_gauss: int = N_GAUSS) -> tuple[Array, Array]:
-        """Quadrature nodes and weights over one cycle, ``batch + (n_panels * n_gauss,)``."""
+    def cycle_nodes(self, n_gauss: int = N_GAUSS, refine: bool = True) -> tuple[Array, Array]:
+        """Quadrature nodes and weights over one cycle, ``batch + (n_panels * n_gauss,)``.
+
+        The panels end at the analytic breakpoints (:meth:`breakpoints`) and, with
+        ``refine``, also at the kinks that only the solution reveals: the zeros of
+        each station's guide force (Coulomb friction reverses) and of the crank
+        torque (the motor work integrand ``max(T, 0)``).
+        """
         bp = self.breakpoints()
+        if refine:
+            nodes, _ = self._gauss_panels(bp, n_gauss)
+            bp = np.concatenate([bp, self._kink_angles(nodes, n_gauss)], axis=-1)
+        return self._gauss_panels(bp, n_gauss)
+
+    @staticmethod
+    def _gauss_panels(bp, n_gauss):
         order = np.argsort(np.real(bp), axis=-1)
         bp = np.take_along_axis(bp, order, axis=-1)
         ends = np.concatenate([bp, bp[..., :1] + TWO_PI], axis=-1)
@@ -276,6 +290,94 @@ class Press:
         weights = half[..., None] * wts
         shape = nodes.shape[:-2] + (-1,)
         return nodes.reshape(shape), weights.reshape(shape)
+
+    def _kink_signals(self, theta) -> list[Array]:
+        resp = self.response(theta)
+        out = [resp.torque]
+        if self.friction.guide > 0:
+            out += [s.guide_force for s in resp.stations]
+        return out
+
+    def _kink_angles(self, nodes, n_gauss: int) -> Array:
+        """Zeros of the kink signals between consecutive nodes, ``batch + (n_roots,)``.
+
+        Brackets from sign changes between nodes of one panel (a sign change
+        across a panel end is a jump at a breakpoint, already a panel end), safeguarded
+        Newton on the real design, then one Newton step in the design's dtype so that a complex-step
+        perturbation carries the implicit derivative of each root. Designs of a
+        batch with fewer roots are padded with a copy of their first node (an
+        empty panel).
+        """
+        real = self.with_(**{n: np.real(getattr(self, n)) for n in ("r", "l", "e", "omega",
+                                                                     "phi")})
+        th = np.real(nodes)
+        sigs = real._kink_signals(th)
+        lo_list, hi_list = [], []
+        batch = th.shape[:-1]
+        for g in sigs:
+            g = np.broadcast_to(g, th.shape)
+            change = np.sign(g[..., :-1]) * np.sign(g[..., 1:]) < 0
+            change[..., n_gauss - 1 :: n_gauss] = False  # across a panel end
+            count = change.sum(axis=-1)
+            k = int(count.max()) if count.size else 0
+            if k == 0:
+                lo_list.append(np.zeros(batch + (0,)))
+                hi_list.append(np.zeros(batch + (0,)))
+                continue
+            # indices of the first k sign changes per design, padded with -1
+            idx = np.argsort(~change, axis=-1, kind="stable")[..., :k]
+            valid = np.take_along_axis(change, idx, -1)
+            lo = np.where(valid, np.take_along_axis(th, idx, -1), th[..., :1])
+            hi = np.where(valid, np.take_along_axis(th, idx + 1, -1), th[..., :1])
+            lo_list.append(lo)
+            hi_list.append(hi)
+        roots = []
+        for j, (lo, hi) in enumerate(zip(lo_list, hi_list, strict=True)):
+            if lo.shape[-1] == 0:
+                continue
+            sig = lambda x, j=j, m=real: m._kink_signals(x)[j]  # noqa: E731
+            roots.append(self._refine_roots(sig, lo, hi, j))
+        if not roots:
+            return np.zeros(batch + (0,), dtype=np.result_type(self.r, self.e, self.phi))
+        return np.concatenate(roots, axis=-1)
+
+    def _refine_roots(self, sig, lo, hi, j, iters: int = 30):
+        """Safeguarded Newton on ``sig`` inside the brackets ``[lo, hi]``.
+
+        The slope comes from the complex step in the angle (the model is analytic
+        in the angle between kinks), so each iteration is one evaluation.
+        """
+        h = 1e-30
+        empty = lo == hi
+        flo = np.broadcast_to(sig(lo), lo.shape)
+        fhi = np.broadcast_to(sig(hi), hi.shape)
+        d = np.where(empty | (fhi == flo), 1.0, fhi - flo)
+        x = np.where(empty, lo, np.clip(lo - flo * (hi - lo) / d, lo, hi))  # regula falsi
+        for _ in range(iters):
+            gc = np.broadcast_to(sig(x + 1j * h), x.shape)
+            g, dg = np.real(gc), np.imag(gc) / h
+            left = np.sign(g) == np.sign(flo)
+            lo, hi = np.where(left, x, lo), np.where(left, hi, x)
+            flo = np.where(left, g, flo)
+            step = np.where(dg == 0, np.inf, g / np.where(dg == 0, 1.0, dg))
+            xn = x - step
+            xn = np.where((xn > lo) & (xn < hi), xn, 0.5 * (lo + hi))  # bisect if outside
+            xn = np.where(empty | (g == 0), x, xn)
+            done = np.all(np.abs(xn - x) <= ROOT_TOL)
+            x = xn
+            if done:
+                break
+        root = x
+        if not np.iscomplexobj(np.asarray(self.r) + np.asarray(self.e) + np.asarray(self.phi)
+                               + np.asarray(self.l) + np.asarray(self.omega)):
+            return root
+        # one Newton step in the design's (complex) dtype from the exact real root:
+        # Im(root) = -h (dg/dp) / (dg/dtheta), the implicit derivative of the root,
+        # with dg/dtheta by the complex step in the angle on the real design
+        h = 1e-30
+        slope = np.imag(np.broadcast_to(sig(root + 1j * h), root.shape)) / h
+        g = np.broadcast_to(self._kink_signals(root.astype(complex))[j], root.shape)
+        return root - np.where(empty | (slope == 0), 0.0, g / np.where(slope == 0, 1.0, slope))
 
     def energy(self, n_gauss: int = N_GAUSS) -> CycleEnergy:
         """Energy per cycle at constant crank speed (see :class:`CycleEnergy`)."""
@@ -328,11 +430,35 @@ class Press:
             [np.zeros_like(panel_total[..., :1]), np.cumsum(panel_total, axis=-1)[..., :-1]],
             axis=-1,
         )
-        E = (start[..., None] + within).reshape(dT.shape[:-1] + (-1,))
-        Er = np.real(E)
-        imax = np.argmax(Er, axis=-1)[..., None]
-        imin = np.argmin(Er, axis=-1)[..., None]
-        return (np.take_along_axis(E, imax, -1) - np.take_along_axis(E, imin, -1))[..., 0]
+        # the extremes: the best fine point, then Newton on the panel's interpolant
+        # (E' = dT = 0); the value at the refined point is exact to the interpolant and
+        # its complex-step derivative is dE/dp at the extremum (Danskin)
+        coef = np.einsum("gk,...pk->...pg", np.linalg.inv(V), vals)  # Legendre coefficients
+        dcoef = leg.legder(np.eye(n_gauss), axis=0)  # (n-1, n): c -> coefficients of c'
+        icoef = np.stack([leg.legint(np.eye(n_gauss)[j], lbnd=-1) for j in range(n_gauss)],
+                         axis=1)  # (n+1, n): c -> coefficients of the integral from -1
+        Ec = (start[..., None] + within).reshape(within.shape[:-2] + (-1,))
+        flat = np.real(Ec)
+        out = []
+        for pick, sgn in ((np.argmax, 1.0), (np.argmin, -1.0)):
+            k = pick(flat, axis=-1)
+            p_idx, f_idx = np.divmod(k, n_fine)
+            c = np.take_along_axis(coef, p_idx[..., None, None], axis=-2)[..., 0, :]
+            cr = np.real(c)
+            tt = t[f_idx]
+            for _ in range(6):
+                d1 = np.einsum("...k,...k->...", leg.legvander(tt, n_gauss - 1), cr)
+                d2 = np.einsum("...k,...k->...", leg.legvander(tt, n_gauss - 2), cr @ dcoef.T)
+                tt = np.clip(tt - np.where(d2 != 0, d1 / np.where(d2 != 0, d2, 1.0), 0.0),
+                             -1.0, 1.0)
+            hp = np.take_along_axis(half, p_idx[..., None], -1)[..., 0]
+            st = np.take_along_axis(start, p_idx[..., None], -1)[..., 0]
+            val = st + hp * np.einsum("...k,...k->...", leg.legvander(tt, n_gauss), c @ icoef.T)
+            # keep the fine point if Newton went to another stationary point (an
+            # extreme at a panel end, where dT jumps, is no zero of dT)
+            grid = np.take_along_axis(Ec, k[..., None], -1)[..., 0]
+            out.append(np.where(sgn * np.real(val) >= sgn * np.real(grid), val, grid))
+        return out[0] - out[1]
 
     # ----- press ratings --------------------------------------------------------
     def allowable_force(self, theta, torque_capacity) -> Array:
