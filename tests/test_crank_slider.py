@@ -139,3 +139,22 @@ def test_bad_geometry_is_rejected_with_a_clear_error(kwargs, error, words):
 def test_bad_speed_is_rejected(omega):
     with pytest.raises(ModelError, match="crank speed omega"):
         CrankSlider(**BASE).kinematics(np.linspace(0, 1, 3), omega)
+
+
+def test_fast_motion_equals_kinematics():
+    rng = np.random.default_rng(3)
+    r = rng.uniform(0.03, 0.06, 77)  # not a multiple of the block size
+    l = rng.uniform(0.2, 0.3, 77)
+    e = rng.uniform(-0.01, 0.01, 77)
+    om = rng.uniform(10, 30, 77)
+    th = np.linspace(0, 2 * np.pi, 90, endpoint=False)
+    cs = CrankSlider(r, l, e)
+    fast = cs.motion(th, om)
+    kin = cs.kinematics(th, om)
+    for i, name in enumerate("svaj"):
+        ref = getattr(kin, name)
+        np.testing.assert_allclose(fast[i], ref, rtol=0, atol=1e-13 * np.max(np.abs(ref)))
+    one = CrankSlider(0.05, 0.2, 0.006).motion(th, OMEGA)
+    assert one.shape == (4, 90)
+    with pytest.raises(ModelError, match="real-only"):
+        CrankSlider(0.05 + 1e-30j, 0.2).motion(th, OMEGA)

@@ -304,6 +304,75 @@ class CrankSlider:
             wrist_pin=wrist_pin,
         )
 
+    def motion(self, theta, omega, out: Array | None = None, block: int = 32) -> Array:
+        """``s, v, a, j`` stacked, shape ``(4,) + batch_shape + (n,)``: the fast path.
+
+        The same closed forms as :meth:`kinematics`, evaluated in place on blocks
+        of ``block`` designs so that every temporary stays in cache; this is what
+        brings a batch to about 3x the cost of merely writing the output
+        (``benchmarks/bench_kinematics.py``). ``theta`` is one shared 1-D grid;
+        real designs only (use :meth:`kinematics` for complex steps).
+        """
+        theta = np.asarray(theta, dtype=float)
+        if theta.ndim != 1:
+            raise ModelError(f"motion() takes a 1-D angle grid, got shape {theta.shape}")
+        if any(np.iscomplexobj(x) for x in (self.r, self.l, self.e, omega)):
+            raise ModelError("motion() is real-only; use kinematics() for complex designs")
+        omega = _check_finite("crank speed omega", omega)
+        if np.any(omega <= 0):
+            raise ModelError(f"crank speed omega must be > 0 rad/s, got {omega!r}")
+        shape = np.broadcast_shapes(self.batch_shape, omega.shape)
+        r, l, e, om = (
+            np.broadcast_to(x, shape).reshape(-1) for x in (self.r, self.l, self.e, omega)
+        )
+        n, m = r.size, theta.size
+        if out is None:
+            out = np.empty((4, n, m))
+        flat = out.reshape(4, n, m)
+        st, ct = np.sin(theta), np.cos(theta)
+        p0 = np.arcsin(e / (l + r))
+        a1, a2 = r * np.cos(p0), r * np.sin(p0)  # r sin(theta + p0) = st a1 + ct a2
+        xt = np.sqrt((l + r) ** 2 - e * e)
+        l2, om2 = l * l, om * om
+        om3 = om2 * om
+        buf = np.empty((9, min(block, n), m))
+        for b0 in range(0, n, block):
+            sl = slice(b0, min(n, b0 + block))
+            k = sl.stop - b0
+            rs, rc, u, w, iw, w1, w2, t1, t2 = buf[:, :k]
+            A1, A2 = a1[sl, None], a2[sl, None]
+            np.multiply(st, A1, out=rs)
+            rs += np.multiply(ct, A2, out=t1)  # r sin psi
+            np.multiply(ct, A1, out=rc)
+            rc -= np.multiply(st, A2, out=t1)  # r cos psi
+            np.subtract(rs, e[sl, None], out=u)  # u = r sin psi - e
+            np.multiply(u, u, out=w)
+            np.sqrt(np.subtract(l2[sl, None], w, out=w), out=w)  # w = sqrt(l^2 - u^2)
+            np.divide(1.0, w, out=iw)
+            np.multiply(u, rc, out=w1)
+            w1 *= iw
+            np.negative(w1, out=w1)  # w_1 = -u u_1 / w
+            np.multiply(u, rs, out=w2)
+            w2 -= np.multiply(rc, rc, out=t1)
+            w2 -= np.multiply(w1, w1, out=t1)
+            w2 *= iw  # w_2 = (u rs - rc^2 - w_1^2) / w
+            s, v, a, j = flat[0, sl], flat[1, sl], flat[2, sl], flat[3, sl]
+            np.subtract(xt[sl, None], np.add(rc, w, out=s), out=s)  # s = X_TDC - X
+            np.subtract(rs, w1, out=v)
+            v *= om[sl, None]  # v = omega (r sin psi - w_1)
+            np.subtract(rc, w2, out=a)
+            a *= om2[sl, None]  # a = omega^2 (r cos psi - w_2)
+            np.multiply(rs, 3.0, out=t1)
+            t1 += u
+            t1 *= rc
+            np.multiply(w1, w2, out=t2)
+            t2 *= 3.0
+            t1 -= t2
+            t1 *= iw  # w_3 = (rc (u + 3 rs) - 3 w_1 w_2) / w
+            np.add(rs, t1, out=j)
+            j *= -om3[sl, None]  # j = -omega^3 (r sin psi + w_3)
+        return out.reshape((4,) + shape + (m,))
+
     @staticmethod
     def rod_angle(sin_psi, cos_psi, r, l, e) -> tuple[Array, Array, Array]:
         """Rod angle ``beta`` and ``dbeta/dpsi``, ``d2beta/dpsi2``.
