@@ -40,7 +40,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import ConvergenceError, ModelError
-from .mechanism.crank_slider import CrankSlider, pin_height_derivatives
+from .mechanism.crank_slider import CrankSlider, _check_finite, pin_height_derivatives
 from .units import G
 
 Array = npt.NDArray[np.float64]
@@ -236,7 +236,9 @@ def station_dynamics(
     StationDynamics
     """
     r, l, e, x_tdc, x_bdc = (x[..., None] for x in (cs.r, cs.l, cs.e, cs.x_tdc, cs.x_bdc))
-    theta = np.atleast_1d(theta)
+    theta = np.atleast_1d(_check_finite("crank angle theta", theta))
+    _check_finite("crank speed psi_dot", psi_dot)
+    _check_finite("crank acceleration psi_ddot", psi_ddot)
     psi = theta + cs.psi_tdc[..., None]
     sp, cp = np.sin(psi), np.cos(psi)
     X, X1, X2 = pin_height_derivatives(sp, cp, r, l, e, 2)

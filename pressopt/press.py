@@ -341,32 +341,35 @@ class Press:
             return np.zeros(batch + (0,), dtype=np.result_type(self.r, self.e, self.phi))
         return np.concatenate(roots, axis=-1)
 
-    def _refine_roots(self, sig, lo, hi, j, iters: int = 30):
-        """Safeguarded Newton on ``sig`` inside the brackets ``[lo, hi]``.
+    def _refine_roots(self, sig, lo, hi, j, iters: int = 60):
+        """Roots of ``sig`` inside the brackets ``[lo, hi]`` by the Illinois method.
 
-        The slope comes from the complex step in the angle (the model is analytic
-        in the angle between kinks), so each iteration is one evaluation.
+        Regula falsi with the Illinois modification (Dowell & Jarratt 1971, BIT 11)
+        converges superlinearly also where the signal kinks at its own zero (the
+        guide force, whose friction reverses there), where Newton's method stalls.
         """
-        h = 1e-30
         empty = lo == hi
-        flo = np.broadcast_to(sig(lo), lo.shape)
-        fhi = np.broadcast_to(sig(hi), hi.shape)
-        d = np.where(empty | (fhi == flo), 1.0, fhi - flo)
-        x = np.where(empty, lo, np.clip(lo - flo * (hi - lo) / d, lo, hi))  # regula falsi
+        flo = np.broadcast_to(sig(lo), lo.shape).copy()
+        fhi = np.broadcast_to(sig(hi), hi.shape).copy()
+        side = np.zeros(lo.shape)
+        x = lo
         for _ in range(iters):
-            gc = np.broadcast_to(sig(x + 1j * h), x.shape)
-            g, dg = np.real(gc), np.imag(gc) / h
-            left = np.sign(g) == np.sign(flo)
-            lo, hi = np.where(left, x, lo), np.where(left, hi, x)
-            flo = np.where(left, g, flo)
-            step = np.where(dg == 0, np.inf, g / np.where(dg == 0, 1.0, dg))
-            xn = x - step
-            xn = np.where((xn > lo) & (xn < hi), xn, 0.5 * (lo + hi))  # bisect if outside
-            xn = np.where(empty | (g == 0), x, xn)
-            done = np.all(np.abs(xn - x) <= ROOT_TOL)
+            d = np.where(empty | (fhi == flo), 1.0, fhi - flo)
+            xn = np.where(empty, lo, np.clip(hi - fhi * (hi - lo) / d, lo, hi))
+            done = np.all(np.abs(xn - x) <= ROOT_TOL) or np.all(hi - lo <= ROOT_TOL)
             x = xn
             if done:
                 break
+            fx = np.broadcast_to(sig(x), x.shape)
+            left = np.sign(fx) == np.sign(flo)  # the root is in [x, hi]
+            # Illinois: halve the retained end's value when the same end is kept twice
+            fhi = np.where(left & (side > 0), 0.5 * fhi, fhi)
+            flo = np.where(~left & (side < 0), 0.5 * flo, flo)
+            lo, flo = np.where(left, x, lo), np.where(left, fx, flo)
+            hi, fhi = np.where(left, hi, x), np.where(left, fhi, fx)
+            side = np.where(left, 1.0, -1.0)
+            zero = fx == 0
+            lo, hi = np.where(zero, x, lo), np.where(zero, x, hi)
         root = x
         if not np.iscomplexobj(np.asarray(self.r) + np.asarray(self.e) + np.asarray(self.phi)
                                + np.asarray(self.l) + np.asarray(self.omega)):
@@ -437,6 +440,9 @@ class Press:
         dcoef = leg.legder(np.eye(n_gauss), axis=0)  # (n-1, n): c -> coefficients of c'
         icoef = np.stack([leg.legint(np.eye(n_gauss)[j], lbnd=-1) for j in range(n_gauss)],
                          axis=1)  # (n+1, n): c -> coefficients of the integral from -1
+        def lv(z, deg):  # Legendre Vandermonde row(s) of the points z, shape z.shape + (deg+1,)
+            return leg.legvander(z[..., None], deg)[..., 0, :]
+
         Ec = (start[..., None] + within).reshape(within.shape[:-2] + (-1,))
         flat = np.real(Ec)
         out = []
@@ -445,15 +451,15 @@ class Press:
             p_idx, f_idx = np.divmod(k, n_fine)
             c = np.take_along_axis(coef, p_idx[..., None, None], axis=-2)[..., 0, :]
             cr = np.real(c)
-            tt = t[f_idx]
+            tt = np.asarray(t[f_idx])
             for _ in range(6):
-                d1 = np.einsum("...k,...k->...", leg.legvander(tt, n_gauss - 1), cr)
-                d2 = np.einsum("...k,...k->...", leg.legvander(tt, n_gauss - 2), cr @ dcoef.T)
+                d1 = np.einsum("...k,...k->...", lv(tt, n_gauss - 1), cr)
+                d2 = np.einsum("...k,...k->...", lv(tt, n_gauss - 2), cr @ dcoef.T)
                 tt = np.clip(tt - np.where(d2 != 0, d1 / np.where(d2 != 0, d2, 1.0), 0.0),
                              -1.0, 1.0)
             hp = np.take_along_axis(half, p_idx[..., None], -1)[..., 0]
             st = np.take_along_axis(start, p_idx[..., None], -1)[..., 0]
-            val = st + hp * np.einsum("...k,...k->...", leg.legvander(tt, n_gauss), c @ icoef.T)
+            val = st + hp * np.einsum("...k,...k->...", lv(tt, n_gauss), c @ icoef.T)
             # keep the fine point if Newton went to another stationary point (an
             # extreme at a panel end, where dT jumps, is no zero of dT)
             grid = np.take_along_axis(Ec, k[..., None], -1)[..., 0]

@@ -58,14 +58,22 @@ def test_torque_and_reaction_derivatives_with_friction():
         check(J, fd_jacobian(p, fun))
 
 
-@pytest.mark.parametrize("field", ["input_work", "friction_work", "motor_work",
-                                   "flywheel_energy"])
-def test_energy_derivatives(field):
+ENERGY_FIELDS = ["input_work", "friction_work", "motor_work", "flywheel_energy"]
+
+
+@pytest.fixture(scope="module")
+def energy_jacobians():
     p = make()
-    fun = lambda q: getattr(q.energy(), field)  # noqa: E731
+    fun = lambda q: np.stack([getattr(q.energy(), f) for f in ENERGY_FIELDS], axis=-1)  # noqa: E731
     value, J = design_jacobian(p, fun)
-    assert value == pytest.approx(getattr(p.energy(), field), rel=1e-14)
-    check(J, fd_jacobian(p, fun), rtol=1e-5 if field == "flywheel_energy" else 1e-6)
+    return p, value, J, fd_jacobian(p, fun)
+
+
+@pytest.mark.parametrize("k, field", list(enumerate(ENERGY_FIELDS)))
+def test_energy_derivatives(energy_jacobians, k, field):
+    p, value, J, Jfd = energy_jacobians
+    assert value[k] == pytest.approx(getattr(p.energy(), field), rel=1e-14)
+    check(J[k], Jfd[k])
 
 
 def test_masses_follow_the_lengths():

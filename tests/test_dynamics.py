@@ -18,10 +18,10 @@ BLANK = BlankingLoad(30e3, 0.002, 0.008, reverse=0.1)
 DRAW = DrawingLoad(8e3, 0.025)
 
 
-def press(friction=Friction(), phi=0.0, stations=None, **kw):
+def press(friction=None, phi=0.0, stations=None, **kw):
     stations = stations or [Station(BLANK, 0), Station(DRAW, 1)]
     args = dict(r=0.05, l=0.2, e=0.006, omega=OMEGA, phi=phi, stations=stations,
-                masses=MASSES, friction=friction) | kw
+                masses=MASSES, friction=friction or Friction()) | kw
     return Press(**args)
 
 
@@ -119,23 +119,26 @@ def test_friction_reactions_satisfy_newton_euler():
     MArod = fr.crank_pin * fr.crank_pin_radius * nA * sA
     MBrod = -fr.wrist_pin * fr.wrist_pin_radius * nB * sB
     fg = -fr.guide * nN * sv
-    cross = lambda p, f: p[0] * f[1] - p[1] * f[0]  # noqa: E731
     # unknowns: Ox Oy Ax Ay Bx By N T ; eqs: crank Fx Fy M, rod Fx Fy M, slide Fx Fy
     n = th.size
     M = np.zeros((n, 8, 8))
     rhs = np.zeros((n, 8))
-    M[:, 0, [0, 2]] = [1, -1]; rhs[:, 0] = mc * aGc[0]
-    M[:, 1, [1, 3]] = [1, -1]; rhs[:, 1] = mc * aGc[1] + mc * G
-    # crank moment about O: -Jc wdd = A x (-R_A) + Gc x (0,-mc g) - T + M_A,crank
-    M[:, 2, 2] = A[1]; M[:, 2, 3] = -A[0]; M[:, 2, 7] = -1
-    rhs[:, 2] = -Jc * wdd + mc * G * Gc[0] + MArod
-    M[:, 3, [2, 4]] = [1, -1]; rhs[:, 3] = mr * aGr[0]
-    M[:, 4, [3, 5]] = [1, -1]; rhs[:, 4] = mr * aGr[1] + mr * G
     dA, dB = A - Gr, B - Gr
-    M[:, 5, 2] = -dA[1]; M[:, 5, 3] = dA[0]; M[:, 5, 4] = dB[1]; M[:, 5, 5] = -dB[0]
-    rhs[:, 5] = Jr * bdd - MArod - MBrod
-    M[:, 6, [4, 6]] = [1, 1]; rhs[:, 6] = 0.0
-    M[:, 7, 5] = 1; rhs[:, 7] = -ms * aB[1] * -1 + ms * G - d.process_force - fg
+    eqs = [  # (row, {column: coefficient}, right-hand side)
+        ({0: 1, 2: -1}, mc * aGc[0]),  # crank x
+        ({1: 1, 3: -1}, mc * aGc[1] + mc * G),  # crank y
+        # crank moment about O: -Jc wdd = A x (-R_A) + Gc x (0, -mc g) - T + M_A,crank
+        ({2: A[1], 3: -A[0], 7: -1}, -Jc * wdd + mc * G * Gc[0] + MArod),
+        ({2: 1, 4: -1}, mr * aGr[0]),  # rod x
+        ({3: 1, 5: -1}, mr * aGr[1] + mr * G),  # rod y
+        ({2: -dA[1], 3: dA[0], 4: dB[1], 5: -dB[0]}, Jr * bdd - MArod - MBrod),  # rod moment
+        ({4: 1, 6: 1}, 0.0 * th),  # slide x
+        ({5: 1}, ms * aB[1] + ms * G - d.process_force - fg),  # slide y
+    ]
+    for row, (coeffs, value) in enumerate(eqs):
+        for col, c in coeffs.items():
+            M[:, row, col] = c
+        rhs[:, row] = value
     sol = np.linalg.solve(M, rhs[..., None])[..., 0]
     ref = np.stack([RO[0], RO[1], RA[0], RA[1], RB[0], RB[1], d.guide_force,
                     d.torque], axis=-1)
@@ -198,3 +201,29 @@ def test_friction_that_cannot_converge_is_an_error():
     bad = Friction(crank_pin=1.0, crank_pin_radius=0.25, wrist_pin=1.0, wrist_pin_radius=0.25)
     with pytest.raises(ConvergenceError, match="did not converge"):
         press(friction=bad).response(np.linspace(0, 6, 50))
+
+
+@pytest.mark.parametrize("kw, words", [
+    (dict(theta=np.array([0.1, np.nan])), "crank angle theta must be finite"),
+    (dict(psi_dot=np.inf), "crank speed psi_dot must be finite"),
+    (dict(psi_dot=-1.0), "must stay > 0"),
+    (dict(psi_ddot=np.nan), "psi_ddot must be finite"),
+])
+def test_no_nan_enters_or_leaves_the_model(kw, words):
+    from pressopt.errors import ModelError
+    p = press(friction=FRICTION)
+    args = dict(theta=np.linspace(0, 1, 4), psi_dot=None, psi_ddot=0.0) | kw
+    with pytest.raises(ModelError, match=words):
+        p.response(args["theta"], psi_dot=args["psi_dot"], psi_ddot=args["psi_ddot"])
+
+
+def test_a_valid_design_gives_finite_outputs_everywhere():
+    p = press(friction=FRICTION, phi=0.3)
+    th = np.linspace(0, 2 * np.pi, 1441)
+    resp = p.response(th)
+    for arr in (resp.torque, resp.main_bearing_load, resp.friction_power):
+        assert np.all(np.isfinite(arr))
+    for st in resp.stations:
+        assert np.all(np.isfinite(st.rod_force)) and np.all(np.isfinite(st.guide_force))
+    E = p.energy()
+    assert all(np.isfinite(getattr(E, f)) for f in ("input_work", "flywheel_energy"))

@@ -257,7 +257,7 @@ class CrankSlider:
         against ``batch_shape`` (a grid per design). Returns
         ``psi, ds, sin_psi, cos_psi``, each of shape ``batch_shape + (n_angles,)``.
         """
-        theta = np.atleast_1d(theta)
+        theta = np.atleast_1d(_check_finite("crank angle theta", theta))
         r, l, e, p0, x_tdc = (
             x[..., None] for x in (self.r, self.l, self.e, self.psi_tdc, self.x_tdc)
         )
