@@ -30,7 +30,7 @@ Array = npt.NDArray[np.float64]
 # well below that; Clarabel reaches 1e-10 in a few more interior-point iterations, and
 # OSQP reaches machine precision by polishing once ADMM has found the active set
 # (Stellato et al. (2020), Math. Prog. Comp. 12, §5.2).
-CLARABEL_TOL = 1e-10
+CLARABEL_TOL = 1e-12
 OSQP_EPS = 1e-7
 OSQP_MAX_ITER = 20000
 

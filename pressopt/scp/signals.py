@@ -32,7 +32,9 @@ from pressopt.errors import ModelError
 Array = npt.NDArray[np.float64]
 
 REFINE_MAXITER = 30  # safeguarded Newton-bisection steps; each at least halves the bracket
-REFINE_XTOL = 1e-12  # relative Newton step at which to stop: the next one is at rounding level
+REFINE_XTOL = 1e-9  # relative Newton step at which to stop: quadratic convergence puts the
+# point (already moved by that step) within ~1e-18 of the root
+REFINE_BRACKET = 1e-8  # relative bracket at which bisection stops (degenerate, flat peaks)
 
 _KINDS = ("max", "min", "maxabs", "ptp", "mean", "weighted")
 # kind -> list of (channels, coefficient): the aggregation equals sum(coef * tau_family),
@@ -144,8 +146,13 @@ class Signal:
             left[0], right[-1] = 0, m - 1
         return left, right
 
-    def refine_peaks(self, x: Array, idx: Array, sigma: float) -> tuple[Array, Array, int]:
+    def refine_peaks(
+        self, x: Array, idx: Array, sigma: float | Array, v0: Array | None = None
+    ) -> tuple[Array, Array, int]:
         """Refine local maxima of ``sigma * s`` that lie at the grid indices ``idx``.
+
+        ``sigma`` is a sign per candidate (or one for all); ``v0`` the grid values
+        ``sigma * s`` at ``idx`` if known.
 
         A safeguarded Newton iteration on ``sigma * ds/dt = 0`` inside the bracket of the
         two neighbouring grid cells; a step that leaves the bracket or meets non-negative
@@ -168,12 +175,15 @@ class Signal:
         if self.period is not None:
             lo = np.where(lo > t0, lo - self.period, lo)
             hi = np.where(hi < t0, hi + self.period, hi)
-        v0 = sigma * self.values(x, t0)
+        sigma = np.broadcast_to(np.asarray(sigma, dtype=float), t0.shape)
+        if v0 is None:
+            v0 = sigma * self.values(x, t0)
         if not self.refine or idx.size == 0:
             return t0, v0, 0
         t = t0.copy()
         ncalls = 0
-        tol = REFINE_XTOL * max(1.0, float(g[-1] - g[0]))
+        span = max(1.0, float(g[-1] - g[0]))
+        tol, btol = REFINE_XTOL * span, REFINE_BRACKET * span
         f_prev = t_prev = None
         done = np.zeros(t.size, bool)
         for _ in range(REFINE_MAXITER):
@@ -196,7 +206,7 @@ class Signal:
             ok = (fp < 0) & np.isfinite(newton) & (newton > lo) & (newton < hi)
             t_new = np.where(ok | small, newton, 0.5 * (lo + hi))
             t_new = np.where(done | (f == 0), t, t_new)
-            done |= small | (f == 0) | (hi - lo <= tol)
+            done |= small | (f == 0) | (hi - lo <= btol)
             f_prev, t_prev = f, t
             t = t_new
             if np.all(done):
@@ -331,7 +341,7 @@ class Family:
         s = sig.values(x, sig.grid)
         left, right = sig.neighbours()
         S = np.array([sgn * s for sgn in self.channels])
-        pt, psig, ps, pgrid = [], [], [], []
+        idx_all, sg_all = [], []
         for sgn, v in zip(self.channels, S, strict=True):
             is_max = (v > v[left]) & (v >= v[right])
             if sig.period is None:
@@ -342,21 +352,20 @@ class Family:
                 idx = np.array([int(np.argmax(v))])
             if not np.all(np.isfinite(v)):
                 idx = np.zeros(0, int)
-            tp, vp, _ = sig.refine_peaks(x, idx, float(sgn))
-            pt.append(tp)
-            ps.append(vp)
-            psig.append(np.full(tp.size, float(sgn)))
-            pgrid.append(idx)
-        ev = FamilyEval(
-            value=float(max(S.max(), max((a.max(initial=-np.inf) for a in ps)))),
+            idx_all.append(idx)
+            sg_all.append(np.full(idx.size, float(sgn)))
+        pgrid, psig = np.concatenate(idx_all), np.concatenate(sg_all)
+        v0 = psig * s[pgrid]
+        pt, ps, _ = sig.refine_peaks(x, pgrid, psig, v0)
+        return FamilyEval(
+            value=float(max(S.max(), ps.max(initial=-np.inf))),
             s=S,
-            pt=np.concatenate(pt),
-            psig=np.concatenate(psig),
-            ps=np.concatenate(ps),
-            pgrid=np.concatenate(pgrid),
+            pt=pt,
+            psig=psig,
+            ps=ps,
+            pgrid=pgrid,
             channel_signs=np.array(self.channels, float),
         )
-        return ev
 
     def jacobians(self, x: Array, ev: FamilyEval) -> None:
         """Fill ``ev.J`` (grid) and ``ev.pJ`` (peaks) at ``x``."""

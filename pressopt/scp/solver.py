@@ -34,11 +34,14 @@ GAMMA_SHRINK, GAMMA_EXPAND = 0.25, 2.0  # Nocedal & Wright (2006), Alg. 4.1
 RADIUS_MAX = 1e3  # scaled units: a thousand typical magnitudes
 RADIUS_MIN = 1e-13  # below this the step cannot change x in double precision
 BFGS_DAMP = 0.2  # Powell's damping threshold; N&W (2006), Procedure 18.2
+BFGS_MIN_STEP = 1e-9  # scaled steps below this carry QP and rounding noise: no update
 STEER_EPS1, STEER_EPS2 = 0.1, 0.5  # Byrd, Nocedal & Waltz (2008), eqs. (3.5)-(3.6)
-MU_INIT, MU_GROW, MU_MARGIN, MU_MAX = 10.0, 10.0, 2.0, 1e12
+MU_INIT, MU_GROW, MU_MARGIN, MU_MAX = 1.0, 10.0, 2.0, 1e12
 ROWGEN_ROUNDS = 20  # rounds of row generation per QP
-PRED_TINY = 1e-15  # relative predicted reduction at the level of rounding
-ROUNDING = 1e-14  # merit change within rounding when the predicted reduction is tiny
+PRED_TINY = 1e-12  # relative predicted reduction below which the ratio test is rounding noise
+ROUNDING = 1e-14  # merit increase still taken as rounding when the prediction is that tiny
+CHECK_RADIUS = 1e-4  # scaled radius of the QP that re-tests the KKT conditions when the
+# trust region collapsed (its multipliers are then free of trust-region duals)
 STEP_TINY = 1e-14  # scaled step below which x no longer changes
 MAX_EVAL_FAILURES = 20  # consecutive NaN evaluations (radius shrinks each time)
 
@@ -243,6 +246,112 @@ class _Builder:
         cand[4] = pick
 
     def solve(self, q: QPData, cands: list, st: _State) -> QPResult:
+        """Solve with row generation until no candidate row is violated."""
+        for _ in range(ROWGEN_ROUNDS):
+            t0 = time.perf_counter()
+            res = self.sub.solve(q)
+            st.t_qp += time.perf_counter() - t0
+            st.nqp += 1
+            if not res.status.ok:
+                return res
+            changed = False
+            for k, cand in enumerate(cands):
+                S, J, pick = cand[0], cand[1], cand[4]
+                if S.size <= self.slots[k].size:
+                    continue
+                lin = S + J @ res.d - res.e[k]
+                tol = 1e-10 * max(1.0, float(np.abs(res.e[k])))
+                inset = np.zeros(S.size, bool)
+                inset[pick] = True
+                out = np.flatnonzero(~inset & (lin > tol))
+                if out.size == 0:
+                    continue
+                uniq = np.unique(pick)
+                free = uniq[lin[uniq] < -tol]  # strictly inactive rows of the set
+                free = free[np.argsort(lin[free])]  # least active first
+                if free.size == 0 and uniq.size == self.slots[k].size:
+                    continue  # every slot holds an active row: keep this answer
+                room = self.slots[k].size - uniq.size + free.size
+                add = out[np.argsort(-lin[out])][:room]
+                keep = np.setdiff1d(uniq, free[: max(0, add.size - (self.slots[k].size - uniq.size))])
+                chosen = np.concatenate([keep, add])[: self.slots[k].size]
+                self._fill(q, k, cand, chosen)
+                changed = True
+            if not changed:
+                return res
+        return res
+
+
+def _kkt(model: Model, pt: Point, q: QPData, res: QPResult, bsides: tuple[Array, Array],
+         builder: _Builder) -> KKT:
+    """KKT residuals at ``pt`` with the QP multipliers; trust-region duals count as residual."""
+    sh = builder.shape
+    nu = res.nu
+    # a box multiplier is a bound multiplier only where that side of the box is the bound
+    nu_b = np.where(((nu < 0) & bsides[0]) | ((nu > 0) & bsides[1]), nu, 0.0)
+    y = res.y_sig
+    stat_d = pt.g + q.G.T @ y + pt.A.T @ res.lam + nu_b
+    E_sig = np.zeros((sh.M, sh.K))
+    E_sig[np.arange(sh.M), sh.slot_family.astype(int)] = 1.0
+    stat_e = q.w - E_sig.T @ y + sh.E_soft.T @ res.lam
+    stat = float(np.abs(np.concatenate([stat_d, stat_e])).max(initial=0.0))
+    feas = float(pt.viol.max(initial=0.0))
+    lam = res.lam
+    with np.errstate(invalid="ignore"):
+        gap = np.where(lam > 0, q.hi - q.v, np.where(lam < 0, q.v - q.lo, 0.0))
+    comp = [np.abs(lam) * np.abs(np.nan_to_num(gap, posinf=0.0)), y * np.abs(q.c)]
+    dist_lo = np.nan_to_num((pt.x - model.lb) / model.D, posinf=0.0)
+    dist_hi = np.nan_to_num((model.ub - pt.x) / model.D, posinf=0.0)
+    comp.append(np.where(nu_b < 0, -nu_b * dist_lo, nu_b * dist_hi))
+    compl = float(max((a.max(initial=0.0) for a in comp), default=0.0))
+    return KKT(stat, feas, compl)
+
+
+def _bfgs(B: Array, s: Array, y: Array) -> Array:
+    """Damped BFGS update (Powell); N&W (2006), Procedure 18.2."""
+    Bs = B @ s
+    sBs = float(s @ Bs)
+    if sBs <= 0 or not np.all(np.isfinite(y)):
+        return B
+    sy = float(s @ y)
+    theta = 1.0 if sy >= BFGS_DAMP * sBs else (1 - BFGS_DAMP) * sBs / (sBs - sy)
+    r = theta * y + (1 - theta) * Bs
+    Bn = B - np.outer(Bs, Bs) / sBs + np.outer(r, r) / float(s @ r)
+    return 0.5 * (Bn + Bn.T)
+
+
+def _psd(H: Array) -> Array:
+    """Projection onto the PSD cone (eigenvalues clipped at 0): the convex part of H."""
+    w, V = np.linalg.eigh(0.5 * (H + H.T))
+    return (V * np.maximum(w, 0.0)) @ V.T
+
+
+def _row_grad(model: Model, pt_new: Point, k: int, t: Array, sg: Array) -> Array:
+    """``sigma * ds/dx`` (scaled) at the rows ``(t, sg)`` of family ``k`` at a new point.
+
+    A row within one grid step of a refined peak of its channel follows that peak (Danskin),
+    so the update sees the curvature of the peak function; other rows keep their grid point.
+    """
+    ev = pt_new.fam[k]
+    sig = model.families[k].signal
+    g = sig.grid
+    ci = (sg != ev.channel_signs[0]).astype(int)
+    gi = np.clip(np.searchsorted(g, t), 0, g.size - 1)
+    gl = np.clip(gi - 1, 0, g.size - 1)
+    gi = np.where(np.abs(g[gl] - t) < np.abs(g[gi] - t), gl, gi)
+    out = ev.J[ci, gi].copy()
+    if ev.pt.size:
+        dist = np.abs(ev.pt[None, :] - t[:, None])
+        if sig.period is not None:
+            dist = np.minimum(dist, sig.period - dist)
+        dist = np.where(ev.psig[None, :] == sg[:, None], dist, np.inf)
+        j = np.argmin(dist, axis=1)
+        near = dist[np.arange(t.size), j] <= np.max(np.diff(g))
+        out[near] = ev.pJ[j[near]]
+    return out
+
+
+def solve(self, q: QPData, cands: list, st: _State) -> QPResult:
         """Solve with row generation until no candidate row is violated."""
         for _ in range(ROWGEN_ROUNDS):
             t0 = time.perf_counter()
@@ -543,7 +652,7 @@ def solve(
             if hessian == "exact":
                 H = model.hessian(pt_t.x, res.lam)
                 B = _psd(H)
-            else:
+            elif float(np.abs(s_step).max(initial=0.0)) > BFGS_MIN_STEP:
                 yv = _grad_L(model, pt_t, res, q, cands, builder) - _grad_L(
                     model, pt, res, q, cands, builder)
                 B = _bfgs(B, s_step, yv)
@@ -565,6 +674,16 @@ def solve(
             status = Status.STEP_TOO_SMALL
             message = f"step too small: trust radius {Delta:.1e} (KKT residual {kkt.max:.2e})"
             break
+    if status is Status.STEP_TOO_SMALL:
+        dlo, dhi, blo_on, bhi_on = _box(model, pt.x, max(Delta, CHECK_RADIUS))
+        q, cands = builder.data(pt, B, mu, dlo, dhi)
+        res = builder.solve(q, cands, st)
+        if res.status.ok:
+            kkt = _kkt(model, pt, q, res, (blo_on, bhi_on), builder)
+            if kkt.max <= tol:
+                status = Status.CONVERGED
+                message = (f"converged: KKT residual {kkt.max:.2e} <= {tol:g} (tested after the "
+                           "trust region reached rounding level)")
     if status is Status.INFEASIBLE:
         pt = best[1] if best[0] < pt.viol.sum() else pt
         vmax = float(pt.viol.max(initial=0.0))
@@ -576,7 +695,8 @@ def solve(
         res_ok = res if res is not None and res.status.ok else None
     if status is Status.CONVERGED and kkt.feasibility > tol:  # pragma: no cover - guarded
         status = Status.MAX_ITER
-    mult = _multipliers(model, pt, q, res_ok, builder, cands if res_ok else None)
+    mult = _multipliers(model, pt, q, res_ok, builder, cands if res_ok else None,
+                        (blo_on, bhi_on))
     hist = {k: np.array(v) for k, v in st.hist.items()}
     timing = {"model": st.t_model, "update": st.t_update, "qp": st.t_qp,
               "total": time.perf_counter() - t_start, "qp_solves": st.nqp,
@@ -658,7 +778,8 @@ def _soc(model: Model, builder: _Builder, pt: Point, pt_t: Point, q: QPData, res
 
 
 def _multipliers(model: Model, pt: Point, q: QPData | None, res: QPResult | None,
-                 builder: _Builder, cands: list | None) -> Multipliers:
+                 builder: _Builder, cands: list | None,
+                 bsides: tuple[Array, Array]) -> Multipliers:
     """Physical multipliers from the scaled QP duals."""
     lam = np.zeros(model.p) if res is None else res.lam * model.r_scale * model.f_scale
     cons, row = [], 0
@@ -667,9 +788,8 @@ def _multipliers(model: Model, pt: Point, q: QPData | None, res: QPResult | None
         row += m
     nu = np.zeros(model.n)
     if res is not None:
-        on_lo = np.isfinite(model.lb) & (pt.x <= model.lb)
-        on_hi = np.isfinite(model.ub) & (pt.x >= model.ub)
-        nu = np.where(((res.nu < 0) & on_lo) | ((res.nu > 0) & on_hi), res.nu, 0.0)
+        # a box multiplier belongs to a bound where that side of the box is the bound
+        nu = np.where(((res.nu < 0) & bsides[0]) | ((res.nu > 0) & bsides[1]), res.nu, 0.0)
         nu = nu * model.f_scale / model.D
     peaks = []
     for k, fam in enumerate(model.families):

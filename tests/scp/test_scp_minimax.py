@@ -1,0 +1,177 @@
+"""Sampled-signal aggregations: exact minimax through epigraph rows at refined peaks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize as scipy_minimize
+
+from pressopt.scp import AggregationConstraint, Problem, Signal, SmoothTerm, Status, solve
+from pressopt.scp import testing as T
+from pressopt.scp.signals import Family
+
+FINE = np.linspace(0.0, 2 * np.pi, 400_001)
+
+
+@pytest.mark.parametrize("backend", ["clarabel", "osqp"])
+@pytest.mark.parametrize("m", [360, 3600])
+def test_chebyshev_minimax_reaches_the_continuous_optimum(backend, m):
+    """min_x max_t |s(x, t)| for a monic quartic in cos t: optimum 2^-3 at T_4 / 8
+    (Chebyshev alternation theorem; Rivlin (1974), Thm. 2.1)."""
+    x_star, f_star = T.chebyshev_optimum(4)
+    sig = T.chebyshev_signal(4, m)
+    res = solve(Problem(4).add_objective(sig.maxabs()), np.zeros(4), backend=backend)
+    assert res.status is Status.CONVERGED, res.message
+    assert res.kkt.max < 1e-8
+    np.testing.assert_allclose(res.x, x_star, atol=1e-9)
+    assert abs(res.fun - f_star) < 1e-12
+    # the reported objective is the continuous maximum, not the largest sample
+    assert abs(res.fun - np.abs(sig.fun(res.x, FINE)).max()) < 1e-12
+    # the active rows sit at the alternation points t = k pi / 4 and carry weight 1 in all
+    pk = res.multipliers.peaks[0]
+    assert abs(pk.value.sum() - 1.0) < 1e-8
+    big = pk.value > 1e-6
+    np.testing.assert_allclose(np.mod(pk.t[big] * 4 / np.pi + 0.5, 1.0) - 0.5, 0.0, atol=1e-7)
+
+
+def test_chebyshev_on_an_interval_uses_the_end_points():
+    """Non-periodic domain [-1, 1]: the alternation set holds both end points."""
+    x_star, f_star = T.chebyshev_optimum(5)
+    sig = T.chebyshev_signal(5, 401, periodic=False)
+    res = solve(Problem(5).add_objective(sig.maxabs()), np.zeros(5))
+    assert res.success, res.message
+    np.testing.assert_allclose(res.x, x_star, atol=1e-9)
+    assert abs(res.fun - f_star) < 1e-12
+
+
+def test_structured_form_needs_far_fewer_evaluations_than_slsqp_on_the_max():
+    """SLSQP on the nonsmooth max (with its Danskin gradient) zig-zags between peaks."""
+    sig = T.chebyshev_signal(4, 360)
+    g = sig.grid
+    x0 = np.zeros(4)
+
+    def fmax(x):
+        return np.abs(sig.fun(x, g)).max()
+
+    def gmax(x):
+        v = sig.fun(x, g)
+        i = int(np.argmax(np.abs(v)))
+        return np.sign(v[i]) * sig.jac(x, g[i : i + 1])[0]
+
+    ref = scipy_minimize(fmax, x0, jac=gmax, method="SLSQP", options={"ftol": 1e-12, "maxiter": 500})
+    res = solve(Problem(4).add_objective(sig.maxabs()), x0)
+    assert res.success
+    assert res.nfev * 10 < ref.nfev
+    assert res.fun <= np.abs(sig.fun(ref.x, FINE)).max() + 1e-14
+
+
+def _phase_signal(m: int = 360) -> Signal:
+    """s(x, t) = cos(t - x): its continuous maximum is 1 for every phase x."""
+    grid = np.arange(m) * 2 * np.pi / m
+    return Signal(
+        lambda x, t: np.cos(t - x[0]),
+        lambda x, t: np.sin(t - x[0])[:, None],
+        grid,
+        dt=lambda x, t: -np.sin(t - x[0]),
+        d2t=lambda x, t: -np.cos(t - x[0]),
+        period=2 * np.pi,
+        name="phase",
+    )
+
+
+def test_grid_maxima_make_false_minima_that_refined_peaks_remove():
+    """min_x max_t cos(t - x) + 0.1 x^2 has its optimum at x = 0 (the max is 1 for all x).
+    The largest grid sample is cos(distance to the grid), so the grid objective has local
+    minima between grid points about 4e-5 above the optimum, where SLSQP stops; with the
+    refined peak the objective is smooth and SCP reaches x = 0 from every start."""
+    sig = _phase_signal()
+    g = sig.grid
+    prob = Problem(1).add_objective(sig.max()).add_objective(
+        SmoothTerm(lambda x: 0.1 * x[0] ** 2, lambda x: np.array([0.2 * x[0]])))
+    starts = np.linspace(-0.04, 0.04, 10)
+    stuck = 0
+    for x0 in starts:
+        res = solve(prob, [x0])
+        assert res.success, res.message
+        assert abs(res.x[0]) < 1e-8
+        ref = scipy_minimize(
+            lambda x: np.cos(g - x[0]).max() + 0.1 * x[0] ** 2,
+            [x0],
+            jac=lambda x: np.array([np.sin(g - x[0])[np.argmax(np.cos(g - x[0]))] + 0.2 * x[0]]),
+            method="SLSQP", options={"ftol": 1e-12})
+        stuck += abs(ref.x[0]) > 1e-3
+    assert stuck >= 5
+
+
+def test_aggregation_constraint_bounds_the_continuous_peak():
+    """min |x - x_ref|^2 s.t. max|s| <= 0.2 ends on the bound, measured on a fine grid."""
+    sig = T.chebyshev_signal(4, 360)
+    prob = Problem(4)
+    prob.add_objective(SmoothTerm(lambda x: x @ x, lambda x: 2 * x))
+    prob.add_constraint(AggregationConstraint(sig.maxabs(), ub=0.2))
+    for backend in ("clarabel", "osqp"):
+        res = solve(prob, np.zeros(4), backend=backend)
+        assert res.success, res.message
+        peak = np.abs(sig.fun(res.x, FINE)).max()
+        assert abs(peak - 0.2) < 1e-9
+        assert res.multipliers.constraints[0][0] > 0  # active upper bound
+
+
+def test_ptp_and_min_aggregations():
+    """max s - min s of a quartic in cos t (grid misses the extrema) and a min >= bound."""
+    sig = T.chebyshev_signal(4, 360)
+    prob = Problem(4).add_objective(sig.ptp()).add_objective(
+        SmoothTerm(lambda x: 0.01 * x @ x, lambda x: 0.02 * x))
+    prob.add_constraint(AggregationConstraint(sig.min(), lb=-0.3))
+    res = solve(prob, np.array([0.2, 0.1, -0.5, 0.0]))
+    assert res.success, res.message
+    v = sig.fun(res.x, FINE)
+    assert abs(res.fun - (v.max() - v.min() + 0.01 * res.x @ res.x)) < 1e-10
+    assert v.min() >= -0.3 - 1e-9
+    # the same optimum from SLSQP on the epigraph form over a very fine grid
+    fine = np.linspace(0, 2 * np.pi, 20001)[:-1]
+
+    def cons(z):
+        x, a, b = z[:4], z[4], z[5]
+        s = sig.fun(x, fine)
+        return np.concatenate([a - s, s - b, s + 0.3])
+
+    def cjac(z):
+        J = sig.jac(z[:4], fine)
+        o, zc = np.ones((fine.size, 1)), np.zeros((fine.size, 1))
+        return np.vstack([np.hstack([-J, o, zc]), np.hstack([J, zc, -o]), np.hstack([J, zc, zc])])
+
+    z0 = np.concatenate([res.x, [v.max(), v.min()]])
+    ref = scipy_minimize(lambda z: z[4] - z[5] + 0.01 * z[:4] @ z[:4],
+                         z0, jac=lambda z: np.concatenate([0.02 * z[:4], [1.0, -1.0]]),
+                         constraints=[{"type": "ineq", "fun": cons, "jac": cjac}],
+                         method="SLSQP", options={"ftol": 1e-14, "maxiter": 300})
+    assert abs(ref.fun - res.fun) < 1e-8
+
+
+def test_refined_peak_and_danskin_gradient():
+    """The refined maximum of a smooth signal is the continuous one, and its gradient in x
+    (the Jacobian at the peak) matches central differences of the continuous maximum."""
+    sig = T.chebyshev_signal(4, 90)  # coarse grid: 4 degrees
+    fam = Family(sig, (1,))
+    x = np.array([0.1, 0.05, -0.9, 0.02])
+
+    def cont_max(x):
+        return sig.fun(x, FINE).max()
+
+    ev = fam.values(x)
+    assert abs(ev.value - cont_max(x)) < 1e-12
+    assert ev.value > ev.s.max() + 1e-6  # the grid misses the peak
+    fam.jacobians(x, ev)
+    top = int(np.argmax(ev.ps))
+    h = 1e-6
+    fd = np.array([(cont_max(x + h * e) - cont_max(x - h * e)) / (2 * h) for e in np.eye(4)])
+    np.testing.assert_allclose(ev.pJ[top], fd, atol=1e-6)
+
+
+def test_concave_uses_are_refused():
+    sig = T.chebyshev_signal(4, 36)
+    with pytest.raises(ValueError, match="concave"):
+        solve(Problem(4).add_objective(sig.max(), weight=-1.0), np.zeros(4))
+    with pytest.raises(ValueError, match="not convex"):
+        solve(Problem(4).add_constraint(AggregationConstraint(sig.max(), lb=0.1)), np.zeros(4))
