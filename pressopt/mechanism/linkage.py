@@ -1,0 +1,1511 @@
+"""General planar linkage solver: loop closure, kinematics, inverse dynamics, derivatives.
+
+A planar mechanism of rigid bodies joined by revolute and prismatic joints, one
+of them the crank, driven by its angle ``psi`` (MODEL.md: from the upward
+vertical, increasing in the direction of rotation, clockwise in ``x``-``y``).
+
+Description by data
+-------------------
+The mechanism is *drawn* once, assembled, at the crank angle ``psi_ref``: every
+joint location, centre of mass and marker point is given in world coordinates
+of that drawing [m]. The drawing fixes the link geometry (the distances between
+the joints of each body) and chooses the assembly branch. ``"ground"`` is the
+fixed body.
+
+Coordinates and equations
+-------------------------
+Absolute coordinates: each moving body ``b`` has the pose ``q_b = (x, y, phi)``,
+the world position of its frame origin ``o_b`` (its centre of mass, or the mean of
+its joints if it has no mass) and its rotation from the drawing (counter-clockwise).
+A point drawn at ``p`` sits at ``w = (x, y) + R(phi) (p - o_b)``. Constraints
+``Phi(q, psi) = 0``:
+
+* revolute ``a``–``b`` at ``p``: ``w_a - w_b = 0`` (2 equations);
+* prismatic, slider ``b`` on guide ``a`` along ``u``: ``n . (w_b - w_a) = 0`` with
+  ``n = -R(phi_a) E u`` (``E`` the rotation by +90°: ``n`` is ``u`` turned clockwise,
+  ``+x`` for a vertical guide ``u = (0, 1)``), and ``phi_b - phi_a = 0``;
+* driver: ``phi_crank + (psi - psi_ref) = 0`` (the crank turns clockwise).
+
+Gruebler's count ``3 n_bodies - 2 n_joints`` must be 1. Positions come from Newton
+on ``Phi = 0``; a coarse continuation along the crank angle (second-order Taylor
+predictor from the velocity and acceleration solutions) follows the drawn
+branch over one revolution, then all requested angles are solved at once by
+batched Newton from the nearest continuation node. With ``q' = dq/dpsi``:
+``Phi_q q' = -Phi_psi`` and ``Phi_q q'' = -gamma(q, q')``. The branch is watched
+by the sign of ``det Phi_q`` (it changes only through a singular position) and by
+the distance of each solution from its predictor.
+
+Dynamics
+--------
+``M q_tt + Phi_q^T lambda = Q`` with ``M = diag(m, m, J_G)`` per body, ``Q`` the
+applied forces (gravity, point forces, torques, springs, the process load on
+the slide, friction). The multiplier of the driver row is the driving torque
+``T`` (positive in the direction of rotation); that of a revolute joint is the
+force of body ``a`` on body ``b``; that of a prismatic joint's first row, with
+sign reversed, is the normal force of the guide on the slider along ``n``.
+Coulomb friction (pins ``mu rho |R|`` against the relative rotation, guides
+``mu |N|`` against the sliding) is solved consistently with the reactions by a
+fixed-point iteration over all angles at once.
+
+Derivatives
+-----------
+:func:`sensitivities` differentiates every output with respect to the design
+variables of a mechanism *builder* (``x -> Mechanism``). The derivative of the
+closure solution is the implicit one, ``dq/dx = -Phi_q^{-1} dPhi/dx``, and
+likewise at the velocity, acceleration and force levels, where the partial
+derivatives of the residuals are taken by the complex step (the builder and
+the residuals are analytic; Martins, Sturdza & Alonso 2003). In practice: one
+Newton step of the complex-perturbed system from the real solution is exactly
+that implicit step, followed by the (complex) linear solves of the velocity,
+acceleration and force levels. Exact to the closure tolerance.
+
+Everything evaluated from a solution is written to accept complex numbers:
+``sqrt(x*x + y*y)`` for magnitudes, signs of real parts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import AssemblyError, ConvergenceError, ModelError
+from ..units import G
+
+Array = npt.NDArray[np.float64]
+
+__all__ = [
+    "GROUND",
+    "Body",
+    "Revolute",
+    "Prismatic",
+    "PointForce",
+    "BodyTorque",
+    "Spring",
+    "Mechanism",
+    "Configuration",
+    "DeadCentres",
+    "LinkageKinematics",
+    "LinkageDynamics",
+    "DOFError",
+    "ClosureError",
+    "SingularPositionError",
+    "BranchError",
+    "sensitivities",
+]
+
+GROUND = "ground"
+
+NEWTON_TOL = 1e-14  # closure residual / characteristic length that ends Newton
+NEWTON_MAX_ITER = 12
+STEP_MAX = math.pi / 6  # largest continuation step [rad] (30 deg)
+STEP_MIN = 1e-7  # smallest continuation step before the closure is declared lost [rad]
+BRANCH_JUMP = 0.1  # |q - predictor| / (length x step) above which a step is refused
+SINGULAR_RATIO = 1e-6  # |det J| / prod(column norms) below which a position is singular
+FRICTION_TOL = 1e-13  # relative change of the multipliers that ends the friction iteration
+FRICTION_MAX_ITER = 200
+COMPLEX_STEP = 1e-30
+
+
+# ----- errors ----------------------------------------------------------------------
+class DOFError(ModelError):
+    """Wrong number of degrees of freedom (Gruebler count) or dependent constraints.
+
+    Attributes
+    ----------
+    count : int
+        The Gruebler count ``3 n_bodies - 2 n_joints`` found (1 is required).
+    """
+
+    def __init__(self, message: str, count: int):
+        super().__init__(message)
+        self.count = count
+
+
+class ClosureError(AssemblyError):
+    """The loops cannot close at some crank angle.
+
+    Attributes
+    ----------
+    psi : float
+        Crank angle from the upward vertical where closure is lost [rad].
+    loop : str
+        The loop (bodies and joints) whose closure fails.
+    """
+
+    def __init__(self, message: str, psi: float, loop: str):
+        super().__init__(message)
+        self.psi, self.loop = psi, loop
+
+
+class SingularPositionError(AssemblyError):
+    """The constraint Jacobian loses rank (a dead centre / toggle of the drive).
+
+    Attributes
+    ----------
+    psi : float
+        Crank angle of the singular position [rad].
+    """
+
+    def __init__(self, message: str, psi: float):
+        super().__init__(message)
+        self.psi = psi
+
+
+class BranchError(AssemblyError):
+    """The solution left the drawn assembly branch."""
+
+
+# ----- the description ---------------------------------------------------------------
+def _pt(p) -> tuple:
+    if len(p) != 2:
+        raise ModelError(f"a point must have 2 coordinates (x, y) [m], got {p!r}")
+    return (p[0], p[1])
+
+
+@dataclass(frozen=True)
+class Body:
+    """A rigid body of the mechanism.
+
+    Parameters
+    ----------
+    name : str
+        Unique name; ``"ground"`` is reserved for the frame.
+    mass : float
+        Mass [kg], >= 0.
+    inertia : float
+        Moment of inertia about the centre of mass [kg m^2], >= 0.
+    com : (float, float), optional
+        Centre of mass in the drawing [m]. Default: the mean of the body's joints.
+    points : mapping of str to (float, float)
+        Named marker points in the drawing [m] (outputs).
+    """
+
+    name: str
+    mass: float = 0.0
+    inertia: float = 0.0
+    com: tuple | None = None
+    points: Mapping[str, tuple] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Revolute:
+    """A pin joint between bodies ``a`` and ``b`` at the drawn location ``at`` [m].
+
+    ``mu`` [1] and ``radius`` [m] give the Coulomb friction moment ``mu radius |R|``.
+    The reaction reported is the force of ``a`` on ``b`` [N].
+    """
+
+    a: str
+    b: str
+    at: tuple
+    name: str | None = None
+    mu: float = 0.0
+    radius: float = 0.0
+
+
+@dataclass(frozen=True)
+class Prismatic:
+    """A slider ``b`` moving along a guide on body ``a``.
+
+    The guide line passes through the drawn point ``at`` [m] with direction
+    ``axis`` (fixed on ``a``); ``at`` is also the point of ``b`` where the guide
+    forces act. ``mu`` [1] is the Coulomb coefficient of the guide.
+    """
+
+    a: str
+    b: str
+    at: tuple
+    axis: tuple = (0.0, 1.0)
+    name: str | None = None
+    mu: float = 0.0
+
+
+@dataclass(frozen=True)
+class PointForce:
+    """A constant force ``force`` [N] (world components) at the drawn point ``at`` of a body."""
+
+    body: str
+    at: tuple
+    force: tuple
+
+
+@dataclass(frozen=True)
+class BodyTorque:
+    """A constant counter-clockwise torque [N m] on a body."""
+
+    body: str
+    torque: float
+
+
+@dataclass(frozen=True)
+class Spring:
+    """A linear spring between drawn points ``at_a`` of ``a`` and ``at_b`` of ``b``.
+
+    ``stiffness`` [N/m] > 0, ``free_length`` [m] >= 0; tension ``k (L - L0)``.
+    """
+
+    a: str
+    at_a: tuple
+    b: str
+    at_b: tuple
+    stiffness: float
+    free_length: float
+
+
+# ----- results -------------------------------------------------------------------------
+@dataclass
+class Configuration:
+    """Positions and their crank-angle derivatives at ``n`` crank angles.
+
+    Attributes
+    ----------
+    psi : ndarray, shape (n,)
+        Crank angle from the upward vertical [rad].
+    q, q1, q2 : ndarray, shape (n, n_bodies, 3)
+        Poses ``(x, y, phi)`` [m, m, rad] of the moving bodies and ``dq/dpsi``,
+        ``d2q/dpsi2``; ``q3`` the third derivative when asked for (else ``None``).
+    jac_inv : ndarray, shape (n, m, m)
+        Inverse of the constraint Jacobian.
+    """
+
+    psi: Array
+    q: Array
+    q1: Array
+    q2: Array
+    q3: Array | None
+    jac_inv: Array
+    mechanism: Mechanism
+
+    def point(self, body: str, at) -> list[Array]:
+        """World position of a drawn point of ``body`` and its ``psi`` derivatives.
+
+        Returns
+        -------
+        list of ndarray, each shape (2, n)
+            ``[w, dw/dpsi, d2w/dpsi2]`` (and the third if ``q3`` was computed) [m/rad^k].
+        """
+        m = self.mechanism
+        b = m._body_index(body)
+        loc = np.asarray(_pt(at)) - m._origin[b]
+        return _point_derivatives(self, b, loc)
+
+    def angle(self, body: str) -> list[Array]:
+        """Rotation of ``body`` from the drawing (CCW) and its ``psi`` derivatives [rad/rad^k]."""
+        b = self.mechanism._body_index(body)
+        if b == 0:
+            z = np.zeros(self.psi.shape)
+            return [z, z, z] + ([z] if self.q3 is not None else [])
+        out = [self.q[:, b - 1, 2], self.q1[:, b - 1, 2], self.q2[:, b - 1, 2]]
+        return out + ([self.q3[:, b - 1, 2]] if self.q3 is not None else [])
+
+    @property
+    def residual(self) -> Array:
+        """Largest closure residual at each angle [m], shape (n,)."""
+        phi = self.mechanism._phi(self.q, self.psi)
+        return np.max(np.abs(phi), axis=-1)
+
+
+def _point_derivatives(c: Configuration, b: int, loc) -> list[Array]:
+    n = c.psi.shape[0]
+    if b == 0:
+        w = np.broadcast_to(np.asarray(loc, dtype=c.q.dtype)[:, None] + 0 * c.psi, (2, n))
+        z = np.zeros((2, n), dtype=c.q.dtype)
+        return [w, z, z] + ([z] if c.q3 is not None else [])
+    o = c.mechanism._origin[b]
+    x, y, ph = (c.q[:, b - 1, k] for k in range(3))
+    cs, sn = np.cos(ph), np.sin(ph)
+    rx, ry = cs * loc[0] - sn * loc[1], sn * loc[0] + cs * loc[1]
+    del o
+    w0 = np.stack([x + rx, y + ry])
+    x1, y1, p1 = (c.q1[:, b - 1, k] for k in range(3))
+    x2, y2, p2 = (c.q2[:, b - 1, k] for k in range(3))
+    w1 = np.stack([x1 - p1 * ry, y1 + p1 * rx])
+    w2 = np.stack([x2 - p2 * ry - p1 * p1 * rx, y2 + p2 * rx - p1 * p1 * ry])
+    out = [w0, w1, w2]
+    if c.q3 is not None:
+        x3, y3, p3 = (c.q3[:, b - 1, k] for k in range(3))
+        # d/dpsi of (-p2 ry - p1^2 rx) with ry' = p1 rx, rx' = -p1 ry
+        w3x = x3 - p3 * ry - 3 * p1 * p2 * rx + p1**3 * ry
+        w3y = y3 + p3 * rx - 3 * p1 * p2 * ry - p1**3 * rx
+        out.append(np.stack([w3x, w3y]))
+    return out
+
+
+@dataclass(frozen=True)
+class DeadCentres:
+    """Top and bottom dead centres of the slide (extremes of its height).
+
+    Attributes
+    ----------
+    psi_tdc, psi_bdc : float
+        Crank angles from the upward vertical [rad]: ``psi_tdc`` in ``(-pi, pi]``,
+        ``psi_bdc`` in ``(psi_tdc, psi_tdc + 2 pi)``.
+    y_tdc, y_bdc : float
+        Height of the slide point at TDC and BDC [m].
+    """
+
+    psi_tdc: float
+    psi_bdc: float
+    y_tdc: float
+    y_bdc: float
+
+    @property
+    def stroke(self):
+        """``H = y_TDC - y_BDC`` [m]."""
+        return self.y_tdc - self.y_bdc
+
+    @property
+    def theta_bdc(self):
+        """Crank angle from TDC to BDC, the down-stroke angle [rad]."""
+        return self.psi_bdc - self.psi_tdc
+
+    @property
+    def time_ratio(self):
+        """Down-stroke angle / up-stroke angle [1]."""
+        return self.theta_bdc / (2 * np.pi - self.theta_bdc)
+
+
+@dataclass
+class LinkageKinematics:
+    """Slide motion of a linkage drive at constant crank speed (as :class:`Kinematics`).
+
+    Attributes
+    ----------
+    theta : ndarray, shape (n,)
+        Crank angle from TDC [rad].
+    psi : ndarray, shape (n,)
+        Crank angle from the upward vertical [rad].
+    omega : float
+        Crank speed [rad/s].
+    ds : list of ndarray, shape (n,)
+        ``[s, ds/dtheta, d2s/dtheta2, d3s/dtheta3]`` [m/rad^k]; ``s`` from TDC, positive down.
+    height : ndarray
+        Slide height above BDC ``H - s`` [m].
+    config : Configuration
+        The full solution (poses of every body).
+    dead : DeadCentres
+        TDC and BDC of the drive.
+    """
+
+    theta: Array
+    psi: Array
+    omega: float
+    ds: list[Array]
+    height: Array
+    config: Configuration
+    dead: DeadCentres
+
+    @property
+    def s(self) -> Array:
+        return self.ds[0]
+
+    @property
+    def v(self) -> Array:
+        return self.ds[1] * self.omega
+
+    @property
+    def a(self) -> Array:
+        return self.ds[2] * self.omega**2
+
+    @property
+    def j(self) -> Array:
+        return self.ds[3] * self.omega**3
+
+
+@dataclass
+class LinkageDynamics:
+    """Inverse dynamics along the crank angle (arrays of shape (n,) unless stated).
+
+    Attributes
+    ----------
+    torque : driving torque on the crank, positive in the direction of rotation [N m]
+    reactions : dict joint name -> ndarray (2, n), force of body ``a`` on body ``b`` [N]
+        (revolute joints)
+    guide_normal : dict joint name -> ndarray (n,), normal force of the guide on the
+        slider along ``n = -R(phi_a) E u`` [N] (prismatic joints; ``+x`` for a vertical guide)
+    guide_moment : dict joint name -> ndarray (n,), constraint moment of the guide on
+        the slider (CCW) [N m]
+    guide_friction : dict joint name -> ndarray (n,), friction force on the slider along
+        the guide axis [N]
+    friction_moment : dict joint name -> ndarray (n,), friction moment on body ``b`` (CCW)
+        [N m]
+    process_force : force of the process on the slide (+y) [N]
+    power : driving power ``T psi_dot`` [W]
+    process_power, friction_power : power absorbed by the process and dissipated by
+        friction [W]
+    kinetic_energy, potential_energy : [J] (potential: gravity, springs, constant forces)
+    energy_rate : d(kinetic + potential)/dt [W]
+    effective_inertia : ``q'^T M q'`` [kg m^2]; its ``psi`` derivative ``effective_inertia_d``
+    iterations : friction iterations used
+    """
+
+    theta: Array
+    psi: Array
+    psi_dot: Array
+    psi_ddot: Array
+    torque: Array
+    reactions: dict[str, Array]
+    guide_normal: dict[str, Array]
+    guide_moment: dict[str, Array]
+    guide_friction: dict[str, Array]
+    friction_moment: dict[str, Array]
+    process_force: Array
+    power: Array
+    process_power: Array
+    friction_power: Array
+    kinetic_energy: Array
+    potential_energy: Array
+    energy_rate: Array
+    effective_inertia: Array
+    effective_inertia_d: Array
+    multipliers: Array
+    kinematics: LinkageKinematics | None
+    iterations: int = 0
+
+    def reaction_magnitude(self, joint: str) -> Array:
+        """``sqrt(Rx^2 + Ry^2)`` of a revolute joint [N]."""
+        r = self.reactions[joint]
+        return np.sqrt(r[0] * r[0] + r[1] * r[1])
+
+
+# ----- the mechanism ---------------------------------------------------------------------
+def _load_fn(load):
+    if load is None:
+        return None
+    if hasattr(load, "force"):
+        return load.force
+    if callable(load):
+        return load
+    raise ModelError(f"process load must be a callable force(h) or have .force(h), got {load!r}")
+
+
+def _nonneg(what: str, v) -> None:
+    if not (np.isfinite(np.real(v)) and np.real(v) >= 0):
+        raise ModelError(f"{what} must be a finite number >= 0, got {v!r}")
+
+
+class Mechanism:
+    """A planar closed-loop mechanism driven by a crank, described by data.
+
+    Parameters
+    ----------
+    bodies : sequence of Body
+        The moving bodies.
+    joints : sequence of Revolute or Prismatic
+        Joints; ``"ground"`` names the frame.
+    crank : str
+        The driven body; it must have a revolute joint to the ground.
+    slide : (str, (float, float))
+        The output: a body and a drawn point of it whose height is the slide
+        position (``s`` from TDC positive down).
+    psi_ref : float
+        Crank angle of the drawing, from the upward vertical [rad].
+    loads : sequence of PointForce, BodyTorque or Spring
+        Applied loads other than gravity and the process.
+    process : callable or object with ``.force(h)``, optional
+        Process force on the slide [N] (``+y``, resisting the down-stroke), a function
+        of the height above BDC ``h`` [m], acting while the slide moves down. It must
+        accept complex ``h`` for :func:`sensitivities`.
+    gravity : float
+        Gravitational acceleration [m/s^2], acting along ``-y``.
+    name : str
+        A label.
+
+    Raises
+    ------
+    ModelError
+        Unknown or duplicate names, bad values.
+    DOFError
+        The Gruebler count is not 1 (redundant or missing constraints); the count
+        found is in the message and in ``.count``.
+    """
+
+    def __init__(
+        self,
+        bodies: Sequence[Body],
+        joints: Sequence[Revolute | Prismatic],
+        crank: str,
+        slide: tuple,
+        psi_ref: float = 0.0,
+        loads: Sequence = (),
+        process=None,
+        gravity: float = G,
+        name: str = "linkage",
+    ):
+        self.name = name
+        self.bodies = tuple(bodies)
+        self.joints = tuple(joints)
+        self.loads = tuple(loads)
+        self.gravity = gravity
+        self.psi_ref = psi_ref
+        self._process = _load_fn(process)
+        names = [b.name for b in self.bodies]
+        if GROUND in names:
+            raise ModelError(f"{GROUND!r} is the frame; do not list it among the bodies")
+        if len(set(names)) != len(names):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise ModelError(f"duplicate body names: {dup}")
+        self._names = [GROUND] + names
+        self._index = {n: i for i, n in enumerate(self._names)}
+        for b in self.bodies:
+            _nonneg(f"mass of body {b.name!r} [kg]", b.mass)
+            _nonneg(f"inertia of body {b.name!r} [kg m^2]", b.inertia)
+        jn = []
+        for k, j in enumerate(self.joints):
+            if not isinstance(j, Revolute | Prismatic):
+                raise ModelError(f"joint {k} must be a Revolute or a Prismatic, got {j!r}")
+            for side in (j.a, j.b):
+                if side not in self._index:
+                    raise ModelError(
+                        f"joint {k} ({j!r}) names the unknown body {side!r}; "
+                        f"bodies: {self._names}"
+                    )
+            if j.a == j.b:
+                raise ModelError(f"joint {k} joins body {j.a!r} to itself")
+            _nonneg(f"friction coefficient of joint {k}", j.mu)
+            if isinstance(j, Revolute):
+                _nonneg(f"pin radius of joint {k} [m]", j.radius)
+            jn.append(j.name or f"{'R' if isinstance(j, Revolute) else 'P'}{k}:{j.a}-{j.b}")
+        if len(set(jn)) != len(jn):
+            raise ModelError(f"duplicate joint names: {jn}")
+        self.joint_names = tuple(jn)
+        self.rev = [j for j in self.joints if isinstance(j, Revolute)]
+        self.pri = [j for j in self.joints if isinstance(j, Prismatic)]
+        self.rev_names = [n for n, j in zip(jn, self.joints, strict=True) if isinstance(j, Revolute)]
+        self.pri_names = [n for n, j in zip(jn, self.joints, strict=True) if isinstance(j, Prismatic)]
+
+        nb = len(self.bodies)
+        count = 3 * nb - 2 * len(self.joints)
+        if count != 1:
+            kind = "a constraint is missing" if count > 1 else "a constraint is redundant"
+            raise DOFError(
+                f"mechanism {name!r}: Gruebler count 3 x {nb} bodies - 2 x {len(self.joints)} "
+                f"joints = {count} degrees of freedom; a crank drive needs exactly 1 "
+                f"({kind}: {abs(count - 1)} too {'few' if count > 1 else 'many'} joint equations)",
+                count,
+            )
+        if crank not in self._index or crank == GROUND:
+            raise ModelError(f"crank {crank!r} is not a moving body; bodies: {names}")
+        if not any({j.a, j.b} == {GROUND, crank} for j in self.rev):
+            raise ModelError(f"crank {crank!r} needs a revolute joint to {GROUND!r}")
+        self.crank = crank
+        if slide[0] not in self._index:
+            raise ModelError(f"slide body {slide[0]!r} is unknown; bodies: {self._names}")
+        self.slide = (slide[0], _pt(slide[1]))
+        for ld in self.loads:
+            for bn in [getattr(ld, "body", None), getattr(ld, "a", None), getattr(ld, "b", None)]:
+                if bn is not None and bn not in self._index:
+                    raise ModelError(f"load {ld!r} names the unknown body {bn!r}")
+        self._compile()
+        self._nodes = None
+        self._dead = None
+
+    # ----- compilation --------------------------------------------------------------
+    def _body_index(self, name: str) -> int:
+        try:
+            return self._index[name]
+        except KeyError:
+            raise ModelError(f"unknown body {name!r}; bodies: {self._names}") from None
+
+    def _compile(self) -> None:
+        nb = len(self.bodies)
+        pts: list[list] = [[] for _ in range(nb + 1)]
+        for j in self.joints:
+            p = _pt(j.at)
+            pts[self._index[j.a]].append(p)
+            pts[self._index[j.b]].append(p)
+        allp = [p for ps in pts for p in ps]
+        origin = [np.zeros(2)]
+        self._has_mass = []
+        for i, b in enumerate(self.bodies, start=1):
+            if b.com is not None:
+                origin.append(np.asarray(_pt(b.com)))
+            elif pts[i]:
+                origin.append(np.mean(np.asarray(pts[i]), axis=0))
+            else:
+                raise ModelError(f"body {b.name!r} has no joint")
+        self._origin = np.stack(origin)  # (nb+1, 2)
+        dt = self._origin.dtype
+        arr = np.asarray(allp)
+        ext = np.real(arr.max(axis=0) - arr.min(axis=0)) if arr.size else np.ones(2)
+        self.length_scale = float(max(np.max(ext), 1e-3))
+
+        n = 3 * nb
+        self.n = n
+        ncol = n + 1  # last column collects the ground's (discarded)
+
+        def col(b, k):
+            return 3 * (b - 1) + k if b > 0 else n
+
+        nr, npr = len(self.rev), len(self.pri)
+        self._nr, self._np = nr, npr
+        ra = np.array([self._index[j.a] for j in self.rev], dtype=int)
+        rb = np.array([self._index[j.b] for j in self.rev], dtype=int)
+        pa = np.array([self._index[j.a] for j in self.pri], dtype=int)
+        pb = np.array([self._index[j.b] for j in self.pri], dtype=int)
+        rat = np.array([_pt(j.at) for j in self.rev]).reshape(nr, 2)
+        pat = np.array([_pt(j.at) for j in self.pri]).reshape(npr, 2)
+        self._ra, self._rb, self._pa, self._pb = ra, rb, pa, pb
+        self._ra_loc = rat - self._origin[ra]
+        self._rb_loc = rat - self._origin[rb]
+        self._pa_loc = pat - self._origin[pa]
+        self._pb_loc = pat - self._origin[pb]
+        ax = np.array([_pt(j.axis) for j in self.pri]).reshape(npr, 2)
+        axn = np.sqrt(ax[:, 0] * ax[:, 0] + ax[:, 1] * ax[:, 1]) if npr else np.zeros(0)
+        if npr and np.any(np.real(axn) <= 0):
+            raise ModelError("a prismatic joint has a zero axis")
+        self._u0 = ax / axn[:, None] if npr else ax
+        # guide normal: the axis turned clockwise by 90 deg (u = (0, 1) gives n = (1, 0))
+        self._n0 = np.stack([self._u0[:, 1], -self._u0[:, 0]], axis=1) if npr else ax
+        self._ic = self._index[self.crank]
+        self.m = 2 * nr + 2 * npr + 1
+        # one gather for every rotated local vector: ra, rb, pa, pb, guide normals
+        self._gidx = np.concatenate([ra, rb, pa, pb, pa]).astype(int)
+        self._gloc = np.concatenate([self._ra_loc, self._rb_loc, self._pa_loc, self._pb_loc,
+                                     self._n0]).reshape(-1, 2)
+        cuts = np.cumsum([0, nr, nr, npr, npr, npr])
+        self._gsl = {k: slice(int(cuts[i]), int(cuts[i + 1]))
+                     for i, k in enumerate(["ra", "rb", "pa", "pb", "n"])}
+
+        # constant entries and the positions of the variable ones
+        J0 = np.zeros((self.m, ncol))
+        for k in range(nr):
+            a, b = ra[k], rb[k]
+            J0[2 * k, col(a, 0)] = 1
+            J0[2 * k + 1, col(a, 1)] = 1
+            J0[2 * k, col(b, 0)] = -1
+            J0[2 * k + 1, col(b, 1)] = -1
+        for k in range(npr):
+            r2 = 2 * nr + 2 * k + 1
+            J0[r2, col(pb[k], 2)] = 1
+            J0[r2, col(pa[k], 2)] = -1
+        J0[self.m - 1, col(self._ic, 2)] = 1
+        J0[:, n] = 0.0
+        self._J0 = J0
+        rows, cols = [], []
+        rr = 2 * np.arange(nr)
+        # revolute: d/dphi_a = (-ry_a, rx_a), d/dphi_b = (ry_b, -rx_b)
+        rows += [rr, rr + 1, rr, rr + 1]
+        cols += [[col(a, 2) for a in ra], [col(a, 2) for a in ra],
+                 [col(b, 2) for b in rb], [col(b, 2) for b in rb]]
+        pr = 2 * nr + 2 * np.arange(npr)
+        rows += [pr] * 6
+        cols += [[col(b, 0) for b in pb], [col(b, 1) for b in pb], [col(b, 2) for b in pb],
+                 [col(a, 0) for a in pa], [col(a, 1) for a in pa], [col(a, 2) for a in pa]]
+        self._jrows = np.concatenate([np.asarray(r, dtype=int) for r in rows])
+        self._jcols = np.concatenate([np.asarray(c, dtype=int) for c in cols])
+
+        # mass matrix (frame origins are the centres of mass of bodies with a com)
+        mass = np.zeros((nb + 1, 3), dtype=np.result_type(dt, *[b.mass for b in self.bodies],
+                                                        *[b.inertia for b in self.bodies]))
+        for i, b in enumerate(self.bodies, start=1):
+            if b.com is None and (np.real(b.mass) != 0):
+                # com defaults to the mean of the joints = the frame origin
+                pass
+            mass[i] = (b.mass, b.mass, b.inertia)
+        self._mass = mass  # (nb+1, 3)
+        self._mdiag = mass[1:].reshape(-1)
+        # one-hot maps for scattering per-joint quantities to the bodies
+        self._Ra = np.eye(nb + 1)[ra] if nr else np.zeros((0, nb + 1))
+        self._Rb = np.eye(nb + 1)[rb] if nr else np.zeros((0, nb + 1))
+        self._Pa = np.eye(nb + 1)[pa] if npr else np.zeros((0, nb + 1))
+        self._Pb = np.eye(nb + 1)[pb] if npr else np.zeros((0, nb + 1))
+        self._mu_r = np.array([j.mu * j.radius for j in self.rev])
+        self._mu_p = np.array([j.mu for j in self.pri])
+        self._friction = bool(np.any(np.real(self._mu_r) != 0) or np.any(np.real(self._mu_p) != 0))
+        self._loops = self._find_loops()
+
+    def _find_loops(self) -> list[tuple[list[int], str]]:
+        """Fundamental loops of the joint graph: (joint indices, description)."""
+        nb1 = len(self._names)
+        parent: dict[int, tuple[int, int]] = {0: (-1, -1)}
+        order = [0]
+        adj: list[list[tuple[int, int]]] = [[] for _ in range(nb1)]
+        for k, j in enumerate(self.joints):
+            a, b = self._index[j.a], self._index[j.b]
+            adj[a].append((b, k))
+            adj[b].append((a, k))
+        tree = set()
+        i = 0
+        while i < len(order):
+            u = order[i]
+            i += 1
+            for v, k in adj[u]:
+                if v not in parent:
+                    parent[v] = (u, k)
+                    tree.add(k)
+                    order.append(v)
+        if len(parent) != nb1:
+            loose = [self._names[b] for b in range(nb1) if b not in parent]
+            raise ModelError(f"bodies {loose} are not connected to the ground by joints")
+
+        def path(u):
+            out = [u]
+            while parent[out[-1]][0] >= 0:
+                out.append(parent[out[-1]][0])
+            return out
+
+        loops = []
+        for k, j in enumerate(self.joints):
+            if k in tree:
+                continue
+            a, b = self._index[j.a], self._index[j.b]
+            pa_, pb_ = path(a), path(b)
+            common = next(x for x in pa_ if x in pb_)
+            chain = pa_[: pa_.index(common) + 1] + pb_[: pb_.index(common)][::-1]
+            if 0 in chain:  # start the description at the frame
+                i0 = chain.index(0)
+                chain = chain[i0:] + chain[:i0]
+            bodies = chain + [chain[0]]
+            js = [k]
+            for x in pa_[: pa_.index(common)]:
+                js.append(parent[x][1])
+            for x in pb_[: pb_.index(common)]:
+                js.append(parent[x][1])
+            desc = (" - ".join(self._names[x] for x in bodies)
+                    + " (joints " + ", ".join(self.joint_names[x] for x in sorted(js)) + ")")
+            loops.append((js, desc))
+        return loops
+
+    def _loop_of_row(self, row: int) -> str:
+        nr = self._nr
+        if row >= self.m - 1:
+            return "the crank driver"
+        if row < 2 * nr:
+            jname = self.rev_names[row // 2]
+        else:
+            jname = self.pri_names[(row - 2 * nr) // 2]
+        k = self.joint_names.index(jname)
+        names = [d for js, d in self._loops if k in js]
+        return "; ".join(names) if names else f"joint {jname}"
+
+    @property
+    def dof(self) -> int:
+        """Gruebler count ``3 n_bodies - 2 n_joints`` (1 for a valid drive)."""
+        return 3 * len(self.bodies) - 2 * len(self.joints)
+
+    @property
+    def body_names(self) -> list[str]:
+        return self._names[1:]
+
+    def reference_pose(self) -> Array:
+        """Poses of the drawing, shape (n_bodies, 3)."""
+        return np.concatenate([self._origin[1:], np.zeros((len(self.bodies), 1))], axis=1)
+
+    # ----- residual, Jacobian, gamma (complex-safe) -------------------------------------
+    def _full(self, q):
+        z = np.zeros(q.shape[:-2] + (1, 3), dtype=q.dtype)
+        return np.concatenate([z, q], axis=-2)
+
+    def _geom(self, qf):
+        """Rotated local vectors of the joints and the guide normals, and body positions."""
+        ph = qf[..., self._gidx, 2]
+        c, s = np.cos(ph), np.sin(ph)
+        lx, ly = self._gloc[:, 0], self._gloc[:, 1]
+        rx, ry = c * lx - s * ly, s * lx + c * ly
+        x, y = qf[..., self._gidx, 0], qf[..., self._gidx, 1]
+        return {k: (rx[..., v], ry[..., v], x[..., v], y[..., v]) for k, v in self._gsl.items()}
+
+    def _phi_jac(self, q, psi, want_jac=True):
+        qf = self._full(q)
+        g = self._geom(qf)
+        ph = qf[..., 2]
+        rxa, rya, xra, yra = g["ra"]
+        rxb, ryb, xrb, yrb = g["rb"]
+        pb, pa = self._pb, self._pa
+        ex = xra + rxa - xrb - rxb
+        ey = yra + rya - yrb - ryb
+        pxa, pya, xpa, ypa = g["pa"]
+        pxb, pyb, xpb, ypb = g["pb"]
+        nx, ny = g["n"][:2]
+        dx = xpb + pxb - xpa - pxa
+        dy = ypb + pyb - ypa - pya
+        h1 = nx * dx + ny * dy
+        h2 = ph[..., pb] - ph[..., pa]
+        drv = ph[..., self._ic] + (psi - self.psi_ref)
+        N = q.shape[0]
+        F = np.empty((N, self.m), dtype=np.result_type(q, psi, self._ra_loc))
+        nr, npr = self._nr, self._np
+        F[:, 0:2 * nr:2] = ex
+        F[:, 1:2 * nr:2] = ey
+        F[:, 2 * nr:2 * nr + 2 * npr:2] = h1
+        F[:, 2 * nr + 1:2 * nr + 2 * npr:2] = h2
+        F[:, -1] = drv
+        if not want_jac:
+            return F, None
+        vals = np.concatenate(
+            [-rya, rxa, ryb, -rxb,
+             nx, ny, -nx * pyb + ny * pxb,
+             -nx, -ny, -ny * dx + nx * dy + nx * pya - ny * pxa],
+            axis=-1,
+        )
+        J = np.empty((N,) + self._J0.shape, dtype=F.dtype)
+        J[:] = self._J0
+        J[:, self._jrows, self._jcols] = vals
+        return F, J[:, :, : self.n]
+
+    def _phi(self, q, psi):
+        return self._phi_jac(q, psi, want_jac=False)[0]
+
+    def _gamma(self, q, q1):
+        """``gamma`` with ``Phi_q q'' = -gamma``: the velocity-product terms of ``Phi''``."""
+        qf, vf = self._full(q), self._full(q1)
+        g = self._geom(qf)
+        w = vf[..., 2]
+        ra, rb, pa, pb = self._ra, self._rb, self._pa, self._pb
+        rxa, rya = g["ra"][:2]
+        rxb, ryb = g["rb"][:2]
+        wa, wb = w[..., ra], w[..., rb]
+        gx = -wa * wa * rxa + wb * wb * rxb
+        gy = -wa * wa * rya + wb * wb * ryb
+        pxa, pya, xpa, ypa = g["pa"]
+        pxb, pyb, xpb, ypb = g["pb"]
+        nx, ny = g["n"][:2]
+        dx = xpb + pxb - xpa - pxa
+        dy = ypb + pyb - ypa - pya
+        va, vb = w[..., pa], w[..., pb]
+        ddx = vf[..., pb, 0] - vb * pyb - vf[..., pa, 0] + va * pya
+        ddy = vf[..., pb, 1] + vb * pxb - vf[..., pa, 1] - va * pxa
+        g1 = (-va * va * (nx * dx + ny * dy) + 2 * va * (-ny * ddx + nx * ddy)
+              + nx * (va * va * pxa - vb * vb * pxb) + ny * (va * va * pya - vb * vb * pyb))
+        N = q.shape[0]
+        out = np.zeros((N, self.m), dtype=np.result_type(q, q1, self._ra_loc))
+        nr, npr = self._nr, self._np
+        out[:, 0:2 * nr:2] = gx
+        out[:, 1:2 * nr:2] = gy
+        out[:, 2 * nr:2 * nr + 2 * npr:2] = g1
+        return out
+
+    # ----- Newton and continuation --------------------------------------------------------
+    def _newton(self, q, psi, maxit=NEWTON_MAX_ITER):
+        """Batched Newton; returns q, F, J (at the returned q), converged mask, iterations."""
+        tol = NEWTON_TOL * self.length_scale
+        for it in range(maxit + 1):
+            F, J = self._phi_jac(q, psi)
+            res = np.max(np.abs(F), axis=-1)
+            ok = res <= tol
+            if np.all(ok) or it == maxit:
+                return q, F, J, ok, it
+            bad = np.isfinite(res)
+            dq = np.zeros_like(q.reshape(q.shape[0], -1))
+            try:
+                dq[bad] = np.linalg.solve(J[bad], F[bad][..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                for i in np.flatnonzero(bad):  # rare: a singular matrix in the batch
+                    try:
+                        dq[i] = np.linalg.solve(J[i], F[i])
+                    except np.linalg.LinAlgError:
+                        dq[i] = np.nan
+            q = q - dq.reshape(q.shape)
+        raise AssertionError("unreachable")
+
+    def _derivs(self, J, q, order=2):
+        """``q'``, ``q''`` (and ``q'''``) from the Jacobian; complex-safe."""
+        Ji = np.linalg.inv(J)
+        q1 = -Ji[:, :, -1].reshape(q.shape)
+        g = self._gamma(q, q1)
+        q2 = -np.einsum("nij,nj->ni", Ji, g).reshape(q.shape)
+        q3 = None
+        if order >= 3:
+            # q''' = d/dpsi q'': complex step along psi of the acceleration solution
+            # (q(psi + ih) = q + ih q' to O(h^2), which is below rounding)
+            h = COMPLEX_STEP
+            qc = q + 1j * h * q1
+            _, Jc = self._phi_jac(qc, 0.0)
+            Jci = np.linalg.inv(Jc)
+            q1c = -Jci[:, :, -1].reshape(q.shape)
+            gc = self._gamma(qc, q1c)
+            q2c = -np.einsum("nij,nj->ni", Jci, gc).reshape(q.shape)
+            q3 = np.imag(q2c) / h
+        return Ji, q1, q2, q3
+
+    def _check_rank(self, q) -> None:
+        F, J = self._phi_jac(q[None], np.array([self.psi_ref]))
+        sv = np.linalg.svd(np.real(J[0]), compute_uv=False)
+        rank = int(np.sum(sv > 1e-9 * sv[0]))
+        if rank < self.m:
+            raise DOFError(
+                f"mechanism {self.name!r}: the Gruebler count is 1 but the {self.m} constraint "
+                f"equations (driver included) have rank {rank} at the drawing: "
+                f"{self.m - rank} redundant constraint(s) and as many missing",
+                self.dof + (self.m - rank),
+            )
+
+    def _fail(self, psi, q, F, why: str):
+        row = int(np.argmax(np.abs(F[0]))) if F is not None and np.all(np.isfinite(F)) else 0
+        loop = self._loop_of_row(row)
+        deg = float(np.degrees(psi))
+        raise ClosureError(
+            f"mechanism {self.name!r} cannot assemble at crank angle psi = {deg:.6g} deg "
+            f"(from the upward vertical): {why}; the loop that fails to close is {loop}",
+            float(psi),
+            loop,
+        )
+
+    @staticmethod
+    def _hadamard(J):
+        """``|det J| / prod(column norms)`` in [0, 1] and the sign of ``det J``."""
+        sgn, logdet = np.linalg.slogdet(J)
+        cn = np.sum(np.log(np.sqrt(np.sum(J * J, axis=-2))), axis=-1)
+        return np.exp(logdet - cn), sgn
+
+    def _continuation(self):
+        """Nodes over one revolution from ``psi_ref``, following the drawn branch."""
+        if self._nodes is not None:
+            return self._nodes
+        if np.iscomplexobj(self._origin) or np.iscomplexobj(self._ra_loc):
+            raise ModelError("a complex-perturbed mechanism is solved only from a real seed")
+        q0 = self.reference_pose()
+        self._check_rank(q0)
+        psi0 = float(self.psi_ref)
+        q, F, J, ok, _ = self._newton(q0[None], np.array([psi0]))
+        if not ok[0]:
+            self._fail(psi0, q, F, "Newton from the drawing does not converge (is the drawing "
+                       "assembled?)")
+        L = self.length_scale
+        scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
+        Ji, q1, q2, _ = self._derivs(J, q)
+        had, sgn0 = self._hadamard(J)
+        nodes_psi, nodes_q, nodes_q1, nodes_q2 = [psi0], [q[0]], [q1[0]], [q2[0]]
+        step = STEP_MAX
+        psi_c, qc, q1c, q2c = psi0, q[0], q1[0], q2[0]
+        end = psi0 + 2 * np.pi
+        while psi_c < end - 1e-12:
+            h = min(step, end - psi_c)
+            pred = qc + h * q1c + 0.5 * h * h * q2c
+            qn, F, J, ok, it = self._newton(pred[None], np.array([psi_c + h]))
+            good = bool(ok[0])
+            if good:
+                jump = np.max(np.abs((qn[0] - pred).reshape(-1) * scale))
+                had, sgn = self._hadamard(J)
+                if jump > BRANCH_JUMP * h or sgn[0] != sgn0[0] or had[0] < SINGULAR_RATIO:
+                    good = False
+            if not good:
+                if h > STEP_MIN:
+                    step = h / 4
+                    continue
+                self._diagnose(psi_c, h, qc, q1c, q2c, sgn0[0])
+            psi_c += h
+            Ji, q1, q2, _ = self._derivs(J, qn)
+            qc, q1c, q2c = qn[0], q1[0], q2[0]
+            nodes_psi.append(psi_c)
+            nodes_q.append(qc)
+            nodes_q1.append(q1c)
+            nodes_q2.append(q2c)
+            step = min(STEP_MAX, step * (2.0 if it <= 3 else 1.0))
+        # back where we started, in the same assembly (angles modulo 2 pi)?
+        d = (nodes_q[-1] - nodes_q[0]).reshape(-1, 3)
+        d[:, 2] = np.angle(np.exp(1j * d[:, 2]))
+        if np.max(np.abs(d[:, :2])) > 1e-8 * L or np.max(np.abs(d[:, 2])) > 1e-8:
+            raise BranchError(
+                f"mechanism {self.name!r}: after one crank revolution from psi = "
+                f"{np.degrees(psi0):.6g} deg the linkage arrives in another assembly "
+                f"(a body is displaced by {np.max(np.abs(d[:, :2])) * 1e3:.3g} mm): the path "
+                f"crosses a bifurcation"
+            )
+        self._nodes = (np.array(nodes_psi), np.array(nodes_q), np.array(nodes_q1),
+                       np.array(nodes_q2), float(sgn0[0]))
+        return self._nodes
+
+    def _diagnose(self, psi_c, h, qc, q1c, q2c, sgn0):
+        """A continuation step failed at the smallest step: name the cause and raise.
+
+        Beyond a limit position the closure has no solution (ClosureError); through
+        a bifurcation it has, and the Jacobian is (nearly) singular where the
+        continuation stalled (SingularPositionError); otherwise the solution jumped
+        to another assembly (BranchError).
+        """
+        _, Jc = self._phi_jac(qc[None], np.array([psi_c]))
+        had, _ = self._hadamard(Jc)
+        beyond, last_F = False, None
+        for off in (1e-5, 1e-4, 1e-3, 1e-2):
+            for start in (qc + off * q1c + 0.5 * off * off * q2c, qc):
+                _, F, _, ok, _ = self._newton(start[None], np.array([psi_c + off]))
+                beyond = beyond or bool(ok[0])
+                last_F = F if last_F is None else last_F
+        if not beyond:
+            why = "the loop closure has no solution beyond this angle"
+            if had[0] < 1e-3:
+                why += " (the linkage reaches a limit position: two links come into line)"
+            self._fail(psi_c, qc[None], last_F, why)
+        if had[0] < 1e-3:
+            raise SingularPositionError(
+                f"mechanism {self.name!r}: singular position (dead centre / toggle: the "
+                f"constraint Jacobian loses rank, assembly branches cross) at crank angle "
+                f"psi = {np.degrees(psi_c):.6g} deg inside the working range",
+                float(psi_c),
+            )
+        raise BranchError(
+            f"mechanism {self.name!r}: the solution jumps to another assembly branch at "
+            f"crank angle psi = {np.degrees(psi_c):.6g} deg"
+        )
+
+    # ----- positions at arbitrary crank angles ------------------------------------------------
+    def _seed(self, psi) -> Array:
+        """Predictor at real crank angles from the nearest continuation node."""
+        nodes_psi, nq, nq1, nq2, _ = self._continuation()
+        psi = np.asarray(psi, dtype=float)
+        p0 = nodes_psi[0]
+        wrapped = p0 + np.mod(psi - p0, 2 * np.pi)
+        k = np.clip(np.searchsorted(nodes_psi, wrapped), 1, len(nodes_psi) - 1)
+        k = np.where(wrapped - nodes_psi[k - 1] < nodes_psi[k] - wrapped, k - 1, k)
+        h = (wrapped - nodes_psi[k])[:, None, None]
+        pred = nq[k] + h * nq1[k] + 0.5 * h * h * nq2[k]
+        pred[:, self._ic - 1, 2] -= (psi - wrapped)
+        self._seed_step = h[:, 0, 0]
+        return pred
+
+    def _solve_real(self, psi) -> tuple[Array, Array]:
+        """Converged poses (n, n_bodies, 3) and Jacobian at real angles ``psi`` (n,)."""
+        psi = np.atleast_1d(np.asarray(psi, dtype=float))
+        pred = self._seed(psi)
+        q, F, J, ok, _ = self._newton(pred, psi)
+        sgn0 = self._nodes[4]
+        if not np.all(ok):
+            i = int(np.flatnonzero(~ok)[0])
+            self._fail(psi[i], q[i:i + 1], F[i:i + 1], "Newton from the continuation does "
+                       "not converge")
+        L = self.length_scale
+        scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
+        jump = np.max(np.abs((q - pred).reshape(q.shape[0], -1) * scale), axis=-1)
+        hstep = np.abs(self._seed_step)
+        had, sgn = self._hadamard(J)
+        bad = (jump > BRANCH_JUMP * np.maximum(hstep, 1e-3)) | (sgn != sgn0)
+        if np.any(bad):
+            i = int(np.flatnonzero(bad)[0])
+            raise BranchError(
+                f"mechanism {self.name!r}: at crank angle psi = {np.degrees(psi[i]):.6g} deg "
+                f"the solution left the assembly branch of the continuation"
+            )
+        if np.any(had < SINGULAR_RATIO):
+            i = int(np.argmin(had))
+            raise SingularPositionError(
+                f"mechanism {self.name!r}: singular position (constraint Jacobian loses rank) "
+                f"at crank angle psi = {np.degrees(psi[i]):.6g} deg",
+                float(psi[i]),
+            )
+        return q, J
+
+    def configuration(self, psi, order: int = 2, _seed: Mechanism | None = None) -> Configuration:
+        """Solve the positions and their crank-angle derivatives at crank angles ``psi``.
+
+        Parameters
+        ----------
+        psi : array_like, shape (n,)
+            Crank angles from the upward vertical [rad] (any values; the solution is
+            periodic).
+        order : int, 2 or 3
+            Highest ``psi`` derivative of the poses.
+
+        Returns
+        -------
+        Configuration
+
+        Raises
+        ------
+        ClosureError, SingularPositionError, BranchError
+        """
+        psi = np.atleast_1d(np.asarray(psi))
+        if _seed is None:
+            q, J = self._solve_real(psi)
+        else:
+            q0, _ = _seed._solve_real(np.real(psi))
+            F, J = self._phi_jac(q0, psi)
+            q = q0 - np.linalg.solve(J, F[..., None])[..., 0].reshape(q0.shape)
+            _, J = self._phi_jac(q, psi)
+        Ji, q1, q2, q3 = self._derivs(J, q, order)
+        return Configuration(psi, q, q1, q2, q3, Ji, self)
+
+    # ----- dead centres and kinematics over theta ----------------------------------------
+    def _slide_y(self, c: Configuration) -> list[Array]:
+        return [w[1] for w in c.point(*self.slide)]
+
+    def dead_centres(self, _seed: Mechanism | None = None) -> DeadCentres:
+        """TDC and BDC: the extremes of the slide height over one revolution.
+
+        Raises
+        ------
+        ModelError
+            The slide does not make exactly one stroke per revolution.
+        """
+        if _seed is None and self._dead is not None:
+            return self._dead
+        if _seed is not None:
+            base = _seed.dead_centres()
+            psi = np.array([base.psi_tdc, base.psi_bdc])
+            c = self.configuration(psi, _seed=_seed)
+            y = self._slide_y(c)
+            psi_c = psi - y[1] / y[2]  # one Newton step: the implicit derivative of y' = 0
+            return DeadCentres(psi_c[0], psi_c[1], y[0][0], y[0][1])
+        nodes_psi, nq, nq1, nq2, _ = self._continuation()
+        y = self._slide_y(Configuration(nodes_psi, nq, nq1, nq2, None, None, self))
+        y1, y2 = y[1][:-1], y[2][:-1]  # the last node is the first one, a revolution on
+        k = len(y1)
+        flips = np.flatnonzero(np.sign(y1) != np.sign(np.roll(y1, -1)))
+        if flips.size != 2:
+            raise ModelError(
+                f"mechanism {self.name!r}: the slide reverses {flips.size} times per crank "
+                f"revolution; a press drive must make exactly one stroke (2 reversals)"
+            )
+        # start each Newton on y' = 0 from the closer bracket node's Newton step
+        p0, p1 = nodes_psi[flips], nodes_psi[flips + 1]
+        f0, f1 = y1[flips], y1[(flips + 1) % k]
+        d0, d1 = y2[flips], y2[(flips + 1) % k]
+        psi = np.where(np.abs(f0) < np.abs(f1), p0 - f0 / d0, p1 - f1 / d1)
+        inside = (psi > p0) & (psi < p1)
+        psi = np.where(inside, psi, p0 - f0 * (p1 - p0) / (f1 - f0))
+        for _ in range(30):
+            c = self.configuration(psi)
+            y = self._slide_y(c)
+            step = y[1] / y[2]
+            psi = psi - step
+            if np.all(np.abs(step) < 1e-14 * (1 + np.abs(psi))):
+                break
+        else:
+            raise ConvergenceError(f"dead centres of {self.name!r}: Newton did not converge")
+        itdc = int(np.argmax(y[0]))
+        # TDC in (-pi, pi], BDC after it within one revolution (as CrankSlider)
+        ptdc = float(np.pi - np.mod(np.pi - psi[itdc], 2 * np.pi))
+        pbdc = ptdc + float(np.mod(psi[1 - itdc] - ptdc, 2 * np.pi))
+        self._dead = DeadCentres(float(ptdc), float(pbdc), float(y[0][itdc]),
+                                 float(y[0][1 - itdc]))
+        return self._dead
+
+    @property
+    def stroke(self) -> float:
+        """Stroke of the slide [m]."""
+        return self.dead_centres().stroke
+
+    @property
+    def theta_bdc(self) -> float:
+        """Down-stroke crank angle [rad]."""
+        return self.dead_centres().theta_bdc
+
+    @property
+    def psi_tdc(self) -> float:
+        return self.dead_centres().psi_tdc
+
+    @property
+    def psi_bdc(self) -> float:
+        return self.dead_centres().psi_bdc
+
+    @property
+    def time_ratio(self) -> float:
+        return self.dead_centres().time_ratio
+
+    def kinematics(self, theta, omega=1.0, order: int = 3, _seed: Mechanism | None = None
+                   ) -> LinkageKinematics:
+        """Slide motion at crank angles ``theta`` from TDC [rad] and crank speed ``omega``.
+
+        Parameters
+        ----------
+        theta : array_like, shape (n,)
+            Crank angle from TDC [rad].
+        omega : float
+            Constant crank speed [rad/s], > 0.
+        order : int, 2 or 3
+            Highest derivative (3 gives the jerk).
+
+        Returns
+        -------
+        LinkageKinematics
+        """
+        theta = np.atleast_1d(np.asarray(theta, dtype=float))
+        if not np.real(omega) > 0:
+            raise ModelError(f"crank speed omega must be > 0 rad/s, got {omega!r}")
+        dc = self.dead_centres(_seed=_seed)
+        psi = theta + dc.psi_tdc
+        c = self.configuration(psi, order=order, _seed=_seed)
+        y = self._slide_y(c)
+        ds = [dc.y_tdc - y[0]] + [-yk for yk in y[1:]]
+        return LinkageKinematics(theta, psi, omega, ds, y[0] - dc.y_bdc, c, dc)
+
+    # ----- inverse dynamics -------------------------------------------------------------------
+    def inverse_dynamics(self, theta, omega, psi_ddot=0.0, friction: bool = True,
+                         _seed: Mechanism | None = None) -> LinkageDynamics:
+        """Driving torque, joint reactions and powers at crank angles ``theta`` from TDC.
+
+        Parameters
+        ----------
+        theta : array_like, shape (n,)
+            Crank angle from TDC [rad].
+        omega : float or array_like (n,)
+            Crank speed ``psi_dot`` [rad/s].
+        psi_ddot : float or array_like (n,)
+            Crank angular acceleration [rad/s^2] (0: constant speed).
+        friction : bool
+            Include the Coulomb friction of the joints.
+
+        Returns
+        -------
+        LinkageDynamics
+
+        Raises
+        ------
+        ConvergenceError
+            The friction iteration does not converge (friction too large).
+        """
+        kin = self.kinematics(theta, omega=np.mean(np.real(omega)) if np.ndim(omega) else omega,
+                              order=2, _seed=_seed)
+        dyn = self._dynamics(kin.config, omega, psi_ddot, friction, kin.dead.y_bdc)
+        dyn.theta = kin.theta
+        dyn.kinematics = kin
+        return dyn
+
+    def dynamics(self, psi, psi_dot, psi_ddot=0.0, friction: bool = True) -> LinkageDynamics:
+        """Inverse dynamics at a general motion state ``(psi, psi_dot, psi_ddot)``.
+
+        ``psi`` from the upward vertical [rad], shape (n,); ``psi_dot`` [rad/s] and
+        ``psi_ddot`` [rad/s^2] broadcast against it. See :meth:`inverse_dynamics`.
+        """
+        c = self.configuration(psi, order=2)
+        dyn = self._dynamics(c, psi_dot, psi_ddot, friction, self.dead_centres().y_bdc)
+        dyn.theta = c.psi - self.psi_tdc
+        return dyn
+
+    def _dynamics(self, c: Configuration, psi_dot, psi_ddot, friction, y_bdc) -> LinkageDynamics:
+        N = c.psi.shape[0]
+        nb = len(self.bodies)
+        wd = np.broadcast_to(np.asarray(psi_dot), (N,))[:, None, None]
+        wdd = np.broadcast_to(np.asarray(psi_ddot), (N,))[:, None, None]
+        qd = c.q1 * wd
+        qdd = c.q2 * wd * wd + c.q1 * wdd
+        dt = np.result_type(c.q, qdd, self._mass)
+        g = self.gravity
+        # applied generalised forces on all bodies (ground included at index 0)
+        Q = np.zeros((N, nb + 1, 3), dtype=dt)
+        Q[:, :, 1] -= self._mass[:, 0] * g
+        qf = self._full(c.q)
+        vf = self._full(qd)
+        pe = np.sum(self._mass[1:, 0] * g * c.q[:, :, 1], axis=-1)
+        pe_rate = np.sum(self._mass[1:, 0] * g * qd[:, :, 1], axis=-1)
+        ke = 0.5 * np.sum(self._mdiag * (qd * qd).reshape(N, -1), axis=-1)
+        ke_rate = np.sum(self._mdiag * (qd * qdd).reshape(N, -1), axis=-1)
+
+        def at_point(body, at):
+            b = self._index[body]
+            loc = np.asarray(_pt(at)) - self._origin[b]
+            cs, sn = np.cos(qf[:, b, 2]), np.sin(qf[:, b, 2])
+            rx, ry = cs * loc[0] - sn * loc[1], sn * loc[0] + cs * loc[1]
+            om = vf[:, b, 2]
+            return b, rx, ry, qf[:, b, 0] + rx, qf[:, b, 1] + ry, vf[:, b, 0] - om * ry, \
+                vf[:, b, 1] + om * rx
+
+        def add_force(b, rx, ry, fx, fy):
+            Q[:, b, 0] += fx
+            Q[:, b, 1] += fy
+            Q[:, b, 2] += rx * fy - ry * fx
+
+        for ld in self.loads:
+            if isinstance(ld, PointForce):
+                b, rx, ry, wx, wy, vx, vy = at_point(ld.body, ld.at)
+                fx, fy = ld.force
+                add_force(b, rx, ry, fx + 0 * rx, fy + 0 * rx)
+                pe = pe - (fx * wx + fy * wy)
+                pe_rate = pe_rate - (fx * vx + fy * vy)
+            elif isinstance(ld, BodyTorque):
+                b = self._index[ld.body]
+                Q[:, b, 2] += ld.torque
+                pe = pe - ld.torque * qf[:, b, 2]
+                pe_rate = pe_rate - ld.torque * vf[:, b, 2]
+            elif isinstance(ld, Spring):
+                ba, rxa, rya, wxa, wya, vxa, vya = at_point(ld.a, ld.at_a)
+                bb, rxb, ryb, wxb, wyb, vxb, vyb = at_point(ld.b, ld.at_b)
+                ux, uy = wxb - wxa, wyb - wya
+                length = np.sqrt(ux * ux + uy * uy)
+                ten = ld.stiffness * (length - ld.free_length)
+                ex, ey = ux / length, uy / length
+                add_force(ba, rxa, rya, ten * ex, ten * ey)
+                add_force(bb, rxb, ryb, -ten * ex, -ten * ey)
+                pe = pe + 0.5 * ld.stiffness * (length - ld.free_length) ** 2
+                pe_rate = pe_rate + ten * (ex * (vxb - vxa) + ey * (vyb - vya))
+            else:
+                raise ModelError(f"unknown load {ld!r}")
+        # process load on the slide point, +y while the slide moves down
+        bsl, rxs, rys, _, ys, _, vys = at_point(*self.slide)
+        if self._process is None:
+            Fp = np.zeros(N, dtype=dt)
+        else:
+            h = ys - y_bdc
+            Fp = np.where(np.real(c.point(*self.slide)[1][1]) < 0,
+                          np.asarray(self._process(h)), 0.0)
+            add_force(bsl, rxs, rys, 0 * Fp, Fp)
+        rhs0 = (Q[:, 1:, :].reshape(N, -1) - self._mdiag * qdd.reshape(N, -1))
+        Ji = c.jac_inv
+        lam = np.einsum("nji,nj->ni", Ji, rhs0)
+        iterations = 0
+        use_f = friction and self._friction
+        if use_f:
+            lam, iterations, extra = self._friction_solve(c, qf, vf, rhs0, lam)
+        nr, npr = self._nr, self._np
+        Rx, Ry = lam[:, 0:2 * nr:2], lam[:, 1:2 * nr:2]
+        h1, h2 = lam[:, 2 * nr:2 * nr + 2 * npr:2], lam[:, 2 * nr + 1:2 * nr + 2 * npr:2]
+        torque = lam[:, -1]
+        fm, ff, fpow = self._friction_terms(qf, vf, Rx, Ry, -h1, use_f)
+        wdn = wd[:, 0, 0]
+        power = torque * wdn
+        process_power = -Fp * vys
+        j_eff = np.sum(self._mdiag * (c.q1 * c.q1).reshape(N, -1), axis=-1)
+        j_eff_d = 2 * np.sum(self._mdiag * (c.q1 * c.q2).reshape(N, -1), axis=-1)
+        return LinkageDynamics(
+            theta=c.psi,
+            psi=c.psi,
+            psi_dot=np.broadcast_to(wdn, (N,)),
+            psi_ddot=np.broadcast_to(wdd[:, 0, 0], (N,)),
+            torque=torque,
+            reactions={n: np.stack([Rx[:, k], Ry[:, k]]) for k, n in enumerate(self.rev_names)},
+            guide_normal={n: -h1[:, k] for k, n in enumerate(self.pri_names)},
+            guide_moment={n: -h2[:, k] for k, n in enumerate(self.pri_names)},
+            guide_friction={n: ff[:, k] for k, n in enumerate(self.pri_names)},
+            friction_moment={n: -fm[:, k] for k, n in enumerate(self.rev_names)},
+            process_force=Fp,
+            power=power,
+            process_power=process_power,
+            friction_power=fpow,
+            kinetic_energy=ke,
+            potential_energy=pe,
+            energy_rate=ke_rate + pe_rate,
+            effective_inertia=j_eff,
+            effective_inertia_d=j_eff_d,
+            multipliers=lam,
+            kinematics=None,
+            iterations=iterations,
+        )
+
+    def _friction_terms(self, qf, vf, Rx, Ry, Nn, active):
+        """Friction moments on ``a`` (revolute), forces on the slider along ``u``, power."""
+        N = qf.shape[0]
+        w = vf[..., 2]
+        if not active:
+            z = np.zeros((N, self._nr)), np.zeros((N, self._np)), np.zeros(N)
+            return z
+        rel = w[:, self._ra] - w[:, self._rb]
+        mag = np.sqrt(Rx * Rx + Ry * Ry)
+        m_a = -self._mu_r * mag * np.sign(np.real(rel))
+        # guide: relative sliding of the slider point along the axis
+        g = self._geom(qf)
+        pa, pb = self._pa, self._pb
+        pxb, pyb = g["pb"][:2]
+        nx, ny = g["n"][:2]
+        ux, uy = -ny, nx  # u = E n
+        wbx = qf[:, pb, 0] + pxb
+        wby = qf[:, pb, 1] + pyb
+        vbx = vf[:, pb, 0] - w[:, pb] * pyb
+        vby = vf[:, pb, 1] + w[:, pb] * pxb
+        vax = vf[:, pa, 0] - w[:, pa] * (wby - qf[:, pa, 1])
+        vay = vf[:, pa, 1] + w[:, pa] * (wbx - qf[:, pa, 0])
+        vrel = ux * (vbx - vax) + uy * (vby - vay)
+        nmag = np.sqrt(Nn * Nn)
+        f_b = -self._mu_p * nmag * np.sign(np.real(vrel))
+        power = (np.sum(self._mu_r * mag * np.sqrt(rel * rel), axis=-1)
+                 + np.sum(self._mu_p * nmag * np.sqrt(vrel * vrel), axis=-1))
+        self._last_guide = (ux, uy, wbx, wby, pxb, pyb)
+        return m_a, f_b, power
+
+    def _friction_solve(self, c, qf, vf, rhs0, lam):
+        N = qf.shape[0]
+        nb = len(self.bodies)
+        nr, npr = self._nr, self._np
+        Ji = c.jac_inv
+
+        def q_friction(lam):
+            Rx, Ry = lam[:, 0:2 * nr:2], lam[:, 1:2 * nr:2]
+            Nn = -lam[:, 2 * nr:2 * nr + 2 * npr:2]
+            m_a, f_b, _ = self._friction_terms(qf, vf, Rx, Ry, Nn, True)
+            Qf = np.zeros((N, nb + 1, 3), dtype=np.result_type(lam, qf))
+            Qf[:, :, 2] += m_a @ self._Ra - m_a @ self._Rb
+            if npr:
+                ux, uy, wbx, wby, pxb, pyb = self._last_guide
+                fx, fy = f_b * ux, f_b * uy
+                mb = pxb * fy - pyb * fx
+                ma = (wbx - qf[:, self._pa, 0]) * fy - (wby - qf[:, self._pa, 1]) * fx
+                Qf[:, :, 0] += fx @ self._Pb - fx @ self._Pa
+                Qf[:, :, 1] += fy @ self._Pb - fy @ self._Pa
+                Qf[:, :, 2] += mb @ self._Pb - ma @ self._Pa
+            return Qf[:, 1:, :].reshape(N, -1)
+
+        def delta(a, b):
+            return np.max(np.abs(a - b), axis=-1)
+
+        scale = np.max(np.abs(np.real(lam)), axis=-1) + 1e-300
+        scale_im = np.max(np.abs(np.imag(lam)), axis=-1) + 1e-300
+        for it in range(1, FRICTION_MAX_ITER + 1):
+            new = np.einsum("nji,nj->ni", Ji, rhs0 + q_friction(lam))
+            ch = delta(np.real(new), np.real(lam))
+            ch_im = delta(np.imag(new), np.imag(lam)) if np.iscomplexobj(new) else 0 * ch
+            lam = new
+            if np.all(ch <= FRICTION_TOL * scale) and np.all(ch_im <= FRICTION_TOL * scale_im):
+                return lam, it, None
+        i = int(np.argmax(ch / scale))
+        raise ConvergenceError(
+            f"mechanism {self.name!r}: the friction iteration did not converge in "
+            f"{FRICTION_MAX_ITER} steps (relative change {ch[i] / scale[i]:.3g} at psi = "
+            f"{np.degrees(np.real(c.psi[i])):.6g} deg); mu x pin radius is too large for the "
+            f"link lengths"
+        )
+
+
+# ----- derivatives --------------------------------------------------------------------------
+def sensitivities(
+    build: Callable[[Array], Mechanism],
+    x,
+    theta,
+    omega: float,
+    outputs: Callable[[Mechanism, LinkageKinematics, LinkageDynamics], dict] | None = None,
+    friction: bool = True,
+    h: float = COMPLEX_STEP,
+) -> tuple[dict[str, Array], dict[str, Array]]:
+    """Outputs of a linkage and their exact derivatives with respect to design variables.
+
+    Parameters
+    ----------
+    build : callable
+        ``build(x) -> Mechanism``; must be analytic in ``x`` (complex-safe).
+    x : array_like, shape (n_x,)
+        Design variables [SI].
+    theta : array_like, shape (n,)
+        Crank angles from TDC [rad].
+    omega : float
+        Crank speed [rad/s].
+    outputs : callable, optional
+        ``outputs(mechanism, kinematics, dynamics) -> dict of arrays``. Default:
+        ``s, ds, d2s`` (per ``theta``), ``torque``, ``stroke``, ``theta_bdc``, ``psi_tdc``.
+    friction : bool
+        Include friction in the dynamics.
+
+    Returns
+    -------
+    values : dict of ndarray
+    derivatives : dict of ndarray, each of shape ``(n_x,) + value.shape``
+        ``d value / d x_k`` [SI per SI], implicit differentiation of the closure and
+        the linear velocity, acceleration and force levels (partial derivatives by
+        the complex step of the residuals), exact to the closure tolerance.
+    """
+    x = np.asarray(x, dtype=float)
+    theta = np.atleast_1d(np.asarray(theta, dtype=float))
+    if outputs is None:
+        outputs = _default_outputs
+    base = build(x)
+    kin = base.kinematics(theta, omega, order=2)
+    dyn = base.inverse_dynamics(theta, omega, friction=friction)
+    values = {k: np.asarray(v) for k, v in outputs(base, kin, dyn).items()}
+    derivs = {k: np.zeros((x.size,) + v.shape) for k, v in values.items()}
+    for i in range(x.size):
+        xc = x.astype(complex)
+        xc[i] += 1j * h
+        mc = build(xc)
+        kc = mc.kinematics(theta, omega, order=2, _seed=base)
+        dc = mc.inverse_dynamics(theta, omega, friction=friction, _seed=base)
+        for k, v in outputs(mc, kc, dc).items():
+            derivs[k][i] = np.imag(np.asarray(v)) / h
+    return values, derivs
+
+
+def _default_outputs(m: Mechanism, kin: LinkageKinematics, dyn: LinkageDynamics) -> dict:
+    dc = kin.dead
+    return {"s": kin.ds[0], "ds": kin.ds[1], "d2s": kin.ds[2], "torque": dyn.torque,
+            "stroke": dc.stroke, "theta_bdc": dc.theta_bdc, "psi_tdc": dc.psi_tdc}

@@ -1,0 +1,438 @@
+"""Parameterised press drives built on the general linkage solver.
+
+* :class:`CrankSliderLinkage` — the offset crank–slider of MODEL.md, through the
+  general solver (identical to :class:`~pressopt.mechanism.CrankSlider`).
+* :class:`KnuckleJointDrive` — a knuckle-joint (toggle) drive: the crank pushes the
+  knee of a toggle through a connecting rod; the toggle straightens near BDC.
+* :class:`SixBarDrive` — a six-bar (Watt II) link drive: crank, coupler, a ternary
+  lever pivoted on the frame, and a rod to the slide; the lever's swing reversal
+  and the lever–rod toggle meet near BDC.
+
+Each template has its own design variables (lengths and ground-point
+coordinates, with bounds and units), defaults for a press of about 100 mm
+stroke, and a ``build(x)`` that returns the :class:`~pressopt.mechanism.linkage.Mechanism`
+for any design vector (complex-safe, so :func:`~pressopt.mechanism.linkage.sensitivities`
+gives exact derivatives). Link masses follow the lengths: every link is a uniform
+bar of a given mass per unit length (MODEL.md); the crank also carries the
+flywheel inertia; the slide is a point mass at its pin.
+
+Frame (MODEL.md): crank pivot O at the origin, ``y`` up, crank pin
+``A = (r sin psi, r cos psi)``; the drawing of every template is made at ``psi = 0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import AssemblyError, ModelError
+from ..units import G
+from .linkage import (
+    GROUND,
+    Body,
+    LinkageDynamics,
+    LinkageKinematics,
+    Mechanism,
+    Prismatic,
+    Revolute,
+    sensitivities,
+)
+
+Array = npt.NDArray[np.float64]
+
+__all__ = [
+    "DesignVariable",
+    "LinkageDrive",
+    "CrankSliderLinkage",
+    "KnuckleJointDrive",
+    "SixBarDrive",
+    "crank_slider",
+    "knuckle_joint",
+    "six_bar",
+]
+
+
+@dataclass(frozen=True)
+class DesignVariable:
+    """A design variable of a drive template.
+
+    Attributes
+    ----------
+    name : str
+    value : float
+        Default value [SI].
+    lower, upper : float
+        Bounds [SI].
+    unit : str
+        Unit for reports (``"mm"``, ``"deg"``); values are always SI inside.
+    description : str
+    """
+
+    name: str
+    value: float
+    lower: float
+    upper: float
+    unit: str
+    description: str
+
+
+def _bar(p, q, density):
+    """Mass [kg], centre [m] and centroidal inertia [kg m^2] of a uniform bar p-q."""
+    dx, dy = q[0] - p[0], q[1] - p[1]
+    length = np.sqrt(dx * dx + dy * dy)
+    m = density * length
+    return m, ((p[0] + q[0]) / 2, (p[1] + q[1]) / 2), m * length * length / 12
+
+
+def _combine(parts):
+    """Mass, centre and centroidal inertia of rigidly joined parts."""
+    m = sum(p[0] for p in parts)
+    if np.real(m) == 0:
+        return m, None, sum(p[2] for p in parts)
+    cx = sum(p[0] * p[1][0] for p in parts) / m
+    cy = sum(p[0] * p[1][1] for p in parts) / m
+    inertia = sum(p[2] + p[0] * ((p[1][0] - cx) ** 2 + (p[1][1] - cy) ** 2) for p in parts)
+    return m, (cx, cy), inertia
+
+
+def circle_intersection(p, rp, q, rq, side: float):
+    """The point X with ``|X - p| = rp`` and ``|X - q| = rq`` [m] (complex-safe).
+
+    ``side = +1`` takes the point to the left of the direction p -> q, ``-1`` the right.
+
+    Raises
+    ------
+    AssemblyError
+        The circles do not intersect.
+    """
+    dx, dy = q[0] - p[0], q[1] - p[1]
+    d2 = dx * dx + dy * dy
+    d = np.sqrt(d2)
+    a = (rp * rp - rq * rq + d2) / (2 * d)
+    h2 = rp * rp - a * a
+    if np.real(h2) <= 0:
+        raise AssemblyError(
+            f"cannot assemble the drawing: links of {np.real(rp) * 1e3:.6g} mm and "
+            f"{np.real(rq) * 1e3:.6g} mm cannot join points {np.real(d) * 1e3:.6g} mm apart"
+        )
+    h = np.sqrt(h2)
+    ex, ey = dx / d, dy / d
+    return (p[0] + a * ex - side * h * ey, p[1] + a * ey + side * h * ex)
+
+
+class LinkageDrive:
+    """A press drive template: design variables, a builder, and the drive interface.
+
+    Parameters
+    ----------
+    **values : float
+        Design variables by name [SI] (defaults: the class's ``VARIABLES``), and the
+        options of the template (masses, friction, process load, gravity).
+
+    Notes
+    -----
+    Values outside the bounds raise :class:`~pressopt.errors.ModelError`; the
+    bounds are those the optimiser is allowed to explore.
+    """
+
+    VARIABLES: tuple[DesignVariable, ...] = ()
+    OPTIONS: dict = {}
+
+    def __init__(self, **values):
+        names = [v.name for v in self.VARIABLES]
+        unknown = set(values) - set(names) - set(self.OPTIONS)
+        if unknown:
+            raise ModelError(
+                f"{type(self).__name__}: unknown parameters {sorted(unknown)}; design "
+                f"variables: {names}; options: {sorted(self.OPTIONS)}"
+            )
+        x = []
+        for v in self.VARIABLES:
+            val = float(values.get(v.name, v.value))
+            if not (np.isfinite(val) and v.lower <= val <= v.upper):
+                raise ModelError(
+                    f"{type(self).__name__}: {v.name} ({v.description}) must lie in "
+                    f"[{v.lower:.6g}, {v.upper:.6g}] (SI; {v.unit} for reports), got {val!r}"
+                )
+            x.append(val)
+        self.x = np.array(x)
+        self.options = {k: values.get(k, d) for k, d in self.OPTIONS.items()}
+        self._mech: Mechanism | None = None
+
+    # ----- design space -------------------------------------------------------------
+    @property
+    def names(self) -> list[str]:
+        return [v.name for v in self.VARIABLES]
+
+    @property
+    def bounds(self) -> tuple[Array, Array]:
+        """Lower and upper bounds of the design variables [SI]."""
+        return (np.array([v.lower for v in self.VARIABLES]),
+                np.array([v.upper for v in self.VARIABLES]))
+
+    @property
+    def units(self) -> list[str]:
+        return [v.unit for v in self.VARIABLES]
+
+    def with_(self, **changes) -> LinkageDrive:
+        """A copy with some design variables or options changed."""
+        vals = dict(zip(self.names, self.x, strict=True)) | self.options | changes
+        return type(self)(**vals)
+
+    def values(self, x=None) -> dict:
+        x = self.x if x is None else x
+        return dict(zip(self.names, x, strict=True))
+
+    def build(self, x=None) -> Mechanism:
+        """The mechanism of design ``x`` (default: this drive's); complex-safe."""
+        raise NotImplementedError
+
+    @property
+    def mechanism(self) -> Mechanism:
+        if self._mech is None:
+            self._mech = self.build(self.x)
+        return self._mech
+
+    # ----- the drive interface ------------------------------------------------------
+    @property
+    def stroke(self) -> float:
+        """Slide stroke [m]."""
+        return self.mechanism.stroke
+
+    @property
+    def psi_tdc(self) -> float:
+        return self.mechanism.psi_tdc
+
+    @property
+    def psi_bdc(self) -> float:
+        return self.mechanism.psi_bdc
+
+    @property
+    def theta_bdc(self) -> float:
+        return self.mechanism.theta_bdc
+
+    @property
+    def time_ratio(self) -> float:
+        return self.mechanism.time_ratio
+
+    def kinematics(self, theta, omega) -> LinkageKinematics:
+        """Slide motion at crank angles from TDC ``theta`` [rad], crank speed ``omega`` [rad/s]."""
+        return self.mechanism.kinematics(theta, omega)
+
+    def inverse_dynamics(self, theta, omega, psi_ddot=0.0, friction=True) -> LinkageDynamics:
+        """Torque, reactions and powers (see :meth:`Mechanism.inverse_dynamics`)."""
+        return self.mechanism.inverse_dynamics(theta, omega, psi_ddot, friction)
+
+    def sensitivities(self, theta, omega, outputs=None, friction=True):
+        """Outputs and their exact derivatives with respect to the design variables.
+
+        See :func:`~pressopt.mechanism.linkage.sensitivities`; derivative arrays have
+        shape ``(n_variables,) + value.shape`` in the order of :attr:`names`.
+        """
+        return sensitivities(self.build, self.x, theta, omega, outputs=outputs,
+                             friction=friction)
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{n}={v:.6g}" for n, v in zip(self.names, self.x, strict=True))
+        return f"{type(self).__name__}({args})"
+
+    # helpers for subclasses
+    def _pin(self, name):
+        f = self.options.get("pin_friction") or {}
+        mu, rad = f.get(name, f.get("*", (0.0, 0.0))) if isinstance(f, dict) else f
+        return {"mu": mu, "radius": rad}
+
+
+_COMMON_OPTIONS = {
+    "slide_mass": 50.0,  # slide with punch and upper die [kg]
+    "flywheel": 0.0,  # flywheel and shaft inertia about O [kg m^2]
+    "pin_friction": None,  # (mu, radius) for every pin, or {joint: (mu, radius), "*": ...}
+    "guide_mu": 0.0,  # slide guide Coulomb coefficient [1]
+    "process": None,  # force(h) on the slide, or an object with .force(h)
+    "gravity": G,
+}
+
+
+class CrankSliderLinkage(LinkageDrive):
+    """The offset crank–slider of MODEL.md through the general linkage solver.
+
+    Bodies ``crank`` (O–A), ``rod`` (A–B), ``slide`` (point mass at B); joints
+    ``O`` (ground–crank), ``A`` (crank–rod), ``B`` (rod–slide), ``guide``
+    (ground–slide, vertical, through B). Reactions: force of ``a`` on ``b``, so
+    ``O``: frame on crank, ``A``: crank on rod, ``B``: rod on slide (as
+    :mod:`pressopt.dynamics`).
+
+    Options: ``crank_density``, ``rod_density`` [kg/m] (uniform bars, default 0 for
+    the crank—set them for inertia—), ``crank_mass``/``rod_mass`` [kg] fixed masses
+    instead (uniform-bar centres and inertias), plus the common options.
+    """
+
+    VARIABLES = (
+        DesignVariable("r", 0.05, 0.02, 0.2, "mm", "crank radius"),
+        DesignVariable("l", 0.2, 0.08, 1.0, "mm", "connecting-rod length"),
+        DesignVariable("e", 0.006, -0.05, 0.05, "mm", "offset of the slide line"),
+    )
+    OPTIONS = _COMMON_OPTIONS | {"crank_density": 0.0, "rod_density": 0.0,
+                                 "crank_mass": None, "rod_mass": None}
+
+    def build(self, x=None) -> Mechanism:
+        r, l, e = self.x if x is None else x
+        if np.real(l) <= np.real(r) + abs(np.real(e)):
+            raise AssemblyError(f"the crank-slider cannot assemble: l = {np.real(l) * 1e3:.6g} mm"
+                                f" must exceed r + |e| = {(np.real(r) + abs(np.real(e))) * 1e3:.6g}"
+                                " mm")
+        o = self.options
+        O, A = (0.0, 0.0), (0.0 * r, r)
+        B = (e, r + np.sqrt(l * l - e * e))
+        mc = o["crank_mass"] if o["crank_mass"] is not None else o["crank_density"] * r
+        mr = o["rod_mass"] if o["rod_mass"] is not None else o["rod_density"] * l
+        bodies = [
+            Body("crank", mass=mc, inertia=mc * r * r / 12 + o["flywheel"], com=(0.0 * r, r / 2)),
+            Body("rod", mass=mr, inertia=mr * l * l / 12, com=((A[0] + B[0]) / 2,
+                                                               (A[1] + B[1]) / 2)),
+            Body("slide", mass=o["slide_mass"], com=B),
+        ]
+        joints = [
+            Revolute(GROUND, "crank", O, "O", **self._pin("O")),
+            Revolute("crank", "rod", A, "A", **self._pin("A")),
+            Revolute("rod", "slide", B, "B", **self._pin("B")),
+            Prismatic(GROUND, "slide", B, (0.0, 1.0), "guide", mu=o["guide_mu"]),
+        ]
+        return Mechanism(bodies, joints, "crank", ("slide", B), psi_ref=0.0,
+                         process=o["process"], gravity=o["gravity"], name="crank-slider")
+
+
+class KnuckleJointDrive(LinkageDrive):
+    """Knuckle-joint (toggle) drive.
+
+    The crank O–A drives the knee K through the rod A–K; the upper toggle link
+    G–K hangs from the frame pivot G, the lower toggle link K–S drives the slide S
+    on the vertical line ``x = x_s``. Near BDC the toggle G–K–S straightens while
+    the knee reverses, so the slide approaches BDC slowly.
+
+    Joints: ``O``, ``A``, ``K`` (rod–upper), ``K2`` (upper–lower), ``G``, ``S``,
+    ``guide``. Bodies: ``crank``, ``rod``, ``upper``, ``lower``, ``slide``.
+
+    Options: ``crank_density``, ``link_density`` [kg/m] (uniform bars), the common
+    options, ``knee_side`` (+1/-1: assembly branch of the knee).
+    """
+
+    VARIABLES = (
+        DesignVariable("r", 0.054, 0.02, 0.2, "mm", "crank radius"),
+        DesignVariable("l", 0.337, 0.1, 1.0, "mm", "connecting-rod length (crank pin to knee)"),
+        DesignVariable("a", 0.25, 0.05, 0.8, "mm", "upper toggle link length (G to knee)"),
+        DesignVariable("b", 0.25, 0.05, 0.8, "mm", "lower toggle link length (knee to slide)"),
+        DesignVariable("x_g", -0.264, -1.5, 1.5, "mm", "frame pivot G of the toggle, x"),
+        DesignVariable("y_g", -0.061, -1.5, 1.5, "mm", "frame pivot G of the toggle, y"),
+        DesignVariable("x_s", -0.264, -1.5, 1.5, "mm", "slide guide line x = x_s"),
+    )
+    OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "link_density": 40.0, "knee_side": 1.0}
+
+    def build(self, x=None) -> Mechanism:
+        r, l, a, b, xg, yg, xs = self.x if x is None else x
+        o = self.options
+        O, A, Gp = (0.0, 0.0), (0.0 * r, r), (xg, yg)
+        K = circle_intersection(A, l, Gp, a, o["knee_side"])
+        dx = xs - K[0]
+        if np.real(b) <= abs(np.real(dx)):
+            raise AssemblyError(f"the lower toggle link b = {np.real(b) * 1e3:.6g} mm cannot "
+                                f"reach the slide line ({abs(np.real(dx)) * 1e3:.6g} mm away)")
+        S = (xs, K[1] - np.sqrt(b * b - dx * dx))
+        rc, rl = o["crank_density"], o["link_density"]
+        crank = _combine([_bar(O, A, rc), (0.0, (0.0, 0.0), o["flywheel"])])
+        parts = {"crank": crank, "rod": _bar(A, K, rl), "upper": _bar(Gp, K, rl),
+                 "lower": _bar(K, S, rl)}
+        bodies = [Body(n, mass=p[0], inertia=p[2], com=p[1]) for n, p in parts.items()]
+        bodies.append(Body("slide", mass=o["slide_mass"], com=S))
+        joints = [
+            Revolute(GROUND, "crank", O, "O", **self._pin("O")),
+            Revolute("crank", "rod", A, "A", **self._pin("A")),
+            Revolute("rod", "upper", K, "K", **self._pin("K")),
+            Revolute("upper", "lower", K, "K2", **self._pin("K2")),
+            Revolute(GROUND, "upper", Gp, "G", **self._pin("G")),
+            Revolute("lower", "slide", S, "S", **self._pin("S")),
+            Prismatic(GROUND, "slide", S, (0.0, 1.0), "guide", mu=o["guide_mu"]),
+        ]
+        return Mechanism(bodies, joints, "crank", ("slide", S), psi_ref=0.0,
+                         process=o["process"], gravity=o["gravity"], name="knuckle-joint")
+
+
+class SixBarDrive(LinkageDrive):
+    """Six-bar (Watt II) link drive.
+
+    Crank O–A, coupler A–B, a ternary lever pivoted at the frame point G with the
+    arms G–B (length ``g1``) and G–C (length ``g2``, turned by ``gamma`` from G–B,
+    counter-clockwise), rod C–S, slide S on the line ``x = x_s``. The coupler
+    drives the lever to and fro; near BDC the lever reverses while the arm G–C and
+    the rod come into line, which slows the slide's approach to BDC.
+
+    Joints: ``O``, ``A``, ``B``, ``G``, ``C``, ``S``, ``guide``. Bodies: ``crank``,
+    ``coupler``, ``lever``, ``rod``, ``slide``.
+
+    Options: ``crank_density``, ``link_density`` [kg/m], the common options,
+    ``lever_side`` (+1/-1: assembly branch of B).
+    """
+
+    VARIABLES = (
+        DesignVariable("r", 0.077, 0.02, 0.2, "mm", "crank radius"),
+        DesignVariable("l", 0.187, 0.1, 1.0, "mm", "coupler length (crank pin to lever)"),
+        DesignVariable("g1", 0.271, 0.05, 0.8, "mm", "lever arm G to B (coupler side)"),
+        DesignVariable("g2", 0.172, 0.05, 0.8, "mm", "lever arm G to C (rod side)"),
+        DesignVariable("gamma", np.radians(-36.5), -np.pi, np.pi, "deg", "angle from arm GB to arm GC (CCW)"),
+        DesignVariable("x_g", -0.187, -1.5, 1.5, "mm", "frame pivot G of the lever, x"),
+        DesignVariable("y_g", 0.146, -1.5, 1.5, "mm", "frame pivot G of the lever, y"),
+        DesignVariable("L", 0.291, 0.05, 1.0, "mm", "rod length (lever to slide)"),
+        DesignVariable("x_s", -0.067, -1.5, 1.5, "mm", "slide guide line x = x_s"),
+    )
+    OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "link_density": 40.0, "lever_side": -1.0}
+
+    def build(self, x=None) -> Mechanism:
+        r, l, g1, g2, gamma, xg, yg, L, xs = self.x if x is None else x
+        o = self.options
+        O, A, Gp = (0.0, 0.0), (0.0 * r, r), (xg, yg)
+        B = circle_intersection(A, l, Gp, g1, o["lever_side"])
+        ux, uy = (B[0] - xg) / g1, (B[1] - yg) / g1
+        cg, sg = np.cos(gamma), np.sin(gamma)
+        C = (xg + g2 * (cg * ux - sg * uy), yg + g2 * (sg * ux + cg * uy))
+        dx = xs - C[0]
+        if np.real(L) <= abs(np.real(dx)):
+            raise AssemblyError(f"the rod L = {np.real(L) * 1e3:.6g} mm cannot reach the slide "
+                                f"line ({abs(np.real(dx)) * 1e3:.6g} mm away)")
+        S = (xs, C[1] - np.sqrt(L * L - dx * dx))
+        rc, rl = o["crank_density"], o["link_density"]
+        parts = {
+            "crank": _combine([_bar(O, A, rc), (0.0, (0.0, 0.0), o["flywheel"])]),
+            "coupler": _bar(A, B, rl),
+            "lever": _combine([_bar(Gp, B, rl), _bar(Gp, C, rl)]),
+            "rod": _bar(C, S, rl),
+        }
+        bodies = [Body(n, mass=p[0], inertia=p[2], com=p[1]) for n, p in parts.items()]
+        bodies.append(Body("slide", mass=o["slide_mass"], com=S))
+        joints = [
+            Revolute(GROUND, "crank", O, "O", **self._pin("O")),
+            Revolute("crank", "coupler", A, "A", **self._pin("A")),
+            Revolute("coupler", "lever", B, "B", **self._pin("B")),
+            Revolute(GROUND, "lever", Gp, "G", **self._pin("G")),
+            Revolute("lever", "rod", C, "C", **self._pin("C")),
+            Revolute("rod", "slide", S, "S", **self._pin("S")),
+            Prismatic(GROUND, "slide", S, (0.0, 1.0), "guide", mu=o["guide_mu"]),
+        ]
+        return Mechanism(bodies, joints, "crank", ("slide", S), psi_ref=0.0,
+                         process=o["process"], gravity=o["gravity"], name="six-bar")
+
+
+def crank_slider(**values) -> CrankSliderLinkage:
+    """Offset crank–slider template (defaults: the study's r = 50, l = 200, e = 6 mm)."""
+    return CrankSliderLinkage(**values)
+
+
+def knuckle_joint(**values) -> KnuckleJointDrive:
+    """Knuckle-joint drive template (defaults: about 100 mm stroke)."""
+    return KnuckleJointDrive(**values)
+
+
+def six_bar(**values) -> SixBarDrive:
+    """Six-bar link drive template (defaults: about 100 mm stroke)."""
+    return SixBarDrive(**values)
