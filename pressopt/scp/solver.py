@@ -36,7 +36,9 @@ RADIUS_MIN = 1e-13  # below this the step cannot change x in double precision
 BFGS_DAMP = 0.2  # Powell's damping threshold; N&W (2006), Procedure 18.2
 BFGS_MIN_STEP = 1e-9  # scaled steps below this carry QP and rounding noise: no update
 STEER_EPS1, STEER_EPS2 = 0.1, 0.5  # Byrd, Nocedal & Waltz (2008), eqs. (3.5)-(3.6)
-MU_INIT, MU_GROW, MU_MARGIN, MU_MAX = 1.0, 10.0, 2.0, 1e12
+MU_INIT, MU_GROW, MU_MARGIN = 1.0, 10.0, 2.0  # penalty start, growth, margin over |lambda|
+MU_MAX = 1e8  # beyond this the QP is ill-conditioned (objective/penalty ratio ~ 1e-8)
+INFEAS_TOL = 1e-6  # stationarity of the l1 violation (scaled) that declares local infeasibility
 ROWGEN_ROUNDS = 20  # rounds of row generation per QP
 PRED_TINY = 1e-12  # relative predicted reduction below which the ratio test is rounding noise
 ROUNDING = 1e-14  # merit increase still taken as rounding when the prediction is that tiny
@@ -299,6 +301,7 @@ def _kkt(model: Model, pt: Point, q: QPData, res: QPResult, bsides: tuple[Array,
     lam = res.lam
     with np.errstate(invalid="ignore"):
         gap = np.where(lam > 0, q.hi - q.v, np.where(lam < 0, q.v - q.lo, 0.0))
+    # complementarity as products |multiplier * slack| (the measure of SNOPT and IPOPT)
     comp = [np.abs(lam) * np.abs(np.nan_to_num(gap, posinf=0.0)), y * np.abs(q.c)]
     dist_lo = np.nan_to_num((pt.x - model.lb) / model.D, posinf=0.0)
     dist_hi = np.nan_to_num((model.ub - pt.x) / model.D, posinf=0.0)
@@ -405,6 +408,7 @@ def _kkt(model: Model, pt: Point, q: QPData, res: QPResult, bsides: tuple[Array,
     lam = res.lam
     with np.errstate(invalid="ignore"):
         gap = np.where(lam > 0, q.hi - q.v, np.where(lam < 0, q.v - q.lo, 0.0))
+    # complementarity as products |multiplier * slack| (the measure of SNOPT and IPOPT)
     comp = [np.abs(lam) * np.abs(np.nan_to_num(gap, posinf=0.0)), y * np.abs(q.c)]
     dist_lo = np.nan_to_num((pt.x - model.lb) / model.D, posinf=0.0)
     dist_hi = np.nan_to_num((model.ub - pt.x) / model.D, posinf=0.0)
@@ -579,10 +583,14 @@ def solve(
                 rf = builder.solve(qf, cands, st)
                 if rf.status.ok:
                     best_lin = float(rf.s.sum())
-                    if viol_x > tol and viol_x - best_lin <= tol * min(1.0, Delta) * max(1.0, viol_x):
-                        if Delta >= 1e-3 * radius or mu >= MU_MAX:
-                            status = Status.INFEASIBLE
-                            break
+                    # stationarity of the l1 violation: the KKT residual of the feasibility QP
+                    kf = _kkt(model, pt, qf, rf, (blo_on, bhi_on), builder)
+                    if best_lin > tol and kf.stationarity <= max(tol, INFEAS_TOL):
+                        status = Status.INFEASIBLE
+                        break
+                    if mu >= MU_MAX and viol_x > tol:
+                        status = Status.INFEASIBLE
+                        break
                     while mu < MU_MAX and (
                         viol_x - lin < STEER_EPS1 * (viol_x - best_lin)
                         or mu * viol_x - res.model(q) < STEER_EPS2 * mu * (viol_x - best_lin)

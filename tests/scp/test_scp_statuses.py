@@ -1,0 +1,176 @@
+"""Statuses, messages and bad input: never a silent wrong answer."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from scipy.optimize import Bounds, LinearConstraint, NonlinearConstraint
+
+from pressopt.errors import ModelError
+from pressopt.optimize import minimize
+from pressopt.scp import Constraint, Problem, SmoothTerm, Status, solve
+from pressopt.scp import testing as T
+
+
+def _quad(x):
+    return (x[0] - 3) ** 2 + (x[1] + 1) ** 2
+
+
+def _quad_grad(x):
+    return np.array([2 * (x[0] - 3), 2 * (x[1] + 1)])
+
+
+def test_nan_or_inf_start_is_an_error():
+    with pytest.raises(ModelError, match="NaN or inf"):
+        minimize(_quad, [np.nan, 0.0], jac=_quad_grad)
+    with pytest.raises(ModelError, match="NaN or inf"):
+        minimize(_quad, [np.inf, 0.0], jac=_quad_grad)
+
+
+def test_inverted_bounds_are_an_error():
+    with pytest.raises(ModelError, match="lb > ub"):
+        minimize(_quad, [0.0, 0.0], jac=_quad_grad, bounds=[(1.0, 0.0), (None, None)])
+    with pytest.raises(ModelError, match="lb > ub"):
+        minimize(_quad, [0.0, 0.0], jac=_quad_grad,
+                 constraints=NonlinearConstraint(lambda x: x[0], 2.0, 1.0,
+                                                 jac=lambda x: np.array([[1.0, 0.0]])))
+
+
+def test_mismatched_jacobian_shape_is_an_error():
+    con = {"type": "ineq", "fun": lambda x: np.array([x[0], x[1]]),
+           "jac": lambda x: np.eye(3)}
+    with pytest.raises(ModelError, match="shape"):
+        minimize(_quad, [0.0, 0.0], jac=_quad_grad, constraints=con)
+    with pytest.raises(ModelError, match="shape"):
+        minimize(_quad, [0.0, 0.0], jac=lambda x: np.zeros(3))
+
+
+def test_missing_derivatives_are_refused():
+    with pytest.raises(ModelError, match="exact derivatives"):
+        minimize(_quad, [0.0, 0.0])
+    with pytest.raises(ModelError, match="jac"):
+        minimize(_quad, [0.0, 0.0], jac=_quad_grad,
+                 constraints=NonlinearConstraint(lambda x: x[0], 0, 1, jac="2-point"))
+
+
+def test_unknown_method_option_and_backend_are_errors():
+    with pytest.raises(ValueError, match="method"):
+        minimize(_quad, [0.0, 0.0], jac=_quad_grad, method="slsqp")
+    with pytest.raises(ValueError, match="unknown options"):
+        minimize(_quad, [0.0, 0.0], jac=_quad_grad, options={"max_iter": 3})
+    with pytest.raises(ValueError, match="unknown QP backend"):
+        minimize(_quad, [0.0, 0.0], jac=_quad_grad, options={"backend": "gurobi"})
+
+
+def test_objective_nan_at_start_is_an_error():
+    with pytest.raises(ModelError, match="cannot be evaluated at x0"):
+        minimize(lambda x: np.nan, [0.0, 0.0], jac=_quad_grad)
+
+
+def test_objective_nan_beyond_a_region_is_not_a_success():
+    """f is NaN for x0 > 2.5 and its unconstrained minimiser is x0 = 3: the solver must not
+    report success (a NaN region is not a constraint it knows of) and must not return NaN."""
+
+    def f(x):
+        return np.nan if x[0] > 2.5 else _quad(x)
+
+    res = minimize(f, [0.0, 0.0], jac=_quad_grad)
+    assert not res.success
+    assert res.status in (Status.STEP_TOO_SMALL, Status.EVALUATION_FAILED)
+    assert np.isfinite(res.fun) and res.x[0] <= 2.5
+
+
+def test_locally_infeasible_problem_reports_the_least_violation():
+    """x^2 + y^2 <= 1 and x + y >= 3 cannot both hold; the least l1 violation lies on the
+    diagonal x = y."""
+    cons = [NonlinearConstraint(lambda x: x @ x, -np.inf, 1.0, jac=lambda x: 2 * x[None, :]),
+            LinearConstraint(np.array([[1.0, 1.0]]), 3.0, np.inf)]
+    for backend in ("clarabel", "osqp"):
+        res = minimize(_quad, [0.0, 0.5], jac=_quad_grad, constraints=cons,
+                       options={"backend": backend})
+        assert res.status is Status.INFEASIBLE, res.message
+        assert not res.success
+        assert "infeasible" in res.message
+        # least violation 3 - sqrt(2) of the line, on the circle at the diagonal
+        assert abs(res.max_violation - (3 - np.sqrt(2))) < 1e-4
+        assert abs(res.x[0] - res.x[1]) < 1e-3
+
+
+def test_iteration_limit_is_reported():
+    p = T.hs071()
+    res = minimize(p.fun, p.x0, jac=p.jac, constraints=p.constraints, bounds=p.bounds,
+                   options={"maxiter": 2})
+    assert res.status is Status.MAX_ITER and not res.success
+    assert res.nit == 2 and "iteration limit" in res.message
+
+
+def test_success_is_never_true_while_violated():
+    """Stopped early on HS71, the start violates the equality: success must be False."""
+    p = T.hs071()
+    res = minimize(p.fun, p.x0, jac=p.jac, constraints=p.constraints, bounds=p.bounds,
+                   options={"maxiter": 1})
+    assert res.max_violation > 1e-3
+    assert not res.success
+
+
+def test_start_outside_bounds_is_moved_inside():
+    """min (x0 - 3)^2 + (x1 + 2)^2 on [-1, 2]^2: optimum (2, -1) on two bounds, with
+    multipliers nu = -grad f = (2, -2) (upper side positive, lower side negative)."""
+
+    def f(x):
+        return (x[0] - 3) ** 2 + (x[1] + 2) ** 2
+
+    def g(x):
+        return np.array([2 * (x[0] - 3), 2 * (x[1] + 2)])
+
+    res = minimize(f, [10.0, 10.0], jac=g, bounds=Bounds([-1, -1], [2, 2]))
+    assert res.success, res.message
+    np.testing.assert_allclose(res.x, [2.0, -1.0], atol=1e-9)
+    np.testing.assert_allclose(res.multipliers.bounds, [2.0, -2.0], atol=1e-7)
+
+
+def test_qp_failure_falls_back_to_the_other_backend(monkeypatch):
+    """A back end that always fails: the other one takes over and the solve still works."""
+    from pressopt.scp import backends
+
+    class Broken(backends.Clarabel):
+        def solve(self, P, q, A, l, u):
+            return backends.QPSolution(backends.QPStatus.ERROR, backend="clarabel")
+
+    monkeypatch.setitem(backends.QP_BACKENDS, "clarabel", Broken)
+    p = T.hs035()
+    res = minimize(p.fun, p.x0, jac=p.jac, constraints=p.constraints, bounds=p.bounds,
+                   options={"backend": "clarabel"})
+    assert res.success
+    assert res.timing["fallbacks"] == res.timing["qp_solves"]
+    np.testing.assert_allclose(res.x, p.x_star, atol=1e-7)
+
+
+def test_every_backend_failing_is_a_subproblem_failure(monkeypatch):
+    from pressopt.scp import backends
+
+    def broken(name):
+        base = backends.QP_BACKENDS[name]
+        return type("Broken" + name, (base,), {
+            "solve": lambda self, *a: backends.QPSolution(backends.QPStatus.ERROR)})
+
+    for name in list(backends.QP_BACKENDS):
+        monkeypatch.setitem(backends.QP_BACKENDS, name, broken(name))
+    prob = Problem(2).add_objective(SmoothTerm(_quad, _quad_grad))
+    prob.add_constraint(Constraint(lambda x: np.array([x[0]]), lambda x: np.array([[1.0, 0.0]]),
+                                   ub=1.0))
+    res = solve(prob, [0.0, 0.0])
+    assert res.status is Status.SUBPROBLEM_FAILED and not res.success
+    assert "QP solver failure" in res.message
+
+
+def test_import_pressopt_does_not_import_cvxpy_or_solvers():
+    code = ("import sys, pressopt, pressopt.scp, pressopt.optimize; "
+            "bad = [m for m in ('cvxpy', 'clarabel', 'osqp') if m in sys.modules]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=str(__import__("pathlib").Path(__file__).parents[2]))
+    assert out.returncode == 0, out.stdout + out.stderr
