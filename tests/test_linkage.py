@@ -332,7 +332,7 @@ def test_unassemblable_angle_is_named_with_its_loop():
     assert abs(err.value.psi - psi_limit) < 1e-3
     assert any(loop in err.value.loop for loop in ("ground - crank - rod - slide - ground",
                                                    "ground - slide - rod - crank - ground"))
-    assert f"{np.degrees(err.value.psi):.4g}" in str(err.value)
+    assert f"psi = {np.degrees(psi_limit):.2f} deg" in str(err.value)
     assert isinstance(err.value, AssemblyError)
 
 
