@@ -377,3 +377,33 @@ def test_springs_forces_and_torques_enter_the_power_balance():
 
     rate = central_difference(energy, THETA, 1e-3) * OMEGA
     assert np.max(np.abs(dyn.power - rate)) < 1e-7 * np.max(np.abs(dyn.power))
+
+
+# ----- exact design derivatives -----------------------------------------------------------------
+def outputs_of(d, theta):
+    m = d.mechanism
+    dyn = m.inverse_dynamics(theta, OMEGA)
+    k = dyn.kinematics
+    return {"s": k.ds[0], "ds": k.ds[1], "d2s": k.ds[2], "torque": dyn.torque,
+            "stroke": k.dead.stroke, "theta_bdc": k.dead.theta_bdc, "psi_tdc": k.dead.psi_tdc}
+
+
+@pytest.mark.parametrize("name, friction", [("crank_slider", True), ("knuckle", False),
+                                            ("six_bar", True)])
+def test_design_derivatives_match_finite_differences(name, friction):
+    d = (FRICTION_DRIVES if friction else DRIVES)[name]
+    theta = THETA[::12]
+    values, derivs = d.sensitivities(theta, OMEGA)
+    base = outputs_of(d, theta)
+    for k, v in base.items():
+        np.testing.assert_allclose(values[k], v, rtol=1e-14, atol=1e-14)
+    h = 1e-5  # [m] or [rad]; 4th-order central differences, error ~ h^4 + 1e-16 / h
+    w = np.array([1.0, -8.0, 8.0, -1.0]) / (12 * h)
+    for i, var in enumerate(d.names):
+        pts = [outputs_of(d.with_(**{var: d.x[i] + j * h}), theta) for j in (-2, -1, 1, 2)]
+        for k in base:
+            fd = sum(wj * p[k] for wj, p in zip(w, pts, strict=True))
+            scale = np.max(np.abs(derivs[k])) + 1e-300
+            assert np.max(np.abs(fd - derivs[k][i])) < 1e-8 * scale, (var, k)
+    assert np.all(np.isfinite(derivs["torque"]))
+    assert np.max(np.abs(derivs["stroke"])) > 0.1  # the stroke does depend on the geometry

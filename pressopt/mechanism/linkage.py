@@ -1490,17 +1490,15 @@ def sensitivities(
     if outputs is None:
         outputs = _default_outputs
     base = build(x)
-    kin = base.kinematics(theta, omega, order=2)
     dyn = base.inverse_dynamics(theta, omega, friction=friction)
-    values = {k: np.asarray(v) for k, v in outputs(base, kin, dyn).items()}
+    values = {k: np.asarray(v) for k, v in outputs(base, dyn.kinematics, dyn).items()}
     derivs = {k: np.zeros((x.size,) + v.shape) for k, v in values.items()}
     for i in range(x.size):
         xc = x.astype(complex)
         xc[i] += 1j * h
         mc = build(xc)
-        kc = mc.kinematics(theta, omega, order=2, _seed=base)
         dc = mc.inverse_dynamics(theta, omega, friction=friction, _seed=base)
-        for k, v in outputs(mc, kc, dc).items():
+        for k, v in outputs(mc, dc.kinematics, dc).items():
             derivs[k][i] = np.imag(np.asarray(v)) / h
     return values, derivs
 
