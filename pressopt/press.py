@@ -242,6 +242,13 @@ class Press:
         bisection start; the iteration runs in the dtype of the design, so
         complex-step derivatives of the root are exact (implicit function theorem).
         """
+        return self._stroke_angle(height, up=False)
+
+    def upstroke_angle(self, height) -> Array:
+        """Crank angle from TDC on the up-stroke where the slide passes ``height`` above BDC."""
+        return self._stroke_angle(height, up=True)
+
+    def _stroke_angle(self, height, up: bool) -> Array:
         cs = self.geometry
         h = np.asarray(height)
         scalar = h.ndim == 0
@@ -252,17 +259,32 @@ class Press:
                 f"height {height!r} m is outside the stroke [0, {np.real(cs.stroke).min()!r}] m"
             )
         real_cs = CrankSlider(np.real(cs.r), np.real(cs.l), np.real(cs.e))
-        lo = np.zeros(np.shape(target))
-        hi = np.real(cs.theta_bdc)[..., None] + lo
-        for _ in range(40):  # s is increasing on [0, theta_bdc]
+        bdc = np.real(cs.theta_bdc)[..., None] + np.zeros(np.shape(target))
+        lo, hi = (bdc, bdc * 0 + TWO_PI) if up else (bdc * 0, bdc)
+        for _ in range(40):  # s rises on [0, theta_bdc] and falls on [theta_bdc, 2 pi]
             mid = 0.5 * (lo + hi)
             below = real_cs.geometry(mid, order=0)[1][0] < np.real(target)
+            if up:
+                below = ~below
             lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
         th = (0.5 * (lo + hi)).astype(np.result_type(cs.r, target, float))
         for _ in range(6):  # Newton: quadratic from a 1e-12 start
             _, ds, _, _ = cs.geometry(th, order=1)
             th = th - (ds[0] - target) / ds[1]
         return th[..., 0] if scalar else th
+
+    def feed_window(self, height) -> Array:
+        """Crank-angle span in which every punch is more than ``height`` above BDC [rad].
+
+        ``height`` is the strip height plus clearance above BDC. A station is below
+        it from its down-stroke to its up-stroke crossing; station ``k`` is
+        shifted by ``k phi``, so the stations together are below over that span
+        plus the spread of their phases.
+        """
+        below = self.upstroke_angle(height) - self.downstroke_angle(height)
+        k = np.array([st.index for st in self.stations])
+        spread = (k.max() - k.min()) * np.sqrt(np.asarray(self.phi) ** 2)
+        return TWO_PI - below - spread
 
     def cycle_nodes(self, n_gauss: int = N_GAUSS, refine: bool = True) -> tuple[Array, Array]:
         """Quadrature nodes and weights over one cycle, ``batch + (n_panels * n_gauss,)``.

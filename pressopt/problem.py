@@ -1,0 +1,588 @@
+"""The press design problem: design space, objectives, constraints (MODEL.md).
+
+``DesignSpace`` maps the solver's vector to a :class:`~pressopt.press.Press` and
+back, in one place: each variable has bounds [SI], a display unit, a scale and a
+flag to fix it. ``DesignProblem`` states the study's problem::
+
+    minimise   f = w_a delta_a / n_a + w_v delta_v / n_v + w_p p_loss / n_p
+    subject to the switchable constraints, in physical units
+
+and hands it to the SCP solver (``to_scp``: maxima over the cycle as sampled
+signals with exact aggregations) or to scipy (``to_scipy``: the same maxima as
+scalar functions, refined and differentiated by Danskin's theorem). Every
+derivative is exact: closed form in the crank angle, complex step in the design.
+
+Objectives (MODEL.md): ``delta_a`` peak slide acceleration max|a| [m/s^2];
+``delta_v`` velocity non-uniformity K_v over the working window [1];
+``p_loss`` friction work plus flywheel energy demand per cycle [J].
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import numpy.typing as npt
+
+from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
+from .errors import ModelError, StudyError
+from .metrics import WORKING_WINDOW
+from .press import TWO_PI, Press
+from .units import UNITS
+
+Array = npt.NDArray[np.float64]
+
+__all__ = [
+    "Variable",
+    "DesignSpace",
+    "ConstraintSpec",
+    "DesignProblem",
+    "OBJECTIVES",
+    "CONSTRAINTS",
+    "default_space",
+]
+
+#: display units of the design variables (SI inside)
+VARIABLE_UNITS = {"r": "mm", "l": "mm", "e": "mm", "omega": "rpm", "phi": "deg"}
+OBJECTIVES = ("delta_a", "delta_v", "p_loss")
+N_CYCLE = 360  # crank-angle grid of cycle signals
+N_WINDOW = 61  # grid of the working window
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One design variable: a field of :class:`Press`, its bounds [SI] and display unit."""
+
+    name: str
+    lower: float
+    upper: float
+    fixed: bool = False
+    scale: float | None = None
+
+    def __post_init__(self):
+        if self.name not in DESIGN_VARIABLES:
+            raise StudyError(f"unknown design variable {self.name!r}; known: {DESIGN_VARIABLES}")
+        if not (np.isfinite(self.lower) and np.isfinite(self.upper)):
+            raise StudyError(f"design variable {self.name}: bounds must be finite")
+        if not self.lower <= self.upper:
+            u = self.unit
+            raise StudyError(
+                f"design variable {self.name}: lower bound {self.display(self.lower):.6g} {u} is "
+                f"above the upper bound {self.display(self.upper):.6g} {u}"
+            )
+        if self.name in ("r", "l", "omega") and self.lower <= 0:
+            raise StudyError(f"design variable {self.name}: lower bound must be > 0, got "
+                             f"{self.display(self.lower):.6g} {self.unit}")
+
+    @property
+    def unit(self) -> str:
+        return VARIABLE_UNITS[self.name]
+
+    def display(self, value: float) -> float:
+        """Value in the display unit."""
+        return float(value) / UNITS[self.unit][0]
+
+    @property
+    def ref(self) -> float:
+        """Scale of the variable for the solver [SI]."""
+        if self.scale is not None:
+            return float(self.scale)
+        return max(self.upper - self.lower, 1e-3 * max(abs(self.upper), abs(self.lower), 1e-9))
+
+
+class DesignSpace:
+    """The design variables of a study, mapped to and from the solver's vector.
+
+    Fixed variables keep the base design's value and are not in the vector.
+    """
+
+    def __init__(self, variables: Sequence[Variable]):
+        names = [v.name for v in variables]
+        if len(set(names)) != len(names):
+            raise StudyError(f"design variables must be unique, got {names}")
+        self.variables = tuple(variables)
+        self.free = tuple(v for v in self.variables if not v.fixed)
+        if not self.free:
+            raise StudyError("every design variable is fixed: nothing to optimise")
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(v.name for v in self.free)
+
+    @property
+    def lower(self) -> Array:
+        return np.array([v.lower for v in self.free])
+
+    @property
+    def upper(self) -> Array:
+        return np.array([v.upper for v in self.free])
+
+    @property
+    def scale(self) -> Array:
+        return np.array([v.ref for v in self.free])
+
+    def vector(self, press: Press) -> Array:
+        """The solver's vector of a (scalar-design) press [SI]."""
+        return np.array([float(np.real(getattr(press, v.name))) for v in self.free])
+
+    def press(self, base: Press, x) -> Press:
+        """The press of the vector ``x`` (shape ``(n,)``, or ``(k, n)`` for a batch)."""
+        x = np.asarray(x)
+        if x.shape[-1] != len(self.free):
+            raise ModelError(f"design vector has {x.shape[-1]} entries, the space has "
+                             f"{len(self.free)} free variables {self.names}")
+        return base.with_(**{v.name: x[..., i] for i, v in enumerate(self.free)})
+
+    def check(self, x) -> None:
+        """Raise if ``x`` is outside the bounds (names the variable, in its unit)."""
+        for xi, v in zip(np.asarray(x), self.free, strict=True):
+            if not v.lower - 1e-12 * v.ref <= xi <= v.upper + 1e-12 * v.ref:
+                raise StudyError(
+                    f"{v.name} = {v.display(xi):.6g} {v.unit} is outside its bounds "
+                    f"[{v.display(v.lower):.6g}, {v.display(v.upper):.6g}] {v.unit}"
+                )
+
+
+def default_space(press: Press, rel: float = 0.25, phi_max: float = np.radians(30)) -> DesignSpace:
+    """Bounds of +-``rel`` around a base design (phi in [0, ``phi_max``])."""
+    vs = []
+    for name in ("r", "l", "omega"):
+        x = float(getattr(press, name))
+        vs.append(Variable(name, (1 - rel) * x, (1 + rel) * x))
+    e = float(press.e)
+    vs.append(Variable("e", min(0.0, e) - rel * abs(e) - 1e-3, max(0.0, e) + rel * abs(e) + 1e-3))
+    vs.append(Variable("phi", 0.0, phi_max))
+    order = {n: i for i, n in enumerate(DESIGN_VARIABLES)}
+    return DesignSpace(sorted(vs, key=lambda v: order[v.name]))
+
+
+# ----- constraints ---------------------------------------------------------------
+#: constraint kinds and the unit of their bound
+CONSTRAINTS = {
+    "rod_ratio_min": "1",  # l / r >= bound (paper: 3)
+    "stroke_tolerance": "1",  # |H - H_target| / H_target <= bound (paper: 1 %)
+    "assembly_margin_min": "m",  # l - r - |e| >= bound
+    "pressure_angle_max": "rad",  # max |beta| <= bound
+    "bearing_force_max": "N",  # max |R_O| over the cycle <= bound
+    "torque_max": "N*m",  # max T over the cycle <= bound
+    "strokes_per_minute_min": "rad/s",  # omega >= bound
+    "impact_speed_max": "m/s",  # slide speed at first contact <= bound
+    "feed_window_min": "rad",  # crank-angle span with all punches clear of the strip
+    "rated_force_min": "N",  # M / |ds/dpsi| at the rating height >= bound
+    "load_under_curve": "1",  # F_k(h) |ds/dpsi| / M <= bound (1) at every contact height
+}
+
+
+@dataclass(frozen=True)
+class ConstraintSpec:
+    """A switchable constraint with its bound in SI units and its parameters.
+
+    Parameters
+    ----------
+    kind : str
+        One of :data:`CONSTRAINTS`.
+    bound : float
+        The limit [SI unit of the kind].
+    target : float, optional
+        ``stroke_tolerance``: the target stroke [m] (default: the base stroke).
+    height : float, optional
+        ``impact_speed_max``: contact height above BDC [m] (default: the highest
+        station contact); ``feed_window_min``: strip height plus clearance [m];
+        ``rated_force_min``: the rating height [m] (default 12.7 mm).
+    torque_capacity : float, optional
+        ``rated_force_min``, ``load_under_curve``: the drive's torque capacity [N m].
+    enabled : bool
+    """
+
+    kind: str
+    bound: float
+    target: float | None = None
+    height: float | None = None
+    torque_capacity: float | None = None
+    enabled: bool = True
+
+    def __post_init__(self):
+        if self.kind not in CONSTRAINTS:
+            raise StudyError(f"unknown constraint {self.kind!r}; known: {sorted(CONSTRAINTS)}")
+        if not np.isfinite(self.bound):
+            raise StudyError(f"constraint {self.kind}: bound must be finite, got {self.bound!r}")
+        if self.kind in ("rated_force_min", "load_under_curve") and not (
+            self.torque_capacity and self.torque_capacity > 0
+        ):
+            raise StudyError(f"constraint {self.kind} needs torque_capacity > 0 [N m]")
+
+    @property
+    def upper(self) -> bool:
+        """True for ``g <= bound`` kinds, False for ``g >= bound``."""
+        return self.kind.endswith("_max") or self.kind in ("stroke_tolerance",
+                                                           "load_under_curve")
+
+
+# ----- the problem ---------------------------------------------------------------
+@dataclass
+class DesignProblem:
+    """The study's optimisation problem on a base press.
+
+    Parameters
+    ----------
+    base : Press
+        The base design (its fields outside the design space stay fixed).
+    space : DesignSpace
+    weights : dict
+        Objective weights ``{"delta_a": w1, "delta_v": w2, "p_loss": w3}``.
+    constraints : sequence of ConstraintSpec
+    window : (float, float)
+        Working window of delta_v, crank angle after TDC [rad].
+    normalisation : dict, optional
+        Divisors of the objective terms; default: their values at the base design.
+    """
+
+    base: Press
+    space: DesignSpace
+    weights: dict[str, float] = field(default_factory=lambda: dict.fromkeys(OBJECTIVES, 1.0))
+    constraints: Sequence[ConstraintSpec] = ()
+    window: tuple[float, float] = WORKING_WINDOW
+    normalisation: dict[str, float] | None = None
+    n_cycle: int = N_CYCLE
+
+    def __post_init__(self):
+        bad = set(self.weights) - set(OBJECTIVES)
+        if bad:
+            raise StudyError(f"unknown objectives {sorted(bad)}; known: {OBJECTIVES}")
+        for k, w in self.weights.items():
+            if not (np.isfinite(w) and w >= 0):
+                raise StudyError(f"objective weight {k} must be >= 0, got {w!r}")
+        lo, hi = self.window
+        if not 0 <= lo < hi <= np.real(self.base.geometry.theta_bdc):
+            raise StudyError("the working window must lie in the down-stroke "
+                             f"(0 to {np.degrees(np.real(self.base.geometry.theta_bdc)):.2f} "
+                             f"deg), got ({np.degrees(lo):.6g}, {np.degrees(hi):.6g}) deg")
+        self._cache: dict = {}
+        if self.normalisation is None:
+            x0 = self.space.vector(self.base)
+            self.normalisation = {k: float(self.objective_values(x0)[k]) for k in OBJECTIVES}
+        self.constraints = tuple(c for c in self.constraints if c.enabled)
+
+    # ----- mapping -------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        return len(self.space.free)
+
+    def press(self, x) -> Press:
+        return self.space.press(self.base, x)
+
+    def _jac(self, fun: Callable[[Press], Array], x) -> tuple[Array, Array]:
+        """Value and exact Jacobian (last axis: free variables) of ``fun(press(x))``."""
+        x = np.asarray(x, dtype=float)
+        X = x[None, :] + 1j * COMPLEX_STEP * np.eye(x.size)
+        out = np.asarray(fun(self.press(X)))
+        return np.real(out[0]), np.moveaxis(np.imag(out) / COMPLEX_STEP, 0, -1)
+
+    # ----- signals over the crank angle ----------------------------------------
+    def slide_derivatives(self, x, theta, order: int) -> list[Array]:
+        """``d^k s / d theta^k`` for ``k <= order`` at angles ``theta`` [m/rad^k]."""
+        p = self.press(x)
+        return p.geometry.geometry(np.atleast_1d(theta), order=order)[1]
+
+    def acceleration(self, x, theta) -> Array:
+        p = self.press(x)
+        om = np.asarray(p.omega)[..., None]
+        return self.slide_derivatives(x, theta, 2)[2] * om**2
+
+    def velocity(self, x, theta) -> Array:
+        p = self.press(x)
+        om = np.asarray(p.omega)[..., None]
+        return self.slide_derivatives(x, theta, 1)[1] * om
+
+    def _extreme(self, x, grid, order_of_signal: int, kind: str, periodic: bool):
+        """Continuous extreme of ``omega^p d^k s/dtheta^k`` over ``grid``: value, angle.
+
+        Newton on the next derivative from the best grid point, kept inside the
+        grid's span (an extreme at an end of a window stays there).
+        """
+        d = self.slide_derivatives(x, grid, order_of_signal)[order_of_signal]
+        sgn = {"max": 1.0, "min": -1.0}[kind] if kind != "maxabs" else None
+        vals = np.real(d)
+        if kind == "maxabs":
+            i = int(np.argmax(np.abs(vals)))
+            sgn = float(np.sign(vals[i])) or 1.0
+        else:
+            i = int(np.argmax(sgn * vals))
+        t = float(grid[i])
+        lo, hi = float(grid[0]), float(grid[-1])
+        if 0 < i < len(grid) - 1 or periodic:
+            for _ in range(8):
+                dd = self.slide_derivatives(x, np.array([t]), order_of_signal + 2)
+                d1, d2 = float(np.real(dd[order_of_signal + 1][0])), float(
+                    np.real(dd[order_of_signal + 2][0]))
+                if d2 == 0:
+                    break
+                step = d1 / d2
+                t_new = t - step if periodic else min(max(t - step, lo), hi)
+                if abs(t_new - t) < 1e-15:
+                    t = t_new
+                    break
+                t = t_new
+        return sgn, t
+
+    # ----- objective values and gradients --------------------------------------
+    def objective_values(self, x) -> dict[str, float]:
+        """delta_a [m/s^2], delta_v [1], p_loss [J] at ``x`` (continuous extremes)."""
+        return {k: v for k, (v, _) in self._objective_terms(x, grad=False).items()}
+
+    def _cycle_grid(self) -> Array:
+        return np.linspace(0.0, TWO_PI, self.n_cycle, endpoint=False)
+
+    def _window_grid(self) -> Array:
+        return np.linspace(*self.window, N_WINDOW)
+
+    def _objective_terms(self, x, grad: bool = True) -> dict[str, tuple[float, Array | None]]:
+        x = np.asarray(x, dtype=float)
+        key = (x.tobytes(), grad)
+        if key in self._cache:
+            return self._cache[key]
+        out = {}
+        # delta_a: max |a| at the refined peak (Danskin)
+        sgn, t = self._extreme(x, self._cycle_grid(), 2, "maxabs", periodic=True)
+        fa = lambda p: sgn * p.geometry.geometry(np.array([t]), 2)[1][2][..., 0] * (  # noqa: E731
+            np.asarray(p.omega) ** 2)
+        out["delta_a"] = self._value_grad(fa, x, grad)
+        # delta_v: (v_max - v_min) / mean v over the window
+        th_max = self._extreme(x, self._window_grid(), 1, "max", periodic=False)[1]
+        th_min = self._extreme(x, self._window_grid(), 1, "min", periodic=False)[1]
+        gx, gw = np.polynomial.legendre.leggauss(24)
+        lo, hi = self.window
+        tq = 0.5 * (lo + hi) + 0.5 * (hi - lo) * gx
+
+        def fv(p):
+            d = p.geometry.geometry(np.concatenate([[th_max, th_min], tq]), 1)[1][1]
+            om = np.asarray(p.omega)[..., None]
+            v = d * om
+            mean = np.sum(0.5 * gw * np.sqrt(v[..., 2:] ** 2), axis=-1)  # (1/2) sum w |v|
+            return (v[..., 0] - v[..., 1]) / mean
+
+        out["delta_v"] = self._value_grad(fv, x, grad)
+
+        def fp(p):
+            E = p.energy()
+            return E.friction_work + E.flywheel_energy
+
+        out["p_loss"] = self._value_grad(fp, x, grad)
+        self._cache[key] = out
+        if len(self._cache) > 64:
+            self._cache.pop(next(iter(self._cache)))
+        return out
+
+    def _value_grad(self, fun, x, grad):
+        if not grad:
+            return float(np.real(np.asarray(fun(self.press(x))))), None
+        v, J = self._jac(fun, x)
+        return float(v), J
+
+    def objective(self, x) -> float:
+        """The weighted, normalised objective f(x) [1]."""
+        vals = self.objective_values(x)
+        return sum(w * vals[k] / self.normalisation[k] for k, w in self.weights.items())
+
+    def objective_gradient(self, x) -> Array:
+        terms = self._objective_terms(x)
+        return sum(w * terms[k][1] / self.normalisation[k] for k, w in self.weights.items())
+
+    # ----- constraints ------------------------------------------------------------
+    def constraint_function(self, spec: ConstraintSpec) -> Callable[[Press], Array]:
+        """``g(press)`` of a constraint, batch-aware; the constraint is g <= or >= bound."""
+        k = spec.kind
+        if k == "rod_ratio_min":
+            return lambda p: np.asarray(p.l) / np.asarray(p.r)
+        if k == "stroke_tolerance":
+            target = spec.target if spec.target is not None else float(np.real(self.base.stroke))
+            # two-sided |H - H0| / H0 <= tol: returned as the signed deviation, bounded both ways
+            return lambda p: (p.stroke - target) / target
+        if k == "assembly_margin_min":
+            return lambda p: np.stack([p.l - p.r - p.e, p.l - p.r + p.e], axis=-1)
+        if k == "pressure_angle_max":
+            return lambda p: np.arcsin(np.stack([(p.r + p.e) / p.l, (p.r - p.e) / p.l], axis=-1))
+        if k == "strokes_per_minute_min":
+            return lambda p: np.asarray(p.omega) + 0.0
+        if k == "impact_speed_max":
+            h = spec.height if spec.height is not None else self._contact_height()
+
+            def impact(p):
+                th = p.downstroke_angle(np.array([h]))
+                return (p.geometry.geometry(th, 1)[1][1] * np.asarray(p.omega)[..., None])[..., 0]
+            return impact
+        if k == "feed_window_min":
+            h = spec.height if spec.height is not None else self._contact_height()
+            return lambda p: p.feed_window(h)
+        if k == "rated_force_min":
+            h = spec.height if spec.height is not None else 0.0127
+            return lambda p: p.rated_force(spec.torque_capacity, h)
+        if k == "load_under_curve":
+            return self._load_ratio(spec.torque_capacity)
+        if k == "bearing_force_max":
+            return lambda p: p.response(self._cycle_grid()).main_bearing_load
+        if k == "torque_max":
+            return lambda p: p.response(self._cycle_grid()).torque
+        raise StudyError(f"constraint {k!r} has no function")  # pragma: no cover
+
+    def _contact_height(self) -> float:
+        hs = [st.load.contact_height for st in self.base.stations if st.load is not None]
+        if not hs:
+            raise StudyError("no station has a process load: give the contact height")
+        return max(hs)
+
+    def _load_ratio(self, M: float):
+        """Process force times lever |ds/dpsi| over M at each station's contact heights."""
+        hs = []
+        for st in self.base.stations:
+            if st.load is None or st.load.peak_force <= 0:
+                continue
+            top = min(st.load.contact_height, 0.999 * float(np.real(self.base.stroke)))
+            h = np.linspace(0.0, top, 41)[1:]
+            hs.append((st.load, h[st.load.force(h) > 0]))
+
+        def ratio(p):
+            out = []
+            for load, h in hs:
+                th = p.downstroke_angle(h)
+                lever = p.geometry.geometry(th, 1)[1][1]
+                out.append(load.force(h) * lever / M)
+            return np.concatenate(out, axis=-1)
+        return ratio
+
+    def is_signal(self, spec: ConstraintSpec) -> bool:
+        """Constraints over the cycle: a maximum of a sampled signal."""
+        return spec.kind in ("bearing_force_max", "torque_max", "load_under_curve")
+
+    def constraint_bounds(self, spec: ConstraintSpec) -> tuple[float, float]:
+        if spec.kind == "stroke_tolerance":
+            return -spec.bound, spec.bound
+        return (-np.inf, spec.bound) if spec.upper else (spec.bound, np.inf)
+
+    def constraint_values(self, x) -> dict[str, Array]:
+        """Each constraint's function value(s) at ``x`` (maxima for signal constraints)."""
+        p = self.press(np.asarray(x, dtype=float))
+        out = {}
+        for spec in self.constraints:
+            g = np.real(np.asarray(self.constraint_function(spec)(p)))
+            out[spec.kind] = np.max(g, axis=-1) if self.is_signal(spec) else g
+        return out
+
+    def violation(self, x) -> float:
+        """Largest violation of any constraint, relative to its bound's scale [1]."""
+        worst = 0.0
+        for spec, g in zip(self.constraints, self.constraint_values(x).values(), strict=True):
+            lo, hi = self.constraint_bounds(spec)
+            scale = max(abs(spec.bound), 1e-12)
+            worst = max(worst, float(np.max(np.maximum(lo - g, g - hi) / scale)))
+        return max(worst, 0.0)
+
+    def with_(self, **changes) -> DesignProblem:
+        return replace(self, **changes)
+
+    # ----- solver forms -----------------------------------------------------------
+    def _spec_value_jac(self, spec):
+        fun = self.constraint_function(spec)
+        return (lambda x: np.atleast_1d(np.real(np.asarray(fun(self.press(np.asarray(x)))))),
+                lambda x: np.atleast_2d(self._jac(fun, x)[1]))
+
+    def to_scipy(self) -> dict:
+        """Keyword arguments of ``scipy.optimize.minimize`` for SLSQP (or trust-constr).
+
+        Signal constraints are sampled on the cycle grid (one row per sample), the
+        usual way an SQP code takes them; maxima in the objective are refined
+        scalar functions with Danskin gradients.
+        """
+        from scipy.optimize import Bounds
+
+        cons = []
+        for spec in self.constraints:
+            f, J = self._spec_value_jac(spec)
+            lo, hi = self.constraint_bounds(spec)
+            if np.isfinite(hi):
+                cons.append({"type": "ineq", "fun": lambda x, f=f, hi=hi: hi - f(x),
+                             "jac": lambda x, J=J: -J(x)})
+            if np.isfinite(lo):
+                cons.append({"type": "ineq", "fun": lambda x, f=f, lo=lo: f(x) - lo,
+                             "jac": lambda x, J=J: J(x)})
+        return {
+            "fun": self.objective,
+            "jac": self.objective_gradient,
+            "bounds": Bounds(self.space.lower, self.space.upper),
+            "constraints": cons,
+        }
+
+    def acceleration_signal(self):
+        """Slide acceleration over the cycle as an SCP signal, exact in angle and design."""
+        from .scp import Signal
+
+        def fun(x, t):
+            return np.real(self.acceleration(x, t))
+
+        def jac(x, t):
+            return self._jac(lambda p: p.geometry.geometry(np.asarray(t), 2)[1][2]
+                             * np.asarray(p.omega)[..., None] ** 2, x)[1]
+
+        def deriv(k):
+            def d(x, t):
+                om = float(np.real(self.press(x).omega))
+                return np.real(self.slide_derivatives(x, t, k)[k]) * om**2
+            return d
+
+        return Signal(fun, jac, self._cycle_grid(), dt=deriv(3), d2t=deriv(4), period=TWO_PI,
+                      name="slide acceleration [m/s^2]")
+
+    def _response_signal(self, pick, name, grid, period):
+        from .scp import Signal
+
+        def fun(x, t):
+            return np.real(pick(self.press(np.asarray(x, dtype=float)), np.asarray(t)))
+
+        def jac(x, t):
+            return self._jac(lambda p: pick(p, np.asarray(t)), x)[1]
+
+        def dt(x, t):
+            p = self.press(np.asarray(x, dtype=float))
+            return np.imag(pick(p, np.asarray(t) + 1j * COMPLEX_STEP)) / COMPLEX_STEP
+
+        return Signal(fun, jac, grid, dt=dt, period=period, name=name)
+
+    def to_scp(self):
+        """The problem in the structured form of :mod:`pressopt.scp`.
+
+        delta_a enters as the exact max|a| aggregation of the acceleration signal;
+        delta_v and p_loss as smooth terms; cycle maxima of torque, bearing load and
+        the load-to-curve ratio as aggregation constraints.
+        """
+        from .scp import AggregationConstraint, Constraint, Problem, SmoothTerm
+
+        prob = Problem(n=self.n, lb=self.space.lower, ub=self.space.upper,
+                       x_scale=self.space.scale)
+        w = self.weights
+        if w.get("delta_a", 0) > 0:
+            prob.add_objective(self.acceleration_signal().maxabs(),
+                               w["delta_a"] / self.normalisation["delta_a"])
+        for key in ("delta_v", "p_loss"):
+            if w.get(key, 0) > 0:
+                term = SmoothTerm(
+                    fun=lambda x, k=key: self._objective_terms(x)[k][0],
+                    grad=lambda x, k=key: self._objective_terms(x)[k][1],
+                    name=key,
+                )
+                prob.add_objective(term, w[key] / self.normalisation[key])
+        for spec in self.constraints:
+            lo, hi = self.constraint_bounds(spec)
+            if spec.kind == "torque_max":
+                sig = self._response_signal(lambda p, t: p.response(t).torque,
+                                            "crank torque [N m]", self._cycle_grid(), TWO_PI)
+                prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
+            elif spec.kind == "bearing_force_max":
+                sig = self._response_signal(lambda p, t: p.response(t).main_bearing_load,
+                                            "main-bearing load [N]", self._cycle_grid(),
+                                            TWO_PI)
+                prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
+            else:
+                f, J = self._spec_value_jac(spec)
+                prob.add_constraint(Constraint(f, J, lb=lo, ub=hi, name=spec.kind))
+        return prob

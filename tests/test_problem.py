@@ -1,0 +1,139 @@
+"""The press design problem (pressopt.problem): derivatives, constraints, optimum."""
+
+import numpy as np
+import pytest
+from test_dynamics import FRICTION, MASSES
+
+from pressopt.errors import StudyError
+from pressopt.loads import BlankingLoad, DrawingLoad
+from pressopt.press import Press, Station
+from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+
+RPM = np.pi / 30
+STATIONS = [Station(BlankingLoad(8e3, 0.0015, 0.004), 0),
+            Station(BlankingLoad(12e3, 0.0015, 0.004, reverse=0.1), 1),
+            Station(DrawingLoad(2.5e3, 0.012), 2)]
+SPACE = DesignSpace([
+    Variable("r", 0.03, 0.07), Variable("l", 0.15, 0.35), Variable("e", -0.02, 0.02),
+    Variable("omega", 0.95 * 250 * RPM, 1.05 * 250 * RPM), Variable("phi", 0, np.radians(40)),
+])
+ALL = [
+    ConstraintSpec("rod_ratio_min", 3.0),
+    ConstraintSpec("stroke_tolerance", 0.01),
+    ConstraintSpec("assembly_margin_min", 0.05),
+    ConstraintSpec("pressure_angle_max", np.radians(20)),
+    ConstraintSpec("impact_speed_max", 0.5),
+    ConstraintSpec("feed_window_min", np.radians(180), height=0.01),
+    ConstraintSpec("rated_force_min", 10e3, torque_capacity=800.0),
+    ConstraintSpec("load_under_curve", 1.0, torque_capacity=800.0),
+    ConstraintSpec("torque_max", 500.0),
+    ConstraintSpec("bearing_force_max", 40e3),
+]
+
+
+def base(**kw):
+    return Press(**(dict(r=0.05, l=0.2, e=0.006, omega=250 * RPM, phi=0.2) | kw),
+                 stations=STATIONS, masses=MASSES, friction=FRICTION)
+
+
+def problem(**kw):
+    return DesignProblem(base(), SPACE, constraints=ALL, **kw)
+
+
+def fd(f, x, scale, h=1e-6):
+    cols = []
+    for i in range(x.size):
+        dx = np.zeros_like(x)
+        dx[i] = h * scale[i]
+        cols.append((np.asarray(f(x + dx)) - np.asarray(f(x - dx))) / (2 * dx[i]))
+    return np.stack(cols, axis=-1)
+
+
+def test_objective_gradient_matches_differences():
+    p = problem()
+    x = SPACE.vector(p.base)
+    g = p.objective_gradient(x)
+    np.testing.assert_allclose(g, fd(p.objective, x, SPACE.scale), rtol=1e-6,
+                               atol=1e-7 * np.max(np.abs(g)))
+    assert p.objective(x) == pytest.approx(3.0)  # each term normalised by the base
+
+
+@pytest.mark.parametrize("spec", ALL, ids=lambda s: s.kind)
+def test_constraint_jacobians_match_differences(spec):
+    p = problem()
+    x = SPACE.vector(p.base) * np.array([1.01, 0.98, 1.1, 1.0, 1.05])
+    f, J = p._spec_value_jac(spec)
+    Jx = J(x)
+    Jfd = fd(f, x, SPACE.scale).reshape(Jx.shape)
+    if p.is_signal(spec) and spec.kind != "load_under_curve":
+        # theta = 0 is TDC, a kink of Coulomb friction: no derivative there
+        Jx, Jfd = Jx[1:], Jfd[1:]
+    np.testing.assert_allclose(Jx, Jfd, rtol=1e-6, atol=1e-7 * np.max(np.abs(Jx)))
+
+
+def test_constraint_values_have_physical_meaning():
+    p = problem()
+    x = SPACE.vector(p.base)
+    v = p.constraint_values(x)
+    assert v["rod_ratio_min"] == pytest.approx(4.0)
+    assert v["stroke_tolerance"] == pytest.approx(0.0, abs=1e-15)
+    assert np.min(v["assembly_margin_min"]) == pytest.approx(0.2 - 0.05 - 0.006)
+    cs = p.base.geometry
+    assert np.max(v["pressure_angle_max"]) == pytest.approx(cs.max_pressure_angle)
+    th = p.base.downstroke_angle(0.012)  # highest contact of the stations: the draw
+    kin = p.base.kinematics(np.atleast_1d(th))
+    assert float(v["impact_speed_max"]) == pytest.approx(kin.v[0], rel=1e-12)
+    assert v["torque_max"] == pytest.approx(np.max(p.base.response(p._cycle_grid()).torque))
+
+
+def test_feed_window_counts_the_phase_spread():
+    one = base(phi=0.0)
+    two = base(phi=0.1)
+    assert one.feed_window(0.01) - two.feed_window(0.01) == pytest.approx(0.2, rel=1e-12)
+    # by brute force on a fine grid: every station above 10 mm
+    th = np.linspace(0, 2 * np.pi, 200001)[:-1]
+    clear = np.ones_like(th, bool)
+    for k in range(3):
+        clear &= (two.stroke - two.kinematics(th, station=k).s) > 0.01
+    assert clear.mean() * 2 * np.pi == pytest.approx(two.feed_window(0.01), abs=1e-4)
+
+
+def test_scp_and_slsqp_agree_on_the_paper_problem():
+    """The source study's problem: its variables, l/r >= 3 and the 1 % stroke limit."""
+    from scipy.optimize import minimize
+
+    from pressopt.scp import Status, solve
+
+    paper = DesignProblem(base(phi=0.0), SPACE, constraints=ALL[:2])
+    x0 = SPACE.vector(paper.base)
+    scp = solve(paper.to_scp(), x0)
+    assert scp.status is Status.CONVERGED and scp.success
+    assert scp.kkt.stationarity <= 1e-8
+    ref = minimize(x0=x0, method="SLSQP", options=dict(maxiter=300, ftol=1e-10),
+                   **paper.to_scipy())
+    assert ref.success
+    assert paper.violation(scp.x) <= 1e-9
+    assert scp.fun <= ref.fun + 1e-6 * abs(ref.fun)
+    assert abs(scp.fun - ref.fun) <= 1e-6 * abs(ref.fun)
+    np.testing.assert_allclose(scp.x, ref.x, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("make, words", [
+    (lambda: Variable("x", 0, 1), "unknown design variable"),
+    (lambda: Variable("r", 0.05, 0.04), "lower bound 50 mm is above the upper bound 40 mm"),
+    (lambda: Variable("l", 0.0, 0.3), "lower bound must be > 0"),
+    (lambda: DesignSpace([Variable("r", 0.04, 0.05), Variable("r", 0.04, 0.05)]), "unique"),
+    (lambda: DesignSpace([Variable("r", 0.04, 0.05, fixed=True)]), "nothing to optimise"),
+    (lambda: ConstraintSpec("max_speed", 1.0), "unknown constraint"),
+    (lambda: ConstraintSpec("rated_force_min", 1e4), "needs torque_capacity"),
+    (lambda: DesignProblem(base(), SPACE, weights={"delta_x": 1.0}), "unknown objectives"),
+    (lambda: DesignProblem(base(), SPACE, window=(0.0, 4.0)), "working window"),
+])
+def test_bad_problem_definitions(make, words):
+    with pytest.raises(StudyError, match=words):
+        make()
+
+
+def test_out_of_bounds_design_is_named():
+    with pytest.raises(StudyError, match=r"r = 80 mm is outside its bounds \[30, 70\] mm"):
+        SPACE.check(np.array([0.08, 0.2, 0.0, 26.0, 0.0]))
