@@ -548,29 +548,53 @@ class DesignProblem:
 
         return Signal(fun, jac, grid, dt=dt, period=period, name=name)
 
-    def to_scp(self):
+    def objective_term(self, key: str):
+        """One objective as an SCP term (unnormalised, SI): an Aggregation or a SmoothTerm."""
+        from .scp import SmoothTerm
+
+        if key not in OBJECTIVES:
+            raise StudyError(f"unknown objective {key!r}; known: {OBJECTIVES}")
+        if key == "delta_a":
+            return self.acceleration_signal().maxabs()
+        return SmoothTerm(fun=lambda x: self._objective_terms(x)[key][0],
+                          grad=lambda x: self._objective_terms(x)[key][1], name=key)
+
+    def to_scp(self, weights: dict[str, float] | None = None,
+               objective_bounds: dict[str, float] | None = None):
         """The problem in the structured form of :mod:`pressopt.scp`.
 
         delta_a enters as the exact max|a| aggregation of the acceleration signal;
-        delta_v and p_loss as smooth terms; cycle maxima of torque, bearing load and
-        the load-to-curve ratio as aggregation constraints.
+        delta_v and p_loss as smooth terms; cycle maxima of torque and bearing load
+        as aggregation constraints.
+
+        Parameters
+        ----------
+        weights : dict, optional
+            Objective weights (default: the problem's); each term is divided by its
+            normalisation.
+        objective_bounds : dict, optional
+            ``{objective: upper bound [SI]}``: objectives bounded as constraints
+            (epsilon-constraint sweeps).
         """
         from .scp import AggregationConstraint, Constraint, Problem, SmoothTerm
 
         prob = Problem(n=self.n, lb=self.space.lower, ub=self.space.upper,
                        x_scale=self.space.scale)
-        w = self.weights
-        if w.get("delta_a", 0) > 0:
-            prob.add_objective(self.acceleration_signal().maxabs(),
-                               w["delta_a"] / self.normalisation["delta_a"])
-        for key in ("delta_v", "p_loss"):
+        w = self.weights if weights is None else weights
+        bad = set(w) - set(OBJECTIVES)
+        if bad:
+            raise StudyError(f"unknown objectives {sorted(bad)}; known: {OBJECTIVES}")
+        for key in OBJECTIVES:
             if w.get(key, 0) > 0:
-                term = SmoothTerm(
-                    fun=lambda x, k=key: self._objective_terms(x)[k][0],
-                    grad=lambda x, k=key: self._objective_terms(x)[k][1],
-                    name=key,
-                )
-                prob.add_objective(term, w[key] / self.normalisation[key])
+                prob.add_objective(self.objective_term(key), w[key] / self.normalisation[key])
+        for key, ub in (objective_bounds or {}).items():
+            term = self.objective_term(key)
+            if isinstance(term, SmoothTerm):
+                prob.add_constraint(Constraint(
+                    lambda x, term=term: np.array([term.fun(x)]),
+                    lambda x, term=term: term.grad(x)[None, :], ub=ub, name=f"{key} <= eps"))
+            else:
+                prob.add_constraint(AggregationConstraint(term, ub=ub, name=f"{key} <= eps"))
         for spec in self.constraints:
             lo, hi = self.constraint_bounds(spec)
             if spec.kind == "torque_max":
@@ -586,3 +610,42 @@ class DesignProblem:
                 f, J = self._spec_value_jac(spec)
                 prob.add_constraint(Constraint(f, J, lb=lo, ub=hi, name=spec.kind))
         return prob
+
+    def metrics(self, x) -> dict[str, float]:
+        """Every reported measure of the design ``x`` [SI] (for tables, fronts, reports)."""
+        x = np.asarray(x, dtype=float)
+        p = self.press(x)
+        cs = p.geometry
+        th = self._cycle_grid()
+        kin = p.kinematics(th)
+        resp = p.response(th)
+        E = p.energy()
+        obj = self.objective_values(x)
+        a = np.real(kin.a)
+        out = {
+            **obj,
+            "objective": self.objective(x),
+            "stroke": float(cs.stroke),
+            "time_ratio": float(cs.time_ratio),
+            "max_pressure_angle": float(cs.max_pressure_angle),
+            "a_peak_to_peak": float(a.max() - a.min()),
+            "K_a": float((a.max() - a.min()) / np.mean(np.abs(a))),
+            "K_v_cycle": float((kin.v.max() - kin.v.min()) / np.mean(np.abs(kin.v))),
+            "peak_jerk": float(np.max(np.abs(kin.j))),
+            "peak_torque": float(np.max(resp.torque)),
+            "peak_bearing_force": float(np.max(resp.main_bearing_load)),
+            "input_work": float(E.input_work),
+            "motor_work": float(E.motor_work),
+            "process_work": float(E.process_work),
+            "friction_work": float(E.friction_work),
+            "flywheel_energy": float(E.flywheel_energy),
+            "efficiency": float(E.efficiency),
+            "strokes_per_minute": float(np.real(p.omega)) * 30 / np.pi,
+        }
+        try:
+            h = self._contact_height()
+            th_c = p.downstroke_angle(np.array([h]))
+            out["impact_speed"] = float(p.geometry.geometry(th_c, 1)[1][1][0] * p.omega)
+        except StudyError:
+            pass
+        return out
