@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 import numpy.typing as npt
@@ -35,6 +35,21 @@ __all__ = ["Press", "Station", "DriveResponse", "CycleEnergy"]
 TWO_PI = 2.0 * np.pi
 N_GAUSS = 20  # Gauss-Legendre nodes per panel
 ROOT_TOL = 1e-12  # kink angles [rad]: a kink misplaced by d costs O(d^2) in a cycle integral
+
+
+@lru_cache(maxsize=8)
+def _legendre_tables(n_gauss: int, n_fine: int):
+    """Gauss nodes, fine points and the matrices of the panel interpolants (cached)."""
+    leg = np.polynomial.legendre
+    x, _ = leg.leggauss(n_gauss)
+    V = leg.legvander(x, n_gauss - 1)
+    Vinv = np.linalg.inv(V)
+    t = np.linspace(-1.0, 1.0, n_fine)
+    eye = np.eye(n_gauss)
+    icoef = np.stack([leg.legint(eye[j], lbnd=-1) for j in range(n_gauss)], axis=1)
+    M = leg.legvander(t, n_gauss) @ icoef @ Vinv  # nodal values -> integral from -1 to t
+    dcoef = leg.legder(eye, axis=0)  # (n-1, n): coefficients -> coefficients of the derivative
+    return x, t, M, Vinv, dcoef, icoef
 
 
 @dataclass(frozen=True)
@@ -225,9 +240,10 @@ class Press:
             local = [0.0 * cs.psi_tdc, cs.theta_bdc, np.pi / 2 - cs.psi_tdc,
                      1.5 * np.pi - cs.psi_tdc]
             if st.load is not None:
-                for h in st.load.knots:
-                    if 0.0 < h < np.real(cs.stroke).min():
-                        local.append(self.downstroke_angle(h))
+                hs = [h for h in st.load.knots if 0.0 < h < np.real(cs.stroke).min()]
+                if hs:  # all knots of the profile in one vectorised root solve
+                    ang = self.downstroke_angle(np.array(hs))
+                    local += [ang[..., i] for i in range(len(hs))]
             for b in local:
                 x = b - off
                 pts.append(x - TWO_PI * np.floor(np.real(x) / TWO_PI))
@@ -353,17 +369,20 @@ class Press:
             hi = np.where(valid, np.take_along_axis(th, idx + 1, -1), th[..., :1])
             lo_list.append(lo)
             hi_list.append(hi)
-        roots = []
-        for j, (lo, hi) in enumerate(zip(lo_list, hi_list, strict=True)):
-            if lo.shape[-1] == 0:
-                continue
-            sig = lambda x, j=j, m=real: m._kink_signals(x)[j]  # noqa: E731
-            roots.append(self._refine_roots(sig, lo, hi, j))
-        if not roots:
+        # one root solve for the brackets of every signal: each iteration evaluates
+        # the drive once and picks, per bracket, the signal it belongs to
+        which = np.concatenate([np.full(lo.shape, j) for j, lo in enumerate(lo_list)], axis=-1)
+        lo, hi = np.concatenate(lo_list, axis=-1), np.concatenate(hi_list, axis=-1)
+        if lo.shape[-1] == 0:
             return np.zeros(batch + (0,), dtype=np.result_type(self.r, self.e, self.phi))
-        return np.concatenate(roots, axis=-1)
 
-    def _refine_roots(self, sig, lo, hi, j, iters: int = 60):
+        def pick(model, x):
+            s = np.stack([np.broadcast_to(g, x.shape) for g in model._kink_signals(x)])
+            return np.take_along_axis(s, which[None], 0)[0]
+
+        return self._refine_roots(lambda x: pick(real, x), lambda x: pick(self, x), lo, hi)
+
+    def _refine_roots(self, sig, csig, lo, hi, iters: int = 60):
         """Roots of ``sig`` inside the brackets ``[lo, hi]`` by the Illinois method.
 
         Regula falsi with the Illinois modification (Dowell & Jarratt 1971, BIT 11)
@@ -401,7 +420,7 @@ class Press:
         # with dg/dtheta by the complex step in the angle on the real design
         h = 1e-30
         slope = np.imag(np.broadcast_to(sig(root + 1j * h), root.shape)) / h
-        g = np.broadcast_to(self._kink_signals(root.astype(complex))[j], root.shape)
+        g = np.broadcast_to(csig(root.astype(complex)), root.shape)
         return root - np.where(empty | (slope == 0), 0.0, g / np.where(slope == 0, 1.0, slope))
 
     def energy(self, n_gauss: int = N_GAUSS) -> CycleEnergy:
@@ -434,16 +453,8 @@ class Press:
         On each panel ``dT`` is replaced by its Legendre interpolant through the
         Gauss nodes and integrated exactly, at ``n_fine`` points per panel.
         """
-        x, _ = np.polynomial.legendre.leggauss(n_gauss)
         leg = np.polynomial.legendre
-        V = leg.legvander(x, n_gauss - 1)
-        t = np.linspace(-1.0, 1.0, n_fine)
-        # integral from -1 to t of P_j: legint of the unit coefficient vectors
-        I = np.stack(
-            [leg.legval(t, leg.legint(np.eye(n_gauss)[j], lbnd=-1)) for j in range(n_gauss)],
-            axis=1,
-        )
-        M = I @ np.linalg.inv(V)  # (n_fine, n_gauss): nodal values -> cumulative integral
+        x, t, M, Vinv, dcoef, icoef = _legendre_tables(n_gauss, n_fine)
         shape = dT.shape[:-1] + (-1, n_gauss)
         vals = dT.reshape(shape)
         th = nodes.reshape(shape)
@@ -458,10 +469,8 @@ class Press:
         # the extremes: the best fine point, then Newton on the panel's interpolant
         # (E' = dT = 0); the value at the refined point is exact to the interpolant and
         # its complex-step derivative is dE/dp at the extremum (Danskin)
-        coef = np.einsum("gk,...pk->...pg", np.linalg.inv(V), vals)  # Legendre coefficients
-        dcoef = leg.legder(np.eye(n_gauss), axis=0)  # (n-1, n): c -> coefficients of c'
-        icoef = np.stack([leg.legint(np.eye(n_gauss)[j], lbnd=-1) for j in range(n_gauss)],
-                         axis=1)  # (n+1, n): c -> coefficients of the integral from -1
+        coef = np.einsum("gk,...pk->...pg", Vinv, vals)  # Legendre coefficients
+
         def lv(z, deg):  # Legendre Vandermonde row(s) of the points z, shape z.shape + (deg+1,)
             return leg.legvander(z[..., None], deg)[..., 0, :]
 
