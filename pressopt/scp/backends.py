@@ -159,9 +159,9 @@ class Clarabel(QPBackend):
         import clarabel
 
         b = np.concatenate([u[self.iu], -l[self.il]])
-        Pm, Am = self._mats(P, A)
         try:
             if self.solver_obj is None:
+                Pm, Am = self._mats(P, A)
                 st = clarabel.DefaultSettings()
                 for k, v in self.options.items():
                     setattr(st, k, v)
@@ -170,8 +170,10 @@ class Clarabel(QPBackend):
                 st.input_sparse_dropzeros = False  # keep the pattern fixed
                 cones = [clarabel.NonnegativeConeT(b.size)]
                 self.solver_obj = clarabel.DefaultSolver(Pm, q, Am, b, cones, st)
-            else:
-                self.solver_obj.update(P=Pm.data, q=q, A=Am.data, b=b)
+            else:  # values in the stored pattern order, no matrix objects
+                Pd = P[self.P_r, self.P_c]
+                Ad = A[self.rowsel[self.A_r], self.A_c] * self.sign[self.A_r]
+                self.solver_obj.update(P=Pd, q=q, A=Ad, b=b)
             sol = self.solver_obj.solve()
         except BaseException as exc:  # noqa: BLE001 - the Rust side raises PanicException
             if isinstance(exc, KeyboardInterrupt):

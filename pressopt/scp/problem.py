@@ -362,14 +362,20 @@ class Model:
         gradient-based scaling of IPOPT (Wächter & Biegler (2006), Math. Program. 106, §3.8),
         with threshold 1 instead of 100 because the QP tolerances are absolute.
         """
-        pt = self.evaluate(x0)
-        self.f_scale = max(1.0, float(np.abs(pt.g).max(initial=0.0)))
-        self.r_scale = 1.0 / np.maximum(1.0, np.abs(pt.A).max(axis=1, initial=0.0))
+        pt = self.evaluate(x0)  # with unit scales
+        fs = max(1.0, float(np.abs(pt.g).max(initial=0.0)))
+        rs = 1.0 / np.maximum(1.0, np.abs(pt.A).max(axis=1, initial=0.0))
+        ks = np.array([max(1.0, float(np.abs(ev.J).max(initial=0.0))) for ev in pt.fam])
+        self.f_scale, self.r_scale, self.fam_scale = fs, rs, ks.reshape(self.K)
+        # rescale the point instead of evaluating again
+        pt.f, pt.g = pt.f / fs, pt.g / fs
+        pt.v, pt.A, pt.viol = pt.v * rs, pt.A * rs[:, None], pt.viol * rs
         for k, ev in enumerate(pt.fam):
-            self.fam_scale[k] = max(1.0, float(np.abs(ev.J).max(initial=0.0)))
-        self.nfev -= 1
-        self.njev -= 1
-        return self.evaluate(x0)
+            ev.s, ev.ps, ev.value = ev.s / ks[k], ev.ps / ks[k], ev.value / ks[k]
+            ev.J, ev.pJ = ev.J / ks[k], ev.pJ / ks[k]
+        pt.tau = pt.tau / ks if self.K else pt.tau
+        pt.phi_obj = pt.f + float(self.w_obj @ pt.tau)
+        return pt
 
     def hessian(self, x: Array, y_soft: Array) -> Array | None:
         """Exact scaled Hessian of the Lagrangian when every part supplies one, else None.

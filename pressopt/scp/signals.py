@@ -34,7 +34,10 @@ Array = npt.NDArray[np.float64]
 REFINE_MAXITER = 30  # safeguarded Newton-bisection steps; each at least halves the bracket
 REFINE_XTOL = 1e-9  # relative Newton step at which to stop: quadratic convergence puts the
 # point (already moved by that step) within ~1e-18 of the root
-REFINE_BRACKET = 1e-8  # relative bracket at which bisection stops (degenerate, flat peaks)
+REFINE_BRACKET = 1e-8  # relative bracket at which bisection stops
+REFINE_VTOL = 1e-15  # relative gain in value of a Newton step below which to stop
+REFINE_FLAT = 1e-6  # ... or this one where Newton has no curvature (flat peak, s_tt >= 0):
+# the value is then within |s'| (1e-6)^3 of the peak
 
 _KINDS = ("max", "min", "maxabs", "ptp", "mean", "weighted")
 # kind -> list of (channels, coefficient): the aggregation equals sum(coef * tau_family),
@@ -92,6 +95,8 @@ class Signal:
         self.fun, self.jac, self.dt, self.d2t = fun, jac, dt, d2t
         self.grid, self.period, self.name = t, period, name
         self.refine = dt is not None
+        gaps = np.diff(t) if period is None else np.diff(np.append(t, t[0] + period))
+        self.h = float(gaps.max())  # largest grid step [unit of t]
 
     # --- aggregations -------------------------------------------------------------------
     def max(self) -> Aggregation:
@@ -183,7 +188,8 @@ class Signal:
         t = t0.copy()
         ncalls = 0
         span = max(1.0, float(g[-1] - g[0]))
-        tol, btol = REFINE_XTOL * span, REFINE_BRACKET * span
+        tol, btol, ftol = REFINE_XTOL * span, REFINE_BRACKET * span, REFINE_FLAT * span
+        vtol = REFINE_VTOL * (1.0 + np.abs(v0))
         f_prev = t_prev = None
         done = np.zeros(t.size, bool)
         for _ in range(REFINE_MAXITER):
@@ -198,15 +204,19 @@ class Signal:
                 fp = np.full_like(t, -np.inf)
             with np.errstate(divide="ignore", invalid="ignore"):
                 newton = t - f / fp
-            # a Newton step at rounding level ends the iteration (bracket tests are noise)
-            small = (fp < 0) & (np.abs(newton - t) <= tol)
+            # a Newton step at rounding level, or one whose predicted gain in value
+            # f^2 / (2 |fp|) is at rounding level, ends the iteration (on a degenerate, flat
+            # peak Newton converges only linearly but the value is then already exact)
+            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+                gain = f * f / (2.0 * np.abs(fp))
+            small = (fp < 0) & ((np.abs(newton - t) <= tol) | (gain <= vtol))
             # keep the bracket around the maximum: f > 0 means the maximum lies to the right
             lo = np.where(~done & (f > 0), t, lo)
             hi = np.where(~done & (f < 0), t, hi)
             ok = (fp < 0) & np.isfinite(newton) & (newton > lo) & (newton < hi)
             t_new = np.where(ok | small, newton, 0.5 * (lo + hi))
             t_new = np.where(done | (f == 0), t, t_new)
-            done |= small | (f == 0) | (hi - lo <= btol)
+            done |= small | (f == 0) | (hi - lo <= btol) | ((fp >= 0) & (hi - lo <= ftol))
             f_prev, t_prev = f, t
             t = t_new
             if np.all(done):

@@ -349,7 +349,7 @@ def _row_grad(model: Model, pt_new: Point, k: int, t: Array, sg: Array) -> Array
             dist = np.minimum(dist, sig.period - dist)
         dist = np.where(ev.psig[None, :] == sg[:, None], dist, np.inf)
         j = np.argmin(dist, axis=1)
-        near = dist[np.arange(t.size), j] <= np.max(np.diff(g))
+        near = dist[np.arange(t.size), j] <= sig.h
         out[near] = ev.pJ[j[near]]
     return out
 
@@ -434,33 +434,6 @@ def _psd(H: Array) -> Array:
     """Projection onto the PSD cone (eigenvalues clipped at 0): the convex part of H."""
     w, V = np.linalg.eigh(0.5 * (H + H.T))
     return (V * np.maximum(w, 0.0)) @ V.T
-
-
-def _row_grad(model: Model, pt_new: Point, k: int, t: Array, sg: Array) -> Array:
-    """``sigma * ds/dx`` (scaled) at the rows ``(t, sg)`` of family ``k`` at a new point.
-
-    A row that sat at a refined peak follows the nearest new peak of its channel (Danskin),
-    so the update sees the curvature of the peak function; a grid row keeps its grid point.
-    """
-    ev = pt_new.fam[k]
-    sig = model.families[k].signal
-    out = np.zeros((t.size, model.n))
-    g = sig.grid
-    for i in range(t.size):
-        same = ev.psig == sg[i]
-        if np.any(same):
-            dist = np.abs(ev.pt[same] - t[i])
-            if sig.period is not None:
-                dist = np.minimum(dist, sig.period - dist)
-            j = int(np.argmin(dist))
-            h = np.max(np.diff(g))
-            if dist[j] <= h:
-                out[i] = ev.pJ[same][j]
-                continue
-        ci = 0 if ev.channel_signs[0] == sg[i] else 1
-        gi = int(np.argmin(np.abs(g - t[i])))
-        out[i] = ev.J[ci, gi]
-    return out
 
 
 def solve(

@@ -1,0 +1,297 @@
+"""Benchmark: pressopt's SCP against scipy's SLSQP and trust-constr on one problem set.
+
+Run ``python benchmarks/bench_scp.py [--quick]``. Prints
+
+1. a table per problem and solver: solved or not, objective, iterations, evaluations of the
+   model (value calls, Jacobian calls, and for SCP the calls of the t-derivatives used to
+   refine peaks), wall time (best of ``--repeat`` runs) and its ratio to SLSQP;
+2. the per-iteration cost split of SCP (model evaluation, QP data update, QP solve);
+3. the 720-row epigraph QP solved by each back end and path.
+
+Minimax problems are given to scipy in the epigraph form over the grid (min tau subject to
+-tau <= s(x, t_i) <= tau), the natural way to pose them to SLSQP; "solved" means the
+*continuous* objective (measured on a 200 000-point grid) is within 1e-6 of the reference
+optimum and the continuous constraints hold to 1e-6.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import NonlinearConstraint
+from scipy.optimize import minimize as scipy_minimize
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pressopt.optimize import minimize  # noqa: E402
+from pressopt.scp import AggregationConstraint, Problem, Signal, SmoothTerm, solve  # noqa: E402
+from pressopt.scp import testing as T  # noqa: E402
+
+FINE = np.linspace(0.0, 2 * np.pi, 200_001)
+SOLVED_TOL = 1e-6
+
+
+class Counted:
+    """Counts calls of a signal's callbacks (value, jac, dt, d2t)."""
+
+    def __init__(self, sig: Signal) -> None:
+        self.n = {"fun": 0, "jac": 0, "dt": 0}
+        self.sig = sig
+
+        def wrap(f, key):
+            def g(x, t):
+                self.n[key] += 1
+                return f(x, t)
+            return g
+
+        self.counted = Signal(wrap(sig.fun, "fun"), wrap(sig.jac, "jac"), sig.grid,
+                              dt=wrap(sig.dt, "dt"), d2t=sig.d2t, period=sig.period,
+                              name=sig.name)
+
+    def reset(self) -> None:
+        for k in self.n:
+            self.n[k] = 0
+
+
+@dataclass
+class Row:
+    problem: str
+    solver: str
+    solved: bool
+    fun: float
+    nit: int
+    nfev: int
+    njev: int
+    nref: int
+    time: float
+    split: dict | None = None
+
+
+def _best_time(run, repeat):
+    best, out = np.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = run()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+# ----------------------------------------------------------------------- literature
+def literature_rows(repeat: int) -> list[Row]:
+    rows = []
+    for make in (T.hs006, T.hs007, T.hs021, T.hs035, T.hs071, T.maratos, T.rosenbrock_disk):
+        p = make()
+        ok = lambda x, f: (np.abs(x - p.x_star).max() < 1e-5  # noqa: E731
+                           and abs(f - p.f_star) < 1e-6 * max(1, abs(p.f_star)))
+        for backend in ("clarabel", "osqp"):
+            t, r = _best_time(lambda b=backend: minimize(
+                p.fun, p.x0, jac=p.jac, constraints=p.constraints, bounds=p.bounds,
+                options={"backend": b}), repeat)
+            rows.append(Row(p.name, f"SCP/{backend}", r.success and ok(r.x, r.fun), r.fun,
+                            r.nit, r.nfev, r.njev, 0, t, r.timing))
+        for method in ("SLSQP", "trust-constr"):
+            opts = {"ftol": 1e-10, "maxiter": 500} if method == "SLSQP" else {
+                "gtol": 1e-10, "xtol": 1e-12, "maxiter": 3000}
+            cons = p.constraints if method == "SLSQP" else [
+                NonlinearConstraint(c["fun"], 0.0, 0.0 if c["type"] == "eq" else np.inf,
+                                    jac=c["jac"]) for c in p.constraints]
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                t, r = _best_time(lambda m=method, o=opts, c=cons: scipy_minimize(
+                    p.fun, p.x0, jac=p.jac, constraints=c, bounds=p.bounds, method=m,
+                    options=o), repeat)
+            x = np.clip(r.x, *zip(*[(lo if lo is not None else -np.inf,
+                                     hi if hi is not None else np.inf)
+                                    for lo, hi in (p.bounds or [(None, None)] * p.x0.size)]))
+            viol = max((max(0.0, -float(np.min(c["fun"](x)))) if c["type"] == "ineq"
+                        else float(np.abs(c["fun"](x)).max())) for c in p.constraints)
+            rows.append(Row(p.name, method, ok(r.x, r.fun) and viol < 1e-6, r.fun, r.nit,
+                            r.nfev, getattr(r, "njev", 0) or 0, 0, t))
+    return rows
+
+
+# ----------------------------------------------------------------------- minimax
+def _epigraph_scipy(sig: Signal, n: int, x0, method: str, smooth=None, cap=None):
+    """min tau (+ smooth) s.t. -tau <= s(x, t_i) <= tau (and max|s| <= cap: tau <= cap)."""
+    g = sig.grid
+    m = g.size
+
+    def cons(z):
+        s = sig.fun(z[:n], g)
+        return np.concatenate([z[n] - s, z[n] + s])
+
+    def cjac(z):
+        J = sig.jac(z[:n], g)
+        o = np.ones((m, 1))
+        return np.vstack([np.hstack([-J, o]), np.hstack([J, o])])
+
+    if smooth is None:
+        f = lambda z: z[n]  # noqa: E731
+        fg = lambda z: np.eye(n + 1)[n]  # noqa: E731
+    else:
+        f = lambda z: smooth[0](z[:n]) + (0.0 if cap else 0.0)  # noqa: E731
+        fg = lambda z: np.concatenate([smooth[1](z[:n]), [0.0]])  # noqa: E731
+    z0 = np.concatenate([x0, [np.abs(sig.fun(x0, g)).max()]])
+    bounds = [(None, None)] * n + [(None, cap)]
+    if method == "SLSQP":
+        c = [{"type": "ineq", "fun": cons, "jac": cjac}]
+        opts = {"ftol": 1e-12, "maxiter": 500}
+    else:
+        c = [NonlinearConstraint(cons, 0.0, np.inf, jac=cjac)]
+        opts = {"gtol": 1e-10, "xtol": 1e-12, "maxiter": 3000}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return scipy_minimize(f, z0, jac=fg, constraints=c, bounds=bounds, method=method,
+                              options=opts)
+
+
+def minimax_rows(repeat: int, sizes) -> list[Row]:
+    rows = []
+    x_star, f_star = T.chebyshev_optimum(4)
+    c = np.array([0.3, -0.1, -0.4, 0.2])
+    smooth = (lambda x: (x - c) @ (x - c), lambda x: 2 * (x - c))
+    for m in sizes:
+        base = T.chebyshev_signal(4, m)
+        cs = Counted(base)
+        sig = cs.counted
+        # A: Chebyshev minimax, known optimum 1/8
+        # B: min |x - c|^2 s.t. max|s| <= 0.25 (reference: SCP on 3600 samples, KKT 1e-10)
+        ref_b = solve(Problem(4).add_objective(SmoothTerm(*smooth)).add_constraint(
+            AggregationConstraint(T.chebyshev_signal(4, 3600).maxabs(), ub=0.25)),
+            np.zeros(4), tol=1e-10).fun
+        for name, kind in ((f"Chebyshev-{m}", "A"), (f"capped-peak-{m}", "B")):
+            def true_ok(x, f_reported):
+                peak = np.abs(base.fun(x, FINE)).max()
+                if kind == "A":
+                    return abs(peak - f_star) < SOLVED_TOL, peak
+                fx = smooth[0](x)
+                return (abs(fx - ref_b) < SOLVED_TOL and peak <= 0.25 + SOLVED_TOL), fx
+
+            for backend in ("clarabel", "osqp"):
+                prob = Problem(4)
+                if kind == "A":
+                    prob.add_objective(sig.maxabs())
+                else:
+                    prob.add_objective(SmoothTerm(*smooth))
+                    prob.add_constraint(AggregationConstraint(sig.maxabs(), ub=0.25))
+
+                def run(b=backend, prob=prob):
+                    cs.reset()
+                    return solve(prob, np.zeros(4), backend=b)
+
+                t, r = _best_time(run, repeat)
+                ok, fv = true_ok(r.x, r.fun)
+                rows.append(Row(name, f"SCP/{backend}", ok and r.success, fv, r.nit,
+                                cs.n["fun"], cs.n["jac"], cs.n["dt"], t, r.timing))
+            for method in ("SLSQP", "trust-constr"):
+                def run(method=method):
+                    cs.reset()
+                    return _epigraph_scipy(sig, 4, np.zeros(4), method,
+                                           None if kind == "A" else smooth,
+                                           None if kind == "A" else 0.25)
+
+                t, r = _best_time(run, repeat)
+                ok, fv = true_ok(r.x[:4], r.fun)
+                rows.append(Row(name, method + "/epigraph", ok, fv, r.nit, cs.n["fun"],
+                                cs.n["jac"], 0, t))
+    return rows
+
+
+def print_table(rows: list[Row]) -> None:
+    ref = {r.problem: r.time for r in rows if r.solver.startswith("SLSQP")}
+    print(f"{'problem':18s} {'solver':22s} {'solved':>6s} {'objective':>16s} {'nit':>5s} "
+          f"{'nfev':>6s} {'njev':>5s} {'nref':>5s} {'time ms':>9s} {'/SLSQP':>7s}")
+    for r in rows:
+        ratio = r.time / ref[r.problem] if r.problem in ref else np.nan
+        print(f"{r.problem:18s} {r.solver:22s} {'yes' if r.solved else 'NO':>6s} "
+              f"{r.fun:16.10f} {r.nit:5d} {r.nfev:6d} {r.njev:5d} {r.nref:5d} "
+              f"{r.time * 1e3:9.2f} {ratio:7.2f}")
+    by = {}
+    for r in rows:
+        by.setdefault(r.solver.split("/")[0] if "SCP" not in r.solver else r.solver, []).append(
+            r.solved)
+    print("solved:", {k: f"{sum(v)}/{len(v)}" for k, v in by.items()})
+
+
+def print_split(rows: list[Row]) -> None:
+    print("\nSCP cost per iteration [ms] (model = value+Jacobian+peak refinement; update = "
+          "row selection and QP data; qp = back-end solves incl. row generation and steering)")
+    print(f"{'problem':18s} {'solver':14s} {'nit':>4s} {'model':>7s} {'update':>7s} "
+          f"{'qp':>7s} {'other':>7s} {'all-in':>7s} {'QPs/it':>6s}")
+    for r in rows:
+        if r.split is None or r.nit == 0:
+            continue
+        s = r.split
+        other = s["total"] - s["model"] - s["update"] - s["qp"]
+        print(f"{r.problem:18s} {r.solver:14s} {r.nit:4d} {s['model'] / r.nit * 1e3:7.3f} "
+              f"{s['update'] / r.nit * 1e3:7.3f} {s['qp'] / r.nit * 1e3:7.3f} "
+              f"{other / r.nit * 1e3:7.3f} {s['total'] / r.nit * 1e3:7.3f} "
+              f"{s['qp_solves'] / r.nit:6.2f}")
+
+
+def qp_bench(repeat: int) -> None:
+    """The 720-row epigraph QP (Chebyshev quartic, 360 samples x 2 signs, nothing pruned)."""
+    import osqp
+
+    from pressopt.scp.problem import Model
+    from pressopt.scp.solver import Options, _Builder
+    from pressopt.scp.subproblem import CvxpyQP, DirectQP
+
+    sig = T.chebyshev_signal(4, 360)
+    x0 = np.array([0.1, 0.05, -0.9, 0.02])
+    model = Model(Problem(4).add_objective(sig.maxabs()), x0)
+    pt = model.calibrate(x0)
+    b = _Builder(model, Options(max_rows=720), "clarabel", "direct")
+    box = np.ones(4)
+    q, _ = b.data(pt, 1e-2 * np.eye(4), 1.0, -box, box)
+    print(f"\n720-row epigraph QP ({b.shape.M} signal rows), best of {repeat * 5} [ms]:")
+    ref = None
+    for path in ("direct", "cvxpy"):
+        qp = DirectQP(b.shape) if path == "direct" else CvxpyQP(b.shape)
+        for backend in ("clarabel", "osqp"):
+            qp.solve_with(backend, q)  # set-up / canonicalisation once
+            t, r = _best_time(lambda qp=qp, be=backend: qp.solve_with(be, q), repeat * 5)
+            ref = r if ref is None else ref
+            print(f"  {path:7s} {backend:9s} {t * 1e3:8.3f}   status {r.status.value:10s} "
+                  f"|d - d_clarabel| = {np.abs(r.d - ref.d).max():.1e}")
+    # OSQP as it comes (no Ruiz scaling, no polish, default tolerances)
+    direct = DirectQP(b.shape)
+    P, qq, A, lo, up = direct.assemble(q)
+    import scipy.sparse as sp
+    solver = osqp.OSQP()
+    solver.setup(sp.csc_matrix(np.triu(P)), qq, sp.csc_matrix(A), np.maximum(lo, -1e30),
+                 np.minimum(up, 1e30), verbose=False, scaling=0, polishing=False,
+                 max_iter=20000, eps_abs=1e-8, eps_rel=1e-8)
+    t0 = time.perf_counter()
+    res = solver.solve(raise_error=False)
+    t = time.perf_counter() - t0
+    n = b.shape.n
+    print(f"  raw OSQP (scaling=0, no polish, eps 1e-8): {t * 1e3:8.3f} ms, "
+          f"{res.info.iter} iterations, status {res.info.status!r}, "
+          f"|d - d_clarabel| = {np.abs(res.x[:n] - ref.d).max():.1e}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="360 samples only, 1 repeat")
+    args = ap.parse_args()
+    repeat = 1 if args.quick else args.repeat
+    sizes = (360,) if args.quick else (360, 3600)
+    # warm up imports (cvxpy, clarabel, osqp) outside the timings
+    minimize(T.hs035().fun, T.hs035().x0, jac=T.hs035().jac, constraints=T.hs035().constraints,
+             options={"path": "cvxpy"})
+    rows = literature_rows(repeat) + minimax_rows(repeat, sizes)
+    print_table(rows)
+    print_split([r for r in rows if r.split is not None])
+    qp_bench(repeat)
+
+
+if __name__ == "__main__":
+    main()

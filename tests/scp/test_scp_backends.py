@@ -1,0 +1,64 @@
+"""QP back ends on the epigraph QP of a sampled minimax problem (720 rows, no pruning)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pressopt.scp import Problem
+from pressopt.scp import testing as T
+from pressopt.scp.backends import QP_BACKENDS, QPStatus
+from pressopt.scp.problem import Model
+from pressopt.scp.solver import Options, _Builder
+from pressopt.scp.subproblem import CvxpyQP, DirectQP
+
+
+def _epigraph_qp(x0):
+    """The SCP QP of min max|s| (Chebyshev quartic, 360 samples, both signs) at ``x0`` with
+    every grid row kept: 720 signal rows."""
+    sig = T.chebyshev_signal(4, 360)
+    prob = Problem(4).add_objective(sig.maxabs())
+    model = Model(prob, x0)
+    pt = model.calibrate(x0)
+    builder = _Builder(model, Options(max_rows=720), "clarabel", "direct")
+    box = np.full(4, 1.0)
+    q, cands = builder.data(pt, 1e-2 * np.eye(4), 1.0, -box, box)
+    return builder, q, cands
+
+
+@pytest.mark.parametrize("x0", [np.zeros(4), np.array([0.1, 0.05, -0.9, 0.02])])
+def test_osqp_matches_clarabel_on_the_720_row_epigraph_qp(x0):
+    builder, q, cands = _epigraph_qp(x0)
+    assert builder.shape.M == 720
+    direct = DirectQP(builder.shape)
+    ref = direct.solve_with("clarabel", q)
+    got = direct.solve_with("osqp", q)
+    assert ref.status is QPStatus.OPTIMAL and got.status is QPStatus.OPTIMAL
+    np.testing.assert_allclose(got.d, ref.d, atol=1e-8)
+    np.testing.assert_allclose(got.e, ref.e, atol=1e-9)
+    assert abs(got.model(q) - ref.model(q)) < 1e-10
+    # the multipliers of the epigraph rows sum to the objective weight (stationarity in e)
+    assert abs(got.y_sig.sum() - 1.0) < 1e-8 and abs(ref.y_sig.sum() - 1.0) < 1e-8
+    # and the cvxpy (DPP) model of the same QP gives the same step
+    via = CvxpyQP(builder.shape)
+    assert via.problem.is_dpp()
+    r2 = via.solve_with("clarabel", q)
+    np.testing.assert_allclose(r2.d, ref.d, atol=1e-8)
+
+
+def test_warm_started_osqp_resolve_equals_a_fresh_solve():
+    """Updating the data of a set-up OSQP and warm-starting gives the fresh answer."""
+    builder, q1, _ = _epigraph_qp(np.zeros(4))
+    _, q2, _ = _epigraph_qp(np.array([0.1, 0.05, -0.9, 0.02]))
+    warm = DirectQP(builder.shape)
+    warm.solve_with("osqp", q1)
+    again = warm.solve_with("osqp", q2)
+    fresh = DirectQP(builder.shape).solve_with("osqp", q2)
+    np.testing.assert_allclose(again.d, fresh.d, atol=1e-9)
+
+
+def test_registry_is_in_preference_order_with_mapped_statuses():
+    assert list(QP_BACKENDS) == ["clarabel", "osqp"]
+    for cls in QP_BACKENDS.values():
+        assert cls.available()
+        assert cls.status_map.get("no such status", QPStatus.ERROR) is QPStatus.ERROR
