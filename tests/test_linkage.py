@@ -328,11 +328,15 @@ def test_unassemblable_angle_is_named_with_its_loop():
     m = Mechanism(bodies, joints, "crank", ("slide", B))
     with pytest.raises(ClosureError) as err:
         m.configuration(np.linspace(0, 2 * np.pi, 10))
-    psi_limit = np.pi + np.arcsin((l - e) / r)  # first angle with |r sin psi - e| = l
-    assert abs(err.value.psi - psi_limit) < 1e-3
+    # the assembly is lost where |r sin psi - e| = l: psi = pi + asin((l - e) / r) going
+    # forward from the drawing at psi = 0, 2 pi - asin((l - e) / r) going backward
+    limits = np.array([np.pi + np.arcsin((l - e) / r), 2 * np.pi - np.arcsin((l - e) / r)])
+    psi = np.mod(err.value.psi, 2 * np.pi)
+    i = int(np.argmin(np.abs(limits - psi)))
+    assert abs(psi - limits[i]) < 1e-3
     assert any(loop in err.value.loop for loop in ("ground - crank - rod - slide - ground",
                                                    "ground - slide - rod - crank - ground"))
-    assert f"psi = {np.degrees(psi_limit):.2f} deg" in str(err.value)
+    assert f"psi = {np.degrees(limits[i]):.2f} deg" in str(err.value)
     assert isinstance(err.value, AssemblyError)
 
 
@@ -407,3 +411,18 @@ def test_design_derivatives_match_finite_differences(name, friction):
             assert np.max(np.abs(fd - derivs[k][i])) < 1e-8 * scale, (var, k)
     assert np.all(np.isfinite(derivs["torque"]))
     assert np.max(np.abs(derivs["stroke"])) > 0.1  # the stroke does depend on the geometry
+
+
+@pytest.mark.parametrize("change", [1e-3, 0.2])
+def test_warm_start_from_a_nearby_design_gives_the_cold_solution(change):
+    d = six_bar()
+    d.kinematics(THETA, OMEGA)  # solve once
+    x = dict(zip(d.names, d.x, strict=True))
+    new = {"l": x["l"] * (1 + change), "x_g": x["x_g"] + 0.01 * change}
+    warm = d.with_(**new)
+    assert warm.mechanism._warm is not None  # seeded by the solved design
+    cold = six_bar(**new)
+    kw, kc = warm.kinematics(THETA, OMEGA), cold.kinematics(THETA, OMEGA)
+    assert abs(warm.stroke - cold.stroke) < 1e-13
+    for n in range(3):
+        assert rel_err(kw.ds[n], kc.ds[n]) < 1e-11

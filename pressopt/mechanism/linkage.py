@@ -268,8 +268,8 @@ class Configuration:
     q, q1, q2 : ndarray, shape (n, n_bodies, 3)
         Poses ``(x, y, phi)`` [m, m, rad] of the moving bodies and ``dq/dpsi``,
         ``d2q/dpsi2``; ``q3`` the third derivative when asked for (else ``None``).
-    jac_inv : ndarray, shape (n, m, m)
-        Inverse of the constraint Jacobian.
+    jac : ndarray, shape (n, m, m)
+        The constraint Jacobian ``Phi_q``.
     """
 
     psi: Array
@@ -277,7 +277,7 @@ class Configuration:
     q1: Array
     q2: Array
     q3: Array | None
-    jac_inv: Array
+    jac: Array
     mechanism: Mechanism
 
     def point(self, body: str, at) -> list[Array]:
@@ -472,6 +472,97 @@ class LinkageDynamics:
         return np.sqrt(r[0] * r[0] + r[1] * r[1])
 
 
+class _Solver:
+    """Linear solves with the constraint Jacobian ``J`` at ``N`` poses (batched).
+
+    The translations of the bodies enter the revolute equations through a constant
+    incidence block ``A_t`` (entries +-1). When ``A_t`` has full column rank (every
+    body reaches the frame through pins), they are eliminated exactly with the
+    constant pseudo-inverse ``A_t^+`` and the left null space ``N`` of ``A_t`` (one
+    pair of rows per independent pin loop), which leaves a system ``R`` in the body
+    angles alone (``n_bodies`` square instead of ``3 n_bodies``)::
+
+        x_t = A_t^+ (b_r - A_phi x_phi)
+        R x_phi = [N b_r; b_p - B_t A_t^+ b_r; b_c],
+        R = [N A_phi; B_phi - B_t A_t^+ A_phi; C_phi]
+
+    (rows: revolute ``r``, prismatic normal ``p``, angle and driver ``c``). The
+    transposed system ``J^T lambda = f`` reduces to ``R^T``. ``det J = const det R``.
+    """
+
+    def __init__(self, mech: Mechanism, J):
+        self.mech, self.J = mech, J
+        red = mech._red
+        self._RiT = None
+        if red is None:
+            self.R = J
+            return
+        rr, rp, rc, T, P, Ap, Nl = red
+        self.Aphi = J[:, rr[:, None], P]
+        self.Bt = J[:, rp[:, None], T]
+        self.M = Ap @ self.Aphi
+        self.R = np.concatenate(
+            [Nl @ self.Aphi, J[:, rp[:, None], P] - self.Bt @ self.M, J[:, rc[:, None], P]],
+            axis=1)
+
+    def solve(self, b):
+        """``x`` with ``J x = b``; ``b`` of shape (N, m) or (N, m, k)."""
+        vec = b.ndim == 2
+        if vec:
+            b = b[..., None]
+        red = self.mech._red
+        if red is None:
+            x = np.linalg.solve(self.R, b)
+        else:
+            rr, rp, rc, T, P, Ap, Nl = red
+            br = b[:, rr]
+            u = Ap @ br
+            c = np.concatenate([Nl @ br, b[:, rp] - self.Bt @ u, b[:, rc]], axis=1)
+            xp = np.linalg.solve(self.R, c)
+            x = np.empty((b.shape[0], self.mech.n, b.shape[2]),
+                         dtype=np.result_type(xp, u))
+            x[:, T] = u - self.M @ xp
+            x[:, P] = xp
+        return x[..., 0] if vec else x
+
+    def solve_t(self, f, reuse: bool = False):
+        """``lambda`` with ``J^T lambda = f``; ``f`` of shape (N, n).
+
+        ``reuse`` keeps the inverse of ``R^T`` for repeated solves (the friction
+        iteration).
+        """
+        red = self.mech._red
+        if red is None:
+            if reuse:
+                if self._RiT is None:
+                    self._RiT = np.linalg.inv(np.swapaxes(self.R, -1, -2))
+                return np.einsum("nij,nj->ni", self._RiT, f)
+            return np.linalg.solve(np.swapaxes(self.R, -1, -2), f[..., None])[..., 0]
+        rr, rp, rc, T, P, Ap, Nl = red
+        ft = f[:, T]
+        rhs = f[:, P] - np.einsum("nij,ni->nj", self.M, ft)
+        if reuse:
+            if self._RiT is None:
+                self._RiT = np.linalg.inv(np.swapaxes(self.R, -1, -2))
+            z = np.einsum("nij,nj->ni", self._RiT, rhs)
+        else:
+            z = np.linalg.solve(np.swapaxes(self.R, -1, -2), rhs[..., None])[..., 0]
+        k0, k1 = Nl.shape[0], Nl.shape[0] + rp.size
+        mu, lp, lc = z[:, :k0], z[:, k0:k1], z[:, k1:]
+        lam = np.empty((f.shape[0], self.mech.m), dtype=z.dtype)
+        lam[:, rr] = (ft - np.einsum("nij,ni->nj", self.Bt, lp)) @ Ap + mu @ Nl
+        lam[:, rp] = lp
+        lam[:, rc] = lc
+        return lam
+
+    def hadamard(self):
+        """``|det R| / prod(column norms)`` in [0, 1] and the sign of ``det R``."""
+        R = np.real(self.R)
+        sgn, logdet = np.linalg.slogdet(R)
+        cn = np.sum(np.log(np.sqrt(np.sum(R * R, axis=-2))), axis=-1)
+        return np.exp(logdet - cn), sgn
+
+
 # ----- the mechanism ---------------------------------------------------------------------
 def _load_fn(load):
     if load is None:
@@ -514,6 +605,10 @@ class Mechanism:
         Gravitational acceleration [m/s^2], acting along ``-y``.
     name : str
         A label.
+    warm : Mechanism, optional
+        A solved mechanism of the same structure and a similar design (an optimiser's
+        previous iterate): its solution seeds this one's (one batched Newton instead of
+        the continuation; the continuation is the fallback).
 
     Raises
     ------
@@ -535,6 +630,7 @@ class Mechanism:
         process=None,
         gravity: float = G,
         name: str = "linkage",
+        warm: Mechanism | None = None,
     ):
         self.name = name
         self.bodies = tuple(bodies)
@@ -575,8 +671,9 @@ class Mechanism:
         self.joint_names = tuple(jn)
         self.rev = [j for j in self.joints if isinstance(j, Revolute)]
         self.pri = [j for j in self.joints if isinstance(j, Prismatic)]
-        self.rev_names = [n for n, j in zip(jn, self.joints, strict=True) if isinstance(j, Revolute)]
-        self.pri_names = [n for n, j in zip(jn, self.joints, strict=True) if isinstance(j, Prismatic)]
+        pairs = list(zip(jn, self.joints, strict=True))
+        self.rev_names = [n for n, j in pairs if isinstance(j, Revolute)]
+        self.pri_names = [n for n, j in pairs if isinstance(j, Prismatic)]
 
         nb = len(self.bodies)
         count = 3 * nb - 2 * len(self.joints)
@@ -603,6 +700,10 @@ class Mechanism:
         self._compile()
         self._nodes = None
         self._dead = None
+        self._warm = warm
+        self._warm_dead = None
+        if warm is not None and warm._dead is not None:
+            self._warm_dead = (warm._dead.psi_tdc, warm._dead.psi_bdc)
 
     # ----- compilation --------------------------------------------------------------
     def _body_index(self, name: str) -> int:
@@ -718,6 +819,19 @@ class Mechanism:
         self._mu_p = np.array([j.mu for j in self.pri])
         self._friction = bool(np.any(np.real(self._mu_r) != 0) or np.any(np.real(self._mu_p) != 0))
         self._loops = self._find_loops()
+        # elimination of the translations (see _Solver)
+        rr = np.arange(2 * nr)
+        rp = 2 * nr + 2 * np.arange(npr)
+        rc = np.concatenate([2 * nr + 2 * np.arange(npr) + 1, [self.m - 1]]).astype(int)
+        T = np.array([3 * i + k for i in range(nb) for k in (0, 1)], dtype=int)
+        P = np.array([3 * i + 2 for i in range(nb)], dtype=int)
+        At = J0[rr][:, T]
+        self._red = None
+        if At.size and np.linalg.matrix_rank(At) == 2 * nb:
+            U, S, Vt = np.linalg.svd(At)
+            Ap = np.linalg.pinv(At)
+            Nl = U[:, 2 * nb:].T
+            self._red = (rr, rp, rc, T, P, Ap, Nl)
 
     def _find_loops(self) -> list[tuple[list[int], str]]:
         """Fundamental loops of the joint graph: (joint indices, description)."""
@@ -890,38 +1004,35 @@ class Mechanism:
             ok = res <= tol
             if np.all(ok) or it == maxit:
                 return q, F, J, ok, it
-            bad = np.isfinite(res)
-            dq = np.zeros_like(q.reshape(q.shape[0], -1))
             try:
-                dq[bad] = np.linalg.solve(J[bad], F[bad][..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                for i in np.flatnonzero(bad):  # rare: a singular matrix in the batch
-                    try:
-                        dq[i] = np.linalg.solve(J[i], F[i])
-                    except np.linalg.LinAlgError:
-                        dq[i] = np.nan
+                dq = _Solver(self, J).solve(F)
+            except np.linalg.LinAlgError:  # an exactly singular matrix in the batch
+                dq = np.full(F.shape, np.nan)
             q = q - dq.reshape(q.shape)
         raise AssertionError("unreachable")
 
     def _derivs(self, J, q, order=2):
-        """``q'``, ``q''`` (and ``q'''``) from the Jacobian; complex-safe."""
-        Ji = np.linalg.inv(J)
-        q1 = -Ji[:, :, -1].reshape(q.shape)
+        """``q'``, ``q''`` (and ``q'''``) from the Jacobian at a closed pose; complex-safe.
+
+        ``J q' = -Phi_psi``, ``J q'' = -gamma(q, q')``; differentiating the latter,
+        ``J q''' = -d/dpsi [J(q) q'' + gamma(q, q')]`` at fixed ``q''``, whose right side
+        is one complex-step directional derivative along ``(q', q'')`` (exact).
+        """
+        lin = _Solver(self, J)
+        e = np.zeros(J.shape[:-1], dtype=J.dtype)
+        e[:, -1] = -1.0
+        q1 = lin.solve(e).reshape(q.shape)
         g = self._gamma(q, q1)
-        q2 = -np.einsum("nij,nj->ni", Ji, g).reshape(q.shape)
+        q2 = -lin.solve(g).reshape(q.shape)
         q3 = None
         if order >= 3:
-            # q''' = d/dpsi q'': complex step along psi of the acceleration solution
-            # (q(psi + ih) = q + ih q' to O(h^2), which is below rounding)
             h = COMPLEX_STEP
-            qc = q + 1j * h * q1
-            _, Jc = self._phi_jac(qc, 0.0)
-            Jci = np.linalg.inv(Jc)
-            q1c = -Jci[:, :, -1].reshape(q.shape)
-            gc = self._gamma(qc, q1c)
-            q2c = -np.einsum("nij,nj->ni", Jci, gc).reshape(q.shape)
-            q3 = np.imag(q2c) / h
-        return Ji, q1, q2, q3
+            N = q.shape[0]
+            _, Jc = self._phi_jac(q + 1j * h * q1, 0.0)
+            r = (np.einsum("nij,nj->ni", Jc, q2.reshape(N, -1))
+                 + self._gamma(q + 1j * h * q1, q1 + 1j * h * q2))
+            q3 = -lin.solve(np.imag(r) / h).reshape(q.shape)
+        return q1, q2, q3, lin
 
     def _check_rank(self, q) -> None:
         F, J = self._phi_jac(q[None], np.array([self.psi_ref]))
@@ -938,7 +1049,7 @@ class Mechanism:
     def _fail(self, psi, q, F, why: str):
         row = int(np.argmax(np.abs(F[0]))) if F is not None and np.all(np.isfinite(F)) else 0
         loop = self._loop_of_row(row)
-        deg = float(np.degrees(psi))
+        deg = float(np.degrees(np.mod(psi, 2 * np.pi)))
         raise ClosureError(
             f"mechanism {self.name!r} cannot assemble at crank angle psi = {deg:.6g} deg "
             f"(from the upward vertical): {why}; the loop that fails to close is {loop}",
@@ -946,19 +1057,29 @@ class Mechanism:
             loop,
         )
 
-    @staticmethod
-    def _hadamard(J):
-        """``|det J| / prod(column norms)`` in [0, 1] and the sign of ``det J``."""
-        sgn, logdet = np.linalg.slogdet(J)
-        cn = np.sum(np.log(np.sqrt(np.sum(J * J, axis=-2))), axis=-1)
-        return np.exp(logdet - cn), sgn
+    def _hadamard(self, J):
+        """``|det R| / prod(column norms)`` and the sign of ``det R`` (see :class:`_Solver`)."""
+        return _Solver(self, J).hadamard()
 
     def _continuation(self):
-        """Nodes over one revolution from ``psi_ref``, following the drawn branch."""
+        """Nodes over one revolution, following the drawn branch from ``psi_ref``.
+
+        Two fronts leave the drawing, one forward and one backward, each by steps of
+        at most ``STEP_MAX`` with a second-order Taylor predictor and step control;
+        both are solved in the same batched Newton calls. They meet half a revolution
+        away, where they must find the same assembly. Returns ``(psi, q, q', q'',
+        sign det)`` at the nodes, ``psi`` from ``psi_ref - pi`` to ``psi_ref + pi``.
+        """
         if self._nodes is not None:
             return self._nodes
         if np.iscomplexobj(self._origin) or np.iscomplexobj(self._ra_loc):
             raise ModelError("a complex-perturbed mechanism is solved only from a real seed")
+        if self._warm is not None:
+            nodes = self._warm_nodes(self._warm)
+            self._warm = None
+            if nodes is not None:
+                self._nodes = nodes
+                return nodes
         q0 = self.reference_pose()
         self._check_rank(q0)
         psi0 = float(self.psi_ref)
@@ -968,48 +1089,81 @@ class Mechanism:
                        "assembled?)")
         L = self.length_scale
         scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
-        Ji, q1, q2, _ = self._derivs(J, q)
-        had, sgn0 = self._hadamard(J)
-        nodes_psi, nodes_q, nodes_q1, nodes_q2 = [psi0], [q[0]], [q1[0]], [q2[0]]
-        step = STEP_MAX
-        psi_c, qc, q1c, q2c = psi0, q[0], q1[0], q2[0]
-        end = psi0 + 2 * np.pi
-        while psi_c < end - 1e-12:
-            h = min(step, end - psi_c)
-            pred = qc + h * q1c + 0.5 * h * h * q2c
-            qn, F, J, ok, it = self._newton(pred[None], np.array([psi_c + h]))
-            good = bool(ok[0])
-            if good:
-                jump = np.max(np.abs((qn[0] - pred).reshape(-1) * scale))
-                had, sgn = self._hadamard(J)
-                if jump > BRANCH_JUMP * h or sgn[0] != sgn0[0] or had[0] < SINGULAR_RATIO:
-                    good = False
-            if not good:
-                if h > STEP_MIN:
-                    step = h / 4
-                    continue
-                self._diagnose(psi_c, h, qc, q1c, q2c, sgn0[0])
-            psi_c += h
-            Ji, q1, q2, _ = self._derivs(J, qn)
-            qc, q1c, q2c = qn[0], q1[0], q2[0]
-            nodes_psi.append(psi_c)
-            nodes_q.append(qc)
-            nodes_q1.append(q1c)
-            nodes_q2.append(q2c)
-            step = min(STEP_MAX, step * (2.0 if it <= 3 else 1.0))
-        # back where we started, in the same assembly (angles modulo 2 pi)?
-        d = (nodes_q[-1] - nodes_q[0]).reshape(-1, 3)
+        q1, q2, _, lin = self._derivs(J, q)
+        _, sgn0 = lin.hadamard()
+        sgn0 = float(sgn0[0])
+        direction = np.array([1.0, -1.0])
+        psi_c = np.array([psi0, psi0])
+        qc, q1c, q2c = np.repeat(q, 2, 0), np.repeat(q1, 2, 0), np.repeat(q2, 2, 0)
+        step = np.array([STEP_MAX, STEP_MAX])
+        left = np.array([np.pi, np.pi])
+        nodes = [[(psi0, q[0], q1[0], q2[0])], []]
+        while np.any(left > 1e-12):
+            act = np.flatnonzero(left > 1e-12)
+            h = np.minimum(step[act], left[act]) * direction[act]
+            hh = h[:, None, None]
+            pred = qc[act] + hh * q1c[act] + 0.5 * hh * hh * q2c[act]
+            qn, F, J, ok, it = self._newton(pred, psi_c[act] + h)
+            jump = np.max(np.abs((qn - pred).reshape(act.size, -1) * scale), axis=-1)
+            lin = _Solver(self, J)
+            had, sgn = lin.hadamard()
+            good = ok & (jump <= BRANCH_JUMP * np.abs(h)) & (sgn == sgn0) & (had >= SINGULAR_RATIO)
+            if np.any(good):
+                q1n, q2n, _, _ = self._derivs(J[good], qn[good])
+            for j, (f, g) in enumerate(zip(act, good, strict=True)):
+                if not g:
+                    if abs(h[j]) > STEP_MIN:
+                        step[f] = abs(h[j]) / 4
+                        continue
+                    self._diagnose(psi_c[f], h[j], qc[f], q1c[f], q2c[f], sgn0)
+                k = int(np.sum(good[:j]))
+                psi_c[f] += h[j]
+                left[f] -= abs(h[j])
+                qc[f], q1c[f], q2c[f] = qn[j], q1n[k], q2n[k]
+                nodes[f].append((psi_c[f], qn[j], q1n[k], q2n[k]))
+                step[f] = min(STEP_MAX, step[f] * (2.0 if it <= 3 else 1.0))
+        # the fronts meet half a revolution away: the same assembly (angles modulo 2 pi)?
+        d = (nodes[0][-1][1] - nodes[1][-1][1]).reshape(-1, 3)
         d[:, 2] = np.angle(np.exp(1j * d[:, 2]))
         if np.max(np.abs(d[:, :2])) > 1e-8 * L or np.max(np.abs(d[:, 2])) > 1e-8:
             raise BranchError(
-                f"mechanism {self.name!r}: after one crank revolution from psi = "
-                f"{np.degrees(psi0):.6g} deg the linkage arrives in another assembly "
-                f"(a body is displaced by {np.max(np.abs(d[:, :2])) * 1e3:.3g} mm): the path "
-                f"crosses a bifurcation"
+                f"mechanism {self.name!r}: followed forward and backward from the drawing at "
+                f"psi = {np.degrees(psi0):.6g} deg, the linkage arrives at psi = "
+                f"{np.degrees(psi0 + np.pi):.6g} deg in two different assemblies (a body "
+                f"differs by {np.max(np.abs(d[:, :2])) * 1e3:.3g} mm): the path crosses a "
+                f"bifurcation"
             )
-        self._nodes = (np.array(nodes_psi), np.array(nodes_q), np.array(nodes_q1),
-                       np.array(nodes_q2), float(sgn0[0]))
+        allnodes = nodes[1][::-1] + nodes[0]
+        self._nodes = tuple(np.array([n[i] for n in allnodes]) for i in range(4)) + (sgn0,)
         return self._nodes
+
+    def _warm_nodes(self, other: Mechanism):
+        """Nodes from those of a similar mechanism (one batched Newton), or None."""
+        try:
+            opsi, oq, _, _, osgn = other._continuation()
+        except (AssemblyError, ModelError):
+            return None
+        if len(other.bodies) != len(self.bodies) or other.m != self.m:
+            return None
+        # re-express the poses in this mechanism's body frames (origins may differ)
+        shift = self._origin[1:] - other._origin[1:]
+        c, s = np.cos(oq[..., 2]), np.sin(oq[..., 2])
+        pred = oq.copy()
+        pred[..., 0] += c * shift[:, 0] - s * shift[:, 1]
+        pred[..., 1] += s * shift[:, 0] + c * shift[:, 1]
+        pred[:, self._ic - 1, 2] = self.psi_ref - opsi
+        q, F, J, ok, _ = self._newton(pred, opsi)
+        L = self.length_scale
+        scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
+        jump = np.max(np.abs((q - pred).reshape(len(opsi), -1) * scale))
+        if not np.all(ok) or jump > BRANCH_JUMP * 0.1:
+            return None
+        lin = _Solver(self, J)
+        had, sgn = lin.hadamard()
+        if np.any(sgn != osgn) or np.any(had < SINGULAR_RATIO):
+            return None
+        q1, q2, _, _ = self._derivs(J, q)
+        return opsi.copy(), q, q1, q2, osgn
 
     def _diagnose(self, psi_c, h, qc, q1c, q2c, sgn0):
         """A continuation step failed at the smallest step: name the cause and raise.
@@ -1022,7 +1176,7 @@ class Mechanism:
         _, Jc = self._phi_jac(qc[None], np.array([psi_c]))
         had, _ = self._hadamard(Jc)
         beyond, last_F = False, None
-        for off in (1e-5, 1e-4, 1e-3, 1e-2):
+        for off in np.sign(h) * np.array([1e-5, 1e-4, 1e-3, 1e-2]):
             for start in (qc + off * q1c + 0.5 * off * off * q2c, qc):
                 _, F, _, ok, _ = self._newton(start[None], np.array([psi_c + off]))
                 beyond = beyond or bool(ok[0])
@@ -1046,17 +1200,27 @@ class Mechanism:
 
     # ----- positions at arbitrary crank angles ------------------------------------------------
     def _seed(self, psi) -> Array:
-        """Predictor at real crank angles from the nearest continuation node."""
+        """Predictor at real crank angles: quintic Hermite interpolation between the two
+        continuation nodes around each angle (from ``q``, ``q'``, ``q''`` at both)."""
         nodes_psi, nq, nq1, nq2, _ = self._continuation()
         psi = np.asarray(psi, dtype=float)
         p0 = nodes_psi[0]
         wrapped = p0 + np.mod(psi - p0, 2 * np.pi)
-        k = np.clip(np.searchsorted(nodes_psi, wrapped), 1, len(nodes_psi) - 1)
-        k = np.where(wrapped - nodes_psi[k - 1] < nodes_psi[k] - wrapped, k - 1, k)
-        h = (wrapped - nodes_psi[k])[:, None, None]
-        pred = nq[k] + h * nq1[k] + 0.5 * h * h * nq2[k]
+        k = np.clip(np.searchsorted(nodes_psi, wrapped) - 1, 0, len(nodes_psi) - 2)
+        dh = (nodes_psi[k + 1] - nodes_psi[k])[:, None, None]
+        t = (wrapped - nodes_psi[k])[:, None, None] / dh
+        t2, t3 = t * t, t * t * t
+        # quintic Hermite basis on [0, 1] (values, first and second derivatives at both ends)
+        h0 = 1 - 10 * t3 + 15 * t2 * t2 - 6 * t3 * t2
+        h1 = t - 6 * t3 + 8 * t2 * t2 - 3 * t3 * t2
+        h2 = 0.5 * (t2 - 3 * t3 + 3 * t2 * t2 - t3 * t2)
+        h3 = 0.5 * (t3 - 2 * t2 * t2 + t3 * t2)
+        h4 = -4 * t3 + 7 * t2 * t2 - 3 * t3 * t2
+        h5 = 10 * t3 - 15 * t2 * t2 + 6 * t3 * t2
+        pred = (h0 * nq[k] + h1 * dh * nq1[k] + h2 * dh * dh * nq2[k]
+                + h5 * nq[k + 1] + h4 * dh * nq1[k + 1] + h3 * dh * dh * nq2[k + 1])
         pred[:, self._ic - 1, 2] -= (psi - wrapped)
-        self._seed_step = h[:, 0, 0]
+        self._seed_step = np.minimum(t, 1 - t)[:, 0, 0] * dh[:, 0, 0]
         return pred
 
     def _solve_real(self, psi) -> tuple[Array, Array]:
@@ -1115,10 +1279,12 @@ class Mechanism:
         else:
             q0, _ = _seed._solve_real(np.real(psi))
             F, J = self._phi_jac(q0, psi)
-            q = q0 - np.linalg.solve(J, F[..., None])[..., 0].reshape(q0.shape)
+            q = q0 - _Solver(self, J).solve(F).reshape(q0.shape)
             _, J = self._phi_jac(q, psi)
-        Ji, q1, q2, q3 = self._derivs(J, q, order)
-        return Configuration(psi, q, q1, q2, q3, Ji, self)
+        q1, q2, q3, lin = self._derivs(J, q, order)
+        c = Configuration(psi, q, q1, q2, q3, J, self)
+        c._lin = lin
+        return c
 
     # ----- dead centres and kinematics over theta ----------------------------------------
     def _slide_y(self, c: Configuration) -> list[Array]:
@@ -1144,26 +1310,45 @@ class Mechanism:
         nodes_psi, nq, nq1, nq2, _ = self._continuation()
         y = self._slide_y(Configuration(nodes_psi, nq, nq1, nq2, None, None, self))
         y1, y2 = y[1][:-1], y[2][:-1]  # the last node is the first one, a revolution on
-        k = len(y1)
         flips = np.flatnonzero(np.sign(y1) != np.sign(np.roll(y1, -1)))
         if flips.size != 2:
             raise ModelError(
                 f"mechanism {self.name!r}: the slide reverses {flips.size} times per crank "
                 f"revolution; a press drive must make exactly one stroke (2 reversals)"
             )
-        # start each Newton on y' = 0 from the closer bracket node's Newton step
-        p0, p1 = nodes_psi[flips], nodes_psi[flips + 1]
-        f0, f1 = y1[flips], y1[(flips + 1) % k]
-        d0, d1 = y2[flips], y2[(flips + 1) % k]
-        psi = np.where(np.abs(f0) < np.abs(f1), p0 - f0 / d0, p1 - f1 / d1)
-        inside = (psi > p0) & (psi < p1)
-        psi = np.where(inside, psi, p0 - f0 * (p1 - p0) / (f1 - f0))
+        if self._warm_dead is not None:
+            psi = np.array(self._warm_dead)
+            psi = nodes_psi[0] + np.mod(psi - nodes_psi[0], 2 * np.pi)
+            self._warm_dead = None
+        else:
+            # start: the extremum of the quintic Hermite interpolant of y on the bracket
+            p0, dh = nodes_psi[flips], nodes_psi[flips + 1] - nodes_psi[flips]
+            a0, a1, a2 = y1[flips] * dh, y2[flips] * dh * dh, y[2][flips + 1] * dh * dh
+            b1, b0 = y[1][flips + 1] * dh, y[0][flips + 1] - y[0][flips]
+            t = np.clip(a0 / (a0 - b1), 0.0, 1.0)
+            for _ in range(8):  # Newton on the interpolant's derivative, in t
+                t2, t3, t4 = t * t, t**3, t**4
+                d1 = (a0 * (1 - 18 * t2 + 32 * t3 - 15 * t4)
+                      + a1 * 0.5 * (2 * t - 9 * t2 + 12 * t3 - 5 * t4)
+                      + a2 * 0.5 * (3 * t2 - 8 * t3 + 5 * t4)
+                      + b1 * (-12 * t2 + 28 * t3 - 15 * t4)
+                      + b0 * (30 * t2 - 60 * t3 + 30 * t4))
+                d2 = (a0 * (-36 * t + 96 * t2 - 60 * t3)
+                      + a1 * 0.5 * (2 - 18 * t + 36 * t2 - 20 * t3)
+                      + a2 * 0.5 * (6 * t - 24 * t2 + 20 * t3)
+                      + b1 * (-24 * t + 84 * t2 - 60 * t3)
+                      + b0 * (60 * t - 180 * t2 + 120 * t3))
+                t = np.clip(t - d1 / d2, 0.0, 1.0)
+            psi = p0 + t * dh
         for _ in range(30):
             c = self.configuration(psi)
             y = self._slide_y(c)
             step = y[1] / y[2]
             psi = psi - step
-            if np.all(np.abs(step) < 1e-14 * (1 + np.abs(psi))):
+            if np.all(np.abs(step) < 1e-8):
+                # quadratic convergence: the error left is ~ step^2; the height moves
+                # by y' (-step) + y'' step^2 / 2 = -y'' step^2 / 2
+                y = [y[0] - 0.5 * y[2] * step * step]
                 break
         else:
             raise ConvergenceError(f"dead centres of {self.name!r}: Newton did not converge")
@@ -1335,12 +1520,12 @@ class Mechanism:
                           np.asarray(self._process(h)), 0.0)
             add_force(bsl, rxs, rys, 0 * Fp, Fp)
         rhs0 = (Q[:, 1:, :].reshape(N, -1) - self._mdiag * qdd.reshape(N, -1))
-        Ji = c.jac_inv
-        lam = np.einsum("nji,nj->ni", Ji, rhs0)
+        lin = c._lin if getattr(c, "_lin", None) is not None else _Solver(self, c.jac)
         iterations = 0
         use_f = friction and self._friction
+        lam = lin.solve_t(rhs0, reuse=use_f)
         if use_f:
-            lam, iterations, extra = self._friction_solve(c, qf, vf, rhs0, lam)
+            lam, iterations, extra = self._friction_solve(c, qf, vf, rhs0, lam, lin)
         nr, npr = self._nr, self._np
         Rx, Ry = lam[:, 0:2 * nr:2], lam[:, 1:2 * nr:2]
         h1, h2 = lam[:, 2 * nr:2 * nr + 2 * npr:2], lam[:, 2 * nr + 1:2 * nr + 2 * npr:2]
@@ -1406,11 +1591,10 @@ class Mechanism:
         self._last_guide = (ux, uy, wbx, wby, pxb, pyb)
         return m_a, f_b, power
 
-    def _friction_solve(self, c, qf, vf, rhs0, lam):
+    def _friction_solve(self, c, qf, vf, rhs0, lam, lin):
         N = qf.shape[0]
         nb = len(self.bodies)
         nr, npr = self._nr, self._np
-        Ji = c.jac_inv
 
         def q_friction(lam):
             Rx, Ry = lam[:, 0:2 * nr:2], lam[:, 1:2 * nr:2]
@@ -1434,7 +1618,7 @@ class Mechanism:
         scale = np.max(np.abs(np.real(lam)), axis=-1) + 1e-300
         scale_im = np.max(np.abs(np.imag(lam)), axis=-1) + 1e-300
         for it in range(1, FRICTION_MAX_ITER + 1):
-            new = np.einsum("nji,nj->ni", Ji, rhs0 + q_friction(lam))
+            new = lin.solve_t(rhs0 + q_friction(lam), reuse=True)
             ch = delta(np.real(new), np.real(lam))
             ch_im = delta(np.imag(new), np.imag(lam)) if np.iscomplexobj(new) else 0 * ch
             lam = new

@@ -177,16 +177,26 @@ class LinkageDrive:
         return [v.unit for v in self.VARIABLES]
 
     def with_(self, **changes) -> LinkageDrive:
-        """A copy with some design variables or options changed."""
+        """A copy with some design variables or options changed.
+
+        If this drive's mechanism has been solved, the copy's solution starts from it
+        (see ``warm`` of :class:`~pressopt.mechanism.linkage.Mechanism`).
+        """
         vals = dict(zip(self.names, self.x, strict=True)) | self.options | changes
-        return type(self)(**vals)
+        new = type(self)(**vals)
+        if self._mech is not None and self._mech._nodes is not None:
+            new._mech = new.build(new.x, warm=self._mech)
+        return new
 
     def values(self, x=None) -> dict:
         x = self.x if x is None else x
         return dict(zip(self.names, x, strict=True))
 
-    def build(self, x=None) -> Mechanism:
-        """The mechanism of design ``x`` (default: this drive's); complex-safe."""
+    def build(self, x=None, warm: Mechanism | None = None) -> Mechanism:
+        """The mechanism of design ``x`` (default: this drive's); complex-safe.
+
+        ``warm``: a solved mechanism of a nearby design whose solution seeds this one.
+        """
         raise NotImplementedError
 
     @property
@@ -277,7 +287,7 @@ class CrankSliderLinkage(LinkageDrive):
     OPTIONS = _COMMON_OPTIONS | {"crank_density": 0.0, "rod_density": 0.0,
                                  "crank_mass": None, "rod_mass": None}
 
-    def build(self, x=None) -> Mechanism:
+    def build(self, x=None, warm: Mechanism | None = None) -> Mechanism:
         r, l, e = self.x if x is None else x
         if np.real(l) <= np.real(r) + abs(np.real(e)):
             raise AssemblyError(f"the crank-slider cannot assemble: l = {np.real(l) * 1e3:.6g} mm"
@@ -301,7 +311,8 @@ class CrankSliderLinkage(LinkageDrive):
             Prismatic(GROUND, "slide", B, (0.0, 1.0), "guide", mu=o["guide_mu"]),
         ]
         return Mechanism(bodies, joints, "crank", ("slide", B), psi_ref=0.0,
-                         process=o["process"], gravity=o["gravity"], name="crank-slider")
+                         process=o["process"], gravity=o["gravity"], name="crank-slider",
+                         warm=warm)
 
 
 class KnuckleJointDrive(LinkageDrive):
@@ -330,7 +341,7 @@ class KnuckleJointDrive(LinkageDrive):
     )
     OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "link_density": 40.0, "knee_side": 1.0}
 
-    def build(self, x=None) -> Mechanism:
+    def build(self, x=None, warm: Mechanism | None = None) -> Mechanism:
         r, l, a, b, xg, yg, xs = self.x if x is None else x
         o = self.options
         O, A, Gp = (0.0, 0.0), (0.0 * r, r), (xg, yg)
@@ -356,7 +367,8 @@ class KnuckleJointDrive(LinkageDrive):
             Prismatic(GROUND, "slide", S, (0.0, 1.0), "guide", mu=o["guide_mu"]),
         ]
         return Mechanism(bodies, joints, "crank", ("slide", S), psi_ref=0.0,
-                         process=o["process"], gravity=o["gravity"], name="knuckle-joint")
+                         process=o["process"], gravity=o["gravity"], name="knuckle-joint",
+                         warm=warm)
 
 
 class SixBarDrive(LinkageDrive):
@@ -380,7 +392,8 @@ class SixBarDrive(LinkageDrive):
         DesignVariable("l", 0.187, 0.1, 1.0, "mm", "coupler length (crank pin to lever)"),
         DesignVariable("g1", 0.271, 0.05, 0.8, "mm", "lever arm G to B (coupler side)"),
         DesignVariable("g2", 0.172, 0.05, 0.8, "mm", "lever arm G to C (rod side)"),
-        DesignVariable("gamma", np.radians(-36.5), -np.pi, np.pi, "deg", "angle from arm GB to arm GC (CCW)"),
+        DesignVariable("gamma", np.radians(-36.5), -np.pi, np.pi, "deg",
+                       "angle from arm GB to arm GC (CCW)"),
         DesignVariable("x_g", -0.187, -1.5, 1.5, "mm", "frame pivot G of the lever, x"),
         DesignVariable("y_g", 0.146, -1.5, 1.5, "mm", "frame pivot G of the lever, y"),
         DesignVariable("L", 0.291, 0.05, 1.0, "mm", "rod length (lever to slide)"),
@@ -388,7 +401,7 @@ class SixBarDrive(LinkageDrive):
     )
     OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "link_density": 40.0, "lever_side": -1.0}
 
-    def build(self, x=None) -> Mechanism:
+    def build(self, x=None, warm: Mechanism | None = None) -> Mechanism:
         r, l, g1, g2, gamma, xg, yg, L, xs = self.x if x is None else x
         o = self.options
         O, A, Gp = (0.0, 0.0), (0.0 * r, r), (xg, yg)
@@ -420,7 +433,7 @@ class SixBarDrive(LinkageDrive):
             Prismatic(GROUND, "slide", S, (0.0, 1.0), "guide", mu=o["guide_mu"]),
         ]
         return Mechanism(bodies, joints, "crank", ("slide", S), psi_ref=0.0,
-                         process=o["process"], gravity=o["gravity"], name="six-bar")
+                         process=o["process"], gravity=o["gravity"], name="six-bar", warm=warm)
 
 
 def crank_slider(**values) -> CrankSliderLinkage:
