@@ -4,9 +4,10 @@ Full cycle at 360 crank angles for the three templates:
 
 * cold: a new mechanism (continuation over one revolution, dead centres, then
   positions, velocities and accelerations at all angles);
-* cycle: kinematics at 360 angles on a mechanism already followed once (what a
-  second analysis of the same design costs);
-* dynamics: inverse dynamics with and without friction;
+* cycle: kinematics (to the jerk) at 360 new angles on a mechanism already followed
+  once (what another analysis of the same design costs);
+* dyn, dyn+fric: inverse dynamics at 360 new angles without and with friction
+  (positions, velocities and accelerations included);
 * warm: a new, slightly changed design solved from the previous one's solution
   (what an optimiser iteration costs);
 * sensitivities: all design derivatives of s, ds, d2s and the torque.
@@ -35,6 +36,15 @@ def best_of(fun, repeat=20):
     return best
 
 
+_shift = [0.0]
+
+
+def fresh():
+    """A 360-angle grid never solved before (the solver keeps recent solutions)."""
+    _shift[0] += 1e-9
+    return THETA + _shift[0]
+
+
 def bump(h):
     z = (h - 0.005) / 0.004
     return np.where(np.abs(np.real(z)) < 1, 2e5 * (1 - z * z) ** 2, 0.0 * z)
@@ -51,7 +61,7 @@ def main() -> None:
         df = make(**opts, **friction)
 
         def cold(make=make):
-            make(**opts).mechanism.kinematics(THETA, OMEGA)
+            make(**opts).mechanism.kinematics(fresh(), OMEGA)
 
         m = d.mechanism
         m.kinematics(THETA, OMEGA)
@@ -60,11 +70,11 @@ def main() -> None:
         x2 = d.x * (1 + 1e-3)
 
         def warm(d=d, x2=x2):
-            d.build(x2, warm=d.mechanism).kinematics(THETA, OMEGA)
+            d.build(x2, warm=d.mechanism).kinematics(fresh(), OMEGA)
 
-        t = [best_of(cold), best_of(lambda m=m: m.kinematics(THETA, OMEGA)),
-             best_of(lambda m=m: m.inverse_dynamics(THETA, OMEGA)),
-             best_of(lambda mf=mf: mf.inverse_dynamics(THETA, OMEGA)),
+        t = [best_of(cold), best_of(lambda m=m: m.kinematics(fresh(), OMEGA)),
+             best_of(lambda m=m: m.inverse_dynamics(fresh(), OMEGA)),
+             best_of(lambda mf=mf: mf.inverse_dynamics(fresh(), OMEGA)),
              best_of(warm), best_of(lambda d=d: d.sensitivities(THETA, OMEGA), repeat=3)]
         print(f"{name:14s} " + " ".join(f"{1e3 * x:9.2f}" for x in t))
     cs = CrankSlider(0.05, 0.2, 0.006)

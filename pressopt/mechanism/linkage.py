@@ -701,6 +701,7 @@ class Mechanism:
         self._nodes = None
         self._dead = None
         self._warm = warm
+        self._cache: dict = {}
         self._warm_dead = None
         if warm is not None and warm._dead is not None:
             self._warm_dead = (warm._dead.psi_tdc, warm._dead.psi_bdc)
@@ -995,30 +996,43 @@ class Mechanism:
         return out
 
     # ----- Newton and continuation --------------------------------------------------------
-    def _newton(self, q, psi, maxit=NEWTON_MAX_ITER):
-        """Batched Newton; returns q, F, J (at the returned q), converged mask, iterations."""
+    def _newton(self, q, psi, maxit=NEWTON_MAX_ITER, chord: int = 0):
+        """Batched Newton; returns q, F, J (at the returned q), converged mask, iterations.
+
+        ``chord`` steps after the first reuse its Jacobian (the chord method: from a
+        predictor within ``e`` of the solution the error after a full and a chord step
+        is ``O(e^3)``); the residual alone is evaluated before them.
+        """
         tol = NEWTON_TOL * self.length_scale
+        lin0, nchord = None, 0
         for it in range(maxit + 1):
-            F, J = self._phi_jac(q, psi)
+            use_chord = lin0 is not None and nchord < chord
+            F, J = self._phi_jac(q, psi, want_jac=not use_chord)
             res = np.max(np.abs(F), axis=-1)
             ok = res <= tol
             if np.all(ok) or it == maxit:
+                if J is None:
+                    F, J = self._phi_jac(q, psi)
                 return q, F, J, ok, it
             try:
-                dq = _Solver(self, J).solve(F)
+                if use_chord:
+                    nchord += 1
+                else:
+                    lin0 = _Solver(self, J)
+                dq = lin0.solve(F)
             except np.linalg.LinAlgError:  # an exactly singular matrix in the batch
                 dq = np.full(F.shape, np.nan)
             q = q - dq.reshape(q.shape)
         raise AssertionError("unreachable")
 
-    def _derivs(self, J, q, order=2):
+    def _derivs(self, J, q, order=2, lin: _Solver | None = None):
         """``q'``, ``q''`` (and ``q'''``) from the Jacobian at a closed pose; complex-safe.
 
         ``J q' = -Phi_psi``, ``J q'' = -gamma(q, q')``; differentiating the latter,
         ``J q''' = -d/dpsi [J(q) q'' + gamma(q, q')]`` at fixed ``q''``, whose right side
         is one complex-step directional derivative along ``(q', q'')`` (exact).
         """
-        lin = _Solver(self, J)
+        lin = _Solver(self, J) if lin is None else lin
         e = np.zeros(J.shape[:-1], dtype=J.dtype)
         e[:, -1] = -1.0
         q1 = lin.solve(e).reshape(q.shape)
@@ -1223,11 +1237,25 @@ class Mechanism:
         self._seed_step = np.minimum(t, 1 - t)[:, 0, 0] * dh[:, 0, 0]
         return pred
 
-    def _solve_real(self, psi) -> tuple[Array, Array]:
-        """Converged poses (n, n_bodies, 3) and Jacobian at real angles ``psi`` (n,)."""
+    def _solve_real(self, psi) -> tuple[Array, Array, _Solver]:
+        """Converged poses (n, n_bodies, 3), Jacobian and its solver at real angles (n,).
+
+        The last few solutions are kept: kinematics, dynamics and derivatives on the
+        same grid solve the closure once.
+        """
         psi = np.atleast_1d(np.asarray(psi, dtype=float))
+        key = psi.tobytes()
+        if key in self._cache:
+            return self._cache[key]
+        out = self._solve_fresh(psi)
+        if len(self._cache) >= 8:
+            self._cache.pop(next(iter(self._cache)))
+        self._cache[key] = out
+        return out
+
+    def _solve_fresh(self, psi) -> tuple[Array, Array, _Solver]:
         pred = self._seed(psi)
-        q, F, J, ok, _ = self._newton(pred, psi)
+        q, F, J, ok, _ = self._newton(pred, psi, chord=1)
         sgn0 = self._nodes[4]
         if not np.all(ok):
             i = int(np.flatnonzero(~ok)[0])
@@ -1237,7 +1265,8 @@ class Mechanism:
         scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
         jump = np.max(np.abs((q - pred).reshape(q.shape[0], -1) * scale), axis=-1)
         hstep = np.abs(self._seed_step)
-        had, sgn = self._hadamard(J)
+        lin = _Solver(self, J)
+        had, sgn = lin.hadamard()
         bad = (jump > BRANCH_JUMP * np.maximum(hstep, 1e-3)) | (sgn != sgn0)
         if np.any(bad):
             i = int(np.flatnonzero(bad)[0])
@@ -1252,7 +1281,7 @@ class Mechanism:
                 f"at crank angle psi = {np.degrees(psi[i]):.6g} deg",
                 float(psi[i]),
             )
-        return q, J
+        return q, J, lin
 
     def configuration(self, psi, order: int = 2, _seed: Mechanism | None = None) -> Configuration:
         """Solve the positions and their crank-angle derivatives at crank angles ``psi``.
@@ -1275,13 +1304,14 @@ class Mechanism:
         """
         psi = np.atleast_1d(np.asarray(psi))
         if _seed is None:
-            q, J = self._solve_real(psi)
+            q, J, lin = self._solve_real(psi)
         else:
-            q0, _ = _seed._solve_real(np.real(psi))
+            q0, _, _ = _seed._solve_real(np.real(psi))
             F, J = self._phi_jac(q0, psi)
             q = q0 - _Solver(self, J).solve(F).reshape(q0.shape)
             _, J = self._phi_jac(q, psi)
-        q1, q2, q3, lin = self._derivs(J, q, order)
+            lin = None
+        q1, q2, q3, lin = self._derivs(J, q, order, lin)
         c = Configuration(psi, q, q1, q2, q3, J, self)
         c._lin = lin
         return c
