@@ -1,0 +1,778 @@
+"""Study files: TOML → :class:`Study` dataclasses → :class:`~pressopt.problem.DesignProblem`.
+
+A study file states one press design study in the units people write (``"50 mm"``,
+``"250 rpm"``, ``"12 deg"``): the drive, its masses and friction, the stations and
+their process loads, the objectives, the constraints, the design variables and the
+solver, Pareto and sensitivity settings (schema: ``studies/README.md``). Every key
+is checked before any computation, python-control style: an unknown key raises
+:class:`~pressopt.errors.StudyError` listing the allowed keys, and every message
+names the file, the key path (``design.r.bounds``), the value and what is allowed.
+
+>>> study = load_study("studies/paper.toml")          # doctest: +SKIP
+>>> problem = study.problem()                          # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .dynamics import Friction, Masses
+from .errors import ModelError, PressoptError, StudyError
+from .loads import BlankingLoad, DrawingLoad, ProcessLoad, TabulatedLoad
+from .mechanism.crank_slider import CrankSlider
+from .press import Press, Station
+from .problem import CONSTRAINTS, OBJECTIVES, ConstraintSpec, DesignProblem, DesignSpace, Variable
+from .units import UNITS, to_si, units_of
+
+__all__ = [
+    "Study",
+    "Drive",
+    "DesignVariable",
+    "SolverSettings",
+    "ParetoSettings",
+    "SensitivitySettings",
+    "ReferenceFigure",
+    "load_study",
+    "parse_study",
+    "DRIVE_VARIABLES",
+]
+
+#: study-file name of each design variable → field of Press
+DRIVE_VARIABLES = {"r": "r", "l": "l", "e": "e", "speed": "omega", "phi": "phi"}
+#: SI dimension and display unit of each drive key
+DRIVE_UNITS = {"r": ("m", "mm"), "l": ("m", "mm"), "e": ("m", "mm"),
+               "speed": ("rad/s", "rpm"), "phi": ("rad", "deg")}
+DRIVE_KINDS = ("crank_slider",)
+PARETO_METHODS = ("weighted_sum", "epsilon")
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+# keys of the constraint tables beside `bound` and `enabled`, per kind, with dimensions
+_CONSTRAINT_EXTRA: dict[str, dict[str, str]] = {
+    "stroke_tolerance": {"target": "m"},
+    "impact_speed_max": {"height": "m"},
+    "feed_window_min": {"height": "m"},
+    "rated_force_min": {"height": "m", "torque_capacity": "N*m"},
+    "load_under_curve": {"torque_capacity": "N*m"},
+}
+
+
+# ----- the dataclasses --------------------------------------------------------------
+@dataclass(frozen=True)
+class Drive:
+    """The base drive [SI]: an offset crank–slider."""
+
+    kind: str
+    r: float
+    l: float
+    e: float
+    omega: float
+    phi: float
+
+
+@dataclass(frozen=True)
+class DesignVariable:
+    """One design variable of the study [SI]: its bounds, start and fixed flag."""
+
+    name: str  # study-file name (r, l, e, speed, phi)
+    lower: float
+    upper: float
+    start: float
+    fixed: bool = False
+    scale: float | None = None
+
+    @property
+    def field(self) -> str:
+        """The field of :class:`~pressopt.press.Press` it sets."""
+        return DRIVE_VARIABLES[self.name]
+
+    @property
+    def unit(self) -> str:
+        return DRIVE_UNITS[self.name][1]
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    backend: str = "clarabel"
+    tol: float = 1e-8
+    max_iter: int = 200
+
+
+@dataclass(frozen=True)
+class ParetoSettings:
+    enabled: bool = True
+    method: str = "weighted_sum"
+    points: int = 12
+    objectives: tuple[str, ...] = OBJECTIVES
+
+
+@dataclass(frozen=True)
+class SensitivitySettings:
+    enabled: bool = True
+    constraints: bool = True  # re-solve with each constraint's bound moved
+    step: float = 0.02  # relative move of a bound for the re-solve check
+    elasticities: bool = True
+    screening: int = 0  # Morris trajectories (0: off)
+    seed: int = 1
+
+
+@dataclass(frozen=True)
+class ReferenceFigure:
+    """A figure a source reports, to be shown beside the computed one."""
+
+    quantity: str
+    metric: str
+    design: str  # "baseline" or "optimum"
+    value: float  # in `unit`
+    unit: str
+    note: str = ""
+
+
+@dataclass
+class Study:
+    """A validated study: everything needed to build and solve its problem (SI inside)."""
+
+    name: str
+    path: Path | None
+    hash: str
+    text: str
+    description: str
+    drive: Drive
+    masses: Masses
+    friction: Friction
+    stations: tuple[Station, ...]
+    weights: dict[str, float]
+    window: tuple[float, float]
+    normalisation: dict[str, float] | None
+    constraints: tuple[ConstraintSpec, ...]
+    variables: tuple[DesignVariable, ...]
+    solver: SolverSettings = field(default_factory=SolverSettings)
+    pareto: ParetoSettings = field(default_factory=ParetoSettings)
+    sensitivity: SensitivitySettings = field(default_factory=SensitivitySettings)
+    output: Path | None = None
+    reference: tuple[ReferenceFigure, ...] = ()
+
+    def press(self) -> Press:
+        """The baseline press."""
+        d = self.drive
+        return Press(r=d.r, l=d.l, e=d.e, omega=d.omega, phi=d.phi, stations=self.stations,
+                     masses=self.masses, friction=self.friction)
+
+    def space(self) -> DesignSpace:
+        order = {n: i for i, n in enumerate(DRIVE_VARIABLES)}
+        vs = sorted(self.variables, key=lambda v: order[v.name])
+        return DesignSpace([Variable(v.field, v.lower, v.upper, fixed=v.fixed, scale=v.scale)
+                            for v in vs])
+
+    def problem(self) -> DesignProblem:
+        """The study's :class:`~pressopt.problem.DesignProblem` (base = the drive)."""
+        return DesignProblem(self.press(), self.space(), weights=dict(self.weights),
+                             constraints=self.constraints, window=self.window,
+                             normalisation=None if self.normalisation is None
+                             else dict(self.normalisation))
+
+    def start(self) -> np.ndarray:
+        """The optimiser's start vector [SI] (free variables, in the space's order)."""
+        by_field = {v.field: v for v in self.variables}
+        return np.array([by_field[n].start for n in self.space().names])
+
+    def output_dir(self, override: str | Path | None = None) -> Path:
+        if override is not None:
+            return Path(override)
+        return self.output if self.output is not None else Path("reports") / self.name
+
+
+# ----- strict tables ------------------------------------------------------------------
+class _Table:
+    """A TOML table whose keys are taken one by one; ``done()`` rejects the rest."""
+
+    def __init__(self, data: Any, path: str, file: str):
+        self.file, self.path = file, path
+        if not isinstance(data, dict):
+            self.fail(data, f"must be a table ({{ key = value, ... }}), got a {_kind(data)}")
+        self.data = data
+        self.allowed: list[str] = []
+
+    def key(self, k: str) -> str:
+        return f"{self.path}.{k}" if self.path else k
+
+    def fail(self, value: Any, what: str, key: str | None = None) -> None:
+        where = self.key(key) if key is not None else (self.path or "(top level)")
+        raise StudyError(f"{self.file}: {where} = {_show(value)}: {what}")
+
+    def has(self, k: str) -> bool:
+        return k in self.data
+
+    def get(self, k: str, conv, default: Any = ..., **kw) -> Any:
+        self.allowed.append(k)
+        if k not in self.data:
+            if default is ...:
+                raise StudyError(f"{self.file}: {self.key(k)} is missing (required)"
+                                 + (f"; {kw['hint']}" if "hint" in kw else ""))
+            return default
+        value = self.data[k]
+        try:
+            return conv(value)
+        except (_Bad, ModelError) as exc:
+            self.fail(value, str(exc), k)
+
+    def table(self, k: str, required: bool = False) -> _Table:
+        self.allowed.append(k)
+        if k not in self.data:
+            if required:
+                raise StudyError(f"{self.file}: table [{self.key(k)}] is missing (required)")
+            return _Table({}, self.key(k), self.file)
+        return _Table(self.data[k], self.key(k), self.file)
+
+    def done(self) -> None:
+        extra = [k for k in self.data if k not in self.allowed]
+        if extra:
+            k = extra[0]
+            where = f"[{self.path}]" if self.path else "the top level"
+            raise StudyError(
+                f"{self.file}: unknown key {self.key(k)!r} in {where}; allowed keys: "
+                f"{sorted(set(self.allowed))}")
+
+
+class _Bad(Exception):
+    """A converter's complaint; the table adds the file, key and value."""
+
+
+def _kind(v: Any) -> str:
+    return {bool: "boolean", int: "integer", float: "number", str: "string", list: "list",
+            dict: "table"}.get(type(v), type(v).__name__)
+
+
+def _show(v: Any) -> str:
+    if isinstance(v, dict):
+        return "{...}"
+    text = repr(v) if not isinstance(v, str) else f'"{v}"'
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+# converters ------------------------------------------------------------------------
+def _quantity(dim: str, lo: float | None = None, hi: float | None = None,
+              lo_open: bool = False, unit: str | None = None):
+    """A quantity of SI dimension ``dim`` (with a unit unless dimensionless), in a range."""
+
+    def conv(v):
+        if isinstance(v, bool) or not isinstance(v, str | int | float):
+            raise _Bad(f"must be a quantity such as {_example(dim)}, got a {_kind(v)}")
+        if dim != "1" and not isinstance(v, str):
+            raise _Bad(f"needs a unit: write it as a string such as {_example(dim)} "
+                       f"(units of {dim}: {units_of(dim)})")
+        try:
+            x = to_si(v, dim)
+        except StudyError as exc:
+            raise _Bad(str(exc)) from None
+        _range(x, lo, hi, lo_open, unit or _display(dim))
+        return x
+    return conv
+
+
+def _display(dim: str) -> str:
+    return {"m": "mm", "rad": "deg", "rad/s": "rpm", "N": "N", "N*m": "N*m", "kg": "kg",
+            "kg*m^2": "kg*m^2", "m/s": "m/s", "1": "1"}.get(dim, dim)
+
+
+def _example(dim: str) -> str:
+    return {"m": '"50 mm"', "rad": '"12 deg"', "rad/s": '"250 rpm"', "N": '"12 kN"',
+            "N*m": '"800 N*m"', "kg": '"2.5 kg"', "kg*m^2": '"0.35 kg*m^2"',
+            "m/s": '"0.5 m/s"', "1": '0.5 or "1 %"'}.get(dim, f'"1 {dim}"')
+
+
+def _range(x: float, lo, hi, lo_open: bool, unit: str) -> None:
+    s = UNITS[unit][0] if unit in UNITS else 1.0
+    if lo is not None and (x < lo or (lo_open and x == lo)):
+        op = ">" if lo_open else ">="
+        raise _Bad(f"must be {op} {lo / s:.6g} {unit}")
+    if hi is not None and x > hi:
+        raise _Bad(f"must be <= {hi / s:.6g} {unit}")
+
+
+def _number(lo=None, hi=None, lo_open=False, integer=False):
+    def conv(v):
+        if isinstance(v, bool) or not isinstance(v, int | float):
+            raise _Bad(f"must be {'an integer' if integer else 'a number'}, got a {_kind(v)}")
+        if integer and not isinstance(v, int):
+            raise _Bad("must be an integer")
+        if not math.isfinite(v):
+            raise _Bad("must be a finite number")
+        _range(float(v), lo, hi, lo_open, "1")
+        return int(v) if integer else float(v)
+    return conv
+
+
+def _boolean(v):
+    if not isinstance(v, bool):
+        raise _Bad(f"must be true or false, got a {_kind(v)}")
+    return v
+
+
+def _string(choices=None, pattern=None, what=""):
+    def conv(v):
+        if not isinstance(v, str):
+            raise _Bad(f"must be a string, got a {_kind(v)}")
+        if choices is not None and v not in choices:
+            raise _Bad(f"allowed: {list(choices)}")
+        if pattern is not None and not pattern.match(v):
+            raise _Bad(what)
+        return v
+    return conv
+
+
+def _pair(dim: str):
+    q = _quantity(dim)
+
+    def conv(v):
+        if not (isinstance(v, list) and len(v) == 2):
+            raise _Bad(f"must be a list of two quantities [lower, upper] such as "
+                       f"[{_example(dim)}, {_example(dim)}]")
+        return q(v[0]), q(v[1])
+    return conv
+
+
+def _quantities(dim: str, lo=None):
+    q = _quantity(dim, lo=lo)
+
+    def conv(v):
+        if not isinstance(v, list) or len(v) < 2:
+            raise _Bad(f"must be a list of at least two quantities such as "
+                       f"[{_example(dim)}, ...]")
+        return [q(x) for x in v]
+    return conv
+
+
+# ----- parsing --------------------------------------------------------------------------
+def load_study(path: str | Path) -> Study:
+    """Read and validate a study file (raises :class:`StudyError` on any mistake)."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise StudyError(f"{path}: no such study file") from None
+    except IsADirectoryError:
+        raise StudyError(f"{path}: is a directory, not a study file") from None
+    except OSError as exc:
+        raise StudyError(f"{path}: cannot read the study file ({exc.strerror})") from None
+    return parse_study(raw, path)
+
+
+def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
+    """Validate the bytes (or text) of a study file; ``path`` names it in messages."""
+    raw_bytes = raw.encode() if isinstance(raw, str) else raw
+    file = str(path) if path is not None else "<study>"
+    try:
+        text = raw_bytes.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise StudyError(f"{file}: not UTF-8 text ({exc})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(f"{file}: not valid TOML: {exc}") from None
+    digest = hashlib.sha256(raw_bytes).hexdigest()
+    top = _Table(data, "", file)
+    stem = Path(path).stem if path is not None else "study"
+    name = top.get("name", _string(pattern=NAME_PATTERN,
+                                   what="use letters, digits, '_', '-' or '.' (it names "
+                                        "the output folder)"), default=None)
+    if name is None:
+        if not NAME_PATTERN.match(stem):
+            top.fail(stem, "the file name cannot name the output folder: give `name`", "name")
+        name = stem
+    description = top.get("description", _string(), default="")
+
+    drive = _drive(top.table("drive", required=True))
+    masses = _masses(top.table("masses"))
+    friction = _friction(top.table("friction"))
+    stations = _stations(top, file)
+    weights, window, normalisation = _objectives(top.table("objectives"))
+    constraints = _constraints(top.table("constraints"))
+    variables = _design(top.table("design", required=True), drive, file)
+    solver = _solver(top.table("solver"))
+    pareto = _pareto(top.table("pareto"), weights)
+    sens = _sensitivity(top.table("sensitivity"))
+    out = top.table("output")
+    folder = out.get("folder", _string(), default=None)
+    out.done()
+    reference = _reference(top, file)
+    top.done()
+
+    study = Study(
+        name=name, path=Path(path) if path is not None else None, hash=digest, text=text,
+        description=description, drive=drive, masses=masses, friction=friction,
+        stations=stations, weights=weights, window=window, normalisation=normalisation,
+        constraints=constraints, variables=variables, solver=solver, pareto=pareto,
+        sensitivity=sens, output=Path(folder) if folder else None, reference=reference,
+    )
+    _check_whole(study, file)
+    return study
+
+
+def _drive(t: _Table) -> Drive:
+    kind = t.get("kind", _string(DRIVE_KINDS), default="crank_slider")
+    r = t.get("r", _quantity("m", lo=0.0, lo_open=True))
+    l_ = t.get("l", _quantity("m", lo=0.0, lo_open=True))
+    e = t.get("e", _quantity("m"), default=0.0)
+    omega = t.get("speed", _quantity("rad/s", lo=0.0, lo_open=True, unit="rpm"))
+    phi = t.get("phi", _quantity("rad", lo=-math.pi, hi=math.pi, unit="deg"), default=0.0)
+    t.done()
+    if not l_ > r + abs(e):
+        t.fail(t.data["l"], f"the drive cannot assemble: needs l > r + |e| = "
+                            f"{(r + abs(e)) * 1e3:.6g} mm", "l")
+    return Drive(kind, r, l_, e, omega, phi)
+
+
+def _masses(t: _Table) -> Masses:
+    kw = {}
+    for k in ("crank", "rod", "slide"):
+        kw[k] = t.get(k, _quantity("kg", lo=0.0), default=0.0)
+    kw["flywheel"] = t.get("flywheel", _quantity("kg*m^2", lo=0.0), default=0.0)
+    for k in ("crank_ref_length", "rod_ref_length"):
+        kw[k] = t.get(k, _quantity("m", lo=0.0, lo_open=True), default=None)
+    for k in ("crank_exponent", "rod_exponent"):
+        kw[k] = t.get(k, _number(lo=0.0, hi=4.0), default=1.0)
+    for k in ("crank_com", "rod_com"):
+        kw[k] = t.get(k, _number(lo=0.0, hi=1.5), default=0.5)
+    kw["crank_gyration"] = t.get("crank_gyration", _number(lo=0.0, hi=1.5),
+                                 default=1.0 / math.sqrt(3.0))
+    kw["rod_gyration"] = t.get("rod_gyration", _number(lo=0.0, hi=1.5),
+                               default=1.0 / math.sqrt(12.0))
+    t.done()
+    return Masses(**kw)
+
+
+def _friction(t: _Table) -> Friction:
+    kw = {}
+    for k in ("main_bearing", "crank_pin", "wrist_pin", "guide"):
+        kw[k] = t.get(k, _number(lo=0.0, hi=1.0), default=0.0)
+    for k in ("main_bearing_radius", "crank_pin_radius", "wrist_pin_radius"):
+        kw[k] = t.get(k, _quantity("m", lo=0.0), default=0.0)
+    t.done()
+    return Friction(**kw)
+
+
+def _stations(top: _Table, file: str) -> tuple[Station, ...]:
+    top.allowed.append("stations")
+    raw = top.data.get("stations", [])
+    if not isinstance(raw, list) or not all(isinstance(s, dict) for s in raw):
+        top.fail(raw, "must be an array of tables ([[stations]] ...)", "stations")
+    if not raw:
+        return (Station(None, 0, "idle"),)
+    out, seen = [], {}
+    for i, s in enumerate(raw):
+        t = _Table(s, f"stations[{i}]", file)
+        name = t.get("name", _string(), default=f"station {i}")
+        index = t.get("index", _number(lo=0, hi=100, integer=True), default=i)
+        if index in seen:
+            t.fail(index, f"stations {seen[index]} and {i} have the same phase index; each "
+                          "station needs its own", "index")
+        seen[index] = i
+        load = None
+        if t.has("load"):
+            t.allowed.append("load")
+            load = _load(_Table(t.data["load"], t.key("load"), file), name)
+        t.done()
+        out.append(Station(load, index, name))
+    return tuple(out)
+
+
+_LOAD_KEYS = {
+    "blanking": {"peak_force": ("N", True), "thickness": ("m", True),
+                 "contact_height": ("m", True), "peak_at": ("1", False),
+                 "breakthrough": ("1", False), "reverse": ("1", False)},
+    "drawing": {"force": ("N", True), "depth": ("m", True), "ramp": ("1", False),
+                "rise": ("1", False)},
+}
+
+
+def _load(t: _Table, name: str) -> ProcessLoad:
+    kind = t.get("kind", _string(("blanking", "drawing", "table")),
+                 hint="one of 'blanking', 'drawing', 'table'")
+    try:
+        if kind == "table":
+            h = t.get("heights", _quantities("m", lo=0.0))
+            f = t.get("forces", _quantities("N"))
+            t.done()
+            if len(h) != len(f):
+                t.fail(t.data["forces"], f"needs as many forces as heights ({len(h)})",
+                       "forces")
+            return TabulatedLoad(h, f, name=name)
+        kw = {}
+        for k, (dim, required) in _LOAD_KEYS[kind].items():
+            conv = _quantity(dim, lo=0.0, lo_open=dim != "1") if dim != "1" else _number()
+            v = t.get(k, conv, default=... if required else None)
+            if v is not None:
+                kw[k] = v
+        t.done()
+        cls = BlankingLoad if kind == "blanking" else DrawingLoad
+        return cls(**kw, name=name)
+    except ModelError as exc:
+        t.fail(t.data, f"not a valid {kind} load: {exc}")
+    raise AssertionError  # pragma: no cover
+
+
+def _objectives(t: _Table):
+    def weights_conv(v):
+        if not isinstance(v, dict):
+            raise _Bad(f"must be a table {{ delta_a = 1, delta_v = 1, p_loss = 1 }}")
+        wt = _Table(v, t.key("weights"), t.file)
+        out = {k: wt.get(k, _number(lo=0.0), default=0.0) for k in OBJECTIVES}
+        wt.done()
+        if not any(out.values()):
+            raise _Bad(f"at least one weight must be > 0 (objectives: {list(OBJECTIVES)})")
+        return out
+
+    weights = t.get("weights", weights_conv, default=dict.fromkeys(OBJECTIVES, 1.0))
+    window = t.get("window", _pair("rad"), default=(math.radians(60), math.radians(120)))
+    if not 0 <= window[0] < window[1] <= 2 * math.pi:
+        t.fail(t.data["window"], "needs 0 deg <= start < end (a part of the down-stroke)",
+               "window")
+
+    def norm_conv(v):
+        if v == "baseline":
+            return None
+        if not isinstance(v, dict):
+            raise _Bad('must be "baseline" or a table { delta_a = "40 m/s^2", delta_v = '
+                       '0.3, p_loss = "80 J" }')
+        nt = _Table(v, t.key("normalisation"), t.file)
+        dims = {"delta_a": "m/s^2", "delta_v": "1", "p_loss": "J"}
+        out = {k: nt.get(k, _quantity(d, lo=0.0, lo_open=True)) for k, d in dims.items()}
+        nt.done()
+        return out
+
+    normalisation = t.get("normalisation", norm_conv, default=None)
+    t.done()
+    return weights, window, normalisation
+
+
+def _constraints(t: _Table) -> tuple[ConstraintSpec, ...]:
+    out = []
+    for kind in t.data:
+        if kind not in CONSTRAINTS:
+            raise StudyError(f"{t.file}: unknown constraint {t.key(kind)!r}; allowed: "
+                             f"{sorted(CONSTRAINTS)}")
+        c = t.table(kind)
+        dim = CONSTRAINTS[kind]
+        bound = c.get("bound", _quantity(dim, unit=_display(dim)),
+                      hint=f"the limit, e.g. bound = {_example(dim)}")
+        enabled = c.get("enabled", _boolean, default=True)
+        extra = {k: c.get(k, _quantity(d, lo=0.0, lo_open=True), default=None)
+                 for k, d in _CONSTRAINT_EXTRA.get(kind, {}).items()}
+        c.done()
+        if kind in ("rated_force_min", "load_under_curve") and extra["torque_capacity"] is None:
+            raise StudyError(f"{t.file}: {c.key('torque_capacity')} is missing: {kind} needs "
+                             f"the drive's torque capacity, e.g. torque_capacity = \"800 N*m\"")
+        if kind in ("stroke_tolerance", "rod_ratio_min", "pressure_angle_max",
+                    "load_under_curve") and not bound > 0:
+            c.fail(c.data["bound"], "must be > 0", "bound")
+        try:
+            out.append(ConstraintSpec(kind, bound, enabled=enabled, **extra))
+        except StudyError as exc:
+            c.fail(c.data, str(exc))
+    t.done()
+    return tuple(out)
+
+
+def _design(t: _Table, drive: Drive, file: str) -> tuple[DesignVariable, ...]:
+    out = []
+    for name in t.data:
+        if name not in DRIVE_VARIABLES:
+            raise StudyError(f"{file}: unknown design variable {t.key(name)!r}; allowed: "
+                             f"{list(DRIVE_VARIABLES)}")
+        v = t.table(name)
+        dim, unit = DRIVE_UNITS[name]
+        s = UNITS[unit][0]
+        base = getattr(drive, DRIVE_VARIABLES[name])
+        fixed = v.get("fixed", _boolean, default=False)
+        bounds = v.get("bounds", _pair(dim), default=None)
+        start = v.get("start", _quantity(dim), default=None)
+        scale = v.get("scale", _quantity(dim, lo=0.0, lo_open=True), default=None)
+        v.done()
+        if bounds is None:
+            if not fixed:
+                raise StudyError(f"{file}: {v.key('bounds')} is missing: a free design variable "
+                                 f"needs bounds such as [{_example(dim)}, {_example(dim)}] "
+                                 f"(or fixed = true)")
+            bounds = (base, base)
+        lo, hi = bounds
+        if fixed:
+            if start is not None:
+                v.fail(v.data["start"], "a fixed variable keeps the drive's value; remove "
+                                        "`start` or set fixed = false", "start")
+            lo = hi = start = base
+        else:
+            if not lo < hi:
+                v.fail(v.data["bounds"], f"lower bound {lo / s:.6g} {unit} must be below the "
+                                         f"upper bound {hi / s:.6g} {unit} (equal bounds: use "
+                                         "fixed = true)", "bounds")
+            if name in ("r", "l", "speed") and lo <= 0:
+                v.fail(v.data["bounds"], f"the lower bound must be > 0 {unit}", "bounds")
+            if not lo <= base <= hi:
+                v.fail(v.data["bounds"], f"the drive's {name} = {base / s:.6g} {unit} "
+                                         f"(drive.{name}) is outside these bounds", "bounds")
+            if start is None:
+                start = base
+            elif not lo <= start <= hi:
+                v.fail(v.data["start"], f"the start is outside the bounds "
+                                        f"[{lo / s:.6g}, {hi / s:.6g}] {unit}", "start")
+        out.append(DesignVariable(name, lo, hi, start, fixed, scale))
+    t.done()
+    if not any(not v.fixed for v in out):
+        raise StudyError(f"{file}: [design] has no free variable: give at least one of "
+                         f"{list(DRIVE_VARIABLES)} with bounds")
+    return tuple(out)
+
+
+def _solver(t: _Table) -> SolverSettings:
+    from .scp.backends import QP_BACKENDS
+
+    backend = t.get("backend", _string(tuple(QP_BACKENDS)), default="clarabel")
+    tol = t.get("tol", _number(lo=0.0, hi=1e-2, lo_open=True), default=1e-8)
+    max_iter = t.get("max_iter", _number(lo=1, hi=10000, integer=True), default=200)
+    t.done()
+    return SolverSettings(backend, tol, max_iter)
+
+
+def _pareto(t: _Table, weights: dict[str, float]) -> ParetoSettings:
+    enabled = t.get("enabled", _boolean, default=True)
+    method = t.get("method", _string(PARETO_METHODS), default="weighted_sum")
+    points = t.get("points", _number(lo=2, hi=1000, integer=True), default=12)
+
+    def objs(v):
+        if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
+            raise _Bad(f"must be a list of objective names from {list(OBJECTIVES)}")
+        bad = [x for x in v if x not in OBJECTIVES]
+        if bad:
+            raise _Bad(f"unknown objective {bad[0]!r}; allowed: {list(OBJECTIVES)}")
+        if len(set(v)) != len(v) or not 2 <= len(v) <= 3:
+            raise _Bad("needs two or three different objectives")
+        return tuple(v)
+
+    objectives = t.get("objectives", objs, default=OBJECTIVES)
+    t.done()
+    return ParetoSettings(enabled, method, points, objectives)
+
+
+def _sensitivity(t: _Table) -> SensitivitySettings:
+    s = SensitivitySettings(
+        enabled=t.get("enabled", _boolean, default=True),
+        constraints=t.get("constraints", _boolean, default=True),
+        step=t.get("step", _number(lo=0.0, hi=0.5, lo_open=True), default=0.02),
+        elasticities=t.get("elasticities", _boolean, default=True),
+        screening=t.get("screening", _number(lo=0, hi=1000, integer=True), default=0),
+        seed=t.get("seed", _number(lo=0, integer=True), default=1),
+    )
+    t.done()
+    return s
+
+
+def _reference(top: _Table, file: str) -> tuple[ReferenceFigure, ...]:
+    top.allowed.append("reference")
+    raw = top.data.get("reference", [])
+    if not isinstance(raw, list) or not all(isinstance(s, dict) for s in raw):
+        top.fail(raw, "must be an array of tables ([[reference]] ...)", "reference")
+    out = []
+    for i, r in enumerate(raw):
+        t = _Table(r, f"reference[{i}]", file)
+        quantity = t.get("quantity", _string())
+        metric = t.get("metric", _string(tuple(METRIC_UNITS)))
+        design = t.get("design", _string(("baseline", "optimum")), default="baseline")
+        dim, unit = METRIC_UNITS[metric]
+
+        def value_conv(v, dim=dim):
+            x = _quantity(dim)(v)
+            u = v.partition(" ")[2].strip() if isinstance(v, str) else "1"
+            return x, u or "1"
+
+        (value, unit) = t.get("value", value_conv)
+        note = t.get("note", _string(), default="")
+        t.done()
+        out.append(ReferenceFigure(quantity, metric, design, value / UNITS[unit][0], unit,
+                                   note))
+    return tuple(out)
+
+
+#: SI dimension and display unit of each metric of DesignProblem.metrics
+METRIC_UNITS: dict[str, tuple[str, str]] = {
+    "delta_a": ("m/s^2", "m/s^2"),
+    "delta_v": ("1", "1"),
+    "p_loss": ("J", "J"),
+    "objective": ("1", "1"),
+    "stroke": ("m", "mm"),
+    "time_ratio": ("1", "1"),
+    "max_pressure_angle": ("rad", "deg"),
+    "a_peak_to_peak": ("m/s^2", "m/s^2"),
+    "K_a": ("1", "1"),
+    "K_v_cycle": ("1", "1"),
+    "peak_jerk": ("m/s^3", "m/s^3"),
+    "peak_torque": ("N*m", "N*m"),
+    "peak_bearing_force": ("N", "kN"),
+    "input_work": ("J", "J"),
+    "motor_work": ("J", "J"),
+    "process_work": ("J", "J"),
+    "friction_work": ("J", "J"),
+    "flywheel_energy": ("J", "J"),
+    "efficiency": ("1", "1"),
+    "strokes_per_minute": ("1", "1"),
+    "impact_speed": ("m/s", "m/s"),
+}
+
+
+def _check_whole(study: Study, file: str) -> None:
+    """Checks across tables: the design box assembles, loads fit the stroke, the problem builds."""
+    by = {v.name: v for v in study.variables}
+    d = study.drive
+
+    def rng(name, value):
+        v = by.get(name)
+        return (v.lower, v.upper) if v is not None else (value, value)
+
+    r_lo, r_hi = rng("r", d.r)
+    l_lo, l_hi = rng("l", d.l)
+    e_lo, e_hi = rng("e", d.e)
+    e_abs = max(abs(e_lo), abs(e_hi))
+    if not l_lo > r_hi + e_abs:
+        raise StudyError(
+            f"{file}: design bounds: the design box holds drives that cannot assemble: the "
+            f"shortest rod l = {l_lo * 1e3:.6g} mm must exceed the largest r + |e| = "
+            f"{(r_hi + e_abs) * 1e3:.6g} mm (raise design.l.bounds or lower design.r.bounds "
+            f"/ design.e.bounds)")
+    # the smallest stroke of the box: the loads must act inside it
+    e_min = 0.0 if e_lo <= 0 <= e_hi else min(abs(e_lo), abs(e_hi))
+    stroke_min = float(CrankSlider(r_lo, l_hi, e_min).stroke)
+    for i, st in enumerate(study.stations):
+        if st.load is None:
+            continue
+        h = float(np.max(st.load.heights))
+        if not h < stroke_min:
+            raise StudyError(
+                f"{file}: stations[{i}].load: the load acts up to {h * 1e3:.6g} mm above BDC, "
+                f"more than the smallest stroke of the design box ({stroke_min * 1e3:.6g} mm)")
+    for c in study.constraints:
+        if c.height is not None and not c.height < stroke_min:
+            raise StudyError(
+                f"{file}: constraints.{c.kind}.height = {c.height * 1e3:.6g} mm is not inside "
+                f"the smallest stroke of the design box ({stroke_min * 1e3:.6g} mm)")
+        if c.kind in ("impact_speed_max", "feed_window_min") and c.height is None and all(
+                st.load is None for st in study.stations):
+            raise StudyError(f"{file}: constraints.{c.kind}.height is missing: no station has "
+                             "a process load to take the contact height from")
+    bdc = float(study.press().geometry.theta_bdc)
+    if not study.window[1] <= bdc:
+        raise StudyError(
+            f"{file}: objectives.window = [{math.degrees(study.window[0]):.6g} deg, "
+            f"{math.degrees(study.window[1]):.6g} deg]: must lie in the baseline's down-stroke "
+            f"(0 to {math.degrees(bdc):.6g} deg)")
+    try:
+        study.space()
+        study.press()
+    except PressoptError as exc:
+        raise StudyError(f"{file}: {exc}") from None
