@@ -995,6 +995,55 @@ class Mechanism:
         out[:, 2 * nr:2 * nr + 2 * npr:2] = g1
         return out
 
+    def _gamma3(self, q, q1, q2):
+        """``gamma_3`` with ``Phi_q q''' = -gamma_3``: the lower-order terms of ``Phi'''``.
+
+        With ``E`` the rotation by +90 deg and ``p`` a rotated local vector of a body
+        turning at ``w = phi'``, ``a = phi''``: ``(R p)''' = (phi''' E - 3 w a - w^3 E) R p``.
+        Revolute: ``gamma_3 = (-3 w_a a_a - w_a^3 E) p_a - (-3 w_b a_b - w_b^3 E) p_b``.
+        Prismatic ``n . d``: ``n''' . d + 3 n'' . d' + 3 n' . d'' + n . d'''`` without
+        the ``q'''`` terms, ``n' = w_a E n``, ``n'' = a_a E n - w_a^2 n``.
+        """
+        qf, vf, af = self._full(q), self._full(q1), self._full(q2)
+        g = self._geom(qf)
+        w, al = vf[..., 2], af[..., 2]
+        ra, rb, pa, pb = self._ra, self._rb, self._pa, self._pb
+
+        def third(px, py, w_, a_):  # (R p)''' without the phi''' term
+            c1, c3 = -3 * w_ * a_, -w_ * w_ * w_
+            return c1 * px - c3 * py, c1 * py + c3 * px
+
+        rxa, rya = g["ra"][:2]
+        rxb, ryb = g["rb"][:2]
+        tax, tay = third(rxa, rya, w[..., ra], al[..., ra])
+        tbx, tby = third(rxb, ryb, w[..., rb], al[..., rb])
+        pxa, pya, xpa, ypa = g["pa"]
+        pxb, pyb, xpb, ypb = g["pb"]
+        nx, ny = g["n"][:2]
+        wa, aa, wb, ab = w[..., pa], al[..., pa], w[..., pb], al[..., pb]
+        dx = xpb + pxb - xpa - pxa
+        dy = ypb + pyb - ypa - pya
+        d1x = vf[..., pb, 0] - wb * pyb - vf[..., pa, 0] + wa * pya
+        d1y = vf[..., pb, 1] + wb * pxb - vf[..., pa, 1] - wa * pxa
+        d2x = (af[..., pb, 0] - ab * pyb - wb * wb * pxb
+               - af[..., pa, 0] + aa * pya + wa * wa * pxa)
+        d2y = (af[..., pb, 1] + ab * pxb - wb * wb * pyb
+               - af[..., pa, 1] - aa * pxa + wa * wa * pya)
+        n1x, n1y = -wa * ny, wa * nx
+        n2x, n2y = -aa * ny - wa * wa * nx, aa * nx - wa * wa * ny
+        n3x, n3y = third(nx, ny, wa, aa)
+        ubx, uby = third(pxb, pyb, wb, ab)
+        uax, uay = third(pxa, pya, wa, aa)
+        g1 = (n3x * dx + n3y * dy + 3 * (n2x * d1x + n2y * d1y) + 3 * (n1x * d2x + n1y * d2y)
+              + nx * (ubx - uax) + ny * (uby - uay))
+        N = q.shape[0]
+        out = np.zeros((N, self.m), dtype=np.result_type(q, q1, q2, self._ra_loc))
+        nr, npr = self._nr, self._np
+        out[:, 0:2 * nr:2] = tax - tbx
+        out[:, 1:2 * nr:2] = tay - tby
+        out[:, 2 * nr:2 * nr + 2 * npr:2] = g1
+        return out
+
     # ----- Newton and continuation --------------------------------------------------------
     def _newton(self, q, psi, maxit=NEWTON_MAX_ITER, chord: int = 0):
         """Batched Newton; returns q, F, J (at the returned q), converged mask, iterations.
@@ -1028,9 +1077,7 @@ class Mechanism:
     def _derivs(self, J, q, order=2, lin: _Solver | None = None):
         """``q'``, ``q''`` (and ``q'''``) from the Jacobian at a closed pose; complex-safe.
 
-        ``J q' = -Phi_psi``, ``J q'' = -gamma(q, q')``; differentiating the latter,
-        ``J q''' = -d/dpsi [J(q) q'' + gamma(q, q')]`` at fixed ``q''``, whose right side
-        is one complex-step directional derivative along ``(q', q'')`` (exact).
+        ``J q' = -Phi_psi``, ``J q'' = -gamma(q, q')``, ``J q''' = -gamma_3(q, q', q'')``.
         """
         lin = _Solver(self, J) if lin is None else lin
         e = np.zeros(J.shape[:-1], dtype=J.dtype)
@@ -1040,12 +1087,7 @@ class Mechanism:
         q2 = -lin.solve(g).reshape(q.shape)
         q3 = None
         if order >= 3:
-            h = COMPLEX_STEP
-            N = q.shape[0]
-            _, Jc = self._phi_jac(q + 1j * h * q1, 0.0)
-            r = (np.einsum("nij,nj->ni", Jc, q2.reshape(N, -1))
-                 + self._gamma(q + 1j * h * q1, q1 + 1j * h * q2))
-            q3 = -lin.solve(np.imag(r) / h).reshape(q.shape)
+            q3 = -lin.solve(self._gamma3(q, q1, q2)).reshape(q.shape)
         return q1, q2, q3, lin
 
     def _check_rank(self, q) -> None:
@@ -1122,7 +1164,9 @@ class Mechanism:
             lin = _Solver(self, J)
             had, sgn = lin.hadamard()
             good = ok & (jump <= BRANCH_JUMP * np.abs(h)) & (sgn == sgn0) & (had >= SINGULAR_RATIO)
-            if np.any(good):
+            if np.all(good):
+                q1n, q2n, _, _ = self._derivs(J, qn, lin=lin)
+            elif np.any(good):
                 q1n, q2n, _, _ = self._derivs(J[good], qn[good])
             for j, (f, g) in enumerate(zip(act, good, strict=True)):
                 if not g:
