@@ -1,0 +1,1021 @@
+"""Post-optimal sensitivity of the press design problem (MODEL.md, issue 5).
+
+Four questions a designer asks of an optimum ``x*`` of a
+:class:`~pressopt.problem.DesignProblem` solved by :func:`pressopt.scp.solve`:
+
+* :func:`constraint_sensitivity` -- which constraints (and variable bounds) bind,
+  their multipliers, and what relaxing each bound is worth ("relaxing the 1 %
+  stroke tolerance to 1.1 % lowers f by ..."), checked by re-solving with the
+  bound moved.
+* :func:`parameter_sensitivity` -- how the optimal objective ``f*`` moves with a
+  model parameter ``p`` (masses, friction coefficients, process force, target
+  stroke, the crank-speed limits). Envelope theorem: at a KKT point
+  ``(x*, lam*)``, ``df*/dp = dL/dp (x*, lam*) = df/dp + sum_i lam_i dc_i/dp``,
+  partials at fixed ``x`` (for a maximum over the cycle: at its active peaks,
+  weighted by their multipliers). The partials are exact, by the complex step
+  in the parameter. Checked by central differences of re-solves.
+* :func:`elasticities` -- the local influence ``(x_i / m) dm/dx_i`` of each
+  design variable on each metric (the study's design-of-experiments question,
+  answered exactly by the complex step in the design).
+* :func:`morris_screening` -- a global screening over the design space (Morris
+  elementary effects, SALib), with vectorised evaluation of the samples.
+
+Multipliers follow :class:`pressopt.scp.Multipliers`: ``L = f + sum lam_i c_i +
+sum nu_j x_j``, ``lam > 0`` at an active upper bound, ``lam < 0`` at an active
+lower bound, so ``f*`` changes by ``-lam * delta`` when that bound moves out by
+``delta``. Re-solves keep the problem's normalisation fixed (a new
+normalisation would change ``f`` itself, not only its optimum).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields, replace
+
+import numpy as np
+import numpy.typing as npt
+
+from .derivatives import COMPLEX_STEP
+from .dynamics import Friction, Masses
+from .errors import StudyError
+from .loads import ProcessLoad
+from .press import TWO_PI, Press, Station
+from .problem import CONSTRAINTS, DesignProblem, DesignSpace
+from .units import UNITS
+
+Array = npt.NDArray[np.float64]
+
+__all__ = [
+    "ConstraintSensitivity",
+    "ParameterSensitivity",
+    "Elasticity",
+    "MorrisIndex",
+    "Parameter",
+    "ScaledLoad",
+    "constraint_sensitivity",
+    "parameter_sensitivity",
+    "parameter",
+    "elasticities",
+    "morris_screening",
+    "trust_region_bound",
+    "METRICS",
+    "DEFAULT_PARAMETERS",
+]
+
+ACTIVE_TOL = 1e-6  # gap / scale below which a constraint or bound counts as active [1]
+AT_RADIUS = 0.99  # a step of at least this fraction of the radius hit the trust region
+H = COMPLEX_STEP
+
+#: display unit and label of each constraint kind (bounds are SI inside)
+_DISPLAY = {
+    "rod_ratio_min": ("1", "rod ratio l/r"),
+    "stroke_tolerance": ("%", "stroke tolerance"),
+    "assembly_margin_min": ("mm", "assembly margin"),
+    "pressure_angle_max": ("deg", "maximum pressure angle"),
+    "bearing_force_max": ("kN", "maximum main-bearing force"),
+    "torque_max": ("N*m", "maximum crank torque"),
+    "strokes_per_minute_min": ("spm", "minimum stroke rate"),
+    "impact_speed_max": ("m/s", "maximum die impact speed"),
+    "feed_window_min": ("deg", "minimum feed window"),
+    "rated_force_min": ("kN", "minimum rated force"),
+    "load_under_curve": ("1", "process load / allowable force"),
+}
+assert set(_DISPLAY) == set(CONSTRAINTS)
+
+#: signals of the constraints that the SCP form takes as maxima over the cycle
+_SIGNALS: dict[str, tuple[str, Callable[[Press, Array], Array]]] = {
+    "torque_max": ("crank torque [N m]", lambda p, t: p.response(t).torque),
+    "bearing_force_max": ("main-bearing load [N]",
+                          lambda p, t: p.response(t).main_bearing_load),
+}
+
+
+def _display(value: float, unit: str) -> float:
+    return float(value) / UNITS[unit][0]
+
+
+def _unit_text(unit: str) -> str:
+    return "" if unit == "1" else (" %" if unit == "%" else f" {unit}")
+
+
+# ----- the trust region ------------------------------------------------------------
+def trust_region_bound(result) -> bool:
+    """True if the solve ended with its last step on the trust region, not at a KKT point.
+
+    The last step of a solve that stopped before its KKT test passed (iteration
+    limit, collapsed radius) and filled the trust region was bounded by the
+    region, not by the constraints: the QP's multipliers then carry the trust
+    region's dual and are not KKT multipliers of the problem. A converged solve
+    (KKT residuals within ``result.tol``) has KKT multipliers whatever the radius.
+
+    Parameters
+    ----------
+    result : pressopt.scp.SCPResult
+    """
+    from .scp import Status
+
+    h = result.history
+    at_radius = False
+    if len(h.radius) >= 2:  # entry i logs the step taken with the radius of entry i-1
+        at_radius = bool(h.step[-1] >= AT_RADIUS * h.radius[-2] and h.step[-1] > 0)
+    kkt_ok = result.status is Status.CONVERGED and result.kkt.stationarity <= result.tol
+    return at_radius and not kkt_ok
+
+
+def _kkt_point(result) -> bool:
+    from .scp import Status
+
+    return result.status is Status.CONVERGED and result.kkt.max <= result.tol
+
+
+def _check_result(problem: DesignProblem, result) -> None:
+    if np.shape(result.x) != (problem.n,):
+        raise StudyError(f"result has {np.size(result.x)} design variables, the problem has "
+                         f"{problem.n} {problem.space.names}")
+    m = len(result.multipliers.constraints)
+    if m != len(problem.constraints):
+        raise StudyError(
+            f"result has multipliers of {m} constraints, the problem has "
+            f"{len(problem.constraints)} ({[c.kind for c in problem.constraints]}): solve "
+            "problem.to_scp() without objective bounds"
+        )
+
+
+def _resolve(problem: DesignProblem, x0, result, options: dict | None):
+    from .scp import solve
+
+    opts = {"backend": result.backend, "tol": result.tol} | dict(options or {})
+    return solve(problem.to_scp(), np.asarray(x0, dtype=float), **opts)
+
+
+def _fixed(problem: DesignProblem, **changes) -> DesignProblem:
+    """``problem.with_(...)`` with the normalisation of ``problem`` kept."""
+    return problem.with_(normalisation=dict(problem.normalisation), **changes)
+
+
+# ----- peaks of the cycle maxima ---------------------------------------------------------
+def _signal(problem: DesignProblem, kind: str):
+    name, pick = _SIGNALS[kind]
+    return problem._response_signal(pick, name, problem._cycle_grid(), TWO_PI)
+
+
+def _refined_max(problem: DesignProblem, kind: str, x) -> tuple[float, float]:
+    """Continuous maximum over the cycle of a signal constraint and its angle [rad]."""
+    from .scp.signals import Family
+
+    ev = Family(_signal(problem, kind), (1,)).values(np.asarray(x, dtype=float))
+    k = int(np.argmax(ev.ps))
+    return float(ev.ps[k]), float(ev.pt[k])
+
+
+def _constraint_peaks(problem: DesignProblem, result) -> dict[int, tuple[Array, Array]]:
+    """Active peaks ``(t, y)`` of each signal constraint (index in problem.constraints).
+
+    Families of the SCP model come objective first, then the constraints in order;
+    each signal constraint owns one family, found by its signal's name.
+    """
+    peaks = list(result.multipliers.peaks)
+    out, start = {}, 0
+    for i, spec in enumerate(problem.constraints):
+        if spec.kind not in _SIGNALS:
+            continue
+        name = _SIGNALS[spec.kind][0]
+        for j in range(start, len(peaks)):
+            if peaks[j].signal == name:
+                out[i] = (np.asarray(peaks[j].t), np.asarray(peaks[j].value))
+                start = j + 1
+                break
+        else:
+            out[i] = (np.zeros(0), np.zeros(0))
+    return out
+
+
+def _constraint_value(problem: DesignProblem, spec, x) -> Array:
+    """Components of a constraint at ``x`` as the SCP form sees them (refined maxima)."""
+    if spec.kind in _SIGNALS:
+        return np.array([_refined_max(problem, spec.kind, x)[0]])
+    fun = problem.constraint_function(spec)
+    return np.atleast_1d(np.real(np.asarray(fun(problem.press(np.asarray(x, dtype=float))))))
+
+
+# ----- constraint sensitivity ----------------------------------------------------------
+@dataclass(frozen=True)
+class ConstraintSensitivity:
+    """What one constraint or variable bound costs at an optimum.
+
+    Attributes
+    ----------
+    name : str
+        Constraint kind, or ``"<variable> lower|upper bound"``.
+    kind : str
+        Constraint kind, or ``"lower_bound"`` / ``"upper_bound"``.
+    bound : float
+        The limit [SI]; ``display_bound`` in ``display_unit``.
+    value : float
+        The constraint's value at ``x*`` nearest to the limit [SI] (the variable,
+        for a bound).
+    active : bool
+        The value is within ``ACTIVE_TOL`` of the limit (relative to its scale).
+    multiplier : float
+        Sum of the multipliers of its components [units of f per SI unit of the
+        bound]; ``multipliers`` holds them one by one.
+    delta : float
+        How far the limit is moved out for the prediction [SI]: ``relax`` times
+        the limit's magnitude (the variable's scale for a zero bound).
+    predicted : float
+        First-order change of the optimal objective, ``-lam * delta`` [units of f].
+    sentence : str
+        The prediction in physical units.
+    resolved : float or None
+        The change of the optimal objective found by re-solving with the limit moved
+        (``verify=True``); ``resolved_success`` is that solve's ``success``.
+    agreement : float or None
+        ``|predicted - resolved| / |resolved|`` (absolute difference when
+        ``resolved == 0``).
+    trust_region_bound : bool
+        The solve ended on its trust region: the multipliers are not KKT multipliers.
+    kkt : bool
+        The result is a KKT point within its tolerance (the multipliers are exact).
+    """
+
+    name: str
+    kind: str
+    bound: float
+    display_bound: float
+    display_unit: str
+    value: float
+    active: bool
+    multiplier: float
+    multipliers: tuple[float, ...]
+    delta: float
+    predicted: float
+    sentence: str
+    resolved: float | None = None
+    resolved_success: bool | None = None
+    agreement: float | None = None
+    trust_region_bound: bool = False
+    kkt: bool = True
+
+
+def _relative_agreement(pred: float, resolved: float) -> float:
+    return abs(pred - resolved) / abs(resolved) if resolved != 0 else abs(pred - resolved)
+
+
+def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
+                           verify: bool = True, *, bounds: bool = True,
+                           solve_options: dict | None = None) -> list[ConstraintSensitivity]:
+    """Activity, multiplier and value of each constraint and active variable bound at ``x*``.
+
+    Parameters
+    ----------
+    problem : DesignProblem
+    result : pressopt.scp.SCPResult
+        A solve of ``problem.to_scp()`` (multipliers in the order of
+        ``problem.constraints``).
+    relax : float
+        Relative move of each limit for the prediction and the re-solve, > 0: the
+        limit moves out by ``relax * |bound|`` (1 % -> 1.1 % for 0.1), or by
+        ``relax`` times the variable's scale for a bound at zero.
+    verify : bool
+        Re-solve with each limit moved, from ``x*``, and record the change and the
+        agreement.
+    bounds : bool
+        Also report the active variable bounds.
+    solve_options : dict, optional
+        Keyword arguments of :func:`pressopt.scp.solve` for the re-solves
+        (default: the result's back end and tolerance).
+
+    Returns
+    -------
+    list of ConstraintSensitivity
+        One per constraint (problem order), then one per active variable bound.
+    """
+    if not (np.isfinite(relax) and relax > 0):
+        raise StudyError(f"relax must be a finite number > 0, got {relax!r}")
+    _check_result(problem, result)
+    x = np.asarray(result.x, dtype=float)
+    tr = trust_region_bound(result)
+    kkt = _kkt_point(result)
+    fstar = float(result.fun)
+    out = []
+    for i, spec in enumerate(problem.constraints):
+        lam = np.atleast_1d(np.asarray(result.multipliers.constraints[i], dtype=float))
+        g = _constraint_value(problem, spec, x)
+        lo, hi = problem.constraint_bounds(spec)
+        gap = np.minimum(hi - g, g - lo)
+        j = int(np.argmin(gap))
+        scale = abs(spec.bound) if spec.bound != 0 else max(float(np.max(np.abs(g))), 1e-300)
+        active = bool(gap[j] <= ACTIVE_TOL * scale)
+        delta = relax * scale
+        # the limit moves out: hi by +delta (if finite), lo by -delta (if finite)
+        dhi = delta if np.isfinite(hi) else 0.0
+        dlo = -delta if np.isfinite(lo) else 0.0
+        pred = -float(np.sum(np.maximum(lam, 0.0) * dhi + np.minimum(lam, 0.0) * dlo))
+        new_bound = spec.bound + delta if spec.upper else spec.bound - delta
+        unit, label = _DISPLAY[spec.kind]
+        rec = dict(
+            name=spec.kind, kind=spec.kind, bound=float(spec.bound),
+            display_bound=_display(spec.bound, unit), display_unit=unit, value=float(g[j]),
+            active=active, multiplier=float(lam.sum()), multipliers=tuple(map(float, lam)),
+            delta=float(delta), predicted=pred, trust_region_bound=tr, kkt=kkt,
+        )
+        rec["sentence"] = _sentence(label, spec.bound, new_bound, unit, pred, fstar, active,
+                                    g[j], tr, kkt)
+        if verify:
+            specs = list(problem.constraints)
+            specs[i] = replace(spec, bound=new_bound)
+            res = _resolve(_fixed(problem, constraints=specs), x, result, solve_options)
+            rec["resolved"] = float(res.fun - fstar)
+            rec["resolved_success"] = bool(res.success)
+            rec["agreement"] = _relative_agreement(pred, rec["resolved"])
+        out.append(ConstraintSensitivity(**rec))
+    if bounds:
+        out += _bound_sensitivity(problem, result, relax, verify, solve_options, tr, kkt)
+    return out
+
+
+def _bound_sensitivity(problem, result, relax, verify, solve_options, tr, kkt):
+    x = np.asarray(result.x, dtype=float)
+    fstar = float(result.fun)
+    nu = np.asarray(result.multipliers.bounds, dtype=float)
+    out = []
+    for j, v in enumerate(problem.space.free):
+        for side, b in (("lower", v.lower), ("upper", v.upper)):
+            if abs(x[j] - b) > ACTIVE_TOL * v.ref:
+                continue
+            lam = nu[j] if (nu[j] < 0) == (side == "lower") else 0.0
+            delta = relax * (abs(b) if b != 0 else v.ref)
+            new = b - delta if side == "lower" else b + delta
+            if v.name in ("r", "l", "omega") and new <= 0:
+                raise StudyError(f"relax = {relax!r} moves the lower bound of {v.name} to "
+                                 f"{v.display(new):.6g} {v.unit}, which must stay > 0")
+            pred = -lam * (new - b)
+            label = f"{side} bound of {v.name}"
+            rec = dict(
+                name=f"{v.name} {side} bound", kind=f"{side}_bound", bound=float(b),
+                display_bound=v.display(b), display_unit=v.unit, value=float(x[j]), active=True,
+                multiplier=float(lam), multipliers=(float(lam),), delta=float(delta),
+                predicted=float(pred), trust_region_bound=tr, kkt=kkt,
+                sentence=_sentence(label, b, new, v.unit, pred, fstar, True, x[j], tr, kkt),
+            )
+            if verify:
+                var = replace(v, **{side: new})
+                space = DesignSpace([var if w.name == v.name else w
+                                     for w in problem.space.variables])
+                res = _resolve(_fixed(problem, space=space), x, result, solve_options)
+                rec["resolved"] = float(res.fun - fstar)
+                rec["resolved_success"] = bool(res.success)
+                rec["agreement"] = _relative_agreement(pred, rec["resolved"])
+            out.append(ConstraintSensitivity(**rec))
+    return out
+
+
+def _sentence(label, old, new, unit, pred, fstar, active, value, tr, kkt) -> str:
+    u = _unit_text(unit)
+    move = f"relaxing the {label} from {_display(old, unit):.6g} to {_display(new, unit):.6g}{u}"
+    if not active:
+        text = (f"{label} is inactive ({_display(value, unit):.6g}{u} against the limit "
+                f"{_display(old, unit):.6g}{u}): {move} changes the optimum by nothing to "
+                "first order")
+    elif pred == 0:
+        text = f"{move} leaves f unchanged to first order (weakly active)"
+    else:
+        verb = "lowers" if pred < 0 else "raises"
+        rel = abs(pred) / abs(fstar) * 100 if fstar else np.inf
+        text = f"{move} {verb} f by {abs(pred):.4g} ({rel:.3g} % of f* = {fstar:.6g})"
+    if tr:
+        text += " [the trust region, not a constraint, bound the last step: this is not a KKT " \
+                "multiplier]"
+    elif not kkt:
+        text += " [the solve did not reach a KKT point: the multiplier is approximate]"
+    return text
+
+
+# ----- parameters of the model ---------------------------------------------------------
+class ScaledLoad(ProcessLoad):
+    """A process load scaled by a factor (real or complex, for the complex step).
+
+    Parameters
+    ----------
+    load : ProcessLoad
+        The load to scale.
+    factor : float or complex
+        Multiplies the force at every height [1], real part > 0.
+    """
+
+    def __init__(self, load: ProcessLoad, factor):
+        if not np.real(factor) > 0:
+            raise StudyError(f"load scale factor must be > 0, got {factor!r}")
+        base = load._load if isinstance(load, ScaledLoad) else load
+        factor = factor * (load._factor if isinstance(load, ScaledLoad) else 1.0)
+        self._load, self._factor = base, factor
+        self.name, self.kind = base.name, base.kind
+        self.heights, self.forces = base.heights, base.forces
+        self._pp, self._c = base._pp, base._c
+
+    def force(self, h) -> Array:
+        return self._factor * self._load.force(h)
+
+    def dforce(self, h) -> Array:
+        return self._factor * self._load.dforce(h)
+
+    @property
+    def work(self):
+        return self._factor * self._load.work
+
+    @property
+    def peak_force(self) -> float:
+        return float(np.real(self._factor)) * self._load.peak_force
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A model parameter of a design problem: how to read it and how to set it.
+
+    Attributes
+    ----------
+    name : str
+    unit : str
+        Its SI unit.
+    value : float
+        Its nominal value in the problem [SI].
+    scale : float
+        Typical magnitude (for a relative step when the value is zero) [SI].
+    set : callable ``set(problem, value) -> DesignProblem``
+        The problem with the parameter set to ``value`` (real or complex); the
+        normalisation is kept.
+    bound : (int, str) or None
+        For a variable bound: the variable's index and ``"lower"``/``"upper"``
+        (``df*/dp = -nu``); for a constraint bound: ``(index, "constraint")``.
+    companion : str or None
+        Parameter perturbed along with a friction coefficient in the complex step
+        (see :func:`parameter_sensitivity`).
+    """
+
+    name: str
+    unit: str
+    value: float
+    scale: float
+    set: Callable[[DesignProblem, object], DesignProblem]
+    bound: tuple[int, str] | None = None
+    companion: str | None = None
+
+
+_MASS_UNITS = {"crank": "kg", "rod": "kg", "slide": "kg", "flywheel": "kg*m^2",
+               "crank_ref_length": "m", "rod_ref_length": "m"}
+_FRICTION_UNITS = {f.name: ("m" if f.name.endswith("radius") else "1")
+                   for f in fields(Friction)}
+DEFAULT_PARAMETERS = ("masses.slide", "masses.rod", "friction.guide", "friction.crank_pin",
+                      "load_scale", "target_stroke", "omega_min", "omega_max")
+_PARAMETER_HELP = ("masses.<crank|rod|slide|flywheel|...>, friction.<field>, "
+                   "peak_force[k] (station k's peak process force), load_scale (every "
+                   "station's load), target_stroke, <variable>_min, <variable>_max, "
+                   "bound.<constraint kind>")
+
+
+def _set_field(problem, group: str, name: str, value):
+    obj = getattr(problem.base, group)
+    return _fixed(problem, base=problem.base.with_(**{group: replace(obj, **{name: value})}))
+
+
+def _scale_stations(problem, which, factor):
+    stations = tuple(
+        Station(ScaledLoad(st.load, factor), st.index, st.name)
+        if (k in which and st.load is not None) else st
+        for k, st in enumerate(problem.base.stations))
+    return _fixed(problem, base=problem.base.with_(stations=stations))
+
+
+def parameter(problem: DesignProblem, name: str) -> Parameter:
+    """The :class:`Parameter` called ``name`` in ``problem`` (names: DEFAULT_PARAMETERS and
+    ``masses.<field>``, ``friction.<field>``, ``peak_force[k]``, ``bound.<kind>``)."""
+    base = problem.base
+    if name.startswith("masses."):
+        f = name.split(".", 1)[1]
+        if f not in _MASS_UNITS:
+            raise StudyError(f"unknown parameter {name!r}: masses fields are {sorted(_MASS_UNITS)}")
+        v = getattr(base.masses, f)
+        if v is None:
+            raise StudyError(f"parameter {name!r} is None in the base press (a fixed mass)")
+        return Parameter(name, _MASS_UNITS[f], float(np.real(v)), abs(float(np.real(v))) or 1.0,
+                         lambda pr, val, f=f: _set_field(pr, "masses", f, val))
+    if name.startswith("friction."):
+        f = name.split(".", 1)[1]
+        if f not in _FRICTION_UNITS:
+            raise StudyError(f"unknown parameter {name!r}: friction fields are "
+                             f"{sorted(_FRICTION_UNITS)}")
+        v = float(np.real(getattr(base.friction, f)))
+        return Parameter(name, _FRICTION_UNITS[f], v, abs(v) or 1.0,
+                         lambda pr, val, f=f: _set_field(pr, "friction", f, val),
+                         companion=_companion(base))
+    if name.startswith("peak_force[") and name.endswith("]"):
+        try:
+            k = int(name[len("peak_force["):-1])
+        except ValueError:
+            raise StudyError(f"parameter {name!r}: write peak_force[k] with a station index "
+                             "k") from None
+        if not 0 <= k < len(base.stations) or base.stations[k].load is None:
+            raise StudyError(f"parameter {name!r}: station index must be in "
+                             f"[0, {len(base.stations) - 1}] and the station must carry a load")
+        F0 = base.stations[k].load.peak_force
+        return Parameter(name, "N", F0, F0,
+                         lambda pr, val, k=k, F0=F0: _scale_stations(pr, {k}, val / F0))
+    if name == "load_scale":
+        ks = set(range(len(base.stations)))
+        return Parameter(name, "1", 1.0, 1.0, lambda pr, val: _scale_stations(pr, ks, val))
+    if name == "target_stroke":
+        idx = [i for i, c in enumerate(problem.constraints) if c.kind == "stroke_tolerance"]
+        if not idx:
+            raise StudyError("parameter 'target_stroke' needs a stroke_tolerance constraint")
+        i = idx[0]
+        spec = problem.constraints[i]
+        T0 = spec.target if spec.target is not None else float(np.real(base.stroke))
+
+        def set_target(pr, val, i=i):
+            specs = list(pr.constraints)
+            specs[i] = replace(specs[i], target=val)
+            return _fixed(pr, constraints=specs)
+        return Parameter(name, "m", float(T0), float(T0), set_target)
+    if name.startswith("bound."):
+        kind = name.split(".", 1)[1]
+        idx = [i for i, c in enumerate(problem.constraints) if c.kind == kind]
+        if not idx:
+            raise StudyError(f"parameter {name!r}: the problem has no constraint {kind!r}; it "
+                             f"has {[c.kind for c in problem.constraints]}")
+        i = idx[0]
+
+        def set_bound(pr, val, i=i):
+            specs = list(pr.constraints)
+            specs[i] = replace(specs[i], bound=float(np.real(val)))
+            return _fixed(pr, constraints=specs)
+        b = float(problem.constraints[i].bound)
+        return Parameter(name, CONSTRAINTS[kind], b, abs(b) or 1.0, set_bound, (i, "constraint"))
+    for side, suffix in (("lower", "_min"), ("upper", "_max")):
+        if name.endswith(suffix):
+            var = name[: -len(suffix)]
+            names = problem.space.names
+            if var not in names:
+                break
+            j = names.index(var)
+            v = problem.space.free[j]
+
+            def set_var(pr, val, var=var, side=side):
+                vs = [replace(w, **{side: float(np.real(val))}) if w.name == var else w
+                      for w in pr.space.variables]
+                return _fixed(pr, space=DesignSpace(vs))
+            b = v.lower if side == "lower" else v.upper
+            return Parameter(name, UNITS[v.unit][1], float(b), v.ref, set_var, (j, side))
+    raise StudyError(f"unknown parameter {name!r}; known: {_PARAMETER_HELP} (free variables: "
+                     f"{problem.space.names})")
+
+
+def _companion(base: Press) -> str | None:
+    """A mass that makes the frictionless reactions complex in a friction complex step.
+
+    The friction fixed point measures its convergence of imaginary parts against
+    the imaginary part of the frictionless reactions; with only a friction
+    coefficient perturbed that is zero, so a mass is perturbed along with it and
+    its own derivative subtracted (both are exact complex steps).
+    """
+    for f in ("slide", "rod", "crank"):
+        if getattr(base.masses, f) > 0:
+            return f"masses.{f}"
+    return None
+
+
+class _Complex(DesignProblem):
+    """A design problem whose objective keeps the imaginary part of a complex parameter."""
+
+    def _value_grad(self, fun, x, grad):
+        return complex(np.asarray(fun(self.press(x)))), None
+
+
+def _as_complex(problem: DesignProblem) -> _Complex:
+    return _Complex(**{f.name: getattr(problem, f.name) for f in fields(DesignProblem)})
+
+
+def _lagrangian_value(problem: DesignProblem, x, lam, peaks) -> complex:
+    """``f(x) + sum lam_i c_i(x)`` at fixed ``x``, keeping complex parts of parameters.
+
+    Signal constraints contribute their active peaks ``sum y_k s(x, t_k)``.
+    """
+    pc = _as_complex(problem)
+    val = complex(pc.objective(x))
+    press = problem.press(x)
+    for i, spec in enumerate(problem.constraints):
+        if spec.kind in _SIGNALS:
+            t, y = peaks.get(i, (np.zeros(0), np.zeros(0)))
+            if t.size:
+                val += complex(np.sum(y * np.asarray(_SIGNALS[spec.kind][1](press, t))))
+            continue
+        c = np.atleast_1d(np.asarray(problem.constraint_function(spec)(press)))
+        val += complex(np.sum(lam[i] * c))
+    return val
+
+
+def _partial(problem, par: Parameter, x, lam, peaks) -> float:
+    """``dL/dp`` at fixed ``(x, lam)`` by the complex step in ``p``."""
+    c = np.complex128
+    if par.companion is None:
+        v = _lagrangian_value(par.set(problem, c(par.value + 1j * H)), x, lam, peaks)
+        return float(np.imag(v)) / H
+    comp = parameter(problem, par.companion)
+    both = comp.set(par.set(problem, c(par.value + 1j * H)), c(comp.value + 1j * H))
+    only = comp.set(problem, c(comp.value + 1j * H))
+    return float(np.imag(_lagrangian_value(both, x, lam, peaks))
+                 - np.imag(_lagrangian_value(only, x, lam, peaks))) / H
+
+
+@dataclass(frozen=True)
+class ParameterSensitivity:
+    """Sensitivity of the optimal objective to one model parameter.
+
+    Attributes
+    ----------
+    name, unit : str
+        The parameter and its SI unit.
+    value : float
+        Its nominal value [SI].
+    derivative : float
+        ``df*/dp`` by the envelope theorem [units of f per SI unit of p].
+    elasticity : float
+        ``(p / f*) df*/dp`` [1]: the relative change of ``f*`` per relative change
+        of ``p``.
+    step : float or None
+        Parameter step of the verifying central difference [SI].
+    resolved : float or None
+        ``(f*(p + step) - f*(p - step)) / (2 step)`` from two re-solves.
+    resolved_success : bool or None
+    agreement : float or None
+        ``|derivative - resolved| / |resolved|`` (absolute difference when 0).
+    """
+
+    name: str
+    unit: str
+    value: float
+    derivative: float
+    elasticity: float
+    step: float | None = None
+    resolved: float | None = None
+    resolved_success: bool | None = None
+    agreement: float | None = None
+
+
+def parameter_sensitivity(problem: DesignProblem, result,
+                          parameters: Sequence[str | Parameter] = DEFAULT_PARAMETERS,
+                          verify: bool = True, rel_step: float = 1e-3, *,
+                          solve_options: dict | None = None) -> list[ParameterSensitivity]:
+    """Post-optimal sensitivities ``df*/dp`` by the envelope theorem, checked by re-solves.
+
+    At a KKT point ``(x*, lam*)`` with the active set unchanged for small
+    changes of ``p``, ``df*/dp = dL/dp = df/dp + sum_i lam_i dc_i/dp`` with the
+    partials at fixed ``x*`` (no re-solve). The partials are exact: the complex
+    step ``Im L(x*, p + i h) / h`` through the whole model. For a friction
+    coefficient a mass is stepped along with it and its own partial subtracted
+    (the friction iteration's convergence test needs the frictionless reactions
+    to carry an imaginary part). Variable and constraint bounds enter through
+    their multipliers, ``df*/db = -nu`` (``-lam``).
+
+    Parameters
+    ----------
+    problem : DesignProblem
+    result : pressopt.scp.SCPResult
+        A solve of ``problem.to_scp()``.
+    parameters : sequence of str or Parameter
+        See :func:`parameter` for the names; default :data:`DEFAULT_PARAMETERS`
+        (those the problem does not have are skipped).
+    verify : bool
+        Check each derivative against central differences of re-solves from ``x*``,
+        step ``rel_step * |p|`` (``rel_step`` times the parameter's scale when p = 0).
+    rel_step : float
+        Relative step of the verification, in (0, 0.1].
+    solve_options : dict, optional
+        Keyword arguments of :func:`pressopt.scp.solve` for the re-solves.
+
+    Returns
+    -------
+    list of ParameterSensitivity
+    """
+    if not (np.isfinite(rel_step) and 0 < rel_step <= 0.1):
+        raise StudyError(f"rel_step must be in (0, 0.1], got {rel_step!r}")
+    _check_result(problem, result)
+    x = np.asarray(result.x, dtype=float)
+    fstar = float(result.fun)
+    lam = [np.atleast_1d(np.asarray(v, dtype=float)) for v in result.multipliers.constraints]
+    nu = np.asarray(result.multipliers.bounds, dtype=float)
+    peaks = _constraint_peaks(problem, result)
+    pars = []
+    for p in parameters:
+        if isinstance(p, Parameter):
+            pars.append(p)
+            continue
+        try:
+            pars.append(parameter(problem, p))
+        except StudyError:
+            if p in DEFAULT_PARAMETERS and parameters is DEFAULT_PARAMETERS:
+                continue  # a default the problem does not have
+            raise
+    out = []
+    for par in pars:
+        if par.bound is None:
+            d = _partial(problem, par, x, lam, peaks)
+        elif par.bound[1] == "constraint":
+            i = par.bound[0]
+            spec = problem.constraints[i]
+            lp, ln = np.maximum(lam[i], 0.0).sum(), np.minimum(lam[i], 0.0).sum()
+            if spec.kind == "stroke_tolerance":  # hi = +bound, lo = -bound
+                d = -lp + ln
+            else:
+                d = -(lp if spec.upper else ln)
+        else:
+            j, side = par.bound
+            d = -nu[j] if (nu[j] < 0) == (side == "lower") else 0.0
+        rec = dict(name=par.name, unit=par.unit, value=par.value, derivative=float(d),
+                   elasticity=float(par.value / fstar * d) if fstar else np.nan)
+        if verify:
+            step = rel_step * (abs(par.value) or par.scale)
+            up = _resolve(par.set(problem, par.value + step), x, result, solve_options)
+            dn = _resolve(par.set(problem, par.value - step), x, result, solve_options)
+            rec["step"] = float(step)
+            rec["resolved"] = float((up.fun - dn.fun) / (2 * step))
+            rec["resolved_success"] = bool(up.success and dn.success)
+            rec["agreement"] = _relative_agreement(rec["derivative"], rec["resolved"])
+        out.append(ParameterSensitivity(**rec))
+    return out
+
+
+# ----- local influence of the design variables --------------------------------------------
+def _energy_fun(field: str):
+    def fun(p):
+        E = p.energy()
+        return E.efficiency if field == "efficiency" else getattr(E, field)
+    return fun
+
+
+def _geometry_fun(field: str):
+    return lambda p: getattr(p.geometry, field)
+
+
+def _peak_metric(kind: str):
+    def value_grad(problem, x):
+        val, t = _refined_max(problem, kind, x)
+        pick = _SIGNALS[kind][1]
+        v, g = problem._jac(lambda p: pick(p, np.array([t]))[..., 0], x)
+        return float(v), g
+    return value_grad
+
+
+def _jac_metric(fun):
+    def value_grad(problem, x):
+        v, g = problem._jac(fun, x)
+        return float(v), g
+    return value_grad
+
+
+def _term_metric(key):
+    def value_grad(problem, x):
+        v, g = problem._objective_terms(x)[key]
+        return float(v), np.asarray(g)
+    return value_grad
+
+
+def _objective_metric(problem, x):
+    return float(problem.objective(x)), np.asarray(problem.objective_gradient(x))
+
+
+def _impact_speed(problem, x):
+    h = problem._contact_height()
+
+    def fun(p):
+        th = p.downstroke_angle(np.array([h]))
+        return (p.geometry.geometry(th, 1)[1][1] * np.asarray(p.omega)[..., None])[..., 0]
+    return _jac_metric(fun)(problem, x)
+
+
+#: metric name -> (SI unit, exact value and gradient ``(problem, x) -> (m, dm/dx)``)
+METRICS: dict[str, tuple[str, Callable]] = {
+    "objective": ("1", _objective_metric),
+    "delta_a": ("m/s^2", _term_metric("delta_a")),
+    "delta_v": ("1", _term_metric("delta_v")),
+    "p_loss": ("J", _term_metric("p_loss")),
+    "stroke": ("m", _jac_metric(lambda p: p.stroke)),
+    "time_ratio": ("1", _jac_metric(_geometry_fun("time_ratio"))),
+    "max_pressure_angle": ("rad", _jac_metric(_geometry_fun("max_pressure_angle"))),
+    "peak_torque": ("N*m", _peak_metric("torque_max")),
+    "peak_bearing_force": ("N", _peak_metric("bearing_force_max")),
+    "input_work": ("J", _jac_metric(_energy_fun("input_work"))),
+    "motor_work": ("J", _jac_metric(_energy_fun("motor_work"))),
+    "friction_work": ("J", _jac_metric(_energy_fun("friction_work"))),
+    "flywheel_energy": ("J", _jac_metric(_energy_fun("flywheel_energy"))),
+    "efficiency": ("1", _jac_metric(_energy_fun("efficiency"))),
+    "impact_speed": ("m/s", _impact_speed),
+}
+DEFAULT_METRICS = ("objective", "delta_a", "delta_v", "p_loss", "stroke", "peak_torque",
+                   "peak_bearing_force", "input_work", "efficiency")
+
+
+@dataclass(frozen=True)
+class Elasticity:
+    """Local influence of the design variables on one metric at a design.
+
+    Attributes
+    ----------
+    metric, unit : str
+        The metric and its SI unit.
+    value : float
+        The metric at the design [SI].
+    gradient : dict
+        ``dm/dx_i`` per free variable [SI unit of m per SI unit of x_i].
+    elasticity : dict
+        ``(x_i / m) dm/dx_i`` [1]: relative change of the metric per relative
+        change of the variable (zero for a variable at zero, e.g. phi = 0).
+    range_effect : dict
+        ``(Delta_i / m) dm/dx_i`` [1] with ``Delta_i`` the variable's scale (the
+        width of its bounds): the relative change over the design space, to first
+        order, comparable between variables whatever their values.
+    """
+
+    metric: str
+    unit: str
+    value: float
+    gradient: dict[str, float]
+    elasticity: dict[str, float]
+    range_effect: dict[str, float]
+
+
+def elasticities(problem: DesignProblem, x=None,
+                 metrics: Sequence[str] = DEFAULT_METRICS) -> list[Elasticity]:
+    """Normalised local influence of each free design variable on each metric.
+
+    Exact: objectives by their Danskin gradients, maxima over the cycle at their
+    refined peaks, everything else by the complex step in the design.
+
+    Parameters
+    ----------
+    problem : DesignProblem
+    x : array_like, shape (n,), optional
+        The design [SI]; default the base design.
+    metrics : sequence of str
+        Names in :data:`METRICS`.
+
+    Returns
+    -------
+    list of Elasticity
+        One per metric.
+    """
+    x = problem.space.vector(problem.base) if x is None else np.asarray(x, dtype=float)
+    if x.shape != (problem.n,):
+        raise StudyError(f"x has shape {x.shape}, the problem has {problem.n} free variables "
+                         f"{problem.space.names}")
+    bad = [m for m in metrics if m not in METRICS]
+    if bad:
+        raise StudyError(f"unknown metrics {bad}; known: {sorted(METRICS)}")
+    names = problem.space.names
+    ref = problem.space.scale
+    out = []
+    for m in metrics:
+        unit, value_grad = METRICS[m]
+        v, g = value_grad(problem, x)
+        g = np.asarray(g, dtype=float).reshape(problem.n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            el = x * g / v
+            rng = ref * g / v
+        out.append(Elasticity(m, unit, float(v), dict(zip(names, map(float, g), strict=True)),
+                              dict(zip(names, map(float, el), strict=True)),
+                              dict(zip(names, map(float, rng), strict=True))))
+    return out
+
+
+# ----- global screening ---------------------------------------------------------------
+N_SCREEN = 1440  # crank-angle grid of the batch metrics of the screening
+
+
+def _batch_metrics(problem: DesignProblem, X: Array, metrics: Sequence[str]) -> dict[str, Array]:
+    """Metrics of a batch of designs ``X`` (k, n), vectorised over the batch.
+
+    Maxima over the cycle on a grid of ``N_SCREEN`` angles (relative error of order
+    ``(2 pi / N_SCREEN)^2``); energies exact (``Press.energy``).
+    """
+    p = problem.press(X)
+    th = np.linspace(0.0, TWO_PI, N_SCREEN, endpoint=False)
+    out: dict[str, Array] = {}
+    need = set(metrics)
+    terms = {}
+    if need & {"delta_a", "objective"}:
+        terms["delta_a"] = np.max(np.abs(p.kinematics(th).a), axis=-1)
+    if need & {"delta_v", "objective"}:
+        lo, hi = problem.window
+        tw = np.linspace(lo, hi, 241)
+        v = p.kinematics(tw).v
+        gx, gw = np.polynomial.legendre.leggauss(24)
+        vq = p.kinematics(0.5 * (lo + hi) + 0.5 * (hi - lo) * gx).v
+        terms["delta_v"] = (v.max(axis=-1) - v.min(axis=-1)) / np.sum(
+            0.5 * gw * np.abs(vq), axis=-1)
+    energy_keys = {"p_loss", "objective", "input_work", "motor_work", "friction_work",
+                   "flywheel_energy", "efficiency"}
+    if need & energy_keys:
+        E = p.energy()
+        terms["p_loss"] = E.friction_work + E.flywheel_energy
+        for k in ("input_work", "motor_work", "friction_work", "flywheel_energy"):
+            out[k] = np.real(getattr(E, k))
+        out["efficiency"] = np.real(E.efficiency)
+    if need & {"peak_torque", "peak_bearing_force"}:
+        resp = p.response(th)
+        out["peak_torque"] = np.max(resp.torque, axis=-1)
+        out["peak_bearing_force"] = np.max(resp.main_bearing_load, axis=-1)
+    out |= terms
+    if "objective" in need:
+        out["objective"] = sum(w * terms[k] / problem.normalisation[k]
+                               for k, w in problem.weights.items())
+    if "stroke" in need:
+        out["stroke"] = p.stroke
+    if "time_ratio" in need:
+        out["time_ratio"] = p.geometry.time_ratio
+    if "max_pressure_angle" in need:
+        out["max_pressure_angle"] = p.geometry.max_pressure_angle
+    if "impact_speed" in need:
+        thc = p.downstroke_angle(np.array([problem._contact_height()]))
+        out["impact_speed"] = (p.geometry.geometry(thc, 1)[1][1]
+                               * np.asarray(p.omega)[..., None])[..., 0]
+    k = X.shape[0]
+    return {m: np.broadcast_to(np.real(np.asarray(out[m], dtype=complex)), (k,)).astype(float)
+            for m in metrics}
+
+
+@dataclass(frozen=True)
+class MorrisIndex:
+    """Morris elementary-effect statistics of one design variable on one metric.
+
+    Attributes
+    ----------
+    metric, variable : str
+    mu, mu_star, sigma, mu_star_conf : float
+        SALib's statistics of the elementary effects, in units of the metric per
+        unit fraction of the variable's range (the sampling is on the unit cube).
+    mu_star_rel : float
+        ``mu_star`` over the mean ``|m|`` of the samples [1].
+    """
+
+    metric: str
+    variable: str
+    mu: float
+    mu_star: float
+    sigma: float
+    mu_star_conf: float
+    mu_star_rel: float
+
+
+def morris_screening(problem: DesignProblem, metrics: Sequence[str] = ("delta_a",),
+                     n_trajectories: int = 20, num_levels: int = 4,
+                     seed: int | None = None) -> list[MorrisIndex]:
+    """Global screening of the free design variables by the Morris method (SALib).
+
+    Samples ``n_trajectories * (n + 1)`` designs on a ``num_levels`` grid of the
+    design space and evaluates them in one vectorised batch.
+
+    Parameters
+    ----------
+    problem : DesignProblem
+    metrics : sequence of str
+        Names in :data:`METRICS` (``impact_speed`` needs a loaded station).
+    n_trajectories : int
+        Number of Morris trajectories, >= 2.
+    num_levels : int
+        Grid levels per variable, even and >= 2.
+    seed : int, optional
+        Seed of the sampling and of the bootstrap of ``mu_star_conf``.
+
+    Returns
+    -------
+    list of MorrisIndex
+        Per metric, per free variable.
+    """
+    from SALib.analyze import morris as morris_analyze
+    from SALib.sample import morris as morris_sample
+
+    if not (isinstance(n_trajectories, int | np.integer) and n_trajectories >= 2):
+        raise StudyError(f"n_trajectories must be an integer >= 2, got {n_trajectories!r}")
+    if not (isinstance(num_levels, int | np.integer) and num_levels >= 2
+            and num_levels % 2 == 0):
+        raise StudyError(f"num_levels must be an even integer >= 2, got {num_levels!r}")
+    bad = [m for m in metrics if m not in METRICS]
+    if bad:
+        raise StudyError(f"unknown metrics {bad}; known: {sorted(METRICS)}")
+    space = problem.space
+    spec = {"num_vars": problem.n, "names": list(space.names),
+            "bounds": [[float(v.lower), float(v.upper)] for v in space.free]}
+    fixed_width = [v.name for v in space.free if not v.upper > v.lower]
+    if fixed_width:
+        raise StudyError(f"variables {fixed_width} have equal bounds: fix them for screening")
+    X = morris_sample.sample(spec, n_trajectories, num_levels=num_levels, seed=seed)
+    Y = _batch_metrics(problem, X, metrics)
+    out = []
+    for m in metrics:
+        y = Y[m]
+        Si = morris_analyze.analyze(spec, X, y, num_levels=num_levels, seed=seed)
+        scale = float(np.mean(np.abs(y)))
+        for i, name in enumerate(space.names):
+            out.append(MorrisIndex(m, name, float(Si["mu"][i]), float(Si["mu_star"][i]),
+                                   float(Si["sigma"][i]), float(Si["mu_star_conf"][i]),
+                                   float(Si["mu_star"][i]) / scale if scale else np.nan))
+    return out
