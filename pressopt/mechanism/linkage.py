@@ -1121,8 +1121,8 @@ class Mechanism:
         """Nodes over one revolution, following the drawn branch from ``psi_ref``.
 
         Two fronts leave the drawing, one forward and one backward, each by steps of
-        at most ``STEP_MAX`` with a second-order Taylor predictor and step control;
-        both are solved in the same batched Newton calls. They meet half a revolution
+        at most ``STEP_MAX`` with step control;
+        both are solved in the same batched Newton calls (third-order Taylor predictor). They meet half a revolution
         away, where they must find the same assembly. Returns ``(psi, q, q', q'',
         sign det)`` at the nodes, ``psi`` from ``psi_ref - pi`` to ``psi_ref + pi``.
         """
@@ -1145,12 +1145,13 @@ class Mechanism:
                        "assembled?)")
         L = self.length_scale
         scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
-        q1, q2, _, lin = self._derivs(J, q)
+        q1, q2, q3, lin = self._derivs(J, q, order=3)
         _, sgn0 = lin.hadamard()
         sgn0 = float(sgn0[0])
         direction = np.array([1.0, -1.0])
         psi_c = np.array([psi0, psi0])
         qc, q1c, q2c = np.repeat(q, 2, 0), np.repeat(q1, 2, 0), np.repeat(q2, 2, 0)
+        q3c = np.repeat(q3, 2, 0)
         step = np.array([STEP_MAX, STEP_MAX])
         left = np.array([np.pi, np.pi])
         nodes = [[(psi0, q[0], q1[0], q2[0])], []]
@@ -1158,28 +1159,28 @@ class Mechanism:
             act = np.flatnonzero(left > 1e-12)
             h = np.minimum(step[act], left[act]) * direction[act]
             hh = h[:, None, None]
-            pred = qc[act] + hh * q1c[act] + 0.5 * hh * hh * q2c[act]
+            pred = qc[act] + hh * (q1c[act] + hh / 2 * (q2c[act] + hh / 3 * q3c[act]))
             qn, F, J, ok, it = self._newton(pred, psi_c[act] + h)
             jump = np.max(np.abs((qn - pred).reshape(act.size, -1) * scale), axis=-1)
             lin = _Solver(self, J)
             had, sgn = lin.hadamard()
             good = ok & (jump <= BRANCH_JUMP * np.abs(h)) & (sgn == sgn0) & (had >= SINGULAR_RATIO)
             if np.all(good):
-                q1n, q2n, _, _ = self._derivs(J, qn, lin=lin)
+                q1n, q2n, q3n, _ = self._derivs(J, qn, order=3, lin=lin)
             elif np.any(good):
-                q1n, q2n, _, _ = self._derivs(J[good], qn[good])
+                q1n, q2n, q3n, _ = self._derivs(J[good], qn[good], order=3)
             for j, (f, g) in enumerate(zip(act, good, strict=True)):
                 if not g:
                     if abs(h[j]) > STEP_MIN:
-                        step[f] = abs(h[j]) / 4
+                        step[f] = abs(h[j]) / 2
                         continue
                     self._diagnose(psi_c[f], h[j], qc[f], q1c[f], q2c[f], sgn0)
                 k = int(np.sum(good[:j]))
                 psi_c[f] += h[j]
                 left[f] -= abs(h[j])
-                qc[f], q1c[f], q2c[f] = qn[j], q1n[k], q2n[k]
+                qc[f], q1c[f], q2c[f], q3c[f] = qn[j], q1n[k], q2n[k], q3n[k]
                 nodes[f].append((psi_c[f], qn[j], q1n[k], q2n[k]))
-                step[f] = min(STEP_MAX, step[f] * (2.0 if it <= 3 else 1.0))
+                step[f] = min(STEP_MAX, step[f] * (2.0 if it <= 4 else 1.0))
         # the fronts meet half a revolution away: the same assembly (angles modulo 2 pi)?
         d = (nodes[0][-1][1] - nodes[1][-1][1]).reshape(-1, 3)
         d[:, 2] = np.angle(np.exp(1j * d[:, 2]))
