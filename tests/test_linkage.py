@@ -426,3 +426,49 @@ def test_warm_start_from_a_nearby_design_gives_the_cold_solution(change):
     assert abs(warm.stroke - cold.stroke) < 1e-13
     for n in range(3):
         assert rel_err(kw.ds[n], kc.ds[n]) < 1e-11
+
+
+# ----- a guide on a moving body: the slotted-lever (crank-shaper) drive -----------------------
+def slotted_lever(friction: bool):
+    """Crank O-A, a block pinned at A sliding in the slot of a lever pivoted at C."""
+    r, c, length = 0.1, 0.3, 0.6
+    A, C = (0.0, r), (0.0, -c)
+    tip = (-length * np.sin(np.pi / 3), -c + length * np.cos(np.pi / 3))  # off the slot line
+    mu = dict(mu=0.1, radius=0.02) if friction else {}
+    bodies = [Body("crank", 3.0, 0.01, (0.0, r / 2)), Body("block", 2.0, 1e-3, A),
+              Body("lever", 5.0, 0.15, (0.0, 0.0), points={"tip": tip})]
+    joints = [Revolute(GROUND, "crank", (0.0, 0.0), "O", **mu),
+              Revolute("crank", "block", A, "A", **mu),
+              Prismatic("lever", "block", A, (0.0, 1.0), "slot", mu=0.1 if friction else 0.0),
+              Revolute(GROUND, "lever", C, "C", **mu)]
+    loads = [Spring(GROUND, (0.3, 0.2), "lever", tip, 5e3, 0.25), BodyTorque("lever", -30.0)]
+    return Mechanism(bodies, joints, "crank", ("lever", tip), loads=loads, process=bump(5e3))
+
+
+@pytest.mark.parametrize("friction", [False, True])
+def test_guide_on_a_moving_body(friction):
+    m = slotted_lever(friction)
+    psi = np.linspace(0.05, 2 * np.pi + 0.05, 40, endpoint=False)
+    c = m.configuration(psi, order=3)
+    assert np.max(c.residual) < 1e-12
+    for n, got, src in [(1, c.q1, "q"), (2, c.q2, "q"), (1, c.q3, "q2")]:
+        fd = central_difference(lambda p, src=src: getattr(m.configuration(p[:, 0, 0]), src),
+                                psi[:, None, None], 2e-3, order=n)
+        assert rel_err(fd, got) < 1e-7
+    dyn = m.inverse_dynamics(THETA, OMEGA)
+    bal = dyn.power - dyn.energy_rate - dyn.process_power - dyn.friction_power
+    assert np.max(np.abs(bal)) < 1e-9 * np.max(np.abs(dyn.power))
+    rate = central_difference(
+        lambda th: (lambda e: e.kinetic_energy + e.potential_energy)(m.inverse_dynamics(th, OMEGA)),
+        THETA, 1e-3) * OMEGA
+    assert np.max(np.abs(dyn.energy_rate - rate)) < 1e-7 * np.max(np.abs(dyn.power))
+    if friction:
+        assert np.mean(dyn.friction_power) > 0.01 * np.mean(np.abs(dyn.power))
+        # the slot friction opposes the sliding of the block along the lever
+        cfg = dyn.kinematics.config
+        u_dot = (cfg.point("block", (0.0, 0.1))[1] - cfg.point("lever", (0.0, 0.1))[1])
+        phi = cfg.angle("lever")[0]
+        along = -np.sin(phi) * u_dot[0] + np.cos(phi) * u_dot[1]
+        f = dyn.guide_friction["slot"]
+        assert np.all(f * np.sign(along) <= 0)
+        np.testing.assert_allclose(np.abs(f), 0.1 * np.abs(dyn.guide_normal["slot"]), rtol=1e-12)
