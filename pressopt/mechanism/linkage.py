@@ -26,14 +26,20 @@ A point drawn at ``p`` sits at ``w = (x, y) + R(phi) (p - o_b)``. Constraints
   ``+x`` for a vertical guide ``u = (0, 1)``), and ``phi_b - phi_a = 0``;
 * driver: ``phi_crank + (psi - psi_ref) = 0`` (the crank turns clockwise).
 
-Gruebler's count ``3 n_bodies - 2 n_joints`` must be 1. Positions come from Newton
-on ``Phi = 0``; a coarse continuation along the crank angle (second-order Taylor
-predictor from the velocity and acceleration solutions) follows the drawn
-branch over one revolution, then all requested angles are solved at once by
-batched Newton from the nearest continuation node. With ``q' = dq/dpsi``:
-``Phi_q q' = -Phi_psi`` and ``Phi_q q'' = -gamma(q, q')``. The branch is watched
-by the sign of ``det Phi_q`` (it changes only through a singular position) and by
-the distance of each solution from its predictor.
+Gruebler's count ``3 n_bodies - 2 n_joints`` must be 1 (and the equations must be
+independent: the rank is checked at the drawing). Positions come from Newton on
+``Phi = 0``: a coarse continuation (nodes every 30 deg at most, two fronts leaving
+the drawing forward and backward, third-order Taylor predictor and step control)
+follows the drawn branch over one revolution; then all requested angles are
+solved at once by batched Newton from the quintic Hermite interpolant of the
+nodes. With ``q' = dq/dpsi``: ``Phi_q q' = -Phi_psi``, ``Phi_q q'' = -gamma(q, q')``,
+``Phi_q q''' = -gamma_3(q, q', q'')``. The branch is watched by the sign of
+``det Phi_q`` (it changes only through a singular position) and by the distance of
+each solution from its predictor. The linear systems are solved in the body
+angles alone: the body translations are eliminated exactly through the constant
+incidence block of the pin equations (:class:`_Solver`). A mechanism built with
+``warm=`` a solved one of a nearby design starts from its solution instead of
+the continuation (an optimiser's iterates).
 
 Dynamics
 --------
@@ -283,6 +289,9 @@ class Configuration:
     def point(self, body: str, at) -> list[Array]:
         """World position of a drawn point of ``body`` and its ``psi`` derivatives.
 
+        ``at`` is the point's drawn position (x, y) [m] or the name of one of the
+        body's ``points``.
+
         Returns
         -------
         list of ndarray, each shape (2, n)
@@ -290,6 +299,11 @@ class Configuration:
         """
         m = self.mechanism
         b = m._body_index(body)
+        if isinstance(at, str):
+            pts = m.bodies[b - 1].points if b > 0 else {}
+            if at not in pts:
+                raise ModelError(f"body {body!r} has no point {at!r}; points: {sorted(pts)}")
+            at = pts[at]
         loc = np.asarray(_pt(at)) - m._origin[b]
         return _point_derivatives(self, b, loc)
 
@@ -590,9 +604,9 @@ class Mechanism:
         Joints; ``"ground"`` names the frame.
     crank : str
         The driven body; it must have a revolute joint to the ground.
-    slide : (str, (float, float))
-        The output: a body and a drawn point of it whose height is the slide
-        position (``s`` from TDC positive down).
+    slide : (str, (float, float) or str)
+        The output: a body and a drawn point of it (or the name of one of its
+        ``points``) whose height is the slide position (``s`` from TDC positive down).
     psi_ref : float
         Crank angle of the drawing, from the upward vertical [rad].
     loads : sequence of PointForce, BodyTorque or Spring
@@ -690,9 +704,15 @@ class Mechanism:
         if not any({j.a, j.b} == {GROUND, crank} for j in self.rev):
             raise ModelError(f"crank {crank!r} needs a revolute joint to {GROUND!r}")
         self.crank = crank
-        if slide[0] not in self._index:
-            raise ModelError(f"slide body {slide[0]!r} is unknown; bodies: {self._names}")
-        self.slide = (slide[0], _pt(slide[1]))
+        if slide[0] not in self._index or slide[0] == GROUND:
+            raise ModelError(f"slide body {slide[0]!r} is not a moving body; bodies: {names}")
+        at = slide[1]
+        if isinstance(at, str):
+            pts = self.bodies[self._index[slide[0]] - 1].points
+            if at not in pts:
+                raise ModelError(f"body {slide[0]!r} has no point {at!r}; points: {sorted(pts)}")
+            at = pts[at]
+        self.slide = (slide[0], _pt(at))
         for ld in self.loads:
             for bn in [getattr(ld, "body", None), getattr(ld, "a", None), getattr(ld, "b", None)]:
                 if bn is not None and bn not in self._index:
@@ -1475,7 +1495,7 @@ class Mechanism:
         LinkageKinematics
         """
         theta = np.atleast_1d(np.asarray(theta, dtype=float))
-        if not np.real(omega) > 0:
+        if not np.all(np.real(omega) > 0):
             raise ModelError(f"crank speed omega must be > 0 rad/s, got {omega!r}")
         dc = self.dead_centres(_seed=_seed)
         psi = theta + dc.psi_tdc
@@ -1493,10 +1513,13 @@ class Mechanism:
         ----------
         theta : array_like, shape (n,)
             Crank angle from TDC [rad].
-        omega : float or array_like (n,)
-            Crank speed ``psi_dot`` [rad/s].
+        omega : float
+            Crank speed ``psi_dot`` [rad/s] (for a speed varying along the angles use
+            :meth:`dynamics`).
         psi_ddot : float or array_like (n,)
-            Crank angular acceleration [rad/s^2] (0: constant speed).
+            Crank angular acceleration [rad/s^2] (0: constant speed); the forces
+            include it, the returned ``kinematics`` (``v``, ``a``) are those at
+            constant speed.
         friction : bool
             Include the Coulomb friction of the joints.
 
@@ -1509,8 +1532,7 @@ class Mechanism:
         ConvergenceError
             The friction iteration does not converge (friction too large).
         """
-        kin = self.kinematics(theta, omega=np.mean(np.real(omega)) if np.ndim(omega) else omega,
-                              order=2, _seed=_seed)
+        kin = self.kinematics(theta, omega=omega, order=2, _seed=_seed)
         dyn = self._dynamics(kin.config, omega, psi_ddot, friction, kin.dead.y_bdc)
         dyn.theta = kin.theta
         dyn.kinematics = kin
