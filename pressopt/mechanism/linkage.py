@@ -1141,9 +1141,9 @@ class Mechanism:
         """Nodes over one revolution, following the drawn branch from ``psi_ref``.
 
         Two fronts leave the drawing, one forward and one backward, each by steps of
-        at most ``STEP_MAX`` with step control;
-        both are solved in the same batched Newton calls (third-order Taylor predictor). They meet half a revolution
-        away, where they must find the same assembly. Returns ``(psi, q, q', q'',
+        at most ``STEP_MAX`` (third-order Taylor predictor, step control), solved in
+        the same batched Newton calls. They meet half a revolution away, where they
+        must find the same assembly. Returns ``(psi, q, q', q'',
         sign det)`` at the nodes, ``psi`` from ``psi_ref - pi`` to ``psi_ref + pi``.
         """
         if self._nodes is not None:
