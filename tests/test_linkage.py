@@ -19,6 +19,7 @@ from pressopt.mechanism.linkage import (
     GROUND,
     Body,
     BodyTorque,
+    BranchError,
     ClosureError,
     DOFError,
     Mechanism,
@@ -472,3 +473,23 @@ def test_guide_on_a_moving_body(friction):
         f = dyn.guide_friction["slot"]
         assert np.all(f * np.sign(along) <= 0)
         np.testing.assert_allclose(np.abs(f), 0.1 * np.abs(dyn.guide_normal["slot"]), rtol=1e-12)
+
+
+def test_a_solution_on_the_other_assembly_branch_is_rejected():
+    # the continuation nodes of the mirrored assembly (slide below the crank) make the
+    # batched Newton converge on the other branch: det J changes sign -> BranchError
+    def drawn(side):
+        r, l, e = 0.05, 0.2, 0.006
+        A, B = (0.0, r), (e, r + side * np.sqrt(l * l - e * e))
+        bodies = [Body("crank", 1.0, 1e-3, (0.0, r / 2)), Body("rod", 2.0, 5e-3),
+                  Body("slide", 10.0, 0.0, B)]
+        joints = [Revolute(GROUND, "crank", (0.0, 0.0), "O"), Revolute("crank", "rod", A, "A"),
+                  Revolute("rod", "slide", B, "B"), Prismatic(GROUND, "slide", B, (0, 1))]
+        return Mechanism(bodies, joints, "crank", ("slide", B))
+
+    up, down = drawn(1.0), drawn(-1.0)
+    assert up.configuration([0.3]).point("slide", up.slide[1])[0][1] > 0
+    assert down.configuration([0.3]).point("slide", down.slide[1])[0][1] < 0
+    up._nodes = down._continuation()[:4] + (up._continuation()[4],)
+    with pytest.raises(BranchError, match="left the assembly branch"):
+        up.configuration(np.linspace(0.1, 6.0, 7))

@@ -1368,6 +1368,9 @@ class Mechanism:
         ClosureError, SingularPositionError, BranchError
         """
         psi = np.atleast_1d(np.asarray(psi))
+        if psi.ndim != 1 or not np.all(np.isfinite(psi)):
+            raise ModelError(f"psi must be a 1-D array of finite crank angles [rad], got "
+                             f"shape {psi.shape}")
         if _seed is None:
             q, J, lin = self._solve_real(psi)
         else:
@@ -1495,6 +1498,9 @@ class Mechanism:
         LinkageKinematics
         """
         theta = np.atleast_1d(np.asarray(theta, dtype=float))
+        if theta.ndim != 1 or not np.all(np.isfinite(theta)):
+            raise ModelError(f"theta must be a 1-D array of finite crank angles [rad], got "
+                             f"shape {theta.shape}")
         if not np.all(np.real(omega) > 0):
             raise ModelError(f"crank speed omega must be > 0 rad/s, got {omega!r}")
         dc = self.dead_centres(_seed=_seed)
