@@ -9,7 +9,10 @@ Run ``python benchmarks/bench_scp.py [--quick]``. Prints
 3. the 720-row epigraph QP solved by each back end and path.
 
 Minimax problems are given to scipy in the epigraph form over the grid (min tau subject to
--tau <= s(x, t_i) <= tau), the natural way to pose them to SLSQP; "solved" means the
+-tau <= s(x, t_i) <= tau), the natural way to pose them to SLSQP (trust-constr is left out
+there: on 720 epigraph rows it needs about a second per iteration and does not finish in
+300 iterations). Columns nfev/njev count calls of the signal on the whole grid; "pts" counts
+the calls at a few refined points (values, Jacobians, dt, d2t at the peaks). "solved" means the
 *continuous* objective (measured on a 200 000-point grid) is within 1e-6 of the reference
 optimum and the continuous constraints hold to 1e-6.
 """
@@ -35,24 +38,27 @@ from pressopt.scp import testing as T  # noqa: E402
 
 FINE = np.linspace(0.0, 2 * np.pi, 200_001)
 SOLVED_TOL = 1e-6
+TRUST_CONSTR_MAXITER = 300  # on the epigraph form it needs minutes for 3000 iterations
 
 
 class Counted:
-    """Counts calls of a signal's callbacks (value, jac, dt, d2t)."""
+    """Counts calls of a signal's callbacks: on the whole grid, and at other points
+    (refined peaks: values, Jacobians and the t-derivatives dt, d2t)."""
 
     def __init__(self, sig: Signal) -> None:
-        self.n = {"fun": 0, "jac": 0, "dt": 0}
+        self.n = {"fun": 0, "jac": 0, "pts": 0}
         self.sig = sig
+        m = sig.grid.size
 
         def wrap(f, key):
             def g(x, t):
-                self.n[key] += 1
+                self.n[key if (key != "pts" and t.size == m) else "pts"] += 1
                 return f(x, t)
             return g
 
         self.counted = Signal(wrap(sig.fun, "fun"), wrap(sig.jac, "jac"), sig.grid,
-                              dt=wrap(sig.dt, "dt"), d2t=sig.d2t, period=sig.period,
-                              name=sig.name)
+                              dt=wrap(sig.dt, "pts"), d2t=wrap(sig.d2t, "pts"),
+                              period=sig.period, name=sig.name)
 
     def reset(self) -> None:
         for k in self.n:
@@ -144,7 +150,7 @@ def _epigraph_scipy(sig: Signal, n: int, x0, method: str, smooth=None, cap=None)
         opts = {"ftol": 1e-12, "maxiter": 500}
     else:
         c = [NonlinearConstraint(cons, 0.0, np.inf, jac=cjac)]
-        opts = {"gtol": 1e-10, "xtol": 1e-12, "maxiter": 3000}
+        opts = {"gtol": 1e-10, "xtol": 1e-12, "maxiter": TRUST_CONSTR_MAXITER}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return scipy_minimize(f, z0, jac=fg, constraints=c, bounds=bounds, method=method,
@@ -188,8 +194,8 @@ def minimax_rows(repeat: int, sizes) -> list[Row]:
                 t, r = _best_time(run, repeat)
                 ok, fv = true_ok(r.x, r.fun)
                 rows.append(Row(name, f"SCP/{backend}", ok and r.success, fv, r.nit,
-                                cs.n["fun"], cs.n["jac"], cs.n["dt"], t, r.timing))
-            for method in ("SLSQP", "trust-constr"):
+                                cs.n["fun"], cs.n["jac"], cs.n["pts"], t, r.timing))
+            for method in ("SLSQP",):
                 def run(method=method):
                     cs.reset()
                     return _epigraph_scipy(sig, 4, np.zeros(4), method,
@@ -203,10 +209,66 @@ def minimax_rows(repeat: int, sizes) -> list[Row]:
     return rows
 
 
+def phase_signal(m: int) -> Signal:
+    """s(x, t) = cos(t - x): the continuous maximum is 1 for every phase x."""
+    grid = np.arange(m) * 2 * np.pi / m
+    return Signal(lambda x, t: np.cos(t - x[0]), lambda x, t: np.sin(t - x[0])[:, None], grid,
+                  dt=lambda x, t: -np.sin(t - x[0]), d2t=lambda x, t: -np.cos(t - x[0]),
+                  period=2 * np.pi, name="phase")
+
+
+def phase_rows(repeat: int, sizes) -> list[Row]:
+    """min_x max_t cos(t - x) + 0.1 x^2 from x0 = 0.013: optimum x = 0, f = 1. On the grid
+    the largest sample has false local minima between grid points (about 4e-5 above)."""
+    rows = []
+    x0 = np.array([0.013])
+    sm = (lambda x: 0.1 * x[0] ** 2, lambda x: np.array([0.2 * x[0]]))
+    for m in sizes:
+        cs = Counted(phase_signal(m))
+        sig = cs.counted
+        prob = Problem(1).add_objective(sig.max()).add_objective(SmoothTerm(*sm))
+        name = f"phase-{m}"
+        for backend in ("clarabel", "osqp"):
+            def run(b=backend):
+                cs.reset()
+                return solve(prob, x0, backend=b)
+
+            t, r = _best_time(run, repeat)
+            ok = abs(r.x[0]) < 1e-6 and abs(r.fun - 1.0) < SOLVED_TOL
+            rows.append(Row(name, f"SCP/{backend}", ok and r.success, r.fun, r.nit, cs.n["fun"],
+                            cs.n["jac"], cs.n["pts"], t, r.timing))
+        g = sig.grid
+
+        def cons(z):
+            return z[1] - sig.fun(z[:1], g)
+
+        def cjac(z):
+            return np.hstack([-sig.jac(z[:1], g), np.ones((m, 1))])
+
+        for method in ("SLSQP",):
+            def run(method=method):
+                cs.reset()
+                c = ([{"type": "ineq", "fun": cons, "jac": cjac}] if method == "SLSQP" else
+                     [NonlinearConstraint(cons, 0.0, np.inf, jac=cjac)])
+                o = ({"ftol": 1e-12, "maxiter": 500} if method == "SLSQP" else
+                     {"gtol": 1e-10, "xtol": 1e-12, "maxiter": TRUST_CONSTR_MAXITER})
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    return scipy_minimize(lambda z: z[1] + sm[0](z), np.array([x0[0], 1.0]),
+                                          jac=lambda z: np.array([sm[1](z)[0], 1.0]),
+                                          constraints=c, method=method, options=o)
+
+            t, r = _best_time(run, repeat)
+            fv = 1.0 + sm[0](r.x)  # continuous objective at the returned phase
+            rows.append(Row(name, method + "/epigraph", abs(r.x[0]) < 1e-6, fv, r.nit,
+                            cs.n["fun"], cs.n["jac"], 0, t))
+    return rows
+
+
 def print_table(rows: list[Row]) -> None:
     ref = {r.problem: r.time for r in rows if r.solver.startswith("SLSQP")}
     print(f"{'problem':18s} {'solver':22s} {'solved':>6s} {'objective':>16s} {'nit':>5s} "
-          f"{'nfev':>6s} {'njev':>5s} {'nref':>5s} {'time ms':>9s} {'/SLSQP':>7s}")
+          f"{'nfev':>6s} {'njev':>5s} {'pts':>5s} {'time ms':>9s} {'/SLSQP':>7s}")
     for r in rows:
         ratio = r.time / ref[r.problem] if r.problem in ref else np.nan
         print(f"{r.problem:18s} {r.solver:22s} {'yes' if r.solved else 'NO':>6s} "
@@ -287,7 +349,7 @@ def main() -> None:
     # warm up imports (cvxpy, clarabel, osqp) outside the timings
     minimize(T.hs035().fun, T.hs035().x0, jac=T.hs035().jac, constraints=T.hs035().constraints,
              options={"path": "cvxpy"})
-    rows = literature_rows(repeat) + minimax_rows(repeat, sizes)
+    rows = literature_rows(repeat) + minimax_rows(repeat, sizes) + phase_rows(repeat, sizes)
     print_table(rows)
     print_split([r for r in rows if r.split is not None])
     qp_bench(repeat)

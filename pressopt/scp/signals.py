@@ -97,6 +97,7 @@ class Signal:
         self.refine = dt is not None
         gaps = np.diff(t) if period is None else np.diff(np.append(t, t[0] + period))
         self.h = float(gaps.max())  # largest grid step [unit of t]
+        self._nb = self.neighbours()
 
     # --- aggregations -------------------------------------------------------------------
     def max(self) -> Aggregation:
@@ -174,7 +175,7 @@ class Signal:
             Number of calls of the derivative callbacks (for the evaluation count).
         """
         g = self.grid
-        left, right = self.neighbours()
+        left, right = self._nb
         t0 = g[idx]
         lo, hi = g[left[idx]], g[right[idx]]
         if self.period is not None:
@@ -192,35 +193,35 @@ class Signal:
         vtol = REFINE_VTOL * (1.0 + np.abs(v0))
         f_prev = t_prev = None
         done = np.zeros(t.size, bool)
-        for _ in range(REFINE_MAXITER):
-            f = sigma * np.asarray(self.dt(x, t), dtype=float)
-            ncalls += 1
-            if self.d2t is not None:
-                fp = sigma * np.asarray(self.d2t(x, t), dtype=float)
-            elif f_prev is not None:
-                with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            for _ in range(REFINE_MAXITER):
+                f = sigma * np.asarray(self.dt(x, t), dtype=float)
+                ncalls += 1
+                if self.d2t is not None:
+                    fp = sigma * np.asarray(self.d2t(x, t), dtype=float)
+                elif f_prev is not None:
                     fp = np.where(t != t_prev, (f - f_prev) / (t - t_prev), -np.inf)
-            else:
-                fp = np.full_like(t, -np.inf)
-            with np.errstate(divide="ignore", invalid="ignore"):
+                else:
+                    fp = np.full_like(t, -np.inf)
                 newton = t - f / fp
-            # a Newton step at rounding level, or one whose predicted gain in value
-            # f^2 / (2 |fp|) is at rounding level, ends the iteration (on a degenerate, flat
-            # peak Newton converges only linearly but the value is then already exact)
-            with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-                gain = f * f / (2.0 * np.abs(fp))
-            small = (fp < 0) & ((np.abs(newton - t) <= tol) | (gain <= vtol))
-            # keep the bracket around the maximum: f > 0 means the maximum lies to the right
-            lo = np.where(~done & (f > 0), t, lo)
-            hi = np.where(~done & (f < 0), t, hi)
-            ok = (fp < 0) & np.isfinite(newton) & (newton > lo) & (newton < hi)
-            t_new = np.where(ok | small, newton, 0.5 * (lo + hi))
-            t_new = np.where(done | (f == 0), t, t_new)
-            done |= small | (f == 0) | (hi - lo <= btol) | ((fp >= 0) & (hi - lo <= ftol))
-            f_prev, t_prev = f, t
-            t = t_new
-            if np.all(done):
-                break
+                # a Newton step at rounding level, or one whose predicted gain in value
+                # f^2 / (2 |fp|) is at rounding level, ends the iteration (on a degenerate,
+                # flat peak Newton converges only linearly but the value is already exact)
+                concave = fp < 0
+                small = concave & ((np.abs(newton - t) <= tol) | (f * f <= -2.0 * fp * vtol))
+                # keep the bracket around the maximum: f > 0: the maximum lies to the right
+                live = ~done
+                lo = np.where(live & (f > 0), t, lo)
+                hi = np.where(live & (f < 0), t, hi)
+                ok = concave & (newton > lo) & (newton < hi)
+                stay = done | (f == 0)
+                t_new = np.where(stay, t, np.where(ok | small, newton, 0.5 * (lo + hi)))
+                width = hi - lo
+                done = stay | small | (width <= btol) | (~concave & (width <= ftol))
+                f_prev, t_prev = f, t
+                t = t_new
+                if done.all():
+                    break
         if self.period is not None:
             t = g[0] + np.mod(t - g[0], self.period)
         v = sigma * self.values(x, t)
@@ -349,7 +350,7 @@ class Family:
         """Grid values and refined peaks at ``x`` (no Jacobians)."""
         sig = self.signal
         s = sig.values(x, sig.grid)
-        left, right = sig.neighbours()
+        left, right = sig._nb
         S = np.array([sgn * s for sgn in self.channels])
         idx_all, sg_all = [], []
         for sgn, v in zip(self.channels, S, strict=True):

@@ -293,9 +293,7 @@ def _kkt(model: Model, pt: Point, q: QPData, res: QPResult, bsides: tuple[Array,
     nu_b = np.where(((nu < 0) & bsides[0]) | ((nu > 0) & bsides[1]), nu, 0.0)
     y = res.y_sig
     stat_d = pt.g + q.G.T @ y + pt.A.T @ res.lam + nu_b
-    E_sig = np.zeros((sh.M, sh.K))
-    E_sig[np.arange(sh.M), sh.slot_family.astype(int)] = 1.0
-    stat_e = q.w - E_sig.T @ y + sh.E_soft.T @ res.lam
+    stat_e = q.w - np.bincount(sh.slot_family.astype(int), y, sh.K) + sh.E_soft.T @ res.lam
     stat = float(np.abs(np.concatenate([stat_d, stat_e])).max(initial=0.0))
     feas = float(pt.viol.max(initial=0.0))
     lam = res.lam
@@ -400,9 +398,7 @@ def _kkt(model: Model, pt: Point, q: QPData, res: QPResult, bsides: tuple[Array,
     nu_b = np.where(((nu < 0) & bsides[0]) | ((nu > 0) & bsides[1]), nu, 0.0)
     y = res.y_sig
     stat_d = pt.g + q.G.T @ y + pt.A.T @ res.lam + nu_b
-    E_sig = np.zeros((sh.M, sh.K))
-    E_sig[np.arange(sh.M), sh.slot_family.astype(int)] = 1.0
-    stat_e = q.w - E_sig.T @ y + sh.E_soft.T @ res.lam
+    stat_e = q.w - np.bincount(sh.slot_family.astype(int), y, sh.K) + sh.E_soft.T @ res.lam
     stat = float(np.abs(np.concatenate([stat_d, stat_e])).max(initial=0.0))
     feas = float(pt.viol.max(initial=0.0))
     lam = res.lam
