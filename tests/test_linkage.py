@@ -270,8 +270,8 @@ def test_link_drive_approaches_bdc_more_slowly(drive):
     v_ld, t_ld = approach(lambda t: float(ld_kin(t).height[0]),
                           lambda t: float(ld_kin(t).v[0]), d.theta_bdc)
     assert v_ld > 0 and v_cs > 0
-    assert v_ld < {"knuckle": 0.95, "six_bar": 0.8}[drive] * v_cs
-    assert t_ld > {"knuckle": 1.15, "six_bar": 1.25}[drive] * t_cs
+    assert v_ld < {"knuckle": 0.9, "six_bar": 0.8}[drive] * v_cs
+    assert t_ld > {"knuckle": 1.3, "six_bar": 1.25}[drive] * t_cs
 
 
 # ----- errors ---------------------------------------------------------------------------------

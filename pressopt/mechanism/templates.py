@@ -274,9 +274,11 @@ class CrankSliderLinkage(LinkageDrive):
     ``O``: frame on crank, ``A``: crank on rod, ``B``: rod on slide (as
     :mod:`pressopt.dynamics`).
 
-    Options: ``crank_density``, ``rod_density`` [kg/m] (uniform bars, default 0 for
-    the crank—set them for inertia—), ``crank_mass``/``rod_mass`` [kg] fixed masses
-    instead (uniform-bar centres and inertias), plus the common options.
+    Options: ``crank_density``, ``rod_density`` [kg/m] (uniform bars whose masses
+    follow r and l; defaults 60 and 40 kg/m), or ``crank_mass``/``rod_mass`` [kg]:
+    fixed masses (uniform-bar centres and inertias), plus the common options
+    (``slide_mass`` [kg], ``flywheel`` [kg m^2], ``pin_friction``, ``guide_mu``,
+    ``process``, ``gravity``).
     """
 
     VARIABLES = (
@@ -284,7 +286,7 @@ class CrankSliderLinkage(LinkageDrive):
         DesignVariable("l", 0.2, 0.08, 1.0, "mm", "connecting-rod length"),
         DesignVariable("e", 0.006, -0.05, 0.05, "mm", "offset of the slide line"),
     )
-    OPTIONS = _COMMON_OPTIONS | {"crank_density": 0.0, "rod_density": 0.0,
+    OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "rod_density": 40.0,
                                  "crank_mass": None, "rod_mass": None}
 
     def build(self, x=None, warm: Mechanism | None = None) -> Mechanism:
@@ -331,15 +333,15 @@ class KnuckleJointDrive(LinkageDrive):
     """
 
     VARIABLES = (
-        DesignVariable("r", 0.054, 0.02, 0.2, "mm", "crank radius"),
-        DesignVariable("l", 0.337, 0.1, 1.0, "mm", "connecting-rod length (crank pin to knee)"),
-        DesignVariable("a", 0.25, 0.05, 0.8, "mm", "upper toggle link length (G to knee)"),
-        DesignVariable("b", 0.25, 0.05, 0.8, "mm", "lower toggle link length (knee to slide)"),
-        DesignVariable("x_g", -0.264, -1.5, 1.5, "mm", "frame pivot G of the toggle, x"),
-        DesignVariable("y_g", -0.061, -1.5, 1.5, "mm", "frame pivot G of the toggle, y"),
-        DesignVariable("x_s", -0.264, -1.5, 1.5, "mm", "slide guide line x = x_s"),
+        DesignVariable("r", 0.0532, 0.02, 0.2, "mm", "crank radius"),
+        DesignVariable("l", 0.2018, 0.1, 1.0, "mm", "connecting-rod length (crank pin to knee)"),
+        DesignVariable("a", 0.1126, 0.05, 0.8, "mm", "upper toggle link length (G to knee)"),
+        DesignVariable("b", 0.2386, 0.05, 0.8, "mm", "lower toggle link length (knee to slide)"),
+        DesignVariable("x_g", 0.0936, -1.5, 1.5, "mm", "frame pivot G of the toggle, x"),
+        DesignVariable("y_g", 0.1775, -1.5, 1.5, "mm", "frame pivot G of the toggle, y"),
+        DesignVariable("x_s", 0.1119, -1.5, 1.5, "mm", "slide guide line x = x_s"),
     )
-    OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "link_density": 40.0, "knee_side": 1.0}
+    OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "link_density": 40.0, "knee_side": -1.0}
 
     def build(self, x=None, warm: Mechanism | None = None) -> Mechanism:
         r, l, a, b, xg, yg, xs = self.x if x is None else x
