@@ -1,0 +1,1009 @@
+"""Pareto fronts of the press design problem: anchors, sweeps, front quality.
+
+Three ways to trace a front, each a sweep of SCP subproblems (:func:`pressopt.scp.solve`)
+warm-started from the nearest point already solved, in the objectives normalised by the
+utopia ``u`` and nadir ``N`` of the anchors' payoff table, ``fbar = (f - u) / (N - u)``:
+
+* :func:`weighted_sum`: ``min sum_k w_k fbar_k`` over a simplex lattice of weights. It
+  finds only the convex part of a front, and spreads its points unevenly.
+* :func:`epsilon_constraint`: ``min fbar_p  s.t.  f_j <= eps_j`` over a grid of bounds.
+* :func:`nbi`: normal boundary intersection (Das & Dennis (1998), SIAM J. Optim. 8,
+  631-657) in its inequality form (Pascoletti & Serafini (1984), J. Optim. Theory Appl.
+  42, 499-524)::
+
+      min  s   s.t.  fbar(x) - s d <= Phi beta,
+
+  ``Phi beta`` evenly spread on the convex hull of the individual minima (CHIM), ``d`` the
+  quasi-normal ``Phi e``. Each objective enters with a positive coefficient, so max-type
+  objectives such as delta_a = max|a| stay convex epigraph constraints (a normalised
+  normal constraint would bound them from below, which the SCP cannot take exactly). The
+  step ``s`` is one auxiliary variable appended to the design vector.
+
+All three add ``augment * sum_k fbar_k`` to the scalarised objective, so that points of
+a flat part of the front (a zero weight, an inactive bound) are Pareto optimal and not
+only weakly so.
+
+Every point keeps its design, objectives [SI], metrics and the :class:`SCPResult` behind
+it; failed solves are kept with their status and left out of the non-dominated set.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from .errors import ModelError, StudyError
+from .scp import (
+    Aggregation,
+    AggregationConstraint,
+    Constraint,
+    Problem,
+    SCPResult,
+    Signal,
+    SmoothTerm,
+    Status,
+    solve,
+)
+from .scp.signals import Family
+
+Array = npt.NDArray[np.float64]
+
+__all__ = [
+    "Objectives",
+    "ParetoFront",
+    "nondominated",
+    "simplex_lattice",
+    "anchors",
+    "weighted_sum",
+    "epsilon_constraint",
+    "nbi",
+    "gap_coverage",
+]
+
+AUGMENT = 1e-4  # weight of sum(fbar) added to every scalarisation (proper Pareto points)
+RANGE_TINY = 1e-12  # relative utopia-nadir range below which an objective does not conflict
+HV_REF = 1.1  # default hypervolume reference point in normalised objectives
+
+
+# ----------------------------------------------------------------- the problem
+@dataclass
+class Objectives:
+    """A multi-objective problem in SCP terms: objective terms and a problem builder.
+
+    Parameters
+    ----------
+    names : tuple of str
+        Objective names.
+    terms : tuple of SmoothTerm or Aggregation
+        Each objective as an SCP term [SI].
+    build : callable ``build(weights, bounds) -> Problem``
+        The SCP problem minimising ``sum_k weights[k] * f_k`` subject to the constraints
+        of the design problem and ``f_k <= bounds[k]`` (weights and bounds keyed by name,
+        as coefficients of the SI objectives).
+    x0 : ndarray, shape (n,)
+        Default start point [SI].
+    values : callable ``values(x) -> ndarray, shape (m,)``, optional
+        Objective values [SI] (default: the terms evaluated with continuous extremes).
+    metrics : callable ``metrics(x) -> dict``, optional
+        Every reported measure of a design.
+    variables : tuple of str, optional
+        Names of the design variables (for records).
+    x_scale : ndarray, shape (n,), optional
+        Typical magnitudes of the design variables (distinct-design test, lifting).
+    """
+
+    names: tuple[str, ...]
+    terms: tuple[SmoothTerm | Aggregation, ...]
+    build: Callable[[dict[str, float], dict[str, float]], Problem]
+    x0: Array
+    values: Callable[[Array], Array] | None = None
+    metrics: Callable[[Array], dict] | None = None
+    variables: tuple[str, ...] | None = None
+    x_scale: Array | None = None
+
+    def __post_init__(self):
+        if len(self.names) < 2:
+            raise StudyError(f"a Pareto front needs >= 2 objectives, got {list(self.names)}")
+        if len(set(self.names)) != len(self.names):
+            raise StudyError(f"objectives must be unique, got {list(self.names)}")
+        if len(self.terms) != len(self.names):
+            raise StudyError("objectives: one term per name")
+        self.x0 = np.asarray(self.x0, dtype=float)
+        if self.values is None:
+            terms = self.terms
+            self.values = lambda x: np.array([term_value(t, x) for t in terms])
+        if self.variables is None:
+            self.variables = tuple(f"x{i}" for i in range(self.x0.size))
+
+    @property
+    def m(self) -> int:
+        return len(self.names)
+
+    @classmethod
+    def from_terms(cls, base: Problem, terms: dict[str, SmoothTerm | Aggregation],
+                   x0, **kw) -> Objectives:
+        """From a constraint-only SCP problem ``base`` and named objective terms."""
+        def build(weights, bounds):
+            prob = Problem(n=base.n, objective=list(base.objective),
+                           constraints=list(base.constraints), lb=base.lb, ub=base.ub,
+                           x_scale=base.x_scale)
+            for k, w in weights.items():
+                if w > 0:
+                    prob.add_objective(terms[k], w)
+            for k, ub in bounds.items():
+                prob.add_constraint(_bound_constraint(terms[k], ub, k))
+            return prob
+        xs = kw.pop("x_scale", base.x_scale)
+        return cls(tuple(terms), tuple(terms.values()), build, x0, x_scale=xs, **kw)
+
+    @classmethod
+    def from_design(cls, problem, objectives: Sequence[str] | None = None) -> Objectives:
+        """From a :class:`~pressopt.problem.DesignProblem` (its ``to_scp`` builds each QP).
+
+        The objectives are evaluated with ``problem.objective_values`` and each point's
+        metrics with ``problem.metrics``.
+        """
+        from .problem import OBJECTIVES
+
+        names = tuple(OBJECTIVES if objectives is None else objectives)
+        bad = [k for k in names if k not in OBJECTIVES]
+        if bad:
+            raise StudyError(f"unknown objectives {bad}; known: {OBJECTIVES}")
+        norm = problem.normalisation
+
+        def build(weights, bounds):
+            # to_scp divides each weight by the problem's normalisation: undo it
+            return problem.to_scp(weights={k: w * norm[k] for k, w in weights.items()},
+                                  objective_bounds=dict(bounds))
+
+        def values(x):
+            v = problem.objective_values(x)
+            return np.array([v[k] for k in names])
+
+        return cls(names, tuple(problem.objective_term(k) for k in names), build,
+                   problem.space.vector(problem.base), values=values, metrics=problem.metrics,
+                   variables=problem.space.names, x_scale=problem.space.scale)
+
+
+def _as_objectives(problem, objectives) -> Objectives:
+    if isinstance(problem, Objectives):
+        if objectives is not None and tuple(objectives) != problem.names:
+            raise StudyError(f"objectives {list(objectives)} differ from the problem's "
+                             f"{list(problem.names)}")
+        return problem
+    return Objectives.from_design(problem, objectives)
+
+
+def term_value(term: SmoothTerm | Aggregation, x) -> float:
+    """Value of an SCP objective term at ``x``: continuous extremes for max-type kinds."""
+    x = np.asarray(x, dtype=float)
+    if isinstance(term, SmoothTerm):
+        return float(np.asarray(term.fun(x)).reshape(()))
+    sig = term.signal
+    if term.smooth:
+        return float(term.weights @ sig.values(x, sig.grid))
+    return float(sum(c * Family(sig, ch).values(x).value for ch, c in term.families()))
+
+
+def _bound_constraint(term, ub: float, name: str):
+    if isinstance(term, SmoothTerm):
+        return Constraint(lambda x: np.array([term.fun(x)]), lambda x: term.grad(x)[None, :],
+                          ub=ub, name=f"{name} <= eps")
+    return AggregationConstraint(term, ub=ub, name=f"{name} <= eps")
+
+
+# ----------------------------------------------------------------- dominance
+def nondominated(F: npt.ArrayLike, valid: npt.ArrayLike | None = None) -> Array:
+    """Mask of the non-dominated rows of ``F`` (minimisation), one broadcast comparison.
+
+    Row ``i`` is dominated when some row ``j`` is no worse in every objective and better
+    in one. Equal rows do not dominate each other (both stay). Rows with ``valid`` False
+    or a non-finite entry are neither kept nor allowed to dominate.
+
+    Parameters
+    ----------
+    F : array_like, shape (n, m)
+    valid : array_like of bool, shape (n,), optional
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+    """
+    F = np.asarray(F, dtype=float)
+    if F.ndim != 2:
+        raise ModelError(f"F must have shape (n, m), got {F.shape}")
+    ok = np.all(np.isfinite(F), axis=1)
+    if valid is not None:
+        ok &= np.asarray(valid, bool)
+    A, B = F[:, None, :], F[None, :, :]  # (i, j, m): does j dominate i?
+    dom = np.all(B <= A, axis=2) & np.any(B < A, axis=2) & ok[None, :]
+    return ok & ~np.any(dom, axis=1)
+
+
+def simplex_lattice(m: int, divisions: int) -> Array:
+    """The simplex lattice of Das & Dennis (1998): all ``w >= 0``, ``sum w = 1``, in steps
+    of ``1/divisions``; shape ``(C(divisions + m - 1, m - 1), m)``."""
+    if m < 2 or divisions < 1:
+        raise StudyError(f"simplex lattice needs m >= 2 objectives and divisions >= 1, got "
+                         f"m = {m}, divisions = {divisions}")
+    rows = [c for c in itertools.product(range(divisions + 1), repeat=m - 1)
+            if sum(c) <= divisions]
+    W = np.array([[*c, divisions - sum(c)] for c in rows], float) / divisions
+    return W[np.lexsort(W.T[::-1])]
+
+
+def _divisions_for(m: int, n_points: int) -> int:
+    """Smallest lattice with at least ``n_points`` points."""
+    h = 1
+    while math.comb(h + m - 1, m - 1) < n_points:
+        h += 1
+    return h
+
+
+# ----------------------------------------------------------------- the front
+@dataclass
+class ParetoFront:
+    """Points of a Pareto front with the solves behind them (pymoo naming).
+
+    Attributes
+    ----------
+    X : ndarray, shape (n, n_var)
+        Designs [SI] (NaN where a solve raised before it had a design).
+    F : ndarray, shape (n, n_obj)
+        Objective values [SI].
+    objectives : tuple of str
+    method : str
+        ``"anchors"``, ``"weighted_sum"``, ``"epsilon_constraint"`` or ``"nbi"``.
+    results : list of SCPResult or None
+        The final solve of each point (None when the solve raised).
+    status : list of Status
+    messages : list of str
+    metrics : list of dict
+        Every reported measure of each design (empty for failed points).
+    targets : ndarray, shape (n, k)
+        The sweep parameter of each point: weights, bounds [SI] or CHIM coordinates beta.
+    kinds : list of str
+        ``"anchor"`` for the anchor points a sweep starts from, else the method.
+    utopia, nadir : ndarray, shape (n_obj,)
+        From the anchors' payoff table [SI].
+    payoff : ndarray, shape (n_obj, n_obj)
+        Row ``k``: the objectives at anchor ``k`` [SI].
+    nfev, njev : ndarray of int, shape (n,)
+        Model evaluations and gradient evaluations of each point (all its solves).
+    wall_time : float
+        Seconds for the whole front (anchors included when it computed them).
+    variables : tuple of str
+    x_scale : ndarray, shape (n_var,), optional
+    """
+
+    X: Array
+    F: Array
+    objectives: tuple[str, ...]
+    method: str
+    results: list[SCPResult | None]
+    status: list[Status]
+    messages: list[str]
+    metrics: list[dict]
+    targets: Array
+    kinds: list[str]
+    utopia: Array
+    nadir: Array
+    payoff: Array
+    nfev: Array
+    njev: Array
+    wall_time: float = 0.0
+    variables: tuple[str, ...] = ()
+    x_scale: Array | None = None
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.X = np.asarray(self.X, dtype=float)
+        self.F = np.asarray(self.F, dtype=float)
+
+    def __len__(self) -> int:
+        return self.F.shape[0]
+
+    # ----- masks and counts -----------------------------------------------------
+    @property
+    def success(self) -> Array:
+        """Mask of points whose solve converged feasibly (``SCPResult.success``)."""
+        return np.array([r is not None and r.success for r in self.results], bool)
+
+    @property
+    def nondominated(self) -> Array:
+        """Mask of successful points that no other successful point dominates."""
+        return nondominated(self.F, self.success)
+
+    @property
+    def failed(self) -> list[int]:
+        """Indices of the points whose solve failed (kept, with their status)."""
+        return [int(i) for i in np.flatnonzero(~self.success)]
+
+    @property
+    def kkt(self) -> Array:
+        """Largest scaled KKT residual of each point's final solve (inf if none)."""
+        return np.array([r.kkt.max if r is not None else np.inf for r in self.results])
+
+    def evaluations(self, gradient_cost: float = 1.0) -> int:
+        """Model evaluations of the front, a gradient counted as ``gradient_cost`` of them."""
+        return int(round(self.nfev.sum() + gradient_cost * self.njev.sum()))
+
+    def distinct(self, rtol: float = 1e-6, mask: Array | None = None) -> int:
+        """Number of distinct designs among ``mask`` (default: non-dominated points).
+
+        Two designs are the same when they differ by at most ``rtol`` times the variable
+        scale in every variable.
+        """
+        mask = self.nondominated if mask is None else mask
+        X = self.X[mask]
+        if X.shape[0] == 0:
+            return 0
+        scale = self.x_scale if self.x_scale is not None else np.maximum(
+            np.abs(X).max(axis=0), 1.0)
+        Z = np.round(X / (rtol * scale))
+        return int(np.unique(Z, axis=0).shape[0])
+
+    # ----- quality --------------------------------------------------------------
+    def normalise(self, F: npt.ArrayLike | None = None) -> Array:
+        """``(F - utopia) / (nadir - utopia)`` [1]."""
+        F = self.F if F is None else np.asarray(F, dtype=float)
+        return (F - self.utopia) / (self.nadir - self.utopia)
+
+    def hypervolume(self, ref: npt.ArrayLike | None = None, normalise: bool = True) -> float:
+        """Hypervolume of the non-dominated points (moocore, minimisation).
+
+        Parameters
+        ----------
+        ref : array_like, shape (n_obj,), optional
+            Reference point, in normalised objectives if ``normalise`` else [SI].
+            Default: 1.1 in every normalised objective (its SI image if not normalising).
+        normalise : bool
+            Compute in ``(F - utopia) / (nadir - utopia)`` (unit box from utopia to nadir).
+        """
+        import moocore
+
+        F = self.F[self.nondominated]
+        if ref is None:
+            ref = np.full(len(self.objectives), HV_REF)
+            if not normalise:
+                ref = self.utopia + ref * (self.nadir - self.utopia)
+        ref = np.broadcast_to(np.asarray(ref, dtype=float), (len(self.objectives),))
+        if normalise:
+            F = self.normalise(F)
+        F = F[np.all(F < ref, axis=1)]
+        return float(moocore.hypervolume(F, ref=ref)) if F.shape[0] else 0.0
+
+    def spacing(self) -> float:
+        """Schott's spacing of the non-dominated points in normalised objectives [1].
+
+        ``sqrt(sum (d_i - mean d)^2 / (n - 1))`` with ``d_i`` the L1 distance to the
+        nearest other point (Schott (1995), MSc thesis, MIT); 0 for evenly spread points.
+        """
+        Z = self._unique_normalised()
+        if Z.shape[0] < 2:
+            return 0.0
+        d = _nearest(Z, ord=1)
+        return float(np.sqrt(np.sum((d - d.mean()) ** 2) / (d.size - 1)))
+
+    def max_gap(self) -> float:
+        """Largest Euclidean distance from a non-dominated point to its nearest neighbour
+        (normalised objectives) [1]; the widest hole of the front as sampled."""
+        Z = self._unique_normalised()
+        return float(_nearest(Z).max()) if Z.shape[0] > 1 else np.inf
+
+    def _unique_normalised(self) -> Array:
+        Z = self.normalise(self.F[self.nondominated])
+        _, first = np.unique(np.round(Z, 12), axis=0, return_index=True)  # drop repeats
+        return Z[np.sort(first)]
+
+    def knee(self) -> int:
+        """Index of the knee point: the non-dominated point farthest below the hyperplane
+        through the normalised anchors (Das (1999), Struct. Optim. 18, 107-115; the
+        "maximum distance to the CHIM" knee of Branke et al. (2004), PPSN VIII).
+
+        If the anchors are affinely dependent (coincident anchors) the plane
+        ``sum fbar = 1`` through the unit points is used.
+        """
+        idx = np.flatnonzero(self.nondominated)
+        if idx.size == 0:
+            raise StudyError("the front has no successful non-dominated point: no knee")
+        nrm = _plane_normal(self.normalise(self.payoff))
+        Z = self.normalise(self.F[idx])
+        dist = (1.0 - Z @ nrm) / np.linalg.norm(nrm)
+        return int(idx[int(np.argmax(dist))])
+
+    # ----- output -------------------------------------------------------------------
+    def to_records(self) -> list[dict]:
+        """One JSON- and CSV-ready dict per point (plain floats, ints, strings, bools)."""
+        nd, ok = self.nondominated, self.success
+        out = []
+        for i in range(len(self)):
+            r = self.results[i]
+            rec = {
+                "index": i, "method": self.method, "kind": self.kinds[i],
+                "status": self.status[i].name, "success": bool(ok[i]),
+                "nondominated": bool(nd[i]), "message": self.messages[i],
+                **{f"x.{v}": _num(self.X[i, j]) for j, v in enumerate(self.variables)},
+                **{f"f.{k}": _num(self.F[i, j]) for j, k in enumerate(self.objectives)},
+                **{f"target.{j}": _num(t) for j, t in enumerate(self.targets[i])},
+                "kkt": _num(r.kkt.max) if r is not None else None,
+                "kkt.stationarity": _num(r.kkt.stationarity) if r is not None else None,
+                "kkt.feasibility": _num(r.kkt.feasibility) if r is not None else None,
+                "kkt.complementarity": _num(r.kkt.complementarity) if r is not None else None,
+                "nit": int(r.nit) if r is not None else 0,
+                "nfev": int(self.nfev[i]), "njev": int(self.njev[i]),
+                **{f"metric.{k}": _num(v) for k, v in self.metrics[i].items()},
+            }
+            out.append(rec)
+        return out
+
+
+def _num(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
+def _nearest(Z: Array, ord: int = 2) -> Array:
+    D = np.linalg.norm(Z[:, None, :] - Z[None, :, :], ord=ord, axis=2)
+    np.fill_diagonal(D, np.inf)
+    return D.min(axis=1)
+
+
+def _plane_normal(A: Array) -> Array:
+    """``n`` with ``A n = 1`` (the hyperplane ``n . z = 1`` through the rows of ``A``), or
+    the normal of ``sum z = 1`` when the rows are affinely dependent."""
+    m = A.shape[0]
+    if np.all(np.isfinite(A)) and np.linalg.matrix_rank(A[:-1] - A[-1], tol=1e-9) == m - 1:
+        try:
+            return np.linalg.solve(A, np.ones(m))
+        except np.linalg.LinAlgError:  # pragma: no cover - rank test above
+            pass
+    return np.ones(m)
+
+
+def gap_coverage(sparse: ParetoFront, dense: ParetoFront, radius: float) -> int:
+    """Number of non-dominated points of ``dense`` in the gaps of ``sparse``: farther than
+    ``radius`` (normalised by ``sparse``'s utopia and nadir) from every point of ``sparse``.
+    """
+    A = sparse.normalise(sparse.F[sparse.nondominated])
+    B = sparse.normalise(dense.F[dense.nondominated])
+    if A.shape[0] == 0:
+        return int(B.shape[0])
+    d = np.linalg.norm(B[:, None, :] - A[None, :, :], axis=2).min(axis=1)
+    return int(np.sum(d > radius))
+
+
+# ----------------------------------------------------------------- solving
+@dataclass
+class _Point:
+    x: Array
+    f: Array
+    result: SCPResult | None
+    status: Status
+    message: str
+    nfev: int
+    njev: int
+    kind: str
+    target: Array
+
+    @property
+    def ok(self) -> bool:
+        return self.result is not None and self.result.success
+
+
+def _solve(obj: Objectives, prob: Problem, x0: Array, opts: dict, n: int,
+           kind: str, target: Array) -> _Point:
+    """One SCP solve; failures (a status or an exception) become a kept, failed point."""
+    try:
+        res = solve(prob, x0, **opts)
+    except (ModelError, FloatingPointError, ValueError) as exc:
+        nan = np.full(n, np.nan)
+        return _Point(nan, np.full(obj.m, np.nan), None, Status.EVALUATION_FAILED,
+                      f"{type(exc).__name__}: {exc}", 0, 0, kind, target)
+    x = res.x[:n].copy()
+    try:
+        f = np.asarray(obj.values(x), dtype=float)
+    except (ModelError, FloatingPointError, ValueError) as exc:  # pragma: no cover
+        f = np.full(obj.m, np.nan)
+        return _Point(x, f, res, res.status, f"{res.message}; objectives: {exc}",
+                      res.nfev, res.njev, kind, target)
+    return _Point(x, f, res, res.status, res.message, res.nfev, res.njev, kind, target)
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, leave=False)
+
+
+def _front(obj: Objectives, pts: list[_Point], method: str, utopia, nadir, payoff,
+           wall: float, metrics: bool, info: dict | None = None) -> ParetoFront:
+    mets = []
+    for p in pts:
+        mets.append(obj.metrics(p.x) if (metrics and obj.metrics is not None and p.ok) else {})
+    k = max((p.target.size for p in pts), default=0)
+    T = np.full((len(pts), k), np.nan)
+    for i, p in enumerate(pts):
+        T[i, : p.target.size] = p.target
+    return ParetoFront(
+        X=np.array([p.x for p in pts]).reshape(len(pts), obj.x0.size),
+        F=np.array([p.f for p in pts]).reshape(len(pts), obj.m),
+        objectives=obj.names, method=method, results=[p.result for p in pts],
+        status=[p.status for p in pts], messages=[p.message for p in pts], metrics=mets,
+        targets=T, kinds=[p.kind for p in pts], utopia=np.asarray(utopia, float),
+        nadir=np.asarray(nadir, float), payoff=np.asarray(payoff, float),
+        nfev=np.array([p.nfev for p in pts], int), njev=np.array([p.njev for p in pts], int),
+        wall_time=wall, variables=tuple(obj.variables), x_scale=obj.x_scale,
+        info=info or {},
+    )
+
+
+def anchors(problem, objectives: Sequence[str] | None = None, *, x0=None,
+            augment: float = AUGMENT, metrics: bool = True, progress: bool = False,
+            **solve_options) -> ParetoFront:
+    """The anchor points: each objective's minimum, with a tie-break that makes it Pareto.
+
+    Stage 1 minimises ``f_k``. Where ``f_k`` ignores a variable (delta_v and the crank
+    speed, delta_a and the phase angle) its minimiser is only weakly Pareto, so stage 2,
+    started from it, minimises ``fbar_k + augment * sum_(j != k) fbar_j`` (each objective
+    divided by its stage-1 spread): a proper Pareto point, the lexicographic optimum
+    itself where the active set of stage 1 is non-degenerate, and within ``O(augment)``
+    of it otherwise. (A stage-2 bound ``f_k <= f_k*`` would fail the constraint
+    qualification at an interior minimum, where the gradient of ``f_k`` vanishes.)
+
+    The utopia is the column minimum of both stages, the nadir the column maximum of
+    the payoff table (the anchors' objectives).
+
+    Parameters
+    ----------
+    problem : DesignProblem or Objectives
+    objectives : sequence of str, optional
+        Names of the objectives (a DesignProblem: default all three).
+    x0 : array_like, shape (n,), optional
+        Start of every stage-1 solve [SI] (default: the base design).
+    augment : float
+        Weight of the other objectives in stage 2 [1].
+    metrics : bool
+        Compute each anchor's metrics.
+    progress : bool
+        Show a tqdm bar.
+    **solve_options
+        Passed to :func:`pressopt.scp.solve` (``backend``, ``tol``, ``max_iter``, ...).
+
+    Returns
+    -------
+    ParetoFront
+        ``method="anchors"``: point ``k`` is the anchor of objective ``k``; its result is
+        the stage-2 solve (``info["stage1"]`` holds the stage-1 results).
+    """
+    t0 = time.perf_counter()
+    obj = _as_objectives(problem, objectives)
+    x0 = obj.x0 if x0 is None else np.asarray(x0, dtype=float)
+    m, n = obj.m, obj.x0.size
+    bar = _progress(2 * m, "anchors", progress)
+    stage1 = []
+    for k, name in enumerate(obj.names):
+        stage1.append(_solve(obj, obj.build({name: 1.0}, {}), x0, solve_options, n,
+                             "anchor", np.eye(m)[k]))
+        if bar:
+            bar.update()
+    F1 = np.array([p.f for p in stage1])
+    ok1 = np.array([p.ok for p in stage1])
+    with np.errstate(all="ignore"):
+        F1ok = np.where(ok1[:, None], F1, np.nan)
+        spread = np.nanmax(F1ok, axis=0) - np.nanmin(F1ok, axis=0) if ok1.any() else \
+            np.full(m, np.nan)
+        fallback = np.maximum(np.abs(np.nan_to_num(np.nanmean(F1ok, axis=0))), 1.0)
+    spread = np.where(np.isfinite(spread) & (spread > RANGE_TINY * fallback), spread, fallback)
+    pts = []
+    for k, p1 in enumerate(stage1):
+        if not p1.ok:
+            pts.append(p1)
+            if bar:
+                bar.update()
+            continue
+        w = {o: (1.0 if j == k else augment) / spread[j] for j, o in enumerate(obj.names)}
+        p2 = _solve(obj, obj.build(w, {}), p1.x, solve_options, n, "anchor", np.eye(m)[k])
+        p2.nfev += p1.nfev
+        p2.njev += p1.njev
+        if not p2.ok:
+            p2.message = f"tie-break stage: {p2.message}"
+        pts.append(p2)
+        if bar:
+            bar.update()
+    if bar:
+        bar.close()
+    P = np.array([p.f for p in pts])
+    okm = np.array([p.ok for p in pts])
+    with np.errstate(all="ignore"):
+        both = np.concatenate([np.where(okm[:, None], P, np.nan), F1ok])
+        utopia = np.nanmin(both, axis=0) if okm.any() else np.full(m, np.nan)
+        nadir = np.nanmax(np.where(okm[:, None], P, np.nan), axis=0) if okm.any() else \
+            np.full(m, np.nan)
+    return _front(obj, pts, "anchors", utopia, nadir, P, time.perf_counter() - t0, metrics,
+                  {"stage1": [p.result for p in stage1], "stage1_F": F1})
+
+
+def _check_anchors(anc: ParetoFront) -> tuple[Array, Array]:
+    if not np.all(anc.success):
+        bad = [f"{anc.objectives[i]}: {anc.status[i].name} ({anc.messages[i]})"
+               for i in anc.failed]
+        raise StudyError("the anchor solves failed, so there is no utopia/nadir: "
+                         + "; ".join(bad))
+    u, N = anc.utopia, anc.nadir
+    rng = N - u
+    flat = rng <= RANGE_TINY * np.maximum(1.0, np.abs(u))
+    if np.any(flat):
+        names = [anc.objectives[i] for i in np.flatnonzero(flat)]
+        raise StudyError(f"objectives {names} take one value at every anchor (range "
+                         f"{rng[flat]}): they do not conflict with the others; drop them")
+    return u, rng
+
+
+def _get_anchors(obj, anc, x0, augment, progress, opts):
+    if anc is None:
+        anc = anchors(obj, x0=x0, augment=augment, metrics=False, progress=progress, **opts)
+    elif tuple(anc.objectives) != obj.names:
+        raise StudyError(f"anchors are of {list(anc.objectives)}, not {list(obj.names)}")
+    return anc
+
+
+def _anchor_points(anc: ParetoFront, keys: Array) -> list[_Point]:
+    out = []
+    for k in range(len(anc)):
+        out.append(_Point(anc.X[k].copy(), anc.F[k].copy(), anc.results[k], anc.status[k],
+                          anc.messages[k], int(anc.nfev[k]), int(anc.njev[k]), "anchor",
+                          keys[k]))
+    return out
+
+
+def _sweep(obj: Objectives, keys: Array, start_keys: Array, starts: list[Array],
+           task: Callable[[int, Array, Array], _Point], desc: str, progress: bool,
+           ) -> list[_Point]:
+    """Solve the subproblems ``task(i, x0, f0)`` in nearest-neighbour order of ``keys``,
+    each started from the successful point with the nearest key (anchors first)."""
+    K = np.asarray(keys, float)
+    solved_keys = [np.asarray(k, float) for k in start_keys]
+    solved = [(np.asarray(x, float), f) for x, f in starts]
+    todo = list(range(K.shape[0]))
+    out: list[_Point | None] = [None] * K.shape[0]
+    bar = _progress(len(todo), desc, progress)
+    while todo:
+        S = np.array(solved_keys)
+        D = np.linalg.norm(K[todo][:, None, :] - S[None, :, :], axis=2)
+        r, c = np.unravel_index(int(np.argmin(D)), D.shape)
+        i = todo.pop(int(r))
+        x0, f0 = solved[int(c)]
+        p = task(i, x0, f0)
+        out[i] = p
+        if p.ok:
+            solved_keys.append(K[i])
+            solved.append((p.x, p.f))
+        if bar:
+            bar.update()
+    if bar:
+        bar.close()
+    return out
+
+
+def weighted_sum(problem, divisions: int | None = None, objectives: Sequence[str] | None = None,
+                 *, n_points: int | None = None, anchor_front: ParetoFront | None = None,
+                 x0=None, augment: float = AUGMENT,
+                 metrics: bool = True, progress: bool = False, **solve_options) -> ParetoFront:
+    """Weighted-sum front over a simplex lattice of weights on the normalised objectives.
+
+    Each subproblem is ``min sum_k (w_k + augment) fbar_k``; the lattice corners are the
+    anchors (computed here unless ``anchor_front`` is given).
+
+    Parameters
+    ----------
+    problem : DesignProblem or Objectives
+    divisions : int, optional
+        Lattice divisions ``H`` (``C(H + m - 1, m - 1)`` points).
+    objectives : sequence of str, optional
+    n_points : int, optional
+        Instead of ``divisions``: the smallest lattice with at least this many points.
+    anchor_front : ParetoFront, optional
+        Anchors from :func:`anchors` (reused, not recomputed).
+    x0, augment, metrics, progress, **solve_options
+        See :func:`anchors`; ``augment`` [1] is the weight added to every objective.
+
+    Returns
+    -------
+    ParetoFront
+        ``targets`` holds the lattice weights.
+    """
+    t0 = time.perf_counter()
+    obj = _as_objectives(problem, objectives)
+    H = _lattice_size(obj.m, divisions, n_points)
+    anc = _get_anchors(obj, anchor_front, x0, augment, progress, solve_options)
+    u, rng = _check_anchors(anc)
+    W = simplex_lattice(obj.m, H)
+    inner = W[~np.any(W == 1.0, axis=1)]
+    n = obj.x0.size
+
+    def task(i, xs, fs):
+        w = inner[i]
+        coef = {k: (w[j] + augment) / rng[j] for j, k in enumerate(obj.names)}
+        return _solve(obj, obj.build(coef, {}), xs, solve_options, n, "weighted_sum", w)
+
+    starts = [(anc.X[k], anc.F[k]) for k in range(obj.m)]
+    pts = _anchor_points(anc, np.eye(obj.m))
+    pts += _sweep(obj, inner, np.eye(obj.m), starts, task, "weighted sum", progress)
+    return _front(obj, pts, "weighted_sum", anc.utopia, anc.nadir, anc.payoff,
+                  time.perf_counter() - t0 + (anc.wall_time if anchor_front is None else 0),
+                  metrics)
+
+
+def _lattice_size(m, divisions, n_points):
+    if (divisions is None) == (n_points is None):
+        raise StudyError("give exactly one of divisions (lattice divisions) and n_points")
+    if divisions is None:
+        if n_points < m:
+            raise StudyError(f"n_points must be >= {m} (the anchors), got {n_points}")
+        return _divisions_for(m, n_points)
+    if divisions < 1:
+        raise StudyError(f"divisions must be >= 1, got {divisions}")
+    return int(divisions)
+
+
+def epsilon_constraint(problem, levels: int = 5, objectives: Sequence[str] | None = None,
+                       *, primary: str | None = None, anchor_front: ParetoFront | None = None,
+                       x0=None, augment: float = AUGMENT,
+                       metrics: bool = True, progress: bool = False,
+                       **solve_options) -> ParetoFront:
+    """Epsilon-constraint front: ``min fbar_p + augment * sum_j fbar_j  s.t.  f_j <= eps_j``.
+
+    The bounds of each objective other than the primary one run over ``levels`` values
+    evenly inside ``(utopia_j, nadir_j)`` (ends excluded: they are the anchors); with
+    three or more objectives the grid of bounds holds combinations no design attains,
+    whose solves end ``INFEASIBLE`` and are kept as failed points.
+
+    Parameters
+    ----------
+    problem : DesignProblem or Objectives
+    levels : int
+        Bound levels per constrained objective (``levels ** (m - 1)`` subproblems).
+    objectives : sequence of str, optional
+    primary : str, optional
+        The minimised objective (default: the first).
+    anchor_front, x0, augment, metrics, progress, **solve_options
+        See :func:`weighted_sum`.
+
+    Returns
+    -------
+    ParetoFront
+        ``targets`` holds the bounds [SI] of the constrained objectives (NaN for anchors).
+    """
+    t0 = time.perf_counter()
+    obj = _as_objectives(problem, objectives)
+    if levels < 1:
+        raise StudyError(f"levels must be >= 1, got {levels}")
+    p = 0 if primary is None else _index(obj, primary)
+    anc = _get_anchors(obj, anchor_front, x0, augment, progress, solve_options)
+    u, rng = _check_anchors(anc)
+    others = [j for j in range(obj.m) if j != p]
+    frac = np.arange(1, levels + 1) / (levels + 1)
+    grid = np.array(list(itertools.product(frac, repeat=len(others))))  # normalised bounds
+    n = obj.x0.size
+
+    def task(i, xs, fs):
+        eps = u[others] + grid[i] * rng[others]
+        coef = {k: ((1.0 if j == p else 0.0) + augment) / rng[j]
+                for j, k in enumerate(obj.names)}
+        bounds = {obj.names[j]: float(e) for j, e in zip(others, eps, strict=True)}
+        return _solve(obj, obj.build(coef, bounds), xs, solve_options, n,
+                      "epsilon_constraint", eps)
+
+    akeys = (anc.F[:, others] - u[others]) / rng[others]
+    pts = _anchor_points(anc, np.full((obj.m, len(others)), np.nan))
+    starts = [(anc.X[k], anc.F[k]) for k in range(obj.m)]
+    pts += _sweep(obj, grid, akeys, starts, task, "epsilon constraint", progress)
+    return _front(obj, pts, "epsilon_constraint", anc.utopia, anc.nadir, anc.payoff,
+                  time.perf_counter() - t0 + (anc.wall_time if anchor_front is None else 0),
+                  metrics, {"primary": obj.names[p]})
+
+
+def _index(obj, name):
+    if name not in obj.names:
+        raise StudyError(f"unknown objective {name!r}; known: {list(obj.names)}")
+    return obj.names.index(name)
+
+
+# ----------------------------------------------------------------- NBI
+def nbi(problem, divisions: int | None = None, objectives: Sequence[str] | None = None, *,
+        n_points: int | None = None, anchor_front: ParetoFront | None = None, x0=None,
+        plane: str = "auto", augment: float = AUGMENT,
+        metrics: bool = True, progress: bool = False, **solve_options) -> ParetoFront:
+    """Normal boundary intersection, inequality form: an evenly spread front.
+
+    For each ``beta`` of a simplex lattice::
+
+        min  s + augment * sum_k fbar_k   s.t.  fbar_k(x) - s d_k <= (Phi beta)_k,
+
+    ``Phi`` the normalised payoff table (column ``i``: anchor ``i``), ``d = Phi e /
+    ||Phi e||`` the quasi-normal of the CHIM (Das & Dennis 1998), pointing away from the
+    utopia. ``s`` is an extra variable (the design vector gets one more entry; the
+    results' ``x`` keep it, the front's ``X`` does not). Max-type objectives enter as
+    epigraph rows of shifted signals, exact like the others. The points reach nonconvex
+    parts of the front, which a weighted sum cannot.
+
+    Parameters
+    ----------
+    problem : DesignProblem or Objectives
+    divisions, n_points : int, optional
+        Lattice of ``beta`` (see :func:`weighted_sum`); its corners are the anchors.
+    objectives : sequence of str, optional
+    plane : {"auto", "chim", "simplex"}
+        ``"chim"``: the hull of the anchors; ``"simplex"``: the unit simplex of the
+        normalised objectives (``Phi = I``, for coincident anchors, whose CHIM is
+        degenerate); ``"auto"``: the CHIM unless it is degenerate.
+    anchor_front, x0, augment, metrics, progress, **solve_options
+        See :func:`weighted_sum`.
+
+    Returns
+    -------
+    ParetoFront
+        ``targets`` holds ``beta``; ``info["plane"]`` the plane used, ``info["d"]`` the
+        direction.
+    """
+    t0 = time.perf_counter()
+    obj = _as_objectives(problem, objectives)
+    H = _lattice_size(obj.m, divisions, n_points)
+    anc = _get_anchors(obj, anchor_front, x0, augment, progress, solve_options)
+    u, rng = _check_anchors(anc)
+    m, n = obj.m, obj.x0.size
+    Phi = ((anc.F - u) / rng).T  # column i: normalised anchor i
+    degenerate = np.linalg.matrix_rank((Phi[:, :-1] - Phi[:, -1:]), tol=1e-6) < m - 1
+    if plane not in ("auto", "chim", "simplex"):
+        raise StudyError(f"unknown plane {plane!r}; known: ['auto', 'chim', 'simplex']")
+    if plane == "chim" and degenerate:
+        raise StudyError("the anchors are affinely dependent (coincident anchors): the CHIM "
+                         "is degenerate; use plane='simplex'")
+    use = "simplex" if plane == "simplex" or (plane == "auto" and degenerate) else "chim"
+    if use == "simplex":
+        Phi = np.eye(m)
+    d = Phi @ np.ones(m)
+    d = d / np.linalg.norm(d)
+    B = simplex_lattice(m, H)
+    inner = B[~np.any(B == 1.0, axis=1)]
+    base = obj.build({k: augment / rng[j] for j, k in enumerate(obj.names)}, {})
+    lifted = _lift_problem(base, obj.x0)
+
+    def task(i, xs, fs):
+        target = Phi @ inner[i]
+        fbar = (fs - u) / rng
+        s0 = float(np.max((fbar - target) / d))
+        prob = _nbi_problem(lifted, obj, u, rng, d, target)
+        return _solve(obj, prob, np.append(xs, s0), solve_options, n, "nbi", inner[i])
+
+    # anchors sit at the lattice corners when the plane is the CHIM
+    akeys = np.eye(m) if use == "chim" else np.linalg.lstsq(
+        Phi, ((anc.F - u) / rng).T, rcond=None)[0].T
+    pts = _anchor_points(anc, np.eye(m))
+    starts = [(anc.X[k], anc.F[k]) for k in range(m)]
+    pts += _sweep(obj, inner, akeys, starts, task, "nbi", progress)
+    return _front(obj, pts, "nbi", anc.utopia, anc.nadir, anc.payoff,
+                  time.perf_counter() - t0 + (anc.wall_time if anchor_front is None else 0),
+                  metrics, {"plane": use, "d": d})
+
+
+def _nbi_problem(lifted: Problem, obj: Objectives, u, rng, d, target) -> Problem:
+    n = lifted.n - 1
+    prob = Problem(n=lifted.n, objective=list(lifted.objective),
+                   constraints=list(lifted.constraints), lb=lifted.lb, ub=lifted.ub,
+                   x_scale=lifted.x_scale)
+    e_s = np.zeros(lifted.n)
+    e_s[n] = 1.0
+    prob.add_objective(SmoothTerm(lambda z: float(z[n]), lambda z: e_s.copy(), name="s"), 1.0)
+    for j, (name, term) in enumerate(zip(obj.names, obj.terms, strict=True)):
+        c = float(rng[j] * d[j])  # SI shift of f_j per unit s
+        rhs = float(u[j] + rng[j] * target[j])
+        if isinstance(term, SmoothTerm):
+            prob.add_constraint(Constraint(
+                lambda z, t=term, c=c: np.array([t.fun(z[:n]) - c * z[n]]),
+                lambda z, t=term, c=c: np.append(t.grad(z[:n]), -c)[None, :],
+                ub=rhs, name=f"nbi {name}"))
+            continue
+        if term.smooth:
+            w = term.weights
+            sig = term.signal
+            prob.add_constraint(Constraint(
+                lambda z, w=w, sig=sig, c=c: np.array([w @ sig.values(z[:n], sig.grid)
+                                                       - c * z[n]]),
+                lambda z, w=w, sig=sig, c=c: np.append(w @ sig.jacobian(z[:n], sig.grid),
+                                                       -c)[None, :],
+                ub=rhs, name=f"nbi {name}"))
+            continue
+        fams = term.families()
+        if len(fams) != 1 or fams[0][1] != 1.0:
+            raise StudyError(f"nbi: objective {name} is a {term.kind} aggregation; only max "
+                             "and maxabs of a signal can be bounded through an epigraph")
+        for sgn in fams[0][0]:
+            prob.add_constraint(AggregationConstraint(
+                _shifted_signal(term.signal, n, float(sgn), c).max(), ub=rhs,
+                name=f"nbi {name} ({'+' if sgn > 0 else '-'})"))
+    return prob
+
+
+def _shifted_signal(sig: Signal, n: int, sgn: float, c: float) -> Signal:
+    """``sgn * s(x, t) - c * z_n`` as a signal of the lifted vector ``z = (x, s)``."""
+    def fun(z, t):
+        return sgn * np.asarray(sig.fun(z[:n], t), float) - c * z[n]
+
+    def jac(z, t):
+        J = sgn * np.asarray(sig.jac(z[:n], t), float)
+        return np.hstack([J, np.full((J.shape[0], 1), -c)])
+
+    dt = None if sig.dt is None else (lambda z, t: sgn * np.asarray(sig.dt(z[:n], t), float))
+    d2t = None if sig.d2t is None else (
+        lambda z, t: sgn * np.asarray(sig.d2t(z[:n], t), float))
+    return Signal(fun, jac, sig.grid, dt=dt, d2t=d2t, period=sig.period,
+                  name=f"{'' if sgn > 0 else '-'}{sig.name} - s")
+
+
+def _lift_signal(sig: Signal, n: int) -> Signal:
+    def jac(z, t):
+        J = np.asarray(sig.jac(z[:n], t), float)
+        return np.hstack([J, np.zeros((J.shape[0], 1))])
+
+    dt = None if sig.dt is None else (lambda z, t: sig.dt(z[:n], t))
+    d2t = None if sig.d2t is None else (lambda z, t: sig.d2t(z[:n], t))
+    return Signal(lambda z, t: sig.fun(z[:n], t), jac, sig.grid, dt=dt, d2t=d2t,
+                  period=sig.period, name=sig.name)
+
+
+def _lift_problem(prob: Problem, x0: Array) -> Problem:
+    """The problem in ``z = (x, s)``: every term and constraint ignores ``s``."""
+    n = prob.n
+    sigs: dict[int, Signal] = {}
+
+    def lift_agg(a: Aggregation) -> Aggregation:
+        key = id(a.signal)
+        if key not in sigs:
+            sigs[key] = _lift_signal(a.signal, n)
+        return Aggregation(sigs[key], a.kind, a.weights if a.kind == "weighted" else None)
+
+    def lift_term(t):
+        if isinstance(t, Aggregation):
+            return lift_agg(t)
+        hess = None if t.hess is None else (
+            lambda z, t=t: np.pad(np.asarray(t.hess(z[:n]), float), ((0, 1), (0, 1))))
+        return SmoothTerm(lambda z, t=t: t.fun(z[:n]),
+                          lambda z, t=t: np.append(np.asarray(t.grad(z[:n]), float), 0.0),
+                          hess, t.name)
+
+    cons = []
+    for c in prob.constraints:
+        if isinstance(c, AggregationConstraint):
+            cons.append(AggregationConstraint(lift_agg(c.agg), c.lb, c.ub, c.name))
+            continue
+        hess = None if c.hess is None else (
+            lambda z, v, c=c: np.pad(np.asarray(c.hess(z[:n], v), float), ((0, 1), (0, 1))))
+
+        def jac(z, c=c):
+            J = np.atleast_2d(np.asarray(c.jac(z[:n]), float))
+            return np.hstack([J, np.zeros((J.shape[0], 1))])
+
+        cons.append(Constraint(lambda z, c=c: c.fun(z[:n]), jac, c.lb, c.ub, hess, c.name))
+    lb = np.full(n, -np.inf) if prob.lb is None else np.asarray(prob.lb, float)
+    ub = np.full(n, np.inf) if prob.ub is None else np.asarray(prob.ub, float)
+    xs = prob.x_scale
+    if xs is not None:
+        xs = np.append(np.asarray(xs, float), 1.0)
+    elif np.all(np.isfinite(lb)) and np.all(np.isfinite(ub)):
+        # the solver's default scale from x0 and the bounds, made explicit for x
+        width = ub - lb
+        base = np.maximum(np.abs(np.asarray(x0, float)), 1.0)
+        xs = np.append(np.where((width > 0) & (width < base), width, base), 1.0)
+    return Problem(n=n + 1, objective=[(w, lift_term(t)) for w, t in prob.objective],
+                   constraints=cons, lb=np.append(lb, -np.inf), ub=np.append(ub, np.inf),
+                   x_scale=xs)

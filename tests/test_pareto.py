@@ -1,0 +1,281 @@
+"""Pareto fronts (pressopt.pareto): dominance, sweeps on fronts known in closed form,
+front quality, and a small press front of verified local optima."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_problem import base
+
+from pressopt import pareto
+from pressopt.errors import StudyError
+from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from pressopt.scp import Problem, SmoothTerm, Status
+
+
+# ----------------------------------------------------------------- test problems
+def convex():
+    """min (|x|^2, |x - (1, 0)|^2): front x = (t, 0), F = (t^2, (1 - t)^2), t in [0, 1]."""
+    base_ = Problem(n=2, lb=np.array([-1.0, -1.0]), ub=np.array([2.0, 2.0]))
+    terms = {
+        "f1": SmoothTerm(lambda x: x @ x, lambda x: 2 * x, name="f1"),
+        "f2": SmoothTerm(lambda x: (x[0] - 1) ** 2 + x[1] ** 2,
+                         lambda x: np.array([2 * (x[0] - 1), 2 * x[1]]), name="f2"),
+    }
+    return pareto.Objectives.from_terms(base_, terms, x0=np.array([0.3, 0.4]))
+
+
+def nonconvex():
+    """min (x1, 1 - (x1 + x1^2)/2 + x2^2), x1 in [0, 1]: the front f2 = 1 - (f1 + f1^2)/2
+    is concave (no point but the ends minimises a weighted sum)."""
+    base_ = Problem(n=2, lb=np.array([0.0, -1.0]), ub=np.array([1.0, 1.0]))
+    terms = {
+        "f1": SmoothTerm(lambda x: x[0], lambda x: np.array([1.0, 0.0]), name="f1"),
+        "f2": SmoothTerm(lambda x: 1 - (x[0] + x[0] ** 2) / 2 + x[1] ** 2,
+                         lambda x: np.array([-0.5 - x[0], 2 * x[1]]), name="f2"),
+    }
+    return pareto.Objectives.from_terms(base_, terms, x0=np.array([0.3, 0.5]))
+
+
+def concave_f2(f1):
+    return 1 - (f1 + f1**2) / 2
+
+
+def staircase_hv(Z, ref):
+    """Closed-form hypervolume of a 2-D non-dominated set: the sum of its rectangles."""
+    Z = Z[np.argsort(Z[:, 0])]
+    right = np.append(Z[1:, 0], ref[0])
+    return float(np.sum((right - Z[:, 0]) * (ref[1] - Z[:, 1])))
+
+
+# ----------------------------------------------------------------- dominance
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(*[st.integers(0, 4)] * 3), min_size=1, max_size=25))
+def test_nondominated_matches_pairwise_definition(rows):
+    F = np.array(rows, float)
+    mask = pareto.nondominated(F)
+    for i in range(len(F)):
+        dominated = any(np.all(F[j] <= F[i]) and np.any(F[j] < F[i]) for j in range(len(F)))
+        assert mask[i] == (not dominated)
+
+
+def test_nondominated_ignores_invalid_rows():
+    F = np.array([[0.0, 0.0], [1.0, 1.0], [np.nan, 0.0], [2.0, -1.0], [0.0, 0.0]])
+    # equal rows both stay; a NaN row is neither kept nor dominates
+    np.testing.assert_array_equal(pareto.nondominated(F), [True, False, False, True, True])
+    valid = np.array([False, True, True, True, True])
+    np.testing.assert_array_equal(pareto.nondominated(F, valid),
+                                  [False, False, False, True, True])
+
+
+@pytest.mark.parametrize("m, h", [(2, 4), (3, 9), (4, 3)])
+def test_simplex_lattice_counts_and_sums(m, h):
+    W = pareto.simplex_lattice(m, h)
+    assert W.shape == (math.comb(h + m - 1, m - 1), m)
+    np.testing.assert_allclose(W.sum(axis=1), 1.0, rtol=0, atol=1e-15)
+    assert np.all(W >= 0) and np.unique(np.round(W * h), axis=0).shape[0] == W.shape[0]
+
+
+# ----------------------------------------------------------------- convex front
+@pytest.fixture(scope="module")
+def convex_fronts():
+    obj = convex()
+    anc = pareto.anchors(obj)
+    return obj, anc, pareto.weighted_sum(obj, 10, anchor_front=anc), \
+        pareto.nbi(obj, 10, anchor_front=anc, augment=0.0)
+
+
+def test_weighted_sum_points_are_the_closed_form_minimisers(convex_fronts):
+    _, anc, ws, _ = convex_fronts
+    rho = pareto.AUGMENT
+    assert np.all(ws.success) and len(ws) == 11 and np.all(ws.kkt <= 1e-8)
+    sweep = np.array([k == "weighted_sum" for k in ws.kinds])
+    w1 = ws.targets[sweep, 0]
+    t = (1 - w1 + rho) / (1 + 2 * rho)  # stationarity of (w1 + rho) f1 + (w2 + rho) f2
+    np.testing.assert_allclose(ws.X[sweep, 0], t, atol=1e-8)
+    np.testing.assert_allclose(ws.F[sweep], np.c_[t**2, (1 - t) ** 2], atol=1e-8)
+    # the anchors: min f1 + rho f2 -> t = rho / (1 + rho); a stationarity residual of
+    # 1e-8 on a Hessian of 2 (1 + rho) leaves x within 5e-9
+    np.testing.assert_allclose(anc.X[0], [rho / (1 + rho), 0.0], atol=1e-8)
+    np.testing.assert_allclose(anc.utopia, [0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(anc.nadir, [(1 / (1 + rho)) ** 2] * 2, rtol=1e-8)
+
+
+def test_hypervolume_is_the_staircase_closed_form(convex_fronts):
+    _, _, ws, nb = convex_fronts
+    for f in (ws, nb):
+        Z = f.normalise(f.F[f.nondominated])
+        assert f.hypervolume() == pytest.approx(staircase_hv(Z, [1.1, 1.1]), rel=1e-12)
+        ref = np.array([1.3, 1.2])
+        assert f.hypervolume(ref) == pytest.approx(staircase_hv(Z, ref), rel=1e-12)
+        # in SI, the same volume times the product of the ranges
+        rng = f.nadir - f.utopia
+        assert f.hypervolume(normalise=False) == pytest.approx(
+            f.hypervolume() * np.prod(rng), rel=1e-10)
+    # below the continuous front's volume, 5/6 with ref (1, 1) (integral of 1 - (1-sqrt u)^2)
+    assert ws.hypervolume([1.0, 1.0]) < 5 / 6
+    dense = pareto.weighted_sum(convex(), 200, anchor_front=convex_fronts[1], metrics=False)
+    # the staircase misses a sliver of area O(1/n): with 201 points below 1e-2
+    assert 5 / 6 - 1e-2 < dense.hypervolume([1.0, 1.0]) < 5 / 6
+
+
+def test_knee_is_the_farthest_point_below_the_chim(convex_fronts):
+    _, _, ws, nb = convex_fronts
+    # the CHIM is f1 + f2 = const; (t^2, (1-t)^2) is farthest below it at t = 1/2
+    for f in (ws, nb):
+        np.testing.assert_allclose(f.F[f.knee()], [0.25, 0.25], atol=1e-7)
+
+
+def test_spacing_is_schotts_formula():
+    F = np.array([[0.0, 1.0], [0.1, 0.9], [0.3, 0.7], [1.0, 0.0]])
+    f = _bare_front(F)
+    d = np.array([0.2, 0.2, 0.4, 1.4])  # L1 distance to the nearest other point
+    assert f.spacing() == pytest.approx(np.sqrt(np.sum((d - d.mean()) ** 2) / 3), rel=1e-12)
+    even = _bare_front(np.c_[np.linspace(0, 1, 7), 1 - np.linspace(0, 1, 7)])
+    assert even.spacing() == pytest.approx(0.0, abs=1e-14)
+    assert even.max_gap() == pytest.approx(np.sqrt(2) / 6, rel=1e-12)
+
+
+def _bare_front(F):
+    n, m = F.shape
+    res = [_ok_result()] * n
+    return pareto.ParetoFront(
+        X=F.copy(), F=F, objectives=tuple(f"f{i}" for i in range(m)), method="test",
+        results=res, status=[Status.CONVERGED] * n, messages=[""] * n,
+        metrics=[{}] * n, targets=np.zeros((n, 0)), kinds=["test"] * n,
+        utopia=F.min(axis=0), nadir=F.max(axis=0), payoff=np.eye(m)[::-1],
+        nfev=np.zeros(n, int), njev=np.zeros(n, int))
+
+
+def _ok_result():
+    from pressopt.scp import solve
+
+    prob = Problem(n=1, lb=np.array([-1.0]), ub=np.array([1.0]))
+    prob.add_objective(SmoothTerm(lambda x: float(x[0] ** 2), lambda x: 2 * x))
+    return solve(prob, np.array([0.5]))
+
+
+# ----------------------------------------------------------------- nonconvex front
+@pytest.fixture(scope="module")
+def nonconvex_fronts():
+    obj = nonconvex()
+    anc = pareto.anchors(obj)
+    return (obj, anc, pareto.weighted_sum(obj, 10, anchor_front=anc),
+            pareto.nbi(obj, 10, anchor_front=anc, augment=0.0),
+            pareto.epsilon_constraint(obj, 9, anchor_front=anc, primary="f1"))
+
+
+def test_anchors_are_pareto_points_after_the_tie_break(nonconvex_fronts):
+    obj, anc, *_ = nonconvex_fronts
+    # min f1 alone leaves x2 free (started at x2 = 0.5: weakly Pareto, f2 = 1.25) ...
+    stage1 = anc.info["stage1"][0]
+    assert stage1.success and abs(stage1.x[1]) > 0.1
+    # ... the tie-break moves it to the Pareto point (0, 1)
+    np.testing.assert_allclose(anc.F[0], [0.0, 1.0], atol=1e-10)
+    np.testing.assert_allclose(anc.F[1], [1.0, 0.0], atol=1e-10)
+    np.testing.assert_allclose(anc.utopia, [0.0, 0.0], atol=1e-10)
+    np.testing.assert_allclose(anc.nadir, [1.0, 1.0], atol=1e-10)
+
+
+def test_weighted_sum_misses_the_nonconvex_part(nonconvex_fronts):
+    _, anc, ws, *_ = nonconvex_fronts
+    assert np.all(ws.success)
+    # every weighted-sum point is one of the two anchors
+    d = np.linalg.norm(ws.F[:, None, :] - anc.F[None, :, :], axis=2).min(axis=1)
+    assert np.all(d < 1e-8)
+    assert ws.distinct() == 2
+    assert ws.max_gap() == pytest.approx(np.sqrt(2), rel=1e-8)
+
+
+def test_nbi_and_epsilon_constraint_cover_the_nonconvex_part(nonconvex_fronts):
+    _, _, ws, nb, ec = nonconvex_fronts
+    for f in (nb, ec):
+        assert np.all(f.success) and np.all(f.kkt <= 1e-8) and np.all(f.nondominated)
+        np.testing.assert_allclose(f.F[:, 1], concave_f2(f.F[:, 0]), atol=1e-9)
+    inner = np.array([k == "nbi" for k in nb.kinds])
+    beta2 = nb.targets[inner, 1]
+    # NBI's normal through (beta2, beta1) meets the front where f1^2 + 3 f1 = 4 beta2
+    np.testing.assert_allclose(nb.F[inner, 0], (-3 + np.sqrt(9 + 16 * beta2)) / 2, atol=1e-9)
+    sweep = np.array([k == "epsilon_constraint" for k in ec.kinds])
+    eps = ec.targets[sweep, 0]
+    np.testing.assert_allclose(ec.F[sweep, 1], eps, atol=1e-9)  # the bound is active
+    np.testing.assert_allclose(ec.F[sweep, 0], (-1 + np.sqrt(1 + 8 * (1 - eps))) / 2,
+                               atol=1e-9)
+    # NBI fills the weighted sum's gap, evenly (consecutive distances within 10 %)
+    assert pareto.gap_coverage(ws, nb, radius=0.1) == inner.sum() == 9
+    Z = nb.normalise(nb.F)
+    Z = Z[np.argsort(Z[:, 0])]
+    steps = np.linalg.norm(np.diff(Z, axis=0), axis=1)
+    assert steps.max() / steps.min() < 1.1
+    assert nb.max_gap() < 0.2 and nb.hypervolume() > ws.hypervolume() + 0.2
+    # a concave front has no knee below its CHIM: the knee is an anchor (distance 0)
+    assert nb.kinds[nb.knee()] == "anchor"
+
+
+def test_failed_points_are_kept_and_reported():
+    obj = nonconvex()
+    anc = pareto.anchors(obj)
+    f = pareto.nbi(obj, 6, anchor_front=anc, max_iter=1)
+    assert len(f) == 7  # 2 anchors + 5 sweep points, none dropped
+    bad = f.failed
+    assert bad and all(f.status[i] is Status.MAX_ITER for i in bad)
+    assert not np.any(f.nondominated[bad]) and not np.any(f.success[bad])
+    recs = json.loads(json.dumps(f.to_records()))
+    assert [r["status"] for r in recs] == [s.name for s in f.status]
+    assert all(not recs[i]["success"] and "iteration limit" in recs[i]["message"]
+               for i in bad)
+
+
+def test_clear_errors():
+    obj = convex()
+    with pytest.raises(StudyError, match="exactly one of divisions"):
+        pareto.weighted_sum(obj)
+    with pytest.raises(StudyError, match="unknown objective 'f3'"):
+        pareto.epsilon_constraint(obj, 3, primary="f3")
+    same = pareto.Objectives.from_terms(
+        Problem(n=2, lb=np.array([-1.0, -1.0]), ub=np.array([2.0, 2.0])),
+        {"f1": obj.terms[0], "g1": SmoothTerm(lambda x: 2 * (x @ x), lambda x: 4 * x)},
+        x0=np.array([0.3, 0.4]))
+    with pytest.raises(StudyError, match=r"\['f1', 'g1'\].*do not conflict"):
+        pareto.nbi(same, 4)
+    with pytest.raises(StudyError, match="unknown objectives"):
+        pareto.Objectives.from_design(_press_problem(), ["delta_a", "K_a"])
+
+
+# ----------------------------------------------------------------- a press front
+def _press_problem():
+    space = DesignSpace([
+        Variable("r", 0.03, 0.07, fixed=True),
+        Variable("l", 0.15, 0.35), Variable("e", -0.02, 0.02),
+        Variable("omega", 20.0, 30.0, fixed=True),
+        Variable("phi", 0.0, 0.7, fixed=True),
+    ])
+    return DesignProblem(base(phi=0.3), space,
+                         constraints=[ConstraintSpec("rod_ratio_min", 3.0),
+                                      ConstraintSpec("stroke_tolerance", 0.01)])
+
+
+def test_press_front_points_are_verified_local_optima():
+    prob = _press_problem()
+    f = pareto.nbi(prob, 4, ["delta_a", "p_loss"])
+    assert len(f) == 5 and f.failed == []
+    assert np.all(f.kkt <= 1e-8)  # every point a KKT point of its subproblem
+    assert all(f.results[i].kkt.feasibility <= 1e-8 for i in range(5))
+    assert max(prob.violation(x) for x in f.X) <= 1e-9
+    assert np.all(f.nondominated) and f.distinct() == 5
+    # the objectives are the model's, the metrics each design's own
+    for x, F, met in zip(f.X, f.F, f.metrics, strict=True):
+        v = prob.objective_values(x)
+        np.testing.assert_allclose(F, [v["delta_a"], v["p_loss"]], rtol=1e-12)
+        assert met["delta_a"] == pytest.approx(F[0], rel=1e-12)
+        assert met["stroke"] > 0 and 0 < met["efficiency"] < 1
+    # a trade-off: along the front delta_a rises as p_loss falls
+    order = np.argsort(f.F[:, 0])
+    assert np.all(np.diff(f.F[order, 1]) < 0)
+    rec = f.to_records()[2]
+    assert {"x.l", "x.e", "f.delta_a", "f.p_loss", "kkt", "metric.peak_torque"} <= set(rec)
