@@ -1,3 +1,4 @@
+# ruff: noqa: B023  (closures in the loops are called within their own iteration)
 """Benchmark: pressopt's SCP against scipy's SLSQP and trust-constr on one problem set.
 
 Run ``python benchmarks/bench_scp.py [--quick]``. Prints
@@ -112,11 +113,13 @@ def literature_rows(repeat: int) -> list[Row]:
                 t, r = _best_time(lambda m=method, o=opts, c=cons: scipy_minimize(
                     p.fun, p.x0, jac=p.jac, constraints=c, bounds=p.bounds, method=m,
                     options=o), repeat)
-            x = np.clip(r.x, *zip(*[(lo if lo is not None else -np.inf,
-                                     hi if hi is not None else np.inf)
-                                    for lo, hi in (p.bounds or [(None, None)] * p.x0.size)]))
-            viol = max((max(0.0, -float(np.min(c["fun"](x)))) if c["type"] == "ineq"
-                        else float(np.abs(c["fun"](x)).max())) for c in p.constraints)
+            x = r.x
+            pairs = p.bounds or [(None, None)] * x.size
+            lb = np.array([-np.inf if b[0] is None else b[0] for b in pairs])
+            ub = np.array([np.inf if b[1] is None else b[1] for b in pairs])
+            viol = max([float(np.max(np.maximum(lb - x, x - ub)))]
+                       + [max(0.0, -float(np.min(c["fun"](x)))) if c["type"] == "ineq"
+                          else float(np.abs(c["fun"](x)).max()) for c in p.constraints])
             rows.append(Row(p.name, method, ok(r.x, r.fun) and viol < 1e-6, r.fun, r.nit,
                             r.nfev, getattr(r, "njev", 0) or 0, 0, t))
     return rows

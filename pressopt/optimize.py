@@ -52,7 +52,9 @@ def _constraint(con: Any, n: int, index: int) -> Any:
         if not callable(con.get("fun")):
             raise ModelError(f"{name}: 'fun' must be callable")
         if not callable(con.get("jac")):
-            raise ModelError(f"{name}: pressopt needs an exact 'jac' callable (no finite differences)")
+            raise ModelError(
+                f"{name}: pressopt needs an exact 'jac' callable (no finite differences)"
+            )
         args = tuple(con.get("args", ()))
         f, j = con["fun"], con["jac"]
         return Constraint(
@@ -75,7 +77,8 @@ def _constraint(con: Any, n: int, index: int) -> Any:
             name=name,
         )
     if isinstance(con, LinearConstraint):
-        A = np.atleast_2d(np.asarray(con.A.toarray() if hasattr(con.A, "toarray") else con.A, float))
+        dense = con.A.toarray() if hasattr(con.A, "toarray") else con.A
+        A = np.atleast_2d(np.asarray(dense, float))
         if A.shape[1] != n:
             raise ModelError(f"{name}: A has {A.shape[1]} columns for {n} variables")
         return Constraint(

@@ -247,7 +247,8 @@ class OSQP(QPBackend):
 
         sp = self.sp
         Pd, Ad = P[self.P_r, self.P_c], A[self.A_r, self.A_c]
-        lc, uc = np.maximum(l, -osqp.constant("OSQP_INFTY")), np.minimum(u, osqp.constant("OSQP_INFTY"))
+        big = osqp.constant("OSQP_INFTY")
+        lc, uc = np.maximum(l, -big), np.minimum(u, big)
         try:
             if self.solver_obj is None:
                 self.solver_obj = osqp.OSQP()
@@ -266,7 +267,9 @@ class OSQP(QPBackend):
         polished = int(res.info.status_polish) == 1
         if status.ok and not polished:
             status = QPStatus.INACCURATE
-        out = QPSolution(status, backend=self.name, iterations=int(res.info.iter), polished=polished)
+        out = QPSolution(
+            status, backend=self.name, iterations=int(res.info.iter), polished=polished
+        )
         if status.ok:
             out.z, out.y = np.array(res.x), np.array(res.y)
         self.last = out

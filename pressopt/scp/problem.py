@@ -14,7 +14,7 @@ and each epigraph family divided by a family scale. Multipliers are unscaled on 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -297,7 +297,8 @@ class Model:
         v = v + self.E_soft @ (tau * self.fam_scale)  # epigraph components, physical units
         v_s = v * self.r_scale
         with np.errstate(invalid="ignore"):
-            viol = np.maximum(0.0, np.maximum(v_s - self.hi * self.r_scale, self.lo * self.r_scale - v_s))
+            over = np.maximum(v_s - self.hi * self.r_scale, self.lo * self.r_scale - v_s)
+            viol = np.maximum(0.0, over)
         pt = Point(x=x, f=f / self.f_scale, v=v_s, tau=tau, fam=fams, viol=viol)
         pt.phi_obj = pt.f + float(self.w_obj @ tau)
         return pt

@@ -22,7 +22,6 @@ import numpy as np
 import numpy.typing as npt
 
 from pressopt.errors import ModelError
-from pressopt.scp.backends import QPStatus
 from pressopt.scp.problem import EvaluationError, Model, Point, Problem
 from pressopt.scp.subproblem import QPData, QPResult, QPShape, Subproblem
 
@@ -36,6 +35,7 @@ RADIUS_MIN = 1e-13  # below this the step cannot change x in double precision
 BFGS_DAMP = 0.2  # Powell's damping threshold; N&W (2006), Procedure 18.2
 BFGS_MIN_STEP = 1e-9  # scaled steps below this carry QP and rounding noise: no update
 STEER_EPS1, STEER_EPS2 = 0.1, 0.5  # Byrd, Nocedal & Waltz (2008), eqs. (3.5)-(3.6)
+STEER_NOISE = 1e-9  # relative reduction of the violation below which the QP cannot tell
 MU_INIT, MU_GROW, MU_MARGIN = 1.0, 10.0, 2.0  # penalty start, growth, margin over |lambda|
 MU_MAX = 1e8  # beyond this the QP is ill-conditioned (objective/penalty ratio ~ 1e-8)
 INFEAS_TOL = 1e-6  # stationarity of the l1 violation (scaled) that declares local infeasibility
@@ -275,7 +275,8 @@ class _Builder:
                     continue  # every slot holds an active row: keep this answer
                 room = self.slots[k].size - uniq.size + free.size
                 add = out[np.argsort(-lin[out])][:room]
-                keep = np.setdiff1d(uniq, free[: max(0, add.size - (self.slots[k].size - uniq.size))])
+                n_out = max(0, add.size - (self.slots[k].size - uniq.size))
+                keep = np.setdiff1d(uniq, free[:n_out])
                 chosen = np.concatenate([keep, add])[: self.slots[k].size]
                 self._fill(q, k, cand, chosen)
                 changed = True
@@ -352,86 +353,6 @@ def _row_grad(model: Model, pt_new: Point, k: int, t: Array, sg: Array) -> Array
     return out
 
 
-def solve(self, q: QPData, cands: list, st: _State) -> QPResult:
-        """Solve with row generation until no candidate row is violated."""
-        for _ in range(ROWGEN_ROUNDS):
-            t0 = time.perf_counter()
-            res = self.sub.solve(q)
-            st.t_qp += time.perf_counter() - t0
-            st.nqp += 1
-            if not res.status.ok:
-                return res
-            changed = False
-            for k, cand in enumerate(cands):
-                S, J, pick = cand[0], cand[1], cand[4]
-                if S.size <= self.slots[k].size:
-                    continue
-                lin = S + J @ res.d - res.e[k]
-                tol = 1e-10 * max(1.0, float(np.abs(res.e[k])))
-                inset = np.zeros(S.size, bool)
-                inset[pick] = True
-                out = np.flatnonzero(~inset & (lin > tol))
-                if out.size == 0:
-                    continue
-                uniq = np.unique(pick)
-                free = uniq[lin[uniq] < -tol]  # strictly inactive rows of the set
-                free = free[np.argsort(lin[free])]  # least active first
-                if free.size == 0 and uniq.size == self.slots[k].size:
-                    continue  # every slot holds an active row: keep this answer
-                room = self.slots[k].size - uniq.size + free.size
-                add = out[np.argsort(-lin[out])][:room]
-                keep = np.setdiff1d(uniq, free[: max(0, add.size - (self.slots[k].size - uniq.size))])
-                chosen = np.concatenate([keep, add])[: self.slots[k].size]
-                self._fill(q, k, cand, chosen)
-                changed = True
-            if not changed:
-                return res
-        return res
-
-
-def _kkt(model: Model, pt: Point, q: QPData, res: QPResult, bsides: tuple[Array, Array],
-         builder: _Builder) -> KKT:
-    """KKT residuals at ``pt`` with the QP multipliers; trust-region duals count as residual."""
-    sh = builder.shape
-    nu = res.nu
-    # a box multiplier is a bound multiplier only where that side of the box is the bound
-    nu_b = np.where(((nu < 0) & bsides[0]) | ((nu > 0) & bsides[1]), nu, 0.0)
-    y = res.y_sig
-    stat_d = pt.g + q.G.T @ y + pt.A.T @ res.lam + nu_b
-    stat_e = q.w - np.bincount(sh.slot_family.astype(int), y, sh.K) + sh.E_soft.T @ res.lam
-    stat = float(np.abs(np.concatenate([stat_d, stat_e])).max(initial=0.0))
-    feas = float(pt.viol.max(initial=0.0))
-    lam = res.lam
-    with np.errstate(invalid="ignore"):
-        gap = np.where(lam > 0, q.hi - q.v, np.where(lam < 0, q.v - q.lo, 0.0))
-    # complementarity as products |multiplier * slack| (the measure of SNOPT and IPOPT)
-    comp = [np.abs(lam) * np.abs(np.nan_to_num(gap, posinf=0.0)), y * np.abs(q.c)]
-    dist_lo = np.nan_to_num((pt.x - model.lb) / model.D, posinf=0.0)
-    dist_hi = np.nan_to_num((model.ub - pt.x) / model.D, posinf=0.0)
-    comp.append(np.where(nu_b < 0, -nu_b * dist_lo, nu_b * dist_hi))
-    compl = float(max((a.max(initial=0.0) for a in comp), default=0.0))
-    return KKT(stat, feas, compl)
-
-
-def _bfgs(B: Array, s: Array, y: Array) -> Array:
-    """Damped BFGS update (Powell); N&W (2006), Procedure 18.2."""
-    Bs = B @ s
-    sBs = float(s @ Bs)
-    if sBs <= 0 or not np.all(np.isfinite(y)):
-        return B
-    sy = float(s @ y)
-    theta = 1.0 if sy >= BFGS_DAMP * sBs else (1 - BFGS_DAMP) * sBs / (sBs - sy)
-    r = theta * y + (1 - theta) * Bs
-    Bn = B - np.outer(Bs, Bs) / sBs + np.outer(r, r) / float(s @ r)
-    return 0.5 * (Bn + Bn.T)
-
-
-def _psd(H: Array) -> Array:
-    """Projection onto the PSD cone (eigenvalues clipped at 0): the convex part of H."""
-    w, V = np.linalg.eigh(0.5 * (H + H.T))
-    return (V * np.maximum(w, 0.0)) @ V.T
-
-
 def solve(
     problem: Problem,
     x0: npt.ArrayLike,
@@ -484,7 +405,8 @@ def solve(
     if x0.shape != (problem.n,):
         raise ModelError(f"x0 has shape {x0.shape}, the problem has n = {problem.n}")
     if not np.all(np.isfinite(x0)):
-        raise ModelError(f"x0 holds NaN or inf at indices {np.flatnonzero(~np.isfinite(x0)).tolist()}")
+        bad = np.flatnonzero(~np.isfinite(x0)).tolist()
+        raise ModelError(f"x0 holds NaN or inf at indices {bad}")
     if hessian not in ("bfgs", "exact"):
         raise ValueError(f"unknown hessian {hessian!r}; known: ['bfgs', 'exact']")
     if not (tol > 0 and radius > 0 and max_iter >= 0 and max_rows >= 1):
@@ -515,6 +437,7 @@ def solve(
     best = (pt.viol.sum(), pt)  # least violation seen
     nit = 0
     eval_failures = 0
+    infeas_reason = ""
     last_rho = np.nan
     last_step = 0.0
 
@@ -556,13 +479,19 @@ def solve(
                     kf = _kkt(model, pt, qf, rf, (blo_on, bhi_on), builder)
                     if best_lin > tol and kf.stationarity <= max(tol, INFEAS_TOL):
                         status = Status.INFEASIBLE
+                        infeas_reason = (f"the l1 violation is stationary (residual "
+                                         f"{kf.stationarity:.1e})")
                         break
-                    if mu >= MU_MAX and viol_x > tol:
+                    achievable = viol_x - best_lin
+                    if achievable <= STEER_NOISE * max(1.0, viol_x):
+                        achievable = 0.0  # QP noise: no reduction to steer towards
+                    if mu >= MU_MAX and viol_x > tol and achievable > 0:
                         status = Status.INFEASIBLE
+                        infeas_reason = "the penalty parameter reached its limit"
                         break
-                    while mu < MU_MAX and (
-                        viol_x - lin < STEER_EPS1 * (viol_x - best_lin)
-                        or mu * viol_x - res.model(q) < STEER_EPS2 * mu * (viol_x - best_lin)
+                    while achievable > 0 and mu < MU_MAX and (
+                        viol_x - lin < STEER_EPS1 * achievable
+                        or mu * viol_x - res.model(q) < STEER_EPS2 * mu * achievable
                     ):
                         mu *= MU_GROW
                         q.mu = mu
@@ -664,8 +593,8 @@ def solve(
     if status is Status.INFEASIBLE:
         pt = best[1] if best[0] < pt.viol.sum() else pt
         vmax = float(pt.viol.max(initial=0.0))
-        message = (f"locally infeasible: the linearised constraints cannot reduce the "
-                   f"violation; least violation {vmax:.3e} (scaled max) at x")
+        message = (f"locally infeasible: {infeas_reason}; least violation "
+                   f"{_phys_violation(model, pt):.3e} (largest constraint, physical units)")
         kkt = KKT(kkt.stationarity, vmax, kkt.complementarity)
         res_ok = res if res is not None and res.status.ok else None
     else:

@@ -161,7 +161,7 @@ class DirectQP:
     def assemble(self, q: QPData) -> tuple[Array, Array, Array, Array, Array]:
         """Dense ``P`` (upper), ``q``, ``A``, ``l``, ``u`` of the QP."""
         sh = self.shape
-        n, K, p, M = sh.n, sh.K, sh.p, sh.M
+        n, p, M = sh.n, sh.p, sh.M
         nu_, nl_ = sh.iu.size, sh.il.size
         A = self.A0.copy()
         A[:M, :n] = q.G
@@ -170,7 +170,9 @@ class DirectQP:
         P = np.zeros((self.nz, self.nz))
         P[:n, :n] = np.triu(q.B)
         qq = np.concatenate([q.g, q.w, np.full(p, q.mu)])
-        u = np.concatenate([-q.c, (q.hi - q.v)[sh.iu], (q.v - q.lo)[sh.il], q.dhi, np.full(p, np.inf)])
+        u = np.concatenate(
+            [-q.c, (q.hi - q.v)[sh.iu], (q.v - q.lo)[sh.il], q.dhi, np.full(p, np.inf)]
+        )
         l = np.concatenate([np.full(M + nu_ + nl_, -np.inf), q.dlo, np.zeros(p)])
         return P, qq, A, l, u
 
@@ -287,7 +289,7 @@ class CvxpyQP:
         }.get(self.problem.status, QPStatus.ERROR)
         if not status.ok:
             return QPResult(status, backend=name)
-        n, K, p = sh.n, sh.K, sh.p
+        K, p = sh.K, sh.p
         lam = np.zeros(p)
         if sh.iu.size:
             lam[sh.iu] += self.cons["up"].dual_value

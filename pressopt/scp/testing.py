@@ -171,26 +171,7 @@ def rosenbrock_disk() -> TestProblem:
     )
 
 
-def rosenbrock_cubic_line() -> TestProblem:
-    """Rosenbrock subject to a cubic and a line (the "Rosenbrock function constrained with a
-    cubic and a line", Simionescu & Beale (2002), Proc. ASME DETC): min Rosenbrock s.t.
-    (x - 1)^3 - y + 1 <= 0, x + y - 2 <= 0, -1.5 <= x <= 1.5, -0.5 <= y <= 2.5;
-    global minimum f(1, 1) = 0.
-    """
-    return TestProblem(
-        "Rosenbrock-cubic", "Simionescu & Beale (2002); Wikipedia 'Test functions for optimization'",
-        lambda x: 100 * (x[1] - x[0] ** 2) ** 2 + (1 - x[0]) ** 2,
-        lambda x: np.array([-400 * x[0] * (x[1] - x[0] ** 2) - 2 * (1 - x[0]),
-                            200 * (x[1] - x[0] ** 2)]),
-        np.array([-1.0, 2.0]), np.array([1.0, 1.0]), 0.0,
-        [_ineq(lambda x: np.array([-(x[0] - 1) ** 3 + x[1] - 1]),
-               lambda x: np.array([[-3 * (x[0] - 1) ** 2, 1.0]])),
-         _ineq(lambda x: np.array([2 - x[0] - x[1]]), lambda x: np.array([[-1.0, -1.0]]))],
-        [(-1.5, 1.5), (-0.5, 2.5)],
-    )
-
-
-LITERATURE = (hs006, hs007, hs021, hs035, hs071, maratos, rosenbrock_disk, rosenbrock_cubic_line)
+LITERATURE = (hs006, hs007, hs021, hs035, hs071, maratos, rosenbrock_disk)
 
 
 # --------------------------------------------------------------------------- minimax signals

@@ -58,7 +58,8 @@ def test_structured_form_needs_far_fewer_evaluations_than_slsqp_on_the_max():
         i = int(np.argmax(np.abs(v)))
         return np.sign(v[i]) * sig.jac(x, g[i : i + 1])[0]
 
-    ref = scipy_minimize(fmax, x0, jac=gmax, method="SLSQP", options={"ftol": 1e-12, "maxiter": 500})
+    ref = scipy_minimize(fmax, x0, jac=gmax, method="SLSQP",
+                         options={"ftol": 1e-12, "maxiter": 500})
     res = solve(Problem(4).add_objective(sig.maxabs()), x0)
     assert res.success
     assert res.nfev * 10 < ref.nfev

@@ -174,3 +174,14 @@ def test_import_pressopt_does_not_import_cvxpy_or_solvers():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=str(__import__("pathlib").Path(__file__).parents[2]))
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_elastic_mode_steps_through_an_infeasible_linearisation():
+    """min (x - 2)^2 s.t. x^2 = 1 from x0 = 0: the linearised constraint -1 + 0 d = 0 has no
+    solution, the elastic QP still gives a step, and the solve ends at x = 1."""
+    res = minimize(lambda x: (x[0] - 2) ** 2, [0.0], jac=lambda x: np.array([2 * (x[0] - 2)]),
+                   constraints={"type": "eq", "fun": lambda x: np.array([x[0] ** 2 - 1]),
+                                "jac": lambda x: np.array([[2 * x[0]]])})
+    assert res.success, res.message
+    np.testing.assert_allclose(res.x, [1.0], atol=1e-9)
+    np.testing.assert_allclose(res.multipliers.constraints[0], [1.0], atol=1e-7)  # -f'/c'
