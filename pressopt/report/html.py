@@ -1,0 +1,857 @@
+"""One self-contained HTML page per study: tables, plotly figures, the front explorer.
+
+The page works offline: plotly.js is embedded once in the head, every figure is a
+``<div>`` with a ``Plotly.newPlot`` call, and nothing is fetched (no CDN, no web
+fonts, no MathJax). The Pareto front's points carry their precomputed curves in a
+JSON blob (``<script type="application/json" id="pressopt-front-data">``); a click
+on a point swaps them into the detail figures with ``Plotly.react`` and fills the
+tables of its design and its active constraints, all in the browser.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import html as _html
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from . import figures as F
+from .figures import field
+
+Array = npt.NDArray[np.float64]
+
+__all__ = ["ReportContext", "write_report", "render"]
+
+FRONT_BLOB_ID = "pressopt-front-data"
+PLOTLY_CONFIG = {"displaylogo": False, "responsive": True,
+                 "toImageButtonOptions": {"format": "png", "scale": 2}}
+SELECTED_STYLE = {"color": F.SELECTED_COLOR, "dash": "solid", "width": 2.5}
+
+
+@dataclass
+class ReportContext:
+    """Everything the report shows; optional parts are ``None`` and their sections are left out.
+
+    Parameters
+    ----------
+    study_name : str
+    study_hash : str
+        Hash of the study file (e.g. its SHA-256 hex digest).
+    version : str
+        The pressopt version that computed the results.
+    study_text : str, optional
+        The study file (TOML), shown at the end of the page.
+    problem : DesignProblem
+    baseline_x : ndarray, shape (n_free,)
+        The baseline design [SI].
+    optimum : SCPResult, optional
+        The optimum (``x``, ``fun``, ``status``, ``history`` ... read duck-typed).
+    front : ParetoFront-like, optional
+        ``X`` (n, n_free) [SI], ``F`` (n, 3) of delta_a [m/s^2], delta_v [1], p_loss [J];
+        optionally ``status``, ``results``, ``metrics``, ``knee()``, ``hypervolume()``.
+    sensitivity : list of records, optional
+        Constraint sensitivities: ``name, active, multiplier, sentence, predicted, resolved``.
+    elasticities : dict or list of records, optional
+        ``{metric: {variable: value}}``, ``{label: {metric: {variable: value}}}`` or records
+        ``variable, metric, value`` (optionally ``at``, the design they belong to).
+    screening : list of records, optional
+        Morris screening: ``variable, metric, mu_star, sigma``.
+    paper_figures : list of dict, optional
+        The source study's figures: ``quantity, paper, computed, unit, note``
+        (:func:`pressopt.report.paper_figures` builds them).
+    torque_capacity : float, optional
+        The drive's torque capacity [N m] for the allowable force curve (default: the
+        one of a ``load_under_curve`` or ``rated_force_min`` constraint).
+    output_dir : str or Path, optional
+        Where :func:`write_report` writes ``report.html`` when given no file.
+    """
+
+    study_name: str
+    study_hash: str
+    version: str
+    problem: Any
+    baseline_x: Array
+    study_text: str | None = None
+    optimum: Any = None
+    front: Any = None
+    sensitivity: Sequence[Any] | None = None
+    elasticities: Any = None
+    screening: Sequence[Any] | None = None
+    paper_figures: Sequence[Mapping[str, Any]] | None = None
+    torque_capacity: float | None = None
+    output_dir: str | Path | None = None
+
+
+def write_report(path: str | Path | None, context: ReportContext) -> Path:
+    """Write the study's report as one self-contained HTML file and return its path.
+
+    ``path`` is a file, or a folder (the file is ``report.html`` in it); ``None``
+    means ``context.output_dir``.
+    """
+    if path is None:
+        if context.output_dir is None:
+            raise ValueError("write_report needs a path or a context.output_dir")
+        path = Path(context.output_dir)
+    path = Path(path)
+    if path.suffix.lower() not in (".html", ".htm"):
+        path = path / "report.html"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    text = render(context)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+# ----- small formatting helpers --------------------------------------------------------
+def esc(text: Any) -> str:
+    return _html.escape(str(text), quote=True)
+
+
+def num(v: Any, digits: int = 4) -> str:
+    """A number for a table: ``digits`` significant figures, no exponent in [1e-3, 1e6)."""
+    if v is None:
+        return "—"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, str):
+        return v
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return str(v)
+    if not math.isfinite(v):
+        return "—" if math.isnan(v) else ("∞" if v > 0 else "−∞")
+    a = abs(v)
+    if a == 0:
+        return "0"
+    if 1e-3 <= a < 1e6:
+        dec = max(0, digits - 1 - math.floor(math.log10(a)))
+        return f"{v:.{dec}f}".replace("-", "−")
+    return f"{v:.{digits - 1}e}".replace("-", "−")
+
+
+def pct(new: float, old: float) -> str:
+    """Relative change [%] of ``new`` from ``old``; ``—`` where ``old`` is zero."""
+    if old is None or new is None or not math.isfinite(old) or abs(old) < 1e-300:
+        return "—"
+    return f"{100.0 * (new - old) / abs(old):+.1f}".replace("-", "−")
+
+
+def table(head: Sequence[str], rows: Sequence[Sequence[str]], cls: str = "",
+          numeric: Sequence[int] = (), raw: bool = False, row_cls: Sequence[str] | None = None,
+          tbody_id: str | None = None) -> str:
+    """An HTML table; cells are escaped unless ``raw``; ``numeric`` columns align right."""
+    th = "".join(f"<th>{esc(h)}</th>" for h in head)
+    body = []
+    for k, r in enumerate(rows):
+        num_cls = ' class="num"'
+        tds = "".join(f"<td{num_cls if i in numeric else ''}>{c if raw else esc(c)}</td>"
+                      for i, c in enumerate(r))
+        rc = f' class="{row_cls[k]}"' if row_cls and row_cls[k] else ""
+        body.append(f"<tr{rc}>{tds}</tr>")
+    tb = f' id="{tbody_id}"' if tbody_id else ""
+    return (f'<table class="{cls}"><thead><tr>{th}</tr></thead>'
+            f'<tbody{tb}>{"".join(body)}</tbody></table>')
+
+
+def _json_for_script(obj: Any) -> str:
+    """JSON that is safe inside a ``<script>`` element (no ``</``, no NaN)."""
+    return (json.dumps(obj, allow_nan=False, separators=(",", ":"), ensure_ascii=False)
+            .replace("</", "<\\/").replace("<!--", "<\\!--"))
+
+
+def _clean(v: Any, sig: int = 6) -> Any:
+    """JSON-ready copy: arrays to lists rounded to ``sig`` significant digits, NaN to None."""
+    if isinstance(v, Mapping):
+        return {str(k): _clean(x, sig) for k, x in v.items()}
+    if isinstance(v, np.ndarray):
+        return [_clean(x, sig) for x in v.tolist()]
+    if isinstance(v, list | tuple):
+        return [_clean(x, sig) for x in v]
+    if isinstance(v, bool | np.bool_):
+        return bool(v)
+    if isinstance(v, int | np.integer):
+        return int(v)
+    if isinstance(v, float | np.floating):
+        v = float(v)
+        return float(f"{v:.{sig}g}") if math.isfinite(v) else None
+    return v
+
+
+class _Figures:
+    """Collects the page's figures, each a div with its ``Plotly.newPlot`` call."""
+
+    def __init__(self) -> None:
+        self.ids: list[str] = []
+
+    def __call__(self, fig, fig_id: str, caption: str | None = None) -> str:
+        if fig_id in self.ids:
+            raise ValueError(f"duplicate figure id {fig_id!r}")
+        self.ids.append(fig_id)
+        height = fig.layout.height or 450
+        spec = _json_for_script(json.loads(fig.to_json()))
+        cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
+        return (
+            f'<figure class="plot"><div id="{fig_id}" class="plotly-graph-div pressopt-figure" '
+            f'style="height:{int(height)}px;width:100%"></div>{cap}</figure>\n'
+            f"<script>(function(){{var s={spec};"
+            f"Plotly.newPlot({json.dumps(fig_id)},s.data,s.layout,"
+            f"{json.dumps(PLOTLY_CONFIG)});}})();</script>\n")
+
+
+# ----- the page ----------------------------------------------------------------------
+def render(ctx: ReportContext) -> str:
+    """The report page as a string (see :func:`write_report`)."""
+    import plotly.offline
+
+    page = _Page(ctx)
+    body = page.body()
+    nav = "".join(f'<li><a href="#{sid}">{esc(title)}</a></li>' for sid, title in page.toc)
+    generated = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    return f"""<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<meta name="generator" content="pressopt {esc(ctx.version)}">
+<meta name="pressopt-study-hash" content="{esc(ctx.study_hash)}">
+<title>pressopt report: {esc(ctx.study_name)}</title>
+<style>{CSS}</style>
+<script id="plotly-js">{plotly.offline.get_plotlyjs()}</script>
+</head>
+<body data-figures="{len(page.fig.ids)}">
+<header>
+<h1>pressopt report: {esc(ctx.study_name)}</h1>
+<p class="meta">pressopt {esc(ctx.version)} · study file SHA-256 <code>{esc(ctx.study_hash)}</code>
+ · generated {generated}</p>
+<p class="meta">Units: lengths in mm, crank speed in rpm, angles in deg, forces in kN,
+torque in N·m, energy in J. Crank angles are measured from TDC of station 0.</p>
+</header>
+<nav><ol>{nav}</ol></nav>
+<main>
+{body}
+</main>
+<footer><p>pressopt {esc(ctx.version)} · study {esc(ctx.study_name)} · SHA-256
+<code>{esc(ctx.study_hash)}</code></p></footer>
+{page.scripts()}
+</body>
+</html>
+"""
+
+
+class _Page:
+    def __init__(self, ctx: ReportContext) -> None:
+        self.ctx = ctx
+        self.prob = ctx.problem
+        self.fig = _Figures()
+        self.toc: list[tuple[str, str]] = []
+        self.blob: dict[str, Any] | None = None
+        self.x0 = np.asarray(ctx.baseline_x, dtype=float)
+        opt = ctx.optimum
+        self.x1 = None if opt is None or field(opt, "x") is None else np.asarray(
+            field(opt, "x"), dtype=float)
+        self.free = [(v.name, F.VARIABLE_LABELS[v.name][0], F.VARIABLE_LABELS[v.name][1])
+                     for v in self.prob.space.free]
+        self.m0 = self.prob.metrics(self.x0)
+        self.m1 = None if self.x1 is None else self.prob.metrics(self.x1)
+        self.c0 = F.design_curves(self.prob, self.x0)
+        self.c1 = None if self.x1 is None else F.design_curves(self.prob, self.x1)
+
+    # ----- helpers
+    def section(self, sid: str, title: str, content: str, intro: str = "") -> str:
+        self.toc.append((sid, title))
+        p = f'<p class="intro">{intro}</p>' if intro else ""
+        return f'<section id="{sid}"><h2>{esc(title)}</h2>{p}{content}</section>\n'
+
+    def designs(self):
+        out = [("baseline", self.c0, F.BASE_STYLE)]
+        if self.c1 is not None:
+            out.append(("optimum", self.c1, F.OPT_STYLE))
+        return out
+
+    def torque_capacity(self) -> float | None:
+        if self.ctx.torque_capacity:
+            return float(self.ctx.torque_capacity)
+        for spec in self.prob.constraints:
+            if getattr(spec, "torque_capacity", None):
+                return float(spec.torque_capacity)
+        return None
+
+    # ----- the sections
+    def body(self) -> str:
+        parts = [self.summary(), self.design(), self.motion(), self.torque(), self.forces(),
+                 self.loads(), self.energy()]
+        if self.ctx.optimum is not None and field(self.ctx.optimum, "history") is not None:
+            parts.append(self.convergence())
+        if self.ctx.front is not None and len(np.atleast_2d(field(self.ctx.front, "F"))):
+            parts.append(self.pareto())
+        if any(v for v in (self.ctx.sensitivity, self.ctx.elasticities, self.ctx.screening)):
+            parts.append(self.sensitivity())
+        if self.ctx.paper_figures:
+            parts.append(self.paper())
+        parts.append(self.provenance())
+        return "".join(parts)
+
+    def summary(self) -> str:
+        opt = self.ctx.optimum
+        items = []
+        if opt is None:
+            items.append("No optimisation result: the page shows the baseline design.")
+        else:
+            status = getattr(field(opt, "status"), "name", field(opt, "status"))
+            ok = field(opt, "success")
+            items.append(
+                f"Optimum: status <b>{esc(status)}</b>"
+                f"{'' if ok is None else (' (success)' if ok else ' (not a verified optimum)')}"
+                f", {esc(field(opt, 'message', ''))}; objective f = {num(self.m1['objective'])}"
+                f" [1] against {num(self.m0['objective'])} [1] at the baseline "
+                f"({pct(self.m1['objective'], self.m0['objective'])} %).")
+        w = getattr(self.prob, "weights", {})
+        items.append("Objective f = " + " + ".join(
+            f"{num(w.get(k, 0), 3)} · {k}/{num((self.prob.normalisation or {}).get(k), 4)}"
+            for k in F.OBJECTIVES) + " (each term divided by its normalisation, SI units).")
+        cons = [F.CONSTRAINT_LABELS.get(c.kind, (c.kind, "", 1.0)) for c in self.prob.constraints]
+        if cons:
+            items.append("Constraints: " + "; ".join(
+                f"{esc(lab)} {num(c.bound * k)} {esc(u)}" for (lab, u, k), c in
+                zip(cons, self.prob.constraints, strict=True)) + ".")
+        return self.section("summary", "Summary", "<ul>" + "".join(
+            f"<li>{i}</li>" for i in items) + "</ul>")
+
+    def design(self) -> str:
+        v0 = F.design_values(self.prob, self.x0)
+        v1 = None if self.x1 is None else F.design_values(self.prob, self.x1)
+        rows = []
+        for v in self.prob.space.variables:
+            label, unit = F.VARIABLE_LABELS[v.name]
+            lo, hi = num(v.display(v.lower)), num(v.display(v.upper))
+            bounds = "fixed" if v.fixed else f"{lo} to {hi}"
+            row = [label, unit, num(v0[v.name])]
+            if v1 is not None:
+                change = pct(v1[v.name], v0[v.name])
+                if change == "—":
+                    change = f"{v1[v.name] - v0[v.name]:+.4g} {unit}".replace("-", "−")
+                row += [num(v1[v.name]), change]
+            rows.append(row + [bounds])
+        head = ["parameter", "unit", "baseline"] + (
+            ["optimum", "change [%]"] if v1 is not None else []) + ["bounds [unit]"]
+        t1 = table(head, rows, "data", numeric=range(2, len(head) - 1))
+        mrows = []
+        for key, (label, unit, k) in F.METRICS.items():
+            if key not in self.m0:
+                continue
+            row = [label, unit, num(self.m0[key] * k)]
+            if self.m1 is not None and key in self.m1:
+                row += [num(self.m1[key] * k), pct(self.m1[key], self.m0[key])]
+            mrows.append(row)
+        mhead = ["measure", "unit", "baseline"] + (
+            ["optimum", "change [%]"] if self.m1 is not None else [])
+        t2 = table(mhead, mrows, "data", numeric=range(2, len(mhead)))
+        crow, ccls = [], []
+        for name, x in (("baseline", self.x0), ("optimum", self.x1)):
+            if x is None:
+                continue
+            for r in F.constraint_rows(self.prob, x):
+                crow.append([name, r["name"], num(r["value"]), num(r["bound"]), r["unit"],
+                             num(r["slack"]), "violated" if r["violated"] else (
+                                 "active" if r["active"] else "inactive")])
+                ccls.append("violated" if r["violated"] else ("active" if r["active"] else ""))
+        t3 = table(["design", "constraint or bound", "value", "limit", "unit", "slack",
+                    "state"], crow, "data", numeric=(2, 3, 5), row_cls=ccls) if crow else ""
+        content = ("<h3>Design variables (the study's Table 1)</h3>" + t1
+                   + "<h3>Performance measures (the study's Table 2)</h3>" + t2
+                   + ("<h3>Constraints</h3>" + t3 if t3 else ""))
+        return self.section("design", "Design: baseline and optimum", content)
+
+    def motion(self) -> str:
+        f = F.motion_figure(self.designs(), title="Slide motion of station 0, baseline "
+                            "against optimum")
+        return self.section("motion", "Slide motion s, v, a, j (the study's Figures 1-3)",
+                            self.fig(f, "fig-motion"))
+
+    def torque(self) -> str:
+        f = F.torque_figure(self.designs(), title="Input torque at constant crank speed")
+        return self.section("torque", "Crank torque (the study's Figure 4)",
+                            self.fig(f, "fig-torque"),
+                            "Torque at the crank, positive in the direction of rotation, with "
+                            "the inertia of every link, gravity, friction and the process "
+                            "loads of all stations.")
+
+    def forces(self) -> str:
+        f = F.forces_figure(self.designs(), title="Forces and bearing reactions")
+        return self.section("forces", "Forces and bearing reactions",
+                            self.fig(f, "fig-forces"),
+                            "Main-bearing load (all stations), axial rod force and slide "
+                            "guide force of each station.")
+
+    def loads(self) -> str:
+        M = self.torque_capacity()
+        designs = [("baseline", self.x0, F.BASE_STYLE)]
+        if self.x1 is not None:
+            designs.append(("optimum", self.x1, F.OPT_STYLE))
+        f = F.allowable_figure(self.prob, designs, M)
+        rows = []
+        if M:
+            for name, x in (("baseline", self.x0), ("optimum", self.x1)):
+                if x is None:
+                    continue
+                p = self.prob.press(x)
+                margin = np.atleast_1d(np.real(p.load_margin(M)))
+                for k, st in enumerate(F.station_names(p)):
+                    rows.append([name, st, num(margin[k]),
+                                 "under the curve" if margin[k] >= 1 else "EXCEEDS the curve"])
+        t = table(["design", "station", "smallest allowable / load [1]", "verdict"], rows,
+                  "data", numeric=(2,)) if rows else ""
+        intro = ("The allowable force M / |ds/dψ| of the drive's torque capacity M rises "
+                 "toward BDC; every station's load must stay under it where it acts.")
+        return self.section("loads", "Process loads and the allowable force curve",
+                            self.fig(f, "fig-loads") + t, intro)
+
+    def energy(self) -> str:
+        mets = [("baseline", self.m0, F.BASE_STYLE)]
+        if self.m1 is not None:
+            mets.append(("optimum", self.m1, F.OPT_STYLE))
+        f = F.energy_figure(mets)
+        rows = []
+        for key, label in F.ENERGY + (("efficiency", "mechanical efficiency"),):
+            unit = "1" if key == "efficiency" else "J"
+            row = [label, unit, num(self.m0[key])]
+            if self.m1 is not None:
+                row += [num(self.m1[key]), pct(self.m1[key], self.m0[key])]
+            rows.append(row)
+        head = ["quantity", "unit", "baseline"] + (
+            ["optimum", "change [%]"] if self.m1 is not None else [])
+        return self.section("energy", "Energy per cycle", self.fig(f, "fig-energy")
+                            + table(head, rows, "data", numeric=range(2, len(head))),
+                            "Input work = process work + friction work; the motor work counts "
+                            "only positive torque (no regeneration); the flywheel energy is the "
+                            "peak-to-peak of the cumulative integral of T − T_mean.")
+
+    def convergence(self) -> str:
+        opt = self.ctx.optimum
+        f = F.convergence_figure(field(opt, "history"))
+        kkt = field(opt, "kkt")
+        timing = field(opt, "timing") or {}
+        rows = [["status", str(getattr(field(opt, "status"), "name", field(opt, "status")))],
+                ["message", str(field(opt, "message", ""))],
+                ["iterations", num(field(opt, "nit"))],
+                ["function / gradient evaluations",
+                 f"{num(field(opt, 'nfev'))} / {num(field(opt, 'njev'))}"],
+                ["QP back end", str(field(opt, "backend", "—"))],
+                ["max constraint violation [1]", num(field(opt, "max_violation"))]]
+        if kkt is not None:
+            rows.append(["KKT stationarity / feasibility / complementarity [1]",
+                         " / ".join(num(field(kkt, k)) for k in
+                                    ("stationarity", "feasibility", "complementarity"))])
+        if timing:
+            rows.append(["time [s]", ", ".join(f"{k} {num(v, 3)}" for k, v in timing.items())])
+        return self.section("convergence", "Solver convergence", self.fig(f, "fig-convergence")
+                            + table(["", "value"], rows, "kv"))
+
+    # ----- the front
+    def _front_points(self) -> tuple[list[dict], int | None, int | None]:
+        front = self.ctx.front
+        X = np.atleast_2d(np.asarray(field(front, "X"), dtype=float))
+        Fv = np.atleast_2d(np.asarray(field(front, "F"), dtype=float))
+        results = field(front, "results")
+        status = field(front, "status")
+        points = []
+        for i in range(len(Fv)):
+            res = results[i] if results is not None and i < len(results) else None
+            st = status[i] if status is not None and i < len(status) else field(res, "status")
+            st_name = str(getattr(st, "name", st)) if st is not None else "—"
+            ok = field(res, "success")
+            if ok is None:
+                ok = st is None or st_name.lower() in ("converged", "ok", "success", "optimal",
+                                                       "0")
+            finite = bool(np.all(np.isfinite(Fv[i])))
+            points.append(self._point(f"front point {i}", "front", X[i], Fv[i], bool(ok)
+                                      and finite, st_name, finite))
+        knee = None
+        if hasattr(front, "knee"):
+            try:
+                k = front.knee()
+                knee = None if k is None else int(k)
+            except Exception:  # noqa: BLE001  (a front too small for a knee)
+                knee = None
+        chosen = None
+        if self.x1 is not None:
+            for i in range(len(X)):
+                if np.allclose(X[i], self.x1, rtol=1e-7, atol=1e-12):
+                    chosen = i
+                    break
+            else:
+                f1 = np.array([self.m1[k] for k in F.OBJECTIVES])
+                points.append(self._point("chosen design (optimum)", "chosen", self.x1, f1,
+                                          True, str(getattr(field(self.ctx.optimum, "status"),
+                                                            "name", "—")), True))
+                chosen = len(points) - 1
+        return points, knee, chosen
+
+    def _point(self, label, kind, x, f, ok, status, finite) -> dict:
+        p = {"label": label, "kind": kind, "ok": ok, "status": status, "finite": finite,
+             "objectives": {k: (float(v) if math.isfinite(v) else None)
+                            for k, v in zip(F.OBJECTIVES, f, strict=True)},
+             "design": {}, "constraints": [], "curves": None}
+        try:
+            p["design"] = {n: float(v) for n, v in F.design_values(self.prob, x).items()}
+            p["constraints"] = [r for r in F.constraint_rows(self.prob, x) if r["active"]
+                                or r["violated"]]
+            c = F.design_curves(self.prob, x)
+            p["curves"] = {k: v for k, v in c.items() if k not in ("angle", "stations")}
+        except Exception as exc:  # noqa: BLE001  (a failed point is reported, not dropped)
+            p["error"] = f"{type(exc).__name__}: {exc}"
+        return p
+
+    def pareto(self) -> str:
+        front = self.ctx.front
+        points, knee, chosen = self._front_points()
+        plotted = [i for i, p in enumerate(points) if p["finite"] and p["curves"] is not None]
+        ok = [i for i in plotted if points[i]["ok"] and points[i]["kind"] == "front"]
+        initial = knee if knee is not None else (chosen if chosen is not None else (
+            ok[0] if ok else (plotted[0] if plotted else 0)))
+        for p in points:  # the plots read only finite points
+            if not p["finite"]:
+                p["ok"] = False
+        parts = []
+        info = [f"{sum(1 for p in points if p['kind'] == 'front')} points",
+                f"{len(ok)} verified (solver converged)"]
+        if hasattr(front, "hypervolume"):
+            try:
+                info.append(f"hypervolume {num(float(front.hypervolume()))} "
+                            "(normalised objectives) [1]")
+            except Exception:  # noqa: BLE001
+                pass
+        if knee is not None:
+            info.append(f"knee point: front point {knee}")
+        if chosen is not None:
+            info.append(f"chosen design: {points[chosen]['label']}")
+        parts.append('<p class="intro">' + esc("; ".join(info)) + ".</p>")
+        vis = [p if p["finite"] else dict(p, ok=False, kind="hidden") for p in points]
+        parts.append(self.fig(F.pareto_3d_figure(vis, self.free, knee, chosen, initial),
+                              "fig-front-3d"))
+        parts.append(self.fig(F.pareto_2d_figure(vis, self.free, knee, chosen, initial),
+                              "fig-front-2d"))
+        if ok:
+            parts.append(self.fig(F.parallel_figure(vis, self.free, knee), "fig-front-parallel"))
+        # the detail view of the selected point
+        sel = points[initial]
+        sel_c = dict(sel["curves"] or {}, angle=self.c0["angle"], stations=self.c0["stations"])
+        if sel["curves"] is None:
+            sel_c = self.c0
+        designs = [("baseline", self.c0, F.BASE_STYLE), ("selected point", sel_c,
+                                                          SELECTED_STYLE)]
+        detail = (
+            '<div class="detail"><h3>Selected point: <span id="front-detail-label">'
+            f'{esc(sel["label"])}</span></h3>'
+            '<p class="intro">Click a point in the 3-D front or a projection: the tables and '
+            'the figures below show that design against the baseline.</p>'
+            '<div class="cols"><div>'
+            + table(["design variable / objective", "value", "unit"], [], "data",
+                    numeric=(1,), tbody_id="front-detail-design")
+            + "</div><div>"
+            + table(["active constraint or bound", "value", "limit", "unit", "slack", "state"],
+                    [], "data", numeric=(1, 2, 4), tbody_id="front-detail-constraints")
+            + "</div></div>"
+            + self.fig(F.motion_figure(designs, "selected point", "Motion of the selected "
+                                       "point", height=560), "fig-detail-motion")
+            + self.fig(F.torque_figure(designs, "selected point", "Crank torque of the selected"
+                                       " point", height=360), "fig-detail-torque")
+            + self.fig(F.forces_figure(designs, "selected point", "Forces of the selected "
+                                       "point", height=680), "fig-detail-forces")
+            + "</div>")
+        parts.append(detail)
+        bad = [p for p in points if not p["ok"] and p["kind"] == "front"]
+        if bad:
+            parts.append("<h3>Points the solver did not verify</h3>" + table(
+                ["point", "status", "Δa [m/s²]", "Δv [1]", "P_loss [J]", "note"],
+                [[p["label"], p["status"]] + [num(p["objectives"][k]) for k in F.OBJECTIVES]
+                 + [p.get("error", "kept, not dropped; shown as grey x")] for p in bad],
+                "data", numeric=(2, 3, 4)))
+        self.blob = {
+            "angle": self.c0["angle"], "stations": self.c0["stations"],
+            "variables": [{"name": n, "label": lab, "unit": u} for n, lab, u in
+                          [(v.name, *F.VARIABLE_LABELS[v.name]) for v in
+                           self.prob.space.variables]],
+            "objectives": [{"name": k, "label": F.OBJECTIVE_NAMES[k][0]} for k in F.OBJECTIVES],
+            "units": {"angle": "deg", "s": "mm", "v": "m/s", "a": "m/s^2", "j": "m/s^3",
+                      "torque": "N*m", "bearing": "kN", "rod": "kN", "guide": "kN",
+                      "process": "kN", "delta_a": "m/s²", "delta_v": "1", "p_loss": "J"},
+            "points": points, "knee": knee, "chosen": chosen, "initial": initial,
+            "front_figures": ["fig-front-3d", "fig-front-2d"],
+            "detail_figures": ["fig-detail-motion", "fig-detail-torque", "fig-detail-forces"],
+        }
+        return self.section("pareto", "Pareto front", "".join(parts),
+                            "Each point is a local optimum of the three objectives; hover for "
+                            "its design. The knee point and the chosen design are marked.")
+
+    # ----- sensitivity
+    def sensitivity(self) -> str:
+        parts = []
+        recs = list(self.ctx.sensitivity or [])
+        if recs:
+            rows, cls = [], []
+            for r in recs:
+                pred, res = field(r, "predicted"), field(r, "resolved")
+                agree = "—"
+                try:
+                    if pred is not None and res is not None and abs(float(res)) > 0:
+                        agree = f"{100 * abs(float(pred) - float(res)) / abs(float(res)):.2f}"
+                except (TypeError, ValueError):
+                    pass
+                active = field(r, "active")
+                rows.append([str(field(r, "name", "—")), num(active), num(field(r, "multiplier")),
+                             num(pred), num(res), agree, str(field(r, "sentence", "") or "")])
+                cls.append("active" if active else "")
+            parts.append("<h3>Constraint multipliers</h3>" + table(
+                ["constraint", "active", "multiplier λ [Δf per SI unit of the bound]",
+                 "predicted Δf [1]", "re-solved Δf [1]", "difference [%]", "meaning"],
+                rows, "data", numeric=(2, 3, 4, 5), row_cls=cls))
+        el = _elasticity_matrices(self.ctx.elasticities)
+        for k, (label, variables, metrics, Z) in enumerate(el):
+            title = "Elasticities (p / f) ∂f/∂p" + (f" at the {label}" if label else "")
+            parts.append(self.fig(F.elasticity_figure(Z, variables, metrics, title),
+                                  f"fig-elasticity-{k}"))
+        scr = _records(self.ctx.screening)
+        if scr:
+            parts.append(self.fig(F.screening_figure(scr), "fig-screening"))
+            parts.append(table(["metric", "variable", "μ* [metric unit]", "σ [metric unit]"],
+                               [[str(field(r, "metric")), str(field(r, "variable")),
+                                 num(field(r, "mu_star")), num(field(r, "sigma"))] for r in scr],
+                               "data", numeric=(2, 3)))
+        return self.section("sensitivity", "Sensitivity", "".join(parts),
+                            "Multipliers: the change of the optimal objective per unit change of "
+                            "a bound, checked by re-solving with the bound moved. Elasticities: "
+                            "percent change of a metric per percent change of a variable. "
+                            "Morris screening: global influence over the design space.")
+
+    def paper(self) -> str:
+        rows, cls = [], []
+        for r in self.ctx.paper_figures:
+            paper, comp = field(r, "paper"), field(r, "computed")
+            has = isinstance(r, Mapping) and "reproduced" in r or hasattr(r, "reproduced")
+            verdict = field(r, "reproduced")
+            if not has:
+                try:
+                    verdict = abs(float(comp) - float(paper)) <= 0.02 * abs(float(paper))
+                except (TypeError, ValueError):
+                    verdict = None
+            rows.append([str(field(r, "quantity", "")), num(paper), num(comp),
+                         str(field(r, "unit", "") or "1"),
+                         "—" if verdict is None else ("yes" if verdict else "no"),
+                         str(field(r, "note", "") or "")])
+            cls.append("" if verdict else "notrepro")
+        t = table(["quantity", "paper", "computed", "unit", "reproduced (2 %)", "why"], rows,
+                  "data", numeric=(1, 2), row_cls=cls)
+        return self.section("paper", "The source study's figures beside the computed ones", t,
+                            "The source study states its designs but several of its figures "
+                            "do not follow from them (its Eq. (2) lacks a square root, Eq. (3) "
+                            "is garbled, Eq. (4) is no energy, Tables 1 and 2 contradict the "
+                            "stated designs). Each row says whether pressopt reproduces the "
+                            "figure and why not.")
+
+    def provenance(self) -> str:
+        ctx = self.ctx
+        rows = [["pressopt version", ctx.version], ["study", ctx.study_name],
+                ["study file SHA-256", ctx.study_hash],
+                ["crank-angle grid of the curves", f"{F.N_ANGLES} angles, every "
+                 f"{360 / (F.N_ANGLES - 1):g} deg"]]
+        text = ""
+        if ctx.study_text:
+            text = ("<details><summary>Study file</summary><pre>" + esc(ctx.study_text)
+                    + "</pre></details>")
+        return self.section("provenance", "Provenance", table(["", "value"], rows, "kv") + text)
+
+    def scripts(self) -> str:
+        if self.blob is None:
+            return ""
+        blob = _json_for_script(_clean(self.blob))
+        return (f'<script type="application/json" id="{FRONT_BLOB_ID}">{blob}</script>\n'
+                f"<script>{FRONT_JS}</script>")
+
+
+def _records(obj: Any) -> list:
+    if obj is None:
+        return []
+    recs = field(obj, "records") if not isinstance(obj, list | tuple) else obj
+    return list(recs if recs is not None else obj)
+
+
+def _elasticity_matrices(obj: Any) -> list[tuple[str, list[str], list[str], Array]]:
+    """Normalise the accepted elasticity forms to ``(label, variables, metrics, Z)``."""
+    if obj is None:
+        return []
+    if isinstance(obj, Mapping):
+        vals = list(obj.values())
+        if vals and all(isinstance(v, Mapping) for v in vals) and all(
+                all(isinstance(w, Mapping) for w in v.values()) for v in vals):
+            groups = {str(k): v for k, v in obj.items()}  # {label: {metric: {var: value}}}
+        else:
+            groups = {"": obj}
+        out = []
+        for label, by_metric in groups.items():
+            metrics = [str(m) for m in by_metric]
+            variables = list(dict.fromkeys(str(v) for row in by_metric.values() for v in row))
+            Z = np.array([[float(by_metric[m].get(v, np.nan)) for v in variables]
+                          for m in by_metric])
+            out.append((label, variables, metrics, Z))
+        return out
+    groups: dict[str, dict[str, dict[str, float]]] = {}
+    for r in _records(obj):
+        label = str(next((field(r, k) for k in ("at", "point", "where", "label")
+                          if field(r, k) is not None), ""))
+        val = next((field(r, k) for k in ("value", "elasticity") if field(r, k) is not None),
+                   np.nan)
+        groups.setdefault(label, {}).setdefault(str(field(r, "metric")), {})[
+            str(field(r, "variable"))] = float(val)
+    return [m for label, g in groups.items() for m in _elasticity_matrices({label: g})
+            ] if len(groups) > 1 else ([(label, *m[1:]) for label, g in groups.items()
+                                        for m in _elasticity_matrices(g)])
+
+
+CSS = """
+:root { --ink:#212529; --muted:#5c636a; --line:#dee2e6; --accent:#1f5fa8; }
+* { box-sizing: border-box; }
+body { margin: 0; font-family: Helvetica, Arial, sans-serif; color: var(--ink);
+  background: #f8f9fa; line-height: 1.45; }
+header, nav, main, footer { max-width: 1280px; margin: 0 auto; padding: 0 24px; }
+header { padding-top: 20px; }
+h1 { font-size: 24px; margin: 8px 0; }
+h2 { font-size: 20px; border-bottom: 2px solid var(--accent); padding-bottom: 4px; }
+h3 { font-size: 16px; margin: 18px 0 6px; }
+.meta { color: var(--muted); margin: 2px 0; font-size: 13px; }
+nav ol { display: flex; flex-wrap: wrap; gap: 4px 18px; padding: 8px 0 8px 20px; margin: 8px 0;
+  font-size: 14px; }
+nav a { color: var(--accent); text-decoration: none; }
+section { background: white; border: 1px solid var(--line); border-radius: 6px;
+  padding: 4px 20px 16px; margin: 16px 0; }
+.intro { color: var(--muted); font-size: 14px; }
+table { border-collapse: collapse; margin: 8px 0 12px; font-size: 13px; }
+th, td { border-bottom: 1px solid var(--line); padding: 4px 10px; text-align: left;
+  vertical-align: top; }
+th { background: #f1f3f5; font-weight: 600; }
+td.num { text-align: right; font-variant-numeric: tabular-nums; white-space: nowrap; }
+tr.active td { background: #fff4e6; }
+tr.violated td, tr.notrepro td:nth-child(5) { background: #ffe3e3; }
+figure.plot { margin: 8px 0 16px; }
+figcaption { color: var(--muted); font-size: 13px; }
+.cols { display: flex; flex-wrap: wrap; gap: 24px; }
+.detail { border-top: 1px dashed var(--line); margin-top: 12px; }
+pre { background: #f1f3f5; padding: 10px; overflow-x: auto; font-size: 12px; }
+code { font-size: 12px; }
+footer { color: var(--muted); font-size: 12px; padding-bottom: 24px; }
+"""
+
+FRONT_JS = r"""
+(function () {
+  "use strict";
+  var node = document.getElementById("pressopt-front-data");
+  if (!node) { return; }
+  var blob = JSON.parse(node.textContent);
+  function pick(curves, key) {
+    var parts = key.split(":");
+    var v = curves[parts[0]];
+    return parts.length > 1 ? v[Number(parts[1])] : v;
+  }
+  function fmt(v) {
+    if (v === null || v === undefined) { return "\u2014"; }
+    if (typeof v !== "number") { return String(v); }
+    var a = Math.abs(v);
+    if (a !== 0 && (a >= 1e6 || a < 1e-3)) { return v.toExponential(3); }
+    return String(Number(v.toPrecision(4)));
+  }
+  function row(body, cells, cls) {
+    var tr = document.createElement("tr");
+    if (cls) { tr.className = cls; }
+    cells.forEach(function (c, k) {
+      var td = document.createElement("td");
+      td.textContent = c[0];
+      if (c[1]) { td.className = "num"; }
+      tr.appendChild(td);
+    });
+    body.appendChild(tr);
+  }
+  function fillTables(p) {
+    var body = document.getElementById("front-detail-design");
+    var cons = document.getElementById("front-detail-constraints");
+    var label = document.getElementById("front-detail-label");
+    if (!body || !cons || !p) { return; }
+    body.textContent = "";
+    blob.variables.forEach(function (v) {
+      row(body, [[v.label], [fmt(p.design[v.name]), true], [v.unit]]);
+    });
+    blob.objectives.forEach(function (o) {
+      row(body, [[o.label], [fmt(p.objectives[o.name]), true], [blob.units[o.name]]]);
+    });
+    cons.textContent = "";
+    if (!p.constraints.length) {
+      row(cons, [["no constraint or bound is active"], [""], [""], [""], [""], [""]]);
+    }
+    p.constraints.forEach(function (c) {
+      row(cons, [[c.name], [fmt(c.value), true], [fmt(c.bound), true], [c.unit],
+                 [fmt(c.slack), true], [c.violated ? "violated" : "active"]],
+          c.violated ? "violated" : "active");
+    });
+    label.textContent = p.label + " (" + p.status + ")";
+  }
+  function select(i) {
+    var p = blob.points[i];
+    if (!p || !p.curves) { return false; }
+    blob.detail_figures.forEach(function (id) {
+      var gd = document.getElementById(id);
+      if (!gd || !gd.data) { return; }
+      var data = gd.data.map(function (t) {
+        if (typeof t.meta === "string" && t.meta.indexOf("sel:") === 0) {
+          var c = Object.assign({}, t);
+          c.y = pick(p.curves, t.meta.slice(4));
+          return c;
+        }
+        return t;
+      });
+      Plotly.react(gd, data, gd.layout);
+    });
+    blob.front_figures.forEach(function (id) {
+      var gd = document.getElementById(id);
+      if (!gd || !gd.data) { return; }
+      var o = p.objectives, todo = [];
+      gd.data.forEach(function (t, k) {
+        if (t.meta === "selected3d") {
+          todo.push([{x: [[o.delta_a]], y: [[o.delta_v]], z: [[o.p_loss]]}, k]);
+        } else if (typeof t.meta === "string" && t.meta.indexOf("selected:") === 0) {
+          var ks = t.meta.split(":");
+          todo.push([{x: [[o[ks[1]]]], y: [[o[ks[2]]]]}, k]);
+        }
+      });
+      todo.forEach(function (u) { Plotly.restyle(gd, u[0], [u[1]]); });
+    });
+    fillTables(p);
+    document.body.setAttribute("data-selected-point", String(i));
+    return true;
+  }
+  function init() {
+    blob.front_figures.forEach(function (id) {
+      var gd = document.getElementById(id);
+      if (!gd || !gd.on) { return; }
+      gd.on("plotly_click", function (ev) {
+        if (!ev || !ev.points || !ev.points.length) { return; }
+        var cd = ev.points[0].customdata;
+        var i = Array.isArray(cd) ? cd[0] : cd;
+        if (typeof i === "number") { select(i); }
+      });
+    });
+    fillTables(blob.points[blob.initial]);
+    document.body.setAttribute("data-selected-point", String(blob.initial));
+  }
+  window.pressoptSelect = select;
+  if (document.readyState === "complete") { init(); }
+  else { window.addEventListener("load", init); }
+})();
+"""
