@@ -1633,7 +1633,10 @@ class Mechanism:
         Rx, Ry = lam[:, 0:2 * nr:2], lam[:, 1:2 * nr:2]
         h1, h2 = lam[:, 2 * nr:2 * nr + 2 * npr:2], lam[:, 2 * nr + 1:2 * nr + 2 * npr:2]
         torque = lam[:, -1]
-        fm, ff, fpow = self._friction_terms(qf, vf, Rx, Ry, -h1, use_f)
+        if use_f:
+            fm, ff, fpow = self._friction_terms(extra, Rx, Ry, -h1)
+        else:
+            fm, ff, fpow = np.zeros((N, nr)), np.zeros((N, npr)), np.zeros(N)
         wdn = wd[:, 0, 0]
         power = torque * wdn
         process_power = -Fp * vys
@@ -1664,17 +1667,10 @@ class Mechanism:
             iterations=iterations,
         )
 
-    def _friction_terms(self, qf, vf, Rx, Ry, Nn, active):
-        """Friction moments on ``a`` (revolute), forces on the slider along ``u``, power."""
-        N = qf.shape[0]
+    def _friction_geometry(self, qf, vf):
+        """What the friction forces depend on besides the reactions (fixed per pose)."""
         w = vf[..., 2]
-        if not active:
-            z = np.zeros((N, self._nr)), np.zeros((N, self._np)), np.zeros(N)
-            return z
         rel = w[:, self._ra] - w[:, self._rb]
-        mag = np.sqrt(Rx * Rx + Ry * Ry)
-        m_a = -self._mu_r * mag * np.sign(np.real(rel))
-        # guide: relative sliding of the slider point along the axis
         g = self._geom(qf)
         pa, pb = self._pa, self._pb
         pxb, pyb = g["pb"][:2]
@@ -1687,33 +1683,56 @@ class Mechanism:
         vax = vf[:, pa, 0] - w[:, pa] * (wby - qf[:, pa, 1])
         vay = vf[:, pa, 1] + w[:, pa] * (wbx - qf[:, pa, 0])
         vrel = ux * (vbx - vax) + uy * (vby - vay)
+        return rel, vrel, (ux, uy, wbx, wby, pxb, pyb)
+
+    def _friction_terms(self, geo, Rx, Ry, Nn):
+        """Friction moments on ``a`` (revolute), forces on the slider along ``u``, power."""
+        rel, vrel, _ = geo
+        mag = np.sqrt(Rx * Rx + Ry * Ry)
         nmag = np.sqrt(Nn * Nn)
+        m_a = -self._mu_r * mag * np.sign(np.real(rel))
         f_b = -self._mu_p * nmag * np.sign(np.real(vrel))
         power = (np.sum(self._mu_r * mag * np.sqrt(rel * rel), axis=-1)
                  + np.sum(self._mu_p * nmag * np.sqrt(vrel * vrel), axis=-1))
-        self._last_guide = (ux, uy, wbx, wby, pxb, pyb)
         return m_a, f_b, power
 
     def _friction_solve(self, c, qf, vf, rhs0, lam, lin):
+        """Friction consistent with the reactions it changes: fixed-point iteration.
+
+        The friction forces are linear in the reaction magnitudes ``|R_k|``, ``|N_k|``
+        at a given pose: ``Q_f = C |R|`` (``C`` from the signs of the relative motions
+        and the geometry). With ``K = J^-T C``, ``lambda = lambda_0 + K |R(lambda)|``,
+        iterated over all angles at once (the map contracts by about ``mu rho / l``).
+        """
         N = qf.shape[0]
         nb = len(self.bodies)
         nr, npr = self._nr, self._np
+        geo = self._friction_geometry(qf, vf)
+        rel, vrel, (ux, uy, wbx, wby, pxb, pyb) = geo
+        dt = np.result_type(qf, vf, lam)
+        C = np.zeros((N, nb + 1, 3, nr + npr), dtype=dt)
+        for k in range(nr):
+            s = self._mu_r[k] * np.sign(np.real(rel[:, k]))
+            C[:, self._ra[k], 2, k] -= s
+            C[:, self._rb[k], 2, k] += s
+        for k in range(npr):
+            a, b = self._pa[k], self._pb[k]
+            s = -self._mu_p[k] * np.sign(np.real(vrel[:, k]))
+            fx, fy = s * ux[:, k], s * uy[:, k]
+            C[:, b, 0, nr + k] += fx
+            C[:, b, 1, nr + k] += fy
+            C[:, b, 2, nr + k] += pxb[:, k] * fy - pyb[:, k] * fx
+            C[:, a, 0, nr + k] -= fx
+            C[:, a, 1, nr + k] -= fy
+            C[:, a, 2, nr + k] -= ((wbx[:, k] - qf[:, a, 0]) * fy - (wby[:, k] - qf[:, a, 1]) * fx)
+        C = C[:, 1:].reshape(N, -1, nr + npr)
+        K = np.stack([lin.solve_t(C[:, :, k], reuse=True) for k in range(nr + npr)], axis=-1)
+        lam0 = lam
 
-        def q_friction(lam):
+        def mags(lam):
             Rx, Ry = lam[:, 0:2 * nr:2], lam[:, 1:2 * nr:2]
-            Nn = -lam[:, 2 * nr:2 * nr + 2 * npr:2]
-            m_a, f_b, _ = self._friction_terms(qf, vf, Rx, Ry, Nn, True)
-            Qf = np.zeros((N, nb + 1, 3), dtype=np.result_type(lam, qf))
-            Qf[:, :, 2] += m_a @ self._Ra - m_a @ self._Rb
-            if npr:
-                ux, uy, wbx, wby, pxb, pyb = self._last_guide
-                fx, fy = f_b * ux, f_b * uy
-                mb = pxb * fy - pyb * fx
-                ma = (wbx - qf[:, self._pa, 0]) * fy - (wby - qf[:, self._pa, 1]) * fx
-                Qf[:, :, 0] += fx @ self._Pb - fx @ self._Pa
-                Qf[:, :, 1] += fy @ self._Pb - fy @ self._Pa
-                Qf[:, :, 2] += mb @ self._Pb - ma @ self._Pa
-            return Qf[:, 1:, :].reshape(N, -1)
+            Nn = lam[:, 2 * nr:2 * nr + 2 * npr:2]
+            return np.concatenate([np.sqrt(Rx * Rx + Ry * Ry), np.sqrt(Nn * Nn)], axis=-1)
 
         def delta(a, b):
             return np.max(np.abs(a - b), axis=-1)
@@ -1721,16 +1740,18 @@ class Mechanism:
         scale = np.max(np.abs(np.real(lam)), axis=-1) + 1e-300
         scale_im = np.max(np.abs(np.imag(lam)), axis=-1) + 1e-300
         for it in range(1, FRICTION_MAX_ITER + 1):
-            new = lin.solve_t(rhs0 + q_friction(lam), reuse=True)
+            new = lam0 + np.einsum("nik,nk->ni", K, mags(lam))
             ch = delta(np.real(new), np.real(lam))
             ch_im = delta(np.imag(new), np.imag(lam)) if np.iscomplexobj(new) else 0 * ch
             lam = new
+            if not np.all(ch <= 1e6 * scale):  # diverging (the map does not contract)
+                break
             if np.all(ch <= FRICTION_TOL * scale) and np.all(ch_im <= FRICTION_TOL * scale_im):
-                return lam, it, None
-        i = int(np.argmax(ch / scale))
+                return lam, it, geo
+        i = int(np.nanargmax(ch / scale))
         raise ConvergenceError(
             f"mechanism {self.name!r}: the friction iteration did not converge in "
-            f"{FRICTION_MAX_ITER} steps (relative change {ch[i] / scale[i]:.3g} at psi = "
+            f"{it} steps (relative change {ch[i] / scale[i]:.3g} at psi = "
             f"{np.degrees(np.real(c.psi[i])):.6g} deg); mu x pin radius is too large for the "
             f"link lengths"
         )
