@@ -329,11 +329,9 @@ def _point_derivatives(c: Configuration, b: int, loc) -> list[Array]:
         w = np.broadcast_to(np.asarray(loc, dtype=c.q.dtype)[:, None] + 0 * c.psi, (2, n))
         z = np.zeros((2, n), dtype=c.q.dtype)
         return [w, z, z] + ([z] if c.q3 is not None else [])
-    o = c.mechanism._origin[b]
     x, y, ph = (c.q[:, b - 1, k] for k in range(3))
     cs, sn = np.cos(ph), np.sin(ph)
     rx, ry = cs * loc[0] - sn * loc[1], sn * loc[0] + cs * loc[1]
-    del o
     w0 = np.stack([x + rx, y + ry])
     x1, y1, p1 = (c.q1[:, b - 1, k] for k in range(3))
     x2, y2, p2 = (c.q2[:, b - 1, k] for k in range(3))
@@ -742,7 +740,6 @@ class Mechanism:
             pts[self._index[j.b]].append(p)
         allp = [p for ps in pts for p in ps]
         origin = [np.zeros(2)]
-        self._has_mass = []
         for i, b in enumerate(self.bodies, start=1):
             if b.com is not None:
                 origin.append(np.asarray(_pt(b.com)))
@@ -825,10 +822,7 @@ class Mechanism:
         mass = np.zeros((nb + 1, 3), dtype=np.result_type(dt, *[b.mass for b in self.bodies],
                                                         *[b.inertia for b in self.bodies]))
         for i, b in enumerate(self.bodies, start=1):
-            if b.com is None and (np.real(b.mass) != 0):
-                # com defaults to the mean of the joints = the frame origin
-                pass
-            mass[i] = (b.mass, b.mass, b.inertia)
+            mass[i] = (b.mass, b.mass, b.inertia)  # about the frame origin = the com
         self._mass = mass  # (nb+1, 3)
         self._mdiag = mass[1:].reshape(-1)
         # one-hot maps for scattering per-joint quantities to the bodies
@@ -1628,13 +1622,13 @@ class Mechanism:
         use_f = friction and self._friction
         lam = lin.solve_t(rhs0, reuse=use_f)
         if use_f:
-            lam, iterations, extra = self._friction_solve(c, qf, vf, rhs0, lam, lin)
+            lam, iterations, geo = self._friction_solve(c, qf, vf, rhs0, lam, lin)
         nr, npr = self._nr, self._np
         Rx, Ry = lam[:, 0:2 * nr:2], lam[:, 1:2 * nr:2]
         h1, h2 = lam[:, 2 * nr:2 * nr + 2 * npr:2], lam[:, 2 * nr + 1:2 * nr + 2 * npr:2]
         torque = lam[:, -1]
         if use_f:
-            fm, ff, fpow = self._friction_terms(extra, Rx, Ry, -h1)
+            fm, ff, fpow = self._friction_terms(geo, Rx, Ry, -h1)
         else:
             fm, ff, fpow = np.zeros((N, nr)), np.zeros((N, npr)), np.zeros(N)
         wdn = wd[:, 0, 0]
