@@ -338,7 +338,8 @@ class Model:
         for k, (fam, ev) in enumerate(zip(self.families, pt.fam, strict=True)):
             fam.jacobians(x, ev)
             sc = D / self.fam_scale[k]
-            ev.J = self._check(ev.J * sc, f"jacobian of signal {fam.signal.name!r}")
+            if ev.J is not None:
+                ev.J = self._check(ev.J * sc, f"jacobian of signal {fam.signal.name!r}")
             ev.pJ = self._check(ev.pJ * sc, f"jacobian of signal {fam.signal.name!r}")
         return pt
 
@@ -366,14 +367,16 @@ class Model:
         pt = self.evaluate(x0)  # with unit scales
         fs = max(1.0, float(np.abs(pt.g).max(initial=0.0)))
         rs = 1.0 / np.maximum(1.0, np.abs(pt.A).max(axis=1, initial=0.0))
-        ks = np.array([max(1.0, float(np.abs(ev.J).max(initial=0.0))) for ev in pt.fam])
+        ks = np.array([max(1.0, float(np.abs(ev.pJ if ev.J is None else ev.J).max(initial=0.0)))
+                       for ev in pt.fam])
         self.f_scale, self.r_scale, self.fam_scale = fs, rs, ks.reshape(self.K)
         # rescale the point instead of evaluating again
         pt.f, pt.g = pt.f / fs, pt.g / fs
         pt.v, pt.A, pt.viol = pt.v * rs, pt.A * rs[:, None], pt.viol * rs
         for k, ev in enumerate(pt.fam):
             ev.s, ev.ps, ev.value = ev.s / ks[k], ev.ps / ks[k], ev.value / ks[k]
-            ev.J, ev.pJ = ev.J / ks[k], ev.pJ / ks[k]
+            ev.pJ = ev.pJ / ks[k]
+            ev.J = None if ev.J is None else ev.J / ks[k]
         pt.tau = pt.tau / ks if self.K else pt.tau
         pt.phi_obj = pt.f + float(self.w_obj @ pt.tau)
         return pt

@@ -308,8 +308,15 @@ class FamilyEval:
         A row ``r`` is pruned when its largest linearised value over the box,
         ``s_r + sum_j max(J_rj lo_j, J_rj hi_j)``, is below the smallest linearised value of
         another row of the family: for every step in the box it is then dominated, so the QP
-        answer does not change. The refined peaks come first, then the grid rows by
-        decreasing value (the order of row generation).
+        answer does not change.
+
+        With refinement (``dt`` given) the rows are the refined local maxima only, one per
+        hill of the sampled signal: each is the Danskin linearisation of the hill's
+        continuous maximum, and the grid samples of the same hill are lower bounds of it
+        whose tangent planes would only cap the step (they ignore that the peak moves).
+        Without refinement the rows are the grid samples (the discretised problem, exactly).
+        The refined peaks come first, then the grid rows by decreasing value (the order of
+        row generation).
 
         Returns
         -------
@@ -317,26 +324,29 @@ class FamilyEval:
         J : ndarray, shape (r, n) ``sigma * ds/dx``
         t, sigma : ndarray, shape (r,)  coordinate and channel sign of each row
         """
-        c, m, n = self.J.shape
-        grid_s = self.s.reshape(-1)
-        grid_J = self.J.reshape(c * m, n)
-        # a peak that did not move stays as its grid row
-        dup = np.zeros((c, m), bool)
-        ch = (self.psig < 0).astype(int) if c == 2 else np.zeros(self.psig.size, int)
-        dup[ch, self.pgrid] = True
-        gmask = ~dup.reshape(-1)
-        S = np.concatenate([self.ps, grid_s[gmask]])
-        Jr = np.concatenate([self.pJ, grid_J[gmask]], axis=0)
+        if self.J is None:  # refined peaks only
+            S, Jr, T, sg = self.ps, self.pJ, self.pt, self.psig
+            npk = 0
+        else:
+            c, m, n = self.J.shape
+            grid_s = self.s.reshape(-1)
+            grid_J = self.J.reshape(c * m, n)
+            # a peak that did not move stays as its grid row
+            dup = np.zeros((c, m), bool)
+            ch = (self.psig < 0).astype(int) if c == 2 else np.zeros(self.psig.size, int)
+            dup[ch, self.pgrid] = True
+            gmask = ~dup.reshape(-1)
+            S = np.concatenate([self.ps, grid_s[gmask]])
+            Jr = np.concatenate([self.pJ, grid_J[gmask]], axis=0)
+            T = np.concatenate([self.pt, np.tile(grid, c)[gmask]])
+            sg = np.concatenate([self.psig, np.repeat(self.channel_signs, m)[gmask]])
+            npk = self.ps.size
         up = S + np.maximum(Jr * lo, Jr * hi).sum(axis=1)
         low = S + np.minimum(Jr * lo, Jr * hi).sum(axis=1)
         keep = up >= low.max()
-        keep[: self.ps.size] = True  # peaks always stay (they carry the multipliers)
-        order = np.concatenate(
-            [np.arange(self.ps.size), self.ps.size + np.argsort(-S[self.ps.size :], kind="stable")]
-        )
+        keep[:npk] = True  # with grid rows, the peaks stay first (they carry the multipliers)
+        order = np.concatenate([np.arange(npk), npk + np.argsort(-S[npk:], kind="stable")])
         order = order[keep[order]]
-        T = np.concatenate([self.pt, np.tile(grid, c)[gmask]])
-        sg = np.concatenate([self.psig, np.repeat(self.channel_signs, m)[gmask]])
         return S[order], Jr[order], T[order], sg[order]
 
 
@@ -381,7 +391,8 @@ class Family:
     def jacobians(self, x: Array, ev: FamilyEval) -> None:
         """Fill ``ev.J`` (grid) and ``ev.pJ`` (peaks) at ``x``."""
         sig = self.signal
-        J = sig.jacobian(x, sig.grid)
-        ev.J = np.array([sgn * J for sgn in self.channels])
+        if not sig.refine:  # grid rows are needed only for the discretised problem
+            J = sig.jacobian(x, sig.grid)
+            ev.J = np.array([sgn * J for sgn in self.channels])
         pJ = sig.jacobian(x, ev.pt) if ev.pt.size else np.zeros((0, x.size))
         ev.pJ = pJ * ev.psig[:, None]

@@ -40,6 +40,7 @@ MU_INIT, MU_GROW, MU_MARGIN = 1.0, 10.0, 2.0  # penalty start, growth, margin ov
 MU_MAX = 1e8  # beyond this the QP is ill-conditioned (objective/penalty ratio ~ 1e-8)
 INFEAS_TOL = 1e-6  # stationarity of the l1 violation (scaled) that declares local infeasibility
 ROWGEN_ROUNDS = 20  # rounds of row generation per QP
+PRED_CONVERGED = 1e-2  # predicted merit decrease, relative to tol, allowed at convergence
 PRED_TINY = 1e-12  # relative predicted reduction below which the ratio test is rounding noise
 ROUNDING = 1e-14  # merit increase still taken as rounding when the prediction is that tiny
 CHECK_RADIUS = 1e-4  # scaled radius of the QP that re-tests the KKT conditions when the
@@ -332,16 +333,12 @@ def _row_grad(model: Model, pt_new: Point, k: int, t: Array, sg: Array) -> Array
     """``sigma * ds/dx`` (scaled) at the rows ``(t, sg)`` of family ``k`` at a new point.
 
     A row within one grid step of a refined peak of its channel follows that peak (Danskin),
-    so the update sees the curvature of the peak function; other rows keep their grid point.
+    so the update sees the curvature of the peak function; other rows keep their point.
     """
     ev = pt_new.fam[k]
     sig = model.families[k].signal
-    g = sig.grid
-    ci = (sg != ev.channel_signs[0]).astype(int)
-    gi = np.clip(np.searchsorted(g, t), 0, g.size - 1)
-    gl = np.clip(gi - 1, 0, g.size - 1)
-    gi = np.where(np.abs(g[gl] - t) < np.abs(g[gi] - t), gl, gi)
-    out = ev.J[ci, gi].copy()
+    out = np.zeros((t.size, model.n))
+    near = np.zeros(t.size, bool)
     if ev.pt.size:
         dist = np.abs(ev.pt[None, :] - t[:, None])
         if sig.period is not None:
@@ -350,6 +347,10 @@ def _row_grad(model: Model, pt_new: Point, k: int, t: Array, sg: Array) -> Array
         j = np.argmin(dist, axis=1)
         near = dist[np.arange(t.size), j] <= sig.h
         out[near] = ev.pJ[j[near]]
+    if not near.all():
+        far = ~near
+        J = sig.jacobian(pt_new.x, t[far]) * (model.D / model.fam_scale[k])
+        out[far] = J * sg[far][:, None]
     return out
 
 
@@ -509,14 +510,17 @@ def solve(
         kkt = _kkt(model, pt, q, res, (blo_on, bhi_on), builder)
         if nit == 0:
             log(True)
-        if kkt.max <= tol:
+        phi_x = pt.phi_obj + mu * viol_x
+        pred = mu * viol_x - res.model(q)
+        # converged when the KKT residual is small and the QP step would not improve the
+        # merit by more than a fraction of the tolerance (where the curvature term of the QP
+        # is small, as at a vertex of a minimax problem, the residual alone under-reports)
+        if kkt.max <= tol and pred <= PRED_CONVERGED * tol * max(1.0, abs(phi_x)):
             status, message = Status.CONVERGED, f"converged: KKT residual {kkt.max:.2e} <= {tol:g}"
             break
         if nit >= max_iter:
             break
         # ---------------------------------------------------------------- the step
-        phi_x = pt.phi_obj + mu * viol_x
-        pred = mu * viol_x - res.model(q)
         tiny = pred <= PRED_TINY * max(1.0, abs(phi_x))
         if tiny and float(np.abs(res.d).max(initial=0.0)) <= STEP_TINY:
             status = Status.STEP_TOO_SMALL
