@@ -279,3 +279,53 @@ def test_press_front_points_are_verified_local_optima():
     assert np.all(np.diff(f.F[order, 1]) < 0)
     rec = f.to_records()[2]
     assert {"x.l", "x.e", "f.delta_a", "f.p_loss", "kkt", "metric.peak_torque"} <= set(rec)
+
+
+# ----------------------------------------------------------------- three objectives
+def triangle():
+    """min |x - a_i|^2 for the corners a_i of a triangle: the Pareto set is the triangle."""
+    A = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    terms = {f"f{i}": SmoothTerm(lambda x, a=a: float((x - a) @ (x - a)),
+                                 lambda x, a=a: 2 * (x - a), name=f"f{i}")
+             for i, a in enumerate(A)}
+    base_ = Problem(n=2, lb=np.array([-1.0, -1.0]), ub=np.array([2.0, 2.0]))
+    return pareto.Objectives.from_terms(base_, terms, x0=np.array([0.6, 0.6])), A
+
+
+def slab_hv(Z, ref):
+    """Exact 3-D hypervolume by slices in the third objective, each a 2-D staircase."""
+    Z = Z[np.argsort(Z[:, 2])]
+    levels = np.append(Z[:, 2], ref[2])
+    total = 0.0
+    for i in range(len(Z)):
+        S = Z[: i + 1, :2]
+        S = S[pareto.nondominated(S)]
+        S = np.unique(S, axis=0)
+        total += staircase_hv(S, ref[:2]) * (levels[i + 1] - levels[i])
+    return total
+
+
+def test_three_objective_fronts_lie_on_the_triangle():
+    obj, A = triangle()
+    anc = pareto.anchors(obj)
+    nb = pareto.nbi(obj, 4, anchor_front=anc)
+    ws = pareto.weighted_sum(obj, n_points=15, anchor_front=anc)
+    ec = pareto.epsilon_constraint(obj, 3, anchor_front=anc)
+    assert nb.info["plane"] == "chim" and len(nb) == len(ws) == 15 and len(ec) == 3 + 9
+    for f in (nb, ws):
+        assert f.failed == [] and np.all(f.kkt <= 1e-8) and np.all(f.nondominated)
+    for f in (nb, ws, ec):
+        ok = f.success
+        # barycentric coordinates of the designs: inside the triangle
+        lam = np.linalg.solve(np.c_[A, np.ones(3)].T, np.c_[f.X[ok], np.ones(ok.sum())].T)
+        assert np.all(lam >= -1e-8)
+        assert all(f.status[i] is not Status.CONVERGED for i in f.failed)
+        Z = f.normalise(f.F[f.nondominated])
+        assert f.hypervolume() == pytest.approx(slab_hv(Z, np.full(3, 1.1)), rel=1e-12)
+    # epsilon bounds f1 <= e1, f2 <= e2 are discs about a_1, a_2: the solves that fail are
+    # exactly those whose discs are disjoint (kept, with their status)
+    e = ec.targets[3:]
+    disjoint = np.sqrt(e[:, 0]) + np.sqrt(e[:, 1]) < np.sqrt(2.0)
+    assert ec.failed == [3 + i for i in np.flatnonzero(disjoint)] and disjoint.sum() == 1
+    # NBI spreads evenly: its nearest-neighbour distances vary less than the weighted sum's
+    assert nb.spacing() < ws.spacing()
