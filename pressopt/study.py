@@ -116,8 +116,10 @@ class ParetoSettings:
 @dataclass(frozen=True)
 class SensitivitySettings:
     enabled: bool = True
-    constraints: bool = True  # re-solve with each constraint's bound moved
-    step: float = 0.02  # relative move of a bound for the re-solve check
+    constraints: bool = True  # multipliers of the constraints and active variable bounds
+    relax: float = 0.1  # relative move of each limit for the prediction and the re-solve
+    verify: bool = True  # re-solve with each limit (parameter) moved
+    parameters: tuple[str, ...] | None = None  # None: pressopt.sensitivity's defaults
     elasticities: bool = True
     screening: int = 0  # Morris trajectories (0: off)
     seed: int = 1
@@ -158,6 +160,7 @@ class Study:
     sensitivity: SensitivitySettings = field(default_factory=SensitivitySettings)
     output: Path | None = None
     reference: tuple[ReferenceFigure, ...] = ()
+    source_figures: bool = False  # the report shows the source study's figures (MODEL.md)
 
     def press(self) -> Press:
         """The baseline press."""
@@ -403,6 +406,9 @@ def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
     folder = out.get("folder", _string(), default=None)
     out.done()
     reference = _reference(top, file)
+    rep = top.table("report")
+    source_figures = rep.get("source_figures", _boolean, default=False)
+    rep.done()
     top.done()
 
     study = Study(
@@ -411,6 +417,7 @@ def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
         stations=stations, weights=weights, window=window, normalisation=normalisation,
         constraints=constraints, variables=variables, solver=solver, pareto=pareto,
         sensitivity=sens, output=Path(folder) if folder else None, reference=reference,
+        source_figures=source_figures,
     )
     _check_whole(study, file)
     return study
@@ -662,12 +669,26 @@ def _pareto(t: _Table, weights: dict[str, float]) -> ParetoSettings:
 
 
 def _sensitivity(t: _Table) -> SensitivitySettings:
+    def names(v):
+        if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
+            raise _Bad("must be a list of parameter names such as [\"masses.slide\", "
+                       "\"friction.guide\", \"load_scale\"]")
+        return tuple(v)
+
+    def screening(v):
+        n = _number(lo=0, hi=1000, integer=True)(v)
+        if n == 1:
+            raise _Bad("Morris screening needs >= 2 trajectories (0 switches it off)")
+        return n
+
     s = SensitivitySettings(
         enabled=t.get("enabled", _boolean, default=True),
         constraints=t.get("constraints", _boolean, default=True),
-        step=t.get("step", _number(lo=0.0, hi=0.5, lo_open=True), default=0.02),
+        relax=t.get("relax", _number(lo=0.0, hi=1.0, lo_open=True), default=0.1),
+        verify=t.get("verify", _boolean, default=True),
+        parameters=t.get("parameters", names, default=None),
         elasticities=t.get("elasticities", _boolean, default=True),
-        screening=t.get("screening", _number(lo=0, hi=1000, integer=True), default=0),
+        screening=t.get("screening", screening, default=0),
         seed=t.get("seed", _number(lo=0, integer=True), default=1),
     )
     t.done()
@@ -776,3 +797,19 @@ def _check_whole(study: Study, file: str) -> None:
         study.press()
     except PressoptError as exc:
         raise StudyError(f"{file}: {exc}") from None
+
+
+def check_parameters(study: Study, problem: DesignProblem) -> None:
+    """Check the names of ``sensitivity.parameters`` against the problem."""
+    if not study.sensitivity.parameters:
+        return
+    try:
+        from .sensitivity import parameter
+    except ImportError:  # pragma: no cover - the module ships with pressopt
+        return
+    for i, name in enumerate(study.sensitivity.parameters):
+        try:
+            parameter(problem, name)
+        except StudyError as exc:
+            raise StudyError(f"{study.path or '<study>'}: sensitivity.parameters[{i}] = "
+                             f"\"{name}\": {exc}") from None

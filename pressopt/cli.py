@@ -1,0 +1,1173 @@
+"""The ``pressopt`` command: from a study file to an answer.
+
+::
+
+    pressopt run studies/paper.toml            # baseline, optimum, Pareto front, sensitivity, report
+    pressopt check studies/paper.toml          # validate the study only
+    pressopt optimize studies/paper.toml --quiet
+    pressopt pareto studies/paper.toml --workers 2 --resume
+
+Every evaluation and optimisation goes into the results store of the output
+folder (:mod:`pressopt.store`); ``--resume`` reuses each finished task, so an
+interrupted run (Ctrl-C, a killed process) loses nothing it finished. Sweeps
+(Pareto points, sensitivity re-solves) run on ``--workers N`` local processes or
+on a Dask cluster (``--scheduler ADDRESS``) with the same results as a serial run:
+every task is deterministic and starts from a point fixed before the sweep.
+
+Exit codes: 0 success; 1 a solve failed (the optimum, or with ``--strict`` any
+Pareto point or re-solve); 2 a usage or study error (the message names the file,
+the key, the value and what is allowed); 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import asdict, dataclass, field, is_dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import PressoptError, StudyError
+from .store import Record, ResultStore, dumps
+from .study import DRIVE_UNITS, DRIVE_VARIABLES, METRIC_UNITS, Study, load_study
+from .units import UNITS, to_si
+
+__all__ = ["main", "COMMANDS", "Runner"]
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: metrics of the summary table, in order
+SUMMARY_METRICS = ("stroke", "delta_a", "delta_v", "p_loss", "objective", "peak_torque",
+                   "peak_bearing_force", "input_work", "efficiency", "time_ratio")
+
+
+def _version() -> str:
+    try:
+        from . import __version__
+        return __version__
+    except ImportError:  # pragma: no cover
+        return "unknown"
+
+
+# ----- display ------------------------------------------------------------------------
+def _unit_scale(unit: str) -> float:
+    return UNITS[unit][0] if unit in UNITS else 1.0
+
+
+def metric_display(name: str, value: float | None) -> tuple[float | None, str]:
+    """A metric [SI] in its display unit."""
+    dim, unit = METRIC_UNITS.get(name, ("1", "1"))
+    if value is None or not np.isfinite(value):
+        return None, unit
+    return float(value) / _unit_scale(unit), unit
+
+
+def design_display(press) -> dict[str, float]:
+    """The five drive values of a press in their display units (``r [mm]``, ...)."""
+    out = {}
+    for key, fieldname in DRIVE_VARIABLES.items():
+        unit = DRIVE_UNITS[key][1]
+        out[key] = float(np.real(getattr(press, fieldname))) / _unit_scale(unit)
+    return out
+
+
+def _fmt(v: float | None) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    a = abs(v)
+    if a != 0 and (a >= 1e5 or a < 1e-3):
+        return f"{v:.4g}"
+    return f"{v:.4f}" if a < 10 else f"{v:.2f}" if a < 1000 else f"{v:.1f}"
+
+
+class Out:
+    """Messages to stdout (results) and stderr (progress, warnings)."""
+
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+
+    def info(self, msg: str) -> None:
+        if not self.quiet:
+            print(msg, file=sys.stderr, flush=True)
+
+    def warn(self, msg: str) -> None:
+        print(f"pressopt: warning: {msg}", file=sys.stderr, flush=True)
+
+    def result(self, msg: str) -> None:
+        print(msg, flush=True)
+
+    def bar(self, total: int, desc: str):
+        if self.quiet or total <= 0:
+            return _NoBar()
+        from tqdm.auto import tqdm
+
+        return tqdm(total=total, desc=desc, unit="task", leave=False, file=sys.stderr,
+                    dynamic_ncols=True)
+
+
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def set_postfix_str(self, s: str) -> None:
+        pass
+
+
+# ----- tasks (run in this process, in worker processes or on Dask workers) -------------
+_CONTEXT: dict[str, tuple[Study, Any]] = {}
+
+
+def _context(text: str, path: str | None) -> tuple[Study, Any]:
+    """The study and its problem in this process, parsed once per study."""
+    import hashlib
+
+    key = hashlib.sha256(text.encode()).hexdigest()
+    if key not in _CONTEXT:
+        from .study import parse_study
+
+        study = parse_study(text, path)
+        _CONTEXT.clear()
+        _CONTEXT[key] = (study, study.problem())
+    return _CONTEXT[key]
+
+
+def _solve_options(study: Study) -> dict:
+    s = study.solver
+    return {"backend": s.backend, "tol": s.tol, "max_iter": s.max_iter}
+
+
+def _metrics_or_empty(problem, x) -> tuple[dict, str]:
+    try:
+        return problem.metrics(np.asarray(x, dtype=float)), ""
+    except PressoptError as exc:
+        return {}, f"; metrics: {exc}"
+
+
+def _result_record(key: str, problem, res, wall: float, data: dict | None = None) -> Record:
+    metrics, note = _metrics_or_empty(problem, res.x) if np.all(np.isfinite(res.x)) else ({}, "")
+    d = {"fun": float(res.fun), "nfev": int(res.nfev), "njev": int(res.njev),
+         "max_violation": float(res.max_violation), "backend": res.backend,
+         "kkt": {"stationarity": float(res.kkt.stationarity),
+                 "feasibility": float(res.kkt.feasibility),
+                 "complementarity": float(res.kkt.complementarity)}}
+    d.update(data or {})
+    return Record(key=key, kind="optimisation", status=res.status.name,
+                  success=bool(res.success), message=res.message + note,
+                  x=[float(v) for v in res.x], metrics=metrics, nit=int(res.nit),
+                  timing={**{k: float(v) for k, v in res.timing.items()}, "wall": wall},
+                  data=d, payload=res)
+
+
+def run_task(text: str, path: str | None, spec: dict) -> Record:
+    """Compute one task of a study (pure: the same spec gives the same record)."""
+    from .scp import solve
+
+    study, problem = _context(text, path)
+    kind, key = spec["kind"], spec["key"]
+    t0 = time.perf_counter()
+    opts = _solve_options(study)
+    if kind == "evaluate":
+        x = np.asarray(spec["x"], dtype=float)
+        metrics = problem.metrics(x)
+        return Record(key=key, kind="evaluation", x=x.tolist(), metrics=metrics,
+                      timing={"wall": time.perf_counter() - t0},
+                      data={"constraints": {k: np.atleast_1d(v).tolist() for k, v in
+                                            problem.constraint_values(x).items()},
+                            "violation": problem.violation(x)})
+    if kind == "optimise":
+        res = solve(problem.to_scp(), np.asarray(spec["x0"], dtype=float), **opts,
+                    callback=spec.get("callback"))
+        return _result_record(key, problem, res, time.perf_counter() - t0)
+    if kind == "anchors":
+        from . import pareto
+
+        front = pareto.anchors(problem, spec["objectives"], x0=np.asarray(spec["x0"]),
+                               metrics=True, **opts)
+        ok = bool(np.all(front.success))
+        return Record(key=key, kind="optimisation", status="OK" if ok else "FAILED",
+                      success=ok, message="; ".join(front.messages),
+                      x=front.X.tolist(), nit=sum(r.nit for r in front.results if r),
+                      timing={"wall": time.perf_counter() - t0},
+                      data={"F": front.F.tolist()}, payload=front)
+    if kind == "front_point":
+        from . import pareto
+
+        obj = pareto.Objectives.from_design(problem, spec["objectives"])
+        prob = obj.build(spec["coef"], spec["bounds"])
+        res = solve(prob, np.asarray(spec["x0"], dtype=float), **opts)
+        f = np.asarray(obj.values(res.x), dtype=float).tolist() if np.all(
+            np.isfinite(res.x)) else [math.nan] * obj.m
+        return _result_record(key, problem, res, time.perf_counter() - t0,
+                              {"F": f, "target": list(spec["target"]),
+                               "method": spec["method"]})
+    if kind == "resolve":
+        moved = _moved_problem(problem, spec)
+        res = solve(moved.to_scp(), np.asarray(spec["x0"], dtype=float), **opts)
+        return _result_record(key, problem, res, time.perf_counter() - t0,
+                              {"limit": spec["limit"], "new_bound": spec["new_bound"]})
+    if kind == "parameter":
+        from . import sensitivity
+
+        recs = sensitivity.parameter_sensitivity(problem, spec["result"],
+                                                 parameters=[spec["name"]],
+                                                 verify=spec["verify"], solve_options=opts)
+        ok = all(r.resolved_success is not False for r in recs)
+        return Record(key=key, kind="analysis", status="OK" if ok else "FAILED", success=ok,
+                      timing={"wall": time.perf_counter() - t0},
+                      data={"records": [asdict(r) for r in recs]}, payload=recs)
+    if kind == "elasticities":
+        from . import sensitivity
+
+        out = {label: sensitivity.elasticities(problem, np.asarray(x, dtype=float))
+               for label, x in spec["designs"].items()}
+        return Record(key=key, kind="analysis", timing={"wall": time.perf_counter() - t0},
+                      data={k: [asdict(e) for e in v] for k, v in out.items()}, payload=out)
+    if kind == "screening":
+        from . import sensitivity
+
+        recs = sensitivity.morris_screening(problem, metrics=spec["metrics"],
+                                            n_trajectories=spec["trajectories"],
+                                            seed=spec["seed"])
+        return Record(key=key, kind="analysis", timing={"wall": time.perf_counter() - t0},
+                      data={"records": [asdict(r) for r in recs]}, payload=recs)
+    raise StudyError(f"unknown task kind {kind!r}")  # pragma: no cover
+
+
+def _moved_problem(problem, spec: dict):
+    """The problem with one limit moved (a constraint's bound or a variable's bound)."""
+    from .problem import DesignSpace
+
+    if spec["limit"] == "constraint":
+        specs = list(problem.constraints)
+        i = spec["index"]
+        specs[i] = replace(specs[i], bound=spec["new_bound"])
+        return problem.with_(constraints=tuple(specs))
+    name, side = spec["variable"], spec["side"]
+    vs = [replace(v, **{side: spec["new_bound"]}) if v.name == name else v
+          for v in problem.space.variables]
+    return problem.with_(space=DesignSpace(vs))
+
+
+def _worker_init() -> None:  # pragma: no cover - runs in worker processes
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+
+
+# ----- executors -------------------------------------------------------------------------
+class Executor:
+    """Runs task specs serially, on local processes or on a Dask cluster."""
+
+    def __init__(self, workers: int = 1, scheduler: str | None = None):
+        self.workers, self.scheduler = workers, scheduler
+        self._pool = None
+        self._client = None
+
+    def map(self, text: str, path: str | None, specs: list[dict]) -> Iterator[Record]:
+        """Records of ``specs`` in the order they finish."""
+        if not specs:
+            return
+        if self.scheduler is not None:
+            yield from self._dask(text, path, specs)
+        elif self.workers > 1 and len(specs) > 1:
+            yield from self._processes(text, path, specs)
+        else:
+            for s in specs:
+                yield run_task(text, path, s)
+
+    def _processes(self, text, path, specs):
+        import multiprocessing as mp
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+        if self._pool is None:
+            ctx = mp.get_context("spawn" if sys.platform == "win32" else "forkserver")
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
+                                             initializer=_worker_init)
+        pending = {self._pool.submit(run_task, text, path, s) for s in specs}
+        try:
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in done:
+                    yield f.result()
+        finally:
+            for f in pending:
+                f.cancel()
+
+    def _dask(self, text, path, specs):
+        try:
+            from distributed import Client, as_completed
+        except ImportError:
+            raise StudyError("--scheduler needs Dask: pip install \"dask[distributed]\"") \
+                from None
+        if self._client is None:
+            try:
+                self._client = Client(self.scheduler, timeout="10s")
+            except OSError as exc:
+                raise StudyError(f"--scheduler {self.scheduler}: cannot reach the Dask "
+                                 f"scheduler ({exc})") from None
+        futures = [self._client.submit(run_task, text, path, s, key=f"pressopt-{s['key']}-"
+                                       f"{time.time_ns()}", pure=False) for s in specs]
+        try:
+            for f in as_completed(futures):
+                yield f.result()
+        finally:
+            for f in futures:
+                f.cancel()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+
+# ----- the runner ----------------------------------------------------------------------------
+@dataclass
+class Results:
+    """What a run has: records of the baseline, the optimum, the front, the sensitivity."""
+
+    baseline: Record | None = None
+    optimum: Record | None = None
+    front: Any = None  # pareto.ParetoFront
+    front_records: list[Record] = field(default_factory=list)
+    sensitivity: list | None = None
+    parameters: list | None = None
+    elasticities: dict | None = None
+    screening: list | None = None
+    failures: list[str] = field(default_factory=list)
+
+
+class Runner:
+    """One study's steps, each task stored as it finishes."""
+
+    def __init__(self, study: Study, output: Path, *, resume: bool = False, workers: int = 1,
+                 scheduler: str | None = None, quiet: bool = False, compute: bool = True):
+        self.study, self.output = study, output
+        self.out = Out(quiet)
+        self.resume = resume
+        self.compute = compute
+        self.executor = Executor(workers, scheduler)
+        self.store = ResultStore(output, study.hash, study.name, study.text)
+        self.problem = study.problem()
+        self.results = Results()
+        self.reused = 0
+        self.computed = 0
+
+    @property
+    def text(self) -> str:
+        return self.study.text
+
+    @property
+    def path(self) -> str | None:
+        return str(self.study.path) if self.study.path else None
+
+    def close(self) -> None:
+        self.executor.close()
+        self.store.close()
+
+    # ----- task plumbing -------------------------------------------------------------------
+    def _cached(self, key: str) -> Record | None:
+        if self.resume or not self.compute:
+            rec = self.store.get(key)
+            if rec is not None:
+                self.reused += 1
+            return rec
+        return None
+
+    def one(self, spec: dict, desc: str = "") -> Record | None:
+        """Run (or reuse) one task in this process."""
+        rec = self._cached(spec["key"])
+        if rec is not None or not self.compute:
+            return rec
+        bar = None
+        if spec["kind"] == "optimise":
+            bar = self.out.bar(self.study.solver.max_iter, desc or spec["key"])
+            spec = {**spec, "callback": lambda x: bar.update()}
+        try:
+            rec = run_task(self.text, self.path, spec)
+        finally:
+            if bar is not None:
+                bar.close()
+        self.store.put(rec)
+        self.computed += 1
+        return rec
+
+    def many(self, specs: list[dict], desc: str) -> dict[str, Record]:
+        """Run (or reuse) tasks, on the executor; each record is stored as it finishes."""
+        out: dict[str, Record] = {}
+        todo = []
+        for s in specs:
+            rec = self._cached(s["key"])
+            if rec is not None:
+                out[s["key"]] = rec
+            elif self.compute:
+                todo.append(s)
+        bar = self.out.bar(len(specs), desc)
+        bar.update(len(out))
+        try:
+            for rec in self.executor.map(self.text, self.path, todo):
+                self.store.put(rec)
+                self.computed += 1
+                out[rec.key] = rec
+                bar.update()
+        finally:
+            bar.close()
+        return out
+
+    # ----- steps -------------------------------------------------------------------------------
+    def baseline(self) -> Record:
+        if self.results.baseline is None:
+            x = self.problem.space.vector(self.problem.base)
+            self.results.baseline = self.one({"kind": "evaluate", "key": "baseline",
+                                              "x": x.tolist()})
+            if self.results.baseline is None:
+                self.results.baseline = run_task(self.text, self.path, {
+                    "kind": "evaluate", "key": "baseline", "x": x.tolist()})
+        return self.results.baseline
+
+    def optimum(self) -> Record | None:
+        if self.results.optimum is None:
+            self.out.info(f"optimising {len(self.problem.space.names)} variables "
+                          f"({', '.join(self.problem.space.names)}) from the start design")
+            rec = self.one({"kind": "optimise", "key": "optimum",
+                            "x0": self.study.start().tolist()}, "optimum")
+            self.results.optimum = rec
+            if rec is not None and not rec.success:
+                self.results.failures.append(f"optimum: {rec.status} ({rec.message})")
+        return self.results.optimum
+
+    def _start(self) -> np.ndarray:
+        opt = self.results.optimum
+        if opt is not None and opt.success:
+            return np.asarray(opt.x, dtype=float)
+        return self.study.start()
+
+    def pareto(self) -> Any:
+        from . import pareto
+
+        st = self.study.pareto
+        names = list(st.objectives)
+        m = len(names)
+        self.out.info(f"Pareto front over {names} ({st.method}, {st.points} points)")
+        anc_rec = self.one({"kind": "anchors", "key": "pareto/anchors", "objectives": names,
+                            "x0": self._start().tolist()})
+        if anc_rec is None:
+            return None
+        anc = anc_rec.payload
+        if not np.all(anc.success):
+            self.results.failures.append(f"pareto anchors: {anc_rec.message}")
+            self.out.warn(f"the anchor solves of the front failed ({anc_rec.message}): no "
+                          "front")
+            return None
+        u, nadir = np.asarray(anc.utopia), np.asarray(anc.nadir)
+        rng = np.where(nadir - u > 0, nadir - u, np.maximum(np.abs(u), 1.0))
+        aug = pareto.AUGMENT
+        specs = []
+        if st.method == "weighted_sum":
+            h = 1
+            while math.comb(h + m - 1, m - 1) < st.points:
+                h += 1
+            W = pareto.simplex_lattice(m, h)
+            keys = W[~np.any(W == 1.0, axis=1)]
+            akeys = np.eye(m)
+            for i, w in enumerate(keys):
+                coef = {k: float((w[j] + aug) / rng[j]) for j, k in enumerate(names)}
+                specs.append(dict(kind="front_point", key=f"pareto/ws/{i}", objectives=names,
+                                  coef=coef, bounds={}, target=w.tolist(),
+                                  method="weighted_sum"))
+        else:  # epsilon constraint: minimise the first, bound the others
+            others = list(range(1, m))
+            levels = max(1, round(st.points ** (1.0 / len(others))))
+            frac = np.arange(1, levels + 1) / (levels + 1)
+            import itertools
+
+            keys = np.array(list(itertools.product(frac, repeat=len(others))))
+            akeys = (anc.F[:, others] - u[others]) / rng[others]
+            for i, g in enumerate(keys):
+                eps = u[others] + g * rng[others]
+                coef = {k: float(((1.0 if j == 0 else 0.0) + aug) / rng[j])
+                        for j, k in enumerate(names)}
+                bounds = {names[j]: float(e) for j, e in zip(others, eps, strict=True)}
+                specs.append(dict(kind="front_point", key=f"pareto/eps/{i}", objectives=names,
+                                  coef=coef, bounds=bounds, target=eps.tolist(),
+                                  method="epsilon_constraint"))
+        # every point starts from its nearest anchor (fixed before the sweep: any order of
+        # execution gives the same points)
+        for s, k in zip(specs, keys, strict=True):
+            j = int(np.argmin(np.linalg.norm(akeys - k, axis=1)))
+            s["x0"] = anc.X[j].tolist()
+        recs = self.many(specs, "pareto")
+        if any(s["key"] not in recs for s in specs):
+            return None
+        points = [recs[s["key"]] for s in specs]
+        self.results.front_records = points
+        for p in points:
+            if not p.success:
+                self.results.failures.append(f"{p.key}: {p.status} ({p.message})")
+        front = self._front(anc, points, specs, st.method)
+        self.results.front = front
+        return front
+
+    def _front(self, anc, points: list[Record], specs: list[dict], method: str):
+        from . import pareto
+        from .scp import Status
+
+        n = self.problem.n
+        res = list(anc.results) + [p.payload for p in points]
+        X = np.vstack([anc.X] + [np.asarray(p.x, dtype=float).reshape(1, n) for p in points])
+        F = np.vstack([anc.F] + [np.asarray(p.data["F"], dtype=float)[None, :]
+                                 for p in points])
+        k = max([anc.targets.shape[1]] + [len(s["target"]) for s in specs])
+        T = np.full((X.shape[0], k), np.nan)
+        T[: len(anc), : anc.targets.shape[1]] = anc.targets
+        for i, s in enumerate(specs):
+            T[len(anc) + i, : len(s["target"])] = s["target"]
+        return pareto.ParetoFront(
+            X=X, F=F, objectives=tuple(anc.objectives),
+            method="weighted_sum" if method == "weighted_sum" else "epsilon_constraint",
+            results=res, status=list(anc.status) + [Status[p.status] for p in points],
+            messages=list(anc.messages) + [p.message for p in points],
+            metrics=list(anc.metrics) + [p.metrics if p.success else {} for p in points],
+            targets=T, kinds=list(anc.kinds) + [s["method"] for s in specs],
+            utopia=anc.utopia, nadir=anc.nadir, payoff=anc.payoff,
+            nfev=np.concatenate([anc.nfev, [p.data["nfev"] for p in points]]).astype(int),
+            njev=np.concatenate([anc.njev, [p.data["njev"] for p in points]]).astype(int),
+            wall_time=float(sum(p.timing.get("wall", 0.0) for p in points)) + anc.wall_time,
+            variables=tuple(self.problem.space.names), x_scale=self.problem.space.scale)
+
+    def sensitivity(self) -> None:
+        from . import sensitivity as sens
+
+        st = self.study.sensitivity
+        opt = self.results.optimum
+        if opt is None or not opt.success:
+            self.out.warn("no successful optimum: the constraint and parameter sensitivities "
+                          "are skipped")
+        else:
+            res = opt.payload
+            if st.constraints:
+                recs = sens.constraint_sensitivity(self.problem, res, relax=st.relax,
+                                                   verify=False)
+                if st.verify:
+                    recs = self._verify_limits(recs, res)
+                self.results.sensitivity = recs
+            names = list(st.parameters) if st.parameters is not None else [
+                p for p in sens.DEFAULT_PARAMETERS if self._has_parameter(sens, p)]
+            if names:
+                specs = [dict(kind="parameter", key=f"sensitivity/parameter/{p}", name=p,
+                              result=res, verify=st.verify) for p in names]
+                got = self.many(specs, "parameters")
+                if all(s["key"] in got for s in specs):
+                    self.results.parameters = [r for s in specs for r in got[s["key"]].payload]
+                    for s in specs:
+                        if not got[s["key"]].success:
+                            self.results.failures.append(f"{s['key']}: a re-solve failed")
+        designs = {"baseline": self.problem.space.vector(self.problem.base).tolist()}
+        if opt is not None and opt.success:
+            designs["optimum"] = list(opt.x)
+        if st.elasticities:
+            rec = self.one({"kind": "elasticities", "key": "sensitivity/elasticities",
+                            "designs": designs})
+            self.results.elasticities = rec.payload if rec is not None else None
+        if st.screening:
+            rec = self.one({"kind": "screening", "key": "sensitivity/screening",
+                            "metrics": ["delta_a", "delta_v", "p_loss"],
+                            "trajectories": st.screening, "seed": st.seed})
+            self.results.screening = rec.payload if rec is not None else None
+
+    def _has_parameter(self, sens, name: str) -> bool:
+        try:
+            sens.parameter(self.problem, name)
+            return True
+        except StudyError:
+            return False
+
+    def _verify_limits(self, recs: list, res) -> list:
+        """Re-solve with each limit moved out (one task per limit)."""
+        specs, where = [], []
+        for i, r in enumerate(recs):
+            if r.kind in ("lower_bound", "upper_bound"):
+                var = r.name.split(" ")[0]
+                side = "lower" if r.kind == "lower_bound" else "upper"
+                new = r.bound - r.delta if side == "lower" else r.bound + r.delta
+                specs.append(dict(kind="resolve", key=f"sensitivity/bound/{var}/{side}",
+                                  limit="bound", variable=var, side=side, new_bound=new,
+                                  x0=list(res.x)))
+            else:
+                j = [c.kind for c in self.problem.constraints].index(r.kind)
+                spec = self.problem.constraints[j]
+                new = spec.bound + r.delta if spec.upper else spec.bound - r.delta
+                specs.append(dict(kind="resolve", key=f"sensitivity/{r.kind}",
+                                  limit="constraint", index=j, new_bound=new, x0=list(res.x)))
+            where.append(i)
+        got = self.many(specs, "sensitivity")
+        out = list(recs)
+        fstar = float(res.fun)
+        for s, i in zip(specs, where, strict=True):
+            rec = got.get(s["key"])
+            if rec is None:
+                continue
+            d = float(rec.data["fun"]) - fstar
+            pred = out[i].predicted
+            agree = abs(pred - d) / abs(d) if d != 0 else abs(pred - d)
+            out[i] = replace(out[i], resolved=d, resolved_success=rec.success, agreement=agree)
+            if not rec.success:
+                self.results.failures.append(f"{s['key']}: {rec.status} ({rec.message})")
+        return out
+
+
+# ----- outputs --------------------------------------------------------------------------------
+def _plain(v: Any) -> Any:
+    if is_dataclass(v) and not isinstance(v, type):
+        return _plain(asdict(v))
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _plain(v.tolist())
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def _design_row(label: str, problem, rec: Record) -> dict:
+    press = problem.press(np.asarray(rec.x, dtype=float))
+    row: dict[str, Any] = {"design": label, "status": rec.status, "success": rec.success}
+    for k, v in design_display(press).items():
+        row[f"{k} [{DRIVE_UNITS[k][1]}]"] = v
+    for name, value in rec.metrics.items():
+        dv, unit = metric_display(name, value)
+        row[f"{name} [{unit}]"] = dv
+    return row
+
+
+def _record_json(problem, rec: Record | None) -> dict | None:
+    if rec is None:
+        return None
+    press = problem.press(np.asarray(rec.x, dtype=float)) if rec.x else None
+    return {
+        "status": rec.status, "success": rec.success, "message": rec.message,
+        "x": rec.x, "variables": list(problem.space.names),
+        "design": ({k: {"value": v, "unit": DRIVE_UNITS[k][1]}
+                    for k, v in design_display(press).items()} if press else None),
+        "metrics": {k: {"value": metric_display(k, v)[0], "unit": metric_display(k, v)[1],
+                        "si": v} for k, v in rec.metrics.items()},
+        "nit": rec.nit, "timing": rec.timing, **{k: v for k, v in rec.data.items()},
+    }
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    cols: list[str] = []
+    for r in rows:
+        cols += [c for c in r if c not in cols]
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({c: ("" if r.get(c) is None else r.get(c)) for c in cols})
+    tmp.replace(path)
+
+
+def write_outputs(runner: Runner) -> list[Path]:
+    """results.json and the CSV files (designs, front, sensitivity) in the output folder."""
+    R, problem, study = runner.results, runner.problem, runner.study
+    out = runner.output
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    designs = [_design_row("baseline", problem, R.baseline)]
+    if R.optimum is not None:
+        designs.append(_design_row("optimum", problem, R.optimum))
+    _write_csv(out / "designs.csv", designs)
+    written.append(out / "designs.csv")
+    front_rows = []
+    front_json = None
+    if R.front is not None:
+        f = R.front
+        nd, ok = f.nondominated, f.success
+        try:
+            knee = f.knee()
+        except StudyError:
+            knee = None
+        for i in range(len(f)):
+            row: dict[str, Any] = {"index": i, "kind": f.kinds[i], "status": f.status[i].name,
+                                   "success": bool(ok[i]), "nondominated": bool(nd[i]),
+                                   "knee": i == knee}
+            if np.all(np.isfinite(f.X[i])):
+                row.update({f"{k} [{DRIVE_UNITS[k][1]}]": v for k, v in design_display(
+                    problem.press(f.X[i])).items()})
+            for j, name in enumerate(f.objectives):
+                dv, unit = metric_display(name, f.F[i, j])
+                row[f"{name} [{unit}]"] = dv
+            for name, value in f.metrics[i].items():
+                if name in f.objectives:
+                    continue
+                dv, unit = metric_display(name, value)
+                row[f"{name} [{unit}]"] = dv
+            row["message"] = f.messages[i]
+            front_rows.append(row)
+        _write_csv(out / "front.csv", front_rows)
+        written.append(out / "front.csv")
+        try:
+            hv = f.hypervolume()
+        except Exception as exc:  # noqa: BLE001 - quality figures must not lose the front
+            hv = None
+            runner.out.warn(f"hypervolume not computed: {exc}")
+        front_json = {"method": f.method, "objectives": list(f.objectives),
+                      "utopia": f.utopia.tolist(), "nadir": f.nadir.tolist(),
+                      "hypervolume": hv, "knee": knee, "failed": f.failed,
+                      "points": f.to_records()}
+    sens_rows = [_plain(r) for r in (R.sensitivity or [])]
+    if sens_rows:
+        _write_csv(out / "sensitivity.csv", [{k: v for k, v in r.items() if k != "multipliers"}
+                                             for r in sens_rows])
+        written.append(out / "sensitivity.csv")
+    doc = {
+        "pressopt": _version(),
+        "study": {"name": study.name, "file": str(study.path) if study.path else None,
+                  "hash": study.hash, "description": study.description},
+        "variables": [{"name": v.name, "unit": v.unit, "fixed": v.fixed,
+                       "lower": v.lower / _unit_scale(v.unit),
+                       "upper": v.upper / _unit_scale(v.unit)} for v in study.variables],
+        "baseline": _record_json(problem, R.baseline),
+        "optimum": _record_json(problem, R.optimum),
+        "front": front_json,
+        "sensitivity": {"constraints": sens_rows or None,
+                        "parameters": _plain(R.parameters),
+                        "elasticities": _plain(R.elasticities),
+                        "screening": _plain(R.screening)},
+        "reference": paper_figures(runner),
+        "failures": R.failures,
+    }
+    tmp = out / "results.json.tmp"
+    tmp.write_text(json.dumps(_plain(doc), indent=1, allow_nan=False))
+    tmp.replace(out / "results.json")
+    written.insert(0, out / "results.json")
+    return written
+
+
+def paper_figures(runner: Runner) -> list[dict]:
+    """Reported figures beside the computed ones: the study's ``[[reference]]`` rows, and
+    with ``report.source_figures`` the source study's (:func:`pressopt.report.paper_figures`)."""
+    out = []
+    R = runner.results
+    for ref in runner.study.reference:
+        rec = R.baseline if ref.design == "baseline" else R.optimum
+        computed = None
+        if rec is not None and ref.metric in rec.metrics and (ref.design == "baseline"
+                                                              or rec.success):
+            computed = rec.metrics[ref.metric] / _unit_scale(ref.unit)
+        reproduced = None if computed is None else math.isclose(
+            computed, ref.value, rel_tol=0.02, abs_tol=1e-12)
+        out.append({"quantity": ref.quantity, "paper": ref.value, "computed": computed,
+                    "unit": ref.unit, "design": ref.design, "reproduced": reproduced,
+                    "note": ref.note})
+    if runner.study.source_figures:
+        try:
+            from .report import paper_figures as source
+        except ImportError:
+            runner.out.warn("report.source_figures needs pressopt.report: left out")
+            return out
+        opt = R.optimum
+        out += source(runner.problem, np.asarray(R.baseline.x, dtype=float),
+                      np.asarray(opt.x, dtype=float) if opt is not None and opt.success
+                      else None)
+    return out
+
+
+def _elasticity_table(el: dict | None) -> dict | None:
+    """``{design: {metric: {variable: elasticity}}}`` from Elasticity records."""
+    if el is None:
+        return None
+    return {label: {e.metric: dict(e.elasticity) for e in recs} for label, recs in el.items()}
+
+
+def write_report(runner: Runner) -> Path | None:
+    """The HTML report, if this pressopt has :mod:`pressopt.report`."""
+    try:
+        from . import report
+    except ImportError:
+        runner.out.info("the HTML report is not available in this pressopt (no "
+                        "pressopt.report); JSON and CSV results are written")
+        return None
+    if not (hasattr(report, "write_report") and hasattr(report, "ReportContext")):
+        runner.out.info("pressopt.report has no write_report yet: no HTML report")
+        return None
+    R = runner.results
+    base_x = np.asarray(R.baseline.x, dtype=float)
+    ctx_args = dict(
+        study_name=runner.study.name, study_hash=runner.study.hash, version=_version(),
+        study_text=runner.study.text, problem=runner.problem, baseline_x=base_x,
+        optimum=R.optimum.payload if R.optimum is not None else None, front=R.front,
+        sensitivity=R.sensitivity, elasticities=_elasticity_table(R.elasticities),
+        screening=R.screening, paper_figures=paper_figures(runner), output_dir=runner.output,
+    )
+    import dataclasses
+    import inspect
+
+    Ctx = report.ReportContext
+    if dataclasses.is_dataclass(Ctx):
+        known = {f.name for f in dataclasses.fields(Ctx)}
+    else:
+        known = set(inspect.signature(Ctx).parameters)
+    extra = {"parameters": R.parameters}
+    ctx = Ctx(**{k: v for k, v in {**ctx_args, **extra}.items() if k in known})
+    path = runner.output / "report.html"
+    report.write_report(path, ctx)
+    return path
+
+
+# ----- the summary table --------------------------------------------------------------------
+def summary_table(runner: Runner) -> str:
+    R, problem = runner.results, runner.problem
+    base = R.baseline
+    opt = R.optimum if (R.optimum is not None and R.optimum.x) else None
+    bp = problem.press(np.asarray(base.x, dtype=float))
+    rows = []
+    bd = design_display(bp)
+    od = design_display(problem.press(np.asarray(opt.x, dtype=float))) if opt else {}
+    for k in DRIVE_VARIABLES:
+        rows.append((k, DRIVE_UNITS[k][1], bd[k], od.get(k)))
+    for name in SUMMARY_METRICS:
+        if name not in base.metrics:
+            continue
+        b, unit = metric_display(name, base.metrics[name])
+        o = metric_display(name, opt.metrics.get(name))[0] if opt else None
+        rows.append((name, unit, b, o))
+    head = ("quantity", "unit", "baseline", "optimum", "change")
+    lines = []
+    for q, u, b, o in rows:
+        if o is None or b is None:
+            ch = "-"
+        elif b == 0:
+            ch = "-" if o == 0 else "new"
+        else:
+            ch = f"{100 * (o - b) / abs(b):+.1f} %"
+        lines.append((q, u, _fmt(b), _fmt(o), ch))
+    w = [max(len(h), *(len(r[i]) for r in lines)) for i, h in enumerate(head)]
+    fmt = lambda r: "  ".join(c.ljust(w[i]) if i < 2 else c.rjust(w[i])  # noqa: E731
+                              for i, c in enumerate(r))
+    title = f"pressopt: {runner.study.name}"
+    if opt is not None:
+        title += f"  (optimum: {opt.status}, {opt.nit} iterations, " \
+                 f"{opt.timing.get('wall', 0):.1f} s)"
+    out = [title, fmt(head), "  ".join("-" * x for x in w)] + [fmt(r) for r in lines]
+    return "\n".join(out)
+
+
+# ----- commands ----------------------------------------------------------------------------------
+def _common(p: argparse.ArgumentParser, sweeps: bool = True) -> None:
+    p.add_argument("study", metavar="STUDY.toml", help="the study file (schema: "
+                   "studies/README.md)")
+    p.add_argument("-o", "--output", metavar="DIR",
+                   help="output folder (default: the study's output.folder, else "
+                        "reports/<study name>)")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress bars or messages, only the summary and errors")
+    p.add_argument("--resume", action="store_true",
+                   help="reuse the finished tasks in DIR/results.sqlite (same study file) "
+                        "and compute only the missing ones")
+    p.add_argument("--strict", action="store_true",
+                   help="exit 1 if any solve failed (Pareto points, re-solves), not only "
+                        "the optimum")
+    if sweeps:
+        p.add_argument("-j", "--workers", type=_workers, default=1, metavar="N",
+                       help="local processes for the sweeps (Pareto points, sensitivity "
+                            "re-solves); 0 = one per CPU; default 1")
+        p.add_argument("--scheduler", metavar="ADDRESS",
+                       help="run the sweeps on a Dask distributed cluster "
+                            "(e.g. tcp://10.0.0.5:8786; needs dask[distributed])")
+
+
+def _workers(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
+    return n if n > 0 else (os.cpu_count() or 1)
+
+
+def _runner(args, compute: bool = True) -> Runner:
+    study = load_study(args.study)
+    from .study import check_parameters
+
+    out = study.output_dir(args.output)
+    runner = Runner(study, out, resume=getattr(args, "resume", False),
+                    workers=getattr(args, "workers", 1),
+                    scheduler=getattr(args, "scheduler", None), quiet=args.quiet,
+                    compute=compute)
+    check_parameters(study, runner.problem)
+    return runner
+
+
+def _finish(runner: Runner, args, report: bool = True) -> int:
+    files = write_outputs(runner)
+    report_failed = False
+    if report:
+        try:
+            path = write_report(runner)
+        except Exception as exc:  # noqa: BLE001 - the results are written; say what failed
+            runner.out.warn(f"the HTML report failed ({type(exc).__name__}: {exc}); the JSON "
+                            f"and CSV results are in {runner.output}")
+            runner.results.failures.append(f"report: {type(exc).__name__}: {exc}")
+            report_failed, path = True, None
+        if path is not None:
+            files.insert(0, path)
+    runner.out.result(summary_table(runner))
+    R = runner.results
+    if R.front is not None:
+        f = R.front
+        ok = int(np.sum(f.success))
+        msg = f"Pareto front: {len(f)} points, {ok} converged, " \
+              f"{int(np.sum(f.nondominated))} non-dominated"
+        try:
+            msg += f", hypervolume {f.hypervolume():.4f} (normalised)"
+        except Exception:  # noqa: BLE001
+            pass
+        runner.out.result(msg)
+    for s in R.sensitivity or []:
+        if s.active:
+            runner.out.result(f"  {s.sentence}")
+    for fl in R.failures:
+        runner.out.warn(f"failed: {fl}")
+    runner.out.result(f"tasks: {runner.computed} computed, {runner.reused} reused from "
+                      f"{runner.store.path}")
+    runner.out.result("wrote " + ", ".join(str(p) for p in files))
+    failed = (R.optimum is not None and not R.optimum.success) or report_failed
+    if args.strict and R.failures:
+        failed = True
+    return EXIT_FAILED if failed else EXIT_OK
+
+
+def cmd_check(args) -> int:
+    study = load_study(args.study)
+    problem = study.problem()
+    from .study import check_parameters
+
+    check_parameters(study, problem)
+    if not args.quiet:
+        free = [v for v in study.variables if not v.fixed]
+        print(f"{args.study}: ok: study {study.name!r} (sha256 {study.hash[:12]}), "
+              f"{len(study.stations)} station(s), {len(free)} free variable(s) "
+              f"{[v.name for v in free]}, {len(problem.constraints)} enabled constraint(s) "
+              f"{[c.kind for c in problem.constraints]}; output: {study.output_dir(None)}")
+    return EXIT_OK
+
+
+def _parse_set(items: list[str] | None, study: Study, problem) -> np.ndarray | None:
+    if not items:
+        return None
+    x = problem.space.vector(problem.base).copy()
+    names = list(problem.space.names)
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or key not in DRIVE_VARIABLES:
+            raise StudyError(f"--set {item!r}: expected NAME=QUANTITY with NAME in "
+                             f"{list(DRIVE_VARIABLES)}, e.g. --set \"r=48 mm\"")
+        fieldname = DRIVE_VARIABLES[key]
+        if fieldname not in names:
+            raise StudyError(f"--set {item!r}: {key} is not a free design variable of the "
+                             f"study (free: {[k for k, f in DRIVE_VARIABLES.items() if f in names]})")
+        try:
+            x[names.index(fieldname)] = to_si(value.strip(), DRIVE_UNITS[key][0])
+        except StudyError as exc:
+            raise StudyError(f"--set {item!r}: {exc}") from None
+    problem.space.check(x)
+    return x
+
+
+def cmd_evaluate(args) -> int:
+    runner = _runner(args)
+    try:
+        runner.baseline()
+        x = _parse_set(args.set, runner.study, runner.problem)
+        if x is not None:
+            rec = run_task(runner.text, runner.path, {"kind": "evaluate", "key": "design",
+                                                       "x": x.tolist()})
+            runner.store.put(rec)
+            runner.results.optimum = replace(rec, status="EVALUATED")
+        return _finish(runner, args, report=False)
+    finally:
+        runner.close()
+
+
+def cmd_optimize(args) -> int:
+    runner = _runner(args)
+    try:
+        runner.baseline()
+        runner.optimum()
+        return _finish(runner, args, report=False)
+    finally:
+        runner.close()
+
+
+def cmd_pareto(args) -> int:
+    runner = _runner(args)
+    try:
+        runner.baseline()
+        runner.optimum()
+        runner.pareto()
+        code = _finish(runner, args, report=False)
+        f = runner.results.front
+        if f is None or not np.any(f.success):
+            return EXIT_FAILED
+        return code
+    finally:
+        runner.close()
+
+
+def cmd_sensitivity(args) -> int:
+    runner = _runner(args)
+    try:
+        runner.baseline()
+        runner.optimum()
+        runner.sensitivity()
+        return _finish(runner, args, report=False)
+    finally:
+        runner.close()
+
+
+def cmd_run(args) -> int:
+    runner = _runner(args)
+    try:
+        study = runner.study
+        runner.baseline()
+        runner.optimum()
+        if study.pareto.enabled:
+            runner.pareto()
+        if study.sensitivity.enabled:
+            runner.sensitivity()
+        return _finish(runner, args, report=True)
+    finally:
+        runner.close()
+
+
+def cmd_report(args) -> int:
+    """The report and result files from the store only (nothing is computed)."""
+    runner = _runner(args, compute=False)
+    try:
+        if runner.store.get("baseline") is None:
+            raise StudyError(f"{runner.store.path}: no results of this study file (sha256 "
+                             f"{runner.study.hash[:12]}); run `pressopt run {args.study}` "
+                             "first")
+        runner.baseline()
+        runner.optimum()
+        st = runner.study
+        if st.pareto.enabled and "pareto/anchors" in runner.store:
+            runner.pareto()
+        if st.sensitivity.enabled:
+            runner.sensitivity()
+        return _finish(runner, args, report=True)
+    finally:
+        runner.close()
+
+
+def _add_evaluate(p):
+    _common(p, sweeps=False)
+    p.add_argument("--set", action="append", metavar="NAME=QUANTITY",
+                   help="evaluate this design too, beside the baseline (repeatable), "
+                        "e.g. --set \"r=48 mm\" --set \"phi=10 deg\"")
+
+
+def _add_check(p):
+    p.add_argument("study", metavar="STUDY.toml", help="the study file")
+    p.add_argument("-q", "--quiet", action="store_true", help="print nothing when it is valid")
+
+
+#: sub-command -> (add_args, run, help)   (STYLE.md 6)
+COMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int], str]] = {
+    "run": (_common, cmd_run,
+            "the whole study: baseline, optimum, Pareto front, sensitivity, report"),
+    "evaluate": (_add_evaluate, cmd_evaluate,
+                 "evaluate the baseline (and designs given with --set)"),
+    "optimize": (lambda p: _common(p, sweeps=False), cmd_optimize,
+                 "optimise from the start design"),
+    "pareto": (_common, cmd_pareto, "optimum, then the Pareto front"),
+    "sensitivity": (_common, cmd_sensitivity,
+                    "optimum, then constraint and parameter sensitivities, elasticities, "
+                    "screening"),
+    "report": (lambda p: _common(p, sweeps=False), cmd_report,
+               "write the report and result files from stored results (computes nothing)"),
+    "check": (_add_check, cmd_check, "validate a study file and exit"),
+}
+
+EPILOG = """\
+exit codes:
+  0    success
+  1    a solve failed (the optimum; with --strict also any Pareto point or re-solve)
+  2    usage or study error (the message names the file, key, value and what is allowed)
+  130  interrupted (finished tasks are kept: rerun with --resume)
+
+examples:
+  pressopt check studies/paper.toml
+  pressopt run studies/paper.toml                # writes reports/paper/report.html
+  pressopt run studies/paper.toml --workers 2 --resume
+  pressopt evaluate studies/paper.toml --set "r=48 mm" --set "l=240 mm"
+"""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # usage errors: exit 2 with the usage line
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_USAGE, f"pressopt: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="pressopt",
+        description="Design optimisation of mechanical press drives from a TOML study file: "
+                    "baseline evaluation, optimisation, Pareto fronts, sensitivity and an "
+                    "HTML report, with a results store that resumes.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"pressopt {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name, (add_args, run, help_) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_[0].upper() + help_[1:] + ".",
+                           epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+        add_args(p)
+        p.set_defaults(run=run)
+    return parser
+
+
+def main(argv: Iterable[str] | None = None) -> int:
+    """Entry point of the ``pressopt`` command; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(None if argv is None else list(argv))
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return args.run(args)
+    except StudyError as exc:
+        print(f"pressopt: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except PressoptError as exc:
+        print(f"pressopt: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("\npressopt: interrupted; the finished tasks are stored: rerun with --resume "
+              "to continue", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:  # pragma: no cover - `pressopt ... | head`
+        return EXIT_OK
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
