@@ -541,9 +541,13 @@ def solve(
         st.t_model += time.perf_counter() - t0
         rho = (phi_x - phi_t) / pred if not tiny else (
             1.0 if phi_t <= phi_x + ROUNDING * max(1.0, abs(phi_x)) else -1.0)
-        if rho < RHO_ACCEPT and opts.soc and pt_t is not None and model.p + model.K > 0:
+        # second-order correction: after a rejected step, or after a step that loses to the
+        # constraint curvature (violation grew; ratio below the expansion threshold)
+        worse = pt_t is not None and (rho < RHO_ACCEPT or (
+            rho < RHO_EXPAND and pt_t.viol.sum() > viol_x + tol))
+        if worse and opts.soc and model.p + model.K > 0 and not tiny:
             x_c, pt_c, phi_c = _soc(model, builder, pt, pt_t, q, res, cands, st)
-            if pt_c is not None and (phi_x - phi_c) / pred >= RHO_ACCEPT:
+            if pt_c is not None and phi_c < phi_t and (phi_x - phi_c) / pred >= RHO_ACCEPT:
                 x_t, pt_t, phi_t = x_c, pt_c, phi_c
                 rho = (phi_x - phi_t) / pred
         last_rho = float(rho)
