@@ -55,7 +55,8 @@ def paper_problem() -> DesignProblem:
 
 def run_nsga2(problem: DesignProblem, n_eval: int, seed: int, pop_size: int):
     """NSGA-II on the same bounds, constraints and objective function; returns
-    (F of the feasible non-dominated final points, X, evaluations used, seconds)."""
+    (F of the feasible non-dominated final points, X, evaluations used, wall and CPU
+    seconds)."""
     from pymoo.algorithms.moo.nsga2 import NSGA2
     from pymoo.core.problem import ElementwiseProblem
     from pymoo.optimize import minimize
@@ -78,15 +79,15 @@ def run_nsga2(problem: DesignProblem, n_eval: int, seed: int, pop_size: int):
                         dev - 0.01, -dev - 0.01]
 
     prob = Press3()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = minimize(prob, NSGA2(pop_size=pop_size), ("n_eval", n_eval), seed=seed,
                    verbose=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     pop = res.pop
     F, X, CV = pop.get("F"), pop.get("X"), pop.get("CV").ravel()
     feas = CV <= 0
     nd = pareto.nondominated(F, feas)
-    return F[nd], X[nd], prob.count, wall
+    return F[nd], X[nd], prob.count, wall, cpu
 
 
 def distinct(X: np.ndarray, scale: np.ndarray, rtol: float = 1e-5) -> int:
@@ -119,12 +120,13 @@ def main(argv=None) -> dict:
     }
     for f in fronts.values():
         f.wall_time += anc.wall_time  # each front pays for its anchors
+        f.cpu_time += anc.cpu_time
     t_scp = time.perf_counter() - t_start
     if args.factor < 1:
         raise SystemExit("--factor must be >= 1: NSGA-II gets at least the SCP evaluations")
     budget = int(np.ceil(args.factor * max(f.evaluations(gradient_cost=n)
                                            for f in fronts.values())))
-    F_ga, X_ga, n_ga, wall_ga = run_nsga2(problem, budget, args.seed, args.pop_size)
+    F_ga, X_ga, n_ga, wall_ga, cpu_ga = run_nsga2(problem, budget, args.seed, args.pop_size)
 
     # one normalisation and reference point for every front
     sets = {k: f.F[f.nondominated] for k, f in fronts.items()}
@@ -154,7 +156,7 @@ def main(argv=None) -> dict:
             "evaluations_grad_n": f.evaluations(gradient_cost=n),
             "evaluations_grad_1": f.evaluations(gradient_cost=1),
             "nfev": int(f.nfev.sum()), "njev": int(f.njev.sum()),
-            "wall_s": f.wall_time, "hypervolume": hv(sets[k]),
+            "wall_s": f.wall_time, "cpu_s": f.cpu_time, "hypervolume": hv(sets[k]),
             "worst_kkt": float(np.max(f.kkt)), "spacing": f.spacing(),
             "anchors": sweep, "plane": f.info.get("plane", ""),
             "eps_to_nsga2": float(moocore.epsilon_additive(norm(sets[k]), norm(F_ga))),
@@ -164,7 +166,7 @@ def main(argv=None) -> dict:
         "method": "NSGA-II", "points": len(F_ga), "solves_failed": 0,
         "nondominated": len(F_ga), "distinct": distinct(X_ga, SPACE.scale),
         "evaluations_grad_n": n_ga, "evaluations_grad_1": n_ga, "nfev": n_ga, "njev": 0,
-        "wall_s": wall_ga, "hypervolume": hv(F_ga), "worst_kkt": float("nan"),
+        "wall_s": wall_ga, "cpu_s": cpu_ga, "hypervolume": hv(F_ga), "worst_kkt": float("nan"),
         "spacing": float("nan"), "anchors": 0, "plane": "",
         "eps_to_nsga2": 0.0, "eps_nsga2_to": 0.0,
     })
@@ -173,15 +175,18 @@ def main(argv=None) -> dict:
           f"({args.factor:g} x SCP); SCP fronts took {t_scp:.1f} s in all")
     print(f"normalisation: ideal {ideal}, nadir {nadir} (non-dominated union); ref 1.1")
     hdr = (f"{'method':18s} {'pts':>4s} {'fail':>4s} {'nd':>4s} {'dist':>4s} "
-           f"{'evals(g=n)':>10s} {'evals(g=1)':>10s} {'wall s':>8s} {'HV':>8s} "
+           f"{'evals(g=n)':>10s} {'evals(g=1)':>10s} {'wall s':>8s} {'CPU s':>8s} {'HV':>8s} "
            f"{'worst KKT':>9s} {'eps+ ->GA':>9s} {'GA-> eps+':>9s}")
     print(hdr)
     for r in rows:
         print(f"{r['method']:18s} {r['points']:4d} {r['solves_failed']:4d} "
               f"{r['nondominated']:4d} {r['distinct']:4d} {r['evaluations_grad_n']:10d} "
-              f"{r['evaluations_grad_1']:10d} {r['wall_s']:8.1f} {r['hypervolume']:8.5f} "
+              f"{r['evaluations_grad_1']:10d} {r['wall_s']:8.1f} {r['cpu_s']:8.1f} "
+              f"{r['hypervolume']:8.5f} "
               f"{r['worst_kkt']:9.1e} {r['eps_to_nsga2']:9.2e} {r['eps_nsga2_to']:9.2e}")
-    print("evals(g=n): model evaluations with a gradient counted as n = 5 evaluations; "
+    print("evals(g=n): model evaluations with a gradient counted as n = 5 evaluations "
+          "(one more per SCP point: its objectives at the answer); CPU s: process time "
+          "(wall time depends on other load on the machine); "
           "eps+ ->GA: additive epsilon of the front against NSGA-II's (0: it weakly "
           "dominates NSGA-II's), GA-> eps+: the reverse")
     out = {"rows": rows, "ideal": ideal.tolist(), "nadir": nadir.tolist(),

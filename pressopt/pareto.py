@@ -275,9 +275,13 @@ class ParetoFront:
     payoff : ndarray, shape (n_obj, n_obj)
         Row ``k``: the objectives at anchor ``k`` [SI].
     nfev, njev : ndarray of int, shape (n,)
-        Model evaluations and gradient evaluations of each point (all its solves).
+        Model evaluations (the solver's, plus one for the objectives at the answer) and
+        gradient evaluations of each point (all its solves).
     wall_time : float
-        Seconds for the whole front (anchors included when it computed them).
+        Seconds for the whole front (anchors included when the sweep computed them,
+        not when they were given).
+    cpu_time : float
+        Process CPU seconds for the same (robust to other load on the machine).
     variables : tuple of str
     x_scale : ndarray, shape (n_var,), optional
     """
@@ -298,6 +302,7 @@ class ParetoFront:
     nfev: Array
     njev: Array
     wall_time: float = 0.0
+    cpu_time: float = 0.0
     variables: tuple[str, ...] = ()
     x_scale: Array | None = None
     info: dict = field(default_factory=dict)
@@ -513,7 +518,8 @@ def _solve(obj: Objectives, prob: Problem, x0: Array, opts: dict, n: int,
         f = np.full(obj.m, np.nan)
         return _Point(x, f, res, res.status, f"{res.message}; objectives: {exc}",
                       res.nfev, res.njev, kind, target)
-    return _Point(x, f, res, res.status, res.message, res.nfev, res.njev, kind, target)
+    # nfev + 1: the objectives evaluated once more at the answer
+    return _Point(x, f, res, res.status, res.message, res.nfev + 1, res.njev, kind, target)
 
 
 def _progress(total: int, desc: str, enabled: bool):
@@ -524,8 +530,12 @@ def _progress(total: int, desc: str, enabled: bool):
     return tqdm(total=total, desc=desc, leave=False)
 
 
+def _clock() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
 def _front(obj: Objectives, pts: list[_Point], method: str, utopia, nadir, payoff,
-           wall: float, metrics: bool, info: dict | None = None) -> ParetoFront:
+           t0: tuple[float, float], metrics: bool, info: dict | None = None) -> ParetoFront:
     mets = []
     for p in pts:
         mets.append(obj.metrics(p.x) if (metrics and obj.metrics is not None and p.ok) else {})
@@ -541,7 +551,9 @@ def _front(obj: Objectives, pts: list[_Point], method: str, utopia, nadir, payof
         targets=T, kinds=[p.kind for p in pts], utopia=np.asarray(utopia, float),
         nadir=np.asarray(nadir, float), payoff=np.asarray(payoff, float),
         nfev=np.array([p.nfev for p in pts], int), njev=np.array([p.njev for p in pts], int),
-        wall_time=wall, variables=tuple(obj.variables), x_scale=obj.x_scale,
+        wall_time=time.perf_counter() - t0[0],
+        cpu_time=time.process_time() - t0[1],
+        variables=tuple(obj.variables), x_scale=obj.x_scale,
         info=info or {},
     )
 
@@ -584,7 +596,7 @@ def anchors(problem, objectives: Sequence[str] | None = None, *, x0=None,
         ``method="anchors"``: point ``k`` is the anchor of objective ``k``; its result is
         the stage-2 solve (``info["stage1"]`` holds the stage-1 results).
     """
-    t0 = time.perf_counter()
+    t0 = _clock()
     obj = _as_objectives(problem, objectives)
     x0 = obj.x0 if x0 is None else np.asarray(x0, dtype=float)
     m, n = obj.m, obj.x0.size
@@ -628,7 +640,7 @@ def anchors(problem, objectives: Sequence[str] | None = None, *, x0=None,
         utopia = np.nanmin(both, axis=0) if okm.any() else np.full(m, np.nan)
         nadir = np.nanmax(np.where(okm[:, None], P, np.nan), axis=0) if okm.any() else \
             np.full(m, np.nan)
-    return _front(obj, pts, "anchors", utopia, nadir, P, time.perf_counter() - t0, metrics,
+    return _front(obj, pts, "anchors", utopia, nadir, P, t0, metrics,
                   {"stage1": [p.result for p in stage1], "stage1_F": F1})
 
 
@@ -721,7 +733,7 @@ def weighted_sum(problem, divisions: int | None = None, objectives: Sequence[str
     ParetoFront
         ``targets`` holds the lattice weights.
     """
-    t0 = time.perf_counter()
+    t0 = _clock()
     obj = _as_objectives(problem, objectives)
     H = _lattice_size(obj.m, divisions, n_points)
     anc = _get_anchors(obj, anchor_front, x0, augment, progress, solve_options)
@@ -739,8 +751,7 @@ def weighted_sum(problem, divisions: int | None = None, objectives: Sequence[str
     pts = _anchor_points(anc, np.eye(obj.m))
     pts += _sweep(obj, inner, np.eye(obj.m), starts, task, "weighted sum", progress)
     return _front(obj, pts, "weighted_sum", anc.utopia, anc.nadir, anc.payoff,
-                  time.perf_counter() - t0 + (anc.wall_time if anchor_front is None else 0),
-                  metrics)
+                  t0, metrics)
 
 
 def _lattice_size(m, divisions, n_points):
@@ -783,7 +794,7 @@ def epsilon_constraint(problem, levels: int = 5, objectives: Sequence[str] | Non
     ParetoFront
         ``targets`` holds the bounds [SI] of the constrained objectives (NaN for anchors).
     """
-    t0 = time.perf_counter()
+    t0 = _clock()
     obj = _as_objectives(problem, objectives)
     if levels < 1:
         raise StudyError(f"levels must be >= 1, got {levels}")
@@ -808,8 +819,7 @@ def epsilon_constraint(problem, levels: int = 5, objectives: Sequence[str] | Non
     starts = [(anc.X[k], anc.F[k]) for k in range(obj.m)]
     pts += _sweep(obj, grid, akeys, starts, task, "epsilon constraint", progress)
     return _front(obj, pts, "epsilon_constraint", anc.utopia, anc.nadir, anc.payoff,
-                  time.perf_counter() - t0 + (anc.wall_time if anchor_front is None else 0),
-                  metrics, {"primary": obj.names[p]})
+                  t0, metrics, {"primary": obj.names[p]})
 
 
 def _index(obj, name):
@@ -855,7 +865,7 @@ def nbi(problem, divisions: int | None = None, objectives: Sequence[str] | None 
         ``targets`` holds ``beta``; ``info["plane"]`` the plane used, ``info["d"]`` the
         direction.
     """
-    t0 = time.perf_counter()
+    t0 = _clock()
     obj = _as_objectives(problem, objectives)
     H = _lattice_size(obj.m, divisions, n_points)
     anc = _get_anchors(obj, anchor_front, x0, augment, progress, solve_options)
@@ -892,8 +902,7 @@ def nbi(problem, divisions: int | None = None, objectives: Sequence[str] | None 
     starts = [(anc.X[k], anc.F[k]) for k in range(m)]
     pts += _sweep(obj, inner, akeys, starts, task, "nbi", progress)
     return _front(obj, pts, "nbi", anc.utopia, anc.nadir, anc.payoff,
-                  time.perf_counter() - t0 + (anc.wall_time if anchor_front is None else 0),
-                  metrics, {"plane": use, "d": d})
+                  t0, metrics, {"plane": use, "d": d})
 
 
 def _nbi_problem(lifted: Problem, obj: Objectives, u, rng, d, target) -> Problem:
