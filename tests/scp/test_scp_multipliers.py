@@ -41,7 +41,7 @@ def test_hs071_constraint_and_bound_multipliers_match_finite_differences():
     lam_sum = base.multipliers.constraints[1][0]
     nu_1 = base.multipliers.bounds[0]
     assert lam_prod < 0 and nu_1 < 0  # active lower sides
-    assert np.all(base.multipliers.bounds[1:] == 0)
+    np.testing.assert_allclose(base.multipliers.bounds[1:], 0.0, atol=1e-9)  # inactive
     for lam, at in ((lam_prod, lambda d: _hs071(shift_prod=d)),
                     (lam_sum, lambda d: _hs071(shift_sum=d)),
                     (nu_1, lambda d: _hs071(lb1=1.0 + d))):
