@@ -490,6 +490,6 @@ def test_a_solution_on_the_other_assembly_branch_is_rejected():
     up, down = drawn(1.0), drawn(-1.0)
     assert up.configuration([0.3]).point("slide", up.slide[1])[0][1] > 0
     assert down.configuration([0.3]).point("slide", down.slide[1])[0][1] < 0
-    up._nodes = down._continuation()[:4] + (up._continuation()[4],)
+    up._nodes = down._continuation()[:5] + (up._continuation()[5],)
     with pytest.raises(BranchError, match="left the assembly branch"):
         up.configuration(np.linspace(0.1, 6.0, 7))

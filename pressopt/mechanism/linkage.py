@@ -28,11 +28,11 @@ A point drawn at ``p`` sits at ``w = (x, y) + R(phi) (p - o_b)``. Constraints
 
 Gruebler's count ``3 n_bodies - 2 n_joints`` must be 1 (and the equations must be
 independent: the rank is checked at the drawing). Positions come from Newton on
-``Phi = 0``: a coarse continuation (nodes every 30 deg at most, two fronts leaving
+``Phi = 0``: a coarse continuation (nodes every 45 deg at most, two fronts leaving
 the drawing forward and backward, third-order Taylor predictor and step control)
 follows the drawn branch over one revolution; then all requested angles are
-solved at once by batched Newton from the quintic Hermite interpolant of the
-nodes. With ``q' = dq/dpsi``: ``Phi_q q' = -Phi_psi``, ``Phi_q q'' = -gamma(q, q')``,
+solved at once by batched Newton from the septic Hermite interpolant of the
+nodes (values and three derivatives at both ends). With ``q' = dq/dpsi``: ``Phi_q q' = -Phi_psi``, ``Phi_q q'' = -gamma(q, q')``,
 ``Phi_q q''' = -gamma_3(q, q', q'')``. The branch is watched by the sign of
 ``det Phi_q`` (it changes only through a singular position) and by the distance of
 each solution from its predictor. The linear systems are solved in the body
@@ -107,13 +107,29 @@ GROUND = "ground"
 
 NEWTON_TOL = 1e-14  # closure residual / characteristic length that ends Newton
 NEWTON_MAX_ITER = 12
-STEP_MAX = math.pi / 6  # largest continuation step [rad] (30 deg)
+STEP_MAX = math.pi / 4  # largest continuation step [rad] (45 deg)
 STEP_MIN = 1e-7  # smallest continuation step before the closure is declared lost [rad]
 BRANCH_JUMP = 0.1  # |q - predictor| / (length x step) above which a step is refused
 SINGULAR_RATIO = 1e-6  # |det J| / prod(column norms) below which a position is singular
 FRICTION_TOL = 1e-13  # relative change of the multipliers that ends the friction iteration
 FRICTION_MAX_ITER = 200
 COMPLEX_STEP = 1e-30
+
+
+def _hermite_matrix(order: int) -> Array:
+    """Maps ``[f(0), f'(0), ..., f^(k)(0), f(1), ..., f^(k)(1)]`` to the coefficients of
+    the two-point Hermite polynomial of degree ``2k + 1`` on ``[0, 1]``."""
+    n = 2 * (order + 1)
+    A = np.zeros((n, n))
+    for j in range(order + 1):
+        for i in range(j, n):
+            c = math.factorial(i) / math.factorial(i - j)
+            A[j, i] = c * (1.0 if i == j else 0.0)  # at t = 0 only t^j survives
+            A[order + 1 + j, i] = c  # at t = 1
+    return np.linalg.inv(A)
+
+
+_HERMITE7 = _hermite_matrix(3)
 
 
 # ----- errors ----------------------------------------------------------------------
@@ -1138,7 +1154,7 @@ class Mechanism:
         at most ``STEP_MAX`` (third-order Taylor predictor, step control), solved in
         the same batched Newton calls. They meet half a revolution away, where they
         must find the same assembly. Returns ``(psi, q, q', q'',
-        sign det)`` at the nodes, ``psi`` from ``psi_ref - pi`` to ``psi_ref + pi``.
+        q''', sign det)`` at the nodes, ``psi`` from ``psi_ref - pi`` to ``psi_ref + pi``.
         """
         if self._nodes is not None:
             return self._nodes
@@ -1168,7 +1184,7 @@ class Mechanism:
         q3c = np.repeat(q3, 2, 0)
         step = np.array([STEP_MAX, STEP_MAX])
         left = np.array([np.pi, np.pi])
-        nodes = [[(psi0, q[0], q1[0], q2[0])], []]
+        nodes = [[(psi0, q[0], q1[0], q2[0], q3[0])], []]
         while np.any(left > 1e-12):
             act = np.flatnonzero(left > 1e-12)
             h = np.minimum(step[act], left[act]) * direction[act]
@@ -1193,7 +1209,7 @@ class Mechanism:
                 psi_c[f] += h[j]
                 left[f] -= abs(h[j])
                 qc[f], q1c[f], q2c[f], q3c[f] = qn[j], q1n[k], q2n[k], q3n[k]
-                nodes[f].append((psi_c[f], qn[j], q1n[k], q2n[k]))
+                nodes[f].append((psi_c[f], qn[j], q1n[k], q2n[k], q3n[k]))
                 step[f] = min(STEP_MAX, step[f] * (2.0 if it <= 4 else 1.0))
         # the fronts meet half a revolution away: the same assembly (angles modulo 2 pi)?
         d = (nodes[0][-1][1] - nodes[1][-1][1]).reshape(-1, 3)
@@ -1207,13 +1223,13 @@ class Mechanism:
                 f"bifurcation"
             )
         allnodes = nodes[1][::-1] + nodes[0]
-        self._nodes = tuple(np.array([n[i] for n in allnodes]) for i in range(4)) + (sgn0,)
+        self._nodes = tuple(np.array([n[i] for n in allnodes]) for i in range(5)) + (sgn0,)
         return self._nodes
 
     def _warm_nodes(self, other: Mechanism):
         """Nodes from those of a similar mechanism (one batched Newton), or None."""
         try:
-            opsi, oq, _, _, osgn = other._continuation()
+            opsi, oq, _, _, _, osgn = other._continuation()
         except (AssemblyError, ModelError):
             return None
         if len(other.bodies) != len(self.bodies) or other.m != self.m:
@@ -1235,8 +1251,8 @@ class Mechanism:
         had, sgn = lin.hadamard()
         if np.any(sgn != osgn) or np.any(had < SINGULAR_RATIO):
             return None
-        q1, q2, _, _ = self._derivs(J, q)
-        return opsi.copy(), q, q1, q2, osgn
+        q1, q2, q3, _ = self._derivs(J, q, order=3, lin=lin)
+        return opsi.copy(), q, q1, q2, q3, osgn
 
     def _diagnose(self, psi_c, h, qc, q1c, q2c, sgn0):
         """A continuation step failed at the smallest step: name the cause and raise.
@@ -1273,27 +1289,22 @@ class Mechanism:
 
     # ----- positions at arbitrary crank angles ------------------------------------------------
     def _seed(self, psi) -> Array:
-        """Predictor at real crank angles: quintic Hermite interpolation between the two
-        continuation nodes around each angle (from ``q``, ``q'``, ``q''`` at both)."""
-        nodes_psi, nq, nq1, nq2, _ = self._continuation()
+        """Predictor at real crank angles: septic Hermite interpolation between the two
+        continuation nodes around each angle (``q`` and three derivatives at both)."""
+        nodes_psi, nq, nq1, nq2, nq3, _ = self._continuation()
         psi = np.asarray(psi, dtype=float)
         p0 = nodes_psi[0]
         wrapped = p0 + np.mod(psi - p0, 2 * np.pi)
         k = np.clip(np.searchsorted(nodes_psi, wrapped) - 1, 0, len(nodes_psi) - 2)
-        dh = (nodes_psi[k + 1] - nodes_psi[k])[:, None, None]
-        t = (wrapped - nodes_psi[k])[:, None, None] / dh
-        t2, t3 = t * t, t * t * t
-        # quintic Hermite basis on [0, 1] (values, first and second derivatives at both ends)
-        h0 = 1 - 10 * t3 + 15 * t2 * t2 - 6 * t3 * t2
-        h1 = t - 6 * t3 + 8 * t2 * t2 - 3 * t3 * t2
-        h2 = 0.5 * (t2 - 3 * t3 + 3 * t2 * t2 - t3 * t2)
-        h3 = 0.5 * (t3 - 2 * t2 * t2 + t3 * t2)
-        h4 = -4 * t3 + 7 * t2 * t2 - 3 * t3 * t2
-        h5 = 10 * t3 - 15 * t2 * t2 + 6 * t3 * t2
-        pred = (h0 * nq[k] + h1 * dh * nq1[k] + h2 * dh * dh * nq2[k]
-                + h5 * nq[k + 1] + h4 * dh * nq1[k + 1] + h3 * dh * dh * nq2[k + 1])
+        dh = nodes_psi[k + 1] - nodes_psi[k]
+        t = (wrapped - nodes_psi[k]) / dh
+        w = (t[:, None] ** np.arange(8)) @ _HERMITE7  # (n, 8) weights of the data
+        h = dh[:, None, None]
+        data = (nq[k], h * nq1[k], h * h * nq2[k], h**3 * nq3[k],
+                nq[k + 1], h * nq1[k + 1], h * h * nq2[k + 1], h**3 * nq3[k + 1])
+        pred = sum(w[:, j, None, None] * d for j, d in enumerate(data))
         pred[:, self._ic - 1, 2] -= (psi - wrapped)
-        self._seed_step = np.minimum(t, 1 - t)[:, 0, 0] * dh[:, 0, 0]
+        self._seed_step = np.minimum(t, 1 - t) * dh
         return pred
 
     def _solve_real(self, psi) -> tuple[Array, Array, _Solver]:
@@ -1315,7 +1326,7 @@ class Mechanism:
     def _solve_fresh(self, psi) -> tuple[Array, Array, _Solver]:
         pred = self._seed(psi)
         q, F, J, ok, _ = self._newton(pred, psi, chord=1)
-        sgn0 = self._nodes[4]
+        sgn0 = self._nodes[5]
         if not np.all(ok):
             i = int(np.flatnonzero(~ok)[0])
             self._fail(psi[i], q[i:i + 1], F[i:i + 1], "Newton from the continuation does "
@@ -1399,9 +1410,9 @@ class Mechanism:
             y = self._slide_y(c)
             psi_c = psi - y[1] / y[2]  # one Newton step: the implicit derivative of y' = 0
             return DeadCentres(psi_c[0], psi_c[1], y[0][0], y[0][1])
-        nodes_psi, nq, nq1, nq2, _ = self._continuation()
-        y = self._slide_y(Configuration(nodes_psi, nq, nq1, nq2, None, None, self))
-        y1, y2 = y[1][:-1], y[2][:-1]  # the last node is the first one, a revolution on
+        nodes_psi, nq, nq1, nq2, nq3, _ = self._continuation()
+        y = self._slide_y(Configuration(nodes_psi, nq, nq1, nq2, nq3, None, self))
+        y1 = y[1][:-1]  # the last node is the first one, a revolution on
         flips = np.flatnonzero(np.sign(y1) != np.sign(np.roll(y1, -1)))
         if flips.size != 2:
             raise ModelError(
@@ -1413,37 +1424,30 @@ class Mechanism:
             psi = nodes_psi[0] + np.mod(psi - nodes_psi[0], 2 * np.pi)
             self._warm_dead = None
         else:
-            # start: the extremum of the quintic Hermite interpolant of y on the bracket
+            # start: the extremum of the septic Hermite interpolant of y on the bracket
             p0, dh = nodes_psi[flips], nodes_psi[flips + 1] - nodes_psi[flips]
-            a0, a1, a2 = y1[flips] * dh, y2[flips] * dh * dh, y[2][flips + 1] * dh * dh
-            b1, b0 = y[1][flips + 1] * dh, y[0][flips + 1] - y[0][flips]
-            t = np.clip(a0 / (a0 - b1), 0.0, 1.0)
-            for _ in range(8):  # Newton on the interpolant's derivative, in t
-                t2, t3, t4 = t * t, t**3, t**4
-                d1 = (a0 * (1 - 18 * t2 + 32 * t3 - 15 * t4)
-                      + a1 * 0.5 * (2 * t - 9 * t2 + 12 * t3 - 5 * t4)
-                      + a2 * 0.5 * (3 * t2 - 8 * t3 + 5 * t4)
-                      + b1 * (-12 * t2 + 28 * t3 - 15 * t4)
-                      + b0 * (30 * t2 - 60 * t3 + 30 * t4))
-                d2 = (a0 * (-36 * t + 96 * t2 - 60 * t3)
-                      + a1 * 0.5 * (2 - 18 * t + 36 * t2 - 20 * t3)
-                      + a2 * 0.5 * (6 * t - 24 * t2 + 20 * t3)
-                      + b1 * (-24 * t + 84 * t2 - 60 * t3)
-                      + b0 * (60 * t - 180 * t2 + 120 * t3))
+            data = np.stack([y[j][flips + e] * dh**j for e in (0, 1) for j in range(4)], axis=1)
+            coef = data @ _HERMITE7.T  # (2, 8): coefficients of t^0 .. t^7
+            d1c = coef[:, 1:] * np.arange(1, 8)
+            d2c = d1c[:, 1:] * np.arange(1, 7)
+            t = np.clip(y1[flips] / (y1[flips] - y[1][flips + 1]), 0.0, 1.0)
+            for _ in range(10):  # Newton on the interpolant's derivative, in t
+                d1 = np.sum(d1c * t[:, None] ** np.arange(7), axis=1)
+                d2 = np.sum(d2c * t[:, None] ** np.arange(6), axis=1)
                 t = np.clip(t - d1 / d2, 0.0, 1.0)
             psi = p0 + t * dh
-        for _ in range(30):
-            c = self.configuration(psi)
+        for _ in range(30):  # Halley on y'(psi) = 0
+            c = self.configuration(psi, order=3)
             y = self._slide_y(c)
-            step = y[1] / y[2]
+            step = y[1] / y[2] / (1 - 0.5 * y[1] * y[3] / (y[2] * y[2]))
             psi = psi - step
-            if np.all(np.abs(step) < 1e-8):
-                # quadratic convergence: the error left is ~ step^2; the height moves
-                # by y' (-step) + y'' step^2 / 2 = -y'' step^2 / 2
-                y = [y[0] - 0.5 * y[2] * step * step]
+            if np.all(np.abs(step) < 1e-5):
+                # cubic convergence: the error left is ~ step^3; the height at the new
+                # angle from its Taylor series
+                y = [y[0] - step * (y[1] - step / 2 * (y[2] - step / 3 * y[3]))]
                 break
         else:
-            raise ConvergenceError(f"dead centres of {self.name!r}: Newton did not converge")
+            raise ConvergenceError(f"dead centres of {self.name!r}: Halley did not converge")
         itdc = int(np.argmax(y[0]))
         # TDC in (-pi, pi], BDC after it within one revolution (as CrankSlider)
         ptdc = float(np.pi - np.mod(np.pi - psi[itdc], 2 * np.pi))
