@@ -31,8 +31,9 @@ independent: the rank is checked at the drawing). Positions come from Newton on
 ``Phi = 0``: a coarse continuation (nodes every 45 deg at most, two fronts leaving
 the drawing forward and backward, third-order Taylor predictor and step control)
 follows the drawn branch over one revolution; then all requested angles are
-solved at once by batched Newton from the septic Hermite interpolant of the
-nodes (values and three derivatives at both ends). With ``q' = dq/dpsi``: ``Phi_q q' = -Phi_psi``, ``Phi_q q'' = -gamma(q, q')``,
+solved at once by batched Newton (one full and one chord step) from the septic
+Hermite interpolant of the nodes (values and three derivatives at both ends).
+With ``q' = dq/dpsi``: ``Phi_q q' = -Phi_psi``, ``Phi_q q'' = -gamma(q, q')``,
 ``Phi_q q''' = -gamma_3(q, q', q'')``. The branch is watched by the sign of
 ``det Phi_q`` (it changes only through a singular position) and by the distance of
 each solution from its predictor. The linear systems are solved in the body
