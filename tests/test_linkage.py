@@ -493,3 +493,16 @@ def test_a_solution_on_the_other_assembly_branch_is_rejected():
     up._nodes = down._continuation()[:5] + (up._continuation()[5],)
     with pytest.raises(BranchError, match="left the assembly branch"):
         up.configuration(np.linspace(0.1, 6.0, 7))
+
+
+def test_pressure_angle_of_the_crank_slider_is_the_rod_angle():
+    r, l, e = 0.05, 0.2, 0.006
+    d = crank_slider(r=r, l=l, e=e)
+    theta = np.linspace(0, 2 * np.pi, 361)
+    got = d.pressure_angle(d.kinematics(theta, OMEGA))
+    want = CrankSlider(r, l, e).kinematics(theta, OMEGA).pressure_angle
+    assert rel_err(got, want) < 1e-12
+    assert abs(np.max(got) - CrankSlider(r, l, e).max_pressure_angle) < 1e-4
+    for name in ("knuckle", "six_bar"):  # the defaults keep the slide link near the axis
+        ang = DRIVES[name].pressure_angle(DRIVES[name].kinematics(THETA, OMEGA))
+        assert 0 <= np.min(ang) and np.max(ang) < np.radians(30)

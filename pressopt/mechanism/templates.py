@@ -139,6 +139,7 @@ class LinkageDrive:
 
     VARIABLES: tuple[DesignVariable, ...] = ()
     OPTIONS: dict = {}
+    SLIDE_LINK: tuple[str, str, str] = ("rod", "A", "B")  # body, its other pin, slide pin
 
     def __init__(self, **values):
         names = [v.name for v in self.VARIABLES]
@@ -234,6 +235,20 @@ class LinkageDrive:
     def inverse_dynamics(self, theta, omega, psi_ddot=0.0, friction=True) -> LinkageDynamics:
         """Torque, reactions and powers (see :meth:`Mechanism.inverse_dynamics`)."""
         return self.mechanism.inverse_dynamics(theta, omega, psi_ddot, friction)
+
+    def pressure_angle(self, kin: LinkageKinematics) -> Array:
+        """Angle between the link that drives the slide and the slide axis [rad], (n,).
+
+        The link from its other pin to the slide pin (``SLIDE_LINK``), against the
+        vertical guide; complex-safe (for derivatives through ``outputs``).
+        """
+        body, j_from, j_to = self.SLIDE_LINK
+        m = kin.config.mechanism
+        at = {n: j.at for n, j in zip(m.joint_names, m.joints, strict=True)}
+        p = kin.config.point(body, at[j_from])[0]
+        q = kin.config.point(body, at[j_to])[0]
+        dx, dy = q[0] - p[0], q[1] - p[1]
+        return np.arcsin(np.sqrt(dx * dx) / np.sqrt(dx * dx + dy * dy))
 
     def sensitivities(self, theta, omega, outputs=None, friction=True):
         """Outputs and their exact derivatives with respect to the design variables.
@@ -342,6 +357,7 @@ class KnuckleJointDrive(LinkageDrive):
         DesignVariable("x_s", 0.1119, -1.5, 1.5, "mm", "slide guide line x = x_s"),
     )
     OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "link_density": 40.0, "knee_side": -1.0}
+    SLIDE_LINK = ("lower", "K2", "S")
 
     def build(self, x=None, warm: Mechanism | None = None) -> Mechanism:
         r, l, a, b, xg, yg, xs = self.x if x is None else x
@@ -402,6 +418,7 @@ class SixBarDrive(LinkageDrive):
         DesignVariable("x_s", -0.067, -1.5, 1.5, "mm", "slide guide line x = x_s"),
     )
     OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "link_density": 40.0, "lever_side": -1.0}
+    SLIDE_LINK = ("rod", "C", "S")
 
     def build(self, x=None, warm: Mechanism | None = None) -> Mechanism:
         r, l, g1, g2, gamma, xg, yg, L, xs = self.x if x is None else x
