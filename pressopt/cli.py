@@ -809,10 +809,15 @@ def write_report(runner: Runner) -> Path | None:
         return None
     R = runner.results
     base_x = np.asarray(R.baseline.x, dtype=float)
+    front = R.front
+    if front is not None and tuple(front.objectives) != ("delta_a", "delta_v", "p_loss"):
+        runner.out.info(f"the report draws fronts of all three objectives; this front of "
+                        f"{list(front.objectives)} is in front.csv and results.json only")
+        front = None
     ctx_args = dict(
         study_name=runner.study.name, study_hash=runner.study.hash, version=_version(),
         study_text=runner.study.text, problem=runner.problem, baseline_x=base_x,
-        optimum=R.optimum.payload if R.optimum is not None else None, front=R.front,
+        optimum=R.optimum.payload if R.optimum is not None else None, front=front,
         sensitivity=R.sensitivity, elasticities=_elasticity_table(R.elasticities),
         screening=R.screening, paper_figures=paper_figures(runner), output_dir=runner.output,
     )

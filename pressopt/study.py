@@ -772,7 +772,7 @@ def _check_whole(study: Study, file: str) -> None:
     for i, st in enumerate(study.stations):
         if st.load is None:
             continue
-        h = float(np.max(st.load.heights))
+        h = float(st.load.contact_height)
         if not h < stroke_min:
             raise StudyError(
                 f"{file}: stations[{i}].load: the load acts up to {h * 1e3:.6g} mm above BDC, "

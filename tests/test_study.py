@@ -1,0 +1,294 @@
+"""Study files (pressopt.study): parsing, every validation error, the paper study's problem."""
+
+import hashlib
+import re
+import sys
+from dataclasses import astuple
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pressopt.errors import StudyError
+from pressopt.study import check_parameters, load_study, parse_study
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "studies" / "paper.toml"
+RPM = np.pi / 30
+
+MINIMAL = """\
+name = "mini"
+[drive]
+kind = "crank_slider"
+r = "50 mm"
+l = "200 mm"
+e = "6 mm"
+speed = "250 rpm"
+phi = "0 deg"
+[masses]
+slide = "12 kg"
+[[stations]]
+name = "blank"
+load = { kind = "blanking", peak_force = "12 kN", thickness = "1.5 mm", contact_height = "4 mm" }
+[constraints.rod_ratio_min]
+bound = 3.0
+[design.r]
+bounds = ["45 mm", "55 mm"]
+[design.l]
+bounds = ["150 mm", "300 mm"]
+"""
+
+
+def study(text: str = MINIMAL, name: str = "mini.toml"):
+    return parse_study(text, name)
+
+
+def replace_line(text: str, old: str, new: str) -> str:
+    assert old in text, old
+    return text.replace(old, new, 1)
+
+
+# ----- the paper study -------------------------------------------------------------------
+def test_paper_study_builds_the_source_studys_problem():
+    sys.path.insert(0, str(ROOT / "studies"))
+    import paper_baseline as pb
+
+    s = load_study(PAPER)
+    assert s.name == "paper" and s.output == Path("reports/paper")
+    assert s.hash == hashlib.sha256(PAPER.read_bytes()).hexdigest()
+    d = s.drive
+    assert (d.kind, d.r, d.l, d.e, d.phi) == ("crank_slider", 0.05, 0.2, 0.006, 0.0)
+    assert d.omega == pytest.approx(250 * RPM, rel=1e-15)
+    # the paper_baseline assumptions, with the rod mass following l^2 (MODEL.md)
+    np.testing.assert_allclose(astuple(s.masses), astuple(pb.MASSES.with_(rod_exponent=2.0)),
+                               rtol=1e-15)
+    np.testing.assert_allclose(astuple(s.friction), astuple(pb.FRICTION), rtol=1e-15)
+    assert [st.name for st in s.stations] == ["pierce", "blank", "form"]
+    assert [st.index for st in s.stations] == [0, 1, 2]
+    h = np.linspace(0, 0.013, 501)
+    for ours, theirs in zip(s.stations, pb.STATIONS, strict=True):
+        assert type(ours.load) is type(theirs.load)
+        np.testing.assert_allclose(ours.load.force(h), theirs.load.force(h), rtol=0, atol=1e-9)
+    p = s.problem()
+    assert p.space.names == ("r", "l", "e", "omega", "phi")
+    np.testing.assert_allclose(p.space.lower, [0.045, 0.15, 0.0, 237.5 * RPM, 0.0])
+    np.testing.assert_allclose(p.space.upper, [0.055, 0.40, 0.012, 262.5 * RPM, np.radians(30)])
+    assert p.weights == {"delta_a": 1.0, "delta_v": 1.0, "p_loss": 1.0}
+    np.testing.assert_allclose(p.window, np.radians([60.0, 120.0]))
+    kinds = {c.kind: c for c in p.constraints}
+    assert set(kinds) == {"rod_ratio_min", "stroke_tolerance", "feed_window_min"}  # enabled only
+    assert kinds["rod_ratio_min"].bound == 3.0
+    assert kinds["stroke_tolerance"].bound == pytest.approx(0.01)
+    assert kinds["feed_window_min"].bound == pytest.approx(np.radians(230))
+    assert kinds["feed_window_min"].height == pytest.approx(0.015)
+    x0 = s.start()
+    np.testing.assert_allclose(x0, [0.05, 0.2, 0.006, 250 * RPM, 0.0])
+    assert p.objective(x0) == pytest.approx(3.0)  # normalised by the baseline
+    assert p.base.stroke == pytest.approx(0.10005, abs=1e-5)  # MODEL.md: 100.05 mm
+    assert p.violation(x0) == 0.0  # the baseline is feasible
+    assert s.source_figures and s.pareto.enabled and s.sensitivity.enabled
+    assert s.solver.backend == "clarabel"
+
+
+def test_paper_rod_mass_follows_its_length():
+    """Exponent 2 (a rod sized against buckling): doubling l quadruples the rod mass."""
+    s = load_study(PAPER)
+    assert s.masses.rod_mass(0.4) == pytest.approx(4 * s.masses.rod_mass(0.2))
+    assert s.masses.crank_mass(0.1) == pytest.approx(2 * s.masses.crank_mass(0.05))
+
+
+def test_minimal_study_defaults_and_units():
+    s = study()
+    assert s.name == "mini" and s.output_dir() == Path("reports/mini")
+    assert s.output_dir("elsewhere") == Path("elsewhere")
+    assert {v.name: v.fixed for v in s.variables} == {"r": False, "l": False}
+    assert s.problem().space.names == ("r", "l")
+    assert s.pareto.method == "weighted_sum" and s.pareto.points == 12
+    assert s.sensitivity.relax == 0.1 and s.sensitivity.parameters is None
+    assert s.masses.slide == 12.0 and s.friction.is_zero
+    assert s.weights == {"delta_a": 1.0, "delta_v": 1.0, "p_loss": 1.0}
+
+
+def test_units_are_converted_once():
+    text = replace_line(MINIMAL, 'r = "50 mm"', 'r = "5 cm"')
+    text = replace_line(text, 'speed = "250 rpm"', 'speed = "26.25 rad/s"')
+    text += '[constraints.stroke_tolerance]\nbound = "1 %"\ntarget = "0.1 m"\n'
+    text += '[constraints.rated_force_min]\nbound = "20 tonf"\ntorque_capacity = "1.2 kN*m"\n'
+    s = study(text)
+    assert s.drive.r == pytest.approx(0.05) and s.drive.omega == 26.25
+    c = {c.kind: c for c in s.constraints}
+    assert c["stroke_tolerance"].bound == pytest.approx(0.01)
+    assert c["stroke_tolerance"].target == pytest.approx(0.1)
+    assert c["rated_force_min"].bound == pytest.approx(20 * 9806.65)
+    assert c["rated_force_min"].torque_capacity == pytest.approx(1200.0)
+
+
+def test_start_fixed_and_tabulated_load():
+    text = MINIMAL + '[design.phi]\nfixed = true\n[design.e]\nbounds = ["0 mm", "10 mm"]\n' \
+                     'start = "2 mm"\n'
+    text = replace_line(
+        text, 'load = { kind = "blanking", peak_force = "12 kN", thickness = "1.5 mm", '
+              'contact_height = "4 mm" }',
+        'load = { kind = "table", heights = ["0 mm", "2 mm", "4 mm"], '
+        'forces = ["5 kN", "3 kN", "0 kN"] }')
+    s = study(text)
+    assert s.problem().space.names == ("r", "l", "e")
+    np.testing.assert_allclose(s.start(), [0.05, 0.2, 0.002])
+    assert s.stations[0].load.force(np.array([0.002]))[0] == pytest.approx(3000.0)
+
+
+def test_hash_is_of_the_file_bytes(tmp_path):
+    f = tmp_path / "mini.toml"
+    f.write_text(MINIMAL)
+    a = load_study(f)
+    f.write_text(MINIMAL + "# a comment\n")
+    b = load_study(f)
+    assert a.hash != b.hash and len(a.hash) == 64
+    assert b.hash == hashlib.sha256(f.read_bytes()).hexdigest()
+
+
+# ----- every validation error ---------------------------------------------------------
+A = 'load = { kind = "blanking", peak_force = "12 kN", thickness = "1.5 mm", contact_height = "4 mm" }'
+BAD = [
+    # (old, new, words)
+    ('name = "mini"', 'name = "mini"\ncolour = "red"',
+     r"mini.toml: unknown key 'colour' in the top level; allowed keys: \[.*'drive'.*\]"),
+    ('e = "6 mm"', 'e = "6 mm"\nstroke = "100 mm"',
+     r"unknown key 'drive.stroke' in \[drive\]; allowed keys: \['e', 'kind', 'l', 'phi', "
+     r"'r', 'speed'\]"),
+    ('r = "50 mm"\n', '', r"mini.toml: drive.r is missing"),
+    ('kind = "crank_slider"', 'kind = "knuckle"',
+     r"drive.kind = \"knuckle\": allowed: \['crank_slider'\]"),
+    ('r = "50 mm"', 'r = "50 rpm"', r"drive.r = \"50 rpm\": .*dimension rad/s, expected m"),
+    ('r = "50 mm"', 'r = 50', r"drive.r = 50: needs a unit: .*\"50 mm\""),
+    ('r = "50 mm"', 'r = "50 furlong"', r"drive.r = \"50 furlong\": unknown unit 'furlong'"),
+    ('r = "50 mm"', 'r = "fifty mm"', r"drive.r = \"fifty mm\": .*does not start with a number"),
+    ('r = "50 mm"', 'r = "-5 mm"', r"drive.r = \"-5 mm\": must be > 0 mm"),
+    ('speed = "250 rpm"', 'speed = "0 rpm"', r"drive.speed = \"0 rpm\": must be > 0 rpm"),
+    ('phi = "0 deg"', 'phi = "270 deg"', r"drive.phi = \"270 deg\": must be <= 180 deg"),
+    ('l = "200 mm"', 'l = "50 mm"',
+     r"drive.l = \"50 mm\": the drive cannot assemble: needs l > r \+ \|e\| = 56 mm"),
+    ('[masses]\nslide = "12 kg"', '[masses]\nslide = "-1 kg"', r"masses.slide .*>= 0 kg"),
+    ('[masses]\nslide = "12 kg"', '[masses]\nslide = "12 kg"\nrod_exponent = 9',
+     r"masses.rod_exponent = 9: must be <= 4"),
+    ('[masses]\nslide = "12 kg"', '[masses]\nslide = "12 kg"\nflywheel = "2 kg"',
+     r"masses.flywheel = \"2 kg\": .*expected kg\*m\^2"),
+    ('[masses]', '[friction]\nguide = 1.5\n[masses]', r"friction.guide = 1.5: must be <= 1"),
+    (A, A.replace('"blanking"', '"punching"'),
+     r"stations\[0\].load.kind = \"punching\": allowed: \['blanking', 'drawing', 'table'\]"),
+    (A, A.replace('thickness = "1.5 mm", ', ''), r"stations\[0\].load.thickness is missing"),
+    (A, A.replace('"4 mm"', '"0.5 mm"'),
+     r"stations\[0\].load = \{...\}: not a valid blanking load: blank: contact_height"),
+    (A, A.replace('"4 mm"', '"120 mm"'),
+     r"stations\[0\].load: the load acts up to 120 mm above BDC, more than the smallest stroke"),
+    (A, A + '\nspeed = 3', r"unknown key 'stations\[0\].speed' in \[stations\[0\]\]"),
+    (A, A + '\n[[stations]]\nindex = 0',
+     r"stations\[1\].index = 0: stations 0 and 1 have the same phase index"),
+    ('name = "mini"', 'name = "my study"', r"name = \"my study\": use letters, digits"),
+    ('bound = 3.0', 'bound = "3 mm"',
+     r"constraints.rod_ratio_min.bound = \"3 mm\": .*dimension m, expected 1"),
+    ('bound = 3.0', 'bound = 0.0', r"constraints.rod_ratio_min.bound = 0.0: must be > 0"),
+    ('bound = 3.0', 'bound = 3.0\nheight = "4 mm"',
+     r"unknown key 'constraints.rod_ratio_min.height' in \[constraints.rod_ratio_min\]; "
+     r"allowed keys: \['bound', 'enabled'\]"),
+    ('bound = 3.0', 'bound = 3.0\nenabled = "yes"',
+     r"constraints.rod_ratio_min.enabled = \"yes\": must be true or false"),
+    ('[constraints.rod_ratio_min]', '[constraints.max_speed]',
+     r"unknown constraint 'constraints.max_speed'; allowed: \["),
+    ('[constraints.rod_ratio_min]\nbound = 3.0',
+     '[constraints.rated_force_min]\nbound = "20 kN"',
+     r"constraints.rated_force_min.torque_capacity is missing"),
+    ('[constraints.rod_ratio_min]\nbound = 3.0',
+     '[constraints.feed_window_min]\nbound = "200 deg"\nheight = "95 mm"',
+     r"constraints.feed_window_min.height = 95 mm is not inside the smallest stroke"),
+    ('bounds = ["45 mm", "55 mm"]', 'bounds = ["60 mm", "40 mm"]',
+     r"design.r.bounds = \['60 mm', '40 mm'\]: lower bound 60 mm must be below the upper "
+     r"bound 40 mm"),
+    ('bounds = ["45 mm", "55 mm"]', 'bounds = ["50 mm", "50 mm"]', r"use fixed = true"),
+    ('bounds = ["45 mm", "55 mm"]', 'bounds = ["45 mm"]',
+     r"design.r.bounds = \['45 mm'\]: must be a list of two quantities"),
+    ('bounds = ["45 mm", "55 mm"]', 'bounds = ["52 mm", "55 mm"]',
+     r"design.r.bounds = .*the drive's r = 50 mm \(drive.r\) is outside these bounds"),
+    ('bounds = ["45 mm", "55 mm"]', 'bounds = ["45 mm", "55 mm"]\nstart = "58 mm"',
+     r"design.r.start = \"58 mm\": the start is outside the bounds \[45, 55\] mm"),
+    ('bounds = ["45 mm", "55 mm"]', 'bounds = ["45 mm", "55 mm"]\nfixed = true\nstart = "48 mm"',
+     r"design.r.start = \"48 mm\": a fixed variable keeps the drive's value"),
+    ('bounds = ["45 mm", "55 mm"]', 'bounds = ["45 mm", "55 mm"]\nstep = "1 mm"',
+     r"unknown key 'design.r.step' in \[design.r\]; allowed keys: \['bounds', 'fixed', "
+     r"'scale', 'start'\]"),
+    ('[design.r]', '[design.omega]\nbounds = ["200 rpm", "300 rpm"]\n[design.r]',
+     r"unknown design variable 'design.omega'; allowed: \['r', 'l', 'e', 'speed', 'phi'\]"),
+    ('bounds = ["150 mm", "300 mm"]', 'bounds = ["50 mm", "300 mm"]',
+     r"the design box holds drives that cannot assemble: the shortest rod l = 50 mm must "
+     r"exceed the largest r \+ \|e\| = 61 mm"),
+    ('bounds = ["150 mm", "300 mm"]', 'bounds = ["150 mm", "300 mm"]\n[design.speed]\n'
+                                      'bounds = ["200 rpm", "300 rpm"]\nfixed = "no"',
+     r"design.speed.fixed = \"no\": must be true or false"),
+    ('[design.r]\nbounds = ["45 mm", "55 mm"]\n[design.l]\nbounds = ["150 mm", "300 mm"]',
+     '[design.r]\nfixed = true', r"\[design\] has no free variable"),
+    ('[design.r]\nbounds = ["45 mm", "55 mm"]', '[design.r]',
+     r"design.r.bounds is missing: a free design variable needs bounds"),
+    ('name = "mini"', 'name = "mini"\n[objectives]\nweights = { delta_x = 1 }',
+     r"unknown key 'objectives.weights.delta_x' in \[objectives.weights\]; allowed keys: "
+     r"\['delta_a', 'delta_v', 'p_loss'\]"),
+    ('name = "mini"', 'name = "mini"\n[objectives]\nweights = { delta_a = 0 }',
+     r"at least one weight must be > 0"),
+    ('name = "mini"', 'name = "mini"\n[objectives]\nweights = { delta_a = -1 }',
+     r"objectives.weights.delta_a = -1: must be >= 0"),
+    ('name = "mini"', 'name = "mini"\n[objectives]\nwindow = ["60 deg", "200 deg"]',
+     r"objectives.window = \[60 deg, 200 deg\]: must lie in the baseline's down-stroke"),
+    ('name = "mini"', 'name = "mini"\n[objectives]\nwindow = ["120 deg", "60 deg"]',
+     r"objectives.window = .*needs 0 deg <= start < end"),
+    ('name = "mini"', 'name = "mini"\n[objectives]\nnormalisation = "utopia"',
+     r"objectives.normalisation = \"utopia\": must be \"baseline\" or a table"),
+    ('name = "mini"', 'name = "mini"\n[solver]\nbackend = "gurobi"',
+     r"solver.backend = \"gurobi\": allowed: \['clarabel', 'osqp'\]"),
+    ('name = "mini"', 'name = "mini"\n[solver]\ntol = -1e-8', r"solver.tol = -1e-08: must be > 0"),
+    ('name = "mini"', 'name = "mini"\n[solver]\nmax_iter = 20.5',
+     r"solver.max_iter = 20.5: must be an integer"),
+    ('name = "mini"', 'name = "mini"\n[pareto]\nmethod = "nsga2"',
+     r"pareto.method = \"nsga2\": allowed: \['weighted_sum', 'epsilon'\]"),
+    ('name = "mini"', 'name = "mini"\n[pareto]\npoints = 1', r"pareto.points = 1: must be >= 2"),
+    ('name = "mini"', 'name = "mini"\n[pareto]\nobjectives = ["delta_a", "delta_a"]',
+     r"pareto.objectives = .*needs two or three different objectives"),
+    ('name = "mini"', 'name = "mini"\n[pareto]\nobjectives = ["delta_a", "torque"]',
+     r"unknown objective 'torque'"),
+    ('name = "mini"', 'name = "mini"\n[sensitivity]\nrelax = 2.0',
+     r"sensitivity.relax = 2.0: must be <= 1"),
+    ('name = "mini"', 'name = "mini"\n[sensitivity]\nscreening = 1',
+     r"sensitivity.screening = 1: Morris screening needs >= 2 trajectories"),
+    ('name = "mini"', 'name = "mini"\n[output]\ndir = "x"',
+     r"unknown key 'output.dir' in \[output\]; allowed keys: \['folder'\]"),
+    ('name = "mini"', 'name = "mini"\n[report]\nsource_figures = 1',
+     r"report.source_figures = 1: must be true or false"),
+    ('name = "mini"', 'name = "mini"\n[[reference]]\nquantity = "x"\nmetric = "stroke"\n'
+                      'value = "96 rpm"',
+     r"reference\[0\].value = \"96 rpm\": .*expected m"),
+    ('name = "mini"', 'name = "mini"\npareto = 3', r"pareto = 3: must be a table"),
+    ('name = "mini"', 'name = "mini" x', r"mini.toml: not valid TOML: "),
+]
+
+
+@pytest.mark.parametrize("old, new, words", BAD, ids=[w[:40] for _, _, w in BAD])
+def test_every_mistake_is_named(old, new, words):
+    with pytest.raises(StudyError, match=words) as err:
+        study(replace_line(MINIMAL, old, new))
+    assert str(err.value).startswith("mini.toml: ")
+
+
+def test_missing_and_unreadable_files(tmp_path):
+    with pytest.raises(StudyError, match=r"nothere.toml: no such study file"):
+        load_study(tmp_path / "nothere.toml")
+    with pytest.raises(StudyError, match=r"is a directory"):
+        load_study(tmp_path)
+    f = tmp_path / "bin.toml"
+    f.write_bytes(b"\xff\xfe name")
+    with pytest.raises(StudyError, match=r"bin.toml: not UTF-8"):
+        load_study(f)
+
+
+def test_sensitivity_bad_parameter_raises():
+    s = study(MINIMAL + '[sensitivity]\nparameters = ["masses.slide", "masses.colour"]\n')
+    with pytest.raises(StudyError, match=re.escape(
+            'mini.toml: sensitivity.parameters[1] = "masses.colour": unknown parameter')):
+        check_parameters(s, s.problem())
