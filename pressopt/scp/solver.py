@@ -39,6 +39,7 @@ STEER_NOISE = 1e-9  # relative reduction of the violation below which the QP can
 MU_INIT, MU_GROW, MU_MARGIN = 1.0, 10.0, 2.0  # penalty start, growth, margin over |lambda|
 MU_MAX = 1e8  # beyond this the QP is ill-conditioned (objective/penalty ratio ~ 1e-8)
 INFEAS_TOL = 1e-6  # stationarity of the l1 violation (scaled) that declares local infeasibility
+INFEAS_STALL = 2  # ... after this many accepted steps without a decrease of the violation
 ROWGEN_ROUNDS = 20  # rounds of row generation per QP
 PRED_CONVERGED = 1e-2  # predicted merit decrease, relative to tol, allowed at convergence
 PRED_TINY = 1e-12  # relative predicted reduction below which the ratio test is rounding noise
@@ -294,7 +295,7 @@ def _kkt(model: Model, pt: Point, q: QPData, res: QPResult, bsides: tuple[Array,
     # a box multiplier is a bound multiplier only where that side of the box is the bound
     nu_b = np.where(((nu < 0) & bsides[0]) | ((nu > 0) & bsides[1]), nu, 0.0)
     y = res.y_sig
-    stat_d = pt.g + q.G.T @ y + pt.A.T @ res.lam + nu_b
+    stat_d = q.g + q.G.T @ y + q.A.T @ res.lam + nu_b
     stat_e = q.w - np.bincount(sh.slot_family.astype(int), y, sh.K) + sh.E_soft.T @ res.lam
     stat = float(np.abs(np.concatenate([stat_d, stat_e])).max(initial=0.0))
     feas = float(pt.viol.max(initial=0.0))
@@ -439,6 +440,7 @@ def solve(
     nit = 0
     eval_failures = 0
     infeas_reason = ""
+    viol_seen = [float(pt.viol.sum())]  # l1 violation at the accepted points
     last_rho = np.nan
     last_step = 0.0
 
@@ -478,7 +480,15 @@ def solve(
                     best_lin = float(rf.s.sum())
                     # stationarity of the l1 violation: the KKT residual of the feasibility QP
                     kf = _kkt(model, pt, qf, rf, (blo_on, bhi_on), builder)
-                    if best_lin > tol and kf.stationarity <= max(tol, INFEAS_TOL):
+                    # locally infeasible: the linearisation cannot reduce the violation, not
+                    # for want of trust region, and the last steps did not reduce it either
+                    # (a first-order critical point of the violation may be a maximum of it)
+                    stalled = len(viol_seen) > INFEAS_STALL and (
+                        viol_seen[-INFEAS_STALL - 1] - viol_x
+                        <= INFEAS_TOL * max(1.0, viol_x))
+                    if (best_lin > tol and stalled
+                            and viol_x - best_lin <= INFEAS_TOL * max(1.0, viol_x)
+                            and kf.stationarity <= max(tol, INFEAS_TOL)):
                         status = Status.INFEASIBLE
                         infeas_reason = (f"the l1 violation is stationary (residual "
                                          f"{kf.stationarity:.1e})")
@@ -571,6 +581,7 @@ def solve(
                     model, pt, res, q, cands, builder)
                 B = _bfgs(B, s_step, yv)
             pt = pt_t
+            viol_seen.append(float(pt.viol.sum()))
             if pt.viol.sum() < best[0]:
                 best = (pt.viol.sum(), pt)
             if callback is not None:

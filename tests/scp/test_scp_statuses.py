@@ -95,8 +95,8 @@ def test_locally_infeasible_problem_reports_the_least_violation():
         assert not res.success
         assert "infeasible" in res.message
         # least violation 3 - sqrt(2) of the line, on the circle at the diagonal
-        assert abs(res.max_violation - (3 - np.sqrt(2))) < 1e-4
-        assert abs(res.x[0] - res.x[1]) < 1e-3
+        assert abs(res.max_violation - (3 - np.sqrt(2))) < 1e-6
+        np.testing.assert_allclose(res.x, [np.sqrt(0.5)] * 2, atol=1e-6)
 
 
 def test_iteration_limit_is_reported():
