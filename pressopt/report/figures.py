@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from itertools import combinations
 from typing import Any
 
 import numpy as np
@@ -41,9 +42,11 @@ __all__ = [
     "allowable_figure",
     "energy_figure",
     "convergence_figure",
+    "objective_axis",
     "pareto_3d_figure",
     "pareto_2d_figure",
     "parallel_figure",
+    "parameter_figure",
     "elasticity_figure",
     "screening_figure",
 ]
@@ -64,15 +67,6 @@ VARIABLE_LABELS = {
     "omega": ("crank speed ω", "rpm"),
     "phi": ("phase angle φ between stations", "deg"),
 }
-#: objective -> (axis label with unit)
-OBJECTIVE_LABELS = {
-    "delta_a": "Δa, peak |a| [m/s²]",
-    "delta_v": "Δv, K_v over the working window [1]",
-    "p_loss": "P_loss, friction + flywheel energy per cycle [J]",
-}
-OBJECTIVE_SHORT = {"delta_a": "Δa [m/s²]", "delta_v": "Δv [1]", "p_loss": "P_loss [J]"}
-OBJECTIVE_NAMES = {"delta_a": ("Δa, peak |a|", "m/s²"), "delta_v": ("Δv, K_v in the window", "1"),
-                   "p_loss": ("P_loss, friction + flywheel energy", "J")}
 OBJECTIVES = ("delta_a", "delta_v", "p_loss")
 
 #: metric -> (label, display unit, factor from SI)
@@ -450,14 +444,26 @@ def convergence_figure(history, height: int = 600) -> go.Figure:
 
 
 # ----- the Pareto front ---------------------------------------------------------------
-def _hover(variables: Sequence[tuple[str, str, str]], first: int = 1) -> str:
+def objective_axis(key: str) -> tuple[str, str, float]:
+    """(short label, display unit, factor from SI) of an objective of a front."""
+    short = {"delta_a": "Δa", "delta_v": "Δv", "p_loss": "P_loss"}
+    label, unit, k = METRICS.get(key, (key, "SI", 1.0))
+    return short.get(key, label), unit, k
+
+
+def _axis_title(key: str) -> str:
+    label, unit, _ = objective_axis(key)
+    return f"{label} [{unit}]"
+
+
+def _hover(objectives: Sequence[str], variables: Sequence[tuple[str, str, str]]) -> str:
     """Hover text of a front point: objectives and the design in display units."""
-    lines = ["<b>%{text}</b>",
-             "Δa %{customdata[" + str(first) + "]:.4g} m/s²",
-             "Δv %{customdata[" + str(first + 1) + "]:.4g}",
-             "P_loss %{customdata[" + str(first + 2) + "]:.4g} J"]
+    lines = ["<b>%{text}</b>"]
+    for i, key in enumerate(objectives):
+        label, unit, _ = objective_axis(key)
+        lines.append(f"{label} %{{customdata[{1 + i}]:.4g}} {'' if unit == '1' else unit}")
     for i, (_, label, unit) in enumerate(variables):
-        lines.append(f"{label} %{{customdata[{first + 3 + i}]:.4g}} {unit}")
+        lines.append(f"{label} %{{customdata[{1 + len(objectives) + i}]:.4g}} {unit}")
     return "<br>".join(lines) + "<extra></extra>"
 
 
@@ -468,9 +474,9 @@ def _front_groups(points):
     return ok, bad
 
 
-def _customdata(points, idx, names):
-    return [[i] + [points[i]["objectives"][k] for k in OBJECTIVES]
-            + [points[i]["design"][n] for n in names] for i in idx]
+def _customdata(points, idx, objectives, names):
+    return [[i] + [points[i]["objectives"][k] for k in objectives]
+            + [points[i]["design"].get(n) for n in names] for i in idx]
 
 
 def _marks(points, knee, chosen):
@@ -482,64 +488,66 @@ def _marks(points, knee, chosen):
     return out
 
 
-def pareto_3d_figure(points, variables, knee=None, chosen=None, initial=None,
-                     height: int = 600) -> go.Figure:
-    """The front in the three objectives; ``customdata[0]`` is the point's index."""
+def pareto_3d_figure(points, variables, objectives=OBJECTIVES, knee=None, chosen=None,
+                     initial=None, height: int = 600) -> go.Figure:
+    """The front in three objectives; ``customdata[0]`` is the point's index.
+
+    ``points`` are dicts with ``objectives`` (display units), ``design``, ``label``,
+    ``ok`` and ``kind``; ``objectives`` names the three axes.
+    """
     names = [v[0] for v in variables]
+    kx, ky, kz = objectives
     ok, bad = _front_groups(points)
-    hover = _hover(variables)
+    hover = _hover(objectives, variables)
     fig = go.Figure()
 
     def add(idx, name, marker):
         fig.add_trace(go.Scatter3d(
-            x=[points[i]["objectives"]["delta_a"] for i in idx],
-            y=[points[i]["objectives"]["delta_v"] for i in idx],
-            z=[points[i]["objectives"]["p_loss"] for i in idx],
+            x=[points[i]["objectives"][kx] for i in idx],
+            y=[points[i]["objectives"][ky] for i in idx],
+            z=[points[i]["objectives"][kz] for i in idx],
             mode="markers", name=name, marker=marker, text=[points[i]["label"] for i in idx],
-            customdata=_customdata(points, idx, names), hovertemplate=hover))
+            customdata=_customdata(points, idx, objectives, names), hovertemplate=hover))
 
     if ok:
-        pl = [points[i]["objectives"]["p_loss"] for i in ok]
-        add(ok, "front point", {"size": 5, "color": pl, "colorscale": "Viridis",
-                                "colorbar": {"title": {"text": "P_loss [J]"}}, "opacity": 0.9})
+        add(ok, "front point", {"size": 5, "color": [points[i]["objectives"][kz] for i in ok],
+                                "colorscale": "Viridis", "opacity": 0.9,
+                                "colorbar": {"title": {"text": _axis_title(kz)}}})
     if bad:
         add(bad, "failed solve", {"size": 5, "color": "#868e96", "symbol": "x"})
     for name, idx, color, symbol, size in _marks(points, knee, chosen):
         add(idx, name, {"size": size * 0.6, "color": color, "symbol": symbol})
     sel = initial if initial is not None else (ok[0] if ok else 0)
     fig.add_trace(go.Scatter3d(
-        x=[points[sel]["objectives"]["delta_a"]], y=[points[sel]["objectives"]["delta_v"]],
-        z=[points[sel]["objectives"]["p_loss"]], mode="markers", name="selected",
-        meta="selected3d", hoverinfo="skip",
-        marker={"size": 11, "color": "rgba(0,0,0,0)", "line": {"color": SELECTED_COLOR,
-                                                                "width": 4},
-                "symbol": "circle-open"}))
+        x=[points[sel]["objectives"][kx]], y=[points[sel]["objectives"][ky]],
+        z=[points[sel]["objectives"][kz]], mode="markers", name="selected",
+        meta=f"selected3d:{kx}:{ky}:{kz}", hoverinfo="skip",
+        marker={"size": 11, "color": "rgba(0,0,0,0)", "symbol": "circle-open",
+                "line": {"color": SELECTED_COLOR, "width": 4}}))
     fig.update_layout(scene={
         "camera": {"eye": {"x": 1.6, "y": 0.75, "z": 0.85}},  # off the box diagonal
-        "xaxis": {"title": {"text": OBJECTIVE_SHORT["delta_a"]}},
-        "yaxis": {"title": {"text": OBJECTIVE_SHORT["delta_v"]}},
-        "zaxis": {"title": {"text": OBJECTIVE_SHORT["p_loss"]}},
+        "xaxis": {"title": {"text": _axis_title(kx)}},
+        "yaxis": {"title": {"text": _axis_title(ky)}},
+        "zaxis": {"title": {"text": _axis_title(kz)}},
     })
-    return _layout(fig, height, "Pareto front in the three objectives (click a point)")
+    return _layout(fig, height, "Pareto front in three objectives (click a point)")
 
 
-PAIRS = (("delta_a", "delta_v"), ("delta_a", "p_loss"), ("delta_v", "p_loss"))
-
-
-def pareto_2d_figure(points, variables, knee=None, chosen=None, initial=None,
-                     height: int = 430) -> go.Figure:
-    """The three 2-D projections of the front (click a point)."""
+def pareto_2d_figure(points, variables, objectives=OBJECTIVES, knee=None, chosen=None,
+                     initial=None, height: int = 430) -> go.Figure:
+    """The 2-D projections of the front, one panel per pair of objectives (click a point)."""
     names = [v[0] for v in variables]
+    pairs = list(combinations(objectives, 2))
     ok, bad = _front_groups(points)
-    hover = _hover(variables)
-    fig = make_subplots(rows=1, cols=3, horizontal_spacing=0.08)
+    hover = _hover(objectives, variables)
+    fig = make_subplots(rows=1, cols=len(pairs), horizontal_spacing=0.08)
     sel = initial if initial is not None else (ok[0] if ok else 0)
     groups = [(ok, "front point", {"size": 8, "color": "#1f5fa8", "opacity": 0.85}),
               (bad, "failed solve", {"size": 8, "color": "#868e96", "symbol": "x"})]
     groups += [(idx, name, {"size": size, "color": color, "symbol": symbol,
                             "line": {"color": "white", "width": 1}})
                for name, idx, color, symbol, size in _marks(points, knee, chosen)]
-    for c, (kx, ky) in enumerate(PAIRS, start=1):
+    for c, (kx, ky) in enumerate(pairs, start=1):
         for idx, name, marker in groups:
             if not idx:
                 continue
@@ -548,7 +556,7 @@ def pareto_2d_figure(points, variables, knee=None, chosen=None, initial=None,
                 y=[points[i]["objectives"][ky] for i in idx], mode="markers", name=name,
                 legendgroup=name, showlegend=c == 1, marker=marker,
                 text=[points[i]["label"] for i in idx],
-                customdata=_customdata(points, idx, names), hovertemplate=hover),
+                customdata=_customdata(points, idx, objectives, names), hovertemplate=hover),
                 row=1, col=c)
         fig.add_trace(go.Scatter(
             x=[points[sel]["objectives"][kx]], y=[points[sel]["objectives"][ky]],
@@ -556,27 +564,44 @@ def pareto_2d_figure(points, variables, knee=None, chosen=None, initial=None,
             meta=f"selected:{kx}:{ky}", hoverinfo="skip",
             marker={"size": 17, "symbol": "circle-open", "color": SELECTED_COLOR,
                     "line": {"width": 3, "color": SELECTED_COLOR}}), row=1, col=c)
-        fig.update_xaxes(title_text=OBJECTIVE_SHORT[kx], row=1, col=c)
-        fig.update_yaxes(title_text=OBJECTIVE_SHORT[ky], row=1, col=c)
+        fig.update_xaxes(title_text=_axis_title(kx), row=1, col=c)
+        fig.update_yaxes(title_text=_axis_title(ky), row=1, col=c)
     return _layout(fig, height, "Two-objective projections (click a point)")
 
 
-def parallel_figure(points, variables, knee=None, height: int = 440) -> go.Figure:
+def parallel_figure(points, variables, objectives=OBJECTIVES, height: int = 440) -> go.Figure:
     """Parallel coordinates of the front: the free design variables and the objectives."""
     ok, _ = _front_groups(points)
-    dims = [{"label": f"{n} [{u}]", "values": [points[i]["design"][n] for i in ok]}
+    dims = [{"label": f"{n} [{u}]", "values": [points[i]["design"].get(n) for i in ok]}
             for n, _, u in variables]
-    dims += [{"label": OBJECTIVE_SHORT[k], "values": [points[i]["objectives"][k] for i in ok]}
-             for k in OBJECTIVES]
-    color = [points[i]["objectives"]["p_loss"] for i in ok]
+    dims += [{"label": _axis_title(k), "values": [points[i]["objectives"][k] for i in ok]}
+             for k in objectives]
+    last = objectives[-1]
     fig = go.Figure(go.Parcoords(
         dimensions=dims,
-        line={"color": color, "colorscale": "Viridis", "showscale": True,
-              "colorbar": {"title": {"text": "P_loss [J]"}}}))
+        line={"color": [points[i]["objectives"][last] for i in ok], "colorscale": "Viridis",
+              "showscale": True, "colorbar": {"title": {"text": _axis_title(last)}}}))
     fig = _layout(fig, height, "Parallel coordinates of the front (drag along an axis to "
                   "filter)")
     fig.update_layout(margin={"l": 80, "r": 80, "t": fig.layout.margin.t + 30},
                       height=fig.layout.height + 30)
+    return fig
+
+
+def parameter_figure(records: Sequence[Any], height: int | None = None) -> go.Figure:
+    """Elasticity of the optimal objective to each model parameter [1] (horizontal bars)."""
+    names = [str(field(r, "name")) for r in records]
+    el = [float(field(r, "elasticity", np.nan)) for r in records]
+    fig = go.Figure(go.Bar(
+        x=el, y=names, orientation="h", marker_color=["#c92a2a" if v > 0 else "#1f5fa8"
+                                                       for v in el],
+        text=[f"{v:+.3g}" for v in el], textposition="outside",
+        hovertemplate="%{y}: (p / f*) df*/dp = %{x:.4g}<extra></extra>"))
+    fig.update_xaxes(title_text="elasticity of the optimal objective (p / f*) df*/dp [1]")
+    fig.update_yaxes(title_text="model parameter [unit in the table]", autorange="reversed")
+    fig = _layout(fig, height or max(300, 80 + 30 * len(names)),
+                  "Post-optimal sensitivity to the model parameters (envelope theorem)")
+    fig.update_layout(margin={"l": 260})
     return fig
 
 
@@ -622,7 +647,9 @@ def screening_figure(records: Sequence[Any]) -> go.Figure:
             name=m, showlegend=False,
             hovertemplate="%{text}: μ* %{x:.4g}, σ %{y:.4g} " + unit + "<extra></extra>"),
             row=r, col=c)
-        fig.update_xaxes(title_text=f"μ* [{unit}]", rangemode="tozero", row=r, col=c)
-        fig.update_yaxes(title_text=f"σ [{unit}]", rangemode="tozero", row=r, col=c)
+        fig.update_xaxes(title_text=f"μ* [{unit} per variable range]", rangemode="tozero",
+                         row=r, col=c)
+        fig.update_yaxes(title_text=f"σ [{unit} per variable range]", rangemode="tozero",
+                         row=r, col=c)
     return _layout(fig, 360 * rows, "Morris screening over the design space "
                    "(μ*: mean |elementary effect|, σ: its spread)")

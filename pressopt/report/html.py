@@ -54,8 +54,9 @@ class ReportContext:
     optimum : SCPResult, optional
         The optimum (``x``, ``fun``, ``status``, ``history`` ... read duck-typed).
     front : ParetoFront-like, optional
-        ``X`` (n, n_free) [SI], ``F`` (n, 3) of delta_a [m/s^2], delta_v [1], p_loss [J];
-        optionally ``status``, ``results``, ``metrics``, ``knee()``, ``hypervolume()``.
+        ``X`` (n, n_free) [SI], ``F`` (n, n_obj) [SI] of ``objectives`` (default delta_a
+        [m/s^2], delta_v [1], p_loss [J]); optionally ``status``, ``results``, ``knee()``,
+        ``hypervolume()``.
     sensitivity : list of records, optional
         Constraint sensitivities: ``name, active, multiplier, sentence, predicted, resolved``.
     elasticities : dict or list of records, optional
@@ -63,6 +64,9 @@ class ReportContext:
         ``variable, metric, value`` (optionally ``at``, the design they belong to).
     screening : list of records, optional
         Morris screening: ``variable, metric, mu_star, sigma``.
+    parameters : list of records, optional
+        Post-optimal sensitivity to model parameters: ``name, unit, value, derivative,
+        elasticity`` and optionally ``resolved, agreement``.
     paper_figures : list of dict, optional
         The source study's figures: ``quantity, paper, computed, unit, note``
         (:func:`pressopt.report.paper_figures` builds them).
@@ -84,6 +88,7 @@ class ReportContext:
     sensitivity: Sequence[Any] | None = None
     elasticities: Any = None
     screening: Sequence[Any] | None = None
+    parameters: Sequence[Any] | None = None
     paper_figures: Sequence[Mapping[str, Any]] | None = None
     torque_capacity: float | None = None
     output_dir: str | Path | None = None
@@ -293,7 +298,8 @@ class _Page:
             parts.append(self.convergence())
         if self.ctx.front is not None and len(np.atleast_2d(field(self.ctx.front, "F"))):
             parts.append(self.pareto())
-        if any(v for v in (self.ctx.sensitivity, self.ctx.elasticities, self.ctx.screening)):
+        if any(v for v in (self.ctx.sensitivity, self.ctx.elasticities, self.ctx.screening,
+                           self.ctx.parameters)):
             parts.append(self.sensitivity())
         if self.ctx.paper_figures:
             parts.append(self.paper())
@@ -461,6 +467,9 @@ class _Page:
         front = self.ctx.front
         X = np.atleast_2d(np.asarray(field(front, "X"), dtype=float))
         Fv = np.atleast_2d(np.asarray(field(front, "F"), dtype=float))
+        names = field(front, "objectives")
+        self.objectives = tuple(names) if names is not None and len(names) == Fv.shape[1] \
+            else F.OBJECTIVES[:Fv.shape[1]]
         results = field(front, "results")
         status = field(front, "status")
         points = []
@@ -489,7 +498,7 @@ class _Page:
                     chosen = i
                     break
             else:
-                f1 = np.array([self.m1[k] for k in F.OBJECTIVES])
+                f1 = np.array([self.m1.get(k, np.nan) for k in self.objectives])
                 points.append(self._point("chosen design (optimum)", "chosen", self.x1, f1,
                                           True, str(getattr(field(self.ctx.optimum, "status"),
                                                             "name", "—")), True))
@@ -498,8 +507,8 @@ class _Page:
 
     def _point(self, label, kind, x, f, ok, status, finite) -> dict:
         p = {"label": label, "kind": kind, "ok": ok, "status": status, "finite": finite,
-             "objectives": {k: (float(v) if math.isfinite(v) else None)
-                            for k, v in zip(F.OBJECTIVES, f, strict=True)},
+             "objectives": {k: (float(v) * F.objective_axis(k)[2] if math.isfinite(v) else None)
+                            for k, v in zip(self.objectives, f, strict=True)},
              "design": {}, "constraints": [], "curves": None}
         try:
             p["design"] = {n: float(v) for n, v in F.design_values(self.prob, x).items()}
@@ -536,12 +545,18 @@ class _Page:
             info.append(f"chosen design: {points[chosen]['label']}")
         parts.append('<p class="intro">' + esc("; ".join(info)) + ".</p>")
         vis = [p if p["finite"] else dict(p, ok=False, kind="hidden") for p in points]
-        parts.append(self.fig(F.pareto_3d_figure(vis, self.free, knee, chosen, initial),
-                              "fig-front-3d"))
-        parts.append(self.fig(F.pareto_2d_figure(vis, self.free, knee, chosen, initial),
-                              "fig-front-2d"))
+        obj = self.objectives
+        front_figs = []
+        if len(obj) == 3:
+            parts.append(self.fig(F.pareto_3d_figure(vis, self.free, obj, knee, chosen,
+                                                     initial), "fig-front-3d"))
+            front_figs.append("fig-front-3d")
+        if len(obj) >= 2:
+            parts.append(self.fig(F.pareto_2d_figure(vis, self.free, obj, knee, chosen,
+                                                     initial), "fig-front-2d"))
+            front_figs.append("fig-front-2d")
         if ok:
-            parts.append(self.fig(F.parallel_figure(vis, self.free, knee), "fig-front-parallel"))
+            parts.append(self.fig(F.parallel_figure(vis, self.free, obj), "fig-front-parallel"))
         # the detail view of the selected point
         sel = points[initial]
         sel_c = dict(sel["curves"] or {}, angle=self.c0["angle"], stations=self.c0["stations"])
@@ -571,22 +586,25 @@ class _Page:
         parts.append(detail)
         bad = [p for p in points if not p["ok"] and p["kind"] == "front"]
         if bad:
+            heads = [F._axis_title(k) for k in obj]
             parts.append("<h3>Points the solver did not verify</h3>" + table(
-                ["point", "status", "Δa [m/s²]", "Δv [1]", "P_loss [J]", "note"],
-                [[p["label"], p["status"]] + [num(p["objectives"][k]) for k in F.OBJECTIVES]
-                 + [p.get("error", "kept, not dropped; shown as grey x")] for p in bad],
-                "data", numeric=(2, 3, 4)))
+                ["point", "status", *heads, "note"],
+                [[p["label"], p["status"]] + [num(p["objectives"][k]) for k in obj]
+                 + [p.get("error", "kept, not dropped; drawn as a grey x" if p["finite"]
+                          else "no objective values: not drawn")] for p in bad],
+                "data", numeric=range(2, 2 + len(obj))))
         self.blob = {
             "angle": self.c0["angle"], "stations": self.c0["stations"],
             "variables": [{"name": n, "label": lab, "unit": u} for n, lab, u in
                           [(v.name, *F.VARIABLE_LABELS[v.name]) for v in
                            self.prob.space.variables]],
-            "objectives": [{"name": k, "label": F.OBJECTIVE_NAMES[k][0]} for k in F.OBJECTIVES],
+            "objectives": [{"name": k, "label": F.METRICS.get(k, (k,))[0],
+                            "unit": F.objective_axis(k)[1]} for k in obj],
             "units": {"angle": "deg", "s": "mm", "v": "m/s", "a": "m/s^2", "j": "m/s^3",
                       "torque": "N*m", "bearing": "kN", "rod": "kN", "guide": "kN",
-                      "process": "kN", "delta_a": "m/s²", "delta_v": "1", "p_loss": "J"},
+                      "process": "kN"},
             "points": points, "knee": knee, "chosen": chosen, "initial": initial,
-            "front_figures": ["fig-front-3d", "fig-front-2d"],
+            "front_figures": front_figs,
             "detail_figures": ["fig-detail-motion", "fig-detail-torque", "fig-detail-forces"],
         }
         return self.section("pareto", "Pareto front", "".join(parts),
@@ -596,42 +614,75 @@ class _Page:
     # ----- sensitivity
     def sensitivity(self) -> str:
         parts = []
-        recs = list(self.ctx.sensitivity or [])
+        recs = _records(self.ctx.sensitivity)
         if recs:
             rows, cls = [], []
             for r in recs:
                 pred, res = field(r, "predicted"), field(r, "resolved")
-                agree = "—"
-                try:
-                    if pred is not None and res is not None and abs(float(res)) > 0:
-                        agree = f"{100 * abs(float(pred) - float(res)) / abs(float(res)):.2f}"
-                except (TypeError, ValueError):
-                    pass
+                agree = field(r, "agreement")
+                if agree is None:
+                    try:
+                        agree = abs(float(pred) - float(res)) / abs(float(res))
+                    except (TypeError, ValueError, ZeroDivisionError):
+                        agree = None
                 active = field(r, "active")
-                rows.append([str(field(r, "name", "—")), num(active), num(field(r, "multiplier")),
-                             num(pred), num(res), agree, str(field(r, "sentence", "") or "")])
+                limit = field(r, "display_bound")
+                limit = "—" if limit is None else f"{num(limit)} {field(r, 'display_unit', '')}"
+                notes = []
+                if field(r, "trust_region_bound"):
+                    notes.append("trust region binds: not a KKT multiplier")
+                if field(r, "kkt") is False:
+                    notes.append("not a KKT point: approximate")
+                if field(r, "resolved_success") is False:
+                    notes.append("re-solve did not converge")
+                rows.append([str(field(r, "name", "—")), limit.strip(), num(active),
+                             num(field(r, "multiplier")), num(pred), num(res),
+                             "—" if agree is None else f"{100 * float(agree):.2f}",
+                             "; ".join(notes) or "—", str(field(r, "sentence", "") or "")])
                 cls.append("active" if active else "")
-            parts.append("<h3>Constraint multipliers</h3>" + table(
-                ["constraint", "active", "multiplier λ [Δf per SI unit of the bound]",
-                 "predicted Δf [1]", "re-solved Δf [1]", "difference [%]", "meaning"],
-                rows, "data", numeric=(2, 3, 4, 5), row_cls=cls))
+            parts.append("<h3>Constraints and bounds: multipliers</h3>" + table(
+                ["constraint", "limit [unit]", "active", "multiplier λ [f per SI unit of the "
+                 "limit]", "predicted Δf [1]", "re-solved Δf [1]", "difference [%]", "flags",
+                 "meaning"], rows, "data", numeric=(3, 4, 5, 6), row_cls=cls))
+        pars = _records(self.ctx.parameters)
+        if pars:
+            parts.append("<h3>Model parameters: post-optimal sensitivity</h3>")
+            parts.append(self.fig(F.parameter_figure(pars), "fig-parameters"))
+            rows = []
+            for r in pars:
+                agree = field(r, "agreement")
+                unit = str(field(r, "unit", "") or "1")
+                rows.append([str(field(r, "name")), unit, num(field(r, "value")),
+                             num(field(r, "derivative")), num(field(r, "elasticity")),
+                             num(field(r, "resolved")),
+                             "—" if agree is None else f"{100 * float(agree):.2f}"])
+            parts.append(table(["parameter", "unit (SI)", "value [unit]",
+                                "df*/dp [f per unit]", "elasticity [1]",
+                                "re-solved df*/dp [f per unit]", "difference [%]"], rows,
+                               "data", numeric=(2, 3, 4, 5, 6)))
         el = _elasticity_matrices(self.ctx.elasticities)
+        if el:
+            parts.append("<h3>Local influence of the design variables (elasticities)</h3>")
         for k, (label, variables, metrics, Z) in enumerate(el):
-            title = "Elasticities (p / f) ∂f/∂p" + (f" at the {label}" if label else "")
+            title = "Elasticities (x / m) ∂m/∂x" + (f" at the {label}" if label else "")
             parts.append(self.fig(F.elasticity_figure(Z, variables, metrics, title),
                                   f"fig-elasticity-{k}"))
         scr = _records(self.ctx.screening)
         if scr:
+            parts.append("<h3>Global screening (Morris)</h3>")
             parts.append(self.fig(F.screening_figure(scr), "fig-screening"))
-            parts.append(table(["metric", "variable", "μ* [metric unit]", "σ [metric unit]"],
-                               [[str(field(r, "metric")), str(field(r, "variable")),
-                                 num(field(r, "mu_star")), num(field(r, "sigma"))] for r in scr],
-                               "data", numeric=(2, 3)))
+            parts.append(table(
+                ["metric", "variable", "μ* [metric unit per variable range]",
+                 "σ [metric unit per variable range]"],
+                [[str(field(r, "metric")), str(field(r, "variable")),
+                  num(field(r, "mu_star")), num(field(r, "sigma"))] for r in scr],
+                "data", numeric=(2, 3)))
         return self.section("sensitivity", "Sensitivity", "".join(parts),
                             "Multipliers: the change of the optimal objective per unit change of "
-                            "a bound, checked by re-solving with the bound moved. Elasticities: "
-                            "percent change of a metric per percent change of a variable. "
-                            "Morris screening: global influence over the design space.")
+                            "a limit, checked by re-solving with the limit moved. Parameters: "
+                            "df*/dp by the envelope theorem. Elasticities: percent change of a "
+                            "metric per percent change of a variable. Morris screening: global "
+                            "influence over the design space.")
 
     def paper(self) -> str:
         rows, cls = [], []
@@ -685,36 +736,40 @@ def _records(obj: Any) -> list:
     return list(recs if recs is not None else obj)
 
 
-def _elasticity_matrices(obj: Any) -> list[tuple[str, list[str], list[str], Array]]:
-    """Normalise the accepted elasticity forms to ``(label, variables, metrics, Z)``."""
+def _elasticity_matrices(obj: Any, label: str = "") -> list[tuple[str, list[str], list[str],
+                                                                 Array]]:
+    """Normalise the accepted elasticity forms to ``(label, variables, metrics, Z)``.
+
+    Accepted: ``{metric: {variable: value}}``; ``{label: {metric: {variable: value}}}``;
+    ``{label: [records]}``; records ``metric, elasticity: {variable: value}`` (as
+    :class:`pressopt.sensitivity.Elasticity`) or ``variable, metric, value`` with an
+    optional ``at`` label.
+    """
     if obj is None:
         return []
     if isinstance(obj, Mapping):
         vals = list(obj.values())
-        if vals and all(isinstance(v, Mapping) for v in vals) and all(
-                all(isinstance(w, Mapping) for w in v.values()) for v in vals):
-            groups = {str(k): v for k, v in obj.items()}  # {label: {metric: {var: value}}}
-        else:
-            groups = {"": obj}
-        out = []
-        for label, by_metric in groups.items():
-            metrics = [str(m) for m in by_metric]
-            variables = list(dict.fromkeys(str(v) for row in by_metric.values() for v in row))
-            Z = np.array([[float(by_metric[m].get(v, np.nan)) for v in variables]
-                          for m in by_metric])
-            out.append((label, variables, metrics, Z))
-        return out
+        if vals and all(isinstance(v, list | tuple) for v in vals):
+            return [m for k, v in obj.items() for m in _elasticity_matrices(v, str(k))]
+        if vals and all(isinstance(v, Mapping) and v and all(
+                isinstance(w, Mapping) for w in v.values()) for v in vals):
+            return [m for k, v in obj.items() for m in _elasticity_matrices(v, str(k))]
+        metrics = [str(m) for m in obj]
+        variables = list(dict.fromkeys(str(v) for row in obj.values() for v in row))
+        Z = np.array([[float(row.get(v, np.nan)) for v in variables] for row in obj.values()])
+        return [(label, variables, metrics, Z)] if metrics else []
     groups: dict[str, dict[str, dict[str, float]]] = {}
     for r in _records(obj):
-        label = str(next((field(r, k) for k in ("at", "point", "where", "label")
-                          if field(r, k) is not None), ""))
-        val = next((field(r, k) for k in ("value", "elasticity") if field(r, k) is not None),
-                   np.nan)
-        groups.setdefault(label, {}).setdefault(str(field(r, "metric")), {})[
-            str(field(r, "variable"))] = float(val)
-    return [m for label, g in groups.items() for m in _elasticity_matrices({label: g})
-            ] if len(groups) > 1 else ([(label, *m[1:]) for label, g in groups.items()
-                                        for m in _elasticity_matrices(g)])
+        at = str(next((field(r, k) for k in ("at", "point", "where", "label")
+                       if field(r, k) is not None), label))
+        row = groups.setdefault(at, {}).setdefault(str(field(r, "metric")), {})
+        el = field(r, "elasticity")
+        if isinstance(el, Mapping):  # one record per metric
+            row.update({str(k): float(v) for k, v in el.items()})
+        else:
+            val = field(r, "value", el)
+            row[str(field(r, "variable"))] = float(np.nan if val is None else val)
+    return [m for at, g in groups.items() for m in _elasticity_matrices(g, at)]
 
 
 CSS = """
@@ -789,7 +844,7 @@ FRONT_JS = r"""
       row(body, [[v.label], [fmt(p.design[v.name]), true], [v.unit]]);
     });
     blob.objectives.forEach(function (o) {
-      row(body, [[o.label], [fmt(p.objectives[o.name]), true], [blob.units[o.name]]]);
+      row(body, [[o.label], [fmt(p.objectives[o.name]), true], [o.unit]]);
     });
     cons.textContent = "";
     if (!p.constraints.length) {
@@ -823,8 +878,9 @@ FRONT_JS = r"""
       if (!gd || !gd.data) { return; }
       var o = p.objectives, todo = [];
       gd.data.forEach(function (t, k) {
-        if (t.meta === "selected3d") {
-          todo.push([{x: [[o.delta_a]], y: [[o.delta_v]], z: [[o.p_loss]]}, k]);
+        if (typeof t.meta === "string" && t.meta.indexOf("selected3d:") === 0) {
+          var k3 = t.meta.split(":");
+          todo.push([{x: [[o[k3[1]]]], y: [[o[k3[2]]]], z: [[o[k3[3]]]]}, k]);
         } else if (typeof t.meta === "string" && t.meta.indexOf("selected:") === 0) {
           var ks = t.meta.split(":");
           todo.push([{x: [[o[ks[1]]]], y: [[o[ks[2]]]]}, k]);
