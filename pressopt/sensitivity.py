@@ -36,7 +36,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .derivatives import COMPLEX_STEP
-from .dynamics import Friction, Masses
+from .dynamics import Friction
 from .errors import StudyError
 from .loads import ProcessLoad
 from .press import TWO_PI, Press, Station
@@ -159,13 +159,86 @@ def _signal(problem: DesignProblem, kind: str):
     return problem._response_signal(pick, name, problem._cycle_grid(), TWO_PI)
 
 
-def _refined_max(problem: DesignProblem, kind: str, x) -> tuple[float, float]:
-    """Continuous maximum over the cycle of a signal constraint and its angle [rad]."""
-    from .scp.signals import Family
+N_PEAK = 2880  # crank-angle grid that brackets the maximum of a cycle signal (1/8 deg)
 
-    ev = Family(_signal(problem, kind), (1,)).values(np.asarray(x, dtype=float))
-    k = int(np.argmax(ev.ps))
-    return float(ev.ps[k]), float(ev.pt[k])
+
+def _refined_max(problem: DesignProblem, kind: str, x) -> tuple[float, float]:
+    """Continuous maximum over the cycle of a signal constraint's signal, and its angle [rad].
+
+    A 1/8-degree grid plus the press's kink angles (dead centres, load knots) as
+    candidates, then Brent's method on the bracket of the best one (Brent (1973),
+    *Algorithms for minimization without derivatives*, ch. 5): process-load peaks
+    are narrower than the problem's cycle grid.
+    """
+    from scipy.optimize import minimize_scalar
+
+    x = np.asarray(x, dtype=float)
+    pick = _SIGNALS[kind][1]
+    p = problem.press(x)
+    grid = np.linspace(0.0, TWO_PI, N_PEAK, endpoint=False)
+    cand = np.concatenate([grid, np.atleast_1d(np.real(p.breakpoints()))])
+    vals = np.real(pick(p, cand))
+    k = int(np.argmax(vals))
+    t0, best = float(cand[k]), float(vals[k])
+    step = TWO_PI / N_PEAK
+    res = minimize_scalar(lambda t: -float(np.real(pick(p, np.array([t]))[0])),
+                          bounds=(t0 - step, t0 + step), method="bounded",
+                          options={"xatol": 1e-12})
+    if -res.fun > best:
+        t0, best = float(res.x), float(-res.fun)
+    # Newton on dT/dt = 0 (slope by the complex step in the angle, exact): Brent's
+    # point is only as good as a comparison of values, ~sqrt(rounding / curvature)
+    # away from the peak, and Danskin's derivative needs the peak itself
+    def slope(t):
+        return float(np.imag(pick(p, np.array([t + 1j * H]))[0])) / H
+
+    t, g = t0, slope(t0)
+    for _ in range(8):
+        d = 1e-7
+        curv = (slope(t + d) - slope(t - d)) / (2 * d)
+        if not curv < 0:
+            break
+        t_new = t - g / curv
+        if abs(t_new - t0) > step:
+            break
+        g_new = slope(t_new)
+        if abs(g_new) >= abs(g):
+            break
+        t, g = t_new, g_new
+    v = float(np.real(pick(p, np.array([t]))[0]))
+    if v >= best - 1e-12 * abs(best):
+        t0, best = t, v
+    return best, t0 % TWO_PI
+
+
+def _batch_max(p: Press, pick, k: int) -> Array:
+    """Maxima over the cycle of ``pick(p, theta)`` for a batch of ``k`` designs.
+
+    The best of a 1/8-degree grid and the kink angles per design, then safeguarded
+    Newton steps on the slope (complex step in the angle), all designs at once.
+    """
+    grid = np.linspace(0.0, TWO_PI, N_PEAK, endpoint=False)
+    bp = np.real(np.broadcast_to(p.breakpoints(), (k, p.breakpoints().shape[-1])))
+    cand = np.concatenate([np.broadcast_to(grid, (k, grid.size)), bp], axis=-1)
+    vals = np.real(pick(p, cand))
+    i = np.argmax(vals, axis=-1)
+    t = np.take_along_axis(cand, i[:, None], -1)
+    best = np.take_along_axis(vals, i[:, None], -1)
+    t0, step, d = t.copy(), TWO_PI / N_PEAK, 1e-7
+
+    def slope(tt):
+        return np.imag(pick(p, tt + 1j * H)) / H
+
+    for _ in range(8):
+        g = slope(t)
+        curv = (slope(t + d) - slope(t - d)) / (2 * d)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t_new = np.where(curv < 0, t - g / curv, t)
+        t_new = np.clip(t_new, t0 - step, t0 + step)
+        v = np.real(pick(p, t_new))
+        up = v > best
+        t, best = np.where(up, t_new, t), np.where(up, v, best)
+    return best[:, 0]
 
 
 def _constraint_peaks(problem: DesignProblem, result) -> dict[int, tuple[Array, Array]]:
@@ -232,6 +305,10 @@ class ConstraintSensitivity:
     agreement : float or None
         ``|predicted - resolved| / |resolved|`` (absolute difference when
         ``resolved == 0``).
+    violated : bool
+        The value is beyond the limit by more than ``ACTIVE_TOL`` of its scale (for a
+        maximum over the cycle: the continuous peak, which a solver's sampled
+        signal can miss).
     trust_region_bound : bool
         The solve ended on its trust region: the multipliers are not KKT multipliers.
     kkt : bool
@@ -253,6 +330,7 @@ class ConstraintSensitivity:
     resolved: float | None = None
     resolved_success: bool | None = None
     agreement: float | None = None
+    violated: bool = False
     trust_region_bound: bool = False
     kkt: bool = True
 
@@ -306,6 +384,7 @@ def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
         j = int(np.argmin(gap))
         scale = abs(spec.bound) if spec.bound != 0 else max(float(np.max(np.abs(g))), 1e-300)
         active = bool(gap[j] <= ACTIVE_TOL * scale)
+        violated = bool(gap[j] < -ACTIVE_TOL * scale)
         delta = relax * scale
         # the limit moves out: hi by +delta (if finite), lo by -delta (if finite)
         dhi = delta if np.isfinite(hi) else 0.0
@@ -318,9 +397,13 @@ def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
             display_bound=_display(spec.bound, unit), display_unit=unit, value=float(g[j]),
             active=active, multiplier=float(lam.sum()), multipliers=tuple(map(float, lam)),
             delta=float(delta), predicted=pred, trust_region_bound=tr, kkt=kkt,
+            violated=violated,
         )
         rec["sentence"] = _sentence(label, spec.bound, new_bound, unit, pred, fstar, active,
                                     g[j], tr, kkt)
+        if violated:
+            rec["sentence"] += (f" [at x* the {label} is {_display(g[j], unit):.6g}"
+                                f"{_unit_text(unit)}, beyond its limit]")
         if verify:
             specs = list(problem.constraints)
             specs[i] = replace(spec, bound=new_bound)
@@ -893,8 +976,10 @@ N_SCREEN = 1440  # crank-angle grid of the batch metrics of the screening
 def _batch_metrics(problem: DesignProblem, X: Array, metrics: Sequence[str]) -> dict[str, Array]:
     """Metrics of a batch of designs ``X`` (k, n), vectorised over the batch.
 
-    Maxima over the cycle on a grid of ``N_SCREEN`` angles (relative error of order
-    ``(2 pi / N_SCREEN)^2``); energies exact (``Press.energy``).
+    ``delta_a`` and ``delta_v`` on grids (relative error of order
+    ``(2 pi / N_SCREEN)^2``: smooth kinematics); peak torque and bearing force
+    refined by :func:`_batch_max` (their process-load peaks are narrow); energies
+    exact (``Press.energy``).
     """
     p = problem.press(X)
     th = np.linspace(0.0, TWO_PI, N_SCREEN, endpoint=False)
@@ -919,10 +1004,10 @@ def _batch_metrics(problem: DesignProblem, X: Array, metrics: Sequence[str]) -> 
         for k in ("input_work", "motor_work", "friction_work", "flywheel_energy"):
             out[k] = np.real(getattr(E, k))
         out["efficiency"] = np.real(E.efficiency)
-    if need & {"peak_torque", "peak_bearing_force"}:
-        resp = p.response(th)
-        out["peak_torque"] = np.max(resp.torque, axis=-1)
-        out["peak_bearing_force"] = np.max(resp.main_bearing_load, axis=-1)
+    for key, kind in (("peak_torque", "torque_max"), ("peak_bearing_force",
+                                                       "bearing_force_max")):
+        if key in need:
+            out[key] = _batch_max(p, _SIGNALS[kind][1], X.shape[0])
     out |= terms
     if "objective" in need:
         out["objective"] = sum(w * terms[k] / problem.normalisation[k]
