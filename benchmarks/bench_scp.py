@@ -13,9 +13,9 @@ Minimax problems are given to scipy in the epigraph form over the grid (min tau 
 -tau <= s(x, t_i) <= tau), the natural way to pose them to SLSQP (trust-constr is left out
 there: on 720 epigraph rows it needs about a second per iteration and does not finish in
 300 iterations). Columns nfev/njev count calls of the signal on the whole grid; "pts" counts
-the calls at a few refined points (values, Jacobians, dt, d2t at the peaks). "solved" means the
-*continuous* objective (measured on a 200 000-point grid) is within 1e-6 of the reference
-optimum and the continuous constraints hold to 1e-6.
+the calls at a few refined points (values, Jacobians, dt, d2t at the peaks). "solved" means
+success reported and the *continuous* objective (measured on a 200 000-point grid) within
+1e-6 of the reference optimum, with the continuous constraints holding to 1e-6.
 """
 
 from __future__ import annotations
@@ -78,14 +78,23 @@ class Row:
     nref: int
     time: float
     split: dict | None = None
+    cpu: float = 0.0
+
+    def __post_init__(self) -> None:
+        self.cpu = CPU.get("last", np.nan)
+
+
+CPU = {}  # problem/solver -> best CPU time (process_time), less sensitive to a loaded machine
 
 
 def _best_time(run, repeat):
-    best, out = np.inf, None
+    best, cpu, out = np.inf, np.inf, None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = run()
         best = min(best, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    CPU["last"] = cpu
     return best, out
 
 
@@ -120,7 +129,8 @@ def literature_rows(repeat: int) -> list[Row]:
             viol = max([float(np.max(np.maximum(lb - x, x - ub)))]
                        + [max(0.0, -float(np.min(c["fun"](x)))) if c["type"] == "ineq"
                           else float(np.abs(c["fun"](x)).max()) for c in p.constraints])
-            rows.append(Row(p.name, method, ok(r.x, r.fun) and viol < 1e-6, r.fun, r.nit,
+            rows.append(Row(p.name, method, r.success and ok(r.x, r.fun) and viol < 1e-6, r.fun,
+                            r.nit,
                             r.nfev, getattr(r, "njev", 0) or 0, 0, t))
     return rows
 
@@ -207,8 +217,8 @@ def minimax_rows(repeat: int, sizes) -> list[Row]:
 
                 t, r = _best_time(run, repeat)
                 ok, fv = true_ok(r.x[:4], r.fun)
-                rows.append(Row(name, method + "/epigraph", ok, fv, r.nit, cs.n["fun"],
-                                cs.n["jac"], 0, t))
+                rows.append(Row(name, method + "/epigraph", ok and r.success, fv, r.nit,
+                                cs.n["fun"], cs.n["jac"], 0, t))
     return rows
 
 
@@ -263,20 +273,23 @@ def phase_rows(repeat: int, sizes) -> list[Row]:
 
             t, r = _best_time(run, repeat)
             fv = 1.0 + sm[0](r.x)  # continuous objective at the returned phase
-            rows.append(Row(name, method + "/epigraph", abs(r.x[0]) < 1e-6, fv, r.nit,
+            rows.append(Row(name, method + "/epigraph", r.success and abs(r.x[0]) < 1e-6, fv, r.nit,
                             cs.n["fun"], cs.n["jac"], 0, t))
     return rows
 
 
 def print_table(rows: list[Row]) -> None:
     ref = {r.problem: r.time for r in rows if r.solver.startswith("SLSQP")}
+    ref_cpu = {r.problem: r.cpu for r in rows if r.solver.startswith("SLSQP")}
     print(f"{'problem':18s} {'solver':22s} {'solved':>6s} {'objective':>16s} {'nit':>5s} "
-          f"{'nfev':>6s} {'njev':>5s} {'pts':>5s} {'time ms':>9s} {'/SLSQP':>7s}")
+          f"{'nfev':>6s} {'njev':>5s} {'pts':>5s} {'wall ms':>9s} {'/SLSQP':>7s} {'cpu ms':>8s} "
+          f"{'/SLSQP':>7s}")
     for r in rows:
         ratio = r.time / ref[r.problem] if r.problem in ref else np.nan
+        rcpu = r.cpu / ref_cpu[r.problem] if r.problem in ref_cpu else np.nan
         print(f"{r.problem:18s} {r.solver:22s} {'yes' if r.solved else 'NO':>6s} "
               f"{r.fun:16.10f} {r.nit:5d} {r.nfev:6d} {r.njev:5d} {r.nref:5d} "
-              f"{r.time * 1e3:9.2f} {ratio:7.2f}")
+              f"{r.time * 1e3:9.2f} {ratio:7.2f} {r.cpu * 1e3:8.2f} {rcpu:7.2f}")
     by = {}
     for r in rows:
         by.setdefault(r.solver.split("/")[0] if "SCP" not in r.solver else r.solver, []).append(

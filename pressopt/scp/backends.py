@@ -17,6 +17,7 @@ setup; only the values change.
 from __future__ import annotations
 
 import enum
+import functools
 import importlib.util
 from dataclasses import dataclass
 from typing import ClassVar
@@ -33,6 +34,11 @@ Array = npt.NDArray[np.float64]
 CLARABEL_TOL = 1e-12
 OSQP_EPS = 1e-7
 OSQP_MAX_ITER = 20000
+
+
+@functools.cache
+def _importable(module: str) -> bool:
+    return importlib.util.find_spec(module) is not None
 
 
 class QPStatus(enum.Enum):
@@ -74,8 +80,8 @@ class QPBackend:
 
     @classmethod
     def available(cls) -> bool:
-        """True when the solver module can be imported."""
-        return importlib.util.find_spec(cls.module) is not None
+        """True when the solver module can be imported (looked up once)."""
+        return _importable(cls.module)
 
     @classmethod
     def cvxpy_options(cls) -> dict[str, object]:
