@@ -77,7 +77,14 @@ class KKT:
 
 @dataclass(frozen=True)
 class IterationLog:
-    """One row per iteration (arrays, index 0 is the start point)."""
+    """One row per iteration (arrays of length ``nit + 1``; row 0 is the start point).
+
+    ``fun`` physical objective, ``merit`` scaled l1 merit, ``radius`` trust radius after the
+    iteration, ``rho`` actual/predicted reduction, ``max_violation`` largest scaled
+    violation, ``kkt`` largest KKT residual at the start of the iteration, ``step`` scaled
+    inf-norm of the step, ``mu`` penalty, ``rows`` signal rows in the QP, ``x`` (nit+1, n)
+    iterates, ``accepted`` whether the step was taken.
+    """
 
     fun: Array
     merit: Array
@@ -164,9 +171,6 @@ class Options:
     hessian: str = "bfgs"
     max_rows: int = 32
     soc: bool = True
-    x_scale: Array | None = None
-    mu: float = MU_INIT
-    callback: Callable[[Array], object] | None = None
 
 
 class _State:
@@ -429,12 +433,13 @@ def solve(
         raise ValueError("hessian='exact' needs hess on every objective term and constraint")
     builder = _Builder(model, opts, backend, path)
     n = model.n
-    B = np.eye(n)
+    B = _psd(model.hessian(x, np.zeros(model.p))) if hessian == "exact" else np.eye(n)
     mu = MU_INIT
     Delta = radius
     status, message = Status.MAX_ITER, f"iteration limit ({max_iter}) reached"
     res = None
     q = None
+    cands: list = []
     kkt = KKT(np.inf, float(pt.viol.max(initial=0.0)), np.inf)
     best = (pt.viol.sum(), pt)  # least violation seen
     nit = 0
@@ -454,7 +459,7 @@ def solve(
         h["kkt"].append(kkt.max)
         h["step"].append(last_step)
         h["mu"].append(mu)
-        h["rows"].append(builder.shape.M)
+        h["rows"].append(sum(np.unique(c[4]).size for c in cands) if cands else 0)
         h["x"].append(pt.x.copy())
         h["accepted"].append(accepted)
 
