@@ -346,6 +346,7 @@ class Results:
     elasticities: dict | None = None
     screening: list | None = None
     failures: list[str] = field(default_factory=list)
+    label: str = "optimum"  # the second design's name ("design" for evaluate --set)
 
 
 class Runner:
@@ -691,7 +692,7 @@ def write_outputs(runner: Runner) -> list[Path]:
     written = []
     designs = [_design_row("baseline", problem, R.baseline)]
     if R.optimum is not None:
-        designs.append(_design_row("optimum", problem, R.optimum))
+        designs.append(_design_row(R.label, problem, R.optimum))
     _write_csv(out / "designs.csv", designs)
     written.append(out / "designs.csv")
     front_rows = []
@@ -853,7 +854,7 @@ def summary_table(runner: Runner) -> str:
         b, unit = metric_display(name, base.metrics[name])
         o = metric_display(name, opt.metrics.get(name))[0] if opt else None
         rows.append((name, unit, b, o))
-    head = ("quantity", "unit", "baseline", "optimum", "change")
+    head = ("quantity", "unit", "baseline", R.label, "change")
     lines = []
     for q, u, b, o in rows:
         if o is None or b is None:
@@ -867,7 +868,7 @@ def summary_table(runner: Runner) -> str:
     fmt = lambda r: "  ".join(c.ljust(w[i]) if i < 2 else c.rjust(w[i])  # noqa: E731
                               for i, c in enumerate(r))
     title = f"pressopt: {runner.study.name}"
-    if opt is not None:
+    if opt is not None and R.label == "optimum":
         title += f"  (optimum: {opt.status}, {opt.nit} iterations, " \
                  f"{opt.timing.get('wall', 0):.1f} s)"
     out = [title, fmt(head), "  ".join("-" * x for x in w)] + [fmt(r) for r in lines]
@@ -1007,7 +1008,8 @@ def cmd_evaluate(args) -> int:
             rec = run_task(runner.text, runner.path, {"kind": "evaluate", "key": "design",
                                                        "x": x.tolist()})
             runner.store.put(rec)
-            runner.results.optimum = replace(rec, status="EVALUATED")
+            runner.results.optimum = rec
+            runner.results.label = "design"
         return _finish(runner, args, report=False)
     finally:
         runner.close()

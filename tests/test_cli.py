@@ -1,0 +1,302 @@
+"""The pressopt command (pressopt.cli): exit codes, help, a reduced study end to end,
+identical results with worker processes, and a run killed mid-sweep that resumes."""
+
+import csv
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pressopt.cli import COMMANDS, main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# a reduced study: two free variables, one station, a 2-objective epsilon front of 4 points
+TINY = """\
+name = "tiny"
+[drive]
+r = "50 mm"
+l = "200 mm"
+e = "6 mm"
+speed = "250 rpm"
+[masses]
+crank = "2.5 kg"
+rod = "1.8 kg"
+slide = "12 kg"
+flywheel = "0.35 kg*m^2"
+crank_ref_length = "50 mm"
+rod_ref_length = "200 mm"
+rod_exponent = 2.0
+[friction]
+crank_pin = 0.03
+guide = 0.05
+crank_pin_radius = "18 mm"
+[[stations]]
+name = "blank"
+load = { kind = "blanking", peak_force = "12 kN", thickness = "1.5 mm", contact_height = "4 mm" }
+[objectives]
+weights = { delta_a = 1.0, p_loss = 1.0 }
+[constraints.rod_ratio_min]
+bound = 3.0
+[design.l]
+bounds = ["150 mm", "400 mm"]
+[design.e]
+bounds = ["0 mm", "10 mm"]
+[pareto]
+method = "epsilon"
+points = 4
+objectives = ["delta_a", "p_loss"]
+[sensitivity]
+parameters = ["masses.slide"]
+"""
+N_PARETO_TASKS = 1 + 4  # anchors + points
+
+
+def write(tmp_path, text=TINY, name="tiny.toml"):
+    f = tmp_path / name
+    f.write_text(text)
+    return f
+
+
+def pressopt(*args, **kw):
+    """``python -m pressopt`` in a subprocess (the command a user types)."""
+    return subprocess.run([sys.executable, "-m", "pressopt", *map(str, args)],
+                          capture_output=True, text=True, timeout=600, **kw)
+
+
+def read_csv(path):
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def front_numbers(folder):
+    """The numeric columns of front.csv (design, objectives, metrics)."""
+    rows = read_csv(Path(folder) / "front.csv")
+    out = []
+    for r in rows:
+        out.append([float(v) for k, v in r.items() if "[" in k and v != ""])
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    """One complete serial `pressopt run` of the reduced study."""
+    d = tmp_path_factory.mktemp("full")
+    study = write(d)
+    r = pressopt("run", study, "-q", "-o", d / "out")
+    return d, study, d / "out", r
+
+
+# ----- help and usage ---------------------------------------------------------------------
+def test_help_reads_well(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    for name in COMMANDS:
+        assert name in out
+    assert "exit codes:" in out and "130" in out and "pressopt run studies/paper.toml" in out
+    for name in COMMANDS:
+        with pytest.raises(SystemExit) as e:
+            main([name, "--help"])
+        assert e.value.code == 0
+        text = capsys.readouterr().out
+        assert "STUDY.toml" in text
+    assert "--workers" in (main_help := _help("run")) and "--resume" in main_help
+    assert "--scheduler" in main_help and "--output" in main_help and "--quiet" in main_help
+
+
+def _help(cmd):
+    r = pressopt(cmd, "--help")
+    assert r.returncode == 0
+    return r.stdout
+
+
+@pytest.mark.parametrize("argv", [[], ["frobnicate"], ["run"], ["run", "x.toml", "--bogus"],
+                                  ["run", "x.toml", "--workers", "two"],
+                                  ["run", "x.toml", "--workers", "-1"]])
+def test_usage_errors_exit_2(argv, capsys):
+    try:
+        code = main(argv)
+    except SystemExit as e:
+        code = e.code
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and ("usage:" in err or "error" in err)
+
+
+def test_check_valid_and_invalid_studies(tmp_path, capsys):
+    assert main(["check", str(ROOT / "studies" / "paper.toml")]) == 0
+    assert "ok: study 'paper'" in capsys.readouterr().out
+    bad = write(tmp_path, TINY.replace('r = "50 mm"', 'r = "50 rpm"'), "bad.toml")
+    assert main(["check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"pressopt: error: {bad}: drive.r = \"50 rpm\"")
+    assert main(["run", str(tmp_path / "missing.toml")]) == 2
+    assert "no such study file" in capsys.readouterr().err
+
+
+def test_user_mistakes_give_no_traceback(tmp_path):
+    bad = write(tmp_path, TINY + "[solver]\nbackend = \"gurobi\"\n", "bad.toml")
+    r = pressopt("run", bad)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "solver.backend = \"gurobi\": allowed: ['clarabel', 'osqp']" in r.stderr
+    r = pressopt("evaluate", write(tmp_path), "--set", "r=48 mm", "-o", tmp_path / "o")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "r is not a free design variable" in r.stderr
+    r = pressopt("evaluate", write(tmp_path), "--set", "l=90 cm", "-o", tmp_path / "o")
+    assert r.returncode == 2 and "l = 900 mm is outside its bounds [150, 400] mm" in r.stderr
+
+
+def test_python_m_pressopt_version():
+    r = pressopt("--version")
+    assert r.returncode == 0 and r.stdout.startswith("pressopt ")
+
+
+def test_failed_solve_exits_1(tmp_path):
+    study = write(tmp_path, TINY + "[solver]\nmax_iter = 1\n")
+    r = pressopt("optimize", study, "-q", "-o", tmp_path / "out")
+    assert r.returncode == 1, r.stderr
+    doc = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert doc["optimum"]["status"] == "MAX_ITER" and not doc["optimum"]["success"]
+    assert "Traceback" not in r.stderr
+
+
+def test_report_without_results_exits_2(tmp_path):
+    r = pressopt("report", write(tmp_path), "-o", tmp_path / "empty")
+    assert r.returncode == 2 and "run `pressopt run" in r.stderr
+
+
+def test_evaluate_a_design_beside_the_baseline(tmp_path):
+    r = pressopt("evaluate", write(tmp_path), "--set", "l=240 mm", "-o", tmp_path / "o")
+    assert r.returncode == 0, r.stderr
+    rows = {row["design"]: row for row in read_csv(tmp_path / "o" / "designs.csv")}
+    assert float(rows["baseline"]["l [mm]"]) == pytest.approx(200.0)
+    assert float(rows["design"]["l [mm]"]) == pytest.approx(240.0)
+    assert float(rows["baseline"]["stroke [mm]"]) == pytest.approx(100.05, abs=0.01)
+    assert "l " in r.stdout and "+20.0 %" in r.stdout
+
+
+# ----- end to end ----------------------------------------------------------------------------
+def test_reduced_study_end_to_end(full_run):
+    d, study, out, r = full_run
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr
+    doc = json.loads((out / "results.json").read_text())
+    assert doc["study"]["name"] == "tiny" and len(doc["study"]["hash"]) == 64
+    assert doc["optimum"]["success"] and doc["optimum"]["status"] == "CONVERGED"
+    opt, base = doc["optimum"]["metrics"], doc["baseline"]["metrics"]
+    assert opt["objective"]["value"] < base["objective"]["value"]  # the optimum is better
+    assert doc["baseline"]["metrics"]["stroke"]["unit"] == "mm"
+    front = doc["front"]
+    assert front["objectives"] == ["delta_a", "p_loss"] and len(front["points"]) == 2 + 4
+    assert front["hypervolume"] > 0
+    rows = read_csv(out / "designs.csv")
+    assert [row["design"] for row in rows] == ["baseline", "optimum"]
+    assert {"r [mm]", "l [mm]", "e [mm]", "speed [rpm]", "phi [deg]", "delta_a [m/s^2]",
+            "p_loss [J]", "peak_bearing_force [kN]"} <= set(rows[0])
+    frows = read_csv(out / "front.csv")
+    assert len(frows) == 6 and sum(row["knee"] == "True" for row in frows) == 1
+    sens = read_csv(out / "sensitivity.csv")
+    assert sens and all("sentence" in row for row in sens)
+    assert doc["sensitivity"]["parameters"][0]["name"] == "masses.slide"
+    assert set(doc["sensitivity"]["elasticities"]) == {"baseline", "optimum"}
+    # the summary table: baseline vs optimum with units and changes in %
+    assert "quantity" in r.stdout and "baseline" in r.stdout and "%" in r.stdout
+    assert "l                   mm" in r.stdout
+    report = out / "report.html"
+    if report.exists():  # the HTML report (pressopt.report) when present
+        assert report.stat().st_size > 10_000
+    with sqlite3.connect(out / "results.sqlite") as c:
+        keys = {k for (k,) in c.execute("SELECT key FROM tasks")}
+    assert {"baseline", "optimum", "pareto/anchors", "sensitivity/elasticities",
+            "sensitivity/parameter/masses.slide"} <= keys
+    assert {f"pareto/eps/{i}" for i in range(4)} <= keys
+
+
+def test_resume_recomputes_nothing_finished(full_run):
+    d, study, out, _ = full_run
+    before = (out / "results.json").read_text()
+    r = pressopt("run", study, "-q", "--resume", "-o", out)
+    assert r.returncode == 0, r.stderr
+    assert "tasks: 0 computed," in r.stdout
+    a, b = json.loads(before), json.loads((out / "results.json").read_text())
+    assert a["optimum"]["x"] == b["optimum"]["x"]
+    assert a["front"]["points"] == b["front"]["points"]
+    # the report step alone reads the store and computes nothing either
+    r = pressopt("report", study, "-q", "-o", out)
+    assert r.returncode == 0 and "tasks: 0 computed," in r.stdout
+
+
+def test_workers_give_the_serial_results(full_run, tmp_path):
+    d, study, out, _ = full_run
+    r = pressopt("pareto", study, "-q", "--workers", "2", "-o", tmp_path / "par")
+    assert r.returncode == 0, r.stderr
+    np.testing.assert_allclose(front_numbers(tmp_path / "par"), front_numbers(out),
+                               rtol=1e-10, atol=1e-12)
+
+
+def _wait_for_tasks(store: Path, prefix: str, n: int, proc, timeout: float = 240.0) -> int:
+    """Poll the store (read-only) until it holds ``n`` records under ``prefix``."""
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if proc.poll() is not None:
+            pytest.fail(f"the run ended before it was interrupted: {proc.stderr.read()}")
+        if store.exists():
+            try:
+                with sqlite3.connect(f"file:{store}?mode=ro", uri=True, timeout=5) as c:
+                    k = c.execute("SELECT COUNT(*) FROM tasks WHERE key LIKE ?",
+                                  (prefix + "%",)).fetchone()[0]
+            except sqlite3.OperationalError:
+                k = 0
+            if k >= n:
+                return k
+        time.sleep(0.05)
+    pytest.fail("the run stored too few tasks in time")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
+def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig):
+    """Kill `pressopt pareto` after two front points are stored; --resume computes only the
+    missing tasks and gives the front of the uninterrupted run."""
+    d, study, out, _ = full_run
+    run_dir = tmp_path / "killed"
+    store = run_dir / "results.sqlite"
+    proc = subprocess.Popen([sys.executable, "-m", "pressopt", "pareto", str(study), "-q",
+                             "-o", str(run_dir)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for_tasks(store, "pareto/eps/", 2, proc)
+        os.kill(proc.pid, sig)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = proc.stderr.read()
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130 and "rerun with --resume" in err
+        assert "Traceback" not in err
+    else:
+        assert proc.returncode == -signal.SIGKILL
+    with sqlite3.connect(store) as c:
+        stored = dict(c.execute("SELECT key, created FROM tasks"))
+    done = [k for k in stored if k.startswith("pareto/eps/")]
+    assert 2 <= len(done) < 4, "interrupted mid-sweep"
+    total = 2 + N_PARETO_TASKS  # baseline, optimum, anchors, 4 points
+    r = pressopt("pareto", study, "-q", "--resume", "-o", run_dir)
+    assert r.returncode == 0, r.stderr
+    assert f"tasks: {total - len(stored)} computed, {len(stored)} reused" in r.stdout
+    with sqlite3.connect(store) as c:
+        after = dict(c.execute("SELECT key, created FROM tasks"))
+    assert {k: after[k] for k in stored} == stored  # finished records were not rewritten
+    assert len(after) == total
+    np.testing.assert_allclose(front_numbers(run_dir), front_numbers(out), rtol=1e-10,
+                               atol=1e-12)
