@@ -192,7 +192,8 @@ def minimax_rows(repeat: int, sizes) -> list[Row]:
                 fx = smooth[0](x)
                 return (abs(fx - ref_b) < SOLVED_TOL and peak <= 0.25 + SOLVED_TOL), fx
 
-            for backend in ("clarabel", "osqp"):
+            for backend, path in (("clarabel", "direct"), ("osqp", "direct"),
+                                  ("clarabel", "cvxpy")):
                 prob = Problem(4)
                 if kind == "A":
                     prob.add_objective(sig.maxabs())
@@ -200,13 +201,14 @@ def minimax_rows(repeat: int, sizes) -> list[Row]:
                     prob.add_objective(SmoothTerm(*smooth))
                     prob.add_constraint(AggregationConstraint(sig.maxabs(), ub=0.25))
 
-                def run(b=backend, prob=prob):
+                def run(b=backend, prob=prob, path=path):
                     cs.reset()
-                    return solve(prob, np.zeros(4), backend=b)
+                    return solve(prob, np.zeros(4), backend=b, path=path)
 
                 t, r = _best_time(run, repeat)
                 ok, fv = true_ok(r.x, r.fun)
-                rows.append(Row(name, f"SCP/{backend}", ok and r.success, fv, r.nit,
+                label = f"SCP/{backend}" + ("/cvxpy" if path == "cvxpy" else "")
+                rows.append(Row(name, label, ok and r.success, fv, r.nit,
                                 cs.n["fun"], cs.n["jac"], cs.n["pts"], t, r.timing))
             for method in ("SLSQP",):
                 def run(method=method):
@@ -298,18 +300,26 @@ def print_table(rows: list[Row]) -> None:
 
 
 def print_split(rows: list[Row]) -> None:
-    print("\nSCP cost per iteration [ms] (model = value+Jacobian+peak refinement; update = "
-          "row selection and QP data; qp = back-end solves incl. row generation and steering)")
-    print(f"{'problem':18s} {'solver':14s} {'nit':>4s} {'model':>7s} {'update':>7s} "
-          f"{'qp':>7s} {'other':>7s} {'all-in':>7s} {'QPs/it':>6s}")
+    print("\nSCP cost per iteration [ms] (model = values, Jacobians, peak refinement; update ="
+          " row selection and QP data; param = setting the cvxpy Parameters (cvxpy path); qp ="
+          " back-end solves incl. row generation, steering, SOC; other = the rest of the loop;"
+          " loop/it = all of it per iteration without the one-off set-up (scaling at x0, QP"
+          " model); all-in/it includes the set-up)")
+    print(f"{'problem':18s} {'solver':20s} {'nit':>4s} {'model':>7s} {'update':>7s} "
+          f"{'param':>7s} {'qp':>7s} {'other':>7s} {'loop/it':>7s} {'all-in':>7s} "
+          f"{'QPs/it':>6s}")
     for r in rows:
         if r.split is None or r.nit == 0:
             continue
         s = r.split
-        other = s["total"] - s["model"] - s["update"] - s["qp"]
-        print(f"{r.problem:18s} {r.solver:14s} {r.nit:4d} {s['model'] / r.nit * 1e3:7.3f} "
-              f"{s['update'] / r.nit * 1e3:7.3f} {s['qp'] / r.nit * 1e3:7.3f} "
-              f"{other / r.nit * 1e3:7.3f} {s['total'] / r.nit * 1e3:7.3f} "
+        loop = s["total"] - s["setup"]
+        model = s["model"] - s["model_setup"]  # the evaluation at x0 is set-up
+        other = loop - model - s["update"] - s["qp"]
+        qp = s["qp"] - s["qp_param"]
+        print(f"{r.problem:18s} {r.solver:20s} {r.nit:4d} {model / r.nit * 1e3:7.3f} "
+              f"{s['update'] / r.nit * 1e3:7.3f} {s['qp_param'] / r.nit * 1e3:7.3f} "
+              f"{qp / r.nit * 1e3:7.3f} {other / r.nit * 1e3:7.3f} "
+              f"{loop / r.nit * 1e3:7.3f} {s['total'] / r.nit * 1e3:7.3f} "
               f"{s['qp_solves'] / r.nit:6.2f}")
 
 

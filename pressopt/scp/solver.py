@@ -463,6 +463,8 @@ def solve(
         h["x"].append(pt.x.copy())
         h["accepted"].append(accepted)
 
+    t_setup = time.perf_counter() - t_start  # checks, scaling at x0, QP model set-up
+    t_model_setup = st.t_model
     while True:
         # ---------------------------------------------------------------- the QP at x
         dlo, dhi, blo_on, bhi_on = _box(model, pt.x, Delta)
@@ -630,7 +632,9 @@ def solve(
     hist = {k: np.array(v) for k, v in st.hist.items()}
     timing = {"model": st.t_model, "update": st.t_update, "qp": st.t_qp,
               "total": time.perf_counter() - t_start, "qp_solves": st.nqp,
-              "fallbacks": builder.sub.fallbacks}
+              "fallbacks": builder.sub.fallbacks,
+              "qp_param": getattr(builder.sub.qp, "t_param", 0.0), "setup": t_setup,
+              "model_setup": t_model_setup}
     return SCPResult(
         x=pt.x.copy(),
         fun=_fun(model, pt),

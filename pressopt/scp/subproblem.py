@@ -23,6 +23,7 @@ hands the numbers to the back end's own update API.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -256,9 +257,11 @@ class CvxpyQP:
         if not self.problem.is_dpp():  # pragma: no cover - a modelling mistake
             raise RuntimeError("the SCP QP is not DPP")
         self.cp = cp
+        self.t_param = 0.0  # time spent setting Parameter values [s]
 
     def solve_with(self, name: str, q: QPData) -> QPResult:
         """Set the Parameters and solve with one back end (no fall-back)."""
+        t0 = time.perf_counter()
         sh = self.shape
         self.g.value = q.g
         wv, V = np.linalg.eigh(0.5 * (q.B + q.B.T))
@@ -275,6 +278,7 @@ class CvxpyQP:
         if sh.il.size:
             self.A_lo.value, self.b_lo.value = q.A[sh.il], (q.v - q.lo)[sh.il]
         be = get_backend(name)
+        self.t_param += time.perf_counter() - t0
         try:
             self.problem.solve(
                 solver=be.solver, warm_start=True, ignore_dpp=False, **be.cvxpy_options()
