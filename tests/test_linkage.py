@@ -76,7 +76,7 @@ def rel_err(a, b):
 
 
 @pytest.mark.parametrize("r, l, e", [(0.05, 0.2, 0.006), (0.046, 0.23, 0.0048),
-                                     (0.08, 0.25, -0.03)])
+                                     (0.08, 0.25, -0.03), (0.05, 0.2, 0.0)])
 def test_crank_slider_kinematics_equal_closed_form(r, l, e):
     d = crank_slider(r=r, l=l, e=e)
     cs = CrankSlider(r, l, e)
@@ -506,3 +506,35 @@ def test_pressure_angle_of_the_crank_slider_is_the_rod_angle():
     for name in ("knuckle", "six_bar"):  # the defaults keep the slide link near the axis
         ang = DRIVES[name].pressure_angle(DRIVES[name].kinematics(THETA, OMEGA))
         assert 0 <= np.min(ang) and np.max(ang) < np.radians(30)
+
+
+def test_scotch_yoke_a_body_held_by_guides_only():
+    # crank O-A, a block pinned at A sliding in a horizontal slot of the yoke, the yoke
+    # sliding vertically on the frame: y_yoke = r cos(psi) exactly (closed form), and the
+    # yoke's translation is not reached through pins (the unreduced solver path)
+    r, m_y = 0.05, 20.0
+    A = (0.0, r)
+    bodies = [Body("crank", 2.0, 2e-3, (0.0, r / 2)), Body("block", 1.0, 1e-4, A),
+              Body("yoke", m_y, 0.5, (0.0, r + 0.1), points={"pin": (0.0, r + 0.1)})]
+    joints = [Revolute(GROUND, "crank", (0.0, 0.0), "O"), Revolute("crank", "block", A, "A"),
+              Prismatic("yoke", "block", A, (1.0, 0.0), "slot"),
+              Prismatic(GROUND, "yoke", (0.0, r + 0.1), (0.0, 1.0), "guide")]
+    m = Mechanism(bodies, joints, "crank", ("yoke", "pin"))
+    assert m._red is None
+    assert abs(m.stroke - 2 * r) < 1e-14 and abs(m.psi_tdc) < 1e-12
+    k = m.kinematics(THETA, OMEGA)
+    np.testing.assert_allclose(k.s, r * (1 - np.cos(THETA)), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(k.v, r * OMEGA * np.sin(THETA), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(k.a, r * OMEGA**2 * np.cos(THETA), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(k.j, -r * OMEGA**3 * np.sin(THETA), rtol=0, atol=1e-11)
+    # torque: the yoke (and the block, which moves with it vertically) are lifted and
+    # accelerated by the crank: T = -(m_y + m_b) (g + y'') y'  with y = r cos psi,
+    # plus the crank's own weight and the block's horizontal inertia
+    dyn = m.inverse_dynamics(THETA, OMEGA)
+    psi = THETA
+    y1, y2 = -r * np.sin(psi), -r * np.cos(psi) * OMEGA**2
+    x1, x2 = r * np.cos(psi), -r * np.sin(psi) * OMEGA**2
+    g = 9.80665
+    want = ((m_y + 1.0) * (y2 + g) * y1 + 1.0 * x2 * x1
+            + 2.0 * g * 0.5 * y1)  # crank centre at r/2: its height is (r/2) cos psi
+    assert rel_err(dyn.torque, want) < 1e-12

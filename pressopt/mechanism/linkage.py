@@ -1414,7 +1414,8 @@ class Mechanism:
         nodes_psi, nq, nq1, nq2, nq3, _ = self._continuation()
         y = self._slide_y(Configuration(nodes_psi, nq, nq1, nq2, nq3, None, self))
         y1 = y[1][:-1]  # the last node is the first one, a revolution on
-        flips = np.flatnonzero(np.sign(y1) != np.sign(np.roll(y1, -1)))
+        yn = np.roll(y1, -1)  # a reversal exactly on a node counts once
+        flips = np.flatnonzero(((y1 > 0) & (yn <= 0)) | ((y1 < 0) & (yn >= 0)))
         if flips.size != 2:
             raise ModelError(
                 f"mechanism {self.name!r}: the slide reverses {flips.size} times per crank "
