@@ -538,3 +538,18 @@ def test_scotch_yoke_a_body_held_by_guides_only():
     want = ((m_y + 1.0) * (y2 + g) * y1 + 1.0 * x2 * x1
             + 2.0 * g * 0.5 * y1)  # crank centre at r/2: its height is (r/2) cos psi
     assert rel_err(dyn.torque, want) < 1e-12
+
+
+def test_drawing_at_another_crank_angle_gives_the_same_drive():
+    r, l, e, p = 0.05, 0.2, 0.006, 2.0  # drawn at psi = 2 rad
+    A = (r * np.sin(p), r * np.cos(p))
+    B = (e, r * np.cos(p) + np.sqrt(l * l - (r * np.sin(p) - e) ** 2))
+    bodies = [Body("crank", 1.0, 1e-3), Body("rod", 2.0, 5e-3), Body("slide", 10.0, 0.0, B)]
+    joints = [Revolute(GROUND, "crank", (0.0, 0.0)), Revolute("crank", "rod", A),
+              Revolute("rod", "slide", B), Prismatic(GROUND, "slide", B, (0, 1))]
+    m = Mechanism(bodies, joints, "crank", ("slide", B), psi_ref=p)
+    cs = CrankSlider(r, l, e)
+    k, kc = m.kinematics(THETA, OMEGA), cs.kinematics(THETA, OMEGA)
+    assert abs(m.psi_tdc - cs.psi_tdc) < 1e-12
+    for n in range(4):
+        assert rel_err(k.ds[n], kc.ds[n]) < 1e-10
