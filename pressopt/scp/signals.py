@@ -199,10 +199,10 @@ class Signal:
                 ncalls += 1
                 if self.d2t is not None:
                     fp = sigma * np.asarray(self.d2t(x, t), dtype=float)
-                elif f_prev is not None:
-                    fp = np.where(t != t_prev, (f - f_prev) / (t - t_prev), -np.inf)
-                else:
-                    fp = np.full_like(t, -np.inf)
+                elif f_prev is not None:  # secant; NaN (bisection) where it has no base
+                    fp = np.where(t != t_prev, (f - f_prev) / (t - t_prev), np.nan)
+                else:  # no curvature yet: the first step bisects towards the maximum
+                    fp = np.full_like(t, np.nan)
                 newton = t - f / fp
                 # a Newton step at rounding level, or one whose predicted gain in value
                 # f^2 / (2 |fp|) is at rounding level, ends the iteration (on a degenerate,

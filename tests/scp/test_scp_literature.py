@@ -16,6 +16,15 @@ from pressopt.optimize import minimize
 from pressopt.scp import Status
 from pressopt.scp import testing as T
 
+# problem   source                                         known optimum x*, f*
+# HS6       Hock & Schittkowski (1981), No. 6               (1, 1), 0
+# HS7       Hock & Schittkowski (1981), No. 7               (0, sqrt 3), -sqrt 3
+# HS21      Hock & Schittkowski (1981), No. 21              (2, 0), -99.96
+# HS35      Hock & Schittkowski (1981), No. 35 (Beale)      (4/3, 7/9, 4/9), 1/9
+# HS71      Hock & Schittkowski (1981), No. 71              (1, 4.7429994, 3.8211503,
+#                                                            1.3794082), 17.0140173
+# Maratos   Nocedal & Wright (2006), Example 15.4           (1, 0), -1
+# Rosenbrock on the unit disk, MathWorks fmincon example   (0.7864, 0.6177), 0.04567
 PROBLEMS = [T.hs006, T.hs007, T.hs021, T.hs035, T.hs071, T.maratos, T.rosenbrock_disk]
 # digits of the reference optimum as published: HS71 to 7-8 digits, the others exact or
 # from the KKT system (see testing.py)

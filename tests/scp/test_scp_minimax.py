@@ -176,3 +176,39 @@ def test_concave_uses_are_refused():
         solve(Problem(4).add_objective(sig.max(), weight=-1.0), np.zeros(4))
     with pytest.raises(ValueError, match="not convex"):
         solve(Problem(4).add_constraint(AggregationConstraint(sig.max(), lb=0.1)), np.zeros(4))
+
+
+def test_refinement_by_secant_when_no_second_derivative_is_given():
+    base = T.chebyshev_signal(4, 90)
+    sig = Signal(base.fun, base.jac, base.grid, dt=base.dt, period=2 * np.pi, name="secant")
+    x = np.array([0.1, 0.05, -0.9, 0.02])
+    ev = Family(sig, (1, -1)).values(x)
+    assert abs(ev.value - np.abs(base.fun(x, FINE)).max()) < 1e-12
+
+
+def test_unrefined_signal_solves_the_sampled_problem_with_row_generation():
+    """Without dt the rows are the grid samples (720 candidates for 32 slots, so row
+    generation runs): the answer is the optimum of the sampled problem, as SLSQP finds it
+    on the epigraph form over the same grid."""
+    base = T.chebyshev_signal(4, 360)
+    g = base.grid
+    sig = Signal(base.fun, base.jac, g, period=2 * np.pi, name="samples")
+    res = solve(Problem(4).add_objective(sig.maxabs()), np.zeros(4), max_rows=32)
+    assert res.success, res.message
+    m = g.size
+
+    def cons(z):
+        s = base.fun(z[:4], g)
+        return np.concatenate([z[4] - s, z[4] + s])
+
+    def cjac(z):
+        J = base.jac(z[:4], g)
+        return np.vstack([np.hstack([-J, np.ones((m, 1))]), np.hstack([J, np.ones((m, 1))])])
+
+    ref = scipy_minimize(lambda z: z[4], np.concatenate([np.zeros(4), [1.0]]),
+                         jac=lambda z: np.eye(5)[4], method="SLSQP",
+                         constraints=[{"type": "ineq", "fun": cons, "jac": cjac}],
+                         options={"ftol": 1e-14, "maxiter": 200})
+    assert ref.success
+    assert abs(res.fun - ref.fun) < 1e-10
+    assert abs(res.fun - np.abs(base.fun(res.x, g)).max()) < 1e-14  # the sampled maximum
