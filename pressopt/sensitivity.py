@@ -303,8 +303,8 @@ class ConstraintSensitivity:
         The change of the optimal objective found by re-solving with the limit moved
         (``verify=True``); ``resolved_success`` is that solve's ``success``.
     agreement : float or None
-        ``|predicted - resolved| / |resolved|`` (absolute difference when
-        ``resolved == 0``).
+        ``|predicted - resolved| / |resolved|``, with ``|resolved|`` at least
+        ``NOISE * |f*|`` (a re-solve's noise: an inactive limit agrees).
     violated : bool
         The value is beyond the limit by more than ``ACTIVE_TOL`` of its scale (for a
         maximum over the cycle: the continuous peak, which a solver's sampled
@@ -335,8 +335,13 @@ class ConstraintSensitivity:
     kkt: bool = True
 
 
-def _relative_agreement(pred: float, resolved: float) -> float:
-    return abs(pred - resolved) / abs(resolved) if resolved != 0 else abs(pred - resolved)
+NOISE = 1e-9  # relative level of f* below which a re-solved change is solver noise
+
+
+def _relative_agreement(pred: float, resolved: float, floor: float) -> float:
+    """``|pred - resolved| / max(|resolved|, floor)``: ``floor`` is the noise of a re-solve,
+    so that a zero sensitivity (inactive limit) re-solved as noise agrees."""
+    return abs(pred - resolved) / max(abs(resolved), floor)
 
 
 def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
@@ -410,7 +415,7 @@ def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
             res = _resolve(_fixed(problem, constraints=specs), x, result, solve_options)
             rec["resolved"] = float(res.fun - fstar)
             rec["resolved_success"] = bool(res.success)
-            rec["agreement"] = _relative_agreement(pred, rec["resolved"])
+            rec["agreement"] = _relative_agreement(pred, rec["resolved"], NOISE * abs(fstar))
         out.append(ConstraintSensitivity(**rec))
     if bounds:
         out += _bound_sensitivity(problem, result, relax, verify, solve_options, tr, kkt)
@@ -448,7 +453,7 @@ def _bound_sensitivity(problem, result, relax, verify, solve_options, tr, kkt):
                 res = _resolve(_fixed(problem, space=space), x, result, solve_options)
                 rec["resolved"] = float(res.fun - fstar)
                 rec["resolved_success"] = bool(res.success)
-                rec["agreement"] = _relative_agreement(pred, rec["resolved"])
+                rec["agreement"] = _relative_agreement(pred, rec["resolved"], NOISE * abs(fstar))
             out.append(ConstraintSensitivity(**rec))
     return out
 
@@ -730,7 +735,8 @@ class ParameterSensitivity:
         ``(f*(p + step) - f*(p - step)) / (2 step)`` from two re-solves.
     resolved_success : bool or None
     agreement : float or None
-        ``|derivative - resolved| / |resolved|`` (absolute difference when 0).
+        ``|derivative - resolved| / |resolved|``, with ``|resolved|`` at least
+        ``NOISE * |f*| / step`` (a re-solve's noise).
     """
 
     name: str
@@ -822,7 +828,8 @@ def parameter_sensitivity(problem: DesignProblem, result,
             rec["step"] = float(step)
             rec["resolved"] = float((up.fun - dn.fun) / (2 * step))
             rec["resolved_success"] = bool(up.success and dn.success)
-            rec["agreement"] = _relative_agreement(rec["derivative"], rec["resolved"])
+            rec["agreement"] = _relative_agreement(rec["derivative"], rec["resolved"],
+                                                   NOISE * abs(fstar) / step)
         out.append(ParameterSensitivity(**rec))
     return out
 

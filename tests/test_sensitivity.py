@@ -89,6 +89,7 @@ def test_inactive_rod_ratio_has_no_multiplier_and_resolve_changes_nothing(paper,
     assert rec.value == pytest.approx(res.x[1] / res.x[0], rel=1e-12) and rec.value > 3.0
     assert abs(rec.multiplier) * rec.delta <= 1e-12 * abs(res.fun)
     assert abs(rec.resolved) <= 1e-12 * abs(res.fun)
+    assert rec.agreement <= AGREE  # zero against re-solver noise
     assert "inactive" in rec.sentence
 
 
@@ -107,10 +108,13 @@ def test_active_variable_bounds_are_reported(paper, paper_records):
 
 def test_small_bound_moves_agree_with_their_multipliers(paper):
     prob, res = paper
-    recs = parameter_sensitivity(prob, res, ["l_max", "omega_min", "bound.stroke_tolerance"])
+    recs = parameter_sensitivity(prob, res, ["l_max", "omega_min", "omega_max",
+                                             "bound.stroke_tolerance"])
     nu = res.multipliers.bounds
     lam = res.multipliers.constraints[1][0]
-    expect = {"l_max": -nu[1], "omega_min": -nu[2], "bound.stroke_tolerance": lam}
+    # omega sits on its lower bound: its upper bound is worth nothing
+    expect = {"l_max": -nu[1], "omega_min": -nu[2], "omega_max": 0.0,
+              "bound.stroke_tolerance": lam}
     for rec in recs:
         assert rec.derivative == pytest.approx(expect[rec.name], rel=1e-12)
         assert rec.resolved_success and rec.agreement <= AGREE, rec
