@@ -28,6 +28,7 @@ from pressopt.mechanism.linkage import (
     Revolute,
     SingularPositionError,
     Spring,
+    StrokeError,
 )
 from pressopt.mechanism.templates import crank_slider, knuckle_joint, six_bar
 
@@ -553,3 +554,17 @@ def test_drawing_at_another_crank_angle_gives_the_same_drive():
     assert abs(m.psi_tdc - cs.psi_tdc) < 1e-12
     for n in range(4):
         assert rel_err(k.ds[n], kc.ds[n]) < 1e-10
+
+
+def test_a_slide_with_two_strokes_per_revolution_is_rejected():
+    # a centred crank-rocker output point whose height peaks twice per revolution
+    r, c, length = 0.1, 0.3, 0.6
+    A, C, tip = (0.0, r), (0.0, -c), (0.0, -c + length)  # tip on the slot line
+    bodies = [Body("crank", 3.0, 0.01), Body("block", 2.0, 1e-3, A),
+              Body("lever", 5.0, 0.15, (0.0, 0.0))]
+    joints = [Revolute(GROUND, "crank", (0.0, 0.0)), Revolute("crank", "block", A),
+              Prismatic("lever", "block", A, (0.0, 1.0)), Revolute(GROUND, "lever", C)]
+    m = Mechanism(bodies, joints, "crank", ("lever", tip))
+    with pytest.raises(StrokeError, match="reverses 4 times") as err:
+        m.kinematics(THETA, OMEGA)
+    assert err.value.reversals == 4 and isinstance(err.value, AssemblyError)

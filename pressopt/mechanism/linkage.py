@@ -101,6 +101,7 @@ __all__ = [
     "ClosureError",
     "SingularPositionError",
     "BranchError",
+    "StrokeError",
     "sensitivities",
 ]
 
@@ -180,6 +181,20 @@ class SingularPositionError(AssemblyError):
 
 class BranchError(AssemblyError):
     """The solution left the drawn assembly branch."""
+
+
+class StrokeError(AssemblyError):
+    """The slide does not make exactly one stroke (two reversals) per crank revolution.
+
+    Attributes
+    ----------
+    reversals : int
+        The number of reversals found.
+    """
+
+    def __init__(self, message: str, reversals: int):
+        super().__init__(message)
+        self.reversals = reversals
 
 
 # ----- the description ---------------------------------------------------------------
@@ -1399,7 +1414,7 @@ class Mechanism:
 
         Raises
         ------
-        ModelError
+        StrokeError
             The slide does not make exactly one stroke per revolution.
         """
         if _seed is None and self._dead is not None:
@@ -1417,9 +1432,10 @@ class Mechanism:
         yn = np.roll(y1, -1)  # a reversal exactly on a node counts once
         flips = np.flatnonzero(((y1 > 0) & (yn <= 0)) | ((y1 < 0) & (yn >= 0)))
         if flips.size != 2:
-            raise ModelError(
+            raise StrokeError(
                 f"mechanism {self.name!r}: the slide reverses {flips.size} times per crank "
-                f"revolution; a press drive must make exactly one stroke (2 reversals)"
+                f"revolution; a press drive must make exactly one stroke (2 reversals)",
+                int(flips.size),
             )
         if self._warm_dead is not None:
             psi = np.array(self._warm_dead)
