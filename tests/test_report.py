@@ -245,7 +245,7 @@ def test_sensitivity_and_paper_tables(page):
     assert "relaxing the 5 % stroke limit to 5.5 % lowers f by 0.0075" in sens  # object record
     assert "l/r &gt;= 3 is not active" in sens  # dict record
     paper = text[text.index('<section id="paper">'):text.index('<section id="provenance">')]
-    row = re.search(r"<td>stroke, initial design \(section 3\)</td><td class=\"num\">96\.00"
+    row = re.search(r"<td>stroke, initial design \(section 3\)</td><td class=\"num\">96"
                     r"</td><td class=\"num\">(100\.\d+)</td><td>mm</td><td>no</td>", paper)
     assert row, "the paper's 96 mm stroke must be shown as not reproduced"
     assert "units slip" in paper

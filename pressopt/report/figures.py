@@ -434,7 +434,7 @@ def convergence_figure(history, height: int = 600) -> go.Figure:
         fig.add_trace(go.Scatter(x=it, y=_log_safe(y), mode="lines+markers", name=name,
                                  connectgaps=False, marker={"symbol": sym, "size": 6}),
                       row=row, col=col)
-        fig.update_yaxes(type="log", row=row, col=col)
+        fig.update_yaxes(type="log", exponentformat="power", row=row, col=col)
     labels = {(1, 1): "f, merit [1]", (1, 2): "radius, scaled variables [1]",
               (2, 1): "violation, scaled [1]", (2, 2): "residual, scaled [1]"}
     for (r, c), t in labels.items():
@@ -611,7 +611,8 @@ def elasticity_figure(matrix: Array, variables: Sequence[str], metrics: Sequence
     """Heat map of normalised elasticities (p / f) df/dp [1]: rows metrics, columns variables."""
     z = np.asarray(matrix, dtype=float)
     zmax = float(np.nanmax(np.abs(z))) if np.isfinite(z).any() else 1.0
-    text = [[("" if not np.isfinite(v) else f"{v:.2f}") for v in row] for row in z]
+    text = [[("" if not np.isfinite(v) else f"{0.0 if abs(v) < 5e-3 else v:.2f}") for v in row]
+            for row in z]
     mlabels = [f"{METRICS[m][0]} [{METRICS[m][1]}]" if m in METRICS else m for m in metrics]
     vlabels = [f"{VARIABLE_LABELS[v][0]} [{VARIABLE_LABELS[v][1]}]" if v in VARIABLE_LABELS
                else v for v in variables]

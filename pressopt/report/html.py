@@ -128,6 +128,8 @@ def num(v: Any, digits: int = 4) -> str:
         return "yes" if v else "no"
     if isinstance(v, str):
         return v
+    if isinstance(v, int | np.integer):
+        return f"{int(v)}".replace("-", "−")
     try:
         v = float(v)
     except (TypeError, ValueError):
@@ -626,6 +628,8 @@ class _Page:
                     except (TypeError, ValueError, ZeroDivisionError):
                         agree = None
                 active = field(r, "active")
+                if not active or max(abs(_float(pred)), abs(_float(res))) < 1e-10:
+                    agree = None  # a difference of two roundings says nothing
                 limit = field(r, "display_bound")
                 limit = "—" if limit is None else f"{num(limit)} {field(r, 'display_unit', '')}"
                 notes = []
@@ -635,7 +639,9 @@ class _Page:
                     notes.append("not a KKT point: approximate")
                 if field(r, "resolved_success") is False:
                     notes.append("re-solve did not converge")
-                rows.append([str(field(r, "name", "—")), limit.strip(), num(active),
+                name = str(field(r, "name", "—"))
+                name = F.CONSTRAINT_LABELS.get(name, (name,))[0].rstrip(" ≥≤")
+                rows.append([name, limit.strip(), num(active),
                              num(field(r, "multiplier")), num(pred), num(res),
                              "—" if agree is None else f"{100 * float(agree):.2f}",
                              "; ".join(notes) or "—", str(field(r, "sentence", "") or "")])
@@ -651,12 +657,16 @@ class _Page:
             rows = []
             for r in pars:
                 agree = field(r, "agreement")
-                unit = str(field(r, "unit", "") or "1")
-                rows.append([str(field(r, "name")), unit, num(field(r, "value")),
-                             num(field(r, "derivative")), num(field(r, "elasticity")),
-                             num(field(r, "resolved")),
+                unit, k = DISPLAY_OF_SI.get(str(field(r, "unit", "") or "1"),
+                                            (str(field(r, "unit", "") or "1"), 1.0))
+                der, res = _float(field(r, "derivative")), _float(field(r, "resolved"))
+                if max(abs(der), abs(res)) < 1e-10:
+                    agree = None
+                rows.append([str(field(r, "name")), unit, num(_float(field(r, "value")) * k),
+                             num(der / k), num(field(r, "elasticity")),
+                             num(None if field(r, "resolved") is None else res / k),
                              "—" if agree is None else f"{100 * float(agree):.2f}"])
-            parts.append(table(["parameter", "unit (SI)", "value [unit]",
+            parts.append(table(["parameter", "unit", "value [unit]",
                                 "df*/dp [f per unit]", "elasticity [1]",
                                 "re-solved df*/dp [f per unit]", "difference [%]"], rows,
                                "data", numeric=(2, 3, 4, 5, 6)))
@@ -684,7 +694,7 @@ class _Page:
                             "metric per percent change of a variable. Morris screening: global "
                             "influence over the design space.")
 
-    def paper(self) -> str:
+    def paper(self) -> str:  # noqa: D102
         rows, cls = [], []
         for r in self.ctx.paper_figures:
             paper, comp = field(r, "paper"), field(r, "computed")
@@ -695,11 +705,11 @@ class _Page:
                     verdict = abs(float(comp) - float(paper)) <= 0.02 * abs(float(paper))
                 except (TypeError, ValueError):
                     verdict = None
-            rows.append([str(field(r, "quantity", "")), num(paper), num(comp),
+            rows.append([str(field(r, "quantity", "")), _as_reported(paper), num(comp),
                          str(field(r, "unit", "") or "1"),
                          "—" if verdict is None else ("yes" if verdict else "no"),
                          str(field(r, "note", "") or "")])
-            cls.append("" if verdict else "notrepro")
+            cls.append("notrepro" if verdict is False else "")
         t = table(["quantity", "paper", "computed", "unit", "reproduced (2 %)", "why"], rows,
                   "data", numeric=(1, 2), row_cls=cls)
         return self.section("paper", "The source study's figures beside the computed ones", t,
@@ -727,6 +737,26 @@ class _Page:
         blob = _json_for_script(_clean(self.blob))
         return (f'<script type="application/json" id="{FRONT_BLOB_ID}">{blob}</script>\n'
                 f"<script>{FRONT_JS}</script>")
+
+
+#: SI unit of a record -> (display unit, factor from SI)
+DISPLAY_OF_SI = {"m": ("mm", 1e3), "rad/s": ("rpm", 30 / math.pi), "rad": ("deg", 180 / math.pi),
+                 "N": ("kN", 1e-3), "N*m": ("N·m", 1.0), "N m": ("N·m", 1.0)}
+
+
+def _float(v: Any) -> float:
+    """``float(v)``, 0 for None or text (for magnitude tests only)."""
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return 0.0
+
+
+def _as_reported(v: Any) -> str:
+    """A figure as the source reports it: no padding zeros."""
+    if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v):
+        return f"{v:g}".replace("-", "−")
+    return num(v)
 
 
 def _records(obj: Any) -> list:
