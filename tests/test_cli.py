@@ -143,16 +143,18 @@ def test_check_valid_and_invalid_studies(tmp_path, capsys):
     assert "no such study file" in capsys.readouterr().err
 
 
-def test_user_mistakes_give_no_traceback(tmp_path):
+def test_user_mistakes_give_no_traceback(tmp_path, capsys):
     bad = write(tmp_path, TINY + "[solver]\nbackend = \"gurobi\"\n", "bad.toml")
-    r = pressopt("run", bad)
+    r = pressopt("run", bad)  # the real command: no traceback, exit 2
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "solver.backend = \"gurobi\": allowed: ['clarabel', 'osqp']" in r.stderr
-    r = pressopt("evaluate", write(tmp_path), "--set", "r=48 mm", "-o", tmp_path / "o")
-    assert r.returncode == 2 and "Traceback" not in r.stderr
-    assert "r is not a free design variable" in r.stderr
-    r = pressopt("evaluate", write(tmp_path), "--set", "l=90 cm", "-o", tmp_path / "o")
-    assert r.returncode == 2 and "l = 900 mm is outside its bounds [150, 400] mm" in r.stderr
+    tiny = str(write(tmp_path))
+    assert main(["evaluate", tiny, "--set", "r=48 mm", "-o", str(tmp_path / "o")]) == 2
+    assert "r is not a free design variable" in capsys.readouterr().err
+    assert main(["evaluate", tiny, "--set", "l=90 cm", "-o", str(tmp_path / "o")]) == 2
+    assert "l = 900 mm is outside its bounds [150, 400] mm" in capsys.readouterr().err
+    assert main(["evaluate", tiny, "--set", "l", "-o", str(tmp_path / "o")]) == 2
+    assert "expected NAME=QUANTITY" in capsys.readouterr().err
 
 
 def test_python_m_pressopt_version():
