@@ -568,3 +568,12 @@ def test_a_slide_with_two_strokes_per_revolution_is_rejected():
     with pytest.raises(StrokeError, match="reverses 4 times") as err:
         m.kinematics(THETA, OMEGA)
     assert err.value.reversals == 4 and isinstance(err.value, AssemblyError)
+
+
+def test_template_kinematics_carry_the_pins_as_the_closed_form():
+    r, l, e = 0.05, 0.2, 0.006
+    k = crank_slider(r=r, l=l, e=e).kinematics(THETA, OMEGA)
+    kc = CrankSlider(r, l, e).kinematics(THETA, OMEGA)
+    assert rel_err(k.crank_pin, kc.crank_pin) < 1e-12
+    assert rel_err(k.wrist_pin, kc.wrist_pin) < 1e-12
+    assert rel_err(k.pressure_angle, kc.pressure_angle) < 1e-12

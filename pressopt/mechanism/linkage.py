@@ -433,6 +433,10 @@ class LinkageKinematics:
         The full solution (poses of every body).
     dead : DeadCentres
         TDC and BDC of the drive.
+    pressure_angle, crank_pin, wrist_pin : ndarray or None
+        Filled in by the drive templates (:mod:`pressopt.mechanism.templates`):
+        the slide link's angle to the guide [rad] (n,), the crank pin and the slide
+        pin [m] (2, n).
     """
 
     theta: Array
@@ -442,6 +446,9 @@ class LinkageKinematics:
     height: Array
     config: Configuration
     dead: DeadCentres
+    pressure_angle: Array | None = None
+    crank_pin: Array | None = None
+    wrist_pin: Array | None = None
 
     @property
     def s(self) -> Array:
@@ -457,7 +464,19 @@ class LinkageKinematics:
 
     @property
     def j(self) -> Array:
+        if len(self.ds) < 4:
+            raise ModelError("the jerk needs kinematics(..., order=3)")
         return self.ds[3] * self.omega**3
+
+    @property
+    def slide_point(self) -> Array:
+        """Position of the slide point [m], shape (2, n)."""
+        m = self.config.mechanism
+        return self.config.point(*m.slide)[0]
+
+    def pin(self, body: str, at) -> Array:
+        """Position of a drawn point (or named point) of ``body`` [m], shape (2, n)."""
+        return self.config.point(body, at)[0]
 
 
 @dataclass

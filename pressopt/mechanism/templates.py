@@ -228,9 +228,21 @@ class LinkageDrive:
     def time_ratio(self) -> float:
         return self.mechanism.time_ratio
 
-    def kinematics(self, theta, omega) -> LinkageKinematics:
-        """Slide motion at crank angles from TDC ``theta`` [rad], crank speed ``omega`` [rad/s]."""
-        return self.mechanism.kinematics(theta, omega)
+    def kinematics(self, theta, omega, order: int = 3) -> LinkageKinematics:
+        """Slide motion at crank angles from TDC ``theta`` [rad], crank speed ``omega`` [rad/s].
+
+        As :meth:`Mechanism.kinematics`, with ``pressure_angle`` (see
+        :meth:`pressure_angle`) [rad] and ``crank_pin``, ``wrist_pin`` (the crank pin A
+        and the slide pin) [m], shape (2, n), filled in as in
+        :class:`~pressopt.mechanism.Kinematics`.
+        """
+        kin = self.mechanism.kinematics(theta, omega, order=order)
+        m = kin.config.mechanism
+        at = {n: j.at for n, j in zip(m.joint_names, m.joints, strict=True)}
+        kin.pressure_angle = self.pressure_angle(kin)
+        kin.crank_pin = kin.pin("crank", at["A"])
+        kin.wrist_pin = kin.slide_point
+        return kin
 
     def inverse_dynamics(self, theta, omega, psi_ddot=0.0, friction=True) -> LinkageDynamics:
         """Torque, reactions and powers (see :meth:`Mechanism.inverse_dynamics`)."""
