@@ -88,12 +88,15 @@ CPU = {}  # problem/solver -> best CPU time (process_time), less sensitive to a 
 
 
 def _best_time(run, repeat):
+    """Best wall and CPU time of ``repeat`` runs, and the result of the fastest run."""
     best, cpu, out = np.inf, np.inf, None
     for _ in range(repeat):
         t0, c0 = time.perf_counter(), time.process_time()
-        out = run()
-        best = min(best, time.perf_counter() - t0)
+        res = run()
+        wall = time.perf_counter() - t0
         cpu = min(cpu, time.process_time() - c0)
+        if wall < best:
+            best, out = wall, res
     CPU["last"] = cpu
     return best, out
 
