@@ -96,6 +96,9 @@ class Objectives:
         Names of the design variables (for records).
     x_scale : ndarray, shape (n,), optional
         Typical magnitudes of the design variables (distinct-design test, lifting).
+    scales : ndarray, shape (m,), optional
+        Typical magnitudes of the objectives [SI], used before the anchors are known
+        (default: ``|f(x0)|``, 1 where that is 0).
     """
 
     names: tuple[str, ...]
@@ -106,6 +109,7 @@ class Objectives:
     metrics: Callable[[Array], dict] | None = None
     variables: tuple[str, ...] | None = None
     x_scale: Array | None = None
+    scales: Array | None = None
 
     def __post_init__(self):
         if len(self.names) < 2:
@@ -120,6 +124,13 @@ class Objectives:
             self.values = lambda x: np.array([term_value(t, x) for t in terms])
         if self.variables is None:
             self.variables = tuple(f"x{i}" for i in range(self.x0.size))
+        if self.scales is None:
+            f0 = np.abs(np.asarray(self.values(self.x0), dtype=float))
+            self.scales = np.where(np.isfinite(f0) & (f0 > 0), f0, 1.0)
+        self.scales = np.asarray(self.scales, dtype=float)
+        if self.scales.shape != (self.m,) or not np.all(self.scales > 0):
+            raise StudyError(f"objective scales must be {self.m} positive numbers, got "
+                             f"{self.scales}")
 
     @property
     def m(self) -> int:
@@ -168,7 +179,8 @@ class Objectives:
 
         return cls(names, tuple(problem.objective_term(k) for k in names), build,
                    problem.space.vector(problem.base), values=values, metrics=problem.metrics,
-                   variables=problem.space.names, x_scale=problem.space.scale)
+                   variables=problem.space.names, x_scale=problem.space.scale,
+                   scales=np.array([norm[k] for k in names], float))
 
 
 def _as_objectives(problem, objectives) -> Objectives:
@@ -563,16 +575,17 @@ def anchors(problem, objectives: Sequence[str] | None = None, *, x0=None,
             **solve_options) -> ParetoFront:
     """The anchor points: each objective's minimum, with a tie-break that makes it Pareto.
 
-    Stage 1 minimises ``f_k``. Where ``f_k`` ignores a variable (delta_v and the crank
-    speed, delta_a and the phase angle) its minimiser is only weakly Pareto, so stage 2,
-    started from it, minimises ``fbar_k + augment * sum_(j != k) fbar_j`` (each objective
-    divided by its stage-1 spread): a proper Pareto point, the lexicographic optimum
-    itself where the active set of stage 1 is non-degenerate, and within ``O(augment)``
-    of it otherwise. (A stage-2 bound ``f_k <= f_k*`` would fail the constraint
-    qualification at an interior minimum, where the gradient of ``f_k`` vanishes.)
+    Anchor ``k`` minimises ``f_k / c_k + augment * sum_(j != k) f_j / c_j`` with the a
+    priori scales ``c`` (:attr:`Objectives.scales`; a DesignProblem's normalisation).
+    ``f_k`` alone often ignores a variable (delta_v the crank speed, delta_a the phase
+    angle): its minimisers form a set of weakly Pareto points on which the solver
+    wanders. The augmented objective picks the Pareto point of that set (the
+    lexicographic optimum where the active set is non-degenerate, within ``O(augment)``
+    of it otherwise). A second-stage bound ``f_k <= f_k*`` would fail the constraint
+    qualification at an interior minimum, where the gradient of ``f_k`` vanishes.
 
-    The utopia is the column minimum of both stages, the nadir the column maximum of
-    the payoff table (the anchors' objectives).
+    The utopia is the column minimum, the nadir the column maximum of the payoff table
+    (row ``k``: the objectives at anchor ``k``).
 
     Parameters
     ----------
@@ -580,9 +593,9 @@ def anchors(problem, objectives: Sequence[str] | None = None, *, x0=None,
     objectives : sequence of str, optional
         Names of the objectives (a DesignProblem: default all three).
     x0 : array_like, shape (n,), optional
-        Start of every stage-1 solve [SI] (default: the base design).
+        Start of every solve [SI] (default: the base design).
     augment : float
-        Weight of the other objectives in stage 2 [1].
+        Weight of the other objectives [1].
     metrics : bool
         Compute each anchor's metrics.
     progress : bool
@@ -593,42 +606,19 @@ def anchors(problem, objectives: Sequence[str] | None = None, *, x0=None,
     Returns
     -------
     ParetoFront
-        ``method="anchors"``: point ``k`` is the anchor of objective ``k``; its result is
-        the stage-2 solve (``info["stage1"]`` holds the stage-1 results).
+        ``method="anchors"``: point ``k`` is the anchor of objective ``k``.
     """
     t0 = _clock()
     obj = _as_objectives(problem, objectives)
     x0 = obj.x0 if x0 is None else np.asarray(x0, dtype=float)
     m, n = obj.m, obj.x0.size
-    bar = _progress(2 * m, "anchors", progress)
-    stage1 = []
-    for k, name in enumerate(obj.names):
-        stage1.append(_solve(obj, obj.build({name: 1.0}, {}), x0, solve_options, n,
-                             "anchor", np.eye(m)[k]))
-        if bar:
-            bar.update()
-    F1 = np.array([p.f for p in stage1])
-    ok1 = np.array([p.ok for p in stage1])
-    with np.errstate(all="ignore"):
-        F1ok = np.where(ok1[:, None], F1, np.nan)
-        spread = np.nanmax(F1ok, axis=0) - np.nanmin(F1ok, axis=0) if ok1.any() else \
-            np.full(m, np.nan)
-        fallback = np.maximum(np.abs(np.nan_to_num(np.nanmean(F1ok, axis=0))), 1.0)
-    spread = np.where(np.isfinite(spread) & (spread > RANGE_TINY * fallback), spread, fallback)
+    c = obj.scales
+    bar = _progress(m, "anchors", progress)
     pts = []
-    for k, p1 in enumerate(stage1):
-        if not p1.ok:
-            pts.append(p1)
-            if bar:
-                bar.update()
-            continue
-        w = {o: (1.0 if j == k else augment) / spread[j] for j, o in enumerate(obj.names)}
-        p2 = _solve(obj, obj.build(w, {}), p1.x, solve_options, n, "anchor", np.eye(m)[k])
-        p2.nfev += p1.nfev
-        p2.njev += p1.njev
-        if not p2.ok:
-            p2.message = f"tie-break stage: {p2.message}"
-        pts.append(p2)
+    for k in range(m):
+        w = {o: (1.0 if j == k else augment) / c[j] for j, o in enumerate(obj.names)}
+        pts.append(_solve(obj, obj.build(w, {}), x0, solve_options, n, "anchor",
+                          np.eye(m)[k]))
         if bar:
             bar.update()
     if bar:
@@ -636,12 +626,10 @@ def anchors(problem, objectives: Sequence[str] | None = None, *, x0=None,
     P = np.array([p.f for p in pts])
     okm = np.array([p.ok for p in pts])
     with np.errstate(all="ignore"):
-        both = np.concatenate([np.where(okm[:, None], P, np.nan), F1ok])
-        utopia = np.nanmin(both, axis=0) if okm.any() else np.full(m, np.nan)
-        nadir = np.nanmax(np.where(okm[:, None], P, np.nan), axis=0) if okm.any() else \
-            np.full(m, np.nan)
-    return _front(obj, pts, "anchors", utopia, nadir, P, t0, metrics,
-                  {"stage1": [p.result for p in stage1], "stage1_F": F1})
+        Pok = np.where(okm[:, None], P, np.nan)
+        utopia = np.nanmin(Pok, axis=0) if okm.any() else np.full(m, np.nan)
+        nadir = np.nanmax(Pok, axis=0) if okm.any() else np.full(m, np.nan)
+    return _front(obj, pts, "anchors", utopia, nadir, P, t0, metrics)
 
 
 def _check_anchors(anc: ParetoFront) -> tuple[Array, Array]:

@@ -27,7 +27,8 @@ def convex():
         "f2": SmoothTerm(lambda x: (x[0] - 1) ** 2 + x[1] ** 2,
                          lambda x: np.array([2 * (x[0] - 1), 2 * x[1]]), name="f2"),
     }
-    return pareto.Objectives.from_terms(base_, terms, x0=np.array([0.3, 0.4]))
+    return pareto.Objectives.from_terms(base_, terms, x0=np.array([0.3, 0.4]),
+                                        scales=np.ones(2))
 
 
 def nonconvex():
@@ -101,9 +102,10 @@ def test_weighted_sum_points_are_the_closed_form_minimisers(convex_fronts):
     np.testing.assert_allclose(ws.F[sweep], np.c_[t**2, (1 - t) ** 2], atol=1e-8)
     # the anchors: min f1 + rho f2 -> t = rho / (1 + rho); a stationarity residual of
     # 1e-8 on a Hessian of 2 (1 + rho) leaves x within 5e-9
-    np.testing.assert_allclose(anc.X[0], [rho / (1 + rho), 0.0], atol=1e-8)
-    np.testing.assert_allclose(anc.utopia, [0.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(anc.nadir, [(1 / (1 + rho)) ** 2] * 2, rtol=1e-8)
+    t0 = rho / (1 + rho)
+    np.testing.assert_allclose(anc.X[0], [t0, 0.0], atol=1e-8)
+    np.testing.assert_allclose(anc.utopia, [t0**2] * 2, atol=1e-12)
+    np.testing.assert_allclose(anc.nadir, [(1 - t0) ** 2] * 2, rtol=1e-8)
 
 
 def test_hypervolume_is_the_staircase_closed_form(convex_fronts):
@@ -171,11 +173,13 @@ def nonconvex_fronts():
 
 
 def test_anchors_are_pareto_points_after_the_tie_break(nonconvex_fronts):
+    from pressopt.scp import solve
+
     obj, anc, *_ = nonconvex_fronts
     # min f1 alone leaves x2 free (started at x2 = 0.5: weakly Pareto, f2 = 1.25) ...
-    stage1 = anc.info["stage1"][0]
-    assert stage1.success and abs(stage1.x[1]) > 0.1
-    # ... the tie-break moves it to the Pareto point (0, 1)
+    alone = solve(obj.build({"f1": 1.0}, {}), obj.x0)
+    assert alone.success and alone.x[1] == pytest.approx(0.5)
+    # ... the tie-break gives the Pareto point (0, 1)
     np.testing.assert_allclose(anc.F[0], [0.0, 1.0], atol=1e-10)
     np.testing.assert_allclose(anc.F[1], [1.0, 0.0], atol=1e-10)
     np.testing.assert_allclose(anc.utopia, [0.0, 0.0], atol=1e-10)
