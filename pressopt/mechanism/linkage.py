@@ -535,6 +535,28 @@ class LinkageDynamics:
         return np.sqrt(r[0] * r[0] + r[1] * r[1])
 
 
+def _csolve(A, b):
+    """``A^-1 b`` (batched); for complex-step data (imaginary parts ~1e-30 of the real
+    ones) by two real solves, exact to first order in the step:
+    ``(A_r + i A_i)^-1 (b_r + i b_i) = x_r + i A_r^-1 (b_i - A_i x_r)``."""
+    if not (np.iscomplexobj(A) or np.iscomplexobj(b)):
+        return np.linalg.solve(A, b)
+    Ar, Ai = np.real(A), np.imag(A)
+    r = b.shape[-1]
+    x = np.linalg.solve(Ar, np.concatenate([np.real(b), np.imag(b)], axis=-1))
+    xr = x[..., :r]
+    return xr + 1j * (x[..., r:] - np.linalg.solve(Ar, Ai @ xr))
+
+
+def _cinv(A):
+    """``A^-1`` (batched); complex-step data as in :func:`_csolve`:
+    ``(A_r + i A_i)^-1 = A_r^-1 - i A_r^-1 A_i A_r^-1``."""
+    if not np.iscomplexobj(A):
+        return np.linalg.inv(A)
+    Ari = np.linalg.inv(np.real(A))
+    return Ari - 1j * (Ari @ np.imag(A) @ Ari)
+
+
 class _Solver:
     """Linear solves with the constraint Jacobian ``J`` at ``N`` poses (batched).
 
@@ -575,13 +597,13 @@ class _Solver:
             b = b[..., None]
         red = self.mech._red
         if red is None:
-            x = np.linalg.solve(self.R, b)
+            x = _csolve(self.R, b)
         else:
             rr, rp, rc, T, P, Ap, Nl = red
             br = b[:, rr]
             u = Ap @ br
             c = np.concatenate([Nl @ br, b[:, rp] - self.Bt @ u, b[:, rc]], axis=1)
-            xp = np.linalg.solve(self.R, c)
+            xp = _csolve(self.R, c)
             x = np.empty((b.shape[0], self.mech.n, b.shape[2]),
                          dtype=np.result_type(xp, u))
             x[:, T] = u - self.M @ xp
@@ -598,18 +620,18 @@ class _Solver:
         if red is None:
             if reuse:
                 if self._RiT is None:
-                    self._RiT = np.linalg.inv(np.swapaxes(self.R, -1, -2))
+                    self._RiT = _cinv(np.swapaxes(self.R, -1, -2))
                 return np.einsum("nij,nj->ni", self._RiT, f)
-            return np.linalg.solve(np.swapaxes(self.R, -1, -2), f[..., None])[..., 0]
+            return _csolve(np.swapaxes(self.R, -1, -2), f[..., None])[..., 0]
         rr, rp, rc, T, P, Ap, Nl = red
         ft = f[:, T]
         rhs = f[:, P] - np.einsum("nij,ni->nj", self.M, ft)
         if reuse:
             if self._RiT is None:
-                self._RiT = np.linalg.inv(np.swapaxes(self.R, -1, -2))
+                self._RiT = _cinv(np.swapaxes(self.R, -1, -2))
             z = np.einsum("nij,nj->ni", self._RiT, rhs)
         else:
-            z = np.linalg.solve(np.swapaxes(self.R, -1, -2), rhs[..., None])[..., 0]
+            z = _csolve(np.swapaxes(self.R, -1, -2), rhs[..., None])[..., 0]
         k0, k1 = Nl.shape[0], Nl.shape[0] + rp.size
         mu, lp, lc = z[:, :k0], z[:, k0:k1], z[:, k1:]
         lam = np.empty((f.shape[0], self.mech.m), dtype=z.dtype)
@@ -1801,6 +1823,7 @@ def sensitivities(
     outputs: Callable[[Mechanism, LinkageKinematics, LinkageDynamics], dict] | None = None,
     friction: bool = True,
     h: float = COMPLEX_STEP,
+    base: Mechanism | None = None,
 ) -> tuple[dict[str, Array], dict[str, Array]]:
     """Outputs of a linkage and their exact derivatives with respect to design variables.
 
@@ -1819,6 +1842,8 @@ def sensitivities(
         ``s, ds, d2s`` (per ``theta``), ``torque``, ``stroke``, ``theta_bdc``, ``psi_tdc``.
     friction : bool
         Include friction in the dynamics.
+    base : Mechanism, optional
+        ``build(x)`` if already built (and solved): it is reused.
 
     Returns
     -------
@@ -1832,7 +1857,7 @@ def sensitivities(
     theta = np.atleast_1d(np.asarray(theta, dtype=float))
     if outputs is None:
         outputs = _default_outputs
-    base = build(x)
+    base = build(x) if base is None else base
     dyn = base.inverse_dynamics(theta, omega, friction=friction)
     values = {k: np.asarray(v) for k, v in outputs(base, dyn.kinematics, dyn).items()}
     derivs = {k: np.zeros((x.size,) + v.shape) for k, v in values.items()}

@@ -269,7 +269,7 @@ class LinkageDrive:
         shape ``(n_variables,) + value.shape`` in the order of :attr:`names`.
         """
         return sensitivities(self.build, self.x, theta, omega, outputs=outputs,
-                             friction=friction)
+                             friction=friction, base=self.mechanism)
 
     def __repr__(self) -> str:
         args = ", ".join(f"{n}={v:.6g}" for n, v in zip(self.names, self.x, strict=True))
