@@ -212,3 +212,42 @@ def test_unrefined_signal_solves_the_sampled_problem_with_row_generation():
     assert ref.success
     assert abs(res.fun - ref.fun) < 1e-10
     assert abs(res.fun - np.abs(base.fun(res.x, g)).max()) < 1e-14  # the sampled maximum
+
+
+OMEGA = 26.2  # crank speed [rad/s] (250 rpm, the study's baseline; MODEL.md)
+
+
+def _slide_acceleration(m: int = 360) -> Signal:
+    """a(theta; r, l) = -r w^2 (cos theta + (r/l) cos 2 theta) [m/s^2], the usual
+    two-harmonic approximation of the crank-slider acceleration (as quoted in issue 3),
+    with x = (r, l) [m]."""
+    w2 = OMEGA**2
+    return Signal(
+        lambda x, t: -x[0] * w2 * (np.cos(t) + x[0] / x[1] * np.cos(2 * t)),
+        lambda x, t: np.stack([-w2 * (np.cos(t) + 2 * x[0] / x[1] * np.cos(2 * t)),
+                               w2 * (x[0] / x[1]) ** 2 * np.cos(2 * t)], axis=1),
+        np.arange(m) * 2 * np.pi / m + 0.3 * np.pi / m,  # no sample at TDC
+        dt=lambda x, t: x[0] * w2 * (np.sin(t) + 2 * x[0] / x[1] * np.sin(2 * t)),
+        d2t=lambda x, t: x[0] * w2 * (np.cos(t) + 4 * x[0] / x[1] * np.cos(2 * t)),
+        period=2 * np.pi, name="slide acceleration")
+
+
+@pytest.mark.parametrize("backend", ["clarabel", "osqp"])
+def test_crank_slider_shortest_rod_under_an_acceleration_cap(backend):
+    """min l s.t. max|a| <= a_max, 50 mm <= r <= 80 mm, 150 mm <= l <= 600 mm, in SI units.
+    For r/l < 1/4 the peak is at TDC, |a(0)| = r w^2 (1 + r/l), so r sits on its lower bound
+    and l* = r / (a_max / (r w^2) - 1); the cap's multiplier is l*^2 / (r^2 w^2) and the
+    bound's -lam w^2 (1 + 2 r/l) (stationarity of the Lagrangian)."""
+    r, a_max = 0.05, 40.0
+    l_star = r / (a_max / (r * OMEGA**2) - 1)
+    prob = Problem(2, lb=np.array([0.05, 0.15]), ub=np.array([0.08, 0.6]))
+    prob.add_objective(SmoothTerm(lambda x: x[1], lambda x: np.array([0.0, 1.0])))
+    prob.add_constraint(AggregationConstraint(_slide_acceleration().maxabs(), ub=a_max))
+    res = solve(prob, np.array([0.06, 0.25]), backend=backend)
+    assert res.success, res.message
+    np.testing.assert_allclose(res.x, [r, l_star], rtol=1e-9)
+    lam = res.multipliers.constraints[0][0]
+    np.testing.assert_allclose(lam, l_star**2 / (r**2 * OMEGA**2), rtol=1e-7)
+    np.testing.assert_allclose(res.multipliers.bounds[0], -lam * OMEGA**2 * (1 + 2 * r / l_star),
+                               rtol=1e-7)
+    assert res.multipliers.bounds[1] == pytest.approx(0.0, abs=1e-9)
