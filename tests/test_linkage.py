@@ -577,3 +577,17 @@ def test_template_kinematics_carry_the_pins_as_the_closed_form():
     assert rel_err(k.crank_pin, kc.crank_pin) < 1e-12
     assert rel_err(k.wrist_pin, kc.wrist_pin) < 1e-12
     assert rel_err(k.pressure_angle, kc.pressure_angle) < 1e-12
+
+
+def test_templates_by_kind_with_design_variables_bounds_and_units():
+    from pressopt.mechanism.templates import TEMPLATES, template
+
+    for kind, cls in TEMPLATES.items():
+        d = template(kind)
+        assert type(d) is cls
+        lo, hi = d.bounds
+        assert np.all(lo < d.x) and np.all(d.x < hi)
+        assert len(d.names) == len(set(d.names)) == len(d.units) == d.x.size
+        assert set(d.units) <= {"mm", "deg"}
+    with pytest.raises(ModelError, match="unknown linkage template"):
+        template("cam")

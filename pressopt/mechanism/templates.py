@@ -48,6 +48,8 @@ __all__ = [
     "CrankSliderLinkage",
     "KnuckleJointDrive",
     "SixBarDrive",
+    "TEMPLATES",
+    "template",
     "crank_slider",
     "knuckle_joint",
     "six_bar",
@@ -465,6 +467,27 @@ class SixBarDrive(LinkageDrive):
         ]
         return Mechanism(bodies, joints, "crank", ("slide", S), psi_ref=0.0,
                          process=o["process"], gravity=o["gravity"], name="six-bar", warm=warm)
+
+
+#: the templates by the ``kind`` a study names them with
+TEMPLATES: dict[str, type[LinkageDrive]] = {
+    "crank_slider": CrankSliderLinkage,
+    "knuckle_joint": KnuckleJointDrive,
+    "six_bar": SixBarDrive,
+}
+
+
+def template(kind: str, **values) -> LinkageDrive:
+    """The drive template ``kind`` (a key of :data:`TEMPLATES`) with ``values`` [SI].
+
+    Raises
+    ------
+    ModelError
+        Unknown kind, unknown parameters or values out of bounds.
+    """
+    if kind not in TEMPLATES:
+        raise ModelError(f"unknown linkage template {kind!r}; known: {sorted(TEMPLATES)}")
+    return TEMPLATES[kind](**values)
 
 
 def crank_slider(**values) -> CrankSliderLinkage:
