@@ -132,6 +132,7 @@ def _hermite_matrix(order: int) -> Array:
 
 
 _HERMITE7 = _hermite_matrix(3)
+_STRUCTURES: dict[tuple, tuple | None] = {}  # translation elimination by joint structure
 
 
 # ----- errors ----------------------------------------------------------------------
@@ -913,13 +914,16 @@ class Mechanism:
         rc = np.concatenate([2 * nr + 2 * np.arange(npr) + 1, [self.m - 1]]).astype(int)
         T = np.array([3 * i + k for i in range(nb) for k in (0, 1)], dtype=int)
         P = np.array([3 * i + 2 for i in range(nb)], dtype=int)
-        At = J0[rr][:, T]
-        self._red = None
-        if At.size and np.linalg.matrix_rank(At) == 2 * nb:
-            U, S, Vt = np.linalg.svd(At)
-            Ap = np.linalg.pinv(At)
-            Nl = U[:, 2 * nb:].T
-            self._red = (rr, rp, rc, T, P, Ap, Nl)
+        # the elimination depends on the joint structure only: computed once per structure
+        key = (nb, self._ic, tuple(ra), tuple(rb), tuple(pa), tuple(pb))
+        if key not in _STRUCTURES:
+            At = J0[rr][:, T]
+            red = None
+            U, S, _ = np.linalg.svd(At) if At.size else (None, np.zeros(0), None)
+            if At.size and np.sum(S > 1e-10 * S[0]) == 2 * nb:
+                red = (rr, rp, rc, T, P, np.linalg.pinv(At), U[:, 2 * nb:].T)
+            _STRUCTURES[key] = red
+        self._red = _STRUCTURES[key]
 
     def _find_loops(self) -> list[tuple[list[int], str]]:
         """Fundamental loops of the joint graph: (joint indices, description)."""
