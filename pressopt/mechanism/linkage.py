@@ -786,9 +786,17 @@ class Mechanism:
             at = pts[at]
         self.slide = (slide[0], _pt(at))
         for ld in self.loads:
+            if not isinstance(ld, PointForce | BodyTorque | Spring):
+                raise ModelError(f"a load must be a PointForce, BodyTorque or Spring, got {ld!r}")
             for bn in [getattr(ld, "body", None), getattr(ld, "a", None), getattr(ld, "b", None)]:
                 if bn is not None and bn not in self._index:
                     raise ModelError(f"load {ld!r} names the unknown body {bn!r}")
+            if isinstance(ld, Spring) and not (np.real(ld.stiffness) > 0
+                                               and np.real(ld.free_length) >= 0):
+                raise ModelError(f"spring {ld!r}: stiffness must be > 0 N/m and free length "
+                                 f">= 0 m")
+        if not np.isfinite(np.real(psi_ref)):
+            raise ModelError(f"psi_ref must be a finite crank angle [rad], got {psi_ref!r}")
         self._compile()
         self._nodes = None
         self._dead = None
