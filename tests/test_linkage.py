@@ -591,3 +591,35 @@ def test_templates_by_kind_with_design_variables_bounds_and_units():
         assert set(d.units) <= {"mm", "deg"}
     with pytest.raises(ModelError, match="unknown linkage template"):
         template("cam")
+
+
+def test_derivatives_with_respect_to_the_drawn_joints_of_any_mechanism():
+    from pressopt.mechanism.linkage import joint_builder, sensitivities
+
+    bodies, joints, B = crank_slider_parts()
+    m = Mechanism(bodies, joints, "crank", ("slide", B), process=bump(2e4))
+    build, x0, names = joint_builder(m)
+    assert names[:4] == ["O.x", "O.y", "A.x", "A.y"]
+    theta = THETA[::20]
+    values, derivs = sensitivities(build, x0, theta, OMEGA)
+    h = 1e-6
+    for i in range(x0.size):
+        xp, xm = x0.copy(), x0.copy()
+        xp[i] += h
+        xm[i] -= h
+        kp = build(xp).inverse_dynamics(theta, OMEGA)
+        km = build(xm).inverse_dynamics(theta, OMEGA)
+        for key, fp, fm in [("stroke", kp.kinematics.dead.stroke, km.kinematics.dead.stroke),
+                            ("s", kp.kinematics.s, km.kinematics.s),
+                            ("torque", kp.torque, km.torque)]:
+            fd = (np.asarray(fp) - np.asarray(fm)) / (2 * h)
+            scale = np.max(np.abs(derivs[key])) + 1e-300
+            assert np.max(np.abs(fd - derivs[key][i])) < 1e-6 * scale, (names[i], key)
+    # the stroke of a crank-slider is 2 r for a centred slide; here r = |A - O|:
+    # moving the crank pin up lengthens the crank and shortens the rod
+    r, l, e = 0.05, 0.2, 0.006
+    dH_dr = (l + r) / np.sqrt((l + r) ** 2 - e**2) + (l - r) / np.sqrt((l - r) ** 2 - e**2)
+    dH_dl = (l + r) / np.sqrt((l + r) ** 2 - e**2) - (l - r) / np.sqrt((l - r) ** 2 - e**2)
+    Bx, By = B
+    dl_dAy = -(By - r) / l  # l = |B - A|, A = (0, r)
+    assert abs(derivs["stroke"][names.index("A.y")] - (dH_dr + dH_dl * dl_dAy)) < 1e-10

@@ -103,6 +103,7 @@ __all__ = [
     "BranchError",
     "StrokeError",
     "sensitivities",
+    "joint_builder",
 ]
 
 GROUND = "ground"
@@ -1881,6 +1882,38 @@ def sensitivities(
         for k, v in outputs(mc, dc.kinematics, dc).items():
             derivs[k][i] = np.imag(np.asarray(v)) / h
     return values, derivs
+
+
+def joint_builder(mech: Mechanism) -> tuple[Callable[[Array], Mechanism], Array, list[str]]:
+    """Parametrise any mechanism by the drawn locations of its joints.
+
+    Moving a drawn joint changes the geometry of the two bodies it joins (their link
+    lengths and angles); a ground joint's location is a frame point. With
+    :func:`sensitivities` this differentiates any described mechanism.
+
+    Returns
+    -------
+    build : callable
+        ``x -> Mechanism`` (complex-safe), ``x = [x_0, y_0, x_1, y_1, ...]`` [m], the
+        joints in their order.
+    x : ndarray, shape (2 n_joints,)
+        The drawn locations of ``mech`` [m].
+    names : list of str
+        ``"<joint>.x"``, ``"<joint>.y"``.
+    """
+    from dataclasses import replace
+
+    x0 = np.array([c for j in mech.joints for c in _pt(j.at)], dtype=float)
+    names = [f"{n}.{c}" for n in mech.joint_names for c in "xy"]
+
+    def build(x) -> Mechanism:
+        joints = [replace(j, at=(x[2 * k], x[2 * k + 1]), name=n)
+                  for k, (j, n) in enumerate(zip(mech.joints, mech.joint_names, strict=True))]
+        return Mechanism(mech.bodies, joints, mech.crank, mech.slide, psi_ref=mech.psi_ref,
+                         loads=mech.loads, process=mech._process, gravity=mech.gravity,
+                         name=mech.name)
+
+    return build, x0, names
 
 
 def _default_outputs(m: Mechanism, kin: LinkageKinematics, dyn: LinkageDynamics) -> dict:
