@@ -196,11 +196,16 @@ class _Builder:
     """Builds the QP data at a point: row selection, slots, row generation."""
 
     def __init__(self, model: Model, opts: Options, backend: str, path: str) -> None:
-        self.model = model
-        slots = []
-        for k, fam in enumerate(model.families):
-            m = fam.signal.grid.size * len(fam.channels)
-            slots.append(np.full(min(opts.max_rows, m), k))
+        self.model, self.backend, self.path = model, backend, path
+        self.cap = [fam.signal.grid.size * len(fam.channels) for fam in model.families]
+        self.nslots = [min(opts.max_rows, c) for c in self.cap]
+        self.sub = None
+        self._build()
+
+    def _build(self) -> None:
+        """(Re)build the QP shape and its subproblem for the current slot counts."""
+        model = self.model
+        slots = [np.full(ns, k) for k, ns in enumerate(self.nslots)]
         slot_family = np.concatenate(slots) if slots else np.zeros(0, int)
         p = model.p
         finite_hi, finite_lo = np.isfinite(model.hi), np.isfinite(model.lo)
@@ -218,7 +223,19 @@ class _Builder:
             epi=epi,
         )
         self.slots = [np.flatnonzero(slot_family == k) for k in range(model.K)]
-        self.sub = Subproblem(self.shape, backend, path)
+        fallbacks = self.sub.fallbacks if self.sub is not None else 0
+        self.sub = Subproblem(self.shape, self.backend, self.path)
+        self.sub.fallbacks = fallbacks
+
+    def _grow(self, q: QPData, cands: list, k: int, chosen: Array) -> None:
+        """Double the slots of family ``k`` (every slot held an active row) and refill."""
+        picks = [np.unique(c[4]) for c in cands]
+        picks[k] = chosen
+        self.nslots[k] = min(2 * self.nslots[k], self.cap[k])
+        self._build()
+        q.G, q.c = np.zeros((self.shape.M, self.model.n)), np.zeros(self.shape.M)
+        for j, cand in enumerate(cands):
+            self._fill(q, j, cand, picks[j][: self.slots[j].size])
 
     def data(self, pt: Point, B: Array, mu: float, dlo: Array, dhi: Array) -> tuple[QPData, list]:
         """QP data at ``pt`` and the candidate rows of each family."""
@@ -278,7 +295,11 @@ class _Builder:
                 free = uniq[lin[uniq] < -tol]  # strictly inactive rows of the set
                 free = free[np.argsort(lin[free])]  # least active first
                 if free.size == 0 and uniq.size == self.slots[k].size:
-                    continue  # every slot holds an active row: keep this answer
+                    if self.nslots[k] < self.cap[k]:  # every slot holds an active row
+                        add = out[np.argsort(-lin[out])][: self.nslots[k]]
+                        self._grow(q, cands, k, np.concatenate([uniq, add]))
+                        changed = True
+                    continue
                 room = self.slots[k].size - uniq.size + free.size
                 add = out[np.argsort(-lin[out])][:room]
                 n_out = max(0, add.size - (self.slots[k].size - uniq.size))

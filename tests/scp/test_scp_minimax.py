@@ -251,3 +251,14 @@ def test_crank_slider_shortest_rod_under_an_acceleration_cap(backend):
     np.testing.assert_allclose(res.multipliers.bounds[0], -lam * OMEGA**2 * (1 + 2 * r / l_star),
                                rtol=1e-7)
     assert res.multipliers.bounds[1] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_row_slots_grow_when_every_slot_holds_an_active_row():
+    """With one slot per family to start, row generation doubles the slots until the five
+    alternation rows of the Chebyshev optimum fit (they are all active there)."""
+    x_star, f_star = T.chebyshev_optimum(4)
+    sig = T.chebyshev_signal(4, 360)
+    res = solve(Problem(4).add_objective(sig.maxabs()), np.zeros(4), max_rows=1)
+    assert res.success, res.message
+    np.testing.assert_allclose(res.x, x_star, atol=1e-9)
+    assert res.history.rows[-1] >= 5
