@@ -357,6 +357,10 @@ class KnuckleJointDrive(LinkageDrive):
     Joints: ``O``, ``A``, ``K`` (rod–upper), ``K2`` (upper–lower), ``G``, ``S``,
     ``guide``. Bodies: ``crank``, ``rod``, ``upper``, ``lower``, ``slide``.
 
+    Defaults: 100.0 mm stroke, down-stroke 188 deg (time ratio 1.10); 10 mm above
+    BDC the slide moves at 0.87 times the speed of a crank–slider of the same stroke
+    (l / r = 4) and spends 1.37 times as long in the last 10 mm.
+
     Options: ``crank_density``, ``link_density`` [kg/m] (uniform bars), the common
     options, ``knee_side`` (+1/-1: assembly branch of the knee).
     """
@@ -414,6 +418,10 @@ class SixBarDrive(LinkageDrive):
 
     Joints: ``O``, ``A``, ``B``, ``G``, ``C``, ``S``, ``guide``. Bodies: ``crank``,
     ``coupler``, ``lever``, ``rod``, ``slide``.
+
+    Defaults: 100.1 mm stroke, down-stroke 210 deg (time ratio 1.41); 10 mm above
+    BDC the slide moves at 0.73 times the speed of a crank–slider of the same stroke
+    (l / r = 4) and spends 1.29 times as long in the last 10 mm.
 
     Options: ``crank_density``, ``link_density`` [kg/m], the common options,
     ``lever_side`` (+1/-1: assembly branch of B).
