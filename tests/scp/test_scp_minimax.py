@@ -262,3 +262,16 @@ def test_row_slots_grow_when_every_slot_holds_an_active_row():
     assert res.success, res.message
     np.testing.assert_allclose(res.x, x_star, atol=1e-9)
     assert res.history.rows[-1] >= 5
+
+
+def test_cvxpy_and_direct_paths_agree_on_a_signal_problem():
+    """Epigraph rows, an aggregation constraint with its elastic slack and a smooth term:
+    the DPP cvxpy model and the direct path take the same iterates."""
+    sig = T.chebyshev_signal(4, 360)
+    c = np.array([0.3, -0.1, -0.4, 0.2])
+    prob = Problem(4).add_objective(SmoothTerm(lambda x: (x - c) @ (x - c), lambda x: 2 * (x - c)))
+    prob.add_constraint(AggregationConstraint(sig.maxabs(), ub=0.25))
+    runs = [solve(prob, np.zeros(4), path=path) for path in ("direct", "cvxpy")]
+    assert runs[0].success and runs[1].success
+    assert runs[0].nit == runs[1].nit
+    np.testing.assert_allclose(runs[0].history.x, runs[1].history.x, atol=1e-8)
