@@ -21,15 +21,20 @@ success reported and the *continuous* objective (measured on a 200 000-point gri
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-from scipy.optimize import NonlinearConstraint
-from scipy.optimize import minimize as scipy_minimize
+# one BLAS thread: idle BLAS threads would otherwise spin and count as CPU time
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+from scipy.optimize import NonlinearConstraint  # noqa: E402
+from scipy.optimize import minimize as scipy_minimize  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
