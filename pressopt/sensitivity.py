@@ -56,6 +56,7 @@ __all__ = [
     "parameter_sensitivity",
     "parameter",
     "elasticities",
+    "elasticity_records",
     "morris_screening",
     "trust_region_bound",
     "METRICS",
@@ -129,6 +130,7 @@ def _kkt_point(result) -> bool:
 
 
 def _check_result(problem: DesignProblem, result) -> None:
+    """Raise unless ``result`` is a solve of ``problem.to_scp()`` (same f, same constraints)."""
     if np.shape(result.x) != (problem.n,):
         raise StudyError(f"result has {np.size(result.x)} design variables, the problem has "
                          f"{problem.n} {problem.space.names}")
@@ -138,6 +140,13 @@ def _check_result(problem: DesignProblem, result) -> None:
             f"result has multipliers of {m} constraints, the problem has "
             f"{len(problem.constraints)} ({[c.kind for c in problem.constraints]}): solve "
             "problem.to_scp() without objective bounds"
+        )
+    f = problem.objective(np.asarray(result.x, dtype=float))
+    if not abs(f - result.fun) <= 1e-9 * max(abs(f), 1.0):
+        raise StudyError(
+            f"result.fun = {result.fun:.10g} but the problem's objective at result.x is "
+            f"{f:.10g}: the result is not a solve of problem.to_scp() (other weights or "
+            "normalisation?)"
         )
 
 
@@ -345,7 +354,8 @@ def _relative_agreement(pred: float, resolved: float, floor: float) -> float:
 
 
 def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
-                           verify: bool = True, *, bounds: bool = True,
+                           verify: bool = True, *, kinds: Sequence[str] | None = None,
+                           bounds: bool = True,
                            solve_options: dict | None = None) -> list[ConstraintSensitivity]:
     """Activity, multiplier and value of each constraint and active variable bound at ``x*``.
 
@@ -362,6 +372,8 @@ def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
     verify : bool
         Re-solve with each limit moved, from ``x*``, and record the change and the
         agreement.
+    kinds : sequence of str, optional
+        Report only these constraint kinds (default: every constraint).
     bounds : bool
         Also report the active variable bounds.
     solve_options : dict, optional
@@ -376,12 +388,18 @@ def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
     if not (np.isfinite(relax) and relax > 0):
         raise StudyError(f"relax must be a finite number > 0, got {relax!r}")
     _check_result(problem, result)
+    have = [c.kind for c in problem.constraints]
+    unknown = sorted(set(kinds or ()) - set(have))
+    if unknown:
+        raise StudyError(f"kinds {unknown} are not constraints of the problem; it has {have}")
     x = np.asarray(result.x, dtype=float)
     tr = trust_region_bound(result)
     kkt = _kkt_point(result)
     fstar = float(result.fun)
     out = []
     for i, spec in enumerate(problem.constraints):
+        if kinds is not None and spec.kind not in kinds:
+            continue
         lam = np.atleast_1d(np.asarray(result.multipliers.constraints[i], dtype=float))
         g = _constraint_value(problem, spec, x)
         lo, hi = problem.constraint_bounds(spec)
@@ -974,6 +992,33 @@ def elasticities(problem: DesignProblem, x=None,
                               dict(zip(names, map(float, el), strict=True)),
                               dict(zip(names, map(float, rng), strict=True))))
     return out
+
+
+def elasticity_records(problem: DesignProblem, designs: dict[str, npt.ArrayLike],
+                       metrics: Sequence[str] = DEFAULT_METRICS) -> list[dict]:
+    """Flat table of :func:`elasticities` at several designs (e.g. baseline and optimum).
+
+    Parameters
+    ----------
+    problem : DesignProblem
+    designs : dict
+        ``{label: x}``, each ``x`` of shape ``(n,)`` [SI].
+    metrics : sequence of str
+
+    Returns
+    -------
+    list of dict
+        One row per design, metric and variable: ``at, metric, unit, variable,
+        metric_value, derivative, value`` (the elasticity) and ``range_effect``.
+    """
+    rows = []
+    for label, x in designs.items():
+        for e in elasticities(problem, x, metrics):
+            for v in problem.space.names:
+                rows.append({"at": label, "metric": e.metric, "unit": e.unit, "variable": v,
+                             "metric_value": e.value, "derivative": e.gradient[v],
+                             "value": e.elasticity[v], "range_effect": e.range_effect[v]})
+    return rows
 
 
 # ----- global screening ---------------------------------------------------------------

@@ -23,6 +23,7 @@ from pressopt.sensitivity import (
     ScaledLoad,
     constraint_sensitivity,
     elasticities,
+    elasticity_records,
     morris_screening,
     parameter,
     parameter_sensitivity,
@@ -138,8 +139,11 @@ def test_envelope_theorem_matches_resolve(paper, names):
 def test_envelope_through_an_active_cycle_maximum(capped):
     """The torque limit binds at a refined peak: its multiplier enters dL/dp there."""
     prob, res = capped
-    recs = {r.name: r for r in constraint_sensitivity(prob, res, verify=False)}
-    torque = recs["torque_max"]
+    # a 0.1 % move of the limit: the multiplier as a derivative, not f*'s curvature
+    (torque,) = constraint_sensitivity(prob, res, relax=1e-3, kinds=["torque_max"],
+                                       bounds=False)
+    assert torque.name == "torque_max"
+    assert torque.resolved_success and torque.agreement <= AGREE, torque
     assert torque.active and torque.multiplier > 0
     # the record holds the continuous peak of the torque (a fine grid's maximum is a
     # lower bound of it, within the grid's quadratic error)
@@ -148,11 +152,12 @@ def test_envelope_through_an_active_cycle_maximum(capped):
     assert brute <= torque.value <= brute * (1 + 1e-6)
     assert torque.violated == (torque.value > 165.0 * (1 + 1e-6))
     assert 0.3 < res.x[1] < np.radians(40) - 0.05  # phi interior: the limit sets it
-    out = parameter_sensitivity(prob, res, ["bound.torque_max", "load_scale", "masses.slide"])
-    for rec in out:
-        assert rec.resolved_success
-        assert abs(rec.derivative - rec.resolved) <= AGREE * abs(rec.resolved), rec
-    assert out[0].derivative == pytest.approx(-torque.multiplier, rel=1e-12)
+    # the process load acts through the torque peak: lam_T dT/dp there
+    (load,) = parameter_sensitivity(prob, res, ["load_scale"])
+    assert load.resolved_success
+    assert abs(load.derivative - load.resolved) <= AGREE * abs(load.resolved), load
+    (cap,) = parameter_sensitivity(prob, res, ["bound.torque_max"], verify=False)
+    assert cap.derivative == pytest.approx(-torque.multiplier, rel=1e-12)
 
 
 def test_trust_region_bound_flags_an_unfinished_solve(paper, paper_records):
@@ -189,6 +194,18 @@ def test_elasticities_match_finite_differences(paper, where):
     assert by["delta_a"].elasticity["omega"] == pytest.approx(2.0, rel=1e-12)
     assert by["stroke"].elasticity["omega"] == 0.0
     assert by["objective"].value == pytest.approx(prob.objective(x), rel=1e-14)
+
+
+def test_elasticity_records_tabulate_designs(paper):
+    prob, res = paper
+    designs = {"baseline": prob.space.vector(prob.base), "optimum": res.x}
+    rows = elasticity_records(prob, designs, metrics=["delta_a", "stroke"])
+    assert len(rows) == 2 * 2 * prob.n
+    by = {(r["at"], r["metric"], r["variable"]): r for r in rows}
+    (opt,) = elasticities(prob, res.x, metrics=["delta_a"])
+    for v in prob.space.names:
+        assert by["optimum", "delta_a", v]["value"] == opt.elasticity[v]
+    assert by["baseline", "delta_a", "omega"]["value"] == pytest.approx(2.0, rel=1e-12)
 
 
 def test_inline_stroke_elasticity_is_one():
@@ -250,6 +267,9 @@ def test_scaled_load_scales_force_and_work():
     (lambda p, r: elasticities(p, r.x, metrics=["peak_speed"]), "unknown metrics"),
     (lambda p, r: elasticities(p, r.x[:2]), "free variables"),
     (lambda p, r: morris_screening(p, n_trajectories=1), "n_trajectories"),
+    (lambda p, r: constraint_sensitivity(p, r, kinds=["torque_max"]), "not constraints"),
+    (lambda p, r: constraint_sensitivity(p.with_(weights={"delta_a": 1.0}), r),
+     "not a solve of problem.to_scp"),
     (lambda p, r: constraint_sensitivity(p.with_(constraints=ALL[:1],
                                                  normalisation=p.normalisation), r),
      "multipliers of 2 constraints"),
