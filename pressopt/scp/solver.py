@@ -417,7 +417,8 @@ def solve(
     max_rows : int
         Row slots per epigraph family in the QP (more candidates: row generation).
     soc : bool
-        Try a second-order correction when a step is rejected.
+        Try a second-order correction when a step is rejected, or when it increased the
+        violation and its ratio is below the expansion threshold.
     x_scale : array_like, shape (n,), optional
         Typical magnitudes of the variables.
     callback : callable ``callback(x)``, optional
