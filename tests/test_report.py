@@ -222,10 +222,12 @@ def test_front_blob_parses_and_holds_each_points_curves(page, context):
     assert blob["knee"] == 2 and blob["initial"] == 2
     assert blob["chosen"] is not None and blob["points"][blob["chosen"]]["kind"] in (
         "front", "chosen")
-    assert len(blob["angle"]) == 181 and blob["angle"][-1] == 360
     p = blob["points"][4]
+    angle = np.array(p["curves"]["angle"])
+    assert angle[0] == 0 and angle[-1] == 360 and np.all(np.diff(angle) > 0)
+    assert np.max(np.diff(angle)) <= 2 + 1e-9 and np.min(np.diff(angle)) < 0.6  # fine at BDC
     for key in ("s", "v", "a", "j", "torque", "bearing"):
-        assert len(p["curves"][key]) == 181, key
+        assert len(p["curves"][key]) == angle.size, key
     assert len(p["curves"]["rod"]) == len(STATIONS)
     # the design in display units: mm
     np.testing.assert_allclose([p["design"]["r"], p["design"]["l"]],
@@ -235,7 +237,7 @@ def test_front_blob_parses_and_holds_each_points_curves(page, context):
     assert "Points the solver did not verify" in text
     # the curves are the model's, in mm
     prob = context.problem
-    s = prob.press(context.front.X[4]).kinematics(np.radians(blob["angle"])).s * 1e3
+    s = prob.press(context.front.X[4]).kinematics(np.radians(angle)).s * 1e3
     np.testing.assert_allclose(p["curves"]["s"], s, rtol=1e-5, atol=1e-6)
 
 
@@ -482,6 +484,8 @@ def test_report_in_headless_chromium(page):
           const pick = (id, meta) => Array.from(document.getElementById(id).data
             .find(t => t.meta === meta).y);
           return {a: pick('fig-detail-motion', 'sel:a'),
+                  x: Array.from(document.getElementById('fig-detail-motion').data
+                    .find(t => t.meta === 'sel:a').x),
                   torque: pick('fig-detail-torque', 'sel:torque'),
                   rod: pick('fig-detail-forces', 'sel:rod:1'),
                   label: document.getElementById('front-detail-label').textContent,
@@ -491,7 +495,8 @@ def test_report_in_headless_chromium(page):
         np.testing.assert_allclose(got["a"], want["a"])
         np.testing.assert_allclose(got["torque"], want["torque"])
         np.testing.assert_allclose(got["rod"], want["rod"][1])
-        assert not np.allclose(want["a"], blob["points"][initial]["curves"]["a"])
+        assert blob["points"][chosen]["design"] != blob["points"][initial]["design"]
+        np.testing.assert_allclose(got["x"], want["angle"])
         assert got["label"].startswith(f"front point {chosen} ")
         assert got["rows"] == len(blob["variables"]) + 3
         # a screenshot that is not blank

@@ -28,7 +28,8 @@ from pressopt.units import from_si
 Array = npt.NDArray[np.float64]
 
 __all__ = [
-    "N_ANGLES",
+    "STEP",
+    "cycle_angles",
     "VARIABLE_LABELS",
     "METRICS",
     "CONSTRAINT_LABELS",
@@ -51,7 +52,9 @@ __all__ = [
     "screening_figure",
 ]
 
-N_ANGLES = 181  # crank-angle grid of the curves: every 2 deg over one cycle
+#: crank-angle grid of the curves [deg]: a uniform step, and a fine step where the dies work
+#: (a blanking load acts over a few degrees before BDC)
+STEP = {"figure": (1.0, 0.1), "front": (2.0, 0.5)}
 ACTIVE_TOL = 1e-4  # relative slack below which a constraint or bound counts as active
 
 BASE_STYLE = {"color": "#7f7f7f", "dash": "dash", "width": 2}
@@ -140,19 +143,37 @@ def station_names(press) -> list[str]:
     return out
 
 
-def design_curves(problem, x, n: int = N_ANGLES) -> dict[str, Any]:
+def cycle_angles(press, step: float = 2.0, fine: float = 0.5) -> Array:
+    """Station-0 crank angles [deg] on [0, 360]: every ``step``, and every ``fine`` over
+    each loaded station's contact range (from first contact to BDC, plus ``step``)."""
+    pieces = [np.linspace(0.0, 360.0, int(round(360.0 / step)) + 1)]
+    H = float(np.min(np.real(press.stroke)))
+    bdc = math.degrees(_real(press.geometry.theta_bdc))
+    for st in press.stations:
+        if st.load is None or st.load.peak_force <= 0:
+            continue
+        hc = min(st.load.contact_height, 0.999 * H)
+        top = math.degrees(_real(press.downstroke_angle(hc)))
+        off = math.degrees(_real(press.station_offset(st)))
+        pieces.append(np.mod(np.arange(top - step, bdc + step + fine / 2, fine) - off, 360.0))
+    return np.unique(np.round(np.concatenate(pieces), 9))
+
+
+def design_curves(problem, x, step: float = 1.0, fine: float = 0.1) -> dict[str, Any]:
     """Motion, torque and forces of design ``x`` over one cycle, in report units.
+
+    The angles are :func:`cycle_angles` (``step`` and ``fine`` [deg]).
 
     Returns
     -------
     dict
-        ``angle`` [deg] (station 0 from TDC, ``n`` points on [0, 360]); ``s`` [mm],
+        ``angle`` [deg] (station 0 from TDC, on [0, 360]); ``s`` [mm],
         ``v`` [m/s], ``a`` [m/s^2], ``j`` [m/s^3] of station 0; ``torque`` [N·m];
         ``bearing`` main-bearing load [kN]; per station lists ``rod`` (axial rod
         force, + tension), ``guide`` (guide normal force) and ``process`` [kN].
     """
     p = problem.press(np.asarray(x, dtype=float))
-    th = np.linspace(0.0, 2 * np.pi, n)
+    th = np.radians(cycle_angles(p, step, fine))
     kin = p.kinematics(th)
     resp = p.response(th)
     kn = 1e-3
@@ -194,6 +215,8 @@ def constraint_rows(problem, x) -> list[dict[str, Any]]:
             value, bound = float(np.min(g)), lo
             slack = value - bound
         scale = max(abs(bound), 1e-12)
+        if abs(slack) <= 1e-9 * scale:  # rounding of an active constraint
+            slack = 0.0
         rows.append({
             "name": label, "kind": spec.kind, "value": value * k, "bound": bound * k,
             "unit": unit, "slack": slack * k, "active": bool(slack <= ACTIVE_TOL * scale),
@@ -522,7 +545,7 @@ def pareto_3d_figure(points, variables, objectives=OBJECTIVES, knee=None, chosen
         x=[points[sel]["objectives"][kx]], y=[points[sel]["objectives"][ky]],
         z=[points[sel]["objectives"][kz]], mode="markers", name="selected",
         meta=f"selected3d:{kx}:{ky}:{kz}", hoverinfo="skip",
-        marker={"size": 11, "color": "rgba(0,0,0,0)", "symbol": "circle-open",
+        marker={"size": 12, "color": SELECTED_COLOR, "symbol": "circle-open",
                 "line": {"color": SELECTED_COLOR, "width": 4}}))
     fig.update_layout(scene={
         "camera": {"eye": {"x": 1.6, "y": 0.75, "z": 0.85}},  # off the box diagonal
@@ -572,10 +595,18 @@ def pareto_2d_figure(points, variables, objectives=OBJECTIVES, knee=None, chosen
 def parallel_figure(points, variables, objectives=OBJECTIVES, height: int = 440) -> go.Figure:
     """Parallel coordinates of the front: the free design variables and the objectives."""
     ok, _ = _front_groups(points)
-    dims = [{"label": f"{n} [{u}]", "values": [points[i]["design"].get(n) for i in ok]}
-            for n, _, u in variables]
-    dims += [{"label": _axis_title(k), "values": [points[i]["objectives"][k] for i in ok]}
-             for k in objectives]
+
+    def dim(label, values):
+        v = np.array([np.nan if x is None else float(f"{x:.6g}") for x in values])
+        d = {"label": label, "values": v, "tickformat": ".5~g"}
+        lo, hi = np.nanmin(v), np.nanmax(v)
+        if hi - lo <= 1e-6 * max(abs(hi), abs(lo), 1e-12):  # one value: a readable axis
+            pad = 0.05 * abs(hi) or 1.0
+            d["range"] = [lo - pad, hi + pad]
+        return d
+
+    dims = [dim(f"{n} [{u}]", [points[i]["design"].get(n) for i in ok]) for n, _, u in variables]
+    dims += [dim(_axis_title(k), [points[i]["objectives"][k] for i in ok]) for k in objectives]
     last = objectives[-1]
     fig = go.Figure(go.Parcoords(
         dimensions=dims,

@@ -269,8 +269,9 @@ class _Page:
                      for v in self.prob.space.free]
         self.m0 = self.prob.metrics(self.x0)
         self.m1 = None if self.x1 is None else self.prob.metrics(self.x1)
-        self.c0 = F.design_curves(self.prob, self.x0)
-        self.c1 = None if self.x1 is None else F.design_curves(self.prob, self.x1)
+        self.c0 = F.design_curves(self.prob, self.x0, *F.STEP["figure"])
+        self.c1 = None if self.x1 is None else F.design_curves(self.prob, self.x1,
+                                                              *F.STEP["figure"])
 
     # ----- helpers
     def section(self, sid: str, title: str, content: str, intro: str = "") -> str:
@@ -516,8 +517,8 @@ class _Page:
             p["design"] = {n: float(v) for n, v in F.design_values(self.prob, x).items()}
             p["constraints"] = [r for r in F.constraint_rows(self.prob, x) if r["active"]
                                 or r["violated"]]
-            c = F.design_curves(self.prob, x)
-            p["curves"] = {k: v for k, v in c.items() if k not in ("angle", "stations")}
+            c = F.design_curves(self.prob, x, *F.STEP["front"])
+            p["curves"] = {k: v for k, v in c.items() if k != "stations"}
         except Exception as exc:  # noqa: BLE001  (a failed point is reported, not dropped)
             p["error"] = f"{type(exc).__name__}: {exc}"
         return p
@@ -561,9 +562,7 @@ class _Page:
             parts.append(self.fig(F.parallel_figure(vis, self.free, obj), "fig-front-parallel"))
         # the detail view of the selected point
         sel = points[initial]
-        sel_c = dict(sel["curves"] or {}, angle=self.c0["angle"], stations=self.c0["stations"])
-        if sel["curves"] is None:
-            sel_c = self.c0
+        sel_c = dict(sel["curves"], stations=self.c0["stations"]) if sel["curves"] else self.c0
         designs = [("baseline", self.c0, F.BASE_STYLE), ("selected point", sel_c,
                                                           SELECTED_STYLE)]
         detail = (
@@ -596,7 +595,7 @@ class _Page:
                           else "no objective values: not drawn")] for p in bad],
                 "data", numeric=range(2, 2 + len(obj))))
         self.blob = {
-            "angle": self.c0["angle"], "stations": self.c0["stations"],
+            "stations": self.c0["stations"],
             "variables": [{"name": n, "label": lab, "unit": u} for n, lab, u in
                           [(v.name, *F.VARIABLE_LABELS[v.name]) for v in
                            self.prob.space.variables]],
@@ -723,8 +722,9 @@ class _Page:
         ctx = self.ctx
         rows = [["pressopt version", ctx.version], ["study", ctx.study_name],
                 ["study file SHA-256", ctx.study_hash],
-                ["crank-angle grid of the curves", f"{F.N_ANGLES} angles, every "
-                 f"{360 / (F.N_ANGLES - 1):g} deg"]]
+                ["crank-angle grid of the curves", "every {:g} deg, every {:g} deg where the dies "
+                 "work (front points: {:g} and {:g} deg)".format(*F.STEP["figure"],
+                                                                *F.STEP["front"])]]
         text = ""
         if ctx.study_text:
             text = ("<details><summary>Study file</summary><pre>" + esc(ctx.study_text)
@@ -896,6 +896,7 @@ FRONT_JS = r"""
       var data = gd.data.map(function (t) {
         if (typeof t.meta === "string" && t.meta.indexOf("sel:") === 0) {
           var c = Object.assign({}, t);
+          c.x = p.curves.angle;
           c.y = pick(p.curves, t.meta.slice(4));
           return c;
         }
