@@ -65,6 +65,7 @@ __all__ = [
 
 ACTIVE_TOL = 1e-6  # gap / scale below which a constraint or bound counts as active [1]
 AT_RADIUS = 0.99  # a step of at least this fraction of the radius hit the trust region
+RADIUS_COLLAPSED = 1e-8  # scaled trust radius below which the region binds any step
 H = COMPLEX_STEP
 
 #: display unit and label of each constraint kind (bounds are SI inside)
@@ -106,8 +107,10 @@ def trust_region_bound(result) -> bool:
     The last step of a solve that stopped before its KKT test passed (iteration
     limit, collapsed radius) and filled the trust region was bounded by the
     region, not by the constraints: the QP's multipliers then carry the trust
-    region's dual and are not KKT multipliers of the problem. A converged solve
-    (KKT residuals within ``result.tol``) has KKT multipliers whatever the radius.
+    region's dual and are not KKT multipliers of the problem. Read from the
+    history: the last logged step filled the radius it was taken with, or the
+    radius collapsed (below ``RADIUS_COLLAPSED``, scaled). A converged solve (KKT
+    residuals within ``result.tol``) has KKT multipliers whatever the radius.
 
     Parameters
     ----------
@@ -119,6 +122,8 @@ def trust_region_bound(result) -> bool:
     at_radius = False
     if len(h.radius) >= 2:  # entry i logs the step taken with the radius of entry i-1
         at_radius = bool(h.step[-1] >= AT_RADIUS * h.radius[-2] and h.step[-1] > 0)
+    if len(h.radius) and h.radius[-1] < RADIUS_COLLAPSED:
+        at_radius = True
     kkt_ok = result.status is Status.CONVERGED and result.kkt.stationarity <= result.tol
     return at_radius and not kkt_ok
 
@@ -310,7 +315,8 @@ class ConstraintSensitivity:
         The prediction in physical units.
     resolved : float or None
         The change of the optimal objective found by re-solving with the limit moved
-        (``verify=True``); ``resolved_success`` is that solve's ``success``.
+        (``verify=True``); ``resolved_success`` is that solve's ``success`` and
+        ``resolved_design`` the change of each free variable of the optimum [SI].
     agreement : float or None
         ``|predicted - resolved| / |resolved|``, with ``|resolved|`` at least
         ``NOISE * |f*|`` (a re-solve's noise: an inactive limit agrees).
@@ -339,12 +345,17 @@ class ConstraintSensitivity:
     resolved: float | None = None
     resolved_success: bool | None = None
     agreement: float | None = None
+    resolved_design: dict[str, float] | None = None
     violated: bool = False
     trust_region_bound: bool = False
     kkt: bool = True
 
 
 NOISE = 1e-9  # relative level of f* below which a re-solved change is solver noise
+
+
+def _named(problem: DesignProblem, v) -> dict[str, float]:
+    return dict(zip(problem.space.names, map(float, v), strict=True))
 
 
 def _relative_agreement(pred: float, resolved: float, floor: float) -> float:
@@ -433,6 +444,7 @@ def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
             res = _resolve(_fixed(problem, constraints=specs), x, result, solve_options)
             rec["resolved"] = float(res.fun - fstar)
             rec["resolved_success"] = bool(res.success)
+            rec["resolved_design"] = _named(problem, res.x - x)
             rec["agreement"] = _relative_agreement(pred, rec["resolved"], NOISE * abs(fstar))
         out.append(ConstraintSensitivity(**rec))
     if bounds:
@@ -471,6 +483,7 @@ def _bound_sensitivity(problem, result, relax, verify, solve_options, tr, kkt):
                 res = _resolve(_fixed(problem, space=space), x, result, solve_options)
                 rec["resolved"] = float(res.fun - fstar)
                 rec["resolved_success"] = bool(res.success)
+                rec["resolved_design"] = _named(problem, res.x - x)
                 rec["agreement"] = _relative_agreement(pred, rec["resolved"], NOISE * abs(fstar))
             out.append(ConstraintSensitivity(**rec))
     return out
@@ -755,6 +768,9 @@ class ParameterSensitivity:
     agreement : float or None
         ``|derivative - resolved| / |resolved|``, with ``|resolved|`` at least
         ``NOISE * |f*| / step`` (a re-solve's noise).
+    design_derivative : dict or None
+        ``dx*/dp`` of each free variable from the same re-solves (central
+        differences) [SI unit of x per SI unit of p].
     """
 
     name: str
@@ -766,6 +782,7 @@ class ParameterSensitivity:
     resolved: float | None = None
     resolved_success: bool | None = None
     agreement: float | None = None
+    design_derivative: dict[str, float] | None = None
 
 
 def parameter_sensitivity(problem: DesignProblem, result,
@@ -846,6 +863,7 @@ def parameter_sensitivity(problem: DesignProblem, result,
             rec["step"] = float(step)
             rec["resolved"] = float((up.fun - dn.fun) / (2 * step))
             rec["resolved_success"] = bool(up.success and dn.success)
+            rec["design_derivative"] = _named(problem, (up.x - dn.x) / (2 * step))
             rec["agreement"] = _relative_agreement(rec["derivative"], rec["resolved"],
                                                    NOISE * abs(fstar) / step)
         out.append(ParameterSensitivity(**rec))

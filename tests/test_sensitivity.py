@@ -80,6 +80,11 @@ def test_active_stroke_limit_multiplier_matches_resolve(paper, paper_records):
     assert rec.agreement <= AGREE
     assert abs(rec.predicted - rec.resolved) <= AGREE * abs(rec.resolved)
     assert "from 1 to 1.1 %" in rec.sentence and "lowers f by" in rec.sentence
+    # a looser stroke limit lets r shrink: the stroke of the new optimum is 98.9 % of target
+    H0 = float(prob.base.stroke)
+    x_new = res.x + np.array(list(rec.resolved_design.values()))
+    assert rec.resolved_design["r"] < 0
+    assert float(prob.press(x_new).stroke) == pytest.approx(0.989 * H0, rel=1e-8)
     assert rec.display_unit == "%" and rec.display_bound == pytest.approx(1.0)
 
 
@@ -91,6 +96,8 @@ def test_inactive_rod_ratio_has_no_multiplier_and_resolve_changes_nothing(paper,
     assert abs(rec.multiplier) * rec.delta <= 1e-12 * abs(res.fun)
     assert abs(rec.resolved) <= 1e-12 * abs(res.fun)
     assert rec.agreement <= AGREE  # zero against re-solver noise
+    for v, dx in rec.resolved_design.items():  # the optimum does not move
+        assert abs(dx) <= 1e-7 * prob.space.scale[prob.space.names.index(v)], v
     assert "inactive" in rec.sentence
 
 
