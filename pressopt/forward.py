@@ -19,23 +19,31 @@ The state carries the motor, process and friction work as three extra
 components, so the energy balance ``W_motor = dE + W_process + W_friction`` is
 integrated at the integrator's order, not by a quadrature of samples.
 
-Integrators: fixed-step classical RK4 (the study's ``1e-4 s``) and any of scipy's
-adaptive ``solve_ivp`` methods (DOP853 by default). Both integrate a batch of
-independent trajectories at once (different flywheels or starting speeds),
-because one model evaluation costs about as much for 8 angles as for one; the
-batch is how :func:`steady_state` and :func:`flywheel_for_fluctuation` stay fast.
+Integrators: fixed-step classical RK4 in time (the study's ``1e-4 s``) and any
+of scipy's adaptive ``solve_ivp`` methods (DOP853 by default) in the angle
+domain. Coulomb friction switches sign, and the loads start and end, at known
+crank angles (:meth:`Press.breakpoints`); both integrators step onto these kinks
+and cross each by one Euler step of ``2 KINK_GAP`` (RK4 sub-steps inside its
+fixed step, so the output stays on the ``dt`` grid), which keeps RK4 at fourth
+order and spares the adaptive method its step rejections at the jumps. Both
+integrate a batch of independent trajectories at once (different flywheels or
+starting speeds), because one model evaluation costs about as much for 8 angles
+as for one; the batch is how :func:`fluctuation_curve` and
+:func:`flywheel_for_fluctuation` stay fast.
 
 Model paths: ``model="exact"`` (default) evaluates ``press.response`` at each
-stage; ``model="spline"`` (frictionless presses only) caches
-``J(theta)``, the part of ``T_req`` proportional to ``theta_dot^2`` and the part
-constant in ``theta_dot`` on a periodic cubic spline over one revolution: about
-50 times faster, accurate to the spline's interpolation error.
+stage (about 0.5 ms per station without friction, 1 ms with it: a cycle of RK4
+at 250 rpm is about 9600 evaluations); ``model="spline"`` (frictionless presses
+only) caches ``J(theta)``, the part of ``T_req`` proportional to
+``theta_dot^2`` and the part constant in ``theta_dot`` on a periodic cubic
+spline over one revolution: about 10 times faster, accurate to about 1e-7 in
+speed (see ``benchmarks/bench_forward.py``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
@@ -257,7 +265,6 @@ class ForwardResult:
     steps: int  # integrator steps
     periodic_residual: float | None = None  # |w_end - w_start| / w_start of a steady cycle
     iterations: int = 0  # cycles simulated to find the steady state
-    extra: dict = field(default_factory=dict)
 
     @property
     def success(self) -> bool:
@@ -350,6 +357,21 @@ class _Drive:
         x = np.asarray(theta)[..., None] + 0.5 * KINK_GAP
         c = self.kinks + TWO_PI * np.ceil((x - self.kinks) / TWO_PI)
         return np.min(c, axis=-1)
+
+    def floor(self, theta) -> Array:
+        """Lowest angle to evaluate the model at for a step from ``theta``.
+
+        ``kink + KINK_GAP`` if ``theta`` sits on a kink (within ``KINK_GAP / 2``),
+        so that a step starting there sees the right side of the jump; else
+        ``-inf``.
+        """
+        if self.kinks.size == 0:
+            return np.full(np.shape(theta), -np.inf)
+        x = np.asarray(theta)[..., None]
+        d = (x - self.kinks) - TWO_PI * np.round((x - self.kinks) / TWO_PI)
+        on = np.abs(d) <= 0.5 * KINK_GAP
+        f = np.where(on, x - d + KINK_GAP, -np.inf)
+        return np.max(f, axis=-1)
 
     # ----- motor ---------------------------------------------------------------
     def motor_torque(self, w) -> Array:
@@ -491,18 +513,21 @@ def _rk4(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, max_steps
     stall_time = np.full(n, np.nan)
     guess = [None]
 
-    def f(y, limit=None):
+    def f(y, limit=None, floor=None):
         th = y[0] if limit is None else np.minimum(y[0], limit)
+        if floor is not None:
+            th = np.maximum(th, floor)
         w = np.maximum(y[1], stall_speed)  # never ask the model for theta_dot <= 0
         a, Tm, Pp, Pf = drive.accel(th, w, extra, guess[0])
         guess[0] = a
         return np.stack([y[1], a, Tm * y[1], Pp, Pf]) * alive
 
     def rk4(y, h, limit=None):
-        k1 = f(y, limit)
-        k2 = f(y + 0.5 * h * k1, limit)
-        k3 = f(y + 0.5 * h * k2, limit)
-        k4 = f(y + h * k3, limit)
+        floor = drive.floor(y[0]) if split else None
+        k1 = f(y, limit, floor)
+        k2 = f(y + 0.5 * h * k1, limit, floor)
+        k3 = f(y + 0.5 * h * k2, limit, floor)
+        k4 = f(y + h * k3, limit, floor)
         return y + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
 
     def step(y, h):
@@ -606,14 +631,14 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
     steps = 0
     status, message = Status.SUCCESS, ""
 
-    def make_rhs(idx):
+    def make_rhs(idx, floor=-np.inf):
         ex = extra[idx]
         m = idx.size
 
         def rhs(theta, sf):
             S = sf.reshape(5, m)
             w = np.maximum(S[1], stall_speed)
-            a, Tm, Pp, Pf = drive.accel(np.full(m, theta), w, ex, guess[0])
+            a, Tm, Pp, Pf = drive.accel(np.full(m, max(theta, floor)), w, ex, guess[0])
             guess[0] = a
             return (np.stack([np.ones(m), a, Tm * w, Pp, Pf]) / w).ravel()
 
@@ -621,7 +646,7 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
 
     while active.size and th < theta_end:
         m = active.size
-        rhs = make_rhs(active)
+        rhs = make_rhs(active, float(drive.floor(np.array([th]))[0]) if split else -np.inf)
         nb = float(drive.next_kink(np.array([th]))[0]) if split else np.inf
         seg_end = min(nb - KINK_GAP, theta_end)
         scale = np.repeat([t_ref, w_ref, e_ref, e_ref, e_ref], m)

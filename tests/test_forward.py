@@ -342,3 +342,15 @@ def test_other_bad_input():
         fluctuation_curve(one_station(), MOTOR, [-1.0, 2.0])
     with pytest.raises(ModelError, match="needs a motor"):
         steady_state(one_station(), None)
+
+
+def test_a_start_on_a_kink_sees_the_right_side():
+    """Starting exactly at station 1's BDC, where the draw ends and the friction torque
+    jumps by ~10 N m: the first stage must use the right side of the jump (else RK4 is off
+    by h/6 x the jump, 4e-6 here)."""
+    p = two_station(friction=FRICTION)
+    b = float(p.geometry.theta_bdc - p.phi)  # station 1 at BDC
+    kw = dict(t_end=0.0015, theta0=b, omega0=26.5)
+    rk = simulate(p, MOTOR, **kw)
+    ad = simulate(p, MOTOR, method="adaptive", **kw)
+    assert rel(rk.omega, ad.omega, ad.omega.mean()) < 1e-8
