@@ -472,6 +472,12 @@ def test_report_in_headless_chromium(page):
         assert target and target["gap"] > 12, target
         time.sleep(0.3)  # let scrolling settle, then read the position again
         target = dt.js(CLICK_TARGET % initial)
+        dt.send("Input.dispatchMouseEvent", {"type": "mouseMoved", "x": target["px"],
+                                             "y": target["py"]})
+        hover = dt.wait("Array.from(document.querySelectorAll('#fig-front-2d .hovertext'))"
+                        ".map(e => e.textContent).join(' ')", timeout=10)
+        assert f"front point {target['index']}" in hover  # the point's design, with units
+        assert all(u in hover for u in ("crank radius r", " mm", " rpm", " deg", " J")), hover
         for kind in ("mouseMoved", "mousePressed", "mouseReleased"):
             dt.send("Input.dispatchMouseEvent", {"type": kind, "x": target["px"],
                                                  "y": target["py"], "button": "left",

@@ -59,7 +59,7 @@ ACTIVE_TOL = 1e-4  # relative slack below which a constraint or bound counts as 
 
 BASE_STYLE = {"color": "#7f7f7f", "dash": "dash", "width": 2}
 OPT_STYLE = {"color": "#1f5fa8", "dash": "solid", "width": 2.5}
-STATION_COLORS = ("#1f5fa8", "#d9480f", "#2b8a3e", "#862e9c", "#c2255c", "#5c940d")
+STATION_COLORS = ("#0b7285", "#d9480f", "#2b8a3e", "#862e9c", "#c2255c", "#5c940d")
 KNEE_COLOR, CHOSEN_COLOR, SELECTED_COLOR = "#e8590c", "#c92a2a", "#f59f00"
 
 #: design variable -> (label, display unit)
@@ -335,10 +335,8 @@ def forces_figure(designs, selected: str | None = None, title: str | None = None
                                     meta=tag and f"{tag}{key}:{k}", hover_unit="kN",
                                     showlegend=row == 2), row=row, col=1)
     fig.update_yaxes(title_text="force [kN]")
-    for r in (1, 2):
-        fig.update_xaxes(title_text=None, row=r, col=1)
-    fig.update_xaxes(title_text="crank angle from TDC [deg]", range=[0, 360],
-                     tickvals=list(range(0, 361, 60)))
+    fig.update_xaxes(range=[0, 360], tickvals=list(range(0, 361, 60)))
+    fig.update_xaxes(title_text="crank angle from TDC [deg]", row=3, col=1)
     return _layout(fig, height, title)
 
 
