@@ -271,6 +271,17 @@ class Executor:
         self.workers, self.scheduler = workers, scheduler
         self._pool = None
         self._client = None
+        if scheduler is not None:  # connect now: a wrong address fails before any work
+            try:
+                from distributed import Client
+            except ImportError:
+                raise StudyError("--scheduler needs Dask: pip install \"dask[distributed]\"") \
+                    from None
+            try:
+                self._client = Client(scheduler, timeout="5s")
+            except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, ValueError
+                raise StudyError(f"--scheduler {scheduler}: cannot reach the Dask scheduler "
+                                 f"({type(exc).__name__}: {exc})") from None
 
     def map(self, text: str, path: str | None, specs: list[dict]) -> Iterator[Record]:
         """Records of ``specs`` in the order they finish."""
@@ -303,19 +314,12 @@ class Executor:
                 f.cancel()
 
     def _dask(self, text, path, specs):
-        try:
-            from distributed import Client, as_completed
-        except ImportError:
-            raise StudyError("--scheduler needs Dask: pip install \"dask[distributed]\"") \
-                from None
-        if self._client is None:
-            try:
-                self._client = Client(self.scheduler, timeout="10s")
-            except OSError as exc:
-                raise StudyError(f"--scheduler {self.scheduler}: cannot reach the Dask "
-                                 f"scheduler ({exc})") from None
-        futures = [self._client.submit(run_task, text, path, s, key=f"pressopt-{s['key']}-"
-                                       f"{time.time_ns()}", pure=False) for s in specs]
+        from distributed import as_completed
+
+        stamp = time.time_ns()
+        futures = [self._client.submit(run_task, text, path, s, pure=False,
+                                       key=f"pressopt-{s['key'].replace('/', '-')}-{stamp}")
+                   for s in specs]
         try:
             for f in as_completed(futures):
                 yield f.result()
@@ -463,6 +467,12 @@ class Runner:
         self.out.info(f"Pareto front over {names} ({st.method}, {st.points} points)")
         anc_rec = self.one({"kind": "anchors", "key": "pareto/anchors", "objectives": names,
                             "x0": self._start().tolist()})
+        if anc_rec is not None and not anc_rec.success and not np.allclose(
+                self._start(), self.study.start()):
+            self.out.warn(f"the anchors from the optimum failed ({anc_rec.message}); trying "
+                          "from the start design")
+            anc_rec = self.one({"kind": "anchors", "key": "pareto/anchors-from-start",
+                                "objectives": names, "x0": self.study.start().tolist()})
         if anc_rec is None:
             return None
         anc = anc_rec.payload

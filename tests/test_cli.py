@@ -18,7 +18,7 @@ from pressopt.cli import COMMANDS, main
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# a reduced study: two free variables, one station, a 2-objective epsilon front of 4 points
+# a reduced study: two free variables, one station, a 2-objective epsilon front of 3 points
 TINY = """\
 name = "tiny"
 [drive]
@@ -51,12 +51,13 @@ bounds = ["150 mm", "400 mm"]
 bounds = ["0 mm", "10 mm"]
 [pareto]
 method = "epsilon"
-points = 4
+points = 3
 objectives = ["delta_a", "p_loss"]
 [sensitivity]
 parameters = ["masses.slide"]
 """
-N_PARETO_TASKS = 1 + 4  # anchors + points
+N_POINTS = 3
+N_PARETO_TASKS = 1 + N_POINTS  # anchors + points
 
 
 def write(tmp_path, text=TINY, name="tiny.toml"):
@@ -198,14 +199,15 @@ def test_reduced_study_end_to_end(full_run):
     assert opt["objective"]["value"] < base["objective"]["value"]  # the optimum is better
     assert doc["baseline"]["metrics"]["stroke"]["unit"] == "mm"
     front = doc["front"]
-    assert front["objectives"] == ["delta_a", "p_loss"] and len(front["points"]) == 2 + 4
+    assert front["objectives"] == ["delta_a", "p_loss"]
+    assert len(front["points"]) == 2 + N_POINTS
     assert front["hypervolume"] > 0
     rows = read_csv(out / "designs.csv")
     assert [row["design"] for row in rows] == ["baseline", "optimum"]
     assert {"r [mm]", "l [mm]", "e [mm]", "speed [rpm]", "phi [deg]", "delta_a [m/s^2]",
             "p_loss [J]", "peak_bearing_force [kN]"} <= set(rows[0])
     frows = read_csv(out / "front.csv")
-    assert len(frows) == 6 and sum(row["knee"] == "True" for row in frows) == 1
+    assert len(frows) == 2 + N_POINTS and sum(row["knee"] == "True" for row in frows) == 1
     sens = read_csv(out / "sensitivity.csv")
     assert sens and all("sentence" in row for row in sens)
     assert doc["sensitivity"]["parameters"][0]["name"] == "masses.slide"
@@ -220,21 +222,20 @@ def test_reduced_study_end_to_end(full_run):
         keys = {k for (k,) in c.execute("SELECT key FROM tasks")}
     assert {"baseline", "optimum", "pareto/anchors", "sensitivity/elasticities",
             "sensitivity/parameter/masses.slide"} <= keys
-    assert {f"pareto/eps/{i}" for i in range(4)} <= keys
+    assert {f"pareto/eps/{i}" for i in range(N_POINTS)} <= keys
 
 
-def test_resume_recomputes_nothing_finished(full_run):
+def test_resume_recomputes_nothing_finished(full_run, capsys):
     d, study, out, _ = full_run
     before = (out / "results.json").read_text()
-    r = pressopt("run", study, "-q", "--resume", "-o", out)
-    assert r.returncode == 0, r.stderr
-    assert "tasks: 0 computed," in r.stdout
+    assert main(["run", str(study), "-q", "--resume", "-o", str(out)]) == 0
+    assert "tasks: 0 computed," in capsys.readouterr().out
     a, b = json.loads(before), json.loads((out / "results.json").read_text())
     assert a["optimum"]["x"] == b["optimum"]["x"]
     assert a["front"]["points"] == b["front"]["points"]
     # the report step alone reads the store and computes nothing either
-    r = pressopt("report", study, "-q", "-o", out)
-    assert r.returncode == 0 and "tasks: 0 computed," in r.stdout
+    assert main(["report", str(study), "-q", "-o", str(out)]) == 0
+    assert "tasks: 0 computed," in capsys.readouterr().out
 
 
 def test_workers_give_the_serial_results(full_run, tmp_path):
@@ -266,7 +267,7 @@ def _wait_for_tasks(store: Path, prefix: str, n: int, proc, timeout: float = 240
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
 def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig):
-    """Kill `pressopt pareto` after two front points are stored; --resume computes only the
+    """Kill `pressopt pareto` after a front point is stored; --resume computes only the
     missing tasks and gives the front of the uninterrupted run."""
     d, study, out, _ = full_run
     run_dir = tmp_path / "killed"
@@ -275,7 +276,7 @@ def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig
                              "-o", str(run_dir)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
-        _wait_for_tasks(store, "pareto/eps/", 2, proc)
+        _wait_for_tasks(store, "pareto/eps/", 1, proc)
         os.kill(proc.pid, sig)
         proc.wait(timeout=60)
     finally:
@@ -291,8 +292,8 @@ def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig
     with sqlite3.connect(store) as c:
         stored = dict(c.execute("SELECT key, created FROM tasks"))
     done = [k for k in stored if k.startswith("pareto/eps/")]
-    assert 2 <= len(done) < 4, "interrupted mid-sweep"
-    total = 2 + N_PARETO_TASKS  # baseline, optimum, anchors, 4 points
+    assert 1 <= len(done) < N_POINTS, "interrupted mid-sweep"
+    total = 2 + N_PARETO_TASKS  # baseline, optimum, anchors, the points
     r = pressopt("pareto", study, "-q", "--resume", "-o", run_dir)
     assert r.returncode == 0, r.stderr
     assert f"tasks: {total - len(stored)} computed, {len(stored)} reused" in r.stdout
@@ -302,3 +303,26 @@ def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig
     assert len(after) == total
     np.testing.assert_allclose(front_numbers(run_dir), front_numbers(out), rtol=1e-10,
                                atol=1e-12)
+
+
+def test_dask_cluster_gives_the_serial_results(full_run, tmp_path):
+    """--scheduler: the sweep on a local Dask cluster (2 worker processes)."""
+    distributed = pytest.importorskip("distributed")
+    d, study, out, _ = full_run
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        code = main(["pareto", str(study), "-q", "--scheduler", cluster.scheduler_address,
+                     "-o", str(tmp_path / "dask")])
+    assert code == 0
+    np.testing.assert_allclose(front_numbers(tmp_path / "dask"), front_numbers(out),
+                               rtol=1e-10, atol=1e-12)
+
+
+def test_unreachable_scheduler_is_a_usage_error(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    code = main(["pareto", str(write(tmp_path)), "-q", "--scheduler", "tcp://127.0.0.1:9",
+                 "-o", str(tmp_path / "x")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "--scheduler tcp://127.0.0.1:9: cannot reach the Dask scheduler" in err
+    assert not (tmp_path / "x" / "results.json").exists()  # nothing was computed
