@@ -1198,7 +1198,8 @@ class Mechanism:
             raise DOFError(
                 f"mechanism {self.name!r}: the Gruebler count is 1 but the {self.m} constraint "
                 f"equations (driver included) have rank {rank} at the drawing: "
-                f"{self.m - rank} redundant constraint(s) and as many missing",
+                f"{self.m - rank} redundant constraint(s) and as many missing (or the "
+                f"drawing is at a singular position: draw it at another crank angle)",
                 self.dof + (self.m - rank),
             )
 
