@@ -106,16 +106,17 @@ class Masses:
     rod_gyration: float = 1.0 / np.sqrt(12.0)
 
     def __post_init__(self):
+        # real parts: a complex-step perturbation of a parameter is allowed
         for name in ("crank", "rod", "slide", "flywheel"):
-            v = getattr(self, name)
+            v = np.real(getattr(self, name))
             if not (np.isfinite(v) and v >= 0):
                 raise ModelError(f"mass {name} must be a finite number >= 0, got {v!r}")
         for name in ("crank_ref_length", "rod_ref_length"):
             v = getattr(self, name)
-            if v is not None and not (np.isfinite(v) and v > 0):
+            if v is not None and not (np.isfinite(v) and np.real(v) > 0):
                 raise ModelError(f"{name} must be a length > 0 m or None, got {v!r}")
         for name in ("crank_com", "rod_com", "crank_gyration", "rod_gyration"):
-            v = getattr(self, name)
+            v = np.real(getattr(self, name))
             if not (np.isfinite(v) and 0 <= v <= 1.5):
                 raise ModelError(f"{name} must be a fraction of the link length in [0, 1.5], "
                                  f"got {v!r}")
@@ -157,12 +158,12 @@ class Friction:
     wrist_pin_radius: float = 0.0
 
     def __post_init__(self):
-        for f in self.__dataclass_fields__:
-            v = getattr(self, f)
+        for f in self.__dataclass_fields__:  # real parts: complex steps are allowed
+            v = np.real(getattr(self, f))
             if not (np.isfinite(v) and v >= 0):
                 raise ModelError(f"friction {f} must be a finite number >= 0, got {v!r}")
         for f in ("main_bearing", "crank_pin", "wrist_pin", "guide"):
-            if getattr(self, f) > 1:
+            if np.real(getattr(self, f)) > 1:
                 raise ModelError(f"friction coefficient {f} must be <= 1, got {getattr(self, f)!r}")
 
     @property
@@ -306,7 +307,6 @@ def station_dynamics(
     if not friction.is_zero:
         absA, absB, absN = norm2(Rx, Ry), norm2(Bx, By), np.sqrt(Bx * Bx)
         scale = np.max(np.abs(np.real(absA))) + np.max(np.abs(np.real(absB))) + 1e-300
-        scale_im = np.max(np.abs(np.imag(absA))) + np.max(np.abs(np.imag(absB))) + 1e-300
         for iterations in range(1, FRICTION_MAX_ITER + 1):  # noqa: B007
             Rx, Ry, Bx, By, fg = solve(absA, absB, absN)
             nA, nB, nN = norm2(Rx, Ry), norm2(Bx, By), np.sqrt(Bx * Bx)
@@ -315,6 +315,10 @@ def station_dynamics(
             change_im = max(np.max(np.abs(np.imag(nA - absA))),
                             np.max(np.abs(np.imag(nB - absB))))
             absA, absB, absN = nA, nB, nN
+            # the imaginary parts (complex step) converge at the same rate; their scale
+            # is that of the current iterate (the frictionless one has none when only
+            # a friction coefficient carries the step)
+            scale_im = np.max(np.abs(np.imag(nA))) + np.max(np.abs(np.imag(nB))) + 1e-300
             if change <= FRICTION_TOL * scale and change_im <= FRICTION_TOL * scale_im:
                 break
         else:

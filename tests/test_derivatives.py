@@ -93,3 +93,22 @@ def test_complex_step_jacobian_of_a_plain_function():
     J = complex_step_jacobian(f, x)
     np.testing.assert_allclose(J, [[np.cos(0.3) * 1.7, np.sin(0.3)], [0, np.exp(1.7)]],
                                rtol=1e-15)
+
+
+@pytest.mark.parametrize("field", ["guide", "crank_pin", "wrist_pin", "main_bearing"])
+def test_friction_coefficient_derivatives(field):
+    """A complex step on a friction coefficient alone (the reactions' imaginary parts start
+    at zero in the frictionless iterate) converges and matches differences."""
+    from dataclasses import replace
+
+    p = make()
+    th = np.linspace(0.01, 2 * np.pi - 0.01, 41)
+    mu = getattr(FRICTION, field)
+    h = 1e-30
+    cs = np.imag(p.with_(friction=replace(FRICTION, **{field: mu + 1j * h})).response(th)
+                 .torque) / h
+    d = 1e-6
+    plus = p.with_(friction=replace(FRICTION, **{field: mu + d})).response(th).torque
+    minus = p.with_(friction=replace(FRICTION, **{field: mu - d})).response(th).torque
+    fd = (plus - minus) / (2 * d)
+    np.testing.assert_allclose(cs, fd, rtol=1e-6, atol=1e-7 * np.max(np.abs(fd)))
