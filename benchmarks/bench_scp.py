@@ -377,13 +377,15 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="360 samples only, 1 repeat")
+    ap.add_argument("--minimax", action="store_true", help="the sampled-signal problems only")
     args = ap.parse_args()
     repeat = 1 if args.quick else args.repeat
     sizes = (360,) if args.quick else (360, 3600)
     # warm up imports (cvxpy, clarabel, osqp) outside the timings
     minimize(T.hs035().fun, T.hs035().x0, jac=T.hs035().jac, constraints=T.hs035().constraints,
              options={"path": "cvxpy"})
-    rows = literature_rows(repeat) + minimax_rows(repeat, sizes) + phase_rows(repeat, sizes)
+    rows = [] if args.minimax else literature_rows(repeat)
+    rows += minimax_rows(repeat, sizes) + phase_rows(repeat, sizes)
     print_table(rows)
     print_split([r for r in rows if r.split is not None])
     qp_bench(repeat)
