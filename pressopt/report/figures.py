@@ -321,7 +321,7 @@ def torque_figure(designs, selected: str | None = None, title: str | None = None
 def forces_figure(designs, selected: str | None = None, title: str | None = None,
                   height: int = 760) -> go.Figure:
     """Main-bearing load, rod forces and guide forces over the crank angle [kN]."""
-    fig = make_subplots(rows=3, cols=1, shared_xaxes=True, vertical_spacing=0.07,
+    fig = make_subplots(rows=3, cols=1, shared_xaxes=True, vertical_spacing=0.1,
                         subplot_titles=["main-bearing load |R_O| [kN]",
                                         "connecting-rod axial force (+ tension) [kN]",
                                         "slide guide normal force [kN]"])
@@ -335,8 +335,8 @@ def forces_figure(designs, selected: str | None = None, title: str | None = None
                                     meta=tag and f"{tag}{key}:{k}", hover_unit="kN",
                                     showlegend=row == 2), row=row, col=1)
     fig.update_yaxes(title_text="force [kN]")
-    fig.update_xaxes(range=[0, 360], tickvals=list(range(0, 361, 60)))
-    fig.update_xaxes(title_text="crank angle from TDC [deg]", row=3, col=1)
+    fig.update_xaxes(title_text="crank angle from TDC [deg]", range=[0, 360],
+                     tickvals=list(range(0, 361, 60)), showticklabels=True)
     return _layout(fig, height, title)
 
 
