@@ -104,12 +104,12 @@ class Out:
     def result(self, msg: str) -> None:
         print(msg, flush=True)
 
-    def bar(self, total: int, desc: str):
+    def bar(self, total: int, desc: str, unit: str = "task"):
         if self.quiet or total <= 0:
             return _NoBar()
         from tqdm.auto import tqdm
 
-        return tqdm(total=total, desc=desc, unit="task", leave=False, file=sys.stderr,
+        return tqdm(total=total, desc=desc, unit=unit, leave=False, file=sys.stderr,
                     dynamic_ncols=True)
 
 
@@ -368,6 +368,14 @@ class Runner:
         self.results = Results()
         self.reused = 0
         self.computed = 0
+        if resume and not self.store.keys():
+            others = self.store.conn.execute(
+                "SELECT COUNT(*) FROM studies WHERE name = ? AND study_hash != ?",
+                (study.name, study.hash)).fetchone()[0]
+            if others:
+                self.out.warn(f"--resume: {self.store.path} holds results of another version "
+                              f"of study {study.name!r} (the file changed): nothing to reuse, "
+                              "everything is computed again")
 
     @property
     def text(self) -> str:
@@ -397,7 +405,7 @@ class Runner:
             return rec
         bar = None
         if spec["kind"] == "optimise":
-            bar = self.out.bar(self.study.solver.max_iter, desc or spec["key"])
+            bar = self.out.bar(self.study.solver.max_iter, desc or spec["key"], "iteration")
             spec = {**spec, "callback": lambda x: bar.update()}
         try:
             rec = run_task(self.text, self.path, spec)
@@ -1177,6 +1185,10 @@ def main(argv: Iterable[str] | None = None) -> int:
         return EXIT_USAGE
     except PressoptError as exc:
         print(f"pressopt: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:  # an output folder that cannot be written, a full disk
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        print(f"pressopt: error: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("\npressopt: interrupted; the finished tasks are stored: rerun with --resume "

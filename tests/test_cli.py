@@ -326,3 +326,22 @@ def test_unreachable_scheduler_is_a_usage_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--scheduler tcp://127.0.0.1:9: cannot reach the Dask scheduler" in err
     assert not (tmp_path / "x" / "results.json").exists()  # nothing was computed
+
+
+def test_unwritable_output_is_a_usage_error(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert main(["evaluate", str(write(tmp_path)), "-q", "-o", str(blocker / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("pressopt: error: cannot write") and "Traceback" not in err
+
+
+def test_resume_of_a_changed_study_says_so(full_run, tmp_path, capsys):
+    d, study, out, _ = full_run
+    changed = write(tmp_path, TINY + "# changed\n")
+    folder = tmp_path / "o"
+    assert main(["evaluate", str(changed), "-q", "-o", str(folder)]) == 0
+    changed.write_text(TINY + "# changed again\n")
+    capsys.readouterr()
+    assert main(["evaluate", str(changed), "-q", "--resume", "-o", str(folder)]) == 0
+    assert "holds results of another version of study 'tiny'" in capsys.readouterr().err
