@@ -1136,7 +1136,8 @@ COMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int], str]] =
 EPILOG = """\
 exit codes:
   0    success
-  1    a solve failed (the optimum; with --strict also any Pareto point or re-solve)
+  1    a solve failed (the optimum; with --strict also any Pareto point or re-solve),
+       or the HTML report failed (the JSON and CSV results are still written)
   2    usage or study error (the message names the file, key, value and what is allowed)
   130  interrupted (finished tasks are kept: rerun with --resume)
 
@@ -1157,9 +1158,10 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="pressopt",
-        description="Design optimisation of mechanical press drives from a TOML study file: "
-                    "baseline evaluation, optimisation, Pareto fronts, sensitivity and an "
-                    "HTML report, with a results store that resumes.",
+        description="Design optimisation of mechanical press drives from a TOML study file:\n"
+                    "baseline evaluation, optimisation, Pareto front, sensitivity and an HTML\n"
+                    "report, with a results store that resumes. Study schema: "
+                    "studies/README.md.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"pressopt {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
