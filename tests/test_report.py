@@ -477,7 +477,7 @@ def test_report_in_headless_chromium(page):
         hover = dt.wait("Array.from(document.querySelectorAll('#fig-front-2d .hovertext'))"
                         ".map(e => e.textContent).join(' ')", timeout=10)
         assert f"front point {target['index']}" in hover  # the point's design, with units
-        assert all(u in hover for u in ("crank radius r", " mm", " rpm", " deg", " J")), hover
+        assert all(u in hover for u in ("crank radius r", "rod length l", " mm", " J")), hover
         for kind in ("mouseMoved", "mousePressed", "mouseReleased"):
             dt.send("Input.dispatchMouseEvent", {"type": kind, "x": target["px"],
                                                  "y": target["py"], "button": "left",
