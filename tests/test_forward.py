@@ -168,17 +168,17 @@ def test_spline_model_agrees_with_exact(frictionless_runs):
 
 
 # ----------------------------------------------------------------------------- energy
-@pytest.mark.parametrize("method, tol", [("rk4", 1e-9), ("adaptive", 1e-9)])
+@pytest.mark.parametrize("method, tol", [("rk4", 1e-12), ("adaptive", 1e-10)])
 def test_free_run_conserves_energy(method, tol):
     """No friction, no load, no motor: J(theta) theta_dot^2 / 2 + V is constant."""
     p = two_station(stations=[Station(None, 0), Station(None, 1)])
-    res = simulate(p, None, t_end=0.08, theta0=0.3, omega0=OMEGA, method=method,
+    res = simulate(p, None, t_end=0.05, theta0=0.3, omega0=OMEGA, method=method,
                    rtol=1e-12, atol=1e-12)
     assert res.success
-    assert np.ptp(res.omega) / res.omega.mean() > 0.02  # J(theta) and gravity swing the speed
+    assert np.ptp(res.omega) / res.omega.mean() > 0.03  # J(theta) and gravity swing the speed
     assert np.all(res.motor_work == 0) and np.all(res.process_work == 0)
     drift = np.max(np.abs(res.energy - res.energy[0])) / res.energy[0]
-    assert drift < tol  # RK4 measured 1e-11
+    assert drift < tol  # measured 4e-15 (rk4), 2e-12 (adaptive)
 
 
 @pytest.mark.parametrize("runs, key, tol", [
@@ -354,3 +354,27 @@ def test_a_start_on_a_kink_sees_the_right_side():
     rk = simulate(p, MOTOR, **kw)
     ad = simulate(p, MOTOR, method="adaptive", **kw)
     assert rel(rk.omega, ad.omega, ad.omega.mean()) < 1e-8
+
+
+def test_cycle_statistics_of_a_run():
+    p = one_station()
+    res = simulate(p, matched_motor(p), n_cycles=2, model="spline")
+    cyc = res.cycles
+    assert res.success and cyc.count == 2
+    assert res.theta[-1] >= 4 * np.pi > res.theta[-2]
+    assert cyc.t_start[0] == 0.0 and cyc.t_start[1] == pytest.approx(cyc.duration[0], rel=1e-14)
+    assert res.t[-1] - dt_sum(cyc) < 1e-4
+    # extremes refined between samples bound the samples of each cycle
+    for k in range(2):
+        inside = (res.t >= cyc.t_start[k]) & (res.t <= cyc.t_start[k] + cyc.duration[k])
+        assert cyc.omega_max[k] >= res.omega[inside].max()
+        assert cyc.omega_min[k] <= res.omega[inside].min()
+        # ... by less than a step's worth of acceleration (measured 6e-5 rad/s at the
+        # blanking contact, where theta_ddot turns from + to - within a step)
+        assert cyc.omega_max[k] - res.omega[inside].max() < 1e-4 * np.abs(res.theta_ddot).max()
+    np.testing.assert_allclose(cyc.omega_mean, 2 * np.pi / cyc.duration, rtol=1e-15)
+    assert speed_fluctuation(res) == cyc.delta[-1]
+
+
+def dt_sum(cyc):
+    return float(cyc.t_start[-1] + cyc.duration[-1])
