@@ -259,6 +259,7 @@ class DesignProblem:
                              f"(0 to {np.degrees(np.real(self.base.geometry.theta_bdc)):.2f} "
                              f"deg), got ({np.degrees(lo):.6g}, {np.degrees(hi):.6g}) deg")
         self._cache: dict = {}
+        self._grid: Array | None = None
         if self.normalisation is None:
             x0 = self.space.vector(self.base)
             self.normalisation = {k: float(self.objective_values(x0)[k]) for k in OBJECTIVES}
@@ -333,6 +334,38 @@ class DesignProblem:
 
     def _cycle_grid(self) -> Array:
         return np.linspace(0.0, TWO_PI, self.n_cycle, endpoint=False)
+
+    def _response_grid(self, spacing: float = np.radians(0.1),
+                       margin: float = np.radians(4.0)) -> Array:
+        """Crank-angle grid of the torque and bearing-load signals [rad].
+
+        A process load acts over a few degrees before BDC, so its torque peak is
+        narrow: the uniform cycle grid is joined by a dense grid (``spacing``)
+        over each station's contact window, for every phase in the design space
+        (station ``k`` shifts by ``k phi``) and with a ``margin`` for the
+        geometry's moves. Grid maxima then sit next to the true peaks, which the
+        solver refines.
+        """
+        if self._grid is not None:
+            return self._grid
+        pts = [np.linspace(0.0, TWO_PI, 2 * self.n_cycle, endpoint=False)]
+        phi_lo = phi_hi = float(np.real(self.base.phi))
+        for v in self.space.free:
+            if v.name == "phi":
+                phi_lo, phi_hi = v.lower, v.upper
+        cs = self.base.geometry
+        for st in self.base.stations:
+            if st.load is None or st.load.peak_force <= 0:
+                continue
+            h = min(st.load.contact_height, 0.999 * float(np.real(cs.stroke)))
+            start = float(np.real(self.base.downstroke_angle(h)))
+            end = float(np.real(cs.theta_bdc))
+            shifts = (st.index * phi_lo, st.index * phi_hi)
+            lo, hi = start - max(shifts) - margin, end - min(shifts) + margin
+            pts.append(np.arange(lo, hi, spacing))
+        grid = np.unique(np.round(np.mod(np.concatenate(pts), TWO_PI), 12))
+        self._grid = grid
+        return grid
 
     def _window_grid(self) -> Array:
         return np.linspace(*self.window, N_WINDOW)
@@ -421,9 +454,9 @@ class DesignProblem:
         if k == "load_under_curve":
             return self._load_ratio(spec.torque_capacity)
         if k == "bearing_force_max":
-            return lambda p: p.response(self._cycle_grid()).main_bearing_load
+            return lambda p: p.response(self._response_grid()).main_bearing_load
         if k == "torque_max":
-            return lambda p: p.response(self._cycle_grid()).torque
+            return lambda p: p.response(self._response_grid()).torque
         raise StudyError(f"constraint {k!r} has no function")  # pragma: no cover
 
     def _contact_height(self) -> float:
@@ -599,11 +632,11 @@ class DesignProblem:
             lo, hi = self.constraint_bounds(spec)
             if spec.kind == "torque_max":
                 sig = self._response_signal(lambda p, t: p.response(t).torque,
-                                            "crank torque [N m]", self._cycle_grid(), TWO_PI)
+                                            "crank torque [N m]", self._response_grid(), TWO_PI)
                 prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
             elif spec.kind == "bearing_force_max":
                 sig = self._response_signal(lambda p, t: p.response(t).main_bearing_load,
-                                            "main-bearing load [N]", self._cycle_grid(),
+                                            "main-bearing load [N]", self._response_grid(),
                                             TWO_PI)
                 prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
             else:
