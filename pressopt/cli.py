@@ -2,7 +2,7 @@
 
 ::
 
-    pressopt run studies/paper.toml            # baseline, optimum, Pareto front, sensitivity, report
+    pressopt run studies/paper.toml     # baseline, optimum, Pareto front, sensitivity, report
     pressopt check studies/paper.toml          # validate the study only
     pressopt optimize studies/paper.toml --quiet
     pressopt pareto studies/paper.toml --workers 2 --resume
@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from .errors import PressoptError, StudyError
-from .store import Record, ResultStore, dumps
+from .store import Record, ResultStore
 from .study import DRIVE_UNITS, DRIVE_VARIABLES, METRIC_UNITS, Study, load_study
 from .units import UNITS, to_si
 
@@ -1007,8 +1007,9 @@ def _parse_set(items: list[str] | None, study: Study, problem) -> np.ndarray | N
                              f"{list(DRIVE_VARIABLES)}, e.g. --set \"r=48 mm\"")
         fieldname = DRIVE_VARIABLES[key]
         if fieldname not in names:
+            free = [k for k, f in DRIVE_VARIABLES.items() if f in names]
             raise StudyError(f"--set {item!r}: {key} is not a free design variable of the "
-                             f"study (free: {[k for k, f in DRIVE_VARIABLES.items() if f in names]})")
+                             f"study (free: {free})")
         try:
             x[names.index(fieldname)] = to_si(value.strip(), DRIVE_UNITS[key][0])
         except StudyError as exc:

@@ -529,7 +529,7 @@ def _load(t: _Table, name: str) -> ProcessLoad:
 def _objectives(t: _Table):
     def weights_conv(v):
         if not isinstance(v, dict):
-            raise _Bad(f"must be a table {{ delta_a = 1, delta_v = 1, p_loss = 1 }}")
+            raise _Bad("must be a table { delta_a = 1, delta_v = 1, p_loss = 1 }")
         wt = _Table(v, t.key("weights"), t.file)
         out = {k: wt.get(k, _number(lo=0.0), default=0.0) for k in OBJECTIVES}
         wt.done()

@@ -148,7 +148,8 @@ def test_hash_is_of_the_file_bytes(tmp_path):
 
 
 # ----- every validation error ---------------------------------------------------------
-A = 'load = { kind = "blanking", peak_force = "12 kN", thickness = "1.5 mm", contact_height = "4 mm" }'
+A = ('load = { kind = "blanking", peak_force = "12 kN", thickness = "1.5 mm", '
+     'contact_height = "4 mm" }')
 BAD = [
     # (old, new, words)
     ('name = "mini"', 'name = "mini"\ncolour = "red"',
