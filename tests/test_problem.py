@@ -83,7 +83,11 @@ def test_constraint_values_have_physical_meaning():
     th = p.base.downstroke_angle(0.012)  # highest contact of the stations: the draw
     kin = p.base.kinematics(np.atleast_1d(th))
     assert float(v["impact_speed_max"]) == pytest.approx(kin.v[0], rel=1e-12)
-    assert v["torque_max"] == pytest.approx(np.max(p.base.response(p._cycle_grid()).torque))
+    # the torque maximum is taken on the grid that is dense over the contact windows,
+    # and comes within 1e-4 of the maximum on a 0.005 deg grid
+    fine = np.max(p.base.response(np.linspace(0, 2 * np.pi, 72001)).torque)
+    assert v["torque_max"] == pytest.approx(fine, rel=1e-4)
+    assert v["torque_max"] > np.max(p.base.response(p._cycle_grid()).torque)
 
 
 def test_feed_window_counts_the_phase_spread():
