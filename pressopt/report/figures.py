@@ -44,6 +44,7 @@ __all__ = [
     "energy_figure",
     "convergence_figure",
     "objective_axis",
+    "axis_title",
     "pareto_3d_figure",
     "pareto_2d_figure",
     "parallel_figure",
@@ -472,7 +473,7 @@ def objective_axis(key: str) -> tuple[str, str, float]:
     return short.get(key, label), unit, k
 
 
-def _axis_title(key: str) -> str:
+def axis_title(key: str) -> str:
     label, unit, _ = objective_axis(key)
     return f"{label} [{unit}]"
 
@@ -533,7 +534,7 @@ def pareto_3d_figure(points, variables, objectives=OBJECTIVES, knee=None, chosen
     if ok:
         add(ok, "front point", {"size": 5, "color": [points[i]["objectives"][kz] for i in ok],
                                 "colorscale": "Viridis", "opacity": 0.9,
-                                "colorbar": {"title": {"text": _axis_title(kz)}}})
+                                "colorbar": {"title": {"text": axis_title(kz)}}})
     if bad:
         add(bad, "failed solve", {"size": 5, "color": "#868e96", "symbol": "x"})
     for name, idx, color, symbol, size in _marks(points, knee, chosen):
@@ -547,9 +548,9 @@ def pareto_3d_figure(points, variables, objectives=OBJECTIVES, knee=None, chosen
                 "line": {"color": SELECTED_COLOR, "width": 4}}))
     fig.update_layout(scene={
         "camera": {"eye": {"x": 1.6, "y": 0.75, "z": 0.85}},  # off the box diagonal
-        "xaxis": {"title": {"text": _axis_title(kx)}},
-        "yaxis": {"title": {"text": _axis_title(ky)}},
-        "zaxis": {"title": {"text": _axis_title(kz)}},
+        "xaxis": {"title": {"text": axis_title(kx)}},
+        "yaxis": {"title": {"text": axis_title(ky)}},
+        "zaxis": {"title": {"text": axis_title(kz)}},
     })
     return _layout(fig, height, "Pareto front in three objectives (click a point)")
 
@@ -585,8 +586,8 @@ def pareto_2d_figure(points, variables, objectives=OBJECTIVES, knee=None, chosen
             meta=f"selected:{kx}:{ky}", hoverinfo="skip",
             marker={"size": 17, "symbol": "circle-open", "color": SELECTED_COLOR,
                     "line": {"width": 3, "color": SELECTED_COLOR}}), row=1, col=c)
-        fig.update_xaxes(title_text=_axis_title(kx), row=1, col=c)
-        fig.update_yaxes(title_text=_axis_title(ky), row=1, col=c)
+        fig.update_xaxes(title_text=axis_title(kx), row=1, col=c)
+        fig.update_yaxes(title_text=axis_title(ky), row=1, col=c)
     return _layout(fig, height, "Two-objective projections (click a point)")
 
 
@@ -604,12 +605,12 @@ def parallel_figure(points, variables, objectives=OBJECTIVES, height: int = 440)
         return d
 
     dims = [dim(f"{n} [{u}]", [points[i]["design"].get(n) for i in ok]) for n, _, u in variables]
-    dims += [dim(_axis_title(k), [points[i]["objectives"][k] for i in ok]) for k in objectives]
+    dims += [dim(axis_title(k), [points[i]["objectives"][k] for i in ok]) for k in objectives]
     last = objectives[-1]
     fig = go.Figure(go.Parcoords(
         dimensions=dims,
         line={"color": [points[i]["objectives"][last] for i in ok], "colorscale": "Viridis",
-              "showscale": True, "colorbar": {"title": {"text": _axis_title(last)}}}))
+              "showscale": True, "colorbar": {"title": {"text": axis_title(last)}}}))
     fig = _layout(fig, height, "Parallel coordinates of the front (drag along an axis to "
                   "filter)")
     fig.update_layout(margin={"l": 80, "r": 80, "t": fig.layout.margin.t + 30},

@@ -475,6 +475,7 @@ class _Page:
             else F.OBJECTIVES[:Fv.shape[1]]
         results = field(front, "results")
         status = field(front, "status")
+        kinds = field(front, "kinds")
         points = []
         for i in range(len(Fv)):
             res = results[i] if results is not None and i < len(results) else None
@@ -485,8 +486,11 @@ class _Page:
                 ok = st is None or st_name.lower() in ("converged", "ok", "success", "optimal",
                                                        "0")
             finite = bool(np.all(np.isfinite(Fv[i])))
-            points.append(self._point(f"front point {i}", "front", X[i], Fv[i], bool(ok)
-                                      and finite, st_name, finite))
+            label = f"front point {i}"
+            if kinds is not None and i < len(kinds) and kinds[i] == "anchor":
+                label += " (anchor)"
+            points.append(self._point(label, "front", X[i], Fv[i], bool(ok) and finite,
+                                      st_name, finite))
         knee = None
         if hasattr(front, "knee"):
             try:
@@ -585,9 +589,15 @@ class _Page:
                                        "point", height=680), "fig-detail-forces")
             + "</div>")
         parts.append(detail)
+        heads = [F.axis_title(k) for k in obj]
+        var_heads = [f"{n} [{u}]" for n, _, u in self.free]
+        rows = [[p["label"], p["status"]] + [num(p["objectives"][k]) for k in obj]
+                + [num(p["design"].get(n)) for n, _, _ in self.free] for p in points]
+        parts.append("<details><summary>All points of the front (table)</summary>" + table(
+            ["point", "status", *heads, *var_heads], rows, "data",
+            numeric=range(2, 2 + len(heads) + len(var_heads))) + "</details>")
         bad = [p for p in points if not p["ok"] and p["kind"] == "front"]
         if bad:
-            heads = [F._axis_title(k) for k in obj]
             parts.append("<h3>Points the solver did not verify</h3>" + table(
                 ["point", "status", *heads, "note"],
                 [[p["label"], p["status"]] + [num(p["objectives"][k]) for k in obj]
@@ -693,7 +703,7 @@ class _Page:
                             "metric per percent change of a variable. Morris screening: global "
                             "influence over the design space.")
 
-    def paper(self) -> str:  # noqa: D102
+    def paper(self) -> str:
         rows, cls = [], []
         for r in self.ctx.paper_figures:
             paper, comp = field(r, "paper"), field(r, "computed")
@@ -830,6 +840,8 @@ figure.plot { margin: 8px 0 16px; }
 figcaption { color: var(--muted); font-size: 13px; }
 .cols { display: flex; flex-wrap: wrap; gap: 24px; }
 .detail { border-top: 1px dashed var(--line); margin-top: 12px; }
+details { margin: 8px 0; }
+summary { cursor: pointer; color: var(--accent); font-size: 14px; }
 pre { background: #f1f3f5; padding: 10px; overflow-x: auto; font-size: 12px; }
 code { font-size: 12px; }
 footer { color: var(--muted); font-size: 12px; padding-bottom: 24px; }
