@@ -499,8 +499,29 @@ class DesignProblem:
         out = {}
         for spec in self.constraints:
             g = np.real(np.asarray(self.constraint_function(spec)(p)))
-            out[spec.kind] = np.max(g, axis=-1) if self.is_signal(spec) else g
+            if spec.kind in ("torque_max", "bearing_force_max"):
+                out[spec.kind] = self._refined_cycle_max(p, spec.kind, g)
+            else:
+                out[spec.kind] = np.max(g, axis=-1) if self.is_signal(spec) else g
         return out
+
+    def _refined_cycle_max(self, p: Press, kind: str, g: Array) -> float:
+        """Continuous maximum of the torque or bearing load near the best grid point."""
+        from scipy.optimize import minimize_scalar
+
+        grid = self._response_grid()
+        i = int(np.argmax(g))
+        lo = grid[i - 1] if i > 0 else grid[-1] - TWO_PI
+        hi = grid[i + 1] if i + 1 < grid.size else grid[0] + TWO_PI
+
+        def neg(th):
+            resp = p.response(np.array([th]))
+            val = resp.torque if kind == "torque_max" else resp.main_bearing_load
+            return -float(np.real(val[0]))
+
+        res = minimize_scalar(neg, bounds=(lo, hi), method="bounded",
+                              options={"xatol": 1e-10})
+        return max(-res.fun, float(g[i]))
 
     def violation(self, x) -> float:
         """Largest violation of any constraint, relative to its bound's scale [1]."""
