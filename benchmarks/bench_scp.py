@@ -373,6 +373,59 @@ def qp_bench(repeat: int) -> None:
           f"|d - d_clarabel| = {np.abs(res.x[:n] - ref.d).max():.1e}")
 
 
+def _slider(m: int = 360) -> Signal:
+    """Slide acceleration a = -r w^2 (cos t + (r/l) cos 2t) [m/s^2], x = (r, l) [m], grid
+    rows only (no dt: the 720-row epigraph of the sampled problem)."""
+    w2 = 26.2**2
+    return Signal(lambda x, t: -x[0] * w2 * (np.cos(t) + x[0] / x[1] * np.cos(2 * t)),
+                  lambda x, t: np.stack([-w2 * (np.cos(t) + 2 * x[0] / x[1] * np.cos(2 * t)),
+                                         w2 * (x[0] / x[1]) ** 2 * np.cos(2 * t)], axis=1),
+                  np.arange(m) * 2 * np.pi / m, period=2 * np.pi, name="a")
+
+
+def osqp_scaling_bench() -> None:
+    """What the scaling buys OSQP: the 720-row QP of min l s.t. max|a| <= 40 m/s^2 at
+    x = (60 mm, 250 mm), in physical units and in pressopt's scaled units."""
+    import osqp
+    import scipy.sparse as sp
+
+    from pressopt.scp.problem import Model
+    from pressopt.scp.solver import Options, _Builder
+    from pressopt.scp.subproblem import DirectQP
+
+    x0 = np.array([0.06, 0.25])
+    print("\n720-row crank-slider QP (min l s.t. max|a| <= 40 m/s^2), OSQP vs Clarabel:")
+    for label, scaled in (("physical units", False), ("pressopt scaling", True)):
+        prob = Problem(2, lb=np.array([0.05, 0.15]), ub=np.array([0.08, 0.6]))
+        prob.add_objective(SmoothTerm(lambda x: x[1], lambda x: np.array([0.0, 1.0])))
+        prob.add_constraint(AggregationConstraint(_slider().maxabs(), ub=40.0))
+        model = Model(prob, x0, None if scaled else np.ones(2))
+        pt = model.calibrate(x0) if scaled else model.evaluate(x0)
+        b = _Builder(model, Options(max_rows=720), "clarabel", "direct")
+        dlo, dhi = (np.array([-0.2, -0.2]), np.array([0.2, 0.2])) if scaled else (
+            np.array([-0.01, -0.1]), np.array([0.02, 0.1]))
+        q, _ = b.data(pt, np.eye(2) * (1.0 if scaled else 1e-2), 10.0 if scaled else 1e3,
+                      dlo, dhi)
+        direct = DirectQP(b.shape)
+        ref = direct.solve_with("clarabel", q)
+        t, ours = _best_time(lambda d=direct: d.solve_with("osqp", q), 3)
+        P, qq, A, lo, up = direct.assemble(q)
+        raw = osqp.OSQP()
+        raw.setup(sp.csc_matrix(np.triu(P)), qq, sp.csc_matrix(A), np.maximum(lo, -1e30),
+                  np.minimum(up, 1e30), verbose=False, scaling=0, polishing=False,
+                  max_iter=20000, eps_abs=1e-8, eps_rel=1e-8)
+        t0 = time.perf_counter()
+        rr = raw.solve(raise_error=False)
+        traw = time.perf_counter() - t0
+        n = b.shape.n
+        dr = np.abs(rr.x[:n] - ref.d).max() if rr.x is not None else np.nan
+        do = np.abs(ours.d - ref.d).max() if ours.d is not None else np.nan
+        print(f"  {label:17s} raw OSQP: {rr.info.iter:5d} it, {rr.info.status!r:24s} "
+              f"|d-d_ref| {dr:.1e}, {traw * 1e3:7.2f} ms | pressopt OSQP options: "
+              f"{ours.status.value} ({ours.iterations} it), |d-d_ref| {do:.1e}, "
+              f"{t * 1e3:6.2f} ms")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -389,6 +442,7 @@ def main() -> None:
     print_table(rows)
     print_split([r for r in rows if r.split is not None])
     qp_bench(repeat)
+    osqp_scaling_bench()
 
 
 if __name__ == "__main__":

@@ -62,3 +62,30 @@ def test_registry_is_in_preference_order_with_mapped_statuses():
     for cls in QP_BACKENDS.values():
         assert cls.available()
         assert cls.status_map.get("no such status", QPStatus.ERROR) is QPStatus.ERROR
+
+
+def test_osqp_solves_the_scaled_crank_slider_epigraph_qp():
+    """The 720-row QP of min l s.t. max|a| <= 40 m/s^2 (a in m/s^2, x in m): in physical
+    units OSQP stalls at its iteration limit; after pressopt's variable, row and family
+    scaling it matches Clarabel with polishing (the benchmark prints both)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
+    from bench_scp import _slider
+
+    from pressopt.scp import AggregationConstraint, SmoothTerm
+
+    x0 = np.array([0.06, 0.25])
+    prob = Problem(2, lb=np.array([0.05, 0.15]), ub=np.array([0.08, 0.6]))
+    prob.add_objective(SmoothTerm(lambda x: x[1], lambda x: np.array([0.0, 1.0])))
+    prob.add_constraint(AggregationConstraint(_slider().maxabs(), ub=40.0))
+    model = Model(prob, x0)
+    pt = model.calibrate(x0)
+    b = _Builder(model, Options(max_rows=720), "clarabel", "direct")
+    q, _ = b.data(pt, np.eye(2), 10.0, np.full(2, -0.2), np.full(2, 0.2))
+    assert b.shape.M == 720
+    direct = DirectQP(b.shape)
+    ref, got = direct.solve_with("clarabel", q), direct.solve_with("osqp", q)
+    assert got.status is QPStatus.OPTIMAL
+    np.testing.assert_allclose(got.d, ref.d, atol=1e-9)
