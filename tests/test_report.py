@@ -525,3 +525,53 @@ def test_report_in_headless_chromium(page):
     assert url in requests
     fetched = [u for u in requests if u != url and not u.startswith("data:")]
     assert not fetched, f"the page fetched {fetched}"
+
+
+def test_renders_the_records_of_pareto_and_sensitivity(context, tmp_path):
+    """The real result classes (pressopt.pareto, pressopt.sensitivity) render, duck-typed."""
+    pareto = pytest.importorskip("pressopt.pareto")
+    sensitivity = pytest.importorskip("pressopt.sensitivity")
+    from pressopt.scp import Status
+
+    prob, X = context.problem, context.front.X[:4]
+    F = context.front.F[:4]
+    n = len(X)
+    front = pareto.ParetoFront(
+        X=X, F=F, objectives=("delta_a", "delta_v", "p_loss"), method="weighted_sum",
+        results=[None] * n, status=[Status.CONVERGED] * (n - 1) + [Status.MAX_ITER],
+        messages=[""] * n, metrics=[{}] * n, targets=np.zeros((n, 3)),
+        kinds=["anchor"] + ["weighted_sum"] * (n - 1), utopia=F.min(axis=0),
+        nadir=F.max(axis=0), payoff=np.diag(F.min(axis=0)), nfev=np.ones(n, int),
+        njev=np.ones(n, int), variables=prob.space.names)
+    cons = sensitivity.ConstraintSensitivity(
+        name="stroke_tolerance", kind="stroke_tolerance", bound=0.05, display_bound=5.0,
+        display_unit="%", value=0.05, active=True, multiplier=-1.5, multipliers=(-1.5,),
+        delta=0.005, predicted=-0.0075, sentence="relaxing the stroke tolerance lowers f",
+        resolved=-0.0074, resolved_success=True, agreement=0.013, trust_region_bound=True)
+    par = sensitivity.ParameterSensitivity(name="masses.slide", unit="kg", value=12.0,
+                                           derivative=0.05, elasticity=0.27, resolved=0.05,
+                                           agreement=0.0)
+    speed = sensitivity.ParameterSensitivity(name="omega_min", unit="rad/s", value=25.0,
+                                             derivative=0.1, elasticity=1.06)
+    el = sensitivity.Elasticity(metric="delta_a", unit="m/s^2", value=40.0,
+                                gradient={"r": 1.0, "l": -1.0},
+                                elasticity={"r": 1.2, "l": -0.2},
+                                range_effect={"r": 0.1, "l": -0.1})
+    mi = sensitivity.MorrisIndex(metric="delta_a", variable="r", mu=1.0, mu_star=1.0,
+                                 sigma=0.1, mu_star_conf=0.05, mu_star_rel=0.02)
+    ctx = ReportContext(study_name="records", study_hash="2" * 64, version="0.1.0",
+                        problem=prob, baseline_x=context.baseline_x, optimum=context.optimum,
+                        front=front, sensitivity=[cons], parameters=[par, speed],
+                        elasticities={"optimum": [el]}, screening=[mi])
+    text = write_report(tmp_path, ctx).read_text(encoding="utf-8")
+    blob = _blob(text)
+    pts = [p for p in blob["points"] if p["kind"] == "front"]
+    assert [p["status"] for p in pts] == ["CONVERGED"] * (n - 1) + ["MAX_ITER"]
+    assert pts[0]["label"] == "front point 0 (anchor)" and not pts[-1]["ok"]
+    assert blob["knee"] is None  # no successful result: no knee, and no error
+    sens = text[text.index('<section id="sensitivity">'):text.index('<section id="provenance">')]
+    assert "trust region binds: not a KKT multiplier" in sens
+    assert "<td>stroke deviation |H − H₀|/H₀</td><td>5.000 %</td>" in sens
+    assert re.search(r"<td>omega_min</td><td>rpm</td><td class=\"num\">238\.7</td>", sens)
+    assert "fig-parameters" in sens and "fig-elasticity-0" in sens and "fig-screening" in sens
+    assert "Elasticities (x / m) ∂m/∂x at the optimum" in sens
