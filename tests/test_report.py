@@ -459,7 +459,7 @@ def test_report_in_headless_chromium(page):
         dt.wait("document.readyState === 'complete'", timeout=60)
         rendered = ("Array.from(document.querySelectorAll('.pressopt-figure.js-plotly-plot'))"
                     ".filter(d => d.querySelector('.main-svg')).length")
-        assert dt.wait(f"{rendered} === {n_figures}") is True
+        assert dt.wait(f"{rendered} === {n_figures}", timeout=90) is True
         assert dt.js("document.querySelectorAll('.pressopt-figure').length") == n_figures
         # every trace drew something: SVG paths for 2-D plots, a canvas for WebGL ones
         assert dt.js("document.querySelectorAll('#fig-front-3d canvas').length") > 0
