@@ -332,34 +332,47 @@ def print_split(rows: list[Row]) -> None:
 
 
 def qp_bench(repeat: int) -> None:
-    """The 720-row epigraph QP (Chebyshev quartic, 360 samples x 2 signs, nothing pruned)."""
+    """The 720-row epigraph QP of the sampled Chebyshev problem (360 samples x 2 signs, no
+    dt so that every grid row is a distinct row, nothing pruned). "first" is a solve on a
+    fresh object (set-up, factorisation, for cvxpy the canonicalisation); "next" solves the
+    QP at x1 on an object that solved the QP at x0 before (the SCP loop's case: data update,
+    OSQP warm start, for cvxpy the DPP parameter path)."""
     import osqp
+    import scipy.sparse as sp
 
     from pressopt.scp.problem import Model
     from pressopt.scp.solver import Options, _Builder
     from pressopt.scp.subproblem import CvxpyQP, DirectQP
 
-    sig = T.chebyshev_signal(4, 360)
-    x0 = np.array([0.1, 0.05, -0.9, 0.02])
-    model = Model(Problem(4).add_objective(sig.maxabs()), x0)
-    pt = model.calibrate(x0)
-    b = _Builder(model, Options(max_rows=720), "clarabel", "direct")
-    box = np.ones(4)
-    q, _ = b.data(pt, 1e-2 * np.eye(4), 1.0, -box, box)
-    print(f"\n720-row epigraph QP ({b.shape.M} signal rows), best of {repeat * 5} [ms]:")
-    ref = None
+    base = T.chebyshev_signal(4, 360)
+    sig = Signal(base.fun, base.jac, base.grid, period=2 * np.pi, name="samples")
+    qs = []
+    for x0 in (np.array([0.11, 0.04, -0.92, 0.01]), np.array([0.1, 0.05, -0.9, 0.02])):
+        model = Model(Problem(4).add_objective(sig.maxabs()), x0)
+        pt = model.calibrate(x0)
+        b = _Builder(model, Options(max_rows=720), "clarabel", "direct")
+        qs.append(b.data(pt, 1e-2 * np.eye(4), 1.0, -np.ones(4), np.ones(4))[0])
+    q0, q1 = qs
+    reps = max(3, repeat)
+    print(f"\n720-row epigraph QP ({b.shape.M} distinct signal rows), best of {reps} [ms]:")
+    ref = DirectQP(b.shape).solve_with("clarabel", q1)
     for path in ("direct", "cvxpy"):
-        qp = DirectQP(b.shape) if path == "direct" else CvxpyQP(b.shape)
+        make = (lambda: DirectQP(b.shape)) if path == "direct" else (lambda: CvxpyQP(b.shape))
         for backend in ("clarabel", "osqp"):
-            qp.solve_with(backend, q)  # set-up / canonicalisation once
-            t, r = _best_time(lambda qp=qp, be=backend: qp.solve_with(be, q), repeat * 5)
-            ref = r if ref is None else ref
-            print(f"  {path:7s} {backend:9s} {t * 1e3:8.3f}   status {r.status.value:10s} "
-                  f"|d - d_clarabel| = {np.abs(r.d - ref.d).max():.1e}")
-    # OSQP as it comes (no Ruiz scaling, no polish, default tolerances)
-    direct = DirectQP(b.shape)
-    P, qq, A, lo, up = direct.assemble(q)
-    import scipy.sparse as sp
+            t_first, r = _best_time(lambda mk=make, be=backend: mk().solve_with(be, q1), reps)
+            objs = []
+            for _ in range(reps):
+                o = make()
+                o.solve_with(backend, q0)
+                objs.append(o)
+            it = iter(objs)
+            t_next, r2 = _best_time(lambda it=it, be=backend: next(it).solve_with(be, q1), reps)
+            err = np.abs(r2.d - ref.d).max() if r2.d is not None else np.nan
+            print(f"  {path:7s} {backend:9s} first {t_first * 1e3:8.3f}  next {t_next * 1e3:8.3f}"
+                  f"   status {r2.status.value:18s} ({r2.iterations:5d} it) "
+                  f"|d - d_clarabel| = {err:.1e}")
+    # OSQP as it comes (no Ruiz scaling, no polish, tight tolerance)
+    P, qq, A, lo, up = DirectQP(b.shape).assemble(q1)
     solver = osqp.OSQP()
     solver.setup(sp.csc_matrix(np.triu(P)), qq, sp.csc_matrix(A), np.maximum(lo, -1e30),
                  np.minimum(up, 1e30), verbose=False, scaling=0, polishing=False,
@@ -408,7 +421,7 @@ def osqp_scaling_bench() -> None:
                       dlo, dhi)
         direct = DirectQP(b.shape)
         ref = direct.solve_with("clarabel", q)
-        t, ours = _best_time(lambda d=direct: d.solve_with("osqp", q), 3)
+        t, ours = _best_time(lambda s=b.shape: DirectQP(s).solve_with("osqp", q), 3)  # cold
         P, qq, A, lo, up = direct.assemble(q)
         raw = osqp.OSQP()
         raw.setup(sp.csc_matrix(np.triu(P)), qq, sp.csc_matrix(A), np.maximum(lo, -1e30),

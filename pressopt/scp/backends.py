@@ -205,7 +205,11 @@ class OSQP(QPBackend):
     ADMM alone reaches ``eps_abs`` slowly on the epigraph rows of a minimax QP (they form
     an LP block with no curvature); polishing then solves the reduced KKT system of the
     active set exactly. The QP arrives scaled (variables and rows, see
-    :mod:`pressopt.scp.problem`) and OSQP's own Ruiz equilibration runs on top.
+    :mod:`pressopt.scp.problem`); OSQP's own Ruiz equilibration on top of that made ADMM
+    stall at its iteration limit on the 720-row crank-slider epigraph QP
+    (``benchmarks/bench_scp.py``), so it is off. On the pruned QPs of the SCP loop (a few
+    rows) OSQP converges in tens of iterations; on a full 720-row epigraph it needs
+    thousands, where Clarabel needs about ten.
     """
 
     name, solver, module = "osqp", "OSQP", "osqp"
@@ -215,7 +219,7 @@ class OSQP(QPBackend):
         "max_iter": OSQP_MAX_ITER,
         "polishing": True,
         "polish_refine_iter": 10,
-        "scaling": 25,
+        "scaling": 0,  # the QP arrives scaled; Ruiz on top stalls ADMM (benchmark)
         "adaptive_rho": True,
         "check_termination": 10,
     }

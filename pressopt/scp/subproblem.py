@@ -295,6 +295,8 @@ class CvxpyQP:
             return QPResult(status, backend=name)
         K, p = sh.K, sh.p
         lam = np.zeros(p)
+        stats = self.problem.solver_stats
+        iters = int(stats.num_iters) if stats is not None and stats.num_iters else 0
         if sh.iu.size:
             lam[sh.iu] += self.cons["up"].dual_value
         if sh.il.size:
@@ -308,6 +310,7 @@ class CvxpyQP:
             lam=lam,
             nu=self.cons["dhi"].dual_value - self.cons["dlo"].dual_value,
             backend=name,
+            iterations=iters,
         )
 
 
