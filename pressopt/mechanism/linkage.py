@@ -1066,81 +1066,77 @@ class Mechanism:
     def _phi(self, q, psi):
         return self._phi_jac(q, psi, want_jac=False)[0]
 
-    def _gamma(self, q, q1):
-        """``gamma`` with ``Phi_q q'' = -gamma``: the velocity-product terms of ``Phi''``."""
-        qf, vf = self._full(q), self._full(q1)
-        g = self._geom(qf)
-        w = vf[..., 2]
-        ra, rb, pa, pb = self._ra, self._rb, self._pa, self._pb
-        rxa, rya = g["ra"][:2]
-        rxb, ryb = g["rb"][:2]
-        wa, wb = w[..., ra], w[..., rb]
-        gx = -wa * wa * rxa + wb * wb * rxb
-        gy = -wa * wa * rya + wb * wb * ryb
-        pxa, pya, xpa, ypa = g["pa"]
-        pxb, pyb, xpb, ypb = g["pb"]
-        nx, ny = g["n"][:2]
-        dx = xpb + pxb - xpa - pxa
-        dy = ypb + pyb - ypa - pya
-        va, vb = w[..., pa], w[..., pb]
-        ddx = vf[..., pb, 0] - vb * pyb - vf[..., pa, 0] + va * pya
-        ddy = vf[..., pb, 1] + vb * pxb - vf[..., pa, 1] - va * pxa
-        g1 = (-va * va * (nx * dx + ny * dy) + 2 * va * (-ny * ddx + nx * ddy)
-              + nx * (va * va * pxa - vb * vb * pxb) + ny * (va * va * pya - vb * vb * pyb))
-        N = q.shape[0]
-        out = np.zeros((N, self.m), dtype=np.result_type(q, q1, self._ra_loc))
-        nr, npr = self._nr, self._np
-        out[:, 0:2 * nr:2] = gx
-        out[:, 1:2 * nr:2] = gy
-        out[:, 2 * nr:2 * nr + 2 * npr:2] = g1
+    def _gathered(self, qf, *rates):
+        """Rotated local vectors ``(rx, ry)`` of every joint point and guide normal, the
+        positions of their bodies, and the bodies' rates ``(xd, yd, wd)`` gathered in the
+        same layout (see ``_gsl``)."""
+        idx = self._gidx
+        ph = qf[..., idx, 2]
+        c, s = np.cos(ph), np.sin(ph)
+        lx, ly = self._gloc[:, 0], self._gloc[:, 1]
+        out = [c * lx - s * ly, s * lx + c * ly, qf[..., idx, 0], qf[..., idx, 1]]
+        for r in rates:
+            out += [r[..., idx, 0], r[..., idx, 1], r[..., idx, 2]]
         return out
+
+    def _gamma(self, q, q1):
+        """``gamma`` with ``Phi_q q'' = -gamma``: the velocity-product terms of ``Phi''``.
+
+        With ``w = phi'`` of the body of a rotated vector ``p``: ``(R p)'' = phi'' E R p -
+        w^2 R p``. Revolute: ``gamma = -w_a^2 p_a + w_b^2 p_b``. Prismatic ``n . d``:
+        ``-w_a^2 n . d + 2 w_a (E n) . d' + n . (w_a^2 p_a - w_b^2 p_b)``.
+        """
+        rx, ry, x, y, xd, yd, w = self._gathered(self._full(q), self._full(q1))
+        sl = self._gsl
+        ra, rb, pa, pb, nn = sl["ra"], sl["rb"], sl["pa"], sl["pb"], sl["n"]
+        w2 = w * w
+        tx, ty = -w2 * rx, -w2 * ry
+        nx, ny, wa = rx[:, nn], ry[:, nn], w[:, nn]
+        dx = x[:, pb] + rx[:, pb] - x[:, pa] - rx[:, pa]
+        dy = y[:, pb] + ry[:, pb] - y[:, pa] - ry[:, pa]
+        d1x = xd[:, pb] - w[:, pb] * ry[:, pb] - xd[:, pa] + w[:, pa] * ry[:, pa]
+        d1y = yd[:, pb] + w[:, pb] * rx[:, pb] - yd[:, pa] - w[:, pa] * rx[:, pa]
+        g1 = (-wa * wa * (nx * dx + ny * dy) + 2 * wa * (-ny * d1x + nx * d1y)
+              + nx * (tx[:, pb] - tx[:, pa]) + ny * (ty[:, pb] - ty[:, pa]))
+        return self._rows(tx[:, ra] - tx[:, rb], ty[:, ra] - ty[:, rb], g1, q, q1)
 
     def _gamma3(self, q, q1, q2):
         """``gamma_3`` with ``Phi_q q''' = -gamma_3``: the lower-order terms of ``Phi'''``.
 
-        With ``E`` the rotation by +90 deg and ``p`` a rotated local vector of a body
-        turning at ``w = phi'``, ``a = phi''``: ``(R p)''' = (phi''' E - 3 w a - w^3 E) R p``.
+        With ``w = phi'``, ``a = phi''``: ``(R p)''' = (phi''' E - 3 w a - w^3 E) R p``.
         Revolute: ``gamma_3 = (-3 w_a a_a - w_a^3 E) p_a - (-3 w_b a_b - w_b^3 E) p_b``.
         Prismatic ``n . d``: ``n''' . d + 3 n'' . d' + 3 n' . d'' + n . d'''`` without
         the ``q'''`` terms, ``n' = w_a E n``, ``n'' = a_a E n - w_a^2 n``.
         """
-        qf, vf, af = self._full(q), self._full(q1), self._full(q2)
-        g = self._geom(qf)
-        w, al = vf[..., 2], af[..., 2]
-        ra, rb, pa, pb = self._ra, self._rb, self._pa, self._pb
-
-        def third(px, py, w_, a_):  # (R p)''' without the phi''' term
-            c1, c3 = -3 * w_ * a_, -w_ * w_ * w_
-            return c1 * px - c3 * py, c1 * py + c3 * px
-
-        rxa, rya = g["ra"][:2]
-        rxb, ryb = g["rb"][:2]
-        tax, tay = third(rxa, rya, w[..., ra], al[..., ra])
-        tbx, tby = third(rxb, ryb, w[..., rb], al[..., rb])
-        pxa, pya, xpa, ypa = g["pa"]
-        pxb, pyb, xpb, ypb = g["pb"]
-        nx, ny = g["n"][:2]
-        wa, aa, wb, ab = w[..., pa], al[..., pa], w[..., pb], al[..., pb]
-        dx = xpb + pxb - xpa - pxa
-        dy = ypb + pyb - ypa - pya
-        d1x = vf[..., pb, 0] - wb * pyb - vf[..., pa, 0] + wa * pya
-        d1y = vf[..., pb, 1] + wb * pxb - vf[..., pa, 1] - wa * pxa
-        d2x = (af[..., pb, 0] - ab * pyb - wb * wb * pxb
-               - af[..., pa, 0] + aa * pya + wa * wa * pxa)
-        d2y = (af[..., pb, 1] + ab * pxb - wb * wb * pyb
-               - af[..., pa, 1] - aa * pxa + wa * wa * pya)
+        rx, ry, x, y, xd, yd, w, xdd, ydd, al = self._gathered(
+            self._full(q), self._full(q1), self._full(q2))
+        sl = self._gsl
+        ra, rb, pa, pb, nn = sl["ra"], sl["rb"], sl["pa"], sl["pb"], sl["n"]
+        c1, w3 = -3 * w * al, w * w * w
+        tx, ty = c1 * rx + w3 * ry, c1 * ry - w3 * rx
+        nx, ny, wa, aa = rx[:, nn], ry[:, nn], w[:, nn], al[:, nn]
+        dx = x[:, pb] + rx[:, pb] - x[:, pa] - rx[:, pa]
+        dy = y[:, pb] + ry[:, pb] - y[:, pa] - ry[:, pa]
+        d1x = xd[:, pb] - w[:, pb] * ry[:, pb] - xd[:, pa] + w[:, pa] * ry[:, pa]
+        d1y = yd[:, pb] + w[:, pb] * rx[:, pb] - yd[:, pa] - w[:, pa] * rx[:, pa]
+        w2 = w * w
+        ax_ = xdd - al * ry - w2 * rx  # second derivative of the world points
+        ay_ = ydd + al * rx - w2 * ry
+        d2x, d2y = ax_[:, pb] - ax_[:, pa], ay_[:, pb] - ay_[:, pa]
         n1x, n1y = -wa * ny, wa * nx
         n2x, n2y = -aa * ny - wa * wa * nx, aa * nx - wa * wa * ny
-        n3x, n3y = third(nx, ny, wa, aa)
-        ubx, uby = third(pxb, pyb, wb, ab)
-        uax, uay = third(pxa, pya, wa, aa)
-        g1 = (n3x * dx + n3y * dy + 3 * (n2x * d1x + n2y * d1y) + 3 * (n1x * d2x + n1y * d2y)
-              + nx * (ubx - uax) + ny * (uby - uay))
-        N = q.shape[0]
-        out = np.zeros((N, self.m), dtype=np.result_type(q, q1, q2, self._ra_loc))
+        g1 = (tx[:, nn] * dx + ty[:, nn] * dy + 3 * (n2x * d1x + n2y * d1y)
+              + 3 * (n1x * d2x + n1y * d2y)
+              + nx * (tx[:, pb] - tx[:, pa]) + ny * (ty[:, pb] - ty[:, pa]))
+        return self._rows(tx[:, ra] - tx[:, rb], ty[:, ra] - ty[:, rb], g1, q, q1, q2)
+
+    def _rows(self, gx, gy, g1, *like):
+        """Assemble per-joint terms into the constraint-row layout (zero elsewhere)."""
+        N = gx.shape[0]
+        out = np.zeros((N, self.m), dtype=np.result_type(*like, self._ra_loc))
         nr, npr = self._nr, self._np
-        out[:, 0:2 * nr:2] = tax - tbx
-        out[:, 1:2 * nr:2] = tay - tby
+        out[:, 0:2 * nr:2] = gx
+        out[:, 1:2 * nr:2] = gy
         out[:, 2 * nr:2 * nr + 2 * npr:2] = g1
         return out
 
