@@ -4,8 +4,9 @@ Full cycle at 360 crank angles for the three templates:
 
 * cold: a new mechanism (continuation over one revolution, dead centres, then
   positions, velocities and accelerations at all angles);
-* cycle: kinematics (to the jerk) at 360 new angles on a mechanism already followed
-  once (what another analysis of the same design costs);
+* cycle: positions, velocities and accelerations at 360 new angles on a mechanism
+  already followed once (what another analysis of the same design costs);
+* +jerk: the same with the third derivatives;
 * dyn, dyn+fric: inverse dynamics at 360 new angles without and with friction
   (positions, velocities and accelerations included);
 * warm: a new, slightly changed design solved from the previous one's solution
@@ -53,15 +54,15 @@ def bump(h):
 def main() -> None:
     opts = dict(process=bump, slide_mass=60.0)
     friction = dict(pin_friction={"*": (0.05, 0.03)}, guide_mu=0.08)
-    print(f"{'drive':14s} {'cold':>9s} {'cycle':>9s} {'dyn':>9s} {'dyn+fric':>9s} "
-          f"{'warm':>9s} {'sens':>9s}   [ms, 360 angles, best of 20]")
+    print(f"{'drive':14s} {'cold':>9s} {'cycle':>9s} {'+jerk':>9s} {'dyn':>9s} "
+          f"{'dyn+fric':>9s} {'warm':>9s} {'sens':>9s}   [ms, 360 angles, best of 20]")
     for name, make in [("crank-slider", crank_slider), ("knuckle-joint", knuckle_joint),
                        ("six-bar", six_bar)]:
         d = make(**opts)
         df = make(**opts, **friction)
 
         def cold(make=make):
-            make(**opts).mechanism.kinematics(fresh(), OMEGA)
+            make(**opts).mechanism.kinematics(fresh(), OMEGA, order=2)
 
         m = d.mechanism
         m.kinematics(THETA, OMEGA)
@@ -70,16 +71,18 @@ def main() -> None:
         x2 = d.x * (1 + 1e-3)
 
         def warm(d=d, x2=x2):
-            d.build(x2, warm=d.mechanism).kinematics(fresh(), OMEGA)
+            d.build(x2, warm=d.mechanism).kinematics(fresh(), OMEGA, order=2)
 
-        t = [best_of(cold), best_of(lambda m=m: m.kinematics(fresh(), OMEGA)),
+        t = [best_of(cold), best_of(lambda m=m: m.kinematics(fresh(), OMEGA, order=2)),
+             best_of(lambda m=m: m.kinematics(fresh(), OMEGA, order=3)),
              best_of(lambda m=m: m.inverse_dynamics(fresh(), OMEGA)),
              best_of(lambda mf=mf: mf.inverse_dynamics(fresh(), OMEGA)),
              best_of(warm), best_of(lambda d=d: d.sensitivities(THETA, OMEGA), repeat=3)]
         print(f"{name:14s} " + " ".join(f"{1e3 * x:9.2f}" for x in t))
     cs = CrankSlider(0.05, 0.2, 0.006)
     t = best_of(lambda: cs.kinematics(THETA, OMEGA))
-    print(f"{'closed form':14s} {'':9s} {1e3 * t:9.2f}   (CrankSlider.kinematics, for scale)")
+    print(f"{'closed form':14s} {'':9s} {'':9s} {1e3 * t:9.2f}   (CrankSlider.kinematics, "
+          f"to the jerk, for scale)")
 
 
 if __name__ == "__main__":
