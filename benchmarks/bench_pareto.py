@@ -96,6 +96,37 @@ def distinct(X: np.ndarray, scale: np.ndarray, rtol: float = 1e-5) -> int:
     return int(np.unique(np.round(X / (rtol * scale)), axis=0).shape[0])
 
 
+NAMES = ("delta_a", "delta_v", "p_loss")
+
+
+def summary(f: pareto.ParetoFront, n: int) -> dict:
+    """The measures of an SCP front for the table, and its non-dominated points."""
+    nd = f.nondominated
+    return {
+        "points": len(f), "solves_failed": len(f.failed), "nondominated": int(nd.sum()),
+        "distinct": distinct(f.X[nd], SPACE.scale),
+        "evaluations_grad_n": f.evaluations(gradient_cost=n),
+        "evaluations_grad_1": f.evaluations(gradient_cost=1),
+        "nfev": int(f.nfev.sum()), "njev": int(f.njev.sum()),
+        "wall_s": f.wall_time, "cpu_s": f.cpu_time, "worst_kkt": float(np.max(f.kkt)),
+        "failed_status": [f.status[i].name for i in f.failed],
+        "spacing": f.spacing(), "plane": f.info.get("plane", ""),
+        "F_nd": f.F[nd].tolist(), "X_nd": f.X[nd].tolist(),
+    }
+
+
+def from_records(out: dict) -> dict:
+    """SCP summaries of a previous run's JSON (``--reuse``)."""
+    res = {}
+    rows = {r["method"]: r for r in out["rows"]}
+    for k, recs in out["fronts"].items():
+        nd = [r for r in recs if r["nondominated"]]
+        res[k] = {kk: v for kk, v in rows[k].items() if kk not in ("method", "hypervolume")}
+        res[k]["F_nd"] = [[r[f"f.{o}"] for o in NAMES] for r in nd]
+        res[k]["X_nd"] = [[r[f"x.{v}"] for v in SPACE.names] for r in nd]
+    return res
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--divisions", type=int, default=9, help="simplex lattice divisions")
@@ -103,33 +134,42 @@ def main(argv=None) -> dict:
     ap.add_argument("--pop-size", type=int, default=100)
     ap.add_argument("--factor", type=float, default=1.0,
                     help="NSGA-II evaluations as a multiple of the SCP sweep's (>= 1)")
+    ap.add_argument("--reuse", help="JSON of an earlier run: take its SCP fronts, run "
+                    "NSGA-II only")
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--quick", action="store_true", help="3 divisions, a smoke run")
     ap.add_argument("--out", default=str(ROOT / "reports" / "bench_pareto.json"))
     args = ap.parse_args(argv)
+    if args.factor < 1:
+        raise SystemExit("--factor must be >= 1: NSGA-II gets at least the SCP evaluations")
     H = 3 if args.quick else args.divisions
     problem = paper_problem()
     n = problem.n
-    t_start = time.perf_counter()
-    anc = pareto.anchors(problem, metrics=False, progress=args.progress)
-    fronts = {
-        "SCP NBI": pareto.nbi(problem, H, anchor_front=anc, metrics=False,
-                              progress=args.progress),
-        "SCP weighted sum": pareto.weighted_sum(problem, H, anchor_front=anc, metrics=False,
-                                                progress=args.progress),
-    }
-    for f in fronts.values():
-        f.wall_time += anc.wall_time  # each front pays for its anchors
-        f.cpu_time += anc.cpu_time
-    t_scp = time.perf_counter() - t_start
-    if args.factor < 1:
-        raise SystemExit("--factor must be >= 1: NSGA-II gets at least the SCP evaluations")
-    budget = int(np.ceil(args.factor * max(f.evaluations(gradient_cost=n)
-                                           for f in fronts.values())))
+    records = {}
+    if args.reuse:
+        old = json.loads(Path(args.reuse).read_text())
+        scp, H, t_scp, records = from_records(old), old["divisions"], old["scp_total_s"], \
+            old["fronts"]
+    else:
+        t_start = time.perf_counter()
+        anc = pareto.anchors(problem, metrics=False, progress=args.progress)
+        fronts = {
+            "SCP NBI": pareto.nbi(problem, H, anchor_front=anc, metrics=False,
+                                  progress=args.progress),
+            "SCP weighted sum": pareto.weighted_sum(problem, H, anchor_front=anc,
+                                                    metrics=False, progress=args.progress),
+        }
+        for f in fronts.values():
+            f.wall_time += anc.wall_time  # each front pays for its anchors
+            f.cpu_time += anc.cpu_time
+        t_scp = time.perf_counter() - t_start
+        scp = {k: summary(f, n) for k, f in fronts.items()}
+        records = {k: f.to_records() for k, f in fronts.items()}
+    budget = int(np.ceil(args.factor * max(r["evaluations_grad_n"] for r in scp.values())))
     F_ga, X_ga, n_ga, wall_ga, cpu_ga = run_nsga2(problem, budget, args.seed, args.pop_size)
 
     # one normalisation and reference point for every front
-    sets = {k: f.F[f.nondominated] for k, f in fronts.items()}
+    sets = {k: np.array(r["F_nd"]) for k, r in scp.items()}
     sets["NSGA-II"] = F_ga
     union = np.concatenate(list(sets.values()))
     U = union[pareto.nondominated(union)]
@@ -147,28 +187,20 @@ def main(argv=None) -> dict:
         return float(moocore.hypervolume(Z, ref=ref)) if Z.shape[0] else 0.0
 
     rows = []
-    for k, f in fronts.items():
-        sweep = f.kinds.count("anchor")
-        rows.append({
-            "method": k, "points": len(f), "solves_failed": len(f.failed),
-            "nondominated": int(f.nondominated.sum()),
-            "distinct": distinct(f.X[f.nondominated], SPACE.scale),
-            "evaluations_grad_n": f.evaluations(gradient_cost=n),
-            "evaluations_grad_1": f.evaluations(gradient_cost=1),
-            "nfev": int(f.nfev.sum()), "njev": int(f.njev.sum()),
-            "wall_s": f.wall_time, "cpu_s": f.cpu_time, "hypervolume": hv(sets[k]),
-            "worst_kkt": float(np.max(f.kkt)), "spacing": f.spacing(),
-            "anchors": sweep, "plane": f.info.get("plane", ""),
-            "eps_to_nsga2": float(moocore.epsilon_additive(norm(sets[k]), norm(F_ga))),
-            "eps_nsga2_to": float(moocore.epsilon_additive(norm(F_ga), norm(sets[k]))),
-        })
+    for k, r in scp.items():
+        rows.append({"method": k, **{kk: v for kk, v in r.items() if kk not in
+                                     ("F_nd", "X_nd")},
+                     "hypervolume": hv(sets[k]),
+                     "eps_to_nsga2": float(moocore.epsilon_additive(norm(sets[k]),
+                                                                    norm(F_ga))),
+                     "eps_nsga2_to": float(moocore.epsilon_additive(norm(F_ga),
+                                                                    norm(sets[k])))})
     rows.append({
         "method": "NSGA-II", "points": len(F_ga), "solves_failed": 0,
         "nondominated": len(F_ga), "distinct": distinct(X_ga, SPACE.scale),
         "evaluations_grad_n": n_ga, "evaluations_grad_1": n_ga, "nfev": n_ga, "njev": 0,
         "wall_s": wall_ga, "cpu_s": cpu_ga, "hypervolume": hv(F_ga), "worst_kkt": float("nan"),
-        "spacing": float("nan"), "anchors": 0, "plane": "",
-        "eps_to_nsga2": 0.0, "eps_nsga2_to": 0.0,
+        "spacing": float("nan"), "plane": "", "eps_to_nsga2": 0.0, "eps_nsga2_to": 0.0,
     })
     print(f"pressopt bench_pareto: 3 objectives, lattice divisions {H}, NSGA-II pop "
           f"{args.pop_size} seed {args.seed}, budget {budget} evaluations "
@@ -192,7 +224,7 @@ def main(argv=None) -> dict:
     out = {"rows": rows, "ideal": ideal.tolist(), "nadir": nadir.tolist(),
            "divisions": H, "seed": args.seed, "pop_size": args.pop_size,
            "factor": args.factor, "scp_total_s": t_scp,
-           "fronts": {k: f.to_records() for k, f in fronts.items()},
+           "fronts": records,
            "nsga2": {"F": F_ga.tolist(), "X": X_ga.tolist()}}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(out, indent=1, default=str))
