@@ -17,7 +17,6 @@ from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
-from scipy.interpolate import PchipInterpolator
 
 from .errors import ModelError
 
@@ -79,6 +78,8 @@ class ProcessLoad:
         h, f = np.r_[h, h[-1] + pad], np.r_[f, 0.0]
         self.name = name
         self.heights, self.forces = h, f
+        from scipy.interpolate import PchipInterpolator  # lazy: keeps `import pressopt` light
+
         self._pp = PchipInterpolator(h, f, extrapolate=False)
         self._c = self._pp.c  # (4, n-1), highest power first
 
