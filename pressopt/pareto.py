@@ -667,9 +667,12 @@ def _anchor_points(anc: ParetoFront, keys: Array) -> list[_Point]:
 
 def _sweep(obj: Objectives, keys: Array, start_keys: Array, starts: list[Array],
            task: Callable[[int, Array, Array], _Point], desc: str, progress: bool,
-           ) -> list[_Point]:
+           retries: int = 1) -> list[_Point]:
     """Solve the subproblems ``task(i, x0, f0)`` in nearest-neighbour order of ``keys``,
-    each started from the successful point with the nearest key (anchors first)."""
+    each started from the successful point with the nearest key (anchors first).
+
+    A failed solve is tried again from the next-nearest solved points, at most
+    ``retries`` times; the point keeps the evaluations and statuses of every attempt."""
     K = np.asarray(keys, float)
     solved_keys = [np.asarray(k, float) for k in start_keys]
     solved = [(np.asarray(x, float), f) for x, f in starts]
@@ -681,8 +684,21 @@ def _sweep(obj: Objectives, keys: Array, start_keys: Array, starts: list[Array],
         D = np.linalg.norm(K[todo][:, None, :] - S[None, :, :], axis=2)
         r, c = np.unravel_index(int(np.argmin(D)), D.shape)
         i = todo.pop(int(r))
-        x0, f0 = solved[int(c)]
-        p = task(i, x0, f0)
+        order = np.argsort(D[r], kind="stable")
+        tried: list[str] = []
+        nfev = njev = 0
+        for c in order[: retries + 1]:
+            x0, f0 = solved[int(c)]
+            p = task(i, x0, f0)
+            nfev, njev = nfev + p.nfev, njev + p.njev
+            if p.ok:
+                break
+            tried.append(p.status.name)
+        p.nfev, p.njev = nfev, njev
+        if tried:
+            what = "succeeded" if p.ok else "failed"
+            p.message = (f"{p.message} [{len(tried) + p.ok} attempts from the nearest solved "
+                         f"points, {what} after {', '.join(tried)}]")
         out[i] = p
         if p.ok:
             solved_keys.append(K[i])
@@ -696,7 +712,7 @@ def _sweep(obj: Objectives, keys: Array, start_keys: Array, starts: list[Array],
 
 def weighted_sum(problem, divisions: int | None = None, objectives: Sequence[str] | None = None,
                  *, n_points: int | None = None, anchor_front: ParetoFront | None = None,
-                 x0=None, augment: float = AUGMENT,
+                 x0=None, augment: float = AUGMENT, retries: int = 1,
                  metrics: bool = True, progress: bool = False, **solve_options) -> ParetoFront:
     """Weighted-sum front over a simplex lattice of weights on the normalised objectives.
 
@@ -715,6 +731,8 @@ def weighted_sum(problem, divisions: int | None = None, objectives: Sequence[str
         Anchors from :func:`anchors` (reused, not recomputed).
     x0, augment, metrics, progress, **solve_options
         See :func:`anchors`; ``augment`` [1] is the weight added to every objective.
+    retries : int
+        Further attempts of a failed subproblem, from the next-nearest solved points.
 
     Returns
     -------
@@ -737,7 +755,7 @@ def weighted_sum(problem, divisions: int | None = None, objectives: Sequence[str
 
     starts = [(anc.X[k], anc.F[k]) for k in range(obj.m)]
     pts = _anchor_points(anc, np.eye(obj.m))
-    pts += _sweep(obj, inner, np.eye(obj.m), starts, task, "weighted sum", progress)
+    pts += _sweep(obj, inner, np.eye(obj.m), starts, task, "weighted sum", progress, retries)
     return _front(obj, pts, "weighted_sum", anc.utopia, anc.nadir, anc.payoff,
                   t0, metrics)
 
@@ -756,7 +774,7 @@ def _lattice_size(m, divisions, n_points):
 
 def epsilon_constraint(problem, levels: int = 5, objectives: Sequence[str] | None = None,
                        *, primary: str | None = None, anchor_front: ParetoFront | None = None,
-                       x0=None, augment: float = AUGMENT,
+                       x0=None, augment: float = AUGMENT, retries: int = 1,
                        metrics: bool = True, progress: bool = False,
                        **solve_options) -> ParetoFront:
     """Epsilon-constraint front: ``min fbar_p + augment * sum_j fbar_j  s.t.  f_j <= eps_j``.
@@ -774,7 +792,7 @@ def epsilon_constraint(problem, levels: int = 5, objectives: Sequence[str] | Non
     objectives : sequence of str, optional
     primary : str, optional
         The minimised objective (default: the first).
-    anchor_front, x0, augment, metrics, progress, **solve_options
+    anchor_front, x0, augment, retries, metrics, progress, **solve_options
         See :func:`weighted_sum`.
 
     Returns
@@ -805,7 +823,8 @@ def epsilon_constraint(problem, levels: int = 5, objectives: Sequence[str] | Non
     akeys = (anc.F[:, others] - u[others]) / rng[others]
     pts = _anchor_points(anc, np.full((obj.m, len(others)), np.nan))
     starts = [(anc.X[k], anc.F[k]) for k in range(obj.m)]
-    pts += _sweep(obj, grid, akeys, starts, task, "epsilon constraint", progress)
+    pts += _sweep(obj, grid, akeys, starts, task, "epsilon constraint", progress,
+                  retries)
     return _front(obj, pts, "epsilon_constraint", anc.utopia, anc.nadir, anc.payoff,
                   t0, metrics, {"primary": obj.names[p]})
 
@@ -819,7 +838,7 @@ def _index(obj, name):
 # ----------------------------------------------------------------- NBI
 def nbi(problem, divisions: int | None = None, objectives: Sequence[str] | None = None, *,
         n_points: int | None = None, anchor_front: ParetoFront | None = None, x0=None,
-        plane: str = "auto", augment: float = AUGMENT,
+        plane: str = "auto", augment: float = AUGMENT, retries: int = 1,
         metrics: bool = True, progress: bool = False, **solve_options) -> ParetoFront:
     """Normal boundary intersection, inequality form: an evenly spread front.
 
@@ -844,7 +863,7 @@ def nbi(problem, divisions: int | None = None, objectives: Sequence[str] | None 
         ``"chim"``: the hull of the anchors; ``"simplex"``: the unit simplex of the
         normalised objectives (``Phi = I``, for coincident anchors, whose CHIM is
         degenerate); ``"auto"``: the CHIM unless it is degenerate.
-    anchor_front, x0, augment, metrics, progress, **solve_options
+    anchor_front, x0, augment, retries, metrics, progress, **solve_options
         See :func:`weighted_sum`.
 
     Returns
@@ -888,7 +907,7 @@ def nbi(problem, divisions: int | None = None, objectives: Sequence[str] | None 
         Phi, ((anc.F - u) / rng).T, rcond=None)[0].T
     pts = _anchor_points(anc, np.eye(m))
     starts = [(anc.X[k], anc.F[k]) for k in range(m)]
-    pts += _sweep(obj, inner, akeys, starts, task, "nbi", progress)
+    pts += _sweep(obj, inner, akeys, starts, task, "nbi", progress, retries)
     return _front(obj, pts, "nbi", anc.utopia, anc.nadir, anc.payoff,
                   t0, metrics, {"plane": use, "d": d})
 

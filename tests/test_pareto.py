@@ -224,10 +224,14 @@ def test_nbi_and_epsilon_constraint_cover_the_nonconvex_part(nonconvex_fronts):
 def test_failed_points_are_kept_and_reported():
     obj = nonconvex()
     anc = pareto.anchors(obj)
-    f = pareto.nbi(obj, 6, anchor_front=anc, max_iter=1)
+    f = pareto.nbi(obj, 6, anchor_front=anc, max_iter=1, retries=1)
     assert len(f) == 7  # 2 anchors + 5 sweep points, none dropped
     bad = f.failed
     assert bad and all(f.status[i] is Status.MAX_ITER for i in bad)
+    # each was tried again from another start, and both attempts are on record
+    assert all("2 attempts" in f.messages[i] and "after MAX_ITER, MAX_ITER" in f.messages[i]
+               for i in bad)
+    assert all(f.njev[i] > f.results[i].njev for i in bad)  # both attempts counted
     assert not np.any(f.nondominated[bad]) and not np.any(f.success[bad])
     recs = json.loads(json.dumps(f.to_records()))
     assert [r["status"] for r in recs] == [s.name for s in f.status]
