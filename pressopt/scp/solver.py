@@ -42,7 +42,7 @@ INFEAS_TOL = 1e-6  # stationarity of the l1 violation (scaled) that declares loc
 INFEAS_STALL = 2  # ... after this many accepted steps without a decrease of the violation
 ROWGEN_ROUNDS = 20  # rounds of row generation per QP
 PRED_CONVERGED = 1e-2  # predicted merit decrease, relative to tol, allowed at convergence
-PRED_TINY = 1e-12  # relative predicted reduction below which the ratio test is rounding noise
+PRED_TINY = 1e-14  # relative predicted reduction below which the ratio test is rounding noise
 ROUNDING = 1e-14  # merit increase still taken as rounding when the prediction is that tiny
 CHECK_RADIUS = 1e-4  # scaled radius of the QP that re-tests the KKT conditions when the
 # trust region collapsed (its multipliers are then free of trust-region duals)
@@ -468,6 +468,7 @@ def solve(
     eval_failures = 0
     infeas_reason = ""
     viol_seen = [float(pt.viol.sum())]  # l1 violation at the accepted points
+    n_updates = 0  # BFGS updates so far
     last_rho = np.nan
     last_step = 0.0
 
@@ -608,7 +609,11 @@ def solve(
             elif float(np.abs(s_step).max(initial=0.0)) > BFGS_MIN_STEP:
                 yv = _grad_L(model, pt_t, res, q, cands, builder) - _grad_L(
                     model, pt, res, q, cands, builder)
+                sy = float(s_step @ yv)
+                if n_updates == 0 and sy > 0:  # scale B0 = (y'y / s'y) I: N&W (2006), (6.20)
+                    B = (float(yv @ yv) / sy) * np.eye(n)
                 B = _bfgs(B, s_step, yv)
+                n_updates += 1
             pt = pt_t
             viol_seen.append(float(pt.viol.sum()))
             if pt.viol.sum() < best[0]:
@@ -634,10 +639,21 @@ def solve(
         res = builder.solve(q, cands, st)
         if res.status.ok:
             kkt = _kkt(model, pt, q, res, (blo_on, bhi_on), builder)
+            viol_x = float(pt.viol.sum())
             if kkt.max <= tol:
                 status = Status.CONVERGED
                 message = (f"converged: KKT residual {kkt.max:.2e} <= {tol:g} (tested after the "
                            "trust region reached rounding level)")
+            elif viol_x > tol and model.p:
+                # stuck while violated: infeasible if no step of the region reduces the
+                # linearised violation either (the feasibility QP)
+                qf = QPData(**{**q.__dict__, "g": 0 * q.g, "B": 0 * q.B, "w": 0 * q.w, "mu": 1.0})
+                rf = builder.solve(qf, cands, st)
+                if rf.status.ok and float(rf.s.sum()) > tol and (
+                        viol_x - float(rf.s.sum()) <= INFEAS_TOL * max(1.0, viol_x)):
+                    status = Status.INFEASIBLE
+                    infeas_reason = ("no step reduces the violation (trust region at rounding "
+                                     "level)")
     if status is Status.INFEASIBLE:
         pt = best[1] if best[0] < pt.viol.sum() else pt
         vmax = float(pt.viol.max(initial=0.0))

@@ -94,9 +94,11 @@ def test_locally_infeasible_problem_reports_the_least_violation():
         assert res.status is Status.INFEASIBLE, res.message
         assert not res.success
         assert "infeasible" in res.message
-        # least violation 3 - sqrt(2) of the line, on the circle at the diagonal
-        assert abs(res.max_violation - (3 - np.sqrt(2))) < 1e-6
-        np.testing.assert_allclose(res.x, [np.sqrt(0.5)] * 2, atol=1e-6)
+        # least violation 3 - sqrt(2) of the line, on the circle at the diagonal; along the
+        # circle the violation grows with the square of the distance, so x is known to
+        # about the square root of the violation's accuracy
+        assert abs(res.max_violation - (3 - np.sqrt(2))) < 1e-8
+        np.testing.assert_allclose(res.x, [np.sqrt(0.5)] * 2, atol=1e-4)
 
 
 def test_iteration_limit_is_reported():
