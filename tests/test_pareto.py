@@ -337,3 +337,25 @@ def test_three_objective_fronts_lie_on_the_triangle():
     assert ec.failed == [3 + i for i in np.flatnonzero(disjoint)] and disjoint.sum() == 1
     # NBI spreads evenly: its nearest-neighbour distances vary less than the weighted sum's
     assert nb.spacing() < ws.spacing()
+
+
+def test_coincident_anchors_use_the_unit_simplex():
+    """f0 = |x|^2 and f1 = 2 |x|^2 share their minimiser: the CHIM of (f0, f1, f2) is a
+    segment, NBI switches to the unit simplex, and the front is the segment [a0, a2]."""
+    a2 = np.array([1.0, 0.5])
+    terms = {"f0": SmoothTerm(lambda x: float(x @ x), lambda x: 2 * x),
+             "f1": SmoothTerm(lambda x: float(2 * x @ x), lambda x: 4 * x),
+             "f2": SmoothTerm(lambda x: float((x - a2) @ (x - a2)), lambda x: 2 * (x - a2))}
+    obj = pareto.Objectives.from_terms(
+        Problem(n=2, lb=np.array([-1.0, -1.0]), ub=np.array([2.0, 2.0])), terms,
+        x0=np.array([0.2, 0.7]))
+    anc = pareto.anchors(obj)
+    with pytest.raises(StudyError, match="CHIM is degenerate; use plane='simplex'"):
+        pareto.nbi(obj, 3, anchor_front=anc, plane="chim")
+    f = pareto.nbi(obj, 3, anchor_front=anc)
+    assert f.info["plane"] == "simplex" and f.failed == [] and np.all(f.kkt <= 1e-8)
+    # on the segment: x parallel to a2, between 0 and a2
+    cross = f.X[:, 0] * a2[1] - f.X[:, 1] * a2[0]
+    s = f.X @ a2 / (a2 @ a2)
+    np.testing.assert_allclose(cross, 0.0, atol=1e-8)
+    assert np.all((s > -1e-8) & (s < 1 + 1e-8)) and f.distinct() >= 4
