@@ -109,6 +109,7 @@ def summary(f: pareto.ParetoFront, n: int) -> dict:
         "evaluations_grad_1": f.evaluations(gradient_cost=1),
         "nfev": int(f.nfev.sum()), "njev": int(f.njev.sum()),
         "wall_s": f.wall_time, "cpu_s": f.cpu_time, "worst_kkt": float(np.max(f.kkt)),
+        "worst_kkt_ok": float(np.max(f.kkt[f.success], initial=0.0)),
         "failed_status": [f.status[i].name for i in f.failed],
         "spacing": f.spacing(), "plane": f.info.get("plane", ""),
         "F_nd": f.F[nd].tolist(), "X_nd": f.X[nd].tolist(),
@@ -124,6 +125,8 @@ def from_records(out: dict) -> dict:
         res[k] = {kk: v for kk, v in rows[k].items() if kk not in ("method", "hypervolume")}
         res[k]["F_nd"] = [[r[f"f.{o}"] for o in NAMES] for r in nd]
         res[k]["X_nd"] = [[r[f"x.{v}"] for v in SPACE.names] for r in nd]
+        res[k]["worst_kkt_ok"] = max((r["kkt"] for r in recs if r["success"]), default=0.0)
+        res[k]["failed_status"] = [r["status"] for r in recs if not r["success"]]
     return res
 
 
@@ -200,6 +203,7 @@ def main(argv=None) -> dict:
         "nondominated": len(F_ga), "distinct": distinct(X_ga, SPACE.scale),
         "evaluations_grad_n": n_ga, "evaluations_grad_1": n_ga, "nfev": n_ga, "njev": 0,
         "wall_s": wall_ga, "cpu_s": cpu_ga, "hypervolume": hv(F_ga), "worst_kkt": float("nan"),
+        "worst_kkt_ok": float("nan"), "failed_status": [],
         "spacing": float("nan"), "plane": "", "eps_to_nsga2": 0.0, "eps_nsga2_to": 0.0,
     })
     print(f"pressopt bench_pareto: 3 objectives, lattice divisions {H}, NSGA-II pop "
@@ -208,15 +212,20 @@ def main(argv=None) -> dict:
     print(f"normalisation: ideal {ideal}, nadir {nadir} (non-dominated union); ref 1.1")
     hdr = (f"{'method':18s} {'pts':>4s} {'fail':>4s} {'nd':>4s} {'dist':>4s} "
            f"{'evals(g=n)':>10s} {'evals(g=1)':>10s} {'wall s':>8s} {'CPU s':>8s} {'HV':>8s} "
-           f"{'worst KKT':>9s} {'eps+ ->GA':>9s} {'GA-> eps+':>9s}")
+           f"{'KKT ok':>8s} {'KKT all':>8s} {'eps+ ->GA':>9s} {'GA-> eps+':>9s}")
     print(hdr)
     for r in rows:
         print(f"{r['method']:18s} {r['points']:4d} {r['solves_failed']:4d} "
               f"{r['nondominated']:4d} {r['distinct']:4d} {r['evaluations_grad_n']:10d} "
               f"{r['evaluations_grad_1']:10d} {r['wall_s']:8.1f} {r['cpu_s']:8.1f} "
               f"{r['hypervolume']:8.5f} "
-              f"{r['worst_kkt']:9.1e} {r['eps_to_nsga2']:9.2e} {r['eps_nsga2_to']:9.2e}")
-    print("evals(g=n): model evaluations with a gradient counted as n = 5 evaluations "
+              f"{r['worst_kkt_ok']:8.1e} {r['worst_kkt']:8.1e} {r['eps_to_nsga2']:9.2e} "
+              f"{r['eps_nsga2_to']:9.2e}")
+    for r in rows:
+        if r["failed_status"]:
+            print(f"{r['method']}: failed points kept, statuses {r['failed_status']}")
+    print("KKT ok / all: worst scaled KKT residual of the converged points / of all points; "
+          "evals(g=n): model evaluations with a gradient counted as n = 5 evaluations "
           "(one more per SCP point: its objectives at the answer); CPU s: process time "
           "(wall time depends on other load on the machine); "
           "eps+ ->GA: additive epsilon of the front against NSGA-II's (0: it weakly "
