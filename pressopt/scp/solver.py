@@ -607,8 +607,9 @@ def solve(
                 H = model.hessian(pt_t.x, res.lam)
                 B = _psd(H)
             elif float(np.abs(s_step).max(initial=0.0)) > BFGS_MIN_STEP:
-                yv = _grad_L(model, pt_t, res, q, cands, builder) - _grad_L(
-                    model, pt, res, q, cands, builder)
+                # at x the signal rows' gradients are the QP rows themselves
+                g_old = pt.g + pt.A.T @ res.lam + q.G.T @ res.y_sig
+                yv = _grad_L(model, pt_t, res, q, cands, builder) - g_old
                 sy = float(s_step @ yv)
                 if n_updates == 0 and sy > 0:  # scale B0 = (y'y / s'y) I: N&W (2006), (6.20)
                     B = (float(yv @ yv) / sy) * np.eye(n)
