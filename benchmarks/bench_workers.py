@@ -3,10 +3,11 @@
     python benchmarks/bench_workers.py [STUDY.toml] [--points N]
 
 Solves the anchors once, then times the same front points (the tasks ``pressopt pareto``
-sends to its executor) serially, on ``--workers 2`` processes and on a Dask LocalCluster
-of two single-threaded worker processes, checks that all three give the same points, and
-prints wall times and speed-ups. The machine's other load counts: run it on a quiet
-machine.
+sends to its executor) serially, on ``--workers 2`` processes (pool start included) and on
+a Dask LocalCluster of two single-threaded worker processes (started and warmed before),
+in interleaved rounds, checks that all give the same points, and prints the best wall
+time of each and the speed-ups. Other load on the machine counts: the load average is
+printed beside each round.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("study", nargs="?", default=str(ROOT / "studies" / "paper.toml"))
     ap.add_argument("--points", type=int, default=8)
+    ap.add_argument("--repeat", type=int, default=2)
     args = ap.parse_args()
     text = Path(args.study).read_text()
     text = "\n".join(f"points = {args.points}" if line.startswith("points =") else line
@@ -59,30 +61,43 @@ def main() -> None:
         specs = sweep_specs(runner)
         print(f"{study.name}: {len(specs)} front points, {os.cpu_count()} CPUs, "
               f"load average {os.getloadavg()[0]:.2f}")
-        t1, serial = timed(Executor(1), runner, specs)
-        print(f"serial            {t1:7.1f} s")
-        ex = Executor(2)
-        t2, procs = timed(ex, runner, specs)
-        ex.close()
-        print(f"--workers 2       {t2:7.1f} s   speed-up {t1 / t2:4.2f}")
-        results = {"processes": procs}
+        configs = [("serial", lambda: Executor(1)), ("--workers 2", lambda: Executor(2))]
+        cluster = None
         try:
             from distributed import LocalCluster
         except ImportError:
-            print("--scheduler       (dask[distributed] not installed)")
+            print("--scheduler: dask[distributed] not installed")
         else:
-            with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                              dashboard_address=None) as cluster:
-                ex = Executor(scheduler=cluster.scheduler_address)
-                timed(ex, runner, specs[:2])  # warm the workers (imports, study parse)
-                t3, dask = timed(ex, runner, specs)
+            cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            warm = Executor(scheduler=cluster.scheduler_address)
+            timed(warm, runner, specs[:2])  # the workers import pressopt and parse the study
+            warm.close()
+            configs.append(("--scheduler (2 workers)",
+                            lambda: Executor(scheduler=cluster.scheduler_address)))
+        best: dict[str, float] = {}
+        results: dict[str, dict] = {}
+        for rep in range(args.repeat):  # interleaved, so that a change of load hits all
+            for name, make in configs:
+                ex = make()
+                load = os.getloadavg()[0]
+                t, res = timed(ex, runner, specs)
                 ex.close()
-            print(f"--scheduler (2)   {t3:7.1f} s   speed-up {t1 / t3:4.2f}")
-            results["dask"] = dask
+                print(f"  round {rep + 1}: {name:24s} {t:7.1f} s  (load average {load:.2f})")
+                best[name] = min(best.get(name, np.inf), t)
+                results[name] = res
+        if cluster is not None:
+            cluster.close()
+        t1 = best["serial"]
+        for name, t in best.items():
+            print(f"{name:24s} best {t:7.1f} s   speed-up {t1 / t:4.2f}")
+        serial = results.pop("serial")
         for name, res in results.items():
-            same = all(np.allclose(serial[k].x, res[k].x, rtol=1e-12, atol=0)
-                       and serial[k].status == res[k].status for k in serial)
-            print(f"{name}: same points as serial: {same}")
+            diff = max(float(np.max(np.abs(np.subtract(serial[k].x, res[k].x))
+                                    / np.maximum(np.abs(serial[k].x), 1e-300))) for k in serial)
+            status = [k for k in serial if serial[k].status != res[k].status]
+            print(f"{name}: largest relative difference of a design from serial {diff:.1e}; "
+                  f"points with another status: {status or 'none'}")
         runner.close()
 
 
