@@ -856,6 +856,54 @@ def write_report(runner: Runner) -> Path | None:
 
 
 # ----- the summary table --------------------------------------------------------------------
+_CONSTRAINT_UNITS = {"1": "1", "m": "mm", "rad": "deg", "N": "kN", "N*m": "N*m",
+                     "rad/s": "rpm", "m/s": "m/s"}
+
+
+def constraint_rows(problem, x) -> list[tuple[str, str, str, float, float, bool]]:
+    """Each enabled constraint at ``x``: kind, sense, unit, worst value, bound, satisfied."""
+    from .problem import CONSTRAINTS
+
+    vals = problem.constraint_values(np.asarray(x, dtype=float))
+    out = []
+    for spec in problem.constraints:
+        g = np.atleast_1d(np.asarray(vals[spec.kind], dtype=float))
+        unit = "%" if spec.kind == "stroke_tolerance" else _CONSTRAINT_UNITS[CONSTRAINTS[spec.kind]]
+        if spec.kind == "stroke_tolerance":
+            worst, sense = float(np.max(np.abs(g))), "<="
+            ok = worst <= spec.bound * (1 + 1e-9)
+        elif spec.upper:
+            worst, sense = float(np.max(g)), "<="
+            ok = worst <= spec.bound + 1e-9 * max(abs(spec.bound), 1e-12)
+        else:
+            worst, sense = float(np.min(g)), ">="
+            ok = worst >= spec.bound - 1e-9 * max(abs(spec.bound), 1e-12)
+        s = _unit_scale(unit)
+        out.append((spec.kind, sense, unit, worst / s, spec.bound / s, bool(ok)))
+    return out
+
+
+def constraint_table(runner: Runner) -> str:
+    R, problem = runner.results, runner.problem
+    designs = [("baseline", R.baseline)]
+    if R.optimum is not None and R.optimum.x:
+        designs.append((R.label, R.optimum))
+    if not problem.constraints:
+        return "constraints: none enabled"
+    rows = {}
+    for _, rec in designs:
+        for kind, sense, unit, v, b, ok in constraint_rows(problem, rec.x):
+            rows.setdefault((kind, sense, unit, b), []).append(
+                f"{_fmt(v)} {'ok' if ok else 'VIOLATED'}")
+    lines = [("constraint", "unit", "bound", *[d[0] for d in designs])]
+    for (kind, sense, unit, b), cells in rows.items():
+        lines.append((kind, unit, f"{sense} {_fmt(b)}", *cells))
+    w = [max(len(r[i]) for r in lines) for i in range(len(lines[0]))]
+    text = ["  ".join(c.ljust(w[i]) for i, c in enumerate(r)) for r in lines]
+    text.insert(1, "  ".join("-" * x for x in w))
+    return "\n".join(text)
+
+
 def summary_table(runner: Runner) -> str:
     R, problem = runner.results, runner.problem
     base = R.baseline
@@ -954,6 +1002,8 @@ def _finish(runner: Runner, args, report: bool = True) -> int:
         if path is not None:
             files.insert(0, path)
     runner.out.result(summary_table(runner))
+    runner.out.result("")
+    runner.out.result(constraint_table(runner))
     R = runner.results
     if R.front is not None:
         f = R.front

@@ -345,3 +345,14 @@ def test_resume_of_a_changed_study_says_so(full_run, tmp_path, capsys):
     capsys.readouterr()
     assert main(["evaluate", str(changed), "-q", "--resume", "-o", str(folder)]) == 0
     assert "holds results of another version of study 'tiny'" in capsys.readouterr().err
+
+
+def test_constraint_table_names_violations(tmp_path, capsys):
+    """A design outside a constraint is marked VIOLATED beside the feasible baseline."""
+    study = write(tmp_path, TINY.replace('[constraints.rod_ratio_min]\nbound = 3.0',
+                                         '[constraints.rod_ratio_min]\nbound = 3.5'))
+    assert main(["evaluate", str(study), "-q", "--set", "l=160 mm",
+                 "-o", str(tmp_path / "o")]) == 0
+    out = capsys.readouterr().out
+    line = next(row for row in out.splitlines() if row.startswith("rod_ratio_min"))
+    assert ">= 3.5000" in line and "4.0000 ok" in line and "3.2000 VIOLATED" in line
