@@ -1015,9 +1015,16 @@ def _finish(runner: Runner, args, report: bool = True) -> int:
         except Exception:  # noqa: BLE001
             pass
         runner.out.result(msg)
-    for s in R.sensitivity or []:
-        if s.active:
-            runner.out.result(f"  {s.sentence}")
+    active = [s for s in R.sensitivity or [] if s.active]
+    if active:
+        runner.out.result("active limits at the optimum (first-order prediction; re-solve):")
+    for s in active:
+        check = ""
+        if s.resolved is not None:
+            check = (f"; re-solve {s.resolved:+.4g}" + (f", agreement {100 * s.agreement:.2g} %"
+                                                        if s.agreement is not None else "")
+                     + ("" if s.resolved_success else " (re-solve failed)"))
+        runner.out.result(f"  {s.sentence}{check}")
     for fl in R.failures:
         runner.out.warn(f"failed: {fl}")
     runner.out.result(f"tasks: {runner.computed} computed, {runner.reused} reused from "
