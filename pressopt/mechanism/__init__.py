@@ -6,6 +6,7 @@
 - :mod:`.templates`: parameterised link drives (crank–slider, knuckle joint, six-bar).
 """
 
+from .base import Drive, SlideMotion
 from .crank_slider import CrankSlider, Kinematics
 from .linkage import (
     Body,
@@ -37,6 +38,7 @@ __all__ = [
     "CrankSliderLinkage",
     "DOFError",
     "DesignVariable",
+    "Drive",
     "Kinematics",
     "KnuckleJointDrive",
     "LinkageDrive",
@@ -45,6 +47,7 @@ __all__ = [
     "Revolute",
     "SingularPositionError",
     "SixBarDrive",
+    "SlideMotion",
     "StrokeError",
     "template",
 ]

@@ -249,6 +249,28 @@ class CrankSlider:
         """``l - r - |e|`` [m]: how far the design is from losing assembly."""
         return self.l - self.r - np.sqrt(self.e * self.e)
 
+    # ----- design variables (the Drive protocol) -----------------------------------
+    @property
+    def names(self) -> list[str]:
+        """The geometric design variables of the crank–slider."""
+        return ["r", "l", "e"]
+
+    @property
+    def units(self) -> list[str]:
+        return ["mm", "mm", "mm"]
+
+    @property
+    def bounds(self) -> tuple[Array, Array]:
+        """Default exploration bounds [m]: r and l within a factor 2, |e| below l - r.
+
+        Every design in the box assembles when ``l_min > r_max + |e|_max``; a study
+        sets its own bounds (:class:`pressopt.problem.DesignSpace`).
+        """
+        r, l, e = (float(np.real(np.max(x))) for x in (self.r, self.l, self.e))
+        e_max = max(abs(e), 0.25 * (l - r))
+        return (np.array([0.5 * r, max(0.75 * l, 1.5 * r + e_max + 1e-6), -e_max]),
+                np.array([1.5 * r, 2.0 * l, e_max]))
+
     # ----- kinematics -------------------------------------------------------------
     def geometry(self, theta, order: int = 3) -> tuple[Array, list[Array], Array, Array]:
         """Crank angle ``psi`` and ``[s, s', ..., s^(order)]`` with respect to ``theta``.
