@@ -23,8 +23,15 @@ All three add ``augment * sum_k fbar_k`` to the scalarised objective, so that po
 a flat part of the front (a zero weight, an inactive bound) are Pareto optimal and not
 only weakly so.
 
-Every point keeps its design, objectives [SI], metrics and the :class:`SCPResult` behind
-it; failed solves are kept with their status and left out of the non-dominated set.
+The anchors (:func:`anchors`) are the corners of every sweep and give the utopia and
+nadir; each subproblem starts from the solved point nearest to it in the sweep's
+parameter space, and a failed one is tried again from the next-nearest. Every point
+keeps its design, objectives [SI], metrics and the :class:`SCPResult` behind it; failed
+solves are kept with their status and left out of the non-dominated set.
+
+>>> from pressopt import pareto                                  # doctest: +SKIP
+>>> front = pareto.nbi(problem, divisions=9, progress=True)      # 55 points, 3 objectives
+>>> front.hypervolume(), front.spacing(), front.X[front.knee()]
 """
 
 from __future__ import annotations
