@@ -468,6 +468,19 @@ class ParetoFront:
         return out
 
 
+    def to_csv(self, path) -> None:
+        """Write :meth:`to_records` as CSV (the union of the records' keys; empty cells
+        where a record lacks one, e.g. the metrics of a failed point)."""
+        import csv
+
+        recs = self.to_records()
+        keys = list(dict.fromkeys(k for r in recs for k in r))
+        with open(path, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=keys, restval="")
+            w.writeheader()
+            w.writerows({k: ("" if v is None else v) for k, v in r.items()} for r in recs)
+
+
 def _num(v) -> float | None:
     v = float(v)
     return v if np.isfinite(v) else None

@@ -221,7 +221,7 @@ def test_nbi_and_epsilon_constraint_cover_the_nonconvex_part(nonconvex_fronts):
     assert nb.kinds[nb.knee()] == "anchor"
 
 
-def test_failed_points_are_kept_and_reported():
+def test_failed_points_are_kept_and_reported(tmp_path):
     obj = nonconvex()
     anc = pareto.anchors(obj)
     f = pareto.nbi(obj, 6, anchor_front=anc, max_iter=1, retries=1)
@@ -237,6 +237,12 @@ def test_failed_points_are_kept_and_reported():
     assert [r["status"] for r in recs] == [s.name for s in f.status]
     assert all(not recs[i]["success"] and "iteration limit" in recs[i]["message"]
                for i in bad)
+    import csv
+
+    f.to_csv(tmp_path / "front.csv")
+    rows = list(csv.DictReader(open(tmp_path / "front.csv")))
+    assert [r["status"] for r in rows] == [s.name for s in f.status]
+    np.testing.assert_allclose([float(r["f.f1"]) for r in rows], f.F[:, 0], rtol=1e-15)
 
 
 def test_clear_errors():
