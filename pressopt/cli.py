@@ -205,12 +205,20 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
 
         obj = pareto.Objectives.from_design(problem, spec["objectives"])
         prob = obj.build(spec["coef"], spec["bounds"])
-        res = solve(prob, np.asarray(spec["x0"], dtype=float), **opts)
+        attempts, nfev, njev = [], 0, 0
+        for x0 in [spec["x0"], *spec.get("retry", [])]:  # starts fixed before the sweep
+            res = solve(prob, np.asarray(x0, dtype=float), **opts)
+            nfev, njev = nfev + res.nfev, njev + res.njev
+            attempts.append(f"{res.status.name} ({res.nit} iterations)")
+            if res.success:
+                break
         f = np.asarray(obj.values(res.x), dtype=float).tolist() if np.all(
             np.isfinite(res.x)) else [math.nan] * obj.m
-        return _result_record(key, problem, res, time.perf_counter() - t0,
-                              {"F": f, "target": list(spec["target"]),
-                               "method": spec["method"]})
+        rec = _result_record(key, problem, res, time.perf_counter() - t0,
+                             {"F": f, "target": list(spec["target"]),
+                              "method": spec["method"], "attempts": attempts})
+        rec.data.update(nfev=nfev, njev=njev)
+        return rec
     if kind == "resolve":
         moved = _moved_problem(problem, spec)
         res = solve(moved.to_scp(), np.asarray(spec["x0"], dtype=float), **opts)
@@ -523,9 +531,12 @@ class Runner:
                                   method="epsilon_constraint"))
         # every point starts from its nearest anchor (fixed before the sweep: any order of
         # execution gives the same points)
+        # a failed point is tried once more, from the optimum
         for s, k in zip(specs, keys, strict=True):
             j = int(np.argmin(np.linalg.norm(akeys - k, axis=1)))
             s["x0"] = anc.X[j].tolist()
+            s["retry"] = [] if np.allclose(anc.X[j], self._start()) else [
+                self._start().tolist()]
         recs = self.many(specs, "pareto")
         if any(s["key"] not in recs for s in specs):
             return None
