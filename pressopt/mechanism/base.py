@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 Array = npt.NDArray[np.float64]
 
-__all__ = ["Drive", "SlideMotion"]
+__all__ = ["Drive", "SlideMotion", "SlideRates"]
 
 
 @runtime_checkable
@@ -34,6 +34,37 @@ class SlideMotion(Protocol):
 
     @property
     def j(self) -> Array: ...  # [m/s^3]
+
+
+class SlideRates:
+    """``s, v, a, j`` at constant crank speed from the geometric derivatives ``ds``.
+
+    ``ds = [s, ds/dtheta, d2s/dtheta2, d3s/dtheta3]`` [m/rad^k] and ``omega``
+    [rad/s]: shared by the kinematics results of every drive.
+    """
+
+    ds: list[Array]
+    omega: Array | float
+
+    @property
+    def s(self) -> Array:
+        return self.ds[0]
+
+    @property
+    def v(self) -> Array:
+        return self.ds[1] * self.omega
+
+    @property
+    def a(self) -> Array:
+        return self.ds[2] * self.omega**2
+
+    @property
+    def j(self) -> Array:
+        if len(self.ds) < 4:
+            from ..errors import ModelError
+
+            raise ModelError("the jerk needs the third derivative (kinematics order=3)")
+        return self.ds[3] * self.omega**3
 
 
 @runtime_checkable

@@ -31,6 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import AssemblyError, ModelError
+from .base import SlideRates
 
 Array = npt.NDArray[np.float64]
 
@@ -92,7 +93,7 @@ def pin_height_derivatives(
 
 
 @dataclass(frozen=True)
-class Kinematics:
+class Kinematics(SlideRates):
     """Slide and linkage motion of a crank–slider at constant crank speed.
 
     Shapes are ``batch_shape + theta.shape``, where ``batch_shape`` is the
@@ -122,22 +123,6 @@ class Kinematics:
     beta_ddot: Array
     crank_pin: Array
     wrist_pin: Array
-
-    @property
-    def s(self) -> Array:
-        return self.ds[0]
-
-    @property
-    def v(self) -> Array:
-        return self.ds[1] * self.omega
-
-    @property
-    def a(self) -> Array:
-        return self.ds[2] * self.omega**2
-
-    @property
-    def j(self) -> Array:
-        return self.ds[3] * self.omega**3
 
     @property
     def pressure_angle(self) -> Array:

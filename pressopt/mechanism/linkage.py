@@ -81,6 +81,7 @@ import numpy.typing as npt
 
 from ..errors import AssemblyError, ConvergenceError, ModelError
 from ..units import G
+from .base import SlideRates
 
 Array = npt.NDArray[np.float64]
 
@@ -416,7 +417,7 @@ class DeadCentres:
 
 
 @dataclass
-class LinkageKinematics:
+class LinkageKinematics(SlideRates):
     """Slide motion of a linkage drive at constant crank speed (as :class:`Kinematics`).
 
     Attributes
@@ -451,24 +452,6 @@ class LinkageKinematics:
     pressure_angle: Array | None = None
     crank_pin: Array | None = None
     wrist_pin: Array | None = None
-
-    @property
-    def s(self) -> Array:
-        return self.ds[0]
-
-    @property
-    def v(self) -> Array:
-        return self.ds[1] * self.omega
-
-    @property
-    def a(self) -> Array:
-        return self.ds[2] * self.omega**2
-
-    @property
-    def j(self) -> Array:
-        if len(self.ds) < 4:
-            raise ModelError("the jerk needs kinematics(..., order=3)")
-        return self.ds[3] * self.omega**3
 
     @property
     def slide_point(self) -> Array:
