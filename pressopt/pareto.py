@@ -71,6 +71,7 @@ __all__ = [
     "epsilon_constraint",
     "nbi",
     "gap_coverage",
+    "refine",
 ]
 
 AUGMENT = 1e-4  # weight of sum(fbar) added to every scalarisation (proper Pareto points)
@@ -930,6 +931,109 @@ def nbi(problem, divisions: int | None = None, objectives: Sequence[str] | None 
     pts += _sweep(obj, inner, akeys, starts, task, "nbi", progress, retries)
     return _front(obj, pts, "nbi", anc.utopia, anc.nadir, anc.payoff,
                   t0, metrics, {"plane": use, "d": d})
+
+
+def refine(problem, front: ParetoFront, n_new: int, objectives: Sequence[str] | None = None,
+           *, neighbours: int = 6, augment: float = AUGMENT, retries: int = 1,
+           metrics: bool = True, progress: bool = False, **solve_options) -> ParetoFront:
+    """Fill the widest gaps of a front, one NBI subproblem per gap.
+
+    Greedy: among the midpoints ``(z_i + z_j) / 2`` of each non-dominated point and its
+    ``neighbours`` nearest others (normalised objectives), take the one farthest from
+    every point of the front, and solve ``min s  s.t.  fbar(x) - s d <= midpoint``
+    (the ray from the midpoint along the front's NBI direction ``d``; any point of that
+    ray is the same target) from the design of ``z_i``. Repeat ``n_new`` times. A pair
+    is used once, so a gap that is a hole of the front (its solve returns a point
+    already there) is not tried again.
+
+    Parameters
+    ----------
+    problem : DesignProblem or Objectives
+    front : ParetoFront
+        A front of ``problem`` with its utopia and nadir (any method).
+    n_new : int
+        Number of gap subproblems.
+    neighbours : int
+        Nearest neighbours of each point whose midpoints are candidates.
+    objectives, augment, retries, metrics, progress, **solve_options
+        See :func:`nbi`.
+
+    Returns
+    -------
+    ParetoFront
+        The points of ``front`` followed by the new ones (``kinds`` ``"refine"``,
+        ``targets`` the midpoints in normalised objectives); ``method`` is
+        ``front.method + "+refine"``.
+    """
+    t0 = _clock()
+    obj = _as_objectives(problem, objectives)
+    if tuple(front.objectives) != obj.names:
+        raise StudyError(f"the front is of {list(front.objectives)}, not {list(obj.names)}")
+    if n_new < 1:
+        raise StudyError(f"n_new must be >= 1, got {n_new}")
+    u, N = front.utopia, front.nadir
+    rng = N - u
+    if not np.all(np.isfinite(rng) & (rng > RANGE_TINY * np.maximum(1.0, np.abs(u)))):
+        raise StudyError(f"the front's utopia {u} and nadir {N} do not span every objective")
+    m, n = obj.m, obj.x0.size
+    Phi = ((front.payoff - u) / rng).T
+    if np.linalg.matrix_rank(Phi[:, :-1] - Phi[:, -1:], tol=1e-6) < m - 1:
+        Phi = np.eye(m)
+    d = Phi @ np.ones(m)
+    d = d / np.linalg.norm(d)
+    lifted = _lift_problem(obj.build({k: augment / rng[j] for j, k in enumerate(obj.names)},
+                                     {}), obj.x0)
+    pts = [_Point(front.X[i].copy(), front.F[i].copy(), front.results[i], front.status[i],
+                  front.messages[i], int(front.nfev[i]), int(front.njev[i]), front.kinds[i],
+                  front.targets[i]) for i in range(len(front))]
+    used: set[tuple[int, int]] = set()
+    bar = _progress(n_new, "refine", progress)
+    for _ in range(n_new):
+        ok = np.array([p.ok for p in pts])
+        F = np.array([p.f for p in pts])
+        idx = np.flatnonzero(nondominated(F, ok))
+        Z = (F[idx] - u) / rng
+        D = np.linalg.norm(Z[:, None, :] - Z[None, :, :], axis=2)
+        np.fill_diagonal(D, np.inf)
+        best, pair = -1.0, None
+        for a in range(len(idx)):
+            for b in np.argsort(D[a])[: neighbours]:
+                key = (int(min(idx[a], idx[b])), int(max(idx[a], idx[b])))
+                if key in used or not np.isfinite(D[a, b]):
+                    continue
+                mid = 0.5 * (Z[a] + Z[b])
+                gap = float(np.min(np.linalg.norm(Z - mid, axis=1)))
+                if gap > best:
+                    best, pair = gap, (a, int(b), key, mid)
+        if pair is None:
+            break
+        a, b, key, mid = pair
+        used.add(key)
+        attempts, nfev, njev, tried = (a, b)[: retries + 1], 0, 0, []
+        for c in attempts:
+            p = _solve(obj, _nbi_problem(lifted, obj, u, rng, d, mid),
+                       np.append(pts[idx[c]].x, float(np.max((Z[c] - mid) / d))),
+                       solve_options, n, "refine", mid)
+            nfev, njev = nfev + p.nfev, njev + p.njev
+            if p.ok:
+                break
+            tried.append(p.status.name)
+        p.nfev, p.njev = nfev, njev
+        if tried:
+            p.message += f" [{len(tried) + p.ok} attempts, failed ones: {', '.join(tried)}]"
+        pts.append(p)
+        if bar:
+            bar.update()
+    if bar:
+        bar.close()
+    out = _front(obj, pts, front.method + "+refine", u, N, front.payoff, t0, False,
+                 {**front.info, "refine_d": d})
+    out.metrics = list(front.metrics) + [
+        obj.metrics(p.x) if (metrics and obj.metrics is not None and p.ok) else {}
+        for p in pts[len(front):]]
+    out.wall_time += front.wall_time
+    out.cpu_time += front.cpu_time
+    return out
 
 
 def _nbi_problem(lifted: Problem, obj: Objectives, u, rng, d, target) -> Problem:

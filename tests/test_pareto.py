@@ -365,3 +365,15 @@ def test_coincident_anchors_use_the_unit_simplex():
     s = f.X @ a2 / (a2 @ a2)
     np.testing.assert_allclose(cross, 0.0, atol=1e-8)
     assert np.all((s > -1e-8) & (s < 1 + 1e-8)) and f.distinct() >= 4
+
+
+def test_refine_fills_the_widest_gaps_on_the_front(nonconvex_fronts):
+    obj, anc, ws, nb, _ = nonconvex_fronts
+    # from the two-point weighted-sum front: the gap midpoints halve the front
+    r = pareto.refine(obj, ws, 3)
+    new = [i for i, k in enumerate(r.kinds) if k == "refine"]
+    assert len(r) == len(ws) + 3 and len(new) == 3 and r.failed == []
+    assert np.all(r.kkt[new] <= 1e-8)
+    np.testing.assert_allclose(r.F[new, 1], concave_f2(r.F[new, 0]), atol=1e-9)
+    assert r.distinct() == 5 and r.max_gap() < ws.max_gap() / 2
+    assert r.evaluations() > ws.evaluations()  # the new solves are counted
