@@ -9,7 +9,9 @@ constraints l/r >= 3 and stroke within 1 % of the base stroke; objectives delta_
 delta_v, p_loss (MODEL.md).
 
 Fronts: the anchors (shared), normal boundary intersection (NBI) and a weighted sum on
-the same simplex lattice, every subproblem a pressopt.scp solve. NSGA-II (pymoo) gets at
+the same simplex lattice, and a coarser NBI front (7 divisions, 36 points) refined by 19
+NBI subproblems in its widest gaps (pareto.refine); every subproblem a pressopt.scp
+solve. NSGA-II (pymoo) gets at
 least as many model evaluations as the larger SCP sweep used, counting a gradient as one
 evaluation per design variable (n = 5); the constraints go to pymoo as inequality
 constraints ``G <= 0``; objectives come from ``DesignProblem.objective_values``, the same
@@ -137,6 +139,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--pop-size", type=int, default=100)
     ap.add_argument("--factor", type=float, default=1.0,
                     help="NSGA-II evaluations as a multiple of the SCP sweep's (>= 1)")
+    ap.add_argument("--refine-divisions", type=int, default=7,
+                    help="lattice of the NBI front that refine() then fills")
+    ap.add_argument("--refine-points", type=int, default=19, help="gap points added")
     ap.add_argument("--reuse", help="JSON of an earlier run: take its SCP fronts, run "
                     "NSGA-II only")
     ap.add_argument("--progress", action="store_true")
@@ -162,6 +167,11 @@ def main(argv=None) -> dict:
             "SCP weighted sum": pareto.weighted_sum(problem, H, anchor_front=anc,
                                                     metrics=False, progress=args.progress),
         }
+        coarse = pareto.nbi(problem, 2 if args.quick else args.refine_divisions,
+                            anchor_front=anc, metrics=False, progress=args.progress)
+        fronts["SCP NBI+refine"] = pareto.refine(
+            problem, coarse, 3 if args.quick else args.refine_points, metrics=False,
+            progress=args.progress)
         for f in fronts.values():
             f.wall_time += anc.wall_time  # each front pays for its anchors
             f.cpu_time += anc.cpu_time
