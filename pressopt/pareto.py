@@ -19,7 +19,11 @@ utopia ``u`` and nadir ``N`` of the anchors' payoff table, ``fbar = (f - u) / (N
   normal constraint would bound them from below, which the SCP cannot take exactly). The
   step ``s`` is one auxiliary variable appended to the design vector.
 
-All three add ``augment * sum_k fbar_k`` to the scalarised objective, so that points of
+:func:`refine` then adds NBI points in the widest gaps of any front (midpoints of
+neighbouring points, farthest from the front first): on a front whose anchors coincide
+(a degenerate CHIM) many lattice targets of plain NBI land on the same boundary point.
+
+All of them add ``augment * sum_k fbar_k`` to the scalarised objective, so that points of
 a flat part of the front (a zero weight, an inactive bound) are Pareto optimal and not
 only weakly so.
 
