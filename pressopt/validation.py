@@ -1,0 +1,685 @@
+"""Validation against measurements: read a test-bench recording, align it with the model,
+compare cycle by cycle, analyse the spectrum and calibrate a few parameters.
+
+The source study validated its model on a bench (a linear potentiometer on the slide, a
+piezoelectric accelerometer, an NI USB-6009 board, LabVIEW) and reports "deviations below
+5 %". This module makes that claim checkable for any drive pressopt models:
+
+- :func:`read_recording` reads CSV and the text LabVIEW measurement format (``.lvm``) into a
+  :class:`Recording` (SI channels, sampling rate, the file's metadata).
+- :func:`crank_motion` recovers the crank angle from TDC and the crank speed over time, from
+  an encoder channel or, without one, from the displacement signal itself (dead-centre events,
+  then a smooth phase fitted to the model's ``s(theta)``), so a speed that fluctuates within
+  the cycle is followed; its ``offset`` is the phase between recording and model.
+- :func:`compare` resamples the measured signals to crank angle and sets them beside the model
+  of the same drive at the measured speed, ``v = s' theta_dot``,
+  ``a = s'' theta_dot^2 + s' theta_ddot`` (geometric derivatives, MODEL.md), cycle by cycle.
+- :func:`spectrum` gives the order spectrum (harmonics of the crank frequency, measured and
+  model), the Welch spectrum of the signal and of its residual, and the dominant frequencies:
+  what lies between the harmonics is vibration the rigid model does not contain.
+- :func:`calibrate` fits the offset, rod length, sensor gain and offset and the encoder phase
+  by least squares, with confidence intervals from ``(J^T J)^-1 sigma^2``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+from scipy import interpolate, optimize, signal
+
+from .errors import StudyError
+from .units import G, UNITS
+
+Array = npt.NDArray[np.float64]
+
+__all__ = [
+    "RecordingError", "Recording", "read_recording", "write_csv", "CrankMotion", "crank_motion",
+    "SignalComparison", "compare", "Spectrum", "spectrum", "model_harmonics", "Calibration",
+    "calibrate",
+]
+
+TWO_PI = 2.0 * np.pi
+GAP_FACTOR = 1.5  # a time step longer than 1.5 x the median step is a gap in the recording
+
+
+class RecordingError(StudyError):
+    """A recording file is not what it claims (the message names the file and the line)."""
+
+
+# ----- channels and units ---------------------------------------------------------------------
+#: quantity -> (SI dimension, name patterns); the first match of a column name wins
+QUANTITIES: dict[str, tuple[str, tuple[str, ...]]] = {
+    "time": ("s", (r"^x_value$", r"^time", r"^t$", r"zeit")),
+    "encoder": ("count", (r"encoder", r"pulse", r"count", r"incr")),
+    "angle": ("rad", (r"angle", r"crank", r"^theta", r"^psi", r"winkel")),
+    "displacement": ("m", (r"displacement", r"position", r"stroke", r"^s$", r"slide", r"potent",
+                           r"weg", r"travel", r"height")),
+    "acceleration": ("m/s^2", (r"accel", r"^a$", r"vibration", r"beschl")),
+    "current": ("A", (r"current", r"^i$", r"strom")),
+    "torque": ("N*m", (r"torque", r"moment", r"^t_?m$")),
+}
+
+#: units of the recording channels beyond pressopt.units (and "g" as gravity, not gram)
+_EXTRA = {
+    "m/s^2": {"g": G, "mm/s^2": 1e-3, "m/s2": 1.0, "m/s²": 1.0},
+    "A": {"A": 1.0, "mA": 1e-3, "kA": 1e3},
+    "count": {"count": 1.0, "counts": 1.0, "pulse": 1.0, "pulses": 1.0, "1": 1.0, "-": 1.0},
+    "rad": {"rev": TWO_PI, "°": math.pi / 180.0},
+    "m": {"µm": 1e-6},
+    "s": {"us": 1e-6, "µs": 1e-6, "min": 60.0},
+}
+
+
+def unit_scale(unit: str, dimension: str) -> float | None:
+    """The factor from ``unit`` to SI for a channel of ``dimension``, or ``None``."""
+    unit = unit.strip()
+    extra = _EXTRA.get(dimension, {})
+    if unit in extra:
+        return extra[unit]
+    if unit in UNITS and UNITS[unit][1] == dimension:
+        return UNITS[unit][0]
+    return None
+
+
+def known_units(dimension: str) -> list[str]:
+    return sorted({u for u, (_, d) in UNITS.items() if d == dimension} | set(_EXTRA.get(dimension, {})))
+
+
+_NAME_UNIT = re.compile(r"^\s*(?P<name>.*?)\s*(?:[\[(](?P<unit>[^\])]*)[\])])?\s*$")
+
+
+def _split_name(text: str) -> tuple[str, str | None]:
+    """``"displacement [mm]"`` -> ``("displacement", "mm")``."""
+    m = _NAME_UNIT.match(text)
+    unit = m.group("unit")
+    return m.group("name"), (unit.strip() if unit is not None else None)
+
+
+def _quantity(name: str) -> str | None:
+    low = name.strip().lower()
+    for q, (_, pats) in QUANTITIES.items():
+        if any(re.search(p, low) for p in pats):
+            return q
+    return None
+
+
+@dataclass
+class Recording:
+    """A bench recording in SI units (arrays of shape ``(n,)``).
+
+    ``angle`` is the crank angle channel as recorded (unwrapped) [rad], ``encoder`` the
+    pulse count [1] with ``counts_per_rev``; channels that were not recorded are ``None``.
+    ``channels`` holds every column in SI under its name as written in the file, ``units`` the
+    unit each was written in, ``meta`` the header keys.
+    """
+
+    path: str
+    t: Array
+    displacement: Array | None = None
+    acceleration: Array | None = None
+    angle: Array | None = None
+    encoder: Array | None = None
+    counts_per_rev: float | None = None
+    current: Array | None = None
+    torque: Array | None = None
+    channels: dict[str, Array] = field(default_factory=dict)
+    units: dict[str, str] = field(default_factory=dict)
+    meta: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def dt(self) -> float:
+        """Sampling interval, the median time step [s]."""
+        return float(np.median(np.diff(self.t)))
+
+    @property
+    def fs(self) -> float:
+        """Sampling rate [Hz]."""
+        return 1.0 / self.dt
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def _fail(path, line: int | None, msg: str):
+    where = f"{path}, line {line}" if line is not None else str(path)
+    raise RecordingError(f"{where}: {msg}")
+
+
+def _number(text: str, path, line: int, col: str, decimal: str = ".") -> float:
+    s = text.strip()
+    if decimal != ".":
+        s = s.replace(decimal, ".")
+    try:
+        v = float(s)
+    except ValueError:
+        _fail(path, line, f"column {col!r}: {text.strip()!r} is not a number")
+    if not math.isfinite(v):
+        _fail(path, line, f"column {col!r}: {text.strip()!r} is not a finite number")
+    return v
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def _meta_line(text: str) -> tuple[str, str] | None:
+    """``# counts_per_rev = 2048`` or ``# sample_rate: 2 kHz`` -> (key, value)."""
+    body = text.lstrip("#").strip()
+    m = re.match(r"^([A-Za-z_][\w \-]*?)\s*[=:]\s*(.+)$", body)
+    if not m:
+        return None
+    return m.group(1).strip().lower().replace(" ", "_").replace("-", "_"), m.group(2).strip()
+
+
+def read_recording(path: str | Path, counts_per_rev: float | None = None,
+                   sample_rate: float | None = None) -> Recording:
+    """Read a bench recording from CSV or a LabVIEW text measurement file (``.lvm``).
+
+    CSV: optional ``#`` comment lines (``# counts_per_rev = 2048``, ``# sample_rate = 2000``),
+    one header row of channel names with units in brackets (``time [s], displacement [mm],
+    acceleration [m/s^2], encoder [count]``) or a header row of names and a second row of
+    units, then one row per sample (comma, semicolon or tab separated). LVM: the file header,
+    the channel header ending with ``***End_of_Header***`` (``Delta_X``, ``X0`` and
+    ``Y_Unit_Label`` rows are used), then the ``X_Value`` column heading row and the data.
+    Without a time column the time is ``X0 + k Delta_X`` or ``k / sample_rate``.
+
+    Parameters
+    ----------
+    path : str or Path
+    counts_per_rev : float, optional
+        Encoder counts per crank revolution (else from the header ``counts_per_rev``).
+    sample_rate : float, optional
+        Sampling rate [Hz] when the file has no time column and no ``Delta_X``.
+
+    Raises
+    ------
+    RecordingError
+        Missing columns, non-numeric values, unknown units, non-monotonic time or a gap (a
+        step longer than 1.5 x the median step), each naming the file and the line.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig", errors="replace")
+    except OSError as exc:
+        raise RecordingError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    lines = text.splitlines()
+    if path.suffix.lower() == ".lvm" or (lines and lines[0].startswith("LabVIEW Measurement")):
+        table = _parse_lvm(path, lines)
+    else:
+        table = _parse_csv(path, lines)
+    names, units, rows, first_line, meta, x0, dx = table
+    return _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, sample_rate)
+
+
+def _split(line: str, sep: str | None) -> list[str]:
+    return [c.strip() for c in (line.split(sep) if sep else re.split(r"[,;\t]", line))]
+
+
+def _parse_csv(path, lines):
+    meta: dict[str, str] = {}
+    i = 0
+    while i < len(lines) and (not lines[i].strip() or lines[i].lstrip().startswith("#")):
+        kv = _meta_line(lines[i]) if lines[i].strip() else None
+        if kv:
+            meta[kv[0]] = kv[1]
+        i += 1
+    if i == len(lines):
+        _fail(path, None, "no header row (channel names) found")
+    head = lines[i]
+    sep = "\t" if "\t" in head else (";" if ";" in head and "," not in head else ",")
+    cells = _split(head, sep)
+    if all(_is_number(c) for c in cells if c):
+        _fail(path, i + 1, "the first row holds numbers; expected a header row of channel "
+                           "names with units, e.g. 'time [s], displacement [mm]'")
+    names, units = zip(*(_split_name(c) for c in cells), strict=True)
+    names, units = list(names), list(units)
+    i += 1
+    # a units row: no cell is a number, same number of cells
+    if i < len(lines):
+        nxt = _split(lines[i], sep)
+        if len(nxt) == len(cells) and not any(_is_number(c) for c in nxt if c):
+            units = [(u.strip("[]() ") or None) if u else units[k] for k, u in enumerate(nxt)]
+            i += 1
+    rows = [(k + 1, _split(lines[k], sep)) for k in range(i, len(lines))
+            if lines[k].strip() and not lines[k].lstrip().startswith("#")]
+    return names, units, rows, i + 1, meta, None, None
+
+
+def _parse_lvm(path, lines):
+    meta: dict[str, str] = {}
+    ends = [k for k, ln in enumerate(lines) if ln.strip().startswith("***End_of_Header***")]
+    if not ends:
+        _fail(path, None, "LabVIEW measurement file without '***End_of_Header***'")
+    sep = "\t"
+    decimal = "."
+    for ln in lines[: ends[0]]:
+        parts = ln.split("\t")
+        if len(parts) >= 2:
+            meta[parts[0].strip().lower()] = parts[1].strip()
+    if meta.get("separator", "tab").lower() == "comma":
+        sep = ","
+    decimal = meta.get("decimal_separator", ".") or "."
+    if sep == "," and decimal == ",":
+        _fail(path, None, "comma as both separator and decimal separator")
+    chan: dict[str, list[str]] = {}
+    last = ends[-1] if len(ends) >= 2 else ends[0]
+    for ln in lines[ends[0] + 1: last]:
+        parts = [c.strip() for c in ln.split(sep)]
+        if parts and parts[0]:
+            chan[parts[0].lower()] = parts[1:]
+    k = last + 1
+    while k < len(lines) and not lines[k].strip():
+        k += 1
+    if k == len(lines):
+        _fail(path, None, "no column heading row after the header")
+    head = [c.strip() for c in lines[k].split(sep)]
+    if head and head[-1].lower() == "comment":
+        head = head[:-1]
+    if not head or head[0].lower() != "x_value":
+        _fail(path, k + 1, f"expected the column heading row starting with 'X_Value', got {lines[k][:60]!r}")
+    names, units = zip(*(_split_name(c) for c in head), strict=True)
+    names, units = list(names), list(units)
+    units[0] = units[0] or "s"
+    ylab = chan.get("y_unit_label")
+    if ylab:
+        for j, u in enumerate(ylab[: len(names) - 1]):
+            if u and units[j + 1] is None:
+                units[j + 1] = u
+    xlab = chan.get("x_unit_label")
+    if xlab and xlab[0]:
+        units[0] = xlab[0] if xlab[0].lower() != "time" else "s"
+    x0 = dx = None
+    try:
+        if chan.get("delta_x") and chan["delta_x"][0]:
+            dx = float(chan["delta_x"][0].replace(decimal, "."))
+        if chan.get("x0") and chan["x0"][0]:
+            x0 = float(chan["x0"][0].replace(decimal, "."))
+    except ValueError:
+        _fail(path, None, "X0 or Delta_X in the channel header is not a number")
+    rows = []
+    for j in range(k + 1, len(lines)):
+        if not lines[j].strip():
+            continue
+        if lines[j].strip().startswith("***End_of_Header***") or lines[j].startswith("Channels"):
+            break  # a second segment: this reader takes the first
+        cells = [c.strip() for c in lines[j].split(sep)][: len(names)]
+        if decimal != ".":
+            cells = [c.replace(decimal, ".") for c in cells]
+        rows.append((j + 1, cells))
+    meta.update({f"lvm_{key}": "\t".join(v) for key, v in chan.items()})
+    return names, units, rows, k + 2, meta, x0, dx
+
+
+def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, sample_rate):
+    if not rows:
+        _fail(path, first_line, "no data rows")
+    n_col = len(names)
+    quantities = [_quantity(n) for n in names]
+    time_cols = [j for j, q in enumerate(quantities) if q == "time"]
+    # an X_Value column that LabVIEW left empty (X_Columns = No)
+    if time_cols and all(len(c) <= time_cols[0] or not c[time_cols[0]] for _, c in rows):
+        del_col = time_cols[0]
+        quantities[del_col] = None
+        names[del_col] = ""
+        time_cols = []
+    data = np.empty((len(rows), n_col))
+    for r, (line, cells) in enumerate(rows):
+        if len(cells) < n_col:
+            missing = names[len(cells)] or f"#{len(cells) + 1}"
+            if not all(not names[j] for j in range(len(cells), n_col)):
+                _fail(path, line, f"{len(cells)} values, expected {n_col}: column {missing!r} "
+                                  f"is missing")
+        for j in range(n_col):
+            if not names[j]:
+                data[r, j] = np.nan
+                continue
+            data[r, j] = _number(cells[j], path, line, names[j])
+    lines_of = np.array([ln for ln, _ in rows])
+
+    channels: dict[str, Array] = {}
+    written: dict[str, str] = {}
+    found: dict[str, Array] = {}
+    for j, (name, unit, q) in enumerate(zip(names, units, quantities, strict=True)):
+        if not name:
+            continue
+        if q is None:
+            channels[name] = data[:, j]
+            written[name] = unit or ""
+            continue
+        dim = QUANTITIES[q][0]
+        if unit is None:
+            if q == "encoder":
+                unit = "count"
+            else:
+                _fail(path, first_line - 1, f"column {name!r} ({q}) has no unit; write it as "
+                                            f"'{name} [{known_units(dim)[0]}]' with one of "
+                                            f"{known_units(dim)}")
+        scale = unit_scale(unit, dim)
+        if scale is None:
+            _fail(path, first_line - 1, f"unknown unit {unit!r} of column {name!r} ({q}); "
+                                        f"known: {known_units(dim)}")
+        values = data[:, j] * scale
+        channels[name] = values
+        written[name] = unit
+        if q not in found:
+            found[q] = values
+
+    if "time" in found:
+        t = found["time"]
+    else:
+        rate = sample_rate or (float(meta["sample_rate"].split()[0]) if "sample_rate" in meta else None)
+        if dx is None and rate is None:
+            _fail(path, first_line - 1, "no time column (e.g. 'time [s]'), no Delta_X and no "
+                                        "sample_rate: the sampling is unknown")
+        step = dx if dx is not None else 1.0 / rate
+        t = (x0 or 0.0) + step * np.arange(len(rows))
+    if len(t) < 4:
+        _fail(path, first_line, f"{len(t)} samples: too short a recording")
+    steps = np.diff(t)
+    if np.any(bad := steps <= 0):
+        k = int(np.argmax(bad)) + 1
+        _fail(path, int(lines_of[k]), f"time is not increasing: {t[k]!r} s after {t[k - 1]!r} s")
+    med = float(np.median(steps))
+    if np.any(gap := steps > GAP_FACTOR * med):
+        k = int(np.argmax(gap)) + 1
+        _fail(path, int(lines_of[k]), f"gap in the recording: a time step of {steps[k - 1]:.6g} s "
+                                      f"after {t[k - 1]!r} s, more than {GAP_FACTOR} x the median "
+                                      f"step {med:.6g} s")
+    if not any(q in found for q in ("displacement", "acceleration", "angle", "encoder")):
+        _fail(path, first_line - 1, f"no slide displacement, acceleration, crank angle or encoder "
+                                    f"column among {[n for n in names if n]}")
+    cpr = counts_per_rev
+    if cpr is None:
+        for key in ("counts_per_rev", "counts_per_revolution", "encoder_counts", "cpr", "ppr"):
+            if key in meta:
+                try:
+                    cpr = float(meta[key].split()[0])
+                except ValueError:
+                    _fail(path, None, f"{key} = {meta[key]!r} is not a number")
+                break
+    if "encoder" in found and cpr is None:
+        _fail(path, None, "an encoder column needs the counts per revolution: a header line "
+                          "'# counts_per_rev = 2048' or read_recording(..., counts_per_rev=)")
+    if cpr is not None and not cpr > 0:
+        _fail(path, None, f"counts per revolution must be > 0, got {cpr!r}")
+    angle = found.get("angle")
+    return Recording(
+        path=str(path), t=t, displacement=found.get("displacement"),
+        acceleration=found.get("acceleration"),
+        angle=None if angle is None else np.unwrap(angle),
+        encoder=found.get("encoder"), counts_per_rev=cpr, current=found.get("current"),
+        torque=found.get("torque"), channels=channels, units=written, meta=meta)
+
+
+def write_csv(path: str | Path, t: Array, columns: dict[str, tuple[Array, str]],
+              meta: dict[str, object] | None = None, digits: int = 6) -> Path:
+    """Write a recording as CSV: ``columns`` maps a name to ``(SI values, unit written)``."""
+    path = Path(path)
+    out = [f"# {k} = {v}" for k, v in (meta or {}).items()]
+    out.append(", ".join(["time [s]"] + [f"{n} [{u}]" for n, (_, u) in columns.items()]))
+    dims = {n: QUANTITIES[_quantity(n)][0] if _quantity(n) else None for n in columns}
+    cols = [np.asarray(t)]
+    for n, (v, u) in columns.items():
+        scale = unit_scale(u, dims[n]) if dims[n] else 1.0
+        cols.append(np.asarray(v) / scale)
+    fmt = ["%.9g"] + [f"%.{digits}g"] * len(columns)
+    for row in np.column_stack(cols):
+        out.append(",".join(f % x for f, x in zip(fmt, row, strict=True)))
+    path.write_text("\n".join(out) + "\n")
+    return path
+
+
+# ----- crank motion ---------------------------------------------------------------------------
+@dataclass
+class CrankMotion:
+    """Crank angle from TDC over time, a cubic least-squares spline ``theta(t)`` [rad].
+
+    ``source`` is ``"encoder"``, ``"angle"`` or ``"displacement"``; ``offset`` is the phase
+    between recording and model [rad]: the model angle from TDC is ``theta_recorded -
+    offset`` for an encoder or angle channel, and for a motion recovered from the
+    displacement it is the crank angle from TDC at the first sample. ``gain`` and
+    ``zero`` are the displacement sensor's gain [1] and zero [m] found on the way
+    (``measured = gain * s + zero``), ``None`` when the displacement was not used.
+    """
+
+    spline: interpolate.BSpline
+    t0: float
+    t1: float
+    source: str
+    offset: float
+    gain: float | None = None
+    zero: float | None = None
+    residual: float | None = None  # RMS of the displacement fit [m]
+
+    def angle(self, t) -> Array:
+        return self.spline(np.asarray(t, dtype=float))
+
+    def speed(self, t) -> Array:
+        """Crank speed ``theta_dot`` [rad/s]."""
+        return self.spline.derivative(1)(np.asarray(t, dtype=float))
+
+    def acceleration(self, t) -> Array:
+        """Crank angular acceleration ``theta_ddot`` [rad/s^2]."""
+        return self.spline.derivative(2)(np.asarray(t, dtype=float))
+
+    def _dense(self) -> tuple[Array, Array]:
+        t = np.linspace(self.t0, self.t1, max(2000, int(200 * self.revolutions) + 1))
+        return t, self.angle(t)
+
+    @property
+    def revolutions(self) -> float:
+        return float(abs(self.spline(self.t1) - self.spline(self.t0)) / TWO_PI)
+
+    def time_at(self, theta) -> Array:
+        """Times at which the crank reaches ``theta`` (from TDC, unwrapped) [s]."""
+        t, th = self._dense()
+        tt = np.interp(theta, th, t)
+        for _ in range(3):  # Newton polish on the spline itself
+            tt = tt - (self.angle(tt) - theta) / self.speed(tt)
+        return np.clip(tt, self.t0, self.t1)
+
+    @property
+    def cycles(self) -> Array:
+        """Indices ``k`` of the complete cycles, TDC ``2 pi k`` to TDC ``2 pi (k + 1)``."""
+        a0, a1 = sorted((float(self.spline(self.t0)), float(self.spline(self.t1))))
+        return np.arange(math.ceil(a0 / TWO_PI - 1e-9), math.floor(a1 / TWO_PI + 1e-9))
+
+    @property
+    def tdc_times(self) -> Array:
+        ks = self.cycles
+        return self.time_at(TWO_PI * np.r_[ks, ks[-1] + 1]) if len(ks) else np.empty(0)
+
+    @property
+    def mean_speed(self) -> float:
+        return float((self.spline(self.t1) - self.spline(self.t0)) / (self.t1 - self.t0))
+
+    def speed_fluctuation(self, n: int = 720) -> Array:
+        """Coefficient ``(w_max - w_min) / w_mean`` of each complete cycle [1]."""
+        out = []
+        for k in self.cycles:
+            w = self.speed(self.time_at(TWO_PI * (k + np.arange(n) / n)))
+            out.append((w.max() - w.min()) / w.mean())
+        return np.array(out)
+
+
+def _knots(t0: float, t1: float, period: float, per_rev: int) -> Array:
+    n = max(1, math.ceil((t1 - t0) / period * per_rev))
+    inner = np.linspace(t0, t1, n + 1)
+    return np.r_[[t0] * 3, inner, [t1] * 3]
+
+
+def _lsq(t: Array, y: Array, knots: Array, w: Array | None = None) -> interpolate.BSpline:
+    return interpolate.make_lsq_spline(t, y, knots, k=3, w=w)
+
+
+def _period(t: Array, x: Array) -> float:
+    """The dominant period of ``x`` (zero-padded FFT peak, refined by a parabola) [s]."""
+    x = x - x.mean()
+    n = 1 << (int(np.ceil(np.log2(len(x)))) + 3)
+    X = np.abs(np.fft.rfft(x * np.hanning(len(x)), n))
+    X[0] = 0.0
+    k = int(np.argmax(X[1:-1])) + 1
+    a, b, c = X[k - 1], X[k], X[k + 1]
+    k = k + 0.5 * (a - c) / (a - 2 * b + c)
+    dt = (t[-1] - t[0]) / (len(t) - 1)
+    return n * dt / k
+
+
+def _model_s(geom, theta, order=1):
+    _, ds, _, _ = geom.geometry(theta, order=order)
+    return [np.reshape(d, np.shape(theta)) for d in ds]
+
+
+def crank_motion(rec: Recording, press, knots_per_rev: int = 12, offset: float | None = None,
+                 fit_offset: bool = True) -> CrankMotion:
+    """Crank angle from TDC and crank speed over the recording.
+
+    With an encoder (or crank-angle) channel the recorded angle is smoothed by a cubic
+    least-squares spline (``knots_per_rev`` knots a revolution), its zero placed at TDC by
+    ``offset`` or, with ``fit_offset`` and a displacement channel, by fitting the model's
+    ``s(theta_recorded - offset)`` to the displacement. Without one, the dead centres of the
+    displacement give a first angle (TDC at ``2 pi k``, BDC at ``2 pi k + theta_BDC``), then
+    the spline ``theta(t)`` and the sensor's gain and zero are fitted to the displacement by
+    nonlinear least squares, ``d(t) = gain * s(theta(t)) + zero``: the smooth phase follows
+    a speed that fluctuates within the cycle.
+
+    Parameters
+    ----------
+    rec : Recording
+    press : Press
+        The model of the drive (station 0's geometry is used).
+    knots_per_rev : int
+        Spline knots per revolution: the finest speed variation followed.
+    """
+    geom = press.geometry
+    t = rec.t
+    if rec.encoder is not None or rec.angle is not None:
+        if rec.encoder is not None:
+            cpr = float(rec.counts_per_rev)
+            raw = np.unwrap(rec.encoder, period=cpr) * TWO_PI / cpr
+            source = "encoder"
+        else:
+            raw, source = rec.angle, "angle"
+        if raw[-1] < raw[0]:
+            raw = -raw
+        period = TWO_PI * (t[-1] - t[0]) / (raw[-1] - raw[0])
+        spl = _lsq(t, raw, _knots(t[0], t[-1], period, knots_per_rev))
+        off = 0.0 if offset is None else float(offset)
+        gain = zero = res = None
+        if offset is None and fit_offset and rec.displacement is not None:
+            th = spl(t)
+            off, gain, zero, res = _fit_offset(geom, th, rec.displacement)
+        c = spl.c.copy()
+        c -= off  # a B-spline's coefficients sum to the function: shifting them shifts theta
+        return CrankMotion(interpolate.BSpline(spl.t, c, 3), t[0], t[-1], source, off,
+                           gain, zero, res)
+    if rec.displacement is None:
+        raise RecordingError(f"{rec.path}: the crank motion needs an encoder, a crank-angle or a "
+                             f"displacement channel")
+    return _motion_from_displacement(rec, geom, knots_per_rev)
+
+
+def _fit_offset(geom, th, d):
+    """Phase ``off`` and sensor gain/zero so that ``d ~ gain s(th - off) + zero``."""
+    grid = np.linspace(0.0, TWO_PI, 73)[:-1]
+    best = None
+    for g0 in grid:
+        s = _model_s(geom, th - g0, 0)[0]
+        A = np.column_stack([s, np.ones_like(s)])
+        coef, *_ = np.linalg.lstsq(A, d, rcond=None)
+        r = float(np.sum((A @ coef - d) ** 2))
+        if best is None or r < best[0]:
+            best = (r, g0, coef)
+
+    def fun(x):
+        return x[1] * _model_s(geom, th - x[0], 0)[0] + x[2] - d
+
+    def jac(x):
+        s, s1 = _model_s(geom, th - x[0], 1)
+        return np.column_stack([-x[1] * s1, s, np.ones_like(s)])
+
+    sol = optimize.least_squares(fun, [best[1], *best[2]], jac=jac, method="lm")
+    off = float(np.mod(sol.x[0] + np.pi, TWO_PI) - np.pi)
+    return off, float(sol.x[1]), float(sol.x[2]), float(np.sqrt(np.mean(sol.fun**2)))
+
+
+def _motion_from_displacement(rec: Recording, geom, knots_per_rev: int) -> CrankMotion:
+    t, d = rec.t, rec.displacement
+    period = _period(t, d)
+    n_per = period / rec.dt
+    if (t[-1] - t[0]) < 1.5 * period:
+        raise RecordingError(f"{rec.path}: {(t[-1] - t[0]) / period:.2f} revolutions recorded; "
+                             f"recovering the crank motion from the displacement needs at least "
+                             f"1.5")
+    win = max(5, int(n_per / 25) | 1)
+    ds = signal.savgol_filter(d, win, 2) if win < len(d) else d
+    span = float(ds.max() - ds.min())
+    kw = dict(distance=max(1, int(0.6 * n_per)), prominence=0.5 * span)
+    tdc, _ = signal.find_peaks(-ds, **kw)
+    bdc, _ = signal.find_peaks(ds, **kw)
+    if len(tdc) + len(bdc) < 2:
+        raise RecordingError(f"{rec.path}: no dead centres found in the displacement")
+    theta_bdc = float(geom.theta_bdc)
+    events = sorted([(t[i], 0) for i in tdc] + [(t[i], 1) for i in bdc])
+    # number the events: each TDC -> BDC or BDC -> TDC step is one half-cycle
+    ang = []
+    if events[0][1] == 0:
+        a = 0.0
+    else:
+        a = theta_bdc
+    ang.append(a)
+    for (tp, kp), (tn, kn) in zip(events[:-1], events[1:], strict=True):
+        gapcyc = (tn - tp) / period
+        if kp == 0 and kn == 1:
+            a += theta_bdc + TWO_PI * round(gapcyc - theta_bdc / TWO_PI)
+        elif kp == 1 and kn == 0:
+            a += (TWO_PI - theta_bdc) + TWO_PI * round(gapcyc - (1 - theta_bdc / TWO_PI))
+        else:
+            a += TWO_PI * max(1, round(gapcyc))
+        ang.append(a)
+    te = np.array([e[0] for e in events])
+    ang = np.array(ang)
+    w0 = TWO_PI / period
+    te = np.r_[t[0], te, t[-1]]
+    ang = np.r_[ang[0] - w0 * (te[1] - t[0]), ang, ang[-1] + w0 * (t[-1] - te[-2])]
+    if te[1] == te[0]:
+        te, ang = te[1:], ang[1:]
+    if te[-1] == te[-2]:
+        te, ang = te[:-1], ang[:-1]
+    th0 = interpolate.PchipInterpolator(te, ang)(t)
+    knots = _knots(t[0], t[-1], period, knots_per_rev)
+    spl = _lsq(t, th0, knots)
+    B = interpolate.BSpline.design_matrix(t, knots, 3).toarray()
+    s_ = _model_s(geom, th0, 0)[0]
+    (g0, z0), *_ = np.linalg.lstsq(np.column_stack([s_, np.ones_like(s_)]), d, rcond=None)
+    m = B.shape[1]
+
+    def fun(x):
+        return x[m] * _model_s(geom, B @ x[:m], 0)[0] + x[m + 1] - d
+
+    def jac(x):
+        s, s1 = _model_s(geom, B @ x[:m], 1)
+        return np.column_stack([(x[m] * s1)[:, None] * B, s, np.ones_like(s)])
+
+    sol = optimize.least_squares(fun, np.r_[spl.c, g0, z0], jac=jac, method="trf",
+                                 x_scale="jac")
+    spl = interpolate.BSpline(knots, sol.x[:m], 3)
+    # number the cycles from the first TDC in the recording
+    a0 = float(spl(t[0]))
+    shift = TWO_PI * math.floor(a0 / TWO_PI)
+    spl = interpolate.BSpline(knots, sol.x[:m] - shift, 3)
+    return CrankMotion(spl, t[0], t[-1], "displacement", float(spl(t[0])), float(sol.x[m]),
+                       float(sol.x[m + 1]), float(np.sqrt(np.mean(sol.fun**2))))
