@@ -39,8 +39,8 @@ Array = npt.NDArray[np.float64]
 
 __all__ = [
     "RecordingError", "Recording", "read_recording", "write_csv", "CrankMotion", "crank_motion",
-    "SignalComparison", "compare", "Spectrum", "spectrum", "model_harmonics", "Calibration",
-    "calibrate",
+    "SignalComparison", "compare", "model_signals", "Spectrum", "spectrum", "model_harmonics",
+    "Calibration", "calibrate", "Truth", "synthetic_recording",
 ]
 
 TWO_PI = 2.0 * np.pi
@@ -569,7 +569,7 @@ def crank_motion(rec: Recording, press, knots_per_rev: int = 12, offset: float |
     if rec.encoder is not None or rec.angle is not None:
         if rec.encoder is not None:
             cpr = float(rec.counts_per_rev)
-            raw = np.unwrap(rec.encoder, period=cpr) * TWO_PI / cpr
+            raw = (np.unwrap(rec.encoder, period=cpr) + 0.5) * TWO_PI / cpr  # count centres
             source = "encoder"
         else:
             raw, source = rec.angle, "angle"
@@ -674,12 +674,434 @@ def _motion_from_displacement(rec: Recording, geom, knots_per_rev: int) -> Crank
         s, s1 = _model_s(geom, B @ x[:m], 1)
         return np.column_stack([(x[m] * s1)[:, None] * B, s, np.ones_like(s)])
 
-    sol = optimize.least_squares(fun, np.r_[spl.c, g0, z0], jac=jac, method="trf",
-                                 x_scale="jac")
-    spl = interpolate.BSpline(knots, sol.x[:m], 3)
+    x, r = _gauss_newton(fun, jac, np.r_[spl.c, g0, z0])
     # number the cycles from the first TDC in the recording
-    a0 = float(spl(t[0]))
-    shift = TWO_PI * math.floor(a0 / TWO_PI)
-    spl = interpolate.BSpline(knots, sol.x[:m] - shift, 3)
-    return CrankMotion(spl, t[0], t[-1], "displacement", float(spl(t[0])), float(sol.x[m]),
-                       float(sol.x[m + 1]), float(np.sqrt(np.mean(sol.fun**2))))
+    shift = TWO_PI * math.floor(float(interpolate.BSpline(knots, x[:m], 3)(t[0])) / TWO_PI)
+    spl = interpolate.BSpline(knots, x[:m] - shift, 3)
+    return CrankMotion(spl, t[0], t[-1], "displacement", float(spl(t[0])), float(x[m]),
+                       float(x[m + 1]), float(np.sqrt(np.mean(r**2))))
+
+
+def _gauss_newton(fun, jac, x, max_iter: int = 50, tol: float = 1e-10):
+    """Levenberg-Marquardt on the normal equations (few parameters, many samples)."""
+    r = fun(x)
+    cost = float(r @ r)
+    mu = 1e-6
+    for _ in range(max_iter):
+        J = jac(x)
+        A = J.T @ J
+        g = J.T @ r
+        D = np.diag(np.diag(A)) + 1e-300
+        while True:
+            step = np.linalg.solve(A + mu * D, -g)
+            xn = x + step
+            rn = fun(xn)
+            cn = float(rn @ rn)
+            if cn <= cost:
+                mu = max(mu / 10, 1e-12)
+                break
+            mu *= 10
+            if mu > 1e8:
+                return x, r
+        done = cost - cn <= tol * cost
+        x, r, cost = xn, rn, cn
+        if done:
+            break
+    return x, r
+
+
+# ----- model at the measured motion -------------------------------------------------------------
+def model_signals(press, motion: CrankMotion, t) -> dict[str, Array]:
+    """Slide displacement, velocity and acceleration of the model at the measured motion.
+
+    ``v = s' theta_dot``, ``a = s'' theta_dot^2 + s' theta_ddot`` with the geometric
+    derivatives of station 0 (MODEL.md), so a speed that varies is handled.
+    """
+    t = np.asarray(t, dtype=float)
+    th, w, wd = motion.angle(t), motion.speed(t), motion.acceleration(t)
+    s, s1, s2 = _model_s(press.geometry, th, 2)
+    return {"theta": th, "displacement": s, "velocity": s1 * w,
+            "acceleration": s2 * w**2 + s1 * wd}
+
+
+_SIGNAL_UNITS = {"displacement": "m", "acceleration": "m/s^2", "velocity": "m/s"}
+
+
+@dataclass
+class SignalComparison:
+    """One signal, measured against the model, cycle by cycle on a crank-angle grid.
+
+    ``measured`` and ``model`` have shape ``(n_cycles, n_angles)`` at angles ``theta`` from
+    TDC; deviations are in % of the model's peak ``|x|`` (``peak``). ``zero`` is the sensor
+    zero removed from the measurement before comparing (the mean deviation, when
+    ``zero_offset``), in SI.
+    """
+
+    name: str
+    unit: str
+    theta: Array
+    cycles: Array
+    measured: Array
+    model: Array
+    peak: float
+    zero: float
+
+    @property
+    def deviation(self) -> Array:
+        return self.measured - self.model
+
+    @property
+    def rms_pct(self) -> Array:
+        """RMS deviation of each cycle [% of the model's peak]."""
+        return 100.0 * np.sqrt(np.mean(self.deviation**2, axis=1)) / self.peak
+
+    @property
+    def peak_pct(self) -> Array:
+        """Largest deviation of each cycle [% of the model's peak]."""
+        return 100.0 * np.max(np.abs(self.deviation), axis=1) / self.peak
+
+    @property
+    def worst_angle(self) -> Array:
+        """Crank angle from TDC of each cycle's largest deviation [rad]."""
+        return self.theta[np.argmax(np.abs(self.deviation), axis=1)]
+
+    @property
+    def mean_deviation(self) -> Array:
+        """Deviation of the cycle-averaged measurement from the cycle-averaged model."""
+        return self.measured.mean(axis=0) - self.model.mean(axis=0)
+
+    @property
+    def mean_rms_pct(self) -> float:
+        """RMS deviation of the mean cycle [%]: noise and vibration not locked to the crank
+        average out."""
+        return float(100.0 * np.sqrt(np.mean(self.mean_deviation**2)) / self.peak)
+
+    @property
+    def mean_peak_pct(self) -> float:
+        return float(100.0 * np.max(np.abs(self.mean_deviation)) / self.peak)
+
+    @property
+    def mean_worst_angle(self) -> float:
+        """Where the mean cycle departs most from the model [rad from TDC]."""
+        return float(self.theta[np.argmax(np.abs(self.mean_deviation))])
+
+    @property
+    def scatter_pct(self) -> float:
+        """Cycle-to-cycle scatter: RMS over the cycle of the standard deviation across cycles
+        [% of the model's peak]."""
+        if len(self.cycles) < 2:
+            return float("nan")
+        return float(100.0 * np.sqrt(np.mean(np.var(self.measured, axis=0, ddof=1))) / self.peak)
+
+    def summary(self) -> dict[str, float]:
+        return {"cycles": len(self.cycles), "rms_pct": float(self.rms_pct.mean()),
+                "peak_pct": float(self.peak_pct.mean()), "mean_rms_pct": self.mean_rms_pct,
+                "mean_peak_pct": self.mean_peak_pct, "scatter_pct": self.scatter_pct,
+                "worst_angle_deg": math.degrees(self.mean_worst_angle)}
+
+
+def _on_angle(rec_t: Array, x: Array, motion: CrankMotion, ks: Array, n: int):
+    grid = np.arange(n) / n * TWO_PI
+    theta = TWO_PI * ks[:, None] + grid[None, :]
+    tt = motion.time_at(theta.ravel()).reshape(theta.shape)
+    return grid, tt, np.interp(tt, rec_t, x)
+
+
+def compare(rec: Recording, press, motion: CrankMotion | None = None, n_angles: int = 360,
+            signals: tuple[str, ...] = ("displacement", "acceleration"),
+            zero_offset: bool = True) -> dict[str, SignalComparison]:
+    """Measured signals against the model of the same drive at the measured speed.
+
+    Each complete cycle (TDC to TDC of the recovered motion) is resampled to ``n_angles``
+    crank angles; the model is evaluated at the same instants with the measured
+    ``theta``, ``theta_dot`` and ``theta_ddot``. With ``zero_offset`` the mean
+    deviation of a signal (a sensor zero: a potentiometer mounted anywhere, an
+    accelerometer's bias) is removed first. When the motion was recovered from the
+    displacement itself, the displacement comparison is not independent of the fit:
+    use an encoder to judge the displacement model.
+    """
+    motion = motion or crank_motion(rec, press)
+    ks = motion.cycles
+    if len(ks) == 0:
+        raise RecordingError(f"{rec.path}: no complete crank cycle (TDC to TDC) recorded")
+    out = {}
+    for name in signals:
+        x = getattr(rec, name, None)
+        if x is None:
+            continue
+        grid, tt, meas = _on_angle(rec.t, x, motion, ks, n_angles)
+        mod = model_signals(press, motion, tt.ravel())[name].reshape(tt.shape)
+        zero = float(np.mean(meas - mod)) if zero_offset else 0.0
+        out[name] = SignalComparison(name, _SIGNAL_UNITS[name], grid, ks, meas - zero, mod,
+                                     float(np.max(np.abs(mod))), zero)
+    return out
+
+
+# ----- spectrum ---------------------------------------------------------------------------------
+def model_harmonics(press, omega: float | None = None, orders: int = 20, n: int = 4096,
+                    quantity: str = "acceleration") -> Array:
+    """Amplitudes of the crank orders 1..``orders`` of the model at constant speed.
+
+    One revolution of the closed form ``a = s''(theta) omega^2`` (or ``s``) on ``n`` angles,
+    FFT: exact to rounding for ``n`` above twice the highest order that matters.
+    """
+    w = float(press.omega if omega is None else omega)
+    theta = np.arange(n) / n * TWO_PI
+    s, s1, s2 = _model_s(press.geometry, theta, 2)
+    x = s2 * w**2 if quantity == "acceleration" else s
+    X = np.fft.rfft(x) / n
+    return 2.0 * np.abs(X[1: orders + 1])
+
+
+@dataclass
+class Spectrum:
+    """Order and frequency content of a measured signal against the rigid model.
+
+    ``orders`` 1..n with ``measured`` and ``model`` harmonic amplitudes (order analysis: the
+    signal resampled to crank angle over whole cycles, so a fluctuating speed does not smear
+    the harmonics), ``model_constant`` the closed-form amplitudes at the mean speed.
+    ``f``, ``psd`` and ``residual_psd`` are Welch spectra of the signal and of its
+    deviation from the model at the measured motion ([unit^2/Hz]); ``dominant`` the largest
+    peaks of the measured spectrum [Hz]. ``f_min`` is where the model's harmonics end (half
+    an order above the last one larger than 0.1 % of the largest): ``residual_peak`` and
+    ``beyond_peak`` are the largest peaks of the residual and of the measured spectrum above
+    it [Hz], the vibration the rigid model does not contain.
+    """
+
+    name: str
+    crank_frequency: float
+    orders: Array
+    measured: Array
+    model: Array
+    model_constant: Array
+    f: Array
+    psd: Array
+    residual_psd: Array
+    dominant: Array
+    f_min: float  # the model's harmonics end here [Hz]
+    residual_peak: float
+    beyond_peak: float
+    beyond_rms: float  # RMS of the measured signal above f_min [unit]
+    residual_rms: float  # RMS of the residual measured - model [unit]
+
+    @property
+    def harmonic_error_pct(self) -> Array:
+        """(measured - model) / model amplitude per order [%]."""
+        return 100.0 * (self.measured - self.model) / self.model
+
+
+def _order_amplitudes(x_theta: Array, n_cycles: int, orders: int) -> Array:
+    X = np.fft.rfft(x_theta) / x_theta.size
+    idx = n_cycles * np.arange(1, orders + 1)
+    return 2.0 * np.abs(X[idx])
+
+
+def spectrum(rec: Recording, press, motion: CrankMotion | None = None, name: str = "acceleration",
+             orders: int = 20, nperseg: int | None = None, f_min: float | None = None,
+             n_dominant: int = 5) -> Spectrum:
+    """Harmonics of the crank frequency, measured and model, and what lies between them.
+
+    Order analysis: the signal over the complete cycles is resampled to a uniform
+    crank-angle grid (at least as many points a revolution as samples) and Fourier
+    transformed; order ``k`` is bin ``k n_cycles``. Welch (``scipy.signal.welch``, Hann
+    window, ``nperseg`` default about 8 revolutions) gives the frequency content of the
+    signal and of its residual ``measured - model``; the residual's peak is what the rigid
+    model does not contain (a structural resonance, the belt, the motor).
+    """
+    motion = motion or crank_motion(rec, press)
+    x = getattr(rec, name, None)
+    if x is None:
+        raise RecordingError(f"{rec.path}: no {name} channel")
+    ks = motion.cycles
+    if len(ks) == 0:
+        raise RecordingError(f"{rec.path}: no complete crank cycle (TDC to TDC) recorded")
+    f_crank = motion.mean_speed / TWO_PI
+    n_rev = 1 << int(np.ceil(np.log2(max(4 * orders, rec.fs / f_crank))))
+    _, tt, meas = _on_angle(rec.t, x, motion, ks, n_rev)
+    mod = model_signals(press, motion, tt.ravel())[name].reshape(tt.shape)
+    nc = len(ks)
+    h_meas = _order_amplitudes(meas.ravel(), nc, orders)
+    h_mod = _order_amplitudes(mod.ravel(), nc, orders)
+    h_const = model_harmonics(press, motion.mean_speed, orders,
+                              quantity="acceleration" if name == "acceleration" else "s")
+    # Welch over the span of the complete cycles
+    t0, t1 = motion.tdc_times[0], motion.tdc_times[-1]
+    sel = (rec.t >= t0) & (rec.t <= t1)
+    ts, xs = rec.t[sel], x[sel]
+    res = xs - model_signals(press, motion, ts)[name]
+    res = res - res.mean()
+    fs = rec.fs
+    if nperseg is None:
+        nperseg = min(len(xs), 1 << int(np.round(np.log2(8 * fs / f_crank))))
+    f, P = signal.welch(xs - xs.mean(), fs=fs, window="hann", nperseg=nperseg)
+    _, R = signal.welch(res, fs=fs, window="hann", nperseg=nperseg)
+    df = f[1] - f[0]
+    if f_min is None:  # above the model's last harmonic of note (0.1 % of the largest)
+        k_last = int(np.nonzero(h_mod >= 1e-3 * h_mod.max())[0][-1]) + 1
+        f_min = (k_last + 0.5) * f_crank
+    pk, _ = signal.find_peaks(P)
+    pk = pk[np.argsort(P[pk])[::-1]][:n_dominant]
+    above = f >= f_min
+    residual_peak = float(f[above][np.argmax(R[above])])
+    beyond_peak = float(f[above][np.argmax(P[above])])
+    return Spectrum(name, f_crank, np.arange(1, orders + 1), h_meas, h_mod, h_const, f, P, R,
+                    np.sort(f[pk]), float(f_min), residual_peak, beyond_peak,
+                    float(np.sqrt(np.sum(P[above]) * df)), float(np.sqrt(np.mean(res**2))))
+
+
+# ----- calibration ------------------------------------------------------------------------------
+CALIBRATION_PARAMETERS = ("e", "l", "r", "gain", "zero", "phase")
+
+
+@dataclass
+class Calibration:
+    """Least-squares estimates with standard errors and confidence intervals.
+
+    ``x`` maps a parameter to its estimate [SI], ``stderr`` to its standard error from
+    ``cov = (J^T J)^-1 sigma^2`` with ``sigma^2 = SSR / (n - p)``; ``interval(level)`` gives
+    the normal-approximation confidence interval.
+    """
+
+    names: tuple[str, ...]
+    x: dict[str, float]
+    stderr: dict[str, float]
+    cov: Array
+    sigma: float
+    n: int
+    success: bool
+    message: str
+
+    def interval(self, name: str, level: float = 0.95) -> tuple[float, float]:
+        from scipy.stats import norm
+
+        z = float(norm.ppf(0.5 + level / 2))
+        return self.x[name] - z * self.stderr[name], self.x[name] + z * self.stderr[name]
+
+    @property
+    def correlation(self) -> Array:
+        d = np.sqrt(np.diag(self.cov))
+        return self.cov / np.outer(d, d)
+
+
+def calibrate(rec: Recording, press, motion: CrankMotion | None = None,
+              params: tuple[str, ...] = ("e", "l", "gain", "zero", "phase")) -> Calibration:
+    """Fit drive and sensor parameters to the displacement by least squares.
+
+    Model: ``d(t) = gain * s(theta_enc(t) - phase; r, l, e) + zero`` with
+    ``theta_enc`` the recorded crank angle (encoder or angle channel, smoothed), so the
+    angle is independent of the displacement it is fitted to. Parameters not fitted keep
+    the press's values (``gain = 1``, ``zero = 0``, ``phase`` = the motion's offset).
+    ``scipy.optimize.least_squares``; confidence intervals from the Jacobian at the
+    solution, ``(J^T J)^-1 sigma^2``.
+    """
+    from .mechanism.crank_slider import CrankSlider
+
+    bad = [p for p in params if p not in CALIBRATION_PARAMETERS]
+    if bad:
+        raise StudyError(f"unknown calibration parameters {bad}; known: {CALIBRATION_PARAMETERS}")
+    if rec.displacement is None:
+        raise RecordingError(f"{rec.path}: calibration needs a displacement channel")
+    if rec.encoder is None and rec.angle is None:
+        raise RecordingError(f"{rec.path}: calibration needs an encoder or crank-angle channel "
+                             f"(an angle independent of the displacement)")
+    motion = motion or crank_motion(rec, press)
+    th_rec = motion.angle(rec.t) + motion.offset  # the recorded angle, smoothed
+    base = {"r": float(press.r), "l": float(press.l), "e": float(press.e),
+            "gain": motion.gain if motion.gain is not None else 1.0,
+            "zero": motion.zero if motion.zero is not None else 0.0, "phase": motion.offset}
+    d = rec.displacement
+
+    def values(x):
+        v = dict(base)
+        v.update(zip(params, x, strict=True))
+        return v
+
+    def fun(x):
+        v = values(x)
+        geom = CrankSlider(v["r"], v["l"], v["e"])
+        return v["gain"] * _model_s(geom, th_rec - v["phase"], 0)[0] + v["zero"] - d
+
+    x0 = np.array([base[p] for p in params])
+    scale = np.array([{"r": 1e-3, "l": 1e-3, "e": 1e-3, "gain": 1e-2, "zero": 1e-4,
+                       "phase": 1e-2}[p] for p in params])
+    sol = optimize.least_squares(fun, x0, x_scale=scale, method="trf", diff_step=1e-7)
+    n, p = len(d), len(params)
+    J = sol.jac
+    sigma2 = float(np.sum(sol.fun**2) / (n - p))
+    cov = np.linalg.pinv(J.T @ J) * sigma2
+    se = np.sqrt(np.diag(cov))
+    return Calibration(tuple(params), dict(zip(params, map(float, sol.x), strict=True)),
+                       dict(zip(params, map(float, se), strict=True)), cov, math.sqrt(sigma2),
+                       n, bool(sol.success), str(sol.message))
+
+
+# ----- synthetic recordings ---------------------------------------------------------------------
+@dataclass
+class Truth:
+    """What a synthetic recording was made from (SI)."""
+
+    theta: Array  # crank angle from TDC at the samples [rad]
+    omega: Array  # crank speed [rad/s]
+    theta_ddot: Array
+    displacement: Array  # the model's s, before the sensor
+    acceleration: Array  # the model's a, before the sensor and the resonance
+    resonance: Array  # the added structural vibration [m/s^2]
+    theta0: float  # crank angle from TDC at t = 0 [rad]
+    encoder_offset: float  # model angle = encoder angle - encoder_offset [rad]
+    params: dict[str, float]
+
+
+def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
+                        fluctuation: float = 0.04, fluctuation_phase: float = 0.3,
+                        theta0: float = 0.7, noise_s: float = 5e-5, noise_a: float = 0.2,
+                        gain_s: float = 1.0, zero_s: float = 0.0, gain_a: float = 1.0,
+                        zero_a: float = 0.0, resonance: tuple[float, float, float] | None = None,
+                        counts_per_rev: int | None = None, encoder_offset: float = 0.0,
+                        seed: int = 0) -> tuple[Recording, Truth]:
+    """A recording of the model ``press`` with a known motion, sensors and vibration.
+
+    The crank turns as ``theta = theta0 + w t + (delta / 2) sin(w t + fluctuation_phase)``
+    (``w = press.omega``), so its speed fluctuates once a revolution with coefficient
+    ``delta = fluctuation``. The potentiometer reads ``gain_s s + zero_s`` plus white noise
+    ``noise_s`` [m]; the accelerometer ``gain_a (a + resonance) + zero_a`` plus ``noise_a``
+    [m/s^2], where ``resonance = (frequency [Hz], damping ratio, amplitude [m/s^2])`` is a
+    damped mode struck at every BDC. An encoder (``counts_per_rev``) counts
+    ``floor((theta + encoder_offset) cpr / 2 pi)``.
+    """
+    rng = np.random.default_rng(seed)
+    w = float(press.omega)
+    t = np.arange(int(round(duration * fs))) / fs
+    amp = 0.5 * fluctuation
+    ph = w * t + fluctuation_phase
+    theta = theta0 + w * t + amp * np.sin(ph)
+    omega = w * (1.0 + amp * np.cos(ph))
+    tdd = -w * w * amp * np.sin(ph)
+    s, s1, s2 = _model_s(press.geometry, theta, 2)
+    a = s2 * omega**2 + s1 * tdd
+    vib = np.zeros_like(t)
+    if resonance is not None:
+        fr, zeta, ampr = resonance
+        wn = TWO_PI * fr
+        wd = wn * math.sqrt(1 - zeta * zeta)
+        tb = float(press.geometry.theta_bdc)
+        ks = np.arange(math.floor((theta[0] - tb) / TWO_PI), math.ceil((theta[-1] - tb) / TWO_PI) + 1)
+        for k in ks:
+            tk = float(np.interp(tb + TWO_PI * k, theta, t, left=np.nan, right=np.nan))
+            if not np.isfinite(tk):
+                continue
+            tau = t - tk
+            on = tau >= 0
+            vib[on] += ampr * np.exp(-zeta * wn * tau[on]) * np.sin(wd * tau[on])
+    disp = gain_s * s + zero_s + rng.normal(0.0, noise_s, t.size)
+    acc = gain_a * (a + vib) + zero_a + rng.normal(0.0, noise_a, t.size)
+    enc = None
+    if counts_per_rev:
+        enc = np.floor((theta + encoder_offset) * counts_per_rev / TWO_PI)
+    channels = {"time": t, "displacement": disp, "acceleration": acc}
+    if enc is not None:
+        channels["encoder"] = enc
+    rec = Recording("synthetic", t, displacement=disp, acceleration=acc, encoder=enc,
+                    counts_per_rev=counts_per_rev, channels=channels)
+    params = {"r": float(press.r), "l": float(press.l), "e": float(press.e), "gain": gain_s,
+              "zero": zero_s, "phase": encoder_offset}
+    return rec, Truth(theta, omega, tdd, s, a, vib, theta0, encoder_offset, params)
