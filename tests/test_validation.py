@@ -1,0 +1,286 @@
+"""Validation against measurements: reading, crank-motion recovery, comparison, spectrum,
+calibration. The recordings are synthetic, made from the model with known sensors, motion
+and vibration (pressopt.validation.synthetic_recording), so every figure has a truth."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pressopt.press import Press
+from pressopt.validation import (
+    RecordingError,
+    calibrate,
+    compare,
+    crank_motion,
+    model_harmonics,
+    read_recording,
+    spectrum,
+    synthetic_recording,
+    write_csv,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+W = 250 * math.pi / 30  # the study's baseline speed, 250 rpm
+BASE = Press(r=0.050, l=0.200, e=0.006, omega=W)  # MODEL.md baseline
+FS = 2000.0
+RES = (180.0, 0.02, 5.0)  # damped frame mode struck at each BDC: Hz, damping ratio, m/s^2
+GAIN_S, ZERO_S, GAIN_A, ZERO_A = 1.02, 3e-3, 0.97, 0.5
+
+
+@pytest.fixture(scope="module")
+def bench():
+    """12 revolutions, displacement and acceleration only (no encoder)."""
+    rec, truth = synthetic_recording(
+        BASE, duration=12 * 0.24, fs=FS, fluctuation=0.04, theta0=0.7, noise_s=5e-5,
+        noise_a=0.2, gain_s=GAIN_S, zero_s=ZERO_S, gain_a=GAIN_A, zero_a=ZERO_A,
+        resonance=RES, seed=1)
+    return rec, truth, crank_motion(rec, BASE)
+
+
+@pytest.fixture(scope="module")
+def bench_encoder():
+    rec, truth = synthetic_recording(
+        BASE, duration=12 * 0.24, fs=FS, fluctuation=0.04, theta0=0.7, noise_s=5e-5,
+        noise_a=0.2, gain_s=GAIN_S, zero_s=ZERO_S, gain_a=GAIN_A, zero_a=ZERO_A,
+        resonance=RES, counts_per_rev=4096, encoder_offset=0.4, seed=2)
+    return rec, truth, crank_motion(rec, BASE)
+
+
+def _interior(rec, motion, margin=0.1):
+    """Samples at least ``margin`` revolutions from either end (the spline's free ends)."""
+    T = 2 * math.pi / motion.mean_speed
+    return (rec.t > rec.t[0] + margin * T) & (rec.t < rec.t[-1] - margin * T)
+
+
+# ----- crank motion ----------------------------------------------------------------------------
+def test_motion_from_displacement_recovers_phase_and_speed(bench):
+    rec, truth, m = bench
+    assert m.source == "displacement"
+    i = _interior(rec, m)
+    # tolerances: 0.2 deg in angle, 0.5 % RMS in speed, with 0.05 mm of potentiometer noise
+    assert np.max(np.abs(m.angle(rec.t) - truth.theta)[i]) < math.radians(0.2)
+    err = (m.speed(rec.t) - truth.omega)[i]
+    assert np.sqrt(np.mean(err**2)) < 5e-3 * W
+    assert m.mean_speed == pytest.approx(np.mean(truth.omega), rel=1e-3)
+    # the speed fluctuation (coefficient 0.04 in every cycle) and the phase at t = 0
+    assert np.mean(m.speed_fluctuation()) == pytest.approx(0.04, abs=0.005)
+    assert m.offset == pytest.approx(truth.theta0, abs=0.01)
+    assert m.gain == pytest.approx(GAIN_S, abs=1e-3)
+    assert m.zero == pytest.approx(ZERO_S, abs=2e-5)
+    assert m.residual == pytest.approx(5e-5, rel=0.1)  # the fit leaves the sensor noise
+
+
+def test_motion_from_encoder_finds_the_offset_to_tdc(bench_encoder):
+    rec, truth, m = bench_encoder
+    assert m.source == "encoder"
+    assert m.offset == pytest.approx(truth.encoder_offset, abs=1e-3)
+    i = _interior(rec, m)
+    assert np.max(np.abs(m.angle(rec.t) - truth.theta)[i]) < 2e-3
+    err = (m.speed(rec.t) - truth.omega)[i]
+    assert np.sqrt(np.mean(err**2)) < 5e-3 * W
+    assert len(m.cycles) == 11
+    np.testing.assert_allclose(np.diff(m.tdc_times).mean(), 2 * math.pi / W, rtol=2e-3)
+
+
+# ----- comparison ------------------------------------------------------------------------------
+def test_displacement_deviation_is_the_sensor_gain(bench_encoder):
+    """With an encoder the displacement comparison is independent of the fit: a 2 % gain
+    leaves a deviation of 0.02 (s - mean s), whose RMS is known."""
+    rec, truth, m = bench_encoder
+    c = compare(rec, BASE, m)["displacement"]
+    s = truth.displacement
+    expected = 100 * np.sqrt(np.mean(((GAIN_S - 1) * (s - s.mean())) ** 2)) / BASE.stroke
+    assert c.mean_rms_pct == pytest.approx(expected, abs=0.03)
+    assert c.rms_pct.mean() == pytest.approx(np.hypot(expected, 100 * 5e-5 / BASE.stroke),
+                                             abs=0.03)
+    # the mean cycle's deviation has the shape of the model's s about its mean
+    model = c.model.mean(axis=0)
+    assert np.corrcoef(c.mean_deviation, model - model.mean())[0, 1] > 0.99
+    assert c.zero == pytest.approx(ZERO_S + (GAIN_S - 1) * s.mean(), abs=2e-5)
+    assert c.scatter_pct < 0.1  # only the noise differs between cycles
+
+
+def test_acceleration_deviation_shows_the_resonance_at_bdc(bench):
+    rec, truth, m = bench
+    c = compare(rec, BASE, m)["acceleration"]
+    a = truth.acceleration
+    peak = np.max(np.abs(a))
+    assert c.peak == pytest.approx(peak, rel=0.01)
+    # truth of the deviation: gain error, the ringing and the noise (sensor zero removed)
+    dev = (GAIN_A - 1) * a + GAIN_A * truth.resonance
+    dev = dev - dev.mean()
+    expected = 100 * np.sqrt(np.mean(dev**2) + 0.2**2) / peak
+    assert c.rms_pct.mean() == pytest.approx(expected, rel=0.1)
+    # the mode is struck at BDC and peaks a quarter period of 180 Hz later
+    worst = math.degrees(BASE.geometry.theta_bdc + W / (4 * RES[0]))
+    assert abs(math.degrees(c.mean_worst_angle) - worst) < 3.0
+    assert c.mean_peak_pct == pytest.approx(100 * GAIN_A * RES[2] / peak, rel=0.15)
+    assert c.zero == pytest.approx(ZERO_A, abs=0.05)
+
+
+# ----- spectrum --------------------------------------------------------------------------------
+def test_model_harmonics_match_the_series_of_the_inline_crank_slider():
+    """a / (r w^2) = cos(th) + (lam + lam^3/4) cos(2 th) + ... (binomial series of the rod
+    term; next term 15 lam^5 / 128), lam = r / l; the crank term holds no other order."""
+    p = Press(r=0.05, l=0.2, e=0.0, omega=W)
+    h = model_harmonics(p, orders=6) / (0.05 * W**2)
+    lam = 0.25
+    assert h[0] == pytest.approx(1.0, abs=1e-12)
+    assert h[1] == pytest.approx(lam + lam**3 / 4, abs=2e-4)
+    assert h[2] == pytest.approx(0.0, abs=1e-12)  # odd orders vanish without offset
+    assert h[3] == pytest.approx(lam**3 / 4 + 3 * lam**5 / 16, rel=0.05)
+
+
+def test_harmonics_and_resonance_in_the_spectrum(bench):
+    rec, truth, m = bench
+    sp = spectrum(rec, BASE, m, orders=10)
+    assert sp.crank_frequency == pytest.approx(W / (2 * math.pi), rel=1e-3)
+    # orders 1 and 2 carry the rigid motion: measured / model = the accelerometer gain
+    np.testing.assert_allclose(sp.measured[:2] / sp.model[:2], GAIN_A, rtol=0.01)
+    # the closed form at the mean speed misses what the 4 % speed fluctuation adds to
+    # order 2 (w^2 and theta_ddot modulated once a revolution, about 10 %): the model is
+    # evaluated at the measured speed for that reason
+    assert sp.model[0] == pytest.approx(sp.model_constant[0], rel=0.01)
+    assert sp.measured[1] / sp.model_constant[1] - 1 > 0.05
+    df = sp.f[1] - sp.f[0]
+    assert abs(sp.residual_peak - RES[0]) <= 2 * df + 1.0
+    assert abs(sp.beyond_peak - RES[0]) <= 2 * df + 1.0
+    assert sp.f_min < RES[0]
+    assert np.any(np.abs(sp.dominant - RES[0]) <= 2 * df + 1.0)
+    assert np.any(np.abs(sp.dominant - sp.crank_frequency) <= df)
+    # the residual holds the ringing (the sensor gain error on the harmonics is below it)
+    res = GAIN_A * truth.resonance
+    assert sp.residual_rms > 0.8 * np.sqrt(np.mean((res - res.mean()) ** 2))
+
+
+def test_without_resonance_no_residual_peak_at_180_hz():
+    rec, _ = synthetic_recording(BASE, duration=12 * 0.24, fs=FS, noise_a=0.2, seed=3)
+    sp = spectrum(rec, BASE, crank_motion(rec, BASE), orders=10)
+    band = (sp.f > 170) & (sp.f < 190)
+    white = 0.2**2 * 2 / FS  # one-sided PSD of the noise [(m/s^2)^2/Hz]
+    assert np.max(sp.residual_psd[band]) < 5 * white
+
+
+# ----- calibration -----------------------------------------------------------------------------
+def test_calibration_recovers_drive_and_sensor_within_confidence_intervals():
+    true = Press(r=0.050, l=0.210, e=0.004, omega=W)  # the prototype as built
+    rec, truth = synthetic_recording(true, duration=8 * 0.24, fs=FS, fluctuation=0.04,
+                                     noise_s=5e-5, gain_s=GAIN_S, zero_s=ZERO_S,
+                                     counts_per_rev=4096, encoder_offset=0.4, seed=4)
+    cal = calibrate(rec, BASE)  # starts from the drawing: l 200 mm, e 6 mm
+    assert cal.success
+    for name in cal.names:
+        lo, hi = cal.interval(name, 0.997)  # 3 sigma
+        assert lo <= truth.params[name] <= hi, (name, cal.x[name], cal.stderr[name])
+    assert cal.stderr["e"] < 1e-4 and cal.stderr["l"] < 2e-4  # well below a millimetre
+    assert cal.sigma == pytest.approx(5e-5, rel=0.1)
+
+
+# ----- files -----------------------------------------------------------------------------------
+def test_csv_round_trip_with_units_and_encoder(tmp_path, bench_encoder):
+    rec, truth, _ = bench_encoder
+    path = write_csv(tmp_path / "r.csv", rec.t,
+                     {"displacement": (rec.displacement, "mm"),
+                      "acceleration": (rec.acceleration, "g"),  # written in g
+                      "encoder": (rec.encoder, "count")},
+                     meta={"counts_per_rev": 4096}, digits=9)
+    back = read_recording(path)
+    np.testing.assert_allclose(back.displacement, rec.displacement, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(back.acceleration, rec.acceleration, rtol=1e-8)
+    assert back.counts_per_rev == 4096
+    assert back.fs == pytest.approx(FS)
+    assert back.units["displacement"] == "mm"
+
+
+def test_csv_with_a_units_row(tmp_path):
+    p = tmp_path / "u.csv"
+    p.write_text("Time;Slide position;Crank angle\ns;mm;deg\n0;0;0\n0.01;1;90\n0.02;2;180\n"
+                 "0.03;1;270\n0.04;0;360\n")
+    rec = read_recording(p)
+    np.testing.assert_allclose(rec.displacement, [0, 1e-3, 2e-3, 1e-3, 0])
+    np.testing.assert_allclose(rec.angle, np.radians([0, 90, 180, 270, 360]))
+
+
+LVM = """LabVIEW Measurement\t
+Writer_Version\t2
+Reader_Version\t2
+Separator\tTab
+Decimal_Separator\t{dec}
+Multi_Headings\tNo
+X_Columns\t{xcol}
+Time_Pref\tRelative
+Operator\tbench
+***End_of_Header***\t
+
+Channels\t2\t
+Samples\t5\t5\t
+Y_Unit_Label\tmm\tm/s^2\t
+X_Dimension\tTime\tTime\t
+X0\t0.0000000000000000E+0\t0.0000000000000000E+0\t
+Delta_X\t0{dec}0005\t0{dec}0005\t
+***End_of_Header***\t\t\t
+X_Value\tDisplacement\tAcceleration\tComment
+"""
+
+
+@pytest.mark.parametrize("dec, xcol", [(".", "One"), (",", "No")])
+def test_lvm(tmp_path, dec, xcol):
+    rows = []
+    for k in range(5):
+        x = f"{k * 0.0005:.4f}" if xcol == "One" else ""
+        rows.append("\t".join([x, f"{k * 0.5:.2f}", f"{k - 2:.1f}"]).replace(".", dec) + "\t")
+    p = tmp_path / "bench.lvm"
+    p.write_text(LVM.format(dec=dec, xcol=xcol) + "\n".join(rows) + "\n")
+    rec = read_recording(p)
+    np.testing.assert_allclose(rec.t, np.arange(5) * 0.0005)
+    np.testing.assert_allclose(rec.displacement, np.arange(5) * 0.5e-3)
+    np.testing.assert_allclose(rec.acceleration, np.arange(5) - 2.0)
+    assert rec.fs == pytest.approx(2000.0)
+
+
+HEAD = "time [s], displacement [mm], acceleration [m/s^2]\n"
+
+
+@pytest.mark.parametrize("body, line, words", [
+    ("0,1,2\n0.001,1,2\n0.002,1\n0.003,1,2\n", 4, "acceleration"),     # missing column
+    ("0,1,2\n0.001,1,2\n0.0005,1,2\n0.002,1,2\n", 4, "not increasing"),
+    ("0,1,2\n0.001,1,2\n0.002,1,2\n0.004,1,2\n0.005,1,2\n", 5, "gap"),
+    ("0,1,2\n0.001,1,x2\n0.002,1,2\n0.003,1,2\n", 3, "'x2' is not a number"),
+    ("0,1,2\n0.001,1,nan\n0.002,1,2\n0.003,1,2\n", 3, "not a finite"),
+])
+def test_file_errors_name_the_line(tmp_path, body, line, words):
+    p = tmp_path / "bad.csv"
+    p.write_text(HEAD + body)
+    with pytest.raises(RecordingError, match=f"line {line}: .*{words}") as exc:
+        read_recording(p)
+    assert "bad.csv" in str(exc.value)
+
+
+def test_unknown_unit_and_missing_channels(tmp_path):
+    p = tmp_path / "u.csv"
+    p.write_text("time [s], displacement [furlong]\n0,1\n0.1,2\n0.2,3\n0.3,4\n")
+    with pytest.raises(RecordingError, match=r"line 1: unknown unit 'furlong'.*known: .*mm"):
+        read_recording(p)
+    p.write_text("time [s], temperature [degC]\n0,1\n0.1,2\n0.2,3\n0.3,4\n")
+    with pytest.raises(RecordingError, match="no slide displacement"):
+        read_recording(p)
+    p.write_text("time [s], encoder [count]\n0,1\n0.1,2\n0.2,3\n0.3,4\n")
+    with pytest.raises(RecordingError, match="counts per revolution"):
+        read_recording(p)
+
+
+def test_bench_example_file():
+    """studies/recordings/bench.csv (make_bench.py): encoder index 20 deg after TDC."""
+    path = ROOT / "studies" / "recordings" / "bench.csv"
+    assert path.stat().st_size < 200_000
+    rec = read_recording(path)
+    m = crank_motion(rec, BASE)
+    assert m.offset == pytest.approx(math.radians(-20.0), abs=1e-3)
+    assert np.mean(m.speed_fluctuation()) == pytest.approx(0.04, abs=0.005)
+    c = compare(rec, BASE, m)
+    assert c["displacement"].mean_rms_pct < 1.0  # a 1 % potentiometer gain
+    assert abs(spectrum(rec, BASE, m).residual_peak - 180.0) < 6.0
