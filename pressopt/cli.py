@@ -1180,6 +1180,18 @@ def _add_evaluate(p):
                         "e.g. --set \"r=48 mm\" --set \"phi=10 deg\"")
 
 
+def _add_validate(p):
+    from .validation import cli_arguments
+
+    cli_arguments(p)
+
+
+def cmd_validate(args) -> int:
+    from .validation import cli_run
+
+    return cli_run(args)
+
+
 def _add_check(p):
     p.add_argument("study", metavar="STUDY.toml", help="the study file")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing when it is valid")
@@ -1200,6 +1212,8 @@ COMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int], str]] =
     "report": (lambda p: _common(p, sweeps=False), cmd_report,
                "write the report and result files from stored results (computes nothing)"),
     "check": (_add_check, cmd_check, "validate a study file and exit"),
+    "validate": (_add_validate, cmd_validate,
+                 "compare a bench recording (.csv, .lvm) with the study's baseline drive"),
 }
 
 EPILOG = """\

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import re
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -624,8 +625,23 @@ def _motion_from_displacement(rec: Recording, geom, knots_per_rev: int) -> Crank
         raise RecordingError(f"{rec.path}: {(t[-1] - t[0]) / period:.2f} revolutions recorded; "
                              f"recovering the crank motion from the displacement needs at least "
                              f"1.5")
+    best = None
+    for sign in (1.0, -1.0):  # a sensor may read the height (up) instead of s (down)
+        try:
+            fit = _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign)
+        except RecordingError:
+            if sign < 0 and best is not None:
+                continue
+            raise
+        if best is None or fit.residual < best.residual:
+            best = fit
+    return best
+
+
+def _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign):
+    t, d = rec.t, rec.displacement
     win = max(5, int(n_per / 25) | 1)
-    ds = signal.savgol_filter(d, win, 2) if win < len(d) else d
+    ds = sign * (signal.savgol_filter(d, win, 2) if win < len(d) else d)
     span = float(ds.max() - ds.min())
     kw = dict(distance=max(1, int(0.6 * n_per)), prominence=0.5 * span)
     tdc, _ = signal.find_peaks(-ds, **kw)
@@ -829,6 +845,8 @@ def compare(rec: Recording, press, motion: CrankMotion | None = None, n_angles: 
         x = getattr(rec, name, None)
         if x is None:
             continue
+        if name == "displacement" and motion.gain is not None and motion.gain < 0:
+            x = -x  # a sensor reading the height: turned to the model's s (down)
         grid, tt, meas = _on_angle(rec.t, x, motion, ks, n_angles)
         mod = model_signals(press, motion, tt.ravel())[name].reshape(tt.shape)
         zero = float(np.mean(meas - mod)) if zero_offset else 0.0
@@ -1105,3 +1123,249 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
     params = {"r": float(press.r), "l": float(press.l), "e": float(press.e), "gain": gain_s,
               "zero": zero_s, "phase": encoder_offset}
     return rec, Truth(theta, omega, tdd, s, a, vib, theta0, encoder_offset, params)
+
+
+# ----- the source study's claim, a summary, the command line -----------------------------------
+CLAIM_PCT = 5.0  # the source study: "deviations below 5 % compared to simulation data"
+
+
+def claim_notes(press, comparisons: dict[str, SignalComparison] | None = None,
+                motion: CrankMotion | None = None) -> list[str]:
+    """What the source study's "deviations below 5 %" means on each signal of this drive.
+
+    The study names neither the norm (RMS or peak) nor the reference (peak, stroke, local
+    value); here deviations are in % of the model's peak over the cycle.
+    """
+    stroke = float(press.stroke)
+    theta = np.linspace(0, TWO_PI, 3601)
+    s, s1, s2 = _model_s(press.geometry, theta, 2)
+    w = float(press.omega)
+    a_peak = float(np.max(np.abs(s2))) * w * w
+    tol = CLAIM_PCT / 100
+    phase = tol * float(np.max(s)) / float(np.max(np.abs(s1)))
+    notes = [
+        f"Displacement: 5 % of the model's peak is {1e3 * tol * float(np.max(s)):.2f} mm on a "
+        f"{1e3 * stroke:.2f} mm stroke; a crank phase error of {math.degrees(phase):.1f} deg "
+        f"alone stays below it (at the largest ds/dtheta), so a displacement within 5 % "
+        f"says little about the model's acceleration.",
+        f"Acceleration: 5 % of the model's peak |a| = {a_peak:.1f} m/s^2 at "
+        f"{w * 30 / math.pi:.0f} rpm is {tol * a_peak:.2f} m/s^2; any frame or belt "
+        f"vibration larger than that fails the claim although the rigid model (which has "
+        f"none) is right about the rigid motion: compare the order harmonics for that.",
+    ]
+    if motion is not None and motion.source == "displacement":
+        notes.append("The crank motion was recovered from the displacement itself, so the "
+                     "displacement deviation is small by construction; an encoder is needed "
+                     "to test the displacement model independently.")
+    for name, c in (comparisons or {}).items():
+        ok = c.rms_pct.mean() < CLAIM_PCT
+        okp = c.peak_pct.mean() < CLAIM_PCT
+        notes.append(f"{name.capitalize()} of this recording: RMS deviation "
+                     f"{c.rms_pct.mean():.2f} % ({'below' if ok else 'above'} 5 %), peak "
+                     f"deviation {c.peak_pct.mean():.2f} % ({'below' if okp else 'above'} 5 %) "
+                     f"of the model's peak, largest at "
+                     f"{math.degrees(c.mean_worst_angle):.0f} deg after TDC.")
+    return notes
+
+
+def validate(press, rec: Recording, knots_per_rev: int = 12, calibration: bool = False,
+             orders: int = 20) -> dict:
+    """Everything at once: motion, comparison, spectrum, optional calibration (JSON-able)."""
+    motion = crank_motion(rec, press, knots_per_rev=knots_per_rev)
+    comps = compare(rec, press, motion)
+    out: dict = {
+        "recording": {"path": rec.path, "samples": len(rec), "fs": rec.fs,
+                      "duration": rec.duration,
+                      "channels": {k: rec.units.get(k, "") for k in rec.channels}},
+        "motion": {"source": motion.source, "offset_deg": math.degrees(motion.offset),
+                   "mean_speed_rpm": motion.mean_speed * 30 / math.pi,
+                   "model_speed_rpm": float(press.omega) * 30 / math.pi,
+                   "cycles": len(motion.cycles),
+                   "speed_fluctuation": [float(x) for x in motion.speed_fluctuation()],
+                   "first_tdc_s": float(motion.tdc_times[0]) if len(motion.cycles) else None,
+                   "sensor_gain": motion.gain, "sensor_zero_mm":
+                       None if motion.zero is None else 1e3 * motion.zero,
+                   "fit_rms_mm": None if motion.residual is None else 1e3 * motion.residual},
+        "comparison": {k: {**c.summary(), "rms_pct_per_cycle": c.rms_pct.tolist(),
+                           "peak_pct_per_cycle": c.peak_pct.tolist(),
+                           "worst_angle_deg_per_cycle": np.degrees(c.worst_angle).tolist()}
+                       for k, c in comps.items()},
+        "claim": claim_notes(press, comps, motion),
+    }
+    if rec.acceleration is not None:
+        sp = spectrum(rec, press, motion, orders=orders)
+        out["spectrum"] = {
+            "crank_frequency_hz": sp.crank_frequency, "orders": sp.orders.tolist(),
+            "measured": sp.measured.tolist(), "model": sp.model.tolist(),
+            "model_constant_speed": sp.model_constant.tolist(),
+            "dominant_hz": sp.dominant.tolist(), "model_harmonics_end_hz": sp.f_min,
+            "residual_peak_hz": sp.residual_peak, "beyond_peak_hz": sp.beyond_peak,
+            "beyond_rms": sp.beyond_rms, "residual_rms": sp.residual_rms}
+        out["_spectrum"] = sp
+    if calibration and (rec.encoder is not None or rec.angle is not None) \
+            and rec.displacement is not None:
+        cal = calibrate(rec, press, motion)
+        out["calibration"] = {k: {"value": cal.x[k], "stderr": cal.stderr[k],
+                                  "ci95": list(cal.interval(k))} for k in cal.names}
+        out["calibration"]["_sigma"] = cal.sigma
+    out["_motion"], out["_comparisons"] = motion, comps
+    return out
+
+
+def format_summary(res: dict) -> str:
+    """The text the ``pressopt validate`` command prints."""
+    m, rec = res["motion"], res["recording"]
+    lines = [f"{rec['path']}: {rec['samples']} samples at {rec['fs']:.6g} Hz, "
+             f"{rec['duration']:.3f} s, channels {list(rec['channels'])}",
+             f"crank motion from the {m['source']}: {m['cycles']} complete cycles, mean speed "
+             f"{m['mean_speed_rpm']:.2f} rpm (model {m['model_speed_rpm']:.2f} rpm), speed "
+             f"fluctuation {np.mean(m['speed_fluctuation']) if m['speed_fluctuation'] else float('nan'):.4f}, "
+             f"phase offset {m['offset_deg']:.3f} deg"]
+    for k, c in res["comparison"].items():
+        lines.append(f"{k:>13}: RMS {c['rms_pct']:.2f} %, peak {c['peak_pct']:.2f} % of the "
+                     f"model's peak per cycle; mean cycle RMS {c['mean_rms_pct']:.2f} %, "
+                     f"largest at {c['worst_angle_deg']:.0f} deg; scatter {c['scatter_pct']:.2f} %")
+    if "spectrum" in res:
+        s = res["spectrum"]
+        h = ", ".join(f"{a:.3g}/{b:.3g}" for a, b in zip(s["measured"][:4], s["model"][:4],
+                                                         strict=True))
+        lines.append(f"     spectrum: crank {s['crank_frequency_hz']:.3f} Hz; orders 1-4 measured/"
+                     f"model {h} m/s^2; dominant {[round(f, 1) for f in s['dominant_hz']]} Hz; "
+                     f"residual peak {s['residual_peak_hz']:.1f} Hz (above "
+                     f"{s['model_harmonics_end_hz']:.1f} Hz, RMS {s['residual_rms']:.3g} m/s^2)")
+    if "calibration" in res:
+        for k, v in res["calibration"].items():
+            if not k.startswith("_"):
+                lo, hi = v["ci95"]
+                u = {"e": "m", "l": "m", "r": "m", "zero": "m", "phase": "rad"}.get(k, "")
+                lines.append(f"  calibration: {k} = {v['value']:.6g} +- {v['stderr']:.2g} {u} "
+                             f"(95 %: {lo:.6g} .. {hi:.6g})")
+    lines += [f"  source study: {n}" for n in res["claim"]]
+    return "\n".join(lines)
+
+
+def cli_arguments(p) -> None:
+    """Arguments of ``pressopt validate``."""
+    p.add_argument("study", metavar="STUDY.toml", help="the study file (its baseline drive)")
+    p.add_argument("recording", metavar="RECORDING", help="a bench recording (.csv or .lvm)")
+    p.add_argument("--counts-per-rev", type=float, default=None,
+                   help="encoder counts per crank revolution (else from the file header)")
+    p.add_argument("--knots-per-rev", type=int, default=12,
+                   help="spline knots a revolution of the recovered crank motion (default 12)")
+    p.add_argument("--calibrate", action="store_true",
+                   help="fit e, l, sensor gain and zero and the encoder phase (needs an encoder)")
+    p.add_argument("--output", "-o", default=None,
+                   help="folder for validation.json and validation.html (default the study's)")
+    p.add_argument("--no-report", action="store_true", help="write no HTML page")
+
+
+def cli_run(args) -> int:
+    """``pressopt validate STUDY.toml RECORDING``: print the summary, write JSON (and HTML)."""
+    import json
+
+    from .study import load_study
+
+    study = load_study(args.study)
+    press = study.press()
+    rec = read_recording(args.recording, counts_per_rev=args.counts_per_rev)
+    res = validate(press, rec, knots_per_rev=args.knots_per_rev, calibration=args.calibrate)
+    print(format_summary(res))
+    out = Path(args.output) if args.output else study.output_dir(None)
+    out.mkdir(parents=True, exist_ok=True)
+    plain = {k: v for k, v in res.items() if not k.startswith("_")}
+    (out / "validation.json").write_text(json.dumps(plain, indent=1, default=float))
+    written = [out / "validation.json"]
+    if not args.no_report:
+        written.append(write_validation_page(out / "validation.html", press, rec, res))
+    print("wrote " + ", ".join(str(w) for w in written), file=sys.stderr)
+    return 0
+
+
+def validation_figures(press, rec: Recording, res: dict) -> list:
+    """Plotly figures of a validation: overlays, crank speed, order and Welch spectra."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    motion, comps = res["_motion"], res["_comparisons"]
+    figs = []
+    scale = {"displacement": (1e3, "mm"), "acceleration": (1.0, "m/s^2")}
+    for name, c in comps.items():
+        k, unit = scale[name]
+        deg = np.degrees(c.theta)
+        fig = make_subplots(rows=2, cols=1, shared_xaxes=True, row_heights=[0.7, 0.3],
+                            vertical_spacing=0.05)
+        for j in range(len(c.cycles)):
+            fig.add_trace(go.Scatter(x=deg, y=k * c.measured[j], mode="lines",
+                                     line=dict(width=0.6, color="rgba(31,119,180,0.35)"),
+                                     name="measured, each cycle", legendgroup="cyc",
+                                     showlegend=j == 0), 1, 1)
+        fig.add_trace(go.Scatter(x=deg, y=k * c.measured.mean(0), name="measured, mean cycle",
+                                 line=dict(color="#1f77b4")), 1, 1)
+        fig.add_trace(go.Scatter(x=deg, y=k * c.model.mean(0),
+                                 name="model at the measured speed",
+                                 line=dict(color="#d62728", dash="dash")), 1, 1)
+        fig.add_trace(go.Scatter(x=deg, y=100 * c.mean_deviation / c.peak, name="deviation",
+                                 line=dict(color="#2ca02c")), 2, 1)
+        for y in (-CLAIM_PCT, CLAIM_PCT):
+            fig.add_hline(y=y, line=dict(color="grey", dash="dot"), row=2, col=1)
+        fig.update_yaxes(title_text=f"{name} [{unit}]", row=1, col=1)
+        fig.update_yaxes(title_text="deviation [% of peak]", row=2, col=1)
+        fig.update_xaxes(title_text="crank angle from TDC [deg]", row=2, col=1)
+        fig.update_layout(title=f"{name.capitalize()}: {len(c.cycles)} cycles against the model "
+                                f"(RMS {c.rms_pct.mean():.2f} %, peak {c.peak_pct.mean():.2f} %)",
+                          height=520, template="plotly_white")
+        figs.append(fig)
+    fig = go.Figure()
+    grid = np.arange(360)
+    for k in motion.cycles:
+        tt = motion.time_at(TWO_PI * k + np.radians(grid))
+        fig.add_trace(go.Scatter(x=grid, y=motion.speed(tt) * 30 / math.pi, mode="lines",
+                                 name=f"cycle {k}"))
+    fig.add_hline(y=float(press.omega) * 30 / math.pi, line=dict(dash="dash", color="grey"),
+                  annotation_text="model speed")
+    fig.update_layout(title=f"Crank speed recovered from the {motion.source}", height=380,
+                      xaxis_title="crank angle from TDC [deg]", yaxis_title="crank speed [rpm]",
+                      template="plotly_white")
+    figs.append(fig)
+    sp = res.get("_spectrum")
+    if sp is not None:
+        fig = go.Figure([go.Bar(x=sp.orders, y=sp.measured, name="measured"),
+                         go.Bar(x=sp.orders, y=sp.model, name="model at the measured speed"),
+                         go.Bar(x=sp.orders, y=sp.model_constant,
+                                name="model at constant mean speed")])
+        fig.update_layout(title="Acceleration harmonics of the crank frequency (order analysis)",
+                          barmode="group", height=380, xaxis_title="order",
+                          yaxis=dict(title="amplitude [m/s^2]", type="log"),
+                          template="plotly_white")
+        figs.append(fig)
+        fig = go.Figure([go.Scatter(x=sp.f, y=sp.psd, name="measured"),
+                         go.Scatter(x=sp.f, y=sp.residual_psd, name="measured - model")])
+        fig.add_vline(x=sp.f_min, line=dict(dash="dot", color="grey"),
+                      annotation_text="model harmonics end")
+        fig.add_vline(x=sp.residual_peak, line=dict(dash="dash", color="#d62728"),
+                      annotation_text=f"residual peak {sp.residual_peak:.1f} Hz")
+        fig.update_layout(title="Acceleration spectrum (Welch, Hann window)", height=420,
+                          xaxis_title="frequency [Hz]",
+                          yaxis=dict(title="PSD [(m/s^2)^2/Hz]", type="log"),
+                          template="plotly_white")
+        figs.append(fig)
+    return figs
+
+
+def write_validation_page(path: str | Path, press, rec: Recording, res: dict) -> Path:
+    """One self-contained HTML page of a validation (plotly.js embedded)."""
+    from html import escape
+
+    path = Path(path)
+    figs = validation_figures(press, rec, res)
+    parts = [f"<h1>Validation: {escape(Path(rec.path).name)}</h1>",
+             "<pre>" + escape(format_summary(res)) + "</pre>",
+             "<h2>The source study's claim</h2><ul>"
+             + "".join(f"<li>{escape(n)}</li>" for n in res["claim"]) + "</ul>"]
+    for j, fig in enumerate(figs):
+        parts.append(fig.to_html(full_html=False, include_plotlyjs=(j == 0)))
+    path.write_text("<!DOCTYPE html><html><head><meta charset='utf-8'><title>pressopt "
+                    "validation</title><style>body{font-family:sans-serif;max-width:1100px;"
+                    "margin:auto}pre{white-space:pre-wrap}</style></head><body>"
+                    + "\n".join(parts) + "</body></html>")
+    return path

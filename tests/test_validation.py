@@ -284,3 +284,42 @@ def test_bench_example_file():
     c = compare(rec, BASE, m)
     assert c["displacement"].mean_rms_pct < 1.0  # a 1 % potentiometer gain
     assert abs(spectrum(rec, BASE, m).residual_peak - 180.0) < 6.0
+
+
+def test_inverted_sensor_reading_the_height():
+    """A potentiometer mounted to read the height (up) instead of s (down)."""
+    rec, truth = synthetic_recording(BASE, duration=6 * 0.24, fs=FS, gain_s=-1.0, zero_s=0.1,
+                                     seed=5)
+    m = crank_motion(rec, BASE)
+    assert m.gain == pytest.approx(-1.0, abs=1e-3)
+    i = _interior(rec, m)
+    assert np.max(np.abs(m.angle(rec.t) - truth.theta)[i]) < math.radians(0.2)
+    assert compare(rec, BASE, m)["displacement"].rms_pct.mean() < 0.1
+
+
+def test_validate_command(tmp_path, capsys):
+    from pressopt.cli import main
+
+    rc = main(["validate", str(ROOT / "studies" / "paper.toml"),
+               str(ROOT / "studies" / "recordings" / "bench.csv"), "--calibrate",
+               "-o", str(tmp_path)])
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "crank motion from the encoder" in out and "residual peak 179" in out
+    assert "calibration: phase = " in out
+    import json
+
+    res = json.loads((tmp_path / "validation.json").read_text())
+    assert res["comparison"]["acceleration"]["cycles"] == 3
+    phase = res["calibration"]["phase"]  # the encoder index, 20 deg after TDC
+    assert abs(phase["value"] - math.radians(-20.0)) < 3 * phase["stderr"] + 1e-4
+    assert (tmp_path / "validation.html").stat().st_size > 10_000
+
+
+def test_validate_command_names_the_bad_line(tmp_path, capsys):
+    from pressopt.cli import main
+
+    bad = tmp_path / "bad.csv"
+    bad.write_text(HEAD + "0,1,2\n0.001,1,2\n0.0005,1,2\n0.002,1,2\n")
+    assert main(["validate", str(ROOT / "studies" / "paper.toml"), str(bad)]) == 2
+    assert "bad.csv, line 4: time is not increasing" in capsys.readouterr().err
