@@ -34,7 +34,7 @@ import numpy.typing as npt
 from scipy import interpolate, optimize, signal
 
 from .errors import StudyError
-from .units import G, UNITS
+from .units import UNITS, G
 
 Array = npt.NDArray[np.float64]
 
@@ -88,7 +88,8 @@ def unit_scale(unit: str, dimension: str) -> float | None:
 
 
 def known_units(dimension: str) -> list[str]:
-    return sorted({u for u, (_, d) in UNITS.items() if d == dimension} | set(_EXTRA.get(dimension, {})))
+    own = {u for u, (_, d) in UNITS.items() if d == dimension}
+    return sorted(own | set(_EXTRA.get(dimension, {})))
 
 
 _NAME_UNIT = re.compile(r"^\s*(?P<name>.*?)\s*(?:[\[(](?P<unit>[^\])]*)[\])])?\s*$")
@@ -290,7 +291,8 @@ def _parse_lvm(path, lines):
     if head and head[-1].lower() == "comment":
         head = head[:-1]
     if not head or head[0].lower() != "x_value":
-        _fail(path, k + 1, f"expected the column heading row starting with 'X_Value', got {lines[k][:60]!r}")
+        _fail(path, k + 1, f"expected the column heading row starting with 'X_Value', "
+                           f"got {lines[k][:60]!r}")
     names, units = zip(*(_split_name(c) for c in head), strict=True)
     names, units = list(names), list(units)
     units[0] = units[0] or "s"
@@ -381,7 +383,12 @@ def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, s
     if "time" in found:
         t = found["time"]
     else:
-        rate = sample_rate or (float(meta["sample_rate"].split()[0]) if "sample_rate" in meta else None)
+        rate = sample_rate
+        if rate is None and "sample_rate" in meta:
+            try:
+                rate = float(meta["sample_rate"].split()[0])
+            except ValueError:
+                _fail(path, None, f"sample_rate = {meta['sample_rate']!r} is not a number")
         if dx is None and rate is None:
             _fail(path, first_line - 1, "no time column (e.g. 'time [s]'), no Delta_X and no "
                                         "sample_rate: the sampling is unknown")
@@ -1102,7 +1109,8 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
         wn = TWO_PI * fr
         wd = wn * math.sqrt(1 - zeta * zeta)
         tb = float(press.geometry.theta_bdc)
-        ks = np.arange(math.floor((theta[0] - tb) / TWO_PI), math.ceil((theta[-1] - tb) / TWO_PI) + 1)
+        ks = np.arange(math.floor((theta[0] - tb) / TWO_PI),
+                       math.ceil((theta[-1] - tb) / TWO_PI) + 1)
         for k in ks:
             tk = float(np.interp(tb + TWO_PI * k, theta, t, left=np.nan, right=np.nan))
             if not np.isfinite(tk):
@@ -1219,7 +1227,7 @@ def format_summary(res: dict) -> str:
              f"{rec['duration']:.3f} s, channels {list(rec['channels'])}",
              f"crank motion from the {m['source']}: {m['cycles']} complete cycles, mean speed "
              f"{m['mean_speed_rpm']:.2f} rpm (model {m['model_speed_rpm']:.2f} rpm), speed "
-             f"fluctuation {np.mean(m['speed_fluctuation']) if m['speed_fluctuation'] else float('nan'):.4f}, "
+             f"fluctuation {np.mean(m['speed_fluctuation'] or [np.nan]):.4f}, "
              f"phase offset {m['offset_deg']:.3f} deg"]
     for k, c in res["comparison"].items():
         lines.append(f"{k:>13}: RMS {c['rms_pct']:.2f} %, peak {c['peak_pct']:.2f} % of the "
