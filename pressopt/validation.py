@@ -1082,6 +1082,7 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
                         gain_s: float = 1.0, zero_s: float = 0.0, gain_a: float = 1.0,
                         zero_a: float = 0.0, resonance: tuple[float, float, float] | None = None,
                         counts_per_rev: int | None = None, encoder_offset: float = 0.0,
+                        speed_harmonics: tuple[tuple[int, float, float], ...] = (),
                         seed: int = 0) -> tuple[Recording, Truth]:
     """A recording of the model ``press`` with a known motion, sensors and vibration.
 
@@ -1091,7 +1092,9 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
     ``noise_s`` [m]; the accelerometer ``gain_a (a + resonance) + zero_a`` plus ``noise_a``
     [m/s^2], where ``resonance = (frequency [Hz], damping ratio, amplitude [m/s^2])`` is a
     damped mode struck at every BDC. An encoder (``counts_per_rev``) counts
-    ``floor((theta + encoder_offset) cpr / 2 pi)``.
+    ``floor((theta + encoder_offset) cpr / 2 pi)``. ``speed_harmonics`` adds terms
+    ``(order k, relative amplitude A, phase)`` to the speed, ``w A cos(k w t + phase)`` (the
+    load of several stations fluctuates the speed several times a revolution).
     """
     rng = np.random.default_rng(seed)
     w = float(press.omega)
@@ -1101,6 +1104,11 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
     theta = theta0 + w * t + amp * np.sin(ph)
     omega = w * (1.0 + amp * np.cos(ph))
     tdd = -w * w * amp * np.sin(ph)
+    for k, ak, phk in speed_harmonics:
+        arg = k * w * t + phk
+        theta = theta + ak / k * np.sin(arg)
+        omega = omega + w * ak * np.cos(arg)
+        tdd = tdd - k * w * w * ak * np.sin(arg)
     s, s1, s2 = _model_s(press.geometry, theta, 2)
     a = s2 * omega**2 + s1 * tdd
     vib = np.zeros_like(t)

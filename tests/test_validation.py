@@ -323,3 +323,19 @@ def test_validate_command_names_the_bad_line(tmp_path, capsys):
     bad.write_text(HEAD + "0,1,2\n0.001,1,2\n0.0005,1,2\n0.002,1,2\n")
     assert main(["validate", str(ROOT / "studies" / "paper.toml"), str(bad)]) == 2
     assert "bad.csv, line 4: time is not increasing" in capsys.readouterr().err
+
+
+def test_large_fluctuation_with_a_third_order_term():
+    """18 % once a revolution plus 3 % three times a revolution (three stations' loads; the
+    paper's press with a 0.5 kW motor fluctuates by about 19 % in pressopt.forward): the
+    recovered speed follows, and the acceleration model at the measured speed stays within
+    the accelerometer noise (0.2 m/s^2 = 0.47 % of the peak)."""
+    rec, truth = synthetic_recording(BASE, duration=12 * 0.24, fs=FS, fluctuation=0.18,
+                                     speed_harmonics=((3, 0.03, 1.0),), seed=6)
+    m = crank_motion(rec, BASE)
+    i = _interior(rec, m)
+    err = (m.speed(rec.t) - truth.omega)[i]
+    assert np.sqrt(np.mean(err**2)) < 5e-3 * W
+    true_delta = (truth.omega.max() - truth.omega.min()) / W
+    assert np.mean(m.speed_fluctuation()) == pytest.approx(true_delta, abs=0.01)
+    assert compare(rec, BASE, m)["acceleration"].rms_pct.mean() < 0.8
