@@ -339,3 +339,42 @@ def test_large_fluctuation_with_a_third_order_term():
     true_delta = (truth.omega.max() - truth.omega.min()) / W
     assert np.mean(m.speed_fluctuation()) == pytest.approx(true_delta, abs=0.01)
     assert compare(rec, BASE, m)["acceleration"].rms_pct.mean() < 0.8
+
+
+def test_calibration_intervals_cover_the_truth():
+    """Over 20 noise draws the 95 % intervals hold the true values about 95 % of the time
+    (at least 16 of 20: binomial, P(X < 16) = 1.6 % at p = 0.95)."""
+    true = Press(r=0.050, l=0.210, e=0.004, omega=W)
+    hits = dict.fromkeys(("e", "l", "gain", "zero", "phase"), 0)
+    for seed in range(20):
+        rec, truth = synthetic_recording(true, duration=3 * 0.24, fs=FS, noise_s=5e-5,
+                                         gain_s=GAIN_S, zero_s=ZERO_S, counts_per_rev=4096,
+                                         encoder_offset=0.4, seed=100 + seed)
+        cal = calibrate(rec, BASE)
+        for name in hits:
+            lo, hi = cal.interval(name, 0.95)
+            hits[name] += lo <= truth.params[name] <= hi
+    assert min(hits.values()) >= 16, hits
+
+
+def test_crank_angle_channel(tmp_path):
+    rec, truth = synthetic_recording(BASE, duration=4 * 0.24, fs=FS, seed=8)
+    path = write_csv(tmp_path / "a.csv", rec.t,
+                     {"crank angle": (np.mod(truth.theta - 0.3, 2 * np.pi), "deg"),
+                      "acceleration": (rec.acceleration, "m/s^2")}, digits=9)
+    back = read_recording(path)
+    m = crank_motion(back, BASE, offset=-0.3)  # the sensor reads 0.3 rad short of TDC's
+    assert m.source == "angle"
+    i = _interior(back, m)
+    assert np.max(np.abs(m.angle(back.t) - truth.theta)[i]) < 1e-4
+    assert len(compare(back, BASE, m)) == 1  # acceleration only
+
+
+def test_motion_needs_an_angle_or_a_displacement():
+    rec, _ = synthetic_recording(BASE, duration=4 * 0.24, fs=FS)
+    rec.displacement = None
+    with pytest.raises(RecordingError, match="needs an encoder, a crank-angle or a displacement"):
+        crank_motion(rec, BASE)
+    short, _ = synthetic_recording(BASE, duration=0.3, fs=FS)
+    with pytest.raises(RecordingError, match="revolutions recorded"):
+        crank_motion(short, BASE)
