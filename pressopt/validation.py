@@ -734,20 +734,27 @@ def _gauss_newton(fun, jac, x, max_iter: int = 50, tol: float = 1e-10):
 
 
 # ----- model at the measured motion -------------------------------------------------------------
-def model_signals(press, motion: CrankMotion, t) -> dict[str, Array]:
+def model_signals(press, motion: CrankMotion, t, torque: bool = False) -> dict[str, Array]:
     """Slide displacement, velocity and acceleration of the model at the measured motion.
 
     ``v = s' theta_dot``, ``a = s'' theta_dot^2 + s' theta_ddot`` with the geometric
-    derivatives of station 0 (MODEL.md), so a speed that varies is handled.
+    derivatives of station 0 (MODEL.md), so a speed that varies is handled. With
+    ``torque``, also the crank torque of the inverse dynamics at the measured
+    ``theta``, ``theta_dot`` and ``theta_ddot`` (:meth:`Press.response`, flywheel included).
     """
     t = np.asarray(t, dtype=float)
     th, w, wd = motion.angle(t), motion.speed(t), motion.acceleration(t)
     s, s1, s2 = _model_s(press.geometry, th, 2)
-    return {"theta": th, "displacement": s, "velocity": s1 * w,
-            "acceleration": s2 * w**2 + s1 * wd}
+    out = {"theta": th, "displacement": s, "velocity": s1 * w,
+           "acceleration": s2 * w**2 + s1 * wd}
+    if torque:
+        flat = press.response(th.ravel(), psi_dot=w.ravel(), psi_ddot=wd.ravel()).torque
+        out["torque"] = np.reshape(flat, th.shape)
+    return out
 
 
-_SIGNAL_UNITS = {"displacement": "m", "acceleration": "m/s^2", "velocity": "m/s"}
+_SIGNAL_UNITS = {"displacement": "m", "acceleration": "m/s^2", "velocity": "m/s",
+                 "torque": "N*m"}
 
 
 @dataclass
@@ -831,7 +838,7 @@ def _on_angle(rec_t: Array, x: Array, motion: CrankMotion, ks: Array, n: int):
 
 
 def compare(rec: Recording, press, motion: CrankMotion | None = None, n_angles: int = 360,
-            signals: tuple[str, ...] = ("displacement", "acceleration"),
+            signals: tuple[str, ...] = ("displacement", "acceleration", "torque"),
             zero_offset: bool = True) -> dict[str, SignalComparison]:
     """Measured signals against the model of the same drive at the measured speed.
 
@@ -855,7 +862,8 @@ def compare(rec: Recording, press, motion: CrankMotion | None = None, n_angles: 
         if name == "displacement" and motion.gain is not None and motion.gain < 0:
             x = -x  # a sensor reading the height: turned to the model's s (down)
         grid, tt, meas = _on_angle(rec.t, x, motion, ks, n_angles)
-        mod = model_signals(press, motion, tt.ravel())[name].reshape(tt.shape)
+        mod = model_signals(press, motion, tt.ravel(), torque=name == "torque")[name]
+        mod = mod.reshape(tt.shape)
         zero = float(np.mean(meas - mod)) if zero_offset else 0.0
         out[name] = SignalComparison(name, _SIGNAL_UNITS[name], grid, ks, meas - zero, mod,
                                      float(np.max(np.abs(mod))), zero)
@@ -1083,6 +1091,7 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
                         zero_a: float = 0.0, resonance: tuple[float, float, float] | None = None,
                         counts_per_rev: int | None = None, encoder_offset: float = 0.0,
                         speed_harmonics: tuple[tuple[int, float, float], ...] = (),
+                        noise_torque: float | None = None,
                         seed: int = 0) -> tuple[Recording, Truth]:
     """A recording of the model ``press`` with a known motion, sensors and vibration.
 
@@ -1094,7 +1103,9 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
     damped mode struck at every BDC. An encoder (``counts_per_rev``) counts
     ``floor((theta + encoder_offset) cpr / 2 pi)``. ``speed_harmonics`` adds terms
     ``(order k, relative amplitude A, phase)`` to the speed, ``w A cos(k w t + phase)`` (the
-    load of several stations fluctuates the speed several times a revolution).
+    load of several stations fluctuates the speed several times a revolution). With
+    ``noise_torque`` [N m] a crankshaft torque sensor reads the model's crank torque
+    (:meth:`Press.response` at the motion) plus that noise.
     """
     rng = np.random.default_rng(seed)
     w = float(press.omega)
@@ -1134,8 +1145,13 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
     channels = {"time": t, "displacement": disp, "acceleration": acc}
     if enc is not None:
         channels["encoder"] = enc
+    torque = None
+    if noise_torque is not None:
+        torque = press.response(theta, psi_dot=omega, psi_ddot=tdd).torque
+        torque = np.reshape(torque, t.shape) + rng.normal(0.0, noise_torque, t.size)
+        channels["torque"] = torque
     rec = Recording("synthetic", t, displacement=disp, acceleration=acc, encoder=enc,
-                    counts_per_rev=counts_per_rev, channels=channels)
+                    counts_per_rev=counts_per_rev, torque=torque, channels=channels)
     params = {"r": float(press.r), "l": float(press.l), "e": float(press.e), "gain": gain_s,
               "zero": zero_s, "phase": encoder_offset}
     return rec, Truth(theta, omega, tdd, s, a, vib, theta0, encoder_offset, params)
@@ -1304,7 +1320,8 @@ def validation_figures(press, rec: Recording, res: dict) -> list:
 
     motion, comps = res["_motion"], res["_comparisons"]
     figs = []
-    scale = {"displacement": (1e3, "mm"), "acceleration": (1.0, "m/s^2")}
+    scale = {"displacement": (1e3, "mm"), "acceleration": (1.0, "m/s^2"),
+             "torque": (1.0, "N m")}
     for name, c in comps.items():
         k, unit = scale[name]
         deg = np.degrees(c.theta)

@@ -378,3 +378,18 @@ def test_motion_needs_an_angle_or_a_displacement():
     short, _ = synthetic_recording(BASE, duration=0.3, fs=FS)
     with pytest.raises(RecordingError, match="revolutions recorded"):
         crank_motion(short, BASE)
+
+
+def test_crank_torque_against_the_inverse_dynamics_at_the_measured_speed():
+    """The paper study's drive (three stations with loads, masses, friction, flywheel): a
+    crankshaft torque sensor (noise 2 N m) against Press.response at the measured motion.
+    The blanking breakthrough is steep in angle, so the peak deviation sits there."""
+    from pressopt.study import load_study
+
+    press = load_study(ROOT / "studies" / "paper.toml").press()
+    rec, _ = synthetic_recording(press, duration=6 * 0.24, fs=FS, fluctuation=0.08,
+                                 noise_torque=2.0, counts_per_rev=4096, seed=9)
+    c = compare(rec, press, crank_motion(rec, press))["torque"]
+    assert c.unit == "N*m"
+    assert c.rms_pct.mean() < 1.0
+    assert np.median(np.abs(c.deviation)) < 2.0 * 2.0  # within twice the noise, mostly
