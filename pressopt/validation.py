@@ -39,7 +39,8 @@ from .units import UNITS, G
 Array = npt.NDArray[np.float64]
 
 __all__ = [
-    "RecordingError", "Recording", "read_recording", "write_csv", "CrankMotion", "crank_motion",
+    "RecordingError", "Recording", "read_recording", "write_csv", "write_lvm", "CrankMotion",
+    "crank_motion",
     "SignalComparison", "compare", "model_signals", "Spectrum", "spectrum", "model_harmonics",
     "Calibration", "calibrate", "Truth", "synthetic_recording",
 ]
@@ -449,6 +450,38 @@ def write_csv(path: str | Path, t: Array, columns: dict[str, tuple[Array, str]],
     path.write_text("\n".join(out) + "\n")
     return path
 
+
+
+def write_lvm(path: str | Path, t: Array, columns: dict[str, tuple[Array, str]],
+              operator: str = "pressopt", digits: int = 6) -> Path:
+    """Write a recording as a one-segment LabVIEW text measurement file (``.lvm``).
+
+    ``columns`` maps a channel name to ``(SI values, unit written)``; the units go in the
+    ``Y_Unit_Label`` row, the sampling in ``X0`` and ``Delta_X``, the time in ``X_Value``.
+    """
+    path = Path(path)
+    n = len(columns)
+    dt = float(np.median(np.diff(t)))
+    rep = lambda v: "\t".join([v] * n)  # noqa: E731
+    head = ["LabVIEW Measurement\t", "Writer_Version\t2", "Reader_Version\t2",
+            "Separator\tTab", "Decimal_Separator\t.", "Multi_Headings\tNo",
+            "X_Columns\tOne", "Time_Pref\tRelative", f"Operator\t{operator}",
+            "***End_of_Header***\t", "", f"Channels\t{n}\t",
+            f"Samples\t{rep(str(len(t)))}\t",
+            "Y_Unit_Label\t" + "\t".join(u for _, u in columns.values()) + "\t",
+            f"X_Dimension\t{rep('Time')}\t", f"X0\t{rep(f'{t[0]:.16E}')}\t",
+            f"Delta_X\t{rep(f'{dt:.9g}')}\t", "***End_of_Header***\t" + "\t" * n,
+            "X_Value\t" + "\t".join(columns) + "\tComment"]
+    cols = [np.asarray(t)]
+    for name, (v, u) in columns.items():
+        q = _quantity(name)
+        scale = unit_scale(u, QUANTITIES[q][0]) if q else 1.0
+        cols.append(np.asarray(v) / scale)
+    fmt = ["%.9g"] + [f"%.{digits}g"] * n
+    body = ["\t".join(f % x for f, x in zip(fmt, row, strict=True))
+            for row in np.column_stack(cols)]
+    path.write_text("\n".join(head + body) + "\n")
+    return path
 
 # ----- crank motion ---------------------------------------------------------------------------
 @dataclass

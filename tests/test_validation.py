@@ -393,3 +393,19 @@ def test_crank_torque_against_the_inverse_dynamics_at_the_measured_speed():
     assert c.unit == "N*m"
     assert c.rms_pct.mean() < 1.0
     assert np.median(np.abs(c.deviation)) < 2.0 * 2.0  # within twice the noise, mostly
+
+
+def test_bench_example_lvm_without_encoder():
+    """studies/recordings/bench.lvm: the same run, analogue channels only; the crank motion
+    comes from the displacement (crank 0.5 rad after TDC at t = 0)."""
+    path = ROOT / "studies" / "recordings" / "bench.lvm"
+    assert path.stat().st_size < 200_000
+    rec = read_recording(path)
+    assert rec.fs == pytest.approx(FS) and rec.encoder is None
+    m = crank_motion(rec, BASE)
+    assert m.source == "displacement"
+    assert m.offset == pytest.approx(0.5, abs=0.01)
+    assert m.gain == pytest.approx(1.01, abs=2e-3)
+    assert np.mean(m.speed_fluctuation()) == pytest.approx(0.04, abs=0.006)
+    csv = read_recording(ROOT / "studies" / "recordings" / "bench.csv")
+    np.testing.assert_allclose(rec.displacement, csv.displacement, rtol=1e-5)

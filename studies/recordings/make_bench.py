@@ -1,4 +1,4 @@
-"""Write ``bench.csv``: a small synthetic bench recording of the source study's baseline drive.
+"""Write ``bench.csv`` and ``bench.lvm``: a small synthetic recording of the study's baseline.
 
 The baseline of ``studies/paper.toml`` (r 50 mm, l 200 mm, e 6 mm, 250 rpm) runs four
 revolutions, sampled at 2 kHz as on the study's bench (an NI USB-6009 board): a linear
@@ -16,7 +16,7 @@ import math
 from pathlib import Path
 
 from pressopt.press import Press
-from pressopt.validation import synthetic_recording, write_csv
+from pressopt.validation import synthetic_recording, write_csv, write_lvm
 
 HERE = Path(__file__).resolve().parent
 CPR = 2048
@@ -29,6 +29,10 @@ def main() -> Path:
         noise_a=0.3, gain_s=1.01, zero_s=2.5e-3, gain_a=0.98, zero_a=0.0,
         resonance=(180.0, 0.02, 5.0), counts_per_rev=CPR, encoder_offset=math.radians(-20.0),
         seed=7)
+    # the LabVIEW file holds the two analogue channels (the encoder went to a counter input)
+    write_lvm(HERE / "bench.lvm", rec.t, {"Displacement": (rec.displacement, "mm"),
+                                          "Acceleration": (rec.acceleration, "m/s^2")},
+              operator="bench")
     return write_csv(
         HERE / "bench.csv", rec.t,
         {"displacement": (rec.displacement, "mm"), "acceleration": (rec.acceleration, "m/s^2"),
