@@ -42,7 +42,7 @@ __all__ = [
     "RecordingError", "Recording", "read_recording", "write_csv", "write_lvm", "CrankMotion",
     "crank_motion",
     "SignalComparison", "compare", "model_signals", "Spectrum", "spectrum", "model_harmonics",
-    "Calibration", "calibrate", "Truth", "synthetic_recording",
+    "Calibration", "calibrate", "calibrate_torque", "Truth", "synthetic_recording",
 ]
 
 TWO_PI = 2.0 * np.pi
@@ -1101,6 +1101,62 @@ def calibrate(rec: Recording, press, motion: CrankMotion | None = None,
                        n, bool(sol.success), str(sol.message))
 
 
+
+TORQUE_PARAMETERS = ("friction", "flywheel", "torque_zero")
+
+
+def calibrate_torque(rec: Recording, press, motion: CrankMotion | None = None,
+                     params: tuple[str, ...] = TORQUE_PARAMETERS) -> Calibration:
+    """Fit friction, flywheel inertia and the torque sensor's zero to a crank torque channel.
+
+    Model: ``T(t) = T_model(theta, theta_dot, theta_ddot; k_f friction, J_f) + zero`` with
+    the inverse dynamics of :meth:`Press.response` at the measured motion. ``friction`` is
+    ``k_f``, one factor on all the friction coefficients of the press (1 = as in the study),
+    ``flywheel`` the flywheel inertia [kg m^2] (it shows only where the speed fluctuates),
+    ``torque_zero`` [N m]. Confidence intervals as :func:`calibrate`.
+    """
+    from dataclasses import fields, replace
+
+    bad = [p for p in params if p not in TORQUE_PARAMETERS]
+    if bad:
+        raise StudyError(f"unknown torque calibration parameters {bad}; known: "
+                         f"{TORQUE_PARAMETERS}")
+    if rec.torque is None:
+        raise RecordingError(f"{rec.path}: torque calibration needs a crank torque channel")
+    motion = motion or crank_motion(rec, press)
+    th, w, wd = motion.angle(rec.t), motion.speed(rec.t), motion.acceleration(rec.t)
+    fr = press.friction
+    coef = ("main_bearing", "crank_pin", "wrist_pin", "guide")
+    top = max(float(getattr(fr, c)) for c in coef)
+    base = {"friction": 1.0, "flywheel": float(press.masses.flywheel), "torque_zero": 0.0}
+    assert {f.name for f in fields(fr)} >= set(coef)
+
+    def model(x):
+        v = dict(base)
+        v.update(zip(params, x, strict=True))
+        f = replace(fr, **{c: v["friction"] * float(getattr(fr, c)) for c in coef})
+        p = press.with_(friction=f, masses=replace(press.masses, flywheel=v["flywheel"]))
+        return np.reshape(p.response(th, psi_dot=w, psi_ddot=wd).torque, th.shape) \
+            + v["torque_zero"]
+
+    def fun(x):
+        return model(x) - rec.torque
+
+    x0 = np.array([base[p] for p in params])
+    hi = {"friction": 1.0 / top if top > 0 else np.inf, "flywheel": np.inf, "torque_zero": np.inf}
+    lo = {"friction": 0.0, "flywheel": 0.0, "torque_zero": -np.inf}
+    scale = np.array([{"friction": 0.1, "flywheel": 0.01 + 0.1 * base["flywheel"],
+                       "torque_zero": 1.0}[p] for p in params])
+    sol = optimize.least_squares(fun, x0, x_scale=scale, method="trf", diff_step=1e-6,
+                                 bounds=([lo[p] for p in params], [hi[p] for p in params]))
+    n, k = len(rec.t), len(params)
+    sigma2 = float(np.sum(sol.fun**2) / (n - k))
+    cov = np.linalg.pinv(sol.jac.T @ sol.jac) * sigma2
+    se = np.sqrt(np.diag(cov))
+    return Calibration(tuple(params), dict(zip(params, map(float, sol.x), strict=True)),
+                       dict(zip(params, map(float, se), strict=True)), cov, math.sqrt(sigma2),
+                       n, bool(sol.success), str(sol.message))
+
 # ----- synthetic recordings ---------------------------------------------------------------------
 @dataclass
 class Truth:
@@ -1273,6 +1329,11 @@ def validate(press, rec: Recording, knots_per_rev: int = 12, calibration: bool =
         out["calibration"] = {k: {"value": cal.x[k], "stderr": cal.stderr[k],
                                   "ci95": list(cal.interval(k))} for k in cal.names}
         out["calibration"]["_sigma"] = cal.sigma
+    if calibration and rec.torque is not None:
+        cal = calibrate_torque(rec, press, motion)
+        out.setdefault("calibration", {}).update(
+            {k: {"value": cal.x[k], "stderr": cal.stderr[k], "ci95": list(cal.interval(k))}
+             for k in cal.names})
     out["_motion"], out["_comparisons"] = motion, comps
     return out
 
@@ -1302,7 +1363,8 @@ def format_summary(res: dict) -> str:
         for k, v in res["calibration"].items():
             if not k.startswith("_"):
                 lo, hi = v["ci95"]
-                u = {"e": "m", "l": "m", "r": "m", "zero": "m", "phase": "rad"}.get(k, "")
+                u = {"e": "m", "l": "m", "r": "m", "zero": "m", "phase": "rad",
+                     "flywheel": "kg*m^2", "torque_zero": "N*m"}.get(k, "")
                 lines.append(f"  calibration: {k} = {v['value']:.6g} +- {v['stderr']:.2g} {u} "
                              f"(95 %: {lo:.6g} .. {hi:.6g})")
     lines += [f"  source study: {n}" for n in res["claim"]]
@@ -1318,7 +1380,8 @@ def cli_arguments(p) -> None:
     p.add_argument("--knots-per-rev", type=int, default=12,
                    help="spline knots a revolution of the recovered crank motion (default 12)")
     p.add_argument("--calibrate", action="store_true",
-                   help="fit e, l, sensor gain and zero and the encoder phase (needs an encoder)")
+                   help="fit e, l, sensor gain and zero and the encoder phase (needs an "
+                        "encoder); with a torque channel also friction and flywheel")
     p.add_argument("--output", "-o", default=None,
                    help="folder for validation.json and validation.html (default the study's)")
     p.add_argument("--no-report", action="store_true", help="write no HTML page")

@@ -409,3 +409,24 @@ def test_bench_example_lvm_without_encoder():
     assert np.mean(m.speed_fluctuation()) == pytest.approx(0.04, abs=0.006)
     csv = read_recording(ROOT / "studies" / "recordings" / "bench.csv")
     np.testing.assert_allclose(rec.displacement, csv.displacement, rtol=1e-5)
+
+
+def test_torque_calibration_finds_friction_and_flywheel():
+    """The prototype has 1.5 x the study's friction and a 0.5 kg m^2 flywheel (study: 0.35)."""
+    from dataclasses import replace
+
+    from pressopt.study import load_study
+    from pressopt.validation import calibrate_torque
+
+    press = load_study(ROOT / "studies" / "paper.toml").press()
+    fr = press.friction
+    coef = ("main_bearing", "crank_pin", "wrist_pin", "guide")
+    true = press.with_(friction=replace(fr, **{c: 1.5 * getattr(fr, c) for c in coef}),
+                       masses=replace(press.masses, flywheel=0.5))
+    rec, _ = synthetic_recording(true, duration=6 * 0.24, fs=FS, fluctuation=0.08,
+                                 noise_torque=2.0, counts_per_rev=4096, seed=3)
+    cal = calibrate_torque(rec, press)
+    for name, value in {"friction": 1.5, "flywheel": 0.5, "torque_zero": 0.0}.items():
+        lo, hi = cal.interval(name, 0.997)
+        assert lo <= value <= hi, (name, cal.x[name], cal.stderr[name])
+    assert cal.stderr["friction"] < 0.05 and cal.stderr["flywheel"] < 0.005
