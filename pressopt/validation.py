@@ -665,20 +665,20 @@ def _motion_from_displacement(rec: Recording, geom, knots_per_rev: int) -> Crank
         raise RecordingError(f"{rec.path}: {(t[-1] - t[0]) / period:.2f} revolutions recorded; "
                              f"recovering the crank motion from the displacement needs at least "
                              f"1.5")
-    best = None
+    starts = []
     for sign in (1.0, -1.0):  # a sensor may read the height (up) instead of s (down)
         try:
-            fit = _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign)
+            starts.append(_fit_displacement(rec, geom, knots_per_rev, period, n_per, sign,
+                                            refine=False))
         except RecordingError:
-            if sign < 0 and best is not None:
-                continue
-            raise
-        if best is None or fit.residual < best.residual:
-            best = fit
-    return best
+            if sign > 0:
+                raise
+    # refine the orientation whose dead centres explain the signal better
+    sign = min(starts, key=lambda f: f[0])[1]
+    return _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign)
 
 
-def _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign):
+def _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign, refine=True):
     t, d = rec.t, rec.displacement
     win = max(5, int(n_per / 25) | 1)
     ds = sign * (signal.savgol_filter(d, win, 2) if win < len(d) else d)
@@ -730,6 +730,8 @@ def _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign):
         s, s1 = _model_s(geom, B @ x[:m], 1)
         return np.column_stack([(x[m] * s1)[:, None] * B, s, np.ones_like(s)])
 
+    if not refine:  # the cost of the start, for choosing the orientation
+        return float(np.sum(fun(np.r_[spl.c, g0, z0]) ** 2)), sign
     x, r = _gauss_newton(fun, jac, np.r_[spl.c, g0, z0])
     # number the cycles from the first TDC in the recording
     shift = TWO_PI * math.floor(float(interpolate.BSpline(knots, x[:m], 3)(t[0])) / TWO_PI)
