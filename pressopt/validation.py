@@ -504,6 +504,13 @@ class CrankMotion:
     gain: float | None = None
     zero: float | None = None
     residual: float | None = None  # RMS of the displacement fit [m]
+    angle_residual: float | None = None  # RMS of the spline fit to the recorded angle [rad]
+    knots_per_rev: int = 12
+
+    @property
+    def fit_rms(self) -> float:
+        """RMS residual of the fit that made ``theta(t)`` (angle [rad] or displacement [m])."""
+        return self.angle_residual if self.source != "displacement" else self.residual
 
     def angle(self, t) -> Array:
         return self.spline(np.asarray(t, dtype=float))
@@ -584,8 +591,16 @@ def _model_s(geom, theta, order=1):
     return [np.reshape(d, np.shape(theta)) for d in ds]
 
 
-def crank_motion(rec: Recording, press, knots_per_rev: int = 12, offset: float | None = None,
-                 fit_offset: bool = True) -> CrankMotion:
+KNOTS_PER_REV = (4, 6, 8, 12, 16)  # the candidates of knots_per_rev="auto"
+
+
+def _bic(n: int, k: int, rms: float) -> float:
+    """Bayesian information criterion of a least-squares fit (Schwarz 1978)."""
+    return n * math.log(max(rms, 1e-300) ** 2) + k * math.log(n)
+
+
+def crank_motion(rec: Recording, press, knots_per_rev: int | str = "auto",
+                 offset: float | None = None, fit_offset: bool = True) -> CrankMotion:
     """Crank angle from TDC and crank speed over the recording.
 
     With an encoder (or crank-angle) channel the recorded angle is smoothed by a cubic
@@ -602,9 +617,20 @@ def crank_motion(rec: Recording, press, knots_per_rev: int = 12, offset: float |
     rec : Recording
     press : Press
         The model of the drive (station 0's geometry is used).
-    knots_per_rev : int
-        Spline knots per revolution: the finest speed variation followed.
+    knots_per_rev : int or "auto"
+        Spline knots per revolution: the finest speed variation followed. ``"auto"`` picks
+        the one of ``KNOTS_PER_REV`` with the smallest Bayesian information criterion, so a
+        noisy sensor gets a stiffer spline and a fast fluctuation a finer one.
     """
+    if knots_per_rev == "auto":
+        best = None
+        for kpr in KNOTS_PER_REV:
+            m = crank_motion(rec, press, kpr, offset, fit_offset)
+            bic = _bic(len(rec.t), len(m.spline.c), m.fit_rms)
+            if best is None or bic < best[0]:
+                best = (bic, m)
+        return best[1]
+    knots_per_rev = int(knots_per_rev)
     geom = press.geometry
     t = rec.t
     if rec.encoder is not None or rec.angle is not None:
@@ -618,6 +644,7 @@ def crank_motion(rec: Recording, press, knots_per_rev: int = 12, offset: float |
             raw = -raw
         period = TWO_PI * (t[-1] - t[0]) / (raw[-1] - raw[0])
         spl = _lsq(t, raw, _knots(t[0], t[-1], period, knots_per_rev))
+        angle_rms = float(np.sqrt(np.mean((spl(t) - raw) ** 2)))
         off = 0.0 if offset is None else float(offset)
         gain = zero = res = None
         if offset is None and fit_offset and rec.displacement is not None:
@@ -626,7 +653,7 @@ def crank_motion(rec: Recording, press, knots_per_rev: int = 12, offset: float |
         c = spl.c.copy()
         c -= off  # a B-spline's coefficients sum to the function: shifting them shifts theta
         return CrankMotion(interpolate.BSpline(spl.t, c, 3), t[0], t[-1], source, off,
-                           gain, zero, res)
+                           gain, zero, res, angle_rms, knots_per_rev)
     if rec.displacement is None:
         raise RecordingError(f"{rec.path}: the crank motion needs an encoder, a crank-angle or a "
                              f"displacement channel")
@@ -736,8 +763,9 @@ def _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign, refine=True
     # number the cycles from the first TDC in the recording
     shift = TWO_PI * math.floor(float(interpolate.BSpline(knots, x[:m], 3)(t[0])) / TWO_PI)
     spl = interpolate.BSpline(knots, x[:m] - shift, 3)
+    rms = float(np.sqrt(np.mean(r**2)))
     return CrankMotion(spl, t[0], t[-1], "displacement", float(spl(t[0])), float(x[m]),
-                       float(x[m + 1]), float(np.sqrt(np.mean(r**2))))
+                       float(x[m + 1]), rms, None, knots_per_rev)
 
 
 def _gauss_newton(fun, jac, x, max_iter: int = 50, tol: float = 1e-10):
@@ -1291,7 +1319,7 @@ def claim_notes(press, comparisons: dict[str, SignalComparison] | None = None,
     return notes
 
 
-def validate(press, rec: Recording, knots_per_rev: int = 12, calibration: bool = False,
+def validate(press, rec: Recording, knots_per_rev: int | str = "auto", calibration: bool = False,
              orders: int = 20) -> dict:
     """Everything at once: motion, comparison, spectrum, optional calibration (JSON-able)."""
     motion = crank_motion(rec, press, knots_per_rev=knots_per_rev)
@@ -1303,7 +1331,7 @@ def validate(press, rec: Recording, knots_per_rev: int = 12, calibration: bool =
         "motion": {"source": motion.source, "offset_deg": math.degrees(motion.offset),
                    "mean_speed_rpm": motion.mean_speed * 30 / math.pi,
                    "model_speed_rpm": float(press.omega) * 30 / math.pi,
-                   "cycles": len(motion.cycles),
+                   "cycles": len(motion.cycles), "knots_per_rev": motion.knots_per_rev,
                    "speed_fluctuation": [float(x) for x in motion.speed_fluctuation()],
                    "first_tdc_s": float(motion.tdc_times[0]) if len(motion.cycles) else None,
                    "sensor_gain": motion.gain, "sensor_zero_mm":
@@ -1379,8 +1407,9 @@ def cli_arguments(p) -> None:
     p.add_argument("recording", metavar="RECORDING", help="a bench recording (.csv or .lvm)")
     p.add_argument("--counts-per-rev", type=float, default=None,
                    help="encoder counts per crank revolution (else from the file header)")
-    p.add_argument("--knots-per-rev", type=int, default=12,
-                   help="spline knots a revolution of the recovered crank motion (default 12)")
+    p.add_argument("--knots-per-rev", default="auto",
+                   help="spline knots a revolution of the recovered crank motion (default "
+                        "auto: the smallest BIC of 4, 6, 8, 12, 16)")
     p.add_argument("--calibrate", action="store_true",
                    help="fit e, l, sensor gain and zero and the encoder phase (needs an "
                         "encoder); with a torque channel also friction and flywheel")

@@ -430,3 +430,17 @@ def test_torque_calibration_finds_friction_and_flywheel():
         lo, hi = cal.interval(name, 0.997)
         assert lo <= value <= hi, (name, cal.x[name], cal.stderr[name])
     assert cal.stderr["friction"] < 0.05 and cal.stderr["flywheel"] < 0.005
+
+
+def test_noisy_potentiometer_gets_a_stiffer_spline():
+    """0.5 mm of noise: with 12 knots a revolution the speed error is 1.2 % RMS and the
+    fluctuation reads 0.08 instead of 0.04; the BIC choice keeps both near the truth."""
+    rec, truth = synthetic_recording(BASE, duration=12 * 0.24, fs=FS, noise_s=5e-4, seed=1)
+    m = crank_motion(rec, BASE)
+    assert m.knots_per_rev <= 6
+    i = _interior(rec, m)
+    err = (m.speed(rec.t) - truth.omega)[i]
+    assert np.sqrt(np.mean(err**2)) < 5e-3 * W
+    assert np.mean(m.speed_fluctuation()) == pytest.approx(0.04, abs=0.01)
+    fine = crank_motion(rec, BASE, knots_per_rev=12)
+    assert np.mean(fine.speed_fluctuation()) > 0.06
