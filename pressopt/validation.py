@@ -18,7 +18,15 @@ piezoelectric accelerometer, an NI USB-6009 board, LabVIEW) and reports "deviati
   model), the Welch spectrum of the signal and of its residual, and the dominant frequencies:
   what lies between the harmonics is vibration the rigid model does not contain.
 - :func:`calibrate` fits the offset, rod length, sensor gain and offset and the encoder phase
-  by least squares, with confidence intervals from ``(J^T J)^-1 sigma^2``.
+  by least squares, with confidence intervals from ``(J^T J)^-1 sigma^2``;
+  :func:`calibrate_torque` fits a friction factor, the flywheel inertia and the torque
+  sensor's zero to a crank torque channel.
+- :func:`synthetic_recording` makes recordings from the model with known sensors, speed
+  fluctuation and a structural mode (the tests and ``studies/recordings/make_bench.py``);
+  :func:`validate` runs everything for ``pressopt validate STUDY.toml RECORDING``.
+
+A motor current channel is read (SI amperes) but not compared: that needs the motor's
+torque constant, which no study gives yet.
 """
 
 from __future__ import annotations
