@@ -23,6 +23,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 import numpy.typing as npt
 
+from .derivatives import DESIGN_VARIABLES
 from .dynamics import Friction, Masses, StationDynamics, norm2, sign, station_dynamics
 from .errors import ModelError
 from .loads import ProcessLoad
@@ -30,7 +31,7 @@ from .mechanism.crank_slider import CrankSlider, _check_finite
 
 Array = npt.NDArray[np.float64]
 
-__all__ = ["Press", "Station", "DriveResponse", "CycleEnergy"]
+__all__ = ["Press", "PressModel", "Station", "DriveResponse", "CycleEnergy"]
 
 TWO_PI = 2.0 * np.pi
 N_GAUSS = 20  # Gauss-Legendre nodes per panel
@@ -117,130 +118,51 @@ class CycleEnergy:
         return self.process_work / self.input_work
 
 
-@dataclass(frozen=True)
-class Press:
-    """A crank press drive with one or more crank–slider stations.
+class PressModel:
+    """What every press model shares: stations on one shaft, cycle integrals, ratings.
 
-    Parameters
-    ----------
-    r, l, e : float or array_like
-        Crank radius, rod length, offset [m] (batch of designs allowed).
-    omega : float or array_like
-        Crank speed [rad/s], > 0.
-    phi : float or array_like
-        Phase lead between successive stations [rad].
-    stations : sequence of Station
-        The die stations; default one idle station.
-    masses, friction : Masses, Friction
-        Per station (the flywheel inertia in ``masses`` once for the shaft).
+    A subclass (:class:`Press`, the closed-form crank–slider, or
+    :class:`~pressopt.linkage_press.LinkagePress`, any linkage drive) provides the
+    fields ``omega``, ``phi``, ``stations`` and
+
+    * ``slide_derivatives(theta, order)``: ``[s, ds/dtheta, ...]`` of one station at
+      its own crank angles from TDC [m/rad^k], shapes ``batch + (n,)``;
+    * ``response(theta, psi_dot, psi_ddot)``: the inverse dynamics of the drive
+      (:class:`DriveResponse`);
+    * ``stroke``, ``theta_bdc``, ``time_ratio``, ``max_pressure_angle``,
+      ``batch_shape``, ``dtype``, ``shaft_inertia``, ``design_variables``,
+      ``variable_units`` and ``real_design()``;
+    * ``_local_breakpoints()``, ``_kink_signals(theta)`` and ``_stroke_start(target, up)``
+      (a real start for Newton's method on ``s = target``).
+
+    Every method here is complex-step safe in the design.
     """
 
-    r: Array | float
-    l: Array | float
-    e: Array | float = 0.0
-    omega: Array | float = 1.0
-    phi: Array | float = 0.0
-    stations: Sequence[Station] = field(default_factory=lambda: (Station(),))
-    masses: Masses = field(default_factory=Masses)
-    friction: Friction = field(default_factory=Friction)
-
-    def __post_init__(self):
-        omega = _check_finite("crank speed omega", self.omega)
-        if np.any(np.real(omega) <= 0):
-            raise ModelError(f"crank speed omega must be > 0 rad/s, got {omega!r}")
-        _check_finite("phase angle phi", self.phi)
-        if len(self.stations) == 0:
-            raise ModelError("a press needs at least one station")
-        object.__setattr__(self, "stations", tuple(self.stations))
-        self.geometry  # noqa: B018  (validates r, l, e now)
-
-    @cached_property
-    def geometry(self) -> CrankSlider:
-        return CrankSlider(self.r, self.l, self.e)
-
-    def with_(self, **changes) -> Press:
-        """A copy with some fields replaced (``press.with_(r=0.046)``)."""
-        return replace(self, **changes)
-
-    @property
-    def batch_shape(self) -> tuple[int, ...]:
-        return np.broadcast_shapes(
-            self.geometry.batch_shape, np.shape(self.omega), np.shape(self.phi)
-        )
-
-    @property
-    def stroke(self) -> Array:
-        return self.geometry.stroke
+    STROKE_NEWTON_STEPS = 6
 
     def station_offset(self, station: Station) -> Array:
         """Angle by which a station leads station 0 [rad]."""
         return station.index * np.asarray(self.phi)
 
-    def kinematics(self, theta, station: int = 0):
-        """Slide motion of station ``station`` at station-0 angles ``theta`` from TDC.
-
-        Station ``k`` is at ``theta + k phi``; returns a
-        :class:`~pressopt.mechanism.Kinematics` (``s, v, a, j`` ...).
-        """
-        off = np.asarray(self.station_offset(self.stations[station]))[..., None]
-        return self.geometry.kinematics(np.atleast_1d(theta) + off, self.omega)
-
-    # ----- inverse dynamics ---------------------------------------------------
-    def response(self, theta, psi_dot=None, psi_ddot=0.0) -> DriveResponse:
-        """Inverse dynamics of the whole drive at station-0 angles ``theta`` from TDC.
-
-        ``psi_dot`` defaults to the constant speed ``omega``.
-        """
-        theta = np.atleast_1d(theta)
-        omega = np.asarray(self.omega)
-        wd = omega[..., None] if psi_dot is None else np.asarray(psi_dot)
-        if np.any(np.real(wd) <= 0):
-            raise ModelError("the crank speed psi_dot must stay > 0 rad/s")
-        stations = []
-        for st in self.stations:
-            off = np.asarray(self.station_offset(st))[..., None]
-            stations.append(
-                station_dynamics(
-                    self.geometry, self.masses, self.friction, st.load, theta + off, wd, psi_ddot
-                )
-            )
-        R_O = sum(s.main_bearing_force for s in stations)
-        load = norm2(*R_O)
-        fr = self.friction
-        t_fric = fr.main_bearing * fr.main_bearing_radius * load * sign(wd)
-        torque = sum(s.torque for s in stations) + t_fric + self.masses.flywheel * np.asarray(
-            psi_ddot
-        )
-        return DriveResponse(
-            theta=np.broadcast_to(theta, torque.shape),
-            omega=omega,
-            stations=stations,
-            torque=torque,
-            main_bearing_force=R_O,
-            main_bearing_friction_power=fr.main_bearing * fr.main_bearing_radius * load * np.sqrt(
-                wd * wd
-            ),
-        )
-
     def effective_inertia(self, theta) -> Array:
         """``J(psi)``: kinetic energy = ``J psi_dot^2 / 2`` [kg m^2] at station-0 angles."""
         resp = self.response(theta)
-        return self.masses.flywheel + sum(s.effective_inertia for s in resp.stations)
+        return self.shaft_inertia + sum(s.effective_inertia for s in resp.stations)
 
     # ----- quadrature over one cycle -----------------------------------------
     def breakpoints(self) -> Array:
         """Station-0 angles in ``[0, 2 pi)`` where an integrand may kink [rad].
 
-        Shape ``batch + (n_break,)``, unsorted, analytic in the design.
+        Shape ``batch + (n_break,)``, unsorted, analytic in the design: the
+        drive's own kinks (:meth:`_local_breakpoints`, at each station's angles)
+        and the knots of each station's load profile.
         """
-        cs = self.geometry
         pts = []
         for st in self.stations:
             off = self.station_offset(st)
-            local = [0.0 * cs.psi_tdc, cs.theta_bdc, np.pi / 2 - cs.psi_tdc,
-                     1.5 * np.pi - cs.psi_tdc]
+            local = list(self._local_breakpoints())
             if st.load is not None:
-                hs = [h for h in st.load.knots if 0.0 < h < np.real(cs.stroke).min()]
+                hs = [h for h in st.load.knots if 0.0 < h < np.real(self.stroke).min()]
                 if hs:  # all knots of the profile in one vectorised root solve
                     ang = self.downstroke_angle(np.array(hs))
                     local += [ang[..., i] for i in range(len(hs))]
@@ -265,27 +187,18 @@ class Press:
         return self._stroke_angle(height, up=True)
 
     def _stroke_angle(self, height, up: bool) -> Array:
-        cs = self.geometry
         h = np.asarray(height)
         scalar = h.ndim == 0
         h = np.atleast_1d(h)
-        target = cs.stroke[..., None] - h
+        target = self.stroke[..., None] - h
         if np.any(np.real(h) < 0) or np.any(np.real(target) < 0):
             raise ModelError(
-                f"height {height!r} m is outside the stroke [0, {np.real(cs.stroke).min()!r}] m"
+                f"height {height!r} m is outside the stroke [0, {np.real(self.stroke).min()!r}] m"
             )
-        real_cs = CrankSlider(np.real(cs.r), np.real(cs.l), np.real(cs.e))
-        bdc = np.real(cs.theta_bdc)[..., None] + np.zeros(np.shape(target))
-        lo, hi = (bdc, bdc * 0 + TWO_PI) if up else (bdc * 0, bdc)
-        for _ in range(40):  # s rises on [0, theta_bdc] and falls on [theta_bdc, 2 pi]
-            mid = 0.5 * (lo + hi)
-            below = real_cs.geometry(mid, order=0)[1][0] < np.real(target)
-            if up:
-                below = ~below
-            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
-        th = (0.5 * (lo + hi)).astype(np.result_type(cs.r, target, float))
-        for _ in range(6):  # Newton: quadratic from a 1e-12 start
-            _, ds, _, _ = cs.geometry(th, order=1)
+        th = self._stroke_start(np.real(target), up).astype(np.result_type(self.dtype,
+                                                                          target, float))
+        for _ in range(self.STROKE_NEWTON_STEPS):  # quadratic from a close start
+            ds = self.slide_derivatives(th, 1)
             th = th - (ds[0] - target) / ds[1]
         return th[..., 0] if scalar else th
 
@@ -329,13 +242,6 @@ class Press:
         shape = nodes.shape[:-2] + (-1,)
         return nodes.reshape(shape), weights.reshape(shape)
 
-    def _kink_signals(self, theta) -> list[Array]:
-        resp = self.response(theta)
-        out = [resp.torque]
-        if self.friction.guide > 0:
-            out += [s.guide_force for s in resp.stations]
-        return out
-
     def _kink_angles(self, nodes, n_gauss: int) -> Array:
         """Zeros of the kink signals between consecutive nodes, ``batch + (n_roots,)``.
 
@@ -346,8 +252,7 @@ class Press:
         batch with fewer roots are padded with a copy of their first node (an
         empty panel).
         """
-        real = self.with_(**{n: np.real(getattr(self, n)) for n in ("r", "l", "e", "omega",
-                                                                     "phi")})
+        real = self.real_design()
         th = np.real(nodes)
         sigs = real._kink_signals(th)
         lo_list, hi_list = [], []
@@ -374,7 +279,7 @@ class Press:
         which = np.concatenate([np.full(lo.shape, j) for j, lo in enumerate(lo_list)], axis=-1)
         lo, hi = np.concatenate(lo_list, axis=-1), np.concatenate(hi_list, axis=-1)
         if lo.shape[-1] == 0:
-            return np.zeros(batch + (0,), dtype=np.result_type(self.r, self.e, self.phi))
+            return np.zeros(batch + (0,), dtype=self.dtype)
 
         def pick(model, x):
             s = np.stack([np.broadcast_to(g, x.shape) for g in model._kink_signals(x)])
@@ -412,8 +317,7 @@ class Press:
             zero = fx == 0
             lo, hi = np.where(zero, x, lo), np.where(zero, x, hi)
         root = x
-        if not np.iscomplexobj(np.asarray(self.r) + np.asarray(self.e) + np.asarray(self.phi)
-                               + np.asarray(self.l) + np.asarray(self.omega)):
+        if not np.issubdtype(self.dtype, np.complexfloating):
             return root
         # one Newton step in the design's (complex) dtype from the exact real root:
         # Im(root) = -h (dg/dp) / (dg/dtheta), the implicit derivative of the root,
@@ -504,7 +408,7 @@ class Press:
         MODEL.md: the largest slide force the drive's torque capacity ``M``
         [N m] allows; it rises toward BDC (``inf`` at the dead centres).
         """
-        _, ds, _, _ = self.geometry.geometry(theta, order=1)
+        ds = self.slide_derivatives(theta, 1)
         lever = np.sqrt(ds[1] * ds[1])
         with np.errstate(divide="ignore"):
             return np.where(np.real(lever) > 0, torque_capacity / lever, np.inf)
@@ -524,7 +428,7 @@ class Press:
         H = float(np.min(np.real(self.stroke)))
         for st in self.stations:
             if st.load is None or st.load.peak_force <= 0:
-                out.append(np.full(self.geometry.batch_shape, np.inf))
+                out.append(np.full(self.batch_shape, np.inf))
                 continue
             h = np.linspace(0.0, min(st.load.contact_height, H), n)[1:]  # BDC: infinite
             F = st.load.force(h)
@@ -547,3 +451,165 @@ class Press:
                     f"(smallest allowable/load ratio {m:.3f})"
                 )
         return msgs
+
+@dataclass(frozen=True)
+class Press(PressModel):
+    """A crank press drive with one or more crank–slider stations.
+
+    Parameters
+    ----------
+    r, l, e : float or array_like
+        Crank radius, rod length, offset [m] (batch of designs allowed).
+    omega : float or array_like
+        Crank speed [rad/s], > 0.
+    phi : float or array_like
+        Phase lead between successive stations [rad].
+    stations : sequence of Station
+        The die stations; default one idle station.
+    masses, friction : Masses, Friction
+        Per station (the flywheel inertia in ``masses`` once for the shaft).
+    """
+
+    r: Array | float
+    l: Array | float
+    e: Array | float = 0.0
+    omega: Array | float = 1.0
+    phi: Array | float = 0.0
+    stations: Sequence[Station] = field(default_factory=lambda: (Station(),))
+    masses: Masses = field(default_factory=Masses)
+    friction: Friction = field(default_factory=Friction)
+
+    def __post_init__(self):
+        omega = _check_finite("crank speed omega", self.omega)
+        if np.any(np.real(omega) <= 0):
+            raise ModelError(f"crank speed omega must be > 0 rad/s, got {omega!r}")
+        _check_finite("phase angle phi", self.phi)
+        if len(self.stations) == 0:
+            raise ModelError("a press needs at least one station")
+        object.__setattr__(self, "stations", tuple(self.stations))
+        self.geometry  # noqa: B018  (validates r, l, e now)
+
+    @cached_property
+    def geometry(self) -> CrankSlider:
+        return CrankSlider(self.r, self.l, self.e)
+
+    def with_(self, **changes) -> Press:
+        """A copy with some fields replaced (``press.with_(r=0.046)``)."""
+        return replace(self, **changes)
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return np.broadcast_shapes(
+            self.geometry.batch_shape, np.shape(self.omega), np.shape(self.phi)
+        )
+
+    @property
+    def stroke(self) -> Array:
+        return self.geometry.stroke
+
+    def kinematics(self, theta, station: int = 0):
+        """Slide motion of station ``station`` at station-0 angles ``theta`` from TDC.
+
+        Station ``k`` is at ``theta + k phi``; returns a
+        :class:`~pressopt.mechanism.Kinematics` (``s, v, a, j`` ...).
+        """
+        off = np.asarray(self.station_offset(self.stations[station]))[..., None]
+        return self.geometry.kinematics(np.atleast_1d(theta) + off, self.omega)
+
+    @property
+    def theta_bdc(self) -> Array:
+        return self.geometry.theta_bdc
+
+    @property
+    def time_ratio(self) -> Array:
+        return self.geometry.time_ratio
+
+    @property
+    def max_pressure_angle(self) -> Array:
+        return self.geometry.max_pressure_angle
+
+    @property
+    def shaft_inertia(self) -> float:
+        """Inertia turning with the crankshaft besides the links (flywheel) [kg m^2]."""
+        return self.masses.flywheel
+
+    @property
+    def dtype(self):
+        return np.result_type(self.r, self.l, self.e, self.omega, self.phi, float)
+
+    #: the design variables of a crank–slider press and their display units
+    design_variables = DESIGN_VARIABLES
+    variable_units = {"r": "mm", "l": "mm", "e": "mm", "omega": "rpm", "phi": "deg"}
+
+    def real_design(self) -> Press:
+        """This press with the real parts of its design (no complex step)."""
+        return self.with_(**{n: np.real(getattr(self, n)) for n in DESIGN_VARIABLES})
+
+    def slide_derivatives(self, theta, order: int) -> list[Array]:
+        """``d^k s / d theta^k``, ``k <= order``, at station crank angles from TDC [m/rad^k]."""
+        return self.geometry.geometry(theta, order=order)[1]
+
+    # ----- inverse dynamics ---------------------------------------------------
+    def response(self, theta, psi_dot=None, psi_ddot=0.0) -> DriveResponse:
+        """Inverse dynamics of the whole drive at station-0 angles ``theta`` from TDC.
+
+        ``psi_dot`` defaults to the constant speed ``omega``.
+        """
+        theta = np.atleast_1d(theta)
+        omega = np.asarray(self.omega)
+        wd = omega[..., None] if psi_dot is None else np.asarray(psi_dot)
+        if np.any(np.real(wd) <= 0):
+            raise ModelError("the crank speed psi_dot must stay > 0 rad/s")
+        stations = []
+        for st in self.stations:
+            off = np.asarray(self.station_offset(st))[..., None]
+            stations.append(
+                station_dynamics(
+                    self.geometry, self.masses, self.friction, st.load, theta + off, wd, psi_ddot
+                )
+            )
+        R_O = sum(s.main_bearing_force for s in stations)
+        load = norm2(*R_O)
+        fr = self.friction
+        t_fric = fr.main_bearing * fr.main_bearing_radius * load * sign(wd)
+        torque = sum(s.torque for s in stations) + t_fric + self.masses.flywheel * np.asarray(
+            psi_ddot
+        )
+        return DriveResponse(
+            theta=np.broadcast_to(theta, torque.shape),
+            omega=omega,
+            stations=stations,
+            torque=torque,
+            main_bearing_force=R_O,
+            main_bearing_friction_power=fr.main_bearing * fr.main_bearing_radius * load * np.sqrt(
+                wd * wd
+            ),
+        )
+
+    def _local_breakpoints(self) -> list:
+        """TDC, BDC and the two reversals of the rod's rotation (station angles)."""
+        cs = self.geometry
+        return [0.0 * cs.psi_tdc, cs.theta_bdc, np.pi / 2 - cs.psi_tdc,
+                1.5 * np.pi - cs.psi_tdc]
+
+    def _kink_signals(self, theta) -> list[Array]:
+        resp = self.response(theta)
+        out = [resp.torque]
+        if self.friction.guide > 0:
+            out += [s.guide_force for s in resp.stations]
+        return out
+
+    def _stroke_start(self, target, up: bool) -> Array:
+        """Bisection on the real geometry (``s`` is monotonic on each stroke half)."""
+        cs = self.geometry
+        real_cs = CrankSlider(np.real(cs.r), np.real(cs.l), np.real(cs.e))
+        bdc = np.real(cs.theta_bdc)[..., None] + np.zeros(np.shape(target))
+        lo, hi = (bdc, bdc * 0 + TWO_PI) if up else (bdc * 0, bdc)
+        for _ in range(40):  # s rises on [0, theta_bdc] and falls on [theta_bdc, 2 pi]
+            mid = 0.5 * (lo + hi)
+            below = real_cs.geometry(mid, order=0)[1][0] < np.real(target)
+            if up:
+                below = ~below
+            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+        return 0.5 * (lo + hi)
+
