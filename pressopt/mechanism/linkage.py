@@ -634,6 +634,9 @@ class _Solver:
 
 
 # ----- the mechanism ---------------------------------------------------------------------
+_OWN = object()  # "the mechanism's own process load"
+
+
 def _load_fn(load):
     if load is None:
         return None
@@ -1547,7 +1550,10 @@ class Mechanism:
         -------
         LinkageKinematics
         """
-        theta = np.atleast_1d(np.asarray(theta, dtype=float))
+        theta = np.atleast_1d(np.asarray(theta))
+        if _seed is None or not np.iscomplexobj(theta):
+            # complex angles only from a solved real mechanism (complex step in the angle)
+            theta = theta.astype(float)
         if theta.ndim != 1 or not np.all(np.isfinite(theta)):
             raise ModelError(f"theta must be a 1-D array of finite crank angles [rad], got "
                              f"shape {theta.shape}")
@@ -1562,7 +1568,7 @@ class Mechanism:
 
     # ----- inverse dynamics -------------------------------------------------------------------
     def inverse_dynamics(self, theta, omega, psi_ddot=0.0, friction: bool = True,
-                         _seed: Mechanism | None = None) -> LinkageDynamics:
+                         _seed: Mechanism | None = None, process=_OWN) -> LinkageDynamics:
         """Driving torque, joint reactions and powers at crank angles ``theta`` from TDC.
 
         Parameters
@@ -1578,6 +1584,9 @@ class Mechanism:
             constant speed.
         friction : bool
             Include the Coulomb friction of the joints.
+        process : callable, object with ``.force(h)`` or None, optional
+            The process load of this evaluation instead of the mechanism's own (one
+            linkage serving several die stations with their own loads).
 
         Returns
         -------
@@ -1589,23 +1598,28 @@ class Mechanism:
             The friction iteration does not converge (friction too large).
         """
         kin = self.kinematics(theta, omega=omega, order=2, _seed=_seed)
-        dyn = self._dynamics(kin.config, omega, psi_ddot, friction, kin.dead.y_bdc)
+        dyn = self._dynamics(kin.config, omega, psi_ddot, friction, kin.dead.y_bdc,
+                             process=self._process if process is _OWN else _load_fn(process))
         dyn.theta = kin.theta
         dyn.kinematics = kin
         return dyn
 
-    def dynamics(self, psi, psi_dot, psi_ddot=0.0, friction: bool = True) -> LinkageDynamics:
+    def dynamics(self, psi, psi_dot, psi_ddot=0.0, friction: bool = True,
+                 process=_OWN) -> LinkageDynamics:
         """Inverse dynamics at a general motion state ``(psi, psi_dot, psi_ddot)``.
 
         ``psi`` from the upward vertical [rad], shape (n,); ``psi_dot`` [rad/s] and
         ``psi_ddot`` [rad/s^2] broadcast against it. See :meth:`inverse_dynamics`.
         """
         c = self.configuration(psi, order=2)
-        dyn = self._dynamics(c, psi_dot, psi_ddot, friction, self.dead_centres().y_bdc)
+        dyn = self._dynamics(c, psi_dot, psi_ddot, friction, self.dead_centres().y_bdc,
+                             process=self._process if process is _OWN else _load_fn(process))
         dyn.theta = c.psi - self.psi_tdc
         return dyn
 
-    def _dynamics(self, c: Configuration, psi_dot, psi_ddot, friction, y_bdc) -> LinkageDynamics:
+    def _dynamics(self, c: Configuration, psi_dot, psi_ddot, friction, y_bdc,
+                  process=_OWN) -> LinkageDynamics:
+        process = self._process if process is _OWN else process
         N = c.psi.shape[0]
         nb = len(self.bodies)
         wd = np.broadcast_to(np.asarray(psi_dot), (N,))[:, None, None]
@@ -1665,12 +1679,12 @@ class Mechanism:
                 raise ModelError(f"unknown load {ld!r}")
         # process load on the slide point, +y while the slide moves down
         bsl, rxs, rys, _, ys, _, vys = at_point(*self.slide)
-        if self._process is None:
+        if process is None:
             Fp = np.zeros(N, dtype=dt)
         else:
             h = ys - y_bdc
             Fp = np.where(np.real(c.point(*self.slide)[1][1]) < 0,
-                          np.asarray(self._process(h)), 0.0)
+                          np.asarray(process(h)), 0.0)
             add_force(bsl, rxs, rys, 0 * Fp, Fp)
         rhs0 = (Q[:, 1:, :].reshape(N, -1) - self._mdiag * qdd.reshape(N, -1))
         lin = c._lin if getattr(c, "_lin", None) is not None else _Solver(self, c.jac)
