@@ -28,7 +28,7 @@ import numpy.typing as npt
 from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
 from .errors import ModelError, StudyError
 from .metrics import WORKING_WINDOW
-from .press import TWO_PI, Press
+from .press import TWO_PI, Press, PressModel
 from .units import UNITS
 
 Array = npt.NDArray[np.float64]
@@ -48,6 +48,8 @@ VARIABLE_UNITS = {"r": "mm", "l": "mm", "e": "mm", "omega": "rpm", "phi": "deg"}
 OBJECTIVES = ("delta_a", "delta_v", "p_loss")
 N_CYCLE = 360  # crank-angle grid of cycle signals
 N_WINDOW = 61  # grid of the working window
+#: constraints written in the crank–slider's closed form (r, l, e)
+CRANK_SLIDER_ONLY = ("rod_ratio_min", "assembly_margin_min")
 
 
 @dataclass(frozen=True)
@@ -59,10 +61,15 @@ class Variable:
     upper: float
     fixed: bool = False
     scale: float | None = None
+    display_unit: str | None = None
 
     def __post_init__(self):
-        if self.name not in DESIGN_VARIABLES:
-            raise StudyError(f"unknown design variable {self.name!r}; known: {DESIGN_VARIABLES}")
+        if self.display_unit is None and self.name not in DESIGN_VARIABLES:
+            raise StudyError(f"unknown design variable {self.name!r}; known: {DESIGN_VARIABLES} "
+                             "(a linkage drive's own variables need their display_unit)")
+        if self.display_unit is not None and self.display_unit not in UNITS:
+            raise StudyError(f"design variable {self.name}: unknown unit "
+                             f"{self.display_unit!r}")
         if not (np.isfinite(self.lower) and np.isfinite(self.upper)):
             raise StudyError(f"design variable {self.name}: bounds must be finite")
         if not self.lower <= self.upper:
@@ -77,7 +84,7 @@ class Variable:
 
     @property
     def unit(self) -> str:
-        return VARIABLE_UNITS[self.name]
+        return self.display_unit or VARIABLE_UNITS[self.name]
 
     def display(self, value: float) -> float:
         """Value in the display unit."""
@@ -226,7 +233,9 @@ class DesignProblem:
 
     Parameters
     ----------
-    base : Press
+    base : Press or LinkagePress
+        Any :class:`~pressopt.press.PressModel`: the closed-form crank–slider or a
+        linkage drive.
         The base design (its fields outside the design space stay fixed).
     space : DesignSpace
     weights : dict
@@ -238,7 +247,7 @@ class DesignProblem:
         Divisors of the objective terms; default: their values at the base design.
     """
 
-    base: Press
+    base: PressModel
     space: DesignSpace
     weights: dict[str, float] = field(default_factory=lambda: dict.fromkeys(OBJECTIVES, 1.0))
     constraints: Sequence[ConstraintSpec] = ()
@@ -253,10 +262,20 @@ class DesignProblem:
         for k, w in self.weights.items():
             if not (np.isfinite(w) and w >= 0):
                 raise StudyError(f"objective weight {k} must be >= 0, got {w!r}")
+        known = tuple(self.base.design_variables)
+        for v in self.space.variables:
+            if v.name not in known:
+                raise StudyError(f"design variable {v.name!r} is not one of this drive's: "
+                                 f"{known}")
+        for c in self.constraints:
+            if c.kind in CRANK_SLIDER_ONLY and not isinstance(self.base, Press):
+                raise StudyError(f"constraint {c.kind} is a crank–slider formula; this drive is "
+                                 f"a {type(self.base).__name__} (use pressure_angle_max, "
+                                 "stroke_tolerance and the force and energy constraints)")
         lo, hi = self.window
-        if not 0 <= lo < hi <= np.real(self.base.geometry.theta_bdc):
+        if not 0 <= lo < hi <= np.real(self.base.theta_bdc):
             raise StudyError("the working window must lie in the down-stroke "
-                             f"(0 to {np.degrees(np.real(self.base.geometry.theta_bdc)):.2f} "
+                             f"(0 to {np.degrees(np.real(self.base.theta_bdc)):.2f} "
                              f"deg), got ({np.degrees(lo):.6g}, {np.degrees(hi):.6g}) deg")
         self._cache: dict = {}
         self._grid: Array | None = None
@@ -284,7 +303,7 @@ class DesignProblem:
     def slide_derivatives(self, x, theta, order: int) -> list[Array]:
         """``d^k s / d theta^k`` for ``k <= order`` at angles ``theta`` [m/rad^k]."""
         p = self.press(x)
-        return p.geometry.geometry(np.atleast_1d(theta), order=order)[1]
+        return p.slide_derivatives(np.atleast_1d(theta), order)
 
     def acceleration(self, x, theta) -> Array:
         p = self.press(x)
@@ -353,13 +372,12 @@ class DesignProblem:
         for v in self.space.free:
             if v.name == "phi":
                 phi_lo, phi_hi = v.lower, v.upper
-        cs = self.base.geometry
         for st in self.base.stations:
             if st.load is None or st.load.peak_force <= 0:
                 continue
-            h = min(st.load.contact_height, 0.999 * float(np.real(cs.stroke)))
+            h = min(st.load.contact_height, 0.999 * float(np.real(self.base.stroke)))
             start = float(np.real(self.base.downstroke_angle(h)))
-            end = float(np.real(cs.theta_bdc))
+            end = float(np.real(self.base.theta_bdc))
             shifts = (st.index * phi_lo, st.index * phi_hi)
             lo, hi = start - max(shifts) - margin, end - min(shifts) + margin
             pts.append(np.arange(lo, hi, spacing))
@@ -378,7 +396,7 @@ class DesignProblem:
         out = {}
         # delta_a: max |a| at the refined peak (Danskin)
         sgn, t = self._extreme(x, self._cycle_grid(), 2, "maxabs", periodic=True)
-        fa = lambda p: sgn * p.geometry.geometry(np.array([t]), 2)[1][2][..., 0] * (  # noqa: E731
+        fa = lambda p: sgn * p.slide_derivatives(np.array([t]), 2)[2][..., 0] * (  # noqa: E731
             np.asarray(p.omega) ** 2)
         out["delta_a"] = self._value_grad(fa, x, grad)
         # delta_v: (v_max - v_min) / mean v over the window
@@ -389,7 +407,7 @@ class DesignProblem:
         tq = 0.5 * (lo + hi) + 0.5 * (hi - lo) * gx
 
         def fv(p):
-            d = p.geometry.geometry(np.concatenate([[th_max, th_min], tq]), 1)[1][1]
+            d = p.slide_derivatives(np.concatenate([[th_max, th_min], tq]), 1)[1]
             om = np.asarray(p.omega)[..., None]
             v = d * om
             mean = np.sum(0.5 * gw * np.sqrt(v[..., 2:] ** 2), axis=-1)  # (1/2) sum w |v|
@@ -435,6 +453,8 @@ class DesignProblem:
         if k == "assembly_margin_min":
             return lambda p: np.stack([p.l - p.r - p.e, p.l - p.r + p.e], axis=-1)
         if k == "pressure_angle_max":
+            if not isinstance(self.base, Press):  # sampled over the cycle
+                return lambda p: p.pressure_angle(self._cycle_grid())
             return lambda p: np.arcsin(np.stack([(p.r + p.e) / p.l, (p.r - p.e) / p.l], axis=-1))
         if k == "strokes_per_minute_min":
             return lambda p: np.asarray(p.omega) + 0.0
@@ -443,7 +463,7 @@ class DesignProblem:
 
             def impact(p):
                 th = p.downstroke_angle(np.array([h]))
-                return (p.geometry.geometry(th, 1)[1][1] * np.asarray(p.omega)[..., None])[..., 0]
+                return (p.slide_derivatives(th, 1)[1] * np.asarray(p.omega)[..., None])[..., 0]
             return impact
         if k == "feed_window_min":
             h = spec.height if spec.height is not None else self._contact_height()
@@ -479,14 +499,15 @@ class DesignProblem:
             out = []
             for load, h in hs:
                 th = p.downstroke_angle(h)
-                lever = p.geometry.geometry(th, 1)[1][1]
+                lever = p.slide_derivatives(th, 1)[1]
                 out.append(load.force(h) * lever / M)
             return np.concatenate(out, axis=-1)
         return ratio
 
     def is_signal(self, spec: ConstraintSpec) -> bool:
         """Constraints over the cycle: a maximum of a sampled signal."""
-        return spec.kind in ("bearing_force_max", "torque_max", "load_under_curve")
+        return spec.kind in ("bearing_force_max", "torque_max", "load_under_curve") or (
+            spec.kind == "pressure_angle_max" and not isinstance(self.base, Press))
 
     def constraint_bounds(self, spec: ConstraintSpec) -> tuple[float, float]:
         if spec.kind == "stroke_tolerance":
@@ -575,7 +596,7 @@ class DesignProblem:
             return np.real(self.acceleration(x, t))
 
         def jac(x, t):
-            return self._jac(lambda p: p.geometry.geometry(np.asarray(t), 2)[1][2]
+            return self._jac(lambda p: p.slide_derivatives(np.asarray(t), 2)[2]
                              * np.asarray(p.omega)[..., None] ** 2, x)[1]
 
         def deriv(k):
@@ -669,7 +690,6 @@ class DesignProblem:
         """Every reported measure of the design ``x`` [SI] (for tables, fronts, reports)."""
         x = np.asarray(x, dtype=float)
         p = self.press(x)
-        cs = p.geometry
         th = self._cycle_grid()
         kin = p.kinematics(th)
         resp = p.response(th)
@@ -679,9 +699,9 @@ class DesignProblem:
         out = {
             **obj,
             "objective": self.objective(x),
-            "stroke": float(cs.stroke),
-            "time_ratio": float(cs.time_ratio),
-            "max_pressure_angle": float(cs.max_pressure_angle),
+            "stroke": float(np.real(p.stroke)),
+            "time_ratio": float(np.real(p.time_ratio)),
+            "max_pressure_angle": float(np.real(p.max_pressure_angle)),
             "a_peak_to_peak": float(a.max() - a.min()),
             "K_a": float((a.max() - a.min()) / np.mean(np.abs(a))),
             "K_v_cycle": float((kin.v.max() - kin.v.min()) / np.mean(np.abs(kin.v))),
@@ -699,7 +719,7 @@ class DesignProblem:
         try:
             h = self._contact_height()
             th_c = p.downstroke_angle(np.array([h]))
-            out["impact_speed"] = float(p.geometry.geometry(th_c, 1)[1][1][0] * p.omega)
+            out["impact_speed"] = float(p.slide_derivatives(th_c, 1)[1][0] * p.omega)
         except StudyError:
             pass
         return out

@@ -1,0 +1,161 @@
+"""Link drives through the press model, the design problem and the optimiser."""
+
+import numpy as np
+import pytest
+
+from pressopt.derivatives import design_jacobian
+from pressopt.dynamics import Friction, Masses
+from pressopt.errors import ModelError, StudyError
+from pressopt.linkage_press import LinkagePress
+from pressopt.loads import BlankingLoad
+from pressopt.mechanism.templates import crank_slider, knuckle_joint, six_bar
+from pressopt.press import Press, Station
+from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+
+OMEGA = 250 * np.pi / 30
+LOAD = BlankingLoad(peak_force=20e3, thickness=0.002, contact_height=0.004)
+# angles that avoid the dead centres, where Coulomb friction's sign is a convention
+THETA = np.linspace(0.01, 2 * np.pi - 0.01, 97)
+
+
+def pair(friction: bool):
+    """The same two-station crank–slider press, closed form and through the linkage solver."""
+    r, l, e = 0.05, 0.2, 0.006
+    st = (Station(LOAD, 0), Station(LOAD, 1))
+    fr = Friction(crank_pin=0.05, wrist_pin=0.05, guide=0.1, crank_pin_radius=0.02,
+                  wrist_pin_radius=0.015) if friction else Friction()
+    opts = dict(pin_friction={"A": (0.05, 0.02), "B": (0.05, 0.015)}, guide_mu=0.1) \
+        if friction else {}
+    drive = crank_slider(r=r, l=l, e=e, crank_mass=3.0, rod_mass=8.0, slide_mass=50.0, **opts)
+    lp = LinkagePress(drive, omega=OMEGA, phi=0.3, stations=st, flywheel=2.0)
+    p = Press(r=r, l=l, e=e, omega=OMEGA, phi=0.3, stations=st, friction=fr,
+              masses=Masses(crank=3.0, rod=8.0, slide=50.0, flywheel=2.0))
+    return lp, p
+
+
+def rel(a, b):
+    return np.max(np.abs(np.asarray(a) - b)) / np.max(np.abs(b))
+
+
+@pytest.mark.parametrize("friction", [False, True])
+def test_crank_slider_through_the_linkage_solver_is_the_closed_form_press(friction):
+    lp, p = pair(friction)
+    for k in range(4):
+        assert rel(lp.slide_derivatives(THETA, k)[k], p.slide_derivatives(THETA, k)[k]) < 1e-12
+    ra, rb = lp.response(THETA), p.response(THETA)
+    assert rel(ra.torque, rb.torque) < 1e-10
+    assert rel(ra.main_bearing_load, rb.main_bearing_load) < 1e-10
+    for a, b in zip(ra.stations, rb.stations, strict=True):
+        for f in ("rod_force", "guide_force", "process_force", "kinetic_energy",
+                  "effective_inertia", "friction_power"):
+            if np.max(np.abs(getattr(b, f))) > 0:
+                assert rel(getattr(a, f), getattr(b, f)) < 1e-9, f
+        assert rel(a.crank_pin_force, b.crank_pin_force) < 1e-10
+    Ea, Eb = lp.energy(), p.energy()
+    for f in ("input_work", "motor_work", "process_work", "friction_work", "flywheel_energy"):
+        assert abs(getattr(Ea, f) - getattr(Eb, f)) <= 1e-10 * abs(Eb.input_work) + 1e-12, f
+    assert abs(lp.stroke - p.stroke) < 1e-14
+    assert abs(lp.theta_bdc - p.theta_bdc) < 1e-12
+    assert abs(lp.max_pressure_angle - p.max_pressure_angle) < 1e-7
+    assert abs(lp.downstroke_angle(0.01) - p.downstroke_angle(0.01)) < 1e-12
+    assert abs(lp.feed_window(0.02) - p.feed_window(0.02)) < 1e-12
+
+
+@pytest.mark.parametrize("make", [knuckle_joint, six_bar])
+def test_link_press_cycle_energy_balances(make):
+    """Frictionless: input work = process work; with friction: = process + friction."""
+    st = (Station(LOAD, 0), Station(LOAD, 1))
+    free = LinkagePress(make(), omega=OMEGA, phi=0.4, stations=st, flywheel=1.0)
+    E = free.energy()
+    assert abs(E.input_work - E.process_work) < 1e-9 * E.motor_work
+    assert E.friction_work == 0
+    rough = LinkagePress(make(pin_friction=(0.04, 0.02), guide_mu=0.08), omega=OMEGA, phi=0.4,
+                         stations=st, flywheel=1.0)
+    E = rough.energy()
+    assert E.friction_work > 0
+    assert abs(E.input_work - E.process_work - E.friction_work) < 1e-8 * E.motor_work
+    # the mean torque times a revolution is the input work (independent quadrature)
+    th = np.linspace(0, 2 * np.pi, 20001)
+    T = rough.response(th).torque
+    trap = np.sum(0.5 * (T[1:] + T[:-1]) * np.diff(th))
+    assert abs(trap - E.input_work) < 2e-3 * E.motor_work
+
+
+def test_link_press_design_derivatives_are_exact():
+    """Complex-step Jacobians of energies, stroke, stroke angles, torque against differences."""
+    drive = knuckle_joint(pin_friction=(0.05, 0.02), guide_mu=0.05)
+    press = LinkagePress(drive, omega=OMEGA, phi=0.2, stations=(Station(LOAD, 0),
+                                                                  Station(LOAD, 1)), flywheel=1.0)
+    names = list(press.design_variables)
+    th = np.array([0.7, 2.0, 4.0])
+
+    def f(p):
+        E = p.energy()
+        return np.concatenate([np.stack([E.friction_work, E.flywheel_energy, E.motor_work,
+                                         p.stroke, p.downstroke_angle(0.01)], -1),
+                               p.response(th).torque], -1)
+
+    _, J = design_jacobian(press, f, names)
+    for i, n in enumerate(names):
+        x = float(getattr(press, n))
+        h = 1e-6 * max(1.0, abs(x))
+        fd = (f(press.with_(**{n: x + h})) - f(press.with_(**{n: x - h}))) / (2 * h)
+        scale = np.maximum(np.abs(fd), 1e-3 * np.max(np.abs(fd)) + 1e-9)
+        assert np.max(np.abs(J[:, i] - fd) / scale) < 2e-5, n
+
+
+def test_fourth_slide_derivative_by_the_complex_step_in_the_angle():
+    p = LinkagePress(six_bar(), omega=OMEGA)
+    th = np.array([0.3, 1.5, 3.3, 5.0])
+    d = p.slide_derivatives(th, 4)
+    h = 1e-4
+    fd = (p.slide_derivatives(th + h, 3)[3] - p.slide_derivatives(th - h, 3)[3]) / (2 * h)
+    assert rel(d[4], fd) < 1e-6
+
+
+def test_link_press_rejects_bad_input():
+    with pytest.raises(ModelError, match="process load"):
+        LinkagePress(knuckle_joint(process=LOAD), omega=OMEGA)
+    with pytest.raises(ModelError, match="omega"):
+        LinkagePress(knuckle_joint(), omega=-1.0)
+    with pytest.raises(ModelError, match=r"x_s .*must lie in"):
+        LinkagePress(knuckle_joint(), omega=OMEGA).with_(x_s=5.0)
+    p = LinkagePress(knuckle_joint(), omega=OMEGA)
+    space = DesignSpace([Variable("r", 0.04, 0.06, display_unit="mm")])
+    with pytest.raises(StudyError, match="crank–slider formula"):
+        DesignProblem(p, space, constraints=[ConstraintSpec("rod_ratio_min", 3.0)])
+    with pytest.raises(StudyError, match="not one of this drive's"):
+        DesignProblem(p, DesignSpace([Variable("e", 0.0, 0.01)]))
+    with pytest.raises(StudyError, match="display_unit"):
+        Variable("x_g", 0.0, 0.1)
+
+
+def knuckle_problem():
+    drive = knuckle_joint()
+    press = LinkagePress(drive, omega=60 * np.pi / 30, stations=(Station(
+        BlankingLoad(peak_force=200e3, thickness=0.002, contact_height=0.004), 0),),
+        flywheel=5.0)
+    free = ("r", "a", "x_g")
+    vs = [Variable(n, 0.9 * x, 1.1 * x, display_unit="mm", fixed=n not in free)
+          for n, x in zip(drive.names, drive.x, strict=True)]
+    return DesignProblem(press, DesignSpace(vs), weights={"delta_a": 1.0, "delta_v": 1.0},
+                         constraints=[ConstraintSpec("stroke_tolerance", 0.02),
+                                      ConstraintSpec("pressure_angle_max", np.radians(25))],
+                         window=(np.radians(60), np.radians(120)))
+
+
+def test_scp_optimises_a_knuckle_joint_drive_like_slsqp():
+    from scipy.optimize import minimize
+
+    from pressopt.scp import solve
+
+    prob = knuckle_problem()
+    x0 = prob.space.vector(prob.base)
+    res = solve(prob.to_scp(), x0, max_iter=60)
+    assert res.success, res.message
+    assert res.fun < prob.objective(x0) - 0.05
+    assert prob.violation(res.x) < 1e-6
+    ref = minimize(method="SLSQP", x0=x0, options={"ftol": 1e-12, "maxiter": 200},
+                   **prob.to_scipy())
+    assert abs(res.fun - ref.fun) < 1e-5 * abs(ref.fun) + 1e-7
+    np.testing.assert_allclose(res.x, ref.x, rtol=1e-3, atol=1e-6 * np.max(res.x))
