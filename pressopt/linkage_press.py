@@ -295,20 +295,29 @@ class LinkagePress(PressModel):
 
     @property
     def max_pressure_angle(self) -> Array:
-        """Largest angle of the slide link to the guide over the cycle [rad] (real).
+        """Largest angle of the slide link to the guide over the cycle [rad].
 
-        The largest of ``N_PRESSURE`` samples, refined by a parabola through the best
-        sample and its neighbours.
+        The best of ``N_PRESSURE`` samples, refined by parabolas through three close
+        points (real design); the value at the refined angle is evaluated on the
+        design itself, so its complex step is the derivative of the maximum (Danskin).
         """
         th = np.linspace(0.0, TWO_PI, N_PRESSURE, endpoint=False)
         vals = []
-        for _, m0, _, _, _ in self._designs():
-            kin = m0.kinematics(th, 1.0, order=2)
-            pa = np.real(self.drive.pressure_angle(kin))
+        for _, m0, mc, _, _ in self._designs():
+            pa = np.real(self.drive.pressure_angle(m0.kinematics(th, 1.0, order=2)))
             i = int(np.argmax(pa))
-            a, b, c = pa[i - 1], pa[i], pa[(i + 1) % pa.size]
-            den = a - 2 * b + c
-            vals.append(b - 0.125 * (a - c) ** 2 / den if den < 0 else b)
+            t, d = th[i], th[1] - th[0]
+            for _ in range(4):
+                g = np.array([t - d, t, t + d])
+                a, b, c = np.real(self.drive.pressure_angle(m0.kinematics(g, 1.0, order=2)))
+                den = a - 2 * b + c
+                if not den < 0:
+                    break
+                t = t + float(np.clip(0.5 * d * (a - c) / den, -d, d))
+                d = max(d * 1e-2, 1e-6)
+            kin = mc.kinematics(np.array([t]), 1.0, order=2,
+                                _seed=m0 if mc is not m0 else None)
+            vals.append(self.drive.pressure_angle(kin)[0])
         return _stack(vals, self.batch_shape)
 
     def pressure_angle(self, theta) -> Array:

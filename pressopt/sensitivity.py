@@ -879,7 +879,7 @@ def _energy_fun(field: str):
 
 
 def _geometry_fun(field: str):
-    return lambda p: getattr(p.geometry, field)
+    return lambda p: getattr(p, field)
 
 
 def _peak_metric(kind: str):
@@ -914,7 +914,7 @@ def _impact_speed(problem, x):
 
     def fun(p):
         th = p.downstroke_angle(np.array([h]))
-        return (p.geometry.geometry(th, 1)[1][1] * np.asarray(p.omega)[..., None])[..., 0]
+        return (p.slide_derivatives(th, 1)[1] * np.asarray(p.omega)[..., None])[..., 0]
     return _jac_metric(fun)(problem, x)
 
 
@@ -1085,12 +1085,12 @@ def _batch_metrics(problem: DesignProblem, X: Array, metrics: Sequence[str]) -> 
     if "stroke" in need:
         out["stroke"] = p.stroke
     if "time_ratio" in need:
-        out["time_ratio"] = p.geometry.time_ratio
+        out["time_ratio"] = p.time_ratio
     if "max_pressure_angle" in need:
-        out["max_pressure_angle"] = p.geometry.max_pressure_angle
+        out["max_pressure_angle"] = p.max_pressure_angle
     if "impact_speed" in need:
         thc = p.downstroke_angle(np.array([problem._contact_height()]))
-        out["impact_speed"] = (p.geometry.geometry(thc, 1)[1][1]
+        out["impact_speed"] = (p.slide_derivatives(thc, 1)[1]
                                * np.asarray(p.omega)[..., None])[..., 0]
     k = X.shape[0]
     return {m: np.broadcast_to(np.real(np.asarray(out[m], dtype=complex)), (k,)).astype(float)

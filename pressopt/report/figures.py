@@ -149,7 +149,7 @@ def cycle_angles(press, step: float = 2.0, fine: float = 0.5) -> Array:
     each loaded station's contact range (from first contact to BDC, plus ``step``)."""
     pieces = [np.linspace(0.0, 360.0, int(round(360.0 / step)) + 1)]
     H = float(np.min(np.real(press.stroke)))
-    bdc = math.degrees(_real(press.geometry.theta_bdc))
+    bdc = math.degrees(_real(press.theta_bdc))
     for st in press.stations:
         if st.load is None or st.load.peak_force <= 0:
             continue
