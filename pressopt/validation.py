@@ -196,7 +196,7 @@ def _meta_line(text: str) -> tuple[str, str] | None:
 
 
 def read_recording(path: str | Path, counts_per_rev: float | None = None,
-                   sample_rate: float | None = None) -> Recording:
+                   sample_rate: float | None = None, segment: int | None = None) -> Recording:
     """Read a bench recording from CSV or a LabVIEW text measurement file (``.lvm``).
 
     CSV: optional ``#`` comment lines (``# counts_per_rev = 2048``, ``# sample_rate = 2000``),
@@ -228,7 +228,7 @@ def read_recording(path: str | Path, counts_per_rev: float | None = None,
         raise RecordingError(f"{path}: cannot read: {exc.strerror or exc}") from None
     lines = text.splitlines()
     if path.suffix.lower() == ".lvm" or (lines and lines[0].startswith("LabVIEW Measurement")):
-        table = _parse_lvm(path, lines)
+        table = _parse_lvm(path, lines, segment)
     else:
         table = _parse_csv(path, lines)
     names, units, rows, first_line, meta, x0, dx = table
@@ -269,70 +269,137 @@ def _parse_csv(path, lines):
     return names, units, rows, i + 1, meta, None, None
 
 
-def _parse_lvm(path, lines):
+def _lvm_cells(line: str, sep: str) -> list[str]:
+    return [c.strip() for c in line.split(sep)]
+
+
+def _lvm_is_data(line: str, sep: str, decimal: str) -> bool:
+    """A data row: its first cell is a number, or empty (``X_Columns = No``)."""
+    first = _lvm_cells(line, sep)[0]
+    return not first or _is_number(first.replace(decimal, "."))
+
+
+def _parse_lvm(path, lines, segment: int | None = None):
+    """The file header, then segments: a channel header ending with ``***End_of_Header***``,
+    the ``X_Value`` heading row (repeated or not) and the data rows."""
     meta: dict[str, str] = {}
     ends = [k for k, ln in enumerate(lines) if ln.strip().startswith("***End_of_Header***")]
     if not ends:
         _fail(path, None, "LabVIEW measurement file without '***End_of_Header***'")
-    sep = "\t"
-    decimal = "."
     for ln in lines[: ends[0]]:
         parts = ln.split("\t")
         if len(parts) >= 2:
             meta[parts[0].strip().lower()] = parts[1].strip()
-    if meta.get("separator", "tab").lower() == "comma":
-        sep = ","
+    sep = "," if meta.get("separator", "tab").lower() == "comma" else "\t"
     decimal = meta.get("decimal_separator", ".") or "."
     if sep == "," and decimal == ",":
         _fail(path, None, "comma as both separator and decimal separator")
-    chan: dict[str, list[str]] = {}
-    last = ends[-1] if len(ends) >= 2 else ends[0]
-    for ln in lines[ends[0] + 1: last]:
-        parts = [c.strip() for c in ln.split(sep)]
-        if parts and parts[0]:
-            chan[parts[0].lower()] = parts[1:]
-    k = last + 1
-    while k < len(lines) and not lines[k].strip():
-        k += 1
-    if k == len(lines):
-        _fail(path, None, "no column heading row after the header")
-    head = [c.strip() for c in lines[k].split(sep)]
-    if head and head[-1].lower() == "comment":
-        head = head[:-1]
-    if not head or head[0].lower() != "x_value":
-        _fail(path, k + 1, f"expected the column heading row starting with 'X_Value', "
-                           f"got {lines[k][:60]!r}")
-    names, units = zip(*(_split_name(c) for c in head), strict=True)
-    names, units = list(names), list(units)
-    units[0] = units[0] or "s"
-    ylab = chan.get("y_unit_label")
-    if ylab:
-        for j, u in enumerate(ylab[: len(names) - 1]):
-            if u and units[j + 1] is None:
-                units[j + 1] = u
-    xlab = chan.get("x_unit_label")
-    if xlab and xlab[0]:
-        units[0] = xlab[0] if xlab[0].lower() != "time" else "s"
-    x0 = dx = None
-    try:
-        if chan.get("delta_x") and chan["delta_x"][0]:
-            dx = float(chan["delta_x"][0].replace(decimal, "."))
-        if chan.get("x0") and chan["x0"][0]:
-            x0 = float(chan["x0"][0].replace(decimal, "."))
-    except ValueError:
-        _fail(path, None, "X0 or Delta_X in the channel header is not a number")
-    rows = []
-    for j in range(k + 1, len(lines)):
-        if not lines[j].strip():
+    # segments: (first line of the channel header, the line of its ***End_of_Header***)
+    seg_ends = ends[1:] or ends[:1]
+    segs = []
+    start = ends[0] + 1 if len(ends) >= 2 else ends[0]
+    for e in seg_ends:
+        segs.append((start, e))
+        k = e + 1
+        while k < len(lines) and (not lines[k].strip() or lines[k].lstrip().startswith(
+                "X_Value") or _lvm_is_data(lines[k], sep, decimal)):
+            k += 1
+        start = k
+    names = units = heading = None
+    out_rows: list[tuple[int, list[str]]] = []
+    first_line = None
+    first_chan: dict[str, list[str]] = {}
+    prev_end = None  # (time of the last row, step, segment number) of the previous segment
+    for number, (h0, h1) in enumerate(segs, start=1):
+        chan: dict[str, list[str]] = {}
+        for ln in lines[h0:h1]:
+            parts = _lvm_cells(ln, sep)
+            if parts and parts[0]:
+                chan[parts[0].lower()] = parts[1:]
+        k = h1 + 1
+        while k < len(lines) and not lines[k].strip():
+            k += 1
+        head_line = k + 1
+        if k < len(lines) and lines[k].lstrip().startswith("X_Value"):
+            head = _lvm_cells(lines[k], sep)
+            if head and head[-1].lower() == "comment":
+                head = head[:-1]
+            heading = tuple(map(list, zip(*(_split_name(c) for c in head), strict=True)))
+            k += 1
+        elif heading is None:
+            _fail(path, k + 1 if k < len(lines) else None,
+                  f"expected the column heading row starting with 'X_Value', got "
+                  f"{lines[k][:60] if k < len(lines) else 'the end of the file'!r}")
+        seg_names, seg_units = list(heading[0]), list(heading[1])
+        if segment is not None and number != segment:
             continue
-        if lines[j].strip().startswith("***End_of_Header***") or lines[j].startswith("Channels"):
-            break  # a second segment: this reader takes the first
-        cells = [c.strip() for c in lines[j].split(sep)][: len(names)]
-        if decimal != ".":
-            cells = [c.replace(decimal, ".") for c in cells]
-        rows.append((j + 1, cells))
-    meta.update({f"lvm_{key}": "\t".join(v) for key, v in chan.items()})
-    return names, units, rows, k + 2, meta, x0, dx
+        if names is not None and seg_names != names:
+            _fail(path, head_line, f"segment {number} has the channels {seg_names[1:]}, "
+                                   f"segment 1 has {names[1:]}: read one segment "
+                                   f"(read_recording(..., segment=N), --segment N)")
+        if names is None:
+            names, units = seg_names, seg_units
+            units[0] = units[0] or "s"
+            ylab = chan.get("y_unit_label")
+            if ylab:
+                for j, u in enumerate(ylab[: len(names) - 1]):
+                    if u and units[j + 1] is None:
+                        units[j + 1] = u
+            xlab = chan.get("x_unit_label")
+            if xlab and xlab[0]:
+                units[0] = xlab[0] if xlab[0].lower() != "time" else "s"
+            first_line, first_chan = k + 1, chan
+        x0 = dx = None
+        try:
+            if chan.get("delta_x") and chan["delta_x"][0]:
+                dx = float(chan["delta_x"][0].replace(decimal, "."))
+            if chan.get("x0") and chan["x0"][0]:
+                x0 = float(chan["x0"][0].replace(decimal, "."))
+        except ValueError:
+            _fail(path, h1 + 1, f"X0 or Delta_X in the channel header of segment {number} is "
+                                f"not a number")
+        rows = []
+        j = k
+        while j < len(lines) and (not lines[j].strip() or _lvm_is_data(lines[j], sep, decimal)):
+            if lines[j].strip():
+                cells = _lvm_cells(lines[j], sep)[: len(names)]
+                if decimal != ".":
+                    cells = [c.replace(decimal, ".") for c in cells]
+                rows.append((j + 1, cells))
+            j += 1
+        if j < len(lines) and number == len(segs):
+            _fail(path, j + 1, f"not a data row: {lines[j][:60]!r}")
+        # the time of rows without an X value: X0 + k Delta_X of this segment
+        if rows and not rows[0][1][0]:
+            if dx is None:
+                if len(segs) > 1:
+                    _fail(path, rows[0][0], f"segment {number} has no X values and no Delta_X: "
+                                            f"the sampling is unknown")
+            else:
+                for m, (_, cells) in enumerate(rows):
+                    cells[0] = repr((x0 or 0.0) + m * dx)
+        if rows and prev_end is not None and segment is None:
+            t_first = float(rows[0][1][0]) if rows[0][1][0] else None
+            t_last, step, pnum = prev_end
+            if t_first is not None and step and not (0.5 * step < t_first - t_last < 1.5 * step):
+                _fail(path, rows[0][0], f"segment {number} starts at {t_first:.9g} s, not one "
+                                        f"step ({step:.6g} s) after segment {pnum} ends at "
+                                        f"{t_last:.9g} s: the segments are separate "
+                                        f"acquisitions; read one with read_recording(..., "
+                                        f"segment=N) or --segment N")
+        if rows and rows[-1][1][0]:
+            step = dx
+            if step is None and len(rows) > 1:
+                step = float(rows[1][1][0]) - float(rows[0][1][0])
+            prev_end = (float(rows[-1][1][0]), step, number)
+        out_rows.extend(rows)
+    if segment is not None and not 1 <= segment <= len(segs):
+        _fail(path, None, f"segment {segment} asked for; the file has {len(segs)}")
+    meta.update({f"lvm_{key}": "\t".join(v) for key, v in first_chan.items()})
+    meta["lvm_segments"] = str(len(segs))
+    if segment is not None:
+        meta["lvm_segment"] = str(segment)
+    return names, units, out_rows, first_line, meta, None, None
 
 
 def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, sample_rate):
@@ -461,35 +528,42 @@ def write_csv(path: str | Path, t: Array, columns: dict[str, tuple[Array, str]],
 
 
 def write_lvm(path: str | Path, t: Array, columns: dict[str, tuple[Array, str]],
-              operator: str = "pressopt", digits: int = 6) -> Path:
-    """Write a recording as a one-segment LabVIEW text measurement file (``.lvm``).
+              operator: str = "pressopt", digits: int = 6, segments: int = 1) -> Path:
+    """Write a recording as a LabVIEW text measurement file (``.lvm``).
 
     ``columns`` maps a channel name to ``(SI values, unit written)``; the units go in the
     ``Y_Unit_Label`` row, the sampling in ``X0`` and ``Delta_X``, the time in ``X_Value``.
+    ``segments > 1`` splits the samples into that many consecutive segments, each with its
+    channel header and heading row (as LabVIEW writes a run of several acquisitions).
     """
     path = Path(path)
     n = len(columns)
+    t = np.asarray(t, dtype=float)
     dt = float(np.median(np.diff(t)))
     rep = lambda v: "\t".join([v] * n)  # noqa: E731
     head = ["LabVIEW Measurement\t", "Writer_Version\t2", "Reader_Version\t2",
             "Separator\tTab", "Decimal_Separator\t.", "Multi_Headings\tNo",
             "X_Columns\tOne", "Time_Pref\tRelative", f"Operator\t{operator}",
-            "***End_of_Header***\t", "", f"Channels\t{n}\t",
-            f"Samples\t{rep(str(len(t)))}\t",
-            "Y_Unit_Label\t" + "\t".join(u for _, u in columns.values()) + "\t",
-            f"X_Dimension\t{rep('Time')}\t", f"X0\t{rep(f'{t[0]:.16E}')}\t",
-            f"Delta_X\t{rep(f'{dt:.9g}')}\t", "***End_of_Header***\t" + "\t" * n,
-            "X_Value\t" + "\t".join(columns) + "\tComment"]
-    cols = [np.asarray(t)]
+            "***End_of_Header***\t", ""]
+    cols = [t]
     for name, (v, u) in columns.items():
         q = _quantity(name)
         scale = unit_scale(u, QUANTITIES[q][0]) if q else 1.0
         cols.append(np.asarray(v) / scale)
+    table = np.column_stack(cols)
     fmt = ["%.9g"] + [f"%.{digits}g"] * n
-    body = ["\t".join(f % x for f, x in zip(fmt, row, strict=True))
-            for row in np.column_stack(cols)]
-    path.write_text("\n".join(head + body) + "\n")
+    out = list(head)
+    for part in np.array_split(np.arange(len(t)), segments):
+        out += [f"Channels\t{n}\t", f"Samples\t{rep(str(len(part)))}\t",
+                "Y_Unit_Label\t" + "\t".join(u for _, u in columns.values()) + "\t",
+                f"X_Dimension\t{rep('Time')}\t", f"X0\t{rep(f'{t[part[0]]:.16E}')}\t",
+                f"Delta_X\t{rep(f'{dt:.9g}')}\t", "***End_of_Header***\t" + "\t" * n,
+                "X_Value\t" + "\t".join(columns) + "\tComment"]
+        out += ["\t".join(f % x for f, x in zip(fmt, row, strict=True)) for row in table[part]]
+        out.append("")
+    path.write_text("\n".join(out[:-1]) + "\n")
     return path
+
 
 # ----- crank motion ---------------------------------------------------------------------------
 @dataclass
@@ -824,8 +898,28 @@ def model_signals(press, motion: CrankMotion, t, torque: bool = False) -> dict[s
     return out
 
 
+def _slide_load_at(press, theta, omega, theta_ddot) -> Array:
+    th = np.asarray(theta, dtype=float)
+    st = press.response(th.ravel(), psi_dot=np.ravel(omega), psi_ddot=np.ravel(theta_ddot))
+    return np.reshape(-np.asarray(st.stations[0].wrist_pin_force)[1], th.shape)
+
+
+def slide_load(press, motion: CrankMotion, t) -> Array:
+    """The drive's pull ``P`` on station 0's slide along its line at the measured motion [N].
+
+    ``P = -R_B,y``, the vertical component of the rod's force at the wrist pin, positive when
+    the rod pulls the slide toward the crank: against the process force near BDC (it then
+    carries the die load, the slide's inertia and weight and the guide friction). Under
+    ``P`` the frame, the rod, the pins and the crankshaft stretch, lumped into one spring
+    of stiffness ``k``: the slide stops higher by ``P / k`` (:func:`calibrate`'s
+    ``compliance = 1 / k``).
+    """
+    t = np.asarray(t, dtype=float)
+    return _slide_load_at(press, motion.angle(t), motion.speed(t), motion.acceleration(t))
+
+
 _SIGNAL_UNITS = {"displacement": "m", "acceleration": "m/s^2", "velocity": "m/s",
-                 "torque": "N*m"}
+                 "torque": "N*m", "current": "A"}
 
 
 @dataclass
@@ -941,6 +1035,69 @@ def compare(rec: Recording, press, motion: CrankMotion | None = None, n_angles: 
     return out
 
 
+CURRENT_PARAMETERS = ("motor_constant", "current_zero")
+
+
+def compare_current(rec: Recording, press, motion: CrankMotion | None = None,
+                    motor_constant: float | None = None,
+                    n_angles: int = 360) -> tuple[SignalComparison, Calibration]:
+    """The motor current against the model's crank torque through a motor constant.
+
+    Model: ``i(t) = T(t) / K + i_0``, ``T`` the crank torque of the inverse dynamics at the
+    measured motion (:meth:`Press.response`: loads, friction, flywheel), ``K`` [N m/A] the
+    crank torque per ampere (the motor's torque constant times the transmission ratio and
+    efficiency; the rotor's inertia belongs to the flywheel) and ``i_0`` [A] the no-load
+    current and the sensor's zero. With ``motor_constant`` given only ``i_0`` is fitted;
+    else both, by linear least squares on all samples (``1 / K`` is linear; ``K``'s
+    standard error by the delta method, ``se(1/K) K^2``). Returns the cycle-by-cycle
+    comparison of the current (``zero`` = ``i_0``) and the fit.
+    """
+    if rec.current is None:
+        raise RecordingError(f"{rec.path}: no motor current channel")
+    motion = motion or crank_motion(rec, press)
+    ks = motion.cycles
+    if len(ks) == 0:
+        raise RecordingError(f"{rec.path}: no complete crank cycle (TDC to TDC) recorded")
+    torque = model_signals(press, motion, rec.t, torque=True)["torque"]
+    i = rec.current
+    n = len(i)
+    if motor_constant is None:
+        A = np.column_stack([torque, np.ones(n)])
+        coef, *_ = np.linalg.lstsq(A, i, rcond=None)
+        res = i - A @ coef
+        sigma2 = float(res @ res / (n - 2))
+        cov_c = np.linalg.inv(A.T @ A) * sigma2
+        if not coef[0] > 0:
+            raise RecordingError(f"{rec.path}: the motor current does not rise with the model's "
+                                 f"crank torque (slope {coef[0]:.3g} A/(N m)): no motor constant "
+                                 f"can be fitted; give one ([validation] motor_constant)")
+        K = 1.0 / coef[0]
+        # (K, i0) = (1 / c0, c1): Jacobian diag(-K^2, 1)
+        Jd = np.array([[-K * K, 0.0], [0.0, 1.0]])
+        cov = Jd @ cov_c @ Jd.T
+        names, x = CURRENT_PARAMETERS, {"motor_constant": K, "current_zero": float(coef[1])}
+        fixed: dict[str, float] = {}
+    else:
+        K = float(motor_constant)
+        i0 = float(np.mean(i - torque / K))
+        res = i - torque / K - i0
+        sigma2 = float(res @ res / (n - 1))
+        cov = np.array([[sigma2 / n]])
+        names, x = ("current_zero",), {"current_zero": i0}
+        fixed = {"motor_constant": K}
+    se = dict(zip(names, map(float, np.sqrt(np.diag(cov))), strict=True))
+    cal = Calibration(names, x, se, cov, math.sqrt(sigma2), n, True, "linear least squares",
+                      res, i - torque / K, fixed)
+    i0 = x["current_zero"]
+    grid, tt, meas = _on_angle(rec.t, i, motion, ks, n_angles)
+    # the model at the samples, resampled as the measurement is: a torque peak narrower than
+    # a few samples (blanking) is cut the same way in both
+    mod = np.interp(tt, rec.t, torque / K)
+    comp = SignalComparison("current", "A", grid, ks, meas - i0, mod,
+                            float(np.max(np.abs(mod))), i0)
+    return comp, cal
+
+
 # ----- spectrum ---------------------------------------------------------------------------------
 def model_harmonics(press, omega: float | None = None, orders: int = 20, n: int = 4096,
                     quantity: str = "acceleration") -> Array:
@@ -1054,7 +1211,7 @@ def spectrum(rec: Recording, press, motion: CrankMotion | None = None, name: str
 
 
 # ----- calibration ------------------------------------------------------------------------------
-CALIBRATION_PARAMETERS = ("e", "l", "r", "gain", "zero", "phase")
+CALIBRATION_PARAMETERS = ("e", "l", "r", "gain", "zero", "phase", "compliance")
 
 
 @dataclass
@@ -1074,6 +1231,9 @@ class Calibration:
     n: int
     success: bool
     message: str
+    residual: Array | None = None  # measured - calibrated model at the samples [SI]
+    start_residual: Array | None = None  # measured - model with the starting values [SI]
+    fixed: dict[str, float] = field(default_factory=dict)  # given, not fitted [SI]
 
     def interval(self, name: str, level: float = 0.95) -> tuple[float, float]:
         from scipy.stats import norm
@@ -1091,12 +1251,15 @@ def calibrate(rec: Recording, press, motion: CrankMotion | None = None,
               params: tuple[str, ...] = ("e", "l", "gain", "zero", "phase")) -> Calibration:
     """Fit drive and sensor parameters to the displacement by least squares.
 
-    Model: ``d(t) = gain * s(theta_enc(t) - phase; r, l, e) + zero`` with
-    ``theta_enc`` the recorded crank angle (encoder or angle channel, smoothed), so the
-    angle is independent of the displacement it is fitted to. Parameters not fitted keep
-    the press's values (``gain = 1``, ``zero = 0``, ``phase`` = the motion's offset).
-    ``scipy.optimize.least_squares``; confidence intervals from the Jacobian at the
-    solution, ``(J^T J)^-1 sigma^2``.
+    Model: ``d(t) = gain * (s(theta_enc(t) - phase; r, l, e) - compliance * P(t)) + zero``
+    with ``theta_enc`` the recorded crank angle (encoder or angle channel, smoothed), so the
+    angle is independent of the displacement it is fitted to, and ``P`` the drive's pull on
+    the slide (:func:`slide_load`, the inverse dynamics at the measured motion, the process
+    loads included): ``compliance`` [m/N] is the inverse of the stiffness of the frame and
+    drive under load, seen as the slide stopping short near BDC. Parameters not fitted keep
+    the press's values (``gain = 1``, ``zero = 0``, ``phase`` = the motion's offset,
+    ``compliance = 0``, rigid). ``scipy.optimize.least_squares``; confidence intervals from
+    the Jacobian at the solution, ``(J^T J)^-1 sigma^2``.
     """
     from .mechanism.crank_slider import CrankSlider
 
@@ -1112,32 +1275,54 @@ def calibrate(rec: Recording, press, motion: CrankMotion | None = None,
     th_rec = motion.angle(rec.t) + motion.offset  # the recorded angle, smoothed
     base = {"r": float(press.r), "l": float(press.l), "e": float(press.e),
             "gain": motion.gain if motion.gain is not None else 1.0,
-            "zero": motion.zero if motion.zero is not None else 0.0, "phase": motion.offset}
+            "zero": motion.zero if motion.zero is not None else 0.0, "phase": motion.offset,
+            "compliance": 0.0}
     d = rec.displacement
+    load = slide_load(press, motion, rec.t) if "compliance" in params else 0.0
+    if "compliance" in params and np.ptp(load) <= 0:
+        raise StudyError("compliance calibration needs a load on the slide that varies over "
+                         "the cycle (a process load or the slide's mass); the press has none")
 
     def values(x):
         v = dict(base)
         v.update(zip(params, x, strict=True))
         return v
 
-    def fun(x):
-        v = values(x)
-        geom = CrankSlider(v["r"], v["l"], v["e"])
-        return v["gain"] * _model_s(geom, th_rec - v["phase"], 0)[0] + v["zero"] - d
+    # the compliance is solved for in um/kN (1e-9 m/N), so that finite differences see it
+    unit = np.array([1e-9 if p == "compliance" else 1.0 for p in params])
 
-    x0 = np.array([base[p] for p in params])
+    def fun(xu):
+        v = values(xu * unit)
+        geom = CrankSlider(v["r"], v["l"], v["e"])
+        s_ = _model_s(geom, th_rec - v["phase"], 0)[0] - v["compliance"] * load
+        return v["gain"] * s_ + v["zero"] - d
+
+    x0 = np.array([base[p] for p in params]) / unit
     scale = np.array([{"r": 1e-3, "l": 1e-3, "e": 1e-3, "gain": 1e-2, "zero": 1e-4,
-                       "phase": 1e-2}[p] for p in params])
+                       "phase": 1e-2, "compliance": 1.0}[p] for p in params])
     sol = optimize.least_squares(fun, x0, x_scale=scale, method="trf", diff_step=1e-7)
     n, p = len(d), len(params)
-    J = sol.jac
+    J = sol.jac / unit[None, :]
     sigma2 = float(np.sum(sol.fun**2) / (n - p))
     cov = np.linalg.pinv(J.T @ J) * sigma2
     se = np.sqrt(np.diag(cov))
+    sol.x = sol.x * unit
     return Calibration(tuple(params), dict(zip(params, map(float, sol.x), strict=True)),
                        dict(zip(params, map(float, se), strict=True)), cov, math.sqrt(sigma2),
-                       n, bool(sol.success), str(sol.message))
+                       n, bool(sol.success), str(sol.message), sol.fun.copy(), fun(x0))
 
+
+def stiffness_interval(cal: Calibration, level: float = 0.95) -> tuple[float, float, float]:
+    """Stiffness ``k = 1 / compliance`` [N/m] and its interval from the compliance's.
+
+    The interval of ``k`` is the image of the compliance's, ``(1/hi, 1/lo)``: ``inf`` as
+    the upper end when the compliance's interval reaches 0 (a drive as stiff as the
+    measurement can tell), and ``k`` itself ``inf`` for a compliance <= 0.
+    """
+    c = cal.x["compliance"]
+    lo, hi = cal.interval("compliance", level)
+    k = 1.0 / c if c > 0 else math.inf
+    return k, (1.0 / hi if hi > 0 else math.inf), (1.0 / lo if lo > 0 else math.inf)
 
 
 TORQUE_PARAMETERS = ("friction", "flywheel", "torque_zero")
@@ -1209,6 +1394,7 @@ class Truth:
     theta0: float  # crank angle from TDC at t = 0 [rad]
     encoder_offset: float  # model angle = encoder angle - encoder_offset [rad]
     params: dict[str, float]
+    deflection: Array | None = None  # the slide's deflection under load, P / k [m]
 
 
 def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
@@ -1219,6 +1405,8 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
                         counts_per_rev: int | None = None, encoder_offset: float = 0.0,
                         speed_harmonics: tuple[tuple[int, float, float], ...] = (),
                         noise_torque: float | None = None,
+                        motor_constant: float | None = None, current_zero: float = 0.0,
+                        noise_current: float = 0.05, stiffness: float | None = None,
                         seed: int = 0) -> tuple[Recording, Truth]:
     """A recording of the model ``press`` with a known motion, sensors and vibration.
 
@@ -1232,7 +1420,11 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
     ``(order k, relative amplitude A, phase)`` to the speed, ``w A cos(k w t + phase)`` (the
     load of several stations fluctuates the speed several times a revolution). With
     ``noise_torque`` [N m] a crankshaft torque sensor reads the model's crank torque
-    (:meth:`Press.response` at the motion) plus that noise.
+    (:meth:`Press.response` at the motion) plus that noise. With ``motor_constant`` ``K``
+    [N m/A] a motor current channel reads ``T / K + current_zero`` plus ``noise_current``
+    [A] (``T`` the crank torque). With ``stiffness`` ``k`` [N/m] the slide deflects by
+    ``P / k`` (``P``: :func:`slide_load`, the drive's pull on the slide, evaluated at the
+    rigid position), upward, and the potentiometer and accelerometer see the deflected slide.
     """
     rng = np.random.default_rng(seed)
     w = float(press.omega)
@@ -1249,6 +1441,11 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
         tdd = tdd - k * w * w * ak * np.sin(arg)
     s, s1, s2 = _model_s(press.geometry, theta, 2)
     a = s2 * omega**2 + s1 * tdd
+    rigid_s, rigid_a = s, a
+    if stiffness is not None:
+        deflection = _slide_load_at(press, theta, omega, tdd) / stiffness
+        s = s - deflection
+        a = a - np.gradient(np.gradient(deflection, t), t)
     vib = np.zeros_like(t)
     if resonance is not None:
         fr, zeta, ampr = resonance
@@ -1277,11 +1474,22 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
         torque = press.response(theta, psi_dot=omega, psi_ddot=tdd).torque
         torque = np.reshape(torque, t.shape) + rng.normal(0.0, noise_torque, t.size)
         channels["torque"] = torque
+    current = None
+    if motor_constant is not None:
+        crank = np.reshape(press.response(theta, psi_dot=omega, psi_ddot=tdd).torque, t.shape)
+        current = crank / motor_constant + current_zero + rng.normal(0.0, noise_current, t.size)
+        channels["current"] = current
     rec = Recording("synthetic", t, displacement=disp, acceleration=acc, encoder=enc,
-                    counts_per_rev=counts_per_rev, torque=torque, channels=channels)
+                    counts_per_rev=counts_per_rev, torque=torque, current=current,
+                    channels=channels)
     params = {"r": float(press.r), "l": float(press.l), "e": float(press.e), "gain": gain_s,
               "zero": zero_s, "phase": encoder_offset}
-    return rec, Truth(theta, omega, tdd, s, a, vib, theta0, encoder_offset, params)
+    if motor_constant is not None:
+        params.update(motor_constant=motor_constant, current_zero=current_zero)
+    if stiffness is not None:
+        params.update(compliance=1.0 / stiffness, stiffness=stiffness)
+    return rec, Truth(theta, omega, tdd, rigid_s, rigid_a, vib, theta0, encoder_offset, params,
+                      None if stiffness is None else rigid_s - s)
 
 
 # ----- the source study's claim, a summary, the command line -----------------------------------
@@ -1327,11 +1535,52 @@ def claim_notes(press, comparisons: dict[str, SignalComparison] | None = None,
     return notes
 
 
+#: calibrated parameter -> (label, display unit, factor from SI) for the report and summary
+PARAMETER_DISPLAY: dict[str, tuple[str, str, float]] = {
+    "e": ("offset e", "mm", 1e3), "l": ("rod length l", "mm", 1e3),
+    "r": ("crank radius r", "mm", 1e3), "gain": ("potentiometer gain", "1", 1.0),
+    "zero": ("potentiometer zero", "mm", 1e3), "phase": ("encoder phase to TDC", "deg",
+                                                         180.0 / math.pi),
+    "compliance": ("compliance of frame and drive 1/k", "µm/kN", 1e9),
+    "stiffness": ("stiffness of frame and drive k", "kN/mm", 1e-6),
+    "friction": ("friction factor on the study's coefficients", "1", 1.0),
+    "flywheel": ("flywheel inertia", "kg·m²", 1.0), "torque_zero": ("torque sensor zero",
+                                                                    "N·m", 1.0),
+    "motor_constant": ("crank torque per motor current K", "N·m/A", 1.0),
+    "current_zero": ("no-load current i₀", "A", 1.0),
+}
+#: SI unit of each calibrated parameter (validation.json)
+PARAMETER_SI = {"e": "m", "l": "m", "r": "m", "gain": "1", "zero": "m", "phase": "rad",
+                "compliance": "m/N", "stiffness": "N/m", "friction": "1", "flywheel": "kg*m^2",
+                "torque_zero": "N*m", "motor_constant": "N*m/A", "current_zero": "A"}
+
+
+def _cal_json(cal: Calibration, study: dict[str, float] | None = None) -> dict:
+    out = {k: {"value": cal.x[k], "stderr": cal.stderr[k], "ci95": list(cal.interval(k)),
+               "unit": PARAMETER_SI[k], "fitted": True} for k in cal.names}
+    for k, v in cal.fixed.items():
+        out[k] = {"value": v, "stderr": None, "ci95": None, "unit": PARAMETER_SI[k],
+                  "fitted": False}
+    for k, v in (study or {}).items():
+        if k in out:
+            out[k]["study"] = v
+    return out
+
+
 def validate(press, rec: Recording, knots_per_rev: int | str = "auto", calibration: bool = False,
-             orders: int = 20) -> dict:
-    """Everything at once: motion, comparison, spectrum, optional calibration (JSON-able)."""
+             orders: int = 20, motor_constant: float | None = None) -> dict:
+    """Everything at once: motion, comparison, spectrum, optional calibration (JSON-able).
+
+    Keys starting with ``_`` hold the objects behind the figures (not JSON). With
+    ``calibration`` and an encoder the displacement fit includes the compliance of the
+    frame and drive when station 0 has a process load; a motor current channel is compared
+    with the crank torque through ``motor_constant`` [N m/A] (fitted when ``None``).
+    """
     motion = crank_motion(rec, press, knots_per_rev=knots_per_rev)
     comps = compare(rec, press, motion)
+    current = None
+    if rec.current is not None:
+        comps["current"], current = compare_current(rec, press, motion, motor_constant)
     out: dict = {
         "recording": {"path": rec.path, "samples": len(rec), "fs": rec.fs,
                       "duration": rec.duration,
@@ -1361,18 +1610,35 @@ def validate(press, rec: Recording, knots_per_rev: int | str = "auto", calibrati
             "residual_peak_hz": sp.residual_peak, "beyond_peak_hz": sp.beyond_peak,
             "beyond_rms": sp.beyond_rms, "residual_rms": sp.residual_rms}
         out["_spectrum"] = sp
+    study_values = {"e": float(press.e), "l": float(press.l), "r": float(press.r),
+                    "flywheel": float(press.masses.flywheel), "friction": 1.0, "gain": 1.0,
+                    "zero": 0.0, "compliance": 0.0}
+    cals: dict[str, Calibration] = {}
     if calibration and (rec.encoder is not None or rec.angle is not None) \
             and rec.displacement is not None:
-        cal = calibrate(rec, press, motion)
-        out["calibration"] = {k: {"value": cal.x[k], "stderr": cal.stderr[k],
-                                  "ci95": list(cal.interval(k))} for k in cal.names}
+        params = ("e", "l", "gain", "zero", "phase")
+        if press.stations[0].load is not None:
+            params += ("compliance",)
+        cal = calibrate(rec, press, motion, params=params)
+        cals["displacement"] = cal
+        out["calibration"] = _cal_json(cal, study_values)
         out["calibration"]["_sigma"] = cal.sigma
+        if "compliance" in cal.names:
+            k, lo, hi = stiffness_interval(cal)
+            out["calibration"]["stiffness"] = {"value": k, "stderr": None, "ci95": [lo, hi],
+                                               "unit": "N/m", "fitted": True,
+                                               "derived": "1 / compliance"}
     if calibration and rec.torque is not None:
         cal = calibrate_torque(rec, press, motion)
-        out.setdefault("calibration", {}).update(
-            {k: {"value": cal.x[k], "stderr": cal.stderr[k], "ci95": list(cal.interval(k))}
-             for k in cal.names})
-    out["_motion"], out["_comparisons"] = motion, comps
+        cals["torque"] = cal
+        out.setdefault("calibration", {}).update(_cal_json(cal, study_values))
+    if current is not None:
+        cals["current"] = current
+        out["current"] = {"model": "i = T / K + i0", "sigma_a": current.sigma,
+                          "motor_constant_given": motor_constant is not None}
+        out.setdefault("calibration", {}).update(_cal_json(current))
+    out["_motion"], out["_comparisons"], out["_calibrations"] = motion, comps, cals
+    out["_press"], out["_recording"] = press, rec
     return out
 
 
@@ -1399,12 +1665,16 @@ def format_summary(res: dict) -> str:
                      f"{s['model_harmonics_end_hz']:.1f} Hz, RMS {s['residual_rms']:.3g} m/s^2)")
     if "calibration" in res:
         for k, v in res["calibration"].items():
-            if not k.startswith("_"):
-                lo, hi = v["ci95"]
-                u = {"e": "m", "l": "m", "r": "m", "zero": "m", "phase": "rad",
-                     "flywheel": "kg*m^2", "torque_zero": "N*m"}.get(k, "")
-                lines.append(f"  calibration: {k} = {v['value']:.6g} +- {v['stderr']:.2g} {u} "
-                             f"(95 %: {lo:.6g} .. {hi:.6g})")
+            if k.startswith("_"):
+                continue
+            label, u, f = PARAMETER_DISPLAY[k]
+            if not v.get("fitted", True):
+                lines.append(f"  calibration: {k} = {f * v['value']:.6g} {u} (given)")
+                continue
+            lo, hi = v["ci95"]
+            se = f" +- {f * v['stderr']:.2g}" if v.get("stderr") is not None else ""
+            lines.append(f"  calibration: {k} = {f * v['value']:.6g}{se} {u} "
+                         f"(95 %: {f * lo:.6g} .. {f * hi:.6g})")
     lines += [f"  source study: {n}" for n in res["claim"]]
     return "\n".join(lines)
 
@@ -1412,30 +1682,71 @@ def format_summary(res: dict) -> str:
 def cli_arguments(p) -> None:
     """Arguments of ``pressopt validate``."""
     p.add_argument("study", metavar="STUDY.toml", help="the study file (its baseline drive)")
-    p.add_argument("recording", metavar="RECORDING", help="a bench recording (.csv or .lvm)")
+    p.add_argument("recording", metavar="RECORDING", nargs="?", default=None,
+                   help="a bench recording (.csv or .lvm); default the study's "
+                        "[validation] recording")
     p.add_argument("--counts-per-rev", type=float, default=None,
                    help="encoder counts per crank revolution (else from the file header)")
-    p.add_argument("--knots-per-rev", default="auto",
+    p.add_argument("--knots-per-rev", default=None,
                    help="spline knots a revolution of the recovered crank motion (default "
                         "auto: the smallest BIC of 4, 6, 8, 12, 16)")
+    p.add_argument("--segment", type=int, default=None,
+                   help="read only this segment (1, 2, ...) of a multi-segment .lvm file")
+    p.add_argument("--motor-constant", type=float, default=None, metavar="N*m/A",
+                   help="crank torque per motor current [N*m/A] to compare a current channel "
+                        "with (default: the study's, else fitted)")
     p.add_argument("--calibrate", action="store_true",
-                   help="fit e, l, sensor gain and zero and the encoder phase (needs an "
-                        "encoder); with a torque channel also friction and flywheel")
+                   help="fit e, l, sensor gain and zero, the encoder phase and (with a process "
+                        "load) the compliance of frame and drive (needs an encoder); with a "
+                        "torque channel also friction and flywheel")
     p.add_argument("--output", "-o", default=None,
                    help="folder for validation.json and validation.html (default the study's)")
     p.add_argument("--no-report", action="store_true", help="write no HTML page")
 
 
+def study_validation(study, recording: str | Path | None = None,
+                     counts_per_rev: float | None = None, knots_per_rev: int | str | None = None,
+                     calibration: bool | None = None, motor_constant: float | None = None,
+                     segment: int | None = None) -> dict:
+    """:func:`validate` of the study's baseline against its ``[validation]`` recording.
+
+    Arguments given override the study's settings. Raises :class:`StudyError` when the study
+    names no recording and none is given.
+    """
+    cfg = getattr(study, "validation", None)
+    if recording is None:
+        if cfg is None:
+            raise StudyError(f"{study.path or '<study>'}: no recording: give one, or name it in "
+                             f"the study ([validation] recording = \"bench.csv\")")
+        recording = cfg.recording
+    if cfg is not None:
+        counts_per_rev = counts_per_rev if counts_per_rev is not None else cfg.counts_per_rev
+        knots_per_rev = knots_per_rev if knots_per_rev is not None else cfg.knots_per_rev
+        calibration = calibration if calibration is not None else cfg.calibrate
+        motor_constant = motor_constant if motor_constant is not None else cfg.motor_constant
+    kpr = knots_per_rev if knots_per_rev is not None else "auto"
+    if kpr != "auto":
+        try:
+            kpr = int(kpr)
+        except ValueError:
+            raise StudyError(f"knots per revolution: {kpr!r} is not an integer or 'auto'") \
+                from None
+    press = study.press()
+    rec = read_recording(recording, counts_per_rev=counts_per_rev, segment=segment)
+    return validate(press, rec, knots_per_rev=kpr, calibration=bool(calibration),
+                    motor_constant=motor_constant)
+
+
 def cli_run(args) -> int:
-    """``pressopt validate STUDY.toml RECORDING``: print the summary, write JSON (and HTML)."""
+    """``pressopt validate STUDY.toml [RECORDING]``: print the summary, write JSON and HTML."""
     import json
 
     from .study import load_study
 
     study = load_study(args.study)
-    press = study.press()
-    rec = read_recording(args.recording, counts_per_rev=args.counts_per_rev)
-    res = validate(press, rec, knots_per_rev=args.knots_per_rev, calibration=args.calibrate)
+    res = study_validation(study, args.recording, args.counts_per_rev, args.knots_per_rev,
+                           True if args.calibrate else None, args.motor_constant, args.segment)
+    press, rec = res["_press"], res["_recording"]
     print(format_summary(res))
     out = Path(args.output) if args.output else study.output_dir(None)
     out.mkdir(parents=True, exist_ok=True)
@@ -1448,20 +1759,37 @@ def cli_run(args) -> int:
     return 0
 
 
-def validation_figures(press, rec: Recording, res: dict) -> list:
-    """Plotly figures of a validation: overlays, crank speed, order and Welch spectra."""
+def _mean_by_angle(theta: Array, x: Array, n: int = 360) -> tuple[Array, Array]:
+    """Mean of ``x`` in ``n`` crank-angle bins over [0, 2 pi) [deg, unit of x]."""
+    k = np.floor(np.mod(theta, TWO_PI) / TWO_PI * n).astype(int) % n
+    cnt = np.bincount(k, minlength=n)
+    tot = np.bincount(k, weights=x, minlength=n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = tot / cnt
+    deg = (np.arange(n) + 0.5) * 360.0 / n
+    ok = cnt > 0
+    return deg[ok], m[ok]
+
+
+def figure_list(res: dict) -> list[tuple[str, object, str]]:
+    """The figures of a validation as ``(key, plotly figure, caption)``: overlays with their
+    residuals, the crank speed, the harmonics and the spectrum, the residuals of the
+    calibrations."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
+    press = res["_press"]
     motion, comps = res["_motion"], res["_comparisons"]
-    figs = []
+    cals = res.get("_calibrations", {})
+    rec = res["_recording"]
+    figs: list[tuple[str, object, str]] = []
     scale = {"displacement": (1e3, "mm"), "acceleration": (1.0, "m/s^2"),
-             "torque": (1.0, "N m")}
+             "torque": (1.0, "N m"), "current": (1.0, "A")}
+    model_name = {"current": "model: crank torque / K + i0"}
     for name, c in comps.items():
         k, unit = scale[name]
         deg = np.degrees(c.theta)
-        fig = make_subplots(rows=2, cols=1, shared_xaxes=True, row_heights=[0.7, 0.3],
-                            vertical_spacing=0.05)
+        fig = make_subplots(rows=2, cols=1, row_heights=[0.68, 0.32], vertical_spacing=0.1)
         for j in range(len(c.cycles)):
             fig.add_trace(go.Scatter(x=deg, y=k * c.measured[j], mode="lines",
                                      line=dict(width=0.6, color="rgba(31,119,180,0.35)"),
@@ -1470,19 +1798,27 @@ def validation_figures(press, rec: Recording, res: dict) -> list:
         fig.add_trace(go.Scatter(x=deg, y=k * c.measured.mean(0), name="measured, mean cycle",
                                  line=dict(color="#1f77b4")), 1, 1)
         fig.add_trace(go.Scatter(x=deg, y=k * c.model.mean(0),
-                                 name="model at the measured speed",
+                                 name=model_name.get(name, "model at the measured speed"),
                                  line=dict(color="#d62728", dash="dash")), 1, 1)
-        fig.add_trace(go.Scatter(x=deg, y=100 * c.mean_deviation / c.peak, name="deviation",
-                                 line=dict(color="#2ca02c")), 2, 1)
+        fig.add_trace(go.Scatter(x=deg, y=100 * c.mean_deviation / c.peak,
+                                 name="residual, mean cycle", line=dict(color="#2ca02c")), 2, 1)
         for y in (-CLAIM_PCT, CLAIM_PCT):
             fig.add_hline(y=y, line=dict(color="grey", dash="dot"), row=2, col=1)
         fig.update_yaxes(title_text=f"{name} [{unit}]", row=1, col=1)
-        fig.update_yaxes(title_text="deviation [% of peak]", row=2, col=1)
-        fig.update_xaxes(title_text="crank angle from TDC [deg]", row=2, col=1)
+        fig.update_yaxes(title_text="residual [% of peak]", row=2, col=1)
+        for row in (1, 2):
+            fig.update_xaxes(title_text="crank angle from TDC [deg]", range=[0, 360], row=row,
+                             col=1)
         fig.update_layout(title=f"{name.capitalize()}: {len(c.cycles)} cycles against the model "
                                 f"(RMS {c.rms_pct.mean():.2f} %, peak {c.peak_pct.mean():.2f} %)",
-                          height=520, template="plotly_white")
-        figs.append(fig)
+                          height=560, template="plotly_white")
+        what = {"current": "The motor current against the model's crank torque through the "
+                           "motor constant K (calibrated or given), no-load current removed; "
+                           "below, the residual."}.get(
+            name, f"The measured {name} of each cycle, resampled to crank angle, against the "
+                  f"model at the measured crank motion; below, the residual of the mean cycle "
+                  f"with the source study's 5 % band.")
+        figs.append((name, fig, what))
     fig = go.Figure()
     grid = np.arange(360)
     for k in motion.cycles:
@@ -1494,7 +1830,8 @@ def validation_figures(press, rec: Recording, res: dict) -> list:
     fig.update_layout(title=f"Crank speed recovered from the {motion.source}", height=380,
                       xaxis_title="crank angle from TDC [deg]", yaxis_title="crank speed [rpm]",
                       template="plotly_white")
-    figs.append(fig)
+    figs.append(("speed", fig, "The crank speed of each cycle, the derivative of the recovered "
+                               "crank angle."))
     sp = res.get("_spectrum")
     if sp is not None:
         fig = go.Figure([go.Bar(x=sp.orders, y=sp.measured, name="measured"),
@@ -1502,10 +1839,11 @@ def validation_figures(press, rec: Recording, res: dict) -> list:
                          go.Bar(x=sp.orders, y=sp.model_constant,
                                 name="model at constant mean speed")])
         fig.update_layout(title="Acceleration harmonics of the crank frequency (order analysis)",
-                          barmode="group", height=380, xaxis_title="order",
+                          barmode="group", height=380, xaxis_title="crank order [1]",
                           yaxis=dict(title="amplitude [m/s^2]", type="log"),
                           template="plotly_white")
-        figs.append(fig)
+        figs.append(("harmonics", fig, "Amplitudes of the crank orders: the signal resampled to "
+                                       "crank angle over whole cycles."))
         fig = go.Figure([go.Scatter(x=sp.f, y=sp.psd, name="measured"),
                          go.Scatter(x=sp.f, y=sp.residual_psd, name="measured - model")])
         fig.add_vline(x=sp.f_min, line=dict(dash="dot", color="grey"),
@@ -1516,8 +1854,40 @@ def validation_figures(press, rec: Recording, res: dict) -> list:
                           xaxis_title="frequency [Hz]",
                           yaxis=dict(title="PSD [(m/s^2)^2/Hz]", type="log"),
                           template="plotly_white")
-        figs.append(fig)
+        figs.append(("spectrum", fig, "Welch spectra of the acceleration and of its residual: "
+                                      "what lies above the model's harmonics is vibration the "
+                                      "rigid model does not contain."))
+    cal = cals.get("displacement")
+    if cal is not None and cal.residual is not None:
+        th = motion.angle(rec.t)
+        fig = go.Figure()
+        d0, r0 = _mean_by_angle(th, cal.start_residual)
+        d1, r1 = _mean_by_angle(th, cal.residual)
+        fig.add_trace(go.Scatter(x=d0, y=1e6 * r0, name="before: the study's drive, rigid",
+                                 line=dict(color="#7f7f7f")))
+        fig.add_trace(go.Scatter(x=d1, y=1e6 * r1, name="after calibration",
+                                 line=dict(color="#2ca02c")))
+        if "compliance" in cal.names:
+            load = slide_load(press, motion, rec.t)
+            dl, pl = _mean_by_angle(th, -cal.x["compliance"] * cal.x["gain"] * load)
+            fig.add_trace(go.Scatter(x=dl, y=1e6 * pl, name="calibrated deflection -P/k",
+                                     line=dict(color="#9467bd", dash="dash")))
+        fig.update_layout(title=f"Displacement residual of the calibration (RMS "
+                                f"{1e6 * float(np.sqrt(np.mean(cal.start_residual**2))):.1f} "
+                                f"-> {1e6 * cal.sigma:.1f} µm)", height=400,
+                          xaxis=dict(title="crank angle from TDC [deg]", range=[0, 360]),
+                          yaxis_title="measured - model [µm]", template="plotly_white")
+        figs.append(("calibration", fig, "Mean displacement residual over the cycles (1 deg "
+                                         "bins) with the study's drive and after the least-"
+                                         "squares calibration; the dashed line is the fitted "
+                                         "deflection of frame and drive under the slide load."))
     return figs
+
+
+def validation_figures(press, rec: Recording, res: dict) -> list:
+    """Plotly figures of a validation (:func:`figure_list` without keys and captions)."""
+    res = {"_press": press, "_recording": rec, **res}
+    return [f for _, f, _ in figure_list(res)]
 
 
 def write_validation_page(path: str | Path, press, rec: Recording, res: dict) -> Path:
