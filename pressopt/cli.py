@@ -189,17 +189,18 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
         res = solve(problem.to_scp(), np.asarray(spec["x0"], dtype=float), **opts,
                     callback=spec.get("callback"))
         return _result_record(key, problem, res, time.perf_counter() - t0)
-    if kind == "anchors":
+    if kind == "anchor":  # one objective's anchor; Runner.pareto merges them
         from . import pareto
 
-        front = pareto.anchors(problem, spec["objectives"], x0=np.asarray(spec["x0"]),
-                               metrics=True, **opts)
-        ok = bool(np.all(front.success))
-        return Record(key=key, kind="optimisation", status="OK" if ok else "FAILED",
-                      success=ok, message="; ".join(front.messages),
-                      x=front.X.tolist(), nit=sum(r.nit for r in front.results if r),
+        pt = pareto.anchor(problem, spec["index"], spec["objectives"],
+                           x0=np.asarray(spec["x0"], dtype=float), **opts)
+        metrics, note = _metrics_or_empty(problem, pt.x) if pt.ok else ({}, "")
+        return Record(key=key, kind="optimisation", status=pt.status.name, success=pt.ok,
+                      message=pt.message + note, x=pt.x.tolist(), metrics=metrics,
+                      nit=int(pt.result.nit) if pt.result is not None else 0,
                       timing={"wall": time.perf_counter() - t0},
-                      data={"F": front.F.tolist()}, payload=front)
+                      data={"F": pt.f.tolist(), "nfev": pt.nfev, "njev": pt.njev},
+                      payload=pt)
     if kind == "front_point":
         from . import pareto
 
@@ -267,18 +268,47 @@ def _moved_problem(problem, spec: dict):
     return problem.with_(space=DesignSpace(vs))
 
 
-def _worker_init() -> None:  # pragma: no cover - runs in worker processes
+def _warm(text: str, path: str | None) -> None:
+    """Parse the study and import the solver in a worker, before its first task."""
+    try:
+        _context(text, path)
+        from . import scp  # noqa: F401 - cvxpy and the QP back ends
+    except Exception:  # noqa: BLE001 - pragma: no cover - the first task reports it
+        pass
+
+
+def _worker_init(text: str | None = None, path: str | None = None) -> None:
+    # pragma: no cover - runs in worker processes
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    if text is not None:
+        _warm(text, path)
+
+
+def _ready() -> bool:  # pragma: no cover - runs in worker processes
+    return True
 
 
 # ----- executors -------------------------------------------------------------------------
 class Executor:
-    """Runs task specs serially, on local processes or on a Dask cluster."""
+    """Runs task specs serially, on local processes or on a Dask cluster.
+
+    In parallel, at most one task per worker is in flight: tasks start in the order
+    given, the next one as soon as a worker is free (no waves), and one not started
+    yet can still be dropped. That lets a sweep offer *spare* tasks, which run only on
+    a worker that no task of the sweep is waiting for: work a later step may need (the
+    anchors from the start design, needed if one from the optimum fails). A task is
+    pure, so where and whether it ran ahead changes no result. A spare still running
+    when its sweep ends is kept in flight and adopted by a later :meth:`map` of the same
+    key, not started again.
+    """
 
     def __init__(self, workers: int = 1, scheduler: str | None = None):
         self.workers, self.scheduler = workers, scheduler
         self._pool = None
         self._client = None
+        self._flight: dict[str, Any] = {}  # key -> future of a started, uncollected task
+        self._done: dict[str, Record] = {}  # finished tasks no map has asked for yet
+        self._warming: list = []
         if scheduler is not None:  # connect now: a wrong address fails before any work
             try:
                 from distributed import Client
@@ -291,55 +321,109 @@ class Executor:
                 raise StudyError(f"--scheduler {scheduler}: cannot reach the Dask scheduler "
                                  f"({type(exc).__name__}: {exc})") from None
 
-    def map(self, text: str, path: str | None, specs: list[dict]) -> Iterator[Record]:
-        """Records of ``specs`` in the order they finish."""
+    @property
+    def parallel(self) -> bool:
+        """True when tasks run on worker processes or on Dask, not in this process."""
+        return self.scheduler is not None or self.workers > 1
+
+    @property
+    def slots(self) -> int:
+        """Tasks run at once: the workers (Dask: the cluster's worker threads now)."""
+        if self._client is not None:
+            return max(1, sum(self._client.nthreads().values()))
+        return max(1, self.workers)
+
+    def start(self, text: str, path: str | None) -> None:
+        """Start the workers now and let each parse the study and import the solver,
+        while this process does the steps before the sweeps."""
+        if self._client is not None:
+            self._warming = [self._client.submit(_warm, text, path, workers=[w],
+                                                 allow_other_workers=False, pure=False)
+                             for w in self._client.nthreads()]
+        elif self.workers > 1:
+            self._processes(text, path)
+
+    def map(self, text: str, path: str | None, specs: list[dict],
+            spare: Iterable[dict] = ()) -> Iterator[Record]:
+        """Records of ``specs`` in the order they finish.
+
+        ``spare`` tasks (parallel only) start when no task of ``specs`` is left to
+        start; their records come too when they finish before the last of ``specs``.
+        """
         if not specs:
             return
-        if self.scheduler is not None:
-            yield from self._dask(text, path, specs)
-        elif self.workers > 1 and len(specs) > 1:
-            yield from self._processes(text, path, specs)
-        else:
+        if not self.parallel:
             for s in specs:
                 yield run_task(text, path, s)
+            return
+        want = {s["key"] for s in specs}
+        extra = [s for s in spare if s["key"] not in want]
+        keys = want | {s["key"] for s in extra}
+        got = [k for k in self._done if k in keys]
+        for k in got:
+            want.discard(k)
+            yield self._done.pop(k)
+        queue = [s for s in [*specs, *extra] if s["key"] not in got]
+        while want:
+            while queue and len(self._flight) < self.slots:
+                s = queue.pop(0)
+                if s["key"] not in self._flight:  # else adopted: it runs already
+                    self._flight[s["key"]] = self._submit(text, path, s)
+            for key, rec in self._wait():
+                if key in keys:
+                    want.discard(key)
+                    yield rec
+                else:  # a spare of an earlier map
+                    self._done[key] = rec
 
-    def _processes(self, text, path, specs):
+    def _submit(self, text, path, spec):
+        if self._client is not None:
+            key = f"pressopt-{spec['key'].replace('/', '-')}-{time.time_ns()}"
+            return self._client.submit(run_task, text, path, spec, pure=False, key=key)
+        return self._processes(text, path).submit(run_task, text, path, spec)
+
+    def _wait(self) -> list[tuple[str, Record]]:
+        """Wait for one task in flight to finish; the finished ones, by key."""
+        futures = list(self._flight.values())
+        if self._client is not None:
+            from distributed import wait
+        else:
+            from concurrent.futures import wait
+        done, _ = wait(futures, return_when="FIRST_COMPLETED")
+        out = []
+        for key, f in list(self._flight.items()):
+            if f in done:
+                del self._flight[key]
+                out.append((key, f.result()))
+        return out
+
+    def _processes(self, text, path):
         import multiprocessing as mp
-        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from concurrent.futures import ProcessPoolExecutor
 
         if self._pool is None:
             ctx = mp.get_context("spawn" if sys.platform == "win32" else "forkserver")
             self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
-                                             initializer=_worker_init)
-        pending = {self._pool.submit(run_task, text, path, s) for s in specs}
-        try:
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in done:
-                    yield f.result()
-        finally:
-            for f in pending:
-                f.cancel()
-
-    def _dask(self, text, path, specs):
-        from distributed import as_completed
-
-        stamp = time.time_ns()
-        futures = [self._client.submit(run_task, text, path, s, pure=False,
-                                       key=f"pressopt-{s['key'].replace('/', '-')}-{stamp}")
-                   for s in specs]
-        try:
-            for f in as_completed(futures):
-                yield f.result()
-        finally:
-            for f in futures:
-                f.cancel()
+                                             initializer=_worker_init,
+                                             initargs=(text, path))
+            for _ in range(self.workers):  # start every worker now (each warms itself)
+                self._pool.submit(_ready)
+        return self._pool
 
     def close(self) -> None:
+        running = [f for f in self._flight.values() if not f.done()]
+        self._flight.clear()
+        self._done.clear()
         if self._pool is not None:
+            if running:  # spares nobody collects: do not wait for them at exit
+                for proc in list(getattr(self._pool, "_processes", {}).values()):
+                    proc.terminate()
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = None
         if self._client is not None:
+            for f in running + self._warming:
+                f.cancel()
+            self._warming = []
             self._client.close()
             self._client = None
 
@@ -376,6 +460,9 @@ class Runner:
         self.results = Results()
         self.reused = 0
         self.computed = 0
+        self._records: dict[str, Record] = {}  # records stored by this run
+        if compute and self.executor.parallel:
+            self.executor.start(self.text, self.path)  # workers warm up meanwhile
         if resume and not self.store.keys():
             others = self.store.conn.execute(
                 "SELECT COUNT(*) FROM studies WHERE name = ? AND study_hash != ?",
@@ -399,6 +486,8 @@ class Runner:
 
     # ----- task plumbing -------------------------------------------------------------------
     def _cached(self, key: str) -> Record | None:
+        if key in self._records:
+            return self._records[key]
         if self.resume or not self.compute:
             rec = self.store.get(key)
             if rec is not None:
@@ -420,12 +509,28 @@ class Runner:
         finally:
             if bar is not None:
                 bar.close()
-        self.store.put(rec)
-        self.computed += 1
+        self._put(rec)
         return rec
 
-    def many(self, specs: list[dict], desc: str) -> dict[str, Record]:
-        """Run (or reuse) tasks, on the executor; each record is stored as it finishes."""
+    def _put(self, rec: Record, replaces: Iterable[str] = (), computed: bool = True) -> None:
+        self.store.put(rec, replaces)
+        self._records[rec.key] = rec
+        for k in replaces:
+            if k != rec.key:
+                self._records.pop(k, None)
+        self.computed += computed
+
+    def _known(self, key: str) -> bool:
+        return key in self._records or ((self.resume or not self.compute)
+                                        and key in self.store)
+
+    def many(self, specs: list[dict], desc: str,
+             spare: Iterable[dict] = ()) -> dict[str, Record]:
+        """Run (or reuse) tasks, on the executor; each record is stored as it finishes.
+
+        ``spare``: tasks a later step may need, run ahead on otherwise idle workers
+        (parallel only, :class:`Executor`); those that finish are stored too.
+        """
         out: dict[str, Record] = {}
         todo = []
         for s in specs:
@@ -434,14 +539,17 @@ class Runner:
                 out[s["key"]] = rec
             elif self.compute:
                 todo.append(s)
+        spare = [s for s in spare if not self._known(s["key"])] if (
+            todo and self.executor.parallel) else []
         bar = self.out.bar(len(specs), desc)
         bar.update(len(out))
+        want = {s["key"] for s in todo}
         try:
-            for rec in self.executor.map(self.text, self.path, todo):
-                self.store.put(rec)
-                self.computed += 1
-                out[rec.key] = rec
-                bar.update()
+            for rec in self.executor.map(self.text, self.path, todo, spare):
+                self._put(rec)
+                if rec.key in want:
+                    out[rec.key] = rec
+                    bar.update()
         finally:
             bar.close()
         return out
@@ -481,14 +589,14 @@ class Runner:
         names = list(st.objectives)
         m = len(names)
         self.out.info(f"Pareto front over {names} ({st.method}, {st.points} points)")
-        anc_rec = self.one({"kind": "anchors", "key": "pareto/anchors", "objectives": names,
-                            "x0": self._start().tolist()})
-        if anc_rec is not None and not anc_rec.success and not np.allclose(
-                self._start(), self.study.start()):
+        x_opt, x_start = self._start(), self.study.start()
+        fallback = not np.allclose(x_opt, x_start)
+        anc_rec = self._anchors("pareto/anchors", names, x_opt,
+                                "pareto/anchors-from-start" if fallback else None, x_start)
+        if anc_rec is not None and not anc_rec.success and fallback:
             self.out.warn(f"the anchors from the optimum failed ({anc_rec.message}); trying "
                           "from the start design")
-            anc_rec = self.one({"kind": "anchors", "key": "pareto/anchors-from-start",
-                                "objectives": names, "x0": self.study.start().tolist()})
+            anc_rec = self._anchors("pareto/anchors-from-start", names, x_start)
         if anc_rec is None:
             return None
         anc = anc_rec.payload
@@ -548,6 +656,43 @@ class Runner:
         front = self._front(anc, points, specs, st.method)
         self.results.front = front
         return front
+
+    def _anchors(self, prefix: str, names: list[str], x0: np.ndarray,
+                 spare: str | None = None, spare_x0: np.ndarray | None = None):
+        """The anchors from ``x0``, one task per objective (``prefix/<objective>``),
+        merged into one record ``prefix`` when all are done (a finished anchor of an
+        interrupted run is reused). In parallel, the anchors under ``spare`` (from
+        ``spare_x0``, needed if one from ``x0`` fails) run ahead on idle workers."""
+        from . import pareto
+
+        rec = self._cached(prefix)
+        if rec is not None or not self.compute:
+            return rec
+
+        def specs(pre, x):
+            return [dict(kind="anchor", key=f"{pre}/{k}", objectives=names, index=i,
+                         x0=np.asarray(x, dtype=float).tolist()) for i, k in enumerate(names)]
+
+        own = specs(prefix, x0)
+        extra = specs(spare, spare_x0) if spare is not None else []
+        got = self.many(own, "anchors", spare=extra)
+        if any(s["key"] not in got for s in own):
+            return None
+        parts = [got[s["key"]] for s in own]
+        front = pareto.anchor_front(self.problem, [p.payload for p in parts], names,
+                                    metrics=False)
+        front.metrics = [p.metrics if p.success else {} for p in parts]
+        front.wall_time = float(sum(p.timing.get("wall", 0.0) for p in parts))
+        ok = bool(np.all(front.success))
+        rec = Record(key=prefix, kind="optimisation", status="OK" if ok else "FAILED",
+                     success=ok, message="; ".join(front.messages), x=front.X.tolist(),
+                     nit=sum(p.nit for p in parts), timing={"wall": front.wall_time},
+                     data={"F": front.F.tolist(), "parts": [p.key for p in parts]},
+                     payload=front)
+        # the parts are merged; the spares are of no use once these anchors succeeded
+        gone = [s["key"] for s in own] + ([s["key"] for s in extra] if ok else [])
+        self._put(rec, gone, computed=False)
+        return rec
 
     def _front(self, anc, points: list[Record], specs: list[dict], method: str):
         from . import pareto
@@ -859,7 +1004,7 @@ def write_report(runner: Runner) -> Path | None:
         known = {f.name for f in dataclasses.fields(Ctx)}
     else:
         known = set(inspect.signature(Ctx).parameters)
-    extra = {"parameters": R.parameters}
+    extra = {"parameters": R.parameters, "validation": report_validation(runner)}
     ctx = Ctx(**{k: v for k, v in {**ctx_args, **extra}.items() if k in known})
     path = runner.output / "report.html"
     report.write_report(path, ctx)
@@ -1190,6 +1335,20 @@ def cmd_validate(args) -> int:
     from .validation import cli_run
 
     return cli_run(args)
+
+
+def report_validation(runner: Runner) -> dict | None:
+    """The study's ``[validation]`` recording against the baseline, for the report."""
+    if getattr(runner.study, "validation", None) is None:
+        return None
+    from .validation import study_validation
+
+    try:
+        return study_validation(runner.study)
+    except (PressoptError, ValueError, np.linalg.LinAlgError) as exc:
+        runner.out.warn(f"validation against {runner.study.validation.recording}: {exc}")
+        runner.results.failures.append(f"validation: {exc}")
+        return {"error": str(exc)}
 
 
 def _add_check(p):

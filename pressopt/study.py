@@ -18,7 +18,7 @@ import hashlib
 import math
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,8 +26,10 @@ import numpy as np
 
 from .dynamics import Friction, Masses
 from .errors import ModelError, PressoptError, StudyError
+from .linkage_press import LinkagePress
 from .loads import BlankingLoad, DrawingLoad, ProcessLoad, TabulatedLoad
 from .mechanism.crank_slider import CrankSlider
+from .mechanism.templates import TEMPLATES, template
 from .press import Press, Station
 from .problem import CONSTRAINTS, OBJECTIVES, ConstraintSpec, DesignProblem, DesignSpace, Variable
 from .units import UNITS, to_si, units_of
@@ -40,6 +42,7 @@ __all__ = [
     "ParetoSettings",
     "SensitivitySettings",
     "ReferenceFigure",
+    "ValidationSettings",
     "load_study",
     "parse_study",
     "DRIVE_VARIABLES",
@@ -50,7 +53,21 @@ DRIVE_VARIABLES = {"r": "r", "l": "l", "e": "e", "speed": "omega", "phi": "phi"}
 #: SI dimension and display unit of each drive key
 DRIVE_UNITS = {"r": ("m", "mm"), "l": ("m", "mm"), "e": ("m", "mm"),
                "speed": ("rad/s", "rpm"), "phi": ("rad", "deg")}
-DRIVE_KINDS = ("crank_slider",)
+#: drive kinds: the closed-form crank–slider, or a linkage template (pressopt.mechanism)
+DRIVE_KINDS = ("crank_slider", "knuckle_joint", "six_bar")
+#: unit of a template variable -> its SI dimension
+_TEMPLATE_DIMS = {"mm": "m", "deg": "rad"}
+
+
+def drive_variables(kind: str) -> dict[str, tuple[str, str, str]]:
+    """Design variables of a drive kind: study-file name -> (model field, SI dimension,
+    display unit). The crank–slider's are ``r, l, e, speed, phi``; a linkage template's
+    are its own (link lengths, ground points, angles) and ``speed, phi``."""
+    if kind == "crank_slider":
+        return {k: (f, *DRIVE_UNITS[k]) for k, f in DRIVE_VARIABLES.items()}
+    cls = TEMPLATES[kind]
+    out = {v.name: (v.name, _TEMPLATE_DIMS[v.unit], v.unit) for v in cls.VARIABLES}
+    return out | {"speed": ("omega", "rad/s", "rpm"), "phi": ("phi", "rad", "deg")}
 PARETO_METHODS = ("weighted_sum", "epsilon")
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -67,35 +84,54 @@ _CONSTRAINT_EXTRA: dict[str, dict[str, str]] = {
 # ----- the dataclasses --------------------------------------------------------------
 @dataclass(frozen=True)
 class Drive:
-    """The base drive [SI]: an offset crank–slider."""
+    """The base drive [SI]: an offset crank–slider (``r, l, e``) or a linkage template
+    (``params``: every variable of the template; ``options``: its masses and friction)."""
 
     kind: str
-    r: float
-    l: float
-    e: float
+    r: float | None
+    l: float | None
+    e: float | None
     omega: float
     phi: float
+    params: tuple[tuple[str, float], ...] = ()
+    options: tuple[tuple[str, Any], ...] = ()
+
+    @property
+    def variables(self) -> dict[str, tuple[str, str, str]]:
+        return drive_variables(self.kind)
+
+    def value(self, name: str) -> float:
+        """The base value [SI] of a study-file design variable (``"speed"``, ``"r"``, ...)."""
+        fieldname = self.variables[name][0]
+        if fieldname in ("omega", "phi") or self.kind == "crank_slider":
+            return getattr(self, fieldname)
+        return dict(self.params)[fieldname]
+
+    def template(self):
+        """The linkage template of a link drive (its own variables at the base values)."""
+        return template(self.kind, **dict(self.params), **dict(self.options))
 
 
 @dataclass(frozen=True)
 class DesignVariable:
     """One design variable of the study [SI]: its bounds, start and fixed flag."""
 
-    name: str  # study-file name (r, l, e, speed, phi)
+    name: str  # study-file name (r, l, e, speed, phi; or a linkage template's)
     lower: float
     upper: float
     start: float
     fixed: bool = False
     scale: float | None = None
+    kind: str = "crank_slider"  # the drive kind it belongs to
 
     @property
     def field(self) -> str:
-        """The field of :class:`~pressopt.press.Press` it sets."""
-        return DRIVE_VARIABLES[self.name]
+        """The design field of the press model it sets."""
+        return drive_variables(self.kind)[self.name][0]
 
     @property
     def unit(self) -> str:
-        return DRIVE_UNITS[self.name][1]
+        return drive_variables(self.kind)[self.name][2]
 
 
 @dataclass(frozen=True)
@@ -137,6 +173,17 @@ class ReferenceFigure:
     note: str = ""
 
 
+@dataclass(frozen=True)
+class ValidationSettings:
+    """A bench recording to compare the baseline with (``[validation]``, pressopt.validation)."""
+
+    recording: Path  # resolved against the study file's folder
+    counts_per_rev: float | None = None
+    knots_per_rev: int | str = "auto"
+    calibrate: bool = True
+    motor_constant: float | None = None  # crank torque per motor current [N*m/A]; None: fitted
+
+
 @dataclass
 class Study:
     """A validated study: everything needed to build and solve its problem (SI inside)."""
@@ -161,18 +208,24 @@ class Study:
     output: Path | None = None
     reference: tuple[ReferenceFigure, ...] = ()
     source_figures: bool = False  # the report shows the source study's figures (MODEL.md)
+    validation: ValidationSettings | None = None  # a bench recording for the report
 
-    def press(self) -> Press:
-        """The baseline press."""
+    def press(self) -> Press | LinkagePress:
+        """The baseline press (a :class:`~pressopt.linkage_press.LinkagePress` for a link
+        drive)."""
         d = self.drive
+        if d.kind != "crank_slider":
+            return LinkagePress(d.template(), omega=d.omega, phi=d.phi, stations=self.stations,
+                                flywheel=self.masses.flywheel)
         return Press(r=d.r, l=d.l, e=d.e, omega=d.omega, phi=d.phi, stations=self.stations,
                      masses=self.masses, friction=self.friction)
 
     def space(self) -> DesignSpace:
-        order = {n: i for i, n in enumerate(DRIVE_VARIABLES)}
+        order = {n: i for i, n in enumerate(self.drive.variables)}
         vs = sorted(self.variables, key=lambda v: order[v.name])
-        return DesignSpace([Variable(v.field, v.lower, v.upper, fixed=v.fixed, scale=v.scale)
-                            for v in vs])
+        link = self.drive.kind != "crank_slider"
+        return DesignSpace([Variable(v.field, v.lower, v.upper, fixed=v.fixed, scale=v.scale,
+                                     display_unit=v.unit if link else None) for v in vs])
 
     def problem(self) -> DesignProblem:
         """The study's :class:`~pressopt.problem.DesignProblem` (base = the drive)."""
@@ -393,8 +446,17 @@ def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
     description = top.get("description", _string(), default="")
 
     drive = _drive(top.table("drive", required=True))
-    masses = _masses(top.table("masses"))
-    friction = _friction(top.table("friction"))
+    if drive.kind == "crank_slider":
+        masses = _masses(top.table("masses"))
+        friction = _friction(top.table("friction"))
+    else:  # a link drive's masses and friction are options of its template
+        masses, mass_opts = _link_masses(top.table("masses"))
+        friction, fric_opts = Friction(), _link_friction(top.table("friction"))
+        try:
+            drive = replace(drive, options=tuple((mass_opts | fric_opts).items()))
+            drive.template()
+        except PressoptError as exc:
+            raise StudyError(f"{file}: drive: {exc}") from None
     stations = _stations(top, file)
     weights, window, normalisation = _objectives(top.table("objectives"))
     constraints = _constraints(top.table("constraints"))
@@ -409,6 +471,7 @@ def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
     rep = top.table("report")
     source_figures = rep.get("source_figures", _boolean, default=False)
     rep.done()
+    validation = _validation(top.table("validation"), path)
     top.done()
 
     study = Study(
@@ -417,7 +480,7 @@ def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
         stations=stations, weights=weights, window=window, normalisation=normalisation,
         constraints=constraints, variables=variables, solver=solver, pareto=pareto,
         sensitivity=sens, output=Path(folder) if folder else None, reference=reference,
-        source_figures=source_figures,
+        source_figures=source_figures, validation=validation,
     )
     _check_whole(study, file)
     return study
@@ -425,6 +488,8 @@ def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
 
 def _drive(t: _Table) -> Drive:
     kind = t.get("kind", _string(DRIVE_KINDS), default="crank_slider")
+    if kind != "crank_slider":
+        return _link_drive(t, kind)
     r = t.get("r", _quantity("m", lo=0.0, lo_open=True))
     l_ = t.get("l", _quantity("m", lo=0.0, lo_open=True))
     e = t.get("e", _quantity("m"), default=0.0)
@@ -435,6 +500,46 @@ def _drive(t: _Table) -> Drive:
         t.fail(t.data["l"], f"the drive cannot assemble: needs l > r + |e| = "
                             f"{(r + abs(e)) * 1e3:.6g} mm", "l")
     return Drive(kind, r, l_, e, omega, phi)
+
+
+def _link_drive(t: _Table, kind: str) -> Drive:
+    """A linkage template's variables (defaults: the template's), speed and phase."""
+    params = []
+    for v in TEMPLATES[kind].VARIABLES:
+        dim = _TEMPLATE_DIMS[v.unit]
+        params.append((v.name, t.get(v.name, _quantity(dim, lo=v.lower, hi=v.upper,
+                                                         unit=v.unit), default=v.value)))
+    omega = t.get("speed", _quantity("rad/s", lo=0.0, lo_open=True, unit="rpm"))
+    phi = t.get("phi", _quantity("rad", lo=-math.pi, hi=math.pi, unit="deg"), default=0.0)
+    t.done()
+    drive = Drive(kind, None, None, None, omega, phi, tuple(params))
+    try:
+        drive.template().mechanism.dead_centres()
+    except PressoptError as exc:
+        raise StudyError(f"{t.file}: [drive] ({kind}): {exc}") from None
+    return drive
+
+
+def _link_masses(t: _Table) -> tuple[Masses, dict]:
+    """Masses of a link drive: the slide, the flywheel, and the links' mass per length."""
+    slide = t.get("slide", _quantity("kg", lo=0.0), default=50.0)
+    flywheel = t.get("flywheel", _quantity("kg*m^2", lo=0.0), default=0.0)
+    opts = {"slide_mass": slide}
+    for k in ("crank_density", "link_density"):
+        v = t.get(k, _number(lo=0.0), default=None)
+        if v is not None:
+            opts[k] = v
+    t.done()
+    return Masses(slide=slide, flywheel=flywheel), opts
+
+
+def _link_friction(t: _Table) -> dict:
+    """Friction of a link drive: one coefficient and pin radius for every pin, the guide."""
+    mu = t.get("pin", _number(lo=0.0, hi=1.0), default=0.0)
+    radius = t.get("pin_radius", _quantity("m", lo=0.0), default=0.0)
+    guide = t.get("guide", _number(lo=0.0, hi=1.0), default=0.0)
+    t.done()
+    return {"pin_friction": (mu, radius), "guide_mu": guide}
 
 
 def _masses(t: _Table) -> Masses:
@@ -590,14 +695,15 @@ def _constraints(t: _Table) -> tuple[ConstraintSpec, ...]:
 
 def _design(t: _Table, drive: Drive, file: str) -> tuple[DesignVariable, ...]:
     out = []
+    known = drive.variables
     for name in t.data:
-        if name not in DRIVE_VARIABLES:
-            raise StudyError(f"{file}: unknown design variable {t.key(name)!r}; allowed: "
-                             f"{list(DRIVE_VARIABLES)}")
+        if name not in known:
+            raise StudyError(f"{file}: unknown design variable {t.key(name)!r}; allowed for "
+                             f"a {drive.kind} drive: {list(known)}")
         v = t.table(name)
-        dim, unit = DRIVE_UNITS[name]
+        _, dim, unit = known[name]
         s = UNITS[unit][0]
-        base = getattr(drive, DRIVE_VARIABLES[name])
+        base = drive.value(name)
         fixed = v.get("fixed", _boolean, default=False)
         bounds = v.get("bounds", _pair(dim), default=None)
         start = v.get("start", _quantity(dim), default=None)
@@ -622,6 +728,12 @@ def _design(t: _Table, drive: Drive, file: str) -> tuple[DesignVariable, ...]:
                                          "fixed = true)", "bounds")
             if name in ("r", "l", "speed") and lo <= 0:
                 v.fail(v.data["bounds"], f"the lower bound must be > 0 {unit}", "bounds")
+            tv = {u.name: u for u in TEMPLATES[drive.kind].VARIABLES} \
+                if drive.kind != "crank_slider" else {}
+            if name in tv and not tv[name].lower <= lo < hi <= tv[name].upper:
+                v.fail(v.data["bounds"], f"must lie in the template's range "
+                                         f"[{tv[name].lower / s:.6g}, {tv[name].upper / s:.6g}]"
+                                         f" {unit}", "bounds")
             if not lo <= base <= hi:
                 v.fail(v.data["bounds"], f"the drive's {name} = {base / s:.6g} {unit} "
                                          f"(drive.{name}) is outside these bounds", "bounds")
@@ -630,11 +742,11 @@ def _design(t: _Table, drive: Drive, file: str) -> tuple[DesignVariable, ...]:
             elif not lo <= start <= hi:
                 v.fail(v.data["start"], f"the start is outside the bounds "
                                         f"[{lo / s:.6g}, {hi / s:.6g}] {unit}", "start")
-        out.append(DesignVariable(name, lo, hi, start, fixed, scale))
+        out.append(DesignVariable(name, lo, hi, start, fixed, scale, drive.kind))
     t.done()
     if not any(not v.fixed for v in out):
         raise StudyError(f"{file}: [design] has no free variable: give at least one of "
-                         f"{list(DRIVE_VARIABLES)} with bounds")
+                         f"{list(known)} with bounds")
     return tuple(out)
 
 
@@ -721,6 +833,50 @@ def _reference(top: _Table, file: str) -> tuple[ReferenceFigure, ...]:
     return tuple(out)
 
 
+#: units of a motor constant (crank torque per motor current) -> factor to N*m/A
+MOTOR_CONSTANT_UNITS = {"N*m/A": 1.0, "kN*m/A": 1e3}
+
+
+def _validation(t: _Table, path: str | Path | None) -> ValidationSettings | None:
+    if not t.data:
+        t.done()
+        return None
+    rec = t.get("recording", _string())
+    base = Path(path).parent if path is not None else Path(".")
+    file = Path(rec) if Path(rec).is_absolute() else base / rec
+    if not file.is_file():
+        t.fail(rec, f"no such recording file {str(file)!r} (the path is relative to the "
+                    "study file's folder)", "recording")
+
+    def knots(v):
+        if v == "auto":
+            return v
+        return _number(lo=2, integer=True)(v)
+
+    def motor_constant(v):
+        value, _, unit = str(v).strip().partition(" ") if isinstance(v, str) else ("", "", "")
+        unit = unit.strip()
+        if unit not in MOTOR_CONSTANT_UNITS:
+            raise _Bad(f'must be a crank torque per motor current such as "2.4 N*m/A" '
+                       f"(units: {list(MOTOR_CONSTANT_UNITS)})")
+        try:
+            x = float(value) * MOTOR_CONSTANT_UNITS[unit]
+        except ValueError:
+            raise _Bad(f"{value!r} is not a number") from None
+        if not (math.isfinite(x) and x > 0):
+            raise _Bad("must be > 0 N*m/A")
+        return x
+
+    v = ValidationSettings(
+        recording=file,
+        counts_per_rev=t.get("counts_per_rev", _number(lo=0, lo_open=True), default=None),
+        knots_per_rev=t.get("knots_per_rev", knots, default="auto"),
+        calibrate=t.get("calibrate", _boolean, default=True),
+        motor_constant=t.get("motor_constant", motor_constant, default=None))
+    t.done()
+    return v
+
+
 #: SI dimension and display unit of each metric of DesignProblem.metrics
 METRIC_UNITS: dict[str, tuple[str, str]] = {
     "delta_a": ("m/s^2", "m/s^2"),
@@ -749,6 +905,8 @@ METRIC_UNITS: dict[str, tuple[str, str]] = {
 
 def _check_whole(study: Study, file: str) -> None:
     """Checks across tables: the design box assembles, loads fit the stroke, the problem builds."""
+    if study.drive.kind != "crank_slider":
+        return _check_link(study, file)
     by = {v.name: v for v in study.variables}
     d = study.drive
 
@@ -786,17 +944,45 @@ def _check_whole(study: Study, file: str) -> None:
                 st.load is None for st in study.stations):
             raise StudyError(f"{file}: constraints.{c.kind}.height is missing: no station has "
                              "a process load to take the contact height from")
-    bdc = float(study.press().geometry.theta_bdc)
-    if not study.window[1] <= bdc:
-        raise StudyError(
-            f"{file}: objectives.window = [{math.degrees(study.window[0]):.6g} deg, "
-            f"{math.degrees(study.window[1]):.6g} deg]: must lie in the baseline's down-stroke "
-            f"(0 to {math.degrees(bdc):.6g} deg)")
+    _check_window(study, file)
     try:
         study.space()
         study.press()
     except PressoptError as exc:
         raise StudyError(f"{file}: {exc}") from None
+
+
+def _check_window(study: Study, file: str) -> None:
+    bdc = float(study.press().theta_bdc)
+    if not study.window[1] <= bdc:
+        raise StudyError(
+            f"{file}: objectives.window = [{math.degrees(study.window[0]):.6g} deg, "
+            f"{math.degrees(study.window[1]):.6g} deg]: must lie in the baseline's down-stroke "
+            f"(0 to {math.degrees(bdc):.6g} deg)")
+
+
+def _check_link(study: Study, file: str) -> None:
+    """A link drive: the base design assembles (checked when the drive was read), the
+    loads and heights fit its stroke, the window lies in its down-stroke, the problem
+    builds. The design box is not proven to assemble everywhere (no closed form); the
+    optimiser treats a design that cannot assemble as a rejected step."""
+    try:
+        press = study.press()
+        study.space()
+    except PressoptError as exc:
+        raise StudyError(f"{file}: {exc}") from None
+    stroke = float(np.real(press.stroke))
+    for i, st in enumerate(study.stations):
+        if st.load is not None and not st.load.contact_height < stroke:
+            raise StudyError(
+                f"{file}: stations[{i}].load: the load acts up to "
+                f"{st.load.contact_height * 1e3:.6g} mm above BDC, more than the drive's "
+                f"stroke ({stroke * 1e3:.6g} mm)")
+    for c in study.constraints:
+        if c.height is not None and not c.height < stroke:
+            raise StudyError(f"{file}: constraints.{c.kind}.height = {c.height * 1e3:.6g} mm "
+                             f"is not inside the drive's stroke ({stroke * 1e3:.6g} mm)")
+    _check_window(study, file)
 
 
 def check_parameters(study: Study, problem: DesignProblem) -> None:

@@ -75,6 +75,10 @@ class ReportContext:
         one of a ``load_under_curve`` or ``rated_force_min`` constraint).
     output_dir : str or Path, optional
         Where :func:`write_report` writes ``report.html`` when given no file.
+    validation : dict, optional
+        The baseline against a bench recording: the result of
+        :func:`pressopt.validation.validate` (or ``study_validation``), or ``{"error":
+        message}`` when the recording could not be used.
     """
 
     study_name: str
@@ -92,6 +96,7 @@ class ReportContext:
     paper_figures: Sequence[Mapping[str, Any]] | None = None
     torque_capacity: float | None = None
     output_dir: str | Path | None = None
+    validation: Mapping[str, Any] | None = None
 
 
 def write_report(path: str | Path | None, context: ReportContext) -> Path:
@@ -304,6 +309,8 @@ class _Page:
         if any(v for v in (self.ctx.sensitivity, self.ctx.elasticities, self.ctx.screening,
                            self.ctx.parameters)):
             parts.append(self.sensitivity())
+        if self.ctx.validation:
+            parts.append(self.validation())
         if self.ctx.paper_figures:
             parts.append(self.paper())
         parts.append(self.provenance())
@@ -727,6 +734,84 @@ class _Page:
                             "is garbled, Eq. (4) is no energy, Tables 1 and 2 contradict the "
                             "stated designs). Each row says whether pressopt reproduces the "
                             "figure and why not.")
+
+    def validation(self) -> str:
+        """The baseline against a bench recording (pressopt.validation)."""
+        from .. import validation as V
+
+        res = self.ctx.validation
+        intro = ("The baseline drive against a bench recording: the crank motion recovered "
+                 "from the recording, each signal resampled to crank angle and compared cycle "
+                 "by cycle with the model at the measured speed, the harmonics and the "
+                 "spectrum, and the parameters calibrated by least squares with 95 % "
+                 "confidence intervals. Deviations are in % of the model's peak.")
+        if "error" in res:
+            return self.section("validation", "Validation against measurements",
+                                f'<p class="error">The recording could not be used: '
+                                f'{esc(res["error"])}</p>', intro)
+        rec, m = res["recording"], res["motion"]
+        parts = []
+        chans = ", ".join(f"{k} [{u}]" if u else k for k, u in rec["channels"].items())
+        fl = m["speed_fluctuation"]
+        rows = [["recording", Path(rec["path"]).name, ""],
+                ["samples", num(rec["samples"]), ""], ["sampling rate", num(rec["fs"]), "Hz"],
+                ["duration", num(rec["duration"]), "s"], ["channels", chans, ""],
+                ["crank motion from", m["source"], ""],
+                ["complete cycles", num(m["cycles"]), ""],
+                ["mean crank speed (model)", f"{num(m['mean_speed_rpm'])} "
+                                             f"({num(m['model_speed_rpm'])})", "rpm"],
+                ["speed fluctuation (w_max − w_min) / w_mean",
+                 num(float(np.mean(fl)) if fl else None), "1"],
+                ["phase offset recording to model", num(m["offset_deg"]), "deg"]]
+        if m.get("sensor_gain") is not None:
+            rows += [["potentiometer gain (motion fit)", num(m["sensor_gain"]), "1"],
+                     ["potentiometer zero (motion fit)", num(m["sensor_zero_mm"]), "mm"]]
+        parts.append("<h3>Recording and crank motion</h3>"
+                     + table(["", "value", "unit"], rows, "kv", numeric=(1,)))
+        crow = []
+        for k, c in res["comparison"].items():
+            crow.append([k, num(c["cycles"]), num(c["rms_pct"], 3), num(c["peak_pct"], 3),
+                         num(c["mean_rms_pct"], 3), num(c["worst_angle_deg"], 3),
+                         num(c["scatter_pct"], 3)])
+        parts.append("<h3>Deviation from the model</h3>" + table(
+            ["signal", "cycles", "RMS per cycle [%]", "peak per cycle [%]",
+             "mean cycle RMS [%]", "largest at [deg]", "cycle-to-cycle scatter [%]"],
+            crow, "data", numeric=(1, 2, 3, 4, 5, 6)))
+        sp = res.get("spectrum")
+        if sp:
+            srow = [[str(o), num(a), num(b), pct(a, b)] for o, a, b in
+                    zip(sp["orders"][:6], sp["measured"][:6], sp["model"][:6], strict=True)]
+            parts.append(
+                "<h3>Harmonics and spectrum</h3>"
+                + table(["crank order", "measured [m/s²]", "model [m/s²]", "difference [%]"],
+                        srow, "data", numeric=(1, 2, 3))
+                + f"<p>Crank frequency {num(sp['crank_frequency_hz'])} Hz; the model's "
+                  f"harmonics end at {num(sp['model_harmonics_end_hz'])} Hz; largest residual "
+                  f"peak above them at <b>{num(sp['residual_peak_hz'])} Hz</b> (residual RMS "
+                  f"{num(sp['residual_rms'])} m/s²): vibration the rigid model does not "
+                  f"contain.</p>")
+        cal = {k: v for k, v in (res.get("calibration") or {}).items() if not k.startswith("_")}
+        if cal:
+            krow = []
+            for k, v in cal.items():
+                label, unit, f = V.PARAMETER_DISPLAY[k]
+                ci = v.get("ci95")
+                study = v.get("study")
+                krow.append([label, unit, num(f * v["value"]),
+                             "—" if v.get("stderr") is None else num(f * v["stderr"], 2),
+                             "—" if not ci else f"{num(f * ci[0])} … {num(f * ci[1])}",
+                             "—" if study is None else num(f * study),
+                             "given" if not v.get("fitted", True) else
+                             v.get("derived", "fitted")])
+            parts.append("<h3>Calibrated parameters</h3>" + table(
+                ["parameter", "unit", "estimate", "standard error", "95 % interval",
+                 "study value", ""], krow, "data", numeric=(2, 3, 4, 5)))
+        for key, fig, caption in V.figure_list(res):
+            parts.append(self.fig(fig, f"fig-validation-{key}", caption))
+        parts.append("<h3>The source study's claim of deviations below 5 %</h3><ul>"
+                     + "".join(f"<li>{esc(n)}</li>" for n in res.get("claim", [])) + "</ul>")
+        return self.section("validation", "Validation against measurements", "".join(parts),
+                            intro)
 
     def provenance(self) -> str:
         ctx = self.ctx
