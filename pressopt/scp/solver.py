@@ -48,6 +48,9 @@ CHECK_RADIUS = 1e-4  # scaled radius of the QP that re-tests the KKT conditions 
 # trust region collapsed (its multipliers are then free of trust-region duals)
 STEP_TINY = 1e-14  # scaled step below which x no longer changes
 MAX_EVAL_FAILURES = 20  # consecutive NaN evaluations (radius shrinks each time)
+STALL_ITERS = 10  # iterations with a radius below STALL_RADIUS that does not grow end the loop
+STALL_RADIUS = 1e-8  # scaled
+PROBE_STEPS = (1e-4, 1e-7, 1e-10)  # scaled probe steps that test a collapsed violated point
 
 
 class Status(enum.IntEnum):
@@ -469,6 +472,7 @@ def solve(
     infeas_reason = ""
     viol_seen = [float(pt.viol.sum())]  # l1 violation at the accepted points
     n_updates = 0  # BFGS updates so far
+    no_progress = 0  # consecutive iterations at a radius below STALL_RADIUS, not growing
     last_rho = np.nan
     last_step = 0.0
 
@@ -621,10 +625,14 @@ def solve(
                 best = (pt.viol.sum(), pt)
             if callback is not None:
                 callback(pt.x.copy())
+        Delta_old = Delta
         if rho < RHO_SHRINK:
             Delta = GAMMA_SHRINK * min(Delta, step if step > 0 else Delta)
         elif rho > RHO_EXPAND and step >= 0.99 * Delta:
             Delta = min(GAMMA_EXPAND * Delta, RADIUS_MAX)
+        # stuck: the region stays at rounding scale and never grows back (steps shorter
+        # than the radius, or rejected), as where the model is not smooth
+        no_progress = no_progress + 1 if Delta <= Delta_old and Delta < STALL_RADIUS else 0
         log(accepted)
         if eval_failures >= MAX_EVAL_FAILURES:
             status = Status.EVALUATION_FAILED
@@ -633,6 +641,11 @@ def solve(
         if Delta < RADIUS_MIN:
             status = Status.STEP_TOO_SMALL
             message = f"step too small: trust radius {Delta:.1e} (KKT residual {kkt.max:.2e})"
+            break
+        if no_progress >= STALL_ITERS and Delta < STALL_RADIUS:
+            status = Status.STEP_TOO_SMALL
+            message = (f"step too small: trust radius below {STALL_RADIUS:g} for {no_progress} "
+                       f"iterations ({Delta:.1e}, KKT residual {kkt.max:.2e})")
             break
     if status is Status.STEP_TOO_SMALL:
         dlo, dhi, blo_on, bhi_on = _box(model, pt.x, max(Delta, CHECK_RADIUS))
@@ -655,6 +668,20 @@ def solve(
                     status = Status.INFEASIBLE
                     infeas_reason = ("no step reduces the violation (trust region at rounding "
                                      "level)")
+                elif rf.status.ok and _probes_fail(model, pt, rf.d, st):
+                    # the linearisation promises a reduction that no nearby point delivers:
+                    # a local minimum of the violation as evaluated, where the model is not
+                    # smooth (a jump) or its derivatives disagree with its values
+                    status = Status.INFEASIBLE
+                    infeas_reason = (
+                        "no nearby point reduces the violation (probe steps of "
+                        f"{PROBE_STEPS[0]:g} to {PROBE_STEPS[-1]:g}, scaled, along every "
+                        "coordinate and the feasibility step), although the linearisation "
+                        f"predicts a reduction of {viol_x - float(rf.s.sum()):.2e}: the model "
+                        "is not smooth here or its derivatives disagree with its values")
+                else:
+                    message += (f"; violation {_phys_violation(model, pt):.3e} remains "
+                                "(largest constraint, physical units)")
     if status is Status.INFEASIBLE:
         pt = best[1] if best[0] < pt.viol.sum() else pt
         vmax = float(pt.viol.max(initial=0.0))
@@ -690,6 +717,36 @@ def solve(
         timing=timing,
         tol=tol,
     )
+
+
+def _probes_fail(model: Model, pt: Point, d: Array, st: _State) -> bool:
+    """True when no probe point near ``pt`` has a smaller l1 violation.
+
+    The probes are ``x +- h D e_i`` for every coordinate and ``x + h D d / |d|_inf`` along the
+    feasibility step ``d``, for each ``h`` of :data:`PROBE_STEPS` (clipped to the bounds); a
+    point where the model cannot be evaluated does not count as a reduction.
+    """
+    viol = float(pt.viol.sum())
+    dirs = [np.eye(model.n)[i] * sg for i in range(model.n) for sg in (1.0, -1.0)]
+    dn = float(np.abs(d).max(initial=0.0))
+    if dn > 0:
+        dirs.append(d / dn)
+    t0 = time.perf_counter()
+    try:
+        for h in PROBE_STEPS:
+            for u in dirs:
+                x = np.clip(pt.x + h * model.D * u, model.lb, model.ub)
+                if np.array_equal(x, pt.x):
+                    continue
+                try:
+                    v = float(model.values(x).viol.sum())
+                except EvaluationError:
+                    continue
+                if v < viol - ROUNDING * max(1.0, viol):
+                    return False
+        return True
+    finally:
+        st.t_model += time.perf_counter() - t0
 
 
 def _fun(model: Model, pt: Point) -> float:

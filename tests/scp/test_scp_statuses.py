@@ -187,3 +187,25 @@ def test_elastic_mode_steps_through_an_infeasible_linearisation():
     assert res.success, res.message
     np.testing.assert_allclose(res.x, [1.0], atol=1e-9)
     np.testing.assert_allclose(res.multipliers.constraints[0], [1.0], atol=1e-7)  # -f'/c'
+
+
+def test_infeasible_problem_at_a_jump_of_the_constraint_reports_infeasibility():
+    """c(x) = x0 + 5 [x0 < 0] + 0.1 x1^2 <= -1 on [-2, 2] x [-1, 1] cannot hold (c >= 0 for
+    x0 >= 0, c >= 3 below). The least violation, 1, is at x = (0, 0), on the edge of the
+    jump: the linearisation (slope 1 in x0) promises a reduction that every step across the
+    jump turns into an increase, so the trust region collapses. The solver must call it
+    infeasible (no nearby point reduces the violation), not a step that is too small."""
+
+    def c(x):
+        return np.array([x[0] + (5.0 if x[0] < 0 else 0.0) + 0.1 * x[1] ** 2])
+
+    con = NonlinearConstraint(c, -np.inf, -1.0, jac=lambda x: np.array([[1.0, 0.2 * x[1]]]))
+    for backend in ("clarabel", "osqp"):
+        res = minimize(lambda x: (x[0] - 1) ** 2 + x[1] ** 2, [0.3, 1.0],
+                       jac=lambda x: np.array([2 * (x[0] - 1), 2 * x[1]]), constraints=con,
+                       bounds=[(-2, 2), (-1, 1)], options={"backend": backend})
+        assert res.status is Status.INFEASIBLE, res.message
+        assert not res.success and "locally infeasible" in res.message
+        assert "no nearby point reduces the violation" in res.message
+        assert abs(res.max_violation - 1.0) < 1e-9
+        np.testing.assert_allclose(res.x, [0.0, 0.0], atol=1e-9)
