@@ -5,13 +5,16 @@ and vibration (pressopt.validation.synthetic_recording), so every figure has a t
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from pressopt.errors import StudyError
 from pressopt.press import Press
 from pressopt.validation import (
+    Recording,
     RecordingError,
     calibrate,
     compare,
@@ -444,3 +447,304 @@ def test_noisy_potentiometer_gets_a_stiffer_spline():
     assert np.mean(m.speed_fluctuation()) == pytest.approx(0.04, abs=0.01)
     fine = crank_motion(rec, BASE, knots_per_rev=12)
     assert np.mean(fine.speed_fluctuation()) > 0.06
+
+
+# ----- compliance, motor current, multi-segment files, the study key, the report ---------------
+def _paper_press():
+    from pressopt.study import load_study
+
+    return load_study(ROOT / "studies" / "paper.toml").press()  # masses, friction, 3 loads
+
+
+@pytest.fixture(scope="module")
+def loaded():
+    """The study's press (three stations' loads) with a 200 kN/mm frame and drive, an LVDT
+    (0.01 mm noise), a 4096-count encoder and a motor current of T / 6 N m/A + 3 A."""
+    press = _paper_press()
+    rec, truth = synthetic_recording(
+        press, duration=6 * 0.24, fs=FS, fluctuation=0.04, theta0=0.7, noise_s=1e-5,
+        noise_a=0.2, gain_s=1.01, zero_s=1e-3, counts_per_rev=4096, encoder_offset=0.3,
+        stiffness=2e8, motor_constant=6.0, current_zero=3.0, noise_current=0.2, seed=11)
+    return press, rec, truth, crank_motion(rec, press)
+
+
+def test_compliance_calibration_recovers_the_stiffness(loaded):
+    from pressopt.validation import slide_load, stiffness_interval
+
+    press, rec, truth, m = loaded
+    # the deflection is P / k with P the drive's pull on the slide: 8 kN of piercing -> 40 um
+    P = slide_load(press, m, rec.t)
+    assert 7e3 < P.max() < 9e3
+    assert truth.deflection.max() == pytest.approx(P.max() / 2e8, rel=0.02)
+    cal = calibrate(rec, press, m, params=("e", "l", "gain", "zero", "phase", "compliance"))
+    for k in ("e", "l", "gain", "zero", "phase", "compliance"):
+        lo, hi = cal.interval(k, 0.999)
+        assert lo < truth.params[k] < hi, (k, cal.x[k], cal.stderr[k], truth.params[k])
+    assert cal.x["compliance"] == pytest.approx(5e-9, rel=0.15)
+    k, lo, hi = stiffness_interval(cal)
+    assert lo < 2e8 < hi and k == pytest.approx(2e8, rel=0.15)
+    # the residual keeps only the sensor noise; the rigid model leaves the deflection
+    assert cal.sigma == pytest.approx(1e-5, rel=0.15)
+    rigid = calibrate(rec, press, m, params=("e", "l", "gain", "zero", "phase"))
+    # the deflection acts near BDC only: the rigid fit's extra sum of squares is what tells
+    extra = (np.sum(rigid.residual**2) - np.sum(cal.residual**2)) / cal.sigma**2
+    assert extra > 50  # ~ (c / se(c))^2: chi-square with one degree of freedom would be ~ 1
+
+
+def test_a_rigid_drive_calibrates_to_an_unbounded_stiffness():
+    from pressopt.validation import stiffness_interval
+
+    press = _paper_press()
+    rec, _ = synthetic_recording(press, duration=4 * 0.24, fs=FS, noise_s=1e-5,
+                                 counts_per_rev=4096, seed=12)
+    cal = calibrate(rec, press, params=("gain", "zero", "phase", "compliance"))
+    lo, hi = cal.interval("compliance")
+    assert lo < 0.0 < hi  # no compliance the recording can tell
+    assert hi < 2e-9  # but stiffer than 500 kN/mm
+    assert stiffness_interval(cal)[2] == math.inf
+    with pytest.raises(StudyError, match="compliance calibration needs a load"):
+        calibrate(rec, BASE, crank_motion(rec, BASE), params=("compliance",))
+
+
+def test_motor_current_gives_the_motor_constant(loaded):
+    from pressopt.validation import compare_current
+
+    press, rec, truth, m = loaded
+    c, cal = compare_current(rec, press, m)
+    for k, true in (("motor_constant", 6.0), ("current_zero", 3.0)):
+        lo, hi = cal.interval(k, 0.999)
+        assert lo < true < hi, (k, cal.x[k], cal.stderr[k])
+    assert cal.x["motor_constant"] == pytest.approx(6.0, rel=2e-3)
+    assert cal.sigma == pytest.approx(0.2, rel=0.25)  # the sensor noise, plus spline error
+    assert c.unit == "A" and c.zero == pytest.approx(3.0, abs=0.02)
+    assert c.mean_rms_pct < 0.5  # the model's torque, through K, is the current
+    # a wrong motor constant, given: the current is off by T (1/K - 1/K') about its mean
+    c2, cal2 = compare_current(rec, press, m, motor_constant=6.6)
+    assert cal2.names == ("current_zero",) and cal2.fixed == {"motor_constant": 6.6}
+    T = c.model * 6.0  # crank torque on the comparison grid
+    miss = T / 6.0 - T / 6.6
+    expected = 100 * np.sqrt(np.mean((miss - miss.mean()) ** 2)) / np.max(np.abs(T / 6.6))
+    assert c2.mean_rms_pct == pytest.approx(expected, rel=0.1)
+    assert c2.mean_rms_pct > 5 * c.mean_rms_pct
+
+
+def test_current_that_does_not_follow_the_torque_is_refused(loaded):
+    from pressopt.validation import compare_current
+
+    press, rec, truth, m = loaded
+    flipped = Recording(rec.path, rec.t, displacement=rec.displacement, encoder=rec.encoder,
+                        counts_per_rev=rec.counts_per_rev, current=-rec.current)
+    with pytest.raises(RecordingError, match="does not rise with the model's crank torque"):
+        compare_current(flipped, press, m)
+
+
+def test_multi_segment_lvm(tmp_path, bench_encoder):
+    from pressopt.validation import write_lvm
+
+    rec, truth, _ = bench_encoder
+    cols = {"Displacement": (rec.displacement, "mm"), "Acceleration": (rec.acceleration, "g")}
+    one = read_recording(write_lvm(tmp_path / "one.lvm", rec.t, cols))
+    p = write_lvm(tmp_path / "three.lvm", rec.t, cols, segments=3)
+    assert p.read_text().count("***End_of_Header***") == 4  # file header + 3 segments
+    three = read_recording(p)
+    assert three.meta["lvm_segments"] == "3"
+    np.testing.assert_allclose(three.t, one.t)
+    np.testing.assert_allclose(three.displacement, one.displacement)
+    np.testing.assert_allclose(three.displacement, rec.displacement, rtol=1e-5)
+    np.testing.assert_allclose(three.acceleration, one.acceleration)
+    n = len(rec.t)
+    second = read_recording(p, segment=2)
+    parts = np.array_split(np.arange(n), 3)
+    np.testing.assert_allclose(second.t, rec.t[parts[1]])
+    with pytest.raises(RecordingError, match="segment 4 asked for; the file has 3"):
+        read_recording(p, segment=4)
+
+
+LVM_SEG = """Channels\t1\t
+Samples\t4\t
+Y_Unit_Label\tmm\t
+X_Dimension\tTime\t
+X0\t{x0}\t
+Delta_X\t0.001\t
+***End_of_Header***\t\t
+X_Value\t{name}\tComment
+"""
+
+
+def _lvm(segments):
+    head = LVM.split("Channels")[0].replace("{xcol}", "No")
+    return head + "\n".join(LVM_SEG.format(x0=x0, name=name) + "".join(
+        f"\t{v}\n" for v in vals) for x0, name, vals in segments)
+
+
+def test_multi_segment_lvm_without_x_values_and_its_errors(tmp_path):
+    p = tmp_path / "run.lvm"
+    a, b = (1, 2, 3, 4), (5, 6, 7, 8)
+    p.write_text(_lvm([(0.0, "Displacement", a), (0.004, "Displacement", b)]))
+    rec = read_recording(p)
+    np.testing.assert_allclose(rec.t, np.arange(8) * 1e-3)
+    np.testing.assert_allclose(rec.displacement, np.arange(1, 9) * 1e-3)
+    # two acquisitions a second apart: not one recording
+    p.write_text(_lvm([(0.0, "Displacement", a), (1.0, "Displacement", b)]))
+    with pytest.raises(RecordingError, match=r"run.lvm, line \d+: segment 2 starts at 1 s, not "
+                                             r"one step .* after segment 1 ends at 0.003 s"):
+        read_recording(p)
+    assert read_recording(p, segment=2).t[0] == 1.0
+    p.write_text(_lvm([(0.0, "Displacement", a), (0.004, "Position", b)]))
+    with pytest.raises(RecordingError, match=r"segment 2 has the channels \['Position'\]"):
+        read_recording(p)
+    np.testing.assert_allclose(read_recording(p, segment=2).displacement, np.array(b) * 1e-3)
+
+
+BENCH_STUDY = ROOT / "studies" / "recordings" / "bench_study.toml"
+
+
+def test_study_validation_key(tmp_path):
+    from pressopt.study import load_study, parse_study
+
+    st = load_study(BENCH_STUDY)
+    assert st.validation.recording == BENCH_STUDY.parent / "bench.csv"
+    assert st.validation.calibrate is True and st.validation.motor_constant is None
+    text = BENCH_STUDY.read_text()
+    path = BENCH_STUDY  # recordings are found beside the study file
+    st = parse_study(text.replace('calibrate = true', 'motor_constant = "6 N*m/A"'), path)
+    assert st.validation.motor_constant == 6.0
+    for change, words in [('calibrate = true', 'motor_constant = "6 N*m"'),
+                          ('calibrate = true', 'colour = "red"'),
+                          ('recording = "bench.csv"', 'recording = "nothing.csv"')]:
+        with pytest.raises(StudyError) as exc:
+            parse_study(text.replace(change, words), path)
+        msg = str(exc.value)
+        assert "validation." in msg or "[validation]" in msg, msg
+    assert "N*m/A" in _error(text.replace('calibrate = true', 'motor_constant = "6 N*m"'), path)
+    assert "allowed keys" in _error(text.replace('calibrate = true', 'colour = 1'), path)
+    assert "no such recording" in _error(text.replace('"bench.csv"', '"x.csv"'), path)
+
+
+def _error(text, path):
+    from pressopt.study import parse_study
+
+    with pytest.raises(StudyError) as exc:
+        parse_study(text, path)
+    return str(exc.value)
+
+
+@pytest.fixture(scope="module")
+def bench_validation():
+    from pressopt.study import load_study
+    from pressopt.validation import study_validation
+
+    study = load_study(BENCH_STUDY)
+    return study, study_validation(study)
+
+
+def test_bench_study_recovers_the_bench(bench_validation):
+    """bench.csv (make_bench.py): stiffness 200 kN/mm, K = 6 N m/A, i0 = 3 A, gain 1.01."""
+    _, res = bench_validation
+    cal = res["calibration"]
+    for k, true in (("gain", 1.01), ("zero", 2.5e-3), ("phase", math.radians(-20.0)),
+                    ("e", 0.006), ("l", 0.2), ("compliance", 5e-9), ("motor_constant", 6.0),
+                    ("current_zero", 3.0)):
+        lo, hi = cal[k]["ci95"]
+        assert lo < true < hi, (k, cal[k])
+    lo, hi = cal["stiffness"]["ci95"]
+    assert lo < 2e8 < hi
+    assert set(res["comparison"]) == {"displacement", "acceleration", "current"}
+    assert abs(res["spectrum"]["residual_peak_hz"] - 180.0) < 6.0
+
+
+def test_validate_command_takes_the_study_recording(tmp_path, capsys):
+    from pressopt.cli import main
+
+    assert main(["validate", str(BENCH_STUDY), "-o", str(tmp_path), "--no-report"]) == 0
+    out = capsys.readouterr().out
+    assert "bench.csv" in out and "calibration: compliance = " in out
+    assert "calibration: motor_constant = " in out and "current: RMS" in out
+    assert main(["validate", str(BENCH_STUDY), "--motor-constant", "6", "-o",
+                 str(tmp_path), "--no-report"]) == 0
+    assert "motor_constant = 6 N·m/A (given)" in capsys.readouterr().out
+    assert main(["validate", str(ROOT / "studies" / "paper.toml")]) == 2
+    assert "no recording" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def report_page(bench_validation, tmp_path_factory):
+    from pressopt.report import ReportContext, write_report
+
+    study, res = bench_validation
+    prob = study.problem()
+    ctx = ReportContext(study_name=study.name, study_hash=study.hash, version="0.1.0",
+                        problem=prob, baseline_x=study.start(), study_text=study.text,
+                        validation=res)
+    path = write_report(tmp_path_factory.mktemp("report"), ctx)
+    return path, path.read_text(encoding="utf-8")
+
+
+def test_report_validation_section(report_page):
+    from test_report import _plotly_specs
+
+    _, text = report_page
+    assert '<section id="validation">' in text and 'href="#validation"' in text
+    sec = text[text.index('<section id="validation">'):text.index('<section id="provenance">')]
+    for words in ("Calibrated parameters", "stiffness of frame and drive k", "kN/mm",
+                  "crank torque per motor current K", "N·m/A", "µm/kN", "95 % interval",
+                  "179.2 Hz", "deviations below 5 %"):
+        assert words in sec, words
+    ids = {"fig-validation-" + k for k in ("displacement", "acceleration", "current", "speed",
+                                          "harmonics", "spectrum", "calibration")}
+    specs = {fid: (data, layout) for fid, data, layout in _plotly_specs(text)}
+    assert ids <= set(specs)
+    unit = re.compile(r"\[[^\]]+\]")
+    for fid in ids:  # every axis a trace uses has a unit
+        data, layout = specs[fid]
+        for t in data:
+            for ax in ("xaxis" + t.get("xaxis", "x")[1:], "yaxis" + t.get("yaxis", "y")[1:]):
+                title = layout.get(ax, {}).get("title", {}).get("text") or ""
+                assert unit.search(title), (fid, ax, title)
+
+
+def test_report_validation_error_is_shown(bench_validation, tmp_path):
+    from pressopt.report import ReportContext, render
+
+    study, _ = bench_validation
+    text = render(ReportContext(study_name="x", study_hash="0" * 64, version="0", problem=
+                                study.problem(), baseline_x=study.start(),
+                                validation={"error": "bench.csv, line 9: <gap>"}))
+    assert "could not be used: bench.csv, line 9: &lt;gap&gt;" in text
+
+
+def test_report_validation_in_headless_chromium(report_page):
+    import test_report as T
+
+    if T._chromium() is None:
+        pytest.skip("Chromium is not installed (apt-get install chromium, or set "
+                    "PRESSOPT_CHROMIUM)")
+    path, text = report_page
+    n = int(re.search(r'data-figures="(\d+)"', text).group(1))
+    url = path.resolve().as_uri()
+    dt = T.DevTools(T._chromium())
+    try:
+        dt.attach()
+        dt.send("Page.navigate", {"url": url})
+        dt.wait("document.readyState === 'complete'", timeout=60)
+        rendered = ("Array.from(document.querySelectorAll('.pressopt-figure.js-plotly-plot'))"
+                    ".filter(d => d.querySelector('.main-svg')).length")
+        assert dt.wait(f"{rendered} === {n}", timeout=90) is True
+        traces = dt.js("document.querySelectorAll('#fig-validation-current .scatterlayer "
+                       ".trace').length")
+        assert traces == 3 + 3  # 3 cycles, mean, model; the residual
+        dt.send("Runtime.evaluate", {"expression": "1"})
+    finally:
+        dt.close()
+    errors = [e["params"] for e in dt.events
+              if e.get("method") == "Runtime.exceptionThrown"
+              or (e.get("method") == "Runtime.consoleAPICalled"
+                  and e["params"]["type"] in ("error", "assert"))
+              or (e.get("method") == "Log.entryAdded"
+                  and e["params"]["entry"]["level"] == "error")]
+    assert not errors, errors
+    fetched = [e["params"]["request"]["url"] for e in dt.events
+               if e.get("method") == "Network.requestWillBeSent"
+               and e["params"]["request"]["url"] not in (url,)
+               and not e["params"]["request"]["url"].startswith("data:")]
+    assert not fetched, fetched
