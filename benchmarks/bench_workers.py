@@ -1,13 +1,22 @@
-"""Speed-up of a Pareto sweep on local worker processes and on a local Dask cluster.
+"""Speed-up of a whole Pareto front on local worker processes and on a local Dask cluster.
 
-    python benchmarks/bench_workers.py [STUDY.toml] [--points N]
+    python benchmarks/bench_workers.py [STUDY.toml] [--points N] [--repeat K]
 
-Solves the anchors once, then times the same front points (the tasks ``pressopt pareto``
-sends to its executor) serially, on ``--workers 2`` processes (pool start included) and on
-a Dask LocalCluster of two single-threaded worker processes (started and warmed before),
-in interleaved rounds, checks that all give the same points, and prints the best wall
-time of each and the speed-ups. Other load on the machine counts: the load average is
-printed beside each round.
+Times what ``pressopt pareto STUDY.toml`` does after the optimum, serially, with
+``--workers 2`` and with ``--scheduler`` on a Dask LocalCluster of two single-threaded
+worker processes, in interleaved rounds (other load on the machine hits all alike; the
+load average is printed beside each round). Each round is a fresh command: a new runner
+and results store, new worker processes (started with the runner, so they start and
+parse the study while this process solves the optimum, as the command does) and no
+solver or evaluation caches left from an earlier round (the Dask cluster's workers are
+started once, before the rounds, as a cluster is).
+
+The front has two parallel sections with a barrier between them: the anchors (one task
+per objective; the anchors from the start design, needed when one from the optimum
+fails, run ahead on idle workers) and the sweep (one task per front point, the next
+one started as soon as a worker is free). Printed: the best wall time of each section
+and of the whole front (anchors + sweep + merging), the speed-up of each over serial,
+and the largest difference of any configuration's front from the serial one.
 """
 
 from __future__ import annotations
@@ -20,29 +29,43 @@ from pathlib import Path
 
 import numpy as np
 
-from pressopt.cli import Executor, Runner
+from pressopt import cli
+from pressopt.cli import Runner
 from pressopt.study import parse_study
 
 ROOT = Path(__file__).resolve().parents[1]
+SECTIONS = ("anchors", "pareto")  # the descriptions Runner.pareto gives Runner.many
 
 
-def sweep_specs(runner: Runner) -> list[dict]:
-    """The front-point tasks of the study (anchors solved here, once)."""
-    captured: list[dict] = []
+def one_round(study, workers: int = 1, scheduler: str | None = None) -> dict:
+    """One `pressopt pareto` after the optimum: section and front wall times [s]."""
+    cli._CONTEXT.clear()  # no evaluation cache from an earlier round in this process
+    times: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        t_start = time.perf_counter()
+        runner = Runner(study, Path(tmp), quiet=True, workers=workers, scheduler=scheduler)
+        many = runner.many
 
-    def capture(specs, desc):
-        captured.extend(specs)
-        return {}
+        def timed_many(specs, desc, spare=()):
+            t = time.perf_counter()
+            try:
+                return many(specs, desc, spare)
+            finally:
+                times[desc] = times.get(desc, 0.0) + time.perf_counter() - t
 
-    runner.many = capture  # type: ignore[method-assign]  (collect, do not run)
-    runner.pareto()
-    return captured
-
-
-def timed(executor: Executor, runner: Runner, specs: list[dict]) -> tuple[float, dict]:
-    t0 = time.perf_counter()
-    out = {r.key: r for r in executor.map(runner.text, runner.path, specs)}
-    return time.perf_counter() - t0, out
+        runner.many = timed_many  # type: ignore[method-assign]
+        try:
+            t = time.perf_counter()
+            runner.optimum()
+            times["optimum"] = time.perf_counter() - t
+            t = time.perf_counter()
+            front = runner.pareto()
+            times["front"] = time.perf_counter() - t
+            times["command"] = time.perf_counter() - t_start
+            n_anchor_tasks = runner.computed - 1 - len(front) + len(front.objectives)
+        finally:
+            runner.close()
+    return {"times": times, "front": front, "anchor_tasks": n_anchor_tasks}
 
 
 def main() -> None:
@@ -50,55 +73,69 @@ def main() -> None:
     ap.add_argument("study", nargs="?", default=str(ROOT / "studies" / "paper.toml"))
     ap.add_argument("--points", type=int, default=8)
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--no-dask", action="store_true", help="leave out the Dask cluster")
     args = ap.parse_args()
     text = Path(args.study).read_text()
     text = "\n".join(f"points = {args.points}" if line.startswith("points =") else line
                      for line in text.splitlines()) + "\n"
     study = parse_study(text, args.study)
-    with tempfile.TemporaryDirectory() as tmp:
-        runner = Runner(study, Path(tmp), quiet=True)
-        runner.optimum()
-        specs = sweep_specs(runner)
-        print(f"{study.name}: {len(specs)} front points, {os.cpu_count()} CPUs, "
-              f"load average {os.getloadavg()[0]:.2f}")
-        configs = [("serial", lambda: Executor(1)), ("--workers 2", lambda: Executor(2))]
-        cluster = None
+    configs = [("serial", {}), ("--workers 2", {"workers": 2})]
+    cluster = client = None
+    if not args.no_dask:
         try:
-            from distributed import LocalCluster
+            from distributed import Client, LocalCluster
         except ImportError:
             print("--scheduler: dask[distributed] not installed")
         else:
             cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                    dashboard_address=None)
-            warm = Executor(scheduler=cluster.scheduler_address)
-            timed(warm, runner, specs[:2])  # the workers import pressopt and parse the study
-            warm.close()
+            client = Client(cluster)
             configs.append(("--scheduler (2 workers)",
-                            lambda: Executor(scheduler=cluster.scheduler_address)))
-        best: dict[str, float] = {}
-        results: dict[str, dict] = {}
+                            {"scheduler": cluster.scheduler_address}))
+    print(f"{study.name}: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
+    best: dict[str, dict[str, float]] = {}
+    fronts: dict[str, object] = {}
+    try:
         for rep in range(args.repeat):  # interleaved, so that a change of load hits all
-            for name, make in configs:
-                ex = make()
+            for name, kw in configs:
+                if client is not None:
+                    client.run(cli._CONTEXT.clear)  # no evaluation cache from a round
                 load = os.getloadavg()[0]
-                t, res = timed(ex, runner, specs)
-                ex.close()
-                print(f"  round {rep + 1}: {name:24s} {t:7.1f} s  (load average {load:.2f})")
-                best[name] = min(best.get(name, np.inf), t)
-                results[name] = res
+                r = one_round(study, **kw)
+                t = r["times"]
+                f = r["front"]
+                if rep == 0 and name == "serial":
+                    print(f"  {len(f.objectives)} anchors ({r['anchor_tasks']} anchor tasks), "
+                          f"{len(f) - len(f.objectives)} front points")
+                print(f"  round {rep + 1}: {name:24s} anchors {t['anchors']:6.1f} s  sweep "
+                      f"{t['pareto']:6.1f} s  front {t['front']:6.1f} s  (optimum "
+                      f"{t['optimum']:4.1f} s; load average {load:.2f})", flush=True)
+                b = best.setdefault(name, {})
+                for k, v in t.items():
+                    b[k] = min(b.get(k, np.inf), v)
+                fronts[name] = f
+    finally:
+        if client is not None:
+            client.close()
         if cluster is not None:
             cluster.close()
-        t1 = best["serial"]
-        for name, t in best.items():
-            print(f"{name:24s} best {t:7.1f} s   speed-up {t1 / t:4.2f}")
-        serial = results.pop("serial")
-        for name, res in results.items():
-            diff = max(float(np.max(np.abs(np.subtract(serial[k].x, res[k].x))
-                                    / np.maximum(np.abs(serial[k].x), 1e-300))) for k in serial)
-            status = [k for k in serial if serial[k].status != res[k].status]
-            print(f"{name}: largest relative difference of a design from serial {diff:.1e}; "
-                  f"points with another status: {status or 'none'}")
-        runner.close()
+    s = best["serial"]
+    print(f"best of {args.repeat} rounds [s] (speed-up over serial)")
+    print(f"{'':24s} {'anchors':>14s} {'sweep':>14s} {'whole front':>14s} {'command':>14s}")
+    for name, b in best.items():
+        cells = [f"{b[k]:6.1f} ({s[k] / b[k]:4.2f}x)"
+                 for k in ("anchors", "pareto", "front", "command")]
+        print(f"{name:24s} " + " ".join(f"{c:>14s}" for c in cells))
+    print("  anchors, sweep: the two parallel sections; whole front: both, from the start "
+          "of the Pareto step; command: with the optimum and the worker start")
+    ref = fronts.pop("serial")
+    for name, f in fronts.items():
+        with np.errstate(all="ignore"):
+            dx = np.nanmax(np.abs(f.X - ref.X) / np.maximum(np.abs(ref.X), 1e-300))
+            df = np.nanmax(np.abs(f.F - ref.F) / np.maximum(np.abs(ref.F), 1e-300))
+        status = [i for i in range(len(ref)) if ref.status[i] != f.status[i]]
+        print(f"{name}: largest relative difference from serial: designs {dx:.1e}, "
+              f"objectives {df:.1e}; points with another status: {status or 'none'}")
 
 
 if __name__ == "__main__":

@@ -71,6 +71,8 @@ __all__ = [
     "nondominated",
     "simplex_lattice",
     "anchors",
+    "anchor",
+    "anchor_front",
     "weighted_sum",
     "epsilon_constraint",
     "nbi",
@@ -635,26 +637,78 @@ def anchors(problem, objectives: Sequence[str] | None = None, *, x0=None,
     """
     t0 = _clock()
     obj = _as_objectives(problem, objectives)
-    x0 = obj.x0 if x0 is None else np.asarray(x0, dtype=float)
-    m, n = obj.m, obj.x0.size
-    c = obj.scales
-    bar = _progress(m, "anchors", progress)
+    bar = _progress(obj.m, "anchors", progress)
     pts = []
-    for k in range(m):
-        w = {o: (1.0 if j == k else augment) / c[j] for j, o in enumerate(obj.names)}
-        pts.append(_solve(obj, obj.build(w, {}), x0, solve_options, n, "anchor",
-                          np.eye(m)[k]))
+    for k in range(obj.m):
+        pts.append(anchor(obj, k, x0=x0, augment=augment, **solve_options))
         if bar:
             bar.update()
     if bar:
         bar.close()
-    P = np.array([p.f for p in pts])
+    return anchor_front(obj, pts, t0=t0, metrics=metrics)
+
+
+def anchor(problem, k: int, objectives: Sequence[str] | None = None, *, x0=None,
+           augment: float = AUGMENT, **solve_options) -> _Point:
+    """The anchor of objective ``k`` alone: one task of :func:`anchors`.
+
+    The anchors are independent solves, so they may run in any order or in parallel
+    (``pressopt pareto --workers N`` sends one task per objective);
+    :func:`anchor_front` puts them together into the front :func:`anchors` returns.
+
+    Parameters
+    ----------
+    problem : DesignProblem or Objectives
+    k : int
+        Index of the objective.
+    objectives, x0, augment, **solve_options
+        See :func:`anchors`.
+
+    Returns
+    -------
+    _Point
+        The solve: design ``x``, objectives ``f`` [SI], result, status, evaluations.
+    """
+    obj = _as_objectives(problem, objectives)
+    m = obj.m
+    if not 0 <= k < m:
+        raise StudyError(f"anchor index {k} out of range for {m} objectives")
+    x0 = obj.x0 if x0 is None else np.asarray(x0, dtype=float)
+    c = obj.scales
+    w = {o: (1.0 if j == k else augment) / c[j] for j, o in enumerate(obj.names)}
+    return _solve(obj, obj.build(w, {}), x0, solve_options, obj.x0.size, "anchor",
+                  np.eye(m)[k])
+
+
+def anchor_front(problem, points: Sequence[_Point], objectives: Sequence[str] | None = None,
+                 *, t0: tuple[float, float] | None = None, metrics: bool = True) -> ParetoFront:
+    """The front of the anchors from one :func:`anchor` solve per objective (in order).
+
+    Parameters
+    ----------
+    problem : DesignProblem or Objectives
+    points : sequence of _Point
+        Point ``k`` is the anchor of objective ``k``.
+    objectives : sequence of str, optional
+    t0 : (float, float), optional
+        Wall and CPU clocks at the start (:attr:`ParetoFront.wall_time`; default: now).
+    metrics : bool
+        Compute each anchor's metrics.
+    """
+    obj = _as_objectives(problem, objectives)
+    m = obj.m
+    if len(points) != m:
+        raise StudyError(f"anchor_front needs {m} anchors (one per objective), got "
+                         f"{len(points)}")
+    pts = list(points)
+    P = np.array([p.f for p in pts]).reshape(m, m)
     okm = np.array([p.ok for p in pts])
     with np.errstate(all="ignore"):
         Pok = np.where(okm[:, None], P, np.nan)
         utopia = np.nanmin(Pok, axis=0) if okm.any() else np.full(m, np.nan)
         nadir = np.nanmax(Pok, axis=0) if okm.any() else np.full(m, np.nan)
-    return _front(obj, pts, "anchors", utopia, nadir, P, t0, metrics)
+    return _front(obj, pts, "anchors", utopia, nadir, P, _clock() if t0 is None else t0,
+                  metrics)
 
 
 def _check_anchors(anc: ParetoFront) -> tuple[Array, Array]:

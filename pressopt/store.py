@@ -22,7 +22,7 @@ import math
 import pickle
 import sqlite3
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -151,15 +151,24 @@ class ResultStore:
         return self._Tx(self.conn)
 
     # ----- records --------------------------------------------------------------------
-    def put(self, rec: Record) -> None:
-        """Write (or replace) one record atomically."""
+    def put(self, rec: Record, replaces: Iterable[str] = ()) -> None:
+        """Write (or replace) one record atomically.
+
+        ``replaces``: keys of records that ``rec`` merges (the anchors of a front, one
+        per objective, become one record), deleted in the same transaction, so the store
+        holds either the parts or the whole, never neither.
+        """
         payload = None if rec.payload is None else pickle.dumps(rec.payload, protocol=5)
         row = (self.study_hash, rec.key, rec.kind, rec.status, int(bool(rec.success)),
                rec.message, dumps(rec.x), dumps(rec.metrics), int(rec.nit), dumps(rec.timing),
                dumps(rec.data), payload, time.time())
+        gone = [(self.study_hash, k) for k in replaces if k != rec.key]
         with self._tx():
             self.conn.execute("INSERT OR REPLACE INTO tasks VALUES "
                               "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", row)
+            if gone:
+                self.conn.executemany("DELETE FROM tasks WHERE study_hash = ? AND key = ?",
+                                      gone)
 
     def get(self, key: str) -> Record | None:
         row = self.conn.execute(

@@ -377,3 +377,132 @@ def test_refine_fills_the_widest_gaps_on_the_front(nonconvex_fronts):
     np.testing.assert_allclose(r.F[new, 1], concave_f2(r.F[new, 0]), atol=1e-9)
     assert r.distinct() == 5 and r.max_gap() < ws.max_gap() / 2
     assert r.evaluations() > ws.evaluations()  # the new solves are counted
+
+
+# ----------------------------------------------------------------- parallel fronts
+def test_anchors_are_independent_solves():
+    """One anchor per objective, solved in any order, gives the front of anchors()."""
+    obj = nonconvex()
+    anc = pareto.anchors(obj)
+    pts = [pareto.anchor(obj, k) for k in reversed(range(obj.m))][::-1]
+    merged = pareto.anchor_front(obj, pts)
+    for name in ("X", "F", "utopia", "nadir", "payoff", "targets"):
+        np.testing.assert_array_equal(getattr(merged, name), getattr(anc, name))
+    assert merged.status == anc.status and merged.kinds == ["anchor"] * obj.m
+    with pytest.raises(StudyError, match="one per objective"):
+        pareto.anchor_front(obj, pts[:1])
+    with pytest.raises(StudyError, match="out of range"):
+        pareto.anchor(obj, obj.m)
+
+
+def _tiny():
+    from test_cli import TINY
+
+    from pressopt.study import parse_study
+
+    return parse_study(TINY, None)
+
+
+def _run_front(study, out, **kw):
+    from pressopt.cli import Runner
+
+    runner = Runner(study, out, quiet=True, **kw)
+    try:
+        runner.optimum()
+        front = runner.pareto()
+        return front, set(runner.store.keys()), runner.computed, runner.reused
+    finally:
+        runner.close()
+
+
+def _same_front(a, b):
+    assert a.kinds == b.kinds and a.status == b.status
+    for name in ("X", "F", "utopia", "nadir", "payoff", "targets"):
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-10,
+                                   atol=1e-12, err_msg=name)
+
+
+@pytest.fixture(scope="module")
+def tiny_serial(tmp_path_factory):
+    study = _tiny()
+    return (study, *_run_front(study, tmp_path_factory.mktemp("serial")))
+
+
+@pytest.mark.parametrize("where", ["workers", "dask"])
+def test_parallel_front_is_the_serial_front(tiny_serial, tmp_path, where):
+    """The anchors (one task per objective, spares ahead) and the sweep on 2 worker
+    processes or a local Dask cluster of 2 give the serial front; the store holds the
+    same records (the anchors merged into one, no spare left over)."""
+    study, ref, ref_keys, _, _ = tiny_serial
+    if where == "workers":
+        front, keys, _, _ = _run_front(study, tmp_path, workers=2)
+    else:
+        distributed = pytest.importorskip("distributed")
+        with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                      dashboard_address=":0") as cluster:
+            front, keys, _, _ = _run_front(study, tmp_path,
+                                           scheduler=cluster.scheduler_address)
+    _same_front(front, ref)
+    assert keys == ref_keys and "pareto/anchors" in keys
+    assert not [k for k in keys if k.startswith(("pareto/anchors/",
+                                                 "pareto/anchors-from-start/"))]
+
+
+def test_resume_reuses_a_finished_anchor(tiny_serial, tmp_path, monkeypatch):
+    """A run stopped after one anchor of the front: --resume solves only the others."""
+    from pressopt import cli
+
+    study, ref, _, _, _ = tiny_serial
+    runner = cli.Runner(study, tmp_path, quiet=True)
+    try:
+        runner.optimum()
+        names = list(study.pareto.objectives)
+        runner.store.put(cli.run_task(runner.text, runner.path, dict(
+            kind="anchor", key=f"pareto/anchors/{names[0]}", objectives=names, index=0,
+            x0=runner._start().tolist())))
+    finally:
+        runner.close()
+    ran = []
+    run_task = cli.run_task
+    monkeypatch.setattr(cli, "run_task", lambda text, path, spec: (
+        ran.append(spec["key"]), run_task(text, path, spec))[1])
+    front, keys, computed, reused = _run_front(study, tmp_path, resume=True)
+    assert "optimum" not in ran and f"pareto/anchors/{names[0]}" not in ran
+    assert f"pareto/anchors/{names[1]}" in ran and reused == 2  # the optimum, one anchor
+    assert computed == len(ran)
+    _same_front(front, ref)
+    assert "pareto/anchors" in keys and f"pareto/anchors/{names[0]}" not in keys
+
+
+def test_spare_tasks_run_ahead_and_are_adopted_not_repeated(tiny_serial):
+    """Executor: a spare still running when its map ends is adopted by a later map, so
+    each task starts once; at most one task per worker is in flight."""
+    from pressopt import cli
+
+    study = tiny_serial[0]
+    text = study.text
+    x = study.start()
+    specs = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist())
+             for i in range(5)]
+    serial = {s["key"]: cli.run_task(text, None, s) for s in specs}
+    ex = cli.Executor(2)
+    submitted, in_flight = [], []
+    submit = ex._submit
+
+    def counting(text, path, spec):
+        submitted.append(spec["key"])
+        in_flight.append(len(ex._flight) + 1)
+        return submit(text, path, spec)
+
+    ex._submit = counting
+    try:
+        first = {r.key: r for r in ex.map(text, None, specs[:1], spare=specs[1:])}
+        rest = {r.key: r for r in ex.map(text, None, [s for s in specs
+                                                       if s["key"] not in first])}
+    finally:
+        ex.close()
+    assert "e/0" in first and set(first) | set(rest) == set(serial)
+    assert sorted(submitted) == sorted(serial)  # each task started once
+    assert max(in_flight) <= 2
+    for k, r in {**first, **rest}.items():
+        assert r.metrics == serial[k].metrics

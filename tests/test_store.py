@@ -112,3 +112,20 @@ def test_a_killed_writer_leaves_only_whole_records(tmp_path):
         np.testing.assert_array_equal(r.x, np.arange(2000.0) + i)
         np.testing.assert_array_equal(r.payload, np.full(20000, float(i)))
     assert sorted(r.metrics["i"] for r in recs) == list(range(len(recs)))
+
+
+def test_a_merged_record_replaces_its_parts_in_one_transaction(tmp_path):
+    """The anchors of a front are stored one per objective, then merged into one record:
+    the store holds the parts or the whole, and a failed write keeps the parts."""
+    with ResultStore(tmp_path, "h") as st:
+        for k in ("a", "b"):
+            st.put(rec(f"pareto/anchors/{k}", x=[1.0]))
+        st.put(rec("other", x=[2.0]))
+        with pytest.raises(TypeError):  # the record cannot be written: nothing changes
+            st.put(rec("pareto/anchors", x=[object()]),
+                   replaces=["pareto/anchors/a", "pareto/anchors/b"])
+        assert st.keys("pareto/") == ["pareto/anchors/a", "pareto/anchors/b"]
+        st.put(rec("pareto/anchors", x=[1.0, 1.0]),
+               replaces=["pareto/anchors/a", "pareto/anchors/b", "pareto/anchors"])
+        assert st.keys() == ["other", "pareto/anchors"]
+        assert st.get("pareto/anchors").x == [1.0, 1.0]
