@@ -153,12 +153,21 @@ class Signal:
         return left, right
 
     def refine_peaks(
-        self, x: Array, idx: Array, sigma: float | Array, v0: Array | None = None
+        self,
+        x: Array,
+        idx: Array,
+        sigma: float | Array,
+        v0: Array | None = None,
+        vnb: tuple[Array, Array] | None = None,
     ) -> tuple[Array, Array, int]:
         """Refine local maxima of ``sigma * s`` that lie at the grid indices ``idx``.
 
         ``sigma`` is a sign per candidate (or one for all); ``v0`` the grid values
-        ``sigma * s`` at ``idx`` if known.
+        ``sigma * s`` at ``idx`` if known, ``vnb`` those at the left and right grid
+        neighbours. With ``vnb`` the iteration starts at the vertex of the parabola through
+        the three samples (error O(h^3) for a smooth peak, against O(h) at the grid point),
+        which saves one or two Newton steps, and the secant variant (no ``d2t``) takes the
+        parabola's curvature for its first step.
 
         A safeguarded Newton iteration on ``sigma * ds/dt = 0`` inside the bracket of the
         two neighbouring grid cells; a step that leaves the bracket or meets non-negative
@@ -186,42 +195,60 @@ class Signal:
             v0 = sigma * self.values(x, t0)
         if not self.refine or idx.size == 0:
             return t0, v0, 0
-        t = t0.copy()
-        ncalls = 0
         span = max(1.0, float(g[-1] - g[0]))
         tol, btol, ftol = REFINE_XTOL * span, REFINE_BRACKET * span, REFINE_FLAT * span
+        t = t0.copy()
+        fp_first = None
+        if vnb is not None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                a, b = t0 - lo, hi - t0
+                dl, dr = (v0 - vnb[0]) / a, (vnb[1] - v0) / b
+                c2 = 2.0 * (dr - dl) / (a + b)  # curvature of the parabola
+                vert = t0 - (dl * b + dr * a) / (a + b) / c2
+            good = (a > 0) & (b > 0) & (c2 < 0) & (vert > lo) & (vert < hi)
+            t = np.where(good, vert, t0)
+            fp_first = np.where(good, c2, np.nan)
+        # the live points only: (index into the candidates, t, bracket, sign, value tolerance)
+        live = np.arange(t.size)
+        tl, lol, hil, sgl = t, lo.copy(), hi.copy(), sigma
         vtol = REFINE_VTOL * (1.0 + np.abs(v0))
         f_prev = t_prev = None
-        done = np.zeros(t.size, bool)
+        ncalls = 0
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            for _ in range(REFINE_MAXITER):
-                f = sigma * np.asarray(self.dt(x, t), dtype=float)
+            for it in range(REFINE_MAXITER):
+                f = sgl * np.asarray(self.dt(x, tl), dtype=float)
                 ncalls += 1
                 if self.d2t is not None:
-                    fp = sigma * np.asarray(self.d2t(x, t), dtype=float)
+                    fp = sgl * np.asarray(self.d2t(x, tl), dtype=float)
                 elif f_prev is not None:  # secant; NaN (bisection) where it has no base
-                    fp = np.where(t != t_prev, (f - f_prev) / (t - t_prev), np.nan)
+                    fp = np.where(tl != t_prev, (f - f_prev) / (tl - t_prev), np.nan)
+                elif fp_first is not None:  # the parabola's curvature
+                    fp = fp_first[live]
                 else:  # no curvature yet: the first step bisects towards the maximum
-                    fp = np.full_like(t, np.nan)
-                newton = t - f / fp
+                    fp = np.full_like(tl, np.nan)
+                newton = tl - f / fp
                 # a Newton step at rounding level, or one whose predicted gain in value
                 # f^2 / (2 |fp|) is at rounding level, ends the iteration (on a degenerate,
                 # flat peak Newton converges only linearly but the value is already exact)
                 concave = fp < 0
-                small = concave & ((np.abs(newton - t) <= tol) | (f * f <= -2.0 * fp * vtol))
+                small = concave & ((np.abs(newton - tl) <= tol)
+                                   | (f * f <= -2.0 * fp * vtol[live]))
                 # keep the bracket around the maximum: f > 0: the maximum lies to the right
-                live = ~done
-                lo = np.where(live & (f > 0), t, lo)
-                hi = np.where(live & (f < 0), t, hi)
-                ok = concave & (newton > lo) & (newton < hi)
-                stay = done | (f == 0)
-                t_new = np.where(stay, t, np.where(ok | small, newton, 0.5 * (lo + hi)))
-                width = hi - lo
+                lol = np.where(f > 0, tl, lol)
+                hil = np.where(f < 0, tl, hil)
+                ok = concave & (newton > lol) & (newton < hil)
+                stay = f == 0
+                t_new = np.where(stay, tl, np.where(ok | small, newton, 0.5 * (lol + hil)))
+                width = hil - lol
                 done = stay | small | (width <= btol) | (~concave & (width <= ftol))
-                f_prev, t_prev = f, t
-                t = t_new
+                t[live] = t_new
                 if done.all():
                     break
+                keep = ~done
+                if it + 1 < REFINE_MAXITER and self.d2t is None:
+                    f_prev, t_prev = f[keep], tl[keep]
+                live, tl, lol, hil, sgl = (live[keep], t_new[keep], lol[keep], hil[keep],
+                                           sgl[keep])
         if self.period is not None:
             t = g[0] + np.mod(t - g[0], self.period)
         v = sigma * self.values(x, t)
@@ -377,7 +404,8 @@ class Family:
             sg_all.append(np.full(idx.size, float(sgn)))
         pgrid, psig = np.concatenate(idx_all), np.concatenate(sg_all)
         v0 = psig * s[pgrid]
-        pt, ps, _ = sig.refine_peaks(x, pgrid, psig, v0)
+        vnb = (psig * s[left[pgrid]], psig * s[right[pgrid]])
+        pt, ps, _ = sig.refine_peaks(x, pgrid, psig, v0, vnb)
         return FamilyEval(
             value=float(max(S.max(), ps.max(initial=-np.inf))),
             s=S,

@@ -668,7 +668,7 @@ def solve(
                     status = Status.INFEASIBLE
                     infeas_reason = ("no step reduces the violation (trust region at rounding "
                                      "level)")
-                elif rf.status.ok and _probes_fail(model, pt, rf.d, st):
+                elif rf.status.ok and (probe := _probe(model, pt, rf.d, st)) is None:
                     # the linearisation promises a reduction that no nearby point delivers:
                     # a local minimum of the violation as evaluated, where the model is not
                     # smooth (a jump) or its derivatives disagree with its values
@@ -682,6 +682,11 @@ def solve(
                 else:
                     message += (f"; violation {_phys_violation(model, pt):.3e} remains "
                                 "(largest constraint, physical units)")
+                    if rf.status.ok:
+                        message += (f"; a probe step of {probe[0]:g} (scaled) reduces the l1 "
+                                    f"violation from {viol_x:.6e} to {probe[1]:.6e}, which the QP "
+                                    "steps did not find: the model is not smooth here "
+                                    "or its derivatives disagree with its values")
     if status is Status.INFEASIBLE:
         pt = best[1] if best[0] < pt.viol.sum() else pt
         vmax = float(pt.viol.max(initial=0.0))
@@ -719,8 +724,9 @@ def solve(
     )
 
 
-def _probes_fail(model: Model, pt: Point, d: Array, st: _State) -> bool:
-    """True when no probe point near ``pt`` has a smaller l1 violation.
+def _probe(model: Model, pt: Point, d: Array, st: _State) -> tuple[float, float] | None:
+    """None when no probe point near ``pt`` has a smaller l1 violation, else the first
+    probe step that reduces it and the (scaled) l1 violation there.
 
     The probes are ``x +- h D e_i`` for every coordinate and ``x + h D d / |d|_inf`` along the
     feasibility step ``d``, for each ``h`` of :data:`PROBE_STEPS` (clipped to the bounds); a
@@ -743,8 +749,8 @@ def _probes_fail(model: Model, pt: Point, d: Array, st: _State) -> bool:
                 except EvaluationError:
                     continue
                 if v < viol - ROUNDING * max(1.0, viol):
-                    return False
-        return True
+                    return h, v
+        return None
     finally:
         st.t_model += time.perf_counter() - t0
 

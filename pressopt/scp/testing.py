@@ -185,7 +185,12 @@ def chebyshev_signal(n: int = 4, m: int = 360, periodic: bool = True) -> Any:
     """
     from pressopt.scp.signals import Signal
 
-    P = np.polynomial.polynomial
+    def horner(c: Array, u: Array) -> Array:  # sum_i c_i u^i (lean np.polynomial.polyval)
+        out = np.full_like(u, c[-1])
+        for ci in c[-2::-1]:
+            out *= u
+            out += ci
+        return out
 
     def coef(x: Array) -> Array:
         return np.concatenate([x, [1.0]])
@@ -198,30 +203,31 @@ def chebyshev_signal(n: int = 4, m: int = 360, periodic: bool = True) -> Any:
     def der2(x: Array) -> Array:
         return coef(x)[2:] * k2
 
+    powers = np.arange(n)
     if periodic:
         grid = (np.arange(m) + 0.5) * (2 * np.pi / m)
 
         def fun(x: Array, t: Array) -> Array:
-            return P.polyval(np.cos(t), coef(x))
+            return horner(coef(x), np.cos(t))
 
         def jac(x: Array, t: Array) -> Array:
-            return np.cos(t)[:, None] ** np.arange(n)
+            return np.cos(t)[:, None] ** powers
 
         def dt(x: Array, t: Array) -> Array:
-            return P.polyval(np.cos(t), der1(x)) * -np.sin(t)
+            return horner(der1(x), np.cos(t)) * -np.sin(t)
 
         def d2t(x: Array, t: Array) -> Array:
             u = np.cos(t)
-            return P.polyval(u, der2(x)) * np.sin(t) ** 2 - P.polyval(u, der1(x)) * u
+            return horner(der2(x), u) * (1.0 - u * u) - horner(der1(x), u) * u
 
         return Signal(fun, jac, grid, dt=dt, d2t=d2t, period=2 * np.pi, name=f"cheb{n}")
     grid = np.linspace(-1.0, 1.0, m)
     return Signal(
-        lambda x, t: P.polyval(t, coef(x)),
-        lambda x, t: t[:, None] ** np.arange(n),
+        lambda x, t: horner(coef(x), t),
+        lambda x, t: t[:, None] ** powers,
         grid,
-        dt=lambda x, t: P.polyval(t, der1(x)),
-        d2t=lambda x, t: P.polyval(t, der2(x)),
+        dt=lambda x, t: horner(der1(x), t),
+        d2t=lambda x, t: horner(der2(x), t),
         name=f"cheb{n}-interval",
     )
 
