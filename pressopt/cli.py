@@ -364,8 +364,9 @@ class Executor:
             want.discard(k)
             yield self._done.pop(k)
         queue = [s for s in [*specs, *extra] if s["key"] not in got]
+        slots = self.slots
         while want:
-            while queue and len(self._flight) < self.slots:
+            while queue and len(self._flight) < slots:
                 s = queue.pop(0)
                 if s["key"] not in self._flight:  # else adopted: it runs already
                     self._flight[s["key"]] = self._submit(text, path, s)
