@@ -1424,7 +1424,9 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
     [N m/A] a motor current channel reads ``T / K + current_zero`` plus ``noise_current``
     [A] (``T`` the crank torque). With ``stiffness`` ``k`` [N/m] the slide deflects by
     ``P / k`` (``P``: :func:`slide_load`, the drive's pull on the slide, evaluated at the
-    rigid position), upward, and the potentiometer and accelerometer see the deflected slide.
+    rigid position), upward, and the potentiometer sees the deflected slide (the
+    accelerometer the rigid motion: the quasi-static deflection's own acceleration, a shock
+    at breakthrough, is left to the frame mode).
     """
     rng = np.random.default_rng(seed)
     w = float(press.omega)
@@ -1443,9 +1445,7 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
     a = s2 * omega**2 + s1 * tdd
     rigid_s, rigid_a = s, a
     if stiffness is not None:
-        deflection = _slide_load_at(press, theta, omega, tdd) / stiffness
-        s = s - deflection
-        a = a - np.gradient(np.gradient(deflection, t), t)
+        s = s - _slide_load_at(press, theta, omega, tdd) / stiffness
     vib = np.zeros_like(t)
     if resonance is not None:
         fr, zeta, ampr = resonance
@@ -1789,7 +1789,7 @@ def figure_list(res: dict) -> list[tuple[str, object, str]]:
     for name, c in comps.items():
         k, unit = scale[name]
         deg = np.degrees(c.theta)
-        fig = make_subplots(rows=2, cols=1, row_heights=[0.68, 0.32], vertical_spacing=0.1)
+        fig = make_subplots(rows=2, cols=1, row_heights=[0.68, 0.32], vertical_spacing=0.16)
         for j in range(len(c.cycles)):
             fig.add_trace(go.Scatter(x=deg, y=k * c.measured[j], mode="lines",
                                      line=dict(width=0.6, color="rgba(31,119,180,0.35)"),
@@ -1861,26 +1861,38 @@ def figure_list(res: dict) -> list[tuple[str, object, str]]:
     if cal is not None and cal.residual is not None:
         th = motion.angle(rec.t)
         fig = go.Figure()
-        d0, r0 = _mean_by_angle(th, cal.start_residual)
-        d1, r1 = _mean_by_angle(th, cal.residual)
-        fig.add_trace(go.Scatter(x=d0, y=1e6 * r0, name="before: the study's drive, rigid",
-                                 line=dict(color="#7f7f7f")))
-        fig.add_trace(go.Scatter(x=d1, y=1e6 * r1, name="after calibration",
-                                 line=dict(color="#2ca02c")))
         if "compliance" in cal.names:
             load = slide_load(press, motion, rec.t)
-            dl, pl = _mean_by_angle(th, -cal.x["compliance"] * cal.x["gain"] * load)
-            fig.add_trace(go.Scatter(x=dl, y=1e6 * pl, name="calibrated deflection -P/k",
-                                     line=dict(color="#9467bd", dash="dash")))
-        fig.update_layout(title=f"Displacement residual of the calibration (RMS "
-                                f"{1e6 * float(np.sqrt(np.mean(cal.start_residual**2))):.1f} "
-                                f"-> {1e6 * cal.sigma:.1f} µm)", height=400,
+            defl = -cal.x["compliance"] * cal.x["gain"] * load
+            d0, r0 = _mean_by_angle(th, cal.residual + defl)
+            fig.add_trace(go.Scatter(x=d0, y=1e6 * r0, mode="markers",
+                                     marker=dict(size=4, color="#7f7f7f"),
+                                     name="measured - calibrated rigid model"))
+            dl, pl = _mean_by_angle(th, defl)
+            fig.add_trace(go.Scatter(x=dl, y=1e6 * pl, name="fitted deflection -P/k",
+                                     line=dict(color="#9467bd", width=2.5)))
+            title = (f"Displacement under load: the slide stops short by up to "
+                     f"{1e6 * float(np.max(-defl)):.0f} µm (k = "
+                     f"{1e-6 / cal.x['compliance']:.0f} kN/mm)" if cal.x["compliance"] > 0
+                     else "Displacement under load: no deflection the recording can tell")
+            caption = ("Mean displacement residual over the cycles (1 deg bins) of the "
+                       "calibrated drive without its deflection (dots), the fitted deflection "
+                       "of frame and drive under the slide load P (line), and the residual "
+                       "left after the calibration.")
+        else:
+            d0, r0 = _mean_by_angle(th, cal.start_residual)
+            fig.add_trace(go.Scatter(x=d0, y=1e6 * r0, name="before calibration",
+                                     line=dict(color="#7f7f7f")))
+            title = "Displacement residual before and after the calibration"
+            caption = ("Mean displacement residual over the cycles (1 deg bins) before and "
+                       "after the least-squares calibration.")
+        d1, r1 = _mean_by_angle(th, cal.residual)
+        fig.add_trace(go.Scatter(x=d1, y=1e6 * r1, name="after calibration",
+                                 line=dict(color="#2ca02c", width=1)))
+        fig.update_layout(title=title + f"; residual RMS {1e6 * cal.sigma:.1f} µm", height=420,
                           xaxis=dict(title="crank angle from TDC [deg]", range=[0, 360]),
                           yaxis_title="measured - model [µm]", template="plotly_white")
-        figs.append(("calibration", fig, "Mean displacement residual over the cycles (1 deg "
-                                         "bins) with the study's drive and after the least-"
-                                         "squares calibration; the dashed line is the fitted "
-                                         "deflection of frame and drive under the slide load."))
+        figs.append(("calibration", fig, caption))
     return figs
 
 

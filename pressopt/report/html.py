@@ -270,7 +270,7 @@ class _Page:
         opt = ctx.optimum
         self.x1 = None if opt is None or field(opt, "x") is None else np.asarray(
             field(opt, "x"), dtype=float)
-        self.free = [(v.name, F.VARIABLE_LABELS[v.name][0], F.VARIABLE_LABELS[v.name][1])
+        self.free = [(v.name, *F.variable_label(v.name, self.prob.base))
                      for v in self.prob.space.free]
         self.m0 = self.prob.metrics(self.x0)
         self.m1 = None if self.x1 is None else self.prob.metrics(self.x1)
@@ -347,7 +347,7 @@ class _Page:
         v1 = None if self.x1 is None else F.design_values(self.prob, self.x1)
         rows = []
         for v in self.prob.space.variables:
-            label, unit = F.VARIABLE_LABELS[v.name]
+            label, unit = F.variable_label(v.name, self.prob.base)
             lo, hi = num(v.display(v.lower)), num(v.display(v.upper))
             bounds = "fixed" if v.fixed else f"{lo} to {hi}"
             row = [label, unit, num(v0[v.name])]
@@ -614,7 +614,7 @@ class _Page:
         self.blob = {
             "stations": self.c0["stations"],
             "variables": [{"name": n, "label": lab, "unit": u} for n, lab, u in
-                          [(v.name, *F.VARIABLE_LABELS[v.name]) for v in
+                          [(v.name, *F.variable_label(v.name, self.prob.base)) for v in
                            self.prob.space.variables]],
             "objectives": [{"name": k, "label": F.METRICS.get(k, (k,))[0],
                             "unit": F.objective_axis(k)[1]} for k in obj],
@@ -797,10 +797,10 @@ class _Page:
                 label, unit, f = V.PARAMETER_DISPLAY[k]
                 ci = v.get("ci95")
                 study = v.get("study")
-                krow.append([label, unit, num(f * v["value"]),
+                krow.append([label, unit, num(f * v["value"], 6),
                              "—" if v.get("stderr") is None else num(f * v["stderr"], 2),
-                             "—" if not ci else f"{num(f * ci[0])} … {num(f * ci[1])}",
-                             "—" if study is None else num(f * study),
+                             "—" if not ci else f"{num(f * ci[0], 6)} … {num(f * ci[1], 6)}",
+                             "—" if study is None else num(f * study, 6),
                              "given" if not v.get("fitted", True) else
                              v.get("derived", "fitted")])
             parts.append("<h3>Calibrated parameters</h3>" + table(
