@@ -38,7 +38,7 @@ import numpy as np
 
 from .errors import PressoptError, StudyError
 from .store import Record, ResultStore
-from .study import DRIVE_UNITS, DRIVE_VARIABLES, METRIC_UNITS, Study, load_study
+from .study import METRIC_UNITS, Study, load_study
 from .units import UNITS, to_si
 
 __all__ = ["main", "COMMANDS", "Runner"]
@@ -70,11 +70,21 @@ def metric_display(name: str, value: float | None) -> tuple[float | None, str]:
     return float(value) / _unit_scale(unit), unit
 
 
+def design_units(press) -> dict[str, str]:
+    """Study-file name -> display unit of each design value of a press (``r: mm``, ...).
+
+    The crank–slider's ``r, l, e, speed, phi``; a link drive's own variables and
+    ``speed, phi``.
+    """
+    units = press.variable_units
+    return {("speed" if f == "omega" else f): units[f] for f in press.design_variables}
+
+
 def design_display(press) -> dict[str, float]:
-    """The five drive values of a press in their display units (``r [mm]``, ...)."""
+    """The drive values of a press in their display units (``r [mm]``, ...)."""
     out = {}
-    for key, fieldname in DRIVE_VARIABLES.items():
-        unit = DRIVE_UNITS[key][1]
+    for key, unit in design_units(press).items():
+        fieldname = "omega" if key == "speed" else key
         out[key] = float(np.real(getattr(press, fieldname))) / _unit_scale(unit)
     return out
 
@@ -823,8 +833,9 @@ def _plain(v: Any) -> Any:
 def _design_row(label: str, problem, rec: Record) -> dict:
     press = problem.press(np.asarray(rec.x, dtype=float))
     row: dict[str, Any] = {"design": label, "status": rec.status, "success": rec.success}
+    units = design_units(press)
     for k, v in design_display(press).items():
-        row[f"{k} [{DRIVE_UNITS[k][1]}]"] = v
+        row[f"{k} [{units[k]}]"] = v
     for name, value in rec.metrics.items():
         dv, unit = metric_display(name, value)
         row[f"{name} [{unit}]"] = dv
@@ -838,7 +849,7 @@ def _record_json(problem, rec: Record | None) -> dict | None:
     return {
         "status": rec.status, "success": rec.success, "message": rec.message,
         "x": rec.x, "variables": list(problem.space.names),
-        "design": ({k: {"value": v, "unit": DRIVE_UNITS[k][1]}
+        "design": ({k: {"value": v, "unit": design_units(press)[k]}
                     for k, v in design_display(press).items()} if press else None),
         "metrics": {k: {"value": metric_display(k, v)[0], "unit": metric_display(k, v)[1],
                         "si": v} for k, v in rec.metrics.items()},
@@ -884,8 +895,9 @@ def write_outputs(runner: Runner) -> list[Path]:
                                    "success": bool(ok[i]), "nondominated": bool(nd[i]),
                                    "knee": i == knee}
             if np.all(np.isfinite(f.X[i])):
-                row.update({f"{k} [{DRIVE_UNITS[k][1]}]": v for k, v in design_display(
-                    problem.press(f.X[i])).items()})
+                pi = problem.press(f.X[i])
+                units = design_units(pi)
+                row.update({f"{k} [{units[k]}]": v for k, v in design_display(pi).items()})
             for j, name in enumerate(f.objectives):
                 dv, unit = metric_display(name, f.F[i, j])
                 row[f"{name} [{unit}]"] = dv
@@ -1069,8 +1081,8 @@ def summary_table(runner: Runner) -> str:
     rows = []
     bd = design_display(bp)
     od = design_display(problem.press(np.asarray(opt.x, dtype=float))) if opt else {}
-    for k in DRIVE_VARIABLES:
-        rows.append((k, DRIVE_UNITS[k][1], bd[k], od.get(k)))
+    for k, unit in design_units(bp).items():
+        rows.append((k, unit, bd[k], od.get(k)))
     for name in SUMMARY_METRICS:
         if name not in base.metrics:
             continue
@@ -1216,16 +1228,17 @@ def _parse_set(items: list[str] | None, study: Study, problem) -> np.ndarray | N
     for item in items:
         key, sep, value = item.partition("=")
         key = key.strip()
-        if not sep or key not in DRIVE_VARIABLES:
+        known = study.drive.variables
+        if not sep or key not in known:
             raise StudyError(f"--set {item!r}: expected NAME=QUANTITY with NAME in "
-                             f"{list(DRIVE_VARIABLES)}, e.g. --set \"r=48 mm\"")
-        fieldname = DRIVE_VARIABLES[key]
+                             f"{list(known)}, e.g. --set \"r=48 mm\"")
+        fieldname = known[key][0]
         if fieldname not in names:
-            free = [k for k, f in DRIVE_VARIABLES.items() if f in names]
+            free = [k for k, f in known.items() if f[0] in names]
             raise StudyError(f"--set {item!r}: {key} is not a free design variable of the "
                              f"study (free: {free})")
         try:
-            x[names.index(fieldname)] = to_si(value.strip(), DRIVE_UNITS[key][0])
+            x[names.index(fieldname)] = to_si(value.strip(), known[key][1])
         except StudyError as exc:
             raise StudyError(f"--set {item!r}: {exc}") from None
     problem.space.check(x)

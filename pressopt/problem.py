@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
-from .errors import ModelError, StudyError
+from .errors import AssemblyError, ModelError, StudyError
 from .metrics import WORKING_WINDOW
 from .press import TWO_PI, Press, PressModel
 from .units import UNITS
@@ -162,6 +162,29 @@ def default_space(press: Press, rel: float = 0.25, phi_max: float = np.radians(3
     vs.append(Variable("phi", 0.0, phi_max))
     order = {n: i for i, n in enumerate(DESIGN_VARIABLES)}
     return DesignSpace(sorted(vs, key=lambda v: order[v.name]))
+
+
+def _guard(fun):
+    """``fun`` returning NaN where the design cannot assemble (a linkage's trial step).
+
+    The SCP solver rejects a trial point whose model values are not finite and
+    shrinks its trust region, so a step out of a link drive's assembly range is
+    a rejected step, not a crash. The NaN array takes the shape of the last
+    good result (rows per angle for a signal at other angles).
+    """
+    last: dict = {}
+
+    def wrapped(x, *args):
+        try:
+            out = fun(x, *args)
+        except AssemblyError:
+            shape = last.get("shape", ())
+            if args:
+                shape = (np.size(args[0]),) + tuple(shape[1:])
+            return np.full(shape, np.nan)
+        last["shape"] = np.shape(out)
+        return out
+    return wrapped
 
 
 # ----- constraints ---------------------------------------------------------------
@@ -605,8 +628,8 @@ class DesignProblem:
                 return np.real(self.slide_derivatives(x, t, k)[k]) * om**2
             return d
 
-        return Signal(fun, jac, self._cycle_grid(), dt=deriv(3), d2t=deriv(4), period=TWO_PI,
-                      name="slide acceleration [m/s^2]")
+        return Signal(_guard(fun), _guard(jac), self._cycle_grid(), dt=_guard(deriv(3)),
+                      d2t=_guard(deriv(4)), period=TWO_PI, name="slide acceleration [m/s^2]")
 
     def _response_signal(self, pick, name, grid, period):
         from .scp import Signal
@@ -621,7 +644,7 @@ class DesignProblem:
             p = self.press(np.asarray(x, dtype=float))
             return np.imag(pick(p, np.asarray(t) + 1j * COMPLEX_STEP)) / COMPLEX_STEP
 
-        return Signal(fun, jac, grid, dt=dt, period=period, name=name)
+        return Signal(_guard(fun), _guard(jac), grid, dt=_guard(dt), period=period, name=name)
 
     def objective_term(self, key: str):
         """One objective as an SCP term (unnormalised, SI): an Aggregation or a SmoothTerm."""
@@ -631,8 +654,8 @@ class DesignProblem:
             raise StudyError(f"unknown objective {key!r}; known: {OBJECTIVES}")
         if key == "delta_a":
             return self.acceleration_signal().maxabs()
-        return SmoothTerm(fun=lambda x: self._objective_terms(x)[key][0],
-                          grad=lambda x: self._objective_terms(x)[key][1], name=key)
+        return SmoothTerm(fun=_guard(lambda x: self._objective_terms(x)[key][0]),
+                          grad=_guard(lambda x: self._objective_terms(x)[key][1]), name=key)
 
     def to_scp(self, weights: dict[str, float] | None = None,
                objective_bounds: dict[str, float] | None = None):
@@ -683,7 +706,8 @@ class DesignProblem:
                 prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
             else:
                 f, J = self._spec_value_jac(spec)
-                prob.add_constraint(Constraint(f, J, lb=lo, ub=hi, name=spec.kind))
+                prob.add_constraint(Constraint(_guard(f), _guard(J), lb=lo, ub=hi,
+                                               name=spec.kind))
         return prob
 
     def metrics(self, x) -> dict[str, float]:

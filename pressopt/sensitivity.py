@@ -609,6 +609,9 @@ def parameter(problem: DesignProblem, name: str) -> Parameter:
     """The :class:`Parameter` called ``name`` in ``problem`` (names: DEFAULT_PARAMETERS and
     ``masses.<field>``, ``friction.<field>``, ``peak_force[k]``, ``bound.<kind>``)."""
     base = problem.base
+    if name.startswith(("masses.", "friction.")) and not isinstance(base, Press):
+        raise StudyError(f"parameter {name!r} is a field of the crank–slider press; a link "
+                         "drive's masses and friction are options of its template")
     if name.startswith("masses."):
         f = name.split(".", 1)[1]
         if f not in _MASS_UNITS:

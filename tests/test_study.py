@@ -159,7 +159,7 @@ BAD = [
      r"'r', 'speed'\]"),
     ('r = "50 mm"\n', '', r"mini.toml: drive.r is missing"),
     ('kind = "crank_slider"', 'kind = "knuckle"',
-     r"drive.kind = \"knuckle\": allowed: \['crank_slider'\]"),
+     r"drive.kind = \"knuckle\": allowed: \['crank_slider', 'knuckle_joint', 'six_bar'\]"),
     ('r = "50 mm"', 'r = "50 rpm"', r"drive.r = \"50 rpm\": .*dimension rad/s, expected m"),
     ('r = "50 mm"', 'r = 50', r"drive.r = 50: needs a unit: .*\"50 mm\""),
     ('r = "50 mm"', 'r = "50 furlong"', r"drive.r = \"50 furlong\": unknown unit 'furlong'"),
@@ -218,7 +218,8 @@ BAD = [
      r"unknown key 'design.r.step' in \[design.r\]; allowed keys: \['bounds', 'fixed', "
      r"'scale', 'start'\]"),
     ('[design.r]', '[design.omega]\nbounds = ["200 rpm", "300 rpm"]\n[design.r]',
-     r"unknown design variable 'design.omega'; allowed: \['r', 'l', 'e', 'speed', 'phi'\]"),
+     r"unknown design variable 'design.omega'; allowed for a crank_slider drive: "
+     r"\['r', 'l', 'e', 'speed', 'phi'\]"),
     ('bounds = ["150 mm", "300 mm"]', 'bounds = ["50 mm", "300 mm"]',
      r"the design box holds drives that cannot assemble: the shortest rod l = 50 mm must "
      r"exceed the largest r \+ \|e\| = 61 mm"),

@@ -1685,6 +1685,8 @@ class Mechanism:
             h = ys - y_bdc
             Fp = np.where(np.real(c.point(*self.slide)[1][1]) < 0,
                           np.asarray(process(h)), 0.0)
+            if np.iscomplexobj(Fp) and not np.iscomplexobj(Q):  # a complex step in the load
+                Q = Q.astype(complex)
             add_force(bsl, rxs, rys, 0 * Fp, Fp)
         rhs0 = (Q[:, 1:, :].reshape(N, -1) - self._mdiag * qdd.reshape(N, -1))
         lin = c._lin if getattr(c, "_lin", None) is not None else _Solver(self, c.jac)

@@ -73,6 +73,20 @@ VARIABLE_LABELS = {
 }
 OBJECTIVES = ("delta_a", "delta_v", "p_loss")
 
+
+def variable_label(name: str, base=None) -> tuple[str, str]:
+    """Label and display unit of a design variable of the press model ``base``.
+
+    The crank–slider's from :data:`VARIABLE_LABELS`; a link drive's own variables
+    from its template (description and unit).
+    """
+    drive = getattr(base, "drive", None)
+    if drive is not None and name in drive.names:
+        v = drive.VARIABLES[drive.names.index(name)]
+        return f"{v.description} {name}", v.unit
+    return VARIABLE_LABELS.get(name, (name, base.variable_units.get(name, "")
+                                      if base is not None else ""))
+
 #: metric -> (label, display unit, factor from SI)
 METRICS: dict[str, tuple[str, str, float]] = {
     "delta_a": ("Δa, peak slide acceleration max|a|", "m/s²", 1.0),
@@ -131,7 +145,7 @@ def _real(x) -> float:
 def design_values(problem, x) -> dict[str, float]:
     """Every design variable of ``press(x)`` (free and fixed) in its display unit."""
     p = problem.press(np.asarray(x, dtype=float))
-    return {v.name: from_si(_real(getattr(p, v.name)), VARIABLE_LABELS[v.name][1])
+    return {v.name: from_si(_real(getattr(p, v.name)), variable_label(v.name, p)[1])
             for v in problem.space.variables}
 
 
@@ -224,7 +238,7 @@ def constraint_rows(problem, x) -> list[dict[str, Any]]:
             "violated": bool(slack < -1e-6 * scale),
         })
     for xi, v in zip(x, problem.space.free, strict=True):
-        label, unit = VARIABLE_LABELS[v.name]
+        label, unit = variable_label(v.name, problem.base)
         for side, b in (("lower", v.lower), ("upper", v.upper)):
             if abs(xi - b) <= ACTIVE_TOL * v.ref:
                 rows.append({
