@@ -17,16 +17,18 @@ piezoelectric accelerometer, an NI USB-6009 board, LabVIEW) and reports "deviati
 - :func:`spectrum` gives the order spectrum (harmonics of the crank frequency, measured and
   model), the Welch spectrum of the signal and of its residual, and the dominant frequencies:
   what lies between the harmonics is vibration the rigid model does not contain.
-- :func:`calibrate` fits the offset, rod length, sensor gain and offset and the encoder phase
-  by least squares, with confidence intervals from ``(J^T J)^-1 sigma^2``;
-  :func:`calibrate_torque` fits a friction factor, the flywheel inertia and the torque
-  sensor's zero to a crank torque channel.
+- :func:`calibrate` fits the offset, rod length, sensor gain and offset, the encoder phase
+  and the compliance of frame and drive (the slide stopping short under the load
+  :func:`slide_load`) by least squares, with confidence intervals from
+  ``(J^T J)^-1 sigma^2``; :func:`calibrate_torque` fits a friction factor, the flywheel
+  inertia and the torque sensor's zero to a crank torque channel;
+  :func:`compare_current` sets a motor current beside the model's crank torque through a
+  motor constant (given, or fitted with the no-load current).
 - :func:`synthetic_recording` makes recordings from the model with known sensors, speed
-  fluctuation and a structural mode (the tests and ``studies/recordings/make_bench.py``);
-  :func:`validate` runs everything for ``pressopt validate STUDY.toml RECORDING``.
-
-A motor current channel is read (SI amperes) but not compared: that needs the motor's
-torque constant, which no study gives yet.
+  fluctuation, a structural mode, a stiffness and a motor current (the tests and
+  ``studies/recordings/make_bench.py``); :func:`validate` runs everything for
+  ``pressopt validate STUDY.toml [RECORDING]`` and :func:`study_validation` for the study
+  report's validation section (the study's ``[validation]`` table).
 """
 
 from __future__ import annotations
@@ -51,6 +53,7 @@ __all__ = [
     "crank_motion",
     "SignalComparison", "compare", "model_signals", "Spectrum", "spectrum", "model_harmonics",
     "Calibration", "calibrate", "calibrate_torque", "Truth", "synthetic_recording",
+    "compare_current", "slide_load", "stiffness_interval", "study_validation", "figure_list",
 ]
 
 TWO_PI = 2.0 * np.pi

@@ -665,6 +665,10 @@ def test_validate_command_takes_the_study_recording(tmp_path, capsys):
     assert "motor_constant = 6 N·m/A (given)" in capsys.readouterr().out
     assert main(["validate", str(ROOT / "studies" / "paper.toml")]) == 2
     assert "no recording" in capsys.readouterr().err
+    lvm = ROOT / "studies" / "recordings" / "bench.lvm"  # two segments of 960 samples
+    assert main(["validate", str(BENCH_STUDY), str(lvm), "--segment", "2", "-o",
+                 str(tmp_path), "--no-report"]) == 0
+    assert "bench.lvm: 960 samples" in capsys.readouterr().out
 
 
 @pytest.fixture(scope="module")
