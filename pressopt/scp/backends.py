@@ -191,8 +191,8 @@ class Clarabel(QPBackend):
             return QPSolution(status, iterations=int(sol.iterations), backend=self.name)
         zc = np.asarray(sol.z)
         y = np.zeros(A.shape[0])
-        np.add.at(y, self.iu, zc[: self.iu.size])
-        np.add.at(y, self.il, -zc[self.iu.size :])
+        y[self.iu] += zc[: self.iu.size]  # each of iu, il holds distinct rows
+        y[self.il] -= zc[self.iu.size :]
         return QPSolution(
             status, np.asarray(sol.x), y, iterations=int(sol.iterations), backend=self.name
         )
