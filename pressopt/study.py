@@ -31,7 +31,15 @@ from .loads import BlankingLoad, DrawingLoad, ProcessLoad, TabulatedLoad
 from .mechanism.crank_slider import CrankSlider
 from .mechanism.templates import TEMPLATES, template
 from .press import Press, Station
-from .problem import CONSTRAINTS, OBJECTIVES, ConstraintSpec, DesignProblem, DesignSpace, Variable
+from .problem import (
+    CONSTRAINTS,
+    CRANK_SLIDER_ONLY,
+    OBJECTIVES,
+    ConstraintSpec,
+    DesignProblem,
+    DesignSpace,
+    Variable,
+)
 from .units import UNITS, to_si, units_of
 
 __all__ = [
@@ -224,6 +232,13 @@ class Study:
         order = {n: i for i, n in enumerate(self.drive.variables)}
         vs = sorted(self.variables, key=lambda v: order[v.name])
         link = self.drive.kind != "crank_slider"
+        if link:  # a link drive's other variables are listed too, fixed at the drive's values
+            given = {v.name: v for v in vs}
+            vs = []
+            for name in self.drive.variables:
+                x = self.drive.value(name)
+                vs.append(given.get(name) or DesignVariable(name, x, x, x, True, None,
+                                                            self.drive.kind))
         return DesignSpace([Variable(v.field, v.lower, v.upper, fixed=v.fixed, scale=v.scale,
                                      display_unit=v.unit if link else None) for v in vs])
 
@@ -971,6 +986,12 @@ def _check_link(study: Study, file: str) -> None:
         study.space()
     except PressoptError as exc:
         raise StudyError(f"{file}: {exc}") from None
+    for c in study.constraints:
+        if c.kind in CRANK_SLIDER_ONLY and c.enabled:
+            raise StudyError(f"{file}: constraints.{c.kind}: the constraint is a crank–slider "
+                             f"formula; this drive is a {study.drive.kind} (use "
+                             "pressure_angle_max, stroke_tolerance and the force and energy "
+                             "constraints)")
     stroke = float(np.real(press.stroke))
     for i, st in enumerate(study.stations):
         if st.load is not None and not st.load.contact_height < stroke:

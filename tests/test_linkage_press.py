@@ -159,3 +159,101 @@ def test_scp_optimises_a_knuckle_joint_drive_like_slsqp():
                    **prob.to_scipy())
     assert abs(res.fun - ref.fun) < 1e-5 * abs(ref.fun) + 1e-7
     np.testing.assert_allclose(res.x, ref.x, rtol=1e-3, atol=1e-6 * np.max(res.x))
+
+
+# ----- study files and the command --------------------------------------------------------
+KNUCKLE = """
+name = "toggle"
+[drive]
+kind = "knuckle_joint"
+speed = "60 rpm"
+a = "112.6 mm"
+[masses]
+slide = "120 kg"
+flywheel = "6 kg*m^2"
+[friction]
+pin = 0.03
+pin_radius = "20 mm"
+guide = 0.05
+[[stations]]
+load = { kind = "blanking", peak_force = "250 kN", thickness = "3 mm", contact_height = "6 mm" }
+[objectives]
+weights = { delta_a = 1.0, delta_v = 1.0 }
+window = ["60 deg", "120 deg"]
+[constraints.stroke_tolerance]
+bound = "2 %"
+[constraints.pressure_angle_max]
+bound = "30 deg"
+[design.r]
+bounds = ["48 mm", "58 mm"]
+[design.y_g]
+bounds = ["165 mm", "190 mm"]
+[pareto]
+enabled = false
+[sensitivity]
+verify = false
+elasticities = false
+"""
+
+
+def test_a_knuckle_joint_study_builds_its_link_press():
+    from pressopt.study import parse_study
+
+    study = parse_study(KNUCKLE, "toggle.toml")
+    press = study.press()
+    assert isinstance(press, LinkagePress)
+    assert press.drive.options["pin_friction"] == (0.03, 0.02)
+    assert press.drive.options["slide_mass"] == 120.0 and press.flywheel == 6.0
+    assert float(press.a) == pytest.approx(0.1126)
+    space = study.space()
+    assert space.names == ("r", "y_g") and space.free[1].unit == "mm"
+    prob = study.problem()
+    assert prob.objective(space.vector(press)) == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("change, message", [
+    ('a = "112.6 mm"', 'a = "112.6 mm"\ne = "5 mm"'),
+    ('[design.y_g]', '[design.e]\nbounds = ["0 mm", "5 mm"]\n[design.y_g]'),
+    ('bounds = ["48 mm", "58 mm"]', 'bounds = ["10 mm", "58 mm"]'),
+    ('[constraints.stroke_tolerance]', '[constraints.rod_ratio_min]\nbound = 3.0\n'
+                                       '[constraints.stroke_tolerance]'),
+    ('pin = 0.03', 'crank_pin = 0.03'),
+    ('a = "112.6 mm"', 'a = "20 mm"'),
+])
+def test_link_study_mistakes_are_named(change, message):
+    from pressopt.study import parse_study
+
+    expected = {
+        'a = "112.6 mm"\ne = "5 mm"': r"unknown key 'drive.e'",
+        '[design.e]\nbounds = ["0 mm", "5 mm"]\n[design.y_g]':
+            r"unknown design variable 'design.e'; allowed for a knuckle_joint drive: \['r', "
+            r"'l', 'a', 'b', 'x_g', 'y_g', 'x_s', 'speed', 'phi'\]",
+        'bounds = ["10 mm", "58 mm"]': r"must lie in the template's range \[20, 200\] mm",
+        '[constraints.rod_ratio_min]\nbound = 3.0\n[constraints.stroke_tolerance]':
+            r"constraints.rod_ratio_min: the constraint is a crank–slider formula",
+        'crank_pin = 0.03': r"unknown key 'friction.crank_pin'",
+        'a = "20 mm"': r"drive.a = \"20 mm\"",
+    }[message]
+    with pytest.raises(StudyError, match=expected):
+        parse_study(KNUCKLE.replace(change, message), "toggle.toml")
+
+
+def test_pressopt_run_on_a_knuckle_joint_study_writes_the_report(tmp_path):
+    """The command, the optimiser, the store and the report take a link drive."""
+    import json
+    import subprocess
+    import sys
+
+    study = tmp_path / "toggle.toml"
+    study.write_text(KNUCKLE)
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "pressopt", "run", str(study), "-q", "-o",
+                           str(out)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    res = json.loads((out / "results.json").read_text())
+    opt = res["optimum"]
+    assert opt["success"] and opt["design"]["y_g"]["unit"] == "mm"
+    assert opt["metrics"]["objective"]["si"] < 2.0 - 0.05
+    html = (out / "report.html").read_text()
+    assert "frame pivot G of the toggle, y y_g" in html
+    assert "upper toggle link" in html  # the fixed variables of the template are listed too
