@@ -1740,6 +1740,22 @@ def study_validation(study, recording: str | Path | None = None,
                     motor_constant=motor_constant)
 
 
+def _finite(v):
+    """A JSON-ready copy: numpy scalars to floats, a non-finite number to ``None`` (strict
+    JSON; an unbounded stiffness interval ends in ``null``)."""
+    if isinstance(v, dict):
+        return {k: _finite(x) for k, x in v.items()}
+    if isinstance(v, list | tuple | np.ndarray):
+        return [_finite(x) for x in v]
+    if isinstance(v, bool | np.bool_):
+        return bool(v)
+    if isinstance(v, int | np.integer):
+        return int(v)
+    if isinstance(v, float | np.floating):
+        return float(v) if math.isfinite(v) else None
+    return v
+
+
 def cli_run(args) -> int:
     """``pressopt validate STUDY.toml [RECORDING]``: print the summary, write JSON and HTML."""
     import json
@@ -1753,8 +1769,8 @@ def cli_run(args) -> int:
     print(format_summary(res))
     out = Path(args.output) if args.output else study.output_dir(None)
     out.mkdir(parents=True, exist_ok=True)
-    plain = {k: v for k, v in res.items() if not k.startswith("_")}
-    (out / "validation.json").write_text(json.dumps(plain, indent=1, default=float))
+    plain = _finite({k: v for k, v in res.items() if not k.startswith("_")})
+    (out / "validation.json").write_text(json.dumps(plain, indent=1, allow_nan=False))
     written = [out / "validation.json"]
     if not args.no_report:
         written.append(write_validation_page(out / "validation.html", press, rec, res))

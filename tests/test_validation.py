@@ -660,6 +660,11 @@ def test_validate_command_takes_the_study_recording(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "bench.csv" in out and "calibration: compliance = " in out
     assert "calibration: motor_constant = " in out and "current: RMS" in out
+    import json
+
+    res = json.loads((tmp_path / "validation.json").read_text())  # strict JSON
+    assert res["calibration"]["stiffness"]["unit"] == "N/m"
+    assert res["calibration"]["compliance"]["study"] == 0.0  # the study's drive is rigid
     assert main(["validate", str(BENCH_STUDY), "--motor-constant", "6", "-o",
                  str(tmp_path), "--no-report"]) == 0
     assert "motor_constant = 6 N·m/A (given)" in capsys.readouterr().out
