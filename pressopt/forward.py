@@ -53,7 +53,7 @@ from scipy.interpolate import CubicSpline
 from scipy.optimize import brentq
 
 from .errors import ConvergenceError, ModelError
-from .press import Press
+from .press import Press, PressModel
 
 Array = npt.NDArray[np.float64]
 
@@ -321,23 +321,24 @@ class _Drive:
 
     def __init__(self, press: Press, motor: MotorLine | None, model: str = "exact",
                  spline_points: int = SPLINE_POINTS, split: bool = True):
-        if not isinstance(press, Press):
-            raise ModelError(f"press must be a pressopt Press, got {type(press).__name__}")
+        if not isinstance(press, PressModel):
+            raise ModelError(f"press must be a pressopt Press or LinkagePress, got "
+                             f"{type(press).__name__}")
         if press.batch_shape != ():
             raise ModelError(
                 f"forward dynamics simulates one design at a time; the press has batch shape "
                 f"{press.batch_shape}"
             )
-        if np.iscomplexobj(press.r) or np.iscomplexobj(press.l) or np.iscomplexobj(press.e):
+        if np.issubdtype(press.dtype, np.complexfloating):
             raise ModelError("forward dynamics needs a real design (no complex step)")
         if motor is not None and not isinstance(motor, MotorLine):
             raise ModelError(f"motor must be a MotorLine or None (free run), got {motor!r}")
         if model not in ("exact", "spline"):
             raise ModelError(f"model must be 'exact' or 'spline', got {model!r}")
         self.press, self.motor, self.model = press, motor, model
-        self.flywheel = float(press.masses.flywheel)
+        self.flywheel = float(press.shaft_inertia)
         self.rotor = motor.reflected_inertia if motor is not None else 0.0
-        self.frictionless = press.friction.is_zero
+        self.frictionless = press.frictionless
         self.calls = 0
         self.split = bool(split) and model == "exact"
         bp = np.sort(np.real(np.atleast_1d(press.breakpoints())).ravel())
@@ -1275,7 +1276,7 @@ def fluctuation_curve(
             f"flywheels must be a 1-D array of inertias >= 0 kg m^2, got {flywheels!r}")
     dt = _check_common(dt, method, rtol, atol, integrator)
     w_op = operating_speed(press, motor)
-    base = press.with_(masses=press.masses.with_(flywheel=0.0))
+    base = press.with_flywheel(0.0)
     drive = _Drive(base, motor, model)
     delta, w_mean, _ = _steady_batch(drive, J, w_op, method, dt, _stall_speed(motor, None, None),
                                      integrator, rtol, atol, _positive("tol", tol), max_cycles,
@@ -1315,11 +1316,11 @@ def flywheel_for_fluctuation(
     E = press.with_(omega=w_op).energy()
     dE = float(E.flywheel_energy)
     th = np.linspace(0.0, TWO_PI, 720, endpoint=False)
-    j_links = float(np.mean(press.effective_inertia(th))) - float(press.masses.flywheel)
+    j_links = float(np.mean(press.effective_inertia(th))) - float(press.shaft_inertia)
     rest = j_links + motor.reflected_inertia
     J_total = dE / (d * w_op**2)
     classical = J_total - rest
-    base = press.with_(masses=press.masses.with_(flywheel=0.0))
+    base = press.with_flywheel(0.0)
     drive = _Drive(base, motor, model)
     ws = _stall_speed(motor, None, None)
     history: list[tuple[float, float]] = []

@@ -196,6 +196,16 @@ class LinkagePress(PressModel):
     def shaft_inertia(self) -> float:
         return self.flywheel
 
+    @property
+    def frictionless(self) -> bool:
+        m = self.drive.mechanism
+        return all(np.real(j.mu) == 0 or np.real(getattr(j, "radius", 1.0)) == 0
+                   for j in m.joints)
+
+    def with_flywheel(self, inertia: float) -> LinkagePress:
+        """A copy with the flywheel inertia [kg m^2] replaced."""
+        return replace(self, flywheel=inertia)
+
     def _mechanism(self, x) -> Mechanism:
         """The solved mechanism of one design vector (cached; warm from the last one)."""
         cache = _mechanisms(self.drive)

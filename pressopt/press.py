@@ -537,6 +537,14 @@ class Press(PressModel):
     def dtype(self):
         return np.result_type(self.r, self.l, self.e, self.omega, self.phi, float)
 
+    @property
+    def frictionless(self) -> bool:
+        return self.friction.is_zero
+
+    def with_flywheel(self, inertia: float) -> Press:
+        """A copy with the flywheel inertia [kg m^2] replaced."""
+        return self.with_(masses=self.masses.with_(flywheel=inertia))
+
     #: the design variables of a crank–slider press and their display units
     design_variables = DESIGN_VARIABLES
     variable_units = {"r": "mm", "l": "mm", "e": "mm", "omega": "rpm", "phi": "deg"}

@@ -257,3 +257,31 @@ def test_pressopt_run_on_a_knuckle_joint_study_writes_the_report(tmp_path):
     html = (out / "report.html").read_text()
     assert "frame pivot G of the toggle, y y_g" in html
     assert "upper toggle link" in html  # the fixed variables of the template are listed too
+
+
+# ----- forward dynamics ----------------------------------------------------------------
+def test_forward_dynamics_of_a_six_bar_press():
+    """Free run: energy conserved; with a motor, friction and a load: motor work =
+    change of energy + process work + friction work."""
+    from pressopt.forward import MotorLine, simulate
+
+    free = LinkagePress(six_bar(), omega=OMEGA, flywheel=0.5)
+    res = simulate(free, None, t_end=0.05, theta0=0.3, omega0=OMEGA, method="adaptive",
+                   rtol=1e-12, atol=1e-12)
+    assert res.success
+    assert np.ptp(res.omega) / res.omega.mean() > 1e-3  # J(theta) and gravity swing the speed
+    assert np.max(np.abs(res.energy - res.energy[0])) / res.energy[0] < 1e-9
+
+    load = BlankingLoad(peak_force=30e3, thickness=0.002, contact_height=0.008)
+    press = LinkagePress(six_bar(pin_friction=(0.04, 0.02), guide_mu=0.08), omega=OMEGA,
+                         stations=(Station(load, 0),), flywheel=1.5)
+    start = float(press.downstroke_angle(load.contact_height)) - 0.2
+    motor = MotorLine.from_rating(rated_torque=60.0, rated_speed=OMEGA,
+                                  synchronous_speed=OMEGA / 0.92)
+    res = simulate(press, motor, t_end=0.06, theta0=start, omega0=OMEGA,
+                   method="adaptive", rtol=1e-11, atol=1e-11)
+    assert res.success and res.process_work[-1] > 0.5 * load.work
+    dE = res.energy - res.energy[0]
+    gap = res.motor_work - dE - res.process_work - res.friction_work
+    scale = max(np.max(np.abs(x)) for x in (res.motor_work, dE, res.process_work))
+    assert np.max(np.abs(gap)) / scale < 1e-7
