@@ -28,8 +28,12 @@ a flat part of the front (a zero weight, an inactive bound) are Pareto optimal a
 only weakly so.
 
 The anchors (:func:`anchors`) are the corners of every sweep and give the utopia and
-nadir; each subproblem starts from the solved point nearest to it in the sweep's
-parameter space, and a failed one is tried again from the next-nearest. Every point
+nadir. They are independent solves, one per objective (:func:`anchor`, merged by
+:func:`anchor_front`), which ``pressopt pareto --workers N`` runs in parallel. Each
+subproblem of a sweep here starts from the solved point nearest to it in the sweep's
+parameter space, and a failed one is tried again from the next-nearest (``pressopt
+pareto`` starts each point from its nearest anchor instead, so that its points are
+independent tasks). Every point
 keeps its design, objectives [SI], metrics and the :class:`SCPResult` behind it; failed
 solves are kept with their status and left out of the non-dominated set.
 
