@@ -486,7 +486,7 @@ def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
     rep = top.table("report")
     source_figures = rep.get("source_figures", _boolean, default=False)
     rep.done()
-    validation = _validation(top.table("validation"), path)
+    validation = _validation(top.table("validation"), path, drive.kind)
     top.done()
 
     study = Study(
@@ -852,10 +852,14 @@ def _reference(top: _Table, file: str) -> tuple[ReferenceFigure, ...]:
 MOTOR_CONSTANT_UNITS = {"N*m/A": 1.0, "kN*m/A": 1e3}
 
 
-def _validation(t: _Table, path: str | Path | None) -> ValidationSettings | None:
+def _validation(t: _Table, path: str | Path | None, kind: str) -> ValidationSettings | None:
     if not t.data:
         t.done()
         return None
+    if kind != "crank_slider":
+        raise StudyError(f"{t.file}: [validation]: a bench recording is compared with a "
+                         f"crank_slider drive only (pressopt.validation uses its closed "
+                         f"form); this drive is {kind!r}")
     rec = t.get("recording", _string())
     base = Path(path).parent if path is not None else Path(".")
     file = Path(rec) if Path(rec).is_absolute() else base / rec

@@ -619,6 +619,9 @@ def test_study_validation_key(tmp_path):
     assert "N*m/A" in _error(text.replace('calibrate = true', 'motor_constant = "6 N*m"'), path)
     assert "allowed keys" in _error(text.replace('calibrate = true', 'colour = 1'), path)
     assert "no such recording" in _error(text.replace('"bench.csv"', '"x.csv"'), path)
+    knuckle = (ROOT / "studies" / "knuckle.toml").read_text() + '\n[validation]\nrecording = ' \
+        '"recordings/bench.csv"\n'
+    assert "crank_slider drive only" in _error(knuckle, ROOT / "studies" / "knuckle.toml")
 
 
 def _error(text, path):
