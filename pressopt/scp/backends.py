@@ -33,7 +33,11 @@ Array = npt.NDArray[np.float64]
 # (Stellato et al. (2020), Math. Prog. Comp. 12, §5.2).
 CLARABEL_TOL = 1e-12
 OSQP_EPS = 1e-7
+OSQP_EPS_POLISH = 1e-5  # ADMM accuracy of the first polishing attempt
+OSQP_EPS_ADMM = 1e-10  # ADMM accuracy that counts as optimal where polishing fails twice
 OSQP_MAX_ITER = 20000
+OSQP_RHO = 1.0  # initial ADMM step: the scaled QP has multipliers of order one (OSQP's default
+# 0.1 took five times the iterations on the 720-row crank-slider QP of the benchmark)
 
 
 @functools.cache
@@ -204,12 +208,16 @@ class OSQP(QPBackend):
 
     ADMM alone reaches ``eps_abs`` slowly on the epigraph rows of a minimax QP (they form
     an LP block with no curvature); polishing then solves the reduced KKT system of the
-    active set exactly. The QP arrives scaled (variables and rows, see
-    :mod:`pressopt.scp.problem`); OSQP's own Ruiz equilibration on top of that made ADMM
-    stall at its iteration limit on the 720-row crank-slider epigraph QP
-    (``benchmarks/bench_scp.py``), so it is off. On the pruned QPs of the SCP loop (a few
-    rows) OSQP converges in tens of iterations; on a full 720-row epigraph it needs
-    thousands, where Clarabel needs about ten.
+    active set exactly. So ADMM runs to :data:`OSQP_EPS_POLISH` and polishes; where the
+    polish fails it goes on (warm) to :data:`OSQP_EPS` and polishes again, and where that
+    fails too it runs alone to :data:`OSQP_EPS_ADMM`. The QP arrives scaled (variables and
+    rows, see :mod:`pressopt.scp.problem`; an aggregation constraint has a unit coefficient
+    on its epigraph variable, so the multipliers are of order one and :data:`OSQP_RHO`
+    starts there); OSQP's own Ruiz equilibration on top of that made ADMM stall at its
+    iteration limit on the 720-row crank-slider epigraph QP (``benchmarks/bench_scp.py``),
+    so it is off. There OSQP now needs about 1,400 iterations (18,500 before the row scale
+    of aggregation constraints and the initial rho), where Clarabel needs about ten; the
+    pruned QPs of the SCP loop (32 rows a family) take tens to hundreds.
     """
 
     name, solver, module = "osqp", "OSQP", "osqp"
@@ -221,6 +229,7 @@ class OSQP(QPBackend):
         "polish_refine_iter": 10,
         "scaling": 0,  # the QP arrives scaled; Ruiz on top stalls ADMM (benchmark)
         "adaptive_rho": True,
+        "rho": OSQP_RHO,
         "check_termination": 10,
     }
     status_map: ClassVar[dict[object, QPStatus]] = {
@@ -259,6 +268,7 @@ class OSQP(QPBackend):
         Pd, Ad = P[self.P_r, self.P_c], A[self.A_r, self.A_c]
         big = osqp.constant("OSQP_INFTY")
         lc, uc = np.maximum(l, -big), np.minimum(u, big)
+        admm_only = False
         try:
             if self.solver_obj is None:
                 self.solver_obj = osqp.OSQP()
@@ -269,17 +279,30 @@ class OSQP(QPBackend):
                 self.solver_obj.update(q=q, l=lc, u=uc, Px=Pd, Ax=Ad)
                 if self.last is not None and self.last.status.ok:
                     self.solver_obj.warm_start(x=self.last.z, y=self.last.y)
+            # ADMM to OSQP_EPS_POLISH, where polishing mostly finds the active set; where it
+            # does not, ADMM goes on from there to OSQP_EPS (warm) and polishes again
+            self.solver_obj.update_settings(eps_abs=OSQP_EPS_POLISH, eps_rel=OSQP_EPS_POLISH)
             res = self.solver_obj.solve(raise_error=False)
+            iters = int(res.info.iter)
+            solved = (1, 2)  # OSQP_SOLVED, OSQP_SOLVED_INACCURATE: worth going on
+            if int(res.info.status_polish) != 1 and int(res.info.status_val) in solved:
+                self.solver_obj.update_settings(eps_abs=OSQP_EPS, eps_rel=OSQP_EPS)
+                res = self.solver_obj.solve(raise_error=False)
+                iters += int(res.info.iter)
+            if int(res.info.status_polish) != 1 and int(res.info.status_val) in solved:
+                # ADMM alone, to below the SCP tolerance
+                self.solver_obj.update_settings(eps_abs=OSQP_EPS_ADMM, eps_rel=OSQP_EPS_ADMM)
+                res = self.solver_obj.solve(raise_error=False)
+                iters += int(res.info.iter)
+                admm_only = True
         except Exception:  # noqa: BLE001 - osqp raises ValueError/RuntimeError on bad data
             self.solver_obj = None
             return QPSolution(QPStatus.ERROR, backend=self.name)
         status = self.status_map.get(int(res.info.status_val), QPStatus.ERROR)
         polished = int(res.info.status_polish) == 1
-        if status.ok and not polished:
+        if status.ok and not polished and not (admm_only and status is QPStatus.OPTIMAL):
             status = QPStatus.INACCURATE
-        out = QPSolution(
-            status, backend=self.name, iterations=int(res.info.iter), polished=polished
-        )
+        out = QPSolution(status, backend=self.name, iterations=iters, polished=polished)
         if status.ok:
             out.z, out.y = np.array(res.x), np.array(res.y)
         self.last = out

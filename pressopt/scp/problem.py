@@ -366,10 +366,16 @@ class Model:
         """
         pt = self.evaluate(x0)  # with unit scales
         fs = max(1.0, float(np.abs(pt.g).max(initial=0.0)))
-        rs = 1.0 / np.maximum(1.0, np.abs(pt.A).max(axis=1, initial=0.0))
         ks = np.array([max(1.0, float(np.abs(ev.pJ if ev.J is None else ev.J).max(initial=0.0)))
-                       for ev in pt.fam])
-        self.f_scale, self.r_scale, self.fam_scale = fs, rs, ks.reshape(self.K)
+                       for ev in pt.fam]).reshape(self.K)
+        # a row's gradient in the scaled variables: d (A) and the scaled epigraph variables
+        # (E_soft * ks); an aggregation constraint thus gets a unit coefficient on its tau,
+        # so that its multiplier, the elastic penalty and the multipliers of the signal
+        # rows under it are of one scale (with the raw coefficient ks the signal rows'
+        # multipliers were ks times the penalty, and OSQP's ADMM crawled)
+        grad_e = (np.abs(self.E_soft) * ks[None, :]).max(axis=1, initial=0.0)
+        rs = 1.0 / np.maximum(1.0, np.maximum(np.abs(pt.A).max(axis=1, initial=0.0), grad_e))
+        self.f_scale, self.r_scale, self.fam_scale = fs, rs, ks
         # rescale the point instead of evaluating again
         pt.f, pt.g = pt.f / fs, pt.g / fs
         pt.v, pt.A, pt.viol = pt.v * rs, pt.A * rs[:, None], pt.viol * rs

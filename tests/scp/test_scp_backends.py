@@ -70,17 +70,50 @@ def test_registry_is_in_preference_order_with_mapped_statuses():
         assert cls.status_map.get("no such status", QPStatus.ERROR) is QPStatus.ERROR
 
 
-def test_osqp_backend_solves_the_crank_slider_problem_without_fallback():
-    """min l s.t. max|a| <= 40 m/s^2 on sampled accelerations (no dt: grid rows, pruned
-    to those that can be active in the trust region, then row generation). Cold OSQP fails
-    on the full 720-row QP of this problem (the benchmark shows it); on the pruned QPs of
-    the loop it needs no fall-back and ends where Clarabel does."""
+def _slider():
     import sys
     from pathlib import Path
 
     sys.path.insert(0, str(Path(__file__).parents[2] / "benchmarks"))
     from bench_scp import _slider
 
+    return _slider()
+
+
+def test_osqp_equals_clarabel_on_the_720_row_crank_slider_qp():
+    """The scaled QP of min l s.t. max|a| <= 40 m/s^2 at (60 mm, 250 mm) with all 720 grid
+    rows (benchmarks/bench_scp.py): the linearised cap cannot be met in the region, so the
+    elastic slack is positive and every signal-row multiplier comes from the penalty. OSQP
+    needed 18,500 iterations here while the aggregation row carried the family scale (30)
+    as its coefficient on tau (multipliers 300 times the objective's); with the unit
+    coefficient and rho = 1 it polishes to Clarabel's answer in under 3,000."""
+    from pressopt.scp import AggregationConstraint, SmoothTerm
+
+    x0 = np.array([0.06, 0.25])
+    prob = Problem(2, lb=np.array([0.05, 0.15]), ub=np.array([0.08, 0.6]))
+    prob.add_objective(SmoothTerm(lambda x: x[1], lambda x: np.array([0.0, 1.0])))
+    prob.add_constraint(AggregationConstraint(_slider().maxabs(), ub=40.0))
+    model = Model(prob, x0)
+    pt = model.calibrate(x0)
+    assert np.abs(model.E_scaled).max() <= 1.0
+    builder = _Builder(model, Options(max_rows=720), "clarabel", "direct")
+    q, _ = builder.data(pt, np.eye(2), 10.0, np.full(2, -0.2), np.full(2, 0.2))
+    assert builder.shape.M == 720
+    ref = DirectQP(builder.shape).solve_with("clarabel", q)
+    got = DirectQP(builder.shape).solve_with("osqp", q)
+    assert ref.status is QPStatus.OPTIMAL and got.status is QPStatus.OPTIMAL
+    assert got.iterations < 3000
+    assert ref.s.sum() > 1e-2  # elastic mode
+    np.testing.assert_allclose(got.d, ref.d, atol=1e-9)
+    np.testing.assert_allclose(got.s, ref.s, atol=1e-9)
+    np.testing.assert_allclose(got.lam, ref.lam, rtol=1e-7)
+    assert abs(got.model(q) - ref.model(q)) < 1e-9
+
+
+def test_osqp_backend_solves_the_crank_slider_problem_without_fallback():
+    """min l s.t. max|a| <= 40 m/s^2 on sampled accelerations (no dt: grid rows, pruned
+    to those that can be active in the trust region, then row generation). On the pruned
+    QPs of the loop OSQP needs no fall-back and ends where Clarabel does."""
     from pressopt.scp import AggregationConstraint, SmoothTerm
 
     def run(backend):
