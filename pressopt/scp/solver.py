@@ -226,6 +226,7 @@ class _Builder:
             epi=epi,
         )
         self.slots = [np.flatnonzero(slot_family == k) for k in range(model.K)]
+        self.slot_index = slot_family.astype(int)
         fallbacks = self.sub.fallbacks if self.sub is not None else 0
         self.sub = Subproblem(self.shape, self.backend, self.path)
         self.sub.fallbacks = fallbacks
@@ -322,20 +323,27 @@ def _kkt(model: Model, pt: Point, q: QPData, res: QPResult, bsides: tuple[Array,
     nu = res.nu
     # a box multiplier is a bound multiplier only where that side of the box is the bound
     nu_b = np.where(((nu < 0) & bsides[0]) | ((nu > 0) & bsides[1]), nu, 0.0)
-    y = res.y_sig
-    stat_d = q.g + q.G.T @ y + q.A.T @ res.lam + nu_b
-    stat_e = q.w - np.bincount(sh.slot_family.astype(int), y, sh.K) + sh.E_soft.T @ res.lam
-    stat = float(np.abs(np.concatenate([stat_d, stat_e])).max(initial=0.0))
+    y, lam = res.y_sig, res.lam
+    stat_d = q.g + q.G.T @ y + nu_b
+    if lam.size:
+        stat_d += q.A.T @ lam
+    stat = float(np.abs(stat_d).max(initial=0.0))
+    if sh.K:
+        stat_e = q.w - np.bincount(builder.slot_index, y, sh.K) + sh.E_soft.T @ lam
+        stat = max(stat, float(np.abs(stat_e).max()))
     feas = float(pt.viol.max(initial=0.0))
-    lam = res.lam
-    with np.errstate(invalid="ignore"):
-        gap = np.where(lam > 0, q.hi - q.v, np.where(lam < 0, q.v - q.lo, 0.0))
     # complementarity as products |multiplier * slack| (the measure of SNOPT and IPOPT)
-    comp = [np.abs(lam) * np.abs(np.nan_to_num(gap, posinf=0.0)), y * np.abs(q.c)]
-    dist_lo = np.nan_to_num((pt.x - model.lb) / model.D, posinf=0.0)
-    dist_hi = np.nan_to_num((model.ub - pt.x) / model.D, posinf=0.0)
-    comp.append(np.where(nu_b < 0, -nu_b * dist_lo, nu_b * dist_hi))
-    compl = float(max((a.max(initial=0.0) for a in comp), default=0.0))
+    compl = float((y * np.abs(q.c)).max(initial=0.0))
+    if lam.size:
+        with np.errstate(invalid="ignore"):
+            gap = np.where(lam > 0, q.hi - q.v, np.where(lam < 0, q.v - q.lo, 0.0))
+        gap = np.where(np.isfinite(gap), np.abs(gap), 0.0)
+        compl = max(compl, float((np.abs(lam) * gap).max()))
+    if np.any(nu_b):
+        with np.errstate(invalid="ignore"):
+            dist = np.where(nu_b < 0, (pt.x - model.lb) / model.D, (model.ub - pt.x) / model.D)
+        dist = np.where(np.isfinite(dist), dist, 0.0)
+        compl = max(compl, float((np.abs(nu_b) * dist).max()))
     return KKT(stat, feas, compl)
 
 
