@@ -153,6 +153,10 @@ class Clarabel(QPBackend):
         self.P_ind, self.P_ptr, self.P_r, self.P_c = _pattern(np.triu(P != 0))
         self.A_ind, self.A_ptr, self.A_r, self.A_c = _pattern(Ac)
         self.shape_P, self.shape_A = P.shape, Ac.shape
+        # flat positions (and signs) of the pattern entries in the dense P and A
+        self.P_flat = self.P_r * P.shape[1] + self.P_c
+        self.A_flat = self.rowsel[self.A_r] * A.shape[1] + self.A_c
+        self.A_sgn = self.sign[self.A_r]
         self.sp = sp
         self.solver_obj = None
 
@@ -181,8 +185,8 @@ class Clarabel(QPBackend):
                 cones = [clarabel.NonnegativeConeT(b.size)]
                 self.solver_obj = clarabel.DefaultSolver(Pm, q, Am, b, cones, st)
             else:  # values in the stored pattern order, no matrix objects
-                Pd = P[self.P_r, self.P_c]
-                Ad = A[self.rowsel[self.A_r], self.A_c] * self.sign[self.A_r]
+                Pd = P.ravel().take(self.P_flat)
+                Ad = A.ravel().take(self.A_flat) * self.A_sgn
                 self.solver_obj.update(P=Pd, q=q, A=Ad, b=b)
             sol = self.solver_obj.solve()
         except BaseException as exc:  # noqa: BLE001 - the Rust side raises PanicException

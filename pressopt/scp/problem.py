@@ -250,7 +250,7 @@ class Model:
 
     # ------------------------------------------------------------------ evaluation
     def _check(self, a: Array, what: str) -> Array:
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise EvaluationError(f"{what} returned NaN or inf")
         return a
 

@@ -388,21 +388,19 @@ class Family:
         sig = self.signal
         s = sig.values(x, sig.grid)
         left, right = sig._nb
-        S = np.array([sgn * s for sgn in self.channels])
-        idx_all, sg_all = [], []
-        for sgn, v in zip(self.channels, S, strict=True):
-            is_max = (v > v[left]) & (v >= v[right])
-            if sig.period is None:
-                is_max[0] = v[0] >= v[1]
-                is_max[-1] = v[-1] > v[-2]
-            idx = np.flatnonzero(is_max)
-            if idx.size == 0:  # constant signal
-                idx = np.array([int(np.argmax(v))])
-            if not np.all(np.isfinite(v)):
-                idx = np.zeros(0, int)
-            idx_all.append(idx)
-            sg_all.append(np.full(idx.size, float(sgn)))
-        pgrid, psig = np.concatenate(idx_all), np.concatenate(sg_all)
+        signs = np.array(self.channels, float)
+        S = signs[:, None] * s[None, :]
+        is_max = (S > S[:, left]) & (S >= S[:, right])
+        if sig.period is None:
+            is_max[:, 0] = S[:, 0] >= S[:, 1]
+            is_max[:, -1] = S[:, -1] > S[:, -2]
+        for c in range(signs.size):
+            if not is_max[c].any():  # constant signal
+                is_max[c, int(np.argmax(S[c]))] = True
+        if not np.isfinite(s).all():
+            is_max[:] = False
+        ch, pgrid = np.nonzero(is_max)  # channel by channel, increasing t
+        psig = signs[ch]
         v0 = psig * s[pgrid]
         vnb = (psig * s[left[pgrid]], psig * s[right[pgrid]])
         pt, ps, _ = sig.refine_peaks(x, pgrid, psig, v0, vnb)
@@ -413,7 +411,7 @@ class Family:
             psig=psig,
             ps=ps,
             pgrid=pgrid,
-            channel_signs=np.array(self.channels, float),
+            channel_signs=signs,
         )
 
     def jacobians(self, x: Array, ev: FamilyEval) -> None:

@@ -339,7 +339,7 @@ def _kkt(model: Model, pt: Point, q: QPData, res: QPResult, bsides: tuple[Array,
             gap = np.where(lam > 0, q.hi - q.v, np.where(lam < 0, q.v - q.lo, 0.0))
         gap = np.where(np.isfinite(gap), np.abs(gap), 0.0)
         compl = max(compl, float((np.abs(lam) * gap).max()))
-    if np.any(nu_b):
+    if nu_b.any():
         with np.errstate(invalid="ignore"):
             dist = np.where(nu_b < 0, (pt.x - model.lb) / model.D, (model.ub - pt.x) / model.D)
         dist = np.where(np.isfinite(dist), dist, 0.0)
@@ -351,7 +351,7 @@ def _bfgs(B: Array, s: Array, y: Array) -> Array:
     """Damped BFGS update (Powell); N&W (2006), Procedure 18.2."""
     Bs = B @ s
     sBs = float(s @ Bs)
-    if sBs <= 0 or not np.all(np.isfinite(y)):
+    if sBs <= 0 or not np.isfinite(y).all():
         return B
     sy = float(s @ y)
     theta = 1.0 if sy >= BFGS_DAMP * sBs else (1 - BFGS_DAMP) * sBs / (sBs - sy)
@@ -781,7 +781,7 @@ def _grad_L(model: Model, pt: Point, res: QPResult, q: QPData, cands: list,
         sl = builder.slots[k]
         y = res.y_sig[sl]
         act = y > 0
-        if not np.any(act):
+        if not act.any():
             continue
         pick = cand[4][act]
         J = _row_grad(model, pt, k, cand[2][pick], cand[3][pick])

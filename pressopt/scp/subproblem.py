@@ -332,7 +332,7 @@ class Subproblem:
         for k, name in enumerate(self.order):
             res = self.qp.solve_with(name, q)
             self.log.append((name, res.status))
-            if res.status.ok and np.all(np.isfinite(res.d)):
+            if res.status.ok and np.isfinite(res.d).all():
                 if res.status is QPStatus.OPTIMAL:
                     self.fallbacks += k > 0
                     return res
