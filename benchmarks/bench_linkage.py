@@ -12,6 +12,12 @@ Full cycle at 360 crank angles for the three templates:
 * warm: a new, slightly changed design solved from the previous one's solution
   (what an optimiser iteration costs);
 * sensitivities: all design derivatives of s, ds, d2s and the torque.
+
+Then the link drives as press models (:class:`~pressopt.linkage_press.LinkagePress`):
+the cycle energies (Gauss panels split at every kink) and their exact gradient, beside
+the closed-form :class:`~pressopt.press.Press`; and a knuckle-joint design problem
+solved by the SCP solver and by scipy's SLSQP from the same start (wall time, model
+evaluations, optimum).
 """
 
 from __future__ import annotations
@@ -85,5 +91,79 @@ def main() -> None:
           f"to the jerk, for scale)")
 
 
+def press_models() -> None:
+    from pressopt.derivatives import design_jacobian
+    from pressopt.dynamics import Friction, Masses
+    from pressopt.linkage_press import LinkagePress
+    from pressopt.loads import BlankingLoad
+    from pressopt.press import Press, Station
+
+    load = BlankingLoad(peak_force=20e3, thickness=0.002, contact_height=0.004)
+    st = (Station(load, 0), Station(load, 1))
+    fr = dict(pin_friction=(0.04, 0.02), guide_mu=0.08)
+    print("\ncycle energies of a two-station press with friction [ms, best of 5]")
+    print(f"{'model':28s} {'energy':>9s} {'gradient':>9s}  (complex step, all variables)")
+    closed = Press(r=0.05, l=0.2, e=0.006, omega=OMEGA, phi=0.3, stations=st,
+                   masses=Masses(crank=3.0, rod=8.0, slide=50.0, flywheel=2.0),
+                   friction=Friction(crank_pin=0.04, wrist_pin=0.04, guide=0.08,
+                                     crank_pin_radius=0.02, wrist_pin_radius=0.02))
+    models = [("Press (closed form)", closed, ["r", "l", "e", "omega", "phi"])]
+    for name, make in [("crank_slider", crank_slider), ("knuckle_joint", knuckle_joint),
+                       ("six_bar", six_bar)]:
+        p = LinkagePress(make(**fr), omega=OMEGA, phi=0.3, stations=st, flywheel=2.0)
+        models.append((f"LinkagePress {name}", p, list(p.design_variables)))
+    for name, p, names in models:
+        p.energy()
+        te = best_of(lambda p=p: p.energy(), repeat=5)
+        tg = best_of(lambda p=p, names=names: design_jacobian(
+            p, lambda q: q.energy().input_work, names), repeat=2)
+        print(f"{name:28s} {1e3 * te:9.1f} {1e3 * tg:9.1f}  ({len(names)} variables)")
+
+
+def knuckle_problem() -> None:
+    from scipy.optimize import minimize
+
+    from pressopt.linkage_press import LinkagePress
+    from pressopt.loads import BlankingLoad
+    from pressopt.press import Station
+    from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+    from pressopt.scp import solve
+
+    drive = knuckle_joint(pin_friction=(0.03, 0.02), guide_mu=0.05)
+    press = LinkagePress(drive, omega=60 * np.pi / 30, stations=(Station(
+        BlankingLoad(peak_force=250e3, thickness=0.003, contact_height=0.006), 0),),
+        flywheel=6.0)
+    free = ("r", "a", "b", "y_g")
+    vs = [Variable(n, 0.9 * x, 1.1 * x, display_unit="mm", fixed=n not in free)
+          for n, x in zip(drive.names, drive.x, strict=True)]
+    prob = DesignProblem(press, DesignSpace(vs),
+                         constraints=[ConstraintSpec("stroke_tolerance", 0.02),
+                                      ConstraintSpec("pressure_angle_max", np.radians(30))],
+                         window=(np.radians(60), np.radians(120)))
+    x0 = prob.space.vector(press)
+    print("\nknuckle-joint press, 4 variables, 3 objectives, stroke and pressure-angle limits")
+    t = time.perf_counter()
+    res = solve(prob.to_scp(), x0, max_iter=100)
+    t_scp = time.perf_counter() - t
+    calls = {"n": 0}
+    kw = prob.to_scipy()
+    fun = kw.pop("fun")
+
+    def counted(x):
+        calls["n"] += 1
+        return fun(x)
+    t = time.perf_counter()
+    ref = minimize(counted, x0, method="SLSQP", options={"ftol": 1e-10, "maxiter": 200}, **kw)
+    t_sl = time.perf_counter() - t
+    print(f"SCP   {t_scp:7.1f} s  {res.nit:3d} iterations {res.nfev:4d} model evaluations  "
+          f"f* = {res.fun:.8f}  {res.message}")
+    print(f"SLSQP {t_sl:7.1f} s  {ref.nit:3d} iterations {calls['n']:4d} objective calls   "
+          f"f* = {ref.fun:.8f}  {ref.message}")
+    print(f"SCP / SLSQP wall time {t_scp / t_sl:.2f}; |x_scp - x_slsqp| / |x| = "
+          f"{np.linalg.norm(res.x - ref.x) / np.linalg.norm(ref.x):.1e}")
+
+
 if __name__ == "__main__":
     main()
+    press_models()
+    knuckle_problem()

@@ -264,19 +264,22 @@ class LinkagePress(PressModel):
         if not 0 <= order <= 4:
             raise ModelError(f"slide derivatives of order 0 to 4, got {order}")
         batch = self.batch_shape
-        out = [[] for _ in range(order + 1)]
+        rows, memo = [], {}
         for idx, m0, mc, _, _ in self._designs():
             th = self._per_design(theta, batch, idx)
-            kin = self._kinematics(m0, mc, th, order)
-            for k in range(min(order, 3) + 1):
-                out[k].append(kin.ds[k])
-            if order == 4:
-                if mc is not m0 or np.iscomplexobj(th):
-                    raise ModelError("the fourth slide derivative needs a real design")
-                h = COMPLEX_STEP
-                kc = m0.kinematics(th + 1j * h, 1.0, order=3, _seed=m0)
-                out[4].append(np.imag(kc.ds[3]) / h)
-        return [_stack(o, batch) for o in out]
+            key = (id(m0), id(mc), th.dtype.str, th.tobytes())
+            if key not in memo:  # the designs of a batch that share a real part
+                kin = self._kinematics(m0, mc, th, order)
+                ds = list(kin.ds[:min(order, 3) + 1])
+                if order == 4:
+                    if mc is not m0 or np.iscomplexobj(th):
+                        raise ModelError("the fourth slide derivative needs a real design")
+                    h = COMPLEX_STEP
+                    kc = m0.kinematics(th + 1j * h, 1.0, order=3, _seed=m0)
+                    ds.append(np.imag(kc.ds[3]) / h)
+                memo[key] = ds
+            rows.append(memo[key])
+        return [_stack([r[k] for r in rows], batch) for k in range(order + 1)]
 
     def kinematics(self, theta, station: int = 0) -> LinkageMotion:
         """Slide motion of station ``station`` at station-0 angles ``theta`` from TDC."""
@@ -371,19 +374,28 @@ class LinkagePress(PressModel):
         names = self._joints
         per_station = [[] for _ in self.stations]
         extras = [[] for _ in self.stations]
+        memo = {}
         for idx, m0, mc, om, ph in self._designs():
             th = self._per_design(theta, batch, idx)
             wd = om if psi_dot is None else self._per_design(psi_dot, batch, idx)
             wdd = self._per_design(psi_ddot, batch, idx) if np.ndim(psi_ddot) else psi_ddot
             if np.any(np.real(wd) <= 0):
                 raise ModelError("the crank speed psi_dot must stay > 0 rad/s")
-            for k, st in enumerate(self.stations):
-                u = th + st.index * ph
-                kin = self._kinematics(m0, mc, u, 2)
-                dyn = mc._dynamics(kin.config, wd, wdd, True, kin.dead.y_bdc,
-                                   process=_load_fn(st.load))
-                per_station[k].append(self._station(kin, dyn, wd, wdd, names))
-                extras[k].append(self._kink_parts(kin, dyn))
+            key = (id(m0), id(mc), complex(om), complex(ph), th.dtype.str, th.tobytes(),
+                   np.asarray(wd).tobytes(), np.asarray(wdd).tobytes())
+            if key not in memo:  # the designs of a batch that share a real part
+                res = []
+                for st in self.stations:
+                    u = th + st.index * ph
+                    kin = self._kinematics(m0, mc, u, 2)
+                    dyn = mc._dynamics(kin.config, wd, wdd, True, kin.dead.y_bdc,
+                                       process=_load_fn(st.load))
+                    res.append((self._station(kin, dyn, wd, wdd, names),
+                                self._kink_parts(kin, dyn)))
+                memo[key] = res
+            for k, (sd, kp) in enumerate(memo[key]):
+                per_station[k].append(sd)
+                extras[k].append(kp)
         stations = [self._merge(parts, batch) for parts in per_station]
         R_O = sum(s.main_bearing_force for s in stations)
         torque = sum(s.torque for s in stations) + self.flywheel * np.asarray(psi_ddot)
@@ -464,8 +476,12 @@ class LinkagePress(PressModel):
         design: linear interpolation on a grid, then Newton's method."""
         batch = self.batch_shape
         target = np.broadcast_to(target, batch + np.shape(target)[-1:])
-        out = []
+        out, memo = [], {}
         for idx, m0, _, _, _ in self._designs():
+            key = (id(m0), np.asarray(target[idx]).tobytes())
+            if key in memo:
+                out.append(memo[key])
+                continue
             tb = m0.theta_bdc
             g = np.linspace(tb, TWO_PI, 121) if up else np.linspace(0.0, tb, 121)
             s = m0.kinematics(g, 1.0, order=2).ds[0]
@@ -480,5 +496,6 @@ class LinkagePress(PressModel):
                 th = np.clip(th - step, g[0], g[-1])
                 if np.max(np.abs(step)) < 1e-14:
                     break
+            memo[key] = th
             out.append(th)
         return _stack(out, batch)

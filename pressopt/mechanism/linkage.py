@@ -596,34 +596,30 @@ class _Solver:
         return x[..., 0] if vec else x
 
     def solve_t(self, f, reuse: bool = False):
-        """``lambda`` with ``J^T lambda = f``; ``f`` of shape (N, n).
+        """``lambda`` with ``J^T lambda = f``; ``f`` of shape (N, n) or (N, n, k).
 
         ``reuse`` keeps the inverse of ``R^T`` for repeated solves (the friction
         iteration).
         """
+        vec = f.ndim == 2
+        F = f[..., None] if vec else f
         red = self.mech._red
+        if reuse and self._RiT is None:
+            self._RiT = _cinv(np.swapaxes(self.R, -1, -2))
         if red is None:
-            if reuse:
-                if self._RiT is None:
-                    self._RiT = _cinv(np.swapaxes(self.R, -1, -2))
-                return np.einsum("nij,nj->ni", self._RiT, f)
-            return _csolve(np.swapaxes(self.R, -1, -2), f[..., None])[..., 0]
+            lam = self._RiT @ F if reuse else _csolve(np.swapaxes(self.R, -1, -2), F)
+            return lam[..., 0] if vec else lam
         rr, rp, rc, T, P, Ap, Nl = red
-        ft = f[:, T]
-        rhs = f[:, P] - np.einsum("nij,ni->nj", self.M, ft)
-        if reuse:
-            if self._RiT is None:
-                self._RiT = _cinv(np.swapaxes(self.R, -1, -2))
-            z = np.einsum("nij,nj->ni", self._RiT, rhs)
-        else:
-            z = _csolve(np.swapaxes(self.R, -1, -2), rhs[..., None])[..., 0]
+        ft = F[:, T]
+        rhs = F[:, P] - np.swapaxes(self.M, -1, -2) @ ft
+        z = self._RiT @ rhs if reuse else _csolve(np.swapaxes(self.R, -1, -2), rhs)
         k0, k1 = Nl.shape[0], Nl.shape[0] + rp.size
         mu, lp, lc = z[:, :k0], z[:, k0:k1], z[:, k1:]
-        lam = np.empty((f.shape[0], self.mech.m), dtype=z.dtype)
-        lam[:, rr] = (ft - np.einsum("nij,ni->nj", self.Bt, lp)) @ Ap + mu @ Nl
+        lam = np.empty((F.shape[0], self.mech.m, F.shape[2]), dtype=z.dtype)
+        lam[:, rr] = Ap.T @ (ft - np.swapaxes(self.Bt, -1, -2) @ lp) + Nl.T @ mu
         lam[:, rp] = lp
         lam[:, rc] = lc
-        return lam
+        return lam[..., 0] if vec else lam
 
     def hadamard(self):
         """``|det R| / prod(column norms)`` in [0, 1] and the sign of ``det R``."""
@@ -1792,7 +1788,7 @@ class Mechanism:
             C[:, a, 1, nr + k] -= fy
             C[:, a, 2, nr + k] -= ((wbx[:, k] - qf[:, a, 0]) * fy - (wby[:, k] - qf[:, a, 1]) * fx)
         C = C[:, 1:].reshape(N, -1, nr + npr)
-        K = np.stack([lin.solve_t(C[:, :, k], reuse=True) for k in range(nr + npr)], axis=-1)
+        K = lin.solve_t(C, reuse=True)  # (N, m, nr + npr)
         lam0 = lam
 
         def mags(lam):
@@ -1806,7 +1802,7 @@ class Mechanism:
         scale = np.max(np.abs(np.real(lam)), axis=-1) + 1e-300
         scale_im = np.max(np.abs(np.imag(lam)), axis=-1) + 1e-300
         for it in range(1, FRICTION_MAX_ITER + 1):
-            new = lam0 + np.einsum("nik,nk->ni", K, mags(lam))
+            new = lam0 + (K @ mags(lam)[..., None])[..., 0]
             ch = delta(np.real(new), np.real(lam))
             ch_im = delta(np.imag(new), np.imag(lam)) if np.iscomplexobj(new) else 0 * ch
             lam = new
