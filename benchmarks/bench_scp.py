@@ -7,7 +7,10 @@ Run ``python benchmarks/bench_scp.py [--quick]``. Prints
    model (value calls, Jacobian calls, and for SCP the calls of the t-derivatives used to
    refine peaks), wall time (best of ``--repeat`` runs) and its ratio to SLSQP;
 2. the per-iteration cost split of SCP (model evaluation, QP data update, QP solve);
-3. the 720-row epigraph QP solved by each back end and path.
+3. the 720-row epigraph QP solved by each back end and path;
+4. the cost of the QP numbers per iteration: the direct path's assembly against cvxpy's
+   canonical data (Parameters, then ``apply_parameters`` of the DPP program);
+5. OSQP on the 720-row crank-slider QP, raw and with pressopt's options, against Clarabel.
 
 Minimax problems are given to scipy in the epigraph form over the grid (min tau subject to
 -tau <= s(x, t_i) <= tau), the natural way to pose them to SLSQP (trust-constr is left out
@@ -386,6 +389,55 @@ def qp_bench(repeat: int) -> None:
           f"|d - d_clarabel| = {np.abs(res.x[:n] - ref.d).max():.1e}")
 
 
+def canonical_bench(repeat: int) -> None:
+    """Per-iteration cost of the QP numbers on two routes to the same Clarabel update: the
+    direct path (dense assembly, values read in the stored pattern order) and cvxpy's
+    canonical data (set the Parameters, then ``apply_parameters`` of the DPP program that
+    cvxpy built once). Both at the QP of the SCP loop (Chebyshev, 360 samples, 32 row
+    slots) and at the 720-row epigraph QP."""
+    import cvxpy as cp
+
+    from pressopt.scp.problem import Model
+    from pressopt.scp.solver import Options, _Builder
+    from pressopt.scp.subproblem import CvxpyQP, DirectQP
+
+    reps = max(200, 100 * repeat)
+    print(f"\nQP data per iteration: direct assembly vs cvxpy canonical data, best of {reps} [ms]:")
+    base = T.chebyshev_signal(4, 360)
+    x0 = np.array([0.1, 0.05, -0.9, 0.02])
+    for label, sig, rows in (("loop QP", base, 32),
+                             ("720-row QP", Signal(base.fun, base.jac, base.grid,
+                                                   period=2 * np.pi, name="samples"), 720)):
+        model = Model(Problem(4).add_objective(sig.maxabs()), x0)
+        pt = model.calibrate(x0)
+        b = _Builder(model, Options(max_rows=rows), "clarabel", "direct")
+        q = b.data(pt, 1e-2 * np.eye(4), 1.0, -np.ones(4), np.ones(4))[0]
+        direct = DirectQP(b.shape)
+        direct.solve_with("clarabel", q)
+        be = direct.backends["clarabel"]
+
+        def numbers(direct=direct, be=be, q=q):
+            P, qq, A, lo, up = direct.assemble(q)
+            return (P.ravel().take(be.P_flat), A.ravel().take(be.A_flat) * be.A_sgn,
+                    np.concatenate([up[be.iu], -lo[be.il]]))
+
+        via = CvxpyQP(b.shape)
+        via.solve_with("clarabel", q)
+        data, _, _ = via.problem.get_problem_data(cp.CLARABEL)
+        prog = data["param_prob"]
+
+        def canonical(via=via, q=q, prog=prog):
+            via.G.value, via.c.value, via.g.value = q.G, q.c, q.g
+            via.L.value = np.linalg.cholesky(q.B + 1e-300 * np.eye(q.B.shape[0])).T
+            via.dlo.value, via.dhi.value, via.w.value = q.dlo, q.dhi, q.w
+            return prog.apply_parameters()
+
+        t_d, _ = _best_time(numbers, reps)
+        t_c, _ = _best_time(canonical, reps)
+        print(f"  {label:10s} ({b.shape.M:3d} signal rows): direct {t_d * 1e3:7.3f}   "
+              f"cvxpy Parameters + apply_parameters {t_c * 1e3:7.3f}   ratio {t_c / t_d:5.1f}")
+
+
 def _slider(m: int = 360) -> Signal:
     """Slide acceleration a = -r w^2 (cos t + (r/l) cos 2t) [m/s^2], x = (r, l) [m], grid
     rows only (no dt: the 720-row epigraph of the sampled problem)."""
@@ -455,6 +507,7 @@ def main() -> None:
     print_table(rows)
     print_split([r for r in rows if r.split is not None])
     qp_bench(repeat)
+    canonical_bench(repeat)
     osqp_scaling_bench()
 
 
