@@ -545,6 +545,8 @@ class DesignProblem:
             g = np.real(np.asarray(self.constraint_function(spec)(p)))
             if spec.kind in ("torque_max", "bearing_force_max"):
                 out[spec.kind] = self._refined_cycle_max(p, spec.kind, g)
+            elif spec.kind == "pressure_angle_max" and self.is_signal(spec):
+                out[spec.kind] = max(float(np.real(p.max_pressure_angle)), float(np.max(g)))
             else:
                 out[spec.kind] = np.max(g, axis=-1) if self.is_signal(spec) else g
         return out
@@ -698,6 +700,10 @@ class DesignProblem:
             if spec.kind == "torque_max":
                 sig = self._response_signal(lambda p, t: p.response(t).torque,
                                             "crank torque [N m]", self._response_grid(), TWO_PI)
+                prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
+            elif spec.kind == "pressure_angle_max" and self.is_signal(spec):
+                sig = self._response_signal(lambda p, t: p.pressure_angle(t),
+                                            "pressure angle [rad]", self._cycle_grid(), TWO_PI)
                 prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
             elif spec.kind == "bearing_force_max":
                 sig = self._response_signal(lambda p, t: p.response(t).main_bearing_load,
