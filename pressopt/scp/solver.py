@@ -50,7 +50,8 @@ STEP_TINY = 1e-14  # scaled step below which x no longer changes
 MAX_EVAL_FAILURES = 20  # consecutive NaN evaluations (radius shrinks each time)
 STALL_ITERS = 10  # iterations with a radius below STALL_RADIUS that does not grow end the loop
 STALL_RADIUS = 1e-8  # scaled
-PROBE_STEPS = (1e-4, 1e-7, 1e-10)  # scaled probe steps that test a collapsed violated point
+PROBE_STEPS = (1e-4, 1e-7)  # scaled probe steps that test a collapsed violated point: a
+# violation with a slope above INFEAS_TOL and curvature of order one decreases at 1e-7
 
 
 class Status(enum.IntEnum):
@@ -736,6 +737,9 @@ def _probe(model: Model, pt: Point, d: Array, st: _State) -> tuple[float, float]
     """None when no probe point near ``pt`` has a smaller l1 violation, else the first
     probe step that reduces it and the (scaled) l1 violation there.
 
+    A reduction counts when it is above rounding and above ``INFEAS_TOL * h / 2``: a slope of
+    the violation below the stationarity tolerance is no reduction.
+
     The probes are ``x +- h D e_i`` for every coordinate and ``x + h D d / |d|_inf`` along the
     feasibility step ``d``, for each ``h`` of :data:`PROBE_STEPS` (clipped to the bounds); a
     point where the model cannot be evaluated does not count as a reduction.
@@ -756,7 +760,7 @@ def _probe(model: Model, pt: Point, d: Array, st: _State) -> tuple[float, float]
                     v = float(model.values(x).viol.sum())
                 except EvaluationError:
                     continue
-                if v < viol - ROUNDING * max(1.0, viol):
+                if viol - v > max(ROUNDING * max(1.0, viol), 0.5 * INFEAS_TOL * h):
                     return h, v
         return None
     finally:
