@@ -209,3 +209,21 @@ def test_infeasible_problem_at_a_jump_of_the_constraint_reports_infeasibility():
         assert "no nearby point reduces the violation" in res.message
         assert abs(res.max_violation - 1.0) < 1e-9
         np.testing.assert_allclose(res.x, [0.0, 0.0], atol=1e-9)
+
+
+def test_stuck_point_with_a_reducible_violation_says_so():
+    """The problem above from (1, 0.5): the QP steps keep crossing the jump in x0 and the
+    trust region collapses at x0 = 0 while x1 is still about 0.04, where a step in x1
+    alone would reduce the violation. Not infeasible, then: a step too small, with the
+    probe that reduces the violation in the message."""
+
+    def c(x):
+        return np.array([x[0] + (5.0 if x[0] < 0 else 0.0) + 0.1 * x[1] ** 2])
+
+    con = NonlinearConstraint(c, -np.inf, -1.0, jac=lambda x: np.array([[1.0, 0.2 * x[1]]]))
+    res = minimize(lambda x: (x[0] - 1) ** 2 + x[1] ** 2, [1.0, 0.5],
+                   jac=lambda x: np.array([2 * (x[0] - 1), 2 * x[1]]), constraints=con,
+                   bounds=[(-2, 2), (-1, 1)])
+    assert res.status is Status.STEP_TOO_SMALL and not res.success
+    assert "a probe step of" in res.message and "not smooth" in res.message
+    assert res.max_violation > 1.0
