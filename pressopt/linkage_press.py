@@ -344,6 +344,46 @@ class LinkagePress(PressModel):
             vals.append(self.drive.pressure_angle(kin))
         return _stack(vals, batch)
 
+    def skeleton(self, theta) -> dict:
+        """The drive drawn at station-0 angles ``theta`` (one scalar design) [m].
+
+        ``links``: body name -> array (2, k, n) of its joints' positions (a ternary
+        lever closes into a triangle); ``ground``: (2, g) frame pivots; ``slide``:
+        (2, n) the slide point; ``guide``: a segment of the slide line.
+        """
+        _, m0, _, _, _ = self._designs()[0]
+        kin = m0.kinematics(np.atleast_1d(np.asarray(theta, dtype=float)), 1.0, order=2)
+        c = kin.config
+        pins: dict[str, list] = {}
+        ground = []
+        for j in m0.joints:
+            if not isinstance(j, Revolute):
+                continue
+            body = j.b if j.a == GROUND else j.a
+            w = np.real(c.point(body, j.at)[0])
+            for side in (j.a, j.b):
+                if side != GROUND:
+                    pins.setdefault(side, []).append(w)
+            if GROUND in (j.a, j.b):
+                ground.append(w[:, 0])
+        slide_body = m0.slide[0]
+        links = {}
+        for body, pts in pins.items():
+            if body == slide_body or len(pts) < 2:
+                continue
+            if len(pts) > 2:
+                pts = pts + [pts[0]]
+            links[body] = np.stack(pts, axis=1)
+        S = np.real(c.point(*m0.slide)[0])
+        y = S[1]
+        pad = 0.05 * float(np.ptp(y) + 0.01)
+        g = next((j for j in m0.joints if isinstance(j, Prismatic)), None)
+        ux, uy = (0.0, 1.0) if g is None else np.real(g.axis)
+        x0 = float(S[0][0])
+        guide = ((x0 + ux * (y.min() - pad - S[1][0]) / max(uy, 1e-9), float(y.min()) - pad),
+                 (x0 + ux * (y.max() + pad - S[1][0]) / max(uy, 1e-9), float(y.max()) + pad))
+        return {"links": links, "ground": np.stack(ground, axis=1), "slide": S, "guide": guide}
+
     # ----- inverse dynamics ------------------------------------------------------
     @cached_property
     def _joints(self) -> dict[str, str]:

@@ -594,6 +594,22 @@ class Press(PressModel):
             ),
         )
 
+    def skeleton(self, theta) -> dict:
+        """The drive drawn at station-0 angles ``theta`` (one scalar design) [m].
+
+        ``links``: name -> array (2, k, n) of the joint positions along each link;
+        ``ground``: (2, g) frame pivots; ``slide``: (2, n) the slide point; ``guide``:
+        ((x0, y0), (x1, y1)) a segment of the slide line.
+        """
+        kin = self.geometry.kinematics(np.atleast_1d(theta), self.omega)
+        O = np.zeros_like(kin.crank_pin)
+        A, B = np.real(kin.crank_pin), np.real(kin.wrist_pin)
+        e, y = float(np.real(self.e)), np.real(B[1])
+        return {"links": {"crank": np.stack([O, A], axis=1), "rod": np.stack([A, B], axis=1)},
+                "ground": np.zeros((2, 1)), "slide": B,
+                "guide": ((e, float(y.min()) - 0.05 * float(np.ptp(y) + 0.01)),
+                          (e, float(y.max()) + 0.05 * float(np.ptp(y) + 0.01)))}
+
     def _local_breakpoints(self) -> list:
         """TDC, BDC and the two reversals of the rod's rotation (station angles)."""
         cs = self.geometry

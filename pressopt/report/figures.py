@@ -50,6 +50,7 @@ __all__ = [
     "parallel_figure",
     "parameter_figure",
     "elasticity_figure",
+    "mechanism_figure",
     "screening_figure",
 ]
 
@@ -352,6 +353,73 @@ def forces_figure(designs, selected: str | None = None, title: str | None = None
     fig.update_yaxes(title_text="force [kN]")
     fig.update_xaxes(title_text="crank angle from TDC [deg]", range=[0, 360],
                      tickvals=list(range(0, 361, 60)), showticklabels=True)
+    return _layout(fig, height, title)
+
+
+def mechanism_figure(problem, designs: Sequence[tuple[str, Any, dict]], step: float = 10.0,
+                     title: str | None = None, height: int = 560) -> go.Figure:
+    """The drive drawn to scale, baseline against optimum, turned by a crank-angle slider.
+
+    ``designs`` is ``(label, x, style)``; the links are drawn through their joints
+    [mm], the frame pivots as triangles, the slide as a square on its guide line.
+    """
+    angles = np.arange(0.0, 360.0, step)
+    th = np.radians(angles)
+    shapes = []
+    for label, x, style in designs:
+        sk = problem.press(np.asarray(x, dtype=float)).skeleton(th)
+        shapes.append((label, style, sk))
+
+    def traces(i):
+        out = []
+        for label, style, sk in shapes:
+            xs, ys = [], []
+            for pts in sk["links"].values():
+                xs += list(pts[0, :, i] * 1e3) + [None]
+                ys += list(pts[1, :, i] * 1e3) + [None]
+            line = {"color": style["color"], "width": 4 if style["dash"] == "solid" else 3,
+                    "dash": style["dash"]}
+            out.append(go.Scatter(x=xs, y=ys, mode="lines+markers", name=label, line=line,
+                                  marker={"size": 7, "color": style["color"]},
+                                  hoverinfo="skip"))
+            out.append(go.Scatter(x=[sk["slide"][0, i] * 1e3], y=[sk["slide"][1, i] * 1e3],
+                                  mode="markers", showlegend=False, hoverinfo="skip",
+                                  marker={"symbol": "square", "size": 18,
+                                          "color": style["color"], "opacity": 0.5}))
+        return out
+
+    fig = go.Figure(data=traces(0))
+    for _, style, sk in shapes:  # static: frame pivots, guide line
+        (gx0, gy0), (gx1, gy1) = sk["guide"]
+        fig.add_trace(go.Scatter(x=[gx0 * 1e3, gx1 * 1e3], y=[gy0 * 1e3, gy1 * 1e3],
+                                 mode="lines", showlegend=False, hoverinfo="skip",
+                                 line={"color": "#adb5bd", "width": 6}, opacity=0.5))
+        fig.add_trace(go.Scatter(x=sk["ground"][0] * 1e3, y=sk["ground"][1] * 1e3,
+                                 mode="markers", showlegend=False,
+                                 marker={"symbol": "triangle-up", "size": 14,
+                                         "color": style["color"]},
+                                 hovertemplate="frame pivot (%{x:.1f}, %{y:.1f}) mm"
+                                               "<extra></extra>"))
+    n_moving = 2 * len(shapes)
+    fig.frames = [go.Frame(data=traces(i), traces=list(range(n_moving)), name=f"{a:g}")
+                  for i, a in enumerate(angles)]
+    fig.update_layout(
+        sliders=[{"active": 0, "currentvalue": {"prefix": "crank angle from TDC: ",
+                                                "suffix": " deg"},
+                  "pad": {"t": 40},
+                  "steps": [{"label": f"{a:g}", "method": "animate",
+                             "args": [[f"{a:g}"], {"mode": "immediate",
+                                                   "frame": {"duration": 0, "redraw": False},
+                                                   "transition": {"duration": 0}}]}
+                            for a in angles]}],
+        updatemenus=[{"type": "buttons", "showactive": False, "x": 0.0, "y": -0.08,
+                      "xanchor": "left", "yanchor": "top",
+                      "buttons": [{"label": "turn", "method": "animate",
+                                   "args": [None, {"frame": {"duration": 80, "redraw": False},
+                                                   "fromcurrent": True,
+                                                   "transition": {"duration": 0}}]}]}])
+    fig.update_xaxes(title_text="x [mm]", scaleanchor="y", scaleratio=1)
+    fig.update_yaxes(title_text="y [mm]")
     return _layout(fig, height, title)
 
 

@@ -382,7 +382,14 @@ class _Page:
                 ccls.append("violated" if r["violated"] else ("active" if r["active"] else ""))
         t3 = table(["design", "constraint or bound", "value", "limit", "unit", "slack",
                     "state"], crow, "data", numeric=(2, 3, 5), row_cls=ccls) if crow else ""
+        designs = [("baseline", self.x0, F.BASE_STYLE)]
+        if self.x1 is not None:
+            designs.append(("optimum", self.x1, F.OPT_STYLE))
+        drawing = self.fig(F.mechanism_figure(self.prob, designs,
+                                              title="The drive to scale (drag the slider or "
+                                                    "press turn)"), "fig-drive")
         content = ("<h3>Design variables (the study's Table 1)</h3>" + t1
+                   + "<h3>The drive</h3>" + drawing
                    + "<h3>Performance measures (the study's Table 2)</h3>" + t2
                    + ("<h3>Constraints</h3>" + t3 if t3 else ""))
         return self.section("design", "Design: baseline and optimum", content)
