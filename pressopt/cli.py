@@ -299,6 +299,10 @@ def _ready() -> bool:  # pragma: no cover - runs in worker processes
 
 
 # ----- executors -------------------------------------------------------------------------
+#: environment of local worker processes (unless already set): single-threaded BLAS
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
 class Executor:
     """Runs task specs serially, on local processes or on a Dask cluster.
 
@@ -417,8 +421,18 @@ class Executor:
             self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
                                              initializer=_worker_init,
                                              initargs=(text, path))
-            for _ in range(self.workers):  # start every worker now (each warms itself)
-                self._pool.submit(_ready)
+            # one BLAS thread per worker, as Dask gives its workers: N workers with N
+            # BLAS threads each would fight over the cores. The workers (and the fork
+            # server) start now, inside this environment; this process keeps its own.
+            saved = {k: os.environ.get(k) for k in WORKER_ENV}
+            os.environ.update({k: v for k, v in WORKER_ENV.items() if saved[k] is None})
+            try:
+                for _ in range(self.workers):  # start every worker now (each warms itself)
+                    self._pool.submit(_ready)
+            finally:
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
         return self._pool
 
     def close(self) -> None:
