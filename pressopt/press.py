@@ -329,6 +329,11 @@ class PressModel:
 
     def energy(self, n_gauss: int = N_GAUSS) -> CycleEnergy:
         """Energy per cycle at constant crank speed (see :class:`CycleEnergy`)."""
+        return self.cycle_work(n_gauss)[0]
+
+    def cycle_work(self, n_gauss: int = N_GAUSS) -> tuple[CycleEnergy, CycleWork]:
+        """The cycle energies and the cumulative work ``E(theta)`` behind the flywheel
+        energy, from one evaluation of the drive at the quadrature nodes."""
         nodes, weights = self.cycle_nodes(n_gauss)
         resp = self.response(nodes)
         T = resp.torque
@@ -340,7 +345,8 @@ class PressModel:
             (st.load.work if st.load is not None else 0.0) for st in self.stations
         ) + 0.0 * input_work
         mean_torque = input_work / TWO_PI
-        flywheel = self._flywheel_energy(nodes, T - mean_torque[..., None], n_gauss)
+        dT = T - mean_torque[..., None]
+        flywheel = self._flywheel_energy(nodes, dT, n_gauss)
         return CycleEnergy(
             input_work=input_work,
             motor_work=motor_work,
@@ -348,7 +354,7 @@ class PressModel:
             friction_work=friction_work,
             flywheel_energy=flywheel,
             mean_torque=mean_torque,
-        )
+        ), CycleWork.from_nodes(nodes, dT, n_gauss)
 
     @staticmethod
     def _flywheel_energy(nodes, dT, n_gauss, n_fine: int = 64) -> Array:
@@ -451,6 +457,64 @@ class PressModel:
                     f"(smallest allowable/load ratio {m:.3f})"
                 )
         return msgs
+
+@dataclass
+class CycleWork:
+    """``E(theta) = int_0^theta (T - T_mean) dpsi`` over one cycle at constant speed [J].
+
+    On each quadrature panel ``T - T_mean`` is its Legendre interpolant through the
+    panel's Gauss nodes, integrated exactly: the same interpolant as
+    :meth:`PressModel.energy`'s flywheel energy (``max E - min E``). Analytic in
+    the design (complex-step safe); ``at(theta, k)`` gives ``E`` (k = 0) and its
+    first two angle derivatives, so the flywheel energy can be the peak-to-peak
+    aggregation of a signal whose extremes are refined exactly.
+    """
+
+    lower: Array  # panel start angles, batch + (P,) [rad]
+    centre: Array  # batch + (P,)
+    half: Array  # batch + (P,)
+    start: Array  # E at each panel start, batch + (P,) [J]
+    coef: Array  # Legendre coefficients of T - T_mean on each panel, batch + (P, n)
+
+    @classmethod
+    def from_nodes(cls, nodes, dT, n_gauss: int) -> CycleWork:
+        x, _, _, Vinv, _, icoef = _legendre_tables(n_gauss, 2)
+        shape = dT.shape[:-1] + (-1, n_gauss)
+        th = nodes.reshape(shape)
+        half = (th[..., -1] - th[..., 0]) / (x[-1] - x[0])
+        centre = th[..., 0] - half * x[0]
+        coef = np.einsum("gk,...pk->...pg", Vinv, dT.reshape(shape))
+        ic = coef @ icoef.T  # antiderivative from z = -1
+        total = half * np.sum(ic, axis=-1)  # P_k(1) = 1
+        start = np.concatenate([np.zeros_like(total[..., :1]),
+                                np.cumsum(total, axis=-1)[..., :-1]], axis=-1)
+        return cls(centre - half, centre, half, start, coef)
+
+    def at(self, theta, order: int = 0) -> Array:
+        """``d^k E / d theta^k`` at station-0 angles ``theta`` (shape (n,)), ``batch + (n,)``."""
+        leg = np.polynomial.legendre
+        t = np.atleast_1d(np.asarray(theta))
+        t = t - TWO_PI * np.floor(np.real(t) / TWO_PI)
+        lo = np.real(self.lower)
+        idx = np.sum(lo[..., None, :] <= np.real(t)[:, None], axis=-1) - 1  # batch + (n,)
+        idx = np.clip(idx, 0, lo.shape[-1] - 1)
+        take = lambda a: np.take_along_axis(a, idx, -1)  # noqa: E731
+        c = np.take_along_axis(self.coef, idx[..., None], -2)  # batch + (n, g)
+        h = take(self.half)
+        z = (t - take(self.centre)) / h
+        g = c.shape[-1]
+        if order == 0:
+            _, _, _, _, _, icoef = _legendre_tables(g, 2)
+            ic = c @ icoef.T
+            return take(self.start) + h * np.einsum(
+                "...k,...k->...", leg.legvander(z, g), ic)
+        if order == 1:
+            return np.einsum("...k,...k->...", leg.legvander(z, g - 1), c)
+        if order == 2:
+            _, _, _, _, dcoef, _ = _legendre_tables(g, 2)
+            return np.einsum("...k,...k->...", leg.legvander(z, g - 2), c @ dcoef.T) / h
+        raise ModelError(f"cumulative work: derivative order 0 to 2, got {order}")
+
 
 @dataclass(frozen=True)
 class Press(PressModel):

@@ -412,41 +412,88 @@ class DesignProblem:
         return np.linspace(*self.window, N_WINDOW)
 
     def _objective_terms(self, x, grad: bool = True) -> dict[str, tuple[float, Array | None]]:
+        """``{objective: (value, gradient or None)}`` at ``x`` [SI]."""
+        return {k: self._term(x, k, grad) for k in OBJECTIVES}
+
+    def _term(self, x, key: str, grad: bool = True) -> tuple[float, Array | None]:
+        """One objective's value and (with ``grad``) exact gradient, cached per design."""
         x = np.asarray(x, dtype=float)
-        key = (x.tobytes(), grad)
-        if key in self._cache:
-            return self._cache[key]
-        out = {}
-        # delta_a: max |a| at the refined peak (Danskin)
-        sgn, t = self._extreme(x, self._cycle_grid(), 2, "maxabs", periodic=True)
-        fa = lambda p: sgn * p.slide_derivatives(np.array([t]), 2)[2][..., 0] * (  # noqa: E731
-            np.asarray(p.omega) ** 2)
-        out["delta_a"] = self._value_grad(fa, x, grad)
-        # delta_v: (v_max - v_min) / mean v over the window
-        th_max = self._extreme(x, self._window_grid(), 1, "max", periodic=False)[1]
-        th_min = self._extreme(x, self._window_grid(), 1, "min", periodic=False)[1]
-        gx, gw = np.polynomial.legendre.leggauss(24)
-        lo, hi = self.window
-        tq = 0.5 * (lo + hi) + 0.5 * (hi - lo) * gx
+        ck = (x.tobytes(), key)
+        hit = self._cache.get(ck + (True,)) or (None if grad else self._cache.get(ck + (False,)))
+        if hit is not None:
+            return hit
+        if key == "delta_a":  # max |a| at the refined peak (Danskin)
+            sgn, t = self._extreme(x, self._cycle_grid(), 2, "maxabs", periodic=True)
 
-        def fv(p):
-            d = p.slide_derivatives(np.concatenate([[th_max, th_min], tq]), 1)[1]
-            om = np.asarray(p.omega)[..., None]
-            v = d * om
-            mean = np.sum(0.5 * gw * np.sqrt(v[..., 2:] ** 2), axis=-1)  # (1/2) sum w |v|
-            return (v[..., 0] - v[..., 1]) / mean
+            def fun(p):
+                return sgn * p.slide_derivatives(np.array([t]), 2)[2][..., 0] * (
+                    np.asarray(p.omega) ** 2)
+        elif key == "delta_v":  # (v_max - v_min) / mean v over the window
+            th_max = self._extreme(x, self._window_grid(), 1, "max", periodic=False)[1]
+            th_min = self._extreme(x, self._window_grid(), 1, "min", periodic=False)[1]
+            gx, gw = np.polynomial.legendre.leggauss(24)
+            lo, hi = self.window
+            tq = 0.5 * (lo + hi) + 0.5 * (hi - lo) * gx
 
-        out["delta_v"] = self._value_grad(fv, x, grad)
-
-        def fp(p):
-            E = p.energy()
-            return E.friction_work + E.flywheel_energy
-
-        out["p_loss"] = self._value_grad(fp, x, grad)
-        self._cache[key] = out
-        if len(self._cache) > 64:
+            def fun(p):
+                d = p.slide_derivatives(np.concatenate([[th_max, th_min], tq]), 1)[1]
+                v = d * np.asarray(p.omega)[..., None]
+                mean = np.sum(0.5 * gw * np.sqrt(v[..., 2:] ** 2), axis=-1)  # (1/2) sum w |v|
+                return (v[..., 0] - v[..., 1]) / mean
+        else:
+            def fun(p):
+                E = p.energy()
+                return E.friction_work + E.flywheel_energy
+        out = self._value_grad(fun, x, grad)
+        self._cache[ck + (grad,)] = out
+        if len(self._cache) > 192:
             self._cache.pop(next(iter(self._cache)))
         return out
+
+    def _work(self, x, grad: bool):
+        """Cycle energies and cumulative work at ``x``; with ``grad`` of the complex-step
+        batch (row ``i``: ``x`` with ``i h`` on variable ``i``). Cached per design."""
+        x = np.asarray(x, dtype=float)
+        ck = ("work", x.tobytes(), grad)
+        if ck not in self._cache:
+            X = x[None, :] + 1j * COMPLEX_STEP * np.eye(x.size) if grad else x
+            self._cache[ck] = self.press(X).cycle_work()
+            if len(self._cache) > 192:
+                self._cache.pop(next(iter(self._cache)))
+        return self._cache[ck]
+
+    def friction_term(self):
+        """Friction work per cycle [J] as a smooth SCP term."""
+        from .scp import SmoothTerm
+
+        def fun(x):
+            return float(np.real(self._work(x, False)[0].friction_work))
+
+        def grad(x):
+            return np.imag(self._work(x, True)[0].friction_work) / COMPLEX_STEP
+        return SmoothTerm(fun=_guard(fun), grad=_guard(grad), name="friction work")
+
+    def flywheel_signal(self):
+        """``E(theta)``, the cumulative work of ``T - T_mean`` [J], as an SCP signal: its
+        peak-to-peak aggregation is the flywheel energy demand, kept exact (epigraph rows
+        for its maximum and minimum) instead of a smooth term that kinks where the
+        extremes move from one crank angle to another."""
+        from .scp import Signal
+
+        def fun(x, t):
+            return np.real(self._work(x, False)[1].at(t))
+
+        def jac(x, t):
+            return (np.imag(self._work(x, True)[1].at(t)) / COMPLEX_STEP).T
+
+        def dt(x, t):
+            return np.real(self._work(x, False)[1].at(t, 1))
+
+        def d2t(x, t):
+            return np.real(self._work(x, False)[1].at(t, 2))
+
+        return Signal(_guard(fun), _guard(jac), self._cycle_grid(), dt=_guard(dt),
+                      d2t=_guard(d2t), period=TWO_PI, name="cumulative work E [J]")
 
     def _value_grad(self, fun, x, grad):
         if not grad:
@@ -656,8 +703,8 @@ class DesignProblem:
             raise StudyError(f"unknown objective {key!r}; known: {OBJECTIVES}")
         if key == "delta_a":
             return self.acceleration_signal().maxabs()
-        return SmoothTerm(fun=_guard(lambda x: self._objective_terms(x)[key][0]),
-                          grad=_guard(lambda x: self._objective_terms(x)[key][1]), name=key)
+        return SmoothTerm(fun=_guard(lambda x: self._term(x, key, grad=False)[0]),
+                          grad=_guard(lambda x: self._term(x, key)[1]), name=key)
 
     def to_scp(self, weights: dict[str, float] | None = None,
                objective_bounds: dict[str, float] | None = None):
@@ -685,8 +732,14 @@ class DesignProblem:
         if bad:
             raise StudyError(f"unknown objectives {sorted(bad)}; known: {OBJECTIVES}")
         for key in OBJECTIVES:
-            if w.get(key, 0) > 0:
-                prob.add_objective(self.objective_term(key), w[key] / self.normalisation[key])
+            if w.get(key, 0) <= 0:
+                continue
+            c = w[key] / self.normalisation[key]
+            if key == "p_loss":  # friction work + the exact peak-to-peak of E(theta)
+                prob.add_objective(self.friction_term(), c)
+                prob.add_objective(self.flywheel_signal().ptp(), c)
+            else:
+                prob.add_objective(self.objective_term(key), c)
         for key, ub in (objective_bounds or {}).items():
             term = self.objective_term(key)
             if isinstance(term, SmoothTerm):

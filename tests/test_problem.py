@@ -141,3 +141,34 @@ def test_bad_problem_definitions(make, words):
 def test_out_of_bounds_design_is_named():
     with pytest.raises(StudyError, match=r"r = 80 mm is outside its bounds \[30, 70\] mm"):
         SPACE.check(np.array([0.08, 0.2, 0.0, 26.0, 0.0]))
+
+
+def test_cumulative_work_is_the_flywheel_energy_signal():
+    """E(theta) = int_0^theta (T - T_mean): its interpolant is exact at the quadrature nodes,
+    closes over the cycle, has the torque as its angle derivative, and its peak-to-peak is
+    the flywheel energy of Press.energy."""
+    from pressopt.pareto import term_value
+
+    p = base()
+    E, W = p.cycle_work()
+    nodes, _ = p.cycle_nodes()
+    T = p.response(nodes).torque - E.mean_torque
+    assert np.max(np.abs(W.at(nodes, 1) - T)) < 1e-9 * np.max(np.abs(T))
+    assert abs(W.at(np.array([2 * np.pi - 1e-13]))[0]) < 1e-9 * E.flywheel_energy
+    t = np.array([0.4, 1.9, 2.7, 3.3, 5.6])
+    h = 1e-6
+    assert np.allclose((W.at(t + h) - W.at(t - h)) / (2 * h), W.at(t, 1), rtol=1e-7, atol=1e-6)
+    assert np.allclose((W.at(t + h, 1) - W.at(t - h, 1)) / (2 * h), W.at(t, 2), rtol=1e-6,
+                       atol=1e-4)
+    prob = problem()
+    x = SPACE.vector(prob.base)
+    sig = prob.flywheel_signal()
+    assert term_value(sig.ptp(), x) == pytest.approx(float(E.flywheel_energy), rel=1e-11)
+    # its design Jacobian at any angles against differences
+    J = sig.jac(x, t)
+    Jd = fd(lambda z: sig.fun(z, t), x, SPACE.scale)
+    np.testing.assert_allclose(J, Jd, rtol=1e-5, atol=1e-6 * np.max(np.abs(Jd)))
+    # the SCP form of the weighted objective is the problem's objective
+    scp = prob.to_scp()
+    f = sum(w * term_value(term, x) for w, term in scp.objective)
+    assert f == pytest.approx(prob.objective(x), rel=1e-11)
