@@ -386,10 +386,10 @@ class PressModel:
 
         Ec = (start[..., None] + within).reshape(within.shape[:-2] + (-1,))
         flat = np.real(Ec)
-        out = []
-        for pick, sgn in ((np.argmax, 1.0), (np.argmin, -1.0)):
-            k = pick(flat, axis=-1)
-            p_idx, f_idx = np.divmod(k, n_fine)
+        P = coef.shape[-2]
+
+        def refine(p_idx, f_idx):
+            """Newton on the interpolant of panel ``p_idx`` from its fine point ``f_idx``."""
             c = np.take_along_axis(coef, p_idx[..., None, None], axis=-2)[..., 0, :]
             cr = np.real(c)
             tt = np.asarray(t[f_idx])
@@ -400,7 +400,28 @@ class PressModel:
                              -1.0, 1.0)
             hp = np.take_along_axis(half, p_idx[..., None], -1)[..., 0]
             st = np.take_along_axis(start, p_idx[..., None], -1)[..., 0]
-            val = st + hp * np.einsum("...k,...k->...", lv(tt, n_gauss), c @ icoef.T)
+            return st + hp * np.einsum("...k,...k->...", lv(tt, n_gauss), c @ icoef.T)
+
+        out = []
+        for pick, sgn in ((np.argmax, 1.0), (np.argmin, -1.0)):
+            k = pick(flat, axis=-1)
+            p_idx, f_idx = np.divmod(k, n_fine)
+            val = refine(p_idx, f_idx)
+            # a fine point at a panel end is also the end of the neighbouring panel,
+            # where the extreme may lie: refine there too and keep the better
+            at_end = f_idx == n_fine - 1
+            at_start = f_idx == 0
+            q_idx = np.where(at_end, (p_idx + 1) % P, np.where(at_start, (p_idx - 1) % P,
+                                                                 p_idx))
+            g_idx = np.where(at_end, 0, np.where(at_start, n_fine - 1, f_idx))
+            step = np.where(at_end, 1, np.where(at_start, -1, 0))
+            for _ in range(P):  # over empty panels (coincident breakpoints)
+                empty = np.take_along_axis(np.real(half), q_idx[..., None], -1)[..., 0] == 0
+                if not np.any(empty & (step != 0)):
+                    break
+                q_idx = np.where(empty, (q_idx + step) % P, q_idx)
+            alt = refine(q_idx, g_idx)
+            val = np.where(sgn * np.real(alt) > sgn * np.real(val), alt, val)
             # keep the fine point if Newton went to another stationary point (an
             # extreme at a panel end, where dT jumps, is no zero of dT)
             grid = np.take_along_axis(Ec, k[..., None], -1)[..., 0]

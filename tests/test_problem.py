@@ -172,3 +172,17 @@ def test_cumulative_work_is_the_flywheel_energy_signal():
     scp = prob.to_scp()
     f = sum(w * term_value(term, x) for w, term in scp.objective)
     assert f == pytest.approx(prob.objective(x), rel=1e-11)
+
+
+@pytest.mark.parametrize("x", [(0.04951635, 0.35, 0.006, 24.87094184),
+                               (0.05, 0.2, 0.006, 26.18), (0.045, 0.3, 0.0, 25.0)])
+def test_flywheel_energy_extreme_next_to_coincident_breakpoints(x):
+    """Stations in phase (phi = 0) share their BDC: coincident breakpoints make empty
+    panels; an extreme of E just past them is still found (it was missed by 0.0036 J)."""
+    r, l, e, om = x
+    p = base(r=r, l=l, e=e, omega=om, phi=0.0)
+    E, W = p.cycle_work()
+    t = np.linspace(0, 2 * np.pi, 400001)
+    w = W.at(t)
+    dense = w.max() - w.min()
+    assert dense - 1e-9 <= E.flywheel_energy <= dense + 1e-5
