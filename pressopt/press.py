@@ -516,12 +516,14 @@ class CycleWork:
         leg = np.polynomial.legendre
         t = np.atleast_1d(np.asarray(theta))
         t = t - TWO_PI * np.floor(np.real(t) / TWO_PI)
-        lo = np.real(self.lower)
-        idx = np.sum(lo[..., None, :] <= np.real(t)[:, None], axis=-1) - 1  # batch + (n,)
-        idx = np.clip(idx, 0, lo.shape[-1] - 1)
+        # the first panel that ends after t (empty panels, at coincident breakpoints, never)
+        up = np.real(self.lower + 2 * self.half)
+        idx = np.sum(up[..., None, :] <= np.real(t)[:, None], axis=-1)  # batch + (n,)
+        idx = np.clip(idx, 0, up.shape[-1] - 1)
         take = lambda a: np.take_along_axis(a, idx, -1)  # noqa: E731
         c = np.take_along_axis(self.coef, idx[..., None], -2)  # batch + (n, g)
         h = take(self.half)
+        h = np.where(h == 0, 1.0, h)
         z = (t - take(self.centre)) / h
         g = c.shape[-1]
         if order == 0:
