@@ -293,3 +293,25 @@ def test_parameter_values_are_the_problem_s(paper):
     assert parameter(prob, "target_stroke").value == pytest.approx(float(prob.base.stroke))
     assert parameter(prob, "omega_min").value == OMEGA[0]
     assert parameter(prob, "peak_force[1]").value == pytest.approx(12e3, rel=1e-6)
+
+
+def test_feed_window_multiplier_is_the_first_order_change_of_the_paper_optimum():
+    """The paper study's active feed-window limit: the re-solve's change of f* over the
+    multiplier's prediction tends to 1 linearly in the move (f* curves strongly in this
+    limit: 23 % apart at a 2 % move, 1.5 % at 0.1 %), so the multiplier is the derivative."""
+    from pathlib import Path
+
+    from pressopt.study import load_study
+
+    study = load_study(Path(__file__).parents[1] / "studies" / "paper.toml")
+    prob = study.problem()
+    res = solve(prob.to_scp(), study.start())
+    assert res.success
+    agree = {}
+    for relax in (5e-3, 1e-3):
+        (rec,) = constraint_sensitivity(prob, res, relax=relax, kinds=["feed_window_min"],
+                                        bounds=False)
+        assert rec.active and rec.resolved_success
+        agree[relax] = rec.agreement
+    assert agree[1e-3] <= AGREE
+    assert 3.0 < agree[5e-3] / agree[1e-3] < 7.0  # first order in the move
