@@ -37,16 +37,60 @@ ROOT = Path(__file__).resolve().parents[1]
 SECTIONS = ("anchors", "pareto")  # the descriptions Runner.pareto gives Runner.many
 
 
+def simulate(calls: list[tuple[list[str], list[str]]], cost: dict[str, float],
+             slots: int) -> tuple[float, list[float]]:
+    """Makespan of the executor's schedule on ``slots`` otherwise idle workers.
+
+    ``calls``: the (task keys, spare keys) of each sweep in order, as Runner.pareto
+    makes them; ``cost``: each task's duration. The schedule is :class:`Executor`'s: at
+    most ``slots`` tasks in flight, tasks in order, spares when no task is left to
+    start, a sweep ends when its last task does, a spare still running is adopted by a
+    later sweep. Returns the makespan and the end time of each sweep.
+    """
+    t, running, done, ends = 0.0, {}, set(), []
+    for keys, spare in calls:
+        want = {k for k in keys if k not in done}
+        queue = [k for k in [*keys, *spare] if k not in done]
+        while want - done:
+            while queue and len(running) < slots:
+                k = queue.pop(0)
+                if k not in running:
+                    running[k] = t + cost[k]
+            k = min(running, key=running.get)
+            t = running.pop(k)
+            done.add(k)
+        ends.append(t)
+    return t, ends
+
+
 def one_round(study, workers: int = 1, scheduler: str | None = None) -> dict:
-    """One `pressopt pareto` after the optimum: section and front wall times [s]."""
+    """One `pressopt pareto` after the optimum: section and front wall times [s]; for a
+    serial round also each task's CPU time and the sweeps, for :func:`simulate`."""
     cli._CONTEXT.clear()  # no evaluation cache from an earlier round in this process
     times: dict[str, float] = {}
+    calls: list[tuple[str, list[str], list[str]]] = []
+    spares: dict[str, dict] = {}
+    cpu: dict[str, float] = {}
+    run_task = cli.run_task
+
+    def timed_task(text, path, spec):  # the serial executor runs tasks here
+        c = time.process_time()
+        try:
+            return run_task(text, path, spec)
+        finally:
+            cpu[spec["key"]] = time.process_time() - c
+
+    if workers == 1 and scheduler is None:
+        cli.run_task = timed_task
     with tempfile.TemporaryDirectory() as tmp:
         t_start = time.perf_counter()
         runner = Runner(study, Path(tmp), quiet=True, workers=workers, scheduler=scheduler)
         many = runner.many
 
         def timed_many(specs, desc, spare=()):
+            spare = list(spare)
+            calls.append((desc, [s["key"] for s in specs], [s["key"] for s in spare]))
+            spares.update({s["key"]: s for s in spare})
             t = time.perf_counter()
             try:
                 return many(specs, desc, spare)
@@ -65,7 +109,15 @@ def one_round(study, workers: int = 1, scheduler: str | None = None) -> dict:
             n_anchor_tasks = runner.computed - 1 - len(front) + len(front.objectives)
         finally:
             runner.close()
-    return {"times": times, "front": front, "anchor_tasks": n_anchor_tasks}
+            cli.run_task = run_task
+    if workers == 1 and scheduler is None:  # the spares a serial run does not need
+        for key, spec in spares.items():
+            if key not in cpu:
+                c = time.process_time()
+                run_task(study.text, runner.path, spec)
+                cpu[key] = time.process_time() - c
+    return {"times": times, "front": front, "anchor_tasks": n_anchor_tasks,
+            "calls": calls, "cpu": cpu}
 
 
 def main() -> None:
@@ -88,13 +140,15 @@ def main() -> None:
             print("--scheduler: dask[distributed] not installed")
         else:
             cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+                                   dashboard_address=":0")
             client = Client(cluster)
             configs.append(("--scheduler (2 workers)",
                             {"scheduler": cluster.scheduler_address}))
     print(f"{study.name}: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
     best: dict[str, dict[str, float]] = {}
     fronts: dict[str, object] = {}
+    cost: dict[str, float] = {}  # CPU seconds of each task in the serial rounds (least)
+    calls: list = []
     try:
         for rep in range(args.repeat):  # interleaved, so that a change of load hits all
             for name, kw in configs:
@@ -114,6 +168,10 @@ def main() -> None:
                 for k, v in t.items():
                     b[k] = min(b.get(k, np.inf), v)
                 fronts[name] = f
+                if name == "serial":
+                    for k, v in r["cpu"].items():
+                        cost[k] = min(cost.get(k, np.inf), v)
+                    calls = r["calls"]
     finally:
         if client is not None:
             client.close()
@@ -128,6 +186,23 @@ def main() -> None:
         print(f"{name:24s} " + " ".join(f"{c:>14s}" for c in cells))
     print("  anchors, sweep: the two parallel sections; whole front: both, from the start "
           "of the Pareto step; command: with the optimum and the worker start")
+    # the same schedule on an otherwise idle machine, from each task's CPU time
+    ran = [(keys, spare) for _, keys, spare in calls]
+    serial_cost = {}
+    for desc, keys, _ in calls:  # serially, a sweep runs its own tasks only
+        serial_cost[desc] = serial_cost.get(desc, 0.0) + sum(cost.get(k, 0.0) for k in keys)
+    total = sum(serial_cost.values())
+    print("on an otherwise idle machine (simulated: this schedule, each task as long as "
+          "its least CPU time in the serial rounds; spares too) [s]:")
+    for slots in (1, 2):
+        span, ends = simulate(ran, cost, slots)
+        i_last = max(i for i, (d, _, _) in enumerate(calls) if d == "anchors")
+        a = ends[i_last]
+        cells = [f"{a:6.1f} ({serial_cost['anchors'] / a:4.2f}x)",
+                 f"{span - a:6.1f} ({serial_cost['pareto'] / (span - a):4.2f}x)",
+                 f"{span:6.1f} ({total / span:4.2f}x)"]
+        print(f"{slots} worker{'s' if slots > 1 else ' '}{'':15s} "
+              + " ".join(f"{c:>14s}" for c in cells))
     ref = fronts.pop("serial")
     for name, f in fronts.items():
         with np.errstate(all="ignore"):

@@ -202,8 +202,9 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
     if kind == "anchor":  # one objective's anchor; Runner.pareto merges them
         from . import pareto
 
+        stop = {"callback": _stopper(spec["stop"])} if spec.get("stop") else {}
         pt = pareto.anchor(problem, spec["index"], spec["objectives"],
-                           x0=np.asarray(spec["x0"], dtype=float), **opts)
+                           x0=np.asarray(spec["x0"], dtype=float), **opts, **stop)
         metrics, note = _metrics_or_empty(problem, pt.x) if pt.ok else ({}, "")
         return Record(key=key, kind="optimisation", status=pt.status.name, success=pt.ok,
                       message=pt.message + note, x=pt.x.tolist(), metrics=metrics,
@@ -263,6 +264,18 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
     raise StudyError(f"unknown task kind {kind!r}")  # pragma: no cover
 
 
+class TaskAbandoned(Exception):
+    """A spare task that nobody needs any more stopped between two iterations."""
+
+
+def _stopper(path: str) -> Callable[[Any], None]:
+    """An SCP callback that ends the solve once the file ``path`` exists."""
+    def check(x) -> None:
+        if os.path.exists(path):
+            raise TaskAbandoned(path)
+    return check
+
+
 def _moved_problem(problem, spec: dict):
     """The problem with one limit moved (a constraint's bound or a variable's bound)."""
     from .problem import DesignSpace
@@ -313,7 +326,9 @@ class Executor:
     anchors from the start design, needed if one from the optimum fails). A task is
     pure, so where and whether it ran ahead changes no result. A spare still running
     when its sweep ends is kept in flight and adopted by a later :meth:`map` of the same
-    key, not started again.
+    key, not started again, or :meth:`abandon`-ed: it stops at its next iteration (a
+    flag file it checks; local workers and a cluster on this machine) and frees its
+    worker for the next sweep.
     """
 
     def __init__(self, workers: int = 1, scheduler: str | None = None):
@@ -323,6 +338,8 @@ class Executor:
         self._flight: dict[str, Any] = {}  # key -> future of a started, uncollected task
         self._done: dict[str, Record] = {}  # finished tasks no map has asked for yet
         self._warming: list = []
+        self._stopping: list = []  # futures of abandoned spares, until they end
+        self._stop_dir: str | None = None
         if scheduler is not None:  # connect now: a wrong address fails before any work
             try:
                 from distributed import Client
@@ -377,12 +394,15 @@ class Executor:
         for k in got:
             want.discard(k)
             yield self._done.pop(k)
+        spares = {s["key"] for s in extra}
         queue = [s for s in [*specs, *extra] if s["key"] not in got]
         slots = self.slots
         while want:
-            while queue and len(self._flight) < slots:
+            while queue and len(self._flight) + len(self._stopping) < slots:
                 s = queue.pop(0)
                 if s["key"] not in self._flight:  # else adopted: it runs already
+                    if s["key"] in spares:
+                        s = {**s, "stop": self._stop_file(s["key"])}
                     self._flight[s["key"]] = self._submit(text, path, s)
             for key, rec in self._wait():
                 if key in keys:
@@ -390,6 +410,21 @@ class Executor:
                     yield rec
                 else:  # a spare of an earlier map
                     self._done[key] = rec
+
+    def abandon(self, keys: Iterable[str]) -> None:
+        """Spares no sweep will ask for: stop those still running, forget those done."""
+        for k in keys:
+            self._done.pop(k, None)
+            if k in self._flight:
+                Path(self._stop_file(k)).touch()
+                self._stopping.append(self._flight.pop(k))
+
+    def _stop_file(self, key: str) -> str:
+        if self._stop_dir is None:
+            import tempfile
+
+            self._stop_dir = tempfile.mkdtemp(prefix="pressopt-spares-")
+        return os.path.join(self._stop_dir, key.replace("/", "-"))
 
     def _submit(self, text, path, spec):
         if self._client is not None:
@@ -399,12 +434,13 @@ class Executor:
 
     def _wait(self) -> list[tuple[str, Record]]:
         """Wait for one task in flight to finish; the finished ones, by key."""
-        futures = list(self._flight.values())
+        futures = [*self._flight.values(), *self._stopping]
         if self._client is not None:
             from distributed import wait
         else:
             from concurrent.futures import wait
         done, _ = wait(futures, return_when="FIRST_COMPLETED")
+        self._stopping = [f for f in self._stopping if f not in done]  # results unused
         out = []
         for key, f in list(self._flight.items()):
             if f in done:
@@ -436,9 +472,15 @@ class Executor:
         return self._pool
 
     def close(self) -> None:
-        running = [f for f in self._flight.values() if not f.done()]
+        running = [f for f in [*self._flight.values(), *self._stopping] if not f.done()]
         self._flight.clear()
+        self._stopping.clear()
         self._done.clear()
+        if self._stop_dir is not None:
+            import shutil
+
+            shutil.rmtree(self._stop_dir, ignore_errors=True)
+            self._stop_dir = None
         if self._pool is not None:
             if running:  # spares nobody collects: do not wait for them at exit
                 for proc in list(getattr(self._pool, "_processes", {}).values()):
@@ -717,6 +759,8 @@ class Runner:
         # the parts are merged; the spares are of no use once these anchors succeeded
         gone = [s["key"] for s in own] + ([s["key"] for s in extra] if ok else [])
         self._put(rec, gone, computed=False)
+        if ok:
+            self.executor.abandon(s["key"] for s in extra)
         return rec
 
     def _front(self, anc, points: list[Record], specs: list[dict], method: str):

@@ -506,3 +506,32 @@ def test_spare_tasks_run_ahead_and_are_adopted_not_repeated(tiny_serial):
     assert max(in_flight) <= 2
     for k, r in {**first, **rest}.items():
         assert r.metrics == serial[k].metrics
+
+
+def test_an_abandoned_spare_stops_and_frees_its_worker(tiny_serial, tmp_path):
+    """A spare anchor nobody needs stops at its next accepted step (its flag file), and
+    the executor goes on with the next sweep."""
+    from pressopt import cli
+
+    study = tiny_serial[0]
+    names = list(study.pareto.objectives)
+    spec = dict(kind="anchor", key=f"pareto/anchors-from-start/{names[0]}",
+                objectives=names, index=0, x0=study.start().tolist())
+    flag = tmp_path / "stop"
+    flag.touch()
+    with pytest.raises(cli.TaskAbandoned):
+        cli.run_task(study.text, None, {**spec, "stop": str(flag)})
+    ex = cli.Executor(2)
+    x = study.start()
+    ev = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist())
+          for i in range(3)]
+    spares = [{**spec, "key": f"s/{k}", "index": k} for k in range(len(names))]
+    try:
+        first = [r.key for r in ex.map(study.text, None, ev[:1], spare=spares)]
+        ex.abandon(s["key"] for s in spares)
+        assert not ex._flight  # the spares are stopping, not awaited by a sweep
+        rest = [r.key for r in ex.map(study.text, None, ev[1:])]
+    finally:
+        ex.close()
+    assert first[-1] == "e/0" and set(first) <= {"e/0", *(s["key"] for s in spares)}
+    assert sorted(rest) == ["e/1", "e/2"]
