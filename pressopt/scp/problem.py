@@ -74,12 +74,18 @@ class Constraint:
 
 @dataclass(frozen=True)
 class AggregationConstraint:
-    """``lb <= agg <= ub`` for an aggregation of a sampled signal (e.g. ``max|a| <= amax``)."""
+    """``lb <= agg + offset <= ub`` for an aggregation of a sampled signal (``max|a| <= amax``).
+
+    ``offset``, optional, is a smooth scalar term added to the aggregation in the same
+    row (``friction(x) + max E - min E <= eps``): the row is linearised in its smooth
+    part and kept exact in the epigraph variables of the aggregation.
+    """
 
     agg: Aggregation
     lb: float = -np.inf
     ub: float = np.inf
     name: str = ""
+    offset: SmoothTerm | None = None
 
 
 @dataclass
@@ -203,6 +209,7 @@ class Model:
         self.blocks: list[tuple[str, object, int]] = []
         lo, hi = [], []
         self.epi_rows: list[tuple[int, list[tuple[int, float]]]] = []  # component, (family, coef)
+        self.offset_rows: list[int] = []  # epigraph components with a smooth offset
         p = 0
         for con in problem.constraints:
             if isinstance(con, Constraint):
@@ -213,6 +220,9 @@ class Model:
                 hi.append(_vec(con.ub, m, f"{con.name}.ub"))
             elif isinstance(con, AggregationConstraint):
                 agg = con.agg
+                if agg.smooth and con.offset is not None:
+                    raise ModelError(f"constraint {con.name!r}: an offset needs a max-type "
+                                     "aggregation (add a smooth one to the offset term)")
                 if agg.smooth:
                     self.blocks.append(("linagg", agg, 1))
                 else:
@@ -223,8 +233,11 @@ class Model:
                             f"constraint on {agg!r} is not convex: bound max-type aggregations "
                             "above and min below"
                         )
-                    self.blocks.append(("epi", agg, 1))
+                    self.blocks.append(("epi", agg, 1) if con.offset is None
+                                       else ("offset", con.offset, 1))
                     self.epi_rows.append((p, [(family(agg, ch), c) for ch, c in fams]))
+                    if con.offset is not None:  # a row with x-coefficients too
+                        self.offset_rows.append(p)
                 lo.append(np.array([con.lb], float))
                 hi.append(np.array([con.ub], float))
                 m = 1
@@ -284,6 +297,8 @@ class Model:
                 v[row : row + m] = cv
             elif kind == "linagg":
                 v[row] = obj.weights @ obj.signal.values(x, obj.signal.grid)
+            elif kind == "offset":
+                v[row] = float(np.asarray(obj.fun(x), dtype=float).reshape(()))
             row += m
         self._check(v, "a constraint")
         fams, tau = [], np.zeros(self.K)
@@ -332,6 +347,8 @@ class Model:
                 A[row : row + m] = Jc
             elif kind == "linagg":
                 A[row] = obj.weights @ obj.signal.jacobian(x, obj.signal.grid)
+            elif kind == "offset":
+                A[row] = np.asarray(obj.grad(x), dtype=float).ravel()
             row += m
         pt.g = self._check(g * D / self.f_scale, "the objective gradient")
         pt.A = self._check(A * D * self.r_scale[:, None], "a constraint jacobian")

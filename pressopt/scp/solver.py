@@ -216,6 +216,7 @@ class _Builder:
         epi = np.zeros(p, bool)
         for comp, _ in model.epi_rows:
             epi[comp] = True
+        epi[model.offset_rows] = False  # linearised in x as well
         self.shape = QPShape(
             n=model.n,
             K=model.K,
@@ -812,8 +813,10 @@ def _soc(model: Model, builder: _Builder, pt: Point, pt_t: Point, q: QPData, res
         t, sg = cand[2][pick], cand[3][pick]
         s_new = fam.signal.values(pt_t.x, t) * sg / model.fam_scale[k]
         q2.c[sl] = s_new - pt.tau[k] - q.G[sl] @ d
-    # epigraph components use tau at x: their linearisation is exact in e
-    q2.v = np.where(builder.shape.epi, q.v, q2.v)
+    # epigraph components use tau at x: their linearisation is exact in e (an offset's
+    # smooth part is corrected like any smooth row)
+    if model.K:
+        q2.v = q2.v - model.E_scaled @ (pt_t.tau - pt.tau)
     r2 = builder.solve(q2, [[c[0], c[1], c[2], c[3], c[4]] for c in cands], st)
     if not r2.status.ok:
         return pt.x, None, np.inf

@@ -275,3 +275,33 @@ def test_cvxpy_and_direct_paths_agree_on_a_signal_problem():
     assert runs[0].success and runs[1].success
     assert runs[0].nit == runs[1].nit
     np.testing.assert_allclose(runs[0].history.x, runs[1].history.x, atol=1e-8)
+
+
+@pytest.mark.parametrize("backend", ["clarabel", "osqp"])
+def test_aggregation_constraint_with_a_smooth_offset(backend):
+    """x1 + (max_t s - min_t s) <= 2 with s = x0 cos t + x1 sin t, whose peak-to-peak is
+    2 |x|: the row is linearised in x1 and exact in the epigraph of the peak-to-peak.
+    Against SLSQP on the closed form x1 + 2 |x| <= 2, optimum and multiplier."""
+    grid = np.arange(360) * 2 * np.pi / 360
+    sig = Signal(lambda x, t: x[0] * np.cos(t) + x[1] * np.sin(t),
+                 lambda x, t: np.stack([np.cos(t), np.sin(t)], axis=-1), grid,
+                 dt=lambda x, t: -x[0] * np.sin(t) + x[1] * np.cos(t),
+                 d2t=lambda x, t: -x[0] * np.cos(t) - x[1] * np.sin(t),
+                 period=2 * np.pi, name="circle")
+    obj = SmoothTerm(lambda x: (x[0] - 2) ** 2 + (x[1] - 2) ** 2,
+                     lambda x: np.array([2 * (x[0] - 2), 2 * (x[1] - 2)]))
+    off = SmoothTerm(lambda x: x[1], lambda x: np.array([0.0, 1.0]))
+    prob = Problem(2).add_objective(obj).add_constraint(
+        AggregationConstraint(sig.ptp(), ub=2.0, offset=off, name="x1 + ptp"))
+    res = solve(prob, np.array([0.1, 0.1]), backend=backend)
+    assert res.status is Status.CONVERGED, res.message
+    ref = scipy_minimize(obj.fun, [0.1, 0.1], jac=obj.grad, method="SLSQP",
+                         constraints=[{"type": "ineq",
+                                       "fun": lambda x: 2 - x[1] - 2 * np.hypot(*x)}],
+                         options={"ftol": 1e-14, "maxiter": 200})
+    np.testing.assert_allclose(res.x, ref.x, atol=1e-8)
+    assert abs(res.x[1] + 2 * np.hypot(*res.x) - 2) < 1e-10  # active
+    # KKT of the closed form: grad f = -lam grad g, g = x1 + 2|x|
+    gg = np.array([0.0, 1.0]) + 2 * res.x / np.hypot(*res.x)
+    lam = -obj.grad(res.x) @ gg / (gg @ gg)
+    assert abs(res.multipliers.constraints[0][0] - lam) < 1e-6 * abs(lam)
