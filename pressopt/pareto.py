@@ -58,6 +58,7 @@ from .scp import (
     Aggregation,
     AggregationConstraint,
     Constraint,
+    OffsetAggregation,
     Problem,
     SCPResult,
     Signal,
@@ -215,6 +216,8 @@ def term_value(term: SmoothTerm | Aggregation, x) -> float:
     x = np.asarray(x, dtype=float)
     if isinstance(term, SmoothTerm):
         return float(np.asarray(term.fun(x)).reshape(()))
+    if isinstance(term, OffsetAggregation):
+        return term_value(term.smooth, x) + term_value(term.agg, x)
     sig = term.signal
     if term.smooth:
         return float(term.weights @ sig.values(x, sig.grid))
@@ -222,6 +225,8 @@ def term_value(term: SmoothTerm | Aggregation, x) -> float:
 
 
 def _bound_constraint(term, ub: float, name: str):
+    if isinstance(term, OffsetAggregation):
+        return AggregationConstraint(term.agg, ub=ub, name=f"{name} <= eps", offset=term.smooth)
     if isinstance(term, SmoothTerm):
         return Constraint(lambda x: np.array([term.fun(x)]), lambda x: term.grad(x)[None, :],
                           ub=ub, name=f"{name} <= eps")
@@ -1109,6 +1114,16 @@ def _nbi_problem(lifted: Problem, obj: Objectives, u, rng, d, target) -> Problem
     for j, (name, term) in enumerate(zip(obj.names, obj.terms, strict=True)):
         c = float(rng[j] * d[j])  # SI shift of f_j per unit s
         rhs = float(u[j] + rng[j] * target[j])
+        if isinstance(term, OffsetAggregation):  # one row: smooth - c s + aggregation <= rhs
+            sm = term.smooth
+            off = SmoothTerm(lambda z, t=sm, c=c: float(t.fun(z[:n])) - c * z[n],
+                             lambda z, t=sm, c=c: np.append(t.grad(z[:n]), -c),
+                             name=f"nbi {name} (smooth part)")
+            lifted_agg = Aggregation(_lift_signal(term.agg.signal, n), term.agg.kind,
+                                     term.agg.weights if term.agg.kind == "weighted" else None)
+            prob.add_constraint(AggregationConstraint(lifted_agg, ub=rhs, name=f"nbi {name}",
+                                                      offset=off))
+            continue
         if isinstance(term, SmoothTerm):
             prob.add_constraint(Constraint(
                 lambda z, t=term, c=c: np.array([t.fun(z[:n]) - c * z[n]]),
@@ -1186,7 +1201,8 @@ def _lift_problem(prob: Problem, x0: Array) -> Problem:
     cons = []
     for c in prob.constraints:
         if isinstance(c, AggregationConstraint):
-            cons.append(AggregationConstraint(lift_agg(c.agg), c.lb, c.ub, c.name))
+            cons.append(AggregationConstraint(lift_agg(c.agg), c.lb, c.ub, c.name,
+                                              None if c.offset is None else lift_term(c.offset)))
             continue
         hess = None if c.hess is None else (
             lambda z, v, c=c: np.pad(np.asarray(c.hess(z[:n], v), float), ((0, 1), (0, 1))))

@@ -703,6 +703,11 @@ class DesignProblem:
             raise StudyError(f"unknown objective {key!r}; known: {OBJECTIVES}")
         if key == "delta_a":
             return self.acceleration_signal().maxabs()
+        if key == "p_loss":  # friction work + the exact peak-to-peak of E(theta)
+            from .scp import OffsetAggregation
+
+            return OffsetAggregation(self.flywheel_signal().ptp(), self.friction_term(),
+                                     name="p_loss")
         return SmoothTerm(fun=_guard(lambda x: self._term(x, key, grad=False)[0]),
                           grad=_guard(lambda x: self._term(x, key)[1]), name=key)
 
@@ -723,7 +728,7 @@ class DesignProblem:
             ``{objective: upper bound [SI]}``: objectives bounded as constraints
             (epsilon-constraint sweeps).
         """
-        from .scp import AggregationConstraint, Constraint, Problem, SmoothTerm
+        from .scp import AggregationConstraint, Constraint, OffsetAggregation, Problem, SmoothTerm
 
         prob = Problem(n=self.n, lb=self.space.lower, ub=self.space.upper,
                        x_scale=self.space.scale)
@@ -734,18 +739,16 @@ class DesignProblem:
         for key in OBJECTIVES:
             if w.get(key, 0) <= 0:
                 continue
-            c = w[key] / self.normalisation[key]
-            if key == "p_loss":  # friction work + the exact peak-to-peak of E(theta)
-                prob.add_objective(self.friction_term(), c)
-                prob.add_objective(self.flywheel_signal().ptp(), c)
-            else:
-                prob.add_objective(self.objective_term(key), c)
+            prob.add_objective(self.objective_term(key), w[key] / self.normalisation[key])
         for key, ub in (objective_bounds or {}).items():
             term = self.objective_term(key)
             if isinstance(term, SmoothTerm):
                 prob.add_constraint(Constraint(
                     lambda x, term=term: np.array([term.fun(x)]),
                     lambda x, term=term: term.grad(x)[None, :], ub=ub, name=f"{key} <= eps"))
+            elif isinstance(term, OffsetAggregation):
+                prob.add_constraint(AggregationConstraint(term.agg, ub=ub, name=f"{key} <= eps",
+                                                          offset=term.smooth))
             else:
                 prob.add_constraint(AggregationConstraint(term, ub=ub, name=f"{key} <= eps"))
         for spec in self.constraints:

@@ -28,6 +28,7 @@ from pressopt.scp.problem import (
     AggregationConstraint,
     Constraint,
     EvaluationError,
+    OffsetAggregation,
     Problem,
     SmoothTerm,
 )
@@ -51,6 +52,7 @@ __all__ = [
     "EvaluationError",
     "IterationLog",
     "Multipliers",
+    "OffsetAggregation",
     "PeakMultipliers",
     "Problem",
     "QPStatus",

@@ -88,6 +88,20 @@ class AggregationConstraint:
     offset: SmoothTerm | None = None
 
 
+@dataclass(frozen=True)
+class OffsetAggregation:
+    """``agg + smooth``: an exact aggregation of a signal plus a smooth scalar term.
+
+    As an objective term it is both terms; bounded (``<= eps``) it is one
+    :class:`AggregationConstraint` row with the smooth part as its ``offset``. For
+    pressopt's ``p_loss``: friction work plus the peak-to-peak of the cumulative work.
+    """
+
+    agg: Aggregation
+    smooth: SmoothTerm
+    name: str = ""
+
+
 @dataclass
 class Problem:
     """Structured smooth/convex-composite NLP for :func:`pressopt.scp.solve`.
@@ -111,8 +125,13 @@ class Problem:
     ub: Array | None = None
     x_scale: Array | None = None
 
-    def add_objective(self, term: SmoothTerm | Aggregation, weight: float = 1.0) -> Problem:
+    def add_objective(self, term: SmoothTerm | Aggregation | OffsetAggregation,
+                      weight: float = 1.0) -> Problem:
         """Append ``weight * term`` to the objective; returns ``self``."""
+        if isinstance(term, OffsetAggregation):
+            self.objective.append((float(weight), term.smooth))
+            self.objective.append((float(weight), term.agg))
+            return self
         self.objective.append((float(weight), term))
         return self
 
