@@ -17,6 +17,12 @@ fails, run ahead on idle workers) and the sweep (one task per front point, the n
 one started as soon as a worker is free). Printed: the best wall time of each section
 and of the whole front (anchors + sweep + merging), the speed-up of each over serial,
 and the largest difference of any configuration's front from the serial one.
+
+Wall times need an otherwise idle machine: Linux shares the CPUs between sessions
+(autogroups), so while one other session keeps a core busy, two workers share the
+other one and show no speed-up at all. So the same schedule is also simulated on an
+idle machine, each task as long as its CPU time in the serial rounds (a figure that
+other load hardly changes): the speed-up the executor's schedule allows.
 """
 
 from __future__ import annotations
@@ -44,11 +50,12 @@ def simulate(calls: list[tuple[list[str], list[str]]], cost: dict[str, float],
     ``calls``: the (task keys, spare keys) of each sweep in order, as Runner.pareto
     makes them; ``cost``: each task's duration. The schedule is :class:`Executor`'s: at
     most ``slots`` tasks in flight, tasks in order, spares when no task is left to
-    start, a sweep ends when its last task does, a spare still running is adopted by a
-    later sweep. Returns the makespan and the end time of each sweep.
+    start, a sweep ends when its last task does, a spare still running is adopted by
+    the next sweep if that asks for it, else abandoned (its worker free at once).
+    Returns the makespan and the end time of each sweep.
     """
     t, running, done, ends = 0.0, {}, set(), []
-    for keys, spare in calls:
+    for i, (keys, spare) in enumerate(calls):
         want = {k for k in keys if k not in done}
         queue = [k for k in [*keys, *spare] if k not in done]
         while want - done:
@@ -59,6 +66,9 @@ def simulate(calls: list[tuple[list[str], list[str]]], cost: dict[str, float],
             k = min(running, key=running.get)
             t = running.pop(k)
             done.add(k)
+        later = set(calls[i + 1][0]) if i + 1 < len(calls) else set()
+        for k in [k for k in running if k in spare and k not in later]:
+            del running[k]
         ends.append(t)
     return t, ends
 

@@ -203,8 +203,13 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
         from . import pareto
 
         stop = {"callback": _stopper(spec["stop"])} if spec.get("stop") else {}
-        pt = pareto.anchor(problem, spec["index"], spec["objectives"],
-                           x0=np.asarray(spec["x0"], dtype=float), **opts, **stop)
+        try:
+            pt = pareto.anchor(problem, spec["index"], spec["objectives"],
+                               x0=np.asarray(spec["x0"], dtype=float), **opts, **stop)
+        except TaskAbandoned:  # an unused spare: the executor drops this record
+            return Record(key=key, kind="optimisation", status="ABANDONED", success=False,
+                          message="stopped: no sweep needs it",
+                          timing={"wall": time.perf_counter() - t0})
         metrics, note = _metrics_or_empty(problem, pt.x) if pt.ok else ({}, "")
         return Record(key=key, kind="optimisation", status=pt.status.name, success=pt.ok,
                       message=pt.message + note, x=pt.x.tolist(), metrics=metrics,

@@ -519,8 +519,8 @@ def test_an_abandoned_spare_stops_and_frees_its_worker(tiny_serial, tmp_path):
                 objectives=names, index=0, x0=study.start().tolist())
     flag = tmp_path / "stop"
     flag.touch()
-    with pytest.raises(cli.TaskAbandoned):
-        cli.run_task(study.text, None, {**spec, "stop": str(flag)})
+    rec = cli.run_task(study.text, None, {**spec, "stop": str(flag)})
+    assert rec.status == "ABANDONED" and not rec.success
     ex = cli.Executor(2)
     x = study.start()
     ev = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist())
