@@ -44,28 +44,32 @@ SECTIONS = ("anchors", "pareto")  # the descriptions Runner.pareto gives Runner.
 
 
 def simulate(calls: list[tuple[list[str], list[str]]], cost: dict[str, float],
-             slots: int) -> tuple[float, list[float]]:
+             slots: int, failed: set[str] | None = None) -> tuple[float, list[float]]:
     """Makespan of the executor's schedule on ``slots`` otherwise idle workers.
 
     ``calls``: the (task keys, spare keys) of each sweep in order, as Runner.pareto
     makes them; ``cost``: each task's duration. The schedule is :class:`Executor`'s: at
     most ``slots`` tasks in flight, tasks in order, spares when no task is left to
-    start, a sweep ends when its last task does, a spare still running is adopted by
-    the next sweep if that asks for it, else abandoned (its worker free at once).
-    Returns the makespan and the end time of each sweep.
+    start (given ``failed``: once one of those has failed), a sweep ends when its last
+    task does, a spare still running is adopted by the next sweep if that asks for it,
+    else abandoned (its worker free at once). Returns the makespan and the end time of
+    each sweep.
     """
     t, running, done, ends = 0.0, {}, set(), []
     for i, (keys, spare) in enumerate(calls):
         want = {k for k in keys if k not in done}
-        queue = [k for k in [*keys, *spare] if k not in done]
+        queue = [k for k in keys if k not in done]
+        later = [k for k in spare if k not in done]
+        armed = failed is None
         while want - done:
-            while queue and len(running) < slots:
-                k = queue.pop(0)
+            while len(running) < slots and (queue or (armed and later)):
+                k = queue.pop(0) if queue else later.pop(0)
                 if k not in running:
                     running[k] = t + cost[k]
             k = min(running, key=running.get)
             t = running.pop(k)
             done.add(k)
+            armed = armed or (k in want and k in failed)  # type: ignore[operator]
         later = set(calls[i + 1][0]) if i + 1 < len(calls) else set()
         for k in [k for k in running if k in spare and k not in later]:
             del running[k]
@@ -81,14 +85,16 @@ def one_round(study, workers: int = 1, scheduler: str | None = None) -> dict:
     calls: list[tuple[str, list[str], list[str]]] = []
     spares: dict[str, dict] = {}
     cpu: dict[str, float] = {}
+    failed: set[str] = set()
     run_task = cli.run_task
 
     def timed_task(text, path, spec):  # the serial executor runs tasks here
         c = time.process_time()
-        try:
-            return run_task(text, path, spec)
-        finally:
-            cpu[spec["key"]] = time.process_time() - c
+        rec = run_task(text, path, spec)
+        cpu[spec["key"]] = time.process_time() - c
+        if not rec.success:
+            failed.add(spec["key"])
+        return rec
 
     if workers == 1 and scheduler is None:
         cli.run_task = timed_task
@@ -127,7 +133,7 @@ def one_round(study, workers: int = 1, scheduler: str | None = None) -> dict:
                 run_task(study.text, runner.path, spec)
                 cpu[key] = time.process_time() - c
     return {"times": times, "front": front, "anchor_tasks": n_anchor_tasks,
-            "calls": calls, "cpu": cpu}
+            "calls": calls, "cpu": cpu, "failed": failed}
 
 
 def main() -> None:
@@ -205,7 +211,7 @@ def main() -> None:
     print("on an otherwise idle machine (simulated: this schedule, each task as long as "
           "its least CPU time in the serial rounds; spares too) [s]:")
     for slots in (1, 2):
-        span, ends = simulate(ran, cost, slots)
+        span, ends = simulate(ran, cost, slots)  # spares ahead at once, as Runner does
         i_last = max(i for i, (d, _, _) in enumerate(calls) if d == "anchors")
         a = ends[i_last]
         cells = [f"{a:6.1f} ({serial_cost['anchors'] / a:4.2f}x)",

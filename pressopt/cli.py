@@ -380,11 +380,15 @@ class Executor:
             self._processes(text, path)
 
     def map(self, text: str, path: str | None, specs: list[dict],
-            spare: Iterable[dict] = ()) -> Iterator[Record]:
+            spare: Iterable[dict] = (),
+            spare_when: Callable[[Record], bool] | None = None) -> Iterator[Record]:
         """Records of ``specs`` in the order they finish.
 
         ``spare`` tasks (parallel only) start when no task of ``specs`` is left to
-        start; their records come too when they finish before the last of ``specs``.
+        start, and if ``spare_when`` is given, only once it holds for a record of
+        ``specs`` (the need is known: no work is spent on a guess, which on a machine
+        that other sessions load would slow ``specs`` down). Their records come too when
+        they finish before the last of ``specs``.
         """
         if not specs:
             return
@@ -400,11 +404,16 @@ class Executor:
             want.discard(k)
             yield self._done.pop(k)
         spares = {s["key"] for s in extra}
-        queue = [s for s in [*specs, *extra] if s["key"] not in got]
+        queue = [s for s in specs if s["key"] not in got]
+        later = [s for s in extra if s["key"] not in got]
+        armed = spare_when is None
         slots = self.slots
         while want:
-            while queue and len(self._flight) + len(self._stopping) < slots:
-                s = queue.pop(0)
+            while len(self._flight) + len(self._stopping) < slots:
+                if queue or (armed and later):
+                    s = queue.pop(0) if queue else later.pop(0)
+                else:
+                    break
                 if s["key"] not in self._flight:  # else adopted: it runs already
                     if s["key"] in spares:
                         s = {**s, "stop": self._stop_file(s["key"])}
@@ -412,6 +421,7 @@ class Executor:
             for key, rec in self._wait():
                 if key in keys:
                     want.discard(key)
+                    armed = armed or (key not in spares and spare_when(rec))
                     yield rec
                 else:  # a spare of an earlier map
                     self._done[key] = rec
@@ -596,12 +606,13 @@ class Runner:
         return key in self._records or ((self.resume or not self.compute)
                                         and key in self.store)
 
-    def many(self, specs: list[dict], desc: str,
-             spare: Iterable[dict] = ()) -> dict[str, Record]:
+    def many(self, specs: list[dict], desc: str, spare: Iterable[dict] = (),
+             spare_when: Callable[[Record], bool] | None = None) -> dict[str, Record]:
         """Run (or reuse) tasks, on the executor; each record is stored as it finishes.
 
         ``spare``: tasks a later step may need, run ahead on otherwise idle workers
-        (parallel only, :class:`Executor`); those that finish are stored too.
+        (parallel only, once ``spare_when`` holds for a record of ``specs``;
+        :meth:`Executor.map`); those that finish are stored too.
         """
         out: dict[str, Record] = {}
         todo = []
@@ -613,11 +624,13 @@ class Runner:
                 todo.append(s)
         spare = [s for s in spare if not self._known(s["key"])] if (
             todo and self.executor.parallel) else []
+        if spare_when is not None and any(spare_when(r) for r in out.values()):
+            spare_when = None  # a reused record shows the need already
         bar = self.out.bar(len(specs), desc)
         bar.update(len(out))
         want = {s["key"] for s in todo}
         try:
-            for rec in self.executor.map(self.text, self.path, todo, spare):
+            for rec in self.executor.map(self.text, self.path, todo, spare, spare_when):
                 self._put(rec)
                 if rec.key in want:
                     out[rec.key] = rec
@@ -747,6 +760,9 @@ class Runner:
 
         own = specs(prefix, x0)
         extra = specs(spare, spare_x0) if spare is not None else []
+        # the spares run ahead at once (not only when an anchor has failed): on an idle
+        # machine that costs nothing (they use a worker the last anchor leaves idle and
+        # stop when not needed) and saves their time when one fails
         got = self.many(own, "anchors", spare=extra)
         if any(s["key"] not in got for s in own):
             return None

@@ -535,3 +535,24 @@ def test_an_abandoned_spare_stops_and_frees_its_worker(tiny_serial, tmp_path):
         ex.close()
     assert first[-1] == "e/0" and set(first) <= {"e/0", *(s["key"] for s in spares)}
     assert sorted(rest) == ["e/1", "e/2"]
+
+
+def test_spares_can_wait_for_a_need(tiny_serial):
+    """Executor.map(spare_when=...): no spare starts before a record shows the need."""
+    from pressopt import cli
+
+    study = tiny_serial[0]
+    x = study.start()
+    ev = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist())
+          for i in range(4)]
+    ex = cli.Executor(2)
+    submitted = []
+    submit = ex._submit
+    ex._submit = lambda text, path, spec: (submitted.append(spec["key"]),
+                                           submit(text, path, spec))[1]
+    try:
+        got = [r.key for r in ex.map(study.text, None, ev[:1], spare=ev[1:],
+                                     spare_when=lambda r: False)]
+    finally:
+        ex.close()
+    assert got == ["e/0"] and submitted == ["e/0"]
