@@ -556,3 +556,42 @@ def test_spares_can_wait_for_a_need(tiny_serial):
     finally:
         ex.close()
     assert got == ["e/0"] and submitted == ["e/0"]
+
+
+def test_a_failed_anchor_falls_back_to_the_start_design(tiny_serial, tmp_path, monkeypatch):
+    """One anchor from the optimum fails: every anchor is solved from the start design
+    (pareto/anchors-from-start); each set is stored merged, no part left over."""
+    import dataclasses
+
+    from pressopt import cli
+
+    study = tiny_serial[0]
+    names = list(study.pareto.objectives)
+    run_task = cli.run_task
+
+    def failing(text, path, spec):
+        rec = run_task(text, path, spec)
+        if spec["key"] == f"pareto/anchors/{names[1]}":
+            pt = rec.payload
+            pt.result = dataclasses.replace(pt.result, status=Status.MAX_ITER)
+            pt.status = Status.MAX_ITER
+            rec.status, rec.success = "MAX_ITER", False
+        return rec
+
+    monkeypatch.setattr(cli, "run_task", failing)
+    front, keys, _, _ = _run_front(study, tmp_path)
+    assert {"pareto/anchors", "pareto/anchors-from-start"} <= keys
+    assert not [k for k in keys if k.startswith(("pareto/anchors/",
+                                                 "pareto/anchors-from-start/"))]
+    runner = cli.Runner(study, tmp_path, quiet=True, compute=False)
+    try:
+        first, second = (runner.store.get(k) for k in ("pareto/anchors",
+                                                        "pareto/anchors-from-start"))
+    finally:
+        runner.close()
+    assert not first.success and second.success
+    np.testing.assert_array_equal(front.X[: len(names)], second.payload.X)
+    direct = pareto.anchors(study.problem(), names, x0=study.start(), metrics=False,
+                            backend=study.solver.backend, tol=study.solver.tol,
+                            max_iter=study.solver.max_iter)
+    np.testing.assert_allclose(second.payload.X, direct.X, rtol=1e-10, atol=1e-12)
