@@ -297,10 +297,14 @@ def _moved_problem(problem, spec: dict):
 
 
 def _warm(text: str, path: str | None) -> None:
-    """Parse the study and import the solver in a worker, before its first task."""
+    """Parse the study, import the solver and build its QP once in a worker, before its
+    first task (one SCP iteration from the start design; evaluations are pure, so what
+    this leaves in the caches changes no result)."""
     try:
-        _context(text, path)
-        from . import scp  # noqa: F401 - cvxpy and the QP back ends
+        study, problem = _context(text, path)
+        from .scp import solve
+
+        solve(problem.to_scp(), study.start(), **{**_solve_options(study), "max_iter": 1})
     except Exception:  # noqa: BLE001 - pragma: no cover - the first task reports it
         pass
 
