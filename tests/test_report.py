@@ -276,6 +276,16 @@ def test_render_is_plain_html_text(context):
 
 
 # ----- the page in headless Chromium -----------------------------------------------------
+def console_errors(events: list) -> list:
+    """The exceptions, console errors and log errors among a page's DevTools events."""
+    return [e["params"] for e in events
+            if e.get("method") == "Runtime.exceptionThrown"
+            or (e.get("method") == "Runtime.consoleAPICalled"
+                and e["params"]["type"] in ("error", "assert"))
+            or (e.get("method") == "Log.entryAdded"
+                and e["params"]["entry"]["level"] == "error")]
+
+
 def _chromium() -> str | None:
     env = os.environ.get("PRESSOPT_CHROMIUM")
     if env:
@@ -513,12 +523,7 @@ def test_report_in_headless_chromium(page):
         dt.send("Runtime.evaluate", {"expression": "1"})  # collect the last events
     finally:
         dt.close()
-    errors = [e["params"] for e in dt.events
-              if e.get("method") == "Runtime.exceptionThrown"
-              or (e.get("method") == "Runtime.consoleAPICalled"
-                  and e["params"]["type"] in ("error", "assert"))
-              or (e.get("method") == "Log.entryAdded"
-                  and e["params"]["entry"]["level"] == "error")]
+    errors = console_errors(dt.events)
     assert not errors, errors
     requests = [e["params"]["request"]["url"] for e in dt.events
                 if e.get("method") == "Network.requestWillBeSent"]

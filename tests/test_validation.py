@@ -748,12 +748,7 @@ def test_report_validation_in_headless_chromium(report_page):
         dt.send("Runtime.evaluate", {"expression": "1"})
     finally:
         dt.close()
-    errors = [e["params"] for e in dt.events
-              if e.get("method") == "Runtime.exceptionThrown"
-              or (e.get("method") == "Runtime.consoleAPICalled"
-                  and e["params"]["type"] in ("error", "assert"))
-              or (e.get("method") == "Log.entryAdded"
-                  and e["params"]["entry"]["level"] == "error")]
+    errors = T.console_errors(dt.events)
     assert not errors, errors
     fetched = [e["params"]["request"]["url"] for e in dt.events
                if e.get("method") == "Network.requestWillBeSent"
