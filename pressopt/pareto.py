@@ -1011,7 +1011,9 @@ def refine(problem, front: ParetoFront, n_new: int, objectives: Sequence[str] | 
     (the ray from the midpoint along the front's NBI direction ``d``; any point of that
     ray is the same target) from the design of ``z_i``. Repeat ``n_new`` times. A pair
     is used once, so a gap that is a hole of the front (its solve returns a point
-    already there) is not tried again.
+    already there) is not tried again; a target whose subproblem failed counts as a
+    point of the front for the gaps that follow (another pair with the same midpoint
+    would fail there again).
 
     Parameters
     ----------
@@ -1054,6 +1056,7 @@ def refine(problem, front: ParetoFront, n_new: int, objectives: Sequence[str] | 
                   front.messages[i], int(front.nfev[i]), int(front.njev[i]), front.kinds[i],
                   front.targets[i]) for i in range(len(front))]
     used: set[tuple[int, int]] = set()
+    failed: list[Array] = []  # targets whose subproblem failed: no gap is sought there again
     bar = _progress(n_new, "refine", progress)
     for _ in range(n_new):
         ok = np.array([p.ok for p in pts])
@@ -1069,7 +1072,7 @@ def refine(problem, front: ParetoFront, n_new: int, objectives: Sequence[str] | 
                 if key in used or not np.isfinite(D[a, b]):
                     continue
                 mid = 0.5 * (Z[a] + Z[b])
-                gap = float(np.min(np.linalg.norm(Z - mid, axis=1)))
+                gap = float(np.min(np.linalg.norm(np.vstack([Z, *failed]) - mid, axis=1)))
                 if gap > best:
                     best, pair = gap, (a, int(b), key, mid)
         if pair is None:
@@ -1086,6 +1089,8 @@ def refine(problem, front: ParetoFront, n_new: int, objectives: Sequence[str] | 
                 break
             tried.append(p.status.name)
         p.nfev, p.njev = nfev, njev
+        if not p.ok:
+            failed.append(mid[None, :])
         if tried:
             p.message += f" [{len(tried) + p.ok} attempts, failed ones: {', '.join(tried)}]"
         pts.append(p)
