@@ -13,10 +13,11 @@ started once, before the rounds, as a cluster is).
 
 The front has two parallel sections with a barrier between them: the anchors (one task
 per objective; the anchors from the start design, needed when one from the optimum
-fails, run ahead on idle workers) and the sweep (one task per front point, the next
-one started as soon as a worker is free). Printed: the best wall time of each section
-and of the whole front (anchors + sweep + merging), the speed-up of each over serial,
-and the largest difference of any configuration's front from the serial one.
+fails, start on the free workers as soon as one fails) and the sweep (one task per
+front point, the next one started as soon as a worker is free). Printed: the best wall
+time of each section and of the whole front (anchors + sweep + merging), the speed-up
+of each over serial, and the largest difference of any configuration's front from the
+serial one.
 
 Wall times need an otherwise idle machine: Linux shares the CPUs between sessions
 (autogroups), so while one other session keeps a core busy, two workers share the
@@ -165,6 +166,7 @@ def main() -> None:
     fronts: dict[str, object] = {}
     cost: dict[str, float] = {}  # CPU seconds of each task in the serial rounds (least)
     calls: list = []
+    failed: set[str] = set()
     try:
         for rep in range(args.repeat):  # interleaved, so that a change of load hits all
             for name, kw in configs:
@@ -187,7 +189,7 @@ def main() -> None:
                 if name == "serial":
                     for k, v in r["cpu"].items():
                         cost[k] = min(cost.get(k, np.inf), v)
-                    calls = r["calls"]
+                    calls, failed = r["calls"], r["failed"]
     finally:
         if client is not None:
             client.close()
@@ -209,9 +211,9 @@ def main() -> None:
         serial_cost[desc] = serial_cost.get(desc, 0.0) + sum(cost.get(k, 0.0) for k in keys)
     total = sum(serial_cost.values())
     print("on an otherwise idle machine (simulated: this schedule, each task as long as "
-          "its least CPU time in the serial rounds; spares too) [s]:")
+          "its least CPU time in the serial rounds) [s]:")
     for slots in (1, 2):
-        span, ends = simulate(ran, cost, slots)  # spares ahead at once, as Runner does
+        span, ends = simulate(ran, cost, slots, failed)  # spares once one fails
         i_last = max(i for i, (d, _, _) in enumerate(calls) if d == "anchors")
         a = ends[i_last]
         cells = [f"{a:6.1f} ({serial_cost['anchors'] / a:4.2f}x)",

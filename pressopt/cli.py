@@ -751,7 +751,7 @@ class Runner:
         """The anchors from ``x0``, one task per objective (``prefix/<objective>``),
         merged into one record ``prefix`` when all are done (a finished anchor of an
         interrupted run is reused). In parallel, the anchors under ``spare`` (from
-        ``spare_x0``, needed if one from ``x0`` fails) run ahead on idle workers."""
+        ``spare_x0``, needed if one from ``x0`` fails) start as soon as one fails."""
         from . import pareto
 
         rec = self._cached(prefix)
@@ -764,10 +764,10 @@ class Runner:
 
         own = specs(prefix, x0)
         extra = specs(spare, spare_x0) if spare is not None else []
-        # the spares run ahead at once (not only when an anchor has failed): on an idle
-        # machine that costs nothing (they use a worker the last anchor leaves idle and
-        # stop when not needed) and saves their time when one fails
-        got = self.many(own, "anchors", spare=extra)
+        # the spares start once an anchor has failed, on the workers free then, while the
+        # others still run: run on a guess, they would take CPU from the anchors on a
+        # machine that other sessions load (Linux shares the CPUs between sessions)
+        got = self.many(own, "anchors", spare=extra, spare_when=lambda r: not r.success)
         if any(s["key"] not in got for s in own):
             return None
         parts = [got[s["key"]] for s in own]
