@@ -104,13 +104,13 @@ def one_round(study, workers: int = 1, scheduler: str | None = None) -> dict:
         runner = Runner(study, Path(tmp), quiet=True, workers=workers, scheduler=scheduler)
         many = runner.many
 
-        def timed_many(specs, desc, spare=()):
+        def timed_many(specs, desc, spare=(), **kw):
             spare = list(spare)
             calls.append((desc, [s["key"] for s in specs], [s["key"] for s in spare]))
             spares.update({s["key"]: s for s in spare})
             t = time.perf_counter()
             try:
-                return many(specs, desc, spare)
+                return many(specs, desc, spare, **kw)
             finally:
                 times[desc] = times.get(desc, 0.0) + time.perf_counter() - t
 
