@@ -406,14 +406,14 @@ def mechanism_figure(problem, designs: Sequence[tuple[str, Any, dict]], step: fl
     fig.update_layout(
         sliders=[{"active": 0, "currentvalue": {"prefix": "crank angle from TDC: ",
                                                 "suffix": " deg"},
-                  "pad": {"t": 40},
+                  "pad": {"t": 40}, "x": 0.1, "len": 0.9,
                   "steps": [{"label": f"{a:g}", "method": "animate",
                              "args": [[f"{a:g}"], {"mode": "immediate",
                                                    "frame": {"duration": 0, "redraw": False},
                                                    "transition": {"duration": 0}}]}
                             for a in angles]}],
-        updatemenus=[{"type": "buttons", "showactive": False, "x": 0.0, "y": -0.08,
-                      "xanchor": "left", "yanchor": "top",
+        updatemenus=[{"type": "buttons", "showactive": False, "x": 0.0, "y": -0.12,
+                      "xanchor": "left", "yanchor": "top", "pad": {"t": 40},
                       "buttons": [{"label": "turn", "method": "animate",
                                    "args": [None, {"frame": {"duration": 80, "redraw": False},
                                                    "fromcurrent": True,
