@@ -145,7 +145,7 @@ class LinkagePress(PressModel):
                              f"in [{v.lower:.6g}, {v.upper:.6g}] (SI), got "
                              f"{xr.reshape(-1, len(names))[:, k]!r}")
         object.__setattr__(self, "x", x)
-        for d in self._designs():  # every design assembles and strokes once per revolution
+        for d in self._designs:  # every design assembles and strokes once per revolution
             d[1].dead_centres()
 
     def __getattr__(self, name):
@@ -225,7 +225,8 @@ class LinkagePress(PressModel):
         return m
 
     @cached_property
-    def _design_list(self) -> list:
+    def _designs(self) -> list:
+        """``(index, real mechanism, mechanism of the design, omega, phi)`` per design."""
         batch = self.batch_shape
         x = np.broadcast_to(self.x, batch + self.x.shape[-1:])
         om = np.broadcast_to(self.omega, batch)
@@ -238,9 +239,6 @@ class LinkagePress(PressModel):
             out.append((idx, m0, mc, om[idx], ph[idx]))
         return out
 
-    def _designs(self):
-        return self._design_list
-
     @staticmethod
     def _per_design(theta, batch, idx):
         theta = np.asarray(theta)
@@ -249,11 +247,12 @@ class LinkagePress(PressModel):
         return np.broadcast_to(theta, batch + theta.shape[-1:])[idx]
 
     # ----- kinematics ------------------------------------------------------------
-    def _kinematics(self, m0, mc, th, order):
+    @staticmethod
+    def _kinematics(m0, mc, th, order):
+        """Kinematics of ``mc`` at ``th``; a complex design or angle from the solved ``m0``."""
         complex_ = mc is not m0 or np.iscomplexobj(th)
-        kin = mc.kinematics(th, 1.0, order=min(max(order, 2), 3),
-                            _seed=m0 if complex_ else None)
-        return kin
+        return mc.kinematics(th, 1.0, order=min(max(order, 2), 3),
+                             _seed=m0 if complex_ else None)
 
     def slide_derivatives(self, theta, order: int) -> list[Array]:
         """``d^k s / d theta^k``, ``k <= order <= 4``, at station crank angles from TDC.
@@ -265,7 +264,7 @@ class LinkagePress(PressModel):
             raise ModelError(f"slide derivatives of order 0 to 4, got {order}")
         batch = self.batch_shape
         rows, memo = [], {}
-        for idx, m0, mc, _, _ in self._designs():
+        for idx, m0, mc, _, _ in self._designs:
             th = self._per_design(theta, batch, idx)
             key = (id(m0), id(mc), th.dtype.str, th.tobytes())
             if key not in memo:  # the designs of a batch that share a real part
@@ -289,7 +288,7 @@ class LinkagePress(PressModel):
 
     def _dead(self, name):
         vals = []
-        for _, m0, mc, _, _ in self._designs():
+        for _, m0, mc, _, _ in self._designs:
             dc = mc.dead_centres(_seed=m0) if mc is not m0 else m0.dead_centres()
             vals.append(getattr(dc, name))
         return _stack(vals, self.batch_shape)
@@ -316,7 +315,7 @@ class LinkagePress(PressModel):
         """
         th = np.linspace(0.0, TWO_PI, N_PRESSURE, endpoint=False)
         vals = []
-        for _, m0, mc, _, _ in self._designs():
+        for _, m0, mc, _, _ in self._designs:
             pa = np.real(self.drive.pressure_angle(m0.kinematics(th, 1.0, order=2)))
             i = int(np.argmax(pa))
             t, d = th[i], th[1] - th[0]
@@ -328,8 +327,7 @@ class LinkagePress(PressModel):
                     break
                 t = t + float(np.clip(0.5 * d * (a - c) / den, -d, d))
                 d = max(d * 1e-2, 1e-6)
-            kin = mc.kinematics(np.array([t]), 1.0, order=2,
-                                _seed=m0 if mc is not m0 else None)
+            kin = self._kinematics(m0, mc, np.array([t]), 2)
             vals.append(self.drive.pressure_angle(kin)[0])
         return _stack(vals, self.batch_shape)
 
@@ -337,11 +335,9 @@ class LinkagePress(PressModel):
         """Angle of the slide link to the guide at station angles ``theta`` [rad]."""
         batch = self.batch_shape
         vals = []
-        for idx, m0, mc, _, _ in self._designs():
+        for idx, m0, mc, _, _ in self._designs:
             th = self._per_design(theta, batch, idx)
-            complex_ = mc is not m0 or np.iscomplexobj(th)
-            kin = mc.kinematics(th, 1.0, order=2, _seed=m0 if complex_ else None)
-            vals.append(self.drive.pressure_angle(kin))
+            vals.append(self.drive.pressure_angle(self._kinematics(m0, mc, th, 2)))
         return _stack(vals, batch)
 
     def skeleton(self, theta) -> dict:
@@ -351,7 +347,7 @@ class LinkagePress(PressModel):
         lever closes into a triangle); ``ground``: (2, g) frame pivots; ``slide``:
         (2, n) the slide point; ``guide``: a segment of the slide line.
         """
-        _, m0, _, _, _ = self._designs()[0]
+        _, m0, _, _, _ = self._designs[0]
         kin = m0.kinematics(np.atleast_1d(np.asarray(theta, dtype=float)), 1.0, order=2)
         c = kin.config
         pins: dict[str, list] = {}
@@ -415,7 +411,7 @@ class LinkagePress(PressModel):
         per_station = [[] for _ in self.stations]
         extras = [[] for _ in self.stations]
         memo = {}
-        for idx, m0, mc, om, ph in self._designs():
+        for idx, m0, mc, om, ph in self._designs:
             th = self._per_design(theta, batch, idx)
             wd = om if psi_dot is None else self._per_design(psi_dot, batch, idx)
             wdd = self._per_design(psi_ddot, batch, idx) if np.ndim(psi_ddot) else psi_ddot
@@ -517,7 +513,7 @@ class LinkagePress(PressModel):
         batch = self.batch_shape
         target = np.broadcast_to(target, batch + np.shape(target)[-1:])
         out, memo = [], {}
-        for idx, m0, _, _, _ in self._designs():
+        for idx, m0, _, _, _ in self._designs:
             key = (id(m0), np.asarray(target[idx]).tobytes())
             if key in memo:
                 out.append(memo[key])

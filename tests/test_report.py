@@ -276,6 +276,16 @@ def test_render_is_plain_html_text(context):
 
 
 # ----- the page in headless Chromium -----------------------------------------------------
+def open_report(dt, url: str, n_figures: int) -> None:
+    """Load the report at ``url`` and wait until each of its ``n_figures`` plots has drawn."""
+    dt.attach()
+    dt.send("Page.navigate", {"url": url})
+    dt.wait("document.readyState === 'complete'", timeout=60)
+    rendered = ("Array.from(document.querySelectorAll('.pressopt-figure.js-plotly-plot'))"
+                ".filter(d => d.querySelector('.main-svg')).length")
+    assert dt.wait(f"{rendered} === {n_figures}", timeout=90) is True
+
+
 def console_errors(events: list) -> list:
     """The exceptions, console errors and log errors among a page's DevTools events."""
     return [e["params"] for e in events
@@ -464,12 +474,7 @@ def test_report_in_headless_chromium(page):
     url = path.resolve().as_uri()
     dt = DevTools(_chromium())
     try:
-        dt.attach()
-        dt.send("Page.navigate", {"url": url})
-        dt.wait("document.readyState === 'complete'", timeout=60)
-        rendered = ("Array.from(document.querySelectorAll('.pressopt-figure.js-plotly-plot'))"
-                    ".filter(d => d.querySelector('.main-svg')).length")
-        assert dt.wait(f"{rendered} === {n_figures}", timeout=90) is True
+        open_report(dt, url, n_figures)
         assert dt.js("document.querySelectorAll('.pressopt-figure').length") == n_figures
         # every trace drew something: SVG paths for 2-D plots, a canvas for WebGL ones
         assert dt.js("document.querySelectorAll('#fig-front-3d canvas').length") > 0

@@ -736,12 +736,7 @@ def test_report_validation_in_headless_chromium(report_page):
     url = path.resolve().as_uri()
     dt = T.DevTools(T._chromium())
     try:
-        dt.attach()
-        dt.send("Page.navigate", {"url": url})
-        dt.wait("document.readyState === 'complete'", timeout=60)
-        rendered = ("Array.from(document.querySelectorAll('.pressopt-figure.js-plotly-plot'))"
-                    ".filter(d => d.querySelector('.main-svg')).length")
-        assert dt.wait(f"{rendered} === {n}", timeout=90) is True
+        T.open_report(dt, url, n)
         traces = dt.js("document.querySelectorAll('#fig-validation-current .scatterlayer "
                        ".trace').length")
         assert traces == 3 + 3  # 3 cycles, mean, model; the residual
