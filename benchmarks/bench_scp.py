@@ -52,17 +52,21 @@ TRUST_CONSTR_MAXITER = 300  # on the epigraph form it needs minutes for 3000 ite
 
 class Counted:
     """Counts calls of a signal's callbacks: on the whole grid, and at other points
-    (refined peaks: values, Jacobians and the t-derivatives dt, d2t)."""
+    (refined peaks: values, Jacobians and the t-derivatives dt, d2t), and times them."""
 
     def __init__(self, sig: Signal) -> None:
         self.n = {"fun": 0, "jac": 0, "pts": 0}
+        self.t = 0.0  # time inside the callbacks [s]
         self.sig = sig
         m = sig.grid.size
 
         def wrap(f, key):
             def g(x, t):
                 self.n[key if (key != "pts" and t.size == m) else "pts"] += 1
-                return f(x, t)
+                t0 = time.perf_counter()
+                out = f(x, t)
+                self.t += time.perf_counter() - t0
+                return out
             return g
 
         self.counted = Signal(wrap(sig.fun, "fun"), wrap(sig.jac, "jac"), sig.grid,
@@ -72,6 +76,7 @@ class Counted:
     def reset(self) -> None:
         for k in self.n:
             self.n[k] = 0
+        self.t = 0.0
 
 
 @dataclass
@@ -87,24 +92,39 @@ class Row:
     time: float
     split: dict | None = None
     cpu: float = 0.0
+    t_callbacks: float = np.nan  # time in the signal callbacks in the fastest run [s]
 
     def __post_init__(self) -> None:
         self.cpu = CPU.get("last", np.nan)
+        if np.isnan(self.t_callbacks):
+            self.t_callbacks = CPU.get("callbacks", np.nan)
 
 
 CPU = {}  # problem/solver -> best CPU time (process_time), less sensitive to a loaded machine
+MIN_TIME = 0.3  # [s] a problem is run at least `repeat` times and until this much time passed
+MAX_RUNS = 200
 
 
-def _best_time(run, repeat):
-    """Best wall and CPU time of ``repeat`` runs, and the result of the fastest run."""
-    best, cpu, out = np.inf, np.inf, None
-    for _ in range(repeat):
+def _best_time(run, repeat, counted=None):
+    """Best wall and CPU time of the runs, and the result of the fastest run.
+
+    Runs at least ``repeat`` times and until :data:`MIN_TIME` has passed (at most
+    :data:`MAX_RUNS`): a millisecond problem is timed over a hundred runs, not three.
+    ``counted`` (a :class:`Counted`): its callback time in the fastest run is kept.
+    """
+    best, cpu, out, spent, runs = np.inf, np.inf, None, 0.0, 0
+    CPU["callbacks"] = np.nan
+    while runs < repeat or (spent < MIN_TIME and runs < MAX_RUNS):
         t0, c0 = time.perf_counter(), time.process_time()
         res = run()
         wall = time.perf_counter() - t0
         cpu = min(cpu, time.process_time() - c0)
+        spent += wall
+        runs += 1
         if wall < best:
             best, out = wall, res
+            if counted is not None:
+                CPU["callbacks"] = counted.t
     CPU["last"] = cpu
     return best, out
 
@@ -216,7 +236,7 @@ def minimax_rows(repeat: int, sizes) -> list[Row]:
                     cs.reset()
                     return solve(prob, np.zeros(4), backend=b, path=path)
 
-                t, r = _best_time(run, repeat)
+                t, r = _best_time(run, repeat, cs)
                 ok, fv = true_ok(r.x, r.fun)
                 label = f"SCP/{backend}" + ("/cvxpy" if path == "cvxpy" else "")
                 rows.append(Row(name, label, ok and r.success, fv, r.nit,
@@ -228,7 +248,7 @@ def minimax_rows(repeat: int, sizes) -> list[Row]:
                                            None if kind == "A" else smooth,
                                            None if kind == "A" else 0.25)
 
-                t, r = _best_time(run, repeat)
+                t, r = _best_time(run, repeat, cs)
                 ok, fv = true_ok(r.x[:4], r.fun)
                 rows.append(Row(name, method + "/epigraph", ok and r.success, fv, r.nit,
                                 cs.n["fun"], cs.n["jac"], 0, t))
@@ -259,7 +279,7 @@ def phase_rows(repeat: int, sizes) -> list[Row]:
                 cs.reset()
                 return solve(prob, x0, backend=b)
 
-            t, r = _best_time(run, repeat)
+            t, r = _best_time(run, repeat, cs)
             ok = abs(r.x[0]) < 1e-6 and abs(r.fun - 1.0) < SOLVED_TOL
             rows.append(Row(name, f"SCP/{backend}", ok and r.success, r.fun, r.nit, cs.n["fun"],
                             cs.n["jac"], cs.n["pts"], t, r.timing))
@@ -284,7 +304,7 @@ def phase_rows(repeat: int, sizes) -> list[Row]:
                                           jac=lambda z: np.array([sm[1](z)[0], 1.0]),
                                           constraints=c, method=method, options=o)
 
-            t, r = _best_time(run, repeat)
+            t, r = _best_time(run, repeat, cs)
             fv = 1.0 + sm[0](r.x)  # continuous objective at the returned phase
             rows.append(Row(name, method + "/epigraph", r.success and abs(r.x[0]) < 1e-6, fv, r.nit,
                             cs.n["fun"], cs.n["jac"], 0, t))
@@ -491,6 +511,30 @@ def osqp_scaling_bench() -> None:
               f"{t * 1e3:6.2f} ms")
 
 
+def print_floor(rows: list[Row]) -> None:
+    """What the sampled-signal problems cannot go below: the time inside the problem's
+    callbacks (the same for any loop around them) plus, for SCP, the time inside the QP
+    back end's own set-up, update and solve calls, set against the goal of half SLSQP's wall
+    time."""
+    ref = {r.problem: r.time for r in rows if r.solver.startswith("SLSQP")}
+    print("\nFloor of the sampled-signal problems [ms] (callbacks = time inside the signal's "
+          "callbacks; backend = inside the QP solver's own calls; floor = their sum; goal = "
+          "half of SLSQP's wall time; left = goal - floor, what the goal leaves for the loop's "
+          "own work, all iterations together)")
+    print(f"{'problem':18s} {'solver':20s} {'wall':>8s} {'callbacks':>9s} {'backend':>8s} "
+          f"{'floor':>8s} {'goal':>8s} {'left':>8s} {'nit':>4s} {'QPs':>4s}")
+    for r in rows:
+        if r.problem not in ref or np.isnan(r.t_callbacks):
+            continue
+        core = r.split.get("qp_core", 0.0) if r.split else 0.0
+        floor = r.t_callbacks + core
+        goal = 0.5 * ref[r.problem]
+        nqp = r.split["qp_solves"] if r.split else 0
+        print(f"{r.problem:18s} {r.solver:20s} {r.time * 1e3:8.3f} {r.t_callbacks * 1e3:9.3f} "
+              f"{core * 1e3:8.3f} {floor * 1e3:8.3f} {goal * 1e3:8.3f} "
+              f"{(goal - floor) * 1e3:8.3f} {r.nit:4d} {nqp:4d}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -506,6 +550,7 @@ def main() -> None:
     rows += minimax_rows(repeat, sizes) + phase_rows(repeat, sizes)
     print_table(rows)
     print_split([r for r in rows if r.split is not None])
+    print_floor([r for r in rows if r.problem.split("-")[-1].isdigit()])
     qp_bench(repeat)
     canonical_bench(repeat)
     osqp_scaling_bench()

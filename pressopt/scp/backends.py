@@ -19,6 +19,7 @@ from __future__ import annotations
 import enum
 import functools
 import importlib.util
+import time
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -77,6 +78,7 @@ class QPBackend:
     """Base class of a QP back end (direct path); subclasses fill the class attributes."""
 
     name: ClassVar[str]
+    t_core: float = 0.0  # time in the solver's own set-up, update and solve calls [s]
     solver: ClassVar[str]  # cvxpy solver name
     module: ClassVar[str]  # python module imported on first use
     options: ClassVar[dict[str, object]]
@@ -183,12 +185,15 @@ class Clarabel(QPBackend):
                 st.presolve_enable = False  # data updates need the full problem
                 st.input_sparse_dropzeros = False  # keep the pattern fixed
                 cones = [clarabel.NonnegativeConeT(b.size)]
+                t0 = time.perf_counter()
                 self.solver_obj = clarabel.DefaultSolver(Pm, q, Am, b, cones, st)
             else:  # values in the stored pattern order, no matrix objects
                 Pd = P.ravel().take(self.P_flat)
                 Ad = A.ravel().take(self.A_flat) * self.A_sgn
+                t0 = time.perf_counter()
                 self.solver_obj.update(P=Pd, q=q, A=Ad, b=b)
             sol = self.solver_obj.solve()
+            self.t_core += time.perf_counter() - t0
         except BaseException as exc:  # noqa: BLE001 - the Rust side raises PanicException
             if isinstance(exc, KeyboardInterrupt):
                 raise
@@ -273,11 +278,13 @@ class OSQP(QPBackend):
         big = osqp.constant("OSQP_INFTY")
         lc, uc = np.maximum(l, -big), np.minimum(u, big)
         admm_only = False
+        if self.solver_obj is None:
+            Pm = sp.csc_matrix((Pd, self.P_ind, self.P_ptr), shape=self.shape_P)
+            Am = sp.csc_matrix((Ad, self.A_ind, self.A_ptr), shape=self.shape_A)
+        t0 = time.perf_counter()
         try:
             if self.solver_obj is None:
                 self.solver_obj = osqp.OSQP()
-                Pm = sp.csc_matrix((Pd, self.P_ind, self.P_ptr), shape=self.shape_P)
-                Am = sp.csc_matrix((Ad, self.A_ind, self.A_ptr), shape=self.shape_A)
                 self.solver_obj.setup(Pm, q, Am, lc, uc, verbose=False, **self.options)
             else:
                 self.solver_obj.update(q=q, l=lc, u=uc, Px=Pd, Ax=Ad)
@@ -299,6 +306,7 @@ class OSQP(QPBackend):
                 res = self.solver_obj.solve(raise_error=False)
                 iters += int(res.info.iter)
                 admm_only = True
+            self.t_core += time.perf_counter() - t0
         except Exception:  # noqa: BLE001 - osqp raises ValueError/RuntimeError on bad data
             self.solver_obj = None
             return QPSolution(QPStatus.ERROR, backend=self.name)

@@ -211,7 +211,7 @@ class Signal:
         # the live points only: (index into the candidates, t, bracket, sign, value tolerance)
         live = np.arange(t.size)
         tl, lol, hil, sgl = t, lo.copy(), hi.copy(), sigma
-        vtol = REFINE_VTOL * (1.0 + np.abs(v0))
+        vtol2 = -2.0 * REFINE_VTOL * (1.0 + np.abs(v0))  # Newton gain f^2/(2|fp|) <= vtol
         f_prev = t_prev = None
         ncalls = 0
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -226,21 +226,22 @@ class Signal:
                     fp = fp_first[live]
                 else:  # no curvature yet: the first step bisects towards the maximum
                     fp = np.full_like(tl, np.nan)
-                newton = tl - f / fp
+                step = f / fp
+                newton = tl - step
                 # a Newton step at rounding level, or one whose predicted gain in value
                 # f^2 / (2 |fp|) is at rounding level, ends the iteration (on a degenerate,
                 # flat peak Newton converges only linearly but the value is already exact)
                 concave = fp < 0
-                small = concave & ((np.abs(newton - tl) <= tol)
-                                   | (f * f <= -2.0 * fp * vtol[live]))
+                small = concave & ((np.abs(step) <= tol) | (f * f <= fp * vtol2[live]))
                 # keep the bracket around the maximum: f > 0: the maximum lies to the right
                 lol = np.where(f > 0, tl, lol)
                 hil = np.where(f < 0, tl, hil)
-                ok = concave & (newton > lol) & (newton < hil)
                 stay = f == 0
-                t_new = np.where(stay, tl, np.where(ok | small, newton, 0.5 * (lol + hil)))
+                use = small | (concave & (newton > lol) & (newton < hil))
+                t_new = np.where(use, newton, 0.5 * (lol + hil))
+                t_new[stay] = tl[stay]
                 width = hil - lol
-                done = stay | small | (width <= btol) | (~concave & (width <= ftol))
+                done = stay | small | (width <= btol) | ((width <= ftol) & ~concave)
                 t[live] = t_new
                 if done.all():
                     break

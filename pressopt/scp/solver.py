@@ -134,7 +134,14 @@ class Multipliers:
 
 @dataclass(frozen=True)
 class SCPResult:
-    """Result of :func:`solve` (scipy's field names; ``success`` is a property)."""
+    """Result of :func:`solve` (scipy's field names; ``success`` is a property).
+
+    ``timing`` [s]: ``total``; ``setup`` (checks, scaling at x0, QP model) and within it
+    ``model_setup``; ``model`` (values, Jacobians, peak refinement); ``update`` (row
+    selection and QP data); ``qp`` (QP solves incl. row generation, steering, SOC), within
+    it ``qp_param`` (cvxpy Parameters) and ``qp_core`` (the back ends' own set-up, update
+    and solve calls); and the counts ``qp_solves`` and ``fallbacks``.
+    """
 
     x: Array
     fun: float
@@ -204,6 +211,7 @@ class _Builder:
         self.cap = [fam.signal.grid.size * len(fam.channels) for fam in model.families]
         self.nslots = [min(opts.max_rows, c) for c in self.cap]
         self.sub = None
+        self.t_core_done = 0.0  # back-end time of the subproblems replaced by _grow
         self._build()
 
     def _build(self) -> None:
@@ -230,6 +238,8 @@ class _Builder:
         self.slots = [np.flatnonzero(slot_family == k) for k in range(model.K)]
         self.slot_index = slot_family.astype(int)
         fallbacks = self.sub.fallbacks if self.sub is not None else 0
+        if self.sub is not None:
+            self.t_core_done += self.sub.core_time()
         self.sub = Subproblem(self.shape, self.backend, self.path)
         self.sub.fallbacks = fallbacks
 
@@ -714,7 +724,8 @@ def solve(
     timing = {"model": st.t_model, "update": st.t_update, "qp": st.t_qp,
               "total": time.perf_counter() - t_start, "qp_solves": st.nqp,
               "fallbacks": builder.sub.fallbacks,
-              "qp_param": getattr(builder.sub.qp, "t_param", 0.0), "setup": t_setup,
+              "qp_param": getattr(builder.sub.qp, "t_param", 0.0),
+              "qp_core": builder.t_core_done + builder.sub.core_time(), "setup": t_setup,
               "model_setup": t_model_setup}
     return SCPResult(
         x=pt.x.copy(),

@@ -258,6 +258,7 @@ class CvxpyQP:
             raise RuntimeError("the SCP QP is not DPP")
         self.cp = cp
         self.t_param = 0.0  # time spent setting Parameter values [s]
+        self.t_core = 0.0  # the solvers' own solve times as cvxpy reports them [s]
 
     def solve_with(self, name: str, q: QPData) -> QPResult:
         """Set the Parameters and solve with one back end (no fall-back)."""
@@ -285,6 +286,9 @@ class CvxpyQP:
             )
         except self.cp.error.SolverError:
             return QPResult(QPStatus.ERROR, backend=name)
+        stats = self.problem.solver_stats
+        if stats is not None and stats.solve_time:
+            self.t_core += float(stats.solve_time)
         status = {
             "optimal": QPStatus.OPTIMAL,
             "optimal_inaccurate": QPStatus.INACCURATE,
@@ -295,7 +299,6 @@ class CvxpyQP:
             return QPResult(status, backend=name)
         K, p = sh.K, sh.p
         lam = np.zeros(p)
-        stats = self.problem.solver_stats
         iters = int(stats.num_iters) if stats is not None and stats.num_iters else 0
         if sh.iu.size:
             lam[sh.iu] += self.cons["up"].dual_value
@@ -325,6 +328,12 @@ class Subproblem:
         self.shape, self.path = shape, path
         self.fallbacks = 0
         self.log: list[tuple[str, QPStatus]] = []
+
+    def core_time(self) -> float:
+        """Time spent in the back ends' own set-up, update and solve calls [s]."""
+        if self.path == "cvxpy":
+            return self.qp.t_core
+        return sum(be.t_core for be in self.qp.backends.values())
 
     def solve(self, q: QPData) -> QPResult:
         """Solve with the chosen back end, then the others if it fails."""
