@@ -126,3 +126,16 @@ def test_osqp_backend_solves_the_crank_slider_problem_without_fallback():
     assert ref.status is Status.CONVERGED and got.status is Status.CONVERGED
     assert got.timing["fallbacks"] == 0
     np.testing.assert_allclose(got.x, ref.x, rtol=1e-9)
+
+
+@pytest.mark.parametrize(("backend", "path"), [("clarabel", "direct"), ("osqp", "direct"),
+                                                ("clarabel", "cvxpy")])
+def test_timing_splits_the_back_end_time_out_of_the_qp_time(backend, path):
+    """``qp_core`` (the solver's own calls) is positive and within ``qp`` (all QP work),
+    which is within the total."""
+    prob = Problem(4).add_objective(T.chebyshev_signal(4, 90).maxabs())
+    r = solve(prob, np.zeros(4), backend=backend, path=path)
+    t = r.timing
+    assert r.success and t["qp_solves"] >= r.nit
+    assert 0.0 < t["qp_core"] <= t["qp"] <= t["total"]
+    assert 0.0 < t["model"] <= t["total"] and t["setup"] <= t["total"]
