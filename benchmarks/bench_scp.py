@@ -5,7 +5,8 @@ Run ``python benchmarks/bench_scp.py [--quick]``. Prints
 
 1. a table per problem and solver: solved or not, objective, iterations, evaluations of the
    model (value calls, Jacobian calls, and for SCP the calls of the t-derivatives used to
-   refine peaks), wall time (best of ``--repeat`` runs) and its ratio to SLSQP;
+   refine peaks), wall time (best of at least ``--repeat`` runs and of 0.3 s of runs) and
+   its ratio to SLSQP;
 2. the per-iteration cost split of SCP (model evaluation, QP data update, QP solve);
 3. the 720-row epigraph QP solved by each back end and path;
 4. the cost of the QP numbers per iteration: the direct path's assembly against cvxpy's
@@ -105,16 +106,17 @@ MIN_TIME = 0.3  # [s] a problem is run at least `repeat` times and until this mu
 MAX_RUNS = 200
 
 
-def _best_time(run, repeat, counted=None):
+def _best_time(run, repeat, counted=None, exact=False):
     """Best wall and CPU time of the runs, and the result of the fastest run.
 
     Runs at least ``repeat`` times and until :data:`MIN_TIME` has passed (at most
     :data:`MAX_RUNS`): a millisecond problem is timed over a hundred runs, not three.
     ``counted`` (a :class:`Counted`): its callback time in the fastest run is kept.
+    ``exact``: run exactly ``repeat`` times (``run`` consumes prepared objects).
     """
     best, cpu, out, spent, runs = np.inf, np.inf, None, 0.0, 0
     CPU["callbacks"] = np.nan
-    while runs < repeat or (spent < MIN_TIME and runs < MAX_RUNS):
+    while runs < repeat or (not exact and spent < MIN_TIME and runs < MAX_RUNS):
         t0, c0 = time.perf_counter(), time.process_time()
         res = run()
         wall = time.perf_counter() - t0
@@ -377,7 +379,8 @@ def qp_bench(repeat: int) -> None:
         qs.append(b.data(pt, 1e-2 * np.eye(4), 1.0, -np.ones(4), np.ones(4))[0])
     q0, q1 = qs
     reps = max(3, repeat)
-    print(f"\n720-row epigraph QP ({b.shape.M} distinct signal rows), best of {reps} [ms]:")
+    print(f"\n720-row epigraph QP ({b.shape.M} distinct signal rows), best of at least {reps} "
+          "runs [ms]:")
     ref = DirectQP(b.shape).solve_with("clarabel", q1)
     for path in ("direct", "cvxpy"):
         make = (lambda: DirectQP(b.shape)) if path == "direct" else (lambda: CvxpyQP(b.shape))
@@ -389,7 +392,8 @@ def qp_bench(repeat: int) -> None:
                 o.solve_with(backend, q0)
                 objs.append(o)
             it = iter(objs)
-            t_next, r2 = _best_time(lambda it=it, be=backend: next(it).solve_with(be, q1), reps)
+            t_next, r2 = _best_time(lambda it=it, be=backend: next(it).solve_with(be, q1), reps,
+                                    exact=True)
             err = np.abs(r2.d - ref.d).max() if r2.d is not None else np.nan
             print(f"  {path:7s} {backend:9s} first {t_first * 1e3:8.3f}  next {t_next * 1e3:8.3f}"
                   f"   status {r2.status.value:18s} ({r2.iterations:5d} it) "
