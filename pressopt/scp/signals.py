@@ -98,6 +98,15 @@ class Signal:
         gaps = np.diff(t) if period is None else np.diff(np.append(t, t[0] + period))
         self.h = float(gaps.max())  # largest grid step [unit of t]
         self._nb = self.neighbours()
+        # the bracket of each grid point: its neighbours, unwrapped around it if periodic
+        left, right = self._nb
+        lo, hi = t[left], t[right]
+        if period is not None:
+            lo = np.where(lo > t, lo - period, lo)
+            hi = np.where(hi < t, hi + period, hi)
+        self._bracket = (lo, hi)
+        span = max(1.0, float(t[-1] - t[0]))
+        self._tols = (REFINE_XTOL * span, REFINE_BRACKET * span, REFINE_FLAT * span)
 
     # --- aggregations -------------------------------------------------------------------
     def max(self) -> Aggregation:
@@ -184,27 +193,33 @@ class Signal:
             Number of calls of the derivative callbacks (for the evaluation count).
         """
         g = self.grid
-        left, right = self._nb
         t0 = g[idx]
-        lo, hi = g[left[idx]], g[right[idx]]
-        if self.period is not None:
-            lo = np.where(lo > t0, lo - self.period, lo)
-            hi = np.where(hi < t0, hi + self.period, hi)
-        sigma = np.broadcast_to(np.asarray(sigma, dtype=float), t0.shape)
+        lo, hi = self._bracket[0][idx], self._bracket[1][idx]
+        sigma = np.asarray(sigma, dtype=float)
+        if sigma.shape != t0.shape:
+            sigma = np.broadcast_to(sigma, t0.shape)
         if v0 is None:
             v0 = sigma * self.values(x, t0)
         if not self.refine or idx.size == 0:
             return t0, v0, 0
-        span = max(1.0, float(g[-1] - g[0]))
-        tol, btol, ftol = REFINE_XTOL * span, REFINE_BRACKET * span, REFINE_FLAT * span
+        tol, btol, ftol = self._tols
+        np_err = np.seterr(divide="ignore", invalid="ignore", over="ignore")
+        try:
+            return self._refine(x, t0, lo, hi, sigma, v0, vnb, tol, btol, ftol)
+        finally:
+            np.seterr(**np_err)
+
+    def _refine(self, x: Array, t0: Array, lo: Array, hi: Array, sigma: Array, v0: Array,
+                vnb: tuple[Array, Array] | None, tol: float, btol: float,
+                ftol: float) -> tuple[Array, Array, int]:
+        """The iteration of :meth:`refine_peaks` (floating-point warnings off)."""
         t = t0.copy()
         fp_first = None
         if vnb is not None:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                a, b = t0 - lo, hi - t0
-                dl, dr = (v0 - vnb[0]) / a, (vnb[1] - v0) / b
-                c2 = 2.0 * (dr - dl) / (a + b)  # curvature of the parabola
-                vert = t0 - (dl * b + dr * a) / (a + b) / c2
+            a, b = t0 - lo, hi - t0
+            dl, dr = (v0 - vnb[0]) / a, (vnb[1] - v0) / b
+            c2 = 2.0 * (dr - dl) / (a + b)  # curvature of the parabola
+            vert = t0 - (dl * b + dr * a) / (a + b) / c2
             good = (a > 0) & (b > 0) & (c2 < 0) & (vert > lo) & (vert < hi)
             t = np.where(good, vert, t0)
             fp_first = np.where(good, c2, np.nan)
@@ -214,42 +229,42 @@ class Signal:
         vtol2 = -2.0 * REFINE_VTOL * (1.0 + np.abs(v0))  # Newton gain f^2/(2|fp|) <= vtol
         f_prev = t_prev = None
         ncalls = 0
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            for it in range(REFINE_MAXITER):
-                f = sgl * np.asarray(self.dt(x, tl), dtype=float)
-                ncalls += 1
-                if self.d2t is not None:
-                    fp = sgl * np.asarray(self.d2t(x, tl), dtype=float)
-                elif f_prev is not None:  # secant; NaN (bisection) where it has no base
-                    fp = np.where(tl != t_prev, (f - f_prev) / (tl - t_prev), np.nan)
-                elif fp_first is not None:  # the parabola's curvature
-                    fp = fp_first[live]
-                else:  # no curvature yet: the first step bisects towards the maximum
-                    fp = np.full_like(tl, np.nan)
-                step = f / fp
-                newton = tl - step
-                # a Newton step at rounding level, or one whose predicted gain in value
-                # f^2 / (2 |fp|) is at rounding level, ends the iteration (on a degenerate,
-                # flat peak Newton converges only linearly but the value is already exact)
-                concave = fp < 0
-                small = concave & ((np.abs(step) <= tol) | (f * f <= fp * vtol2[live]))
-                # keep the bracket around the maximum: f > 0: the maximum lies to the right
-                lol = np.where(f > 0, tl, lol)
-                hil = np.where(f < 0, tl, hil)
-                stay = f == 0
-                use = small | (concave & (newton > lol) & (newton < hil))
-                t_new = np.where(use, newton, 0.5 * (lol + hil))
-                t_new[stay] = tl[stay]
-                width = hil - lol
-                done = stay | small | (width <= btol) | ((width <= ftol) & ~concave)
-                t[live] = t_new
-                if done.all():
-                    break
-                keep = ~done
-                if it + 1 < REFINE_MAXITER and self.d2t is None:
-                    f_prev, t_prev = f[keep], tl[keep]
-                live, tl, lol, hil, sgl = (live[keep], t_new[keep], lol[keep], hil[keep],
-                                           sgl[keep])
+        for it in range(REFINE_MAXITER):
+            f = sgl * np.asarray(self.dt(x, tl), dtype=float)
+            ncalls += 1
+            if self.d2t is not None:
+                fp = sgl * np.asarray(self.d2t(x, tl), dtype=float)
+            elif f_prev is not None:  # secant; NaN (bisection) where it has no base
+                fp = np.where(tl != t_prev, (f - f_prev) / (tl - t_prev), np.nan)
+            elif fp_first is not None:  # the parabola's curvature
+                fp = fp_first[live]
+            else:  # no curvature yet: the first step bisects towards the maximum
+                fp = np.full_like(tl, np.nan)
+            step = f / fp
+            newton = tl - step
+            # a Newton step at rounding level, or one whose predicted gain in value
+            # f^2 / (2 |fp|) is at rounding level, ends the iteration (on a degenerate,
+            # flat peak Newton converges only linearly but the value is already exact)
+            concave = fp < 0
+            small = concave & ((np.abs(step) <= tol) | (f * f <= fp * vtol2[live]))
+            # keep the bracket around the maximum: f > 0: the maximum lies to the right
+            lol = np.where(f > 0, tl, lol)
+            hil = np.where(f < 0, tl, hil)
+            stay = f == 0
+            use = small | (concave & (newton > lol) & (newton < hil))
+            t_new = np.where(use, newton, 0.5 * (lol + hil))
+            t_new[stay] = tl[stay]
+            width = hil - lol
+            done = stay | small | (width <= btol) | ((width <= ftol) & ~concave)
+            t[live] = t_new
+            if done.all():
+                break
+            keep = ~done
+            if it + 1 < REFINE_MAXITER and self.d2t is None:
+                f_prev, t_prev = f[keep], tl[keep]
+            live, tl, lol, hil, sgl = (live[keep], t_new[keep], lol[keep], hil[keep],
+                                       sgl[keep])
+        g = self.grid
         if self.period is not None:
             t = g[0] + np.mod(t - g[0], self.period)
         v = sigma * self.values(x, t)
