@@ -11,7 +11,9 @@ Run ``python benchmarks/bench_scp.py [--quick]``. Prints
 3. the 720-row epigraph QP solved by each back end and path;
 4. the cost of the QP numbers per iteration: the direct path's assembly against cvxpy's
    canonical data (Parameters, then ``apply_parameters`` of the DPP program);
-5. OSQP on the 720-row crank-slider QP, raw and with pressopt's options, against Clarabel.
+5. OSQP on the 720-row crank-slider QP, raw and with pressopt's options, against Clarabel;
+6. the floor of each sampled-signal problem: the time inside the signal's callbacks plus,
+   for SCP, inside the QP back end's own calls, against the goal of half SLSQP's wall time.
 
 Minimax problems are given to scipy in the epigraph form over the grid (min tau subject to
 -tau <= s(x, t_i) <= tau), the natural way to pose them to SLSQP (trust-constr is left out
@@ -554,10 +556,10 @@ def main() -> None:
     rows += minimax_rows(repeat, sizes) + phase_rows(repeat, sizes)
     print_table(rows)
     print_split([r for r in rows if r.split is not None])
-    print_floor([r for r in rows if r.problem.split("-")[-1].isdigit()])
     qp_bench(repeat)
     canonical_bench(repeat)
     osqp_scaling_bench()
+    print_floor([r for r in rows if r.problem.split("-")[-1].isdigit()])
 
 
 if __name__ == "__main__":
