@@ -20,7 +20,8 @@ from pressopt.errors import ModelError
 
 Array = npt.NDArray[np.float64]
 
-_OPTIONS = ("maxiter", "backend", "path", "radius", "x_scale", "max_rows", "soc", "hessian", "disp")
+_OPTIONS = ("maxiter", "backend", "path", "radius", "x_scale", "max_rows", "soc", "hessian", "disp",
+            "warm_start")
 
 
 def _bounds(bounds: Any, n: int) -> tuple[Array, Array]:
@@ -126,7 +127,8 @@ def minimize(
     options : dict, optional
         ``maxiter`` (200), ``backend`` ("clarabel" or "osqp"), ``path`` ("direct" or
         "cvxpy"), ``radius`` (1.0), ``x_scale``, ``max_rows`` (32), ``soc`` (True),
-        ``hessian`` ("bfgs" or "exact").
+        ``hessian`` ("bfgs" or "exact"), ``warm_start`` (the result of a nearby problem:
+        its curvature term starts the BFGS matrix).
 
     Returns
     -------
@@ -186,4 +188,5 @@ def minimize(
         soc=bool(opts.get("soc", True)),
         x_scale=opts.get("x_scale"),
         callback=callback,
+        warm_start=opts.get("warm_start"),
     )

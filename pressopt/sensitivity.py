@@ -156,10 +156,12 @@ def _check_result(problem: DesignProblem, result) -> None:
 
 
 def _resolve(problem: DesignProblem, x0, result, options: dict | None):
+    """Re-solve a nearby problem from ``x0``, warm-started with the curvature of ``result``."""
     from .scp import solve
 
-    opts = {"backend": result.backend, "tol": result.tol} | dict(options or {})
-    return solve(problem.to_scp(), np.asarray(x0, dtype=float), **opts)
+    opts = {"backend": result.backend, "tol": result.tol,
+            "warm_start": result if getattr(result, "hessian", None) is not None else None}
+    return solve(problem.to_scp(), np.asarray(x0, dtype=float), **(opts | dict(options or {})))
 
 
 def _fixed(problem: DesignProblem, **changes) -> DesignProblem:

@@ -157,6 +157,7 @@ class SCPResult:
     backend: str
     timing: dict[str, float] = field(default_factory=dict)
     tol: float = 1e-8
+    hessian: Array | None = None  # the final curvature term, physical units (n, n)
 
     @property
     def success(self) -> bool:
@@ -372,6 +373,24 @@ def _bfgs(B: Array, s: Array, y: Array) -> Array:
     return 0.5 * (Bn + Bn.T)
 
 
+def _warm_hessian(model: Model, H: Array) -> Array:
+    """The curvature term of a warm start in this solve's scaled variables.
+
+    ``H`` (physical units) becomes ``D H D / f_scale``; it is made symmetric and positive
+    definite (eigenvalues at least 1e-8 of the largest), as a BFGS matrix must be.
+    """
+    H = np.asarray(H, dtype=float)
+    if H.shape != (model.n, model.n) or not np.all(np.isfinite(H)):
+        raise ModelError(f"warm_start.hessian must be a finite ({model.n}, {model.n}) array, "
+                         f"got shape {H.shape}")
+    Bs = H * np.outer(model.D, model.D) / model.f_scale
+    w, V = np.linalg.eigh(0.5 * (Bs + Bs.T))
+    top = float(w.max(initial=0.0))
+    if top <= 0:
+        return np.eye(model.n)
+    return (V * np.maximum(w, 1e-8 * top)) @ V.T
+
+
 def _psd(H: Array) -> Array:
     """Projection onto the PSD cone (eigenvalues clipped at 0): the convex part of H."""
     w, V = np.linalg.eigh(0.5 * (H + H.T))
@@ -417,6 +436,7 @@ def solve(
     soc: bool = True,
     x_scale: npt.ArrayLike | None = None,
     callback: Callable[[Array], object] | None = None,
+    warm_start: SCPResult | None = None,
 ) -> SCPResult:
     """Minimise a structured :class:`~pressopt.scp.problem.Problem` by trust-region SCP.
 
@@ -446,6 +466,12 @@ def solve(
         Typical magnitudes of the variables.
     callback : callable ``callback(x)``, optional
         Called after each accepted step.
+    warm_start : SCPResult, optional
+        A result of a nearby problem with the same variables (e.g. one parameter or bound
+        moved): its final curvature term (``result.hessian``, a quasi-Newton estimate of
+        the Hessian of the Lagrangian) starts the BFGS matrix instead of the identity, so
+        that a re-solve from ``result.x`` converges at the rate the first solve ended with.
+        Ignored with ``hessian="exact"``.
 
     Returns
     -------
@@ -479,6 +505,9 @@ def solve(
     builder = _Builder(model, opts, backend, path)
     n = model.n
     B = _psd(model.hessian(x, np.zeros(model.p))) if hessian == "exact" else np.eye(n)
+    warm = hessian == "bfgs" and warm_start is not None and warm_start.hessian is not None
+    if warm:
+        B = _warm_hessian(model, warm_start.hessian)
     mu = MU_INIT
     Delta = radius
     status, message = Status.MAX_ITER, f"iteration limit ({max_iter}) reached"
@@ -491,7 +520,7 @@ def solve(
     eval_failures = 0
     infeas_reason = ""
     viol_seen = [float(pt.viol.sum())]  # l1 violation at the accepted points
-    n_updates = 0  # BFGS updates so far
+    n_updates = 1 if warm else 0  # BFGS updates so far (a warm start counts as one)
     no_progress = 0  # consecutive iterations at a radius below STALL_RADIUS, not growing
     last_rho = np.nan
     last_step = 0.0
@@ -526,7 +555,7 @@ def solve(
         viol_x = float(pt.viol.sum())
         if model.p:
             lin = float(res.s.sum())
-            if lin > tol * 1e-2 and viol_x > 0:
+            if lin > tol * 1e-2:
                 # steering (BNW 2008): the best linearised violation within the region
                 qf = QPData(**{**q.__dict__, "g": 0 * q.g, "B": 0 * q.B, "w": 0 * q.w, "mu": 1.0})
                 rf = builder.solve(qf, cands, st)
@@ -554,9 +583,16 @@ def solve(
                         status = Status.INFEASIBLE
                         infeas_reason = "the penalty parameter reached its limit"
                         break
-                    while achievable > 0 and mu < MU_MAX and (
-                        viol_x - lin < STEER_EPS1 * achievable
-                        or mu * viol_x - res.model(q) < STEER_EPS2 * mu * achievable
+                    # with nothing to reduce (a feasible point, or no better linearisation),
+                    # the step must not add linearised violation beyond the best: BNW's
+                    # (3.5) with m(0) = m(d_inf). Else a penalty below the multipliers makes
+                    # the QP trade feasibility for objective, even at a KKT point.
+                    slack = max(tol * 1e-2, STEER_NOISE * max(1.0, viol_x))
+                    while mu < MU_MAX and (
+                        (achievable > 0 and (
+                            viol_x - lin < STEER_EPS1 * achievable
+                            or mu * viol_x - res.model(q) < STEER_EPS2 * mu * achievable))
+                        or (achievable == 0 and lin - best_lin > slack)
                     ):
                         mu *= MU_GROW
                         q.mu = mu
@@ -742,6 +778,7 @@ def solve(
         backend=backend,
         timing=timing,
         tol=tol,
+        hessian=B * model.f_scale / np.outer(model.D, model.D),
     )
 
 

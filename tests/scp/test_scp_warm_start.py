@@ -1,0 +1,123 @@
+"""Re-solves: a start at a KKT point, warm starts, and the curvature term a result carries."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pressopt.errors import ModelError
+from pressopt.scp import Constraint, Problem, SmoothTerm, Status, solve
+
+
+def _steep_multiplier_problem() -> Problem:
+    """min -x1 + x0^2/2  s.t.  0.1 x1 + 0.05 x0^2 <= 0.1: x* = (0, 1), lambda* = 10.
+
+    The constraint's gradient (0.1) is below the row scale's threshold, so its multiplier
+    stays 10 in the solver's scaled units: ten times the initial penalty.
+    """
+    prob = Problem(2)
+    prob.add_objective(SmoothTerm(lambda x: -x[1] + 0.5 * x[0] ** 2,
+                                  lambda x: np.array([x[0], -1.0])))
+    prob.add_constraint(Constraint(lambda x: np.array([0.1 * x[1] + 0.05 * x[0] ** 2]),
+                                   lambda x: np.array([[0.1 * x[0], 0.1]]), ub=0.1))
+    return prob
+
+
+def test_a_solve_started_at_a_kkt_point_stops_there():
+    """With the penalty below the multiplier the QP would trade feasibility for objective
+    at x*: the steering keeps a step from a feasible point linearly feasible, so x* is
+    recognised at once."""
+    r = solve(_steep_multiplier_problem(), np.array([0.0, 1.0]))
+    assert r.success and r.nit == 0
+    np.testing.assert_allclose(r.x, [0.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(r.multipliers.constraints[0], [10.0], rtol=1e-8)
+
+
+def test_iterates_from_a_feasible_start_stay_feasible():
+    r = solve(_steep_multiplier_problem(), np.array([0.5, 0.0]))
+    assert r.success
+    np.testing.assert_allclose(r.x, [0.0, 1.0], atol=1e-7)
+    assert r.history.max_violation.max() <= 1e-9
+
+
+def _disk(radius: float) -> Problem:
+    """Rosenbrock on the disk |x| <= radius."""
+    prob = Problem(2)
+    prob.add_objective(SmoothTerm(
+        lambda x: 100 * (x[1] - x[0] ** 2) ** 2 + (1 - x[0]) ** 2,
+        lambda x: np.array([-400 * x[0] * (x[1] - x[0] ** 2) - 2 * (1 - x[0]),
+                            200 * (x[1] - x[0] ** 2)])))
+    prob.add_constraint(Constraint(lambda x: np.array([x @ x]), lambda x: 2 * x[None, :],
+                                   ub=radius**2))
+    return prob
+
+
+def test_warm_start_re_solves_a_nearby_problem_in_fewer_iterations():
+    first = solve(_disk(1.0), np.zeros(2))
+    assert first.success
+    cold = solve(_disk(1.01), first.x)
+    warm = solve(_disk(1.01), first.x, warm_start=first)
+    assert cold.success and warm.success
+    np.testing.assert_allclose(warm.x, cold.x, atol=1e-7)
+    assert abs(warm.fun - cold.fun) <= 1e-10
+    assert warm.nit < cold.nit, (warm.nit, cold.nit)
+    # the multiplier agrees with the change of the optimum (envelope theorem, d f*/d(R^2);
+    # central difference of two warm re-solves)
+    down = solve(_disk(0.99), first.x, warm_start=first)
+    lam = first.multipliers.constraints[0][0]
+    slope = (warm.fun - down.fun) / (1.01**2 - 0.99**2)
+    np.testing.assert_allclose(slope, -lam, rtol=1e-3)
+
+
+def test_result_hessian_is_the_curvature_in_physical_units():
+    """With the exact Hessian the curvature term is the Hessian itself, whatever the
+    variable scaling (x_scale 100 and 0.01 here)."""
+    H = np.array([[4.0, 1.0], [1.0, 3.0]])
+    prob = Problem(2, x_scale=np.array([100.0, 0.01]))
+    prob.add_objective(SmoothTerm(lambda x: 0.5 * x @ H @ x - x[0], lambda x: H @ x - [1, 0],
+                                  hess=lambda x: H))
+    r = solve(prob, np.array([1.0, 1.0]), hessian="exact")
+    assert r.success
+    np.testing.assert_allclose(r.hessian, H, rtol=1e-12)
+    r_bfgs = solve(prob, np.array([1.0, 1.0]))
+    assert r_bfgs.success
+    assert np.allclose(r_bfgs.hessian, r_bfgs.hessian.T)
+    assert np.linalg.eigvalsh(r_bfgs.hessian).min() > 0
+
+
+def test_a_warm_start_of_the_wrong_size_is_an_error():
+    first = solve(_disk(1.0), np.zeros(2))
+    other = Problem(3).add_objective(SmoothTerm(lambda x: x @ x, lambda x: 2 * x))
+    with pytest.raises(ModelError, match="warm_start.hessian"):
+        solve(other, np.ones(3), warm_start=first)
+
+
+def test_a_warm_start_without_curvature_starts_cold():
+    first = solve(_disk(1.0), np.zeros(2))
+    cold = solve(_disk(1.01), first.x)
+    from dataclasses import replace
+
+    r = solve(_disk(1.01), first.x, warm_start=replace(first, hessian=None))
+    assert r.status is Status.CONVERGED and r.nit == cold.nit
+
+
+def test_minimize_takes_a_warm_start_option():
+    from pressopt.optimize import minimize
+
+    def fun(x):
+        return 100 * (x[1] - x[0] ** 2) ** 2 + (1 - x[0]) ** 2
+
+    def jac(x):
+        return np.array([-400 * x[0] * (x[1] - x[0] ** 2) - 2 * (1 - x[0]),
+                         200 * (x[1] - x[0] ** 2)])
+
+    def disk(r):
+        return [{"type": "ineq", "fun": lambda x: np.array([r**2 - x @ x]),
+                 "jac": lambda x: -2 * x[None, :]}]
+
+    first = minimize(fun, np.zeros(2), jac=jac, constraints=disk(1.0))
+    cold = minimize(fun, first.x, jac=jac, constraints=disk(1.01))
+    warm = minimize(fun, first.x, jac=jac, constraints=disk(1.01),
+                    options={"warm_start": first})
+    assert warm.success and cold.success and warm.nit < cold.nit
+    np.testing.assert_allclose(warm.x, cold.x, atol=1e-7)
