@@ -42,8 +42,11 @@ INFEAS_TOL = 1e-6  # stationarity of the l1 violation (scaled) that declares loc
 INFEAS_STALL = 2  # ... after this many accepted steps without a decrease of the violation
 ROWGEN_ROUNDS = 20  # rounds of row generation per QP
 PRED_CONVERGED = 1e-2  # predicted merit decrease, relative to tol, allowed at convergence
-PRED_TINY = 1e-14  # relative predicted reduction below which the ratio test is rounding noise
-ROUNDING = 1e-14  # merit increase still taken as rounding when the prediction is that tiny
+PRED_TINY = 1e-11  # relative predicted reduction below which the ratio test is noise: ten
+# times the QP back ends' objective accuracy (CLARABEL_TOL, scaled), where a ratio of two
+# such numbers shrank the region at a KKT point and the barrier of the tiny region then
+# polluted the multipliers
+ROUNDING = 1e-13  # merit increase still taken as rounding when the prediction is that tiny
 CHECK_RADIUS = 1e-4  # scaled radius of the QP that re-tests the KKT conditions when the
 # trust region collapsed (its multipliers are then free of trust-region duals)
 STEP_TINY = 1e-14  # scaled step below which x no longer changes
@@ -639,8 +642,18 @@ def solve(
             pt_t, phi_t = None, np.inf
             eval_failures += 1
         st.t_model += time.perf_counter() - t0
-        rho = (phi_x - phi_t) / pred if not tiny else (
-            1.0 if phi_t <= phi_x + ROUNDING * max(1.0, abs(phi_x)) else -1.0)
+        if not tiny:
+            rho = (phi_x - phi_t) / pred
+        else:  # a prediction at the QP's accuracy: accept what is not worse beyond rounding,
+            # or what keeps the objective and leaves a violation below a hundredth of the
+            # tolerance (rounding of an active constraint, times the penalty, would else
+            # reject every step near a KKT point)
+            same = phi_t <= phi_x + ROUNDING * max(1.0, abs(phi_x)) or (
+                pt_t is not None
+                and pt_t.phi_obj <= pt.phi_obj + ROUNDING * max(1.0, abs(pt.phi_obj))
+                and float(pt_t.viol.max(initial=0.0))
+                <= max(float(pt.viol.max(initial=0.0)), 1e-2 * tol))
+            rho = 1.0 if same else -1.0
         # second-order correction: after a rejected step, or after a step that loses to the
         # constraint curvature (violation grew; ratio below the expansion threshold)
         worse = pt_t is not None and (rho < RHO_ACCEPT or (

@@ -121,3 +121,30 @@ def test_minimize_takes_a_warm_start_option():
                     options={"warm_start": first})
     assert warm.success and cold.success and warm.nit < cold.nit
     np.testing.assert_allclose(warm.x, cold.x, atol=1e-7)
+
+
+def test_starts_near_the_optimum_converge_with_constraint_values_at_rounding_noise():
+    """The press model's values carry rounding noise of about 1e-14. Near a KKT point the
+    predicted reductions are then at the QP's accuracy and the ratio test is noise: such
+    steps are taken when they keep the objective within rounding and the violation far
+    below the tolerance, instead of shrinking the region until its barrier pollutes the
+    multipliers. Of these 100 starts 1e-6 from x*, 2 end as STEP_TOO_SMALL (with the
+    former thresholds, ratio tests down to 1e-14 and rounding 1e-14: 24); the merit's
+    noise there is the penalty (100) times the constraint's noise."""
+    prob = Problem(2)
+    prob.add_objective(SmoothTerm(lambda x: -x[1] + 0.5 * x[0] ** 2,
+                                  lambda x: np.array([x[0], -1.0])))
+    prob.add_constraint(Constraint(
+        lambda x: np.array([0.1 * x[1] + 0.05 * x[0] ** 2
+                            + 1e-14 * np.sin(1e12 * x[0] + 7e11 * x[1])]),
+        lambda x: np.array([[0.1 * x[0], 0.1]]), ub=0.1))
+    rng = np.random.default_rng(0)
+    failed = 0
+    for _ in range(100):
+        r = solve(prob, np.array([0.0, 1.0]) + 1e-6 * rng.normal(size=2))
+        if r.success:
+            np.testing.assert_allclose(r.x, [0.0, 1.0], atol=1e-8)
+        else:
+            failed += 1
+            np.testing.assert_allclose(r.x, [0.0, 1.0], atol=1e-6)  # where it stopped
+    assert failed <= 5, failed
