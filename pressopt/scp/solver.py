@@ -376,11 +376,12 @@ def _bfgs(B: Array, s: Array, y: Array) -> Array:
     return 0.5 * (Bn + Bn.T)
 
 
-def _warm_hessian(model: Model, H: Array) -> Array:
+def _warm_hessian(model: Model, H: Array) -> Array | None:
     """The curvature term of a warm start in this solve's scaled variables.
 
     ``H`` (physical units) becomes ``D H D / f_scale``; it is made symmetric and positive
-    definite (eigenvalues at least 1e-8 of the largest), as a BFGS matrix must be.
+    definite (eigenvalues at least 1e-8 of the largest), as a BFGS matrix must be. None
+    where it has no positive curvature at all (the solve then starts cold).
     """
     H = np.asarray(H, dtype=float)
     if H.shape != (model.n, model.n) or not np.all(np.isfinite(H)):
@@ -390,7 +391,7 @@ def _warm_hessian(model: Model, H: Array) -> Array:
     w, V = np.linalg.eigh(0.5 * (Bs + Bs.T))
     top = float(w.max(initial=0.0))
     if top <= 0:
-        return np.eye(model.n)
+        return None
     return (V * np.maximum(w, 1e-8 * top)) @ V.T
 
 
@@ -508,9 +509,11 @@ def solve(
     builder = _Builder(model, opts, backend, path)
     n = model.n
     B = _psd(model.hessian(x, np.zeros(model.p))) if hessian == "exact" else np.eye(n)
-    warm = hessian == "bfgs" and warm_start is not None and warm_start.hessian is not None
-    if warm:
-        B = _warm_hessian(model, warm_start.hessian)
+    warm = False
+    if hessian == "bfgs" and warm_start is not None and warm_start.hessian is not None:
+        B_warm = _warm_hessian(model, warm_start.hessian)
+        warm = B_warm is not None
+        B = B_warm if warm else B
     mu = MU_INIT
     Delta = radius
     status, message = Status.MAX_ITER, f"iteration limit ({max_iter}) reached"
@@ -645,14 +648,13 @@ def solve(
         if not tiny:
             rho = (phi_x - phi_t) / pred
         else:  # a prediction at the QP's accuracy: accept what is not worse beyond rounding,
-            # or what keeps the objective and leaves a violation below a hundredth of the
-            # tolerance (rounding of an active constraint, times the penalty, would else
-            # reject every step near a KKT point)
+            # or what keeps the objective and leaves an l1 violation below a hundredth of
+            # the tolerance (rounding of an active constraint, times the penalty, would
+            # else reject every step near a KKT point)
             same = phi_t <= phi_x + ROUNDING * max(1.0, abs(phi_x)) or (
                 pt_t is not None
                 and pt_t.phi_obj <= pt.phi_obj + ROUNDING * max(1.0, abs(pt.phi_obj))
-                and float(pt_t.viol.max(initial=0.0))
-                <= max(float(pt.viol.max(initial=0.0)), 1e-2 * tol))
+                and float(pt_t.viol.sum()) <= max(viol_x, 1e-2 * tol))
             rho = 1.0 if same else -1.0
         # second-order correction: after a rejected step, or after a step that loses to the
         # constraint curvature (violation grew; ratio below the expansion threshold)

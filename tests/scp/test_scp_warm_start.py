@@ -40,38 +40,53 @@ def test_iterates_from_a_feasible_start_stay_feasible():
     assert r.history.max_violation.max() <= 1e-9
 
 
-def _disk(radius: float) -> Problem:
-    """Rosenbrock on the disk |x| <= radius."""
+def _disk(radius: float, a: float = 1.0, c: float = 1.0) -> Problem:
+    """Rosenbrock on the disk |x| <= radius, in variables ``y = a x`` and objective ``c f``
+    (``a``, ``c`` exercise the variable and objective scales of the warm start)."""
+
+    def f(y):
+        x = y / a
+        return c * (100 * (x[1] - x[0] ** 2) ** 2 + (1 - x[0]) ** 2)
+
+    def g(y):
+        x = y / a
+        return c / a * np.array([-400 * x[0] * (x[1] - x[0] ** 2) - 2 * (1 - x[0]),
+                                 200 * (x[1] - x[0] ** 2)])
+
     prob = Problem(2)
-    prob.add_objective(SmoothTerm(
-        lambda x: 100 * (x[1] - x[0] ** 2) ** 2 + (1 - x[0]) ** 2,
-        lambda x: np.array([-400 * x[0] * (x[1] - x[0] ** 2) - 2 * (1 - x[0]),
-                            200 * (x[1] - x[0] ** 2)])))
-    prob.add_constraint(Constraint(lambda x: np.array([x @ x]), lambda x: 2 * x[None, :],
-                                   ub=radius**2))
+    prob.add_objective(SmoothTerm(f, g))
+    prob.add_constraint(Constraint(lambda y: np.array([y @ y]), lambda y: 2 * y[None, :],
+                                   ub=(a * radius) ** 2))
     return prob
 
 
-def test_warm_start_re_solves_a_nearby_problem_in_fewer_iterations():
-    first = solve(_disk(1.0), np.zeros(2))
+@pytest.mark.parametrize(("a", "c"), [(1.0, 1.0), (100.0, 1000.0)])
+def test_warm_start_re_solves_a_nearby_problem_in_fewer_iterations(a, c):
+    """At least twice as fast as a cold re-solve; with a = 100, c = 1000 the scales differ
+    between the first solve (from 0) and the re-solve (from x*), so a curvature carried in
+    the wrong units, or the identity, does not do it (measured 5 and 14 iterations at
+    radius 1.1 against 14 cold)."""
+    first = solve(_disk(1.0, a, c), np.zeros(2))
     assert first.success
-    cold = solve(_disk(1.01), first.x)
-    warm = solve(_disk(1.01), first.x, warm_start=first)
-    assert cold.success and warm.success
-    np.testing.assert_allclose(warm.x, cold.x, atol=1e-7)
-    assert abs(warm.fun - cold.fun) <= 1e-10
-    assert warm.nit < cold.nit, (warm.nit, cold.nit)
+    for radius in (1.01, 1.1):
+        cold = solve(_disk(radius, a, c), first.x)
+        warm = solve(_disk(radius, a, c), first.x, warm_start=first)
+        assert cold.success and warm.success
+        np.testing.assert_allclose(warm.x, cold.x, atol=1e-7 * a)
+        assert abs(warm.fun - cold.fun) <= 1e-10 * c
+        assert 2 * warm.nit <= cold.nit, (radius, warm.nit, cold.nit)
     # the multiplier agrees with the change of the optimum (envelope theorem, d f*/d(R^2);
     # central difference of two warm re-solves)
-    down = solve(_disk(0.99), first.x, warm_start=first)
+    up = solve(_disk(1.01, a, c), first.x, warm_start=first)
+    down = solve(_disk(0.99, a, c), first.x, warm_start=first)
     lam = first.multipliers.constraints[0][0]
-    slope = (warm.fun - down.fun) / (1.01**2 - 0.99**2)
+    slope = (up.fun - down.fun) / (a**2 * (1.01**2 - 0.99**2))
     np.testing.assert_allclose(slope, -lam, rtol=1e-3)
 
 
 def test_result_hessian_is_the_curvature_in_physical_units():
-    """With the exact Hessian the curvature term is the Hessian itself, whatever the
-    variable scaling (x_scale 100 and 0.01 here)."""
+    """With the exact Hessian the curvature term is its PSD part (here, a convex quadratic,
+    the Hessian itself), whatever the variable scaling (x_scale 100 and 0.01 here)."""
     H = np.array([[4.0, 1.0], [1.0, 3.0]])
     prob = Problem(2, x_scale=np.array([100.0, 0.01]))
     prob.add_objective(SmoothTerm(lambda x: 0.5 * x @ H @ x - x[0], lambda x: H @ x - [1, 0],
@@ -92,13 +107,17 @@ def test_a_warm_start_of_the_wrong_size_is_an_error():
         solve(other, np.ones(3), warm_start=first)
 
 
-def test_a_warm_start_without_curvature_starts_cold():
-    first = solve(_disk(1.0), np.zeros(2))
-    cold = solve(_disk(1.01), first.x)
+@pytest.mark.parametrize("curvature", [None, "zero"])
+def test_a_warm_start_without_curvature_starts_cold(curvature):
+    """No matrix, or one without positive curvature: the run equals a cold one."""
     from dataclasses import replace
 
-    r = solve(_disk(1.01), first.x, warm_start=replace(first, hessian=None))
+    first = solve(_disk(1.0), np.zeros(2))
+    cold = solve(_disk(1.01), first.x)
+    H = None if curvature is None else np.zeros((2, 2))
+    r = solve(_disk(1.01), first.x, warm_start=replace(first, hessian=H))
     assert r.status is Status.CONVERGED and r.nit == cold.nit
+    np.testing.assert_array_equal(r.x, cold.x)
 
 
 def test_minimize_takes_a_warm_start_option():
