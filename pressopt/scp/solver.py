@@ -241,8 +241,9 @@ class _Builder:
         )
         self.slots = [np.flatnonzero(slot_family == k) for k in range(model.K)]
         self.slot_index = slot_family.astype(int)
-        fallbacks = self.sub.fallbacks if self.sub is not None else 0
+        fallbacks = 0
         if self.sub is not None:
+            fallbacks = self.sub.fallbacks
             self.t_core_done += self.sub.core_time()
         self.sub = Subproblem(self.shape, self.backend, self.path)
         self.sub.fallbacks = fallbacks
@@ -387,18 +388,16 @@ def _warm_hessian(model: Model, H: Array) -> Array | None:
     if H.shape != (model.n, model.n) or not np.all(np.isfinite(H)):
         raise ModelError(f"warm_start.hessian must be a finite ({model.n}, {model.n}) array, "
                          f"got shape {H.shape}")
-    Bs = H * np.outer(model.D, model.D) / model.f_scale
-    w, V = np.linalg.eigh(0.5 * (Bs + Bs.T))
-    top = float(w.max(initial=0.0))
-    if top <= 0:
-        return None
-    return (V * np.maximum(w, 1e-8 * top)) @ V.T
+    Bs = _psd(H * np.outer(model.D, model.D) / model.f_scale, floor=1e-8)
+    return Bs if np.any(Bs != 0) else None
 
 
-def _psd(H: Array) -> Array:
-    """Projection onto the PSD cone (eigenvalues clipped at 0): the convex part of H."""
+def _psd(H: Array, floor: float = 0.0) -> Array:
+    """Projection onto the PSD cone: the convex part of H (eigenvalues clipped at
+    ``floor`` times the largest, at 0 by default)."""
     w, V = np.linalg.eigh(0.5 * (H + H.T))
-    return (V * np.maximum(w, 0.0)) @ V.T
+    top = float(w.max(initial=0.0))
+    return (V * np.maximum(w, floor * top if top > 0 else 0.0)) @ V.T
 
 
 def _row_grad(model: Model, pt_new: Point, k: int, t: Array, sg: Array) -> Array:

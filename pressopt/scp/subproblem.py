@@ -177,6 +177,11 @@ class DirectQP:
         l = np.concatenate([np.full(M + nu_ + nl_, -np.inf), q.dlo, np.zeros(p)])
         return P, qq, A, l, u
 
+    @property
+    def t_core(self) -> float:
+        """Time in the back ends' own set-up, update and solve calls [s]."""
+        return sum(be.t_core for be in self.backends.values())
+
     def solve_with(self, name: str, q: QPData) -> QPResult:
         """Solve with one back end (no fall-back)."""
         if name not in self.backends:
@@ -331,9 +336,7 @@ class Subproblem:
 
     def core_time(self) -> float:
         """Time spent in the back ends' own set-up, update and solve calls [s]."""
-        if self.path == "cvxpy":
-            return self.qp.t_core
-        return sum(be.t_core for be in self.qp.backends.values())
+        return self.qp.t_core
 
     def solve(self, q: QPData) -> QPResult:
         """Solve with the chosen back end, then the others if it fails."""
