@@ -16,8 +16,8 @@ Coulomb friction: a pin of coefficient ``mu`` and radius ``rho`` carries the
 friction moment ``mu rho |R|`` against the relative rotation of its two links;
 the guide carries ``mu_g |N|`` against the sliding. The moments change the
 reactions they depend on, so the equations are solved consistently by a
-fixed-point iteration over all angles at once (the map contracts with a factor
-of order ``mu rho / l``). Main-bearing friction changes no reaction, only the
+fixed-point iteration at each angle (the map contracts with a factor of order
+``mu rho / l``), in the compiled kernel of :mod:`pressopt.kernels`. Main-bearing friction changes no reaction, only the
 torque, and is added by the caller on the summed shaft load.
 
 Equations (rod: mass ``m_r``, centre ``G`` at ``c_r`` from A, centroidal inertia
@@ -40,7 +40,8 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import ConvergenceError, ModelError
-from .mechanism.crank_slider import CrankSlider, _check_finite, pin_height_derivatives
+from .loads import ProcessLoad
+from .mechanism.crank_slider import CrankSlider, _check_finite
 from .units import G
 
 Array = npt.NDArray[np.float64]
@@ -236,141 +237,182 @@ def station_dynamics(
     -------
     StationDynamics
     """
-    r, l, e, x_tdc, x_bdc = (x[..., None] for x in (cs.r, cs.l, cs.e, cs.x_tdc, cs.x_bdc))
+    forces = drive_forces(cs, masses, friction, [(0, load)], 0.0, theta, psi_dot, psi_ddot,
+                          gravity)
+    return forces.station(0)
+
+
+@dataclass
+class DriveForces:
+    """The raw output of the compiled inverse dynamics of a crank–slider press.
+
+    ``station_fields``: shape ``(N_STATION_FIELDS, n_stations) + shape``;
+    ``shaft_fields``: ``(N_SHAFT_FIELDS,) + shape`` (names in
+    :mod:`pressopt.kernels`). :meth:`station` builds one station's
+    :class:`StationDynamics` (its energies and rod force) from them on demand.
+    """
+
+    cs: CrankSlider
+    masses: Masses
+    theta: Array  # station-0 angles, broadcast to ``shape``
+    psi_dot: Array
+    psi_ddot: Array
+    offsets: list  # each station's lead over station 0 [rad]
+    station_fields: Array
+    shaft_fields: Array
+    iterations: Array
+    gravity: float
+
+    def field(self, name: str) -> Array:
+        """One per-station field, shape ``(n_stations,) + shape``."""
+        from .kernels import STATION_FIELDS
+
+        return self.station_fields[STATION_FIELDS.index(name)]
+
+    @property
+    def torque(self) -> Array:
+        """Crank torque of the shaft (stations, main bearing, flywheel) [N m]."""
+        return self.shaft_fields[0]
+
+    @property
+    def main_bearing_force(self) -> Array:
+        """``(2,) + shape``: the summed station loads on the main bearing [N]."""
+        return self.shaft_fields[1:3]
+
+    @property
+    def friction_power(self) -> Array:
+        """All friction losses, main bearing included [W]."""
+        return self.shaft_fields[3]
+
+    @property
+    def main_bearing_friction_power(self) -> Array:
+        return self.shaft_fields[4]
+
+    def station(self, k: int) -> StationDynamics:
+        """Station ``k``'s motion, forces and energies (:class:`StationDynamics`)."""
+        (T, Rx, Ry, Bx, By, Ox, Oy, fpow, Fp, X, X1, X2, sp, cp, b1, b2) = self.station_fields[
+            :, k]
+        cs, masses, gravity = self.cs, self.masses, self.gravity
+        r, l, e, x_tdc, x_bdc, p0 = (x[..., None] for x in (cs.r, cs.l, cs.e, cs.x_tdc, cs.x_bdc,
+                                                            cs.psi_tdc))
+        theta = self.theta + np.asarray(self.offsets[k])[..., None]
+        wd, wdd = self.psi_dot, self.psi_ddot
+        m_c, m_r, m_s = masses.crank_mass(r), masses.rod_mass(l), masses.slide
+        c_c = masses.crank_com * r
+        J_c = m_c * (masses.crank_gyration * r) ** 2
+        f_r = masses.rod_com
+        J_r = m_r * (masses.rod_gyration * l) ** 2
+        vAx, vAy = r * cp * wd, -r * sp * wd
+        vB = X1 * wd
+        aB = X2 * wd**2 + X1 * wdd
+        vGx = (1 - f_r) * vAx
+        vGy = (1 - f_r) * vAy + f_r * vB
+        bd = b1 * wd
+        u = r * sp - e
+        w = X - r * cp
+        Ay = r * cp
+        ke = 0.5 * (J_c * wd**2 + m_r * (vGx**2 + vGy**2) + J_r * bd**2 + m_s * vB**2)
+        pe = gravity * (m_c * (c_c / r) * Ay + m_r * ((1 - f_r) * Ay + f_r * X) + m_s * X)
+        # effective inertia: KE = J_eff psi_dot^2 / 2 with the velocities per unit psi_dot
+        j_eff = (
+            J_c
+            + m_r * (((1 - f_r) * r * cp) ** 2 + ((1 - f_r) * (-r * sp) + f_r * X1) ** 2)
+            + J_r * b1**2
+            + m_s * X1**2
+        )
+        return StationDynamics(
+            theta=theta,
+            psi=theta + p0,
+            psi_dot=wd,
+            psi_ddot=wdd,
+            s=x_tdc - X,
+            v=-vB,
+            a=-aB,
+            height=X - x_bdc,
+            process_force=Fp,
+            torque=T,
+            crank_pin_force=np.stack((Rx, Ry)),
+            wrist_pin_force=np.stack((Bx, By)),
+            main_bearing_force=np.stack((Ox, Oy)),
+            guide_force=-Bx,
+            rod_force=(Bx * u - By * w) / l,
+            friction_power=fpow,
+            process_power=-Fp * vB,
+            kinetic_energy=ke,
+            potential_energy=pe,
+            effective_inertia=j_eff,
+            iterations=int(self.iterations[k]),
+        )
+
+
+def _load_table(loads) -> tuple[Array, Array, Array]:
+    """The stations' PCHIP profiles padded into arrays for the kernel (knots, coefficients,
+    knot counts; a station without a load has no knots)."""
+    k = max([ld.heights.size for ld in loads if ld is not None] + [2])
+    knots = np.zeros((len(loads), k))
+    coef = np.zeros((len(loads), 4, k - 1))
+    count = np.zeros(len(loads), dtype=np.int64)
+    for i, ld in enumerate(loads):
+        if ld is None:
+            continue
+        if type(ld).force is not ProcessLoad.force or type(ld)._eval is not ProcessLoad._eval:
+            raise ModelError(f"load {ld!r}: a process load must be a ProcessLoad profile "
+                             "(heights and forces), not a custom force function")
+        m = ld.heights.size
+        knots[i, :m] = ld.heights
+        coef[i, :, : m - 1] = ld._c
+        count[i] = m
+    return knots, coef, count
+
+
+def drive_forces(cs: CrankSlider, masses: Masses, friction: Friction, stations, phi, theta,
+                 psi_dot, psi_ddot=0.0, gravity: float = G) -> DriveForces:
+    """Inverse dynamics of crank–slider stations on one shaft, by the compiled kernel.
+
+    ``stations``: ``(index, load)`` pairs (station ``k`` leads station 0 by
+    ``index * phi``); ``theta``: station-0 crank angles from TDC [rad], last axis the
+    angle axis; ``psi_dot`` (> 0), ``psi_ddot``: crank speed and acceleration
+    broadcast against ``batch + (n,)``. Complex designs (the complex step) are exact.
+    """
+    from .kernels import N_SHAFT_FIELDS, N_STATION_FIELDS
+    from .kernels import drive_forces as kernel
+
     theta = np.atleast_1d(_check_finite("crank angle theta", theta))
-    _check_finite("crank speed psi_dot", psi_dot)
-    _check_finite("crank acceleration psi_ddot", psi_ddot)
-    psi = theta + cs.psi_tdc[..., None]
-    sp, cp = np.sin(psi), np.cos(psi)
-    X, X1, X2 = pin_height_derivatives(sp, cp, r, l, e, 2)
-    u = r * sp - e
-    w = X - r * cp
-    _, b1, b2 = CrankSlider.rod_angle(sp, cp, r, l, e)
-    wd = np.asarray(psi_dot)
-    wdd = np.asarray(psi_ddot)
-
-    m_c = masses.crank_mass(r)
-    m_r = masses.rod_mass(l)
-    m_s = masses.slide
-    c_c = masses.crank_com * r  # crank centre of mass from O along OA
-    J_c = m_c * (masses.crank_gyration * r) ** 2  # about O
-    f_r = masses.rod_com  # rod centre G = A + f_r (B - A)
-    J_r = m_r * (masses.rod_gyration * l) ** 2  # about G
-
-    # kinematics in time
-    Ax, Ay = r * sp, r * cp
-    vAx, vAy = r * cp * wd, -r * sp * wd
-    aAx = -Ax * wd**2 + r * cp * wdd
-    aAy = -Ay * wd**2 - r * sp * wdd
-    vB = X1 * wd
-    aB = X2 * wd**2 + X1 * wdd
-    aGx = (1 - f_r) * aAx
-    aGy = (1 - f_r) * aAy + f_r * aB
-    vGx = (1 - f_r) * vAx
-    vGy = (1 - f_r) * vAy + f_r * vB
-    bd = b1 * wd
-    bdd = b2 * wd**2 + b1 * wdd
-    aCx, aCy = (c_c / r) * aAx, (c_c / r) * aAy
-    # lever arms about G (dA = A - G = -f_r (B - A), dB = B - G = (1 - f_r)(B - A));
-    # B - A = (-u, w)
-    dAx, dAy = f_r * u, -f_r * w
-    dBx, dBy = -(1 - f_r) * u, (1 - f_r) * w
-
-    # process load: resists the down-stroke only (vB < 0)
-    height = X - x_bdc
-    if load is None:
-        Fp = 0.0 * height
-    else:
-        Fp = np.where(sign(vB) < 0, load.force(height), 0.0)
-
-    mu_A, rho_A = friction.crank_pin, friction.crank_pin_radius
-    mu_B, rho_B = friction.wrist_pin, friction.wrist_pin_radius
-    mu_g = friction.guide
-    s_A = sign(-wd - bd)  # relative rotation crank - rod (CCW frame)
-    s_B = sign(bd)  # rod - slide
-    s_v = sign(vB)
-
-    def solve(absA, absB, absN):
-        fg = -mu_g * absN * s_v
-        M_rod = mu_A * rho_A * absA * s_A - mu_B * rho_B * absB * s_B
-        By = m_s * (aB + gravity) - Fp - fg
-        Bx = (
-            J_r * bdd - M_rod - dAx * (m_r * aGy + m_r * gravity + By) + dAy * m_r * aGx + dBx * By
-        ) / (dBy - dAy)
-        Rx = m_r * aGx + Bx
-        Ry = m_r * aGy + m_r * gravity + By
-        return Rx, Ry, Bx, By, fg
-
-    zero = 0.0 * height
-    Rx, Ry, Bx, By, fg = solve(zero, zero, zero)
-    iterations = 0
-    if not friction.is_zero:
-        absA, absB, absN = norm2(Rx, Ry), norm2(Bx, By), np.sqrt(Bx * Bx)
-        scale = np.max(np.abs(np.real(absA))) + np.max(np.abs(np.real(absB))) + 1e-300
-        for iterations in range(1, FRICTION_MAX_ITER + 1):  # noqa: B007
-            Rx, Ry, Bx, By, fg = solve(absA, absB, absN)
-            nA, nB, nN = norm2(Rx, Ry), norm2(Bx, By), np.sqrt(Bx * Bx)
-            change = max(np.max(np.abs(nA - absA)), np.max(np.abs(nB - absB)),
-                         np.max(np.abs(nN - absN)))
-            change_im = max(np.max(np.abs(np.imag(nA - absA))),
-                            np.max(np.abs(np.imag(nB - absB))))
-            absA, absB, absN = nA, nB, nN
-            # the imaginary parts (complex step) converge at the same rate; their scale
-            # is that of the current iterate (the frictionless one has none when only
-            # a friction coefficient carries the step)
-            scale_im = np.max(np.abs(np.imag(nA))) + np.max(np.abs(np.imag(nB))) + 1e-300
-            if change <= FRICTION_TOL * scale and change_im <= FRICTION_TOL * scale_im:
-                break
-        else:
-            raise ConvergenceError(
-                f"friction iteration did not converge in {FRICTION_MAX_ITER} steps "
-                f"(last change {change:.3g} N); friction coefficients x pin radii are too large "
-                f"for this linkage"
-            )
-
-    absA, absB, absN = norm2(Rx, Ry), norm2(Bx, By), np.sqrt(Bx * Bx)
-    M_A_crank = -mu_A * rho_A * absA * s_A
-    Ox = m_c * aCx + Rx
-    Oy = m_c * aCy + Ry + m_c * gravity
-    torque = J_c * wdd - (Ax * Ry - Ay * Rx) - m_c * gravity * (c_c / r) * Ax + M_A_crank
-    # wrist-pin force on the slide along B -> A is the rod tension
-    rod_force = (Bx * u - By * w) / l
-    rel_A = np.sqrt((-wd - bd) ** 2)
-    friction_power = (
-        mu_A * rho_A * absA * rel_A
-        + mu_B * rho_B * absB * np.sqrt(bd * bd)
-        + mu_g * absN * np.sqrt(vB * vB)
-    )
-    ke = 0.5 * (J_c * wd**2 + m_r * (vGx**2 + vGy**2) + J_r * bd**2 + m_s * vB**2)
-    pe = gravity * (m_c * (c_c / r) * Ay + m_r * ((1 - f_r) * Ay + f_r * X) + m_s * X)
-    # effective inertia: KE = J_eff psi_dot^2 / 2 with the velocities per unit psi_dot
-    j_eff = (
-        J_c
-        + m_r * (((1 - f_r) * r * cp) ** 2 + ((1 - f_r) * (-r * sp) + f_r * X1) ** 2)
-        + J_r * b1**2
-        + m_s * X1**2
-    )
-    shape = np.broadcast_shapes(torque.shape, height.shape)
-    return StationDynamics(
-        theta=np.broadcast_to(theta, shape),
-        psi=psi,
-        psi_dot=np.broadcast_to(wd, shape),
-        psi_ddot=np.broadcast_to(wdd, shape),
-        s=x_tdc - X,
-        v=-vB,
-        a=-aB,
-        height=height,
-        process_force=Fp,
-        torque=torque,
-        crank_pin_force=np.stack(np.broadcast_arrays(Rx, Ry)),
-        wrist_pin_force=np.stack(np.broadcast_arrays(Bx, By)),
-        main_bearing_force=np.stack(np.broadcast_arrays(Ox, Oy)),
-        guide_force=-Bx,
-        rod_force=rod_force,
-        friction_power=friction_power,
-        process_power=-Fp * vB,
-        kinetic_energy=ke,
-        potential_energy=pe,
-        effective_inertia=j_eff,
-        iterations=iterations,
-    )
+    wd = _check_finite("crank speed psi_dot", psi_dot)
+    wdd = _check_finite("crank acceleration psi_ddot", psi_ddot)
+    r, l = cs.r, cs.l
+    phi = np.asarray(phi)
+    batch = np.broadcast_shapes(cs.batch_shape, phi.shape)
+    shape = np.broadcast_shapes(batch + (1,), theta.shape, np.shape(wd), np.shape(wdd))
+    m_c, m_r = masses.crank_mass(r), masses.rod_mass(l)
+    design = [r, l, cs.e, cs.psi_tdc, cs.x_bdc, phi, m_c, m_r, masses.crank_com * r,
+              m_c * (masses.crank_gyration * r) ** 2, m_r * (masses.rod_gyration * l) ** 2]
+    fr = friction
+    par = np.array([masses.slide, masses.rod_com, fr.crank_pin, fr.crank_pin_radius,
+                    fr.wrist_pin, fr.wrist_pin_radius, fr.guide, fr.main_bearing,
+                    fr.main_bearing_radius, masses.flywheel, gravity])
+    dtype = np.result_type(*design, par, theta, wd, wdd, float)
+    nb = int(np.prod(shape[:-1], dtype=np.int64))
+    des = np.empty((nb, len(design)), dtype=dtype)
+    for i, d in enumerate(design):
+        des[:, i] = np.broadcast_to(d, shape[:-1]).reshape(-1)
+    flat = [np.ascontiguousarray(np.broadcast_to(a, shape).reshape(nb, shape[-1]),
+                                 dtype=dtype) for a in (theta, wd, wdd)]
+    index = np.array([float(k) for k, _ in stations])
+    knots, coef, count = _load_table(tuple(ld for _, ld in stations))
+    out = np.empty((N_STATION_FIELDS, len(stations), nb, shape[-1]), dtype=dtype)
+    shaft = np.empty((N_SHAFT_FIELDS, nb, shape[-1]), dtype=dtype)
+    iterations = kernel(*flat, des, par.astype(dtype), index, knots, coef, count,
+                        FRICTION_TOL, FRICTION_MAX_ITER, out, shaft)
+    if np.any(iterations > FRICTION_MAX_ITER):
+        raise ConvergenceError(
+            f"friction iteration did not converge in {FRICTION_MAX_ITER} steps; friction "
+            f"coefficients x pin radii are too large for this linkage"
+        )
+    return DriveForces(
+        cs=cs, masses=masses, theta=np.broadcast_to(theta, shape),
+        psi_dot=np.broadcast_to(wd, shape), psi_ddot=np.broadcast_to(wdd, shape),
+        offsets=[k * phi for k, _ in stations],
+        station_fields=out.reshape((N_STATION_FIELDS, len(stations)) + shape),
+        shaft_fields=shaft.reshape((N_SHAFT_FIELDS,) + shape),
+        iterations=iterations, gravity=gravity)

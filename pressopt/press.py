@@ -16,7 +16,7 @@ so complex-step derivatives of the integrals are exact, boundary terms included.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property, lru_cache
 
@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .derivatives import DESIGN_VARIABLES
-from .dynamics import Friction, Masses, StationDynamics, norm2, sign, station_dynamics
+from .dynamics import DriveForces, Friction, Masses, StationDynamics, drive_forces, norm2
 from .errors import ModelError
 from .loads import ProcessLoad
 from .mechanism.crank_slider import CrankSlider, _check_finite
@@ -64,14 +64,33 @@ class Station:
 
 @dataclass
 class DriveResponse:
-    """The whole drive at station-0 crank angles ``theta`` (shapes ``batch + (n,)``)."""
+    """The whole drive at station-0 crank angles ``theta`` (shapes ``batch + (n,)``).
+
+    ``stations`` is a sequence of :class:`~pressopt.dynamics.StationDynamics`; a
+    model may pass a callable that builds it on first use instead (the
+    crank–slider press does: the shaft's sums come straight from its compiled
+    kernel, and most callers never look at a station). ``total_friction_power``,
+    if given, is :attr:`friction_power` without summing over the stations.
+    """
 
     theta: Array
     omega: Array
-    stations: list[StationDynamics]
+    stations: Sequence[StationDynamics] | Callable[[], Sequence[StationDynamics]]
     torque: Array  # total crank torque incl. main-bearing friction and flywheel [N m]
     main_bearing_force: Array  # (2,) + shape, vector sum of the station loads [N]
     main_bearing_friction_power: Array  # [W]
+    total_friction_power: Array | None = None
+
+    def __post_init__(self):
+        if callable(self.stations):
+            self._build = self.stations
+            del self.stations  # the class attribute below builds it on first access
+
+    def __getattr__(self, name):
+        if name == "stations" and "_build" in self.__dict__:
+            self.stations = list(self.__dict__.pop("_build")())
+            return self.stations
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     @property
     def power(self) -> Array:
@@ -86,6 +105,8 @@ class DriveResponse:
     @property
     def friction_power(self) -> Array:
         """All friction losses [W]."""
+        if self.total_friction_power is not None:
+            return self.total_friction_power
         return self.main_bearing_friction_power + sum(s.friction_power for s in self.stations)
 
     @property
@@ -364,7 +385,9 @@ class PressModel:
         Gauss nodes and integrated exactly, at ``n_fine`` points per panel.
         """
         leg = np.polynomial.legendre
-        x, t, M, Vinv, dcoef, icoef = _legendre_tables(n_gauss, n_fine)
+        from .kernels import legendre_stationary
+
+        x, t, M, Vinv, _, icoef = _legendre_tables(n_gauss, n_fine)
         shape = dT.shape[:-1] + (-1, n_gauss)
         vals = dT.reshape(shape)
         th = nodes.reshape(shape)
@@ -391,13 +414,9 @@ class PressModel:
         def refine(p_idx, f_idx):
             """Newton on the interpolant of panel ``p_idx`` from its fine point ``f_idx``."""
             c = np.take_along_axis(coef, p_idx[..., None, None], axis=-2)[..., 0, :]
-            cr = np.real(c)
-            tt = np.asarray(t[f_idx])
-            for _ in range(6):
-                d1 = np.einsum("...k,...k->...", lv(tt, n_gauss - 1), cr)
-                d2 = np.einsum("...k,...k->...", lv(tt, n_gauss - 2), cr @ dcoef.T)
-                tt = np.clip(tt - np.where(d2 != 0, d1 / np.where(d2 != 0, d2, 1.0), 0.0),
-                             -1.0, 1.0)
+            cr = np.ascontiguousarray(np.real(c)).reshape(-1, n_gauss)
+            tt = legendre_stationary(cr, np.asarray(t[f_idx], float).reshape(-1), 6)
+            tt = tt.reshape(p_idx.shape)
             hp = np.take_along_axis(half, p_idx[..., None], -1)[..., 0]
             st = np.take_along_axis(start, p_idx[..., None], -1)[..., 0]
             return st + hp * np.einsum("...k,...k->...", lv(tt, n_gauss), c @ icoef.T)
@@ -650,36 +669,28 @@ class Press(PressModel):
 
         ``psi_dot`` defaults to the constant speed ``omega``.
         """
+        forces = self._forces(theta, psi_dot, psi_ddot)
+        n = len(self.stations)
+        return DriveResponse(
+            theta=forces.theta,
+            omega=np.asarray(self.omega),
+            stations=lambda: [forces.station(k) for k in range(n)],
+            torque=forces.torque,
+            main_bearing_force=forces.main_bearing_force,
+            main_bearing_friction_power=forces.main_bearing_friction_power,
+            total_friction_power=forces.friction_power,
+        )
+
+    def _forces(self, theta, psi_dot=None, psi_ddot=0.0) -> DriveForces:
+        """The compiled inverse dynamics of every station (:func:`drive_forces`)."""
         theta = np.atleast_1d(theta)
         omega = np.asarray(self.omega)
         wd = omega[..., None] if psi_dot is None else np.asarray(psi_dot)
         if np.any(np.real(wd) <= 0):
             raise ModelError("the crank speed psi_dot must stay > 0 rad/s")
-        stations = []
-        for st in self.stations:
-            off = np.asarray(self.station_offset(st))[..., None]
-            stations.append(
-                station_dynamics(
-                    self.geometry, self.masses, self.friction, st.load, theta + off, wd, psi_ddot
-                )
-            )
-        R_O = sum(s.main_bearing_force for s in stations)
-        load = norm2(*R_O)
-        fr = self.friction
-        t_fric = fr.main_bearing * fr.main_bearing_radius * load * sign(wd)
-        torque = sum(s.torque for s in stations) + t_fric + self.masses.flywheel * np.asarray(
-            psi_ddot
-        )
-        return DriveResponse(
-            theta=np.broadcast_to(theta, torque.shape),
-            omega=omega,
-            stations=stations,
-            torque=torque,
-            main_bearing_force=R_O,
-            main_bearing_friction_power=fr.main_bearing * fr.main_bearing_radius * load * np.sqrt(
-                wd * wd
-            ),
-        )
+        return drive_forces(self.geometry, self.masses, self.friction,
+                            [(st.index, st.load) for st in self.stations], self.phi,
+                            theta, wd, psi_ddot)
 
     def skeleton(self, theta) -> dict:
         """The drive drawn at station-0 angles ``theta`` (one scalar design) [m].
@@ -704,23 +715,30 @@ class Press(PressModel):
                 1.5 * np.pi - cs.psi_tdc]
 
     def _kink_signals(self, theta) -> list[Array]:
-        resp = self.response(theta)
-        out = [resp.torque]
+        forces = self._forces(theta)
+        out = [forces.torque]
         if self.friction.guide > 0:
-            out += [s.guide_force for s in resp.stations]
+            out += list(-forces.field("Bx"))
         return out
 
-    def _stroke_start(self, target, up: bool) -> Array:
-        """Bisection on the real geometry (``s`` is monotonic on each stroke half)."""
-        cs = self.geometry
-        real_cs = CrankSlider(np.real(cs.r), np.real(cs.l), np.real(cs.e))
-        bdc = np.real(cs.theta_bdc)[..., None] + np.zeros(np.shape(target))
-        lo, hi = (bdc, bdc * 0 + TWO_PI) if up else (bdc * 0, bdc)
-        for _ in range(40):  # s rises on [0, theta_bdc] and falls on [theta_bdc, 2 pi]
-            mid = 0.5 * (lo + hi)
-            below = real_cs.geometry(mid, order=0)[1][0] < np.real(target)
-            if up:
-                below = ~below
-            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
-        return 0.5 * (lo + hi)
+    #: the start below is the root itself: one step carries the complex step, one polishes
+    STROKE_NEWTON_STEPS = 2
 
+    def _stroke_start(self, target, up: bool) -> Array:
+        """The crank angle where ``s = target``, in closed form on the real geometry.
+
+        ``X = r cos psi + sqrt(l^2 - (r sin psi - e)^2) = X_t`` squared is
+        ``A sin psi + B cos psi = C`` with ``A = 2 r e``, ``B = 2 r X_t`` and
+        ``C = r^2 + e^2 + X_t^2 - l^2``, so ``psi = atan2(A, B) +- acos(C / hypot(A, B))``.
+        ``X`` falls monotonically on the down-stroke and rises on the up-stroke, so each
+        has one root of ``X = X_t``; the squared equation has two per turn, hence no
+        spurious one: ``+`` is the down-stroke, ``-`` the up-stroke.
+        """
+        cs = self.geometry
+        r, l, e = (np.real(x)[..., None] for x in (cs.r, cs.l, cs.e))
+        x_t = np.real(cs.x_tdc)[..., None] - np.asarray(target)
+        A, B = 2.0 * r * e, 2.0 * r * x_t
+        C = r * r + e * e + x_t * x_t - l * l
+        half = np.arccos(np.clip(C / np.hypot(A, B), -1.0, 1.0))
+        psi = np.arctan2(A, B) + (TWO_PI - half if up else half)
+        return psi - np.real(cs.psi_tdc)[..., None]
