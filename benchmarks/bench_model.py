@@ -66,12 +66,12 @@ cplx = prob.press(X)
 E = press.energy()
 x1 = x0 + 2e-2 * prob.space.scale * np.array([1, -1, 1, -1, 1][: x0.size])
 out = {
-    "cycle_work": best(lambda: press.cycle_work()),
+    "cycle_work": best(lambda: press.cycle_work()[0].flywheel_energy),
     "cycle_nodes": best(lambda: press.cycle_nodes()),
     "response 360": best(lambda: press.response(th)),
     "objective + gradient": best(lambda: (lambda x: (prob.objective(x),
                                                      prob.objective_gradient(x)))(fresh())),
-    "cycle_work, complex batch": best(lambda: cplx.cycle_work()),
+    "cycle_work, complex batch": best(lambda: cplx.cycle_work()[0].flywheel_energy),
     "values": {
         **{f: float(getattr(E, f)) for f in ("input_work", "motor_work", "process_work",
                                             "friction_work", "flywheel_energy")},

@@ -34,6 +34,7 @@ Equations (rod: mass ``m_r``, centre ``G`` at ``c_r`` from A, centroidal inertia
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -237,9 +238,8 @@ def station_dynamics(
     -------
     StationDynamics
     """
-    forces = drive_forces(cs, masses, friction, [(0, load)], 0.0, theta, psi_dot, psi_ddot,
-                          gravity)
-    return forces.station(0)
+    drive = CompiledDrive(cs, masses, friction, [(0, load)], 0.0, gravity)
+    return drive.forces(theta, psi_dot, psi_ddot).station(0)
 
 
 @dataclass
@@ -254,14 +254,27 @@ class DriveForces:
 
     cs: CrankSlider
     masses: Masses
-    theta: Array  # station-0 angles, broadcast to ``shape``
-    psi_dot: Array
-    psi_ddot: Array
+    shape: tuple
+    angles: Array  # station-0 angles, broadcast against ``shape``
+    speed: Array
+    acceleration: Array
     offsets: list  # each station's lead over station 0 [rad]
     station_fields: Array
     shaft_fields: Array
     iterations: Array
     gravity: float
+
+    @property
+    def theta(self) -> Array:
+        return np.broadcast_to(self.angles, self.shape)
+
+    @property
+    def psi_dot(self) -> Array:
+        return np.broadcast_to(self.speed, self.shape)
+
+    @property
+    def psi_ddot(self) -> Array:
+        return np.broadcast_to(self.acceleration, self.shape)
 
     def field(self, name: str) -> Array:
         """One per-station field, shape ``(n_stations,) + shape``."""
@@ -365,54 +378,103 @@ def _load_table(loads) -> tuple[Array, Array, Array]:
     return knots, coef, count
 
 
-def drive_forces(cs: CrankSlider, masses: Masses, friction: Friction, stations, phi, theta,
-                 psi_dot, psi_ddot=0.0, gravity: float = G) -> DriveForces:
-    """Inverse dynamics of crank–slider stations on one shaft, by the compiled kernel.
+class CompiledDrive:
+    """Crank–slider stations on one shaft, packed for the compiled kernel once.
 
     ``stations``: ``(index, load)`` pairs (station ``k`` leads station 0 by
-    ``index * phi``); ``theta``: station-0 crank angles from TDC [rad], last axis the
-    angle axis; ``psi_dot`` (> 0), ``psi_ddot``: crank speed and acceleration
-    broadcast against ``batch + (n,)``. Complex designs (the complex step) are exact.
+    ``index * phi``). The per-design constants (geometry, link masses and inertias)
+    and the stations' load tables are arrays made here, so that each call of
+    :meth:`forces` only lays out its angles. Complex designs (the complex step) are
+    exact.
     """
-    from .kernels import N_SHAFT_FIELDS, N_STATION_FIELDS
-    from .kernels import drive_forces as kernel
 
-    theta = np.atleast_1d(_check_finite("crank angle theta", theta))
-    wd = _check_finite("crank speed psi_dot", psi_dot)
-    wdd = _check_finite("crank acceleration psi_ddot", psi_ddot)
-    r, l = cs.r, cs.l
-    phi = np.asarray(phi)
-    batch = np.broadcast_shapes(cs.batch_shape, phi.shape)
-    shape = np.broadcast_shapes(batch + (1,), theta.shape, np.shape(wd), np.shape(wdd))
-    m_c, m_r = masses.crank_mass(r), masses.rod_mass(l)
-    design = [r, l, cs.e, cs.psi_tdc, cs.x_bdc, phi, m_c, m_r, masses.crank_com * r,
-              m_c * (masses.crank_gyration * r) ** 2, m_r * (masses.rod_gyration * l) ** 2]
-    fr = friction
-    par = np.array([masses.slide, masses.rod_com, fr.crank_pin, fr.crank_pin_radius,
-                    fr.wrist_pin, fr.wrist_pin_radius, fr.guide, fr.main_bearing,
-                    fr.main_bearing_radius, masses.flywheel, gravity])
-    dtype = np.result_type(*design, par, theta, wd, wdd, float)
-    nb = int(np.prod(shape[:-1], dtype=np.int64))
-    des = np.empty((nb, len(design)), dtype=dtype)
-    for i, d in enumerate(design):
-        des[:, i] = np.broadcast_to(d, shape[:-1]).reshape(-1)
-    flat = [np.ascontiguousarray(np.broadcast_to(a, shape).reshape(nb, shape[-1]),
-                                 dtype=dtype) for a in (theta, wd, wdd)]
-    index = np.array([float(k) for k, _ in stations])
-    knots, coef, count = _load_table(tuple(ld for _, ld in stations))
-    out = np.empty((N_STATION_FIELDS, len(stations), nb, shape[-1]), dtype=dtype)
-    shaft = np.empty((N_SHAFT_FIELDS, nb, shape[-1]), dtype=dtype)
-    iterations = kernel(*flat, des, par.astype(dtype), index, knots, coef, count,
-                        FRICTION_TOL, FRICTION_MAX_ITER, out, shaft)
-    if np.any(iterations > FRICTION_MAX_ITER):
-        raise ConvergenceError(
-            f"friction iteration did not converge in {FRICTION_MAX_ITER} steps; friction "
-            f"coefficients x pin radii are too large for this linkage"
-        )
-    return DriveForces(
-        cs=cs, masses=masses, theta=np.broadcast_to(theta, shape),
-        psi_dot=np.broadcast_to(wd, shape), psi_ddot=np.broadcast_to(wdd, shape),
-        offsets=[k * phi for k, _ in stations],
-        station_fields=out.reshape((N_STATION_FIELDS, len(stations)) + shape),
-        shaft_fields=shaft.reshape((N_SHAFT_FIELDS,) + shape),
-        iterations=iterations, gravity=gravity)
+    def __init__(self, cs: CrankSlider, masses: Masses, friction: Friction, stations, phi,
+                 gravity: float = G):
+        r, l = cs.r, cs.l
+        self.cs, self.masses, self.gravity = cs, masses, gravity
+        self.phi = np.asarray(phi)
+        self.batch = np.broadcast_shapes(cs.batch_shape, self.phi.shape)
+        m_c, m_r = masses.crank_mass(r), masses.rod_mass(l)
+        design = [r, l, cs.e, cs.psi_tdc, cs.x_bdc, self.phi, m_c, m_r, masses.crank_com * r,
+                  m_c * (masses.crank_gyration * r) ** 2, m_r * (masses.rod_gyration * l) ** 2]
+        fr = friction
+        par = np.array([masses.slide, masses.rod_com, fr.crank_pin, fr.crank_pin_radius,
+                        fr.wrist_pin, fr.wrist_pin_radius, fr.guide, fr.main_bearing,
+                        fr.main_bearing_radius, masses.flywheel, gravity])
+        self.dtype = np.result_type(*design, par, float)
+        self.design = np.stack([np.broadcast_to(d, self.batch) for d in design],
+                               axis=-1).astype(self.dtype)
+        self.par = par.astype(self.dtype)
+        self.index = np.array([float(k) for k, _ in stations])
+        self.offsets = [k * self.phi for k, _ in stations]
+        self.loads = _load_table(tuple(ld for _, ld in stations))
+
+    def forces(self, theta, psi_dot, psi_ddot=0.0) -> DriveForces:
+        """Inverse dynamics at station-0 crank angles ``theta`` from TDC [rad] (last axis
+        the angle axis), crank speed ``psi_dot`` (> 0) and acceleration ``psi_ddot``,
+        broadcast against ``batch + (n,)``."""
+        theta = np.atleast_1d(_check_finite("crank angle theta", theta))
+        wd = _check_finite("crank speed psi_dot", psi_dot)
+        wdd = _check_finite("crank acceleration psi_ddot", psi_ddot)
+        shape = np.broadcast_shapes(self.batch + (1,), theta.shape, wd.shape, wdd.shape)
+        out, shaft, iterations = self.run(theta, wd, wdd, shape)
+        return DriveForces(
+            cs=self.cs, masses=self.masses, shape=shape, angles=theta, speed=wd,
+            acceleration=wdd, offsets=self.offsets, station_fields=out, shaft_fields=shaft,
+            iterations=iterations, gravity=self.gravity)
+
+    def run(self, theta, wd, wdd, shape) -> tuple[Array, Array, Array]:
+        """The kernel's station fields, shaft fields (shapes ``(k, n_stations) + shape``,
+        ``(k,) + shape``) and friction iterations, for finite arrays ``theta``, ``wd``
+        and ``wdd`` that broadcast to ``shape``."""
+        from .kernels import N_SHAFT_FIELDS, N_STATION_FIELDS
+        from .kernels import drive_forces as kernel
+
+        dtype = np.result_type(self.dtype, theta, wd, wdd)
+        nb, n = math.prod(shape[:-1]), shape[-1]
+        if shape[:-1] == self.batch and dtype == self.dtype:
+            des, par = self.design.reshape(nb, -1), self.par
+        else:
+            des = np.array(np.broadcast_to(self.design, shape[:-1] + self.design.shape[-1:])
+                           .reshape(nb, -1), dtype=dtype)
+            par = self.par.astype(dtype)
+
+        def flat(a):  # writable copies: numba compiles readonly arrays as a type of their own
+            k = n if np.shape(a)[-1:] == (n,) else 1
+            return np.array(np.broadcast_to(a, shape[:-1] + (k,)).reshape(nb, k), dtype=dtype)
+
+        ns = self.index.size
+        out = np.empty((N_STATION_FIELDS, ns, nb, n), dtype=dtype)
+        shaft = np.empty((N_SHAFT_FIELDS, nb, n), dtype=dtype)
+        iterations = kernel(flat(theta), flat(wd), flat(wdd), des, par, self.index, *self.loads,
+                            FRICTION_TOL, FRICTION_MAX_ITER, out, shaft)
+        if iterations.max() > FRICTION_MAX_ITER:
+            raise ConvergenceError(
+                f"friction iteration did not converge in {FRICTION_MAX_ITER} steps; friction "
+                f"coefficients x pin radii are too large for this linkage"
+            )
+        return (out.reshape((N_STATION_FIELDS, ns) + shape),
+                shaft.reshape((N_SHAFT_FIELDS,) + shape), iterations)
+
+    def kink_roots(self, lo, hi, which, omega, root_tol: float, iters: int) -> Array:
+        """Zeros of the kink signals (0: shaft torque, ``k + 1``: station ``k``'s guide
+        force) in the brackets ``[lo, hi]`` (``batch + (m,)``) at constant speed ``omega``
+        (``batch``), by the compiled Illinois method (:func:`pressopt.kernels.kink_roots`).
+        Real designs only."""
+        from .kernels import kink_roots
+
+        shape = lo.shape
+        nb = math.prod(shape[:-1])
+        flat = [np.array(np.broadcast_to(a, shape).reshape(nb, -1), dtype=t)
+                for a, t in ((lo, float), (hi, float), (which, np.int64))]
+        des = np.array(np.broadcast_to(self.design, shape[:-1] + self.design.shape[-1:])
+                       .reshape(nb, -1), dtype=float)
+        wd = np.array(np.broadcast_to(np.real(omega), shape[:-1]).reshape(nb), dtype=float)
+        roots, worst = kink_roots(*flat, wd, des, np.real(self.par), self.index, *self.loads,
+                                  FRICTION_TOL, FRICTION_MAX_ITER, root_tol, iters)
+        if worst > FRICTION_MAX_ITER:
+            raise ConvergenceError(
+                f"friction iteration did not converge in {FRICTION_MAX_ITER} steps; friction "
+                f"coefficients x pin radii are too large for this linkage"
+            )
+        return roots.reshape(shape)

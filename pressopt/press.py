@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .derivatives import DESIGN_VARIABLES
-from .dynamics import DriveForces, Friction, Masses, StationDynamics, drive_forces, norm2
+from .dynamics import CompiledDrive, DriveForces, Friction, Masses, StationDynamics, norm2
 from .errors import ModelError
 from .loads import ProcessLoad
 from .mechanism.crank_slider import CrankSlider, _check_finite
@@ -36,6 +36,13 @@ __all__ = ["Press", "PressModel", "Station", "DriveResponse", "CycleEnergy"]
 TWO_PI = 2.0 * np.pi
 N_GAUSS = 20  # Gauss-Legendre nodes per panel
 ROOT_TOL = 1e-12  # kink angles [rad]: a kink misplaced by d costs O(d^2) in a cycle integral
+ROOT_ITERS = 60  # Illinois steps at most
+
+
+@lru_cache(maxsize=8)
+def _gauss(n_gauss: int) -> tuple[Array, Array]:
+    """Gauss–Legendre nodes and weights on [-1, 1] (cached)."""
+    return np.polynomial.legendre.leggauss(n_gauss)
 
 
 @lru_cache(maxsize=8)
@@ -124,14 +131,25 @@ class DriveResponse:
 
 @dataclass
 class CycleEnergy:
-    """Energy per cycle at constant crank speed [J] (arrays of the batch shape)."""
+    """Energy per cycle at constant crank speed [J] (arrays of the batch shape).
+
+    ``flywheel_energy`` may be given as a callable: it is then computed on first use
+    (the SCP form takes the flywheel energy from :class:`CycleWork` instead).
+    """
 
     input_work: Array  # cycle integral of T dpsi
     motor_work: Array  # integral of max(T, 0) dpsi: a motor that cannot regenerate
     process_work: Array  # the loads' work, exact from the profiles
     friction_work: Array
-    flywheel_energy: Array  # peak-to-peak of the cumulative integral of (T - T_mean) dpsi
+    flywheel_energy: Array | Callable[[], Array]  # peak-to-peak of int (T - T_mean) dpsi
     mean_torque: Array
+
+    def __getattribute__(self, name):
+        value = object.__getattribute__(self, name)
+        if name == "flywheel_energy" and callable(value):
+            value = value()
+            object.__setattr__(self, name, value)
+        return value
 
     @property
     def efficiency(self) -> Array:
@@ -178,16 +196,17 @@ class PressModel:
         drive's own kinks (:meth:`_local_breakpoints`, at each station's angles)
         and the knots of each station's load profile.
         """
+        H = np.real(self.stroke).min()
+        knots = [[h for h in st.load.knots if 0.0 < h < H] if st.load is not None else []
+                 for st in self.stations]
+        heights = sorted({h for ks in knots for h in ks})
+        # every knot of every profile in one vectorised root solve
+        ang = self.downstroke_angle(np.array(heights)) if heights else None
+        local = list(self._local_breakpoints())
         pts = []
-        for st in self.stations:
+        for st, ks in zip(self.stations, knots, strict=True):
             off = self.station_offset(st)
-            local = list(self._local_breakpoints())
-            if st.load is not None:
-                hs = [h for h in st.load.knots if 0.0 < h < np.real(self.stroke).min()]
-                if hs:  # all knots of the profile in one vectorised root solve
-                    ang = self.downstroke_angle(np.array(hs))
-                    local += [ang[..., i] for i in range(len(hs))]
-            for b in local:
+            for b in local + [ang[..., heights.index(h)] for h in ks]:
                 x = b - off
                 pts.append(x - TWO_PI * np.floor(np.real(x) / TWO_PI))
         shape = self.batch_shape
@@ -256,7 +275,7 @@ class PressModel:
         bp = np.take_along_axis(bp, order, axis=-1)
         ends = np.concatenate([bp, bp[..., :1] + TWO_PI], axis=-1)
         a, b = ends[..., :-1], ends[..., 1:]
-        x, wts = np.polynomial.legendre.leggauss(n_gauss)
+        x, wts = _gauss(n_gauss)
         half = 0.5 * (b - a)
         nodes = (a + half)[..., None] + half[..., None] * x
         weights = half[..., None] * wts
@@ -306,14 +325,26 @@ class PressModel:
             s = np.stack([np.broadcast_to(g, x.shape) for g in model._kink_signals(x)])
             return np.take_along_axis(s, which[None], 0)[0]
 
-        return self._refine_roots(lambda x: pick(real, x), lambda x: pick(self, x), lo, hi)
+        root = real._bracket_roots(lambda x: pick(real, x), lo, hi, which)
+        if not np.issubdtype(self.dtype, np.complexfloating):
+            return root
+        # one Newton step in the design's (complex) dtype from the exact real root:
+        # Im(root) = -h (dg/dp) / (dg/dtheta), the implicit derivative of the root,
+        # with dg/dtheta by the complex step in the angle on the real design
+        h = 1e-30
+        empty = lo == hi
+        slope = np.imag(np.broadcast_to(pick(real, root + 1j * h), root.shape)) / h
+        g = np.broadcast_to(pick(self, root.astype(complex)), root.shape)
+        return root - np.where(empty | (slope == 0), 0.0, g / np.where(slope == 0, 1.0, slope))
 
-    def _refine_roots(self, sig, csig, lo, hi, iters: int = 60):
+    def _bracket_roots(self, sig, lo, hi, which, iters: int = ROOT_ITERS) -> Array:
         """Roots of ``sig`` inside the brackets ``[lo, hi]`` by the Illinois method.
 
         Regula falsi with the Illinois modification (Dowell & Jarratt 1971, BIT 11)
         converges superlinearly also where the signal kinks at its own zero (the
         guide force, whose friction reverses there), where Newton's method stalls.
+        ``which`` names each bracket's kink signal (for models that evaluate the
+        signals one by one). Vectorised over the brackets; real designs.
         """
         empty = lo == hi
         flo = np.broadcast_to(sig(lo), lo.shape).copy()
@@ -337,16 +368,7 @@ class PressModel:
             side = np.where(left, 1.0, -1.0)
             zero = fx == 0
             lo, hi = np.where(zero, x, lo), np.where(zero, x, hi)
-        root = x
-        if not np.issubdtype(self.dtype, np.complexfloating):
-            return root
-        # one Newton step in the design's (complex) dtype from the exact real root:
-        # Im(root) = -h (dg/dp) / (dg/dtheta), the implicit derivative of the root,
-        # with dg/dtheta by the complex step in the angle on the real design
-        h = 1e-30
-        slope = np.imag(np.broadcast_to(sig(root + 1j * h), root.shape)) / h
-        g = np.broadcast_to(csig(root.astype(complex)), root.shape)
-        return root - np.where(empty | (slope == 0), 0.0, g / np.where(slope == 0, 1.0, slope))
+        return x
 
     def energy(self, n_gauss: int = N_GAUSS) -> CycleEnergy:
         """Energy per cycle at constant crank speed (see :class:`CycleEnergy`)."""
@@ -367,13 +389,12 @@ class PressModel:
         ) + 0.0 * input_work
         mean_torque = input_work / TWO_PI
         dT = T - mean_torque[..., None]
-        flywheel = self._flywheel_energy(nodes, dT, n_gauss)
         return CycleEnergy(
             input_work=input_work,
             motor_work=motor_work,
             process_work=process_work,
             friction_work=friction_work,
-            flywheel_energy=flywheel,
+            flywheel_energy=lambda: self._flywheel_energy(nodes, dT, n_gauss),
             mean_torque=mean_torque,
         ), CycleWork.from_nodes(nodes, dT, n_gauss)
 
@@ -681,16 +702,18 @@ class Press(PressModel):
             total_friction_power=forces.friction_power,
         )
 
+    @cached_property
+    def _compiled(self) -> CompiledDrive:
+        return CompiledDrive(self.geometry, self.masses, self.friction,
+                             [(st.index, st.load) for st in self.stations], self.phi)
+
     def _forces(self, theta, psi_dot=None, psi_ddot=0.0) -> DriveForces:
-        """The compiled inverse dynamics of every station (:func:`drive_forces`)."""
+        """The compiled inverse dynamics of every station (:class:`CompiledDrive`)."""
         theta = np.atleast_1d(theta)
-        omega = np.asarray(self.omega)
-        wd = omega[..., None] if psi_dot is None else np.asarray(psi_dot)
-        if np.any(np.real(wd) <= 0):
+        wd = np.asarray(self.omega)[..., None] if psi_dot is None else np.asarray(psi_dot)
+        if np.real(wd).min() <= 0:
             raise ModelError("the crank speed psi_dot must stay > 0 rad/s")
-        return drive_forces(self.geometry, self.masses, self.friction,
-                            [(st.index, st.load) for st in self.stations], self.phi,
-                            theta, wd, psi_ddot)
+        return self._compiled.forces(theta, wd, psi_ddot)
 
     def skeleton(self, theta) -> dict:
         """The drive drawn at station-0 angles ``theta`` (one scalar design) [m].
@@ -714,12 +737,19 @@ class Press(PressModel):
         return [0.0 * cs.psi_tdc, cs.theta_bdc, np.pi / 2 - cs.psi_tdc,
                 1.5 * np.pi - cs.psi_tdc]
 
+    def _bracket_roots(self, sig, lo, hi, which, iters: int = ROOT_ITERS) -> Array:
+        """The Illinois method of :meth:`PressModel._bracket_roots`, bracket by bracket in
+        the compiled kernel (each bracket stops on its own)."""
+        return self._compiled.kink_roots(lo, hi, which, self.omega, ROOT_TOL, iters)
+
     def _kink_signals(self, theta) -> list[Array]:
-        forces = self._forces(theta)
-        out = [forces.torque]
+        shape = np.broadcast_shapes(self.batch_shape + (1,), np.shape(theta))
+        out, shaft, _ = self._compiled.run(theta, np.asarray(self.omega)[..., None], 0.0,
+                                           shape)
+        sigs = [shaft[0]]
         if self.friction.guide > 0:
-            out += list(-forces.field("Bx"))
-        return out
+            sigs += list(-out[3])  # the guide force N = -Bx of each station
+        return sigs
 
     #: the start below is the root itself: one step carries the complex step, one polishes
     STROKE_NEWTON_STEPS = 2
