@@ -14,7 +14,8 @@ Imported lazily (the first inverse dynamics of a crank–slider press) so that
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import overload
 
 __all__ = ["drive_forces", "kink_roots", "legendre_stationary", "N_STATION_FIELDS", "N_SHAFT_FIELDS", "STATION_FIELDS",
            "SHAFT_FIELDS"]
@@ -28,7 +29,7 @@ N_STATION_FIELDS = len(STATION_FIELDS)
 N_SHAFT_FIELDS = len(SHAFT_FIELDS)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _sign(x):
     """Sign of the real part (the complex step never flips a sign)."""
     v = x.real
@@ -39,7 +40,79 @@ def _sign(x):
     return 0.0
 
 
-@njit(cache=True)
+# ----- complex-step arithmetic ---------------------------------------------------------
+# A complex step perturbs by i h with h = 1e-30, so the imaginary parts are tangents: for
+# z = x + i y with |y| << |x| (and |y| < 1e-8 for sin and cos), f(z) = f(x) + i y f'(x)
+# to rounding, the O(y^2) terms being far below it. These primitives compute that form
+# (one real function and a product) instead of the general complex function; any other
+# argument takes the general one. Real arguments are untouched.
+
+
+def _sqrt(z):
+    return np.sqrt(z)
+
+
+def _sin(z):
+    return np.sin(z)
+
+
+def _cos(z):
+    return np.cos(z)
+
+
+def _inv(z):
+    return 1.0 / z
+
+
+@overload(_sqrt)
+def _sqrt_impl(z):
+    if isinstance(z, types.Complex):
+        def impl(z):
+            x, y = z.real, z.imag
+            if x > 0.0 and abs(y) < 1e-8 * x:
+                r = np.sqrt(x)
+                return complex(r, 0.5 * y / r)
+            return np.sqrt(z)
+        return impl
+    return lambda z: np.sqrt(z)
+
+
+@overload(_sin)
+def _sin_impl(z):
+    if isinstance(z, types.Complex):
+        def impl(z):
+            if abs(z.imag) < 1e-8:
+                return complex(np.sin(z.real), z.imag * np.cos(z.real))
+            return np.sin(z)
+        return impl
+    return lambda z: np.sin(z)
+
+
+@overload(_cos)
+def _cos_impl(z):
+    if isinstance(z, types.Complex):
+        def impl(z):
+            if abs(z.imag) < 1e-8:
+                return complex(np.cos(z.real), -z.imag * np.sin(z.real))
+            return np.cos(z)
+        return impl
+    return lambda z: np.cos(z)
+
+
+@overload(_inv)
+def _inv_impl(z):
+    if isinstance(z, types.Complex):
+        def impl(z):
+            x, y = z.real, z.imag
+            if x != 0.0 and abs(y) < 1e-8 * abs(x):
+                r = 1.0 / x
+                return complex(r, -y * r * r)
+            return 1.0 / z
+        return impl
+    return lambda z: 1.0 / z
+
+
+@njit(cache=True, error_model="numpy")
 def _load_force(h, knots, coef, n_knots):
     """A PCHIP load profile at height ``h``, as :meth:`ProcessLoad._eval` (``nu = 0``)."""
     hr = h.real
@@ -56,7 +129,81 @@ def _load_force(h, knots, coef, n_knots):
     return 0.0 * val
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _fixed_point(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter):
+    """The friction magnitudes ``(|R_A|, |R_B|)`` of one point by the fixed point
+    ``(a, b) = (|R_A(q)|, |R_B(q)|)``, ``q = Bx0 + ca a + cb b`` (see :func:`_station`),
+    from the frictionless reactions; and the number of iterations (``max_iter + 1``: it
+    did not converge). It ends once the change is below ``tol`` times the sum of the
+    reaction components' magnitudes, the scale of their rounding."""
+    Bx, By = Bx0, By0
+    Rx, Ry = Bx + kx, By + ky
+    a_ = np.sqrt(Rx * Rx + Ry * Ry)
+    b_ = np.sqrt(Bx * Bx + By * By)
+    it = 0
+    while True:
+        it += 1
+        q = Bx0 + ca * a_ + cb * b_
+        sig = _sign(q)
+        Bx = q * (inv_p if sig > 0 else inv_m)
+        By = By0 + dn * (sig * Bx)
+        Rx, Ry = Bx + kx, By + ky
+        nA = np.sqrt(Rx * Rx + Ry * Ry)
+        nB = np.sqrt(Bx * Bx + By * By)
+        change = max(abs(nA - a_), abs(nB - b_))
+        a_, b_ = nA, nB
+        if change <= tol * (abs(Rx) + abs(Ry) + abs(Bx) + abs(By)) or it > max_iter:
+            return a_, b_, it
+
+
+def _friction_magnitudes(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter):
+    return _fixed_point(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter)
+
+
+@overload(_friction_magnitudes)
+def _friction_magnitudes_impl(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter):
+    """Real points: the fixed point. Complex steps: the fixed point of the real parts,
+    then the tangent (imaginary parts) ``t = g + J t`` in closed form, ``J`` the
+    Jacobian of the map at the real fixed point and ``i g`` the imaginary part of the
+    map there: implicit differentiation, equal to rounding to iterating in complex
+    arithmetic (which converges to the same tangent at the same linear rate)."""
+    if not isinstance(Bx0, types.Complex):
+        def real(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter):
+            return _fixed_point(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter)
+        return real
+
+    def impl(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter):
+        a, b, it = _fixed_point(Bx0.real, By0.real, kx.real, ky.real, ca.real, cb.real,
+                                inv_p.real, inv_m.real, dn.real, tol, max_iter)
+        # the map at (a, b) in complex arithmetic (its imaginary part is g) ...
+        q = Bx0 + ca * a + cb * b
+        sig = _sign(q)
+        inv = inv_p if sig > 0 else inv_m
+        Bx = q * inv
+        By = By0 + dn * (sig * Bx)
+        Rx, Ry = Bx + kx, By + ky
+        nA = _sqrt(Rx * Rx + Ry * Ry)
+        nB = _sqrt(Bx * Bx + By * By)
+        # ... and its Jacobian in (a, b) on the real parts
+        bxa, bxb = (ca * inv).real, (cb * inv).real  # dBx/da, dBx/db (= dRx/d.)
+        bya, byb = (dn * sig).real * bxa, (dn * sig).real * bxb  # dBy/d. (= dRy/d.)
+        rxr, ryr, bxr, byr = Rx.real, Ry.real, Bx.real, By.real
+        nar, nbr = nA.real, nB.real
+        ia = 1.0 / nar if nar != 0.0 else 0.0
+        ib = 1.0 / nbr if nbr != 0.0 else 0.0
+        j11, j12 = (rxr * bxa + ryr * bya) * ia, (rxr * bxb + ryr * byb) * ia
+        j21, j22 = (bxr * bxa + byr * bya) * ib, (bxr * bxb + byr * byb) * ib
+        # (I - J) t = g
+        m11, m12, m21, m22 = 1.0 - j11, -j12, -j21, 1.0 - j22
+        det = m11 * m22 - m12 * m21
+        ga, gb = nA.imag, nB.imag
+        ta = (m22 * ga - m12 * gb) / det
+        tb = (m11 * gb - m21 * ga) / det
+        return complex(a, ta), complex(b, tb), it
+    return impl
+
+
+@njit(cache=True, error_model="numpy")
 def _station(design, par, psi, w_d, w_dd, knots, coef, n_knots, tol, max_iter):
     """One station at crank angle ``psi`` from the upward vertical: the fields of
     :data:`STATION_FIELDS` and the number of friction iterations (``max_iter + 1``: not
@@ -71,17 +218,17 @@ def _station(design, par, psi, w_d, w_dd, knots, coef, n_knots, tol, max_iter):
     m_s, f_r = par[0], par[1]
     mu_A, rho_A, mu_B, rho_B, mu_g = par[2], par[3], par[4], par[5], par[6]
     g = par[10]
-    sp, cp = np.sin(psi), np.cos(psi)
+    sp, cp = _sin(psi), _cos(psi)
     # pin_height_derivatives(order=2) and CrankSlider.rod_angle, term by term
     rs, rc = r * sp, r * cp
     u = rs - e
-    w0 = np.sqrt(l * l - u * u)
-    inv_w = 1.0 / w0
+    w0 = _sqrt(l * l - u * u)
+    inv_w = _inv(w0)
     w1 = -(u * rc) * inv_w
     w2 = (-(u * -rs) - rc * rc - w1 * w1) * inv_w
     X, X1, X2 = w0 + rc, w1 + -rs, w2 + -rc
-    b1 = rc / w0
-    b2 = (-rs * w0 - rc * (-u * rc / w0)) / (w0 * w0)
+    b1 = rc * inv_w
+    b2 = (-rs * w0 - rc * (-u * rc * inv_w)) * (inv_w * inv_w)
     vB = X1 * w_d
     if _sign(vB) < 0:
         Fp = _load_force(X - x_bdc, knots, coef, n_knots)
@@ -101,11 +248,12 @@ def _station(design, par, psi, w_d, w_dd, knots, coef, n_knots, tol, max_iter):
     dAx, dAy = f_r * u, -f_r * w
     dBx, dBy = -(1 - f_r) * u, (1 - f_r) * w
     den = dBy - dAy
+    inv_den = _inv(den)
     s_A = _sign(-w_d - bd)
     s_B = _sign(bd)
     s_v = _sign(vB)
     By0 = m_s * (aB + g) - Fp
-    Bx0 = (J_r * bdd - dAx * (m_r * aGy + m_r * g + By0) + dAy * m_r * aGx + dBx * By0) / den
+    Bx0 = (J_r * bdd - dAx * (m_r * aGy + m_r * g + By0) + dAy * m_r * aGx + dBx * By0) * inv_den
     kx, ky = m_r * aGx, m_r * aGy + m_r * g
     Bx, By = Bx0, By0
     Rx, Ry = Bx + kx, By + ky
@@ -114,56 +262,40 @@ def _station(design, par, psi, w_d, w_dd, knots, coef, n_knots, tol, max_iter):
         # with sigma the sign of Bx, n_ = sigma Bx puts Bx in closed form, so the fixed
         # point runs on (a, b_) alone: a contraction of order mu rho / l
         dn = mu_g * s_v  # dBy / dn_
-        gam = (dBx - dAx) / den * dn  # dBx / dn_ through By
-        ca = -(mu_A * rho_A * s_A) / den
-        cb = (mu_B * rho_B * s_B) / den
-        a_ = np.sqrt(Rx * Rx + Ry * Ry)
-        b_ = np.sqrt(Bx * Bx + By * By)
-        while True:
-            it += 1
-            q = Bx0 + ca * a_ + cb * b_
-            sig = _sign(q)
-            Bx = q / (1.0 - sig * gam)
-            By = By0 + dn * (sig * Bx)
-            Rx, Ry = Bx + kx, By + ky
-            nA = np.sqrt(Rx * Rx + Ry * Ry)
-            nB = np.sqrt(Bx * Bx + By * By)
-            dA, dB = nA - a_, nB - b_
-            a_, b_ = nA, nB
-            scale = abs(Rx.real) + abs(Ry.real) + abs(Bx.real) + abs(By.real)
-            scale_im = abs(Rx.imag) + abs(Ry.imag) + abs(Bx.imag) + abs(By.imag)
-            if (max(abs(dA.real), abs(dB.real)) <= tol * scale
-                    and max(abs(dA.imag), abs(dB.imag)) <= tol * scale_im):
-                break
-            if it > max_iter:
-                break
+        gam = (dBx - dAx) * inv_den * dn  # dBx / dn_ through By
+        ca = -(mu_A * rho_A * s_A) * inv_den
+        cb = (mu_B * rho_B * s_B) * inv_den
+        inv_p, inv_m = _inv(1.0 - gam), _inv(1.0 + gam)  # 1 / (1 - sigma gam)
+        a_, b_, it = _friction_magnitudes(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol,
+                                          max_iter)
         q = Bx0 + ca * a_ + cb * b_  # the reactions of the converged magnitudes
         sig = _sign(q)
-        Bx = q / (1.0 - sig * gam)
+        Bx = q * (inv_p if sig > 0 else inv_m)
         By = By0 + dn * (sig * Bx)
         Rx, Ry = Bx + kx, By + ky
-    absA = np.sqrt(Rx * Rx + Ry * Ry)
-    absB = np.sqrt(Bx * Bx + By * By)
-    absN = np.sqrt(Bx * Bx)
-    aCx, aCy = (c_c / r) * aAx, (c_c / r) * aAy
+    absA = _sqrt(Rx * Rx + Ry * Ry)
+    absB = _sqrt(Bx * Bx + By * By)
+    absN = _sqrt(Bx * Bx)
+    c_r = c_c * _inv(r)
+    aCx, aCy = c_r * aAx, c_r * aAy
     Ox = m_c * aCx + Rx
     Oy = m_c * aCy + Ry + m_c * g
-    T = J_c * w_dd - (rs * Ry - rc * Rx) - m_c * g * (c_c / r) * rs - mu_A * rho_A * absA * s_A
-    fpow = (mu_A * rho_A * absA * np.sqrt((-w_d - bd) ** 2) + mu_B * rho_B * absB
-            * np.sqrt(bd * bd) + mu_g * absN * np.sqrt(vB * vB))
+    T = J_c * w_dd - (rs * Ry - rc * Rx) - m_c * g * c_r * rs - mu_A * rho_A * absA * s_A
+    fpow = (mu_A * rho_A * absA * _sqrt((-w_d - bd) ** 2) + mu_B * rho_B * absB
+            * _sqrt(bd * bd) + mu_g * absN * _sqrt(vB * vB))
     return (T, Rx, Ry, Bx, By, Ox, Oy, fpow, Fp, X, X1, X2, sp, cp, b1, b2), it
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _shaft(par, w_d, w_dd, T, Ox, Oy, fpow):
     """Shaft torque, main-bearing friction power (of the summed station loads)."""
     mu_O, rho_O, flywheel = par[7], par[8], par[9]
-    load = np.sqrt(Ox * Ox + Oy * Oy)
+    load = _sqrt(Ox * Ox + Oy * Oy)
     return (T + mu_O * rho_O * load * _sign(w_d) + flywheel * w_dd,
-            mu_O * rho_O * load * np.sqrt(w_d * w_d))
+            mu_O * rho_O * load * _sqrt(w_d * w_d))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def drive_forces(theta, wd, wdd, design, par, index, knots, coef, n_knots, tol, max_iter,
                  out, shaft):
     """Inverse dynamics of every station of a crank–slider press, in place.
@@ -225,7 +357,7 @@ def drive_forces(theta, wd, wdd, design, par, index, knots, coef, n_knots, tol, 
     return iterations
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _kink_signal(which, x, w_d, design, par, index, knots, coef, n_knots, tol, max_iter):
     """Signal ``which`` at station-0 angle ``x``, constant speed ``w_d``: 0 the shaft
     torque, ``k + 1`` station ``k``'s guide force ``N = -Bx``; and an iteration flag."""
@@ -248,7 +380,7 @@ def _kink_signal(which, x, w_d, design, par, index, knots, coef, n_knots, tol, m
     return _shaft(par, w_d, 0.0 * w_d, T, Ox, Oy, T)[0], worst
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def kink_roots(lo, hi, which, wd, design, par, index, knots, coef, n_knots, tol, max_iter,
                root_tol, iters):
     """Roots of the kink signals in brackets ``[lo, hi]`` (B, m) by the Illinois method.
@@ -304,7 +436,7 @@ def kink_roots(lo, hi, which, wd, design, par, index, knots, coef, n_knots, tol,
     return roots, worst
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def legendre_stationary(coef, t0, iters):
     """Newton on ``p'(t) = 0`` for Legendre series ``p`` (rows of ``coef``), from ``t0``.
 
