@@ -469,3 +469,80 @@ def legendre_stationary(coef, t0, iters):
             t = min(max(t, -1.0), 1.0)
         out[i] = t
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def _legendre_series(t, c, n):
+    """``sum_k c[k] P_k(t)`` for ``k < n`` by the three-term recurrence."""
+    p_prev, p = 1.0, t
+    val = c[0]
+    if n > 1:
+        val += c[1] * t
+    for k in range(2, n):
+        p_next = ((2 * k - 1) * t * p - (k - 1) * p_prev) / k
+        val += c[k] * p_next
+        p_prev, p = p, p_next
+    return val
+
+
+@njit(cache=True, error_model="numpy")
+def cumulative_extremes(coef, ic, half, start, t_fine, iters):
+    """Where ``E(theta)`` of :class:`pressopt.press.CycleWork` is largest and smallest.
+
+    ``coef`` (B, P, g): Legendre coefficients of ``E' = T - T_mean`` on each panel;
+    ``ic`` (B, P, g + 1): of ``E``'s antiderivative part, so that on panel ``p``
+    ``E = start[p] + half[p] sum_k ic[p, k] P_k(z)``, ``z`` in [-1, 1]. For the maximum
+    and the minimum: the best of the fine points ``t_fine`` of every panel, then Newton on
+    ``E' = 0`` from it (:func:`legendre_stationary`) on its panel and, from a panel end, on
+    the neighbouring panel too (over empty panels, where breakpoints coincide), keeping the
+    fine point when Newton does not improve on it (an extreme at a panel end, where
+    ``E'`` jumps, is no zero of ``E'``). Returns panel indices and local coordinates,
+    (B, 2) each: column 0 the maximum, column 1 the minimum.
+    """
+    nb, P, g = coef.shape
+    nf = t_fine.shape[0]
+    panel = np.zeros((nb, 2), dtype=np.int64)
+    local = np.zeros((nb, 2))
+    leg = np.zeros((nf, g + 1))  # P_k at the fine points
+    for f in range(nf):
+        leg[f, 0] = 1.0
+        leg[f, 1] = t_fine[f]
+        for k in range(2, g + 1):
+            leg[f, k] = ((2 * k - 1) * t_fine[f] * leg[f, k - 1] - (k - 1) * leg[f, k - 2]) / k
+    for b in range(nb):
+        hi, lo = -np.inf, np.inf
+        kp_hi = kf_hi = kp_lo = kf_lo = 0
+        for p in range(P):
+            for f in range(nf):
+                v = 0.0
+                for k in range(g + 1):
+                    v += ic[b, p, k] * leg[f, k]
+                v = start[b, p] + half[b, p] * v
+                if v > hi:
+                    hi, kp_hi, kf_hi = v, p, f
+                if v < lo:
+                    lo, kp_lo, kf_lo = v, p, f
+        for col in range(2):
+            sgn = 1.0 if col == 0 else -1.0
+            best, kp, kf = (hi, kp_hi, kf_hi) if col == 0 else (-lo, kp_lo, kf_lo)
+            t = legendre_stationary(coef[b, kp:kp + 1], t_fine[kf:kf + 1], iters)[0]
+            val = sgn * (start[b, kp] + half[b, kp] * _legendre_series(t, ic[b, kp], g + 1))
+            p_out, t_out = kp, t
+            q, step, f0 = kp, 0, kf
+            if kf == nf - 1:
+                q, step, f0 = (kp + 1) % P, 1, 0
+            elif kf == 0:
+                q, step, f0 = (kp - 1) % P, -1, nf - 1
+            if step != 0:
+                for _ in range(P):  # over empty panels (coincident breakpoints)
+                    if half[b, q] != 0.0:
+                        break
+                    q = (q + step) % P
+            ta = legendre_stationary(coef[b, q:q + 1], t_fine[f0:f0 + 1], iters)[0]
+            alt = sgn * (start[b, q] + half[b, q] * _legendre_series(ta, ic[b, q], g + 1))
+            if alt > val:
+                val, p_out, t_out = alt, q, ta
+            if val < best:  # Newton went to another stationary point
+                p_out, t_out = kp, t_fine[kf]
+            panel[b, col], local[b, col] = p_out, t_out
+    return panel, local

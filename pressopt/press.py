@@ -200,17 +200,16 @@ class PressModel:
         knots = [[h for h in st.load.knots if 0.0 < h < H] if st.load is not None else []
                  for st in self.stations]
         heights = sorted({h for ks in knots for h in ks})
-        # every knot of every profile in one vectorised root solve
-        ang = self.downstroke_angle(np.array(heights)) if heights else None
-        local = list(self._local_breakpoints())
-        pts = []
-        for st, ks in zip(self.stations, knots, strict=True):
-            off = self.station_offset(st)
-            for b in local + [ang[..., heights.index(h)] for h in ks]:
-                x = b - off
-                pts.append(x - TWO_PI * np.floor(np.real(x) / TWO_PI))
         shape = self.batch_shape
-        return np.stack([np.broadcast_to(p, shape) for p in pts], axis=-1)
+        local = np.stack(np.broadcast_arrays(*self._local_breakpoints(), np.zeros(shape)),
+                         axis=-1)[..., :-1]
+        # every knot of every profile in one vectorised root solve
+        ang = self.downstroke_angle(np.array(heights)) if heights else local[..., :0]
+        pts = np.concatenate(
+            [np.concatenate([local, ang[..., [heights.index(h) for h in ks]]], axis=-1)
+             - np.asarray(self.station_offset(st))[..., None]
+             for st, ks in zip(self.stations, knots, strict=True)], axis=-1)
+        return pts - TWO_PI * np.floor(np.real(pts) / TWO_PI)
 
     def downstroke_angle(self, height) -> Array:
         """Crank angle from TDC on the down-stroke where the slide is ``height`` above BDC.
@@ -388,85 +387,15 @@ class PressModel:
             (st.load.work if st.load is not None else 0.0) for st in self.stations
         ) + 0.0 * input_work
         mean_torque = input_work / TWO_PI
-        dT = T - mean_torque[..., None]
+        work = CycleWork.from_nodes(nodes, T - mean_torque[..., None], n_gauss)
         return CycleEnergy(
             input_work=input_work,
             motor_work=motor_work,
             process_work=process_work,
             friction_work=friction_work,
-            flywheel_energy=lambda: self._flywheel_energy(nodes, dT, n_gauss),
+            flywheel_energy=work.peak_to_peak,
             mean_torque=mean_torque,
-        ), CycleWork.from_nodes(nodes, dT, n_gauss)
-
-    @staticmethod
-    def _flywheel_energy(nodes, dT, n_gauss, n_fine: int = 64) -> Array:
-        """Peak-to-peak of ``E(theta) = int_0^theta (T - T_mean) dpsi`` [J].
-
-        On each panel ``dT`` is replaced by its Legendre interpolant through the
-        Gauss nodes and integrated exactly, at ``n_fine`` points per panel.
-        """
-        leg = np.polynomial.legendre
-        from .kernels import legendre_stationary
-
-        x, t, M, Vinv, _, icoef = _legendre_tables(n_gauss, n_fine)
-        shape = dT.shape[:-1] + (-1, n_gauss)
-        vals = dT.reshape(shape)
-        th = nodes.reshape(shape)
-        # half-width of each panel from its nodes: theta_i = c + h x_i
-        half = (th[..., -1] - th[..., 0]) / (x[-1] - x[0])
-        within = half[..., None] * np.einsum("fg,...pg->...pf", M, vals)  # (..., P, n_fine)
-        panel_total = within[..., -1]
-        start = np.concatenate(
-            [np.zeros_like(panel_total[..., :1]), np.cumsum(panel_total, axis=-1)[..., :-1]],
-            axis=-1,
-        )
-        # the extremes: the best fine point, then Newton on the panel's interpolant
-        # (E' = dT = 0); the value at the refined point is exact to the interpolant and
-        # its complex-step derivative is dE/dp at the extremum (Danskin)
-        coef = np.einsum("gk,...pk->...pg", Vinv, vals)  # Legendre coefficients
-
-        def lv(z, deg):  # Legendre Vandermonde row(s) of the points z, shape z.shape + (deg+1,)
-            return leg.legvander(z[..., None], deg)[..., 0, :]
-
-        Ec = (start[..., None] + within).reshape(within.shape[:-2] + (-1,))
-        flat = np.real(Ec)
-        P = coef.shape[-2]
-
-        def refine(p_idx, f_idx):
-            """Newton on the interpolant of panel ``p_idx`` from its fine point ``f_idx``."""
-            c = np.take_along_axis(coef, p_idx[..., None, None], axis=-2)[..., 0, :]
-            cr = np.ascontiguousarray(np.real(c)).reshape(-1, n_gauss)
-            tt = legendre_stationary(cr, np.asarray(t[f_idx], float).reshape(-1), 6)
-            tt = tt.reshape(p_idx.shape)
-            hp = np.take_along_axis(half, p_idx[..., None], -1)[..., 0]
-            st = np.take_along_axis(start, p_idx[..., None], -1)[..., 0]
-            return st + hp * np.einsum("...k,...k->...", lv(tt, n_gauss), c @ icoef.T)
-
-        out = []
-        for pick, sgn in ((np.argmax, 1.0), (np.argmin, -1.0)):
-            k = pick(flat, axis=-1)
-            p_idx, f_idx = np.divmod(k, n_fine)
-            val = refine(p_idx, f_idx)
-            # a fine point at a panel end is also the end of the neighbouring panel,
-            # where the extreme may lie: refine there too and keep the better
-            at_end = f_idx == n_fine - 1
-            at_start = f_idx == 0
-            q_idx = np.where(at_end, (p_idx + 1) % P, np.where(at_start, (p_idx - 1) % P,
-                                                                 p_idx))
-            g_idx = np.where(at_end, 0, np.where(at_start, n_fine - 1, f_idx))
-            step = np.where(at_end, 1, np.where(at_start, -1, 0))
-            for _ in range(P):  # over empty panels (coincident breakpoints)
-                empty = np.take_along_axis(np.real(half), q_idx[..., None], -1)[..., 0] == 0
-                if not np.any(empty & (step != 0)):
-                    break
-                q_idx = np.where(empty, (q_idx + step) % P, q_idx)
-            alt = refine(q_idx, g_idx)
-            val = np.where(sgn * np.real(alt) > sgn * np.real(val), alt, val)
-            # keep the fine point if Newton went to another stationary point (an
-            # extreme at a panel end, where dT jumps, is no zero of dT)
-            grid = np.take_along_axis(Ec, k[..., None], -1)[..., 0]
-            out.append(np.where(sgn * np.real(val) >= sgn * np.real(grid), val, grid))
-        return out[0] - out[1]
+        ), work
 
     # ----- press ratings --------------------------------------------------------
     def allowable_force(self, theta, torque_capacity) -> Array:
@@ -550,6 +479,35 @@ class CycleWork:
         start = np.concatenate([np.zeros_like(total[..., :1]),
                                 np.cumsum(total, axis=-1)[..., :-1]], axis=-1)
         return cls(centre - half, centre, half, start, coef)
+
+    def peak_to_peak(self, n_fine: int = 64) -> Array:
+        """``max E - min E`` over the cycle [J], the flywheel energy demand.
+
+        The extremes are found on the real parts (:func:`pressopt.kernels.cumulative_extremes`:
+        the best of ``n_fine`` points per panel, then Newton on ``E' = 0``); ``E`` is
+        evaluated there in the design's dtype, so its complex-step derivative is ``dE/dp``
+        at the extremum (Danskin).
+        """
+        from .kernels import cumulative_extremes
+
+        leg = np.polynomial.legendre
+        g = self.coef.shape[-1]
+        _, _, _, _, _, icoef = _legendre_tables(g, 2)
+        ic = self.coef @ icoef.T
+        batch = self.half.shape[:-1]
+        P = self.half.shape[-1]
+
+        def flat(a, *tail):
+            return np.ascontiguousarray(np.real(a)).reshape((-1, P) + tail)
+
+        panel, z = cumulative_extremes(flat(self.coef, g), flat(ic, g + 1), flat(self.half),
+                                       flat(self.start), np.linspace(-1.0, 1.0, n_fine), 6)
+        panel, z = panel.reshape(batch + (2,)), z.reshape(batch + (2,))
+        take = lambda a: np.take_along_axis(a, panel, -1)  # noqa: E731
+        c = np.take_along_axis(ic, panel[..., None], -2)
+        E = take(self.start) + take(self.half) * np.einsum(
+            "...k,...k->...", leg.legvander(z, g), c)
+        return E[..., 0] - E[..., 1]
 
     def at(self, theta, order: int = 0) -> Array:
         """``d^k E / d theta^k`` at station-0 angles ``theta`` (shape (n,)), ``batch + (n,)``."""
