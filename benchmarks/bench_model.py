@@ -78,6 +78,10 @@ out = {
         "objective": prob.objective(x1),
         "gradient": [float(g) for g in prob.objective_gradient(x1)],
         "torque 360": [float(v) for v in np.real(press.response(th).torque)],
+        "E(theta) 360": [float(v) for v in press.cycle_work()[1].at(th, 0).ravel()],
+        "dE/dtheta 360": [float(v) for v in press.cycle_work()[1].at(th, 1).ravel()],
+        "d2E/dtheta2 360": [float(v) for v in press.cycle_work()[1].at(th, 2).ravel()],
+        "dE/dx 360": [float(v) for v in np.ravel(prob.flywheel_signal().jac(x1, th))],
     },
 }
 print(json.dumps(out))

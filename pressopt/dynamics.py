@@ -361,20 +361,26 @@ class DriveForces:
 def _load_table(loads) -> tuple[Array, Array, Array]:
     """The stations' PCHIP profiles padded into arrays for the kernel (knots, coefficients,
     knot counts; a station without a load has no knots)."""
-    k = max([ld.heights.size for ld in loads if ld is not None] + [2])
-    knots = np.zeros((len(loads), k))
-    coef = np.zeros((len(loads), 4, k - 1))
-    count = np.zeros(len(loads), dtype=np.int64)
-    for i, ld in enumerate(loads):
+    profiles = []
+    for ld in loads:
         if ld is None:
+            profiles.append(None)
             continue
-        if type(ld).force is not ProcessLoad.force or type(ld)._eval is not ProcessLoad._eval:
-            raise ModelError(f"load {ld!r}: a process load must be a ProcessLoad profile "
-                             "(heights and forces), not a custom force function")
-        m = ld.heights.size
-        knots[i, :m] = ld.heights
-        coef[i, :, : m - 1] = ld._c
-        count[i] = m
+        if type(ld).force is not ProcessLoad.force and type(ld).profile is ProcessLoad.profile:
+            raise ModelError(f"load {ld!r}: a ProcessLoad subclass that changes force() must "
+                             "give the matching profile() (knots and cubic coefficients)")
+        profiles.append(ld.profile())
+    k = max([h.size for h, _ in filter(None, profiles)] + [2])
+    dtype = np.result_type(float, *[c for _, c in filter(None, profiles)])
+    knots = np.zeros((len(loads), k))
+    coef = np.zeros((len(loads), 4, k - 1), dtype=dtype)
+    count = np.zeros(len(loads), dtype=np.int64)
+    for i, prof in enumerate(profiles):
+        if prof is not None:
+            h, c = prof
+            knots[i, : h.size] = h
+            coef[i, :, : h.size - 1] = c
+            count[i] = h.size
     return knots, coef, count
 
 
@@ -401,13 +407,13 @@ class CompiledDrive:
         par = np.array([masses.slide, masses.rod_com, fr.crank_pin, fr.crank_pin_radius,
                         fr.wrist_pin, fr.wrist_pin_radius, fr.guide, fr.main_bearing,
                         fr.main_bearing_radius, masses.flywheel, gravity])
-        self.dtype = np.result_type(*design, par, float)
+        self.loads = _load_table(tuple(ld for _, ld in stations))
+        self.dtype = np.result_type(*design, par, self.loads[1], float)
         self.design = np.stack([np.broadcast_to(d, self.batch) for d in design],
                                axis=-1).astype(self.dtype)
         self.par = par.astype(self.dtype)
         self.index = np.array([float(k) for k, _ in stations])
         self.offsets = [k * self.phi for k, _ in stations]
-        self.loads = _load_table(tuple(ld for _, ld in stations))
 
     def forces(self, theta, psi_dot, psi_ddot=0.0) -> DriveForces:
         """Inverse dynamics at station-0 crank angles ``theta`` from TDC [rad] (last axis
@@ -432,12 +438,14 @@ class CompiledDrive:
 
         dtype = np.result_type(self.dtype, theta, wd, wdd)
         nb, n = math.prod(shape[:-1]), shape[-1]
+        knots, coef, count = self.loads
         if shape[:-1] == self.batch and dtype == self.dtype:
             des, par = self.design.reshape(nb, -1), self.par
         else:
             des = np.array(np.broadcast_to(self.design, shape[:-1] + self.design.shape[-1:])
                            .reshape(nb, -1), dtype=dtype)
             par = self.par.astype(dtype)
+        coef = coef.astype(dtype, copy=False)
 
         def flat(a):  # writable copies: numba compiles readonly arrays as a type of their own
             k = n if np.shape(a)[-1:] == (n,) else 1
@@ -446,8 +454,8 @@ class CompiledDrive:
         ns = self.index.size
         out = np.empty((N_STATION_FIELDS, ns, nb, n), dtype=dtype)
         shaft = np.empty((N_SHAFT_FIELDS, nb, n), dtype=dtype)
-        iterations = kernel(flat(theta), flat(wd), flat(wdd), des, par, self.index, *self.loads,
-                            FRICTION_TOL, FRICTION_MAX_ITER, out, shaft)
+        iterations = kernel(flat(theta), flat(wd), flat(wdd), des, par, self.index, knots, coef,
+                            count, FRICTION_TOL, FRICTION_MAX_ITER, out, shaft)
         if iterations.max() > FRICTION_MAX_ITER:
             raise ConvergenceError(
                 f"friction iteration did not converge in {FRICTION_MAX_ITER} steps; friction "
@@ -467,11 +475,13 @@ class CompiledDrive:
         nb = math.prod(shape[:-1])
         flat = [np.array(np.broadcast_to(a, shape).reshape(nb, -1), dtype=t)
                 for a, t in ((lo, float), (hi, float), (which, np.int64))]
-        des = np.array(np.broadcast_to(self.design, shape[:-1] + self.design.shape[-1:])
-                       .reshape(nb, -1), dtype=float)
+        des = np.array(np.real(np.broadcast_to(self.design, shape[:-1] + self.design.shape[-1:]))
+                       .reshape(nb, -1))
         wd = np.array(np.broadcast_to(np.real(omega), shape[:-1]).reshape(nb), dtype=float)
-        roots, worst = kink_roots(*flat, wd, des, np.real(self.par), self.index, *self.loads,
-                                  FRICTION_TOL, FRICTION_MAX_ITER, root_tol, iters)
+        knots, coef, count = self.loads
+        roots, worst = kink_roots(*flat, wd, des, np.real(self.par), self.index, knots,
+                                  np.ascontiguousarray(np.real(coef)), count, FRICTION_TOL,
+                                  FRICTION_MAX_ITER, root_tol, iters)
         if worst > FRICTION_MAX_ITER:
             raise ConvergenceError(
                 f"friction iteration did not converge in {FRICTION_MAX_ITER} steps; friction "

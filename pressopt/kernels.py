@@ -474,8 +474,8 @@ def legendre_stationary(coef, t0, iters):
 @njit(cache=True, error_model="numpy")
 def _legendre_series(t, c, n):
     """``sum_k c[k] P_k(t)`` for ``k < n`` by the three-term recurrence."""
-    p_prev, p = 1.0, t
-    val = c[0]
+    p_prev, p = 1.0 + 0.0 * t, t
+    val = c[0] + 0.0 * t
     if n > 1:
         val += c[1] * t
     for k in range(2, n):
@@ -546,3 +546,39 @@ def cumulative_extremes(coef, ic, half, start, t_fine, iters):
                 p_out, t_out = kp, t_fine[kf]
             panel[b, col], local[b, col] = p_out, t_out
     return panel, local
+
+
+@njit(cache=True, error_model="numpy")
+def cumulative_at(up, centre, half, start, coef, ic, t, order, out):
+    """``d^k E / d theta^k`` of :class:`pressopt.press.CycleWork` at angles ``t`` (n,) in
+    [0, 2 pi), into ``out`` (B, n).
+
+    ``up`` (B, P): real panel ends; a point is on the first panel that ends after it
+    (never an empty panel at coincident breakpoints); ``coef`` (B, P, g) and ``ic``
+    (B, P, g + 1) as in :func:`cumulative_extremes`. ``order`` 0 gives ``E``, 1 its
+    derivative ``T - T_mean``, 2 the next.
+    """
+    nb, P, g = coef.shape
+    for b in range(nb):
+        for i in range(t.shape[0]):
+            p = np.searchsorted(up[b], t[i], side="right")
+            p = min(p, P - 1)
+            h = half[b, p]
+            if h == 0.0:
+                h = 1.0 + 0.0 * h
+            z = (t[i] - centre[b, p]) / h
+            if order == 0:
+                out[b, i] = start[b, p] + h * _legendre_series(z, ic[b, p], g + 1)
+            elif order == 1:
+                out[b, i] = _legendre_series(z, coef[b, p], g)
+            else:  # sum c_k P_k'(z) / h, with P_k' = P_{k-2}' + (2k - 1) P_{k-1}
+                p_prev, pk = 1.0 + 0.0 * z, z
+                dp_prev, dp = 0.0 * z, 1.0 + 0.0 * z
+                d = coef[b, p, 1] * dp if g > 1 else 0.0 * z
+                for k in range(2, g):
+                    p_next = ((2 * k - 1) * z * pk - (k - 1) * p_prev) / k
+                    dp_next = dp_prev + (2 * k - 1) * pk
+                    d += coef[b, p, k] * dp_next
+                    p_prev, pk = pk, p_next
+                    dp_prev, dp = dp, dp_next
+                out[b, i] = d / h

@@ -115,6 +115,12 @@ class ProcessLoad:
         inside = (hr >= x[0] - 1e-12) & (hr <= x[-1])
         return np.where(inside, val, 0.0)
 
+    def profile(self) -> tuple[Array, Array]:
+        """The knots [m] and the piecewise-cubic coefficients ``(4, n - 1)`` (highest power
+        first, in powers of ``h - knot``) of :meth:`force`, for compiled evaluation. A
+        subclass that changes :meth:`force` changes this to match."""
+        return self.heights, self._c
+
     def force(self, h) -> Array:
         """Force on the slide at heights ``h`` above BDC [N] (zero outside the profile)."""
         return self._eval(np.asarray(h), 0)

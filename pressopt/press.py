@@ -492,8 +492,7 @@ class CycleWork:
 
         leg = np.polynomial.legendre
         g = self.coef.shape[-1]
-        _, _, _, _, _, icoef = _legendre_tables(g, 2)
-        ic = self.coef @ icoef.T
+        ic = self.antiderivative
         batch = self.half.shape[:-1]
         P = self.half.shape[-1]
 
@@ -511,30 +510,36 @@ class CycleWork:
 
     def at(self, theta, order: int = 0) -> Array:
         """``d^k E / d theta^k`` at station-0 angles ``theta`` (shape (n,)), ``batch + (n,)``."""
-        leg = np.polynomial.legendre
+        from .kernels import cumulative_at
+
+        if order not in (0, 1, 2):
+            raise ModelError(f"cumulative work: derivative order 0 to 2, got {order}")
         t = np.atleast_1d(np.asarray(theta))
-        t = t - TWO_PI * np.floor(np.real(t) / TWO_PI)
-        # the first panel that ends after t (empty panels, at coincident breakpoints, never)
-        up = np.real(self.lower + 2 * self.half)
-        idx = np.sum(up[..., None, :] <= np.real(t)[:, None], axis=-1)  # batch + (n,)
-        idx = np.clip(idx, 0, up.shape[-1] - 1)
-        take = lambda a: np.take_along_axis(a, idx, -1)  # noqa: E731
-        c = np.take_along_axis(self.coef, idx[..., None], -2)  # batch + (n, g)
-        h = take(self.half)
-        h = np.where(h == 0, 1.0, h)
-        z = (t - take(self.centre)) / h
-        g = c.shape[-1]
-        if order == 0:
-            _, _, _, _, _, icoef = _legendre_tables(g, 2)
-            ic = c @ icoef.T
-            return take(self.start) + h * np.einsum(
-                "...k,...k->...", leg.legvander(z, g), ic)
-        if order == 1:
-            return np.einsum("...k,...k->...", leg.legvander(z, g - 1), c)
-        if order == 2:
-            _, _, _, _, dcoef, _ = _legendre_tables(g, 2)
-            return np.einsum("...k,...k->...", leg.legvander(z, g - 2), c @ dcoef.T) / h
-        raise ModelError(f"cumulative work: derivative order 0 to 2, got {order}")
+        if np.iscomplexobj(t):
+            if np.any(np.imag(t) != 0):
+                raise ModelError("cumulative work: the angles must be real")
+            t = np.real(t)
+        t = np.ascontiguousarray(t, dtype=float).reshape(-1)
+        t = t - TWO_PI * np.floor(t / TWO_PI)
+        batch, P = self.half.shape[:-1], self.half.shape[-1]
+        g = self.coef.shape[-1]
+        dtype = np.result_type(self.coef, self.half, self.centre, self.start)
+
+        def flat(a, *tail):
+            return np.ascontiguousarray(np.broadcast_to(a, batch + (P,) + tail),
+                                        dtype=dtype).reshape((-1, P) + tail)
+
+        up = np.ascontiguousarray(np.real(self.lower + 2 * self.half)).reshape(-1, P)
+        out = np.empty((up.shape[0], t.size), dtype=dtype)
+        cumulative_at(up, flat(self.centre), flat(self.half), flat(self.start),
+                      flat(self.coef, g), flat(self.antiderivative, g + 1), t, order, out)
+        return out.reshape(batch + (t.size,))
+
+    @cached_property
+    def antiderivative(self) -> Array:
+        """Legendre coefficients of ``E``'s part within each panel, batch + (P, g + 1)."""
+        _, _, _, _, _, icoef = _legendre_tables(self.coef.shape[-1], 2)
+        return self.coef @ icoef.T
 
 
 @dataclass(frozen=True)

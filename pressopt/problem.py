@@ -301,6 +301,7 @@ class DesignProblem:
                              f"(0 to {np.degrees(np.real(self.base.theta_bdc)):.2f} "
                              f"deg), got ({np.degrees(lo):.6g}, {np.degrees(hi):.6g}) deg")
         self._cache: dict = {}
+        self._presses: dict = {}
         self._grid: Array | None = None
         if self.normalisation is None:
             x0 = self.space.vector(self.base)
@@ -313,7 +314,16 @@ class DesignProblem:
         return len(self.space.free)
 
     def press(self, x) -> Press:
-        return self.space.press(self.base, x)
+        """The press of the vector ``x`` (a batch: ``(k, n)``), the last few cached: the
+        solver asks for the same design's value, derivatives and peaks in turn."""
+        x = np.asarray(x)
+        key = (x.dtype.str, x.shape, x.tobytes())
+        hit = self._presses.get(key)
+        if hit is None:
+            hit = self._presses[key] = self.space.press(self.base, x.copy())
+            if len(self._presses) > 32:
+                self._presses.pop(next(iter(self._presses)))
+        return hit
 
     def _jac(self, fun: Callable[[Press], Array], x) -> tuple[Array, Array]:
         """Value and exact Jacobian (last axis: free variables) of ``fun(press(x))``."""

@@ -534,6 +534,10 @@ class ScaledLoad(ProcessLoad):
         self.heights, self.forces = base.heights, base.forces
         self._pp, self._c = base._pp, base._c
 
+    def profile(self) -> tuple[Array, Array]:
+        heights, coef = self._load.profile()
+        return heights, self._factor * coef
+
     def force(self, h) -> Array:
         return self._factor * self._load.force(h)
 

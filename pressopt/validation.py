@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
-from scipy import interpolate, optimize, signal
+import scipy  # its submodules load on first use (scipy's lazy loading)
 
 from .errors import StudyError
 from .units import UNITS, G
@@ -581,7 +581,7 @@ class CrankMotion:
     (``measured = gain * s + zero``), ``None`` when the displacement was not used.
     """
 
-    spline: interpolate.BSpline
+    spline: scipy.interpolate.BSpline
     t0: float
     t1: float
     source: str
@@ -654,8 +654,8 @@ def _knots(t0: float, t1: float, period: float, per_rev: int) -> Array:
     return np.r_[[t0] * 3, inner, [t1] * 3]
 
 
-def _lsq(t: Array, y: Array, knots: Array, w: Array | None = None) -> interpolate.BSpline:
-    return interpolate.make_lsq_spline(t, y, knots, k=3, w=w)
+def _lsq(t: Array, y: Array, knots: Array, w: Array | None = None) -> scipy.interpolate.BSpline:
+    return scipy.interpolate.make_lsq_spline(t, y, knots, k=3, w=w)
 
 
 def _period(t: Array, x: Array) -> float:
@@ -737,7 +737,7 @@ def crank_motion(rec: Recording, press, knots_per_rev: int | str = "auto",
             off, gain, zero, res = _fit_offset(geom, th, rec.displacement)
         c = spl.c.copy()
         c -= off  # a B-spline's coefficients sum to the function: shifting them shifts theta
-        return CrankMotion(interpolate.BSpline(spl.t, c, 3), t[0], t[-1], source, off,
+        return CrankMotion(scipy.interpolate.BSpline(spl.t, c, 3), t[0], t[-1], source, off,
                            gain, zero, res, angle_rms, knots_per_rev)
     if rec.displacement is None:
         raise RecordingError(f"{rec.path}: the crank motion needs an encoder, a crank-angle or a "
@@ -764,7 +764,7 @@ def _fit_offset(geom, th, d):
         s, s1 = _model_s(geom, th - x[0], 1)
         return np.column_stack([-x[1] * s1, s, np.ones_like(s)])
 
-    sol = optimize.least_squares(fun, [best[1], *best[2]], jac=jac, method="lm")
+    sol = scipy.optimize.least_squares(fun, [best[1], *best[2]], jac=jac, method="lm")
     off = float(np.mod(sol.x[0] + np.pi, TWO_PI) - np.pi)
     return off, float(sol.x[1]), float(sol.x[2]), float(np.sqrt(np.mean(sol.fun**2)))
 
@@ -793,11 +793,11 @@ def _motion_from_displacement(rec: Recording, geom, knots_per_rev: int) -> Crank
 def _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign, refine=True):
     t, d = rec.t, rec.displacement
     win = max(5, int(n_per / 25) | 1)
-    ds = sign * (signal.savgol_filter(d, win, 2) if win < len(d) else d)
+    ds = sign * (scipy.signal.savgol_filter(d, win, 2) if win < len(d) else d)
     span = float(ds.max() - ds.min())
     kw = dict(distance=max(1, int(0.6 * n_per)), prominence=0.5 * span)
-    tdc, _ = signal.find_peaks(-ds, **kw)
-    bdc, _ = signal.find_peaks(ds, **kw)
+    tdc, _ = scipy.signal.find_peaks(-ds, **kw)
+    bdc, _ = scipy.signal.find_peaks(ds, **kw)
     if len(tdc) + len(bdc) < 2:
         raise RecordingError(f"{rec.path}: no dead centres found in the displacement")
     theta_bdc = float(geom.theta_bdc)
@@ -827,10 +827,10 @@ def _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign, refine=True
         te, ang = te[1:], ang[1:]
     if te[-1] == te[-2]:
         te, ang = te[:-1], ang[:-1]
-    th0 = interpolate.PchipInterpolator(te, ang)(t)
+    th0 = scipy.interpolate.PchipInterpolator(te, ang)(t)
     knots = _knots(t[0], t[-1], period, knots_per_rev)
     spl = _lsq(t, th0, knots)
-    B = interpolate.BSpline.design_matrix(t, knots, 3).toarray()
+    B = scipy.interpolate.BSpline.design_matrix(t, knots, 3).toarray()
     s_ = _model_s(geom, th0, 0)[0]
     (g0, z0), *_ = np.linalg.lstsq(np.column_stack([s_, np.ones_like(s_)]), d, rcond=None)
     m = B.shape[1]
@@ -846,8 +846,8 @@ def _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign, refine=True
         return float(np.sum(fun(np.r_[spl.c, g0, z0]) ** 2)), sign
     x, r = _gauss_newton(fun, jac, np.r_[spl.c, g0, z0])
     # number the cycles from the first TDC in the recording
-    shift = TWO_PI * math.floor(float(interpolate.BSpline(knots, x[:m], 3)(t[0])) / TWO_PI)
-    spl = interpolate.BSpline(knots, x[:m] - shift, 3)
+    shift = TWO_PI * math.floor(float(scipy.interpolate.BSpline(knots, x[:m], 3)(t[0])) / TWO_PI)
+    spl = scipy.interpolate.BSpline(knots, x[:m] - shift, 3)
     rms = float(np.sqrt(np.mean(r**2)))
     return CrankMotion(spl, t[0], t[-1], "displacement", float(spl(t[0])), float(x[m]),
                        float(x[m + 1]), rms, None, knots_per_rev)
@@ -1197,13 +1197,13 @@ def spectrum(rec: Recording, press, motion: CrankMotion | None = None, name: str
     fs = rec.fs
     if nperseg is None:
         nperseg = min(len(xs), 1 << int(np.round(np.log2(8 * fs / f_crank))))
-    f, P = signal.welch(xs - xs.mean(), fs=fs, window="hann", nperseg=nperseg)
-    _, R = signal.welch(res, fs=fs, window="hann", nperseg=nperseg)
+    f, P = scipy.signal.welch(xs - xs.mean(), fs=fs, window="hann", nperseg=nperseg)
+    _, R = scipy.signal.welch(res, fs=fs, window="hann", nperseg=nperseg)
     df = f[1] - f[0]
     if f_min is None:  # above the model's last harmonic of note (0.1 % of the largest)
         k_last = int(np.nonzero(h_mod >= 1e-3 * h_mod.max())[0][-1]) + 1
         f_min = (k_last + 0.5) * f_crank
-    pk, _ = signal.find_peaks(P)
+    pk, _ = scipy.signal.find_peaks(P)
     pk = pk[np.argsort(P[pk])[::-1]][:n_dominant]
     above = f >= f_min
     residual_peak = float(f[above][np.argmax(R[above])])
@@ -1303,7 +1303,7 @@ def calibrate(rec: Recording, press, motion: CrankMotion | None = None,
     x0 = np.array([base[p] for p in params]) / unit
     scale = np.array([{"r": 1e-3, "l": 1e-3, "e": 1e-3, "gain": 1e-2, "zero": 1e-4,
                        "phase": 1e-2, "compliance": 1.0}[p] for p in params])
-    sol = optimize.least_squares(fun, x0, x_scale=scale, method="trf", diff_step=1e-7)
+    sol = scipy.optimize.least_squares(fun, x0, x_scale=scale, method="trf", diff_step=1e-7)
     n, p = len(d), len(params)
     J = sol.jac / unit[None, :]
     sigma2 = float(np.sum(sol.fun**2) / (n - p))
@@ -1373,7 +1373,7 @@ def calibrate_torque(rec: Recording, press, motion: CrankMotion | None = None,
     lo = {"friction": 0.0, "flywheel": 0.0, "torque_zero": -np.inf}
     scale = np.array([{"friction": 0.1, "flywheel": 0.01 + 0.1 * base["flywheel"],
                        "torque_zero": 1.0}[p] for p in params])
-    sol = optimize.least_squares(fun, x0, x_scale=scale, method="trf", diff_step=1e-6,
+    sol = scipy.optimize.least_squares(fun, x0, x_scale=scale, method="trf", diff_step=1e-6,
                                  bounds=([lo[p] for p in params], [hi[p] for p in params]))
     n, k = len(rec.t), len(params)
     sigma2 = float(np.sum(sol.fun**2) / (n - k))
