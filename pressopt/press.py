@@ -281,6 +281,11 @@ class PressModel:
         shape = nodes.shape[:-2] + (-1,)
         return nodes.reshape(shape), weights.reshape(shape)
 
+    def _shared_real_design(self):
+        """The one real design of a complex-step batch as a scalar design, or None (a
+        model that does not know: every design is solved)."""
+        return None
+
     def _kink_angles(self, nodes, n_gauss: int) -> Array:
         """Zeros of the kink signals between consecutive nodes, ``batch + (n_roots,)``.
 
@@ -293,6 +298,11 @@ class PressModel:
         """
         real = self.real_design()
         th = np.real(nodes)
+        full = th.shape[:-1]
+        # a complex-step batch: every design has the same real part, so one solves for all
+        one = self._shared_real_design()
+        if one is not None and th.ndim > 1 and np.all(th == th.reshape(-1, th.shape[-1])[0]):
+            real, th = one, th.reshape(-1, th.shape[-1])[0]
         sigs = real._kink_signals(th)
         lo_list, hi_list = [], []
         batch = th.shape[:-1]
@@ -318,7 +328,7 @@ class PressModel:
         which = np.concatenate([np.full(lo.shape, j) for j, lo in enumerate(lo_list)], axis=-1)
         lo, hi = np.concatenate(lo_list, axis=-1), np.concatenate(hi_list, axis=-1)
         if lo.shape[-1] == 0:
-            return np.zeros(batch + (0,), dtype=self.dtype)
+            return np.zeros(full + (0,), dtype=self.dtype)
 
         def pick(model, x):
             s = np.stack([np.broadcast_to(g, x.shape) for g in model._kink_signals(x)])
@@ -326,13 +336,16 @@ class PressModel:
 
         root = real._bracket_roots(lambda x: pick(real, x), lo, hi, which)
         if not np.issubdtype(self.dtype, np.complexfloating):
-            return root
+            return np.broadcast_to(root, full + root.shape[-1:])
         # one Newton step in the design's (complex) dtype from the exact real root:
         # Im(root) = -h (dg/dp) / (dg/dtheta), the implicit derivative of the root,
         # with dg/dtheta by the complex step in the angle on the real design
         h = 1e-30
-        empty = lo == hi
         slope = np.imag(np.broadcast_to(pick(real, root + 1j * h), root.shape)) / h
+        if root.shape[:-1] != full:  # solved once for the batch
+            root, lo, hi, which, slope = (np.broadcast_to(a, full + a.shape[-1:]).copy()
+                                          for a in (root, lo, hi, which, slope))
+        empty = lo == hi
         g = np.broadcast_to(pick(self, root.astype(complex)), root.shape)
         return root - np.where(empty | (slope == 0), 0.0, g / np.where(slope == 0, 1.0, slope))
 
@@ -642,6 +655,16 @@ class Press(PressModel):
     def real_design(self) -> Press:
         """This press with the real parts of its design (no complex step)."""
         return self.with_(**{n: np.real(getattr(self, n)) for n in DESIGN_VARIABLES})
+
+    def _shared_real_design(self) -> Press | None:
+        """The one real design of a batch whose designs differ only in their imaginary
+        parts (a complex-step batch), as a scalar design; else None."""
+        vals = [np.real(np.asarray(getattr(self, n))) for n in DESIGN_VARIABLES]
+        if not any(v.ndim for v in vals) or any(v.size and np.any(v != v.flat[0])
+                                                for v in vals):
+            return None
+        return self.with_(**{n: v.flat[0] for n, v in zip(DESIGN_VARIABLES, vals,
+                                                             strict=True)})
 
     def slide_derivatives(self, theta, order: int) -> list[Array]:
         """``d^k s / d theta^k``, ``k <= order``, at station crank angles from TDC [m/rad^k]."""
