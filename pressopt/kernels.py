@@ -64,6 +64,10 @@ def _inv(z):
     return 1.0 / z
 
 
+def _abs(z):
+    return np.sqrt(z * z)
+
+
 @overload(_sqrt)
 def _sqrt_impl(z):
     if isinstance(z, types.Complex):
@@ -97,6 +101,22 @@ def _cos_impl(z):
             return np.cos(z)
         return impl
     return lambda z: np.cos(z)
+
+
+@overload(_abs)
+def _abs_impl(z):
+    """``sqrt(z^2)``: ``|x|`` for real ``z``, ``z sign(Re z)`` (its analytic branch) for a
+    complex step."""
+    if isinstance(z, types.Complex):
+        def impl(z):
+            x = z.real
+            if x > 0.0:
+                return z
+            if x < 0.0:
+                return -z
+            return np.sqrt(z * z)
+        return impl
+    return lambda z: abs(z)
 
 
 @overload(_inv)
@@ -204,8 +224,9 @@ def _friction_magnitudes_impl(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, m
 
 
 @njit(cache=True, error_model="numpy")
-def _station(design, par, psi, w_d, w_dd, knots, coef, n_knots, tol, max_iter):
-    """One station at crank angle ``psi`` from the upward vertical: the fields of
+def _station(design, par, sp, cp, w_d, w_dd, knots, coef, n_knots, tol, max_iter):
+    """One station at crank angle ``psi`` from the upward vertical (``sp, cp`` its sine and
+    cosine): the fields of
     :data:`STATION_FIELDS` and the number of friction iterations (``max_iter + 1``: not
     converged).
 
@@ -218,7 +239,6 @@ def _station(design, par, psi, w_d, w_dd, knots, coef, n_knots, tol, max_iter):
     m_s, f_r = par[0], par[1]
     mu_A, rho_A, mu_B, rho_B, mu_g = par[2], par[3], par[4], par[5], par[6]
     g = par[10]
-    sp, cp = _sin(psi), _cos(psi)
     # pin_height_derivatives(order=2) and CrankSlider.rod_angle, term by term
     rs, rc = r * sp, r * cp
     u = rs - e
@@ -275,14 +295,14 @@ def _station(design, par, psi, w_d, w_dd, knots, coef, n_knots, tol, max_iter):
         Rx, Ry = Bx + kx, By + ky
     absA = _sqrt(Rx * Rx + Ry * Ry)
     absB = _sqrt(Bx * Bx + By * By)
-    absN = _sqrt(Bx * Bx)
+    absN = _abs(Bx)
     c_r = c_c * _inv(r)
     aCx, aCy = c_r * aAx, c_r * aAy
     Ox = m_c * aCx + Rx
     Oy = m_c * aCy + Ry + m_c * g
     T = J_c * w_dd - (rs * Ry - rc * Rx) - m_c * g * c_r * rs - mu_A * rho_A * absA * s_A
-    fpow = (mu_A * rho_A * absA * _sqrt((-w_d - bd) ** 2) + mu_B * rho_B * absB
-            * _sqrt(bd * bd) + mu_g * absN * _sqrt(vB * vB))
+    fpow = (mu_A * rho_A * absA * _abs(-w_d - bd) + mu_B * rho_B * absB * _abs(bd)
+            + mu_g * absN * _abs(vB))
     return (T, Rx, Ry, Bx, By, Ox, Oy, fpow, Fp, X, X1, X2, sp, cp, b1, b2), it
 
 
@@ -292,7 +312,7 @@ def _shaft(par, w_d, w_dd, T, Ox, Oy, fpow):
     mu_O, rho_O, flywheel = par[7], par[8], par[9]
     load = _sqrt(Ox * Ox + Oy * Oy)
     return (T + mu_O * rho_O * load * _sign(w_d) + flywheel * w_dd,
-            mu_O * rho_O * load * _sqrt(w_d * w_d))
+            mu_O * rho_O * load * _abs(w_d))
 
 
 @njit(cache=True, error_model="numpy")
@@ -330,16 +350,23 @@ def drive_forces(theta, wd, wdd, design, par, index, knots, coef, n_knots, tol, 
     per_angle_wd = wd.shape[1] > 1
     per_angle_wdd = wdd.shape[1] > 1
     iterations = np.zeros(ns, dtype=np.int64)
+    lead_s = np.empty(ns, dtype=design.dtype)  # sin and cos of each station's psi - theta
+    lead_c = np.empty(ns, dtype=design.dtype)
     for b in range(nb):
         psi_tdc, phi = design[b, 3], design[b, 5]
+        for s in range(ns):
+            lead = index[s] * phi + psi_tdc
+            lead_s[s], lead_c[s] = _sin(lead), _cos(lead)
         for j in range(n):
             w_d = wd[b, j] if per_angle_wd else wd[b, 0]
             w_dd = wdd[b, j] if per_angle_wdd else wdd[b, 0]
+            st, ct = _sin(theta[b, j]), _cos(theta[b, j])
             T = 0.0 * theta[b, j] * design[b, 0]
             Ox, Oy, fpow = T, T, T
             for s in range(ns):
-                psi = theta[b, j] + index[s] * phi + psi_tdc
-                fields, it = _station(design[b], par, psi, w_d, w_dd, knots[s], coef[s],
+                sp = st * lead_c[s] + ct * lead_s[s]  # sin(theta + lead)
+                cp = ct * lead_c[s] - st * lead_s[s]
+                fields, it = _station(design[b], par, sp, cp, w_d, w_dd, knots[s], coef[s],
                                       n_knots[s], tol, max_iter)
                 for k in range(16):
                     out[k, s, b, j] = fields[k]
@@ -369,8 +396,8 @@ def _kink_signal(which, x, w_d, design, par, index, knots, coef, n_knots, tol, m
         if which > 0 and s != which - 1:
             continue
         psi = x + index[s] * design[5] + design[3]
-        fields, it = _station(design, par, psi, w_d, 0.0 * w_d, knots[s], coef[s],
-                              n_knots[s], tol, max_iter)
+        fields, it = _station(design, par, _sin(psi), _cos(psi), w_d, 0.0 * w_d, knots[s],
+                              coef[s], n_knots[s], tol, max_iter)
         worst = max(worst, it)
         if which > 0:
             return -fields[3], worst

@@ -103,12 +103,18 @@ def test_feed_window_counts_the_phase_spread():
 
 
 def test_scp_and_slsqp_agree_on_the_paper_problem():
-    """The source study's problem: its variables, l/r >= 3 and the 1 % stroke limit."""
+    """The source study's problem: its variables, l/r >= 3 and the 1 % stroke limit.
+
+    From phi = 0.05 rad: at phi = 0 the three stations are in phase, their kinks coincide
+    and the energy loss is not differentiable in phi (from the right, finite differences
+    give +0.344 J/rad, the complex step +0.326), so where SLSQP goes from there hinges on
+    rounding (its first step landed on phi = 3e-16, or on 0, a local optimum).
+    """
     from scipy.optimize import minimize
 
     from pressopt.scp import Status, solve
 
-    paper = DesignProblem(base(phi=0.0), SPACE, constraints=ALL[:2])
+    paper = DesignProblem(base(phi=0.05), SPACE, constraints=ALL[:2])
     x0 = SPACE.vector(paper.base)
     scp = solve(paper.to_scp(), x0)
     assert scp.status is Status.CONVERGED and scp.success

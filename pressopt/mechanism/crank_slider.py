@@ -40,6 +40,8 @@ __all__ = ["CrankSlider", "Kinematics", "pin_height_derivatives"]
 
 def _check_finite(name: str, value) -> np.ndarray:
     arr = np.asarray(value)
+    if arr.dtype.kind in "fc" and np.isfinite(arr).all():  # the common case, fast
+        return arr
     if arr.dtype.kind not in "fciu":
         raise ModelError(f"{name} must be a number or an array of numbers, got {value!r}")
     bad = ~np.isfinite(arr)
