@@ -23,8 +23,9 @@ from pressopt.study import load_study
 
 def main() -> None:
     study = load_study(Path(__file__).parents[1] / "studies" / "paper.toml")
-    prob = study.problem()
     x0 = study.start()
+    study.problem().objective_gradient(x0)  # imports and compiled kernels, outside the timing
+    prob = study.problem()  # each solver gets a fresh problem: no values cached by another
     t = time.perf_counter()
     res = solve(prob.to_scp(), x0)
     wall = time.perf_counter() - t
@@ -34,7 +35,7 @@ def main() -> None:
           f"{0.0:16.1e} {prob.violation(res.x):10.1e} {wall:9.2f}   KKT "
           f"{max(res.kkt.stationarity, res.kkt.complementarity):.1e}")
     for ftol in (1e-8, 1e-10, 1e-12):
-        kw = prob.to_scipy()
+        kw = study.problem().to_scipy()
         t = time.perf_counter()
         ref = minimize(x0=x0, method="SLSQP", options={"ftol": ftol, "maxiter": 300}, **kw)
         wall = time.perf_counter() - t

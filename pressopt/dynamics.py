@@ -360,21 +360,19 @@ class DriveForces:
 
 def _load_table(loads) -> tuple[Array, Array, Array]:
     """The stations' PCHIP profiles padded into arrays for the kernel (knots, coefficients,
-    knot counts; a station without a load has no knots)."""
+    knot counts; a station without a load has no knots, one whose load is any other
+    object with a ``force(h)`` method a count of -1: its force is computed outside)."""
     profiles = []
     for ld in loads:
-        if ld is None:
-            profiles.append(None)
-            continue
-        if type(ld).force is not ProcessLoad.force and type(ld).profile is ProcessLoad.profile:
-            raise ModelError(f"load {ld!r}: a ProcessLoad subclass that changes force() must "
-                             "give the matching profile() (knots and cubic coefficients)")
-        profiles.append(ld.profile())
+        own = ld is not None and not (isinstance(ld, ProcessLoad) and (
+            type(ld).force is ProcessLoad.force or type(ld).profile is not ProcessLoad.profile))
+        profiles.append(None if ld is None or own else ld.profile())
     k = max([h.size for h, _ in filter(None, profiles)] + [2])
     dtype = np.result_type(float, *[c for _, c in filter(None, profiles)])
     knots = np.zeros((len(loads), k))
     coef = np.zeros((len(loads), 4, k - 1), dtype=dtype)
-    count = np.zeros(len(loads), dtype=np.int64)
+    count = np.array([-1 if ld is not None and p is None else 0
+                      for ld, p in zip(loads, profiles, strict=True)], dtype=np.int64)
     for i, prof in enumerate(profiles):
         if prof is not None:
             h, c = prof
@@ -414,6 +412,9 @@ class CompiledDrive:
         self.par = par.astype(self.dtype)
         self.index = np.array([float(k) for k, _ in stations])
         self.offsets = [k * self.phi for k, _ in stations]
+        # loads the kernel cannot evaluate (not a profile): their force comes from numpy
+        self.own_loads = {s: ld for s, (_, ld) in enumerate(stations)
+                          if self.loads[2][s] < 0}
 
     def forces(self, theta, psi_dot, psi_ddot=0.0) -> DriveForces:
         """Inverse dynamics at station-0 crank angles ``theta`` from TDC [rad] (last axis
@@ -452,10 +453,14 @@ class CompiledDrive:
             return np.array(np.broadcast_to(a, shape[:-1] + (k,)).reshape(nb, k), dtype=dtype)
 
         ns = self.index.size
+        given = np.zeros((ns, nb if self.own_loads else 1, n if self.own_loads else 1),
+                         dtype=dtype)
+        for s, load in self.own_loads.items():
+            given[s] = self._own_force(load, s, theta, wd, shape).reshape(nb, n)
         out = np.empty((N_STATION_FIELDS, ns, nb, n), dtype=dtype)
         shaft = np.empty((N_SHAFT_FIELDS, nb, n), dtype=dtype)
         iterations = kernel(flat(theta), flat(wd), flat(wdd), des, par, self.index, knots, coef,
-                            count, FRICTION_TOL, FRICTION_MAX_ITER, out, shaft)
+                            count, given, FRICTION_TOL, FRICTION_MAX_ITER, out, shaft)
         if iterations.max() > FRICTION_MAX_ITER:
             raise ConvergenceError(
                 f"friction iteration did not converge in {FRICTION_MAX_ITER} steps; friction "
@@ -463,6 +468,16 @@ class CompiledDrive:
             )
         return (out.reshape((N_STATION_FIELDS, ns) + shape),
                 shaft.reshape((N_SHAFT_FIELDS,) + shape), iterations)
+
+    def _own_force(self, load, s: int, theta, wd, shape) -> Array:
+        """Process force of station ``s`` whose load is a ``force(h)`` function: on the
+        down-stroke at the slide's height above BDC."""
+        cs = self.cs
+        off = np.asarray(self.offsets[s])[..., None]
+        _, ds, _, _ = cs.geometry(np.broadcast_to(theta, shape) + off, order=1)
+        height = cs.stroke[..., None] - ds[0]
+        down = np.real(ds[1] * np.broadcast_to(wd, shape)) > 0  # s rises: the slide goes down
+        return np.where(down, load.force(height), 0.0)
 
     def kink_roots(self, lo, hi, which, omega, root_tol: float, iters: int) -> Array:
         """Zeros of the kink signals (0: shaft torque, ``k + 1``: station ``k``'s guide
@@ -479,6 +494,8 @@ class CompiledDrive:
                        .reshape(nb, -1))
         wd = np.array(np.broadcast_to(np.real(omega), shape[:-1]).reshape(nb), dtype=float)
         knots, coef, count = self.loads
+        if self.own_loads:
+            raise ModelError("kink roots in the kernel need every load as a profile")
         roots, worst = kink_roots(*flat, wd, des, np.real(self.par), self.index, knots,
                                   np.ascontiguousarray(np.real(coef)), count, FRICTION_TOL,
                                   FRICTION_MAX_ITER, root_tol, iters)

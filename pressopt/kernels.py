@@ -224,11 +224,14 @@ def _friction_magnitudes_impl(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, m
 
 
 @njit(cache=True, error_model="numpy")
-def _station(design, par, sp, cp, w_d, w_dd, knots, coef, n_knots, tol, max_iter):
+def _station(design, par, sp, cp, w_d, w_dd, knots, coef, n_knots, tol, max_iter, given):
     """One station at crank angle ``psi`` from the upward vertical (``sp, cp`` its sine and
     cosine): the fields of
     :data:`STATION_FIELDS` and the number of friction iterations (``max_iter + 1``: not
     converged).
+
+    ``n_knots < 0``: the load is not a profile and ``given`` is its force here (computed
+    outside the kernel).
 
     The fixed point ends once the change of the reaction magnitudes is below ``tol``
     times the sum of the reaction components' magnitudes (real parts; the imaginary
@@ -251,7 +254,7 @@ def _station(design, par, sp, cp, w_d, w_dd, knots, coef, n_knots, tol, max_iter
     b2 = (-rs * w0 - rc * (-u * rc * inv_w)) * (inv_w * inv_w)
     vB = X1 * w_d
     if _sign(vB) < 0:
-        Fp = _load_force(X - x_bdc, knots, coef, n_knots)
+        Fp = given if n_knots < 0 else _load_force(X - x_bdc, knots, coef, n_knots)
     else:
         Fp = 0.0 * X
     # Newton–Euler (pressopt.dynamics): the reactions are affine in the friction
@@ -316,8 +319,8 @@ def _shaft(par, w_d, w_dd, T, Ox, Oy, fpow):
 
 
 @njit(cache=True, error_model="numpy")
-def drive_forces(theta, wd, wdd, design, par, index, knots, coef, n_knots, tol, max_iter,
-                 out, shaft):
+def drive_forces(theta, wd, wdd, design, par, index, knots, coef, n_knots, given, tol,
+                 max_iter, out, shaft):
     """Inverse dynamics of every station of a crank–slider press, in place.
 
     Parameters
@@ -333,7 +336,9 @@ def drive_forces(theta, wd, wdd, design, par, index, knots, coef, n_knots, tol, 
     index : (S,) array
         Phase index of each station (its throw leads station 0 by ``index phi``).
     knots, coef, n_knots : (S, K), (S, 4, K - 1), (S,) arrays
-        Each station's load profile (``n_knots = 0``: no load).
+        Each station's load profile (``n_knots = 0``: no load; ``-1``: the force is given).
+    given : (S, B, n) array
+        The process force of the stations whose ``n_knots`` is -1 (down-stroke only).
     tol, max_iter : float, int
         Tolerance and iteration limit of the friction fixed point (:func:`_station`).
     out : (N_STATION_FIELDS, S, B, n) array
@@ -367,7 +372,8 @@ def drive_forces(theta, wd, wdd, design, par, index, knots, coef, n_knots, tol, 
                 sp = st * lead_c[s] + ct * lead_s[s]  # sin(theta + lead)
                 cp = ct * lead_c[s] - st * lead_s[s]
                 fields, it = _station(design[b], par, sp, cp, w_d, w_dd, knots[s], coef[s],
-                                      n_knots[s], tol, max_iter)
+                                      n_knots[s], tol, max_iter,
+                                      given[s, b, j] if n_knots[s] < 0 else 0.0 * sp)
                 for k in range(16):
                     out[k, s, b, j] = fields[k]
                 iterations[s] = max(iterations[s], it)
@@ -397,7 +403,7 @@ def _kink_signal(which, x, w_d, design, par, index, knots, coef, n_knots, tol, m
             continue
         psi = x + index[s] * design[5] + design[3]
         fields, it = _station(design, par, _sin(psi), _cos(psi), w_d, 0.0 * w_d, knots[s],
-                              coef[s], n_knots[s], tol, max_iter)
+                              coef[s], n_knots[s], tol, max_iter, 0.0 * psi)
         worst = max(worst, it)
         if which > 0:
             return -fields[3], worst

@@ -725,7 +725,10 @@ class Press(PressModel):
 
     def _bracket_roots(self, sig, lo, hi, which, iters: int = ROOT_ITERS) -> Array:
         """The Illinois method of :meth:`PressModel._bracket_roots`, bracket by bracket in
-        the compiled kernel (each bracket stops on its own)."""
+        the compiled kernel (each bracket stops on its own), where every load is a
+        profile."""
+        if self._compiled.own_loads:
+            return super()._bracket_roots(sig, lo, hi, which, iters)
         return self._compiled.kink_roots(lo, hi, which, self.omega, ROOT_TOL, iters)
 
     def _kink_signals(self, theta) -> list[Array]:
