@@ -17,8 +17,8 @@ friction moment ``mu rho |R|`` against the relative rotation of its two links;
 the guide carries ``mu_g |N|`` against the sliding. The moments change the
 reactions they depend on, so the equations are solved consistently by a
 fixed-point iteration at each angle (the map contracts with a factor of order
-``mu rho / l``), in the compiled kernel of :mod:`pressopt.kernels`. Main-bearing friction changes no reaction, only the
-torque, and is added by the caller on the summed shaft load.
+``mu rho / l``), in the compiled kernel of :mod:`pressopt.kernels`. Main-bearing
+friction changes no reaction, only the torque, and is added on the summed shaft load.
 
 Equations (rod: mass ``m_r``, centre ``G`` at ``c_r`` from A, centroidal inertia
 ``J_r``; slide: mass ``m_s``; ``dA = A - G``, ``dB = B - G``)::

@@ -17,7 +17,8 @@ import numpy as np
 from numba import njit, types
 from numba.extending import overload
 
-__all__ = ["drive_forces", "kink_roots", "legendre_stationary", "N_STATION_FIELDS", "N_SHAFT_FIELDS", "STATION_FIELDS",
+__all__ = ["drive_forces", "kink_roots", "legendre_stationary", "cumulative_extremes",
+           "cumulative_at", "N_STATION_FIELDS", "N_SHAFT_FIELDS", "STATION_FIELDS",
            "SHAFT_FIELDS"]
 
 #: per station: ``out[k, s, b, j]`` with ``k`` one of these
