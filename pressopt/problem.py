@@ -349,11 +349,21 @@ class DesignProblem:
         return self.slide_derivatives(x, theta, 1)[1] * om
 
     def _extreme(self, x, grid, order_of_signal: int, kind: str, periodic: bool):
-        """Continuous extreme of ``omega^p d^k s/dtheta^k`` over ``grid``: value, angle.
+        """Continuous extreme of ``omega^p d^k s/dtheta^k`` over ``grid``: sign, angle.
 
         Newton on the next derivative from the best grid point, kept inside the
-        grid's span (an extreme at an end of a window stays there).
+        grid's span (an extreme at an end of a window stays there). Cached per design
+        (an objective's value and its gradient share it).
         """
+        x = np.asarray(x, dtype=float)
+        ck = ("extreme", x.tobytes(), grid[0], grid[-1], grid.size, order_of_signal, kind)
+        if ck not in self._cache:
+            self._cache[ck] = self._find_extreme(x, grid, order_of_signal, kind, periodic)
+            if len(self._cache) > 192:
+                self._cache.pop(next(iter(self._cache)))
+        return self._cache[ck]
+
+    def _find_extreme(self, x, grid, order_of_signal: int, kind: str, periodic: bool):
         d = self.slide_derivatives(x, grid, order_of_signal)[order_of_signal]
         sgn = {"max": 1.0, "min": -1.0}[kind] if kind != "maxabs" else None
         vals = np.real(d)
