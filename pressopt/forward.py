@@ -626,8 +626,13 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
     stalled = np.zeros(n, dtype=bool)
     stall_time = np.full(n, np.nan)
     guess = [None]
-    theta_end = target if target is not None else th + max_time * 2.0 * w_ref
-    t_stop = t_end if t_end is not None else t0 + max_time
+    # a run to t_end ends on the time event (at t_end, or at max_time if that comes
+    # first), never on an angle: the crank may turn faster than omega0. The angle a
+    # segment without kinks may span is bounded by a guess (twice omega0 for max_time),
+    # after which the next segment continues from its end.
+    theta_end = target if target is not None else np.inf
+    span = max_time * 2.0 * w_ref
+    t_stop = t0 + max_time if t_end is None else min(t_end, t0 + max_time)
     segments = []  # (theta_a, theta_b, active indices, dense output)
     steps = 0
     status, message = Status.SUCCESS, ""
@@ -649,7 +654,7 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
         m = active.size
         rhs = make_rhs(active, float(drive.floor(np.array([th]))[0]) if split else -np.inf)
         nb = float(drive.next_kink(np.array([th]))[0]) if split else np.inf
-        seg_end = min(nb - KINK_GAP, theta_end)
+        seg_end = min(nb - KINK_GAP, theta_end, th + span)
         scale = np.repeat([t_ref, w_ref, e_ref, e_ref, e_ref], m)
 
         def ev_stall(_th, sf, m=m):
@@ -681,7 +686,10 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
                 stall_time[active[low]] = S[0, low]
                 active = active[~low]
                 continue
-            if sol.status == 1:  # every trajectory reached t_end
+            if sol.status == 1:  # every trajectory reached t_stop
+                if t_stop < t_end:
+                    status = Status.NOT_PERIODIC
+                    message = (f"stopped at max_time = {max_time} s, before t_end = {t_end} s")
                 break
             if th < seg_end:
                 continue
@@ -691,6 +699,8 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
             status = Status.NOT_PERIODIC
             message = f"the simulation passed max_time = {max_time} s"
             break
+        if th < nb - KINK_GAP:  # the segment ended on its span, not at a kink
+            continue
         # cross the kink with one Euler step of 2 KINK_GAP from its left side
         h = min(2.0 * KINK_GAP, theta_end - th)
         state[:, active] += h * rhs(th, state[:, active].ravel()).reshape(5, m)
@@ -963,7 +973,9 @@ def simulate(
         of the motor's no-load crank speed, or of ``omega0`` in a free run). The
         simulation then stops with ``status = Status.STALLED``.
     max_time : float
-        Longest simulated time when running ``n_cycles`` [s].
+        Longest simulated time [s]. A run that reaches it before ``t_end`` or
+        ``n_cycles`` stops there with ``status = Status.NOT_PERIODIC`` and a
+        message saying so.
     kinks : bool
         Step exactly onto the model's kinks (:meth:`Press.breakpoints`: dead
         centres, rod reversals, load knots), where Coulomb friction switches

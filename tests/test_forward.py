@@ -378,3 +378,23 @@ def test_cycle_statistics_of_a_run():
 
 def dt_sum(cyc):
     return float(cyc.t_start[-1] + cyc.duration[-1])
+
+
+@pytest.mark.parametrize("method", ["rk4", "adaptive"])
+@pytest.mark.parametrize("max_time", [1.0, 3.0])
+def test_a_run_to_t_end_reaches_it_or_says_why_not(method, max_time):
+    """Issue 15, item 6: a light drive that spins up from omega0 = 1 rad/s to ~30 rad/s.
+    The adaptive integrator bounded the angle by 2 max_time omega0 and ended there with
+    "success" (t = 0.097 s for max_time = 1, 0.23 s for max_time = 3)."""
+    p = Press(r=0.05, l=0.2, e=0.006, omega=26.2,
+              masses=Masses(crank=2.0, rod=1.5, slide=5.0, flywheel=0.05))
+    res = simulate(p, MotorLine(30, 50), method=method, t_end=2.0, omega0=1.0,
+                   max_time=max_time, stall_speed=0.5, model="spline", dt=1e-3)
+    if max_time < 2.0:
+        assert res.status is Status.NOT_PERIODIC and not res.success
+        assert "max_time" in res.message or "max_steps" in res.message
+        assert res.t[-1] == pytest.approx(max_time, rel=1e-12)
+    else:
+        assert res.success
+        assert res.t[-1] == pytest.approx(2.0, rel=1e-12)
+    assert res.omega[-1] > 25.0 and res.cycles.count >= 4
