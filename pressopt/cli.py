@@ -1520,7 +1520,12 @@ def main(argv: Iterable[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
     try:
-        return args.run(args)
+        code = args.run(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
+        return code
+    except BrokenPipeError:  # `pressopt ... | head`: the reader has what it wanted
+        _quiet_stdout()
+        return EXIT_OK
     except StudyError as exc:
         print(f"pressopt: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -1535,8 +1540,17 @@ def main(argv: Iterable[str] | None = None) -> int:
         print("\npressopt: interrupted; the finished tasks are stored: rerun with --resume "
               "to continue", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except BrokenPipeError:  # pragma: no cover - `pressopt ... | head`
-        return EXIT_OK
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at the null device after its reader went away (the recipe of the
+    Python docs, "Note on SIGPIPE"), so the interpreter's final flush of what is still
+    buffered does not fail again with "Exception ignored ... BrokenPipeError"."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # stdout is no file (captured, closed)
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -187,6 +187,27 @@ def test_evaluate_a_design_beside_the_baseline(tmp_path):
     assert "l " in r.stdout and "+20.0 %" in r.stdout
 
 
+@pytest.mark.slow
+def test_a_closed_pipe_ends_quietly(tmp_path):
+    """Issue 15, item 10: `pressopt evaluate STUDY | head -1` ended with "error: cannot
+    write: Broken pipe" and exit 2. The reader closes the pipe after the first line."""
+    proc = subprocess.Popen([sys.executable, "-m", "pressopt", "evaluate", write(tmp_path),
+                             "--set", "l=240 mm", "-o", tmp_path / "o"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()
+        proc.stdout.close()  # as `head -1` does
+        err = proc.stderr.read()
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert first.strip()
+    assert proc.returncode == 0, err
+    assert "Broken pipe" not in err and "Traceback" not in err and "Exception" not in err
+
+
 # ----- end to end ----------------------------------------------------------------------------
 def test_reduced_study_end_to_end(full_run):
     d, study, out, r = full_run
