@@ -16,7 +16,8 @@ every task is deterministic and starts from a point fixed before the sweep.
 
 Exit codes: 0 success; 1 a solve failed (the optimum, or with ``--strict`` any
 Pareto point or re-solve); 2 a usage or study error (the message names the file,
-the key, the value and what is allowed); 130 interrupted.
+the key, the value and what is allowed); 130 interrupted (Ctrl-C); 143 and 129 stopped by
+SIGTERM and SIGHUP, which are handled as Ctrl-C is (128 + the signal's number).
 """
 
 from __future__ import annotations
@@ -311,7 +312,11 @@ def _warm(text: str, path: str | None) -> None:
 
 def _worker_init(text: str | None = None, path: str | None = None) -> None:
     # pragma: no cover - runs in worker processes
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    # Ctrl-C and a hangup reach the whole process group: the parent's to handle (it stops
+    # the workers). SIGTERM keeps its default: it is how the parent stops them.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "SIGHUP"):
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
     if text is not None:
         _warm(text, path)
 
@@ -1479,6 +1484,7 @@ exit codes:
        or the HTML report failed (the JSON and CSV results are still written)
   2    usage or study error (the message names the file, key, value and what is allowed)
   130  interrupted (finished tasks are kept: rerun with --resume)
+  143  stopped by SIGTERM (129: SIGHUP), as by Ctrl-C
 
 examples:
   pressopt check studies/paper.toml
@@ -1512,6 +1518,37 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised in the main thread: handled exactly like Ctrl-C (a
+    KeyboardInterrupt passes every ``except Exception``), so the workers stop and the
+    store keeps what finished."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+#: signals that end a run cleanly, as Ctrl-C does
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
+def _on_stop_signal(signum, frame):
+    for s in STOP_SIGNALS:  # once: a repeated signal must not break off the cleanup
+        signal.signal(s, signal.SIG_IGN)
+    raise Terminated(signum)
+
+
+def _catch_stop_signals() -> dict:
+    """Handle SIGTERM and SIGHUP like Ctrl-C; the previous handlers, to restore."""
+    saved = {}
+    try:
+        for s in STOP_SIGNALS:
+            saved[s] = signal.signal(s, _on_stop_signal)
+    except ValueError:  # not the main thread (main() called from a thread): leave them
+        pass
+    return saved
+
+
 def main(argv: Iterable[str] | None = None) -> int:
     """Entry point of the ``pressopt`` command; returns the exit code."""
     parser = build_parser()
@@ -1519,6 +1556,15 @@ def main(argv: Iterable[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
+    saved = _catch_stop_signals()
+    try:
+        return _main(args)
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
+
+
+def _main(args) -> int:
     try:
         code = args.run(args)
         sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
@@ -1536,6 +1582,11 @@ def main(argv: Iterable[str] | None = None) -> int:
         where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
         print(f"pressopt: error: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
+    except Terminated as exc:
+        name = signal.Signals(exc.signum).name
+        print(f"\npressopt: stopped by {name}; the finished tasks are stored: rerun with "
+              "--resume to continue", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print("\npressopt: interrupted; the finished tasks are stored: rerun with --resume "
               "to continue", file=sys.stderr)

@@ -267,12 +267,14 @@ def test_workers_give_the_serial_results(full_run, tmp_path):
                                rtol=1e-10, atol=1e-12)
 
 
-def _wait_for_tasks(store: Path, prefix: str, n: int, proc, timeout: float = 240.0) -> int:
+def _wait_for_tasks(store: Path, prefix: str, n: int, proc, log: Path | None = None,
+                    timeout: float = 240.0) -> int:
     """Poll the store (read-only) until it holds ``n`` records under ``prefix``."""
     t0 = time.time()
     while time.time() - t0 < timeout:
         if proc.poll() is not None:
-            pytest.fail(f"the run ended before it was interrupted: {proc.stderr.read()}")
+            err = log.read_text() if log is not None else proc.stderr.read()
+            pytest.fail(f"the run ended before it was interrupted: {err}")
         if store.exists():
             try:
                 with sqlite3.connect(f"file:{store}?mode=ro", uri=True, timeout=5) as c:
@@ -322,6 +324,84 @@ def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig
         after = dict(c.execute("SELECT key, created FROM tasks"))
     assert {k: after[k] for k in stored} == stored  # finished records were not rewritten
     assert len(after) == total
+    np.testing.assert_allclose(front_numbers(run_dir), front_numbers(out), rtol=1e-10,
+                               atol=1e-12)
+
+
+def _descendants(pid: int) -> set[int]:
+    """Every live process below ``pid`` (from the parent ids in /proc/*/stat)."""
+    parent = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:  # ended meanwhile
+                continue
+            parent[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        kids = {c for c, pp in parent.items() if pp == p}
+        todo.extend(kids - out)
+        out |= kids
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie, ended but not yet reaped, counts as gone)."""
+    try:
+        os.kill(pid, 0)
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (ProcessLookupError, FileNotFoundError):
+        return False
+    except PermissionError:  # pid reused by someone else's process
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc (Linux)")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+def test_terminated_parallel_run_stops_its_workers(full_run, tmp_path, sig):
+    """Issue 15, item 9: `kill -TERM` of a `--workers 2` run exited 143 without a word
+    and left its worker processes running. Like Ctrl-C: the workers stop, the store
+    keeps the finished tasks, the resume hint is printed, exit 128 + signal."""
+    d, study, out, _ = full_run
+    run_dir = tmp_path / "terminated"
+    store = run_dir / "results.sqlite"
+    # output to files: a process left behind would hold a pipe open, and reading it block
+    log = tmp_path / "stderr.txt"
+    with open(log, "w") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "pressopt", "pareto", str(study), "-q",
+                                 "--workers", "2", "-o", str(run_dir)],
+                                stdout=subprocess.DEVNULL, stderr=fh, text=True)
+    children: set[int] = set()
+    try:
+        _wait_for_tasks(store, "pareto/anchors", 1, proc, log)  # the sweep's tasks run
+        children = _descendants(proc.pid)
+        assert len(children) >= 2, "the workers run"
+        os.kill(proc.pid, sig)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = log.read_text()
+    t0 = time.time()
+    while any(_alive(p) for p in children) and time.time() - t0 < 10:
+        time.sleep(0.1)
+    left = sorted(p for p in children if _alive(p))
+    for p in left:  # do not leave them behind on a failure either
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"processes still running after the run ended: {left}"
+    assert proc.returncode == 128 + sig, err
+    assert "rerun with --resume" in err and "Traceback" not in err
+    with sqlite3.connect(store) as c:  # the store is consistent and holds what finished
+        assert c.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        keys = {k for (k,) in c.execute("SELECT key FROM tasks")}
+    assert {"baseline", "optimum"} <= keys and any(k.startswith("pareto/anchors") for k in keys)
+    r = pressopt("pareto", study, "-q", "--resume", "-o", run_dir)
+    assert r.returncode == 0, r.stderr
     np.testing.assert_allclose(front_numbers(run_dir), front_numbers(out), rtol=1e-10,
                                atol=1e-12)
 
