@@ -534,6 +534,7 @@ class Results:
     screening: list | None = None
     failures: list[str] = field(default_factory=list)
     label: str = "optimum"  # the second design's name ("design" for evaluate --set)
+    validation: dict | None = None  # the [validation] comparison ({"error": ...}: failed)
 
 
 class Runner:
@@ -1232,17 +1233,50 @@ def _workers(text: str) -> int:
     return n if n > 0 else (os.cpu_count() or 1)
 
 
-def _runner(args, compute: bool = True) -> Runner:
+def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
+    """The study's runner; with ``validation`` (commands that write the report) the
+    ``[validation]`` comparison comes first, so that a recording that cannot be used
+    stops the command before anything is computed or written."""
     study = load_study(args.study)
     from .study import check_parameters
 
+    checked, failure = _validation_first(study, Out(args.quiet)) if validation else (None, None)
     out = study.output_dir(args.output)
     runner = Runner(study, out, resume=getattr(args, "resume", False),
                     workers=getattr(args, "workers", 1),
                     scheduler=getattr(args, "scheduler", None), quiet=args.quiet,
                     compute=compute)
+    runner.results.validation = checked
+    if failure is not None:
+        runner.results.failures.append(failure)
     check_parameters(study, runner.problem)
     return runner
+
+
+def _validation_first(study: Study, out: Out) -> tuple[dict | None, str | None]:
+    """The baseline against the study's ``[validation]`` recording, and a failure note.
+
+    A recording that cannot be read or compared is a study error (exit 2), unless the
+    study says ``optional = true`` in ``[validation]``: then a warning, and the report
+    says why it has no validation section.
+    """
+    cfg = getattr(study, "validation", None)
+    if cfg is None:
+        return None, None
+    from .validation import study_validation
+
+    try:
+        return study_validation(study), None
+    except (PressoptError, ValueError, np.linalg.LinAlgError) as exc:
+        msg = str(exc)
+        if cfg.recording.name not in msg:
+            msg = f"{cfg.recording}: {msg}"
+        if not cfg.optional:
+            raise StudyError(f"{study.path or '<study>'}: [validation]: {msg} (to run "
+                             f"without the validation, set optional = true in "
+                             f"[validation])") from None
+        out.warn(f"validation against {cfg.recording} (optional, left out): {msg}")
+        return {"error": msg}, f"validation: {msg}"
 
 
 def _finish(runner: Runner, args, report: bool = True) -> int:
@@ -1386,7 +1420,7 @@ def cmd_sensitivity(args) -> int:
 
 
 def cmd_run(args) -> int:
-    runner = _runner(args)
+    runner = _runner(args, validation=True)
     try:
         study = runner.study
         runner.baseline()
@@ -1402,7 +1436,7 @@ def cmd_run(args) -> int:
 
 def cmd_report(args) -> int:
     """The report and result files from the store only (nothing is computed)."""
-    runner = _runner(args, compute=False)
+    runner = _runner(args, compute=False, validation=True)
     try:
         if runner.store.get("baseline") is None:
             raise StudyError(f"{runner.store.path}: no results of this study file (sha256 "
@@ -1441,16 +1475,11 @@ def cmd_validate(args) -> int:
 
 def report_validation(runner: Runner) -> dict | None:
     """The study's ``[validation]`` recording against the baseline, for the report."""
-    if getattr(runner.study, "validation", None) is None:
-        return None
-    from .validation import study_validation
-
-    try:
-        return study_validation(runner.study)
-    except (PressoptError, ValueError, np.linalg.LinAlgError) as exc:
-        runner.out.warn(f"validation against {runner.study.validation.recording}: {exc}")
-        runner.results.failures.append(f"validation: {exc}")
-        return {"error": str(exc)}
+    if runner.results.validation is None:
+        runner.results.validation, failure = _validation_first(runner.study, runner.out)
+        if failure is not None:
+            runner.results.failures.append(failure)
+    return runner.results.validation
 
 
 def _add_check(p):

@@ -190,6 +190,7 @@ class ValidationSettings:
     knots_per_rev: int | str = "auto"
     calibrate: bool = True
     motor_constant: float | None = None  # crank torque per motor current [N*m/A]; None: fitted
+    optional: bool = False  # a recording that cannot be used is a warning, not a study error
 
 
 @dataclass
@@ -891,7 +892,8 @@ def _validation(t: _Table, path: str | Path | None, kind: str) -> ValidationSett
         counts_per_rev=t.get("counts_per_rev", _number(lo=0, lo_open=True), default=None),
         knots_per_rev=t.get("knots_per_rev", knots, default="auto"),
         calibrate=t.get("calibrate", _boolean, default=True),
-        motor_constant=t.get("motor_constant", motor_constant, default=None))
+        motor_constant=t.get("motor_constant", motor_constant, default=None),
+        optional=t.get("optional", _boolean, default=False))
     t.done()
     return v
 

@@ -437,6 +437,49 @@ def test_unwritable_output_is_a_usage_error(tmp_path, capsys):
     assert err.startswith("pressopt: error: cannot write") and "Traceback" not in err
 
 
+def test_an_unusable_validation_recording_stops_the_run(tmp_path, capsys):
+    """Issue 15, item 12: a recording in [validation] that cannot be read made `run` exit 0
+    with a warning. It is a study error (exit 2, one line, nothing written) unless the
+    study says optional = true."""
+    (tmp_path / "bad.csv").write_text("hello, world\n1, 2\n")  # no time, no sample rate
+    study = write(tmp_path, TINY + '[validation]\nrecording = "bad.csv"\n')
+    for cmd in ("run", "report"):
+        out = tmp_path / f"out-{cmd}"
+        assert main([cmd, str(study), "-q", "-o", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("pressopt: error: ")
+        assert "tiny.toml: [validation]: " in err and "bad.csv, line 1" in err
+        assert "optional = true" in err
+        assert not out.exists()  # nothing computed or written
+
+
+@pytest.mark.slow
+def test_an_optional_validation_recording_only_warns(tmp_path, capsys):
+    """Issue 15, item 12: with optional = true in [validation] a recording that cannot be
+    used is a warning; the report says why it has no validation; --strict fails."""
+    (tmp_path / "bad.csv").write_text("hello, world\n1, 2\n")
+    quick = TINY.replace("[pareto]\n", "[pareto]\nenabled = false\n").replace(
+        "[sensitivity]\n", "[sensitivity]\nenabled = false\n")
+    study = write(tmp_path, quick + '[validation]\nrecording = "bad.csv"\noptional = true\n')
+    out = tmp_path / "out-optional"
+    assert main(["run", str(study), "-q", "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "warning: validation against" in err and "bad.csv, line 1" in err
+    assert (out / "results.json").exists()
+    report = out / "report.html"
+    if report.exists():
+        text = report.read_text(encoding="utf-8")
+        assert "could not be used: " in text and "bad.csv, line 1" in text
+    assert main(["run", str(study), "-q", "--strict", "--resume", "-o", str(out)]) == 1
+    capsys.readouterr()
+    from pressopt.errors import StudyError
+    from pressopt.study import parse_study
+
+    with pytest.raises(StudyError, match="optional"):
+        parse_study(quick + '[validation]\nrecording = "bad.csv"\noptional = "yes"\n',
+                    study)
+
+
 def test_resume_of_a_changed_study_says_so(full_run, tmp_path, capsys):
     d, study, out, _ = full_run
     changed = write(tmp_path, TINY + "# changed\n")
