@@ -55,6 +55,13 @@ STALL_ITERS = 10  # iterations with a radius below STALL_RADIUS that does not gr
 STALL_RADIUS = 1e-8  # scaled
 PROBE_STEPS = (1e-4, 1e-7)  # scaled probe steps that test a collapsed violated point: a
 # violation with a slope above INFEAS_TOL and curvature of order one decreases at 1e-7
+UNBOUNDED_ITERS = 10  # consecutive accepted steps of the largest trust region (RADIUS_MAX),
+# at feasible points, with the model confirmed (ratio > RHO_EXPAND) and predicting a decrease
+# without limit along the step (its curvature term below UNBOUNDED_CURVATURE of the predicted
+# decrease: the model's minimum along the step lies over 1e6 radii away), that end a solve
+# as UNBOUNDED. A bounded problem never takes such steps: its variable bounds, or the
+# curvature of its objective near a minimum, keep the steps below RADIUS_MAX
+UNBOUNDED_CURVATURE = 1e-6
 
 
 class Status(enum.IntEnum):
@@ -66,6 +73,7 @@ class Status(enum.IntEnum):
     INFEASIBLE = 3
     SUBPROBLEM_FAILED = 4
     EVALUATION_FAILED = 5
+    UNBOUNDED = 6  # the objective decreases without limit on the feasible set (UNBOUNDED_ITERS)
 
 
 @dataclass(frozen=True)
@@ -527,6 +535,7 @@ def solve(
     viol_seen = [float(pt.viol.sum())]  # l1 violation at the accepted points
     n_updates = 1 if warm else 0  # BFGS updates so far (a warm start counts as one)
     no_progress = 0  # consecutive iterations at a radius below STALL_RADIUS, not growing
+    far = 0  # consecutive unlimited steps of the largest region (UNBOUNDED_ITERS)
     last_rho = np.nan
     last_step = 0.0
 
@@ -703,7 +712,21 @@ def solve(
         # stuck: the region stays at rounding scale and never grows back (steps shorter
         # than the radius, or rejected), as where the model is not smooth
         no_progress = no_progress + 1 if Delta <= Delta_old and Delta < STALL_RADIUS else 0
+        # unbounded: full steps of the largest region between feasible points, each as good
+        # as the model predicted, and the model sees no minimum along the step
+        unlimited = (accepted and step >= 0.99 * RADIUS_MAX and rho > RHO_EXPAND
+                     and float(pt.viol.sum()) <= tol
+                     and 0.5 * float(d @ q.B @ d) <= UNBOUNDED_CURVATURE * pred)
+        far = far + 1 if unlimited else 0
         log(accepted)
+        if far >= UNBOUNDED_ITERS:
+            status = Status.UNBOUNDED
+            message = (f"unbounded: the objective decreases without limit on the feasible set "
+                       f"(f = {_fun(model, pt):.6g} after {far} steps of the largest trust "
+                       f"region, {RADIUS_MAX:g} scaled units, each predicted by a model "
+                       f"without a minimum along it); bound the variables or check the "
+                       f"objective's sign and the x_scale")
+            break
         if eval_failures >= MAX_EVAL_FAILURES:
             status = Status.EVALUATION_FAILED
             message = "the model returned NaN or inf at every trial point near x"

@@ -227,3 +227,27 @@ def test_stuck_point_with_a_reducible_violation_says_so():
     assert res.status is Status.STEP_TOO_SMALL and not res.success
     assert "a probe step of" in res.message and "not smooth" in res.message
     assert res.max_violation > 1.0
+
+
+def test_unbounded_problem_is_called_unbounded():
+    """Issue 15, item 11: min -x0 - x1 s.t. x0 - x1 <= 1 decreases without limit along
+    x0 = x1; it ended "iteration limit (200) reached" at f = -3.8e5."""
+    res = minimize(lambda x: -x[0] - x[1], [0.0, 0.0], jac=lambda x: np.array([-1.0, -1.0]),
+                   constraints=LinearConstraint(np.array([[1.0, -1.0]]), -np.inf, 1.0))
+    assert res.status.name == "UNBOUNDED" and not res.success, res.message
+    assert res.message.startswith("unbounded: the objective decreases without limit")
+    assert res.nit < 50 and res.fun < -1e4 and res.max_violation <= 1e-8
+    # a cubic falls faster; without any constraint too
+    res = minimize(lambda x: x[0] ** 3 + x[1] ** 2, [0.5, 0.5],
+                   jac=lambda x: np.array([3 * x[0] ** 2, 2 * x[1]]))
+    assert res.status.name == "UNBOUNDED", res.message
+
+
+@pytest.mark.parametrize("c, status", [(1e5, Status.CONVERGED), (1e6, Status.MAX_ITER),
+                                       (1e8, Status.MAX_ITER)])
+def test_a_far_minimum_is_not_called_unbounded(c, status):
+    """min (x0 - c)^2 + x1^2 from 0 with x_scale 1: every step is one of the largest trust
+    region (1000 scaled units), but the model has its minimum c / 1000 radii away."""
+    res = minimize(lambda x: (x[0] - c) ** 2 + x[1] ** 2, [0.0, 1.0],
+                   jac=lambda x: np.array([2 * (x[0] - c), 2 * x[1]]))
+    assert res.status is status, res.message
