@@ -16,7 +16,8 @@ every task is deterministic and starts from a point fixed before the sweep.
 
 Exit codes: 0 success; 1 a solve failed (the optimum, or with ``--strict`` any
 Pareto point or re-solve); 2 a usage or study error (the message names the file,
-the key, the value and what is allowed); 130 interrupted.
+the key, the value and what is allowed); 130 interrupted (Ctrl-C); 143 and 129 stopped by
+SIGTERM and SIGHUP, which are handled as Ctrl-C is (128 + the signal's number).
 """
 
 from __future__ import annotations
@@ -311,7 +312,11 @@ def _warm(text: str, path: str | None) -> None:
 
 def _worker_init(text: str | None = None, path: str | None = None) -> None:
     # pragma: no cover - runs in worker processes
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    # Ctrl-C and a hangup reach the whole process group: the parent's to handle (it stops
+    # the workers). SIGTERM keeps its default: it is how the parent stops them.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "SIGHUP"):
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)
     if text is not None:
         _warm(text, path)
 
@@ -529,6 +534,7 @@ class Results:
     screening: list | None = None
     failures: list[str] = field(default_factory=list)
     label: str = "optimum"  # the second design's name ("design" for evaluate --set)
+    validation: dict | None = None  # the [validation] comparison ({"error": ...}: failed)
 
 
 class Runner:
@@ -1227,17 +1233,50 @@ def _workers(text: str) -> int:
     return n if n > 0 else (os.cpu_count() or 1)
 
 
-def _runner(args, compute: bool = True) -> Runner:
+def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
+    """The study's runner; with ``validation`` (commands that write the report) the
+    ``[validation]`` comparison comes first, so that a recording that cannot be used
+    stops the command before anything is computed or written."""
     study = load_study(args.study)
     from .study import check_parameters
 
+    checked, failure = _validation_first(study, Out(args.quiet)) if validation else (None, None)
     out = study.output_dir(args.output)
     runner = Runner(study, out, resume=getattr(args, "resume", False),
                     workers=getattr(args, "workers", 1),
                     scheduler=getattr(args, "scheduler", None), quiet=args.quiet,
                     compute=compute)
+    runner.results.validation = checked
+    if failure is not None:
+        runner.results.failures.append(failure)
     check_parameters(study, runner.problem)
     return runner
+
+
+def _validation_first(study: Study, out: Out) -> tuple[dict | None, str | None]:
+    """The baseline against the study's ``[validation]`` recording, and a failure note.
+
+    A recording that cannot be read or compared is a study error (exit 2), unless the
+    study says ``optional = true`` in ``[validation]``: then a warning, and the report
+    says why it has no validation section.
+    """
+    cfg = getattr(study, "validation", None)
+    if cfg is None:
+        return None, None
+    from .validation import study_validation
+
+    try:
+        return study_validation(study), None
+    except (PressoptError, ValueError, np.linalg.LinAlgError) as exc:
+        msg = str(exc)
+        if cfg.recording.name not in msg:
+            msg = f"{cfg.recording}: {msg}"
+        if not cfg.optional:
+            raise StudyError(f"{study.path or '<study>'}: [validation]: {msg} (to run "
+                             f"without the validation, set optional = true in "
+                             f"[validation])") from None
+        out.warn(f"validation against {cfg.recording} (optional, left out): {msg}")
+        return {"error": msg}, f"validation: {msg}"
 
 
 def _finish(runner: Runner, args, report: bool = True) -> int:
@@ -1381,7 +1420,7 @@ def cmd_sensitivity(args) -> int:
 
 
 def cmd_run(args) -> int:
-    runner = _runner(args)
+    runner = _runner(args, validation=True)
     try:
         study = runner.study
         runner.baseline()
@@ -1397,7 +1436,7 @@ def cmd_run(args) -> int:
 
 def cmd_report(args) -> int:
     """The report and result files from the store only (nothing is computed)."""
-    runner = _runner(args, compute=False)
+    runner = _runner(args, compute=False, validation=True)
     try:
         if runner.store.get("baseline") is None:
             raise StudyError(f"{runner.store.path}: no results of this study file (sha256 "
@@ -1436,16 +1475,11 @@ def cmd_validate(args) -> int:
 
 def report_validation(runner: Runner) -> dict | None:
     """The study's ``[validation]`` recording against the baseline, for the report."""
-    if getattr(runner.study, "validation", None) is None:
-        return None
-    from .validation import study_validation
-
-    try:
-        return study_validation(runner.study)
-    except (PressoptError, ValueError, np.linalg.LinAlgError) as exc:
-        runner.out.warn(f"validation against {runner.study.validation.recording}: {exc}")
-        runner.results.failures.append(f"validation: {exc}")
-        return {"error": str(exc)}
+    if runner.results.validation is None:
+        runner.results.validation, failure = _validation_first(runner.study, runner.out)
+        if failure is not None:
+            runner.results.failures.append(failure)
+    return runner.results.validation
 
 
 def _add_check(p):
@@ -1479,6 +1513,7 @@ exit codes:
        or the HTML report failed (the JSON and CSV results are still written)
   2    usage or study error (the message names the file, key, value and what is allowed)
   130  interrupted (finished tasks are kept: rerun with --resume)
+  143  stopped by SIGTERM (129: SIGHUP), as by Ctrl-C
 
 examples:
   pressopt check studies/paper.toml
@@ -1512,6 +1547,37 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP, raised in the main thread: handled exactly like Ctrl-C (a
+    KeyboardInterrupt passes every ``except Exception``), so the workers stop and the
+    store keeps what finished."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+#: signals that end a run cleanly, as Ctrl-C does
+STOP_SIGNALS = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
+def _on_stop_signal(signum, frame):
+    for s in STOP_SIGNALS:  # once: a repeated signal must not break off the cleanup
+        signal.signal(s, signal.SIG_IGN)
+    raise Terminated(signum)
+
+
+def _catch_stop_signals() -> dict:
+    """Handle SIGTERM and SIGHUP like Ctrl-C; the previous handlers, to restore."""
+    saved = {}
+    try:
+        for s in STOP_SIGNALS:
+            saved[s] = signal.signal(s, _on_stop_signal)
+    except ValueError:  # not the main thread (main() called from a thread): leave them
+        pass
+    return saved
+
+
 def main(argv: Iterable[str] | None = None) -> int:
     """Entry point of the ``pressopt`` command; returns the exit code."""
     parser = build_parser()
@@ -1519,8 +1585,22 @@ def main(argv: Iterable[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return EXIT_USAGE
+    saved = _catch_stop_signals()
     try:
-        return args.run(args)
+        return _main(args)
+    finally:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
+
+
+def _main(args) -> int:
+    try:
+        code = args.run(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at the interpreter's exit
+        return code
+    except BrokenPipeError:  # `pressopt ... | head`: the reader has what it wanted
+        _quiet_stdout()
+        return EXIT_OK
     except StudyError as exc:
         print(f"pressopt: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -1531,12 +1611,26 @@ def main(argv: Iterable[str] | None = None) -> int:
         where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
         print(f"pressopt: error: cannot write{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
+    except Terminated as exc:
+        name = signal.Signals(exc.signum).name
+        print(f"\npressopt: stopped by {name}; the finished tasks are stored: rerun with "
+              "--resume to continue", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print("\npressopt: interrupted; the finished tasks are stored: rerun with --resume "
               "to continue", file=sys.stderr)
         return EXIT_INTERRUPTED
-    except BrokenPipeError:  # pragma: no cover - `pressopt ... | head`
-        return EXIT_OK
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at the null device after its reader went away (the recipe of the
+    Python docs, "Note on SIGPIPE"), so the interpreter's final flush of what is still
+    buffered does not fail again with "Exception ignored ... BrokenPipeError"."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):  # stdout is no file (captured, closed)
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover

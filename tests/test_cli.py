@@ -187,6 +187,27 @@ def test_evaluate_a_design_beside_the_baseline(tmp_path):
     assert "l " in r.stdout and "+20.0 %" in r.stdout
 
 
+@pytest.mark.slow
+def test_a_closed_pipe_ends_quietly(tmp_path):
+    """Issue 15, item 10: `pressopt evaluate STUDY | head -1` ended with "error: cannot
+    write: Broken pipe" and exit 2. The reader closes the pipe after the first line."""
+    proc = subprocess.Popen([sys.executable, "-m", "pressopt", "evaluate", write(tmp_path),
+                             "--set", "l=240 mm", "-o", tmp_path / "o"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()
+        proc.stdout.close()  # as `head -1` does
+        err = proc.stderr.read()
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert first.strip()
+    assert proc.returncode == 0, err
+    assert "Broken pipe" not in err and "Traceback" not in err and "Exception" not in err
+
+
 # ----- end to end ----------------------------------------------------------------------------
 def test_reduced_study_end_to_end(full_run):
     d, study, out, r = full_run
@@ -246,12 +267,14 @@ def test_workers_give_the_serial_results(full_run, tmp_path):
                                rtol=1e-10, atol=1e-12)
 
 
-def _wait_for_tasks(store: Path, prefix: str, n: int, proc, timeout: float = 240.0) -> int:
+def _wait_for_tasks(store: Path, prefix: str, n: int, proc, log: Path | None = None,
+                    timeout: float = 240.0) -> int:
     """Poll the store (read-only) until it holds ``n`` records under ``prefix``."""
     t0 = time.time()
     while time.time() - t0 < timeout:
         if proc.poll() is not None:
-            pytest.fail(f"the run ended before it was interrupted: {proc.stderr.read()}")
+            err = log.read_text() if log is not None else proc.stderr.read()
+            pytest.fail(f"the run ended before it was interrupted: {err}")
         if store.exists():
             try:
                 with sqlite3.connect(f"file:{store}?mode=ro", uri=True, timeout=5) as c:
@@ -305,6 +328,84 @@ def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig
                                atol=1e-12)
 
 
+def _descendants(pid: int) -> set[int]:
+    """Every live process below ``pid`` (from the parent ids in /proc/*/stat)."""
+    parent = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:  # ended meanwhile
+                continue
+            parent[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+    out, todo = set(), [pid]
+    while todo:
+        p = todo.pop()
+        kids = {c for c, pp in parent.items() if pp == p}
+        todo.extend(kids - out)
+        out |= kids
+    return out
+
+
+def _alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie, ended but not yet reaped, counts as gone)."""
+    try:
+        os.kill(pid, 0)
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (ProcessLookupError, FileNotFoundError):
+        return False
+    except PermissionError:  # pid reused by someone else's process
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc (Linux)")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP], ids=["SIGTERM", "SIGHUP"])
+def test_terminated_parallel_run_stops_its_workers(full_run, tmp_path, sig):
+    """Issue 15, item 9: `kill -TERM` of a `--workers 2` run exited 143 without a word
+    and left its worker processes running. Like Ctrl-C: the workers stop, the store
+    keeps the finished tasks, the resume hint is printed, exit 128 + signal."""
+    d, study, out, _ = full_run
+    run_dir = tmp_path / "terminated"
+    store = run_dir / "results.sqlite"
+    # output to files: a process left behind would hold a pipe open, and reading it block
+    log = tmp_path / "stderr.txt"
+    with open(log, "w") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "pressopt", "pareto", str(study), "-q",
+                                 "--workers", "2", "-o", str(run_dir)],
+                                stdout=subprocess.DEVNULL, stderr=fh, text=True)
+    children: set[int] = set()
+    try:
+        _wait_for_tasks(store, "pareto/anchors", 1, proc, log)  # the sweep's tasks run
+        children = _descendants(proc.pid)
+        assert len(children) >= 2, "the workers run"
+        os.kill(proc.pid, sig)
+        proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = log.read_text()
+    t0 = time.time()
+    while any(_alive(p) for p in children) and time.time() - t0 < 10:
+        time.sleep(0.1)
+    left = sorted(p for p in children if _alive(p))
+    for p in left:  # do not leave them behind on a failure either
+        os.kill(p, signal.SIGKILL)
+    assert not left, f"processes still running after the run ended: {left}"
+    assert proc.returncode == 128 + sig, err
+    assert "rerun with --resume" in err and "Traceback" not in err
+    with sqlite3.connect(store) as c:  # the store is consistent and holds what finished
+        assert c.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        keys = {k for (k,) in c.execute("SELECT key FROM tasks")}
+    assert {"baseline", "optimum"} <= keys and any(k.startswith("pareto/anchors") for k in keys)
+    r = pressopt("pareto", study, "-q", "--resume", "-o", run_dir)
+    assert r.returncode == 0, r.stderr
+    np.testing.assert_allclose(front_numbers(run_dir), front_numbers(out), rtol=1e-10,
+                               atol=1e-12)
+
+
 def test_dask_cluster_gives_the_serial_results(full_run, tmp_path):
     """--scheduler: the sweep on a local Dask cluster (2 worker processes)."""
     distributed = pytest.importorskip("distributed")
@@ -334,6 +435,49 @@ def test_unwritable_output_is_a_usage_error(tmp_path, capsys):
     assert main(["evaluate", str(write(tmp_path)), "-q", "-o", str(blocker / "out")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("pressopt: error: cannot write") and "Traceback" not in err
+
+
+def test_an_unusable_validation_recording_stops_the_run(tmp_path, capsys):
+    """Issue 15, item 12: a recording in [validation] that cannot be read made `run` exit 0
+    with a warning. It is a study error (exit 2, one line, nothing written) unless the
+    study says optional = true."""
+    (tmp_path / "bad.csv").write_text("hello, world\n1, 2\n")  # no time, no sample rate
+    study = write(tmp_path, TINY + '[validation]\nrecording = "bad.csv"\n')
+    for cmd in ("run", "report"):
+        out = tmp_path / f"out-{cmd}"
+        assert main([cmd, str(study), "-q", "-o", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("pressopt: error: ")
+        assert "tiny.toml: [validation]: " in err and "bad.csv, line 1" in err
+        assert "optional = true" in err
+        assert not out.exists()  # nothing computed or written
+
+
+@pytest.mark.slow
+def test_an_optional_validation_recording_only_warns(tmp_path, capsys):
+    """Issue 15, item 12: with optional = true in [validation] a recording that cannot be
+    used is a warning; the report says why it has no validation; --strict fails."""
+    (tmp_path / "bad.csv").write_text("hello, world\n1, 2\n")
+    quick = TINY.replace("[pareto]\n", "[pareto]\nenabled = false\n").replace(
+        "[sensitivity]\n", "[sensitivity]\nenabled = false\n")
+    study = write(tmp_path, quick + '[validation]\nrecording = "bad.csv"\noptional = true\n')
+    out = tmp_path / "out-optional"
+    assert main(["run", str(study), "-q", "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "warning: validation against" in err and "bad.csv, line 1" in err
+    assert (out / "results.json").exists()
+    report = out / "report.html"
+    if report.exists():
+        text = report.read_text(encoding="utf-8")
+        assert "could not be used: " in text and "bad.csv, line 1" in text
+    assert main(["run", str(study), "-q", "--strict", "--resume", "-o", str(out)]) == 1
+    capsys.readouterr()
+    from pressopt.errors import StudyError
+    from pressopt.study import parse_study
+
+    with pytest.raises(StudyError, match="optional"):
+        parse_study(quick + '[validation]\nrecording = "bad.csv"\noptional = "yes"\n',
+                    study)
 
 
 def test_resume_of_a_changed_study_says_so(full_run, tmp_path, capsys):
