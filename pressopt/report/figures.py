@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
+from contextlib import contextmanager
 from itertools import combinations
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 import plotly.graph_objects as go
+import plotly.io as pio
 from plotly.subplots import make_subplots
 
 from pressopt.units import from_si
@@ -251,6 +253,22 @@ def constraint_rows(problem, x) -> list[dict[str, Any]]:
 
 
 # ----- helpers -----------------------------------------------------------------------
+TEMPLATE = "plotly_white"
+
+
+@contextmanager
+def report_template():
+    """Figures made inside start from :data:`TEMPLATE` (plotly's default template, for the
+    time being): plotly copies and validates a template each time one is set on a figure
+    (about 90 ms), but keeps its default ready, and the figures are the same."""
+    old = pio.templates.default
+    pio.templates.default = TEMPLATE
+    try:
+        yield
+    finally:
+        pio.templates.default = old
+
+
 def _layout(fig: go.Figure, height: int, title: str | None = None, **kw) -> go.Figure:
     """Common layout: the title on top, the legend in a row between title and plots.
 
@@ -262,8 +280,10 @@ def _layout(fig: go.Figure, height: int, title: str | None = None, **kw) -> go.F
     rows = max(1, math.ceil(n_legend / 4))
     legend_y = 1.0 + (0.04 if has_subtitles else 0.01) * (620 / max(height, 300))
     top = 40 + (30 if title else 0) + 22 * rows
+    if pio.templates.default != TEMPLATE:
+        kw["template"] = TEMPLATE
     fig.update_layout(
-        template="plotly_white", height=height + top,
+        height=height + top,
         margin={"l": 75, "r": 30, "t": top, "b": 55},
         title={"text": title, "x": 0.01, "y": 1.0, "yref": "container", "yanchor": "top",
                "pad": {"t": 10}, "font": {"size": 15}} if title else None,

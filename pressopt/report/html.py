@@ -225,7 +225,8 @@ def render(ctx: ReportContext) -> str:
     import plotly.offline
 
     page = _Page(ctx)
-    body = page.body()
+    with F.report_template():
+        body = page.body()
     nav = "".join(f'<li><a href="#{sid}">{esc(title)}</a></li>' for sid, title in page.toc)
     generated = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     return f"""<!DOCTYPE html>
