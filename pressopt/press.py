@@ -46,18 +46,15 @@ def _gauss(n_gauss: int) -> tuple[Array, Array]:
 
 
 @lru_cache(maxsize=8)
-def _legendre_tables(n_gauss: int, n_fine: int):
-    """Gauss nodes, fine points and the matrices of the panel interpolants (cached)."""
+def _legendre_tables(n_gauss: int):
+    """Gauss nodes, the map from nodal values to Legendre coefficients, and the map from
+    coefficients to those of the antiderivative from -1 (cached)."""
     leg = np.polynomial.legendre
     x, _ = leg.leggauss(n_gauss)
-    V = leg.legvander(x, n_gauss - 1)
-    Vinv = np.linalg.inv(V)
-    t = np.linspace(-1.0, 1.0, n_fine)
+    Vinv = np.linalg.inv(leg.legvander(x, n_gauss - 1))
     eye = np.eye(n_gauss)
     icoef = np.stack([leg.legint(eye[j], lbnd=-1) for j in range(n_gauss)], axis=1)
-    M = leg.legvander(t, n_gauss) @ icoef @ Vinv  # nodal values -> integral from -1 to t
-    dcoef = leg.legder(eye, axis=0)  # (n-1, n): coefficients -> coefficients of the derivative
-    return x, t, M, Vinv, dcoef, icoef
+    return x, Vinv, icoef
 
 
 @dataclass(frozen=True)
@@ -481,7 +478,7 @@ class CycleWork:
 
     @classmethod
     def from_nodes(cls, nodes, dT, n_gauss: int) -> CycleWork:
-        x, _, _, Vinv, _, icoef = _legendre_tables(n_gauss, 2)
+        x, Vinv, icoef = _legendre_tables(n_gauss)
         shape = dT.shape[:-1] + (-1, n_gauss)
         th = nodes.reshape(shape)
         half = (th[..., -1] - th[..., 0]) / (x[-1] - x[0])
@@ -551,7 +548,7 @@ class CycleWork:
     @cached_property
     def antiderivative(self) -> Array:
         """Legendre coefficients of ``E``'s part within each panel, batch + (P, g + 1)."""
-        _, _, _, _, _, icoef = _legendre_tables(self.coef.shape[-1], 2)
+        _, _, icoef = _legendre_tables(self.coef.shape[-1])
         return self.coef @ icoef.T
 
 
