@@ -13,50 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import TINY
 
 from pressopt.cli import COMMANDS, main
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# a reduced study: two free variables, one station, a 2-objective epsilon front of 3 points
-TINY = """\
-name = "tiny"
-[drive]
-r = "50 mm"
-l = "200 mm"
-e = "6 mm"
-speed = "250 rpm"
-[masses]
-crank = "2.5 kg"
-rod = "1.8 kg"
-slide = "12 kg"
-flywheel = "0.35 kg*m^2"
-crank_ref_length = "50 mm"
-rod_ref_length = "200 mm"
-rod_exponent = 2.0
-[friction]
-crank_pin = 0.03
-guide = 0.05
-crank_pin_radius = "18 mm"
-[[stations]]
-name = "blank"
-load = { kind = "blanking", peak_force = "12 kN", thickness = "1.5 mm", contact_height = "4 mm" }
-[objectives]
-weights = { delta_a = 1.0, p_loss = 1.0 }
-[constraints.rod_ratio_min]
-bound = 3.0
-[design.l]
-bounds = ["150 mm", "400 mm"]
-[design.e]
-bounds = ["0 mm", "10 mm"]
-[pareto]
-method = "epsilon"
-points = 3
-objectives = ["delta_a", "p_loss"]
-[sensitivity]
-parameters = ["masses.slide"]
-"""
-N_POINTS = 3
+N_POINTS = 3  # the epsilon front of TINY (helpers.py)
 N_PARETO_TASKS = 1 + N_POINTS  # anchors + points
 
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from test_dynamics import BLANK, DRAW, FRICTION, MASSES
+from helpers import BLANK, DRAW, FRICTION, MASSES
 
 from pressopt.derivatives import DESIGN_VARIABLES, complex_step_jacobian, design_jacobian
 from pressopt.press import Press, Station

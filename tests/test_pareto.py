@@ -8,9 +8,9 @@ import math
 
 import numpy as np
 import pytest
+from helpers import TINY, base
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_problem import base
 
 from pressopt import pareto
 from pressopt.errors import StudyError
@@ -396,8 +396,6 @@ def test_anchors_are_independent_solves():
 
 
 def _tiny():
-    from test_cli import TINY
-
     from pressopt.study import parse_study
 
     return parse_study(TINY, None)

@@ -2,51 +2,19 @@
 
 import numpy as np
 import pytest
-from test_dynamics import FRICTION, MASSES
+from helpers import ALL, RPM, base, fd
 
 from pressopt.errors import StudyError
-from pressopt.loads import BlankingLoad, DrawingLoad
-from pressopt.press import Press, Station
 from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 
-RPM = np.pi / 30
-STATIONS = [Station(BlankingLoad(8e3, 0.0015, 0.004), 0),
-            Station(BlankingLoad(12e3, 0.0015, 0.004, reverse=0.1), 1),
-            Station(DrawingLoad(2.5e3, 0.012), 2)]
 SPACE = DesignSpace([
     Variable("r", 0.03, 0.07), Variable("l", 0.15, 0.35), Variable("e", -0.02, 0.02),
     Variable("omega", 0.95 * 250 * RPM, 1.05 * 250 * RPM), Variable("phi", 0, np.radians(40)),
 ])
-ALL = [
-    ConstraintSpec("rod_ratio_min", 3.0),
-    ConstraintSpec("stroke_tolerance", 0.01),
-    ConstraintSpec("assembly_margin_min", 0.05),
-    ConstraintSpec("pressure_angle_max", np.radians(20)),
-    ConstraintSpec("impact_speed_max", 0.5),
-    ConstraintSpec("feed_window_min", np.radians(180), height=0.01),
-    ConstraintSpec("rated_force_min", 10e3, torque_capacity=800.0),
-    ConstraintSpec("load_under_curve", 1.0, torque_capacity=800.0),
-    ConstraintSpec("torque_max", 500.0),
-    ConstraintSpec("bearing_force_max", 40e3),
-]
-
-
-def base(**kw):
-    return Press(**(dict(r=0.05, l=0.2, e=0.006, omega=250 * RPM, phi=0.2) | kw),
-                 stations=STATIONS, masses=MASSES, friction=FRICTION)
 
 
 def problem(**kw):
     return DesignProblem(base(), SPACE, constraints=ALL, **kw)
-
-
-def fd(f, x, scale, h=1e-6):
-    cols = []
-    for i in range(x.size):
-        dx = np.zeros_like(x)
-        dx[i] = h * scale[i]
-        cols.append((np.asarray(f(x + dx)) - np.asarray(f(x - dx))) / (2 * dx[i]))
-    return np.stack(cols, axis=-1)
 
 
 def test_objective_gradient_matches_differences():

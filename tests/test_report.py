@@ -1,7 +1,7 @@
 """The HTML report (pressopt.report): page structure, and the page in a real headless Chromium.
 
 Structure tests parse the written page. The browser test drives Chromium through the
-DevTools protocol over ``--remote-debugging-pipe`` (stdlib only): the page must load
+DevTools protocol over ``--remote-debugging-pipe`` (tests/browser.py): the page must load
 from ``file://`` with no console error and no request other than itself, every plot
 must render, a real mouse click on a front point must update the detail plots, and a
 screenshot must not be blank. It is skipped, saying why, when Chromium is not installed
@@ -12,19 +12,16 @@ from __future__ import annotations
 
 import base64
 import json
-import os
 import re
-import select
-import shutil
 import struct
-import subprocess
-import tempfile
 import time
 import zlib
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from browser import DevTools, chromium, console_errors, needs_chromium, open_report
+from helpers import plotly_specs
 
 from pressopt.dynamics import Friction, Masses
 from pressopt.loads import BlankingLoad, DrawingLoad
@@ -124,16 +121,6 @@ def page(context, tmp_path_factory):
     return path, path.read_text(encoding="utf-8")
 
 
-def _plotly_specs(text):
-    """The (id, data, layout) of every Plotly.newPlot call of the page."""
-    out = []
-    for m in re.finditer(r'<script>\(function\(\)\{var s=(.*?);Plotly\.newPlot\("([^"]+)"',
-                         text, re.S):
-        spec = json.loads(m.group(1).replace("<\\/", "</"))
-        out.append((m.group(2), spec["data"], spec["layout"]))
-    return out
-
-
 def _without_plotly_js(text):
     start = text.index('<script id="plotly-js">')
     end = text.index("</script>", start)
@@ -176,7 +163,7 @@ def test_plotly_is_embedded_once_and_nothing_is_fetched(page):
 
 def test_figures_have_units_on_every_axis(page):
     _, text = page
-    specs = _plotly_specs(text)
+    specs = plotly_specs(text)
     ids = [s[0] for s in specs]
     assert len(ids) == len(set(ids)) == int(re.search(r'data-figures="(\d+)"', text).group(1))
     assert {"fig-motion", "fig-torque", "fig-forces", "fig-loads", "fig-energy",
@@ -276,134 +263,6 @@ def test_render_is_plain_html_text(context):
 
 
 # ----- the page in headless Chromium -----------------------------------------------------
-def open_report(dt, url: str, n_figures: int) -> None:
-    """Load the report at ``url`` and wait until each of its ``n_figures`` plots has drawn."""
-    dt.attach()
-    dt.send("Page.navigate", {"url": url})
-    dt.wait("document.readyState === 'complete'", timeout=60)
-    rendered = ("Array.from(document.querySelectorAll('.pressopt-figure.js-plotly-plot'))"
-                ".filter(d => d.querySelector('.main-svg')).length")
-    assert dt.wait(f"{rendered} === {n_figures}", timeout=90) is True
-
-
-def console_errors(events: list) -> list:
-    """The exceptions, console errors and log errors among a page's DevTools events."""
-    return [e["params"] for e in events
-            if e.get("method") == "Runtime.exceptionThrown"
-            or (e.get("method") == "Runtime.consoleAPICalled"
-                and e["params"]["type"] in ("error", "assert"))
-            or (e.get("method") == "Log.entryAdded"
-                and e["params"]["entry"]["level"] == "error")]
-
-
-def _chromium() -> str | None:
-    env = os.environ.get("PRESSOPT_CHROMIUM")
-    if env:
-        return env
-    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
-        found = shutil.which(name)
-        if found:
-            return found
-    return None
-
-
-CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                  "--no-first-run", "--disable-background-networking",
-                  "--disable-component-update", "--disable-sync", "--disable-extensions",
-                  "--disable-default-apps", "--mute-audio", "--hide-scrollbars",
-                  "--enable-unsafe-swiftshader",  # software WebGL for the 3-D and parcoords
-                  "--remote-debugging-pipe"]
-
-
-class DevTools:
-    """Chrome DevTools protocol over ``--remote-debugging-pipe`` (fd 3 in, fd 4 out)."""
-
-    def __init__(self, binary: str, width: int = 1280, height: int = 900):
-        self._tmp = tempfile.TemporaryDirectory()
-        to_r, self._w = os.pipe()
-        self._r, from_w = os.pipe()
-
-        def child():  # runs in the child before exec: the pipe ends become fds 3 and 4
-            a, b = os.dup(to_r), os.dup(from_w)  # never dup2(3, 3), which keeps CLOEXEC
-            os.dup2(a, 3)
-            os.dup2(b, 4)
-
-        self.proc = subprocess.Popen(
-            [binary, *CHROMIUM_FLAGS, f"--user-data-dir={self._tmp.name}",
-             f"--window-size={width},{height}", "about:blank"],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            preexec_fn=child, close_fds=False)  # PEP 446: nothing else is inheritable
-        os.close(to_r)
-        os.close(from_w)
-        self._buf, self._id, self.events, self.session = b"", 0, [], None
-
-    def send(self, method, params=None, browser=False, timeout=30.0):
-        self._id += 1
-        msg = {"id": self._id, "method": method, "params": params or {}}
-        if self.session and not browser:
-            msg["sessionId"] = self.session
-        os.write(self._w, json.dumps(msg).encode() + b"\0")
-        end = time.monotonic() + timeout
-        while True:
-            m = self._next(end - time.monotonic())
-            if m is None:
-                raise TimeoutError(f"no reply to {method} in {timeout} s")
-            if m.get("id") == self._id:
-                if "error" in m:
-                    raise RuntimeError(f"{method}: {m['error']}")
-                return m.get("result", {})
-            self.events.append(m)
-
-    def _next(self, timeout):
-        while b"\0" not in self._buf:
-            if timeout <= 0 or not select.select([self._r], [], [], timeout)[0]:
-                return None
-            chunk = os.read(self._r, 1 << 20)
-            if not chunk:
-                raise RuntimeError("Chromium closed the DevTools pipe")
-            self._buf += chunk
-        raw, self._buf = self._buf.split(b"\0", 1)
-        return json.loads(raw)
-
-    def attach(self):
-        target = self.send("Target.createTarget", {"url": "about:blank"}, browser=True)
-        self.session = self.send("Target.attachToTarget", {"targetId": target["targetId"],
-                                                           "flatten": True},
-                                 browser=True)["sessionId"]
-        for domain in ("Network", "Log", "Runtime", "Page"):
-            self.send(f"{domain}.enable")
-
-    def js(self, expression, timeout=30.0):
-        r = self.send("Runtime.evaluate", {"expression": expression, "returnByValue": True,
-                                           "awaitPromise": True}, timeout=timeout)
-        if "exceptionDetails" in r:
-            raise RuntimeError(f"{expression[:80]!r}: {r['exceptionDetails']}")
-        return r["result"].get("value")
-
-    def wait(self, expression, timeout=40.0, poll=0.1):
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            value = self.js(expression)
-            if value:
-                return value
-            time.sleep(poll)
-        raise TimeoutError(f"{expression!r} still false after {timeout} s")
-
-    def close(self):
-        try:
-            self.send("Browser.close", browser=True, timeout=5)
-        except (RuntimeError, TimeoutError, OSError):
-            pass
-        try:
-            self.proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        os.close(self._w)
-        os.close(self._r)
-        self._tmp.cleanup()
-
-
 def png_colours(data: bytes) -> int:
     """Distinct colours of an 8-bit RGB(A) PNG (stdlib decoder: zlib and the 5 filters)."""
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
@@ -465,14 +324,13 @@ CLICK_TARGET = """(() => {
 })()"""
 
 
-@pytest.mark.skipif(_chromium() is None, reason="Chromium is not installed (apt-get install "
-                    "chromium, or set PRESSOPT_CHROMIUM): the report's browser test needs it")
+@needs_chromium
 def test_report_in_headless_chromium(page):
     path, text = page
     n_figures = int(re.search(r'data-figures="(\d+)"', text).group(1))
     blob = _blob(text)
     url = path.resolve().as_uri()
-    dt = DevTools(_chromium())
+    dt = DevTools(chromium())
     try:
         open_report(dt, url, n_figures)
         assert dt.js("document.querySelectorAll('.pressopt-figure').length") == n_figures

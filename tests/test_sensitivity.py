@@ -12,7 +12,7 @@ Two reduced forms of the paper problem keep the file fast:
 
 import numpy as np
 import pytest
-from test_problem import ALL, RPM, base, fd
+from helpers import ALL, RPM, base, fd
 
 from pressopt.errors import StudyError
 from pressopt.loads import BlankingLoad

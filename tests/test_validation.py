@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from browser import DevTools, chromium, console_errors, needs_chromium, open_report
+from helpers import plotly_specs
 
 from pressopt.errors import StudyError
 from pressopt.press import Press
@@ -693,8 +695,6 @@ def report_page(bench_validation, tmp_path_factory):
 
 
 def test_report_validation_section(report_page):
-    from test_report import _plotly_specs
-
     _, text = report_page
     assert '<section id="validation">' in text and 'href="#validation"' in text
     sec = text[text.index('<section id="validation">'):text.index('<section id="provenance">')]
@@ -704,7 +704,7 @@ def test_report_validation_section(report_page):
         assert words in sec, words
     ids = {"fig-validation-" + k for k in ("displacement", "acceleration", "current", "speed",
                                           "harmonics", "spectrum", "calibration")}
-    specs = {fid: (data, layout) for fid, data, layout in _plotly_specs(text)}
+    specs = {fid: (data, layout) for fid, data, layout in plotly_specs(text)}
     assert ids <= set(specs)
     unit = re.compile(r"\[[^\]]+\]")
     for fid in ids:  # every axis a trace uses has a unit
@@ -725,25 +725,21 @@ def test_report_validation_error_is_shown(bench_validation, tmp_path):
     assert "could not be used: bench.csv, line 9: &lt;gap&gt;" in text
 
 
+@needs_chromium
 def test_report_validation_in_headless_chromium(report_page):
-    import test_report as T
-
-    if T._chromium() is None:
-        pytest.skip("Chromium is not installed (apt-get install chromium, or set "
-                    "PRESSOPT_CHROMIUM)")
     path, text = report_page
     n = int(re.search(r'data-figures="(\d+)"', text).group(1))
     url = path.resolve().as_uri()
-    dt = T.DevTools(T._chromium())
+    dt = DevTools(chromium())
     try:
-        T.open_report(dt, url, n)
+        open_report(dt, url, n)
         traces = dt.js("document.querySelectorAll('#fig-validation-current .scatterlayer "
                        ".trace').length")
         assert traces == 3 + 3  # 3 cycles, mean, model; the residual
         dt.send("Runtime.evaluate", {"expression": "1"})
     finally:
         dt.close()
-    errors = T.console_errors(dt.events)
+    errors = console_errors(dt.events)
     assert not errors, errors
     fetched = [e["params"]["request"]["url"] for e in dt.events
                if e.get("method") == "Network.requestWillBeSent"
