@@ -67,20 +67,15 @@ def test_help_reads_well(capsys):
     for name in COMMANDS:
         assert name in out
     assert "exit codes:" in out and "130" in out and "pressopt run studies/paper.toml" in out
+    helps = {}
     for name in COMMANDS:
         with pytest.raises(SystemExit) as e:
             main([name, "--help"])
         assert e.value.code == 0
-        text = capsys.readouterr().out
+        helps[name] = text = capsys.readouterr().out
         assert "STUDY.toml" in text
-    assert "--workers" in (main_help := _help("run")) and "--resume" in main_help
+    assert "--workers" in (main_help := helps["run"]) and "--resume" in main_help
     assert "--scheduler" in main_help and "--output" in main_help and "--quiet" in main_help
-
-
-def _help(cmd):
-    r = pressopt(cmd, "--help")
-    assert r.returncode == 0
-    return r.stdout
 
 
 @pytest.mark.parametrize("argv", [[], ["frobnicate"], ["run"], ["run", "x.toml", "--bogus"],
@@ -126,28 +121,31 @@ def test_python_m_pressopt_version():
     assert r.returncode == 0 and r.stdout.startswith("pressopt ")
 
 
-def test_failed_solve_exits_1(tmp_path):
+def test_failed_solve_exits_1(tmp_path, capsys):
     study = write(tmp_path, TINY + "[solver]\nmax_iter = 1\n")
-    r = pressopt("optimize", study, "-q", "-o", tmp_path / "out")
-    assert r.returncode == 1, r.stderr
+    code = main(["optimize", str(study), "-q", "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 1, err
     doc = json.loads((tmp_path / "out" / "results.json").read_text())
     assert doc["optimum"]["status"] == "MAX_ITER" and not doc["optimum"]["success"]
-    assert "Traceback" not in r.stderr
+    assert "Traceback" not in err
 
 
-def test_report_without_results_exits_2(tmp_path):
-    r = pressopt("report", write(tmp_path), "-o", tmp_path / "empty")
-    assert r.returncode == 2 and "run `pressopt run" in r.stderr
+def test_report_without_results_exits_2(tmp_path, capsys):
+    assert main(["report", str(write(tmp_path)), "-o", str(tmp_path / "empty")]) == 2
+    assert "run `pressopt run" in capsys.readouterr().err
 
 
-def test_evaluate_a_design_beside_the_baseline(tmp_path):
-    r = pressopt("evaluate", write(tmp_path), "--set", "l=240 mm", "-o", tmp_path / "o")
-    assert r.returncode == 0, r.stderr
+def test_evaluate_a_design_beside_the_baseline(tmp_path, capsys):
+    code = main(["evaluate", str(write(tmp_path)), "--set", "l=240 mm", "-o",
+                 str(tmp_path / "o")])
+    out, err = capsys.readouterr()
+    assert code == 0, err
     rows = {row["design"]: row for row in read_csv(tmp_path / "o" / "designs.csv")}
     assert float(rows["baseline"]["l [mm]"]) == pytest.approx(200.0)
     assert float(rows["design"]["l [mm]"]) == pytest.approx(240.0)
     assert float(rows["baseline"]["stroke [mm]"]) == pytest.approx(100.05, abs=0.01)
-    assert "l " in r.stdout and "+20.0 %" in r.stdout
+    assert "l " in out and "+20.0 %" in out
 
 
 # ----- end to end ----------------------------------------------------------------------------
@@ -299,8 +297,7 @@ def test_unwritable_output_is_a_usage_error(tmp_path, capsys):
     assert err.startswith("pressopt: error: cannot write") and "Traceback" not in err
 
 
-def test_resume_of_a_changed_study_says_so(full_run, tmp_path, capsys):
-    d, study, out, _ = full_run
+def test_resume_of_a_changed_study_says_so(tmp_path, capsys):
     changed = write(tmp_path, TINY + "# changed\n")
     folder = tmp_path / "o"
     assert main(["evaluate", str(changed), "-q", "-o", str(folder)]) == 0
