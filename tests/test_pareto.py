@@ -472,12 +472,12 @@ def test_resume_reuses_a_finished_anchor(tiny_serial, tmp_path, monkeypatch):
     assert "pareto/anchors" in keys and f"pareto/anchors/{names[0]}" not in keys
 
 
-def test_spare_tasks_run_ahead_and_are_adopted_not_repeated(tiny_serial):
+def test_spare_tasks_run_ahead_and_are_adopted_not_repeated():
     """Executor: a spare still running when its map ends is adopted by a later map, so
     each task starts once; at most one task per worker is in flight."""
     from pressopt import cli
 
-    study = tiny_serial[0]
+    study = _tiny()
     text = study.text
     x = study.start()
     specs = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist())
@@ -506,12 +506,12 @@ def test_spare_tasks_run_ahead_and_are_adopted_not_repeated(tiny_serial):
         assert r.metrics == serial[k].metrics
 
 
-def test_an_abandoned_spare_stops_and_frees_its_worker(tiny_serial, tmp_path):
+def test_an_abandoned_spare_stops_and_frees_its_worker(tmp_path):
     """A spare anchor nobody needs stops at its next accepted step (its flag file), and
     the executor goes on with the next sweep."""
     from pressopt import cli
 
-    study = tiny_serial[0]
+    study = _tiny()
     names = list(study.pareto.objectives)
     spec = dict(kind="anchor", key=f"pareto/anchors-from-start/{names[0]}",
                 objectives=names, index=0, x0=study.start().tolist())
@@ -535,11 +535,11 @@ def test_an_abandoned_spare_stops_and_frees_its_worker(tiny_serial, tmp_path):
     assert sorted(rest) == ["e/1", "e/2"]
 
 
-def test_spares_can_wait_for_a_need(tiny_serial):
+def test_spares_can_wait_for_a_need():
     """Executor.map(spare_when=...): no spare starts before a record shows the need."""
     from pressopt import cli
 
-    study = tiny_serial[0]
+    study = _tiny()
     x = study.start()
     ev = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist())
           for i in range(4)]
@@ -556,14 +556,14 @@ def test_spares_can_wait_for_a_need(tiny_serial):
     assert got == ["e/0"] and submitted == ["e/0"]
 
 
-def test_a_failed_anchor_falls_back_to_the_start_design(tiny_serial, tmp_path, monkeypatch):
+def test_a_failed_anchor_falls_back_to_the_start_design(tmp_path, monkeypatch):
     """One anchor from the optimum fails: every anchor is solved from the start design
     (pareto/anchors-from-start); each set is stored merged, no part left over."""
     import dataclasses
 
     from pressopt import cli
 
-    study = tiny_serial[0]
+    study = _tiny()
     names = list(study.pareto.objectives)
     run_task = cli.run_task
 
