@@ -102,6 +102,7 @@ def test_check_valid_and_invalid_studies(tmp_path, capsys):
     assert "no such study file" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_user_mistakes_give_no_traceback(tmp_path, capsys):
     bad = write(tmp_path, TINY + "[solver]\nbackend = \"gurobi\"\n", "bad.toml")
     r = pressopt("run", bad)  # the real command: no traceback, exit 2
@@ -116,6 +117,7 @@ def test_user_mistakes_give_no_traceback(tmp_path, capsys):
     assert "expected NAME=QUANTITY" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_python_m_pressopt_version():
     r = pressopt("--version")
     assert r.returncode == 0 and r.stdout.startswith("pressopt ")
@@ -149,6 +151,7 @@ def test_evaluate_a_design_beside_the_baseline(tmp_path, capsys):
 
 
 # ----- end to end ----------------------------------------------------------------------------
+@pytest.mark.slow
 def test_reduced_study_end_to_end(full_run):
     d, study, out, r = full_run
     assert r.returncode == 0, r.stderr
@@ -186,6 +189,7 @@ def test_reduced_study_end_to_end(full_run):
     assert {f"pareto/eps/{i}" for i in range(N_POINTS)} <= keys
 
 
+@pytest.mark.slow
 def test_resume_recomputes_nothing_finished(full_run, capsys):
     d, study, out, _ = full_run
     before = (out / "results.json").read_text()
@@ -199,6 +203,7 @@ def test_resume_recomputes_nothing_finished(full_run, capsys):
     assert "tasks: 0 computed," in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_workers_give_the_serial_results(full_run, tmp_path):
     d, study, out, _ = full_run
     r = pressopt("pareto", study, "-q", "--workers", "2", "-o", tmp_path / "par")
@@ -226,6 +231,7 @@ def _wait_for_tasks(store: Path, prefix: str, n: int, proc, timeout: float = 240
     pytest.fail("the run stored too few tasks in time")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
 def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig):
     """Kill `pressopt pareto` after a front point is stored; --resume computes only the
@@ -266,6 +272,7 @@ def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig
                                atol=1e-12)
 
 
+@pytest.mark.slow
 def test_dask_cluster_gives_the_serial_results(full_run, tmp_path):
     """--scheduler: the sweep on a local Dask cluster (2 worker processes)."""
     distributed = pytest.importorskip("distributed")
@@ -279,6 +286,7 @@ def test_dask_cluster_gives_the_serial_results(full_run, tmp_path):
                                rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_is_a_usage_error(tmp_path, capsys):
     pytest.importorskip("distributed")
     code = main(["pareto", str(write(tmp_path)), "-q", "--scheduler", "tcp://127.0.0.1:9",

@@ -69,6 +69,7 @@ def energy_jacobians():
     return p, value, J, fd_jacobian(p, fun)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k, field", list(enumerate(ENERGY_FIELDS)))
 def test_energy_derivatives(energy_jacobians, k, field):
     p, value, J, Jfd = energy_jacobians

@@ -135,6 +135,7 @@ def friction_runs():
                 adaptive=simulate(p, MOTOR, method="adaptive", rtol=1e-10, atol=1e-10, **kw))
 
 
+@pytest.mark.slow
 def test_rk4_and_adaptive_agree_without_friction(frictionless_runs):
     rk, ad, plain = (frictionless_runs[k] for k in ("rk4", "adaptive", "plain"))
     assert rk.success and ad.success
@@ -150,6 +151,7 @@ def test_rk4_and_adaptive_agree_without_friction(frictionless_runs):
     assert 1e-8 < rel(plain.omega, ad.omega, w) < 1e-6  # measured 4e-7
 
 
+@pytest.mark.slow
 def test_rk4_and_adaptive_agree_with_friction(friction_runs):
     rk, ad = friction_runs["rk4"], friction_runs["adaptive"]
     assert rk.success and ad.success
@@ -159,6 +161,7 @@ def test_rk4_and_adaptive_agree_with_friction(friction_runs):
     assert rel(rk.theta, ad.theta, ad.theta[-1] - ad.theta[0]) < 1e-6  # measured 2e-7
 
 
+@pytest.mark.slow
 def test_spline_model_agrees_with_exact(frictionless_runs):
     ex, sp = frictionless_runs["rk4"], frictionless_runs["spline"]
     assert sp.nfev == 4 * sp.steps + 2  # two grid evaluations build the cache
@@ -181,6 +184,7 @@ def test_free_run_conserves_energy(method, tol):
     assert drift < tol  # measured 4e-15 (rk4), 2e-12 (adaptive)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("runs, key, tol", [
     ("frictionless_runs", "rk4", 1e-8), ("frictionless_runs", "adaptive", 1e-8),
     ("friction_runs", "rk4", 1e-8), ("friction_runs", "adaptive", 1e-8),
@@ -191,6 +195,7 @@ def test_motor_work_is_energy_plus_process_plus_friction(runs, key, tol, request
     assert balance(res) < tol  # measured 3e-9 (rk4), 6e-9 (adaptive, dense output)
 
 
+@pytest.mark.slow
 def test_motor_torque_follows_the_line(frictionless_runs):
     res = frictionless_runs["rk4"]
     np.testing.assert_allclose(res.motor_torque, MOTOR.torque(res.omega), rtol=1e-14)
@@ -202,6 +207,7 @@ def matched_motor(p):
     return MotorLine.from_rating(1.2 * float(p.energy().mean_torque), OMEGA, OMEGA / 0.92)
 
 
+@pytest.mark.slow
 def test_steady_state_shooting_matches_revolution_after_revolution():
     p = one_station()
     shot = steady_state(p, MOTOR, method="adaptive", tol=1e-10)
@@ -219,6 +225,7 @@ def test_steady_state_shooting_matches_revolution_after_revolution():
     assert shot.omega[-1] == pytest.approx(cyc.omega_start[0], rel=1e-10)
 
 
+@pytest.mark.slow
 def test_steady_state_rk4_spline_matches_adaptive_exact():
     p = one_station()
     m = matched_motor(p)
@@ -246,6 +253,7 @@ def classical(p, m, delta):
     return dE / (delta * w_op**2) - (rest - p.masses.flywheel), w_op, dE
 
 
+@pytest.mark.slow
 def test_large_flywheel_limit():
     """delta -> 0 like 1/J, the mean speed tends to the operating speed, and the
     classical estimate becomes exact: its error falls like delta (measured 0.9 %
@@ -267,6 +275,7 @@ def test_large_flywheel_limit():
     assert delta[-1] * total[-1] == pytest.approx(dE / w_op**2, rel=1e-3)
 
 
+@pytest.mark.slow
 def test_flywheel_sizing_classical_and_simulated_agree():
     p = one_station()
     m = matched_motor(p)
@@ -356,6 +365,7 @@ def test_a_start_on_a_kink_sees_the_right_side():
     assert rel(rk.omega, ad.omega, ad.omega.mean()) < 1e-8
 
 
+@pytest.mark.slow
 def test_cycle_statistics_of_a_run():
     p = one_station()
     res = simulate(p, matched_motor(p), n_cycles=2, model="spline")

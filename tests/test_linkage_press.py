@@ -61,6 +61,7 @@ def test_crank_slider_through_the_linkage_solver_is_the_closed_form_press(fricti
     assert abs(lp.feed_window(0.02) - p.feed_window(0.02)) < 1e-12
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("make", [knuckle_joint, six_bar])
 def test_link_press_cycle_energy_balances(make):
     """Frictionless: input work = process work; with friction: = process + friction."""
@@ -81,6 +82,7 @@ def test_link_press_cycle_energy_balances(make):
     assert abs(trap - E.input_work) < 2e-3 * E.motor_work
 
 
+@pytest.mark.slow
 def test_link_press_design_derivatives_are_exact():
     """Complex-step Jacobians of energies, stroke, stroke angles, torque against differences."""
     drive = knuckle_joint(pin_friction=(0.05, 0.02), guide_mu=0.05)
@@ -144,6 +146,7 @@ def knuckle_problem():
                          window=(np.radians(60), np.radians(120)))
 
 
+@pytest.mark.slow
 def test_scp_optimises_a_knuckle_joint_drive_like_slsqp():
     from scipy.optimize import minimize
 
@@ -238,6 +241,7 @@ def test_link_study_mistakes_are_named(change, message):
         parse_study(KNUCKLE.replace(change, message), "toggle.toml")
 
 
+@pytest.mark.slow
 def test_pressopt_run_on_a_knuckle_joint_study_writes_the_report(tmp_path):
     """The command, the optimiser, the store and the report take a link drive."""
     import json
@@ -260,6 +264,7 @@ def test_pressopt_run_on_a_knuckle_joint_study_writes_the_report(tmp_path):
 
 
 # ----- forward dynamics ----------------------------------------------------------------
+@pytest.mark.slow
 def test_forward_dynamics_of_a_six_bar_press():
     """Free run: energy conserved; with a motor, friction and a load: motor work =
     change of energy + process work + friction work."""

@@ -274,6 +274,7 @@ def _press_problem():
                                       ConstraintSpec("stroke_tolerance", 0.01)])
 
 
+@pytest.mark.slow
 def test_press_front_points_are_verified_local_optima():
     prob = _press_problem()
     f = pareto.nbi(prob, 4, ["delta_a", "p_loss"])
@@ -426,6 +427,7 @@ def tiny_serial(tmp_path_factory):
     return (study, *_run_front(study, tmp_path_factory.mktemp("serial")))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["workers", "dask"])
 def test_parallel_front_is_the_serial_front(tiny_serial, tmp_path, where):
     """The anchors (one task per objective, spares ahead) and the sweep on 2 worker
@@ -446,6 +448,7 @@ def test_parallel_front_is_the_serial_front(tiny_serial, tmp_path, where):
                                                  "pareto/anchors-from-start/"))]
 
 
+@pytest.mark.slow
 def test_resume_reuses_a_finished_anchor(tiny_serial, tmp_path, monkeypatch):
     """A run stopped after one anchor of the front: --resume solves only the others."""
     from pressopt import cli
@@ -472,6 +475,7 @@ def test_resume_reuses_a_finished_anchor(tiny_serial, tmp_path, monkeypatch):
     assert "pareto/anchors" in keys and f"pareto/anchors/{names[0]}" not in keys
 
 
+@pytest.mark.slow
 def test_spare_tasks_run_ahead_and_are_adopted_not_repeated():
     """Executor: a spare still running when its map ends is adopted by a later map, so
     each task starts once; at most one task per worker is in flight."""
@@ -506,6 +510,7 @@ def test_spare_tasks_run_ahead_and_are_adopted_not_repeated():
         assert r.metrics == serial[k].metrics
 
 
+@pytest.mark.slow
 def test_an_abandoned_spare_stops_and_frees_its_worker(tmp_path):
     """A spare anchor nobody needs stops at its next accepted step (its flag file), and
     the executor goes on with the next sweep."""
@@ -535,6 +540,7 @@ def test_an_abandoned_spare_stops_and_frees_its_worker(tmp_path):
     assert sorted(rest) == ["e/1", "e/2"]
 
 
+@pytest.mark.slow
 def test_spares_can_wait_for_a_need():
     """Executor.map(spare_when=...): no spare starts before a record shows the need."""
     from pressopt import cli
@@ -556,6 +562,7 @@ def test_spares_can_wait_for_a_need():
     assert got == ["e/0"] and submitted == ["e/0"]
 
 
+@pytest.mark.slow
 def test_a_failed_anchor_falls_back_to_the_start_design(tmp_path, monkeypatch):
     """One anchor from the optimum fails: every anchor is solved from the start design
     (pareto/anchors-from-start); each set is stored merged, no part left over."""

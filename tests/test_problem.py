@@ -70,6 +70,7 @@ def test_feed_window_counts_the_phase_spread():
     assert clear.mean() * 2 * np.pi == pytest.approx(two.feed_window(0.01), abs=1e-4)
 
 
+@pytest.mark.slow
 def test_scp_and_slsqp_agree_on_the_paper_problem():
     """The source study's problem: its variables, l/r >= 3 and the 1 % stroke limit."""
     from scipy.optimize import minimize

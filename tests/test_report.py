@@ -324,6 +324,7 @@ CLICK_TARGET = """(() => {
 })()"""
 
 
+@pytest.mark.slow
 @needs_chromium
 def test_report_in_headless_chromium(page):
     path, text = page

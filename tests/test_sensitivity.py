@@ -67,6 +67,7 @@ def paper_records(paper):
     return {r.name: r for r in constraint_sensitivity(prob, res, relax=0.1)}
 
 
+@pytest.mark.slow
 def test_active_stroke_limit_multiplier_matches_resolve(paper, paper_records):
     prob, res = paper
     rec = paper_records["stroke_tolerance"]
@@ -88,6 +89,7 @@ def test_active_stroke_limit_multiplier_matches_resolve(paper, paper_records):
     assert rec.display_unit == "%" and rec.display_bound == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 def test_inactive_rod_ratio_has_no_multiplier_and_resolve_changes_nothing(paper, paper_records):
     prob, res = paper
     rec = paper_records["rod_ratio_min"]
@@ -101,6 +103,7 @@ def test_inactive_rod_ratio_has_no_multiplier_and_resolve_changes_nothing(paper,
     assert "inactive" in rec.sentence
 
 
+@pytest.mark.slow
 def test_active_variable_bounds_are_reported(paper, paper_records):
     prob, res = paper
     assert set(paper_records) == {"rod_ratio_min", "stroke_tolerance", "l upper bound",
@@ -114,6 +117,7 @@ def test_active_variable_bounds_are_reported(paper, paper_records):
         assert rec.resolved < 0 and abs(rec.resolved) <= abs(rec.predicted)
 
 
+@pytest.mark.slow
 def test_small_bound_moves_agree_with_their_multipliers(paper):
     prob, res = paper
     recs = parameter_sensitivity(prob, res, ["l_max", "omega_min", "omega_max",
@@ -128,6 +132,7 @@ def test_small_bound_moves_agree_with_their_multipliers(paper):
         assert rec.resolved_success and rec.agreement <= AGREE, rec
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("names", [
     ("masses.slide", "friction.guide", "target_stroke"),
     ("peak_force[1]", "masses.rod"),
@@ -143,6 +148,7 @@ def test_envelope_theorem_matches_resolve(paper, names):
         assert rec.elasticity == pytest.approx(rec.value / res.fun * rec.derivative)
 
 
+@pytest.mark.slow
 def test_envelope_through_an_active_cycle_maximum(capped):
     """The torque limit binds at a refined peak: its multiplier enters dL/dp there."""
     prob, res = capped
@@ -167,6 +173,7 @@ def test_envelope_through_an_active_cycle_maximum(capped):
     assert cap.derivative == pytest.approx(-torque.multiplier, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_trust_region_bound_flags_an_unfinished_solve(paper, paper_records):
     prob, res = paper
     assert not trust_region_bound(res)
@@ -179,6 +186,7 @@ def test_trust_region_bound_flags_an_unfinished_solve(paper, paper_records):
     assert "not a KKT" not in paper_records["stroke_tolerance"].sentence
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["baseline", "optimum"])
 def test_elasticities_match_finite_differences(paper, where):
     prob, res = paper
@@ -295,6 +303,7 @@ def test_parameter_values_are_the_problem_s(paper):
     assert parameter(prob, "peak_force[1]").value == pytest.approx(12e3, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_feed_window_multiplier_is_the_first_order_change_of_the_paper_optimum():
     """The paper study's active feed-window limit: the re-solve's change of f* over the
     multiplier's prediction tends to 1 linearly in the move (f* curves strongly in this

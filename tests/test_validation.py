@@ -346,6 +346,7 @@ def test_large_fluctuation_with_a_third_order_term():
     assert compare(rec, BASE, m)["acceleration"].rms_pct.mean() < 0.8
 
 
+@pytest.mark.slow
 def test_calibration_intervals_cover_the_truth():
     """Over 20 noise draws the 95 % intervals hold the true values about 95 % of the time
     (at least 16 of 20: binomial, P(X < 16) = 1.6 % at p = 0.95)."""
@@ -725,6 +726,7 @@ def test_report_validation_error_is_shown(bench_validation, tmp_path):
     assert "could not be used: bench.csv, line 9: &lt;gap&gt;" in text
 
 
+@pytest.mark.slow
 @needs_chromium
 def test_report_validation_in_headless_chromium(report_page):
     path, text = report_page
