@@ -231,6 +231,13 @@ def _wait_for_tasks(store: Path, prefix: str, n: int, proc, timeout: float = 240
     pytest.fail("the run stored too few tasks in time")
 
 
+def _default_sigint():
+    """Ctrl-C as at a terminal: a pytest started in the background (``pytest &`` in a
+    script) ignores SIGINT, and a child inherits that, so Python would not raise
+    KeyboardInterrupt and the interrupted run would finish with exit 0."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
 def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig):
@@ -241,7 +248,7 @@ def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig
     store = run_dir / "results.sqlite"
     proc = subprocess.Popen([sys.executable, "-m", "pressopt", "pareto", str(study), "-q",
                              "-o", str(run_dir)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
     try:
         _wait_for_tasks(store, "pareto/eps/", 1, proc)
         os.kill(proc.pid, sig)
