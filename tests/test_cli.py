@@ -13,50 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import TINY
 
 from pressopt.cli import COMMANDS, main
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# a reduced study: two free variables, one station, a 2-objective epsilon front of 3 points
-TINY = """\
-name = "tiny"
-[drive]
-r = "50 mm"
-l = "200 mm"
-e = "6 mm"
-speed = "250 rpm"
-[masses]
-crank = "2.5 kg"
-rod = "1.8 kg"
-slide = "12 kg"
-flywheel = "0.35 kg*m^2"
-crank_ref_length = "50 mm"
-rod_ref_length = "200 mm"
-rod_exponent = 2.0
-[friction]
-crank_pin = 0.03
-guide = 0.05
-crank_pin_radius = "18 mm"
-[[stations]]
-name = "blank"
-load = { kind = "blanking", peak_force = "12 kN", thickness = "1.5 mm", contact_height = "4 mm" }
-[objectives]
-weights = { delta_a = 1.0, p_loss = 1.0 }
-[constraints.rod_ratio_min]
-bound = 3.0
-[design.l]
-bounds = ["150 mm", "400 mm"]
-[design.e]
-bounds = ["0 mm", "10 mm"]
-[pareto]
-method = "epsilon"
-points = 3
-objectives = ["delta_a", "p_loss"]
-[sensitivity]
-parameters = ["masses.slide"]
-"""
-N_POINTS = 3
+N_POINTS = 3  # the epsilon front of TINY (helpers.py)
 N_PARETO_TASKS = 1 + N_POINTS  # anchors + points
 
 
@@ -104,20 +67,15 @@ def test_help_reads_well(capsys):
     for name in COMMANDS:
         assert name in out
     assert "exit codes:" in out and "130" in out and "pressopt run studies/paper.toml" in out
+    helps = {}
     for name in COMMANDS:
         with pytest.raises(SystemExit) as e:
             main([name, "--help"])
         assert e.value.code == 0
-        text = capsys.readouterr().out
+        helps[name] = text = capsys.readouterr().out
         assert "STUDY.toml" in text
-    assert "--workers" in (main_help := _help("run")) and "--resume" in main_help
+    assert "--workers" in (main_help := helps["run"]) and "--resume" in main_help
     assert "--scheduler" in main_help and "--output" in main_help and "--quiet" in main_help
-
-
-def _help(cmd):
-    r = pressopt(cmd, "--help")
-    assert r.returncode == 0
-    return r.stdout
 
 
 @pytest.mark.parametrize("argv", [[], ["frobnicate"], ["run"], ["run", "x.toml", "--bogus"],
@@ -144,6 +102,7 @@ def test_check_valid_and_invalid_studies(tmp_path, capsys):
     assert "no such study file" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_user_mistakes_give_no_traceback(tmp_path, capsys):
     bad = write(tmp_path, TINY + "[solver]\nbackend = \"gurobi\"\n", "bad.toml")
     r = pressopt("run", bad)  # the real command: no traceback, exit 2
@@ -158,33 +117,37 @@ def test_user_mistakes_give_no_traceback(tmp_path, capsys):
     assert "expected NAME=QUANTITY" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_python_m_pressopt_version():
     r = pressopt("--version")
     assert r.returncode == 0 and r.stdout.startswith("pressopt ")
 
 
-def test_failed_solve_exits_1(tmp_path):
+def test_failed_solve_exits_1(tmp_path, capsys):
     study = write(tmp_path, TINY + "[solver]\nmax_iter = 1\n")
-    r = pressopt("optimize", study, "-q", "-o", tmp_path / "out")
-    assert r.returncode == 1, r.stderr
+    code = main(["optimize", str(study), "-q", "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert code == 1, err
     doc = json.loads((tmp_path / "out" / "results.json").read_text())
     assert doc["optimum"]["status"] == "MAX_ITER" and not doc["optimum"]["success"]
-    assert "Traceback" not in r.stderr
+    assert "Traceback" not in err
 
 
-def test_report_without_results_exits_2(tmp_path):
-    r = pressopt("report", write(tmp_path), "-o", tmp_path / "empty")
-    assert r.returncode == 2 and "run `pressopt run" in r.stderr
+def test_report_without_results_exits_2(tmp_path, capsys):
+    assert main(["report", str(write(tmp_path)), "-o", str(tmp_path / "empty")]) == 2
+    assert "run `pressopt run" in capsys.readouterr().err
 
 
-def test_evaluate_a_design_beside_the_baseline(tmp_path):
-    r = pressopt("evaluate", write(tmp_path), "--set", "l=240 mm", "-o", tmp_path / "o")
-    assert r.returncode == 0, r.stderr
+def test_evaluate_a_design_beside_the_baseline(tmp_path, capsys):
+    code = main(["evaluate", str(write(tmp_path)), "--set", "l=240 mm", "-o",
+                 str(tmp_path / "o")])
+    out, err = capsys.readouterr()
+    assert code == 0, err
     rows = {row["design"]: row for row in read_csv(tmp_path / "o" / "designs.csv")}
     assert float(rows["baseline"]["l [mm]"]) == pytest.approx(200.0)
     assert float(rows["design"]["l [mm]"]) == pytest.approx(240.0)
     assert float(rows["baseline"]["stroke [mm]"]) == pytest.approx(100.05, abs=0.01)
-    assert "l " in r.stdout and "+20.0 %" in r.stdout
+    assert "l " in out and "+20.0 %" in out
 
 
 @pytest.mark.slow
@@ -209,6 +172,7 @@ def test_a_closed_pipe_ends_quietly(tmp_path):
 
 
 # ----- end to end ----------------------------------------------------------------------------
+@pytest.mark.slow
 def test_reduced_study_end_to_end(full_run):
     d, study, out, r = full_run
     assert r.returncode == 0, r.stderr
@@ -246,6 +210,7 @@ def test_reduced_study_end_to_end(full_run):
     assert {f"pareto/eps/{i}" for i in range(N_POINTS)} <= keys
 
 
+@pytest.mark.slow
 def test_resume_recomputes_nothing_finished(full_run, capsys):
     d, study, out, _ = full_run
     before = (out / "results.json").read_text()
@@ -259,6 +224,7 @@ def test_resume_recomputes_nothing_finished(full_run, capsys):
     assert "tasks: 0 computed," in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_workers_give_the_serial_results(full_run, tmp_path):
     d, study, out, _ = full_run
     r = pressopt("pareto", study, "-q", "--workers", "2", "-o", tmp_path / "par")
@@ -288,6 +254,14 @@ def _wait_for_tasks(store: Path, prefix: str, n: int, proc, log: Path | None = N
     pytest.fail("the run stored too few tasks in time")
 
 
+def _default_sigint():
+    """Ctrl-C as at a terminal: a pytest started in the background (``pytest &`` in a
+    script) ignores SIGINT, and a child inherits that, so Python would not raise
+    KeyboardInterrupt and the interrupted run would finish with exit 0."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT], ids=["SIGKILL", "SIGINT"])
 def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig):
     """Kill `pressopt pareto` after a front point is stored; --resume computes only the
@@ -297,7 +271,7 @@ def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig
     store = run_dir / "results.sqlite"
     proc = subprocess.Popen([sys.executable, "-m", "pressopt", "pareto", str(study), "-q",
                              "-o", str(run_dir)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
     try:
         _wait_for_tasks(store, "pareto/eps/", 1, proc)
         os.kill(proc.pid, sig)
@@ -406,6 +380,7 @@ def test_terminated_parallel_run_stops_its_workers(full_run, tmp_path, sig):
                                atol=1e-12)
 
 
+@pytest.mark.slow
 def test_dask_cluster_gives_the_serial_results(full_run, tmp_path):
     """--scheduler: the sweep on a local Dask cluster (2 worker processes)."""
     distributed = pytest.importorskip("distributed")
@@ -419,6 +394,7 @@ def test_dask_cluster_gives_the_serial_results(full_run, tmp_path):
                                rtol=1e-10, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_is_a_usage_error(tmp_path, capsys):
     pytest.importorskip("distributed")
     code = main(["pareto", str(write(tmp_path)), "-q", "--scheduler", "tcp://127.0.0.1:9",
@@ -480,8 +456,7 @@ def test_an_optional_validation_recording_only_warns(tmp_path, capsys):
                     study)
 
 
-def test_resume_of_a_changed_study_says_so(full_run, tmp_path, capsys):
-    d, study, out, _ = full_run
+def test_resume_of_a_changed_study_says_so(tmp_path, capsys):
     changed = write(tmp_path, TINY + "# changed\n")
     folder = tmp_path / "o"
     assert main(["evaluate", str(changed), "-q", "-o", str(folder)]) == 0

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from test_dynamics import BLANK, DRAW, FRICTION, MASSES
+from helpers import BLANK, DRAW, FRICTION, MASSES
 
 from pressopt.derivatives import DESIGN_VARIABLES, complex_step_jacobian, design_jacobian
 from pressopt.press import Press, Station
@@ -69,6 +69,7 @@ def energy_jacobians():
     return p, value, J, fd_jacobian(p, fun)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k, field", list(enumerate(ENERGY_FIELDS)))
 def test_energy_derivatives(energy_jacobians, k, field):
     p, value, J, Jfd = energy_jacobians
