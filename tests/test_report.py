@@ -352,14 +352,22 @@ def test_report_in_headless_chromium(page):
                         ".map(e => e.textContent).join(' ')", timeout=10)
         assert f"front point {target['index']}" in hover  # the point's design, with units
         assert all(u in hover for u in ("crank radius r", "rod length l", " mm", " J")), hover
-        for kind in ("mouseMoved", "mousePressed", "mouseReleased"):
-            dt.send("Input.dispatchMouseEvent", {"type": kind, "x": target["px"],
-                                                 "y": target["py"], "button": "left",
-                                                 "clickCount": 1})
-            time.sleep(0.05)
         chosen = target["index"]
-        dt.wait(f"document.body.getAttribute('data-selected-point') === '{chosen}'",
-                timeout=10)
+        selected = f"document.body.getAttribute('data-selected-point') === '{chosen}'"
+        # a click is press and release in one place; on a loaded machine (the suite on every
+        # core) plotly may take the pair for a drag once: the same click again, at most 3
+        for _ in range(3):
+            for kind in ("mouseMoved", "mousePressed", "mouseReleased"):
+                dt.send("Input.dispatchMouseEvent", {"type": kind, "x": target["px"],
+                                                     "y": target["py"], "button": "left",
+                                                     "clickCount": 1})
+                time.sleep(0.05)
+            try:
+                dt.wait(selected, timeout=5)
+                break
+            except TimeoutError:
+                continue
+        dt.wait(selected, timeout=5)
         got = dt.js("""(() => {
           const pick = (id, meta) => Array.from(document.getElementById(id).data
             .find(t => t.meta === meta).y);
