@@ -301,31 +301,24 @@ class PressModel:
         if one is not None and th.ndim > 1 and np.all(th == th.reshape(-1, th.shape[-1])[0]):
             real, th = one, th.reshape(-1, th.shape[-1])[0]
         sigs = real._kink_signals(th)
-        lo_list, hi_list = [], []
-        batch = th.shape[:-1]
-        for g in sigs:
-            g = np.broadcast_to(g, th.shape)
-            change = np.sign(g[..., :-1]) * np.sign(g[..., 1:]) < 0
-            change[..., n_gauss - 1 :: n_gauss] = False  # across a panel end
-            count = change.sum(axis=-1)
-            k = int(count.max()) if count.size else 0
-            if k == 0:
-                lo_list.append(np.zeros(batch + (0,)))
-                hi_list.append(np.zeros(batch + (0,)))
-                continue
-            # indices of the first k sign changes per design, padded with -1
-            idx = np.argsort(~change, axis=-1, kind="stable")[..., :k]
-            valid = np.take_along_axis(change, idx, -1)
-            lo = np.where(valid, np.take_along_axis(th, idx, -1), th[..., :1])
-            hi = np.where(valid, np.take_along_axis(th, idx + 1, -1), th[..., :1])
-            lo_list.append(lo)
-            hi_list.append(hi)
-        # one root solve for the brackets of every signal: each iteration evaluates
-        # the drive once and picks, per bracket, the signal it belongs to
-        which = np.concatenate([np.full(lo.shape, j) for j, lo in enumerate(lo_list)], axis=-1)
-        lo, hi = np.concatenate(lo_list, axis=-1), np.concatenate(hi_list, axis=-1)
-        if lo.shape[-1] == 0:
+        n = th.shape[-1]
+        # every signal's sign changes in one pass: the signals side by side on one axis
+        g = np.concatenate([np.broadcast_to(s, th.shape) for s in sigs], axis=-1)
+        change = np.sign(g[..., :-1]) * np.sign(g[..., 1:]) < 0
+        change[..., n_gauss - 1 :: n_gauss] = False  # across a panel end (n is a multiple)
+        count = change.sum(axis=-1)
+        k = int(count.max()) if count.size else 0
+        if k == 0:
             return np.zeros(full + (0,), dtype=self.dtype)
+        # indices of the first k sign changes per design, padded with a copy of the first
+        # node (an empty panel)
+        idx = np.argsort(~change, axis=-1, kind="stable")[..., :k]
+        valid = np.take_along_axis(change, idx, -1)
+        which, at = np.divmod(idx, n)  # the signal of each bracket, the node in it
+        lo = np.where(valid, np.take_along_axis(th, at, -1), th[..., :1])
+        hi = np.where(valid, np.take_along_axis(th, np.minimum(at + 1, n - 1), -1),
+                      th[..., :1])
+        which = np.where(valid, which, 0)
 
         def pick(model, x):
             s = np.stack([np.broadcast_to(g, x.shape) for g in model._kink_signals(x)])
