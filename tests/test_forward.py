@@ -16,6 +16,7 @@ delta = 0.02.
 
 import numpy as np
 import pytest
+from helpers import BLANK, DRAW, FRICTION, MASSES
 
 from pressopt.dynamics import Friction, Masses
 from pressopt.errors import ModelError
@@ -29,16 +30,10 @@ from pressopt.forward import (
     speed_fluctuation,
     steady_state,
 )
-from pressopt.loads import BlankingLoad, DrawingLoad
+from pressopt.loads import BlankingLoad
 from pressopt.press import Press, Station
 
 OMEGA = 250 * np.pi / 30  # the study's 250 rpm
-MASSES = Masses(crank=6.0, rod=3.5, slide=40.0, flywheel=1.5, crank_com=0.3,
-                rod_com=0.45, rod_ref_length=0.2, crank_ref_length=0.05)
-FRICTION = Friction(main_bearing=0.03, crank_pin=0.04, wrist_pin=0.05, guide=0.08,
-                    main_bearing_radius=0.04, crank_pin_radius=0.03, wrist_pin_radius=0.02)
-BLANK = BlankingLoad(30e3, 0.002, 0.008, reverse=0.1)
-DRAW = DrawingLoad(8e3, 0.025)
 # a high-slip press motor (NEMA design D-like, 8 % slip) geared 1:1 for simplicity
 MOTOR = MotorLine.from_rating(rated_torque=40.0, rated_speed=OMEGA,
                               synchronous_speed=OMEGA / 0.92)

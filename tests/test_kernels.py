@@ -12,18 +12,12 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from helpers import BLANK, DRAW, FRICTION, MASSES
 
-from pressopt.dynamics import Friction, Masses
-from pressopt.loads import BlankingLoad, DrawingLoad
 from pressopt.press import Press, PressModel, Station
 
 OMEGA = 250 * np.pi / 30
-MASSES = Masses(crank=6.0, rod=3.5, slide=40.0, flywheel=1.5, crank_com=0.3,
-                rod_com=0.45, rod_ref_length=0.2, crank_ref_length=0.05)
-FRICTION = Friction(main_bearing=0.03, crank_pin=0.04, wrist_pin=0.05, guide=0.08,
-                    main_bearing_radius=0.04, crank_pin_radius=0.03, wrist_pin_radius=0.02)
-STATIONS = [Station(BlankingLoad(30e3, 0.002, 0.008, reverse=0.1), 0),
-            Station(DrawingLoad(8e3, 0.025), 1)]
+STATIONS = [Station(BLANK, 0), Station(DRAW, 1)]
 THETA = np.linspace(0.013, 2 * np.pi, 389)
 
 
