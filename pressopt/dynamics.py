@@ -276,12 +276,6 @@ class DriveForces:
     def psi_ddot(self) -> Array:
         return np.broadcast_to(self.acceleration, self.shape)
 
-    def field(self, name: str) -> Array:
-        """One per-station field, shape ``(n_stations,) + shape``."""
-        from .kernels import STATION_FIELDS
-
-        return self.station_fields[STATION_FIELDS.index(name)]
-
     @property
     def torque(self) -> Array:
         """Crank torque of the shaft (stations, main bearing, flywheel) [N m]."""
