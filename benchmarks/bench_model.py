@@ -34,6 +34,7 @@ CHILD = r"""
 import json, sys, time
 import numpy as np
 import pressopt
+import pressopt.press
 from pressopt.study import load_study
 print(pressopt.__file__, file=sys.stderr)
 
@@ -56,6 +57,13 @@ def best(f, budget=1.0, least=5):
     return min(ts)
 
 
+def cold(f):  # the kink roots found anew each time (pressopt.press keeps the last ones)
+    def g():
+        getattr(pressopt.press, "_KINK_CACHE", {}).clear()
+        return f()
+    return g
+
+
 def fresh():  # a design the problem has not seen (no cache hit)
     return x0 + 1e-3 * prob.space.scale * rng.uniform(-1, 1, x0.size)
 
@@ -65,12 +73,12 @@ cplx = prob.press(X)
 E = press.energy()
 x1 = x0 + 2e-2 * prob.space.scale * np.array([1, -1, 1, -1, 1][: x0.size])
 out = {
-    "cycle_work": best(lambda: press.cycle_work()[0].flywheel_energy),
-    "cycle_nodes": best(lambda: press.cycle_nodes()),
+    "cycle_work": best(cold(lambda: press.cycle_work()[0].flywheel_energy)),
+    "cycle_nodes": best(cold(lambda: press.cycle_nodes())),
     "response 360": best(lambda: press.response(th)),
     "objective + gradient": best(lambda: (lambda x: (prob.objective(x),
                                                      prob.objective_gradient(x)))(fresh())),
-    "cycle_work, complex batch": best(lambda: cplx.cycle_work()[0].flywheel_energy),
+    "cycle_work, complex batch": best(cold(lambda: cplx.cycle_work()[0].flywheel_energy)),
     "values": {
         **{f: float(getattr(E, f)) for f in ("input_work", "motor_work", "process_work",
                                             "friction_work", "flywheel_energy")},

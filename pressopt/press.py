@@ -37,10 +37,14 @@ TWO_PI = 2.0 * np.pi
 N_GAUSS = 20  # Gauss-Legendre nodes per panel
 ROOT_TOL = 1e-12  # kink angles [rad]: a kink misplaced by d costs O(d^2) in a cycle integral
 ROOT_ITERS = 60  # Illinois steps at most
+KINK_CACHE_SIZE = 64
+#: kink roots of the last real designs (:meth:`PressModel._kink_key`): the values of a
+#: design and its complex-step gradient batch, which shares its real part, find them once
+_KINK_CACHE: dict = {}
 
 
 @lru_cache(maxsize=8)
-def _gauss(n_gauss: int) -> tuple[Array, Array]:
+def gauss_legendre(n_gauss: int) -> tuple[Array, Array]:
     """Gauss–Legendre nodes and weights on [-1, 1] (cached)."""
     return np.polynomial.legendre.leggauss(n_gauss)
 
@@ -271,7 +275,7 @@ class PressModel:
         bp = np.take_along_axis(bp, order, axis=-1)
         ends = np.concatenate([bp, bp[..., :1] + TWO_PI], axis=-1)
         a, b = ends[..., :-1], ends[..., 1:]
-        x, wts = _gauss(n_gauss)
+        x, wts = gauss_legendre(n_gauss)
         half = 0.5 * (b - a)
         nodes = (a + half)[..., None] + half[..., None] * x
         weights = half[..., None] * wts
@@ -300,31 +304,22 @@ class PressModel:
         one = self._shared_real_design()
         if one is not None and th.ndim > 1 and np.all(th == th.reshape(-1, th.shape[-1])[0]):
             real, th = one, th.reshape(-1, th.shape[-1])[0]
-        sigs = real._kink_signals(th)
-        n = th.shape[-1]
-        # every signal's sign changes in one pass: the signals side by side on one axis
-        g = np.concatenate([np.broadcast_to(s, th.shape) for s in sigs], axis=-1)
-        change = np.sign(g[..., :-1]) * np.sign(g[..., 1:]) < 0
-        change[..., n_gauss - 1 :: n_gauss] = False  # across a panel end (n is a multiple)
-        count = change.sum(axis=-1)
-        k = int(count.max()) if count.size else 0
-        if k == 0:
+        key = real._kink_key(th, n_gauss)
+        found = _KINK_CACHE.get(key) if key is not None else None
+        if found is None:
+            found = real._real_kinks(th, n_gauss)
+            if key is not None:
+                _KINK_CACHE[key] = found + (real,)  # holding the objects whose ids key it
+                if len(_KINK_CACHE) > KINK_CACHE_SIZE:
+                    _KINK_CACHE.pop(next(iter(_KINK_CACHE)))
+        if found[0] is None:
             return np.zeros(full + (0,), dtype=self.dtype)
-        # indices of the first k sign changes per design, padded with a copy of the first
-        # node (an empty panel)
-        idx = np.argsort(~change, axis=-1, kind="stable")[..., :k]
-        valid = np.take_along_axis(change, idx, -1)
-        which, at = np.divmod(idx, n)  # the signal of each bracket, the node in it
-        lo = np.where(valid, np.take_along_axis(th, at, -1), th[..., :1])
-        hi = np.where(valid, np.take_along_axis(th, np.minimum(at + 1, n - 1), -1),
-                      th[..., :1])
-        which = np.where(valid, which, 0)
+        root, lo, hi, which = found[:4]
 
         def pick(model, x):
             s = np.stack([np.broadcast_to(g, x.shape) for g in model._kink_signals(x)])
             return np.take_along_axis(s, which[None], 0)[0]
 
-        root = real._bracket_roots(lambda x: pick(real, x), lo, hi, which)
         if not np.issubdtype(self.dtype, np.complexfloating):
             return np.broadcast_to(root, full + root.shape[-1:])
         # one Newton step in the design's (complex) dtype from the exact real root:
@@ -338,6 +333,41 @@ class PressModel:
         empty = lo == hi
         g = np.broadcast_to(pick(self, root.astype(complex)), root.shape)
         return root - np.where(empty | (slope == 0), 0.0, g / np.where(slope == 0, 1.0, slope))
+
+    def _real_kinks(self, th, n_gauss: int) -> tuple:
+        """The kink roots of this real design between the nodes ``th`` (one panel of
+        ``n_gauss`` after another): ``(root, lo, hi, which)``, the brackets and the signal
+        of each; ``(None,)`` if no signal changes sign."""
+        sigs = self._kink_signals(th)
+        n = th.shape[-1]
+        # every signal's sign changes in one pass: the signals side by side on one axis
+        g = np.concatenate([np.broadcast_to(s, th.shape) for s in sigs], axis=-1)
+        change = np.sign(g[..., :-1]) * np.sign(g[..., 1:]) < 0
+        change[..., n_gauss - 1 :: n_gauss] = False  # across a panel end (n is a multiple)
+        count = change.sum(axis=-1)
+        k = int(count.max()) if count.size else 0
+        if k == 0:
+            return (None,)
+        # indices of the first k sign changes per design, padded with a copy of the first
+        # node (an empty panel)
+        idx = np.argsort(~change, axis=-1, kind="stable")[..., :k]
+        valid = np.take_along_axis(change, idx, -1)
+        which, at = np.divmod(idx, n)  # the signal of each bracket, the node in it
+        lo = np.where(valid, np.take_along_axis(th, at, -1), th[..., :1])
+        hi = np.where(valid, np.take_along_axis(th, np.minimum(at + 1, n - 1), -1),
+                      th[..., :1])
+        which = np.where(valid, which, 0)
+
+        def pick(x):
+            s = np.stack([np.broadcast_to(g, x.shape) for g in self._kink_signals(x)])
+            return np.take_along_axis(s, which[None], 0)[0]
+
+        return self._bracket_roots(pick, lo, hi, which), lo, hi, which
+
+    def _kink_key(self, th, n_gauss: int):
+        """A key under which this real design's kink roots between ``th`` may be kept
+        (:data:`_KINK_CACHE`), or None: not kept (the default)."""
+        return None
 
     def _bracket_roots(self, sig, lo, hi, which, iters: int = ROOT_ITERS) -> Array:
         """Roots of ``sig`` inside the brackets ``[lo, hi]`` by the Illinois method.
@@ -476,7 +506,11 @@ class CycleWork:
         th = nodes.reshape(shape)
         half = (th[..., -1] - th[..., 0]) / (x[-1] - x[0])
         centre = th[..., 0] - half * x[0]
-        coef = np.einsum("gk,...pk->...pg", Vinv, dT.reshape(shape))
+        d = dT.reshape(shape)
+        if np.iscomplexobj(d):  # two real products: a real matrix times a complex one
+            coef = np.real(d) @ Vinv.T + 1j * (np.imag(d) @ Vinv.T)
+        else:
+            coef = d @ Vinv.T
         ic = coef @ icoef.T  # antiderivative from z = -1
         total = half * np.sum(ic, axis=-1)  # P_k(1) = 1
         start = np.concatenate([np.zeros_like(total[..., :1]),
@@ -643,8 +677,19 @@ class Press(PressModel):
     variable_units = {"r": "mm", "l": "mm", "e": "mm", "omega": "rpm", "phi": "deg"}
 
     def real_design(self) -> Press:
-        """This press with the real parts of its design (no complex step)."""
+        """This press with the real parts of its design (no complex step): itself if it
+        is real."""
+        if not np.issubdtype(self.dtype, np.complexfloating):
+            return self
         return self.with_(**{n: np.real(getattr(self, n)) for n in DESIGN_VARIABLES})
+
+    def _kink_key(self, th, n_gauss: int):
+        """The design's values, the ids of its stations, masses and friction (the cache
+        entry holds them), ``n_gauss`` and the nodes."""
+        vals = tuple(np.asarray(getattr(self, n), dtype=float).tobytes()
+                     for n in DESIGN_VARIABLES)
+        return (type(self), vals, id(self.stations), id(self.masses), id(self.friction),
+                n_gauss, np.shape(th), np.asarray(th).tobytes())
 
     def _shared_real_design(self) -> Press | None:
         """The one real design of a batch whose designs differ only in their imaginary

@@ -28,7 +28,7 @@ import numpy.typing as npt
 from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
 from .errors import AssemblyError, ModelError, StudyError
 from .metrics import WORKING_WINDOW
-from .press import TWO_PI, Press, PressModel
+from .press import TWO_PI, Press, PressModel, gauss_legendre
 from .units import UNITS
 
 Array = npt.NDArray[np.float64]
@@ -451,7 +451,7 @@ class DesignProblem:
         elif key == "delta_v":  # (v_max - v_min) / mean v over the window
             th_max = self._extreme(x, self._window_grid(), 1, "max", periodic=False)[1]
             th_min = self._extreme(x, self._window_grid(), 1, "min", periodic=False)[1]
-            gx, gw = np.polynomial.legendre.leggauss(24)
+            gx, gw = gauss_legendre(24)
             lo, hi = self.window
             tq = 0.5 * (lo + hi) + 0.5 * (hi - lo) * gx
 

@@ -39,7 +39,7 @@ from .derivatives import COMPLEX_STEP
 from .dynamics import Friction
 from .errors import StudyError
 from .loads import ProcessLoad
-from .press import TWO_PI, Press, Station
+from .press import TWO_PI, Press, Station, gauss_legendre
 from .problem import CONSTRAINTS, DesignProblem, DesignSpace
 from .units import UNITS
 
@@ -1071,7 +1071,7 @@ def _batch_metrics(problem: DesignProblem, X: Array, metrics: Sequence[str]) -> 
         lo, hi = problem.window
         tw = np.linspace(lo, hi, 241)
         v = p.kinematics(tw).v
-        gx, gw = np.polynomial.legendre.leggauss(24)
+        gx, gw = gauss_legendre(24)
         vq = p.kinematics(0.5 * (lo + hi) + 0.5 * (hi - lo) * gx).v
         terms["delta_v"] = (v.max(axis=-1) - v.min(axis=-1)) / np.sum(
             0.5 * gw * np.abs(vq), axis=-1)
