@@ -191,6 +191,7 @@ class ValidationSettings:
     calibrate: bool = True
     motor_constant: float | None = None  # crank torque per motor current [N*m/A]; None: fitted
     optional: bool = False  # a recording that cannot be used is a warning, not a study error
+    retime_gaps: bool = False  # lost samples without a time column: re-timed, not refused
 
 
 @dataclass
@@ -893,7 +894,8 @@ def _validation(t: _Table, path: str | Path | None, kind: str) -> ValidationSett
         knots_per_rev=t.get("knots_per_rev", knots, default="auto"),
         calibrate=t.get("calibrate", _boolean, default=True),
         motor_constant=t.get("motor_constant", motor_constant, default=None),
-        optional=t.get("optional", _boolean, default=False))
+        optional=t.get("optional", _boolean, default=False),
+        retime_gaps=t.get("retime_gaps", _boolean, default=False))
     t.done()
     return v
 

@@ -54,10 +54,16 @@ __all__ = [
     "SignalComparison", "compare", "model_signals", "Spectrum", "spectrum", "model_harmonics",
     "Calibration", "calibrate", "calibrate_torque", "Truth", "synthetic_recording",
     "compare_current", "slide_load", "stiffness_interval", "study_validation", "figure_list",
+    "angle_jumps", "displacement_jumps",
 ]
 
 TWO_PI = 2.0 * np.pi
 GAP_FACTOR = 1.5  # a time step longer than 1.5 x the median step is a gap in the recording
+#: a recording timed by its sampling rate alone (no time column) shows lost samples only in
+#: its signals: a crank angle step larger than JUMP_FACTOR x the local step, plus what the
+#: sensor's resolution and noise allow, is a jump (the local step: the neighbouring steps)
+JUMP_FACTOR = 2.0
+JUMP_WINDOW = 101  # samples around a step that give the local step
 
 
 class RecordingError(StudyError):
@@ -129,7 +135,9 @@ class Recording:
     ``angle`` is the crank angle channel as recorded (unwrapped) [rad], ``encoder`` the
     pulse count [1] with ``counts_per_rev``; channels that were not recorded are ``None``.
     ``channels`` holds every column in SI under its name as written in the file, ``units`` the
-    unit each was written in, ``meta`` the header keys.
+    unit each was written in, ``meta`` the header keys. ``gaps`` lists the lost samples of a
+    recording without a time column that were re-timed (``read_recording(...,
+    retime_gaps=True)``): ``(sample index after the gap, samples lost, its line)``.
     """
 
     path: str
@@ -144,6 +152,7 @@ class Recording:
     channels: dict[str, Array] = field(default_factory=dict)
     units: dict[str, str] = field(default_factory=dict)
     meta: dict[str, str] = field(default_factory=dict)
+    gaps: list[tuple[int, int, int]] = field(default_factory=list)
 
     @property
     def dt(self) -> float:
@@ -199,7 +208,8 @@ def _meta_line(text: str) -> tuple[str, str] | None:
 
 
 def read_recording(path: str | Path, counts_per_rev: float | None = None,
-                   sample_rate: float | None = None, segment: int | None = None) -> Recording:
+                   sample_rate: float | None = None, segment: int | None = None,
+                   retime_gaps: bool = False) -> Recording:
     """Read a bench recording from CSV or a LabVIEW text measurement file (``.lvm``).
 
     CSV: optional ``#`` comment lines (``# counts_per_rev = 2048``, ``# sample_rate = 2000``),
@@ -208,7 +218,10 @@ def read_recording(path: str | Path, counts_per_rev: float | None = None,
     units, then one row per sample (comma, semicolon or tab separated). LVM: the file header,
     the channel header ending with ``***End_of_Header***`` (``Delta_X``, ``X0`` and
     ``Y_Unit_Label`` rows are used), then the ``X_Value`` column heading row and the data.
-    Without a time column the time is ``X0 + k Delta_X`` or ``k / sample_rate``.
+    Without a time column the time is ``X0 + k Delta_X`` or ``k / sample_rate``, and samples
+    lost on the way (a buffer overflow) would go unseen in the time: the encoder (or crank
+    angle) is then checked for a step far larger than the steps around it, or, without one,
+    the displacement for a step its neighbours do not explain.
 
     Parameters
     ----------
@@ -217,12 +230,20 @@ def read_recording(path: str | Path, counts_per_rev: float | None = None,
         Encoder counts per crank revolution (else from the header ``counts_per_rev``).
     sample_rate : float, optional
         Sampling rate [Hz] when the file has no time column and no ``Delta_X``.
+    segment : int, optional
+        Read only this segment (1, 2, ...) of a multi-segment ``.lvm`` file.
+    retime_gaps : bool
+        Samples lost from a recording without a time column: move the samples after each
+        jump of the encoder (or crank angle) by the number lost, the jump over the local
+        step (``Recording.gaps``), instead of refusing the file. Without an encoder or
+        crank-angle channel the number lost is unknown and the file is refused anyway.
 
     Raises
     ------
     RecordingError
         Missing columns, non-numeric values, unknown units, non-monotonic time or a gap (a
-        step longer than 1.5 x the median step), each naming the file and the line.
+        step longer than 1.5 x the median step; without a time column, a jump of the
+        encoder, crank angle or displacement), each naming the file and the line.
     """
     path = Path(path)
     try:
@@ -234,8 +255,9 @@ def read_recording(path: str | Path, counts_per_rev: float | None = None,
         table = _parse_lvm(path, lines, segment)
     else:
         table = _parse_csv(path, lines)
-    names, units, rows, first_line, meta, x0, dx = table
-    return _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, sample_rate)
+    names, units, rows, first_line, meta, x0, dx, untimed = table
+    return _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, sample_rate,
+                  untimed, retime_gaps)
 
 
 def _split(line: str, sep: str | None) -> list[str]:
@@ -269,7 +291,7 @@ def _parse_csv(path, lines):
             i += 1
     rows = [(k + 1, _split(lines[k], sep)) for k in range(i, len(lines))
             if lines[k].strip() and not lines[k].lstrip().startswith("#")]
-    return names, units, rows, i + 1, meta, None, None
+    return names, units, rows, i + 1, meta, None, None, False
 
 
 def _lvm_cells(line: str, sep: str) -> list[str]:
@@ -312,6 +334,7 @@ def _parse_lvm(path, lines, segment: int | None = None):
     out_rows: list[tuple[int, list[str]]] = []
     first_line = None
     first_chan: dict[str, list[str]] = {}
+    untimed = False  # rows without X values (X_Columns = No): the time is X0 + k Delta_X
     prev_end = None  # (time of the last row, step, segment number) of the previous segment
     for number, (h0, h1) in enumerate(segs, start=1):
         chan: dict[str, list[str]] = {}
@@ -379,6 +402,7 @@ def _parse_lvm(path, lines, segment: int | None = None):
                     _fail(path, rows[0][0], f"segment {number} has no X values and no Delta_X: "
                                             f"the sampling is unknown")
             else:
+                untimed = True
                 for m, (_, cells) in enumerate(rows):
                     cells[0] = repr((x0 or 0.0) + m * dx)
         if rows and prev_end is not None and segment is None:
@@ -402,10 +426,11 @@ def _parse_lvm(path, lines, segment: int | None = None):
     meta["lvm_segments"] = str(len(segs))
     if segment is not None:
         meta["lvm_segment"] = str(segment)
-    return names, units, out_rows, first_line, meta, None, None
+    return names, units, out_rows, first_line, meta, None, None, untimed
 
 
-def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, sample_rate):
+def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, sample_rate,
+           untimed=False, retime_gaps=False):
     if not rows:
         _fail(path, first_line, "no data rows")
     n_col = len(names)
@@ -462,6 +487,7 @@ def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, s
     if "time" in found:
         t = found["time"]
     else:
+        untimed = True
         rate = sample_rate
         if rate is None and "sample_rate" in meta:
             try:
@@ -502,13 +528,127 @@ def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, s
                           "'# counts_per_rev = 2048' or read_recording(..., counts_per_rev=)")
     if cpr is not None and not cpr > 0:
         _fail(path, None, f"counts per revolution must be > 0, got {cpr!r}")
+    gaps: list[tuple[int, int, int]] = []
+    if untimed:
+        t, gaps = _lost_samples(path, t, found, cpr, lines_of, retime_gaps)
     angle = found.get("angle")
     return Recording(
         path=str(path), t=t, displacement=found.get("displacement"),
         acceleration=found.get("acceleration"),
         angle=None if angle is None else np.unwrap(angle),
         encoder=found.get("encoder"), counts_per_rev=cpr, current=found.get("current"),
-        torque=found.get("torque"), channels=channels, units=written, meta=meta)
+        torque=found.get("torque"), channels=channels, units=written, meta=meta, gaps=gaps)
+
+
+def angle_jumps(x: Array, period: float, floor: float | None = None) -> Array:
+    """Steps of a crank angle channel far larger than the steps around it.
+
+    ``x`` is an encoder count (``period`` its counts a revolution, for a counter that wraps)
+    or an unwrapped angle [rad]. Returns ``(i, step from sample i to i + 1, local step)``
+    rows, shape ``(n_jumps, 3)``, in the direction of rotation: a step is a jump when it
+    departs from the local step (the median, then the mean without the jumps, of the
+    ``JUMP_WINDOW`` steps around it) by more than ``JUMP_FACTOR`` local steps plus
+    ``floor`` (default: 8 x the steps' robust scatter; an encoder's 3 counts cover its
+    quantisation). A lost-sample gap of ``k`` samples is a step of about ``(k + 1)`` local
+    steps; a gap of a whole revolution of a wrapping counter cannot be seen.
+    """
+    v = np.diff(np.unwrap(np.asarray(x, dtype=float), period=period))
+    if v.sum() < 0:
+        v = -v
+    w = min(JUMP_WINDOW, len(v))
+    local = scipy.ndimage.median_filter(v, size=w, mode="nearest")
+    if floor is None:
+        floor = 8.0 * 1.4826 * float(np.median(np.abs(v - local)))
+    bad = np.abs(v - local) > JUMP_FACTOR * np.abs(local) + floor
+    if bad.any():  # the local step without the jumps, for the number lost
+        ok = (~bad).astype(float)
+        num = scipy.ndimage.uniform_filter1d(v * ok, w, mode="nearest")
+        den = scipy.ndimage.uniform_filter1d(ok, w, mode="nearest")
+        local = np.where(den > 0, num / np.maximum(den, 1e-12), local)
+        bad = np.abs(v - local) > JUMP_FACTOR * np.abs(local) + floor
+    idx = np.nonzero(bad)[0]
+    return np.column_stack([idx, v[idx], local[idx]])
+
+
+def displacement_jumps(d: Array) -> Array:
+    """Steps of a displacement signal that its neighbouring steps do not explain.
+
+    A smooth signal's step is the mean of the steps either side of it; a gap of lost samples
+    makes one step far larger, between two neighbours that agree with each other (a single
+    bad sample, a spike, makes two large steps of opposite sign: no gap). A step is a jump
+    when it departs from its neighbours' mean by more than half their size plus 10 x the
+    robust scatter of that departure (or 4 sensor resolutions). Returns ``(i, step from
+    sample i to i + 1, local step)`` rows, shape ``(n_jumps, 3)``. A gap across a dead
+    centre, where the slide barely moves, may not show.
+    """
+    d = np.asarray(d, dtype=float)
+    if len(d) < 8:
+        return np.empty((0, 3))
+    D = np.diff(d)
+    prev, here, nxt = D[:-2], D[1:-1], D[2:]
+    mean = 0.5 * (prev + nxt)
+    dep = here - mean
+    scatter = 1.4826 * float(np.median(np.abs(dep - np.median(dep))))
+    nz = np.abs(D[D != 0])
+    resolution = float(nz.min()) if nz.size else 0.0
+    floor = max(10.0 * scatter, 4.0 * resolution)
+    thr = floor + 0.5 * (np.abs(prev) + np.abs(nxt))
+    bad = (np.abs(dep) > thr) & (np.abs(prev - nxt) < thr)
+    idx = np.nonzero(bad)[0]
+    return np.column_stack([idx + 1, here[idx], mean[idx]])
+
+
+def _lost_samples(path, t: Array, found: dict[str, Array], cpr: float | None, lines_of: Array,
+                  retime: bool) -> tuple[Array, list[tuple[int, int, int]]]:
+    """Lost samples of a recording timed by its sampling rate alone: refused (naming the
+    line, the sample index and the jump), or with ``retime`` the samples after each jump
+    moved by the samples lost; returns the time and the gaps."""
+    if "encoder" in found or "angle" in found:
+        enc = "encoder" in found
+        x = found["encoder"] if enc else found["angle"]
+        jumps = angle_jumps(x, cpr if enc else TWO_PI, 3.0 if enc else None)
+        what, unit, f = ("encoder", "counts", 1.0) if enc else ("crank angle", "deg",
+                                                               180.0 / math.pi)
+    else:
+        if "displacement" not in found:
+            return t, []
+        jumps = displacement_jumps(found["displacement"])
+        what, unit, f = "displacement", "mm", 1e3
+    if not len(jumps):
+        return t, []
+    step = float(np.median(np.diff(t)))
+    gaps = []
+    for i, v, local in jumps:
+        i = int(i)
+        lost = int(round(v / local)) - 1 if local > 0 and what != "displacement" else None
+        gaps.append((i + 1, lost, int(lines_of[i + 1])))
+    i, v, local = jumps[0]
+    i, (_, lost, line) = int(i), gaps[0]
+    more = (f" (the first of {len(jumps)} such jumps, the others at lines "
+            f"{', '.join(str(g[2]) for g in gaps[1:4])}{', ...' if len(gaps) > 4 else ''})"
+            if len(jumps) > 1 else "")
+    verb = "jumps" if what == "displacement" else "advances"
+    head = (f"the {what} {verb} {f * v:.4g} {unit} from the sample before (sample index {i} to "
+            f"{i + 1}) where it moves {f * abs(local):.3g} {unit} a sample{more}")
+    if what == "displacement":
+        _fail(path, line, f"{head}: samples lost there (a buffer overflow?) or a sensor that "
+                          f"jumped, and the file has no time column to show a gap; re-timing "
+                          f"the samples after it needs an encoder or crank-angle channel (the "
+                          f"number lost): re-record, or cut the file before this line")
+    if any(g[1] is None or g[1] < 1 for g in gaps):
+        bad = next(g for g in gaps if g[1] is None or g[1] < 1)
+        _fail(path, bad[2], f"the {what} steps against the rotation or by less than a sample's "
+                            f"worth at a jump: a miscount, not lost samples; check the sensor")
+    if not retime:
+        _fail(path, line, f"{head}: about {lost} samples are missing (a buffer overflow?), and "
+                          f"the file has no time column to show the gap; re-record, cut the file "
+                          f"before this line, or re-time the samples after each gap by the "
+                          f"{what} (--retime-gaps, retime_gaps = true in [validation], "
+                          f"read_recording(..., retime_gaps=True))")
+    t = t.copy()
+    for k, lost, _ in gaps:
+        t[k:] += lost * step
+    return t, gaps
 
 
 def write_csv(path: str | Path, t: Array, columns: dict[str, tuple[Array, str]],
@@ -1587,7 +1727,8 @@ def validate(press, rec: Recording, knots_per_rev: int | str = "auto", calibrati
     out: dict = {
         "recording": {"path": rec.path, "samples": len(rec), "fs": rec.fs,
                       "duration": rec.duration,
-                      "channels": {k: rec.units.get(k, "") for k in rec.channels}},
+                      "channels": {k: rec.units.get(k, "") for k in rec.channels},
+                      "gaps": [{"sample": i, "line": ln, "lost": k} for i, k, ln in rec.gaps]},
         "motion": {"source": motion.source, "offset_deg": math.degrees(motion.offset),
                    "mean_speed_rpm": motion.mean_speed * 30 / math.pi,
                    "model_speed_rpm": float(press.omega) * 30 / math.pi,
@@ -1602,6 +1743,10 @@ def validate(press, rec: Recording, knots_per_rev: int | str = "auto", calibrati
                            "worst_angle_deg_per_cycle": np.degrees(c.worst_angle).tolist()}
                        for k, c in comps.items()},
         "claim": claim_notes(press, comps, motion),
+        "notes": [f"{k} samples lost before sample index {i} (line {ln}): the file has no time "
+                  f"column; the samples after the gap are re-timed by the "
+                  f"{'encoder' if rec.encoder is not None else 'crank angle'}'s jump"
+                  for i, k, ln in rec.gaps],
     }
     if rec.acceleration is not None:
         sp = spectrum(rec, press, motion, orders=orders)
@@ -1654,6 +1799,7 @@ def format_summary(res: dict) -> str:
              f"{m['mean_speed_rpm']:.2f} rpm (model {m['model_speed_rpm']:.2f} rpm), speed "
              f"fluctuation {np.mean(m['speed_fluctuation'] or [np.nan]):.4f}, "
              f"phase offset {m['offset_deg']:.3f} deg"]
+    lines += [f"  note: {n}" for n in res.get("notes", [])]
     for k, c in res["comparison"].items():
         lines.append(f"{k:>13}: RMS {c['rms_pct']:.2f} %, peak {c['peak_pct']:.2f} % of the "
                      f"model's peak per cycle; mean cycle RMS {c['mean_rms_pct']:.2f} %, "
@@ -1695,6 +1841,10 @@ def cli_arguments(p) -> None:
                         "auto: the smallest BIC of 4, 6, 8, 12, 16)")
     p.add_argument("--segment", type=int, default=None,
                    help="read only this segment (1, 2, ...) of a multi-segment .lvm file")
+    p.add_argument("--retime-gaps", action="store_true", default=None,
+                   help="a recording without a time column whose encoder jumps (lost "
+                        "samples): move the samples after each jump by the samples lost "
+                        "instead of refusing the file")
     p.add_argument("--motor-constant", type=float, default=None, metavar="N*m/A",
                    help="crank torque per motor current [N*m/A] to compare a current channel "
                         "with (default: the study's, else fitted)")
@@ -1710,7 +1860,7 @@ def cli_arguments(p) -> None:
 def study_validation(study, recording: str | Path | None = None,
                      counts_per_rev: float | None = None, knots_per_rev: int | str | None = None,
                      calibration: bool | None = None, motor_constant: float | None = None,
-                     segment: int | None = None) -> dict:
+                     segment: int | None = None, retime_gaps: bool | None = None) -> dict:
     """:func:`validate` of the study's baseline against its ``[validation]`` recording.
 
     Arguments given override the study's settings. Raises :class:`StudyError` when the study
@@ -1727,6 +1877,7 @@ def study_validation(study, recording: str | Path | None = None,
         knots_per_rev = knots_per_rev if knots_per_rev is not None else cfg.knots_per_rev
         calibration = calibration if calibration is not None else cfg.calibrate
         motor_constant = motor_constant if motor_constant is not None else cfg.motor_constant
+        retime_gaps = retime_gaps if retime_gaps is not None else cfg.retime_gaps
     kpr = knots_per_rev if knots_per_rev is not None else "auto"
     if kpr != "auto":
         try:
@@ -1735,7 +1886,8 @@ def study_validation(study, recording: str | Path | None = None,
             raise StudyError(f"knots per revolution: {kpr!r} is not an integer or 'auto'") \
                 from None
     press = study.press()
-    rec = read_recording(recording, counts_per_rev=counts_per_rev, segment=segment)
+    rec = read_recording(recording, counts_per_rev=counts_per_rev, segment=segment,
+                         retime_gaps=bool(retime_gaps))
     return validate(press, rec, knots_per_rev=kpr, calibration=bool(calibration),
                     motor_constant=motor_constant)
 
@@ -1764,7 +1916,8 @@ def cli_run(args) -> int:
 
     study = load_study(args.study)
     res = study_validation(study, args.recording, args.counts_per_rev, args.knots_per_rev,
-                           True if args.calibrate else None, args.motor_constant, args.segment)
+                           True if args.calibrate else None, args.motor_constant, args.segment,
+                           args.retime_gaps)
     press, rec = res["_press"], res["_recording"]
     print(format_summary(res))
     out = Path(args.output) if args.output else study.output_dir(None)

@@ -748,3 +748,150 @@ def test_report_validation_in_headless_chromium(report_page):
                and e["params"]["request"]["url"] not in (url,)
                and not e["params"]["request"]["url"].startswith("data:")]
     assert not fetched, fetched
+
+
+# ----- lost samples in a recording without a time column --------------------------------------
+W60 = 2 * math.pi  # 60 rpm: the slow bench run of the reliability report
+LOST = slice(5000, 5100)  # a buffer overflow: 100 samples of a 6-revolution, 2 kHz run
+
+
+@pytest.fixture(scope="module")
+def slow_run():
+    """6 revolutions of the baseline at 60 rpm, 2 kHz, a 4096-count encoder; the samples
+    with 100 of them lost after sample index 4999."""
+    press = Press(r=0.050, l=0.200, e=0.006, omega=W60)
+    rec, truth = synthetic_recording(press, duration=6.0, fs=FS, fluctuation=0.04,
+                                     noise_s=2e-5, noise_a=0.02, counts_per_rev=4096, seed=21)
+    keep = np.ones(len(rec.t), bool)
+    keep[LOST] = False
+    return press, rec, truth, keep
+
+
+def _untimed_csv(path, rec, keep, encoder=True):
+    """A CSV without a time column: the sampling rate in the header, as a data logger writes
+    it; only the samples in ``keep``."""
+    cols = {"displacement": (rec.displacement[keep], "mm"),
+            "acceleration": (rec.acceleration[keep], "m/s^2")}
+    if encoder:
+        cols["encoder"] = (rec.encoder[keep], "count")
+    meta = {"counts_per_rev": 4096} if encoder else {}
+    write_csv(path, rec.t[keep], cols, meta={**meta, "sample_rate": 2000}, digits=9)
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(ln if ln.startswith("#") else ln.split(",", 1)[1]
+                              for ln in lines) + "\n")
+    return path
+
+
+def _untimed_lvm(path, rec, keep):
+    """A LabVIEW file written with ``X_Columns = No``: the time is X0 + k Delta_X."""
+    from pressopt.validation import write_lvm
+
+    write_lvm(path, rec.t[keep], {"Displacement": (rec.displacement[keep], "mm"),
+                                  "Encoder": (rec.encoder[keep], "count")})
+    out, data = [], False
+    for ln in path.read_text().splitlines():
+        if ln.startswith("X_Columns"):
+            ln = "X_Columns\tNo"
+        elif ln.startswith("Operator"):
+            out.append(ln)
+            ln = "counts_per_rev\t4096"
+        elif data and ln.strip():
+            ln = "\t" + ln.split("\t", 1)[1]
+        data = data or ln.startswith("X_Value")
+        out.append(ln)
+    path.write_text("\n".join(out) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("kind", ["csv", "lvm"])
+def test_lost_samples_without_a_time_column_are_refused(tmp_path, slow_run, kind):
+    """Without a time column the time is k / fs, so 100 lost samples would stretch the
+    cycles after them unseen (60.50 rpm, a speed fluctuation of 1.07 in that cycle): the
+    encoder's jump of 207 counts in one sample, against 2.05, gives them away."""
+    _, rec, _, keep = slow_run
+    write = _untimed_csv if kind == "csv" else _untimed_lvm
+    intact = read_recording(write(tmp_path / f"ok.{kind}", rec, np.ones(len(rec.t), bool)))
+    assert len(intact) == len(rec.t) and intact.gaps == []
+    path = write(tmp_path / f"lost.{kind}", rec, keep)
+    first = 4 if kind == "csv" else intact_first_line(path)
+    with pytest.raises(RecordingError) as exc:
+        read_recording(path)
+    msg = str(exc.value)
+    assert f"lost.{kind}, line {first + 5000}: " in msg, msg
+    assert "sample index 4999 to 5000" in msg and "no time column" in msg, msg
+    jump = rec.encoder[5100] - rec.encoder[4999]
+    assert f"advances {jump:.0f} counts" in msg and "about 100 samples" in msg, msg
+    assert "--retime-gaps" in msg and "\n" not in msg and "np.float64" not in msg
+
+
+def intact_first_line(path):
+    """The line of the first data row of a one-segment .lvm file."""
+    lines = path.read_text().splitlines()
+    return next(k for k, ln in enumerate(lines) if ln.startswith("X_Value")) + 2
+
+
+def test_lost_samples_re_timed_from_the_encoder(tmp_path, slow_run):
+    """With ``retime_gaps`` the samples after the jump are moved by the samples lost (from
+    the encoder's count), and the crank motion is that of the intact recording."""
+    press, rec, truth, keep = slow_run
+    back = read_recording(_untimed_csv(tmp_path / "lost.csv", rec, keep), retime_gaps=True)
+    assert back.gaps == [(5000, 100, 5004)]
+    np.testing.assert_allclose(back.t, rec.t[keep], atol=1.5 / FS)
+    m = crank_motion(back, press)
+    assert m.mean_speed * 30 / math.pi == pytest.approx(60.0, abs=0.02)
+    assert np.max(m.speed_fluctuation()) == pytest.approx(0.04, abs=0.01)
+
+
+def test_lost_samples_without_an_encoder_show_in_the_displacement(tmp_path, slow_run):
+    """No encoder: the displacement steps 100 samples' worth at once; a single bad sample (a
+    spike) is no gap."""
+    _, rec, _, keep = slow_run
+    path = _untimed_csv(tmp_path / "lost.csv", rec, keep, encoder=False)
+    with pytest.raises(RecordingError) as exc:
+        read_recording(path)
+    msg = str(exc.value)
+    assert "lost.csv, line 5003: the displacement jumps" in msg, msg  # one header line less
+    assert "sample index 4999 to 5000" in msg and " mm " in msg, msg
+    with pytest.raises(RecordingError, match="needs an encoder"):
+        read_recording(path, retime_gaps=True)
+    spiky = rec.displacement.copy()
+    spiky[3000] += 2e-3
+    rec2 = Recording(rec.path, rec.t, displacement=spiky, acceleration=rec.acceleration)
+    read_recording(_untimed_csv(tmp_path / "spike.csv", rec2, np.ones(len(rec.t), bool),
+                                encoder=False))
+
+
+def _slow_study(tmp_path, extra=""):
+    text = (ROOT / "studies" / "paper.toml").read_text().replace(
+        'speed = "250 rpm"', 'speed = "60 rpm"').replace(
+        'bounds = ["237.5 rpm", "262.5 rpm"]', 'bounds = ["50 rpm", "70 rpm"]')
+    path = tmp_path / "slow.toml"
+    path.write_text(text + extra)
+    return path
+
+
+def test_validate_command_refuses_lost_samples_or_re_times_them(tmp_path, slow_run, capsys):
+    from pressopt.cli import main
+
+    _, rec, _, keep = slow_run
+    study = _slow_study(tmp_path)
+    lost = _untimed_csv(tmp_path / "lost.csv", rec, keep)
+    assert main(["validate", str(study), str(lost), "--calibrate", "-o", str(tmp_path),
+                 "--no-report"]) == 2
+    err = capsys.readouterr().err
+    assert "lost.csv, line 5004: the encoder advances" in err and "Traceback" not in err
+    assert main(["validate", str(study), str(lost), "--calibrate", "--retime-gaps", "-o",
+                 str(tmp_path), "--no-report"]) == 0
+    out = capsys.readouterr().out
+    assert "mean speed 60.00 rpm" in out, out
+    assert "100 samples lost before sample index 5000 (line 5004)" in out, out
+    import json
+
+    res = json.loads((tmp_path / "validation.json").read_text())
+    assert res["recording"]["gaps"] == [{"sample": 5000, "line": 5004, "lost": 100}]
+    assert max(res["motion"]["speed_fluctuation"]) < 0.06
+    assert res["comparison"]["acceleration"]["mean_rms_pct"] < 2.0
+    # the study's [validation] table opts in for `pressopt run` and `pressopt report` too
+    study = _slow_study(tmp_path, '\n[validation]\nrecording = "lost.csv"\nretime_gaps = true\n')
+    assert main(["validate", str(study), "-o", str(tmp_path), "--no-report"]) == 0
+    assert "100 samples lost before sample index 5000" in capsys.readouterr().out

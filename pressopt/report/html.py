@@ -776,6 +776,8 @@ class _Page:
                      ["potentiometer zero (motion fit)", num(m["sensor_zero_mm"]), "mm"]]
         parts.append("<h3>Recording and crank motion</h3>"
                      + table(["", "value", "unit"], rows, "kv", numeric=(1,)))
+        if res.get("notes"):  # lost samples re-timed, a calibration not done, ...
+            parts.append("<ul>" + "".join(f"<li>{esc(n)}</li>" for n in res["notes"]) + "</ul>")
         crow = []
         for k, c in res["comparison"].items():
             crow.append([k, num(c["cycles"]), num(c["rms_pct"], 3), num(c["peak_pct"], 3),
