@@ -1310,12 +1310,17 @@ def spectrum(rec: Recording, press, motion: CrankMotion | None = None, name: str
     transformed; order ``k`` is bin ``k n_cycles``. Welch (``scipy.signal.welch``, Hann
     window, ``nperseg`` default about 8 revolutions) gives the frequency content of the
     signal and of its residual ``measured - model``; the residual's peak is what the rigid
-    model does not contain (a structural resonance, the belt, the motor).
+    model does not contain (a structural resonance, the belt, the motor). ``name`` is
+    ``"acceleration"`` or ``"displacement"`` (a potentiometer carries the same vibration,
+    smaller by ``(2 pi f)^2``; a sensor reading the height is turned to ``s`` as in
+    :func:`compare`).
     """
     motion = motion or crank_motion(rec, press)
     x = getattr(rec, name, None)
     if x is None:
         raise RecordingError(f"{rec.path}: no {name} channel")
+    if name == "displacement" and motion.gain is not None and motion.gain < 0:
+        x = -x
     ks = motion.cycles
     if len(ks) == 0:
         raise RecordingError(f"{rec.path}: no complete crank cycle (TDC to TDC) recorded")
@@ -1678,6 +1683,10 @@ def claim_notes(press, comparisons: dict[str, SignalComparison] | None = None,
     return notes
 
 
+#: channel of the spectrum -> (display unit, factor from SI) for the summary and the figures
+SPECTRUM_DISPLAY: dict[str, tuple[str, float]] = {"acceleration": ("m/s^2", 1.0),
+                                                  "displacement": ("mm", 1e3)}
+
 #: calibrated parameter -> (label, display unit, factor from SI) for the report and summary
 PARAMETER_DISPLAY: dict[str, tuple[str, str, float]] = {
     "e": ("offset e", "mm", 1e3), "l": ("rod length l", "mm", 1e3),
@@ -1748,9 +1757,20 @@ def validate(press, rec: Recording, knots_per_rev: int | str = "auto", calibrati
                   f"{'encoder' if rec.encoder is not None else 'crank angle'}'s jump"
                   for i, k, ln in rec.gaps],
     }
-    if rec.acceleration is not None:
-        sp = spectrum(rec, press, motion, orders=orders)
+    channel = "acceleration" if rec.acceleration is not None else (
+        "displacement" if rec.displacement is not None else None)
+    if channel == "displacement":
+        out["notes"].append(
+            "the harmonics and the residual spectrum are of the displacement: the recording "
+            "has no acceleration channel (a vibration shows in it smaller by (2 pi f)^2)"
+            + (f"; the crank motion was fitted to the same signal, so a residual below about "
+               f"{motion.knots_per_rev / 2 * motion.mean_speed / TWO_PI:.3g} Hz "
+               f"({motion.knots_per_rev // 2} crank orders) is partly taken up by the fitted "
+               f"speed" if motion.source == "displacement" else ""))
+    if channel is not None:
+        sp = spectrum(rec, press, motion, name=channel, orders=orders)
         out["spectrum"] = {
+            "channel": channel, "unit": _SIGNAL_UNITS[channel],
             "crank_frequency_hz": sp.crank_frequency, "orders": sp.orders.tolist(),
             "measured": sp.measured.tolist(), "model": sp.model.tolist(),
             "model_constant_speed": sp.model_constant.tolist(),
@@ -1806,12 +1826,15 @@ def format_summary(res: dict) -> str:
                      f"largest at {c['worst_angle_deg']:.0f} deg; scatter {c['scatter_pct']:.2f} %")
     if "spectrum" in res:
         s = res["spectrum"]
-        h = ", ".join(f"{a:.3g}/{b:.3g}" for a, b in zip(s["measured"][:4], s["model"][:4],
-                                                         strict=True))
-        lines.append(f"     spectrum: crank {s['crank_frequency_hz']:.3f} Hz; orders 1-4 measured/"
-                     f"model {h} m/s^2; dominant {[round(f, 1) for f in s['dominant_hz']]} Hz; "
-                     f"residual peak {s['residual_peak_hz']:.1f} Hz (above "
-                     f"{s['model_harmonics_end_hz']:.1f} Hz, RMS {s['residual_rms']:.3g} m/s^2)")
+        ch = s.get("channel", "acceleration")
+        u, k = SPECTRUM_DISPLAY[ch]
+        h = ", ".join(f"{k * a:.3g}/{k * b:.3g}" for a, b in zip(s["measured"][:4],
+                                                                 s["model"][:4], strict=True))
+        lines.append(f"     spectrum of the {ch}: crank {s['crank_frequency_hz']:.3f} Hz; "
+                     f"orders 1-4 measured/model {h} {u}; dominant "
+                     f"{[round(f, 1) for f in s['dominant_hz']]} Hz; residual peak "
+                     f"{s['residual_peak_hz']:.1f} Hz (above {s['model_harmonics_end_hz']:.1f} "
+                     f"Hz, RMS {k * s['residual_rms']:.3g} {u})")
     if "calibration" in res:
         for k, v in res["calibration"].items():
             if k.startswith("_"):
@@ -2006,29 +2029,33 @@ def figure_list(res: dict) -> list[tuple[str, object, str]]:
                                "crank angle."))
     sp = res.get("_spectrum")
     if sp is not None:
-        fig = go.Figure([go.Bar(x=sp.orders, y=sp.measured, name="measured"),
-                         go.Bar(x=sp.orders, y=sp.model, name="model at the measured speed"),
-                         go.Bar(x=sp.orders, y=sp.model_constant,
+        u, k = SPECTRUM_DISPLAY[sp.name]
+        fig = go.Figure([go.Bar(x=sp.orders, y=k * sp.measured, name="measured"),
+                         go.Bar(x=sp.orders, y=k * sp.model, name="model at the measured speed"),
+                         go.Bar(x=sp.orders, y=k * sp.model_constant,
                                 name="model at constant mean speed")])
-        fig.update_layout(title="Acceleration harmonics of the crank frequency (order analysis)",
+        fig.update_layout(title=f"{sp.name.capitalize()} harmonics of the crank frequency "
+                                f"(order analysis)",
                           barmode="group", height=380, xaxis_title="crank order [1]",
-                          yaxis=dict(title="amplitude [m/s^2]", type="log"),
+                          yaxis=dict(title=f"amplitude [{u}]", type="log"),
                           template="plotly_white")
         figs.append(("harmonics", fig, "Amplitudes of the crank orders: the signal resampled to "
                                        "crank angle over whole cycles."))
-        fig = go.Figure([go.Scatter(x=sp.f, y=sp.psd, name="measured"),
-                         go.Scatter(x=sp.f, y=sp.residual_psd, name="measured - model")])
+        fig = go.Figure([go.Scatter(x=sp.f, y=k * k * sp.psd, name="measured"),
+                         go.Scatter(x=sp.f, y=k * k * sp.residual_psd,
+                                    name="measured - model")])
         fig.add_vline(x=sp.f_min, line=dict(dash="dot", color="grey"),
                       annotation_text="model harmonics end")
         fig.add_vline(x=sp.residual_peak, line=dict(dash="dash", color="#d62728"),
                       annotation_text=f"residual peak {sp.residual_peak:.1f} Hz")
-        fig.update_layout(title="Acceleration spectrum (Welch, Hann window)", height=420,
-                          xaxis_title="frequency [Hz]",
-                          yaxis=dict(title="PSD [(m/s^2)^2/Hz]", type="log"),
+        psd_unit = "(m/s^2)^2" if u == "m/s^2" else f"{u}^2"
+        fig.update_layout(title=f"{sp.name.capitalize()} spectrum (Welch, Hann window)",
+                          height=420, xaxis_title="frequency [Hz]",
+                          yaxis=dict(title=f"PSD [{psd_unit}/Hz]", type="log"),
                           template="plotly_white")
-        figs.append(("spectrum", fig, "Welch spectra of the acceleration and of its residual: "
-                                      "what lies above the model's harmonics is vibration the "
-                                      "rigid model does not contain."))
+        figs.append(("spectrum", fig, f"Welch spectra of the {sp.name} and of its residual: "
+                                      f"what lies above the model's harmonics is vibration the "
+                                      f"rigid model does not contain."))
     cal = cals.get("displacement")
     if cal is not None and cal.residual is not None:
         th = motion.angle(rec.t)

@@ -895,3 +895,41 @@ def test_validate_command_refuses_lost_samples_or_re_times_them(tmp_path, slow_r
     study = _slow_study(tmp_path, '\n[validation]\nrecording = "lost.csv"\nretime_gaps = true\n')
     assert main(["validate", str(study), "-o", str(tmp_path), "--no-report"]) == 0
     assert "100 samples lost before sample index 5000" in capsys.readouterr().out
+
+
+# ----- the residual spectrum of a displacement-only recording ----------------------------------
+def test_residual_spectrum_from_the_displacement_without_an_accelerometer(tmp_path, capsys):
+    """The source study's bench had a potentiometer: a 37 Hz, 20 µm vibration of the slide
+    shows in the displacement's residual spectrum, which the command computes when there is
+    no acceleration channel, and says so; the report labels it in mm."""
+    import json
+
+    from pressopt.cli import main
+    from pressopt.report import ReportContext, render
+    from pressopt.study import load_study
+
+    study = load_study(ROOT / "studies" / "paper.toml")
+    rec, _ = synthetic_recording(study.press(), duration=12 * 0.24, fs=FS, noise_s=5e-6,
+                                 gain_s=1.01, zero_s=2e-3, seed=3)
+    d = rec.displacement + 20e-6 * np.sin(2 * np.pi * 37.0 * rec.t)
+    path = write_csv(tmp_path / "pot.csv", rec.t, {"displacement": (d, "mm")}, digits=9)
+    assert main(["validate", str(ROOT / "studies" / "paper.toml"), str(path), "-o",
+                 str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "spectrum of the displacement" in out and "m/s^2" not in out.split("spectrum")[1]
+    res = json.loads((tmp_path / "validation.json").read_text())
+    sp = res["spectrum"]
+    assert sp["channel"] == "displacement" and sp["unit"] == "m"
+    assert abs(sp["residual_peak_hz"] - 37.0) < 1.0
+    assert any("no acceleration channel" in n for n in res["notes"])
+    page = (tmp_path / "validation.html").read_text(encoding="utf-8")
+    assert "Displacement spectrum" in page and "PSD [mm^2" in page  # plotly writes / as \\u002f
+    assert "Acceleration spectrum" not in page
+    from pressopt.validation import study_validation
+
+    full = study_validation(study, path)
+    text = render(ReportContext(study_name="x", study_hash="0" * 64, version="0",
+                                problem=study.problem(), baseline_x=study.start(),
+                                validation=full))
+    sec = text[text.index('<section id="validation">'):]
+    assert "measured [mm]" in sec and "m/s²" not in sec.split("Harmonics")[1].split("</p>")[0]

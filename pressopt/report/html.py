@@ -789,16 +789,19 @@ class _Page:
             crow, "data", numeric=(1, 2, 3, 4, 5, 6)))
         sp = res.get("spectrum")
         if sp:
-            srow = [[str(o), num(a), num(b), pct(a, b)] for o, a, b in
+            ch = sp.get("channel", "acceleration")
+            u, k = V.SPECTRUM_DISPLAY[ch]
+            u = u.replace("^2", "²")
+            srow = [[str(o), num(k * a), num(k * b), pct(a, b)] for o, a, b in
                     zip(sp["orders"][:6], sp["measured"][:6], sp["model"][:6], strict=True)]
             parts.append(
-                "<h3>Harmonics and spectrum</h3>"
-                + table(["crank order", "measured [m/s²]", "model [m/s²]", "difference [%]"],
+                f"<h3>Harmonics and spectrum of the {esc(ch)}</h3>"
+                + table(["crank order", f"measured [{u}]", f"model [{u}]", "difference [%]"],
                         srow, "data", numeric=(1, 2, 3))
                 + f"<p>Crank frequency {num(sp['crank_frequency_hz'])} Hz; the model's "
                   f"harmonics end at {num(sp['model_harmonics_end_hz'])} Hz; largest residual "
                   f"peak above them at <b>{num(sp['residual_peak_hz'])} Hz</b> (residual RMS "
-                  f"{num(sp['residual_rms'])} m/s²): vibration the rigid model does not "
+                  f"{num(k * sp['residual_rms'])} {u}): vibration the rigid model does not "
                   f"contain.</p>")
         cal = {k: v for k, v in (res.get("calibration") or {}).items() if not k.startswith("_")}
         if cal:
