@@ -524,10 +524,14 @@ def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, s
                     _fail(path, None, f"{key} = {meta[key]!r} is not a number")
                 break
     if "encoder" in found and cpr is None:
-        _fail(path, None, "an encoder column needs the counts per revolution: a header line "
-                          "'# counts_per_rev = 2048' or read_recording(..., counts_per_rev=)")
+        header = ("" if path.suffix.lower() == ".lvm" else
+                  "a header line '# counts_per_rev = 2048', ")
+        _fail(path, None, f"an encoder column needs the counts per revolution: give "
+                          f"{header}--counts-per-rev N on the command line, counts_per_rev = N "
+                          f"in the study's [validation] table or read_recording(..., "
+                          f"counts_per_rev=N)")
     if cpr is not None and not cpr > 0:
-        _fail(path, None, f"counts per revolution must be > 0, got {cpr!r}")
+        _fail(path, None, f"counts per revolution must be > 0, got {cpr:g}")
     gaps: list[tuple[int, int, int]] = []
     if untimed:
         t, gaps = _lost_samples(path, t, found, cpr, lines_of, retime_gaps)

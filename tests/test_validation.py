@@ -933,3 +933,25 @@ def test_residual_spectrum_from_the_displacement_without_an_accelerometer(tmp_pa
                                 validation=full))
     sec = text[text.index('<section id="validation">'):]
     assert "measured [mm]" in sec and "m/s²" not in sec.split("Harmonics")[1].split("</p>")[0]
+
+
+# ----- what the command says: a calibration not done, the recording, hints, numbers -----------
+def test_lvm_encoder_without_counts_per_rev_hints_the_option(tmp_path, bench_encoder, capsys):
+    from pressopt.cli import main
+    from pressopt.validation import write_lvm
+
+    rec, _, _ = bench_encoder
+    p = write_lvm(tmp_path / "enc.lvm", rec.t, {"Displacement": (rec.displacement, "mm"),
+                                                "Encoder": (rec.encoder, "count")})
+    with pytest.raises(RecordingError) as exc:
+        read_recording(p)
+    msg = str(exc.value)
+    assert "--counts-per-rev" in msg and "# counts_per_rev" not in msg, msg
+    assert read_recording(p, counts_per_rev=4096).counts_per_rev == 4096
+    assert main(["validate", str(ROOT / "studies" / "paper.toml"), str(p), "--counts-per-rev",
+                 "4096", "-o", str(tmp_path), "--no-report"]) == 0
+    assert "crank motion from the encoder" in capsys.readouterr().out
+    csv = tmp_path / "enc.csv"
+    csv.write_text("time [s], encoder [count]\n0,1\n0.1,2\n0.2,3\n0.3,4\n")
+    with pytest.raises(RecordingError, match=r"'# counts_per_rev = 2048'.*--counts-per-rev"):
+        read_recording(csv)
