@@ -1786,8 +1786,15 @@ def validate(press, rec: Recording, knots_per_rev: int | str = "auto", calibrati
                     "flywheel": float(press.masses.flywheel), "friction": 1.0, "gain": 1.0,
                     "zero": 0.0, "compliance": 0.0}
     cals: dict[str, Calibration] = {}
-    if calibration and (rec.encoder is not None or rec.angle is not None) \
-            and rec.displacement is not None:
+    angle = rec.encoder is not None or rec.angle is not None
+    if calibration and not (angle and rec.displacement is not None):
+        why = ("the recording has no displacement channel" if rec.displacement is None else
+               "the recording has no encoder or crank-angle channel, and the crank angle "
+               "recovered from the displacement cannot test the displacement it was fitted to")
+        out["notes"].append(f"calibration: the displacement calibration (e, l, sensor gain and "
+                            f"zero, encoder phase, compliance) is not done: {why}"
+                            + ("; the torque calibration is" if rec.torque is not None else ""))
+    if calibration and angle and rec.displacement is not None:
         params = ("e", "l", "gain", "zero", "phase")
         if press.stations[0].load is not None:
             params += ("compliance",)

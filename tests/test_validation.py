@@ -955,3 +955,25 @@ def test_lvm_encoder_without_counts_per_rev_hints_the_option(tmp_path, bench_enc
     csv.write_text("time [s], encoder [count]\n0,1\n0.1,2\n0.2,3\n0.3,4\n")
     with pytest.raises(RecordingError, match=r"'# counts_per_rev = 2048'.*--counts-per-rev"):
         read_recording(csv)
+
+
+def test_calibrate_without_an_encoder_says_why(tmp_path, capsys):
+    """bench.lvm has no encoder: --calibrate cannot fit the displacement (its crank angle
+    would come from the displacement itself), and the summary and JSON say so."""
+    import json
+
+    from pressopt.cli import main
+
+    lvm = ROOT / "studies" / "recordings" / "bench.lvm"
+    assert main(["validate", str(ROOT / "studies" / "paper.toml"), str(lvm), "--calibrate",
+                 "-o", str(tmp_path), "--no-report"]) == 0
+    out = capsys.readouterr().out
+    assert "note: calibration: the displacement calibration" in out, out
+    assert "no encoder or crank-angle channel" in out, out
+    res = json.loads((tmp_path / "validation.json").read_text())
+    assert any("not done" in n for n in res["notes"])
+    assert "e" not in res.get("calibration", {})
+    # without --calibrate nothing was asked and nothing is said
+    assert main(["validate", str(ROOT / "studies" / "paper.toml"), str(lvm), "-o",
+                 str(tmp_path), "--no-report"]) == 0
+    assert "not done" not in capsys.readouterr().out
