@@ -1263,6 +1263,11 @@ def _validation_first(study: Study, out: Out) -> tuple[dict | None, str | None]:
     cfg = getattr(study, "validation", None)
     if cfg is None:
         return None, None
+    if cfg.recording is None:  # the table holds a sensor's settings for `pressopt validate`
+        out.warn(f"{study.path or '<study>'}: [validation] names no recording: the report has "
+                 f"no validation section (name one with recording = \"bench.csv\", or compare "
+                 f"one with pressopt validate STUDY.toml RECORDING)")
+        return None, None
     from .validation import study_validation
 
     try:

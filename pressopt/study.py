@@ -185,7 +185,8 @@ class ReferenceFigure:
 class ValidationSettings:
     """A bench recording to compare the baseline with (``[validation]``, pressopt.validation)."""
 
-    recording: Path  # resolved against the study file's folder
+    recording: Path | None = None  # resolved against the study file's folder; None: given
+    # on the command line (pressopt validate STUDY RECORDING)
     counts_per_rev: float | None = None
     knots_per_rev: int | str = "auto"
     calibrate: bool = True
@@ -862,12 +863,14 @@ def _validation(t: _Table, path: str | Path | None, kind: str) -> ValidationSett
         raise StudyError(f"{t.file}: [validation]: a bench recording is compared with a "
                          f"crank_slider drive only (pressopt.validation uses its closed "
                          f"form); this drive is {kind!r}")
-    rec = t.get("recording", _string())
-    base = Path(path).parent if path is not None else Path(".")
-    file = Path(rec) if Path(rec).is_absolute() else base / rec
-    if not file.is_file():
-        t.fail(rec, f"no such recording file {str(file)!r} (the path is relative to the "
-                    "study file's folder)", "recording")
+    rec = t.get("recording", _string(), default=None)
+    file = None
+    if rec is not None:
+        base = Path(path).parent if path is not None else Path(".")
+        file = Path(rec) if Path(rec).is_absolute() else base / rec
+        if not file.is_file():
+            t.fail(rec, f"no such recording file {str(file)!r} (the path is relative to the "
+                        "study file's folder)", "recording")
 
     def knots(v):
         if v == "auto":

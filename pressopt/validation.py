@@ -1897,15 +1897,18 @@ def study_validation(study, recording: str | Path | None = None,
                      segment: int | None = None, retime_gaps: bool | None = None) -> dict:
     """:func:`validate` of the study's baseline against its ``[validation]`` recording.
 
-    Arguments given override the study's settings. Raises :class:`StudyError` when the study
-    names no recording and none is given.
+    Arguments given override the study's settings; a ``recording`` given stands in for the
+    study's (or for its absence: a ``[validation]`` table may hold only the sensor's
+    settings). Raises :class:`StudyError` when the study names no recording and none is
+    given.
     """
     cfg = getattr(study, "validation", None)
     if recording is None:
-        if cfg is None:
-            raise StudyError(f"{study.path or '<study>'}: no recording: give one, or name it in "
-                             f"the study ([validation] recording = \"bench.csv\")")
-        recording = cfg.recording
+        recording = cfg.recording if cfg is not None else None
+        if recording is None:
+            raise StudyError(f"{study.path or '<study>'}: no recording: give one "
+                             f"(pressopt validate STUDY.toml RECORDING), or name it in the "
+                             f"study ([validation] recording = \"bench.csv\")")
     if cfg is not None:
         counts_per_rev = counts_per_rev if counts_per_rev is not None else cfg.counts_per_rev
         knots_per_rev = knots_per_rev if knots_per_rev is not None else cfg.knots_per_rev

@@ -977,3 +977,27 @@ def test_calibrate_without_an_encoder_says_why(tmp_path, capsys):
     assert main(["validate", str(ROOT / "studies" / "paper.toml"), str(lvm), "-o",
                  str(tmp_path), "--no-report"]) == 0
     assert "not done" not in capsys.readouterr().out
+
+
+def test_command_line_recording_stands_in_for_the_study_one(tmp_path, capsys):
+    """A [validation] table with the sensor's settings and no recording: the study loads,
+    `pressopt validate STUDY RECORDING` uses the recording given, without one it says what
+    is missing, and the report commands warn that there is no validation section."""
+    from pressopt.cli import Out, _validation_first, main
+    from pressopt.study import load_study
+
+    study = tmp_path / "s.toml"
+    study.write_text((ROOT / "studies" / "paper.toml").read_text()
+                     + '\n[validation]\ncounts_per_rev = 2048\ncalibrate = false\n')
+    assert load_study(study).validation.recording is None
+    assert main(["check", str(study)]) == 0
+    capsys.readouterr()
+    assert main(["validate", str(study), str(ROOT / "studies" / "recordings" / "bench.csv"),
+                 "-o", str(tmp_path), "--no-report"]) == 0
+    out = capsys.readouterr().out
+    assert "crank motion from the encoder" in out and "calibration: e = " not in out
+    assert main(["validate", str(study)]) == 2
+    err = capsys.readouterr().err
+    assert "no recording" in err and "[validation] recording" in err, err
+    assert _validation_first(load_study(study), Out(False)) == (None, None)
+    assert "names no recording: the report has no validation section" in capsys.readouterr().err
