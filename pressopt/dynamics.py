@@ -40,7 +40,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
-from .errors import ConvergenceError, ModelError
+from .errors import ConvergenceError, ModelError, shown
 from .loads import ProcessLoad
 from .mechanism.crank_slider import CrankSlider, _check_finite
 from .units import G
@@ -112,16 +112,18 @@ class Masses:
         for name in ("crank", "rod", "slide", "flywheel"):
             v = np.real(getattr(self, name))
             if not (np.isfinite(v) and v >= 0):
-                raise ModelError(f"mass {name} must be a finite number >= 0, got {v!r}")
+                unit = "kg m^2" if name == "flywheel" else "kg"
+                raise ModelError(f"mass {name} must be a finite number >= 0 {unit}, got "
+                                 f"{shown(v)} {unit}")
         for name in ("crank_ref_length", "rod_ref_length"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and np.real(v) > 0):
-                raise ModelError(f"{name} must be a length > 0 m or None, got {v!r}")
+                raise ModelError(f"{name} must be a length > 0 m or None, got {shown(v)} m")
         for name in ("crank_com", "rod_com", "crank_gyration", "rod_gyration"):
             v = np.real(getattr(self, name))
             if not (np.isfinite(v) and 0 <= v <= 1.5):
                 raise ModelError(f"{name} must be a fraction of the link length in [0, 1.5], "
-                                 f"got {v!r}")
+                                 f"got {shown(v)}")
 
     def crank_mass(self, r):
         if self.crank_ref_length is None:
@@ -163,10 +165,11 @@ class Friction:
         for f in self.__dataclass_fields__:  # real parts: complex steps are allowed
             v = np.real(getattr(self, f))
             if not (np.isfinite(v) and v >= 0):
-                raise ModelError(f"friction {f} must be a finite number >= 0, got {v!r}")
+                raise ModelError(f"friction {f} must be a finite number >= 0, got {shown(v)}")
         for f in ("main_bearing", "crank_pin", "wrist_pin", "guide"):
             if np.real(getattr(self, f)) > 1:
-                raise ModelError(f"friction coefficient {f} must be <= 1, got {getattr(self, f)!r}")
+                raise ModelError(f"friction coefficient {f} must be <= 1, got "
+                                 f"{shown(getattr(self, f))}")
 
     @property
     def is_zero(self) -> bool:

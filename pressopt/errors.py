@@ -26,3 +26,23 @@ class StudyError(PressoptError, ValueError):
 
 class ConvergenceError(PressoptError, RuntimeError):
     """An inner iteration of the model (friction, loop closure) did not converge."""
+
+
+def shown(value) -> str:
+    """A value as a message shows it: a number (Python or numpy, a 0-d array too) plainly,
+    ``2.49`` rather than ``np.float64(2.49)`` or ``array(2.49)`` (the real part of a complex
+    step), an array as a list of such numbers, anything else by ``repr``."""
+    import numbers
+
+    import numpy as np
+
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value[()]
+    if isinstance(value, np.ndarray) and value.dtype.kind in "biufc":
+        return np.array2string(np.real(value), precision=6, separator=", ", sign="-",
+                               threshold=12)
+    if isinstance(value, bool | np.bool_):
+        return str(bool(value))
+    if isinstance(value, numbers.Number):
+        return f"{float(np.real(value)):.6g}"
+    return repr(value)

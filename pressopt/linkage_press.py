@@ -36,7 +36,7 @@ import numpy.typing as npt
 
 from .derivatives import COMPLEX_STEP
 from .dynamics import StationDynamics, norm2
-from .errors import ModelError
+from .errors import ModelError, shown
 from .mechanism.base import SlideRates
 from .mechanism.linkage import GROUND, Mechanism, Prismatic, Revolute, _load_fn
 from .mechanism.templates import LinkageDrive
@@ -119,12 +119,12 @@ class LinkagePress(PressModel):
         om = np.asarray(self.omega)
         if not np.all(np.isfinite(om)) or np.any(np.real(om) <= 0):
             raise ModelError(f"crank speed omega must be a finite number > 0 rad/s, got "
-                             f"{self.omega!r}")
+                             f"{shown(self.omega)} rad/s")
         if not np.all(np.isfinite(np.asarray(self.phi))):
-            raise ModelError(f"phase angle phi must be finite, got {self.phi!r}")
+            raise ModelError(f"phase angle phi must be finite, got {shown(self.phi)} rad")
         if not (np.isfinite(self.flywheel) and np.real(self.flywheel) >= 0):
             raise ModelError(f"flywheel inertia must be a finite number >= 0 kg m^2, got "
-                             f"{self.flywheel!r}")
+                             f"{shown(self.flywheel)} kg m^2")
         if len(self.stations) == 0:
             raise ModelError("a press needs at least one station")
         object.__setattr__(self, "stations", tuple(self.stations))
@@ -134,7 +134,7 @@ class LinkagePress(PressModel):
             raise ModelError(f"design vector x has shape {x.shape}; the last axis must hold "
                              f"the {len(names)} variables {names}")
         if not np.all(np.isfinite(x)):
-            raise ModelError(f"design vector x must be finite, got {x!r}")
+            raise ModelError(f"design vector x must be finite, got {shown(x)}")
         lo, hi = self.drive.bounds
         xr = np.real(x)
         bad = (xr < lo - 1e-12 * np.abs(lo)) | (xr > hi + 1e-12 * np.abs(hi))
@@ -143,7 +143,7 @@ class LinkagePress(PressModel):
             v = self.drive.VARIABLES[k]
             raise ModelError(f"{type(self.drive).__name__}: {v.name} ({v.description}) must lie "
                              f"in [{v.lower:.6g}, {v.upper:.6g}] (SI), got "
-                             f"{xr.reshape(-1, len(names))[:, k]!r}")
+                             f"{shown(xr.reshape(-1, len(names))[:, k])}")
         object.__setattr__(self, "x", x)
         for d in self._designs:  # every design assembles and strokes once per revolution
             d[1].dead_centres()

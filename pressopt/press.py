@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from .derivatives import DESIGN_VARIABLES
 from .dynamics import CompiledDrive, DriveForces, Friction, Masses, StationDynamics, norm2
-from .errors import ModelError
+from .errors import ModelError, shown
 from .loads import ProcessLoad
 from .mechanism.crank_slider import CrankSlider, _check_finite
 
@@ -229,7 +229,8 @@ class PressModel:
         target = self.stroke[..., None] - h
         if np.any(np.real(h) < 0) or np.any(np.real(target) < 0):
             raise ModelError(
-                f"height {height!r} m is outside the stroke [0, {np.real(self.stroke).min()!r}] m"
+                f"height {shown(height)} m is outside the stroke "
+                f"[0, {shown(np.real(self.stroke).min())}] m"
             )
         th = self._stroke_start(np.real(target), up).astype(np.result_type(self.dtype,
                                                                           target, float))
@@ -575,7 +576,7 @@ class Press(PressModel):
     def __post_init__(self):
         omega = _check_finite("crank speed omega", self.omega)
         if np.any(np.real(omega) <= 0):
-            raise ModelError(f"crank speed omega must be > 0 rad/s, got {omega!r}")
+            raise ModelError(f"crank speed omega must be > 0 rad/s, got {shown(omega)} rad/s")
         _check_finite("phase angle phi", self.phi)
         if len(self.stations) == 0:
             raise ModelError("a press needs at least one station")

@@ -26,7 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
-from .errors import AssemblyError, ModelError, StudyError
+from .errors import AssemblyError, ModelError, StudyError, shown
 from .metrics import WORKING_WINDOW
 from .press import TWO_PI, Press, PressModel
 from .units import UNITS
@@ -284,7 +284,7 @@ class DesignProblem:
             raise StudyError(f"unknown objectives {sorted(bad)}; known: {OBJECTIVES}")
         for k, w in self.weights.items():
             if not (np.isfinite(w) and w >= 0):
-                raise StudyError(f"objective weight {k} must be >= 0, got {w!r}")
+                raise StudyError(f"objective weight {k} must be >= 0, got {shown(w)}")
         known = tuple(self.base.design_variables)
         for v in self.space.variables:
             if v.name not in known:

@@ -37,7 +37,7 @@ import numpy.typing as npt
 
 from .derivatives import COMPLEX_STEP
 from .dynamics import Friction
-from .errors import StudyError
+from .errors import StudyError, shown
 from .loads import ProcessLoad
 from .press import TWO_PI, Press, Station
 from .problem import CONSTRAINTS, DesignProblem, DesignSpace
@@ -399,7 +399,7 @@ def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
         One per constraint (problem order), then one per active variable bound.
     """
     if not (np.isfinite(relax) and relax > 0):
-        raise StudyError(f"relax must be a finite number > 0, got {relax!r}")
+        raise StudyError(f"relax must be a finite number > 0, got {shown(relax)}")
     _check_result(problem, result)
     have = [c.kind for c in problem.constraints]
     unknown = sorted(set(kinds or ()) - set(have))
@@ -467,7 +467,7 @@ def _bound_sensitivity(problem, result, relax, verify, solve_options, tr, kkt):
             delta = relax * (abs(b) if b != 0 else v.ref)
             new = b - delta if side == "lower" else b + delta
             if v.name in ("r", "l", "omega") and new <= 0:
-                raise StudyError(f"relax = {relax!r} moves the lower bound of {v.name} to "
+                raise StudyError(f"relax = {shown(relax)} moves the lower bound of {v.name} to "
                                  f"{v.display(new):.6g} {v.unit}, which must stay > 0")
             pred = -lam * (new - b)
             label = f"{side} bound of {v.name}"
@@ -526,7 +526,7 @@ class ScaledLoad(ProcessLoad):
 
     def __init__(self, load: ProcessLoad, factor):
         if not np.real(factor) > 0:
-            raise StudyError(f"load scale factor must be > 0, got {factor!r}")
+            raise StudyError(f"load scale factor must be > 0, got {shown(factor)}")
         base = load._load if isinstance(load, ScaledLoad) else load
         factor = factor * (load._factor if isinstance(load, ScaledLoad) else 1.0)
         self._load, self._factor = base, factor

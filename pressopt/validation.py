@@ -504,13 +504,14 @@ def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, s
     steps = np.diff(t)
     if np.any(bad := steps <= 0):
         k = int(np.argmax(bad)) + 1
-        _fail(path, int(lines_of[k]), f"time is not increasing: {t[k]!r} s after {t[k - 1]!r} s")
+        _fail(path, int(lines_of[k]), f"time is not increasing: {t[k]:.9g} s after "
+                                      f"{t[k - 1]:.9g} s")
     med = float(np.median(steps))
     if np.any(gap := steps > GAP_FACTOR * med):
         k = int(np.argmax(gap)) + 1
         _fail(path, int(lines_of[k]), f"gap in the recording: a time step of {steps[k - 1]:.6g} s "
-                                      f"after {t[k - 1]!r} s, more than {GAP_FACTOR} x the median "
-                                      f"step {med:.6g} s")
+                                      f"after {t[k - 1]:.9g} s, more than {GAP_FACTOR} x the "
+                                      f"median step {med:.6g} s")
     if not any(q in found for q in ("displacement", "acceleration", "angle", "encoder")):
         _fail(path, first_line - 1, f"no slide displacement, acceleration, crank angle or encoder "
                                     f"column among {[n for n in names if n]}")

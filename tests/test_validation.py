@@ -1001,3 +1001,34 @@ def test_command_line_recording_stands_in_for_the_study_one(tmp_path, capsys):
     assert "no recording" in err and "[validation] recording" in err, err
     assert _validation_first(load_study(study), Out(False)) == (None, None)
     assert "names no recording: the report has no validation section" in capsys.readouterr().err
+
+
+def test_messages_print_plain_numbers(tmp_path):
+    """Numbers in messages read as numbers with their unit, never np.float64(...) or
+    array(...)."""
+    from pressopt.errors import ModelError
+
+    p = tmp_path / "t.csv"
+    p.write_text(HEAD + "0,1,2\n0.001,1,2\n0.0005,1,2\n0.002,1,2\n")
+    with pytest.raises(RecordingError, match=r"time is not increasing: 0\.0005 s after 0\.001 s$"):
+        read_recording(p)
+    p.write_text(HEAD + "0,1,2\n0.001,1,2\n0.002,1,2\n0.004,1,2\n0.005,1,2\n")
+    with pytest.raises(RecordingError, match=r"after 0\.002 s, more than"):
+        read_recording(p)
+    msgs = []
+    for kw in (dict(r=-0.05), dict(omega=-1.0), dict(omega=np.float64(-3.0)), dict(l=np.nan),
+               dict(r=np.array([0.05, -0.05]))):
+        args = dict(r=0.05, l=0.2, e=0.0, omega=1.0) | kw
+        with pytest.raises(ModelError) as exc:
+            Press(**args)
+        msgs.append(str(exc.value))
+    from pressopt.dynamics import Friction, Masses
+
+    for make in (lambda: Masses(crank=-1.0), lambda: Friction(guide=np.float64(2.0))):
+        with pytest.raises(ModelError) as exc:
+            make()
+        msgs.append(str(exc.value))
+    for m in msgs:
+        assert "np.float64" not in m and "array(" not in m, m
+    assert "got r = -0.05 m" in msgs[0] and "got -1 rad/s" in msgs[1], msgs
+    assert "got -1 kg" in msgs[5] and "got 2" in msgs[6], msgs

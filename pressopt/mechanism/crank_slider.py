@@ -30,7 +30,7 @@ from math import comb
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import AssemblyError, ModelError
+from ..errors import AssemblyError, ModelError, shown
 from .base import SlideRates
 
 Array = npt.NDArray[np.float64]
@@ -47,7 +47,8 @@ def _check_finite(name: str, value) -> np.ndarray:
     bad = ~np.isfinite(arr)
     if np.any(bad):
         idx = np.argwhere(bad)[0] if arr.ndim else ()
-        raise ModelError(f"{name} must be finite, got {arr[tuple(idx)]!r} at index {tuple(idx)}")
+        raise ModelError(f"{name} must be finite, got {shown(arr[tuple(idx)])} at index "
+                         f"{tuple(idx)}")
     return arr
 
 
@@ -169,10 +170,10 @@ class CrankSlider:
         r, l, e = np.broadcast_arrays(r, l, e)
         if np.any(bad := np.real(r) <= 0):
             i = _first_bad(bad)
-            raise ModelError(f"crank radius r must be > 0 m, got r = {np.real(r[i])!r} m at {i}")
+            raise ModelError(f"crank radius r must be > 0 m, got r = {shown(r[i])} m at {i}")
         if np.any(bad := np.real(l) <= 0):
             i = _first_bad(bad)
-            raise ModelError(f"rod length l must be > 0 m, got l = {np.real(l[i])!r} m at {i}")
+            raise ModelError(f"rod length l must be > 0 m, got l = {shown(l[i])} m at {i}")
         if np.any(bad := np.real(l) <= np.real(r) + np.abs(np.real(e))):
             i = _first_bad(bad)
             rr, ll, ee = (float(np.real(x[i])) for x in (r, l, e))
@@ -290,7 +291,7 @@ class CrankSlider:
         omega = _check_finite("crank speed omega", omega)
         if np.any(bad := np.real(omega) <= 0):
             raise ModelError(
-                f"crank speed omega must be > 0 rad/s, got {np.real(omega)[_first_bad(bad)]!r}"
+                f"crank speed omega must be > 0 rad/s, got {shown(omega[_first_bad(bad)])} rad/s"
             )
         omega = np.broadcast_to(omega, np.broadcast_shapes(omega.shape, self.batch_shape))
         om = omega[..., None]
@@ -329,7 +330,7 @@ class CrankSlider:
             raise ModelError("motion() is real-only; use kinematics() for complex designs")
         omega = _check_finite("crank speed omega", omega)
         if np.any(omega <= 0):
-            raise ModelError(f"crank speed omega must be > 0 rad/s, got {omega!r}")
+            raise ModelError(f"crank speed omega must be > 0 rad/s, got {shown(omega)} rad/s")
         shape = np.broadcast_shapes(self.batch_shape, omega.shape)
         r, l, e, om = (
             np.broadcast_to(x, shape).reshape(-1) for x in (self.r, self.l, self.e, omega)

@@ -79,7 +79,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import AssemblyError, ConvergenceError, ModelError
+from ..errors import AssemblyError, ConvergenceError, ModelError, shown
 from ..units import G
 from .base import SlideRates
 
@@ -645,7 +645,7 @@ def _load_fn(load):
 
 def _nonneg(what: str, v) -> None:
     if not (np.isfinite(np.real(v)) and np.real(v) >= 0):
-        raise ModelError(f"{what} must be a finite number >= 0, got {v!r}")
+        raise ModelError(f"{what} must be a finite number >= 0, got {shown(v)}")
 
 
 class Mechanism:
@@ -779,7 +779,7 @@ class Mechanism:
                 raise ModelError(f"spring {ld!r}: stiffness must be > 0 N/m and free length "
                                  f">= 0 m")
         if not np.isfinite(np.real(psi_ref)):
-            raise ModelError(f"psi_ref must be a finite crank angle [rad], got {psi_ref!r}")
+            raise ModelError(f"psi_ref must be a finite crank angle [rad], got {shown(psi_ref)}")
         self._compile()
         self._nodes = None
         self._dead = None
@@ -1554,7 +1554,7 @@ class Mechanism:
             raise ModelError(f"theta must be a 1-D array of finite crank angles [rad], got "
                              f"shape {theta.shape}")
         if not np.all(np.real(omega) > 0):
-            raise ModelError(f"crank speed omega must be > 0 rad/s, got {omega!r}")
+            raise ModelError(f"crank speed omega must be > 0 rad/s, got {shown(omega)} rad/s")
         dc = self.dead_centres(_seed=_seed)
         psi = theta + dc.psi_tdc
         c = self.configuration(psi, order=order, _seed=_seed)

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from ..errors import AssemblyError, ModelError
+from ..errors import AssemblyError, ModelError, shown
 from ..units import G
 from .linkage import (
     GROUND,
@@ -157,7 +157,7 @@ class LinkageDrive:
             if not (np.isfinite(val) and v.lower <= val <= v.upper):
                 raise ModelError(
                     f"{type(self).__name__}: {v.name} ({v.description}) must lie in "
-                    f"[{v.lower:.6g}, {v.upper:.6g}] (SI; {v.unit} for reports), got {val!r}"
+                    f"[{v.lower:.6g}, {v.upper:.6g}] (SI; {v.unit} for reports), got {shown(val)}"
                 )
             x.append(val)
         self.x = np.array(x)
