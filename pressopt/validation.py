@@ -1759,7 +1759,8 @@ def validate(press, rec: Recording, knots_per_rev: int | str = "auto", calibrati
         "claim": claim_notes(press, comps, motion),
         "notes": [f"{k} samples lost before sample index {i} (line {ln}): the file has no time "
                   f"column; the samples after the gap are re-timed by the "
-                  f"{'encoder' if rec.encoder is not None else 'crank angle'}'s jump"
+                  f"{'encoder' if rec.encoder is not None else 'crank angle'}'s jump (the Welch "
+                  f"spectrum joins the samples across it)"
                   for i, k, ln in rec.gaps],
     }
     channel = "acceleration" if rec.acceleration is not None else (

@@ -933,6 +933,7 @@ def test_residual_spectrum_from_the_displacement_without_an_accelerometer(tmp_pa
                                 validation=full))
     sec = text[text.index('<section id="validation">'):]
     assert "measured [mm]" in sec and "m/s²" not in sec.split("Harmonics")[1].split("</p>")[0]
+    assert "<li>the harmonics and the residual spectrum are of the displacement" in sec
 
 
 # ----- what the command says: a calibration not done, the recording, hints, numbers -----------
