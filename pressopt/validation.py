@@ -822,6 +822,25 @@ def _model_s(geom, theta, order=1):
 
 
 KNOTS_PER_REV = (4, 6, 8, 12, 16)  # the candidates of knots_per_rev="auto"
+#: samples per spline knot interval at least: the least-squares spline of the crank motion
+#: stays well overdetermined (one new coefficient per interval)
+MIN_SAMPLES_PER_KNOT = 4
+
+
+def _samples_per_rev(rec: Recording, press) -> float:
+    """Samples per crank revolution: from the angle channel's span where there is one,
+    else from the model's speed (before the motion is known)."""
+    t = rec.t
+    if len(t) < 2 or t[-1] <= t[0]:
+        return float(len(t))
+    if rec.encoder is not None and rec.counts_per_rev:
+        revs = abs(float(np.ptp(np.unwrap(rec.encoder, period=float(rec.counts_per_rev)))))
+        revs /= float(rec.counts_per_rev)
+    elif rec.angle is not None:
+        revs = abs(float(np.ptp(np.unwrap(rec.angle)))) / TWO_PI
+    else:
+        revs = (t[-1] - t[0]) * float(np.real(press.omega)) / TWO_PI
+    return len(t) / revs if revs > 0 else float(len(t))
 
 
 def _bic(n: int, k: int, rms: float) -> float:
@@ -852,15 +871,30 @@ def crank_motion(rec: Recording, press, knots_per_rev: int | str = "auto",
         the one of ``KNOTS_PER_REV`` with the smallest Bayesian information criterion, so a
         noisy sensor gets a stiffer spline and a fast fluctuation a finer one.
     """
+    per_rev = _samples_per_rev(rec, press)
     if knots_per_rev == "auto":
+        fits = [k for k in KNOTS_PER_REV if per_rev >= MIN_SAMPLES_PER_KNOT * k]
+        if not fits:
+            raise RecordingError(
+                f"{rec.path}: {per_rev:.1f} samples a revolution are too few to follow the "
+                f"crank motion (at least {MIN_SAMPLES_PER_KNOT * KNOTS_PER_REV[0]} needed: "
+                f"{MIN_SAMPLES_PER_KNOT} per spline knot, {KNOTS_PER_REV[0]} knots a "
+                "revolution); record at a higher sampling rate")
         best = None
-        for kpr in KNOTS_PER_REV:
+        for kpr in fits:
             m = crank_motion(rec, press, kpr, offset, fit_offset)
             bic = _bic(len(rec.t), len(m.spline.c), m.fit_rms)
             if best is None or bic < best[0]:
                 best = (bic, m)
         return best[1]
     knots_per_rev = int(knots_per_rev)
+    if per_rev < MIN_SAMPLES_PER_KNOT * knots_per_rev:
+        most = int(per_rev // MIN_SAMPLES_PER_KNOT)
+        raise RecordingError(
+            f"{rec.path}: {per_rev:.1f} samples a revolution are too few for {knots_per_rev} "
+            f"spline knots a revolution (at least {MIN_SAMPLES_PER_KNOT} samples a knot); "
+            + (f"use knots_per_rev <= {most} or record at a higher sampling rate" if most
+               else "record at a higher sampling rate"))
     geom = press.geometry
     t = rec.t
     if rec.encoder is not None or rec.angle is not None:

@@ -1033,3 +1033,19 @@ def test_messages_print_plain_numbers(tmp_path):
         assert "np.float64" not in m and "array(" not in m, m
     assert "got r = -0.05 m" in msgs[0] and "got -1 rad/s" in msgs[1], msgs
     assert "got -1 kg" in msgs[5] and "got 2" in msgs[6], msgs
+
+
+@pytest.mark.parametrize("cpr", [None, 4096])
+def test_too_few_samples_a_revolution_is_one_clear_error(cpr):
+    """At 60 Hz and 250 rpm (14.4 samples a revolution) the crank-motion spline had more
+    coefficients than samples and scipy's ValueError escaped; now the recording is refused
+    with the samples a revolution and what to do."""
+    from pressopt.validation import RecordingError
+
+    rec, _ = synthetic_recording(BASE, duration=12 * 0.24, fs=60.0, counts_per_rev=cpr, seed=1)
+    with pytest.raises(RecordingError, match=r"14\.\d samples a revolution are too few"):
+        crank_motion(rec, BASE)
+    with pytest.raises(RecordingError, match=r"knots_per_rev <= 3"):
+        crank_motion(rec, BASE, knots_per_rev=8)
+    rec, _ = synthetic_recording(BASE, duration=12 * 0.24, fs=100.0, counts_per_rev=cpr, seed=1)
+    assert crank_motion(rec, BASE).knots_per_rev == 4  # 24 a revolution: only 4 knots fit
