@@ -493,7 +493,8 @@ class CompiledDrive:
         knots, coef, count = self.loads
         if self.own_loads:
             raise ModelError("kink roots in the kernel need every load as a profile")
-        roots, worst = kink_roots(*flat, wd, des, np.real(self.par), self.index, knots,
+        roots, worst = kink_roots(*flat, wd, des, np.ascontiguousarray(np.real(self.par)),
+                                  self.index, knots,
                                   np.ascontiguousarray(np.real(coef)), count, FRICTION_TOL,
                                   FRICTION_MAX_ITER, root_tol, iters)
         if worst > FRICTION_MAX_ITER:
