@@ -59,6 +59,12 @@ __all__ = [
     "elasticity_records",
     "morris_screening",
     "trust_region_bound",
+    "bound_derivative",
+    "limit_gaps",
+    "active_limits",
+    "active_peaks",
+    "peak_label",
+    "peak_changes",
     "METRICS",
     "DEFAULT_PARAMETERS",
 ]
@@ -285,6 +291,128 @@ def _constraint_value(problem: DesignProblem, spec, x) -> Array:
         return np.array([_refined_max(problem, spec.kind, x)[0]])
     fun = problem.constraint_function(spec)
     return np.atleast_1d(np.real(np.asarray(fun(problem.press(np.asarray(x, dtype=float))))))
+
+
+# ----- which limits bind -----------------------------------------------------------------
+def bound_derivative(problem: DesignProblem, result, bound: tuple[int, str]) -> float:
+    """``df*/db`` of one limit from the multipliers of ``result``: the slope of its price curve.
+
+    One sign convention for every limit: ``b`` is the limit's own value (a constraint's
+    bound, a variable's bound), and the derivative is that of the optimal objective
+    with respect to it. An active upper limit (``g <= b``, ``x <= ub``) has a slope
+    ``<= 0`` (raising it relaxes), an active lower limit (``g >= b``, ``x >= lb``) a
+    slope ``>= 0``; the two-sided stroke tolerance ``|dev| <= b`` a slope ``<= 0``
+    whichever side binds. An inactive limit has slope 0.
+
+    Parameters
+    ----------
+    problem : DesignProblem
+    result : pressopt.scp.SCPResult
+        A solve of ``problem.to_scp()``.
+    bound : (int, str)
+        ``(i, "constraint")`` for ``problem.constraints[i]``, or ``(j, "lower" | "upper")``
+        for the bound of free variable ``j``.
+    """
+    k, side = bound
+    if side == "constraint":
+        lam = np.atleast_1d(np.asarray(result.multipliers.constraints[k], dtype=float))
+        lp, ln = float(np.maximum(lam, 0.0).sum()), float(np.minimum(lam, 0.0).sum())
+        if problem.constraints[k].kind == "stroke_tolerance":  # hi = +bound, lo = -bound
+            return -lp + ln
+        return -(lp if problem.constraints[k].upper else ln)
+    nu = float(np.asarray(result.multipliers.bounds, dtype=float)[k])
+    return -nu if (nu < 0) == (side == "lower") and nu != 0 else 0.0
+
+
+def limit_gaps(problem: DesignProblem, x) -> dict[str, float]:
+    """The slack of every limit at ``x`` relative to its scale [1] (< 0: violated).
+
+    Names: the constraint kinds (their tightest component; maxima over the cycle as
+    refined peaks), and ``<variable>_min`` / ``<variable>_max`` for the bounds of the
+    free variables (relative to the variable's scale). A limit with a gap of at most
+    :data:`ACTIVE_TOL` is active.
+    """
+    x = np.asarray(x, dtype=float)
+    out = {}
+    for spec in problem.constraints:
+        g = _constraint_value(problem, spec, x)
+        lo, hi = problem.constraint_bounds(spec)
+        scale = abs(spec.bound) if spec.bound != 0 else max(float(np.max(np.abs(g))), 1e-300)
+        out[spec.kind] = float(np.min(np.minimum(hi - g, g - lo))) / scale
+    for xi, v in zip(x, problem.space.free, strict=True):
+        out[f"{v.name}_min"] = float(xi - v.lower) / v.ref
+        out[f"{v.name}_max"] = float(v.upper - xi) / v.ref
+    return out
+
+
+def active_limits(problem: DesignProblem, x) -> tuple[str, ...]:
+    """Names of the limits active at ``x`` (:func:`limit_gaps` at most ``ACTIVE_TOL``)."""
+    return tuple(k for k, g in limit_gaps(problem, x).items() if g <= ACTIVE_TOL)
+
+
+PEAK_TOL = 1e-6  # a peak row carries at least this fraction of its family's multiplier sum
+PEAK_MATCH = np.radians(10.0)  # peaks of one family closer than this are the same peak
+
+
+def active_peaks(result) -> tuple[tuple[str, float, float, float], ...]:
+    """The peak rows of the cycle maxima (objective and constraints) at ``result``.
+
+    ``(signal, sigma, t, share)``: the signal's name, +1 for a maximum and -1 for a
+    minimum of it, the crank angle [rad] and the row's share of its family's
+    multipliers. A peak binds when its share is at least :data:`PEAK_TOL`; the rows
+    that do not bind are candidates (other local extremes the solver watched). A new
+    binding peak of a maximum over the cycle (the peak acceleration moving from TDC to
+    BDC, the cumulative work's minimum jumping to another angle) changes the active set
+    as a new constraint does.
+    """
+    out = []
+    for pk in result.multipliers.peaks:
+        v = np.asarray(pk.value, dtype=float)
+        if not v.size:
+            continue
+        total = float(v.sum())
+        for t, sg, vi in zip(np.asarray(pk.t), np.asarray(pk.sigma), v, strict=True):
+            out.append((pk.signal, float(sg), float(t) % TWO_PI,
+                        float(vi) / total if total > 0 else 0.0))
+    return tuple(sorted(out))
+
+
+def peak_label(peak) -> str:
+    """``"maximum of slide acceleration [m/s^2] at 359 deg"``."""
+    signal, sigma, t = peak[:3]
+    return f"{'maximum' if sigma > 0 else 'minimum'} of {signal} at {np.degrees(t):.0f} deg"
+
+
+def _angle(a: float, b: float) -> float:
+    return abs((a - b + np.pi) % TWO_PI - np.pi)
+
+
+def peak_changes(before, after) -> tuple[list, list]:
+    """Binding peaks that leave and that enter from ``before`` to ``after``
+    (:func:`active_peaks` of two neighbouring solves).
+
+    A binding peak of ``after`` is matched to the nearest row of the same signal and
+    sign in ``before`` (within :data:`PEAK_MATCH`): it enters when that row did not bind
+    (another local extreme took over) or when there is none; and the other way round
+    for a peak that leaves. A peak that only moved is no change.
+    """
+    def binds(p):
+        return p[3] >= PEAK_TOL
+
+    def partner(p, rows):
+        near = [q for q in rows if q[0] == p[0] and q[1] == p[1]
+                and _angle(p[2], q[2]) <= PEAK_MATCH]
+        return min(near, key=lambda q: _angle(p[2], q[2])) if near else None
+
+    def new(src, dst):
+        out = []
+        for p in filter(binds, dst):
+            q = partner(p, src)
+            if q is None or not binds(q):
+                out.append(p)
+        return out
+
+    return new(after, before), new(before, after)
 
 
 # ----- constraint sensitivity ----------------------------------------------------------
@@ -835,7 +963,6 @@ def parameter_sensitivity(problem: DesignProblem, result,
     x = np.asarray(result.x, dtype=float)
     fstar = float(result.fun)
     lam = [np.atleast_1d(np.asarray(v, dtype=float)) for v in result.multipliers.constraints]
-    nu = np.asarray(result.multipliers.bounds, dtype=float)
     peaks = _constraint_peaks(problem, result)
     pars = []
     for p in parameters:
@@ -852,17 +979,8 @@ def parameter_sensitivity(problem: DesignProblem, result,
     for par in pars:
         if par.bound is None:
             d = _partial(problem, par, x, lam, peaks)
-        elif par.bound[1] == "constraint":
-            i = par.bound[0]
-            spec = problem.constraints[i]
-            lp, ln = np.maximum(lam[i], 0.0).sum(), np.minimum(lam[i], 0.0).sum()
-            if spec.kind == "stroke_tolerance":  # hi = +bound, lo = -bound
-                d = -lp + ln
-            else:
-                d = -(lp if spec.upper else ln)
         else:
-            j, side = par.bound
-            d = -nu[j] if (nu[j] < 0) == (side == "lower") else 0.0
+            d = bound_derivative(problem, result, par.bound)
         rec = dict(name=par.name, unit=par.unit, value=par.value, derivative=float(d),
                    elasticity=float(par.value / fstar * d) if fstar else np.nan)
         if verify:

@@ -1,0 +1,195 @@
+"""The constraint explorer (pressopt.explore): price curves checked against independent results.
+
+* ``toy``: a crank-slider with r and omega free and only the peak acceleration as the
+  objective. With e = 0 the peak is at TDC, ``max|a| = r omega^2 (1 + r/l)`` (MODEL.md,
+  closed form), so the optimum sits on the lowest r and the lowest omega the limits
+  allow: with the stroke-rate limit ``omega >= b`` between the design bounds of omega,
+  ``f*(b) = r_lo max(b, w_lo)^2 (1 + r_lo/l)``. Its price curve is known exactly: a
+  parabola that turns flat where the limit leaves the active set (``b = w_lo``, the
+  variable's own lower bound takes over), and infeasible beyond ``w_hi`` (the boundary).
+* the paper study's four active limits (slow): every point a KKT point, cold starts
+  find no lower branch, the slope equals a central difference of re-solves.
+"""
+
+import numpy as np
+import pytest
+from helpers import RPM, base
+
+from pressopt import explore as E
+from pressopt.errors import StudyError
+from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from pressopt.scp import solve
+
+L = 0.2
+R_LO, R_HI = 0.04, 0.06
+W_LO, W_HI = 200 * RPM, 300 * RPM
+B0 = 250 * RPM
+TOL = 1e-9
+OPTS = {"backend": "clarabel", "tol": TOL}
+
+
+def f_star(b, r=R_LO):
+    """Closed-form optimum of the toy: max|a| at TDC of the smallest r and omega."""
+    w = np.maximum(b, W_LO)
+    return r * w**2 * (1 + r / L)
+
+
+def toy_problem(bound=B0):
+    space = DesignSpace([
+        Variable("r", R_LO, R_HI),
+        Variable("l", L, L, fixed=True),
+        Variable("e", 0.0, 0.0, fixed=True),
+        Variable("omega", W_LO, W_HI),
+        Variable("phi", 0.0, 0.0, fixed=True),
+    ])
+    return DesignProblem(base(e=0.0, phi=0.0, l=L, r=0.05, omega=B0), space,
+                         weights={"delta_a": 1.0},
+                         constraints=[ConstraintSpec("strokes_per_minute_min", bound)],
+                         normalisation={"delta_a": 1.0, "delta_v": 1.0, "p_loss": 1.0})
+
+
+@pytest.fixture(scope="module")
+def toy():
+    prob = toy_problem()
+    res = solve(prob.to_scp(), np.array([0.05, 260 * RPM]), **OPTS)
+    assert res.success, res.message
+    np.testing.assert_allclose(res.fun, f_star(B0), rtol=1e-9)
+    return prob, res
+
+
+@pytest.fixture(scope="module")
+def toy_curve(toy):
+    prob, res = toy
+    lim = E.limit(prob, "strokes_per_minute_min")
+    # from below the variable's lower bound to beyond its upper bound (infeasible there)
+    return E.price_curve(prob, res, lim, lo=170 * RPM, hi=335 * RPM, n=17, options=OPTS)
+
+
+def test_limits_of_a_problem(toy):
+    prob, res = toy
+    lims = E.default_limits(prob, res.x)
+    assert [lim.name for lim in lims] == ["strokes_per_minute_min", "r_min"]
+    lim = lims[0]
+    assert lim.kind == "constraint" and lim.tighten == 1.0 and lim.bound == B0
+    r = E.limit(prob, "r_min")
+    assert (r.kind, r.index, r.tighten, r.bound) == ("lower", 0, 1.0, R_LO)
+    assert E.limit(prob, "omega_max").tighten == -1.0
+    with pytest.raises(StudyError, match="unknown limit 'stroke_tolerance'"):
+        E.limit(prob, "stroke_tolerance")
+
+
+def test_plan_holds_the_limit_and_spreads_the_points(toy):
+    prob, _ = toy
+    lim = E.limit(prob, "strokes_per_minute_min")
+    relax, tight = E.plan(lim, n=21)  # half to twice the limit
+    assert len(relax) + len(tight) == 20
+    assert relax[-1] == pytest.approx(B0 / 2) and tight[-1] == pytest.approx(2 * B0)
+    assert np.all(np.diff(relax) < 0) and np.all(np.diff(tight) > 0)  # away from b0
+    # the longer side gets more points: 0.5 b0 below, 1.0 b0 above
+    assert len(tight) == pytest.approx(2 * len(relax), abs=1)
+    up = E.limit(prob, "omega_max")
+    relax, tight = E.plan(up, n=5)
+    assert relax[0] > up.bound and tight[0] < up.bound  # an upper limit relaxes upwards
+    with pytest.raises(StudyError, match="must hold its value"):
+        E.plan(lim, lo=B0 * 1.1, hi=B0 * 2)
+
+
+def test_toy_curve_is_the_closed_form(toy_curve):
+    c = toy_curve
+    pts = [p for p in c.points if p.kind != "boundary"]
+    b = np.array([p.bound for p in pts])
+    assert b.min() == pytest.approx(170 * RPM) and b.max() < W_HI
+    assert all(p.success and p.kkt <= TOL for p in pts)  # every point a KKT point
+    np.testing.assert_allclose([p.fun for p in pts], f_star(b), rtol=1e-8)
+    # the slope of the curve from the multipliers: d f*/d b = 2 r b (1 + r/l) while the
+    # limit binds, 0 once the variable bound of omega has taken over
+    slope = np.where(b > W_LO, 2 * R_LO * b * (1 + R_LO / L), 0.0)
+    s = np.array([p.slope for p in pts])
+    kink = np.isclose(b, W_LO, rtol=1e-12)  # a grid point on the kink: both limits bind
+    assert kink.sum() == 1
+    np.testing.assert_allclose(s[~kink], slope[~kink], rtol=1e-6, atol=1e-9)
+    # there the multipliers split the price between them: a slope between the one-sided ones
+    assert 0 <= s[kink][0] <= 2 * R_LO * W_LO * (1 + R_LO / L) * (1 + 1e-9)
+    for p in pts:
+        assert ("strokes_per_minute_min" in p.active) == (p.bound >= W_LO * (1 - 1e-12))
+        assert ("omega_min" in p.active) == (p.bound <= W_LO * (1 + 1e-12))
+        np.testing.assert_allclose(p.metrics["delta_a"], p.fun, rtol=1e-9)
+
+
+def test_toy_curve_names_and_locates_the_active_set_change(toy_curve):
+    c = toy_curve
+    assert len(c.changes) == 1
+    ch = c.changes[0]
+    assert ch.lo < W_LO < ch.hi
+    assert ch.enter == ("strokes_per_minute_min",) and ch.leave == ("omega_min",)
+    # the slack of the limit is linear in b on its inactive side: the secant is exact
+    assert ch.at == pytest.approx(W_LO, rel=1e-9)
+    assert "strokes_per_minute_min becomes active" in ch.text
+    assert "omega_min leaves the active set" in ch.text
+
+
+def test_toy_curve_ends_at_the_infeasibility_boundary(toy_curve):
+    c = toy_curve
+    assert c.boundary is not None and c.boundary.success
+    # the tightest feasible stroke rate is the top of the design range of omega
+    assert c.boundary.bound == pytest.approx(W_HI, rel=1e-9)
+    last = c.points[-1]
+    assert last.kind == "boundary" and last.bound == c.boundary.bound
+    assert last.fun == pytest.approx(f_star(W_HI), rel=1e-9)
+    # no point beyond it, and the curve still has all its points
+    assert len(c.points) == 17 and all(p.bound <= c.boundary.bound for p in c.points)
+    assert not any(p.status == "INFEASIBLE" for p in c.points)
+
+
+def test_finite_difference_slopes_agree_away_from_the_change(toy_curve):
+    fds = toy_curve.fd_slopes()
+    clean = [d for d in fds if d["clean"]]
+    assert len(clean) >= 10
+    # the three-point derivative is exact for the parabola
+    assert max(d["rel"] for d in clean) < 1e-6
+    # across the kink the chord is not the slope: such stencils are not clean
+    dirty = [d for d in fds if not d["clean"]]
+    assert dirty and max(d["rel"] for d in dirty) > 0.05
+
+
+def test_slope_check_by_re_solves(toy, toy_curve):
+    prob, _ = toy
+    lim = toy_curve.limit
+    p = next(q for q in toy_curve.points if q.bound > 1.05 * W_LO and q.kind == "grid")
+    chk = E.slope_check(prob, lim, p, options=OPTS)
+    assert chk["success"] and chk["same_set"]
+    assert chk["rel"] < 1e-6
+    np.testing.assert_allclose(chk["fd"], 2 * R_LO * p.bound * (1 + R_LO / L), rtol=1e-6)
+
+
+def test_interpolation_between_points(toy_curve):
+    b = 0.5 * (toy_curve.points[10].bound + toy_curve.points[11].bound)
+    assert toy_curve.at(b) == pytest.approx(f_star(b), rel=1e-6)  # Hermite, on a parabola
+    with pytest.raises(StudyError, match="outside the curve"):
+        toy_curve.at(400 * RPM)
+
+
+def test_branch_check_flags_a_worse_branch(toy, toy_curve):
+    prob, _ = toy
+    lim = toy_curve.limit
+    p = toy_curve.points[5]
+    starts = [np.array([R_HI, W_HI]), np.array([0.05, 0.5 * (W_LO + W_HI)])]
+    good = E.check_branch(prob, lim, p, starts, OPTS)
+    assert all(good["success"]) and not good["lower"]
+    assert good["best"] == pytest.approx(p.fun, rel=1e-8)
+    # a point on a worse branch (its objective raised by 1 %) is caught
+    from dataclasses import replace
+
+    worse = E.check_branch(prob, lim, replace(p, fun=1.01 * p.fun), starts, OPTS)
+    assert worse["lower"]
+
+
+def test_variable_bound_curve(toy):
+    prob, res = toy
+    lim = E.limit(prob, "r_min")
+    c = E.price_curve(prob, res, lim, lo=0.03, hi=0.05, n=5, options=OPTS, metrics=False)
+    b = c.bounds
+    np.testing.assert_allclose(c.funs, f_star(B0, r=b), rtol=1e-8)
+    # d f*/d r_lo = omega^2 (1 + 2 r/l): the same sign convention as a constraint bound
+    np.testing.assert_allclose(c.slopes, B0**2 * (1 + 2 * b / L), rtol=1e-6)
+    assert not c.changes and c.boundary is None
