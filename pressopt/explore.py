@@ -847,3 +847,41 @@ def slope_check(problem: DesignProblem, lim: Limit, point: CurvePoint, rel_step:
     return {"bound": point.bound, "step": h, "fd": fd, "slope": point.slope,
             "rel": abs(fd - point.slope) / max(abs(point.slope), floor),
             "success": all(ok), "same_set": bool(same)}
+
+
+def checked_points(curve: PriceCurve, every: int = 5) -> list[int]:
+    """Indices (in ``curve.points``) of every ``every``-th solved point, from the first."""
+    idx = [i for i, p in enumerate(curve.points) if p.kind != "boundary" and p.success]
+    return idx[::every] if every > 0 else []
+
+
+def verify(problem: DesignProblem, curve: PriceCurve, starts: Sequence, every: int = 5,
+           options: dict | None = None, rel_step: float = 1e-3) -> dict:
+    """The bars of a price curve, checked independently of the continuation.
+
+    * every point a KKT point within the solver's tolerance (``kkt_max``, ``kkt_ok``);
+    * at every ``every``-th point, cold solves from ``starts`` find no lower objective
+      (:func:`check_branch`; ``branch_ok``), stored in ``curve.checks``;
+    * at those points, where no active-set change lies within the step, the slope by a
+      central difference of re-solves (:func:`slope_check`) against the multiplier
+      (``fd_max`` the largest relative difference, ``fd_ok`` within :data:`FD_AGREE`).
+    """
+    tol = float((options or {}).get("tol", 1e-8))
+    pts = [p for p in curve.points if p.kind != "boundary"]
+    kkt = max((p.kkt for p in pts), default=np.nan)
+    out = {"points": len(pts), "failed": sum(not p.success for p in pts),
+           "kkt_max": float(kkt), "kkt_ok": bool(all(p.success and p.kkt <= tol for p in pts)),
+           "checks": [], "slopes": []}
+    for i in checked_points(curve, every):
+        p = curve.points[i]
+        chk = check_branch(problem, curve.limit, p, starts, options)
+        curve.checks[i] = chk
+        out["checks"].append(chk)
+        h = rel_step * curve.limit.scale
+        if not curve.near_change(p.bound - h, p.bound + h):
+            out["slopes"].append(slope_check(problem, curve.limit, p, rel_step, options))
+    good = [s for s in out["slopes"] if s["success"] and s["same_set"]]
+    out["fd_max"] = max((s["rel"] for s in good), default=np.nan)
+    out["fd_ok"] = bool(good) and out["fd_max"] <= FD_AGREE
+    out["branch_ok"] = not any(c["lower"] for c in out["checks"])
+    return out

@@ -193,3 +193,47 @@ def test_variable_bound_curve(toy):
     # d f*/d r_lo = omega^2 (1 + 2 r/l): the same sign convention as a constraint bound
     np.testing.assert_allclose(c.slopes, B0**2 * (1 + 2 * b / L), rtol=1e-6)
     assert not c.changes and c.boundary is None
+
+
+# ----- the paper study --------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def paper():
+    from pathlib import Path
+
+    from pressopt.study import load_study
+
+    study = load_study(Path(__file__).parents[1] / "studies" / "paper.toml")
+    prob = study.problem()
+    opts = {"backend": study.solver.backend, "tol": study.solver.tol,
+            "max_iter": study.solver.max_iter}
+    res = solve(prob.to_scp(), study.start(), **opts)
+    assert res.success
+    return study, prob, res, opts
+
+
+@pytest.mark.slow
+def test_paper_price_curves_meet_the_bars(paper):
+    study, prob, res, opts = paper
+    lims = E.default_limits(prob, res.x)
+    assert [lim.name for lim in lims] == ["stroke_tolerance", "feed_window_min", "e_max",
+                                          "omega_min"]
+    starts = [study.start(), prob.space.vector(prob.base),
+              0.5 * (prob.space.lower + prob.space.upper)]
+    for lim in lims:
+        c = E.price_curve(prob, res, lim, n=21, options=opts, metrics=False)
+        assert len(c.points) == 21
+        v = E.verify(prob, c, starts, every=5, options=opts)
+        assert v["kkt_ok"] and v["failed"] == 0, (lim.name, v["kkt_max"])
+        assert v["branch_ok"], (lim.name, [(ch["fun"], ch["best"]) for ch in v["checks"]])
+        assert v["fd_ok"], (lim.name, v["fd_max"])
+        assert c.optimum.fun == res.fun and c.optimum.bound == lim.bound
+        # f* falls as the limit relaxes, whichever way that is
+        order = np.argsort(lim.tighten * c.bounds)  # from relaxed to tight
+        assert np.all(np.diff(c.funs[order]) >= -1e-9 * abs(res.fun))
+    feed = E.price_curve(prob, res, "feed_window_min", n=21, options=opts, metrics=False)
+    # tightening the feed window runs out of designs near 264 deg: the boundary ends it
+    assert feed.boundary is not None
+    assert 255 < np.degrees(feed.boundary.bound) < 275
+    # relaxing it below about 200 deg lets phi reach its upper bound: the window leaves
+    names = [(ch.enter, ch.leave) for ch in feed.changes]
+    assert (("feed_window_min",), ("phi_max",)) in names
