@@ -870,6 +870,8 @@ class Runner:
 
     def _verify_limits(self, recs: list, res) -> list:
         """Re-solve with each limit moved out (one task per limit)."""
+        from . import sensitivity as sens
+
         specs, where = [], []
         for i, r in enumerate(recs):
             if r.kind in ("lower_bound", "upper_bound"):
@@ -893,10 +895,16 @@ class Runner:
             rec = got.get(s["key"])
             if rec is None:
                 continue
-            d = float(rec.data["fun"]) - fstar
-            pred = out[i].predicted
-            agree = abs(pred - d) / abs(d) if d != 0 else abs(pred - d)
-            out[i] = replace(out[i], resolved=d, resolved_success=rec.success, agreement=agree)
+            if rec.payload is not None:  # the re-solve with its context (first order?)
+                out[i] = sens.first_order_check(self.problem, res,
+                                                _moved_problem(self.problem, s),
+                                                rec.payload, out[i], rec.success)
+            else:
+                d = float(rec.data["fun"]) - fstar
+                pred = out[i].predicted
+                agree = abs(pred - d) / abs(d) if d != 0 else abs(pred - d)
+                out[i] = replace(out[i], resolved=d, resolved_success=rec.success,
+                                 agreement=agree)
             if not rec.success:
                 self.results.failures.append(f"{s['key']}: {rec.status} ({rec.message})")
         return out
@@ -1311,7 +1319,9 @@ def _finish(runner: Runner, args, report: bool = True) -> int:
         runner.out.result("active limits at the optimum (first-order prediction; re-solve):")
     for s in active:
         check = ""
-        if s.resolved is not None:
+        if getattr(s, "check", ""):  # the slope beside the curve's value at the move
+            check = f"; {s.check}"
+        elif s.resolved is not None:
             check = (f"; re-solve {s.resolved:+.4g}" + (f", agreement {100 * s.agreement:.2g} %"
                                                         if s.agreement is not None else "")
                      + ("" if s.resolved_success else " (re-solve failed)"))

@@ -60,6 +60,8 @@ __all__ = [
     "morris_screening",
     "trust_region_bound",
     "bound_derivative",
+    "first_order_check",
+    "FIRST_ORDER_TOL",
     "limit_gaps",
     "active_limits",
     "active_peaks",
@@ -458,6 +460,20 @@ class ConstraintSensitivity:
         The solve ended on its trust region: the multipliers are not KKT multipliers.
     kkt : bool
         The result is a KKT point within its tolerance (the multipliers are exact).
+    slope : float
+        ``df*/db``, the slope of the limit's price curve at ``b`` (one sign convention for
+        every limit, :func:`bound_derivative`): ``predicted = slope * (new - old)``.
+    first_order : str or None
+        With a re-solve: ``"reliable"``, ``"curved"`` (the re-solve differs from the
+        first-order change by more than :data:`FIRST_ORDER_TOL` of it) or
+        ``"active-set change"`` (a limit or a cycle peak enters or leaves the active set
+        within the move: the multiplier holds only up to the change).
+    second_order : float or None
+        ``resolved - predicted``: what first order misses at the checked move.
+    changes : tuple of str
+        The limits and peaks that enter or leave within the move.
+    check : str
+        The prediction beside the re-solve, in words (empty without a re-solve).
     """
 
     name: str
@@ -479,6 +495,78 @@ class ConstraintSensitivity:
     violated: bool = False
     trust_region_bound: bool = False
     kkt: bool = True
+    slope: float = np.nan
+    first_order: str | None = None
+    second_order: float | None = None
+    changes: tuple[str, ...] = ()
+    check: str = ""
+
+
+FIRST_ORDER_TOL = 0.05  # a re-solve more than 5 % off the first-order change: the curve bends
+
+
+def first_order_check(problem: DesignProblem, result, moved: DesignProblem, resolved,
+                      rec: ConstraintSensitivity, success: bool | None = None
+                      ) -> ConstraintSensitivity:
+    """``rec`` with the re-solve ``resolved`` (of ``moved``, the problem with the limit at
+    its checked move) and the context that says whether first order can be trusted.
+
+    The multiplier is the slope at the limit; the re-solve is the curve's value at the
+    move. First order is flagged ``"active-set change"`` when the active set of the
+    re-solve (limits, :func:`active_limits`, and binding cycle peaks,
+    :func:`active_peaks`) differs from that of the optimum, ``"curved"`` when the two
+    changes differ by more than :data:`FIRST_ORDER_TOL`, else ``"reliable"``.
+    """
+    fstar = float(result.fun)
+    d = float(resolved.fun) - fstar
+    pred = float(rec.predicted)
+    before = active_limits(problem, result.x)
+    after = active_limits(moved, resolved.x)
+    leave_p, enter_p = peak_changes(active_peaks(result), active_peaks(resolved))
+    changes = tuple([f"{n} enters" for n in after if n not in before]
+                    + [f"{n} leaves" for n in before if n not in after]
+                    + [f"{peak_label(p)} enters" for p in enter_p]
+                    + [f"{peak_label(p)} leaves" for p in leave_p])
+    agree = _relative_agreement(pred, d, NOISE * abs(fstar))
+    if changes:
+        flag = "active-set change"
+    elif agree > FIRST_ORDER_TOL:
+        flag = "curved"
+    else:
+        flag = "reliable"
+    unit = rec.display_unit
+    new = rec.bound + (rec.delta if _relaxes_up(problem, rec) else -rec.delta)
+    where = f"{_display(new, unit):.6g}{_unit_text(unit)}" if unit in UNITS else f"{new:.6g}"
+    per = (f" per {unit}" if unit in UNITS and unit != "1" else "")
+    slope = rec.slope * UNITS[unit][0] if unit in UNITS else rec.slope
+    text = (f"slope df*/db = {slope:+.4g}{per}; at {where} first order gives {pred:+.4g}, "
+            f"the re-solve {d:+.4g}")
+    if abs(d) <= NOISE * abs(fstar) and abs(pred) <= NOISE * abs(fstar):
+        text += " (both nothing: the limit does not bind)"
+    else:
+        text += f" (first order off by {100 * agree:.2g} %"
+        if flag == "reliable":
+            text += ")"
+        elif flag == "curved":
+            text += ": NOT RELIABLE, the curve bends within the move)"
+        else:
+            text += ": NOT RELIABLE, the active set changes within the move: " \
+                    + "; ".join(changes) + ")"
+    if success is False or (success is None and not resolved.success):
+        text += " (re-solve failed)"
+    return replace(rec, resolved=d, resolved_success=bool(resolved.success if success is None
+                                                         else success),
+                   agreement=agree, first_order=flag, second_order=d - pred, changes=changes,
+                   check=text)
+
+
+def _relaxes_up(problem: DesignProblem, rec: ConstraintSensitivity) -> bool:
+    """True if relaxing ``rec``'s limit raises its value (an upper limit)."""
+    if rec.kind == "upper_bound":
+        return True
+    if rec.kind == "lower_bound":
+        return False
+    return next(c for c in problem.constraints if c.kind == rec.kind).upper
 
 
 NOISE = 1e-9  # relative level of f* below which a re-solved change is solver noise
@@ -561,7 +649,7 @@ def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
             display_bound=_display(spec.bound, unit), display_unit=unit, value=float(g[j]),
             active=active, multiplier=float(lam.sum()), multipliers=tuple(map(float, lam)),
             delta=float(delta), predicted=pred, trust_region_bound=tr, kkt=kkt,
-            violated=violated,
+            violated=violated, slope=bound_derivative(problem, result, (i, "constraint")),
         )
         rec["sentence"] = _sentence(label, spec.bound, new_bound, unit, pred, fstar, active,
                                     g[j], tr, kkt)
@@ -571,11 +659,12 @@ def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
         if verify:
             specs = list(problem.constraints)
             specs[i] = replace(spec, bound=new_bound)
-            res = _resolve(_fixed(problem, constraints=specs), x, result, solve_options)
-            rec["resolved"] = float(res.fun - fstar)
-            rec["resolved_success"] = bool(res.success)
+            moved = _fixed(problem, constraints=specs)
+            res = _resolve(moved, x, result, solve_options)
             rec["resolved_design"] = _named(problem, res.x - x)
-            rec["agreement"] = _relative_agreement(pred, rec["resolved"], NOISE * abs(fstar))
+            out.append(first_order_check(problem, result, moved, res,
+                                         ConstraintSensitivity(**rec)))
+            continue
         out.append(ConstraintSensitivity(**rec))
     if bounds:
         out += _bound_sensitivity(problem, result, relax, verify, solve_options, tr, kkt)
@@ -605,16 +694,18 @@ def _bound_sensitivity(problem, result, relax, verify, solve_options, tr, kkt):
                 multiplier=float(lam), multipliers=(float(lam),), delta=float(delta),
                 predicted=float(pred), trust_region_bound=tr, kkt=kkt,
                 sentence=_sentence(label, b, new, v.unit, pred, fstar, True, x[j], tr, kkt),
+                slope=bound_derivative(problem, result, (j, side)),
             )
             if verify:
                 var = replace(v, **{side: new})
                 space = DesignSpace([var if w.name == v.name else w
                                      for w in problem.space.variables])
-                res = _resolve(_fixed(problem, space=space), x, result, solve_options)
-                rec["resolved"] = float(res.fun - fstar)
-                rec["resolved_success"] = bool(res.success)
+                moved = _fixed(problem, space=space)
+                res = _resolve(moved, x, result, solve_options)
                 rec["resolved_design"] = _named(problem, res.x - x)
-                rec["agreement"] = _relative_agreement(pred, rec["resolved"], NOISE * abs(fstar))
+                out.append(first_order_check(problem, result, moved, res,
+                                             ConstraintSensitivity(**rec)))
+                continue
             out.append(ConstraintSensitivity(**rec))
     return out
 

@@ -237,3 +237,34 @@ def test_paper_price_curves_meet_the_bars(paper):
     # relaxing it below about 200 deg lets phi reach its upper bound: the window leaves
     names = [(ch.enter, ch.leave) for ch in feed.changes]
     assert (("feed_window_min",), ("phi_max",)) in names
+
+
+# ----- first-order statements (pressopt.sensitivity.first_order_check) ------------------------
+@pytest.mark.parametrize("b0, relax, flag", [
+    (B0, 0.02, "reliable"),  # f* = C b^2: a 2 % move misses 1 % of the change
+    (B0, 0.15, "curved"),  # a 15 % move misses 8 %
+    (1.05 * W_LO, 0.1, "active-set change"),  # the move passes w_lo: omega_min takes over
+])
+def test_first_order_statements_say_when_they_hold(b0, relax, flag):
+    from pressopt.sensitivity import constraint_sensitivity
+
+    prob = toy_problem(b0)
+    res = solve(prob.to_scp(), np.array([0.05, 260 * RPM]), **OPTS)
+    rec = next(r for r in constraint_sensitivity(prob, res, relax=relax, solve_options=OPTS)
+               if r.name == "strokes_per_minute_min")
+    # one sign convention: the slope of f*(b), positive for a lower limit
+    assert rec.slope == pytest.approx(2 * R_LO * b0 * (1 + R_LO / L), rel=1e-6)
+    assert rec.predicted == pytest.approx(-rec.slope * relax * b0, rel=1e-12)
+    b = max((1 - relax) * b0, W_LO)
+    assert rec.resolved == pytest.approx(f_star(b) - f_star(b0), rel=1e-6)
+    assert rec.first_order == flag
+    assert rec.second_order == pytest.approx(rec.resolved - rec.predicted, rel=1e-12)
+    if flag == "active-set change":
+        assert rec.changes == ("omega_min enters", "strokes_per_minute_min leaves")
+        assert "NOT RELIABLE, the active set changes within the move: omega_min enters; " \
+            "strokes_per_minute_min leaves" in rec.check
+    elif flag == "curved":
+        assert "NOT RELIABLE, the curve bends" in rec.check
+    else:
+        assert "NOT RELIABLE" not in rec.check and rec.changes == ()
+    assert "slope df*/db = " in rec.check and " per spm" in rec.check

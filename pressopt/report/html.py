@@ -663,15 +663,23 @@ class _Page:
                     notes.append("not a KKT point: approximate")
                 if field(r, "resolved_success") is False:
                     notes.append("re-solve did not converge")
+                if field(r, "first_order") == "curved":
+                    notes.append("first order not reliable: the curve bends within the move")
+                elif field(r, "first_order") == "active-set change":
+                    notes.append("first order not reliable: the active set changes within "
+                                 "the move (" + ", ".join(field(r, "changes", ())) + ")")
                 name = str(field(r, "name", "—"))
                 name = F.CONSTRAINT_LABELS.get(name, (name,))[0].rstrip(" ≥≤")
+                slope = field(r, "slope")  # df*/db, one sign convention for every limit
+                if slope is None or not math.isfinite(_float(slope)):
+                    slope = field(r, "multiplier")
                 rows.append([name, limit.strip(), num(active),
-                             num(field(r, "multiplier")), num(pred), num(res),
+                             num(slope), num(pred), num(res),
                              "—" if agree is None else f"{100 * float(agree):.2f}",
                              "; ".join(notes) or "—", str(field(r, "sentence", "") or "")])
                 cls.append("active" if active else "")
             parts.append("<h3>Constraints and bounds: multipliers</h3>" + table(
-                ["constraint", "limit [unit]", "active", "multiplier λ [f per SI unit of the "
+                ["constraint", "limit [unit]", "active", "slope df*/db [f per SI unit of the "
                  "limit]", "predicted Δf [1]", "re-solved Δf [1]", "difference [%]", "flags",
                  "meaning"], rows, "data", numeric=(3, 4, 5, 6), row_cls=cls))
         pars = _records(self.ctx.parameters)
