@@ -267,6 +267,25 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
                                             seed=spec["seed"])
         return Record(key=key, kind="analysis", timing={"wall": time.perf_counter() - t0},
                       data={"records": [asdict(r) for r in recs]}, payload=recs)
+    if kind in ("explore_trace", "explore_check"):  # price curves (pressopt.explore)
+        from . import explore
+
+        if kind == "explore_trace":
+            pts, bnd, timing = explore.run_trace(problem, spec["result"], spec, opts)
+            ok = all(p.success for p in pts)
+            return Record(key=key, kind="optimisation", status="OK" if ok else "FAILED",
+                          success=ok, nit=int(timing["nit"]),
+                          timing={**timing, "wall": time.perf_counter() - t0},
+                          data={"limit": spec["limit"], "bounds": [p.bound for p in pts],
+                                "fun": [p.fun for p in pts], "slope": [p.slope for p in pts],
+                                "status": [p.status for p in pts],
+                                "boundary": None if bnd is None else bnd.bound},
+                          payload=(pts, bnd, timing))
+        out = explore.run_check(problem, spec, opts)
+        ok = not out["branch"]["lower"]
+        return Record(key=key, kind="analysis", status="OK" if ok else "LOWER_BRANCH",
+                      success=ok, timing={"wall": time.perf_counter() - t0},
+                      data=_plain(out), payload=out)
     raise StudyError(f"unknown task kind {kind!r}")  # pragma: no cover
 
 
@@ -535,6 +554,7 @@ class Results:
     failures: list[str] = field(default_factory=list)
     label: str = "optimum"  # the second design's name ("design" for evaluate --set)
     validation: dict | None = None  # the [validation] comparison ({"error": ...}: failed)
+    explore: list | None = None  # price curves: [(PriceCurve, summary dict)] (pressopt.explore)
 
 
 class Runner:
@@ -861,6 +881,81 @@ class Runner:
                             "trajectories": st.screening, "seed": st.seed})
             self.results.screening = rec.payload if rec is not None else None
 
+    def explore_limits(self, extra=()) -> list:
+        """The limits to explore (``[explore]`` and ``extra``, LimitRange), checked against the
+        problem: ``[(LimitRange, Limit, lo, hi, n)]``; the active ones are added later."""
+        out = []
+        for r in [*self.study.explore.limits, *extra]:
+            lim, lo, hi = r.resolve(self.problem)
+            out = [o for o in out if o[1].name != lim.name]  # the later range wins
+            out.append((r, lim, lo, hi, r.n or self.study.explore.points))
+        return out
+
+    def explore(self, extra=()) -> list | None:
+        """Price curves of the limits active at the optimum and of those named, two tasks
+        per curve (its directions), then the cold checks of every k-th point."""
+        from . import explore as E
+
+        st = self.study.explore
+        opt = self.results.optimum
+        if opt is None or not opt.success:
+            self.out.warn("no successful optimum: no price curves")
+            return None
+        res = opt.payload
+        named = self.explore_limits(extra)
+        todo = []
+        if st.active:
+            for lim in E.default_limits(self.problem, res.x):
+                if not any(o[1].name == lim.name for o in named):
+                    todo.append((lim, None, None, st.points))
+        todo += [(lim, lo, hi, n) for _, lim, lo, hi, n in named]
+        self.out.info(f"price curves of {len(todo)} limits: "
+                      f"{', '.join(t[0].name for t in todo)}")
+        specs, per = [], []
+        for lim, lo, hi, n in todo:
+            two = [{**s, "result": res} for s in E.curve_tasks(self.problem, lim, lo, hi, n)]
+            specs += two
+            per.append((lim, two))
+        got = self.many(specs, "price curves")
+        curves = []
+        for lim, two in per:
+            if any(s["key"] not in got for s in two):
+                return None
+            parts = [got[s["key"]].payload for s in two]
+            ends = sorted([s["targets"][-1] if s["targets"] else lim.bound for s in two])
+            curve = E.merge(self.problem, res, lim, parts, requested=tuple(ends))
+            curves.append(curve)
+            for s in two:
+                if not got[s["key"]].success:
+                    self.results.failures.append(f"{s['key']}: a point did not converge")
+        starts = [self.study.start(), self.problem.space.vector(self.problem.base),
+                  0.5 * (self.problem.space.lower + self.problem.space.upper)]
+        checks = []
+        for curve in curves:
+            idx = E.checked_points(curve, st.check_every)
+            base = next(s["key"] for s in specs if s["limit"] == curve.limit.name)
+            base = base.rsplit("/", 1)[0]  # explore/<limit>/<range>
+            h = 1e-3 * curve.limit.scale
+            checks.append([dict(kind="explore_check", key=f"{base}/check/{i}",
+                                limit=curve.limit.name, point=curve.points[i],
+                                starts=[list(map(float, x)) for x in starts],
+                                clean=not curve.near_change(curve.points[i].bound - h,
+                                                            curve.points[i].bound + h))
+                           for i in idx])
+        got = self.many([c for cs in checks for c in cs], "curve checks")
+        out = []
+        for curve, cs in zip(curves, checks, strict=True):
+            done = [got[c["key"]].payload for c in cs if c["key"] in got]
+            curve.checks = {int(c["key"].rsplit("/", 1)[1]): got[c["key"]].payload
+                            for c in cs if c["key"] in got}
+            summary = E.summarise(curve, done, self.study.solver.tol)
+            if not summary["branch_ok"]:
+                self.results.failures.append(f"explore/{curve.limit.name}: a cold start found "
+                                             "a lower objective than the curve")
+            out.append((curve, summary))
+        self.results.explore = out
+        return out
+
     def _has_parameter(self, sens, name: str) -> bool:
         try:
             sens.parameter(self.problem, name)
@@ -1114,7 +1209,8 @@ def write_report(runner: Runner) -> Path | None:
         known = {f.name for f in dataclasses.fields(Ctx)}
     else:
         known = set(inspect.signature(Ctx).parameters)
-    extra = {"parameters": R.parameters, "validation": report_validation(runner)}
+    extra = {"parameters": R.parameters, "validation": report_validation(runner),
+             "explore": R.explore}
     ctx = Ctx(**{k: v for k, v in {**ctx_args, **extra}.items() if k in known})
     path = runner.output / "report.html"
     report.write_report(path, ctx)
@@ -1464,6 +1560,67 @@ def cmd_report(args) -> int:
         runner.close()
 
 
+def cmd_explore(args) -> int:
+    """The whole study as ``run``, then the price curves of its limits (pressopt.explore)."""
+    from . import explore as E
+
+    runner = _runner(args, validation=True)
+    try:
+        extra = [E.LimitRange.parse(t) for t in args.limit or []]
+        if args.points is not None:
+            extra = [e if e.n else replace(e, n=args.points) for e in extra]
+            runner.study = replace(runner.study, explore=replace(runner.study.explore,
+                                                                 points=args.points))
+        if args.check_every is not None:
+            runner.study = replace(runner.study, explore=replace(
+                runner.study.explore, check_every=args.check_every))
+        runner.explore_limits(extra)  # a wrong name or range stops here, before any work
+        study = runner.study
+        runner.baseline()
+        runner.optimum()
+        if study.pareto.enabled and not args.curves_only:
+            runner.pareto()
+        if study.sensitivity.enabled and not args.curves_only:
+            runner.sensitivity()
+        runner.explore(extra)
+        code = _finish(runner, args, report=True)
+        return _explore_finish(runner, code)
+    finally:
+        runner.close()
+
+
+def _explore_finish(runner: Runner, code: int) -> int:
+    from . import explore as E
+
+    R = runner.results
+    if not R.explore:
+        return EXIT_FAILED
+    files = E.write_outputs(runner.output, runner.problem, R.explore)
+    runner.out.result("price curves (pressopt explore):")
+    for curve, summary in R.explore:
+        for line in E.summary_lines(curve, summary, R.optimum.nit):
+            runner.out.result(line)
+    runner.out.result("wrote " + ", ".join(str(p) for p in files))
+    return code
+
+
+def _add_explore(p):
+    _common(p)
+    p.add_argument("--limit", action="append", metavar="NAME=LO:HI:N",
+                   help="explore this limit too, or over this range (repeatable): a "
+                        "constraint kind or <variable>_min/_max, the range in units "
+                        "(default half to twice the limit), e.g. "
+                        "--limit \"stroke_tolerance=0.5 %%:3 %%:21\" --limit omega_max")
+    p.add_argument("--points", type=int, metavar="N",
+                   help="points of each curve (default [explore] points, 21)")
+    p.add_argument("--check-every", type=int, metavar="K", dest="check_every",
+                   help="cold re-solves from three starts at every K-th point (0: none; "
+                        "default [explore] check_every, 5)")
+    p.add_argument("--curves-only", action="store_true", dest="curves_only",
+                   help="skip the Pareto front and the sensitivities (the curves and the "
+                        "report only)")
+
+
 def _add_evaluate(p):
     _common(p, sweeps=False)
     p.add_argument("--set", action="append", metavar="NAME=QUANTITY",
@@ -1511,6 +1668,8 @@ COMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int], str]] =
                     "screening"),
     "report": (lambda p: _common(p, sweeps=False), cmd_report,
                "write the report and result files from stored results (computes nothing)"),
+    "explore": (_add_explore, cmd_explore,
+                "the whole study, then the price curves of its limits (constraint explorer)"),
     "check": (_add_check, cmd_check, "validate a study file and exit"),
     "validate": (_add_validate, cmd_validate,
                  "compare a bench recording (.csv, .lvm) with the study's baseline drive"),

@@ -441,8 +441,9 @@ def _locate(pts, k, enter, leave, lim: Limit | None = None) -> float:
         if ga is None or gb is None or ga == gb:
             continue
         at = b.bound - gb * (b.bound - a.bound) / (gb - ga)
-        if lo <= at <= hi:
-            return float(at)
+        slack_b = 1e-9 * (hi - lo)  # rounding of a change at an end of the bracket
+        if lo - slack_b <= at <= hi + slack_b:
+            return float(min(max(at, lo), hi))
     return 0.5 * (lo + hi)
 
 
@@ -885,3 +886,231 @@ def verify(problem: DesignProblem, curve: PriceCurve, starts: Sequence, every: i
     out["fd_ok"] = bool(good) and out["fd_max"] <= FD_AGREE
     out["branch_ok"] = not any(c["lower"] for c in out["checks"])
     return out
+
+
+# ----- study settings, tasks and outputs (the ``explore`` command) ------------------------------
+@dataclass(frozen=True)
+class LimitRange:
+    """A limit to explore as a study or the command line names it: ``NAME[=LO:HI[:N]]``.
+
+    ``lo`` and ``hi`` are quantities with a unit (``"0.5 %"``, ``"200 deg"``) or None for
+    :func:`plan`'s default; ``n`` the points (None: the study's).
+    """
+
+    name: str
+    lo: str | None = None
+    hi: str | None = None
+    n: int | None = None
+
+    @classmethod
+    def parse(cls, text: str) -> LimitRange:
+        """``"stroke_tolerance=0.5 %:3 %:21"``, ``"omega_min"``, ``"e_max=:20 mm"``."""
+        if not isinstance(text, str) or not text.strip():
+            raise StudyError(f"a limit must be NAME or NAME=LO:HI[:N], got {text!r}")
+        name, sep, rng = text.partition("=")
+        name = name.strip()
+        if not sep:
+            return cls(name)
+        parts = [p.strip() for p in rng.split(":")]
+        if len(parts) not in (2, 3):
+            raise StudyError(f"limit {text!r}: write NAME=LO:HI or NAME=LO:HI:N (LO or HI "
+                             "empty for the default), e.g. \"stroke_tolerance=0.5 %:3 %:21\"")
+        n = None
+        if len(parts) == 3 and parts[2]:
+            try:
+                n = int(parts[2])
+            except ValueError:
+                raise StudyError(f"limit {text!r}: N = {parts[2]!r} is not an integer") \
+                    from None
+            if n < 3:
+                raise StudyError(f"limit {text!r}: a curve needs N >= 3 points, got {n}")
+        return cls(name, parts[0] or None, parts[1] or None, n)
+
+    def resolve(self, problem: DesignProblem) -> tuple[Limit, float | None, float | None]:
+        """The limit and its range [SI] in ``problem``."""
+        from .problem import CONSTRAINTS
+        from .units import to_si
+
+        lim = limit(problem, self.name)
+        if lim.kind == "constraint":
+            dim = CONSTRAINTS[problem.constraints[lim.index].kind]
+        else:
+            dim = UNITS[lim.unit][1]
+        out = []
+        for text in (self.lo, self.hi):
+            if text is None:
+                out.append(None)
+                continue
+            try:
+                out.append(to_si(_spaced(text), dim))
+            except StudyError as exc:
+                raise StudyError(f"limit {self.name}: {exc} (the range is in units of "
+                                 f"{dim!r}, e.g. {lim.display(lim.bound):.4g} "
+                                 f"{lim.unit})") from None
+        return lim, out[0], out[1]
+
+
+def _spaced(text: str) -> str:
+    """``"0.5%"`` -> ``"0.5 %"``: a number glued to its unit gets its space."""
+    import re
+
+    m = re.fullmatch(r"\s*([-+]?[0-9.]+(?:[eE][-+]?[0-9]+)?)\s*([^\s0-9].*)?", text)
+    if m and m.group(2):
+        return f"{m.group(1)} {m.group(2).strip()}"
+    return text.strip()
+
+
+def curve_tasks(problem: DesignProblem, lim: Limit, lo, hi, n: int) -> list[dict]:
+    """The two continuation tasks of one curve (``kind = "explore_trace"``): their keys
+    hold the range, so a changed range is a new task for a resumed run."""
+    relax, tight = plan(lim, lo, hi, n)
+    ends = [relax[-1] if relax else lim.bound, tight[-1] if tight else lim.bound]
+    tag = f"{min(ends):.12g}:{max(ends):.12g}:{n}"
+    return [dict(kind="explore_trace", key=f"explore/{lim.name}/{tag}/{d}", limit=lim.name,
+                 targets=[float(b) for b in t], tighten=d == "tighten", lo=lo, hi=hi, n=n)
+            for d, t in (("relax", relax), ("tighten", tight))]
+
+
+def run_trace(problem: DesignProblem, result, spec: dict, options: dict) -> tuple:
+    """One ``explore_trace`` task: ``(points, boundary, timing)`` of :func:`trace`."""
+    lim = limit(problem, spec["limit"])
+    return trace(problem, result, lim, spec["targets"], options, tighten=spec["tighten"])
+
+
+def run_check(problem: DesignProblem, spec: dict, options: dict) -> dict:
+    """One ``explore_check`` task: :func:`check_branch` at a point, and :func:`slope_check`
+    there unless an active-set change lies within its step (``spec["clean"]``)."""
+    lim = limit(problem, spec["limit"])
+    pt = spec["point"]
+    out = {"branch": check_branch(problem, lim, pt, spec["starts"], options)}
+    if spec.get("clean", True):
+        out["slope"] = slope_check(problem, lim, pt, options=options)
+    return out
+
+
+def summarise(curve: PriceCurve, checks: Sequence[dict], tol: float) -> dict:
+    """The bar figures of one curve from its points and its check tasks."""
+    pts = [p for p in curve.points if p.kind != "boundary"]
+    slopes = [c["slope"] for c in checks if "slope" in c]
+    good = [s for s in slopes if s["success"] and s["same_set"]]
+    fd_max = max((s["rel"] for s in good), default=np.nan)
+    return {"points": len(curve.points), "failed": sum(not p.success for p in pts),
+            "kkt_max": float(max((p.kkt for p in pts), default=np.nan)),
+            "kkt_ok": bool(all(p.success and p.kkt <= tol for p in pts)),
+            "checked": len(checks),
+            "branch_ok": not any(c["branch"]["lower"] for c in checks),
+            "fd_max": float(fd_max), "fd_ok": bool(good) and fd_max <= FD_AGREE,
+            "nit": int(curve.timing.get("nit", 0)),
+            "nit_grid": int(sum(p.nit for p in curve.points if p.kind == "grid")),
+            "trace_wall": float(curve.timing.get("trace", 0.0))}
+
+
+def curve_rows(problem: DesignProblem, curve: PriceCurve) -> list[dict]:
+    """One row per point (display units), for explore.csv."""
+    lim = curve.limit
+    rows = []
+    for p in curve.points:
+        row = {"limit": lim.name, f"bound [{lim.unit}]": lim.display(p.bound), "kind": p.kind,
+               "status": p.status, "success": p.success, "f*": p.fun,
+               f"slope [f per {lim.unit}]": p.slope * UNITS[lim.unit][0],
+               "kkt": p.kkt, "nit": p.nit, "active": " ".join(p.active)}
+        for v, xi in zip(problem.space.free, p.x, strict=True):
+            row[f"{v.name} [{v.unit}]"] = v.display(xi)
+        rows.append(row)
+    return rows
+
+
+def curve_json(problem: DesignProblem, curve: PriceCurve, summary: dict | None = None) -> dict:
+    """The curve in display units, for explore.json."""
+    lim = curve.limit
+    k = UNITS[lim.unit][0]
+    pts = []
+    for p in curve.points:
+        pts.append({"bound": p.bound / k, "kind": p.kind, "status": p.status,
+                    "success": p.success, "fun": p.fun,
+                    "slope": None if not np.isfinite(p.slope) else p.slope * k,
+                    "kkt": None if not np.isfinite(p.kkt) else p.kkt, "nit": p.nit,
+                    "active": list(p.active),
+                    "peaks": [peak_label(q) for q in p.peaks if q[3] >= 1e-6],
+                    "design": {v.name: v.display(xi)
+                               for v, xi in zip(problem.space.free, p.x, strict=True)},
+                    "metrics": {m: float(val) for m, val in p.metrics.items()}})
+    b = curve.boundary
+    return {"limit": lim.name, "label": lim.label, "unit": lim.unit, "bound": lim.bound / k,
+            "tighten": lim.tighten, "fstar": curve.optimum.fun, "points": pts,
+            "changes": [{"lo": c.lo / k, "hi": c.hi / k, "at": c.at / k, "enter": list(c.enter),
+                         "leave": list(c.leave), "text": c.text} for c in curve.changes],
+            "boundary": None if b is None else {"bound": b.bound / k, "fun": b.fun,
+                                                "status": b.status, "message": b.message},
+            "summary": summary}
+
+
+def summary_lines(curve: PriceCurve, summary: dict, cold_nit: int) -> list[str]:
+    """What the command line prints for one curve."""
+    lim = curve.limit
+    u = "" if lim.unit == "1" else f" {lim.unit}"
+    bs = curve.bounds
+    head = (f"  {lim.name} ({lim.label}) from {lim.display(bs.min()):.5g} to "
+            f"{lim.display(bs.max()):.5g}{u}: {summary['points']} points, f* from "
+            f"{curve.funs.min():.6g} to {curve.funs.max():.6g}; slope at "
+            f"{lim.display(lim.bound):.5g}{u} {curve.optimum.slope * UNITS[lim.unit][0]:+.4g} "
+            f"per{u or ' unit'}")
+    out = [head]
+    for c in curve.changes:
+        out.append(f"    at about {lim.display(c.at):.5g}{u} (between {lim.display(c.lo):.5g} "
+                   f"and {lim.display(c.hi):.5g}): {c.text}")
+    if curve.boundary is not None:
+        out.append(f"    infeasible beyond {lim.display(curve.boundary.bound):.6g}{u}: the "
+                   f"tightest feasible {lim.label} (f* = {curve.boundary.fun:.6g} there)")
+    fd = "-" if not np.isfinite(summary["fd_max"]) else f"{100 * summary['fd_max']:.2g} %"
+    out.append(f"    checks: KKT residual <= {summary['kkt_max']:.1e} at every point"
+               + ("" if summary["kkt_ok"] else " (NOT all within the tolerance)")
+               + f"; {summary['checked']} points re-solved cold: "
+               + ("no lower branch" if summary["branch_ok"] else "A LOWER BRANCH EXISTS")
+               + f"; finite-difference slope against the multiplier within {fd}"
+               + f"; {summary['nit']} iterations in all (boundary, retries) for "
+               + f"{sum(p.kind == 'grid' for p in curve.points)} points (the optimum took "
+               + f"{cold_nit})")
+    return out
+
+
+def write_outputs(folder, problem: DesignProblem, curves: Sequence) -> list:
+    """``explore.json`` (every curve in display units, with its checks' summary) and
+    ``explore.csv`` (one row per point) in ``folder``; returns their paths."""
+    import csv
+    import json
+    import math
+    from pathlib import Path
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def plain(v):
+        if isinstance(v, dict):
+            return {str(k): plain(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [plain(x) for x in v]
+        if isinstance(v, np.generic):
+            v = v.item()
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        return v
+
+    doc = {"curves": [curve_json(problem, c, s) for c, s in curves]}
+    path_json = folder / "explore.json"
+    tmp = path_json.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(plain(doc), indent=1, allow_nan=False))
+    tmp.replace(path_json)
+    rows = [r for c, _ in curves for r in curve_rows(problem, c)]
+    cols: list[str] = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    path_csv = folder / "explore.csv"
+    tmp = path_csv.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: "" if r.get(k) is None else r.get(k) for k in cols})
+    tmp.replace(path_csv)
+    return [path_json, path_csv]

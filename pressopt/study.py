@@ -170,6 +170,16 @@ class SensitivitySettings:
 
 
 @dataclass(frozen=True)
+class ExploreSettings:
+    """``[explore]``: the price curves of ``pressopt explore`` (pressopt.explore)."""
+
+    active: bool = True  # every limit active at the optimum
+    limits: tuple = ()  # pressopt.explore.LimitRange: more limits, or ranges of the active
+    points: int = 21  # points of each curve, the optimum included
+    check_every: int = 5  # cold re-solves from several starts at every k-th point (0: none)
+
+
+@dataclass(frozen=True)
 class ReferenceFigure:
     """A figure a source reports, to be shown beside the computed one."""
 
@@ -218,6 +228,7 @@ class Study:
     reference: tuple[ReferenceFigure, ...] = ()
     source_figures: bool = False  # the report shows the source study's figures (MODEL.md)
     validation: ValidationSettings | None = None  # a bench recording for the report
+    explore: ExploreSettings = field(default_factory=ExploreSettings)
 
     def press(self) -> Press | LinkagePress:
         """The baseline press (a :class:`~pressopt.linkage_press.LinkagePress` for a link
@@ -488,6 +499,7 @@ def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
     source_figures = rep.get("source_figures", _boolean, default=False)
     rep.done()
     validation = _validation(top.table("validation"), path, drive.kind)
+    explore = _explore(top.table("explore"))
     top.done()
 
     study = Study(
@@ -496,7 +508,7 @@ def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
         stations=stations, weights=weights, window=window, normalisation=normalisation,
         constraints=constraints, variables=variables, solver=solver, pareto=pareto,
         sensitivity=sens, output=Path(folder) if folder else None, reference=reference,
-        source_figures=source_figures, validation=validation,
+        source_figures=source_figures, validation=validation, explore=explore,
     )
     _check_whole(study, file)
     return study
@@ -818,6 +830,28 @@ def _sensitivity(t: _Table) -> SensitivitySettings:
         elasticities=t.get("elasticities", _boolean, default=True),
         screening=t.get("screening", screening, default=0),
         seed=t.get("seed", _number(lo=0, integer=True), default=1),
+    )
+    t.done()
+    return s
+
+
+def _explore(t: _Table) -> ExploreSettings:
+    from .explore import LimitRange
+
+    def limits(v):
+        if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
+            raise _Bad("must be a list of limits NAME or NAME=LO:HI[:N], e.g. "
+                       "[\"omega_max\", \"stroke_tolerance=0.5 %:3 %\"]")
+        try:
+            return tuple(LimitRange.parse(x) for x in v)
+        except StudyError as exc:
+            raise _Bad(str(exc)) from None
+
+    s = ExploreSettings(
+        active=t.get("active", _boolean, default=True),
+        limits=t.get("limits", limits, default=()),
+        points=t.get("points", _number(lo=3, hi=1001, integer=True), default=21),
+        check_every=t.get("check_every", _number(lo=0, hi=1000, integer=True), default=5),
     )
     t.done()
     return s

@@ -268,3 +268,94 @@ def test_first_order_statements_say_when_they_hold(b0, relax, flag):
     else:
         assert "NOT RELIABLE" not in rec.check and rec.changes == ()
     assert "slope df*/db = " in rec.check and " per spm" in rec.check
+
+
+# ----- the command ---------------------------------------------------------------------------
+def _tiny(tmp_path):
+    from helpers import TINY
+
+    f = tmp_path / "tiny.toml"
+    f.write_text(TINY)
+    return f
+
+
+def _pressopt(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "pressopt", *map(str, args)],
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_explore_command_refuses_an_unknown_limit(tmp_path, capsys):
+    from pressopt.cli import main
+
+    study = _tiny(tmp_path)
+    code = main(["explore", str(study), "--limit", "feed_window_min", "-q", "-o",
+                 str(tmp_path / "out")])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "unknown limit 'feed_window_min'" in err and "rod_ratio_min" in err
+    assert not (tmp_path / "out" / "explore.json").exists()  # nothing computed
+    code = main(["explore", str(study), "--limit", "l_max=300 mm:200", "-q", "-o",
+                 str(tmp_path / "out")])
+    assert code == 2 and "limit l_max" in capsys.readouterr().err
+
+
+def test_explore_table_of_a_study(tmp_path):
+    from helpers import TINY
+
+    from pressopt.study import parse_study
+
+    s = parse_study(TINY + '\n[explore]\nlimits = ["rod_ratio_min=2.5:4.5:9", "l_max"]\n'
+                    "points = 11\ncheck_every = 0\n")
+    assert s.explore.points == 11 and s.explore.check_every == 0 and s.explore.active
+    assert [(r.name, r.lo, r.hi, r.n) for r in s.explore.limits] == [
+        ("rod_ratio_min", "2.5", "4.5", 9), ("l_max", None, None, None)]
+    prob = s.problem()
+    lim, lo, hi = s.explore.limits[0].resolve(prob)
+    assert (lim.name, lo, hi) == ("rod_ratio_min", 2.5, 4.5)
+    lim, lo, hi = E.LimitRange.parse("l_max=350mm:0.5 m").resolve(prob)
+    assert (lo, hi) == pytest.approx((0.35, 0.5))
+    with pytest.raises(StudyError, match="explore.points"):
+        parse_study(TINY + "\n[explore]\npoints = 2\n")
+    with pytest.raises(StudyError, match="unknown key 'explore.limit'"):
+        parse_study(TINY + "\n[explore]\nlimit = []\n")
+
+
+@pytest.mark.slow
+def test_explore_command_end_to_end_resumes_and_runs_on_workers(tmp_path):
+    import json
+
+    study = _tiny(tmp_path)
+    args = ["explore", study, "--curves-only", "--points", "7", "--check-every", "3",
+            "--limit", "rod_ratio_min=3:5.5:6", "-q"]
+    r = _pressopt(*args, "-o", tmp_path / "serial")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((tmp_path / "serial" / "explore.json").read_text())
+    by = {c["limit"]: c for c in doc["curves"]}
+    assert set(by) == {"e_min", "rod_ratio_min"}  # the active bound, and the one named
+    rr = by["rod_ratio_min"]
+    assert len(rr["points"]) == 6 and rr["points"][0]["bound"] == pytest.approx(3.0)
+    assert rr["points"][-1]["bound"] == pytest.approx(5.5)
+    # l/r >= b binds only above the optimum's l/r (4.82): flat, then rising
+    flat = [p for p in rr["points"] if p["bound"] < 4.8]
+    assert all(p["fun"] == pytest.approx(rr["fstar"], rel=1e-9) for p in flat)
+    assert rr["points"][-1]["fun"] > rr["fstar"]
+    assert any("rod_ratio_min becomes active" in c["text"] for c in rr["changes"])
+    for c in doc["curves"]:
+        s = c["summary"]
+        assert s["kkt_ok"] and s["branch_ok"] and s["failed"] == 0
+    rows = (tmp_path / "serial" / "explore.csv").read_text().splitlines()
+    assert len(rows) == 1 + sum(len(c["points"]) for c in doc["curves"])
+    assert "price curves (pressopt explore):" in r.stdout
+    assert "rod_ratio_min becomes active" in r.stdout
+    # resumed: every task is reused
+    r2 = _pressopt(*args, "-o", tmp_path / "serial", "--resume")
+    assert r2.returncode == 0 and "0 computed" in r2.stdout
+    # two worker processes give the same curves
+    r3 = _pressopt(*args, "-o", tmp_path / "workers", "--workers", "2")
+    assert r3.returncode == 0, r3.stderr
+    doc3 = json.loads((tmp_path / "workers" / "explore.json").read_text())
+    for a, b in zip(doc["curves"], doc3["curves"], strict=True):
+        assert [p["fun"] for p in a["points"]] == [p["fun"] for p in b["points"]]
