@@ -1555,6 +1555,8 @@ def cmd_report(args) -> int:
             runner.pareto()
         if st.sensitivity.enabled:
             runner.sensitivity()
+        if any(k.startswith("explore/") for k in runner.store.keys()):
+            runner.explore()  # the price curves of an earlier `pressopt explore`
         return _finish(runner, args, report=True)
     finally:
         runner.close()

@@ -359,3 +359,109 @@ def test_explore_command_end_to_end_resumes_and_runs_on_workers(tmp_path):
     doc3 = json.loads((tmp_path / "workers" / "explore.json").read_text())
     for a, b in zip(doc["curves"], doc3["curves"], strict=True):
         assert [p["fun"] for p in a["points"]] == [p["fun"] for p in b["points"]]
+
+
+# ----- the report's section ------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def explore_page(toy, toy_curve, tmp_path_factory):
+    from pressopt.report import ReportContext, write_report
+
+    prob, res = toy
+    lim = E.limit(prob, "r_min")
+    r_curve = E.price_curve(prob, res, lim, lo=0.03, hi=0.05, n=5, options=OPTS)
+    ctx = ReportContext(study_name="toy", study_hash="0" * 64, version="test", problem=prob,
+                        baseline_x=prob.space.vector(prob.base), optimum=res,
+                        explore=[(toy_curve, None), (r_curve, None)])
+    path = write_report(tmp_path_factory.mktemp("explore") / "report.html", ctx)
+    return path, path.read_text(), ctx
+
+
+def _explore_blob(text):
+    import json
+    import re
+
+    from pressopt.report.explore import EXPLORE_BLOB_ID
+
+    m = re.search(f'<script type="application/json" id="{EXPLORE_BLOB_ID}">(.*?)</script>',
+                  text, re.S)
+    return json.loads(m.group(1).replace("<\\/", "</"))
+
+
+def test_report_section_holds_every_point_of_every_curve(explore_page, toy_curve):
+    _, text, ctx = explore_page
+    assert '<section id="explore">' in text
+    blob = _explore_blob(text)
+    assert [c["limit"] for c in blob["curves"]] == ["strokes_per_minute_min", "r_min"]
+    c0 = blob["curves"][0]
+    assert len(c0["points"]) == len(toy_curve.points)
+    assert c0["points"][c0["start"]]["kind"] == "optimum"
+    assert c0["points"][-1]["kind"] == "boundary"
+    # the slider's numbers are the curve's, in display units (spm for the stroke rate)
+    np.testing.assert_allclose([p["b"] for p in c0["points"]],
+                               toy_curve.bounds * 30 / np.pi, rtol=1e-6)
+    np.testing.assert_allclose([p["f"] for p in c0["points"]], toy_curve.funs, rtol=1e-7)
+    # the design table: r [mm], omega [rpm] first, then the measures
+    rows = [r["label"] for r in blob["rows"]]
+    assert rows[0].startswith("crank radius") and rows[1].startswith("crank speed")
+    om = [p["design"][1] for p in c0["points"]]
+    np.testing.assert_allclose(om, np.maximum(toy_curve.bounds, W_LO) * 30 / np.pi, rtol=1e-6)
+    # motion and drive precomputed per point, and they differ along the curve
+    a = [max(abs(v) for v in p["motion"]["a"]) for p in c0["points"]]
+    np.testing.assert_allclose(a, [p.fun for p in toy_curve.points], rtol=2e-3)  # 3-deg grid
+    # the stroke rate leaves the geometry alone; the bound of r moves the crank pin
+    assert len({tuple(p["drive"]["y"]) for p in c0["points"]}) == 1
+    c1 = blob["curves"][1]
+    ys = [p["drive"]["y"] for p in c1["points"]]
+    np.testing.assert_allclose([y[1] for y in ys], [p["design"][0] for p in c1["points"]],
+                               rtol=1e-4)  # the crank pin at TDC is r above the pivot
+    for k in (0, 1):
+        assert f'id="explore-slider-{k}"' in text and f'id="fig-explore-curve-{k}"' in text
+    assert "http://" not in text.split("<main>")[1] and "https://" not in \
+        text.split("<main>")[1].split("plotly-js")[0]
+
+
+@pytest.mark.slow
+def test_report_sliders_in_headless_chromium(explore_page):
+    import re
+
+    from browser import DevTools, chromium, console_errors, needs_chromium, open_report
+
+    if chromium() is None:
+        pytest.skip(needs_chromium.kwargs["reason"])
+    path, text, _ = explore_page
+    blob = _explore_blob(text)
+    n_figures = int(re.search(r'data-figures="(\d+)"', text).group(1))
+    dt = DevTools(chromium())
+    try:
+        open_report(dt, path.resolve().as_uri(), n_figures)
+        c0 = blob["curves"][0]
+        start = c0["start"]
+        assert dt.js("document.body.getAttribute('data-explore-selected')") == f"0:{start}"
+        before = dt.js("document.getElementById('fig-explore-motion').data[3].y")
+        for target in (0, len(c0["points"]) - 1):
+            # a real drag of the slider's thumb would do the same: set it, fire `input`
+            dt.js(f"(function(){{var s=document.getElementById('explore-slider-0');"
+                  f"s.value={target};s.dispatchEvent(new Event('input'));}})()")
+            assert dt.wait("document.body.getAttribute('data-explore-selected') === "
+                           f"'0:{target}'", timeout=10)
+            p = c0["points"][target]
+            cell = dt.js("document.getElementById('explore-sel-1').textContent")
+            assert float(cell) == pytest.approx(p["design"][1], rel=1e-5)  # crank speed
+            marker = dt.js("(function(){var d=document.getElementById('fig-explore-curve-0')"
+                           ".data[2];return [d.x[0], d.y[0]];})()")
+            assert marker == pytest.approx([p["b"], p["f"]], rel=1e-9)
+            v = dt.js("document.getElementById('fig-explore-motion').data[3].y")
+            assert v == pytest.approx(p["motion"]["v"], rel=1e-9)
+            drive = dt.js("document.getElementById('fig-explore-drive').data[1].y")
+            assert [d for d in drive if d is not None] == pytest.approx(
+                [d for d in p["drive"]["y"] if d is not None], rel=1e-9)
+            label = dt.js("document.getElementById('explore-value-0').textContent")
+            assert label.startswith("minimum stroke rate = ")
+        assert v != before  # the motion moved with the slider
+        assert "infeasible beyond" in label  # the last point is the boundary
+        assert console_errors(dt.events) == []
+        urls = [e["params"]["request"]["url"] for e in dt.events
+                if e.get("method") == "Network.requestWillBeSent"]
+        assert all(u.startswith(("file:", "data:")) for u in urls), urls
+    finally:
+        dt.close()

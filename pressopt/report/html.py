@@ -75,6 +75,9 @@ class ReportContext:
         one of a ``load_under_curve`` or ``rated_force_min`` constraint).
     output_dir : str or Path, optional
         Where :func:`write_report` writes ``report.html`` when given no file.
+    explore : list, optional
+        Price curves (:class:`pressopt.explore.PriceCurve`, or ``(curve, summary)``
+        pairs): a section with one slider per curve.
     validation : dict, optional
         The baseline against a bench recording: the result of
         :func:`pressopt.validation.validate` (or ``study_validation``), or ``{"error":
@@ -97,6 +100,7 @@ class ReportContext:
     torque_capacity: float | None = None
     output_dir: str | Path | None = None
     validation: Mapping[str, Any] | None = None
+    explore: Sequence[Any] | None = None
 
 
 def write_report(path: str | Path | None, context: ReportContext) -> Path:
@@ -312,6 +316,10 @@ class _Page:
             parts.append(self.sensitivity())
         if self.ctx.validation:
             parts.append(self.validation())
+        if self.ctx.explore:  # price curves and what-if sliders (report/explore.py)
+            from .explore import explore_section
+
+            parts.append(explore_section(self))
         if self.ctx.paper_figures:
             parts.append(self.paper())
         parts.append(self.provenance())
