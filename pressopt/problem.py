@@ -356,7 +356,7 @@ class DesignProblem:
         (an objective's value and its gradient share it).
         """
         x = np.asarray(x, dtype=float)
-        ck = ("extreme", x.tobytes(), grid[0], grid[-1], grid.size, order_of_signal, kind)
+        ck = ("extreme", x.tobytes(), grid.tobytes(), order_of_signal, kind, periodic)
         if ck not in self._cache:
             self._cache[ck] = self._find_extreme(x, grid, order_of_signal, kind, periodic)
             if len(self._cache) > 192:
@@ -646,7 +646,16 @@ class DesignProblem:
         return max(worst, 0.0)
 
     def with_(self, **changes) -> DesignProblem:
-        return replace(self, **changes)
+        """A copy with some fields replaced. A copy with the same model (the same base
+        drive, free variables, working window and cycle grid: only the weights, the
+        constraints, the normalisation or variable bounds differ) shares the caches of
+        the model's values, so that a re-solve of a moved limit starts from the
+        evaluations already made."""
+        new = replace(self, **changes)
+        if (new.base is self.base and new.space.names == self.space.names
+                and tuple(new.window) == tuple(self.window) and new.n_cycle == self.n_cycle):
+            new._cache, new._presses = self._cache, self._presses
+        return new
 
     # ----- solver forms -----------------------------------------------------------
     def _spec_value_jac(self, spec):
