@@ -59,7 +59,7 @@ Array = npt.NDArray[np.float64]
 
 __all__ = [
     "MotorLine",
-    "Status",
+    "SimulationStatus",
     "CycleStats",
     "ForwardResult",
     "FlywheelSizing",
@@ -198,7 +198,7 @@ class MotorLine:
 
 
 # ----------------------------------------------------------------------------- results
-class Status(Enum):
+class SimulationStatus(Enum):
     """Outcome of a forward simulation."""
 
     SUCCESS = "success"
@@ -257,7 +257,7 @@ class ForwardResult:
     process_work: Array
     friction_work: Array
     cycles: CycleStats
-    status: Status
+    status: SimulationStatus
     message: str
     method: str
     model: str
@@ -268,7 +268,7 @@ class ForwardResult:
 
     @property
     def success(self) -> bool:
-        return self.status is Status.SUCCESS
+        return self.status is SimulationStatus.SUCCESS
 
     @property
     def delta(self) -> float:
@@ -295,13 +295,13 @@ class FlywheelSizing:
     classical: float  # [kg m^2]
     exact: float  # [kg m^2]
     delta_classical: float  # simulated delta with the classical flywheel
-    status: Status
+    status: SimulationStatus
     message: str
     history: tuple[tuple[float, float], ...] = ()  # (flywheel, delta) of each evaluation
 
     @property
     def success(self) -> bool:
-        return self.status is Status.SUCCESS
+        return self.status is SimulationStatus.SUCCESS
 
     @property
     def relative_difference(self) -> float:
@@ -484,7 +484,7 @@ class _Run:
     stalled: Array  # (n,) bool
     stall_time: Array  # (n,)
     steps: int
-    status: Status
+    status: SimulationStatus
     message: str
 
 
@@ -570,7 +570,7 @@ def _rk4(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, max_steps
     y = y0
     k = 0
     subs = 0
-    status, message = Status.SUCCESS, ""
+    status, message = SimulationStatus.SUCCESS, ""
     while True:
         t = t0 + k * dt
         if t_end is not None:
@@ -582,7 +582,7 @@ def _rk4(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, max_steps
                 break
             h = dt
         if k >= max_steps:
-            status = Status.NOT_PERIODIC
+            status = SimulationStatus.NOT_PERIODIC
             message = f"stopped after max_steps = {max_steps} RK4 steps"
             break
         y, s = step(y, h)
@@ -635,7 +635,7 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
     t_stop = t0 + max_time if t_end is None else min(t_end, t0 + max_time)
     segments = []  # (theta_a, theta_b, active indices, dense output)
     steps = 0
-    status, message = Status.SUCCESS, ""
+    status, message = SimulationStatus.SUCCESS, ""
 
     def make_rhs(idx, floor=-np.inf):
         ex = extra[idx]
@@ -675,7 +675,7 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
             if sol.t[-1] > th:
                 segments.append((th, float(sol.t[-1]), active.copy(), sol.sol))
             if sol.status == -1:
-                status, message = Status.FAILED, f"{integrator}: {sol.message}"
+                status, message = SimulationStatus.FAILED, f"{integrator}: {sol.message}"
                 break
             th = float(sol.t[-1])
             state[:, active] = sol.y[:, -1].reshape(5, m)
@@ -688,7 +688,7 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
                 continue
             if sol.status == 1:  # every trajectory reached t_stop
                 if t_stop < t_end:
-                    status = Status.NOT_PERIODIC
+                    status = SimulationStatus.NOT_PERIODIC
                     message = (f"stopped at max_time = {max_time} s, before t_end = {t_end} s")
                 break
             if th < seg_end:
@@ -696,7 +696,7 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
         if th >= theta_end:
             break
         if np.max(state[0, active]) > t0 + max_time:
-            status = Status.NOT_PERIODIC
+            status = SimulationStatus.NOT_PERIODIC
             message = f"the simulation passed max_time = {max_time} s"
             break
         if th < nb - KINK_GAP:  # the segment ended on its span, not at a kink
@@ -862,7 +862,7 @@ def _result(drive, run, extra, j, theta0, method, model, nfev, msg_prefix="") ->
     cycles = _cycle_stats(t, th, w, a, works, rates, theta0)
     status, message = run.status, run.message
     if run.stalled[j]:
-        status = Status.STALLED
+        status = SimulationStatus.STALLED
         message = _stall_message(drive, run.stall_time[j], th[-1], w[-1])
     return ForwardResult(
         t=t, theta=th, omega=w, theta_ddot=a, motor_torque=Tm, energy=E,
@@ -971,10 +971,10 @@ def simulate(
     stall_speed : float, optional
         Crank speed below which the press counts as stalled [rad/s] (default 5 %
         of the motor's no-load crank speed, or of ``omega0`` in a free run). The
-        simulation then stops with ``status = Status.STALLED``.
+        simulation then stops with ``status = SimulationStatus.STALLED``.
     max_time : float
         Longest simulated time [s]. A run that reaches it before ``t_end`` or
-        ``n_cycles`` stops there with ``status = Status.NOT_PERIODIC`` and a
+        ``n_cycles`` stops there with ``status = SimulationStatus.NOT_PERIODIC`` and a
         message saying so.
     kinks : bool
         Step exactly onto the model's kinks (:meth:`Press.breakpoints`: dead
@@ -1157,7 +1157,7 @@ def steady_state(
     of that cycle, ``iterations`` the revolutions simulated.
 
     A motor that cannot supply the mean torque, or a press that stalls within a
-    revolution, gives ``status = Status.STALLED`` with a message.
+    revolution, gives ``status = SimulationStatus.STALLED`` with a message.
     """
     dt = _check_common(dt, method, rtol, atol, integrator)
     drive = _Drive(press, motor, model, split=kinks)
@@ -1172,7 +1172,7 @@ def steady_state(
         try:
             omega0 = operating_speed(press, motor)
         except ModelError as err:
-            return _empty(Status.STALLED, str(err), method, model)
+            return _empty(SimulationStatus.STALLED, str(err), method, model)
     omega0 = _positive("initial crank speed omega0 [rad/s]", omega0)
     if shooting:
         w, final, resid, done, stalled, cycles = _periodic(
@@ -1183,7 +1183,7 @@ def steady_state(
         res.periodic_residual = float(resid[0])
         res.iterations = cycles
         if not (done[0] or stalled[0]):
-            res.status = Status.NOT_PERIODIC
+            res.status = SimulationStatus.NOT_PERIODIC
             res.message = (f"no periodic steady state in {cycles} revolutions (residual "
                            f"{resid[0]:.3g} > tol {tol:.3g})")
         return res
@@ -1212,7 +1212,7 @@ def steady_state(
         if change <= tol:
             return res
         w_start = w_end
-    res.status = Status.NOT_PERIODIC
+    res.status = SimulationStatus.NOT_PERIODIC
     res.message = f"speed at theta0 still changing by {change:.3g} after {max_cycles} revolutions"
     return res
 
@@ -1347,7 +1347,7 @@ def flywheel_for_fluctuation(
     J_b = 1.05 * J_a
     (d_a, d_b), w = deltas([J_a, J_b], w_op)
     delta_classical = float(d_a) if classical == J_a else float(deltas(classical, w[0])[0][0])
-    status, message = Status.NOT_PERIODIC, f"not converged in {max_iter} steps"
+    status, message = SimulationStatus.NOT_PERIODIC, f"not converged in {max_iter} steps"
     for _ in range(max_iter):
         g_a, g_b = 1.0 / d_a - 1.0 / d, 1.0 / d_b - 1.0 / d
         if g_b == g_a:
@@ -1358,7 +1358,7 @@ def flywheel_for_fluctuation(
         d_c, w = deltas(J_c, w[-1])
         J_a, d_a, J_b, d_b = J_b, d_b, J_c, float(d_c[0])
         if abs(d_b / d - 1.0) <= tol:
-            status, message = Status.SUCCESS, "ok"
+            status, message = SimulationStatus.SUCCESS, "ok"
             break
     return FlywheelSizing(
         delta_max=d, omega_mean=w_op, energy_fluctuation=dE, rest_inertia=rest,

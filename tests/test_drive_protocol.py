@@ -1,4 +1,4 @@
-"""Every drive conforms to the common interface (pressopt.mechanism.Drive)."""
+"""Every drive conforms to the common interface (pressopt.mechanism.DriveMechanism)."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ import pytest
 from pressopt.mechanism import (
     CrankSlider,
     CrankSliderLinkage,
-    Drive,
+    DriveMechanism,
     KnuckleJointDrive,
     SixBarDrive,
     SlideMotion,
@@ -24,7 +24,7 @@ DRIVES = [
                                               "knuckle joint", "six-bar"])
 def test_drive_protocol(make):
     drive = make()
-    assert isinstance(drive, Drive)
+    assert isinstance(drive, DriveMechanism)
     th = np.linspace(0, 2 * np.pi, 73)
     kin = drive.kinematics(th, 26.2)
     assert isinstance(kin, SlideMotion)

@@ -22,7 +22,7 @@ from pressopt.dynamics import Friction, Masses
 from pressopt.errors import ModelError
 from pressopt.forward import (
     MotorLine,
-    Status,
+    SimulationStatus,
     fluctuation_curve,
     flywheel_for_fluctuation,
     operating_speed,
@@ -291,7 +291,7 @@ def test_motor_too_weak_for_the_mean_torque():
     p = two_station(friction=FRICTION)
     weak = MotorLine(no_load_speed=OMEGA / 0.92, stall_torque=5.0)
     res = steady_state(p, weak)
-    assert res.status is Status.STALLED and not res.success
+    assert res.status is SimulationStatus.STALLED and not res.success
     assert "cannot drive the press" in res.message
     with pytest.raises(ModelError, match="no complete revolution"):
         speed_fluctuation(res)
@@ -306,7 +306,7 @@ def test_press_that_stalls_in_the_stroke(method):
     p = one_station(stations=[Station(heavy, 0)], masses=MASSES.with_(flywheel=0.0))
     motor = MotorLine.from_rating(1.5 * heavy.work / (2 * np.pi), OMEGA, OMEGA / 0.92)
     res = simulate(p, motor, t_end=0.1, theta0=2.3, omega0=OMEGA, method=method)
-    assert res.status is Status.STALLED
+    assert res.status is SimulationStatus.STALLED
     assert "stalled" in res.message and "cannot drive the press" in res.message
     assert res.t[-1] < 0.1
     for x in (res.t, res.theta, res.omega, res.theta_ddot, res.energy, res.motor_work):
@@ -396,7 +396,7 @@ def test_a_run_to_t_end_reaches_it_or_says_why_not(method, max_time):
     res = simulate(p, MotorLine(30, 50), method=method, t_end=2.0, omega0=1.0,
                    max_time=max_time, stall_speed=0.5, model="spline", dt=1e-3)
     if max_time < 2.0:
-        assert res.status is Status.NOT_PERIODIC and not res.success
+        assert res.status is SimulationStatus.NOT_PERIODIC and not res.success
         assert "max_time" in res.message or "max_steps" in res.message
         assert res.t[-1] == pytest.approx(max_time, rel=1e-12)
     else:

@@ -6,7 +6,7 @@
 - :mod:`.templates`: parameterised link drives (crank–slider, knuckle joint, six-bar).
 """
 
-from .base import Drive, SlideMotion
+from .base import DriveMechanism, SlideMotion
 from .crank_slider import CrankSlider, Kinematics
 from .linkage import (
     Body,
@@ -22,10 +22,10 @@ from .linkage import (
 from .templates import (
     TEMPLATES,
     CrankSliderLinkage,
-    DesignVariable,
     KnuckleJointDrive,
     LinkageDrive,
     SixBarDrive,
+    TemplateVariable,
     template,
 )
 
@@ -37,8 +37,8 @@ __all__ = [
     "CrankSlider",
     "CrankSliderLinkage",
     "DOFError",
-    "DesignVariable",
-    "Drive",
+    "TemplateVariable",
+    "DriveMechanism",
     "Kinematics",
     "KnuckleJointDrive",
     "LinkageDrive",

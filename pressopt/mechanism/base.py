@@ -1,7 +1,7 @@
 """The common interface of every press drive (crank–slider, knuckle joint, six-bar).
 
 The optimiser, the Pareto tools and the report need the same few things of any
-drive; :class:`Drive` states them as a protocol (structural typing: a class
+drive; :class:`DriveMechanism` states them as a protocol (structural typing: a class
 conforms by having the members, no inheritance needed). Both the closed-form
 :class:`~pressopt.mechanism.CrankSlider` and every
 :class:`~pressopt.mechanism.LinkageDrive` template conform.
@@ -16,7 +16,7 @@ import numpy.typing as npt
 
 Array = npt.NDArray[np.float64]
 
-__all__ = ["Drive", "SlideMotion", "SlideRates"]
+__all__ = ["DriveMechanism", "SlideMotion", "SlideRates"]
 
 
 @runtime_checkable
@@ -68,7 +68,7 @@ class SlideRates:
 
 
 @runtime_checkable
-class Drive(Protocol):
+class DriveMechanism(Protocol):
     """A one-degree-of-freedom press drive turned by a crank.
 
     Members

@@ -237,7 +237,7 @@ class CrankSlider:
         """``l - r - |e|`` [m]: how far the design is from losing assembly."""
         return self.l - self.r - np.sqrt(self.e * self.e)
 
-    # ----- design variables (the Drive protocol) -----------------------------------
+    # ----- design variables (the DriveMechanism protocol) -----------------------------------
     @property
     def names(self) -> list[str]:
         """The geometric design variables of the crank–slider."""

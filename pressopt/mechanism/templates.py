@@ -43,7 +43,7 @@ from .linkage import (
 Array = npt.NDArray[np.float64]
 
 __all__ = [
-    "DesignVariable",
+    "TemplateVariable",
     "LinkageDrive",
     "CrankSliderLinkage",
     "KnuckleJointDrive",
@@ -57,7 +57,7 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class DesignVariable:
+class TemplateVariable:
     """A design variable of a drive template.
 
     Attributes
@@ -139,7 +139,7 @@ class LinkageDrive:
     bounds are those the optimiser is allowed to explore.
     """
 
-    VARIABLES: tuple[DesignVariable, ...] = ()
+    VARIABLES: tuple[TemplateVariable, ...] = ()
     OPTIONS: dict = {}
     SLIDE_LINK: tuple[str, str, str] = ("rod", "A", "B")  # body, its other pin, slide pin
 
@@ -311,9 +311,9 @@ class CrankSliderLinkage(LinkageDrive):
     """
 
     VARIABLES = (
-        DesignVariable("r", 0.05, 0.02, 0.2, "mm", "crank radius"),
-        DesignVariable("l", 0.2, 0.08, 1.0, "mm", "connecting-rod length"),
-        DesignVariable("e", 0.006, -0.05, 0.05, "mm", "offset of the slide line"),
+        TemplateVariable("r", 0.05, 0.02, 0.2, "mm", "crank radius"),
+        TemplateVariable("l", 0.2, 0.08, 1.0, "mm", "connecting-rod length"),
+        TemplateVariable("e", 0.006, -0.05, 0.05, "mm", "offset of the slide line"),
     )
     OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "rod_density": 40.0,
                                  "crank_mass": None, "rod_mass": None}
@@ -366,13 +366,13 @@ class KnuckleJointDrive(LinkageDrive):
     """
 
     VARIABLES = (
-        DesignVariable("r", 0.0532, 0.02, 0.2, "mm", "crank radius"),
-        DesignVariable("l", 0.2018, 0.1, 1.0, "mm", "connecting-rod length (crank pin to knee)"),
-        DesignVariable("a", 0.1126, 0.05, 0.8, "mm", "upper toggle link length (G to knee)"),
-        DesignVariable("b", 0.2386, 0.05, 0.8, "mm", "lower toggle link length (knee to slide)"),
-        DesignVariable("x_g", 0.0936, -1.5, 1.5, "mm", "frame pivot G of the toggle, x"),
-        DesignVariable("y_g", 0.1775, -1.5, 1.5, "mm", "frame pivot G of the toggle, y"),
-        DesignVariable("x_s", 0.1119, -1.5, 1.5, "mm", "slide guide line x = x_s"),
+        TemplateVariable("r", 0.0532, 0.02, 0.2, "mm", "crank radius"),
+        TemplateVariable("l", 0.2018, 0.1, 1.0, "mm", "connecting-rod length (crank pin to knee)"),
+        TemplateVariable("a", 0.1126, 0.05, 0.8, "mm", "upper toggle link length (G to knee)"),
+        TemplateVariable("b", 0.2386, 0.05, 0.8, "mm", "lower toggle link length (knee to slide)"),
+        TemplateVariable("x_g", 0.0936, -1.5, 1.5, "mm", "frame pivot G of the toggle, x"),
+        TemplateVariable("y_g", 0.1775, -1.5, 1.5, "mm", "frame pivot G of the toggle, y"),
+        TemplateVariable("x_s", 0.1119, -1.5, 1.5, "mm", "slide guide line x = x_s"),
     )
     OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "link_density": 40.0, "knee_side": -1.0}
     SLIDE_LINK = ("lower", "K2", "S")
@@ -428,16 +428,16 @@ class SixBarDrive(LinkageDrive):
     """
 
     VARIABLES = (
-        DesignVariable("r", 0.077, 0.02, 0.2, "mm", "crank radius"),
-        DesignVariable("l", 0.187, 0.1, 1.0, "mm", "coupler length (crank pin to lever)"),
-        DesignVariable("g1", 0.271, 0.05, 0.8, "mm", "lever arm G to B (coupler side)"),
-        DesignVariable("g2", 0.172, 0.05, 0.8, "mm", "lever arm G to C (rod side)"),
-        DesignVariable("gamma", np.radians(-36.5), -np.pi, np.pi, "deg",
+        TemplateVariable("r", 0.077, 0.02, 0.2, "mm", "crank radius"),
+        TemplateVariable("l", 0.187, 0.1, 1.0, "mm", "coupler length (crank pin to lever)"),
+        TemplateVariable("g1", 0.271, 0.05, 0.8, "mm", "lever arm G to B (coupler side)"),
+        TemplateVariable("g2", 0.172, 0.05, 0.8, "mm", "lever arm G to C (rod side)"),
+        TemplateVariable("gamma", np.radians(-36.5), -np.pi, np.pi, "deg",
                        "angle from arm GB to arm GC (CCW)"),
-        DesignVariable("x_g", -0.187, -1.5, 1.5, "mm", "frame pivot G of the lever, x"),
-        DesignVariable("y_g", 0.146, -1.5, 1.5, "mm", "frame pivot G of the lever, y"),
-        DesignVariable("L", 0.291, 0.05, 1.0, "mm", "rod length (lever to slide)"),
-        DesignVariable("x_s", -0.067, -1.5, 1.5, "mm", "slide guide line x = x_s"),
+        TemplateVariable("x_g", -0.187, -1.5, 1.5, "mm", "frame pivot G of the lever, x"),
+        TemplateVariable("y_g", 0.146, -1.5, 1.5, "mm", "frame pivot G of the lever, y"),
+        TemplateVariable("L", 0.291, 0.05, 1.0, "mm", "rod length (lever to slide)"),
+        TemplateVariable("x_s", -0.067, -1.5, 1.5, "mm", "slide guide line x = x_s"),
     )
     OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "link_density": 40.0, "lever_side": -1.0}
     SLIDE_LINK = ("rod", "C", "S")
