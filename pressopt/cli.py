@@ -547,7 +547,8 @@ class Runner:
         self.resume = resume
         self.compute = compute
         self.executor = Executor(workers, scheduler)
-        self.store = ResultStore(output, study.hash, study.name, study.text)
+        self.store = ResultStore(output, study.hash, study.name, study.text,
+                                 warn=self.out.warn)
         self.problem = study.problem()
         self.results = Results()
         self.reused = 0
@@ -556,10 +557,7 @@ class Runner:
         if compute and self.executor.parallel:
             self.executor.start(self.text, self.path)  # workers warm up meanwhile
         if resume and not self.store.keys():
-            others = self.store.conn.execute(
-                "SELECT COUNT(*) FROM studies WHERE name = ? AND study_hash != ?",
-                (study.name, study.hash)).fetchone()[0]
-            if others:
+            if self.store.other_versions(study.name):
                 self.out.warn(f"--resume: {self.store.path} holds results of another version "
                               f"of study {study.name!r} (the file changed): nothing to reuse, "
                               "everything is computed again")

@@ -26,3 +26,12 @@ class StudyError(PressoptError, ValueError):
 
 class ConvergenceError(PressoptError, RuntimeError):
     """An inner iteration of the model (friction, loop closure) did not converge."""
+
+
+class StoreError(PressoptError):
+    """The results store of an output folder cannot be used: damaged, not a store, or
+    written by another version of pressopt (the message says what to do)."""
+
+
+class FolderBusy(PressoptError):
+    """Another pressopt process holds the output folder (its lock file)."""
