@@ -16,8 +16,10 @@ every task is deterministic and starts from a point fixed before the sweep.
 
 Exit codes: 0 success; 1 a solve failed (the optimum, or with ``--strict`` any
 Pareto point or re-solve); 2 a usage or study error (the message names the file,
-the key, the value and what is allowed); 130 interrupted (Ctrl-C); 143 and 129 stopped by
-SIGTERM and SIGHUP, which are handled as Ctrl-C is (128 + the signal's number).
+the key, the value and what is allowed); 3 the results store cannot be used
+(damaged, or of another pressopt version: ``--fresh`` sets it aside); 130
+interrupted (Ctrl-C); 143 and 129 stopped by SIGTERM and SIGHUP, which are handled
+as Ctrl-C is (128 + the signal's number).
 """
 
 from __future__ import annotations
@@ -37,14 +39,15 @@ from typing import Any
 
 import numpy as np
 
-from .errors import PressoptError, StudyError
-from .store import Record, ResultStore
+from .errors import PressoptError, StoreError, StudyError
+from .store import Record, ResultStore, set_aside
 from .study import METRIC_UNITS, Study, load_study
 from .units import UNITS, to_si
 
 __all__ = ["main", "COMMANDS", "Runner"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_STORE = 3  # the results store cannot be used (damaged, another version): --fresh
 #: metrics of the summary table, in order
 SUMMARY_METRICS = ("stroke", "delta_a", "delta_v", "p_loss", "objective", "peak_torque",
                    "peak_bearing_force", "input_work", "efficiency", "time_ratio")
@@ -540,27 +543,38 @@ class Results:
 class Runner:
     """One study's steps, each task stored as it finishes."""
 
-    def __init__(self, study: Study, output: Path, *, resume: bool = False, workers: int = 1,
-                 scheduler: str | None = None, quiet: bool = False, compute: bool = True):
+    def __init__(self, study: Study, output: Path, *, resume: bool = False, fresh: bool = False,
+                 workers: int = 1, scheduler: str | None = None, quiet: bool = False,
+                 compute: bool = True):
         self.study, self.output = study, output
         self.out = Out(quiet)
         self.resume = resume
         self.compute = compute
-        self.executor = Executor(workers, scheduler)
-        self.store = ResultStore(output, study.hash, study.name, study.text,
-                                 warn=self.out.warn)
-        self.problem = study.problem()
         self.results = Results()
         self.reused = 0
         self.computed = 0
         self._records: dict[str, Record] = {}  # records stored by this run
-        if compute and self.executor.parallel:
-            self.executor.start(self.text, self.path)  # workers warm up meanwhile
-        if resume and not self.store.keys():
-            if self.store.other_versions(study.name):
-                self.out.warn(f"--resume: {self.store.path} holds results of another version "
-                              f"of study {study.name!r} (the file changed): nothing to reuse, "
-                              "everything is computed again")
+        self.store: ResultStore | None = None
+        self.executor = Executor(workers, scheduler)  # a wrong address fails before any file
+        try:
+            if fresh:
+                old = set_aside(output)
+                if old is not None:
+                    self.out.info(f"--fresh: the earlier results store is set aside as {old}")
+            # a damaged record is computed again; `report` computes nothing: it says so
+            self.store = ResultStore(output, study.hash, study.name, study.text,
+                                     warn=self.out.warn if compute else None)
+            self.problem = study.problem()
+            if compute and self.executor.parallel:
+                self.executor.start(self.text, self.path)  # workers warm up meanwhile
+            if resume and not self.store.keys():
+                if self.store.other_versions(study.name):
+                    self.out.warn(f"--resume: {self.store.path} holds results of another "
+                                  f"version of study {study.name!r} (the file changed): "
+                                  "nothing to reuse, everything is computed again")
+        except BaseException:
+            self.close()
+            raise
 
     @property
     def text(self) -> str:
@@ -572,7 +586,8 @@ class Runner:
 
     def close(self) -> None:
         self.executor.close()
-        self.store.close()
+        if self.store is not None:
+            self.store.close()
 
     # ----- task plumbing -------------------------------------------------------------------
     def _cached(self, key: str) -> Record | None:
@@ -582,6 +597,11 @@ class Runner:
             rec = self.store.get(key)
             if rec is not None:
                 self.reused += 1
+            elif not self.compute and key in self.store.damaged:
+                study = self.study.path or "STUDY.toml"
+                raise StoreError(f"{self.store.path}: the record {key!r} is damaged "
+                                 f"({self.store.damaged[key]}); `pressopt run {study} "
+                                 f"--resume -o {self.output}` computes it again")
             return rec
         return None
 
@@ -612,7 +632,7 @@ class Runner:
 
     def _known(self, key: str) -> bool:
         return key in self._records or ((self.resume or not self.compute)
-                                        and key in self.store)
+                                        and self.store.get(key) is not None)
 
     def many(self, specs: list[dict], desc: str, spare: Iterable[dict] = (),
              spare_when: Callable[[Record], bool] | None = None) -> dict[str, Record]:
@@ -1198,7 +1218,7 @@ def summary_table(runner: Runner) -> str:
 
 
 # ----- commands ----------------------------------------------------------------------------------
-def _common(p: argparse.ArgumentParser, sweeps: bool = True) -> None:
+def _common(p: argparse.ArgumentParser, sweeps: bool = True, fresh: bool = True) -> None:
     p.add_argument("study", metavar="STUDY.toml", help="the study file (schema: "
                    "studies/README.md)")
     p.add_argument("-o", "--output", metavar="DIR",
@@ -1206,9 +1226,15 @@ def _common(p: argparse.ArgumentParser, sweeps: bool = True) -> None:
                         "reports/<study name>)")
     p.add_argument("-q", "--quiet", action="store_true",
                    help="no progress bars or messages, only the summary and errors")
-    p.add_argument("--resume", action="store_true",
-                   help="reuse the finished tasks in DIR/results.sqlite (same study file) "
-                        "and compute only the missing ones")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="reuse the finished tasks in DIR/results.sqlite (same study "
+                            "file) and compute only the missing ones (and damaged ones)")
+    if fresh:
+        again.add_argument("--fresh", action="store_true",
+                           help="set DIR/results.sqlite aside (as results.sqlite.old) and "
+                                "start a new store: for a damaged store or one of another "
+                                "pressopt version")
     p.add_argument("--strict", action="store_true",
                    help="exit 1 if any solve failed (Pareto points, re-solves), not only "
                         "the optimum")
@@ -1241,13 +1267,17 @@ def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
     checked, failure = _validation_first(study, Out(args.quiet)) if validation else (None, None)
     out = study.output_dir(args.output)
     runner = Runner(study, out, resume=getattr(args, "resume", False),
-                    workers=getattr(args, "workers", 1),
+                    fresh=getattr(args, "fresh", False), workers=getattr(args, "workers", 1),
                     scheduler=getattr(args, "scheduler", None), quiet=args.quiet,
                     compute=compute)
-    runner.results.validation = checked
-    if failure is not None:
-        runner.results.failures.append(failure)
-    check_parameters(study, runner.problem)
+    try:
+        runner.results.validation = checked
+        if failure is not None:
+            runner.results.failures.append(failure)
+        check_parameters(study, runner.problem)
+    except BaseException:
+        runner.close()
+        raise
     return runner
 
 
@@ -1436,7 +1466,7 @@ def cmd_report(args) -> int:
     """The report and result files from the store only (nothing is computed)."""
     runner = _runner(args, compute=False, validation=True)
     try:
-        if runner.store.get("baseline") is None:
+        if "baseline" not in runner.store:
             raise StudyError(f"{runner.store.path}: no results of this study file (sha256 "
                              f"{runner.study.hash[:12]}); run `pressopt run {args.study}` "
                              "first")
@@ -1497,7 +1527,7 @@ COMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int], str]] =
     "sensitivity": (_common, cmd_sensitivity,
                     "optimum, then constraint and parameter sensitivities, elasticities, "
                     "screening"),
-    "report": (lambda p: _common(p, sweeps=False), cmd_report,
+    "report": (lambda p: _common(p, sweeps=False, fresh=False), cmd_report,
                "write the report and result files from stored results (computes nothing)"),
     "check": (_add_check, cmd_check, "validate a study file and exit"),
     "validate": (_add_validate, cmd_validate,
@@ -1510,6 +1540,8 @@ exit codes:
   1    a solve failed (the optimum; with --strict also any Pareto point or re-solve),
        or the HTML report failed (the JSON and CSV results are still written)
   2    usage or study error (the message names the file, key, value and what is allowed)
+  3    the results store cannot be used: damaged, not a store, or of another pressopt
+       version (rerun with --fresh to set it aside, or use another -o folder)
   130  interrupted (finished tasks are kept: rerun with --resume)
   143  stopped by SIGTERM (129: SIGHUP), as by Ctrl-C
 
@@ -1602,6 +1634,9 @@ def _main(args) -> int:
     except StudyError as exc:
         print(f"pressopt: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except StoreError as exc:
+        print(f"pressopt: error: {exc}", file=sys.stderr)
+        return EXIT_STORE
     except PressoptError as exc:
         print(f"pressopt: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -67,6 +67,7 @@ def test_help_reads_well(capsys):
     for name in COMMANDS:
         assert name in out
     assert "exit codes:" in out and "130" in out and "pressopt run studies/paper.toml" in out
+    assert "  3    the results store cannot be used" in out
     helps = {}
     for name in COMMANDS:
         with pytest.raises(SystemExit) as e:
@@ -76,6 +77,7 @@ def test_help_reads_well(capsys):
         assert "STUDY.toml" in text
     assert "--workers" in (main_help := helps["run"]) and "--resume" in main_help
     assert "--scheduler" in main_help and "--output" in main_help and "--quiet" in main_help
+    assert "--fresh" in main_help and "--fresh" not in helps["report"].split("exit codes:")[0]
 
 
 @pytest.mark.parametrize("argv", [[], ["frobnicate"], ["run"], ["run", "x.toml", "--bogus"],
@@ -475,3 +477,74 @@ def test_constraint_table_names_violations(tmp_path, capsys):
     out = capsys.readouterr().out
     line = next(row for row in out.splitlines() if row.startswith("rod_ratio_min"))
     assert ">= 3.5000" in line and "4.0000 ok" in line and "3.2000 VIOLATED" in line
+
+
+# ----- a damaged or foreign results store (issue item 7, 8) --------------------------------
+def _one_error_line(err: str) -> str:
+    assert err.count("\n") == 1 and err.startswith("pressopt: error: "), err
+    assert "Traceback" not in err
+    return err
+
+
+def test_a_damaged_store_is_one_line_with_its_own_exit_code(tmp_path, capsys):
+    """Issue item 7: garbage in the middle of results.sqlite raised sqlite3.DatabaseError
+    (exit 1, "a solve failed"). Every command says in one line which file is damaged and
+    what to do, with exit 3; --fresh sets the store aside and starts again."""
+    study, folder = str(write(tmp_path)), tmp_path / "o"
+    assert main(["evaluate", study, "-q", "-o", str(folder)]) == 0
+    store = folder / "results.sqlite"
+    size = store.stat().st_size
+    with open(store, "r+b") as fh:  # pages 2 to the one before the last
+        fh.seek(4096)
+        fh.write(np.random.default_rng(3).bytes(size - 2 * 4096))
+    capsys.readouterr()
+    for argv in (["evaluate", study, "--resume"], ["optimize", study], ["report", study]):
+        assert main([*argv, "-q", "-o", str(folder)]) == 3, argv
+        err = _one_error_line(capsys.readouterr().err)
+        assert f"{store}: the results store is damaged" in err
+        assert "--fresh" in err and "another -o folder" in err
+    assert main(["evaluate", study, "-q", "--fresh", "-o", str(folder)]) == 0
+    assert (folder / "results.sqlite.old").exists()
+    assert main(["evaluate", study, "-q", "--resume", "-o", str(folder)]) == 0
+    assert "tasks: 0 computed, 1 reused" in capsys.readouterr().out
+
+
+def test_an_old_pickle_store_is_refused(tmp_path, capsys):
+    """Issue item 8: a store of schema 1 held pickles; it is not opened: exit 3, --fresh."""
+    folder = tmp_path / "o"
+    folder.mkdir()
+    with sqlite3.connect(folder / "results.sqlite") as c:
+        c.execute("CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
+        c.execute("CREATE TABLE tasks (study_hash TEXT, key TEXT, payload BLOB)")
+        c.execute("INSERT INTO meta VALUES ('schema', '1')")
+    study = str(write(tmp_path))
+    assert main(["evaluate", study, "-q", "--resume", "-o", str(folder)]) == 3
+    err = _one_error_line(capsys.readouterr().err)
+    assert "earlier pressopt" in err and "pickles" in err and "--fresh" in err
+    with pytest.raises(SystemExit) as e:  # a usage error: exit 2
+        main(["evaluate", study, "-q", "--fresh", "--resume", "-o", str(folder)])
+    assert e.value.code == 2 and "not allowed with argument" in capsys.readouterr().err
+    assert main(["evaluate", study, "-q", "--fresh", "-o", str(folder)]) == 0
+
+
+def test_an_edited_record_is_computed_again(tmp_path, capsys):
+    """Issue item 8: an objective edited to 0.001 in the store was reused and reported as
+    a change of -100 %. The record fails its checksum: a warning, and it is computed
+    again; `report`, which computes nothing, says how to recompute it (exit 3)."""
+    study, folder = str(write(tmp_path)), tmp_path / "o"
+    assert main(["evaluate", study, "-q", "-o", str(folder)]) == 0
+    with sqlite3.connect(folder / "results.sqlite") as c:
+        (metrics,) = c.execute("SELECT metrics FROM tasks WHERE key = 'baseline'").fetchone()
+        edited = json.loads(metrics) | {"objective": 0.001}
+        c.execute("UPDATE tasks SET metrics = ? WHERE key = 'baseline'", (json.dumps(edited),))
+    capsys.readouterr()
+    assert main(["report", study, "-q", "-o", str(folder)]) == 3
+    err = _one_error_line(capsys.readouterr().err)
+    assert "the record 'baseline' is damaged" in err and "checksum" in err
+    assert f"pressopt run {study} --resume -o {folder}" in err
+    assert main(["evaluate", study, "-q", "--resume", "-o", str(folder)]) == 0
+    out, err = capsys.readouterr()
+    assert "warning: " in err and "the record 'baseline' is damaged" in err
+    assert "tasks: 1 computed, 0 reused" in out
+    row = read_csv(folder / "designs.csv")[0]
+    assert float(row["objective [1]"]) == pytest.approx(2.0)  # not the edited 0.001
