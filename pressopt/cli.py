@@ -17,9 +17,10 @@ every task is deterministic and starts from a point fixed before the sweep.
 Exit codes: 0 success; 1 a solve failed (the optimum, or with ``--strict`` any
 Pareto point or re-solve); 2 a usage or study error (the message names the file,
 the key, the value and what is allowed); 3 the results store cannot be used
-(damaged, or of another pressopt version: ``--fresh`` sets it aside); 130
-interrupted (Ctrl-C); 143 and 129 stopped by SIGTERM and SIGHUP, which are handled
-as Ctrl-C is (128 + the signal's number).
+(damaged, or of another pressopt version: ``--fresh`` sets it aside); 4 another
+pressopt process uses the output folder (``--wait`` waits for it); 130 interrupted
+(Ctrl-C); 143 and 129 stopped by SIGTERM and SIGHUP, which are handled as Ctrl-C is
+(128 + the signal's number).
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import PressoptError, StoreError, StudyError
+from .errors import FolderBusy, PressoptError, StoreError, StudyError
+from .folder import FolderLock
 from .store import Record, ResultStore, set_aside
 from .study import METRIC_UNITS, Study, load_study
 from .units import UNITS, to_si
@@ -48,6 +50,7 @@ __all__ = ["main", "COMMANDS", "Runner"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 EXIT_STORE = 3  # the results store cannot be used (damaged, another version): --fresh
+EXIT_BUSY = 4  # another pressopt process holds the output folder: --wait
 #: metrics of the summary table, in order
 SUMMARY_METRICS = ("stroke", "delta_a", "delta_v", "p_loss", "objective", "peak_torque",
                    "peak_bearing_force", "input_work", "efficiency", "time_ratio")
@@ -544,8 +547,8 @@ class Runner:
     """One study's steps, each task stored as it finishes."""
 
     def __init__(self, study: Study, output: Path, *, resume: bool = False, fresh: bool = False,
-                 workers: int = 1, scheduler: str | None = None, quiet: bool = False,
-                 compute: bool = True):
+                 wait: bool = False, workers: int = 1, scheduler: str | None = None,
+                 quiet: bool = False, compute: bool = True):
         self.study, self.output = study, output
         self.out = Out(quiet)
         self.resume = resume
@@ -555,8 +558,11 @@ class Runner:
         self.computed = 0
         self._records: dict[str, Record] = {}  # records stored by this run
         self.store: ResultStore | None = None
+        self.lock: FolderLock | None = None
         self.executor = Executor(workers, scheduler)  # a wrong address fails before any file
         try:
+            # one command per folder, from before the store opens until close()
+            self.lock = FolderLock(output, wait=wait, on_wait=self.out.info)
             if fresh:
                 old = set_aside(output)
                 if old is not None:
@@ -588,6 +594,8 @@ class Runner:
         self.executor.close()
         if self.store is not None:
             self.store.close()
+        if self.lock is not None:
+            self.lock.release()
 
     # ----- task plumbing -------------------------------------------------------------------
     def _cached(self, key: str) -> Record | None:
@@ -1235,6 +1243,9 @@ def _common(p: argparse.ArgumentParser, sweeps: bool = True, fresh: bool = True)
                            help="set DIR/results.sqlite aside (as results.sqlite.old) and "
                                 "start a new store: for a damaged store or one of another "
                                 "pressopt version")
+    p.add_argument("--wait", action="store_true",
+                   help="if another pressopt process uses DIR, wait for it to end (without "
+                        "--wait: say which process it is and exit 4)")
     p.add_argument("--strict", action="store_true",
                    help="exit 1 if any solve failed (Pareto points, re-solves), not only "
                         "the optimum")
@@ -1267,7 +1278,8 @@ def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
     checked, failure = _validation_first(study, Out(args.quiet)) if validation else (None, None)
     out = study.output_dir(args.output)
     runner = Runner(study, out, resume=getattr(args, "resume", False),
-                    fresh=getattr(args, "fresh", False), workers=getattr(args, "workers", 1),
+                    fresh=getattr(args, "fresh", False), wait=args.wait,
+                    workers=getattr(args, "workers", 1),
                     scheduler=getattr(args, "scheduler", None), quiet=args.quiet,
                     compute=compute)
     try:
@@ -1542,6 +1554,7 @@ exit codes:
   2    usage or study error (the message names the file, key, value and what is allowed)
   3    the results store cannot be used: damaged, not a store, or of another pressopt
        version (rerun with --fresh to set it aside, or use another -o folder)
+  4    another pressopt process uses the output folder (the message names it; --wait)
   130  interrupted (finished tasks are kept: rerun with --resume)
   143  stopped by SIGTERM (129: SIGHUP), as by Ctrl-C
 
@@ -1637,6 +1650,9 @@ def _main(args) -> int:
     except StoreError as exc:
         print(f"pressopt: error: {exc}", file=sys.stderr)
         return EXIT_STORE
+    except FolderBusy as exc:
+        print(f"pressopt: error: {exc}", file=sys.stderr)
+        return EXIT_BUSY
     except PressoptError as exc:
         print(f"pressopt: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

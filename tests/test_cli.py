@@ -67,7 +67,7 @@ def test_help_reads_well(capsys):
     for name in COMMANDS:
         assert name in out
     assert "exit codes:" in out and "130" in out and "pressopt run studies/paper.toml" in out
-    assert "  3    the results store cannot be used" in out
+    assert "  3    the results store cannot be used" in out and "  4    another pressopt" in out
     helps = {}
     for name in COMMANDS:
         with pytest.raises(SystemExit) as e:
@@ -78,6 +78,8 @@ def test_help_reads_well(capsys):
     assert "--workers" in (main_help := helps["run"]) and "--resume" in main_help
     assert "--scheduler" in main_help and "--output" in main_help and "--quiet" in main_help
     assert "--fresh" in main_help and "--fresh" not in helps["report"].split("exit codes:")[0]
+    for name, text in helps.items():  # every command with an output folder can wait for it
+        assert ("[--wait]" in text) == (name not in ("check", "validate")), name
 
 
 @pytest.mark.parametrize("argv", [[], ["frobnicate"], ["run"], ["run", "x.toml", "--bogus"],
@@ -548,3 +550,58 @@ def test_an_edited_record_is_computed_again(tmp_path, capsys):
     assert "tasks: 1 computed, 0 reused" in out
     row = read_csv(folder / "designs.csv")[0]
     assert float(row["objective [1]"]) == pytest.approx(2.0)  # not the edited 0.001
+
+
+# ----- one command per output folder (issue item 2) ------------------------------------------
+def test_a_folder_in_use_is_named_and_left_alone(tmp_path, capsys):
+    """Issue item 2: two runs on one output folder both computed everything. The second
+    says which process holds the folder and exits 4, before it opens the store."""
+    from pressopt.folder import FolderLock
+
+    out = tmp_path / "out"
+    with FolderLock(out):
+        assert main(["evaluate", str(write(tmp_path)), "-q", "-o", str(out)]) == 4
+    err = _one_error_line(capsys.readouterr().err)
+    assert f"{out}: in use by process {os.getpid()} (`" in err and "--wait" in err
+    assert not (out / "results.sqlite").exists() and not (out / "results.json").exists()
+
+
+def test_wait_runs_once_the_folder_is_free(tmp_path, capsys):
+    import threading
+
+    from pressopt.folder import FolderLock
+
+    out = tmp_path / "out"
+    held = FolderLock(out)
+    timer = threading.Timer(0.5, held.release)
+    timer.start()
+    try:
+        assert main(["evaluate", str(write(tmp_path)), "--wait", "-o", str(out)]) == 0
+    finally:
+        timer.cancel()
+        held.release()
+    assert f"waiting for process {os.getpid()}" in capsys.readouterr().err
+    assert (out / "results.json").exists()
+
+
+@pytest.mark.slow
+def test_a_second_run_on_a_busy_folder_exits_4(tmp_path):
+    """Two `pressopt` processes on one folder: the second names the first and exits 4 at
+    once, having computed and written nothing."""
+    study = write(tmp_path, TINY.replace("points = 3", "points = 36"))  # a long sweep
+    out = tmp_path / "out"
+    first = subprocess.Popen([sys.executable, "-m", "pressopt", "pareto", str(study), "-q",
+                              "-o", str(out)], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for_tasks(out / "results.sqlite", "baseline", 1, first)
+        second = pressopt("run", study, "-q", "-o", out)
+        running = first.poll() is None
+    finally:
+        first.kill()
+        first.wait()
+    assert running, "the first run ended before the second started"
+    assert second.returncode == 4, second.stderr
+    assert f"in use by process {first.pid} (`pressopt pareto {study} -q -o {out}`" \
+        in second.stderr and second.stderr.count("\n") == 1
+    assert "tasks:" not in second.stdout and not (out / "report.html").exists()
