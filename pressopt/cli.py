@@ -21,6 +21,10 @@ the key, the value and what is allowed); 3 the results store cannot be used
 pressopt process uses the output folder (``--wait`` waits for it); 130 interrupted
 (Ctrl-C); 143 and 129 stopped by SIGTERM and SIGHUP, which are handled as Ctrl-C is
 (128 + the signal's number).
+
+The output folder holds one consistent set of result files with a ``manifest.json``
+naming them (:mod:`pressopt.folder`); a failed run (exit 1) keeps the last complete
+set and writes its own into ``failed/``.
 """
 
 from __future__ import annotations
@@ -41,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from .errors import FolderBusy, PressoptError, StoreError, StudyError
-from .folder import FolderLock
+from .folder import KNOWN_OUTPUTS, FolderLock, OutputSet, read_manifest, recover
 from .store import Record, ResultStore, set_aside
 from .study import METRIC_UNITS, Study, load_study
 from .units import UNITS, to_si
@@ -563,6 +567,9 @@ class Runner:
         try:
             # one command per folder, from before the store opens until close()
             self.lock = FolderLock(output, wait=wait, on_wait=self.out.info)
+            if recover(output) is not None:  # a command killed while it moved its files
+                self.out.info(f"{output}: finished moving the results of an interrupted "
+                              "command into place")
             if fresh:
                 old = set_aside(output)
                 if old is not None:
@@ -976,19 +983,17 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
     cols: list[str] = []
     for r in rows:
         cols += [c for c in r if c not in cols]
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("w", newline="") as fh:
+    with path.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
         for r in rows:
             w.writerow({c: ("" if r.get(c) is None else r.get(c)) for c in cols})
-    tmp.replace(path)
 
 
-def write_outputs(runner: Runner) -> list[Path]:
-    """results.json and the CSV files (designs, front, sensitivity) in the output folder."""
+def write_outputs(runner: Runner, out: Path) -> list[Path]:
+    """results.json and the CSV files (designs, front, sensitivity) in the folder ``out``
+    (the set being written aside: :class:`pressopt.folder.OutputSet`)."""
     R, problem, study = runner.results, runner.problem, runner.study
-    out = runner.output
     out.mkdir(parents=True, exist_ok=True)
     written = []
     designs = [_design_row("baseline", problem, R.baseline)]
@@ -1056,9 +1061,7 @@ def write_outputs(runner: Runner) -> list[Path]:
         "reference": paper_figures(runner),
         "failures": R.failures,
     }
-    tmp = out / "results.json.tmp"
-    tmp.write_text(json.dumps(_plain(doc), indent=1, allow_nan=False))
-    tmp.replace(out / "results.json")
+    (out / "results.json").write_text(json.dumps(_plain(doc), indent=1, allow_nan=False))
     written.insert(0, out / "results.json")
     return written
 
@@ -1099,8 +1102,8 @@ def _elasticity_table(el: dict | None) -> dict | None:
     return {label: {e.metric: dict(e.elasticity) for e in recs} for label, recs in el.items()}
 
 
-def write_report(runner: Runner) -> Path | None:
-    """The HTML report, if this pressopt has :mod:`pressopt.report`."""
+def write_report(runner: Runner, out: Path) -> Path | None:
+    """The HTML report in the folder ``out``, if this pressopt has :mod:`pressopt.report`."""
     try:
         from . import report
     except ImportError:
@@ -1122,7 +1125,7 @@ def write_report(runner: Runner) -> Path | None:
         study_text=runner.study.text, problem=runner.problem, baseline_x=base_x,
         optimum=R.optimum.payload if R.optimum is not None else None, front=front,
         sensitivity=R.sensitivity, elasticities=_elasticity_table(R.elasticities),
-        screening=R.screening, paper_figures=paper_figures(runner), output_dir=runner.output,
+        screening=R.screening, paper_figures=paper_figures(runner), output_dir=out,
     )
     import dataclasses
     import inspect
@@ -1134,7 +1137,7 @@ def write_report(runner: Runner) -> Path | None:
         known = set(inspect.signature(Ctx).parameters)
     extra = {"parameters": R.parameters, "validation": report_validation(runner)}
     ctx = Ctx(**{k: v for k, v in {**ctx_args, **extra}.items() if k in known})
-    path = runner.output / "report.html"
+    path = out / "report.html"
     report.write_report(path, ctx)
     return path
 
@@ -1319,23 +1322,43 @@ def _validation_first(study: Study, out: Out) -> tuple[dict | None, str | None]:
         return {"error": msg}, f"validation: {msg}"
 
 
-def _finish(runner: Runner, args, report: bool = True) -> int:
-    files = write_outputs(runner)
-    report_failed = False
-    if report:
-        try:
-            path = write_report(runner)
-        except Exception as exc:  # noqa: BLE001 - the results are written; say what failed
-            runner.out.warn(f"the HTML report failed ({type(exc).__name__}: {exc}); the JSON "
-                            f"and CSV results are in {runner.output}")
-            runner.results.failures.append(f"report: {type(exc).__name__}: {exc}")
-            report_failed, path = True, None
-        if path is not None:
-            files.insert(0, path)
+def _finish(runner: Runner, args, report: bool = True, need_front: bool = False) -> int:
+    """Write the command's result set (aside, then into place together: a run that
+    failed leaves the last complete set and puts its own in ``failed/``), print the
+    summary, and return the exit code."""
+    R = runner.results
+    outputs = OutputSet(runner.output)
+    try:
+        written: list[Path] = []
+        report_failed = False
+        if report:
+            try:
+                path = write_report(runner, outputs.dir)
+            except Exception as exc:  # noqa: BLE001 - the results are written; say what failed
+                runner.out.warn(f"the HTML report failed ({type(exc).__name__}: {exc}); the "
+                                "JSON and CSV results are written")
+                R.failures.append(f"report: {type(exc).__name__}: {exc}")
+                report_failed, path = True, None
+            if path is not None:
+                written.append(path)
+        written += write_outputs(runner, outputs.dir)
+        failed = (R.optimum is not None and not R.optimum.success) or report_failed
+        if args.strict and R.failures:
+            failed = True
+        if need_front and (R.front is None or not np.any(R.front.success)):
+            failed = True
+        code = EXIT_FAILED if failed else EXIT_OK
+        study = runner.study
+        done = outputs.commit(
+            complete=not failed, pressopt=_version(), command=f"pressopt {args.command}",
+            study={"name": study.name, "file": str(study.path) if study.path else None,
+                   "hash": study.hash}, exit=code, failures=list(R.failures))
+    except BaseException:
+        outputs.discard()
+        raise
     runner.out.result(summary_table(runner))
     runner.out.result("")
     runner.out.result(constraint_table(runner))
-    R = runner.results
     if R.front is not None:
         f = R.front
         ok = int(np.sum(f.success))
@@ -1360,11 +1383,28 @@ def _finish(runner: Runner, args, report: bool = True) -> int:
         runner.out.warn(f"failed: {fl}")
     runner.out.result(f"tasks: {runner.computed} computed, {runner.reused} reused from "
                       f"{runner.store.path}")
-    runner.out.result("wrote " + ", ".join(str(p) for p in files))
-    failed = (R.optimum is not None and not R.optimum.success) or report_failed
-    if args.strict and R.failures:
-        failed = True
-    return EXIT_FAILED if failed else EXIT_OK
+    names = [p.name for p in written]
+    runner.out.result("wrote " + ", ".join(str(done.folder / n) for n in names))
+    if done.removed:
+        runner.out.result(f"removed {', '.join(done.removed)} of the earlier results in "
+                          f"{done.folder} (not written by this command; `pressopt run "
+                          f"{study.path or 'STUDY.toml'} --resume -o {runner.output}` writes "
+                          "them again from the store)")
+    if failed:
+        runner.out.warn(f"the run failed: its results are in {done.folder}{os.sep} "
+                        f"({', '.join(names)}); {_kept(runner.output)}")
+    return code
+
+
+def _kept(folder: Path) -> str:
+    """What a failed run left in place in ``folder``."""
+    m = read_manifest(folder)
+    if m is not None and m.get("complete"):
+        return (f"{folder} keeps the last complete results (`{m.get('command', 'pressopt')}`, "
+                f"finished {m.get('finished', '?')})")
+    if any((folder / n).exists() for n in KNOWN_OUTPUTS):
+        return f"{folder} keeps its earlier results"
+    return f"{folder} holds no complete results yet"
 
 
 def cmd_check(args) -> int:
@@ -1439,11 +1479,7 @@ def cmd_pareto(args) -> int:
         runner.baseline()
         runner.optimum()
         runner.pareto()
-        code = _finish(runner, args, report=False)
-        f = runner.results.front
-        if f is None or not np.any(f.success):
-            return EXIT_FAILED
-        return code
+        return _finish(runner, args, report=False, need_front=True)
     finally:
         runner.close()
 
@@ -1550,7 +1586,8 @@ EPILOG = """\
 exit codes:
   0    success
   1    a solve failed (the optimum; with --strict also any Pareto point or re-solve),
-       or the HTML report failed (the JSON and CSV results are still written)
+       or the HTML report failed: this run's files are in DIR/failed/, and DIR keeps
+       the last complete results
   2    usage or study error (the message names the file, key, value and what is allowed)
   3    the results store cannot be used: damaged, not a store, or of another pressopt
        version (rerun with --fresh to set it aside, or use another -o folder)

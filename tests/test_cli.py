@@ -132,9 +132,79 @@ def test_failed_solve_exits_1(tmp_path, capsys):
     code = main(["optimize", str(study), "-q", "-o", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert code == 1, err
-    doc = json.loads((tmp_path / "out" / "results.json").read_text())
+    doc = json.loads((tmp_path / "out" / "failed" / "results.json").read_text())
     assert doc["optimum"]["status"] == "MAX_ITER" and not doc["optimum"]["success"]
     assert "Traceback" not in err
+    assert "holds no complete results yet" in err
+    assert not (tmp_path / "out" / "results.json").exists()
+
+
+def _result_files(folder):
+    """The result files of a folder and their bytes (not the store, not the lock)."""
+    return {p.name: p.read_bytes() for p in Path(folder).iterdir() if p.is_file()
+            and not p.name.startswith(("results.sqlite", ".pressopt"))}
+
+
+def _assert_manifest_names_the_set(folder, complete=True):
+    import hashlib
+
+    m = json.loads((Path(folder) / "manifest.json").read_text())
+    files = set(_result_files(folder)) - {"manifest.json"}
+    assert set(m["files"]) == files and m["complete"] is complete
+    for name, entry in m["files"].items():
+        data = (Path(folder) / name).read_bytes()
+        assert entry["sha256"] == hashlib.sha256(data).hexdigest() and entry["bytes"] == len(data)
+    return m
+
+
+def test_a_failed_run_keeps_the_last_complete_results(tmp_path, capsys):
+    """Issue item 1: a failed run (max_iter = 1, exit 1) replaced results.json and
+    designs.csv of the last good run. It keeps the complete set as it is, writes its own
+    into failed/ and says where; the next complete set ends the failed one."""
+    good = write(tmp_path)
+    bad = write(tmp_path, TINY + "[solver]\nmax_iter = 1\n", "bad.toml")
+    out = tmp_path / "out"
+    assert main(["evaluate", str(good), "--set", "l=240 mm", "-q", "-o", str(out)]) == 0
+    before = _result_files(out)
+    assert set(before) == {"results.json", "designs.csv", "manifest.json"}
+    _assert_manifest_names_the_set(out)
+    capsys.readouterr()
+    assert main(["optimize", str(bad), "-q", "-o", str(out)]) == 1
+    stdout, err = capsys.readouterr()
+    assert _result_files(out) == before  # byte for byte
+    failed = out / "failed"
+    doc = json.loads((failed / "results.json").read_text())
+    assert doc["optimum"]["status"] == "MAX_ITER"
+    m = _assert_manifest_names_the_set(failed, complete=False)
+    assert m["command"] == "pressopt optimize" and m["exit"] == 1
+    assert f"the run failed: its results are in {failed}{os.sep} (results.json, designs.csv)" \
+        in err and f"{out} keeps the last complete results (`pressopt evaluate`" in err
+    assert f"wrote {failed / 'results.json'}, {failed / 'designs.csv'}" in stdout
+    assert main(["evaluate", str(good), "-q", "-o", str(out)]) == 0
+    assert not failed.exists()
+    assert _assert_manifest_names_the_set(out)["command"] == "pressopt evaluate"
+
+
+def test_a_command_replaces_the_whole_set(tmp_path, capsys):
+    """Issue item 1: `pressopt evaluate` into a folder of a full run replaced results.json
+    and designs.csv under the old report, front.csv and sensitivity.csv. The folder
+    holds one set: the earlier files it does not write are removed, and it says so."""
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("report.html", "results.json", "designs.csv", "front.csv", "sensitivity.csv"):
+        (out / name).write_text("of an earlier run")  # as pressopt wrote before manifests
+    (out / "notes.txt").write_text("the user's own")
+    study = write(tmp_path)
+    assert main(["evaluate", str(study), "-q", "-o", str(out)]) == 0
+    stdout = capsys.readouterr().out
+    assert set(_result_files(out)) == {"results.json", "designs.csv", "manifest.json",
+                                        "notes.txt"}
+    assert "of an earlier run" not in (out / "results.json").read_text()
+    assert f"removed front.csv, report.html, sensitivity.csv of the earlier results in {out}" \
+        in stdout and f"pressopt run {study} --resume -o {out}" in stdout
+    m = json.loads((out / "manifest.json").read_text())
+    assert set(m["files"]) == {"results.json", "designs.csv"}
+    assert not [p for p in out.iterdir() if p.name.startswith(".pressopt-")]  # no leftovers
 
 
 def test_report_without_results_exits_2(tmp_path, capsys):
@@ -235,6 +305,28 @@ def test_workers_give_the_serial_results(full_run, tmp_path):
     assert r.returncode == 0, r.stderr
     np.testing.assert_allclose(front_numbers(tmp_path / "par"), front_numbers(out),
                                rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_a_failed_run_leaves_the_full_report_alone(full_run, tmp_path, capsys):
+    """Issue item 1, with a whole run: a failed `pressopt run` (max_iter = 1) left the
+    earlier front.csv and sensitivity.csv beside its own report. The folder keeps the
+    complete set byte for byte; the failed run's report is failed/report.html."""
+    import shutil
+
+    d, study, out, _ = full_run
+    folder = tmp_path / "copy"
+    shutil.copytree(out, folder)
+    before = _result_files(folder)
+    assert {"report.html", "front.csv", "sensitivity.csv", "manifest.json"} <= set(before)
+    _assert_manifest_names_the_set(folder)
+    bad = write(tmp_path, TINY + "[solver]\nmax_iter = 1\n", "bad.toml")
+    assert main(["run", str(bad), "-q", "-o", str(folder)]) == 1
+    err = capsys.readouterr().err
+    assert _result_files(folder) == before
+    assert (folder / "failed" / "report.html").exists()
+    assert f"its results are in {folder / 'failed'}{os.sep} (report.html, " in err
+    assert "keeps the last complete results (`pressopt run`" in err
 
 
 def _wait_for_tasks(store: Path, prefix: str, n: int, proc, log: Path | None = None,
