@@ -326,7 +326,7 @@ def test_a_failed_run_leaves_the_full_report_alone(full_run, tmp_path, capsys):
     assert _result_files(folder) == before
     assert (folder / "failed" / "report.html").exists()
     assert f"its results are in {folder / 'failed'}{os.sep} (report.html, " in err
-    assert "keeps the last complete results (`pressopt run`" in err
+    assert "keeps the last complete results (`pressopt " in err  # run, or report (earlier test)
 
 
 def _wait_for_tasks(store: Path, prefix: str, n: int, proc, log: Path | None = None,
