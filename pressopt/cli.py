@@ -16,8 +16,15 @@ every task is deterministic and starts from a point fixed before the sweep.
 
 Exit codes: 0 success; 1 a solve failed (the optimum, or with ``--strict`` any
 Pareto point or re-solve); 2 a usage or study error (the message names the file,
-the key, the value and what is allowed); 130 interrupted (Ctrl-C); 143 and 129 stopped by
-SIGTERM and SIGHUP, which are handled as Ctrl-C is (128 + the signal's number).
+the key, the value and what is allowed); 3 the results store cannot be used
+(damaged, or of another pressopt version: ``--fresh`` sets it aside); 4 another
+pressopt process uses the output folder (``--wait`` waits for it); 130 interrupted
+(Ctrl-C); 143 and 129 stopped by SIGTERM and SIGHUP, which are handled as Ctrl-C is
+(128 + the signal's number).
+
+The output folder holds one consistent set of result files with a ``manifest.json``
+naming them (:mod:`pressopt.folder`); a failed run (exit 1) keeps the last complete
+set and writes its own into ``failed/``.
 """
 
 from __future__ import annotations
@@ -37,14 +44,17 @@ from typing import Any
 
 import numpy as np
 
-from .errors import PressoptError, StudyError
-from .store import Record, ResultStore
+from .errors import FolderBusy, PressoptError, StoreError, StudyError
+from .folder import KNOWN_OUTPUTS, FolderLock, OutputSet, read_manifest, recover
+from .store import Record, ResultStore, set_aside
 from .study import METRIC_UNITS, Study, load_study
 from .units import UNITS, to_si
 
 __all__ = ["main", "COMMANDS", "Runner"]
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_STORE = 3  # the results store cannot be used (damaged, another version): --fresh
+EXIT_BUSY = 4  # another pressopt process holds the output folder: --wait
 #: metrics of the summary table, in order
 SUMMARY_METRICS = ("stroke", "delta_a", "delta_v", "p_loss", "objective", "peak_torque",
                    "peak_bearing_force", "input_work", "efficiency", "time_ratio")
@@ -560,29 +570,44 @@ class Results:
 class Runner:
     """One study's steps, each task stored as it finishes."""
 
-    def __init__(self, study: Study, output: Path, *, resume: bool = False, workers: int = 1,
-                 scheduler: str | None = None, quiet: bool = False, compute: bool = True):
+    def __init__(self, study: Study, output: Path, *, resume: bool = False, fresh: bool = False,
+                 wait: bool = False, workers: int = 1, scheduler: str | None = None,
+                 quiet: bool = False, compute: bool = True):
         self.study, self.output = study, output
         self.out = Out(quiet)
         self.resume = resume
         self.compute = compute
-        self.executor = Executor(workers, scheduler)
-        self.store = ResultStore(output, study.hash, study.name, study.text)
-        self.problem = study.problem()
         self.results = Results()
         self.reused = 0
         self.computed = 0
         self._records: dict[str, Record] = {}  # records stored by this run
-        if compute and self.executor.parallel:
-            self.executor.start(self.text, self.path)  # workers warm up meanwhile
-        if resume and not self.store.keys():
-            others = self.store.conn.execute(
-                "SELECT COUNT(*) FROM studies WHERE name = ? AND study_hash != ?",
-                (study.name, study.hash)).fetchone()[0]
-            if others:
-                self.out.warn(f"--resume: {self.store.path} holds results of another version "
-                              f"of study {study.name!r} (the file changed): nothing to reuse, "
-                              "everything is computed again")
+        self.store: ResultStore | None = None
+        self.lock: FolderLock | None = None
+        self.executor = Executor(workers, scheduler)  # a wrong address fails before any file
+        try:
+            # one command per folder, from before the store opens until close()
+            self.lock = FolderLock(output, wait=wait, on_wait=self.out.info)
+            if recover(output) is not None:  # a command killed while it moved its files
+                self.out.info(f"{output}: finished moving the results of an interrupted "
+                              "command into place")
+            if fresh:
+                old = set_aside(output)
+                if old is not None:
+                    self.out.info(f"--fresh: the earlier results store is set aside as {old}")
+            # a damaged record is computed again; `report` computes nothing: it says so
+            self.store = ResultStore(output, study.hash, study.name, study.text,
+                                     warn=self.out.warn if compute else None)
+            self.problem = study.problem()
+            if compute and self.executor.parallel:
+                self.executor.start(self.text, self.path)  # workers warm up meanwhile
+            if resume and not self.store.keys():
+                if self.store.other_versions(study.name):
+                    self.out.warn(f"--resume: {self.store.path} holds results of another "
+                                  f"version of study {study.name!r} (the file changed): "
+                                  "nothing to reuse, everything is computed again")
+        except BaseException:
+            self.close()
+            raise
 
     @property
     def text(self) -> str:
@@ -594,7 +619,10 @@ class Runner:
 
     def close(self) -> None:
         self.executor.close()
-        self.store.close()
+        if self.store is not None:
+            self.store.close()
+        if self.lock is not None:
+            self.lock.release()
 
     # ----- task plumbing -------------------------------------------------------------------
     def _cached(self, key: str) -> Record | None:
@@ -604,6 +632,11 @@ class Runner:
             rec = self.store.get(key)
             if rec is not None:
                 self.reused += 1
+            elif not self.compute and key in self.store.damaged:
+                study = self.study.path or "STUDY.toml"
+                raise StoreError(f"{self.store.path}: the record {key!r} is damaged "
+                                 f"({self.store.damaged[key]}); `pressopt run {study} "
+                                 f"--resume -o {self.output}` computes it again")
             return rec
         return None
 
@@ -634,7 +667,7 @@ class Runner:
 
     def _known(self, key: str) -> bool:
         return key in self._records or ((self.resume or not self.compute)
-                                        and key in self.store)
+                                        and self.store.get(key) is not None)
 
     def many(self, specs: list[dict], desc: str, spare: Iterable[dict] = (),
              spare_when: Callable[[Record], bool] | None = None) -> dict[str, Record]:
@@ -1053,19 +1086,17 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
     cols: list[str] = []
     for r in rows:
         cols += [c for c in r if c not in cols]
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with tmp.open("w", newline="") as fh:
+    with path.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)
         w.writeheader()
         for r in rows:
             w.writerow({c: ("" if r.get(c) is None else r.get(c)) for c in cols})
-    tmp.replace(path)
 
 
-def write_outputs(runner: Runner) -> list[Path]:
-    """results.json and the CSV files (designs, front, sensitivity) in the output folder."""
+def write_outputs(runner: Runner, out: Path) -> list[Path]:
+    """results.json and the CSV files (designs, front, sensitivity) in the folder ``out``
+    (the set being written aside: :class:`pressopt.folder.OutputSet`)."""
     R, problem, study = runner.results, runner.problem, runner.study
-    out = runner.output
     out.mkdir(parents=True, exist_ok=True)
     written = []
     designs = [_design_row("baseline", problem, R.baseline)]
@@ -1133,9 +1164,7 @@ def write_outputs(runner: Runner) -> list[Path]:
         "reference": paper_figures(runner),
         "failures": R.failures,
     }
-    tmp = out / "results.json.tmp"
-    tmp.write_text(json.dumps(_plain(doc), indent=1, allow_nan=False))
-    tmp.replace(out / "results.json")
+    (out / "results.json").write_text(json.dumps(_plain(doc), indent=1, allow_nan=False))
     written.insert(0, out / "results.json")
     return written
 
@@ -1176,8 +1205,8 @@ def _elasticity_table(el: dict | None) -> dict | None:
     return {label: {e.metric: dict(e.elasticity) for e in recs} for label, recs in el.items()}
 
 
-def write_report(runner: Runner) -> Path | None:
-    """The HTML report, if this pressopt has :mod:`pressopt.report`."""
+def write_report(runner: Runner, out: Path) -> Path | None:
+    """The HTML report in the folder ``out``, if this pressopt has :mod:`pressopt.report`."""
     try:
         from . import report
     except ImportError:
@@ -1199,7 +1228,7 @@ def write_report(runner: Runner) -> Path | None:
         study_text=runner.study.text, problem=runner.problem, baseline_x=base_x,
         optimum=R.optimum.payload if R.optimum is not None else None, front=front,
         sensitivity=R.sensitivity, elasticities=_elasticity_table(R.elasticities),
-        screening=R.screening, paper_figures=paper_figures(runner), output_dir=runner.output,
+        screening=R.screening, paper_figures=paper_figures(runner), output_dir=out,
     )
     import dataclasses
     import inspect
@@ -1212,7 +1241,7 @@ def write_report(runner: Runner) -> Path | None:
     extra = {"parameters": R.parameters, "validation": report_validation(runner),
              "explore": R.explore}
     ctx = Ctx(**{k: v for k, v in {**ctx_args, **extra}.items() if k in known})
-    path = runner.output / "report.html"
+    path = out / "report.html"
     report.write_report(path, ctx)
     return path
 
@@ -1304,7 +1333,7 @@ def summary_table(runner: Runner) -> str:
 
 
 # ----- commands ----------------------------------------------------------------------------------
-def _common(p: argparse.ArgumentParser, sweeps: bool = True) -> None:
+def _common(p: argparse.ArgumentParser, sweeps: bool = True, fresh: bool = True) -> None:
     p.add_argument("study", metavar="STUDY.toml", help="the study file (schema: "
                    "studies/README.md)")
     p.add_argument("-o", "--output", metavar="DIR",
@@ -1312,9 +1341,18 @@ def _common(p: argparse.ArgumentParser, sweeps: bool = True) -> None:
                         "reports/<study name>)")
     p.add_argument("-q", "--quiet", action="store_true",
                    help="no progress bars or messages, only the summary and errors")
-    p.add_argument("--resume", action="store_true",
-                   help="reuse the finished tasks in DIR/results.sqlite (same study file) "
-                        "and compute only the missing ones")
+    again = p.add_mutually_exclusive_group()
+    again.add_argument("--resume", action="store_true",
+                       help="reuse the finished tasks in DIR/results.sqlite (same study "
+                            "file) and compute only the missing ones (and damaged ones)")
+    if fresh:
+        again.add_argument("--fresh", action="store_true",
+                           help="set DIR/results.sqlite aside (as results.sqlite.old) and "
+                                "start a new store: for a damaged store or one of another "
+                                "pressopt version")
+    p.add_argument("--wait", action="store_true",
+                   help="if another pressopt process uses DIR, wait for it to end (without "
+                        "--wait: say which process it is and exit 4)")
     p.add_argument("--strict", action="store_true",
                    help="exit 1 if any solve failed (Pareto points, re-solves), not only "
                         "the optimum")
@@ -1347,13 +1385,18 @@ def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
     checked, failure = _validation_first(study, Out(args.quiet)) if validation else (None, None)
     out = study.output_dir(args.output)
     runner = Runner(study, out, resume=getattr(args, "resume", False),
+                    fresh=getattr(args, "fresh", False), wait=args.wait,
                     workers=getattr(args, "workers", 1),
                     scheduler=getattr(args, "scheduler", None), quiet=args.quiet,
                     compute=compute)
-    runner.results.validation = checked
-    if failure is not None:
-        runner.results.failures.append(failure)
-    check_parameters(study, runner.problem)
+    try:
+        runner.results.validation = checked
+        if failure is not None:
+            runner.results.failures.append(failure)
+        check_parameters(study, runner.problem)
+    except BaseException:
+        runner.close()
+        raise
     return runner
 
 
@@ -1388,23 +1431,43 @@ def _validation_first(study: Study, out: Out) -> tuple[dict | None, str | None]:
         return {"error": msg}, f"validation: {msg}"
 
 
-def _finish(runner: Runner, args, report: bool = True) -> int:
-    files = write_outputs(runner)
-    report_failed = False
-    if report:
-        try:
-            path = write_report(runner)
-        except Exception as exc:  # noqa: BLE001 - the results are written; say what failed
-            runner.out.warn(f"the HTML report failed ({type(exc).__name__}: {exc}); the JSON "
-                            f"and CSV results are in {runner.output}")
-            runner.results.failures.append(f"report: {type(exc).__name__}: {exc}")
-            report_failed, path = True, None
-        if path is not None:
-            files.insert(0, path)
+def _finish(runner: Runner, args, report: bool = True, need_front: bool = False) -> int:
+    """Write the command's result set (aside, then into place together: a run that
+    failed leaves the last complete set and puts its own in ``failed/``), print the
+    summary, and return the exit code."""
+    R = runner.results
+    outputs = OutputSet(runner.output)
+    try:
+        written: list[Path] = []
+        report_failed = False
+        if report:
+            try:
+                path = write_report(runner, outputs.dir)
+            except Exception as exc:  # noqa: BLE001 - the results are written; say what failed
+                runner.out.warn(f"the HTML report failed ({type(exc).__name__}: {exc}); the "
+                                "JSON and CSV results are written")
+                R.failures.append(f"report: {type(exc).__name__}: {exc}")
+                report_failed, path = True, None
+            if path is not None:
+                written.append(path)
+        written += write_outputs(runner, outputs.dir)
+        failed = (R.optimum is not None and not R.optimum.success) or report_failed
+        if args.strict and R.failures:
+            failed = True
+        if need_front and (R.front is None or not np.any(R.front.success)):
+            failed = True
+        code = EXIT_FAILED if failed else EXIT_OK
+        study = runner.study
+        done = outputs.commit(
+            complete=not failed, pressopt=_version(), command=f"pressopt {args.command}",
+            study={"name": study.name, "file": str(study.path) if study.path else None,
+                   "hash": study.hash}, exit=code, failures=list(R.failures))
+    except BaseException:
+        outputs.discard()
+        raise
     runner.out.result(summary_table(runner))
     runner.out.result("")
     runner.out.result(constraint_table(runner))
-    R = runner.results
     if R.front is not None:
         f = R.front
         ok = int(np.sum(f.success))
@@ -1431,11 +1494,28 @@ def _finish(runner: Runner, args, report: bool = True) -> int:
         runner.out.warn(f"failed: {fl}")
     runner.out.result(f"tasks: {runner.computed} computed, {runner.reused} reused from "
                       f"{runner.store.path}")
-    runner.out.result("wrote " + ", ".join(str(p) for p in files))
-    failed = (R.optimum is not None and not R.optimum.success) or report_failed
-    if args.strict and R.failures:
-        failed = True
-    return EXIT_FAILED if failed else EXIT_OK
+    names = [p.name for p in written]
+    runner.out.result("wrote " + ", ".join(str(done.folder / n) for n in names))
+    if done.removed:
+        runner.out.result(f"removed {', '.join(done.removed)} of the earlier results in "
+                          f"{done.folder} (not written by this command; `pressopt run "
+                          f"{study.path or 'STUDY.toml'} --resume -o {runner.output}` writes "
+                          "them again from the store)")
+    if failed:
+        runner.out.warn(f"the run failed: its results are in {done.folder}{os.sep} "
+                        f"({', '.join(names)}); {_kept(runner.output)}")
+    return code
+
+
+def _kept(folder: Path) -> str:
+    """What a failed run left in place in ``folder``."""
+    m = read_manifest(folder)
+    if m is not None and m.get("complete"):
+        return (f"{folder} keeps the last complete results (`{m.get('command', 'pressopt')}`, "
+                f"finished {m.get('finished', '?')})")
+    if any((folder / n).exists() for n in KNOWN_OUTPUTS):
+        return f"{folder} keeps its earlier results"
+    return f"{folder} holds no complete results yet"
 
 
 def cmd_check(args) -> int:
@@ -1510,11 +1590,7 @@ def cmd_pareto(args) -> int:
         runner.baseline()
         runner.optimum()
         runner.pareto()
-        code = _finish(runner, args, report=False)
-        f = runner.results.front
-        if f is None or not np.any(f.success):
-            return EXIT_FAILED
-        return code
+        return _finish(runner, args, report=False, need_front=True)
     finally:
         runner.close()
 
@@ -1549,7 +1625,7 @@ def cmd_report(args) -> int:
     """The report and result files from the store only (nothing is computed)."""
     runner = _runner(args, compute=False, validation=True)
     try:
-        if runner.store.get("baseline") is None:
+        if "baseline" not in runner.store:
             raise StudyError(f"{runner.store.path}: no results of this study file (sha256 "
                              f"{runner.study.hash[:12]}); run `pressopt run {args.study}` "
                              "first")
@@ -1673,7 +1749,7 @@ COMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int], str]] =
     "sensitivity": (_common, cmd_sensitivity,
                     "optimum, then constraint and parameter sensitivities, elasticities, "
                     "screening"),
-    "report": (lambda p: _common(p, sweeps=False), cmd_report,
+    "report": (lambda p: _common(p, sweeps=False, fresh=False), cmd_report,
                "write the report and result files from stored results (computes nothing)"),
     "explore": (_add_explore, cmd_explore,
                 "the whole study, then the price curves of its limits (constraint explorer)"),
@@ -1686,8 +1762,12 @@ EPILOG = """\
 exit codes:
   0    success
   1    a solve failed (the optimum; with --strict also any Pareto point or re-solve),
-       or the HTML report failed (the JSON and CSV results are still written)
+       or the HTML report failed: this run's files are in DIR/failed/, and DIR keeps
+       the last complete results
   2    usage or study error (the message names the file, key, value and what is allowed)
+  3    the results store cannot be used: damaged, not a store, or of another pressopt
+       version (rerun with --fresh to set it aside, or use another -o folder)
+  4    another pressopt process uses the output folder (the message names it; --wait)
   130  interrupted (finished tasks are kept: rerun with --resume)
   143  stopped by SIGTERM (129: SIGHUP), as by Ctrl-C
 
@@ -1780,6 +1860,12 @@ def _main(args) -> int:
     except StudyError as exc:
         print(f"pressopt: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except StoreError as exc:
+        print(f"pressopt: error: {exc}", file=sys.stderr)
+        return EXIT_STORE
+    except FolderBusy as exc:
+        print(f"pressopt: error: {exc}", file=sys.stderr)
+        return EXIT_BUSY
     except PressoptError as exc:
         print(f"pressopt: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

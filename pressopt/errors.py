@@ -46,3 +46,12 @@ def shown(value) -> str:
     if isinstance(value, numbers.Number):
         return f"{float(np.real(value)):.6g}"
     return repr(value)
+
+
+class StoreError(PressoptError):
+    """The results store of an output folder cannot be used: damaged, not a store, or
+    written by another version of pressopt (the message says what to do)."""
+
+
+class FolderBusy(PressoptError):
+    """Another pressopt process holds the output folder (its lock file)."""

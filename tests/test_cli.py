@@ -67,6 +67,7 @@ def test_help_reads_well(capsys):
     for name in COMMANDS:
         assert name in out
     assert "exit codes:" in out and "130" in out and "pressopt run studies/paper.toml" in out
+    assert "  3    the results store cannot be used" in out and "  4    another pressopt" in out
     helps = {}
     for name in COMMANDS:
         with pytest.raises(SystemExit) as e:
@@ -76,6 +77,9 @@ def test_help_reads_well(capsys):
         assert "STUDY.toml" in text
     assert "--workers" in (main_help := helps["run"]) and "--resume" in main_help
     assert "--scheduler" in main_help and "--output" in main_help and "--quiet" in main_help
+    assert "--fresh" in main_help and "--fresh" not in helps["report"].split("exit codes:")[0]
+    for name, text in helps.items():  # every command with an output folder can wait for it
+        assert ("[--wait]" in text) == (name not in ("check", "validate")), name
 
 
 @pytest.mark.parametrize("argv", [[], ["frobnicate"], ["run"], ["run", "x.toml", "--bogus"],
@@ -128,9 +132,79 @@ def test_failed_solve_exits_1(tmp_path, capsys):
     code = main(["optimize", str(study), "-q", "-o", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert code == 1, err
-    doc = json.loads((tmp_path / "out" / "results.json").read_text())
+    doc = json.loads((tmp_path / "out" / "failed" / "results.json").read_text())
     assert doc["optimum"]["status"] == "MAX_ITER" and not doc["optimum"]["success"]
     assert "Traceback" not in err
+    assert "holds no complete results yet" in err
+    assert not (tmp_path / "out" / "results.json").exists()
+
+
+def _result_files(folder):
+    """The result files of a folder and their bytes (not the store, not the lock)."""
+    return {p.name: p.read_bytes() for p in Path(folder).iterdir() if p.is_file()
+            and not p.name.startswith(("results.sqlite", ".pressopt"))}
+
+
+def _assert_manifest_names_the_set(folder, complete=True):
+    import hashlib
+
+    m = json.loads((Path(folder) / "manifest.json").read_text())
+    files = set(_result_files(folder)) - {"manifest.json"}
+    assert set(m["files"]) == files and m["complete"] is complete
+    for name, entry in m["files"].items():
+        data = (Path(folder) / name).read_bytes()
+        assert entry["sha256"] == hashlib.sha256(data).hexdigest() and entry["bytes"] == len(data)
+    return m
+
+
+def test_a_failed_run_keeps_the_last_complete_results(tmp_path, capsys):
+    """Issue item 1: a failed run (max_iter = 1, exit 1) replaced results.json and
+    designs.csv of the last good run. It keeps the complete set as it is, writes its own
+    into failed/ and says where; the next complete set ends the failed one."""
+    good = write(tmp_path)
+    bad = write(tmp_path, TINY + "[solver]\nmax_iter = 1\n", "bad.toml")
+    out = tmp_path / "out"
+    assert main(["evaluate", str(good), "--set", "l=240 mm", "-q", "-o", str(out)]) == 0
+    before = _result_files(out)
+    assert set(before) == {"results.json", "designs.csv", "manifest.json"}
+    _assert_manifest_names_the_set(out)
+    capsys.readouterr()
+    assert main(["optimize", str(bad), "-q", "-o", str(out)]) == 1
+    stdout, err = capsys.readouterr()
+    assert _result_files(out) == before  # byte for byte
+    failed = out / "failed"
+    doc = json.loads((failed / "results.json").read_text())
+    assert doc["optimum"]["status"] == "MAX_ITER"
+    m = _assert_manifest_names_the_set(failed, complete=False)
+    assert m["command"] == "pressopt optimize" and m["exit"] == 1
+    assert f"the run failed: its results are in {failed}{os.sep} (results.json, designs.csv)" \
+        in err and f"{out} keeps the last complete results (`pressopt evaluate`" in err
+    assert f"wrote {failed / 'results.json'}, {failed / 'designs.csv'}" in stdout
+    assert main(["evaluate", str(good), "-q", "-o", str(out)]) == 0
+    assert not failed.exists()
+    assert _assert_manifest_names_the_set(out)["command"] == "pressopt evaluate"
+
+
+def test_a_command_replaces_the_whole_set(tmp_path, capsys):
+    """Issue item 1: `pressopt evaluate` into a folder of a full run replaced results.json
+    and designs.csv under the old report, front.csv and sensitivity.csv. The folder
+    holds one set: the earlier files it does not write are removed, and it says so."""
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("report.html", "results.json", "designs.csv", "front.csv", "sensitivity.csv"):
+        (out / name).write_text("of an earlier run")  # as pressopt wrote before manifests
+    (out / "notes.txt").write_text("the user's own")
+    study = write(tmp_path)
+    assert main(["evaluate", str(study), "-q", "-o", str(out)]) == 0
+    stdout = capsys.readouterr().out
+    assert set(_result_files(out)) == {"results.json", "designs.csv", "manifest.json",
+                                        "notes.txt"}
+    assert "of an earlier run" not in (out / "results.json").read_text()
+    assert f"removed front.csv, report.html, sensitivity.csv of the earlier results in {out}" \
+        in stdout and f"pressopt run {study} --resume -o {out}" in stdout
+    m = json.loads((out / "manifest.json").read_text())
+    assert set(m["files"]) == {"results.json", "designs.csv"}
+    assert not [p for p in out.iterdir() if p.name.startswith(".pressopt-")]  # no leftovers
 
 
 def test_report_without_results_exits_2(tmp_path, capsys):
@@ -231,6 +305,28 @@ def test_workers_give_the_serial_results(full_run, tmp_path):
     assert r.returncode == 0, r.stderr
     np.testing.assert_allclose(front_numbers(tmp_path / "par"), front_numbers(out),
                                rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_a_failed_run_leaves_the_full_report_alone(full_run, tmp_path, capsys):
+    """Issue item 1, with a whole run: a failed `pressopt run` (max_iter = 1) left the
+    earlier front.csv and sensitivity.csv beside its own report. The folder keeps the
+    complete set byte for byte; the failed run's report is failed/report.html."""
+    import shutil
+
+    d, study, out, _ = full_run
+    folder = tmp_path / "copy"
+    shutil.copytree(out, folder)
+    before = _result_files(folder)
+    assert {"report.html", "front.csv", "sensitivity.csv", "manifest.json"} <= set(before)
+    _assert_manifest_names_the_set(folder)
+    bad = write(tmp_path, TINY + "[solver]\nmax_iter = 1\n", "bad.toml")
+    assert main(["run", str(bad), "-q", "-o", str(folder)]) == 1
+    err = capsys.readouterr().err
+    assert _result_files(folder) == before
+    assert (folder / "failed" / "report.html").exists()
+    assert f"its results are in {folder / 'failed'}{os.sep} (report.html, " in err
+    assert "keeps the last complete results (`pressopt " in err  # run, or report (earlier test)
 
 
 def _wait_for_tasks(store: Path, prefix: str, n: int, proc, log: Path | None = None,
@@ -475,3 +571,129 @@ def test_constraint_table_names_violations(tmp_path, capsys):
     out = capsys.readouterr().out
     line = next(row for row in out.splitlines() if row.startswith("rod_ratio_min"))
     assert ">= 3.5000" in line and "4.0000 ok" in line and "3.2000 VIOLATED" in line
+
+
+# ----- a damaged or foreign results store (issue item 7, 8) --------------------------------
+def _one_error_line(err: str) -> str:
+    assert err.count("\n") == 1 and err.startswith("pressopt: error: "), err
+    assert "Traceback" not in err
+    return err
+
+
+def test_a_damaged_store_is_one_line_with_its_own_exit_code(tmp_path, capsys):
+    """Issue item 7: garbage in the middle of results.sqlite raised sqlite3.DatabaseError
+    (exit 1, "a solve failed"). Every command says in one line which file is damaged and
+    what to do, with exit 3; --fresh sets the store aside and starts again."""
+    study, folder = str(write(tmp_path)), tmp_path / "o"
+    assert main(["evaluate", study, "-q", "-o", str(folder)]) == 0
+    store = folder / "results.sqlite"
+    size = store.stat().st_size
+    with open(store, "r+b") as fh:  # pages 2 to the one before the last
+        fh.seek(4096)
+        fh.write(np.random.default_rng(3).bytes(size - 2 * 4096))
+    capsys.readouterr()
+    for argv in (["evaluate", study, "--resume"], ["optimize", study], ["report", study]):
+        assert main([*argv, "-q", "-o", str(folder)]) == 3, argv
+        err = _one_error_line(capsys.readouterr().err)
+        assert f"{store}: the results store is damaged" in err
+        assert "--fresh" in err and "another -o folder" in err
+    assert main(["evaluate", study, "-q", "--fresh", "-o", str(folder)]) == 0
+    assert (folder / "results.sqlite.old").exists()
+    assert main(["evaluate", study, "-q", "--resume", "-o", str(folder)]) == 0
+    assert "tasks: 0 computed, 1 reused" in capsys.readouterr().out
+
+
+def test_an_old_pickle_store_is_refused(tmp_path, capsys):
+    """Issue item 8: a store of schema 1 held pickles; it is not opened: exit 3, --fresh."""
+    folder = tmp_path / "o"
+    folder.mkdir()
+    with sqlite3.connect(folder / "results.sqlite") as c:
+        c.execute("CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
+        c.execute("CREATE TABLE tasks (study_hash TEXT, key TEXT, payload BLOB)")
+        c.execute("INSERT INTO meta VALUES ('schema', '1')")
+    study = str(write(tmp_path))
+    assert main(["evaluate", study, "-q", "--resume", "-o", str(folder)]) == 3
+    err = _one_error_line(capsys.readouterr().err)
+    assert "earlier pressopt" in err and "pickles" in err and "--fresh" in err
+    with pytest.raises(SystemExit) as e:  # a usage error: exit 2
+        main(["evaluate", study, "-q", "--fresh", "--resume", "-o", str(folder)])
+    assert e.value.code == 2 and "not allowed with argument" in capsys.readouterr().err
+    assert main(["evaluate", study, "-q", "--fresh", "-o", str(folder)]) == 0
+
+
+def test_an_edited_record_is_computed_again(tmp_path, capsys):
+    """Issue item 8: an objective edited to 0.001 in the store was reused and reported as
+    a change of -100 %. The record fails its checksum: a warning, and it is computed
+    again; `report`, which computes nothing, says how to recompute it (exit 3)."""
+    study, folder = str(write(tmp_path)), tmp_path / "o"
+    assert main(["evaluate", study, "-q", "-o", str(folder)]) == 0
+    with sqlite3.connect(folder / "results.sqlite") as c:
+        (metrics,) = c.execute("SELECT metrics FROM tasks WHERE key = 'baseline'").fetchone()
+        edited = json.loads(metrics) | {"objective": 0.001}
+        c.execute("UPDATE tasks SET metrics = ? WHERE key = 'baseline'", (json.dumps(edited),))
+    capsys.readouterr()
+    assert main(["report", study, "-q", "-o", str(folder)]) == 3
+    err = _one_error_line(capsys.readouterr().err)
+    assert "the record 'baseline' is damaged" in err and "checksum" in err
+    assert f"pressopt run {study} --resume -o {folder}" in err
+    assert main(["evaluate", study, "-q", "--resume", "-o", str(folder)]) == 0
+    out, err = capsys.readouterr()
+    assert "warning: " in err and "the record 'baseline' is damaged" in err
+    assert "tasks: 1 computed, 0 reused" in out
+    row = read_csv(folder / "designs.csv")[0]
+    assert float(row["objective [1]"]) == pytest.approx(2.0)  # not the edited 0.001
+
+
+# ----- one command per output folder (issue item 2) ------------------------------------------
+def test_a_folder_in_use_is_named_and_left_alone(tmp_path, capsys):
+    """Issue item 2: two runs on one output folder both computed everything. The second
+    says which process holds the folder and exits 4, before it opens the store."""
+    from pressopt.folder import FolderLock
+
+    out = tmp_path / "out"
+    with FolderLock(out):
+        assert main(["evaluate", str(write(tmp_path)), "-q", "-o", str(out)]) == 4
+    err = _one_error_line(capsys.readouterr().err)
+    assert f"{out}: in use by process {os.getpid()} (`" in err and "--wait" in err
+    assert not (out / "results.sqlite").exists() and not (out / "results.json").exists()
+
+
+def test_wait_runs_once_the_folder_is_free(tmp_path, capsys):
+    import threading
+
+    from pressopt.folder import FolderLock
+
+    out = tmp_path / "out"
+    held = FolderLock(out)
+    timer = threading.Timer(0.5, held.release)
+    timer.start()
+    try:
+        assert main(["evaluate", str(write(tmp_path)), "--wait", "-o", str(out)]) == 0
+    finally:
+        timer.cancel()
+        held.release()
+    assert f"waiting for process {os.getpid()}" in capsys.readouterr().err
+    assert (out / "results.json").exists()
+
+
+@pytest.mark.slow
+def test_a_second_run_on_a_busy_folder_exits_4(tmp_path):
+    """Two `pressopt` processes on one folder: the second names the first and exits 4 at
+    once, having computed and written nothing."""
+    study = write(tmp_path, TINY.replace("points = 3", "points = 36"))  # a long sweep
+    out = tmp_path / "out"
+    first = subprocess.Popen([sys.executable, "-m", "pressopt", "pareto", str(study), "-q",
+                              "-o", str(out)], stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_for_tasks(out / "results.sqlite", "baseline", 1, first)
+        second = pressopt("run", study, "-q", "-o", out)
+        running = first.poll() is None
+    finally:
+        first.kill()
+        first.wait()
+    assert running, "the first run ended before the second started"
+    assert second.returncode == 4, second.stderr
+    assert f"in use by process {first.pid} (`pressopt pareto {study} -q -o {out}`" \
+        in second.stderr and second.stderr.count("\n") == 1
+    assert "tasks:" not in second.stdout and not (out / "report.html").exists()
