@@ -132,6 +132,8 @@ PAYLOAD_TYPES = frozenset({
     "pressopt.pareto:ParetoFront", "pressopt.pareto:_Point",  # _Point: an anchor's solve
     "pressopt.sensitivity:ParameterSensitivity", "pressopt.sensitivity:Elasticity",
     "pressopt.sensitivity:MorrisIndex", "pressopt.sensitivity:ConstraintSensitivity",
+    "pressopt.explore:PriceCurve", "pressopt.explore:CurvePoint", "pressopt.explore:Limit",
+    "pressopt.explore:ActiveSetChange", "pressopt.explore:Boundary",
 })
 _NUMERIC = "biufc"  # numpy dtype kinds a payload may hold: bool, int, uint, float, complex
 _NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
