@@ -48,6 +48,9 @@ VARIABLE_UNITS = {"r": "mm", "l": "mm", "e": "mm", "omega": "rpm", "phi": "deg"}
 OBJECTIVES = ("delta_a", "delta_v", "p_loss")
 N_CYCLE = 360  # crank-angle grid of cycle signals
 N_WINDOW = 61  # grid of the working window
+#: the signals ``signal(press, theta)`` of the peak constraints (:meth:`DesignProblem.peak`)
+PEAK_SIGNALS = {"torque_max": lambda p, t: p.response(t).torque,
+                "bearing_force_max": lambda p, t: p.response(t).main_bearing_load}
 #: constraints written in the crank–slider's closed form (r, l, e)
 CRANK_SLIDER_ONLY = ("rod_ratio_min", "assembly_margin_min")
 
@@ -611,30 +614,39 @@ class DesignProblem:
         for spec in self.constraints:
             g = np.real(np.asarray(self.constraint_function(spec)(p)))
             if spec.kind in ("torque_max", "bearing_force_max"):
-                out[spec.kind] = self._refined_cycle_max(p, spec.kind, g)
+                out[spec.kind] = self.peak(p, PEAK_SIGNALS[spec.kind], values=g)[0]
             elif spec.kind == "pressure_angle_max" and self.is_signal(spec):
                 out[spec.kind] = max(float(np.real(p.max_pressure_angle)), float(np.max(g)))
             else:
                 out[spec.kind] = np.max(g, axis=-1) if self.is_signal(spec) else g
         return out
 
-    def _refined_cycle_max(self, p: Press, kind: str, g: Array) -> float:
-        """Continuous maximum of the torque or bearing load near the best grid point."""
+    def peak(self, p: PressModel, signal: Callable[[PressModel, Array], Array],
+             values: Array | None = None) -> tuple[float, float]:
+        """Continuous maximum of ``signal(p, theta)`` over the cycle, and its angle [rad].
+
+        The best point of the response grid (dense where the dies work), refined by
+        Brent's method between its neighbours: the peak that the torque and bearing
+        constraints take, and every reported peak (:meth:`metrics`, the report). A
+        minimum is the peak of ``-signal``; ``values`` is the signal on that grid, when
+        known.
+        """
         from scipy.optimize import minimize_scalar
 
         grid = self._response_grid()
+        g = np.real(np.asarray(signal(p, grid) if values is None else values))
         i = int(np.argmax(g))
         lo = grid[i - 1] if i > 0 else grid[-1] - TWO_PI
         hi = grid[i + 1] if i + 1 < grid.size else grid[0] + TWO_PI
 
         def neg(th):
-            resp = p.response(np.array([th]))
-            val = resp.torque if kind == "torque_max" else resp.main_bearing_load
-            return -float(np.real(val[0]))
+            return -float(np.real(np.asarray(signal(p, np.array([th])))[0]))
 
         res = minimize_scalar(neg, bounds=(lo, hi), method="bounded",
                               options={"xatol": 1e-10})
-        return max(-res.fun, float(g[i]))
+        if -res.fun > g[i]:
+            return float(-res.fun), float(res.x) % TWO_PI
+        return float(g[i]), float(grid[i])
 
     def violation(self, x) -> float:
         """Largest violation of any constraint, relative to its bound's scale [1]."""
@@ -798,22 +810,35 @@ class DesignProblem:
         p = self.press(x)
         th = self._cycle_grid()
         kin = p.kinematics(th)
-        resp = p.response(th)
         E = p.energy()
         obj = self.objective_values(x)
-        a = np.real(kin.a)
+        a, v = np.real(kin.a), np.real(kin.v)
+        grid = self._response_grid()  # every peak refined as the constraints refine theirs
+        k = p.kinematics(grid)
+        resp = p.response(grid)
+
+        def peak(signal, values, sign=1.0):
+            return sign * self.peak(p, lambda q, t: sign * np.real(signal(q, t)),
+                                    sign * np.real(values))[0]
+
+        def motion(name):
+            return lambda q, t: getattr(q.kinematics(t), name)
+
+        a_ptp = peak(motion("a"), k.a) - peak(motion("a"), k.a, -1.0)
+        v_ptp = peak(motion("v"), k.v) - peak(motion("v"), k.v, -1.0)
         out = {
             **obj,
             "objective": self.objective(x),
             "stroke": float(np.real(p.stroke)),
             "time_ratio": float(np.real(p.time_ratio)),
             "max_pressure_angle": float(np.real(p.max_pressure_angle)),
-            "a_peak_to_peak": float(a.max() - a.min()),
-            "K_a": float((a.max() - a.min()) / np.mean(np.abs(a))),
-            "K_v_cycle": float((kin.v.max() - kin.v.min()) / np.mean(np.abs(kin.v))),
-            "peak_jerk": float(np.max(np.abs(kin.j))),
-            "peak_torque": float(np.max(resp.torque)),
-            "peak_bearing_force": float(np.max(resp.main_bearing_load)),
+            "a_peak_to_peak": a_ptp,
+            "K_a": a_ptp / float(np.mean(np.abs(a))),
+            "K_v_cycle": v_ptp / float(np.mean(np.abs(v))),
+            "peak_jerk": max(peak(motion("j"), k.j), -peak(motion("j"), k.j, -1.0)),
+            "peak_torque": peak(PEAK_SIGNALS["torque_max"], resp.torque),
+            "peak_bearing_force": peak(PEAK_SIGNALS["bearing_force_max"],
+                                       resp.main_bearing_load),
             "input_work": float(E.input_work),
             "motor_work": float(E.motor_work),
             "process_work": float(E.process_work),

@@ -59,6 +59,29 @@ def complex_step(f, x, h: float = 1e-30):
     return np.imag(f(x + 1j * h)) / h
 
 
+def brute_max(fun, fine: float = 1e-6, coarse: float = 1e-4, keep: int = 4) -> float:
+    """Largest value of a cycle signal ``fun(theta)`` by brute force, to ``fine`` [rad].
+
+    Every ``coarse`` rad over the cycle, then every ``fine`` rad within ``coarse`` of each
+    of the ``keep`` best local maxima of that grid (a peak narrower than ``coarse`` could
+    hide from it: 1e-4 rad is 0.006 deg, far below the width of any process-load peak).
+    """
+    t = np.arange(0.0, 2 * np.pi, coarse)
+    y = np.real(fun(t))
+    loc = np.flatnonzero((y >= np.roll(y, 1)) & (y >= np.roll(y, -1)))
+    best = float(np.max(y))
+    for i in loc[np.argsort(y[loc])[-keep:]]:
+        best = max(best, float(np.max(np.real(fun(np.arange(t[i] - coarse, t[i] + coarse,
+                                                           fine))))))
+    return best
+
+
+def assert_peak(reported, brute, what=""):
+    """A reported peak is the continuous extreme: never below the brute-force search of
+    :func:`brute_max`, and above it by no more than that search's step can hide."""
+    assert -1e-12 <= (reported - brute) / abs(brute) <= 1e-8, (what, reported, brute)
+
+
 def fd(f, x, scale, h=1e-6):
     """Central differences of ``f`` at ``x``, the step ``h`` times each variable's ``scale``."""
     cols = []

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import TINY
+from helpers import TINY, assert_peak, brute_max
 
 from pressopt.cli import COMMANDS, main
 
@@ -208,6 +208,28 @@ def test_reduced_study_end_to_end(full_run):
     assert {"baseline", "optimum", "pareto/anchors", "sensitivity/elasticities",
             "sensitivity/parameter/masses.slide"} <= keys
     assert {f"pareto/eps/{i}" for i in range(N_POINTS)} <= keys
+
+
+@pytest.mark.slow
+def test_written_peaks_are_the_refined_extremes(full_run):
+    """results.json and designs.csv give the continuous peak torque and bearing force (a
+    1e-6 rad brute-force search), not the maxima of a 1 deg grid (0.5-1.4 % low)."""
+    from pressopt.study import load_study
+
+    _, study, out, _ = full_run
+    doc = json.loads((out / "results.json").read_text())
+    rows = {r["design"]: r for r in read_csv(out / "designs.csv")}
+    problem = load_study(study).problem()
+    for name in ("baseline", "optimum"):
+        p = problem.press(np.array(doc[name]["x"]))
+        metrics = doc[name]["metrics"]
+        for key, col, fun, k in (
+                ("peak_torque", "peak_torque [N*m]", lambda t, p=p: p.response(t).torque, 1.0),
+                ("peak_bearing_force", "peak_bearing_force [kN]",
+                 lambda t, p=p: p.response(t).main_bearing_load, 1e-3)):
+            brute = brute_max(fun)
+            assert_peak(metrics[key]["si"], brute, (name, key))
+            assert_peak(float(rows[name][col]), brute * k, (name, col))
 
 
 @pytest.mark.slow

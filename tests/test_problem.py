@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from helpers import ALL, RPM, base, fd
+from helpers import ALL, RPM, assert_peak, base, brute_max, fd
 
 from pressopt.errors import StudyError
 from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
@@ -56,6 +56,36 @@ def test_constraint_values_have_physical_meaning():
     fine = np.max(p.base.response(np.linspace(0, 2 * np.pi, 72001)).torque)
     assert v["torque_max"] == pytest.approx(fine, rel=1e-4)
     assert v["torque_max"] > np.max(p.base.response(p._cycle_grid()).torque)
+
+
+@pytest.mark.parametrize("factor", [(1.0,) * 5, (1.01, 0.98, 1.1, 1.0, 1.05)],
+                         ids=["base", "moved"])
+def test_every_reported_peak_is_the_refined_extreme(factor):
+    """metrics() (the report's tables, designs.csv, front.csv, results.json) takes each
+    maximum and minimum where the constraints take theirs: refined, not on the 1 deg grid
+    (the peak torque and bearing force read 0.5-1.4 % low there)."""
+    p = problem()
+    x = SPACE.vector(p.base) * np.array(factor)
+    m, q = p.metrics(x), p.press(x)
+    cv = p.constraint_values(x)
+    assert m["peak_torque"] == cv["torque_max"] and m["peak_bearing_force"] == cv[
+        "bearing_force_max"]
+
+    def both(name):  # max and min of a motion signal by brute force
+        return (brute_max(lambda t: getattr(q.kinematics(t), name)),
+                -brute_max(lambda t: -getattr(q.kinematics(t), name)))
+
+    assert_peak(m["peak_torque"], brute_max(lambda t: q.response(t).torque), "torque")
+    assert_peak(m["peak_bearing_force"], brute_max(lambda t: q.response(t).main_bearing_load),
+                "bearing")
+    (a_hi, a_lo), (v_hi, v_lo), (j_hi, j_lo) = both("a"), both("v"), both("j")
+    assert_peak(m["a_peak_to_peak"], a_hi - a_lo, "a peak-to-peak")
+    assert_peak(m["delta_a"], max(a_hi, -a_lo), "max |a|")
+    assert_peak(m["peak_jerk"], max(j_hi, -j_lo), "max |j|")
+    th = p._cycle_grid()
+    kin = q.kinematics(th)
+    assert_peak(m["K_a"] * np.mean(np.abs(kin.a)), a_hi - a_lo, "K_a")
+    assert_peak(m["K_v_cycle"] * np.mean(np.abs(kin.v)), v_hi - v_lo, "K_v over the cycle")
 
 
 def test_feed_window_counts_the_phase_spread():

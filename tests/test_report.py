@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 from browser import DevTools, chromium, console_errors, needs_chromium, open_report
-from helpers import plotly_specs
+from helpers import assert_peak, brute_max, plotly_specs
 
 from pressopt.dynamics import Friction, Masses
 from pressopt.loads import BlankingLoad, DrawingLoad
@@ -238,6 +238,38 @@ def test_sensitivity_and_paper_tables(page):
                     r"</td><td class=\"num\">(100\.\d+)</td><td>mm</td><td>no</td>", paper)
     assert row, "the paper's 96 mm stroke must be shown as not reproduced"
     assert "units slip" in paper
+
+
+def test_reported_peaks_are_refined_not_sampled(page, context):
+    """The tables' peaks are the continuous ones (a 1e-6 rad brute-force search), and the
+    source-figures table gives the numbers of the design tables for the same design."""
+    from pressopt.report.html import num
+    from pressopt.report.paper import PAPER_DESIGNS
+
+    _, text = page
+    prob = context.problem
+    p = prob.press(context.baseline_x)
+    design = text[text.index('<section id="design">'):text.index('<section id="motion">')]
+    for label, fun, k in (("peak crank torque", lambda t: p.response(t).torque, 1.0),
+                          ("peak main-bearing force",
+                           lambda t: p.response(t).main_bearing_load, 1e-3)):
+        cell = re.search(rf"<td>{label}</td><td>[^<]*</td><td class=\"num\">([^<]+)</td>",
+                         design).group(1)
+        assert cell == num(brute_max(fun) * k), label
+    rows = {r["quantity"]: r for r in paper_figures(prob)}
+    for name, d in PAPER_DESIGNS.items():
+        q = prob.base.with_(**d)
+        bearing = brute_max(lambda t, q=q: q.response(t).main_bearing_load) * 1e-3
+        assert_peak(rows[f"max main-bearing reaction, {name} (Table 2)"]["computed"], bearing)
+        rod = max(brute_max(lambda t, q=q, k=k: -q.response(t).stations[k].rod_force)
+                  for k in range(len(q.stations))) * 1e-3
+        key = f"peak rod compression, {name} (section 4)"
+        assert_peak(rows[key]["computed"], rod, key)
+        # the same numbers as the design tables: the problem's metrics of that design
+        sub = prob.with_(base=q, normalisation=prob.normalisation)
+        m = sub.metrics(sub.space.vector(q))
+        assert rows[f"velocity non-uniformity K_v, {name} (Table 2)"]["computed"] == m["delta_v"]
+        assert rows[f"acceleration irregularity K_a, {name} (section 3)"]["computed"] == m["K_a"]
 
 
 def test_absent_parts_leave_their_sections_out(context, tmp_path):

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from pressopt.metrics import WORKING_WINDOW, working_window_grid
+from pressopt.metrics import WORKING_WINDOW
 
 __all__ = ["PAPER_DESIGNS", "paper_figures"]
 
@@ -32,25 +32,23 @@ ASSUMED = ("depends on masses, friction and process loads that the paper does no
            "computed with this study's assumptions, so agreement is not expected")
 
 
-def _measures(press, window) -> dict[str, float]:
-    th = np.linspace(0.0, 2 * np.pi, 7201)[:-1]
-    kin = press.kinematics(th)
-    a = np.real(kin.a)
-    v = np.real(press.kinematics(working_window_grid(window)).v)
-    resp = press.response(th)
-    E = press.energy()
-    rod = min(float(np.min(np.real(s.rod_force))) for s in resp.stations)
+def _measures(problem, press) -> dict[str, float]:
+    """The figures of ``press`` as the report's tables give them: the problem's metrics
+    (every peak refined as the constraints refine theirs) and the peak rod compression."""
+    q = problem.with_(base=press, normalisation=dict(problem.normalisation))
+    m = q.metrics(q.space.vector(press))
+    rod = max(q.peak(press, lambda p, t, k=k: -p.response(t).stations[k].rod_force)[0]
+              for k in range(len(press.stations)))
     return {
-        "stroke": float(np.real(press.stroke)) * 1e3,
-        "a_max": float(np.max(np.abs(a))),
-        "K_a": float((a.max() - a.min()) / np.mean(np.abs(a))),
-        "K_v": float((v.max() - v.min()) / np.mean(np.abs(v))),
-        "K_v_cycle": float((np.real(kin.v).max() - np.real(kin.v).min())
-                           / np.mean(np.abs(np.real(kin.v)))),
-        "bearing": float(np.max(np.real(resp.main_bearing_load))) * 1e-3,
-        "rod_compression": max(-rod, 0.0) * 1e-3,
-        "energy": float(np.real(E.input_work)),
-        "efficiency": float(np.real(E.efficiency)),
+        "stroke": m["stroke"] * 1e3,
+        "a_max": m["delta_a"],
+        "K_a": m["K_a"],
+        "K_v": m["delta_v"],
+        "K_v_cycle": m["K_v_cycle"],
+        "bearing": m["peak_bearing_force"] * 1e-3,
+        "rod_compression": max(rod, 0.0) * 1e-3,
+        "energy": m["input_work"],
+        "efficiency": m["efficiency"],
     }
 
 
@@ -71,7 +69,7 @@ def paper_figures(problem, baseline_x=None, optimum_x=None) -> list[dict[str, An
     """
     base = problem.base
     window = getattr(problem, "window", WORKING_WINDOW)
-    m = {k: _measures(base.with_(**d), window) for k, d in PAPER_DESIGNS.items()}
+    m = {k: _measures(problem, base.with_(**d)) for k, d in PAPER_DESIGNS.items()}
     i, o = m["initial"], m["optimised"]
     win = f"{math.degrees(window[0]):.0f}-{math.degrees(window[1]):.0f} deg"
     rows: list[dict[str, Any]] = []
