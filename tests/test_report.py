@@ -127,11 +127,24 @@ def _without_plotly_js(text):
     return text[:start] + text[end:]
 
 
+def _decoded(v):
+    """JSON with plotly's base64 typed arrays (``{"dtype": "f4", "bdata": ...}``) as lists."""
+    if isinstance(v, list):
+        return [_decoded(x) for x in v]
+    if isinstance(v, dict):
+        if "bdata" in v and "dtype" in v:
+            a = np.frombuffer(base64.b64decode(v["bdata"]), dtype="<" + v["dtype"])
+            return a.reshape([int(n) for n in str(v["shape"]).split(",")]).tolist() \
+                if "shape" in v else a.tolist()
+        return {k: _decoded(x) for k, x in v.items()}
+    return v
+
+
 def _blob(text):
     m = re.search(rf'<script type="application/json" id="{FRONT_BLOB_ID}">(.*?)</script>',
                   text, re.S)
     assert m, "the front's JSON blob is missing"
-    return json.loads(m.group(1))
+    return _decoded(json.loads(m.group(1)))
 
 
 # ----- structure ------------------------------------------------------------------------
@@ -146,11 +159,11 @@ def test_report_has_every_section_and_is_one_file(page):
 
 
 def test_plotly_is_embedded_once_and_nothing_is_fetched(page):
-    import plotly.offline
+    from pressopt.report.html import plotly_js
 
     _, text = page
-    js = plotly.offline.get_plotlyjs()
-    assert text.count(js[:200]) == 1
+    js = plotly_js()
+    assert text.count(js[:200]) == 1 and js in text
     assert text.count('<script id="plotly-js">') == 1
     rest = _without_plotly_js(text)
     assert "plotly.js v" not in rest  # no second copy
@@ -159,6 +172,62 @@ def test_plotly_is_embedded_once_and_nothing_is_fetched(page):
     assert not re.search(r"@import|url\(\s*['\"]?(?:https?:)?//|@font-face", rest, re.I)
     assert "mathjax" not in rest.lower()
     assert not re.search(r"<(?:link|iframe|img|object|embed)\b", rest, re.I)
+
+
+def test_report_embeds_a_small_plotly_with_every_trace_type_it_draws(page):
+    """The bundle of static/ (scatter, bar, heatmap, scatter3d, parcoords: 1.9 of the full
+    4.8 MB), curves as float32 typed arrays, the template once: the paper study's report
+    went from 7.0 MB to about 3 MB."""
+    import fnmatch
+    import tomllib
+    from pathlib import Path
+
+    import plotly.offline
+
+    from pressopt.report.html import BUNDLED_TRACES, PLOTLY_BUNDLE, plotly_js
+
+    _, text = page
+    js = plotly_js()
+    assert js == PLOTLY_BUNDLE.read_text(encoding="utf-8")
+    major = plotly.offline.get_plotlyjs_version().split(".")[0]
+    assert re.search(rf"\* plotly\.js \(pressopt bundle[^)]*\) v{major}\.\d+\.\d+", js[:300])
+    assert len(js) < 0.45 * len(plotly.offline.get_plotlyjs())
+    root = Path(__file__).resolve().parents[1]
+    entry = (root / "tools" / "plotly-bundle" / "entry.js").read_text()
+    built = {"scatter", *re.findall(r"require\('plotly\.js/lib/(\w+)'\)", entry)} - {"core"}
+    assert built == set(BUNDLED_TRACES)
+    specs = plotly_specs(text)
+    drawn = {t.get("type", "scatter") for _, data, _ in specs for t in data}
+    assert drawn <= set(BUNDLED_TRACES), drawn - set(BUNDLED_TRACES)
+    # the wheel carries the bundle, its licence and its README
+    pyproject = tomllib.loads((root / "pyproject.toml").read_text())
+    patterns = pyproject["tool"]["setuptools"]["package-data"]["pressopt.report"]
+    shipped = {f.name for f in PLOTLY_BUNDLE.parent.iterdir()}
+    assert {PLOTLY_BUNDLE.name, "README.md", "LICENSE-plotly.js.txt"} <= shipped
+    for name in shipped:
+        assert any(fnmatch.fnmatch(f"static/{name}", p) for p in patterns), name
+    # the data: float32 curves, no template in the figures (written once in the head)
+    rest = _without_plotly_js(text)
+    assert '"dtype":"f8"' not in rest and '"dtype":"f4"' in rest
+    assert all("template" not in layout for _, _, layout in specs)
+    assert rest.count("var PRESSOPT_TEMPLATE=") == 1
+    assert len(rest.encode()) < 1.2e6, len(rest.encode())  # 0.94 MB (1.8 MB with f8, templates)
+    assert len(text.encode()) < 3.5e6, len(text.encode())  # 2.8 MB (6.6 MB)
+
+
+def test_another_major_plotly_js_gets_its_own_full_bundle(monkeypatch):
+    """Figures written for another major version of plotly.js embed the plotly package's
+    own bundle: the small one could lack attributes of that version."""
+    import plotly.offline
+
+    from pressopt.report import html
+
+    monkeypatch.setattr(plotly.offline, "get_plotlyjs_version", lambda: "99.0.0")
+    html.plotly_js.cache_clear()
+    try:
+        assert html.plotly_js() == plotly.offline.get_plotlyjs()
+    finally:
+        html.plotly_js.cache_clear()
 
 
 def test_figures_have_units_on_every_axis(page):

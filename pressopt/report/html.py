@@ -1,19 +1,29 @@
 """One self-contained HTML page per study: tables, plotly figures, the front explorer.
 
-The page works offline: plotly.js is embedded once in the head, every figure is a
-``<div>`` with a ``Plotly.newPlot`` call, and nothing is fetched (no CDN, no web
-fonts, no MathJax). The Pareto front's points carry their precomputed curves in a
-JSON blob (``<script type="application/json" id="pressopt-front-data">``); a click
-on a point swaps them into the detail figures with ``Plotly.react`` and fills the
-tables of its design and its active constraints, all in the browser.
+The page works offline: plotly.js is embedded once in the head (the bundle of
+``static/`` with only the trace types the report draws, :data:`BUNDLED_TRACES`),
+every figure is a ``<div>`` with a ``Plotly.newPlot`` call, and nothing is fetched
+(no CDN, no web fonts, no MathJax). The Pareto front's points carry their
+precomputed curves in a JSON blob (``<script type="application/json"
+id="pressopt-front-data">``); a click on a point swaps them into the detail figures
+with ``Plotly.react`` and fills the tables of its design and its active
+constraints, all in the browser.
+
+Curves travel as base64 float32 arrays (``{"dtype": "f4", "bdata": ...}``, which
+plotly.js reads since 2.28): seven significant digits, for display only (every
+number in a table is computed in double precision). The figures' common template
+is written once.
 """
 
 from __future__ import annotations
 
+import base64
 import datetime as _dt
+import functools
 import html as _html
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +40,10 @@ Array = npt.NDArray[np.float64]
 __all__ = ["ReportContext", "write_report", "render"]
 
 FRONT_BLOB_ID = "pressopt-front-data"
+STATIC = Path(__file__).with_name("static")
+#: the plotly.js bundle of the report and the trace types it has (static/README.md)
+PLOTLY_BUNDLE = STATIC / "plotly-pressopt.min.js"
+BUNDLED_TRACES = ("scatter", "bar", "heatmap", "scatter3d", "parcoords")
 PLOTLY_CONFIG = {"displaylogo": False, "responsive": True,
                  "toImageButtonOptions": {"format": "png", "scale": 2}}
 SELECTED_STYLE = {"color": F.SELECTED_COLOR, "dash": "solid", "width": 2.5}
@@ -180,11 +194,46 @@ def _json_for_script(obj: Any) -> str:
             .replace("</", "<\\/").replace("<!--", "<\\!--"))
 
 
+@functools.cache
+def plotly_js() -> str:
+    """The plotly.js the page embeds: the report's bundle (:data:`PLOTLY_BUNDLE`) when it is
+    of the major version the installed plotly package writes figures for, else the full
+    bundle that package ships."""
+    import plotly.offline
+
+    ours = PLOTLY_BUNDLE.read_text(encoding="utf-8") if PLOTLY_BUNDLE.is_file() else ""
+    m = re.search(r"plotly\.js \([^)]*\) v(\d+)\.", ours[:400])
+    if m and m.group(1) == plotly.offline.get_plotlyjs_version().split(".")[0]:
+        return ours
+    return plotly.offline.get_plotlyjs()
+
+
+def _f4(a: Array) -> dict[str, str]:
+    """A float array as plotly.js's base64 typed array, float32 (for display only)."""
+    return {"dtype": "f4",
+            "bdata": base64.b64encode(np.asarray(a, dtype="<f4").tobytes()).decode("ascii")}
+
+
+def _display_arrays(obj: Any) -> Any:
+    """``obj`` (a figure's JSON) with its float64 typed arrays as float32 ones."""
+    if isinstance(obj, dict):
+        if obj.get("dtype") == "f8" and isinstance(obj.get("bdata"), str):
+            a = np.frombuffer(base64.b64decode(obj["bdata"]), dtype="<f8")
+            return {**obj, **_f4(a)}
+        return {k: _display_arrays(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_display_arrays(v) for v in obj]
+    return obj
+
+
 def _clean(v: Any, sig: int = 6) -> Any:
-    """JSON-ready copy: arrays to lists rounded to ``sig`` significant digits, NaN to None."""
+    """JSON-ready copy: numbers rounded to ``sig`` significant digits, NaN to None, float
+    arrays of more than 8 numbers to base64 float32 (:func:`_f4`)."""
     if isinstance(v, Mapping):
         return {str(k): _clean(x, sig) for k, x in v.items()}
     if isinstance(v, np.ndarray):
+        if v.ndim == 1 and v.size > 8 and v.dtype.kind == "f" and np.all(np.isfinite(v)):
+            return _f4(v)
         return [_clean(x, sig) for x in v.tolist()]
     if isinstance(v, list | tuple):
         return [_clean(x, sig) for x in v]
@@ -199,31 +248,49 @@ def _clean(v: Any, sig: int = 6) -> Any:
 
 
 class _Figures:
-    """Collects the page's figures, each a div with its ``Plotly.newPlot`` call."""
+    """Collects the page's figures, each a div with its ``Plotly.newPlot`` call.
+
+    The template of the first figure is written once (:meth:`template_script`); a figure
+    with that template leaves it out and takes it from there (``pressoptLayout``).
+    """
 
     def __init__(self) -> None:
         self.ids: list[str] = []
+        self.template: str | None = None
 
     def __call__(self, fig, fig_id: str, caption: str | None = None) -> str:
         if fig_id in self.ids:
             raise ValueError(f"duplicate figure id {fig_id!r}")
         self.ids.append(fig_id)
         height = fig.layout.height or 450
-        spec = _json_for_script(json.loads(fig.to_json()))
+        d = _display_arrays(json.loads(fig.to_json()))
+        template = d.get("layout", {}).get("template")
+        if template is not None:
+            text = json.dumps(template, sort_keys=True, separators=(",", ":"))
+            if self.template is None:
+                self.template = text
+            if text == self.template:
+                del d["layout"]["template"]
+        spec = _json_for_script(d)
         cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
         return (
             f'<figure class="plot"><div id="{fig_id}" class="plotly-graph-div pressopt-figure" '
             f'style="height:{int(height)}px;width:100%"></div>{cap}</figure>\n'
             f"<script>(function(){{var s={spec};"
-            f"Plotly.newPlot({json.dumps(fig_id)},s.data,s.layout,"
+            f"Plotly.newPlot({json.dumps(fig_id)},s.data,pressoptLayout(s.layout),"
             f"{json.dumps(PLOTLY_CONFIG)});}})();</script>\n")
+
+    def template_script(self) -> str:
+        """The shared template and ``pressoptLayout`` (a fresh copy of it per figure)."""
+        t = "null" if self.template is None else self.template.replace("</", "<\\/")
+        return ("<script>var PRESSOPT_TEMPLATE=" + t + ";function pressoptLayout(l){"
+                "if(PRESSOPT_TEMPLATE&&!('template' in l)){"
+                "l.template=JSON.parse(JSON.stringify(PRESSOPT_TEMPLATE));}return l;}</script>")
 
 
 # ----- the page ----------------------------------------------------------------------
 def render(ctx: ReportContext) -> str:
     """The report page as a string (see :func:`write_report`)."""
-    import plotly.offline
-
     page = _Page(ctx)
     with F.report_template():
         body = page.body()
@@ -238,7 +305,8 @@ def render(ctx: ReportContext) -> str:
 <meta name="pressopt-study-hash" content="{esc(ctx.study_hash)}">
 <title>pressopt report: {esc(ctx.study_name)}</title>
 <style>{CSS}</style>
-<script id="plotly-js">{plotly.offline.get_plotlyjs()}</script>
+<script id="plotly-js">{plotly_js()}</script>
+{page.fig.template_script()}
 </head>
 <body data-figures="{len(page.fig.ids)}">
 <header>
@@ -537,7 +605,7 @@ class _Page:
             p["constraints"] = [r for r in F.constraint_rows(self.prob, x) if r["active"]
                                 or r["violated"]]
             c = F.design_curves(self.prob, x, *F.STEP["front"])
-            p["curves"] = {k: v for k, v in c.items() if k != "stations"}
+            p["curves"] = {k: v for k, v in c.items() if k not in ("stations", "process")}
         except Exception as exc:  # noqa: BLE001  (a failed point is reported, not dropped)
             p["error"] = f"{type(exc).__name__}: {exc}"
         return p
@@ -627,8 +695,7 @@ class _Page:
             "objectives": [{"name": k, "label": F.METRICS.get(k, (k,))[0],
                             "unit": F.objective_axis(k)[1]} for k in obj],
             "units": {"angle": "deg", "s": "mm", "v": "m/s", "a": "m/s^2", "j": "m/s^3",
-                      "torque": "N*m", "bearing": "kN", "rod": "kN", "guide": "kN",
-                      "process": "kN"},
+                      "torque": "N*m", "bearing": "kN", "rod": "kN", "guide": "kN"},
             "points": points, "knee": knee, "chosen": chosen, "initial": initial,
             "front_figures": front_figs,
             "detail_figures": ["fig-detail-motion", "fig-detail-torque", "fig-detail-forces"],
@@ -945,7 +1012,18 @@ FRONT_JS = r"""
   "use strict";
   var node = document.getElementById("pressopt-front-data");
   if (!node) { return; }
-  var blob = JSON.parse(node.textContent);
+  function decode(v) {  // base64 float32 arrays (the curves) to Float32Array
+    if (Array.isArray(v)) { return v.map(decode); }
+    if (v === null || typeof v !== "object") { return v; }
+    if (v.dtype === "f4" && typeof v.bdata === "string") {
+      var b = atob(v.bdata), u = new Uint8Array(b.length);
+      for (var i = 0; i < b.length; i++) { u[i] = b.charCodeAt(i); }
+      return new Float32Array(u.buffer);
+    }
+    Object.keys(v).forEach(function (k) { v[k] = decode(v[k]); });
+    return v;
+  }
+  var blob = decode(JSON.parse(node.textContent));
   function pick(curves, key) {
     var parts = key.split(":");
     var v = curves[parts[0]];
