@@ -403,6 +403,27 @@ def png_colours(data: bytes) -> int:
     return len(colours)
 
 
+NAV_PROBLEMS = """(() => {
+  const lis = Array.from(document.querySelectorAll('nav li'));
+  const box = lis.map(li => li.getBoundingClientRect());
+  const nav = document.querySelector('nav ol').getBoundingClientRect();
+  const bad = [];
+  const hit = (a, b) => a.left < b.right - 0.5 && b.left < a.right - 0.5
+    && a.top < b.bottom - 0.5 && b.top < a.bottom - 0.5;
+  lis.forEach((li, i) => {
+    const s = getComputedStyle(li);
+    // a list marker outside the item's box runs into the item before it
+    if (s.listStyleType !== 'none' && s.listStylePosition !== 'inside') bad.push('marker ' + i);
+    const a = li.querySelector('a').getBoundingClientRect();
+    if (a.left < box[i].left - 0.5 || a.right > box[i].right + 0.5) bad.push('link ' + i);
+    if (box[i].left < nav.left - 0.5 || box[i].right > nav.right + 0.5) bad.push('nav ' + i);
+    for (let j = i + 1; j < lis.length; j++) if (hit(box[i], box[j])) bad.push(i + '/' + j);
+  });
+  return {n: lis.length, bad: bad,
+          numbers: lis.map(li => getComputedStyle(li, '::before').content)};
+})()"""
+
+
 CLICK_TARGET = """(() => {
   const gd = document.getElementById('fig-front-2d');
   gd.scrollIntoView({block: 'center'});
@@ -492,6 +513,14 @@ def test_report_in_headless_chromium(page):
         dt.js("window.scrollTo(0, 0)")
         shot = base64.b64decode(dt.send("Page.captureScreenshot", {"format": "png"})["data"])
         assert png_colours(shot) > 32
+        # the table of contents: numbered links that never overlap, wide and narrow
+        for width in (1280, 800):
+            dt.send("Emulation.setDeviceMetricsOverride", {"width": width, "height": 900,
+                                                           "deviceScaleFactor": 1,
+                                                           "mobile": False})
+            nav = dt.js(NAV_PROBLEMS)
+            assert nav["n"] == len(SECTIONS) and not nav["bad"], (width, nav)
+            assert all("counter" in c for c in nav["numbers"]), nav  # numbered in the box
         time.sleep(0.2)
         dt.send("Runtime.evaluate", {"expression": "1"})  # collect the last events
     finally:

@@ -983,8 +983,10 @@ h1 { font-size: 24px; margin: 8px 0; }
 h2 { font-size: 20px; border-bottom: 2px solid var(--accent); padding-bottom: 4px; }
 h3 { font-size: 16px; margin: 18px 0 6px; }
 .meta { color: var(--muted); margin: 2px 0; font-size: 13px; }
-nav ol { display: flex; flex-wrap: wrap; gap: 4px 18px; padding: 8px 0 8px 20px; margin: 8px 0;
-  font-size: 14px; }
+nav ol { display: flex; flex-wrap: wrap; gap: 4px 18px; padding: 8px 0; margin: 8px 0;
+  font-size: 14px; list-style: none; counter-reset: toc; }
+nav li { counter-increment: toc; }
+nav li::before { content: counter(toc) ". "; color: var(--muted); }
 nav a { color: var(--accent); text-decoration: none; }
 section { background: white; border: 1px solid var(--line); border-radius: 6px;
   padding: 4px 20px 16px; margin: 16px 0; }
