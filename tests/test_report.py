@@ -241,19 +241,27 @@ def test_figures_have_units_on_every_axis(page):
             "fig-elasticity-1", "fig-screening"} <= set(ids)
     unit = re.compile(r"\[[^\]]+\]")
     for fid, data, layout in specs:
-        used = set()
+        used, names = set(), set()
         for t in data:
             if t.get("type") == "parcoords":
                 assert all(unit.search(d["label"]) for d in t["dimensions"]), fid
             elif t.get("type") == "scatter3d":
                 used |= {("scene", a) for a in ("xaxis", "yaxis", "zaxis")}
             else:
-                used |= {("", "xaxis" + t.get("xaxis", "x")[1:]),
-                         ("", "yaxis" + t.get("yaxis", "y")[1:])}
+                axes = {"x": "xaxis" + t.get("xaxis", "x")[1:],
+                        "y": "yaxis" + t.get("yaxis", "y")[1:]}
+                used |= {("", a) for a in axes.values()}
+                # an axis whose ticks are names (designs, quantities) is a category axis
+                names |= {a for k, a in axes.items() if t.get("type") in ("bar", "heatmap")
+                          and isinstance(t.get(k), list) and all(isinstance(v, str)
+                                                                 for v in t[k])}
         for scene, axis in used:
             ax = (layout[scene] if scene else layout).get(axis, {})
             title = ax.get("title", {}).get("text") or ""
-            assert unit.search(title), f"{fid} {scene}{axis} has no unit: {title!r}"
+            if axis in names:  # no quantity: no made-up unit such as "design [1]"
+                assert "[1]" not in title, f"{fid} {axis} is a category axis: {title!r}"
+            else:
+                assert unit.search(title), f"{fid} {scene}{axis} has no unit: {title!r}"
 
 
 def test_tables_give_units_and_convert_from_si(page):

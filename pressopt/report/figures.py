@@ -4,7 +4,8 @@ Everything this module returns is in the report's units: mm, rpm, deg, kN, N·m,
 J, m/s, m/s^2 and m/s^3 (MODEL.md: SI inside, these units only at the edges).
 :func:`design_curves` evaluates one design on a crank-angle grid; the figure
 builders take those curves (plain dicts of arrays) and return
-:class:`plotly.graph_objects.Figure` objects whose every axis names its unit.
+:class:`plotly.graph_objects.Figure` objects whose every axis names its quantity
+and unit (a category axis, such as the designs of a bar chart, has neither).
 
 Traces of the front's detail figures carry ``meta = "sel:<curve>"`` (for
 example ``"sel:rod:1"``, station 1's rod force): the page's script swaps their
@@ -520,9 +521,10 @@ def energy_figure(metrics: Sequence[tuple[str, Mapping[str, float], dict]],
                              hovertemplate="efficiency %{y:.4f}<extra>" + label + "</extra>"),
                       row=1, col=2)
     fig.update_yaxes(title_text="energy per cycle [J]", row=1, col=1)
-    fig.update_yaxes(title_text="process work / input work [1]", range=[0, 1.1], row=1, col=2)
+    fig.update_yaxes(title_text="efficiency η = process / input work [1]", range=[0, 1.1],
+                     row=1, col=2)
     fig.update_xaxes(title_text="quantity [J per cycle]", row=1, col=1)
-    fig.update_xaxes(title_text="design [1]", row=1, col=2)
+    # the designs' names are the ticks: a category axis, no quantity, no unit
     fig.update_layout(barmode="group")
     return _layout(fig, height)
 
