@@ -277,6 +277,19 @@ def test_tables_give_units_and_convert_from_si(page):
             assert "[" in th, th
 
 
+def test_convergence_lists_times_and_counts_apart(page):
+    """The solver's counts (QP solves, fallbacks) are not listed under time [s]."""
+    from pressopt.scp.solver import TIMING_COUNTS
+
+    _, text = page
+    sec = text[text.index('<section id="convergence">'):text.index('<section id="pareto">')]
+    times = re.search(r"<td>time \[s\]</td><td>([^<]*)</td>", sec).group(1)
+    counts = re.search(r"<td>counts</td><td>([^<]*)</td>", sec).group(1)
+    assert "total" in times and "model" in times
+    for key in TIMING_COUNTS:
+        assert key not in times and re.search(rf"{key} \d+(,|$)", counts), key
+
+
 def test_front_blob_parses_and_holds_each_points_curves(page, context):
     _, text = page
     blob = _blob(text)

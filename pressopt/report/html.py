@@ -543,8 +543,15 @@ class _Page:
             rows.append(["KKT stationarity / feasibility / complementarity [1]",
                          " / ".join(num(field(kkt, k)) for k in
                                     ("stationarity", "feasibility", "complementarity"))])
-        if timing:
-            rows.append(["time [s]", ", ".join(f"{k} {num(v, 3)}" for k, v in timing.items())])
+        from pressopt.scp.solver import TIMING_COUNTS
+
+        times = {k: v for k, v in timing.items() if k not in TIMING_COUNTS}
+        counts = {k: v for k, v in timing.items() if k in TIMING_COUNTS}
+        if times:
+            rows.append(["time [s]", ", ".join(f"{k} {num(v, 3)}" for k, v in times.items())])
+        if counts:
+            rows.append(["counts", ", ".join(f"{k} {num(int(round(float(v))))}"
+                                             for k, v in counts.items())])
         return self.section("convergence", "Solver convergence", self.fig(f, "fig-convergence")
                             + table(["", "value"], rows, "kv"))
 

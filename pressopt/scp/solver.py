@@ -143,6 +143,10 @@ class Multipliers:
     peaks: list[PeakMultipliers]
 
 
+#: the entries of ``SCPResult.timing`` that count (the others are times [s])
+TIMING_COUNTS = ("qp_solves", "fallbacks")
+
+
 @dataclass(frozen=True)
 class SCPResult:
     """Result of :func:`solve` (scipy's field names; ``success`` is a property).
