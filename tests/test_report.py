@@ -277,6 +277,25 @@ def test_tables_give_units_and_convert_from_si(page):
             assert "[" in th, th
 
 
+def test_round_off_is_not_plotted(context):
+    """A value within round-off of a bound is the bound, and zero among larger values is
+    zero: the parallel coordinates' e axis ran from 1.0155e-13 mm (the solver's e = 0)."""
+    from pressopt.report import figures as F
+
+    prob = context.problem
+    x = context.baseline_x.copy()
+    x[1] = prob.space.free[1].upper * (1 - 1e-15)  # l at its upper bound, up to round-off
+    assert F.design_values(prob, x)["l"] == 250.0
+    free = [("r", "crank radius r", "mm"), ("e", "eccentricity e", "mm")]
+    points = [{"ok": True, "kind": "front", "design": {"r": 49.5 + 0.01 * i, "e": e},
+               "objectives": {"delta_a": 35.0 + i, "delta_v": 0.2, "p_loss": 60.0 + i}}
+              for i, e in enumerate((12.0, 1.0155e-13, 0.0, 12.0, 3.0))]
+    fig = F.parallel_figure(points, free)
+    dims = {d.label: np.asarray(d.values) for d in fig.data[0].dimensions}
+    np.testing.assert_array_equal(dims["e [mm]"], [12.0, 0.0, 0.0, 12.0, 3.0])
+    np.testing.assert_array_equal(dims["r [mm]"], [49.5, 49.51, 49.52, 49.53, 49.54])
+
+
 def test_convergence_lists_times_and_counts_apart(page):
     """The solver's counts (QP solves, fallbacks) are not listed under time [s]."""
     from pressopt.scp.solver import TIMING_COUNTS

@@ -61,6 +61,7 @@ __all__ = [
 #: (a blanking load acts over a few degrees before BDC)
 STEP = {"figure": (1.0, 0.1), "front": (2.0, 0.5)}
 ACTIVE_TOL = 1e-4  # relative slack below which a constraint or bound counts as active
+SNAP = 1e-9  # relative size below which a value is zero (or its bound) up to round-off
 
 BASE_STYLE = {"color": "#7f7f7f", "dash": "dash", "width": 2}
 OPT_STYLE = {"color": "#1f5fa8", "dash": "solid", "width": 2.5}
@@ -147,10 +148,20 @@ def _real(x) -> float:
 
 # ----- numbers of one design ------------------------------------------------------
 def design_values(problem, x) -> dict[str, float]:
-    """Every design variable of ``press(x)`` (free and fixed) in its display unit."""
+    """Every design variable of ``press(x)`` (free and fixed) in its display unit.
+
+    A value within round-off of a bound (1e-9 of the variable's scale) is that bound:
+    the solver's 1e-13 mm above an eccentricity bound of 0 is 0 on every axis and table.
+    """
     p = problem.press(np.asarray(x, dtype=float))
-    return {v.name: from_si(_real(getattr(p, v.name)), variable_label(v.name, p)[1])
-            for v in problem.space.variables}
+    out = {}
+    for v in problem.space.variables:
+        val = _real(getattr(p, v.name))
+        for b in (v.lower, v.upper):
+            if abs(val - b) <= SNAP * v.ref:
+                val = b
+        out[v.name] = from_si(val, variable_label(v.name, p)[1])
+    return out
 
 
 def station_names(press) -> list[str]:
@@ -701,6 +712,8 @@ def parallel_figure(points, variables, objectives=OBJECTIVES, height: int = 440)
 
     def dim(label, values):
         v = np.array([np.nan if x is None else float(f"{x:.6g}") for x in values])
+        # zero up to round-off among larger values: zero, not a 1e-13 tick at the axis end
+        v[np.abs(v) <= SNAP * np.nanmax(np.abs(v), initial=0.0)] = 0.0
         d = {"label": label, "values": v, "tickformat": ".5~g"}
         lo, hi = np.nanmin(v), np.nanmax(v)
         if hi - lo <= 1e-6 * max(abs(hi), abs(lo), 1e-12):  # one value: a readable axis
