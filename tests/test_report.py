@@ -381,6 +381,64 @@ def test_reported_peaks_are_refined_not_sampled(page, context):
         assert rows[f"acceleration irregularity K_a, {name} (section 3)"]["computed"] == m["K_a"]
 
 
+def _lead(text):
+    sec = text[text.index('<section id="summary">'):text.index('<section id="design">')]
+    lead = re.search(r'<p class="lead">(.*?)</p>', sec, re.S)
+    assert lead and sec.index(lead.group(0)) < sec.index("<ul>"), "the summary's first line"
+    return re.sub(r"<[^>]+>", "", lead.group(1)), sec
+
+
+def test_summary_first_says_what_the_design_achieves(page, context):
+    """The first line in a designer's words: the objectives and peaks against the baseline;
+    the solver's status and KKT residuals below it."""
+    from pressopt.report.html import num
+
+    _, text = page
+    lead, sec = _lead(text)
+    m0, m1 = (context.problem.metrics(x) for x in (context.baseline_x, context.optimum.x))
+    assert lead.startswith("The optimised design lowers the peak slide acceleration by ")
+    assert f"({num(m0['delta_a'])} to {num(m1['delta_a'])} m/s²)" in lead
+    assert f"({num(m0['p_loss'])} to {num(m1['p_loss'])} J)" in lead
+    assert "keeps to every limit" in lead and "peak crank torque" in lead
+    assert "KKT" not in lead and "objective f" not in lead
+    assert "Solver: status <b>CONVERGED</b> (success)" in sec
+
+
+def test_an_infeasible_result_is_the_best_found_and_names_its_violations(context):
+    from types import SimpleNamespace
+
+    from pressopt.report import figures as F
+    from pressopt.report.html import num
+    from pressopt.scp import Status
+
+    prob = context.problem
+    x = np.array([0.055, 0.16])  # l/r = 2.91 < 3, the stroke 10 % over the baseline's
+    bad = SimpleNamespace(x=x, fun=2.0, status=Status.MAX_ITER, success=False,
+                          message="iteration limit", nit=30)
+    text = render(ReportContext(study_name="infeasible", study_hash="3" * 64, version="0.1.0",
+                                problem=prob, baseline_x=context.baseline_x, optimum=bad))
+    lead, _ = _lead(text)
+    assert lead.startswith("No design found that keeps to every limit: the best found violates")
+    violated = [r for r in F.constraint_rows(prob, x) if r["violated"]]
+    assert {r["kind"] for r in violated} == {"rod_ratio_min", "stroke_tolerance"}
+    for r in violated:
+        unit = "" if r["unit"] == "1" else " " + r["unit"]
+        assert f"{r['name']} {num(r['bound'])}{unit} by {num(-r['slack'])}{unit}" in lead, r
+    body = _without_plotly_js(text)
+    assert "<h2>Design: baseline and best found (infeasible)</h2>" in body
+    assert "<th>best found (infeasible)</th>" in body and "<th>optimum</th>" not in body
+    names = {t.get("name") for _, data, _ in plotly_specs(text) for t in data}
+    assert "best found (infeasible)" in names and "optimum" not in names
+    # failed but within every limit: not an optimum either
+    near = context.baseline_x * (1 + 1e-3)
+    text = render(ReportContext(study_name="failed", study_hash="4" * 64, version="0.1.0",
+                                problem=prob, baseline_x=context.baseline_x,
+                                optimum=SimpleNamespace(x=near, status=Status.STEP_TOO_SMALL,
+                                                        success=False, message="step")))
+    assert _lead(text)[0].startswith("The solver could not verify an optimum. The best found")
+    assert "<th>best found (not converged)</th>" in text and "<th>optimum</th>" not in text
+
+
 def test_absent_parts_leave_their_sections_out(context, tmp_path):
     ctx = ReportContext(study_name="baseline only", study_hash="0" * 64, version="0.1.0",
                         problem=context.problem, baseline_x=context.baseline_x)

@@ -346,6 +346,18 @@ class _Page:
         self.c0 = F.design_curves(self.prob, self.x0, *F.STEP["figure"])
         self.c1 = None if self.x1 is None else F.design_curves(self.prob, self.x1,
                                                               *F.STEP["figure"])
+        self.violated = [] if self.x1 is None else [
+            r for r in F.constraint_rows(self.prob, self.x1) if r["violated"]]
+        self.label1 = self.result_label()
+
+    def result_label(self) -> str:
+        """What the result is: ``optimum`` only when the solver verified it; ``best found
+        (infeasible)`` when it breaks a limit, ``best found (not converged)`` otherwise."""
+        opt = self.ctx.optimum
+        status = str(getattr(field(opt, "status"), "name", field(opt, "status")))
+        if self.violated or status.upper() == "INFEASIBLE":
+            return "best found (infeasible)"
+        return "best found (not converged)" if field(opt, "success") is False else "optimum"
 
     # ----- helpers
     def section(self, sid: str, title: str, content: str, intro: str = "") -> str:
@@ -356,7 +368,7 @@ class _Page:
     def designs(self):
         out = [("baseline", self.c0, F.BASE_STYLE)]
         if self.c1 is not None:
-            out.append(("optimum", self.c1, F.OPT_STYLE))
+            out.append((self.label1, self.c1, F.OPT_STYLE))
         return out
 
     def torque_capacity(self) -> float | None:
@@ -385,16 +397,65 @@ class _Page:
         parts.append(self.provenance())
         return "".join(parts)
 
+    #: the objectives and peaks in a designer's words: metric -> (name, display unit, factor)
+    PLAIN = (("delta_a", "peak slide acceleration", "m/s²", 1.0),
+             ("delta_v", "velocity non-uniformity in the working window", "", 1.0),
+             ("p_loss", "energy loss per cycle (friction and flywheel demand)", "J", 1.0),
+             ("peak_torque", "peak crank torque", "N·m", 1.0),
+             ("peak_bearing_force", "peak main-bearing force", "kN", 1e-3))
+
+    def _changes(self, keys: Sequence[str]) -> str:
+        """``lowers the peak slide acceleration by 17.9 % (42.85 to 35.16 m/s²) and ...``."""
+        parts, last = [], None
+        for key, name, unit, k in self.PLAIN:
+            if key not in keys or key not in self.m0 or key not in self.m1:
+                continue
+            a, b = self.m0[key] * k, self.m1[key] * k
+            u = f" {unit}" if unit else ""
+            change = pct(b, a).lstrip("+−")
+            if change in ("—", "0.0"):
+                verb, text = "keeps", f"the {name} at {num(b)}{u}"
+            else:
+                verb = "lowers" if b < a else "raises"
+                text = f"the {name} by {change} % ({num(a)} to {num(b)}{u})"
+            parts.append(text if verb == last else f"{verb} {text}")
+            last = verb
+        if len(parts) < 2:
+            return "".join(parts)
+        return ", ".join(parts[:-1]) + " and " + parts[-1]
+
+    def verdict(self) -> str:
+        """The summary's first line: what the result achieves against the baseline."""
+        w = getattr(self.prob, "weights", {}) or dict.fromkeys(F.OBJECTIVES, 1.0)
+        goals = self._changes([k for k in F.OBJECTIVES if w.get(k, 0) > 0])
+        peaks = self._changes(["peak_torque", "peak_bearing_force"])
+        tail = f" It {peaks}." if peaks else ""
+        if self.violated:
+            def u(r):
+                return "" if r["unit"] == "1" else " " + esc(r["unit"])
+            broken = "; ".join(
+                f"{esc(r['name'])} {num(r['bound'])}{u(r)} by <b>{num(-r['slack'])}{u(r)}</b> "
+                f"(it is {num(r['value'])}{u(r)})" for r in self.violated)
+            return (f"<b>No design found that keeps to every limit:</b> the best found "
+                    f"violates {broken}. Against the baseline it {goals}.{tail} It is not a "
+                    f"design to build while a limit is violated.")
+        if self.label1 != "optimum":
+            return (f"<b>The solver could not verify an optimum.</b> The best found keeps to "
+                    f"every limit and, against the baseline, {goals}.{tail}")
+        return (f"<b>The optimised design</b> {goals} against the baseline, and keeps to "
+                f"every limit.{tail}")
+
     def summary(self) -> str:
         opt = self.ctx.optimum
         items = []
         if opt is None:
-            items.append("No optimisation result: the page shows the baseline design.")
+            lead = "No optimisation result: the page shows the baseline design."
         else:
+            lead = self.verdict()
             status = getattr(field(opt, "status"), "name", field(opt, "status"))
             ok = field(opt, "success")
             items.append(
-                f"Optimum: status <b>{esc(status)}</b>"
+                f"Solver: status <b>{esc(status)}</b>"
                 f"{'' if ok is None else (' (success)' if ok else ' (not a verified optimum)')}"
                 f", {esc(field(opt, 'message', ''))}; objective f = {num(self.m1['objective'])}"
                 f" [1] against {num(self.m0['objective'])} [1] at the baseline "
@@ -406,9 +467,10 @@ class _Page:
         cons = [F.CONSTRAINT_LABELS.get(c.kind, (c.kind, "", 1.0)) for c in self.prob.constraints]
         if cons:
             items.append("Constraints: " + "; ".join(
-                f"{esc(lab)} {num(c.bound * k)} {esc(u)}" for (lab, u, k), c in
+                f"{esc(lab)} {num(c.bound * k)}{'' if u == '1' else ' ' + esc(u)}"
+                for (lab, u, k), c in
                 zip(cons, self.prob.constraints, strict=True)) + ".")
-        return self.section("summary", "Summary", "<ul>" + "".join(
+        return self.section("summary", "Summary", f'<p class="lead">{lead}</p><ul>' + "".join(
             f"<li>{i}</li>" for i in items) + "</ul>")
 
     def design(self) -> str:
@@ -427,7 +489,7 @@ class _Page:
                 row += [num(v1[v.name]), change]
             rows.append(row + [bounds])
         head = ["parameter", "unit", "baseline"] + (
-            ["optimum", "change [%]"] if v1 is not None else []) + ["bounds [unit]"]
+            [self.label1, "change [%]"] if v1 is not None else []) + ["bounds [unit]"]
         t1 = table(head, rows, "data", numeric=range(2, len(head) - 1))
         mrows = []
         for key, (label, unit, k) in F.METRICS.items():
@@ -438,10 +500,10 @@ class _Page:
                 row += [num(self.m1[key] * k), pct(self.m1[key], self.m0[key])]
             mrows.append(row)
         mhead = ["measure", "unit", "baseline"] + (
-            ["optimum", "change [%]"] if self.m1 is not None else [])
+            [self.label1, "change [%]"] if self.m1 is not None else [])
         t2 = table(mhead, mrows, "data", numeric=range(2, len(mhead)))
         crow, ccls = [], []
-        for name, x in (("baseline", self.x0), ("optimum", self.x1)):
+        for name, x in (("baseline", self.x0), (self.label1, self.x1)):
             if x is None:
                 continue
             for r in F.constraint_rows(self.prob, x):
@@ -453,7 +515,7 @@ class _Page:
                     "state"], crow, "data", numeric=(2, 3, 5), row_cls=ccls) if crow else ""
         designs = [("baseline", self.x0, F.BASE_STYLE)]
         if self.x1 is not None:
-            designs.append(("optimum", self.x1, F.OPT_STYLE))
+            designs.append((self.label1, self.x1, F.OPT_STYLE))
         drawing = self.fig(F.mechanism_figure(self.prob, designs,
                                               title="The drive to scale (drag the slider or "
                                                     "press turn)"), "fig-drive")
@@ -461,11 +523,12 @@ class _Page:
                    + "<h3>The drive</h3>" + drawing
                    + "<h3>Performance measures (the study's Table 2)</h3>" + t2
                    + ("<h3>Constraints</h3>" + t3 if t3 else ""))
-        return self.section("design", "Design: baseline and optimum", content)
+        title = "Design: baseline" + ("" if self.x1 is None else f" and {self.label1}")
+        return self.section("design", title, content)
 
     def motion(self) -> str:
         f = F.motion_figure(self.designs(), title="Slide motion of station 0, baseline "
-                            "against optimum")
+                            f"against {self.label1}")
         return self.section("motion", "Slide motion s, v, a, j (the study's Figures 1-3)",
                             self.fig(f, "fig-motion"))
 
@@ -488,11 +551,11 @@ class _Page:
         M = self.torque_capacity()
         designs = [("baseline", self.x0, F.BASE_STYLE)]
         if self.x1 is not None:
-            designs.append(("optimum", self.x1, F.OPT_STYLE))
+            designs.append((self.label1, self.x1, F.OPT_STYLE))
         f = F.allowable_figure(self.prob, designs, M)
         rows = []
         if M:
-            for name, x in (("baseline", self.x0), ("optimum", self.x1)):
+            for name, x in (("baseline", self.x0), (self.label1, self.x1)):
                 if x is None:
                     continue
                 p = self.prob.press(x)
@@ -510,7 +573,7 @@ class _Page:
     def energy(self) -> str:
         mets = [("baseline", self.m0, F.BASE_STYLE)]
         if self.m1 is not None:
-            mets.append(("optimum", self.m1, F.OPT_STYLE))
+            mets.append((self.label1, self.m1, F.OPT_STYLE))
         f = F.energy_figure(mets)
         rows = []
         for key, label in F.ENERGY + (("efficiency", "mechanical efficiency"),):
@@ -520,7 +583,7 @@ class _Page:
                 row += [num(self.m1[key]), pct(self.m1[key], self.m0[key])]
             rows.append(row)
         head = ["quantity", "unit", "baseline"] + (
-            ["optimum", "change [%]"] if self.m1 is not None else [])
+            [self.label1, "change [%]"] if self.m1 is not None else [])
         return self.section("energy", "Energy per cycle", self.fig(f, "fig-energy")
                             + table(head, rows, "data", numeric=range(2, len(head))),
                             "Input work = process work + friction work; the motor work counts "
@@ -596,7 +659,7 @@ class _Page:
                     break
             else:
                 f1 = np.array([self.m1.get(k, np.nan) for k in self.objectives])
-                points.append(self._point("chosen design (optimum)", "chosen", self.x1, f1,
+                points.append(self._point(f"chosen design ({self.label1})", "chosen", self.x1, f1,
                                           True, str(getattr(field(self.ctx.optimum, "status"),
                                                             "name", "—")), True))
                 chosen = len(points) - 1
@@ -998,6 +1061,7 @@ nav a { color: var(--accent); text-decoration: none; }
 section { background: white; border: 1px solid var(--line); border-radius: 6px;
   padding: 4px 20px 16px; margin: 16px 0; }
 .intro { color: var(--muted); font-size: 14px; }
+.lead { font-size: 16px; margin: 12px 0 4px; }
 table { border-collapse: collapse; margin: 8px 0 12px; font-size: 13px; }
 th, td { border-bottom: 1px solid var(--line); padding: 4px 10px; text-align: left;
   vertical-align: top; }
