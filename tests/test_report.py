@@ -294,6 +294,11 @@ def test_round_off_is_not_plotted(context):
     dims = {d.label: np.asarray(d.values) for d in fig.data[0].dimensions}
     np.testing.assert_array_equal(dims["e [mm]"], [12.0, 0.0, 0.0, 12.0, 3.0])
     np.testing.assert_array_equal(dims["r [mm]"], [49.5, 49.51, 49.52, 49.53, 49.54])
+    # a column of one value (the speed at its bound) gets an axis with round ends
+    for p in points:
+        p["design"]["omega"] = 237.5 * (1 + 1e-12)
+    fig = F.parallel_figure(points, [("omega", "crank speed ω", "rpm")])
+    assert list(fig.data[0].dimensions[0].range) == [220.0, 250.0]
 
 
 def test_convergence_lists_times_and_counts_apart(page):

@@ -717,8 +717,8 @@ def parallel_figure(points, variables, objectives=OBJECTIVES, height: int = 440)
         d = {"label": label, "values": v, "tickformat": ".5~g"}
         lo, hi = np.nanmin(v), np.nanmax(v)
         if hi - lo <= 1e-6 * max(abs(hi), abs(lo), 1e-12):  # one value: a readable axis
-            pad = 0.05 * abs(hi) or 1.0
-            d["range"] = [lo - pad, hi + pad]
+            step = 10.0 ** math.floor(math.log10(0.05 * abs(hi))) if hi else 1.0
+            d["range"] = [math.floor(lo / step - 1) * step, math.ceil(hi / step + 1) * step]
         return d
 
     dims = [dim(f"{n} [{u}]", [points[i]["design"].get(n) for i in ok]) for n, _, u in variables]
