@@ -301,6 +301,27 @@ def test_round_off_is_not_plotted(context):
     assert list(fig.data[0].dimensions[0].range) == [220.0, 250.0]
 
 
+def test_round_off_in_the_sensitivity_tables_is_zero(context):
+    """An inactive limit's multiplier (-3.7e-16) and a screening mu* of 1.1e-16 among
+    mu* of order 0.1 are zero up to round-off: the tables say 0."""
+    sens = [{"name": "rod_ratio_min", "active": False, "multiplier": -3.714e-16,
+             "sentence": "inactive", "predicted": -2.228e-17, "resolved": -4.441e-16},
+            {"name": "stroke_tolerance", "active": True, "multiplier": -2.583,
+             "sentence": "active", "predicted": -5.166e-4, "resolved": -5.166e-4}]
+    scr = [{"variable": v, "metric": "delta_v", "mu_star": m, "sigma": sg}
+           for v, m, sg in (("l", 0.1263, 0.05109), ("omega", 1.145e-16, 1.271e-16))]
+    text = render(ReportContext(study_name="s", study_hash="5" * 64, version="0.1.0",
+                                problem=context.problem, baseline_x=context.baseline_x,
+                                optimum=context.optimum, sensitivity=sens, screening=scr))
+    sec = text[text.index('<section id="sensitivity">'):text.index('<section id="provenance">')]
+    cells = re.findall(r'<td class="num">([^<]*)</td>', sec)
+    assert not [c for c in cells if re.search(r"e−1[2-9]", c)], cells
+    row = re.search(r"<td>rod ratio l/r</td><td>[^<]*</td><td>no</td>((?:<td[^>]*>[^<]*</td>){3})",
+                    sec)
+    assert row and re.findall(r">([^<]*)<", row.group(1))[::2] == ["0", "0", "0"], row
+    assert "−5.166e−04" in sec and "0.1263" in sec  # real values stay
+
+
 def test_convergence_lists_times_and_counts_apart(page):
     """The solver's counts (QP solves, fallbacks) are not listed under time [s]."""
     from pressopt.scp.solver import TIMING_COUNTS

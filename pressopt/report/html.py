@@ -802,8 +802,12 @@ class _Page:
                     notes.append("re-solve did not converge")
                 name = str(field(r, "name", "—"))
                 name = F.CONSTRAINT_LABELS.get(name, (name,))[0].rstrip(" ≥≤")
-                rows.append([name, limit.strip(), num(active),
-                             num(field(r, "multiplier")), num(pred), num(res),
+                # an inactive limit's multiplier and changes of f are zero up to round-off
+                f_scale = abs(self.m1["objective"]) if self.m1 is not None else 1.0
+                lam = field(r, "multiplier")
+                lam, pred, res = (lam if active else _zero(lam, 1.0), _zero(pred, f_scale),
+                                  _zero(res, f_scale))
+                rows.append([name, limit.strip(), num(active), num(lam), num(pred), num(res),
                              "—" if agree is None else f"{100 * float(agree):.2f}",
                              "; ".join(notes) or "—", str(field(r, "sentence", "") or "")])
                 cls.append("active" if active else "")
@@ -840,13 +844,18 @@ class _Page:
                                   f"fig-elasticity-{k}"))
         scr = _records(self.ctx.screening)
         if scr:
+            top: dict[str, float] = {}  # each metric's largest mu*: the scale of its round-off
+            for r in scr:
+                m = str(field(r, "metric"))
+                top[m] = max(top.get(m, 0.0), abs(_float(field(r, "mu_star"))))
             parts.append("<h3>Global screening (Morris)</h3>")
             parts.append(self.fig(F.screening_figure(scr), "fig-screening"))
             parts.append(table(
                 ["metric", "variable", "μ* [metric unit per variable range]",
                  "σ [metric unit per variable range]"],
                 [[str(field(r, "metric")), str(field(r, "variable")),
-                  num(field(r, "mu_star")), num(field(r, "sigma"))] for r in scr],
+                  num(_zero(field(r, "mu_star"), top[str(field(r, "metric"))])),
+                  num(_zero(field(r, "sigma"), top[str(field(r, "metric"))]))] for r in scr],
                 "data", numeric=(2, 3)))
         return self.section("sensitivity", "Sensitivity", "".join(parts),
                             "Multipliers: the change of the optimal objective per unit change of "
@@ -990,6 +999,13 @@ def _float(v: Any) -> float:
         return float(v)
     except (TypeError, ValueError):
         return 0.0
+
+
+def _zero(v: Any, scale: float) -> Any:
+    """``v``, or 0 when it is zero up to round-off: below 1e-12 of ``scale`` (None stays)."""
+    if v is None or isinstance(v, str):
+        return v
+    return 0.0 if abs(_float(v)) <= 1e-12 * abs(scale) else v
 
 
 def _as_reported(v: Any) -> str:
