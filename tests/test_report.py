@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 from browser import DevTools, chromium, console_errors, needs_chromium, open_report
-from helpers import plotly_specs
+from helpers import assert_peak, brute_max, plotly_specs
 
 from pressopt.dynamics import Friction, Masses
 from pressopt.loads import BlankingLoad, DrawingLoad
@@ -127,11 +127,24 @@ def _without_plotly_js(text):
     return text[:start] + text[end:]
 
 
+def _decoded(v):
+    """JSON with plotly's base64 typed arrays (``{"dtype": "f4", "bdata": ...}``) as lists."""
+    if isinstance(v, list):
+        return [_decoded(x) for x in v]
+    if isinstance(v, dict):
+        if "bdata" in v and "dtype" in v:
+            a = np.frombuffer(base64.b64decode(v["bdata"]), dtype="<" + v["dtype"])
+            return a.reshape([int(n) for n in str(v["shape"]).split(",")]).tolist() \
+                if "shape" in v else a.tolist()
+        return {k: _decoded(x) for k, x in v.items()}
+    return v
+
+
 def _blob(text):
     m = re.search(rf'<script type="application/json" id="{FRONT_BLOB_ID}">(.*?)</script>',
                   text, re.S)
     assert m, "the front's JSON blob is missing"
-    return json.loads(m.group(1))
+    return _decoded(json.loads(m.group(1)))
 
 
 # ----- structure ------------------------------------------------------------------------
@@ -146,11 +159,11 @@ def test_report_has_every_section_and_is_one_file(page):
 
 
 def test_plotly_is_embedded_once_and_nothing_is_fetched(page):
-    import plotly.offline
+    from pressopt.report.html import plotly_js
 
     _, text = page
-    js = plotly.offline.get_plotlyjs()
-    assert text.count(js[:200]) == 1
+    js = plotly_js()
+    assert text.count(js[:200]) == 1 and js in text
     assert text.count('<script id="plotly-js">') == 1
     rest = _without_plotly_js(text)
     assert "plotly.js v" not in rest  # no second copy
@@ -159,6 +172,62 @@ def test_plotly_is_embedded_once_and_nothing_is_fetched(page):
     assert not re.search(r"@import|url\(\s*['\"]?(?:https?:)?//|@font-face", rest, re.I)
     assert "mathjax" not in rest.lower()
     assert not re.search(r"<(?:link|iframe|img|object|embed)\b", rest, re.I)
+
+
+def test_report_embeds_a_small_plotly_with_every_trace_type_it_draws(page):
+    """The bundle of static/ (scatter, bar, heatmap, scatter3d, parcoords: 1.9 of the full
+    4.8 MB), curves as float32 typed arrays, the template once: the paper study's report
+    went from 7.0 MB to about 3 MB."""
+    import fnmatch
+    import tomllib
+    from pathlib import Path
+
+    import plotly.offline
+
+    from pressopt.report.html import BUNDLED_TRACES, PLOTLY_BUNDLE, plotly_js
+
+    _, text = page
+    js = plotly_js()
+    assert js == PLOTLY_BUNDLE.read_text(encoding="utf-8")
+    major = plotly.offline.get_plotlyjs_version().split(".")[0]
+    assert re.search(rf"\* plotly\.js \(pressopt bundle[^)]*\) v{major}\.\d+\.\d+", js[:300])
+    assert len(js) < 0.45 * len(plotly.offline.get_plotlyjs())
+    root = Path(__file__).resolve().parents[1]
+    entry = (root / "tools" / "plotly-bundle" / "entry.js").read_text()
+    built = {"scatter", *re.findall(r"require\('plotly\.js/lib/(\w+)'\)", entry)} - {"core"}
+    assert built == set(BUNDLED_TRACES)
+    specs = plotly_specs(text)
+    drawn = {t.get("type", "scatter") for _, data, _ in specs for t in data}
+    assert drawn <= set(BUNDLED_TRACES), drawn - set(BUNDLED_TRACES)
+    # the wheel carries the bundle, its licence and its README
+    pyproject = tomllib.loads((root / "pyproject.toml").read_text())
+    patterns = pyproject["tool"]["setuptools"]["package-data"]["pressopt.report"]
+    shipped = {f.name for f in PLOTLY_BUNDLE.parent.iterdir()}
+    assert {PLOTLY_BUNDLE.name, "README.md", "LICENSE-plotly.js.txt"} <= shipped
+    for name in shipped:
+        assert any(fnmatch.fnmatch(f"static/{name}", p) for p in patterns), name
+    # the data: float32 curves, no template in the figures (written once in the head)
+    rest = _without_plotly_js(text)
+    assert '"dtype":"f8"' not in rest and '"dtype":"f4"' in rest
+    assert all("template" not in layout for _, _, layout in specs)
+    assert rest.count("var PRESSOPT_TEMPLATE=") == 1
+    assert len(rest.encode()) < 1.2e6, len(rest.encode())  # 0.94 MB (1.8 MB with f8, templates)
+    assert len(text.encode()) < 3.5e6, len(text.encode())  # 2.8 MB (6.6 MB)
+
+
+def test_another_major_plotly_js_gets_its_own_full_bundle(monkeypatch):
+    """Figures written for another major version of plotly.js embed the plotly package's
+    own bundle: the small one could lack attributes of that version."""
+    import plotly.offline
+
+    from pressopt.report import html
+
+    monkeypatch.setattr(plotly.offline, "get_plotlyjs_version", lambda: "99.0.0")
+    html.plotly_js.cache_clear()
+    try:
+        assert html.plotly_js() == plotly.offline.get_plotlyjs()
+    finally:
+        html.plotly_js.cache_clear()
 
 
 def test_figures_have_units_on_every_axis(page):
@@ -172,19 +241,27 @@ def test_figures_have_units_on_every_axis(page):
             "fig-elasticity-1", "fig-screening"} <= set(ids)
     unit = re.compile(r"\[[^\]]+\]")
     for fid, data, layout in specs:
-        used = set()
+        used, names = set(), set()
         for t in data:
             if t.get("type") == "parcoords":
                 assert all(unit.search(d["label"]) for d in t["dimensions"]), fid
             elif t.get("type") == "scatter3d":
                 used |= {("scene", a) for a in ("xaxis", "yaxis", "zaxis")}
             else:
-                used |= {("", "xaxis" + t.get("xaxis", "x")[1:]),
-                         ("", "yaxis" + t.get("yaxis", "y")[1:])}
+                axes = {"x": "xaxis" + t.get("xaxis", "x")[1:],
+                        "y": "yaxis" + t.get("yaxis", "y")[1:]}
+                used |= {("", a) for a in axes.values()}
+                # an axis whose ticks are names (designs, quantities) is a category axis
+                names |= {a for k, a in axes.items() if t.get("type") in ("bar", "heatmap")
+                          and isinstance(t.get(k), list) and all(isinstance(v, str)
+                                                                 for v in t[k])}
         for scene, axis in used:
             ax = (layout[scene] if scene else layout).get(axis, {})
             title = ax.get("title", {}).get("text") or ""
-            assert unit.search(title), f"{fid} {scene}{axis} has no unit: {title!r}"
+            if axis in names:  # no quantity: no made-up unit such as "design [1]"
+                assert "[1]" not in title, f"{fid} {axis} is a category axis: {title!r}"
+            else:
+                assert unit.search(title), f"{fid} {scene}{axis} has no unit: {title!r}"
 
 
 def test_tables_give_units_and_convert_from_si(page):
@@ -198,6 +275,64 @@ def test_tables_give_units_and_convert_from_si(page):
     for th in re.findall(r"<th>([^<]*)</th>", _without_plotly_js(text)):
         if any(w in th for w in ("μ*", "σ", "multiplier", "Δf")):
             assert "[" in th, th
+
+
+def test_round_off_is_not_plotted(context):
+    """A value within round-off of a bound is the bound, and zero among larger values is
+    zero: the parallel coordinates' e axis ran from 1.0155e-13 mm (the solver's e = 0)."""
+    from pressopt.report import figures as F
+
+    prob = context.problem
+    x = context.baseline_x.copy()
+    x[1] = prob.space.free[1].upper * (1 - 1e-15)  # l at its upper bound, up to round-off
+    assert F.design_values(prob, x)["l"] == 250.0
+    free = [("r", "crank radius r", "mm"), ("e", "eccentricity e", "mm")]
+    points = [{"ok": True, "kind": "front", "design": {"r": 49.5 + 0.01 * i, "e": e},
+               "objectives": {"delta_a": 35.0 + i, "delta_v": 0.2, "p_loss": 60.0 + i}}
+              for i, e in enumerate((12.0, 1.0155e-13, 0.0, 12.0, 3.0))]
+    fig = F.parallel_figure(points, free)
+    dims = {d.label: np.asarray(d.values) for d in fig.data[0].dimensions}
+    np.testing.assert_array_equal(dims["e [mm]"], [12.0, 0.0, 0.0, 12.0, 3.0])
+    np.testing.assert_array_equal(dims["r [mm]"], [49.5, 49.51, 49.52, 49.53, 49.54])
+    # a column of one value (the speed at its bound) gets an axis with round ends
+    for p in points:
+        p["design"]["omega"] = 237.5 * (1 + 1e-12)
+    fig = F.parallel_figure(points, [("omega", "crank speed ω", "rpm")])
+    assert list(fig.data[0].dimensions[0].range) == [220.0, 250.0]
+
+
+def test_round_off_in_the_sensitivity_tables_is_zero(context):
+    """An inactive limit's multiplier (-3.7e-16) and a screening mu* of 1.1e-16 among
+    mu* of order 0.1 are zero up to round-off: the tables say 0."""
+    sens = [{"name": "rod_ratio_min", "active": False, "multiplier": -3.714e-16,
+             "sentence": "inactive", "predicted": -2.228e-17, "resolved": -4.441e-16},
+            {"name": "stroke_tolerance", "active": True, "multiplier": -2.583,
+             "sentence": "active", "predicted": -5.166e-4, "resolved": -5.166e-4}]
+    scr = [{"variable": v, "metric": "delta_v", "mu_star": m, "sigma": sg}
+           for v, m, sg in (("l", 0.1263, 0.05109), ("omega", 1.145e-16, 1.271e-16))]
+    text = render(ReportContext(study_name="s", study_hash="5" * 64, version="0.1.0",
+                                problem=context.problem, baseline_x=context.baseline_x,
+                                optimum=context.optimum, sensitivity=sens, screening=scr))
+    sec = text[text.index('<section id="sensitivity">'):text.index('<section id="provenance">')]
+    cells = re.findall(r'<td class="num">([^<]*)</td>', sec)
+    assert not [c for c in cells if re.search(r"e−1[2-9]", c)], cells
+    row = re.search(r"<td>rod ratio l/r</td><td>[^<]*</td><td>no</td>((?:<td[^>]*>[^<]*</td>){3})",
+                    sec)
+    assert row and re.findall(r">([^<]*)<", row.group(1))[::2] == ["0", "0", "0"], row
+    assert "−5.166e−04" in sec and "0.1263" in sec  # real values stay
+
+
+def test_convergence_lists_times_and_counts_apart(page):
+    """The solver's counts (QP solves, fallbacks) are not listed under time [s]."""
+    from pressopt.scp.solver import TIMING_COUNTS
+
+    _, text = page
+    sec = text[text.index('<section id="convergence">'):text.index('<section id="pareto">')]
+    times = re.search(r"<td>time \[s\]</td><td>([^<]*)</td>", sec).group(1)
+    counts = re.search(r"<td>counts</td><td>([^<]*)</td>", sec).group(1)
+    assert "total" in times and "model" in times
+    for key in TIMING_COUNTS:
+        assert key not in times and re.search(rf"{key} \d+(,|$)", counts), key
 
 
 def test_front_blob_parses_and_holds_each_points_curves(page, context):
@@ -238,6 +373,96 @@ def test_sensitivity_and_paper_tables(page):
                     r"</td><td class=\"num\">(100\.\d+)</td><td>mm</td><td>no</td>", paper)
     assert row, "the paper's 96 mm stroke must be shown as not reproduced"
     assert "units slip" in paper
+
+
+def test_reported_peaks_are_refined_not_sampled(page, context):
+    """The tables' peaks are the continuous ones (a 1e-6 rad brute-force search), and the
+    source-figures table gives the numbers of the design tables for the same design."""
+    from pressopt.report.html import num
+    from pressopt.report.paper import PAPER_DESIGNS
+
+    _, text = page
+    prob = context.problem
+    p = prob.press(context.baseline_x)
+    design = text[text.index('<section id="design">'):text.index('<section id="motion">')]
+    for label, fun, k in (("peak crank torque", lambda t: p.response(t).torque, 1.0),
+                          ("peak main-bearing force",
+                           lambda t: p.response(t).main_bearing_load, 1e-3)):
+        cell = re.search(rf"<td>{label}</td><td>[^<]*</td><td class=\"num\">([^<]+)</td>",
+                         design).group(1)
+        assert cell == num(brute_max(fun) * k), label
+    rows = {r["quantity"]: r for r in paper_figures(prob)}
+    for name, d in PAPER_DESIGNS.items():
+        q = prob.base.with_(**d)
+        bearing = brute_max(lambda t, q=q: q.response(t).main_bearing_load) * 1e-3
+        assert_peak(rows[f"max main-bearing reaction, {name} (Table 2)"]["computed"], bearing)
+        rod = max(brute_max(lambda t, q=q, k=k: -q.response(t).stations[k].rod_force)
+                  for k in range(len(q.stations))) * 1e-3
+        key = f"peak rod compression, {name} (section 4)"
+        assert_peak(rows[key]["computed"], rod, key)
+        # the same numbers as the design tables: the problem's metrics of that design
+        sub = prob.with_(base=q, normalisation=prob.normalisation)
+        m = sub.metrics(sub.space.vector(q))
+        assert rows[f"velocity non-uniformity K_v, {name} (Table 2)"]["computed"] == m["delta_v"]
+        assert rows[f"acceleration irregularity K_a, {name} (section 3)"]["computed"] == m["K_a"]
+
+
+def _lead(text):
+    sec = text[text.index('<section id="summary">'):text.index('<section id="design">')]
+    lead = re.search(r'<p class="lead">(.*?)</p>', sec, re.S)
+    assert lead and sec.index(lead.group(0)) < sec.index("<ul>"), "the summary's first line"
+    return re.sub(r"<[^>]+>", "", lead.group(1)), sec
+
+
+def test_summary_first_says_what_the_design_achieves(page, context):
+    """The first line in a designer's words: the objectives and peaks against the baseline;
+    the solver's status and KKT residuals below it."""
+    from pressopt.report.html import num
+
+    _, text = page
+    lead, sec = _lead(text)
+    m0, m1 = (context.problem.metrics(x) for x in (context.baseline_x, context.optimum.x))
+    assert lead.startswith("The optimised design lowers the peak slide acceleration by ")
+    assert f"({num(m0['delta_a'])} to {num(m1['delta_a'])} m/s²)" in lead
+    assert f"({num(m0['p_loss'])} to {num(m1['p_loss'])} J)" in lead
+    assert "keeps to every limit" in lead and "peak crank torque" in lead
+    assert "KKT" not in lead and "objective f" not in lead
+    assert "Solver: status <b>CONVERGED</b> (success)" in sec
+
+
+def test_an_infeasible_result_is_the_best_found_and_names_its_violations(context):
+    from types import SimpleNamespace
+
+    from pressopt.report import figures as F
+    from pressopt.report.html import num
+    from pressopt.scp import Status
+
+    prob = context.problem
+    x = np.array([0.055, 0.16])  # l/r = 2.91 < 3, the stroke 10 % over the baseline's
+    bad = SimpleNamespace(x=x, fun=2.0, status=Status.MAX_ITER, success=False,
+                          message="iteration limit", nit=30)
+    text = render(ReportContext(study_name="infeasible", study_hash="3" * 64, version="0.1.0",
+                                problem=prob, baseline_x=context.baseline_x, optimum=bad))
+    lead, _ = _lead(text)
+    assert lead.startswith("No design found that keeps to every limit: the best found violates")
+    violated = [r for r in F.constraint_rows(prob, x) if r["violated"]]
+    assert {r["kind"] for r in violated} == {"rod_ratio_min", "stroke_tolerance"}
+    for r in violated:
+        unit = "" if r["unit"] == "1" else " " + r["unit"]
+        assert f"{r['name']} {num(r['bound'])}{unit} by {num(-r['slack'])}{unit}" in lead, r
+    body = _without_plotly_js(text)
+    assert "<h2>Design: baseline and best found (infeasible)</h2>" in body
+    assert "<th>best found (infeasible)</th>" in body and "<th>optimum</th>" not in body
+    names = {t.get("name") for _, data, _ in plotly_specs(text) for t in data}
+    assert "best found (infeasible)" in names and "optimum" not in names
+    # failed but within every limit: not an optimum either
+    near = context.baseline_x * (1 + 1e-3)
+    text = render(ReportContext(study_name="failed", study_hash="4" * 64, version="0.1.0",
+                                problem=prob, baseline_x=context.baseline_x,
+                                optimum=SimpleNamespace(x=near, status=Status.STEP_TOO_SMALL,
+                                                        success=False, message="step")))
+    assert _lead(text)[0].startswith("The solver could not verify an optimum. The best found")
+    assert "<th>best found (not converged)</th>" in text and "<th>optimum</th>" not in text
 
 
 def test_absent_parts_leave_their_sections_out(context, tmp_path):
@@ -300,6 +525,27 @@ def png_colours(data: bytes) -> int:
             colours.update(bytes(line[i:i + 3]) for i in range(0, stride, bpp * 2))
         prev = line
     return len(colours)
+
+
+NAV_PROBLEMS = """(() => {
+  const lis = Array.from(document.querySelectorAll('nav li'));
+  const box = lis.map(li => li.getBoundingClientRect());
+  const nav = document.querySelector('nav ol').getBoundingClientRect();
+  const bad = [];
+  const hit = (a, b) => a.left < b.right - 0.5 && b.left < a.right - 0.5
+    && a.top < b.bottom - 0.5 && b.top < a.bottom - 0.5;
+  lis.forEach((li, i) => {
+    const s = getComputedStyle(li);
+    // a list marker outside the item's box runs into the item before it
+    if (s.listStyleType !== 'none' && s.listStylePosition !== 'inside') bad.push('marker ' + i);
+    const a = li.querySelector('a').getBoundingClientRect();
+    if (a.left < box[i].left - 0.5 || a.right > box[i].right + 0.5) bad.push('link ' + i);
+    if (box[i].left < nav.left - 0.5 || box[i].right > nav.right + 0.5) bad.push('nav ' + i);
+    for (let j = i + 1; j < lis.length; j++) if (hit(box[i], box[j])) bad.push(i + '/' + j);
+  });
+  return {n: lis.length, bad: bad,
+          numbers: lis.map(li => getComputedStyle(li, '::before').content)};
+})()"""
 
 
 CLICK_TARGET = """(() => {
@@ -391,6 +637,14 @@ def test_report_in_headless_chromium(page):
         dt.js("window.scrollTo(0, 0)")
         shot = base64.b64decode(dt.send("Page.captureScreenshot", {"format": "png"})["data"])
         assert png_colours(shot) > 32
+        # the table of contents: numbered links that never overlap, wide and narrow
+        for width in (1280, 800):
+            dt.send("Emulation.setDeviceMetricsOverride", {"width": width, "height": 900,
+                                                           "deviceScaleFactor": 1,
+                                                           "mobile": False})
+            nav = dt.js(NAV_PROBLEMS)
+            assert nav["n"] == len(SECTIONS) and not nav["bad"], (width, nav)
+            assert all("counter" in c for c in nav["numbers"]), nav  # numbered in the box
         time.sleep(0.2)
         dt.send("Runtime.evaluate", {"expression": "1"})  # collect the last events
     finally:

@@ -4,7 +4,8 @@ Everything this module returns is in the report's units: mm, rpm, deg, kN, N·m,
 J, m/s, m/s^2 and m/s^3 (MODEL.md: SI inside, these units only at the edges).
 :func:`design_curves` evaluates one design on a crank-angle grid; the figure
 builders take those curves (plain dicts of arrays) and return
-:class:`plotly.graph_objects.Figure` objects whose every axis names its unit.
+:class:`plotly.graph_objects.Figure` objects whose every axis names its quantity
+and unit (a category axis, such as the designs of a bar chart, has neither).
 
 Traces of the front's detail figures carry ``meta = "sel:<curve>"`` (for
 example ``"sel:rod:1"``, station 1's rod force): the page's script swaps their
@@ -60,6 +61,7 @@ __all__ = [
 #: (a blanking load acts over a few degrees before BDC)
 STEP = {"figure": (1.0, 0.1), "front": (2.0, 0.5)}
 ACTIVE_TOL = 1e-4  # relative slack below which a constraint or bound counts as active
+SNAP = 1e-9  # relative size below which a value is zero (or its bound) up to round-off
 
 BASE_STYLE = {"color": "#7f7f7f", "dash": "dash", "width": 2}
 OPT_STYLE = {"color": "#1f5fa8", "dash": "solid", "width": 2.5}
@@ -146,10 +148,20 @@ def _real(x) -> float:
 
 # ----- numbers of one design ------------------------------------------------------
 def design_values(problem, x) -> dict[str, float]:
-    """Every design variable of ``press(x)`` (free and fixed) in its display unit."""
+    """Every design variable of ``press(x)`` (free and fixed) in its display unit.
+
+    A value within round-off of a bound (1e-9 of the variable's scale) is that bound:
+    the solver's 1e-13 mm above an eccentricity bound of 0 is 0 on every axis and table.
+    """
     p = problem.press(np.asarray(x, dtype=float))
-    return {v.name: from_si(_real(getattr(p, v.name)), variable_label(v.name, p)[1])
-            for v in problem.space.variables}
+    out = {}
+    for v in problem.space.variables:
+        val = _real(getattr(p, v.name))
+        for b in (v.lower, v.upper):
+            if abs(val - b) <= SNAP * v.ref:
+                val = b
+        out[v.name] = from_si(val, variable_label(v.name, p)[1])
+    return out
 
 
 def station_names(press) -> list[str]:
@@ -520,9 +532,10 @@ def energy_figure(metrics: Sequence[tuple[str, Mapping[str, float], dict]],
                              hovertemplate="efficiency %{y:.4f}<extra>" + label + "</extra>"),
                       row=1, col=2)
     fig.update_yaxes(title_text="energy per cycle [J]", row=1, col=1)
-    fig.update_yaxes(title_text="process work / input work [1]", range=[0, 1.1], row=1, col=2)
+    fig.update_yaxes(title_text="efficiency η = process / input work [1]", range=[0, 1.1],
+                     row=1, col=2)
     fig.update_xaxes(title_text="quantity [J per cycle]", row=1, col=1)
-    fig.update_xaxes(title_text="design [1]", row=1, col=2)
+    # the designs' names are the ticks: a category axis, no quantity, no unit
     fig.update_layout(barmode="group")
     return _layout(fig, height)
 
@@ -699,11 +712,13 @@ def parallel_figure(points, variables, objectives=OBJECTIVES, height: int = 440)
 
     def dim(label, values):
         v = np.array([np.nan if x is None else float(f"{x:.6g}") for x in values])
+        # zero up to round-off among larger values: zero, not a 1e-13 tick at the axis end
+        v[np.abs(v) <= SNAP * np.nanmax(np.abs(v), initial=0.0)] = 0.0
         d = {"label": label, "values": v, "tickformat": ".5~g"}
         lo, hi = np.nanmin(v), np.nanmax(v)
         if hi - lo <= 1e-6 * max(abs(hi), abs(lo), 1e-12):  # one value: a readable axis
-            pad = 0.05 * abs(hi) or 1.0
-            d["range"] = [lo - pad, hi + pad]
+            step = 10.0 ** math.floor(math.log10(0.05 * abs(hi))) if hi else 1.0
+            d["range"] = [math.floor(lo / step - 1) * step, math.ceil(hi / step + 1) * step]
         return d
 
     dims = [dim(f"{n} [{u}]", [points[i]["design"].get(n) for i in ok]) for n, _, u in variables]

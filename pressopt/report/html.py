@@ -1,19 +1,29 @@
 """One self-contained HTML page per study: tables, plotly figures, the front explorer.
 
-The page works offline: plotly.js is embedded once in the head, every figure is a
-``<div>`` with a ``Plotly.newPlot`` call, and nothing is fetched (no CDN, no web
-fonts, no MathJax). The Pareto front's points carry their precomputed curves in a
-JSON blob (``<script type="application/json" id="pressopt-front-data">``); a click
-on a point swaps them into the detail figures with ``Plotly.react`` and fills the
-tables of its design and its active constraints, all in the browser.
+The page works offline: plotly.js is embedded once in the head (the bundle of
+``static/`` with only the trace types the report draws, :data:`BUNDLED_TRACES`),
+every figure is a ``<div>`` with a ``Plotly.newPlot`` call, and nothing is fetched
+(no CDN, no web fonts, no MathJax). The Pareto front's points carry their
+precomputed curves in a JSON blob (``<script type="application/json"
+id="pressopt-front-data">``); a click on a point swaps them into the detail figures
+with ``Plotly.react`` and fills the tables of its design and its active
+constraints, all in the browser.
+
+Curves travel as base64 float32 arrays (``{"dtype": "f4", "bdata": ...}``, which
+plotly.js reads since 2.28): seven significant digits, for display only (every
+number in a table is computed in double precision). The figures' common template
+is written once.
 """
 
 from __future__ import annotations
 
+import base64
 import datetime as _dt
+import functools
 import html as _html
 import json
 import math
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +40,10 @@ Array = npt.NDArray[np.float64]
 __all__ = ["ReportContext", "write_report", "render"]
 
 FRONT_BLOB_ID = "pressopt-front-data"
+STATIC = Path(__file__).with_name("static")
+#: the plotly.js bundle of the report and the trace types it has (static/README.md)
+PLOTLY_BUNDLE = STATIC / "plotly-pressopt.min.js"
+BUNDLED_TRACES = ("scatter", "bar", "heatmap", "scatter3d", "parcoords")
 PLOTLY_CONFIG = {"displaylogo": False, "responsive": True,
                  "toImageButtonOptions": {"format": "png", "scale": 2}}
 SELECTED_STYLE = {"color": F.SELECTED_COLOR, "dash": "solid", "width": 2.5}
@@ -184,11 +198,46 @@ def _json_for_script(obj: Any) -> str:
             .replace("</", "<\\/").replace("<!--", "<\\!--"))
 
 
+@functools.cache
+def plotly_js() -> str:
+    """The plotly.js the page embeds: the report's bundle (:data:`PLOTLY_BUNDLE`) when it is
+    of the major version the installed plotly package writes figures for, else the full
+    bundle that package ships."""
+    import plotly.offline
+
+    ours = PLOTLY_BUNDLE.read_text(encoding="utf-8") if PLOTLY_BUNDLE.is_file() else ""
+    m = re.search(r"plotly\.js \([^)]*\) v(\d+)\.", ours[:400])
+    if m and m.group(1) == plotly.offline.get_plotlyjs_version().split(".")[0]:
+        return ours
+    return plotly.offline.get_plotlyjs()
+
+
+def _f4(a: Array) -> dict[str, str]:
+    """A float array as plotly.js's base64 typed array, float32 (for display only)."""
+    return {"dtype": "f4",
+            "bdata": base64.b64encode(np.asarray(a, dtype="<f4").tobytes()).decode("ascii")}
+
+
+def _display_arrays(obj: Any) -> Any:
+    """``obj`` (a figure's JSON) with its float64 typed arrays as float32 ones."""
+    if isinstance(obj, dict):
+        if obj.get("dtype") == "f8" and isinstance(obj.get("bdata"), str):
+            a = np.frombuffer(base64.b64decode(obj["bdata"]), dtype="<f8")
+            return {**obj, **_f4(a)}
+        return {k: _display_arrays(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_display_arrays(v) for v in obj]
+    return obj
+
+
 def _clean(v: Any, sig: int = 6) -> Any:
-    """JSON-ready copy: arrays to lists rounded to ``sig`` significant digits, NaN to None."""
+    """JSON-ready copy: numbers rounded to ``sig`` significant digits, NaN to None, float
+    arrays of more than 8 numbers to base64 float32 (:func:`_f4`)."""
     if isinstance(v, Mapping):
         return {str(k): _clean(x, sig) for k, x in v.items()}
     if isinstance(v, np.ndarray):
+        if v.ndim == 1 and v.size > 8 and v.dtype.kind == "f" and np.all(np.isfinite(v)):
+            return _f4(v)
         return [_clean(x, sig) for x in v.tolist()]
     if isinstance(v, list | tuple):
         return [_clean(x, sig) for x in v]
@@ -203,31 +252,49 @@ def _clean(v: Any, sig: int = 6) -> Any:
 
 
 class _Figures:
-    """Collects the page's figures, each a div with its ``Plotly.newPlot`` call."""
+    """Collects the page's figures, each a div with its ``Plotly.newPlot`` call.
+
+    The template of the first figure is written once (:meth:`template_script`); a figure
+    with that template leaves it out and takes it from there (``pressoptLayout``).
+    """
 
     def __init__(self) -> None:
         self.ids: list[str] = []
+        self.template: str | None = None
 
     def __call__(self, fig, fig_id: str, caption: str | None = None) -> str:
         if fig_id in self.ids:
             raise ValueError(f"duplicate figure id {fig_id!r}")
         self.ids.append(fig_id)
         height = fig.layout.height or 450
-        spec = _json_for_script(json.loads(fig.to_json()))
+        d = _display_arrays(json.loads(fig.to_json()))
+        template = d.get("layout", {}).get("template")
+        if template is not None:
+            text = json.dumps(template, sort_keys=True, separators=(",", ":"))
+            if self.template is None:
+                self.template = text
+            if text == self.template:
+                del d["layout"]["template"]
+        spec = _json_for_script(d)
         cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
         return (
             f'<figure class="plot"><div id="{fig_id}" class="plotly-graph-div pressopt-figure" '
             f'style="height:{int(height)}px;width:100%"></div>{cap}</figure>\n'
             f"<script>(function(){{var s={spec};"
-            f"Plotly.newPlot({json.dumps(fig_id)},s.data,s.layout,"
+            f"Plotly.newPlot({json.dumps(fig_id)},s.data,pressoptLayout(s.layout),"
             f"{json.dumps(PLOTLY_CONFIG)});}})();</script>\n")
+
+    def template_script(self) -> str:
+        """The shared template and ``pressoptLayout`` (a fresh copy of it per figure)."""
+        t = "null" if self.template is None else self.template.replace("</", "<\\/")
+        return ("<script>var PRESSOPT_TEMPLATE=" + t + ";function pressoptLayout(l){"
+                "if(PRESSOPT_TEMPLATE&&!('template' in l)){"
+                "l.template=JSON.parse(JSON.stringify(PRESSOPT_TEMPLATE));}return l;}</script>")
 
 
 # ----- the page ----------------------------------------------------------------------
 def render(ctx: ReportContext) -> str:
     """The report page as a string (see :func:`write_report`)."""
-    import plotly.offline
-
     page = _Page(ctx)
     with F.report_template():
         body = page.body()
@@ -242,7 +309,8 @@ def render(ctx: ReportContext) -> str:
 <meta name="pressopt-study-hash" content="{esc(ctx.study_hash)}">
 <title>pressopt report: {esc(ctx.study_name)}</title>
 <style>{CSS}</style>
-<script id="plotly-js">{plotly.offline.get_plotlyjs()}</script>
+<script id="plotly-js">{plotly_js()}</script>
+{page.fig.template_script()}
 </head>
 <body data-figures="{len(page.fig.ids)}">
 <header>
@@ -282,6 +350,18 @@ class _Page:
         self.c0 = F.design_curves(self.prob, self.x0, *F.STEP["figure"])
         self.c1 = None if self.x1 is None else F.design_curves(self.prob, self.x1,
                                                               *F.STEP["figure"])
+        self.violated = [] if self.x1 is None else [
+            r for r in F.constraint_rows(self.prob, self.x1) if r["violated"]]
+        self.label1 = self.result_label()
+
+    def result_label(self) -> str:
+        """What the result is: ``optimum`` only when the solver verified it; ``best found
+        (infeasible)`` when it breaks a limit, ``best found (not converged)`` otherwise."""
+        opt = self.ctx.optimum
+        status = str(getattr(field(opt, "status"), "name", field(opt, "status")))
+        if self.violated or status.upper() == "INFEASIBLE":
+            return "best found (infeasible)"
+        return "best found (not converged)" if field(opt, "success") is False else "optimum"
 
     # ----- helpers
     def section(self, sid: str, title: str, content: str, intro: str = "") -> str:
@@ -292,7 +372,7 @@ class _Page:
     def designs(self):
         out = [("baseline", self.c0, F.BASE_STYLE)]
         if self.c1 is not None:
-            out.append(("optimum", self.c1, F.OPT_STYLE))
+            out.append((self.label1, self.c1, F.OPT_STYLE))
         return out
 
     def torque_capacity(self) -> float | None:
@@ -325,16 +405,65 @@ class _Page:
         parts.append(self.provenance())
         return "".join(parts)
 
+    #: the objectives and peaks in a designer's words: metric -> (name, display unit, factor)
+    PLAIN = (("delta_a", "peak slide acceleration", "m/s²", 1.0),
+             ("delta_v", "velocity non-uniformity in the working window", "", 1.0),
+             ("p_loss", "energy loss per cycle (friction and flywheel demand)", "J", 1.0),
+             ("peak_torque", "peak crank torque", "N·m", 1.0),
+             ("peak_bearing_force", "peak main-bearing force", "kN", 1e-3))
+
+    def _changes(self, keys: Sequence[str]) -> str:
+        """``lowers the peak slide acceleration by 17.9 % (42.85 to 35.16 m/s²) and ...``."""
+        parts, last = [], None
+        for key, name, unit, k in self.PLAIN:
+            if key not in keys or key not in self.m0 or key not in self.m1:
+                continue
+            a, b = self.m0[key] * k, self.m1[key] * k
+            u = f" {unit}" if unit else ""
+            change = pct(b, a).lstrip("+−")
+            if change in ("—", "0.0"):
+                verb, text = "keeps", f"the {name} at {num(b)}{u}"
+            else:
+                verb = "lowers" if b < a else "raises"
+                text = f"the {name} by {change} % ({num(a)} to {num(b)}{u})"
+            parts.append(text if verb == last else f"{verb} {text}")
+            last = verb
+        if len(parts) < 2:
+            return "".join(parts)
+        return ", ".join(parts[:-1]) + " and " + parts[-1]
+
+    def verdict(self) -> str:
+        """The summary's first line: what the result achieves against the baseline."""
+        w = getattr(self.prob, "weights", {}) or dict.fromkeys(F.OBJECTIVES, 1.0)
+        goals = self._changes([k for k in F.OBJECTIVES if w.get(k, 0) > 0])
+        peaks = self._changes(["peak_torque", "peak_bearing_force"])
+        tail = f" It {peaks}." if peaks else ""
+        if self.violated:
+            def u(r):
+                return "" if r["unit"] == "1" else " " + esc(r["unit"])
+            broken = "; ".join(
+                f"{esc(r['name'])} {num(r['bound'])}{u(r)} by <b>{num(-r['slack'])}{u(r)}</b> "
+                f"(it is {num(r['value'])}{u(r)})" for r in self.violated)
+            return (f"<b>No design found that keeps to every limit:</b> the best found "
+                    f"violates {broken}. Against the baseline it {goals}.{tail} It is not a "
+                    f"design to build while a limit is violated.")
+        if self.label1 != "optimum":
+            return (f"<b>The solver could not verify an optimum.</b> The best found keeps to "
+                    f"every limit and, against the baseline, {goals}.{tail}")
+        return (f"<b>The optimised design</b> {goals} against the baseline, and keeps to "
+                f"every limit.{tail}")
+
     def summary(self) -> str:
         opt = self.ctx.optimum
         items = []
         if opt is None:
-            items.append("No optimisation result: the page shows the baseline design.")
+            lead = "No optimisation result: the page shows the baseline design."
         else:
+            lead = self.verdict()
             status = getattr(field(opt, "status"), "name", field(opt, "status"))
             ok = field(opt, "success")
             items.append(
-                f"Optimum: status <b>{esc(status)}</b>"
+                f"Solver: status <b>{esc(status)}</b>"
                 f"{'' if ok is None else (' (success)' if ok else ' (not a verified optimum)')}"
                 f", {esc(field(opt, 'message', ''))}; objective f = {num(self.m1['objective'])}"
                 f" [1] against {num(self.m0['objective'])} [1] at the baseline "
@@ -346,9 +475,10 @@ class _Page:
         cons = [F.CONSTRAINT_LABELS.get(c.kind, (c.kind, "", 1.0)) for c in self.prob.constraints]
         if cons:
             items.append("Constraints: " + "; ".join(
-                f"{esc(lab)} {num(c.bound * k)} {esc(u)}" for (lab, u, k), c in
+                f"{esc(lab)} {num(c.bound * k)}{'' if u == '1' else ' ' + esc(u)}"
+                for (lab, u, k), c in
                 zip(cons, self.prob.constraints, strict=True)) + ".")
-        return self.section("summary", "Summary", "<ul>" + "".join(
+        return self.section("summary", "Summary", f'<p class="lead">{lead}</p><ul>' + "".join(
             f"<li>{i}</li>" for i in items) + "</ul>")
 
     def design(self) -> str:
@@ -367,7 +497,7 @@ class _Page:
                 row += [num(v1[v.name]), change]
             rows.append(row + [bounds])
         head = ["parameter", "unit", "baseline"] + (
-            ["optimum", "change [%]"] if v1 is not None else []) + ["bounds [unit]"]
+            [self.label1, "change [%]"] if v1 is not None else []) + ["bounds [unit]"]
         t1 = table(head, rows, "data", numeric=range(2, len(head) - 1))
         mrows = []
         for key, (label, unit, k) in F.METRICS.items():
@@ -378,10 +508,10 @@ class _Page:
                 row += [num(self.m1[key] * k), pct(self.m1[key], self.m0[key])]
             mrows.append(row)
         mhead = ["measure", "unit", "baseline"] + (
-            ["optimum", "change [%]"] if self.m1 is not None else [])
+            [self.label1, "change [%]"] if self.m1 is not None else [])
         t2 = table(mhead, mrows, "data", numeric=range(2, len(mhead)))
         crow, ccls = [], []
-        for name, x in (("baseline", self.x0), ("optimum", self.x1)):
+        for name, x in (("baseline", self.x0), (self.label1, self.x1)):
             if x is None:
                 continue
             for r in F.constraint_rows(self.prob, x):
@@ -393,7 +523,7 @@ class _Page:
                     "state"], crow, "data", numeric=(2, 3, 5), row_cls=ccls) if crow else ""
         designs = [("baseline", self.x0, F.BASE_STYLE)]
         if self.x1 is not None:
-            designs.append(("optimum", self.x1, F.OPT_STYLE))
+            designs.append((self.label1, self.x1, F.OPT_STYLE))
         drawing = self.fig(F.mechanism_figure(self.prob, designs,
                                               title="The drive to scale (drag the slider or "
                                                     "press turn)"), "fig-drive")
@@ -401,11 +531,12 @@ class _Page:
                    + "<h3>The drive</h3>" + drawing
                    + "<h3>Performance measures (the study's Table 2)</h3>" + t2
                    + ("<h3>Constraints</h3>" + t3 if t3 else ""))
-        return self.section("design", "Design: baseline and optimum", content)
+        title = "Design: baseline" + ("" if self.x1 is None else f" and {self.label1}")
+        return self.section("design", title, content)
 
     def motion(self) -> str:
         f = F.motion_figure(self.designs(), title="Slide motion of station 0, baseline "
-                            "against optimum")
+                            f"against {self.label1}")
         return self.section("motion", "Slide motion s, v, a, j (the study's Figures 1-3)",
                             self.fig(f, "fig-motion"))
 
@@ -428,11 +559,11 @@ class _Page:
         M = self.torque_capacity()
         designs = [("baseline", self.x0, F.BASE_STYLE)]
         if self.x1 is not None:
-            designs.append(("optimum", self.x1, F.OPT_STYLE))
+            designs.append((self.label1, self.x1, F.OPT_STYLE))
         f = F.allowable_figure(self.prob, designs, M)
         rows = []
         if M:
-            for name, x in (("baseline", self.x0), ("optimum", self.x1)):
+            for name, x in (("baseline", self.x0), (self.label1, self.x1)):
                 if x is None:
                     continue
                 p = self.prob.press(x)
@@ -450,7 +581,7 @@ class _Page:
     def energy(self) -> str:
         mets = [("baseline", self.m0, F.BASE_STYLE)]
         if self.m1 is not None:
-            mets.append(("optimum", self.m1, F.OPT_STYLE))
+            mets.append((self.label1, self.m1, F.OPT_STYLE))
         f = F.energy_figure(mets)
         rows = []
         for key, label in F.ENERGY + (("efficiency", "mechanical efficiency"),):
@@ -460,7 +591,7 @@ class _Page:
                 row += [num(self.m1[key]), pct(self.m1[key], self.m0[key])]
             rows.append(row)
         head = ["quantity", "unit", "baseline"] + (
-            ["optimum", "change [%]"] if self.m1 is not None else [])
+            [self.label1, "change [%]"] if self.m1 is not None else [])
         return self.section("energy", "Energy per cycle", self.fig(f, "fig-energy")
                             + table(head, rows, "data", numeric=range(2, len(head))),
                             "Input work = process work + friction work; the motor work counts "
@@ -483,8 +614,15 @@ class _Page:
             rows.append(["KKT stationarity / feasibility / complementarity [1]",
                          " / ".join(num(field(kkt, k)) for k in
                                     ("stationarity", "feasibility", "complementarity"))])
-        if timing:
-            rows.append(["time [s]", ", ".join(f"{k} {num(v, 3)}" for k, v in timing.items())])
+        from pressopt.scp.solver import TIMING_COUNTS
+
+        times = {k: v for k, v in timing.items() if k not in TIMING_COUNTS}
+        counts = {k: v for k, v in timing.items() if k in TIMING_COUNTS}
+        if times:
+            rows.append(["time [s]", ", ".join(f"{k} {num(v, 3)}" for k, v in times.items())])
+        if counts:
+            rows.append(["counts", ", ".join(f"{k} {num(int(round(float(v))))}"
+                                             for k, v in counts.items())])
         return self.section("convergence", "Solver convergence", self.fig(f, "fig-convergence")
                             + table(["", "value"], rows, "kv"))
 
@@ -529,7 +667,7 @@ class _Page:
                     break
             else:
                 f1 = np.array([self.m1.get(k, np.nan) for k in self.objectives])
-                points.append(self._point("chosen design (optimum)", "chosen", self.x1, f1,
+                points.append(self._point(f"chosen design ({self.label1})", "chosen", self.x1, f1,
                                           True, str(getattr(field(self.ctx.optimum, "status"),
                                                             "name", "—")), True))
                 chosen = len(points) - 1
@@ -545,7 +683,7 @@ class _Page:
             p["constraints"] = [r for r in F.constraint_rows(self.prob, x) if r["active"]
                                 or r["violated"]]
             c = F.design_curves(self.prob, x, *F.STEP["front"])
-            p["curves"] = {k: v for k, v in c.items() if k != "stations"}
+            p["curves"] = {k: v for k, v in c.items() if k not in ("stations", "process")}
         except Exception as exc:  # noqa: BLE001  (a failed point is reported, not dropped)
             p["error"] = f"{type(exc).__name__}: {exc}"
         return p
@@ -635,8 +773,7 @@ class _Page:
             "objectives": [{"name": k, "label": F.METRICS.get(k, (k,))[0],
                             "unit": F.objective_axis(k)[1]} for k in obj],
             "units": {"angle": "deg", "s": "mm", "v": "m/s", "a": "m/s^2", "j": "m/s^3",
-                      "torque": "N*m", "bearing": "kN", "rod": "kN", "guide": "kN",
-                      "process": "kN"},
+                      "torque": "N*m", "bearing": "kN", "rod": "kN", "guide": "kN"},
             "points": points, "knee": knee, "chosen": chosen, "initial": initial,
             "front_figures": front_figs,
             "detail_figures": ["fig-detail-motion", "fig-detail-torque", "fig-detail-forces"],
@@ -681,8 +818,11 @@ class _Page:
                 slope = field(r, "slope")  # df*/db, one sign convention for every limit
                 if slope is None or not math.isfinite(_float(slope)):
                     slope = field(r, "multiplier")
-                rows.append([name, limit.strip(), num(active),
-                             num(slope), num(pred), num(res),
+                # an inactive limit's slope and changes of f are zero up to round-off
+                f_scale = abs(self.m1["objective"]) if self.m1 is not None else 1.0
+                slope, pred, res = (slope if active else _zero(slope, 1.0), _zero(pred, f_scale),
+                                    _zero(res, f_scale))
+                rows.append([name, limit.strip(), num(active), num(slope), num(pred), num(res),
                              "—" if agree is None else f"{100 * float(agree):.2f}",
                              "; ".join(notes) or "—", str(field(r, "sentence", "") or "")])
                 cls.append("active" if active else "")
@@ -719,13 +859,18 @@ class _Page:
                                   f"fig-elasticity-{k}"))
         scr = _records(self.ctx.screening)
         if scr:
+            top: dict[str, float] = {}  # each metric's largest mu*: the scale of its round-off
+            for r in scr:
+                m = str(field(r, "metric"))
+                top[m] = max(top.get(m, 0.0), abs(_float(field(r, "mu_star"))))
             parts.append("<h3>Global screening (Morris)</h3>")
             parts.append(self.fig(F.screening_figure(scr), "fig-screening"))
             parts.append(table(
                 ["metric", "variable", "μ* [metric unit per variable range]",
                  "σ [metric unit per variable range]"],
                 [[str(field(r, "metric")), str(field(r, "variable")),
-                  num(field(r, "mu_star")), num(field(r, "sigma"))] for r in scr],
+                  num(_zero(field(r, "mu_star"), top[str(field(r, "metric"))])),
+                  num(_zero(field(r, "sigma"), top[str(field(r, "metric"))]))] for r in scr],
                 "data", numeric=(2, 3)))
         return self.section("sensitivity", "Sensitivity", "".join(parts),
                             "Multipliers: the change of the optimal objective per unit change of "
@@ -876,6 +1021,13 @@ def _float(v: Any) -> float:
         return 0.0
 
 
+def _zero(v: Any, scale: float) -> Any:
+    """``v``, or 0 when it is zero up to round-off: below 1e-12 of ``scale`` (None stays)."""
+    if v is None or isinstance(v, str):
+        return v
+    return 0.0 if abs(_float(v)) <= 1e-12 * abs(scale) else v
+
+
 def _as_reported(v: Any) -> str:
     """A figure as the source reports it: no padding zeros."""
     if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v):
@@ -937,12 +1089,15 @@ h1 { font-size: 24px; margin: 8px 0; }
 h2 { font-size: 20px; border-bottom: 2px solid var(--accent); padding-bottom: 4px; }
 h3 { font-size: 16px; margin: 18px 0 6px; }
 .meta { color: var(--muted); margin: 2px 0; font-size: 13px; }
-nav ol { display: flex; flex-wrap: wrap; gap: 4px 18px; padding: 8px 0 8px 20px; margin: 8px 0;
-  font-size: 14px; }
+nav ol { display: flex; flex-wrap: wrap; gap: 4px 18px; padding: 8px 0; margin: 8px 0;
+  font-size: 14px; list-style: none; counter-reset: toc; }
+nav li { counter-increment: toc; }
+nav li::before { content: counter(toc) ". "; color: var(--muted); }
 nav a { color: var(--accent); text-decoration: none; }
 section { background: white; border: 1px solid var(--line); border-radius: 6px;
   padding: 4px 20px 16px; margin: 16px 0; }
 .intro { color: var(--muted); font-size: 14px; }
+.lead { font-size: 16px; margin: 12px 0 4px; }
 table { border-collapse: collapse; margin: 8px 0 12px; font-size: 13px; }
 th, td { border-bottom: 1px solid var(--line); padding: 4px 10px; text-align: left;
   vertical-align: top; }
@@ -966,7 +1121,18 @@ FRONT_JS = r"""
   "use strict";
   var node = document.getElementById("pressopt-front-data");
   if (!node) { return; }
-  var blob = JSON.parse(node.textContent);
+  function decode(v) {  // base64 float32 arrays (the curves) to Float32Array
+    if (Array.isArray(v)) { return v.map(decode); }
+    if (v === null || typeof v !== "object") { return v; }
+    if (v.dtype === "f4" && typeof v.bdata === "string") {
+      var b = atob(v.bdata), u = new Uint8Array(b.length);
+      for (var i = 0; i < b.length; i++) { u[i] = b.charCodeAt(i); }
+      return new Float32Array(u.buffer);
+    }
+    Object.keys(v).forEach(function (k) { v[k] = decode(v[k]); });
+    return v;
+  }
+  var blob = decode(JSON.parse(node.textContent));
   function pick(curves, key) {
     var parts = key.split(":");
     var v = curves[parts[0]];
