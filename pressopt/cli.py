@@ -748,7 +748,7 @@ class Runner:
         for p in points:
             if not p.success:
                 self.results.failures.append(f"{p.key}: {p.status} ({p.message})")
-        front = self._front(anc, points, specs, st.method)
+        front = self._front(anc, points, specs, st.method).merged()  # one point a design
         self.results.front = front
         return front
 
@@ -819,7 +819,8 @@ class Runner:
             nfev=np.concatenate([anc.nfev, [p.data["nfev"] for p in points]]).astype(int),
             njev=np.concatenate([anc.njev, [p.data["njev"] for p in points]]).astype(int),
             wall_time=float(sum(p.timing.get("wall", 0.0) for p in points)) + anc.wall_time,
-            variables=tuple(self.problem.space.names), x_scale=self.problem.space.scale)
+            variables=tuple(self.problem.space.names), x_scale=self.problem.space.scale,
+            x_range=self.problem.space.upper - self.problem.space.lower)
 
     def sensitivity(self) -> None:
         from . import sensitivity as sens
@@ -995,6 +996,8 @@ def write_outputs(runner: Runner) -> list[Path]:
                     continue
                 dv, unit = metric_display(name, value)
                 row[f"{name} [{unit}]"] = dv
+            row["solves"] = len(f.members[i])
+            row[f.target_label] = f.target_text(i)
             row["message"] = f.messages[i]
             front_rows.append(row)
         _write_csv(out / "front.csv", front_rows)
@@ -1006,6 +1009,8 @@ def write_outputs(runner: Runner) -> list[Path]:
             runner.out.warn(f"hypervolume not computed: {exc}")
         front_json = {"method": f.method, "objectives": list(f.objectives),
                       "utopia": f.utopia.tolist(), "nadir": f.nadir.tolist(),
+                      "distinct": len(f), "solves": f.n_solves,
+                      "merge_tol": f.info.get("merge_tol"),
                       "hypervolume": hv, "knee": knee, "failed": f.failed,
                       "points": f.to_records()}
     sens_rows = [_plain(r) for r in (R.sensitivity or [])]
@@ -1298,9 +1303,9 @@ def _finish(runner: Runner, args, report: bool = True) -> int:
     R = runner.results
     if R.front is not None:
         f = R.front
-        ok = int(np.sum(f.success))
-        msg = f"Pareto front: {len(f)} points, {ok} converged, " \
-              f"{int(np.sum(f.nondominated))} non-dominated"
+        ok = sum(len(m) for m, good in zip(f.members, f.success, strict=True) if good)
+        msg = f"Pareto front: {len(f)} distinct points from {f.n_solves} solves " \
+              f"({ok} converged), {int(np.sum(f.nondominated))} non-dominated"
         try:
             msg += f", hypervolume {f.hypervolume():.4f} (normalised)"
         except Exception:  # noqa: BLE001

@@ -83,11 +83,18 @@ __all__ = [
     "nbi",
     "gap_coverage",
     "refine",
+    "coincident",
+    "MERGE_TOL",
 ]
 
 AUGMENT = 1e-4  # weight of sum(fbar) added to every scalarisation (proper Pareto points)
 RANGE_TINY = 1e-12  # relative utopia-nadir range below which an objective does not conflict
 HV_REF = 1.1  # default hypervolume reference point in normalised objectives
+#: designs within this fraction of every variable's range are one design
+#: (:meth:`ParetoFront.merged`). Repeated solves of one point agree to about 1e-7 of the
+#: range (KKT tolerance 1e-8); distinct points of the paper study's front differ by 1e-2
+#: or more: 1e-5 sits between, two decades from each (0.1 um on a 10 mm range of r).
+MERGE_TOL = 1e-5
 
 
 # ----------------------------------------------------------------- the problem
@@ -118,6 +125,8 @@ class Objectives:
     scales : ndarray, shape (m,), optional
         Typical magnitudes of the objectives [SI], used before the anchors are known
         (default: ``|f(x0)|``, 1 where that is 0).
+    x_range : ndarray, shape (n,), optional
+        Width of each variable's bounds [SI] (the tolerance of coincident designs).
     """
 
     names: tuple[str, ...]
@@ -129,6 +138,7 @@ class Objectives:
     variables: tuple[str, ...] | None = None
     x_scale: Array | None = None
     scales: Array | None = None
+    x_range: Array | None = None
 
     def __post_init__(self):
         if len(self.names) < 2:
@@ -170,6 +180,9 @@ class Objectives:
                 prob.add_constraint(_bound_constraint(terms[k], ub, k))
             return prob
         xs = kw.pop("x_scale", base.x_scale)
+        if "x_range" not in kw and base.lb is not None and base.ub is not None:
+            width = np.asarray(base.ub, float) - np.asarray(base.lb, float)
+            kw["x_range"] = width if np.all(np.isfinite(width) & (width > 0)) else None
         return cls(tuple(terms), tuple(terms.values()), build, x0, x_scale=xs, **kw)
 
     @classmethod
@@ -199,7 +212,8 @@ class Objectives:
         return cls(names, tuple(problem.objective_term(k) for k in names), build,
                    problem.space.vector(problem.base), values=values, metrics=problem.metrics,
                    variables=problem.space.names, x_scale=problem.space.scale,
-                   scales=np.array([norm[k] for k in names], float))
+                   scales=np.array([norm[k] for k in names], float),
+                   x_range=problem.space.upper - problem.space.lower)
 
 
 def _as_objectives(problem, objectives) -> Objectives:
@@ -261,6 +275,55 @@ def nondominated(F: npt.ArrayLike, valid: npt.ArrayLike | None = None) -> Array:
     return ok & ~np.any(dom, axis=1)
 
 
+def coincident(X: npt.ArrayLike, scale: npt.ArrayLike, tol: float = MERGE_TOL,
+               valid: npt.ArrayLike | None = None) -> Array:
+    """Group the rows of ``X`` that are one design: each row's group is its first row.
+
+    Rows ``i`` and ``j`` coincide when ``|X_i - X_j| <= tol * scale`` in every variable;
+    a group holds the rows linked by a chain of coinciding pairs (single linkage, so the
+    grouping does not depend on the order of the rows). Rows with ``valid`` False or a
+    non-finite entry are a group of their own.
+
+    Parameters
+    ----------
+    X : array_like, shape (n, n_var)
+        Designs [SI].
+    scale : array_like, shape (n_var,)
+        Positive width of each variable's range [SI].
+    tol : float
+        Tolerance, a fraction of ``scale`` [1] (:data:`MERGE_TOL`).
+    valid : array_like of bool, shape (n,), optional
+
+    Returns
+    -------
+    ndarray of int, shape (n,)
+        Index of the first row of each row's group.
+    """
+    X = np.asarray(X, dtype=float)
+    if X.ndim != 2:
+        raise ModelError(f"X must have shape (n, n_var), got {X.shape}")
+    n = X.shape[0]
+    ok = np.all(np.isfinite(X), axis=1)
+    if valid is not None:
+        ok &= np.asarray(valid, bool)
+    Z = X / np.asarray(scale, dtype=float)
+    with np.errstate(invalid="ignore"):
+        near = np.all(np.abs(Z[:, None, :] - Z[None, :, :]) <= tol, axis=2)
+    near &= ok[:, None] & ok[None, :]
+    label = np.arange(n)
+    for i in range(n):  # in index order: the first row of a group labels it
+        if label[i] != i:
+            continue
+        todo = [i]
+        while todo:
+            j = todo.pop()
+            new = np.flatnonzero(near[j] & (label > i))
+            new = new[label[new] == new]  # not yet in a group
+            label[new] = i
+            todo.extend(new.tolist())
+    return label
+
+
 def simplex_lattice(m: int, divisions: int) -> Array:
     """The simplex lattice of Das & Dennis (1998): all ``w >= 0``, ``sum w = 1``, in steps
     of ``1/divisions``; shape ``(C(divisions + m - 1, m - 1), m)``."""
@@ -319,6 +382,14 @@ class ParetoFront:
         Process CPU seconds for the same (robust to other load on the machine).
     variables : tuple of str
     x_scale : ndarray, shape (n_var,), optional
+    x_range : ndarray, shape (n_var,), optional
+        Width of each variable's bounds [SI]: the scale of :data:`MERGE_TOL`.
+    members : list of tuple of int
+        The solves behind each point, as indices of the points of the sweep before
+        :meth:`merged` (default: each point its own solve, ``(i,)``).
+    member_targets : list of ndarray, shape (k_i, n_target)
+        The sweep parameter (``targets``) of every solve behind each point, in the order
+        of ``members``: all the weights (bounds, beta) that led to the design.
     """
 
     X: Array
@@ -341,13 +412,91 @@ class ParetoFront:
     variables: tuple[str, ...] = ()
     x_scale: Array | None = None
     info: dict = field(default_factory=dict)
+    x_range: Array | None = None
+    members: list[tuple[int, ...]] | None = None
+    member_targets: list[Array] | None = None
 
     def __post_init__(self):
         self.X = np.asarray(self.X, dtype=float)
         self.F = np.asarray(self.F, dtype=float)
+        T = np.asarray(self.targets, dtype=float)
+        if T.ndim != 2:
+            T = T.reshape(len(self), -1) if T.size else np.zeros((len(self), 0))
+        self.targets = T
+        if self.members is None:
+            self.members = [(i,) for i in range(len(self))]
+        if self.member_targets is None:
+            self.member_targets = [self.targets[i: i + 1].copy() for i in range(len(self))]
 
     def __len__(self) -> int:
         return self.F.shape[0]
+
+    @property
+    def n_solves(self) -> int:
+        """Number of solves behind the points (more than ``len`` after :meth:`merged`)."""
+        return int(sum(len(m) for m in self.members))
+
+    @property
+    def target_label(self) -> str:
+        """Title of the sweep targets in tables: ``"weights (delta_a, delta_v, p_loss)"``
+        for a weighted sum, else ``"targets"`` (bounds [SI] or CHIM coordinates)."""
+        if self.method == "weighted_sum":
+            return f"weights ({', '.join(self.objectives)})"
+        return "targets"
+
+    def target_text(self, i: int) -> str:
+        """Every target that led to point ``i``: ``"(1, 0, 0); (0.5, 0.5, 0)"`` (``-`` for
+        a target the point has not, such as the bounds of an anchor)."""
+        return "; ".join("(" + ", ".join(f"{t:.6g}" if np.isfinite(t) else "-" for t in row)
+                         + ")" for row in self.member_targets[i])
+
+    def design_scale(self) -> Array:
+        """Scale of each variable for the coincidence test [SI]: the width of its bounds
+        (``x_range``), else ``x_scale``, else the largest magnitude in ``X`` (at least 1)."""
+        for s in (self.x_range, self.x_scale):
+            if s is not None:
+                s = np.asarray(s, dtype=float)
+                if s.shape == (self.X.shape[1],) and np.all(np.isfinite(s) & (s > 0)):
+                    return s
+        with np.errstate(invalid="ignore"):
+            big = np.nanmax(np.abs(self.X), axis=0) if len(self) else np.ones(self.X.shape[1])
+        return np.where(np.isfinite(big) & (big > 1.0), big, 1.0)
+
+    def merged(self, tol: float = MERGE_TOL) -> ParetoFront:
+        """The front with one point per distinct design (:func:`coincident`).
+
+        Sweeps reach one design from several targets (a weighted sum from several
+        weights, a bound that is not active). The merged point keeps the first solve's
+        design, objectives, result, status and metrics, its ``kind`` is ``"anchor"`` if
+        any of its solves was an anchor, and it lists every solve in ``members`` and
+        every target in ``member_targets``; ``nfev`` and ``njev`` add up its solves.
+        Failed points are never merged. ``info["merge_tol"]`` records ``tol``.
+        """
+        label = coincident(self.X, self.design_scale(), tol, self.success)
+        groups: dict[int, list[int]] = {}
+        for i, g in enumerate(label):
+            groups.setdefault(int(g), []).append(i)
+        rows = list(groups.values())  # in the order of their first point
+        first = [g[0] for g in rows]
+
+        def take(seq):
+            return [seq[i] for i in first]
+
+        return ParetoFront(
+            X=self.X[first], F=self.F[first], objectives=self.objectives, method=self.method,
+            results=take(self.results), status=take(self.status),
+            messages=take(self.messages), metrics=take(self.metrics),
+            targets=self.targets[first],
+            kinds=["anchor" if any(self.kinds[i] == "anchor" for i in g) else self.kinds[g[0]]
+                   for g in rows],
+            utopia=self.utopia, nadir=self.nadir, payoff=self.payoff,
+            nfev=np.array([int(self.nfev[g].sum()) for g in rows], int),
+            njev=np.array([int(self.njev[g].sum()) for g in rows], int),
+            wall_time=self.wall_time, cpu_time=self.cpu_time, variables=self.variables,
+            x_scale=self.x_scale, x_range=self.x_range,
+            info={**self.info, "merge_tol": tol},
+            members=[tuple(sorted(k for i in g for k in self.members[i])) for g in rows],
+            member_targets=[np.vstack([self.member_targets[i] for i in g]) for g in rows])
 
     # ----- masks and counts -----------------------------------------------------
     @property
@@ -374,20 +523,16 @@ class ParetoFront:
         """Model evaluations of the front, a gradient counted as ``gradient_cost`` of them."""
         return int(round(self.nfev.sum() + gradient_cost * self.njev.sum()))
 
-    def distinct(self, rtol: float = 1e-6, mask: Array | None = None) -> int:
+    def distinct(self, tol: float = MERGE_TOL, mask: Array | None = None) -> int:
         """Number of distinct designs among ``mask`` (default: non-dominated points).
 
-        Two designs are the same when they differ by at most ``rtol`` times the variable
-        scale in every variable.
+        Two designs are one when they differ by at most ``tol`` times the variable's
+        range in every variable (:func:`coincident`, as :meth:`merged` groups them).
         """
-        mask = self.nondominated if mask is None else mask
-        X = self.X[mask]
-        if X.shape[0] == 0:
+        mask = self.nondominated if mask is None else np.asarray(mask, bool)
+        if not np.any(mask):
             return 0
-        scale = self.x_scale if self.x_scale is not None else np.maximum(
-            np.abs(X).max(axis=0), 1.0)
-        Z = np.round(X / (rtol * scale))
-        return int(np.unique(Z, axis=0).shape[0])
+        return int(np.unique(coincident(self.X[mask], self.design_scale(), tol)).size)
 
     # ----- quality --------------------------------------------------------------
     def normalise(self, F: npt.ArrayLike | None = None) -> Array:
@@ -460,7 +605,8 @@ class ParetoFront:
 
     # ----- output -------------------------------------------------------------------
     def to_records(self) -> list[dict]:
-        """One JSON- and CSV-ready dict per point (plain floats, ints, strings, bools)."""
+        """One JSON- and CSV-ready dict per point (plain floats, ints, strings, bools, and
+        the lists ``members`` and ``member_targets``; the CSV writes them as JSON)."""
         nd, ok = self.nondominated, self.success
         out = []
         for i in range(len(self)):
@@ -478,23 +624,26 @@ class ParetoFront:
                 "kkt.complementarity": _num(r.kkt.complementarity) if r is not None else None,
                 "nit": int(r.nit) if r is not None else 0,
                 "nfev": int(self.nfev[i]), "njev": int(self.njev[i]),
+                "solves": len(self.members[i]), "members": [int(k) for k in self.members[i]],
+                "member_targets": [[_num(t) for t in row] for row in self.member_targets[i]],
                 **{f"metric.{k}": _num(v) for k, v in self.metrics[i].items()},
             }
             out.append(rec)
         return out
 
-
     def to_csv(self, path) -> None:
         """Write :meth:`to_records` as CSV (the union of the records' keys; empty cells
         where a record lacks one, e.g. the metrics of a failed point)."""
         import csv
+        import json
 
         recs = self.to_records()
         keys = list(dict.fromkeys(k for r in recs for k in r))
         with open(path, "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=keys, restval="")
             w.writeheader()
-            w.writerows({k: ("" if v is None else v) for k, v in r.items()} for r in recs)
+            w.writerows({k: ("" if v is None else json.dumps(v) if isinstance(v, list) else v)
+                         for k, v in r.items()} for r in recs)
 
 
 def _num(v) -> float | None:

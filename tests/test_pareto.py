@@ -154,6 +154,135 @@ def _bare_front(F):
         nfev=np.zeros(n, int), njev=np.zeros(n, int))
 
 
+# ----------------------------------------------------------------- coincident designs
+# The paper study's weighted-sum front as `pressopt run studies/paper.toml` computed it
+# before the merge (results.json: the 15 points' x [SI], f [SI] and weights): rows 0, 1, 9,
+# 12 and 14 are one design (1e-7 of the ranges apart at most), and so are rows 7 and 10;
+# the distinct designs differ by 1e-2 of a range or more.
+PAPER_X = np.array([
+    [0.04950114084041878, 0.399999999999999, 0.011999999999373566, 24.870941840919198, 0.28760617678884337],
+    [0.04950114084041667, 0.39999999999999764, 0.011999999999996427, 24.870941852404563, 0.28760611016406473],
+    [0.04952377864538847, 0.24638978214394394, 1.0155298481098766e-16, 24.87094184091923, 0.25431692546229434],
+    [0.04952377864538854, 0.29522881531099343, 6.274633281387001e-15, 24.870941840919244, 0.26900716383149986],
+    [0.04949092424384186, 0.3331956525987734, 0.011999999999998852, 24.870941840919198, 0.277311649401175],
+    [0.04949717513542485, 0.36948647341079366, 0.01199999999999991, 24.870941840919194, 0.28339970085757166],
+    [0.04952377864538846, 0.29780215266462223, 2.3777106960410775e-15, 24.870941840919198, 0.2696340845523234],
+    [0.049523778645388435, 0.3275821816272188, 7.176586484239894e-14, 24.8709418409192, 0.27610782719781146],
+    [0.04949848115036788, 0.37873447855169573, 0.01199999999999963, 24.870941840919194, 0.28475128882162504],
+    [0.049501140840416326, 0.3999999999999999, 0.011999999999999813, 24.870941840919194, 0.2876061763254351],
+    [0.04952377864538845, 0.32758218162719305, 4.958648132601834e-16, 24.870941840919194, 0.27610782719780536],
+    [0.04949967086244639, 0.3878088512438348, 0.011999999999992551, 24.870941840919194, 0.2860104828113313],
+    [0.04950114084041878, 0.399999999999999, 0.011999999999373566, 24.870941840919198, 0.28760617678884337],
+    [0.049523778645388435, 0.395825027130803, 1.699347656598202e-16, 24.870941840919194, 0.28699961270429936],
+    [0.04950114084041878, 0.399999999999999, 0.011999999999373566, 24.870941840919198, 0.28760617678884337],
+])  # noqa: E501
+PAPER_F = np.array([
+    [34.42242027601851, 0.20112075110019118, 71.48489546368519],
+    [34.42242030781075, 0.20112075109999936, 71.48489648861654],
+    [36.790900012824636, 0.2538286876000697, 61.760591393943706],
+    [35.77231417862719, 0.23182064273391925, 62.34308449433157],
+    [35.180201928766216, 0.21446604690561302, 64.37012253220158],
+    [34.734653432250475, 0.20657034281432213, 68.0156799658525],
+    [35.72791017197813, 0.23089157023384033, 62.4021054026135],
+    [35.264794984452294, 0.22135081331374779, 63.25977407711267],
+    [34.63472416308512, 0.20481875202363717, 69.02830545522899],
+    [34.422420276017995, 0.20112075109999752, 71.48489547059413],
+    [35.26479498445265, 0.22135081331378723, 63.25977407710627],
+    [34.54129042144032, 0.20318737985832663, 70.05466956520041],
+    [34.42242027601851, 0.20112075110019118, 71.48489546368519],
+    [34.4663488594492, 0.20553383423777538, 70.50978901326799],
+    [34.42242027601851, 0.20112075110019118, 71.48489546368519],
+])
+PAPER_W = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0.25, 0.75], [0, 0.5, 0.5],
+                    [0, 0.75, 0.25], [0.25, 0, 0.75], [0.25, 0.25, 0.5], [0.25, 0.5, 0.25],
+                    [0.25, 0.75, 0], [0.5, 0, 0.5], [0.5, 0.25, 0.25], [0.5, 0.5, 0],
+                    [0.75, 0, 0.25], [0.75, 0.25, 0]])
+#: the widths of the paper study's bounds: r, l, e, speed (25 rpm), phi (30 deg)
+PAPER_RANGE = np.array([0.01, 0.25, 0.012, 25 * np.pi / 30, np.radians(30)])
+
+
+def _paper_front(**kw):
+    n = len(PAPER_X)
+    return pareto.ParetoFront(
+        X=PAPER_X, F=PAPER_F, objectives=("delta_a", "delta_v", "p_loss"),
+        method="weighted_sum", results=[_ok_result()] * n, status=[Status.CONVERGED] * n,
+        messages=[f"solve {i}" for i in range(n)], metrics=[{"row": i} for i in range(n)],
+        targets=PAPER_W, kinds=["anchor"] * 3 + ["weighted_sum"] * (n - 3),
+        utopia=PAPER_F.min(axis=0), nadir=PAPER_F.max(axis=0), payoff=PAPER_F[:3],
+        nfev=np.arange(n) + 10, njev=np.ones(n, int), variables=("r", "l", "e", "omega", "phi"),
+        x_scale=PAPER_RANGE, **kw)
+
+
+def test_paper_front_merges_coincident_designs(tmp_path):
+    """Issue item 4: the paper front had 15 points, 14 of them non-dominated, but 10
+    designs. Merged, each design is one point with every weight that led to it, all
+    non-dominated (row 1 was "dominated" by its own twin, 1e-6 J worse in p_loss)."""
+    raw = _paper_front(x_range=PAPER_RANGE)
+    assert len(raw) == 15 and raw.nondominated.sum() == 14
+    assert raw.distinct() == raw.distinct(mask=np.ones(15, bool)) == 10
+    f = raw.merged()
+    assert len(f) == f.distinct() == 10 and np.all(f.nondominated)
+    assert f.n_solves == 15 and f.info["merge_tol"] == pareto.MERGE_TOL
+    groups = {m: i for i, m in enumerate(f.members)}
+    assert set(groups) == {(0, 1, 9, 12, 14), (7, 10), (2,), (3,), (4,), (5,), (6,), (8,),
+                           (11,), (13,)}
+    i = groups[(0, 1, 9, 12, 14)]
+    np.testing.assert_array_equal(f.X[i], PAPER_X[0])  # the first solve's design, unchanged
+    np.testing.assert_array_equal(f.member_targets[i], PAPER_W[[0, 1, 9, 12, 14]])
+    assert f.kinds[i] == "anchor" and f.metrics[i] == {"row": 0} and f.nfev[i] == 10 + 11 +         19 + 22 + 24
+    assert f.kinds[groups[(7, 10)]] == "weighted_sum"
+    # the rows kept are rows of the raw front: the front changes only by the merge
+    for m, x, F in zip(f.members, f.X, f.F, strict=True):
+        np.testing.assert_array_equal(x, PAPER_X[m[0]])
+        np.testing.assert_array_equal(F, PAPER_F[m[0]])
+    # the same volume: duplicates add none
+    assert f.hypervolume() == pytest.approx(raw.hypervolume(), rel=1e-12)
+    # merging twice changes nothing
+    again = f.merged()
+    assert again.members == f.members and len(again.member_targets[i]) == 5
+    # the records and the CSV carry every weight of a point
+    rec = f.to_records()[i]
+    assert rec["solves"] == 5 and rec["members"] == [0, 1, 9, 12, 14]
+    assert rec["member_targets"][3] == [0.5, 0.5, 0.0]
+    import csv
+
+    f.to_csv(tmp_path / "front.csv")
+    rows = list(csv.DictReader(open(tmp_path / "front.csv")))
+    assert len(rows) == 10 and json.loads(rows[i]["member_targets"])[1] == [0.0, 1.0, 0.0]
+
+
+def test_coincidence_tolerance_is_relative_to_the_ranges():
+    rng = np.array([0.01, 2.0])
+    X = np.array([[0.0, 0.0],
+                  [0.9e-5 * 0.01, 0.9e-5 * 2.0],      # within 1e-5 of each range: same
+                  [1.1e-5 * 0.01, 0.0],                # 1.1e-5 of r's range from row 0 ...
+                  [0.0, 3e-5 * 2.0],                   # ... 3e-5 of l's: its own design
+                  [np.nan, 0.0], [0.0, 0.0]])
+    label = pareto.coincident(X, rng)
+    # row 2 is within tolerance of row 1 (0.2e-5): single linkage puts it in row 0's group
+    np.testing.assert_array_equal(label, [0, 0, 0, 3, 4, 0])
+    np.testing.assert_array_equal(pareto.coincident(X, rng, tol=1e-6), [0, 1, 2, 3, 4, 0])
+    np.testing.assert_array_equal(pareto.coincident(X, rng, valid=[1, 1, 1, 1, 1, 0]),
+                                  [0, 0, 0, 3, 4, 5])
+    # the order of the rows does not change the grouping
+    perm = np.array([3, 5, 1, 4, 0, 2])
+    lab = pareto.coincident(X[perm], rng)
+    same = lab[:, None] == lab[None, :]
+    ref = label[perm][:, None] == label[perm][None, :]
+    np.testing.assert_array_equal(same, ref)
+
+
+def test_failed_points_are_not_merged():
+    f = _paper_front(x_range=PAPER_RANGE)
+    f.results = list(f.results)
+    f.results[9] = None  # a failed solve at the same design as row 0
+    f.status = list(f.status)
+    f.status[9] = Status.MAX_ITER
+    m = f.merged()
+    assert len(m) == 11 and (9,) in m.members and (0, 1, 12, 14) in m.members
+    assert not m.success[m.members.index((9,))]
+
+
 def _ok_result():
     from pressopt.scp import solve
 
@@ -193,6 +322,9 @@ def test_weighted_sum_misses_the_nonconvex_part(nonconvex_fronts):
     d = np.linalg.norm(ws.F[:, None, :] - anc.F[None, :, :], axis=2).min(axis=1)
     assert np.all(d < 1e-8)
     assert ws.distinct() == 2
+    merged = ws.merged()  # one point per anchor, holding all eleven weights
+    assert len(merged) == 2 and merged.n_solves == len(ws) == 11
+    assert sum(len(t) for t in merged.member_targets) == 11
     assert ws.max_gap() == pytest.approx(np.sqrt(2), rel=1e-8)
 
 

@@ -419,7 +419,10 @@ def test_renders_the_records_of_pareto_and_sensitivity(context, tmp_path):
         messages=[""] * n, metrics=[{}] * n, targets=np.zeros((n, 3)),
         kinds=["anchor"] + ["weighted_sum"] * (n - 1), utopia=F.min(axis=0),
         nadir=F.max(axis=0), payoff=np.diag(F.min(axis=0)), nfev=np.ones(n, int),
-        njev=np.ones(n, int), variables=prob.space.names)
+        njev=np.ones(n, int), variables=prob.space.names,
+        # a merged front: point 0 is the design of two solves (two weights)
+        members=[(0, 4), (1,), (2,), (3,)],
+        member_targets=[np.array([[1.0, 0, 0], [0.5, 0.5, 0]])] + [np.eye(3)[1:2]] * 3)
     cons = sensitivity.ConstraintSensitivity(
         name="stroke_tolerance", kind="stroke_tolerance", bound=0.05, display_bound=5.0,
         display_unit="%", value=0.05, active=True, multiplier=-1.5, multipliers=(-1.5,),
@@ -446,6 +449,10 @@ def test_renders_the_records_of_pareto_and_sensitivity(context, tmp_path):
     assert [p["status"] for p in pts] == ["CONVERGED"] * (n - 1) + ["MAX_ITER"]
     assert pts[0]["label"] == "front point 0 (anchor)" and not pts[-1]["ok"]
     assert blob["knee"] is None  # no successful result: no knee, and no error
+    # the merged front: distinct points, each with every weight that led to it
+    assert "4 distinct points from 5 solves" in text
+    assert "<th>weights (delta_a, delta_v, p_loss)</th>" in text
+    assert "<td>(1, 0, 0); (0.5, 0.5, 0)</td>" in text
     sens = text[text.index('<section id="sensitivity">'):text.index('<section id="provenance">')]
     assert "trust region binds: not a KKT multiplier" in sens
     assert "<td>stroke deviation |H − H₀|/H₀</td><td>5.000 %</td>" in sens

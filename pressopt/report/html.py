@@ -506,6 +506,9 @@ class _Page:
                 label += " (anchor)"
             points.append(self._point(label, "front", X[i], Fv[i], bool(ok) and finite,
                                       st_name, finite))
+            if hasattr(front, "target_text"):  # every weight (target) that led to the design
+                points[-1]["targets"] = front.target_text(i)
+                points[-1]["solves"] = len(front.members[i])
         knee = None
         if hasattr(front, "knee"):
             try:
@@ -553,7 +556,11 @@ class _Page:
             if not p["finite"]:
                 p["ok"] = False
         parts = []
-        info = [f"{sum(1 for p in points if p['kind'] == 'front')} points",
+        n_front = sum(1 for p in points if p["kind"] == "front")
+        solves = getattr(front, "n_solves", n_front)
+        info = [f"{n_front} distinct points" + (f" from {solves} solves (a design that "
+                                                 "several weights reach is one point)"
+                                                 if solves != n_front else ""),
                 f"{len(ok)} verified (solver converged)"]
         if hasattr(front, "hypervolume"):
             try:
@@ -608,8 +615,13 @@ class _Page:
         var_heads = [f"{n} [{u}]" for n, _, u in self.free]
         rows = [[p["label"], p["status"]] + [num(p["objectives"][k]) for k in obj]
                 + [num(p["design"].get(n)) for n, _, _ in self.free] for p in points]
+        extra = []
+        if any("targets" in p for p in points):  # the weights behind each (merged) point
+            extra = [front.target_label]
+            for r, p in zip(rows, points, strict=True):
+                r.append(p.get("targets", ""))
         parts.append("<details><summary>All points of the front (table)</summary>" + table(
-            ["point", "status", *heads, *var_heads], rows, "data",
+            ["point", "status", *heads, *var_heads, *extra], rows, "data",
             numeric=range(2, 2 + len(heads) + len(var_heads))) + "</details>")
         bad = [p for p in points if not p["ok"] and p["kind"] == "front"]
         if bad:
