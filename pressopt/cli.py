@@ -102,12 +102,20 @@ def _fmt(v: float | None) -> str:
 class Out:
     """Messages to stdout (results) and stderr (progress, warnings)."""
 
-    def __init__(self, quiet: bool):
+    def __init__(self, quiet: bool, verbose: bool = False):
         self.quiet = quiet
+        self.verbose = verbose and not quiet
 
     def info(self, msg: str) -> None:
         if not self.quiet:
             print(msg, file=sys.stderr, flush=True)
+
+    def detail(self, msg: str) -> None:
+        """Progress in detail (``--verbose``): printed above any progress bar."""
+        if self.verbose:
+            from tqdm.auto import tqdm
+
+            tqdm.write(msg, file=sys.stderr)
 
     def warn(self, msg: str) -> None:
         print(f"pressopt: warning: {msg}", file=sys.stderr, flush=True)
@@ -519,6 +527,14 @@ class Executor:
             self._client = None
 
 
+def _task_line(rec: Record, how: str) -> str:
+    """One task for ``--verbose``: ``pareto/ws/3: CONVERGED, 12 iterations, 0.84 s (computed)``."""
+    wall = rec.timing.get("wall") if isinstance(rec.timing, dict) else None
+    return (f"  {rec.key}: {rec.status}"
+            + (f", {rec.nit} iterations" if rec.kind == "optimisation" else "")
+            + (f", {wall:.2f} s" if wall is not None else "") + f" ({how})")
+
+
 # ----- the runner ----------------------------------------------------------------------------
 @dataclass
 class Results:
@@ -541,9 +557,10 @@ class Runner:
     """One study's steps, each task stored as it finishes."""
 
     def __init__(self, study: Study, output: Path, *, resume: bool = False, workers: int = 1,
-                 scheduler: str | None = None, quiet: bool = False, compute: bool = True):
+                 scheduler: str | None = None, quiet: bool = False, compute: bool = True,
+                 verbose: bool = False):
         self.study, self.output = study, output
-        self.out = Out(quiet)
+        self.out = Out(quiet, verbose)
         self.resume = resume
         self.compute = compute
         self.executor = Executor(workers, scheduler)
@@ -591,6 +608,8 @@ class Runner:
         """Run (or reuse) one task in this process."""
         rec = self._cached(spec["key"])
         if rec is not None or not self.compute:
+            if rec is not None:
+                self.out.detail(_task_line(rec, "reused"))
             return rec
         bar = None
         if spec["kind"] == "optimise":
@@ -602,6 +621,7 @@ class Runner:
             if bar is not None:
                 bar.close()
         self._put(rec)
+        self.out.detail(_task_line(rec, "computed"))
         return rec
 
     def _put(self, rec: Record, replaces: Iterable[str] = (), computed: bool = True) -> None:
@@ -630,6 +650,7 @@ class Runner:
             rec = self._cached(s["key"])
             if rec is not None:
                 out[s["key"]] = rec
+                self.out.detail(_task_line(rec, "reused"))
             elif self.compute:
                 todo.append(s)
         spare = [s for s in spare if not self._known(s["key"])] if (
@@ -642,6 +663,8 @@ class Runner:
         try:
             for rec in self.executor.map(self.text, self.path, todo, spare, spare_when):
                 self._put(rec)
+                self.out.detail(_task_line(rec, "computed" if rec.key in want else
+                                           "computed ahead"))
                 if rec.key in want:
                     out[rec.key] = rec
                     bar.update()
@@ -662,8 +685,11 @@ class Runner:
 
     def optimum(self) -> Record | None:
         if self.results.optimum is None:
-            self.out.info(f"optimising {len(self.problem.space.names)} variables "
-                          f"({', '.join(self.problem.space.names)}) from the start design")
+            if self.compute and not self._known("optimum"):  # not when it is reused
+                by_field = {f[0]: k for k, f in self.study.drive.variables.items()}
+                names = [by_field.get(n, n) for n in self.problem.space.names]  # speed
+                self.out.info(f"optimising {len(names)} variables ({', '.join(names)}) from "
+                              "the start design")
             rec = self.one({"kind": "optimise", "key": "optimum",
                             "x0": self.study.start().tolist()}, "optimum")
             self.results.optimum = rec
@@ -1213,6 +1239,9 @@ def _common(p: argparse.ArgumentParser, sweeps: bool = True) -> None:
                         "reports/<study name>)")
     p.add_argument("-q", "--quiet", action="store_true",
                    help="no progress bars or messages, only the summary and errors")
+    p.add_argument("-v", "--verbose", action="store_true",
+                   help="more detail in the progress messages: each task as it finishes "
+                        "(status, iterations, seconds; computed or reused)")
     p.add_argument("--resume", action="store_true",
                    help="reuse the finished tasks in DIR/results.sqlite (same study file) "
                         "and compute only the missing ones")
@@ -1250,7 +1279,7 @@ def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
     runner = Runner(study, out, resume=getattr(args, "resume", False),
                     workers=getattr(args, "workers", 1),
                     scheduler=getattr(args, "scheduler", None), quiet=args.quiet,
-                    compute=compute)
+                    compute=compute, verbose=getattr(args, "verbose", False))
     runner.results.validation = checked
     if failure is not None:
         runner.results.failures.append(failure)
@@ -1352,18 +1381,20 @@ def _parse_set(items: list[str] | None, study: Study, problem) -> np.ndarray | N
         return None
     x = problem.space.vector(problem.base).copy()
     names = list(problem.space.names)
+    known = study.drive.variables
+    free = [k for k, f in known.items() if f[0] in names]
+    ex, unit = free[0], known[free[0]][2]  # the example: a free variable at the baseline
+    example = f'--set "{ex}={x[names.index(known[ex][0])] / _unit_scale(unit):.6g} {unit}"'
     for item in items:
         key, sep, value = item.partition("=")
         key = key.strip()
-        known = study.drive.variables
         if not sep or key not in known:
             raise StudyError(f"--set {item!r}: expected NAME=QUANTITY with NAME in "
-                             f"{list(known)}, e.g. --set \"r=48 mm\"")
+                             f"{list(known)}, e.g. {example}")
         fieldname = known[key][0]
         if fieldname not in names:
-            free = [k for k, f in known.items() if f[0] in names]
             raise StudyError(f"--set {item!r}: {key} is not a free design variable of the "
-                             f"study (free: {free})")
+                             f"study (free: {free}), e.g. {example}")
         try:
             x[names.index(fieldname)] = to_si(value.strip(), known[key][1])
         except StudyError as exc:

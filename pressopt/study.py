@@ -40,7 +40,7 @@ from .problem import (
     DesignSpace,
     Variable,
 )
-from .units import UNITS, to_si, units_of
+from .units import UNITS, quantity_text, to_si, units_of
 
 __all__ = [
     "Study",
@@ -87,6 +87,17 @@ _CONSTRAINT_EXTRA: dict[str, dict[str, str]] = {
     "rated_force_min": {"height": "m", "torque_capacity": "N*m"},
     "load_under_curve": {"torque_capacity": "N*m"},
 }
+
+
+#: a valid bound of each constraint kind (for messages; the limits of studies/paper.toml)
+_CONSTRAINT_EXAMPLES: dict[str, str] = {
+    "rod_ratio_min": "3.0", "stroke_tolerance": '"1 %"', "assembly_margin_min": '"20 mm"',
+    "pressure_angle_max": '"20 deg"', "bearing_force_max": '"40 kN"',
+    "torque_max": '"500 N*m"', "strokes_per_minute_min": '"240 spm"',
+    "impact_speed_max": '"0.5 m/s"', "feed_window_min": '"230 deg"',
+    "rated_force_min": '"20 kN"', "load_under_curve": "1.0",
+}
+_EXTRA_EXAMPLES = {"target": '"100 mm"', "height": '"15 mm"', "torque_capacity": '"800 N*m"'}
 
 
 # ----- the dataclasses --------------------------------------------------------------
@@ -331,14 +342,16 @@ def _show(v: Any) -> str:
 
 # converters ------------------------------------------------------------------------
 def _quantity(dim: str, lo: float | None = None, hi: float | None = None,
-              lo_open: bool = False, unit: str | None = None):
-    """A quantity of SI dimension ``dim`` (with a unit unless dimensionless), in a range."""
+              lo_open: bool = False, unit: str | None = None, example: str | None = None):
+    """A quantity of SI dimension ``dim`` (with a unit unless dimensionless), in a range;
+    ``example`` (a TOML value valid for the key) is shown in the messages."""
+    example = example or _example(dim)
 
     def conv(v):
         if isinstance(v, bool) or not isinstance(v, str | int | float):
-            raise _Bad(f"must be a quantity such as {_example(dim)}, got a {_kind(v)}")
+            raise _Bad(f"must be a quantity such as {example}, got a {_kind(v)}")
         if dim != "1" and not isinstance(v, str):
-            raise _Bad(f"needs a unit: write it as a string such as {_example(dim)} "
+            raise _Bad(f"needs a unit: write it as a string such as {example} "
                        f"(units of {dim}: {units_of(dim)})")
         try:
             x = to_si(v, dim)
@@ -360,13 +373,22 @@ def _example(dim: str) -> str:
             "m/s": '"0.5 m/s"', "1": '0.5 or "1 %"'}.get(dim, f'"1 {dim}"')
 
 
+def _text(x: float, unit: str) -> str:
+    """An SI value as a study-file quantity in ``unit``, without quotes: ``50 mm``, ``2``."""
+    return quantity_text(x / (UNITS[unit][0] if unit in UNITS else 1.0), unit)
+
+
+def _q(x: float, unit: str) -> str:
+    """An SI value as a TOML value of a study file: ``"50 mm"``; a bare number in unit 1."""
+    return _text(x, unit) if unit == "1" else f'"{_text(x, unit)}"'
+
+
 def _range(x: float, lo, hi, lo_open: bool, unit: str) -> None:
-    s = UNITS[unit][0] if unit in UNITS else 1.0
     if lo is not None and (x < lo or (lo_open and x == lo)):
         op = ">" if lo_open else ">="
-        raise _Bad(f"must be {op} {lo / s:.6g} {unit}")
+        raise _Bad(f"must be {op} {_text(lo, unit)}")
     if hi is not None and x > hi:
-        raise _Bad(f"must be <= {hi / s:.6g} {unit}")
+        raise _Bad(f"must be <= {_text(hi, unit)}")
 
 
 def _number(lo=None, hi=None, lo_open=False, integer=False):
@@ -400,24 +422,24 @@ def _string(choices=None, pattern=None, what=""):
     return conv
 
 
-def _pair(dim: str):
-    q = _quantity(dim)
+def _pair(dim: str, example: str):
+    """Two quantities ``[lower, upper]``; ``example`` a valid pair for the key."""
+    q = _quantity(dim, example=example.strip("[]").partition(", ")[0])
 
     def conv(v):
         if not (isinstance(v, list) and len(v) == 2):
-            raise _Bad(f"must be a list of two quantities [lower, upper] such as "
-                       f"[{_example(dim)}, {_example(dim)}]")
+            raise _Bad(f"must be a list of two quantities [lower, upper] such as {example}")
         return q(v[0]), q(v[1])
     return conv
 
 
-def _quantities(dim: str, lo=None):
-    q = _quantity(dim, lo=lo)
+def _quantities(dim: str, example: str, lo=None):
+    """A list of at least two quantities; ``example`` a valid list for the key."""
+    q = _quantity(dim, lo=lo, example=example.strip("[]").partition(", ")[0])
 
     def conv(v):
         if not isinstance(v, list) or len(v) < 2:
-            raise _Bad(f"must be a list of at least two quantities such as "
-                       f"[{_example(dim)}, ...]")
+            raise _Bad(f"must be a list of at least two quantities such as {example}")
         return [q(x) for x in v]
     return conv
 
@@ -507,10 +529,11 @@ def _drive(t: _Table) -> Drive:
     if kind != "crank_slider":
         return _link_drive(t, kind)
     r = t.get("r", _quantity("m", lo=0.0, lo_open=True))
-    l_ = t.get("l", _quantity("m", lo=0.0, lo_open=True))
-    e = t.get("e", _quantity("m"), default=0.0)
+    l_ = t.get("l", _quantity("m", lo=0.0, lo_open=True, example='"200 mm"'))
+    e = t.get("e", _quantity("m", example='"6 mm"'), default=0.0)
     omega = t.get("speed", _quantity("rad/s", lo=0.0, lo_open=True, unit="rpm"))
-    phi = t.get("phi", _quantity("rad", lo=-math.pi, hi=math.pi, unit="deg"), default=0.0)
+    phi = t.get("phi", _quantity("rad", lo=-math.pi, hi=math.pi, unit="deg",
+                                 example='"0 deg"'), default=0.0)
     t.done()
     if not l_ > r + abs(e):
         t.fail(t.data["l"], f"the drive cannot assemble: needs l > r + |e| = "
@@ -524,9 +547,13 @@ def _link_drive(t: _Table, kind: str) -> Drive:
     for v in TEMPLATES[kind].VARIABLES:
         dim = _TEMPLATE_DIMS[v.unit]
         params.append((v.name, t.get(v.name, _quantity(dim, lo=v.lower, hi=v.upper,
-                                                         unit=v.unit), default=v.value)))
-    omega = t.get("speed", _quantity("rad/s", lo=0.0, lo_open=True, unit="rpm"))
-    phi = t.get("phi", _quantity("rad", lo=-math.pi, hi=math.pi, unit="deg"), default=0.0)
+                                                         unit=v.unit,
+                                                         example=_q(v.value, v.unit)),
+                                     default=v.value)))
+    omega = t.get("speed", _quantity("rad/s", lo=0.0, lo_open=True, unit="rpm",
+                                     example='"60 rpm"'))
+    phi = t.get("phi", _quantity("rad", lo=-math.pi, hi=math.pi, unit="deg",
+                                 example='"0 deg"'), default=0.0)
     t.done()
     drive = Drive(kind, None, None, None, omega, phi, tuple(params))
     try:
@@ -552,7 +579,7 @@ def _link_masses(t: _Table) -> tuple[Masses, dict]:
 def _link_friction(t: _Table) -> dict:
     """Friction of a link drive: one coefficient and pin radius for every pin, the guide."""
     mu = t.get("pin", _number(lo=0.0, hi=1.0), default=0.0)
-    radius = t.get("pin_radius", _quantity("m", lo=0.0), default=0.0)
+    radius = t.get("pin_radius", _quantity("m", lo=0.0, example='"20 mm"'), default=0.0)
     guide = t.get("guide", _number(lo=0.0, hi=1.0), default=0.0)
     t.done()
     return {"pin_friction": (mu, radius), "guide_mu": guide}
@@ -582,7 +609,7 @@ def _friction(t: _Table) -> Friction:
     for k in ("main_bearing", "crank_pin", "wrist_pin", "guide"):
         kw[k] = t.get(k, _number(lo=0.0, hi=1.0), default=0.0)
     for k in ("main_bearing_radius", "crank_pin_radius", "wrist_pin_radius"):
-        kw[k] = t.get(k, _quantity("m", lo=0.0), default=0.0)
+        kw[k] = t.get(k, _quantity("m", lo=0.0, example='"20 mm"'), default=0.0)
     t.done()
     return Friction(**kw)
 
@@ -612,6 +639,9 @@ def _stations(top: _Table, file: str) -> tuple[Station, ...]:
     return tuple(out)
 
 
+#: a valid value of each load key (for messages): a 1.5 mm sheet, first contact 4 mm above BDC
+_LOAD_EXAMPLES = {"peak_force": '"12 kN"', "force": '"2.5 kN"', "thickness": '"1.5 mm"',
+                  "contact_height": '"4 mm"', "depth": '"12 mm"'}
 _LOAD_KEYS = {
     "blanking": {"peak_force": ("N", True), "thickness": ("m", True),
                  "contact_height": ("m", True), "peak_at": ("1", False),
@@ -626,8 +656,8 @@ def _load(t: _Table, name: str) -> ProcessLoad:
                  hint="one of 'blanking', 'drawing', 'table'")
     try:
         if kind == "table":
-            h = t.get("heights", _quantities("m", lo=0.0))
-            f = t.get("forces", _quantities("N"))
+            h = t.get("heights", _quantities("m", '["0 mm", "2 mm", "4 mm"]', lo=0.0))
+            f = t.get("forces", _quantities("N", '["5 kN", "3 kN", "0 kN"]'))
             t.done()
             if len(h) != len(f):
                 t.fail(t.data["forces"], f"needs as many forces as heights ({len(h)})",
@@ -635,7 +665,8 @@ def _load(t: _Table, name: str) -> ProcessLoad:
             return TabulatedLoad(h, f, name=name)
         kw = {}
         for k, (dim, required) in _LOAD_KEYS[kind].items():
-            conv = _quantity(dim, lo=0.0, lo_open=dim != "1") if dim != "1" else _number()
+            conv = _quantity(dim, lo=0.0, lo_open=True, example=_LOAD_EXAMPLES.get(k)) \
+                if dim != "1" else _number()
             v = t.get(k, conv, default=... if required else None)
             if v is not None:
                 kw[k] = v
@@ -659,7 +690,8 @@ def _objectives(t: _Table):
         return out
 
     weights = t.get("weights", weights_conv, default=dict.fromkeys(OBJECTIVES, 1.0))
-    window = t.get("window", _pair("rad"), default=(math.radians(60), math.radians(120)))
+    window = t.get("window", _pair("rad", '["60 deg", "120 deg"]'),
+                   default=(math.radians(60), math.radians(120)))
     if not 0 <= window[0] < window[1] <= 2 * math.pi:
         t.fail(t.data["window"], "needs 0 deg <= start < end (a part of the down-stroke)",
                "window")
@@ -689,10 +721,12 @@ def _constraints(t: _Table) -> tuple[ConstraintSpec, ...]:
                              f"{sorted(CONSTRAINTS)}")
         c = t.table(kind)
         dim = CONSTRAINTS[kind]
-        bound = c.get("bound", _quantity(dim, unit=_display(dim)),
-                      hint=f"the limit, e.g. bound = {_example(dim)}")
+        bound = c.get("bound", _quantity(dim, unit=_display(dim),
+                                         example=_CONSTRAINT_EXAMPLES[kind]),
+                      hint=f"the limit, e.g. bound = {_CONSTRAINT_EXAMPLES[kind]}")
         enabled = c.get("enabled", _boolean, default=True)
-        extra = {k: c.get(k, _quantity(d, lo=0.0, lo_open=True), default=None)
+        extra = {k: c.get(k, _quantity(d, lo=0.0, lo_open=True, example=_EXTRA_EXAMPLES[k]),
+                          default=None)
                  for k, d in _CONSTRAINT_EXTRA.get(kind, {}).items()}
         c.done()
         if kind in ("rated_force_min", "load_under_curve") and extra["torque_capacity"] is None:
@@ -720,16 +754,20 @@ def _design(t: _Table, drive: Drive, file: str) -> tuple[DesignVariable, ...]:
         _, dim, unit = known[name]
         s = UNITS[unit][0]
         base = drive.value(name)
+        tv = {u.name: u for u in TEMPLATES[drive.kind].VARIABLES} \
+            if drive.kind != "crank_slider" else {}
+        lo_ex, hi_ex = _bounds_example(base, unit, tv.get(name))
+        pair = f"[{_q(lo_ex, unit)}, {_q(hi_ex, unit)}]"
         fixed = v.get("fixed", _boolean, default=False)
-        bounds = v.get("bounds", _pair(dim), default=None)
-        start = v.get("start", _quantity(dim), default=None)
-        scale = v.get("scale", _quantity(dim, lo=0.0, lo_open=True), default=None)
+        bounds = v.get("bounds", _pair(dim, pair), default=None)
+        start = v.get("start", _quantity(dim, example=_q(base, unit)), default=None)
+        scale = v.get("scale", _quantity(dim, lo=0.0, lo_open=True,
+                                         example=_q(hi_ex - lo_ex, unit)), default=None)
         v.done()
         if bounds is None:
             if not fixed:
                 raise StudyError(f"{file}: {v.key('bounds')} is missing: a free design variable "
-                                 f"needs bounds such as [{_example(dim)}, {_example(dim)}] "
-                                 f"(or fixed = true)")
+                                 f"needs bounds such as {pair} (or fixed = true)")
             bounds = (base, base)
         lo, hi = bounds
         if fixed:
@@ -744,8 +782,6 @@ def _design(t: _Table, drive: Drive, file: str) -> tuple[DesignVariable, ...]:
                                          "fixed = true)", "bounds")
             if name in ("r", "l", "speed") and lo <= 0:
                 v.fail(v.data["bounds"], f"the lower bound must be > 0 {unit}", "bounds")
-            tv = {u.name: u for u in TEMPLATES[drive.kind].VARIABLES} \
-                if drive.kind != "crank_slider" else {}
             if name in tv and not tv[name].lower <= lo < hi <= tv[name].upper:
                 v.fail(v.data["bounds"], f"must lie in the template's range "
                                          f"[{tv[name].lower / s:.6g}, {tv[name].upper / s:.6g}]"
@@ -764,6 +800,18 @@ def _design(t: _Table, drive: Drive, file: str) -> tuple[DesignVariable, ...]:
         raise StudyError(f"{file}: [design] has no free variable: give at least one of "
                          f"{list(known)} with bounds")
     return tuple(out)
+
+
+def _bounds_example(base: float, unit: str, limits=None) -> tuple[float, float]:
+    """Valid bounds [SI] of a design variable for messages: 10 % either side of the
+    drive's value (inside a template's range), or from 0 when the value is 0."""
+    if base != 0:
+        lo, hi = sorted((0.9 * base, 1.1 * base))
+    else:
+        lo, hi = 0.0, {"mm": 0.01, "deg": math.radians(30)}.get(unit, 1.0)
+    if limits is not None:
+        lo, hi = max(lo, limits.lower), min(hi, limits.upper)
+    return lo, hi
 
 
 def _solver(t: _Table) -> SolverSettings:

@@ -6,7 +6,9 @@ and reports use mm, rpm, degrees and kN; they are converted here, once.
 
 from __future__ import annotations
 
+import difflib
 import math
+import re
 
 from .errors import StudyError
 
@@ -81,9 +83,11 @@ def to_si(text: str | float | int, dimension: str | None = None) -> float:
         try:
             value = float(value_text)
         except ValueError:
-            raise StudyError(f"{text!r} does not start with a number") from None
+            raise StudyError(f"{text!r} does not start with a number"
+                             + _spacing_hint(str(text), dimension)) from None
         if unit not in UNITS:
-            raise StudyError(f"unknown unit {unit!r} in {text!r}; known: {sorted(UNITS)}")
+            raise StudyError(f"unknown unit {unit!r} in {text!r}; known: {sorted(UNITS)}"
+                             + _unit_hint(value_text, unit, dimension))
     if not math.isfinite(value):
         raise StudyError(f"{text!r} is not a finite number")
     scale, dim = UNITS[unit]
@@ -92,6 +96,45 @@ def to_si(text: str | float | int, dimension: str | None = None) -> float:
             f"{text!r} has dimension {dim}, expected {dimension} (units: {units_of(dimension)})"
         )
     return value * scale
+
+
+_GLUED = re.compile(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(\S+)\s*")
+
+
+def _spacing_hint(text: str, dimension: str | None) -> str:
+    """``"50mm"`` -> ``'; did you mean "50 mm"?'`` (a number and a known unit, unspaced)."""
+    m = _GLUED.fullmatch(text)
+    if m is None:
+        return ""
+    number, unit = m.groups()
+    if unit not in UNITS:
+        unit = _close_unit(unit, dimension)
+    if unit is None or unit == "1":
+        return ""
+    return f'; did you mean "{number} {unit}"? (a space between the number and the unit)'
+
+
+def _unit_hint(number: str, unit: str, dimension: str | None) -> str:
+    """``"50 MM"`` -> ``'; did you mean "50 mm"?'`` (a known unit of the dimension)."""
+    close = _close_unit(unit, dimension)
+    return f'; did you mean "{number} {close}"?' if close is not None else ""
+
+
+def _close_unit(unit: str, dimension: str | None) -> str | None:
+    """The known unit (of ``dimension``, if given) that ``unit`` most likely means."""
+    pool = [u for u, (_, d) in UNITS.items() if dimension is None or d == dimension]
+    same = [u for u in pool if u.lower() == unit.lower()]
+    if same:
+        return same[0]
+    close = difflib.get_close_matches(unit, pool, n=1, cutoff=0.75)
+    return close[0] if close else None
+
+
+def quantity_text(value: float, unit: str, fmt: str = ".6g") -> str:
+    """A value in ``unit`` as text: ``"2"`` in unit ``"1"`` (no unit shown), ``"1 %"``,
+    ``"50 mm"``."""
+    number = format(value, fmt)
+    return number if unit == "1" else f"{number} {unit}"
 
 
 def units_of(dimension: str) -> list[str]:

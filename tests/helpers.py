@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 
@@ -17,6 +18,8 @@ from pressopt.dynamics import Friction, Masses
 from pressopt.loads import BlankingLoad, DrawingLoad
 from pressopt.press import Press, Station
 from pressopt.problem import ConstraintSpec
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def fornberg_weights(order: int, offsets: np.ndarray) -> np.ndarray:
@@ -141,6 +144,39 @@ objectives = ["delta_a", "p_loss"]
 [sensitivity]
 parameters = ["masses.slide"]
 """
+
+
+# ----- a minimal study and the shipped ones (test_study, test_plausibility) ---------------
+MINIMAL = """\
+name = "mini"
+[drive]
+kind = "crank_slider"
+r = "50 mm"
+l = "200 mm"
+e = "6 mm"
+speed = "250 rpm"
+phi = "0 deg"
+[masses]
+slide = "12 kg"
+[[stations]]
+name = "blank"
+load = { kind = "blanking", peak_force = "12 kN", thickness = "1.5 mm", contact_height = "4 mm" }
+[constraints.rod_ratio_min]
+bound = 3.0
+[design.r]
+bounds = ["45 mm", "55 mm"]
+[design.l]
+bounds = ["150 mm", "300 mm"]
+"""
+
+#: the study files that ship with pressopt
+STUDIES = sorted((ROOT / "studies").glob("*.toml")) + [
+    ROOT / "studies" / "recordings" / "bench_study.toml"]
+
+
+def replace_line(text: str, old: str, new: str) -> str:
+    assert old in text, old
+    return text.replace(old, new, 1)
 
 
 # ----- report pages (test_report, test_validation) ----------------------------------------

@@ -4,6 +4,7 @@ identical results with worker processes, and a run killed mid-sweep that resumes
 import csv
 import json
 import os
+import re
 import signal
 import sqlite3
 import subprocess
@@ -148,6 +149,49 @@ def test_evaluate_a_design_beside_the_baseline(tmp_path, capsys):
     assert float(rows["design"]["l [mm]"]) == pytest.approx(240.0)
     assert float(rows["baseline"]["stroke [mm]"]) == pytest.approx(100.05, abs=0.01)
     assert "l " in out and "+20.0 %" in out
+
+
+def test_the_set_example_is_a_free_variable(tmp_path, capsys):
+    """`evaluate --set` shows an example with a free variable of the study at its start."""
+    tiny = str(write(tmp_path))  # l and e free; r fixed at 50 mm
+    for bad in ("x=1", "r=48 mm"):
+        assert main(["evaluate", tiny, "--set", bad, "-q", "-o", str(tmp_path / "o")]) == 2
+        assert 'e.g. --set "l=200 mm"' in capsys.readouterr().err
+    assert main(["evaluate", tiny, "--set", "l=200 mm", "-q", "-o", str(tmp_path / "o")]) == 0
+
+
+def test_the_start_line_names_the_study_files_variables(tmp_path, capsys, monkeypatch):
+    """Issue 5 (messages): "optimising 5 variables (r, l, e, omega, phi)": the study file
+    and the tables say speed. And a run that reuses the optimum, or `pressopt report`
+    (which computes nothing), does not say it is optimising."""
+    from pressopt.cli import Runner
+    from pressopt.study import parse_study
+
+    study = parse_study(TINY + '[design.speed]\nbounds = ["240 rpm", "260 rpm"]\n', "t.toml")
+    for compute, said in ((True, True), (False, False)):
+        runner = Runner(study, tmp_path / "o", compute=compute)
+        monkeypatch.setattr(runner, "one", lambda spec, desc="": None)
+        try:
+            runner.optimum()
+        finally:
+            runner.close()
+        err = capsys.readouterr().err
+        assert ("optimising 3 variables (l, e, speed) from the start design" in err) is said
+        assert "omega" not in err
+
+
+def test_verbose_shows_each_task(tmp_path, capsys):
+    tiny = str(write(tmp_path))
+    assert main(["evaluate", tiny, "-v", "-o", str(tmp_path / "o")]) == 0
+    err = capsys.readouterr().err
+    assert re.search(r"  baseline: OK, \d+\.\d\d s \(computed\)", err), err
+    assert main(["evaluate", tiny, "-v", "--resume", "-o", str(tmp_path / "o")]) == 0
+    assert re.search(r"  baseline: OK, \d+\.\d\d s \(reused\)", capsys.readouterr().err)
+    assert main(["evaluate", tiny, "-v", "-q", "-o", str(tmp_path / "o")]) == 0
+    assert "baseline: OK" not in capsys.readouterr().err  # --quiet wins
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    assert "-v, --verbose" in capsys.readouterr().out
 
 
 @pytest.mark.slow

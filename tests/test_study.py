@@ -1,13 +1,19 @@
 """Study files (pressopt.study): parsing, every validation error, the paper study's problem."""
 
+import copy
+import datetime
 import hashlib
+import json
+import math
 import re
 import sys
+import tomllib
 from dataclasses import astuple
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import MINIMAL, STUDIES, replace_line
 
 from pressopt.errors import StudyError
 from pressopt.study import check_parameters, load_study, parse_study
@@ -16,36 +22,9 @@ ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "studies" / "paper.toml"
 RPM = np.pi / 30
 
-MINIMAL = """\
-name = "mini"
-[drive]
-kind = "crank_slider"
-r = "50 mm"
-l = "200 mm"
-e = "6 mm"
-speed = "250 rpm"
-phi = "0 deg"
-[masses]
-slide = "12 kg"
-[[stations]]
-name = "blank"
-load = { kind = "blanking", peak_force = "12 kN", thickness = "1.5 mm", contact_height = "4 mm" }
-[constraints.rod_ratio_min]
-bound = 3.0
-[design.r]
-bounds = ["45 mm", "55 mm"]
-[design.l]
-bounds = ["150 mm", "300 mm"]
-"""
-
 
 def study(text: str = MINIMAL, name: str = "mini.toml"):
     return parse_study(text, name)
-
-
-def replace_line(text: str, old: str, new: str) -> str:
-    assert old in text, old
-    return text.replace(old, new, 1)
 
 
 # ----- the paper study -------------------------------------------------------------------
@@ -294,3 +273,185 @@ def test_sensitivity_bad_parameter_raises():
     with pytest.raises(StudyError, match=re.escape(
             'mini.toml: sensitivity.parameters[1] = "masses.colour": unknown parameter')):
         check_parameters(s, s.problem())
+
+
+# ----- messages -----------------------------------------------------------------------
+@pytest.mark.parametrize("old, new, message", [
+    # a dimensionless limit has no unit: "must be >= 2", not "must be >= 2 1"
+    ('name = "mini"', 'name = "mini"\n[pareto]\npoints = 1', 'pareto.points = 1: must be >= 2'),
+    ('[masses]', '[friction]\nguide = 1.5\n[masses]', 'friction.guide = 1.5: must be <= 1'),
+    ('[masses]\nslide = "12 kg"', '[masses]\nslide = "12 kg"\ncrank_com = 2',
+     'masses.crank_com = 2: must be <= 1.5'),
+    ('bound = 3.0', 'bound = -3.0', 'constraints.rod_ratio_min.bound = -3.0: must be > 0'),
+])
+def test_a_number_without_a_unit_shows_none(old, new, message):
+    with pytest.raises(StudyError) as err:
+        study(replace_line(MINIMAL, old, new))
+    assert str(err.value) == f"mini.toml: {message}"
+
+
+@pytest.mark.parametrize("value, hint", [
+    ('"50mm"', '"50mm": \'50mm\' does not start with a number; did you mean "50 mm"?'),
+    ('"5.5cm"', 'did you mean "5.5 cm"?'),
+    ('"50 MM"', "unknown unit 'MM' in '50 MM'; known: "),
+    ('"50 MM"', 'did you mean "50 mm"?'),
+])
+def test_a_unit_glued_to_its_number_gets_a_hint(value, hint):
+    with pytest.raises(StudyError) as err:
+        study(replace_line(MINIMAL, 'r = "50 mm"', f"r = {value}"))
+    assert hint in str(err.value) and "\n" not in str(err.value)
+
+
+# ----- study files as data: a TOML writer and key paths (the example and fuzz tests) -------
+_BARE = re.compile(r"[A-Za-z0-9_-]+")
+
+
+def toml_key(k: str) -> str:
+    return k if _BARE.fullmatch(k) else toml_string(k)
+
+
+def toml_string(v: str) -> str:
+    return json.dumps(v, ensure_ascii=False).replace("\x7f", "\\u007f")
+
+
+def toml_value(v) -> str:
+    """A TOML value (inline tables for tables) of what tomllib gives."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf") if math.isinf(v) \
+            else repr(v)
+    if isinstance(v, str):
+        return toml_string(v)
+    if isinstance(v, datetime.date | datetime.time):
+        return v.isoformat()
+    if isinstance(v, list):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{toml_key(k)} = {toml_value(x)}" for k, x in v.items()) + " }"
+    raise TypeError(type(v))
+
+
+def toml_dumps(data: dict) -> str:
+    """TOML text of a dict: its tables as [headers], arrays of tables as [[headers]]."""
+    lines: list[str] = []
+
+    def aot(v):
+        return isinstance(v, list) and v and all(isinstance(x, dict) for x in v)
+
+    def table(d, path):
+        for k, v in d.items():
+            if not (isinstance(v, dict) or aot(v)):
+                lines.append(f"{toml_key(k)} = {toml_value(v)}")
+        for k, v in d.items():
+            head = ".".join(toml_key(p) for p in (*path, k))
+            if isinstance(v, dict):
+                lines.append(f"[{head}]")
+                table(v, (*path, k))
+            elif aot(v):
+                for item in v:
+                    lines.append(f"[[{head}]]")
+                    table(item, (*path, k))
+    table(data, ())
+    return "\n".join(lines) + "\n"
+
+
+def key_paths(d, path=()):
+    """Every key path of a TOML document: tables, values and list items."""
+    items = d.items() if isinstance(d, dict) else enumerate(d) if isinstance(d, list) else ()
+    for k, v in items:
+        yield (*path, k)
+        yield from key_paths(v, (*path, k))
+
+
+def key_name(path) -> str:
+    """``("stations", 0, "load")`` -> ``"stations[0].load"`` (as messages name keys)."""
+    out = ""
+    for p in path:
+        out += f"[{p}]" if isinstance(p, int) else (f".{p}" if out else p)
+    return out
+
+
+def with_value(data, path, value=...):
+    """A deep copy of ``data`` with the value at ``path`` set (``...``: deleted)."""
+    data = copy.deepcopy(data)
+    node = data
+    for p in path[:-1]:
+        node = node[p]
+    if value is ...:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return data
+
+
+@pytest.mark.parametrize("path", STUDIES, ids=lambda p: p.name)
+def test_the_writer_gives_back_each_shipped_study(path):
+    data = tomllib.loads(path.read_text())
+    assert tomllib.loads(toml_dumps(data)) == data
+    parse_study(toml_dumps(data), path)  # and it is a valid study
+
+
+# ----- every example a message shows is valid ----------------------------------------
+_EXAMPLE = re.compile(r"(?:such as|e\.g\.) (?:[a-z_]+ = )?(.*)")
+
+
+def examples(message: str) -> list:
+    """The TOML values a message shows after "such as" or "e.g." (each alternative of
+    "0.5 or \\"1 %\\""): the longest text from there that is a TOML value."""
+    out = []
+    for m in _EXAMPLE.finditer(message):
+        for alt in re.split(r" or (?=[\"\[\d-])", m.group(1)):
+            for end in range(len(alt), 0, -1):
+                try:
+                    out.append(tomllib.loads("v = " + alt[:end])["v"])
+                    break
+                except tomllib.TOMLDecodeError:
+                    continue
+    return out
+
+
+#: the tables of each shipped study whose keys the example test changes: all of the paper
+#: study's, and what the others have of their own (a link drive; a bench recording)
+_OWN = {"paper.toml": None, "knuckle.toml": ("drive", "masses", "friction", "design"),
+        "bench_study.toml": ("validation",)}
+
+
+def _example_cases():
+    """Each key of the shipped studies deleted or given a value of the wrong type."""
+    for path in STUDIES:
+        data = tomllib.loads(path.read_text())
+        own = _OWN.get(path.name, ())
+        for keys in key_paths(data):
+            if own is None or keys[0] in own:  # missing; the wrong type; no unit
+                for value in (..., True, 7) if own is None else (..., True):
+                    yield path, data, keys, value
+
+
+def test_every_example_in_a_message_is_valid():
+    """An error's example must itself be valid: a message that says "such as X" or
+    "e.g. X" about a key, with X put there, gives a study the parser takes past that key
+    (every example of every such message of the shipped studies' keys)."""
+    checked = 0
+    for path, data, keys, value in _example_cases():
+        try:
+            parse_study(toml_dumps(with_value(data, keys, value)), path)
+            continue
+        except StudyError as exc:
+            message = str(exc)
+        where = key_name(keys)
+        if not message.startswith(f"{path}: {where} "):
+            continue  # the complaint is about another key
+        for ex in examples(message):
+            fixed = with_value(data, keys, ex)
+            try:
+                s = parse_study(toml_dumps(fixed), path)
+                if keys[-1] == "parameters":
+                    check_parameters(s, s.problem())
+            except StudyError as again:
+                assert not str(again).startswith(f"{path}: {where} "), (message, str(again))
+            checked += 1
+    assert checked >= 90  # 95 examples in 60 messages of 456 mistakes (measured)
+
