@@ -1240,14 +1240,16 @@ def _common(p: argparse.ArgumentParser, sweeps: bool = True) -> None:
     p.add_argument("-q", "--quiet", action="store_true",
                    help="no progress bars or messages, only the summary and errors")
     p.add_argument("-v", "--verbose", action="store_true",
-                   help="more detail in the progress messages: each task as it finishes "
-                        "(status, iterations, seconds; computed or reused)")
+                   help="more detail in the progress messages: the study's variables and "
+                        "checks, and each task as it finishes (status, iterations, seconds; "
+                        "computed or reused)")
     p.add_argument("--resume", action="store_true",
                    help="reuse the finished tasks in DIR/results.sqlite (same study file) "
                         "and compute only the missing ones")
     p.add_argument("--strict", action="store_true",
-                   help="exit 1 if any solve failed (Pareto points, re-solves), not only "
-                        "the optimum")
+                   help="a value outside the plausible range of a press (pressopt."
+                        "plausibility) is a study error (exit 2), not a warning; and exit 1 "
+                        "if any solve failed (Pareto points, re-solves), not only the optimum")
     if sweeps:
         p.add_argument("-j", "--workers", type=_workers, default=1, metavar="N",
                        help="local processes for the sweeps (Pareto points, sensitivity "
@@ -1274,6 +1276,7 @@ def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
     study = load_study(args.study)
     from .study import check_parameters
 
+    _plausible(study, Out(args.quiet, getattr(args, "verbose", False)), args.strict)
     checked, failure = _validation_first(study, Out(args.quiet)) if validation else (None, None)
     out = study.output_dir(args.output)
     runner = Runner(study, out, resume=getattr(args, "resume", False),
@@ -1285,6 +1288,22 @@ def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
         runner.results.failures.append(failure)
     check_parameters(study, runner.problem)
     return runner
+
+
+def _plausible(study: Study, out: Out, strict: bool) -> None:
+    """Warn about values no press has (pressopt.plausibility); ``--strict``: a study error."""
+    from .plausibility import check
+
+    found = check(study, strict)
+    for msg in found:
+        out.warn(f"{msg} [--strict: an error]")
+    free = [v for v in study.variables if not v.fixed]
+    out.detail(f"study {study.name!r} (sha256 {study.hash[:12]}): {len(free)} free variables "
+               + ", ".join(f"{v.name} in [{v.lower / _unit_scale(v.unit):.6g}, "
+                           f"{v.upper / _unit_scale(v.unit):.6g}] {v.unit}" for v in free)
+               + ("; plausibility: " + (f"{len(found)} value(s) outside" if found else
+                                         "every value inside") + " the ranges of a press "
+                  "(pressopt.plausibility)"))
 
 
 def _validation_first(study: Study, out: Out) -> tuple[dict | None, str | None]:
@@ -1363,6 +1382,7 @@ def _finish(runner: Runner, args, report: bool = True) -> int:
 
 def cmd_check(args) -> int:
     study = load_study(args.study)
+    _plausible(study, Out(args.quiet), args.strict)
     problem = study.problem()
     from .study import check_parameters
 
@@ -1521,6 +1541,8 @@ def report_validation(runner: Runner) -> dict | None:
 def _add_check(p):
     p.add_argument("study", metavar="STUDY.toml", help="the study file")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing when it is valid")
+    p.add_argument("--strict", action="store_true",
+                   help="a value outside the plausible range of a press is an error (exit 2)")
 
 
 #: sub-command -> (add_args, run, help)   (STYLE.md 6)

@@ -184,6 +184,8 @@ def test_verbose_shows_each_task(tmp_path, capsys):
     tiny = str(write(tmp_path))
     assert main(["evaluate", tiny, "-v", "-o", str(tmp_path / "o")]) == 0
     err = capsys.readouterr().err
+    assert "study 'tiny' (sha256 " in err and "2 free variables l in [150, 400] mm" in err
+    assert "plausibility: every value inside the ranges of a press" in err
     assert re.search(r"  baseline: OK, \d+\.\d\d s \(computed\)", err), err
     assert main(["evaluate", tiny, "-v", "--resume", "-o", str(tmp_path / "o")]) == 0
     assert re.search(r"  baseline: OK, \d+\.\d\d s \(reused\)", capsys.readouterr().err)
