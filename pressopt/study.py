@@ -15,6 +15,7 @@ names the file, the key path (``design.r.bounds``), the value and what is allowe
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import re
 import tomllib
@@ -334,9 +335,11 @@ def _kind(v: Any) -> str:
 
 
 def _show(v: Any) -> str:
+    """A value as messages show it, on one line (control characters escaped)."""
     if isinstance(v, dict):
         return "{...}"
-    text = repr(v) if not isinstance(v, str) else f'"{v}"'
+    text = repr(v) if not isinstance(v, str) else json.dumps(v, ensure_ascii=False)
+    text = _one_line(text)
     return text if len(text) <= 80 else text[:77] + "..."
 
 
@@ -357,9 +360,23 @@ def _quantity(dim: str, lo: float | None = None, hi: float | None = None,
             x = to_si(v, dim)
         except StudyError as exc:
             raise _Bad(str(exc)) from None
+        _magnitude(x, dim)
         _range(x, lo, hi, lo_open, unit or _display(dim))
         return x
     return conv
+
+
+#: the largest and smallest non-zero size of a number in a study file [SI]: far beyond any
+#: press (pressopt.plausibility), and far inside floating point, so that products and
+#: powers of a few of them stay finite (1e308)
+MAGNITUDE = (1e-30, 1e30)
+
+
+def _magnitude(x: float, dim: str) -> None:
+    if x != 0 and not MAGNITUDE[0] <= abs(x) <= MAGNITUDE[1]:
+        unit = "" if dim == "1" else f" {dim}"
+        raise _Bad(f"its size must be 0 or from {MAGNITUDE[0]:g}{unit} to "
+                   f"{MAGNITUDE[1]:g}{unit} (in SI units)")
 
 
 def _display(dim: str) -> str:
@@ -399,6 +416,7 @@ def _number(lo=None, hi=None, lo_open=False, integer=False):
             raise _Bad("must be an integer")
         if not math.isfinite(v):
             raise _Bad("must be a finite number")
+        _magnitude(float(v), "1")
         _range(float(v), lo, hi, lo_open, "1")
         return int(v) if integer else float(v)
     return conv
@@ -460,7 +478,28 @@ def load_study(path: str | Path) -> Study:
 
 
 def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
-    """Validate the bytes (or text) of a study file; ``path`` names it in messages."""
+    """Validate the bytes (or text) of a study file; ``path`` names it in messages.
+
+    Raises
+    ------
+    StudyError
+        For any mistake, with a one-line message (control characters of the file's
+        strings, such as a newline in a station name, are shown escaped).
+    """
+    try:
+        return _parse(raw, path)
+    except StudyError as exc:
+        msg = str(exc)
+        if msg.splitlines() == [msg]:
+            raise
+        raise StudyError(_one_line(msg)) from None
+
+
+def _one_line(text: str) -> str:
+    return "".join(c if c.isprintable() or c == " " else repr(c)[1:-1] for c in text)
+
+
+def _parse(raw: bytes | str, path: str | Path | None) -> Study:
     raw_bytes = raw.encode() if isinstance(raw, str) else raw
     file = str(path) if path is not None else "<study>"
     try:

@@ -14,9 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 from helpers import MINIMAL, STUDIES, replace_line
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from pressopt.errors import StudyError
+from pressopt.plausibility import check, implausible
 from pressopt.study import check_parameters, load_study, parse_study
+from pressopt.units import UNITS
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "studies" / "paper.toml"
@@ -302,6 +306,26 @@ def test_a_unit_glued_to_its_number_gets_a_hint(value, hint):
     assert hint in str(err.value) and "\n" not in str(err.value)
 
 
+def test_messages_found_by_the_fuzzer_are_one_line_study_errors():
+    """What the fuzz test below found: a newline in a name came out in the message (two
+    lines), and a blanking force of 8e294 kN overflowed the load's interpolant (a
+    RuntimeWarning, an error under the test suite's filter) instead of a study error."""
+    with pytest.raises(StudyError) as err:
+        study(replace_line(MINIMAL, 'name = "mini"', 'name = "a\\nb"'))
+    assert str(err.value) == ('mini.toml: name = "a\\nb": use letters, digits, \'_\', \'-\' or '
+                              "'.' (it names the output folder)")
+    with pytest.raises(StudyError) as err:  # a name in a model error is escaped too
+        study(replace_line(replace_line(MINIMAL, 'name = "blank"', 'name = "bl\\r\\nank"'),
+                           '"4 mm" }', '"0.5 mm" }'))
+    assert str(err.value).splitlines() == [str(err.value)] and "bl\\r\\nank" in str(err.value)
+    with pytest.raises(StudyError, match=r'stations\[0\].load.peak_force = "8e294 kN": its size '
+                                         r"must be 0 or from 1e-30 N to 1e\+30 N \(in SI units\)"):
+        study(replace_line(MINIMAL, '"12 kN"', '"8e294 kN"'))
+    with pytest.raises(StudyError, match=r"objectives.weights.delta_a = 1e\+300: its size must "
+                                         r"be 0 or from 1e-30 to 1e\+30"):
+        study(MINIMAL + "[objectives]\nweights = { delta_a = 1e300 }\n")
+
+
 # ----- study files as data: a TOML writer and key paths (the example and fuzz tests) -------
 _BARE = re.compile(r"[A-Za-z0-9_-]+")
 
@@ -455,3 +479,145 @@ def test_every_example_in_a_message_is_valid():
             checked += 1
     assert checked >= 90  # 95 examples in 60 messages of 456 mistakes (measured)
 
+
+
+# ----- fuzzing the parser ------------------------------------------------------------------
+_DATA = {p: tomllib.loads(p.read_text()) for p in STUDIES}
+_QUANTITY = re.compile(r"^\s*([-+]?[\d.eE+-]+)\s+(\S+)\s*$")
+_NUMBERS = [0, -1, 0.0, -0.0, -7.5, 1e-300, 1e300, 1.7e308, 2**63 - 1, -(2**63), math.nan,
+            math.inf, -math.inf, 3, 1e6]
+_OTHER = [True, False, "", "x", "50 mm", [], [1, 2], ["50 mm"], {}, {"x": 1},
+          datetime.date(2024, 1, 1), datetime.datetime(2024, 1, 1, 12, 0),
+          datetime.time(12, 0)]
+
+
+def _mangled(text: str) -> st.SearchStrategy:
+    """Strings a user might write instead of ``text`` (a quantity such as "50 mm")."""
+    m = _QUANTITY.match(text)
+    if m is None:
+        return st.sampled_from(["", text.upper(), text + "x", text[::-1], " " + text + " "])
+    number, unit = m.groups()
+    other_units = sorted(UNITS)
+    return st.one_of(
+        st.sampled_from([f"{number}{unit}", f"{number} {unit.upper()}", number, unit,
+                         f"{unit} {number}", f"{number} {unit} {unit}", f"{number}  {unit}",
+                         f"{number},5 {unit}", f"{number}\t{unit}", f"nan {unit}",
+                         f"inf {unit}", f"-inf {unit}", f"1e999 {unit}", f"-{number} {unit}",
+                         f"0 {unit}", f"1e300 {unit}", f"1e-300 {unit}", f"0x10 {unit}",
+                         f"1_000 {unit}", f"５０ {unit}", f"{number} {unit}\n",
+                         f'{number} "{unit}"']),
+        st.sampled_from(other_units).map(lambda u: f"{number} {u}"),
+        st.floats(allow_nan=True, allow_infinity=True).map(lambda x: f"{x!r} {unit}"),
+        st.text(max_size=12).map(lambda t: f"{number} {t}"))
+
+
+def _replacement(value) -> st.SearchStrategy:
+    """A value that replaces ``value``: of another type, a bad number, a mangled unit."""
+    options = [st.sampled_from(_OTHER + _NUMBERS),
+               st.floats(allow_nan=True, allow_infinity=True), st.integers(),
+               st.text(max_size=20)]
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        options += [st.sampled_from([-value, 10 * value, value * 1e12, value / 1e12,
+                                     value + 1, int(value) if math.isfinite(value) else 0])]
+    if isinstance(value, str):
+        options += [_mangled(value)] * 3
+    if isinstance(value, list):
+        options += [st.just(value[:1]), st.just(value + value), st.just(value[::-1]),
+                    st.just([value]), st.just([]), st.just(value[0] if value else 0)]
+    if isinstance(value, dict):
+        options += [st.just([value]), st.just({**value, "bogus": 1}),
+                    st.just({k: value[k] for k in list(value)[:-1]})]
+    return st.one_of(options)
+
+
+@st.composite
+def _mutation(draw, data):
+    """One change of a study's data: a key deleted, replaced, added, or a table copied."""
+    keys = draw(st.sampled_from(list(key_paths(data))))
+    op = draw(st.sampled_from(["delete", "replace", "replace", "replace", "add", "copy"]))
+    node = data
+    for p in keys[:-1]:
+        node = node[p]
+    value = node[keys[-1]]
+    if op == "delete":
+        return with_value(data, keys)
+    if op == "replace":
+        return with_value(data, keys, draw(_replacement(value)))
+    if op == "add" and isinstance(value, dict):
+        extra = draw(st.sampled_from(["bogus", "r", "speed", "kind", "bounds", "load",
+                                      "enabled", "name", "x"]))
+        return with_value(data, (*keys, extra), draw(_replacement(value.get(extra, 1.0))))
+    if isinstance(node, list):  # copy an item of an array (a station twice)
+        return with_value(data, keys[:-1], [*node, copy.deepcopy(value)])
+    return with_value(data, keys, copy.deepcopy(data))  # a whole study as a value
+
+
+@st.composite
+def _text_mutation(draw, text: str) -> str:
+    """A change of a study's text: a table or line twice, a line gone, the text cut."""
+    lines = text.splitlines(keepends=True)
+    op = draw(st.sampled_from(["table twice", "line twice", "line gone", "cut", "insert"]))
+    i = draw(st.integers(0, len(lines) - 1))
+    if op == "table twice":
+        heads = [j for j, line in enumerate(lines) if line.startswith("[")]
+        j = draw(st.sampled_from(heads))
+        end = next((k for k in range(j + 1, len(lines)) if lines[k].startswith("[")),
+                   len(lines))
+        return "".join(lines + ["\n"] + lines[j:end])
+    if op == "line twice":
+        return "".join(lines[: i + 1] + lines[i:])
+    if op == "line gone":
+        return "".join(lines[:i] + lines[i + 1:])
+    if op == "cut":
+        return text[: draw(st.integers(0, len(text)))]
+    k = draw(st.integers(0, len(text)))
+    return text[:k] + draw(st.text(max_size=8)) + text[k:]
+
+
+@st.composite
+def mutated_studies(draw):
+    """A shipped study with one to three mutations of its data, or one of its text."""
+    path = draw(st.sampled_from(STUDIES))
+    if draw(st.integers(0, 4)) == 0:
+        return path, draw(_text_mutation(path.read_text()))
+    data = _DATA[path]
+    for _ in range(draw(st.integers(1, 3))):
+        data = draw(_mutation(data))
+    return path, toml_dumps(data)
+
+
+def _fuzz(examples: int, derandomize: bool = True) -> int:
+    """Parse ``examples`` mutated studies; only a one-line StudyError naming the file may
+    escape the parser and the plausibility check. Returns the number of inputs tried."""
+    tried = []
+
+    @settings(max_examples=examples, deadline=None, database=None, derandomize=derandomize,
+              suppress_health_check=list(HealthCheck))
+    @given(mutated_studies())
+    def one(case):
+        path, text = case
+        tried.append(text)
+        try:
+            s = parse_study(text, path)
+            found = implausible(s)
+            check(s, strict=True)
+        except StudyError as exc:
+            msg = str(exc)
+            assert msg.startswith(f"{path}: ") and msg.splitlines() == [msg], msg
+            return
+        assert found == []  # check() passed
+    one()
+    return len(tried)
+
+
+def test_fuzzed_studies_give_only_study_errors():
+    """Random mutations of the shipped studies (keys deleted, values of another type, NaN,
+    inf, negative, huge and zero numbers, mangled units, tables and stations twice, cut
+    text): the parser and the plausibility check raise nothing but a one-line StudyError.
+    The same 200 inputs every run (derandomised); the slow set tries 2000 new ones."""
+    assert _fuzz(200) >= 200
+
+
+@pytest.mark.slow
+def test_many_more_fuzzed_studies_give_only_study_errors():
+    assert _fuzz(2000, derandomize=False) >= 2000
