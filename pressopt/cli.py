@@ -112,12 +112,20 @@ def _fmt(v: float | None) -> str:
 class Out:
     """Messages to stdout (results) and stderr (progress, warnings)."""
 
-    def __init__(self, quiet: bool):
+    def __init__(self, quiet: bool, verbose: bool = False):
         self.quiet = quiet
+        self.verbose = verbose and not quiet
 
     def info(self, msg: str) -> None:
         if not self.quiet:
             print(msg, file=sys.stderr, flush=True)
+
+    def detail(self, msg: str) -> None:
+        """Progress in detail (``--verbose``): printed above any progress bar."""
+        if self.verbose:
+            from tqdm.auto import tqdm
+
+            tqdm.write(msg, file=sys.stderr)
 
     def warn(self, msg: str) -> None:
         print(f"pressopt: warning: {msg}", file=sys.stderr, flush=True)
@@ -548,6 +556,14 @@ class Executor:
             self._client = None
 
 
+def _task_line(rec: Record, how: str) -> str:
+    """One task for ``--verbose``: ``pareto/ws/3: CONVERGED, 12 iterations, 0.84 s (computed)``."""
+    wall = rec.timing.get("wall") if isinstance(rec.timing, dict) else None
+    return (f"  {rec.key}: {rec.status}"
+            + (f", {rec.nit} iterations" if rec.kind == "optimisation" else "")
+            + (f", {wall:.2f} s" if wall is not None else "") + f" ({how})")
+
+
 # ----- the runner ----------------------------------------------------------------------------
 @dataclass
 class Results:
@@ -572,9 +588,9 @@ class Runner:
 
     def __init__(self, study: Study, output: Path, *, resume: bool = False, fresh: bool = False,
                  wait: bool = False, workers: int = 1, scheduler: str | None = None,
-                 quiet: bool = False, compute: bool = True):
+                 quiet: bool = False, compute: bool = True, verbose: bool = False):
         self.study, self.output = study, output
-        self.out = Out(quiet)
+        self.out = Out(quiet, verbose)
         self.resume = resume
         self.compute = compute
         self.results = Results()
@@ -644,6 +660,8 @@ class Runner:
         """Run (or reuse) one task in this process."""
         rec = self._cached(spec["key"])
         if rec is not None or not self.compute:
+            if rec is not None:
+                self.out.detail(_task_line(rec, "reused"))
             return rec
         bar = None
         if spec["kind"] == "optimise":
@@ -655,6 +673,7 @@ class Runner:
             if bar is not None:
                 bar.close()
         self._put(rec)
+        self.out.detail(_task_line(rec, "computed"))
         return rec
 
     def _put(self, rec: Record, replaces: Iterable[str] = (), computed: bool = True) -> None:
@@ -683,6 +702,7 @@ class Runner:
             rec = self._cached(s["key"])
             if rec is not None:
                 out[s["key"]] = rec
+                self.out.detail(_task_line(rec, "reused"))
             elif self.compute:
                 todo.append(s)
         spare = [s for s in spare if not self._known(s["key"])] if (
@@ -695,6 +715,8 @@ class Runner:
         try:
             for rec in self.executor.map(self.text, self.path, todo, spare, spare_when):
                 self._put(rec)
+                self.out.detail(_task_line(rec, "computed" if rec.key in want else
+                                           "computed ahead"))
                 if rec.key in want:
                     out[rec.key] = rec
                     bar.update()
@@ -715,8 +737,11 @@ class Runner:
 
     def optimum(self) -> Record | None:
         if self.results.optimum is None:
-            self.out.info(f"optimising {len(self.problem.space.names)} variables "
-                          f"({', '.join(self.problem.space.names)}) from the start design")
+            if self.compute and not self._known("optimum"):  # not when it is reused
+                by_field = {f[0]: k for k, f in self.study.drive.variables.items()}
+                names = [by_field.get(n, n) for n in self.problem.space.names]  # speed
+                self.out.info(f"optimising {len(names)} variables ({', '.join(names)}) from "
+                              "the start design")
             rec = self.one({"kind": "optimise", "key": "optimum",
                             "x0": self.study.start().tolist()}, "optimum")
             self.results.optimum = rec
@@ -801,7 +826,7 @@ class Runner:
         for p in points:
             if not p.success:
                 self.results.failures.append(f"{p.key}: {p.status} ({p.message})")
-        front = self._front(anc, points, specs, st.method)
+        front = self._front(anc, points, specs, st.method).merged()  # one point a design
         self.results.front = front
         return front
 
@@ -872,7 +897,8 @@ class Runner:
             nfev=np.concatenate([anc.nfev, [p.data["nfev"] for p in points]]).astype(int),
             njev=np.concatenate([anc.njev, [p.data["njev"] for p in points]]).astype(int),
             wall_time=float(sum(p.timing.get("wall", 0.0) for p in points)) + anc.wall_time,
-            variables=tuple(self.problem.space.names), x_scale=self.problem.space.scale)
+            variables=tuple(self.problem.space.names), x_scale=self.problem.space.scale,
+            x_range=self.problem.space.upper - self.problem.space.lower)
 
     def sensitivity(self) -> None:
         from . import sensitivity as sens
@@ -1129,6 +1155,8 @@ def write_outputs(runner: Runner, out: Path) -> list[Path]:
                     continue
                 dv, unit = metric_display(name, value)
                 row[f"{name} [{unit}]"] = dv
+            row["solves"] = len(f.members[i])
+            row[f.target_label] = f.target_text(i)
             row["message"] = f.messages[i]
             front_rows.append(row)
         _write_csv(out / "front.csv", front_rows)
@@ -1140,6 +1168,8 @@ def write_outputs(runner: Runner, out: Path) -> list[Path]:
             runner.out.warn(f"hypervolume not computed: {exc}")
         front_json = {"method": f.method, "objectives": list(f.objectives),
                       "utopia": f.utopia.tolist(), "nadir": f.nadir.tolist(),
+                      "distinct": len(f), "solves": f.n_solves,
+                      "merge_tol": f.info.get("merge_tol"),
                       "hypervolume": hv, "knee": knee, "failed": f.failed,
                       "points": f.to_records()}
     sens_rows = [_plain(r) for r in (R.sensitivity or [])]
@@ -1341,6 +1371,10 @@ def _common(p: argparse.ArgumentParser, sweeps: bool = True, fresh: bool = True)
                         "reports/<study name>)")
     p.add_argument("-q", "--quiet", action="store_true",
                    help="no progress bars or messages, only the summary and errors")
+    p.add_argument("-v", "--verbose", action="store_true",
+                   help="more detail in the progress messages: the study's variables and "
+                        "checks, and each task as it finishes (status, iterations, seconds; "
+                        "computed or reused)")
     again = p.add_mutually_exclusive_group()
     again.add_argument("--resume", action="store_true",
                        help="reuse the finished tasks in DIR/results.sqlite (same study "
@@ -1354,8 +1388,9 @@ def _common(p: argparse.ArgumentParser, sweeps: bool = True, fresh: bool = True)
                    help="if another pressopt process uses DIR, wait for it to end (without "
                         "--wait: say which process it is and exit 4)")
     p.add_argument("--strict", action="store_true",
-                   help="exit 1 if any solve failed (Pareto points, re-solves), not only "
-                        "the optimum")
+                   help="a value outside the plausible range of a press (pressopt."
+                        "plausibility) is a study error (exit 2), not a warning; and exit 1 "
+                        "if any solve failed (Pareto points, re-solves), not only the optimum")
     if sweeps:
         p.add_argument("-j", "--workers", type=_workers, default=1, metavar="N",
                        help="local processes for the sweeps (Pareto points, sensitivity "
@@ -1382,13 +1417,14 @@ def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
     study = load_study(args.study)
     from .study import check_parameters
 
+    _plausible(study, Out(args.quiet, getattr(args, "verbose", False)), args.strict)
     checked, failure = _validation_first(study, Out(args.quiet)) if validation else (None, None)
     out = study.output_dir(args.output)
     runner = Runner(study, out, resume=getattr(args, "resume", False),
                     fresh=getattr(args, "fresh", False), wait=args.wait,
                     workers=getattr(args, "workers", 1),
                     scheduler=getattr(args, "scheduler", None), quiet=args.quiet,
-                    compute=compute)
+                    compute=compute, verbose=getattr(args, "verbose", False))
     try:
         runner.results.validation = checked
         if failure is not None:
@@ -1398,6 +1434,22 @@ def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
         runner.close()
         raise
     return runner
+
+
+def _plausible(study: Study, out: Out, strict: bool) -> None:
+    """Warn about values no press has (pressopt.plausibility); ``--strict``: a study error."""
+    from .plausibility import check
+
+    found = check(study, strict)
+    for msg in found:
+        out.warn(f"{msg} [--strict: an error]")
+    free = [v for v in study.variables if not v.fixed]
+    out.detail(f"study {study.name!r} (sha256 {study.hash[:12]}): {len(free)} free variables "
+               + ", ".join(f"{v.name} in [{v.lower / _unit_scale(v.unit):.6g}, "
+                           f"{v.upper / _unit_scale(v.unit):.6g}] {v.unit}" for v in free)
+               + ("; plausibility: " + (f"{len(found)} value(s) outside" if found else
+                                         "every value inside") + " the ranges of a press "
+                  "(pressopt.plausibility)"))
 
 
 def _validation_first(study: Study, out: Out) -> tuple[dict | None, str | None]:
@@ -1470,9 +1522,9 @@ def _finish(runner: Runner, args, report: bool = True, need_front: bool = False)
     runner.out.result(constraint_table(runner))
     if R.front is not None:
         f = R.front
-        ok = int(np.sum(f.success))
-        msg = f"Pareto front: {len(f)} points, {ok} converged, " \
-              f"{int(np.sum(f.nondominated))} non-dominated"
+        ok = sum(len(m) for m, good in zip(f.members, f.success, strict=True) if good)
+        msg = f"Pareto front: {len(f)} distinct points from {f.n_solves} solves " \
+              f"({ok} converged), {int(np.sum(f.nondominated))} non-dominated"
         try:
             msg += f", hypervolume {f.hypervolume():.4f} (normalised)"
         except Exception:  # noqa: BLE001
@@ -1520,6 +1572,7 @@ def _kept(folder: Path) -> str:
 
 def cmd_check(args) -> int:
     study = load_study(args.study)
+    _plausible(study, Out(args.quiet), args.strict)
     problem = study.problem()
     from .study import check_parameters
 
@@ -1538,18 +1591,20 @@ def _parse_set(items: list[str] | None, study: Study, problem) -> np.ndarray | N
         return None
     x = problem.space.vector(problem.base).copy()
     names = list(problem.space.names)
+    known = study.drive.variables
+    free = [k for k, f in known.items() if f[0] in names]
+    ex, unit = free[0], known[free[0]][2]  # the example: a free variable at the baseline
+    example = f'--set "{ex}={x[names.index(known[ex][0])] / _unit_scale(unit):.6g} {unit}"'
     for item in items:
         key, sep, value = item.partition("=")
         key = key.strip()
-        known = study.drive.variables
         if not sep or key not in known:
             raise StudyError(f"--set {item!r}: expected NAME=QUANTITY with NAME in "
-                             f"{list(known)}, e.g. --set \"r=48 mm\"")
+                             f"{list(known)}, e.g. {example}")
         fieldname = known[key][0]
         if fieldname not in names:
-            free = [k for k, f in known.items() if f[0] in names]
             raise StudyError(f"--set {item!r}: {key} is not a free design variable of the "
-                             f"study (free: {free})")
+                             f"study (free: {free}), e.g. {example}")
         try:
             x[names.index(fieldname)] = to_si(value.strip(), known[key][1])
         except StudyError as exc:
@@ -1735,6 +1790,8 @@ def report_validation(runner: Runner) -> dict | None:
 def _add_check(p):
     p.add_argument("study", metavar="STUDY.toml", help="the study file")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing when it is valid")
+    p.add_argument("--strict", action="store_true",
+                   help="a value outside the plausible range of a press is an error (exit 2)")
 
 
 #: sub-command -> (add_args, run, help)   (STYLE.md 6)
