@@ -13,9 +13,8 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 
 import numpy as np
-import numpy.typing as npt
 
-Array = npt.NDArray[np.float64]
+from ._typing import Array
 
 __all__ = ["DESIGN_VARIABLES", "COMPLEX_STEP", "design_jacobian", "complex_step_jacobian"]
 

@@ -38,14 +38,12 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import numpy.typing as npt
 
+from ._typing import Array
 from .errors import ConvergenceError, ModelError, shown
 from .loads import ProcessLoad
 from .mechanism.crank_slider import CrankSlider, _check_finite
 from .units import G
-
-Array = npt.NDArray[np.float64]
 
 __all__ = ["Masses", "Friction", "StationDynamics", "station_dynamics", "sign"]
 

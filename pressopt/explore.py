@@ -34,8 +34,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import numpy.typing as npt
 
+from ._typing import Array
 from .errors import PressoptError, StudyError
 from .problem import DesignProblem
 from .sensitivity import (
@@ -49,8 +49,6 @@ from .sensitivity import (
 )
 from .sensitivity import ACTIVE_TOL as ACTIVE_TOL
 from .units import UNITS
-
-Array = npt.NDArray[np.float64]
 
 __all__ = [
     "Limit",

@@ -47,15 +47,14 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-import numpy.typing as npt
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 from scipy.optimize import brentq
 
+from ._typing import Array
 from .errors import ConvergenceError, ModelError
 from .press import Press, PressModel
-
-Array = npt.NDArray[np.float64]
+from .units import TWO_PI
 
 __all__ = [
     "MotorLine",
@@ -72,7 +71,6 @@ __all__ = [
     "DT_PAPER",
 ]
 
-TWO_PI = 2.0 * np.pi
 DT_PAPER = 1e-4  # RK4 step of the source study [s]
 NEWTON_RTOL = 1e-12  # torque residual / torque scale that ends the acceleration solve
 NEWTON_MAX_ITER = 30

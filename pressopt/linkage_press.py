@@ -32,17 +32,16 @@ from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
-import numpy.typing as npt
 
+from ._typing import Array
 from .derivatives import COMPLEX_STEP
 from .dynamics import StationDynamics, norm2
 from .errors import ModelError, shown
 from .mechanism.base import SlideRates
 from .mechanism.linkage import GROUND, Mechanism, Prismatic, Revolute, _load_fn
 from .mechanism.templates import LinkageDrive
-from .press import TWO_PI, DriveResponse, PressModel, Station
-
-Array = npt.NDArray[np.float64]
+from .press import DriveResponse, PressModel, Station
+from .units import TWO_PI
 
 __all__ = ["LinkagePress", "LinkageMotion"]
 

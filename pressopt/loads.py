@@ -16,11 +16,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-import numpy.typing as npt
 
+from ._typing import Array
 from .errors import ModelError
-
-Array = npt.NDArray[np.float64]
 
 __all__ = ["ProcessLoad", "BlankingLoad", "DrawingLoad", "TabulatedLoad", "NoLoad"]
 

@@ -8,11 +8,9 @@ takes the same measures as sampled signals with exact aggregations
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 
+from ._typing import Array
 from .errors import ModelError
-
-Array = npt.NDArray[np.float64]
 
 __all__ = [
     "WORKING_WINDOW",

@@ -18,7 +18,7 @@ import numpy.typing as npt
 
 from pressopt.errors import ModelError
 
-Array = npt.NDArray[np.float64]
+from ._typing import Array
 
 _OPTIONS = ("maxiter", "backend", "path", "radius", "x_scale", "max_rows", "soc", "hessian", "disp",
             "warm_start")

@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from ._typing import Array
 from .errors import ModelError, StudyError
 from .scp import (
     Aggregation,
@@ -67,8 +68,6 @@ from .scp import (
     solve,
 )
 from .scp.signals import Family
-
-Array = npt.NDArray[np.float64]
 
 __all__ = [
     "Objectives",

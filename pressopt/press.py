@@ -21,19 +21,17 @@ from dataclasses import dataclass, field, replace
 from functools import cached_property, lru_cache
 
 import numpy as np
-import numpy.typing as npt
 
-from .derivatives import DESIGN_VARIABLES
+from ._typing import Array
+from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
 from .dynamics import CompiledDrive, DriveForces, Friction, Masses, StationDynamics, norm2
 from .errors import ModelError, shown
 from .loads import ProcessLoad
 from .mechanism.crank_slider import CrankSlider, _check_finite
-
-Array = npt.NDArray[np.float64]
+from .units import TWO_PI
 
 __all__ = ["Press", "PressModel", "Station", "DriveResponse", "CycleEnergy"]
 
-TWO_PI = 2.0 * np.pi
 N_GAUSS = 20  # Gauss-Legendre nodes per panel
 ROOT_TOL = 1e-12  # kink angles [rad]: a kink misplaced by d costs O(d^2) in a cycle integral
 ROOT_ITERS = 60  # Illinois steps at most
@@ -326,7 +324,7 @@ class PressModel:
         # one Newton step in the design's (complex) dtype from the exact real root:
         # Im(root) = -h (dg/dp) / (dg/dtheta), the implicit derivative of the root,
         # with dg/dtheta by the complex step in the angle on the real design
-        h = 1e-30
+        h = COMPLEX_STEP
         slope = np.imag(np.broadcast_to(pick(real, root + 1j * h), root.shape)) / h
         if root.shape[:-1] != full:  # solved once for the batch
             root, lo, hi, which, slope = (np.broadcast_to(a, full + a.shape[-1:]).copy()

@@ -23,15 +23,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-import numpy.typing as npt
 
+from ._typing import Array
 from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
 from .errors import AssemblyError, ModelError, StudyError, shown
 from .metrics import WORKING_WINDOW
-from .press import TWO_PI, Press, PressModel, gauss_legendre
-from .units import UNITS
-
-Array = npt.NDArray[np.float64]
+from .press import Press, PressModel, gauss_legendre
+from .units import TWO_PI, UNITS
 
 __all__ = [
     "Variable",

@@ -35,15 +35,14 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 import numpy.typing as npt
 
+from ._typing import Array
 from .derivatives import COMPLEX_STEP
 from .dynamics import Friction
 from .errors import StudyError, shown
 from .loads import ProcessLoad
-from .press import TWO_PI, Press, Station, gauss_legendre
+from .press import Press, Station, gauss_legendre
 from .problem import CONSTRAINTS, DesignProblem, DesignSpace
-from .units import UNITS
-
-Array = npt.NDArray[np.float64]
+from .units import TWO_PI, UNITS
 
 __all__ = [
     "ConstraintSensitivity",

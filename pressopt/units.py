@@ -13,6 +13,7 @@ import re
 from .errors import StudyError
 
 G = 9.80665  # standard gravity [m/s^2] (CGPM 1901)
+TWO_PI = 2.0 * math.pi  # one revolution [rad]
 
 #: scale factor to SI and the SI dimension of each known unit
 UNITS: dict[str, tuple[float, str]] = {

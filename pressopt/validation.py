@@ -40,13 +40,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 import scipy  # its submodules load on first use (scipy's lazy loading)
 
+from ._typing import Array
 from .errors import StudyError
-from .units import UNITS, G
-
-Array = npt.NDArray[np.float64]
+from .units import TWO_PI, UNITS, G
 
 __all__ = [
     "RecordingError", "Recording", "read_recording", "write_csv", "write_lvm", "CrankMotion",
@@ -57,7 +55,6 @@ __all__ = [
     "angle_jumps", "displacement_jumps",
 ]
 
-TWO_PI = 2.0 * np.pi
 GAP_FACTOR = 1.5  # a time step longer than 1.5 x the median step is a gap in the recording
 #: a recording timed by its sampling rate alone (no time column) shows lost samples only in
 #: its signals: a crank angle step larger than JUMP_FACTOR x the local step, plus what the

@@ -11,10 +11,7 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
-import numpy as np
-import numpy.typing as npt
-
-Array = npt.NDArray[np.float64]
+from .._typing import Array
 
 __all__ = ["DriveMechanism", "SlideMotion", "SlideRates"]
 

@@ -28,12 +28,10 @@ from dataclasses import dataclass
 from math import comb
 
 import numpy as np
-import numpy.typing as npt
 
+from .._typing import Array
 from ..errors import AssemblyError, ModelError, shown
 from .base import SlideRates
-
-Array = npt.NDArray[np.float64]
 
 __all__ = ["CrankSlider", "Kinematics", "pin_height_derivatives"]
 

@@ -77,13 +77,12 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import numpy.typing as npt
 
+from .._typing import Array
+from ..derivatives import COMPLEX_STEP
 from ..errors import AssemblyError, ConvergenceError, ModelError, shown
 from ..units import G
 from .base import SlideRates
-
-Array = npt.NDArray[np.float64]
 
 __all__ = [
     "GROUND",
@@ -117,7 +116,6 @@ BRANCH_JUMP = 0.1  # |q - predictor| / (length x step) above which a step is ref
 SINGULAR_RATIO = 1e-6  # |det J| / prod(column norms) below which a position is singular
 FRICTION_TOL = 1e-13  # relative change of the multipliers that ends the friction iteration
 FRICTION_MAX_ITER = 200
-COMPLEX_STEP = 1e-30
 
 
 def _hermite_matrix(order: int) -> Array:

@@ -25,8 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
+from .._typing import Array
 from ..errors import AssemblyError, ModelError, shown
 from ..units import G
 from .linkage import (
@@ -39,8 +39,6 @@ from .linkage import (
     Revolute,
     sensitivities,
 )
-
-Array = npt.NDArray[np.float64]
 
 __all__ = [
     "TemplateVariable",

@@ -21,14 +21,13 @@ from itertools import combinations
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 import plotly.graph_objects as go
 import plotly.io as pio
 from plotly.subplots import make_subplots
 
 from pressopt.units import from_si
 
-Array = npt.NDArray[np.float64]
+from .._typing import Array
 
 __all__ = [
     "STEP",

@@ -30,12 +30,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from .._typing import Array
 from . import figures as F
 from .figures import field
-
-Array = npt.NDArray[np.float64]
 
 __all__ = ["ReportContext", "write_report", "render"]
 

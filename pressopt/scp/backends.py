@@ -24,9 +24,8 @@ from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
-import numpy.typing as npt
 
-Array = npt.NDArray[np.float64]
+from .._typing import Array
 
 # QP accuracy. The SCP loop tests KKT residuals of 1e-8 (scaled), so the QP must be solved
 # well below that; Clarabel reaches 1e-10 in a few more interior-point iterations, and

@@ -18,12 +18,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-import numpy.typing as npt
 
 from pressopt.errors import ModelError
 from pressopt.scp.signals import Aggregation, Family, FamilyEval
 
-Array = npt.NDArray[np.float64]
+from .._typing import Array
 
 
 class EvaluationError(ModelError):

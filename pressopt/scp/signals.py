@@ -29,7 +29,7 @@ import numpy.typing as npt
 
 from pressopt.errors import ModelError
 
-Array = npt.NDArray[np.float64]
+from .._typing import Array
 
 REFINE_MAXITER = 30  # safeguarded Newton-bisection steps; each at least halves the bracket
 REFINE_XTOL = 1e-9  # relative Newton step at which to stop: quadratic convergence puts the

@@ -25,7 +25,7 @@ from pressopt.errors import ModelError
 from pressopt.scp.problem import EvaluationError, Model, Point, Problem
 from pressopt.scp.subproblem import QPData, QPResult, QPShape, Subproblem
 
-Array = npt.NDArray[np.float64]
+from .._typing import Array
 
 RHO_ACCEPT = 1e-4  # accept a step when actual/predicted > eta; N&W (2006), Alg. 4.1
 RHO_SHRINK, RHO_EXPAND = 0.25, 0.75  # Nocedal & Wright (2006), Alg. 4.1

@@ -27,11 +27,10 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
 from pressopt.scp.backends import QPSolution, QPStatus, fallback_order, get_backend
 
-Array = npt.NDArray[np.float64]
+from .._typing import Array
 
 
 @dataclass
