@@ -37,6 +37,7 @@ import numpy as np
 
 from ._typing import Array
 from .errors import PressoptError, StudyError
+from .problem import ACTIVE_TOL as ACTIVE_TOL
 from .problem import DesignProblem
 from .sensitivity import (
     _DISPLAY,
@@ -47,7 +48,6 @@ from .sensitivity import (
     peak_changes,
     peak_label,
 )
-from .sensitivity import ACTIVE_TOL as ACTIVE_TOL
 from .units import UNITS
 
 __all__ = [

@@ -189,6 +189,10 @@ def _guard(fun):
 
 
 # ----- constraints ---------------------------------------------------------------
+#: a constraint or variable bound whose gap (slack) is at most this, relative to its scale
+#: (the bound's magnitude, a variable's reference value), is active: the one test of the
+#: solver's results, the sensitivities, the explorer and the report [1]
+ACTIVE_TOL = 1e-6
 #: constraint kinds and the unit of their bound
 CONSTRAINTS = {
     "rod_ratio_min": "1",  # l / r >= bound (paper: 3)

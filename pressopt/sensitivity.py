@@ -41,7 +41,7 @@ from .dynamics import Friction
 from .errors import StudyError, shown
 from .loads import ProcessLoad
 from .press import Press, Station, gauss_legendre
-from .problem import CONSTRAINTS, DesignProblem, DesignSpace
+from .problem import ACTIVE_TOL, CONSTRAINTS, DesignProblem, DesignSpace
 from .units import TWO_PI, UNITS
 
 __all__ = [
@@ -70,7 +70,6 @@ __all__ = [
     "DEFAULT_PARAMETERS",
 ]
 
-ACTIVE_TOL = 1e-6  # gap / scale below which a constraint or bound counts as active [1]
 AT_RADIUS = 0.99  # a step of at least this fraction of the radius hit the trust region
 RADIUS_COLLAPSED = 1e-8  # scaled trust radius below which the region binds any step
 H = COMPLEX_STEP

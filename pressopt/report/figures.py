@@ -25,6 +25,7 @@ import plotly.graph_objects as go
 import plotly.io as pio
 from plotly.subplots import make_subplots
 
+from pressopt.problem import ACTIVE_TOL
 from pressopt.units import from_si
 
 from .._typing import Array
@@ -59,7 +60,6 @@ __all__ = [
 #: crank-angle grid of the curves [deg]: a uniform step, and a fine step where the dies work
 #: (a blanking load acts over a few degrees before BDC)
 STEP = {"figure": (1.0, 0.1), "front": (2.0, 0.5)}
-ACTIVE_TOL = 1e-4  # relative slack below which a constraint or bound counts as active
 SNAP = 1e-9  # relative size below which a value is zero (or its bound) up to round-off
 
 BASE_STYLE = {"color": "#7f7f7f", "dash": "dash", "width": 2}
@@ -249,7 +249,7 @@ def constraint_rows(problem, x) -> list[dict[str, Any]]:
         rows.append({
             "name": label, "kind": spec.kind, "value": value * k, "bound": bound * k,
             "unit": unit, "slack": slack * k, "active": bool(slack <= ACTIVE_TOL * scale),
-            "violated": bool(slack < -1e-6 * scale),
+            "violated": bool(slack < -ACTIVE_TOL * scale),
         })
     for xi, v in zip(x, problem.space.free, strict=True):
         label, unit = variable_label(v.name, problem.base)
