@@ -27,20 +27,23 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "studies"))
 
-from paper_baseline import FRICTION, MASSES, RPM, STATIONS  # noqa: E402
 
 from pressopt import pareto  # noqa: E402
 from pressopt.press import Press  # noqa: E402
 from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable  # noqa: E402
+from pressopt.study import load_study  # noqa: E402
+
+# the source study's assumed masses, friction and stations (written in studies/paper.toml)
+_PAPER = load_study(ROOT / "studies" / "paper.toml").press()
+MASSES, FRICTION, STATIONS = _PAPER.masses, _PAPER.friction, list(_PAPER.stations)
+RPM = np.pi / 30
 
 SPACE = DesignSpace([
     Variable("r", 0.03, 0.07), Variable("l", 0.15, 0.35), Variable("e", -0.02, 0.02),

@@ -28,11 +28,9 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 import warnings
 from dataclasses import dataclass
-from pathlib import Path
 
 # one BLAS thread: idle BLAS threads would otherwise spin and count as CPU time
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -41,8 +39,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 import numpy as np  # noqa: E402
 from scipy.optimize import NonlinearConstraint  # noqa: E402
 from scipy.optimize import minimize as scipy_minimize  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pressopt.optimize import minimize  # noqa: E402
 from pressopt.scp import AggregationConstraint, Problem, Signal, SmoothTerm, solve  # noqa: E402

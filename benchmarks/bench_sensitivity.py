@@ -18,17 +18,13 @@ prints
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "studies"))
 
-from paper_baseline import FRICTION, MASSES, STATIONS  # noqa: E402
 
 from pressopt.press import Press  # noqa: E402
 from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable  # noqa: E402
@@ -41,6 +37,11 @@ from pressopt.sensitivity import (  # noqa: E402
     morris_screening,
     parameter_sensitivity,
 )
+from pressopt.study import load_study  # noqa: E402
+
+# the source study's assumed masses, friction and stations (written in studies/paper.toml)
+_PAPER = load_study(ROOT / "studies" / "paper.toml").press()
+MASSES, FRICTION, STATIONS = _PAPER.masses, _PAPER.friction, list(_PAPER.stations)
 
 RPM = np.pi / 30
 

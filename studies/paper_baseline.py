@@ -3,43 +3,34 @@
     python studies/paper_baseline.py
 
 The paper (shared/seed) gives the geometry and speed (r = 50 mm, l = 200 mm,
-e = 6 mm, 250 rpm) but no masses, friction or process loads; the values below
-are this study's assumptions for a small three-station progressive press, stated
-here so that every figure can be traced. The paper's own figures are printed
-beside the computed ones and are not asserted: MODEL.md explains why most of
+e = 6 mm, 250 rpm) but no masses, friction or process loads; this study's
+assumptions for a small three-station progressive press are stated in
+``studies/paper.toml`` (read here), so that every figure can be traced. The paper's
+own figures are printed beside the computed ones and are not asserted: MODEL.md explains why most of
 them cannot be reproduced (its Tables 1 and 2 do not follow from its designs).
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
-from pressopt.dynamics import Friction, Masses
-from pressopt.loads import BlankingLoad, DrawingLoad
 from pressopt.metrics import (
     acceleration_irregularity,
     peak_acceleration,
     velocity_nonuniformity,
     working_window_grid,
 )
-from pressopt.press import Press, Station
+from pressopt.study import load_study
 
 RPM = np.pi / 30
 
-# --- assumptions of this study (the paper gives none) -------------------------
-MASSES = Masses(
-    crank=2.5, rod=1.8, slide=12.0, flywheel=0.35,  # kg, kg, kg, kg m^2
-    crank_ref_length=0.050, rod_ref_length=0.200,  # masses scale with r and l
-)
-FRICTION = Friction(
-    main_bearing=0.02, crank_pin=0.03, wrist_pin=0.03, guide=0.05,
-    main_bearing_radius=0.025, crank_pin_radius=0.018, wrist_pin_radius=0.012,
-)
-STATIONS = [
-    Station(BlankingLoad(8e3, 0.0015, 0.004), 0, "pierce"),
-    Station(BlankingLoad(12e3, 0.0015, 0.004, reverse=0.1), 1, "blank"),
-    Station(DrawingLoad(2.5e3, 0.012), 2, "form"),
-]
+# --- the assumptions of this study (the paper gives none): studies/paper.toml, the one place
+# they are written (masses, friction, the three stations' process loads)
+STUDY = load_study(Path(__file__).with_name("paper.toml"))
+BASELINE = STUDY.press()
+MASSES, FRICTION, STATIONS = BASELINE.masses, BASELINE.friction, list(BASELINE.stations)
 
 PAPER = {  # Table 2 of the source study, "initial model"
     "stroke": "96 mm (section 3)",
@@ -52,10 +43,7 @@ PAPER = {  # Table 2 of the source study, "initial model"
 
 
 def main() -> None:
-    press = Press(
-        r=0.050, l=0.200, e=0.006, omega=250 * RPM, phi=0.0,
-        stations=STATIONS, masses=MASSES, friction=FRICTION,
-    )
+    press = BASELINE
     cs = press.geometry
     theta = np.linspace(0.0, 2 * np.pi, 3601)[:-1]
     kin = press.kinematics(theta)

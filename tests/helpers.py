@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import re
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,16 @@ from pressopt.press import Press, Station
 from pressopt.problem import ConstraintSpec
 
 ROOT = Path(__file__).resolve().parents[1]
+PAPER_STUDY = ROOT / "studies" / "paper.toml"
+
+
+@lru_cache(maxsize=1)
+def paper_study():
+    """The source study, ``studies/paper.toml`` (its drive, assumed masses, friction and
+    stations are written there only), loaded once."""
+    from pressopt.study import load_study
+
+    return load_study(PAPER_STUDY)
 
 
 def fornberg_weights(order: int, offsets: np.ndarray) -> np.ndarray:

@@ -21,24 +21,17 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 from browser import DevTools, chromium, console_errors, needs_chromium, open_report
-from helpers import assert_peak, brute_max, plotly_specs
+from helpers import assert_peak, brute_max, paper_study, plotly_specs
 
-from pressopt.dynamics import Friction, Masses
-from pressopt.loads import BlankingLoad, DrawingLoad
-from pressopt.press import Press, Station
+from pressopt.press import Press
 from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 from pressopt.report import ReportContext, paper_figures, render, write_report
 from pressopt.report.html import FRONT_BLOB_ID
 
 RPM = np.pi / 30
-# the source study's baseline with studies/paper_baseline.py's assumed masses and stations
-MASSES = Masses(crank=2.5, rod=1.8, slide=12.0, flywheel=0.35, crank_ref_length=0.050,
-                rod_ref_length=0.200)
-FRICTION = Friction(main_bearing=0.02, crank_pin=0.03, wrist_pin=0.03, guide=0.05,
-                    main_bearing_radius=0.025, crank_pin_radius=0.018, wrist_pin_radius=0.012)
-STATIONS = [Station(BlankingLoad(8e3, 0.0015, 0.004), 0, "pierce"),
-            Station(BlankingLoad(12e3, 0.0015, 0.004, reverse=0.1), 1, "blank"),
-            Station(DrawingLoad(2.5e3, 0.012), 2, "form")]
+# the source study's assumed masses, friction and stations (studies/paper.toml)
+_PAPER = paper_study().press()
+MASSES, FRICTION, STATIONS = _PAPER.masses, _PAPER.friction, list(_PAPER.stations)
 TORQUE_CAPACITY = 600.0  # N m
 SECTIONS = ("summary", "design", "motion", "torque", "forces", "loads", "energy",
             "convergence", "pareto", "sensitivity", "paper", "provenance")

@@ -6,7 +6,6 @@ import hashlib
 import json
 import math
 import re
-import sys
 import tomllib
 from dataclasses import astuple
 from pathlib import Path
@@ -17,7 +16,9 @@ from helpers import MINIMAL, STUDIES, replace_line
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from pressopt.dynamics import Friction, Masses
 from pressopt.errors import StudyError
+from pressopt.loads import BlankingLoad, DrawingLoad
 from pressopt.plausibility import check, implausible
 from pressopt.study import check_parameters, load_study, parse_study
 from pressopt.units import UNITS
@@ -33,8 +34,15 @@ def study(text: str = MINIMAL, name: str = "mini.toml"):
 
 # ----- the paper study -------------------------------------------------------------------
 def test_paper_study_builds_the_source_studys_problem():
-    sys.path.insert(0, str(ROOT / "studies"))
-    import paper_baseline as pb
+    # the study's assumptions for the source study's press (the paper gives none), as
+    # objects: the file must parse into exactly these
+    masses = Masses(crank=2.5, rod=1.8, slide=12.0, flywheel=0.35, crank_ref_length=0.050,
+                    rod_ref_length=0.200, rod_exponent=2.0)  # rod mass ~ l^2 (MODEL.md)
+    friction = Friction(main_bearing=0.02, crank_pin=0.03, wrist_pin=0.03, guide=0.05,
+                        main_bearing_radius=0.025, crank_pin_radius=0.018,
+                        wrist_pin_radius=0.012)
+    loads = [BlankingLoad(8e3, 0.0015, 0.004), BlankingLoad(12e3, 0.0015, 0.004, reverse=0.1),
+             DrawingLoad(2.5e3, 0.012)]
 
     s = load_study(PAPER)
     assert s.name == "paper" and s.output == Path("reports/paper")
@@ -42,16 +50,14 @@ def test_paper_study_builds_the_source_studys_problem():
     d = s.drive
     assert (d.kind, d.r, d.l, d.e, d.phi) == ("crank_slider", 0.05, 0.2, 0.006, 0.0)
     assert d.omega == pytest.approx(250 * RPM, rel=1e-15)
-    # the paper_baseline assumptions, with the rod mass following l^2 (MODEL.md)
-    np.testing.assert_allclose(astuple(s.masses), astuple(pb.MASSES.with_(rod_exponent=2.0)),
-                               rtol=1e-15)
-    np.testing.assert_allclose(astuple(s.friction), astuple(pb.FRICTION), rtol=1e-15)
+    np.testing.assert_allclose(astuple(s.masses), astuple(masses), rtol=1e-15)
+    np.testing.assert_allclose(astuple(s.friction), astuple(friction), rtol=1e-15)
     assert [st.name for st in s.stations] == ["pierce", "blank", "form"]
     assert [st.index for st in s.stations] == [0, 1, 2]
     h = np.linspace(0, 0.013, 501)
-    for ours, theirs in zip(s.stations, pb.STATIONS, strict=True):
-        assert type(ours.load) is type(theirs.load)
-        np.testing.assert_allclose(ours.load.force(h), theirs.load.force(h), rtol=0, atol=1e-9)
+    for ours, theirs in zip(s.stations, loads, strict=True):
+        assert type(ours.load) is type(theirs)
+        np.testing.assert_allclose(ours.load.force(h), theirs.force(h), rtol=0, atol=1e-9)
     p = s.problem()
     assert p.space.names == ("r", "l", "e", "omega", "phi")
     np.testing.assert_allclose(p.space.lower, [0.045, 0.15, 0.0, 237.5 * RPM, 0.0])
