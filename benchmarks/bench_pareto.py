@@ -32,14 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
+from pressopt import pareto
+from pressopt.press import Press
+from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from pressopt.study import load_study
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-from pressopt import pareto  # noqa: E402
-from pressopt.press import Press  # noqa: E402
-from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable  # noqa: E402
-from pressopt.study import load_study  # noqa: E402
-
 # the source study's assumed masses, friction and stations (written in studies/paper.toml)
 _PAPER = load_study(ROOT / "studies" / "paper.toml").press()
 MASSES, FRICTION, STATIONS = _PAPER.masses, _PAPER.friction, list(_PAPER.stations)

@@ -23,13 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-from pressopt.press import Press  # noqa: E402
-from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable  # noqa: E402
-from pressopt.scp import solve  # noqa: E402
-from pressopt.sensitivity import (  # noqa: E402
+from pressopt.press import Press
+from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from pressopt.scp import solve
+from pressopt.sensitivity import (
     DEFAULT_PARAMETERS,
     METRICS,
     constraint_sensitivity,
@@ -37,8 +34,9 @@ from pressopt.sensitivity import (  # noqa: E402
     morris_screening,
     parameter_sensitivity,
 )
-from pressopt.study import load_study  # noqa: E402
+from pressopt.study import load_study
 
+ROOT = Path(__file__).resolve().parents[1]
 # the source study's assumed masses, friction and stations (written in studies/paper.toml)
 _PAPER = load_study(ROOT / "studies" / "paper.toml").press()
 MASSES, FRICTION, STATIONS = _PAPER.masses, _PAPER.friction, list(_PAPER.stations)
