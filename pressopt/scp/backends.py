@@ -193,7 +193,7 @@ class Clarabel(QPBackend):
                 self.solver_obj.update(P=Pd, q=q, A=Ad, b=b)
             sol = self.solver_obj.solve()
             self.t_core += time.perf_counter() - t0
-        except BaseException as exc:  # noqa: BLE001 - the Rust side raises PanicException
+        except BaseException as exc:  # the Rust side raises PanicException (a BaseException)
             if isinstance(exc, KeyboardInterrupt):
                 raise
             self.solver_obj = None
