@@ -42,7 +42,7 @@ import numpy as np
 from ._typing import Array
 from .errors import ConvergenceError, ModelError, shown
 from .loads import ProcessLoad
-from .mechanism.crank_slider import CrankSlider, _check_finite
+from .mechanism.crank_slider import CrankSlider, check_finite
 from .units import G
 
 __all__ = ["Masses", "Friction", "StationDynamics", "station_dynamics", "sign"]
@@ -415,9 +415,9 @@ class CompiledDrive:
         """Inverse dynamics at station-0 crank angles ``theta`` from TDC [rad] (last axis
         the angle axis), crank speed ``psi_dot`` (> 0) and acceleration ``psi_ddot``,
         broadcast against ``batch + (n,)``."""
-        theta = np.atleast_1d(_check_finite("crank angle theta", theta))
-        wd = _check_finite("crank speed psi_dot", psi_dot)
-        wdd = _check_finite("crank acceleration psi_ddot", psi_ddot)
+        theta = np.atleast_1d(check_finite("crank angle theta", theta))
+        wd = check_finite("crank speed psi_dot", psi_dot)
+        wdd = check_finite("crank acceleration psi_ddot", psi_ddot)
         shape = np.broadcast_shapes(self.batch + (1,), theta.shape, wd.shape, wdd.shape)
         out, shaft, iterations = self.run(theta, wd, wdd, shape)
         return DriveForces(

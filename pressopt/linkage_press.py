@@ -38,7 +38,7 @@ from .derivatives import COMPLEX_STEP
 from .dynamics import StationDynamics, norm2
 from .errors import ModelError, shown
 from .mechanism.base import SlideRates
-from .mechanism.linkage import GROUND, Mechanism, Prismatic, Revolute, _load_fn
+from .mechanism.linkage import GROUND, Mechanism, Prismatic, Revolute, load_function
 from .mechanism.templates import LinkageDrive
 from .press import DriveResponse, PressModel, Station
 from .units import TWO_PI
@@ -424,7 +424,7 @@ class LinkagePress(PressModel):
                     u = th + st.index * ph
                     kin = self._kinematics(m0, mc, u, 2)
                     dyn = mc._dynamics(kin.config, wd, wdd, True, kin.dead.y_bdc,
-                                       process=_load_fn(st.load))
+                                       process=load_function(st.load))
                     res.append((self._station(kin, dyn, wd, wdd, names),
                                 self._kink_parts(kin, dyn)))
                 memo[key] = res

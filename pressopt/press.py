@@ -27,7 +27,7 @@ from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
 from .dynamics import CompiledDrive, DriveForces, Friction, Masses, StationDynamics, norm2
 from .errors import ModelError, shown
 from .loads import ProcessLoad
-from .mechanism.crank_slider import CrankSlider, _check_finite
+from .mechanism.crank_slider import CrankSlider, check_finite
 from .units import TWO_PI
 
 __all__ = ["Press", "PressModel", "Station", "DriveResponse", "CycleEnergy"]
@@ -606,10 +606,10 @@ class Press(PressModel):
     friction: Friction = field(default_factory=Friction)
 
     def __post_init__(self):
-        omega = _check_finite("crank speed omega", self.omega)
+        omega = check_finite("crank speed omega", self.omega)
         if np.any(np.real(omega) <= 0):
             raise ModelError(f"crank speed omega must be > 0 rad/s, got {shown(omega)} rad/s")
-        _check_finite("phase angle phi", self.phi)
+        check_finite("phase angle phi", self.phi)
         if len(self.stations) == 0:
             raise ModelError("a press needs at least one station")
         object.__setattr__(self, "stations", tuple(self.stations))

@@ -330,7 +330,7 @@ class DesignProblem:
                 self._presses.pop(next(iter(self._presses)))
         return hit
 
-    def _jac(self, fun: Callable[[Press], Array], x) -> tuple[Array, Array]:
+    def jacobian(self, fun: Callable[[Press], Array], x) -> tuple[Array, Array]:
         """Value and exact Jacobian (last axis: free variables) of ``fun(press(x))``."""
         x = np.asarray(x, dtype=float)
         X = x[None, :] + 1j * COMPLEX_STEP * np.eye(x.size)
@@ -397,9 +397,10 @@ class DesignProblem:
     # ----- objective values and gradients --------------------------------------
     def objective_values(self, x) -> dict[str, float]:
         """delta_a [m/s^2], delta_v [1], p_loss [J] at ``x`` (continuous extremes)."""
-        return {k: v for k, (v, _) in self._objective_terms(x, grad=False).items()}
+        return {k: v for k, (v, _) in self.objective_terms(x, grad=False).items()}
 
-    def _cycle_grid(self) -> Array:
+    def cycle_grid(self) -> Array:
+        """The uniform crank-angle grid of one cycle, ``n_cycle`` points [rad]."""
         return np.linspace(0.0, TWO_PI, self.n_cycle, endpoint=False)
 
     def _response_grid(self, spacing: float = np.radians(0.1),
@@ -436,7 +437,7 @@ class DesignProblem:
     def _window_grid(self) -> Array:
         return np.linspace(*self.window, N_WINDOW)
 
-    def _objective_terms(self, x, grad: bool = True) -> dict[str, tuple[float, Array | None]]:
+    def objective_terms(self, x, grad: bool = True) -> dict[str, tuple[float, Array | None]]:
         """``{objective: (value, gradient or None)}`` at ``x`` [SI]."""
         return {k: self._term(x, k, grad) for k in OBJECTIVES}
 
@@ -448,7 +449,7 @@ class DesignProblem:
         if hit is not None:
             return hit
         if key == "delta_a":  # max |a| at the refined peak (Danskin)
-            sgn, t = self._extreme(x, self._cycle_grid(), 2, "maxabs", periodic=True)
+            sgn, t = self._extreme(x, self.cycle_grid(), 2, "maxabs", periodic=True)
 
             def fun(p):
                 return sgn * p.slide_derivatives(np.array([t]), 2)[2][..., 0] * (
@@ -517,13 +518,13 @@ class DesignProblem:
         def d2t(x, t):
             return np.real(self._work(x, False)[1].at(t, 2))
 
-        return Signal(_guard(fun), _guard(jac), self._cycle_grid(), dt=_guard(dt),
+        return Signal(_guard(fun), _guard(jac), self.cycle_grid(), dt=_guard(dt),
                       d2t=_guard(d2t), period=TWO_PI, name="cumulative work E [J]")
 
     def _value_grad(self, fun, x, grad):
         if not grad:
             return float(np.real(np.asarray(fun(self.press(x))))), None
-        v, J = self._jac(fun, x)
+        v, J = self.jacobian(fun, x)
         return float(v), J
 
     def objective(self, x) -> float:
@@ -532,7 +533,7 @@ class DesignProblem:
         return sum(w * vals[k] / self.normalisation[k] for k, w in self.weights.items())
 
     def objective_gradient(self, x) -> Array:
-        terms = self._objective_terms(x)
+        terms = self.objective_terms(x)
         return sum(w * terms[k][1] / self.normalisation[k] for k, w in self.weights.items())
 
     # ----- constraints ------------------------------------------------------------
@@ -549,19 +550,19 @@ class DesignProblem:
             return lambda p: np.stack([p.l - p.r - p.e, p.l - p.r + p.e], axis=-1)
         if k == "pressure_angle_max":
             if not isinstance(self.base, Press):  # sampled over the cycle
-                return lambda p: p.pressure_angle(self._cycle_grid())
+                return lambda p: p.pressure_angle(self.cycle_grid())
             return lambda p: np.arcsin(np.stack([(p.r + p.e) / p.l, (p.r - p.e) / p.l], axis=-1))
         if k == "strokes_per_minute_min":
             return lambda p: np.asarray(p.omega) + 0.0
         if k == "impact_speed_max":
-            h = spec.height if spec.height is not None else self._contact_height()
+            h = spec.height if spec.height is not None else self.contact_height()
 
             def impact(p):
                 th = p.downstroke_angle(np.array([h]))
                 return (p.slide_derivatives(th, 1)[1] * np.asarray(p.omega)[..., None])[..., 0]
             return impact
         if k == "feed_window_min":
-            h = spec.height if spec.height is not None else self._contact_height()
+            h = spec.height if spec.height is not None else self.contact_height()
             return lambda p: p.feed_window(h)
         if k == "rated_force_min":
             h = spec.height if spec.height is not None else 0.0127
@@ -574,7 +575,8 @@ class DesignProblem:
             return lambda p: p.response(self._response_grid()).torque
         raise StudyError(f"constraint {k!r} has no function")  # pragma: no cover
 
-    def _contact_height(self) -> float:
+    def contact_height(self) -> float:
+        """The largest contact height of the stations' process loads above BDC [m]."""
         hs = [st.load.contact_height for st in self.base.stations if st.load is not None]
         if not hs:
             raise StudyError("no station has a process load: give the contact height")
@@ -675,7 +677,7 @@ class DesignProblem:
     def _spec_value_jac(self, spec):
         fun = self.constraint_function(spec)
         return (lambda x: np.atleast_1d(np.real(np.asarray(fun(self.press(np.asarray(x)))))),
-                lambda x: np.atleast_2d(self._jac(fun, x)[1]))
+                lambda x: np.atleast_2d(self.jacobian(fun, x)[1]))
 
     def to_scipy(self) -> dict:
         """Keyword arguments of ``scipy.optimize.minimize`` for SLSQP (or trust-constr).
@@ -711,7 +713,7 @@ class DesignProblem:
             return np.real(self.acceleration(x, t))
 
         def jac(x, t):
-            return self._jac(lambda p: p.slide_derivatives(np.asarray(t), 2)[2]
+            return self.jacobian(lambda p: p.slide_derivatives(np.asarray(t), 2)[2]
                              * np.asarray(p.omega)[..., None] ** 2, x)[1]
 
         def deriv(k):
@@ -720,17 +722,20 @@ class DesignProblem:
                 return np.real(self.slide_derivatives(x, t, k)[k]) * om**2
             return d
 
-        return Signal(_guard(fun), _guard(jac), self._cycle_grid(), dt=_guard(deriv(3)),
+        return Signal(_guard(fun), _guard(jac), self.cycle_grid(), dt=_guard(deriv(3)),
                       d2t=_guard(deriv(4)), period=TWO_PI, name="slide acceleration [m/s^2]")
 
-    def _response_signal(self, pick, name, grid, period):
+    def response_signal(self, pick, name, grid, period):
+        """``pick(press, theta)`` (a response of the drive at crank angles) as an SCP
+        :class:`~pressopt.scp.Signal` on ``grid``: values, exact design Jacobian and angle
+        derivatives."""
         from .scp import Signal
 
         def fun(x, t):
             return np.real(pick(self.press(np.asarray(x, dtype=float)), np.asarray(t)))
 
         def jac(x, t):
-            return self._jac(lambda p: pick(p, np.asarray(t)), x)[1]
+            return self.jacobian(lambda p: pick(p, np.asarray(t)), x)[1]
 
         def dt(x, t):
             p = self.press(np.asarray(x, dtype=float))
@@ -797,15 +802,15 @@ class DesignProblem:
         for spec in self.constraints:
             lo, hi = self.constraint_bounds(spec)
             if spec.kind == "torque_max":
-                sig = self._response_signal(lambda p, t: p.response(t).torque,
+                sig = self.response_signal(lambda p, t: p.response(t).torque,
                                             "crank torque [N m]", self._response_grid(), TWO_PI)
                 prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
             elif spec.kind == "pressure_angle_max" and self.is_signal(spec):
-                sig = self._response_signal(lambda p, t: p.pressure_angle(t),
-                                            "pressure angle [rad]", self._cycle_grid(), TWO_PI)
+                sig = self.response_signal(lambda p, t: p.pressure_angle(t),
+                                            "pressure angle [rad]", self.cycle_grid(), TWO_PI)
                 prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
             elif spec.kind == "bearing_force_max":
-                sig = self._response_signal(lambda p, t: p.response(t).main_bearing_load,
+                sig = self.response_signal(lambda p, t: p.response(t).main_bearing_load,
                                             "main-bearing load [N]", self._response_grid(),
                                             TWO_PI)
                 prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
@@ -819,7 +824,7 @@ class DesignProblem:
         """Every reported measure of the design ``x`` [SI] (for tables, fronts, reports)."""
         x = np.asarray(x, dtype=float)
         p = self.press(x)
-        th = self._cycle_grid()
+        th = self.cycle_grid()
         kin = p.kinematics(th)
         E = p.energy()
         obj = self.objective_values(x)
@@ -859,7 +864,7 @@ class DesignProblem:
             "strokes_per_minute": float(np.real(p.omega)) * 30 / np.pi,
         }
         try:
-            h = self._contact_height()
+            h = self.contact_height()
             th_c = p.downstroke_angle(np.array([h]))
             out["impact_speed"] = float(p.slide_derivatives(th_c, 1)[1][0] * p.omega)
         except StudyError:

@@ -178,7 +178,7 @@ def _fixed(problem: DesignProblem, **changes) -> DesignProblem:
 # ----- peaks of the cycle maxima ---------------------------------------------------------
 def _signal(problem: DesignProblem, kind: str):
     name, pick = _SIGNALS[kind]
-    return problem._response_signal(pick, name, problem._cycle_grid(), TWO_PI)
+    return problem.response_signal(pick, name, problem.cycle_grid(), TWO_PI)
 
 
 N_PEAK = 2880  # crank-angle grid that brackets the maximum of a cycle signal (1/8 deg)
@@ -1102,21 +1102,21 @@ def _peak_metric(kind: str):
     def value_grad(problem, x):
         val, t = _refined_max(problem, kind, x)
         pick = _SIGNALS[kind][1]
-        v, g = problem._jac(lambda p: pick(p, np.array([t]))[..., 0], x)
+        v, g = problem.jacobian(lambda p: pick(p, np.array([t]))[..., 0], x)
         return float(v), g
     return value_grad
 
 
 def _jac_metric(fun):
     def value_grad(problem, x):
-        v, g = problem._jac(fun, x)
+        v, g = problem.jacobian(fun, x)
         return float(v), g
     return value_grad
 
 
 def _term_metric(key):
     def value_grad(problem, x):
-        v, g = problem._objective_terms(x)[key]
+        v, g = problem.objective_terms(x)[key]
         return float(v), np.asarray(g)
     return value_grad
 
@@ -1126,7 +1126,7 @@ def _objective_metric(problem, x):
 
 
 def _impact_speed(problem, x):
-    h = problem._contact_height()
+    h = problem.contact_height()
 
     def fun(p):
         th = p.downstroke_angle(np.array([h]))
@@ -1305,7 +1305,7 @@ def _batch_metrics(problem: DesignProblem, X: Array, metrics: Sequence[str]) -> 
     if "max_pressure_angle" in need:
         out["max_pressure_angle"] = p.max_pressure_angle
     if "impact_speed" in need:
-        thc = p.downstroke_angle(np.array([problem._contact_height()]))
+        thc = p.downstroke_angle(np.array([problem.contact_height()]))
         out["impact_speed"] = (p.slide_derivatives(thc, 1)[1]
                                * np.asarray(p.omega)[..., None])[..., 0]
     k = X.shape[0]

@@ -55,7 +55,7 @@ def test_constraint_values_have_physical_meaning():
     # and comes within 1e-4 of the maximum on a 0.005 deg grid
     fine = np.max(p.base.response(np.linspace(0, 2 * np.pi, 72001)).torque)
     assert v["torque_max"] == pytest.approx(fine, rel=1e-4)
-    assert v["torque_max"] > np.max(p.base.response(p._cycle_grid()).torque)
+    assert v["torque_max"] > np.max(p.base.response(p.cycle_grid()).torque)
 
 
 @pytest.mark.parametrize("factor", [(1.0,) * 5, (1.01, 0.98, 1.1, 1.0, 1.05)],
@@ -82,7 +82,7 @@ def test_every_reported_peak_is_the_refined_extreme(factor):
     assert_peak(m["a_peak_to_peak"], a_hi - a_lo, "a peak-to-peak")
     assert_peak(m["delta_a"], max(a_hi, -a_lo), "max |a|")
     assert_peak(m["peak_jerk"], max(j_hi, -j_lo), "max |j|")
-    th = p._cycle_grid()
+    th = p.cycle_grid()
     kin = q.kinematics(th)
     assert_peak(m["K_a"] * np.mean(np.abs(kin.a)), a_hi - a_lo, "K_a")
     assert_peak(m["K_v_cycle"] * np.mean(np.abs(kin.v)), v_hi - v_lo, "K_v over the cycle")

@@ -36,7 +36,7 @@ from .base import SlideRates
 __all__ = ["CrankSlider", "Kinematics", "pin_height_derivatives"]
 
 
-def _check_finite(name: str, value) -> np.ndarray:
+def check_finite(name: str, value) -> np.ndarray:
     arr = np.asarray(value)
     if arr.dtype.kind in "fc" and np.isfinite(arr).all():  # the common case, fast
         return arr
@@ -162,9 +162,9 @@ class CrankSlider:
     """
 
     def __init__(self, r, l, e=0.0):
-        r = _check_finite("crank radius r", r)
-        l = _check_finite("rod length l", l)
-        e = _check_finite("offset e", e)
+        r = check_finite("crank radius r", r)
+        l = check_finite("rod length l", l)
+        e = check_finite("offset e", e)
         r, l, e = np.broadcast_arrays(r, l, e)
         if np.any(bad := np.real(r) <= 0):
             i = _first_bad(bad)
@@ -265,7 +265,7 @@ class CrankSlider:
         against ``batch_shape`` (a grid per design). Returns
         ``psi, ds, sin_psi, cos_psi``, each of shape ``batch_shape + (n_angles,)``.
         """
-        theta = np.atleast_1d(_check_finite("crank angle theta", theta))
+        theta = np.atleast_1d(check_finite("crank angle theta", theta))
         r, l, e, p0, x_tdc = (
             x[..., None] for x in (self.r, self.l, self.e, self.psi_tdc, self.x_tdc)
         )
@@ -286,7 +286,7 @@ class CrankSlider:
         ``omega`` broadcasts against the design batch; ``theta`` adds trailing axes.
         """
         theta = np.atleast_1d(theta)
-        omega = _check_finite("crank speed omega", omega)
+        omega = check_finite("crank speed omega", omega)
         if np.any(bad := np.real(omega) <= 0):
             raise ModelError(
                 f"crank speed omega must be > 0 rad/s, got {shown(omega[_first_bad(bad)])} rad/s"
@@ -326,7 +326,7 @@ class CrankSlider:
             raise ModelError(f"motion() takes a 1-D angle grid, got shape {theta.shape}")
         if any(np.iscomplexobj(x) for x in (self.r, self.l, self.e, omega)):
             raise ModelError("motion() is real-only; use kinematics() for complex designs")
-        omega = _check_finite("crank speed omega", omega)
+        omega = check_finite("crank speed omega", omega)
         if np.any(omega <= 0):
             raise ModelError(f"crank speed omega must be > 0 rad/s, got {shown(omega)} rad/s")
         shape = np.broadcast_shapes(self.batch_shape, omega.shape)

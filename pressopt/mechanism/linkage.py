@@ -631,7 +631,7 @@ class _Solver:
 _OWN = object()  # "the mechanism's own process load"
 
 
-def _load_fn(load):
+def load_function(load):
     if load is None:
         return None
     if hasattr(load, "force"):
@@ -705,7 +705,7 @@ class Mechanism:
         self.loads = tuple(loads)
         self.gravity = gravity
         self.psi_ref = psi_ref
-        self._process = _load_fn(process)
+        self._process = load_function(process)
         names = [b.name for b in self.bodies]
         if GROUND in names:
             raise ModelError(f"{GROUND!r} is the frame; do not list it among the bodies")
@@ -1593,7 +1593,7 @@ class Mechanism:
         """
         kin = self.kinematics(theta, omega=omega, order=2, _seed=_seed)
         dyn = self._dynamics(kin.config, omega, psi_ddot, friction, kin.dead.y_bdc,
-                             process=self._process if process is _OWN else _load_fn(process))
+                             process=self._process if process is _OWN else load_function(process))
         dyn.theta = kin.theta
         dyn.kinematics = kin
         return dyn
@@ -1607,7 +1607,7 @@ class Mechanism:
         """
         c = self.configuration(psi, order=2)
         dyn = self._dynamics(c, psi_dot, psi_ddot, friction, self.dead_centres().y_bdc,
-                             process=self._process if process is _OWN else _load_fn(process))
+                             process=self._process if process is _OWN else load_function(process))
         dyn.theta = c.psi - self.psi_tdc
         return dyn
 
