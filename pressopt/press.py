@@ -557,6 +557,15 @@ class CycleWork:
             t = np.real(t)
         t = np.ascontiguousarray(t, dtype=float).reshape(-1)
         t = t - TWO_PI * np.floor(t / TWO_PI)
+        tables = self._kernel_tables
+        out = np.empty((tables[0].shape[0], t.size), dtype=tables[1].dtype)
+        cumulative_at(*tables, t, order, out)
+        return out.reshape(self.half.shape[:-1] + (t.size,))
+
+    @cached_property
+    def _kernel_tables(self) -> tuple[Array, ...]:
+        """The panels as :func:`pressopt.kernels.cumulative_at` takes them (contiguous, one
+        row a design): made once, for every :meth:`at` of this cycle."""
         batch, P = self.half.shape[:-1], self.half.shape[-1]
         g = self.coef.shape[-1]
         dtype = np.result_type(self.coef, self.half, self.centre, self.start)
@@ -566,10 +575,8 @@ class CycleWork:
                                         dtype=dtype).reshape((-1, P) + tail)
 
         up = np.ascontiguousarray(np.real(self.lower + 2 * self.half)).reshape(-1, P)
-        out = np.empty((up.shape[0], t.size), dtype=dtype)
-        cumulative_at(up, flat(self.centre), flat(self.half), flat(self.start),
-                      flat(self.coef, g), flat(self.antiderivative, g + 1), t, order, out)
-        return out.reshape(batch + (t.size,))
+        return (up, flat(self.centre), flat(self.half), flat(self.start), flat(self.coef, g),
+                flat(self.antiderivative, g + 1))
 
     @cached_property
     def antiderivative(self) -> Array:
