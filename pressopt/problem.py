@@ -394,6 +394,71 @@ class DesignProblem:
         """delta_a [m/s^2], delta_v [1], p_loss [J] at ``x`` (continuous extremes)."""
         return {k: v for k, (v, _) in self._objective_terms(x, grad=False).items()}
 
+    def objective_values_batch(self, X) -> dict[str, Array]:
+        """:meth:`objective_values` of every row of ``X`` (shape ``(k, n)``) at once.
+
+        The same grids, continuous extremes (Newton from the best grid point, as
+        :meth:`_find_extreme`) and quadrature, vectorised over the designs: one batch
+        press instead of ``k`` (a feasibility map's slice evaluates its whole grid so).
+        Returns arrays of shape ``(k,)``.
+        """
+        X = np.atleast_2d(np.asarray(X, dtype=float))
+        p = self.space.press(self.base, X)
+        k = X.shape[0]
+        om = np.broadcast_to(np.real(np.asarray(p.omega, dtype=float)), (k,))
+
+        def extreme(grid, order, kind, periodic):
+            d = np.real(p.slide_derivatives(grid, order)[order])
+            d = np.broadcast_to(d, (k, grid.size))
+            if kind == "maxabs":
+                i = np.argmax(np.abs(d), axis=1)
+                sgn = np.sign(d[np.arange(k), i])
+                sgn = np.where(sgn == 0, 1.0, sgn)
+            else:
+                sgn = np.full(k, {"max": 1.0, "min": -1.0}[kind])
+                i = np.argmax(sgn[:, None] * d, axis=1)
+            t = grid[i].astype(float)
+            lo, hi = float(grid[0]), float(grid[-1])
+            move = ((i > 0) & (i < grid.size - 1)) | periodic
+            for _ in range(8):
+                if not move.any():
+                    break
+                dd = p.slide_derivatives(t[:, None], order + 2)
+                d1 = np.real(dd[order + 1][..., 0]).reshape(k)
+                d2 = np.real(dd[order + 2][..., 0]).reshape(k)
+                move &= d2 != 0
+                step = np.divide(d1, d2, out=np.zeros(k), where=move)
+                t_new = t - step if periodic else np.clip(t - step, lo, hi)
+                done = np.abs(t_new - t) < 1e-15
+                t = np.where(move, t_new, t)
+                move &= ~done
+            return sgn, t
+
+        sgn, t = extreme(self._cycle_grid(), 2, "maxabs", True)
+        a2 = np.real(p.slide_derivatives(t[:, None], 2)[2][..., 0]).reshape(k)
+        out = {"delta_a": sgn * a2 * om**2}
+        w = self._window_grid()
+        t_max = extreme(w, 1, "max", False)[1]
+        t_min = extreme(w, 1, "min", False)[1]
+        gx, gw = gauss_legendre(24)
+        lo, hi = self.window
+        tq = 0.5 * (lo + hi) + 0.5 * (hi - lo) * gx
+        th = np.concatenate([np.stack([t_max, t_min], axis=1),
+                             np.broadcast_to(tq, (k, tq.size))], axis=1)
+        v = np.real(p.slide_derivatives(th, 1)[1]) * om[:, None]
+        mean = np.sum(0.5 * gw * np.sqrt(v[:, 2:] ** 2), axis=-1)
+        out["delta_v"] = (v[:, 0] - v[:, 1]) / mean
+        E = p.energy()
+        out["p_loss"] = np.broadcast_to(np.real(E.friction_work + E.flywheel_energy), (k,))
+        return {key: np.array(out[key], dtype=float) for key in OBJECTIVES}
+
+    def objective_batch(self, X) -> Array:
+        """The weighted, normalised objective of every row of ``X`` (shape ``(k,)``)."""
+        vals = self.objective_values_batch(X)
+        k = np.atleast_2d(np.asarray(X)).shape[0]
+        return sum((w * vals[key] / self.normalisation[key] for key, w in self.weights.items()),
+                   np.zeros(k))
+
     def _cycle_grid(self) -> Array:
         return np.linspace(0.0, TWO_PI, self.n_cycle, endpoint=False)
 
