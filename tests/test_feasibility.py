@@ -1,0 +1,282 @@
+"""Feasibility maps (pressopt.feasibility) against closed forms and cold solves.
+
+The toy: a crank-slider (e = 0, one phase) with r, l and omega free and only the peak
+acceleration as the objective, ``max|a| = r omega^2 (1 + r/l)`` at TDC (MODEL.md). Two
+limits: the feed window above the strip height h, ``W(r, l) = 2 acos(c)`` with
+``c = ((h - r)(2l - r + h) + r^2) / (2 r (l - r + h))`` (the slide is above h for
+``|psi| < acos c``; e = 0), which grows with r and l, so ``W >= b`` is a lower limit
+``r >= R(l)`` (the smaller root of ``r^2 - (h + l) r + (2 l h + h^2) / (2 (1 + cos b/2))``);
+and the stroke rate ``omega >= s``. The map of (l, omega) re-optimises r: it goes to
+``R(l)``, so ``f*(l, omega) = R(l) omega^2 (1 + R(l)/l)``, feasible where
+``R(l) <= r_hi`` (``l >= L_min``, ``W(r_hi, L_min) = b``) and ``omega >= s``; where
+infeasible, the least violation is ``max((s - omega)/s, (b - W(r_hi, l))/b)``. The slice
+keeps r at the optimum's ``R(l_hi)``: feasible only on the column ``l = l_hi``.
+"""
+
+import numpy as np
+import pytest
+from helpers import RPM, base
+
+from pressopt import feasibility as M
+from pressopt.errors import StudyError
+from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from pressopt.scp import solve
+
+H = 0.015
+B = np.radians(255.0)
+S = 230 * RPM
+R_LO, R_HI, L_LO, L_HI, W_LO, W_HI = 0.04, 0.06, 0.12, 0.30, 200 * RPM, 300 * RPM
+TOL = 1e-9
+OPTS = {"backend": "clarabel", "tol": TOL}
+
+
+def window(r, l):
+    c = ((H - r) * (2 * l - r + H) + r * r) / (2 * r * (l - r + H))
+    return 2 * np.arccos(c)
+
+
+def r_star(l):
+    q = (2 * l * H + H * H) / (2 * (1 + np.cos(B / 2)))
+    with np.errstate(invalid="ignore"):  # NaN where no r reaches the window (short rods)
+        return 0.5 * ((H + l) - np.sqrt((H + l) ** 2 - 4 * q))
+
+
+def f_star(l, w):
+    r = r_star(l)
+    return r * w**2 * (1 + r / l)
+
+
+def l_min():
+    from scipy.optimize import brentq
+
+    return brentq(lambda l: window(R_HI, l) - B, L_LO, L_HI, xtol=1e-14)
+
+
+def toy_problem():
+    space = DesignSpace([Variable("r", R_LO, R_HI), Variable("l", L_LO, L_HI),
+                         Variable("e", 0.0, 0.0, fixed=True), Variable("omega", W_LO, W_HI),
+                         Variable("phi", 0.0, 0.0, fixed=True)])
+    return DesignProblem(base(e=0.0, phi=0.0, l=0.25, r=0.05, omega=250 * RPM), space,
+                         weights={"delta_a": 1.0},
+                         constraints=[ConstraintSpec("feed_window_min", B, height=H),
+                                      ConstraintSpec("strokes_per_minute_min", S)],
+                         normalisation={"delta_a": 1.0, "delta_v": 1.0, "p_loss": 1.0})
+
+
+@pytest.fixture(scope="module")
+def toy():
+    prob = toy_problem()
+    res = solve(prob.to_scp(), np.array([0.05, 0.25, 250 * RPM]), **OPTS)
+    assert res.success, res.message
+    np.testing.assert_allclose(res.x, [r_star(L_HI), L_HI, S], rtol=1e-9)
+    return prob, res
+
+
+@pytest.fixture(scope="module")
+def toy_map(toy):
+    prob, res = toy
+    return M.projection_map(prob, res, ("l", "omega"), n=15, options=OPTS)
+
+
+def test_closed_forms_of_the_toy_are_the_model(toy):
+    prob, _ = toy
+    for r, l in ((0.045, 0.2), (0.06, 0.13), (r_star(0.25), 0.25)):
+        x = np.array([r, l, 240 * RPM])
+        assert prob.constraint_values(x)["feed_window_min"] == pytest.approx(window(r, l),
+                                                                             rel=1e-12)
+        assert prob.objective(x) == pytest.approx(r * (240 * RPM) ** 2 * (1 + r / l),
+                                                  rel=1e-9)
+    assert window(r_star(0.2), 0.2) == pytest.approx(B, rel=1e-12)
+
+
+def test_batch_objective_is_the_pointwise_one():
+    prob = DesignProblem(base(), DesignSpace([Variable("r", 0.04, 0.06),
+                                              Variable("l", 0.15, 0.3),
+                                              Variable("e", 0.0, 0.012),
+                                              Variable("omega", 200 * RPM, 300 * RPM),
+                                              Variable("phi", 0.0, 0.5)]))
+    rng = np.random.default_rng(3)
+    X = prob.space.lower + rng.random((12, prob.n)) * (prob.space.upper - prob.space.lower)
+    vb = prob.objective_values_batch(X)
+    for k, x in enumerate(X):
+        v = prob.objective_values(x)
+        for key in v:  # p_loss: the batch brackets the kink roots of all designs at once
+            tol = 1e-8 if key == "p_loss" else 1e-12
+            assert vb[key][k] == pytest.approx(v[key], rel=tol), key
+    np.testing.assert_allclose(prob.objective_batch(X), [prob.objective(x) for x in X],
+                               rtol=1e-8)
+
+
+def test_default_pair_is_the_largest_effect_across_the_ranges(toy):
+    prob, res = toy
+    r, l, w = res.x
+    # |df/dx| (ub - lb) from the closed form r w^2 (1 + r/l)
+    effect = {"r": w**2 * (1 + 2 * r / l) * (R_HI - R_LO),
+              "l": r**2 * w**2 / l**2 * (L_HI - L_LO),
+              "omega": 2 * r * w * (1 + r / l) * (W_HI - W_LO)}
+    top = sorted(effect, key=effect.get)[-2:]
+    assert M.default_pair(prob, res.x) == tuple(n for n in ("r", "l", "omega") if n in top)
+
+
+def test_grid_passes_through_the_optimum(toy):
+    prob, res = toy
+    g = M.map_grid(prob, res.x, ("l", "omega"), n=15)
+    assert g.u[0] == L_LO and g.v[0] == W_LO and g.v[-1] == W_HI
+    assert g.u[-1] == res.x[1] == pytest.approx(L_HI, rel=1e-12)  # the optimum's l
+    assert g.at is not None
+    assert g.v[g.at[0]] == res.x[2] and g.u[g.at[1]] == res.x[1]
+    assert np.all(np.diff(g.u) > 0) and np.all(np.diff(g.v) > 0)
+    w = M.map_grid(prob, res.x, ("r", "l"), [(0.042, 0.05), (None, None)], n=5)
+    assert w.u[0] == 0.042 and w.u[-1] == 0.05 and w.u[w.at[1]] == res.x[0]
+    # an optimum outside a range: no node of its own
+    assert M.map_grid(prob, res.x, ("r", "l"), [(0.045, 0.05), (None, None)], n=5).at is None
+    with pytest.raises(StudyError, match="not a free design variable"):
+        M.map_grid(prob, res.x, ("r", "e"))
+
+
+def test_small_projection_is_the_closed_form(toy):
+    prob, res = toy
+    fm = M.projection_map(prob, res, ("l", "omega"), [(0.2, None), (220 * RPM, 240 * RPM)],
+                          n=3, options=OPTS)
+    U, V = np.meshgrid(fm.grid.u, fm.grid.v)
+    np.testing.assert_array_equal(fm.feasible, V >= S)
+    np.testing.assert_allclose(fm.fun[V >= S], f_star(U, V)[V >= S], rtol=1e-9)
+    np.testing.assert_allclose(fm.violation[V < S], ((S - V) / S)[V < S], rtol=1e-7)
+
+
+@pytest.mark.slow
+def test_projection_is_the_closed_form(toy, toy_map):
+    prob, res = toy
+    fm = toy_map
+    U, V = np.meshgrid(fm.grid.u, fm.grid.v)
+    feasible = (U >= l_min()) & (V >= S * (1 - 1e-12))
+    assert not fm.failed.any()
+    np.testing.assert_array_equal(fm.feasible, feasible)
+    assert 0 < feasible.sum() < feasible.size
+    np.testing.assert_allclose(fm.fun[feasible], f_star(U, V)[feasible], rtol=1e-9)
+    assert np.all(np.isnan(fm.fun[~feasible]))
+    # the re-optimised r is R(l), not the optimum's (the slice's)
+    r = np.array([[p.x[0] for p in row] for row in fm.points])
+    np.testing.assert_allclose(r[feasible], r_star(U)[feasible], rtol=1e-9)
+    assert np.ptp(r[feasible]) > 0.005
+    # every point a KKT point; the optimum is a node, unsolved
+    assert all(p.kkt <= TOL for row in fm.points for p in row if p.feasible)
+    i, j = fm.grid.at
+    assert fm.points[i][j].status == "OPTIMUM" and fm.fun[i, j] == res.fun
+    # the least violation where no r helps: the larger of the two relative deficits
+    viol = np.maximum((S - V) / S, (B - window(R_HI, U)) / B).clip(min=0)
+    np.testing.assert_allclose(fm.violation[~feasible], viol[~feasible], rtol=1e-7, atol=1e-9)
+    # where feasible, the feed window binds (r > r_lo everywhere) and the slack is zero
+    g = fm.gaps("feed_window_min")
+    assert np.all(np.abs(g[feasible]) <= 1e-8)
+    assert all("feed_window_min" in p.active for row in fm.points for p in row if p.feasible)
+
+
+@pytest.mark.slow
+def test_projection_gradient_from_the_multipliers(toy_map):
+    fm = toy_map
+    h = 1e-6
+    for row in fm.points[::3]:
+        for p in row[::3]:
+            if not p.feasible or abs(p.v - S) < 1e-9:  # the kink: omega_min binds too
+                continue
+            du = (f_star(p.u + h, p.v) - f_star(p.u - h, p.v)) / (2 * h)
+            dv = (f_star(p.u, p.v + h * 100) - f_star(p.u, p.v - h * 100)) / (200 * h)
+            assert p.grad[0] == pytest.approx(du, rel=1e-5)
+            assert p.grad[1] == pytest.approx(dv, rel=1e-5)
+
+
+@pytest.mark.slow
+def test_boundaries_on_the_projection(toy_map):
+    fm = toy_map
+    u, v = fm.grid.u, fm.grid.v
+    # the feed window: along a row with omega >= s, the field's zero lies at L_min (the
+    # secant through the two violated nodes: its error is second order in the step, 7 %
+    # of it here; the first feasible node is 61 % of a step away)
+    f = fm.boundary_field("feed_window_min")
+    i = int(np.argmax(v >= S)) + 2
+    row = f[i]
+    k = int(np.flatnonzero(row[:-1] * row[1:] < 0)[0])
+    at = u[k] - row[k] * (u[k + 1] - u[k]) / (row[k + 1] - row[k])
+    assert at == pytest.approx(l_min(), abs=0.1 * (u[1] - u[0]))
+    assert u[k + 1] - l_min() > 0.5 * (u[1] - u[0])
+    # the stroke rate: its violation is linear in omega, the crossing exact
+    g = fm.boundary_field("strokes_per_minute_min")[:, -1]
+    k = int(np.flatnonzero(g[:-1] * g[1:] < 0)[0])
+    at = v[k] - g[k] * (v[k + 1] - v[k]) / (g[k + 1] - g[k])
+    assert at == pytest.approx(S, rel=1e-9)
+    reg = fm.region_field()
+    np.testing.assert_array_equal(reg < 0, ~fm.feasible)
+
+
+@pytest.mark.slow
+def test_slice_keeps_the_others_at_the_optimum(toy, toy_map):
+    prob, res = toy
+    sl = M.slice_map(prob, res.x, ("l", "omega"), n=15)
+    assert sl.mode == "slice"
+    U, V = np.meshgrid(sl.grid.u, sl.grid.v)
+    r0 = res.x[0]
+    fun = np.array([[p.fun for p in row] for row in sl.points])
+    np.testing.assert_allclose(fun, r0 * V**2 * (1 + r0 / U), rtol=1e-9)
+    np.testing.assert_allclose(sl.gaps("feed_window_min"), (window(r0, U) - B) / B,
+                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(sl.gaps("strokes_per_minute_min"), (V - S) / S, atol=1e-12)
+    # only the optimum's column l = l_hi holds the feed window at r = R(l_hi)
+    assert not sl.feasible[:, :-1].any()
+    # the slice is a subset of the projection's feasible region, and its objective is
+    # no lower where both are feasible
+    fm = toy_map
+    assert np.all(fm.feasible[sl.feasible])
+    both = sl.feasible & fm.feasible
+    assert np.all(sl.fun[both] >= fm.fun[both] * (1 - 1e-9))
+    # the slice's zero level of the feed window is where W(r0, l) = b: at l_hi
+    assert np.all(sl.boundary_field("feed_window_min")[:, :-1] < 0)
+
+
+def test_map_range_parsing():
+    p = M.MapRange.parse
+    assert p("r,omega") == M.MapRange(("r", "omega"))
+    assert p("l , omega:11").n == 11 and p("l,omega:11").names == ("l", "omega")
+    m = p("r=48 mm:52 mm,omega:9")
+    assert m.names == ("r", "omega") and m.ranges == (("48 mm", "52 mm"), (None, None))
+    assert m.n == 9
+    m = p("r,omega=240 rpm:260 rpm:7")
+    assert m.ranges[1] == ("240 rpm", "260 rpm") and m.n == 7
+    assert p("auto").names is None and p("auto:9").n == 9 and p("").n is None
+    for bad, msg in (("r", "two design variables"), ("r,r", "must differ"),
+                     ("r:5,omega", "N goes at the end"), ("r,omega:x", "not an integer"),
+                     ("r,omega:2", "3 to 201"), ("r=1 mm,omega", "LO:HI")):
+        with pytest.raises(StudyError, match=msg):
+            p(bad)
+
+
+def test_map_range_resolves_units(toy):
+    prob, res = toy
+    names, rng = M.MapRange.parse("l=150mm:0.25 m,omega=210 rpm:").resolve(prob, res.x)
+    assert names == ("l", "omega")
+    assert rng[0] == pytest.approx((0.15, 0.25)) and rng[1][0] == pytest.approx(210 * RPM)
+    assert rng[1][1] is None
+    assert M.MapRange.parse("auto").resolve(prob, res.x)[0] == M.default_pair(prob, res.x)
+    with pytest.raises(StudyError, match="not a free design variable"):
+        M.MapRange.parse("r,phi").resolve(prob, res.x)
+
+
+@pytest.mark.slow
+def test_rows_are_independent_tasks(toy, toy_map):
+    """The command line's split: the column, then any row alone from its seed, gives the
+    serial map's points."""
+    prob, res = toy
+    grid = M.map_grid(prob, res.x, ("l", "omega"), n=15)
+    tasks = M.map_tasks(prob, res, grid)
+    assert tasks[0]["line"] == "column" and len(tasks) == 1 + grid.v.size
+    assert len({t["key"] for t in tasks}) == len(tasks)
+    column = M.run_line(prob, res, tasks[0], OPTS)
+    assert [p.i for p in column] == list(range(grid.v.size))
+    t = tasks[1 + 10]
+    row = M.run_line(prob, res, t, OPTS, seed=column[t["k"]])
+    assert [p.j for p in row] == [j for j in range(grid.u.size) if j != grid.at[1]]
+    for p in row:
+        q = toy_map.points[10][p.j]
+        assert p.feasible == q.feasible
+        if p.feasible:
+            assert p.fun == pytest.approx(q.fun, rel=1e-12)
