@@ -286,6 +286,22 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
         return Record(key=key, kind="analysis", status="OK" if ok else "LOWER_BRANCH",
                       success=ok, timing={"wall": time.perf_counter() - t0},
                       data=_plain(out), payload=out)
+    if kind in ("map_line", "map_slice"):  # feasibility maps (pressopt.feasibility)
+        from . import feasibility
+
+        if kind == "map_slice":
+            grid = feasibility.grid_of(problem, spec)
+            fm = feasibility.slice_map(problem, spec["x"], grid=grid, tol=opts["tol"])
+            pts = [p for row in fm.points for p in row]
+        else:
+            pts = feasibility.run_line(problem, spec["result"], spec, opts, spec.get("seed"))
+        return Record(key=key, kind="optimisation" if kind == "map_line" else "evaluation",
+                      status="OK" if not any(p.failed for p in pts) else "FAILED",
+                      success=not any(p.failed for p in pts), nit=sum(p.nit for p in pts),
+                      timing={"wall": time.perf_counter() - t0},
+                      data={"names": spec["names"], "feasible": [p.feasible for p in pts],
+                            "fun": [p.fun for p in pts], "status": [p.status for p in pts]},
+                      payload=pts)
     raise StudyError(f"unknown task kind {kind!r}")  # pragma: no cover
 
 
@@ -555,6 +571,7 @@ class Results:
     label: str = "optimum"  # the second design's name ("design" for evaluate --set)
     validation: dict | None = None  # the [validation] comparison ({"error": ...}: failed)
     explore: list | None = None  # price curves: [(PriceCurve, summary dict)] (pressopt.explore)
+    maps: list | None = None  # feasibility maps: [FeasibilityMap] (pressopt.feasibility)
 
 
 class Runner:
@@ -956,6 +973,73 @@ class Runner:
         self.results.explore = out
         return out
 
+    def map_ranges(self, extra=()) -> list:
+        """The maps to draw (``[explore] maps`` and ``extra``, MapRange), their pairs and
+        ranges checked against the problem: ``[(names, ranges, n)]``; a pair named twice
+        keeps the later one. The default pair needs the optimum (``x``)."""
+        from . import feasibility as FM
+
+        out = []
+        x = self._start()
+        for r in [*self.study.explore.maps, *extra]:
+            names, rng = r.resolve(self.problem, x)
+            out = [o for o in out if o[0] != names]
+            out.append((names, rng, r.n or FM.MAP_POINTS))
+        return out
+
+    def maps(self, extra=(), mode: str | None = None, stored=None) -> list | None:
+        """Feasibility maps (pressopt.feasibility): a projection is its column through the
+        optimum (one task), then one task a row seeded from it; a slice one task."""
+        from . import feasibility as FM
+
+        mode = mode or self.study.explore.map_mode
+        want = self.map_ranges(extra) if stored is None else stored
+        if not want:
+            return None
+        opt = self.results.optimum
+        if opt is None or not opt.success:
+            self.out.warn("no successful optimum: no feasibility maps")
+            return None
+        res = opt.payload
+        grids = [FM.map_grid(self.problem, res.x, names, rng, n) for names, rng, n in want]
+        self.out.info(f"feasibility maps ({mode}) of "
+                      + ", ".join(f"{g.names[0]} x {g.names[1]} ({g.u.size} x {g.v.size})"
+                                  for g in grids))
+        tasks = [FM.map_tasks(self.problem, res, g, mode) for g in grids]
+        first = [{**t[0], "result": res} for t in tasks]
+        got = self.many(first, "map slices" if mode == "slice" else "map columns")
+        if any(s["key"] not in got for s in first):
+            return None
+        kinds = tuple(c.kind for c in self.problem.constraints)
+        out = []
+        if mode == "slice":
+            for g, s in zip(grids, first, strict=True):
+                rec = got[s["key"]]
+                pts = rec.payload
+                rows = [pts[i * g.u.size:(i + 1) * g.u.size] for i in range(g.v.size)]
+                out.append(FM.FeasibilityMap(g, "slice", rows, kinds,
+                                             {"wall": rec.timing.get("wall", 0.0), "nit": 0}))
+            self.results.maps = out
+            return out
+        rows = []
+        for t, s in zip(tasks, first, strict=True):
+            column = got[s["key"]].payload
+            rows.append([{**r, "result": res, "seed": column[r["k"]]} for r in t[1:]])
+        done = self.many([r for rs in rows for r in rs], "map rows")
+        for g, s, rs in zip(grids, first, rows, strict=True):
+            if any(r["key"] not in done for r in rs):
+                return None
+            recs = [got[s["key"]]] + [done[r["key"]] for r in rs]
+            for rec in recs:
+                if not rec.success:
+                    self.results.failures.append(f"{rec.key}: a point did not converge")
+            timing = {"wall": float(sum(r.timing.get("wall", 0.0) for r in recs)),
+                      "nit": int(sum(r.nit for r in recs))}
+            out.append(FM.assemble(self.problem, g, recs[0].payload,
+                                   [r.payload for r in recs[1:]], timing))
+        self.results.maps = out
+        return out
+
     def _has_parameter(self, sens, name: str) -> bool:
         try:
             sens.parameter(self.problem, name)
@@ -1210,7 +1294,7 @@ def write_report(runner: Runner) -> Path | None:
     else:
         known = set(inspect.signature(Ctx).parameters)
     extra = {"parameters": R.parameters, "validation": report_validation(runner),
-             "explore": R.explore}
+             "explore": R.explore, "maps": R.maps}
     ctx = Ctx(**{k: v for k, v in {**ctx_args, **extra}.items() if k in known})
     path = runner.output / "report.html"
     report.write_report(path, ctx)
@@ -1562,14 +1646,39 @@ def cmd_report(args) -> int:
             runner.sensitivity()
         if any(k.startswith("explore/") for k in runner.store.keys()):
             runner.explore()  # the price curves of an earlier `pressopt explore`
+        for mode, want in _stored_maps(runner).items():  # an earlier `explore --map`
+            maps = runner.results.maps or []
+            runner.maps(mode=mode, stored=want)
+            runner.results.maps = maps + (runner.results.maps or [])
         return _finish(runner, args, report=True)
     finally:
         runner.close()
 
 
+def _stored_maps(runner: Runner) -> dict[str, list]:
+    """The maps in the store, from their keys ``map/<u>,<v>/<mode>/<grid tag>/...``:
+    ``{mode: [(names, ranges [SI], n)]}``."""
+    out: dict[str, list] = {}
+    for key in runner.store.keys():
+        parts = key.split("/")
+        if parts[0] != "map" or len(parts) < 5 or parts[4] not in ("column", "slice"):
+            continue
+        try:
+            names = tuple(parts[1].split(","))
+            tu, tv = parts[3].split("x")
+            (u0, u1, n), (v0, v1, _) = tu.split(":"), tv.split(":")
+            item = (names, [(float(u0), float(u1)), (float(v0), float(v1))], int(n))
+        except ValueError:
+            continue
+        out.setdefault(parts[2], []).append(item)
+    return out
+
+
 def cmd_explore(args) -> int:
-    """The whole study as ``run``, then the price curves of its limits (pressopt.explore)."""
+    """The whole study as ``run``, then the price curves of its limits (pressopt.explore)
+    and the feasibility maps asked for (pressopt.feasibility)."""
     from . import explore as E
+    from . import feasibility as FM
 
     runner = _runner(args, validation=True)
     try:
@@ -1582,6 +1691,13 @@ def cmd_explore(args) -> int:
             runner.study = replace(runner.study, explore=replace(
                 runner.study.explore, check_every=args.check_every))
         runner.explore_limits(extra)  # a wrong name or range stops here, before any work
+        maps = [FM.MapRange.parse(t) for t in args.map or []]
+        if args.slice:
+            runner.study = replace(runner.study, explore=replace(runner.study.explore,
+                                                                 map_mode="slice"))
+        for m in [*runner.study.explore.maps, *maps]:  # checked before any work too
+            if m.names is not None:
+                m.resolve(runner.problem, runner.study.start())
         study = runner.study
         runner.baseline()
         runner.optimum()
@@ -1590,6 +1706,7 @@ def cmd_explore(args) -> int:
         if study.sensitivity.enabled and not args.curves_only:
             runner.sensitivity()
         runner.explore(extra)
+        runner.maps(maps)
         code = _finish(runner, args, report=True)
         return _explore_finish(runner, code)
     finally:
@@ -1607,6 +1724,14 @@ def _explore_finish(runner: Runner, code: int) -> int:
     for curve, summary in R.explore:
         for line in E.summary_lines(curve, summary, R.optimum.nit):
             runner.out.result(line)
+    if R.maps:
+        from . import feasibility as FM
+
+        files += FM.write_outputs(runner.output, runner.problem, R.maps)
+        runner.out.result("feasibility maps (pressopt explore --map):")
+        for fm in R.maps:
+            for line in FM.summary_lines(runner.problem, fm):
+                runner.out.result(line)
     runner.out.result("wrote " + ", ".join(str(p) for p in files))
     return code
 
@@ -1626,6 +1751,17 @@ def _add_explore(p):
     p.add_argument("--curves-only", action="store_true", dest="curves_only",
                    help="skip the Pareto front and the sensitivities (the curves and the "
                         "report only)")
+    p.add_argument("--map", action="append", nargs="?", const="auto", metavar="U,V[:N]",
+                   help="a feasibility map of two design variables (repeatable): f*, the "
+                        "feasible region and every limit's boundary over a grid through the "
+                        "optimum, the other variables re-optimised at each point; each "
+                        "variable optionally U=LO:HI (default its bounds), N points a "
+                        "variable (default 15); --map alone: the two with the largest "
+                        "effect at the optimum, e.g. --map r,omega:11 "
+                        "--map \"l=200 mm:400 mm,phi\"")
+    p.add_argument("--slice", action="store_true",
+                   help="maps as slices: the other variables kept at the optimum (one "
+                        "evaluation a point, no solves)")
 
 
 def _add_evaluate(p):

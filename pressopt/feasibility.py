@@ -521,7 +521,7 @@ def _column(grid: MapGrid, result) -> int:
     return int(np.argmin(np.abs(grid.u - np.asarray(result.x)[grid.index[0]])))
 
 
-def _grid_of(problem: DesignProblem, spec: dict) -> MapGrid:
+def grid_of(problem: DesignProblem, spec: dict) -> MapGrid:
     names = tuple(spec["names"])
     u, v = np.asarray(spec["u"], dtype=float), np.asarray(spec["v"], dtype=float)
     idx = tuple(problem.space.names.index(n) for n in names)
@@ -533,7 +533,7 @@ def run_line(problem: DesignProblem, result, spec: dict, options: dict,
     """One ``map_line`` task: the column through the optimum (its points, the optimum's
     own included), or row ``spec["k"]`` from ``seed`` (its point of that column, not
     solved again) outwards both ways."""
-    grid = _grid_of(problem, spec)
+    grid = grid_of(problem, spec)
     x_opt = np.asarray(result.x, dtype=float)
     if spec["line"] == "column":
         j0 = int(spec["k"])
@@ -593,9 +593,12 @@ def projection_map(problem: DesignProblem, result, names: Sequence[str] | None =
 
 
 def slice_map(problem: DesignProblem, x, names: Sequence[str] | None = None, ranges=None,
-              n: int = MAP_POINTS, grid: MapGrid | None = None) -> FeasibilityMap:
+              n: int = MAP_POINTS, grid: MapGrid | None = None,
+              tol: float = 1e-8) -> FeasibilityMap:
     """The slice through ``x``: the model at every grid point with the other variables
-    at ``x``, the grid evaluated as one batch of designs."""
+    at ``x``, the grid evaluated as one batch of designs. A point is feasible where no
+    limit is violated by more than ``tol`` relative (the solver's tolerance: a design on
+    a limit stays feasible despite rounding)."""
     t0 = time.perf_counter()
     x = np.asarray(x, dtype=float)
     if grid is None:
@@ -616,7 +619,7 @@ def slice_map(problem: DesignProblem, x, names: Sequence[str] | None = None, ran
             gk = {kind: float(gaps[kind][k]) for kind in kinds}
             worst = max([-g for g in gk.values()] + [0.0])
             row.append(MapPoint(i=i, j=j, u=float(grid.u[j]), v=float(grid.v[i]), x=X[k],
-                                fun=float(fun[k]), feasible=bool(worst <= 0.0),
+                                fun=float(fun[k]), feasible=bool(worst <= tol),
                                 violation=float(worst), gaps=gk,
                                 active=tuple(kd for kd, g in gk.items()
                                              if abs(g) <= ACTIVE_TOL)))

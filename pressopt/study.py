@@ -177,6 +177,8 @@ class ExploreSettings:
     limits: tuple = ()  # pressopt.explore.LimitRange: more limits, or ranges of the active
     points: int = 21  # points of each curve, the optimum included
     check_every: int = 5  # cold re-solves from several starts at every k-th point (0: none)
+    maps: tuple = ()  # pressopt.feasibility.MapRange: feasibility maps of pairs of variables
+    map_mode: str = "projection"  # or "slice" (the others at the optimum, not re-optimised)
 
 
 @dataclass(frozen=True)
@@ -849,11 +851,31 @@ def _explore(t: _Table) -> ExploreSettings:
         except StudyError as exc:
             raise _Bad(str(exc)) from None
 
+    def maps(v):
+        from .feasibility import MapRange
+
+        if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
+            raise _Bad("must be a list of maps U,V[:N] (each variable optionally U=LO:HI; "
+                       "\"auto\" for the two with the largest effect), e.g. "
+                       "[\"r,omega:15\", \"l=200 mm:400 mm,phi\"]")
+        try:
+            return tuple(MapRange.parse(x) for x in v)
+        except StudyError as exc:
+            raise _Bad(str(exc)) from None
+
+    def map_mode(v):
+        if v not in ("projection", "slice"):
+            raise _Bad("must be \"projection\" (the other variables re-optimised at each "
+                       "point) or \"slice\" (kept at the optimum)")
+        return v
+
     s = ExploreSettings(
         active=t.get("active", _boolean, default=True),
         limits=t.get("limits", limits, default=()),
         points=t.get("points", _number(lo=3, hi=1001, integer=True), default=21),
         check_every=t.get("check_every", _number(lo=0, hi=1000, integer=True), default=5),
+        maps=t.get("maps", maps, default=()),
+        map_mode=t.get("map_mode", map_mode, default="projection"),
     )
     t.done()
     return s

@@ -1,4 +1,4 @@
-"""The report's constraint-explorer section: price curves and what-if sliders.
+"""The report's constraint-explorer sections: price curves and what-if sliders; maps.
 
 One figure per explored limit (``f*(b)`` over the limit, the optimum, the active-set
 changes as labelled dashed lines, the infeasibility boundary), and one slider per limit
@@ -19,7 +19,7 @@ from plotly.subplots import make_subplots
 
 from . import figures as F
 
-__all__ = ["EXPLORE_BLOB_ID", "explore_section", "explore_data"]
+__all__ = ["EXPLORE_BLOB_ID", "explore_section", "explore_data", "map_figure", "maps_section"]
 
 EXPLORE_BLOB_ID = "pressopt-explore-data"
 MOTION_STEP = 3.0  # deg: the crank-angle grid of the precomputed motion curves
@@ -305,3 +305,173 @@ def explore_section(page) -> str:
         "another limit, or another peak of a maximum over the cycle, takes over. A slider "
         "scrubs along its curve and shows that design in the table, the drawing and the "
         "motion, from numbers computed in advance: nothing is fetched.")
+
+
+# ----- feasibility maps (pressopt.feasibility) ----------------------------------------------
+INFEASIBLE_FILL = "rgba(134, 142, 150, 0.45)"
+BOUNDARY_COLORS = ("#c92a2a", "#2b8a3e", "#862e9c", "#0b7285", "#d9480f", "#5c940d",
+                   "#c2255c", "#1864ab")
+
+
+def _crossing(u, v, z):
+    """A point on the zero level of ``z`` (shape ``(len(v), len(u))``): the sign change
+    nearest the middle of the map, along a row or a column, by linear interpolation; None
+    if ``z`` keeps its sign."""
+    best = None
+    ni, nj = z.shape
+    mid = (0.5 * (ni - 1), 0.5 * (nj - 1))
+    for i in range(ni):
+        for j in range(nj):
+            for di, dj in ((0, 1), (1, 0)):
+                i2, j2 = i + di, j + dj
+                if i2 >= ni or j2 >= nj:
+                    continue
+                a, b = z[i, j], z[i2, j2]
+                if not (np.isfinite(a) and np.isfinite(b)) or a * b >= 0:
+                    continue
+                t = a / (a - b)
+                d = (i + t * di - mid[0]) ** 2 + (j + t * dj - mid[1]) ** 2
+                if best is None or d < best[0]:
+                    best = (d, u[j] + t * (u[j2] - u[j]), v[i] + t * (v[i2] - v[i]))
+    return None if best is None else (float(best[1]), float(best[2]))
+
+
+def map_figure(problem, fm, baseline_x=None, optimum_x=None, front_X=None,
+               height: int = 560) -> go.Figure:
+    """One feasibility map: contours of the objective where feasible, the infeasible
+    region shaded, each constraint's boundary as a labelled line (its zero level,
+    :meth:`~pressopt.feasibility.FeasibilityMap.boundary_field`), markers for the
+    optimum, the baseline and the Pareto front's designs (their values of the pair).
+
+    Trace order: 0 the objective, 1 the infeasible region, then one per boundary drawn,
+    then the grid points, the front, the baseline and the optimum."""
+    from pressopt.sensitivity import _DISPLAY
+
+    vu, vv = (problem.space.free[j] for j in fm.grid.index)
+    ku, kv = (_unit_factor(x) for x in (vu, vv))
+    u = [_r(a / ku) for a in fm.grid.u]
+    v = [_r(a / kv) for a in fm.grid.v]
+    (lu, uu), (lv, uv) = (F.variable_label(x.name, problem.base) for x in (vu, vv))
+    # a projection's objective only where feasible; a slice's everywhere (its design's)
+    fun = fm.fun if fm.mode == "projection" else np.array(
+        [[p.fun for p in row] for row in fm.points], dtype=float)
+    fig = go.Figure()
+    what = "f*" if fm.mode == "projection" else "f"
+    fig.add_trace(go.Contour(
+        x=u, y=v, z=_grid_list(fun), name=f"{what}, objective", colorscale="Viridis",
+        reversescale=True, connectgaps=False, ncontours=14,
+        contours={"showlabels": True, "labelfont": {"size": 10, "color": "white"}},
+        colorbar={"title": {"text": what}, "len": 0.75},
+        hovertemplate=f"{vu.name} %{{x:.5g}} {uu}, {vv.name} %{{y:.5g}} {uv}: "
+                      f"{what} = %{{z:.6g}}<extra></extra>"))
+    reg = fm.region_field()
+    fig.add_trace(go.Contour(
+        x=u, y=v, z=_grid_list(reg), name="infeasible: no design meets every limit",
+        contours={"type": "constraint", "operation": ">", "value": 0},  # fills where it fails
+        fillcolor=INFEASIBLE_FILL, line={"width": 0}, showlegend=True, showscale=False,
+        hoverinfo="skip"))
+    for k, kind in enumerate(fm.constraints):
+        z = fm.boundary_field(kind)
+        label = _DISPLAY.get(kind, ("", kind))[1]
+        at = _crossing(u, v, z)
+        if at is None:
+            continue  # no boundary of this limit on the map
+        color = BOUNDARY_COLORS[k % len(BOUNDARY_COLORS)]
+        fig.add_trace(go.Contour(
+            x=u, y=v, z=_grid_list(z), name=f"boundary: {label} ({kind})",
+            contours={"start": 0.0, "end": 0.0, "size": 1.0, "coloring": "none"},
+            line={"color": color, "width": 2.5}, showlegend=True, showscale=False,
+            hoverinfo="skip"))
+        fig.add_annotation(x=at[0], y=at[1], text=label, showarrow=True, arrowhead=0,
+                           ax=18, ay=-22, font={"size": 11, "color": color},
+                           bgcolor="rgba(255,255,255,0.8)")
+    text, xs, ys = [], [], []
+    for row in fm.points:
+        for p in row:
+            xs.append(_r(p.u / ku))
+            ys.append(_r(p.v / kv))
+            if p.feasible:
+                text.append(f"{what} = {p.fun:.6g}; active: {', '.join(p.active) or 'none'}")
+            elif p.failed:
+                text.append(f"no verdict ({p.status})")
+            else:
+                worst = min(p.gaps, key=p.gaps.get) if p.gaps else ""
+                text.append(f"infeasible: least violation {100 * p.violation:.3g} % "
+                            f"({worst})")
+    fig.add_trace(go.Scatter(x=xs, y=ys, mode="markers", name="grid points",
+                             marker={"size": 3, "color": "#495057", "opacity": 0.5},
+                             text=text, hovertemplate="%{x:.5g}, %{y:.5g}: %{text}"
+                                                      "<extra></extra>"))
+    i, j = fm.grid.index
+    if front_X is not None and len(front_X):
+        X = np.atleast_2d(np.asarray(front_X, dtype=float))
+        fig.add_trace(go.Scatter(x=[_r(a / ku) for a in X[:, i]],
+                                 y=[_r(a / kv) for a in X[:, j]], mode="markers",
+                                 name="Pareto front designs",
+                                 marker={"size": 8, "color": F.SELECTED_COLOR,
+                                         "symbol": "circle-open", "line": {"width": 2}}))
+    for name, x, style in (("baseline", baseline_x, {"symbol": "x", "size": 12,
+                                                     "color": F.BASE_STYLE["color"]}),
+                           ("optimum", optimum_x, {"symbol": "star", "size": 16,
+                                                   "color": F.KNEE_COLOR,
+                                                   "line": {"width": 1, "color": "#333"}})):
+        if x is None:
+            continue
+        x = np.asarray(x, dtype=float)
+        fig.add_trace(go.Scatter(x=[_r(x[i] / ku)], y=[_r(x[j] / kv)], mode="markers",
+                                 name=name, marker=style))
+    fig.update_xaxes(title_text=f"{lu} [{uu}]", range=[u[0], u[-1]])
+    fig.update_yaxes(title_text=f"{lv} [{uv}]", range=[v[0], v[-1]])
+    mode = ("the other variables re-optimised at each point" if fm.mode == "projection"
+            else "a slice: the other variables at the optimum")
+    fig.update_layout(legend={"orientation": "h", "y": -0.18})
+    return F._layout(fig, height, f"Feasibility map of {vu.name} and {vv.name} ({mode})")
+
+
+def _unit_factor(var) -> float:
+    """The SI value of one display unit of a design variable."""
+    from pressopt.units import UNITS
+
+    return UNITS[var.unit][0]
+
+
+def _grid_list(z) -> list:
+    return [[_r(a) for a in row] for row in np.asarray(z, dtype=float)]
+
+
+def maps_section(page) -> str:
+    """The feasibility maps' section: one figure per map, with what it shows."""
+    from .html import esc, field
+
+    ctx = page.ctx
+    front = None
+    if ctx.front is not None and field(ctx.front, "X") is not None:
+        front = np.atleast_2d(np.asarray(field(ctx.front, "X"), dtype=float))
+    parts = []
+    for k, fm in enumerate(ctx.maps):
+        fig = map_figure(page.prob, fm, ctx.baseline_x, page.x1, front)
+        vu, vv = (page.prob.space.free[j] for j in fm.grid.index)
+        parts.append(f"<h3>{esc(vu.name)} and {esc(vv.name)} ({esc(fm.mode)})</h3>")
+        parts.append(page.fig(fig, f"fig-map-{k}"))
+        n = fm.feasible.size
+        notes = [f"{fm.grid.u.size} x {fm.grid.v.size} grid: {int(fm.feasible.sum())} of {n} "
+                 "points feasible"]
+        if fm.failed.any():
+            notes.append(f"{int(fm.failed.sum())} points did not converge (left blank)")
+        none = [c for c in fm.constraints if _crossing(fm.grid.u, fm.grid.v,
+                                                      fm.boundary_field(c)) is None]
+        if none:
+            notes.append("no boundary on the map: " + ", ".join(esc(c) for c in none))
+        if fm.mode == "projection":
+            notes.append(f"{fm.timing.get('nit', 0)} solver iterations, "
+                         f"{fm.timing.get('wall', 0.0):.1f} s of solves")
+        parts.append("<ul>" + "".join(f"<li>{t}</li>" for t in notes) + "</ul>")
+    return page.section(
+        "maps", "Feasibility maps", "".join(parts),
+        "Each map spans two design variables through the optimum. In a projection every "
+        "point is the problem solved with those two fixed and the other variables "
+        "re-optimised (warm-started from its neighbour): the contours are f* there, the "
+        "shaded region is where no design with those two values meets every limit, and "
+        "each limit's boundary is a labelled line (where its least violation reaches "
+        "zero). A slice keeps the other variables at the optimum. Markers: the optimum, "
+        "the baseline and the Pareto front's designs, by their values of the two.")

@@ -78,6 +78,9 @@ class ReportContext:
     explore : list, optional
         Price curves (:class:`pressopt.explore.PriceCurve`, or ``(curve, summary)``
         pairs): a section with one slider per curve.
+    maps : list, optional
+        Feasibility maps (:class:`pressopt.feasibility.FeasibilityMap`): a section with
+        one figure per map.
     validation : dict, optional
         The baseline against a bench recording: the result of
         :func:`pressopt.validation.validate` (or ``study_validation``), or ``{"error":
@@ -101,6 +104,7 @@ class ReportContext:
     output_dir: str | Path | None = None
     validation: Mapping[str, Any] | None = None
     explore: Sequence[Any] | None = None
+    maps: Sequence[Any] | None = None
 
 
 def write_report(path: str | Path | None, context: ReportContext) -> Path:
@@ -320,6 +324,10 @@ class _Page:
             from .explore import explore_section
 
             parts.append(explore_section(self))
+        if self.ctx.maps:  # feasibility maps of pairs of variables (report/explore.py)
+            from .explore import maps_section
+
+            parts.append(maps_section(self))
         if self.ctx.paper_figures:
             parts.append(self.paper())
         parts.append(self.provenance())
