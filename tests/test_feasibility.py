@@ -280,3 +280,211 @@ def test_rows_are_independent_tasks(toy, toy_map):
         assert p.feasible == q.feasible
         if p.feasible:
             assert p.fun == pytest.approx(q.fun, rel=1e-12)
+
+
+# ----- the paper study ----------------------------------------------------------------------
+@pytest.mark.slow
+def test_paper_map_agrees_with_cold_solves():
+    from pathlib import Path
+
+    from pressopt.study import load_study
+
+    study = load_study(Path(__file__).parents[1] / "studies" / "paper.toml")
+    prob = study.problem()
+    opts = {"backend": study.solver.backend, "tol": study.solver.tol,
+            "max_iter": study.solver.max_iter}
+    res = solve(prob.to_scp(), study.start(), **opts)
+    assert res.success
+    # the objective is most sensitive to r (pinned by the stroke tolerance) and omega
+    assert M.default_pair(prob, res.x) == ("r", "omega")
+    fm = M.projection_map(prob, res, ("l", "phi"), n=5, options=opts)
+    assert not fm.failed.any() and 0 < fm.feasible.sum() < fm.feasible.size
+    i0, j0 = fm.grid.at
+    assert fm.fun[i0, j0] == res.fun
+    # phi = 0 leaves the whole feed window: every l is feasible there; at the optimum's
+    # phi the short rods are not
+    assert fm.feasible[0].all() and not fm.feasible[i0, 0]
+    starts = [study.start(), prob.space.vector(prob.base),
+              0.5 * (prob.space.lower + prob.space.upper)]
+    for i in range(0, 5, 2):
+        for j in range(0, 5, 2):
+            p = fm.points[i][j]
+            fixed = M.fix(prob, fm.grid, p.u, p.v)
+            cold = [solve(fixed.to_scp(), np.clip(s, fixed.space.lower, fixed.space.upper),
+                          **opts) for s in starts]
+            ok = [c for c in cold if c.success]
+            assert bool(ok) == p.feasible, (i, j, [c.status.name for c in cold])
+            if p.feasible:  # no cold start finds a lower f*: the chain followed the best
+                assert min(c.fun for c in ok) == pytest.approx(p.fun, rel=1e-9), (i, j)
+            else:  # every start ends infeasible, with the map's least violation
+                assert min(fixed.violation(c.x) for c in cold) == pytest.approx(
+                    p.violation, rel=1e-6), (i, j)
+
+
+# ----- study, command line and report ---------------------------------------------------------
+def test_explore_table_maps():
+    from helpers import TINY
+
+    from pressopt.study import parse_study
+
+    s = parse_study(TINY + '\n[explore]\nmaps = ["l,e:5", "auto"]\nmap_mode = "slice"\n')
+    assert s.explore.maps == (M.MapRange(("l", "e"), n=5), M.MapRange(None))
+    assert s.explore.map_mode == "slice"
+    assert parse_study(TINY).explore.maps == () and parse_study(TINY).explore.map_mode == \
+        "projection"
+    with pytest.raises(StudyError, match="explore.map_mode"):
+        parse_study(TINY + '\n[explore]\nmap_mode = "cut"\n')
+    with pytest.raises(StudyError, match="explore.maps"):
+        parse_study(TINY + '\n[explore]\nmaps = ["l"]\n')
+
+
+def _pressopt(*args):
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "pressopt", *map(str, args)],
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_explore_command_refuses_a_wrong_map(tmp_path, capsys):
+    from helpers import TINY
+
+    from pressopt.cli import main
+
+    f = tmp_path / "tiny.toml"
+    f.write_text(TINY)
+    out = tmp_path / "out"
+    assert main(["explore", str(f), "--map", "r,l", "-q", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "'r' is not a free design variable" in err and "['l', 'e']" in err
+    assert main(["explore", str(f), "--map", "l=1 rpm:2 rpm,e", "-q", "-o", str(out)]) == 2
+    assert "map l:" in capsys.readouterr().err
+    assert not (out / "maps.json").exists() and not (out / "report.html").exists()
+
+
+@pytest.mark.slow
+def test_explore_command_maps_resume_and_run_on_workers(tmp_path):
+    import json
+
+    from helpers import TINY
+
+    f = tmp_path / "tiny.toml"
+    f.write_text(TINY + '[design.r]\nbounds = ["45 mm", "55 mm"]\n')
+    args = ["explore", f, "--curves-only", "--points", "3", "--check-every", "0",
+            "--map", "r,l:4", "-q"]
+    r = _pressopt(*args, "-o", tmp_path / "serial")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((tmp_path / "serial" / "maps.json").read_text())
+    (m,) = doc["maps"]
+    assert m["names"] == ["r", "l"] and m["mode"] == "projection" and len(m["points"]) == 16
+    assert m["u"][0] == pytest.approx(45) and m["u"][-1] == pytest.approx(55)
+    # l/r >= 3 at r = 55 mm needs l >= 165 mm: the grid's l = 150 mm there is infeasible
+    bad = [p for p in m["points"] if not p["feasible"]]
+    assert bad and all(p["v"] < 3 * p["u"] for p in bad)
+    assert all(p["v"] >= 3 * p["u"] for p in m["points"] if p["feasible"])
+    assert "feasibility maps (pressopt explore --map):" in r.stdout
+    html = (tmp_path / "serial" / "report.html").read_text()
+    assert '<section id="maps">' in html and 'id="fig-map-0"' in html
+    rows = (tmp_path / "serial" / "maps.csv").read_text().splitlines()
+    assert len(rows) == 1 + 16
+    # resumed: every task reused; the report command finds the map in the store
+    r2 = _pressopt(*args, "-o", tmp_path / "serial", "--resume")
+    assert r2.returncode == 0 and "0 computed" in r2.stdout
+    r3 = _pressopt("report", f, "-o", tmp_path / "serial")
+    assert r3.returncode == 0, r3.stderr
+    assert 'id="fig-map-0"' in (tmp_path / "serial" / "report.html").read_text()
+    # two worker processes give the same map
+    r4 = _pressopt(*args, "-o", tmp_path / "workers", "--workers", "2")
+    assert r4.returncode == 0, r4.stderr
+    doc4 = json.loads((tmp_path / "workers" / "maps.json").read_text())
+    assert [p["fun"] for p in doc4["maps"][0]["points"]] == [p["fun"] for p in m["points"]]
+    # a slice of the same pair: one task
+    r5 = _pressopt(*args, "--slice", "-o", tmp_path / "serial", "--resume")
+    assert r5.returncode == 0 and "1 computed" in r5.stdout
+    assert json.loads((tmp_path / "serial" / "maps.json").read_text())["maps"][0]["mode"] \
+        == "slice"
+
+
+@pytest.fixture(scope="module")
+def map_page(toy, tmp_path_factory):
+    from pressopt.report import ReportContext, write_report
+
+    prob, res = toy
+    fm = M.projection_map(prob, res, ("l", "omega"), n=5, options=OPTS)
+    sl = M.slice_map(prob, res.x, ("l", "omega"), n=5)
+    front = type("Front", (), {"X": np.array([[0.045, 0.28, 240 * RPM],
+                                              [0.05, 0.25, 260 * RPM]]),
+                               "F": np.ones((2, 3))})()
+    ctx = ReportContext(study_name="toy", study_hash="0" * 64, version="test", problem=prob,
+                        baseline_x=prob.space.vector(prob.base), optimum=res, maps=[fm, sl],
+                        front=front)
+    path = write_report(tmp_path_factory.mktemp("maps") / "report.html", ctx)
+    return path, path.read_text(), fm
+
+
+def _figure(text, fid):
+    import json
+    import re
+
+    m = re.search(f'<div id="{fid}".*?<script>\\(function\\(\\){{var s=(.*?);Plotly.newPlot',
+                  text, re.S)
+    return json.loads(m.group(1).replace("<\\/", "</"))
+
+
+def test_report_map_figure(map_page):
+    _, text, fm = map_page
+    assert '<section id="maps">' in text and "Feasibility maps" in text
+    fig = _figure(text, "fig-map-0")
+    names = [t.get("name", "") for t in fig["data"]]
+    assert names[0].startswith("f*") and names[1].startswith("infeasible")
+    # f* where feasible, blank elsewhere (display units: mm and rpm on the axes)
+    z = np.array([[np.nan if v is None else v for v in row] for row in fig["data"][0]["z"]])
+    np.testing.assert_allclose(z, fm.fun, rtol=1e-5)
+    np.testing.assert_allclose(fig["data"][0]["x"], fm.grid.u * 1e3, rtol=1e-5)  # 6 digits
+    np.testing.assert_allclose(fig["data"][0]["y"], fm.grid.v * 30 / np.pi, rtol=1e-5)
+    # both limits cut the map: two labelled boundary lines
+    bounds = [n for n in names if n.startswith("boundary:")]
+    assert bounds == ["boundary: minimum feed window (feed_window_min)",
+                      "boundary: minimum stroke rate (strokes_per_minute_min)"]
+    labels = {a["text"] for a in fig["layout"]["annotations"]}
+    assert {"minimum feed window", "minimum stroke rate"} <= labels
+    assert {"optimum", "baseline", "Pareto front designs"} <= set(names)
+    opt = fig["data"][names.index("optimum")]
+    assert opt["x"][0] == pytest.approx(L_HI * 1e3) and opt["y"][0] == pytest.approx(230)
+    front = fig["data"][names.index("Pareto front designs")]
+    assert front["x"] == pytest.approx([280, 250]) and front["y"] == pytest.approx([240, 260])
+    # the slice draws its objective everywhere
+    sl = _figure(text, "fig-map-1")
+    assert all(v is not None for row in sl["data"][0]["z"] for v in row)
+    assert "http://" not in text.split("<main>")[1]
+
+
+@pytest.mark.slow
+def test_report_maps_in_headless_chromium(map_page):
+    import re
+
+    from browser import DevTools, chromium, console_errors, needs_chromium, open_report
+
+    if chromium() is None:
+        pytest.skip(needs_chromium.kwargs["reason"])
+    path, text, fm = map_page
+    n_figures = int(re.search(r'data-figures="(\d+)"', text).group(1))
+    dt = DevTools(chromium())
+    try:
+        open_report(dt, path.resolve().as_uri(), n_figures)
+        for k in (0, 1):
+            n = dt.js(f"document.getElementById('fig-map-{k}').querySelectorAll("
+                      "'.contour').length")
+            assert n >= 3  # f*, the infeasible fill, the boundaries
+            # the infeasible region is filled (plotly draws the failing side of the
+            # constraint contour)
+            fills = dt.js(f"(function(){{var a=[];document.getElementById('fig-map-{k}')"
+                          ".querySelectorAll('.contour path').forEach(function(p){"
+                          "a.push(p.style.fill||'')});return a;})()")
+            assert any("134, 142, 150" in f for f in fills)
+        assert console_errors(dt.events) == []
+        urls = [e["params"]["request"]["url"] for e in dt.events
+                if e.get("method") == "Network.requestWillBeSent"]
+        assert all(u.startswith(("file:", "data:")) for u in urls), urls
+    finally:
+        dt.close()
