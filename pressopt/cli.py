@@ -1648,8 +1648,7 @@ def cmd_report(args) -> int:
             runner.explore()  # the price curves of an earlier `pressopt explore`
         for mode, want in _stored_maps(runner).items():  # an earlier `explore --map`
             maps = runner.results.maps or []
-            runner.maps(mode=mode, stored=want)
-            runner.results.maps = maps + (runner.results.maps or [])
+            runner.results.maps = maps + (runner.maps(mode=mode, stored=want) or [])
         return _finish(runner, args, report=True)
     finally:
         runner.close()
@@ -1717,13 +1716,15 @@ def _explore_finish(runner: Runner, code: int) -> int:
     from . import explore as E
 
     R = runner.results
-    if not R.explore:
+    if not R.explore and not R.maps:
         return EXIT_FAILED
-    files = E.write_outputs(runner.output, runner.problem, R.explore)
-    runner.out.result("price curves (pressopt explore):")
-    for curve, summary in R.explore:
-        for line in E.summary_lines(curve, summary, R.optimum.nit):
-            runner.out.result(line)
+    files = []
+    if R.explore:  # a run of maps alone ([explore] active = false) has no curves
+        files += E.write_outputs(runner.output, runner.problem, R.explore)
+        runner.out.result("price curves (pressopt explore):")
+        for curve, summary in R.explore:
+            for line in E.summary_lines(curve, summary, R.optimum.nit):
+                runner.out.result(line)
     if R.maps:
         from . import feasibility as FM
 

@@ -942,7 +942,7 @@ class LimitRange:
                 out.append(None)
                 continue
             try:
-                out.append(to_si(_spaced(text), dim))
+                out.append(to_si(spaced(text), dim))
             except StudyError as exc:
                 raise StudyError(f"limit {self.name}: {exc} (the range is in units of "
                                  f"{dim!r}, e.g. {lim.display(lim.bound):.4g} "
@@ -950,8 +950,9 @@ class LimitRange:
         return lim, out[0], out[1]
 
 
-def _spaced(text: str) -> str:
-    """``"0.5%"`` -> ``"0.5 %"``: a number glued to its unit gets its space."""
+def spaced(text: str) -> str:
+    """``"0.5%"`` -> ``"0.5 %"``: a number glued to its unit gets its space (a quantity
+    as people type it on a command line, for :func:`pressopt.units.to_si`)."""
     import re
 
     m = re.fullmatch(r"\s*([-+]?[0-9.]+(?:[eE][-+]?[0-9]+)?)\s*([^\s0-9].*)?", text)

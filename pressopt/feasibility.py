@@ -139,6 +139,7 @@ class MapRange:
     def resolve(self, problem: DesignProblem, x) -> tuple[tuple[str, str], list]:
         """The pair and its ranges [SI] in ``problem`` (``x``: the optimum, for the
         default pair)."""
+        from .explore import spaced
         from .units import UNITS, to_si
 
         names = self.names or default_pair(problem, x)
@@ -153,10 +154,8 @@ class MapRange:
                 if text is None:
                     pair.append(None)
                     continue
-                from .explore import _spaced
-
                 try:
-                    pair.append(to_si(_spaced(text), UNITS[v.unit][1]))
+                    pair.append(to_si(spaced(text), UNITS[v.unit][1]))
                 except StudyError as exc:
                     raise StudyError(f"map {name}: {exc} (e.g. {v.display(v.lower):.4g} "
                                      f"{v.unit})") from None
@@ -319,8 +318,8 @@ def solve_point(problem: DesignProblem, grid: MapGrid, i: int, j: int, starts: S
     """The projection at node ``(i, j)``: the problem with the pair fixed there, solved
     from each of ``starts`` (``(x0, warm)``: a design and a result whose ``hessian``
     starts BFGS, or None) until one converges. An infeasible verdict is tried once more
-    from the next start (the minimum-violation point is local); the design with the
-    least violation is kept."""
+    from the last start (the optimum: the minimum-violation point is local); the design
+    with the least violation is kept."""
     from .scp import Status, solve
 
     t0 = time.perf_counter()
@@ -329,7 +328,9 @@ def solve_point(problem: DesignProblem, grid: MapGrid, i: int, j: int, starts: S
     prob = fixed.to_scp()
     nit, best = 0, None
     verdicts = 0
-    for k, (x0, warm) in enumerate(starts):
+    k = 0
+    while k < len(starts):
+        x0, warm = starts[k]
         opts = dict(options)
         if warm is not None or k == 0:
             opts["max_iter"] = min(int(opts.get("max_iter", MAP_ITER)), MAP_ITER)
@@ -346,8 +347,11 @@ def solve_point(problem: DesignProblem, grid: MapGrid, i: int, j: int, starts: S
                 best = (res, False, viol)
         if res.status is Status.INFEASIBLE:
             verdicts += 1
-            if verdicts >= 2:
+            if verdicts >= 2 or k == len(starts) - 1:
                 break
+            k = len(starts) - 1  # a second opinion from the last start (the optimum)
+            continue
+        k += 1
     wall = time.perf_counter() - t0
     res = best[0] if best is not None else res
     x = np.asarray(res.x, dtype=float)
@@ -441,30 +445,32 @@ class FeasibilityMap:
 
         In a slice, the slack itself. In a projection the slack is zero wherever the
         limit is active (a plateau, not a level line), so the field is the slack where
-        it is violated, and on a satisfied node next to violated ones the slack
+        it is violated, and on an active node next to violated ones the slack
         extrapolated linearly from the two violated nodes beyond it (exact for a
         violation linear across the boundary; the largest over the four directions),
-        a small positive number where that gives none, and the slack elsewhere.
+        a small positive number where that gives none (the boundary at the node); on a
+        satisfied node away from the violated ones the slack, or 1 where the limit is
+        active (any positive value: no zero level runs between satisfied nodes).
         """
         g = self.gaps(kind)
         if self.mode == "slice":
             return g
         tiny = 1e-9
-        out = np.where(g < -tiny, g, np.maximum(g, tiny))
+        out = np.where(g < -tiny, g, np.where(g > ACTIVE_TOL, g, 1.0))
         ni, nj = g.shape
         for i in range(ni):
             for j in range(nj):
-                if not g[i, j] >= -tiny:
-                    continue
+                if not -tiny <= g[i, j] <= ACTIVE_TOL:
+                    continue  # violated, or inactive: its slack is the field's value
                 best = None
                 for di, dj in ((0, 1), (0, -1), (1, 0), (-1, 0)):
                     i1, j1, i2, j2 = i + di, j + dj, i + 2 * di, j + 2 * dj
                     if not (0 <= i1 < ni and 0 <= j1 < nj) or not g[i1, j1] < -tiny:
                         continue
+                    e = tiny
                     if 0 <= i2 < ni and 0 <= j2 < nj and g[i2, j2] < g[i1, j1]:
-                        e = 2 * g[i1, j1] - g[i2, j2]  # the secant through i2, i1 at i
-                        if e > 0:
-                            best = e if best is None else max(best, e)
+                        e = max(2 * g[i1, j1] - g[i2, j2], tiny)  # the secant through i2, i1
+                    best = e if best is None else max(best, e)
                 if best is not None:
                     out[i, j] = best
         return out
@@ -648,15 +654,20 @@ def _gaps_batch(problem: DesignProblem, X: Array) -> dict[str, Array]:
 
 # ----- outputs ---------------------------------------------------------------------------------
 def map_json(problem: DesignProblem, fm: FeasibilityMap) -> dict:
-    """The map in display units, for maps.json."""
+    """The map in display units, for maps.json (``grad``: df*/du, df*/dv per display
+    unit)."""
+    from .units import UNITS
+
     vu, vv = (problem.space.free[j] for j in fm.grid.index)
+    ku, kv = UNITS[vu.unit][0], UNITS[vv.unit][0]
     pts = []
     for row in fm.points:
         for p in row:
             pts.append({"i": p.i, "j": p.j, "u": vu.display(p.u), "v": vv.display(p.v),
                         "feasible": p.feasible, "status": p.status, "fun": p.fun,
                         "violation": p.violation, "gaps": dict(p.gaps),
-                        "grad": [g * 1 for g in p.grad], "kkt": p.kkt, "nit": p.nit,
+                        "grad": [p.grad[0] * ku, p.grad[1] * kv], "kkt": p.kkt,
+                        "nit": p.nit,
                         "active": list(p.active),
                         "design": {v.name: v.display(xi)
                                    for v, xi in zip(problem.space.free, p.x, strict=True)}})

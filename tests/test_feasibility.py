@@ -319,6 +319,19 @@ def test_paper_map_agrees_with_cold_solves():
             else:  # every start ends infeasible, with the map's least violation
                 assert min(fixed.violation(c.x) for c in cold) == pytest.approx(
                     p.violation, rel=1e-6), (i, j)
+    # the feed window's boundary line on the longest rod against a bisection of phi by
+    # feasibility verdicts of cold solves
+    col = fm.boundary_field("feed_window_min")[:, -1]
+    v = fm.grid.v
+    k = int(np.flatnonzero(col[:-1] * col[1:] < 0)[0])
+    at = v[k] - col[k] * (v[k + 1] - v[k]) / (col[k + 1] - col[k])
+    lo, hi = v[k], v[k + 1]
+    for _ in range(10):
+        mid = 0.5 * (lo + hi)
+        fixed = M.fix(prob, fm.grid, fm.grid.u[-1], mid)
+        c = solve(fixed.to_scp(), np.clip(res.x, fixed.space.lower, fixed.space.upper), **opts)
+        lo, hi = (mid, hi) if c.success else (lo, mid)
+    assert at == pytest.approx(0.5 * (lo + hi), abs=0.3 * (v[k + 1] - v[k]))
 
 
 # ----- study, command line and report ---------------------------------------------------------
