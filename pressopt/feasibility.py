@@ -272,6 +272,10 @@ class MapPoint:
     gaps : dict
         Every constraint's relative slack at ``x`` (< 0: violated;
         :func:`pressopt.sensitivity.limit_gaps`).
+    values : dict
+        Every constraint's value at ``x`` [SI of its bound]: its tightest component (the
+        largest for ``g <= b``, the smallest for ``g >= b``, the largest ``|dev|`` of the
+        stroke tolerance; :meth:`pressopt.explore.Limit.value_of`).
     grad : (float, float)
         ``df*/du, df*/dv`` from the multipliers of the pair's bounds (projection, where
         feasible; NaN else).
@@ -294,6 +298,7 @@ class MapPoint:
     feasible: bool
     violation: float
     gaps: dict[str, float] = field(default_factory=dict)
+    values: dict[str, float] = field(default_factory=dict)
     grad: tuple[float, float] = (np.nan, np.nan)
     status: str = "EVALUATED"
     kkt: float = np.nan
@@ -311,6 +316,19 @@ class MapPoint:
 def _constraint_gaps(problem: DesignProblem, x) -> dict[str, float]:
     gaps = limit_gaps(problem, x)
     return {c.kind: gaps[c.kind] for c in problem.constraints}
+
+
+def _constraint_values(problem: DesignProblem, x) -> dict[str, float]:
+    from .explore import limit
+
+    return {c.kind: limit(problem, c.kind).value_of(problem, x) for c in problem.constraints}
+
+
+def _tightest(spec, g: Array) -> Array:
+    """The tightest component of a constraint's values ``g`` (shape ``(k, m)``)."""
+    if spec.kind == "stroke_tolerance":
+        return np.max(np.abs(g), axis=1)
+    return np.max(g, axis=1) if spec.upper else np.min(g, axis=1)
 
 
 def solve_point(problem: DesignProblem, grid: MapGrid, i: int, j: int, starts: Sequence,
@@ -358,6 +376,7 @@ def solve_point(problem: DesignProblem, grid: MapGrid, i: int, j: int, starts: S
     feasible = best is not None and best[1]
     finite = bool(np.all(np.isfinite(x)))
     gaps = _constraint_gaps(fixed, x) if finite else {}
+    values = _constraint_values(fixed, x) if finite else {}
     grad = (np.nan, np.nan)
     if feasible:
         grad = tuple(bound_derivative(fixed, res, (grid.index[a], "lower"))
@@ -370,7 +389,7 @@ def solve_point(problem: DesignProblem, grid: MapGrid, i: int, j: int, starts: S
     if not feasible and verdicts and res.status is not Status.INFEASIBLE:
         status = "INFEASIBLE"  # the least-violation design came from another start
     return MapPoint(i=i, j=j, u=u, v=w, x=x, fun=float(res.fun) if finite else np.nan,
-                    feasible=feasible, violation=float(viol), gaps=gaps,
+                    feasible=feasible, violation=float(viol), gaps=gaps, values=values,
                     grad=(float(grad[0]), float(grad[1])), status=status,
                     kkt=float(res.kkt.max), nit=int(nit), wall=float(wall), active=active,
                     hessian=None if res.hessian is None else np.array(res.hessian))
@@ -494,7 +513,8 @@ def _optimum_point(problem: DesignProblem, grid: MapGrid, result, i: int, j: int
     pair = {f"{n}_{s}" for n in grid.names for s in ("min", "max")}
     return MapPoint(i=i, j=j, u=float(grid.u[j]), v=float(grid.v[i]), x=x,
                     fun=float(result.fun), feasible=bool(result.success), violation=0.0,
-                    gaps=_constraint_gaps(fixed, x), grad=(float(grad[0]), float(grad[1])),
+                    gaps=_constraint_gaps(fixed, x), values=_constraint_values(fixed, x),
+                    grad=(float(grad[0]), float(grad[1])),
                     status="OPTIMUM", kkt=float(result.kkt.max), nit=0, wall=0.0,
                     active=tuple(k for k, g in limit_gaps(problem, x).items()
                                  if g <= ACTIVE_TOL and k not in pair),
@@ -615,7 +635,7 @@ def slice_map(problem: DesignProblem, x, names: Sequence[str] | None = None, ran
     X[:, grid.index[0]] = U.ravel()
     X[:, grid.index[1]] = V.ravel()
     fun = problem.objective_batch(X)
-    gaps = _gaps_batch(problem, X)
+    gaps, values = _gaps_batch(problem, X)
     kinds = tuple(c.kind for c in problem.constraints)
     points = []
     for i in range(grid.v.size):
@@ -623,10 +643,11 @@ def slice_map(problem: DesignProblem, x, names: Sequence[str] | None = None, ran
         for j in range(grid.u.size):
             k = i * grid.u.size + j
             gk = {kind: float(gaps[kind][k]) for kind in kinds}
+            vk = {kind: float(values[kind][k]) for kind in kinds}
             worst = max([-g for g in gk.values()] + [0.0])
             row.append(MapPoint(i=i, j=j, u=float(grid.u[j]), v=float(grid.v[i]), x=X[k],
                                 fun=float(fun[k]), feasible=bool(worst <= tol),
-                                violation=float(worst), gaps=gk,
+                                violation=float(worst), gaps=gk, values=vk,
                                 active=tuple(kd for kd, g in gk.items()
                                              if abs(g) <= ACTIVE_TOL)))
         points.append(row)
@@ -634,22 +655,25 @@ def slice_map(problem: DesignProblem, x, names: Sequence[str] | None = None, ran
                           {"wall": time.perf_counter() - t0, "nit": 0})
 
 
-def _gaps_batch(problem: DesignProblem, X: Array) -> dict[str, Array]:
-    """:func:`limit_gaps` of the constraints at every row of ``X``: one batch press for
-    the closed-form ones; the refined cycle maxima and sampled signals point by point."""
+def _gaps_batch(problem: DesignProblem, X: Array) -> tuple[dict[str, Array], dict[str, Array]]:
+    """:func:`limit_gaps` and the values of the constraints at every row of ``X``: one
+    batch press for the closed-form ones; the refined cycle maxima and sampled signals
+    point by point."""
     p = problem.space.press(problem.base, X)
-    out = {}
+    out, vals = {}, {}
     for spec in problem.constraints:
         lo, hi = problem.constraint_bounds(spec)
         if problem.is_signal(spec) or spec.kind in ("torque_max", "bearing_force_max"):
             out[spec.kind] = np.array([limit_gaps(problem, x)[spec.kind] for x in X])
+            vals[spec.kind] = np.array([_constraint_values(problem, x)[spec.kind] for x in X])
             continue
         g = np.real(np.asarray(problem.constraint_function(spec)(p)))
         g = g.reshape(X.shape[0], -1)
         scale = abs(spec.bound) if spec.bound != 0 else np.maximum(
             np.max(np.abs(g), axis=1), 1e-300)
         out[spec.kind] = np.min(np.minimum(hi - g, g - lo), axis=1) / scale
-    return out
+        vals[spec.kind] = _tightest(spec, g)
+    return out, vals
 
 
 # ----- outputs ---------------------------------------------------------------------------------
@@ -666,6 +690,7 @@ def map_json(problem: DesignProblem, fm: FeasibilityMap) -> dict:
             pts.append({"i": p.i, "j": p.j, "u": vu.display(p.u), "v": vv.display(p.v),
                         "feasible": p.feasible, "status": p.status, "fun": p.fun,
                         "violation": p.violation, "gaps": dict(p.gaps),
+                        "values": dict(p.values),
                         "grad": [p.grad[0] * ku, p.grad[1] * kv], "kkt": p.kkt,
                         "nit": p.nit,
                         "active": list(p.active),
@@ -689,6 +714,8 @@ def map_rows(problem: DesignProblem, fm: FeasibilityMap) -> list[dict]:
                 r[f"{v.name} [{v.unit}]"] = v.display(xi)
             for k, g in p.gaps.items():
                 r[f"slack {k}"] = g
+            for k, g in p.values.items():
+                r[f"{k} [SI]"] = g
             rows.append(r)
     return rows
 

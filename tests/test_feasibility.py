@@ -169,6 +169,11 @@ def test_projection_is_the_closed_form(toy, toy_map):
     # where feasible, the feed window binds (r > r_lo everywhere) and the slack is zero
     g = fm.gaps("feed_window_min")
     assert np.all(np.abs(g[feasible]) <= 1e-8)
+    # the constraints' values at the re-optimised designs: W(r, l) and omega
+    win = np.array([[p.values["feed_window_min"] for p in row] for row in fm.points])
+    np.testing.assert_allclose(win, window(r, U), rtol=1e-10)
+    np.testing.assert_allclose([[p.values["strokes_per_minute_min"] for p in row]
+                                for row in fm.points], V, rtol=1e-12)
     assert all("feed_window_min" in p.active for row in fm.points for p in row if p.feasible)
 
 
@@ -221,6 +226,8 @@ def test_slice_keeps_the_others_at_the_optimum(toy, toy_map):
     np.testing.assert_allclose(sl.gaps("feed_window_min"), (window(r0, U) - B) / B,
                                rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(sl.gaps("strokes_per_minute_min"), (V - S) / S, atol=1e-12)
+    np.testing.assert_allclose([[p.values["feed_window_min"] for p in row] for row in sl.points],
+                               window(r0, U), rtol=1e-10)
     # only the optimum's column l = l_hi holds the feed window at r = R(l_hi)
     assert not sl.feasible[:, :-1].any()
     # the slice is a subset of the projection's feasible region, and its objective is
