@@ -106,6 +106,9 @@ class MapRange:
         if not isinstance(text, str):
             raise StudyError(f"a map must be a string U,V[:N], got {text!r}")
         s = text.strip()
+        if s.endswith(".toml"):
+            raise StudyError(f"map {text!r} is a study file: write --map U,V (or --map alone) "
+                             "after the study, e.g. pressopt explore STUDY.toml --map")
         if s in ("", "auto") or (s.startswith(("auto:", ":")) and "," not in s):
             n = s.partition(":")[2]
             return cls(None, n=_count(text, n) if n else None)

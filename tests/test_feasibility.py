@@ -252,7 +252,8 @@ def test_map_range_parsing():
     assert p("auto").names is None and p("auto:9").n == 9 and p("").n is None
     for bad, msg in (("r", "two design variables"), ("r,r", "must differ"),
                      ("r:5,omega", "N goes at the end"), ("r,omega:x", "not an integer"),
-                     ("r,omega:2", "3 to 201"), ("r=1 mm,omega", "LO:HI")):
+                     ("r,omega:2", "3 to 201"), ("r=1 mm,omega", "LO:HI"),
+                     ("studies/paper.toml", "after the study")):
         with pytest.raises(StudyError, match=msg):
             p(bad)
 
