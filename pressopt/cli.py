@@ -1018,7 +1018,8 @@ class Runner:
                 pts = rec.payload
                 rows = [pts[i * g.u.size:(i + 1) * g.u.size] for i in range(g.v.size)]
                 out.append(FM.FeasibilityMap(g, "slice", rows, kinds,
-                                             {"wall": rec.timing.get("wall", 0.0), "nit": 0}))
+                                             {"wall": rec.timing.get("wall", 0.0), "nit": 0},
+                                             tol=self.study.solver.tol))
             self.results.maps = out
             return out
         rows = []

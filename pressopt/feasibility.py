@@ -433,6 +433,7 @@ class FeasibilityMap:
     points: list[list[MapPoint]]
     constraints: tuple[str, ...] = ()
     timing: dict[str, float] = field(default_factory=dict)
+    tol: float = 1e-8  # a slice's feasibility tolerance (relative violation)
 
     def _array(self, fun) -> Array:
         return np.array([[fun(p) for p in row] for row in self.points], dtype=float)
@@ -465,7 +466,8 @@ class FeasibilityMap:
     def boundary_field(self, kind: str) -> Array:
         """A field whose zero level is the boundary of constraint ``kind`` on the map.
 
-        In a slice, the slack itself. In a projection the slack is zero wherever the
+        In a slice, the slack itself (a slack within the tolerance of zero counts as
+        satisfied, as the point's feasibility does). In a projection the slack is zero wherever the
         limit is active (a plateau, not a level line), so the field is the slack where
         it is violated, and on an active node next to violated ones the slack
         extrapolated linearly from the two violated nodes beyond it (exact for a
@@ -475,9 +477,9 @@ class FeasibilityMap:
         active (any positive value: no zero level runs between satisfied nodes).
         """
         g = self.gaps(kind)
-        if self.mode == "slice":
-            return g
         tiny = 1e-9
+        if self.mode == "slice":
+            return np.where((g >= -self.tol) & (g < tiny), tiny, g)
         out = np.where(g < -tiny, g, np.where(g > ACTIVE_TOL, g, 1.0))
         ni, nj = g.shape
         for i in range(ni):
@@ -655,7 +657,7 @@ def slice_map(problem: DesignProblem, x, names: Sequence[str] | None = None, ran
                                              if abs(g) <= ACTIVE_TOL)))
         points.append(row)
     return FeasibilityMap(grid, "slice", points, kinds,
-                          {"wall": time.perf_counter() - t0, "nit": 0})
+                          {"wall": time.perf_counter() - t0, "nit": 0}, tol=tol)
 
 
 def _gaps_batch(problem: DesignProblem, X: Array) -> tuple[dict[str, Array], dict[str, Array]]:
