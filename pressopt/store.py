@@ -134,6 +134,8 @@ PAYLOAD_TYPES = frozenset({
     "pressopt.sensitivity:MorrisIndex", "pressopt.sensitivity:ConstraintSensitivity",
     "pressopt.explore:PriceCurve", "pressopt.explore:CurvePoint", "pressopt.explore:Limit",
     "pressopt.explore:ActiveSetChange", "pressopt.explore:Boundary",
+    "pressopt.feasibility:FeasibilityMap", "pressopt.feasibility:MapPoint",
+    "pressopt.feasibility:MapGrid", "pressopt.feasibility:MapRange",
 })
 _NUMERIC = "biufc"  # numpy dtype kinds a payload may hold: bool, int, uint, float, complex
 _NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
