@@ -27,6 +27,7 @@ import numpy as np
 from ._typing import Array
 from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
 from .errors import AssemblyError, ModelError, StudyError, shown
+from .measures import LIMITS, VARIABLES
 from .metrics import WORKING_WINDOW
 from .press import Press, PressModel, gauss_legendre
 from .units import TWO_PI, UNITS
@@ -41,14 +42,14 @@ __all__ = [
     "default_space",
 ]
 
-#: display units of the design variables (SI inside)
-VARIABLE_UNITS = {"r": "mm", "l": "mm", "e": "mm", "omega": "rpm", "phi": "deg"}
+#: display units of the design variables (SI inside) (a view of :data:`pressopt.measures.VARIABLES`)
+VARIABLE_UNITS = {v.name: v.display for v in VARIABLES.values()}
 OBJECTIVES = ("delta_a", "delta_v", "p_loss")
 N_CYCLE = 360  # crank-angle grid of cycle signals
 N_WINDOW = 61  # grid of the working window
-#: the signals ``signal(press, theta)`` of the peak constraints (:meth:`DesignProblem.peak`)
-PEAK_SIGNALS = {"torque_max": lambda p, t: p.response(t).torque,
-                "bearing_force_max": lambda p, t: p.response(t).main_bearing_load}
+#: the signals ``signal(press, theta)`` of the peak constraints (:meth:`DesignProblem.peak`;
+#: :attr:`pressopt.measures.Limit.signal`)
+PEAK_SIGNALS = {k: lim.signal[1] for k, lim in LIMITS.items() if lim.signal is not None}
 #: constraints written in the crank–slider's closed form (r, l, e)
 CRANK_SLIDER_ONLY = ("rod_ratio_min", "assembly_margin_min")
 
@@ -193,20 +194,9 @@ def _guard(fun):
 #: (the bound's magnitude, a variable's reference value), is active: the one test of the
 #: solver's results, the sensitivities, the explorer and the report [1]
 ACTIVE_TOL = 1e-6
-#: constraint kinds and the unit of their bound
-CONSTRAINTS = {
-    "rod_ratio_min": "1",  # l / r >= bound (paper: 3)
-    "stroke_tolerance": "1",  # |H - H_target| / H_target <= bound (paper: 1 %)
-    "assembly_margin_min": "m",  # l - r - |e| >= bound
-    "pressure_angle_max": "rad",  # max |beta| <= bound
-    "bearing_force_max": "N",  # max |R_O| over the cycle <= bound
-    "torque_max": "N*m",  # max T over the cycle <= bound
-    "strokes_per_minute_min": "rad/s",  # omega >= bound
-    "impact_speed_max": "m/s",  # slide speed at first contact <= bound
-    "feed_window_min": "rad",  # crank-angle span with all punches clear of the strip
-    "rated_force_min": "N",  # M / |ds/dpsi| at the rating height >= bound
-    "load_under_curve": "1",  # F_k(h) |ds/dpsi| / M <= bound (1) at every contact height
-}
+#: constraint kinds and the SI unit of their bound (a view of :data:`pressopt.measures.LIMITS`,
+#: where each kind's formula, sense, labels and study keys are)
+CONSTRAINTS = {k: lim.unit for k, lim in LIMITS.items()}
 
 
 @dataclass(frozen=True)
@@ -242,7 +232,7 @@ class ConstraintSpec:
             raise StudyError(f"unknown constraint {self.kind!r}; known: {sorted(CONSTRAINTS)}")
         if not np.isfinite(self.bound):
             raise StudyError(f"constraint {self.kind}: bound must be finite, got {self.bound!r}")
-        if self.kind in ("rated_force_min", "load_under_curve") and not (
+        if "torque_capacity" in LIMITS[self.kind].requires and not (
             self.torque_capacity and self.torque_capacity > 0
         ):
             raise StudyError(f"constraint {self.kind} needs torque_capacity > 0 [N m]")
@@ -250,8 +240,7 @@ class ConstraintSpec:
     @property
     def upper(self) -> bool:
         """True for ``g <= bound`` kinds, False for ``g >= bound``."""
-        return self.kind.endswith("_max") or self.kind in ("stroke_tolerance",
-                                                           "load_under_curve")
+        return LIMITS[self.kind].upper
 
 
 # ----- the problem ---------------------------------------------------------------
@@ -801,18 +790,13 @@ class DesignProblem:
                 prob.add_constraint(AggregationConstraint(term, ub=ub, name=f"{key} <= eps"))
         for spec in self.constraints:
             lo, hi = self.constraint_bounds(spec)
-            if spec.kind == "torque_max":
-                sig = self.response_signal(lambda p, t: p.response(t).torque,
-                                            "crank torque [N m]", self._response_grid(), TWO_PI)
+            if LIMITS[spec.kind].signal is not None:  # torque_max, bearing_force_max
+                name, pick = LIMITS[spec.kind].signal
+                sig = self.response_signal(pick, name, self._response_grid(), TWO_PI)
                 prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
             elif spec.kind == "pressure_angle_max" and self.is_signal(spec):
                 sig = self.response_signal(lambda p, t: p.pressure_angle(t),
                                             "pressure angle [rad]", self.cycle_grid(), TWO_PI)
-                prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
-            elif spec.kind == "bearing_force_max":
-                sig = self.response_signal(lambda p, t: p.response(t).main_bearing_load,
-                                            "main-bearing load [N]", self._response_grid(),
-                                            TWO_PI)
                 prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
             else:
                 f, J = self._spec_value_jac(spec)

@@ -40,6 +40,7 @@ from .derivatives import COMPLEX_STEP
 from .dynamics import Friction
 from .errors import StudyError, shown
 from .loads import ProcessLoad
+from .measures import LIMITS, MEASURES
 from .press import Press, Station, gauss_legendre
 from .problem import ACTIVE_TOL, CONSTRAINTS, DesignProblem, DesignSpace
 from .units import TWO_PI, UNITS
@@ -74,28 +75,15 @@ AT_RADIUS = 0.99  # a step of at least this fraction of the radius hit the trust
 RADIUS_COLLAPSED = 1e-8  # scaled trust radius below which the region binds any step
 H = COMPLEX_STEP
 
-#: display unit and label of each constraint kind (bounds are SI inside)
-_DISPLAY = {
-    "rod_ratio_min": ("1", "rod ratio l/r"),
-    "stroke_tolerance": ("%", "stroke tolerance"),
-    "assembly_margin_min": ("mm", "assembly margin"),
-    "pressure_angle_max": ("deg", "maximum pressure angle"),
-    "bearing_force_max": ("kN", "maximum main-bearing force"),
-    "torque_max": ("N*m", "maximum crank torque"),
-    "strokes_per_minute_min": ("spm", "minimum stroke rate"),
-    "impact_speed_max": ("m/s", "maximum die impact speed"),
-    "feed_window_min": ("deg", "minimum feed window"),
-    "rated_force_min": ("kN", "minimum rated force"),
-    "load_under_curve": ("1", "process load / allowable force"),
-}
+#: text unit and label of each constraint kind (bounds are SI inside; a view of
+#: :data:`pressopt.measures.LIMITS`)
+_DISPLAY = {k: (lim.text_unit, lim.limit_label) for k, lim in LIMITS.items()}
 assert set(_DISPLAY) == set(CONSTRAINTS)
 
-#: signals of the constraints that the SCP form takes as maxima over the cycle
+#: signals of the constraints that the SCP form takes as maxima over the cycle (their SCP
+#: signal's name and ``pick(press, theta)``: :attr:`pressopt.measures.Limit.signal`)
 _SIGNALS: dict[str, tuple[str, Callable[[Press, Array], Array]]] = {
-    "torque_max": ("crank torque [N m]", lambda p, t: p.response(t).torque),
-    "bearing_force_max": ("main-bearing load [N]",
-                          lambda p, t: p.response(t).main_bearing_load),
-}
+    k: lim.signal for k, lim in LIMITS.items() if lim.signal is not None}
 
 
 def _display(value: float, unit: str) -> float:
@@ -1134,24 +1122,30 @@ def _impact_speed(problem, x):
     return _jac_metric(fun)(problem, x)
 
 
-#: metric name -> (SI unit, exact value and gradient ``(problem, x) -> (m, dm/dx)``)
+def _exact_metric(how: str, arg: str) -> Callable:
+    """The exact value and gradient ``(problem, x) -> (m, dm/dx)`` of
+    :attr:`pressopt.measures.Measure.exact`."""
+    if how == "objective":
+        return _objective_metric
+    if how == "term":
+        return _term_metric(arg)
+    if how == "press":
+        return _jac_metric(_geometry_fun(arg))
+    if how == "energy":
+        return _jac_metric(_energy_fun(arg))
+    if how == "peak":
+        return _peak_metric(arg)
+    if how == "impact":
+        return _impact_speed
+    raise ValueError(f"unknown way {how!r} of an exact metric")  # pragma: no cover
+
+
+#: metric name -> (SI unit, exact value and gradient ``(problem, x) -> (m, dm/dx)``): the
+#: measures of :data:`pressopt.measures.MEASURES` with an exact gradient, the objective first
 METRICS: dict[str, tuple[str, Callable]] = {
-    "objective": ("1", _objective_metric),
-    "delta_a": ("m/s^2", _term_metric("delta_a")),
-    "delta_v": ("1", _term_metric("delta_v")),
-    "p_loss": ("J", _term_metric("p_loss")),
-    "stroke": ("m", _jac_metric(lambda p: p.stroke)),
-    "time_ratio": ("1", _jac_metric(_geometry_fun("time_ratio"))),
-    "max_pressure_angle": ("rad", _jac_metric(_geometry_fun("max_pressure_angle"))),
-    "peak_torque": ("N*m", _peak_metric("torque_max")),
-    "peak_bearing_force": ("N", _peak_metric("bearing_force_max")),
-    "input_work": ("J", _jac_metric(_energy_fun("input_work"))),
-    "motor_work": ("J", _jac_metric(_energy_fun("motor_work"))),
-    "friction_work": ("J", _jac_metric(_energy_fun("friction_work"))),
-    "flywheel_energy": ("J", _jac_metric(_energy_fun("flywheel_energy"))),
-    "efficiency": ("1", _jac_metric(_energy_fun("efficiency"))),
-    "impact_speed": ("m/s", _impact_speed),
-}
+    m.name: (m.unit, _exact_metric(*m.exact))
+    for m in sorted(MEASURES.values(), key=lambda m: m.name != "objective")
+    if m.exact is not None}
 DEFAULT_METRICS = ("objective", "delta_a", "delta_v", "p_loss", "stroke", "peak_torque",
                    "peak_bearing_force", "input_work", "efficiency")
 
