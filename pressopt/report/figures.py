@@ -25,8 +25,9 @@ import plotly.graph_objects as go
 import plotly.io as pio
 from plotly.subplots import make_subplots
 
-from pressopt.problem import ACTIVE_TOL
-from pressopt.units import from_si
+from pressopt import measures
+from pressopt.measures import LIMITS, MEASURES, VARIABLE_LABELS, constraint_rows
+from pressopt.measures import variable_label as variable_label
 
 from .._typing import Array
 
@@ -67,69 +68,16 @@ OPT_STYLE = {"color": "#1f5fa8", "dash": "solid", "width": 2.5}
 STATION_COLORS = ("#0b7285", "#d9480f", "#2b8a3e", "#862e9c", "#c2255c", "#5c940d")
 KNEE_COLOR, CHOSEN_COLOR, SELECTED_COLOR = "#e8590c", "#c92a2a", "#f59f00"
 
-#: design variable -> (label, display unit)
-VARIABLE_LABELS = {
-    "r": ("crank radius r", "mm"),
-    "l": ("connecting-rod length l", "mm"),
-    "e": ("eccentricity e", "mm"),
-    "omega": ("crank speed ω", "rpm"),
-    "phi": ("phase angle φ between stations", "deg"),
-}
 OBJECTIVES = ("delta_a", "delta_v", "p_loss")
 
 
-def variable_label(name: str, base=None) -> tuple[str, str]:
-    """Label and display unit of a design variable of the press model ``base``.
-
-    The crank–slider's from :data:`VARIABLE_LABELS`; a link drive's own variables
-    from its template (description and unit).
-    """
-    drive = getattr(base, "drive", None)
-    if drive is not None and name in drive.names:
-        v = drive.VARIABLES[drive.names.index(name)]
-        return f"{v.description} {name}", v.unit
-    return VARIABLE_LABELS.get(name, (name, base.variable_units.get(name, "")
-                                      if base is not None else ""))
-
 #: metric -> (label, display unit, factor from SI)
 METRICS: dict[str, tuple[str, str, float]] = {
-    "delta_a": ("Δa, peak slide acceleration max|a|", "m/s²", 1.0),
-    "delta_v": ("Δv, velocity non-uniformity K_v (working window)", "1", 1.0),
-    "p_loss": ("P_loss, friction work + flywheel energy demand", "J", 1.0),
-    "objective": ("weighted objective f", "1", 1.0),
-    "stroke": ("stroke H", "mm", 1e3),
-    "time_ratio": ("time ratio, down-stroke / up-stroke", "1", 1.0),
-    "max_pressure_angle": ("max pressure angle", "deg", 180 / math.pi),
-    "a_peak_to_peak": ("acceleration peak-to-peak", "m/s²", 1.0),
-    "K_a": ("acceleration irregularity K_a", "1", 1.0),
-    "K_v_cycle": ("K_v over the whole cycle", "1", 1.0),
-    "peak_jerk": ("peak jerk max|j|", "m/s³", 1.0),
-    "peak_torque": ("peak crank torque", "N·m", 1.0),
-    "peak_bearing_force": ("peak main-bearing force", "kN", 1e-3),
-    "input_work": ("input work per cycle", "J", 1.0),
-    "motor_work": ("motor work without regeneration", "J", 1.0),
-    "process_work": ("process work per cycle", "J", 1.0),
-    "friction_work": ("friction work per cycle", "J", 1.0),
-    "flywheel_energy": ("flywheel energy demand", "J", 1.0),
-    "efficiency": ("mechanical efficiency", "1", 1.0),
-    "strokes_per_minute": ("production rate", "spm", 1.0),
-    "impact_speed": ("die impact speed", "m/s", 1.0),
-}
+    m.name: (m.label, m.display, m.factor) for m in MEASURES.values()}
 
 #: constraint kind -> (label, display unit, factor from SI)
 CONSTRAINT_LABELS: dict[str, tuple[str, str, float]] = {
-    "rod_ratio_min": ("rod ratio l/r ≥", "1", 1.0),
-    "stroke_tolerance": ("stroke deviation |H − H₀|/H₀ ≤", "%", 100.0),
-    "assembly_margin_min": ("assembly margin l − r − |e| ≥", "mm", 1e3),
-    "pressure_angle_max": ("max pressure angle ≤", "deg", 180 / math.pi),
-    "bearing_force_max": ("peak main-bearing force ≤", "kN", 1e-3),
-    "torque_max": ("peak crank torque ≤", "N·m", 1.0),
-    "strokes_per_minute_min": ("production rate ≥", "spm", 30 / math.pi),
-    "impact_speed_max": ("die impact speed ≤", "m/s", 1.0),
-    "feed_window_min": ("feed window ≥", "deg", 180 / math.pi),
-    "rated_force_min": ("rated force at the rating point ≥", "kN", 1e-3),
-    "load_under_curve": ("process load / allowable force ≤", "1", 1.0),
-}
+    k: (f"{lim.label} {lim.sign}", lim.display, lim.factor) for k, lim in LIMITS.items()}
 
 
 def field(obj: Any, name: str, default: Any = None) -> Any:
@@ -147,20 +95,11 @@ def _real(x) -> float:
 
 # ----- numbers of one design ------------------------------------------------------
 def design_values(problem, x) -> dict[str, float]:
-    """Every design variable of ``press(x)`` (free and fixed) in its display unit.
-
-    A value within round-off of a bound (1e-9 of the variable's scale) is that bound:
-    the solver's 1e-13 mm above an eccentricity bound of 0 is 0 on every axis and table.
+    """Every design variable of ``press(x)`` (free and fixed) in its display unit, a value
+    within round-off of a bound shown as that bound (:func:`pressopt.measures.design_values`).
     """
     p = problem.press(np.asarray(x, dtype=float))
-    out = {}
-    for v in problem.space.variables:
-        val = _real(getattr(p, v.name))
-        for b in (v.lower, v.upper):
-            if abs(val - b) <= SNAP * v.ref:
-                val = b
-        out[v.name] = from_si(val, variable_label(v.name, p)[1])
-    return out
+    return measures.design_values(p, problem.space.variables)
 
 
 def station_names(press) -> list[str]:
@@ -219,48 +158,6 @@ def design_curves(problem, x, step: float = 1.0, fine: float = 0.1) -> dict[str,
         "process": [np.real(s.process_force) * kn for s in resp.stations],
         "stations": station_names(p),
     }
-
-
-def constraint_rows(problem, x) -> list[dict[str, Any]]:
-    """Each constraint and each variable bound at ``x``: value, bound, unit, active.
-
-    ``active`` when the slack is below :data:`ACTIVE_TOL` relative to the bound's
-    scale; two-sided and vector constraints report their tightest side.
-    """
-    x = np.asarray(x, dtype=float)
-    rows = []
-    values = problem.constraint_values(x)
-    for spec in problem.constraints:
-        label, unit, k = CONSTRAINT_LABELS.get(spec.kind, (spec.kind, "SI", 1.0))
-        g = np.atleast_1d(np.real(np.asarray(values[spec.kind], dtype=float)))
-        lo, hi = problem.constraint_bounds(spec)
-        if spec.kind == "stroke_tolerance":
-            value, bound = float(np.max(np.abs(g))), spec.bound
-            slack = bound - value
-        elif np.isfinite(hi):
-            value, bound = float(np.max(g)), hi
-            slack = bound - value
-        else:
-            value, bound = float(np.min(g)), lo
-            slack = value - bound
-        scale = max(abs(bound), 1e-12)
-        if abs(slack) <= 1e-9 * scale:  # rounding of an active constraint
-            slack = 0.0
-        rows.append({
-            "name": label, "kind": spec.kind, "value": value * k, "bound": bound * k,
-            "unit": unit, "slack": slack * k, "active": bool(slack <= ACTIVE_TOL * scale),
-            "violated": bool(slack < -ACTIVE_TOL * scale),
-        })
-    for xi, v in zip(x, problem.space.free, strict=True):
-        label, unit = variable_label(v.name, problem.base)
-        for side, b in (("lower", v.lower), ("upper", v.upper)):
-            if abs(xi - b) <= ACTIVE_TOL * v.ref:
-                rows.append({
-                    "name": f"{label} at its {side} bound", "kind": f"bound:{v.name}",
-                    "value": v.display(xi), "bound": v.display(b), "unit": unit,
-                    "slack": 0.0, "active": True, "violated": False,
-                })
-    return rows
 
 
 # ----- helpers -----------------------------------------------------------------------
