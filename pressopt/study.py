@@ -29,6 +29,7 @@ from .dynamics import Friction, Masses
 from .errors import ModelError, PressoptError, StudyError
 from .linkage_press import LinkagePress
 from .loads import BlankingLoad, DrawingLoad, ProcessLoad, TabulatedLoad
+from .measures import EXTRA_EXAMPLES, LIMITS, MEASURES, VARIABLES
 from .mechanism.crank_slider import CrankSlider
 from .mechanism.templates import TEMPLATES, template
 from .press import Press, Station
@@ -57,11 +58,11 @@ __all__ = [
     "DRIVE_VARIABLES",
 ]
 
-#: study-file name of each design variable → field of Press
-DRIVE_VARIABLES = {"r": "r", "l": "l", "e": "e", "speed": "omega", "phi": "phi"}
+#: study-file name of each design variable → field of Press (views of
+#: :data:`pressopt.measures.VARIABLES`)
+DRIVE_VARIABLES = {v.key: v.name for v in VARIABLES.values()}
 #: SI dimension and display unit of each drive key
-DRIVE_UNITS = {"r": ("m", "mm"), "l": ("m", "mm"), "e": ("m", "mm"),
-               "speed": ("rad/s", "rpm"), "phi": ("rad", "deg")}
+DRIVE_UNITS = {v.key: (v.unit, v.display) for v in VARIABLES.values()}
 #: drive kinds: the closed-form crank–slider, or a linkage template (pressopt.mechanism)
 DRIVE_KINDS = ("crank_slider", "knuckle_joint", "six_bar")
 #: unit of a template variable -> its SI dimension
@@ -76,29 +77,18 @@ def drive_variables(kind: str) -> dict[str, tuple[str, str, str]]:
         return {k: (f, *DRIVE_UNITS[k]) for k, f in DRIVE_VARIABLES.items()}
     cls = TEMPLATES[kind]
     out = {v.name: (v.name, _TEMPLATE_DIMS[v.unit], v.unit) for v in cls.VARIABLES}
-    return out | {"speed": ("omega", "rad/s", "rpm"), "phi": ("phi", "rad", "deg")}
+    return out | {v.key: (v.name, v.unit, v.display) for v in (VARIABLES["omega"],
+                                                                 VARIABLES["phi"])}
 PARETO_METHODS = ("weighted_sum", "epsilon")
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
-# keys of the constraint tables beside `bound` and `enabled`, per kind, with dimensions
+# keys of the constraint tables beside `bound` and `enabled`, per kind, with dimensions; a
+# valid bound of each kind (for messages; the limits of studies/paper.toml): views of
+# pressopt.measures.LIMITS
 _CONSTRAINT_EXTRA: dict[str, dict[str, str]] = {
-    "stroke_tolerance": {"target": "m"},
-    "impact_speed_max": {"height": "m"},
-    "feed_window_min": {"height": "m"},
-    "rated_force_min": {"height": "m", "torque_capacity": "N*m"},
-    "load_under_curve": {"torque_capacity": "N*m"},
-}
-
-
-#: a valid bound of each constraint kind (for messages; the limits of studies/paper.toml)
-_CONSTRAINT_EXAMPLES: dict[str, str] = {
-    "rod_ratio_min": "3.0", "stroke_tolerance": '"1 %"', "assembly_margin_min": '"20 mm"',
-    "pressure_angle_max": '"20 deg"', "bearing_force_max": '"40 kN"',
-    "torque_max": '"500 N*m"', "strokes_per_minute_min": '"240 spm"',
-    "impact_speed_max": '"0.5 m/s"', "feed_window_min": '"230 deg"',
-    "rated_force_min": '"20 kN"', "load_under_curve": "1.0",
-}
-_EXTRA_EXAMPLES = {"target": '"100 mm"', "height": '"15 mm"', "torque_capacity": '"800 N*m"'}
+    k: dict(lim.extra) for k, lim in LIMITS.items() if lim.extra}
+_CONSTRAINT_EXAMPLES: dict[str, str] = {k: lim.example for k, lim in LIMITS.items()}
+_EXTRA_EXAMPLES = EXTRA_EXAMPLES
 
 
 # ----- the dataclasses --------------------------------------------------------------
@@ -782,11 +772,10 @@ def _constraints(t: _Table) -> tuple[ConstraintSpec, ...]:
                           default=None)
                  for k, d in _CONSTRAINT_EXTRA.get(kind, {}).items()}
         c.done()
-        if kind in ("rated_force_min", "load_under_curve") and extra["torque_capacity"] is None:
+        if "torque_capacity" in LIMITS[kind].requires and extra["torque_capacity"] is None:
             raise StudyError(f"{t.file}: {c.key('torque_capacity')} is missing: {kind} needs "
                              f"the drive's torque capacity, e.g. torque_capacity = \"800 N*m\"")
-        if kind in ("stroke_tolerance", "rod_ratio_min", "pressure_angle_max",
-                    "load_under_curve") and not bound > 0:
+        if LIMITS[kind].positive and not bound > 0:
             c.fail(c.data["bound"], "must be > 0", "bound")
         try:
             out.append(ConstraintSpec(kind, bound, enabled=enabled, **extra))
@@ -1024,30 +1013,10 @@ def _validation(t: _Table, path: str | Path | None, kind: str) -> ValidationSett
     return v
 
 
-#: SI dimension and display unit of each metric of DesignProblem.metrics
+#: SI dimension and display unit of each metric of DesignProblem.metrics (a view of
+#: :data:`pressopt.measures.MEASURES`)
 METRIC_UNITS: dict[str, tuple[str, str]] = {
-    "delta_a": ("m/s^2", "m/s^2"),
-    "delta_v": ("1", "1"),
-    "p_loss": ("J", "J"),
-    "objective": ("1", "1"),
-    "stroke": ("m", "mm"),
-    "time_ratio": ("1", "1"),
-    "max_pressure_angle": ("rad", "deg"),
-    "a_peak_to_peak": ("m/s^2", "m/s^2"),
-    "K_a": ("1", "1"),
-    "K_v_cycle": ("1", "1"),
-    "peak_jerk": ("m/s^3", "m/s^3"),
-    "peak_torque": ("N*m", "N*m"),
-    "peak_bearing_force": ("N", "kN"),
-    "input_work": ("J", "J"),
-    "motor_work": ("J", "J"),
-    "process_work": ("J", "J"),
-    "friction_work": ("J", "J"),
-    "flywheel_energy": ("J", "J"),
-    "efficiency": ("1", "1"),
-    "strokes_per_minute": ("1", "1"),
-    "impact_speed": ("m/s", "m/s"),
-}
+    m.name: (m.unit, m.text_unit) for m in MEASURES.values()}
 
 
 def _check_whole(study: Study, file: str) -> None:
