@@ -46,8 +46,9 @@ import numpy as np
 
 from .errors import FolderBusy, PressoptError, StoreError, StudyError
 from .folder import KNOWN_OUTPUTS, FolderLock, OutputSet, read_manifest, recover
+from .measures import LIMITS, MEASURES, VARIABLES, constraint_rows, design_values
 from .store import Record, ResultStore, set_aside
-from .study import METRIC_UNITS, Study, load_study
+from .study import Study, load_study
 from .units import UNITS, to_si
 
 __all__ = ["main", "COMMANDS", "Runner"]
@@ -74,11 +75,16 @@ def _unit_scale(unit: str) -> float:
 
 
 def metric_display(name: str, value: float | None) -> tuple[float | None, str]:
-    """A metric [SI] in its display unit."""
-    dim, unit = METRIC_UNITS.get(name, ("1", "1"))
-    if value is None or not np.isfinite(value):
-        return None, unit
-    return float(value) / _unit_scale(unit), unit
+    """A metric [SI] in its text unit (:data:`pressopt.measures.MEASURES`; "1" if unknown)."""
+    m = MEASURES.get(name)
+    if m is None:
+        return (None if value is None or not np.isfinite(value) else float(value)), "1"
+    return m.text(value), m.text_unit
+
+
+def _key(name: str) -> str:
+    """The study-file name of a model field (``speed`` for ``omega``)."""
+    return VARIABLES[name].key if name in VARIABLES else name
 
 
 def design_units(press) -> dict[str, str]:
@@ -88,16 +94,13 @@ def design_units(press) -> dict[str, str]:
     ``speed, phi``.
     """
     units = press.variable_units
-    return {("speed" if f == "omega" else f): units[f] for f in press.design_variables}
+    return {_key(f): units[f] for f in press.design_variables}
 
 
 def design_display(press) -> dict[str, float]:
-    """The drive values of a press in their display units (``r [mm]``, ...)."""
-    out = {}
-    for key, unit in design_units(press).items():
-        fieldname = "omega" if key == "speed" else key
-        out[key] = float(np.real(getattr(press, fieldname))) / _unit_scale(unit)
-    return out
+    """The drive values of a press in their display units (``r [mm]``, ...), by study-file
+    name (:func:`pressopt.measures.design_values`)."""
+    return {_key(f): v for f, v in design_values(press).items()}
 
 
 def _fmt(v: float | None) -> str:
@@ -1277,33 +1280,6 @@ def write_report(runner: Runner, out: Path) -> Path | None:
 
 
 # ----- the summary table --------------------------------------------------------------------
-_CONSTRAINT_UNITS = {"1": "1", "m": "mm", "rad": "deg", "N": "kN", "N*m": "N*m",
-                     "rad/s": "rpm", "m/s": "m/s"}
-
-
-def constraint_rows(problem, x) -> list[tuple[str, str, str, float, float, bool]]:
-    """Each enabled constraint at ``x``: kind, sense, unit, worst value, bound, satisfied."""
-    from .problem import CONSTRAINTS
-
-    vals = problem.constraint_values(np.asarray(x, dtype=float))
-    out = []
-    for spec in problem.constraints:
-        g = np.atleast_1d(np.asarray(vals[spec.kind], dtype=float))
-        unit = "%" if spec.kind == "stroke_tolerance" else _CONSTRAINT_UNITS[CONSTRAINTS[spec.kind]]
-        if spec.kind == "stroke_tolerance":
-            worst, sense = float(np.max(np.abs(g))), "<="
-            ok = worst <= spec.bound * (1 + 1e-9)
-        elif spec.upper:
-            worst, sense = float(np.max(g)), "<="
-            ok = worst <= spec.bound + 1e-9 * max(abs(spec.bound), 1e-12)
-        else:
-            worst, sense = float(np.min(g)), ">="
-            ok = worst >= spec.bound - 1e-9 * max(abs(spec.bound), 1e-12)
-        s = _unit_scale(unit)
-        out.append((spec.kind, sense, unit, worst / s, spec.bound / s, bool(ok)))
-    return out
-
-
 def constraint_table(runner: Runner) -> str:
     R, problem = runner.results, runner.problem
     designs = [("baseline", R.baseline)]
@@ -1313,9 +1289,12 @@ def constraint_table(runner: Runner) -> str:
         return "constraints: none enabled"
     rows = {}
     for _, rec in designs:
-        for kind, sense, unit, v, b, ok in constraint_rows(problem, rec.x):
-            rows.setdefault((kind, sense, unit, b), []).append(
-                f"{_fmt(v)} {'ok' if ok else 'VIOLATED'}")
+        for r in constraint_rows(problem, rec.x, text=True):
+            if r["kind"] not in LIMITS:  # a variable at its bound
+                continue
+            sense = LIMITS[r["kind"]].sense  # ok: within rounding (1e-9) of the bound
+            rows.setdefault((r["kind"], sense, r["unit"], r["bound"]), []).append(
+                f"{_fmt(r['value'])} {'ok' if r['slack'] >= 0 else 'VIOLATED'}")
     lines = [("constraint", "unit", "bound", *[d[0] for d in designs])]
     for (kind, sense, unit, b), cells in rows.items():
         lines.append((kind, unit, f"{sense} {_fmt(b)}", *cells))
