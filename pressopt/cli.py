@@ -46,7 +46,7 @@ import numpy as np
 
 from .errors import FolderBusy, PressoptError, StoreError, StudyError
 from .folder import KNOWN_OUTPUTS, FolderLock, OutputSet, read_manifest, recover
-from .measures import LIMITS, MEASURES, VARIABLES, constraint_rows, design_values
+from .measures import CRANK_SLIDER_VARIABLES, LIMITS, MEASURES, constraint_rows, display_values
 from .store import Record, ResultStore, set_aside
 from .study import Study, load_study
 from .units import UNITS, to_si
@@ -84,7 +84,7 @@ def metric_display(name: str, value: float | None) -> tuple[float | None, str]:
 
 def _key(name: str) -> str:
     """The study-file name of a model field (``speed`` for ``omega``)."""
-    return VARIABLES[name].key if name in VARIABLES else name
+    return CRANK_SLIDER_VARIABLES[name].key if name in CRANK_SLIDER_VARIABLES else name
 
 
 def design_units(press) -> dict[str, str]:
@@ -99,8 +99,8 @@ def design_units(press) -> dict[str, str]:
 
 def design_display(press) -> dict[str, float]:
     """The drive values of a press in their display units (``r [mm]``, ...), by study-file
-    name (:func:`pressopt.measures.design_values`)."""
-    return {_key(f): v for f, v in design_values(press).items()}
+    name (:func:`pressopt.measures.display_values`)."""
+    return {_key(f): v for f, v in display_values(press).items()}
 
 
 def _fmt(v: float | None) -> str:

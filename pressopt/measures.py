@@ -7,25 +7,25 @@ sense, its labels and units for people, a valid bound for messages and the keys
 its table takes beside ``bound``. A crank–slider *design variable* has its
 study-file key, SI unit, display unit and label.
 
-Everything that names, converts or lists these reads this module:
+Everything that names, converts or lists these reads this module; the old tables
+are views of it under their old names:
 
-==========================  ============================================================
-``problem.CONSTRAINTS``     kind -> SI unit of the bound (:data:`LIMITS`)
-``problem.PEAK_SIGNALS``    the signals of the peak constraints (:attr:`Limit.signal`)
-``sensitivity._DISPLAY``    kind -> (text unit, label of the limit) (sentences, explorer)
-``sensitivity.METRICS``     measure -> (SI unit, exact value and gradient) (:attr:`Measure.exact`)
-``report.figures.METRICS``  measure -> (label, display unit, factor from SI)
-``CONSTRAINT_LABELS``       kind -> (label with its sense, display unit, factor from SI)
-``VARIABLE_LABELS``         crank–slider variable -> (label, display unit)
-``study.METRIC_UNITS``      measure -> (SI unit, text unit) (terminal, CSV, results.json)
-``study`` constraints       a bound's example, its extra keys (:attr:`Limit.extra`)
-==========================  ============================================================
+* ``problem.CONSTRAINTS`` (kind -> SI unit), ``problem.PEAK_SIGNALS`` and
+  ``sensitivity._SIGNALS`` (:attr:`ConstraintKind.signal`), ``ConstraintSpec.upper``;
+* ``sensitivity._DISPLAY`` (kind -> text unit and limit label: the sentences, the
+  explorer) and ``sensitivity.METRICS`` (:attr:`Measure.exact`);
+* ``report.figures.METRICS``, ``CONSTRAINT_LABELS`` and ``VARIABLE_LABELS`` (labels,
+  display units, factors);
+* ``study.METRIC_UNITS``, the constraint tables' examples and extra keys
+  (``_CONSTRAINT_EXAMPLES``, ``_CONSTRAINT_EXTRA``), ``DRIVE_VARIABLES`` and
+  ``DRIVE_UNITS``;
+* the command line's ``metric_display``, ``design_units`` and ``design_display``;
 
-and the design and constraint tables of the terminal and of the report are
-written once, here (:func:`design_values`, :func:`constraint_rows`).
+and the constraint and design tables of the terminal and of the report are written
+once, here (:func:`constraint_rows`, :func:`display_values`).
 
 To add a measure, add a :class:`Measure` to :data:`MEASURES` (and its value to
-``DesignProblem.metrics``); to add a constraint kind, a :class:`Limit` to
+``DesignProblem.metrics``); to add a constraint kind, a :class:`ConstraintKind` to
 :data:`LIMITS` (and its function to ``DesignProblem.constraint_function``). Two
 spellings of a unit are kept apart: the *display* unit of the report (``N·m``,
 ``m/s²``) with its factor from SI, and the plain *text* unit of the terminal, the
@@ -47,15 +47,15 @@ from .units import UNITS
 
 __all__ = [
     "Measure",
-    "Limit",
+    "ConstraintKind",
     "DesignQuantity",
     "MEASURES",
     "LIMITS",
-    "VARIABLES",
+    "CRANK_SLIDER_VARIABLES",
     "EXTRA_EXAMPLES",
     "VARIABLE_LABELS",
     "variable_label",
-    "design_values",
+    "display_values",
     "constraint_rows",
 ]
 
@@ -109,7 +109,7 @@ class Measure:
 
 
 @dataclass(frozen=True)
-class Limit:
+class ConstraintKind:
     """A constraint kind: ``g(design) <= bound`` or ``>= bound``.
 
     Parameters
@@ -198,12 +198,13 @@ class DesignQuantity:
     label: str
 
 
-def _table(*entries) -> Mapping[str, Any]:
+def _registry(*entries) -> Mapping[str, Any]:
     return MappingProxyType({e.name: e for e in entries})
 
 
-#: every reported measure, in the order of the report's table
-MEASURES: Mapping[str, Measure] = _table(
+#: every reported measure, in the order of the report's table:
+#: Measure(name, unit, label, display, factor, text_unit, exact)
+MEASURES: Mapping[str, Measure] = _registry(
     Measure("delta_a", "m/s^2", "Δa, peak slide acceleration max|a|", "m/s²", 1.0, "m/s^2",
             ("term", "delta_a")),
     Measure("delta_v", "1", "Δv, velocity non-uniformity K_v (working window)", "1", 1.0, "1",
@@ -238,46 +239,65 @@ MEASURES: Mapping[str, Measure] = _table(
 )
 
 #: every constraint kind of a study
-LIMITS: Mapping[str, Limit] = _table(
-    Limit("rod_ratio_min", "1", ">=", "rod ratio l/r", "1", 1.0, "1", "rod ratio l/r", "3.0",
-          "l / r >= bound (paper: 3)", positive=True),
-    Limit("stroke_tolerance", "1", "<=", "stroke deviation |H − H₀|/H₀", "%", 100.0, "%",
-          "stroke tolerance", '"1 %"', "|H - H_target| / H_target <= bound (paper: 1 %)",
-          extra={"target": "m"}, positive=True),
-    Limit("assembly_margin_min", "m", ">=", "assembly margin l − r − |e|", "mm", 1e3, "mm",
-          "assembly margin", '"20 mm"', "l - r - |e| >= bound"),
-    Limit("pressure_angle_max", "rad", "<=", "max pressure angle", "deg", DEG, "deg",
-          "maximum pressure angle", '"20 deg"', "max |beta| <= bound", positive=True),
-    Limit("bearing_force_max", "N", "<=", "peak main-bearing force", "kN", 1e-3, "kN",
-          "maximum main-bearing force", '"40 kN"', "max |R_O| over the cycle <= bound",
-          signal=("main-bearing load [N]", lambda p, t: p.response(t).main_bearing_load)),
-    Limit("torque_max", "N*m", "<=", "peak crank torque", "N·m", 1.0, "N*m",
-          "maximum crank torque", '"500 N*m"', "max T over the cycle <= bound",
-          signal=("crank torque [N m]", lambda p, t: p.response(t).torque)),
-    Limit("strokes_per_minute_min", "rad/s", ">=", "production rate", "spm", 30 / math.pi,
-          "spm", "minimum stroke rate", '"240 spm"', "omega >= bound",
-          table_unit="rpm"),  # the terminal's table has said rpm (the same scale) all along
-    Limit("impact_speed_max", "m/s", "<=", "die impact speed", "m/s", 1.0, "m/s",
-          "maximum die impact speed", '"0.5 m/s"', "slide speed at first contact <= bound",
-          extra={"height": "m"}),
-    Limit("feed_window_min", "rad", ">=", "feed window", "deg", DEG, "deg",
-          "minimum feed window", '"230 deg"',
-          "crank-angle span with all punches clear of the strip >= bound",
-          extra={"height": "m"}),
-    Limit("rated_force_min", "N", ">=", "rated force at the rating point", "kN", 1e-3, "kN",
-          "minimum rated force", '"20 kN"', "M / |ds/dpsi| at the rating height >= bound",
-          extra={"height": "m", "torque_capacity": "N*m"}, requires=("torque_capacity",)),
-    Limit("load_under_curve", "1", "<=", "process load / allowable force", "1", 1.0, "1",
-          "process load / allowable force", "1.0",
-          "F_k(h) |ds/dpsi| / M <= bound (1) at every contact height",
-          extra={"torque_capacity": "N*m"}, requires=("torque_capacity",), positive=True),
+LIMITS: Mapping[str, ConstraintKind] = _registry(
+    ConstraintKind(
+        "rod_ratio_min", "1", ">=", label="rod ratio l/r", display="1", factor=1.0,
+        text_unit="1", limit_label="rod ratio l/r", example="3.0",
+        formula="l / r >= bound (paper: 3)", positive=True),
+    ConstraintKind(
+        "stroke_tolerance", "1", "<=", label="stroke deviation |H − H₀|/H₀", display="%",
+        factor=100.0, text_unit="%", limit_label="stroke tolerance", example='"1 %"',
+        formula="|H - H_target| / H_target <= bound (paper: 1 %)", extra={"target": "m"},
+        positive=True),
+    ConstraintKind(
+        "assembly_margin_min", "m", ">=", label="assembly margin l − r − |e|", display="mm",
+        factor=1e3, text_unit="mm", limit_label="assembly margin", example='"20 mm"',
+        formula="l - r - |e| >= bound"),
+    ConstraintKind(
+        "pressure_angle_max", "rad", "<=", label="max pressure angle", display="deg",
+        factor=DEG, text_unit="deg", limit_label="maximum pressure angle", example='"20 deg"',
+        formula="max |beta| <= bound", positive=True),
+    ConstraintKind(
+        "bearing_force_max", "N", "<=", label="peak main-bearing force", display="kN",
+        factor=1e-3, text_unit="kN", limit_label="maximum main-bearing force",
+        example='"40 kN"', formula="max |R_O| over the cycle <= bound",
+        signal=("main-bearing load [N]", lambda p, t: p.response(t).main_bearing_load)),
+    ConstraintKind(
+        "torque_max", "N*m", "<=", label="peak crank torque", display="N·m", factor=1.0,
+        text_unit="N*m", limit_label="maximum crank torque", example='"500 N*m"',
+        formula="max T over the cycle <= bound",
+        signal=("crank torque [N m]", lambda p, t: p.response(t).torque)),
+    ConstraintKind(
+        "strokes_per_minute_min", "rad/s", ">=", label="production rate", display="spm",
+        factor=30 / math.pi, text_unit="spm", limit_label="minimum stroke rate",
+        example='"240 spm"', formula="omega >= bound",
+        table_unit="rpm"),  # the terminal's table has said rpm (the same scale) all along
+    ConstraintKind(
+        "impact_speed_max", "m/s", "<=", label="die impact speed", display="m/s", factor=1.0,
+        text_unit="m/s", limit_label="maximum die impact speed", example='"0.5 m/s"',
+        formula="slide speed at first contact <= bound", extra={"height": "m"}),
+    ConstraintKind(
+        "feed_window_min", "rad", ">=", label="feed window", display="deg", factor=DEG,
+        text_unit="deg", limit_label="minimum feed window", example='"230 deg"',
+        formula="crank-angle span with all punches clear of the strip >= bound",
+        extra={"height": "m"}),
+    ConstraintKind(
+        "rated_force_min", "N", ">=", label="rated force at the rating point", display="kN",
+        factor=1e-3, text_unit="kN", limit_label="minimum rated force", example='"20 kN"',
+        formula="M / |ds/dpsi| at the rating height >= bound",
+        extra={"height": "m", "torque_capacity": "N*m"}, requires=("torque_capacity",)),
+    ConstraintKind(
+        "load_under_curve", "1", "<=", label="process load / allowable force", display="1",
+        factor=1.0, text_unit="1", limit_label="process load / allowable force",
+        example="1.0", formula="F_k(h) |ds/dpsi| / M <= bound (1) at every contact height",
+        extra={"torque_capacity": "N*m"}, requires=("torque_capacity",), positive=True),
 )
 
 #: a valid value of each extra key of a constraint's table (for messages)
 EXTRA_EXAMPLES = {"target": '"100 mm"', "height": '"15 mm"', "torque_capacity": '"800 N*m"'}
 
 #: the crank–slider's design variables, in the model's order
-VARIABLES: Mapping[str, DesignQuantity] = _table(
+CRANK_SLIDER_VARIABLES: Mapping[str, DesignQuantity] = _registry(
     DesignQuantity("r", "r", "m", "mm", "crank radius r"),
     DesignQuantity("l", "l", "m", "mm", "connecting-rod length l"),
     DesignQuantity("e", "e", "m", "mm", "eccentricity e"),
@@ -285,16 +305,16 @@ VARIABLES: Mapping[str, DesignQuantity] = _table(
     DesignQuantity("phi", "phi", "rad", "deg", "phase angle φ between stations"),
 )
 
-#: design variable -> (label, display unit) (a view of :data:`VARIABLES`)
-VARIABLE_LABELS = {v.name: (v.label, v.display) for v in VARIABLES.values()}
+#: design variable -> (label, display unit) (a view of :data:`CRANK_SLIDER_VARIABLES`)
+VARIABLE_LABELS = {v.name: (v.label, v.display) for v in CRANK_SLIDER_VARIABLES.values()}
 
 
 # ----- the tables of one design ---------------------------------------------------------
 def variable_label(name: str, base=None) -> tuple[str, str]:
     """Label and display unit of a design variable of the press model ``base``.
 
-    The crank–slider's from :data:`VARIABLES`; a link drive's own variables from its
-    template (description and unit).
+    The crank–slider's from :data:`CRANK_SLIDER_VARIABLES`; a link drive's own variables
+    from its template (description and unit).
     """
     drive = getattr(base, "drive", None)
     if drive is not None and name in drive.names:
@@ -304,7 +324,7 @@ def variable_label(name: str, base=None) -> tuple[str, str]:
                                       if base is not None else ""))
 
 
-def design_values(press, variables=None) -> dict[str, float]:
+def display_values(press, variables=None) -> dict[str, float]:
     """The design variables of ``press`` (model field -> value in its display unit).
 
     Parameters

@@ -27,7 +27,7 @@ from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
 from .dynamics import CompiledDrive, DriveForces, Friction, Masses, StationDynamics, norm2
 from .errors import ModelError, shown
 from .loads import ProcessLoad
-from .measures import VARIABLES
+from .measures import CRANK_SLIDER_VARIABLES
 from .mechanism.crank_slider import CrankSlider, check_finite
 from .units import TWO_PI
 
@@ -674,7 +674,7 @@ class Press(PressModel):
 
     #: the design variables of a crank–slider press and their display units
     design_variables = DESIGN_VARIABLES
-    variable_units = {v.name: v.display for v in VARIABLES.values()}
+    variable_units = {v.name: v.display for v in CRANK_SLIDER_VARIABLES.values()}
 
     def real_design(self) -> Press:
         """This press with the real parts of its design (no complex step): itself if it

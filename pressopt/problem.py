@@ -27,7 +27,7 @@ import numpy as np
 from ._typing import Array
 from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
 from .errors import AssemblyError, ModelError, StudyError, shown
-from .measures import LIMITS, VARIABLES
+from .measures import CRANK_SLIDER_VARIABLES, LIMITS
 from .metrics import WORKING_WINDOW
 from .press import Press, PressModel, gauss_legendre
 from .units import TWO_PI, UNITS
@@ -42,8 +42,9 @@ __all__ = [
     "default_space",
 ]
 
-#: display units of the design variables (SI inside) (a view of :data:`pressopt.measures.VARIABLES`)
-VARIABLE_UNITS = {v.name: v.display for v in VARIABLES.values()}
+#: display units of the design variables (SI inside; a view of
+#: :data:`pressopt.measures.CRANK_SLIDER_VARIABLES`)
+VARIABLE_UNITS = {v.name: v.display for v in CRANK_SLIDER_VARIABLES.values()}
 OBJECTIVES = ("delta_a", "delta_v", "p_loss")
 N_CYCLE = 360  # crank-angle grid of cycle signals
 N_WINDOW = 61  # grid of the working window

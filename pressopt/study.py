@@ -29,7 +29,7 @@ from .dynamics import Friction, Masses
 from .errors import ModelError, PressoptError, StudyError
 from .linkage_press import LinkagePress
 from .loads import BlankingLoad, DrawingLoad, ProcessLoad, TabulatedLoad
-from .measures import EXTRA_EXAMPLES, LIMITS, MEASURES, VARIABLES
+from .measures import CRANK_SLIDER_VARIABLES, EXTRA_EXAMPLES, LIMITS, MEASURES
 from .mechanism.crank_slider import CrankSlider
 from .mechanism.templates import TEMPLATES, template
 from .press import Press, Station
@@ -59,10 +59,10 @@ __all__ = [
 ]
 
 #: study-file name of each design variable → field of Press (views of
-#: :data:`pressopt.measures.VARIABLES`)
-DRIVE_VARIABLES = {v.key: v.name for v in VARIABLES.values()}
+#: :data:`pressopt.measures.CRANK_SLIDER_VARIABLES`)
+DRIVE_VARIABLES = {v.key: v.name for v in CRANK_SLIDER_VARIABLES.values()}
 #: SI dimension and display unit of each drive key
-DRIVE_UNITS = {v.key: (v.unit, v.display) for v in VARIABLES.values()}
+DRIVE_UNITS = {v.key: (v.unit, v.display) for v in CRANK_SLIDER_VARIABLES.values()}
 #: drive kinds: the closed-form crank–slider, or a linkage template (pressopt.mechanism)
 DRIVE_KINDS = ("crank_slider", "knuckle_joint", "six_bar")
 #: unit of a template variable -> its SI dimension
@@ -77,8 +77,8 @@ def drive_variables(kind: str) -> dict[str, tuple[str, str, str]]:
         return {k: (f, *DRIVE_UNITS[k]) for k, f in DRIVE_VARIABLES.items()}
     cls = TEMPLATES[kind]
     out = {v.name: (v.name, _TEMPLATE_DIMS[v.unit], v.unit) for v in cls.VARIABLES}
-    return out | {v.key: (v.name, v.unit, v.display) for v in (VARIABLES["omega"],
-                                                                 VARIABLES["phi"])}
+    shared = (CRANK_SLIDER_VARIABLES["omega"], CRANK_SLIDER_VARIABLES["phi"])
+    return out | {v.key: (v.name, v.unit, v.display) for v in shared}
 PARETO_METHODS = ("weighted_sum", "epsilon")
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from pressopt import measures, problem, sensitivity, study
-from pressopt.measures import LIMITS, MEASURES, VARIABLES, Limit, constraint_rows
+from pressopt.measures import (
+    CRANK_SLIDER_VARIABLES,
+    LIMITS,
+    MEASURES,
+    ConstraintKind,
+    constraint_rows,
+)
 from pressopt.units import UNITS, to_si
 
 # the tables as they were written out before the registry: the views must equal them, so
@@ -164,7 +170,7 @@ def test_the_old_tables_are_views_of_the_registry():
 
 def test_a_limit_needs_a_sense():
     with pytest.raises(ValueError, match="sense"):
-        Limit("x_max", "1", "<", "x", "1", 1.0, "1", "maximum x", "1.0")
+        ConstraintKind("x_max", "1", "<", "x", "1", 1.0, "1", "maximum x", "1.0")
 
 
 def _old_terminal_rows(prob, x):
@@ -230,9 +236,10 @@ def test_a_design_is_shown_once(paper_study):
     x = prob.space.vector(prob.base)
     p = prob.press(x)
     shown = design_display(p)
-    assert list(shown) == [VARIABLES[f].key for f in p.design_variables]
-    assert design_units(p) == {VARIABLES[f].key: VARIABLES[f].display for f in VARIABLES}
+    assert list(shown) == [CRANK_SLIDER_VARIABLES[f].key for f in p.design_variables]
+    assert design_units(p) == {v.key: v.display for v in CRANK_SLIDER_VARIABLES.values()}
     assert shown["r"] == pytest.approx(float(p.r) * 1e3, rel=1e-15)
     assert shown["speed"] == float(p.omega) / UNITS["rpm"][0]
     report = F.design_values(prob, x)
-    assert report == {v.name: shown[VARIABLES[v.name].key] for v in prob.space.variables}
+    keys = {v.name: v.key for v in CRANK_SLIDER_VARIABLES.values()}
+    assert report == {v.name: shown[keys[v.name]] for v in prob.space.variables}

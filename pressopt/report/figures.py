@@ -26,7 +26,7 @@ import plotly.io as pio
 from plotly.subplots import make_subplots
 
 from pressopt import measures
-from pressopt.measures import LIMITS, MEASURES, VARIABLE_LABELS, constraint_rows
+from pressopt.measures import LIMITS, MEASURES, SNAP, VARIABLE_LABELS, constraint_rows
 from pressopt.measures import variable_label as variable_label
 
 from .._typing import Array
@@ -61,7 +61,6 @@ __all__ = [
 #: crank-angle grid of the curves [deg]: a uniform step, and a fine step where the dies work
 #: (a blanking load acts over a few degrees before BDC)
 STEP = {"figure": (1.0, 0.1), "front": (2.0, 0.5)}
-SNAP = 1e-9  # relative size below which a value is zero (or its bound) up to round-off
 
 BASE_STYLE = {"color": "#7f7f7f", "dash": "dash", "width": 2}
 OPT_STYLE = {"color": "#1f5fa8", "dash": "solid", "width": 2.5}
@@ -96,10 +95,10 @@ def _real(x) -> float:
 # ----- numbers of one design ------------------------------------------------------
 def design_values(problem, x) -> dict[str, float]:
     """Every design variable of ``press(x)`` (free and fixed) in its display unit, a value
-    within round-off of a bound shown as that bound (:func:`pressopt.measures.design_values`).
+    within round-off of a bound shown as that bound (:func:`pressopt.measures.display_values`).
     """
     p = problem.press(np.asarray(x, dtype=float))
-    return measures.design_values(p, problem.space.variables)
+    return measures.display_values(p, problem.space.variables)
 
 
 def station_names(press) -> list[str]:
