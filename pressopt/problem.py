@@ -49,7 +49,7 @@ OBJECTIVES = ("delta_a", "delta_v", "p_loss")
 N_CYCLE = 360  # crank-angle grid of cycle signals
 N_WINDOW = 61  # grid of the working window
 #: the signals ``signal(press, theta)`` of the peak constraints (:meth:`DesignProblem.peak`;
-#: :attr:`pressopt.measures.Limit.signal`)
+#: :attr:`pressopt.measures.ConstraintKind.signal`)
 PEAK_SIGNALS = {k: lim.signal[1] for k, lim in LIMITS.items() if lim.signal is not None}
 #: constraints written in the crank–slider's closed form (r, l, e)
 CRANK_SLIDER_ONLY = ("rod_ratio_min", "assembly_margin_min")

@@ -81,7 +81,7 @@ _DISPLAY = {k: (lim.text_unit, lim.limit_label) for k, lim in LIMITS.items()}
 assert set(_DISPLAY) == set(CONSTRAINTS)
 
 #: signals of the constraints that the SCP form takes as maxima over the cycle (their SCP
-#: signal's name and ``pick(press, theta)``: :attr:`pressopt.measures.Limit.signal`)
+#: signal's name and ``pick(press, theta)``: :attr:`pressopt.measures.ConstraintKind.signal`)
 _SIGNALS: dict[str, tuple[str, Callable[[Press, Array], Array]]] = {
     k: lim.signal for k, lim in LIMITS.items() if lim.signal is not None}
 
