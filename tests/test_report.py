@@ -706,3 +706,17 @@ def test_renders_the_records_of_pareto_and_sensitivity(context, tmp_path):
     assert re.search(r"<td>omega_min</td><td>rpm</td><td class=\"num\">238\.7</td>", sens)
     assert "fig-parameters" in sens and "fig-elasticity-0" in sens and "fig-screening" in sens
     assert "Elasticities (x / m) ∂m/∂x at the optimum" in sens
+
+
+def test_a_trace_type_outside_the_bundle_gets_plotlys_full_bundle():
+    """The feasibility maps' contour traces were drawn by none of the bundled types: the
+    map figures stayed blank. Contour is bundled now, and a page with a type the bundle
+    lacks embeds the full plotly.js of the plotly package instead of a broken figure."""
+    import plotly.offline
+
+    from pressopt.report.html import BUNDLED_TRACES, plotly_js
+
+    ours = plotly_js(frozenset({"scatter", "contour"}))
+    assert "contour" in BUNDLED_TRACES and "pressopt bundle" in ours[:200]
+    full = plotly_js(frozenset({"scatter", "sankey"}))
+    assert full == plotly.offline.get_plotlyjs() and len(full) > len(ours)

@@ -41,7 +41,7 @@ FRONT_BLOB_ID = "pressopt-front-data"
 STATIC = Path(__file__).with_name("static")
 #: the plotly.js bundle of the report and the trace types it has (static/README.md)
 PLOTLY_BUNDLE = STATIC / "plotly-pressopt.min.js"
-BUNDLED_TRACES = ("scatter", "bar", "heatmap", "scatter3d", "parcoords")
+BUNDLED_TRACES = ("scatter", "bar", "contour", "heatmap", "scatter3d", "parcoords")
 PLOTLY_CONFIG = {"displaylogo": False, "responsive": True,
                  "toImageButtonOptions": {"format": "png", "scale": 2}}
 SELECTED_STYLE = {"color": F.SELECTED_COLOR, "dash": "solid", "width": 2.5}
@@ -201,12 +201,14 @@ def _json_for_script(obj: Any) -> str:
 
 
 @functools.cache
-def plotly_js() -> str:
+def plotly_js(traces: frozenset[str] = frozenset()) -> str:
     """The plotly.js the page embeds: the report's bundle (:data:`PLOTLY_BUNDLE`) when it is
-    of the major version the installed plotly package writes figures for, else the full
-    bundle that package ships."""
+    of the major version the installed plotly package writes figures for and holds every
+    trace type of ``traces`` (the page's), else the full bundle that package ships."""
     import plotly.offline
 
+    if not traces <= set(BUNDLED_TRACES):
+        return plotly.offline.get_plotlyjs()
     ours = PLOTLY_BUNDLE.read_text(encoding="utf-8") if PLOTLY_BUNDLE.is_file() else ""
     m = re.search(r"plotly\.js \([^)]*\) v(\d+)\.", ours[:400])
     if m and m.group(1) == plotly.offline.get_plotlyjs_version().split(".")[0]:
@@ -263,6 +265,7 @@ class _Figures:
     def __init__(self) -> None:
         self.ids: list[str] = []
         self.template: str | None = None
+        self.traces: set[str] = set()  # the trace types drawn
 
     def __call__(self, fig, fig_id: str, caption: str | None = None) -> str:
         if fig_id in self.ids:
@@ -270,6 +273,7 @@ class _Figures:
         self.ids.append(fig_id)
         height = fig.layout.height or 450
         d = _display_arrays(json.loads(fig.to_json()))
+        self.traces.update(t.get("type", "scatter") for t in d.get("data", ()))
         template = d.get("layout", {}).get("template")
         if template is not None:
             text = json.dumps(template, sort_keys=True, separators=(",", ":"))
@@ -311,7 +315,7 @@ def render(ctx: ReportContext) -> str:
 <meta name="pressopt-study-hash" content="{esc(ctx.study_hash)}">
 <title>pressopt report: {esc(ctx.study_name)}</title>
 <style>{CSS}</style>
-<script id="plotly-js">{plotly_js()}</script>
+<script id="plotly-js">{plotly_js(frozenset(page.fig.traces))}</script>
 {page.fig.template_script()}
 </head>
 <body data-figures="{len(page.fig.ids)}">

@@ -18,7 +18,7 @@ esbuild.build({
     target: 'es2016',
     legalComments: 'eof',
     banner: { js: `/**
-* plotly.js (pressopt bundle: scatter, bar, heatmap, scatter3d, parcoords - minified) v${version}
+* plotly.js (pressopt bundle: scatter, bar, contour, heatmap, scatter3d, parcoords - minified) v${version}
 * Copyright 2012-2026, Plotly, Inc.
 * All rights reserved.
 * Licensed under the MIT license

@@ -6,6 +6,7 @@ var Plotly = require('plotly.js/lib/core');
 
 Plotly.register([
     require('plotly.js/lib/bar'),
+    require('plotly.js/lib/contour'),
     require('plotly.js/lib/heatmap'),
     require('plotly.js/lib/scatter3d'),
     require('plotly.js/lib/parcoords')
