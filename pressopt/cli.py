@@ -1169,6 +1169,14 @@ def _plain(v: Any) -> Any:
     return v
 
 
+def _second_label(R: Results) -> str:
+    """The name of the second design: "optimum" only for a solve that succeeded (a failed
+    one is the best design found), else the command's label ("design" for --set)."""
+    if R.label == "optimum" and R.optimum is not None and not R.optimum.success:
+        return "best found"
+    return R.label
+
+
 def _design_row(label: str, problem, rec: Record) -> dict:
     press = problem.press(np.asarray(rec.x, dtype=float))
     row: dict[str, Any] = {"design": label, "status": rec.status, "success": rec.success}
@@ -1215,7 +1223,7 @@ def write_outputs(runner: Runner, out: Path) -> list[Path]:
     written = []
     designs = [_design_row("baseline", problem, R.baseline)]
     if R.optimum is not None:
-        designs.append(_design_row(R.label, problem, R.optimum))
+        designs.append(_design_row(_second_label(R), problem, R.optimum))
     _write_csv(out / "designs.csv", designs)
     written.append(out / "designs.csv")
     front_rows = []
@@ -1405,7 +1413,7 @@ def summary_table(runner: Runner) -> str:
         b, unit = metric_display(name, base.metrics[name])
         o = metric_display(name, opt.metrics.get(name))[0] if opt else None
         rows.append((name, unit, b, o))
-    head = ("quantity", "unit", "baseline", R.label, "change")
+    head = ("quantity", "unit", "baseline", _second_label(R) if opt else R.label, "change")
     lines = []
     for q, u, b, o in rows:
         if o is None or b is None:
@@ -1420,7 +1428,7 @@ def summary_table(runner: Runner) -> str:
                               for i, c in enumerate(r))
     title = f"pressopt: {runner.study.name}"
     if opt is not None and R.label == "optimum":
-        title += f"  (optimum: {opt.status}, {opt.nit} iterations, " \
+        title += f"  ({_second_label(R)}: {opt.status}, {opt.nit} iterations, " \
                  f"{opt.timing.get('wall', 0):.1f} s)"
     out = [title, fmt(head), "  ".join("-" * x for x in w)] + [fmt(r) for r in lines]
     return "\n".join(out)

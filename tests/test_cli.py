@@ -131,10 +131,16 @@ def test_python_m_pressopt_version():
 def test_failed_solve_exits_1(tmp_path, capsys):
     study = write(tmp_path, TINY + "[solver]\nmax_iter = 1\n")
     code = main(["optimize", str(study), "-q", "-o", str(tmp_path / "out")])
-    err = capsys.readouterr().err
+    cap = capsys.readouterr()
+    err, out = cap.err, cap.out
     assert code == 1, err
     doc = json.loads((tmp_path / "out" / "failed" / "results.json").read_text())
     assert doc["optimum"]["status"] == "MAX_ITER" and not doc["optimum"]["success"]
+    # an unconverged result is the best design found, not an optimum, in the terminal and
+    # in designs.csv
+    assert "(best found: MAX_ITER" in out and "optimum" not in out.splitlines()[1]
+    rows = (tmp_path / "out" / "failed" / "designs.csv").read_text().splitlines()
+    assert rows[2].startswith("best found,")
     assert "Traceback" not in err
     assert "holds no complete results yet" in err
     assert not (tmp_path / "out" / "results.json").exists()
