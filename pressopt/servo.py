@@ -1,0 +1,543 @@
+"""Servo drive: a motor on the crankshaft through a gear, and a variable crank-speed profile.
+
+MODEL.md, "Servo drive". The crank follows a motion profile instead of turning at
+constant speed. In rotary mode the profile is the crank speed as a function of the crank
+angle from TDC, ``theta_dot(theta) = exp(y(theta))`` with ``y`` a periodic cubic spline
+through ``K`` knots (:class:`SpeedProfile`): positive by construction, smooth (C2), and
+linear in its ``K`` knot values, the profile's parameters. Everything else follows
+exactly from it:
+
+* ``theta_ddot = d theta_dot / dt = theta_dot d theta_dot / d theta = theta_dot^2 y'``;
+* the time ``t(theta) = int_0^theta d theta / theta_dot`` (Gauss–Legendre on each knot
+  interval, where the integrand ``exp(-y)`` is analytic), the cycle time
+  ``Tc = t(2 pi)``;
+* the crank torque ``T`` of the drive's Newton–Euler inverse dynamics at
+  ``(theta, theta_dot, theta_ddot)`` (``PressModel.response``), friction and process
+  loads included, plus the shaft and gear inertia ``J_s theta_ddot``;
+* the motor torque ``tau_m = T / (i eta) + J_m i theta_ddot`` when motoring
+  (``T theta_dot > 0``), ``T eta_r / i + J_m i theta_ddot`` when regenerating
+  (:class:`ServoMotor`).
+
+Cycle integrals are taken in the crank angle (``dt = d theta / theta_dot``) by
+Gauss–Legendre quadrature on panels split at every kink of an integrand: the drive's
+analytic breakpoints (TDC, BDC, the rod's reversals, the load knots:
+``PressModel.breakpoints``), the knots of the profile, and the kinks that only the motion
+reveals (zeros of the motor torque, where the gear efficiency and the no-regeneration
+energy switch; zeros of each guide force, where its Coulomb friction reverses). Those
+last are found on the real design and kept real: an integrand that is continuous across
+a kink has no boundary term in its derivative, so the complex-step derivatives of the
+integrals stay exact. Every function here is complex-step safe in the drive's design and
+in the profile's knot values.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import numpy.typing as npt
+
+from .errors import ModelError, shown
+from .press import TWO_PI, PressModel, gauss_legendre
+
+Array = npt.NDArray[np.float64]
+
+__all__ = [
+    "ServoMotor",
+    "SpeedProfile",
+    "ServoCycle",
+    "servo_cycle",
+    "kink_angles",
+    "event_knots",
+    "motor_torque_at",
+    "cam_table",
+]
+
+N_GAUSS = 20  # Gauss–Legendre nodes per panel
+KINK_TOL = 1e-13  # kink angles [rad]: a kink misplaced by d costs O(d^2) in an integral
+KINK_ITERS = 80
+
+
+def _finite(name: str, value, unit: str, lower: float | None = None, strict=False) -> float:
+    v = np.real(value)
+    if np.ndim(v) != 0 or not np.isfinite(v):
+        raise ModelError(f"servo motor: {name} must be a finite number, got {shown(value)}")
+    if lower is not None and (v <= lower if strict else v < lower):
+        rel = ">" if strict else ">="
+        raise ModelError(f"servo motor: {name} must be {rel} {lower:g} {unit}, got "
+                         f"{shown(value)} {unit}".replace("  ", " "))
+    return value
+
+
+@dataclass(frozen=True)
+class ServoMotor:
+    """A servo motor on the crankshaft through a gear (MODEL.md, "Servo drive").
+
+    Parameters
+    ----------
+    ratio : float
+        Gear ratio ``i`` = motor angle / crank angle [1], > 0.
+    rotor_inertia : float
+        Rotor inertia ``J_m`` [kg m^2], >= 0; reflected to the crank as ``J_m i^2``.
+    shaft_inertia : float
+        Shaft and gear inertia on the crank side ``J_s`` [kg m^2], >= 0 (besides the
+        drive's own flywheel, which its inverse dynamics already holds).
+    efficiency : float
+        Gear efficiency when motoring, in (0, 1].
+    regen_efficiency : float or None
+        Gear efficiency when the crank drives the motor (regenerating), in (0, 1];
+        default ``efficiency``.
+    peak_torque, rms_torque : float
+        Motor limits: peak and continuous (RMS) torque [N m], > 0 (``inf``: none).
+    max_speed : float
+        Largest motor speed [rad/s], > 0 (``inf``: none).
+    envelope : (speeds, torques) or None
+        Torque–speed envelope of the motor: the largest torque [N m] at each motor speed
+        [rad/s], speeds increasing from 0, linear between the points.
+    name : str
+    """
+
+    ratio: float
+    rotor_inertia: float = 0.0
+    shaft_inertia: float = 0.0
+    efficiency: float = 1.0
+    regen_efficiency: float | None = None
+    peak_torque: float = np.inf
+    rms_torque: float = np.inf
+    max_speed: float = np.inf
+    envelope: tuple[Sequence[float], Sequence[float]] | None = None
+    name: str = "motor"
+
+    def __post_init__(self):
+        _finite("gear ratio", self.ratio, "", 0.0, strict=True)
+        _finite("rotor inertia", self.rotor_inertia, "kg m^2", 0.0)
+        _finite("shaft and gear inertia", self.shaft_inertia, "kg m^2", 0.0)
+        for name in ("efficiency", "regen_efficiency"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if not (np.isfinite(np.real(v)) and 0 < np.real(v) <= 1):
+                raise ModelError(f"servo motor: gear {name.replace('_', ' ')} must be in (0, 1], "
+                                 f"got {shown(v)}")
+        for name, unit in (("peak_torque", "N m"), ("rms_torque", "N m"), ("max_speed", "rad/s")):
+            v = np.real(getattr(self, name))
+            if np.ndim(v) != 0 or np.isnan(v) or v <= 0:
+                raise ModelError(f"servo motor: {name.replace('_', ' ')} must be > 0 {unit}, "
+                                 f"got {shown(getattr(self, name))} {unit}")
+        if self.envelope is not None:
+            w, tq = (np.asarray(a, dtype=float) for a in self.envelope)
+            if w.ndim != 1 or w.shape != tq.shape or w.size < 2:
+                raise ModelError("servo motor: the torque-speed envelope needs two columns of "
+                                 "equal length >= 2 (speeds, torques)")
+            if not (np.all(np.isfinite(w)) and np.all(np.isfinite(tq))):
+                raise ModelError("servo motor: the torque-speed envelope must be finite")
+            if w[0] != 0 or np.any(np.diff(w) <= 0):
+                raise ModelError("servo motor: the envelope's speeds must start at 0 and "
+                                 f"increase, got {shown(w)} rad/s")
+            if np.any(tq <= 0):
+                raise ModelError(f"servo motor: the envelope's torques must be > 0 N m, got "
+                                 f"{shown(tq)} N m")
+            object.__setattr__(self, "envelope", (w, tq))
+
+    @property
+    def eta_regen(self) -> float:
+        return self.efficiency if self.regen_efficiency is None else self.regen_efficiency
+
+    @property
+    def reflected_inertia(self) -> float:
+        """Rotor inertia seen at the crank, ``J_m i^2`` [kg m^2]."""
+        return self.rotor_inertia * self.ratio**2
+
+    def torque(self, crank_torque, theta_dot, theta_ddot) -> Array:
+        """Motor torque ``tau_m`` [N m] for the drive's crank torque ``T`` [N m] (without
+        the shaft and gear inertia, added here) at crank speed and acceleration."""
+        i = self.ratio
+        Tc = crank_torque + self.shaft_inertia * theta_ddot
+        g = Tc / i
+        motoring = np.real(Tc * theta_dot) > 0
+        return (np.where(motoring, g / self.efficiency, g * self.eta_regen)
+                + self.rotor_inertia * i * theta_ddot)
+
+    def envelope_torque(self, motor_speed) -> Array:
+        """Largest motor torque at motor speed ``|motor_speed|`` [N m] (``peak_torque``
+        without an envelope); linear between the table's points, its last value beyond
+        (the speed limit bounds the speed); complex-step safe."""
+        w = np.sqrt(motor_speed * motor_speed)
+        if self.envelope is None:
+            return self.peak_torque + 0.0 * w
+        ws, tq = self.envelope
+        k = np.clip(np.searchsorted(ws, np.real(w), side="right") - 1, 0, ws.size - 2)
+        slope = (tq[k + 1] - tq[k]) / (ws[k + 1] - ws[k])
+        out = tq[k] + slope * (w - ws[k])
+        return np.where(np.real(w) >= ws[-1], tq[-1] + 0.0 * w, out)
+
+
+class SpeedProfile:
+    """Crank speed over the crank angle from TDC, ``theta_dot = exp(y(theta))`` (rotary).
+
+    ``y`` is the periodic cubic spline of ``log theta_dot`` through the knots
+    ``(knots[k], values[k])``; the spline is linear in the values, so its piecewise
+    polynomial coefficients are a fixed matrix times the values (any batch of values,
+    complex ones included). Evaluation takes any angles, complex ones too (the complex
+    step in the angle gives exact angle derivatives).
+
+    Parameters
+    ----------
+    knots : array_like, shape (K,)
+        Crank angles from TDC [rad], strictly increasing, within one turn
+        (``knots[-1] - knots[0] < 2 pi``), K >= 3.
+    """
+
+    def __init__(self, knots):
+        from scipy.interpolate import CubicSpline
+
+        k = np.asarray(knots, dtype=float).ravel()
+        if k.size < 3 or not np.all(np.isfinite(k)) or np.any(np.diff(k) <= 0):
+            raise ModelError(f"speed profile: the knots must be >= 3 finite increasing angles, "
+                             f"got {shown(k)} rad")
+        if k[-1] - k[0] >= TWO_PI:
+            raise ModelError("speed profile: the knots must lie within one turn (2 pi)")
+        self.knots = k
+        K = k.size
+        self.ends = np.append(k, k[0] + TWO_PI)  # interval ends, (K + 1,)
+        eye = np.eye(K)
+        cs = CubicSpline(self.ends, np.vstack([eye, eye[:1]]), bc_type="periodic")
+        self.matrix = cs.c  # (4, K, K): coefficient j of interval p per unit value k
+
+    @property
+    def size(self) -> int:
+        return self.knots.size
+
+    def coefficients(self, values) -> Array:
+        """Polynomial coefficients ``batch + (4, K)`` of the knot values ``batch + (K,)``."""
+        v = np.asarray(values)
+        if v.shape[-1:] != (self.size,):
+            raise ModelError(f"speed profile: {self.size} knot values expected, got shape "
+                             f"{v.shape}")
+        # the spline of the deviations from the mean, plus the mean: a constant profile is
+        # exactly constant (the basis sums to one only to rounding)
+        mean = np.mean(v, axis=-1, keepdims=True)
+        c = np.einsum("jpk,...k->...jp", self.matrix, v - mean)
+        return np.concatenate([c[..., :3, :], c[..., 3:, :] + mean[..., None]], axis=-2)
+
+    def _local(self, theta):
+        """Interval index and local coordinate of ``theta`` (any shape, complex allowed)."""
+        th = np.asarray(theta)
+        turns = np.floor((np.real(th) - self.knots[0]) / TWO_PI)
+        w = th - TWO_PI * turns  # in [k0, k0 + 2 pi)
+        idx = np.clip(np.searchsorted(self.ends, np.real(w), side="right") - 1, 0, self.size - 1)
+        return idx, w - self.ends[idx], turns
+
+    def log_speed(self, theta, values, order: int = 1) -> list[Array]:
+        """``[y, y', ...]`` up to ``order`` (<= 3) at ``theta`` [1, 1/rad^k].
+
+        Shapes broadcast ``values``' batch against ``theta``: ``batch + theta's last axis``.
+        """
+        c = self.coefficients(values)
+        idx, u, _ = self._local(theta)
+        batch = np.broadcast_shapes(c.shape[:-2], idx.shape[:-1])
+        idx = np.broadcast_to(idx, batch + idx.shape[-1:])
+        cc = np.broadcast_to(c, batch + c.shape[-2:])
+        c3, c2, c1, c0 = (np.take_along_axis(cc[..., j, :], idx, axis=-1) for j in range(4))
+        out = [((c3 * u + c2) * u + c1) * u + c0]
+        if order >= 1:
+            out.append((3 * c3 * u + 2 * c2) * u + c1)
+        if order >= 2:
+            out.append(6 * c3 * u + 2 * c2)
+        if order >= 3:
+            out.append(6 * c3 + 0 * u)
+        return out
+
+    def motion(self, theta, values) -> tuple[Array, Array]:
+        """Crank speed ``theta_dot`` [rad/s] and acceleration ``theta_ddot = theta_dot^2 y'``
+        [rad/s^2] at ``theta``."""
+        y, y1 = self.log_speed(theta, values, 1)
+        wd = np.exp(y)
+        return wd, wd * wd * y1
+
+    def interval_times(self, values) -> Array:
+        """Time spent in each knot interval, ``batch + (K,)`` [s]."""
+        v = np.asarray(values)
+        a, b = self.ends[:-1], self.ends[1:]
+        x, wts = gauss_legendre(N_GAUSS)
+        half = 0.5 * (b - a)
+        nodes = ((0.5 * (a + b))[:, None] + half[:, None] * x).ravel()
+        y = self.log_speed(nodes, v, 0)[0]
+        y = y.reshape(y.shape[:-1] + (self.size, N_GAUSS))
+        return half * np.sum(wts * np.exp(-y), axis=-1)
+
+    def cycle_time(self, values) -> Array:
+        """Cycle time ``Tc = int_0^{2 pi} d theta / theta_dot`` [s], shape ``batch``."""
+        return np.sum(self.interval_times(values), axis=-1)
+
+    def time(self, theta, values) -> Array:
+        """Time from TDC ``t(theta)`` [s] at real angles ``theta`` (shape (n,)), ``batch + (n,)``;
+        ``t(2 pi k + theta) = k Tc + t(theta)``."""
+        th = np.asarray(theta, dtype=float)
+        v = np.asarray(values)
+        dt = self.interval_times(v)
+        start = np.concatenate([np.zeros_like(dt[..., :1]), np.cumsum(dt, axis=-1)], axis=-1)
+        Tc = start[..., -1:]
+
+        def from_k0(angles):  # time from knots[0], turns counted
+            idx, u, turns = self._local(angles)
+            a = self.ends[idx]
+            x, wts = gauss_legendre(N_GAUSS)
+            nodes = (a + 0.5 * u)[:, None] + (0.5 * u)[:, None] * x  # (n, g)
+            y = self.log_speed(nodes.ravel(), v, 0)[0]
+            y = y.reshape(y.shape[:-1] + nodes.shape)
+            part = 0.5 * u * np.sum(wts * np.exp(-y), axis=-1)
+            return np.take_along_axis(np.broadcast_to(start, part.shape[:-1] + start.shape[-1:]),
+                                      np.broadcast_to(idx, part.shape), -1) + part + turns * Tc
+
+        return from_k0(th) - from_k0(np.zeros(1))
+
+    def angle_at(self, t, values, iters: int = 30) -> Array:
+        """Crank angle at the times ``t`` from TDC [s] (shape (n,)) of one real profile: Newton
+        on ``t(theta) = t`` (``dt/dtheta = 1 / theta_dot``) from the mean-speed guess."""
+        v = np.asarray(values, dtype=float)
+        t = np.asarray(t, dtype=float)
+        Tc = float(self.cycle_time(v))
+        th = TWO_PI * t / Tc
+        for _ in range(iters):
+            err = self.time(th, v) - t
+            wd, _ = self.motion(th, v)
+            step = err * wd
+            th = th - step
+            if np.max(np.abs(step)) < 1e-14:
+                break
+        return th
+
+
+def event_knots(press: PressModel, n_knots: int, heights: Sequence[float] = (),
+                spacing: float = np.radians(1.0)) -> Array:
+    """Knots of a speed profile placed by the process events [rad].
+
+    The events: TDC, BDC, the rod's reversals and every knot of every station's load
+    (contact, break-through, the end of the load: :meth:`PressModel.breakpoints`), and the
+    down- and up-stroke crossings of each height in ``heights`` (e.g. the feed height),
+    at every station. Events closer than ``spacing`` merge (the first is kept); each load
+    window gets a knot a ``spacing`` before it starts and after it ends. The remaining knots
+    split the largest gaps in halves, one at a time, so that the free part of the cycle is
+    covered evenly. With more events than ``n_knots`` the closest pairs merge first.
+    """
+    real = press.real_design()
+    ev = list(np.real(np.ravel(real.breakpoints())))
+    offsets = [float(np.real(np.ravel(real.station_offset(st))[0])) for st in real.stations]
+    for h in heights:
+        for off in offsets:
+            ev.append(float(np.real(np.ravel(real.downstroke_angle(h))[0])) - off)
+            ev.append(float(np.real(np.ravel(real.upstroke_angle(h))[0])) - off)
+    for st, off in zip(real.stations, offsets, strict=True):
+        if st.load is None or st.load.peak_force <= 0:
+            continue
+        H = float(np.min(np.real(real.stroke)))
+        hs = [h for h in st.load.knots if 0 < h < H]
+        if hs:
+            ang = np.real(np.ravel(real.downstroke_angle(np.array(hs))))
+            ev += [float(ang.min()) - off - spacing, float(ang.max()) - off + spacing]
+    ev = np.sort(np.mod(np.array(ev), TWO_PI))
+    keep = [ev[0]]
+    for a in ev[1:]:
+        if a - keep[-1] >= spacing and (keep[0] + TWO_PI) - a >= spacing:
+            keep.append(a)
+    k = list(keep)
+    while len(k) > n_knots:  # merge the closest pair
+        g = np.diff(np.append(k, k[0] + TWO_PI))
+        j = int(np.argmin(g))
+        del k[(j + 1) % len(k)]
+    while len(k) < n_knots:
+        g = np.diff(np.append(k, k[0] + TWO_PI))
+        j = int(np.argmax(g))
+        k.insert(j + 1, k[j] + 0.5 * g[j])
+    k = np.sort(np.mod(np.array(k), TWO_PI))
+    return k
+
+
+def _panels(bp, n_gauss: int) -> tuple[Array, Array]:
+    """Gauss nodes and weights over one cycle on panels between the sorted breakpoints."""
+    order = np.argsort(np.real(bp), axis=-1)
+    bp = np.take_along_axis(bp, order, axis=-1)
+    ends = np.concatenate([bp, bp[..., :1] + TWO_PI], axis=-1)
+    a, b = ends[..., :-1], ends[..., 1:]
+    x, wts = gauss_legendre(n_gauss)
+    half = 0.5 * (b - a)
+    nodes = (a + half)[..., None] + half[..., None] * x
+    weights = half[..., None] * wts
+    shape = nodes.shape[:-2] + (-1,)
+    return nodes.reshape(shape), weights.reshape(shape)
+
+
+def motor_torque_at(press: PressModel, motor: ServoMotor, profile: SpeedProfile, values,
+                    theta) -> tuple[Array, Array, Array, object]:
+    """Motor torque at station-0 crank angles ``theta``: ``(tau_m, theta_dot, theta_ddot,
+    response)``; complex-step safe in the design, the knot values and the angle."""
+    wd, wdd = profile.motion(theta, values)
+    resp = press.response(theta, wd, wdd)
+    return motor.torque(resp.torque, wd, wdd), wd, wdd, resp
+
+
+def _kink_signals(press, motor, profile, values, theta) -> Array:
+    """Signals whose zeros are kinks of the cycle integrands: the crank-side torque (the
+    gear efficiency switches), the motor torque (the energy drawn without regeneration)
+    and each station's guide force (friction)."""
+    wd, wdd = profile.motion(theta, values)
+    resp = press.response(theta, wd, wdd)
+    sig = [resp.torque + motor.shaft_inertia * wdd, motor.torque(resp.torque, wd, wdd)]
+    if getattr(press.friction, "guide", 0) > 0:
+        sig += [np.broadcast_to(st.guide_force, sig[0].shape) for st in resp.stations]
+    return np.stack([np.broadcast_to(s, np.shape(sig[0])) for s in sig])
+
+
+def kink_angles(press: PressModel, motor: ServoMotor, profile: SpeedProfile, values,
+                n_gauss: int = N_GAUSS) -> Array:
+    """Kinks that the motion reveals, on one real design and profile [rad], shape (m,).
+
+    Sign changes of :func:`_kink_signals` between consecutive Gauss nodes and ends of the
+    analytic panels, each bracket closed by the Illinois method (Dowell & Jarratt (1971),
+    BIT 11). A jump of a signal across its sign at a breakpoint gives a root at the
+    breakpoint: an empty panel.
+    """
+    values = np.asarray(np.real(values), dtype=float)
+    bp = np.concatenate([np.real(np.ravel(press.breakpoints())), profile.knots])
+    nodes, _ = _panels(bp, n_gauss)
+    # the panel ends too: a zero between a panel's end and its last node is no jump
+    nodes = np.sort(np.concatenate([nodes, np.mod(bp, TWO_PI)]))
+    nodes = np.append(nodes, nodes[0] + TWO_PI)
+    sig = _kink_signals(press, motor, profile, values, nodes)  # (k, n)
+    sig = sig.reshape(sig.shape[0], -1)
+    change = np.sign(sig[:, :-1]) * np.sign(sig[:, 1:]) < 0
+    which, at = np.nonzero(change)
+    if at.size == 0:
+        return np.zeros(0)
+    lo, hi = nodes[at].copy(), nodes[at + 1].copy()
+    flo, fhi = sig[which, at].copy(), sig[which, at + 1].copy()
+    x = lo
+    side = np.zeros(lo.shape)
+    cols = np.arange(which.size)
+    for _ in range(KINK_ITERS):
+        x_new = np.clip(hi - fhi * (hi - lo) / np.where(fhi == flo, 1.0, fhi - flo), lo, hi)
+        done = np.max(np.abs(x_new - x)) <= KINK_TOL
+        x = x_new
+        if done:
+            break
+        fx = _kink_signals(press, motor, profile, values, x)[which, cols]
+        left = np.sign(fx) == np.sign(flo)
+        fhi = np.where(left & (side > 0), 0.5 * fhi, fhi)
+        flo = np.where(~left & (side < 0), 0.5 * flo, flo)
+        lo, flo = np.where(left, x, lo), np.where(left, fx, flo)
+        hi, fhi = np.where(left, hi, x), np.where(left, fhi, fx)
+        side = np.where(left, 1.0, -1.0)
+        zero = fx == 0
+        lo, hi = np.where(zero, x, lo), np.where(zero, x, hi)
+    return x
+
+
+@dataclass
+class ServoCycle:
+    """One cycle of a servo drive at the quadrature nodes (arrays ``batch + (N,)``) and its
+    integral measures (arrays ``batch``)."""
+
+    nodes: Array  # crank angles from TDC [rad]
+    weights: Array  # Gauss weights in the angle [rad]
+    theta_dot: Array  # [rad/s]
+    theta_ddot: Array  # [rad/s^2]
+    crank_torque: Array  # drive torque, the shaft and gear inertia excluded [N m]
+    motor_torque: Array  # [N m]
+    friction_power: Array  # [W]
+    process_power: Array  # [W]
+    ratio: float = field(default=1.0)
+
+    @cached_property
+    def dt(self) -> Array:
+        """Time weights ``d theta / theta_dot`` [s]."""
+        return self.weights / self.theta_dot
+
+    @cached_property
+    def cycle_time(self) -> Array:
+        return np.sum(self.dt, axis=-1)
+
+    @property
+    def strokes_per_minute(self) -> Array:
+        return 60.0 / self.cycle_time
+
+    @cached_property
+    def rms_torque(self) -> Array:
+        """``sqrt((1/Tc) int tau_m^2 dt)`` [N m] (a time average)."""
+        return np.sqrt(np.sum(self.dt * self.motor_torque**2, axis=-1) / self.cycle_time)
+
+    @property
+    def net_energy(self) -> Array:
+        """``int tau_m i theta_dot dt = int tau_m i d theta`` [J] (full regeneration)."""
+        return self.ratio * np.sum(self.weights * self.motor_torque, axis=-1)
+
+    @property
+    def drawn_energy(self) -> Array:
+        """``int max(tau_m i theta_dot, 0) dt`` [J] (no regeneration; theta_dot > 0)."""
+        tm = self.motor_torque
+        return self.ratio * np.sum(self.weights * np.where(np.real(tm) > 0, tm, 0.0), axis=-1)
+
+    @property
+    def friction_work(self) -> Array:
+        return np.sum(self.dt * self.friction_power, axis=-1)
+
+    @property
+    def process_work(self) -> Array:
+        return np.sum(self.dt * self.process_power, axis=-1)
+
+    @property
+    def crank_work(self) -> Array:
+        """``int T d theta`` [J]."""
+        return np.sum(self.weights * self.crank_torque, axis=-1)
+
+
+def servo_cycle(press: PressModel, motor: ServoMotor, profile: SpeedProfile, values,
+                kinks: Array | None = None, n_gauss: int = N_GAUSS) -> ServoCycle:
+    """The cycle of a servo drive following the profile ``values`` (see the module doc).
+
+    ``kinks``: the motion's kink angles (:func:`kink_angles`, on the real design and
+    profile); found here if None (the design and values must then be real, or equal in
+    their real parts across the batch).
+    """
+    values = np.asarray(values)
+    if kinks is None:
+        real = press.real_design()
+        if real.batch_shape:
+            raise ModelError("servo cycle of a batch of designs: pass the kink angles")
+        kinks = kink_angles(real, motor, profile, np.real(values).reshape(-1, profile.size)[0],
+                            n_gauss)
+    bp = press.breakpoints()
+    shape = np.broadcast_shapes(np.shape(bp)[:-1], values.shape[:-1])
+    extra = np.concatenate([profile.knots, np.asarray(kinks, dtype=float)])
+    bp = np.concatenate([np.broadcast_to(bp, shape + bp.shape[-1:]),
+                         np.broadcast_to(extra, shape + extra.shape)], axis=-1)
+    nodes, weights = _panels(bp, n_gauss)
+    tm, wd, wdd, resp = motor_torque_at(press, motor, profile, values, nodes)
+    return ServoCycle(nodes=nodes, weights=weights, theta_dot=wd, theta_ddot=wdd,
+                      crank_torque=resp.torque, motor_torque=tm,
+                      friction_power=resp.friction_power, process_power=resp.process_power,
+                      ratio=motor.ratio)
+
+
+def cam_table(profile: SpeedProfile, values, ratio: float, step: float) -> dict[str, Array]:
+    """The motion as an electronic cam table at a fixed time step: time [s], crank angle
+    from TDC [rad], crank speed [rad/s] and acceleration [rad/s^2], motor angle [rad]
+    (``i theta``) over one cycle.
+
+    The step is ``Tc / n`` with ``n = ceil(Tc / step)`` rows per cycle (the step asked for
+    or just below it), so that the table closes on the period: row ``n`` (included) is row
+    0 one cycle later.
+    """
+    v = np.asarray(values, dtype=float)
+    Tc = float(profile.cycle_time(v))
+    if not (np.isfinite(step) and 0 < step <= Tc):
+        raise ModelError(f"cam table: the time step must be in (0, {Tc:.6g}] s, got "
+                         f"{shown(step)} s")
+    n = int(np.ceil(Tc / step - 1e-9))
+    t = Tc * np.arange(n + 1) / n
+    th = profile.angle_at(t, v)
+    wd, wdd = profile.motion(th, v)
+    return {"time": t, "crank_angle": th, "crank_speed": wd, "crank_acceleration": wdd,
+            "motor_angle": ratio * th}

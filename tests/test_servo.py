@@ -1,0 +1,302 @@
+"""Servo drive: motor and gear, the crank-speed profile, the cycle's measures (MODEL.md,
+"Servo drive").
+
+References: the constant-speed press (a constant profile must reproduce Press's torque
+and energies), the energy balance over a periodic cycle (kinetic and potential energy
+return), the time integral t(theta) against an independent quadrature (scipy.quad),
+finite differences of the exact complex-step derivatives, and the lower bound on the
+peak motor torque, net work / (2 pi i), that no profile can beat without friction.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import central_difference
+from scipy.integrate import quad
+
+from pressopt.dynamics import Friction, Masses
+from pressopt.errors import ModelError
+from pressopt.loads import BlankingLoad, DrawingLoad
+from pressopt.press import Press, Station
+from pressopt.servo import (
+    ServoMotor,
+    SpeedProfile,
+    cam_table,
+    event_knots,
+    kink_angles,
+    motor_torque_at,
+    servo_cycle,
+)
+
+RPM = np.pi / 30
+# the paper study's press (studies/paper.toml)
+MASSES = Masses(crank=2.5, rod=1.8, slide=12.0, flywheel=0.35, crank_ref_length=0.050,
+                rod_ref_length=0.200, rod_exponent=2.0)
+FRICTION = Friction(main_bearing=0.02, crank_pin=0.03, wrist_pin=0.03, guide=0.05,
+                    main_bearing_radius=0.025, crank_pin_radius=0.018, wrist_pin_radius=0.012)
+STATIONS = (Station(BlankingLoad(8e3, 0.0015, 0.004), 0, "pierce"),
+            Station(BlankingLoad(12e3, 0.0015, 0.004, reverse=0.1), 1, "blank"),
+            Station(DrawingLoad(2.5e3, 0.012), 2, "form"))
+
+
+def paper(**kw) -> Press:
+    args = dict(r=0.050, l=0.200, e=0.006, omega=250 * RPM, phi=np.radians(5.0),
+                stations=STATIONS, masses=MASSES, friction=FRICTION)
+    args.update(kw)
+    return Press(**args)
+
+
+def wavy(profile: SpeedProfile, mean=250 * RPM, amp=0.25):
+    """Knot values of a smooth non-constant profile."""
+    k = profile.knots
+    return np.log(mean) + amp * np.sin(k + 0.3) + 0.5 * amp * np.cos(2 * k)
+
+
+@pytest.fixture(scope="module")
+def press():
+    return paper()
+
+
+@pytest.fixture(scope="module")
+def profile(press):
+    return SpeedProfile(event_knots(press, 24, heights=[0.015]))
+
+
+MOTOR = ServoMotor(ratio=8.0, rotor_inertia=0.012, shaft_inertia=0.05)
+
+
+# ----- motor -------------------------------------------------------------------------
+@pytest.mark.parametrize("kw, match", [
+    ({"ratio": 0.0}, "gear ratio"), ({"ratio": np.nan}, "gear ratio"),
+    ({"ratio": 5.0, "rotor_inertia": -1.0}, "rotor inertia"),
+    ({"ratio": 5.0, "efficiency": 1.2}, "efficiency"),
+    ({"ratio": 5.0, "regen_efficiency": 0.0}, "regen efficiency"),
+    ({"ratio": 5.0, "peak_torque": -3.0}, "peak torque"),
+    ({"ratio": 5.0, "envelope": ([0, 100], [10])}, "two columns"),
+    ({"ratio": 5.0, "envelope": ([10, 100], [10, 8])}, "start at 0"),
+])
+def test_motor_rejects_bad_parameters(kw, match):
+    with pytest.raises(ModelError, match=match):
+        ServoMotor(**kw)
+
+
+def test_motor_torque_divides_by_the_efficiency_when_motoring_only():
+    m = ServoMotor(ratio=4.0, rotor_inertia=0.01, shaft_inertia=0.2, efficiency=0.9,
+                   regen_efficiency=0.8)
+    T, wd, wdd = np.array([100.0, -100.0]), np.array([20.0, 20.0]), np.array([5.0, 5.0])
+    Tc = T + 0.2 * 5.0
+    want = np.array([Tc[0] / 4 / 0.9, Tc[1] / 4 * 0.8]) + 0.01 * 4 * 5.0
+    np.testing.assert_allclose(m.torque(T, wd, wdd), want, rtol=1e-15)
+
+
+def test_envelope_interpolates_linearly_and_is_complex_step_exact():
+    m = ServoMotor(ratio=4.0, envelope=([0.0, 200.0, 400.0], [30.0, 30.0, 10.0]))
+    np.testing.assert_allclose(m.envelope_torque(np.array([100.0, 300.0, 500.0, -300.0])),
+                               [30.0, 20.0, 10.0, 20.0])
+    assert np.imag(m.envelope_torque(300.0 + 1e-30j)) / 1e-30 == pytest.approx(-0.1)
+
+
+# ----- profile -----------------------------------------------------------------------
+def test_profile_rejects_bad_knots():
+    with pytest.raises(ModelError, match="increasing"):
+        SpeedProfile([0.0, 1.0, 1.0, 2.0])
+    with pytest.raises(ModelError, match="one turn"):
+        SpeedProfile([0.0, 1.0, 2 * np.pi])
+
+
+def test_profile_interpolates_its_knot_values_periodically(profile):
+    y = wavy(profile)
+    np.testing.assert_allclose(profile.log_speed(profile.knots, y, 0)[0], y, rtol=1e-13)
+    th = np.linspace(0.0, 1.0, 7)
+    for k in range(3):
+        a, b = profile.log_speed(th, y, 2)[k], profile.log_speed(th + 2 * np.pi, y, 2)[k]
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_profile_derivatives_match_finite_differences(profile):
+    y = wavy(profile)
+    th = np.linspace(0.1, 6.0, 13)  # away from knots: the third derivative jumps there
+    d = profile.log_speed(th, y, 2)
+    f = lambda t: profile.log_speed(t, y, 0)[0]  # noqa: E731
+    np.testing.assert_allclose(central_difference(f, th, 1e-3), d[1], rtol=1e-7, atol=1e-9)
+    wd, wdd = profile.motion(th, y)
+    speed = lambda t: profile.motion(t, y)[0]  # noqa: E731
+    # theta_ddot = d theta_dot / dt = theta_dot d theta_dot / d theta
+    np.testing.assert_allclose(wd * central_difference(speed, th, 1e-3), wdd, rtol=1e-7)
+
+
+def test_time_is_the_integral_of_dtheta_over_theta_dot(profile):
+    y = wavy(profile)
+    inv = lambda t: 1.0 / profile.motion(np.array([t]), y)[0][0]  # noqa: E731
+    th = np.array([0.3, 2.0, 4.5, 2 * np.pi])
+    want = [quad(inv, 0.0, b, points=profile.knots[profile.knots < b], limit=200,
+                 epsabs=1e-14, epsrel=1e-13)[0] for b in th]
+    np.testing.assert_allclose(profile.time(th, y), want, rtol=1e-12)
+    assert profile.cycle_time(y) == pytest.approx(want[-1], rel=1e-13)
+    t = np.linspace(0.0, float(profile.cycle_time(y)), 9)
+    np.testing.assert_allclose(profile.time(profile.angle_at(t, y), y), t, atol=1e-14)
+
+
+def test_cam_table_steps_evenly_and_closes_on_the_period(profile):
+    y = wavy(profile)
+    tab = cam_table(profile, y, ratio=8.0, step=1e-3)
+    dt = np.diff(tab["time"])
+    np.testing.assert_allclose(dt, dt[0], rtol=1e-12)
+    assert dt[0] <= 1e-3
+    assert tab["time"][-1] == pytest.approx(float(profile.cycle_time(y)), rel=1e-14)
+    assert tab["crank_angle"][0] == pytest.approx(0.0, abs=1e-13)
+    assert tab["crank_angle"][-1] == pytest.approx(2 * np.pi, rel=1e-13)
+    np.testing.assert_allclose(tab["motor_angle"], 8.0 * tab["crank_angle"])
+    # the angle column integrates the speed column (trapezoid, error O(dt^2))
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (tab["crank_speed"][1:]
+                                                   + tab["crank_speed"][:-1]) * dt)])
+    np.testing.assert_allclose(cum, tab["crank_angle"], atol=2e-4)
+    with pytest.raises(ModelError, match="time step"):
+        cam_table(profile, y, 8.0, step=-1.0)
+
+
+def test_event_knots_hold_the_load_windows(press):
+    k = event_knots(press, 32, heights=[0.015])
+    assert k.size == 32 and np.all(np.diff(k) > 0) and 0 <= k[0] and k[-1] < 2 * np.pi
+    # a knot at every station's contact and at its load's end (break-through + reverse)
+    for st in press.stations:
+        ang = press.downstroke_angle(np.array(st.load.knots[1:-1])) - st.index * press.phi
+        gap = np.min(np.abs(np.mod(ang[:, None] - k[None, :] + np.pi, 2 * np.pi) - np.pi),
+                     axis=1)
+        assert gap.min() < 1e-9
+
+
+# ----- the cycle ---------------------------------------------------------------------
+def test_constant_profile_reproduces_the_constant_speed_press(press, profile):
+    om = 250 * RPM
+    y = np.full(profile.size, np.log(om))
+    motor = ServoMotor(ratio=1.0)
+    cyc = servo_cycle(press, motor, profile, y)
+    np.testing.assert_allclose(cyc.theta_dot, om, rtol=1e-15)
+    np.testing.assert_allclose(cyc.theta_ddot, 0.0, atol=1e-9)
+    # pointwise the same model: the same torque at the same angles
+    np.testing.assert_allclose(cyc.motor_torque, press.response(cyc.nodes).torque, rtol=1e-13,
+                               atol=1e-12)
+    e = press.energy()
+    assert cyc.cycle_time == pytest.approx(2 * np.pi / om, rel=1e-14)
+    assert cyc.strokes_per_minute == pytest.approx(250.0, rel=1e-14)
+    # the integrals to the quadrature accuracy of both (panels differ: profile knots)
+    assert cyc.net_energy == pytest.approx(e.input_work, rel=1e-7)
+    assert cyc.drawn_energy == pytest.approx(e.motor_work, rel=1e-7)
+    assert cyc.friction_work == pytest.approx(e.friction_work, rel=1e-6)
+    nodes, w = press.cycle_nodes()
+    rms = np.sqrt(np.sum(w * press.response(nodes).torque ** 2) / (2 * np.pi))
+    assert cyc.rms_torque == pytest.approx(rms, rel=1e-7)
+
+
+def test_geared_constant_profile_scales_the_torque_by_the_ratio(press, profile):
+    y = np.full(profile.size, np.log(200 * RPM))
+    a = servo_cycle(press, ServoMotor(ratio=1.0), profile, y)
+    b = servo_cycle(press, ServoMotor(ratio=7.0, rotor_inertia=0.3), profile, y)
+    np.testing.assert_allclose(b.motor_torque, a.motor_torque / 7.0, rtol=1e-12, atol=1e-12)
+    assert b.net_energy == pytest.approx(a.net_energy, rel=1e-12)
+
+
+@pytest.mark.parametrize("friction", [Friction(), FRICTION])
+def test_energy_balance_over_a_periodic_profile(profile, friction):
+    """Motor energy with full regeneration = process work + friction work: the kinetic
+    energy of links, rotor and shaft and the potential energy return over the cycle."""
+    p = paper(friction=friction)
+    y = wavy(profile, amp=0.3)
+    cyc = servo_cycle(p, MOTOR, profile, y)
+    process = sum(st.load.work for st in p.stations)
+    assert cyc.process_work == pytest.approx(process, rel=1e-9)
+    assert cyc.net_energy == pytest.approx(process + cyc.friction_work, rel=1e-8)
+    assert cyc.crank_work == pytest.approx(process + cyc.friction_work, rel=1e-8)
+    if friction.is_zero:
+        assert cyc.friction_work == 0.0
+    else:
+        assert cyc.friction_work > 1.0
+    # the profile genuinely varies: the inertia torques are large
+    assert np.ptp(cyc.theta_dot) > 10.0
+    assert np.max(np.abs(MOTOR.reflected_inertia * cyc.theta_ddot)) > 50.0
+
+
+def test_drawn_energy_counts_the_motoring_part_only(press, profile):
+    y = wavy(profile, amp=0.3)
+    cyc = servo_cycle(press, MOTOR, profile, y)
+    tm = cyc.motor_torque
+    assert cyc.drawn_energy == pytest.approx(
+        MOTOR.ratio * np.sum(cyc.weights * np.clip(tm, 0, None)), rel=1e-14)
+    assert cyc.drawn_energy > cyc.net_energy + 10.0  # braking returns energy
+
+
+def test_kinks_are_zeros_of_the_torque_and_the_guide_forces(press, profile):
+    y = wavy(profile, amp=0.3)
+    k = kink_angles(press, MOTOR, profile, y)
+    assert k.size >= 4
+    tm, wd, wdd, resp = motor_torque_at(press, MOTOR, profile, y, k)
+    T = resp.torque + MOTOR.shaft_inertia * wdd
+    guide = np.stack([st.guide_force for st in resp.stations])
+    small = np.min(np.abs(np.vstack([T, tm, guide])), axis=0)
+    # a signal that jumps across zero at a breakpoint (a load ending) gives that breakpoint
+    bp = np.real(press.breakpoints())
+    at_break = np.min(np.abs(np.mod(k[:, None] - bp[None, :] + np.pi, 2 * np.pi) - np.pi),
+                      axis=1) < 1e-9
+    assert np.all(small[~at_break] < 1e-9)
+    assert np.sum(~at_break) >= 4
+
+
+def test_quadrature_converges(press, profile):
+    y = wavy(profile, amp=0.3)
+    a = servo_cycle(press, MOTOR, profile, y, n_gauss=20)
+    b = servo_cycle(press, MOTOR, profile, y, n_gauss=40)
+    for name in ("rms_torque", "drawn_energy", "net_energy", "friction_work", "cycle_time"):
+        assert getattr(a, name) == pytest.approx(getattr(b, name), rel=2e-7), name
+
+
+def test_measures_gradients_match_finite_differences(profile):
+    """Complex step through the whole model (knot values and the crank radius at once)
+    against central differences (the kinks found anew for each difference).
+
+    Guide friction only: the Coulomb moments of the pins follow |R|, which passes close to
+    zero where a reaction turns, so their integrals converge slowly with the Gauss order
+    (also at constant speed, Press.energy) and would blur the comparison.
+    """
+    press = paper(friction=Friction(guide=0.05))
+    y = wavy(profile, amp=0.3)
+    kinks = kink_angles(press, MOTOR, profile, y)
+    names = ("rms_torque", "drawn_energy", "net_energy", "cycle_time", "friction_work")
+
+    def measures(r, yy, kinks=kinks):
+        c = servo_cycle(press.with_(r=r), MOTOR, profile, yy, kinks=kinks)
+        return np.stack([np.asarray(getattr(c, n)) for n in names], axis=-1)
+
+    n = profile.size
+    pick = [0, 5, 11, 17]  # a few knots
+    X = np.zeros((len(pick) + 1, n), complex) + y
+    for j, k in enumerate(pick):
+        X[j, k] += 1e-30j
+    r = np.full(len(pick) + 1, 0.05, complex)
+    r[-1] += 1e-30j
+    cs = np.imag(measures(r, X)) / 1e-30  # (len(pick) + 1, n_measures)
+    for j, k in enumerate(pick):
+        def f(h, k=k):  # the kinks found anew for each profile
+            return measures(0.05, y + h * np.eye(n)[k], None)
+        h = 1e-6
+        fdv = (f(h) - f(-h)) / (2 * h)
+        # net energy: an integral of large inertia torques that cancel; FD noise ~1e-6 J
+        np.testing.assert_allclose(cs[j], fdv, rtol=2e-5, atol=5e-6)
+    h = 1e-6
+    fdr = (measures(0.05 + h, y, None) - measures(0.05 - h, y, None)) / (2 * h)
+    np.testing.assert_allclose(cs[-1], fdr, rtol=2e-5, atol=1e-6)
+
+
+def test_peak_motor_torque_is_above_the_net_work_bound(profile):
+    """Without friction, max |tau_m| >= net work / (2 pi i) for every profile (MODEL.md):
+    int tau_m i d theta <= 2 pi i max |tau_m|."""
+    p = paper(friction=Friction())
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        y = np.log(250 * RPM) + 0.4 * rng.standard_normal(profile.size)
+        cyc = servo_cycle(p, MOTOR, profile, y)
+        bound = cyc.net_energy / (2 * np.pi * MOTOR.ratio)
+        assert bound == pytest.approx(sum(st.load.work for st in p.stations)
+                                      / (2 * np.pi * MOTOR.ratio), rel=1e-6)
+        assert np.max(np.abs(cyc.motor_torque)) > bound
