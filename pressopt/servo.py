@@ -53,6 +53,10 @@ __all__ = [
     "event_knots",
     "motor_torque_at",
     "cam_table",
+    "contact_speed",
+    "event_times",
+    "dwell_time",
+    "feed_time",
 ]
 
 N_GAUSS = 20  # Gauss–Legendre nodes per panel
@@ -273,26 +277,27 @@ class SpeedProfile:
         return np.sum(self.interval_times(values), axis=-1)
 
     def time(self, theta, values) -> Array:
-        """Time from TDC ``t(theta)`` [s] at real angles ``theta`` (shape (n,)), ``batch + (n,)``;
-        ``t(2 pi k + theta) = k Tc + t(theta)``."""
-        th = np.asarray(theta, dtype=float)
+        """Time from TDC ``t(theta)`` [s] at angles ``theta`` (shape ``(n,)`` or ``batch +
+        (n,)``; complex ones too), ``batch + (n,)``; ``t(2 pi k + theta) = k Tc + t(theta)``."""
         v = np.asarray(values)
         dt = self.interval_times(v)
         start = np.concatenate([np.zeros_like(dt[..., :1]), np.cumsum(dt, axis=-1)], axis=-1)
         Tc = start[..., -1:]
+        x, wts = gauss_legendre(N_GAUSS)
 
-        def from_k0(angles):  # time from knots[0], turns counted
+        def from_k0(angles):  # time from knots[0], whole turns counted
+            angles = np.atleast_1d(angles)
             idx, u, turns = self._local(angles)
             a = self.ends[idx]
-            x, wts = gauss_legendre(N_GAUSS)
-            nodes = (a + 0.5 * u)[:, None] + (0.5 * u)[:, None] * x  # (n, g)
-            y = self.log_speed(nodes.ravel(), v, 0)[0]
-            y = y.reshape(y.shape[:-1] + nodes.shape)
+            nodes = (a + 0.5 * u)[..., None] + (0.5 * u)[..., None] * x  # (..., n, g)
+            y = self.log_speed(nodes.reshape(nodes.shape[:-2] + (-1,)), v, 0)[0]
+            y = y.reshape(y.shape[:-1] + nodes.shape[-2:])
             part = 0.5 * u * np.sum(wts * np.exp(-y), axis=-1)
-            return np.take_along_axis(np.broadcast_to(start, part.shape[:-1] + start.shape[-1:]),
-                                      np.broadcast_to(idx, part.shape), -1) + part + turns * Tc
+            st = np.broadcast_to(start, part.shape[:-1] + start.shape[-1:])
+            return (np.take_along_axis(st, np.broadcast_to(idx, part.shape), -1) + part
+                    + turns * Tc)
 
-        return from_k0(th) - from_k0(np.zeros(1))
+        return from_k0(np.asarray(theta)) - from_k0(np.zeros(1))
 
     def angle_at(self, t, values, iters: int = 30) -> Array:
         """Crank angle at the times ``t`` from TDC [s] (shape (n,)) of one real profile: Newton
@@ -354,6 +359,51 @@ def event_knots(press: PressModel, n_knots: int, heights: Sequence[float] = (),
         k.insert(j + 1, k[j] + 0.5 * g[j])
     k = np.sort(np.mod(np.array(k), TWO_PI))
     return k
+
+
+def contact_speed(press: PressModel, profile: SpeedProfile, values, height,
+                  station: int = 0) -> Array:
+    """Slide speed ``ds/dt = ds/dtheta theta_dot`` [m/s] where station ``station`` passes
+    ``height`` above BDC on the down-stroke (its die contact), shape ``batch``."""
+    st = press.stations[station]
+    th = press.downstroke_angle(height)  # the station's own angle
+    ds = press.slide_derivatives(np.asarray(th)[..., None], 1)[1][..., 0]
+    wd, _ = profile.motion(np.asarray(th - press.station_offset(st))[..., None], values)
+    return ds * wd[..., 0]
+
+
+def event_times(press: PressModel, profile: SpeedProfile, values, heights) -> tuple[Array,
+                                                                                   Array]:
+    """Times from TDC [s] at which station 0's slide passes each of ``heights`` above BDC on
+    the down-stroke and on the up-stroke, each ``batch + (len(heights),)``."""
+    h = np.atleast_1d(np.asarray(heights, dtype=float))
+    down, up = press.downstroke_angle(h), press.upstroke_angle(h)
+    return profile.time(down, values), profile.time(up, values)
+
+
+def dwell_time(press: PressModel, profile: SpeedProfile, values, distance) -> Array:
+    """Time in which station 0's slide is within ``distance`` of BDC [s]."""
+    down, up = event_times(press, profile, values, [distance])
+    return (up - down)[..., 0]
+
+
+def feed_time(press: PressModel, profile: SpeedProfile, values, height) -> Array:
+    """Time per cycle in which every punch is more than ``height`` above BDC [s].
+
+    Station ``k`` is below from its down-stroke to its up-stroke crossing, at station-0
+    angles shifted back by its lead ``k phi``; all together they are below from the
+    earliest down-stroke crossing to the latest up-stroke crossing (overlapping windows:
+    leads smaller than the window), the feed has the rest of the cycle.
+    """
+    down = press.downstroke_angle(height)
+    up = press.upstroke_angle(height)
+    offs = [np.asarray(press.station_offset(st)) for st in press.stations]
+    k_first = int(np.argmax([float(np.max(np.real(o))) for o in offs]))
+    k_last = int(np.argmin([float(np.min(np.real(o))) for o in offs]))
+    a = np.asarray(down - offs[k_first])[..., None]
+    b = np.asarray(up - offs[k_last])[..., None]
+    t_below = profile.time(b, values) - profile.time(a, values)
+    return (profile.cycle_time(values) - t_below[..., 0])
 
 
 def _panels(bp, n_gauss: int) -> tuple[Array, Array]:

@@ -23,6 +23,9 @@ from pressopt.servo import (
     ServoMotor,
     SpeedProfile,
     cam_table,
+    contact_speed,
+    dwell_time,
+    feed_time,
     event_knots,
     kink_angles,
     motor_torque_at,
@@ -300,3 +303,46 @@ def test_peak_motor_torque_is_above_the_net_work_bound(profile):
         assert bound == pytest.approx(sum(st.load.work for st in p.stations)
                                       / (2 * np.pi * MOTOR.ratio), rel=1e-6)
         assert np.max(np.abs(cyc.motor_torque)) > bound
+
+
+def test_event_measures_at_constant_speed_follow_the_crank_angles(press, profile):
+    """At constant speed every time is its crank angle over the speed (Press's angles)."""
+    om = 180 * RPM
+    y = np.full(profile.size, np.log(om))
+    h = 0.004
+    th_c = press.downstroke_angle(h)
+    want = press.slide_derivatives(np.array([th_c]), 1)[1][0] * om
+    assert contact_speed(press, profile, y, h) == pytest.approx(want, rel=1e-13)
+    down, up = press.downstroke_angle(0.002), press.upstroke_angle(0.002)
+    assert dwell_time(press, profile, y, 0.002) == pytest.approx((up - down) / om, rel=1e-12)
+    assert feed_time(press, profile, y, 0.015) == pytest.approx(
+        press.feed_window(0.015) / om, rel=1e-12)
+
+
+def test_event_measures_of_a_varying_profile(press, profile):
+    """The time between two crossings is the integral of 1/theta_dot between their angles
+    (scipy.quad), and the contact speed scales with the local crank speed; their
+    complex-step derivatives match central differences."""
+    y = wavy(profile, amp=0.3)
+    inv = lambda t: 1.0 / profile.motion(np.array([t]), y)[0][0]  # noqa: E731
+    down, up = press.downstroke_angle(0.002), press.upstroke_angle(0.002)
+    want = quad(inv, down, up, limit=200, epsabs=1e-14, epsrel=1e-13)[0]
+    assert dwell_time(press, profile, y, 0.002) == pytest.approx(want, rel=1e-11)
+    wd = profile.motion(np.array([press.downstroke_angle(0.004)]), y)[0][0]
+    assert contact_speed(press, profile, y, 0.004) == pytest.approx(
+        contact_speed(press, profile, np.full(profile.size, np.log(wd)), 0.004), rel=1e-13)
+
+    def measures(r, yy):
+        p = press.with_(r=r)
+        return np.stack([contact_speed(p, profile, yy, 0.004),
+                         dwell_time(p, profile, yy, 0.002), feed_time(p, profile, yy, 0.015)],
+                        axis=-1)
+
+    cs_r = np.imag(measures(0.05 + 1e-30j, y)) / 1e-30
+    h = 1e-6
+    np.testing.assert_allclose(cs_r, (measures(0.05 + h, y) - measures(0.05 - h, y)) / (2 * h),
+                               rtol=1e-6)
+    e = np.eye(profile.size)[14]
+    cs_y = np.imag(measures(0.05, y + 1e-30j * e)) / 1e-30
+    np.testing.assert_allclose(cs_y, (measures(0.05, y + h * e) - measures(0.05, y - h * e))
+                               / (2 * h), rtol=1e-6, atol=1e-12)
