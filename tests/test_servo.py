@@ -346,3 +346,90 @@ def test_event_measures_of_a_varying_profile(press, profile):
     cs_y = np.imag(measures(0.05, y + 1e-30j * e)) / 1e-30
     np.testing.assert_allclose(cs_y, (measures(0.05, y + h * e) - measures(0.05, y - h * e))
                                / (2 * h), rtol=1e-6, atol=1e-12)
+
+
+# ----- the profile problem -------------------------------------------------------------
+SERVO = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05, peak_torque=55.0,
+                   rms_torque=18.0, max_speed=4500 * RPM)
+
+
+def servo_press(**kw):
+    return paper(phi=0.0, masses=MASSES.with_(flywheel=0.0), **kw)
+
+
+def test_a_motor_too_slow_for_the_cycle_time_is_refused():
+    from pressopt.servo_problem import ProfileProblem
+
+    p = servo_press()
+    prof = SpeedProfile(event_knots(p, 12))
+    slow = ServoMotor(ratio=8.0, max_speed=1500 * RPM)  # 187.5 rpm at the crank
+    with pytest.raises(ModelError, match="cannot reach the cycle time.*250 strokes per min"):
+        ProfileProblem(p, slow, prof, cycle_time=60 / 250)
+
+
+def test_profile_problem_derivatives_match_finite_differences():
+    from pressopt.problem import DesignSpace, Variable
+    from pressopt.servo_problem import ProfileProblem
+
+    p = servo_press()
+    prof = SpeedProfile(event_knots(p, 16, heights=[0.015]))
+    space = DesignSpace([Variable("r", 0.045, 0.055), Variable("l", 0.15, 0.4)])
+    pp = ProfileProblem(p, SERVO, prof, 60 / 250, space=space)
+    x = pp.start()
+    x[2:] += 0.2 * np.sin(prof.knots)
+    h = np.where(np.arange(x.size) < 2, 1e-7, 1e-6)
+    E = np.eye(x.size)
+
+    def fd(f):
+        return np.stack([(f(x + h[j] * E[j]) - f(x - h[j] * E[j])) / (2 * h[j])
+                         for j in range(x.size)], axis=-1)
+
+    # the kinks held at x for the differences too: the integrand is continuous there
+    kinks = pp.kinks(x)
+
+    def rms(z):
+        pr, y = pp.split(z)
+        return servo_cycle(pr, SERVO, prof, y, kinks=kinks).rms_torque
+
+    np.testing.assert_allclose(pp.rms_grad(x), fd(rms), rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(pp.cycle_time_jac(x)[0], fd(lambda z: pp.cycle_time_of(z)[0]),
+                               rtol=1e-6, atol=1e-12)
+    sig = pp.torque_signal()
+    t = np.radians([30.0, 154.6, 200.0])
+    np.testing.assert_allclose(sig.jacobian(x, t), fd(lambda z: sig.values(z, t)), rtol=1e-5,
+                               atol=1e-7)
+    d = central_difference(lambda tt: sig.values(x, tt), t, 1e-5)
+    np.testing.assert_allclose(sig.dt(x, t), d, rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_profile_optimisation_lowers_the_peak_torque_at_the_cycle_time():
+    from pressopt.servo_problem import ProfileProblem
+
+    p = servo_press()
+    prof = SpeedProfile(event_knots(p, 32, heights=[0.015]))
+    pp = ProfileProblem(p, SERVO, prof, 60 / 250, objective="peak_torque", limits=())
+    res = pp.solve(max_iter=150)
+    m, c = res.measures, res.constant
+    assert res.feasible
+    assert m["cycle_time"] == pytest.approx(60 / 250, rel=1e-6)
+    assert m["peak_torque"] < 0.35 * c["peak_torque"]
+    assert m["peak_torque"] > m["torque_bound"]  # no profile beats the bound
+    # the refined peak is the cycle maximum (a fine grid finds nothing higher)
+    th = np.linspace(0, 2 * np.pi, 72001)
+    assert np.max(np.abs(pp.torque(res.x, th))) <= m["peak_torque"] * (1 + 1e-9)
+    assert res.seconds < 20.0
+
+
+@pytest.mark.slow
+def test_a_limit_no_profile_can_meet_is_named():
+    from pressopt.servo_problem import ProfileProblem
+
+    p = servo_press()
+    prof = SpeedProfile(event_knots(p, 16))
+    motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05, peak_torque=0.5,
+                       max_speed=4500 * RPM)  # below net work / (2 pi i)
+    pp = ProfileProblem(p, motor, prof, 60 / 250, objective="rms_torque")
+    res = pp.solve(max_iter=40)
+    assert not res.feasible
+    assert "INFEASIBLE" in res.scp.message and "peak_torque" in res.scp.message

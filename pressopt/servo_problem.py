@@ -1,0 +1,452 @@
+"""Servo motion-profile optimisation on the SCP solver, alone or with the linkage.
+
+The vector of the solver is ``x = (design, values)``: the free design variables of a
+:class:`~pressopt.problem.DesignSpace` (none for a profile-only problem) and the ``K``
+knot values of the log crank speed (:class:`~pressopt.servo.SpeedProfile`). The problem::
+
+    minimise    max |tau_m|  or  RMS tau_m  (or a weighted sum of both, each scaled)
+    subject to  Tc(values) = cycle time        (fixed strokes per minute)
+                max |tau_m| <= peak torque      (signal: refined peaks as epigraph rows)
+                RMS tau_m <= RMS torque         (smooth)
+                i max theta_dot <= max speed    (signal)
+                |tau_m| <= envelope(i theta_dot) at every angle (two signals)
+                theta_dot >= min speed at the knots (bounds of the values; rotary mode)
+
+Exact derivatives: the complex step through the whole model (design and values in one
+batch), with the motion's kink angles held at those of the real design (no boundary term,
+:mod:`pressopt.servo`); crank-angle derivatives of the torque signal by the complex step
+in the angle.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from .derivatives import COMPLEX_STEP
+from .errors import ModelError, StudyError, shown
+from .press import TWO_PI, PressModel
+from .problem import DesignSpace
+from .servo import (
+    ServoMotor,
+    SpeedProfile,
+    kink_angles,
+    motor_torque_at,
+    servo_cycle,
+)
+
+Array = npt.NDArray[np.float64]
+
+__all__ = ["ProfileProblem", "ProfileResult", "SERVO_OBJECTIVES", "SERVO_LIMITS"]
+
+#: objectives of a profile optimisation: name -> (label, unit)
+SERVO_OBJECTIVES = {"peak_torque": ("peak motor torque", "N*m"),
+                    "rms_torque": ("RMS motor torque", "N*m")}
+#: limits from the motor: name -> its ServoMotor field
+SERVO_LIMITS = {"peak_torque": "peak_torque", "rms_torque": "rms_torque",
+                "max_speed": "max_speed", "envelope": "envelope"}
+N_GRID = 720  # crank-angle samples of the torque signal (refined peaks between them)
+FINE = 0.05  # [deg] samples across the load windows
+CACHE = 16
+
+
+@dataclass
+class ProfileResult:
+    """An optimised profile: the solver's result and the model at its optimum."""
+
+    x: Array
+    design: PressModel
+    values: Array
+    profile: SpeedProfile
+    motor: ServoMotor
+    scp: object  # SCPResult
+    measures: dict = field(default_factory=dict)
+    constant: dict = field(default_factory=dict)  # the same measures at constant speed
+    seconds: float = 0.0
+
+    @property
+    def success(self) -> bool:
+        """Converged (the solver's own test) with every limit met."""
+        return bool(self.scp.success)
+
+    @property
+    def feasible(self) -> bool:
+        """Every limit and the cycle time met (converged or not)."""
+        from .scp import Status
+
+        return self.scp.status is not Status.INFEASIBLE
+
+
+class ProfileProblem:
+    """The profile (and co-design) problem of a servo press at a fixed cycle time.
+
+    Parameters
+    ----------
+    press : PressModel
+        The drive (its ``omega`` is not used: the profile sets the speed).
+    motor : ServoMotor
+    profile : SpeedProfile
+        The knots of the profile.
+    cycle_time : float
+        Cycle time [s] (60 / strokes per minute).
+    objective : str or dict
+        ``"peak_torque"``, ``"rms_torque"`` or weights ``{name: w}`` (each term divided
+        by its value at constant speed).
+    space : DesignSpace, optional
+        Free design variables of the drive (co-design); none: the profile only.
+    min_speed : float, optional
+        Smallest crank speed at the knots [rad/s]; default a fifth of the mean speed.
+    limits : sequence of str
+        The motor's limits to impose (``SERVO_LIMITS``); those the motor does not set
+        (``inf`` or no envelope) are skipped.
+    """
+
+    def __init__(self, press: PressModel, motor: ServoMotor, profile: SpeedProfile,
+                 cycle_time: float, objective="peak_torque", space: DesignSpace | None = None,
+                 min_speed: float | None = None, limits=tuple(SERVO_LIMITS),
+                 n_grid: int = N_GRID):
+        if not (np.isfinite(cycle_time) and cycle_time > 0):
+            raise ModelError(f"servo profile: the cycle time must be > 0 s, got "
+                             f"{shown(cycle_time)} s")
+        self.press, self.motor, self.profile = press, motor, profile
+        self.cycle_time = float(cycle_time)
+        self.space = space
+        weights = {objective: 1.0} if isinstance(objective, str) else dict(objective)
+        bad = set(weights) - set(SERVO_OBJECTIVES)
+        if bad or not weights:
+            raise StudyError(f"unknown servo objectives {sorted(bad)}; known: "
+                             f"{sorted(SERVO_OBJECTIVES)}")
+        self.weights = weights
+        bad = set(limits) - set(SERVO_LIMITS)
+        if bad:
+            raise StudyError(f"unknown servo limits {sorted(bad)}; known: {sorted(SERVO_LIMITS)}")
+        self.limits = tuple(k for k in limits if _sets(motor, k))
+        mean = TWO_PI / self.cycle_time
+        self.min_speed = 0.2 * mean if min_speed is None else float(min_speed)
+        if not self.min_speed > 0:
+            raise ModelError("servo profile (rotary): the minimum crank speed must be > 0 "
+                             f"rad/s, got {shown(self.min_speed)} rad/s")
+        top = motor.max_speed / motor.ratio
+        if mean >= top:
+            raise ModelError(
+                f"the motor cannot reach the cycle time: {60 / self.cycle_time:.6g} strokes "
+                f"per minute need a mean crank speed of {mean:.6g} rad/s, the motor's "
+                f"{motor.max_speed:.6g} rad/s through the gear ratio {motor.ratio:.6g} give "
+                f"{top:.6g} rad/s at most")
+        self.max_speed = min(top, 20.0 * mean)
+        self.grid = signal_grid(press, n_grid)
+        self.nd = 0 if space is None else len(space.free)
+        self.n = self.nd + profile.size
+        self._cache: dict = {}
+        self._norm = None
+
+    # ----- mapping ------------------------------------------------------------------
+    def split(self, x) -> tuple[PressModel, Array]:
+        """The drive and the knot values of ``x`` (shape ``(n,)`` or a batch ``(k, n)``)."""
+        x = np.asarray(x)
+        if x.shape[-1] != self.n:
+            raise ModelError(f"servo vector has {x.shape[-1]} entries, want {self.n}")
+        press = self.press if self.space is None else self.space.press(self.press,
+                                                                         x[..., : self.nd])
+        return press, x[..., self.nd:]
+
+    def start(self) -> Array:
+        """Constant speed at the cycle time, the drive's design as given."""
+        y = np.full(self.profile.size, np.log(TWO_PI / self.cycle_time))
+        d = [] if self.space is None else self.space.vector(self.press)
+        return np.concatenate([d, y])
+
+    @property
+    def lower(self) -> Array:
+        d = [] if self.space is None else self.space.lower
+        return np.concatenate([d, np.full(self.profile.size, np.log(self.min_speed))])
+
+    @property
+    def upper(self) -> Array:
+        d = [] if self.space is None else self.space.upper
+        return np.concatenate([d, np.full(self.profile.size, np.log(self.max_speed))])
+
+    @property
+    def scale(self) -> Array:
+        d = [] if self.space is None else self.space.scale
+        return np.concatenate([d, np.ones(self.profile.size)])
+
+    def _cached(self, key, make):
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._cache[key] = make()
+            if len(self._cache) > CACHE:
+                self._cache.pop(next(iter(self._cache)))
+        return hit
+
+    def kinks(self, x) -> Array:
+        x = np.asarray(x, dtype=float)
+        def make():
+            press, y = self.split(x)
+            return kink_angles(press, self.motor, self.profile, y)
+        return self._cached(("kinks", x.tobytes()), make)
+
+    def cycle(self, x):
+        """The :class:`~pressopt.servo.ServoCycle` of a real ``x``."""
+        x = np.asarray(x, dtype=float)
+        def make():
+            press, y = self.split(x)
+            return servo_cycle(press, self.motor, self.profile, y, kinks=self.kinks(x))
+        return self._cached(("cycle", x.tobytes()), make)
+
+    def cycle_batch(self, x):
+        """The cycle of the complex-step batch of ``x``: row ``j`` perturbs ``x_j``."""
+        x = np.asarray(x, dtype=float)
+        def make():
+            X = x[None, :] + 1j * COMPLEX_STEP * np.eye(self.n)
+            press, y = self.split(X)
+            return servo_cycle(press, self.motor, self.profile, y, kinks=self.kinks(x))
+        return self._cached(("batch", x.tobytes()), make)
+
+    # ----- terms --------------------------------------------------------------------
+    def rms(self, x) -> float:
+        return float(self.cycle(x).rms_torque)
+
+    def rms_grad(self, x) -> Array:
+        return np.imag(self.cycle_batch(x).rms_torque) / COMPLEX_STEP
+
+    def cycle_time_of(self, x) -> Array:
+        return np.atleast_1d(self.profile.cycle_time(self.split(x)[1]))
+
+    def cycle_time_jac(self, x) -> Array:
+        x = np.asarray(x, dtype=float)
+        X = x[None, :] + 1j * COMPLEX_STEP * np.eye(self.n)
+        return (np.imag(self.profile.cycle_time(self.split(X)[1])) / COMPLEX_STEP)[None, :]
+
+    def torque(self, x, theta) -> Array:
+        """Motor torque at the angles ``theta`` (any dtype of ``x``)."""
+        press, y = self.split(x)
+        return motor_torque_at(press, self.motor, self.profile, y, np.asarray(theta))[0]
+
+    def _signal(self, pick, name):
+        """A signal over the crank angle of ``pick(press, values, theta)``."""
+        from .scp import Signal
+
+        def fun(x, t):
+            press, y = self.split(np.asarray(x, dtype=float))
+            return np.real(pick(press, y, np.asarray(t)))
+
+        def jac(x, t):
+            x = np.asarray(x, dtype=float)
+            X = x[None, :] + 1j * COMPLEX_STEP * np.eye(self.n)
+            press, y = self.split(X)
+            return (np.imag(pick(press, y, np.asarray(t))) / COMPLEX_STEP).T
+
+        def dt(x, t):
+            press, y = self.split(np.asarray(x, dtype=float))
+            return np.imag(pick(press, y, np.asarray(t) + 1j * COMPLEX_STEP)) / COMPLEX_STEP
+
+        return Signal(fun, jac, self.grid, dt=dt, period=TWO_PI, name=name)
+
+    def torque_signal(self):
+        m, pr = self.motor, self.profile
+        return self._signal(lambda p, y, t: motor_torque_at(p, m, pr, y, t)[0],
+                            "motor torque [N m]")
+
+    def speed_signal(self):
+        i, pr = self.motor.ratio, self.profile
+        return self._signal(lambda p, y, t: i * pr.motion(t, y)[0], "motor speed [rad/s]")
+
+    def envelope_signals(self):
+        m, pr = self.motor, self.profile
+
+        def excess(sign):
+            def pick(p, y, t):
+                tm, wd, _, _ = motor_torque_at(p, m, pr, y, t)
+                return sign * tm - m.envelope_torque(m.ratio * wd)
+            return pick
+
+        return (self._signal(excess(1.0), "motor torque above the envelope [N m]"),
+                self._signal(excess(-1.0), "braking torque above the envelope [N m]"))
+
+    def normalisation(self) -> dict[str, float]:
+        """Each objective at constant speed (the start): the scale of a weighted sum."""
+        if self._norm is None:
+            x0 = self.start()
+            self._norm = {"peak_torque": self.peak_torque(x0), "rms_torque": self.rms(x0)}
+        return self._norm
+
+    def peak_torque(self, x) -> float:
+        """``max |tau_m|`` over the cycle, refined (the signal's exact aggregation)."""
+        sig = self.torque_signal()
+        return float(_aggregate(sig.maxabs(), np.asarray(x, dtype=float)))
+
+    def to_scp(self):
+        """The problem in the structured form of :mod:`pressopt.scp`."""
+        from .scp import AggregationConstraint, Constraint, Problem, SmoothTerm
+
+        prob = Problem(n=self.n, lb=self.lower, ub=self.upper, x_scale=self.scale)
+        tsig = self.torque_signal()
+        norm = self.normalisation() if len(self.weights) > 1 else {k: 1.0 for k in self.weights}
+        for key, w in self.weights.items():
+            if w <= 0:
+                continue
+            if key == "peak_torque":
+                prob.add_objective(tsig.maxabs(), w / norm[key])
+            else:
+                prob.add_objective(SmoothTerm(self.rms, self.rms_grad, name="rms_torque"),
+                                   w / norm[key])
+        prob.add_constraint(Constraint(self.cycle_time_of, self.cycle_time_jac,
+                                       lb=self.cycle_time, ub=self.cycle_time,
+                                       name="cycle_time"))
+        m = self.motor
+        for key in self.limits:
+            if key == "peak_torque":
+                prob.add_constraint(AggregationConstraint(tsig.maxabs(), ub=m.peak_torque,
+                                                          name="peak_torque"))
+            elif key == "rms_torque":
+                prob.add_constraint(Constraint(lambda x: np.array([self.rms(x)]),
+                                               lambda x: self.rms_grad(x)[None, :],
+                                               ub=m.rms_torque, name="rms_torque"))
+            elif key == "max_speed":
+                prob.add_constraint(AggregationConstraint(self.speed_signal().max(),
+                                                          ub=m.max_speed, name="max_speed"))
+            elif key == "envelope":
+                up, down = self.envelope_signals()
+                prob.add_constraint(AggregationConstraint(up.max(), ub=0.0,
+                                                          name="envelope (motoring)"))
+                prob.add_constraint(AggregationConstraint(down.max(), ub=0.0,
+                                                          name="envelope (braking)"))
+        return prob
+
+
+    def power_signal(self):
+        m, pr = self.motor, self.profile
+
+        def pick(p, y, t):
+            tm, wd, _, _ = motor_torque_at(p, m, pr, y, t)
+            return tm * m.ratio * wd
+        return self._signal(pick, "motor power [W]")
+
+    def limit_values(self, x) -> dict[str, tuple[float, float]]:
+        """Each imposed limit: ``(value, bound)`` at ``x`` (the envelope as the largest
+        excess of |tau_m| over the envelope torque, bound 0)."""
+        x = np.asarray(x, dtype=float)
+        m, out = self.motor, {}
+        for key in self.limits:
+            if key == "peak_torque":
+                out[key] = (self.peak_torque(x), m.peak_torque)
+            elif key == "rms_torque":
+                out[key] = (self.rms(x), m.rms_torque)
+            elif key == "max_speed":
+                out[key] = (float(_aggregate(self.speed_signal().max(), x)), m.max_speed)
+            elif key == "envelope":
+                up, down = self.envelope_signals()
+                out[key] = (max(float(_aggregate(up.max(), x)),
+                                float(_aggregate(down.max(), x))), 0.0)
+        return out
+
+    def measures(self, x, feed_height: float | None = None,
+                 dwell_distance: float | None = None) -> dict[str, float]:
+        """Every reported measure of the profile ``x`` [SI]."""
+        from .servo import contact_speed, dwell_time, feed_time
+
+        x = np.asarray(x, dtype=float)
+        press, y = self.split(x)
+        c = self.cycle(x)
+        m = self.motor
+        out = {
+            "peak_torque": self.peak_torque(x),
+            "rms_torque": float(c.rms_torque),
+            "peak_speed": float(_aggregate(self.speed_signal().max(), x)),
+            "peak_power": float(_aggregate(self.power_signal().maxabs(), x)),
+            "drawn_energy": float(c.drawn_energy),
+            "net_energy": float(c.net_energy),
+            "friction_work": float(c.friction_work),
+            "process_work": float(c.process_work),
+            "cycle_time": float(c.cycle_time),
+            "strokes_per_minute": float(c.strokes_per_minute),
+            "torque_bound": float(c.net_energy) / (TWO_PI * m.ratio),
+            "min_crank_speed": -float(_aggregate(self._signal(
+                lambda p, yy, t: -self.profile.motion(t, yy)[0], "speed").max(), x)),
+        }
+        H = float(np.min(np.real(press.stroke)))
+        for k, st in enumerate(press.stations):
+            if st.load is not None and 0 < st.load.contact_height < H:
+                out[f"contact_speed_{k}"] = float(np.real(contact_speed(
+                    press, self.profile, y, st.load.contact_height, k)))
+        if feed_height is not None:
+            out["feed_time"] = float(np.real(feed_time(press, self.profile, y, feed_height)))
+        if dwell_distance is not None:
+            out["dwell_time"] = float(np.real(dwell_time(press, self.profile, y,
+                                                         dwell_distance)))
+        return out
+
+    def solve(self, x0=None, backend: str = "clarabel", tol: float = 1e-7, max_iter: int = 300,
+              radius: float = 0.05, max_rows: int = 64, **measure_args) -> ProfileResult:
+        """Optimise the profile (and the free design variables) with the SCP solver.
+
+        A limit that the solver cannot meet leaves the status INFEASIBLE and the limit
+        named in the message with its value and bound.
+        """
+        import time
+
+        from .scp import Status, solve
+
+        x0 = self.start() if x0 is None else np.asarray(x0, dtype=float)
+        t0 = time.perf_counter()
+        res = solve(self.to_scp(), x0, backend=backend, tol=tol, max_iter=max_iter,
+                    radius=radius, max_rows=max_rows)
+        seconds = time.perf_counter() - t0
+        press, y = self.split(res.x)
+        measures = self.measures(res.x, **measure_args)
+        violated = [f"{k} {v:.6g} > {b:.6g}" for k, (v, b) in self.limit_values(res.x).items()
+                    if v > b + 1e-6 * max(1.0, abs(b))]
+        tc = abs(measures["cycle_time"] - self.cycle_time)
+        if tc > 1e-6 * self.cycle_time:
+            violated.append(f"cycle_time {measures['cycle_time']:.9g} s != "
+                            f"{self.cycle_time:.9g} s")
+        if violated:
+            from dataclasses import replace
+
+            res = replace(res, status=Status.INFEASIBLE,
+                          message=f"INFEASIBLE: no profile found that meets the limits: "
+                                  f"{'; '.join(violated)} ({res.message})")
+        constant = self.measures(self.start(), **measure_args)
+        return ProfileResult(x=res.x, design=press, values=np.asarray(y), profile=self.profile,
+                             motor=self.motor, scp=res, measures=measures, constant=constant,
+                             seconds=seconds)
+
+
+def signal_grid(press: PressModel, n: int = N_GRID, fine: float = np.radians(FINE),
+                margin: float = np.radians(2.0)) -> Array:
+    """Crank angles of the torque signals: ``n`` even points over the cycle and a step of
+    ``fine`` across each station's load window (from ``margin`` before its first load knot
+    to ``margin`` after its last), where the torque changes within a degree or two."""
+    real = press.real_design()
+    pts = [np.linspace(0.0, TWO_PI, n, endpoint=False)]
+    H = float(np.min(np.real(real.stroke)))
+    for st in real.stations:
+        if st.load is None or st.load.peak_force <= 0:
+            continue
+        hs = np.array([h for h in st.load.knots if 0 < h < H])
+        if hs.size == 0:
+            continue
+        ang = np.real(np.ravel(real.downstroke_angle(hs))) - float(
+            np.real(np.ravel(real.station_offset(st))[0]))
+        a, b = ang.min() - margin, ang.max() + margin
+        pts.append(np.linspace(a, b, int(np.ceil((b - a) / fine)) + 1))
+    g = np.unique(np.round(np.mod(np.concatenate(pts), TWO_PI), 12))
+    return g[np.diff(np.append(g, g[0] + TWO_PI)) > 1e-9]
+
+
+def _sets(motor: ServoMotor, key: str) -> bool:
+    v = getattr(motor, SERVO_LIMITS[key])
+    return v is not None and (key == "envelope" or np.isfinite(v))
+
+
+def _aggregate(agg, x) -> float:
+    """The exact value of an aggregation at ``x`` (its families' refined suprema)."""
+    from .scp.signals import Family
+
+    total = 0.0
+    for channels, coef in agg.families():
+        total += coef * Family(agg.signal, channels).values(x).value
+    return total
