@@ -2,9 +2,9 @@
 
 MODEL.md, "Servo drive". The crank follows a motion profile instead of turning at
 constant speed. In rotary mode the profile is the crank speed as a function of the crank
-angle from TDC, ``theta_dot(theta) = exp(y(theta))`` with ``y`` a periodic cubic spline
-through ``K`` knots (:class:`SpeedProfile`): positive by construction, smooth (C2), and
-linear in its ``K`` knot values, the profile's parameters. Everything else follows
+angle from TDC: a periodic cubic spline through ``K`` knots of ``theta_dot^2`` (or of
+``log theta_dot``), smooth (C2) and linear in its ``K`` knot values, the profile's
+parameters (:class:`SpeedProfile`). Everything else follows
 exactly from it:
 
 * ``theta_ddot = d theta_dot / dt = theta_dot d theta_dot / d theta = theta_dot^2 y'``;
@@ -47,10 +47,14 @@ Array = npt.NDArray[np.float64]
 __all__ = [
     "ServoMotor",
     "SpeedProfile",
+    "ReversalError",
+    "PROFILE_FORMS",
     "ServoCycle",
     "servo_cycle",
     "kink_angles",
     "event_knots",
+    "dense_grid",
+    "feedforward_basis",
     "motor_torque_at",
     "cam_table",
     "contact_speed",
@@ -60,6 +64,7 @@ __all__ = [
 ]
 
 N_GAUSS = 20  # Gauss–Legendre nodes per panel
+N_GAUSS_DENSE = 4  # ... per panel of a profile with a dense basis (panels of <= 2 deg)
 KINK_TOL = 1e-13  # kink angles [rad]: a kink misplaced by d costs O(d^2) in an integral
 KINK_ITERS = 80
 
@@ -178,25 +183,52 @@ class ServoMotor:
         return np.where(np.real(w) >= ws[-1], tq[-1] + 0.0 * w, out)
 
 
-class SpeedProfile:
-    """Crank speed over the crank angle from TDC, ``theta_dot = exp(y(theta))`` (rotary).
+class ReversalError(ModelError):
+    """A rotary profile whose crank speed reaches zero (the crank would reverse)."""
 
-    ``y`` is the periodic cubic spline of ``log theta_dot`` through the knots
-    ``(knots[k], values[k])``; the spline is linear in the values, so its piecewise
-    polynomial coefficients are a fixed matrix times the values (any batch of values,
+
+#: forms of a rotary profile: the spline interpolates log theta_dot or theta_dot^2
+PROFILE_FORMS = ("square", "log")
+
+
+class SpeedProfile:
+    """Crank speed over the crank angle from TDC (rotary mode), a periodic cubic spline.
+
+    ``form="square"`` (default): the spline ``u(theta)`` interpolates ``theta_dot^2``, so
+    ``theta_dot = sqrt(u)`` and ``theta_ddot = u' / 2``: the inverse dynamics without
+    friction are then affine in the knot values (``T = J u'/2 + J' u/2 + Q``) and the
+    cycle time ``int u^(-1/2) d theta`` is convex in them, which makes a minimax of the
+    torque nearly convex. A ``u`` that reaches zero between the knots raises
+    :class:`ReversalError`. ``form="log"``: the spline ``y`` interpolates ``log theta_dot``,
+    ``theta_dot = exp(y) > 0`` by construction and ``theta_ddot = theta_dot^2 y'``.
+
+    The spline goes through the knots ``(knots[k], values[k])``; it is linear in the values,
+    so its piecewise polynomial coefficients are a fixed matrix times the values (any batch of values,
     complex ones included). Evaluation takes any angles, complex ones too (the complex
     step in the angle gives exact angle derivatives).
+
+    With a ``basis`` (a fixed periodic function ``phi(theta)``, given by its values at its
+    own dense knots and interpolated by a periodic cubic spline) the profile is
+    ``spline(theta) + c phi(theta)`` with the coefficient ``c`` as one more value after
+    the knot values (:func:`feedforward_basis`: the shape that keeps the motor torque
+    constant).
 
     Parameters
     ----------
     knots : array_like, shape (K,)
         Crank angles from TDC [rad], strictly increasing, within one turn
         (``knots[-1] - knots[0] < 2 pi``), K >= 3.
+    form : {"square", "log"}
+    basis : (angles, values), optional
+        The fixed function ``phi`` at its knots [rad], in the form's unit.
     """
 
-    def __init__(self, knots):
+    def __init__(self, knots, form: str = "square", basis=None):
         from scipy.interpolate import CubicSpline
 
+        if form not in PROFILE_FORMS:
+            raise ModelError(f"speed profile: unknown form {form!r}; known: {PROFILE_FORMS}")
+        self.form = form
         k = np.asarray(knots, dtype=float).ravel()
         if k.size < 3 or not np.all(np.isfinite(k)) or np.any(np.diff(k) <= 0):
             raise ModelError(f"speed profile: the knots must be >= 3 finite increasing angles, "
@@ -209,37 +241,95 @@ class SpeedProfile:
         eye = np.eye(K)
         cs = CubicSpline(self.ends, np.vstack([eye, eye[:1]]), bc_type="periodic")
         self.matrix = cs.c  # (4, K, K): coefficient j of interval p per unit value k
+        self.basis = None
+        panel = k
+        if basis is not None:
+            bk, bv = (np.asarray(a, dtype=float).ravel() for a in basis)
+            if bk.shape != bv.shape or not np.all(np.isfinite(bv)):
+                raise ModelError("speed profile: the basis needs finite values at its knots")
+            self.basis = (SpeedProfile(bk, form=form), bv)
+            panel = np.union1d(k, np.mod(bk - k[0], TWO_PI) + k[0])
+        # the time integral's panels: every knot of the spline and of the basis
+        self.panel_ends = np.append(panel, panel[0] + TWO_PI)
+        # the basis's knots are dense: a few Gauss nodes per (short) panel suffice
+        self.n_gauss = N_GAUSS if basis is None else N_GAUSS_DENSE
 
     @property
     def size(self) -> int:
-        return self.knots.size
+        """Number of parameters: the knot values (and the basis coefficient)."""
+        return self.knots.size + (self.basis is not None)
+
+    @property
+    def breakpoints(self) -> Array:
+        """Angles where the profile's third derivative may jump [rad] (its and its basis's
+        knots)."""
+        return self.panel_ends[:-1]
+
+    def values_of(self, speed, coefficient: float = 0.0) -> Array:
+        """Parameters of a crank speed [rad/s] (> 0) at the knots (a scalar: constant),
+        with the basis coefficient ``coefficient`` (the basis then adds to it)."""
+        w = np.broadcast_to(np.asarray(speed, dtype=float), self.knots.shape)
+        if np.any(~np.isfinite(w)) or np.any(w <= 0):
+            raise ReversalError(f"speed profile (rotary): the crank speed must stay > 0 rad/s, "
+                                f"got {shown(w)} rad/s")
+        v = w * w if self.form == "square" else np.log(w)
+        return v if self.basis is None else np.append(v, coefficient)
+
+    def speed_of(self, values) -> Array:
+        """Crank speed at the knots [rad/s] of the parameters."""
+        v = self.log_speed(self.knots, values, 0)[0]
+        return np.sqrt(v) if self.form == "square" else np.exp(v)
+
+    def inverse_speed(self, theta, values) -> Array:
+        """``1 / theta_dot`` at ``theta`` (the integrand of the time)."""
+        u = self.log_speed(theta, values, 0)[0]
+        if self.form == "log":
+            return np.exp(-u)
+        self._check(u, theta)
+        return 1.0 / np.sqrt(u)
+
+    def _check(self, u, theta):
+        bad = np.real(u) <= 0
+        if np.any(bad):
+            at = np.real(np.broadcast_to(theta, np.shape(u)))[bad]
+            raise ReversalError(
+                "speed profile (rotary): the crank speed reaches zero between the knots "
+                f"(speed^2 = {float(np.min(np.real(u))):.6g} rad^2/s^2 at "
+                f"{np.degrees(at.ravel()[0]):.6g} deg): the crank would reverse; raise the "
+                "knot values near it or use more knots")
 
     def coefficients(self, values) -> Array:
         """Polynomial coefficients ``batch + (4, K)`` of the knot values ``batch + (K,)``."""
-        v = np.asarray(values)
-        if v.shape[-1:] != (self.size,):
-            raise ModelError(f"speed profile: {self.size} knot values expected, got shape "
-                             f"{v.shape}")
+        v = np.asarray(values)[..., : self.knots.size]
+        if v.shape[-1:] != (self.knots.size,):
+            raise ModelError(f"speed profile: {self.size} values expected, got shape "
+                             f"{np.shape(values)}")
         # the spline of the deviations from the mean, plus the mean: a constant profile is
         # exactly constant (the basis sums to one only to rounding)
         mean = np.mean(v, axis=-1, keepdims=True)
         c = np.einsum("jpk,...k->...jp", self.matrix, v - mean)
         return np.concatenate([c[..., :3, :], c[..., 3:, :] + mean[..., None]], axis=-2)
 
-    def _local(self, theta):
+    def _local(self, theta, ends=None):
         """Interval index and local coordinate of ``theta`` (any shape, complex allowed)."""
+        ends = self.ends if ends is None else ends
         th = np.asarray(theta)
-        turns = np.floor((np.real(th) - self.knots[0]) / TWO_PI)
+        turns = np.floor((np.real(th) - ends[0]) / TWO_PI)
         w = th - TWO_PI * turns  # in [k0, k0 + 2 pi)
-        idx = np.clip(np.searchsorted(self.ends, np.real(w), side="right") - 1, 0, self.size - 1)
-        return idx, w - self.ends[idx], turns
+        idx = np.clip(np.searchsorted(ends, np.real(w), side="right") - 1, 0, ends.size - 2)
+        return idx, w - ends[idx], turns
 
     def log_speed(self, theta, values, order: int = 1) -> list[Array]:
-        """``[y, y', ...]`` up to ``order`` (<= 3) at ``theta`` [1, 1/rad^k].
+        """The profile and its angle derivatives ``[y, y', ...]`` up to ``order`` (<= 3) at
+        ``theta`` (``y`` is log theta_dot or theta_dot^2, by the form).
 
         Shapes broadcast ``values``' batch against ``theta``: ``batch + theta's last axis``.
         """
-        c = self.coefficients(values)
+        v = np.asarray(values)
+        if v.shape[-1:] != (self.size,):
+            raise ModelError(f"speed profile: {self.size} values expected, got shape "
+                             f"{v.shape}")
+        c = self.coefficients(v)
         idx, u, _ = self._local(theta)
         batch = np.broadcast_shapes(c.shape[:-2], idx.shape[:-1])
         idx = np.broadcast_to(idx, batch + idx.shape[-1:])
@@ -252,25 +342,35 @@ class SpeedProfile:
             out.append(6 * c3 * u + 2 * c2)
         if order >= 3:
             out.append(6 * c3 + 0 * u)
+        if self.basis is not None:
+            spline, bv = self.basis
+            coef = v[..., -1:]
+            out = [o + coef * b for o, b in zip(out, spline.log_speed(theta, bv, order),
+                                                 strict=True)]
         return out
 
     def motion(self, theta, values) -> tuple[Array, Array]:
-        """Crank speed ``theta_dot`` [rad/s] and acceleration ``theta_ddot = theta_dot^2 y'``
-        [rad/s^2] at ``theta``."""
+        """Crank speed ``theta_dot`` [rad/s] and acceleration ``theta_ddot`` [rad/s^2] at
+        ``theta``."""
         y, y1 = self.log_speed(theta, values, 1)
+        if self.form == "square":
+            self._check(y, theta)
+            return np.sqrt(y), 0.5 * y1
         wd = np.exp(y)
         return wd, wd * wd * y1
 
     def interval_times(self, values) -> Array:
-        """Time spent in each knot interval, ``batch + (K,)`` [s]."""
+        """Time spent in each panel (between consecutive :attr:`breakpoints`),
+        ``batch + (P,)`` [s]."""
         v = np.asarray(values)
-        a, b = self.ends[:-1], self.ends[1:]
-        x, wts = gauss_legendre(N_GAUSS)
+        e = self.panel_ends
+        a, b = e[:-1], e[1:]
+        x, wts = gauss_legendre(self.n_gauss)
         half = 0.5 * (b - a)
         nodes = ((0.5 * (a + b))[:, None] + half[:, None] * x).ravel()
-        y = self.log_speed(nodes, v, 0)[0]
-        y = y.reshape(y.shape[:-1] + (self.size, N_GAUSS))
-        return half * np.sum(wts * np.exp(-y), axis=-1)
+        y = self.inverse_speed(nodes, v)
+        y = y.reshape(y.shape[:-1] + (a.size, self.n_gauss))
+        return half * np.sum(wts * y, axis=-1)
 
     def cycle_time(self, values) -> Array:
         """Cycle time ``Tc = int_0^{2 pi} d theta / theta_dot`` [s], shape ``batch``."""
@@ -283,16 +383,17 @@ class SpeedProfile:
         dt = self.interval_times(v)
         start = np.concatenate([np.zeros_like(dt[..., :1]), np.cumsum(dt, axis=-1)], axis=-1)
         Tc = start[..., -1:]
-        x, wts = gauss_legendre(N_GAUSS)
+        x, wts = gauss_legendre(self.n_gauss)
+        ends = self.panel_ends
 
-        def from_k0(angles):  # time from knots[0], whole turns counted
+        def from_k0(angles):  # time from the first panel end, whole turns counted
             angles = np.atleast_1d(angles)
-            idx, u, turns = self._local(angles)
-            a = self.ends[idx]
+            idx, u, turns = self._local(angles, ends)
+            a = ends[idx]
             nodes = (a + 0.5 * u)[..., None] + (0.5 * u)[..., None] * x  # (..., n, g)
-            y = self.log_speed(nodes.reshape(nodes.shape[:-2] + (-1,)), v, 0)[0]
+            y = self.inverse_speed(nodes.reshape(nodes.shape[:-2] + (-1,)), v)
             y = y.reshape(y.shape[:-1] + nodes.shape[-2:])
-            part = 0.5 * u * np.sum(wts * np.exp(-y), axis=-1)
+            part = 0.5 * u * np.sum(wts * y, axis=-1)
             st = np.broadcast_to(start, part.shape[:-1] + start.shape[-1:])
             return (np.take_along_axis(st, np.broadcast_to(idx, part.shape), -1) + part
                     + turns * Tc)
@@ -406,6 +507,59 @@ def feed_time(press: PressModel, profile: SpeedProfile, values, height) -> Array
     return (profile.cycle_time(values) - t_below[..., 0])
 
 
+def dense_grid(press: PressModel, step: float = np.radians(2.0), per_window: int = 60,
+               margin: float = np.radians(1.0)) -> Array:
+    """Crank angles (station 0, in ``[0, 2 pi)``) even at ``step`` over the cycle, with
+    ``per_window`` even points across each station's load window (from ``margin`` before
+    its first load knot to ``margin`` after its last), where the torque changes within a
+    degree or two, and the drive's breakpoints."""
+    real = press.real_design()
+    pts = [np.arange(0.0, TWO_PI, step), np.real(np.ravel(real.breakpoints()))]
+    H = float(np.min(np.real(real.stroke)))
+    for st in real.stations:
+        if st.load is None or st.load.peak_force <= 0:
+            continue
+        hs = np.array([h for h in st.load.knots if 0 < h < H])
+        if hs.size == 0:
+            continue
+        ang = np.real(np.ravel(real.downstroke_angle(hs))) - float(
+            np.real(np.ravel(real.station_offset(st))[0]))
+        pts.append(np.linspace(ang.min() - margin, ang.max() + margin, per_window))
+    g = np.unique(np.mod(np.concatenate(pts), TWO_PI))
+    keep = np.diff(np.append(g, g[0] + TWO_PI)) > 1e-7  # merge points closer than 1e-7 rad
+    return g[keep]
+
+
+def feedforward_basis(press: PressModel, motor: ServoMotor, cycle_time: float,
+                      form: str = "square", grid: Array | None = None) -> tuple[Array, Array]:
+    """The profile shape that holds the motor torque constant, as a basis of a profile.
+
+    At constant speed ``w`` the crank torque is ``T0(theta)``; its cumulative deviation
+    from the mean, ``E(theta) = int_0^theta (T0 - mean T0)`` (the energy a flywheel
+    buffers: :class:`~pressopt.press.CycleWork`), is the work the drive's kinetic energy
+    must give and take back for the motor torque to stay at the mean. Without friction
+    ``T = d/dtheta (J u / 2) + V' + Q`` with ``u = theta_dot^2`` and ``J(theta)`` the
+    drive's effective inertia plus ``J_s + J_m i^2``; at constant speed
+    ``E = (J - J(0)) w^2 / 2 + V - V(0) + W`` (``V`` potential energy, ``W`` the loads'
+    cumulative work), so ``u = w^2 - 2 E / J`` gives ``J u / 2 = J(0) w^2 / 2 - (V - V(0))
+    - W`` and a constant ``i tau_m`` equal to the cycle's mean torque: the lower bound of
+    the peak torque, reached exactly. The basis is ``phi = -2 E / J`` (form "square"; its
+    first-order image ``-E / (J w^2)`` in log speed for form "log"), at the angles ``grid``
+    (default :func:`dense_grid`) of the real design; friction and the change of the
+    friction with the motion are left to the spline and the coefficient.
+    """
+    real = press.real_design()
+    w = TWO_PI / float(cycle_time)
+    p0 = real.with_(omega=w)
+    th = dense_grid(real) if grid is None else np.asarray(grid, dtype=float)
+    _, work = p0.cycle_work()
+    E = np.real(np.ravel(work.at(th, 0)))
+    J = (np.real(np.ravel(p0.effective_inertia(th))) + motor.shaft_inertia
+         + motor.reflected_inertia)
+    phi = -2.0 * E / J
+    return th, (phi if form == "square" else phi / (2.0 * w * w))
+
+
 def _panels(bp, n_gauss: int) -> tuple[Array, Array]:
     """Gauss nodes and weights over one cycle on panels between the sorted breakpoints."""
     order = np.argsort(np.real(bp), axis=-1)
@@ -442,7 +596,7 @@ def _kink_signals(press, motor, profile, values, theta) -> Array:
 
 
 def kink_angles(press: PressModel, motor: ServoMotor, profile: SpeedProfile, values,
-                n_gauss: int = N_GAUSS) -> Array:
+                n_gauss: int | None = None) -> Array:
     """Kinks that the motion reveals, on one real design and profile [rad], shape (m,).
 
     Sign changes of :func:`_kink_signals` between consecutive Gauss nodes and ends of the
@@ -451,7 +605,8 @@ def kink_angles(press: PressModel, motor: ServoMotor, profile: SpeedProfile, val
     breakpoint: an empty panel.
     """
     values = np.asarray(np.real(values), dtype=float)
-    bp = np.concatenate([np.real(np.ravel(press.breakpoints())), profile.knots])
+    n_gauss = profile.n_gauss if n_gauss is None else n_gauss
+    bp = np.concatenate([np.real(np.ravel(press.breakpoints())), profile.breakpoints])
     nodes, _ = _panels(bp, n_gauss)
     # the panel ends too: a zero between a panel's end and its last node is no jump
     nodes = np.sort(np.concatenate([nodes, np.mod(bp, TWO_PI)]))
@@ -544,7 +699,7 @@ class ServoCycle:
 
 
 def servo_cycle(press: PressModel, motor: ServoMotor, profile: SpeedProfile, values,
-                kinks: Array | None = None, n_gauss: int = N_GAUSS) -> ServoCycle:
+                kinks: Array | None = None, n_gauss: int | None = None) -> ServoCycle:
     """The cycle of a servo drive following the profile ``values`` (see the module doc).
 
     ``kinks``: the motion's kink angles (:func:`kink_angles`, on the real design and
@@ -552,6 +707,7 @@ def servo_cycle(press: PressModel, motor: ServoMotor, profile: SpeedProfile, val
     their real parts across the batch).
     """
     values = np.asarray(values)
+    n_gauss = profile.n_gauss if n_gauss is None else n_gauss
     if kinks is None:
         real = press.real_design()
         if real.batch_shape:
@@ -560,7 +716,7 @@ def servo_cycle(press: PressModel, motor: ServoMotor, profile: SpeedProfile, val
                             n_gauss)
     bp = press.breakpoints()
     shape = np.broadcast_shapes(np.shape(bp)[:-1], values.shape[:-1])
-    extra = np.concatenate([profile.knots, np.asarray(kinks, dtype=float)])
+    extra = np.concatenate([profile.breakpoints, np.asarray(kinks, dtype=float)])
     bp = np.concatenate([np.broadcast_to(bp, shape + bp.shape[-1:]),
                          np.broadcast_to(extra, shape + extra.shape)], axis=-1)
     nodes, weights = _panels(bp, n_gauss)

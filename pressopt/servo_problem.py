@@ -30,8 +30,10 @@ from .errors import ModelError, StudyError, shown
 from .press import TWO_PI, PressModel
 from .problem import DesignSpace
 from .servo import (
+    ReversalError,
     ServoMotor,
     SpeedProfile,
+    dense_grid,
     kink_angles,
     motor_torque_at,
     servo_cycle,
@@ -47,9 +49,15 @@ SERVO_OBJECTIVES = {"peak_torque": ("peak motor torque", "N*m"),
 #: limits from the motor: name -> its ServoMotor field
 SERVO_LIMITS = {"peak_torque": "peak_torque", "rms_torque": "rms_torque",
                 "max_speed": "max_speed", "envelope": "envelope"}
-N_GRID = 720  # crank-angle samples of the torque signal (refined peaks between them)
-FINE = 0.05  # [deg] samples across the load windows
+N_GRID = 360  # crank-angle samples of the signals over the cycle ...
+N_WINDOW = 60  # ... and across each load window
 CACHE = 16
+COEF_BOUNDS = (-1.0, 3.0)  # the basis coefficient (1: the feedforward shape itself)
+#: the torque objective on its grid samples (the discretised minimax, as a collocation
+#: method has it): near the optimum the torque is flat over much of the cycle, and new
+#: hills rise where the signal had none, which rows at refined peaks only cannot see;
+#: the reported peak is the refined one
+REFINE_OBJECTIVE = False
 
 
 @dataclass
@@ -61,7 +69,9 @@ class ProfileResult:
     values: Array
     profile: SpeedProfile
     motor: ServoMotor
-    scp: object  # SCPResult
+    scp: object  # SCPResult, or None: provably infeasible, not solved
+    status: object  # pressopt.scp.Status
+    message: str
     measures: dict = field(default_factory=dict)
     constant: dict = field(default_factory=dict)  # the same measures at constant speed
     seconds: float = 0.0
@@ -69,14 +79,14 @@ class ProfileResult:
     @property
     def success(self) -> bool:
         """Converged (the solver's own test) with every limit met."""
-        return bool(self.scp.success)
+        return self.scp is not None and bool(self.scp.success) and self.feasible
 
     @property
     def feasible(self) -> bool:
         """Every limit and the cycle time met (converged or not)."""
         from .scp import Status
 
-        return self.scp.status is not Status.INFEASIBLE
+        return self.status is not Status.INFEASIBLE
 
 
 class ProfileProblem:
@@ -136,7 +146,7 @@ class ProfileProblem:
                 f"{motor.max_speed:.6g} rad/s through the gear ratio {motor.ratio:.6g} give "
                 f"{top:.6g} rad/s at most")
         self.max_speed = min(top, 20.0 * mean)
-        self.grid = signal_grid(press, n_grid)
+        self.grid = dense_grid(press, step=TWO_PI / n_grid, per_window=N_WINDOW)
         self.nd = 0 if space is None else len(space.free)
         self.n = self.nd + profile.size
         self._cache: dict = {}
@@ -152,26 +162,57 @@ class ProfileProblem:
                                                                          x[..., : self.nd])
         return press, x[..., self.nd:]
 
-    def start(self) -> Array:
+    def constant(self) -> Array:
         """Constant speed at the cycle time, the drive's design as given."""
-        y = np.full(self.profile.size, np.log(TWO_PI / self.cycle_time))
+        y = self.profile.values_of(TWO_PI / self.cycle_time)
         d = [] if self.space is None else self.space.vector(self.press)
         return np.concatenate([d, y])
+
+    def start(self) -> Array:
+        """The start of the optimisation: with a basis its shape itself (coefficient 1),
+        the spline's level set for the cycle time (Newton on the level); else
+        :meth:`constant`."""
+        x = self.constant()
+        pr = self.profile
+        if pr.basis is None:
+            return x
+        x[-1] = 1.0
+        K = pr.knots.size
+        if pr.form == "log":
+            return x
+        for _ in range(20):  # Tc(level) = cycle time; dTc/dlevel by the complex step
+            y = x[self.nd:].astype(complex)
+            y[:K] += 1j * COMPLEX_STEP
+            try:
+                tc = pr.cycle_time(y)
+            except ReversalError:
+                x[self.nd:self.nd + K] *= 1.5
+                continue
+            err = float(np.real(tc)) - self.cycle_time
+            step = err / (float(np.imag(tc)) / COMPLEX_STEP)
+            x[self.nd:self.nd + K] -= step
+            if abs(err) < 1e-13 * self.cycle_time:
+                break
+        return x
 
     @property
     def lower(self) -> Array:
         d = [] if self.space is None else self.space.lower
-        return np.concatenate([d, np.full(self.profile.size, np.log(self.min_speed))])
+        return np.concatenate([d, self.profile.values_of(self.min_speed, COEF_BOUNDS[0])])
 
     @property
     def upper(self) -> Array:
         d = [] if self.space is None else self.space.upper
-        return np.concatenate([d, np.full(self.profile.size, np.log(self.max_speed))])
+        return np.concatenate([d, self.profile.values_of(self.max_speed, COEF_BOUNDS[1])])
 
     @property
     def scale(self) -> Array:
         d = [] if self.space is None else self.space.scale
-        return np.concatenate([d, np.ones(self.profile.size)])
+        ref = self.profile.values_of(TWO_PI / self.cycle_time, 1.0)
+        ref = np.abs(ref) if self.profile.form == "square" else np.ones(self.profile.size)
+        if self.profile.basis is not None:
+            ref[-1] = 1.0  # the basis coefficient
+        return np.concatenate([d, ref])
 
     def _cached(self, key, make):
         hit = self._cache.get(key)
@@ -225,8 +266,9 @@ class ProfileProblem:
         press, y = self.split(x)
         return motor_torque_at(press, self.motor, self.profile, y, np.asarray(theta))[0]
 
-    def _signal(self, pick, name):
-        """A signal over the crank angle of ``pick(press, values, theta)``."""
+    def _signal(self, pick, name, refine: bool = True):
+        """A signal over the crank angle of ``pick(press, values, theta)``; with ``refine``
+        its peaks are refined between the grid points (complex step in the angle)."""
         from .scp import Signal
 
         def fun(x, t):
@@ -243,12 +285,13 @@ class ProfileProblem:
             press, y = self.split(np.asarray(x, dtype=float))
             return np.imag(pick(press, y, np.asarray(t) + 1j * COMPLEX_STEP)) / COMPLEX_STEP
 
-        return Signal(fun, jac, self.grid, dt=dt, period=TWO_PI, name=name)
+        return Signal(_guarded(fun), _guarded(jac), self.grid,
+                      dt=_guarded(dt) if refine else None, period=TWO_PI, name=name)
 
-    def torque_signal(self):
+    def torque_signal(self, refine: bool = True):
         m, pr = self.motor, self.profile
         return self._signal(lambda p, y, t: motor_torque_at(p, m, pr, y, t)[0],
-                            "motor torque [N m]")
+                            "motor torque [N m]", refine)
 
     def speed_signal(self):
         i, pr = self.motor.ratio, self.profile
@@ -269,7 +312,7 @@ class ProfileProblem:
     def normalisation(self) -> dict[str, float]:
         """Each objective at constant speed (the start): the scale of a weighted sum."""
         if self._norm is None:
-            x0 = self.start()
+            x0 = self.constant()
             self._norm = {"peak_torque": self.peak_torque(x0), "rms_torque": self.rms(x0)}
         return self._norm
 
@@ -283,7 +326,7 @@ class ProfileProblem:
         from .scp import AggregationConstraint, Constraint, Problem, SmoothTerm
 
         prob = Problem(n=self.n, lb=self.lower, ub=self.upper, x_scale=self.scale)
-        tsig = self.torque_signal()
+        tsig = self.torque_signal(REFINE_OBJECTIVE)
         norm = self.normalisation() if len(self.weights) > 1 else {k: 1.0 for k in self.weights}
         for key, w in self.weights.items():
             if w <= 0:
@@ -291,9 +334,10 @@ class ProfileProblem:
             if key == "peak_torque":
                 prob.add_objective(tsig.maxabs(), w / norm[key])
             else:
-                prob.add_objective(SmoothTerm(self.rms, self.rms_grad, name="rms_torque"),
-                                   w / norm[key])
-        prob.add_constraint(Constraint(self.cycle_time_of, self.cycle_time_jac,
+                prob.add_objective(SmoothTerm(_guarded(self.rms), _guarded(self.rms_grad),
+                                              name="rms_torque"), w / norm[key])
+        prob.add_constraint(Constraint(_guarded(self.cycle_time_of),
+                                       _guarded(self.cycle_time_jac),
                                        lb=self.cycle_time, ub=self.cycle_time,
                                        name="cycle_time"))
         m = self.motor
@@ -302,8 +346,8 @@ class ProfileProblem:
                 prob.add_constraint(AggregationConstraint(tsig.maxabs(), ub=m.peak_torque,
                                                           name="peak_torque"))
             elif key == "rms_torque":
-                prob.add_constraint(Constraint(lambda x: np.array([self.rms(x)]),
-                                               lambda x: self.rms_grad(x)[None, :],
+                prob.add_constraint(Constraint(_guarded(lambda x: np.array([self.rms(x)])),
+                                               _guarded(lambda x: self.rms_grad(x)[None, :]),
                                                ub=m.rms_torque, name="rms_torque"))
             elif key == "max_speed":
                 prob.add_constraint(AggregationConstraint(self.speed_signal().max(),
@@ -392,6 +436,15 @@ class ProfileProblem:
 
         x0 = self.start() if x0 is None else np.asarray(x0, dtype=float)
         t0 = time.perf_counter()
+        proof = self.infeasible_limits()
+        if proof:  # no profile can meet these: nothing to solve
+            press, y = self.split(x0)
+            return ProfileResult(
+                x=x0, design=press, values=np.asarray(y), profile=self.profile,
+                motor=self.motor, scp=None, status=Status.INFEASIBLE,
+                message="INFEASIBLE: no profile can meet the limits: " + "; ".join(proof),
+                measures=self.measures(x0, **measure_args),
+                constant=self.measures(self.constant(), **measure_args))
         res = solve(self.to_scp(), x0, backend=backend, tol=tol, max_iter=max_iter,
                     radius=radius, max_rows=max_rows)
         seconds = time.perf_counter() - t0
@@ -403,38 +456,55 @@ class ProfileProblem:
         if tc > 1e-6 * self.cycle_time:
             violated.append(f"cycle_time {measures['cycle_time']:.9g} s != "
                             f"{self.cycle_time:.9g} s")
+        status, message = res.status, res.message
         if violated:
-            from dataclasses import replace
-
-            res = replace(res, status=Status.INFEASIBLE,
-                          message=f"INFEASIBLE: no profile found that meets the limits: "
-                                  f"{'; '.join(violated)} ({res.message})")
-        constant = self.measures(self.start(), **measure_args)
+            status = Status.INFEASIBLE
+            message = (f"INFEASIBLE: no profile found that meets the limits: "
+                       f"{'; '.join(violated)} ({res.message})")
+        constant = self.measures(self.constant(), **measure_args)
         return ProfileResult(x=res.x, design=press, values=np.asarray(y), profile=self.profile,
-                             motor=self.motor, scp=res, measures=measures, constant=constant,
-                             seconds=seconds)
+                             motor=self.motor, scp=res, status=status, message=message,
+                             measures=measures, constant=constant, seconds=seconds)
+
+    def infeasible_limits(self) -> list[str]:
+        """The limits that no profile can meet, each with its proof.
+
+        The motor's net energy per cycle is at least the process work ``W_p``: the crank
+        work is ``W_p`` plus friction (>= 0), and the gear's losses only add. So
+        ``2 pi i max |tau_m| >= int tau_m i d theta >= W_p`` (rotary mode): a peak torque
+        limit below ``W_p / (2 pi i)`` cannot be met. Only the drive's fixed design is
+        checked (in co-design the loads' work does not depend on the linkage).
+        """
+        out = []
+        m = self.motor
+        if "peak_torque" in self.limits:
+            work = sum(st.load.work for st in self.press.stations if st.load is not None)
+            bound = work / (TWO_PI * m.ratio)
+            if m.peak_torque < bound:
+                out.append(f"peak_torque: the limit {m.peak_torque:.6g} N m is below the "
+                           f"process work per cycle over 2 pi times the gear ratio, "
+                           f"{work:.6g} J / (2 pi x {m.ratio:.6g}) = {bound:.6g} N m, the "
+                           "least peak torque of any profile")
+        return out
 
 
-def signal_grid(press: PressModel, n: int = N_GRID, fine: float = np.radians(FINE),
-                margin: float = np.radians(2.0)) -> Array:
-    """Crank angles of the torque signals: ``n`` even points over the cycle and a step of
-    ``fine`` across each station's load window (from ``margin`` before its first load knot
-    to ``margin`` after its last), where the torque changes within a degree or two."""
-    real = press.real_design()
-    pts = [np.linspace(0.0, TWO_PI, n, endpoint=False)]
-    H = float(np.min(np.real(real.stroke)))
-    for st in real.stations:
-        if st.load is None or st.load.peak_force <= 0:
-            continue
-        hs = np.array([h for h in st.load.knots if 0 < h < H])
-        if hs.size == 0:
-            continue
-        ang = np.real(np.ravel(real.downstroke_angle(hs))) - float(
-            np.real(np.ravel(real.station_offset(st))[0]))
-        a, b = ang.min() - margin, ang.max() + margin
-        pts.append(np.linspace(a, b, int(np.ceil((b - a) / fine)) + 1))
-    g = np.unique(np.round(np.mod(np.concatenate(pts), TWO_PI), 12))
-    return g[np.diff(np.append(g, g[0] + TWO_PI)) > 1e-9]
+def _guarded(fun):
+    """``fun`` returning NaN where a trial profile would reverse the crank: the SCP solver
+    rejects such a step and shrinks its trust region (as for a linkage that cannot
+    assemble, :func:`pressopt.problem._guard`)."""
+    last: dict = {}
+
+    def wrapped(x, *args):
+        try:
+            out = fun(x, *args)
+        except ReversalError:
+            shape = last.get("shape", ())
+            if args:
+                shape = (np.size(args[0]),) + tuple(shape[1:])
+            return np.full(shape, np.nan)
+        last["shape"] = np.shape(out)
+        return out
+    return wrapped
 
 
 def _sets(motor: ServoMotor, key: str) -> bool:

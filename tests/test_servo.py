@@ -53,7 +53,7 @@ def paper(**kw) -> Press:
 def wavy(profile: SpeedProfile, mean=250 * RPM, amp=0.25):
     """Knot values of a smooth non-constant profile."""
     k = profile.knots
-    return np.log(mean) + amp * np.sin(k + 0.3) + 0.5 * amp * np.cos(2 * k)
+    return profile.values_of(mean * np.exp(amp * np.sin(k + 0.3) + 0.5 * amp * np.cos(2 * k)))
 
 
 @pytest.fixture(scope="module")
@@ -61,9 +61,9 @@ def press():
     return paper()
 
 
-@pytest.fixture(scope="module")
-def profile(press):
-    return SpeedProfile(event_knots(press, 24, heights=[0.015]))
+@pytest.fixture(scope="module", params=["square", "log"])
+def profile(press, request):
+    return SpeedProfile(event_knots(press, 24, heights=[0.015]), form=request.param)
 
 
 MOTOR = ServoMotor(ratio=8.0, rotor_inertia=0.012, shaft_inertia=0.05)
@@ -106,6 +106,20 @@ def test_profile_rejects_bad_knots():
         SpeedProfile([0.0, 1.0, 1.0, 2.0])
     with pytest.raises(ModelError, match="one turn"):
         SpeedProfile([0.0, 1.0, 2 * np.pi])
+    with pytest.raises(ModelError, match="unknown form"):
+        SpeedProfile([0.0, 1.0, 2.0], form="cubic")
+
+
+def test_a_profile_that_reverses_the_crank_is_refused():
+    prof = SpeedProfile(np.radians([0.0, 10.0, 20.0, 180.0]))
+    with pytest.raises(ModelError, match="crank speed must stay > 0"):
+        prof.values_of([10.0, 10.0, 0.0, 10.0])
+    # speed^2 knots all positive, the spline between them dips below zero
+    u = np.array([400.0, 400.0, 1.0, 400.0])
+    with pytest.raises(ModelError, match="reaches zero between the knots.*would reverse"):
+        prof.motion(np.linspace(0, 2 * np.pi, 361), u)
+    with pytest.raises(ModelError, match="would reverse"):
+        prof.cycle_time(u)
 
 
 def test_profile_interpolates_its_knot_values_periodically(profile):
@@ -173,7 +187,7 @@ def test_event_knots_hold_the_load_windows(press):
 # ----- the cycle ---------------------------------------------------------------------
 def test_constant_profile_reproduces_the_constant_speed_press(press, profile):
     om = 250 * RPM
-    y = np.full(profile.size, np.log(om))
+    y = profile.values_of(om)
     motor = ServoMotor(ratio=1.0)
     cyc = servo_cycle(press, motor, profile, y)
     np.testing.assert_allclose(cyc.theta_dot, om, rtol=1e-15)
@@ -194,7 +208,7 @@ def test_constant_profile_reproduces_the_constant_speed_press(press, profile):
 
 
 def test_geared_constant_profile_scales_the_torque_by_the_ratio(press, profile):
-    y = np.full(profile.size, np.log(200 * RPM))
+    y = profile.values_of(200 * RPM)
     a = servo_cycle(press, ServoMotor(ratio=1.0), profile, y)
     b = servo_cycle(press, ServoMotor(ratio=7.0, rotor_inertia=0.3), profile, y)
     np.testing.assert_allclose(b.motor_torque, a.motor_torque / 7.0, rtol=1e-12, atol=1e-12)
@@ -297,7 +311,10 @@ def test_peak_motor_torque_is_above_the_net_work_bound(profile):
     p = paper(friction=Friction())
     rng = np.random.default_rng(3)
     for _ in range(5):
-        y = np.log(250 * RPM) + 0.4 * rng.standard_normal(profile.size)
+        a = 0.12 * rng.standard_normal((2, 4))  # a random smooth profile: four harmonics
+        k = profile.knots[:, None] * np.arange(1, 5)
+        y = profile.values_of(250 * RPM * np.exp(np.sum(a[0] * np.sin(k) + a[1] * np.cos(k),
+                                                         axis=1)))
         cyc = servo_cycle(p, MOTOR, profile, y)
         bound = cyc.net_energy / (2 * np.pi * MOTOR.ratio)
         assert bound == pytest.approx(sum(st.load.work for st in p.stations)
@@ -308,7 +325,7 @@ def test_peak_motor_torque_is_above_the_net_work_bound(profile):
 def test_event_measures_at_constant_speed_follow_the_crank_angles(press, profile):
     """At constant speed every time is its crank angle over the speed (Press's angles)."""
     om = 180 * RPM
-    y = np.full(profile.size, np.log(om))
+    y = profile.values_of(om)
     h = 0.004
     th_c = press.downstroke_angle(h)
     want = press.slide_derivatives(np.array([th_c]), 1)[1][0] * om
@@ -330,7 +347,7 @@ def test_event_measures_of_a_varying_profile(press, profile):
     assert dwell_time(press, profile, y, 0.002) == pytest.approx(want, rel=1e-11)
     wd = profile.motion(np.array([press.downstroke_angle(0.004)]), y)[0][0]
     assert contact_speed(press, profile, y, 0.004) == pytest.approx(
-        contact_speed(press, profile, np.full(profile.size, np.log(wd)), 0.004), rel=1e-13)
+        contact_speed(press, profile, profile.values_of(wd), 0.004), rel=1e-13)
 
     def measures(r, yy):
         p = press.with_(r=r)
@@ -344,6 +361,7 @@ def test_event_measures_of_a_varying_profile(press, profile):
                                rtol=1e-6)
     e = np.eye(profile.size)[14]
     cs_y = np.imag(measures(0.05, y + 1e-30j * e)) / 1e-30
+    h = 1e-6 * max(1.0, abs(y[14]))
     np.testing.assert_allclose(cs_y, (measures(0.05, y + h * e) - measures(0.05, y - h * e))
                                / (2 * h), rtol=1e-6, atol=1e-12)
 
@@ -367,17 +385,26 @@ def test_a_motor_too_slow_for_the_cycle_time_is_refused():
         ProfileProblem(p, slow, prof, cycle_time=60 / 250)
 
 
-def test_profile_problem_derivatives_match_finite_differences():
+def servo_profile(p, n_knots=31):
+    """31 knots by the process events and the feedforward shape: 32 parameters."""
+    from pressopt.servo import feedforward_basis
+
+    return SpeedProfile(event_knots(p, n_knots, heights=[0.015], spacing=np.radians(0.3)),
+                        basis=feedforward_basis(p, SERVO, 60 / 250))
+
+
+@pytest.mark.parametrize("basis", [False, True])
+def test_profile_problem_derivatives_match_finite_differences(basis):
     from pressopt.problem import DesignSpace, Variable
     from pressopt.servo_problem import ProfileProblem
 
     p = servo_press()
-    prof = SpeedProfile(event_knots(p, 16, heights=[0.015]))
+    prof = servo_profile(p, 16) if basis else SpeedProfile(event_knots(p, 16, heights=[0.015]))
     space = DesignSpace([Variable("r", 0.045, 0.055), Variable("l", 0.15, 0.4)])
     pp = ProfileProblem(p, SERVO, prof, 60 / 250, space=space)
     x = pp.start()
-    x[2:] += 0.2 * np.sin(prof.knots)
-    h = np.where(np.arange(x.size) < 2, 1e-7, 1e-6)
+    x[2:18] *= np.exp(0.4 * np.sin(prof.knots))
+    h = np.where(np.arange(x.size) < 2, 1e-7, 1e-6 * np.maximum(np.abs(x), 1.0))
     E = np.eye(x.size)
 
     def fd(f):
@@ -402,34 +429,53 @@ def test_profile_problem_derivatives_match_finite_differences():
     np.testing.assert_allclose(sig.dt(x, t), d, rtol=1e-6)
 
 
+def test_feedforward_shape_holds_the_torque_at_the_bound_without_friction():
+    """Without friction the basis itself (coefficient 1, no spline deviation) makes the
+    motor torque constant at net work / (2 pi i), up to the basis's interpolation."""
+    p = servo_press(friction=Friction())
+    prof = servo_profile(p)
+    y = prof.values_of(2 * np.pi / (60 / 250), 1.0)
+    cyc = servo_cycle(p, SERVO, prof, y)
+    bound = cyc.net_energy / (2 * np.pi * SERVO.ratio)
+    th = np.linspace(0, 2 * np.pi, 20001)
+    tm = motor_torque_at(p, SERVO, prof, y, th)[0]
+    assert np.max(np.abs(tm)) < 1.03 * bound
+    assert np.min(tm) > 0.95 * bound
+    const = servo_cycle(p, SERVO, prof, prof.values_of(2 * np.pi / (60 / 250)))
+    assert np.max(np.abs(const.motor_torque)) > 40 * bound
+
+
 @pytest.mark.slow
 def test_profile_optimisation_lowers_the_peak_torque_at_the_cycle_time():
+    """Paper press with friction, 32 parameters: the peak motor torque within 5 % of its
+    lower bound (net work / (2 pi i) of the optimised cycle), in a few seconds."""
     from pressopt.servo_problem import ProfileProblem
 
     p = servo_press()
-    prof = SpeedProfile(event_knots(p, 32, heights=[0.015]))
-    pp = ProfileProblem(p, SERVO, prof, 60 / 250, objective="peak_torque", limits=())
-    res = pp.solve(max_iter=150)
+    pp = ProfileProblem(p, SERVO, servo_profile(p), 60 / 250, objective="peak_torque",
+                        limits=())
+    assert pp.n == 32
+    res = pp.solve(max_iter=60, tol=1e-6)
     m, c = res.measures, res.constant
     assert res.feasible
     assert m["cycle_time"] == pytest.approx(60 / 250, rel=1e-6)
-    assert m["peak_torque"] < 0.35 * c["peak_torque"]
-    assert m["peak_torque"] > m["torque_bound"]  # no profile beats the bound
+    assert m["torque_bound"] < m["peak_torque"] < 1.05 * m["torque_bound"]
+    assert m["peak_torque"] < 0.05 * c["peak_torque"]
     # the refined peak is the cycle maximum (a fine grid finds nothing higher)
     th = np.linspace(0, 2 * np.pi, 72001)
     assert np.max(np.abs(pp.torque(res.x, th))) <= m["peak_torque"] * (1 + 1e-9)
-    assert res.seconds < 20.0
+    assert m["rms_torque"] < 0.25 * c["rms_torque"]
+    assert res.seconds < 10.0
 
 
-@pytest.mark.slow
 def test_a_limit_no_profile_can_meet_is_named():
     from pressopt.servo_problem import ProfileProblem
 
     p = servo_press()
-    prof = SpeedProfile(event_knots(p, 16))
     motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05, peak_torque=0.5,
                        max_speed=4500 * RPM)  # below net work / (2 pi i)
-    pp = ProfileProblem(p, motor, prof, 60 / 250, objective="rms_torque")
-    res = pp.solve(max_iter=40)
-    assert not res.feasible
-    assert "INFEASIBLE" in res.scp.message and "peak_torque" in res.scp.message
+    pp = ProfileProblem(p, motor, servo_profile(p), 60 / 250, objective="rms_torque")
+    res = pp.solve(max_iter=30)
+    assert not res.feasible and not res.success
+    assert res.message.startswith("INFEASIBLE") and "peak_torque" in res.message
+    assert "least peak torque of any profile" in res.message
