@@ -203,9 +203,9 @@ class SpeedProfile:
     ``theta_dot = exp(y) > 0`` by construction and ``theta_ddot = theta_dot^2 y'``.
 
     The spline goes through the knots ``(knots[k], values[k])``; it is linear in the values,
-    so its piecewise polynomial coefficients are a fixed matrix times the values (any batch of values,
-    complex ones included). Evaluation takes any angles, complex ones too (the complex
-    step in the angle gives exact angle derivatives).
+    so its piecewise polynomial coefficients are a fixed matrix times the values (any
+    batch of values, complex ones included). Evaluation takes any angles, complex ones
+    too (the complex step in the angle gives exact angle derivatives).
 
     With a ``basis`` (a fixed periodic function ``phi(theta)``, given by its values at its
     own dense knots and interpolated by a periodic cubic spline) the profile is
