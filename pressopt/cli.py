@@ -1428,13 +1428,21 @@ def cmd_run(args) -> int:
     runner = _runner(args, validation=True)
     try:
         study = runner.study
+        servo = None
+        if study.servo is not None:  # a servo drive: checked before anything is computed
+            from .servo_run import prepare
+            servo = prepare(study)
         runner.baseline()
         runner.optimum()
         if study.pareto.enabled:
             runner.pareto()
         if study.sensitivity.enabled:
             runner.sensitivity()
-        return _finish(runner, args, report=True)
+        code = _finish(runner, args, report=True)
+        if servo is not None:  # the motion profile (pressopt.servo_run)
+            from .servo_run import run_servo
+            code = max(code, run_servo(servo, runner.output, runner.out))
+        return code
     finally:
         runner.close()
 

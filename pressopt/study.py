@@ -195,6 +195,27 @@ class ValidationSettings:
     retime_gaps: bool = False  # lost samples without a time column: re-timed, not refused
 
 
+@dataclass(frozen=True)
+class ServoSettings:
+    """The ``[servo]`` table: the drive turned by a servo motor through a gear, and its
+    motion profile optimisation (:mod:`pressopt.servo_run`)."""
+
+    motor: Any  # pressopt.servo.ServoMotor
+    strokes_per_minute: float | None = None  # None: the drive's speed
+    objective: str = "peak_torque"
+    knots: int = 31
+    basis: bool = True
+    form: str = "square"
+    limits: tuple[str, ...] = ("peak_torque", "rms_torque", "max_speed", "envelope")
+    min_speed: float | None = None
+    feed_height: float | None = None
+    dwell_distance: float | None = None
+    cam_step: float = 1e-3
+    codesign: bool = False
+    max_iter: int = 60
+    mode: str = "rotary"
+
+
 @dataclass
 class Study:
     """A validated study: everything needed to build and solve its problem (SI inside)."""
@@ -220,6 +241,7 @@ class Study:
     reference: tuple[ReferenceFigure, ...] = ()
     source_figures: bool = False  # the report shows the source study's figures (MODEL.md)
     validation: ValidationSettings | None = None  # a bench recording for the report
+    servo: ServoSettings | None = None  # a servo drive's profile optimisation
 
     def press(self) -> Press | LinkagePress:
         """The baseline press (a :class:`~pressopt.linkage_press.LinkagePress` for a link
@@ -490,6 +512,7 @@ def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
     source_figures = rep.get("source_figures", _boolean, default=False)
     rep.done()
     validation = _validation(top.table("validation"), path, drive.kind)
+    servo = _servo(top.table("servo"), file) if top.has("servo") else None
     top.done()
 
     study = Study(
@@ -498,10 +521,72 @@ def parse_study(raw: bytes | str, path: str | Path | None = None) -> Study:
         stations=stations, weights=weights, window=window, normalisation=normalisation,
         constraints=constraints, variables=variables, solver=solver, pareto=pareto,
         sensitivity=sens, output=Path(folder) if folder else None, reference=reference,
-        source_figures=source_figures, validation=validation,
+        source_figures=source_figures, validation=validation, servo=servo,
     )
     _check_whole(study, file)
     return study
+
+
+def _servo(t: _Table, file: str) -> ServoSettings:
+    """The ``[servo]`` table (motor, gear, profile, limits; MODEL.md "Servo drive")."""
+    from .servo import PROFILE_FORMS, ServoMotor
+    from .servo_problem import SERVO_LIMITS, SERVO_OBJECTIVES
+
+    def names(v):
+        if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
+            raise _Bad(f"must be a list of limit names from {list(SERVO_LIMITS)}")
+        bad = [x for x in v if x not in SERVO_LIMITS]
+        if bad:
+            raise _Bad(f"unknown limit {bad[0]!r}; allowed: {list(SERVO_LIMITS)}")
+        return tuple(v)
+
+    env = t.table("envelope")
+    speeds = env.get("speed", _quantities("rad/s", lo=0.0), default=None)
+    torques = env.get("torque", _quantities("N*m", lo=0.0), default=None)
+    env.done()
+    if (speeds is None) != (torques is None):
+        raise StudyError(f"{file}: servo.envelope needs both speed and torque (two lists of "
+                         "equal length)")
+    inf = math.inf
+    kw = dict(
+        ratio=t.get("ratio", _number(lo=0.0, lo_open=True), hint="the gear ratio, motor "
+                    "turns per crank turn, e.g. 8.0"),
+        rotor_inertia=t.get("rotor_inertia", _quantity("kg*m^2", lo=0.0), default=0.0),
+        shaft_inertia=t.get("shaft_inertia", _quantity("kg*m^2", lo=0.0), default=0.0),
+        efficiency=t.get("efficiency", _number(lo=0.0, hi=1.0, lo_open=True), default=1.0),
+        regen_efficiency=t.get("regen_efficiency", _number(lo=0.0, hi=1.0, lo_open=True),
+                               default=None),
+        peak_torque=t.get("peak_torque", _quantity("N*m", lo=0.0, lo_open=True), default=inf),
+        rms_torque=t.get("rms_torque", _quantity("N*m", lo=0.0, lo_open=True), default=inf),
+        max_speed=t.get("max_speed", _quantity("rad/s", lo=0.0, lo_open=True), default=inf),
+        name=t.get("motor", _string(), default="motor"),
+    )
+    if speeds is not None:
+        kw["envelope"] = (speeds, torques)
+    try:
+        motor = ServoMotor(**kw)
+    except ModelError as exc:
+        raise StudyError(f"{file}: servo: {exc}") from None
+    spm = t.get("strokes_per_minute", _number(lo=0.0, lo_open=True), default=None)
+    out = ServoSettings(
+        motor=motor,
+        strokes_per_minute=spm,
+        objective=t.get("objective", _string(tuple(SERVO_OBJECTIVES)), default="peak_torque"),
+        knots=t.get("knots", _number(lo=3, hi=200, integer=True), default=31),
+        basis=t.get("basis", _boolean, default=True),
+        form=t.get("form", _string(PROFILE_FORMS), default="square"),
+        limits=t.get("limits", names, default=tuple(SERVO_LIMITS)),
+        min_speed=t.get("min_speed", _quantity("rad/s", lo=0.0, lo_open=True), default=None),
+        feed_height=t.get("feed_height", _quantity("m", lo=0.0, lo_open=True), default=None),
+        dwell_distance=t.get("dwell_distance", _quantity("m", lo=0.0, lo_open=True),
+                             default=None),
+        cam_step=t.get("cam_step", _quantity("s", lo=0.0, lo_open=True), default=1e-3),
+        codesign=t.get("codesign", _boolean, default=False),
+        max_iter=t.get("max_iter", _number(lo=1, integer=True), default=60),
+        mode=t.get("mode", _string(("rotary",)), default="rotary"),
+    )
+    t.done()
+    return out
 
 
 def _drive(t: _Table) -> Drive:

@@ -479,3 +479,85 @@ def test_a_limit_no_profile_can_meet_is_named():
     assert not res.feasible and not res.success
     assert res.message.startswith("INFEASIBLE") and "peak_torque" in res.message
     assert "least peak torque of any profile" in res.message
+
+
+# ----- study table, outputs ------------------------------------------------------------
+def _servo_study(tmp_path, extra: str = "", servo: str | None = None):
+    from pathlib import Path
+
+    from pressopt.study import load_study
+
+    text = Path(__file__).parents[1].joinpath("studies", "servo.toml").read_text()
+    if servo is not None:
+        text = text[:text.index("\n[servo]\n") + 1] + servo  # the table ends the file
+    p = tmp_path / "s.toml"
+    p.write_text(text + extra)
+    return load_study(p)
+
+
+def test_servo_study_table_is_parsed_in_si(tmp_path):
+    st = _servo_study(tmp_path)
+    s = st.servo
+    assert s.motor.ratio == 8.0 and s.motor.peak_torque == 33.0
+    assert s.motor.max_speed == pytest.approx(4500 * RPM)
+    assert s.motor.envelope[0][1] == pytest.approx(3000 * RPM)
+    assert s.strokes_per_minute == 250 and s.feed_height == pytest.approx(0.015)
+    assert s.cam_step == pytest.approx(1e-3) and s.knots == 31 and s.basis
+
+
+@pytest.mark.parametrize("servo, match", [
+    ('[servo]\nratio = 8.0\ncolour = "red"\n', "unknown key 'servo.colour'"),
+    ('[servo]\nratio = -2.0\n', "servo.ratio = -2.0: must be > 0"),
+    ('[servo]\nratio = 8.0\nmode = "pendulum"\n', "servo.mode.*allowed: \\['rotary'\\]"),
+    ('[servo]\nratio = 8.0\nlimits = ["peak_torque", "noise"]\n', "unknown limit 'noise'"),
+    ('[servo]\nratio = 8.0\nenvelope = { speed = ["0 rpm", "10 rpm"] }\n', "needs both"),
+    ('[servo]\nratio = 8.0\nefficiency = 1.5\n', "servo.efficiency = 1.5: must be <= 1"),
+])
+def test_servo_study_mistakes_are_named(tmp_path, servo, match):
+    from pressopt.errors import StudyError
+
+    with pytest.raises(StudyError, match=match):
+        _servo_study(tmp_path, servo=servo)
+
+
+def test_servo_study_with_a_motor_too_slow_stops_before_solving(tmp_path):
+    from pressopt.errors import StudyError
+    from pressopt.servo_run import prepare
+
+    st = _servo_study(tmp_path, servo='[servo]\nratio = 8.0\nmax_speed = "1500 rpm"\n')
+    with pytest.raises(StudyError, match="servo: the motor cannot reach the cycle time"):
+        prepare(st)
+
+
+@pytest.mark.slow
+def test_servo_outputs_cam_table_json_and_page(tmp_path):
+    import csv
+    import json
+
+    from pressopt.servo_run import prepare, solve_job, write_outputs
+
+    st = _servo_study(tmp_path, servo='[servo]\nratio = 8.0\nrotor_inertia = "0.0047 kg*m^2"\n'
+                      'shaft_inertia = "0.05 kg*m^2"\npeak_torque = "33 N*m"\n'
+                      'max_speed = "4500 rpm"\nknots = 15\nmax_iter = 6\n'
+                      'feed_height = "15 mm"\ncam_step = "2 ms"\n')
+    job = prepare(st)
+    solve_job(job)
+    files = write_outputs(job, tmp_path / "out")
+    names = sorted(f.name for f in files)
+    assert names == ["servo.html", "servo.json", "servo_cam.csv"]
+    rows = list(csv.reader((tmp_path / "out" / "servo_cam.csv").open()))
+    assert rows[0] == ["time [s]", "crank angle [deg]", "crank speed [rpm]",
+                       "crank acceleration [rad/s^2]", "motor angle [deg]"]
+    t = np.array([float(r[0]) for r in rows[1:]])
+    np.testing.assert_allclose(np.diff(t), 0.24 / 120, rtol=1e-9)  # 2 ms fits 120 times
+    ang = np.array([float(r[1]) for r in rows[1:]])
+    assert ang[0] == pytest.approx(0, abs=1e-9) and ang[-1] == pytest.approx(360, rel=1e-9)
+    np.testing.assert_allclose([float(r[4]) for r in rows[1:]], 8 * ang, rtol=1e-9)
+    js = json.loads((tmp_path / "out" / "servo.json").read_text())
+    assert js["feasible"] and js["settings"]["parameters"] == 16
+    assert js["optimum"]["peak_torque"] < js["constant_speed"]["peak_torque"]
+    page = (tmp_path / "out" / "servo.html").read_text()
+    for sid in ("servo-status", "servo-profile", "servo-torque", "servo-envelope",
+                "servo-measures", "servo-limits"):
+        assert f'id="{sid}"' in page
+    assert "cdn" not in page.lower().split("plotly-js")[0]

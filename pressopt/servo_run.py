@@ -1,0 +1,198 @@
+"""The servo job of a study with a ``[servo]`` table: build, solve, write.
+
+``pressopt run STUDY.toml`` calls :func:`prepare` before the main job (so that a servo
+setup that cannot work stops the command before anything is computed) and
+:func:`run_servo` after it. The job optimises the crank motion profile of the study's
+drive (and, with ``codesign = true``, the drive's free design variables with it) at the
+study's strokes per minute under the motor's limits, and writes into the output folder:
+
+* ``servo.json``: the settings, the optimum's and the constant-speed measures, the
+  profile (knots and values), the solver's status, the multipliers of the active limits;
+* ``servo_cam.csv``: the electronic cam table at a fixed time step (time, crank angle,
+  crank speed and acceleration, motor angle);
+* ``servo.html``: the report page of the profile (:mod:`pressopt.report.servo`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ModelError, StudyError
+from .press import TWO_PI
+from .servo import SpeedProfile, cam_table, event_knots, feedforward_basis
+from .servo_problem import ProfileProblem, ProfileResult
+
+__all__ = ["ServoJob", "prepare", "run_servo", "write_cam_csv", "CAM_COLUMNS"]
+
+#: the cam table's columns: (key of servo.cam_table, header, scale from SI)
+CAM_COLUMNS = (("time", "time [s]", 1.0),
+               ("crank_angle", "crank angle [deg]", 180.0 / math.pi),
+               ("crank_speed", "crank speed [rpm]", 30.0 / math.pi),
+               ("crank_acceleration", "crank acceleration [rad/s^2]", 1.0),
+               ("motor_angle", "motor angle [deg]", 180.0 / math.pi))
+
+
+@dataclass
+class ServoJob:
+    """A study's servo problem, ready to solve."""
+
+    study: object
+    problem: ProfileProblem
+    result: ProfileResult | None = None
+
+
+def prepare(study) -> ServoJob:
+    """The study's :class:`~pressopt.servo_problem.ProfileProblem` (raises StudyError on a
+    setup that cannot work: a motor too slow for the cycle time, a speed profile that
+    would reverse the crank)."""
+    s = study.servo
+    press = study.press()
+    spm = s.strokes_per_minute
+    if spm is None:
+        spm = float(np.real(press.omega)) * 60.0 / TWO_PI
+    cycle_time = 60.0 / spm
+    file = study.path or "<study>"
+    try:
+        heights = [s.feed_height] if s.feed_height is not None else []
+        knots = event_knots(press, s.knots, heights=heights, spacing=np.radians(0.3))
+        basis = feedforward_basis(press, s.motor, cycle_time, form=s.form) if s.basis else None
+        profile = SpeedProfile(knots, form=s.form, basis=basis)
+        problem = ProfileProblem(press, s.motor, profile, cycle_time, objective=s.objective,
+                                 space=study.space() if s.codesign else None,
+                                 min_speed=s.min_speed, limits=s.limits)
+    except ModelError as exc:
+        raise StudyError(f"{file}: servo: {exc}") from None
+    return ServoJob(study, problem)
+
+
+def _measure_args(study) -> dict:
+    s = study.servo
+    return {"feed_height": s.feed_height, "dwell_distance": s.dwell_distance}
+
+
+def solve_job(job: ServoJob) -> ProfileResult:
+    s = job.study.servo
+    job.result = job.problem.solve(max_iter=s.max_iter, tol=1e-6, **_measure_args(job.study))
+    return job.result
+
+
+def write_cam_csv(path: Path, table: dict) -> Path:
+    """The cam table as CSV, one row per time step, the units in the header."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow([h for _, h, _ in CAM_COLUMNS])
+        cols = [np.asarray(table[k]) * sc for k, _, sc in CAM_COLUMNS]
+        for row in zip(*cols, strict=True):
+            w.writerow([f"{v:.12g}" for v in row])
+    tmp.replace(path)
+    return path
+
+
+def active_limits(job: ServoJob) -> list[dict]:
+    """The limits at their bound at the optimum, each with its multiplier (the rate at
+    which the objective would fall per unit of relaxed limit)."""
+    res = job.result
+    if res is None or res.scp is None:
+        return []
+    prob = job.problem
+    names = ["cycle_time"] + [k for k in prob.limits for _ in
+                              ((0, 1) if k == "envelope" else (0,))]
+    out = []
+    values = prob.limit_values(res.x)
+    for name, lam in zip(names, res.scp.multipliers.constraints, strict=False):
+        lam = float(np.sum(np.abs(np.asarray(lam))))
+        if lam <= 1e-9:
+            continue
+        value, bound = values.get(name, (res.measures.get("cycle_time"), prob.cycle_time))
+        out.append({"limit": name, "value": value, "bound": bound, "multiplier": lam})
+    return out
+
+
+def summary(job: ServoJob) -> dict:
+    """Everything servo.json holds."""
+    res, prob, s = job.result, job.problem, job.study.servo
+    m = s.motor
+    return {
+        "status": res.status.name, "message": res.message, "feasible": res.feasible,
+        "seconds": res.seconds,
+        "settings": {
+            "strokes_per_minute": 60.0 / prob.cycle_time, "cycle_time": prob.cycle_time,
+            "objective": s.objective, "knots": s.knots, "basis": s.basis, "form": s.form,
+            "codesign": s.codesign, "limits": list(prob.limits), "mode": s.mode,
+            "parameters": prob.n,
+        },
+        "motor": {"name": m.name, "ratio": m.ratio, "rotor_inertia": m.rotor_inertia,
+                  "shaft_inertia": m.shaft_inertia, "efficiency": m.efficiency,
+                  "regen_efficiency": m.eta_regen, "peak_torque": m.peak_torque,
+                  "rms_torque": m.rms_torque, "max_speed": m.max_speed,
+                  "envelope": None if m.envelope is None else [list(map(float, a))
+                                                               for a in m.envelope]},
+        "optimum": res.measures, "constant_speed": res.constant,
+        "profile": {"knots": res.profile.knots, "values": res.values,
+                    "design": None if prob.space is None else
+                    dict(zip(prob.space.names, res.x[: prob.nd].tolist(), strict=True))},
+        "active_limits": active_limits(job),
+    }
+
+
+def _plain(v):
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, list | tuple | np.ndarray):
+        return [_plain(x) for x in (v.tolist() if isinstance(v, np.ndarray) else v)]
+    if isinstance(v, float | np.floating):
+        v = float(v)
+        return v if math.isfinite(v) else None
+    if isinstance(v, np.integer | np.bool_):
+        return v.item()
+    return v
+
+
+def write_outputs(job: ServoJob, folder: Path) -> list[Path]:
+    """servo.json, servo_cam.csv and servo.html in ``folder``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    res, s = job.result, job.study.servo
+    files = []
+    path = folder / "servo.json"
+    path.write_text(json.dumps(_plain(summary(job)), indent=2, allow_nan=False) + "\n",
+                    encoding="utf-8")
+    files.append(path)
+    if res.feasible:
+        tab = cam_table(res.profile, res.values, s.motor.ratio, s.cam_step)
+        files.append(write_cam_csv(folder / "servo_cam.csv", tab))
+    from .report.servo import write_servo_report
+
+    files.append(write_servo_report(folder / "servo.html", job))
+    return files
+
+
+def run_servo(job: ServoJob, folder: Path, out) -> int:
+    """Solve the servo job, write its files, print its summary; the exit code (1 when no
+    feasible profile was found)."""
+    res = solve_job(job)
+    files = write_outputs(job, folder)
+    m, c = res.measures, res.constant
+    out.result("")
+    out.result(f"servo profile ({job.problem.n} parameters, {res.seconds:.1f} s): "
+               f"{res.message}")
+    out.result(f"  peak motor torque {m['peak_torque']:.4g} N m (constant speed "
+               f"{c['peak_torque']:.4g}; bound net work / (2 pi i) {m['torque_bound']:.4g})")
+    out.result(f"  RMS motor torque {m['rms_torque']:.4g} N m (constant speed "
+               f"{c['rms_torque']:.4g}); energy drawn {m['drawn_energy']:.4g} J per cycle "
+               f"({c['drawn_energy']:.4g}), with regeneration {m['net_energy']:.4g} J")
+    for a in active_limits(job):
+        out.result(f"  active limit {a['limit']}: multiplier {a['multiplier']:.4g}")
+    out.result("wrote " + ", ".join(str(p) for p in files))
+    if not res.feasible:
+        out.warn(f"servo: {res.message}")
+        return 1
+    return 0
