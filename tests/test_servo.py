@@ -561,3 +561,39 @@ def test_servo_outputs_cam_table_json_and_page(tmp_path):
                 "servo-measures", "servo-limits"):
         assert f'id="{sid}"' in page
     assert "cdn" not in page.lower().split("plotly-js")[0]
+
+
+@pytest.mark.slow
+def test_forward_dynamics_under_the_motor_torque_reproduce_the_profile():
+    """The motor torque of a profile, fed into the equation of motion as a function of time
+    and integrated from the profile's initial state (scipy DOP853), gives back the
+    profile's crank angle: within 1e-6 rad over a cycle. Without friction the drive is
+    affine in theta_ddot: i tau_m = T(theta, theta_dot, 0) + (J(theta) + J_s + J_m i^2)
+    theta_ddot, J from the inverse dynamics at unit acceleration."""
+    from scipy.integrate import solve_ivp
+    from scipy.interpolate import CubicSpline
+
+    p = servo_press(friction=Friction())
+    motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05)
+    prof = servo_profile(p)
+    Tc = 60 / 250
+    y = prof.values_of(2 * np.pi / Tc, 1.0)
+    y[:-1] *= 1.0 + 0.1 * np.cos(prof.knots)  # not only the feedforward shape
+    t = np.linspace(0.0, float(prof.cycle_time(y)), 40001)
+    th = prof.angle_at(t, y)
+    tau = motor_torque_at(p, motor, prof, y, th)[0]
+    drive = CubicSpline(t, tau)  # the motor torque as a function of time
+    i, Jm = motor.ratio, motor.shaft_inertia + motor.reflected_inertia
+
+    def rhs(_t, state):
+        a, w = state
+        T0 = p.response(np.array([a]), np.array([w]), 0.0).torque[0]
+        J = p.response(np.array([a]), np.array([w]), 1.0).torque[0] - T0
+        return [w, (i * drive(_t) - T0) / (J + Jm)]
+
+    w0 = prof.motion(np.array([0.0]), y)[0][0]
+    sol = solve_ivp(rhs, (0.0, t[-1]), [0.0, w0], method="DOP853", rtol=1e-12, atol=1e-12,
+                    t_eval=t[::400])
+    assert sol.success
+    np.testing.assert_allclose(sol.y[0], th[::400], atol=1e-6)
+    assert sol.y[0][-1] == pytest.approx(2 * np.pi, abs=1e-6)
