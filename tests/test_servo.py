@@ -1,0 +1,599 @@
+"""Servo drive: motor and gear, the crank-speed profile, the cycle's measures (MODEL.md,
+"Servo drive").
+
+References: the constant-speed press (a constant profile must reproduce Press's torque
+and energies), the energy balance over a periodic cycle (kinetic and potential energy
+return), the time integral t(theta) against an independent quadrature (scipy.quad),
+finite differences of the exact complex-step derivatives, and the lower bound on the
+peak motor torque, net work / (2 pi i), that no profile can beat without friction.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import central_difference
+from scipy.integrate import quad
+
+from pressopt.dynamics import Friction, Masses
+from pressopt.errors import ModelError
+from pressopt.loads import BlankingLoad, DrawingLoad
+from pressopt.press import Press, Station
+from pressopt.servo import (
+    ServoMotor,
+    SpeedProfile,
+    cam_table,
+    contact_speed,
+    dwell_time,
+    event_knots,
+    feed_time,
+    kink_angles,
+    motor_torque_at,
+    servo_cycle,
+)
+
+RPM = np.pi / 30
+# the paper study's press (studies/paper.toml)
+MASSES = Masses(crank=2.5, rod=1.8, slide=12.0, flywheel=0.35, crank_ref_length=0.050,
+                rod_ref_length=0.200, rod_exponent=2.0)
+FRICTION = Friction(main_bearing=0.02, crank_pin=0.03, wrist_pin=0.03, guide=0.05,
+                    main_bearing_radius=0.025, crank_pin_radius=0.018, wrist_pin_radius=0.012)
+STATIONS = (Station(BlankingLoad(8e3, 0.0015, 0.004), 0, "pierce"),
+            Station(BlankingLoad(12e3, 0.0015, 0.004, reverse=0.1), 1, "blank"),
+            Station(DrawingLoad(2.5e3, 0.012), 2, "form"))
+
+
+def paper(**kw) -> Press:
+    args = dict(r=0.050, l=0.200, e=0.006, omega=250 * RPM, phi=np.radians(5.0),
+                stations=STATIONS, masses=MASSES, friction=FRICTION)
+    args.update(kw)
+    return Press(**args)
+
+
+def wavy(profile: SpeedProfile, mean=250 * RPM, amp=0.25):
+    """Knot values of a smooth non-constant profile."""
+    k = profile.knots
+    return profile.values_of(mean * np.exp(amp * np.sin(k + 0.3) + 0.5 * amp * np.cos(2 * k)))
+
+
+@pytest.fixture(scope="module")
+def press():
+    return paper()
+
+
+@pytest.fixture(scope="module", params=["square", "log"])
+def profile(press, request):
+    return SpeedProfile(event_knots(press, 24, heights=[0.015]), form=request.param)
+
+
+MOTOR = ServoMotor(ratio=8.0, rotor_inertia=0.012, shaft_inertia=0.05)
+
+
+# ----- motor -------------------------------------------------------------------------
+@pytest.mark.parametrize("kw, match", [
+    ({"ratio": 0.0}, "gear ratio"), ({"ratio": np.nan}, "gear ratio"),
+    ({"ratio": 5.0, "rotor_inertia": -1.0}, "rotor inertia"),
+    ({"ratio": 5.0, "efficiency": 1.2}, "efficiency"),
+    ({"ratio": 5.0, "regen_efficiency": 0.0}, "regen efficiency"),
+    ({"ratio": 5.0, "peak_torque": -3.0}, "peak torque"),
+    ({"ratio": 5.0, "envelope": ([0, 100], [10])}, "two columns"),
+    ({"ratio": 5.0, "envelope": ([10, 100], [10, 8])}, "start at 0"),
+])
+def test_motor_rejects_bad_parameters(kw, match):
+    with pytest.raises(ModelError, match=match):
+        ServoMotor(**kw)
+
+
+def test_motor_torque_divides_by_the_efficiency_when_motoring_only():
+    m = ServoMotor(ratio=4.0, rotor_inertia=0.01, shaft_inertia=0.2, efficiency=0.9,
+                   regen_efficiency=0.8)
+    T, wd, wdd = np.array([100.0, -100.0]), np.array([20.0, 20.0]), np.array([5.0, 5.0])
+    Tc = T + 0.2 * 5.0
+    want = np.array([Tc[0] / 4 / 0.9, Tc[1] / 4 * 0.8]) + 0.01 * 4 * 5.0
+    np.testing.assert_allclose(m.torque(T, wd, wdd), want, rtol=1e-15)
+
+
+def test_envelope_interpolates_linearly_and_is_complex_step_exact():
+    m = ServoMotor(ratio=4.0, envelope=([0.0, 200.0, 400.0], [30.0, 30.0, 10.0]))
+    np.testing.assert_allclose(m.envelope_torque(np.array([100.0, 300.0, 500.0, -300.0])),
+                               [30.0, 20.0, 10.0, 20.0])
+    assert np.imag(m.envelope_torque(300.0 + 1e-30j)) / 1e-30 == pytest.approx(-0.1)
+
+
+# ----- profile -----------------------------------------------------------------------
+def test_profile_rejects_bad_knots():
+    with pytest.raises(ModelError, match="increasing"):
+        SpeedProfile([0.0, 1.0, 1.0, 2.0])
+    with pytest.raises(ModelError, match="one turn"):
+        SpeedProfile([0.0, 1.0, 2 * np.pi])
+    with pytest.raises(ModelError, match="unknown form"):
+        SpeedProfile([0.0, 1.0, 2.0], form="cubic")
+
+
+def test_a_profile_that_reverses_the_crank_is_refused():
+    prof = SpeedProfile(np.radians([0.0, 10.0, 20.0, 180.0]))
+    with pytest.raises(ModelError, match="crank speed must stay > 0"):
+        prof.values_of([10.0, 10.0, 0.0, 10.0])
+    # speed^2 knots all positive, the spline between them dips below zero
+    u = np.array([400.0, 400.0, 1.0, 400.0])
+    with pytest.raises(ModelError, match="reaches zero between the knots.*would reverse"):
+        prof.motion(np.linspace(0, 2 * np.pi, 361), u)
+    with pytest.raises(ModelError, match="would reverse"):
+        prof.cycle_time(u)
+
+
+def test_profile_interpolates_its_knot_values_periodically(profile):
+    y = wavy(profile)
+    np.testing.assert_allclose(profile.log_speed(profile.knots, y, 0)[0], y, rtol=1e-13)
+    th = np.linspace(0.0, 1.0, 7)
+    for k in range(3):
+        a, b = profile.log_speed(th, y, 2)[k], profile.log_speed(th + 2 * np.pi, y, 2)[k]
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_profile_derivatives_match_finite_differences(profile):
+    y = wavy(profile)
+    th = np.linspace(0.1, 6.0, 13)  # away from knots: the third derivative jumps there
+    d = profile.log_speed(th, y, 2)
+    f = lambda t: profile.log_speed(t, y, 0)[0]  # noqa: E731
+    np.testing.assert_allclose(central_difference(f, th, 1e-3), d[1], rtol=1e-7, atol=1e-9)
+    wd, wdd = profile.motion(th, y)
+    speed = lambda t: profile.motion(t, y)[0]  # noqa: E731
+    # theta_ddot = d theta_dot / dt = theta_dot d theta_dot / d theta
+    np.testing.assert_allclose(wd * central_difference(speed, th, 1e-3), wdd, rtol=1e-7)
+
+
+def test_time_is_the_integral_of_dtheta_over_theta_dot(profile):
+    y = wavy(profile)
+    inv = lambda t: 1.0 / profile.motion(np.array([t]), y)[0][0]  # noqa: E731
+    th = np.array([0.3, 2.0, 4.5, 2 * np.pi])
+    want = [quad(inv, 0.0, b, points=profile.knots[profile.knots < b], limit=200,
+                 epsabs=1e-14, epsrel=1e-13)[0] for b in th]
+    np.testing.assert_allclose(profile.time(th, y), want, rtol=1e-12)
+    assert profile.cycle_time(y) == pytest.approx(want[-1], rel=1e-13)
+    t = np.linspace(0.0, float(profile.cycle_time(y)), 9)
+    np.testing.assert_allclose(profile.time(profile.angle_at(t, y), y), t, atol=1e-14)
+
+
+def test_cam_table_steps_evenly_and_closes_on_the_period(profile):
+    y = wavy(profile)
+    tab = cam_table(profile, y, ratio=8.0, step=1e-3)
+    dt = np.diff(tab["time"])
+    np.testing.assert_allclose(dt, dt[0], rtol=1e-12)
+    assert dt[0] <= 1e-3
+    assert tab["time"][-1] == pytest.approx(float(profile.cycle_time(y)), rel=1e-14)
+    assert tab["crank_angle"][0] == pytest.approx(0.0, abs=1e-13)
+    assert tab["crank_angle"][-1] == pytest.approx(2 * np.pi, rel=1e-13)
+    np.testing.assert_allclose(tab["motor_angle"], 8.0 * tab["crank_angle"])
+    # the angle column integrates the speed column (trapezoid, error O(dt^2))
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (tab["crank_speed"][1:]
+                                                   + tab["crank_speed"][:-1]) * dt)])
+    np.testing.assert_allclose(cum, tab["crank_angle"], atol=2e-4)
+    with pytest.raises(ModelError, match="time step"):
+        cam_table(profile, y, 8.0, step=-1.0)
+
+
+def test_event_knots_hold_the_load_windows(press):
+    k = event_knots(press, 32, heights=[0.015])
+    assert k.size == 32 and np.all(np.diff(k) > 0) and 0 <= k[0] and k[-1] < 2 * np.pi
+    # a knot at every station's contact and at its load's end (break-through + reverse)
+    for st in press.stations:
+        ang = press.downstroke_angle(np.array(st.load.knots[1:-1])) - st.index * press.phi
+        gap = np.min(np.abs(np.mod(ang[:, None] - k[None, :] + np.pi, 2 * np.pi) - np.pi),
+                     axis=1)
+        assert gap.min() < 1e-9
+
+
+# ----- the cycle ---------------------------------------------------------------------
+def test_constant_profile_reproduces_the_constant_speed_press(press, profile):
+    om = 250 * RPM
+    y = profile.values_of(om)
+    motor = ServoMotor(ratio=1.0)
+    cyc = servo_cycle(press, motor, profile, y)
+    np.testing.assert_allclose(cyc.theta_dot, om, rtol=1e-15)
+    np.testing.assert_allclose(cyc.theta_ddot, 0.0, atol=1e-9)
+    # pointwise the same model: the same torque at the same angles
+    np.testing.assert_allclose(cyc.motor_torque, press.response(cyc.nodes).torque, rtol=1e-13,
+                               atol=1e-12)
+    e = press.energy()
+    assert cyc.cycle_time == pytest.approx(2 * np.pi / om, rel=1e-14)
+    assert cyc.strokes_per_minute == pytest.approx(250.0, rel=1e-14)
+    # the integrals to the quadrature accuracy of both (panels differ: profile knots)
+    assert cyc.net_energy == pytest.approx(e.input_work, rel=1e-7)
+    assert cyc.drawn_energy == pytest.approx(e.motor_work, rel=1e-7)
+    assert cyc.friction_work == pytest.approx(e.friction_work, rel=1e-6)
+    nodes, w = press.cycle_nodes()
+    rms = np.sqrt(np.sum(w * press.response(nodes).torque ** 2) / (2 * np.pi))
+    assert cyc.rms_torque == pytest.approx(rms, rel=1e-7)
+
+
+def test_geared_constant_profile_scales_the_torque_by_the_ratio(press, profile):
+    y = profile.values_of(200 * RPM)
+    a = servo_cycle(press, ServoMotor(ratio=1.0), profile, y)
+    b = servo_cycle(press, ServoMotor(ratio=7.0, rotor_inertia=0.3), profile, y)
+    np.testing.assert_allclose(b.motor_torque, a.motor_torque / 7.0, rtol=1e-12, atol=1e-12)
+    assert b.net_energy == pytest.approx(a.net_energy, rel=1e-12)
+
+
+@pytest.mark.parametrize("friction", [Friction(), FRICTION])
+def test_energy_balance_over_a_periodic_profile(profile, friction):
+    """Motor energy with full regeneration = process work + friction work: the kinetic
+    energy of links, rotor and shaft and the potential energy return over the cycle."""
+    p = paper(friction=friction)
+    y = wavy(profile, amp=0.3)
+    cyc = servo_cycle(p, MOTOR, profile, y)
+    process = sum(st.load.work for st in p.stations)
+    assert cyc.process_work == pytest.approx(process, rel=1e-9)
+    assert cyc.net_energy == pytest.approx(process + cyc.friction_work, rel=1e-8)
+    assert cyc.crank_work == pytest.approx(process + cyc.friction_work, rel=1e-8)
+    if friction.is_zero:
+        assert cyc.friction_work == 0.0
+    else:
+        assert cyc.friction_work > 1.0
+    # the profile genuinely varies: the inertia torques are large
+    assert np.ptp(cyc.theta_dot) > 10.0
+    assert np.max(np.abs(MOTOR.reflected_inertia * cyc.theta_ddot)) > 50.0
+
+
+def test_drawn_energy_counts_the_motoring_part_only(press, profile):
+    y = wavy(profile, amp=0.3)
+    cyc = servo_cycle(press, MOTOR, profile, y)
+    tm = cyc.motor_torque
+    assert cyc.drawn_energy == pytest.approx(
+        MOTOR.ratio * np.sum(cyc.weights * np.clip(tm, 0, None)), rel=1e-14)
+    assert cyc.drawn_energy > cyc.net_energy + 10.0  # braking returns energy
+
+
+def test_kinks_are_zeros_of_the_torque_and_the_guide_forces(press, profile):
+    y = wavy(profile, amp=0.3)
+    k = kink_angles(press, MOTOR, profile, y)
+    assert k.size >= 4
+    tm, wd, wdd, resp = motor_torque_at(press, MOTOR, profile, y, k)
+    T = resp.torque + MOTOR.shaft_inertia * wdd
+    guide = np.stack([st.guide_force for st in resp.stations])
+    small = np.min(np.abs(np.vstack([T, tm, guide])), axis=0)
+    # a signal that jumps across zero at a breakpoint (a load ending) gives that breakpoint
+    bp = np.real(press.breakpoints())
+    at_break = np.min(np.abs(np.mod(k[:, None] - bp[None, :] + np.pi, 2 * np.pi) - np.pi),
+                      axis=1) < 1e-9
+    assert np.all(small[~at_break] < 1e-9)
+    assert np.sum(~at_break) >= 4
+
+
+def test_quadrature_converges(press, profile):
+    y = wavy(profile, amp=0.3)
+    a = servo_cycle(press, MOTOR, profile, y, n_gauss=20)
+    b = servo_cycle(press, MOTOR, profile, y, n_gauss=40)
+    for name in ("rms_torque", "drawn_energy", "net_energy", "friction_work", "cycle_time"):
+        assert getattr(a, name) == pytest.approx(getattr(b, name), rel=2e-7), name
+
+
+def test_measures_gradients_match_finite_differences(profile):
+    """Complex step through the whole model (knot values and the crank radius at once)
+    against central differences (the kinks found anew for each difference).
+
+    Guide friction only: the Coulomb moments of the pins follow |R|, which passes close to
+    zero where a reaction turns, so their integrals converge slowly with the Gauss order
+    (also at constant speed, Press.energy) and would blur the comparison.
+    """
+    press = paper(friction=Friction(guide=0.05))
+    y = wavy(profile, amp=0.3)
+    kinks = kink_angles(press, MOTOR, profile, y)
+    names = ("rms_torque", "drawn_energy", "net_energy", "cycle_time", "friction_work")
+
+    def measures(r, yy, kinks=kinks):
+        c = servo_cycle(press.with_(r=r), MOTOR, profile, yy, kinks=kinks)
+        return np.stack([np.asarray(getattr(c, n)) for n in names], axis=-1)
+
+    n = profile.size
+    pick = [0, 5, 11, 17]  # a few knots
+    X = np.zeros((len(pick) + 1, n), complex) + y
+    for j, k in enumerate(pick):
+        X[j, k] += 1e-30j
+    r = np.full(len(pick) + 1, 0.05, complex)
+    r[-1] += 1e-30j
+    cs = np.imag(measures(r, X)) / 1e-30  # (len(pick) + 1, n_measures)
+    for j, k in enumerate(pick):
+        def f(h, k=k):  # the kinks found anew for each profile
+            return measures(0.05, y + h * np.eye(n)[k], None)
+        h = 1e-6
+        fdv = (f(h) - f(-h)) / (2 * h)
+        # net energy: an integral of large inertia torques that cancel; FD noise ~1e-6 J
+        np.testing.assert_allclose(cs[j], fdv, rtol=2e-5, atol=5e-6)
+    h = 1e-6
+    fdr = (measures(0.05 + h, y, None) - measures(0.05 - h, y, None)) / (2 * h)
+    np.testing.assert_allclose(cs[-1], fdr, rtol=2e-5, atol=1e-6)
+
+
+def test_peak_motor_torque_is_above_the_net_work_bound(profile):
+    """Without friction, max |tau_m| >= net work / (2 pi i) for every profile (MODEL.md):
+    int tau_m i d theta <= 2 pi i max |tau_m|."""
+    p = paper(friction=Friction())
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        a = 0.12 * rng.standard_normal((2, 4))  # a random smooth profile: four harmonics
+        k = profile.knots[:, None] * np.arange(1, 5)
+        y = profile.values_of(250 * RPM * np.exp(np.sum(a[0] * np.sin(k) + a[1] * np.cos(k),
+                                                         axis=1)))
+        cyc = servo_cycle(p, MOTOR, profile, y)
+        bound = cyc.net_energy / (2 * np.pi * MOTOR.ratio)
+        assert bound == pytest.approx(sum(st.load.work for st in p.stations)
+                                      / (2 * np.pi * MOTOR.ratio), rel=1e-6)
+        assert np.max(np.abs(cyc.motor_torque)) > bound
+
+
+def test_event_measures_at_constant_speed_follow_the_crank_angles(press, profile):
+    """At constant speed every time is its crank angle over the speed (Press's angles)."""
+    om = 180 * RPM
+    y = profile.values_of(om)
+    h = 0.004
+    th_c = press.downstroke_angle(h)
+    want = press.slide_derivatives(np.array([th_c]), 1)[1][0] * om
+    assert contact_speed(press, profile, y, h) == pytest.approx(want, rel=1e-13)
+    down, up = press.downstroke_angle(0.002), press.upstroke_angle(0.002)
+    assert dwell_time(press, profile, y, 0.002) == pytest.approx((up - down) / om, rel=1e-12)
+    assert feed_time(press, profile, y, 0.015) == pytest.approx(
+        press.feed_window(0.015) / om, rel=1e-12)
+
+
+def test_event_measures_of_a_varying_profile(press, profile):
+    """The time between two crossings is the integral of 1/theta_dot between their angles
+    (scipy.quad), and the contact speed scales with the local crank speed; their
+    complex-step derivatives match central differences."""
+    y = wavy(profile, amp=0.3)
+    inv = lambda t: 1.0 / profile.motion(np.array([t]), y)[0][0]  # noqa: E731
+    down, up = press.downstroke_angle(0.002), press.upstroke_angle(0.002)
+    want = quad(inv, down, up, limit=200, epsabs=1e-14, epsrel=1e-13)[0]
+    assert dwell_time(press, profile, y, 0.002) == pytest.approx(want, rel=1e-11)
+    wd = profile.motion(np.array([press.downstroke_angle(0.004)]), y)[0][0]
+    assert contact_speed(press, profile, y, 0.004) == pytest.approx(
+        contact_speed(press, profile, profile.values_of(wd), 0.004), rel=1e-13)
+
+    def measures(r, yy):
+        p = press.with_(r=r)
+        return np.stack([contact_speed(p, profile, yy, 0.004),
+                         dwell_time(p, profile, yy, 0.002), feed_time(p, profile, yy, 0.015)],
+                        axis=-1)
+
+    cs_r = np.imag(measures(0.05 + 1e-30j, y)) / 1e-30
+    h = 1e-6
+    np.testing.assert_allclose(cs_r, (measures(0.05 + h, y) - measures(0.05 - h, y)) / (2 * h),
+                               rtol=1e-6)
+    e = np.eye(profile.size)[14]
+    cs_y = np.imag(measures(0.05, y + 1e-30j * e)) / 1e-30
+    h = 1e-6 * max(1.0, abs(y[14]))
+    np.testing.assert_allclose(cs_y, (measures(0.05, y + h * e) - measures(0.05, y - h * e))
+                               / (2 * h), rtol=1e-6, atol=1e-12)
+
+
+# ----- the profile problem -------------------------------------------------------------
+SERVO = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05, peak_torque=55.0,
+                   rms_torque=18.0, max_speed=4500 * RPM)
+
+
+def servo_press(**kw):
+    return paper(phi=0.0, masses=MASSES.with_(flywheel=0.0), **kw)
+
+
+def test_a_motor_too_slow_for_the_cycle_time_is_refused():
+    from pressopt.servo_problem import ProfileProblem
+
+    p = servo_press()
+    prof = SpeedProfile(event_knots(p, 12))
+    slow = ServoMotor(ratio=8.0, max_speed=1500 * RPM)  # 187.5 rpm at the crank
+    with pytest.raises(ModelError, match="cannot reach the cycle time.*250 strokes per min"):
+        ProfileProblem(p, slow, prof, cycle_time=60 / 250)
+
+
+def servo_profile(p, n_knots=31):
+    """31 knots by the process events and the feedforward shape: 32 parameters."""
+    from pressopt.servo import feedforward_basis
+
+    return SpeedProfile(event_knots(p, n_knots, heights=[0.015], spacing=np.radians(0.3)),
+                        basis=feedforward_basis(p, SERVO, 60 / 250))
+
+
+@pytest.mark.parametrize("basis", [False, True])
+def test_profile_problem_derivatives_match_finite_differences(basis):
+    from pressopt.problem import DesignSpace, Variable
+    from pressopt.servo_problem import ProfileProblem
+
+    p = servo_press()
+    prof = servo_profile(p, 16) if basis else SpeedProfile(event_knots(p, 16, heights=[0.015]))
+    space = DesignSpace([Variable("r", 0.045, 0.055), Variable("l", 0.15, 0.4)])
+    pp = ProfileProblem(p, SERVO, prof, 60 / 250, space=space)
+    x = pp.start()
+    x[2:18] *= np.exp(0.4 * np.sin(prof.knots))
+    h = np.where(np.arange(x.size) < 2, 1e-7, 1e-6 * np.maximum(np.abs(x), 1.0))
+    E = np.eye(x.size)
+
+    def fd(f):
+        return np.stack([(f(x + h[j] * E[j]) - f(x - h[j] * E[j])) / (2 * h[j])
+                         for j in range(x.size)], axis=-1)
+
+    # the kinks held at x for the differences too: the integrand is continuous there
+    kinks = pp.kinks(x)
+
+    def rms(z):
+        pr, y = pp.split(z)
+        return servo_cycle(pr, SERVO, prof, y, kinks=kinks).rms_torque
+
+    np.testing.assert_allclose(pp.rms_grad(x), fd(rms), rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(pp.cycle_time_jac(x)[0], fd(lambda z: pp.cycle_time_of(z)[0]),
+                               rtol=1e-6, atol=1e-12)
+    sig = pp.torque_signal()
+    t = np.radians([30.0, 154.6, 200.0])
+    np.testing.assert_allclose(sig.jacobian(x, t), fd(lambda z: sig.values(z, t)), rtol=1e-5,
+                               atol=1e-7)
+    d = central_difference(lambda tt: sig.values(x, tt), t, 1e-5)
+    np.testing.assert_allclose(sig.dt(x, t), d, rtol=1e-6)
+
+
+def test_feedforward_shape_holds_the_torque_at_the_bound_without_friction():
+    """Without friction the basis itself (coefficient 1, no spline deviation) makes the
+    motor torque constant at net work / (2 pi i), up to the basis's interpolation."""
+    p = servo_press(friction=Friction())
+    prof = servo_profile(p)
+    y = prof.values_of(2 * np.pi / (60 / 250), 1.0)
+    cyc = servo_cycle(p, SERVO, prof, y)
+    bound = cyc.net_energy / (2 * np.pi * SERVO.ratio)
+    th = np.linspace(0, 2 * np.pi, 20001)
+    tm = motor_torque_at(p, SERVO, prof, y, th)[0]
+    assert np.max(np.abs(tm)) < 1.03 * bound
+    assert np.min(tm) > 0.95 * bound
+    const = servo_cycle(p, SERVO, prof, prof.values_of(2 * np.pi / (60 / 250)))
+    assert np.max(np.abs(const.motor_torque)) > 40 * bound
+
+
+@pytest.mark.slow
+def test_profile_optimisation_lowers_the_peak_torque_at_the_cycle_time():
+    """Paper press with friction, 32 parameters: the peak motor torque within 5 % of its
+    lower bound (net work / (2 pi i) of the optimised cycle), in a few seconds."""
+    from pressopt.servo_problem import ProfileProblem
+
+    p = servo_press()
+    pp = ProfileProblem(p, SERVO, servo_profile(p), 60 / 250, objective="peak_torque",
+                        limits=())
+    assert pp.n == 32
+    res = pp.solve(max_iter=60, tol=1e-6)
+    m, c = res.measures, res.constant
+    assert res.feasible
+    assert m["cycle_time"] == pytest.approx(60 / 250, rel=1e-6)
+    assert m["torque_bound"] < m["peak_torque"] < 1.05 * m["torque_bound"]
+    assert m["peak_torque"] < 0.05 * c["peak_torque"]
+    # the refined peak is the cycle maximum (a fine grid finds nothing higher)
+    th = np.linspace(0, 2 * np.pi, 72001)
+    assert np.max(np.abs(pp.torque(res.x, th))) <= m["peak_torque"] * (1 + 1e-9)
+    assert m["rms_torque"] < 0.25 * c["rms_torque"]
+    assert res.seconds < 10.0
+
+
+def test_a_limit_no_profile_can_meet_is_named():
+    from pressopt.servo_problem import ProfileProblem
+
+    p = servo_press()
+    motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05, peak_torque=0.5,
+                       max_speed=4500 * RPM)  # below net work / (2 pi i)
+    pp = ProfileProblem(p, motor, servo_profile(p), 60 / 250, objective="rms_torque")
+    res = pp.solve(max_iter=30)
+    assert not res.feasible and not res.success
+    assert res.message.startswith("INFEASIBLE") and "peak_torque" in res.message
+    assert "least peak torque of any profile" in res.message
+
+
+# ----- study table, outputs ------------------------------------------------------------
+def _servo_study(tmp_path, extra: str = "", servo: str | None = None):
+    from pathlib import Path
+
+    from pressopt.study import load_study
+
+    text = Path(__file__).parents[1].joinpath("studies", "servo.toml").read_text()
+    if servo is not None:
+        text = text[:text.index("\n[servo]\n") + 1] + servo  # the table ends the file
+    p = tmp_path / "s.toml"
+    p.write_text(text + extra)
+    return load_study(p)
+
+
+def test_servo_study_table_is_parsed_in_si(tmp_path):
+    st = _servo_study(tmp_path)
+    s = st.servo
+    assert s.motor.ratio == 8.0 and s.motor.peak_torque == 33.0
+    assert s.motor.max_speed == pytest.approx(4500 * RPM)
+    assert s.motor.envelope[0][1] == pytest.approx(3000 * RPM)
+    assert s.strokes_per_minute == 250 and s.feed_height == pytest.approx(0.015)
+    assert s.cam_step == pytest.approx(1e-3) and s.knots == 31 and s.basis
+
+
+@pytest.mark.parametrize("servo, match", [
+    ('[servo]\nratio = 8.0\ncolour = "red"\n', "unknown key 'servo.colour'"),
+    ('[servo]\nratio = -2.0\n', "servo.ratio = -2.0: must be > 0"),
+    ('[servo]\nratio = 8.0\nmode = "pendulum"\n', "servo.mode.*allowed: \\['rotary'\\]"),
+    ('[servo]\nratio = 8.0\nlimits = ["peak_torque", "noise"]\n', "unknown limit 'noise'"),
+    ('[servo]\nratio = 8.0\nenvelope = { speed = ["0 rpm", "10 rpm"] }\n', "needs both"),
+    ('[servo]\nratio = 8.0\nefficiency = 1.5\n', "servo.efficiency = 1.5: must be <= 1"),
+])
+def test_servo_study_mistakes_are_named(tmp_path, servo, match):
+    from pressopt.errors import StudyError
+
+    with pytest.raises(StudyError, match=match):
+        _servo_study(tmp_path, servo=servo)
+
+
+def test_servo_study_with_a_motor_too_slow_stops_before_solving(tmp_path):
+    from pressopt.errors import StudyError
+    from pressopt.servo_run import prepare
+
+    st = _servo_study(tmp_path, servo='[servo]\nratio = 8.0\nmax_speed = "1500 rpm"\n')
+    with pytest.raises(StudyError, match="servo: the motor cannot reach the cycle time"):
+        prepare(st)
+
+
+@pytest.mark.slow
+def test_servo_outputs_cam_table_json_and_page(tmp_path):
+    import csv
+    import json
+
+    from pressopt.servo_run import prepare, solve_job, write_outputs
+
+    st = _servo_study(tmp_path, servo='[servo]\nratio = 8.0\nrotor_inertia = "0.0047 kg*m^2"\n'
+                      'shaft_inertia = "0.05 kg*m^2"\npeak_torque = "33 N*m"\n'
+                      'max_speed = "4500 rpm"\nknots = 15\nmax_iter = 6\n'
+                      'feed_height = "15 mm"\ncam_step = "2 ms"\n')
+    job = prepare(st)
+    solve_job(job)
+    files = write_outputs(job, tmp_path / "out")
+    names = sorted(f.name for f in files)
+    assert names == ["servo.html", "servo.json", "servo_cam.csv"]
+    rows = list(csv.reader((tmp_path / "out" / "servo_cam.csv").open()))
+    assert rows[0] == ["time [s]", "crank angle [deg]", "crank speed [rpm]",
+                       "crank acceleration [rad/s^2]", "motor angle [deg]"]
+    t = np.array([float(r[0]) for r in rows[1:]])
+    np.testing.assert_allclose(np.diff(t), 0.24 / 120, rtol=1e-9)  # 2 ms fits 120 times
+    ang = np.array([float(r[1]) for r in rows[1:]])
+    assert ang[0] == pytest.approx(0, abs=1e-9) and ang[-1] == pytest.approx(360, rel=1e-9)
+    np.testing.assert_allclose([float(r[4]) for r in rows[1:]], 8 * ang, rtol=1e-9)
+    js = json.loads((tmp_path / "out" / "servo.json").read_text())
+    assert js["feasible"] and js["settings"]["parameters"] == 16
+    assert js["optimum"]["peak_torque"] < js["constant_speed"]["peak_torque"]
+    page = (tmp_path / "out" / "servo.html").read_text()
+    for sid in ("servo-status", "servo-profile", "servo-torque", "servo-envelope",
+                "servo-measures", "servo-limits"):
+        assert f'id="{sid}"' in page
+    assert "cdn" not in page.lower().split("plotly-js")[0]
+
+
+@pytest.mark.slow
+def test_forward_dynamics_under_the_motor_torque_reproduce_the_profile():
+    """The motor torque of a profile, fed into the equation of motion as a function of time
+    and integrated from the profile's initial state (scipy DOP853), gives back the
+    profile's crank angle: within 1e-6 rad over a cycle. Without friction the drive is
+    affine in theta_ddot: i tau_m = T(theta, theta_dot, 0) + (J(theta) + J_s + J_m i^2)
+    theta_ddot, J from the inverse dynamics at unit acceleration."""
+    from scipy.integrate import solve_ivp
+    from scipy.interpolate import CubicSpline
+
+    p = servo_press(friction=Friction())
+    motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05)
+    prof = servo_profile(p)
+    Tc = 60 / 250
+    y = prof.values_of(2 * np.pi / Tc, 1.0)
+    y[:-1] *= 1.0 + 0.1 * np.cos(prof.knots)  # not only the feedforward shape
+    t = np.linspace(0.0, float(prof.cycle_time(y)), 40001)
+    th = prof.angle_at(t, y)
+    tau = motor_torque_at(p, motor, prof, y, th)[0]
+    drive = CubicSpline(t, tau)  # the motor torque as a function of time
+    i, Jm = motor.ratio, motor.shaft_inertia + motor.reflected_inertia
+
+    def rhs(_t, state):
+        a, w = state
+        T0 = p.response(np.array([a]), np.array([w]), 0.0).torque[0]
+        J = p.response(np.array([a]), np.array([w]), 1.0).torque[0] - T0
+        return [w, (i * drive(_t) - T0) / (J + Jm)]
+
+    w0 = prof.motion(np.array([0.0]), y)[0][0]
+    sol = solve_ivp(rhs, (0.0, t[-1]), [0.0, w0], method="DOP853", rtol=1e-12, atol=1e-12,
+                    t_eval=t[::400])
+    assert sol.success
+    np.testing.assert_allclose(sol.y[0], th[::400], atol=1e-6)
+    assert sol.y[0][-1] == pytest.approx(2 * np.pi, abs=1e-6)
