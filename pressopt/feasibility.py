@@ -39,11 +39,10 @@ from types import SimpleNamespace
 import numpy as np
 import numpy.typing as npt
 
+from ._typing import Array
 from .errors import PressoptError, StudyError
 from .problem import DesignProblem, DesignSpace
 from .sensitivity import ACTIVE_TOL, bound_derivative, limit_gaps
-
-Array = npt.NDArray[np.float64]
 
 __all__ = [
     "MAP_POINTS",

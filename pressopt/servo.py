@@ -37,12 +37,10 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-import numpy.typing as npt
 
+from ._typing import Array
 from .errors import ModelError, shown
 from .press import TWO_PI, PressModel, gauss_legendre
-
-Array = npt.NDArray[np.float64]
 
 __all__ = [
     "ServoMotor",

@@ -23,8 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import numpy.typing as npt
 
+from ._typing import Array
 from .derivatives import COMPLEX_STEP
 from .errors import ModelError, StudyError, shown
 from .press import TWO_PI, PressModel
@@ -38,8 +38,6 @@ from .servo import (
     motor_torque_at,
     servo_cycle,
 )
-
-Array = npt.NDArray[np.float64]
 
 __all__ = ["ProfileProblem", "ProfileResult", "SERVO_OBJECTIVES", "SERVO_LIMITS"]
 
