@@ -607,8 +607,10 @@ def _servo(t: _Table, file: str) -> ServoSettings:
         return tuple(v)
 
     env = t.table("envelope")
-    speeds = env.get("speed", _quantities("rad/s", lo=0.0), default=None)
-    torques = env.get("torque", _quantities("N*m", lo=0.0), default=None)
+    speeds = env.get("speed", _quantities("rad/s", '["0 rpm", "2000 rpm"]', lo=0.0),
+                     default=None)
+    torques = env.get("torque", _quantities("N*m", '["40 N*m", "20 N*m"]', lo=0.0),
+                      default=None)
     env.done()
     if (speeds is None) != (torques is None):
         raise StudyError(f"{file}: servo.envelope needs both speed and torque (two lists of "
