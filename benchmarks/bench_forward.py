@@ -22,18 +22,42 @@ from pressopt.loads import BlankingLoad, DrawingLoad
 from pressopt.press import Press, Station
 
 OMEGA = 250 * np.pi / 30
-MASSES = Masses(crank=6.0, rod=3.5, slide=40.0, flywheel=1.5, crank_com=0.3, rod_com=0.45,
-                rod_ref_length=0.2, crank_ref_length=0.05)
-FRICTION = Friction(main_bearing=0.03, crank_pin=0.04, wrist_pin=0.05, guide=0.08,
-                    main_bearing_radius=0.04, crank_pin_radius=0.03, wrist_pin_radius=0.02)
+MASSES = Masses(
+    crank=6.0,
+    rod=3.5,
+    slide=40.0,
+    flywheel=1.5,
+    crank_com=0.3,
+    rod_com=0.45,
+    rod_ref_length=0.2,
+    crank_ref_length=0.05,
+)
+FRICTION = Friction(
+    main_bearing=0.03,
+    crank_pin=0.04,
+    wrist_pin=0.05,
+    guide=0.08,
+    main_bearing_radius=0.04,
+    crank_pin_radius=0.03,
+    wrist_pin_radius=0.02,
+)
 MOTOR = MotorLine.from_rating(40.0, OMEGA, OMEGA / 0.92)
 
 
 def press(friction):
-    return Press(0.05, 0.2, 0.006, omega=OMEGA, phi=np.radians(40),
-                 stations=[Station(BlankingLoad(30e3, 0.002, 0.008, reverse=0.1), 0),
-                           Station(DrawingLoad(8e3, 0.025), 1)],
-                 masses=MASSES, friction=friction)
+    return Press(
+        0.05,
+        0.2,
+        0.006,
+        omega=OMEGA,
+        phi=np.radians(40),
+        stations=[
+            Station(BlankingLoad(30e3, 0.002, 0.008, reverse=0.1), 0),
+            Station(DrawingLoad(8e3, 0.025), 1),
+        ],
+        masses=MASSES,
+        friction=friction,
+    )
 
 
 def per_call(p, n, repeat=300):
@@ -56,16 +80,21 @@ def main():
     for label, fr in (("frictionless", Friction()), ("with friction", FRICTION)):
         p = press(fr)
         for n in (1, 8):
-            print(f"{label + f': press.response at {n} angle(s)':44s} "
-                  f"{per_call(p, n) * 1e6:8.0f} us")
-        runs = [("rk4 exact", dict(method="rk4")),
-                ("adaptive DOP853 rtol 1e-10", dict(method="adaptive"))]
+            print(
+                f"{label + f': press.response at {n} angle(s)':44s} {per_call(p, n) * 1e6:8.0f} us"
+            )
+        runs = [
+            ("rk4 exact", dict(method="rk4")),
+            ("adaptive DOP853 rtol 1e-10", dict(method="adaptive")),
+        ]
         if fr.is_zero:
             runs.insert(1, ("rk4 spline", dict(method="rk4", model="spline")))
         for name, kw in runs:
             dt, r = timed(lambda kw=kw, p=p: simulate(p, MOTOR, n_cycles=1, omega0=26.5, **kw))
-            print(f"{label + ': one revolution, ' + name:44s} {dt:8.2f} s  {r.nfev:8d}"
-                  f"  (delta {r.delta:.6f}, {r.steps} steps)")
+            print(
+                f"{label + ': one revolution, ' + name:44s} {dt:8.2f} s  {r.nfev:8d}"
+                f"  (delta {r.delta:.6f}, {r.steps} steps)"
+            )
 
 
 if __name__ == "__main__":

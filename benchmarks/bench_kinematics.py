@@ -56,8 +56,12 @@ def main() -> None:
     t_floor = best(floor)
     rows = [("floor: write s, v, a, j", t_floor)]
     for b in (16, 32, 64, 128):
-        rows.append((f"CrankSlider.motion, block {b}",
-                     best(lambda b=b: cs.motion(th, om, out=out, block=b))))
+        rows.append(
+            (
+                f"CrankSlider.motion, block {b}",
+                best(lambda b=b: cs.motion(th, om, out=out, block=b)),
+            )
+        )
     rows.append(("CrankSlider.kinematics (general)", best(general, 3)))
     print(f"kinematics of {N_DESIGNS} designs x {N_ANGLES} angles (s, v, a, j)")
     print(f"{'path':36s} {'ns/point':>9s} {'x floor':>8s}")

@@ -60,10 +60,15 @@ def bump(h):
 def main() -> None:
     opts = dict(process=bump, slide_mass=60.0)
     friction = dict(pin_friction={"*": (0.05, 0.03)}, guide_mu=0.08)
-    print(f"{'drive':14s} {'cold':>9s} {'cycle':>9s} {'+jerk':>9s} {'dyn':>9s} "
-          f"{'dyn+fric':>9s} {'warm':>9s} {'sens':>9s}   [ms, 360 angles, best of 20]")
-    for name, make in [("crank-slider", crank_slider), ("knuckle-joint", knuckle_joint),
-                       ("six-bar", six_bar)]:
+    print(
+        f"{'drive':14s} {'cold':>9s} {'cycle':>9s} {'+jerk':>9s} {'dyn':>9s} "
+        f"{'dyn+fric':>9s} {'warm':>9s} {'sens':>9s}   [ms, 360 angles, best of 20]"
+    )
+    for name, make in [
+        ("crank-slider", crank_slider),
+        ("knuckle-joint", knuckle_joint),
+        ("six-bar", six_bar),
+    ]:
         d = make(**opts)
         df = make(**opts, **friction)
 
@@ -79,16 +84,22 @@ def main() -> None:
         def warm(d=d, x2=x2):
             d.build(x2, warm=d.mechanism).kinematics(fresh(), OMEGA, order=2)
 
-        t = [best_of(cold), best_of(lambda m=m: m.kinematics(fresh(), OMEGA, order=2)),
-             best_of(lambda m=m: m.kinematics(fresh(), OMEGA, order=3)),
-             best_of(lambda m=m: m.inverse_dynamics(fresh(), OMEGA)),
-             best_of(lambda mf=mf: mf.inverse_dynamics(fresh(), OMEGA)),
-             best_of(warm), best_of(lambda d=d: d.sensitivities(THETA, OMEGA), repeat=3)]
+        t = [
+            best_of(cold),
+            best_of(lambda m=m: m.kinematics(fresh(), OMEGA, order=2)),
+            best_of(lambda m=m: m.kinematics(fresh(), OMEGA, order=3)),
+            best_of(lambda m=m: m.inverse_dynamics(fresh(), OMEGA)),
+            best_of(lambda mf=mf: mf.inverse_dynamics(fresh(), OMEGA)),
+            best_of(warm),
+            best_of(lambda d=d: d.sensitivities(THETA, OMEGA), repeat=3),
+        ]
         print(f"{name:14s} " + " ".join(f"{1e3 * x:9.2f}" for x in t))
     cs = CrankSlider(0.05, 0.2, 0.006)
     t = best_of(lambda: cs.kinematics(THETA, OMEGA))
-    print(f"{'closed form':14s} {'':9s} {'':9s} {1e3 * t:9.2f}   (CrankSlider.kinematics, "
-          f"to the jerk, for scale)")
+    print(
+        f"{'closed form':14s} {'':9s} {'':9s} {1e3 * t:9.2f}   (CrankSlider.kinematics, "
+        f"to the jerk, for scale)"
+    )
 
 
 def press_models() -> None:
@@ -103,20 +114,33 @@ def press_models() -> None:
     fr = dict(pin_friction=(0.04, 0.02), guide_mu=0.08)
     print("\ncycle energies of a two-station press with friction [ms, best of 5]")
     print(f"{'model':28s} {'energy':>9s} {'gradient':>9s}  (complex step, all variables)")
-    closed = Press(r=0.05, l=0.2, e=0.006, omega=OMEGA, phi=0.3, stations=st,
-                   masses=Masses(crank=3.0, rod=8.0, slide=50.0, flywheel=2.0),
-                   friction=Friction(crank_pin=0.04, wrist_pin=0.04, guide=0.08,
-                                     crank_pin_radius=0.02, wrist_pin_radius=0.02))
+    closed = Press(
+        r=0.05,
+        l=0.2,
+        e=0.006,
+        omega=OMEGA,
+        phi=0.3,
+        stations=st,
+        masses=Masses(crank=3.0, rod=8.0, slide=50.0, flywheel=2.0),
+        friction=Friction(
+            crank_pin=0.04, wrist_pin=0.04, guide=0.08, crank_pin_radius=0.02, wrist_pin_radius=0.02
+        ),
+    )
     models = [("Press (closed form)", closed, ["r", "l", "e", "omega", "phi"])]
-    for name, make in [("crank_slider", crank_slider), ("knuckle_joint", knuckle_joint),
-                       ("six_bar", six_bar)]:
+    for name, make in [
+        ("crank_slider", crank_slider),
+        ("knuckle_joint", knuckle_joint),
+        ("six_bar", six_bar),
+    ]:
         p = LinkagePress(make(**fr), omega=OMEGA, phi=0.3, stations=st, flywheel=2.0)
         models.append((f"LinkagePress {name}", p, list(p.design_variables)))
     for name, p, names in models:
         p.energy()
         te = best_of(lambda p=p: p.energy(), repeat=5)
-        tg = best_of(lambda p=p, names=names: design_jacobian(
-            p, lambda q: q.energy().input_work, names), repeat=2)
+        tg = best_of(
+            lambda p=p, names=names: design_jacobian(p, lambda q: q.energy().input_work, names),
+            repeat=2,
+        )
         print(f"{name:28s} {1e3 * te:9.1f} {1e3 * tg:9.1f}  ({len(names)} variables)")
 
 
@@ -130,16 +154,28 @@ def knuckle_problem() -> None:
     from pressopt.scp import solve
 
     drive = knuckle_joint(pin_friction=(0.03, 0.02), guide_mu=0.05)
-    press = LinkagePress(drive, omega=60 * np.pi / 30, stations=(Station(
-        BlankingLoad(peak_force=250e3, thickness=0.003, contact_height=0.006), 0),),
-        flywheel=6.0)
+    press = LinkagePress(
+        drive,
+        omega=60 * np.pi / 30,
+        stations=(
+            Station(BlankingLoad(peak_force=250e3, thickness=0.003, contact_height=0.006), 0),
+        ),
+        flywheel=6.0,
+    )
     free = ("r", "a", "b", "y_g")
-    vs = [Variable(n, 0.9 * x, 1.1 * x, display_unit="mm", fixed=n not in free)
-          for n, x in zip(drive.names, drive.x, strict=True)]
-    prob = DesignProblem(press, DesignSpace(vs),
-                         constraints=[ConstraintSpec("stroke_tolerance", 0.02),
-                                      ConstraintSpec("pressure_angle_max", np.radians(30))],
-                         window=(np.radians(60), np.radians(120)))
+    vs = [
+        Variable(n, 0.9 * x, 1.1 * x, display_unit="mm", fixed=n not in free)
+        for n, x in zip(drive.names, drive.x, strict=True)
+    ]
+    prob = DesignProblem(
+        press,
+        DesignSpace(vs),
+        constraints=[
+            ConstraintSpec("stroke_tolerance", 0.02),
+            ConstraintSpec("pressure_angle_max", np.radians(30)),
+        ],
+        window=(np.radians(60), np.radians(120)),
+    )
     x0 = prob.space.vector(press)
     print("\nknuckle-joint press, 4 variables, 3 objectives, stroke and pressure-angle limits")
     t = time.perf_counter()
@@ -152,15 +188,22 @@ def knuckle_problem() -> None:
     def counted(x):
         calls["n"] += 1
         return fun(x)
+
     t = time.perf_counter()
     ref = minimize(counted, x0, method="SLSQP", options={"ftol": 1e-10, "maxiter": 200}, **kw)
     t_sl = time.perf_counter() - t
-    print(f"SCP   {t_scp:7.1f} s  {res.nit:3d} iterations {res.nfev:4d} model evaluations  "
-          f"f* = {res.fun:.8f}  {res.message}")
-    print(f"SLSQP {t_sl:7.1f} s  {ref.nit:3d} iterations {calls['n']:4d} objective calls   "
-          f"f* = {ref.fun:.8f}  {ref.message}")
-    print(f"SCP / SLSQP wall time {t_scp / t_sl:.2f}; |x_scp - x_slsqp| / |x| = "
-          f"{np.linalg.norm(res.x - ref.x) / np.linalg.norm(ref.x):.1e}")
+    print(
+        f"SCP   {t_scp:7.1f} s  {res.nit:3d} iterations {res.nfev:4d} model evaluations  "
+        f"f* = {res.fun:.8f}  {res.message}"
+    )
+    print(
+        f"SLSQP {t_sl:7.1f} s  {ref.nit:3d} iterations {calls['n']:4d} objective calls   "
+        f"f* = {ref.fun:.8f}  {ref.message}"
+    )
+    print(
+        f"SCP / SLSQP wall time {t_scp / t_sl:.2f}; |x_scp - x_slsqp| / |x| = "
+        f"{np.linalg.norm(res.x - ref.x) / np.linalg.norm(ref.x):.1e}"
+    )
 
 
 if __name__ == "__main__":

@@ -25,16 +25,31 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parents[1]
-SKIP = {"timing", "time", "wall", "elapsed", "seconds", "path", "folder", "created",
-        "version", "hash"}
+SKIP = {
+    "timing",
+    "time",
+    "wall",
+    "elapsed",
+    "seconds",
+    "path",
+    "folder",
+    "created",
+    "version",
+    "hash",
+}
 
 
 def run(tree: Path, study: Path, out: Path) -> float:
     env = dict(os.environ, PYTHONPATH=str(tree))
     t = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "pressopt.cli", "run", str(study), "-o",
-                           str(out)], env=env, cwd=tempfile.gettempdir(), check=True,
-                          capture_output=True, text=True)
+    done = subprocess.run(
+        [sys.executable, "-m", "pressopt.cli", "run", str(study), "-o", str(out)],
+        env=env,
+        cwd=tempfile.gettempdir(),
+        check=True,
+        capture_output=True,
+        text=True,
+    )
     (out / "stdout.txt").write_text(done.stdout.replace(str(out), "OUT"))
     return time.perf_counter() - t
 
@@ -80,8 +95,7 @@ def compare(a: Path, b: Path, rtol: float) -> tuple[int, float, str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("study", nargs="?", type=Path, default=HERE / "studies" / "paper.toml")
-    ap.add_argument("--baseline", type=Path, required=True,
-                    help="checkout of an earlier pressopt")
+    ap.add_argument("--baseline", type=Path, required=True, help="checkout of an earlier pressopt")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--rtol", type=float, default=1e-9)
     args = ap.parse_args()
@@ -100,12 +114,14 @@ def main() -> None:
         print(f"{name:9s} " + "  ".join(f"{t:7.2f} s" for t in times[name]))
     best = {k: min(v) for k, v in times.items()}
     print(f"speed-up (best of {args.rounds}): {best['baseline'] / best['this']:.2f}x")
-    n, worst, where = compare(tmp / "this-0" / "results.json",
-                              tmp / "baseline-0" / "results.json", args.rtol)
-    print(f"results.json: {n} numbers, largest relative difference {worst:.1e} ({where}); "
-          f"{'identical' if worst <= args.rtol else 'DIFFERENT'} to {args.rtol:g}")
-    a, b = ((tmp / f"{k}-0" / "stdout.txt").read_text().splitlines() for k in ("this",
-                                                                             "baseline"))
+    n, worst, where = compare(
+        tmp / "this-0" / "results.json", tmp / "baseline-0" / "results.json", args.rtol
+    )
+    print(
+        f"results.json: {n} numbers, largest relative difference {worst:.1e} ({where}); "
+        f"{'identical' if worst <= args.rtol else 'DIFFERENT'} to {args.rtol:g}"
+    )
+    a, b = ((tmp / f"{k}-0" / "stdout.txt").read_text().splitlines() for k in ("this", "baseline"))
     diff = [(x, y) for x, y in zip(a, b, strict=False) if x != y]
     same = not diff and len(a) == len(b)
     print(f"printed output: {len(a)} lines, {'identical' if same else 'DIFFERENT'}")

@@ -33,25 +33,34 @@ from pressopt.study import load_study  # noqa: E402
 
 def _cold(prob, grid, u, v, starts, opts):
     fixed = M.fix(prob, grid, u, v)
-    return [solve(fixed.to_scp(), np.clip(s, fixed.space.lower, fixed.space.upper), **opts)
-            for s in starts], fixed
+    return [
+        solve(fixed.to_scp(), np.clip(s, fixed.space.lower, fixed.space.upper), **opts)
+        for s in starts
+    ], fixed
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("study", nargs="?", default=str(Path(__file__).parents[1] / "studies"
-                                                    / "paper.toml"))
+    ap.add_argument(
+        "study", nargs="?", default=str(Path(__file__).parents[1] / "studies" / "paper.toml")
+    )
     ap.add_argument("--map", action="append", metavar="U,V[:N]")
     ap.add_argument("--check", type=int, default=10)
     ap.add_argument("--seed", type=int, default=7)
     args = ap.parse_args()
     study = load_study(args.study)
     prob = study.problem()
-    opts = {"backend": study.solver.backend, "tol": study.solver.tol,
-            "max_iter": study.solver.max_iter}
+    opts = {
+        "backend": study.solver.backend,
+        "tol": study.solver.tol,
+        "max_iter": study.solver.max_iter,
+    }
     res = solve(prob.to_scp(), study.start(), **opts)
-    starts = [study.start(), prob.space.vector(prob.base),
-              0.5 * (prob.space.lower + prob.space.upper)]
+    starts = [
+        study.start(),
+        prob.space.vector(prob.base),
+        0.5 * (prob.space.lower + prob.space.upper),
+    ]
     rng = np.random.default_rng(args.seed)
     wanted = args.map or ["auto", "l,phi"]
     for text in wanted:
@@ -65,11 +74,13 @@ def main() -> None:
         t0 = time.perf_counter()
         sl = M.slice_map(prob, res.x, grid=fm.grid, tol=opts["tol"])
         t_slice = time.perf_counter() - t0
-        print(f"{names[0]} x {names[1]} ({fm.grid.u.size} x {fm.grid.v.size}): projection "
-              f"{wall:.1f} s ({wall / len(pts):.3f} s a point, {fm.timing['nit'] / len(pts):.1f} "
-              f"iterations a point, at most {max(p.nit for p in pts)}), "
-              f"{int(fm.feasible.sum())} feasible, {int(fm.failed.sum())} failed; slice "
-              f"{t_slice:.2f} s, {int(sl.feasible.sum())} feasible")
+        print(
+            f"{names[0]} x {names[1]} ({fm.grid.u.size} x {fm.grid.v.size}): projection "
+            f"{wall:.1f} s ({wall / len(pts):.3f} s a point, {fm.timing['nit'] / len(pts):.1f} "
+            f"iterations a point, at most {max(p.nit for p in pts)}), "
+            f"{int(fm.feasible.sum())} feasible, {int(fm.failed.sum())} failed; slice "
+            f"{t_slice:.2f} s, {int(sl.feasible.sum())} feasible"
+        )
         agree, worst, t_cold = 0, 0.0, 0.0
         picks = rng.choice(len(pts), min(args.check, len(pts)), replace=False)
         for k in picks:
@@ -81,11 +92,15 @@ def main() -> None:
             agree += bool(ok) == p.feasible
             if ok and p.feasible:
                 worst = max(worst, abs(min(c.fun for c in ok) - p.fun) / abs(p.fun))
-        print(f"  cold solves at {len(picks)} points (3 starts each, {t_cold / len(picks):.2f} s "
-              f"a point): verdicts agree at {agree}, largest relative f* difference "
-              f"{worst:.1e}")
-        kind = next((c for c in fm.constraints
-                     if np.any(np.diff(np.sign(fm.boundary_field(c)), axis=0))), None)
+        print(
+            f"  cold solves at {len(picks)} points (3 starts each, {t_cold / len(picks):.2f} s "
+            f"a point): verdicts agree at {agree}, largest relative f* difference "
+            f"{worst:.1e}"
+        )
+        kind = next(
+            (c for c in fm.constraints if np.any(np.diff(np.sign(fm.boundary_field(c)), axis=0))),
+            None,
+        )
         if kind is None:
             continue
         F, v = fm.boundary_field(kind), fm.grid.v
@@ -106,10 +121,12 @@ def main() -> None:
                 else:
                     hi = mid
             vv = prob.space.free[fm.grid.index[1]]
-            print(f"  {kind} boundary at {names[0]} = "
-                  f"{prob.space.free[fm.grid.index[0]].display(fm.grid.u[j]):.5g}: map "
-                  f"{vv.display(at):.5g}, bisection {vv.display(0.5 * (lo + hi)):.5g} {vv.unit} "
-                  f"(grid step {vv.display(v[i + 1]) - vv.display(v[i]):.4g})")
+            print(
+                f"  {kind} boundary at {names[0]} = "
+                f"{prob.space.free[fm.grid.index[0]].display(fm.grid.u[j]):.5g}: map "
+                f"{vv.display(at):.5g}, bisection {vv.display(0.5 * (lo + hi)):.5g} {vv.unit} "
+                f"(grid step {vv.display(v[i + 1]) - vv.display(v[i]):.4g})"
+            )
 
 
 if __name__ == "__main__":

@@ -98,8 +98,14 @@ print(json.dumps(out))
 def measure(tree: Path, study: Path, seed: int) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree))
     # from a neutral folder: ``python -c`` puts the working directory first on the path
-    run = subprocess.run([sys.executable, "-c", CHILD, str(study), str(seed)], env=env,
-                         capture_output=True, text=True, check=True, cwd=tempfile.gettempdir())
+    run = subprocess.run(
+        [sys.executable, "-c", CHILD, str(study), str(seed)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=tempfile.gettempdir(),
+    )
     out = json.loads(run.stdout.strip().splitlines()[-1])
     out["tree"] = run.stderr.strip().splitlines()[-1] if run.stderr.strip() else ""
     return out

@@ -66,11 +66,18 @@ class Counted:
                 out = f(x, t)
                 self.t += time.perf_counter() - t0
                 return out
+
             return g
 
-        self.counted = Signal(wrap(sig.fun, "fun"), wrap(sig.jac, "jac"), sig.grid,
-                              dt=wrap(sig.dt, "pts"), d2t=wrap(sig.d2t, "pts"),
-                              period=sig.period, name=sig.name)
+        self.counted = Signal(
+            wrap(sig.fun, "fun"),
+            wrap(sig.jac, "jac"),
+            sig.grid,
+            dt=wrap(sig.dt, "pts"),
+            d2t=wrap(sig.d2t, "pts"),
+            period=sig.period,
+            name=sig.name,
+        )
 
     def reset(self) -> None:
         for k in self.n:
@@ -134,35 +141,88 @@ def literature_rows(repeat: int) -> list[Row]:
     rows = []
     for make in (T.hs006, T.hs007, T.hs021, T.hs035, T.hs071, T.maratos, T.rosenbrock_disk):
         p = make()
-        ok = lambda x, f: (np.abs(x - p.x_star).max() < 1e-5  # noqa: E731
-                           and abs(f - p.f_star) < 1e-6 * max(1, abs(p.f_star)))
+
+        def ok(x, f, p=p):
+            return np.abs(x - p.x_star).max() < 1e-5 and abs(f - p.f_star) < 1e-6 * max(
+                1, abs(p.f_star)
+            )
+
         for backend in ("clarabel", "osqp"):
-            t, r = _best_time(lambda b=backend: minimize(
-                p.fun, p.x0, jac=p.jac, constraints=p.constraints, bounds=p.bounds,
-                options={"backend": b}), repeat)
-            rows.append(Row(p.name, f"SCP/{backend}", r.success and ok(r.x, r.fun), r.fun,
-                            r.nit, r.nfev, r.njev, 0, t, r.timing))
+            t, r = _best_time(
+                lambda b=backend: minimize(
+                    p.fun,
+                    p.x0,
+                    jac=p.jac,
+                    constraints=p.constraints,
+                    bounds=p.bounds,
+                    options={"backend": b},
+                ),
+                repeat,
+            )
+            rows.append(
+                Row(
+                    p.name,
+                    f"SCP/{backend}",
+                    r.success and ok(r.x, r.fun),
+                    r.fun,
+                    r.nit,
+                    r.nfev,
+                    r.njev,
+                    0,
+                    t,
+                    r.timing,
+                )
+            )
         for method in ("SLSQP", "trust-constr"):
-            opts = {"ftol": 1e-10, "maxiter": 500} if method == "SLSQP" else {
-                "gtol": 1e-10, "xtol": 1e-12, "maxiter": 3000}
-            cons = p.constraints if method == "SLSQP" else [
-                NonlinearConstraint(c["fun"], 0.0, 0.0 if c["type"] == "eq" else np.inf,
-                                    jac=c["jac"]) for c in p.constraints]
+            opts = (
+                {"ftol": 1e-10, "maxiter": 500}
+                if method == "SLSQP"
+                else {"gtol": 1e-10, "xtol": 1e-12, "maxiter": 3000}
+            )
+            cons = (
+                p.constraints
+                if method == "SLSQP"
+                else [
+                    NonlinearConstraint(
+                        c["fun"], 0.0, 0.0 if c["type"] == "eq" else np.inf, jac=c["jac"]
+                    )
+                    for c in p.constraints
+                ]
+            )
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                t, r = _best_time(lambda m=method, o=opts, c=cons: scipy_minimize(
-                    p.fun, p.x0, jac=p.jac, constraints=c, bounds=p.bounds, method=m,
-                    options=o), repeat)
+                t, r = _best_time(
+                    lambda m=method, o=opts, c=cons: scipy_minimize(
+                        p.fun, p.x0, jac=p.jac, constraints=c, bounds=p.bounds, method=m, options=o
+                    ),
+                    repeat,
+                )
             x = r.x
             pairs = p.bounds or [(None, None)] * x.size
             lb = np.array([-np.inf if b[0] is None else b[0] for b in pairs])
             ub = np.array([np.inf if b[1] is None else b[1] for b in pairs])
-            viol = max([float(np.max(np.maximum(lb - x, x - ub)))]
-                       + [max(0.0, -float(np.min(c["fun"](x)))) if c["type"] == "ineq"
-                          else float(np.abs(c["fun"](x)).max()) for c in p.constraints])
-            rows.append(Row(p.name, method, r.success and ok(r.x, r.fun) and viol < 1e-6, r.fun,
-                            r.nit,
-                            r.nfev, getattr(r, "njev", 0) or 0, 0, t))
+            viol = max(
+                [float(np.max(np.maximum(lb - x, x - ub)))]
+                + [
+                    max(0.0, -float(np.min(c["fun"](x))))
+                    if c["type"] == "ineq"
+                    else float(np.abs(c["fun"](x)).max())
+                    for c in p.constraints
+                ]
+            )
+            rows.append(
+                Row(
+                    p.name,
+                    method,
+                    r.success and ok(r.x, r.fun) and viol < 1e-6,
+                    r.fun,
+                    r.nit,
+                    r.nfev,
+                    getattr(r, "njev", 0) or 0,
+                    0,
+                    t,
+                )
+            )
     return rows
 
 
@@ -197,8 +257,9 @@ def _epigraph_scipy(sig: Signal, n: int, x0, method: str, smooth=None, cap=None)
         opts = {"gtol": 1e-10, "xtol": 1e-12, "maxiter": TRUST_CONSTR_MAXITER}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return scipy_minimize(f, z0, jac=fg, constraints=c, bounds=bounds, method=method,
-                              options=opts)
+        return scipy_minimize(
+            f, z0, jac=fg, constraints=c, bounds=bounds, method=method, options=opts
+        )
 
 
 def minimax_rows(repeat: int, sizes) -> list[Row]:
@@ -212,10 +273,15 @@ def minimax_rows(repeat: int, sizes) -> list[Row]:
         sig = cs.counted
         # A: Chebyshev minimax, known optimum 1/8
         # B: min |x - c|^2 s.t. max|s| <= 0.25 (reference: SCP on 3600 samples, KKT 1e-10)
-        ref_b = solve(Problem(4).add_objective(SmoothTerm(*smooth)).add_constraint(
-            AggregationConstraint(T.chebyshev_signal(4, 3600).maxabs(), ub=0.25)),
-            np.zeros(4), tol=1e-10).fun
+        ref_b = solve(
+            Problem(4)
+            .add_objective(SmoothTerm(*smooth))
+            .add_constraint(AggregationConstraint(T.chebyshev_signal(4, 3600).maxabs(), ub=0.25)),
+            np.zeros(4),
+            tol=1e-10,
+        ).fun
         for name, kind in ((f"Chebyshev-{m}", "A"), (f"capped-peak-{m}", "B")):
+
             def true_ok(x, f_reported):
                 peak = np.abs(base.fun(x, FINE)).max()
                 if kind == "A":
@@ -223,8 +289,11 @@ def minimax_rows(repeat: int, sizes) -> list[Row]:
                 fx = smooth[0](x)
                 return (abs(fx - ref_b) < SOLVED_TOL and peak <= 0.25 + SOLVED_TOL), fx
 
-            for backend, path in (("clarabel", "direct"), ("osqp", "direct"),
-                                  ("clarabel", "cvxpy")):
+            for backend, path in (
+                ("clarabel", "direct"),
+                ("osqp", "direct"),
+                ("clarabel", "cvxpy"),
+            ):
                 prob = Problem(4)
                 if kind == "A":
                     prob.add_objective(sig.maxabs())
@@ -239,28 +308,63 @@ def minimax_rows(repeat: int, sizes) -> list[Row]:
                 t, r = _best_time(run, repeat, cs)
                 ok, fv = true_ok(r.x, r.fun)
                 label = f"SCP/{backend}" + ("/cvxpy" if path == "cvxpy" else "")
-                rows.append(Row(name, label, ok and r.success, fv, r.nit,
-                                cs.n["fun"], cs.n["jac"], cs.n["pts"], t, r.timing))
+                rows.append(
+                    Row(
+                        name,
+                        label,
+                        ok and r.success,
+                        fv,
+                        r.nit,
+                        cs.n["fun"],
+                        cs.n["jac"],
+                        cs.n["pts"],
+                        t,
+                        r.timing,
+                    )
+                )
             for method in ("SLSQP",):
+
                 def run(method=method):
                     cs.reset()
-                    return _epigraph_scipy(sig, 4, np.zeros(4), method,
-                                           None if kind == "A" else smooth,
-                                           None if kind == "A" else 0.25)
+                    return _epigraph_scipy(
+                        sig,
+                        4,
+                        np.zeros(4),
+                        method,
+                        None if kind == "A" else smooth,
+                        None if kind == "A" else 0.25,
+                    )
 
                 t, r = _best_time(run, repeat, cs)
                 ok, fv = true_ok(r.x[:4], r.fun)
-                rows.append(Row(name, method + "/epigraph", ok and r.success, fv, r.nit,
-                                cs.n["fun"], cs.n["jac"], 0, t))
+                rows.append(
+                    Row(
+                        name,
+                        method + "/epigraph",
+                        ok and r.success,
+                        fv,
+                        r.nit,
+                        cs.n["fun"],
+                        cs.n["jac"],
+                        0,
+                        t,
+                    )
+                )
     return rows
 
 
 def phase_signal(m: int) -> Signal:
     """s(x, t) = cos(t - x): the continuous maximum is 1 for every phase x."""
     grid = np.arange(m) * 2 * np.pi / m
-    return Signal(lambda x, t: np.cos(t - x[0]), lambda x, t: np.sin(t - x[0])[:, None], grid,
-                  dt=lambda x, t: -np.sin(t - x[0]), d2t=lambda x, t: -np.cos(t - x[0]),
-                  period=2 * np.pi, name="phase")
+    return Signal(
+        lambda x, t: np.cos(t - x[0]),
+        lambda x, t: np.sin(t - x[0])[:, None],
+        grid,
+        dt=lambda x, t: -np.sin(t - x[0]),
+        d2t=lambda x, t: -np.cos(t - x[0]),
+        period=2 * np.pi,
+        name="phase",
+    )
 
 
 def phase_rows(repeat: int, sizes) -> list[Row]:
@@ -275,14 +379,27 @@ def phase_rows(repeat: int, sizes) -> list[Row]:
         prob = Problem(1).add_objective(sig.max()).add_objective(SmoothTerm(*sm))
         name = f"phase-{m}"
         for backend in ("clarabel", "osqp"):
+
             def run(b=backend):
                 cs.reset()
                 return solve(prob, x0, backend=b)
 
             t, r = _best_time(run, repeat, cs)
             ok = abs(r.x[0]) < 1e-6 and abs(r.fun - 1.0) < SOLVED_TOL
-            rows.append(Row(name, f"SCP/{backend}", ok and r.success, r.fun, r.nit, cs.n["fun"],
-                            cs.n["jac"], cs.n["pts"], t, r.timing))
+            rows.append(
+                Row(
+                    name,
+                    f"SCP/{backend}",
+                    ok and r.success,
+                    r.fun,
+                    r.nit,
+                    cs.n["fun"],
+                    cs.n["jac"],
+                    cs.n["pts"],
+                    t,
+                    r.timing,
+                )
+            )
         g = sig.grid
 
         def cons(z):
@@ -292,53 +409,85 @@ def phase_rows(repeat: int, sizes) -> list[Row]:
             return np.hstack([-sig.jac(z[:1], g), np.ones((m, 1))])
 
         for method in ("SLSQP",):
+
             def run(method=method):
                 cs.reset()
-                c = ([{"type": "ineq", "fun": cons, "jac": cjac}] if method == "SLSQP" else
-                     [NonlinearConstraint(cons, 0.0, np.inf, jac=cjac)])
-                o = ({"ftol": 1e-12, "maxiter": 500} if method == "SLSQP" else
-                     {"gtol": 1e-10, "xtol": 1e-12, "maxiter": TRUST_CONSTR_MAXITER})
+                c = (
+                    [{"type": "ineq", "fun": cons, "jac": cjac}]
+                    if method == "SLSQP"
+                    else [NonlinearConstraint(cons, 0.0, np.inf, jac=cjac)]
+                )
+                o = (
+                    {"ftol": 1e-12, "maxiter": 500}
+                    if method == "SLSQP"
+                    else {"gtol": 1e-10, "xtol": 1e-12, "maxiter": TRUST_CONSTR_MAXITER}
+                )
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    return scipy_minimize(lambda z: z[1] + sm[0](z), np.array([x0[0], 1.0]),
-                                          jac=lambda z: np.array([sm[1](z)[0], 1.0]),
-                                          constraints=c, method=method, options=o)
+                    return scipy_minimize(
+                        lambda z: z[1] + sm[0](z),
+                        np.array([x0[0], 1.0]),
+                        jac=lambda z: np.array([sm[1](z)[0], 1.0]),
+                        constraints=c,
+                        method=method,
+                        options=o,
+                    )
 
             t, r = _best_time(run, repeat, cs)
             fv = 1.0 + sm[0](r.x)  # continuous objective at the returned phase
-            rows.append(Row(name, method + "/epigraph", r.success and abs(r.x[0]) < 1e-6, fv, r.nit,
-                            cs.n["fun"], cs.n["jac"], 0, t))
+            rows.append(
+                Row(
+                    name,
+                    method + "/epigraph",
+                    r.success and abs(r.x[0]) < 1e-6,
+                    fv,
+                    r.nit,
+                    cs.n["fun"],
+                    cs.n["jac"],
+                    0,
+                    t,
+                )
+            )
     return rows
 
 
 def print_table(rows: list[Row]) -> None:
     ref = {r.problem: r.time for r in rows if r.solver.startswith("SLSQP")}
     ref_cpu = {r.problem: r.cpu for r in rows if r.solver.startswith("SLSQP")}
-    print(f"{'problem':18s} {'solver':22s} {'solved':>6s} {'objective':>16s} {'nit':>5s} "
-          f"{'nfev':>6s} {'njev':>5s} {'pts':>5s} {'wall ms':>9s} {'/SLSQP':>7s} {'cpu ms':>8s} "
-          f"{'/SLSQP':>7s}")
+    print(
+        f"{'problem':18s} {'solver':22s} {'solved':>6s} {'objective':>16s} {'nit':>5s} "
+        f"{'nfev':>6s} {'njev':>5s} {'pts':>5s} {'wall ms':>9s} {'/SLSQP':>7s} {'cpu ms':>8s} "
+        f"{'/SLSQP':>7s}"
+    )
     for r in rows:
         ratio = r.time / ref[r.problem] if r.problem in ref else np.nan
         rcpu = r.cpu / ref_cpu[r.problem] if r.problem in ref_cpu else np.nan
-        print(f"{r.problem:18s} {r.solver:22s} {'yes' if r.solved else 'NO':>6s} "
-              f"{r.fun:16.10f} {r.nit:5d} {r.nfev:6d} {r.njev:5d} {r.nref:5d} "
-              f"{r.time * 1e3:9.2f} {ratio:7.2f} {r.cpu * 1e3:8.2f} {rcpu:7.2f}")
+        print(
+            f"{r.problem:18s} {r.solver:22s} {'yes' if r.solved else 'NO':>6s} "
+            f"{r.fun:16.10f} {r.nit:5d} {r.nfev:6d} {r.njev:5d} {r.nref:5d} "
+            f"{r.time * 1e3:9.2f} {ratio:7.2f} {r.cpu * 1e3:8.2f} {rcpu:7.2f}"
+        )
     by = {}
     for r in rows:
         by.setdefault(r.solver.split("/")[0] if "SCP" not in r.solver else r.solver, []).append(
-            r.solved)
+            r.solved
+        )
     print("solved:", {k: f"{sum(v)}/{len(v)}" for k, v in by.items()})
 
 
 def print_split(rows: list[Row]) -> None:
-    print("\nSCP cost per iteration [ms] (model = values, Jacobians, peak refinement; update ="
-          " row selection and QP data; param = setting the cvxpy Parameters (cvxpy path); qp ="
-          " back-end solves incl. row generation, steering, SOC; other = the rest of the loop;"
-          " loop/it = all of it per iteration without the one-off set-up (scaling at x0, QP"
-          " model); all-in/it includes the set-up)")
-    print(f"{'problem':18s} {'solver':20s} {'nit':>4s} {'model':>7s} {'update':>7s} "
-          f"{'param':>7s} {'qp':>7s} {'other':>7s} {'loop/it':>7s} {'all-in':>7s} "
-          f"{'QPs/it':>6s}")
+    print(
+        "\nSCP cost per iteration [ms] (model = values, Jacobians, peak refinement; update ="
+        " row selection and QP data; param = setting the cvxpy Parameters (cvxpy path); qp ="
+        " back-end solves incl. row generation, steering, SOC; other = the rest of the loop;"
+        " loop/it = all of it per iteration without the one-off set-up (scaling at x0, QP"
+        " model); all-in/it includes the set-up)"
+    )
+    print(
+        f"{'problem':18s} {'solver':20s} {'nit':>4s} {'model':>7s} {'update':>7s} "
+        f"{'param':>7s} {'qp':>7s} {'other':>7s} {'loop/it':>7s} {'all-in':>7s} "
+        f"{'QPs/it':>6s}"
+    )
     for r in rows:
         if r.split is None or r.nit == 0:
             continue
@@ -347,11 +496,13 @@ def print_split(rows: list[Row]) -> None:
         model = s["model"] - s["model_setup"]  # the evaluation at x0 is set-up
         other = loop - model - s["update"] - s["qp"]
         qp = s["qp"] - s["qp_param"]
-        print(f"{r.problem:18s} {r.solver:20s} {r.nit:4d} {model / r.nit * 1e3:7.3f} "
-              f"{s['update'] / r.nit * 1e3:7.3f} {s['qp_param'] / r.nit * 1e3:7.3f} "
-              f"{qp / r.nit * 1e3:7.3f} {other / r.nit * 1e3:7.3f} "
-              f"{loop / r.nit * 1e3:7.3f} {s['total'] / r.nit * 1e3:7.3f} "
-              f"{s['qp_solves'] / r.nit:6.2f}")
+        print(
+            f"{r.problem:18s} {r.solver:20s} {r.nit:4d} {model / r.nit * 1e3:7.3f} "
+            f"{s['update'] / r.nit * 1e3:7.3f} {s['qp_param'] / r.nit * 1e3:7.3f} "
+            f"{qp / r.nit * 1e3:7.3f} {other / r.nit * 1e3:7.3f} "
+            f"{loop / r.nit * 1e3:7.3f} {s['total'] / r.nit * 1e3:7.3f} "
+            f"{s['qp_solves'] / r.nit:6.2f}"
+        )
 
 
 def qp_bench(repeat: int) -> None:
@@ -377,8 +528,10 @@ def qp_bench(repeat: int) -> None:
         qs.append(b.data(pt, 1e-2 * np.eye(4), 1.0, -np.ones(4), np.ones(4))[0])
     q0, q1 = qs
     reps = max(3, repeat)
-    print(f"\n720-row epigraph QP ({b.shape.M} distinct signal rows), best of at least {reps} "
-          "runs [ms]:")
+    print(
+        f"\n720-row epigraph QP ({b.shape.M} distinct signal rows), best of at least {reps} "
+        "runs [ms]:"
+    )
     ref = DirectQP(b.shape).solve_with("clarabel", q1)
     for path in ("direct", "cvxpy"):
         make = (lambda: DirectQP(b.shape)) if path == "direct" else (lambda: CvxpyQP(b.shape))
@@ -390,25 +543,40 @@ def qp_bench(repeat: int) -> None:
                 o.solve_with(backend, q0)
                 objs.append(o)
             it = iter(objs)
-            t_next, r2 = _best_time(lambda it=it, be=backend: next(it).solve_with(be, q1), reps,
-                                    exact=True)
+            t_next, r2 = _best_time(
+                lambda it=it, be=backend: next(it).solve_with(be, q1), reps, exact=True
+            )
             err = np.abs(r2.d - ref.d).max() if r2.d is not None else np.nan
-            print(f"  {path:7s} {backend:9s} first {t_first * 1e3:8.3f}  next {t_next * 1e3:8.3f}"
-                  f"   status {r2.status.value:18s} ({r2.iterations:5d} it) "
-                  f"|d - d_clarabel| = {err:.1e}")
+            print(
+                f"  {path:7s} {backend:9s} first {t_first * 1e3:8.3f}  next {t_next * 1e3:8.3f}"
+                f"   status {r2.status.value:18s} ({r2.iterations:5d} it) "
+                f"|d - d_clarabel| = {err:.1e}"
+            )
     # OSQP as it comes (no Ruiz scaling, no polish, tight tolerance)
     P, qq, A, lo, up = DirectQP(b.shape).assemble(q1)
     solver = osqp.OSQP()
-    solver.setup(sp.csc_matrix(np.triu(P)), qq, sp.csc_matrix(A), np.maximum(lo, -1e30),
-                 np.minimum(up, 1e30), verbose=False, scaling=0, polishing=False,
-                 max_iter=20000, eps_abs=1e-8, eps_rel=1e-8)
+    solver.setup(
+        sp.csc_matrix(np.triu(P)),
+        qq,
+        sp.csc_matrix(A),
+        np.maximum(lo, -1e30),
+        np.minimum(up, 1e30),
+        verbose=False,
+        scaling=0,
+        polishing=False,
+        max_iter=20000,
+        eps_abs=1e-8,
+        eps_rel=1e-8,
+    )
     t0 = time.perf_counter()
     res = solver.solve(raise_error=False)
     t = time.perf_counter() - t0
     n = b.shape.n
-    print(f"  raw OSQP (scaling=0, no polish, eps 1e-8): {t * 1e3:8.3f} ms, "
-          f"{res.info.iter} iterations, status {res.info.status!r}, "
-          f"|d - d_clarabel| = {np.abs(res.x[:n] - ref.d).max():.1e}")
+    print(
+        f"  raw OSQP (scaling=0, no polish, eps 1e-8): {t * 1e3:8.3f} ms, "
+        f"{res.info.iter} iterations, status {res.info.status!r}, "
+        f"|d - d_clarabel| = {np.abs(res.x[:n] - ref.d).max():.1e}"
+    )
 
 
 def canonical_bench(repeat: int) -> None:
@@ -427,9 +595,14 @@ def canonical_bench(repeat: int) -> None:
     print(f"\nQP data per iteration: direct assembly vs cvxpy canonical data, best of {reps} [ms]:")
     base = T.chebyshev_signal(4, 360)
     x0 = np.array([0.1, 0.05, -0.9, 0.02])
-    for label, sig, rows in (("loop QP", base, 32),
-                             ("720-row QP", Signal(base.fun, base.jac, base.grid,
-                                                   period=2 * np.pi, name="samples"), 720)):
+    for label, sig, rows in (
+        ("loop QP", base, 32),
+        (
+            "720-row QP",
+            Signal(base.fun, base.jac, base.grid, period=2 * np.pi, name="samples"),
+            720,
+        ),
+    ):
         model = Model(Problem(4).add_objective(sig.maxabs()), x0)
         pt = model.calibrate(x0)
         b = _Builder(model, Options(max_rows=rows), "clarabel", "direct")
@@ -440,8 +613,11 @@ def canonical_bench(repeat: int) -> None:
 
         def numbers(direct=direct, be=be, q=q):
             P, qq, A, lo, up = direct.assemble(q)
-            return (P.ravel().take(be.P_flat), A.ravel().take(be.A_flat) * be.A_sgn,
-                    np.concatenate([up[be.iu], -lo[be.il]]))
+            return (
+                P.ravel().take(be.P_flat),
+                A.ravel().take(be.A_flat) * be.A_sgn,
+                np.concatenate([up[be.iu], -lo[be.il]]),
+            )
 
         via = CvxpyQP(b.shape)
         via.solve_with("clarabel", q)
@@ -456,18 +632,29 @@ def canonical_bench(repeat: int) -> None:
 
         t_d, _ = _best_time(numbers, reps)
         t_c, _ = _best_time(canonical, reps)
-        print(f"  {label:10s} ({b.shape.M:3d} signal rows): direct {t_d * 1e3:7.3f}   "
-              f"cvxpy Parameters + apply_parameters {t_c * 1e3:7.3f}   ratio {t_c / t_d:5.1f}")
+        print(
+            f"  {label:10s} ({b.shape.M:3d} signal rows): direct {t_d * 1e3:7.3f}   "
+            f"cvxpy Parameters + apply_parameters {t_c * 1e3:7.3f}   ratio {t_c / t_d:5.1f}"
+        )
 
 
 def _slider(m: int = 360) -> Signal:
     """Slide acceleration a = -r w^2 (cos t + (r/l) cos 2t) [m/s^2], x = (r, l) [m], grid
     rows only (no dt: the 720-row epigraph of the sampled problem)."""
     w2 = 26.2**2
-    return Signal(lambda x, t: -x[0] * w2 * (np.cos(t) + x[0] / x[1] * np.cos(2 * t)),
-                  lambda x, t: np.stack([-w2 * (np.cos(t) + 2 * x[0] / x[1] * np.cos(2 * t)),
-                                         w2 * (x[0] / x[1]) ** 2 * np.cos(2 * t)], axis=1),
-                  np.arange(m) * 2 * np.pi / m, period=2 * np.pi, name="a")
+    return Signal(
+        lambda x, t: -x[0] * w2 * (np.cos(t) + x[0] / x[1] * np.cos(2 * t)),
+        lambda x, t: np.stack(
+            [
+                -w2 * (np.cos(t) + 2 * x[0] / x[1] * np.cos(2 * t)),
+                w2 * (x[0] / x[1]) ** 2 * np.cos(2 * t),
+            ],
+            axis=1,
+        ),
+        np.arange(m) * 2 * np.pi / m,
+        period=2 * np.pi,
+        name="a",
+    )
 
 
 def osqp_scaling_bench() -> None:
@@ -489,28 +676,42 @@ def osqp_scaling_bench() -> None:
         model = Model(prob, x0, None if scaled else np.ones(2))
         pt = model.calibrate(x0) if scaled else model.evaluate(x0)
         b = _Builder(model, Options(max_rows=720), "clarabel", "direct")
-        dlo, dhi = (np.array([-0.2, -0.2]), np.array([0.2, 0.2])) if scaled else (
-            np.array([-0.01, -0.1]), np.array([0.02, 0.1]))
-        q, _ = b.data(pt, np.eye(2) * (1.0 if scaled else 1e-2), 10.0 if scaled else 1e3,
-                      dlo, dhi)
+        dlo, dhi = (
+            (np.array([-0.2, -0.2]), np.array([0.2, 0.2]))
+            if scaled
+            else (np.array([-0.01, -0.1]), np.array([0.02, 0.1]))
+        )
+        q, _ = b.data(pt, np.eye(2) * (1.0 if scaled else 1e-2), 10.0 if scaled else 1e3, dlo, dhi)
         direct = DirectQP(b.shape)
         ref = direct.solve_with("clarabel", q)
         t, ours = _best_time(lambda s=b.shape: DirectQP(s).solve_with("osqp", q), 3)  # cold
         P, qq, A, lo, up = direct.assemble(q)
         raw = osqp.OSQP()
-        raw.setup(sp.csc_matrix(np.triu(P)), qq, sp.csc_matrix(A), np.maximum(lo, -1e30),
-                  np.minimum(up, 1e30), verbose=False, scaling=0, polishing=False,
-                  max_iter=20000, eps_abs=1e-8, eps_rel=1e-8)
+        raw.setup(
+            sp.csc_matrix(np.triu(P)),
+            qq,
+            sp.csc_matrix(A),
+            np.maximum(lo, -1e30),
+            np.minimum(up, 1e30),
+            verbose=False,
+            scaling=0,
+            polishing=False,
+            max_iter=20000,
+            eps_abs=1e-8,
+            eps_rel=1e-8,
+        )
         t0 = time.perf_counter()
         rr = raw.solve(raise_error=False)
         traw = time.perf_counter() - t0
         n = b.shape.n
         dr = np.abs(rr.x[:n] - ref.d).max() if rr.x is not None else np.nan
         do = np.abs(ours.d - ref.d).max() if ours.d is not None else np.nan
-        print(f"  {label:17s} raw OSQP: {rr.info.iter:5d} it, {rr.info.status!r:24s} "
-              f"|d-d_ref| {dr:.1e}, {traw * 1e3:7.2f} ms | pressopt OSQP options: "
-              f"{ours.status.value} ({ours.iterations} it), |d-d_ref| {do:.1e}, "
-              f"{t * 1e3:6.2f} ms")
+        print(
+            f"  {label:17s} raw OSQP: {rr.info.iter:5d} it, {rr.info.status!r:24s} "
+            f"|d-d_ref| {dr:.1e}, {traw * 1e3:7.2f} ms | pressopt OSQP options: "
+            f"{ours.status.value} ({ours.iterations} it), |d-d_ref| {do:.1e}, "
+            f"{t * 1e3:6.2f} ms"
+        )
 
 
 def print_floor(rows: list[Row]) -> None:
@@ -519,12 +720,16 @@ def print_floor(rows: list[Row]) -> None:
     back end's own set-up, update and solve calls, set against the goal of half SLSQP's wall
     time."""
     ref = {r.problem: r.time for r in rows if r.solver.startswith("SLSQP")}
-    print("\nFloor of the sampled-signal problems [ms] (callbacks = time inside the signal's "
-          "callbacks; backend = inside the QP solver's own calls; floor = their sum; goal = "
-          "half of SLSQP's wall time; left = goal - floor, what the goal leaves for the loop's "
-          "own work, all iterations together)")
-    print(f"{'problem':18s} {'solver':20s} {'wall':>8s} {'callbacks':>9s} {'backend':>8s} "
-          f"{'floor':>8s} {'goal':>8s} {'left':>8s} {'nit':>4s} {'QPs':>4s}")
+    print(
+        "\nFloor of the sampled-signal problems [ms] (callbacks = time inside the signal's "
+        "callbacks; backend = inside the QP solver's own calls; floor = their sum; goal = "
+        "half of SLSQP's wall time; left = goal - floor, what the goal leaves for the loop's "
+        "own work, all iterations together)"
+    )
+    print(
+        f"{'problem':18s} {'solver':20s} {'wall':>8s} {'callbacks':>9s} {'backend':>8s} "
+        f"{'floor':>8s} {'goal':>8s} {'left':>8s} {'nit':>4s} {'QPs':>4s}"
+    )
     for r in rows:
         if r.problem not in ref or np.isnan(r.t_callbacks):
             continue
@@ -532,9 +737,11 @@ def print_floor(rows: list[Row]) -> None:
         floor = r.t_callbacks + core
         goal = 0.5 * ref[r.problem]
         nqp = r.split["qp_solves"] if r.split else 0
-        print(f"{r.problem:18s} {r.solver:20s} {r.time * 1e3:8.3f} {r.t_callbacks * 1e3:9.3f} "
-              f"{core * 1e3:8.3f} {floor * 1e3:8.3f} {goal * 1e3:8.3f} "
-              f"{(goal - floor) * 1e3:8.3f} {r.nit:4d} {nqp:4d}")
+        print(
+            f"{r.problem:18s} {r.solver:20s} {r.time * 1e3:8.3f} {r.t_callbacks * 1e3:9.3f} "
+            f"{core * 1e3:8.3f} {floor * 1e3:8.3f} {goal * 1e3:8.3f} "
+            f"{(goal - floor) * 1e3:8.3f} {r.nit:4d} {nqp:4d}"
+        )
 
 
 def main() -> None:
@@ -546,8 +753,13 @@ def main() -> None:
     repeat = 1 if args.quick else args.repeat
     sizes = (360,) if args.quick else (360, 3600)
     # warm up imports (cvxpy, clarabel, osqp) outside the timings
-    minimize(T.hs035().fun, T.hs035().x0, jac=T.hs035().jac, constraints=T.hs035().constraints,
-             options={"path": "cvxpy"})
+    minimize(
+        T.hs035().fun,
+        T.hs035().x0,
+        jac=T.hs035().jac,
+        constraints=T.hs035().constraints,
+        options={"path": "cvxpy"},
+    )
     rows = [] if args.minimax else literature_rows(repeat)
     rows += minimax_rows(repeat, sizes) + phase_rows(repeat, sizes)
     print_table(rows)

@@ -58,7 +58,7 @@ class Collocation:
         self.dth = 2 * np.pi / n
         e = np.ones(n)
         # D: (u_{j+1} - u_{j-1}) / (4 d theta), periodic
-        self.D = (sp.diags([e[:-1], -e[:-1]], [1, -1], shape=(n, n), format="lil"))
+        self.D = sp.diags([e[:-1], -e[:-1]], [1, -1], shape=(n, n), format="lil")
         self.D[0, n - 1] = -1.0
         self.D[n - 1, 0] = 1.0
         self.D = self.D.tocsr() / (4 * self.dth)
@@ -86,20 +86,27 @@ class Collocation:
         def merit(uu):
             if np.min(uu) <= 0:
                 return np.inf
-            return (np.max(np.abs(self.torque(uu)[0])) + mu * abs(self.cycle_time(uu) - self.Tc)
-                    / self.Tc)
+            return (
+                np.max(np.abs(self.torque(uu)[0]))
+                + mu * abs(self.cycle_time(uu) - self.Tc) / self.Tc
+            )
 
         phi = merit(u)
         for _ in range(iters):
             tau, J = self.jac(u)
-            g = -0.5 * self.dth * u ** -1.5  # d Tc / d u
+            g = -0.5 * self.dth * u**-1.5  # d Tc / d u
             # variables: du (n), z, s (the cycle-time slack, |.| as s >= +-)
             c = np.concatenate([np.zeros(n), [1.0, mu / self.Tc]])
             ones = sp.csr_matrix(np.ones((n, 1)))
             zero = sp.csr_matrix((n, 1))
-            A = sp.vstack([sp.hstack([J, -ones, zero]), sp.hstack([-J, -ones, zero]),
-                           sp.csr_matrix(np.concatenate([g, [0.0, -1.0]])[None, :]),
-                           sp.csr_matrix(np.concatenate([-g, [0.0, -1.0]])[None, :])])
+            A = sp.vstack(
+                [
+                    sp.hstack([J, -ones, zero]),
+                    sp.hstack([-J, -ones, zero]),
+                    sp.csr_matrix(np.concatenate([g, [0.0, -1.0]])[None, :]),
+                    sp.csr_matrix(np.concatenate([-g, [0.0, -1.0]])[None, :]),
+                ]
+            )
             err = self.cycle_time(u) - self.Tc
             b = np.concatenate([-tau, tau, [-err], [err]])
             lo = np.maximum(-rho, 0.05 * np.min(u) - u)
@@ -138,16 +145,19 @@ class Collocation:
         for _ in range(iters):
             tau, J = self.jac(u)
             w = np.sqrt(self.dth / np.sqrt(u) / self.Tc)
-            g = -0.5 * self.dth * u ** -1.5
+            g = -0.5 * self.dth * u**-1.5
             big = 1e3 * float(np.max(np.abs(tau))) / self.Tc
             A = sp.vstack([sp.diags(w) @ J, sp.csr_matrix(big * g[None, :])]).tocsr()
             b = np.concatenate([-w * tau, [-big * (self.cycle_time(u) - self.Tc)]])
             lo = np.maximum(-rho, 0.05 * np.min(u) - u)
-            ls = lsq_linear(A, b, bounds=(lo, np.full(self.n, rho)), lsmr_tol="auto",
-                            max_iter=200)
+            ls = lsq_linear(A, b, bounds=(lo, np.full(self.n, rho)), lsmr_tol="auto", max_iter=200)
             un = u + ls.x
-            if np.min(un) > 0 and value(un) < best and abs(self.cycle_time(un) - self.Tc) \
-                    < 1e-6 * self.Tc + abs(self.cycle_time(u) - self.Tc):
+            if (
+                np.min(un) > 0
+                and value(un) < best
+                and abs(self.cycle_time(un) - self.Tc)
+                < 1e-6 * self.Tc + abs(self.cycle_time(u) - self.Tc)
+            ):
                 u, best = un, value(un)
                 rho *= 1.5
             else:
@@ -159,9 +169,11 @@ class Collocation:
     def measures(self, u):
         tau = self.torque(u)[0]
         w = self.dth / np.sqrt(u)
-        return {"peak_torque": float(np.max(np.abs(tau))),
-                "rms_torque": float(np.sqrt(np.sum(w * tau**2) / np.sum(w))),
-                "cycle_time": self.cycle_time(u)}
+        return {
+            "peak_torque": float(np.max(np.abs(tau))),
+            "rms_torque": float(np.sqrt(np.sum(w * tau**2) / np.sum(w))),
+            "cycle_time": self.cycle_time(u),
+        }
 
 
 def main() -> None:
@@ -182,23 +194,29 @@ def main() -> None:
         col = Collocation(prob.press, prob.motor, prob.cycle_time, args.nodes)
         solve = col.peak if objective == "peak_torque" else col.rms
         # two starts: constant speed (independent of the SCP) and the SCP optimum sampled
-        starts = {"constant speed": np.full(args.nodes, (2 * np.pi / prob.cycle_time) ** 2),
-                  "SCP profile": prob.profile.motion(col.theta, res.values)[0] ** 2}
+        starts = {
+            "constant speed": np.full(args.nodes, (2 * np.pi / prob.cycle_time) ** 2),
+            "SCP profile": prob.profile.motion(col.theta, res.values)[0] ** 2,
+        }
         best = None
         for label, u0 in starts.items():
             t0 = time.perf_counter()
             m = col.measures(solve(u0))
             dt = time.perf_counter() - t0
-            print(f"  collocation from {label}: {objective} {m[objective]:.5g} N m "
-                  f"({dt:.1f} s, cycle time {m['cycle_time']:.6g} s)")
+            print(
+                f"  collocation from {label}: {objective} {m[objective]:.5g} N m "
+                f"({dt:.1f} s, cycle time {m['cycle_time']:.6g} s)"
+            )
             if best is None or m[objective] < best[objective]:
                 best = m
         ms, mc = res.measures, res.constant
-        print(f"{objective}: constant speed {mc[objective]:.5g} N m; SCP {ms[objective]:.5g} "
-              f"N m ({prob.n} parameters, {t_scp:.1f} s); collocation {best[objective]:.5g} "
-              f"N m (N = {args.nodes}); SCP excess "
-              f"{100 * (ms[objective] / best[objective] - 1):+.2f} %; "
-              f"net work / (2 pi i) {ms['torque_bound']:.5g} N m")
+        print(
+            f"{objective}: constant speed {mc[objective]:.5g} N m; SCP {ms[objective]:.5g} "
+            f"N m ({prob.n} parameters, {t_scp:.1f} s); collocation {best[objective]:.5g} "
+            f"N m (N = {args.nodes}); SCP excess "
+            f"{100 * (ms[objective] / best[objective] - 1):+.2f} %; "
+            f"net work / (2 pi i) {ms['torque_bound']:.5g} N m"
+        )
 
 
 if __name__ == "__main__":

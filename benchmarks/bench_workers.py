@@ -44,8 +44,12 @@ ROOT = Path(__file__).resolve().parents[1]
 SECTIONS = ("anchors", "pareto")  # the descriptions Runner.pareto gives Runner.many
 
 
-def simulate(calls: list[tuple[list[str], list[str]]], cost: dict[str, float],
-             slots: int, failed: set[str] | None = None) -> tuple[float, list[float]]:
+def simulate(
+    calls: list[tuple[list[str], list[str]]],
+    cost: dict[str, float],
+    slots: int,
+    failed: set[str] | None = None,
+) -> tuple[float, list[float]]:
     """Makespan of the executor's schedule on ``slots`` otherwise idle workers.
 
     ``calls``: the (task keys, spare keys) of each sweep in order, as Runner.pareto
@@ -133,8 +137,14 @@ def one_round(study, workers: int = 1, scheduler: str | None = None) -> dict:
                 c = time.process_time()
                 run_task(study.text, runner.path, spec)
                 cpu[key] = time.process_time() - c
-    return {"times": times, "front": front, "anchor_tasks": n_anchor_tasks,
-            "calls": calls, "cpu": cpu, "failed": failed}
+    return {
+        "times": times,
+        "front": front,
+        "anchor_tasks": n_anchor_tasks,
+        "calls": calls,
+        "cpu": cpu,
+        "failed": failed,
+    }
 
 
 def main() -> None:
@@ -145,8 +155,13 @@ def main() -> None:
     ap.add_argument("--no-dask", action="store_true", help="leave out the Dask cluster")
     args = ap.parse_args()
     text = Path(args.study).read_text()
-    text = "\n".join(f"points = {args.points}" if line.startswith("points =") else line
-                     for line in text.splitlines()) + "\n"
+    text = (
+        "\n".join(
+            f"points = {args.points}" if line.startswith("points =") else line
+            for line in text.splitlines()
+        )
+        + "\n"
+    )
     study = parse_study(text, args.study)
     configs = [("serial", {}), ("--workers 2", {"workers": 2})]
     cluster = client = None
@@ -156,11 +171,11 @@ def main() -> None:
         except ImportError:
             print("--scheduler: dask[distributed] not installed")
         else:
-            cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0")
+            cluster = LocalCluster(
+                n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
+            )
             client = Client(cluster)
-            configs.append(("--scheduler (2 workers)",
-                            {"scheduler": cluster.scheduler_address}))
+            configs.append(("--scheduler (2 workers)", {"scheduler": cluster.scheduler_address}))
     print(f"{study.name}: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
     best: dict[str, dict[str, float]] = {}
     fronts: dict[str, object] = {}
@@ -177,11 +192,16 @@ def main() -> None:
                 t = r["times"]
                 f = r["front"]
                 if rep == 0 and name == "serial":
-                    print(f"  {len(f.objectives)} anchors ({r['anchor_tasks']} anchor tasks), "
-                          f"{len(f) - len(f.objectives)} front points")
-                print(f"  round {rep + 1}: {name:24s} anchors {t['anchors']:6.1f} s  sweep "
-                      f"{t['pareto']:6.1f} s  front {t['front']:6.1f} s  (optimum "
-                      f"{t['optimum']:4.1f} s; load average {load:.2f})", flush=True)
+                    print(
+                        f"  {len(f.objectives)} anchors ({r['anchor_tasks']} anchor tasks), "
+                        f"{len(f) - len(f.objectives)} front points"
+                    )
+                print(
+                    f"  round {rep + 1}: {name:24s} anchors {t['anchors']:6.1f} s  sweep "
+                    f"{t['pareto']:6.1f} s  front {t['front']:6.1f} s  (optimum "
+                    f"{t['optimum']:4.1f} s; load average {load:.2f})",
+                    flush=True,
+                )
                 b = best.setdefault(name, {})
                 for k, v in t.items():
                     b[k] = min(b.get(k, np.inf), v)
@@ -199,36 +219,47 @@ def main() -> None:
     print(f"best of {args.repeat} rounds [s] (speed-up over serial)")
     print(f"{'':24s} {'anchors':>14s} {'sweep':>14s} {'whole front':>14s} {'command':>14s}")
     for name, b in best.items():
-        cells = [f"{b[k]:6.1f} ({s[k] / b[k]:4.2f}x)"
-                 for k in ("anchors", "pareto", "front", "command")]
+        cells = [
+            f"{b[k]:6.1f} ({s[k] / b[k]:4.2f}x)" for k in ("anchors", "pareto", "front", "command")
+        ]
         print(f"{name:24s} " + " ".join(f"{c:>14s}" for c in cells))
-    print("  anchors, sweep: the two parallel sections; whole front: both, from the start "
-          "of the Pareto step; command: with the optimum and the worker start")
+    print(
+        "  anchors, sweep: the two parallel sections; whole front: both, from the start "
+        "of the Pareto step; command: with the optimum and the worker start"
+    )
     # the same schedule on an otherwise idle machine, from each task's CPU time
     ran = [(keys, spare) for _, keys, spare in calls]
     serial_cost = {}
     for desc, keys, _ in calls:  # serially, a sweep runs its own tasks only
         serial_cost[desc] = serial_cost.get(desc, 0.0) + sum(cost.get(k, 0.0) for k in keys)
     total = sum(serial_cost.values())
-    print("on an otherwise idle machine (simulated: this schedule, each task as long as "
-          "its least CPU time in the serial rounds) [s]:")
+    print(
+        "on an otherwise idle machine (simulated: this schedule, each task as long as "
+        "its least CPU time in the serial rounds) [s]:"
+    )
     for slots in (1, 2):
         span, ends = simulate(ran, cost, slots, failed)  # spares once one fails
         i_last = max(i for i, (d, _, _) in enumerate(calls) if d == "anchors")
         a = ends[i_last]
-        cells = [f"{a:6.1f} ({serial_cost['anchors'] / a:4.2f}x)",
-                 f"{span - a:6.1f} ({serial_cost['pareto'] / (span - a):4.2f}x)",
-                 f"{span:6.1f} ({total / span:4.2f}x)"]
-        print(f"{slots} worker{'s' if slots > 1 else ' '}{'':15s} "
-              + " ".join(f"{c:>14s}" for c in cells))
+        cells = [
+            f"{a:6.1f} ({serial_cost['anchors'] / a:4.2f}x)",
+            f"{span - a:6.1f} ({serial_cost['pareto'] / (span - a):4.2f}x)",
+            f"{span:6.1f} ({total / span:4.2f}x)",
+        ]
+        print(
+            f"{slots} worker{'s' if slots > 1 else ' '}{'':15s} "
+            + " ".join(f"{c:>14s}" for c in cells)
+        )
     ref = fronts.pop("serial")
     for name, f in fronts.items():
         with np.errstate(all="ignore"):
             dx = np.nanmax(np.abs(f.X - ref.X) / np.maximum(np.abs(ref.X), 1e-300))
             df = np.nanmax(np.abs(f.F - ref.F) / np.maximum(np.abs(ref.F), 1e-300))
         status = [i for i in range(len(ref)) if ref.status[i] != f.status[i]]
-        print(f"{name}: largest relative difference from serial: designs {dx:.1e}, "
-              f"objectives {df:.1e}; points with another status: {status or 'none'}")
+        print(
+            f"{name}: largest relative difference from serial: designs {dx:.1e}, "
+            f"objectives {df:.1e}; points with another status: {status or 'none'}"
+        )
 
 
 if __name__ == "__main__":

@@ -57,13 +57,24 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 EXIT_STORE = 3  # the results store cannot be used (damaged, another version): --fresh
 EXIT_BUSY = 4  # another pressopt process holds the output folder: --wait
 #: metrics of the summary table, in order
-SUMMARY_METRICS = ("stroke", "delta_a", "delta_v", "p_loss", "objective", "peak_torque",
-                   "peak_bearing_force", "input_work", "efficiency", "time_ratio")
+SUMMARY_METRICS = (
+    "stroke",
+    "delta_a",
+    "delta_v",
+    "p_loss",
+    "objective",
+    "peak_torque",
+    "peak_bearing_force",
+    "input_work",
+    "efficiency",
+    "time_ratio",
+)
 
 
 def _version() -> str:
     try:
         from . import __version__
+
         return __version__
     except ImportError:  # pragma: no cover
         return "unknown"
@@ -141,8 +152,9 @@ class Out:
             return _NoBar()
         from tqdm.auto import tqdm
 
-        return tqdm(total=total, desc=desc, unit=unit, leave=False, file=sys.stderr,
-                    dynamic_ncols=True)
+        return tqdm(
+            total=total, desc=desc, unit=unit, leave=False, file=sys.stderr, dynamic_ncols=True
+        )
 
 
 class _NoBar:
@@ -188,17 +200,32 @@ def _metrics_or_empty(problem, x) -> tuple[dict, str]:
 
 def _result_record(key: str, problem, res, wall: float, data: dict | None = None) -> Record:
     metrics, note = _metrics_or_empty(problem, res.x) if np.all(np.isfinite(res.x)) else ({}, "")
-    d = {"fun": float(res.fun), "nfev": int(res.nfev), "njev": int(res.njev),
-         "max_violation": float(res.max_violation), "backend": res.backend,
-         "kkt": {"stationarity": float(res.kkt.stationarity),
-                 "feasibility": float(res.kkt.feasibility),
-                 "complementarity": float(res.kkt.complementarity)}}
+    d = {
+        "fun": float(res.fun),
+        "nfev": int(res.nfev),
+        "njev": int(res.njev),
+        "max_violation": float(res.max_violation),
+        "backend": res.backend,
+        "kkt": {
+            "stationarity": float(res.kkt.stationarity),
+            "feasibility": float(res.kkt.feasibility),
+            "complementarity": float(res.kkt.complementarity),
+        },
+    }
     d.update(data or {})
-    return Record(key=key, kind="optimisation", status=res.status.name,
-                  success=bool(res.success), message=res.message + note,
-                  x=[float(v) for v in res.x], metrics=metrics, nit=int(res.nit),
-                  timing={**{k: float(v) for k, v in res.timing.items()}, "wall": wall},
-                  data=d, payload=res)
+    return Record(
+        key=key,
+        kind="optimisation",
+        status=res.status.name,
+        success=bool(res.success),
+        message=res.message + note,
+        x=[float(v) for v in res.x],
+        metrics=metrics,
+        nit=int(res.nit),
+        timing={**{k: float(v) for k, v in res.timing.items()}, "wall": wall},
+        data=d,
+        payload=res,
+    )
 
 
 def run_task(text: str, path: str | None, spec: dict) -> Record:
@@ -212,33 +239,63 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
     if kind == "evaluate":
         x = np.asarray(spec["x"], dtype=float)
         metrics = problem.metrics(x)
-        return Record(key=key, kind="evaluation", x=x.tolist(), metrics=metrics,
-                      timing={"wall": time.perf_counter() - t0},
-                      data={"constraints": {k: np.atleast_1d(v).tolist() for k, v in
-                                            problem.constraint_values(x).items()},
-                            "violation": problem.violation(x)})
+        return Record(
+            key=key,
+            kind="evaluation",
+            x=x.tolist(),
+            metrics=metrics,
+            timing={"wall": time.perf_counter() - t0},
+            data={
+                "constraints": {
+                    k: np.atleast_1d(v).tolist() for k, v in problem.constraint_values(x).items()
+                },
+                "violation": problem.violation(x),
+            },
+        )
     if kind == "optimise":
-        res = solve(problem.to_scp(), np.asarray(spec["x0"], dtype=float), **opts,
-                    callback=spec.get("callback"))
+        res = solve(
+            problem.to_scp(),
+            np.asarray(spec["x0"], dtype=float),
+            **opts,
+            callback=spec.get("callback"),
+        )
         return _result_record(key, problem, res, time.perf_counter() - t0)
     if kind == "anchor":  # one objective's anchor; Runner.pareto merges them
         from . import pareto
 
         stop = {"callback": _stopper(spec["stop"])} if spec.get("stop") else {}
         try:
-            pt = pareto.anchor(problem, spec["index"], spec["objectives"],
-                               x0=np.asarray(spec["x0"], dtype=float), **opts, **stop)
+            pt = pareto.anchor(
+                problem,
+                spec["index"],
+                spec["objectives"],
+                x0=np.asarray(spec["x0"], dtype=float),
+                **opts,
+                **stop,
+            )
         except TaskAbandoned:  # an unused spare: the executor drops this record
-            return Record(key=key, kind="optimisation", status="ABANDONED", success=False,
-                          message="stopped: no sweep needs it",
-                          timing={"wall": time.perf_counter() - t0})
+            return Record(
+                key=key,
+                kind="optimisation",
+                status="ABANDONED",
+                success=False,
+                message="stopped: no sweep needs it",
+                timing={"wall": time.perf_counter() - t0},
+            )
         metrics, note = _metrics_or_empty(problem, pt.x) if pt.ok else ({}, "")
-        return Record(key=key, kind="optimisation", status=pt.status.name, success=pt.ok,
-                      message=pt.message + note, x=pt.x.tolist(), metrics=metrics,
-                      nit=int(pt.result.nit) if pt.result is not None else 0,
-                      timing={"wall": time.perf_counter() - t0},
-                      data={"F": pt.f.tolist(), "nfev": pt.nfev, "njev": pt.njev},
-                      payload=pt)
+        return Record(
+            key=key,
+            kind="optimisation",
+            status=pt.status.name,
+            success=pt.ok,
+            message=pt.message + note,
+            x=pt.x.tolist(),
+            metrics=metrics,
+            nit=int(pt.result.nit) if pt.result is not None else 0,
+            timing={"wall": time.perf_counter() - t0},
+            data={"F": pt.f.tolist(), "nfev": pt.nfev, "njev": pt.njev},
+            payload=pt,
+        )
     if kind == "front_point":
         from . import pareto
 
@@ -251,62 +308,116 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
             attempts.append(f"{res.status.name} ({res.nit} iterations)")
             if res.success:
                 break
-        f = np.asarray(obj.values(res.x), dtype=float).tolist() if np.all(
-            np.isfinite(res.x)) else [math.nan] * obj.m
-        rec = _result_record(key, problem, res, time.perf_counter() - t0,
-                             {"F": f, "target": list(spec["target"]),
-                              "method": spec["method"], "attempts": attempts})
+        f = (
+            np.asarray(obj.values(res.x), dtype=float).tolist()
+            if np.all(np.isfinite(res.x))
+            else [math.nan] * obj.m
+        )
+        rec = _result_record(
+            key,
+            problem,
+            res,
+            time.perf_counter() - t0,
+            {
+                "F": f,
+                "target": list(spec["target"]),
+                "method": spec["method"],
+                "attempts": attempts,
+            },
+        )
         rec.data.update(nfev=nfev, njev=njev)
         return rec
     if kind == "resolve":
         moved = _moved_problem(problem, spec)
         res = solve(moved.to_scp(), np.asarray(spec["x0"], dtype=float), **opts)
-        return _result_record(key, problem, res, time.perf_counter() - t0,
-                              {"limit": spec["limit"], "new_bound": spec["new_bound"]})
+        return _result_record(
+            key,
+            problem,
+            res,
+            time.perf_counter() - t0,
+            {"limit": spec["limit"], "new_bound": spec["new_bound"]},
+        )
     if kind == "parameter":
         from . import sensitivity
 
-        recs = sensitivity.parameter_sensitivity(problem, spec["result"],
-                                                 parameters=[spec["name"]],
-                                                 verify=spec["verify"], solve_options=opts)
+        recs = sensitivity.parameter_sensitivity(
+            problem,
+            spec["result"],
+            parameters=[spec["name"]],
+            verify=spec["verify"],
+            solve_options=opts,
+        )
         ok = all(r.resolved_success is not False for r in recs)
-        return Record(key=key, kind="analysis", status="OK" if ok else "FAILED", success=ok,
-                      timing={"wall": time.perf_counter() - t0},
-                      data={"records": [asdict(r) for r in recs]}, payload=recs)
+        return Record(
+            key=key,
+            kind="analysis",
+            status="OK" if ok else "FAILED",
+            success=ok,
+            timing={"wall": time.perf_counter() - t0},
+            data={"records": [asdict(r) for r in recs]},
+            payload=recs,
+        )
     if kind == "elasticities":
         from . import sensitivity
 
-        out = {label: sensitivity.elasticities(problem, np.asarray(x, dtype=float))
-               for label, x in spec["designs"].items()}
-        return Record(key=key, kind="analysis", timing={"wall": time.perf_counter() - t0},
-                      data={k: [asdict(e) for e in v] for k, v in out.items()}, payload=out)
+        out = {
+            label: sensitivity.elasticities(problem, np.asarray(x, dtype=float))
+            for label, x in spec["designs"].items()
+        }
+        return Record(
+            key=key,
+            kind="analysis",
+            timing={"wall": time.perf_counter() - t0},
+            data={k: [asdict(e) for e in v] for k, v in out.items()},
+            payload=out,
+        )
     if kind == "screening":
         from . import sensitivity
 
-        recs = sensitivity.morris_screening(problem, metrics=spec["metrics"],
-                                            n_trajectories=spec["trajectories"],
-                                            seed=spec["seed"])
-        return Record(key=key, kind="analysis", timing={"wall": time.perf_counter() - t0},
-                      data={"records": [asdict(r) for r in recs]}, payload=recs)
+        recs = sensitivity.morris_screening(
+            problem, metrics=spec["metrics"], n_trajectories=spec["trajectories"], seed=spec["seed"]
+        )
+        return Record(
+            key=key,
+            kind="analysis",
+            timing={"wall": time.perf_counter() - t0},
+            data={"records": [asdict(r) for r in recs]},
+            payload=recs,
+        )
     if kind in ("explore_trace", "explore_check"):  # price curves (pressopt.explore)
         from . import explore
 
         if kind == "explore_trace":
             pts, bnd, timing = explore.run_trace(problem, spec["result"], spec, opts)
             ok = all(p.success for p in pts)
-            return Record(key=key, kind="optimisation", status="OK" if ok else "FAILED",
-                          success=ok, nit=int(timing["nit"]),
-                          timing={**timing, "wall": time.perf_counter() - t0},
-                          data={"limit": spec["limit"], "bounds": [p.bound for p in pts],
-                                "fun": [p.fun for p in pts], "slope": [p.slope for p in pts],
-                                "status": [p.status for p in pts],
-                                "boundary": None if bnd is None else bnd.bound},
-                          payload=(pts, bnd, timing))
+            return Record(
+                key=key,
+                kind="optimisation",
+                status="OK" if ok else "FAILED",
+                success=ok,
+                nit=int(timing["nit"]),
+                timing={**timing, "wall": time.perf_counter() - t0},
+                data={
+                    "limit": spec["limit"],
+                    "bounds": [p.bound for p in pts],
+                    "fun": [p.fun for p in pts],
+                    "slope": [p.slope for p in pts],
+                    "status": [p.status for p in pts],
+                    "boundary": None if bnd is None else bnd.bound,
+                },
+                payload=(pts, bnd, timing),
+            )
         out = explore.run_check(problem, spec, opts)
         ok = not out["branch"]["lower"]
-        return Record(key=key, kind="analysis", status="OK" if ok else "LOWER_BRANCH",
-                      success=ok, timing={"wall": time.perf_counter() - t0},
-                      data=_plain(out), payload=out)
+        return Record(
+            key=key,
+            kind="analysis",
+            status="OK" if ok else "LOWER_BRANCH",
+            success=ok,
+            timing={"wall": time.perf_counter() - t0},
+            data=_plain(out),
+            payload=out,
+        )
     if kind in ("map_line", "map_slice"):  # feasibility maps (pressopt.feasibility)
         from . import feasibility
 
@@ -316,13 +427,21 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
             pts = [p for row in fm.points for p in row]
         else:
             pts = feasibility.run_line(problem, spec["result"], spec, opts, spec.get("seed"))
-        return Record(key=key, kind="optimisation" if kind == "map_line" else "evaluation",
-                      status="OK" if not any(p.failed for p in pts) else "FAILED",
-                      success=not any(p.failed for p in pts), nit=sum(p.nit for p in pts),
-                      timing={"wall": time.perf_counter() - t0},
-                      data={"names": spec["names"], "feasible": [p.feasible for p in pts],
-                            "fun": [p.fun for p in pts], "status": [p.status for p in pts]},
-                      payload=pts)
+        return Record(
+            key=key,
+            kind="optimisation" if kind == "map_line" else "evaluation",
+            status="OK" if not any(p.failed for p in pts) else "FAILED",
+            success=not any(p.failed for p in pts),
+            nit=sum(p.nit for p in pts),
+            timing={"wall": time.perf_counter() - t0},
+            data={
+                "names": spec["names"],
+                "feasible": [p.feasible for p in pts],
+                "fun": [p.fun for p in pts],
+                "status": [p.status for p in pts],
+            },
+            payload=pts,
+        )
     raise StudyError(f"unknown task kind {kind!r}")  # pragma: no cover
 
 
@@ -332,9 +451,11 @@ class TaskAbandoned(Exception):
 
 def _stopper(path: str) -> Callable[[Any], None]:
     """An SCP callback that ends the solve once the file ``path`` exists."""
+
     def check(x) -> None:
         if os.path.exists(path):
             raise TaskAbandoned(path)
+
     return check
 
 
@@ -348,8 +469,10 @@ def _moved_problem(problem, spec: dict):
         specs[i] = replace(specs[i], bound=spec["new_bound"])
         return problem.with_(constraints=tuple(specs))
     name, side = spec["variable"], spec["side"]
-    vs = [replace(v, **{side: spec["new_bound"]}) if v.name == name else v
-          for v in problem.space.variables]
+    vs = [
+        replace(v, **{side: spec["new_bound"]}) if v.name == name else v
+        for v in problem.space.variables
+    ]
     return problem.with_(space=DesignSpace(vs))
 
 
@@ -414,13 +537,16 @@ class Executor:
             try:
                 from distributed import Client
             except ImportError:
-                raise StudyError("--scheduler needs Dask: pip install \"dask[distributed]\"") \
-                    from None
+                raise StudyError(
+                    '--scheduler needs Dask: pip install "dask[distributed]"'
+                ) from None
             try:
                 self._client = Client(scheduler, timeout="5s")
             except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, ValueError
-                raise StudyError(f"--scheduler {scheduler}: cannot reach the Dask scheduler "
-                                 f"({type(exc).__name__}: {exc})") from None
+                raise StudyError(
+                    f"--scheduler {scheduler}: cannot reach the Dask scheduler "
+                    f"({type(exc).__name__}: {exc})"
+                ) from None
 
     @property
     def parallel(self) -> bool:
@@ -438,15 +564,23 @@ class Executor:
         """Start the workers now and let each parse the study and import the solver,
         while this process does the steps before the sweeps."""
         if self._client is not None:
-            self._warming = [self._client.submit(_warm, text, path, workers=[w],
-                                                 allow_other_workers=False, pure=False)
-                             for w in self._client.nthreads()]
+            self._warming = [
+                self._client.submit(
+                    _warm, text, path, workers=[w], allow_other_workers=False, pure=False
+                )
+                for w in self._client.nthreads()
+            ]
         elif self.workers > 1:
             self._processes(text, path)
 
-    def map(self, text: str, path: str | None, specs: list[dict],
-            spare: Iterable[dict] = (),
-            spare_when: Callable[[Record], bool] | None = None) -> Iterator[Record]:
+    def map(
+        self,
+        text: str,
+        path: str | None,
+        specs: list[dict],
+        spare: Iterable[dict] = (),
+        spare_when: Callable[[Record], bool] | None = None,
+    ) -> Iterator[Record]:
         """Records of ``specs`` in the order they finish.
 
         ``spare`` tasks (parallel only) start when no task of ``specs`` is left to
@@ -534,9 +668,12 @@ class Executor:
 
         if self._pool is None:
             ctx = mp.get_context("spawn" if sys.platform == "win32" else "forkserver")
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
-                                             initializer=_worker_init,
-                                             initargs=(text, path))
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=ctx,
+                initializer=_worker_init,
+                initargs=(text, path),
+            )
             # one BLAS thread per worker, as Dask gives its workers: N workers with N
             # BLAS threads each would fight over the cores. The workers (and the fork
             # server) start now, inside this environment; this process keeps its own.
@@ -578,9 +715,12 @@ class Executor:
 def _task_line(rec: Record, how: str) -> str:
     """One task for ``--verbose``: ``pareto/ws/3: CONVERGED, 12 iterations, 0.84 s (computed)``."""
     wall = rec.timing.get("wall") if isinstance(rec.timing, dict) else None
-    return (f"  {rec.key}: {rec.status}"
-            + (f", {rec.nit} iterations" if rec.kind == "optimisation" else "")
-            + (f", {wall:.2f} s" if wall is not None else "") + f" ({how})")
+    return (
+        f"  {rec.key}: {rec.status}"
+        + (f", {rec.nit} iterations" if rec.kind == "optimisation" else "")
+        + (f", {wall:.2f} s" if wall is not None else "")
+        + f" ({how})"
+    )
 
 
 # ----- the runner ----------------------------------------------------------------------------
@@ -606,9 +746,20 @@ class Results:
 class Runner:
     """One study's steps, each task stored as it finishes."""
 
-    def __init__(self, study: Study, output: Path, *, resume: bool = False, fresh: bool = False,
-                 wait: bool = False, workers: int = 1, scheduler: str | None = None,
-                 quiet: bool = False, compute: bool = True, verbose: bool = False):
+    def __init__(
+        self,
+        study: Study,
+        output: Path,
+        *,
+        resume: bool = False,
+        fresh: bool = False,
+        wait: bool = False,
+        workers: int = 1,
+        scheduler: str | None = None,
+        quiet: bool = False,
+        compute: bool = True,
+        verbose: bool = False,
+    ):
         self.study, self.output = study, output
         self.out = Out(quiet, verbose)
         self.resume = resume
@@ -624,23 +775,27 @@ class Runner:
             # one command per folder, from before the store opens until close()
             self.lock = FolderLock(output, wait=wait, on_wait=self.out.info)
             if recover(output) is not None:  # a command killed while it moved its files
-                self.out.info(f"{output}: finished moving the results of an interrupted "
-                              "command into place")
+                self.out.info(
+                    f"{output}: finished moving the results of an interrupted command into place"
+                )
             if fresh:
                 old = set_aside(output)
                 if old is not None:
                     self.out.info(f"--fresh: the earlier results store is set aside as {old}")
             # a damaged record is computed again; `report` computes nothing: it says so
-            self.store = ResultStore(output, study.hash, study.name, study.text,
-                                     warn=self.out.warn if compute else None)
+            self.store = ResultStore(
+                output, study.hash, study.name, study.text, warn=self.out.warn if compute else None
+            )
             self.problem = study.problem()
             if compute and self.executor.parallel:
                 self.executor.start(self.text, self.path)  # workers warm up meanwhile
             if resume and not self.store.keys():
                 if self.store.other_versions(study.name):
-                    self.out.warn(f"--resume: {self.store.path} holds results of another "
-                                  f"version of study {study.name!r} (the file changed): "
-                                  "nothing to reuse, everything is computed again")
+                    self.out.warn(
+                        f"--resume: {self.store.path} holds results of another "
+                        f"version of study {study.name!r} (the file changed): "
+                        "nothing to reuse, everything is computed again"
+                    )
         except BaseException:
             self.close()
             raise
@@ -670,9 +825,11 @@ class Runner:
                 self.reused += 1
             elif not self.compute and key in self.store.damaged:
                 study = self.study.path or "STUDY.toml"
-                raise StoreError(f"{self.store.path}: the record {key!r} is damaged "
-                                 f"({self.store.damaged[key]}); `pressopt run {study} "
-                                 f"--resume -o {self.output}` computes it again")
+                raise StoreError(
+                    f"{self.store.path}: the record {key!r} is damaged "
+                    f"({self.store.damaged[key]}); `pressopt run {study} "
+                    f"--resume -o {self.output}` computes it again"
+                )
             return rec
         return None
 
@@ -705,11 +862,17 @@ class Runner:
         self.computed += computed
 
     def _known(self, key: str) -> bool:
-        return key in self._records or ((self.resume or not self.compute)
-                                        and self.store.get(key) is not None)
+        return key in self._records or (
+            (self.resume or not self.compute) and self.store.get(key) is not None
+        )
 
-    def many(self, specs: list[dict], desc: str, spare: Iterable[dict] = (),
-             spare_when: Callable[[Record], bool] | None = None) -> dict[str, Record]:
+    def many(
+        self,
+        specs: list[dict],
+        desc: str,
+        spare: Iterable[dict] = (),
+        spare_when: Callable[[Record], bool] | None = None,
+    ) -> dict[str, Record]:
         """Run (or reuse) tasks, on the executor; each record is stored as it finishes.
 
         ``spare``: tasks a later step may need, run ahead on otherwise idle workers
@@ -725,8 +888,11 @@ class Runner:
                 self.out.detail(_task_line(rec, "reused"))
             elif self.compute:
                 todo.append(s)
-        spare = [s for s in spare if not self._known(s["key"])] if (
-            todo and self.executor.parallel) else []
+        spare = (
+            [s for s in spare if not self._known(s["key"])]
+            if (todo and self.executor.parallel)
+            else []
+        )
         if spare_when is not None and any(spare_when(r) for r in out.values()):
             spare_when = None  # a reused record shows the need already
         bar = self.out.bar(len(specs), desc)
@@ -735,8 +901,9 @@ class Runner:
         try:
             for rec in self.executor.map(self.text, self.path, todo, spare, spare_when):
                 self._put(rec)
-                self.out.detail(_task_line(rec, "computed" if rec.key in want else
-                                           "computed ahead"))
+                self.out.detail(
+                    _task_line(rec, "computed" if rec.key in want else "computed ahead")
+                )
                 if rec.key in want:
                     out[rec.key] = rec
                     bar.update()
@@ -748,11 +915,13 @@ class Runner:
     def baseline(self) -> Record:
         if self.results.baseline is None:
             x = self.problem.space.vector(self.problem.base)
-            self.results.baseline = self.one({"kind": "evaluate", "key": "baseline",
-                                              "x": x.tolist()})
+            self.results.baseline = self.one(
+                {"kind": "evaluate", "key": "baseline", "x": x.tolist()}
+            )
             if self.results.baseline is None:
-                self.results.baseline = run_task(self.text, self.path, {
-                    "kind": "evaluate", "key": "baseline", "x": x.tolist()})
+                self.results.baseline = run_task(
+                    self.text, self.path, {"kind": "evaluate", "key": "baseline", "x": x.tolist()}
+                )
         return self.results.baseline
 
     def optimum(self) -> Record | None:
@@ -760,10 +929,12 @@ class Runner:
             if self.compute and not self._known("optimum"):  # not when it is reused
                 by_field = {f[0]: k for k, f in self.study.drive.variables.items()}
                 names = [by_field.get(n, n) for n in self.problem.space.names]  # speed
-                self.out.info(f"optimising {len(names)} variables ({', '.join(names)}) from "
-                              "the start design")
-            rec = self.one({"kind": "optimise", "key": "optimum",
-                            "x0": self.study.start().tolist()}, "optimum")
+                self.out.info(
+                    f"optimising {len(names)} variables ({', '.join(names)}) from the start design"
+                )
+            rec = self.one(
+                {"kind": "optimise", "key": "optimum", "x0": self.study.start().tolist()}, "optimum"
+            )
             self.results.optimum = rec
             if rec is not None and not rec.success:
                 self.results.failures.append(f"optimum: {rec.status} ({rec.message})")
@@ -784,19 +955,25 @@ class Runner:
         self.out.info(f"Pareto front over {names} ({st.method}, {st.points} points)")
         x_opt, x_start = self._start(), self.study.start()
         fallback = not np.allclose(x_opt, x_start)
-        anc_rec = self._anchors("pareto/anchors", names, x_opt,
-                                "pareto/anchors-from-start" if fallback else None, x_start)
+        anc_rec = self._anchors(
+            "pareto/anchors",
+            names,
+            x_opt,
+            "pareto/anchors-from-start" if fallback else None,
+            x_start,
+        )
         if anc_rec is not None and not anc_rec.success and fallback:
-            self.out.warn(f"the anchors from the optimum failed ({anc_rec.message}); trying "
-                          "from the start design")
+            self.out.warn(
+                f"the anchors from the optimum failed ({anc_rec.message}); trying "
+                "from the start design"
+            )
             anc_rec = self._anchors("pareto/anchors-from-start", names, x_start)
         if anc_rec is None:
             return None
         anc = anc_rec.payload
         if not np.all(anc.success):
             self.results.failures.append(f"pareto anchors: {anc_rec.message}")
-            self.out.warn(f"the anchor solves of the front failed ({anc_rec.message}): no "
-                          "front")
+            self.out.warn(f"the anchor solves of the front failed ({anc_rec.message}): no front")
             return None
         u, nadir = np.asarray(anc.utopia), np.asarray(anc.nadir)
         rng = np.where(nadir - u > 0, nadir - u, np.maximum(np.abs(u), 1.0))
@@ -811,9 +988,17 @@ class Runner:
             akeys = np.eye(m)
             for i, w in enumerate(keys):
                 coef = {k: float((w[j] + aug) / rng[j]) for j, k in enumerate(names)}
-                specs.append(dict(kind="front_point", key=f"pareto/ws/{i}", objectives=names,
-                                  coef=coef, bounds={}, target=w.tolist(),
-                                  method="weighted_sum"))
+                specs.append(
+                    dict(
+                        kind="front_point",
+                        key=f"pareto/ws/{i}",
+                        objectives=names,
+                        coef=coef,
+                        bounds={},
+                        target=w.tolist(),
+                        method="weighted_sum",
+                    )
+                )
         else:  # epsilon constraint: minimise the first, bound the others
             others = list(range(1, m))
             levels = max(1, round(st.points ** (1.0 / len(others))))
@@ -824,20 +1009,28 @@ class Runner:
             akeys = (anc.F[:, others] - u[others]) / rng[others]
             for i, g in enumerate(keys):
                 eps = u[others] + g * rng[others]
-                coef = {k: float(((1.0 if j == 0 else 0.0) + aug) / rng[j])
-                        for j, k in enumerate(names)}
+                coef = {
+                    k: float(((1.0 if j == 0 else 0.0) + aug) / rng[j]) for j, k in enumerate(names)
+                }
                 bounds = {names[j]: float(e) for j, e in zip(others, eps, strict=True)}
-                specs.append(dict(kind="front_point", key=f"pareto/eps/{i}", objectives=names,
-                                  coef=coef, bounds=bounds, target=eps.tolist(),
-                                  method="epsilon_constraint"))
+                specs.append(
+                    dict(
+                        kind="front_point",
+                        key=f"pareto/eps/{i}",
+                        objectives=names,
+                        coef=coef,
+                        bounds=bounds,
+                        target=eps.tolist(),
+                        method="epsilon_constraint",
+                    )
+                )
         # every point starts from its nearest anchor (fixed before the sweep: any order of
         # execution gives the same points)
         # a failed point is tried once more, from the optimum
         for s, k in zip(specs, keys, strict=True):
             j = int(np.argmin(np.linalg.norm(akeys - k, axis=1)))
             s["x0"] = anc.X[j].tolist()
-            s["retry"] = [] if np.allclose(anc.X[j], self._start()) else [
-                self._start().tolist()]
+            s["retry"] = [] if np.allclose(anc.X[j], self._start()) else [self._start().tolist()]
         recs = self.many(specs, "pareto")
         if any(s["key"] not in recs for s in specs):
             return None
@@ -850,8 +1043,14 @@ class Runner:
         self.results.front = front
         return front
 
-    def _anchors(self, prefix: str, names: list[str], x0: np.ndarray,
-                 spare: str | None = None, spare_x0: np.ndarray | None = None):
+    def _anchors(
+        self,
+        prefix: str,
+        names: list[str],
+        x0: np.ndarray,
+        spare: str | None = None,
+        spare_x0: np.ndarray | None = None,
+    ):
         """The anchors from ``x0``, one task per objective (``prefix/<objective>``),
         merged into one record ``prefix`` when all are done (a finished anchor of an
         interrupted run is reused). In parallel, the anchors under ``spare`` (from
@@ -863,8 +1062,16 @@ class Runner:
             return rec
 
         def specs(pre, x):
-            return [dict(kind="anchor", key=f"{pre}/{k}", objectives=names, index=i,
-                         x0=np.asarray(x, dtype=float).tolist()) for i, k in enumerate(names)]
+            return [
+                dict(
+                    kind="anchor",
+                    key=f"{pre}/{k}",
+                    objectives=names,
+                    index=i,
+                    x0=np.asarray(x, dtype=float).tolist(),
+                )
+                for i, k in enumerate(names)
+            ]
 
         own = specs(prefix, x0)
         extra = specs(spare, spare_x0) if spare is not None else []
@@ -875,16 +1082,22 @@ class Runner:
         if any(s["key"] not in got for s in own):
             return None
         parts = [got[s["key"]] for s in own]
-        front = pareto.anchor_front(self.problem, [p.payload for p in parts], names,
-                                    metrics=False)
+        front = pareto.anchor_front(self.problem, [p.payload for p in parts], names, metrics=False)
         front.metrics = [p.metrics if p.success else {} for p in parts]
         front.wall_time = float(sum(p.timing.get("wall", 0.0) for p in parts))
         ok = bool(np.all(front.success))
-        rec = Record(key=prefix, kind="optimisation", status="OK" if ok else "FAILED",
-                     success=ok, message="; ".join(front.messages), x=front.X.tolist(),
-                     nit=sum(p.nit for p in parts), timing={"wall": front.wall_time},
-                     data={"F": front.F.tolist(), "parts": [p.key for p in parts]},
-                     payload=front)
+        rec = Record(
+            key=prefix,
+            kind="optimisation",
+            status="OK" if ok else "FAILED",
+            success=ok,
+            message="; ".join(front.messages),
+            x=front.X.tolist(),
+            nit=sum(p.nit for p in parts),
+            timing={"wall": front.wall_time},
+            data={"F": front.F.tolist(), "parts": [p.key for p in parts]},
+            payload=front,
+        )
         # the parts are merged; the spares are of no use once these anchors succeeded
         gone = [s["key"] for s in own] + ([s["key"] for s in extra] if ok else [])
         self._put(rec, gone, computed=False)
@@ -899,26 +1112,33 @@ class Runner:
         n = self.problem.n
         res = list(anc.results) + [p.payload for p in points]
         X = np.vstack([anc.X] + [np.asarray(p.x, dtype=float).reshape(1, n) for p in points])
-        F = np.vstack([anc.F] + [np.asarray(p.data["F"], dtype=float)[None, :]
-                                 for p in points])
+        F = np.vstack([anc.F] + [np.asarray(p.data["F"], dtype=float)[None, :] for p in points])
         k = max([anc.targets.shape[1]] + [len(s["target"]) for s in specs])
         T = np.full((X.shape[0], k), np.nan)
         T[: len(anc), : anc.targets.shape[1]] = anc.targets
         for i, s in enumerate(specs):
             T[len(anc) + i, : len(s["target"])] = s["target"]
         return pareto.ParetoFront(
-            X=X, F=F, objectives=tuple(anc.objectives),
+            X=X,
+            F=F,
+            objectives=tuple(anc.objectives),
             method="weighted_sum" if method == "weighted_sum" else "epsilon_constraint",
-            results=res, status=list(anc.status) + [Status[p.status] for p in points],
+            results=res,
+            status=list(anc.status) + [Status[p.status] for p in points],
             messages=list(anc.messages) + [p.message for p in points],
             metrics=list(anc.metrics) + [p.metrics if p.success else {} for p in points],
-            targets=T, kinds=list(anc.kinds) + [s["method"] for s in specs],
-            utopia=anc.utopia, nadir=anc.nadir, payoff=anc.payoff,
+            targets=T,
+            kinds=list(anc.kinds) + [s["method"] for s in specs],
+            utopia=anc.utopia,
+            nadir=anc.nadir,
+            payoff=anc.payoff,
             nfev=np.concatenate([anc.nfev, [p.data["nfev"] for p in points]]).astype(int),
             njev=np.concatenate([anc.njev, [p.data["njev"] for p in points]]).astype(int),
             wall_time=float(sum(p.timing.get("wall", 0.0) for p in points)) + anc.wall_time,
-            variables=tuple(self.problem.space.names), x_scale=self.problem.space.scale,
-            x_range=self.problem.space.upper - self.problem.space.lower)
+            variables=tuple(self.problem.space.names),
+            x_scale=self.problem.space.scale,
+            x_range=self.problem.space.upper - self.problem.space.lower,
+        )
 
     def sensitivity(self) -> None:
         from . import sensitivity as sens
@@ -926,21 +1146,32 @@ class Runner:
         st = self.study.sensitivity
         opt = self.results.optimum
         if opt is None or not opt.success:
-            self.out.warn("no successful optimum: the constraint and parameter sensitivities "
-                          "are skipped")
+            self.out.warn(
+                "no successful optimum: the constraint and parameter sensitivities are skipped"
+            )
         else:
             res = opt.payload
             if st.constraints:
-                recs = sens.constraint_sensitivity(self.problem, res, relax=st.relax,
-                                                   verify=False)
+                recs = sens.constraint_sensitivity(self.problem, res, relax=st.relax, verify=False)
                 if st.verify:
                     recs = self._verify_limits(recs, res)
                 self.results.sensitivity = recs
-            names = list(st.parameters) if st.parameters is not None else [
-                p for p in sens.DEFAULT_PARAMETERS if self._has_parameter(sens, p)]
+            names = (
+                list(st.parameters)
+                if st.parameters is not None
+                else [p for p in sens.DEFAULT_PARAMETERS if self._has_parameter(sens, p)]
+            )
             if names:
-                specs = [dict(kind="parameter", key=f"sensitivity/parameter/{p}", name=p,
-                              result=res, verify=st.verify) for p in names]
+                specs = [
+                    dict(
+                        kind="parameter",
+                        key=f"sensitivity/parameter/{p}",
+                        name=p,
+                        result=res,
+                        verify=st.verify,
+                    )
+                    for p in names
+                ]
                 got = self.many(specs, "parameters")
                 if all(s["key"] in got for s in specs):
                     self.results.parameters = [r for s in specs for r in got[s["key"]].payload]
@@ -951,13 +1182,20 @@ class Runner:
         if opt is not None and opt.success:
             designs["optimum"] = list(opt.x)
         if st.elasticities:
-            rec = self.one({"kind": "elasticities", "key": "sensitivity/elasticities",
-                            "designs": designs})
+            rec = self.one(
+                {"kind": "elasticities", "key": "sensitivity/elasticities", "designs": designs}
+            )
             self.results.elasticities = rec.payload if rec is not None else None
         if st.screening:
-            rec = self.one({"kind": "screening", "key": "sensitivity/screening",
-                            "metrics": ["delta_a", "delta_v", "p_loss"],
-                            "trajectories": st.screening, "seed": st.seed})
+            rec = self.one(
+                {
+                    "kind": "screening",
+                    "key": "sensitivity/screening",
+                    "metrics": ["delta_a", "delta_v", "p_loss"],
+                    "trajectories": st.screening,
+                    "seed": st.seed,
+                }
+            )
             self.results.screening = rec.payload if rec is not None else None
 
     def explore_limits(self, extra=()) -> list:
@@ -988,8 +1226,7 @@ class Runner:
                 if not any(o[1].name == lim.name for o in named):
                     todo.append((lim, None, None, st.points))
         todo += [(lim, lo, hi, n) for _, lim, lo, hi, n in named]
-        self.out.info(f"price curves of {len(todo)} limits: "
-                      f"{', '.join(t[0].name for t in todo)}")
+        self.out.info(f"price curves of {len(todo)} limits: {', '.join(t[0].name for t in todo)}")
         specs, per = [], []
         for lim, lo, hi, n in todo:
             two = [{**s, "result": res} for s in E.curve_tasks(self.problem, lim, lo, hi, n)]
@@ -1007,30 +1244,47 @@ class Runner:
             for s in two:
                 if not got[s["key"]].success:
                     self.results.failures.append(f"{s['key']}: a point did not converge")
-        starts = [self.study.start(), self.problem.space.vector(self.problem.base),
-                  0.5 * (self.problem.space.lower + self.problem.space.upper)]
+        starts = [
+            self.study.start(),
+            self.problem.space.vector(self.problem.base),
+            0.5 * (self.problem.space.lower + self.problem.space.upper),
+        ]
         checks = []
         for curve in curves:
             idx = E.checked_points(curve, st.check_every)
             base = next(s["key"] for s in specs if s["limit"] == curve.limit.name)
             base = base.rsplit("/", 1)[0]  # explore/<limit>/<range>
             h = 1e-3 * curve.limit.scale
-            checks.append([dict(kind="explore_check", key=f"{base}/check/{i}",
-                                limit=curve.limit.name, point=curve.points[i],
-                                starts=[list(map(float, x)) for x in starts],
-                                clean=not curve.near_change(curve.points[i].bound - h,
-                                                            curve.points[i].bound + h))
-                           for i in idx])
+            checks.append(
+                [
+                    dict(
+                        kind="explore_check",
+                        key=f"{base}/check/{i}",
+                        limit=curve.limit.name,
+                        point=curve.points[i],
+                        starts=[list(map(float, x)) for x in starts],
+                        clean=not curve.near_change(
+                            curve.points[i].bound - h, curve.points[i].bound + h
+                        ),
+                    )
+                    for i in idx
+                ]
+            )
         got = self.many([c for cs in checks for c in cs], "curve checks")
         out = []
         for curve, cs in zip(curves, checks, strict=True):
             done = [got[c["key"]].payload for c in cs if c["key"] in got]
-            curve.checks = {int(c["key"].rsplit("/", 1)[1]): got[c["key"]].payload
-                            for c in cs if c["key"] in got}
+            curve.checks = {
+                int(c["key"].rsplit("/", 1)[1]): got[c["key"]].payload
+                for c in cs
+                if c["key"] in got
+            }
             summary = E.summarise(curve, done, self.study.solver.tol)
             if not summary["branch_ok"]:
-                self.results.failures.append(f"explore/{curve.limit.name}: a cold start found "
-                                             "a lower objective than the curve")
+                self.results.failures.append(
+                    f"explore/{curve.limit.name}: a cold start found "
+                    "a lower objective than the curve"
+                )
             out.append((curve, summary))
         self.results.explore = out
         return out
@@ -1064,9 +1318,10 @@ class Runner:
             return None
         res = opt.payload
         grids = [FM.map_grid(self.problem, res.x, names, rng, n) for names, rng, n in want]
-        self.out.info(f"feasibility maps ({mode}) of "
-                      + ", ".join(f"{g.names[0]} x {g.names[1]} ({g.u.size} x {g.v.size})"
-                                  for g in grids))
+        self.out.info(
+            f"feasibility maps ({mode}) of "
+            + ", ".join(f"{g.names[0]} x {g.names[1]} ({g.u.size} x {g.v.size})" for g in grids)
+        )
         tasks = [FM.map_tasks(self.problem, res, g, mode) for g in grids]
         first = [{**t[0], "result": res} for t in tasks]
         got = self.many(first, "map slices" if mode == "slice" else "map columns")
@@ -1078,10 +1333,17 @@ class Runner:
             for g, s in zip(grids, first, strict=True):
                 rec = got[s["key"]]
                 pts = rec.payload
-                rows = [pts[i * g.u.size:(i + 1) * g.u.size] for i in range(g.v.size)]
-                out.append(FM.FeasibilityMap(g, "slice", rows, kinds,
-                                             {"wall": rec.timing.get("wall", 0.0), "nit": 0},
-                                             tol=self.study.solver.tol))
+                rows = [pts[i * g.u.size : (i + 1) * g.u.size] for i in range(g.v.size)]
+                out.append(
+                    FM.FeasibilityMap(
+                        g,
+                        "slice",
+                        rows,
+                        kinds,
+                        {"wall": rec.timing.get("wall", 0.0), "nit": 0},
+                        tol=self.study.solver.tol,
+                    )
+                )
             self.results.maps = out
             return out
         rows = []
@@ -1096,10 +1358,13 @@ class Runner:
             for rec in recs:
                 if not rec.success:
                     self.results.failures.append(f"{rec.key}: a point did not converge")
-            timing = {"wall": float(sum(r.timing.get("wall", 0.0) for r in recs)),
-                      "nit": int(sum(r.nit for r in recs))}
-            out.append(FM.assemble(self.problem, g, recs[0].payload,
-                                   [r.payload for r in recs[1:]], timing))
+            timing = {
+                "wall": float(sum(r.timing.get("wall", 0.0) for r in recs)),
+                "nit": int(sum(r.nit for r in recs)),
+            }
+            out.append(
+                FM.assemble(self.problem, g, recs[0].payload, [r.payload for r in recs[1:]], timing)
+            )
         self.results.maps = out
         return out
 
@@ -1120,15 +1385,31 @@ class Runner:
                 var = r.name.split(" ")[0]
                 side = "lower" if r.kind == "lower_bound" else "upper"
                 new = r.bound - r.delta if side == "lower" else r.bound + r.delta
-                specs.append(dict(kind="resolve", key=f"sensitivity/bound/{var}/{side}",
-                                  limit="bound", variable=var, side=side, new_bound=new,
-                                  x0=list(res.x)))
+                specs.append(
+                    dict(
+                        kind="resolve",
+                        key=f"sensitivity/bound/{var}/{side}",
+                        limit="bound",
+                        variable=var,
+                        side=side,
+                        new_bound=new,
+                        x0=list(res.x),
+                    )
+                )
             else:
                 j = [c.kind for c in self.problem.constraints].index(r.kind)
                 spec = self.problem.constraints[j]
                 new = spec.bound + r.delta if spec.upper else spec.bound - r.delta
-                specs.append(dict(kind="resolve", key=f"sensitivity/{r.kind}",
-                                  limit="constraint", index=j, new_bound=new, x0=list(res.x)))
+                specs.append(
+                    dict(
+                        kind="resolve",
+                        key=f"sensitivity/{r.kind}",
+                        limit="constraint",
+                        index=j,
+                        new_bound=new,
+                        x0=list(res.x),
+                    )
+                )
             where.append(i)
         got = self.many(specs, "sensitivity")
         out = list(recs)
@@ -1138,15 +1419,19 @@ class Runner:
             if rec is None:
                 continue
             if rec.payload is not None:  # the re-solve with its context (first order?)
-                out[i] = sens.first_order_check(self.problem, res,
-                                                _moved_problem(self.problem, s),
-                                                rec.payload, out[i], rec.success)
+                out[i] = sens.first_order_check(
+                    self.problem,
+                    res,
+                    _moved_problem(self.problem, s),
+                    rec.payload,
+                    out[i],
+                    rec.success,
+                )
             else:
                 d = float(rec.data["fun"]) - fstar
                 pred = out[i].predicted
                 agree = abs(pred - d) / abs(d) if d != 0 else abs(pred - d)
-                out[i] = replace(out[i], resolved=d, resolved_success=rec.success,
-                                 agreement=agree)
+                out[i] = replace(out[i], resolved=d, resolved_success=rec.success, agreement=agree)
             if not rec.success:
                 self.results.failures.append(f"{s['key']}: {rec.status} ({rec.message})")
         return out
@@ -1194,13 +1479,26 @@ def _record_json(problem, rec: Record | None) -> dict | None:
         return None
     press = problem.press(np.asarray(rec.x, dtype=float)) if rec.x else None
     return {
-        "status": rec.status, "success": rec.success, "message": rec.message,
-        "x": rec.x, "variables": list(problem.space.names),
-        "design": ({k: {"value": v, "unit": design_units(press)[k]}
-                    for k, v in design_display(press).items()} if press else None),
-        "metrics": {k: {"value": metric_display(k, v)[0], "unit": metric_display(k, v)[1],
-                        "si": v} for k, v in rec.metrics.items()},
-        "nit": rec.nit, "timing": rec.timing, **{k: v for k, v in rec.data.items()},
+        "status": rec.status,
+        "success": rec.success,
+        "message": rec.message,
+        "x": rec.x,
+        "variables": list(problem.space.names),
+        "design": (
+            {
+                k: {"value": v, "unit": design_units(press)[k]}
+                for k, v in design_display(press).items()
+            }
+            if press
+            else None
+        ),
+        "metrics": {
+            k: {"value": metric_display(k, v)[0], "unit": metric_display(k, v)[1], "si": v}
+            for k, v in rec.metrics.items()
+        },
+        "nit": rec.nit,
+        "timing": rec.timing,
+        **{k: v for k, v in rec.data.items()},
     }
 
 
@@ -1236,9 +1534,14 @@ def write_outputs(runner: Runner, out: Path) -> list[Path]:
         except StudyError:
             knee = None
         for i in range(len(f)):
-            row: dict[str, Any] = {"index": i, "kind": f.kinds[i], "status": f.status[i].name,
-                                   "success": bool(ok[i]), "nondominated": bool(nd[i]),
-                                   "knee": i == knee}
+            row: dict[str, Any] = {
+                "index": i,
+                "kind": f.kinds[i],
+                "status": f.status[i].name,
+                "success": bool(ok[i]),
+                "nondominated": bool(nd[i]),
+                "knee": i == knee,
+            }
             if np.all(np.isfinite(f.X[i])):
                 pi = problem.press(f.X[i])
                 units = design_units(pi)
@@ -1262,31 +1565,53 @@ def write_outputs(runner: Runner, out: Path) -> list[Path]:
         except Exception as exc:  # noqa: BLE001 - quality figures must not lose the front
             hv = None
             runner.out.warn(f"hypervolume not computed: {exc}")
-        front_json = {"method": f.method, "objectives": list(f.objectives),
-                      "utopia": f.utopia.tolist(), "nadir": f.nadir.tolist(),
-                      "distinct": len(f), "solves": f.n_solves,
-                      "merge_tol": f.info.get("merge_tol"),
-                      "hypervolume": hv, "knee": knee, "failed": f.failed,
-                      "points": f.to_records()}
+        front_json = {
+            "method": f.method,
+            "objectives": list(f.objectives),
+            "utopia": f.utopia.tolist(),
+            "nadir": f.nadir.tolist(),
+            "distinct": len(f),
+            "solves": f.n_solves,
+            "merge_tol": f.info.get("merge_tol"),
+            "hypervolume": hv,
+            "knee": knee,
+            "failed": f.failed,
+            "points": f.to_records(),
+        }
     sens_rows = [_plain(r) for r in (R.sensitivity or [])]
     if sens_rows:
-        _write_csv(out / "sensitivity.csv", [{k: v for k, v in r.items() if k != "multipliers"}
-                                             for r in sens_rows])
+        _write_csv(
+            out / "sensitivity.csv",
+            [{k: v for k, v in r.items() if k != "multipliers"} for r in sens_rows],
+        )
         written.append(out / "sensitivity.csv")
     doc = {
         "pressopt": _version(),
-        "study": {"name": study.name, "file": str(study.path) if study.path else None,
-                  "hash": study.hash, "description": study.description},
-        "variables": [{"name": v.name, "unit": v.unit, "fixed": v.fixed,
-                       "lower": v.lower / _unit_scale(v.unit),
-                       "upper": v.upper / _unit_scale(v.unit)} for v in study.variables],
+        "study": {
+            "name": study.name,
+            "file": str(study.path) if study.path else None,
+            "hash": study.hash,
+            "description": study.description,
+        },
+        "variables": [
+            {
+                "name": v.name,
+                "unit": v.unit,
+                "fixed": v.fixed,
+                "lower": v.lower / _unit_scale(v.unit),
+                "upper": v.upper / _unit_scale(v.unit),
+            }
+            for v in study.variables
+        ],
         "baseline": _record_json(problem, R.baseline),
         "optimum": _record_json(problem, R.optimum),
         "front": front_json,
-        "sensitivity": {"constraints": sens_rows or None,
-                        "parameters": _plain(R.parameters),
-                        "elasticities": _plain(R.elasticities),
-                        "screening": _plain(R.screening)},
+        "sensitivity": {
+            "constraints": sens_rows or None,
+            "parameters": _plain(R.parameters),
+            "elasticities": _plain(R.elasticities),
+            "screening": _plain(R.screening),
+        },
         "reference": paper_figures(runner),
         "failures": R.failures,
     }
@@ -1303,14 +1628,28 @@ def paper_figures(runner: Runner) -> list[dict]:
     for ref in runner.study.reference:
         rec = R.baseline if ref.design == "baseline" else R.optimum
         computed = None
-        if rec is not None and ref.metric in rec.metrics and (ref.design == "baseline"
-                                                              or rec.success):
+        if (
+            rec is not None
+            and ref.metric in rec.metrics
+            and (ref.design == "baseline" or rec.success)
+        ):
             computed = rec.metrics[ref.metric] / _unit_scale(ref.unit)
-        reproduced = None if computed is None else math.isclose(
-            computed, ref.value, rel_tol=0.02, abs_tol=1e-12)
-        out.append({"quantity": ref.quantity, "paper": ref.value, "computed": computed,
-                    "unit": ref.unit, "design": ref.design, "reproduced": reproduced,
-                    "note": ref.note})
+        reproduced = (
+            None
+            if computed is None
+            else math.isclose(computed, ref.value, rel_tol=0.02, abs_tol=1e-12)
+        )
+        out.append(
+            {
+                "quantity": ref.quantity,
+                "paper": ref.value,
+                "computed": computed,
+                "unit": ref.unit,
+                "design": ref.design,
+                "reproduced": reproduced,
+                "note": ref.note,
+            }
+        )
     if runner.study.source_figures:
         try:
             from .report import paper_figures as source
@@ -1318,9 +1657,11 @@ def paper_figures(runner: Runner) -> list[dict]:
             runner.out.warn("report.source_figures needs pressopt.report: left out")
             return out
         opt = R.optimum
-        out += source(runner.problem, np.asarray(R.baseline.x, dtype=float),
-                      np.asarray(opt.x, dtype=float) if opt is not None and opt.success
-                      else None)
+        out += source(
+            runner.problem,
+            np.asarray(R.baseline.x, dtype=float),
+            np.asarray(opt.x, dtype=float) if opt is not None and opt.success else None,
+        )
     return out
 
 
@@ -1336,8 +1677,10 @@ def write_report(runner: Runner, out: Path) -> Path | None:
     try:
         from . import report
     except ImportError:
-        runner.out.info("the HTML report is not available in this pressopt (no "
-                        "pressopt.report); JSON and CSV results are written")
+        runner.out.info(
+            "the HTML report is not available in this pressopt (no "
+            "pressopt.report); JSON and CSV results are written"
+        )
         return None
     if not (hasattr(report, "write_report") and hasattr(report, "ReportContext")):
         runner.out.info("pressopt.report has no write_report yet: no HTML report")
@@ -1346,15 +1689,25 @@ def write_report(runner: Runner, out: Path) -> Path | None:
     base_x = np.asarray(R.baseline.x, dtype=float)
     front = R.front
     if front is not None and tuple(front.objectives) != ("delta_a", "delta_v", "p_loss"):
-        runner.out.info(f"the report draws fronts of all three objectives; this front of "
-                        f"{list(front.objectives)} is in front.csv and results.json only")
+        runner.out.info(
+            f"the report draws fronts of all three objectives; this front of "
+            f"{list(front.objectives)} is in front.csv and results.json only"
+        )
         front = None
     ctx_args = dict(
-        study_name=runner.study.name, study_hash=runner.study.hash, version=_version(),
-        study_text=runner.study.text, problem=runner.problem, baseline_x=base_x,
-        optimum=R.optimum.payload if R.optimum is not None else None, front=front,
-        sensitivity=R.sensitivity, elasticities=_elasticity_table(R.elasticities),
-        screening=R.screening, paper_figures=paper_figures(runner), output_dir=out,
+        study_name=runner.study.name,
+        study_hash=runner.study.hash,
+        version=_version(),
+        study_text=runner.study.text,
+        problem=runner.problem,
+        baseline_x=base_x,
+        optimum=R.optimum.payload if R.optimum is not None else None,
+        front=front,
+        sensitivity=R.sensitivity,
+        elasticities=_elasticity_table(R.elasticities),
+        screening=R.screening,
+        paper_figures=paper_figures(runner),
+        output_dir=out,
     )
     import dataclasses
     import inspect
@@ -1364,8 +1717,12 @@ def write_report(runner: Runner, out: Path) -> Path | None:
         known = {f.name for f in dataclasses.fields(Ctx)}
     else:
         known = set(inspect.signature(Ctx).parameters)
-    extra = {"parameters": R.parameters, "validation": report_validation(runner),
-             "explore": R.explore, "maps": R.maps}
+    extra = {
+        "parameters": R.parameters,
+        "validation": report_validation(runner),
+        "explore": R.explore,
+        "maps": R.maps,
+    }
     ctx = Ctx(**{k: v for k, v in {**ctx_args, **extra}.items() if k in known})
     path = out / "report.html"
     report.write_report(path, ctx)
@@ -1387,7 +1744,8 @@ def constraint_table(runner: Runner) -> str:
                 continue
             sense = LIMITS[r["kind"]].sense  # ok: within rounding (1e-9) of the bound
             rows.setdefault((r["kind"], sense, r["unit"], r["bound"]), []).append(
-                f"{_fmt(r['value'])} {'ok' if r['slack'] >= 0 else 'VIOLATED'}")
+                f"{_fmt(r['value'])} {'ok' if r['slack'] >= 0 else 'VIOLATED'}"
+            )
     lines = [("constraint", "unit", "bound", *[d[0] for d in designs])]
     for (kind, sense, unit, b), cells in rows.items():
         lines.append((kind, unit, f"{sense} {_fmt(b)}", *cells))
@@ -1424,52 +1782,87 @@ def summary_table(runner: Runner) -> str:
             ch = f"{100 * (o - b) / abs(b):+.1f} %"
         lines.append((q, u, _fmt(b), _fmt(o), ch))
     w = [max(len(h), *(len(r[i]) for r in lines)) for i, h in enumerate(head)]
-    fmt = lambda r: "  ".join(c.ljust(w[i]) if i < 2 else c.rjust(w[i])  # noqa: E731
-                              for i, c in enumerate(r))
+
+    def fmt(r):
+        return "  ".join(c.ljust(w[i]) if i < 2 else c.rjust(w[i]) for i, c in enumerate(r))
+
     title = f"pressopt: {runner.study.name}"
     if opt is not None and R.label == "optimum":
-        title += f"  ({_second_label(R)}: {opt.status}, {opt.nit} iterations, " \
-                 f"{opt.timing.get('wall', 0):.1f} s)"
+        title += (
+            f"  ({_second_label(R)}: {opt.status}, {opt.nit} iterations, "
+            f"{opt.timing.get('wall', 0):.1f} s)"
+        )
     out = [title, fmt(head), "  ".join("-" * x for x in w)] + [fmt(r) for r in lines]
     return "\n".join(out)
 
 
 # ----- commands ----------------------------------------------------------------------------------
 def _common(p: argparse.ArgumentParser, sweeps: bool = True, fresh: bool = True) -> None:
-    p.add_argument("study", metavar="STUDY.toml", help="the study file (schema: "
-                   "studies/README.md)")
-    p.add_argument("-o", "--output", metavar="DIR",
-                   help="output folder (default: the study's output.folder, else "
-                        "reports/<study name>)")
-    p.add_argument("-q", "--quiet", action="store_true",
-                   help="no progress bars or messages, only the summary and errors")
-    p.add_argument("-v", "--verbose", action="store_true",
-                   help="more detail in the progress messages: the study's variables and "
-                        "checks, and each task as it finishes (status, iterations, seconds; "
-                        "computed or reused)")
+    p.add_argument("study", metavar="STUDY.toml", help="the study file (schema: studies/README.md)")
+    p.add_argument(
+        "-o",
+        "--output",
+        metavar="DIR",
+        help="output folder (default: the study's output.folder, else reports/<study name>)",
+    )
+    p.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        help="no progress bars or messages, only the summary and errors",
+    )
+    p.add_argument(
+        "-v",
+        "--verbose",
+        action="store_true",
+        help="more detail in the progress messages: the study's variables and "
+        "checks, and each task as it finishes (status, iterations, seconds; "
+        "computed or reused)",
+    )
     again = p.add_mutually_exclusive_group()
-    again.add_argument("--resume", action="store_true",
-                       help="reuse the finished tasks in DIR/results.sqlite (same study "
-                            "file) and compute only the missing ones (and damaged ones)")
+    again.add_argument(
+        "--resume",
+        action="store_true",
+        help="reuse the finished tasks in DIR/results.sqlite (same study "
+        "file) and compute only the missing ones (and damaged ones)",
+    )
     if fresh:
-        again.add_argument("--fresh", action="store_true",
-                           help="set DIR/results.sqlite aside (as results.sqlite.old) and "
-                                "start a new store: for a damaged store or one of another "
-                                "pressopt version")
-    p.add_argument("--wait", action="store_true",
-                   help="if another pressopt process uses DIR, wait for it to end (without "
-                        "--wait: say which process it is and exit 4)")
-    p.add_argument("--strict", action="store_true",
-                   help="a value outside the plausible range of a press (pressopt."
-                        "plausibility) is a study error (exit 2), not a warning; and exit 1 "
-                        "if any solve failed (Pareto points, re-solves), not only the optimum")
+        again.add_argument(
+            "--fresh",
+            action="store_true",
+            help="set DIR/results.sqlite aside (as results.sqlite.old) and "
+            "start a new store: for a damaged store or one of another "
+            "pressopt version",
+        )
+    p.add_argument(
+        "--wait",
+        action="store_true",
+        help="if another pressopt process uses DIR, wait for it to end (without "
+        "--wait: say which process it is and exit 4)",
+    )
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="a value outside the plausible range of a press (pressopt."
+        "plausibility) is a study error (exit 2), not a warning; and exit 1 "
+        "if any solve failed (Pareto points, re-solves), not only the optimum",
+    )
     if sweeps:
-        p.add_argument("-j", "--workers", type=_workers, default=1, metavar="N",
-                       help="local processes for the sweeps (Pareto points, sensitivity "
-                            "re-solves); 0 = one per CPU; default 1")
-        p.add_argument("--scheduler", metavar="ADDRESS",
-                       help="run the sweeps on a Dask distributed cluster "
-                            "(e.g. tcp://10.0.0.5:8786; needs dask[distributed])")
+        p.add_argument(
+            "-j",
+            "--workers",
+            type=_workers,
+            default=1,
+            metavar="N",
+            help="local processes for the sweeps (Pareto points, sensitivity "
+            "re-solves); 0 = one per CPU; default 1",
+        )
+        p.add_argument(
+            "--scheduler",
+            metavar="ADDRESS",
+            help="run the sweeps on a Dask distributed cluster "
+            "(e.g. tcp://10.0.0.5:8786; needs dask[distributed])",
+        )
 
 
 def _workers(text: str) -> int:
@@ -1492,11 +1885,18 @@ def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
     _plausible(study, Out(args.quiet, getattr(args, "verbose", False)), args.strict)
     checked, failure = _validation_first(study, Out(args.quiet)) if validation else (None, None)
     out = study.output_dir(args.output)
-    runner = Runner(study, out, resume=getattr(args, "resume", False),
-                    fresh=getattr(args, "fresh", False), wait=args.wait,
-                    workers=getattr(args, "workers", 1),
-                    scheduler=getattr(args, "scheduler", None), quiet=args.quiet,
-                    compute=compute, verbose=getattr(args, "verbose", False))
+    runner = Runner(
+        study,
+        out,
+        resume=getattr(args, "resume", False),
+        fresh=getattr(args, "fresh", False),
+        wait=args.wait,
+        workers=getattr(args, "workers", 1),
+        scheduler=getattr(args, "scheduler", None),
+        quiet=args.quiet,
+        compute=compute,
+        verbose=getattr(args, "verbose", False),
+    )
     try:
         runner.results.validation = checked
         if failure is not None:
@@ -1516,12 +1916,20 @@ def _plausible(study: Study, out: Out, strict: bool) -> None:
     for msg in found:
         out.warn(f"{msg} [--strict: an error]")
     free = [v for v in study.variables if not v.fixed]
-    out.detail(f"study {study.name!r} (sha256 {study.hash[:12]}): {len(free)} free variables "
-               + ", ".join(f"{v.name} in [{v.lower / _unit_scale(v.unit):.6g}, "
-                           f"{v.upper / _unit_scale(v.unit):.6g}] {v.unit}" for v in free)
-               + ("; plausibility: " + (f"{len(found)} value(s) outside" if found else
-                                         "every value inside") + " the ranges of a press "
-                  "(pressopt.plausibility)"))
+    out.detail(
+        f"study {study.name!r} (sha256 {study.hash[:12]}): {len(free)} free variables "
+        + ", ".join(
+            f"{v.name} in [{v.lower / _unit_scale(v.unit):.6g}, "
+            f"{v.upper / _unit_scale(v.unit):.6g}] {v.unit}"
+            for v in free
+        )
+        + (
+            "; plausibility: "
+            + (f"{len(found)} value(s) outside" if found else "every value inside")
+            + " the ranges of a press "
+            "(pressopt.plausibility)"
+        )
+    )
 
 
 def _validation_first(study: Study, out: Out) -> tuple[dict | None, str | None]:
@@ -1535,9 +1943,11 @@ def _validation_first(study: Study, out: Out) -> tuple[dict | None, str | None]:
     if cfg is None:
         return None, None
     if cfg.recording is None:  # the table holds a sensor's settings for `pressopt validate`
-        out.warn(f"{study.path or '<study>'}: [validation] names no recording: the report has "
-                 f"no validation section (name one with recording = \"bench.csv\", or compare "
-                 f"one with pressopt validate STUDY.toml RECORDING)")
+        out.warn(
+            f"{study.path or '<study>'}: [validation] names no recording: the report has "
+            f'no validation section (name one with recording = "bench.csv", or compare '
+            f"one with pressopt validate STUDY.toml RECORDING)"
+        )
         return None, None
     from .validation import study_validation
 
@@ -1548,9 +1958,11 @@ def _validation_first(study: Study, out: Out) -> tuple[dict | None, str | None]:
         if cfg.recording.name not in msg:
             msg = f"{cfg.recording}: {msg}"
         if not cfg.optional:
-            raise StudyError(f"{study.path or '<study>'}: [validation]: {msg} (to run "
-                             f"without the validation, set optional = true in "
-                             f"[validation])") from None
+            raise StudyError(
+                f"{study.path or '<study>'}: [validation]: {msg} (to run "
+                f"without the validation, set optional = true in "
+                f"[validation])"
+            ) from None
         out.warn(f"validation against {cfg.recording} (optional, left out): {msg}")
         return {"error": msg}, f"validation: {msg}"
 
@@ -1568,8 +1980,10 @@ def _finish(runner: Runner, args, report: bool = True, need_front: bool = False)
             try:
                 path = write_report(runner, outputs.dir)
             except Exception as exc:  # noqa: BLE001 - the results are written; say what failed
-                runner.out.warn(f"the HTML report failed ({type(exc).__name__}: {exc}); the "
-                                "JSON and CSV results are written")
+                runner.out.warn(
+                    f"the HTML report failed ({type(exc).__name__}: {exc}); the "
+                    "JSON and CSV results are written"
+                )
                 R.failures.append(f"report: {type(exc).__name__}: {exc}")
                 report_failed, path = True, None
             if path is not None:
@@ -1583,9 +1997,17 @@ def _finish(runner: Runner, args, report: bool = True, need_front: bool = False)
         code = EXIT_FAILED if failed else EXIT_OK
         study = runner.study
         done = outputs.commit(
-            complete=not failed, pressopt=_version(), command=f"pressopt {args.command}",
-            study={"name": study.name, "file": str(study.path) if study.path else None,
-                   "hash": study.hash}, exit=code, failures=list(R.failures))
+            complete=not failed,
+            pressopt=_version(),
+            command=f"pressopt {args.command}",
+            study={
+                "name": study.name,
+                "file": str(study.path) if study.path else None,
+                "hash": study.hash,
+            },
+            exit=code,
+            failures=list(R.failures),
+        )
     except BaseException:
         outputs.discard()
         raise
@@ -1595,8 +2017,10 @@ def _finish(runner: Runner, args, report: bool = True, need_front: bool = False)
     if R.front is not None:
         f = R.front
         ok = sum(len(m) for m, good in zip(f.members, f.success, strict=True) if good)
-        msg = f"Pareto front: {len(f)} distinct points from {f.n_solves} solves " \
-              f"({ok} converged), {int(np.sum(f.nondominated))} non-dominated"
+        msg = (
+            f"Pareto front: {len(f)} distinct points from {f.n_solves} solves "
+            f"({ok} converged), {int(np.sum(f.nondominated))} non-dominated"
+        )
         try:
             msg += f", hypervolume {f.hypervolume():.4f} (normalised)"
         except Exception:  # noqa: BLE001
@@ -1610,24 +2034,31 @@ def _finish(runner: Runner, args, report: bool = True, need_front: bool = False)
         if getattr(s, "check", ""):  # the slope beside the curve's value at the move
             check = f"; {s.check}"
         elif s.resolved is not None:
-            check = (f"; re-solve {s.resolved:+.4g}" + (f", agreement {100 * s.agreement:.2g} %"
-                                                        if s.agreement is not None else "")
-                     + ("" if s.resolved_success else " (re-solve failed)"))
+            check = (
+                f"; re-solve {s.resolved:+.4g}"
+                + (f", agreement {100 * s.agreement:.2g} %" if s.agreement is not None else "")
+                + ("" if s.resolved_success else " (re-solve failed)")
+            )
         runner.out.result(f"  {s.sentence}{check}")
     for fl in R.failures:
         runner.out.warn(f"failed: {fl}")
-    runner.out.result(f"tasks: {runner.computed} computed, {runner.reused} reused from "
-                      f"{runner.store.path}")
+    runner.out.result(
+        f"tasks: {runner.computed} computed, {runner.reused} reused from {runner.store.path}"
+    )
     names = [p.name for p in written]
     runner.out.result("wrote " + ", ".join(str(done.folder / n) for n in names))
     if done.removed:
-        runner.out.result(f"removed {', '.join(done.removed)} of the earlier results in "
-                          f"{done.folder} (not written by this command; `pressopt run "
-                          f"{study.path or 'STUDY.toml'} --resume -o {runner.output}` writes "
-                          "them again from the store)")
+        runner.out.result(
+            f"removed {', '.join(done.removed)} of the earlier results in "
+            f"{done.folder} (not written by this command; `pressopt run "
+            f"{study.path or 'STUDY.toml'} --resume -o {runner.output}` writes "
+            "them again from the store)"
+        )
     if failed:
-        runner.out.warn(f"the run failed: its results are in {done.folder}{os.sep} "
-                        f"({', '.join(names)}); {_kept(runner.output)}")
+        runner.out.warn(
+            f"the run failed: its results are in {done.folder}{os.sep} "
+            f"({', '.join(names)}); {_kept(runner.output)}"
+        )
     return code
 
 
@@ -1635,8 +2066,10 @@ def _kept(folder: Path) -> str:
     """What a failed run left in place in ``folder``."""
     m = read_manifest(folder)
     if m is not None and m.get("complete"):
-        return (f"{folder} keeps the last complete results (`{m.get('command', 'pressopt')}`, "
-                f"finished {m.get('finished', '?')})")
+        return (
+            f"{folder} keeps the last complete results (`{m.get('command', 'pressopt')}`, "
+            f"finished {m.get('finished', '?')})"
+        )
     if any((folder / n).exists() for n in KNOWN_OUTPUTS):
         return f"{folder} keeps its earlier results"
     return f"{folder} holds no complete results yet"
@@ -1651,10 +2084,12 @@ def cmd_check(args) -> int:
     check_parameters(study, problem)
     if not args.quiet:
         free = [v for v in study.variables if not v.fixed]
-        print(f"{args.study}: ok: study {study.name!r} (sha256 {study.hash[:12]}), "
-              f"{len(study.stations)} station(s), {len(free)} free variable(s) "
-              f"{[v.name for v in free]}, {len(problem.constraints)} enabled constraint(s) "
-              f"{[c.kind for c in problem.constraints]}; output: {study.output_dir(None)}")
+        print(
+            f"{args.study}: ok: study {study.name!r} (sha256 {study.hash[:12]}), "
+            f"{len(study.stations)} station(s), {len(free)} free variable(s) "
+            f"{[v.name for v in free]}, {len(problem.constraints)} enabled constraint(s) "
+            f"{[c.kind for c in problem.constraints]}; output: {study.output_dir(None)}"
+        )
     return EXIT_OK
 
 
@@ -1671,12 +2106,15 @@ def _parse_set(items: list[str] | None, study: Study, problem) -> np.ndarray | N
         key, sep, value = item.partition("=")
         key = key.strip()
         if not sep or key not in known:
-            raise StudyError(f"--set {item!r}: expected NAME=QUANTITY with NAME in "
-                             f"{list(known)}, e.g. {example}")
+            raise StudyError(
+                f"--set {item!r}: expected NAME=QUANTITY with NAME in {list(known)}, e.g. {example}"
+            )
         fieldname = known[key][0]
         if fieldname not in names:
-            raise StudyError(f"--set {item!r}: {key} is not a free design variable of the "
-                             f"study (free: {free}), e.g. {example}")
+            raise StudyError(
+                f"--set {item!r}: {key} is not a free design variable of the "
+                f"study (free: {free}), e.g. {example}"
+            )
         try:
             x[names.index(fieldname)] = to_si(value.strip(), known[key][1])
         except StudyError as exc:
@@ -1691,8 +2129,9 @@ def cmd_evaluate(args) -> int:
         runner.baseline()
         x = _parse_set(args.set, runner.study, runner.problem)
         if x is not None:
-            rec = run_task(runner.text, runner.path, {"kind": "evaluate", "key": "design",
-                                                       "x": x.tolist()})
+            rec = run_task(
+                runner.text, runner.path, {"kind": "evaluate", "key": "design", "x": x.tolist()}
+            )
             runner.store.put(rec)
             runner.results.optimum = rec
             runner.results.label = "design"
@@ -1740,6 +2179,7 @@ def cmd_run(args) -> int:
         servo = None
         if study.servo is not None:  # a servo drive: checked before anything is computed
             from .servo_run import prepare
+
             servo = prepare(study)
         runner.baseline()
         runner.optimum()
@@ -1750,6 +2190,7 @@ def cmd_run(args) -> int:
         code = _finish(runner, args, report=True)
         if servo is not None:  # the motion profile (pressopt.servo_run)
             from .servo_run import run_servo
+
             code = max(code, run_servo(servo, runner.output, runner.out))
         return code
     finally:
@@ -1761,9 +2202,11 @@ def cmd_report(args) -> int:
     runner = _runner(args, compute=False, validation=True)
     try:
         if "baseline" not in runner.store:
-            raise StudyError(f"{runner.store.path}: no results of this study file (sha256 "
-                             f"{runner.study.hash[:12]}); run `pressopt run {args.study}` "
-                             "first")
+            raise StudyError(
+                f"{runner.store.path}: no results of this study file (sha256 "
+                f"{runner.study.hash[:12]}); run `pressopt run {args.study}` "
+                "first"
+            )
         runner.baseline()
         runner.optimum()
         st = runner.study
@@ -1811,16 +2254,19 @@ def cmd_explore(args) -> int:
         extra = [E.LimitRange.parse(t) for t in args.limit or []]
         if args.points is not None:
             extra = [e if e.n else replace(e, n=args.points) for e in extra]
-            runner.study = replace(runner.study, explore=replace(runner.study.explore,
-                                                                 points=args.points))
+            runner.study = replace(
+                runner.study, explore=replace(runner.study.explore, points=args.points)
+            )
         if args.check_every is not None:
-            runner.study = replace(runner.study, explore=replace(
-                runner.study.explore, check_every=args.check_every))
+            runner.study = replace(
+                runner.study, explore=replace(runner.study.explore, check_every=args.check_every)
+            )
         runner.explore_limits(extra)  # a wrong name or range stops here, before any work
         maps = [FM.MapRange.parse(t) for t in args.map or []]
         if args.slice:
-            runner.study = replace(runner.study, explore=replace(runner.study.explore,
-                                                                 map_mode="slice"))
+            runner.study = replace(
+                runner.study, explore=replace(runner.study.explore, map_mode="slice")
+            )
         for m in [*runner.study.explore.maps, *maps]:  # checked before any work too
             if m.names is not None:
                 m.resolve(runner.problem, runner.study.start())
@@ -1866,37 +2312,66 @@ def _explore_finish(runner: Runner, code: int) -> int:
 
 def _add_explore(p):
     _common(p)
-    p.add_argument("--limit", action="append", metavar="NAME=LO:HI:N",
-                   help="explore this limit too, or over this range (repeatable): a "
-                        "constraint kind or <variable>_min/_max, the range in units "
-                        "(default half to twice the limit), e.g. "
-                        "--limit \"stroke_tolerance=0.5 %%:3 %%:21\" --limit omega_max")
-    p.add_argument("--points", type=int, metavar="N",
-                   help="points of each curve (default [explore] points, 21)")
-    p.add_argument("--check-every", type=int, metavar="K", dest="check_every",
-                   help="cold re-solves from three starts at every K-th point (0: none; "
-                        "default [explore] check_every, 5)")
-    p.add_argument("--curves-only", action="store_true", dest="curves_only",
-                   help="skip the Pareto front and the sensitivities (the curves and the "
-                        "report only)")
-    p.add_argument("--map", action="append", nargs="?", const="auto", metavar="U,V[:N]",
-                   help="a feasibility map of two design variables (repeatable): f*, the "
-                        "feasible region and every limit's boundary over a grid through the "
-                        "optimum, the other variables re-optimised at each point; each "
-                        "variable optionally U=LO:HI (default its bounds), N points a "
-                        "variable (default 15); --map alone: the two with the largest "
-                        "effect at the optimum, e.g. --map r,omega:11 "
-                        "--map \"l=200 mm:400 mm,phi\"")
-    p.add_argument("--slice", action="store_true",
-                   help="maps as slices: the other variables kept at the optimum (one "
-                        "evaluation a point, no solves)")
+    p.add_argument(
+        "--limit",
+        action="append",
+        metavar="NAME=LO:HI:N",
+        help="explore this limit too, or over this range (repeatable): a "
+        "constraint kind or <variable>_min/_max, the range in units "
+        "(default half to twice the limit), e.g. "
+        '--limit "stroke_tolerance=0.5 %%:3 %%:21" --limit omega_max',
+    )
+    p.add_argument(
+        "--points",
+        type=int,
+        metavar="N",
+        help="points of each curve (default [explore] points, 21)",
+    )
+    p.add_argument(
+        "--check-every",
+        type=int,
+        metavar="K",
+        dest="check_every",
+        help="cold re-solves from three starts at every K-th point (0: none; "
+        "default [explore] check_every, 5)",
+    )
+    p.add_argument(
+        "--curves-only",
+        action="store_true",
+        dest="curves_only",
+        help="skip the Pareto front and the sensitivities (the curves and the report only)",
+    )
+    p.add_argument(
+        "--map",
+        action="append",
+        nargs="?",
+        const="auto",
+        metavar="U,V[:N]",
+        help="a feasibility map of two design variables (repeatable): f*, the "
+        "feasible region and every limit's boundary over a grid through the "
+        "optimum, the other variables re-optimised at each point; each "
+        "variable optionally U=LO:HI (default its bounds), N points a "
+        "variable (default 15); --map alone: the two with the largest "
+        "effect at the optimum, e.g. --map r,omega:11 "
+        '--map "l=200 mm:400 mm,phi"',
+    )
+    p.add_argument(
+        "--slice",
+        action="store_true",
+        help="maps as slices: the other variables kept at the optimum (one "
+        "evaluation a point, no solves)",
+    )
 
 
 def _add_evaluate(p):
     _common(p, sweeps=False)
-    p.add_argument("--set", action="append", metavar="NAME=QUANTITY",
-                   help="evaluate this design too, beside the baseline (repeatable), "
-                        "e.g. --set \"r=48 mm\" --set \"phi=10 deg\"")
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="NAME=QUANTITY",
+        help="evaluate this design too, beside the baseline (repeatable), "
+        'e.g. --set "r=48 mm" --set "phi=10 deg"',
+    )
 
 
 def _add_validate(p):
@@ -1923,29 +2398,52 @@ def report_validation(runner: Runner) -> dict | None:
 def _add_check(p):
     p.add_argument("study", metavar="STUDY.toml", help="the study file")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing when it is valid")
-    p.add_argument("--strict", action="store_true",
-                   help="a value outside the plausible range of a press is an error (exit 2)")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="a value outside the plausible range of a press is an error (exit 2)",
+    )
 
 
 #: sub-command -> (add_args, run, help)   (STYLE.md 6)
 COMMANDS: dict[str, tuple[Callable, Callable[[argparse.Namespace], int], str]] = {
-    "run": (_common, cmd_run,
-            "the whole study: baseline, optimum, Pareto front, sensitivity, report"),
-    "evaluate": (_add_evaluate, cmd_evaluate,
-                 "evaluate the baseline (and designs given with --set)"),
-    "optimize": (lambda p: _common(p, sweeps=False), cmd_optimize,
-                 "optimise from the start design"),
+    "run": (
+        _common,
+        cmd_run,
+        "the whole study: baseline, optimum, Pareto front, sensitivity, report",
+    ),
+    "evaluate": (
+        _add_evaluate,
+        cmd_evaluate,
+        "evaluate the baseline (and designs given with --set)",
+    ),
+    "optimize": (
+        lambda p: _common(p, sweeps=False),
+        cmd_optimize,
+        "optimise from the start design",
+    ),
     "pareto": (_common, cmd_pareto, "optimum, then the Pareto front"),
-    "sensitivity": (_common, cmd_sensitivity,
-                    "optimum, then constraint and parameter sensitivities, elasticities, "
-                    "screening"),
-    "report": (lambda p: _common(p, sweeps=False, fresh=False), cmd_report,
-               "write the report and result files from stored results (computes nothing)"),
-    "explore": (_add_explore, cmd_explore,
-                "the whole study, then the price curves of its limits (constraint explorer)"),
+    "sensitivity": (
+        _common,
+        cmd_sensitivity,
+        "optimum, then constraint and parameter sensitivities, elasticities, screening",
+    ),
+    "report": (
+        lambda p: _common(p, sweeps=False, fresh=False),
+        cmd_report,
+        "write the report and result files from stored results (computes nothing)",
+    ),
+    "explore": (
+        _add_explore,
+        cmd_explore,
+        "the whole study, then the price curves of its limits (constraint explorer)",
+    ),
     "check": (_add_check, cmd_check, "validate a study file and exit"),
-    "validate": (_add_validate, cmd_validate,
-                 "compare a bench recording (.csv, .lvm) with the study's baseline drive"),
+    "validate": (
+        _add_validate,
+        cmd_validate,
+        "compare a bench recording (.csv, .lvm) with the study's baseline drive",
+    ),
 }
 
 EPILOG = """\
@@ -1979,15 +2477,22 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="pressopt",
         description="Design optimisation of mechanical press drives from a TOML study file:\n"
-                    "baseline evaluation, optimisation, Pareto front, sensitivity and an HTML\n"
-                    "report, with a results store that resumes. Study schema: "
-                    "studies/README.md.",
-        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+        "baseline evaluation, optimisation, Pareto front, sensitivity and an HTML\n"
+        "report, with a results store that resumes. Study schema: "
+        "studies/README.md.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--version", action="version", version=f"pressopt {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name, (add_args, run, help_) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_, description=help_[0].upper() + help_[1:] + ".",
-                           epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+        p = sub.add_parser(
+            name,
+            help=help_,
+            description=help_[0].upper() + help_[1:] + ".",
+            epilog=EPILOG,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
         add_args(p)
         p.set_defaults(run=run)
     return parser
@@ -2065,12 +2570,18 @@ def _main(args) -> int:
         return EXIT_USAGE
     except Terminated as exc:
         name = signal.Signals(exc.signum).name
-        print(f"\npressopt: stopped by {name}; the finished tasks are stored: rerun with "
-              "--resume to continue", file=sys.stderr)
+        print(
+            f"\npressopt: stopped by {name}; the finished tasks are stored: rerun with "
+            "--resume to continue",
+            file=sys.stderr,
+        )
         return 128 + exc.signum
     except KeyboardInterrupt:
-        print("\npressopt: interrupted; the finished tasks are stored: rerun with --resume "
-              "to continue", file=sys.stderr)
+        print(
+            "\npressopt: interrupted; the finished tasks are stored: rerun with --resume "
+            "to continue",
+            file=sys.stderr,
+        )
         return EXIT_INTERRUPTED
 
 

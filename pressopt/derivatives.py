@@ -38,7 +38,9 @@ def complex_step_jacobian(fun: Callable[[np.ndarray], Array], x, h: float = COMP
 
 
 def design_jacobian(
-    model, fun: Callable[[object], Array], variables: Sequence[str] = DESIGN_VARIABLES,
+    model,
+    fun: Callable[[object], Array],
+    variables: Sequence[str] = DESIGN_VARIABLES,
     h: float = COMPLEX_STEP,
 ):
     """Exact derivatives of ``fun(model)`` with respect to fields of a scalar-design model.

@@ -111,8 +111,9 @@ class Masses:
             v = np.real(getattr(self, name))
             if not (np.isfinite(v) and v >= 0):
                 unit = "kg m^2" if name == "flywheel" else "kg"
-                raise ModelError(f"mass {name} must be a finite number >= 0 {unit}, got "
-                                 f"{shown(v)} {unit}")
+                raise ModelError(
+                    f"mass {name} must be a finite number >= 0 {unit}, got {shown(v)} {unit}"
+                )
         for name in ("crank_ref_length", "rod_ref_length"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and np.real(v) > 0):
@@ -120,8 +121,9 @@ class Masses:
         for name in ("crank_com", "rod_com", "crank_gyration", "rod_gyration"):
             v = np.real(getattr(self, name))
             if not (np.isfinite(v) and 0 <= v <= 1.5):
-                raise ModelError(f"{name} must be a fraction of the link length in [0, 1.5], "
-                                 f"got {shown(v)}")
+                raise ModelError(
+                    f"{name} must be a fraction of the link length in [0, 1.5], got {shown(v)}"
+                )
 
     def crank_mass(self, r):
         if self.crank_ref_length is None:
@@ -166,8 +168,9 @@ class Friction:
                 raise ModelError(f"friction {f} must be a finite number >= 0, got {shown(v)}")
         for f in ("main_bearing", "crank_pin", "wrist_pin", "guide"):
             if np.real(getattr(self, f)) > 1:
-                raise ModelError(f"friction coefficient {f} must be <= 1, got "
-                                 f"{shown(getattr(self, f))}")
+                raise ModelError(
+                    f"friction coefficient {f} must be <= 1, got {shown(getattr(self, f))}"
+                )
 
     @property
     def is_zero(self) -> bool:
@@ -298,11 +301,11 @@ class DriveForces:
 
     def station(self, k: int) -> StationDynamics:
         """Station ``k``'s motion, forces and energies (:class:`StationDynamics`)."""
-        (T, Rx, Ry, Bx, By, Ox, Oy, fpow, Fp, X, X1, X2, sp, cp, b1, b2) = self.station_fields[
-            :, k]
+        (T, Rx, Ry, Bx, By, Ox, Oy, fpow, Fp, X, X1, X2, sp, cp, b1, b2) = self.station_fields[:, k]
         cs, masses, gravity = self.cs, self.masses, self.gravity
-        r, l, e, x_tdc, x_bdc, p0 = (x[..., None] for x in (cs.r, cs.l, cs.e, cs.x_tdc, cs.x_bdc,
-                                                            cs.psi_tdc))
+        r, l, e, x_tdc, x_bdc, p0 = (
+            x[..., None] for x in (cs.r, cs.l, cs.e, cs.x_tdc, cs.x_bdc, cs.psi_tdc)
+        )
         theta = self.theta + np.asarray(self.offsets[k])[..., None]
         wd, wdd = self.psi_dot, self.psi_ddot
         m_c, m_r, m_s = masses.crank_mass(r), masses.rod_mass(l), masses.slide
@@ -359,15 +362,19 @@ def _load_table(loads) -> tuple[Array, Array, Array]:
     object with a ``force(h)`` method a count of -1: its force is computed outside)."""
     profiles = []
     for ld in loads:
-        own = ld is not None and not (isinstance(ld, ProcessLoad) and (
-            type(ld).force is ProcessLoad.force or type(ld).profile is not ProcessLoad.profile))
+        own = ld is not None and not (
+            isinstance(ld, ProcessLoad)
+            and (type(ld).force is ProcessLoad.force or type(ld).profile is not ProcessLoad.profile)
+        )
         profiles.append(None if ld is None or own else ld.profile())
     k = max([h.size for h, _ in filter(None, profiles)] + [2])
     dtype = np.result_type(float, *[c for _, c in filter(None, profiles)])
     knots = np.zeros((len(loads), k))
     coef = np.zeros((len(loads), 4, k - 1), dtype=dtype)
-    count = np.array([-1 if ld is not None and p is None else 0
-                      for ld, p in zip(loads, profiles, strict=True)], dtype=np.int64)
+    count = np.array(
+        [-1 if ld is not None and p is None else 0 for ld, p in zip(loads, profiles, strict=True)],
+        dtype=np.int64,
+    )
     for i, prof in enumerate(profiles):
         if prof is not None:
             h, c = prof
@@ -387,29 +394,53 @@ class CompiledDrive:
     exact.
     """
 
-    def __init__(self, cs: CrankSlider, masses: Masses, friction: Friction, stations, phi,
-                 gravity: float = G):
+    def __init__(
+        self, cs: CrankSlider, masses: Masses, friction: Friction, stations, phi, gravity: float = G
+    ):
         r, l = cs.r, cs.l
         self.cs, self.masses, self.gravity = cs, masses, gravity
         self.phi = np.asarray(phi)
         self.batch = np.broadcast_shapes(cs.batch_shape, self.phi.shape)
         m_c, m_r = masses.crank_mass(r), masses.rod_mass(l)
-        design = [r, l, cs.e, cs.psi_tdc, cs.x_bdc, self.phi, m_c, m_r, masses.crank_com * r,
-                  m_c * (masses.crank_gyration * r) ** 2, m_r * (masses.rod_gyration * l) ** 2]
+        design = [
+            r,
+            l,
+            cs.e,
+            cs.psi_tdc,
+            cs.x_bdc,
+            self.phi,
+            m_c,
+            m_r,
+            masses.crank_com * r,
+            m_c * (masses.crank_gyration * r) ** 2,
+            m_r * (masses.rod_gyration * l) ** 2,
+        ]
         fr = friction
-        par = np.array([masses.slide, masses.rod_com, fr.crank_pin, fr.crank_pin_radius,
-                        fr.wrist_pin, fr.wrist_pin_radius, fr.guide, fr.main_bearing,
-                        fr.main_bearing_radius, masses.flywheel, gravity])
+        par = np.array(
+            [
+                masses.slide,
+                masses.rod_com,
+                fr.crank_pin,
+                fr.crank_pin_radius,
+                fr.wrist_pin,
+                fr.wrist_pin_radius,
+                fr.guide,
+                fr.main_bearing,
+                fr.main_bearing_radius,
+                masses.flywheel,
+                gravity,
+            ]
+        )
         self.loads = _load_table(tuple(ld for _, ld in stations))
         self.dtype = np.result_type(*design, par, self.loads[1], float)
-        self.design = np.stack([np.broadcast_to(d, self.batch) for d in design],
-                               axis=-1).astype(self.dtype)
+        self.design = np.stack([np.broadcast_to(d, self.batch) for d in design], axis=-1).astype(
+            self.dtype
+        )
         self.par = par.astype(self.dtype)
         self.index = np.array([float(k) for k, _ in stations])
         self.offsets = [k * self.phi for k, _ in stations]
         # loads the kernel cannot evaluate (not a profile): their force comes from numpy
-        self.own_loads = {s: ld for s, (_, ld) in enumerate(stations)
-                          if self.loads[2][s] < 0}
+        self.own_loads = {s: ld for s, (_, ld) in enumerate(stations) if self.loads[2][s] < 0}
 
     def forces(self, theta, psi_dot, psi_ddot=0.0) -> DriveForces:
         """Inverse dynamics at station-0 crank angles ``theta`` from TDC [rad] (last axis
@@ -421,9 +452,18 @@ class CompiledDrive:
         shape = np.broadcast_shapes(self.batch + (1,), theta.shape, wd.shape, wdd.shape)
         out, shaft, iterations = self.run(theta, wd, wdd, shape)
         return DriveForces(
-            cs=self.cs, masses=self.masses, shape=shape, angles=theta, speed=wd,
-            acceleration=wdd, offsets=self.offsets, station_fields=out, shaft_fields=shaft,
-            iterations=iterations, gravity=self.gravity)
+            cs=self.cs,
+            masses=self.masses,
+            shape=shape,
+            angles=theta,
+            speed=wd,
+            acceleration=wdd,
+            offsets=self.offsets,
+            station_fields=out,
+            shaft_fields=shaft,
+            iterations=iterations,
+            gravity=self.gravity,
+        )
 
     def run(self, theta, wd, wdd, shape) -> tuple[Array, Array, Array]:
         """The kernel's station fields, shaft fields (shapes ``(k, n_stations) + shape``,
@@ -438,8 +478,10 @@ class CompiledDrive:
         if shape[:-1] == self.batch and dtype == self.dtype:
             des, par = self.design.reshape(nb, -1), self.par
         else:
-            des = np.array(np.broadcast_to(self.design, shape[:-1] + self.design.shape[-1:])
-                           .reshape(nb, -1), dtype=dtype)
+            des = np.array(
+                np.broadcast_to(self.design, shape[:-1] + self.design.shape[-1:]).reshape(nb, -1),
+                dtype=dtype,
+            )
             par = self.par.astype(dtype)
         coef = coef.astype(dtype, copy=False)
 
@@ -448,21 +490,37 @@ class CompiledDrive:
             return np.array(np.broadcast_to(a, shape[:-1] + (k,)).reshape(nb, k), dtype=dtype)
 
         ns = self.index.size
-        given = np.zeros((ns, nb if self.own_loads else 1, n if self.own_loads else 1),
-                         dtype=dtype)
+        given = np.zeros((ns, nb if self.own_loads else 1, n if self.own_loads else 1), dtype=dtype)
         for s, load in self.own_loads.items():
             given[s] = self._own_force(load, s, theta, wd, shape).reshape(nb, n)
         out = np.empty((N_STATION_FIELDS, ns, nb, n), dtype=dtype)
         shaft = np.empty((N_SHAFT_FIELDS, nb, n), dtype=dtype)
-        iterations = kernel(flat(theta), flat(wd), flat(wdd), des, par, self.index, knots, coef,
-                            count, given, FRICTION_TOL, FRICTION_MAX_ITER, out, shaft)
+        iterations = kernel(
+            flat(theta),
+            flat(wd),
+            flat(wdd),
+            des,
+            par,
+            self.index,
+            knots,
+            coef,
+            count,
+            given,
+            FRICTION_TOL,
+            FRICTION_MAX_ITER,
+            out,
+            shaft,
+        )
         if iterations.max() > FRICTION_MAX_ITER:
             raise ConvergenceError(
                 f"friction iteration did not converge in {FRICTION_MAX_ITER} steps; friction "
                 f"coefficients x pin radii are too large for this linkage"
             )
-        return (out.reshape((N_STATION_FIELDS, ns) + shape),
-                shaft.reshape((N_SHAFT_FIELDS,) + shape), iterations)
+        return (
+            out.reshape((N_STATION_FIELDS, ns) + shape),
+            shaft.reshape((N_SHAFT_FIELDS,) + shape),
+            iterations,
+        )
 
     def _own_force(self, load, s: int, theta, wd, shape) -> Array:
         """Process force of station ``s`` whose load is a ``force(h)`` function: on the
@@ -483,18 +541,33 @@ class CompiledDrive:
 
         shape = lo.shape
         nb = math.prod(shape[:-1])
-        flat = [np.array(np.broadcast_to(a, shape).reshape(nb, -1), dtype=t)
-                for a, t in ((lo, float), (hi, float), (which, np.int64))]
-        des = np.array(np.real(np.broadcast_to(self.design, shape[:-1] + self.design.shape[-1:]))
-                       .reshape(nb, -1))
+        flat = [
+            np.array(np.broadcast_to(a, shape).reshape(nb, -1), dtype=t)
+            for a, t in ((lo, float), (hi, float), (which, np.int64))
+        ]
+        des = np.array(
+            np.real(np.broadcast_to(self.design, shape[:-1] + self.design.shape[-1:])).reshape(
+                nb, -1
+            )
+        )
         wd = np.array(np.broadcast_to(np.real(omega), shape[:-1]).reshape(nb), dtype=float)
         knots, coef, count = self.loads
         if self.own_loads:
             raise ModelError("kink roots in the kernel need every load as a profile")
-        roots, worst = kink_roots(*flat, wd, des, np.ascontiguousarray(np.real(self.par)),
-                                  self.index, knots,
-                                  np.ascontiguousarray(np.real(coef)), count, FRICTION_TOL,
-                                  FRICTION_MAX_ITER, root_tol, iters)
+        roots, worst = kink_roots(
+            *flat,
+            wd,
+            des,
+            np.ascontiguousarray(np.real(self.par)),
+            self.index,
+            knots,
+            np.ascontiguousarray(np.real(coef)),
+            count,
+            FRICTION_TOL,
+            FRICTION_MAX_ITER,
+            root_tol,
+            iters,
+        )
         if worst > FRICTION_MAX_ITER:
             raise ConvergenceError(
                 f"friction iteration did not converge in {FRICTION_MAX_ITER} steps; friction "

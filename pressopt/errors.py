@@ -39,8 +39,7 @@ def shown(value) -> str:
     if isinstance(value, np.ndarray) and value.ndim == 0:
         value = value[()]
     if isinstance(value, np.ndarray) and value.dtype.kind in "biufc":
-        return np.array2string(np.real(value), precision=6, separator=", ", sign="-",
-                               threshold=12)
+        return np.array2string(np.real(value), precision=6, separator=", ", sign="-", threshold=12)
     if isinstance(value, bool | np.bool_):
         return str(bool(value))
     if isinstance(value, numbers.Number):

@@ -153,16 +153,28 @@ def limit(problem: DesignProblem, name: str) -> Limit:
         upper = spec.upper
         b = float(spec.bound)
         lo, hi = -np.inf, np.inf
-        if spec.kind == "stroke_tolerance" or spec.kind in ("rod_ratio_min", "load_under_curve",
-                                                            "bearing_force_max",
-                                                            "rated_force_min",
-                                                            "strokes_per_minute_min"):
+        if spec.kind == "stroke_tolerance" or spec.kind in (
+            "rod_ratio_min",
+            "load_under_curve",
+            "bearing_force_max",
+            "rated_force_min",
+            "strokes_per_minute_min",
+        ):
             lo = 0.0
         if spec.kind in ("feed_window_min", "pressure_angle_max"):
             lo, hi = 0.0, 2 * np.pi if spec.kind == "feed_window_min" else np.pi / 2
         unit = "%" if spec.kind == "stroke_tolerance" else unit
-        return Limit(name, label, "constraint", i, b, unit, -1.0 if upper else 1.0,
-                     (lo, hi), abs(b) if b != 0 else 1.0)
+        return Limit(
+            name,
+            label,
+            "constraint",
+            i,
+            b,
+            unit,
+            -1.0 if upper else 1.0,
+            (lo, hi),
+            abs(b) if b != 0 else 1.0,
+        )
     for side, suffix in (("lower", "_min"), ("upper", "_max")):
         if name.endswith(suffix) and name[: -len(suffix)] in problem.space.names:
             j = problem.space.names.index(name[: -len(suffix)])
@@ -173,11 +185,22 @@ def limit(problem: DesignProblem, name: str) -> Limit:
                 dom = (0.0 if positive else -np.inf, float(v.upper))
             else:
                 dom = (float(v.lower), np.inf)
-            return Limit(name, f"{side} bound of {v.name}", side, j, b, v.unit,
-                         1.0 if side == "lower" else -1.0, dom, abs(b) if b != 0 else v.ref)
+            return Limit(
+                name,
+                f"{side} bound of {v.name}",
+                side,
+                j,
+                b,
+                v.unit,
+                1.0 if side == "lower" else -1.0,
+                dom,
+                abs(b) if b != 0 else v.ref,
+            )
     free = [f"{n}_min, {n}_max" for n in problem.space.names]
-    raise StudyError(f"unknown limit {name!r}; the problem's limits are its constraints "
-                     f"{kinds} and the bounds of its free variables ({', '.join(free)})")
+    raise StudyError(
+        f"unknown limit {name!r}; the problem's limits are its constraints "
+        f"{kinds} and the bounds of its free variables ({', '.join(free)})"
+    )
 
 
 def default_limits(problem: DesignProblem, x, extra: Sequence[str] = ()) -> list[Limit]:
@@ -266,11 +289,17 @@ class ActiveSetChange:
     def text(self) -> str:
         parts = []
         if self.enter:
-            parts.append(", ".join(self.enter) + (" becomes" if len(self.enter) == 1
-                                                 else " become") + " active")
+            parts.append(
+                ", ".join(self.enter)
+                + (" becomes" if len(self.enter) == 1 else " become")
+                + " active"
+            )
         if self.leave:
-            parts.append(", ".join(self.leave) + (" leaves" if len(self.leave) == 1
-                                                 else " leave") + " the active set")
+            parts.append(
+                ", ".join(self.leave)
+                + (" leaves" if len(self.leave) == 1 else " leave")
+                + " the active set"
+            )
         return "; ".join(parts)
 
 
@@ -364,12 +393,17 @@ class PriceCurve:
         fscale = max(abs(self.optimum.fun), 1.0)
         for a, p, c in zip(pts, pts[1:], pts[2:], strict=False):
             h1, h2 = p.bound - a.bound, c.bound - p.bound
-            fd = (h1**2 * c.fun - h2**2 * a.fun + (h2**2 - h1**2) * p.fun) / (
-                h1 * h2 * (h1 + h2))
+            fd = (h1**2 * c.fun - h2**2 * a.fun + (h2**2 - h1**2) * p.fun) / (h1 * h2 * (h1 + h2))
             floor = 1e-8 * fscale / min(h1, h2)
-            out.append({"bound": p.bound, "fd": float(fd), "slope": p.slope,
-                        "rel": abs(fd - p.slope) / max(abs(p.slope), floor),
-                        "clean": not self.near_change(a.bound, c.bound)})
+            out.append(
+                {
+                    "bound": p.bound,
+                    "fd": float(fd),
+                    "slope": p.slope,
+                    "rel": abs(fd - p.slope) / max(abs(p.slope), floor),
+                    "clean": not self.near_change(a.bound, c.bound),
+                }
+            )
         return out
 
     def at(self, b: float) -> float:
@@ -377,8 +411,9 @@ class PriceCurve:
         pts = [p for p in self.points if p.success or p.kind == "boundary"]
         bs = np.array([p.bound for p in pts])
         if not bs[0] <= b <= bs[-1]:
-            raise StudyError(f"{self.limit.name} = {b!r} is outside the curve "
-                             f"[{bs[0]!r}, {bs[-1]!r}]")
+            raise StudyError(
+                f"{self.limit.name} = {b!r} is outside the curve [{bs[0]!r}, {bs[-1]!r}]"
+            )
         k = int(np.clip(np.searchsorted(bs, b) - 1, 0, len(bs) - 2))
         p, q = pts[k], pts[k + 1]
         h = q.bound - p.bound
@@ -390,8 +425,7 @@ class PriceCurve:
         return float(h00 * p.fun + h10 * h * p.slope + h01 * q.fun + h11 * h * q.slope)
 
 
-def find_changes(points: Sequence[CurvePoint], lim: Limit | None = None
-                 ) -> list[ActiveSetChange]:
+def find_changes(points: Sequence[CurvePoint], lim: Limit | None = None) -> list[ActiveSetChange]:
     """Active-set changes between neighbouring successful points (sorted by bound) of the
     curve of ``lim``."""
     pts = [p for p in points if p.success or p.kind == "boundary"]
@@ -406,13 +440,24 @@ def find_changes(points: Sequence[CurvePoint], lim: Limit | None = None
         if not (enter or leave or pl or pe):
             continue
         at = _locate(pts, k, enter, leave, lim)
-        ch = ActiveSetChange(p.bound, q.bound, at,
-                             tuple(enter) + tuple(peak_label(x) for x in pe),
-                             tuple(leave) + tuple(peak_label(x) for x in pl))
+        ch = ActiveSetChange(
+            p.bound,
+            q.bound,
+            at,
+            tuple(enter) + tuple(peak_label(x) for x in pe),
+            tuple(leave) + tuple(peak_label(x) for x in pl),
+        )
         prior = out[-1] if out else None
-        if (prior is not None and prior.hi == p.bound and prior.enter and ch.leave
-                and not ch.enter and not prior.leave and k >= 1
-                and set(pts[k - 1].active) | set(q.active) <= set(p.active)):
+        if (
+            prior is not None
+            and prior.hi == p.bound
+            and prior.enter
+            and ch.leave
+            and not ch.enter
+            and not prior.leave
+            and k >= 1
+            and set(pts[k - 1].active) | set(q.active) <= set(p.active)
+        ):
             # p lies on the change (both sets bind there): one change, at p
             out[-1] = ActiveSetChange(prior.lo, q.bound, p.bound, prior.enter, ch.leave)
             continue
@@ -446,8 +491,9 @@ def _locate(pts, k, enter, leave, lim: Limit | None = None) -> float:
 
 
 # ----- the range -----------------------------------------------------------------------------
-def plan(lim: Limit, lo: float | None = None, hi: float | None = None,
-         n: int = N_POINTS) -> tuple[list[float], list[float]]:
+def plan(
+    lim: Limit, lo: float | None = None, hi: float | None = None, n: int = N_POINTS
+) -> tuple[list[float], list[float]]:
     """The targets of the two directions of a curve: ``(relax, tighten)``, each ordered
     away from the limit's value, together ``n - 1`` points (the optimum is the n-th).
 
@@ -466,9 +512,11 @@ def plan(lim: Limit, lo: float | None = None, hi: float | None = None,
     lo = small if lo is None else float(lo)
     hi = large if hi is None else float(hi)
     if not (np.isfinite(lo) and np.isfinite(hi) and lo <= b0 <= hi and lo < hi):
-        raise StudyError(f"the range of {lim.name} must hold its value "
-                         f"{lim.display(b0):.6g} {lim.unit}: got [{lim.display(lo):.6g}, "
-                         f"{lim.display(hi):.6g}] {lim.unit}")
+        raise StudyError(
+            f"the range of {lim.name} must hold its value "
+            f"{lim.display(b0):.6g} {lim.unit}: got [{lim.display(lo):.6g}, "
+            f"{lim.display(hi):.6g}] {lim.unit}"
+        )
     dlo, dhi = lim.domain
     lo, hi = max(lo, dlo), min(hi, dhi)
     below, above = b0 - lo, hi - b0
@@ -483,8 +531,15 @@ def plan(lim: Limit, lo: float | None = None, hi: float | None = None,
 
 
 # ----- one point -------------------------------------------------------------------------------
-def _point(problem: DesignProblem, lim: Limit, b: float, res, wall: float, kind: str = "grid",
-           metrics: bool = True) -> CurvePoint:
+def _point(
+    problem: DesignProblem,
+    lim: Limit,
+    b: float,
+    res,
+    wall: float,
+    kind: str = "grid",
+    metrics: bool = True,
+) -> CurvePoint:
     x = np.asarray(res.x, dtype=float)
     ok = bool(res.success and res.kkt.max <= res.tol)
     gaps = limit_gaps(problem, x) if np.all(np.isfinite(x)) else {}
@@ -505,11 +560,23 @@ def _point(problem: DesignProblem, lim: Limit, b: float, res, wall: float, kind:
         except PressoptError:
             met = {}
     return CurvePoint(
-        bound=float(b), x=x, fun=float(res.fun), slope=float(lim.slope(problem, res)),
-        status=res.status.name, success=ok, kkt=float(res.kkt.max), nit=int(res.nit),
-        wall=float(wall), active=tuple(k for k, g in gaps.items() if g <= ACTIVE_TOL),
-        peaks=active_peaks(res), gaps=gaps, prices=prices, metrics=met, kind=kind,
-        message=res.message)
+        bound=float(b),
+        x=x,
+        fun=float(res.fun),
+        slope=float(lim.slope(problem, res)),
+        status=res.status.name,
+        success=ok,
+        kkt=float(res.kkt.max),
+        nit=int(res.nit),
+        wall=float(wall),
+        active=tuple(k for k, g in gaps.items() if g <= ACTIVE_TOL),
+        peaks=active_peaks(res),
+        gaps=gaps,
+        prices=prices,
+        metrics=met,
+        kind=kind,
+        message=res.message,
+    )
 
 
 def _solve(problem: DesignProblem, x0, options: dict, warm=None):
@@ -519,11 +586,17 @@ def _solve(problem: DesignProblem, x0, options: dict, warm=None):
     return solve(problem.to_scp(), np.asarray(x0, dtype=float), warm_start=warm, **opts)
 
 
-def optimum_point(problem: DesignProblem, lim: Limit, result, metrics: bool = True
-                  ) -> CurvePoint:
+def optimum_point(problem: DesignProblem, lim: Limit, result, metrics: bool = True) -> CurvePoint:
     """The curve's point at the limit's own value: the given optimum."""
-    return _point(problem, lim, lim.bound, result, float(result.timing.get("total", 0.0)),
-                  kind="optimum", metrics=metrics)
+    return _point(
+        problem,
+        lim,
+        lim.bound,
+        result,
+        float(result.timing.get("total", 0.0)),
+        kind="optimum",
+        metrics=metrics,
+    )
 
 
 # ----- the boundary --------------------------------------------------------------------------
@@ -536,9 +609,12 @@ def _components_signal(fun, jac, m: int, name: str):
     def idx(t):
         return np.minimum(np.rint(np.asarray(t)).astype(int), m - 1)
 
-    return Signal(lambda x, t: np.asarray(fun(x), dtype=float)[idx(t)],
-                  lambda x, t: np.atleast_2d(np.asarray(jac(x), dtype=float))[idx(t)],
-                  np.arange(size, dtype=float), name=name).max()
+    return Signal(
+        lambda x, t: np.asarray(fun(x), dtype=float)[idx(t)],
+        lambda x, t: np.atleast_2d(np.asarray(jac(x), dtype=float))[idx(t)],
+        np.arange(size, dtype=float),
+        name=name,
+    ).max()
 
 
 def _boundary_problem(problem: DesignProblem, lim: Limit):
@@ -552,8 +628,9 @@ def _boundary_problem(problem: DesignProblem, lim: Limit):
         j, s = lim.index, lim.tighten  # tighten +1: maximise x_j (a lower bound rises)
         e = np.zeros(n)
         e[j] = 1.0
-        prob.add_objective(SmoothTerm(lambda x: -s * float(x[j]), lambda x: -s * e,
-                                      name=f"{lim.name} boundary"))
+        prob.add_objective(
+            SmoothTerm(lambda x: -s * float(x[j]), lambda x: -s * e, name=f"{lim.name} boundary")
+        )
         return prob
     con = prob.constraints.pop(lim.index)
     name = f"{lim.name} boundary"
@@ -574,16 +651,27 @@ def _boundary_problem(problem: DesignProblem, lim: Limit):
         def jac(x):
             J = np.atleast_2d(con.jac(x))
             return np.vstack([J, -J])
+
         prob.add_objective(_components_signal(fun, jac, 2 * m, name))
         return prob
     s = -lim.tighten  # upper (tighten -1): h = g; lower: h = -g
     if m == 1:
-        prob.add_objective(SmoothTerm(lambda x: s * float(np.atleast_1d(con.fun(x))[0]),
-                                      lambda x: s * np.atleast_2d(con.jac(x))[0], name=name))
+        prob.add_objective(
+            SmoothTerm(
+                lambda x: s * float(np.atleast_1d(con.fun(x))[0]),
+                lambda x: s * np.atleast_2d(con.jac(x))[0],
+                name=name,
+            )
+        )
     else:
-        prob.add_objective(_components_signal(lambda x: s * np.atleast_1d(con.fun(x)),
-                                              lambda x: s * np.atleast_2d(con.jac(x)), m,
-                                              name))
+        prob.add_objective(
+            _components_signal(
+                lambda x: s * np.atleast_1d(con.fun(x)),
+                lambda x: s * np.atleast_2d(con.jac(x)),
+                m,
+                name,
+            )
+        )
     return prob
 
 
@@ -610,9 +698,16 @@ def boundary(problem: DesignProblem, lim: Limit, x0, options: dict | None = None
         if best.success and best.fun <= fun:
             x, fun = np.asarray(best.x, dtype=float), float(best.fun)
             b = lim.value_of(at, x) if lim.kind == "constraint" else b
-    return Boundary(bound=float(b), x=x, fun=fun,
-                    success=bool(res.success), status=res.status.name, message=res.message,
-                    nit=int(res.nit), wall=time.perf_counter() - t0)
+    return Boundary(
+        bound=float(b),
+        x=x,
+        fun=fun,
+        success=bool(res.success),
+        status=res.status.name,
+        message=res.message,
+        nit=int(res.nit),
+        wall=time.perf_counter() - t0,
+    )
 
 
 # ----- continuation ----------------------------------------------------------------------------
@@ -621,9 +716,16 @@ def _beyond(lim: Limit, b: float, ref: float) -> bool:
     return (b - ref) * lim.tighten > 0
 
 
-def trace(problem: DesignProblem, result, lim: Limit, targets: Sequence[float],
-          options: dict | None = None, *, metrics: bool = True,
-          tighten: bool | None = None) -> tuple[list[CurvePoint], Boundary | None, dict]:
+def trace(
+    problem: DesignProblem,
+    result,
+    lim: Limit,
+    targets: Sequence[float],
+    options: dict | None = None,
+    *,
+    metrics: bool = True,
+    tighten: bool | None = None,
+) -> tuple[list[CurvePoint], Boundary | None, dict]:
     """The curve from the optimum ``result`` through ``targets`` (ordered away from it).
 
     Each point starts from a secant predictor through the two points before it (from
@@ -685,21 +787,31 @@ def trace(problem: DesignProblem, result, lim: Limit, targets: Sequence[float],
             at_end = found.success and abs(b1 - found.bound) <= 1e-9 * lim.scale
             if at_end and _beyond(lim, b, found.bound):
                 break  # the last point is on the boundary already: nothing lies beyond
-            if found.success and _beyond(lim, b, found.bound) and not _beyond(
-                    lim, b1, found.bound):
+            if found.success and _beyond(lim, b, found.bound) and not _beyond(lim, b1, found.bound):
                 # re-spread the remaining targets between the last point and the boundary
                 rest = len(targets) - k
                 new = list(np.linspace(b1, found.bound, rest + 1)[1:-1])
                 targets = targets[:k] + new
-                bp = CurvePoint(bound=found.bound, x=found.x, fun=found.fun, slope=np.nan,
-                                status="BOUNDARY", success=True, kkt=np.nan, nit=found.nit,
-                                wall=found.wall,
-                                active=tuple(n for n, g in limit_gaps(
-                                    lim.set(problem, found.bound), found.x).items()
-                                    if g <= ACTIVE_TOL),
-                                gaps=limit_gaps(lim.set(problem, found.bound), found.x),
-                                metrics=(_metrics(problem, found.x) if metrics else {}),
-                                kind="boundary", message=found.message)
+                bp = CurvePoint(
+                    bound=found.bound,
+                    x=found.x,
+                    fun=found.fun,
+                    slope=np.nan,
+                    status="BOUNDARY",
+                    success=True,
+                    kkt=np.nan,
+                    nit=found.nit,
+                    wall=found.wall,
+                    active=tuple(
+                        n
+                        for n, g in limit_gaps(lim.set(problem, found.bound), found.x).items()
+                        if g <= ACTIVE_TOL
+                    ),
+                    gaps=limit_gaps(lim.set(problem, found.bound), found.x),
+                    metrics=(_metrics(problem, found.x) if metrics else {}),
+                    kind="boundary",
+                    message=found.message,
+                )
                 points.append(bp)
                 continue
             if found.success and not _beyond(lim, b, found.bound):  # feasible: try again
@@ -741,8 +853,14 @@ def _metrics(problem, x) -> dict:
         return {}
 
 
-def merge(problem: DesignProblem, result, lim: Limit, parts, requested=(np.nan, np.nan),
-          metrics: bool = True) -> PriceCurve:
+def merge(
+    problem: DesignProblem,
+    result,
+    lim: Limit,
+    parts,
+    requested=(np.nan, np.nan),
+    metrics: bool = True,
+) -> PriceCurve:
     """One :class:`PriceCurve` from the optimum and the ``(points, boundary, timing)`` of
     its directions (:func:`trace`)."""
     points = [optimum_point(problem, lim, result, metrics=metrics)]
@@ -755,13 +873,21 @@ def merge(problem: DesignProblem, result, lim: Limit, parts, requested=(np.nan, 
     # a boundary beyond the last point of its side was not reached: keep only a used one
     if found is not None and not any(p.kind == "boundary" for p in points):
         found = None
-    return PriceCurve(lim, points, boundary=found, requested=tuple(requested),
-                      timing={"trace": wall, "nit": nit})
+    return PriceCurve(
+        lim, points, boundary=found, requested=tuple(requested), timing={"trace": wall, "nit": nit}
+    )
 
 
-def price_curve(problem: DesignProblem, result, lim: Limit | str, lo: float | None = None,
-                hi: float | None = None, n: int = N_POINTS, options: dict | None = None,
-                metrics: bool = True) -> PriceCurve:
+def price_curve(
+    problem: DesignProblem,
+    result,
+    lim: Limit | str,
+    lo: float | None = None,
+    hi: float | None = None,
+    n: int = N_POINTS,
+    options: dict | None = None,
+    metrics: bool = True,
+) -> PriceCurve:
     """The price curve of ``lim`` over ``[lo, hi]`` in ``n`` points (serially).
 
     Parameters
@@ -784,15 +910,22 @@ def price_curve(problem: DesignProblem, result, lim: Limit | str, lo: float | No
         lim = limit(problem, lim)
     opts = {"backend": result.backend, "tol": result.tol} | dict(options or {})
     relax, tight = plan(lim, lo, hi, n)
-    parts = [trace(problem, result, lim, relax, opts, metrics=metrics, tighten=False),
-             trace(problem, result, lim, tight, opts, metrics=metrics, tighten=True)]
+    parts = [
+        trace(problem, result, lim, relax, opts, metrics=metrics, tighten=False),
+        trace(problem, result, lim, tight, opts, metrics=metrics, tighten=True),
+    ]
     ends = sorted([relax[-1] if relax else lim.bound, tight[-1] if tight else lim.bound])
     return merge(problem, result, lim, parts, requested=tuple(ends), metrics=metrics)
 
 
 # ----- branch checks ---------------------------------------------------------------------------
-def check_branch(problem: DesignProblem, lim: Limit, point: CurvePoint, starts: Sequence,
-                 options: dict | None = None) -> dict:
+def check_branch(
+    problem: DesignProblem,
+    lim: Limit,
+    point: CurvePoint,
+    starts: Sequence,
+    options: dict | None = None,
+) -> dict:
     """Cold solves of the problem at ``point.bound`` from each of ``starts``.
 
     Returns ``{"bound", "fun" (the curve's), "best" (the lowest cold objective of a
@@ -813,14 +946,27 @@ def check_branch(problem: DesignProblem, lim: Limit, point: CurvePoint, starts: 
     good = [f for f, s in zip(funs, ok, strict=True) if s]
     best = min(good) if good else np.nan
     tol = BRANCH_TOL * max(abs(point.fun), 1.0)
-    return {"bound": point.bound, "fun": point.fun, "best": best,
-            "lower": bool(good and best < point.fun - tol), "funs": funs, "success": ok,
-            "starts": [list(map(float, s)) for s in starts], "nit": nit,
-            "wall": time.perf_counter() - t0}
+    return {
+        "bound": point.bound,
+        "fun": point.fun,
+        "best": best,
+        "lower": bool(good and best < point.fun - tol),
+        "funs": funs,
+        "success": ok,
+        "starts": [list(map(float, s)) for s in starts],
+        "nit": nit,
+        "wall": time.perf_counter() - t0,
+    }
 
 
-def slope_check(problem: DesignProblem, lim: Limit, point: CurvePoint, rel_step: float = 1e-3,
-                options: dict | None = None, warm=None) -> dict:
+def slope_check(
+    problem: DesignProblem,
+    lim: Limit,
+    point: CurvePoint,
+    rel_step: float = 1e-3,
+    options: dict | None = None,
+    warm=None,
+) -> dict:
     """The curve's slope at ``point`` by a central difference of two re-solves.
 
     The limit moves by ``+-rel_step * lim.scale`` from ``point.bound``; both solves
@@ -833,19 +979,30 @@ def slope_check(problem: DesignProblem, lim: Limit, point: CurvePoint, rel_step:
     funs, ok, sets = [], [], []
     for sgn in (1.0, -1.0):
         moved = lim.set(problem, point.bound + sgn * h)
-        res = _solve(moved, np.clip(point.x, moved.space.lower, moved.space.upper),
-                     dict(options or {}), warm)
+        res = _solve(
+            moved, np.clip(point.x, moved.space.lower, moved.space.upper), dict(options or {}), warm
+        )
         funs.append(float(res.fun))
         ok.append(bool(res.success))
-        sets.append((tuple(k for k, g in limit_gaps(moved, res.x).items() if g <= ACTIVE_TOL),
-                     active_peaks(res)))
+        sets.append(
+            (
+                tuple(k for k, g in limit_gaps(moved, res.x).items() if g <= ACTIVE_TOL),
+                active_peaks(res),
+            )
+        )
     fd = (funs[0] - funs[1]) / (2 * h)
     floor = 1e-8 * max(abs(point.fun), 1.0) / h
     pl, pe = peak_changes(sets[0][1], sets[1][1])
     same = sets[0][0] == sets[1][0] and not pl and not pe
-    return {"bound": point.bound, "step": h, "fd": fd, "slope": point.slope,
-            "rel": abs(fd - point.slope) / max(abs(point.slope), floor),
-            "success": all(ok), "same_set": bool(same)}
+    return {
+        "bound": point.bound,
+        "step": h,
+        "fd": fd,
+        "slope": point.slope,
+        "rel": abs(fd - point.slope) / max(abs(point.slope), floor),
+        "success": all(ok),
+        "same_set": bool(same),
+    }
 
 
 def checked_points(curve: PriceCurve, every: int = 5) -> list[int]:
@@ -854,8 +1011,14 @@ def checked_points(curve: PriceCurve, every: int = 5) -> list[int]:
     return idx[::every] if every > 0 else []
 
 
-def verify(problem: DesignProblem, curve: PriceCurve, starts: Sequence, every: int = 5,
-           options: dict | None = None, rel_step: float = 1e-3) -> dict:
+def verify(
+    problem: DesignProblem,
+    curve: PriceCurve,
+    starts: Sequence,
+    every: int = 5,
+    options: dict | None = None,
+    rel_step: float = 1e-3,
+) -> dict:
     """The bars of a price curve, checked independently of the continuation.
 
     * every point a KKT point within the solver's tolerance (``kkt_max``, ``kkt_ok``);
@@ -868,9 +1031,14 @@ def verify(problem: DesignProblem, curve: PriceCurve, starts: Sequence, every: i
     tol = float((options or {}).get("tol", 1e-8))
     pts = [p for p in curve.points if p.kind != "boundary"]
     kkt = max((p.kkt for p in pts), default=np.nan)
-    out = {"points": len(pts), "failed": sum(not p.success for p in pts),
-           "kkt_max": float(kkt), "kkt_ok": bool(all(p.success and p.kkt <= tol for p in pts)),
-           "checks": [], "slopes": []}
+    out = {
+        "points": len(pts),
+        "failed": sum(not p.success for p in pts),
+        "kkt_max": float(kkt),
+        "kkt_ok": bool(all(p.success and p.kkt <= tol for p in pts)),
+        "checks": [],
+        "slopes": [],
+    }
     for i in checked_points(curve, every):
         p = curve.points[i]
         chk = check_branch(problem, curve.limit, p, starts, options)
@@ -911,15 +1079,16 @@ class LimitRange:
             return cls(name)
         parts = [p.strip() for p in rng.split(":")]
         if len(parts) not in (2, 3):
-            raise StudyError(f"limit {text!r}: write NAME=LO:HI or NAME=LO:HI:N (LO or HI "
-                             "empty for the default), e.g. \"stroke_tolerance=0.5 %:3 %:21\"")
+            raise StudyError(
+                f"limit {text!r}: write NAME=LO:HI or NAME=LO:HI:N (LO or HI "
+                'empty for the default), e.g. "stroke_tolerance=0.5 %:3 %:21"'
+            )
         n = None
         if len(parts) == 3 and parts[2]:
             try:
                 n = int(parts[2])
             except ValueError:
-                raise StudyError(f"limit {text!r}: N = {parts[2]!r} is not an integer") \
-                    from None
+                raise StudyError(f"limit {text!r}: N = {parts[2]!r} is not an integer") from None
             if n < 3:
                 raise StudyError(f"limit {text!r}: a curve needs N >= 3 points, got {n}")
         return cls(name, parts[0] or None, parts[1] or None, n)
@@ -942,9 +1111,11 @@ class LimitRange:
             try:
                 out.append(to_si(spaced(text), dim))
             except StudyError as exc:
-                raise StudyError(f"limit {self.name}: {exc} (the range is in units of "
-                                 f"{dim!r}, e.g. {lim.display(lim.bound):.4g} "
-                                 f"{lim.unit})") from None
+                raise StudyError(
+                    f"limit {self.name}: {exc} (the range is in units of "
+                    f"{dim!r}, e.g. {lim.display(lim.bound):.4g} "
+                    f"{lim.unit})"
+                ) from None
         return lim, out[0], out[1]
 
 
@@ -965,9 +1136,19 @@ def curve_tasks(problem: DesignProblem, lim: Limit, lo, hi, n: int) -> list[dict
     relax, tight = plan(lim, lo, hi, n)
     ends = [relax[-1] if relax else lim.bound, tight[-1] if tight else lim.bound]
     tag = f"{min(ends):.12g}:{max(ends):.12g}:{n}"
-    return [dict(kind="explore_trace", key=f"explore/{lim.name}/{tag}/{d}", limit=lim.name,
-                 targets=[float(b) for b in t], tighten=d == "tighten", lo=lo, hi=hi, n=n)
-            for d, t in (("relax", relax), ("tighten", tight))]
+    return [
+        dict(
+            kind="explore_trace",
+            key=f"explore/{lim.name}/{tag}/{d}",
+            limit=lim.name,
+            targets=[float(b) for b in t],
+            tighten=d == "tighten",
+            lo=lo,
+            hi=hi,
+            n=n,
+        )
+        for d, t in (("relax", relax), ("tighten", tight))
+    ]
 
 
 def run_trace(problem: DesignProblem, result, spec: dict, options: dict) -> tuple:
@@ -993,15 +1174,19 @@ def summarise(curve: PriceCurve, checks: Sequence[dict], tol: float) -> dict:
     slopes = [c["slope"] for c in checks if "slope" in c]
     good = [s for s in slopes if s["success"] and s["same_set"]]
     fd_max = max((s["rel"] for s in good), default=np.nan)
-    return {"points": len(curve.points), "failed": sum(not p.success for p in pts),
-            "kkt_max": float(max((p.kkt for p in pts), default=np.nan)),
-            "kkt_ok": bool(all(p.success and p.kkt <= tol for p in pts)),
-            "checked": len(checks),
-            "branch_ok": not any(c["branch"]["lower"] for c in checks),
-            "fd_max": float(fd_max), "fd_ok": bool(good) and fd_max <= FD_AGREE,
-            "nit": int(curve.timing.get("nit", 0)),
-            "nit_grid": int(sum(p.nit for p in curve.points if p.kind == "grid")),
-            "trace_wall": float(curve.timing.get("trace", 0.0))}
+    return {
+        "points": len(curve.points),
+        "failed": sum(not p.success for p in pts),
+        "kkt_max": float(max((p.kkt for p in pts), default=np.nan)),
+        "kkt_ok": bool(all(p.success and p.kkt <= tol for p in pts)),
+        "checked": len(checks),
+        "branch_ok": not any(c["branch"]["lower"] for c in checks),
+        "fd_max": float(fd_max),
+        "fd_ok": bool(good) and fd_max <= FD_AGREE,
+        "nit": int(curve.timing.get("nit", 0)),
+        "nit_grid": int(sum(p.nit for p in curve.points if p.kind == "grid")),
+        "trace_wall": float(curve.timing.get("trace", 0.0)),
+    }
 
 
 def curve_rows(problem: DesignProblem, curve: PriceCurve) -> list[dict]:
@@ -1009,10 +1194,18 @@ def curve_rows(problem: DesignProblem, curve: PriceCurve) -> list[dict]:
     lim = curve.limit
     rows = []
     for p in curve.points:
-        row = {"limit": lim.name, f"bound [{lim.unit}]": lim.display(p.bound), "kind": p.kind,
-               "status": p.status, "success": p.success, "f*": p.fun,
-               f"slope [f per {lim.unit}]": p.slope * UNITS[lim.unit][0],
-               "kkt": p.kkt, "nit": p.nit, "active": " ".join(p.active)}
+        row = {
+            "limit": lim.name,
+            f"bound [{lim.unit}]": lim.display(p.bound),
+            "kind": p.kind,
+            "status": p.status,
+            "success": p.success,
+            "f*": p.fun,
+            f"slope [f per {lim.unit}]": p.slope * UNITS[lim.unit][0],
+            "kkt": p.kkt,
+            "nit": p.nit,
+            "active": " ".join(p.active),
+        }
         for v, xi in zip(problem.space.free, p.x, strict=True):
             row[f"{v.name} [{v.unit}]"] = v.display(xi)
         rows.append(row)
@@ -1025,23 +1218,49 @@ def curve_json(problem: DesignProblem, curve: PriceCurve, summary: dict | None =
     k = UNITS[lim.unit][0]
     pts = []
     for p in curve.points:
-        pts.append({"bound": p.bound / k, "kind": p.kind, "status": p.status,
-                    "success": p.success, "fun": p.fun,
-                    "slope": None if not np.isfinite(p.slope) else p.slope * k,
-                    "kkt": None if not np.isfinite(p.kkt) else p.kkt, "nit": p.nit,
-                    "active": list(p.active),
-                    "peaks": [peak_label(q) for q in p.peaks if q[3] >= 1e-6],
-                    "design": {v.name: v.display(xi)
-                               for v, xi in zip(problem.space.free, p.x, strict=True)},
-                    "metrics": {m: float(val) for m, val in p.metrics.items()}})
+        pts.append(
+            {
+                "bound": p.bound / k,
+                "kind": p.kind,
+                "status": p.status,
+                "success": p.success,
+                "fun": p.fun,
+                "slope": None if not np.isfinite(p.slope) else p.slope * k,
+                "kkt": None if not np.isfinite(p.kkt) else p.kkt,
+                "nit": p.nit,
+                "active": list(p.active),
+                "peaks": [peak_label(q) for q in p.peaks if q[3] >= 1e-6],
+                "design": {
+                    v.name: v.display(xi) for v, xi in zip(problem.space.free, p.x, strict=True)
+                },
+                "metrics": {m: float(val) for m, val in p.metrics.items()},
+            }
+        )
     b = curve.boundary
-    return {"limit": lim.name, "label": lim.label, "unit": lim.unit, "bound": lim.bound / k,
-            "tighten": lim.tighten, "fstar": curve.optimum.fun, "points": pts,
-            "changes": [{"lo": c.lo / k, "hi": c.hi / k, "at": c.at / k, "enter": list(c.enter),
-                         "leave": list(c.leave), "text": c.text} for c in curve.changes],
-            "boundary": None if b is None else {"bound": b.bound / k, "fun": b.fun,
-                                                "status": b.status, "message": b.message},
-            "summary": summary}
+    return {
+        "limit": lim.name,
+        "label": lim.label,
+        "unit": lim.unit,
+        "bound": lim.bound / k,
+        "tighten": lim.tighten,
+        "fstar": curve.optimum.fun,
+        "points": pts,
+        "changes": [
+            {
+                "lo": c.lo / k,
+                "hi": c.hi / k,
+                "at": c.at / k,
+                "enter": list(c.enter),
+                "leave": list(c.leave),
+                "text": c.text,
+            }
+            for c in curve.changes
+        ],
+        "boundary": None
+        if b is None
+        else {"bound": b.bound / k, "fun": b.fun, "status": b.status, "message": b.message},
+        "summary": summary,
+    }
 
 
 def summary_lines(curve: PriceCurve, summary: dict, cold_nit: int) -> list[str]:
@@ -1049,27 +1268,35 @@ def summary_lines(curve: PriceCurve, summary: dict, cold_nit: int) -> list[str]:
     lim = curve.limit
     u = "" if lim.unit == "1" else f" {lim.unit}"
     bs = curve.bounds
-    head = (f"  {lim.name} ({lim.label}) from {lim.display(bs.min()):.5g} to "
-            f"{lim.display(bs.max()):.5g}{u}: {summary['points']} points, f* from "
-            f"{curve.funs.min():.6g} to {curve.funs.max():.6g}; slope at "
-            f"{lim.display(lim.bound):.5g}{u} {curve.optimum.slope * UNITS[lim.unit][0]:+.4g} "
-            f"per{u or ' unit'}")
+    head = (
+        f"  {lim.name} ({lim.label}) from {lim.display(bs.min()):.5g} to "
+        f"{lim.display(bs.max()):.5g}{u}: {summary['points']} points, f* from "
+        f"{curve.funs.min():.6g} to {curve.funs.max():.6g}; slope at "
+        f"{lim.display(lim.bound):.5g}{u} {curve.optimum.slope * UNITS[lim.unit][0]:+.4g} "
+        f"per{u or ' unit'}"
+    )
     out = [head]
     for c in curve.changes:
-        out.append(f"    at about {lim.display(c.at):.5g}{u} (between {lim.display(c.lo):.5g} "
-                   f"and {lim.display(c.hi):.5g}): {c.text}")
+        out.append(
+            f"    at about {lim.display(c.at):.5g}{u} (between {lim.display(c.lo):.5g} "
+            f"and {lim.display(c.hi):.5g}): {c.text}"
+        )
     if curve.boundary is not None:
-        out.append(f"    infeasible beyond {lim.display(curve.boundary.bound):.6g}{u}: the "
-                   f"tightest feasible {lim.label} (f* = {curve.boundary.fun:.6g} there)")
+        out.append(
+            f"    infeasible beyond {lim.display(curve.boundary.bound):.6g}{u}: the "
+            f"tightest feasible {lim.label} (f* = {curve.boundary.fun:.6g} there)"
+        )
     fd = "-" if not np.isfinite(summary["fd_max"]) else f"{100 * summary['fd_max']:.2g} %"
-    out.append(f"    checks: KKT residual <= {summary['kkt_max']:.1e} at every point"
-               + ("" if summary["kkt_ok"] else " (NOT all within the tolerance)")
-               + f"; {summary['checked']} points re-solved cold: "
-               + ("no lower branch" if summary["branch_ok"] else "A LOWER BRANCH EXISTS")
-               + f"; finite-difference slope against the multiplier within {fd}"
-               + f"; {summary['nit']} iterations in all (boundary, retries) for "
-               + f"{sum(p.kind == 'grid' for p in curve.points)} points (the optimum took "
-               + f"{cold_nit})")
+    out.append(
+        f"    checks: KKT residual <= {summary['kkt_max']:.1e} at every point"
+        + ("" if summary["kkt_ok"] else " (NOT all within the tolerance)")
+        + f"; {summary['checked']} points re-solved cold: "
+        + ("no lower branch" if summary["branch_ok"] else "A LOWER BRANCH EXISTS")
+        + f"; finite-difference slope against the multiplier within {fd}"
+        + f"; {summary['nit']} iterations in all (boundary, retries) for "
+        + f"{sum(p.kind == 'grid' for p in curve.points)} points (the optimum took "
+        + f"{cold_nit})"
+    )
     return out
 
 

@@ -77,8 +77,10 @@ def default_pair(problem: DesignProblem, x) -> tuple[str, str]:
     with ``lb == ub`` has no range and comes last.
     """
     if problem.n < 2:
-        raise StudyError(f"a feasibility map needs two free variables; the problem has "
-                         f"{problem.n} ({', '.join(problem.space.names)})")
+        raise StudyError(
+            f"a feasibility map needs two free variables; the problem has "
+            f"{problem.n} ({', '.join(problem.space.names)})"
+        )
     g = np.asarray(problem.objective_gradient(np.asarray(x, dtype=float)), dtype=float)
     effect = np.abs(g) * (problem.space.upper - problem.space.lower)
     order = sorted(range(problem.n), key=lambda j: -effect[j])
@@ -106,16 +108,20 @@ class MapRange:
             raise StudyError(f"a map must be a string U,V[:N], got {text!r}")
         s = text.strip()
         if s.endswith(".toml"):
-            raise StudyError(f"map {text!r} is a study file: write --map U,V (or --map alone) "
-                             "after the study, e.g. pressopt explore STUDY.toml --map")
+            raise StudyError(
+                f"map {text!r} is a study file: write --map U,V (or --map alone) "
+                "after the study, e.g. pressopt explore STUDY.toml --map"
+            )
         if s in ("", "auto") or (s.startswith(("auto:", ":")) and "," not in s):
             n = s.partition(":")[2]
             return cls(None, n=_count(text, n) if n else None)
         parts = [p.strip() for p in s.split(",")]
         if len(parts) != 2 or not all(parts):
-            raise StudyError(f"map {text!r}: write two design variables U,V (each optionally "
-                             "U=LO:HI) and optionally :N, e.g. \"r,omega:15\" or "
-                             "\"r=48 mm:52 mm,omega\"")
+            raise StudyError(
+                f"map {text!r}: write two design variables U,V (each optionally "
+                'U=LO:HI) and optionally :N, e.g. "r,omega:15" or '
+                '"r=48 mm:52 mm,omega"'
+            )
         names, ranges, n = [], [], None
         for k, p in enumerate(parts):
             name, sep, rng = p.partition("=")
@@ -128,7 +134,7 @@ class MapRange:
                     n = _count(text, fields[2])
             else:
                 if len(fields) > 2 or (len(fields) == 2 and k == 0):
-                    raise StudyError(f"map {text!r}: N goes at the end, e.g. \"r,omega:15\"")
+                    raise StudyError(f'map {text!r}: N goes at the end, e.g. "r,omega:15"')
                 name, lo, hi = fields[0], None, None
                 if len(fields) == 2:
                     n = _count(text, fields[1])
@@ -148,8 +154,10 @@ class MapRange:
         out = []
         for name, (lo, hi) in zip(names, self.ranges, strict=True):
             if name not in problem.space.names:
-                raise StudyError(f"map: {name!r} is not a free design variable of the study; "
-                                 f"the free ones are {list(problem.space.names)}")
+                raise StudyError(
+                    f"map: {name!r} is not a free design variable of the study; "
+                    f"the free ones are {list(problem.space.names)}"
+                )
             v = problem.space.free[problem.space.names.index(name)]
             pair = []
             for text in (lo, hi):
@@ -159,8 +167,9 @@ class MapRange:
                 try:
                     pair.append(to_si(spaced(text), UNITS[v.unit][1]))
                 except StudyError as exc:
-                    raise StudyError(f"map {name}: {exc} (e.g. {v.display(v.lower):.4g} "
-                                     f"{v.unit})") from None
+                    raise StudyError(
+                        f"map {name}: {exc} (e.g. {v.display(v.lower):.4g} {v.unit})"
+                    ) from None
             out.append(tuple(pair))
         return tuple(names), out
 
@@ -197,12 +206,15 @@ class MapGrid:
     @property
     def tag(self) -> str:
         """The grid in a task key: a changed range or size is a new task on resume."""
-        return (f"{self.u[0]:.12g}:{self.u[-1]:.12g}:{self.u.size}x"
-                f"{self.v[0]:.12g}:{self.v[-1]:.12g}:{self.v.size}")
+        return (
+            f"{self.u[0]:.12g}:{self.u[-1]:.12g}:{self.u.size}x"
+            f"{self.v[0]:.12g}:{self.v[-1]:.12g}:{self.v.size}"
+        )
 
 
-def map_grid(problem: DesignProblem, x, names: Sequence[str], ranges=None,
-             n: int = MAP_POINTS) -> MapGrid:
+def map_grid(
+    problem: DesignProblem, x, names: Sequence[str], ranges=None, n: int = MAP_POINTS
+) -> MapGrid:
     """The grid over ``names`` through ``x`` (the optimum).
 
     Each axis spans its range (default: the variable's bounds) in ``n`` equal steps,
@@ -216,8 +228,10 @@ def map_grid(problem: DesignProblem, x, names: Sequence[str], ranges=None,
     idx = []
     for nm in names:
         if nm not in problem.space.names:
-            raise StudyError(f"map: {nm!r} is not a free design variable of the study; the "
-                             f"free ones are {list(problem.space.names)}")
+            raise StudyError(
+                f"map: {nm!r} is not a free design variable of the study; the "
+                f"free ones are {list(problem.space.names)}"
+            )
         idx.append(problem.space.names.index(nm))
     ranges = ranges or [(None, None), (None, None)]
     axes, at = [], []
@@ -226,8 +240,10 @@ def map_grid(problem: DesignProblem, x, names: Sequence[str], ranges=None,
         lo = var.lower if lo is None else float(lo)
         hi = var.upper if hi is None else float(hi)
         if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
-            raise StudyError(f"map {var.name}: the range [{var.display(lo):.6g}, "
-                             f"{var.display(hi):.6g}] {var.unit} is empty")
+            raise StudyError(
+                f"map {var.name}: the range [{var.display(lo):.6g}, "
+                f"{var.display(hi):.6g}] {var.unit} is empty"
+            )
         ax = np.linspace(lo, hi, int(n))
         k = None
         if lo <= x[j] <= hi:
@@ -245,8 +261,10 @@ def map_grid(problem: DesignProblem, x, names: Sequence[str], ranges=None,
 def fix(problem: DesignProblem, grid: MapGrid, u: float, w: float) -> DesignProblem:
     """``problem`` with the pair fixed at ``(u, w)`` by its bounds (``lb = ub``)."""
     vals = {grid.names[0]: float(u), grid.names[1]: float(w)}
-    vs = [replace(v, lower=vals[v.name], upper=vals[v.name]) if v.name in vals and not v.fixed
-          else v for v in problem.space.variables]
+    vs = [
+        replace(v, lower=vals[v.name], upper=vals[v.name]) if v.name in vals and not v.fixed else v
+        for v in problem.space.variables
+    ]
     return problem.with_(space=DesignSpace(vs))
 
 
@@ -333,8 +351,9 @@ def _tightest(spec, g: Array) -> Array:
     return np.max(g, axis=1) if spec.upper else np.min(g, axis=1)
 
 
-def solve_point(problem: DesignProblem, grid: MapGrid, i: int, j: int, starts: Sequence,
-                options: dict) -> MapPoint:
+def solve_point(
+    problem: DesignProblem, grid: MapGrid, i: int, j: int, starts: Sequence, options: dict
+) -> MapPoint:
     """The projection at node ``(i, j)``: the problem with the pair fixed there, solved
     from each of ``starts`` (``(x0, warm)``: a design and a result whose ``hessian``
     starts BFGS, or None) until one converges. An infeasible verdict is tried once more
@@ -381,24 +400,54 @@ def solve_point(problem: DesignProblem, grid: MapGrid, i: int, j: int, starts: S
     values = _constraint_values(fixed, x) if finite else {}
     grad = (np.nan, np.nan)
     if feasible:
-        grad = tuple(bound_derivative(fixed, res, (grid.index[a], "lower"))
-                     + bound_derivative(fixed, res, (grid.index[a], "upper")) for a in (0, 1))
+        grad = tuple(
+            bound_derivative(fixed, res, (grid.index[a], "lower"))
+            + bound_derivative(fixed, res, (grid.index[a], "upper"))
+            for a in (0, 1)
+        )
     pair = {f"{n}_{s}" for n in grid.names for s in ("min", "max")}
-    active = tuple(k for k, g in (limit_gaps(fixed, x).items() if finite else ())
-                   if g <= ACTIVE_TOL and k not in pair) if feasible else ()
+    active = (
+        tuple(
+            k
+            for k, g in (limit_gaps(fixed, x).items() if finite else ())
+            if g <= ACTIVE_TOL and k not in pair
+        )
+        if feasible
+        else ()
+    )
     viol = 0.0 if feasible else (fixed.violation(x) if finite else np.inf)
     status = res.status.name
     if not feasible and verdicts and res.status is not Status.INFEASIBLE:
         status = "INFEASIBLE"  # the least-violation design came from another start
-    return MapPoint(i=i, j=j, u=u, v=w, x=x, fun=float(res.fun) if finite else np.nan,
-                    feasible=feasible, violation=float(viol), gaps=gaps, values=values,
-                    grad=(float(grad[0]), float(grad[1])), status=status,
-                    kkt=float(res.kkt.max), nit=int(nit), wall=float(wall), active=active,
-                    hessian=None if res.hessian is None else np.array(res.hessian))
+    return MapPoint(
+        i=i,
+        j=j,
+        u=u,
+        v=w,
+        x=x,
+        fun=float(res.fun) if finite else np.nan,
+        feasible=feasible,
+        violation=float(viol),
+        gaps=gaps,
+        values=values,
+        grad=(float(grad[0]), float(grad[1])),
+        status=status,
+        kkt=float(res.kkt.max),
+        nit=int(nit),
+        wall=float(wall),
+        active=active,
+        hessian=None if res.hessian is None else np.array(res.hessian),
+    )
 
 
-def chain(problem: DesignProblem, grid: MapGrid, nodes: Sequence[tuple[int, int]],
-          seed: MapPoint | None, fallback, options: dict) -> list[MapPoint]:
+def chain(
+    problem: DesignProblem,
+    grid: MapGrid,
+    nodes: Sequence[tuple[int, int]],
+    seed: MapPoint | None,
+    fallback,
+    options: dict,
+) -> list[MapPoint]:
     """Solve ``nodes`` in order, each from the point before it (from ``seed`` for the
     first): warm (its design and curvature), then its design cold, then ``fallback``
     (a design: the optimum) cold."""
@@ -512,21 +561,38 @@ def _optimum_point(problem: DesignProblem, grid: MapGrid, result, i: int, j: int
     """The optimum as the map's node ``(i, j)`` (its own values there: no solve)."""
     fixed = fix(problem, grid, grid.u[j], grid.v[i])
     x = np.asarray(result.x, dtype=float)
-    grad = tuple(bound_derivative(problem, result, (grid.index[a], "lower"))
-                 + bound_derivative(problem, result, (grid.index[a], "upper")) for a in (0, 1))
+    grad = tuple(
+        bound_derivative(problem, result, (grid.index[a], "lower"))
+        + bound_derivative(problem, result, (grid.index[a], "upper"))
+        for a in (0, 1)
+    )
     pair = {f"{n}_{s}" for n in grid.names for s in ("min", "max")}
-    return MapPoint(i=i, j=j, u=float(grid.u[j]), v=float(grid.v[i]), x=x,
-                    fun=float(result.fun), feasible=bool(result.success), violation=0.0,
-                    gaps=_constraint_gaps(fixed, x), values=_constraint_values(fixed, x),
-                    grad=(float(grad[0]), float(grad[1])),
-                    status="OPTIMUM", kkt=float(result.kkt.max), nit=0, wall=0.0,
-                    active=tuple(k for k, g in limit_gaps(problem, x).items()
-                                 if g <= ACTIVE_TOL and k not in pair),
-                    hessian=None if result.hessian is None else np.array(result.hessian))
+    return MapPoint(
+        i=i,
+        j=j,
+        u=float(grid.u[j]),
+        v=float(grid.v[i]),
+        x=x,
+        fun=float(result.fun),
+        feasible=bool(result.success),
+        violation=0.0,
+        gaps=_constraint_gaps(fixed, x),
+        values=_constraint_values(fixed, x),
+        grad=(float(grad[0]), float(grad[1])),
+        status="OPTIMUM",
+        kkt=float(result.kkt.max),
+        nit=0,
+        wall=0.0,
+        active=tuple(
+            k for k, g in limit_gaps(problem, x).items() if g <= ACTIVE_TOL and k not in pair
+        ),
+        hessian=None if result.hessian is None else np.array(result.hessian),
+    )
 
 
-def map_tasks(problem: DesignProblem, result, grid: MapGrid, mode: str = "projection"
-              ) -> list[dict]:
+def map_tasks(
+    problem: DesignProblem, result, grid: MapGrid, mode: str = "projection"
+) -> list[dict]:
     """The tasks of a map: ``[slice]`` (``kind = "map_slice"``), or the column through
     the optimum then one task a row (``kind = "map_line"``; a row's ``seed`` is filled
     in from the column's points: :func:`row_seed`)."""
@@ -535,12 +601,13 @@ def map_tasks(problem: DesignProblem, result, grid: MapGrid, mode: str = "projec
     base = f"map/{grid.names[0]},{grid.names[1]}/{mode}/{grid.tag}"
     common = dict(names=list(grid.names), u=grid.u.tolist(), v=grid.v.tolist())
     if mode == "slice":
-        return [dict(kind="map_slice", key=f"{base}/slice", x=list(map(float, result.x)),
-                     **common)]
+        return [dict(kind="map_slice", key=f"{base}/slice", x=list(map(float, result.x)), **common)]
     j0 = _column(grid, result)
     out = [dict(kind="map_line", key=f"{base}/column", line="column", k=j0, **common)]
-    out += [dict(kind="map_line", key=f"{base}/row/{i}", line="row", k=i, **common)
-            for i in range(grid.v.size)]
+    out += [
+        dict(kind="map_line", key=f"{base}/row/{i}", line="row", k=i, **common)
+        for i in range(grid.v.size)
+    ]
     return out
 
 
@@ -558,8 +625,9 @@ def grid_of(problem: DesignProblem, spec: dict) -> MapGrid:
     return MapGrid(names, idx, u, v, None)
 
 
-def run_line(problem: DesignProblem, result, spec: dict, options: dict,
-             seed: MapPoint | None = None) -> list[MapPoint]:
+def run_line(
+    problem: DesignProblem, result, spec: dict, options: dict, seed: MapPoint | None = None
+) -> list[MapPoint]:
     """One ``map_line`` task: the column through the optimum (its points, the optimum's
     own included), or row ``spec["k"]`` from ``seed`` (its point of that column, not
     solved again) outwards both ways."""
@@ -591,9 +659,13 @@ def run_line(problem: DesignProblem, result, spec: dict, options: dict,
     return sorted(pts, key=lambda p: p.j)
 
 
-def assemble(problem: DesignProblem, grid: MapGrid, column: Sequence[MapPoint],
-             rows: Sequence[Sequence[MapPoint]], timing: dict | None = None
-             ) -> FeasibilityMap:
+def assemble(
+    problem: DesignProblem,
+    grid: MapGrid,
+    column: Sequence[MapPoint],
+    rows: Sequence[Sequence[MapPoint]],
+    timing: dict | None = None,
+) -> FeasibilityMap:
     """The projection from its column and its rows (each without the column's point)."""
     points = []
     for i, row in enumerate(rows):
@@ -601,13 +673,19 @@ def assemble(problem: DesignProblem, grid: MapGrid, column: Sequence[MapPoint],
         if [p.j for p in full] != list(range(grid.u.size)):
             raise PressoptError(f"map row {i}: columns {[p.j for p in full]}")
         points.append(full)
-    return FeasibilityMap(grid, "projection", points,
-                          tuple(c.kind for c in problem.constraints), dict(timing or {}))
+    return FeasibilityMap(
+        grid, "projection", points, tuple(c.kind for c in problem.constraints), dict(timing or {})
+    )
 
 
-def projection_map(problem: DesignProblem, result, names: Sequence[str] | None = None,
-                   ranges=None, n: int = MAP_POINTS, options: dict | None = None
-                   ) -> FeasibilityMap:
+def projection_map(
+    problem: DesignProblem,
+    result,
+    names: Sequence[str] | None = None,
+    ranges=None,
+    n: int = MAP_POINTS,
+    options: dict | None = None,
+) -> FeasibilityMap:
     """The projection map of ``names`` (default :func:`default_pair`) serially: the
     column through the optimum, then every row."""
     t0 = time.perf_counter()
@@ -618,13 +696,18 @@ def projection_map(problem: DesignProblem, result, names: Sequence[str] | None =
     column = run_line(problem, result, tasks[0], opts)
     rows = [run_line(problem, result, t, opts, seed=column[t["k"]]) for t in tasks[1:]]
     nit = sum(p.nit for p in column) + sum(p.nit for r in rows for p in r)
-    return assemble(problem, grid, column, rows,
-                    {"wall": time.perf_counter() - t0, "nit": nit})
+    return assemble(problem, grid, column, rows, {"wall": time.perf_counter() - t0, "nit": nit})
 
 
-def slice_map(problem: DesignProblem, x, names: Sequence[str] | None = None, ranges=None,
-              n: int = MAP_POINTS, grid: MapGrid | None = None,
-              tol: float = 1e-8) -> FeasibilityMap:
+def slice_map(
+    problem: DesignProblem,
+    x,
+    names: Sequence[str] | None = None,
+    ranges=None,
+    n: int = MAP_POINTS,
+    grid: MapGrid | None = None,
+    tol: float = 1e-8,
+) -> FeasibilityMap:
     """The slice through ``x``: the model at every grid point with the other variables
     at ``x``, the grid evaluated as one batch of designs. A point is feasible where no
     limit is violated by more than ``tol`` relative (the solver's tolerance: a design on
@@ -649,14 +732,25 @@ def slice_map(problem: DesignProblem, x, names: Sequence[str] | None = None, ran
             gk = {kind: float(gaps[kind][k]) for kind in kinds}
             vk = {kind: float(values[kind][k]) for kind in kinds}
             worst = max([-g for g in gk.values()] + [0.0])
-            row.append(MapPoint(i=i, j=j, u=float(grid.u[j]), v=float(grid.v[i]), x=X[k],
-                                fun=float(fun[k]), feasible=bool(worst <= tol),
-                                violation=float(worst), gaps=gk, values=vk,
-                                active=tuple(kd for kd, g in gk.items()
-                                             if abs(g) <= ACTIVE_TOL)))
+            row.append(
+                MapPoint(
+                    i=i,
+                    j=j,
+                    u=float(grid.u[j]),
+                    v=float(grid.v[i]),
+                    x=X[k],
+                    fun=float(fun[k]),
+                    feasible=bool(worst <= tol),
+                    violation=float(worst),
+                    gaps=gk,
+                    values=vk,
+                    active=tuple(kd for kd, g in gk.items() if abs(g) <= ACTIVE_TOL),
+                )
+            )
         points.append(row)
-    return FeasibilityMap(grid, "slice", points, kinds,
-                          {"wall": time.perf_counter() - t0, "nit": 0}, tol=tol)
+    return FeasibilityMap(
+        grid, "slice", points, kinds, {"wall": time.perf_counter() - t0, "nit": 0}, tol=tol
+    )
 
 
 def _gaps_batch(problem: DesignProblem, X: Array) -> tuple[dict[str, Array], dict[str, Array]]:
@@ -673,8 +767,9 @@ def _gaps_batch(problem: DesignProblem, X: Array) -> tuple[dict[str, Array], dic
             continue
         g = np.real(np.asarray(problem.constraint_function(spec)(p)))
         g = g.reshape(X.shape[0], -1)
-        scale = abs(spec.bound) if spec.bound != 0 else np.maximum(
-            np.max(np.abs(g), axis=1), 1e-300)
+        scale = (
+            abs(spec.bound) if spec.bound != 0 else np.maximum(np.max(np.abs(g), axis=1), 1e-300)
+        )
         out[spec.kind] = np.min(np.minimum(hi - g, g - lo), axis=1) / scale
         vals[spec.kind] = _tightest(spec, g)
     return out, vals
@@ -691,19 +786,39 @@ def map_json(problem: DesignProblem, fm: FeasibilityMap) -> dict:
     pts = []
     for row in fm.points:
         for p in row:
-            pts.append({"i": p.i, "j": p.j, "u": vu.display(p.u), "v": vv.display(p.v),
-                        "feasible": p.feasible, "status": p.status, "fun": p.fun,
-                        "violation": p.violation, "gaps": dict(p.gaps),
-                        "values": dict(p.values),
-                        "grad": [p.grad[0] * ku, p.grad[1] * kv], "kkt": p.kkt,
-                        "nit": p.nit,
-                        "active": list(p.active),
-                        "design": {v.name: v.display(xi)
-                                   for v, xi in zip(problem.space.free, p.x, strict=True)}})
-    return {"names": list(fm.names), "mode": fm.mode, "units": [vu.unit, vv.unit],
-            "u": [vu.display(a) for a in fm.grid.u], "v": [vv.display(a) for a in fm.grid.v],
-            "constraints": list(fm.constraints), "timing": dict(fm.timing),
-            "feasible": int(fm.feasible.sum()), "failed": int(fm.failed.sum()), "points": pts}
+            pts.append(
+                {
+                    "i": p.i,
+                    "j": p.j,
+                    "u": vu.display(p.u),
+                    "v": vv.display(p.v),
+                    "feasible": p.feasible,
+                    "status": p.status,
+                    "fun": p.fun,
+                    "violation": p.violation,
+                    "gaps": dict(p.gaps),
+                    "values": dict(p.values),
+                    "grad": [p.grad[0] * ku, p.grad[1] * kv],
+                    "kkt": p.kkt,
+                    "nit": p.nit,
+                    "active": list(p.active),
+                    "design": {
+                        v.name: v.display(xi) for v, xi in zip(problem.space.free, p.x, strict=True)
+                    },
+                }
+            )
+    return {
+        "names": list(fm.names),
+        "mode": fm.mode,
+        "units": [vu.unit, vv.unit],
+        "u": [vu.display(a) for a in fm.grid.u],
+        "v": [vv.display(a) for a in fm.grid.v],
+        "constraints": list(fm.constraints),
+        "timing": dict(fm.timing),
+        "feasible": int(fm.feasible.sum()),
+        "failed": int(fm.failed.sum()),
+        "points": pts,
+    }
 
 
 def map_rows(problem: DesignProblem, fm: FeasibilityMap) -> list[dict]:
@@ -711,9 +826,18 @@ def map_rows(problem: DesignProblem, fm: FeasibilityMap) -> list[dict]:
     rows = []
     for row in fm.points:
         for p in row:
-            r = {"map": ",".join(fm.names), "mode": fm.mode, "i": p.i, "j": p.j,
-                 "feasible": p.feasible, "status": p.status, "f": p.fun,
-                 "violation": p.violation, "nit": p.nit, "active": " ".join(p.active)}
+            r = {
+                "map": ",".join(fm.names),
+                "mode": fm.mode,
+                "i": p.i,
+                "j": p.j,
+                "feasible": p.feasible,
+                "status": p.status,
+                "f": p.fun,
+                "violation": p.violation,
+                "nit": p.nit,
+                "active": " ".join(p.active),
+            }
             for v, xi in zip(problem.space.free, p.x, strict=True):
                 r[f"{v.name} [{v.unit}]"] = v.display(xi)
             for k, g in p.gaps.items():
@@ -730,18 +854,21 @@ def summary_lines(problem: DesignProblem, fm: FeasibilityMap) -> list[str]:
     n = fm.feasible.size
     f = fm.fun
     fin = np.isfinite(f)
-    head = (f"  {fm.names[0]} x {fm.names[1]} ({fm.mode}, {fm.grid.u.size} x "
-            f"{fm.grid.v.size}: {vu.display(fm.grid.u[0]):.5g} to "
-            f"{vu.display(fm.grid.u[-1]):.5g} {vu.unit}, {vv.display(fm.grid.v[0]):.5g} to "
-            f"{vv.display(fm.grid.v[-1]):.5g} {vv.unit}): {int(fm.feasible.sum())} of {n} "
-            "points feasible")
+    head = (
+        f"  {fm.names[0]} x {fm.names[1]} ({fm.mode}, {fm.grid.u.size} x "
+        f"{fm.grid.v.size}: {vu.display(fm.grid.u[0]):.5g} to "
+        f"{vu.display(fm.grid.u[-1]):.5g} {vu.unit}, {vv.display(fm.grid.v[0]):.5g} to "
+        f"{vv.display(fm.grid.v[-1]):.5g} {vv.unit}): {int(fm.feasible.sum())} of {n} "
+        "points feasible"
+    )
     if fin.any():
         head += f", f from {np.nanmin(f):.6g} to {np.nanmax(f):.6g}"
     out = [head]
     if fm.failed.any():
         out.append(f"    {int(fm.failed.sum())} points did not converge (left blank)")
-    out.append(f"    {fm.timing.get('nit', 0)} iterations, {fm.timing.get('wall', 0.0):.1f} s "
-               "of solves")
+    out.append(
+        f"    {fm.timing.get('nit', 0)} iterations, {fm.timing.get('wall', 0.0):.1f} s of solves"
+    )
     return out
 
 

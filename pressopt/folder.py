@@ -36,8 +36,16 @@ from pathlib import Path
 
 from .errors import FolderBusy
 
-__all__ = ["FolderLock", "OutputSet", "Committed", "recover", "read_manifest", "LOCK_NAME",
-           "MANIFEST_NAME", "FAILED_DIR"]
+__all__ = [
+    "FolderLock",
+    "OutputSet",
+    "Committed",
+    "recover",
+    "read_manifest",
+    "LOCK_NAME",
+    "MANIFEST_NAME",
+    "FAILED_DIR",
+]
 
 LOCK_NAME = ".pressopt.lock"
 MANIFEST_NAME = "manifest.json"
@@ -74,8 +82,9 @@ class FolderLock:
         Told (one line) whom this process waits for.
     """
 
-    def __init__(self, folder: str | Path, wait: bool = False,
-                 on_wait: Callable[[str], None] | None = None):
+    def __init__(
+        self, folder: str | Path, wait: bool = False, on_wait: Callable[[str], None] | None = None
+    ):
         self.folder = Path(folder)
         self.path = self.folder / LOCK_NAME
         self._fd: int | None = None
@@ -89,14 +98,20 @@ class FolderLock:
             except BlockingIOError:
                 holder = self.holder(fd)
                 if not wait:
-                    raise FolderBusy(f"{self.folder}: in use by {holder}; wait for it to end "
-                                     "(or rerun with --wait to wait for it), or use another "
-                                     "-o folder") from None
+                    raise FolderBusy(
+                        f"{self.folder}: in use by {holder}; wait for it to end "
+                        "(or rerun with --wait to wait for it), or use another "
+                        "-o folder"
+                    ) from None
                 if on_wait is not None:
                     on_wait(f"waiting for {holder} to finish with {self.folder} (--wait)")
                 fcntl.flock(fd, fcntl.LOCK_EX)
-            info = {"pid": os.getpid(), "host": socket.gethostname(), "command": _command(),
-                    "since": time.strftime("%Y-%m-%d %H:%M:%S")}
+            info = {
+                "pid": os.getpid(),
+                "host": socket.gethostname(),
+                "command": _command(),
+                "since": time.strftime("%Y-%m-%d %H:%M:%S"),
+            }
             os.ftruncate(fd, 0)
             os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
         except BaseException:
@@ -240,10 +255,14 @@ class OutputSet:
             if p.name != MANIFEST_NAME and p.is_file():
                 _fsync(p)
                 files[p.name] = {"sha256": _sha256(p), "bytes": p.stat().st_size}
-        doc = {**info, "complete": bool(complete), "folder": "." if complete else FAILED_DIR,
-               "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "files": files}
-        (self.dir / MANIFEST_NAME).write_text(json.dumps(doc, indent=1) + "\n",
-                                              encoding="utf-8")
+        doc = {
+            **info,
+            "complete": bool(complete),
+            "folder": "." if complete else FAILED_DIR,
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "files": files,
+        }
+        (self.dir / MANIFEST_NAME).write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
         _fsync(self.dir / MANIFEST_NAME)
         _fsync(self.dir)
         os.replace(self.dir, self.folder / COMMIT_DIR)  # from here on the set is whole

@@ -88,8 +88,9 @@ def _positive(name: str, value, allow_zero: bool = False) -> float:
         raise ModelError(f"{name} must be a number, got {value!r}") from None
     ok = math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
     if not ok:
-        raise ModelError(f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, "
-                         f"got {value!r}")
+        raise ModelError(
+            f"{name} must be a finite number {'>=' if allow_zero else '>'} 0, got {value!r}"
+        )
     return v
 
 
@@ -128,16 +129,20 @@ class MotorLine:
     def __post_init__(self):
         for name in ("no_load_speed", "stall_torque", "ratio"):
             object.__setattr__(self, name, _positive(f"motor {name}", getattr(self, name)))
-        object.__setattr__(self, "rotor_inertia",
-                           _positive("motor rotor_inertia [kg m^2]", self.rotor_inertia, True))
+        object.__setattr__(
+            self,
+            "rotor_inertia",
+            _positive("motor rotor_inertia [kg m^2]", self.rotor_inertia, True),
+        )
         eta = _positive("motor efficiency", self.efficiency)
         if eta > 1.0:
             raise ModelError(f"motor efficiency must be in (0, 1], got {self.efficiency!r}")
         object.__setattr__(self, "efficiency", eta)
 
     @classmethod
-    def from_rating(cls, rated_torque: float, rated_speed: float, synchronous_speed: float,
-                    **kw) -> MotorLine:
+    def from_rating(
+        cls, rated_torque: float, rated_speed: float, synchronous_speed: float, **kw
+    ) -> MotorLine:
         """The line through the rated point and the synchronous (no-load) speed.
 
         ``T_stall = T_rated w_s / (w_s - w_rated)``; the rated slip is
@@ -154,8 +159,9 @@ class MotorLine:
         return cls(no_load_speed=ws, stall_torque=tr * ws / (ws - wr), **kw)
 
     @classmethod
-    def from_power(cls, rated_power: float, rated_speed: float, synchronous_speed: float,
-                   **kw) -> MotorLine:
+    def from_power(
+        cls, rated_power: float, rated_speed: float, synchronous_speed: float, **kw
+    ) -> MotorLine:
         """As :meth:`from_rating`, from the rated shaft power [W]."""
         p = _positive("motor rated_power [W]", rated_power)
         wr = _positive("motor rated_speed [rad/s]", rated_speed)
@@ -317,11 +323,18 @@ class _Drive:
     torque, ``J_f theta_dot^2 / 2`` in the energy).
     """
 
-    def __init__(self, press: Press, motor: MotorLine | None, model: str = "exact",
-                 spline_points: int = SPLINE_POINTS, split: bool = True):
+    def __init__(
+        self,
+        press: Press,
+        motor: MotorLine | None,
+        model: str = "exact",
+        spline_points: int = SPLINE_POINTS,
+        split: bool = True,
+    ):
         if not isinstance(press, PressModel):
-            raise ModelError(f"press must be a pressopt Press or LinkagePress, got "
-                             f"{type(press).__name__}")
+            raise ModelError(
+                f"press must be a pressopt Press or LinkagePress, got {type(press).__name__}"
+            )
         if press.batch_shape != ():
             raise ModelError(
                 f"forward dynamics simulates one design at a time; the press has batch shape "
@@ -401,8 +414,9 @@ class _Drive:
             r = T - Tm
             scale = np.abs(Tm) + np.abs(T) + J * np.abs(a) + 1e-300
             da = a - a_prev
-            if np.all((np.abs(r) <= NEWTON_RTOL * scale)
-                      | (np.abs(da) <= 4e-16 * (np.abs(a) + scale / J))):
+            if np.all(
+                (np.abs(r) <= NEWTON_RTOL * scale) | (np.abs(da) <= 4e-16 * (np.abs(a) + scale / J))
+            ):
                 return a, Tm, resp.process_power, resp.friction_power
             moved = da != 0
             slope = np.where(moved, (r - r_prev) / np.where(moved, da, 1.0), J)
@@ -505,8 +519,9 @@ def _hermite_slopes(th0, th1, w0, w1, h):
     return (6 * d - 4 * w0 - 2 * w1) / h, (-6 * d + 2 * w0 + 4 * w1) / h
 
 
-def _rk4(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, max_steps,
-         split: bool) -> _Run:
+def _rk4(
+    drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, max_steps, split: bool
+) -> _Run:
     n = y0.shape[1]
     alive = np.ones(n, dtype=bool)
     stall_time = np.full(n, np.nan)
@@ -546,8 +561,10 @@ def _rk4(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, max_steps
             cross = alive & (y1[0] > limit)
             if not np.any(cross):
                 return y1, subs
-            tc = min(_theta_crossing(y[0, j], y1[0, j], y[1, j], y1[1, j], rest, limit[j])
-                     for j in np.flatnonzero(cross))
+            tc = min(
+                _theta_crossing(y[0, j], y1[0, j], y[1, j], y1[1, j], rest, limit[j])
+                for j in np.flatnonzero(cross)
+            )
             if tc > 0:
                 y = rk4(y, tc, limit)
             subs += 1
@@ -559,7 +576,8 @@ def _rk4(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, max_steps
                 done += tau
             elif subs > 20:
                 raise ConvergenceError(
-                    f"RK4 could not step onto the kink at theta = {float(np.min(limit)):.15g} rad")
+                    f"RK4 could not step onto the kink at theta = {float(np.min(limit)):.15g} rad"
+                )
             if done >= h * (1 - 1e-12):
                 return y, subs
 
@@ -595,12 +613,32 @@ def _rk4(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, max_steps
             if not np.any(alive):
                 break
     t_all, y_all = np.array(ts), np.stack(ys)
-    return _Run([t_all] * n, [y_all[:, :, j] for j in range(n)], ~alive, stall_time, k + subs,
-                status, message)
+    return _Run(
+        [t_all] * n,
+        [y_all[:, :, j] for j in range(n)],
+        ~alive,
+        stall_time,
+        k + subs,
+        status,
+        message,
+    )
 
 
-def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, integrator,
-              rtol, atol, max_time, split: bool) -> _Run:
+def _adaptive(
+    drive: _Drive,
+    extra,
+    t0,
+    y0,
+    dt,
+    t_end,
+    target,
+    stall_speed,
+    integrator,
+    rtol,
+    atol,
+    max_time,
+    split: bool,
+) -> _Run:
     """scipy ``solve_ivp`` in the angle domain, segment by segment between the kinks.
 
     With ``theta`` as the independent variable the state of trajectory ``j`` is
@@ -656,19 +694,28 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
         scale = np.repeat([t_ref, w_ref, e_ref, e_ref, e_ref], m)
 
         def ev_stall(_th, sf, m=m):
-            return float(np.min(sf[m:2 * m]) - stall_speed)
+            return float(np.min(sf[m : 2 * m]) - stall_speed)
 
         ev_stall.terminal, ev_stall.direction = True, -1
         events = [ev_stall]
         if t_end is not None:
+
             def ev_time(_th, sf, m=m):
                 return float(np.min(sf[:m]) - t_stop)
 
             ev_time.terminal, ev_time.direction = True, 1
             events.append(ev_time)
         if seg_end > th:
-            sol = solve_ivp(rhs, (th, seg_end), state[:, active].ravel(), method=integrator,
-                            rtol=rtol, atol=atol * scale, dense_output=True, events=events)
+            sol = solve_ivp(
+                rhs,
+                (th, seg_end),
+                state[:, active].ravel(),
+                method=integrator,
+                rtol=rtol,
+                atol=atol * scale,
+                dense_output=True,
+                events=events,
+            )
             steps += sol.t.size - 1
             if sol.t[-1] > th:
                 segments.append((th, float(sol.t[-1]), active.copy(), sol.sol))
@@ -687,7 +734,7 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
             if sol.status == 1:  # every trajectory reached t_stop
                 if t_stop < t_end:
                     status = SimulationStatus.NOT_PERIODIC
-                    message = (f"stopped at max_time = {max_time} s, before t_end = {t_end} s")
+                    message = f"stopped at max_time = {max_time} s, before t_end = {t_end} s"
                 break
             if th < seg_end:
                 continue
@@ -707,8 +754,9 @@ def _adaptive(drive: _Drive, extra, t0, y0, dt, t_end, target, stall_speed, inte
     # ---- sample each trajectory at t0 + k dt from the dense output -------------
     ts, ys = [], []
     for j in range(n):
-        segs = [(a_, b_, list(idx).index(j), idx.size, d_) for a_, b_, idx, d_ in segments
-                if j in idx]
+        segs = [
+            (a_, b_, list(idx).index(j), idx.size, d_) for a_, b_, idx, d_ in segments if j in idx
+        ]
         if not segs:
             ts.append(np.array([t0]))
             ys.append(y0[:, j][None].copy())
@@ -815,10 +863,20 @@ def _cycle_stats(t, th, w, a, works, rates, theta0) -> CycleStats:
             wk = works[0]
         else:
             tc, wc, i = _crossing(t, th, w, a, target)
-            wk = np.array([
-                _hermite(t[i], t[i + 1], works[i, j], works[i + 1, j], rates[i, j],
-                         rates[i + 1, j], tc) for j in range(3)
-            ])
+            wk = np.array(
+                [
+                    _hermite(
+                        t[i],
+                        t[i + 1],
+                        works[i, j],
+                        works[i + 1, j],
+                        rates[i, j],
+                        rates[i + 1, j],
+                        tc,
+                    )
+                    for j in range(3)
+                ]
+            )
         cur = (tc, wc, i, wk)
         if prev is not None:
             tp, wp, ip, wkp = prev
@@ -863,21 +921,38 @@ def _result(drive, run, extra, j, theta0, method, model, nfev, msg_prefix="") ->
         status = SimulationStatus.STALLED
         message = _stall_message(drive, run.stall_time[j], th[-1], w[-1])
     return ForwardResult(
-        t=t, theta=th, omega=w, theta_ddot=a, motor_torque=Tm, energy=E,
-        motor_work=works[:, 0], process_work=works[:, 1], friction_work=works[:, 2],
-        cycles=cycles, status=status, message=msg_prefix + (message or "ok"), method=method,
-        model=model, nfev=nfev, steps=run.steps,
+        t=t,
+        theta=th,
+        omega=w,
+        theta_ddot=a,
+        motor_torque=Tm,
+        energy=E,
+        motor_work=works[:, 0],
+        process_work=works[:, 1],
+        friction_work=works[:, 2],
+        cycles=cycles,
+        status=status,
+        message=msg_prefix + (message or "ok"),
+        method=method,
+        model=model,
+        nfev=nfev,
+        steps=run.steps,
     )
 
 
 def _stall_message(drive, t, th, w) -> str:
     m = drive.motor
-    what = ("free run: no motor torque" if m is None else
-            f"the motor (crank stall torque {m.crank_stall_torque:.6g} N m, no-load speed "
-            f"{m.crank_no_load_speed:.6g} rad/s) cannot drive the press")
-    return (f"the press stalled at t = {t:.6g} s, theta = {np.degrees(th) % 360:.4g} deg: the "
-            f"crank speed fell to {w:.4g} rad/s, below the stall speed ({what}; flywheel "
-            f"{drive.flywheel:.6g} kg m^2)")
+    what = (
+        "free run: no motor torque"
+        if m is None
+        else f"the motor (crank stall torque {m.crank_stall_torque:.6g} N m, no-load speed "
+        f"{m.crank_no_load_speed:.6g} rad/s) cannot drive the press"
+    )
+    return (
+        f"the press stalled at t = {t:.6g} s, theta = {np.degrees(th) % 360:.4g} deg: the "
+        f"crank speed fell to {w:.4g} rad/s, below the stall speed ({what}; flywheel "
+        f"{drive.flywheel:.6g} kg m^2)"
+    )
 
 
 # ----------------------------------------------------------------------------- public API
@@ -905,14 +980,28 @@ def _stall_speed(motor, omega0, stall_speed):
     return _positive("stall_speed [rad/s]", stall_speed)
 
 
-def _integrate(drive, extra, t0, y0, dt, t_end, target, method, stall_speed, integrator,
-               rtol, atol, max_time):
+def _integrate(
+    drive, extra, t0, y0, dt, t_end, target, method, stall_speed, integrator, rtol, atol, max_time
+):
     split = drive.split
     if method == "rk4":
         max_steps = int(np.ceil(max_time / dt))
         return _rk4(drive, extra, t0, y0, dt, t_end, target, stall_speed, max_steps, split)
-    return _adaptive(drive, extra, t0, y0, dt, t_end, target, stall_speed, integrator, rtol,
-                     atol, max_time, split)
+    return _adaptive(
+        drive,
+        extra,
+        t0,
+        y0,
+        dt,
+        t_end,
+        target,
+        stall_speed,
+        integrator,
+        rtol,
+        atol,
+        max_time,
+        split,
+    )
 
 
 def _initial(theta0, omega0, n):
@@ -1008,8 +1097,21 @@ def simulate(
         if int(n_cycles) != n_cycles or n_cycles < 1:
             raise ModelError(f"n_cycles must be a whole number >= 1, got {n_cycles!r}")
         target = theta0 + TWO_PI * int(n_cycles)
-    run = _integrate(drive, 0.0, 0.0, _initial(theta0, omega0, 1), dt, t_end, target, method,
-                     ws, integrator, rtol, atol, max_time)
+    run = _integrate(
+        drive,
+        0.0,
+        0.0,
+        _initial(theta0, omega0, 1),
+        dt,
+        t_end,
+        target,
+        method,
+        ws,
+        integrator,
+        rtol,
+        atol,
+        max_time,
+    )
     nfev = drive.calls
     return _result(drive, run, 0.0, 0, theta0, method, model, nfev)
 
@@ -1057,8 +1159,21 @@ def operating_speed(press: Press, motor: MotorLine, strict: bool = True) -> floa
 def _one_cycle(drive, extra, theta0, w0, method, dt, ws, integrator, rtol, atol, max_time):
     """Run each trajectory of the batch one revolution; end speeds and the run."""
     n = w0.size
-    run = _integrate(drive, extra, 0.0, _initial(theta0, w0, n), dt, None, theta0 + TWO_PI,
-                     method, ws, integrator, rtol, atol, max_time)
+    run = _integrate(
+        drive,
+        extra,
+        0.0,
+        _initial(theta0, w0, n),
+        dt,
+        None,
+        theta0 + TWO_PI,
+        method,
+        ws,
+        integrator,
+        rtol,
+        atol,
+        max_time,
+    )
     w_end = np.full(n, np.nan)
     for j in range(n):
         if run.stalled[j]:
@@ -1075,8 +1190,9 @@ def _one_cycle(drive, extra, theta0, w0, method, dt, ws, integrator, rtol, atol,
     return w_end, run
 
 
-def _periodic(drive, extra, theta0, w0, method, dt, ws, integrator, rtol, atol, tol,
-              max_cycles, max_time):
+def _periodic(
+    drive, extra, theta0, w0, method, dt, ws, integrator, rtol, atol, tol, max_cycles, max_time
+):
     """Shooting for the periodic steady state of each trajectory (secant on w_end - w0).
 
     Returns the periodic start speeds, the runs of the converged cycles (list
@@ -1098,8 +1214,9 @@ def _periodic(drive, extra, theta0, w0, method, dt, ws, integrator, rtol, atol, 
     rho = np.exp(-k_motor * TWO_PI / w / J_mean)
     while cycles < max_cycles and not np.all(done | stalled):
         idx = np.flatnonzero(~(done | stalled))
-        w_end, run = _one_cycle(drive, extra[idx], theta0, w[idx], method, dt, ws, integrator,
-                                rtol, atol, max_time)
+        w_end, run = _one_cycle(
+            drive, extra[idx], theta0, w[idx], method, dt, ws, integrator, rtol, atol, max_time
+        )
         cycles += 1
         for k, j in enumerate(idx):
             final[j] = (run, k, extra[idx])
@@ -1174,16 +1291,30 @@ def steady_state(
     omega0 = _positive("initial crank speed omega0 [rad/s]", omega0)
     if shooting:
         w, final, resid, done, stalled, cycles = _periodic(
-            drive, 0.0, theta0, np.array([omega0]), method, dt, ws, integrator, rtol, atol, tol,
-            max_cycles, max_time)
+            drive,
+            0.0,
+            theta0,
+            np.array([omega0]),
+            method,
+            dt,
+            ws,
+            integrator,
+            rtol,
+            atol,
+            tol,
+            max_cycles,
+            max_time,
+        )
         run, k, ex = final[0]
         res = _result(drive, run, ex, k, theta0, method, model, drive.calls)
         res.periodic_residual = float(resid[0])
         res.iterations = cycles
         if not (done[0] or stalled[0]):
             res.status = SimulationStatus.NOT_PERIODIC
-            res.message = (f"no periodic steady state in {cycles} revolutions (residual "
-                           f"{resid[0]:.3g} > tol {tol:.3g})")
+            res.message = (
+                f"no periodic steady state in {cycles} revolutions (residual "
+                f"{resid[0]:.3g} > tol {tol:.3g})"
+            )
         return res
     # plain revolutions, continuing from the end state of the previous one
     y = _initial(theta0, omega0, 1)
@@ -1193,8 +1324,9 @@ def steady_state(
     change = np.inf
     for cycles in range(1, max_cycles + 1):
         target = theta0 + TWO_PI * cycles
-        run = _integrate(drive, 0.0, t, y, dt, None, target, method, ws, integrator, rtol,
-                         atol, max_time)
+        run = _integrate(
+            drive, 0.0, t, y, dt, None, target, method, ws, integrator, rtol, atol, max_time
+        )
         t, y = float(run.ts[0][-1]), run.ys[0][-1][:, None]
         if tail is not None:
             run.ts[0] = np.r_[tail[0], run.ts[0]]
@@ -1218,10 +1350,24 @@ def steady_state(
 def _empty(status, message, method, model) -> ForwardResult:
     z = np.zeros(0)
     cyc = CycleStats(*([z] * 9))
-    return ForwardResult(t=z, theta=z, omega=z, theta_ddot=z, motor_torque=z, energy=z,
-                         motor_work=z, process_work=z, friction_work=z, cycles=cyc,
-                         status=status, message=message, method=method, model=model, nfev=0,
-                         steps=0)
+    return ForwardResult(
+        t=z,
+        theta=z,
+        omega=z,
+        theta_ddot=z,
+        motor_torque=z,
+        energy=z,
+        motor_work=z,
+        process_work=z,
+        friction_work=z,
+        cycles=cyc,
+        status=status,
+        message=message,
+        method=method,
+        model=model,
+        nfev=0,
+        steps=0,
+    )
 
 
 def speed_fluctuation(result: ForwardResult) -> float:
@@ -1237,13 +1383,15 @@ def speed_fluctuation(result: ForwardResult) -> float:
     return float(result.cycles.delta[-1])
 
 
-def _steady_batch(drive, J, w_start, method, dt, ws, integrator, rtol, atol, tol, max_cycles,
-                  model):
+def _steady_batch(
+    drive, J, w_start, method, dt, ws, integrator, rtol, atol, tol, max_cycles, model
+):
     """Steady ``delta`` and mean speed for each added flywheel inertia ``J`` (one batch)."""
     J = np.atleast_1d(np.asarray(J, dtype=float))
     w_start = np.broadcast_to(w_start, J.shape).astype(float)
     w, final, resid, done, stalled, _ = _periodic(
-        drive, J, 0.0, w_start, method, dt, ws, integrator, rtol, atol, tol, max_cycles, 60.0)
+        drive, J, 0.0, w_start, method, dt, ws, integrator, rtol, atol, tol, max_cycles, 60.0
+    )
     delta = np.full(J.size, np.inf)
     w_mean = np.full(J.size, 0.0)
     for j in range(J.size):
@@ -1252,7 +1400,8 @@ def _steady_batch(drive, J, w_start, method, dt, ws, integrator, rtol, atol, tol
         if not done[j]:
             raise ConvergenceError(
                 f"no periodic steady state with flywheel {J[j]:.6g} kg m^2 in {max_cycles} "
-                f"revolutions (residual {resid[j]:.3g})")
+                f"revolutions (residual {resid[j]:.3g})"
+            )
         run, k, ex = final[j]
         res = _result(drive, run, ex, k, 0.0, method, model, 0)
         delta[j] = speed_fluctuation(res)
@@ -1283,14 +1432,26 @@ def fluctuation_curve(
     J = np.asarray(flywheels, dtype=float)
     if J.ndim != 1 or J.size == 0 or not np.all(np.isfinite(J)) or np.any(J < 0):
         raise ModelError(
-            f"flywheels must be a 1-D array of inertias >= 0 kg m^2, got {flywheels!r}")
+            f"flywheels must be a 1-D array of inertias >= 0 kg m^2, got {flywheels!r}"
+        )
     dt = _check_common(dt, method, rtol, atol, integrator)
     w_op = operating_speed(press, motor)
     base = press.with_flywheel(0.0)
     drive = _Drive(base, motor, model)
-    delta, w_mean, _ = _steady_batch(drive, J, w_op, method, dt, _stall_speed(motor, None, None),
-                                     integrator, rtol, atol, _positive("tol", tol), max_cycles,
-                                     model)
+    delta, w_mean, _ = _steady_batch(
+        drive,
+        J,
+        w_op,
+        method,
+        dt,
+        _stall_speed(motor, None, None),
+        integrator,
+        rtol,
+        atol,
+        _positive("tol", tol),
+        max_cycles,
+        model,
+    )
     return delta, w_mean
 
 
@@ -1359,7 +1520,14 @@ def flywheel_for_fluctuation(
             status, message = SimulationStatus.SUCCESS, "ok"
             break
     return FlywheelSizing(
-        delta_max=d, omega_mean=w_op, energy_fluctuation=dE, rest_inertia=rest,
-        classical=float(classical), exact=float(J_b), delta_classical=delta_classical,
-        status=status, message=message, history=tuple(history),
+        delta_max=d,
+        omega_mean=w_op,
+        energy_fluctuation=dE,
+        rest_inertia=rest,
+        classical=float(classical),
+        exact=float(J_b),
+        delta_classical=delta_classical,
+        status=status,
+        message=message,
+        history=tuple(history),
     )

@@ -17,13 +17,37 @@ import numpy as np
 from numba import njit, types
 from numba.extending import overload
 
-__all__ = ["drive_forces", "kink_roots", "legendre_stationary", "cumulative_extremes",
-           "cumulative_at", "N_STATION_FIELDS", "N_SHAFT_FIELDS", "STATION_FIELDS",
-           "SHAFT_FIELDS"]
+__all__ = [
+    "drive_forces",
+    "kink_roots",
+    "legendre_stationary",
+    "cumulative_extremes",
+    "cumulative_at",
+    "N_STATION_FIELDS",
+    "N_SHAFT_FIELDS",
+    "STATION_FIELDS",
+    "SHAFT_FIELDS",
+]
 
 #: per station: ``out[k, s, b, j]`` with ``k`` one of these
-STATION_FIELDS = ("torque", "Rx", "Ry", "Bx", "By", "Ox", "Oy", "friction_power",
-                  "process_force", "X", "X1", "X2", "sin_psi", "cos_psi", "b1", "b2")
+STATION_FIELDS = (
+    "torque",
+    "Rx",
+    "Ry",
+    "Bx",
+    "By",
+    "Ox",
+    "Oy",
+    "friction_power",
+    "process_force",
+    "X",
+    "X1",
+    "X2",
+    "sin_psi",
+    "cos_psi",
+    "b1",
+    "b2",
+)
 #: the shaft: sums over the stations plus the main bearing and the flywheel
 SHAFT_FIELDS = ("torque", "Ox", "Oy", "friction_power", "main_bearing_friction_power")
 N_STATION_FIELDS = len(STATION_FIELDS)
@@ -72,12 +96,14 @@ def _abs(z):
 @overload(_sqrt)
 def _sqrt_impl(z):
     if isinstance(z, types.Complex):
+
         def impl(z):
             x, y = z.real, z.imag
             if x > 0.0 and abs(y) < 1e-8 * x:
                 r = np.sqrt(x)
                 return complex(r, 0.5 * y / r)
             return np.sqrt(z)
+
         return impl
     return lambda z: np.sqrt(z)
 
@@ -85,10 +111,12 @@ def _sqrt_impl(z):
 @overload(_sin)
 def _sin_impl(z):
     if isinstance(z, types.Complex):
+
         def impl(z):
             if abs(z.imag) < 1e-8:
                 return complex(np.sin(z.real), z.imag * np.cos(z.real))
             return np.sin(z)
+
         return impl
     return lambda z: np.sin(z)
 
@@ -96,10 +124,12 @@ def _sin_impl(z):
 @overload(_cos)
 def _cos_impl(z):
     if isinstance(z, types.Complex):
+
         def impl(z):
             if abs(z.imag) < 1e-8:
                 return complex(np.cos(z.real), -z.imag * np.sin(z.real))
             return np.cos(z)
+
         return impl
     return lambda z: np.cos(z)
 
@@ -109,6 +139,7 @@ def _abs_impl(z):
     """``sqrt(z^2)``: ``|x|`` for real ``z``, ``z sign(Re z)`` (its analytic branch) for a
     complex step."""
     if isinstance(z, types.Complex):
+
         def impl(z):
             x = z.real
             if x > 0.0:
@@ -116,6 +147,7 @@ def _abs_impl(z):
             if x < 0.0:
                 return -z
             return np.sqrt(z * z)
+
         return impl
     return lambda z: abs(z)
 
@@ -123,12 +155,14 @@ def _abs_impl(z):
 @overload(_inv)
 def _inv_impl(z):
     if isinstance(z, types.Complex):
+
         def impl(z):
             x, y = z.real, z.imag
             if x != 0.0 and abs(y) < 1e-8 * abs(x):
                 r = 1.0 / x
                 return complex(r, -y * r * r)
             return 1.0 / z
+
         return impl
     return lambda z: 1.0 / z
 
@@ -189,13 +223,26 @@ def _friction_magnitudes_impl(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, m
     map there: implicit differentiation, equal to rounding to iterating in complex
     arithmetic (which converges to the same tangent at the same linear rate)."""
     if not isinstance(Bx0, types.Complex):
+
         def real(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter):
             return _fixed_point(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter)
+
         return real
 
     def impl(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter):
-        a, b, it = _fixed_point(Bx0.real, By0.real, kx.real, ky.real, ca.real, cb.real,
-                                inv_p.real, inv_m.real, dn.real, tol, max_iter)
+        a, b, it = _fixed_point(
+            Bx0.real,
+            By0.real,
+            kx.real,
+            ky.real,
+            ca.real,
+            cb.real,
+            inv_p.real,
+            inv_m.real,
+            dn.real,
+            tol,
+            max_iter,
+        )
         # the map at (a, b) in complex arithmetic (its imaginary part is g) ...
         q = Bx0 + ca * a + cb * b
         sig = _sign(q)
@@ -221,6 +268,7 @@ def _friction_magnitudes_impl(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, m
         ta = (m22 * ga - m12 * gb) / det
         tb = (m11 * gb - m21 * ga) / det
         return complex(a, ta), complex(b, tb), it
+
     return impl
 
 
@@ -290,8 +338,7 @@ def _station(design, par, sp, cp, w_d, w_dd, knots, coef, n_knots, tol, max_iter
         ca = -(mu_A * rho_A * s_A) * inv_den
         cb = (mu_B * rho_B * s_B) * inv_den
         inv_p, inv_m = _inv(1.0 - gam), _inv(1.0 + gam)  # 1 / (1 - sigma gam)
-        a_, b_, it = _friction_magnitudes(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol,
-                                          max_iter)
+        a_, b_, it = _friction_magnitudes(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter)
         q = Bx0 + ca * a_ + cb * b_  # the reactions of the converged magnitudes
         sig = _sign(q)
         Bx = q * (inv_p if sig > 0 else inv_m)
@@ -305,8 +352,11 @@ def _station(design, par, sp, cp, w_d, w_dd, knots, coef, n_knots, tol, max_iter
     Ox = m_c * aCx + Rx
     Oy = m_c * aCy + Ry + m_c * g
     T = J_c * w_dd - (rs * Ry - rc * Rx) - m_c * g * c_r * rs - mu_A * rho_A * absA * s_A
-    fpow = (mu_A * rho_A * absA * _abs(-w_d - bd) + mu_B * rho_B * absB * _abs(bd)
-            + mu_g * absN * _abs(vB))
+    fpow = (
+        mu_A * rho_A * absA * _abs(-w_d - bd)
+        + mu_B * rho_B * absB * _abs(bd)
+        + mu_g * absN * _abs(vB)
+    )
     return (T, Rx, Ry, Bx, By, Ox, Oy, fpow, Fp, X, X1, X2, sp, cp, b1, b2), it
 
 
@@ -315,13 +365,13 @@ def _shaft(par, w_d, w_dd, T, Ox, Oy, fpow):
     """Shaft torque, main-bearing friction power (of the summed station loads)."""
     mu_O, rho_O, flywheel = par[7], par[8], par[9]
     load = _sqrt(Ox * Ox + Oy * Oy)
-    return (T + mu_O * rho_O * load * _sign(w_d) + flywheel * w_dd,
-            mu_O * rho_O * load * _abs(w_d))
+    return (T + mu_O * rho_O * load * _sign(w_d) + flywheel * w_dd, mu_O * rho_O * load * _abs(w_d))
 
 
 @njit(cache=True, error_model="numpy")
-def drive_forces(theta, wd, wdd, design, par, index, knots, coef, n_knots, given, tol,
-                 max_iter, out, shaft):
+def drive_forces(
+    theta, wd, wdd, design, par, index, knots, coef, n_knots, given, tol, max_iter, out, shaft
+):
     """Inverse dynamics of every station of a crank–slider press, in place.
 
     Parameters
@@ -372,9 +422,20 @@ def drive_forces(theta, wd, wdd, design, par, index, knots, coef, n_knots, given
             for s in range(ns):
                 sp = st * lead_c[s] + ct * lead_s[s]  # sin(theta + lead)
                 cp = ct * lead_c[s] - st * lead_s[s]
-                fields, it = _station(design[b], par, sp, cp, w_d, w_dd, knots[s], coef[s],
-                                      n_knots[s], tol, max_iter,
-                                      given[s, b, j] if n_knots[s] < 0 else 0.0 * sp)
+                fields, it = _station(
+                    design[b],
+                    par,
+                    sp,
+                    cp,
+                    w_d,
+                    w_dd,
+                    knots[s],
+                    coef[s],
+                    n_knots[s],
+                    tol,
+                    max_iter,
+                    given[s, b, j] if n_knots[s] < 0 else 0.0 * sp,
+                )
                 for k in range(16):
                     out[k, s, b, j] = fields[k]
                 iterations[s] = max(iterations[s], it)
@@ -403,8 +464,20 @@ def _kink_signal(which, x, w_d, design, par, index, knots, coef, n_knots, tol, m
         if which > 0 and s != which - 1:
             continue
         psi = x + index[s] * design[5] + design[3]
-        fields, it = _station(design, par, _sin(psi), _cos(psi), w_d, 0.0 * w_d, knots[s],
-                              coef[s], n_knots[s], tol, max_iter, 0.0 * psi)
+        fields, it = _station(
+            design,
+            par,
+            _sin(psi),
+            _cos(psi),
+            w_d,
+            0.0 * w_d,
+            knots[s],
+            coef[s],
+            n_knots[s],
+            tol,
+            max_iter,
+            0.0 * psi,
+        )
         worst = max(worst, it)
         if which > 0:
             return -fields[3], worst
@@ -415,8 +488,9 @@ def _kink_signal(which, x, w_d, design, par, index, knots, coef, n_knots, tol, m
 
 
 @njit(cache=True, error_model="numpy")
-def kink_roots(lo, hi, which, wd, design, par, index, knots, coef, n_knots, tol, max_iter,
-               root_tol, iters):
+def kink_roots(
+    lo, hi, which, wd, design, par, index, knots, coef, n_knots, tol, max_iter, root_tol, iters
+):
     """Roots of the kink signals in brackets ``[lo, hi]`` (B, m) by the Illinois method.
 
     Regula falsi with the Illinois modification (Dowell & Jarratt 1971, BIT 11), each
@@ -434,11 +508,13 @@ def kink_roots(lo, hi, which, wd, design, par, index, knots, coef, n_knots, tol,
             if a == c:
                 continue
             k = which[b, i]
-            fa, it = _kink_signal(k, a, wd[b], design[b], par, index, knots, coef, n_knots,
-                                  tol, max_iter)
+            fa, it = _kink_signal(
+                k, a, wd[b], design[b], par, index, knots, coef, n_knots, tol, max_iter
+            )
             worst = max(worst, it)
-            fc, it = _kink_signal(k, c, wd[b], design[b], par, index, knots, coef, n_knots,
-                                  tol, max_iter)
+            fc, it = _kink_signal(
+                k, c, wd[b], design[b], par, index, knots, coef, n_knots, tol, max_iter
+            )
             worst = max(worst, it)
             side = 0.0
             x = a
@@ -449,8 +525,9 @@ def kink_roots(lo, hi, which, wd, design, par, index, knots, coef, n_knots, tol,
                 x = xn
                 if done:
                     break
-                fx, it = _kink_signal(k, x, wd[b], design[b], par, index, knots, coef,
-                                      n_knots, tol, max_iter)
+                fx, it = _kink_signal(
+                    k, x, wd[b], design[b], par, index, knots, coef, n_knots, tol, max_iter
+                )
                 worst = max(worst, it)
                 left = _sign(fx) == _sign(fa)  # the root is in [x, c]
                 # Illinois: halve the retained end's value when the same end is kept twice
@@ -559,7 +636,7 @@ def cumulative_extremes(coef, ic, half, start, t_fine, iters):
         for col in range(2):
             sgn = 1.0 if col == 0 else -1.0
             best, kp, kf = (hi, kp_hi, kf_hi) if col == 0 else (-lo, kp_lo, kf_lo)
-            t = legendre_stationary(coef[b, kp:kp + 1], t_fine[kf:kf + 1], iters)[0]
+            t = legendre_stationary(coef[b, kp : kp + 1], t_fine[kf : kf + 1], iters)[0]
             val = sgn * (start[b, kp] + half[b, kp] * _legendre_series(t, ic[b, kp], g + 1))
             p_out, t_out = kp, t
             q, step, f0 = kp, 0, kf
@@ -572,7 +649,7 @@ def cumulative_extremes(coef, ic, half, start, t_fine, iters):
                     if half[b, q] != 0.0:
                         break
                     q = (q + step) % P
-            ta = legendre_stationary(coef[b, q:q + 1], t_fine[f0:f0 + 1], iters)[0]
+            ta = legendre_stationary(coef[b, q : q + 1], t_fine[f0 : f0 + 1], iters)[0]
             alt = sgn * (start[b, q] + half[b, q] * _legendre_series(ta, ic[b, q], g + 1))
             if alt > val:
                 val, p_out, t_out = alt, q, ta

@@ -113,25 +113,33 @@ class LinkagePress(PressModel):
         if not isinstance(self.drive, LinkageDrive):
             raise ModelError(f"drive must be a LinkageDrive template, got {self.drive!r}")
         if self.drive.options.get("process") is not None:
-            raise ModelError("the drive template's own process load must be unset: give each "
-                             "station its load (Station(load=...))")
+            raise ModelError(
+                "the drive template's own process load must be unset: give each "
+                "station its load (Station(load=...))"
+            )
         om = np.asarray(self.omega)
         if not np.all(np.isfinite(om)) or np.any(np.real(om) <= 0):
-            raise ModelError(f"crank speed omega must be a finite number > 0 rad/s, got "
-                             f"{shown(self.omega)} rad/s")
+            raise ModelError(
+                f"crank speed omega must be a finite number > 0 rad/s, got "
+                f"{shown(self.omega)} rad/s"
+            )
         if not np.all(np.isfinite(np.asarray(self.phi))):
             raise ModelError(f"phase angle phi must be finite, got {shown(self.phi)} rad")
         if not (np.isfinite(self.flywheel) and np.real(self.flywheel) >= 0):
-            raise ModelError(f"flywheel inertia must be a finite number >= 0 kg m^2, got "
-                             f"{shown(self.flywheel)} kg m^2")
+            raise ModelError(
+                f"flywheel inertia must be a finite number >= 0 kg m^2, got "
+                f"{shown(self.flywheel)} kg m^2"
+            )
         if len(self.stations) == 0:
             raise ModelError("a press needs at least one station")
         object.__setattr__(self, "stations", tuple(self.stations))
         x = self.drive.x if self.x is None else np.asarray(self.x)
         names = self.drive.names
         if x.shape[-1:] != (len(names),):
-            raise ModelError(f"design vector x has shape {x.shape}; the last axis must hold "
-                             f"the {len(names)} variables {names}")
+            raise ModelError(
+                f"design vector x has shape {x.shape}; the last axis must hold "
+                f"the {len(names)} variables {names}"
+            )
         if not np.all(np.isfinite(x)):
             raise ModelError(f"design vector x must be finite, got {shown(x)}")
         lo, hi = self.drive.bounds
@@ -140,9 +148,11 @@ class LinkagePress(PressModel):
         if np.any(bad):
             k = int(np.flatnonzero(np.any(bad.reshape(-1, len(names)), axis=0))[0])
             v = self.drive.VARIABLES[k]
-            raise ModelError(f"{type(self.drive).__name__}: {v.name} ({v.description}) must lie "
-                             f"in [{v.lower:.6g}, {v.upper:.6g}] (SI), got "
-                             f"{shown(xr.reshape(-1, len(names))[:, k])}")
+            raise ModelError(
+                f"{type(self.drive).__name__}: {v.name} ({v.description}) must lie "
+                f"in [{v.lower:.6g}, {v.upper:.6g}] (SI), got "
+                f"{shown(xr.reshape(-1, len(names))[:, k])}"
+            )
         object.__setattr__(self, "x", x)
         for d in self._designs:  # every design assembles and strokes once per revolution
             d[1].dead_centres()
@@ -163,7 +173,9 @@ class LinkagePress(PressModel):
     @property
     def variable_units(self) -> dict[str, str]:
         return dict(zip(self.drive.names, self.drive.units, strict=True)) | {
-            "omega": "rpm", "phi": "deg"}
+            "omega": "rpm",
+            "phi": "deg",
+        }
 
     def with_(self, **changes) -> LinkagePress:
         """A copy with design variables (``r=...``) or fields (``omega=...``) replaced."""
@@ -180,8 +192,7 @@ class LinkagePress(PressModel):
         return replace(self, **changes)
 
     def real_design(self) -> LinkagePress:
-        return replace(self, x=np.real(self.x), omega=np.real(self.omega),
-                       phi=np.real(self.phi))
+        return replace(self, x=np.real(self.x), omega=np.real(self.omega), phi=np.real(self.phi))
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
@@ -198,8 +209,7 @@ class LinkagePress(PressModel):
     @property
     def frictionless(self) -> bool:
         m = self.drive.mechanism
-        return all(np.real(j.mu) == 0 or np.real(getattr(j, "radius", 1.0)) == 0
-                   for j in m.joints)
+        return all(np.real(j.mu) == 0 or np.real(getattr(j, "radius", 1.0)) == 0 for j in m.joints)
 
     def with_flywheel(self, inertia: float) -> LinkagePress:
         """A copy with the flywheel inertia [kg m^2] replaced."""
@@ -213,8 +223,10 @@ class LinkagePress(PressModel):
         if m is None:
             warm = None
             if not np.iscomplexobj(x):
-                warm = next((v for k, v in reversed(cache.items()) if not k[0]
-                             and v._nodes is not None), None)
+                warm = next(
+                    (v for k, v in reversed(cache.items()) if not k[0] and v._nodes is not None),
+                    None,
+                )
             m = self.drive.build(x, warm=warm)
             if len(cache) >= CACHE_SIZE:
                 cache.popitem(last=False)
@@ -250,8 +262,7 @@ class LinkagePress(PressModel):
     def _kinematics(m0, mc, th, order):
         """Kinematics of ``mc`` at ``th``; a complex design or angle from the solved ``m0``."""
         complex_ = mc is not m0 or np.iscomplexobj(th)
-        return mc.kinematics(th, 1.0, order=min(max(order, 2), 3),
-                             _seed=m0 if complex_ else None)
+        return mc.kinematics(th, 1.0, order=min(max(order, 2), 3), _seed=m0 if complex_ else None)
 
     def slide_derivatives(self, theta, order: int) -> list[Array]:
         """``d^k s / d theta^k``, ``k <= order <= 4``, at station crank angles from TDC.
@@ -268,7 +279,7 @@ class LinkagePress(PressModel):
             key = (id(m0), id(mc), th.dtype.str, th.tobytes())
             if key not in memo:  # the designs of a batch that share a real part
                 kin = self._kinematics(m0, mc, th, order)
-                ds = list(kin.ds[:min(order, 3) + 1])
+                ds = list(kin.ds[: min(order, 3) + 1])
                 if order == 4:
                     if mc is not m0 or np.iscomplexobj(th):
                         raise ModelError("the fourth slide derivative needs a real design")
@@ -375,8 +386,10 @@ class LinkagePress(PressModel):
         g = next((j for j in m0.joints if isinstance(j, Prismatic)), None)
         ux, uy = (0.0, 1.0) if g is None else np.real(g.axis)
         x0 = float(S[0][0])
-        guide = ((x0 + ux * (y.min() - pad - S[1][0]) / max(uy, 1e-9), float(y.min()) - pad),
-                 (x0 + ux * (y.max() + pad - S[1][0]) / max(uy, 1e-9), float(y.max()) + pad))
+        guide = (
+            (x0 + ux * (y.min() - pad - S[1][0]) / max(uy, 1e-9), float(y.min()) - pad),
+            (x0 + ux * (y.max() + pad - S[1][0]) / max(uy, 1e-9), float(y.max()) + pad),
+        )
         return {"links": links, "ground": np.stack(ground, axis=1), "slide": S, "guide": guide}
 
     # ----- inverse dynamics ------------------------------------------------------
@@ -388,12 +401,11 @@ class LinkagePress(PressModel):
         named = list(zip(m.joint_names, m.joints, strict=True))
         rev = [(n, j) for n, j in named if isinstance(j, Revolute)]
         main = next(n for n, j in rev if {j.a, j.b} == {GROUND, crank})
-        pin = next((n for n, j in rev if crank in (j.a, j.b) and GROUND not in (j.a, j.b)),
-                   main)
-        wrist = next((n for n, j in rev if slide in (j.a, j.b) and GROUND not in (j.a, j.b)),
-                     None)
-        guide = next((n for n, j in named if isinstance(j, Prismatic) and slide in (j.a, j.b)),
-                     None)
+        pin = next((n for n, j in rev if crank in (j.a, j.b) and GROUND not in (j.a, j.b)), main)
+        wrist = next((n for n, j in rev if slide in (j.a, j.b) and GROUND not in (j.a, j.b)), None)
+        guide = next(
+            (n for n, j in named if isinstance(j, Prismatic) and slide in (j.a, j.b)), None
+        )
         return {"main": main, "pin": pin, "wrist": wrist, "guide": guide}
 
     def response(self, theta, psi_dot=None, psi_ddot=0.0) -> DriveResponse:
@@ -416,17 +428,27 @@ class LinkagePress(PressModel):
             wdd = self._per_design(psi_ddot, batch, idx) if np.ndim(psi_ddot) else psi_ddot
             if np.any(np.real(wd) <= 0):
                 raise ModelError("the crank speed psi_dot must stay > 0 rad/s")
-            key = (id(m0), id(mc), complex(om), complex(ph), th.dtype.str, th.tobytes(),
-                   np.asarray(wd).tobytes(), np.asarray(wdd).tobytes())
+            key = (
+                id(m0),
+                id(mc),
+                complex(om),
+                complex(ph),
+                th.dtype.str,
+                th.tobytes(),
+                np.asarray(wd).tobytes(),
+                np.asarray(wdd).tobytes(),
+            )
             if key not in memo:  # the designs of a batch that share a real part
                 res = []
                 for st in self.stations:
                     u = th + st.index * ph
                     kin = self._kinematics(m0, mc, u, 2)
-                    dyn = mc._dynamics(kin.config, wd, wdd, True, kin.dead.y_bdc,
-                                       process=load_function(st.load))
-                    res.append((self._station(kin, dyn, wd, wdd, names),
-                                self._kink_parts(kin, dyn)))
+                    dyn = mc._dynamics(
+                        kin.config, wd, wdd, True, kin.dead.y_bdc, process=load_function(st.load)
+                    )
+                    res.append(
+                        (self._station(kin, dyn, wd, wdd, names), self._kink_parts(kin, dyn))
+                    )
                 memo[key] = res
             for k, (sd, kp) in enumerate(memo[key]):
                 per_station[k].append(sd)
@@ -435,9 +457,14 @@ class LinkagePress(PressModel):
         R_O = sum(s.main_bearing_force for s in stations)
         torque = sum(s.torque for s in stations) + self.flywheel * np.asarray(psi_ddot)
         zero = 0.0 * torque.real
-        resp = DriveResponse(theta=np.broadcast_to(theta, torque.shape),
-                             omega=np.asarray(self.omega), stations=stations, torque=torque,
-                             main_bearing_force=R_O, main_bearing_friction_power=zero)
+        resp = DriveResponse(
+            theta=np.broadcast_to(theta, torque.shape),
+            omega=np.asarray(self.omega),
+            stations=stations,
+            torque=torque,
+            main_bearing_force=R_O,
+            main_bearing_friction_power=zero,
+        )
         kinks = [[_stack([e[j] for e in ex], batch) for j in range(len(ex[0]))] for ex in extras]
         return resp, kinks
 
@@ -455,18 +482,29 @@ class LinkagePress(PressModel):
         ex, ey = p[0] - q[0], p[1] - q[1]
         length = norm2(ex, ey)
         rod = (wrist[0] * ex + wrist[1] * ey) / length
-        guide = (dyn.guide_normal[names["guide"]] if names["guide"]
-                 else np.zeros(ds[0].shape))
+        guide = dyn.guide_normal[names["guide"]] if names["guide"] else np.zeros(ds[0].shape)
         return {
-            "theta": kin.theta, "psi": dyn.psi, "psi_dot": dyn.psi_dot,
-            "psi_ddot": dyn.psi_ddot, "s": ds[0], "v": ds[1] * wd,
-            "a": ds[2] * wd * wd + ds[1] * wdd, "height": kin.height,
-            "process_force": dyn.process_force, "torque": dyn.torque,
-            "crank_pin_force": rx[names["pin"]], "wrist_pin_force": wrist,
-            "main_bearing_force": rx[names["main"]], "guide_force": guide, "rod_force": rod,
-            "friction_power": dyn.friction_power, "process_power": dyn.process_power,
-            "kinetic_energy": dyn.kinetic_energy, "potential_energy": dyn.potential_energy,
-            "effective_inertia": dyn.effective_inertia, "iterations": dyn.iterations,
+            "theta": kin.theta,
+            "psi": dyn.psi,
+            "psi_dot": dyn.psi_dot,
+            "psi_ddot": dyn.psi_ddot,
+            "s": ds[0],
+            "v": ds[1] * wd,
+            "a": ds[2] * wd * wd + ds[1] * wdd,
+            "height": kin.height,
+            "process_force": dyn.process_force,
+            "torque": dyn.torque,
+            "crank_pin_force": rx[names["pin"]],
+            "wrist_pin_force": wrist,
+            "main_bearing_force": rx[names["main"]],
+            "guide_force": guide,
+            "rod_force": rod,
+            "friction_power": dyn.friction_power,
+            "process_power": dyn.process_power,
+            "kinetic_energy": dyn.kinetic_energy,
+            "potential_energy": dyn.potential_energy,
+            "effective_inertia": dyn.effective_inertia,
+            "iterations": dyn.iterations,
         }
 
     @staticmethod
@@ -474,8 +512,12 @@ class LinkagePress(PressModel):
         vec = ("crank_pin_force", "wrist_pin_force", "main_bearing_force")
         out = {}
         for key in parts[0]:
-            items = [np.broadcast_to(p[key], np.shape(p["s"])) if key in ("psi_dot", "psi_ddot")
-                     else p[key] for p in parts]
+            items = [
+                np.broadcast_to(p[key], np.shape(p["s"]))
+                if key in ("psi_dot", "psi_ddot")
+                else p[key]
+                for p in parts
+            ]
             if key == "iterations":
                 out[key] = max(items)
             elif key in vec:
@@ -492,8 +534,11 @@ class LinkagePress(PressModel):
         for n, j in zip(m.joint_names, m.joints, strict=True):
             if isinstance(j, Prismatic) and np.real(j.mu) > 0:
                 out.append(dyn.guide_normal[n])
-            elif (isinstance(j, Revolute) and np.real(j.mu * j.radius) > 0
-                  and GROUND not in (j.a, j.b)):  # a frame pin turns one way only
+            elif (
+                isinstance(j, Revolute)
+                and np.real(j.mu * j.radius) > 0
+                and GROUND not in (j.a, j.b)
+            ):  # a frame pin turns one way only
                 out.append(kin.config.angle(j.b)[1] - kin.config.angle(j.a)[1])
         return out
 

@@ -20,8 +20,18 @@ from pressopt.errors import ModelError
 
 from ._typing import Array
 
-_OPTIONS = ("maxiter", "backend", "path", "radius", "x_scale", "max_rows", "soc", "hessian", "disp",
-            "warm_start")
+_OPTIONS = (
+    "maxiter",
+    "backend",
+    "path",
+    "radius",
+    "x_scale",
+    "max_rows",
+    "soc",
+    "hessian",
+    "disp",
+    "warm_start",
+)
 
 
 def _bounds(bounds: Any, n: int) -> tuple[Array, Array]:
@@ -165,8 +175,11 @@ def minimize(
         )
     h_obj = (lambda x: hess(x, *args)) if callable(hess) else None
     lb, ub = _bounds(bounds, n)
-    cons = [constraints] if isinstance(constraints, dict) or not isinstance(
-        constraints, Sequence) else list(constraints)
+    cons = (
+        [constraints]
+        if isinstance(constraints, dict) or not isinstance(constraints, Sequence)
+        else list(constraints)
+    )
     problem = Problem(n, lb=lb, ub=ub)
     problem.add_objective(SmoothTerm(f_obj, g_obj, h_obj, name="fun"))
     for i, c in enumerate(cons):

@@ -157,27 +157,36 @@ class Objectives:
             self.scales = np.where(np.isfinite(f0) & (f0 > 0), f0, 1.0)
         self.scales = np.asarray(self.scales, dtype=float)
         if self.scales.shape != (self.m,) or not np.all(self.scales > 0):
-            raise StudyError(f"objective scales must be {self.m} positive numbers, got "
-                             f"{self.scales}")
+            raise StudyError(
+                f"objective scales must be {self.m} positive numbers, got {self.scales}"
+            )
 
     @property
     def m(self) -> int:
         return len(self.names)
 
     @classmethod
-    def from_terms(cls, base: Problem, terms: dict[str, SmoothTerm | Aggregation],
-                   x0, **kw) -> Objectives:
+    def from_terms(
+        cls, base: Problem, terms: dict[str, SmoothTerm | Aggregation], x0, **kw
+    ) -> Objectives:
         """From a constraint-only SCP problem ``base`` and named objective terms."""
+
         def build(weights, bounds):
-            prob = Problem(n=base.n, objective=list(base.objective),
-                           constraints=list(base.constraints), lb=base.lb, ub=base.ub,
-                           x_scale=base.x_scale)
+            prob = Problem(
+                n=base.n,
+                objective=list(base.objective),
+                constraints=list(base.constraints),
+                lb=base.lb,
+                ub=base.ub,
+                x_scale=base.x_scale,
+            )
             for k, w in weights.items():
                 if w > 0:
                     prob.add_objective(terms[k], w)
             for k, ub in bounds.items():
                 prob.add_constraint(_bound_constraint(terms[k], ub, k))
             return prob
+
         xs = kw.pop("x_scale", base.x_scale)
         if "x_range" not in kw and base.lb is not None and base.ub is not None:
             width = np.asarray(base.ub, float) - np.asarray(base.lb, float)
@@ -201,25 +210,34 @@ class Objectives:
 
         def build(weights, bounds):
             # to_scp divides each weight by the problem's normalisation: undo it
-            return problem.to_scp(weights={k: w * norm[k] for k, w in weights.items()},
-                                  objective_bounds=dict(bounds))
+            return problem.to_scp(
+                weights={k: w * norm[k] for k, w in weights.items()}, objective_bounds=dict(bounds)
+            )
 
         def values(x):
             v = problem.objective_values(x)
             return np.array([v[k] for k in names])
 
-        return cls(names, tuple(problem.objective_term(k) for k in names), build,
-                   problem.space.vector(problem.base), values=values, metrics=problem.metrics,
-                   variables=problem.space.names, x_scale=problem.space.scale,
-                   scales=np.array([norm[k] for k in names], float),
-                   x_range=problem.space.upper - problem.space.lower)
+        return cls(
+            names,
+            tuple(problem.objective_term(k) for k in names),
+            build,
+            problem.space.vector(problem.base),
+            values=values,
+            metrics=problem.metrics,
+            variables=problem.space.names,
+            x_scale=problem.space.scale,
+            scales=np.array([norm[k] for k in names], float),
+            x_range=problem.space.upper - problem.space.lower,
+        )
 
 
 def _as_objectives(problem, objectives) -> Objectives:
     if isinstance(problem, Objectives):
         if objectives is not None and tuple(objectives) != problem.names:
-            raise StudyError(f"objectives {list(objectives)} differ from the problem's "
-                             f"{list(problem.names)}")
+            raise StudyError(
+                f"objectives {list(objectives)} differ from the problem's {list(problem.names)}"
+            )
         return problem
     return Objectives.from_design(problem, objectives)
 
@@ -241,8 +259,12 @@ def _bound_constraint(term, ub: float, name: str):
     if isinstance(term, OffsetAggregation):
         return AggregationConstraint(term.agg, ub=ub, name=f"{name} <= eps", offset=term.smooth)
     if isinstance(term, SmoothTerm):
-        return Constraint(lambda x: np.array([term.fun(x)]), lambda x: term.grad(x)[None, :],
-                          ub=ub, name=f"{name} <= eps")
+        return Constraint(
+            lambda x: np.array([term.fun(x)]),
+            lambda x: term.grad(x)[None, :],
+            ub=ub,
+            name=f"{name} <= eps",
+        )
     return AggregationConstraint(term, ub=ub, name=f"{name} <= eps")
 
 
@@ -274,8 +296,12 @@ def nondominated(F: npt.ArrayLike, valid: npt.ArrayLike | None = None) -> Array:
     return ok & ~np.any(dom, axis=1)
 
 
-def coincident(X: npt.ArrayLike, scale: npt.ArrayLike, tol: float = MERGE_TOL,
-               valid: npt.ArrayLike | None = None) -> Array:
+def coincident(
+    X: npt.ArrayLike,
+    scale: npt.ArrayLike,
+    tol: float = MERGE_TOL,
+    valid: npt.ArrayLike | None = None,
+) -> Array:
     """Group the rows of ``X`` that are one design: each row's group is its first row.
 
     Rows ``i`` and ``j`` coincide when ``|X_i - X_j| <= tol * scale`` in every variable;
@@ -327,10 +353,11 @@ def simplex_lattice(m: int, divisions: int) -> Array:
     """The simplex lattice of Das & Dennis (1998): all ``w >= 0``, ``sum w = 1``, in steps
     of ``1/divisions``; shape ``(C(divisions + m - 1, m - 1), m)``."""
     if m < 2 or divisions < 1:
-        raise StudyError(f"simplex lattice needs m >= 2 objectives and divisions >= 1, got "
-                         f"m = {m}, divisions = {divisions}")
-    rows = [c for c in itertools.product(range(divisions + 1), repeat=m - 1)
-            if sum(c) <= divisions]
+        raise StudyError(
+            f"simplex lattice needs m >= 2 objectives and divisions >= 1, got "
+            f"m = {m}, divisions = {divisions}"
+        )
+    rows = [c for c in itertools.product(range(divisions + 1), repeat=m - 1) if sum(c) <= divisions]
     W = np.array([[*c, divisions - sum(c)] for c in rows], float) / divisions
     return W[np.lexsort(W.T[::-1])]
 
@@ -425,7 +452,7 @@ class ParetoFront:
         if self.members is None:
             self.members = [(i,) for i in range(len(self))]
         if self.member_targets is None:
-            self.member_targets = [self.targets[i: i + 1].copy() for i in range(len(self))]
+            self.member_targets = [self.targets[i : i + 1].copy() for i in range(len(self))]
 
     def __len__(self) -> int:
         return self.F.shape[0]
@@ -446,8 +473,10 @@ class ParetoFront:
     def target_text(self, i: int) -> str:
         """Every target that led to point ``i``: ``"(1, 0, 0); (0.5, 0.5, 0)"`` (``-`` for
         a target the point has not, such as the bounds of an anchor)."""
-        return "; ".join("(" + ", ".join(f"{t:.6g}" if np.isfinite(t) else "-" for t in row)
-                         + ")" for row in self.member_targets[i])
+        return "; ".join(
+            "(" + ", ".join(f"{t:.6g}" if np.isfinite(t) else "-" for t in row) + ")"
+            for row in self.member_targets[i]
+        )
 
     def design_scale(self) -> Array:
         """Scale of each variable for the coincidence test [SI]: the width of its bounds
@@ -482,20 +511,33 @@ class ParetoFront:
             return [seq[i] for i in first]
 
         return ParetoFront(
-            X=self.X[first], F=self.F[first], objectives=self.objectives, method=self.method,
-            results=take(self.results), status=take(self.status),
-            messages=take(self.messages), metrics=take(self.metrics),
+            X=self.X[first],
+            F=self.F[first],
+            objectives=self.objectives,
+            method=self.method,
+            results=take(self.results),
+            status=take(self.status),
+            messages=take(self.messages),
+            metrics=take(self.metrics),
             targets=self.targets[first],
-            kinds=["anchor" if any(self.kinds[i] == "anchor" for i in g) else self.kinds[g[0]]
-                   for g in rows],
-            utopia=self.utopia, nadir=self.nadir, payoff=self.payoff,
+            kinds=[
+                "anchor" if any(self.kinds[i] == "anchor" for i in g) else self.kinds[g[0]]
+                for g in rows
+            ],
+            utopia=self.utopia,
+            nadir=self.nadir,
+            payoff=self.payoff,
             nfev=np.array([int(self.nfev[g].sum()) for g in rows], int),
             njev=np.array([int(self.njev[g].sum()) for g in rows], int),
-            wall_time=self.wall_time, cpu_time=self.cpu_time, variables=self.variables,
-            x_scale=self.x_scale, x_range=self.x_range,
+            wall_time=self.wall_time,
+            cpu_time=self.cpu_time,
+            variables=self.variables,
+            x_scale=self.x_scale,
+            x_range=self.x_range,
             info={**self.info, "merge_tol": tol},
             members=[tuple(sorted(k for i in g for k in self.members[i])) for g in rows],
-            member_targets=[np.vstack([self.member_targets[i] for i in g]) for g in rows])
+            member_targets=[np.vstack([self.member_targets[i] for i in g]) for g in rows],
+        )
 
     # ----- masks and counts -----------------------------------------------------
     @property
@@ -611,9 +653,13 @@ class ParetoFront:
         for i in range(len(self)):
             r = self.results[i]
             rec = {
-                "index": i, "method": self.method, "kind": self.kinds[i],
-                "status": self.status[i].name, "success": bool(ok[i]),
-                "nondominated": bool(nd[i]), "message": self.messages[i],
+                "index": i,
+                "method": self.method,
+                "kind": self.kinds[i],
+                "status": self.status[i].name,
+                "success": bool(ok[i]),
+                "nondominated": bool(nd[i]),
+                "message": self.messages[i],
                 **{f"x.{v}": _num(self.X[i, j]) for j, v in enumerate(self.variables)},
                 **{f"f.{k}": _num(self.F[i, j]) for j, k in enumerate(self.objectives)},
                 **{f"target.{j}": _num(t) for j, t in enumerate(self.targets[i])},
@@ -622,8 +668,10 @@ class ParetoFront:
                 "kkt.feasibility": _num(r.kkt.feasibility) if r is not None else None,
                 "kkt.complementarity": _num(r.kkt.complementarity) if r is not None else None,
                 "nit": int(r.nit) if r is not None else 0,
-                "nfev": int(self.nfev[i]), "njev": int(self.njev[i]),
-                "solves": len(self.members[i]), "members": [int(k) for k in self.members[i]],
+                "nfev": int(self.nfev[i]),
+                "njev": int(self.njev[i]),
+                "solves": len(self.members[i]),
+                "members": [int(k) for k in self.members[i]],
                 "member_targets": [[_num(t) for t in row] for row in self.member_targets[i]],
                 **{f"metric.{k}": _num(v) for k, v in self.metrics[i].items()},
             }
@@ -641,8 +689,13 @@ class ParetoFront:
         with open(path, "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=keys, restval="")
             w.writeheader()
-            w.writerows({k: ("" if v is None else json.dumps(v) if isinstance(v, list) else v)
-                         for k, v in r.items()} for r in recs)
+            w.writerows(
+                {
+                    k: ("" if v is None else json.dumps(v) if isinstance(v, list) else v)
+                    for k, v in r.items()
+                }
+                for r in recs
+            )
 
 
 def _num(v) -> float | None:
@@ -698,22 +751,41 @@ class _Point:
         return self.result is not None and self.result.success
 
 
-def _solve(obj: Objectives, prob: Problem, x0: Array, opts: dict, n: int,
-           kind: str, target: Array) -> _Point:
+def _solve(
+    obj: Objectives, prob: Problem, x0: Array, opts: dict, n: int, kind: str, target: Array
+) -> _Point:
     """One SCP solve; failures (a status or an exception) become a kept, failed point."""
     try:
         res = solve(prob, x0, **opts)
     except (ModelError, FloatingPointError, ValueError) as exc:
         nan = np.full(n, np.nan)
-        return _Point(nan, np.full(obj.m, np.nan), None, Status.EVALUATION_FAILED,
-                      f"{type(exc).__name__}: {exc}", 0, 0, kind, target)
+        return _Point(
+            nan,
+            np.full(obj.m, np.nan),
+            None,
+            Status.EVALUATION_FAILED,
+            f"{type(exc).__name__}: {exc}",
+            0,
+            0,
+            kind,
+            target,
+        )
     x = res.x[:n].copy()
     try:
         f = np.asarray(obj.values(x), dtype=float)
     except (ModelError, FloatingPointError, ValueError) as exc:  # pragma: no cover
         f = np.full(obj.m, np.nan)
-        return _Point(x, f, res, res.status, f"{res.message}; objectives: {exc}",
-                      res.nfev, res.njev, kind, target)
+        return _Point(
+            x,
+            f,
+            res,
+            res.status,
+            f"{res.message}; objectives: {exc}",
+            res.nfev,
+            res.njev,
+            kind,
+            target,
+        )
     # nfev + 1: the objectives evaluated once more at the answer
     return _Point(x, f, res, res.status, res.message, res.nfev + 1, res.njev, kind, target)
 
@@ -730,8 +802,17 @@ def _clock() -> tuple[float, float]:
     return time.perf_counter(), time.process_time()
 
 
-def _front(obj: Objectives, pts: list[_Point], method: str, utopia, nadir, payoff,
-           t0: tuple[float, float], metrics: bool, info: dict | None = None) -> ParetoFront:
+def _front(
+    obj: Objectives,
+    pts: list[_Point],
+    method: str,
+    utopia,
+    nadir,
+    payoff,
+    t0: tuple[float, float],
+    metrics: bool,
+    info: dict | None = None,
+) -> ParetoFront:
     mets = []
     for p in pts:
         mets.append(obj.metrics(p.x) if (metrics and obj.metrics is not None and p.ok) else {})
@@ -742,21 +823,37 @@ def _front(obj: Objectives, pts: list[_Point], method: str, utopia, nadir, payof
     return ParetoFront(
         X=np.array([p.x for p in pts]).reshape(len(pts), obj.x0.size),
         F=np.array([p.f for p in pts]).reshape(len(pts), obj.m),
-        objectives=obj.names, method=method, results=[p.result for p in pts],
-        status=[p.status for p in pts], messages=[p.message for p in pts], metrics=mets,
-        targets=T, kinds=[p.kind for p in pts], utopia=np.asarray(utopia, float),
-        nadir=np.asarray(nadir, float), payoff=np.asarray(payoff, float),
-        nfev=np.array([p.nfev for p in pts], int), njev=np.array([p.njev for p in pts], int),
+        objectives=obj.names,
+        method=method,
+        results=[p.result for p in pts],
+        status=[p.status for p in pts],
+        messages=[p.message for p in pts],
+        metrics=mets,
+        targets=T,
+        kinds=[p.kind for p in pts],
+        utopia=np.asarray(utopia, float),
+        nadir=np.asarray(nadir, float),
+        payoff=np.asarray(payoff, float),
+        nfev=np.array([p.nfev for p in pts], int),
+        njev=np.array([p.njev for p in pts], int),
         wall_time=time.perf_counter() - t0[0],
         cpu_time=time.process_time() - t0[1],
-        variables=tuple(obj.variables), x_scale=obj.x_scale,
+        variables=tuple(obj.variables),
+        x_scale=obj.x_scale,
         info=info or {},
     )
 
 
-def anchors(problem, objectives: Sequence[str] | None = None, *, x0=None,
-            augment: float = AUGMENT, metrics: bool = True, progress: bool = False,
-            **solve_options) -> ParetoFront:
+def anchors(
+    problem,
+    objectives: Sequence[str] | None = None,
+    *,
+    x0=None,
+    augment: float = AUGMENT,
+    metrics: bool = True,
+    progress: bool = False,
+    **solve_options,
+) -> ParetoFront:
     """The anchor points: each objective's minimum, with a tie-break that makes it Pareto.
 
     Anchor ``k`` minimises ``f_k / c_k + augment * sum_(j != k) f_j / c_j`` with the a
@@ -805,8 +902,15 @@ def anchors(problem, objectives: Sequence[str] | None = None, *, x0=None,
     return anchor_front(obj, pts, t0=t0, metrics=metrics)
 
 
-def anchor(problem, k: int, objectives: Sequence[str] | None = None, *, x0=None,
-           augment: float = AUGMENT, **solve_options) -> _Point:
+def anchor(
+    problem,
+    k: int,
+    objectives: Sequence[str] | None = None,
+    *,
+    x0=None,
+    augment: float = AUGMENT,
+    **solve_options,
+) -> _Point:
     """The anchor of objective ``k`` alone: one task of :func:`anchors`.
 
     The anchors are independent solves, so they may run in any order or in parallel
@@ -833,12 +937,17 @@ def anchor(problem, k: int, objectives: Sequence[str] | None = None, *, x0=None,
     x0 = obj.x0 if x0 is None else np.asarray(x0, dtype=float)
     c = obj.scales
     w = {o: (1.0 if j == k else augment) / c[j] for j, o in enumerate(obj.names)}
-    return _solve(obj, obj.build(w, {}), x0, solve_options, obj.x0.size, "anchor",
-                  np.eye(m)[k])
+    return _solve(obj, obj.build(w, {}), x0, solve_options, obj.x0.size, "anchor", np.eye(m)[k])
 
 
-def anchor_front(problem, points: Sequence[_Point], objectives: Sequence[str] | None = None,
-                 *, t0: tuple[float, float] | None = None, metrics: bool = True) -> ParetoFront:
+def anchor_front(
+    problem,
+    points: Sequence[_Point],
+    objectives: Sequence[str] | None = None,
+    *,
+    t0: tuple[float, float] | None = None,
+    metrics: bool = True,
+) -> ParetoFront:
     """The front of the anchors from one :func:`anchor` solve per objective (in order).
 
     Parameters
@@ -855,8 +964,7 @@ def anchor_front(problem, points: Sequence[_Point], objectives: Sequence[str] | 
     obj = _as_objectives(problem, objectives)
     m = obj.m
     if len(points) != m:
-        raise StudyError(f"anchor_front needs {m} anchors (one per objective), got "
-                         f"{len(points)}")
+        raise StudyError(f"anchor_front needs {m} anchors (one per objective), got {len(points)}")
     pts = list(points)
     P = np.array([p.f for p in pts]).reshape(m, m)
     okm = np.array([p.ok for p in pts])
@@ -864,23 +972,22 @@ def anchor_front(problem, points: Sequence[_Point], objectives: Sequence[str] | 
         Pok = np.where(okm[:, None], P, np.nan)
         utopia = np.nanmin(Pok, axis=0) if okm.any() else np.full(m, np.nan)
         nadir = np.nanmax(Pok, axis=0) if okm.any() else np.full(m, np.nan)
-    return _front(obj, pts, "anchors", utopia, nadir, P, _clock() if t0 is None else t0,
-                  metrics)
+    return _front(obj, pts, "anchors", utopia, nadir, P, _clock() if t0 is None else t0, metrics)
 
 
 def _check_anchors(anc: ParetoFront) -> tuple[Array, Array]:
     if not np.all(anc.success):
-        bad = [f"{anc.objectives[i]}: {anc.status[i].name} ({anc.messages[i]})"
-               for i in anc.failed]
-        raise StudyError("the anchor solves failed, so there is no utopia/nadir: "
-                         + "; ".join(bad))
+        bad = [f"{anc.objectives[i]}: {anc.status[i].name} ({anc.messages[i]})" for i in anc.failed]
+        raise StudyError("the anchor solves failed, so there is no utopia/nadir: " + "; ".join(bad))
     u, N = anc.utopia, anc.nadir
     rng = N - u
     flat = rng <= RANGE_TINY * np.maximum(1.0, np.abs(u))
     if np.any(flat):
         names = [anc.objectives[i] for i in np.flatnonzero(flat)]
-        raise StudyError(f"objectives {names} take one value at every anchor (range "
-                         f"{rng[flat]}): they do not conflict with the others; drop them")
+        raise StudyError(
+            f"objectives {names} take one value at every anchor (range "
+            f"{rng[flat]}): they do not conflict with the others; drop them"
+        )
     return u, rng
 
 
@@ -895,15 +1002,32 @@ def _get_anchors(obj, anc, x0, augment, progress, opts):
 def _anchor_points(anc: ParetoFront, keys: Array) -> list[_Point]:
     out = []
     for k in range(len(anc)):
-        out.append(_Point(anc.X[k].copy(), anc.F[k].copy(), anc.results[k], anc.status[k],
-                          anc.messages[k], int(anc.nfev[k]), int(anc.njev[k]), "anchor",
-                          keys[k]))
+        out.append(
+            _Point(
+                anc.X[k].copy(),
+                anc.F[k].copy(),
+                anc.results[k],
+                anc.status[k],
+                anc.messages[k],
+                int(anc.nfev[k]),
+                int(anc.njev[k]),
+                "anchor",
+                keys[k],
+            )
+        )
     return out
 
 
-def _sweep(obj: Objectives, keys: Array, start_keys: Array, starts: list[Array],
-           task: Callable[[int, Array, Array], _Point], desc: str, progress: bool,
-           retries: int = 1) -> list[_Point]:
+def _sweep(
+    obj: Objectives,
+    keys: Array,
+    start_keys: Array,
+    starts: list[Array],
+    task: Callable[[int, Array, Array], _Point],
+    desc: str,
+    progress: bool,
+    retries: int = 1,
+) -> list[_Point]:
     """Solve the subproblems ``task(i, x0, f0)`` in nearest-neighbour order of ``keys``,
     each started from the successful point with the nearest key (anchors first).
 
@@ -933,8 +1057,10 @@ def _sweep(obj: Objectives, keys: Array, start_keys: Array, starts: list[Array],
         p.nfev, p.njev = nfev, njev
         if tried:
             what = "succeeded" if p.ok else "failed"
-            p.message = (f"{p.message} [{len(tried) + p.ok} attempts from the nearest solved "
-                         f"points, {what} after {', '.join(tried)}]")
+            p.message = (
+                f"{p.message} [{len(tried) + p.ok} attempts from the nearest solved "
+                f"points, {what} after {', '.join(tried)}]"
+            )
         out[i] = p
         if p.ok:
             solved_keys.append(K[i])
@@ -946,10 +1072,20 @@ def _sweep(obj: Objectives, keys: Array, start_keys: Array, starts: list[Array],
     return out
 
 
-def weighted_sum(problem, divisions: int | None = None, objectives: Sequence[str] | None = None,
-                 *, n_points: int | None = None, anchor_front: ParetoFront | None = None,
-                 x0=None, augment: float = AUGMENT, retries: int = 1,
-                 metrics: bool = True, progress: bool = False, **solve_options) -> ParetoFront:
+def weighted_sum(
+    problem,
+    divisions: int | None = None,
+    objectives: Sequence[str] | None = None,
+    *,
+    n_points: int | None = None,
+    anchor_front: ParetoFront | None = None,
+    x0=None,
+    augment: float = AUGMENT,
+    retries: int = 1,
+    metrics: bool = True,
+    progress: bool = False,
+    **solve_options,
+) -> ParetoFront:
     """Weighted-sum front over a simplex lattice of weights on the normalised objectives.
 
     Each subproblem is ``min sum_k (w_k + augment) fbar_k``; the lattice corners are the
@@ -992,8 +1128,7 @@ def weighted_sum(problem, divisions: int | None = None, objectives: Sequence[str
     starts = [(anc.X[k], anc.F[k]) for k in range(obj.m)]
     pts = _anchor_points(anc, np.eye(obj.m))
     pts += _sweep(obj, inner, np.eye(obj.m), starts, task, "weighted sum", progress, retries)
-    return _front(obj, pts, "weighted_sum", anc.utopia, anc.nadir, anc.payoff,
-                  t0, metrics)
+    return _front(obj, pts, "weighted_sum", anc.utopia, anc.nadir, anc.payoff, t0, metrics)
 
 
 def _lattice_size(m, divisions, n_points):
@@ -1008,11 +1143,20 @@ def _lattice_size(m, divisions, n_points):
     return int(divisions)
 
 
-def epsilon_constraint(problem, levels: int = 5, objectives: Sequence[str] | None = None,
-                       *, primary: str | None = None, anchor_front: ParetoFront | None = None,
-                       x0=None, augment: float = AUGMENT, retries: int = 1,
-                       metrics: bool = True, progress: bool = False,
-                       **solve_options) -> ParetoFront:
+def epsilon_constraint(
+    problem,
+    levels: int = 5,
+    objectives: Sequence[str] | None = None,
+    *,
+    primary: str | None = None,
+    anchor_front: ParetoFront | None = None,
+    x0=None,
+    augment: float = AUGMENT,
+    retries: int = 1,
+    metrics: bool = True,
+    progress: bool = False,
+    **solve_options,
+) -> ParetoFront:
     """Epsilon-constraint front: ``min fbar_p + augment * sum_j fbar_j  s.t.  f_j <= eps_j``.
 
     The bounds of each objective other than the primary one run over ``levels`` values
@@ -1050,19 +1194,25 @@ def epsilon_constraint(problem, levels: int = 5, objectives: Sequence[str] | Non
 
     def task(i, xs, fs):
         eps = u[others] + grid[i] * rng[others]
-        coef = {k: ((1.0 if j == p else 0.0) + augment) / rng[j]
-                for j, k in enumerate(obj.names)}
+        coef = {k: ((1.0 if j == p else 0.0) + augment) / rng[j] for j, k in enumerate(obj.names)}
         bounds = {obj.names[j]: float(e) for j, e in zip(others, eps, strict=True)}
-        return _solve(obj, obj.build(coef, bounds), xs, solve_options, n,
-                      "epsilon_constraint", eps)
+        return _solve(obj, obj.build(coef, bounds), xs, solve_options, n, "epsilon_constraint", eps)
 
     akeys = (anc.F[:, others] - u[others]) / rng[others]
     pts = _anchor_points(anc, np.full((obj.m, len(others)), np.nan))
     starts = [(anc.X[k], anc.F[k]) for k in range(obj.m)]
-    pts += _sweep(obj, grid, akeys, starts, task, "epsilon constraint", progress,
-                  retries)
-    return _front(obj, pts, "epsilon_constraint", anc.utopia, anc.nadir, anc.payoff,
-                  t0, metrics, {"primary": obj.names[p]})
+    pts += _sweep(obj, grid, akeys, starts, task, "epsilon constraint", progress, retries)
+    return _front(
+        obj,
+        pts,
+        "epsilon_constraint",
+        anc.utopia,
+        anc.nadir,
+        anc.payoff,
+        t0,
+        metrics,
+        {"primary": obj.names[p]},
+    )
 
 
 def _index(obj, name):
@@ -1072,10 +1222,21 @@ def _index(obj, name):
 
 
 # ----------------------------------------------------------------- NBI
-def nbi(problem, divisions: int | None = None, objectives: Sequence[str] | None = None, *,
-        n_points: int | None = None, anchor_front: ParetoFront | None = None, x0=None,
-        plane: str = "auto", augment: float = AUGMENT, retries: int = 1,
-        metrics: bool = True, progress: bool = False, **solve_options) -> ParetoFront:
+def nbi(
+    problem,
+    divisions: int | None = None,
+    objectives: Sequence[str] | None = None,
+    *,
+    n_points: int | None = None,
+    anchor_front: ParetoFront | None = None,
+    x0=None,
+    plane: str = "auto",
+    augment: float = AUGMENT,
+    retries: int = 1,
+    metrics: bool = True,
+    progress: bool = False,
+    **solve_options,
+) -> ParetoFront:
     """Normal boundary intersection, inequality form: an evenly spread front.
 
     For each ``beta`` of a simplex lattice::
@@ -1119,8 +1280,10 @@ def nbi(problem, divisions: int | None = None, objectives: Sequence[str] | None 
     if plane not in ("auto", "chim", "simplex"):
         raise StudyError(f"unknown plane {plane!r}; known: ['auto', 'chim', 'simplex']")
     if plane == "chim" and degenerate:
-        raise StudyError("the anchors are affinely dependent (coincident anchors): the CHIM "
-                         "is degenerate; use plane='simplex'")
+        raise StudyError(
+            "the anchors are affinely dependent (coincident anchors): the CHIM "
+            "is degenerate; use plane='simplex'"
+        )
     use = "simplex" if plane == "simplex" or (plane == "auto" and degenerate) else "chim"
     if use == "simplex":
         Phi = np.eye(m)
@@ -1139,18 +1302,30 @@ def nbi(problem, divisions: int | None = None, objectives: Sequence[str] | None 
         return _solve(obj, prob, np.append(xs, s0), solve_options, n, "nbi", inner[i])
 
     # anchors sit at the lattice corners when the plane is the CHIM
-    akeys = np.eye(m) if use == "chim" else np.linalg.lstsq(
-        Phi, ((anc.F - u) / rng).T, rcond=None)[0].T
+    akeys = (
+        np.eye(m) if use == "chim" else np.linalg.lstsq(Phi, ((anc.F - u) / rng).T, rcond=None)[0].T
+    )
     pts = _anchor_points(anc, np.eye(m))
     starts = [(anc.X[k], anc.F[k]) for k in range(m)]
     pts += _sweep(obj, inner, akeys, starts, task, "nbi", progress, retries)
-    return _front(obj, pts, "nbi", anc.utopia, anc.nadir, anc.payoff,
-                  t0, metrics, {"plane": use, "d": d})
+    return _front(
+        obj, pts, "nbi", anc.utopia, anc.nadir, anc.payoff, t0, metrics, {"plane": use, "d": d}
+    )
 
 
-def refine(problem, front: ParetoFront, n_new: int, objectives: Sequence[str] | None = None,
-           *, neighbours: int = 6, augment: float = AUGMENT, retries: int = 1,
-           metrics: bool = True, progress: bool = False, **solve_options) -> ParetoFront:
+def refine(
+    problem,
+    front: ParetoFront,
+    n_new: int,
+    objectives: Sequence[str] | None = None,
+    *,
+    neighbours: int = 6,
+    augment: float = AUGMENT,
+    retries: int = 1,
+    metrics: bool = True,
+    progress: bool = False,
+    **solve_options,
+) -> ParetoFront:
     """Fill the widest gaps of a front, one NBI subproblem per gap.
 
     Greedy: among the midpoints ``(z_i + z_j) / 2`` of each non-dominated point and its
@@ -1198,11 +1373,23 @@ def refine(problem, front: ParetoFront, n_new: int, objectives: Sequence[str] | 
         Phi = np.eye(m)
     d = Phi @ np.ones(m)
     d = d / np.linalg.norm(d)
-    lifted = _lift_problem(obj.build({k: augment / rng[j] for j, k in enumerate(obj.names)},
-                                     {}), obj.x0)
-    pts = [_Point(front.X[i].copy(), front.F[i].copy(), front.results[i], front.status[i],
-                  front.messages[i], int(front.nfev[i]), int(front.njev[i]), front.kinds[i],
-                  front.targets[i]) for i in range(len(front))]
+    lifted = _lift_problem(
+        obj.build({k: augment / rng[j] for j, k in enumerate(obj.names)}, {}), obj.x0
+    )
+    pts = [
+        _Point(
+            front.X[i].copy(),
+            front.F[i].copy(),
+            front.results[i],
+            front.status[i],
+            front.messages[i],
+            int(front.nfev[i]),
+            int(front.njev[i]),
+            front.kinds[i],
+            front.targets[i],
+        )
+        for i in range(len(front))
+    ]
     used: set[tuple[int, int]] = set()
     failed: list[Array] = []  # targets whose subproblem failed: no gap is sought there again
     bar = _progress(n_new, "refine", progress)
@@ -1215,7 +1402,7 @@ def refine(problem, front: ParetoFront, n_new: int, objectives: Sequence[str] | 
         np.fill_diagonal(D, np.inf)
         best, pair = -1.0, None
         for a in range(len(idx)):
-            for b in np.argsort(D[a])[: neighbours]:
+            for b in np.argsort(D[a])[:neighbours]:
                 key = (int(min(idx[a], idx[b])), int(max(idx[a], idx[b])))
                 if key in used or not np.isfinite(D[a, b]):
                     continue
@@ -1229,9 +1416,15 @@ def refine(problem, front: ParetoFront, n_new: int, objectives: Sequence[str] | 
         used.add(key)
         attempts, nfev, njev, tried = (a, b)[: retries + 1], 0, 0, []
         for c in attempts:
-            p = _solve(obj, _nbi_problem(lifted, obj, u, rng, d, mid),
-                       np.append(pts[idx[c]].x, float(np.max((Z[c] - mid) / d))),
-                       solve_options, n, "refine", mid)
+            p = _solve(
+                obj,
+                _nbi_problem(lifted, obj, u, rng, d, mid),
+                np.append(pts[idx[c]].x, float(np.max((Z[c] - mid) / d))),
+                solve_options,
+                n,
+                "refine",
+                mid,
+            )
             nfev, njev = nfev + p.nfev, njev + p.njev
             if p.ok:
                 break
@@ -1246,11 +1439,21 @@ def refine(problem, front: ParetoFront, n_new: int, objectives: Sequence[str] | 
             bar.update()
     if bar:
         bar.close()
-    out = _front(obj, pts, front.method + "+refine", u, N, front.payoff, t0, False,
-                 {**front.info, "refine_d": d})
+    out = _front(
+        obj,
+        pts,
+        front.method + "+refine",
+        u,
+        N,
+        front.payoff,
+        t0,
+        False,
+        {**front.info, "refine_d": d},
+    )
     out.metrics = list(front.metrics) + [
         obj.metrics(p.x) if (metrics and obj.metrics is not None and p.ok) else {}
-        for p in pts[len(front):]]
+        for p in pts[len(front) :]
+    ]
     out.wall_time += front.wall_time
     out.cpu_time += front.cpu_time
     return out
@@ -1258,9 +1461,14 @@ def refine(problem, front: ParetoFront, n_new: int, objectives: Sequence[str] | 
 
 def _nbi_problem(lifted: Problem, obj: Objectives, u, rng, d, target) -> Problem:
     n = lifted.n - 1
-    prob = Problem(n=lifted.n, objective=list(lifted.objective),
-                   constraints=list(lifted.constraints), lb=lifted.lb, ub=lifted.ub,
-                   x_scale=lifted.x_scale)
+    prob = Problem(
+        n=lifted.n,
+        objective=list(lifted.objective),
+        constraints=list(lifted.constraints),
+        lb=lifted.lb,
+        ub=lifted.ub,
+        x_scale=lifted.x_scale,
+    )
     e_s = np.zeros(lifted.n)
     e_s[n] = 1.0
     prob.add_objective(SmoothTerm(lambda z: float(z[n]), lambda z: e_s.copy(), name="s"), 1.0)
@@ -1269,43 +1477,66 @@ def _nbi_problem(lifted: Problem, obj: Objectives, u, rng, d, target) -> Problem
         rhs = float(u[j] + rng[j] * target[j])
         if isinstance(term, OffsetAggregation):  # one row: smooth - c s + aggregation <= rhs
             sm = term.smooth
-            off = SmoothTerm(lambda z, t=sm, c=c: float(t.fun(z[:n])) - c * z[n],
-                             lambda z, t=sm, c=c: np.append(t.grad(z[:n]), -c),
-                             name=f"nbi {name} (smooth part)")
-            lifted_agg = Aggregation(_lift_signal(term.agg.signal, n), term.agg.kind,
-                                     term.agg.weights if term.agg.kind == "weighted" else None)
-            prob.add_constraint(AggregationConstraint(lifted_agg, ub=rhs, name=f"nbi {name}",
-                                                      offset=off))
+            off = SmoothTerm(
+                lambda z, t=sm, c=c: float(t.fun(z[:n])) - c * z[n],
+                lambda z, t=sm, c=c: np.append(t.grad(z[:n]), -c),
+                name=f"nbi {name} (smooth part)",
+            )
+            lifted_agg = Aggregation(
+                _lift_signal(term.agg.signal, n),
+                term.agg.kind,
+                term.agg.weights if term.agg.kind == "weighted" else None,
+            )
+            prob.add_constraint(
+                AggregationConstraint(lifted_agg, ub=rhs, name=f"nbi {name}", offset=off)
+            )
             continue
         if isinstance(term, SmoothTerm):
-            prob.add_constraint(Constraint(
-                lambda z, t=term, c=c: np.array([t.fun(z[:n]) - c * z[n]]),
-                lambda z, t=term, c=c: np.append(t.grad(z[:n]), -c)[None, :],
-                ub=rhs, name=f"nbi {name}"))
+            prob.add_constraint(
+                Constraint(
+                    lambda z, t=term, c=c: np.array([t.fun(z[:n]) - c * z[n]]),
+                    lambda z, t=term, c=c: np.append(t.grad(z[:n]), -c)[None, :],
+                    ub=rhs,
+                    name=f"nbi {name}",
+                )
+            )
             continue
         if term.smooth:
             w = term.weights
             sig = term.signal
-            prob.add_constraint(Constraint(
-                lambda z, w=w, sig=sig, c=c: np.array([w @ sig.values(z[:n], sig.grid)
-                                                       - c * z[n]]),
-                lambda z, w=w, sig=sig, c=c: np.append(w @ sig.jacobian(z[:n], sig.grid),
-                                                       -c)[None, :],
-                ub=rhs, name=f"nbi {name}"))
+            prob.add_constraint(
+                Constraint(
+                    lambda z, w=w, sig=sig, c=c: np.array(
+                        [w @ sig.values(z[:n], sig.grid) - c * z[n]]
+                    ),
+                    lambda z, w=w, sig=sig, c=c: np.append(w @ sig.jacobian(z[:n], sig.grid), -c)[
+                        None, :
+                    ],
+                    ub=rhs,
+                    name=f"nbi {name}",
+                )
+            )
             continue
         fams = term.families()
         if len(fams) != 1 or fams[0][1] != 1.0:
-            raise StudyError(f"nbi: objective {name} is a {term.kind} aggregation; only max "
-                             "and maxabs of a signal can be bounded through an epigraph")
+            raise StudyError(
+                f"nbi: objective {name} is a {term.kind} aggregation; only max "
+                "and maxabs of a signal can be bounded through an epigraph"
+            )
         for sgn in fams[0][0]:
-            prob.add_constraint(AggregationConstraint(
-                _shifted_signal(term.signal, n, float(sgn), c).max(), ub=rhs,
-                name=f"nbi {name} ({'+' if sgn > 0 else '-'})"))
+            prob.add_constraint(
+                AggregationConstraint(
+                    _shifted_signal(term.signal, n, float(sgn), c).max(),
+                    ub=rhs,
+                    name=f"nbi {name} ({'+' if sgn > 0 else '-'})",
+                )
+            )
     return prob
 
 
 def _shifted_signal(sig: Signal, n: int, sgn: float, c: float) -> Signal:
     """``sgn * s(x, t) - c * z_n`` as a signal of the lifted vector ``z = (x, s)``."""
+
     def fun(z, t):
         return sgn * np.asarray(sig.fun(z[:n], t), float) - c * z[n]
 
@@ -1314,10 +1545,16 @@ def _shifted_signal(sig: Signal, n: int, sgn: float, c: float) -> Signal:
         return np.hstack([J, np.full((J.shape[0], 1), -c)])
 
     dt = None if sig.dt is None else (lambda z, t: sgn * np.asarray(sig.dt(z[:n], t), float))
-    d2t = None if sig.d2t is None else (
-        lambda z, t: sgn * np.asarray(sig.d2t(z[:n], t), float))
-    return Signal(fun, jac, sig.grid, dt=dt, d2t=d2t, period=sig.period,
-                  name=f"{'' if sgn > 0 else '-'}{sig.name} - s")
+    d2t = None if sig.d2t is None else (lambda z, t: sgn * np.asarray(sig.d2t(z[:n], t), float))
+    return Signal(
+        fun,
+        jac,
+        sig.grid,
+        dt=dt,
+        d2t=d2t,
+        period=sig.period,
+        name=f"{'' if sgn > 0 else '-'}{sig.name} - s",
+    )
 
 
 def _lift_signal(sig: Signal, n: int) -> Signal:
@@ -1327,8 +1564,15 @@ def _lift_signal(sig: Signal, n: int) -> Signal:
 
     dt = None if sig.dt is None else (lambda z, t: sig.dt(z[:n], t))
     d2t = None if sig.d2t is None else (lambda z, t: sig.d2t(z[:n], t))
-    return Signal(lambda z, t: sig.fun(z[:n], t), jac, sig.grid, dt=dt, d2t=d2t,
-                  period=sig.period, name=sig.name)
+    return Signal(
+        lambda z, t: sig.fun(z[:n], t),
+        jac,
+        sig.grid,
+        dt=dt,
+        d2t=d2t,
+        period=sig.period,
+        name=sig.name,
+    )
 
 
 def _lift_problem(prob: Problem, x0: Array) -> Problem:
@@ -1345,20 +1589,36 @@ def _lift_problem(prob: Problem, x0: Array) -> Problem:
     def lift_term(t):
         if isinstance(t, Aggregation):
             return lift_agg(t)
-        hess = None if t.hess is None else (
-            lambda z, t=t: np.pad(np.asarray(t.hess(z[:n]), float), ((0, 1), (0, 1))))
-        return SmoothTerm(lambda z, t=t: t.fun(z[:n]),
-                          lambda z, t=t: np.append(np.asarray(t.grad(z[:n]), float), 0.0),
-                          hess, t.name)
+        hess = (
+            None
+            if t.hess is None
+            else (lambda z, t=t: np.pad(np.asarray(t.hess(z[:n]), float), ((0, 1), (0, 1))))
+        )
+        return SmoothTerm(
+            lambda z, t=t: t.fun(z[:n]),
+            lambda z, t=t: np.append(np.asarray(t.grad(z[:n]), float), 0.0),
+            hess,
+            t.name,
+        )
 
     cons = []
     for c in prob.constraints:
         if isinstance(c, AggregationConstraint):
-            cons.append(AggregationConstraint(lift_agg(c.agg), c.lb, c.ub, c.name,
-                                              None if c.offset is None else lift_term(c.offset)))
+            cons.append(
+                AggregationConstraint(
+                    lift_agg(c.agg),
+                    c.lb,
+                    c.ub,
+                    c.name,
+                    None if c.offset is None else lift_term(c.offset),
+                )
+            )
             continue
-        hess = None if c.hess is None else (
-            lambda z, v, c=c: np.pad(np.asarray(c.hess(z[:n], v), float), ((0, 1), (0, 1))))
+        hess = (
+            None
+            if c.hess is None
+            else (lambda z, v, c=c: np.pad(np.asarray(c.hess(z[:n], v), float), ((0, 1), (0, 1))))
+        )
 
         def jac(z, c=c):
             J = np.atleast_2d(np.asarray(c.jac(z[:n]), float))
@@ -1375,6 +1635,11 @@ def _lift_problem(prob: Problem, x0: Array) -> Problem:
         width = ub - lb
         base = np.maximum(np.abs(np.asarray(x0, float)), 1.0)
         xs = np.append(np.where((width > 0) & (width < base), width, base), 1.0)
-    return Problem(n=n + 1, objective=[(w, lift_term(t)) for w, t in prob.objective],
-                   constraints=cons, lb=np.append(lb, -np.inf), ub=np.append(ub, np.inf),
-                   x_scale=xs)
+    return Problem(
+        n=n + 1,
+        objective=[(w, lift_term(t)) for w, t in prob.objective],
+        constraints=cons,
+        lb=np.append(lb, -np.inf),
+        ub=np.append(ub, np.inf),
+        x_scale=xs,
+    )

@@ -60,8 +60,9 @@ class Plausible:
 
     def text(self, value: float) -> str:
         """``value`` [SI] in the display unit: ``"50 mm"``."""
-        return quantity_text(value / (UNITS[self.unit][0] if self.unit in UNITS else 1.0),
-                             self.unit)
+        return quantity_text(
+            value / (UNITS[self.unit][0] if self.unit in UNITS else 1.0), self.unit
+        )
 
 
 _RPM = math.pi / 30
@@ -83,16 +84,34 @@ PLAUSIBLE: dict[str, Plausible] = {
 }
 
 #: the quantity of each drive key (a link drive's positions, x_g ..., are not checked)
-_DRIVE = {"r": "crank radius", "l": "rod length", "e": "offset", "speed": "crank speed",
-          "a": "rod length", "b": "rod length", "g1": "rod length", "g2": "rod length",
-          "L": "rod length"}
-_MASSES = {"crank": "link mass", "rod": "link mass", "slide": "slide mass",
-           "flywheel": "flywheel inertia", "crank_ref_length": "crank radius",
-           "rod_ref_length": "rod length"}
-_FRICTION = {"main_bearing": "friction coefficient", "crank_pin": "friction coefficient",
-             "wrist_pin": "friction coefficient", "guide": "friction coefficient",
-             "main_bearing_radius": "pin radius", "crank_pin_radius": "pin radius",
-             "wrist_pin_radius": "pin radius"}
+_DRIVE = {
+    "r": "crank radius",
+    "l": "rod length",
+    "e": "offset",
+    "speed": "crank speed",
+    "a": "rod length",
+    "b": "rod length",
+    "g1": "rod length",
+    "g2": "rod length",
+    "L": "rod length",
+}
+_MASSES = {
+    "crank": "link mass",
+    "rod": "link mass",
+    "slide": "slide mass",
+    "flywheel": "flywheel inertia",
+    "crank_ref_length": "crank radius",
+    "rod_ref_length": "rod length",
+}
+_FRICTION = {
+    "main_bearing": "friction coefficient",
+    "crank_pin": "friction coefficient",
+    "wrist_pin": "friction coefficient",
+    "guide": "friction coefficient",
+    "main_bearing_radius": "pin radius",
+    "crank_pin_radius": "pin radius",
+    "wrist_pin_radius": "pin radius",
+}
 
 
 def _values(study) -> list[tuple[str, str, float]]:
@@ -102,33 +121,43 @@ def _values(study) -> list[tuple[str, str, float]]:
     out = [(f"drive.{k}", _DRIVE[k], float(d.value(k))) for k in d.variables if k in _DRIVE]
     if d.kind == "crank_slider":
         m, f = study.masses, study.friction
-        out += [(f"masses.{k}", q, getattr(m, k)) for k, q in _MASSES.items()
-                if getattr(m, k) is not None]
+        out += [
+            (f"masses.{k}", q, getattr(m, k))
+            for k, q in _MASSES.items()
+            if getattr(m, k) is not None
+        ]
         out += [(f"friction.{k}", q, getattr(f, k)) for k, q in _FRICTION.items()]
     else:  # a link drive's masses and friction are options of its template
         o = dict(d.options)
-        out += [("masses.slide", "slide mass", study.masses.slide),
-                ("masses.flywheel", "flywheel inertia", study.masses.flywheel)]
-        out += [(f"masses.{k}", "link mass per length", o[k])
-                for k in ("crank_density", "link_density") if k in o]
+        out += [
+            ("masses.slide", "slide mass", study.masses.slide),
+            ("masses.flywheel", "flywheel inertia", study.masses.flywheel),
+        ]
+        out += [
+            (f"masses.{k}", "link mass per length", o[k])
+            for k in ("crank_density", "link_density")
+            if k in o
+        ]
         mu, radius = o.get("pin_friction") or (0.0, 0.0)
-        out += [("friction.pin", "friction coefficient", mu),
-                ("friction.pin_radius", "pin radius", radius),
-                ("friction.guide", "friction coefficient", o.get("guide_mu", 0.0))]
+        out += [
+            ("friction.pin", "friction coefficient", mu),
+            ("friction.pin_radius", "pin radius", radius),
+            ("friction.guide", "friction coefficient", o.get("guide_mu", 0.0)),
+        ]
     for i, st in enumerate(study.stations):
         if st.load is None:
             continue
         key = f"stations[{i}].load"
-        out.append((f"{key}: peak force", "process force",
-                    float(np.max(np.abs(st.load.forces)))))
-        out.append((f"{key}: contact height", "contact height",
-                    float(st.load.contact_height)))
+        out.append((f"{key}: peak force", "process force", float(np.max(np.abs(st.load.forces)))))
+        out.append((f"{key}: contact height", "contact height", float(st.load.contact_height)))
         if getattr(st.load, "thickness", None) is not None:
             out.append((f"{key}.thickness", "sheet thickness", float(st.load.thickness)))
     for v in study.variables:
         if v.name in _DRIVE and not v.fixed:
-            out += [(f"design.{v.name}.bounds[{j}]", _DRIVE[v.name], x)
-                    for j, x in enumerate((v.lower, v.upper))]
+            out += [
+                (f"design.{v.name}.bounds[{j}]", _DRIVE[v.name], x)
+                for j, x in enumerate((v.lower, v.upper))
+            ]
     return out
 
 
@@ -143,8 +172,10 @@ def implausible(study) -> list[str]:
             continue
         lo = p.text(p.lower) if p.lower else "0"
         what = f"{key} {p.text(value)} is" if ": " in key else f"{key} = {p.text(value)}:"
-        out.append(f"{file}: {what} not a plausible {quantity} for a mechanical press "
-                   f"({lo} to {p.text(p.upper)}; a wrong unit?)")
+        out.append(
+            f"{file}: {what} not a plausible {quantity} for a mechanical press "
+            f"({lo} to {p.text(p.upper)}; a wrong unit?)"
+        )
     return out
 
 

@@ -197,18 +197,25 @@ class PressModel:
         and the knots of each station's load profile.
         """
         H = np.real(self.stroke).min()
-        knots = [[h for h in st.load.knots if 0.0 < h < H] if st.load is not None else []
-                 for st in self.stations]
+        knots = [
+            [h for h in st.load.knots if 0.0 < h < H] if st.load is not None else []
+            for st in self.stations
+        ]
         heights = sorted({h for ks in knots for h in ks})
         shape = self.batch_shape
-        local = np.stack(np.broadcast_arrays(*self._local_breakpoints(), np.zeros(shape)),
-                         axis=-1)[..., :-1]
+        local = np.stack(np.broadcast_arrays(*self._local_breakpoints(), np.zeros(shape)), axis=-1)[
+            ..., :-1
+        ]
         # every knot of every profile in one vectorised root solve
         ang = self.downstroke_angle(np.array(heights)) if heights else local[..., :0]
         pts = np.concatenate(
-            [np.concatenate([local, ang[..., [heights.index(h) for h in ks]]], axis=-1)
-             - np.asarray(self.station_offset(st))[..., None]
-             for st, ks in zip(self.stations, knots, strict=True)], axis=-1)
+            [
+                np.concatenate([local, ang[..., [heights.index(h) for h in ks]]], axis=-1)
+                - np.asarray(self.station_offset(st))[..., None]
+                for st, ks in zip(self.stations, knots, strict=True)
+            ],
+            axis=-1,
+        )
         return pts - TWO_PI * np.floor(np.real(pts) / TWO_PI)
 
     def downstroke_angle(self, height) -> Array:
@@ -235,8 +242,9 @@ class PressModel:
                 f"height {shown(height)} m is outside the stroke "
                 f"[0, {shown(np.real(self.stroke).min())}] m"
             )
-        th = self._stroke_start(np.real(target), up).astype(np.result_type(self.dtype,
-                                                                          target, float))
+        th = self._stroke_start(np.real(target), up).astype(
+            np.result_type(self.dtype, target, float)
+        )
         for _ in range(self.STROKE_NEWTON_STEPS):  # quadratic from a close start
             ds = self.slide_derivatives(th, 1)
             th = th - (ds[0] - target) / ds[1]
@@ -328,8 +336,9 @@ class PressModel:
         h = COMPLEX_STEP
         slope = np.imag(np.broadcast_to(pick(real, root + 1j * h), root.shape)) / h
         if root.shape[:-1] != full:  # solved once for the batch
-            root, lo, hi, which, slope = (np.broadcast_to(a, full + a.shape[-1:]).copy()
-                                          for a in (root, lo, hi, which, slope))
+            root, lo, hi, which, slope = (
+                np.broadcast_to(a, full + a.shape[-1:]).copy() for a in (root, lo, hi, which, slope)
+            )
         empty = lo == hi
         g = np.broadcast_to(pick(self, root.astype(complex)), root.shape)
         return root - np.where(empty | (slope == 0), 0.0, g / np.where(slope == 0, 1.0, slope))
@@ -354,8 +363,7 @@ class PressModel:
         valid = np.take_along_axis(change, idx, -1)
         which, at = np.divmod(idx, n)  # the signal of each bracket, the node in it
         lo = np.where(valid, np.take_along_axis(th, at, -1), th[..., :1])
-        hi = np.where(valid, np.take_along_axis(th, np.minimum(at + 1, n - 1), -1),
-                      th[..., :1])
+        hi = np.where(valid, np.take_along_axis(th, np.minimum(at + 1, n - 1), -1), th[..., :1])
         which = np.where(valid, which, 0)
 
         def pick(x):
@@ -416,9 +424,10 @@ class PressModel:
         input_work = np.sum(weights * T, axis=-1)
         motor_work = np.sum(weights * np.where(np.real(T) > 0, T, 0.0), axis=-1)
         friction_work = np.sum(weights * resp.friction_power / om, axis=-1)
-        process_work = sum(
-            (st.load.work if st.load is not None else 0.0) for st in self.stations
-        ) + 0.0 * input_work
+        process_work = (
+            sum((st.load.work if st.load is not None else 0.0) for st in self.stations)
+            + 0.0 * input_work
+        )
         mean_torque = input_work / TWO_PI
         work = CycleWork.from_nodes(nodes, T - mean_torque[..., None], n_gauss)
         return CycleEnergy(
@@ -481,6 +490,7 @@ class PressModel:
                 )
         return msgs
 
+
 @dataclass
 class CycleWork:
     """``E(theta) = int_0^theta (T - T_mean) dpsi`` over one cycle at constant speed [J].
@@ -513,8 +523,9 @@ class CycleWork:
             coef = d @ Vinv.T
         ic = coef @ icoef.T  # antiderivative from z = -1
         total = half * np.sum(ic, axis=-1)  # P_k(1) = 1
-        start = np.concatenate([np.zeros_like(total[..., :1]),
-                                np.cumsum(total, axis=-1)[..., :-1]], axis=-1)
+        start = np.concatenate(
+            [np.zeros_like(total[..., :1]), np.cumsum(total, axis=-1)[..., :-1]], axis=-1
+        )
         return cls(centre - half, centre, half, start, coef)
 
     def peak_to_peak(self, n_fine: int = 64) -> Array:
@@ -536,13 +547,18 @@ class CycleWork:
         def flat(a, *tail):
             return np.ascontiguousarray(np.real(a)).reshape((-1, P) + tail)
 
-        panel, z = cumulative_extremes(flat(self.coef, g), flat(ic, g + 1), flat(self.half),
-                                       flat(self.start), np.linspace(-1.0, 1.0, n_fine), 6)
+        panel, z = cumulative_extremes(
+            flat(self.coef, g),
+            flat(ic, g + 1),
+            flat(self.half),
+            flat(self.start),
+            np.linspace(-1.0, 1.0, n_fine),
+            6,
+        )
         panel, z = panel.reshape(batch + (2,)), z.reshape(batch + (2,))
         take = lambda a: np.take_along_axis(a, panel, -1)  # noqa: E731
         c = np.take_along_axis(ic, panel[..., None], -2)
-        E = take(self.start) + take(self.half) * np.einsum(
-            "...k,...k->...", leg.legvander(z, g), c)
+        E = take(self.start) + take(self.half) * np.einsum("...k,...k->...", leg.legvander(z, g), c)
         return E[..., 0] - E[..., 1]
 
     def at(self, theta, order: int = 0) -> Array:
@@ -572,12 +588,19 @@ class CycleWork:
         dtype = np.result_type(self.coef, self.half, self.centre, self.start)
 
         def flat(a, *tail):
-            return np.ascontiguousarray(np.broadcast_to(a, batch + (P,) + tail),
-                                        dtype=dtype).reshape((-1, P) + tail)
+            return np.ascontiguousarray(
+                np.broadcast_to(a, batch + (P,) + tail), dtype=dtype
+            ).reshape((-1, P) + tail)
 
         up = np.ascontiguousarray(np.real(self.lower + 2 * self.half)).reshape(-1, P)
-        return (up, flat(self.centre), flat(self.half), flat(self.start), flat(self.coef, g),
-                flat(self.antiderivative, g + 1))
+        return (
+            up,
+            flat(self.centre),
+            flat(self.half),
+            flat(self.start),
+            flat(self.coef, g),
+            flat(self.antiderivative, g + 1),
+        )
 
     @cached_property
     def antiderivative(self) -> Array:
@@ -693,20 +716,25 @@ class Press(PressModel):
     def _kink_key(self, th, n_gauss: int):
         """The design's values, the ids of its stations, masses and friction (the cache
         entry holds them), ``n_gauss`` and the nodes."""
-        vals = tuple(np.asarray(getattr(self, n), dtype=float).tobytes()
-                     for n in DESIGN_VARIABLES)
-        return (type(self), vals, id(self.stations), id(self.masses), id(self.friction),
-                n_gauss, np.shape(th), np.asarray(th).tobytes())
+        vals = tuple(np.asarray(getattr(self, n), dtype=float).tobytes() for n in DESIGN_VARIABLES)
+        return (
+            type(self),
+            vals,
+            id(self.stations),
+            id(self.masses),
+            id(self.friction),
+            n_gauss,
+            np.shape(th),
+            np.asarray(th).tobytes(),
+        )
 
     def _shared_real_design(self) -> Press | None:
         """The one real design of a batch whose designs differ only in their imaginary
         parts (a complex-step batch), as a scalar design; else None."""
         vals = [np.real(np.asarray(getattr(self, n))) for n in DESIGN_VARIABLES]
-        if not any(v.ndim for v in vals) or any(v.size and np.any(v != v.flat[0])
-                                                for v in vals):
+        if not any(v.ndim for v in vals) or any(v.size and np.any(v != v.flat[0]) for v in vals):
             return None
-        return self.with_(**{n: v.flat[0] for n, v in zip(DESIGN_VARIABLES, vals,
-                                                             strict=True)})
+        return self.with_(**{n: v.flat[0] for n, v in zip(DESIGN_VARIABLES, vals, strict=True)})
 
     def slide_derivatives(self, theta, order: int) -> list[Array]:
         """``d^k s / d theta^k``, ``k <= order``, at station crank angles from TDC [m/rad^k]."""
@@ -732,8 +760,13 @@ class Press(PressModel):
 
     @cached_property
     def _compiled(self) -> CompiledDrive:
-        return CompiledDrive(self.geometry, self.masses, self.friction,
-                             [(st.index, st.load) for st in self.stations], self.phi)
+        return CompiledDrive(
+            self.geometry,
+            self.masses,
+            self.friction,
+            [(st.index, st.load) for st in self.stations],
+            self.phi,
+        )
 
     def _forces(self, theta, psi_dot=None, psi_ddot=0.0) -> DriveForces:
         """The compiled inverse dynamics of every station (:class:`CompiledDrive`)."""
@@ -754,16 +787,20 @@ class Press(PressModel):
         O = np.zeros_like(kin.crank_pin)
         A, B = np.real(kin.crank_pin), np.real(kin.wrist_pin)
         e, y = float(np.real(self.e)), np.real(B[1])
-        return {"links": {"crank": np.stack([O, A], axis=1), "rod": np.stack([A, B], axis=1)},
-                "ground": np.zeros((2, 1)), "slide": B,
-                "guide": ((e, float(y.min()) - 0.05 * float(np.ptp(y) + 0.01)),
-                          (e, float(y.max()) + 0.05 * float(np.ptp(y) + 0.01)))}
+        return {
+            "links": {"crank": np.stack([O, A], axis=1), "rod": np.stack([A, B], axis=1)},
+            "ground": np.zeros((2, 1)),
+            "slide": B,
+            "guide": (
+                (e, float(y.min()) - 0.05 * float(np.ptp(y) + 0.01)),
+                (e, float(y.max()) + 0.05 * float(np.ptp(y) + 0.01)),
+            ),
+        }
 
     def _local_breakpoints(self) -> list:
         """TDC, BDC and the two reversals of the rod's rotation (station angles)."""
         cs = self.geometry
-        return [0.0 * cs.psi_tdc, cs.theta_bdc, np.pi / 2 - cs.psi_tdc,
-                1.5 * np.pi - cs.psi_tdc]
+        return [0.0 * cs.psi_tdc, cs.theta_bdc, np.pi / 2 - cs.psi_tdc, 1.5 * np.pi - cs.psi_tdc]
 
     def _bracket_roots(self, sig, lo, hi, which, iters: int = ROOT_ITERS) -> Array:
         """The Illinois method of :meth:`PressModel._bracket_roots`, bracket by bracket in
@@ -775,8 +812,7 @@ class Press(PressModel):
 
     def _kink_signals(self, theta) -> list[Array]:
         shape = np.broadcast_shapes(self.batch_shape + (1,), np.shape(theta))
-        out, shaft, _ = self._compiled.run(theta, np.asarray(self.omega)[..., None], 0.0,
-                                           shape)
+        out, shaft, _ = self._compiled.run(theta, np.asarray(self.omega)[..., None], 0.0, shape)
         sigs = [shaft[0]]
         if self.friction.guide > 0:
             sigs += list(-out[3])  # the guide force N = -Bx of each station

@@ -68,11 +68,12 @@ class Variable:
 
     def __post_init__(self):
         if self.display_unit is None and self.name not in DESIGN_VARIABLES:
-            raise StudyError(f"unknown design variable {self.name!r}; known: {DESIGN_VARIABLES} "
-                             "(a linkage drive's own variables need their display_unit)")
+            raise StudyError(
+                f"unknown design variable {self.name!r}; known: {DESIGN_VARIABLES} "
+                "(a linkage drive's own variables need their display_unit)"
+            )
         if self.display_unit is not None and self.display_unit not in UNITS:
-            raise StudyError(f"design variable {self.name}: unknown unit "
-                             f"{self.display_unit!r}")
+            raise StudyError(f"design variable {self.name}: unknown unit {self.display_unit!r}")
         if not (np.isfinite(self.lower) and np.isfinite(self.upper)):
             raise StudyError(f"design variable {self.name}: bounds must be finite")
         if not self.lower <= self.upper:
@@ -82,8 +83,10 @@ class Variable:
                 f"above the upper bound {self.display(self.upper):.6g} {u}"
             )
         if self.name in ("r", "l", "omega") and self.lower <= 0:
-            raise StudyError(f"design variable {self.name}: lower bound must be > 0, got "
-                             f"{self.display(self.lower):.6g} {self.unit}")
+            raise StudyError(
+                f"design variable {self.name}: lower bound must be > 0, got "
+                f"{self.display(self.lower):.6g} {self.unit}"
+            )
 
     @property
     def unit(self) -> str:
@@ -140,8 +143,10 @@ class DesignSpace:
         """The press of the vector ``x`` (shape ``(n,)``, or ``(k, n)`` for a batch)."""
         x = np.asarray(x)
         if x.shape[-1] != len(self.free):
-            raise ModelError(f"design vector has {x.shape[-1]} entries, the space has "
-                             f"{len(self.free)} free variables {self.names}")
+            raise ModelError(
+                f"design vector has {x.shape[-1]} entries, the space has "
+                f"{len(self.free)} free variables {self.names}"
+            )
         return base.with_(**{v.name: x[..., i] for i, v in enumerate(self.free)})
 
     def check(self, x) -> None:
@@ -187,6 +192,7 @@ def _guard(fun):
             return np.full(shape, np.nan)
         last["shape"] = np.shape(out)
         return out
+
     return wrapped
 
 
@@ -283,18 +289,21 @@ class DesignProblem:
         known = tuple(self.base.design_variables)
         for v in self.space.variables:
             if v.name not in known:
-                raise StudyError(f"design variable {v.name!r} is not one of this drive's: "
-                                 f"{known}")
+                raise StudyError(f"design variable {v.name!r} is not one of this drive's: {known}")
         for c in self.constraints:
             if c.kind in CRANK_SLIDER_ONLY and not isinstance(self.base, Press):
-                raise StudyError(f"constraint {c.kind} is a crank–slider formula; this drive is "
-                                 f"a {type(self.base).__name__} (use pressure_angle_max, "
-                                 "stroke_tolerance and the force and energy constraints)")
+                raise StudyError(
+                    f"constraint {c.kind} is a crank–slider formula; this drive is "
+                    f"a {type(self.base).__name__} (use pressure_angle_max, "
+                    "stroke_tolerance and the force and energy constraints)"
+                )
         lo, hi = self.window
         if not 0 <= lo < hi <= np.real(self.base.theta_bdc):
-            raise StudyError("the working window must lie in the down-stroke "
-                             f"(0 to {np.degrees(np.real(self.base.theta_bdc)):.2f} "
-                             f"deg), got ({np.degrees(lo):.6g}, {np.degrees(hi):.6g}) deg")
+            raise StudyError(
+                "the working window must lie in the down-stroke "
+                f"(0 to {np.degrees(np.real(self.base.theta_bdc)):.2f} "
+                f"deg), got ({np.degrees(lo):.6g}, {np.degrees(hi):.6g}) deg"
+            )
         self._cache: dict = {}
         self._presses: dict = {}
         self._grid: Array | None = None
@@ -372,8 +381,10 @@ class DesignProblem:
         if 0 < i < len(grid) - 1 or periodic:
             for _ in range(8):
                 dd = self.slide_derivatives(x, np.array([t]), order_of_signal + 2)
-                d1, d2 = float(np.real(dd[order_of_signal + 1][0])), float(
-                    np.real(dd[order_of_signal + 2][0]))
+                d1, d2 = (
+                    float(np.real(dd[order_of_signal + 1][0])),
+                    float(np.real(dd[order_of_signal + 2][0])),
+                )
                 if d2 == 0:
                     break
                 step = d1 / d2
@@ -438,8 +449,9 @@ class DesignProblem:
         gx, gw = gauss_legendre(24)
         lo, hi = self.window
         tq = 0.5 * (lo + hi) + 0.5 * (hi - lo) * gx
-        th = np.concatenate([np.stack([t_max, t_min], axis=1),
-                             np.broadcast_to(tq, (k, tq.size))], axis=1)
+        th = np.concatenate(
+            [np.stack([t_max, t_min], axis=1), np.broadcast_to(tq, (k, tq.size))], axis=1
+        )
         v = np.real(p.slide_derivatives(th, 1)[1]) * om[:, None]
         mean = np.sum(0.5 * gw * np.sqrt(v[:, 2:] ** 2), axis=-1)
         out["delta_v"] = (v[:, 0] - v[:, 1]) / mean
@@ -451,15 +463,18 @@ class DesignProblem:
         """The weighted, normalised objective of every row of ``X`` (shape ``(k,)``)."""
         vals = self.objective_values_batch(X)
         k = np.atleast_2d(np.asarray(X)).shape[0]
-        return sum((w * vals[key] / self.normalisation[key] for key, w in self.weights.items()),
-                   np.zeros(k))
+        return sum(
+            (w * vals[key] / self.normalisation[key] for key, w in self.weights.items()),
+            np.zeros(k),
+        )
 
     def cycle_grid(self) -> Array:
         """The uniform crank-angle grid of one cycle, ``n_cycle`` points [rad]."""
         return np.linspace(0.0, TWO_PI, self.n_cycle, endpoint=False)
 
-    def _response_grid(self, spacing: float = np.radians(0.1),
-                       margin: float = np.radians(4.0)) -> Array:
+    def _response_grid(
+        self, spacing: float = np.radians(0.1), margin: float = np.radians(4.0)
+    ) -> Array:
         """Crank-angle grid of the torque and bearing-load signals [rad].
 
         A process load acts over a few degrees before BDC, so its torque peak is
@@ -507,8 +522,11 @@ class DesignProblem:
             sgn, t = self._extreme(x, self.cycle_grid(), 2, "maxabs", periodic=True)
 
             def fun(p):
-                return sgn * p.slide_derivatives(np.array([t]), 2)[2][..., 0] * (
-                    np.asarray(p.omega) ** 2)
+                return (
+                    sgn
+                    * p.slide_derivatives(np.array([t]), 2)[2][..., 0]
+                    * (np.asarray(p.omega) ** 2)
+                )
         elif key == "delta_v":  # (v_max - v_min) / mean v over the window
             th_max = self._extreme(x, self._window_grid(), 1, "max", periodic=False)[1]
             th_min = self._extreme(x, self._window_grid(), 1, "min", periodic=False)[1]
@@ -522,9 +540,11 @@ class DesignProblem:
                 mean = np.sum(0.5 * gw * np.sqrt(v[..., 2:] ** 2), axis=-1)  # (1/2) sum w |v|
                 return (v[..., 0] - v[..., 1]) / mean
         else:
+
             def fun(p):
                 E = p.energy()
                 return E.friction_work + E.flywheel_energy
+
         out = self._value_grad(fun, x, grad)
         self._cache[ck + (grad,)] = out
         if len(self._cache) > 192:
@@ -552,6 +572,7 @@ class DesignProblem:
 
         def grad(x):
             return np.imag(self._work(x, True)[0].friction_work) / COMPLEX_STEP
+
         return SmoothTerm(fun=_guard(fun), grad=_guard(grad), name="friction work")
 
     def flywheel_signal(self):
@@ -573,8 +594,15 @@ class DesignProblem:
         def d2t(x, t):
             return np.real(self._work(x, False)[1].at(t, 2))
 
-        return Signal(_guard(fun), _guard(jac), self.cycle_grid(), dt=_guard(dt),
-                      d2t=_guard(d2t), period=TWO_PI, name="cumulative work E [J]")
+        return Signal(
+            _guard(fun),
+            _guard(jac),
+            self.cycle_grid(),
+            dt=_guard(dt),
+            d2t=_guard(d2t),
+            period=TWO_PI,
+            name="cumulative work E [J]",
+        )
 
     def _value_grad(self, fun, x, grad):
         if not grad:
@@ -615,6 +643,7 @@ class DesignProblem:
             def impact(p):
                 th = p.downstroke_angle(np.array([h]))
                 return (p.slide_derivatives(th, 1)[1] * np.asarray(p.omega)[..., None])[..., 0]
+
             return impact
         if k == "feed_window_min":
             h = spec.height if spec.height is not None else self.contact_height()
@@ -654,12 +683,14 @@ class DesignProblem:
                 lever = p.slide_derivatives(th, 1)[1]
                 out.append(load.force(h) * lever / M)
             return np.concatenate(out, axis=-1)
+
         return ratio
 
     def is_signal(self, spec: ConstraintSpec) -> bool:
         """Constraints over the cycle: a maximum of a sampled signal."""
         return spec.kind in ("bearing_force_max", "torque_max", "load_under_curve") or (
-            spec.kind == "pressure_angle_max" and not isinstance(self.base, Press))
+            spec.kind == "pressure_angle_max" and not isinstance(self.base, Press)
+        )
 
     def constraint_bounds(self, spec: ConstraintSpec) -> tuple[float, float]:
         if spec.kind == "stroke_tolerance":
@@ -680,8 +711,12 @@ class DesignProblem:
                 out[spec.kind] = np.max(g, axis=-1) if self.is_signal(spec) else g
         return out
 
-    def peak(self, p: PressModel, signal: Callable[[PressModel, Array], Array],
-             values: Array | None = None) -> tuple[float, float]:
+    def peak(
+        self,
+        p: PressModel,
+        signal: Callable[[PressModel, Array], Array],
+        values: Array | None = None,
+    ) -> tuple[float, float]:
         """Continuous maximum of ``signal(p, theta)`` over the cycle, and its angle [rad].
 
         The best point of the response grid (dense where the dies work), refined by
@@ -701,8 +736,7 @@ class DesignProblem:
         def neg(th):
             return -float(np.real(np.asarray(signal(p, np.array([th])))[0]))
 
-        res = minimize_scalar(neg, bounds=(lo, hi), method="bounded",
-                              options={"xatol": 1e-10})
+        res = minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-10})
         if -res.fun > g[i]:
             return float(-res.fun), float(res.x) % TWO_PI
         return float(g[i]), float(grid[i])
@@ -723,16 +757,22 @@ class DesignProblem:
         the model's values, so that a re-solve of a moved limit starts from the
         evaluations already made."""
         new = replace(self, **changes)
-        if (new.base is self.base and new.space.names == self.space.names
-                and tuple(new.window) == tuple(self.window) and new.n_cycle == self.n_cycle):
+        if (
+            new.base is self.base
+            and new.space.names == self.space.names
+            and tuple(new.window) == tuple(self.window)
+            and new.n_cycle == self.n_cycle
+        ):
             new._cache, new._presses = self._cache, self._presses
         return new
 
     # ----- solver forms -----------------------------------------------------------
     def _spec_value_jac(self, spec):
         fun = self.constraint_function(spec)
-        return (lambda x: np.atleast_1d(np.real(np.asarray(fun(self.press(np.asarray(x)))))),
-                lambda x: np.atleast_2d(self.jacobian(fun, x)[1]))
+        return (
+            lambda x: np.atleast_1d(np.real(np.asarray(fun(self.press(np.asarray(x)))))),
+            lambda x: np.atleast_2d(self.jacobian(fun, x)[1]),
+        )
 
     def to_scipy(self) -> dict:
         """Keyword arguments of ``scipy.optimize.minimize`` for SLSQP (or trust-constr).
@@ -748,11 +788,21 @@ class DesignProblem:
             f, J = self._spec_value_jac(spec)
             lo, hi = self.constraint_bounds(spec)
             if np.isfinite(hi):
-                cons.append({"type": "ineq", "fun": lambda x, f=f, hi=hi: hi - f(x),
-                             "jac": lambda x, J=J: -J(x)})
+                cons.append(
+                    {
+                        "type": "ineq",
+                        "fun": lambda x, f=f, hi=hi: hi - f(x),
+                        "jac": lambda x, J=J: -J(x),
+                    }
+                )
             if np.isfinite(lo):
-                cons.append({"type": "ineq", "fun": lambda x, f=f, lo=lo: f(x) - lo,
-                             "jac": lambda x, J=J: J(x)})
+                cons.append(
+                    {
+                        "type": "ineq",
+                        "fun": lambda x, f=f, lo=lo: f(x) - lo,
+                        "jac": lambda x, J=J: J(x),
+                    }
+                )
         return {
             "fun": self.objective,
             "jac": self.objective_gradient,
@@ -768,17 +818,29 @@ class DesignProblem:
             return np.real(self.acceleration(x, t))
 
         def jac(x, t):
-            return self.jacobian(lambda p: p.slide_derivatives(np.asarray(t), 2)[2]
-                             * np.asarray(p.omega)[..., None] ** 2, x)[1]
+            return self.jacobian(
+                lambda p: (
+                    p.slide_derivatives(np.asarray(t), 2)[2] * np.asarray(p.omega)[..., None] ** 2
+                ),
+                x,
+            )[1]
 
         def deriv(k):
             def d(x, t):
                 om = float(np.real(self.press(x).omega))
                 return np.real(self.slide_derivatives(x, t, k)[k]) * om**2
+
             return d
 
-        return Signal(_guard(fun), _guard(jac), self.cycle_grid(), dt=_guard(deriv(3)),
-                      d2t=_guard(deriv(4)), period=TWO_PI, name="slide acceleration [m/s^2]")
+        return Signal(
+            _guard(fun),
+            _guard(jac),
+            self.cycle_grid(),
+            dt=_guard(deriv(3)),
+            d2t=_guard(deriv(4)),
+            period=TWO_PI,
+            name="slide acceleration [m/s^2]",
+        )
 
     def response_signal(self, pick, name, grid, period):
         """``pick(press, theta)`` (a response of the drive at crank angles) as an SCP
@@ -809,13 +871,20 @@ class DesignProblem:
         if key == "p_loss":  # friction work + the exact peak-to-peak of E(theta)
             from .scp import OffsetAggregation
 
-            return OffsetAggregation(self.flywheel_signal().ptp(), self.friction_term(),
-                                     name="p_loss")
-        return SmoothTerm(fun=_guard(lambda x: self._term(x, key, grad=False)[0]),
-                          grad=_guard(lambda x: self._term(x, key)[1]), name=key)
+            return OffsetAggregation(
+                self.flywheel_signal().ptp(), self.friction_term(), name="p_loss"
+            )
+        return SmoothTerm(
+            fun=_guard(lambda x: self._term(x, key, grad=False)[0]),
+            grad=_guard(lambda x: self._term(x, key)[1]),
+            name=key,
+        )
 
-    def to_scp(self, weights: dict[str, float] | None = None,
-               objective_bounds: dict[str, float] | None = None):
+    def to_scp(
+        self,
+        weights: dict[str, float] | None = None,
+        objective_bounds: dict[str, float] | None = None,
+    ):
         """The problem in the structured form of :mod:`pressopt.scp`.
 
         delta_a enters as the exact max|a| aggregation of the acceleration signal;
@@ -833,8 +902,7 @@ class DesignProblem:
         """
         from .scp import AggregationConstraint, Constraint, OffsetAggregation, Problem, SmoothTerm
 
-        prob = Problem(n=self.n, lb=self.space.lower, ub=self.space.upper,
-                       x_scale=self.space.scale)
+        prob = Problem(n=self.n, lb=self.space.lower, ub=self.space.upper, x_scale=self.space.scale)
         w = self.weights if weights is None else weights
         bad = set(w) - set(OBJECTIVES)
         if bad:
@@ -846,12 +914,18 @@ class DesignProblem:
         for key, ub in (objective_bounds or {}).items():
             term = self.objective_term(key)
             if isinstance(term, SmoothTerm):
-                prob.add_constraint(Constraint(
-                    lambda x, term=term: np.array([term.fun(x)]),
-                    lambda x, term=term: term.grad(x)[None, :], ub=ub, name=f"{key} <= eps"))
+                prob.add_constraint(
+                    Constraint(
+                        lambda x, term=term: np.array([term.fun(x)]),
+                        lambda x, term=term: term.grad(x)[None, :],
+                        ub=ub,
+                        name=f"{key} <= eps",
+                    )
+                )
             elif isinstance(term, OffsetAggregation):
-                prob.add_constraint(AggregationConstraint(term.agg, ub=ub, name=f"{key} <= eps",
-                                                          offset=term.smooth))
+                prob.add_constraint(
+                    AggregationConstraint(term.agg, ub=ub, name=f"{key} <= eps", offset=term.smooth)
+                )
             else:
                 prob.add_constraint(AggregationConstraint(term, ub=ub, name=f"{key} <= eps"))
         for spec in self.constraints:
@@ -861,13 +935,16 @@ class DesignProblem:
                 sig = self.response_signal(pick, name, self._response_grid(), TWO_PI)
                 prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
             elif spec.kind == "pressure_angle_max" and self.is_signal(spec):
-                sig = self.response_signal(lambda p, t: p.pressure_angle(t),
-                                            "pressure angle [rad]", self.cycle_grid(), TWO_PI)
+                sig = self.response_signal(
+                    lambda p, t: p.pressure_angle(t),
+                    "pressure angle [rad]",
+                    self.cycle_grid(),
+                    TWO_PI,
+                )
                 prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
             else:
                 f, J = self._spec_value_jac(spec)
-                prob.add_constraint(Constraint(_guard(f), _guard(J), lb=lo, ub=hi,
-                                               name=spec.kind))
+                prob.add_constraint(Constraint(_guard(f), _guard(J), lb=lo, ub=hi, name=spec.kind))
         return prob
 
     def metrics(self, x) -> dict[str, float]:
@@ -884,8 +961,10 @@ class DesignProblem:
         resp = p.response(grid)
 
         def peak(signal, values, sign=1.0):
-            return sign * self.peak(p, lambda q, t: sign * np.real(signal(q, t)),
-                                    sign * np.real(values))[0]
+            return (
+                sign
+                * self.peak(p, lambda q, t: sign * np.real(signal(q, t)), sign * np.real(values))[0]
+            )
 
         def motion(name):
             return lambda q, t: getattr(q.kinematics(t), name)
@@ -903,8 +982,7 @@ class DesignProblem:
             "K_v_cycle": v_ptp / float(np.mean(np.abs(v))),
             "peak_jerk": max(peak(motion("j"), k.j), -peak(motion("j"), k.j, -1.0)),
             "peak_torque": peak(PEAK_SIGNALS["torque_max"], resp.torque),
-            "peak_bearing_force": peak(PEAK_SIGNALS["bearing_force_max"],
-                                       resp.main_bearing_load),
+            "peak_bearing_force": peak(PEAK_SIGNALS["bearing_force_max"], resp.main_bearing_load),
             "input_work": float(E.input_work),
             "motor_work": float(E.motor_work),
             "process_work": float(E.process_work),

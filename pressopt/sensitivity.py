@@ -83,7 +83,8 @@ assert set(_DISPLAY) == set(CONSTRAINTS)
 #: signals of the constraints that the SCP form takes as maxima over the cycle (their SCP
 #: signal's name and ``pick(press, theta)``: :attr:`pressopt.measures.ConstraintKind.signal`)
 _SIGNALS: dict[str, tuple[str, Callable[[Press, Array], Array]]] = {
-    k: lim.signal for k, lim in LIMITS.items() if lim.signal is not None}
+    k: lim.signal for k, lim in LIMITS.items() if lim.signal is not None
+}
 
 
 def _display(value: float, unit: str) -> float:
@@ -131,8 +132,10 @@ def _kkt_point(result) -> bool:
 def _check_result(problem: DesignProblem, result) -> None:
     """Raise unless ``result`` is a solve of ``problem.to_scp()`` (same f, same constraints)."""
     if np.shape(result.x) != (problem.n,):
-        raise StudyError(f"result has {np.size(result.x)} design variables, the problem has "
-                         f"{problem.n} {problem.space.names}")
+        raise StudyError(
+            f"result has {np.size(result.x)} design variables, the problem has "
+            f"{problem.n} {problem.space.names}"
+        )
     m = len(result.multipliers.constraints)
     if m != len(problem.constraints):
         raise StudyError(
@@ -153,8 +156,11 @@ def _resolve(problem: DesignProblem, x0, result, options: dict | None):
     """Re-solve a nearby problem from ``x0``, warm-started with the curvature of ``result``."""
     from .scp import solve
 
-    opts = {"backend": result.backend, "tol": result.tol,
-            "warm_start": result if getattr(result, "hessian", None) is not None else None}
+    opts = {
+        "backend": result.backend,
+        "tol": result.tol,
+        "warm_start": result if getattr(result, "hessian", None) is not None else None,
+    }
     return solve(problem.to_scp(), np.asarray(x0, dtype=float), **(opts | dict(options or {})))
 
 
@@ -191,11 +197,15 @@ def _refined_max(problem: DesignProblem, kind: str, x) -> tuple[float, float]:
     k = int(np.argmax(vals))
     t0, best = float(cand[k]), float(vals[k])
     step = TWO_PI / N_PEAK
-    res = minimize_scalar(lambda t: -float(np.real(pick(p, np.array([t]))[0])),
-                          bounds=(t0 - step, t0 + step), method="bounded",
-                          options={"xatol": 1e-12})
+    res = minimize_scalar(
+        lambda t: -float(np.real(pick(p, np.array([t]))[0])),
+        bounds=(t0 - step, t0 + step),
+        method="bounded",
+        options={"xatol": 1e-12},
+    )
     if -res.fun > best:
         t0, best = float(res.x), float(-res.fun)
+
     # Newton on dT/dt = 0 (slope by the complex step in the angle, exact): Brent's
     # point is only as good as a comparison of values, ~sqrt(rounding / curvature)
     # away from the peak, and Danskin's derivative needs the peak itself
@@ -360,8 +370,9 @@ def active_peaks(result) -> tuple[tuple[str, float, float, float], ...]:
             continue
         total = float(v.sum())
         for t, sg, vi in zip(np.asarray(pk.t), np.asarray(pk.sigma), v, strict=True):
-            out.append((pk.signal, float(sg), float(t) % TWO_PI,
-                        float(vi) / total if total > 0 else 0.0))
+            out.append(
+                (pk.signal, float(sg), float(t) % TWO_PI, float(vi) / total if total > 0 else 0.0)
+            )
     return tuple(sorted(out))
 
 
@@ -384,12 +395,14 @@ def peak_changes(before, after) -> tuple[list, list]:
     (another local extreme took over) or when there is none; and the other way round
     for a peak that leaves. A peak that only moved is no change.
     """
+
     def binds(p):
         return p[3] >= PEAK_TOL
 
     def partner(p, rows):
-        near = [q for q in rows if q[0] == p[0] and q[1] == p[1]
-                and _angle(p[2], q[2]) <= PEAK_MATCH]
+        near = [
+            q for q in rows if q[0] == p[0] and q[1] == p[1] and _angle(p[2], q[2]) <= PEAK_MATCH
+        ]
         return min(near, key=lambda q: _angle(p[2], q[2])) if near else None
 
     def new(src, dst):
@@ -491,9 +504,14 @@ class ConstraintSensitivity:
 FIRST_ORDER_TOL = 0.05  # a re-solve more than 5 % off the first-order change: the curve bends
 
 
-def first_order_check(problem: DesignProblem, result, moved: DesignProblem, resolved,
-                      rec: ConstraintSensitivity, success: bool | None = None
-                      ) -> ConstraintSensitivity:
+def first_order_check(
+    problem: DesignProblem,
+    result,
+    moved: DesignProblem,
+    resolved,
+    rec: ConstraintSensitivity,
+    success: bool | None = None,
+) -> ConstraintSensitivity:
     """``rec`` with the re-solve ``resolved`` (of ``moved``, the problem with the limit at
     its checked move) and the context that says whether first order can be trusted.
 
@@ -509,10 +527,12 @@ def first_order_check(problem: DesignProblem, result, moved: DesignProblem, reso
     before = active_limits(problem, result.x)
     after = active_limits(moved, resolved.x)
     leave_p, enter_p = peak_changes(active_peaks(result), active_peaks(resolved))
-    changes = tuple([f"{n} enters" for n in after if n not in before]
-                    + [f"{n} leaves" for n in before if n not in after]
-                    + [f"{peak_label(p)} enters" for p in enter_p]
-                    + [f"{peak_label(p)} leaves" for p in leave_p])
+    changes = tuple(
+        [f"{n} enters" for n in after if n not in before]
+        + [f"{n} leaves" for n in before if n not in after]
+        + [f"{peak_label(p)} enters" for p in enter_p]
+        + [f"{peak_label(p)} leaves" for p in leave_p]
+    )
     agree = _relative_agreement(pred, d, NOISE * abs(fstar))
     if changes:
         flag = "active-set change"
@@ -523,10 +543,12 @@ def first_order_check(problem: DesignProblem, result, moved: DesignProblem, reso
     unit = rec.display_unit
     new = rec.bound + (rec.delta if _relaxes_up(problem, rec) else -rec.delta)
     where = f"{_display(new, unit):.6g}{_unit_text(unit)}" if unit in UNITS else f"{new:.6g}"
-    per = (f" per {unit}" if unit in UNITS and unit != "1" else "")
+    per = f" per {unit}" if unit in UNITS and unit != "1" else ""
     slope = rec.slope * UNITS[unit][0] if unit in UNITS else rec.slope
-    text = (f"slope df*/db = {slope:+.4g}{per}; at {where} first order gives {pred:+.4g}, "
-            f"the re-solve {d:+.4g}")
+    text = (
+        f"slope df*/db = {slope:+.4g}{per}; at {where} first order gives {pred:+.4g}, "
+        f"the re-solve {d:+.4g}"
+    )
     if abs(d) <= NOISE * abs(fstar) and abs(pred) <= NOISE * abs(fstar):
         text += " (both nothing: the limit does not bind)"
     else:
@@ -536,14 +558,23 @@ def first_order_check(problem: DesignProblem, result, moved: DesignProblem, reso
         elif flag == "curved":
             text += ": NOT RELIABLE, the curve bends within the move)"
         else:
-            text += ": NOT RELIABLE, the active set changes within the move: " \
-                    + "; ".join(changes) + ")"
+            text += (
+                ": NOT RELIABLE, the active set changes within the move: "
+                + "; ".join(changes)
+                + ")"
+            )
     if success is False or (success is None and not resolved.success):
         text += " (re-solve failed)"
-    return replace(rec, resolved=d, resolved_success=bool(resolved.success if success is None
-                                                         else success),
-                   agreement=agree, first_order=flag, second_order=d - pred, changes=changes,
-                   check=text)
+    return replace(
+        rec,
+        resolved=d,
+        resolved_success=bool(resolved.success if success is None else success),
+        agreement=agree,
+        first_order=flag,
+        second_order=d - pred,
+        changes=changes,
+        check=text,
+    )
 
 
 def _relaxes_up(problem: DesignProblem, rec: ConstraintSensitivity) -> bool:
@@ -568,10 +599,16 @@ def _relative_agreement(pred: float, resolved: float, floor: float) -> float:
     return abs(pred - resolved) / max(abs(resolved), floor)
 
 
-def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
-                           verify: bool = True, *, kinds: Sequence[str] | None = None,
-                           bounds: bool = True,
-                           solve_options: dict | None = None) -> list[ConstraintSensitivity]:
+def constraint_sensitivity(
+    problem: DesignProblem,
+    result,
+    relax: float = 0.1,
+    verify: bool = True,
+    *,
+    kinds: Sequence[str] | None = None,
+    bounds: bool = True,
+    solve_options: dict | None = None,
+) -> list[ConstraintSensitivity]:
     """Activity, multiplier and value of each constraint and active variable bound at ``x*``.
 
     Parameters
@@ -631,25 +668,37 @@ def constraint_sensitivity(problem: DesignProblem, result, relax: float = 0.1,
         new_bound = spec.bound + delta if spec.upper else spec.bound - delta
         unit, label = _DISPLAY[spec.kind]
         rec = dict(
-            name=spec.kind, kind=spec.kind, bound=float(spec.bound),
-            display_bound=_display(spec.bound, unit), display_unit=unit, value=float(g[j]),
-            active=active, multiplier=float(lam.sum()), multipliers=tuple(map(float, lam)),
-            delta=float(delta), predicted=pred, trust_region_bound=tr, kkt=kkt,
-            violated=violated, slope=bound_derivative(problem, result, (i, "constraint")),
+            name=spec.kind,
+            kind=spec.kind,
+            bound=float(spec.bound),
+            display_bound=_display(spec.bound, unit),
+            display_unit=unit,
+            value=float(g[j]),
+            active=active,
+            multiplier=float(lam.sum()),
+            multipliers=tuple(map(float, lam)),
+            delta=float(delta),
+            predicted=pred,
+            trust_region_bound=tr,
+            kkt=kkt,
+            violated=violated,
+            slope=bound_derivative(problem, result, (i, "constraint")),
         )
-        rec["sentence"] = _sentence(label, spec.bound, new_bound, unit, pred, fstar, active,
-                                    g[j], tr, kkt)
+        rec["sentence"] = _sentence(
+            label, spec.bound, new_bound, unit, pred, fstar, active, g[j], tr, kkt
+        )
         if violated:
-            rec["sentence"] += (f" [at x* the {label} is {_display(g[j], unit):.6g}"
-                                f"{_unit_text(unit)}, beyond its limit]")
+            rec["sentence"] += (
+                f" [at x* the {label} is {_display(g[j], unit):.6g}"
+                f"{_unit_text(unit)}, beyond its limit]"
+            )
         if verify:
             specs = list(problem.constraints)
             specs[i] = replace(spec, bound=new_bound)
             moved = _fixed(problem, constraints=specs)
             res = _resolve(moved, x, result, solve_options)
             rec["resolved_design"] = _named(problem, res.x - x)
-            out.append(first_order_check(problem, result, moved, res,
-                                         ConstraintSensitivity(**rec)))
+            out.append(first_order_check(problem, result, moved, res, ConstraintSensitivity(**rec)))
             continue
         out.append(ConstraintSensitivity(**rec))
     if bounds:
@@ -670,27 +719,40 @@ def _bound_sensitivity(problem, result, relax, verify, solve_options, tr, kkt):
             delta = relax * (abs(b) if b != 0 else v.ref)
             new = b - delta if side == "lower" else b + delta
             if v.name in ("r", "l", "omega") and new <= 0:
-                raise StudyError(f"relax = {shown(relax)} moves the lower bound of {v.name} to "
-                                 f"{v.display(new):.6g} {v.unit}, which must stay > 0")
+                raise StudyError(
+                    f"relax = {shown(relax)} moves the lower bound of {v.name} to "
+                    f"{v.display(new):.6g} {v.unit}, which must stay > 0"
+                )
             pred = -lam * (new - b)
             label = f"{side} bound of {v.name}"
             rec = dict(
-                name=f"{v.name} {side} bound", kind=f"{side}_bound", bound=float(b),
-                display_bound=v.display(b), display_unit=v.unit, value=float(x[j]), active=True,
-                multiplier=float(lam), multipliers=(float(lam),), delta=float(delta),
-                predicted=float(pred), trust_region_bound=tr, kkt=kkt,
+                name=f"{v.name} {side} bound",
+                kind=f"{side}_bound",
+                bound=float(b),
+                display_bound=v.display(b),
+                display_unit=v.unit,
+                value=float(x[j]),
+                active=True,
+                multiplier=float(lam),
+                multipliers=(float(lam),),
+                delta=float(delta),
+                predicted=float(pred),
+                trust_region_bound=tr,
+                kkt=kkt,
                 sentence=_sentence(label, b, new, v.unit, pred, fstar, True, x[j], tr, kkt),
                 slope=bound_derivative(problem, result, (j, side)),
             )
             if verify:
                 var = replace(v, **{side: new})
-                space = DesignSpace([var if w.name == v.name else w
-                                     for w in problem.space.variables])
+                space = DesignSpace(
+                    [var if w.name == v.name else w for w in problem.space.variables]
+                )
                 moved = _fixed(problem, space=space)
                 res = _resolve(moved, x, result, solve_options)
                 rec["resolved_design"] = _named(problem, res.x - x)
-                out.append(first_order_check(problem, result, moved, res,
-                                             ConstraintSensitivity(**rec)))
+                out.append(
+                    first_order_check(problem, result, moved, res, ConstraintSensitivity(**rec))
+                )
                 continue
             out.append(ConstraintSensitivity(**rec))
     return out
@@ -700,9 +762,11 @@ def _sentence(label, old, new, unit, pred, fstar, active, value, tr, kkt) -> str
     u = _unit_text(unit)
     move = f"relaxing the {label} from {_display(old, unit):.6g} to {_display(new, unit):.6g}{u}"
     if not active:
-        text = (f"{label} is inactive ({_display(value, unit):.6g}{u} against the limit "
-                f"{_display(old, unit):.6g}{u}): {move} changes the optimum by nothing to "
-                "first order")
+        text = (
+            f"{label} is inactive ({_display(value, unit):.6g}{u} against the limit "
+            f"{_display(old, unit):.6g}{u}): {move} changes the optimum by nothing to "
+            "first order"
+        )
     elif pred == 0:
         text = f"{move} leaves f unchanged to first order (weakly active)"
     else:
@@ -710,8 +774,10 @@ def _sentence(label, old, new, unit, pred, fstar, active, value, tr, kkt) -> str
         rel = abs(pred) / abs(fstar) * 100 if fstar else np.inf
         text = f"{move} {verb} f by {abs(pred):.4g} ({rel:.3g} % of f* = {fstar:.6g})"
     if tr:
-        text += " [the trust region, not a constraint, bound the last step: this is not a KKT " \
-                "multiplier]"
+        text += (
+            " [the trust region, not a constraint, bound the last step: this is not a KKT "
+            "multiplier]"
+        )
     elif not kkt:
         text += " [the solve did not reach a KKT point: the multiplier is approximate]"
     return text
@@ -791,16 +857,31 @@ class Parameter:
     companion: str | None = None
 
 
-_MASS_UNITS = {"crank": "kg", "rod": "kg", "slide": "kg", "flywheel": "kg*m^2",
-               "crank_ref_length": "m", "rod_ref_length": "m"}
-_FRICTION_UNITS = {f.name: ("m" if f.name.endswith("radius") else "1")
-                   for f in fields(Friction)}
-DEFAULT_PARAMETERS = ("masses.slide", "masses.rod", "friction.guide", "friction.crank_pin",
-                      "load_scale", "target_stroke", "omega_min", "omega_max")
-_PARAMETER_HELP = ("masses.<crank|rod|slide|flywheel|...>, friction.<field>, "
-                   "peak_force[k] (station k's peak process force), load_scale (every "
-                   "station's load), target_stroke, <variable>_min, <variable>_max, "
-                   "bound.<constraint kind>")
+_MASS_UNITS = {
+    "crank": "kg",
+    "rod": "kg",
+    "slide": "kg",
+    "flywheel": "kg*m^2",
+    "crank_ref_length": "m",
+    "rod_ref_length": "m",
+}
+_FRICTION_UNITS = {f.name: ("m" if f.name.endswith("radius") else "1") for f in fields(Friction)}
+DEFAULT_PARAMETERS = (
+    "masses.slide",
+    "masses.rod",
+    "friction.guide",
+    "friction.crank_pin",
+    "load_scale",
+    "target_stroke",
+    "omega_min",
+    "omega_max",
+)
+_PARAMETER_HELP = (
+    "masses.<crank|rod|slide|flywheel|...>, friction.<field>, "
+    "peak_force[k] (station k's peak process force), load_scale (every "
+    "station's load), target_stroke, <variable>_min, <variable>_max, "
+    "bound.<constraint kind>"
+)
 
 
 def _set_field(problem, group: str, name: str, value):
@@ -811,8 +892,10 @@ def _set_field(problem, group: str, name: str, value):
 def _scale_stations(problem, which, factor):
     stations = tuple(
         Station(ScaledLoad(st.load, factor), st.index, st.name)
-        if (k in which and st.load is not None) else st
-        for k, st in enumerate(problem.base.stations))
+        if (k in which and st.load is not None)
+        else st
+        for k, st in enumerate(problem.base.stations)
+    )
     return _fixed(problem, base=problem.base.with_(stations=stations))
 
 
@@ -821,8 +904,10 @@ def parameter(problem: DesignProblem, name: str) -> Parameter:
     ``masses.<field>``, ``friction.<field>``, ``peak_force[k]``, ``bound.<kind>``)."""
     base = problem.base
     if name.startswith(("masses.", "friction.")) and not isinstance(base, Press):
-        raise StudyError(f"parameter {name!r} is a field of the crank–slider press; a link "
-                         "drive's masses and friction are options of its template")
+        raise StudyError(
+            f"parameter {name!r} is a field of the crank–slider press; a link "
+            "drive's masses and friction are options of its template"
+        )
     if name.startswith("masses."):
         f = name.split(".", 1)[1]
         if f not in _MASS_UNITS:
@@ -830,29 +915,44 @@ def parameter(problem: DesignProblem, name: str) -> Parameter:
         v = getattr(base.masses, f)
         if v is None:
             raise StudyError(f"parameter {name!r} is None in the base press (a fixed mass)")
-        return Parameter(name, _MASS_UNITS[f], float(np.real(v)), abs(float(np.real(v))) or 1.0,
-                         lambda pr, val, f=f: _set_field(pr, "masses", f, val))
+        return Parameter(
+            name,
+            _MASS_UNITS[f],
+            float(np.real(v)),
+            abs(float(np.real(v))) or 1.0,
+            lambda pr, val, f=f: _set_field(pr, "masses", f, val),
+        )
     if name.startswith("friction."):
         f = name.split(".", 1)[1]
         if f not in _FRICTION_UNITS:
-            raise StudyError(f"unknown parameter {name!r}: friction fields are "
-                             f"{sorted(_FRICTION_UNITS)}")
+            raise StudyError(
+                f"unknown parameter {name!r}: friction fields are {sorted(_FRICTION_UNITS)}"
+            )
         v = float(np.real(getattr(base.friction, f)))
-        return Parameter(name, _FRICTION_UNITS[f], v, abs(v) or 1.0,
-                         lambda pr, val, f=f: _set_field(pr, "friction", f, val),
-                         companion=_companion(base))
+        return Parameter(
+            name,
+            _FRICTION_UNITS[f],
+            v,
+            abs(v) or 1.0,
+            lambda pr, val, f=f: _set_field(pr, "friction", f, val),
+            companion=_companion(base),
+        )
     if name.startswith("peak_force[") and name.endswith("]"):
         try:
-            k = int(name[len("peak_force["):-1])
+            k = int(name[len("peak_force[") : -1])
         except ValueError:
-            raise StudyError(f"parameter {name!r}: write peak_force[k] with a station index "
-                             "k") from None
+            raise StudyError(
+                f"parameter {name!r}: write peak_force[k] with a station index k"
+            ) from None
         if not 0 <= k < len(base.stations) or base.stations[k].load is None:
-            raise StudyError(f"parameter {name!r}: station index must be in "
-                             f"[0, {len(base.stations) - 1}] and the station must carry a load")
+            raise StudyError(
+                f"parameter {name!r}: station index must be in "
+                f"[0, {len(base.stations) - 1}] and the station must carry a load"
+            )
         F0 = base.stations[k].load.peak_force
-        return Parameter(name, "N", F0, F0,
-                         lambda pr, val, k=k, F0=F0: _scale_stations(pr, {k}, val / F0))
+        return Parameter(
+            name, "N", F0, F0, lambda pr, val, k=k, F0=F0: _scale_stations(pr, {k}, val / F0)
+        )
     if name == "load_scale":
         ks = set(range(len(base.stations)))
         return Parameter(name, "1", 1.0, 1.0, lambda pr, val: _scale_stations(pr, ks, val))
@@ -868,19 +968,23 @@ def parameter(problem: DesignProblem, name: str) -> Parameter:
             specs = list(pr.constraints)
             specs[i] = replace(specs[i], target=val)
             return _fixed(pr, constraints=specs)
+
         return Parameter(name, "m", float(T0), float(T0), set_target)
     if name.startswith("bound."):
         kind = name.split(".", 1)[1]
         idx = [i for i, c in enumerate(problem.constraints) if c.kind == kind]
         if not idx:
-            raise StudyError(f"parameter {name!r}: the problem has no constraint {kind!r}; it "
-                             f"has {[c.kind for c in problem.constraints]}")
+            raise StudyError(
+                f"parameter {name!r}: the problem has no constraint {kind!r}; it "
+                f"has {[c.kind for c in problem.constraints]}"
+            )
         i = idx[0]
 
         def set_bound(pr, val, i=i):
             specs = list(pr.constraints)
             specs[i] = replace(specs[i], bound=float(np.real(val)))
             return _fixed(pr, constraints=specs)
+
         b = float(problem.constraints[i].bound)
         return Parameter(name, CONSTRAINTS[kind], b, abs(b) or 1.0, set_bound, (i, "constraint"))
     for side, suffix in (("lower", "_min"), ("upper", "_max")):
@@ -893,13 +997,18 @@ def parameter(problem: DesignProblem, name: str) -> Parameter:
             v = problem.space.free[j]
 
             def set_var(pr, val, var=var, side=side):
-                vs = [replace(w, **{side: float(np.real(val))}) if w.name == var else w
-                      for w in pr.space.variables]
+                vs = [
+                    replace(w, **{side: float(np.real(val))}) if w.name == var else w
+                    for w in pr.space.variables
+                ]
                 return _fixed(pr, space=DesignSpace(vs))
+
             b = v.lower if side == "lower" else v.upper
             return Parameter(name, UNITS[v.unit][1], float(b), v.ref, set_var, (j, side))
-    raise StudyError(f"unknown parameter {name!r}; known: {_PARAMETER_HELP} (free variables: "
-                     f"{problem.space.names})")
+    raise StudyError(
+        f"unknown parameter {name!r}; known: {_PARAMETER_HELP} (free variables: "
+        f"{problem.space.names})"
+    )
 
 
 def _companion(base: Press) -> str | None:
@@ -955,8 +1064,13 @@ def _partial(problem, par: Parameter, x, lam, peaks) -> float:
     comp = parameter(problem, par.companion)
     both = comp.set(par.set(problem, c(par.value + 1j * H)), c(comp.value + 1j * H))
     only = comp.set(problem, c(comp.value + 1j * H))
-    return float(np.imag(_lagrangian_value(both, x, lam, peaks))
-                 - np.imag(_lagrangian_value(only, x, lam, peaks))) / H
+    return (
+        float(
+            np.imag(_lagrangian_value(both, x, lam, peaks))
+            - np.imag(_lagrangian_value(only, x, lam, peaks))
+        )
+        / H
+    )
 
 
 @dataclass(frozen=True)
@@ -999,10 +1113,15 @@ class ParameterSensitivity:
     design_derivative: dict[str, float] | None = None
 
 
-def parameter_sensitivity(problem: DesignProblem, result,
-                          parameters: Sequence[str | Parameter] = DEFAULT_PARAMETERS,
-                          verify: bool = True, rel_step: float = 1e-3, *,
-                          solve_options: dict | None = None) -> list[ParameterSensitivity]:
+def parameter_sensitivity(
+    problem: DesignProblem,
+    result,
+    parameters: Sequence[str | Parameter] = DEFAULT_PARAMETERS,
+    verify: bool = True,
+    rel_step: float = 1e-3,
+    *,
+    solve_options: dict | None = None,
+) -> list[ParameterSensitivity]:
     """Post-optimal sensitivities ``df*/dp`` by the envelope theorem, checked by re-solves.
 
     At a KKT point ``(x*, lam*)`` with the active set unchanged for small
@@ -1058,8 +1177,13 @@ def parameter_sensitivity(problem: DesignProblem, result,
             d = _partial(problem, par, x, lam, peaks)
         else:
             d = bound_derivative(problem, result, par.bound)
-        rec = dict(name=par.name, unit=par.unit, value=par.value, derivative=float(d),
-                   elasticity=float(par.value / fstar * d) if fstar else np.nan)
+        rec = dict(
+            name=par.name,
+            unit=par.unit,
+            value=par.value,
+            derivative=float(d),
+            elasticity=float(par.value / fstar * d) if fstar else np.nan,
+        )
         if verify:
             step = rel_step * (abs(par.value) or par.scale)
             up = _resolve(par.set(problem, par.value + step), x, result, solve_options)
@@ -1068,8 +1192,9 @@ def parameter_sensitivity(problem: DesignProblem, result,
             rec["resolved"] = float((up.fun - dn.fun) / (2 * step))
             rec["resolved_success"] = bool(up.success and dn.success)
             rec["design_derivative"] = _named(problem, (up.x - dn.x) / (2 * step))
-            rec["agreement"] = _relative_agreement(rec["derivative"], rec["resolved"],
-                                                   NOISE * abs(fstar) / step)
+            rec["agreement"] = _relative_agreement(
+                rec["derivative"], rec["resolved"], NOISE * abs(fstar) / step
+            )
         out.append(ParameterSensitivity(**rec))
     return out
 
@@ -1079,6 +1204,7 @@ def _energy_fun(field: str):
     def fun(p):
         E = p.energy()
         return E.efficiency if field == "efficiency" else getattr(E, field)
+
     return fun
 
 
@@ -1092,6 +1218,7 @@ def _peak_metric(kind: str):
         pick = _SIGNALS[kind][1]
         v, g = problem.jacobian(lambda p: pick(p, np.array([t]))[..., 0], x)
         return float(v), g
+
     return value_grad
 
 
@@ -1099,6 +1226,7 @@ def _jac_metric(fun):
     def value_grad(problem, x):
         v, g = problem.jacobian(fun, x)
         return float(v), g
+
     return value_grad
 
 
@@ -1106,6 +1234,7 @@ def _term_metric(key):
     def value_grad(problem, x):
         v, g = problem.objective_terms(x)[key]
         return float(v), np.asarray(g)
+
     return value_grad
 
 
@@ -1119,6 +1248,7 @@ def _impact_speed(problem, x):
     def fun(p):
         th = p.downstroke_angle(np.array([h]))
         return (p.slide_derivatives(th, 1)[1] * np.asarray(p.omega)[..., None])[..., 0]
+
     return _jac_metric(fun)(problem, x)
 
 
@@ -1145,9 +1275,19 @@ def _exact_metric(how: str, arg: str) -> Callable:
 METRICS: dict[str, tuple[str, Callable]] = {
     m.name: (m.unit, _exact_metric(*m.exact))
     for m in sorted(MEASURES.values(), key=lambda m: m.name != "objective")
-    if m.exact is not None}
-DEFAULT_METRICS = ("objective", "delta_a", "delta_v", "p_loss", "stroke", "peak_torque",
-                   "peak_bearing_force", "input_work", "efficiency")
+    if m.exact is not None
+}
+DEFAULT_METRICS = (
+    "objective",
+    "delta_a",
+    "delta_v",
+    "p_loss",
+    "stroke",
+    "peak_torque",
+    "peak_bearing_force",
+    "input_work",
+    "efficiency",
+)
 
 
 @dataclass(frozen=True)
@@ -1179,8 +1319,9 @@ class Elasticity:
     range_effect: dict[str, float]
 
 
-def elasticities(problem: DesignProblem, x=None,
-                 metrics: Sequence[str] = DEFAULT_METRICS) -> list[Elasticity]:
+def elasticities(
+    problem: DesignProblem, x=None, metrics: Sequence[str] = DEFAULT_METRICS
+) -> list[Elasticity]:
     """Normalised local influence of each free design variable on each metric.
 
     Exact: objectives by their Danskin gradients, maxima over the cycle at their
@@ -1201,8 +1342,10 @@ def elasticities(problem: DesignProblem, x=None,
     """
     x = problem.space.vector(problem.base) if x is None else np.asarray(x, dtype=float)
     if x.shape != (problem.n,):
-        raise StudyError(f"x has shape {x.shape}, the problem has {problem.n} free variables "
-                         f"{problem.space.names}")
+        raise StudyError(
+            f"x has shape {x.shape}, the problem has {problem.n} free variables "
+            f"{problem.space.names}"
+        )
     bad = [m for m in metrics if m not in METRICS]
     if bad:
         raise StudyError(f"unknown metrics {bad}; known: {sorted(METRICS)}")
@@ -1216,14 +1359,24 @@ def elasticities(problem: DesignProblem, x=None,
         with np.errstate(divide="ignore", invalid="ignore"):
             el = x * g / v
             rng = ref * g / v
-        out.append(Elasticity(m, unit, float(v), dict(zip(names, map(float, g), strict=True)),
-                              dict(zip(names, map(float, el), strict=True)),
-                              dict(zip(names, map(float, rng), strict=True))))
+        out.append(
+            Elasticity(
+                m,
+                unit,
+                float(v),
+                dict(zip(names, map(float, g), strict=True)),
+                dict(zip(names, map(float, el), strict=True)),
+                dict(zip(names, map(float, rng), strict=True)),
+            )
+        )
     return out
 
 
-def elasticity_records(problem: DesignProblem, designs: dict[str, npt.ArrayLike],
-                       metrics: Sequence[str] = DEFAULT_METRICS) -> list[dict]:
+def elasticity_records(
+    problem: DesignProblem,
+    designs: dict[str, npt.ArrayLike],
+    metrics: Sequence[str] = DEFAULT_METRICS,
+) -> list[dict]:
     """Flat table of :func:`elasticities` at several designs (e.g. baseline and optimum).
 
     Parameters
@@ -1243,9 +1396,18 @@ def elasticity_records(problem: DesignProblem, designs: dict[str, npt.ArrayLike]
     for label, x in designs.items():
         for e in elasticities(problem, x, metrics):
             for v in problem.space.names:
-                rows.append({"at": label, "metric": e.metric, "unit": e.unit, "variable": v,
-                             "metric_value": e.value, "derivative": e.gradient[v],
-                             "value": e.elasticity[v], "range_effect": e.range_effect[v]})
+                rows.append(
+                    {
+                        "at": label,
+                        "metric": e.metric,
+                        "unit": e.unit,
+                        "variable": v,
+                        "metric_value": e.value,
+                        "derivative": e.gradient[v],
+                        "value": e.elasticity[v],
+                        "range_effect": e.range_effect[v],
+                    }
+                )
     return rows
 
 
@@ -1275,23 +1437,31 @@ def _batch_metrics(problem: DesignProblem, X: Array, metrics: Sequence[str]) -> 
         gx, gw = gauss_legendre(24)
         vq = p.kinematics(0.5 * (lo + hi) + 0.5 * (hi - lo) * gx).v
         terms["delta_v"] = (v.max(axis=-1) - v.min(axis=-1)) / np.sum(
-            0.5 * gw * np.abs(vq), axis=-1)
-    energy_keys = {"p_loss", "objective", "input_work", "motor_work", "friction_work",
-                   "flywheel_energy", "efficiency"}
+            0.5 * gw * np.abs(vq), axis=-1
+        )
+    energy_keys = {
+        "p_loss",
+        "objective",
+        "input_work",
+        "motor_work",
+        "friction_work",
+        "flywheel_energy",
+        "efficiency",
+    }
     if need & energy_keys:
         E = p.energy()
         terms["p_loss"] = E.friction_work + E.flywheel_energy
         for k in ("input_work", "motor_work", "friction_work", "flywheel_energy"):
             out[k] = np.real(getattr(E, k))
         out["efficiency"] = np.real(E.efficiency)
-    for key, kind in (("peak_torque", "torque_max"), ("peak_bearing_force",
-                                                       "bearing_force_max")):
+    for key, kind in (("peak_torque", "torque_max"), ("peak_bearing_force", "bearing_force_max")):
         if key in need:
             out[key] = _batch_max(p, _SIGNALS[kind][1], X.shape[0])
     out |= terms
     if "objective" in need:
-        out["objective"] = sum(w * terms[k] / problem.normalisation[k]
-                               for k, w in problem.weights.items())
+        out["objective"] = sum(
+            w * terms[k] / problem.normalisation[k] for k, w in problem.weights.items()
+        )
     if "stroke" in need:
         out["stroke"] = p.stroke
     if "time_ratio" in need:
@@ -1300,11 +1470,14 @@ def _batch_metrics(problem: DesignProblem, X: Array, metrics: Sequence[str]) -> 
         out["max_pressure_angle"] = p.max_pressure_angle
     if "impact_speed" in need:
         thc = p.downstroke_angle(np.array([problem.contact_height()]))
-        out["impact_speed"] = (p.slide_derivatives(thc, 1)[1]
-                               * np.asarray(p.omega)[..., None])[..., 0]
+        out["impact_speed"] = (p.slide_derivatives(thc, 1)[1] * np.asarray(p.omega)[..., None])[
+            ..., 0
+        ]
     k = X.shape[0]
-    return {m: np.broadcast_to(np.real(np.asarray(out[m], dtype=complex)), (k,)).astype(float)
-            for m in metrics}
+    return {
+        m: np.broadcast_to(np.real(np.asarray(out[m], dtype=complex)), (k,)).astype(float)
+        for m in metrics
+    }
 
 
 @dataclass(frozen=True)
@@ -1330,9 +1503,13 @@ class MorrisIndex:
     mu_star_rel: float
 
 
-def morris_screening(problem: DesignProblem, metrics: Sequence[str] = ("delta_a",),
-                     n_trajectories: int = 20, num_levels: int = 4,
-                     seed: int | None = None) -> list[MorrisIndex]:
+def morris_screening(
+    problem: DesignProblem,
+    metrics: Sequence[str] = ("delta_a",),
+    n_trajectories: int = 20,
+    num_levels: int = 4,
+    seed: int | None = None,
+) -> list[MorrisIndex]:
     """Global screening of the free design variables by the Morris method (SALib).
 
     Samples ``n_trajectories * (n + 1)`` designs on a ``num_levels`` grid of the
@@ -1360,15 +1537,17 @@ def morris_screening(problem: DesignProblem, metrics: Sequence[str] = ("delta_a"
 
     if not (isinstance(n_trajectories, int | np.integer) and n_trajectories >= 2):
         raise StudyError(f"n_trajectories must be an integer >= 2, got {n_trajectories!r}")
-    if not (isinstance(num_levels, int | np.integer) and num_levels >= 2
-            and num_levels % 2 == 0):
+    if not (isinstance(num_levels, int | np.integer) and num_levels >= 2 and num_levels % 2 == 0):
         raise StudyError(f"num_levels must be an even integer >= 2, got {num_levels!r}")
     bad = [m for m in metrics if m not in METRICS]
     if bad:
         raise StudyError(f"unknown metrics {bad}; known: {sorted(METRICS)}")
     space = problem.space
-    spec = {"num_vars": problem.n, "names": list(space.names),
-            "bounds": [[float(v.lower), float(v.upper)] for v in space.free]}
+    spec = {
+        "num_vars": problem.n,
+        "names": list(space.names),
+        "bounds": [[float(v.lower), float(v.upper)] for v in space.free],
+    }
     fixed_width = [v.name for v in space.free if not v.upper > v.lower]
     if fixed_width:
         raise StudyError(f"variables {fixed_width} have equal bounds: fix them for screening")
@@ -1380,7 +1559,15 @@ def morris_screening(problem: DesignProblem, metrics: Sequence[str] = ("delta_a"
         Si = morris_analyze.analyze(spec, X, y, num_levels=num_levels, seed=seed)
         scale = float(np.mean(np.abs(y)))
         for i, name in enumerate(space.names):
-            out.append(MorrisIndex(m, name, float(Si["mu"][i]), float(Si["mu_star"][i]),
-                                   float(Si["sigma"][i]), float(Si["mu_star_conf"][i]),
-                                   float(Si["mu_star"][i]) / scale if scale else np.nan))
+            out.append(
+                MorrisIndex(
+                    m,
+                    name,
+                    float(Si["mu"][i]),
+                    float(Si["mu_star"][i]),
+                    float(Si["sigma"][i]),
+                    float(Si["mu_star_conf"][i]),
+                    float(Si["mu_star"][i]) / scale if scale else np.nan,
+                )
+            )
     return out

@@ -73,8 +73,10 @@ def _finite(name: str, value, unit: str, lower: float | None = None, strict=Fals
         raise ModelError(f"servo motor: {name} must be a finite number, got {shown(value)}")
     if lower is not None and (v <= lower if strict else v < lower):
         rel = ">" if strict else ">="
-        raise ModelError(f"servo motor: {name} must be {rel} {lower:g} {unit}, got "
-                         f"{shown(value)} {unit}".replace("  ", " "))
+        raise ModelError(
+            f"servo motor: {name} must be {rel} {lower:g} {unit}, got "
+            f"{shown(value)} {unit}".replace("  ", " ")
+        )
     return value
 
 
@@ -126,26 +128,34 @@ class ServoMotor:
             if v is None:
                 continue
             if not (np.isfinite(np.real(v)) and 0 < np.real(v) <= 1):
-                raise ModelError(f"servo motor: gear {name.replace('_', ' ')} must be in (0, 1], "
-                                 f"got {shown(v)}")
+                raise ModelError(
+                    f"servo motor: gear {name.replace('_', ' ')} must be in (0, 1], got {shown(v)}"
+                )
         for name, unit in (("peak_torque", "N m"), ("rms_torque", "N m"), ("max_speed", "rad/s")):
             v = np.real(getattr(self, name))
             if np.ndim(v) != 0 or np.isnan(v) or v <= 0:
-                raise ModelError(f"servo motor: {name.replace('_', ' ')} must be > 0 {unit}, "
-                                 f"got {shown(getattr(self, name))} {unit}")
+                raise ModelError(
+                    f"servo motor: {name.replace('_', ' ')} must be > 0 {unit}, "
+                    f"got {shown(getattr(self, name))} {unit}"
+                )
         if self.envelope is not None:
             w, tq = (np.asarray(a, dtype=float) for a in self.envelope)
             if w.ndim != 1 or w.shape != tq.shape or w.size < 2:
-                raise ModelError("servo motor: the torque-speed envelope needs two columns of "
-                                 "equal length >= 2 (speeds, torques)")
+                raise ModelError(
+                    "servo motor: the torque-speed envelope needs two columns of "
+                    "equal length >= 2 (speeds, torques)"
+                )
             if not (np.all(np.isfinite(w)) and np.all(np.isfinite(tq))):
                 raise ModelError("servo motor: the torque-speed envelope must be finite")
             if w[0] != 0 or np.any(np.diff(w) <= 0):
-                raise ModelError("servo motor: the envelope's speeds must start at 0 and "
-                                 f"increase, got {shown(w)} rad/s")
+                raise ModelError(
+                    "servo motor: the envelope's speeds must start at 0 and "
+                    f"increase, got {shown(w)} rad/s"
+                )
             if np.any(tq <= 0):
-                raise ModelError(f"servo motor: the envelope's torques must be > 0 N m, got "
-                                 f"{shown(tq)} N m")
+                raise ModelError(
+                    f"servo motor: the envelope's torques must be > 0 N m, got {shown(tq)} N m"
+                )
             object.__setattr__(self, "envelope", (w, tq))
 
     @property
@@ -164,8 +174,10 @@ class ServoMotor:
         Tc = crank_torque + self.shaft_inertia * theta_ddot
         g = Tc / i
         motoring = np.real(Tc * theta_dot) > 0
-        return (np.where(motoring, g / self.efficiency, g * self.eta_regen)
-                + self.rotor_inertia * i * theta_ddot)
+        return (
+            np.where(motoring, g / self.efficiency, g * self.eta_regen)
+            + self.rotor_inertia * i * theta_ddot
+        )
 
     def envelope_torque(self, motor_speed) -> Array:
         """Largest motor torque at motor speed ``|motor_speed|`` [N m] (``peak_torque``
@@ -229,8 +241,10 @@ class SpeedProfile:
         self.form = form
         k = np.asarray(knots, dtype=float).ravel()
         if k.size < 3 or not np.all(np.isfinite(k)) or np.any(np.diff(k) <= 0):
-            raise ModelError(f"speed profile: the knots must be >= 3 finite increasing angles, "
-                             f"got {shown(k)} rad")
+            raise ModelError(
+                f"speed profile: the knots must be >= 3 finite increasing angles, "
+                f"got {shown(k)} rad"
+            )
         if k[-1] - k[0] >= TWO_PI:
             raise ModelError("speed profile: the knots must lie within one turn (2 pi)")
         self.knots = k
@@ -268,8 +282,9 @@ class SpeedProfile:
         with the basis coefficient ``coefficient`` (the basis then adds to it)."""
         w = np.broadcast_to(np.asarray(speed, dtype=float), self.knots.shape)
         if np.any(~np.isfinite(w)) or np.any(w <= 0):
-            raise ReversalError(f"speed profile (rotary): the crank speed must stay > 0 rad/s, "
-                                f"got {shown(w)} rad/s")
+            raise ReversalError(
+                f"speed profile (rotary): the crank speed must stay > 0 rad/s, got {shown(w)} rad/s"
+            )
         v = w * w if self.form == "square" else np.log(w)
         return v if self.basis is None else np.append(v, coefficient)
 
@@ -294,14 +309,16 @@ class SpeedProfile:
                 "speed profile (rotary): the crank speed reaches zero between the knots "
                 f"(speed^2 = {float(np.min(np.real(u))):.6g} rad^2/s^2 at "
                 f"{np.degrees(at.ravel()[0]):.6g} deg): the crank would reverse; raise the "
-                "knot values near it or use more knots")
+                "knot values near it or use more knots"
+            )
 
     def coefficients(self, values) -> Array:
         """Polynomial coefficients ``batch + (4, K)`` of the knot values ``batch + (K,)``."""
         v = np.asarray(values)[..., : self.knots.size]
         if v.shape[-1:] != (self.knots.size,):
-            raise ModelError(f"speed profile: {self.size} values expected, got shape "
-                             f"{np.shape(values)}")
+            raise ModelError(
+                f"speed profile: {self.size} values expected, got shape {np.shape(values)}"
+            )
         # the spline of the deviations from the mean, plus the mean: a constant profile is
         # exactly constant (the basis sums to one only to rounding)
         mean = np.mean(v, axis=-1, keepdims=True)
@@ -325,8 +342,7 @@ class SpeedProfile:
         """
         v = np.asarray(values)
         if v.shape[-1:] != (self.size,):
-            raise ModelError(f"speed profile: {self.size} values expected, got shape "
-                             f"{v.shape}")
+            raise ModelError(f"speed profile: {self.size} values expected, got shape {v.shape}")
         c = self.coefficients(v)
         idx, u, _ = self._local(theta)
         batch = np.broadcast_shapes(c.shape[:-2], idx.shape[:-1])
@@ -343,8 +359,9 @@ class SpeedProfile:
         if self.basis is not None:
             spline, bv = self.basis
             coef = v[..., -1:]
-            out = [o + coef * b for o, b in zip(out, spline.log_speed(theta, bv, order),
-                                                 strict=True)]
+            out = [
+                o + coef * b for o, b in zip(out, spline.log_speed(theta, bv, order), strict=True)
+            ]
         return out
 
     def motion(self, theta, values) -> tuple[Array, Array]:
@@ -393,8 +410,7 @@ class SpeedProfile:
             y = y.reshape(y.shape[:-1] + nodes.shape[-2:])
             part = 0.5 * u * np.sum(wts * y, axis=-1)
             st = np.broadcast_to(start, part.shape[:-1] + start.shape[-1:])
-            return (np.take_along_axis(st, np.broadcast_to(idx, part.shape), -1) + part
-                    + turns * Tc)
+            return np.take_along_axis(st, np.broadcast_to(idx, part.shape), -1) + part + turns * Tc
 
         return from_k0(np.asarray(theta)) - from_k0(np.zeros(1))
 
@@ -415,8 +431,9 @@ class SpeedProfile:
         return th
 
 
-def event_knots(press: PressModel, n_knots: int, heights: Sequence[float] = (),
-                spacing: float = np.radians(1.0)) -> Array:
+def event_knots(
+    press: PressModel, n_knots: int, heights: Sequence[float] = (), spacing: float = np.radians(1.0)
+) -> Array:
     """Knots of a speed profile placed by the process events [rad].
 
     The events: TDC, BDC, the rod's reversals and every knot of every station's load
@@ -460,8 +477,9 @@ def event_knots(press: PressModel, n_knots: int, heights: Sequence[float] = (),
     return k
 
 
-def contact_speed(press: PressModel, profile: SpeedProfile, values, height,
-                  station: int = 0) -> Array:
+def contact_speed(
+    press: PressModel, profile: SpeedProfile, values, height, station: int = 0
+) -> Array:
     """Slide speed ``ds/dt = ds/dtheta theta_dot`` [m/s] where station ``station`` passes
     ``height`` above BDC on the down-stroke (its die contact), shape ``batch``."""
     st = press.stations[station]
@@ -471,8 +489,7 @@ def contact_speed(press: PressModel, profile: SpeedProfile, values, height,
     return ds * wd[..., 0]
 
 
-def event_times(press: PressModel, profile: SpeedProfile, values, heights) -> tuple[Array,
-                                                                                   Array]:
+def event_times(press: PressModel, profile: SpeedProfile, values, heights) -> tuple[Array, Array]:
     """Times from TDC [s] at which station 0's slide passes each of ``heights`` above BDC on
     the down-stroke and on the up-stroke, each ``batch + (len(heights),)``."""
     h = np.atleast_1d(np.asarray(heights, dtype=float))
@@ -502,11 +519,15 @@ def feed_time(press: PressModel, profile: SpeedProfile, values, height) -> Array
     a = np.asarray(down - offs[k_first])[..., None]
     b = np.asarray(up - offs[k_last])[..., None]
     t_below = profile.time(b, values) - profile.time(a, values)
-    return (profile.cycle_time(values) - t_below[..., 0])
+    return profile.cycle_time(values) - t_below[..., 0]
 
 
-def dense_grid(press: PressModel, step: float = np.radians(2.0), per_window: int = 60,
-               margin: float = np.radians(1.0)) -> Array:
+def dense_grid(
+    press: PressModel,
+    step: float = np.radians(2.0),
+    per_window: int = 60,
+    margin: float = np.radians(1.0),
+) -> Array:
     """Crank angles (station 0, in ``[0, 2 pi)``) even at ``step`` over the cycle, with
     ``per_window`` even points across each station's load window (from ``margin`` before
     its first load knot to ``margin`` after its last), where the torque changes within a
@@ -521,15 +542,21 @@ def dense_grid(press: PressModel, step: float = np.radians(2.0), per_window: int
         if hs.size == 0:
             continue
         ang = np.real(np.ravel(real.downstroke_angle(hs))) - float(
-            np.real(np.ravel(real.station_offset(st))[0]))
+            np.real(np.ravel(real.station_offset(st))[0])
+        )
         pts.append(np.linspace(ang.min() - margin, ang.max() + margin, per_window))
     g = np.unique(np.mod(np.concatenate(pts), TWO_PI))
     keep = np.diff(np.append(g, g[0] + TWO_PI)) > 1e-7  # merge points closer than 1e-7 rad
     return g[keep]
 
 
-def feedforward_basis(press: PressModel, motor: ServoMotor, cycle_time: float,
-                      form: str = "square", grid: Array | None = None) -> tuple[Array, Array]:
+def feedforward_basis(
+    press: PressModel,
+    motor: ServoMotor,
+    cycle_time: float,
+    form: str = "square",
+    grid: Array | None = None,
+) -> tuple[Array, Array]:
     """The profile shape that holds the motor torque constant, as a basis of a profile.
 
     At constant speed ``w`` the crank torque is ``T0(theta)``; its cumulative deviation
@@ -552,8 +579,7 @@ def feedforward_basis(press: PressModel, motor: ServoMotor, cycle_time: float,
     th = dense_grid(real) if grid is None else np.asarray(grid, dtype=float)
     _, work = p0.cycle_work()
     E = np.real(np.ravel(work.at(th, 0)))
-    J = (np.real(np.ravel(p0.effective_inertia(th))) + motor.shaft_inertia
-         + motor.reflected_inertia)
+    J = np.real(np.ravel(p0.effective_inertia(th))) + motor.shaft_inertia + motor.reflected_inertia
     phi = -2.0 * E / J
     return th, (phi if form == "square" else phi / (2.0 * w * w))
 
@@ -572,8 +598,9 @@ def _panels(bp, n_gauss: int) -> tuple[Array, Array]:
     return nodes.reshape(shape), weights.reshape(shape)
 
 
-def motor_torque_at(press: PressModel, motor: ServoMotor, profile: SpeedProfile, values,
-                    theta) -> tuple[Array, Array, Array, object]:
+def motor_torque_at(
+    press: PressModel, motor: ServoMotor, profile: SpeedProfile, values, theta
+) -> tuple[Array, Array, Array, object]:
     """Motor torque at station-0 crank angles ``theta``: ``(tau_m, theta_dot, theta_ddot,
     response)``; complex-step safe in the design, the knot values and the angle."""
     wd, wdd = profile.motion(theta, values)
@@ -593,8 +620,9 @@ def _kink_signals(press, motor, profile, values, theta) -> Array:
     return np.stack([np.broadcast_to(s, np.shape(sig[0])) for s in sig])
 
 
-def kink_angles(press: PressModel, motor: ServoMotor, profile: SpeedProfile, values,
-                n_gauss: int | None = None) -> Array:
+def kink_angles(
+    press: PressModel, motor: ServoMotor, profile: SpeedProfile, values, n_gauss: int | None = None
+) -> Array:
     """Kinks that the motion reveals, on one real design and profile [rad], shape (m,).
 
     Sign changes of :func:`_kink_signals` between consecutive Gauss nodes and ends of the
@@ -696,8 +724,14 @@ class ServoCycle:
         return np.sum(self.weights * self.crank_torque, axis=-1)
 
 
-def servo_cycle(press: PressModel, motor: ServoMotor, profile: SpeedProfile, values,
-                kinks: Array | None = None, n_gauss: int | None = None) -> ServoCycle:
+def servo_cycle(
+    press: PressModel,
+    motor: ServoMotor,
+    profile: SpeedProfile,
+    values,
+    kinks: Array | None = None,
+    n_gauss: int | None = None,
+) -> ServoCycle:
     """The cycle of a servo drive following the profile ``values`` (see the module doc).
 
     ``kinks``: the motion's kink angles (:func:`kink_angles`, on the real design and
@@ -710,19 +744,29 @@ def servo_cycle(press: PressModel, motor: ServoMotor, profile: SpeedProfile, val
         real = press.real_design()
         if real.batch_shape:
             raise ModelError("servo cycle of a batch of designs: pass the kink angles")
-        kinks = kink_angles(real, motor, profile, np.real(values).reshape(-1, profile.size)[0],
-                            n_gauss)
+        kinks = kink_angles(
+            real, motor, profile, np.real(values).reshape(-1, profile.size)[0], n_gauss
+        )
     bp = press.breakpoints()
     shape = np.broadcast_shapes(np.shape(bp)[:-1], values.shape[:-1])
     extra = np.concatenate([profile.breakpoints, np.asarray(kinks, dtype=float)])
-    bp = np.concatenate([np.broadcast_to(bp, shape + bp.shape[-1:]),
-                         np.broadcast_to(extra, shape + extra.shape)], axis=-1)
+    bp = np.concatenate(
+        [np.broadcast_to(bp, shape + bp.shape[-1:]), np.broadcast_to(extra, shape + extra.shape)],
+        axis=-1,
+    )
     nodes, weights = _panels(bp, n_gauss)
     tm, wd, wdd, resp = motor_torque_at(press, motor, profile, values, nodes)
-    return ServoCycle(nodes=nodes, weights=weights, theta_dot=wd, theta_ddot=wdd,
-                      crank_torque=resp.torque, motor_torque=tm,
-                      friction_power=resp.friction_power, process_power=resp.process_power,
-                      ratio=motor.ratio)
+    return ServoCycle(
+        nodes=nodes,
+        weights=weights,
+        theta_dot=wd,
+        theta_ddot=wdd,
+        crank_torque=resp.torque,
+        motor_torque=tm,
+        friction_power=resp.friction_power,
+        process_power=resp.process_power,
+        ratio=motor.ratio,
+    )
 
 
 def cam_table(profile: SpeedProfile, values, ratio: float, step: float) -> dict[str, Array]:
@@ -737,11 +781,17 @@ def cam_table(profile: SpeedProfile, values, ratio: float, step: float) -> dict[
     v = np.asarray(values, dtype=float)
     Tc = float(profile.cycle_time(v))
     if not (np.isfinite(step) and 0 < step <= Tc):
-        raise ModelError(f"cam table: the time step must be in (0, {Tc:.6g}] s, got "
-                         f"{shown(step)} s")
+        raise ModelError(
+            f"cam table: the time step must be in (0, {Tc:.6g}] s, got {shown(step)} s"
+        )
     n = int(np.ceil(Tc / step - 1e-9))
     t = Tc * np.arange(n + 1) / n
     th = profile.angle_at(t, v)
     wd, wdd = profile.motion(th, v)
-    return {"time": t, "crank_angle": th, "crank_speed": wd, "crank_acceleration": wdd,
-            "motor_angle": ratio * th}
+    return {
+        "time": t,
+        "crank_angle": th,
+        "crank_speed": wd,
+        "crank_acceleration": wdd,
+        "motor_angle": ratio * th,
+    }

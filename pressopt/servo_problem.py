@@ -42,11 +42,17 @@ from .servo import (
 __all__ = ["ProfileProblem", "ProfileResult", "SERVO_OBJECTIVES", "SERVO_LIMITS"]
 
 #: objectives of a profile optimisation: name -> (label, unit)
-SERVO_OBJECTIVES = {"peak_torque": ("peak motor torque", "N*m"),
-                    "rms_torque": ("RMS motor torque", "N*m")}
+SERVO_OBJECTIVES = {
+    "peak_torque": ("peak motor torque", "N*m"),
+    "rms_torque": ("RMS motor torque", "N*m"),
+}
 #: limits from the motor: name -> its ServoMotor field
-SERVO_LIMITS = {"peak_torque": "peak_torque", "rms_torque": "rms_torque",
-                "max_speed": "max_speed", "envelope": "envelope"}
+SERVO_LIMITS = {
+    "peak_torque": "peak_torque",
+    "rms_torque": "rms_torque",
+    "max_speed": "max_speed",
+    "envelope": "envelope",
+}
 N_GRID = 360  # crank-angle samples of the signals over the cycle ...
 N_WINDOW = 60  # ... and across each load window
 CACHE = 16
@@ -111,21 +117,31 @@ class ProfileProblem:
         (``inf`` or no envelope) are skipped.
     """
 
-    def __init__(self, press: PressModel, motor: ServoMotor, profile: SpeedProfile,
-                 cycle_time: float, objective="peak_torque", space: DesignSpace | None = None,
-                 min_speed: float | None = None, limits=tuple(SERVO_LIMITS),
-                 n_grid: int = N_GRID):
+    def __init__(
+        self,
+        press: PressModel,
+        motor: ServoMotor,
+        profile: SpeedProfile,
+        cycle_time: float,
+        objective="peak_torque",
+        space: DesignSpace | None = None,
+        min_speed: float | None = None,
+        limits=tuple(SERVO_LIMITS),
+        n_grid: int = N_GRID,
+    ):
         if not (np.isfinite(cycle_time) and cycle_time > 0):
-            raise ModelError(f"servo profile: the cycle time must be > 0 s, got "
-                             f"{shown(cycle_time)} s")
+            raise ModelError(
+                f"servo profile: the cycle time must be > 0 s, got {shown(cycle_time)} s"
+            )
         self.press, self.motor, self.profile = press, motor, profile
         self.cycle_time = float(cycle_time)
         self.space = space
         weights = {objective: 1.0} if isinstance(objective, str) else dict(objective)
         bad = set(weights) - set(SERVO_OBJECTIVES)
         if bad or not weights:
-            raise StudyError(f"unknown servo objectives {sorted(bad)}; known: "
-                             f"{sorted(SERVO_OBJECTIVES)}")
+            raise StudyError(
+                f"unknown servo objectives {sorted(bad)}; known: {sorted(SERVO_OBJECTIVES)}"
+            )
         self.weights = weights
         bad = set(limits) - set(SERVO_LIMITS)
         if bad:
@@ -134,15 +150,18 @@ class ProfileProblem:
         mean = TWO_PI / self.cycle_time
         self.min_speed = 0.2 * mean if min_speed is None else float(min_speed)
         if not self.min_speed > 0:
-            raise ModelError("servo profile (rotary): the minimum crank speed must be > 0 "
-                             f"rad/s, got {shown(self.min_speed)} rad/s")
+            raise ModelError(
+                "servo profile (rotary): the minimum crank speed must be > 0 "
+                f"rad/s, got {shown(self.min_speed)} rad/s"
+            )
         top = motor.max_speed / motor.ratio
         if mean >= top:
             raise ModelError(
                 f"the motor cannot reach the cycle time: {60 / self.cycle_time:.6g} strokes "
                 f"per minute need a mean crank speed of {mean:.6g} rad/s, the motor's "
                 f"{motor.max_speed:.6g} rad/s through the gear ratio {motor.ratio:.6g} give "
-                f"{top:.6g} rad/s at most")
+                f"{top:.6g} rad/s at most"
+            )
         self.max_speed = min(top, 20.0 * mean)
         self.grid = dense_grid(press, step=TWO_PI / n_grid, per_window=N_WINDOW)
         self.nd = 0 if space is None else len(space.free)
@@ -156,9 +175,10 @@ class ProfileProblem:
         x = np.asarray(x)
         if x.shape[-1] != self.n:
             raise ModelError(f"servo vector has {x.shape[-1]} entries, want {self.n}")
-        press = self.press if self.space is None else self.space.press(self.press,
-                                                                         x[..., : self.nd])
-        return press, x[..., self.nd:]
+        press = (
+            self.press if self.space is None else self.space.press(self.press, x[..., : self.nd])
+        )
+        return press, x[..., self.nd :]
 
     def constant(self) -> Array:
         """Constant speed at the cycle time, the drive's design as given."""
@@ -179,16 +199,16 @@ class ProfileProblem:
         if pr.form == "log":
             return x
         for _ in range(20):  # Tc(level) = cycle time; dTc/dlevel by the complex step
-            y = x[self.nd:].astype(complex)
+            y = x[self.nd :].astype(complex)
             y[:K] += 1j * COMPLEX_STEP
             try:
                 tc = pr.cycle_time(y)
             except ReversalError:
-                x[self.nd:self.nd + K] *= 1.5
+                x[self.nd : self.nd + K] *= 1.5
                 continue
             err = float(np.real(tc)) - self.cycle_time
             step = err / (float(np.imag(tc)) / COMPLEX_STEP)
-            x[self.nd:self.nd + K] -= step
+            x[self.nd : self.nd + K] -= step
             if abs(err) < 1e-13 * self.cycle_time:
                 break
         return x
@@ -222,26 +242,32 @@ class ProfileProblem:
 
     def kinks(self, x) -> Array:
         x = np.asarray(x, dtype=float)
+
         def make():
             press, y = self.split(x)
             return kink_angles(press, self.motor, self.profile, y)
+
         return self._cached(("kinks", x.tobytes()), make)
 
     def cycle(self, x):
         """The :class:`~pressopt.servo.ServoCycle` of a real ``x``."""
         x = np.asarray(x, dtype=float)
+
         def make():
             press, y = self.split(x)
             return servo_cycle(press, self.motor, self.profile, y, kinks=self.kinks(x))
+
         return self._cached(("cycle", x.tobytes()), make)
 
     def cycle_batch(self, x):
         """The cycle of the complex-step batch of ``x``: row ``j`` perturbs ``x_j``."""
         x = np.asarray(x, dtype=float)
+
         def make():
             X = x[None, :] + 1j * COMPLEX_STEP * np.eye(self.n)
             press, y = self.split(X)
             return servo_cycle(press, self.motor, self.profile, y, kinks=self.kinks(x))
+
         return self._cached(("batch", x.tobytes()), make)
 
     # ----- terms --------------------------------------------------------------------
@@ -283,13 +309,20 @@ class ProfileProblem:
             press, y = self.split(np.asarray(x, dtype=float))
             return np.imag(pick(press, y, np.asarray(t) + 1j * COMPLEX_STEP)) / COMPLEX_STEP
 
-        return Signal(_guarded(fun), _guarded(jac), self.grid,
-                      dt=_guarded(dt) if refine else None, period=TWO_PI, name=name)
+        return Signal(
+            _guarded(fun),
+            _guarded(jac),
+            self.grid,
+            dt=_guarded(dt) if refine else None,
+            period=TWO_PI,
+            name=name,
+        )
 
     def torque_signal(self, refine: bool = True):
         m, pr = self.motor, self.profile
-        return self._signal(lambda p, y, t: motor_torque_at(p, m, pr, y, t)[0],
-                            "motor torque [N m]", refine)
+        return self._signal(
+            lambda p, y, t: motor_torque_at(p, m, pr, y, t)[0], "motor torque [N m]", refine
+        )
 
     def speed_signal(self):
         i, pr = self.motor.ratio, self.profile
@@ -302,10 +335,13 @@ class ProfileProblem:
             def pick(p, y, t):
                 tm, wd, _, _ = motor_torque_at(p, m, pr, y, t)
                 return sign * tm - m.envelope_torque(m.ratio * wd)
+
             return pick
 
-        return (self._signal(excess(1.0), "motor torque above the envelope [N m]"),
-                self._signal(excess(-1.0), "braking torque above the envelope [N m]"))
+        return (
+            self._signal(excess(1.0), "motor torque above the envelope [N m]"),
+            self._signal(excess(-1.0), "braking torque above the envelope [N m]"),
+        )
 
     def normalisation(self) -> dict[str, float]:
         """Each objective at constant speed (the start): the scale of a weighted sum."""
@@ -332,32 +368,49 @@ class ProfileProblem:
             if key == "peak_torque":
                 prob.add_objective(tsig.maxabs(), w / norm[key])
             else:
-                prob.add_objective(SmoothTerm(_guarded(self.rms), _guarded(self.rms_grad),
-                                              name="rms_torque"), w / norm[key])
-        prob.add_constraint(Constraint(_guarded(self.cycle_time_of),
-                                       _guarded(self.cycle_time_jac),
-                                       lb=self.cycle_time, ub=self.cycle_time,
-                                       name="cycle_time"))
+                prob.add_objective(
+                    SmoothTerm(_guarded(self.rms), _guarded(self.rms_grad), name="rms_torque"),
+                    w / norm[key],
+                )
+        prob.add_constraint(
+            Constraint(
+                _guarded(self.cycle_time_of),
+                _guarded(self.cycle_time_jac),
+                lb=self.cycle_time,
+                ub=self.cycle_time,
+                name="cycle_time",
+            )
+        )
         m = self.motor
         for key in self.limits:
             if key == "peak_torque":
-                prob.add_constraint(AggregationConstraint(tsig.maxabs(), ub=m.peak_torque,
-                                                          name="peak_torque"))
+                prob.add_constraint(
+                    AggregationConstraint(tsig.maxabs(), ub=m.peak_torque, name="peak_torque")
+                )
             elif key == "rms_torque":
-                prob.add_constraint(Constraint(_guarded(lambda x: np.array([self.rms(x)])),
-                                               _guarded(lambda x: self.rms_grad(x)[None, :]),
-                                               ub=m.rms_torque, name="rms_torque"))
+                prob.add_constraint(
+                    Constraint(
+                        _guarded(lambda x: np.array([self.rms(x)])),
+                        _guarded(lambda x: self.rms_grad(x)[None, :]),
+                        ub=m.rms_torque,
+                        name="rms_torque",
+                    )
+                )
             elif key == "max_speed":
-                prob.add_constraint(AggregationConstraint(self.speed_signal().max(),
-                                                          ub=m.max_speed, name="max_speed"))
+                prob.add_constraint(
+                    AggregationConstraint(
+                        self.speed_signal().max(), ub=m.max_speed, name="max_speed"
+                    )
+                )
             elif key == "envelope":
                 up, down = self.envelope_signals()
-                prob.add_constraint(AggregationConstraint(up.max(), ub=0.0,
-                                                          name="envelope (motoring)"))
-                prob.add_constraint(AggregationConstraint(down.max(), ub=0.0,
-                                                          name="envelope (braking)"))
+                prob.add_constraint(
+                    AggregationConstraint(up.max(), ub=0.0, name="envelope (motoring)")
+                )
+                prob.add_constraint(
+                    AggregationConstraint(down.max(), ub=0.0, name="envelope (braking)")
+                )
         return prob
-
 
     def power_signal(self):
         m, pr = self.motor, self.profile
@@ -365,6 +418,7 @@ class ProfileProblem:
         def pick(p, y, t):
             tm, wd, _, _ = motor_torque_at(p, m, pr, y, t)
             return tm * m.ratio * wd
+
         return self._signal(pick, "motor power [W]")
 
     def limit_values(self, x) -> dict[str, tuple[float, float]]:
@@ -381,12 +435,15 @@ class ProfileProblem:
                 out[key] = (float(_aggregate(self.speed_signal().max(), x)), m.max_speed)
             elif key == "envelope":
                 up, down = self.envelope_signals()
-                out[key] = (max(float(_aggregate(up.max(), x)),
-                                float(_aggregate(down.max(), x))), 0.0)
+                out[key] = (
+                    max(float(_aggregate(up.max(), x)), float(_aggregate(down.max(), x))),
+                    0.0,
+                )
         return out
 
-    def measures(self, x, feed_height: float | None = None,
-                 dwell_distance: float | None = None) -> dict[str, float]:
+    def measures(
+        self, x, feed_height: float | None = None, dwell_distance: float | None = None
+    ) -> dict[str, float]:
         """Every reported measure of the profile ``x`` [SI]."""
         from .servo import contact_speed, dwell_time, feed_time
 
@@ -406,23 +463,34 @@ class ProfileProblem:
             "cycle_time": float(c.cycle_time),
             "strokes_per_minute": float(c.strokes_per_minute),
             "torque_bound": float(c.net_energy) / (TWO_PI * m.ratio),
-            "min_crank_speed": -float(_aggregate(self._signal(
-                lambda p, yy, t: -self.profile.motion(t, yy)[0], "speed").max(), x)),
+            "min_crank_speed": -float(
+                _aggregate(
+                    self._signal(lambda p, yy, t: -self.profile.motion(t, yy)[0], "speed").max(), x
+                )
+            ),
         }
         H = float(np.min(np.real(press.stroke)))
         for k, st in enumerate(press.stations):
             if st.load is not None and 0 < st.load.contact_height < H:
-                out[f"contact_speed_{k}"] = float(np.real(contact_speed(
-                    press, self.profile, y, st.load.contact_height, k)))
+                out[f"contact_speed_{k}"] = float(
+                    np.real(contact_speed(press, self.profile, y, st.load.contact_height, k))
+                )
         if feed_height is not None:
             out["feed_time"] = float(np.real(feed_time(press, self.profile, y, feed_height)))
         if dwell_distance is not None:
-            out["dwell_time"] = float(np.real(dwell_time(press, self.profile, y,
-                                                         dwell_distance)))
+            out["dwell_time"] = float(np.real(dwell_time(press, self.profile, y, dwell_distance)))
         return out
 
-    def solve(self, x0=None, backend: str = "clarabel", tol: float = 1e-7, max_iter: int = 300,
-              radius: float = 0.05, max_rows: int = 64, **measure_args) -> ProfileResult:
+    def solve(
+        self,
+        x0=None,
+        backend: str = "clarabel",
+        tol: float = 1e-7,
+        max_iter: int = 300,
+        radius: float = 0.05,
+        max_rows: int = 64,
+        **measure_args,
+    ) -> ProfileResult:
         """Optimise the profile (and the free design variables) with the SCP solver.
 
         A limit that the solver cannot meet leaves the status INFEASIBLE and the limit
@@ -438,31 +506,58 @@ class ProfileProblem:
         if proof:  # no profile can meet these: nothing to solve
             press, y = self.split(x0)
             return ProfileResult(
-                x=x0, design=press, values=np.asarray(y), profile=self.profile,
-                motor=self.motor, scp=None, status=Status.INFEASIBLE,
+                x=x0,
+                design=press,
+                values=np.asarray(y),
+                profile=self.profile,
+                motor=self.motor,
+                scp=None,
+                status=Status.INFEASIBLE,
                 message="INFEASIBLE: no profile can meet the limits: " + "; ".join(proof),
                 measures=self.measures(x0, **measure_args),
-                constant=self.measures(self.constant(), **measure_args))
-        res = solve(self.to_scp(), x0, backend=backend, tol=tol, max_iter=max_iter,
-                    radius=radius, max_rows=max_rows)
+                constant=self.measures(self.constant(), **measure_args),
+            )
+        res = solve(
+            self.to_scp(),
+            x0,
+            backend=backend,
+            tol=tol,
+            max_iter=max_iter,
+            radius=radius,
+            max_rows=max_rows,
+        )
         seconds = time.perf_counter() - t0
         press, y = self.split(res.x)
         measures = self.measures(res.x, **measure_args)
-        violated = [f"{k} {v:.6g} > {b:.6g}" for k, (v, b) in self.limit_values(res.x).items()
-                    if v > b + 1e-6 * max(1.0, abs(b))]
+        violated = [
+            f"{k} {v:.6g} > {b:.6g}"
+            for k, (v, b) in self.limit_values(res.x).items()
+            if v > b + 1e-6 * max(1.0, abs(b))
+        ]
         tc = abs(measures["cycle_time"] - self.cycle_time)
         if tc > 1e-6 * self.cycle_time:
-            violated.append(f"cycle_time {measures['cycle_time']:.9g} s != "
-                            f"{self.cycle_time:.9g} s")
+            violated.append(f"cycle_time {measures['cycle_time']:.9g} s != {self.cycle_time:.9g} s")
         status, message = res.status, res.message
         if violated:
             status = Status.INFEASIBLE
-            message = (f"INFEASIBLE: no profile found that meets the limits: "
-                       f"{'; '.join(violated)} ({res.message})")
+            message = (
+                f"INFEASIBLE: no profile found that meets the limits: "
+                f"{'; '.join(violated)} ({res.message})"
+            )
         constant = self.measures(self.constant(), **measure_args)
-        return ProfileResult(x=res.x, design=press, values=np.asarray(y), profile=self.profile,
-                             motor=self.motor, scp=res, status=status, message=message,
-                             measures=measures, constant=constant, seconds=seconds)
+        return ProfileResult(
+            x=res.x,
+            design=press,
+            values=np.asarray(y),
+            profile=self.profile,
+            motor=self.motor,
+            scp=res,
+            status=status,
+            message=message,
+            measures=measures,
+            constant=constant,
+            seconds=seconds,
+        )
 
     def infeasible_limits(self) -> list[str]:
         """The limits that no profile can meet, each with its proof.
@@ -479,10 +574,12 @@ class ProfileProblem:
             work = sum(st.load.work for st in self.press.stations if st.load is not None)
             bound = work / (TWO_PI * m.ratio)
             if m.peak_torque < bound:
-                out.append(f"peak_torque: the limit {m.peak_torque:.6g} N m is below the "
-                           f"process work per cycle over 2 pi times the gear ratio, "
-                           f"{work:.6g} J / (2 pi x {m.ratio:.6g}) = {bound:.6g} N m, the "
-                           "least peak torque of any profile")
+                out.append(
+                    f"peak_torque: the limit {m.peak_torque:.6g} N m is below the "
+                    f"process work per cycle over 2 pi times the gear ratio, "
+                    f"{work:.6g} J / (2 pi x {m.ratio:.6g}) = {bound:.6g} N m, the "
+                    "least peak torque of any profile"
+                )
         return out
 
 
@@ -502,6 +599,7 @@ def _guarded(fun):
             return np.full(shape, np.nan)
         last["shape"] = np.shape(out)
         return out
+
     return wrapped
 
 

@@ -31,11 +31,13 @@ from .servo_problem import ProfileProblem, ProfileResult
 __all__ = ["ServoJob", "prepare", "run_servo", "write_cam_csv", "CAM_COLUMNS"]
 
 #: the cam table's columns: (key of servo.cam_table, header, scale from SI)
-CAM_COLUMNS = (("time", "time [s]", 1.0),
-               ("crank_angle", "crank angle [deg]", 180.0 / math.pi),
-               ("crank_speed", "crank speed [rpm]", 30.0 / math.pi),
-               ("crank_acceleration", "crank acceleration [rad/s^2]", 1.0),
-               ("motor_angle", "motor angle [deg]", 180.0 / math.pi))
+CAM_COLUMNS = (
+    ("time", "time [s]", 1.0),
+    ("crank_angle", "crank angle [deg]", 180.0 / math.pi),
+    ("crank_speed", "crank speed [rpm]", 30.0 / math.pi),
+    ("crank_acceleration", "crank acceleration [rad/s^2]", 1.0),
+    ("motor_angle", "motor angle [deg]", 180.0 / math.pi),
+)
 
 
 @dataclass
@@ -63,9 +65,16 @@ def prepare(study) -> ServoJob:
         knots = event_knots(press, s.knots, heights=heights, spacing=np.radians(0.3))
         basis = feedforward_basis(press, s.motor, cycle_time, form=s.form) if s.basis else None
         profile = SpeedProfile(knots, form=s.form, basis=basis)
-        problem = ProfileProblem(press, s.motor, profile, cycle_time, objective=s.objective,
-                                 space=study.space() if s.codesign else None,
-                                 min_speed=s.min_speed, limits=s.limits)
+        problem = ProfileProblem(
+            press,
+            s.motor,
+            profile,
+            cycle_time,
+            objective=s.objective,
+            space=study.space() if s.codesign else None,
+            min_speed=s.min_speed,
+            limits=s.limits,
+        )
     except ModelError as exc:
         raise StudyError(f"{file}: servo: {exc}") from None
     return ServoJob(study, problem)
@@ -103,8 +112,7 @@ def active_limits(job: ServoJob) -> list[dict]:
     if res is None or res.scp is None:
         return []
     prob = job.problem
-    names = ["cycle_time"] + [k for k in prob.limits for _ in
-                              ((0, 1) if k == "envelope" else (0,))]
+    names = ["cycle_time"] + [k for k in prob.limits for _ in ((0, 1) if k == "envelope" else (0,))]
     out = []
     values = prob.limit_values(res.x)
     for name, lam in zip(names, res.scp.multipliers.constraints, strict=False):
@@ -121,24 +129,43 @@ def summary(job: ServoJob) -> dict:
     res, prob, s = job.result, job.problem, job.study.servo
     m = s.motor
     return {
-        "status": res.status.name, "message": res.message, "feasible": res.feasible,
+        "status": res.status.name,
+        "message": res.message,
+        "feasible": res.feasible,
         "seconds": res.seconds,
         "settings": {
-            "strokes_per_minute": 60.0 / prob.cycle_time, "cycle_time": prob.cycle_time,
-            "objective": s.objective, "knots": s.knots, "basis": s.basis, "form": s.form,
-            "codesign": s.codesign, "limits": list(prob.limits), "mode": s.mode,
+            "strokes_per_minute": 60.0 / prob.cycle_time,
+            "cycle_time": prob.cycle_time,
+            "objective": s.objective,
+            "knots": s.knots,
+            "basis": s.basis,
+            "form": s.form,
+            "codesign": s.codesign,
+            "limits": list(prob.limits),
+            "mode": s.mode,
             "parameters": prob.n,
         },
-        "motor": {"name": m.name, "ratio": m.ratio, "rotor_inertia": m.rotor_inertia,
-                  "shaft_inertia": m.shaft_inertia, "efficiency": m.efficiency,
-                  "regen_efficiency": m.eta_regen, "peak_torque": m.peak_torque,
-                  "rms_torque": m.rms_torque, "max_speed": m.max_speed,
-                  "envelope": None if m.envelope is None else [list(map(float, a))
-                                                               for a in m.envelope]},
-        "optimum": res.measures, "constant_speed": res.constant,
-        "profile": {"knots": res.profile.knots, "values": res.values,
-                    "design": None if prob.space is None else
-                    dict(zip(prob.space.names, res.x[: prob.nd].tolist(), strict=True))},
+        "motor": {
+            "name": m.name,
+            "ratio": m.ratio,
+            "rotor_inertia": m.rotor_inertia,
+            "shaft_inertia": m.shaft_inertia,
+            "efficiency": m.efficiency,
+            "regen_efficiency": m.eta_regen,
+            "peak_torque": m.peak_torque,
+            "rms_torque": m.rms_torque,
+            "max_speed": m.max_speed,
+            "envelope": None if m.envelope is None else [list(map(float, a)) for a in m.envelope],
+        },
+        "optimum": res.measures,
+        "constant_speed": res.constant,
+        "profile": {
+            "knots": res.profile.knots,
+            "values": res.values,
+            "design": None
+            if prob.space is None
+            else dict(zip(prob.space.names, res.x[: prob.nd].tolist(), strict=True)),
+        },
         "active_limits": active_limits(job),
     }
 
@@ -163,8 +190,9 @@ def write_outputs(job: ServoJob, folder: Path) -> list[Path]:
     res, s = job.result, job.study.servo
     files = []
     path = folder / "servo.json"
-    path.write_text(json.dumps(_plain(summary(job)), indent=2, allow_nan=False) + "\n",
-                    encoding="utf-8")
+    path.write_text(
+        json.dumps(_plain(summary(job)), indent=2, allow_nan=False) + "\n", encoding="utf-8"
+    )
     files.append(path)
     if res.feasible:
         tab = cam_table(res.profile, res.values, s.motor.ratio, s.cam_step)
@@ -182,13 +210,16 @@ def run_servo(job: ServoJob, folder: Path, out) -> int:
     files = write_outputs(job, folder)
     m, c = res.measures, res.constant
     out.result("")
-    out.result(f"servo profile ({job.problem.n} parameters, {res.seconds:.1f} s): "
-               f"{res.message}")
-    out.result(f"  peak motor torque {m['peak_torque']:.4g} N m (constant speed "
-               f"{c['peak_torque']:.4g}; bound net work / (2 pi i) {m['torque_bound']:.4g})")
-    out.result(f"  RMS motor torque {m['rms_torque']:.4g} N m (constant speed "
-               f"{c['rms_torque']:.4g}); energy drawn {m['drawn_energy']:.4g} J per cycle "
-               f"({c['drawn_energy']:.4g}), with regeneration {m['net_energy']:.4g} J")
+    out.result(f"servo profile ({job.problem.n} parameters, {res.seconds:.1f} s): {res.message}")
+    out.result(
+        f"  peak motor torque {m['peak_torque']:.4g} N m (constant speed "
+        f"{c['peak_torque']:.4g}; bound net work / (2 pi i) {m['torque_bound']:.4g})"
+    )
+    out.result(
+        f"  RMS motor torque {m['rms_torque']:.4g} N m (constant speed "
+        f"{c['rms_torque']:.4g}); energy drawn {m['drawn_energy']:.4g} J per cycle "
+        f"({c['drawn_energy']:.4g}), with regeneration {m['net_energy']:.4g} J"
+    )
     for a in active_limits(job):
         out.result(f"  active limit {a['limit']}: multiplier {a['multiplier']:.4g}")
     out.result("wrote " + ", ".join(str(p) for p in files))

@@ -49,15 +49,25 @@ import numpy as np
 
 from .errors import StoreError
 
-__all__ = ["Record", "ResultStore", "STORE_NAME", "PAYLOAD_TYPES", "encode", "decode",
-           "checksum", "set_aside", "Damaged"]
+__all__ = [
+    "Record",
+    "ResultStore",
+    "STORE_NAME",
+    "PAYLOAD_TYPES",
+    "encode",
+    "decode",
+    "checksum",
+    "set_aside",
+    "Damaged",
+]
 
 STORE_NAME = "results.sqlite"
 #: 1: payloads pickled (refused: opening one could run code); 2: tagged JSON + sha256
 SCHEMA_VERSION = 2
 #: what to do about a store this pressopt cannot use
-FRESH_HINT = ("rerun with --fresh to set it aside (as {old}) and start a new store, or use "
-              "another -o folder")
+FRESH_HINT = (
+    "rerun with --fresh to set it aside (as {old}) and start a new store, or use another -o folder"
+)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -82,8 +92,9 @@ CREATE TABLE IF NOT EXISTS studies (
     study_hash TEXT PRIMARY KEY, name TEXT NOT NULL, text TEXT NOT NULL, created REAL NOT NULL
 );
 """
-_COLUMNS = ("key, kind, status, success, message, x, metrics, nit, timing, data, payload, "
-            "checksum, created")
+_COLUMNS = (
+    "key, kind, status, success, message, x, metrics, nit, timing, data, payload, checksum, created"
+)
 
 
 @dataclass
@@ -125,18 +136,31 @@ def dumps(v: Any) -> str:
 
 # ----- the payload encoding ------------------------------------------------------------
 #: the classes a payload may hold ("module:qualname"); decoding builds no other type
-PAYLOAD_TYPES = frozenset({
-    "pressopt.scp.solver:SCPResult", "pressopt.scp.solver:KKT",
-    "pressopt.scp.solver:IterationLog", "pressopt.scp.solver:Multipliers",
-    "pressopt.scp.solver:PeakMultipliers", "pressopt.scp.solver:Status",
-    "pressopt.pareto:ParetoFront", "pressopt.pareto:_Point",  # _Point: an anchor's solve
-    "pressopt.sensitivity:ParameterSensitivity", "pressopt.sensitivity:Elasticity",
-    "pressopt.sensitivity:MorrisIndex", "pressopt.sensitivity:ConstraintSensitivity",
-    "pressopt.explore:PriceCurve", "pressopt.explore:CurvePoint", "pressopt.explore:Limit",
-    "pressopt.explore:ActiveSetChange", "pressopt.explore:Boundary",
-    "pressopt.feasibility:FeasibilityMap", "pressopt.feasibility:MapPoint",
-    "pressopt.feasibility:MapGrid", "pressopt.feasibility:MapRange",
-})
+PAYLOAD_TYPES = frozenset(
+    {
+        "pressopt.scp.solver:SCPResult",
+        "pressopt.scp.solver:KKT",
+        "pressopt.scp.solver:IterationLog",
+        "pressopt.scp.solver:Multipliers",
+        "pressopt.scp.solver:PeakMultipliers",
+        "pressopt.scp.solver:Status",
+        "pressopt.pareto:ParetoFront",
+        "pressopt.pareto:_Point",  # _Point: an anchor's solve
+        "pressopt.sensitivity:ParameterSensitivity",
+        "pressopt.sensitivity:Elasticity",
+        "pressopt.sensitivity:MorrisIndex",
+        "pressopt.sensitivity:ConstraintSensitivity",
+        "pressopt.explore:PriceCurve",
+        "pressopt.explore:CurvePoint",
+        "pressopt.explore:Limit",
+        "pressopt.explore:ActiveSetChange",
+        "pressopt.explore:Boundary",
+        "pressopt.feasibility:FeasibilityMap",
+        "pressopt.feasibility:MapPoint",
+        "pressopt.feasibility:MapGrid",
+        "pressopt.feasibility:MapRange",
+    }
+)
 _NUMERIC = "biufc"  # numpy dtype kinds a payload may hold: bool, int, uint, float, complex
 _NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
 
@@ -186,18 +210,28 @@ def encode(v: Any) -> Any:
         return {"$": "dict", "v": [[encode(k), encode(x)] for k, x in v.items()]}
     if t is np.ndarray:
         order = "F" if v.flags.f_contiguous and not v.flags.c_contiguous else "C"
-        return {"$": "array", "dtype": _dtype(v), "shape": list(v.shape), "order": order,
-                "data": _raw(v, order)}
+        return {
+            "$": "array",
+            "dtype": _dtype(v),
+            "shape": list(v.shape),
+            "order": order,
+            "data": _raw(v, order),
+        }
     if isinstance(v, np.generic):
         return {"$": "scalar", "dtype": _dtype(v), "data": _raw(np.asarray(v))}
     name = _type_name(t)
     if name not in PAYLOAD_TYPES:
-        raise TypeError(f"the results store cannot hold a {name} (known: "
-                        f"{sorted(PAYLOAD_TYPES)}, numbers, strings, arrays)")
+        raise TypeError(
+            f"the results store cannot hold a {name} (known: "
+            f"{sorted(PAYLOAD_TYPES)}, numbers, strings, arrays)"
+        )
     if isinstance(v, enum.Enum):
         return {"$": "enum", "type": name, "name": v.name}
-    state = vars(v) if hasattr(v, "__dict__") else {
-        f.name: getattr(v, f.name) for f in dataclasses.fields(v)}
+    state = (
+        vars(v)
+        if hasattr(v, "__dict__")
+        else {f.name: getattr(v, f.name) for f in dataclasses.fields(v)}
+    )
     return {"$": "object", "type": name, "fields": {k: encode(x) for k, x in state.items()}}
 
 
@@ -222,8 +256,9 @@ def _array(doc: dict, shape: tuple = ()) -> np.ndarray:
     if order not in ("C", "F"):
         raise Damaged(f"array order {order!r}")
     flat = np.frombuffer(raw, dtype=dt)
-    return np.array(flat.reshape(shape, order=order), dtype=dt.newbyteorder("="),
-                    order=order)  # a writeable copy in this machine's byte order
+    return np.array(
+        flat.reshape(shape, order=order), dtype=dt.newbyteorder("="), order=order
+    )  # a writeable copy in this machine's byte order
 
 
 def decode(doc: Any) -> Any:
@@ -282,8 +317,7 @@ def decode(doc: Any) -> Any:
 def checksum(study_hash: str, row: tuple) -> str:
     """sha256 of a record as stored: the study, the key and every column (the JSON
     texts as written), so that a changed number, message or payload is noticed."""
-    text = json.dumps([SCHEMA_VERSION, study_hash, *row], separators=(",", ":"),
-                      allow_nan=False)
+    text = json.dumps([SCHEMA_VERSION, study_hash, *row], separators=(",", ":"), allow_nan=False)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
@@ -327,8 +361,14 @@ class ResultStore:
         Called with one line for each damaged record found (it is then computed again).
     """
 
-    def __init__(self, path: str | Path, study_hash: str, study_name: str = "",
-                 study_text: str = "", warn: Callable[[str], None] | None = None):
+    def __init__(
+        self,
+        path: str | Path,
+        study_hash: str,
+        study_name: str = "",
+        study_text: str = "",
+        warn: Callable[[str], None] | None = None,
+    ):
         path = Path(path)
         if path.is_dir() or not path.suffix:
             path.mkdir(parents=True, exist_ok=True)
@@ -350,11 +390,14 @@ class ResultStore:
             self.conn.execute("PRAGMA synchronous=NORMAL")
             self.conn.executescript(_SCHEMA)
             with self._tx():
-                self.conn.execute("INSERT OR IGNORE INTO meta VALUES ('schema', ?)",
-                                  (str(SCHEMA_VERSION),))
+                self.conn.execute(
+                    "INSERT OR IGNORE INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),)
+                )
                 if study_name:
-                    self.conn.execute("INSERT OR IGNORE INTO studies VALUES (?, ?, ?, ?)",
-                                      (study_hash, study_name, study_text, time.time()))
+                    self.conn.execute(
+                        "INSERT OR IGNORE INTO studies VALUES (?, ?, ?, ?)",
+                        (study_hash, study_name, study_text, time.time()),
+                    )
         except sqlite3.DatabaseError as exc:
             self._close_quietly()
             raise self._error(exc) from None
@@ -369,36 +412,47 @@ class ResultStore:
         problems = [r[0] for r in self.conn.execute("PRAGMA quick_check(5)").fetchall()]
         if problems != ["ok"]:
             first = " ".join(problems[0].split("\n")[0].split())[:120]
-            raise StoreError(f"{self.path}: the results store is damaged (SQLite's check: "
-                             f"{first}{', ...' if len(problems) > 1 else ''}); {hint}")
-        tables = {r[0] for r in self.conn.execute(
-            "SELECT name FROM sqlite_master WHERE type = 'table'")}
+            raise StoreError(
+                f"{self.path}: the results store is damaged (SQLite's check: "
+                f"{first}{', ...' if len(problems) > 1 else ''}); {hint}"
+            )
+        tables = {
+            r[0] for r in self.conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")
+        }
         if "meta" not in tables or "tasks" not in tables:
-            raise StoreError(f"{self.path}: not a pressopt results store (an SQLite file "
-                             f"with tables {sorted(tables)}); {hint}")
+            raise StoreError(
+                f"{self.path}: not a pressopt results store (an SQLite file "
+                f"with tables {sorted(tables)}); {hint}"
+            )
         row = self.conn.execute("SELECT value FROM meta WHERE key = 'schema'").fetchone()
         version = row[0] if row is not None else "?"
         if version == str(SCHEMA_VERSION):
             return
         if version == "1":
-            raise StoreError(f"{self.path}: a results store of an earlier pressopt (schema 1, "
-                             "its results stored as Python pickles, which this pressopt does "
-                             f"not open: loading a pickle can run any code); {hint}")
-        raise StoreError(f"{self.path}: a results store of schema {version}, this pressopt "
-                         f"reads schema {SCHEMA_VERSION}; {hint}")
+            raise StoreError(
+                f"{self.path}: a results store of an earlier pressopt (schema 1, "
+                "its results stored as Python pickles, which this pressopt does "
+                f"not open: loading a pickle can run any code); {hint}"
+            )
+        raise StoreError(
+            f"{self.path}: a results store of schema {version}, this pressopt "
+            f"reads schema {SCHEMA_VERSION}; {hint}"
+        )
 
     def _error(self, exc: sqlite3.DatabaseError) -> StoreError:
         """StoreError of an SQLite error: damage, with what to do, or why it failed."""
         hint = FRESH_HINT.format(old=self.path.name + ".old")
         if getattr(exc, "sqlite_errorname", "").startswith("SQLITE_NOTADB"):
-            return StoreError(f"{self.path}: not a pressopt results store, or damaged "
-                              f"(SQLite: {exc}); {hint}")
+            return StoreError(
+                f"{self.path}: not a pressopt results store, or damaged (SQLite: {exc}); {hint}"
+            )
         if _damage(exc):
-            return StoreError(f"{self.path}: the results store is damaged (SQLite: {exc}); "
-                              f"{hint}")
-        return StoreError(f"{self.path}: the results store cannot be used (SQLite: {exc}); "
-                          "check that the folder is writable and the disk not full, or use "
-                          "another -o folder")
+            return StoreError(f"{self.path}: the results store is damaged (SQLite: {exc}); {hint}")
+        return StoreError(
+            f"{self.path}: the results store cannot be used (SQLite: {exc}); "
+            "check that the folder is writable and the disk not full, or use "
+            "another -o folder"
+        )
 
     @contextmanager
     def _sql(self):
@@ -437,40 +491,62 @@ class ResultStore:
         per objective, become one record), deleted in the same transaction, so the store
         holds either the parts or the whole, never neither.
         """
-        payload = None if rec.payload is None else json.dumps(
-            encode(rec.payload), allow_nan=False, separators=(",", ":"))
-        cols = (rec.key, rec.kind, rec.status, int(bool(rec.success)), rec.message,
-                dumps(rec.x), dumps(rec.metrics), int(rec.nit), dumps(rec.timing),
-                dumps(rec.data), payload)
+        payload = (
+            None
+            if rec.payload is None
+            else json.dumps(encode(rec.payload), allow_nan=False, separators=(",", ":"))
+        )
+        cols = (
+            rec.key,
+            rec.kind,
+            rec.status,
+            int(bool(rec.success)),
+            rec.message,
+            dumps(rec.x),
+            dumps(rec.metrics),
+            int(rec.nit),
+            dumps(rec.timing),
+            dumps(rec.data),
+            payload,
+        )
         row = (self.study_hash, *cols, checksum(self.study_hash, cols), time.time())
         gone = [(self.study_hash, k) for k in replaces if k != rec.key]
         with self._sql(), self._tx():
-            self.conn.execute("INSERT OR REPLACE INTO tasks VALUES "
-                              "(?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)", row)
+            self.conn.execute(
+                "INSERT OR REPLACE INTO tasks VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                row,
+            )
             if gone:
-                self.conn.executemany("DELETE FROM tasks WHERE study_hash = ? AND key = ?",
-                                      gone)
+                self.conn.executemany("DELETE FROM tasks WHERE study_hash = ? AND key = ?", gone)
         self.damaged.pop(rec.key, None)
 
     def get(self, key: str) -> Record | None:
         """The record of ``key``; None when there is none or it is damaged (then in
         :attr:`damaged`, with a warning)."""
         with self._sql():
-            row = self.conn.execute(f"SELECT {_COLUMNS} FROM tasks WHERE study_hash = ? AND "
-                                    "key = ?", (self.study_hash, key)).fetchone()
+            row = self.conn.execute(
+                f"SELECT {_COLUMNS} FROM tasks WHERE study_hash = ? AND key = ?",
+                (self.study_hash, key),
+            ).fetchone()
         return None if row is None else self._record(row)
 
     def __contains__(self, key: str) -> bool:
         """Whether a record of ``key`` is stored (intact or not: :meth:`get` tells)."""
         with self._sql():
-            return self.conn.execute("SELECT 1 FROM tasks WHERE study_hash = ? AND key = ?",
-                                     (self.study_hash, key)).fetchone() is not None
+            return (
+                self.conn.execute(
+                    "SELECT 1 FROM tasks WHERE study_hash = ? AND key = ?", (self.study_hash, key)
+                ).fetchone()
+                is not None
+            )
 
     def keys(self, prefix: str = "") -> list[str]:
         with self._sql():
             rows = self.conn.execute(
                 "SELECT key FROM tasks WHERE study_hash = ? AND key LIKE ? ESCAPE '\\' "
-                "ORDER BY created", (self.study_hash, _like(prefix) + "%")).fetchall()
+                "ORDER BY created",
+                (self.study_hash, _like(prefix) + "%"),
+            ).fetchall()
         return [r[0] for r in rows]
 
     def records(self, prefix: str = "") -> Iterator[Record]:
@@ -479,7 +555,8 @@ class ResultStore:
             rows = self.conn.execute(
                 f"SELECT {_COLUMNS} FROM tasks WHERE study_hash = ? AND key LIKE ? "
                 "ESCAPE '\\' ORDER BY created",
-                (self.study_hash, _like(prefix) + "%")).fetchall()
+                (self.study_hash, _like(prefix) + "%"),
+            ).fetchall()
         return (r for r in map(self._record, rows) if r is not None)
 
     def delete(self, prefix: str = "") -> int:
@@ -487,7 +564,8 @@ class ResultStore:
         with self._sql(), self._tx():
             cur = self.conn.execute(
                 "DELETE FROM tasks WHERE study_hash = ? AND key LIKE ? ESCAPE '\\'",
-                (self.study_hash, _like(prefix) + "%"))
+                (self.study_hash, _like(prefix) + "%"),
+            )
         return cur.rowcount
 
     def other_versions(self, name: str) -> int:
@@ -495,7 +573,8 @@ class ResultStore:
         with self._sql():
             return self.conn.execute(
                 "SELECT COUNT(*) FROM studies WHERE name = ? AND study_hash != ?",
-                (name, self.study_hash)).fetchone()[0]
+                (name, self.study_hash),
+            ).fetchone()[0]
 
     def _record(self, row) -> Record | None:
         key, *cols, stored, t = row
@@ -504,18 +583,29 @@ class ResultStore:
                 raise Damaged("its checksum does not match its contents: edited or damaged")
             kind, status, success, message, x, metrics, nit, timing, data, payload = cols
             try:
-                return Record(key=key, kind=kind, status=status, success=bool(success),
-                              message=message, x=json.loads(x), metrics=json.loads(metrics),
-                              nit=nit, timing=json.loads(timing), data=json.loads(data),
-                              payload=None if payload is None else decode(json.loads(payload)),
-                              created=t)
+                return Record(
+                    key=key,
+                    kind=kind,
+                    status=status,
+                    success=bool(success),
+                    message=message,
+                    x=json.loads(x),
+                    metrics=json.loads(metrics),
+                    nit=nit,
+                    timing=json.loads(timing),
+                    data=json.loads(data),
+                    payload=None if payload is None else decode(json.loads(payload)),
+                    created=t,
+                )
             except (TypeError, ValueError, RecursionError) as exc:  # JSONDecodeError, Damaged
                 raise Damaged(f"it cannot be decoded ({exc})") from None
         except (Damaged, TypeError, ValueError) as exc:  # a checksum of columns of bad types
             why = str(exc) if isinstance(exc, Damaged) else f"bad columns ({exc})"
             if key not in self.damaged and self.warn is not None:
-                self.warn(f"{self.path}: the record {key!r} is damaged ({why}); it is not "
-                          "used and is computed again")
+                self.warn(
+                    f"{self.path}: the record {key!r} is damaged ({why}); it is not "
+                    "used and is computed again"
+                )
             self.damaged[key] = why
             return None
 

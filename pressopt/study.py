@@ -79,6 +79,8 @@ def drive_variables(kind: str) -> dict[str, tuple[str, str, str]]:
     out = {v.name: (v.name, _TEMPLATE_DIMS[v.unit], v.unit) for v in cls.VARIABLES}
     shared = (CRANK_SLIDER_VARIABLES["omega"], CRANK_SLIDER_VARIABLES["phi"])
     return out | {v.key: (v.name, v.unit, v.display) for v in shared}
+
+
 PARETO_METHODS = ("weighted_sum", "epsilon")
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -86,7 +88,8 @@ NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 # valid bound of each kind (for messages; the limits of studies/paper.toml): views of
 # pressopt.measures.LIMITS
 _CONSTRAINT_EXTRA: dict[str, dict[str, str]] = {
-    k: dict(lim.extra) for k, lim in LIMITS.items() if lim.extra}
+    k: dict(lim.extra) for k, lim in LIMITS.items() if lim.extra
+}
 _CONSTRAINT_EXAMPLES: dict[str, str] = {k: lim.example for k, lim in LIMITS.items()}
 _EXTRA_EXAMPLES = EXTRA_EXAMPLES
 
@@ -263,10 +266,23 @@ class Study:
         drive)."""
         d = self.drive
         if d.kind != "crank_slider":
-            return LinkagePress(d.template(), omega=d.omega, phi=d.phi, stations=self.stations,
-                                flywheel=self.masses.flywheel)
-        return Press(r=d.r, l=d.l, e=d.e, omega=d.omega, phi=d.phi, stations=self.stations,
-                     masses=self.masses, friction=self.friction)
+            return LinkagePress(
+                d.template(),
+                omega=d.omega,
+                phi=d.phi,
+                stations=self.stations,
+                flywheel=self.masses.flywheel,
+            )
+        return Press(
+            r=d.r,
+            l=d.l,
+            e=d.e,
+            omega=d.omega,
+            phi=d.phi,
+            stations=self.stations,
+            masses=self.masses,
+            friction=self.friction,
+        )
 
     def space(self) -> DesignSpace:
         order = {n: i for i, n in enumerate(self.drive.variables)}
@@ -277,17 +293,33 @@ class Study:
             vs = []
             for name in self.drive.variables:
                 x = self.drive.value(name)
-                vs.append(given.get(name) or DesignVariable(name, x, x, x, True, None,
-                                                            self.drive.kind))
-        return DesignSpace([Variable(v.field, v.lower, v.upper, fixed=v.fixed, scale=v.scale,
-                                     display_unit=v.unit if link else None) for v in vs])
+                vs.append(
+                    given.get(name) or DesignVariable(name, x, x, x, True, None, self.drive.kind)
+                )
+        return DesignSpace(
+            [
+                Variable(
+                    v.field,
+                    v.lower,
+                    v.upper,
+                    fixed=v.fixed,
+                    scale=v.scale,
+                    display_unit=v.unit if link else None,
+                )
+                for v in vs
+            ]
+        )
 
     def problem(self) -> DesignProblem:
         """The study's :class:`~pressopt.problem.DesignProblem` (base = the drive)."""
-        return DesignProblem(self.press(), self.space(), weights=dict(self.weights),
-                             constraints=self.constraints, window=self.window,
-                             normalisation=None if self.normalisation is None
-                             else dict(self.normalisation))
+        return DesignProblem(
+            self.press(),
+            self.space(),
+            weights=dict(self.weights),
+            constraints=self.constraints,
+            window=self.window,
+            normalisation=None if self.normalisation is None else dict(self.normalisation),
+        )
 
     def start(self) -> np.ndarray:
         """The optimiser's start vector [SI] (free variables, in the space's order)."""
@@ -325,8 +357,10 @@ class _Table:
         self.allowed.append(k)
         if k not in self.data:
             if default is ...:
-                raise StudyError(f"{self.file}: {self.key(k)} is missing (required)"
-                                 + (f"; {kw['hint']}" if "hint" in kw else ""))
+                raise StudyError(
+                    f"{self.file}: {self.key(k)} is missing (required)"
+                    + (f"; {kw['hint']}" if "hint" in kw else "")
+                )
             return default
         value = self.data[k]
         try:
@@ -349,7 +383,8 @@ class _Table:
             where = f"[{self.path}]" if self.path else "the top level"
             raise StudyError(
                 f"{self.file}: unknown key {self.key(k)!r} in {where}; allowed keys: "
-                f"{sorted(set(self.allowed))}")
+                f"{sorted(set(self.allowed))}"
+            )
 
 
 class _Bad(Exception):
@@ -357,8 +392,14 @@ class _Bad(Exception):
 
 
 def _kind(v: Any) -> str:
-    return {bool: "boolean", int: "integer", float: "number", str: "string", list: "list",
-            dict: "table"}.get(type(v), type(v).__name__)
+    return {
+        bool: "boolean",
+        int: "integer",
+        float: "number",
+        str: "string",
+        list: "list",
+        dict: "table",
+    }.get(type(v), type(v).__name__)
 
 
 def _show(v: Any) -> str:
@@ -371,8 +412,14 @@ def _show(v: Any) -> str:
 
 
 # converters ------------------------------------------------------------------------
-def _quantity(dim: str, lo: float | None = None, hi: float | None = None,
-              lo_open: bool = False, unit: str | None = None, example: str | None = None):
+def _quantity(
+    dim: str,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = False,
+    unit: str | None = None,
+    example: str | None = None,
+):
     """A quantity of SI dimension ``dim`` (with a unit unless dimensionless), in a range;
     ``example`` (a TOML value valid for the key) is shown in the messages."""
     example = example or _example(dim)
@@ -381,8 +428,10 @@ def _quantity(dim: str, lo: float | None = None, hi: float | None = None,
         if isinstance(v, bool) or not isinstance(v, str | int | float):
             raise _Bad(f"must be a quantity such as {example}, got a {_kind(v)}")
         if dim != "1" and not isinstance(v, str):
-            raise _Bad(f"needs a unit: write it as a string such as {example} "
-                       f"(units of {dim}: {units_of(dim)})")
+            raise _Bad(
+                f"needs a unit: write it as a string such as {example} "
+                f"(units of {dim}: {units_of(dim)})"
+            )
         try:
             x = to_si(v, dim)
         except StudyError as exc:
@@ -390,6 +439,7 @@ def _quantity(dim: str, lo: float | None = None, hi: float | None = None,
         _magnitude(x, dim)
         _range(x, lo, hi, lo_open, unit or _display(dim))
         return x
+
     return conv
 
 
@@ -402,19 +452,38 @@ MAGNITUDE = (1e-30, 1e30)
 def _magnitude(x: float, dim: str) -> None:
     if x != 0 and not MAGNITUDE[0] <= abs(x) <= MAGNITUDE[1]:
         unit = "" if dim == "1" else f" {dim}"
-        raise _Bad(f"its size must be 0 or from {MAGNITUDE[0]:g}{unit} to "
-                   f"{MAGNITUDE[1]:g}{unit} (in SI units)")
+        raise _Bad(
+            f"its size must be 0 or from {MAGNITUDE[0]:g}{unit} to "
+            f"{MAGNITUDE[1]:g}{unit} (in SI units)"
+        )
 
 
 def _display(dim: str) -> str:
-    return {"m": "mm", "rad": "deg", "rad/s": "rpm", "N": "N", "N*m": "N*m", "kg": "kg",
-            "kg*m^2": "kg*m^2", "m/s": "m/s", "1": "1"}.get(dim, dim)
+    return {
+        "m": "mm",
+        "rad": "deg",
+        "rad/s": "rpm",
+        "N": "N",
+        "N*m": "N*m",
+        "kg": "kg",
+        "kg*m^2": "kg*m^2",
+        "m/s": "m/s",
+        "1": "1",
+    }.get(dim, dim)
 
 
 def _example(dim: str) -> str:
-    return {"m": '"50 mm"', "rad": '"12 deg"', "rad/s": '"250 rpm"', "N": '"12 kN"',
-            "N*m": '"800 N*m"', "kg": '"2.5 kg"', "kg*m^2": '"0.35 kg*m^2"',
-            "m/s": '"0.5 m/s"', "1": '0.5 or "1 %"'}.get(dim, f'"1 {dim}"')
+    return {
+        "m": '"50 mm"',
+        "rad": '"12 deg"',
+        "rad/s": '"250 rpm"',
+        "N": '"12 kN"',
+        "N*m": '"800 N*m"',
+        "kg": '"2.5 kg"',
+        "kg*m^2": '"0.35 kg*m^2"',
+        "m/s": '"0.5 m/s"',
+        "1": '0.5 or "1 %"',
+    }.get(dim, f'"1 {dim}"')
 
 
 def _text(x: float, unit: str) -> str:
@@ -446,6 +515,7 @@ def _number(lo=None, hi=None, lo_open=False, integer=False):
         _magnitude(float(v), "1")
         _range(float(v), lo, hi, lo_open, "1")
         return int(v) if integer else float(v)
+
     return conv
 
 
@@ -464,6 +534,7 @@ def _string(choices=None, pattern=None, what=""):
         if pattern is not None and not pattern.match(v):
             raise _Bad(what)
         return v
+
     return conv
 
 
@@ -475,6 +546,7 @@ def _pair(dim: str, example: str):
         if not (isinstance(v, list) and len(v) == 2):
             raise _Bad(f"must be a list of two quantities [lower, upper] such as {example}")
         return q(v[0]), q(v[1])
+
     return conv
 
 
@@ -486,6 +558,7 @@ def _quantities(dim: str, example: str, lo=None):
         if not isinstance(v, list) or len(v) < 2:
             raise _Bad(f"must be a list of at least two quantities such as {example}")
         return [q(x) for x in v]
+
     return conv
 
 
@@ -540,9 +613,14 @@ def _parse(raw: bytes | str, path: str | Path | None) -> Study:
     digest = hashlib.sha256(raw_bytes).hexdigest()
     top = _Table(data, "", file)
     stem = Path(path).stem if path is not None else "study"
-    name = top.get("name", _string(pattern=NAME_PATTERN,
-                                   what="use letters, digits, '_', '-' or '.' (it names "
-                                        "the output folder)"), default=None)
+    name = top.get(
+        "name",
+        _string(
+            pattern=NAME_PATTERN,
+            what="use letters, digits, '_', '-' or '.' (it names the output folder)",
+        ),
+        default=None,
+    )
     if name is None:
         if not NAME_PATTERN.match(stem):
             top.fail(stem, "the file name cannot name the output folder: give `name`", "name")
@@ -581,12 +659,28 @@ def _parse(raw: bytes | str, path: str | Path | None) -> Study:
     top.done()
 
     study = Study(
-        name=name, path=Path(path) if path is not None else None, hash=digest, text=text,
-        description=description, drive=drive, masses=masses, friction=friction,
-        stations=stations, weights=weights, window=window, normalisation=normalisation,
-        constraints=constraints, variables=variables, solver=solver, pareto=pareto,
-        sensitivity=sens, output=Path(folder) if folder else None, reference=reference,
-        source_figures=source_figures, validation=validation, explore=explore,
+        name=name,
+        path=Path(path) if path is not None else None,
+        hash=digest,
+        text=text,
+        description=description,
+        drive=drive,
+        masses=masses,
+        friction=friction,
+        stations=stations,
+        weights=weights,
+        window=window,
+        normalisation=normalisation,
+        constraints=constraints,
+        variables=variables,
+        solver=solver,
+        pareto=pareto,
+        sensitivity=sens,
+        output=Path(folder) if folder else None,
+        reference=reference,
+        source_figures=source_figures,
+        validation=validation,
+        explore=explore,
         servo=servo,
     )
     _check_whole(study, file)
@@ -607,23 +701,26 @@ def _servo(t: _Table, file: str) -> ServoSettings:
         return tuple(v)
 
     env = t.table("envelope")
-    speeds = env.get("speed", _quantities("rad/s", '["0 rpm", "2000 rpm"]', lo=0.0),
-                     default=None)
-    torques = env.get("torque", _quantities("N*m", '["40 N*m", "20 N*m"]', lo=0.0),
-                      default=None)
+    speeds = env.get("speed", _quantities("rad/s", '["0 rpm", "2000 rpm"]', lo=0.0), default=None)
+    torques = env.get("torque", _quantities("N*m", '["40 N*m", "20 N*m"]', lo=0.0), default=None)
     env.done()
     if (speeds is None) != (torques is None):
-        raise StudyError(f"{file}: servo.envelope needs both speed and torque (two lists of "
-                         "equal length)")
+        raise StudyError(
+            f"{file}: servo.envelope needs both speed and torque (two lists of equal length)"
+        )
     inf = math.inf
     kw = dict(
-        ratio=t.get("ratio", _number(lo=0.0, lo_open=True), hint="the gear ratio, motor "
-                    "turns per crank turn, e.g. 8.0"),
+        ratio=t.get(
+            "ratio",
+            _number(lo=0.0, lo_open=True),
+            hint="the gear ratio, motor turns per crank turn, e.g. 8.0",
+        ),
         rotor_inertia=t.get("rotor_inertia", _quantity("kg*m^2", lo=0.0), default=0.0),
         shaft_inertia=t.get("shaft_inertia", _quantity("kg*m^2", lo=0.0), default=0.0),
         efficiency=t.get("efficiency", _number(lo=0.0, hi=1.0, lo_open=True), default=1.0),
-        regen_efficiency=t.get("regen_efficiency", _number(lo=0.0, hi=1.0, lo_open=True),
-                               default=None),
+        regen_efficiency=t.get(
+            "regen_efficiency", _number(lo=0.0, hi=1.0, lo_open=True), default=None
+        ),
         peak_torque=t.get("peak_torque", _quantity("N*m", lo=0.0, lo_open=True), default=inf),
         rms_torque=t.get("rms_torque", _quantity("N*m", lo=0.0, lo_open=True), default=inf),
         max_speed=t.get("max_speed", _quantity("rad/s", lo=0.0, lo_open=True), default=inf),
@@ -646,8 +743,7 @@ def _servo(t: _Table, file: str) -> ServoSettings:
         limits=t.get("limits", names, default=tuple(SERVO_LIMITS)),
         min_speed=t.get("min_speed", _quantity("rad/s", lo=0.0, lo_open=True), default=None),
         feed_height=t.get("feed_height", _quantity("m", lo=0.0, lo_open=True), default=None),
-        dwell_distance=t.get("dwell_distance", _quantity("m", lo=0.0, lo_open=True),
-                             default=None),
+        dwell_distance=t.get("dwell_distance", _quantity("m", lo=0.0, lo_open=True), default=None),
         cam_step=t.get("cam_step", _quantity("s", lo=0.0, lo_open=True), default=1e-3),
         codesign=t.get("codesign", _boolean, default=False),
         max_iter=t.get("max_iter", _number(lo=1, integer=True), default=60),
@@ -665,12 +761,16 @@ def _drive(t: _Table) -> Drive:
     l_ = t.get("l", _quantity("m", lo=0.0, lo_open=True, example='"200 mm"'))
     e = t.get("e", _quantity("m", example='"6 mm"'), default=0.0)
     omega = t.get("speed", _quantity("rad/s", lo=0.0, lo_open=True, unit="rpm"))
-    phi = t.get("phi", _quantity("rad", lo=-math.pi, hi=math.pi, unit="deg",
-                                 example='"0 deg"'), default=0.0)
+    phi = t.get(
+        "phi", _quantity("rad", lo=-math.pi, hi=math.pi, unit="deg", example='"0 deg"'), default=0.0
+    )
     t.done()
     if not l_ > r + abs(e):
-        t.fail(t.data["l"], f"the drive cannot assemble: needs l > r + |e| = "
-                            f"{(r + abs(e)) * 1e3:.6g} mm", "l")
+        t.fail(
+            t.data["l"],
+            f"the drive cannot assemble: needs l > r + |e| = {(r + abs(e)) * 1e3:.6g} mm",
+            "l",
+        )
     return Drive(kind, r, l_, e, omega, phi)
 
 
@@ -679,14 +779,22 @@ def _link_drive(t: _Table, kind: str) -> Drive:
     params = []
     for v in TEMPLATES[kind].VARIABLES:
         dim = _TEMPLATE_DIMS[v.unit]
-        params.append((v.name, t.get(v.name, _quantity(dim, lo=v.lower, hi=v.upper,
-                                                         unit=v.unit,
-                                                         example=_q(v.value, v.unit)),
-                                     default=v.value)))
-    omega = t.get("speed", _quantity("rad/s", lo=0.0, lo_open=True, unit="rpm",
-                                     example='"60 rpm"'))
-    phi = t.get("phi", _quantity("rad", lo=-math.pi, hi=math.pi, unit="deg",
-                                 example='"0 deg"'), default=0.0)
+        params.append(
+            (
+                v.name,
+                t.get(
+                    v.name,
+                    _quantity(
+                        dim, lo=v.lower, hi=v.upper, unit=v.unit, example=_q(v.value, v.unit)
+                    ),
+                    default=v.value,
+                ),
+            )
+        )
+    omega = t.get("speed", _quantity("rad/s", lo=0.0, lo_open=True, unit="rpm", example='"60 rpm"'))
+    phi = t.get(
+        "phi", _quantity("rad", lo=-math.pi, hi=math.pi, unit="deg", example='"0 deg"'), default=0.0
+    )
     t.done()
     drive = Drive(kind, None, None, None, omega, phi, tuple(params))
     try:
@@ -729,10 +837,12 @@ def _masses(t: _Table) -> Masses:
         kw[k] = t.get(k, _number(lo=0.0, hi=4.0), default=1.0)
     for k in ("crank_com", "rod_com"):
         kw[k] = t.get(k, _number(lo=0.0, hi=1.5), default=0.5)
-    kw["crank_gyration"] = t.get("crank_gyration", _number(lo=0.0, hi=1.5),
-                                 default=1.0 / math.sqrt(3.0))
-    kw["rod_gyration"] = t.get("rod_gyration", _number(lo=0.0, hi=1.5),
-                               default=1.0 / math.sqrt(12.0))
+    kw["crank_gyration"] = t.get(
+        "crank_gyration", _number(lo=0.0, hi=1.5), default=1.0 / math.sqrt(3.0)
+    )
+    kw["rod_gyration"] = t.get(
+        "rod_gyration", _number(lo=0.0, hi=1.5), default=1.0 / math.sqrt(12.0)
+    )
     t.done()
     return Masses(**kw)
 
@@ -760,8 +870,12 @@ def _stations(top: _Table, file: str) -> tuple[Station, ...]:
         name = t.get("name", _string(), default=f"station {i}")
         index = t.get("index", _number(lo=0, hi=100, integer=True), default=i)
         if index in seen:
-            t.fail(index, f"stations {seen[index]} and {i} have the same phase index; each "
-                          "station needs its own", "index")
+            t.fail(
+                index,
+                f"stations {seen[index]} and {i} have the same phase index; each "
+                "station needs its own",
+                "index",
+            )
         seen[index] = i
         load = None
         if t.has("load"):
@@ -773,33 +887,52 @@ def _stations(top: _Table, file: str) -> tuple[Station, ...]:
 
 
 #: a valid value of each load key (for messages): a 1.5 mm sheet, first contact 4 mm above BDC
-_LOAD_EXAMPLES = {"peak_force": '"12 kN"', "force": '"2.5 kN"', "thickness": '"1.5 mm"',
-                  "contact_height": '"4 mm"', "depth": '"12 mm"'}
+_LOAD_EXAMPLES = {
+    "peak_force": '"12 kN"',
+    "force": '"2.5 kN"',
+    "thickness": '"1.5 mm"',
+    "contact_height": '"4 mm"',
+    "depth": '"12 mm"',
+}
 _LOAD_KEYS = {
-    "blanking": {"peak_force": ("N", True), "thickness": ("m", True),
-                 "contact_height": ("m", True), "peak_at": ("1", False),
-                 "breakthrough": ("1", False), "reverse": ("1", False)},
-    "drawing": {"force": ("N", True), "depth": ("m", True), "ramp": ("1", False),
-                "rise": ("1", False)},
+    "blanking": {
+        "peak_force": ("N", True),
+        "thickness": ("m", True),
+        "contact_height": ("m", True),
+        "peak_at": ("1", False),
+        "breakthrough": ("1", False),
+        "reverse": ("1", False),
+    },
+    "drawing": {
+        "force": ("N", True),
+        "depth": ("m", True),
+        "ramp": ("1", False),
+        "rise": ("1", False),
+    },
 }
 
 
 def _load(t: _Table, name: str) -> ProcessLoad:
-    kind = t.get("kind", _string(("blanking", "drawing", "table")),
-                 hint="one of 'blanking', 'drawing', 'table'")
+    kind = t.get(
+        "kind",
+        _string(("blanking", "drawing", "table")),
+        hint="one of 'blanking', 'drawing', 'table'",
+    )
     try:
         if kind == "table":
             h = t.get("heights", _quantities("m", '["0 mm", "2 mm", "4 mm"]', lo=0.0))
             f = t.get("forces", _quantities("N", '["5 kN", "3 kN", "0 kN"]'))
             t.done()
             if len(h) != len(f):
-                t.fail(t.data["forces"], f"needs as many forces as heights ({len(h)})",
-                       "forces")
+                t.fail(t.data["forces"], f"needs as many forces as heights ({len(h)})", "forces")
             return TabulatedLoad(h, f, name=name)
         kw = {}
         for k, (dim, required) in _LOAD_KEYS[kind].items():
-            conv = _quantity(dim, lo=0.0, lo_open=True, example=_LOAD_EXAMPLES.get(k)) \
-                if dim != "1" else _number()
+            conv = (
+                _quantity(dim, lo=0.0, lo_open=True, example=_LOAD_EXAMPLES.get(k))
+                if dim != "1"
+                else _number()
+            )
             v = t.get(k, conv, default=... if required else None)
             if v is not None:
                 kw[k] = v
@@ -823,18 +956,22 @@ def _objectives(t: _Table):
         return out
 
     weights = t.get("weights", weights_conv, default=dict.fromkeys(OBJECTIVES, 1.0))
-    window = t.get("window", _pair("rad", '["60 deg", "120 deg"]'),
-                   default=(math.radians(60), math.radians(120)))
+    window = t.get(
+        "window",
+        _pair("rad", '["60 deg", "120 deg"]'),
+        default=(math.radians(60), math.radians(120)),
+    )
     if not 0 <= window[0] < window[1] <= 2 * math.pi:
-        t.fail(t.data["window"], "needs 0 deg <= start < end (a part of the down-stroke)",
-               "window")
+        t.fail(t.data["window"], "needs 0 deg <= start < end (a part of the down-stroke)", "window")
 
     def norm_conv(v):
         if v == "baseline":
             return None
         if not isinstance(v, dict):
-            raise _Bad('must be "baseline" or a table { delta_a = "40 m/s^2", delta_v = '
-                       '0.3, p_loss = "80 J" }')
+            raise _Bad(
+                'must be "baseline" or a table { delta_a = "40 m/s^2", delta_v = '
+                '0.3, p_loss = "80 J" }'
+            )
         nt = _Table(v, t.key("normalisation"), t.file)
         dims = {"delta_a": "m/s^2", "delta_v": "1", "p_loss": "J"}
         out = {k: nt.get(k, _quantity(d, lo=0.0, lo_open=True)) for k, d in dims.items()}
@@ -850,21 +987,29 @@ def _constraints(t: _Table) -> tuple[ConstraintSpec, ...]:
     out = []
     for kind in t.data:
         if kind not in CONSTRAINTS:
-            raise StudyError(f"{t.file}: unknown constraint {t.key(kind)!r}; allowed: "
-                             f"{sorted(CONSTRAINTS)}")
+            raise StudyError(
+                f"{t.file}: unknown constraint {t.key(kind)!r}; allowed: {sorted(CONSTRAINTS)}"
+            )
         c = t.table(kind)
         dim = CONSTRAINTS[kind]
-        bound = c.get("bound", _quantity(dim, unit=_display(dim),
-                                         example=_CONSTRAINT_EXAMPLES[kind]),
-                      hint=f"the limit, e.g. bound = {_CONSTRAINT_EXAMPLES[kind]}")
+        bound = c.get(
+            "bound",
+            _quantity(dim, unit=_display(dim), example=_CONSTRAINT_EXAMPLES[kind]),
+            hint=f"the limit, e.g. bound = {_CONSTRAINT_EXAMPLES[kind]}",
+        )
         enabled = c.get("enabled", _boolean, default=True)
-        extra = {k: c.get(k, _quantity(d, lo=0.0, lo_open=True, example=_EXTRA_EXAMPLES[k]),
-                          default=None)
-                 for k, d in _CONSTRAINT_EXTRA.get(kind, {}).items()}
+        extra = {
+            k: c.get(
+                k, _quantity(d, lo=0.0, lo_open=True, example=_EXTRA_EXAMPLES[k]), default=None
+            )
+            for k, d in _CONSTRAINT_EXTRA.get(kind, {}).items()
+        }
         c.done()
         if "torque_capacity" in LIMITS[kind].requires and extra["torque_capacity"] is None:
-            raise StudyError(f"{t.file}: {c.key('torque_capacity')} is missing: {kind} needs "
-                             f"the drive's torque capacity, e.g. torque_capacity = \"800 N*m\"")
+            raise StudyError(
+                f"{t.file}: {c.key('torque_capacity')} is missing: {kind} needs "
+                f'the drive\'s torque capacity, e.g. torque_capacity = "800 N*m"'
+            )
         if LIMITS[kind].positive and not bound > 0:
             c.fail(c.data["bound"], "must be > 0", "bound")
         try:
@@ -880,57 +1025,86 @@ def _design(t: _Table, drive: Drive, file: str) -> tuple[DesignVariable, ...]:
     known = drive.variables
     for name in t.data:
         if name not in known:
-            raise StudyError(f"{file}: unknown design variable {t.key(name)!r}; allowed for "
-                             f"a {drive.kind} drive: {list(known)}")
+            raise StudyError(
+                f"{file}: unknown design variable {t.key(name)!r}; allowed for "
+                f"a {drive.kind} drive: {list(known)}"
+            )
         v = t.table(name)
         _, dim, unit = known[name]
         s = UNITS[unit][0]
         base = drive.value(name)
-        tv = {u.name: u for u in TEMPLATES[drive.kind].VARIABLES} \
-            if drive.kind != "crank_slider" else {}
+        tv = (
+            {u.name: u for u in TEMPLATES[drive.kind].VARIABLES}
+            if drive.kind != "crank_slider"
+            else {}
+        )
         lo_ex, hi_ex = _bounds_example(base, unit, tv.get(name))
         pair = f"[{_q(lo_ex, unit)}, {_q(hi_ex, unit)}]"
         fixed = v.get("fixed", _boolean, default=False)
         bounds = v.get("bounds", _pair(dim, pair), default=None)
         start = v.get("start", _quantity(dim, example=_q(base, unit)), default=None)
-        scale = v.get("scale", _quantity(dim, lo=0.0, lo_open=True,
-                                         example=_q(hi_ex - lo_ex, unit)), default=None)
+        scale = v.get(
+            "scale",
+            _quantity(dim, lo=0.0, lo_open=True, example=_q(hi_ex - lo_ex, unit)),
+            default=None,
+        )
         v.done()
         if bounds is None:
             if not fixed:
-                raise StudyError(f"{file}: {v.key('bounds')} is missing: a free design variable "
-                                 f"needs bounds such as {pair} (or fixed = true)")
+                raise StudyError(
+                    f"{file}: {v.key('bounds')} is missing: a free design variable "
+                    f"needs bounds such as {pair} (or fixed = true)"
+                )
             bounds = (base, base)
         lo, hi = bounds
         if fixed:
             if start is not None:
-                v.fail(v.data["start"], "a fixed variable keeps the drive's value; remove "
-                                        "`start` or set fixed = false", "start")
+                v.fail(
+                    v.data["start"],
+                    "a fixed variable keeps the drive's value; remove `start` or set fixed = false",
+                    "start",
+                )
             lo = hi = start = base
         else:
             if not lo < hi:
-                v.fail(v.data["bounds"], f"lower bound {lo / s:.6g} {unit} must be below the "
-                                         f"upper bound {hi / s:.6g} {unit} (equal bounds: use "
-                                         "fixed = true)", "bounds")
+                v.fail(
+                    v.data["bounds"],
+                    f"lower bound {lo / s:.6g} {unit} must be below the "
+                    f"upper bound {hi / s:.6g} {unit} (equal bounds: use "
+                    "fixed = true)",
+                    "bounds",
+                )
             if name in ("r", "l", "speed") and lo <= 0:
                 v.fail(v.data["bounds"], f"the lower bound must be > 0 {unit}", "bounds")
             if name in tv and not tv[name].lower <= lo < hi <= tv[name].upper:
-                v.fail(v.data["bounds"], f"must lie in the template's range "
-                                         f"[{tv[name].lower / s:.6g}, {tv[name].upper / s:.6g}]"
-                                         f" {unit}", "bounds")
+                v.fail(
+                    v.data["bounds"],
+                    f"must lie in the template's range "
+                    f"[{tv[name].lower / s:.6g}, {tv[name].upper / s:.6g}]"
+                    f" {unit}",
+                    "bounds",
+                )
             if not lo <= base <= hi:
-                v.fail(v.data["bounds"], f"the drive's {name} = {base / s:.6g} {unit} "
-                                         f"(drive.{name}) is outside these bounds", "bounds")
+                v.fail(
+                    v.data["bounds"],
+                    f"the drive's {name} = {base / s:.6g} {unit} "
+                    f"(drive.{name}) is outside these bounds",
+                    "bounds",
+                )
             if start is None:
                 start = base
             elif not lo <= start <= hi:
-                v.fail(v.data["start"], f"the start is outside the bounds "
-                                        f"[{lo / s:.6g}, {hi / s:.6g}] {unit}", "start")
+                v.fail(
+                    v.data["start"],
+                    f"the start is outside the bounds [{lo / s:.6g}, {hi / s:.6g}] {unit}",
+                    "start",
+                )
         out.append(DesignVariable(name, lo, hi, start, fixed, scale, drive.kind))
     t.done()
     if not any(not v.fixed for v in out):
-        raise StudyError(f"{file}: [design] has no free variable: give at least one of "
-                         f"{list(known)} with bounds")
+        raise StudyError(
+            f"{file}: [design] has no free variable: give at least one of {list(known)} with bounds"
+        )
     return tuple(out)
 
 
@@ -979,8 +1153,10 @@ def _pareto(t: _Table, weights: dict[str, float]) -> ParetoSettings:
 def _sensitivity(t: _Table) -> SensitivitySettings:
     def names(v):
         if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
-            raise _Bad("must be a list of parameter names such as [\"masses.slide\", "
-                       "\"friction.guide\", \"load_scale\"]")
+            raise _Bad(
+                'must be a list of parameter names such as ["masses.slide", '
+                '"friction.guide", "load_scale"]'
+            )
         return tuple(v)
 
     def screening(v):
@@ -1008,8 +1184,10 @@ def _explore(t: _Table) -> ExploreSettings:
 
     def limits(v):
         if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
-            raise _Bad("must be a list of limits NAME or NAME=LO:HI[:N], e.g. "
-                       "[\"omega_max\", \"stroke_tolerance=0.5 %:3 %\"]")
+            raise _Bad(
+                "must be a list of limits NAME or NAME=LO:HI[:N], e.g. "
+                '["omega_max", "stroke_tolerance=0.5 %:3 %"]'
+            )
         try:
             return tuple(LimitRange.parse(x) for x in v)
         except StudyError as exc:
@@ -1019,9 +1197,11 @@ def _explore(t: _Table) -> ExploreSettings:
         from .feasibility import MapRange
 
         if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
-            raise _Bad("must be a list of maps U,V[:N] (each variable optionally U=LO:HI; "
-                       "\"auto\" for the two with the largest effect), e.g. "
-                       "[\"r,omega:15\", \"l=200 mm:400 mm,phi\"]")
+            raise _Bad(
+                "must be a list of maps U,V[:N] (each variable optionally U=LO:HI; "
+                '"auto" for the two with the largest effect), e.g. '
+                '["r,omega:15", "l=200 mm:400 mm,phi"]'
+            )
         try:
             return tuple(MapRange.parse(x) for x in v)
         except StudyError as exc:
@@ -1029,8 +1209,10 @@ def _explore(t: _Table) -> ExploreSettings:
 
     def map_mode(v):
         if v not in ("projection", "slice"):
-            raise _Bad("must be \"projection\" (the other variables re-optimised at each "
-                       "point) or \"slice\" (kept at the optimum)")
+            raise _Bad(
+                'must be "projection" (the other variables re-optimised at each '
+                'point) or "slice" (kept at the optimum)'
+            )
         return v
 
     s = ExploreSettings(
@@ -1066,8 +1248,7 @@ def _reference(top: _Table, file: str) -> tuple[ReferenceFigure, ...]:
         (value, unit) = t.get("value", value_conv)
         note = t.get("note", _string(), default="")
         t.done()
-        out.append(ReferenceFigure(quantity, metric, design, value / UNITS[unit][0], unit,
-                                   note))
+        out.append(ReferenceFigure(quantity, metric, design, value / UNITS[unit][0], unit, note))
     return tuple(out)
 
 
@@ -1080,17 +1261,23 @@ def _validation(t: _Table, path: str | Path | None, kind: str) -> ValidationSett
         t.done()
         return None
     if kind != "crank_slider":
-        raise StudyError(f"{t.file}: [validation]: a bench recording is compared with a "
-                         f"crank_slider drive only (pressopt.validation uses its closed "
-                         f"form); this drive is {kind!r}")
+        raise StudyError(
+            f"{t.file}: [validation]: a bench recording is compared with a "
+            f"crank_slider drive only (pressopt.validation uses its closed "
+            f"form); this drive is {kind!r}"
+        )
     rec = t.get("recording", _string(), default=None)
     file = None
     if rec is not None:
         base = Path(path).parent if path is not None else Path(".")
         file = Path(rec) if Path(rec).is_absolute() else base / rec
         if not file.is_file():
-            t.fail(rec, f"no such recording file {str(file)!r} (the path is relative to the "
-                        "study file's folder)", "recording")
+            t.fail(
+                rec,
+                f"no such recording file {str(file)!r} (the path is relative to the "
+                "study file's folder)",
+                "recording",
+            )
 
     def knots(v):
         if v == "auto":
@@ -1101,8 +1288,10 @@ def _validation(t: _Table, path: str | Path | None, kind: str) -> ValidationSett
         value, _, unit = str(v).strip().partition(" ") if isinstance(v, str) else ("", "", "")
         unit = unit.strip()
         if unit not in MOTOR_CONSTANT_UNITS:
-            raise _Bad(f'must be a crank torque per motor current such as "2.4 N*m/A" '
-                       f"(units: {list(MOTOR_CONSTANT_UNITS)})")
+            raise _Bad(
+                f'must be a crank torque per motor current such as "2.4 N*m/A" '
+                f"(units: {list(MOTOR_CONSTANT_UNITS)})"
+            )
         try:
             x = float(value) * MOTOR_CONSTANT_UNITS[unit]
         except ValueError:
@@ -1118,7 +1307,8 @@ def _validation(t: _Table, path: str | Path | None, kind: str) -> ValidationSett
         calibrate=t.get("calibrate", _boolean, default=True),
         motor_constant=t.get("motor_constant", motor_constant, default=None),
         optional=t.get("optional", _boolean, default=False),
-        retime_gaps=t.get("retime_gaps", _boolean, default=False))
+        retime_gaps=t.get("retime_gaps", _boolean, default=False),
+    )
     t.done()
     return v
 
@@ -1126,7 +1316,8 @@ def _validation(t: _Table, path: str | Path | None, kind: str) -> ValidationSett
 #: SI dimension and display unit of each metric of DesignProblem.metrics (a view of
 #: :data:`pressopt.measures.MEASURES`)
 METRIC_UNITS: dict[str, tuple[str, str]] = {
-    m.name: (m.unit, m.text_unit) for m in MEASURES.values()}
+    m.name: (m.unit, m.text_unit) for m in MEASURES.values()
+}
 
 
 def _check_whole(study: Study, file: str) -> None:
@@ -1149,7 +1340,8 @@ def _check_whole(study: Study, file: str) -> None:
             f"{file}: design bounds: the design box holds drives that cannot assemble: the "
             f"shortest rod l = {l_lo * 1e3:.6g} mm must exceed the largest r + |e| = "
             f"{(r_hi + e_abs) * 1e3:.6g} mm (raise design.l.bounds or lower design.r.bounds "
-            f"/ design.e.bounds)")
+            f"/ design.e.bounds)"
+        )
     # the smallest stroke of the box: the loads must act inside it
     e_min = 0.0 if e_lo <= 0 <= e_hi else min(abs(e_lo), abs(e_hi))
     stroke_min = float(CrankSlider(r_lo, l_hi, e_min).stroke)
@@ -1160,16 +1352,23 @@ def _check_whole(study: Study, file: str) -> None:
         if not h < stroke_min:
             raise StudyError(
                 f"{file}: stations[{i}].load: the load acts up to {h * 1e3:.6g} mm above BDC, "
-                f"more than the smallest stroke of the design box ({stroke_min * 1e3:.6g} mm)")
+                f"more than the smallest stroke of the design box ({stroke_min * 1e3:.6g} mm)"
+            )
     for c in study.constraints:
         if c.height is not None and not c.height < stroke_min:
             raise StudyError(
                 f"{file}: constraints.{c.kind}.height = {c.height * 1e3:.6g} mm is not inside "
-                f"the smallest stroke of the design box ({stroke_min * 1e3:.6g} mm)")
-        if c.kind in ("impact_speed_max", "feed_window_min") and c.height is None and all(
-                st.load is None for st in study.stations):
-            raise StudyError(f"{file}: constraints.{c.kind}.height is missing: no station has "
-                             "a process load to take the contact height from")
+                f"the smallest stroke of the design box ({stroke_min * 1e3:.6g} mm)"
+            )
+        if (
+            c.kind in ("impact_speed_max", "feed_window_min")
+            and c.height is None
+            and all(st.load is None for st in study.stations)
+        ):
+            raise StudyError(
+                f"{file}: constraints.{c.kind}.height is missing: no station has "
+                "a process load to take the contact height from"
+            )
     _check_window(study, file)
     try:
         study.space()
@@ -1184,7 +1383,8 @@ def _check_window(study: Study, file: str) -> None:
         raise StudyError(
             f"{file}: objectives.window = [{math.degrees(study.window[0]):.6g} deg, "
             f"{math.degrees(study.window[1]):.6g} deg]: must lie in the baseline's down-stroke "
-            f"(0 to {math.degrees(bdc):.6g} deg)")
+            f"(0 to {math.degrees(bdc):.6g} deg)"
+        )
 
 
 def _check_link(study: Study, file: str) -> None:
@@ -1199,21 +1399,26 @@ def _check_link(study: Study, file: str) -> None:
         raise StudyError(f"{file}: {exc}") from None
     for c in study.constraints:
         if c.kind in CRANK_SLIDER_ONLY and c.enabled:
-            raise StudyError(f"{file}: constraints.{c.kind}: the constraint is a crank–slider "
-                             f"formula; this drive is a {study.drive.kind} (use "
-                             "pressure_angle_max, stroke_tolerance and the force and energy "
-                             "constraints)")
+            raise StudyError(
+                f"{file}: constraints.{c.kind}: the constraint is a crank–slider "
+                f"formula; this drive is a {study.drive.kind} (use "
+                "pressure_angle_max, stroke_tolerance and the force and energy "
+                "constraints)"
+            )
     stroke = float(np.real(press.stroke))
     for i, st in enumerate(study.stations):
         if st.load is not None and not st.load.contact_height < stroke:
             raise StudyError(
                 f"{file}: stations[{i}].load: the load acts up to "
                 f"{st.load.contact_height * 1e3:.6g} mm above BDC, more than the drive's "
-                f"stroke ({stroke * 1e3:.6g} mm)")
+                f"stroke ({stroke * 1e3:.6g} mm)"
+            )
     for c in study.constraints:
         if c.height is not None and not c.height < stroke:
-            raise StudyError(f"{file}: constraints.{c.kind}.height = {c.height * 1e3:.6g} mm "
-                             f"is not inside the drive's stroke ({stroke * 1e3:.6g} mm)")
+            raise StudyError(
+                f"{file}: constraints.{c.kind}.height = {c.height * 1e3:.6g} mm "
+                f"is not inside the drive's stroke ({stroke * 1e3:.6g} mm)"
+            )
     _check_window(study, file)
 
 
@@ -1229,5 +1434,6 @@ def check_parameters(study: Study, problem: DesignProblem) -> None:
         try:
             parameter(problem, name)
         except StudyError as exc:
-            raise StudyError(f"{study.path or '<study>'}: sensitivity.parameters[{i}] = "
-                             f"\"{name}\": {exc}") from None
+            raise StudyError(
+                f'{study.path or "<study>"}: sensitivity.parameters[{i}] = "{name}": {exc}'
+            ) from None

@@ -84,11 +84,14 @@ def to_si(text: str | float | int, dimension: str | None = None) -> float:
         try:
             value = float(value_text)
         except ValueError:
-            raise StudyError(f"{text!r} does not start with a number"
-                             + _spacing_hint(str(text), dimension)) from None
+            raise StudyError(
+                f"{text!r} does not start with a number" + _spacing_hint(str(text), dimension)
+            ) from None
         if unit not in UNITS:
-            raise StudyError(f"unknown unit {unit!r} in {text!r}; known: {sorted(UNITS)}"
-                             + _unit_hint(value_text, unit, dimension))
+            raise StudyError(
+                f"unknown unit {unit!r} in {text!r}; known: {sorted(UNITS)}"
+                + _unit_hint(value_text, unit, dimension)
+            )
     if not math.isfinite(value):
         raise StudyError(f"{text!r} is not a finite number")
     scale, dim = UNITS[unit]

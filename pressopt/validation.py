@@ -47,12 +47,31 @@ from .errors import StudyError
 from .units import TWO_PI, UNITS, G
 
 __all__ = [
-    "RecordingError", "Recording", "read_recording", "write_csv", "write_lvm", "CrankMotion",
+    "RecordingError",
+    "Recording",
+    "read_recording",
+    "write_csv",
+    "write_lvm",
+    "CrankMotion",
     "crank_motion",
-    "SignalComparison", "compare", "model_signals", "Spectrum", "spectrum", "model_harmonics",
-    "Calibration", "calibrate", "calibrate_torque", "Truth", "synthetic_recording",
-    "compare_current", "slide_load", "stiffness_interval", "study_validation", "figure_list",
-    "angle_jumps", "displacement_jumps",
+    "SignalComparison",
+    "compare",
+    "model_signals",
+    "Spectrum",
+    "spectrum",
+    "model_harmonics",
+    "Calibration",
+    "calibrate",
+    "calibrate_torque",
+    "Truth",
+    "synthetic_recording",
+    "compare_current",
+    "slide_load",
+    "stiffness_interval",
+    "study_validation",
+    "figure_list",
+    "angle_jumps",
+    "displacement_jumps",
 ]
 
 GAP_FACTOR = 1.5  # a time step longer than 1.5 x the median step is a gap in the recording
@@ -73,8 +92,20 @@ QUANTITIES: dict[str, tuple[str, tuple[str, ...]]] = {
     "time": ("s", (r"^x_value$", r"^time", r"^t$", r"zeit")),
     "encoder": ("count", (r"encoder", r"pulse", r"count", r"incr")),
     "angle": ("rad", (r"angle", r"crank", r"^theta", r"^psi", r"winkel")),
-    "displacement": ("m", (r"displacement", r"position", r"stroke", r"^s$", r"slide", r"potent",
-                           r"weg", r"travel", r"height")),
+    "displacement": (
+        "m",
+        (
+            r"displacement",
+            r"position",
+            r"stroke",
+            r"^s$",
+            r"slide",
+            r"potent",
+            r"weg",
+            r"travel",
+            r"height",
+        ),
+    ),
     "acceleration": ("m/s^2", (r"accel", r"^a$", r"vibration", r"beschl")),
     "current": ("A", (r"current", r"^i$", r"strom")),
     "torque": ("N*m", (r"torque", r"moment", r"^t_?m$")),
@@ -204,9 +235,13 @@ def _meta_line(text: str) -> tuple[str, str] | None:
     return m.group(1).strip().lower().replace(" ", "_").replace("-", "_"), m.group(2).strip()
 
 
-def read_recording(path: str | Path, counts_per_rev: float | None = None,
-                   sample_rate: float | None = None, segment: int | None = None,
-                   retime_gaps: bool = False) -> Recording:
+def read_recording(
+    path: str | Path,
+    counts_per_rev: float | None = None,
+    sample_rate: float | None = None,
+    segment: int | None = None,
+    retime_gaps: bool = False,
+) -> Recording:
     """Read a bench recording from CSV or a LabVIEW text measurement file (``.lvm``).
 
     CSV: optional ``#`` comment lines (``# counts_per_rev = 2048``, ``# sample_rate = 2000``),
@@ -253,8 +288,20 @@ def read_recording(path: str | Path, counts_per_rev: float | None = None,
     else:
         table = _parse_csv(path, lines)
     names, units, rows, first_line, meta, x0, dx, untimed = table
-    return _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, sample_rate,
-                  untimed, retime_gaps)
+    return _build(
+        path,
+        names,
+        units,
+        rows,
+        first_line,
+        meta,
+        x0,
+        dx,
+        counts_per_rev,
+        sample_rate,
+        untimed,
+        retime_gaps,
+    )
 
 
 def _split(line: str, sep: str | None) -> list[str]:
@@ -275,8 +322,12 @@ def _parse_csv(path, lines):
     sep = "\t" if "\t" in head else (";" if ";" in head and "," not in head else ",")
     cells = _split(head, sep)
     if all(_is_number(c) for c in cells if c):
-        _fail(path, i + 1, "the first row holds numbers; expected a header row of channel "
-                           "names with units, e.g. 'time [s], displacement [mm]'")
+        _fail(
+            path,
+            i + 1,
+            "the first row holds numbers; expected a header row of channel "
+            "names with units, e.g. 'time [s], displacement [mm]'",
+        )
     names, units = zip(*(_split_name(c) for c in cells), strict=True)
     names, units = list(names), list(units)
     i += 1
@@ -286,8 +337,11 @@ def _parse_csv(path, lines):
         if len(nxt) == len(cells) and not any(_is_number(c) for c in nxt if c):
             units = [(u.strip("[]() ") or None) if u else units[k] for k, u in enumerate(nxt)]
             i += 1
-    rows = [(k + 1, _split(lines[k], sep)) for k in range(i, len(lines))
-            if lines[k].strip() and not lines[k].lstrip().startswith("#")]
+    rows = [
+        (k + 1, _split(lines[k], sep))
+        for k in range(i, len(lines))
+        if lines[k].strip() and not lines[k].lstrip().startswith("#")
+    ]
     return names, units, rows, i + 1, meta, None, None, False
 
 
@@ -323,8 +377,11 @@ def _parse_lvm(path, lines, segment: int | None = None):
     for e in seg_ends:
         segs.append((start, e))
         k = e + 1
-        while k < len(lines) and (not lines[k].strip() or lines[k].lstrip().startswith(
-                "X_Value") or _lvm_is_data(lines[k], sep, decimal)):
+        while k < len(lines) and (
+            not lines[k].strip()
+            or lines[k].lstrip().startswith("X_Value")
+            or _lvm_is_data(lines[k], sep, decimal)
+        ):
             k += 1
         start = k
     names = units = heading = None
@@ -350,16 +407,23 @@ def _parse_lvm(path, lines, segment: int | None = None):
             heading = tuple(map(list, zip(*(_split_name(c) for c in head), strict=True)))
             k += 1
         elif heading is None:
-            _fail(path, k + 1 if k < len(lines) else None,
-                  f"expected the column heading row starting with 'X_Value', got "
-                  f"{lines[k][:60] if k < len(lines) else 'the end of the file'!r}")
+            _fail(
+                path,
+                k + 1 if k < len(lines) else None,
+                f"expected the column heading row starting with 'X_Value', got "
+                f"{lines[k][:60] if k < len(lines) else 'the end of the file'!r}",
+            )
         seg_names, seg_units = list(heading[0]), list(heading[1])
         if segment is not None and number != segment:
             continue
         if names is not None and seg_names != names:
-            _fail(path, head_line, f"segment {number} has the channels {seg_names[1:]}, "
-                                   f"segment 1 has {names[1:]}: read one segment "
-                                   f"(read_recording(..., segment=N), --segment N)")
+            _fail(
+                path,
+                head_line,
+                f"segment {number} has the channels {seg_names[1:]}, "
+                f"segment 1 has {names[1:]}: read one segment "
+                f"(read_recording(..., segment=N), --segment N)",
+            )
         if names is None:
             names, units = seg_names, seg_units
             units[0] = units[0] or "s"
@@ -379,8 +443,11 @@ def _parse_lvm(path, lines, segment: int | None = None):
             if chan.get("x0") and chan["x0"][0]:
                 x0 = float(chan["x0"][0].replace(decimal, "."))
         except ValueError:
-            _fail(path, h1 + 1, f"X0 or Delta_X in the channel header of segment {number} is "
-                                f"not a number")
+            _fail(
+                path,
+                h1 + 1,
+                f"X0 or Delta_X in the channel header of segment {number} is not a number",
+            )
         rows = []
         j = k
         while j < len(lines) and (not lines[j].strip() or _lvm_is_data(lines[j], sep, decimal)):
@@ -396,8 +463,11 @@ def _parse_lvm(path, lines, segment: int | None = None):
         if rows and not rows[0][1][0]:
             if dx is None:
                 if len(segs) > 1:
-                    _fail(path, rows[0][0], f"segment {number} has no X values and no Delta_X: "
-                                            f"the sampling is unknown")
+                    _fail(
+                        path,
+                        rows[0][0],
+                        f"segment {number} has no X values and no Delta_X: the sampling is unknown",
+                    )
             else:
                 untimed = True
                 for m, (_, cells) in enumerate(rows):
@@ -406,11 +476,15 @@ def _parse_lvm(path, lines, segment: int | None = None):
             t_first = float(rows[0][1][0]) if rows[0][1][0] else None
             t_last, step, pnum = prev_end
             if t_first is not None and step and not (0.5 * step < t_first - t_last < 1.5 * step):
-                _fail(path, rows[0][0], f"segment {number} starts at {t_first:.9g} s, not one "
-                                        f"step ({step:.6g} s) after segment {pnum} ends at "
-                                        f"{t_last:.9g} s: the segments are separate "
-                                        f"acquisitions; read one with read_recording(..., "
-                                        f"segment=N) or --segment N")
+                _fail(
+                    path,
+                    rows[0][0],
+                    f"segment {number} starts at {t_first:.9g} s, not one "
+                    f"step ({step:.6g} s) after segment {pnum} ends at "
+                    f"{t_last:.9g} s: the segments are separate "
+                    f"acquisitions; read one with read_recording(..., "
+                    f"segment=N) or --segment N",
+                )
         if rows and rows[-1][1][0]:
             step = dx
             if step is None and len(rows) > 1:
@@ -426,8 +500,20 @@ def _parse_lvm(path, lines, segment: int | None = None):
     return names, units, out_rows, first_line, meta, None, None, untimed
 
 
-def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, sample_rate,
-           untimed=False, retime_gaps=False):
+def _build(
+    path,
+    names,
+    units,
+    rows,
+    first_line,
+    meta,
+    x0,
+    dx,
+    counts_per_rev,
+    sample_rate,
+    untimed=False,
+    retime_gaps=False,
+):
     if not rows:
         _fail(path, first_line, "no data rows")
     n_col = len(names)
@@ -444,8 +530,11 @@ def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, s
         if len(cells) < n_col:
             missing = names[len(cells)] or f"#{len(cells) + 1}"
             if not all(not names[j] for j in range(len(cells), n_col)):
-                _fail(path, line, f"{len(cells)} values, expected {n_col}: column {missing!r} "
-                                  f"is missing")
+                _fail(
+                    path,
+                    line,
+                    f"{len(cells)} values, expected {n_col}: column {missing!r} is missing",
+                )
         for j in range(n_col):
             if not names[j]:
                 data[r, j] = np.nan
@@ -468,13 +557,20 @@ def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, s
             if q == "encoder":
                 unit = "count"
             else:
-                _fail(path, first_line - 1, f"column {name!r} ({q}) has no unit; write it as "
-                                            f"'{name} [{known_units(dim)[0]}]' with one of "
-                                            f"{known_units(dim)}")
+                _fail(
+                    path,
+                    first_line - 1,
+                    f"column {name!r} ({q}) has no unit; write it as "
+                    f"'{name} [{known_units(dim)[0]}]' with one of "
+                    f"{known_units(dim)}",
+                )
         scale = unit_scale(unit, dim)
         if scale is None:
-            _fail(path, first_line - 1, f"unknown unit {unit!r} of column {name!r} ({q}); "
-                                        f"known: {known_units(dim)}")
+            _fail(
+                path,
+                first_line - 1,
+                f"unknown unit {unit!r} of column {name!r} ({q}); known: {known_units(dim)}",
+            )
         values = data[:, j] * scale
         channels[name] = values
         written[name] = unit
@@ -492,8 +588,12 @@ def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, s
             except ValueError:
                 _fail(path, None, f"sample_rate = {meta['sample_rate']!r} is not a number")
         if dx is None and rate is None:
-            _fail(path, first_line - 1, "no time column (e.g. 'time [s]'), no Delta_X and no "
-                                        "sample_rate: the sampling is unknown")
+            _fail(
+                path,
+                first_line - 1,
+                "no time column (e.g. 'time [s]'), no Delta_X and no "
+                "sample_rate: the sampling is unknown",
+            )
         step = dx if dx is not None else 1.0 / rate
         t = (x0 or 0.0) + step * np.arange(len(rows))
     if len(t) < 4:
@@ -501,17 +601,26 @@ def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, s
     steps = np.diff(t)
     if np.any(bad := steps <= 0):
         k = int(np.argmax(bad)) + 1
-        _fail(path, int(lines_of[k]), f"time is not increasing: {t[k]:.9g} s after "
-                                      f"{t[k - 1]:.9g} s")
+        _fail(
+            path, int(lines_of[k]), f"time is not increasing: {t[k]:.9g} s after {t[k - 1]:.9g} s"
+        )
     med = float(np.median(steps))
     if np.any(gap := steps > GAP_FACTOR * med):
         k = int(np.argmax(gap)) + 1
-        _fail(path, int(lines_of[k]), f"gap in the recording: a time step of {steps[k - 1]:.6g} s "
-                                      f"after {t[k - 1]:.9g} s, more than {GAP_FACTOR} x the "
-                                      f"median step {med:.6g} s")
+        _fail(
+            path,
+            int(lines_of[k]),
+            f"gap in the recording: a time step of {steps[k - 1]:.6g} s "
+            f"after {t[k - 1]:.9g} s, more than {GAP_FACTOR} x the "
+            f"median step {med:.6g} s",
+        )
     if not any(q in found for q in ("displacement", "acceleration", "angle", "encoder")):
-        _fail(path, first_line - 1, f"no slide displacement, acceleration, crank angle or encoder "
-                                    f"column among {[n for n in names if n]}")
+        _fail(
+            path,
+            first_line - 1,
+            f"no slide displacement, acceleration, crank angle or encoder "
+            f"column among {[n for n in names if n]}",
+        )
     cpr = counts_per_rev
     if cpr is None:
         for key in ("counts_per_rev", "counts_per_revolution", "encoder_counts", "cpr", "ppr"):
@@ -522,12 +631,17 @@ def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, s
                     _fail(path, None, f"{key} = {meta[key]!r} is not a number")
                 break
     if "encoder" in found and cpr is None:
-        header = ("" if path.suffix.lower() == ".lvm" else
-                  "a header line '# counts_per_rev = 2048', ")
-        _fail(path, None, f"an encoder column needs the counts per revolution: give "
-                          f"{header}--counts-per-rev N on the command line, counts_per_rev = N "
-                          f"in the study's [validation] table or read_recording(..., "
-                          f"counts_per_rev=N)")
+        header = (
+            "" if path.suffix.lower() == ".lvm" else "a header line '# counts_per_rev = 2048', "
+        )
+        _fail(
+            path,
+            None,
+            f"an encoder column needs the counts per revolution: give "
+            f"{header}--counts-per-rev N on the command line, counts_per_rev = N "
+            f"in the study's [validation] table or read_recording(..., "
+            f"counts_per_rev=N)",
+        )
     if cpr is not None and not cpr > 0:
         _fail(path, None, f"counts per revolution must be > 0, got {cpr:g}")
     gaps: list[tuple[int, int, int]] = []
@@ -535,11 +649,20 @@ def _build(path, names, units, rows, first_line, meta, x0, dx, counts_per_rev, s
         t, gaps = _lost_samples(path, t, found, cpr, lines_of, retime_gaps)
     angle = found.get("angle")
     return Recording(
-        path=str(path), t=t, displacement=found.get("displacement"),
+        path=str(path),
+        t=t,
+        displacement=found.get("displacement"),
         acceleration=found.get("acceleration"),
         angle=None if angle is None else np.unwrap(angle),
-        encoder=found.get("encoder"), counts_per_rev=cpr, current=found.get("current"),
-        torque=found.get("torque"), channels=channels, units=written, meta=meta, gaps=gaps)
+        encoder=found.get("encoder"),
+        counts_per_rev=cpr,
+        current=found.get("current"),
+        torque=found.get("torque"),
+        channels=channels,
+        units=written,
+        meta=meta,
+        gaps=gaps,
+    )
 
 
 def angle_jumps(x: Array, period: float, floor: float | None = None) -> Array:
@@ -600,8 +723,9 @@ def displacement_jumps(d: Array) -> Array:
     return np.column_stack([idx + 1, here[idx], mean[idx]])
 
 
-def _lost_samples(path, t: Array, found: dict[str, Array], cpr: float | None, lines_of: Array,
-                  retime: bool) -> tuple[Array, list[tuple[int, int, int]]]:
+def _lost_samples(
+    path, t: Array, found: dict[str, Array], cpr: float | None, lines_of: Array, retime: bool
+) -> tuple[Array, list[tuple[int, int, int]]]:
     """Lost samples of a recording timed by its sampling rate alone: refused (naming the
     line, the sample index and the jump), or with ``retime`` the samples after each jump
     moved by the samples lost; returns the time and the gaps."""
@@ -609,8 +733,9 @@ def _lost_samples(path, t: Array, found: dict[str, Array], cpr: float | None, li
         enc = "encoder" in found
         x = found["encoder"] if enc else found["angle"]
         jumps = angle_jumps(x, cpr if enc else TWO_PI, 3.0 if enc else None)
-        what, unit, f = ("encoder", "counts", 1.0) if enc else ("crank angle", "deg",
-                                                               180.0 / math.pi)
+        what, unit, f = (
+            ("encoder", "counts", 1.0) if enc else ("crank angle", "deg", 180.0 / math.pi)
+        )
     else:
         if "displacement" not in found:
             return t, []
@@ -626,35 +751,57 @@ def _lost_samples(path, t: Array, found: dict[str, Array], cpr: float | None, li
         gaps.append((i + 1, lost, int(lines_of[i + 1])))
     i, v, local = jumps[0]
     i, (_, lost, line) = int(i), gaps[0]
-    more = (f" (the first of {len(jumps)} such jumps, the others at lines "
-            f"{', '.join(str(g[2]) for g in gaps[1:4])}{', ...' if len(gaps) > 4 else ''})"
-            if len(jumps) > 1 else "")
+    more = (
+        f" (the first of {len(jumps)} such jumps, the others at lines "
+        f"{', '.join(str(g[2]) for g in gaps[1:4])}{', ...' if len(gaps) > 4 else ''})"
+        if len(jumps) > 1
+        else ""
+    )
     verb = "jumps" if what == "displacement" else "advances"
-    head = (f"the {what} {verb} {f * v:.4g} {unit} from the sample before (sample index {i} to "
-            f"{i + 1}) where it moves {f * abs(local):.3g} {unit} a sample{more}")
+    head = (
+        f"the {what} {verb} {f * v:.4g} {unit} from the sample before (sample index {i} to "
+        f"{i + 1}) where it moves {f * abs(local):.3g} {unit} a sample{more}"
+    )
     if what == "displacement":
-        _fail(path, line, f"{head}: samples lost there (a buffer overflow?) or a sensor that "
-                          f"jumped, and the file has no time column to show a gap; re-timing "
-                          f"the samples after it needs an encoder or crank-angle channel (the "
-                          f"number lost): re-record, or cut the file before this line")
+        _fail(
+            path,
+            line,
+            f"{head}: samples lost there (a buffer overflow?) or a sensor that "
+            f"jumped, and the file has no time column to show a gap; re-timing "
+            f"the samples after it needs an encoder or crank-angle channel (the "
+            f"number lost): re-record, or cut the file before this line",
+        )
     if any(g[1] is None or g[1] < 1 for g in gaps):
         bad = next(g for g in gaps if g[1] is None or g[1] < 1)
-        _fail(path, bad[2], f"the {what} steps against the rotation or by less than a sample's "
-                            f"worth at a jump: a miscount, not lost samples; check the sensor")
+        _fail(
+            path,
+            bad[2],
+            f"the {what} steps against the rotation or by less than a sample's "
+            f"worth at a jump: a miscount, not lost samples; check the sensor",
+        )
     if not retime:
-        _fail(path, line, f"{head}: about {lost} samples are missing (a buffer overflow?), and "
-                          f"the file has no time column to show the gap; re-record, cut the file "
-                          f"before this line, or re-time the samples after each gap by the "
-                          f"{what} (--retime-gaps, retime_gaps = true in [validation], "
-                          f"read_recording(..., retime_gaps=True))")
+        _fail(
+            path,
+            line,
+            f"{head}: about {lost} samples are missing (a buffer overflow?), and "
+            f"the file has no time column to show the gap; re-record, cut the file "
+            f"before this line, or re-time the samples after each gap by the "
+            f"{what} (--retime-gaps, retime_gaps = true in [validation], "
+            f"read_recording(..., retime_gaps=True))",
+        )
     t = t.copy()
     for k, lost, _ in gaps:
         t[k:] += lost * step
     return t, gaps
 
 
-def write_csv(path: str | Path, t: Array, columns: dict[str, tuple[Array, str]],
-              meta: dict[str, object] | None = None, digits: int = 6) -> Path:
+def write_csv(
+    path: str | Path,
+    t: Array,
+    columns: dict[str, tuple[Array, str]],
+    meta: dict[str, object] | None = None,
+    digits: int = 6,
+) -> Path:
     """Write a recording as CSV: ``columns`` maps a name to ``(SI values, unit written)``."""
     path = Path(path)
     out = [f"# {k} = {v}" for k, v in (meta or {}).items()]
@@ -671,9 +818,14 @@ def write_csv(path: str | Path, t: Array, columns: dict[str, tuple[Array, str]],
     return path
 
 
-
-def write_lvm(path: str | Path, t: Array, columns: dict[str, tuple[Array, str]],
-              operator: str = "pressopt", digits: int = 6, segments: int = 1) -> Path:
+def write_lvm(
+    path: str | Path,
+    t: Array,
+    columns: dict[str, tuple[Array, str]],
+    operator: str = "pressopt",
+    digits: int = 6,
+    segments: int = 1,
+) -> Path:
     """Write a recording as a LabVIEW text measurement file (``.lvm``).
 
     ``columns`` maps a channel name to ``(SI values, unit written)``; the units go in the
@@ -686,10 +838,19 @@ def write_lvm(path: str | Path, t: Array, columns: dict[str, tuple[Array, str]],
     t = np.asarray(t, dtype=float)
     dt = float(np.median(np.diff(t)))
     rep = lambda v: "\t".join([v] * n)  # noqa: E731
-    head = ["LabVIEW Measurement\t", "Writer_Version\t2", "Reader_Version\t2",
-            "Separator\tTab", "Decimal_Separator\t.", "Multi_Headings\tNo",
-            "X_Columns\tOne", "Time_Pref\tRelative", f"Operator\t{operator}",
-            "***End_of_Header***\t", ""]
+    head = [
+        "LabVIEW Measurement\t",
+        "Writer_Version\t2",
+        "Reader_Version\t2",
+        "Separator\tTab",
+        "Decimal_Separator\t.",
+        "Multi_Headings\tNo",
+        "X_Columns\tOne",
+        "Time_Pref\tRelative",
+        f"Operator\t{operator}",
+        "***End_of_Header***\t",
+        "",
+    ]
     cols = [t]
     for name, (v, u) in columns.items():
         q = _quantity(name)
@@ -699,11 +860,16 @@ def write_lvm(path: str | Path, t: Array, columns: dict[str, tuple[Array, str]],
     fmt = ["%.9g"] + [f"%.{digits}g"] * n
     out = list(head)
     for part in np.array_split(np.arange(len(t)), segments):
-        out += [f"Channels\t{n}\t", f"Samples\t{rep(str(len(part)))}\t",
-                "Y_Unit_Label\t" + "\t".join(u for _, u in columns.values()) + "\t",
-                f"X_Dimension\t{rep('Time')}\t", f"X0\t{rep(f'{t[part[0]]:.16E}')}\t",
-                f"Delta_X\t{rep(f'{dt:.9g}')}\t", "***End_of_Header***\t" + "\t" * n,
-                "X_Value\t" + "\t".join(columns) + "\tComment"]
+        out += [
+            f"Channels\t{n}\t",
+            f"Samples\t{rep(str(len(part)))}\t",
+            "Y_Unit_Label\t" + "\t".join(u for _, u in columns.values()) + "\t",
+            f"X_Dimension\t{rep('Time')}\t",
+            f"X0\t{rep(f'{t[part[0]]:.16E}')}\t",
+            f"Delta_X\t{rep(f'{dt:.9g}')}\t",
+            "***End_of_Header***\t" + "\t" * n,
+            "X_Value\t" + "\t".join(columns) + "\tComment",
+        ]
         out += ["\t".join(f % x for f, x in zip(fmt, row, strict=True)) for row in table[part]]
         out.append("")
     path.write_text("\n".join(out[:-1]) + "\n")
@@ -845,8 +1011,13 @@ def _bic(n: int, k: int, rms: float) -> float:
     return n * math.log(max(rms, 1e-300) ** 2) + k * math.log(n)
 
 
-def crank_motion(rec: Recording, press, knots_per_rev: int | str = "auto",
-                 offset: float | None = None, fit_offset: bool = True) -> CrankMotion:
+def crank_motion(
+    rec: Recording,
+    press,
+    knots_per_rev: int | str = "auto",
+    offset: float | None = None,
+    fit_offset: bool = True,
+) -> CrankMotion:
     """Crank angle from TDC and crank speed over the recording.
 
     With an encoder (or crank-angle) channel the recorded angle is smoothed by a cubic
@@ -876,7 +1047,8 @@ def crank_motion(rec: Recording, press, knots_per_rev: int | str = "auto",
                 f"{rec.path}: {per_rev:.1f} samples a revolution are too few to follow the "
                 f"crank motion (at least {MIN_SAMPLES_PER_KNOT * KNOTS_PER_REV[0]} needed: "
                 f"{MIN_SAMPLES_PER_KNOT} per spline knot, {KNOTS_PER_REV[0]} knots a "
-                "revolution); record at a higher sampling rate")
+                "revolution); record at a higher sampling rate"
+            )
         best = None
         for kpr in fits:
             m = crank_motion(rec, press, kpr, offset, fit_offset)
@@ -890,8 +1062,12 @@ def crank_motion(rec: Recording, press, knots_per_rev: int | str = "auto",
         raise RecordingError(
             f"{rec.path}: {per_rev:.1f} samples a revolution are too few for {knots_per_rev} "
             f"spline knots a revolution (at least {MIN_SAMPLES_PER_KNOT} samples a knot); "
-            + (f"use knots_per_rev <= {most} or record at a higher sampling rate" if most
-               else "record at a higher sampling rate"))
+            + (
+                f"use knots_per_rev <= {most} or record at a higher sampling rate"
+                if most
+                else "record at a higher sampling rate"
+            )
+        )
     geom = press.geometry
     t = rec.t
     if rec.encoder is not None or rec.angle is not None:
@@ -913,11 +1089,23 @@ def crank_motion(rec: Recording, press, knots_per_rev: int | str = "auto",
             off, gain, zero, res = _fit_offset(geom, th, rec.displacement)
         c = spl.c.copy()
         c -= off  # a B-spline's coefficients sum to the function: shifting them shifts theta
-        return CrankMotion(scipy.interpolate.BSpline(spl.t, c, 3), t[0], t[-1], source, off,
-                           gain, zero, res, angle_rms, knots_per_rev)
+        return CrankMotion(
+            scipy.interpolate.BSpline(spl.t, c, 3),
+            t[0],
+            t[-1],
+            source,
+            off,
+            gain,
+            zero,
+            res,
+            angle_rms,
+            knots_per_rev,
+        )
     if rec.displacement is None:
-        raise RecordingError(f"{rec.path}: the crank motion needs an encoder, a crank-angle or a "
-                             f"displacement channel")
+        raise RecordingError(
+            f"{rec.path}: the crank motion needs an encoder, a crank-angle or a "
+            f"displacement channel"
+        )
     return _motion_from_displacement(rec, geom, knots_per_rev)
 
 
@@ -950,14 +1138,17 @@ def _motion_from_displacement(rec: Recording, geom, knots_per_rev: int) -> Crank
     period = _period(t, d)
     n_per = period / rec.dt
     if (t[-1] - t[0]) < 1.5 * period:
-        raise RecordingError(f"{rec.path}: {(t[-1] - t[0]) / period:.2f} revolutions recorded; "
-                             f"recovering the crank motion from the displacement needs at least "
-                             f"1.5")
+        raise RecordingError(
+            f"{rec.path}: {(t[-1] - t[0]) / period:.2f} revolutions recorded; "
+            f"recovering the crank motion from the displacement needs at least "
+            f"1.5"
+        )
     starts = []
     for sign in (1.0, -1.0):  # a sensor may read the height (up) instead of s (down)
         try:
-            starts.append(_fit_displacement(rec, geom, knots_per_rev, period, n_per, sign,
-                                            refine=False))
+            starts.append(
+                _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign, refine=False)
+            )
         except RecordingError:
             if sign > 0:
                 raise
@@ -1025,8 +1216,18 @@ def _fit_displacement(rec, geom, knots_per_rev, period, n_per, sign, refine=True
     shift = TWO_PI * math.floor(float(scipy.interpolate.BSpline(knots, x[:m], 3)(t[0])) / TWO_PI)
     spl = scipy.interpolate.BSpline(knots, x[:m] - shift, 3)
     rms = float(np.sqrt(np.mean(r**2)))
-    return CrankMotion(spl, t[0], t[-1], "displacement", float(spl(t[0])), float(x[m]),
-                       float(x[m + 1]), rms, None, knots_per_rev)
+    return CrankMotion(
+        spl,
+        t[0],
+        t[-1],
+        "displacement",
+        float(spl(t[0])),
+        float(x[m]),
+        float(x[m + 1]),
+        rms,
+        None,
+        knots_per_rev,
+    )
 
 
 def _gauss_newton(fun, jac, x, max_iter: int = 50, tol: float = 1e-10):
@@ -1069,8 +1270,7 @@ def model_signals(press, motion: CrankMotion, t, torque: bool = False) -> dict[s
     t = np.asarray(t, dtype=float)
     th, w, wd = motion.angle(t), motion.speed(t), motion.acceleration(t)
     s, s1, s2 = _model_s(press.geometry, th, 2)
-    out = {"theta": th, "displacement": s, "velocity": s1 * w,
-           "acceleration": s2 * w**2 + s1 * wd}
+    out = {"theta": th, "displacement": s, "velocity": s1 * w, "acceleration": s2 * w**2 + s1 * wd}
     if torque:
         flat = press.response(th.ravel(), psi_dot=w.ravel(), psi_ddot=wd.ravel()).torque
         out["torque"] = np.reshape(flat, th.shape)
@@ -1097,8 +1297,13 @@ def slide_load(press, motion: CrankMotion, t) -> Array:
     return _slide_load_at(press, motion.angle(t), motion.speed(t), motion.acceleration(t))
 
 
-_SIGNAL_UNITS = {"displacement": "m", "acceleration": "m/s^2", "velocity": "m/s",
-                 "torque": "N*m", "current": "A"}
+_SIGNAL_UNITS = {
+    "displacement": "m",
+    "acceleration": "m/s^2",
+    "velocity": "m/s",
+    "torque": "N*m",
+    "current": "A",
+}
 
 
 @dataclass
@@ -1168,10 +1373,15 @@ class SignalComparison:
         return float(100.0 * np.sqrt(np.mean(np.var(self.measured, axis=0, ddof=1))) / self.peak)
 
     def summary(self) -> dict[str, float]:
-        return {"cycles": len(self.cycles), "rms_pct": float(self.rms_pct.mean()),
-                "peak_pct": float(self.peak_pct.mean()), "mean_rms_pct": self.mean_rms_pct,
-                "mean_peak_pct": self.mean_peak_pct, "scatter_pct": self.scatter_pct,
-                "worst_angle_deg": math.degrees(self.mean_worst_angle)}
+        return {
+            "cycles": len(self.cycles),
+            "rms_pct": float(self.rms_pct.mean()),
+            "peak_pct": float(self.peak_pct.mean()),
+            "mean_rms_pct": self.mean_rms_pct,
+            "mean_peak_pct": self.mean_peak_pct,
+            "scatter_pct": self.scatter_pct,
+            "worst_angle_deg": math.degrees(self.mean_worst_angle),
+        }
 
 
 def _on_angle(rec_t: Array, x: Array, motion: CrankMotion, ks: Array, n: int):
@@ -1181,9 +1391,14 @@ def _on_angle(rec_t: Array, x: Array, motion: CrankMotion, ks: Array, n: int):
     return grid, tt, np.interp(tt, rec_t, x)
 
 
-def compare(rec: Recording, press, motion: CrankMotion | None = None, n_angles: int = 360,
-            signals: tuple[str, ...] = ("displacement", "acceleration", "torque"),
-            zero_offset: bool = True) -> dict[str, SignalComparison]:
+def compare(
+    rec: Recording,
+    press,
+    motion: CrankMotion | None = None,
+    n_angles: int = 360,
+    signals: tuple[str, ...] = ("displacement", "acceleration", "torque"),
+    zero_offset: bool = True,
+) -> dict[str, SignalComparison]:
     """Measured signals against the model of the same drive at the measured speed.
 
     Each complete cycle (TDC to TDC of the recovered motion) is resampled to ``n_angles``
@@ -1209,17 +1424,22 @@ def compare(rec: Recording, press, motion: CrankMotion | None = None, n_angles: 
         mod = model_signals(press, motion, tt.ravel(), torque=name == "torque")[name]
         mod = mod.reshape(tt.shape)
         zero = float(np.mean(meas - mod)) if zero_offset else 0.0
-        out[name] = SignalComparison(name, _SIGNAL_UNITS[name], grid, ks, meas - zero, mod,
-                                     float(np.max(np.abs(mod))), zero)
+        out[name] = SignalComparison(
+            name, _SIGNAL_UNITS[name], grid, ks, meas - zero, mod, float(np.max(np.abs(mod))), zero
+        )
     return out
 
 
 CURRENT_PARAMETERS = ("motor_constant", "current_zero")
 
 
-def compare_current(rec: Recording, press, motion: CrankMotion | None = None,
-                    motor_constant: float | None = None,
-                    n_angles: int = 360) -> tuple[SignalComparison, Calibration]:
+def compare_current(
+    rec: Recording,
+    press,
+    motion: CrankMotion | None = None,
+    motor_constant: float | None = None,
+    n_angles: int = 360,
+) -> tuple[SignalComparison, Calibration]:
     """The motor current against the model's crank torque through a motor constant.
 
     Model: ``i(t) = T(t) / K + i_0``, ``T`` the crank torque of the inverse dynamics at the
@@ -1247,9 +1467,11 @@ def compare_current(rec: Recording, press, motion: CrankMotion | None = None,
         sigma2 = float(res @ res / (n - 2))
         cov_c = np.linalg.inv(A.T @ A) * sigma2
         if not coef[0] > 0:
-            raise RecordingError(f"{rec.path}: the motor current does not rise with the model's "
-                                 f"crank torque (slope {coef[0]:.3g} A/(N m)): no motor constant "
-                                 f"can be fitted; give one ([validation] motor_constant)")
+            raise RecordingError(
+                f"{rec.path}: the motor current does not rise with the model's "
+                f"crank torque (slope {coef[0]:.3g} A/(N m)): no motor constant "
+                f"can be fitted; give one ([validation] motor_constant)"
+            )
         K = 1.0 / coef[0]
         # (K, i0) = (1 / c0, c1): Jacobian diag(-K^2, 1)
         Jd = np.array([[-K * K, 0.0], [0.0, 1.0]])
@@ -1265,21 +1487,38 @@ def compare_current(rec: Recording, press, motion: CrankMotion | None = None,
         names, x = ("current_zero",), {"current_zero": i0}
         fixed = {"motor_constant": K}
     se = dict(zip(names, map(float, np.sqrt(np.diag(cov))), strict=True))
-    cal = Calibration(names, x, se, cov, math.sqrt(sigma2), n, True, "linear least squares",
-                      res, i - torque / K, fixed)
+    cal = Calibration(
+        names,
+        x,
+        se,
+        cov,
+        math.sqrt(sigma2),
+        n,
+        True,
+        "linear least squares",
+        res,
+        i - torque / K,
+        fixed,
+    )
     i0 = x["current_zero"]
     grid, tt, meas = _on_angle(rec.t, i, motion, ks, n_angles)
     # the model at the samples, resampled as the measurement is: a torque peak narrower than
     # a few samples (blanking) is cut the same way in both
     mod = np.interp(tt, rec.t, torque / K)
-    comp = SignalComparison("current", "A", grid, ks, meas - i0, mod,
-                            float(np.max(np.abs(mod))), i0)
+    comp = SignalComparison(
+        "current", "A", grid, ks, meas - i0, mod, float(np.max(np.abs(mod))), i0
+    )
     return comp, cal
 
 
 # ----- spectrum ---------------------------------------------------------------------------------
-def model_harmonics(press, omega: float | None = None, orders: int = 20, n: int = 4096,
-                    quantity: str = "acceleration") -> Array:
+def model_harmonics(
+    press,
+    omega: float | None = None,
+    orders: int = 20,
+    n: int = 4096,
+    quantity: str = "acceleration",
+) -> Array:
     """Amplitudes of the crank orders 1..``orders`` of the model at constant speed.
 
     One revolution of the closed form ``a = s''(theta) omega^2`` (or ``s``) on ``n`` angles,
@@ -1290,7 +1529,7 @@ def model_harmonics(press, omega: float | None = None, orders: int = 20, n: int 
     s, s1, s2 = _model_s(press.geometry, theta, 2)
     x = s2 * w**2 if quantity == "acceleration" else s
     X = np.fft.rfft(x) / n
-    return 2.0 * np.abs(X[1: orders + 1])
+    return 2.0 * np.abs(X[1 : orders + 1])
 
 
 @dataclass
@@ -1336,9 +1575,16 @@ def _order_amplitudes(x_theta: Array, n_cycles: int, orders: int) -> Array:
     return 2.0 * np.abs(X[idx])
 
 
-def spectrum(rec: Recording, press, motion: CrankMotion | None = None, name: str = "acceleration",
-             orders: int = 20, nperseg: int | None = None, f_min: float | None = None,
-             n_dominant: int = 5) -> Spectrum:
+def spectrum(
+    rec: Recording,
+    press,
+    motion: CrankMotion | None = None,
+    name: str = "acceleration",
+    orders: int = 20,
+    nperseg: int | None = None,
+    f_min: float | None = None,
+    n_dominant: int = 5,
+) -> Spectrum:
     """Harmonics of the crank frequency, measured and model, and what lies between them.
 
     Order analysis: the signal over the complete cycles is resampled to a uniform
@@ -1367,8 +1613,9 @@ def spectrum(rec: Recording, press, motion: CrankMotion | None = None, name: str
     nc = len(ks)
     h_meas = _order_amplitudes(meas.ravel(), nc, orders)
     h_mod = _order_amplitudes(mod.ravel(), nc, orders)
-    h_const = model_harmonics(press, motion.mean_speed, orders,
-                              quantity="acceleration" if name == "acceleration" else "s")
+    h_const = model_harmonics(
+        press, motion.mean_speed, orders, quantity="acceleration" if name == "acceleration" else "s"
+    )
     # Welch over the span of the complete cycles
     t0, t1 = motion.tdc_times[0], motion.tdc_times[-1]
     sel = (rec.t >= t0) & (rec.t <= t1)
@@ -1389,9 +1636,23 @@ def spectrum(rec: Recording, press, motion: CrankMotion | None = None, name: str
     above = f >= f_min
     residual_peak = float(f[above][np.argmax(R[above])])
     beyond_peak = float(f[above][np.argmax(P[above])])
-    return Spectrum(name, f_crank, np.arange(1, orders + 1), h_meas, h_mod, h_const, f, P, R,
-                    np.sort(f[pk]), float(f_min), residual_peak, beyond_peak,
-                    float(np.sqrt(np.sum(P[above]) * df)), float(np.sqrt(np.mean(res**2))))
+    return Spectrum(
+        name,
+        f_crank,
+        np.arange(1, orders + 1),
+        h_meas,
+        h_mod,
+        h_const,
+        f,
+        P,
+        R,
+        np.sort(f[pk]),
+        float(f_min),
+        residual_peak,
+        beyond_peak,
+        float(np.sqrt(np.sum(P[above]) * df)),
+        float(np.sqrt(np.mean(res**2))),
+    )
 
 
 # ----- calibration ------------------------------------------------------------------------------
@@ -1431,8 +1692,12 @@ class Calibration:
         return self.cov / np.outer(d, d)
 
 
-def calibrate(rec: Recording, press, motion: CrankMotion | None = None,
-              params: tuple[str, ...] = ("e", "l", "gain", "zero", "phase")) -> Calibration:
+def calibrate(
+    rec: Recording,
+    press,
+    motion: CrankMotion | None = None,
+    params: tuple[str, ...] = ("e", "l", "gain", "zero", "phase"),
+) -> Calibration:
     """Fit drive and sensor parameters to the displacement by least squares.
 
     Model: ``d(t) = gain * (s(theta_enc(t) - phase; r, l, e) - compliance * P(t)) + zero``
@@ -1453,19 +1718,28 @@ def calibrate(rec: Recording, press, motion: CrankMotion | None = None,
     if rec.displacement is None:
         raise RecordingError(f"{rec.path}: calibration needs a displacement channel")
     if rec.encoder is None and rec.angle is None:
-        raise RecordingError(f"{rec.path}: calibration needs an encoder or crank-angle channel "
-                             f"(an angle independent of the displacement)")
+        raise RecordingError(
+            f"{rec.path}: calibration needs an encoder or crank-angle channel "
+            f"(an angle independent of the displacement)"
+        )
     motion = motion or crank_motion(rec, press)
     th_rec = motion.angle(rec.t) + motion.offset  # the recorded angle, smoothed
-    base = {"r": float(press.r), "l": float(press.l), "e": float(press.e),
-            "gain": motion.gain if motion.gain is not None else 1.0,
-            "zero": motion.zero if motion.zero is not None else 0.0, "phase": motion.offset,
-            "compliance": 0.0}
+    base = {
+        "r": float(press.r),
+        "l": float(press.l),
+        "e": float(press.e),
+        "gain": motion.gain if motion.gain is not None else 1.0,
+        "zero": motion.zero if motion.zero is not None else 0.0,
+        "phase": motion.offset,
+        "compliance": 0.0,
+    }
     d = rec.displacement
     load = slide_load(press, motion, rec.t) if "compliance" in params else 0.0
     if "compliance" in params and np.ptp(load) <= 0:
-        raise StudyError("compliance calibration needs a load on the slide that varies over "
-                         "the cycle (a process load or the slide's mass); the press has none")
+        raise StudyError(
+            "compliance calibration needs a load on the slide that varies over "
+            "the cycle (a process load or the slide's mass); the press has none"
+        )
 
     def values(x):
         v = dict(base)
@@ -1482,8 +1756,20 @@ def calibrate(rec: Recording, press, motion: CrankMotion | None = None,
         return v["gain"] * s_ + v["zero"] - d
 
     x0 = np.array([base[p] for p in params]) / unit
-    scale = np.array([{"r": 1e-3, "l": 1e-3, "e": 1e-3, "gain": 1e-2, "zero": 1e-4,
-                       "phase": 1e-2, "compliance": 1.0}[p] for p in params])
+    scale = np.array(
+        [
+            {
+                "r": 1e-3,
+                "l": 1e-3,
+                "e": 1e-3,
+                "gain": 1e-2,
+                "zero": 1e-4,
+                "phase": 1e-2,
+                "compliance": 1.0,
+            }[p]
+            for p in params
+        ]
+    )
     sol = scipy.optimize.least_squares(fun, x0, x_scale=scale, method="trf", diff_step=1e-7)
     n, p = len(d), len(params)
     J = sol.jac / unit[None, :]
@@ -1491,9 +1777,18 @@ def calibrate(rec: Recording, press, motion: CrankMotion | None = None,
     cov = np.linalg.pinv(J.T @ J) * sigma2
     se = np.sqrt(np.diag(cov))
     sol.x = sol.x * unit
-    return Calibration(tuple(params), dict(zip(params, map(float, sol.x), strict=True)),
-                       dict(zip(params, map(float, se), strict=True)), cov, math.sqrt(sigma2),
-                       n, bool(sol.success), str(sol.message), sol.fun.copy(), fun(x0))
+    return Calibration(
+        tuple(params),
+        dict(zip(params, map(float, sol.x), strict=True)),
+        dict(zip(params, map(float, se), strict=True)),
+        cov,
+        math.sqrt(sigma2),
+        n,
+        bool(sol.success),
+        str(sol.message),
+        sol.fun.copy(),
+        fun(x0),
+    )
 
 
 def stiffness_interval(cal: Calibration, level: float = 0.95) -> tuple[float, float, float]:
@@ -1512,8 +1807,12 @@ def stiffness_interval(cal: Calibration, level: float = 0.95) -> tuple[float, fl
 TORQUE_PARAMETERS = ("friction", "flywheel", "torque_zero")
 
 
-def calibrate_torque(rec: Recording, press, motion: CrankMotion | None = None,
-                     params: tuple[str, ...] = TORQUE_PARAMETERS) -> Calibration:
+def calibrate_torque(
+    rec: Recording,
+    press,
+    motion: CrankMotion | None = None,
+    params: tuple[str, ...] = TORQUE_PARAMETERS,
+) -> Calibration:
     """Fit friction, flywheel inertia and the torque sensor's zero to a crank torque channel.
 
     Model: ``T(t) = T_model(theta, theta_dot, theta_ddot; k_f friction, J_f) + zero`` with
@@ -1526,8 +1825,7 @@ def calibrate_torque(rec: Recording, press, motion: CrankMotion | None = None,
 
     bad = [p for p in params if p not in TORQUE_PARAMETERS]
     if bad:
-        raise StudyError(f"unknown torque calibration parameters {bad}; known: "
-                         f"{TORQUE_PARAMETERS}")
+        raise StudyError(f"unknown torque calibration parameters {bad}; known: {TORQUE_PARAMETERS}")
     if rec.torque is None:
         raise RecordingError(f"{rec.path}: torque calibration needs a crank torque channel")
     motion = motion or crank_motion(rec, press)
@@ -1543,8 +1841,9 @@ def calibrate_torque(rec: Recording, press, motion: CrankMotion | None = None,
         v.update(zip(params, x, strict=True))
         f = replace(fr, **{c: v["friction"] * float(getattr(fr, c)) for c in coef})
         p = press.with_(friction=f, masses=replace(press.masses, flywheel=v["flywheel"]))
-        return np.reshape(p.response(th, psi_dot=w, psi_ddot=wd).torque, th.shape) \
-            + v["torque_zero"]
+        return (
+            np.reshape(p.response(th, psi_dot=w, psi_ddot=wd).torque, th.shape) + v["torque_zero"]
+        )
 
     def fun(x):
         return model(x) - rec.torque
@@ -1552,17 +1851,35 @@ def calibrate_torque(rec: Recording, press, motion: CrankMotion | None = None,
     x0 = np.array([base[p] for p in params])
     hi = {"friction": 1.0 / top if top > 0 else np.inf, "flywheel": np.inf, "torque_zero": np.inf}
     lo = {"friction": 0.0, "flywheel": 0.0, "torque_zero": -np.inf}
-    scale = np.array([{"friction": 0.1, "flywheel": 0.01 + 0.1 * base["flywheel"],
-                       "torque_zero": 1.0}[p] for p in params])
-    sol = scipy.optimize.least_squares(fun, x0, x_scale=scale, method="trf", diff_step=1e-6,
-                                 bounds=([lo[p] for p in params], [hi[p] for p in params]))
+    scale = np.array(
+        [
+            {"friction": 0.1, "flywheel": 0.01 + 0.1 * base["flywheel"], "torque_zero": 1.0}[p]
+            for p in params
+        ]
+    )
+    sol = scipy.optimize.least_squares(
+        fun,
+        x0,
+        x_scale=scale,
+        method="trf",
+        diff_step=1e-6,
+        bounds=([lo[p] for p in params], [hi[p] for p in params]),
+    )
     n, k = len(rec.t), len(params)
     sigma2 = float(np.sum(sol.fun**2) / (n - k))
     cov = np.linalg.pinv(sol.jac.T @ sol.jac) * sigma2
     se = np.sqrt(np.diag(cov))
-    return Calibration(tuple(params), dict(zip(params, map(float, sol.x), strict=True)),
-                       dict(zip(params, map(float, se), strict=True)), cov, math.sqrt(sigma2),
-                       n, bool(sol.success), str(sol.message))
+    return Calibration(
+        tuple(params),
+        dict(zip(params, map(float, sol.x), strict=True)),
+        dict(zip(params, map(float, se), strict=True)),
+        cov,
+        math.sqrt(sigma2),
+        n,
+        bool(sol.success),
+        str(sol.message),
+    )
+
 
 # ----- synthetic recordings ---------------------------------------------------------------------
 @dataclass
@@ -1581,17 +1898,30 @@ class Truth:
     deflection: Array | None = None  # the slide's deflection under load, P / k [m]
 
 
-def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
-                        fluctuation: float = 0.04, fluctuation_phase: float = 0.3,
-                        theta0: float = 0.7, noise_s: float = 5e-5, noise_a: float = 0.2,
-                        gain_s: float = 1.0, zero_s: float = 0.0, gain_a: float = 1.0,
-                        zero_a: float = 0.0, resonance: tuple[float, float, float] | None = None,
-                        counts_per_rev: int | None = None, encoder_offset: float = 0.0,
-                        speed_harmonics: tuple[tuple[int, float, float], ...] = (),
-                        noise_torque: float | None = None,
-                        motor_constant: float | None = None, current_zero: float = 0.0,
-                        noise_current: float = 0.05, stiffness: float | None = None,
-                        seed: int = 0) -> tuple[Recording, Truth]:
+def synthetic_recording(
+    press,
+    duration: float = 2.0,
+    fs: float = 2000.0,
+    fluctuation: float = 0.04,
+    fluctuation_phase: float = 0.3,
+    theta0: float = 0.7,
+    noise_s: float = 5e-5,
+    noise_a: float = 0.2,
+    gain_s: float = 1.0,
+    zero_s: float = 0.0,
+    gain_a: float = 1.0,
+    zero_a: float = 0.0,
+    resonance: tuple[float, float, float] | None = None,
+    counts_per_rev: int | None = None,
+    encoder_offset: float = 0.0,
+    speed_harmonics: tuple[tuple[int, float, float], ...] = (),
+    noise_torque: float | None = None,
+    motor_constant: float | None = None,
+    current_zero: float = 0.0,
+    noise_current: float = 0.05,
+    stiffness: float | None = None,
+    seed: int = 0,
+) -> tuple[Recording, Truth]:
     """A recording of the model ``press`` with a known motion, sensors and vibration.
 
     The crank turns as ``theta = theta0 + w t + (delta / 2) sin(w t + fluctuation_phase)``
@@ -1636,8 +1966,9 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
         wn = TWO_PI * fr
         wd = wn * math.sqrt(1 - zeta * zeta)
         tb = float(press.geometry.theta_bdc)
-        ks = np.arange(math.floor((theta[0] - tb) / TWO_PI),
-                       math.ceil((theta[-1] - tb) / TWO_PI) + 1)
+        ks = np.arange(
+            math.floor((theta[0] - tb) / TWO_PI), math.ceil((theta[-1] - tb) / TWO_PI) + 1
+        )
         for k in ks:
             tk = float(np.interp(tb + TWO_PI * k, theta, t, left=np.nan, right=np.nan))
             if not np.isfinite(tk):
@@ -1663,25 +1994,50 @@ def synthetic_recording(press, duration: float = 2.0, fs: float = 2000.0,
         crank = np.reshape(press.response(theta, psi_dot=omega, psi_ddot=tdd).torque, t.shape)
         current = crank / motor_constant + current_zero + rng.normal(0.0, noise_current, t.size)
         channels["current"] = current
-    rec = Recording("synthetic", t, displacement=disp, acceleration=acc, encoder=enc,
-                    counts_per_rev=counts_per_rev, torque=torque, current=current,
-                    channels=channels)
-    params = {"r": float(press.r), "l": float(press.l), "e": float(press.e), "gain": gain_s,
-              "zero": zero_s, "phase": encoder_offset}
+    rec = Recording(
+        "synthetic",
+        t,
+        displacement=disp,
+        acceleration=acc,
+        encoder=enc,
+        counts_per_rev=counts_per_rev,
+        torque=torque,
+        current=current,
+        channels=channels,
+    )
+    params = {
+        "r": float(press.r),
+        "l": float(press.l),
+        "e": float(press.e),
+        "gain": gain_s,
+        "zero": zero_s,
+        "phase": encoder_offset,
+    }
     if motor_constant is not None:
         params.update(motor_constant=motor_constant, current_zero=current_zero)
     if stiffness is not None:
         params.update(compliance=1.0 / stiffness, stiffness=stiffness)
-    return rec, Truth(theta, omega, tdd, rigid_s, rigid_a, vib, theta0, encoder_offset, params,
-                      None if stiffness is None else rigid_s - s)
+    return rec, Truth(
+        theta,
+        omega,
+        tdd,
+        rigid_s,
+        rigid_a,
+        vib,
+        theta0,
+        encoder_offset,
+        params,
+        None if stiffness is None else rigid_s - s,
+    )
 
 
 # ----- the source study's claim, a summary, the command line -----------------------------------
 CLAIM_PCT = 5.0  # the source study: "deviations below 5 % compared to simulation data"
 
 
-def claim_notes(press, comparisons: dict[str, SignalComparison] | None = None,
-                motion: CrankMotion | None = None) -> list[str]:
+def claim_notes(
+    press, comparisons: dict[str, SignalComparison] | None = None, motion: CrankMotion | None = None
+) -> list[str]:
     """What the source study's "deviations below 5 %" means on each signal of this drive.
 
     The study names neither the norm (RMS or peak) nor the reference (peak, stroke, local
@@ -1705,58 +2061,97 @@ def claim_notes(press, comparisons: dict[str, SignalComparison] | None = None,
         f"none) is right about the rigid motion: compare the order harmonics for that.",
     ]
     if motion is not None and motion.source == "displacement":
-        notes.append("The crank motion was recovered from the displacement itself, so the "
-                     "displacement deviation is small by construction; an encoder is needed "
-                     "to test the displacement model independently.")
+        notes.append(
+            "The crank motion was recovered from the displacement itself, so the "
+            "displacement deviation is small by construction; an encoder is needed "
+            "to test the displacement model independently."
+        )
     for name, c in (comparisons or {}).items():
         ok = c.rms_pct.mean() < CLAIM_PCT
         okp = c.peak_pct.mean() < CLAIM_PCT
-        notes.append(f"{name.capitalize()} of this recording: RMS deviation "
-                     f"{c.rms_pct.mean():.2f} % ({'below' if ok else 'above'} 5 %), peak "
-                     f"deviation {c.peak_pct.mean():.2f} % ({'below' if okp else 'above'} 5 %) "
-                     f"of the model's peak, largest at "
-                     f"{math.degrees(c.mean_worst_angle):.0f} deg after TDC.")
+        notes.append(
+            f"{name.capitalize()} of this recording: RMS deviation "
+            f"{c.rms_pct.mean():.2f} % ({'below' if ok else 'above'} 5 %), peak "
+            f"deviation {c.peak_pct.mean():.2f} % ({'below' if okp else 'above'} 5 %) "
+            f"of the model's peak, largest at "
+            f"{math.degrees(c.mean_worst_angle):.0f} deg after TDC."
+        )
     return notes
 
 
 #: channel of the spectrum -> (display unit, factor from SI) for the summary and the figures
-SPECTRUM_DISPLAY: dict[str, tuple[str, float]] = {"acceleration": ("m/s^2", 1.0),
-                                                  "displacement": ("mm", 1e3)}
+SPECTRUM_DISPLAY: dict[str, tuple[str, float]] = {
+    "acceleration": ("m/s^2", 1.0),
+    "displacement": ("mm", 1e3),
+}
 
 #: calibrated parameter -> (label, display unit, factor from SI) for the report and summary
 PARAMETER_DISPLAY: dict[str, tuple[str, str, float]] = {
-    "e": ("offset e", "mm", 1e3), "l": ("rod length l", "mm", 1e3),
-    "r": ("crank radius r", "mm", 1e3), "gain": ("potentiometer gain", "1", 1.0),
-    "zero": ("potentiometer zero", "mm", 1e3), "phase": ("encoder phase to TDC", "deg",
-                                                         180.0 / math.pi),
+    "e": ("offset e", "mm", 1e3),
+    "l": ("rod length l", "mm", 1e3),
+    "r": ("crank radius r", "mm", 1e3),
+    "gain": ("potentiometer gain", "1", 1.0),
+    "zero": ("potentiometer zero", "mm", 1e3),
+    "phase": ("encoder phase to TDC", "deg", 180.0 / math.pi),
     "compliance": ("compliance of frame and drive 1/k", "µm/kN", 1e9),
     "stiffness": ("stiffness of frame and drive k", "kN/mm", 1e-6),
     "friction": ("friction factor on the study's coefficients", "1", 1.0),
-    "flywheel": ("flywheel inertia", "kg·m²", 1.0), "torque_zero": ("torque sensor zero",
-                                                                    "N·m", 1.0),
+    "flywheel": ("flywheel inertia", "kg·m²", 1.0),
+    "torque_zero": ("torque sensor zero", "N·m", 1.0),
     "motor_constant": ("crank torque per motor current K", "N·m/A", 1.0),
     "current_zero": ("no-load current i₀", "A", 1.0),
 }
 #: SI unit of each calibrated parameter (validation.json)
-PARAMETER_SI = {"e": "m", "l": "m", "r": "m", "gain": "1", "zero": "m", "phase": "rad",
-                "compliance": "m/N", "stiffness": "N/m", "friction": "1", "flywheel": "kg*m^2",
-                "torque_zero": "N*m", "motor_constant": "N*m/A", "current_zero": "A"}
+PARAMETER_SI = {
+    "e": "m",
+    "l": "m",
+    "r": "m",
+    "gain": "1",
+    "zero": "m",
+    "phase": "rad",
+    "compliance": "m/N",
+    "stiffness": "N/m",
+    "friction": "1",
+    "flywheel": "kg*m^2",
+    "torque_zero": "N*m",
+    "motor_constant": "N*m/A",
+    "current_zero": "A",
+}
 
 
 def _cal_json(cal: Calibration, study: dict[str, float] | None = None) -> dict:
-    out = {k: {"value": cal.x[k], "stderr": cal.stderr[k], "ci95": list(cal.interval(k)),
-               "unit": PARAMETER_SI[k], "fitted": True} for k in cal.names}
+    out = {
+        k: {
+            "value": cal.x[k],
+            "stderr": cal.stderr[k],
+            "ci95": list(cal.interval(k)),
+            "unit": PARAMETER_SI[k],
+            "fitted": True,
+        }
+        for k in cal.names
+    }
     for k, v in cal.fixed.items():
-        out[k] = {"value": v, "stderr": None, "ci95": None, "unit": PARAMETER_SI[k],
-                  "fitted": False}
+        out[k] = {
+            "value": v,
+            "stderr": None,
+            "ci95": None,
+            "unit": PARAMETER_SI[k],
+            "fitted": False,
+        }
     for k, v in (study or {}).items():
         if k in out:
             out[k]["study"] = v
     return out
 
 
-def validate(press, rec: Recording, knots_per_rev: int | str = "auto", calibration: bool = False,
-             orders: int = 20, motor_constant: float | None = None) -> dict:
+def validate(
+    press,
+    rec: Recording,
+    knots_per_rev: int | str = "auto",
+    calibration: bool = False,
+    orders: int = 20,
+    motor_constant: float | None = None,
+) -> dict:
     """Everything at once: motion, comparison, spectrum, optional calibration (JSON-able).
 
     Keys starting with ``_`` hold the objects behind the figures (not JSON). With
@@ -1770,63 +2165,105 @@ def validate(press, rec: Recording, knots_per_rev: int | str = "auto", calibrati
     if rec.current is not None:
         comps["current"], current = compare_current(rec, press, motion, motor_constant)
     out: dict = {
-        "recording": {"path": rec.path, "samples": len(rec), "fs": rec.fs,
-                      "duration": rec.duration,
-                      "channels": {k: rec.units.get(k, "") for k in rec.channels},
-                      "gaps": [{"sample": i, "line": ln, "lost": k} for i, k, ln in rec.gaps]},
-        "motion": {"source": motion.source, "offset_deg": math.degrees(motion.offset),
-                   "mean_speed_rpm": motion.mean_speed * 30 / math.pi,
-                   "model_speed_rpm": float(press.omega) * 30 / math.pi,
-                   "cycles": len(motion.cycles), "knots_per_rev": motion.knots_per_rev,
-                   "speed_fluctuation": [float(x) for x in motion.speed_fluctuation()],
-                   "first_tdc_s": float(motion.tdc_times[0]) if len(motion.cycles) else None,
-                   "sensor_gain": motion.gain, "sensor_zero_mm":
-                       None if motion.zero is None else 1e3 * motion.zero,
-                   "fit_rms_mm": None if motion.residual is None else 1e3 * motion.residual},
-        "comparison": {k: {**c.summary(), "rms_pct_per_cycle": c.rms_pct.tolist(),
-                           "peak_pct_per_cycle": c.peak_pct.tolist(),
-                           "worst_angle_deg_per_cycle": np.degrees(c.worst_angle).tolist()}
-                       for k, c in comps.items()},
+        "recording": {
+            "path": rec.path,
+            "samples": len(rec),
+            "fs": rec.fs,
+            "duration": rec.duration,
+            "channels": {k: rec.units.get(k, "") for k in rec.channels},
+            "gaps": [{"sample": i, "line": ln, "lost": k} for i, k, ln in rec.gaps],
+        },
+        "motion": {
+            "source": motion.source,
+            "offset_deg": math.degrees(motion.offset),
+            "mean_speed_rpm": motion.mean_speed * 30 / math.pi,
+            "model_speed_rpm": float(press.omega) * 30 / math.pi,
+            "cycles": len(motion.cycles),
+            "knots_per_rev": motion.knots_per_rev,
+            "speed_fluctuation": [float(x) for x in motion.speed_fluctuation()],
+            "first_tdc_s": float(motion.tdc_times[0]) if len(motion.cycles) else None,
+            "sensor_gain": motion.gain,
+            "sensor_zero_mm": None if motion.zero is None else 1e3 * motion.zero,
+            "fit_rms_mm": None if motion.residual is None else 1e3 * motion.residual,
+        },
+        "comparison": {
+            k: {
+                **c.summary(),
+                "rms_pct_per_cycle": c.rms_pct.tolist(),
+                "peak_pct_per_cycle": c.peak_pct.tolist(),
+                "worst_angle_deg_per_cycle": np.degrees(c.worst_angle).tolist(),
+            }
+            for k, c in comps.items()
+        },
         "claim": claim_notes(press, comps, motion),
-        "notes": [f"{k} samples lost before sample index {i} (line {ln}): the file has no time "
-                  f"column; the samples after the gap are re-timed by the "
-                  f"{'encoder' if rec.encoder is not None else 'crank angle'}'s jump (the Welch "
-                  f"spectrum joins the samples across it)"
-                  for i, k, ln in rec.gaps],
+        "notes": [
+            f"{k} samples lost before sample index {i} (line {ln}): the file has no time "
+            f"column; the samples after the gap are re-timed by the "
+            f"{'encoder' if rec.encoder is not None else 'crank angle'}'s jump (the Welch "
+            f"spectrum joins the samples across it)"
+            for i, k, ln in rec.gaps
+        ],
     }
-    channel = "acceleration" if rec.acceleration is not None else (
-        "displacement" if rec.displacement is not None else None)
+    channel = (
+        "acceleration"
+        if rec.acceleration is not None
+        else ("displacement" if rec.displacement is not None else None)
+    )
     if channel == "displacement":
         out["notes"].append(
             "the harmonics and the residual spectrum are of the displacement: the recording "
             "has no acceleration channel (a vibration shows in it smaller by (2 pi f)^2)"
-            + (f"; the crank motion was fitted to the same signal, so a residual below about "
-               f"{motion.knots_per_rev / 2 * motion.mean_speed / TWO_PI:.3g} Hz "
-               f"({motion.knots_per_rev // 2} crank orders) is partly taken up by the fitted "
-               f"speed" if motion.source == "displacement" else ""))
+            + (
+                f"; the crank motion was fitted to the same signal, so a residual below about "
+                f"{motion.knots_per_rev / 2 * motion.mean_speed / TWO_PI:.3g} Hz "
+                f"({motion.knots_per_rev // 2} crank orders) is partly taken up by the fitted "
+                f"speed"
+                if motion.source == "displacement"
+                else ""
+            )
+        )
     if channel is not None:
         sp = spectrum(rec, press, motion, name=channel, orders=orders)
         out["spectrum"] = {
-            "channel": channel, "unit": _SIGNAL_UNITS[channel],
-            "crank_frequency_hz": sp.crank_frequency, "orders": sp.orders.tolist(),
-            "measured": sp.measured.tolist(), "model": sp.model.tolist(),
+            "channel": channel,
+            "unit": _SIGNAL_UNITS[channel],
+            "crank_frequency_hz": sp.crank_frequency,
+            "orders": sp.orders.tolist(),
+            "measured": sp.measured.tolist(),
+            "model": sp.model.tolist(),
             "model_constant_speed": sp.model_constant.tolist(),
-            "dominant_hz": sp.dominant.tolist(), "model_harmonics_end_hz": sp.f_min,
-            "residual_peak_hz": sp.residual_peak, "beyond_peak_hz": sp.beyond_peak,
-            "beyond_rms": sp.beyond_rms, "residual_rms": sp.residual_rms}
+            "dominant_hz": sp.dominant.tolist(),
+            "model_harmonics_end_hz": sp.f_min,
+            "residual_peak_hz": sp.residual_peak,
+            "beyond_peak_hz": sp.beyond_peak,
+            "beyond_rms": sp.beyond_rms,
+            "residual_rms": sp.residual_rms,
+        }
         out["_spectrum"] = sp
-    study_values = {"e": float(press.e), "l": float(press.l), "r": float(press.r),
-                    "flywheel": float(press.masses.flywheel), "friction": 1.0, "gain": 1.0,
-                    "zero": 0.0, "compliance": 0.0}
+    study_values = {
+        "e": float(press.e),
+        "l": float(press.l),
+        "r": float(press.r),
+        "flywheel": float(press.masses.flywheel),
+        "friction": 1.0,
+        "gain": 1.0,
+        "zero": 0.0,
+        "compliance": 0.0,
+    }
     cals: dict[str, Calibration] = {}
     angle = rec.encoder is not None or rec.angle is not None
     if calibration and not (angle and rec.displacement is not None):
-        why = ("the recording has no displacement channel" if rec.displacement is None else
-               "the recording has no encoder or crank-angle channel, and the crank angle "
-               "recovered from the displacement cannot test the displacement it was fitted to")
-        out["notes"].append(f"calibration: the displacement calibration (e, l, sensor gain and "
-                            f"zero, encoder phase, compliance) is not done: {why}"
-                            + ("; the torque calibration is" if rec.torque is not None else ""))
+        why = (
+            "the recording has no displacement channel"
+            if rec.displacement is None
+            else "the recording has no encoder or crank-angle channel, and the crank angle "
+            "recovered from the displacement cannot test the displacement it was fitted to"
+        )
+        out["notes"].append(
+            f"calibration: the displacement calibration (e, l, sensor gain and "
+            f"zero, encoder phase, compliance) is not done: {why}"
+            + ("; the torque calibration is" if rec.torque is not None else "")
+        )
     if calibration and angle and rec.displacement is not None:
         params = ("e", "l", "gain", "zero", "phase")
         if press.stations[0].load is not None:
@@ -1837,17 +2274,25 @@ def validate(press, rec: Recording, knots_per_rev: int | str = "auto", calibrati
         out["calibration"]["_sigma"] = cal.sigma
         if "compliance" in cal.names:
             k, lo, hi = stiffness_interval(cal)
-            out["calibration"]["stiffness"] = {"value": k, "stderr": None, "ci95": [lo, hi],
-                                               "unit": "N/m", "fitted": True,
-                                               "derived": "1 / compliance"}
+            out["calibration"]["stiffness"] = {
+                "value": k,
+                "stderr": None,
+                "ci95": [lo, hi],
+                "unit": "N/m",
+                "fitted": True,
+                "derived": "1 / compliance",
+            }
     if calibration and rec.torque is not None:
         cal = calibrate_torque(rec, press, motion)
         cals["torque"] = cal
         out.setdefault("calibration", {}).update(_cal_json(cal, study_values))
     if current is not None:
         cals["current"] = current
-        out["current"] = {"model": "i = T / K + i0", "sigma_a": current.sigma,
-                          "motor_constant_given": motor_constant is not None}
+        out["current"] = {
+            "model": "i = T / K + i0",
+            "sigma_a": current.sigma,
+            "motor_constant_given": motor_constant is not None,
+        }
         out.setdefault("calibration", {}).update(_cal_json(current))
     out["_motion"], out["_comparisons"], out["_calibrations"] = motion, comps, cals
     out["_press"], out["_recording"] = press, rec
@@ -1857,28 +2302,36 @@ def validate(press, rec: Recording, knots_per_rev: int | str = "auto", calibrati
 def format_summary(res: dict) -> str:
     """The text the ``pressopt validate`` command prints."""
     m, rec = res["motion"], res["recording"]
-    lines = [f"{rec['path']}: {rec['samples']} samples at {rec['fs']:.6g} Hz, "
-             f"{rec['duration']:.3f} s, channels {list(rec['channels'])}",
-             f"crank motion from the {m['source']}: {m['cycles']} complete cycles, mean speed "
-             f"{m['mean_speed_rpm']:.2f} rpm (model {m['model_speed_rpm']:.2f} rpm), speed "
-             f"fluctuation {np.mean(m['speed_fluctuation'] or [np.nan]):.4f}, "
-             f"phase offset {m['offset_deg']:.3f} deg"]
+    lines = [
+        f"{rec['path']}: {rec['samples']} samples at {rec['fs']:.6g} Hz, "
+        f"{rec['duration']:.3f} s, channels {list(rec['channels'])}",
+        f"crank motion from the {m['source']}: {m['cycles']} complete cycles, mean speed "
+        f"{m['mean_speed_rpm']:.2f} rpm (model {m['model_speed_rpm']:.2f} rpm), speed "
+        f"fluctuation {np.mean(m['speed_fluctuation'] or [np.nan]):.4f}, "
+        f"phase offset {m['offset_deg']:.3f} deg",
+    ]
     lines += [f"  note: {n}" for n in res.get("notes", [])]
     for k, c in res["comparison"].items():
-        lines.append(f"{k:>13}: RMS {c['rms_pct']:.2f} %, peak {c['peak_pct']:.2f} % of the "
-                     f"model's peak per cycle; mean cycle RMS {c['mean_rms_pct']:.2f} %, "
-                     f"largest at {c['worst_angle_deg']:.0f} deg; scatter {c['scatter_pct']:.2f} %")
+        lines.append(
+            f"{k:>13}: RMS {c['rms_pct']:.2f} %, peak {c['peak_pct']:.2f} % of the "
+            f"model's peak per cycle; mean cycle RMS {c['mean_rms_pct']:.2f} %, "
+            f"largest at {c['worst_angle_deg']:.0f} deg; scatter {c['scatter_pct']:.2f} %"
+        )
     if "spectrum" in res:
         s = res["spectrum"]
         ch = s.get("channel", "acceleration")
         u, k = SPECTRUM_DISPLAY[ch]
-        h = ", ".join(f"{k * a:.3g}/{k * b:.3g}" for a, b in zip(s["measured"][:4],
-                                                                 s["model"][:4], strict=True))
-        lines.append(f"     spectrum of the {ch}: crank {s['crank_frequency_hz']:.3f} Hz; "
-                     f"orders 1-4 measured/model {h} {u}; dominant "
-                     f"{[round(f, 1) for f in s['dominant_hz']]} Hz; residual peak "
-                     f"{s['residual_peak_hz']:.1f} Hz (above {s['model_harmonics_end_hz']:.1f} "
-                     f"Hz, RMS {k * s['residual_rms']:.3g} {u})")
+        h = ", ".join(
+            f"{k * a:.3g}/{k * b:.3g}"
+            for a, b in zip(s["measured"][:4], s["model"][:4], strict=True)
+        )
+        lines.append(
+            f"     spectrum of the {ch}: crank {s['crank_frequency_hz']:.3f} Hz; "
+            f"orders 1-4 measured/model {h} {u}; dominant "
+            f"{[round(f, 1) for f in s['dominant_hz']]} Hz; residual peak "
+            f"{s['residual_peak_hz']:.1f} Hz (above {s['model_harmonics_end_hz']:.1f} "
+            f"Hz, RMS {k * s['residual_rms']:.3g} {u})"
+        )
     if "calibration" in res:
         for k, v in res["calibration"].items():
             if k.startswith("_"):
@@ -1889,8 +2342,10 @@ def format_summary(res: dict) -> str:
                 continue
             lo, hi = v["ci95"]
             se = f" +- {f * v['stderr']:.2g}" if v.get("stderr") is not None else ""
-            lines.append(f"  calibration: {k} = {f * v['value']:.6g}{se} {u} "
-                         f"(95 %: {f * lo:.6g} .. {f * hi:.6g})")
+            lines.append(
+                f"  calibration: {k} = {f * v['value']:.6g}{se} {u} "
+                f"(95 %: {f * lo:.6g} .. {f * hi:.6g})"
+            )
     lines += [f"  source study: {n}" for n in res["claim"]]
     return "\n".join(lines)
 
@@ -1898,36 +2353,73 @@ def format_summary(res: dict) -> str:
 def cli_arguments(p) -> None:
     """Arguments of ``pressopt validate``."""
     p.add_argument("study", metavar="STUDY.toml", help="the study file (its baseline drive)")
-    p.add_argument("recording", metavar="RECORDING", nargs="?", default=None,
-                   help="a bench recording (.csv or .lvm); default the study's "
-                        "[validation] recording")
-    p.add_argument("--counts-per-rev", type=float, default=None,
-                   help="encoder counts per crank revolution (else from the file header)")
-    p.add_argument("--knots-per-rev", default=None,
-                   help="spline knots a revolution of the recovered crank motion (default "
-                        "auto: the smallest BIC of 4, 6, 8, 12, 16)")
-    p.add_argument("--segment", type=int, default=None,
-                   help="read only this segment (1, 2, ...) of a multi-segment .lvm file")
-    p.add_argument("--retime-gaps", action="store_true", default=None,
-                   help="a recording without a time column whose encoder jumps (lost "
-                        "samples): move the samples after each jump by the samples lost "
-                        "instead of refusing the file")
-    p.add_argument("--motor-constant", type=float, default=None, metavar="N*m/A",
-                   help="crank torque per motor current [N*m/A] to compare a current channel "
-                        "with (default: the study's, else fitted)")
-    p.add_argument("--calibrate", action="store_true",
-                   help="fit e, l, sensor gain and zero, the encoder phase and (with a process "
-                        "load) the compliance of frame and drive (needs an encoder); with a "
-                        "torque channel also friction and flywheel")
-    p.add_argument("--output", "-o", default=None,
-                   help="folder for validation.json and validation.html (default the study's)")
+    p.add_argument(
+        "recording",
+        metavar="RECORDING",
+        nargs="?",
+        default=None,
+        help="a bench recording (.csv or .lvm); default the study's [validation] recording",
+    )
+    p.add_argument(
+        "--counts-per-rev",
+        type=float,
+        default=None,
+        help="encoder counts per crank revolution (else from the file header)",
+    )
+    p.add_argument(
+        "--knots-per-rev",
+        default=None,
+        help="spline knots a revolution of the recovered crank motion (default "
+        "auto: the smallest BIC of 4, 6, 8, 12, 16)",
+    )
+    p.add_argument(
+        "--segment",
+        type=int,
+        default=None,
+        help="read only this segment (1, 2, ...) of a multi-segment .lvm file",
+    )
+    p.add_argument(
+        "--retime-gaps",
+        action="store_true",
+        default=None,
+        help="a recording without a time column whose encoder jumps (lost "
+        "samples): move the samples after each jump by the samples lost "
+        "instead of refusing the file",
+    )
+    p.add_argument(
+        "--motor-constant",
+        type=float,
+        default=None,
+        metavar="N*m/A",
+        help="crank torque per motor current [N*m/A] to compare a current channel "
+        "with (default: the study's, else fitted)",
+    )
+    p.add_argument(
+        "--calibrate",
+        action="store_true",
+        help="fit e, l, sensor gain and zero, the encoder phase and (with a process "
+        "load) the compliance of frame and drive (needs an encoder); with a "
+        "torque channel also friction and flywheel",
+    )
+    p.add_argument(
+        "--output",
+        "-o",
+        default=None,
+        help="folder for validation.json and validation.html (default the study's)",
+    )
     p.add_argument("--no-report", action="store_true", help="write no HTML page")
 
 
-def study_validation(study, recording: str | Path | None = None,
-                     counts_per_rev: float | None = None, knots_per_rev: int | str | None = None,
-                     calibration: bool | None = None, motor_constant: float | None = None,
-                     segment: int | None = None, retime_gaps: bool | None = None) -> dict:
+def study_validation(
+    study,
+    recording: str | Path | None = None,
+    counts_per_rev: float | None = None,
+    knots_per_rev: int | str | None = None,
+    calibration: bool | None = None,
+    motor_constant: float | None = None,
+    segment: int | None = None,
+    retime_gaps: bool | None = None,
+) -> dict:
     """:func:`validate` of the study's baseline against its ``[validation]`` recording.
 
     Arguments given override the study's settings; a ``recording`` given stands in for the
@@ -1939,9 +2431,11 @@ def study_validation(study, recording: str | Path | None = None,
     if recording is None:
         recording = cfg.recording if cfg is not None else None
         if recording is None:
-            raise StudyError(f"{study.path or '<study>'}: no recording: give one "
-                             f"(pressopt validate STUDY.toml RECORDING), or name it in the "
-                             f"study ([validation] recording = \"bench.csv\")")
+            raise StudyError(
+                f"{study.path or '<study>'}: no recording: give one "
+                f"(pressopt validate STUDY.toml RECORDING), or name it in the "
+                f'study ([validation] recording = "bench.csv")'
+            )
     if cfg is not None:
         counts_per_rev = counts_per_rev if counts_per_rev is not None else cfg.counts_per_rev
         knots_per_rev = knots_per_rev if knots_per_rev is not None else cfg.knots_per_rev
@@ -1953,13 +2447,14 @@ def study_validation(study, recording: str | Path | None = None,
         try:
             kpr = int(kpr)
         except ValueError:
-            raise StudyError(f"knots per revolution: {kpr!r} is not an integer or 'auto'") \
-                from None
+            raise StudyError(f"knots per revolution: {kpr!r} is not an integer or 'auto'") from None
     press = study.press()
-    rec = read_recording(recording, counts_per_rev=counts_per_rev, segment=segment,
-                         retime_gaps=bool(retime_gaps))
-    return validate(press, rec, knots_per_rev=kpr, calibration=bool(calibration),
-                    motor_constant=motor_constant)
+    rec = read_recording(
+        recording, counts_per_rev=counts_per_rev, segment=segment, retime_gaps=bool(retime_gaps)
+    )
+    return validate(
+        press, rec, knots_per_rev=kpr, calibration=bool(calibration), motor_constant=motor_constant
+    )
 
 
 def _finite(v):
@@ -1985,9 +2480,16 @@ def cli_run(args) -> int:
     from .study import load_study
 
     study = load_study(args.study)
-    res = study_validation(study, args.recording, args.counts_per_rev, args.knots_per_rev,
-                           True if args.calibrate else None, args.motor_constant, args.segment,
-                           args.retime_gaps)
+    res = study_validation(
+        study,
+        args.recording,
+        args.counts_per_rev,
+        args.knots_per_rev,
+        True if args.calibrate else None,
+        args.motor_constant,
+        args.segment,
+        args.retime_gaps,
+    )
     press, rec = res["_press"], res["_recording"]
     print(format_summary(res))
     out = Path(args.output) if args.output else study.output_dir(None)
@@ -2025,84 +2527,169 @@ def figure_list(res: dict) -> list[tuple[str, object, str]]:
     cals = res.get("_calibrations", {})
     rec = res["_recording"]
     figs: list[tuple[str, object, str]] = []
-    scale = {"displacement": (1e3, "mm"), "acceleration": (1.0, "m/s^2"),
-             "torque": (1.0, "N m"), "current": (1.0, "A")}
+    scale = {
+        "displacement": (1e3, "mm"),
+        "acceleration": (1.0, "m/s^2"),
+        "torque": (1.0, "N m"),
+        "current": (1.0, "A"),
+    }
     model_name = {"current": "model: crank torque / K + i0"}
     for name, c in comps.items():
         k, unit = scale[name]
         deg = np.degrees(c.theta)
         fig = make_subplots(rows=2, cols=1, row_heights=[0.68, 0.32], vertical_spacing=0.16)
         for j in range(len(c.cycles)):
-            fig.add_trace(go.Scatter(x=deg, y=k * c.measured[j], mode="lines",
-                                     line=dict(width=0.6, color="rgba(31,119,180,0.35)"),
-                                     name="measured, each cycle", legendgroup="cyc",
-                                     showlegend=j == 0), 1, 1)
-        fig.add_trace(go.Scatter(x=deg, y=k * c.measured.mean(0), name="measured, mean cycle",
-                                 line=dict(color="#1f77b4")), 1, 1)
-        fig.add_trace(go.Scatter(x=deg, y=k * c.model.mean(0),
-                                 name=model_name.get(name, "model at the measured speed"),
-                                 line=dict(color="#d62728", dash="dash")), 1, 1)
-        fig.add_trace(go.Scatter(x=deg, y=100 * c.mean_deviation / c.peak,
-                                 name="residual, mean cycle", line=dict(color="#2ca02c")), 2, 1)
+            fig.add_trace(
+                go.Scatter(
+                    x=deg,
+                    y=k * c.measured[j],
+                    mode="lines",
+                    line=dict(width=0.6, color="rgba(31,119,180,0.35)"),
+                    name="measured, each cycle",
+                    legendgroup="cyc",
+                    showlegend=j == 0,
+                ),
+                1,
+                1,
+            )
+        fig.add_trace(
+            go.Scatter(
+                x=deg,
+                y=k * c.measured.mean(0),
+                name="measured, mean cycle",
+                line=dict(color="#1f77b4"),
+            ),
+            1,
+            1,
+        )
+        fig.add_trace(
+            go.Scatter(
+                x=deg,
+                y=k * c.model.mean(0),
+                name=model_name.get(name, "model at the measured speed"),
+                line=dict(color="#d62728", dash="dash"),
+            ),
+            1,
+            1,
+        )
+        fig.add_trace(
+            go.Scatter(
+                x=deg,
+                y=100 * c.mean_deviation / c.peak,
+                name="residual, mean cycle",
+                line=dict(color="#2ca02c"),
+            ),
+            2,
+            1,
+        )
         for y in (-CLAIM_PCT, CLAIM_PCT):
             fig.add_hline(y=y, line=dict(color="grey", dash="dot"), row=2, col=1)
         fig.update_yaxes(title_text=f"{name} [{unit}]", row=1, col=1)
         fig.update_yaxes(title_text="residual [% of peak]", row=2, col=1)
         for row in (1, 2):
-            fig.update_xaxes(title_text="crank angle from TDC [deg]", range=[0, 360], row=row,
-                             col=1)
-        fig.update_layout(title=f"{name.capitalize()}: {len(c.cycles)} cycles against the model "
-                                f"(RMS {c.rms_pct.mean():.2f} %, peak {c.peak_pct.mean():.2f} %)",
-                          height=560, template="plotly_white")
-        what = {"current": "The motor current against the model's crank torque through the "
-                           "motor constant K (calibrated or given), no-load current removed; "
-                           "below, the residual."}.get(
-            name, f"The measured {name} of each cycle, resampled to crank angle, against the "
-                  f"model at the measured crank motion; below, the residual of the mean cycle "
-                  f"with the source study's 5 % band.")
+            fig.update_xaxes(
+                title_text="crank angle from TDC [deg]", range=[0, 360], row=row, col=1
+            )
+        fig.update_layout(
+            title=f"{name.capitalize()}: {len(c.cycles)} cycles against the model "
+            f"(RMS {c.rms_pct.mean():.2f} %, peak {c.peak_pct.mean():.2f} %)",
+            height=560,
+            template="plotly_white",
+        )
+        what = {
+            "current": "The motor current against the model's crank torque through the "
+            "motor constant K (calibrated or given), no-load current removed; "
+            "below, the residual."
+        }.get(
+            name,
+            f"The measured {name} of each cycle, resampled to crank angle, against the "
+            f"model at the measured crank motion; below, the residual of the mean cycle "
+            f"with the source study's 5 % band.",
+        )
         figs.append((name, fig, what))
     fig = go.Figure()
     grid = np.arange(360)
     for k in motion.cycles:
         tt = motion.time_at(TWO_PI * k + np.radians(grid))
-        fig.add_trace(go.Scatter(x=grid, y=motion.speed(tt) * 30 / math.pi, mode="lines",
-                                 name=f"cycle {k}"))
-    fig.add_hline(y=float(press.omega) * 30 / math.pi, line=dict(dash="dash", color="grey"),
-                  annotation_text="model speed")
-    fig.update_layout(title=f"Crank speed recovered from the {motion.source}", height=380,
-                      xaxis_title="crank angle from TDC [deg]", yaxis_title="crank speed [rpm]",
-                      template="plotly_white")
-    figs.append(("speed", fig, "The crank speed of each cycle, the derivative of the recovered "
-                               "crank angle."))
+        fig.add_trace(
+            go.Scatter(x=grid, y=motion.speed(tt) * 30 / math.pi, mode="lines", name=f"cycle {k}")
+        )
+    fig.add_hline(
+        y=float(press.omega) * 30 / math.pi,
+        line=dict(dash="dash", color="grey"),
+        annotation_text="model speed",
+    )
+    fig.update_layout(
+        title=f"Crank speed recovered from the {motion.source}",
+        height=380,
+        xaxis_title="crank angle from TDC [deg]",
+        yaxis_title="crank speed [rpm]",
+        template="plotly_white",
+    )
+    figs.append(
+        (
+            "speed",
+            fig,
+            "The crank speed of each cycle, the derivative of the recovered crank angle.",
+        )
+    )
     sp = res.get("_spectrum")
     if sp is not None:
         u, k = SPECTRUM_DISPLAY[sp.name]
-        fig = go.Figure([go.Bar(x=sp.orders, y=k * sp.measured, name="measured"),
-                         go.Bar(x=sp.orders, y=k * sp.model, name="model at the measured speed"),
-                         go.Bar(x=sp.orders, y=k * sp.model_constant,
-                                name="model at constant mean speed")])
-        fig.update_layout(title=f"{sp.name.capitalize()} harmonics of the crank frequency "
-                                f"(order analysis)",
-                          barmode="group", height=380, xaxis_title="crank order [1]",
-                          yaxis=dict(title=f"amplitude [{u}]", type="log"),
-                          template="plotly_white")
-        figs.append(("harmonics", fig, "Amplitudes of the crank orders: the signal resampled to "
-                                       "crank angle over whole cycles."))
-        fig = go.Figure([go.Scatter(x=sp.f, y=k * k * sp.psd, name="measured"),
-                         go.Scatter(x=sp.f, y=k * k * sp.residual_psd,
-                                    name="measured - model")])
-        fig.add_vline(x=sp.f_min, line=dict(dash="dot", color="grey"),
-                      annotation_text="model harmonics end")
-        fig.add_vline(x=sp.residual_peak, line=dict(dash="dash", color="#d62728"),
-                      annotation_text=f"residual peak {sp.residual_peak:.1f} Hz")
+        fig = go.Figure(
+            [
+                go.Bar(x=sp.orders, y=k * sp.measured, name="measured"),
+                go.Bar(x=sp.orders, y=k * sp.model, name="model at the measured speed"),
+                go.Bar(x=sp.orders, y=k * sp.model_constant, name="model at constant mean speed"),
+            ]
+        )
+        fig.update_layout(
+            title=f"{sp.name.capitalize()} harmonics of the crank frequency (order analysis)",
+            barmode="group",
+            height=380,
+            xaxis_title="crank order [1]",
+            yaxis=dict(title=f"amplitude [{u}]", type="log"),
+            template="plotly_white",
+        )
+        figs.append(
+            (
+                "harmonics",
+                fig,
+                "Amplitudes of the crank orders: the signal resampled to "
+                "crank angle over whole cycles.",
+            )
+        )
+        fig = go.Figure(
+            [
+                go.Scatter(x=sp.f, y=k * k * sp.psd, name="measured"),
+                go.Scatter(x=sp.f, y=k * k * sp.residual_psd, name="measured - model"),
+            ]
+        )
+        fig.add_vline(
+            x=sp.f_min, line=dict(dash="dot", color="grey"), annotation_text="model harmonics end"
+        )
+        fig.add_vline(
+            x=sp.residual_peak,
+            line=dict(dash="dash", color="#d62728"),
+            annotation_text=f"residual peak {sp.residual_peak:.1f} Hz",
+        )
         psd_unit = "(m/s^2)^2" if u == "m/s^2" else f"{u}^2"
-        fig.update_layout(title=f"{sp.name.capitalize()} spectrum (Welch, Hann window)",
-                          height=420, xaxis_title="frequency [Hz]",
-                          yaxis=dict(title=f"PSD [{psd_unit}/Hz]", type="log"),
-                          template="plotly_white")
-        figs.append(("spectrum", fig, f"Welch spectra of the {sp.name} and of its residual: "
-                                      f"what lies above the model's harmonics is vibration the "
-                                      f"rigid model does not contain."))
+        fig.update_layout(
+            title=f"{sp.name.capitalize()} spectrum (Welch, Hann window)",
+            height=420,
+            xaxis_title="frequency [Hz]",
+            yaxis=dict(title=f"PSD [{psd_unit}/Hz]", type="log"),
+            template="plotly_white",
+        )
+        figs.append(
+            (
+                "spectrum",
+                fig,
+                f"Welch spectra of the {sp.name} and of its residual: "
+                f"what lies above the model's harmonics is vibration the "
+                f"rigid model does not contain.",
+            )
+        )
     cal = cals.get("displacement")
     if cal is not None and cal.residual is not None:
         th = motion.angle(rec.t)
@@ -2111,33 +2698,60 @@ def figure_list(res: dict) -> list[tuple[str, object, str]]:
             load = slide_load(press, motion, rec.t)
             defl = -cal.x["compliance"] * cal.x["gain"] * load
             d0, r0 = _mean_by_angle(th, cal.residual + defl)
-            fig.add_trace(go.Scatter(x=d0, y=1e6 * r0, mode="markers",
-                                     marker=dict(size=4, color="#7f7f7f"),
-                                     name="measured - calibrated rigid model"))
+            fig.add_trace(
+                go.Scatter(
+                    x=d0,
+                    y=1e6 * r0,
+                    mode="markers",
+                    marker=dict(size=4, color="#7f7f7f"),
+                    name="measured - calibrated rigid model",
+                )
+            )
             dl, pl = _mean_by_angle(th, defl)
-            fig.add_trace(go.Scatter(x=dl, y=1e6 * pl, name="fitted deflection -P/k",
-                                     line=dict(color="#9467bd", width=2.5)))
-            title = (f"Displacement under load: the slide stops short by up to "
-                     f"{1e6 * float(np.max(-defl)):.0f} µm (k = "
-                     f"{1e-6 / cal.x['compliance']:.0f} kN/mm)" if cal.x["compliance"] > 0
-                     else "Displacement under load: no deflection the recording can tell")
-            caption = ("Mean displacement residual over the cycles (1 deg bins) of the "
-                       "calibrated drive without its deflection (dots), the fitted deflection "
-                       "of frame and drive under the slide load P (line), and the residual "
-                       "left after the calibration.")
+            fig.add_trace(
+                go.Scatter(
+                    x=dl,
+                    y=1e6 * pl,
+                    name="fitted deflection -P/k",
+                    line=dict(color="#9467bd", width=2.5),
+                )
+            )
+            title = (
+                f"Displacement under load: the slide stops short by up to "
+                f"{1e6 * float(np.max(-defl)):.0f} µm (k = "
+                f"{1e-6 / cal.x['compliance']:.0f} kN/mm)"
+                if cal.x["compliance"] > 0
+                else "Displacement under load: no deflection the recording can tell"
+            )
+            caption = (
+                "Mean displacement residual over the cycles (1 deg bins) of the "
+                "calibrated drive without its deflection (dots), the fitted deflection "
+                "of frame and drive under the slide load P (line), and the residual "
+                "left after the calibration."
+            )
         else:
             d0, r0 = _mean_by_angle(th, cal.start_residual)
-            fig.add_trace(go.Scatter(x=d0, y=1e6 * r0, name="before calibration",
-                                     line=dict(color="#7f7f7f")))
+            fig.add_trace(
+                go.Scatter(x=d0, y=1e6 * r0, name="before calibration", line=dict(color="#7f7f7f"))
+            )
             title = "Displacement residual before and after the calibration"
-            caption = ("Mean displacement residual over the cycles (1 deg bins) before and "
-                       "after the least-squares calibration.")
+            caption = (
+                "Mean displacement residual over the cycles (1 deg bins) before and "
+                "after the least-squares calibration."
+            )
         d1, r1 = _mean_by_angle(th, cal.residual)
-        fig.add_trace(go.Scatter(x=d1, y=1e6 * r1, name="after calibration",
-                                 line=dict(color="#2ca02c", width=1)))
-        fig.update_layout(title=title + f"; residual RMS {1e6 * cal.sigma:.1f} µm", height=420,
-                          xaxis=dict(title="crank angle from TDC [deg]", range=[0, 360]),
-                          yaxis_title="measured - model [µm]", template="plotly_white")
+        fig.add_trace(
+            go.Scatter(
+                x=d1, y=1e6 * r1, name="after calibration", line=dict(color="#2ca02c", width=1)
+            )
+        )
+        fig.update_layout(
+            title=title + f"; residual RMS {1e6 * cal.sigma:.1f} µm",
+            height=420,
+            xaxis=dict(title="crank angle from TDC [deg]", range=[0, 360]),
+            yaxis_title="measured - model [µm]",
+            template="plotly_white",
+        )
         figs.append(("calibration", fig, caption))
     return figs
 
@@ -2154,14 +2768,20 @@ def write_validation_page(path: str | Path, press, rec: Recording, res: dict) ->
 
     path = Path(path)
     figs = validation_figures(press, rec, res)
-    parts = [f"<h1>Validation: {escape(Path(rec.path).name)}</h1>",
-             "<pre>" + escape(format_summary(res)) + "</pre>",
-             "<h2>The source study's claim</h2><ul>"
-             + "".join(f"<li>{escape(n)}</li>" for n in res["claim"]) + "</ul>"]
+    parts = [
+        f"<h1>Validation: {escape(Path(rec.path).name)}</h1>",
+        "<pre>" + escape(format_summary(res)) + "</pre>",
+        "<h2>The source study's claim</h2><ul>"
+        + "".join(f"<li>{escape(n)}</li>" for n in res["claim"])
+        + "</ul>",
+    ]
     for j, fig in enumerate(figs):
         parts.append(fig.to_html(full_html=False, include_plotlyjs=(j == 0)))
-    path.write_text("<!DOCTYPE html><html><head><meta charset='utf-8'><title>pressopt "
-                    "validation</title><style>body{font-family:sans-serif;max-width:1100px;"
-                    "margin:auto}pre{white-space:pre-wrap}</style></head><body>"
-                    + "\n".join(parts) + "</body></html>")
+    path.write_text(
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>pressopt "
+        "validation</title><style>body{font-family:sans-serif;max-width:1100px;"
+        "margin:auto}pre{white-space:pre-wrap}</style></head><body>"
+        + "\n".join(parts)
+        + "</body></html>"
+    )
     return path

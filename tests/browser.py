@@ -24,19 +24,25 @@ def open_report(dt, url: str, n_figures: int) -> None:
     dt.attach()
     dt.send("Page.navigate", {"url": url})
     dt.wait("document.readyState === 'complete'", timeout=60)
-    rendered = ("Array.from(document.querySelectorAll('.pressopt-figure.js-plotly-plot'))"
-                ".filter(d => d.querySelector('.main-svg')).length")
+    rendered = (
+        "Array.from(document.querySelectorAll('.pressopt-figure.js-plotly-plot'))"
+        ".filter(d => d.querySelector('.main-svg')).length"
+    )
     assert dt.wait(f"{rendered} === {n_figures}", timeout=90) is True
 
 
 def console_errors(events: list) -> list:
     """The exceptions, console errors and log errors among a page's DevTools events."""
-    return [e["params"] for e in events
-            if e.get("method") == "Runtime.exceptionThrown"
-            or (e.get("method") == "Runtime.consoleAPICalled"
-                and e["params"]["type"] in ("error", "assert"))
-            or (e.get("method") == "Log.entryAdded"
-                and e["params"]["entry"]["level"] == "error")]
+    return [
+        e["params"]
+        for e in events
+        if e.get("method") == "Runtime.exceptionThrown"
+        or (
+            e.get("method") == "Runtime.consoleAPICalled"
+            and e["params"]["type"] in ("error", "assert")
+        )
+        or (e.get("method") == "Log.entryAdded" and e["params"]["entry"]["level"] == "error")
+    ]
 
 
 def chromium() -> str | None:
@@ -51,12 +57,22 @@ def chromium() -> str | None:
     return None
 
 
-CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-                  "--no-first-run", "--disable-background-networking",
-                  "--disable-component-update", "--disable-sync", "--disable-extensions",
-                  "--disable-default-apps", "--mute-audio", "--hide-scrollbars",
-                  "--enable-unsafe-swiftshader",  # software WebGL for the 3-D and parcoords
-                  "--remote-debugging-pipe"]
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--disable-extensions",
+    "--disable-default-apps",
+    "--mute-audio",
+    "--hide-scrollbars",
+    "--enable-unsafe-swiftshader",  # software WebGL for the 3-D and parcoords
+    "--remote-debugging-pipe",
+]
 
 
 class DevTools:
@@ -73,10 +89,19 @@ class DevTools:
             os.dup2(b, 4)
 
         self.proc = subprocess.Popen(
-            [binary, *CHROMIUM_FLAGS, f"--user-data-dir={self._tmp.name}",
-             f"--window-size={width},{height}", "about:blank"],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            preexec_fn=child, close_fds=False)  # PEP 446: nothing else is inheritable
+            [
+                binary,
+                *CHROMIUM_FLAGS,
+                f"--user-data-dir={self._tmp.name}",
+                f"--window-size={width},{height}",
+                "about:blank",
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            preexec_fn=child,
+            close_fds=False,
+        )  # PEP 446: nothing else is inheritable
         os.close(to_r)
         os.close(from_w)
         self._buf, self._id, self.events, self.session = b"", 0, [], None
@@ -111,15 +136,18 @@ class DevTools:
 
     def attach(self):
         target = self.send("Target.createTarget", {"url": "about:blank"}, browser=True)
-        self.session = self.send("Target.attachToTarget", {"targetId": target["targetId"],
-                                                           "flatten": True},
-                                 browser=True)["sessionId"]
+        self.session = self.send(
+            "Target.attachToTarget", {"targetId": target["targetId"], "flatten": True}, browser=True
+        )["sessionId"]
         for domain in ("Network", "Log", "Runtime", "Page"):
             self.send(f"{domain}.enable")
 
     def js(self, expression, timeout=30.0):
-        r = self.send("Runtime.evaluate", {"expression": expression, "returnByValue": True,
-                                           "awaitPromise": True}, timeout=timeout)
+        r = self.send(
+            "Runtime.evaluate",
+            {"expression": expression, "returnByValue": True, "awaitPromise": True},
+            timeout=timeout,
+        )
         if "exceptionDetails" in r:
             raise RuntimeError(f"{expression[:80]!r}: {r['exceptionDetails']}")
         return r["result"].get("value")
@@ -150,5 +178,7 @@ class DevTools:
 
 #: skips a test, saying why, when there is no Chromium to run it in
 needs_chromium = pytest.mark.skipif(
-    chromium() is None, reason="Chromium is not installed (apt-get install chromium, or set "
-    "PRESSOPT_CHROMIUM): the report's browser tests need it")
+    chromium() is None,
+    reason="Chromium is not installed (apt-get install chromium, or set "
+    "PRESSOPT_CHROMIUM): the report's browser tests need it",
+)

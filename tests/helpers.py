@@ -85,8 +85,7 @@ def brute_max(fun, fine: float = 1e-6, coarse: float = 1e-4, keep: int = 4) -> f
     loc = np.flatnonzero((y >= np.roll(y, 1)) & (y >= np.roll(y, -1)))
     best = float(np.max(y))
     for i in loc[np.argsort(y[loc])[-keep:]]:
-        best = max(best, float(np.max(np.real(fun(np.arange(t[i] - coarse, t[i] + coarse,
-                                                           fine))))))
+        best = max(best, float(np.max(np.real(fun(np.arange(t[i] - coarse, t[i] + coarse, fine))))))
     return best
 
 
@@ -107,18 +106,35 @@ def fd(f, x, scale, h=1e-6):
 
 
 # ----- the dynamics tests' drive (test_dynamics, test_derivatives, test_problem) -----------
-MASSES = Masses(crank=6.0, rod=3.5, slide=40.0, flywheel=1.5, crank_com=0.3,
-                rod_com=0.45, rod_ref_length=0.2, crank_ref_length=0.05)
-FRICTION = Friction(main_bearing=0.03, crank_pin=0.04, wrist_pin=0.05, guide=0.08,
-                    main_bearing_radius=0.04, crank_pin_radius=0.03, wrist_pin_radius=0.02)
+MASSES = Masses(
+    crank=6.0,
+    rod=3.5,
+    slide=40.0,
+    flywheel=1.5,
+    crank_com=0.3,
+    rod_com=0.45,
+    rod_ref_length=0.2,
+    crank_ref_length=0.05,
+)
+FRICTION = Friction(
+    main_bearing=0.03,
+    crank_pin=0.04,
+    wrist_pin=0.05,
+    guide=0.08,
+    main_bearing_radius=0.04,
+    crank_pin_radius=0.03,
+    wrist_pin_radius=0.02,
+)
 BLANK = BlankingLoad(30e3, 0.002, 0.008, reverse=0.1)
 DRAW = DrawingLoad(8e3, 0.025)
 
 # ----- the design problem's press (test_problem, test_sensitivity, test_pareto) -----------
 RPM = np.pi / 30
-STATIONS = [Station(BlankingLoad(8e3, 0.0015, 0.004), 0),
-            Station(BlankingLoad(12e3, 0.0015, 0.004, reverse=0.1), 1),
-            Station(DrawingLoad(2.5e3, 0.012), 2)]
+STATIONS = [
+    Station(BlankingLoad(8e3, 0.0015, 0.004), 0),
+    Station(BlankingLoad(12e3, 0.0015, 0.004, reverse=0.1), 1),
+    Station(DrawingLoad(2.5e3, 0.012), 2),
+]
 ALL = [
     ConstraintSpec("rod_ratio_min", 3.0),
     ConstraintSpec("stroke_tolerance", 0.01),
@@ -135,8 +151,12 @@ ALL = [
 
 def base(**kw):
     """The three-station press of the design-problem tests (keywords override the design)."""
-    return Press(**(dict(r=0.05, l=0.2, e=0.006, omega=250 * RPM, phi=0.2) | kw),
-                 stations=STATIONS, masses=MASSES, friction=FRICTION)
+    return Press(
+        **(dict(r=0.05, l=0.2, e=0.006, omega=250 * RPM, phi=0.2) | kw),
+        stations=STATIONS,
+        masses=MASSES,
+        friction=FRICTION,
+    )
 
 
 # ----- a reduced study (test_cli, test_pareto) --------------------------------------------
@@ -205,7 +225,8 @@ bounds = ["150 mm", "300 mm"]
 
 #: the study files that ship with pressopt
 STUDIES = sorted((ROOT / "studies").glob("*.toml")) + [
-    ROOT / "studies" / "recordings" / "bench_study.toml"]
+    ROOT / "studies" / "recordings" / "bench_study.toml"
+]
 
 
 def replace_line(text: str, old: str, new: str) -> str:
@@ -217,8 +238,9 @@ def replace_line(text: str, old: str, new: str) -> str:
 def plotly_specs(text):
     """The (id, data, layout) of every Plotly.newPlot call of a report page."""
     out = []
-    for m in re.finditer(r'<script>\(function\(\)\{var s=(.*?);Plotly\.newPlot\("([^"]+)"',
-                         text, re.S):
+    for m in re.finditer(
+        r'<script>\(function\(\)\{var s=(.*?);Plotly\.newPlot\("([^"]+)"', text, re.S
+    ):
         spec = json.loads(m.group(1).replace("<\\/", "</"))
         out.append((m.group(2), spec["data"], spec["layout"]))
     return out

@@ -32,8 +32,13 @@ def write(tmp_path, text=TINY, name="tiny.toml"):
 
 def pressopt(*args, **kw):
     """``python -m pressopt`` in a subprocess (the command a user types)."""
-    return subprocess.run([sys.executable, "-m", "pressopt", *map(str, args)],
-                          capture_output=True, text=True, timeout=600, **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "pressopt", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        **kw,
+    )
 
 
 def read_csv(path):
@@ -83,9 +88,17 @@ def test_help_reads_well(capsys):
         assert ("[--wait]" in text) == (name not in ("check", "validate")), name
 
 
-@pytest.mark.parametrize("argv", [[], ["frobnicate"], ["run"], ["run", "x.toml", "--bogus"],
-                                  ["run", "x.toml", "--workers", "two"],
-                                  ["run", "x.toml", "--workers", "-1"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        [],
+        ["frobnicate"],
+        ["run"],
+        ["run", "x.toml", "--bogus"],
+        ["run", "x.toml", "--workers", "two"],
+        ["run", "x.toml", "--workers", "-1"],
+    ],
+)
 def test_usage_errors_exit_2(argv, capsys):
     try:
         code = main(argv)
@@ -102,14 +115,14 @@ def test_check_valid_and_invalid_studies(tmp_path, capsys):
     bad = write(tmp_path, TINY.replace('r = "50 mm"', 'r = "50 rpm"'), "bad.toml")
     assert main(["check", str(bad)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"pressopt: error: {bad}: drive.r = \"50 rpm\"")
+    assert err.startswith(f'pressopt: error: {bad}: drive.r = "50 rpm"')
     assert main(["run", str(tmp_path / "missing.toml")]) == 2
     assert "no such study file" in capsys.readouterr().err
 
 
 @pytest.mark.slow
 def test_user_mistakes_give_no_traceback(tmp_path, capsys):
-    bad = write(tmp_path, TINY + "[solver]\nbackend = \"gurobi\"\n", "bad.toml")
+    bad = write(tmp_path, TINY + '[solver]\nbackend = "gurobi"\n', "bad.toml")
     r = pressopt("run", bad)  # the real command: no traceback, exit 2
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "solver.backend = \"gurobi\": allowed: ['clarabel', 'osqp']" in r.stderr
@@ -148,8 +161,11 @@ def test_failed_solve_exits_1(tmp_path, capsys):
 
 def _result_files(folder):
     """The result files of a folder and their bytes (not the store, not the lock)."""
-    return {p.name: p.read_bytes() for p in Path(folder).iterdir() if p.is_file()
-            and not p.name.startswith(("results.sqlite", ".pressopt"))}
+    return {
+        p.name: p.read_bytes()
+        for p in Path(folder).iterdir()
+        if p.is_file() and not p.name.startswith(("results.sqlite", ".pressopt"))
+    }
 
 
 def _assert_manifest_names_the_set(folder, complete=True):
@@ -184,8 +200,10 @@ def test_a_failed_run_keeps_the_last_complete_results(tmp_path, capsys):
     assert doc["optimum"]["status"] == "MAX_ITER"
     m = _assert_manifest_names_the_set(failed, complete=False)
     assert m["command"] == "pressopt optimize" and m["exit"] == 1
-    assert f"the run failed: its results are in {failed}{os.sep} (results.json, designs.csv)" \
-        in err and f"{out} keeps the last complete results (`pressopt evaluate`" in err
+    assert (
+        f"the run failed: its results are in {failed}{os.sep} (results.json, designs.csv)" in err
+        and f"{out} keeps the last complete results (`pressopt evaluate`" in err
+    )
     assert f"wrote {failed / 'results.json'}, {failed / 'designs.csv'}" in stdout
     assert main(["evaluate", str(good), "-q", "-o", str(out)]) == 0
     assert not failed.exists()
@@ -204,11 +222,12 @@ def test_a_command_replaces_the_whole_set(tmp_path, capsys):
     study = write(tmp_path)
     assert main(["evaluate", str(study), "-q", "-o", str(out)]) == 0
     stdout = capsys.readouterr().out
-    assert set(_result_files(out)) == {"results.json", "designs.csv", "manifest.json",
-                                        "notes.txt"}
+    assert set(_result_files(out)) == {"results.json", "designs.csv", "manifest.json", "notes.txt"}
     assert "of an earlier run" not in (out / "results.json").read_text()
-    assert f"removed front.csv, report.html, sensitivity.csv of the earlier results in {out}" \
-        in stdout and f"pressopt run {study} --resume -o {out}" in stdout
+    assert (
+        f"removed front.csv, report.html, sensitivity.csv of the earlier results in {out}" in stdout
+        and f"pressopt run {study} --resume -o {out}" in stdout
+    )
     m = json.loads((out / "manifest.json").read_text())
     assert set(m["files"]) == {"results.json", "designs.csv"}
     assert not [p for p in out.iterdir() if p.name.startswith(".pressopt-")]  # no leftovers
@@ -220,8 +239,7 @@ def test_report_without_results_exits_2(tmp_path, capsys):
 
 
 def test_evaluate_a_design_beside_the_baseline(tmp_path, capsys):
-    code = main(["evaluate", str(write(tmp_path)), "--set", "l=240 mm", "-o",
-                 str(tmp_path / "o")])
+    code = main(["evaluate", str(write(tmp_path)), "--set", "l=240 mm", "-o", str(tmp_path / "o")])
     out, err = capsys.readouterr()
     assert code == 0, err
     rows = {row["design"]: row for row in read_csv(tmp_path / "o" / "designs.csv")}
@@ -280,9 +298,22 @@ def test_verbose_shows_each_task(tmp_path, capsys):
 def test_a_closed_pipe_ends_quietly(tmp_path):
     """Issue 15, item 10: `pressopt evaluate STUDY | head -1` ended with "error: cannot
     write: Broken pipe" and exit 2. The reader closes the pipe after the first line."""
-    proc = subprocess.Popen([sys.executable, "-m", "pressopt", "evaluate", write(tmp_path),
-                             "--set", "l=240 mm", "-o", tmp_path / "o"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pressopt",
+            "evaluate",
+            write(tmp_path),
+            "--set",
+            "l=240 mm",
+            "-o",
+            tmp_path / "o",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         first = proc.stdout.readline()
         proc.stdout.close()  # as `head -1` does
@@ -315,8 +346,16 @@ def test_reduced_study_end_to_end(full_run):
     assert front["hypervolume"] > 0
     rows = read_csv(out / "designs.csv")
     assert [row["design"] for row in rows] == ["baseline", "optimum"]
-    assert {"r [mm]", "l [mm]", "e [mm]", "speed [rpm]", "phi [deg]", "delta_a [m/s^2]",
-            "p_loss [J]", "peak_bearing_force [kN]"} <= set(rows[0])
+    assert {
+        "r [mm]",
+        "l [mm]",
+        "e [mm]",
+        "speed [rpm]",
+        "phi [deg]",
+        "delta_a [m/s^2]",
+        "p_loss [J]",
+        "peak_bearing_force [kN]",
+    } <= set(rows[0])
     frows = read_csv(out / "front.csv")
     assert len(frows) == 2 + N_POINTS and sum(row["knee"] == "True" for row in frows) == 1
     sens = read_csv(out / "sensitivity.csv")
@@ -331,8 +370,13 @@ def test_reduced_study_end_to_end(full_run):
         assert report.stat().st_size > 10_000
     with sqlite3.connect(out / "results.sqlite") as c:
         keys = {k for (k,) in c.execute("SELECT key FROM tasks")}
-    assert {"baseline", "optimum", "pareto/anchors", "sensitivity/elasticities",
-            "sensitivity/parameter/masses.slide"} <= keys
+    assert {
+        "baseline",
+        "optimum",
+        "pareto/anchors",
+        "sensitivity/elasticities",
+        "sensitivity/parameter/masses.slide",
+    } <= keys
     assert {f"pareto/eps/{i}" for i in range(N_POINTS)} <= keys
 
 
@@ -350,9 +394,14 @@ def test_written_peaks_are_the_refined_extremes(full_run):
         p = problem.press(np.array(doc[name]["x"]))
         metrics = doc[name]["metrics"]
         for key, col, fun, k in (
-                ("peak_torque", "peak_torque [N*m]", lambda t, p=p: p.response(t).torque, 1.0),
-                ("peak_bearing_force", "peak_bearing_force [kN]",
-                 lambda t, p=p: p.response(t).main_bearing_load, 1e-3)):
+            ("peak_torque", "peak_torque [N*m]", lambda t, p=p: p.response(t).torque, 1.0),
+            (
+                "peak_bearing_force",
+                "peak_bearing_force [kN]",
+                lambda t, p=p: p.response(t).main_bearing_load,
+                1e-3,
+            ),
+        ):
             brute = brute_max(fun)
             assert_peak(metrics[key]["si"], brute, (name, key))
             assert_peak(float(rows[name][col]), brute * k, (name, col))
@@ -377,8 +426,9 @@ def test_workers_give_the_serial_results(full_run, tmp_path):
     d, study, out, _ = full_run
     r = pressopt("pareto", study, "-q", "--workers", "2", "-o", tmp_path / "par")
     assert r.returncode == 0, r.stderr
-    np.testing.assert_allclose(front_numbers(tmp_path / "par"), front_numbers(out),
-                               rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        front_numbers(tmp_path / "par"), front_numbers(out), rtol=1e-10, atol=1e-12
+    )
 
 
 @pytest.mark.slow
@@ -403,8 +453,9 @@ def test_a_failed_run_leaves_the_full_report_alone(full_run, tmp_path, capsys):
     assert "keeps the last complete results (`pressopt " in err  # run, or report (earlier test)
 
 
-def _wait_for_tasks(store: Path, prefix: str, n: int, proc, log: Path | None = None,
-                    timeout: float = 240.0) -> int:
+def _wait_for_tasks(
+    store: Path, prefix: str, n: int, proc, log: Path | None = None, timeout: float = 240.0
+) -> int:
     """Poll the store (read-only) until it holds ``n`` records under ``prefix``."""
     t0 = time.time()
     while time.time() - t0 < timeout:
@@ -414,8 +465,9 @@ def _wait_for_tasks(store: Path, prefix: str, n: int, proc, log: Path | None = N
         if store.exists():
             try:
                 with sqlite3.connect(f"file:{store}?mode=ro", uri=True, timeout=5) as c:
-                    k = c.execute("SELECT COUNT(*) FROM tasks WHERE key LIKE ?",
-                                  (prefix + "%",)).fetchone()[0]
+                    k = c.execute(
+                        "SELECT COUNT(*) FROM tasks WHERE key LIKE ?", (prefix + "%",)
+                    ).fetchone()[0]
             except sqlite3.OperationalError:
                 k = 0
             if k >= n:
@@ -439,9 +491,13 @@ def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig
     d, study, out, _ = full_run
     run_dir = tmp_path / "killed"
     store = run_dir / "results.sqlite"
-    proc = subprocess.Popen([sys.executable, "-m", "pressopt", "pareto", str(study), "-q",
-                             "-o", str(run_dir)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, preexec_fn=_default_sigint)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pressopt", "pareto", str(study), "-q", "-o", str(run_dir)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_default_sigint,
+    )
     try:
         _wait_for_tasks(store, "pareto/eps/", 1, proc)
         os.kill(proc.pid, sig)
@@ -468,8 +524,7 @@ def test_interrupted_sweep_resumes_with_the_same_results(full_run, tmp_path, sig
         after = dict(c.execute("SELECT key, created FROM tasks"))
     assert {k: after[k] for k in stored} == stored  # finished records were not rewritten
     assert len(after) == total
-    np.testing.assert_allclose(front_numbers(run_dir), front_numbers(out), rtol=1e-10,
-                               atol=1e-12)
+    np.testing.assert_allclose(front_numbers(run_dir), front_numbers(out), rtol=1e-10, atol=1e-12)
 
 
 def _descendants(pid: int) -> set[int]:
@@ -516,9 +571,23 @@ def test_terminated_parallel_run_stops_its_workers(full_run, tmp_path, sig):
     # output to files: a process left behind would hold a pipe open, and reading it block
     log = tmp_path / "stderr.txt"
     with open(log, "w") as fh:
-        proc = subprocess.Popen([sys.executable, "-m", "pressopt", "pareto", str(study), "-q",
-                                 "--workers", "2", "-o", str(run_dir)],
-                                stdout=subprocess.DEVNULL, stderr=fh, text=True)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "pressopt",
+                "pareto",
+                str(study),
+                "-q",
+                "--workers",
+                "2",
+                "-o",
+                str(run_dir),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=fh,
+            text=True,
+        )
     children: set[int] = set()
     try:
         _wait_for_tasks(store, "pareto/anchors", 1, proc, log)  # the sweep's tasks run
@@ -546,8 +615,7 @@ def test_terminated_parallel_run_stops_its_workers(full_run, tmp_path, sig):
     assert {"baseline", "optimum"} <= keys and any(k.startswith("pareto/anchors") for k in keys)
     r = pressopt("pareto", study, "-q", "--resume", "-o", run_dir)
     assert r.returncode == 0, r.stderr
-    np.testing.assert_allclose(front_numbers(run_dir), front_numbers(out), rtol=1e-10,
-                               atol=1e-12)
+    np.testing.assert_allclose(front_numbers(run_dir), front_numbers(out), rtol=1e-10, atol=1e-12)
 
 
 @pytest.mark.slow
@@ -555,20 +623,40 @@ def test_dask_cluster_gives_the_serial_results(full_run, tmp_path):
     """--scheduler: the sweep on a local Dask cluster (2 worker processes)."""
     distributed = pytest.importorskip("distributed")
     d, study, out, _ = full_run
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster:
-        code = main(["pareto", str(study), "-q", "--scheduler", cluster.scheduler_address,
-                     "-o", str(tmp_path / "dask")])
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        code = main(
+            [
+                "pareto",
+                str(study),
+                "-q",
+                "--scheduler",
+                cluster.scheduler_address,
+                "-o",
+                str(tmp_path / "dask"),
+            ]
+        )
     assert code == 0
-    np.testing.assert_allclose(front_numbers(tmp_path / "dask"), front_numbers(out),
-                               rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        front_numbers(tmp_path / "dask"), front_numbers(out), rtol=1e-10, atol=1e-12
+    )
 
 
 @pytest.mark.slow
 def test_unreachable_scheduler_is_a_usage_error(tmp_path, capsys):
     pytest.importorskip("distributed")
-    code = main(["pareto", str(write(tmp_path)), "-q", "--scheduler", "tcp://127.0.0.1:9",
-                 "-o", str(tmp_path / "x")])
+    code = main(
+        [
+            "pareto",
+            str(write(tmp_path)),
+            "-q",
+            "--scheduler",
+            "tcp://127.0.0.1:9",
+            "-o",
+            str(tmp_path / "x"),
+        ]
+    )
     assert code == 2
     err = capsys.readouterr().err
     assert "--scheduler tcp://127.0.0.1:9: cannot reach the Dask scheduler" in err
@@ -605,7 +693,8 @@ def test_an_optional_validation_recording_only_warns(tmp_path, capsys):
     used is a warning; the report says why it has no validation; --strict fails."""
     (tmp_path / "bad.csv").write_text("hello, world\n1, 2\n")
     quick = TINY.replace("[pareto]\n", "[pareto]\nenabled = false\n").replace(
-        "[sensitivity]\n", "[sensitivity]\nenabled = false\n")
+        "[sensitivity]\n", "[sensitivity]\nenabled = false\n"
+    )
     study = write(tmp_path, quick + '[validation]\nrecording = "bad.csv"\noptional = true\n')
     out = tmp_path / "out-optional"
     assert main(["run", str(study), "-q", "-o", str(out)]) == 0
@@ -622,8 +711,7 @@ def test_an_optional_validation_recording_only_warns(tmp_path, capsys):
     from pressopt.study import parse_study
 
     with pytest.raises(StudyError, match="optional"):
-        parse_study(quick + '[validation]\nrecording = "bad.csv"\noptional = "yes"\n',
-                    study)
+        parse_study(quick + '[validation]\nrecording = "bad.csv"\noptional = "yes"\n', study)
 
 
 def test_resume_of_a_changed_study_says_so(tmp_path, capsys):
@@ -638,10 +726,13 @@ def test_resume_of_a_changed_study_says_so(tmp_path, capsys):
 
 def test_constraint_table_names_violations(tmp_path, capsys):
     """A design outside a constraint is marked VIOLATED beside the feasible baseline."""
-    study = write(tmp_path, TINY.replace('[constraints.rod_ratio_min]\nbound = 3.0',
-                                         '[constraints.rod_ratio_min]\nbound = 3.5'))
-    assert main(["evaluate", str(study), "-q", "--set", "l=160 mm",
-                 "-o", str(tmp_path / "o")]) == 0
+    study = write(
+        tmp_path,
+        TINY.replace(
+            "[constraints.rod_ratio_min]\nbound = 3.0", "[constraints.rod_ratio_min]\nbound = 3.5"
+        ),
+    )
+    assert main(["evaluate", str(study), "-q", "--set", "l=160 mm", "-o", str(tmp_path / "o")]) == 0
     out = capsys.readouterr().out
     line = next(row for row in out.splitlines() if row.startswith("rod_ratio_min"))
     assert ">= 3.5000" in line and "4.0000 ok" in line and "3.2000 VIOLATED" in line
@@ -756,9 +847,12 @@ def test_a_second_run_on_a_busy_folder_exits_4(tmp_path):
     once, having computed and written nothing."""
     study = write(tmp_path, TINY.replace("points = 3", "points = 36"))  # a long sweep
     out = tmp_path / "out"
-    first = subprocess.Popen([sys.executable, "-m", "pressopt", "pareto", str(study), "-q",
-                              "-o", str(out)], stdout=subprocess.DEVNULL,
-                             stderr=subprocess.PIPE, text=True)
+    first = subprocess.Popen(
+        [sys.executable, "-m", "pressopt", "pareto", str(study), "-q", "-o", str(out)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         _wait_for_tasks(out / "results.sqlite", "baseline", 1, first)
         second = pressopt("run", study, "-q", "-o", out)
@@ -768,6 +862,8 @@ def test_a_second_run_on_a_busy_folder_exits_4(tmp_path):
         first.wait()
     assert running, "the first run ended before the second started"
     assert second.returncode == 4, second.stderr
-    assert f"in use by process {first.pid} (`pressopt pareto {study} -q -o {out}`" \
-        in second.stderr and second.stderr.count("\n") == 1
+    assert (
+        f"in use by process {first.pid} (`pressopt pareto {study} -q -o {out}`" in second.stderr
+        and second.stderr.count("\n") == 1
+    )
     assert "tasks:" not in second.stdout and not (out / "report.html").exists()

@@ -71,8 +71,10 @@ def test_rod_angular_rates_match_differences():
         kin.beta_dot, central_difference(beta, th, 1e-3) * OMEGA, rtol=1e-8, atol=1e-9
     )
     np.testing.assert_allclose(
-        kin.beta_ddot, central_difference(beta, th, 2e-3, order=2, points=11) * OMEGA**2,
-        rtol=1e-7, atol=1e-6,
+        kin.beta_ddot,
+        central_difference(beta, th, 2e-3, order=2, points=11) * OMEGA**2,
+        rtol=1e-7,
+        atol=1e-6,
     )
 
 
@@ -113,8 +115,9 @@ def test_batch_of_designs_equals_loop():
     for i in range(6):
         one = CrankSlider(r[i], l[i], e[i]).kinematics(th, om[i])
         for name in ("s", "v", "a", "j", "beta"):
-            np.testing.assert_allclose(getattr(batch, name)[i], getattr(one, name),
-                                       rtol=1e-14, atol=1e-15)
+            np.testing.assert_allclose(
+                getattr(batch, name)[i], getattr(one, name), rtol=1e-14, atol=1e-15
+            )
 
 
 @pytest.mark.parametrize(

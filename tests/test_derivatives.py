@@ -12,8 +12,12 @@ STEPS = dict(r=1e-5, l=1e-5, e=1e-5, omega=1e-4, phi=1e-4)  # 4th order: truncat
 
 
 def make(friction=None, **kw):
-    return Press(**(BASE | kw), stations=[Station(BLANK, 0), Station(DRAW, 1)],
-                 masses=MASSES, friction=friction or FRICTION)
+    return Press(
+        **(BASE | kw),
+        stations=[Station(BLANK, 0), Station(DRAW, 1)],
+        masses=MASSES,
+        friction=friction or FRICTION,
+    )
 
 
 def fd_jacobian(p, fun):
@@ -52,8 +56,11 @@ def test_torque_and_reaction_derivatives_with_friction():
     # TDC (theta = 0 = 2 pi) is a kink of Coulomb friction (the slide reverses):
     # no derivative there, so the grid stays off it
     th = np.linspace(0.01, 2 * np.pi - 0.01, 61)
-    for fun in (lambda q: q.response(th).torque, lambda q: q.response(th).main_bearing_load,
-                lambda q: q.response(th).stations[1].rod_force):
+    for fun in (
+        lambda q: q.response(th).torque,
+        lambda q: q.response(th).main_bearing_load,
+        lambda q: q.response(th).stations[1].rod_force,
+    ):
         _, J = design_jacobian(p, fun)
         check(J, fd_jacobian(p, fun))
 
@@ -92,8 +99,7 @@ def test_complex_step_jacobian_of_a_plain_function():
     f = lambda X: np.stack([np.sin(X[:, 0]) * X[:, 1], np.exp(X[:, 1])], axis=-1)  # noqa: E731
     x = np.array([0.3, 1.7])
     J = complex_step_jacobian(f, x)
-    np.testing.assert_allclose(J, [[np.cos(0.3) * 1.7, np.sin(0.3)], [0, np.exp(1.7)]],
-                               rtol=1e-15)
+    np.testing.assert_allclose(J, [[np.cos(0.3) * 1.7, np.sin(0.3)], [0, np.exp(1.7)]], rtol=1e-15)
 
 
 @pytest.mark.parametrize("field", ["guide", "crank_pin", "wrist_pin", "main_bearing"])
@@ -106,8 +112,9 @@ def test_friction_coefficient_derivatives(field):
     th = np.linspace(0.01, 2 * np.pi - 0.01, 41)
     mu = getattr(FRICTION, field)
     h = 1e-30
-    cs = np.imag(p.with_(friction=replace(FRICTION, **{field: mu + 1j * h})).response(th)
-                 .torque) / h
+    cs = (
+        np.imag(p.with_(friction=replace(FRICTION, **{field: mu + 1j * h})).response(th).torque) / h
+    )
     d = 1e-6
     plus = p.with_(friction=replace(FRICTION, **{field: mu + d})).response(th).torque
     minus = p.with_(friction=replace(FRICTION, **{field: mu - d})).response(th).torque

@@ -20,8 +20,9 @@ DRIVES = [
 ]
 
 
-@pytest.mark.parametrize("make", DRIVES, ids=["closed form", "crank-slider linkage",
-                                              "knuckle joint", "six-bar"])
+@pytest.mark.parametrize(
+    "make", DRIVES, ids=["closed form", "crank-slider linkage", "knuckle joint", "six-bar"]
+)
 def test_drive_protocol(make):
     drive = make()
     assert isinstance(drive, DriveMechanism)

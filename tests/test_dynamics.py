@@ -15,8 +15,19 @@ OMEGA = 250 * np.pi / 30
 
 def press(friction=None, phi=0.0, stations=None, **kw):
     stations = stations or [Station(BLANK, 0), Station(DRAW, 1)]
-    args = dict(r=0.05, l=0.2, e=0.006, omega=OMEGA, phi=phi, stations=stations,
-                masses=MASSES, friction=friction or Friction()) | kw
+    args = (
+        dict(
+            r=0.05,
+            l=0.2,
+            e=0.006,
+            omega=OMEGA,
+            phi=phi,
+            stations=stations,
+            masses=MASSES,
+            friction=friction or Friction(),
+        )
+        | kw
+    )
     return Press(**args)
 
 
@@ -25,9 +36,11 @@ def energy_rate(p, theta, psi_dot, psi_ddot, h=1e-30):
 
     E(psi, psi_dot) = J(psi) psi_dot^2 / 2 + PE(psi); dE/dt = dE/dpsi psi_dot + J psi_dot psi_ddot.
     """
+
     def E(th):
         resp = p.response(th, psi_dot=psi_dot, psi_ddot=0.0)
         return resp.kinetic_energy + resp.potential_energy + 0.5 * p.masses.flywheel * psi_dot**2
+
     dE_dpsi = np.imag(E(theta + 1j * h)) / h
     return dE_dpsi * psi_dot + p.effective_inertia(theta) * psi_dot * psi_ddot
 
@@ -92,11 +105,13 @@ def test_friction_reactions_satisfy_newton_euler():
     mc, mr, ms = m.crank_mass(0.05), m.rod_mass(0.2), m.slide
     Gc = m.crank_com * A
     Gr = A + m.rod_com * (B - A)
+
     # accelerations by differences of positions along psi(t) = psi0 + wd t + wdd t^2/2
     def pos(dt):
         psi_t = wd * dt + 0.5 * wdd * dt**2
         k = cs.kinematics(th + psi_t, 1.0)
         return k.crank_pin, k.wrist_pin, k.beta
+
     h = 1e-4
     (Ap, Bp, bp), (Am, Bm, bm) = pos(h), pos(-h)
     acc = lambda xp, x0, xm: (xp - 2 * x0 + xm) / h**2  # noqa: E731
@@ -135,32 +150,44 @@ def test_friction_reactions_satisfy_newton_euler():
             M[:, row, col] = c
         rhs[:, row] = value
     sol = np.linalg.solve(M, rhs[..., None])[..., 0]
-    ref = np.stack([RO[0], RO[1], RA[0], RA[1], RB[0], RB[1], d.guide_force,
-                    d.torque], axis=-1)
+    ref = np.stack([RO[0], RO[1], RA[0], RA[1], RB[0], RB[1], d.guide_force, d.torque], axis=-1)
     np.testing.assert_allclose(sol, ref, rtol=1e-6, atol=1e-6 * np.max(np.abs(ref)))
 
 
 def test_massless_frictionless_torque_is_virtual_work():
-    p = Press(0.05, 0.2, 0.006, omega=OMEGA, stations=[Station(BLANK)],
-              masses=Masses(), friction=Friction())
+    p = Press(
+        0.05,
+        0.2,
+        0.006,
+        omega=OMEGA,
+        stations=[Station(BLANK)],
+        masses=Masses(),
+        friction=Friction(),
+    )
     th = np.linspace(0, 2 * np.pi, 3601)
     resp = p.response(th)
     _, ds, _, _ = p.geometry.geometry(th, order=1)
-    np.testing.assert_allclose(resp.torque, resp.stations[0].process_force * ds[1],
-                               atol=1e-9 * BLANK.peak_force * 0.05)
+    np.testing.assert_allclose(
+        resp.torque, resp.stations[0].process_force * ds[1], atol=1e-9 * BLANK.peak_force * 0.05
+    )
 
 
 def test_stations_sum_and_phase():
     one = press(stations=[Station(BLANK, 0)], masses=MASSES.with_(flywheel=0.0))
-    two = press(stations=[Station(BLANK, 0), Station(BLANK, 1)],
-                masses=MASSES.with_(flywheel=0.0), phi=np.radians(30))
+    two = press(
+        stations=[Station(BLANK, 0), Station(BLANK, 1)],
+        masses=MASSES.with_(flywheel=0.0),
+        phi=np.radians(30),
+    )
     th = np.linspace(0, 2 * np.pi, 181)
     t1 = one.response(th).torque
     t2 = two.response(th).torque
-    np.testing.assert_allclose(t2, t1 + one.response(th + np.radians(30)).torque, rtol=1e-12,
-                               atol=1e-9)
-    same = press(stations=[Station(BLANK, 0), Station(BLANK, 1)],
-                 masses=MASSES.with_(flywheel=0.0), phi=0.0)
+    np.testing.assert_allclose(
+        t2, t1 + one.response(th + np.radians(30)).torque, rtol=1e-12, atol=1e-9
+    )
+    same = press(
+        stations=[Station(BLANK, 0), Station(BLANK, 1)], masses=MASSES.with_(flywheel=0.0), phi=0.0
+    )
     np.testing.assert_allclose(same.response(th).torque, 2 * t1, rtol=1e-12, atol=1e-9)
     assert two.energy().process_work == pytest.approx(2 * BLANK.work)
 
@@ -168,9 +195,11 @@ def test_stations_sum_and_phase():
 def test_staggering_lowers_peak_torque():
     load = BlankingLoad(60e3, 0.002, 0.006)
     th = np.linspace(0, 2 * np.pi, 7201)
+
     def peak(phi):
         p = press(stations=[Station(load, k) for k in range(3)], phi=phi)
         return np.max(p.response(th).torque)
+
     assert peak(np.radians(12)) < 0.7 * peak(0.0)
 
 
@@ -193,19 +222,24 @@ def test_allowable_force_curve():
 
 def test_friction_that_cannot_converge_is_an_error():
     from pressopt.errors import ConvergenceError
+
     bad = Friction(crank_pin=1.0, crank_pin_radius=0.25, wrist_pin=1.0, wrist_pin_radius=0.25)
     with pytest.raises(ConvergenceError, match="did not converge"):
         press(friction=bad).response(np.linspace(0, 6, 50))
 
 
-@pytest.mark.parametrize("kw, words", [
-    (dict(theta=np.array([0.1, np.nan])), "crank angle theta must be finite"),
-    (dict(psi_dot=np.inf), "crank speed psi_dot must be finite"),
-    (dict(psi_dot=-1.0), "must stay > 0"),
-    (dict(psi_ddot=np.nan), "psi_ddot must be finite"),
-])
+@pytest.mark.parametrize(
+    "kw, words",
+    [
+        (dict(theta=np.array([0.1, np.nan])), "crank angle theta must be finite"),
+        (dict(psi_dot=np.inf), "crank speed psi_dot must be finite"),
+        (dict(psi_dot=-1.0), "must stay > 0"),
+        (dict(psi_ddot=np.nan), "psi_ddot must be finite"),
+    ],
+)
 def test_no_nan_enters_or_leaves_the_model(kw, words):
     from pressopt.errors import ModelError
+
     p = press(friction=FRICTION)
     args = dict(theta=np.linspace(0, 1, 4), psi_dot=None, psi_ddot=0.0) | kw
     with pytest.raises(ModelError, match=words):

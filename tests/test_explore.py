@@ -35,17 +35,22 @@ def f_star(b, r=R_LO):
 
 
 def toy_problem(bound=B0):
-    space = DesignSpace([
-        Variable("r", R_LO, R_HI),
-        Variable("l", L, L, fixed=True),
-        Variable("e", 0.0, 0.0, fixed=True),
-        Variable("omega", W_LO, W_HI),
-        Variable("phi", 0.0, 0.0, fixed=True),
-    ])
-    return DesignProblem(base(e=0.0, phi=0.0, l=L, r=0.05, omega=B0), space,
-                         weights={"delta_a": 1.0},
-                         constraints=[ConstraintSpec("strokes_per_minute_min", bound)],
-                         normalisation={"delta_a": 1.0, "delta_v": 1.0, "p_loss": 1.0})
+    space = DesignSpace(
+        [
+            Variable("r", R_LO, R_HI),
+            Variable("l", L, L, fixed=True),
+            Variable("e", 0.0, 0.0, fixed=True),
+            Variable("omega", W_LO, W_HI),
+            Variable("phi", 0.0, 0.0, fixed=True),
+        ]
+    )
+    return DesignProblem(
+        base(e=0.0, phi=0.0, l=L, r=0.05, omega=B0),
+        space,
+        weights={"delta_a": 1.0},
+        constraints=[ConstraintSpec("strokes_per_minute_min", bound)],
+        normalisation={"delta_a": 1.0, "delta_v": 1.0, "p_loss": 1.0},
+    )
 
 
 @pytest.fixture(scope="module")
@@ -204,8 +209,11 @@ def paper():
 
     study = load_study(Path(__file__).parents[1] / "studies" / "paper.toml")
     prob = study.problem()
-    opts = {"backend": study.solver.backend, "tol": study.solver.tol,
-            "max_iter": study.solver.max_iter}
+    opts = {
+        "backend": study.solver.backend,
+        "tol": study.solver.tol,
+        "max_iter": study.solver.max_iter,
+    }
     res = solve(prob.to_scp(), study.start(), **opts)
     assert res.success
     return study, prob, res, opts
@@ -215,10 +223,17 @@ def paper():
 def test_paper_price_curves_meet_the_bars(paper):
     study, prob, res, opts = paper
     lims = E.default_limits(prob, res.x)
-    assert [lim.name for lim in lims] == ["stroke_tolerance", "feed_window_min", "e_max",
-                                          "omega_min"]
-    starts = [study.start(), prob.space.vector(prob.base),
-              0.5 * (prob.space.lower + prob.space.upper)]
+    assert [lim.name for lim in lims] == [
+        "stroke_tolerance",
+        "feed_window_min",
+        "e_max",
+        "omega_min",
+    ]
+    starts = [
+        study.start(),
+        prob.space.vector(prob.base),
+        0.5 * (prob.space.lower + prob.space.upper),
+    ]
     for lim in lims:
         c = E.price_curve(prob, res, lim, n=21, options=opts, metrics=False)
         assert len(c.points) == 21
@@ -240,18 +255,24 @@ def test_paper_price_curves_meet_the_bars(paper):
 
 
 # ----- first-order statements (pressopt.sensitivity.first_order_check) ------------------------
-@pytest.mark.parametrize("b0, relax, flag", [
-    (B0, 0.02, "reliable"),  # f* = C b^2: a 2 % move misses 1 % of the change
-    (B0, 0.15, "curved"),  # a 15 % move misses 8 %
-    (1.05 * W_LO, 0.1, "active-set change"),  # the move passes w_lo: omega_min takes over
-])
+@pytest.mark.parametrize(
+    "b0, relax, flag",
+    [
+        (B0, 0.02, "reliable"),  # f* = C b^2: a 2 % move misses 1 % of the change
+        (B0, 0.15, "curved"),  # a 15 % move misses 8 %
+        (1.05 * W_LO, 0.1, "active-set change"),  # the move passes w_lo: omega_min takes over
+    ],
+)
 def test_first_order_statements_say_when_they_hold(b0, relax, flag):
     from pressopt.sensitivity import constraint_sensitivity
 
     prob = toy_problem(b0)
     res = solve(prob.to_scp(), np.array([0.05, 260 * RPM]), **OPTS)
-    rec = next(r for r in constraint_sensitivity(prob, res, relax=relax, solve_options=OPTS)
-               if r.name == "strokes_per_minute_min")
+    rec = next(
+        r
+        for r in constraint_sensitivity(prob, res, relax=relax, solve_options=OPTS)
+        if r.name == "strokes_per_minute_min"
+    )
     # one sign convention: the slope of f*(b), positive for a lower limit
     assert rec.slope == pytest.approx(2 * R_LO * b0 * (1 + R_LO / L), rel=1e-6)
     assert rec.predicted == pytest.approx(-rec.slope * relax * b0, rel=1e-12)
@@ -261,8 +282,10 @@ def test_first_order_statements_say_when_they_hold(b0, relax, flag):
     assert rec.second_order == pytest.approx(rec.resolved - rec.predicted, rel=1e-12)
     if flag == "active-set change":
         assert rec.changes == ("omega_min enters", "strokes_per_minute_min leaves")
-        assert "NOT RELIABLE, the active set changes within the move: omega_min enters; " \
+        assert (
+            "NOT RELIABLE, the active set changes within the move: omega_min enters; "
             "strokes_per_minute_min leaves" in rec.check
+        )
     elif flag == "curved":
         assert "NOT RELIABLE, the curve bends" in rec.check
     else:
@@ -283,22 +306,28 @@ def _pressopt(*args):
     import subprocess
     import sys
 
-    return subprocess.run([sys.executable, "-m", "pressopt", *map(str, args)],
-                          capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "pressopt", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
 
 
 def test_explore_command_refuses_an_unknown_limit(tmp_path, capsys):
     from pressopt.cli import main
 
     study = _tiny(tmp_path)
-    code = main(["explore", str(study), "--limit", "feed_window_min", "-q", "-o",
-                 str(tmp_path / "out")])
+    code = main(
+        ["explore", str(study), "--limit", "feed_window_min", "-q", "-o", str(tmp_path / "out")]
+    )
     assert code == 2
     err = capsys.readouterr().err
     assert "unknown limit 'feed_window_min'" in err and "rod_ratio_min" in err
     assert not (tmp_path / "out" / "explore.json").exists()  # nothing computed
-    code = main(["explore", str(study), "--limit", "l_max=300 mm:200", "-q", "-o",
-                 str(tmp_path / "out")])
+    code = main(
+        ["explore", str(study), "--limit", "l_max=300 mm:200", "-q", "-o", str(tmp_path / "out")]
+    )
     assert code == 2 and "limit l_max" in capsys.readouterr().err
 
 
@@ -307,11 +336,15 @@ def test_explore_table_of_a_study(tmp_path):
 
     from pressopt.study import parse_study
 
-    s = parse_study(TINY + '\n[explore]\nlimits = ["rod_ratio_min=2.5:4.5:9", "l_max"]\n'
-                    "points = 11\ncheck_every = 0\n")
+    s = parse_study(
+        TINY + '\n[explore]\nlimits = ["rod_ratio_min=2.5:4.5:9", "l_max"]\n'
+        "points = 11\ncheck_every = 0\n"
+    )
     assert s.explore.points == 11 and s.explore.check_every == 0 and s.explore.active
     assert [(r.name, r.lo, r.hi, r.n) for r in s.explore.limits] == [
-        ("rod_ratio_min", "2.5", "4.5", 9), ("l_max", None, None, None)]
+        ("rod_ratio_min", "2.5", "4.5", 9),
+        ("l_max", None, None, None),
+    ]
     prob = s.problem()
     lim, lo, hi = s.explore.limits[0].resolve(prob)
     assert (lim.name, lo, hi) == ("rod_ratio_min", 2.5, 4.5)
@@ -328,8 +361,18 @@ def test_explore_command_end_to_end_resumes_and_runs_on_workers(tmp_path):
     import json
 
     study = _tiny(tmp_path)
-    args = ["explore", study, "--curves-only", "--points", "7", "--check-every", "3",
-            "--limit", "rod_ratio_min=3:5.5:6", "-q"]
+    args = [
+        "explore",
+        study,
+        "--curves-only",
+        "--points",
+        "7",
+        "--check-every",
+        "3",
+        "--limit",
+        "rod_ratio_min=3:5.5:6",
+        "-q",
+    ]
     r = _pressopt(*args, "-o", tmp_path / "serial")
     assert r.returncode == 0, r.stderr
     doc = json.loads((tmp_path / "serial" / "explore.json").read_text())
@@ -369,9 +412,15 @@ def explore_page(toy, toy_curve, tmp_path_factory):
     prob, res = toy
     lim = E.limit(prob, "r_min")
     r_curve = E.price_curve(prob, res, lim, lo=0.03, hi=0.05, n=5, options=OPTS)
-    ctx = ReportContext(study_name="toy", study_hash="0" * 64, version="test", problem=prob,
-                        baseline_x=prob.space.vector(prob.base), optimum=res,
-                        explore=[(toy_curve, None), (r_curve, None)])
+    ctx = ReportContext(
+        study_name="toy",
+        study_hash="0" * 64,
+        version="test",
+        problem=prob,
+        baseline_x=prob.space.vector(prob.base),
+        optimum=res,
+        explore=[(toy_curve, None), (r_curve, None)],
+    )
     path = write_report(tmp_path_factory.mktemp("explore") / "report.html", ctx)
     return path, path.read_text(), ctx
 
@@ -382,8 +431,9 @@ def _explore_blob(text):
 
     from pressopt.report.explore import EXPLORE_BLOB_ID
 
-    m = re.search(f'<script type="application/json" id="{EXPLORE_BLOB_ID}">(.*?)</script>',
-                  text, re.S)
+    m = re.search(
+        f'<script type="application/json" id="{EXPLORE_BLOB_ID}">(.*?)</script>', text, re.S
+    )
     return json.loads(m.group(1).replace("<\\/", "</"))
 
 
@@ -397,8 +447,9 @@ def test_report_section_holds_every_point_of_every_curve(explore_page, toy_curve
     assert c0["points"][c0["start"]]["kind"] == "optimum"
     assert c0["points"][-1]["kind"] == "boundary"
     # the slider's numbers are the curve's, in display units (spm for the stroke rate)
-    np.testing.assert_allclose([p["b"] for p in c0["points"]],
-                               toy_curve.bounds * 30 / np.pi, rtol=1e-6)
+    np.testing.assert_allclose(
+        [p["b"] for p in c0["points"]], toy_curve.bounds * 30 / np.pi, rtol=1e-6
+    )
     np.testing.assert_allclose([p["f"] for p in c0["points"]], toy_curve.funs, rtol=1e-7)
     # the design table: r [mm], omega [rpm] first, then the measures
     rows = [r["label"] for r in blob["rows"]]
@@ -412,12 +463,15 @@ def test_report_section_holds_every_point_of_every_curve(explore_page, toy_curve
     assert len({tuple(p["drive"]["y"]) for p in c0["points"]}) == 1
     c1 = blob["curves"][1]
     ys = [p["drive"]["y"] for p in c1["points"]]
-    np.testing.assert_allclose([y[1] for y in ys], [p["design"][0] for p in c1["points"]],
-                               rtol=1e-4)  # the crank pin at TDC is r above the pivot
+    np.testing.assert_allclose(
+        [y[1] for y in ys], [p["design"][0] for p in c1["points"]], rtol=1e-4
+    )  # the crank pin at TDC is r above the pivot
     for k in (0, 1):
         assert f'id="explore-slider-{k}"' in text and f'id="fig-explore-curve-{k}"' in text
-    assert "http://" not in text.split("<main>")[1] and "https://" not in \
-        text.split("<main>")[1].split("plotly-js")[0]
+    assert (
+        "http://" not in text.split("<main>")[1]
+        and "https://" not in text.split("<main>")[1].split("plotly-js")[0]
+    )
 
 
 @pytest.mark.slow
@@ -440,28 +494,37 @@ def test_report_sliders_in_headless_chromium(explore_page):
         before = dt.js("document.getElementById('fig-explore-motion').data[3].y")
         for target in (0, len(c0["points"]) - 1):
             # a real drag of the slider's thumb would do the same: set it, fire `input`
-            dt.js(f"(function(){{var s=document.getElementById('explore-slider-0');"
-                  f"s.value={target};s.dispatchEvent(new Event('input'));}})()")
-            assert dt.wait("document.body.getAttribute('data-explore-selected') === "
-                           f"'0:{target}'", timeout=10)
+            dt.js(
+                f"(function(){{var s=document.getElementById('explore-slider-0');"
+                f"s.value={target};s.dispatchEvent(new Event('input'));}})()"
+            )
+            assert dt.wait(
+                f"document.body.getAttribute('data-explore-selected') === '0:{target}'", timeout=10
+            )
             p = c0["points"][target]
             cell = dt.js("document.getElementById('explore-sel-1').textContent")
             assert float(cell) == pytest.approx(p["design"][1], rel=1e-5)  # crank speed
-            marker = dt.js("(function(){var d=document.getElementById('fig-explore-curve-0')"
-                           ".data[2];return [d.x[0], d.y[0]];})()")
+            marker = dt.js(
+                "(function(){var d=document.getElementById('fig-explore-curve-0')"
+                ".data[2];return [d.x[0], d.y[0]];})()"
+            )
             assert marker == pytest.approx([p["b"], p["f"]], rel=1e-9)
             v = dt.js("document.getElementById('fig-explore-motion').data[3].y")
             assert v == pytest.approx(p["motion"]["v"], rel=1e-9)
             drive = dt.js("document.getElementById('fig-explore-drive').data[1].y")
             assert [d for d in drive if d is not None] == pytest.approx(
-                [d for d in p["drive"]["y"] if d is not None], rel=1e-9)
+                [d for d in p["drive"]["y"] if d is not None], rel=1e-9
+            )
             label = dt.js("document.getElementById('explore-value-0').textContent")
             assert label.startswith("minimum stroke rate = ")
         assert v != before  # the motion moved with the slider
         assert "infeasible beyond" in label  # the last point is the boundary
         assert console_errors(dt.events) == []
-        urls = [e["params"]["request"]["url"] for e in dt.events
-                if e.get("method") == "Network.requestWillBeSent"]
+        urls = [
+            e["params"]["request"]["url"]
+            for e in dt.events
+            if e.get("method") == "Network.requestWillBeSent"
+        ]
         assert all(u.startswith(("file:", "data:")) for u in urls), urls
     finally:
         dt.close()

@@ -53,14 +53,25 @@ def l_min():
 
 
 def toy_problem():
-    space = DesignSpace([Variable("r", R_LO, R_HI), Variable("l", L_LO, L_HI),
-                         Variable("e", 0.0, 0.0, fixed=True), Variable("omega", W_LO, W_HI),
-                         Variable("phi", 0.0, 0.0, fixed=True)])
-    return DesignProblem(base(e=0.0, phi=0.0, l=0.25, r=0.05, omega=250 * RPM), space,
-                         weights={"delta_a": 1.0},
-                         constraints=[ConstraintSpec("feed_window_min", B, height=H),
-                                      ConstraintSpec("strokes_per_minute_min", S)],
-                         normalisation={"delta_a": 1.0, "delta_v": 1.0, "p_loss": 1.0})
+    space = DesignSpace(
+        [
+            Variable("r", R_LO, R_HI),
+            Variable("l", L_LO, L_HI),
+            Variable("e", 0.0, 0.0, fixed=True),
+            Variable("omega", W_LO, W_HI),
+            Variable("phi", 0.0, 0.0, fixed=True),
+        ]
+    )
+    return DesignProblem(
+        base(e=0.0, phi=0.0, l=0.25, r=0.05, omega=250 * RPM),
+        space,
+        weights={"delta_a": 1.0},
+        constraints=[
+            ConstraintSpec("feed_window_min", B, height=H),
+            ConstraintSpec("strokes_per_minute_min", S),
+        ],
+        normalisation={"delta_a": 1.0, "delta_v": 1.0, "p_loss": 1.0},
+    )
 
 
 @pytest.fixture(scope="module")
@@ -82,19 +93,26 @@ def test_closed_forms_of_the_toy_are_the_model(toy):
     prob, _ = toy
     for r, l in ((0.045, 0.2), (0.06, 0.13), (r_star(0.25), 0.25)):
         x = np.array([r, l, 240 * RPM])
-        assert prob.constraint_values(x)["feed_window_min"] == pytest.approx(window(r, l),
-                                                                             rel=1e-12)
-        assert prob.objective(x) == pytest.approx(r * (240 * RPM) ** 2 * (1 + r / l),
-                                                  rel=1e-9)
+        assert prob.constraint_values(x)["feed_window_min"] == pytest.approx(
+            window(r, l), rel=1e-12
+        )
+        assert prob.objective(x) == pytest.approx(r * (240 * RPM) ** 2 * (1 + r / l), rel=1e-9)
     assert window(r_star(0.2), 0.2) == pytest.approx(B, rel=1e-12)
 
 
 def test_batch_objective_is_the_pointwise_one():
-    prob = DesignProblem(base(), DesignSpace([Variable("r", 0.04, 0.06),
-                                              Variable("l", 0.15, 0.3),
-                                              Variable("e", 0.0, 0.012),
-                                              Variable("omega", 200 * RPM, 300 * RPM),
-                                              Variable("phi", 0.0, 0.5)]))
+    prob = DesignProblem(
+        base(),
+        DesignSpace(
+            [
+                Variable("r", 0.04, 0.06),
+                Variable("l", 0.15, 0.3),
+                Variable("e", 0.0, 0.012),
+                Variable("omega", 200 * RPM, 300 * RPM),
+                Variable("phi", 0.0, 0.5),
+            ]
+        ),
+    )
     rng = np.random.default_rng(3)
     X = prob.space.lower + rng.random((12, prob.n)) * (prob.space.upper - prob.space.lower)
     vb = prob.objective_values_batch(X)
@@ -103,17 +121,18 @@ def test_batch_objective_is_the_pointwise_one():
         for key in v:  # p_loss: the batch brackets the kink roots of all designs at once
             tol = 1e-8 if key == "p_loss" else 1e-12
             assert vb[key][k] == pytest.approx(v[key], rel=tol), key
-    np.testing.assert_allclose(prob.objective_batch(X), [prob.objective(x) for x in X],
-                               rtol=1e-8)
+    np.testing.assert_allclose(prob.objective_batch(X), [prob.objective(x) for x in X], rtol=1e-8)
 
 
 def test_default_pair_is_the_largest_effect_across_the_ranges(toy):
     prob, res = toy
     r, l, w = res.x
     # |df/dx| (ub - lb) from the closed form r w^2 (1 + r/l)
-    effect = {"r": w**2 * (1 + 2 * r / l) * (R_HI - R_LO),
-              "l": r**2 * w**2 / l**2 * (L_HI - L_LO),
-              "omega": 2 * r * w * (1 + r / l) * (W_HI - W_LO)}
+    effect = {
+        "r": w**2 * (1 + 2 * r / l) * (R_HI - R_LO),
+        "l": r**2 * w**2 / l**2 * (L_HI - L_LO),
+        "omega": 2 * r * w * (1 + r / l) * (W_HI - W_LO),
+    }
     top = sorted(effect, key=effect.get)[-2:]
     assert M.default_pair(prob, res.x) == tuple(n for n in ("r", "l", "omega") if n in top)
 
@@ -136,8 +155,9 @@ def test_grid_passes_through_the_optimum(toy):
 
 def test_small_projection_is_the_closed_form(toy):
     prob, res = toy
-    fm = M.projection_map(prob, res, ("l", "omega"), [(0.2, None), (220 * RPM, 240 * RPM)],
-                          n=3, options=OPTS)
+    fm = M.projection_map(
+        prob, res, ("l", "omega"), [(0.2, None), (220 * RPM, 240 * RPM)], n=3, options=OPTS
+    )
     U, V = np.meshgrid(fm.grid.u, fm.grid.v)
     np.testing.assert_array_equal(fm.feasible, V >= S)
     np.testing.assert_allclose(fm.fun[V >= S], f_star(U, V)[V >= S], rtol=1e-9)
@@ -172,8 +192,9 @@ def test_projection_is_the_closed_form(toy, toy_map):
     # the constraints' values at the re-optimised designs: W(r, l) and omega
     win = np.array([[p.values["feed_window_min"] for p in row] for row in fm.points])
     np.testing.assert_allclose(win, window(r, U), rtol=1e-10)
-    np.testing.assert_allclose([[p.values["strokes_per_minute_min"] for p in row]
-                                for row in fm.points], V, rtol=1e-12)
+    np.testing.assert_allclose(
+        [[p.values["strokes_per_minute_min"] for p in row] for row in fm.points], V, rtol=1e-12
+    )
     assert all("feed_window_min" in p.active for row in fm.points for p in row if p.feasible)
 
 
@@ -223,11 +244,13 @@ def test_slice_keeps_the_others_at_the_optimum(toy, toy_map):
     r0 = res.x[0]
     fun = np.array([[p.fun for p in row] for row in sl.points])
     np.testing.assert_allclose(fun, r0 * V**2 * (1 + r0 / U), rtol=1e-9)
-    np.testing.assert_allclose(sl.gaps("feed_window_min"), (window(r0, U) - B) / B,
-                               rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(
+        sl.gaps("feed_window_min"), (window(r0, U) - B) / B, rtol=1e-9, atol=1e-12
+    )
     np.testing.assert_allclose(sl.gaps("strokes_per_minute_min"), (V - S) / S, atol=1e-12)
-    np.testing.assert_allclose([[p.values["feed_window_min"] for p in row] for row in sl.points],
-                               window(r0, U), rtol=1e-10)
+    np.testing.assert_allclose(
+        [[p.values["feed_window_min"] for p in row] for row in sl.points], window(r0, U), rtol=1e-10
+    )
     # only the optimum's column l = l_hi holds the feed window at r = R(l_hi)
     assert not sl.feasible[:, :-1].any()
     # the slice is a subset of the projection's feasible region, and its objective is
@@ -250,10 +273,15 @@ def test_map_range_parsing():
     m = p("r,omega=240 rpm:260 rpm:7")
     assert m.ranges[1] == ("240 rpm", "260 rpm") and m.n == 7
     assert p("auto").names is None and p("auto:9").n == 9 and p("").n is None
-    for bad, msg in (("r", "two design variables"), ("r,r", "must differ"),
-                     ("r:5,omega", "N goes at the end"), ("r,omega:x", "not an integer"),
-                     ("r,omega:2", "3 to 201"), ("r=1 mm,omega", "LO:HI"),
-                     ("studies/paper.toml", "after the study")):
+    for bad, msg in (
+        ("r", "two design variables"),
+        ("r,r", "must differ"),
+        ("r:5,omega", "N goes at the end"),
+        ("r,omega:x", "not an integer"),
+        ("r,omega:2", "3 to 201"),
+        ("r=1 mm,omega", "LO:HI"),
+        ("studies/paper.toml", "after the study"),
+    ):
         with pytest.raises(StudyError, match=msg):
             p(bad)
 
@@ -299,8 +327,11 @@ def test_paper_map_agrees_with_cold_solves():
 
     study = load_study(Path(__file__).parents[1] / "studies" / "paper.toml")
     prob = study.problem()
-    opts = {"backend": study.solver.backend, "tol": study.solver.tol,
-            "max_iter": study.solver.max_iter}
+    opts = {
+        "backend": study.solver.backend,
+        "tol": study.solver.tol,
+        "max_iter": study.solver.max_iter,
+    }
     res = solve(prob.to_scp(), study.start(), **opts)
     assert res.success
     # the objective is most sensitive to r (pinned by the stroke tolerance) and omega
@@ -312,21 +343,27 @@ def test_paper_map_agrees_with_cold_solves():
     # phi = 0 leaves the whole feed window: every l is feasible there; at the optimum's
     # phi the short rods are not
     assert fm.feasible[0].all() and not fm.feasible[i0, 0]
-    starts = [study.start(), prob.space.vector(prob.base),
-              0.5 * (prob.space.lower + prob.space.upper)]
+    starts = [
+        study.start(),
+        prob.space.vector(prob.base),
+        0.5 * (prob.space.lower + prob.space.upper),
+    ]
     for i in range(0, 5, 2):
         for j in range(0, 5, 2):
             p = fm.points[i][j]
             fixed = M.fix(prob, fm.grid, p.u, p.v)
-            cold = [solve(fixed.to_scp(), np.clip(s, fixed.space.lower, fixed.space.upper),
-                          **opts) for s in starts]
+            cold = [
+                solve(fixed.to_scp(), np.clip(s, fixed.space.lower, fixed.space.upper), **opts)
+                for s in starts
+            ]
             ok = [c for c in cold if c.success]
             assert bool(ok) == p.feasible, (i, j, [c.status.name for c in cold])
             if p.feasible:  # no cold start finds a lower f*: the chain followed the best
                 assert min(c.fun for c in ok) == pytest.approx(p.fun, rel=1e-9), (i, j)
             else:  # every start ends infeasible, with the map's least violation
                 assert min(fixed.violation(c.x) for c in cold) == pytest.approx(
-                    p.violation, rel=1e-6), (i, j)
+                    p.violation, rel=1e-6
+                ), (i, j)
     # the feed window's boundary line on the longest rod against a bisection of phi by
     # feasibility verdicts of cold solves
     col = fm.boundary_field("feed_window_min")[:, -1]
@@ -351,8 +388,9 @@ def test_explore_table_maps():
     s = parse_study(TINY + '\n[explore]\nmaps = ["l,e:5", "auto"]\nmap_mode = "slice"\n')
     assert s.explore.maps == (M.MapRange(("l", "e"), n=5), M.MapRange(None))
     assert s.explore.map_mode == "slice"
-    assert parse_study(TINY).explore.maps == () and parse_study(TINY).explore.map_mode == \
-        "projection"
+    assert (
+        parse_study(TINY).explore.maps == () and parse_study(TINY).explore.map_mode == "projection"
+    )
     with pytest.raises(StudyError, match="explore.map_mode"):
         parse_study(TINY + '\n[explore]\nmap_mode = "cut"\n')
     with pytest.raises(StudyError, match="explore.maps"):
@@ -363,8 +401,12 @@ def _pressopt(*args):
     import subprocess
     import sys
 
-    return subprocess.run([sys.executable, "-m", "pressopt", *map(str, args)],
-                          capture_output=True, text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "pressopt", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
 
 
 def test_explore_command_refuses_a_wrong_map(tmp_path, capsys):
@@ -391,8 +433,18 @@ def test_explore_command_maps_resume_and_run_on_workers(tmp_path):
 
     f = tmp_path / "tiny.toml"
     f.write_text(TINY + '[design.r]\nbounds = ["45 mm", "55 mm"]\n')
-    args = ["explore", f, "--curves-only", "--points", "3", "--check-every", "0",
-            "--map", "r,l:4", "-q"]
+    args = [
+        "explore",
+        f,
+        "--curves-only",
+        "--points",
+        "3",
+        "--check-every",
+        "0",
+        "--map",
+        "r,l:4",
+        "-q",
+    ]
     r = _pressopt(*args, "-o", tmp_path / "serial")
     assert r.returncode == 0, r.stderr
     doc = json.loads((tmp_path / "serial" / "maps.json").read_text())
@@ -422,8 +474,7 @@ def test_explore_command_maps_resume_and_run_on_workers(tmp_path):
     # a slice of the same pair: one task
     r5 = _pressopt(*args, "--slice", "-o", tmp_path / "serial", "--resume")
     assert r5.returncode == 0 and "1 computed" in r5.stdout
-    assert json.loads((tmp_path / "serial" / "maps.json").read_text())["maps"][0]["mode"] \
-        == "slice"
+    assert json.loads((tmp_path / "serial" / "maps.json").read_text())["maps"][0]["mode"] == "slice"
 
 
 @pytest.fixture(scope="module")
@@ -433,12 +484,21 @@ def map_page(toy, tmp_path_factory):
     prob, res = toy
     fm = M.projection_map(prob, res, ("l", "omega"), n=5, options=OPTS)
     sl = M.slice_map(prob, res.x, ("l", "omega"), n=5)
-    front = type("Front", (), {"X": np.array([[0.045, 0.28, 240 * RPM],
-                                              [0.05, 0.25, 260 * RPM]]),
-                               "F": np.ones((2, 3))})()
-    ctx = ReportContext(study_name="toy", study_hash="0" * 64, version="test", problem=prob,
-                        baseline_x=prob.space.vector(prob.base), optimum=res, maps=[fm, sl],
-                        front=front)
+    front = type(
+        "Front",
+        (),
+        {"X": np.array([[0.045, 0.28, 240 * RPM], [0.05, 0.25, 260 * RPM]]), "F": np.ones((2, 3))},
+    )()
+    ctx = ReportContext(
+        study_name="toy",
+        study_hash="0" * 64,
+        version="test",
+        problem=prob,
+        baseline_x=prob.space.vector(prob.base),
+        optimum=res,
+        maps=[fm, sl],
+        front=front,
+    )
     path = write_report(tmp_path_factory.mktemp("maps") / "report.html", ctx)
     return path, path.read_text(), fm
 
@@ -447,8 +507,9 @@ def _figure(text, fid):
     import json
     import re
 
-    m = re.search(f'<div id="{fid}".*?<script>\\(function\\(\\){{var s=(.*?);Plotly.newPlot',
-                  text, re.S)
+    m = re.search(
+        f'<div id="{fid}".*?<script>\\(function\\(\\){{var s=(.*?);Plotly.newPlot', text, re.S
+    )
     return json.loads(m.group(1).replace("<\\/", "</"))
 
 
@@ -465,8 +526,10 @@ def test_report_map_figure(map_page):
     np.testing.assert_allclose(fig["data"][0]["y"], fm.grid.v * 30 / np.pi, rtol=1e-5)
     # both limits cut the map: two labelled boundary lines
     bounds = [n for n in names if n.startswith("boundary:")]
-    assert bounds == ["boundary: minimum feed window (feed_window_min)",
-                      "boundary: minimum stroke rate (strokes_per_minute_min)"]
+    assert bounds == [
+        "boundary: minimum feed window (feed_window_min)",
+        "boundary: minimum stroke rate (strokes_per_minute_min)",
+    ]
     labels = {a["text"] for a in fig["layout"]["annotations"]}
     assert {"minimum feed window", "minimum stroke rate"} <= labels
     assert {"optimum", "baseline", "Pareto front designs"} <= set(names)
@@ -494,18 +557,22 @@ def test_report_maps_in_headless_chromium(map_page):
     try:
         open_report(dt, path.resolve().as_uri(), n_figures)
         for k in (0, 1):
-            n = dt.js(f"document.getElementById('fig-map-{k}').querySelectorAll("
-                      "'.contour').length")
+            n = dt.js(f"document.getElementById('fig-map-{k}').querySelectorAll('.contour').length")
             assert n >= 3  # f*, the infeasible fill, the boundaries
             # the infeasible region is filled (plotly draws the failing side of the
             # constraint contour)
-            fills = dt.js(f"(function(){{var a=[];document.getElementById('fig-map-{k}')"
-                          ".querySelectorAll('.contour path').forEach(function(p){"
-                          "a.push(p.style.fill||'')});return a;})()")
+            fills = dt.js(
+                f"(function(){{var a=[];document.getElementById('fig-map-{k}')"
+                ".querySelectorAll('.contour path').forEach(function(p){"
+                "a.push(p.style.fill||'')});return a;})()"
+            )
             assert any("134, 142, 150" in f for f in fills)
         assert console_errors(dt.events) == []
-        urls = [e["params"]["request"]["url"] for e in dt.events
-                if e.get("method") == "Network.requestWillBeSent"]
+        urls = [
+            e["params"]["request"]["url"]
+            for e in dt.events
+            if e.get("method") == "Network.requestWillBeSent"
+        ]
         assert all(u.startswith(("file:", "data:")) for u in urls), urls
     finally:
         dt.close()

@@ -56,8 +56,9 @@ time.sleep(600)
 def test_the_lock_of_a_killed_process_is_free(tmp_path):
     """Stale-proof: the system releases a lock when its process ends, even by SIGKILL;
     the lock file left behind blocks nobody."""
-    proc = subprocess.Popen([sys.executable, "-c", HOLDER, str(tmp_path)],
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(tmp_path)], stdout=subprocess.PIPE, text=True
+    )
     try:
         assert proc.stdout.readline().strip() == "held"
         with pytest.raises(FolderBusy, match=f"in use by process {proc.pid} "):

@@ -35,8 +35,7 @@ from pressopt.press import Press, Station
 
 OMEGA = 250 * np.pi / 30  # the study's 250 rpm
 # a high-slip press motor (NEMA design D-like, 8 % slip) geared 1:1 for simplicity
-MOTOR = MotorLine.from_rating(rated_torque=40.0, rated_speed=OMEGA,
-                              synchronous_speed=OMEGA / 0.92)
+MOTOR = MotorLine.from_rating(rated_torque=40.0, rated_speed=OMEGA, synchronous_speed=OMEGA / 0.92)
 # the window of the tests in time: from theta = 2.3 rad, over station 1's BDC (2.46 rad,
 # where the draw ends and Coulomb friction jumps) and station 0's blanking (2.50-2.58 rad)
 THETA0 = 2.3
@@ -46,15 +45,26 @@ NO_FRICTION = Friction()
 
 
 def two_station(friction=NO_FRICTION, **kw):
-    args = dict(r=0.05, l=0.2, e=0.006, omega=OMEGA, phi=np.radians(40),
-                stations=[Station(BLANK, 0), Station(DRAW, 1)], masses=MASSES,
-                friction=friction) | kw
+    args = (
+        dict(
+            r=0.05,
+            l=0.2,
+            e=0.006,
+            omega=OMEGA,
+            phi=np.radians(40),
+            stations=[Station(BLANK, 0), Station(DRAW, 1)],
+            masses=MASSES,
+            friction=friction,
+        )
+        | kw
+    )
     return Press(**args)
 
 
 def one_station(**kw):
-    args = dict(r=0.05, l=0.2, e=0.006, omega=OMEGA, stations=[Station(BLANK, 0)],
-                masses=MASSES) | kw
+    args = (
+        dict(r=0.05, l=0.2, e=0.006, omega=OMEGA, stations=[Station(BLANK, 0)], masses=MASSES) | kw
+    )
     return Press(**args)
 
 
@@ -87,18 +97,22 @@ def test_motor_line_from_rating():
     assert np.allclose(g.speed_at(g.torque(w)), w, rtol=1e-13)
     assert float(g.torque(wr / 5.8)) == pytest.approx(5.8 * 0.95 * tr, rel=1e-13)
     assert float(g.torque(1.01 * ws / 5.8)) == pytest.approx(
-        5.8 * float(m.torque(1.01 * ws)) / 0.95, rel=1e-12)
+        5.8 * float(m.torque(1.01 * ws)) / 0.95, rel=1e-12
+    )
     assert g.reflected_inertia == pytest.approx(5.8**2 * 0.02)
 
 
-@pytest.mark.parametrize("kw, match", [
-    (dict(no_load_speed=-1.0, stall_torque=10.0), "no_load_speed"),
-    (dict(no_load_speed=np.nan, stall_torque=10.0), "no_load_speed"),
-    (dict(no_load_speed=100.0, stall_torque=0.0), "stall_torque"),
-    (dict(no_load_speed=100.0, stall_torque=10.0, efficiency=1.2), "efficiency"),
-    (dict(no_load_speed=100.0, stall_torque=10.0, ratio=0.0), "ratio"),
-    (dict(no_load_speed=100.0, stall_torque=10.0, rotor_inertia=-1.0), "rotor_inertia"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(no_load_speed=-1.0, stall_torque=10.0), "no_load_speed"),
+        (dict(no_load_speed=np.nan, stall_torque=10.0), "no_load_speed"),
+        (dict(no_load_speed=100.0, stall_torque=0.0), "stall_torque"),
+        (dict(no_load_speed=100.0, stall_torque=10.0, efficiency=1.2), "efficiency"),
+        (dict(no_load_speed=100.0, stall_torque=10.0, ratio=0.0), "ratio"),
+        (dict(no_load_speed=100.0, stall_torque=10.0, rotor_inertia=-1.0), "rotor_inertia"),
+    ],
+)
 def test_motor_line_rejects_bad_parameters(kw, match):
     with pytest.raises(ModelError, match=match):
         MotorLine(**kw)
@@ -126,8 +140,10 @@ def frictionless_runs():
 def friction_runs():
     p = two_station(friction=FRICTION)
     kw = dict(t_end=0.008, theta0=2.44, omega0=26.5)
-    return dict(rk4=simulate(p, MOTOR, **kw),
-                adaptive=simulate(p, MOTOR, method="adaptive", rtol=1e-10, atol=1e-10, **kw))
+    return dict(
+        rk4=simulate(p, MOTOR, **kw),
+        adaptive=simulate(p, MOTOR, method="adaptive", rtol=1e-10, atol=1e-10, **kw),
+    )
 
 
 @pytest.mark.slow
@@ -170,8 +186,9 @@ def test_spline_model_agrees_with_exact(frictionless_runs):
 def test_free_run_conserves_energy(method, tol):
     """No friction, no load, no motor: J(theta) theta_dot^2 / 2 + V is constant."""
     p = two_station(stations=[Station(None, 0), Station(None, 1)])
-    res = simulate(p, None, t_end=0.05, theta0=0.3, omega0=OMEGA, method=method,
-                   rtol=1e-12, atol=1e-12)
+    res = simulate(
+        p, None, t_end=0.05, theta0=0.3, omega0=OMEGA, method=method, rtol=1e-12, atol=1e-12
+    )
     assert res.success
     assert np.ptp(res.omega) / res.omega.mean() > 0.03  # J(theta) and gravity swing the speed
     assert np.all(res.motor_work == 0) and np.all(res.process_work == 0)
@@ -180,10 +197,15 @@ def test_free_run_conserves_energy(method, tol):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("runs, key, tol", [
-    ("frictionless_runs", "rk4", 1e-8), ("frictionless_runs", "adaptive", 1e-8),
-    ("friction_runs", "rk4", 1e-8), ("friction_runs", "adaptive", 1e-8),
-])
+@pytest.mark.parametrize(
+    "runs, key, tol",
+    [
+        ("frictionless_runs", "rk4", 1e-8),
+        ("frictionless_runs", "adaptive", 1e-8),
+        ("friction_runs", "rk4", 1e-8),
+        ("friction_runs", "adaptive", 1e-8),
+    ],
+)
 def test_motor_work_is_energy_plus_process_plus_friction(runs, key, tol, request):
     res = request.getfixturevalue(runs)[key]
     assert res.process_work[-1] > 0.5 * BLANK.work  # the blanking happened in the window
@@ -235,8 +257,9 @@ def test_steady_state_rk4_spline_matches_adaptive_exact():
 def test_operating_speed_is_where_the_motor_meets_the_mean_torque():
     p = two_station(friction=FRICTION)
     w = operating_speed(p, MOTOR)
-    assert float(MOTOR.torque(w)) == pytest.approx(float(p.with_(omega=w).energy().mean_torque),
-                                                   rel=1e-10)
+    assert float(MOTOR.torque(w)) == pytest.approx(
+        float(p.with_(omega=w).energy().mean_torque), rel=1e-10
+    )
     assert w < MOTOR.crank_no_load_speed
 
 
@@ -281,8 +304,7 @@ def test_flywheel_sizing_classical_and_simulated_agree():
     assert s.delta_classical == pytest.approx(0.02, rel=0.01)
     assert len(s.history) <= 5
     # the simulated answer, checked with the flywheel in the press's own masses
-    check = steady_state(p.with_(masses=p.masses.with_(flywheel=s.exact)), m,
-                         method="adaptive")
+    check = steady_state(p.with_(masses=p.masses.with_(flywheel=s.exact)), m, method="adaptive")
     assert speed_fluctuation(check) == pytest.approx(0.02, rel=1e-5)
 
 
@@ -314,21 +336,24 @@ def test_press_that_stalls_in_the_stroke(method):
     assert res.omega[-1] < 0.1 * OMEGA
 
 
-@pytest.mark.parametrize("kw, match", [
-    (dict(t_end=0.01, dt=0.0), "dt must be a finite number > 0"),
-    (dict(t_end=0.01, dt=-1e-4), "dt must be a finite number > 0"),
-    (dict(t_end=0.01, dt=np.nan), "dt must be a finite number > 0"),
-    (dict(), "exactly one of t_end"),
-    (dict(t_end=0.01, n_cycles=1), "exactly one of t_end"),
-    (dict(n_cycles=0), "n_cycles"),
-    (dict(t_end=-1.0), "t_end"),
-    (dict(t_end=0.01, method="euler"), "method"),
-    (dict(t_end=0.01, method="adaptive", integrator="Euler"), "integrator"),
-    (dict(t_end=0.01, omega0=-3.0), "omega0"),
-    (dict(t_end=0.01, omega0=0.5), "stall speed"),
-    (dict(t_end=0.01, rtol=0.0), "rtol"),
-    (dict(t_end=0.01, model="table"), "model"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(t_end=0.01, dt=0.0), "dt must be a finite number > 0"),
+        (dict(t_end=0.01, dt=-1e-4), "dt must be a finite number > 0"),
+        (dict(t_end=0.01, dt=np.nan), "dt must be a finite number > 0"),
+        (dict(), "exactly one of t_end"),
+        (dict(t_end=0.01, n_cycles=1), "exactly one of t_end"),
+        (dict(n_cycles=0), "n_cycles"),
+        (dict(t_end=-1.0), "t_end"),
+        (dict(t_end=0.01, method="euler"), "method"),
+        (dict(t_end=0.01, method="adaptive", integrator="Euler"), "integrator"),
+        (dict(t_end=0.01, omega0=-3.0), "omega0"),
+        (dict(t_end=0.01, omega0=0.5), "stall speed"),
+        (dict(t_end=0.01, rtol=0.0), "rtol"),
+        (dict(t_end=0.01, model="table"), "model"),
+    ],
+)
 def test_simulate_rejects_bad_input(kw, match):
     with pytest.raises(ModelError, match=match):
         simulate(one_station(), MOTOR, **kw)
@@ -391,10 +416,24 @@ def test_a_run_to_t_end_reaches_it_or_says_why_not(method, max_time):
     """Issue 15, item 6: a light drive that spins up from omega0 = 1 rad/s to ~30 rad/s.
     The adaptive integrator bounded the angle by 2 max_time omega0 and ended there with
     "success" (t = 0.097 s for max_time = 1, 0.23 s for max_time = 3)."""
-    p = Press(r=0.05, l=0.2, e=0.006, omega=26.2,
-              masses=Masses(crank=2.0, rod=1.5, slide=5.0, flywheel=0.05))
-    res = simulate(p, MotorLine(30, 50), method=method, t_end=2.0, omega0=1.0,
-                   max_time=max_time, stall_speed=0.5, model="spline", dt=1e-3)
+    p = Press(
+        r=0.05,
+        l=0.2,
+        e=0.006,
+        omega=26.2,
+        masses=Masses(crank=2.0, rod=1.5, slide=5.0, flywheel=0.05),
+    )
+    res = simulate(
+        p,
+        MotorLine(30, 50),
+        method=method,
+        t_end=2.0,
+        omega0=1.0,
+        max_time=max_time,
+        stall_speed=0.5,
+        model="spline",
+        dt=1e-3,
+    )
     if max_time < 2.0:
         assert res.status is SimulationStatus.NOT_PERIODIC and not res.success
         assert "max_time" in res.message or "max_steps" in res.message

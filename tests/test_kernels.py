@@ -22,15 +22,32 @@ THETA = np.linspace(0.013, 2 * np.pi, 389)
 
 
 def base(**kw):
-    args = dict(r=0.05, l=0.2, e=0.006, omega=OMEGA, phi=0.2, stations=STATIONS,
-                masses=MASSES, friction=FRICTION) | kw
+    args = (
+        dict(
+            r=0.05,
+            l=0.2,
+            e=0.006,
+            omega=OMEGA,
+            phi=0.2,
+            stations=STATIONS,
+            masses=MASSES,
+            friction=FRICTION,
+        )
+        | kw
+    )
     return Press(**args)
 
 
 def outputs(p):
     resp = p.response(THETA, psi_ddot=17.0)
-    return np.stack([resp.torque, resp.friction_power, *resp.main_bearing_force,
-                     *(f for s in resp.stations for f in (*s.crank_pin_force, s.guide_force))])
+    return np.stack(
+        [
+            resp.torque,
+            resp.friction_power,
+            *resp.main_bearing_force,
+            *(f for s in resp.stations for f in (*s.crank_pin_force, s.guide_force)),
+        ]
+    )
 
 
 def _check(make, v, rel_step):
@@ -88,7 +105,9 @@ def test_flywheel_energy_equals_a_dense_search():
     assert dense - 1e-9 <= E.flywheel_energy <= dense + 1e-6
     # and its derivative (Danskin) against differences in r
     h = 1e-7
-    d = (base(phi=0.37, r=0.05 + h).energy().flywheel_energy
-         - base(phi=0.37, r=0.05 - h).energy().flywheel_energy) / (2 * h)
+    d = (
+        base(phi=0.37, r=0.05 + h).energy().flywheel_energy
+        - base(phi=0.37, r=0.05 - h).energy().flywheel_energy
+    ) / (2 * h)
     cs = np.imag(base(phi=0.37, r=0.05 + 1e-30j).energy().flywheel_energy) / 1e-30
     assert cs == pytest.approx(d, rel=1e-5)

@@ -76,8 +76,9 @@ def rel_err(a, b):
     return np.max(np.abs(np.asarray(a) - np.asarray(b))) / np.max(np.abs(np.asarray(b)))
 
 
-@pytest.mark.parametrize("r, l, e", [(0.05, 0.2, 0.006), (0.046, 0.23, 0.0048),
-                                     (0.08, 0.25, -0.03), (0.05, 0.2, 0.0)])
+@pytest.mark.parametrize(
+    "r, l, e", [(0.05, 0.2, 0.006), (0.046, 0.23, 0.0048), (0.08, 0.25, -0.03), (0.05, 0.2, 0.0)]
+)
 def test_crank_slider_kinematics_equal_closed_form(r, l, e):
     d = crank_slider(r=r, l=l, e=e)
     cs = CrankSlider(r, l, e)
@@ -109,8 +110,9 @@ def test_crank_slider_dynamics_equal_newton_euler(friction):
     fric = dyn_mod.Friction()
     if friction:
         opts |= dict(pin_friction={"A": (0.08, 0.03), "B": (0.1, 0.02)}, guide_mu=0.1)
-        fric = dyn_mod.Friction(crank_pin=0.08, crank_pin_radius=0.03, wrist_pin=0.1,
-                                wrist_pin_radius=0.02, guide=0.1)
+        fric = dyn_mod.Friction(
+            crank_pin=0.08, crank_pin_radius=0.03, wrist_pin=0.1, wrist_pin_radius=0.02, guide=0.1
+        )
     d = crank_slider(**opts)
 
     class Load:
@@ -118,8 +120,9 @@ def test_crank_slider_dynamics_equal_newton_euler(friction):
 
     for wdd in (0.0, -40.0):
         got = d.inverse_dynamics(THETA, OMEGA, psi_ddot=wdd)
-        want = dyn_mod.station_dynamics(CrankSlider(r, l, e), dyn_mod.Masses(mc, mr, ms), fric,
-                                        Load(), THETA, OMEGA, wdd)
+        want = dyn_mod.station_dynamics(
+            CrankSlider(r, l, e), dyn_mod.Masses(mc, mr, ms), fric, Load(), THETA, OMEGA, wdd
+        )
         assert rel_err(got.torque, want.torque) < 1e-10
         assert rel_err(got.reactions["O"], want.main_bearing_force) < 1e-10
         assert rel_err(got.reactions["A"], want.crank_pin_force) < 1e-10
@@ -226,18 +229,21 @@ def test_friction_is_consistent_with_the_reactions_it_changes(name):
         wa = c.angle(j.a)[1] * OMEGA
         wb = c.angle(j.b)[1] * OMEGA
         want = j.mu * j.radius * dyn.reaction_magnitude(jn) * np.sign(wa - wb)
-        np.testing.assert_allclose(dyn.friction_moment[jn], want, rtol=0,
-                                   atol=1e-12 * np.max(np.abs(want)) + 1e-300)
+        np.testing.assert_allclose(
+            dyn.friction_moment[jn], want, rtol=0, atol=1e-12 * np.max(np.abs(want)) + 1e-300
+        )
     v = dyn.kinematics.v  # slide down-velocity; the guide is on the frame, axis +y
     n = dyn.guide_normal["guide"]
     want = 0.08 * np.abs(n) * np.sign(v)  # friction on the slide opposes the motion: +y when down
-    np.testing.assert_allclose(dyn.guide_friction["guide"], want, rtol=0,
-                               atol=1e-12 * np.max(np.abs(want)))
+    np.testing.assert_allclose(
+        dyn.guide_friction["guide"], want, rtol=0, atol=1e-12 * np.max(np.abs(want))
+    )
 
 
 def test_excessive_friction_raises_convergence_error():
-    d = crank_slider(crank_density=40.0, rod_density=30.0, pin_friction=(1.0, 0.4),
-                     guide_mu=1.0, process=bump())
+    d = crank_slider(
+        crank_density=40.0, rod_density=30.0, pin_friction=(1.0, 0.4), guide_mu=1.0, process=bump()
+    )
     with pytest.raises(ConvergenceError, match="friction iteration"):
         d.inverse_dynamics(THETA, OMEGA)
 
@@ -266,10 +272,14 @@ def test_link_drive_approaches_bdc_more_slowly(drive):
     def ld_kin(t):
         return d.kinematics(np.atleast_1d(t), OMEGA)
 
-    v_cs, t_cs = approach(lambda t: float(cs.stroke - cs_kin(t).s[0]),
-                          lambda t: float(cs_kin(t).v[0]), float(cs.theta_bdc))
-    v_ld, t_ld = approach(lambda t: float(ld_kin(t).height[0]),
-                          lambda t: float(ld_kin(t).v[0]), d.theta_bdc)
+    v_cs, t_cs = approach(
+        lambda t: float(cs.stroke - cs_kin(t).s[0]),
+        lambda t: float(cs_kin(t).v[0]),
+        float(cs.theta_bdc),
+    )
+    v_ld, t_ld = approach(
+        lambda t: float(ld_kin(t).height[0]), lambda t: float(ld_kin(t).v[0]), d.theta_bdc
+    )
     assert v_ld > 0 and v_cs > 0
     assert v_ld < {"knuckle": 0.9, "six_bar": 0.8}[drive] * v_cs
     assert t_ld > {"knuckle": 1.3, "six_bar": 1.25}[drive] * t_cs
@@ -278,10 +288,17 @@ def test_link_drive_approaches_bdc_more_slowly(drive):
 # ----- errors ---------------------------------------------------------------------------------
 def crank_slider_parts(r=0.05, l=0.2, e=0.006):
     A, B = (0.0, r), (e, r + np.sqrt(l * l - e * e))
-    bodies = [Body("crank", 1.0, 1e-3, (0.0, r / 2)), Body("rod", 2.0, 5e-3),
-              Body("slide", 10.0, 0.0, B)]
-    joints = [Revolute(GROUND, "crank", (0.0, 0.0), "O"), Revolute("crank", "rod", A, "A"),
-              Revolute("rod", "slide", B, "B"), Prismatic(GROUND, "slide", B, (0, 1), "guide")]
+    bodies = [
+        Body("crank", 1.0, 1e-3, (0.0, r / 2)),
+        Body("rod", 2.0, 5e-3),
+        Body("slide", 10.0, 0.0, B),
+    ]
+    joints = [
+        Revolute(GROUND, "crank", (0.0, 0.0), "O"),
+        Revolute("crank", "rod", A, "A"),
+        Revolute("rod", "slide", B, "B"),
+        Prismatic(GROUND, "slide", B, (0, 1), "guide"),
+    ]
     return bodies, joints, B
 
 
@@ -314,8 +331,11 @@ def test_dependent_constraints_with_a_count_of_one_are_rejected():
     # at their centres (two rotations left free): Gruebler count 1, rank 2 short
     bodies, joints, B = crank_slider_parts()
     bodies = bodies + [Body("p1", 1.0, 1e-3), Body("p2", 1.0, 1e-3)]
-    joints = joints + [Prismatic(GROUND, "slide", B, (0, 1), "guide2"),
-                       Revolute("rod", "p1", (0.0, 0.15)), Revolute("crank", "p2", (0.0, 0.03))]
+    joints = joints + [
+        Prismatic(GROUND, "slide", B, (0, 1), "guide2"),
+        Revolute("rod", "p1", (0.0, 0.15)),
+        Revolute("crank", "p2", (0.0, 0.03)),
+    ]
     m = Mechanism(bodies, joints, "crank", ("slide", B))
     assert m.dof == 1
     with pytest.raises(DOFError, match="have rank 13") as err:
@@ -336,8 +356,13 @@ def test_unassemblable_angle_is_named_with_its_loop():
     psi = np.mod(err.value.psi, 2 * np.pi)
     i = int(np.argmin(np.abs(limits - psi)))
     assert abs(psi - limits[i]) < 1e-3
-    assert any(loop in err.value.loop for loop in ("ground - crank - rod - slide - ground",
-                                                   "ground - slide - rod - crank - ground"))
+    assert any(
+        loop in err.value.loop
+        for loop in (
+            "ground - crank - rod - slide - ground",
+            "ground - slide - rod - crank - ground",
+        )
+    )
     assert f"psi = {np.degrees(limits[i]):.2f} deg" in str(err.value)
     assert isinstance(err.value, AssemblyError)
 
@@ -347,8 +372,12 @@ def test_singular_position_inside_the_working_range_is_reported():
     # where the constraint Jacobian loses rank (a change point)
     r, d = 0.05, 0.2
     bodies = [Body("crank", 1.0, 1e-3), Body("coupler", 1.0, 1e-3), Body("rocker", 1.0, 1e-3)]
-    joints = [Revolute(GROUND, "crank", (0, 0)), Revolute("crank", "coupler", (0, r)),
-              Revolute("coupler", "rocker", (d, r)), Revolute(GROUND, "rocker", (d, 0))]
+    joints = [
+        Revolute(GROUND, "crank", (0, 0)),
+        Revolute("crank", "coupler", (0, r)),
+        Revolute("coupler", "rocker", (d, r)),
+        Revolute(GROUND, "rocker", (d, 0)),
+    ]
     m = Mechanism(bodies, joints, "crank", ("rocker", (d, r)))
     with pytest.raises(SingularPositionError) as err:
         m.configuration(np.linspace(0, 2 * np.pi, 10))
@@ -370,8 +399,11 @@ def test_bad_descriptions_are_rejected():
 # ----- applied loads through the general description -----------------------------------------
 def test_springs_forces_and_torques_enter_the_power_balance():
     bodies, joints, B = crank_slider_parts()
-    loads = [Spring(GROUND, (0.1, 0.5), "slide", B, 2e4, 0.2),
-             PointForce("rod", (0.0, 0.1), (300.0, -500.0)), BodyTorque("rod", 40.0)]
+    loads = [
+        Spring(GROUND, (0.1, 0.5), "slide", B, 2e4, 0.2),
+        PointForce("rod", (0.0, 0.1), (300.0, -500.0)),
+        BodyTorque("rod", 40.0),
+    ]
     m = Mechanism(bodies, joints, "crank", ("slide", B), loads=loads)
     dyn = m.inverse_dynamics(THETA, OMEGA)
     bare = Mechanism(bodies, joints, "crank", ("slide", B)).inverse_dynamics(THETA, OMEGA)
@@ -390,12 +422,20 @@ def outputs_of(d, theta):
     m = d.mechanism
     dyn = m.inverse_dynamics(theta, OMEGA)
     k = dyn.kinematics
-    return {"s": k.ds[0], "ds": k.ds[1], "d2s": k.ds[2], "torque": dyn.torque,
-            "stroke": k.dead.stroke, "theta_bdc": k.dead.theta_bdc, "psi_tdc": k.dead.psi_tdc}
+    return {
+        "s": k.ds[0],
+        "ds": k.ds[1],
+        "d2s": k.ds[2],
+        "torque": dyn.torque,
+        "stroke": k.dead.stroke,
+        "theta_bdc": k.dead.theta_bdc,
+        "psi_tdc": k.dead.psi_tdc,
+    }
 
 
-@pytest.mark.parametrize("name, friction", [("crank_slider", True), ("knuckle", False),
-                                            ("six_bar", True)])
+@pytest.mark.parametrize(
+    "name, friction", [("crank_slider", True), ("knuckle", False), ("six_bar", True)]
+)
 def test_design_derivatives_match_finite_differences(name, friction):
     d = (FRICTION_DRIVES if friction else DRIVES)[name]
     theta = THETA[::12]
@@ -437,12 +477,17 @@ def slotted_lever(friction: bool):
     A, C = (0.0, r), (0.0, -c)
     tip = (-length * np.sin(np.pi / 3), -c + length * np.cos(np.pi / 3))  # off the slot line
     mu = dict(mu=0.1, radius=0.02) if friction else {}
-    bodies = [Body("crank", 3.0, 0.01, (0.0, r / 2)), Body("block", 2.0, 1e-3, A),
-              Body("lever", 5.0, 0.15, (0.0, 0.0), points={"tip": tip})]
-    joints = [Revolute(GROUND, "crank", (0.0, 0.0), "O", **mu),
-              Revolute("crank", "block", A, "A", **mu),
-              Prismatic("lever", "block", A, (0.0, 1.0), "slot", mu=0.1 if friction else 0.0),
-              Revolute(GROUND, "lever", C, "C", **mu)]
+    bodies = [
+        Body("crank", 3.0, 0.01, (0.0, r / 2)),
+        Body("block", 2.0, 1e-3, A),
+        Body("lever", 5.0, 0.15, (0.0, 0.0), points={"tip": tip}),
+    ]
+    joints = [
+        Revolute(GROUND, "crank", (0.0, 0.0), "O", **mu),
+        Revolute("crank", "block", A, "A", **mu),
+        Prismatic("lever", "block", A, (0.0, 1.0), "slot", mu=0.1 if friction else 0.0),
+        Revolute(GROUND, "lever", C, "C", **mu),
+    ]
     loads = [Spring(GROUND, (0.3, 0.2), "lever", tip, 5e3, 0.25), BodyTorque("lever", -30.0)]
     return Mechanism(bodies, joints, "crank", ("lever", tip), loads=loads, process=bump(5e3))
 
@@ -454,21 +499,32 @@ def test_guide_on_a_moving_body(friction):
     c = m.configuration(psi, order=3)
     assert np.max(c.residual) < 1e-12
     for n, got, src in [(1, c.q1, "q"), (2, c.q2, "q"), (1, c.q3, "q2")]:
-        fd = central_difference(lambda p, src=src: getattr(m.configuration(p[:, 0, 0]), src),
-                                psi[:, None, None], 2e-3, order=n)
+        fd = central_difference(
+            lambda p, src=src: getattr(m.configuration(p[:, 0, 0]), src),
+            psi[:, None, None],
+            2e-3,
+            order=n,
+        )
         assert rel_err(fd, got) < 1e-7
     dyn = m.inverse_dynamics(THETA, OMEGA)
     bal = dyn.power - dyn.energy_rate - dyn.process_power - dyn.friction_power
     assert np.max(np.abs(bal)) < 1e-9 * np.max(np.abs(dyn.power))
-    rate = central_difference(
-        lambda th: (lambda e: e.kinetic_energy + e.potential_energy)(m.inverse_dynamics(th, OMEGA)),
-        THETA, 1e-3) * OMEGA
+    rate = (
+        central_difference(
+            lambda th: (lambda e: e.kinetic_energy + e.potential_energy)(
+                m.inverse_dynamics(th, OMEGA)
+            ),
+            THETA,
+            1e-3,
+        )
+        * OMEGA
+    )
     assert np.max(np.abs(dyn.energy_rate - rate)) < 1e-7 * np.max(np.abs(dyn.power))
     if friction:
         assert np.mean(dyn.friction_power) > 0.01 * np.mean(np.abs(dyn.power))
         # the slot friction opposes the sliding of the block along the lever
         cfg = dyn.kinematics.config
-        u_dot = (cfg.point("block", (0.0, 0.1))[1] - cfg.point("lever", (0.0, 0.1))[1])
+        u_dot = cfg.point("block", (0.0, 0.1))[1] - cfg.point("lever", (0.0, 0.1))[1]
         phi = cfg.angle("lever")[0]
         along = -np.sin(phi) * u_dot[0] + np.cos(phi) * u_dot[1]
         f = dyn.guide_friction["slot"]
@@ -482,10 +538,17 @@ def test_a_solution_on_the_other_assembly_branch_is_rejected():
     def drawn(side):
         r, l, e = 0.05, 0.2, 0.006
         A, B = (0.0, r), (e, r + side * np.sqrt(l * l - e * e))
-        bodies = [Body("crank", 1.0, 1e-3, (0.0, r / 2)), Body("rod", 2.0, 5e-3),
-                  Body("slide", 10.0, 0.0, B)]
-        joints = [Revolute(GROUND, "crank", (0.0, 0.0), "O"), Revolute("crank", "rod", A, "A"),
-                  Revolute("rod", "slide", B, "B"), Prismatic(GROUND, "slide", B, (0, 1))]
+        bodies = [
+            Body("crank", 1.0, 1e-3, (0.0, r / 2)),
+            Body("rod", 2.0, 5e-3),
+            Body("slide", 10.0, 0.0, B),
+        ]
+        joints = [
+            Revolute(GROUND, "crank", (0.0, 0.0), "O"),
+            Revolute("crank", "rod", A, "A"),
+            Revolute("rod", "slide", B, "B"),
+            Prismatic(GROUND, "slide", B, (0, 1)),
+        ]
         return Mechanism(bodies, joints, "crank", ("slide", B))
 
     up, down = drawn(1.0), drawn(-1.0)
@@ -515,11 +578,17 @@ def test_scotch_yoke_a_body_held_by_guides_only():
     # yoke's translation is not reached through pins (the unreduced solver path)
     r, m_y = 0.05, 20.0
     A = (0.0, r)
-    bodies = [Body("crank", 2.0, 2e-3, (0.0, r / 2)), Body("block", 1.0, 1e-4, A),
-              Body("yoke", m_y, 0.5, (0.0, r + 0.1), points={"pin": (0.0, r + 0.1)})]
-    joints = [Revolute(GROUND, "crank", (0.0, 0.0), "O"), Revolute("crank", "block", A, "A"),
-              Prismatic("yoke", "block", A, (1.0, 0.0), "slot"),
-              Prismatic(GROUND, "yoke", (0.0, r + 0.1), (0.0, 1.0), "guide")]
+    bodies = [
+        Body("crank", 2.0, 2e-3, (0.0, r / 2)),
+        Body("block", 1.0, 1e-4, A),
+        Body("yoke", m_y, 0.5, (0.0, r + 0.1), points={"pin": (0.0, r + 0.1)}),
+    ]
+    joints = [
+        Revolute(GROUND, "crank", (0.0, 0.0), "O"),
+        Revolute("crank", "block", A, "A"),
+        Prismatic("yoke", "block", A, (1.0, 0.0), "slot"),
+        Prismatic(GROUND, "yoke", (0.0, r + 0.1), (0.0, 1.0), "guide"),
+    ]
     m = Mechanism(bodies, joints, "crank", ("yoke", "pin"))
     assert m._red is None
     assert abs(m.stroke - 2 * r) < 1e-14 and abs(m.psi_tdc) < 1e-12
@@ -536,8 +605,9 @@ def test_scotch_yoke_a_body_held_by_guides_only():
     y1, y2 = -r * np.sin(psi), -r * np.cos(psi) * OMEGA**2
     x1, x2 = r * np.cos(psi), -r * np.sin(psi) * OMEGA**2
     g = 9.80665
-    want = ((m_y + 1.0) * (y2 + g) * y1 + 1.0 * x2 * x1
-            + 2.0 * g * 0.5 * y1)  # crank centre at r/2: its height is (r/2) cos psi
+    want = (
+        (m_y + 1.0) * (y2 + g) * y1 + 1.0 * x2 * x1 + 2.0 * g * 0.5 * y1
+    )  # crank centre at r/2: its height is (r/2) cos psi
     assert rel_err(dyn.torque, want) < 1e-12
 
 
@@ -546,8 +616,12 @@ def test_drawing_at_another_crank_angle_gives_the_same_drive():
     A = (r * np.sin(p), r * np.cos(p))
     B = (e, r * np.cos(p) + np.sqrt(l * l - (r * np.sin(p) - e) ** 2))
     bodies = [Body("crank", 1.0, 1e-3), Body("rod", 2.0, 5e-3), Body("slide", 10.0, 0.0, B)]
-    joints = [Revolute(GROUND, "crank", (0.0, 0.0)), Revolute("crank", "rod", A),
-              Revolute("rod", "slide", B), Prismatic(GROUND, "slide", B, (0, 1))]
+    joints = [
+        Revolute(GROUND, "crank", (0.0, 0.0)),
+        Revolute("crank", "rod", A),
+        Revolute("rod", "slide", B),
+        Prismatic(GROUND, "slide", B, (0, 1)),
+    ]
     m = Mechanism(bodies, joints, "crank", ("slide", B), psi_ref=p)
     cs = CrankSlider(r, l, e)
     k, kc = m.kinematics(THETA, OMEGA), cs.kinematics(THETA, OMEGA)
@@ -560,10 +634,17 @@ def test_a_slide_with_two_strokes_per_revolution_is_rejected():
     # a centred crank-rocker output point whose height peaks twice per revolution
     r, c, length = 0.1, 0.3, 0.6
     A, C, tip = (0.0, r), (0.0, -c), (0.0, -c + length)  # tip on the slot line
-    bodies = [Body("crank", 3.0, 0.01), Body("block", 2.0, 1e-3, A),
-              Body("lever", 5.0, 0.15, (0.0, 0.0))]
-    joints = [Revolute(GROUND, "crank", (0.0, 0.0)), Revolute("crank", "block", A),
-              Prismatic("lever", "block", A, (0.0, 1.0)), Revolute(GROUND, "lever", C)]
+    bodies = [
+        Body("crank", 3.0, 0.01),
+        Body("block", 2.0, 1e-3, A),
+        Body("lever", 5.0, 0.15, (0.0, 0.0)),
+    ]
+    joints = [
+        Revolute(GROUND, "crank", (0.0, 0.0)),
+        Revolute("crank", "block", A),
+        Prismatic("lever", "block", A, (0.0, 1.0)),
+        Revolute(GROUND, "lever", C),
+    ]
     m = Mechanism(bodies, joints, "crank", ("lever", tip))
     with pytest.raises(StrokeError, match="reverses 4 times") as err:
         m.kinematics(THETA, OMEGA)
@@ -609,9 +690,11 @@ def test_derivatives_with_respect_to_the_drawn_joints_of_any_mechanism():
         xm[i] -= h
         kp = build(xp).inverse_dynamics(theta, OMEGA)
         km = build(xm).inverse_dynamics(theta, OMEGA)
-        for key, fp, fm in [("stroke", kp.kinematics.dead.stroke, km.kinematics.dead.stroke),
-                            ("s", kp.kinematics.s, km.kinematics.s),
-                            ("torque", kp.torque, km.torque)]:
+        for key, fp, fm in [
+            ("stroke", kp.kinematics.dead.stroke, km.kinematics.dead.stroke),
+            ("s", kp.kinematics.s, km.kinematics.s),
+            ("torque", kp.torque, km.torque),
+        ]:
             fd = (np.asarray(fp) - np.asarray(fm)) / (2 * h)
             scale = np.max(np.abs(derivs[key])) + 1e-300
             assert np.max(np.abs(fd - derivs[key][i])) < 1e-6 * scale, (names[i], key)

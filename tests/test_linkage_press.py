@@ -22,14 +22,28 @@ def pair(friction: bool):
     """The same two-station crank–slider press, closed form and through the linkage solver."""
     r, l, e = 0.05, 0.2, 0.006
     st = (Station(LOAD, 0), Station(LOAD, 1))
-    fr = Friction(crank_pin=0.05, wrist_pin=0.05, guide=0.1, crank_pin_radius=0.02,
-                  wrist_pin_radius=0.015) if friction else Friction()
-    opts = dict(pin_friction={"A": (0.05, 0.02), "B": (0.05, 0.015)}, guide_mu=0.1) \
-        if friction else {}
+    fr = (
+        Friction(
+            crank_pin=0.05, wrist_pin=0.05, guide=0.1, crank_pin_radius=0.02, wrist_pin_radius=0.015
+        )
+        if friction
+        else Friction()
+    )
+    opts = (
+        dict(pin_friction={"A": (0.05, 0.02), "B": (0.05, 0.015)}, guide_mu=0.1) if friction else {}
+    )
     drive = crank_slider(r=r, l=l, e=e, crank_mass=3.0, rod_mass=8.0, slide_mass=50.0, **opts)
     lp = LinkagePress(drive, omega=OMEGA, phi=0.3, stations=st, flywheel=2.0)
-    p = Press(r=r, l=l, e=e, omega=OMEGA, phi=0.3, stations=st, friction=fr,
-              masses=Masses(crank=3.0, rod=8.0, slide=50.0, flywheel=2.0))
+    p = Press(
+        r=r,
+        l=l,
+        e=e,
+        omega=OMEGA,
+        phi=0.3,
+        stations=st,
+        friction=fr,
+        masses=Masses(crank=3.0, rod=8.0, slide=50.0, flywheel=2.0),
+    )
     return lp, p
 
 
@@ -46,8 +60,14 @@ def test_crank_slider_through_the_linkage_solver_is_the_closed_form_press(fricti
     assert rel(ra.torque, rb.torque) < 1e-10
     assert rel(ra.main_bearing_load, rb.main_bearing_load) < 1e-10
     for a, b in zip(ra.stations, rb.stations, strict=True):
-        for f in ("rod_force", "guide_force", "process_force", "kinetic_energy",
-                  "effective_inertia", "friction_power"):
+        for f in (
+            "rod_force",
+            "guide_force",
+            "process_force",
+            "kinetic_energy",
+            "effective_inertia",
+            "friction_power",
+        ):
             if np.max(np.abs(getattr(b, f))) > 0:
                 assert rel(getattr(a, f), getattr(b, f)) < 1e-9, f
         assert rel(a.crank_pin_force, b.crank_pin_force) < 1e-10
@@ -70,8 +90,13 @@ def test_link_press_cycle_energy_balances(make):
     E = free.energy()
     assert abs(E.input_work - E.process_work) < 1e-9 * E.motor_work
     assert E.friction_work == 0
-    rough = LinkagePress(make(pin_friction=(0.04, 0.02), guide_mu=0.08), omega=OMEGA, phi=0.4,
-                         stations=st, flywheel=1.0)
+    rough = LinkagePress(
+        make(pin_friction=(0.04, 0.02), guide_mu=0.08),
+        omega=OMEGA,
+        phi=0.4,
+        stations=st,
+        flywheel=1.0,
+    )
     E = rough.energy()
     assert E.friction_work > 0
     assert abs(E.input_work - E.process_work - E.friction_work) < 1e-8 * E.motor_work
@@ -86,16 +111,30 @@ def test_link_press_cycle_energy_balances(make):
 def test_link_press_design_derivatives_are_exact():
     """Complex-step Jacobians of energies, stroke, stroke angles, torque against differences."""
     drive = knuckle_joint(pin_friction=(0.05, 0.02), guide_mu=0.05)
-    press = LinkagePress(drive, omega=OMEGA, phi=0.2, stations=(Station(LOAD, 0),
-                                                                  Station(LOAD, 1)), flywheel=1.0)
+    press = LinkagePress(
+        drive, omega=OMEGA, phi=0.2, stations=(Station(LOAD, 0), Station(LOAD, 1)), flywheel=1.0
+    )
     names = list(press.design_variables)
     th = np.array([0.7, 2.0, 4.0])
 
     def f(p):
         E = p.energy()
-        return np.concatenate([np.stack([E.friction_work, E.flywheel_energy, E.motor_work,
-                                         p.stroke, p.downstroke_angle(0.01)], -1),
-                               p.response(th).torque], -1)
+        return np.concatenate(
+            [
+                np.stack(
+                    [
+                        E.friction_work,
+                        E.flywheel_energy,
+                        E.motor_work,
+                        p.stroke,
+                        p.downstroke_angle(0.01),
+                    ],
+                    -1,
+                ),
+                p.response(th).torque,
+            ],
+            -1,
+        )
 
     _, J = design_jacobian(press, f, names)
     for i, n in enumerate(names):
@@ -134,16 +173,29 @@ def test_link_press_rejects_bad_input():
 
 def knuckle_problem():
     drive = knuckle_joint()
-    press = LinkagePress(drive, omega=60 * np.pi / 30, stations=(Station(
-        BlankingLoad(peak_force=200e3, thickness=0.002, contact_height=0.004), 0),),
-        flywheel=5.0)
+    press = LinkagePress(
+        drive,
+        omega=60 * np.pi / 30,
+        stations=(
+            Station(BlankingLoad(peak_force=200e3, thickness=0.002, contact_height=0.004), 0),
+        ),
+        flywheel=5.0,
+    )
     free = ("r", "a", "x_g")
-    vs = [Variable(n, 0.9 * x, 1.1 * x, display_unit="mm", fixed=n not in free)
-          for n, x in zip(drive.names, drive.x, strict=True)]
-    return DesignProblem(press, DesignSpace(vs), weights={"delta_a": 1.0, "delta_v": 1.0},
-                         constraints=[ConstraintSpec("stroke_tolerance", 0.02),
-                                      ConstraintSpec("pressure_angle_max", np.radians(25))],
-                         window=(np.radians(60), np.radians(120)))
+    vs = [
+        Variable(n, 0.9 * x, 1.1 * x, display_unit="mm", fixed=n not in free)
+        for n, x in zip(drive.names, drive.x, strict=True)
+    ]
+    return DesignProblem(
+        press,
+        DesignSpace(vs),
+        weights={"delta_a": 1.0, "delta_v": 1.0},
+        constraints=[
+            ConstraintSpec("stroke_tolerance", 0.02),
+            ConstraintSpec("pressure_angle_max", np.radians(25)),
+        ],
+        window=(np.radians(60), np.radians(120)),
+    )
 
 
 @pytest.mark.slow
@@ -158,8 +210,9 @@ def test_scp_optimises_a_knuckle_joint_drive_like_slsqp():
     assert res.success, res.message
     assert res.fun < prob.objective(x0) - 0.05
     assert prob.violation(res.x) < 1e-6
-    ref = minimize(method="SLSQP", x0=x0, options={"ftol": 1e-12, "maxiter": 200},
-                   **prob.to_scipy())
+    ref = minimize(
+        method="SLSQP", x0=x0, options={"ftol": 1e-12, "maxiter": 200}, **prob.to_scipy()
+    )
     assert abs(res.fun - ref.fun) < 1e-5 * abs(ref.fun) + 1e-7
     np.testing.assert_allclose(res.x, ref.x, rtol=1e-3, atol=1e-6 * np.max(res.x))
 
@@ -214,27 +267,34 @@ def test_a_knuckle_joint_study_builds_its_link_press():
     assert prob.objective(space.vector(press)) == pytest.approx(2.0)
 
 
-@pytest.mark.parametrize("change, message", [
-    ('a = "112.6 mm"', 'a = "112.6 mm"\ne = "5 mm"'),
-    ('[design.y_g]', '[design.e]\nbounds = ["0 mm", "5 mm"]\n[design.y_g]'),
-    ('bounds = ["48 mm", "58 mm"]', 'bounds = ["10 mm", "58 mm"]'),
-    ('[constraints.stroke_tolerance]', '[constraints.rod_ratio_min]\nbound = 3.0\n'
-                                       '[constraints.stroke_tolerance]'),
-    ('pin = 0.03', 'crank_pin = 0.03'),
-    ('a = "112.6 mm"', 'a = "20 mm"'),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ('a = "112.6 mm"', 'a = "112.6 mm"\ne = "5 mm"'),
+        ("[design.y_g]", '[design.e]\nbounds = ["0 mm", "5 mm"]\n[design.y_g]'),
+        ('bounds = ["48 mm", "58 mm"]', 'bounds = ["10 mm", "58 mm"]'),
+        (
+            "[constraints.stroke_tolerance]",
+            "[constraints.rod_ratio_min]\nbound = 3.0\n[constraints.stroke_tolerance]",
+        ),
+        ("pin = 0.03", "crank_pin = 0.03"),
+        ('a = "112.6 mm"', 'a = "20 mm"'),
+    ],
+)
 def test_link_study_mistakes_are_named(change, message):
     from pressopt.study import parse_study
 
     expected = {
         'a = "112.6 mm"\ne = "5 mm"': r"unknown key 'drive.e'",
-        '[design.e]\nbounds = ["0 mm", "5 mm"]\n[design.y_g]':
+        '[design.e]\nbounds = ["0 mm", "5 mm"]\n[design.y_g]': (
             r"unknown design variable 'design.e'; allowed for a knuckle_joint drive: \['r', "
-            r"'l', 'a', 'b', 'x_g', 'y_g', 'x_s', 'speed', 'phi'\]",
+            r"'l', 'a', 'b', 'x_g', 'y_g', 'x_s', 'speed', 'phi'\]"
+        ),
         'bounds = ["10 mm", "58 mm"]': r"must lie in the template's range \[20, 200\] mm",
-        '[constraints.rod_ratio_min]\nbound = 3.0\n[constraints.stroke_tolerance]':
-            r"constraints.rod_ratio_min: the constraint is a crank–slider formula",
-        'crank_pin = 0.03': r"unknown key 'friction.crank_pin'",
+        "[constraints.rod_ratio_min]\nbound = 3.0\n[constraints.stroke_tolerance]": (
+            r"constraints.rod_ratio_min: the constraint is a crank–slider formula"
+        ),
+        "crank_pin = 0.03": r"unknown key 'friction.crank_pin'",
         'a = "20 mm"': r"drive.a = \"20 mm\"",
     }[message]
     with pytest.raises(StudyError, match=expected):
@@ -251,8 +311,12 @@ def test_pressopt_run_on_a_knuckle_joint_study_writes_the_report(tmp_path):
     study = tmp_path / "toggle.toml"
     study.write_text(KNUCKLE)
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, "-m", "pressopt", "run", str(study), "-q", "-o",
-                           str(out)], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pressopt", "run", str(study), "-q", "-o", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr
     res = json.loads((out / "results.json").read_text())
     opt = res["optimum"]
@@ -271,20 +335,34 @@ def test_forward_dynamics_of_a_six_bar_press():
     from pressopt.forward import MotorLine, simulate
 
     free = LinkagePress(six_bar(), omega=OMEGA, flywheel=0.5)
-    res = simulate(free, None, t_end=0.05, theta0=0.3, omega0=OMEGA, method="adaptive",
-                   rtol=1e-12, atol=1e-12)
+    res = simulate(
+        free, None, t_end=0.05, theta0=0.3, omega0=OMEGA, method="adaptive", rtol=1e-12, atol=1e-12
+    )
     assert res.success
     assert np.ptp(res.omega) / res.omega.mean() > 1e-3  # J(theta) and gravity swing the speed
     assert np.max(np.abs(res.energy - res.energy[0])) / res.energy[0] < 1e-9
 
     load = BlankingLoad(peak_force=30e3, thickness=0.002, contact_height=0.008)
-    press = LinkagePress(six_bar(pin_friction=(0.04, 0.02), guide_mu=0.08), omega=OMEGA,
-                         stations=(Station(load, 0),), flywheel=1.5)
+    press = LinkagePress(
+        six_bar(pin_friction=(0.04, 0.02), guide_mu=0.08),
+        omega=OMEGA,
+        stations=(Station(load, 0),),
+        flywheel=1.5,
+    )
     start = float(press.downstroke_angle(load.contact_height)) - 0.2
-    motor = MotorLine.from_rating(rated_torque=60.0, rated_speed=OMEGA,
-                                  synchronous_speed=OMEGA / 0.92)
-    res = simulate(press, motor, t_end=0.06, theta0=start, omega0=OMEGA,
-                   method="adaptive", rtol=1e-11, atol=1e-11)
+    motor = MotorLine.from_rating(
+        rated_torque=60.0, rated_speed=OMEGA, synchronous_speed=OMEGA / 0.92
+    )
+    res = simulate(
+        press,
+        motor,
+        t_end=0.06,
+        theta0=start,
+        omega0=OMEGA,
+        method="adaptive",
+        rtol=1e-11,
+        atol=1e-11,
+    )
     assert res.success and res.process_work[-1] > 0.5 * load.work
     dE = res.energy - res.energy[0]
     gap = res.motor_work - dE - res.process_work - res.friction_work

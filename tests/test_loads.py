@@ -31,8 +31,14 @@ def test_profile_is_c1_and_zero_outside(load):
 
 @pytest.mark.parametrize("load", LOADS, ids=lambda x: x.kind)
 def test_work_is_the_integral_of_the_profile(load):
-    ref, _ = quad(lambda h: float(load.force(h)), 0.0, load.heights[-1],
-                  points=list(load.heights), limit=200, epsabs=1e-10)
+    ref, _ = quad(
+        lambda h: float(load.force(h)),
+        0.0,
+        load.heights[-1],
+        points=list(load.heights),
+        limit=200,
+        epsabs=1e-10,
+    )
     assert load.work == pytest.approx(ref, rel=1e-9)
 
 

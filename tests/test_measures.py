@@ -18,13 +18,21 @@ from pressopt.units import UNITS, to_si
 # the tables as they were written out before the registry: the views must equal them, so
 # that every label, unit and factor the terminal, the files and the report show is kept
 CONSTRAINTS = {
-    "rod_ratio_min": "1", "stroke_tolerance": "1", "assembly_margin_min": "m",
-    "pressure_angle_max": "rad", "bearing_force_max": "N", "torque_max": "N*m",
-    "strokes_per_minute_min": "rad/s", "impact_speed_max": "m/s", "feed_window_min": "rad",
-    "rated_force_min": "N", "load_under_curve": "1",
+    "rod_ratio_min": "1",
+    "stroke_tolerance": "1",
+    "assembly_margin_min": "m",
+    "pressure_angle_max": "rad",
+    "bearing_force_max": "N",
+    "torque_max": "N*m",
+    "strokes_per_minute_min": "rad/s",
+    "impact_speed_max": "m/s",
+    "feed_window_min": "rad",
+    "rated_force_min": "N",
+    "load_under_curve": "1",
 }
 SENTENCE_UNITS = {
-    "rod_ratio_min": ("1", "rod ratio l/r"), "stroke_tolerance": ("%", "stroke tolerance"),
+    "rod_ratio_min": ("1", "rod ratio l/r"),
+    "stroke_tolerance": ("%", "stroke tolerance"),
     "assembly_margin_min": ("mm", "assembly margin"),
     "pressure_angle_max": ("deg", "maximum pressure angle"),
     "bearing_force_max": ("kN", "maximum main-bearing force"),
@@ -72,42 +80,82 @@ CONSTRAINT_LABELS = {
     "load_under_curve": ("process load / allowable force ≤", "1", 1.0),
 }
 VARIABLE_LABELS = {
-    "r": ("crank radius r", "mm"), "l": ("connecting-rod length l", "mm"),
-    "e": ("eccentricity e", "mm"), "omega": ("crank speed ω", "rpm"),
+    "r": ("crank radius r", "mm"),
+    "l": ("connecting-rod length l", "mm"),
+    "e": ("eccentricity e", "mm"),
+    "omega": ("crank speed ω", "rpm"),
     "phi": ("phase angle φ between stations", "deg"),
 }
 METRIC_UNITS = {
-    "delta_a": ("m/s^2", "m/s^2"), "delta_v": ("1", "1"), "p_loss": ("J", "J"),
-    "objective": ("1", "1"), "stroke": ("m", "mm"), "time_ratio": ("1", "1"),
-    "max_pressure_angle": ("rad", "deg"), "a_peak_to_peak": ("m/s^2", "m/s^2"),
-    "K_a": ("1", "1"), "K_v_cycle": ("1", "1"), "peak_jerk": ("m/s^3", "m/s^3"),
-    "peak_torque": ("N*m", "N*m"), "peak_bearing_force": ("N", "kN"),
-    "input_work": ("J", "J"), "motor_work": ("J", "J"), "process_work": ("J", "J"),
-    "friction_work": ("J", "J"), "flywheel_energy": ("J", "J"), "efficiency": ("1", "1"),
-    "strokes_per_minute": ("1", "1"), "impact_speed": ("m/s", "m/s"),
+    "delta_a": ("m/s^2", "m/s^2"),
+    "delta_v": ("1", "1"),
+    "p_loss": ("J", "J"),
+    "objective": ("1", "1"),
+    "stroke": ("m", "mm"),
+    "time_ratio": ("1", "1"),
+    "max_pressure_angle": ("rad", "deg"),
+    "a_peak_to_peak": ("m/s^2", "m/s^2"),
+    "K_a": ("1", "1"),
+    "K_v_cycle": ("1", "1"),
+    "peak_jerk": ("m/s^3", "m/s^3"),
+    "peak_torque": ("N*m", "N*m"),
+    "peak_bearing_force": ("N", "kN"),
+    "input_work": ("J", "J"),
+    "motor_work": ("J", "J"),
+    "process_work": ("J", "J"),
+    "friction_work": ("J", "J"),
+    "flywheel_energy": ("J", "J"),
+    "efficiency": ("1", "1"),
+    "strokes_per_minute": ("1", "1"),
+    "impact_speed": ("m/s", "m/s"),
 }
 CONSTRAINT_EXTRA = {
-    "stroke_tolerance": {"target": "m"}, "impact_speed_max": {"height": "m"},
+    "stroke_tolerance": {"target": "m"},
+    "impact_speed_max": {"height": "m"},
     "feed_window_min": {"height": "m"},
     "rated_force_min": {"height": "m", "torque_capacity": "N*m"},
     "load_under_curve": {"torque_capacity": "N*m"},
 }
 CONSTRAINT_EXAMPLES = {
-    "rod_ratio_min": "3.0", "stroke_tolerance": '"1 %"', "assembly_margin_min": '"20 mm"',
-    "pressure_angle_max": '"20 deg"', "bearing_force_max": '"40 kN"',
-    "torque_max": '"500 N*m"', "strokes_per_minute_min": '"240 spm"',
-    "impact_speed_max": '"0.5 m/s"', "feed_window_min": '"230 deg"',
-    "rated_force_min": '"20 kN"', "load_under_curve": "1.0",
+    "rod_ratio_min": "3.0",
+    "stroke_tolerance": '"1 %"',
+    "assembly_margin_min": '"20 mm"',
+    "pressure_angle_max": '"20 deg"',
+    "bearing_force_max": '"40 kN"',
+    "torque_max": '"500 N*m"',
+    "strokes_per_minute_min": '"240 spm"',
+    "impact_speed_max": '"0.5 m/s"',
+    "feed_window_min": '"230 deg"',
+    "rated_force_min": '"20 kN"',
+    "load_under_curve": "1.0",
 }
 SENSITIVITY_METRICS = {
-    "objective": "1", "delta_a": "m/s^2", "delta_v": "1", "p_loss": "J", "stroke": "m",
-    "time_ratio": "1", "max_pressure_angle": "rad", "peak_torque": "N*m",
-    "peak_bearing_force": "N", "input_work": "J", "motor_work": "J", "friction_work": "J",
-    "flywheel_energy": "J", "efficiency": "1", "impact_speed": "m/s",
+    "objective": "1",
+    "delta_a": "m/s^2",
+    "delta_v": "1",
+    "p_loss": "J",
+    "stroke": "m",
+    "time_ratio": "1",
+    "max_pressure_angle": "rad",
+    "peak_torque": "N*m",
+    "peak_bearing_force": "N",
+    "input_work": "J",
+    "motor_work": "J",
+    "friction_work": "J",
+    "flywheel_energy": "J",
+    "efficiency": "1",
+    "impact_speed": "m/s",
 }
 #: the terminal's constraint table: SI unit of the bound -> unit ("%" for the stroke)
-TABLE_UNITS = {"1": "1", "m": "mm", "rad": "deg", "N": "kN", "N*m": "N*m", "rad/s": "rpm",
-               "m/s": "m/s"}
+TABLE_UNITS = {
+    "1": "1",
+    "m": "mm",
+    "rad": "deg",
+    "N": "kN",
+    "N*m": "N*m",
+    "rad/s": "rpm",
+    "m/s": "m/s",
+}
 
 
 def test_every_constraint_kind_has_a_full_registry_entry():
@@ -118,8 +166,9 @@ def test_every_constraint_kind_has_a_full_registry_entry():
         assert lim.label and lim.limit_label and lim.formula
         assert lim.display and lim.factor > 0 and lim.text_unit
         assert lim.sense in ("<=", ">=")
-        assert lim.upper == (kind.endswith("_max") or kind in ("stroke_tolerance",
-                                                                "load_under_curve"))
+        assert lim.upper == (
+            kind.endswith("_max") or kind in ("stroke_tolerance", "load_under_curve")
+        )
         # the example is a valid bound of the kind's unit, > 0 where a bound must be
         text = lim.example.strip('"')
         assert to_si(text if '"' in lim.example else float(text), dim) > 0
@@ -152,17 +201,23 @@ def test_the_old_tables_are_views_of_the_registry():
     assert {k: v[0] for k, v in sensitivity.METRICS.items()} == SENSITIVITY_METRICS
     assert list(sensitivity.METRICS) == list(SENSITIVITY_METRICS)
     assert {k: name for k, (name, _) in sensitivity._SIGNALS.items()} == {
-        "torque_max": "crank torque [N m]", "bearing_force_max": "main-bearing load [N]"}
+        "torque_max": "crank torque [N m]",
+        "bearing_force_max": "main-bearing load [N]",
+    }
     assert F.METRICS == REPORT_METRICS and list(F.METRICS) == list(REPORT_METRICS)
     assert F.CONSTRAINT_LABELS == CONSTRAINT_LABELS
     assert F.VARIABLE_LABELS == VARIABLE_LABELS
     assert study.METRIC_UNITS == METRIC_UNITS and list(study.METRIC_UNITS) == list(METRIC_UNITS)
     assert study._CONSTRAINT_EXTRA == CONSTRAINT_EXTRA
     assert study._CONSTRAINT_EXAMPLES == CONSTRAINT_EXAMPLES
-    assert study.DRIVE_VARIABLES == {"r": "r", "l": "l", "e": "e", "speed": "omega",
-                                     "phi": "phi"}
-    assert study.DRIVE_UNITS == {"r": ("m", "mm"), "l": ("m", "mm"), "e": ("m", "mm"),
-                                 "speed": ("rad/s", "rpm"), "phi": ("rad", "deg")}
+    assert study.DRIVE_VARIABLES == {"r": "r", "l": "l", "e": "e", "speed": "omega", "phi": "phi"}
+    assert study.DRIVE_UNITS == {
+        "r": ("m", "mm"),
+        "l": ("m", "mm"),
+        "e": ("m", "mm"),
+        "speed": ("rad/s", "rpm"),
+        "phi": ("rad", "deg"),
+    }
     for kind, lim in LIMITS.items():  # the terminal table's units
         want = "%" if kind == "stroke_tolerance" else TABLE_UNITS[lim.unit]
         assert (lim.table_unit or lim.text_unit) == want, kind
@@ -198,13 +253,16 @@ def _loaded_problem(paper_study):
     from pressopt.problem import ConstraintSpec
 
     prob = paper_study.problem()
-    extra = [ConstraintSpec("torque_max", 400.0), ConstraintSpec("bearing_force_max", 3e4),
-             ConstraintSpec("strokes_per_minute_min", 25.0),
-             ConstraintSpec("impact_speed_max", 0.4),
-             ConstraintSpec("rated_force_min", 2e4, torque_capacity=800.0),
-             ConstraintSpec("load_under_curve", 1.0, torque_capacity=800.0),
-             ConstraintSpec("pressure_angle_max", 0.3),
-             ConstraintSpec("assembly_margin_min", 0.02)]
+    extra = [
+        ConstraintSpec("torque_max", 400.0),
+        ConstraintSpec("bearing_force_max", 3e4),
+        ConstraintSpec("strokes_per_minute_min", 25.0),
+        ConstraintSpec("impact_speed_max", 0.4),
+        ConstraintSpec("rated_force_min", 2e4, torque_capacity=800.0),
+        ConstraintSpec("load_under_curve", 1.0, torque_capacity=800.0),
+        ConstraintSpec("pressure_angle_max", 0.3),
+        ConstraintSpec("assembly_margin_min", 0.02),
+    ]
     return prob.with_(constraints=(*prob.constraints, *extra))
 
 
@@ -216,15 +274,21 @@ def test_the_terminal_rows_are_the_report_rows_in_text_units(paper_study):
     for x in (x0, x0 * np.linspace(0.9, 1.1, x0.size)):
         old = _old_terminal_rows(prob, x)
         text = [r for r in constraint_rows(prob, x, text=True) if r["kind"] in LIMITS]
-        assert [(r["kind"], LIMITS[r["kind"]].sense, r["unit"], r["value"], r["bound"],
-                 r["slack"] >= 0) for r in text] == old
+        assert [
+            (r["kind"], LIMITS[r["kind"]].sense, r["unit"], r["value"], r["bound"], r["slack"] >= 0)
+            for r in text
+        ] == old
         report = [r for r in constraint_rows(prob, x) if r["kind"] in LIMITS]
         for t, r in zip(text, report, strict=True):
             lim = LIMITS[t["kind"]]
             assert r["name"] == CONSTRAINT_LABELS[t["kind"]][0] and r["unit"] == lim.display
             assert (r["active"], r["violated"]) == (t["active"], t["violated"])
-            assert math.isclose(r["value"], t["value"] * UNITS[t["unit"]][0] * lim.factor,
-                                rel_tol=1e-12, abs_tol=1e-300)
+            assert math.isclose(
+                r["value"],
+                t["value"] * UNITS[t["unit"]][0] * lim.factor,
+                rel_tol=1e-12,
+                abs_tol=1e-300,
+            )
 
 
 def test_a_design_is_shown_once(paper_study):

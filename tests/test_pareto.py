@@ -24,11 +24,13 @@ def convex():
     base_ = Problem(n=2, lb=np.array([-1.0, -1.0]), ub=np.array([2.0, 2.0]))
     terms = {
         "f1": SmoothTerm(lambda x: x @ x, lambda x: 2 * x, name="f1"),
-        "f2": SmoothTerm(lambda x: (x[0] - 1) ** 2 + x[1] ** 2,
-                         lambda x: np.array([2 * (x[0] - 1), 2 * x[1]]), name="f2"),
+        "f2": SmoothTerm(
+            lambda x: (x[0] - 1) ** 2 + x[1] ** 2,
+            lambda x: np.array([2 * (x[0] - 1), 2 * x[1]]),
+            name="f2",
+        ),
     }
-    return pareto.Objectives.from_terms(base_, terms, x0=np.array([0.3, 0.4]),
-                                        scales=np.ones(2))
+    return pareto.Objectives.from_terms(base_, terms, x0=np.array([0.3, 0.4]), scales=np.ones(2))
 
 
 def nonconvex():
@@ -37,8 +39,11 @@ def nonconvex():
     base_ = Problem(n=2, lb=np.array([0.0, -1.0]), ub=np.array([1.0, 1.0]))
     terms = {
         "f1": SmoothTerm(lambda x: x[0], lambda x: np.array([1.0, 0.0]), name="f1"),
-        "f2": SmoothTerm(lambda x: 1 - (x[0] + x[0] ** 2) / 2 + x[1] ** 2,
-                         lambda x: np.array([-0.5 - x[0], 2 * x[1]]), name="f2"),
+        "f2": SmoothTerm(
+            lambda x: 1 - (x[0] + x[0] ** 2) / 2 + x[1] ** 2,
+            lambda x: np.array([-0.5 - x[0], 2 * x[1]]),
+            name="f2",
+        ),
     }
     return pareto.Objectives.from_terms(base_, terms, x0=np.array([0.3, 0.5]))
 
@@ -70,8 +75,7 @@ def test_nondominated_ignores_invalid_rows():
     # equal rows both stay; a NaN row is neither kept nor dominates
     np.testing.assert_array_equal(pareto.nondominated(F), [True, False, False, True, True])
     valid = np.array([False, True, True, True, True])
-    np.testing.assert_array_equal(pareto.nondominated(F, valid),
-                                  [False, False, False, True, True])
+    np.testing.assert_array_equal(pareto.nondominated(F, valid), [False, False, False, True, True])
 
 
 @pytest.mark.parametrize("m, h", [(2, 4), (3, 9), (4, 3)])
@@ -87,8 +91,12 @@ def test_simplex_lattice_counts_and_sums(m, h):
 def convex_fronts():
     obj = convex()
     anc = pareto.anchors(obj)
-    return obj, anc, pareto.weighted_sum(obj, 10, anchor_front=anc), \
-        pareto.nbi(obj, 10, anchor_front=anc, augment=0.0)
+    return (
+        obj,
+        anc,
+        pareto.weighted_sum(obj, 10, anchor_front=anc),
+        pareto.nbi(obj, 10, anchor_front=anc, augment=0.0),
+    )
 
 
 def test_weighted_sum_points_are_the_closed_form_minimisers(convex_fronts):
@@ -118,7 +126,8 @@ def test_hypervolume_is_the_staircase_closed_form(convex_fronts):
         # in SI, the same volume times the product of the ranges
         rng = f.nadir - f.utopia
         assert f.hypervolume(normalise=False) == pytest.approx(
-            f.hypervolume() * np.prod(rng), rel=1e-10)
+            f.hypervolume() * np.prod(rng), rel=1e-10
+        )
     # below the continuous front's volume, 5/6 with ref (1, 1) (integral of 1 - (1-sqrt u)^2)
     assert ws.hypervolume([1.0, 1.0]) < 5 / 6
     dense = pareto.weighted_sum(convex(), 200, anchor_front=convex_fronts[1], metrics=False)
@@ -147,11 +156,22 @@ def _bare_front(F):
     n, m = F.shape
     res = [_ok_result()] * n
     return pareto.ParetoFront(
-        X=F.copy(), F=F, objectives=tuple(f"f{i}" for i in range(m)), method="test",
-        results=res, status=[Status.CONVERGED] * n, messages=[""] * n,
-        metrics=[{}] * n, targets=np.zeros((n, 0)), kinds=["test"] * n,
-        utopia=F.min(axis=0), nadir=F.max(axis=0), payoff=np.eye(m)[::-1],
-        nfev=np.zeros(n, int), njev=np.zeros(n, int))
+        X=F.copy(),
+        F=F,
+        objectives=tuple(f"f{i}" for i in range(m)),
+        method="test",
+        results=res,
+        status=[Status.CONVERGED] * n,
+        messages=[""] * n,
+        metrics=[{}] * n,
+        targets=np.zeros((n, 0)),
+        kinds=["test"] * n,
+        utopia=F.min(axis=0),
+        nadir=F.max(axis=0),
+        payoff=np.eye(m)[::-1],
+        nfev=np.zeros(n, int),
+        njev=np.zeros(n, int),
+    )
 
 
 # ----------------------------------------------------------------- coincident designs
@@ -159,59 +179,153 @@ def _bare_front(F):
 # before the merge (results.json: the 15 points' x [SI], f [SI] and weights): rows 0, 1, 9,
 # 12 and 14 are one design (1e-7 of the ranges apart at most), and so are rows 7 and 10;
 # the distinct designs differ by 1e-2 of a range or more.
-PAPER_X = np.array([
-    [0.04950114084041878, 0.399999999999999, 0.011999999999373566,
-     24.870941840919198, 0.28760617678884337],
-    [0.04950114084041667, 0.39999999999999764, 0.011999999999996427,
-     24.870941852404563, 0.28760611016406473],
-    [0.04952377864538847, 0.24638978214394394, 1.0155298481098766e-16,
-     24.87094184091923, 0.25431692546229434],
-    [0.04952377864538854, 0.29522881531099343, 6.274633281387001e-15,
-     24.870941840919244, 0.26900716383149986],
-    [0.04949092424384186, 0.3331956525987734, 0.011999999999998852,
-     24.870941840919198, 0.277311649401175],
-    [0.04949717513542485, 0.36948647341079366, 0.01199999999999991,
-     24.870941840919194, 0.28339970085757166],
-    [0.04952377864538846, 0.29780215266462223, 2.3777106960410775e-15,
-     24.870941840919198, 0.2696340845523234],
-    [0.049523778645388435, 0.3275821816272188, 7.176586484239894e-14,
-     24.8709418409192, 0.27610782719781146],
-    [0.04949848115036788, 0.37873447855169573, 0.01199999999999963,
-     24.870941840919194, 0.28475128882162504],
-    [0.049501140840416326, 0.3999999999999999, 0.011999999999999813,
-     24.870941840919194, 0.2876061763254351],
-    [0.04952377864538845, 0.32758218162719305, 4.958648132601834e-16,
-     24.870941840919194, 0.27610782719780536],
-    [0.04949967086244639, 0.3878088512438348, 0.011999999999992551,
-     24.870941840919194, 0.2860104828113313],
-    [0.04950114084041878, 0.399999999999999, 0.011999999999373566,
-     24.870941840919198, 0.28760617678884337],
-    [0.049523778645388435, 0.395825027130803, 1.699347656598202e-16,
-     24.870941840919194, 0.28699961270429936],
-    [0.04950114084041878, 0.399999999999999, 0.011999999999373566,
-     24.870941840919198, 0.28760617678884337],
-])
-PAPER_F = np.array([
-    [34.42242027601851, 0.20112075110019118, 71.48489546368519],
-    [34.42242030781075, 0.20112075109999936, 71.48489648861654],
-    [36.790900012824636, 0.2538286876000697, 61.760591393943706],
-    [35.77231417862719, 0.23182064273391925, 62.34308449433157],
-    [35.180201928766216, 0.21446604690561302, 64.37012253220158],
-    [34.734653432250475, 0.20657034281432213, 68.0156799658525],
-    [35.72791017197813, 0.23089157023384033, 62.4021054026135],
-    [35.264794984452294, 0.22135081331374779, 63.25977407711267],
-    [34.63472416308512, 0.20481875202363717, 69.02830545522899],
-    [34.422420276017995, 0.20112075109999752, 71.48489547059413],
-    [35.26479498445265, 0.22135081331378723, 63.25977407710627],
-    [34.54129042144032, 0.20318737985832663, 70.05466956520041],
-    [34.42242027601851, 0.20112075110019118, 71.48489546368519],
-    [34.4663488594492, 0.20553383423777538, 70.50978901326799],
-    [34.42242027601851, 0.20112075110019118, 71.48489546368519],
-])
-PAPER_W = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0.25, 0.75], [0, 0.5, 0.5],
-                    [0, 0.75, 0.25], [0.25, 0, 0.75], [0.25, 0.25, 0.5], [0.25, 0.5, 0.25],
-                    [0.25, 0.75, 0], [0.5, 0, 0.5], [0.5, 0.25, 0.25], [0.5, 0.5, 0],
-                    [0.75, 0, 0.25], [0.75, 0.25, 0]])
+PAPER_X = np.array(
+    [
+        [
+            0.04950114084041878,
+            0.399999999999999,
+            0.011999999999373566,
+            24.870941840919198,
+            0.28760617678884337,
+        ],
+        [
+            0.04950114084041667,
+            0.39999999999999764,
+            0.011999999999996427,
+            24.870941852404563,
+            0.28760611016406473,
+        ],
+        [
+            0.04952377864538847,
+            0.24638978214394394,
+            1.0155298481098766e-16,
+            24.87094184091923,
+            0.25431692546229434,
+        ],
+        [
+            0.04952377864538854,
+            0.29522881531099343,
+            6.274633281387001e-15,
+            24.870941840919244,
+            0.26900716383149986,
+        ],
+        [
+            0.04949092424384186,
+            0.3331956525987734,
+            0.011999999999998852,
+            24.870941840919198,
+            0.277311649401175,
+        ],
+        [
+            0.04949717513542485,
+            0.36948647341079366,
+            0.01199999999999991,
+            24.870941840919194,
+            0.28339970085757166,
+        ],
+        [
+            0.04952377864538846,
+            0.29780215266462223,
+            2.3777106960410775e-15,
+            24.870941840919198,
+            0.2696340845523234,
+        ],
+        [
+            0.049523778645388435,
+            0.3275821816272188,
+            7.176586484239894e-14,
+            24.8709418409192,
+            0.27610782719781146,
+        ],
+        [
+            0.04949848115036788,
+            0.37873447855169573,
+            0.01199999999999963,
+            24.870941840919194,
+            0.28475128882162504,
+        ],
+        [
+            0.049501140840416326,
+            0.3999999999999999,
+            0.011999999999999813,
+            24.870941840919194,
+            0.2876061763254351,
+        ],
+        [
+            0.04952377864538845,
+            0.32758218162719305,
+            4.958648132601834e-16,
+            24.870941840919194,
+            0.27610782719780536,
+        ],
+        [
+            0.04949967086244639,
+            0.3878088512438348,
+            0.011999999999992551,
+            24.870941840919194,
+            0.2860104828113313,
+        ],
+        [
+            0.04950114084041878,
+            0.399999999999999,
+            0.011999999999373566,
+            24.870941840919198,
+            0.28760617678884337,
+        ],
+        [
+            0.049523778645388435,
+            0.395825027130803,
+            1.699347656598202e-16,
+            24.870941840919194,
+            0.28699961270429936,
+        ],
+        [
+            0.04950114084041878,
+            0.399999999999999,
+            0.011999999999373566,
+            24.870941840919198,
+            0.28760617678884337,
+        ],
+    ]
+)
+PAPER_F = np.array(
+    [
+        [34.42242027601851, 0.20112075110019118, 71.48489546368519],
+        [34.42242030781075, 0.20112075109999936, 71.48489648861654],
+        [36.790900012824636, 0.2538286876000697, 61.760591393943706],
+        [35.77231417862719, 0.23182064273391925, 62.34308449433157],
+        [35.180201928766216, 0.21446604690561302, 64.37012253220158],
+        [34.734653432250475, 0.20657034281432213, 68.0156799658525],
+        [35.72791017197813, 0.23089157023384033, 62.4021054026135],
+        [35.264794984452294, 0.22135081331374779, 63.25977407711267],
+        [34.63472416308512, 0.20481875202363717, 69.02830545522899],
+        [34.422420276017995, 0.20112075109999752, 71.48489547059413],
+        [35.26479498445265, 0.22135081331378723, 63.25977407710627],
+        [34.54129042144032, 0.20318737985832663, 70.05466956520041],
+        [34.42242027601851, 0.20112075110019118, 71.48489546368519],
+        [34.4663488594492, 0.20553383423777538, 70.50978901326799],
+        [34.42242027601851, 0.20112075110019118, 71.48489546368519],
+    ]
+)
+PAPER_W = np.array(
+    [
+        [1, 0, 0],
+        [0, 1, 0],
+        [0, 0, 1],
+        [0, 0.25, 0.75],
+        [0, 0.5, 0.5],
+        [0, 0.75, 0.25],
+        [0.25, 0, 0.75],
+        [0.25, 0.25, 0.5],
+        [0.25, 0.5, 0.25],
+        [0.25, 0.75, 0],
+        [0.5, 0, 0.5],
+        [0.5, 0.25, 0.25],
+        [0.5, 0.5, 0],
+        [0.75, 0, 0.25],
+        [0.75, 0.25, 0],
+    ]
+)
 #: the widths of the paper study's bounds: r, l, e, speed (25 rpm), phi (30 deg)
 PAPER_RANGE = np.array([0.01, 0.25, 0.012, 25 * np.pi / 30, np.radians(30)])
 
@@ -219,13 +333,25 @@ PAPER_RANGE = np.array([0.01, 0.25, 0.012, 25 * np.pi / 30, np.radians(30)])
 def _paper_front(**kw):
     n = len(PAPER_X)
     return pareto.ParetoFront(
-        X=PAPER_X, F=PAPER_F, objectives=("delta_a", "delta_v", "p_loss"),
-        method="weighted_sum", results=[_ok_result()] * n, status=[Status.CONVERGED] * n,
-        messages=[f"solve {i}" for i in range(n)], metrics=[{"row": i} for i in range(n)],
-        targets=PAPER_W, kinds=["anchor"] * 3 + ["weighted_sum"] * (n - 3),
-        utopia=PAPER_F.min(axis=0), nadir=PAPER_F.max(axis=0), payoff=PAPER_F[:3],
-        nfev=np.arange(n) + 10, njev=np.ones(n, int), variables=("r", "l", "e", "omega", "phi"),
-        x_scale=PAPER_RANGE, **kw)
+        X=PAPER_X,
+        F=PAPER_F,
+        objectives=("delta_a", "delta_v", "p_loss"),
+        method="weighted_sum",
+        results=[_ok_result()] * n,
+        status=[Status.CONVERGED] * n,
+        messages=[f"solve {i}" for i in range(n)],
+        metrics=[{"row": i} for i in range(n)],
+        targets=PAPER_W,
+        kinds=["anchor"] * 3 + ["weighted_sum"] * (n - 3),
+        utopia=PAPER_F.min(axis=0),
+        nadir=PAPER_F.max(axis=0),
+        payoff=PAPER_F[:3],
+        nfev=np.arange(n) + 10,
+        njev=np.ones(n, int),
+        variables=("r", "l", "e", "omega", "phi"),
+        x_scale=PAPER_RANGE,
+        **kw,
+    )
 
 
 def test_paper_front_merges_coincident_designs(tmp_path):
@@ -239,8 +365,18 @@ def test_paper_front_merges_coincident_designs(tmp_path):
     assert len(f) == f.distinct() == 10 and np.all(f.nondominated)
     assert f.n_solves == 15 and f.info["merge_tol"] == pareto.MERGE_TOL
     groups = {m: i for i, m in enumerate(f.members)}
-    assert set(groups) == {(0, 1, 9, 12, 14), (7, 10), (2,), (3,), (4,), (5,), (6,), (8,),
-                           (11,), (13,)}
+    assert set(groups) == {
+        (0, 1, 9, 12, 14),
+        (7, 10),
+        (2,),
+        (3,),
+        (4,),
+        (5,),
+        (6,),
+        (8,),
+        (11,),
+        (13,),
+    }
     i = groups[(0, 1, 9, 12, 14)]
     np.testing.assert_array_equal(f.X[i], PAPER_X[0])  # the first solve's design, unchanged
     np.testing.assert_array_equal(f.member_targets[i], PAPER_W[[0, 1, 9, 12, 14]])
@@ -269,17 +405,23 @@ def test_paper_front_merges_coincident_designs(tmp_path):
 
 def test_coincidence_tolerance_is_relative_to_the_ranges():
     rng = np.array([0.01, 2.0])
-    X = np.array([[0.0, 0.0],
-                  [0.9e-5 * 0.01, 0.9e-5 * 2.0],      # within 1e-5 of each range: same
-                  [1.1e-5 * 0.01, 0.0],                # 1.1e-5 of r's range from row 0 ...
-                  [0.0, 3e-5 * 2.0],                   # ... 3e-5 of l's: its own design
-                  [np.nan, 0.0], [0.0, 0.0]])
+    X = np.array(
+        [
+            [0.0, 0.0],
+            [0.9e-5 * 0.01, 0.9e-5 * 2.0],  # within 1e-5 of each range: same
+            [1.1e-5 * 0.01, 0.0],  # 1.1e-5 of r's range from row 0 ...
+            [0.0, 3e-5 * 2.0],  # ... 3e-5 of l's: its own design
+            [np.nan, 0.0],
+            [0.0, 0.0],
+        ]
+    )
     label = pareto.coincident(X, rng)
     # row 2 is within tolerance of row 1 (0.2e-5): single linkage puts it in row 0's group
     np.testing.assert_array_equal(label, [0, 0, 0, 3, 4, 0])
     np.testing.assert_array_equal(pareto.coincident(X, rng, tol=1e-6), [0, 1, 2, 3, 4, 0])
-    np.testing.assert_array_equal(pareto.coincident(X, rng, valid=[1, 1, 1, 1, 1, 0]),
-                                  [0, 0, 0, 3, 4, 5])
+    np.testing.assert_array_equal(
+        pareto.coincident(X, rng, valid=[1, 1, 1, 1, 1, 0]), [0, 0, 0, 3, 4, 5]
+    )
     # the order of the rows does not change the grouping
     perm = np.array([3, 5, 1, 4, 0, 2])
     lab = pareto.coincident(X[perm], rng)
@@ -312,9 +454,13 @@ def _ok_result():
 def nonconvex_fronts():
     obj = nonconvex()
     anc = pareto.anchors(obj)
-    return (obj, anc, pareto.weighted_sum(obj, 10, anchor_front=anc),
-            pareto.nbi(obj, 10, anchor_front=anc, augment=0.0),
-            pareto.epsilon_constraint(obj, 9, anchor_front=anc, primary="f1"))
+    return (
+        obj,
+        anc,
+        pareto.weighted_sum(obj, 10, anchor_front=anc),
+        pareto.nbi(obj, 10, anchor_front=anc, augment=0.0),
+        pareto.epsilon_constraint(obj, 9, anchor_front=anc, primary="f1"),
+    )
 
 
 def test_anchors_are_pareto_points_after_the_tie_break(nonconvex_fronts):
@@ -356,8 +502,7 @@ def test_nbi_and_epsilon_constraint_cover_the_nonconvex_part(nonconvex_fronts):
     sweep = np.array([k == "epsilon_constraint" for k in ec.kinds])
     eps = ec.targets[sweep, 0]
     np.testing.assert_allclose(ec.F[sweep, 1], eps, atol=1e-9)  # the bound is active
-    np.testing.assert_allclose(ec.F[sweep, 0], (-1 + np.sqrt(1 + 8 * (1 - eps))) / 2,
-                               atol=1e-9)
+    np.testing.assert_allclose(ec.F[sweep, 0], (-1 + np.sqrt(1 + 8 * (1 - eps))) / 2, atol=1e-9)
     # NBI fills the weighted sum's gap, evenly (consecutive distances within 10 %)
     assert pareto.gap_coverage(ws, nb, radius=0.1) == inner.sum() == 9
     Z = nb.normalise(nb.F)
@@ -377,14 +522,14 @@ def test_failed_points_are_kept_and_reported(tmp_path):
     bad = f.failed
     assert bad and all(f.status[i] is Status.MAX_ITER for i in bad)
     # each was tried again from another start, and both attempts are on record
-    assert all("2 attempts" in f.messages[i] and "after MAX_ITER, MAX_ITER" in f.messages[i]
-               for i in bad)
+    assert all(
+        "2 attempts" in f.messages[i] and "after MAX_ITER, MAX_ITER" in f.messages[i] for i in bad
+    )
     assert all(f.njev[i] > f.results[i].njev for i in bad)  # both attempts counted
     assert not np.any(f.nondominated[bad]) and not np.any(f.success[bad])
     recs = json.loads(json.dumps(f.to_records()))
     assert [r["status"] for r in recs] == [s.name for s in f.status]
-    assert all(not recs[i]["success"] and "iteration limit" in recs[i]["message"]
-               for i in bad)
+    assert all(not recs[i]["success"] and "iteration limit" in recs[i]["message"] for i in bad)
     import csv
 
     f.to_csv(tmp_path / "front.csv")
@@ -402,7 +547,8 @@ def test_clear_errors():
     same = pareto.Objectives.from_terms(
         Problem(n=2, lb=np.array([-1.0, -1.0]), ub=np.array([2.0, 2.0])),
         {"f1": obj.terms[0], "g1": SmoothTerm(lambda x: 2 * (x @ x), lambda x: 4 * x)},
-        x0=np.array([0.3, 0.4]))
+        x0=np.array([0.3, 0.4]),
+    )
     with pytest.raises(StudyError, match=r"\['f1', 'g1'\].*do not conflict"):
         pareto.nbi(same, 4)
     with pytest.raises(StudyError, match="unknown objectives"):
@@ -411,15 +557,23 @@ def test_clear_errors():
 
 # ----------------------------------------------------------------- a press front
 def _press_problem():
-    space = DesignSpace([
-        Variable("r", 0.03, 0.07, fixed=True),
-        Variable("l", 0.15, 0.35), Variable("e", -0.02, 0.02),
-        Variable("omega", 20.0, 30.0, fixed=True),
-        Variable("phi", 0.0, 0.7, fixed=True),
-    ])
-    return DesignProblem(base(phi=0.3), space,
-                         constraints=[ConstraintSpec("rod_ratio_min", 3.0),
-                                      ConstraintSpec("stroke_tolerance", 0.01)])
+    space = DesignSpace(
+        [
+            Variable("r", 0.03, 0.07, fixed=True),
+            Variable("l", 0.15, 0.35),
+            Variable("e", -0.02, 0.02),
+            Variable("omega", 20.0, 30.0, fixed=True),
+            Variable("phi", 0.0, 0.7, fixed=True),
+        ]
+    )
+    return DesignProblem(
+        base(phi=0.3),
+        space,
+        constraints=[
+            ConstraintSpec("rod_ratio_min", 3.0),
+            ConstraintSpec("stroke_tolerance", 0.01),
+        ],
+    )
 
 
 @pytest.mark.slow
@@ -448,9 +602,12 @@ def test_press_front_points_are_verified_local_optima():
 def triangle():
     """min |x - a_i|^2 for the corners a_i of a triangle: the Pareto set is the triangle."""
     A = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
-    terms = {f"f{i}": SmoothTerm(lambda x, a=a: float((x - a) @ (x - a)),
-                                 lambda x, a=a: 2 * (x - a), name=f"f{i}")
-             for i, a in enumerate(A)}
+    terms = {
+        f"f{i}": SmoothTerm(
+            lambda x, a=a: float((x - a) @ (x - a)), lambda x, a=a: 2 * (x - a), name=f"f{i}"
+        )
+        for i, a in enumerate(A)
+    }
     base_ = Problem(n=2, lb=np.array([-1.0, -1.0]), ub=np.array([2.0, 2.0]))
     return pareto.Objectives.from_terms(base_, terms, x0=np.array([0.6, 0.6])), A
 
@@ -498,12 +655,16 @@ def test_coincident_anchors_use_the_unit_simplex():
     """f0 = |x|^2 and f1 = 2 |x|^2 share their minimiser: the CHIM of (f0, f1, f2) is a
     segment, NBI switches to the unit simplex, and the front is the segment [a0, a2]."""
     a2 = np.array([1.0, 0.5])
-    terms = {"f0": SmoothTerm(lambda x: float(x @ x), lambda x: 2 * x),
-             "f1": SmoothTerm(lambda x: float(2 * x @ x), lambda x: 4 * x),
-             "f2": SmoothTerm(lambda x: float((x - a2) @ (x - a2)), lambda x: 2 * (x - a2))}
+    terms = {
+        "f0": SmoothTerm(lambda x: float(x @ x), lambda x: 2 * x),
+        "f1": SmoothTerm(lambda x: float(2 * x @ x), lambda x: 4 * x),
+        "f2": SmoothTerm(lambda x: float((x - a2) @ (x - a2)), lambda x: 2 * (x - a2)),
+    }
     obj = pareto.Objectives.from_terms(
-        Problem(n=2, lb=np.array([-1.0, -1.0]), ub=np.array([2.0, 2.0])), terms,
-        x0=np.array([0.2, 0.7]))
+        Problem(n=2, lb=np.array([-1.0, -1.0]), ub=np.array([2.0, 2.0])),
+        terms,
+        x0=np.array([0.2, 0.7]),
+    )
     anc = pareto.anchors(obj)
     with pytest.raises(StudyError, match="CHIM is degenerate; use plane='simplex'"):
         pareto.nbi(obj, 3, anchor_front=anc, plane="chim")
@@ -565,8 +726,9 @@ def _run_front(study, out, **kw):
 def _same_front(a, b):
     assert a.kinds == b.kinds and a.status == b.status
     for name in ("X", "F", "utopia", "nadir", "payoff", "targets"):
-        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=1e-10,
-                                   atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(
+            getattr(a, name), getattr(b, name), rtol=1e-10, atol=1e-12, err_msg=name
+        )
 
 
 @pytest.fixture(scope="module")
@@ -586,14 +748,13 @@ def test_parallel_front_is_the_serial_front(tiny_serial, tmp_path, where):
         front, keys, _, _ = _run_front(study, tmp_path, workers=2)
     else:
         distributed = pytest.importorskip("distributed")
-        with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                      dashboard_address=":0") as cluster:
-            front, keys, _, _ = _run_front(study, tmp_path,
-                                           scheduler=cluster.scheduler_address)
+        with distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"
+        ) as cluster:
+            front, keys, _, _ = _run_front(study, tmp_path, scheduler=cluster.scheduler_address)
     _same_front(front, ref)
     assert keys == ref_keys and "pareto/anchors" in keys
-    assert not [k for k in keys if k.startswith(("pareto/anchors/",
-                                                 "pareto/anchors-from-start/"))]
+    assert not [k for k in keys if k.startswith(("pareto/anchors/", "pareto/anchors-from-start/"))]
 
 
 @pytest.mark.slow
@@ -606,15 +767,28 @@ def test_resume_reuses_a_finished_anchor(tiny_serial, tmp_path, monkeypatch):
     try:
         runner.optimum()
         names = list(study.pareto.objectives)
-        runner.store.put(cli.run_task(runner.text, runner.path, dict(
-            kind="anchor", key=f"pareto/anchors/{names[0]}", objectives=names, index=0,
-            x0=runner._start().tolist())))
+        runner.store.put(
+            cli.run_task(
+                runner.text,
+                runner.path,
+                dict(
+                    kind="anchor",
+                    key=f"pareto/anchors/{names[0]}",
+                    objectives=names,
+                    index=0,
+                    x0=runner._start().tolist(),
+                ),
+            )
+        )
     finally:
         runner.close()
     ran = []
     run_task = cli.run_task
-    monkeypatch.setattr(cli, "run_task", lambda text, path, spec: (
-        ran.append(spec["key"]), run_task(text, path, spec))[1])
+    monkeypatch.setattr(
+        cli,
+        "run_task",
+        lambda text, path, spec: (ran.append(spec["key"]), run_task(text, path, spec))[1],
+    )
     front, keys, computed, reused = _run_front(study, tmp_path, resume=True)
     assert "optimum" not in ran and f"pareto/anchors/{names[0]}" not in ran
     assert f"pareto/anchors/{names[1]}" in ran and reused == 2  # the optimum, one anchor
@@ -632,8 +806,7 @@ def test_spare_tasks_run_ahead_and_are_adopted_not_repeated():
     study = _tiny()
     text = study.text
     x = study.start()
-    specs = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist())
-             for i in range(5)]
+    specs = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist()) for i in range(5)]
     serial = {s["key"]: cli.run_task(text, None, s) for s in specs}
     ex = cli.Executor(2)
     submitted, in_flight = [], []
@@ -647,8 +820,7 @@ def test_spare_tasks_run_ahead_and_are_adopted_not_repeated():
     ex._submit = counting
     try:
         first = {r.key: r for r in ex.map(text, None, specs[:1], spare=specs[1:])}
-        rest = {r.key: r for r in ex.map(text, None, [s for s in specs
-                                                       if s["key"] not in first])}
+        rest = {r.key: r for r in ex.map(text, None, [s for s in specs if s["key"] not in first])}
     finally:
         ex.close()
     assert "e/0" in first and set(first) | set(rest) == set(serial)
@@ -666,16 +838,20 @@ def test_an_abandoned_spare_stops_and_frees_its_worker(tmp_path):
 
     study = _tiny()
     names = list(study.pareto.objectives)
-    spec = dict(kind="anchor", key=f"pareto/anchors-from-start/{names[0]}",
-                objectives=names, index=0, x0=study.start().tolist())
+    spec = dict(
+        kind="anchor",
+        key=f"pareto/anchors-from-start/{names[0]}",
+        objectives=names,
+        index=0,
+        x0=study.start().tolist(),
+    )
     flag = tmp_path / "stop"
     flag.touch()
     rec = cli.run_task(study.text, None, {**spec, "stop": str(flag)})
     assert rec.status == "ABANDONED" and not rec.success
     ex = cli.Executor(2)
     x = study.start()
-    ev = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist())
-          for i in range(3)]
+    ev = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist()) for i in range(3)]
     spares = [{**spec, "key": f"s/{k}", "index": k} for k in range(len(names))]
     try:
         first = [r.key for r in ex.map(study.text, None, ev[:1], spare=spares)]
@@ -695,16 +871,18 @@ def test_spares_can_wait_for_a_need():
 
     study = _tiny()
     x = study.start()
-    ev = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist())
-          for i in range(4)]
+    ev = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist()) for i in range(4)]
     ex = cli.Executor(2)
     submitted = []
     submit = ex._submit
-    ex._submit = lambda text, path, spec: (submitted.append(spec["key"]),
-                                           submit(text, path, spec))[1]
+    ex._submit = lambda text, path, spec: (submitted.append(spec["key"]), submit(text, path, spec))[
+        1
+    ]
     try:
-        got = [r.key for r in ex.map(study.text, None, ev[:1], spare=ev[1:],
-                                     spare_when=lambda r: False)]
+        got = [
+            r.key
+            for r in ex.map(study.text, None, ev[:1], spare=ev[1:], spare_when=lambda r: False)
+        ]
     finally:
         ex.close()
     assert got == ["e/0"] and submitted == ["e/0"]
@@ -734,17 +912,23 @@ def test_a_failed_anchor_falls_back_to_the_start_design(tmp_path, monkeypatch):
     monkeypatch.setattr(cli, "run_task", failing)
     front, keys, _, _ = _run_front(study, tmp_path)
     assert {"pareto/anchors", "pareto/anchors-from-start"} <= keys
-    assert not [k for k in keys if k.startswith(("pareto/anchors/",
-                                                 "pareto/anchors-from-start/"))]
+    assert not [k for k in keys if k.startswith(("pareto/anchors/", "pareto/anchors-from-start/"))]
     runner = cli.Runner(study, tmp_path, quiet=True, compute=False)
     try:
-        first, second = (runner.store.get(k) for k in ("pareto/anchors",
-                                                        "pareto/anchors-from-start"))
+        first, second = (
+            runner.store.get(k) for k in ("pareto/anchors", "pareto/anchors-from-start")
+        )
     finally:
         runner.close()
     assert not first.success and second.success
     np.testing.assert_array_equal(front.X[: len(names)], second.payload.X)
-    direct = pareto.anchors(study.problem(), names, x0=study.start(), metrics=False,
-                            backend=study.solver.backend, tol=study.solver.tol,
-                            max_iter=study.solver.max_iter)
+    direct = pareto.anchors(
+        study.problem(),
+        names,
+        x0=study.start(),
+        metrics=False,
+        backend=study.solver.backend,
+        tol=study.solver.tol,
+        max_iter=study.solver.max_iter,
+    )
     np.testing.assert_allclose(second.payload.X, direct.X, rtol=1e-10, atol=1e-12)

@@ -7,10 +7,15 @@ from helpers import ALL, RPM, assert_peak, base, brute_max, fd
 from pressopt.errors import StudyError
 from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 
-SPACE = DesignSpace([
-    Variable("r", 0.03, 0.07), Variable("l", 0.15, 0.35), Variable("e", -0.02, 0.02),
-    Variable("omega", 0.95 * 250 * RPM, 1.05 * 250 * RPM), Variable("phi", 0, np.radians(40)),
-])
+SPACE = DesignSpace(
+    [
+        Variable("r", 0.03, 0.07),
+        Variable("l", 0.15, 0.35),
+        Variable("e", -0.02, 0.02),
+        Variable("omega", 0.95 * 250 * RPM, 1.05 * 250 * RPM),
+        Variable("phi", 0, np.radians(40)),
+    ]
+)
 
 
 def problem(**kw):
@@ -21,8 +26,9 @@ def test_objective_gradient_matches_differences():
     p = problem()
     x = SPACE.vector(p.base)
     g = p.objective_gradient(x)
-    np.testing.assert_allclose(g, fd(p.objective, x, SPACE.scale), rtol=1e-6,
-                               atol=1e-7 * np.max(np.abs(g)))
+    np.testing.assert_allclose(
+        g, fd(p.objective, x, SPACE.scale), rtol=1e-6, atol=1e-7 * np.max(np.abs(g))
+    )
     assert p.objective(x) == pytest.approx(3.0)  # each term normalised by the base
 
 
@@ -58,8 +64,9 @@ def test_constraint_values_have_physical_meaning():
     assert v["torque_max"] > np.max(p.base.response(p.cycle_grid()).torque)
 
 
-@pytest.mark.parametrize("factor", [(1.0,) * 5, (1.01, 0.98, 1.1, 1.0, 1.05)],
-                         ids=["base", "moved"])
+@pytest.mark.parametrize(
+    "factor", [(1.0,) * 5, (1.01, 0.98, 1.1, 1.0, 1.05)], ids=["base", "moved"]
+)
 def test_every_reported_peak_is_the_refined_extreme(factor):
     """metrics() (the report's tables, designs.csv, front.csv, results.json) takes each
     maximum and minimum where the constraints take theirs: refined, not on the 1 deg grid
@@ -68,16 +75,20 @@ def test_every_reported_peak_is_the_refined_extreme(factor):
     x = SPACE.vector(p.base) * np.array(factor)
     m, q = p.metrics(x), p.press(x)
     cv = p.constraint_values(x)
-    assert m["peak_torque"] == cv["torque_max"] and m["peak_bearing_force"] == cv[
-        "bearing_force_max"]
+    assert (
+        m["peak_torque"] == cv["torque_max"] and m["peak_bearing_force"] == cv["bearing_force_max"]
+    )
 
     def both(name):  # max and min of a motion signal by brute force
-        return (brute_max(lambda t: getattr(q.kinematics(t), name)),
-                -brute_max(lambda t: -getattr(q.kinematics(t), name)))
+        return (
+            brute_max(lambda t: getattr(q.kinematics(t), name)),
+            -brute_max(lambda t: -getattr(q.kinematics(t), name)),
+        )
 
     assert_peak(m["peak_torque"], brute_max(lambda t: q.response(t).torque), "torque")
-    assert_peak(m["peak_bearing_force"], brute_max(lambda t: q.response(t).main_bearing_load),
-                "bearing")
+    assert_peak(
+        m["peak_bearing_force"], brute_max(lambda t: q.response(t).main_bearing_load), "bearing"
+    )
     (a_hi, a_lo), (v_hi, v_lo), (j_hi, j_lo) = both("a"), both("v"), both("j")
     assert_peak(m["a_peak_to_peak"], a_hi - a_lo, "a peak-to-peak")
     assert_peak(m["delta_a"], max(a_hi, -a_lo), "max |a|")
@@ -118,8 +129,7 @@ def test_scp_and_slsqp_agree_on_the_paper_problem():
     scp = solve(paper.to_scp(), x0)
     assert scp.status is Status.CONVERGED and scp.success
     assert scp.kkt.stationarity <= 1e-8
-    ref = minimize(x0=x0, method="SLSQP", options=dict(maxiter=300, ftol=1e-10),
-                   **paper.to_scipy())
+    ref = minimize(x0=x0, method="SLSQP", options=dict(maxiter=300, ftol=1e-10), **paper.to_scipy())
     assert ref.success
     assert paper.violation(scp.x) <= 1e-9
     assert scp.fun <= ref.fun + 1e-6 * abs(ref.fun)
@@ -127,17 +137,20 @@ def test_scp_and_slsqp_agree_on_the_paper_problem():
     np.testing.assert_allclose(scp.x, ref.x, rtol=1e-5, atol=1e-7)
 
 
-@pytest.mark.parametrize("make, words", [
-    (lambda: Variable("x", 0, 1), "unknown design variable"),
-    (lambda: Variable("r", 0.05, 0.04), "lower bound 50 mm is above the upper bound 40 mm"),
-    (lambda: Variable("l", 0.0, 0.3), "lower bound must be > 0"),
-    (lambda: DesignSpace([Variable("r", 0.04, 0.05), Variable("r", 0.04, 0.05)]), "unique"),
-    (lambda: DesignSpace([Variable("r", 0.04, 0.05, fixed=True)]), "nothing to optimise"),
-    (lambda: ConstraintSpec("max_speed", 1.0), "unknown constraint"),
-    (lambda: ConstraintSpec("rated_force_min", 1e4), "needs torque_capacity"),
-    (lambda: DesignProblem(base(), SPACE, weights={"delta_x": 1.0}), "unknown objectives"),
-    (lambda: DesignProblem(base(), SPACE, window=(0.0, 4.0)), "working window"),
-])
+@pytest.mark.parametrize(
+    "make, words",
+    [
+        (lambda: Variable("x", 0, 1), "unknown design variable"),
+        (lambda: Variable("r", 0.05, 0.04), "lower bound 50 mm is above the upper bound 40 mm"),
+        (lambda: Variable("l", 0.0, 0.3), "lower bound must be > 0"),
+        (lambda: DesignSpace([Variable("r", 0.04, 0.05), Variable("r", 0.04, 0.05)]), "unique"),
+        (lambda: DesignSpace([Variable("r", 0.04, 0.05, fixed=True)]), "nothing to optimise"),
+        (lambda: ConstraintSpec("max_speed", 1.0), "unknown constraint"),
+        (lambda: ConstraintSpec("rated_force_min", 1e4), "needs torque_capacity"),
+        (lambda: DesignProblem(base(), SPACE, weights={"delta_x": 1.0}), "unknown objectives"),
+        (lambda: DesignProblem(base(), SPACE, window=(0.0, 4.0)), "working window"),
+    ],
+)
 def test_bad_problem_definitions(make, words):
     with pytest.raises(StudyError, match=words):
         make()
@@ -163,8 +176,9 @@ def test_cumulative_work_is_the_flywheel_energy_signal():
     t = np.array([0.4, 1.9, 2.7, 3.3, 5.6])
     h = 1e-6
     assert np.allclose((W.at(t + h) - W.at(t - h)) / (2 * h), W.at(t, 1), rtol=1e-7, atol=1e-6)
-    assert np.allclose((W.at(t + h, 1) - W.at(t - h, 1)) / (2 * h), W.at(t, 2), rtol=1e-6,
-                       atol=1e-4)
+    assert np.allclose(
+        (W.at(t + h, 1) - W.at(t - h, 1)) / (2 * h), W.at(t, 2), rtol=1e-6, atol=1e-4
+    )
     prob = problem()
     x = SPACE.vector(prob.base)
     sig = prob.flywheel_signal()
@@ -179,8 +193,10 @@ def test_cumulative_work_is_the_flywheel_energy_signal():
     assert f == pytest.approx(prob.objective(x), rel=1e-11)
 
 
-@pytest.mark.parametrize("x", [(0.04951635, 0.35, 0.006, 24.87094184),
-                               (0.05, 0.2, 0.006, 26.18), (0.045, 0.3, 0.0, 25.0)])
+@pytest.mark.parametrize(
+    "x",
+    [(0.04951635, 0.35, 0.006, 24.87094184), (0.05, 0.2, 0.006, 26.18), (0.045, 0.3, 0.0, 25.0)],
+)
 def test_flywheel_energy_extreme_next_to_coincident_breakpoints(x):
     """Stations in phase (phi = 0) share their BDC: coincident breakpoints make empty
     panels; an extreme of E just past them is still found (it was missed by 0.0036 J)."""

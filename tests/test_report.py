@@ -33,8 +33,20 @@ RPM = np.pi / 30
 _PAPER = paper_study().press()
 MASSES, FRICTION, STATIONS = _PAPER.masses, _PAPER.friction, list(_PAPER.stations)
 TORQUE_CAPACITY = 600.0  # N m
-SECTIONS = ("summary", "design", "motion", "torque", "forces", "loads", "energy",
-            "convergence", "pareto", "sensitivity", "paper", "provenance")
+SECTIONS = (
+    "summary",
+    "design",
+    "motion",
+    "torque",
+    "forces",
+    "loads",
+    "energy",
+    "convergence",
+    "pareto",
+    "sensitivity",
+    "paper",
+    "provenance",
+)
 
 
 @dataclass
@@ -52,8 +64,12 @@ class FakeFront:
 
     def __init__(self, problem, X, failed=()):
         self.X = np.asarray(X, dtype=float)
-        self.F = np.array([[problem.objective_values(x)[k] for k in
-                            ("delta_a", "delta_v", "p_loss")] for x in self.X])
+        self.F = np.array(
+            [
+                [problem.objective_values(x)[k] for k in ("delta_a", "delta_v", "p_loss")]
+                for x in self.X
+            ]
+        )
         self.status = ["failed" if i in failed else "converged" for i in range(len(X))]
         self.results = None
         for i in failed:
@@ -67,17 +83,33 @@ class FakeFront:
 
 
 def _problem():
-    base = Press(r=0.05, l=0.2, e=0.006, omega=250 * RPM, phi=np.radians(10),
-                 stations=STATIONS, masses=MASSES, friction=FRICTION)
-    space = DesignSpace([
-        Variable("r", 0.045, 0.055), Variable("l", 0.16, 0.25),
-        Variable("e", 0.0, 0.01, fixed=True), Variable("omega", 200 * RPM, 300 * RPM, fixed=True),
-        Variable("phi", 0.0, np.radians(30), fixed=True),
-    ])
-    cons = [ConstraintSpec("rod_ratio_min", 3.0), ConstraintSpec("stroke_tolerance", 0.05),
-            ConstraintSpec("load_under_curve", 1.0, torque_capacity=TORQUE_CAPACITY)]
-    return DesignProblem(base, space, weights={"delta_a": 1.0, "delta_v": 0.5, "p_loss": 1.0},
-                         constraints=cons)
+    base = Press(
+        r=0.05,
+        l=0.2,
+        e=0.006,
+        omega=250 * RPM,
+        phi=np.radians(10),
+        stations=STATIONS,
+        masses=MASSES,
+        friction=FRICTION,
+    )
+    space = DesignSpace(
+        [
+            Variable("r", 0.045, 0.055),
+            Variable("l", 0.16, 0.25),
+            Variable("e", 0.0, 0.01, fixed=True),
+            Variable("omega", 200 * RPM, 300 * RPM, fixed=True),
+            Variable("phi", 0.0, np.radians(30), fixed=True),
+        ]
+    )
+    cons = [
+        ConstraintSpec("rod_ratio_min", 3.0),
+        ConstraintSpec("stroke_tolerance", 0.05),
+        ConstraintSpec("load_under_curve", 1.0, torque_capacity=TORQUE_CAPACITY),
+    ]
+    return DesignProblem(
+        base, space, weights={"delta_a": 1.0, "delta_v": 0.5, "p_loss": 1.0}, constraints=cons
+    )
 
 
 @pytest.fixture(scope="module")
@@ -90,22 +122,50 @@ def context():
     rr, ll = np.meshgrid(np.linspace(0.046, 0.054, 3), np.linspace(0.17, 0.25, 3))
     X = np.column_stack([rr.ravel(), ll.ravel()])
     front = FakeFront(prob, X, failed=(7, 8))
-    sens = [Sensitivity("stroke_tolerance", True, -1.5,
-                        "relaxing the 5 % stroke limit to 5.5 % lowers f by 0.0075", -0.0075,
-                        -0.0074),
-            {"name": "rod_ratio_min", "active": False, "multiplier": 0.0,
-             "sentence": "l/r >= 3 is not active", "predicted": 0.0, "resolved": None}]
-    elast = [{"variable": v, "metric": m, "value": float(i - j), "at": at}
-             for at in ("baseline", "optimum") for i, v in enumerate(("r", "l"))
-             for j, m in enumerate(("delta_a", "p_loss", "peak_torque"))]
-    screening = [{"variable": v, "metric": m, "mu_star": 1.0 + i, "sigma": 0.5 * i}
-                 for i, v in enumerate(("r", "l")) for m in ("delta_a", "p_loss")]
+    sens = [
+        Sensitivity(
+            "stroke_tolerance",
+            True,
+            -1.5,
+            "relaxing the 5 % stroke limit to 5.5 % lowers f by 0.0075",
+            -0.0075,
+            -0.0074,
+        ),
+        {
+            "name": "rod_ratio_min",
+            "active": False,
+            "multiplier": 0.0,
+            "sentence": "l/r >= 3 is not active",
+            "predicted": 0.0,
+            "resolved": None,
+        },
+    ]
+    elast = [
+        {"variable": v, "metric": m, "value": float(i - j), "at": at}
+        for at in ("baseline", "optimum")
+        for i, v in enumerate(("r", "l"))
+        for j, m in enumerate(("delta_a", "p_loss", "peak_torque"))
+    ]
+    screening = [
+        {"variable": v, "metric": m, "mu_star": 1.0 + i, "sigma": 0.5 * i}
+        for i, v in enumerate(("r", "l"))
+        for m in ("delta_a", "p_loss")
+    ]
     return ReportContext(
-        study_name="reduced paper study", study_hash="ab" * 32, version="0.1.0",
-        study_text='name = "reduced"\n[design]\nr = "50 mm"  # <not html>\n', problem=prob,
-        baseline_x=x0, optimum=opt, front=front, sensitivity=sens, elasticities=elast,
-        screening=screening, paper_figures=paper_figures(prob, x0, opt.x),
-        torque_capacity=TORQUE_CAPACITY)
+        study_name="reduced paper study",
+        study_hash="ab" * 32,
+        version="0.1.0",
+        study_text='name = "reduced"\n[design]\nr = "50 mm"  # <not html>\n',
+        problem=prob,
+        baseline_x=x0,
+        optimum=opt,
+        front=front,
+        sensitivity=sens,
+        elasticities=elast,
+        screening=screening,
+        paper_figures=paper_figures(prob, x0, opt.x),
+        torque_capacity=TORQUE_CAPACITY,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -127,15 +187,19 @@ def _decoded(v):
     if isinstance(v, dict):
         if "bdata" in v and "dtype" in v:
             a = np.frombuffer(base64.b64decode(v["bdata"]), dtype="<" + v["dtype"])
-            return a.reshape([int(n) for n in str(v["shape"]).split(",")]).tolist() \
-                if "shape" in v else a.tolist()
+            return (
+                a.reshape([int(n) for n in str(v["shape"]).split(",")]).tolist()
+                if "shape" in v
+                else a.tolist()
+            )
         return {k: _decoded(x) for k, x in v.items()}
     return v
 
 
 def _blob(text):
-    m = re.search(rf'<script type="application/json" id="{FRONT_BLOB_ID}">(.*?)</script>',
-                  text, re.S)
+    m = re.search(
+        rf'<script type="application/json" id="{FRONT_BLOB_ID}">(.*?)</script>', text, re.S
+    )
     assert m, "the front's JSON blob is missing"
     return _decoded(json.loads(m.group(1)))
 
@@ -228,10 +292,23 @@ def test_figures_have_units_on_every_axis(page):
     specs = plotly_specs(text)
     ids = [s[0] for s in specs]
     assert len(ids) == len(set(ids)) == int(re.search(r'data-figures="(\d+)"', text).group(1))
-    assert {"fig-motion", "fig-torque", "fig-forces", "fig-loads", "fig-energy",
-            "fig-convergence", "fig-front-3d", "fig-front-2d", "fig-front-parallel",
-            "fig-detail-motion", "fig-detail-torque", "fig-detail-forces", "fig-elasticity-0",
-            "fig-elasticity-1", "fig-screening"} <= set(ids)
+    assert {
+        "fig-motion",
+        "fig-torque",
+        "fig-forces",
+        "fig-loads",
+        "fig-energy",
+        "fig-convergence",
+        "fig-front-3d",
+        "fig-front-2d",
+        "fig-front-parallel",
+        "fig-detail-motion",
+        "fig-detail-torque",
+        "fig-detail-forces",
+        "fig-elasticity-0",
+        "fig-elasticity-1",
+        "fig-screening",
+    } <= set(ids)
     unit = re.compile(r"\[[^\]]+\]")
     for fid, data, layout in specs:
         used, names = set(), set()
@@ -241,13 +318,19 @@ def test_figures_have_units_on_every_axis(page):
             elif t.get("type") == "scatter3d":
                 used |= {("scene", a) for a in ("xaxis", "yaxis", "zaxis")}
             else:
-                axes = {"x": "xaxis" + t.get("xaxis", "x")[1:],
-                        "y": "yaxis" + t.get("yaxis", "y")[1:]}
+                axes = {
+                    "x": "xaxis" + t.get("xaxis", "x")[1:],
+                    "y": "yaxis" + t.get("yaxis", "y")[1:],
+                }
                 used |= {("", a) for a in axes.values()}
                 # an axis whose ticks are names (designs, quantities) is a category axis
-                names |= {a for k, a in axes.items() if t.get("type") in ("bar", "heatmap")
-                          and isinstance(t.get(k), list) and all(isinstance(v, str)
-                                                                 for v in t[k])}
+                names |= {
+                    a
+                    for k, a in axes.items()
+                    if t.get("type") in ("bar", "heatmap")
+                    and isinstance(t.get(k), list)
+                    and all(isinstance(v, str) for v in t[k])
+                }
         for scene, axis in used:
             ax = (layout[scene] if scene else layout).get(axis, {})
             title = ax.get("title", {}).get("text") or ""
@@ -259,7 +342,7 @@ def test_figures_have_units_on_every_axis(page):
 
 def test_tables_give_units_and_convert_from_si(page):
     _, text = page
-    design = text[text.index('<section id="design">'):text.index('<section id="motion">')]
+    design = text[text.index('<section id="design">') : text.index('<section id="motion">')]
     assert "<th>unit</th>" in design and "<th>change [%]</th>" in design
     row = re.search(r"<td>crank radius r</td><td>mm</td><td class=\"num\">([^<]+)</td>", design)
     assert row and row.group(1) == "50.00"  # 0.05 m shown as 50.00 mm
@@ -280,9 +363,15 @@ def test_round_off_is_not_plotted(context):
     x[1] = prob.space.free[1].upper * (1 - 1e-15)  # l at its upper bound, up to round-off
     assert F.design_values(prob, x)["l"] == 250.0
     free = [("r", "crank radius r", "mm"), ("e", "eccentricity e", "mm")]
-    points = [{"ok": True, "kind": "front", "design": {"r": 49.5 + 0.01 * i, "e": e},
-               "objectives": {"delta_a": 35.0 + i, "delta_v": 0.2, "p_loss": 60.0 + i}}
-              for i, e in enumerate((12.0, 1.0155e-13, 0.0, 12.0, 3.0))]
+    points = [
+        {
+            "ok": True,
+            "kind": "front",
+            "design": {"r": 49.5 + 0.01 * i, "e": e},
+            "objectives": {"delta_a": 35.0 + i, "delta_v": 0.2, "p_loss": 60.0 + i},
+        }
+        for i, e in enumerate((12.0, 1.0155e-13, 0.0, 12.0, 3.0))
+    ]
     fig = F.parallel_figure(points, free)
     dims = {d.label: np.asarray(d.values) for d in fig.data[0].dimensions}
     np.testing.assert_array_equal(dims["e [mm]"], [12.0, 0.0, 0.0, 12.0, 3.0])
@@ -297,20 +386,46 @@ def test_round_off_is_not_plotted(context):
 def test_round_off_in_the_sensitivity_tables_is_zero(context):
     """An inactive limit's multiplier (-3.7e-16) and a screening mu* of 1.1e-16 among
     mu* of order 0.1 are zero up to round-off: the tables say 0."""
-    sens = [{"name": "rod_ratio_min", "active": False, "multiplier": -3.714e-16,
-             "sentence": "inactive", "predicted": -2.228e-17, "resolved": -4.441e-16},
-            {"name": "stroke_tolerance", "active": True, "multiplier": -2.583,
-             "sentence": "active", "predicted": -5.166e-4, "resolved": -5.166e-4}]
-    scr = [{"variable": v, "metric": "delta_v", "mu_star": m, "sigma": sg}
-           for v, m, sg in (("l", 0.1263, 0.05109), ("omega", 1.145e-16, 1.271e-16))]
-    text = render(ReportContext(study_name="s", study_hash="5" * 64, version="0.1.0",
-                                problem=context.problem, baseline_x=context.baseline_x,
-                                optimum=context.optimum, sensitivity=sens, screening=scr))
-    sec = text[text.index('<section id="sensitivity">'):text.index('<section id="provenance">')]
+    sens = [
+        {
+            "name": "rod_ratio_min",
+            "active": False,
+            "multiplier": -3.714e-16,
+            "sentence": "inactive",
+            "predicted": -2.228e-17,
+            "resolved": -4.441e-16,
+        },
+        {
+            "name": "stroke_tolerance",
+            "active": True,
+            "multiplier": -2.583,
+            "sentence": "active",
+            "predicted": -5.166e-4,
+            "resolved": -5.166e-4,
+        },
+    ]
+    scr = [
+        {"variable": v, "metric": "delta_v", "mu_star": m, "sigma": sg}
+        for v, m, sg in (("l", 0.1263, 0.05109), ("omega", 1.145e-16, 1.271e-16))
+    ]
+    text = render(
+        ReportContext(
+            study_name="s",
+            study_hash="5" * 64,
+            version="0.1.0",
+            problem=context.problem,
+            baseline_x=context.baseline_x,
+            optimum=context.optimum,
+            sensitivity=sens,
+            screening=scr,
+        )
+    )
+    sec = text[text.index('<section id="sensitivity">') : text.index('<section id="provenance">')]
     cells = re.findall(r'<td class="num">([^<]*)</td>', sec)
     assert not [c for c in cells if re.search(r"e−1[2-9]", c)], cells
-    row = re.search(r"<td>rod ratio l/r</td><td>[^<]*</td><td>no</td>((?:<td[^>]*>[^<]*</td>){3})",
-                    sec)
+    row = re.search(
+        r"<td>rod ratio l/r</td><td>[^<]*</td><td>no</td>((?:<td[^>]*>[^<]*</td>){3})", sec
+    )
     assert row and re.findall(r">([^<]*)<", row.group(1))[::2] == ["0", "0", "0"], row
     assert "−5.166e−04" in sec and "0.1263" in sec  # real values stay
 
@@ -320,7 +435,7 @@ def test_convergence_lists_times_and_counts_apart(page):
     from pressopt.scp.solver import TIMING_COUNTS
 
     _, text = page
-    sec = text[text.index('<section id="convergence">'):text.index('<section id="pareto">')]
+    sec = text[text.index('<section id="convergence">') : text.index('<section id="pareto">')]
     times = re.search(r"<td>time \[s\]</td><td>([^<]*)</td>", sec).group(1)
     counts = re.search(r"<td>counts</td><td>([^<]*)</td>", sec).group(1)
     assert "total" in times and "model" in times
@@ -336,7 +451,9 @@ def test_front_blob_parses_and_holds_each_points_curves(page, context):
     assert len(front_pts) == n
     assert blob["knee"] == 2 and blob["initial"] == 2
     assert blob["chosen"] is not None and blob["points"][blob["chosen"]]["kind"] in (
-        "front", "chosen")
+        "front",
+        "chosen",
+    )
     p = blob["points"][4]
     angle = np.array(p["curves"]["angle"])
     assert angle[0] == 0 and angle[-1] == 360 and np.all(np.diff(angle) > 0)
@@ -345,8 +462,9 @@ def test_front_blob_parses_and_holds_each_points_curves(page, context):
         assert len(p["curves"][key]) == angle.size, key
     assert len(p["curves"]["rod"]) == len(STATIONS)
     # the design in display units: mm
-    np.testing.assert_allclose([p["design"]["r"], p["design"]["l"]],
-                               context.front.X[4] * 1e3, rtol=1e-6)
+    np.testing.assert_allclose(
+        [p["design"]["r"], p["design"]["l"]], context.front.X[4] * 1e3, rtol=1e-6
+    )
     # a failed point is kept and reported, not dropped
     assert [q["ok"] for q in front_pts].count(False) == 2
     assert "Points the solver did not verify" in text
@@ -358,12 +476,15 @@ def test_front_blob_parses_and_holds_each_points_curves(page, context):
 
 def test_sensitivity_and_paper_tables(page):
     _, text = page
-    sens = text[text.index('<section id="sensitivity">'):text.index('<section id="paper">')]
+    sens = text[text.index('<section id="sensitivity">') : text.index('<section id="paper">')]
     assert "relaxing the 5 % stroke limit to 5.5 % lowers f by 0.0075" in sens  # object record
     assert "l/r &gt;= 3 is not active" in sens  # dict record
-    paper = text[text.index('<section id="paper">'):text.index('<section id="provenance">')]
-    row = re.search(r"<td>stroke, initial design \(section 3\)</td><td class=\"num\">96"
-                    r"</td><td class=\"num\">(100\.\d+)</td><td>mm</td><td>no</td>", paper)
+    paper = text[text.index('<section id="paper">') : text.index('<section id="provenance">')]
+    row = re.search(
+        r"<td>stroke, initial design \(section 3\)</td><td class=\"num\">96"
+        r"</td><td class=\"num\">(100\.\d+)</td><td>mm</td><td>no</td>",
+        paper,
+    )
     assert row, "the paper's 96 mm stroke must be shown as not reproduced"
     assert "units slip" in paper
 
@@ -377,20 +498,27 @@ def test_reported_peaks_are_refined_not_sampled(page, context):
     _, text = page
     prob = context.problem
     p = prob.press(context.baseline_x)
-    design = text[text.index('<section id="design">'):text.index('<section id="motion">')]
-    for label, fun, k in (("peak crank torque", lambda t: p.response(t).torque, 1.0),
-                          ("peak main-bearing force",
-                           lambda t: p.response(t).main_bearing_load, 1e-3)):
-        cell = re.search(rf"<td>{label}</td><td>[^<]*</td><td class=\"num\">([^<]+)</td>",
-                         design).group(1)
+    design = text[text.index('<section id="design">') : text.index('<section id="motion">')]
+    for label, fun, k in (
+        ("peak crank torque", lambda t: p.response(t).torque, 1.0),
+        ("peak main-bearing force", lambda t: p.response(t).main_bearing_load, 1e-3),
+    ):
+        cell = re.search(
+            rf"<td>{label}</td><td>[^<]*</td><td class=\"num\">([^<]+)</td>", design
+        ).group(1)
         assert cell == num(brute_max(fun) * k), label
     rows = {r["quantity"]: r for r in paper_figures(prob)}
     for name, d in PAPER_DESIGNS.items():
         q = prob.base.with_(**d)
         bearing = brute_max(lambda t, q=q: q.response(t).main_bearing_load) * 1e-3
         assert_peak(rows[f"max main-bearing reaction, {name} (Table 2)"]["computed"], bearing)
-        rod = max(brute_max(lambda t, q=q, k=k: -q.response(t).stations[k].rod_force)
-                  for k in range(len(q.stations))) * 1e-3
+        rod = (
+            max(
+                brute_max(lambda t, q=q, k=k: -q.response(t).stations[k].rod_force)
+                for k in range(len(q.stations))
+            )
+            * 1e-3
+        )
         key = f"peak rod compression, {name} (section 4)"
         assert_peak(rows[key]["computed"], rod, key)
         # the same numbers as the design tables: the problem's metrics of that design
@@ -401,7 +529,7 @@ def test_reported_peaks_are_refined_not_sampled(page, context):
 
 
 def _lead(text):
-    sec = text[text.index('<section id="summary">'):text.index('<section id="design">')]
+    sec = text[text.index('<section id="summary">') : text.index('<section id="design">')]
     lead = re.search(r'<p class="lead">(.*?)</p>', sec, re.S)
     assert lead and sec.index(lead.group(0)) < sec.index("<ul>"), "the summary's first line"
     return re.sub(r"<[^>]+>", "", lead.group(1)), sec
@@ -432,10 +560,19 @@ def test_an_infeasible_result_is_the_best_found_and_names_its_violations(context
 
     prob = context.problem
     x = np.array([0.055, 0.16])  # l/r = 2.91 < 3, the stroke 10 % over the baseline's
-    bad = SimpleNamespace(x=x, fun=2.0, status=Status.MAX_ITER, success=False,
-                          message="iteration limit", nit=30)
-    text = render(ReportContext(study_name="infeasible", study_hash="3" * 64, version="0.1.0",
-                                problem=prob, baseline_x=context.baseline_x, optimum=bad))
+    bad = SimpleNamespace(
+        x=x, fun=2.0, status=Status.MAX_ITER, success=False, message="iteration limit", nit=30
+    )
+    text = render(
+        ReportContext(
+            study_name="infeasible",
+            study_hash="3" * 64,
+            version="0.1.0",
+            problem=prob,
+            baseline_x=context.baseline_x,
+            optimum=bad,
+        )
+    )
     lead, _ = _lead(text)
     assert lead.startswith("No design found that keeps to every limit: the best found violates")
     violated = [r for r in F.constraint_rows(prob, x) if r["violated"]]
@@ -450,20 +587,32 @@ def test_an_infeasible_result_is_the_best_found_and_names_its_violations(context
     assert "best found (infeasible)" in names and "optimum" not in names
     # failed but within every limit: not an optimum either
     near = context.baseline_x * (1 + 1e-3)
-    text = render(ReportContext(study_name="failed", study_hash="4" * 64, version="0.1.0",
-                                problem=prob, baseline_x=context.baseline_x,
-                                optimum=SimpleNamespace(x=near, status=Status.STEP_TOO_SMALL,
-                                                        success=False, message="step")))
+    text = render(
+        ReportContext(
+            study_name="failed",
+            study_hash="4" * 64,
+            version="0.1.0",
+            problem=prob,
+            baseline_x=context.baseline_x,
+            optimum=SimpleNamespace(
+                x=near, status=Status.STEP_TOO_SMALL, success=False, message="step"
+            ),
+        )
+    )
     assert _lead(text)[0].startswith("The solver could not verify an optimum. The best found")
     assert "<th>best found (not converged)</th>" in text and "<th>optimum</th>" not in text
 
 
 def test_absent_parts_leave_their_sections_out(context, tmp_path):
-    ctx = ReportContext(study_name="baseline only", study_hash="0" * 64, version="0.1.0",
-                        problem=context.problem, baseline_x=context.baseline_x)
+    ctx = ReportContext(
+        study_name="baseline only",
+        study_hash="0" * 64,
+        version="0.1.0",
+        problem=context.problem,
+        baseline_x=context.baseline_x,
+    )
     text = write_report(tmp_path / "only.html", ctx).read_text(encoding="utf-8")
-    for sid in ("summary", "design", "motion", "torque", "forces", "loads", "energy",
-                "provenance"):
+    for sid in ("summary", "design", "motion", "torque", "forces", "loads", "energy", "provenance"):
         assert f'<section id="{sid}">' in text
     for sid in ("convergence", "pareto", "sensitivity", "paper"):
         assert f'<section id="{sid}">' not in text
@@ -475,8 +624,15 @@ def test_absent_parts_leave_their_sections_out(context, tmp_path):
 
 
 def test_render_is_plain_html_text(context):
-    text = render(ReportContext(study_name="x<y", study_hash="1", version="0.1.0",
-                                problem=context.problem, baseline_x=context.baseline_x))
+    text = render(
+        ReportContext(
+            study_name="x<y",
+            study_hash="1",
+            version="0.1.0",
+            problem=context.problem,
+            baseline_x=context.baseline_x,
+        )
+    )
     assert text.startswith("<!DOCTYPE html>") and "x&lt;y" in text
 
 
@@ -486,8 +642,8 @@ def png_colours(data: bytes) -> int:
     assert data[:8] == b"\x89PNG\r\n\x1a\n"
     pos, idat, w = 8, b"", 0
     while pos < len(data):
-        n, kind = struct.unpack(">I4s", data[pos:pos + 8])
-        chunk = data[pos + 8:pos + 8 + n]
+        n, kind = struct.unpack(">I4s", data[pos : pos + 8])
+        chunk = data[pos + 8 : pos + 8 + n]
         if kind == b"IHDR":
             w, h, depth, ctype = struct.unpack(">IIBB", chunk[:10])
             assert depth == 8 and ctype in (2, 6), (depth, ctype)
@@ -500,7 +656,10 @@ def png_colours(data: bytes) -> int:
     prev = bytearray(stride)
     colours = set()
     for y in range(h):
-        f, line = raw[y * (stride + 1)], bytearray(raw[y * (stride + 1) + 1:(y + 1) * (stride + 1)])
+        f, line = (
+            raw[y * (stride + 1)],
+            bytearray(raw[y * (stride + 1) + 1 : (y + 1) * (stride + 1)]),
+        )
         for i in range(stride):
             a = line[i - bpp] if i >= bpp else 0
             b, c = prev[i], (prev[i - bpp] if i >= bpp else 0)
@@ -515,7 +674,7 @@ def png_colours(data: bytes) -> int:
                 pa, pb, pc = abs(p - a), abs(p - b), abs(p - c)
                 line[i] = (line[i] + (a if pa <= pb and pa <= pc else b if pb <= pc else c)) & 255
         if y % 4 == 0:
-            colours.update(bytes(line[i:i + 3]) for i in range(0, stride, bpp * 2))
+            colours.update(bytes(line[i : i + 3]) for i in range(0, stride, bpp * 2))
         prev = line
     return len(colours)
 
@@ -576,8 +735,7 @@ def test_report_in_headless_chromium(page):
         assert dt.js("document.querySelectorAll('.pressopt-figure').length") == n_figures
         # every trace drew something: SVG paths for 2-D plots, a canvas for WebGL ones
         assert dt.js("document.querySelectorAll('#fig-front-3d canvas').length") > 0
-        assert dt.js("document.querySelectorAll('#fig-motion .scatterlayer .trace').length") \
-            == 8
+        assert dt.js("document.querySelectorAll('#fig-motion .scatterlayer .trace').length") == 8
         # a real click on a front point in the first projection
         initial = blob["initial"]
         assert dt.js("document.body.getAttribute('data-selected-point')") == str(initial)
@@ -585,10 +743,14 @@ def test_report_in_headless_chromium(page):
         assert target and target["gap"] > 12, target
         time.sleep(0.3)  # let scrolling settle, then read the position again
         target = dt.js(CLICK_TARGET % initial)
-        dt.send("Input.dispatchMouseEvent", {"type": "mouseMoved", "x": target["px"],
-                                             "y": target["py"]})
-        hover = dt.wait("Array.from(document.querySelectorAll('#fig-front-2d .hovertext'))"
-                        ".map(e => e.textContent).join(' ')", timeout=10)
+        dt.send(
+            "Input.dispatchMouseEvent", {"type": "mouseMoved", "x": target["px"], "y": target["py"]}
+        )
+        hover = dt.wait(
+            "Array.from(document.querySelectorAll('#fig-front-2d .hovertext'))"
+            ".map(e => e.textContent).join(' ')",
+            timeout=10,
+        )
         assert f"front point {target['index']}" in hover  # the point's design, with units
         assert all(u in hover for u in ("crank radius r", "rod length l", " mm", " J")), hover
         chosen = target["index"]
@@ -597,9 +759,16 @@ def test_report_in_headless_chromium(page):
         # core) plotly may take the pair for a drag once: the same click again, at most 3
         for _ in range(3):
             for kind in ("mouseMoved", "mousePressed", "mouseReleased"):
-                dt.send("Input.dispatchMouseEvent", {"type": kind, "x": target["px"],
-                                                     "y": target["py"], "button": "left",
-                                                     "clickCount": 1})
+                dt.send(
+                    "Input.dispatchMouseEvent",
+                    {
+                        "type": kind,
+                        "x": target["px"],
+                        "y": target["py"],
+                        "button": "left",
+                        "clickCount": 1,
+                    },
+                )
                 time.sleep(0.05)
             try:
                 dt.wait(selected, timeout=5)
@@ -632,9 +801,10 @@ def test_report_in_headless_chromium(page):
         assert png_colours(shot) > 32
         # the table of contents: numbered links that never overlap, wide and narrow
         for width in (1280, 800):
-            dt.send("Emulation.setDeviceMetricsOverride", {"width": width, "height": 900,
-                                                           "deviceScaleFactor": 1,
-                                                           "mobile": False})
+            dt.send(
+                "Emulation.setDeviceMetricsOverride",
+                {"width": width, "height": 900, "deviceScaleFactor": 1, "mobile": False},
+            )
             nav = dt.js(NAV_PROBLEMS)
             assert nav["n"] == len(SECTIONS) and not nav["bad"], (width, nav)
             assert all("counter" in c for c in nav["numbers"]), nav  # numbered in the box
@@ -644,8 +814,11 @@ def test_report_in_headless_chromium(page):
         dt.close()
     errors = console_errors(dt.events)
     assert not errors, errors
-    requests = [e["params"]["request"]["url"] for e in dt.events
-                if e.get("method") == "Network.requestWillBeSent"]
+    requests = [
+        e["params"]["request"]["url"]
+        for e in dt.events
+        if e.get("method") == "Network.requestWillBeSent"
+    ]
     assert url in requests
     fetched = [u for u in requests if u != url and not u.startswith("data:")]
     assert not fetched, f"the page fetched {fetched}"
@@ -661,35 +834,86 @@ def test_renders_the_records_of_pareto_and_sensitivity(context, tmp_path):
     F = context.front.F[:4]
     n = len(X)
     front = pareto.ParetoFront(
-        X=X, F=F, objectives=("delta_a", "delta_v", "p_loss"), method="weighted_sum",
-        results=[None] * n, status=[Status.CONVERGED] * (n - 1) + [Status.MAX_ITER],
-        messages=[""] * n, metrics=[{}] * n, targets=np.zeros((n, 3)),
-        kinds=["anchor"] + ["weighted_sum"] * (n - 1), utopia=F.min(axis=0),
-        nadir=F.max(axis=0), payoff=np.diag(F.min(axis=0)), nfev=np.ones(n, int),
-        njev=np.ones(n, int), variables=prob.space.names,
+        X=X,
+        F=F,
+        objectives=("delta_a", "delta_v", "p_loss"),
+        method="weighted_sum",
+        results=[None] * n,
+        status=[Status.CONVERGED] * (n - 1) + [Status.MAX_ITER],
+        messages=[""] * n,
+        metrics=[{}] * n,
+        targets=np.zeros((n, 3)),
+        kinds=["anchor"] + ["weighted_sum"] * (n - 1),
+        utopia=F.min(axis=0),
+        nadir=F.max(axis=0),
+        payoff=np.diag(F.min(axis=0)),
+        nfev=np.ones(n, int),
+        njev=np.ones(n, int),
+        variables=prob.space.names,
         # a merged front: point 0 is the design of two solves (two weights)
         members=[(0, 4), (1,), (2,), (3,)],
-        member_targets=[np.array([[1.0, 0, 0], [0.5, 0.5, 0]])] + [np.eye(3)[1:2]] * 3)
+        member_targets=[np.array([[1.0, 0, 0], [0.5, 0.5, 0]])] + [np.eye(3)[1:2]] * 3,
+    )
     cons = sensitivity.ConstraintSensitivity(
-        name="stroke_tolerance", kind="stroke_tolerance", bound=0.05, display_bound=5.0,
-        display_unit="%", value=0.05, active=True, multiplier=-1.5, multipliers=(-1.5,),
-        delta=0.005, predicted=-0.0075, sentence="relaxing the stroke tolerance lowers f",
-        resolved=-0.0074, resolved_success=True, agreement=0.013, trust_region_bound=True)
-    par = sensitivity.ParameterSensitivity(name="masses.slide", unit="kg", value=12.0,
-                                           derivative=0.05, elasticity=0.27, resolved=0.05,
-                                           agreement=0.0)
-    speed = sensitivity.ParameterSensitivity(name="omega_min", unit="rad/s", value=25.0,
-                                             derivative=0.1, elasticity=1.06)
-    el = sensitivity.Elasticity(metric="delta_a", unit="m/s^2", value=40.0,
-                                gradient={"r": 1.0, "l": -1.0},
-                                elasticity={"r": 1.2, "l": -0.2},
-                                range_effect={"r": 0.1, "l": -0.1})
-    mi = sensitivity.MorrisIndex(metric="delta_a", variable="r", mu=1.0, mu_star=1.0,
-                                 sigma=0.1, mu_star_conf=0.05, mu_star_rel=0.02)
-    ctx = ReportContext(study_name="records", study_hash="2" * 64, version="0.1.0",
-                        problem=prob, baseline_x=context.baseline_x, optimum=context.optimum,
-                        front=front, sensitivity=[cons], parameters=[par, speed],
-                        elasticities={"optimum": [el]}, screening=[mi])
+        name="stroke_tolerance",
+        kind="stroke_tolerance",
+        bound=0.05,
+        display_bound=5.0,
+        display_unit="%",
+        value=0.05,
+        active=True,
+        multiplier=-1.5,
+        multipliers=(-1.5,),
+        delta=0.005,
+        predicted=-0.0075,
+        sentence="relaxing the stroke tolerance lowers f",
+        resolved=-0.0074,
+        resolved_success=True,
+        agreement=0.013,
+        trust_region_bound=True,
+    )
+    par = sensitivity.ParameterSensitivity(
+        name="masses.slide",
+        unit="kg",
+        value=12.0,
+        derivative=0.05,
+        elasticity=0.27,
+        resolved=0.05,
+        agreement=0.0,
+    )
+    speed = sensitivity.ParameterSensitivity(
+        name="omega_min", unit="rad/s", value=25.0, derivative=0.1, elasticity=1.06
+    )
+    el = sensitivity.Elasticity(
+        metric="delta_a",
+        unit="m/s^2",
+        value=40.0,
+        gradient={"r": 1.0, "l": -1.0},
+        elasticity={"r": 1.2, "l": -0.2},
+        range_effect={"r": 0.1, "l": -0.1},
+    )
+    mi = sensitivity.MorrisIndex(
+        metric="delta_a",
+        variable="r",
+        mu=1.0,
+        mu_star=1.0,
+        sigma=0.1,
+        mu_star_conf=0.05,
+        mu_star_rel=0.02,
+    )
+    ctx = ReportContext(
+        study_name="records",
+        study_hash="2" * 64,
+        version="0.1.0",
+        problem=prob,
+        baseline_x=context.baseline_x,
+        optimum=context.optimum,
+        front=front,
+        sensitivity=[cons],
+        parameters=[par, speed],
+        elasticities={"optimum": [el]},
+        screening=[mi],
+    )
     text = write_report(tmp_path, ctx).read_text(encoding="utf-8")
     blob = _blob(text)
     pts = [p for p in blob["points"] if p["kind"] == "front"]
@@ -700,7 +924,7 @@ def test_renders_the_records_of_pareto_and_sensitivity(context, tmp_path):
     assert "4 distinct points from 5 solves" in text
     assert "<th>weights (delta_a, delta_v, p_loss)</th>" in text
     assert "<td>(1, 0, 0); (0.5, 0.5, 0)</td>" in text
-    sens = text[text.index('<section id="sensitivity">'):text.index('<section id="provenance">')]
+    sens = text[text.index('<section id="sensitivity">') : text.index('<section id="provenance">')]
     assert "trust region binds: not a KKT multiplier" in sens
     assert "<td>stroke deviation |H − H₀|/H₀</td><td>5.000 %</td>" in sens
     assert re.search(r"<td>omega_min</td><td>rpm</td><td class=\"num\">238\.7</td>", sens)

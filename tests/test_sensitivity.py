@@ -35,13 +35,15 @@ OMEGA = (0.95 * 250 * RPM, 1.05 * 250 * RPM)
 
 
 def space(free):
-    return DesignSpace([
-        Variable("r", 0.03, 0.07, fixed="r" not in free),
-        Variable("l", 0.15, 0.35, fixed="l" not in free),
-        Variable("e", -0.02, 0.02, fixed="e" not in free),
-        Variable("omega", *OMEGA, fixed="omega" not in free),
-        Variable("phi", 0, np.radians(40), fixed="phi" not in free),
-    ])
+    return DesignSpace(
+        [
+            Variable("r", 0.03, 0.07, fixed="r" not in free),
+            Variable("l", 0.15, 0.35, fixed="l" not in free),
+            Variable("e", -0.02, 0.02, fixed="e" not in free),
+            Variable("omega", *OMEGA, fixed="omega" not in free),
+            Variable("phi", 0, np.radians(40), fixed="phi" not in free),
+        ]
+    )
 
 
 @pytest.fixture(scope="module")
@@ -54,8 +56,11 @@ def paper():
 
 @pytest.fixture(scope="module")
 def capped():
-    prob = DesignProblem(base(phi=0.0), space(("r", "phi")),
-                         constraints=[*ALL[:2], ConstraintSpec("torque_max", 165.0)])
+    prob = DesignProblem(
+        base(phi=0.0),
+        space(("r", "phi")),
+        constraints=[*ALL[:2], ConstraintSpec("torque_max", 165.0)],
+    )
     res = solve(prob.to_scp(), np.array([0.0495, np.radians(30)]))
     assert res.status is Status.CONVERGED and res.success
     return prob, res
@@ -106,8 +111,12 @@ def test_inactive_rod_ratio_has_no_multiplier_and_resolve_changes_nothing(paper,
 @pytest.mark.slow
 def test_active_variable_bounds_are_reported(paper, paper_records):
     prob, res = paper
-    assert set(paper_records) == {"rod_ratio_min", "stroke_tolerance", "l upper bound",
-                                  "omega lower bound"}
+    assert set(paper_records) == {
+        "rod_ratio_min",
+        "stroke_tolerance",
+        "l upper bound",
+        "omega lower bound",
+    }
     l_up, om_lo = paper_records["l upper bound"], paper_records["omega lower bound"]
     assert l_up.multiplier > 0 and om_lo.multiplier < 0  # the solver's sign convention
     assert l_up.display_bound == pytest.approx(350.0) and l_up.display_unit == "mm"
@@ -120,23 +129,26 @@ def test_active_variable_bounds_are_reported(paper, paper_records):
 @pytest.mark.slow
 def test_small_bound_moves_agree_with_their_multipliers(paper):
     prob, res = paper
-    recs = parameter_sensitivity(prob, res, ["l_max", "omega_min", "omega_max",
-                                             "bound.stroke_tolerance"])
+    recs = parameter_sensitivity(
+        prob, res, ["l_max", "omega_min", "omega_max", "bound.stroke_tolerance"]
+    )
     nu = res.multipliers.bounds
     lam = res.multipliers.constraints[1][0]
     # omega sits on its lower bound: its upper bound is worth nothing
-    expect = {"l_max": -nu[1], "omega_min": -nu[2], "omega_max": 0.0,
-              "bound.stroke_tolerance": lam}
+    expect = {"l_max": -nu[1], "omega_min": -nu[2], "omega_max": 0.0, "bound.stroke_tolerance": lam}
     for rec in recs:
         assert rec.derivative == pytest.approx(expect[rec.name], rel=1e-12)
         assert rec.resolved_success and rec.agreement <= AGREE, rec
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("names", [
-    ("masses.slide", "friction.guide", "target_stroke"),
-    ("peak_force[1]", "masses.rod"),
-])
+@pytest.mark.parametrize(
+    "names",
+    [
+        ("masses.slide", "friction.guide", "target_stroke"),
+        ("peak_force[1]", "masses.rod"),
+    ],
+)
 def test_envelope_theorem_matches_resolve(paper, names):
     prob, res = paper
     recs = parameter_sensitivity(prob, res, names)
@@ -153,8 +165,7 @@ def test_envelope_through_an_active_cycle_maximum(capped):
     """The torque limit binds at a refined peak: its multiplier enters dL/dp there."""
     prob, res = capped
     # a 0.1 % move of the limit: the multiplier as a derivative, not f*'s curvature
-    (torque,) = constraint_sensitivity(prob, res, relax=1e-3, kinds=["torque_max"],
-                                       bounds=False)
+    (torque,) = constraint_sensitivity(prob, res, relax=1e-3, kinds=["torque_max"], bounds=False)
     assert torque.name == "torque_max"
     assert torque.resolved_success and torque.agreement <= AGREE, torque
     assert torque.active and torque.multiplier > 0
@@ -191,15 +202,24 @@ def test_trust_region_bound_flags_an_unfinished_solve(paper, paper_records):
 def test_elasticities_match_finite_differences(paper, where):
     prob, res = paper
     x = prob.space.vector(prob.base) if where == "baseline" else res.x
-    names = ["objective", "delta_a", "delta_v", "stroke", "peak_torque", "input_work",
-             "max_pressure_angle", "impact_speed"]
+    names = [
+        "objective",
+        "delta_a",
+        "delta_v",
+        "stroke",
+        "peak_torque",
+        "input_work",
+        "max_pressure_angle",
+        "impact_speed",
+    ]
     rows = elasticities(prob, x, metrics=names)
     scale = prob.space.scale
     for row in rows:
         g = np.array([row.gradient[v] for v in prob.space.names])
         ref = fd(lambda xx, m=row.metric: METRICS[m][1](prob, xx)[0], x, scale, h=1e-5)
-        np.testing.assert_allclose(g, ref, rtol=1e-6, atol=1e-6 * np.max(np.abs(g)),
-                                   err_msg=row.metric)
+        np.testing.assert_allclose(
+            g, ref, rtol=1e-6, atol=1e-6 * np.max(np.abs(g)), err_msg=row.metric
+        )
         el = np.array([row.elasticity[v] for v in prob.space.names])
         np.testing.assert_allclose(el, x * g / row.value, rtol=1e-14)
         rng = np.array([row.range_effect[v] for v in prob.space.names])
@@ -235,8 +255,7 @@ def test_inline_stroke_elasticity_is_one():
 def test_morris_screening_ranks_phi_as_non_influential_on_delta_a():
     """delta_a depends on r, l, e and omega only: phi's elementary effects vanish."""
     prob = DesignProblem(base(phi=0.0), space(("r", "l", "e", "omega", "phi")))
-    idx = {i.variable: i for i in morris_screening(prob, ["delta_a"], n_trajectories=10,
-                                                    seed=3)}
+    idx = {i.variable: i for i in morris_screening(prob, ["delta_a"], n_trajectories=10, seed=3)}
     assert set(idx) == {"r", "l", "e", "omega", "phi"}
     assert idx["phi"].mu_star == 0.0 and idx["phi"].sigma == 0.0
     for v in ("r", "omega"):
@@ -272,23 +291,31 @@ def test_scaled_load_scales_force_and_work():
     assert np.imag(c.work) / 1e-30 == pytest.approx(load.work, rel=1e-15)
 
 
-@pytest.mark.parametrize("call, words", [
-    (lambda p, r: constraint_sensitivity(p, r, relax=0.0), "relax must be"),
-    (lambda p, r: parameter_sensitivity(p, r, ["masses.wheel"]), "unknown parameter"),
-    (lambda p, r: parameter_sensitivity(p, r, ["peak_force[7]"]), "station index"),
-    (lambda p, r: parameter_sensitivity(p, r, ["phi_max"]), "unknown parameter"),
-    (lambda p, r: parameter_sensitivity(p, r, ["bound.torque_max"]), "has no constraint"),
-    (lambda p, r: parameter_sensitivity(p, r, ["masses.slide"], rel_step=0.5), "rel_step"),
-    (lambda p, r: elasticities(p, r.x, metrics=["peak_speed"]), "unknown metrics"),
-    (lambda p, r: elasticities(p, r.x[:2]), "free variables"),
-    (lambda p, r: morris_screening(p, n_trajectories=1), "n_trajectories"),
-    (lambda p, r: constraint_sensitivity(p, r, kinds=["torque_max"]), "not constraints"),
-    (lambda p, r: constraint_sensitivity(p.with_(weights={"delta_a": 1.0}), r),
-     "not a solve of problem.to_scp"),
-    (lambda p, r: constraint_sensitivity(p.with_(constraints=ALL[:1],
-                                                 normalisation=p.normalisation), r),
-     "multipliers of 2 constraints"),
-])
+@pytest.mark.parametrize(
+    "call, words",
+    [
+        (lambda p, r: constraint_sensitivity(p, r, relax=0.0), "relax must be"),
+        (lambda p, r: parameter_sensitivity(p, r, ["masses.wheel"]), "unknown parameter"),
+        (lambda p, r: parameter_sensitivity(p, r, ["peak_force[7]"]), "station index"),
+        (lambda p, r: parameter_sensitivity(p, r, ["phi_max"]), "unknown parameter"),
+        (lambda p, r: parameter_sensitivity(p, r, ["bound.torque_max"]), "has no constraint"),
+        (lambda p, r: parameter_sensitivity(p, r, ["masses.slide"], rel_step=0.5), "rel_step"),
+        (lambda p, r: elasticities(p, r.x, metrics=["peak_speed"]), "unknown metrics"),
+        (lambda p, r: elasticities(p, r.x[:2]), "free variables"),
+        (lambda p, r: morris_screening(p, n_trajectories=1), "n_trajectories"),
+        (lambda p, r: constraint_sensitivity(p, r, kinds=["torque_max"]), "not constraints"),
+        (
+            lambda p, r: constraint_sensitivity(p.with_(weights={"delta_a": 1.0}), r),
+            "not a solve of problem.to_scp",
+        ),
+        (
+            lambda p, r: constraint_sensitivity(
+                p.with_(constraints=ALL[:1], normalisation=p.normalisation), r
+            ),
+            "multipliers of 2 constraints",
+        ),
+    ],
+)
 def test_bad_requests_name_the_parameter(paper, call, words):
     prob, res = paper
     with pytest.raises(StudyError, match=words):
@@ -318,8 +345,9 @@ def test_feed_window_multiplier_is_the_first_order_change_of_the_paper_optimum()
     assert res.success
     agree = {}
     for relax in (5e-3, 1e-3):
-        (rec,) = constraint_sensitivity(prob, res, relax=relax, kinds=["feed_window_min"],
-                                        bounds=False)
+        (rec,) = constraint_sensitivity(
+            prob, res, relax=relax, kinds=["feed_window_min"], bounds=False
+        )
         assert rec.active and rec.resolved_success
         agree[relax] = rec.agreement
     assert agree[1e-3] <= AGREE

@@ -34,18 +34,42 @@ from pressopt.servo import (
 
 RPM = np.pi / 30
 # the paper study's press (studies/paper.toml)
-MASSES = Masses(crank=2.5, rod=1.8, slide=12.0, flywheel=0.35, crank_ref_length=0.050,
-                rod_ref_length=0.200, rod_exponent=2.0)
-FRICTION = Friction(main_bearing=0.02, crank_pin=0.03, wrist_pin=0.03, guide=0.05,
-                    main_bearing_radius=0.025, crank_pin_radius=0.018, wrist_pin_radius=0.012)
-STATIONS = (Station(BlankingLoad(8e3, 0.0015, 0.004), 0, "pierce"),
-            Station(BlankingLoad(12e3, 0.0015, 0.004, reverse=0.1), 1, "blank"),
-            Station(DrawingLoad(2.5e3, 0.012), 2, "form"))
+MASSES = Masses(
+    crank=2.5,
+    rod=1.8,
+    slide=12.0,
+    flywheel=0.35,
+    crank_ref_length=0.050,
+    rod_ref_length=0.200,
+    rod_exponent=2.0,
+)
+FRICTION = Friction(
+    main_bearing=0.02,
+    crank_pin=0.03,
+    wrist_pin=0.03,
+    guide=0.05,
+    main_bearing_radius=0.025,
+    crank_pin_radius=0.018,
+    wrist_pin_radius=0.012,
+)
+STATIONS = (
+    Station(BlankingLoad(8e3, 0.0015, 0.004), 0, "pierce"),
+    Station(BlankingLoad(12e3, 0.0015, 0.004, reverse=0.1), 1, "blank"),
+    Station(DrawingLoad(2.5e3, 0.012), 2, "form"),
+)
 
 
 def paper(**kw) -> Press:
-    args = dict(r=0.050, l=0.200, e=0.006, omega=250 * RPM, phi=np.radians(5.0),
-                stations=STATIONS, masses=MASSES, friction=FRICTION)
+    args = dict(
+        r=0.050,
+        l=0.200,
+        e=0.006,
+        omega=250 * RPM,
+        phi=np.radians(5.0),
+        stations=STATIONS,
+        masses=MASSES,
+        friction=FRICTION,
+    )
     args.update(kw)
     return Press(**args)
 
@@ -70,23 +94,28 @@ MOTOR = ServoMotor(ratio=8.0, rotor_inertia=0.012, shaft_inertia=0.05)
 
 
 # ----- motor -------------------------------------------------------------------------
-@pytest.mark.parametrize("kw, match", [
-    ({"ratio": 0.0}, "gear ratio"), ({"ratio": np.nan}, "gear ratio"),
-    ({"ratio": 5.0, "rotor_inertia": -1.0}, "rotor inertia"),
-    ({"ratio": 5.0, "efficiency": 1.2}, "efficiency"),
-    ({"ratio": 5.0, "regen_efficiency": 0.0}, "regen efficiency"),
-    ({"ratio": 5.0, "peak_torque": -3.0}, "peak torque"),
-    ({"ratio": 5.0, "envelope": ([0, 100], [10])}, "two columns"),
-    ({"ratio": 5.0, "envelope": ([10, 100], [10, 8])}, "start at 0"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"ratio": 0.0}, "gear ratio"),
+        ({"ratio": np.nan}, "gear ratio"),
+        ({"ratio": 5.0, "rotor_inertia": -1.0}, "rotor inertia"),
+        ({"ratio": 5.0, "efficiency": 1.2}, "efficiency"),
+        ({"ratio": 5.0, "regen_efficiency": 0.0}, "regen efficiency"),
+        ({"ratio": 5.0, "peak_torque": -3.0}, "peak torque"),
+        ({"ratio": 5.0, "envelope": ([0, 100], [10])}, "two columns"),
+        ({"ratio": 5.0, "envelope": ([10, 100], [10, 8])}, "start at 0"),
+    ],
+)
 def test_motor_rejects_bad_parameters(kw, match):
     with pytest.raises(ModelError, match=match):
         ServoMotor(**kw)
 
 
 def test_motor_torque_divides_by_the_efficiency_when_motoring_only():
-    m = ServoMotor(ratio=4.0, rotor_inertia=0.01, shaft_inertia=0.2, efficiency=0.9,
-                   regen_efficiency=0.8)
+    m = ServoMotor(
+        ratio=4.0, rotor_inertia=0.01, shaft_inertia=0.2, efficiency=0.9, regen_efficiency=0.8
+    )
     T, wd, wdd = np.array([100.0, -100.0]), np.array([20.0, 20.0]), np.array([5.0, 5.0])
     Tc = T + 0.2 * 5.0
     want = np.array([Tc[0] / 4 / 0.9, Tc[1] / 4 * 0.8]) + 0.01 * 4 * 5.0
@@ -95,8 +124,9 @@ def test_motor_torque_divides_by_the_efficiency_when_motoring_only():
 
 def test_envelope_interpolates_linearly_and_is_complex_step_exact():
     m = ServoMotor(ratio=4.0, envelope=([0.0, 200.0, 400.0], [30.0, 30.0, 10.0]))
-    np.testing.assert_allclose(m.envelope_torque(np.array([100.0, 300.0, 500.0, -300.0])),
-                               [30.0, 20.0, 10.0, 20.0])
+    np.testing.assert_allclose(
+        m.envelope_torque(np.array([100.0, 300.0, 500.0, -300.0])), [30.0, 20.0, 10.0, 20.0]
+    )
     assert np.imag(m.envelope_torque(300.0 + 1e-30j)) / 1e-30 == pytest.approx(-0.1)
 
 
@@ -147,8 +177,18 @@ def test_time_is_the_integral_of_dtheta_over_theta_dot(profile):
     y = wavy(profile)
     inv = lambda t: 1.0 / profile.motion(np.array([t]), y)[0][0]  # noqa: E731
     th = np.array([0.3, 2.0, 4.5, 2 * np.pi])
-    want = [quad(inv, 0.0, b, points=profile.knots[profile.knots < b], limit=200,
-                 epsabs=1e-14, epsrel=1e-13)[0] for b in th]
+    want = [
+        quad(
+            inv,
+            0.0,
+            b,
+            points=profile.knots[profile.knots < b],
+            limit=200,
+            epsabs=1e-14,
+            epsrel=1e-13,
+        )[0]
+        for b in th
+    ]
     np.testing.assert_allclose(profile.time(th, y), want, rtol=1e-12)
     assert profile.cycle_time(y) == pytest.approx(want[-1], rel=1e-13)
     t = np.linspace(0.0, float(profile.cycle_time(y)), 9)
@@ -166,8 +206,9 @@ def test_cam_table_steps_evenly_and_closes_on_the_period(profile):
     assert tab["crank_angle"][-1] == pytest.approx(2 * np.pi, rel=1e-13)
     np.testing.assert_allclose(tab["motor_angle"], 8.0 * tab["crank_angle"])
     # the angle column integrates the speed column (trapezoid, error O(dt^2))
-    cum = np.concatenate([[0.0], np.cumsum(0.5 * (tab["crank_speed"][1:]
-                                                   + tab["crank_speed"][:-1]) * dt)])
+    cum = np.concatenate(
+        [[0.0], np.cumsum(0.5 * (tab["crank_speed"][1:] + tab["crank_speed"][:-1]) * dt)]
+    )
     np.testing.assert_allclose(cum, tab["crank_angle"], atol=2e-4)
     with pytest.raises(ModelError, match="time step"):
         cam_table(profile, y, 8.0, step=-1.0)
@@ -179,8 +220,7 @@ def test_event_knots_hold_the_load_windows(press):
     # a knot at every station's contact and at its load's end (break-through + reverse)
     for st in press.stations:
         ang = press.downstroke_angle(np.array(st.load.knots[1:-1])) - st.index * press.phi
-        gap = np.min(np.abs(np.mod(ang[:, None] - k[None, :] + np.pi, 2 * np.pi) - np.pi),
-                     axis=1)
+        gap = np.min(np.abs(np.mod(ang[:, None] - k[None, :] + np.pi, 2 * np.pi) - np.pi), axis=1)
         assert gap.min() < 1e-9
 
 
@@ -193,8 +233,9 @@ def test_constant_profile_reproduces_the_constant_speed_press(press, profile):
     np.testing.assert_allclose(cyc.theta_dot, om, rtol=1e-15)
     np.testing.assert_allclose(cyc.theta_ddot, 0.0, atol=1e-9)
     # pointwise the same model: the same torque at the same angles
-    np.testing.assert_allclose(cyc.motor_torque, press.response(cyc.nodes).torque, rtol=1e-13,
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        cyc.motor_torque, press.response(cyc.nodes).torque, rtol=1e-13, atol=1e-12
+    )
     e = press.energy()
     assert cyc.cycle_time == pytest.approx(2 * np.pi / om, rel=1e-14)
     assert cyc.strokes_per_minute == pytest.approx(250.0, rel=1e-14)
@@ -240,7 +281,8 @@ def test_drawn_energy_counts_the_motoring_part_only(press, profile):
     cyc = servo_cycle(press, MOTOR, profile, y)
     tm = cyc.motor_torque
     assert cyc.drawn_energy == pytest.approx(
-        MOTOR.ratio * np.sum(cyc.weights * np.clip(tm, 0, None)), rel=1e-14)
+        MOTOR.ratio * np.sum(cyc.weights * np.clip(tm, 0, None)), rel=1e-14
+    )
     assert cyc.drawn_energy > cyc.net_energy + 10.0  # braking returns energy
 
 
@@ -254,8 +296,9 @@ def test_kinks_are_zeros_of_the_torque_and_the_guide_forces(press, profile):
     small = np.min(np.abs(np.vstack([T, tm, guide])), axis=0)
     # a signal that jumps across zero at a breakpoint (a load ending) gives that breakpoint
     bp = np.real(press.breakpoints())
-    at_break = np.min(np.abs(np.mod(k[:, None] - bp[None, :] + np.pi, 2 * np.pi) - np.pi),
-                      axis=1) < 1e-9
+    at_break = (
+        np.min(np.abs(np.mod(k[:, None] - bp[None, :] + np.pi, 2 * np.pi) - np.pi), axis=1) < 1e-9
+    )
     assert np.all(small[~at_break] < 1e-9)
     assert np.sum(~at_break) >= 4
 
@@ -294,8 +337,10 @@ def test_measures_gradients_match_finite_differences(profile):
     r[-1] += 1e-30j
     cs = np.imag(measures(r, X)) / 1e-30  # (len(pick) + 1, n_measures)
     for j, k in enumerate(pick):
+
         def f(h, k=k):  # the kinks found anew for each profile
             return measures(0.05, y + h * np.eye(n)[k], None)
+
         h = 1e-6
         fdv = (f(h) - f(-h)) / (2 * h)
         # net energy: an integral of large inertia torques that cancel; FD noise ~1e-6 J
@@ -313,12 +358,14 @@ def test_peak_motor_torque_is_above_the_net_work_bound(profile):
     for _ in range(5):
         a = 0.12 * rng.standard_normal((2, 4))  # a random smooth profile: four harmonics
         k = profile.knots[:, None] * np.arange(1, 5)
-        y = profile.values_of(250 * RPM * np.exp(np.sum(a[0] * np.sin(k) + a[1] * np.cos(k),
-                                                         axis=1)))
+        y = profile.values_of(
+            250 * RPM * np.exp(np.sum(a[0] * np.sin(k) + a[1] * np.cos(k), axis=1))
+        )
         cyc = servo_cycle(p, MOTOR, profile, y)
         bound = cyc.net_energy / (2 * np.pi * MOTOR.ratio)
-        assert bound == pytest.approx(sum(st.load.work for st in p.stations)
-                                      / (2 * np.pi * MOTOR.ratio), rel=1e-6)
+        assert bound == pytest.approx(
+            sum(st.load.work for st in p.stations) / (2 * np.pi * MOTOR.ratio), rel=1e-6
+        )
         assert np.max(np.abs(cyc.motor_torque)) > bound
 
 
@@ -333,7 +380,8 @@ def test_event_measures_at_constant_speed_follow_the_crank_angles(press, profile
     down, up = press.downstroke_angle(0.002), press.upstroke_angle(0.002)
     assert dwell_time(press, profile, y, 0.002) == pytest.approx((up - down) / om, rel=1e-12)
     assert feed_time(press, profile, y, 0.015) == pytest.approx(
-        press.feed_window(0.015) / om, rel=1e-12)
+        press.feed_window(0.015) / om, rel=1e-12
+    )
 
 
 def test_event_measures_of_a_varying_profile(press, profile):
@@ -347,28 +395,45 @@ def test_event_measures_of_a_varying_profile(press, profile):
     assert dwell_time(press, profile, y, 0.002) == pytest.approx(want, rel=1e-11)
     wd = profile.motion(np.array([press.downstroke_angle(0.004)]), y)[0][0]
     assert contact_speed(press, profile, y, 0.004) == pytest.approx(
-        contact_speed(press, profile, profile.values_of(wd), 0.004), rel=1e-13)
+        contact_speed(press, profile, profile.values_of(wd), 0.004), rel=1e-13
+    )
 
     def measures(r, yy):
         p = press.with_(r=r)
-        return np.stack([contact_speed(p, profile, yy, 0.004),
-                         dwell_time(p, profile, yy, 0.002), feed_time(p, profile, yy, 0.015)],
-                        axis=-1)
+        return np.stack(
+            [
+                contact_speed(p, profile, yy, 0.004),
+                dwell_time(p, profile, yy, 0.002),
+                feed_time(p, profile, yy, 0.015),
+            ],
+            axis=-1,
+        )
 
     cs_r = np.imag(measures(0.05 + 1e-30j, y)) / 1e-30
     h = 1e-6
-    np.testing.assert_allclose(cs_r, (measures(0.05 + h, y) - measures(0.05 - h, y)) / (2 * h),
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        cs_r, (measures(0.05 + h, y) - measures(0.05 - h, y)) / (2 * h), rtol=1e-6
+    )
     e = np.eye(profile.size)[14]
     cs_y = np.imag(measures(0.05, y + 1e-30j * e)) / 1e-30
     h = 1e-6 * max(1.0, abs(y[14]))
-    np.testing.assert_allclose(cs_y, (measures(0.05, y + h * e) - measures(0.05, y - h * e))
-                               / (2 * h), rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(
+        cs_y,
+        (measures(0.05, y + h * e) - measures(0.05, y - h * e)) / (2 * h),
+        rtol=1e-6,
+        atol=1e-12,
+    )
 
 
 # ----- the profile problem -------------------------------------------------------------
-SERVO = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05, peak_torque=55.0,
-                   rms_torque=18.0, max_speed=4500 * RPM)
+SERVO = ServoMotor(
+    ratio=8.0,
+    rotor_inertia=0.0047,
+    shaft_inertia=0.05,
+    peak_torque=55.0,
+    rms_torque=18.0,
+    max_speed=4500 * RPM,
+)
 
 
 def servo_press(**kw):
@@ -389,8 +454,10 @@ def servo_profile(p, n_knots=31):
     """31 knots by the process events and the feedforward shape: 32 parameters."""
     from pressopt.servo import feedforward_basis
 
-    return SpeedProfile(event_knots(p, n_knots, heights=[0.015], spacing=np.radians(0.3)),
-                        basis=feedforward_basis(p, SERVO, 60 / 250))
+    return SpeedProfile(
+        event_knots(p, n_knots, heights=[0.015], spacing=np.radians(0.3)),
+        basis=feedforward_basis(p, SERVO, 60 / 250),
+    )
 
 
 @pytest.mark.parametrize("basis", [False, True])
@@ -408,8 +475,9 @@ def test_profile_problem_derivatives_match_finite_differences(basis):
     E = np.eye(x.size)
 
     def fd(f):
-        return np.stack([(f(x + h[j] * E[j]) - f(x - h[j] * E[j])) / (2 * h[j])
-                         for j in range(x.size)], axis=-1)
+        return np.stack(
+            [(f(x + h[j] * E[j]) - f(x - h[j] * E[j])) / (2 * h[j]) for j in range(x.size)], axis=-1
+        )
 
     # the kinks held at x for the differences too: the integrand is continuous there
     kinks = pp.kinks(x)
@@ -419,12 +487,14 @@ def test_profile_problem_derivatives_match_finite_differences(basis):
         return servo_cycle(pr, SERVO, prof, y, kinks=kinks).rms_torque
 
     np.testing.assert_allclose(pp.rms_grad(x), fd(rms), rtol=1e-5, atol=1e-8)
-    np.testing.assert_allclose(pp.cycle_time_jac(x)[0], fd(lambda z: pp.cycle_time_of(z)[0]),
-                               rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(
+        pp.cycle_time_jac(x)[0], fd(lambda z: pp.cycle_time_of(z)[0]), rtol=1e-6, atol=1e-12
+    )
     sig = pp.torque_signal()
     t = np.radians([30.0, 154.6, 200.0])
-    np.testing.assert_allclose(sig.jacobian(x, t), fd(lambda z: sig.values(z, t)), rtol=1e-5,
-                               atol=1e-7)
+    np.testing.assert_allclose(
+        sig.jacobian(x, t), fd(lambda z: sig.values(z, t)), rtol=1e-5, atol=1e-7
+    )
     d = central_difference(lambda tt: sig.values(x, tt), t, 1e-5)
     np.testing.assert_allclose(sig.dt(x, t), d, rtol=1e-6)
 
@@ -452,8 +522,7 @@ def test_profile_optimisation_lowers_the_peak_torque_at_the_cycle_time():
     from pressopt.servo_problem import ProfileProblem
 
     p = servo_press()
-    pp = ProfileProblem(p, SERVO, servo_profile(p), 60 / 250, objective="peak_torque",
-                        limits=())
+    pp = ProfileProblem(p, SERVO, servo_profile(p), 60 / 250, objective="peak_torque", limits=())
     assert pp.n == 32
     res = pp.solve(max_iter=60, tol=1e-6)
     m, c = res.measures, res.constant
@@ -472,8 +541,9 @@ def test_a_limit_no_profile_can_meet_is_named():
     from pressopt.servo_problem import ProfileProblem
 
     p = servo_press()
-    motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05, peak_torque=0.5,
-                       max_speed=4500 * RPM)  # below net work / (2 pi i)
+    motor = ServoMotor(
+        ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05, peak_torque=0.5, max_speed=4500 * RPM
+    )  # below net work / (2 pi i)
     pp = ProfileProblem(p, motor, servo_profile(p), 60 / 250, objective="rms_torque")
     res = pp.solve(max_iter=30)
     assert not res.feasible and not res.success
@@ -489,7 +559,7 @@ def _servo_study(tmp_path, extra: str = "", servo: str | None = None):
 
     text = Path(__file__).parents[1].joinpath("studies", "servo.toml").read_text()
     if servo is not None:
-        text = text[:text.index("\n[servo]\n") + 1] + servo  # the table ends the file
+        text = text[: text.index("\n[servo]\n") + 1] + servo  # the table ends the file
     p = tmp_path / "s.toml"
     p.write_text(text + extra)
     return load_study(p)
@@ -505,14 +575,17 @@ def test_servo_study_table_is_parsed_in_si(tmp_path):
     assert s.cam_step == pytest.approx(1e-3) and s.knots == 31 and s.basis
 
 
-@pytest.mark.parametrize("servo, match", [
-    ('[servo]\nratio = 8.0\ncolour = "red"\n', "unknown key 'servo.colour'"),
-    ('[servo]\nratio = -2.0\n', "servo.ratio = -2.0: must be > 0"),
-    ('[servo]\nratio = 8.0\nmode = "pendulum"\n', "servo.mode.*allowed: \\['rotary'\\]"),
-    ('[servo]\nratio = 8.0\nlimits = ["peak_torque", "noise"]\n', "unknown limit 'noise'"),
-    ('[servo]\nratio = 8.0\nenvelope = { speed = ["0 rpm", "10 rpm"] }\n', "needs both"),
-    ('[servo]\nratio = 8.0\nefficiency = 1.5\n', "servo.efficiency = 1.5: must be <= 1"),
-])
+@pytest.mark.parametrize(
+    "servo, match",
+    [
+        ('[servo]\nratio = 8.0\ncolour = "red"\n', "unknown key 'servo.colour'"),
+        ("[servo]\nratio = -2.0\n", "servo.ratio = -2.0: must be > 0"),
+        ('[servo]\nratio = 8.0\nmode = "pendulum"\n', "servo.mode.*allowed: \\['rotary'\\]"),
+        ('[servo]\nratio = 8.0\nlimits = ["peak_torque", "noise"]\n', "unknown limit 'noise'"),
+        ('[servo]\nratio = 8.0\nenvelope = { speed = ["0 rpm", "10 rpm"] }\n', "needs both"),
+        ("[servo]\nratio = 8.0\nefficiency = 1.5\n", "servo.efficiency = 1.5: must be <= 1"),
+    ],
+)
 def test_servo_study_mistakes_are_named(tmp_path, servo, match):
     from pressopt.errors import StudyError
 
@@ -536,18 +609,26 @@ def test_servo_outputs_cam_table_json_and_page(tmp_path):
 
     from pressopt.servo_run import prepare, solve_job, write_outputs
 
-    st = _servo_study(tmp_path, servo='[servo]\nratio = 8.0\nrotor_inertia = "0.0047 kg*m^2"\n'
-                      'shaft_inertia = "0.05 kg*m^2"\npeak_torque = "33 N*m"\n'
-                      'max_speed = "4500 rpm"\nknots = 15\nmax_iter = 6\n'
-                      'feed_height = "15 mm"\ncam_step = "2 ms"\n')
+    st = _servo_study(
+        tmp_path,
+        servo='[servo]\nratio = 8.0\nrotor_inertia = "0.0047 kg*m^2"\n'
+        'shaft_inertia = "0.05 kg*m^2"\npeak_torque = "33 N*m"\n'
+        'max_speed = "4500 rpm"\nknots = 15\nmax_iter = 6\n'
+        'feed_height = "15 mm"\ncam_step = "2 ms"\n',
+    )
     job = prepare(st)
     solve_job(job)
     files = write_outputs(job, tmp_path / "out")
     names = sorted(f.name for f in files)
     assert names == ["servo.html", "servo.json", "servo_cam.csv"]
     rows = list(csv.reader((tmp_path / "out" / "servo_cam.csv").open()))
-    assert rows[0] == ["time [s]", "crank angle [deg]", "crank speed [rpm]",
-                       "crank acceleration [rad/s^2]", "motor angle [deg]"]
+    assert rows[0] == [
+        "time [s]",
+        "crank angle [deg]",
+        "crank speed [rpm]",
+        "crank acceleration [rad/s^2]",
+        "motor angle [deg]",
+    ]
     t = np.array([float(r[0]) for r in rows[1:]])
     np.testing.assert_allclose(np.diff(t), 0.24 / 120, rtol=1e-9)  # 2 ms fits 120 times
     ang = np.array([float(r[1]) for r in rows[1:]])
@@ -557,8 +638,14 @@ def test_servo_outputs_cam_table_json_and_page(tmp_path):
     assert js["feasible"] and js["settings"]["parameters"] == 16
     assert js["optimum"]["peak_torque"] < js["constant_speed"]["peak_torque"]
     page = (tmp_path / "out" / "servo.html").read_text()
-    for sid in ("servo-status", "servo-profile", "servo-torque", "servo-envelope",
-                "servo-measures", "servo-limits"):
+    for sid in (
+        "servo-status",
+        "servo-profile",
+        "servo-torque",
+        "servo-envelope",
+        "servo-measures",
+        "servo-limits",
+    ):
         assert f'id="{sid}"' in page
     assert "cdn" not in page.lower().split("plotly-js")[0]
 
@@ -592,8 +679,9 @@ def test_forward_dynamics_under_the_motor_torque_reproduce_the_profile():
         return [w, (i * drive(_t) - T0) / (J + Jm)]
 
     w0 = prof.motion(np.array([0.0]), y)[0][0]
-    sol = solve_ivp(rhs, (0.0, t[-1]), [0.0, w0], method="DOP853", rtol=1e-12, atol=1e-12,
-                    t_eval=t[::400])
+    sol = solve_ivp(
+        rhs, (0.0, t[-1]), [0.0, w0], method="DOP853", rtol=1e-12, atol=1e-12, t_eval=t[::400]
+    )
     assert sol.success
     np.testing.assert_allclose(sol.y[0], th[::400], atol=1e-6)
     assert sol.y[0][-1] == pytest.approx(2 * np.pi, abs=1e-6)

@@ -25,9 +25,19 @@ def rec(key, **kw):
 def test_round_trip_keeps_everything(tmp_path):
     payload = {"x": np.array([1.0, 2.0]), "nested": [1, "a"]}
     with ResultStore(tmp_path, "h1", "study", "text") as st:
-        st.put(rec("optimum", status="CONVERGED", message="ok", x=[0.05, 0.2],
-                   metrics={"stroke": 0.1, "bad": float("nan")}, nit=7,
-                   timing={"wall": 1.5}, data={"fun": 2.5}, payload=payload))
+        st.put(
+            rec(
+                "optimum",
+                status="CONVERGED",
+                message="ok",
+                x=[0.05, 0.2],
+                metrics={"stroke": 0.1, "bad": float("nan")},
+                nit=7,
+                timing={"wall": 1.5},
+                data={"fun": 2.5},
+                payload=payload,
+            )
+        )
         got = st.get("optimum")
     assert (tmp_path / STORE_NAME).exists()
     assert got.status == "CONVERGED" and got.success and got.message == "ok"
@@ -71,8 +81,11 @@ def test_wal_mode_and_bad_files(tmp_path):
     assert mode == "wal"
     bad = tmp_path / "junk.sqlite"
     bad.write_bytes(b"this is not a database" * 100)
-    with pytest.raises(StoreError, match=r"junk.sqlite: not a pressopt results store.*"
-                                         r"--fresh.*another -o folder"):
+    with pytest.raises(
+        StoreError,
+        match=r"junk.sqlite: not a pressopt results store.*"
+        r"--fresh.*another -o folder",
+    ):
         ResultStore(bad, "h")
     old = tmp_path / "old"
     ResultStore(old, "h").close()
@@ -99,8 +112,9 @@ while True:
 
 def test_a_killed_writer_leaves_only_whole_records(tmp_path):
     """SIGKILL at a random moment of a write loop: every stored record is complete."""
-    proc = subprocess.Popen([sys.executable, "-c", WRITER, str(tmp_path)],
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", WRITER, str(tmp_path)], stdout=subprocess.PIPE, text=True
+    )
     try:
         for _ in range(30):  # let it write some records
             proc.stdout.readline()
@@ -127,11 +141,15 @@ def test_a_merged_record_replaces_its_parts_in_one_transaction(tmp_path):
             st.put(rec(f"pareto/anchors/{k}", x=[1.0]))
         st.put(rec("other", x=[2.0]))
         with pytest.raises(TypeError):  # the record cannot be written: nothing changes
-            st.put(rec("pareto/anchors", x=[object()]),
-                   replaces=["pareto/anchors/a", "pareto/anchors/b"])
+            st.put(
+                rec("pareto/anchors", x=[object()]),
+                replaces=["pareto/anchors/a", "pareto/anchors/b"],
+            )
         assert st.keys("pareto/") == ["pareto/anchors/a", "pareto/anchors/b"]
-        st.put(rec("pareto/anchors", x=[1.0, 1.0]),
-               replaces=["pareto/anchors/a", "pareto/anchors/b", "pareto/anchors"])
+        st.put(
+            rec("pareto/anchors", x=[1.0, 1.0]),
+            replaces=["pareto/anchors/a", "pareto/anchors/b", "pareto/anchors"],
+        )
         assert st.keys() == ["other", "pareto/anchors"]
         assert st.get("pareto/anchors").x == [1.0, 1.0]
 
@@ -161,8 +179,11 @@ def _trap_store(folder, marker, schema):
         CREATE TABLE studies (study_hash TEXT PRIMARY KEY, name TEXT NOT NULL,
             text TEXT NOT NULL, created REAL NOT NULL);""")
     c.execute("INSERT INTO meta VALUES ('schema', ?)", (str(schema),))
-    c.execute("INSERT INTO tasks VALUES ('h', 'optimum', 'optimisation', 'CONVERGED', 1, '', "
-              "'[0.05]', '{}', 3, '{}', '{}', ?, 0.0)", (pickle.dumps(_Trap(marker)),))
+    c.execute(
+        "INSERT INTO tasks VALUES ('h', 'optimum', 'optimisation', 'CONVERGED', 1, '', "
+        "'[0.05]', '{}', 3, '{}', '{}', ?, 0.0)",
+        (pickle.dumps(_Trap(marker)),),
+    )
     c.commit()
     c.close()
 
@@ -205,11 +226,16 @@ def test_a_hand_edited_number_is_detected(tmp_path):
     with ResultStore(tmp_path, "h") as st:
         st.put(rec("optimum", x=[0.05], metrics={"objective": 1.9769}, payload={"f": 1.9769}))
         st.put(rec("baseline", x=[0.05], metrics={"objective": 2.0}))
-    for column, old, new in [("metrics", "1.9769", "0.001"), ("payload", "1.9769", "0.001"),
-                             ("x", "0.05", "0.06"), ("status", "OK", "CONVERGED")]:
+    for column, old, new in [
+        ("metrics", "1.9769", "0.001"),
+        ("payload", "1.9769", "0.001"),
+        ("x", "0.05", "0.06"),
+        ("status", "OK", "CONVERGED"),
+    ]:
         c = sqlite3.connect(tmp_path / STORE_NAME)
-        c.execute(f"UPDATE tasks SET {column} = replace({column}, ?, ?) WHERE key = 'optimum'",
-                  (old, new))
+        c.execute(
+            f"UPDATE tasks SET {column} = replace({column}, ?, ?) WHERE key = 'optimum'", (old, new)
+        )
         c.commit()
         c.close()
         warned = []
@@ -218,8 +244,9 @@ def test_a_hand_edited_number_is_detected(tmp_path):
             assert "checksum" in st.damaged["optimum"]
             assert st.get("baseline").metrics == {"objective": 2.0}  # the others are kept
             assert [r.key for r in st.records()] == ["baseline"]
-            st.put(rec("optimum", x=[0.05], metrics={"objective": 1.9769},
-                       payload={"f": 1.9769}))  # computed again: a whole record again
+            st.put(
+                rec("optimum", x=[0.05], metrics={"objective": 1.9769}, payload={"f": 1.9769})
+            )  # computed again: a whole record again
             assert st.get("optimum").metrics == {"objective": 1.9769}
             assert "optimum" not in st.damaged
         assert len(warned) == 1
@@ -235,8 +262,9 @@ def _assert_identical(a, b, where="payload"):
     elif isinstance(a, np.generic):
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes(), where
     elif isinstance(a, float):
-        assert (np.isnan(a) and np.isnan(b)) or np.float64(a).tobytes() == \
-            np.float64(b).tobytes(), where
+        assert (np.isnan(a) and np.isnan(b)) or np.float64(a).tobytes() == np.float64(
+            b
+        ).tobytes(), where
     elif isinstance(a, dict):
         assert list(a) == list(b), where
         for k in a:
@@ -262,36 +290,78 @@ def _payloads():
     rng = np.random.default_rng(7)
     n, k = 3, 4
     KKT, Multipliers, PeakMultipliers = solver.KKT, solver.Multipliers, solver.PeakMultipliers
-    hist = solver.IterationLog(*[rng.standard_normal(k) for _ in range(8)],
-                        rows=np.arange(k, dtype=np.int64), x=rng.standard_normal((k, n)),
-                        accepted=np.array([True, False, True, True]))
+    hist = solver.IterationLog(
+        *[rng.standard_normal(k) for _ in range(8)],
+        rows=np.arange(k, dtype=np.int64),
+        x=rng.standard_normal((k, n)),
+        accepted=np.array([True, False, True, True]),
+    )
     res = SCPResult(
-        x=np.array([0.1 + 0.2, -0.0, 5e-324]), fun=float(np.nextafter(1.0, 2.0)),
-        status=Status.MAX_ITER, message="max_iter reached", nit=3, nfev=9, njev=4,
-        multipliers=Multipliers([rng.standard_normal(2), np.zeros(0)], rng.standard_normal(n),
-                                [PeakMultipliers("torque", rng.random(5), np.ones(5),
-                                                 rng.random(5))]),
-        kkt=KKT(1e-9, float("inf"), float("nan")), max_violation=np.float64(1e-12),
-        history=hist, backend="clarabel", timing={"total": 0.5, "qp_solves": 7}, tol=1e-8,
-        hessian=np.asfortranarray(rng.standard_normal((n, n))))
-    point = pareto._Point(x=res.x, f=np.array([1.0, 2.0]), result=res, status=res.status,
-                          message="m", nfev=9, njev=4, kind="anchor", target=np.eye(2)[0])
+        x=np.array([0.1 + 0.2, -0.0, 5e-324]),
+        fun=float(np.nextafter(1.0, 2.0)),
+        status=Status.MAX_ITER,
+        message="max_iter reached",
+        nit=3,
+        nfev=9,
+        njev=4,
+        multipliers=Multipliers(
+            [rng.standard_normal(2), np.zeros(0)],
+            rng.standard_normal(n),
+            [PeakMultipliers("torque", rng.random(5), np.ones(5), rng.random(5))],
+        ),
+        kkt=KKT(1e-9, float("inf"), float("nan")),
+        max_violation=np.float64(1e-12),
+        history=hist,
+        backend="clarabel",
+        timing={"total": 0.5, "qp_solves": 7},
+        tol=1e-8,
+        hessian=np.asfortranarray(rng.standard_normal((n, n))),
+    )
+    point = pareto._Point(
+        x=res.x,
+        f=np.array([1.0, 2.0]),
+        result=res,
+        status=res.status,
+        message="m",
+        nfev=9,
+        njev=4,
+        kind="anchor",
+        target=np.eye(2)[0],
+    )
     front = pareto.ParetoFront(
-        X=rng.standard_normal((2, n)), F=rng.standard_normal((2, 2)),
-        objectives=("delta_a", "p_loss"), method="anchors", results=[res, None],
-        status=[Status.CONVERGED, Status.EVALUATION_FAILED], messages=["a", "b"],
-        metrics=[{"stroke": 0.1}, {}], targets=np.eye(2), kinds=["anchor", "anchor"],
-        utopia=np.zeros(2), nadir=np.ones(2), payoff=np.eye(2), nfev=np.array([3, 4]),
-        njev=np.array([1, 2]), variables=("l", "e"), x_scale=None,
-        info={1: "int key", "$": "dollar key", (1, 2): [1j, np.int32(-3), np.bool_(True)]})
-    psens = sensitivity.ParameterSensitivity("masses.slide", "kg", 12.0, 0.01, 0.06,
-                                             step=0.012, design_derivative={"l": 1e-3})
-    elast = sensitivity.Elasticity("delta_a", "m/s^2", 41.0, {"l": -1.0}, {"l": 0.3},
-                                   {"l": 0.2})
+        X=rng.standard_normal((2, n)),
+        F=rng.standard_normal((2, 2)),
+        objectives=("delta_a", "p_loss"),
+        method="anchors",
+        results=[res, None],
+        status=[Status.CONVERGED, Status.EVALUATION_FAILED],
+        messages=["a", "b"],
+        metrics=[{"stroke": 0.1}, {}],
+        targets=np.eye(2),
+        kinds=["anchor", "anchor"],
+        utopia=np.zeros(2),
+        nadir=np.ones(2),
+        payoff=np.eye(2),
+        nfev=np.array([3, 4]),
+        njev=np.array([1, 2]),
+        variables=("l", "e"),
+        x_scale=None,
+        info={1: "int key", "$": "dollar key", (1, 2): [1j, np.int32(-3), np.bool_(True)]},
+    )
+    psens = sensitivity.ParameterSensitivity(
+        "masses.slide", "kg", 12.0, 0.01, 0.06, step=0.012, design_derivative={"l": 1e-3}
+    )
+    elast = sensitivity.Elasticity("delta_a", "m/s^2", 41.0, {"l": -1.0}, {"l": 0.3}, {"l": 0.2})
     morris = sensitivity.MorrisIndex("delta_a", "l", 0.1, 0.2, 0.3, 0.01, 0.5)
-    return {"result": res, "anchor": point, "front": front, "parameters": [psens],
-            "elasticities": {"baseline": [elast]}, "screening": [morris],
-            "scalars": (np.float32(0.1), np.uint8(255), np.complex128(1 - 2j), 2**70)}
+    return {
+        "result": res,
+        "anchor": point,
+        "front": front,
+        "parameters": [psens],
+        "elasticities": {"baseline": [elast]},
+        "screening": [morris],
+        "scalars": (np.float32(0.1), np.uint8(255), np.complex128(1 - 2j), 2**70),
+    }
 
 
 def test_payloads_round_trip_bit_for_bit(tmp_path):
@@ -308,25 +378,36 @@ def test_payloads_round_trip_bit_for_bit(tmp_path):
     front = ResultStore(tmp_path, "h").get("front").payload
     assert front.success.tolist() == [False, False] and len(front) == 2  # methods work
     assert ResultStore(tmp_path, "h").get("result").payload.status.name == "MAX_ITER"
-    raw = sqlite3.connect(tmp_path / STORE_NAME).execute(
-        "SELECT payload FROM tasks WHERE key = 'result'").fetchone()[0]
+    raw = (
+        sqlite3.connect(tmp_path / STORE_NAME)
+        .execute("SELECT payload FROM tasks WHERE key = 'result'")
+        .fetchone()[0]
+    )
     assert isinstance(raw, str) and json.loads(raw)["type"] == "pressopt.scp.solver:SCPResult"
 
 
 def test_only_known_types_are_stored_or_built(tmp_path):
     with ResultStore(tmp_path, "h") as st:
-        for bad in (object(), lambda: 0, np.array([object()]), {"f": print},
-                    np.zeros(2, dtype=[("a", "f8")])):
+        for bad in (
+            object(),
+            lambda: 0,
+            np.array([object()]),
+            {"f": print},
+            np.zeros(2, dtype=[("a", "f8")]),
+        ):
             with pytest.raises(TypeError, match="results store"):
                 st.put(rec("x", payload=bad))
         assert st.keys() == []
-    for doc in [{"$": "object", "type": "os:system", "fields": {}},
-                {"$": "object", "type": "subprocess:Popen", "fields": {"args": "ls"}},
-                {"$": "enum", "type": "pressopt.scp.solver:SCPResult", "name": "x"},
-                {"$": "array", "dtype": "|O", "shape": [1], "data": ""},
-                {"$": "array", "dtype": "<f8", "shape": [2], "data": "AAAA"},
-                {"$": "object", "type": "pressopt.scp.solver:KKT", "fields": {"max": 1}},
-                {"$": "pickle", "v": ""}, {"$": "float", "v": "1e309"}]:
+    for doc in [
+        {"$": "object", "type": "os:system", "fields": {}},
+        {"$": "object", "type": "subprocess:Popen", "fields": {"args": "ls"}},
+        {"$": "enum", "type": "pressopt.scp.solver:SCPResult", "name": "x"},
+        {"$": "array", "dtype": "|O", "shape": [1], "data": ""},
+        {"$": "array", "dtype": "<f8", "shape": [2], "data": "AAAA"},
+        {"$": "object", "type": "pressopt.scp.solver:KKT", "fields": {"max": 1}},
+        {"$": "pickle", "v": ""},
+        {"$": "float", "v": "1e309"},
+    ]:
         with pytest.raises(ValueError):
             decode(doc)
     assert decode(encode({"$": 1})) == {"$": 1}

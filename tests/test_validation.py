@@ -40,18 +40,42 @@ GAIN_S, ZERO_S, GAIN_A, ZERO_A = 1.02, 3e-3, 0.97, 0.5
 def bench():
     """12 revolutions, displacement and acceleration only (no encoder)."""
     rec, truth = synthetic_recording(
-        BASE, duration=12 * 0.24, fs=FS, fluctuation=0.04, theta0=0.7, noise_s=5e-5,
-        noise_a=0.2, gain_s=GAIN_S, zero_s=ZERO_S, gain_a=GAIN_A, zero_a=ZERO_A,
-        resonance=RES, seed=1)
+        BASE,
+        duration=12 * 0.24,
+        fs=FS,
+        fluctuation=0.04,
+        theta0=0.7,
+        noise_s=5e-5,
+        noise_a=0.2,
+        gain_s=GAIN_S,
+        zero_s=ZERO_S,
+        gain_a=GAIN_A,
+        zero_a=ZERO_A,
+        resonance=RES,
+        seed=1,
+    )
     return rec, truth, crank_motion(rec, BASE)
 
 
 @pytest.fixture(scope="module")
 def bench_encoder():
     rec, truth = synthetic_recording(
-        BASE, duration=12 * 0.24, fs=FS, fluctuation=0.04, theta0=0.7, noise_s=5e-5,
-        noise_a=0.2, gain_s=GAIN_S, zero_s=ZERO_S, gain_a=GAIN_A, zero_a=ZERO_A,
-        resonance=RES, counts_per_rev=4096, encoder_offset=0.4, seed=2)
+        BASE,
+        duration=12 * 0.24,
+        fs=FS,
+        fluctuation=0.04,
+        theta0=0.7,
+        noise_s=5e-5,
+        noise_a=0.2,
+        gain_s=GAIN_S,
+        zero_s=ZERO_S,
+        gain_a=GAIN_A,
+        zero_a=ZERO_A,
+        resonance=RES,
+        counts_per_rev=4096,
+        encoder_offset=0.4,
+        seed=2,
+    )
     return rec, truth, crank_motion(rec, BASE)
 
 
@@ -100,8 +124,7 @@ def test_displacement_deviation_is_the_sensor_gain(bench_encoder):
     s = truth.displacement
     expected = 100 * np.sqrt(np.mean(((GAIN_S - 1) * (s - s.mean())) ** 2)) / BASE.stroke
     assert c.mean_rms_pct == pytest.approx(expected, abs=0.03)
-    assert c.rms_pct.mean() == pytest.approx(np.hypot(expected, 100 * 5e-5 / BASE.stroke),
-                                             abs=0.03)
+    assert c.rms_pct.mean() == pytest.approx(np.hypot(expected, 100 * 5e-5 / BASE.stroke), abs=0.03)
     # the mean cycle's deviation has the shape of the model's s about its mean
     model = c.model.mean(axis=0)
     assert np.corrcoef(c.mean_deviation, model - model.mean())[0, 1] > 0.99
@@ -173,9 +196,18 @@ def test_without_resonance_no_residual_peak_at_180_hz():
 # ----- calibration -----------------------------------------------------------------------------
 def test_calibration_recovers_drive_and_sensor_within_confidence_intervals():
     true = Press(r=0.050, l=0.210, e=0.004, omega=W)  # the prototype as built
-    rec, truth = synthetic_recording(true, duration=8 * 0.24, fs=FS, fluctuation=0.04,
-                                     noise_s=5e-5, gain_s=GAIN_S, zero_s=ZERO_S,
-                                     counts_per_rev=4096, encoder_offset=0.4, seed=4)
+    rec, truth = synthetic_recording(
+        true,
+        duration=8 * 0.24,
+        fs=FS,
+        fluctuation=0.04,
+        noise_s=5e-5,
+        gain_s=GAIN_S,
+        zero_s=ZERO_S,
+        counts_per_rev=4096,
+        encoder_offset=0.4,
+        seed=4,
+    )
     cal = calibrate(rec, BASE)  # starts from the drawing: l 200 mm, e 6 mm
     assert cal.success
     for name in cal.names:
@@ -188,11 +220,17 @@ def test_calibration_recovers_drive_and_sensor_within_confidence_intervals():
 # ----- files -----------------------------------------------------------------------------------
 def test_csv_round_trip_with_units_and_encoder(tmp_path, bench_encoder):
     rec, truth, _ = bench_encoder
-    path = write_csv(tmp_path / "r.csv", rec.t,
-                     {"displacement": (rec.displacement, "mm"),
-                      "acceleration": (rec.acceleration, "g"),  # written in g
-                      "encoder": (rec.encoder, "count")},
-                     meta={"counts_per_rev": 4096}, digits=9)
+    path = write_csv(
+        tmp_path / "r.csv",
+        rec.t,
+        {
+            "displacement": (rec.displacement, "mm"),
+            "acceleration": (rec.acceleration, "g"),  # written in g
+            "encoder": (rec.encoder, "count"),
+        },
+        meta={"counts_per_rev": 4096},
+        digits=9,
+    )
     back = read_recording(path)
     np.testing.assert_allclose(back.displacement, rec.displacement, rtol=1e-8, atol=1e-12)
     np.testing.assert_allclose(back.acceleration, rec.acceleration, rtol=1e-8)
@@ -203,8 +241,10 @@ def test_csv_round_trip_with_units_and_encoder(tmp_path, bench_encoder):
 
 def test_csv_with_a_units_row(tmp_path):
     p = tmp_path / "u.csv"
-    p.write_text("Time;Slide position;Crank angle\ns;mm;deg\n0;0;0\n0.01;1;90\n0.02;2;180\n"
-                 "0.03;1;270\n0.04;0;360\n")
+    p.write_text(
+        "Time;Slide position;Crank angle\ns;mm;deg\n0;0;0\n0.01;1;90\n0.02;2;180\n"
+        "0.03;1;270\n0.04;0;360\n"
+    )
     rec = read_recording(p)
     np.testing.assert_allclose(rec.displacement, [0, 1e-3, 2e-3, 1e-3, 0])
     np.testing.assert_allclose(rec.angle, np.radians([0, 90, 180, 270, 360]))
@@ -250,13 +290,16 @@ def test_lvm(tmp_path, dec, xcol):
 HEAD = "time [s], displacement [mm], acceleration [m/s^2]\n"
 
 
-@pytest.mark.parametrize("body, line, words", [
-    ("0,1,2\n0.001,1,2\n0.002,1\n0.003,1,2\n", 4, "acceleration"),     # missing column
-    ("0,1,2\n0.001,1,2\n0.0005,1,2\n0.002,1,2\n", 4, "not increasing"),
-    ("0,1,2\n0.001,1,2\n0.002,1,2\n0.004,1,2\n0.005,1,2\n", 5, "gap"),
-    ("0,1,2\n0.001,1,x2\n0.002,1,2\n0.003,1,2\n", 3, "'x2' is not a number"),
-    ("0,1,2\n0.001,1,nan\n0.002,1,2\n0.003,1,2\n", 3, "not a finite"),
-])
+@pytest.mark.parametrize(
+    "body, line, words",
+    [
+        ("0,1,2\n0.001,1,2\n0.002,1\n0.003,1,2\n", 4, "acceleration"),  # missing column
+        ("0,1,2\n0.001,1,2\n0.0005,1,2\n0.002,1,2\n", 4, "not increasing"),
+        ("0,1,2\n0.001,1,2\n0.002,1,2\n0.004,1,2\n0.005,1,2\n", 5, "gap"),
+        ("0,1,2\n0.001,1,x2\n0.002,1,2\n0.003,1,2\n", 3, "'x2' is not a number"),
+        ("0,1,2\n0.001,1,nan\n0.002,1,2\n0.003,1,2\n", 3, "not a finite"),
+    ],
+)
 def test_file_errors_name_the_line(tmp_path, body, line, words):
     p = tmp_path / "bad.csv"
     p.write_text(HEAD + body)
@@ -293,8 +336,9 @@ def test_bench_example_file():
 
 def test_inverted_sensor_reading_the_height():
     """A potentiometer mounted to read the height (up) instead of s (down)."""
-    rec, truth = synthetic_recording(BASE, duration=6 * 0.24, fs=FS, gain_s=-1.0, zero_s=0.1,
-                                     seed=5)
+    rec, truth = synthetic_recording(
+        BASE, duration=6 * 0.24, fs=FS, gain_s=-1.0, zero_s=0.1, seed=5
+    )
     m = crank_motion(rec, BASE)
     assert m.gain == pytest.approx(-1.0, abs=1e-3)
     i = _interior(rec, m)
@@ -305,9 +349,16 @@ def test_inverted_sensor_reading_the_height():
 def test_validate_command(tmp_path, capsys):
     from pressopt.cli import main
 
-    rc = main(["validate", str(ROOT / "studies" / "paper.toml"),
-               str(ROOT / "studies" / "recordings" / "bench.csv"), "--calibrate",
-               "-o", str(tmp_path)])
+    rc = main(
+        [
+            "validate",
+            str(ROOT / "studies" / "paper.toml"),
+            str(ROOT / "studies" / "recordings" / "bench.csv"),
+            "--calibrate",
+            "-o",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     out = capsys.readouterr().out
     assert "crank motion from the encoder" in out and "residual peak 179" in out
@@ -335,8 +386,9 @@ def test_large_fluctuation_with_a_third_order_term():
     paper's press with a 0.5 kW motor fluctuates by about 19 % in pressopt.forward): the
     recovered speed follows, and the acceleration model at the measured speed stays within
     the accelerometer noise (0.2 m/s^2 = 0.47 % of the peak)."""
-    rec, truth = synthetic_recording(BASE, duration=12 * 0.24, fs=FS, fluctuation=0.18,
-                                     speed_harmonics=((3, 0.03, 1.0),), seed=6)
+    rec, truth = synthetic_recording(
+        BASE, duration=12 * 0.24, fs=FS, fluctuation=0.18, speed_harmonics=((3, 0.03, 1.0),), seed=6
+    )
     m = crank_motion(rec, BASE)
     i = _interior(rec, m)
     err = (m.speed(rec.t) - truth.omega)[i]
@@ -353,9 +405,17 @@ def test_calibration_intervals_cover_the_truth():
     true = Press(r=0.050, l=0.210, e=0.004, omega=W)
     hits = dict.fromkeys(("e", "l", "gain", "zero", "phase"), 0)
     for seed in range(20):
-        rec, truth = synthetic_recording(true, duration=3 * 0.24, fs=FS, noise_s=5e-5,
-                                         gain_s=GAIN_S, zero_s=ZERO_S, counts_per_rev=4096,
-                                         encoder_offset=0.4, seed=100 + seed)
+        rec, truth = synthetic_recording(
+            true,
+            duration=3 * 0.24,
+            fs=FS,
+            noise_s=5e-5,
+            gain_s=GAIN_S,
+            zero_s=ZERO_S,
+            counts_per_rev=4096,
+            encoder_offset=0.4,
+            seed=100 + seed,
+        )
         cal = calibrate(rec, BASE)
         for name in hits:
             lo, hi = cal.interval(name, 0.95)
@@ -365,9 +425,15 @@ def test_calibration_intervals_cover_the_truth():
 
 def test_crank_angle_channel(tmp_path):
     rec, truth = synthetic_recording(BASE, duration=4 * 0.24, fs=FS, seed=8)
-    path = write_csv(tmp_path / "a.csv", rec.t,
-                     {"crank angle": (np.mod(truth.theta - 0.3, 2 * np.pi), "deg"),
-                      "acceleration": (rec.acceleration, "m/s^2")}, digits=9)
+    path = write_csv(
+        tmp_path / "a.csv",
+        rec.t,
+        {
+            "crank angle": (np.mod(truth.theta - 0.3, 2 * np.pi), "deg"),
+            "acceleration": (rec.acceleration, "m/s^2"),
+        },
+        digits=9,
+    )
     back = read_recording(path)
     m = crank_motion(back, BASE, offset=-0.3)  # the sensor reads 0.3 rad short of TDC's
     assert m.source == "angle"
@@ -393,8 +459,15 @@ def test_crank_torque_against_the_inverse_dynamics_at_the_measured_speed():
     from pressopt.study import load_study
 
     press = load_study(ROOT / "studies" / "paper.toml").press()
-    rec, _ = synthetic_recording(press, duration=6 * 0.24, fs=FS, fluctuation=0.08,
-                                 noise_torque=2.0, counts_per_rev=4096, seed=9)
+    rec, _ = synthetic_recording(
+        press,
+        duration=6 * 0.24,
+        fs=FS,
+        fluctuation=0.08,
+        noise_torque=2.0,
+        counts_per_rev=4096,
+        seed=9,
+    )
     c = compare(rec, press, crank_motion(rec, press))["torque"]
     assert c.unit == "N*m"
     assert c.rms_pct.mean() < 1.0
@@ -427,10 +500,19 @@ def test_torque_calibration_finds_friction_and_flywheel():
     press = load_study(ROOT / "studies" / "paper.toml").press()
     fr = press.friction
     coef = ("main_bearing", "crank_pin", "wrist_pin", "guide")
-    true = press.with_(friction=replace(fr, **{c: 1.5 * getattr(fr, c) for c in coef}),
-                       masses=replace(press.masses, flywheel=0.5))
-    rec, _ = synthetic_recording(true, duration=6 * 0.24, fs=FS, fluctuation=0.08,
-                                 noise_torque=2.0, counts_per_rev=4096, seed=3)
+    true = press.with_(
+        friction=replace(fr, **{c: 1.5 * getattr(fr, c) for c in coef}),
+        masses=replace(press.masses, flywheel=0.5),
+    )
+    rec, _ = synthetic_recording(
+        true,
+        duration=6 * 0.24,
+        fs=FS,
+        fluctuation=0.08,
+        noise_torque=2.0,
+        counts_per_rev=4096,
+        seed=3,
+    )
     cal = calibrate_torque(rec, press)
     for name, value in {"friction": 1.5, "flywheel": 0.5, "torque_zero": 0.0}.items():
         lo, hi = cal.interval(name, 0.997)
@@ -465,9 +547,23 @@ def loaded():
     (0.01 mm noise), a 4096-count encoder and a motor current of T / 6 N m/A + 3 A."""
     press = _paper_press()
     rec, truth = synthetic_recording(
-        press, duration=6 * 0.24, fs=FS, fluctuation=0.04, theta0=0.7, noise_s=1e-5,
-        noise_a=0.2, gain_s=1.01, zero_s=1e-3, counts_per_rev=4096, encoder_offset=0.3,
-        stiffness=2e8, motor_constant=6.0, current_zero=3.0, noise_current=0.2, seed=11)
+        press,
+        duration=6 * 0.24,
+        fs=FS,
+        fluctuation=0.04,
+        theta0=0.7,
+        noise_s=1e-5,
+        noise_a=0.2,
+        gain_s=1.01,
+        zero_s=1e-3,
+        counts_per_rev=4096,
+        encoder_offset=0.3,
+        stiffness=2e8,
+        motor_constant=6.0,
+        current_zero=3.0,
+        noise_current=0.2,
+        seed=11,
+    )
     return press, rec, truth, crank_motion(rec, press)
 
 
@@ -498,8 +594,9 @@ def test_a_rigid_drive_calibrates_to_an_unbounded_stiffness():
     from pressopt.validation import stiffness_interval
 
     press = _paper_press()
-    rec, _ = synthetic_recording(press, duration=4 * 0.24, fs=FS, noise_s=1e-5,
-                                 counts_per_rev=4096, seed=12)
+    rec, _ = synthetic_recording(
+        press, duration=4 * 0.24, fs=FS, noise_s=1e-5, counts_per_rev=4096, seed=12
+    )
     cal = calibrate(rec, press, params=("gain", "zero", "phase", "compliance"))
     lo, hi = cal.interval("compliance")
     assert lo < 0.0 < hi  # no compliance the recording can tell
@@ -535,8 +632,14 @@ def test_current_that_does_not_follow_the_torque_is_refused(loaded):
     from pressopt.validation import compare_current
 
     press, rec, truth, m = loaded
-    flipped = Recording(rec.path, rec.t, displacement=rec.displacement, encoder=rec.encoder,
-                        counts_per_rev=rec.counts_per_rev, current=-rec.current)
+    flipped = Recording(
+        rec.path,
+        rec.t,
+        displacement=rec.displacement,
+        encoder=rec.encoder,
+        counts_per_rev=rec.counts_per_rev,
+        current=-rec.current,
+    )
     with pytest.raises(RecordingError, match="does not rise with the model's crank torque"):
         compare_current(flipped, press, m)
 
@@ -576,8 +679,10 @@ X_Value\t{name}\tComment
 
 def _lvm(segments):
     head = LVM.split("Channels")[0].replace("{xcol}", "No")
-    return head + "\n".join(LVM_SEG.format(x0=x0, name=name) + "".join(
-        f"\t{v}\n" for v in vals) for x0, name, vals in segments)
+    return head + "\n".join(
+        LVM_SEG.format(x0=x0, name=name) + "".join(f"\t{v}\n" for v in vals)
+        for x0, name, vals in segments
+    )
 
 
 def test_multi_segment_lvm_without_x_values_and_its_errors(tmp_path):
@@ -589,8 +694,11 @@ def test_multi_segment_lvm_without_x_values_and_its_errors(tmp_path):
     np.testing.assert_allclose(rec.displacement, np.arange(1, 9) * 1e-3)
     # two acquisitions a second apart: not one recording
     p.write_text(_lvm([(0.0, "Displacement", a), (1.0, "Displacement", b)]))
-    with pytest.raises(RecordingError, match=r"run.lvm, line \d+: segment 2 starts at 1 s, not "
-                                             r"one step .* after segment 1 ends at 0.003 s"):
+    with pytest.raises(
+        RecordingError,
+        match=r"run.lvm, line \d+: segment 2 starts at 1 s, not "
+        r"one step .* after segment 1 ends at 0.003 s",
+    ):
         read_recording(p)
     assert read_recording(p, segment=2).t[0] == 1.0
     p.write_text(_lvm([(0.0, "Displacement", a), (0.004, "Position", b)]))
@@ -610,20 +718,23 @@ def test_study_validation_key(tmp_path):
     assert st.validation.calibrate is True and st.validation.motor_constant is None
     text = BENCH_STUDY.read_text()
     path = BENCH_STUDY  # recordings are found beside the study file
-    st = parse_study(text.replace('calibrate = true', 'motor_constant = "6 N*m/A"'), path)
+    st = parse_study(text.replace("calibrate = true", 'motor_constant = "6 N*m/A"'), path)
     assert st.validation.motor_constant == 6.0
-    for change, words in [('calibrate = true', 'motor_constant = "6 N*m"'),
-                          ('calibrate = true', 'colour = "red"'),
-                          ('recording = "bench.csv"', 'recording = "nothing.csv"')]:
+    for change, words in [
+        ("calibrate = true", 'motor_constant = "6 N*m"'),
+        ("calibrate = true", 'colour = "red"'),
+        ('recording = "bench.csv"', 'recording = "nothing.csv"'),
+    ]:
         with pytest.raises(StudyError) as exc:
             parse_study(text.replace(change, words), path)
         msg = str(exc.value)
         assert "validation." in msg or "[validation]" in msg, msg
-    assert "N*m/A" in _error(text.replace('calibrate = true', 'motor_constant = "6 N*m"'), path)
-    assert "allowed keys" in _error(text.replace('calibrate = true', 'colour = 1'), path)
+    assert "N*m/A" in _error(text.replace("calibrate = true", 'motor_constant = "6 N*m"'), path)
+    assert "allowed keys" in _error(text.replace("calibrate = true", "colour = 1"), path)
     assert "no such recording" in _error(text.replace('"bench.csv"', '"x.csv"'), path)
-    knuckle = (ROOT / "studies" / "knuckle.toml").read_text() + '\n[validation]\nrecording = ' \
-        '"recordings/bench.csv"\n'
+    knuckle = (
+        ROOT / "studies" / "knuckle.toml"
+    ).read_text() + '\n[validation]\nrecording = "recordings/bench.csv"\n'
     assert "crank_slider drive only" in _error(knuckle, ROOT / "studies" / "knuckle.toml")
 
 
@@ -648,9 +759,16 @@ def test_bench_study_recovers_the_bench(bench_validation):
     """bench.csv (make_bench.py): stiffness 200 kN/mm, K = 6 N m/A, i0 = 3 A, gain 1.01."""
     _, res = bench_validation
     cal = res["calibration"]
-    for k, true in (("gain", 1.01), ("zero", 2.5e-3), ("phase", math.radians(-20.0)),
-                    ("e", 0.006), ("l", 0.2), ("compliance", 5e-9), ("motor_constant", 6.0),
-                    ("current_zero", 3.0)):
+    for k, true in (
+        ("gain", 1.01),
+        ("zero", 2.5e-3),
+        ("phase", math.radians(-20.0)),
+        ("e", 0.006),
+        ("l", 0.2),
+        ("compliance", 5e-9),
+        ("motor_constant", 6.0),
+        ("current_zero", 3.0),
+    ):
         lo, hi = cal[k]["ci95"]
         assert lo < true < hi, (k, cal[k])
     lo, hi = cal["stiffness"]["ci95"]
@@ -671,14 +789,39 @@ def test_validate_command_takes_the_study_recording(tmp_path, capsys):
     res = json.loads((tmp_path / "validation.json").read_text())  # strict JSON
     assert res["calibration"]["stiffness"]["unit"] == "N/m"
     assert res["calibration"]["compliance"]["study"] == 0.0  # the study's drive is rigid
-    assert main(["validate", str(BENCH_STUDY), "--motor-constant", "6", "-o",
-                 str(tmp_path), "--no-report"]) == 0
+    assert (
+        main(
+            [
+                "validate",
+                str(BENCH_STUDY),
+                "--motor-constant",
+                "6",
+                "-o",
+                str(tmp_path),
+                "--no-report",
+            ]
+        )
+        == 0
+    )
     assert "motor_constant = 6 N·m/A (given)" in capsys.readouterr().out
     assert main(["validate", str(ROOT / "studies" / "paper.toml")]) == 2
     assert "no recording" in capsys.readouterr().err
     lvm = ROOT / "studies" / "recordings" / "bench.lvm"  # two segments of 960 samples
-    assert main(["validate", str(BENCH_STUDY), str(lvm), "--segment", "2", "-o",
-                 str(tmp_path), "--no-report"]) == 0
+    assert (
+        main(
+            [
+                "validate",
+                str(BENCH_STUDY),
+                str(lvm),
+                "--segment",
+                "2",
+                "-o",
+                str(tmp_path),
+                "--no-report",
+            ]
+        )
+        == 0
+    )
     assert "bench.lvm: 960 samples" in capsys.readouterr().out
 
 
@@ -688,9 +831,15 @@ def report_page(bench_validation, tmp_path_factory):
 
     study, res = bench_validation
     prob = study.problem()
-    ctx = ReportContext(study_name=study.name, study_hash=study.hash, version="0.1.0",
-                        problem=prob, baseline_x=study.start(), study_text=study.text,
-                        validation=res)
+    ctx = ReportContext(
+        study_name=study.name,
+        study_hash=study.hash,
+        version="0.1.0",
+        problem=prob,
+        baseline_x=study.start(),
+        study_text=study.text,
+        validation=res,
+    )
     path = write_report(tmp_path_factory.mktemp("report"), ctx)
     return path, path.read_text(encoding="utf-8")
 
@@ -698,13 +847,31 @@ def report_page(bench_validation, tmp_path_factory):
 def test_report_validation_section(report_page):
     _, text = report_page
     assert '<section id="validation">' in text and 'href="#validation"' in text
-    sec = text[text.index('<section id="validation">'):text.index('<section id="provenance">')]
-    for words in ("Calibrated parameters", "stiffness of frame and drive k", "kN/mm",
-                  "crank torque per motor current K", "N·m/A", "µm/kN", "95 % interval",
-                  "179.2 Hz", "deviations below 5 %"):
+    sec = text[text.index('<section id="validation">') : text.index('<section id="provenance">')]
+    for words in (
+        "Calibrated parameters",
+        "stiffness of frame and drive k",
+        "kN/mm",
+        "crank torque per motor current K",
+        "N·m/A",
+        "µm/kN",
+        "95 % interval",
+        "179.2 Hz",
+        "deviations below 5 %",
+    ):
         assert words in sec, words
-    ids = {"fig-validation-" + k for k in ("displacement", "acceleration", "current", "speed",
-                                          "harmonics", "spectrum", "calibration")}
+    ids = {
+        "fig-validation-" + k
+        for k in (
+            "displacement",
+            "acceleration",
+            "current",
+            "speed",
+            "harmonics",
+            "spectrum",
+            "calibration",
+        )
+    }
     specs = {fid: (data, layout) for fid, data, layout in plotly_specs(text)}
     assert ids <= set(specs)
     unit = re.compile(r"\[[^\]]+\]")
@@ -720,9 +887,16 @@ def test_report_validation_error_is_shown(bench_validation, tmp_path):
     from pressopt.report import ReportContext, render
 
     study, _ = bench_validation
-    text = render(ReportContext(study_name="x", study_hash="0" * 64, version="0", problem=
-                                study.problem(), baseline_x=study.start(),
-                                validation={"error": "bench.csv, line 9: <gap>"}))
+    text = render(
+        ReportContext(
+            study_name="x",
+            study_hash="0" * 64,
+            version="0",
+            problem=study.problem(),
+            baseline_x=study.start(),
+            validation={"error": "bench.csv, line 9: <gap>"},
+        )
+    )
     assert "could not be used: bench.csv, line 9: &lt;gap&gt;" in text
 
 
@@ -735,18 +909,22 @@ def test_report_validation_in_headless_chromium(report_page):
     dt = DevTools(chromium())
     try:
         open_report(dt, url, n)
-        traces = dt.js("document.querySelectorAll('#fig-validation-current .scatterlayer "
-                       ".trace').length")
+        traces = dt.js(
+            "document.querySelectorAll('#fig-validation-current .scatterlayer .trace').length"
+        )
         assert traces == 3 + 3  # 3 cycles, mean, model; the residual
         dt.send("Runtime.evaluate", {"expression": "1"})
     finally:
         dt.close()
     errors = console_errors(dt.events)
     assert not errors, errors
-    fetched = [e["params"]["request"]["url"] for e in dt.events
-               if e.get("method") == "Network.requestWillBeSent"
-               and e["params"]["request"]["url"] not in (url,)
-               and not e["params"]["request"]["url"].startswith("data:")]
+    fetched = [
+        e["params"]["request"]["url"]
+        for e in dt.events
+        if e.get("method") == "Network.requestWillBeSent"
+        and e["params"]["request"]["url"] not in (url,)
+        and not e["params"]["request"]["url"].startswith("data:")
+    ]
     assert not fetched, fetched
 
 
@@ -760,8 +938,16 @@ def slow_run():
     """6 revolutions of the baseline at 60 rpm, 2 kHz, a 4096-count encoder; the samples
     with 100 of them lost after sample index 4999."""
     press = Press(r=0.050, l=0.200, e=0.006, omega=W60)
-    rec, truth = synthetic_recording(press, duration=6.0, fs=FS, fluctuation=0.04,
-                                     noise_s=2e-5, noise_a=0.02, counts_per_rev=4096, seed=21)
+    rec, truth = synthetic_recording(
+        press,
+        duration=6.0,
+        fs=FS,
+        fluctuation=0.04,
+        noise_s=2e-5,
+        noise_a=0.02,
+        counts_per_rev=4096,
+        seed=21,
+    )
     keep = np.ones(len(rec.t), bool)
     keep[LOST] = False
     return press, rec, truth, keep
@@ -770,15 +956,18 @@ def slow_run():
 def _untimed_csv(path, rec, keep, encoder=True):
     """A CSV without a time column: the sampling rate in the header, as a data logger writes
     it; only the samples in ``keep``."""
-    cols = {"displacement": (rec.displacement[keep], "mm"),
-            "acceleration": (rec.acceleration[keep], "m/s^2")}
+    cols = {
+        "displacement": (rec.displacement[keep], "mm"),
+        "acceleration": (rec.acceleration[keep], "m/s^2"),
+    }
     if encoder:
         cols["encoder"] = (rec.encoder[keep], "count")
     meta = {"counts_per_rev": 4096} if encoder else {}
     write_csv(path, rec.t[keep], cols, meta={**meta, "sample_rate": 2000}, digits=9)
     lines = path.read_text().splitlines()
-    path.write_text("\n".join(ln if ln.startswith("#") else ln.split(",", 1)[1]
-                              for ln in lines) + "\n")
+    path.write_text(
+        "\n".join(ln if ln.startswith("#") else ln.split(",", 1)[1] for ln in lines) + "\n"
+    )
     return path
 
 
@@ -786,8 +975,11 @@ def _untimed_lvm(path, rec, keep):
     """A LabVIEW file written with ``X_Columns = No``: the time is X0 + k Delta_X."""
     from pressopt.validation import write_lvm
 
-    write_lvm(path, rec.t[keep], {"Displacement": (rec.displacement[keep], "mm"),
-                                  "Encoder": (rec.encoder[keep], "count")})
+    write_lvm(
+        path,
+        rec.t[keep],
+        {"Displacement": (rec.displacement[keep], "mm"), "Encoder": (rec.encoder[keep], "count")},
+    )
     out, data = [], False
     for ln in path.read_text().splitlines():
         if ln.startswith("X_Columns"):
@@ -857,14 +1049,18 @@ def test_lost_samples_without_an_encoder_show_in_the_displacement(tmp_path, slow
     spiky = rec.displacement.copy()
     spiky[3000] += 2e-3
     rec2 = Recording(rec.path, rec.t, displacement=spiky, acceleration=rec.acceleration)
-    read_recording(_untimed_csv(tmp_path / "spike.csv", rec2, np.ones(len(rec.t), bool),
-                                encoder=False))
+    read_recording(
+        _untimed_csv(tmp_path / "spike.csv", rec2, np.ones(len(rec.t), bool), encoder=False)
+    )
 
 
 def _slow_study(tmp_path, extra=""):
-    text = (ROOT / "studies" / "paper.toml").read_text().replace(
-        'speed = "250 rpm"', 'speed = "60 rpm"').replace(
-        'bounds = ["237.5 rpm", "262.5 rpm"]', 'bounds = ["50 rpm", "70 rpm"]')
+    text = (
+        (ROOT / "studies" / "paper.toml")
+        .read_text()
+        .replace('speed = "250 rpm"', 'speed = "60 rpm"')
+        .replace('bounds = ["237.5 rpm", "262.5 rpm"]', 'bounds = ["50 rpm", "70 rpm"]')
+    )
     path = tmp_path / "slow.toml"
     path.write_text(text + extra)
     return path
@@ -876,12 +1072,27 @@ def test_validate_command_refuses_lost_samples_or_re_times_them(tmp_path, slow_r
     _, rec, _, keep = slow_run
     study = _slow_study(tmp_path)
     lost = _untimed_csv(tmp_path / "lost.csv", rec, keep)
-    assert main(["validate", str(study), str(lost), "--calibrate", "-o", str(tmp_path),
-                 "--no-report"]) == 2
+    assert (
+        main(["validate", str(study), str(lost), "--calibrate", "-o", str(tmp_path), "--no-report"])
+        == 2
+    )
     err = capsys.readouterr().err
     assert "lost.csv, line 5004: the encoder advances" in err and "Traceback" not in err
-    assert main(["validate", str(study), str(lost), "--calibrate", "--retime-gaps", "-o",
-                 str(tmp_path), "--no-report"]) == 0
+    assert (
+        main(
+            [
+                "validate",
+                str(study),
+                str(lost),
+                "--calibrate",
+                "--retime-gaps",
+                "-o",
+                str(tmp_path),
+                "--no-report",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "mean speed 60.00 rpm" in out, out
     assert "100 samples lost before sample index 5000 (line 5004)" in out, out
@@ -909,12 +1120,15 @@ def test_residual_spectrum_from_the_displacement_without_an_accelerometer(tmp_pa
     from pressopt.study import load_study
 
     study = load_study(ROOT / "studies" / "paper.toml")
-    rec, _ = synthetic_recording(study.press(), duration=12 * 0.24, fs=FS, noise_s=5e-6,
-                                 gain_s=1.01, zero_s=2e-3, seed=3)
+    rec, _ = synthetic_recording(
+        study.press(), duration=12 * 0.24, fs=FS, noise_s=5e-6, gain_s=1.01, zero_s=2e-3, seed=3
+    )
     d = rec.displacement + 20e-6 * np.sin(2 * np.pi * 37.0 * rec.t)
     path = write_csv(tmp_path / "pot.csv", rec.t, {"displacement": (d, "mm")}, digits=9)
-    assert main(["validate", str(ROOT / "studies" / "paper.toml"), str(path), "-o",
-                 str(tmp_path)]) == 0
+    assert (
+        main(["validate", str(ROOT / "studies" / "paper.toml"), str(path), "-o", str(tmp_path)])
+        == 0
+    )
     out = capsys.readouterr().out
     assert "spectrum of the displacement" in out and "m/s^2" not in out.split("spectrum")[1]
     res = json.loads((tmp_path / "validation.json").read_text())
@@ -928,10 +1142,17 @@ def test_residual_spectrum_from_the_displacement_without_an_accelerometer(tmp_pa
     from pressopt.validation import study_validation
 
     full = study_validation(study, path)
-    text = render(ReportContext(study_name="x", study_hash="0" * 64, version="0",
-                                problem=study.problem(), baseline_x=study.start(),
-                                validation=full))
-    sec = text[text.index('<section id="validation">'):]
+    text = render(
+        ReportContext(
+            study_name="x",
+            study_hash="0" * 64,
+            version="0",
+            problem=study.problem(),
+            baseline_x=study.start(),
+            validation=full,
+        )
+    )
+    sec = text[text.index('<section id="validation">') :]
     assert "measured [mm]" in sec and "m/s²" not in sec.split("Harmonics")[1].split("</p>")[0]
     assert "<li>the harmonics and the residual spectrum are of the displacement" in sec
 
@@ -942,15 +1163,31 @@ def test_lvm_encoder_without_counts_per_rev_hints_the_option(tmp_path, bench_enc
     from pressopt.validation import write_lvm
 
     rec, _, _ = bench_encoder
-    p = write_lvm(tmp_path / "enc.lvm", rec.t, {"Displacement": (rec.displacement, "mm"),
-                                                "Encoder": (rec.encoder, "count")})
+    p = write_lvm(
+        tmp_path / "enc.lvm",
+        rec.t,
+        {"Displacement": (rec.displacement, "mm"), "Encoder": (rec.encoder, "count")},
+    )
     with pytest.raises(RecordingError) as exc:
         read_recording(p)
     msg = str(exc.value)
     assert "--counts-per-rev" in msg and "# counts_per_rev" not in msg, msg
     assert read_recording(p, counts_per_rev=4096).counts_per_rev == 4096
-    assert main(["validate", str(ROOT / "studies" / "paper.toml"), str(p), "--counts-per-rev",
-                 "4096", "-o", str(tmp_path), "--no-report"]) == 0
+    assert (
+        main(
+            [
+                "validate",
+                str(ROOT / "studies" / "paper.toml"),
+                str(p),
+                "--counts-per-rev",
+                "4096",
+                "-o",
+                str(tmp_path),
+                "--no-report",
+            ]
+        )
+        == 0
+    )
     assert "crank motion from the encoder" in capsys.readouterr().out
     csv = tmp_path / "enc.csv"
     csv.write_text("time [s], encoder [count]\n0,1\n0.1,2\n0.2,3\n0.3,4\n")
@@ -966,8 +1203,20 @@ def test_calibrate_without_an_encoder_says_why(tmp_path, capsys):
     from pressopt.cli import main
 
     lvm = ROOT / "studies" / "recordings" / "bench.lvm"
-    assert main(["validate", str(ROOT / "studies" / "paper.toml"), str(lvm), "--calibrate",
-                 "-o", str(tmp_path), "--no-report"]) == 0
+    assert (
+        main(
+            [
+                "validate",
+                str(ROOT / "studies" / "paper.toml"),
+                str(lvm),
+                "--calibrate",
+                "-o",
+                str(tmp_path),
+                "--no-report",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "note: calibration: the displacement calibration" in out, out
     assert "no encoder or crank-angle channel" in out, out
@@ -975,8 +1224,19 @@ def test_calibrate_without_an_encoder_says_why(tmp_path, capsys):
     assert any("not done" in n for n in res["notes"])
     assert "e" not in res.get("calibration", {})
     # without --calibrate nothing was asked and nothing is said
-    assert main(["validate", str(ROOT / "studies" / "paper.toml"), str(lvm), "-o",
-                 str(tmp_path), "--no-report"]) == 0
+    assert (
+        main(
+            [
+                "validate",
+                str(ROOT / "studies" / "paper.toml"),
+                str(lvm),
+                "-o",
+                str(tmp_path),
+                "--no-report",
+            ]
+        )
+        == 0
+    )
     assert "not done" not in capsys.readouterr().out
 
 
@@ -988,13 +1248,26 @@ def test_command_line_recording_stands_in_for_the_study_one(tmp_path, capsys):
     from pressopt.study import load_study
 
     study = tmp_path / "s.toml"
-    study.write_text((ROOT / "studies" / "paper.toml").read_text()
-                     + '\n[validation]\ncounts_per_rev = 2048\ncalibrate = false\n')
+    study.write_text(
+        (ROOT / "studies" / "paper.toml").read_text()
+        + "\n[validation]\ncounts_per_rev = 2048\ncalibrate = false\n"
+    )
     assert load_study(study).validation.recording is None
     assert main(["check", str(study)]) == 0
     capsys.readouterr()
-    assert main(["validate", str(study), str(ROOT / "studies" / "recordings" / "bench.csv"),
-                 "-o", str(tmp_path), "--no-report"]) == 0
+    assert (
+        main(
+            [
+                "validate",
+                str(study),
+                str(ROOT / "studies" / "recordings" / "bench.csv"),
+                "-o",
+                str(tmp_path),
+                "--no-report",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "crank motion from the encoder" in out and "calibration: e = " not in out
     assert main(["validate", str(study)]) == 2
@@ -1017,8 +1290,13 @@ def test_messages_print_plain_numbers(tmp_path):
     with pytest.raises(RecordingError, match=r"after 0\.002 s, more than"):
         read_recording(p)
     msgs = []
-    for kw in (dict(r=-0.05), dict(omega=-1.0), dict(omega=np.float64(-3.0)), dict(l=np.nan),
-               dict(r=np.array([0.05, -0.05]))):
+    for kw in (
+        dict(r=-0.05),
+        dict(omega=-1.0),
+        dict(omega=np.float64(-3.0)),
+        dict(l=np.nan),
+        dict(r=np.array([0.05, -0.05])),
+    ):
         args = dict(r=0.05, l=0.2, e=0.0, omega=1.0) | kw
         with pytest.raises(ModelError) as exc:
             Press(**args)

@@ -45,8 +45,9 @@ def check_finite(name: str, value) -> np.ndarray:
     bad = ~np.isfinite(arr)
     if np.any(bad):
         idx = np.argwhere(bad)[0] if arr.ndim else ()
-        raise ModelError(f"{name} must be finite, got {shown(arr[tuple(idx)])} at index "
-                         f"{tuple(idx)}")
+        raise ModelError(
+            f"{name} must be finite, got {shown(arr[tuple(idx)])} at index {tuple(idx)}"
+        )
     return arr
 
 
@@ -254,8 +255,10 @@ class CrankSlider:
         """
         r, l, e = (float(np.real(np.max(x))) for x in (self.r, self.l, self.e))
         e_max = max(abs(e), 0.25 * (l - r))
-        return (np.array([0.5 * r, max(0.75 * l, 1.5 * r + e_max + 1e-6), -e_max]),
-                np.array([1.5 * r, 2.0 * l, e_max]))
+        return (
+            np.array([0.5 * r, max(0.75 * l, 1.5 * r + e_max + 1e-6), -e_max]),
+            np.array([1.5 * r, 2.0 * l, e_max]),
+        )
 
     # ----- kinematics -------------------------------------------------------------
     def geometry(self, theta, order: int = 3) -> tuple[Array, list[Array], Array, Array]:

@@ -570,8 +570,8 @@ class _Solver:
         self.Bt = J[:, rp[:, None], T]
         self.M = Ap @ self.Aphi
         self.R = np.concatenate(
-            [Nl @ self.Aphi, J[:, rp[:, None], P] - self.Bt @ self.M, J[:, rc[:, None], P]],
-            axis=1)
+            [Nl @ self.Aphi, J[:, rp[:, None], P] - self.Bt @ self.M, J[:, rc[:, None], P]], axis=1
+        )
 
     def solve(self, b):
         """``x`` with ``J x = b``; ``b`` of shape (N, m) or (N, m, k)."""
@@ -587,8 +587,7 @@ class _Solver:
             u = Ap @ br
             c = np.concatenate([Nl @ br, b[:, rp] - self.Bt @ u, b[:, rc]], axis=1)
             xp = _csolve(self.R, c)
-            x = np.empty((b.shape[0], self.mech.n, b.shape[2]),
-                         dtype=np.result_type(xp, u))
+            x = np.empty((b.shape[0], self.mech.n, b.shape[2]), dtype=np.result_type(xp, u))
             x[:, T] = u - self.M @ xp
             x[:, P] = xp
         return x[..., 0] if vec else x
@@ -724,8 +723,7 @@ class Mechanism:
             for side in (j.a, j.b):
                 if side not in self._index:
                     raise ModelError(
-                        f"joint {k} ({j!r}) names the unknown body {side!r}; "
-                        f"bodies: {self._names}"
+                        f"joint {k} ({j!r}) names the unknown body {side!r}; bodies: {self._names}"
                     )
             if j.a == j.b:
                 raise ModelError(f"joint {k} joins body {j.a!r} to itself")
@@ -772,10 +770,10 @@ class Mechanism:
             for bn in [getattr(ld, "body", None), getattr(ld, "a", None), getattr(ld, "b", None)]:
                 if bn is not None and bn not in self._index:
                     raise ModelError(f"load {ld!r} names the unknown body {bn!r}")
-            if isinstance(ld, Spring) and not (np.real(ld.stiffness) > 0
-                                               and np.real(ld.free_length) >= 0):
-                raise ModelError(f"spring {ld!r}: stiffness must be > 0 N/m and free length "
-                                 f">= 0 m")
+            if isinstance(ld, Spring) and not (
+                np.real(ld.stiffness) > 0 and np.real(ld.free_length) >= 0
+            ):
+                raise ModelError(f"spring {ld!r}: stiffness must be > 0 N/m and free length >= 0 m")
         if not np.isfinite(np.real(psi_ref)):
             raise ModelError(f"psi_ref must be a finite crank angle [rad], got {shown(psi_ref)}")
         self._compile()
@@ -847,11 +845,14 @@ class Mechanism:
         self.m = 2 * nr + 2 * npr + 1
         # one gather for every rotated local vector: ra, rb, pa, pb, guide normals
         self._gidx = np.concatenate([ra, rb, pa, pb, pa]).astype(int)
-        self._gloc = np.concatenate([self._ra_loc, self._rb_loc, self._pa_loc, self._pb_loc,
-                                     self._n0]).reshape(-1, 2)
+        self._gloc = np.concatenate(
+            [self._ra_loc, self._rb_loc, self._pa_loc, self._pb_loc, self._n0]
+        ).reshape(-1, 2)
         cuts = np.cumsum([0, nr, nr, npr, npr, npr])
-        self._gsl = {k: slice(int(cuts[i]), int(cuts[i + 1]))
-                     for i, k in enumerate(["ra", "rb", "pa", "pb", "n"])}
+        self._gsl = {
+            k: slice(int(cuts[i]), int(cuts[i + 1]))
+            for i, k in enumerate(["ra", "rb", "pa", "pb", "n"])
+        }
 
         # constant entries and the positions of the variable ones
         J0 = np.zeros((self.m, ncol))
@@ -872,18 +873,32 @@ class Mechanism:
         rr = 2 * np.arange(nr)
         # revolute: d/dphi_a = (-ry_a, rx_a), d/dphi_b = (ry_b, -rx_b)
         rows += [rr, rr + 1, rr, rr + 1]
-        cols += [[col(a, 2) for a in ra], [col(a, 2) for a in ra],
-                 [col(b, 2) for b in rb], [col(b, 2) for b in rb]]
+        cols += [
+            [col(a, 2) for a in ra],
+            [col(a, 2) for a in ra],
+            [col(b, 2) for b in rb],
+            [col(b, 2) for b in rb],
+        ]
         pr = 2 * nr + 2 * np.arange(npr)
         rows += [pr] * 6
-        cols += [[col(b, 0) for b in pb], [col(b, 1) for b in pb], [col(b, 2) for b in pb],
-                 [col(a, 0) for a in pa], [col(a, 1) for a in pa], [col(a, 2) for a in pa]]
+        cols += [
+            [col(b, 0) for b in pb],
+            [col(b, 1) for b in pb],
+            [col(b, 2) for b in pb],
+            [col(a, 0) for a in pa],
+            [col(a, 1) for a in pa],
+            [col(a, 2) for a in pa],
+        ]
         self._jrows = np.concatenate([np.asarray(r, dtype=int) for r in rows])
         self._jcols = np.concatenate([np.asarray(c, dtype=int) for c in cols])
 
         # mass matrix (frame origins are the centres of mass of bodies with a com)
-        mass = np.zeros((nb + 1, 3), dtype=np.result_type(dt, *[b.mass for b in self.bodies],
-                                                        *[b.inertia for b in self.bodies]))
+        mass = np.zeros(
+            (nb + 1, 3),
+            dtype=np.result_type(
+                dt, *[b.mass for b in self.bodies], *[b.inertia for b in self.bodies]
+            ),
+        )
         for i, b in enumerate(self.bodies, start=1):
             mass[i] = (b.mass, b.mass, b.inertia)  # about the frame origin = the com
         self._mass = mass  # (nb+1, 3)
@@ -910,7 +925,7 @@ class Mechanism:
             red = None
             U, S, _ = np.linalg.svd(At) if At.size else (None, np.zeros(0), None)
             if At.size and np.sum(S > 1e-10 * S[0]) == 2 * nb:
-                red = (rr, rp, rc, T, P, np.linalg.pinv(At), U[:, 2 * nb:].T)
+                red = (rr, rp, rc, T, P, np.linalg.pinv(At), U[:, 2 * nb :].T)
             _STRUCTURES[key] = red
         self._red = _STRUCTURES[key]
 
@@ -961,8 +976,12 @@ class Mechanism:
                 js.append(parent[x][1])
             for x in pb_[: pb_.index(common)]:
                 js.append(parent[x][1])
-            desc = (" - ".join(self._names[x] for x in bodies)
-                    + " (joints " + ", ".join(self.joint_names[x] for x in sorted(js)) + ")")
+            desc = (
+                " - ".join(self._names[x] for x in bodies)
+                + " (joints "
+                + ", ".join(self.joint_names[x] for x in sorted(js))
+                + ")"
+            )
             loops.append((js, desc))
         return loops
 
@@ -1025,17 +1044,26 @@ class Mechanism:
         N = q.shape[0]
         F = np.empty((N, self.m), dtype=np.result_type(q, psi, self._ra_loc))
         nr, npr = self._nr, self._np
-        F[:, 0:2 * nr:2] = ex
-        F[:, 1:2 * nr:2] = ey
-        F[:, 2 * nr:2 * nr + 2 * npr:2] = h1
-        F[:, 2 * nr + 1:2 * nr + 2 * npr:2] = h2
+        F[:, 0 : 2 * nr : 2] = ex
+        F[:, 1 : 2 * nr : 2] = ey
+        F[:, 2 * nr : 2 * nr + 2 * npr : 2] = h1
+        F[:, 2 * nr + 1 : 2 * nr + 2 * npr : 2] = h2
         F[:, -1] = drv
         if not want_jac:
             return F, None
         vals = np.concatenate(
-            [-rya, rxa, ryb, -rxb,
-             nx, ny, -nx * pyb + ny * pxb,
-             -nx, -ny, -ny * dx + nx * dy + nx * pya - ny * pxa],
+            [
+                -rya,
+                rxa,
+                ryb,
+                -rxb,
+                nx,
+                ny,
+                -nx * pyb + ny * pxb,
+                -nx,
+                -ny,
+                -ny * dx + nx * dy + nx * pya - ny * pxa,
+            ],
             axis=-1,
         )
         J = np.empty((N,) + self._J0.shape, dtype=F.dtype)
@@ -1076,8 +1104,12 @@ class Mechanism:
         dy = y[:, pb] + ry[:, pb] - y[:, pa] - ry[:, pa]
         d1x = xd[:, pb] - w[:, pb] * ry[:, pb] - xd[:, pa] + w[:, pa] * ry[:, pa]
         d1y = yd[:, pb] + w[:, pb] * rx[:, pb] - yd[:, pa] - w[:, pa] * rx[:, pa]
-        g1 = (-wa * wa * (nx * dx + ny * dy) + 2 * wa * (-ny * d1x + nx * d1y)
-              + nx * (tx[:, pb] - tx[:, pa]) + ny * (ty[:, pb] - ty[:, pa]))
+        g1 = (
+            -wa * wa * (nx * dx + ny * dy)
+            + 2 * wa * (-ny * d1x + nx * d1y)
+            + nx * (tx[:, pb] - tx[:, pa])
+            + ny * (ty[:, pb] - ty[:, pa])
+        )
         return self._rows(tx[:, ra] - tx[:, rb], ty[:, ra] - ty[:, rb], g1, q, q1)
 
     def _gamma3(self, q, q1, q2):
@@ -1089,7 +1121,8 @@ class Mechanism:
         the ``q'''`` terms, ``n' = w_a E n``, ``n'' = a_a E n - w_a^2 n``.
         """
         rx, ry, x, y, xd, yd, w, xdd, ydd, al = self._gathered(
-            self._full(q), self._full(q1), self._full(q2))
+            self._full(q), self._full(q1), self._full(q2)
+        )
         sl = self._gsl
         ra, rb, pa, pb, nn = sl["ra"], sl["rb"], sl["pa"], sl["pb"], sl["n"]
         c1, w3 = -3 * w * al, w * w * w
@@ -1105,9 +1138,14 @@ class Mechanism:
         d2x, d2y = ax_[:, pb] - ax_[:, pa], ay_[:, pb] - ay_[:, pa]
         n1x, n1y = -wa * ny, wa * nx
         n2x, n2y = -aa * ny - wa * wa * nx, aa * nx - wa * wa * ny
-        g1 = (tx[:, nn] * dx + ty[:, nn] * dy + 3 * (n2x * d1x + n2y * d1y)
-              + 3 * (n1x * d2x + n1y * d2y)
-              + nx * (tx[:, pb] - tx[:, pa]) + ny * (ty[:, pb] - ty[:, pa]))
+        g1 = (
+            tx[:, nn] * dx
+            + ty[:, nn] * dy
+            + 3 * (n2x * d1x + n2y * d1y)
+            + 3 * (n1x * d2x + n1y * d2y)
+            + nx * (tx[:, pb] - tx[:, pa])
+            + ny * (ty[:, pb] - ty[:, pa])
+        )
         return self._rows(tx[:, ra] - tx[:, rb], ty[:, ra] - ty[:, rb], g1, q, q1, q2)
 
     def _rows(self, gx, gy, g1, *like):
@@ -1115,9 +1153,9 @@ class Mechanism:
         N = gx.shape[0]
         out = np.zeros((N, self.m), dtype=np.result_type(*like, self._ra_loc))
         nr, npr = self._nr, self._np
-        out[:, 0:2 * nr:2] = gx
-        out[:, 1:2 * nr:2] = gy
-        out[:, 2 * nr:2 * nr + 2 * npr:2] = g1
+        out[:, 0 : 2 * nr : 2] = gx
+        out[:, 1 : 2 * nr : 2] = gy
+        out[:, 2 * nr : 2 * nr + 2 * npr : 2] = g1
         return out
 
     # ----- Newton and continuation --------------------------------------------------------
@@ -1218,8 +1256,9 @@ class Mechanism:
         psi0 = float(self.psi_ref)
         q, F, J, ok, _ = self._newton(q0[None], np.array([psi0]))
         if not ok[0]:
-            self._fail(psi0, q, F, "Newton from the drawing does not converge (is the drawing "
-                       "assembled?)")
+            self._fail(
+                psi0, q, F, "Newton from the drawing does not converge (is the drawing assembled?)"
+            )
         L = self.length_scale
         scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
         q1, q2, q3, lin = self._derivs(J, q, order=3)
@@ -1347,10 +1386,18 @@ class Mechanism:
         t = (wrapped - nodes_psi[k]) / dh
         w = (t[:, None] ** np.arange(8)) @ _HERMITE7  # (n, 8) weights of the data
         h = dh[:, None, None]
-        data = (nq[k], h * nq1[k], h * h * nq2[k], h**3 * nq3[k],
-                nq[k + 1], h * nq1[k + 1], h * h * nq2[k + 1], h**3 * nq3[k + 1])
+        data = (
+            nq[k],
+            h * nq1[k],
+            h * h * nq2[k],
+            h**3 * nq3[k],
+            nq[k + 1],
+            h * nq1[k + 1],
+            h * h * nq2[k + 1],
+            h**3 * nq3[k + 1],
+        )
         pred = sum(w[:, j, None, None] * d for j, d in enumerate(data))
-        pred[:, self._ic - 1, 2] -= (psi - wrapped)
+        pred[:, self._ic - 1, 2] -= psi - wrapped
         self._seed_step = np.minimum(t, 1 - t) * dh
         return pred
 
@@ -1376,8 +1423,9 @@ class Mechanism:
         sgn0 = self._nodes[5]
         if not np.all(ok):
             i = int(np.flatnonzero(~ok)[0])
-            self._fail(psi[i], q[i:i + 1], F[i:i + 1], "Newton from the continuation does "
-                       "not converge")
+            self._fail(
+                psi[i], q[i : i + 1], F[i : i + 1], "Newton from the continuation does not converge"
+            )
         L = self.length_scale
         scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
         jump = np.max(np.abs((q - pred).reshape(q.shape[0], -1) * scale), axis=-1)
@@ -1421,8 +1469,9 @@ class Mechanism:
         """
         psi = np.atleast_1d(np.asarray(psi))
         if psi.ndim != 1 or not np.all(np.isfinite(psi)):
-            raise ModelError(f"psi must be a 1-D array of finite crank angles [rad], got "
-                             f"shape {psi.shape}")
+            raise ModelError(
+                f"psi must be a 1-D array of finite crank angles [rad], got shape {psi.shape}"
+            )
         if _seed is None:
             q, J, lin = self._solve_real(psi)
         else:
@@ -1501,8 +1550,7 @@ class Mechanism:
         # TDC in (-pi, pi], BDC after it within one revolution (as CrankSlider)
         ptdc = float(np.pi - np.mod(np.pi - psi[itdc], 2 * np.pi))
         pbdc = ptdc + float(np.mod(psi[1 - itdc] - ptdc, 2 * np.pi))
-        self._dead = DeadCentres(float(ptdc), float(pbdc), float(y[0][itdc]),
-                                 float(y[0][1 - itdc]))
+        self._dead = DeadCentres(float(ptdc), float(pbdc), float(y[0][itdc]), float(y[0][1 - itdc]))
         return self._dead
 
     @property
@@ -1527,8 +1575,9 @@ class Mechanism:
     def time_ratio(self) -> float:
         return self.dead_centres().time_ratio
 
-    def kinematics(self, theta, omega=1.0, order: int = 3, _seed: Mechanism | None = None
-                   ) -> LinkageKinematics:
+    def kinematics(
+        self, theta, omega=1.0, order: int = 3, _seed: Mechanism | None = None
+    ) -> LinkageKinematics:
         """Slide motion at crank angles ``theta`` from TDC [rad] and crank speed ``omega``.
 
         Parameters
@@ -1549,8 +1598,9 @@ class Mechanism:
             # complex angles only from a solved real mechanism (complex step in the angle)
             theta = theta.astype(float)
         if theta.ndim != 1 or not np.all(np.isfinite(theta)):
-            raise ModelError(f"theta must be a 1-D array of finite crank angles [rad], got "
-                             f"shape {theta.shape}")
+            raise ModelError(
+                f"theta must be a 1-D array of finite crank angles [rad], got shape {theta.shape}"
+            )
         if not np.all(np.real(omega) > 0):
             raise ModelError(f"crank speed omega must be > 0 rad/s, got {shown(omega)} rad/s")
         dc = self.dead_centres(_seed=_seed)
@@ -1561,8 +1611,15 @@ class Mechanism:
         return LinkageKinematics(theta, psi, omega, ds, y[0] - dc.y_bdc, c, dc)
 
     # ----- inverse dynamics -------------------------------------------------------------------
-    def inverse_dynamics(self, theta, omega, psi_ddot=0.0, friction: bool = True,
-                         _seed: Mechanism | None = None, process=_OWN) -> LinkageDynamics:
+    def inverse_dynamics(
+        self,
+        theta,
+        omega,
+        psi_ddot=0.0,
+        friction: bool = True,
+        _seed: Mechanism | None = None,
+        process=_OWN,
+    ) -> LinkageDynamics:
         """Driving torque, joint reactions and powers at crank angles ``theta`` from TDC.
 
         Parameters
@@ -1592,27 +1649,41 @@ class Mechanism:
             The friction iteration does not converge (friction too large).
         """
         kin = self.kinematics(theta, omega=omega, order=2, _seed=_seed)
-        dyn = self._dynamics(kin.config, omega, psi_ddot, friction, kin.dead.y_bdc,
-                             process=self._process if process is _OWN else load_function(process))
+        dyn = self._dynamics(
+            kin.config,
+            omega,
+            psi_ddot,
+            friction,
+            kin.dead.y_bdc,
+            process=self._process if process is _OWN else load_function(process),
+        )
         dyn.theta = kin.theta
         dyn.kinematics = kin
         return dyn
 
-    def dynamics(self, psi, psi_dot, psi_ddot=0.0, friction: bool = True,
-                 process=_OWN) -> LinkageDynamics:
+    def dynamics(
+        self, psi, psi_dot, psi_ddot=0.0, friction: bool = True, process=_OWN
+    ) -> LinkageDynamics:
         """Inverse dynamics at a general motion state ``(psi, psi_dot, psi_ddot)``.
 
         ``psi`` from the upward vertical [rad], shape (n,); ``psi_dot`` [rad/s] and
         ``psi_ddot`` [rad/s^2] broadcast against it. See :meth:`inverse_dynamics`.
         """
         c = self.configuration(psi, order=2)
-        dyn = self._dynamics(c, psi_dot, psi_ddot, friction, self.dead_centres().y_bdc,
-                             process=self._process if process is _OWN else load_function(process))
+        dyn = self._dynamics(
+            c,
+            psi_dot,
+            psi_ddot,
+            friction,
+            self.dead_centres().y_bdc,
+            process=self._process if process is _OWN else load_function(process),
+        )
         dyn.theta = c.psi - self.psi_tdc
         return dyn
 
-    def _dynamics(self, c: Configuration, psi_dot, psi_ddot, friction, y_bdc,
-                  process=_OWN) -> LinkageDynamics:
+    def _dynamics(
+        self, c: Configuration, psi_dot, psi_ddot, friction, y_bdc, process=_OWN
+    ) -> LinkageDynamics:
         process = self._process if process is _OWN else process
         N = c.psi.shape[0]
         nb = len(self.bodies)
@@ -1638,8 +1709,15 @@ class Mechanism:
             cs, sn = np.cos(qf[:, b, 2]), np.sin(qf[:, b, 2])
             rx, ry = cs * loc[0] - sn * loc[1], sn * loc[0] + cs * loc[1]
             om = vf[:, b, 2]
-            return b, rx, ry, qf[:, b, 0] + rx, qf[:, b, 1] + ry, vf[:, b, 0] - om * ry, \
-                vf[:, b, 1] + om * rx
+            return (
+                b,
+                rx,
+                ry,
+                qf[:, b, 0] + rx,
+                qf[:, b, 1] + ry,
+                vf[:, b, 0] - om * ry,
+                vf[:, b, 1] + om * rx,
+            )
 
         def add_force(b, rx, ry, fx, fy):
             Q[:, b, 0] += fx
@@ -1677,12 +1755,11 @@ class Mechanism:
             Fp = np.zeros(N, dtype=dt)
         else:
             h = ys - y_bdc
-            Fp = np.where(np.real(c.point(*self.slide)[1][1]) < 0,
-                          np.asarray(process(h)), 0.0)
+            Fp = np.where(np.real(c.point(*self.slide)[1][1]) < 0, np.asarray(process(h)), 0.0)
             if np.iscomplexobj(Fp) and not np.iscomplexobj(Q):  # a complex step in the load
                 Q = Q.astype(complex)
             add_force(bsl, rxs, rys, 0 * Fp, Fp)
-        rhs0 = (Q[:, 1:, :].reshape(N, -1) - self._mdiag * qdd.reshape(N, -1))
+        rhs0 = Q[:, 1:, :].reshape(N, -1) - self._mdiag * qdd.reshape(N, -1)
         lin = c._lin if getattr(c, "_lin", None) is not None else _Solver(self, c.jac)
         iterations = 0
         use_f = friction and self._friction
@@ -1690,8 +1767,8 @@ class Mechanism:
         if use_f:
             lam, iterations, geo = self._friction_solve(c, qf, vf, rhs0, lam, lin)
         nr, npr = self._nr, self._np
-        Rx, Ry = lam[:, 0:2 * nr:2], lam[:, 1:2 * nr:2]
-        h1, h2 = lam[:, 2 * nr:2 * nr + 2 * npr:2], lam[:, 2 * nr + 1:2 * nr + 2 * npr:2]
+        Rx, Ry = lam[:, 0 : 2 * nr : 2], lam[:, 1 : 2 * nr : 2]
+        h1, h2 = lam[:, 2 * nr : 2 * nr + 2 * npr : 2], lam[:, 2 * nr + 1 : 2 * nr + 2 * npr : 2]
         torque = lam[:, -1]
         if use_f:
             fm, ff, fpow = self._friction_terms(geo, Rx, Ry, -h1)
@@ -1752,8 +1829,9 @@ class Mechanism:
         nmag = np.sqrt(Nn * Nn)
         m_a = -self._mu_r * mag * np.sign(np.real(rel))
         f_b = -self._mu_p * nmag * np.sign(np.real(vrel))
-        power = (np.sum(self._mu_r * mag * np.sqrt(rel * rel), axis=-1)
-                 + np.sum(self._mu_p * nmag * np.sqrt(vrel * vrel), axis=-1))
+        power = np.sum(self._mu_r * mag * np.sqrt(rel * rel), axis=-1) + np.sum(
+            self._mu_p * nmag * np.sqrt(vrel * vrel), axis=-1
+        )
         return m_a, f_b, power
 
     def _friction_solve(self, c, qf, vf, rhs0, lam, lin):
@@ -1784,14 +1862,14 @@ class Mechanism:
             C[:, b, 2, nr + k] += pxb[:, k] * fy - pyb[:, k] * fx
             C[:, a, 0, nr + k] -= fx
             C[:, a, 1, nr + k] -= fy
-            C[:, a, 2, nr + k] -= ((wbx[:, k] - qf[:, a, 0]) * fy - (wby[:, k] - qf[:, a, 1]) * fx)
+            C[:, a, 2, nr + k] -= (wbx[:, k] - qf[:, a, 0]) * fy - (wby[:, k] - qf[:, a, 1]) * fx
         C = C[:, 1:].reshape(N, -1, nr + npr)
         K = lin.solve_t(C, reuse=True)  # (N, m, nr + npr)
         lam0 = lam
 
         def mags(lam):
-            Rx, Ry = lam[:, 0:2 * nr:2], lam[:, 1:2 * nr:2]
-            Nn = lam[:, 2 * nr:2 * nr + 2 * npr:2]
+            Rx, Ry = lam[:, 0 : 2 * nr : 2], lam[:, 1 : 2 * nr : 2]
+            Nn = lam[:, 2 * nr : 2 * nr + 2 * npr : 2]
             return np.concatenate([np.sqrt(Rx * Rx + Ry * Ry), np.sqrt(Nn * Nn)], axis=-1)
 
         def delta(a, b):
@@ -1897,16 +1975,33 @@ def joint_builder(mech: Mechanism) -> tuple[Callable[[Array], Mechanism], Array,
     names = [f"{n}.{c}" for n in mech.joint_names for c in "xy"]
 
     def build(x) -> Mechanism:
-        joints = [replace(j, at=(x[2 * k], x[2 * k + 1]), name=n)
-                  for k, (j, n) in enumerate(zip(mech.joints, mech.joint_names, strict=True))]
-        return Mechanism(mech.bodies, joints, mech.crank, mech.slide, psi_ref=mech.psi_ref,
-                         loads=mech.loads, process=mech._process, gravity=mech.gravity,
-                         name=mech.name)
+        joints = [
+            replace(j, at=(x[2 * k], x[2 * k + 1]), name=n)
+            for k, (j, n) in enumerate(zip(mech.joints, mech.joint_names, strict=True))
+        ]
+        return Mechanism(
+            mech.bodies,
+            joints,
+            mech.crank,
+            mech.slide,
+            psi_ref=mech.psi_ref,
+            loads=mech.loads,
+            process=mech._process,
+            gravity=mech.gravity,
+            name=mech.name,
+        )
 
     return build, x0, names
 
 
 def _default_outputs(m: Mechanism, kin: LinkageKinematics, dyn: LinkageDynamics) -> dict:
     dc = kin.dead
-    return {"s": kin.ds[0], "ds": kin.ds[1], "d2s": kin.ds[2], "torque": dyn.torque,
-            "stroke": dc.stroke, "theta_bdc": dc.theta_bdc, "psi_tdc": dc.psi_tdc}
+    return {
+        "s": kin.ds[0],
+        "ds": kin.ds[1],
+        "d2s": kin.ds[2],
+        "torque": dyn.torque,
+        "stroke": dc.stroke,
+        "theta_bdc": dc.theta_bdc,
+        "psi_tdc": dc.psi_tdc,
+    }

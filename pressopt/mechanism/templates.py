@@ -170,8 +170,10 @@ class LinkageDrive:
     @property
     def bounds(self) -> tuple[Array, Array]:
         """Lower and upper bounds of the design variables [SI]."""
-        return (np.array([v.lower for v in self.VARIABLES]),
-                np.array([v.upper for v in self.VARIABLES]))
+        return (
+            np.array([v.lower for v in self.VARIABLES]),
+            np.array([v.upper for v in self.VARIABLES]),
+        )
 
     @property
     def units(self) -> list[str]:
@@ -268,8 +270,15 @@ class LinkageDrive:
         See :func:`~pressopt.mechanism.linkage.sensitivities`; derivative arrays have
         shape ``(n_variables,) + value.shape`` in the order of :attr:`names`.
         """
-        return sensitivities(self.build, self.x, theta, omega, outputs=outputs,
-                             friction=friction, base=self.mechanism)
+        return sensitivities(
+            self.build,
+            self.x,
+            theta,
+            omega,
+            outputs=outputs,
+            friction=friction,
+            base=self.mechanism,
+        )
 
     def __repr__(self) -> str:
         args = ", ".join(f"{n}={v:.6g}" for n, v in zip(self.names, self.x, strict=True))
@@ -313,15 +322,21 @@ class CrankSliderLinkage(LinkageDrive):
         TemplateVariable("l", 0.2, 0.08, 1.0, "mm", "connecting-rod length"),
         TemplateVariable("e", 0.006, -0.05, 0.05, "mm", "offset of the slide line"),
     )
-    OPTIONS = _COMMON_OPTIONS | {"crank_density": 60.0, "rod_density": 40.0,
-                                 "crank_mass": None, "rod_mass": None}
+    OPTIONS = _COMMON_OPTIONS | {
+        "crank_density": 60.0,
+        "rod_density": 40.0,
+        "crank_mass": None,
+        "rod_mass": None,
+    }
 
     def build(self, x=None, warm: Mechanism | None = None) -> Mechanism:
         r, l, e = self.x if x is None else x
         if np.real(l) <= np.real(r) + abs(np.real(e)):
-            raise AssemblyError(f"the crank-slider cannot assemble: l = {np.real(l) * 1e3:.6g} mm"
-                                f" must exceed r + |e| = {(np.real(r) + abs(np.real(e))) * 1e3:.6g}"
-                                " mm")
+            raise AssemblyError(
+                f"the crank-slider cannot assemble: l = {np.real(l) * 1e3:.6g} mm"
+                f" must exceed r + |e| = {(np.real(r) + abs(np.real(e))) * 1e3:.6g}"
+                " mm"
+            )
         o = self.options
         O, A = (0.0, 0.0), (0.0 * r, r)
         B = (e, r + np.sqrt(l * l - e * e))
@@ -329,8 +344,9 @@ class CrankSliderLinkage(LinkageDrive):
         mr = o["rod_mass"] if o["rod_mass"] is not None else o["rod_density"] * l
         bodies = [
             Body("crank", mass=mc, inertia=mc * r * r / 12 + o["flywheel"], com=(0.0 * r, r / 2)),
-            Body("rod", mass=mr, inertia=mr * l * l / 12, com=((A[0] + B[0]) / 2,
-                                                               (A[1] + B[1]) / 2)),
+            Body(
+                "rod", mass=mr, inertia=mr * l * l / 12, com=((A[0] + B[0]) / 2, (A[1] + B[1]) / 2)
+            ),
             Body("slide", mass=o["slide_mass"], com=B),
         ]
         joints = [
@@ -339,9 +355,17 @@ class CrankSliderLinkage(LinkageDrive):
             Revolute("rod", "slide", B, "B", **self._pin("B")),
             Prismatic(GROUND, "slide", B, (0.0, 1.0), "guide", mu=o["guide_mu"]),
         ]
-        return Mechanism(bodies, joints, "crank", ("slide", B), psi_ref=0.0,
-                         process=o["process"], gravity=o["gravity"], name="crank-slider",
-                         warm=warm)
+        return Mechanism(
+            bodies,
+            joints,
+            "crank",
+            ("slide", B),
+            psi_ref=0.0,
+            process=o["process"],
+            gravity=o["gravity"],
+            name="crank-slider",
+            warm=warm,
+        )
 
 
 class KnuckleJointDrive(LinkageDrive):
@@ -382,13 +406,19 @@ class KnuckleJointDrive(LinkageDrive):
         K = circle_intersection(A, l, Gp, a, o["knee_side"])
         dx = xs - K[0]
         if np.real(b) <= abs(np.real(dx)):
-            raise AssemblyError(f"the lower toggle link b = {np.real(b) * 1e3:.6g} mm cannot "
-                                f"reach the slide line ({abs(np.real(dx)) * 1e3:.6g} mm away)")
+            raise AssemblyError(
+                f"the lower toggle link b = {np.real(b) * 1e3:.6g} mm cannot "
+                f"reach the slide line ({abs(np.real(dx)) * 1e3:.6g} mm away)"
+            )
         S = (xs, K[1] - np.sqrt(b * b - dx * dx))
         rc, rl = o["crank_density"], o["link_density"]
         crank = _combine([_bar(O, A, rc), (0.0, (0.0, 0.0), o["flywheel"])])
-        parts = {"crank": crank, "rod": _bar(A, K, rl), "upper": _bar(Gp, K, rl),
-                 "lower": _bar(K, S, rl)}
+        parts = {
+            "crank": crank,
+            "rod": _bar(A, K, rl),
+            "upper": _bar(Gp, K, rl),
+            "lower": _bar(K, S, rl),
+        }
         bodies = [Body(n, mass=p[0], inertia=p[2], com=p[1]) for n, p in parts.items()]
         bodies.append(Body("slide", mass=o["slide_mass"], com=S))
         joints = [
@@ -400,9 +430,17 @@ class KnuckleJointDrive(LinkageDrive):
             Revolute("lower", "slide", S, "S", **self._pin("S")),
             Prismatic(GROUND, "slide", S, (0.0, 1.0), "guide", mu=o["guide_mu"]),
         ]
-        return Mechanism(bodies, joints, "crank", ("slide", S), psi_ref=0.0,
-                         process=o["process"], gravity=o["gravity"], name="knuckle-joint",
-                         warm=warm)
+        return Mechanism(
+            bodies,
+            joints,
+            "crank",
+            ("slide", S),
+            psi_ref=0.0,
+            process=o["process"],
+            gravity=o["gravity"],
+            name="knuckle-joint",
+            warm=warm,
+        )
 
 
 class SixBarDrive(LinkageDrive):
@@ -430,8 +468,9 @@ class SixBarDrive(LinkageDrive):
         TemplateVariable("l", 0.187, 0.1, 1.0, "mm", "coupler length (crank pin to lever)"),
         TemplateVariable("g1", 0.271, 0.05, 0.8, "mm", "lever arm G to B (coupler side)"),
         TemplateVariable("g2", 0.172, 0.05, 0.8, "mm", "lever arm G to C (rod side)"),
-        TemplateVariable("gamma", np.radians(-36.5), -np.pi, np.pi, "deg",
-                       "angle from arm GB to arm GC (CCW)"),
+        TemplateVariable(
+            "gamma", np.radians(-36.5), -np.pi, np.pi, "deg", "angle from arm GB to arm GC (CCW)"
+        ),
         TemplateVariable("x_g", -0.187, -1.5, 1.5, "mm", "frame pivot G of the lever, x"),
         TemplateVariable("y_g", 0.146, -1.5, 1.5, "mm", "frame pivot G of the lever, y"),
         TemplateVariable("L", 0.291, 0.05, 1.0, "mm", "rod length (lever to slide)"),
@@ -450,8 +489,10 @@ class SixBarDrive(LinkageDrive):
         C = (xg + g2 * (cg * ux - sg * uy), yg + g2 * (sg * ux + cg * uy))
         dx = xs - C[0]
         if np.real(L) <= abs(np.real(dx)):
-            raise AssemblyError(f"the rod L = {np.real(L) * 1e3:.6g} mm cannot reach the slide "
-                                f"line ({abs(np.real(dx)) * 1e3:.6g} mm away)")
+            raise AssemblyError(
+                f"the rod L = {np.real(L) * 1e3:.6g} mm cannot reach the slide "
+                f"line ({abs(np.real(dx)) * 1e3:.6g} mm away)"
+            )
         S = (xs, C[1] - np.sqrt(L * L - dx * dx))
         rc, rl = o["crank_density"], o["link_density"]
         parts = {
@@ -471,8 +512,17 @@ class SixBarDrive(LinkageDrive):
             Revolute("rod", "slide", S, "S", **self._pin("S")),
             Prismatic(GROUND, "slide", S, (0.0, 1.0), "guide", mu=o["guide_mu"]),
         ]
-        return Mechanism(bodies, joints, "crank", ("slide", S), psi_ref=0.0,
-                         process=o["process"], gravity=o["gravity"], name="six-bar", warm=warm)
+        return Mechanism(
+            bodies,
+            joints,
+            "crank",
+            ("slide", S),
+            psi_ref=0.0,
+            process=o["process"],
+            gravity=o["gravity"],
+            name="six-bar",
+            warm=warm,
+        )
 
 
 #: the templates by the ``kind`` a study names them with

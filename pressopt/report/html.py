@@ -42,8 +42,11 @@ STATIC = Path(__file__).with_name("static")
 #: the plotly.js bundle of the report and the trace types it has (static/README.md)
 PLOTLY_BUNDLE = STATIC / "plotly-pressopt.min.js"
 BUNDLED_TRACES = ("scatter", "bar", "contour", "heatmap", "scatter3d", "parcoords")
-PLOTLY_CONFIG = {"displaylogo": False, "responsive": True,
-                 "toImageButtonOptions": {"format": "png", "scale": 2}}
+PLOTLY_CONFIG = {
+    "displaylogo": False,
+    "responsive": True,
+    "toImageButtonOptions": {"format": "png", "scale": 2},
+}
 SELECTED_STYLE = {"color": F.SELECTED_COLOR, "dash": "solid", "width": 2.5}
 
 
@@ -177,27 +180,40 @@ def pct(new: float, old: float) -> str:
     return f"{100.0 * (new - old) / abs(old):+.1f}".replace("-", "−")
 
 
-def table(head: Sequence[str], rows: Sequence[Sequence[str]], cls: str = "",
-          numeric: Sequence[int] = (), raw: bool = False, row_cls: Sequence[str] | None = None,
-          tbody_id: str | None = None) -> str:
+def table(
+    head: Sequence[str],
+    rows: Sequence[Sequence[str]],
+    cls: str = "",
+    numeric: Sequence[int] = (),
+    raw: bool = False,
+    row_cls: Sequence[str] | None = None,
+    tbody_id: str | None = None,
+) -> str:
     """An HTML table; cells are escaped unless ``raw``; ``numeric`` columns align right."""
     th = "".join(f"<th>{esc(h)}</th>" for h in head)
     body = []
     for k, r in enumerate(rows):
         num_cls = ' class="num"'
-        tds = "".join(f"<td{num_cls if i in numeric else ''}>{c if raw else esc(c)}</td>"
-                      for i, c in enumerate(r))
+        tds = "".join(
+            f"<td{num_cls if i in numeric else ''}>{c if raw else esc(c)}</td>"
+            for i, c in enumerate(r)
+        )
         rc = f' class="{row_cls[k]}"' if row_cls and row_cls[k] else ""
         body.append(f"<tr{rc}>{tds}</tr>")
     tb = f' id="{tbody_id}"' if tbody_id else ""
-    return (f'<table class="{cls}"><thead><tr>{th}</tr></thead>'
-            f'<tbody{tb}>{"".join(body)}</tbody></table>')
+    return (
+        f'<table class="{cls}"><thead><tr>{th}</tr></thead>'
+        f"<tbody{tb}>{''.join(body)}</tbody></table>"
+    )
 
 
 def _json_for_script(obj: Any) -> str:
     """JSON that is safe inside a ``<script>`` element (no ``</``, no NaN)."""
-    return (json.dumps(obj, allow_nan=False, separators=(",", ":"), ensure_ascii=False)
-            .replace("</", "<\\/").replace("<!--", "<\\!--"))
+    return (
+        json.dumps(obj, allow_nan=False, separators=(",", ":"), ensure_ascii=False)
+        .replace("</", "<\\/")
+        .replace("<!--", "<\\!--")
+    )
 
 
 @functools.cache
@@ -218,8 +234,10 @@ def plotly_js(traces: frozenset[str] = frozenset()) -> str:
 
 def _f4(a: Array) -> dict[str, str]:
     """A float array as plotly.js's base64 typed array, float32 (for display only)."""
-    return {"dtype": "f4",
-            "bdata": base64.b64encode(np.asarray(a, dtype="<f4").tobytes()).decode("ascii")}
+    return {
+        "dtype": "f4",
+        "bdata": base64.b64encode(np.asarray(a, dtype="<f4").tobytes()).decode("ascii"),
+    }
 
 
 def _display_arrays(obj: Any) -> Any:
@@ -288,14 +306,17 @@ class _Figures:
             f'style="height:{int(height)}px;width:100%"></div>{cap}</figure>\n'
             f"<script>(function(){{var s={spec};"
             f"Plotly.newPlot({json.dumps(fig_id)},s.data,pressoptLayout(s.layout),"
-            f"{json.dumps(PLOTLY_CONFIG)});}})();</script>\n")
+            f"{json.dumps(PLOTLY_CONFIG)});}})();</script>\n"
+        )
 
     def template_script(self) -> str:
         """The shared template and ``pressoptLayout`` (a fresh copy of it per figure)."""
         t = "null" if self.template is None else self.template.replace("</", "<\\/")
-        return ("<script>var PRESSOPT_TEMPLATE=" + t + ";function pressoptLayout(l){"
-                "if(PRESSOPT_TEMPLATE&&!('template' in l)){"
-                "l.template=JSON.parse(JSON.stringify(PRESSOPT_TEMPLATE));}return l;}</script>")
+        return (
+            "<script>var PRESSOPT_TEMPLATE=" + t + ";function pressoptLayout(l){"
+            "if(PRESSOPT_TEMPLATE&&!('template' in l)){"
+            "l.template=JSON.parse(JSON.stringify(PRESSOPT_TEMPLATE));}return l;}</script>"
+        )
 
 
 # ----- the page ----------------------------------------------------------------------
@@ -347,17 +368,25 @@ class _Page:
         self.blob: dict[str, Any] | None = None
         self.x0 = np.asarray(ctx.baseline_x, dtype=float)
         opt = ctx.optimum
-        self.x1 = None if opt is None or field(opt, "x") is None else np.asarray(
-            field(opt, "x"), dtype=float)
-        self.free = [(v.name, *F.variable_label(v.name, self.prob.base))
-                     for v in self.prob.space.free]
+        self.x1 = (
+            None
+            if opt is None or field(opt, "x") is None
+            else np.asarray(field(opt, "x"), dtype=float)
+        )
+        self.free = [
+            (v.name, *F.variable_label(v.name, self.prob.base)) for v in self.prob.space.free
+        ]
         self.m0 = self.prob.metrics(self.x0)
         self.m1 = None if self.x1 is None else self.prob.metrics(self.x1)
         self.c0 = F.design_curves(self.prob, self.x0, *F.STEP["figure"])
-        self.c1 = None if self.x1 is None else F.design_curves(self.prob, self.x1,
-                                                              *F.STEP["figure"])
-        self.violated = [] if self.x1 is None else [
-            r for r in F.constraint_rows(self.prob, self.x1) if r["violated"]]
+        self.c1 = (
+            None if self.x1 is None else F.design_curves(self.prob, self.x1, *F.STEP["figure"])
+        )
+        self.violated = (
+            []
+            if self.x1 is None
+            else [r for r in F.constraint_rows(self.prob, self.x1) if r["violated"]]
+        )
         self.label1 = self.result_label()
 
     def result_label(self) -> str:
@@ -391,14 +420,28 @@ class _Page:
 
     # ----- the sections
     def body(self) -> str:
-        parts = [self.summary(), self.design(), self.motion(), self.torque(), self.forces(),
-                 self.loads(), self.energy()]
+        parts = [
+            self.summary(),
+            self.design(),
+            self.motion(),
+            self.torque(),
+            self.forces(),
+            self.loads(),
+            self.energy(),
+        ]
         if self.ctx.optimum is not None and field(self.ctx.optimum, "history") is not None:
             parts.append(self.convergence())
         if self.ctx.front is not None and len(np.atleast_2d(field(self.ctx.front, "F"))):
             parts.append(self.pareto())
-        if any(v for v in (self.ctx.sensitivity, self.ctx.elasticities, self.ctx.screening,
-                           self.ctx.parameters)):
+        if any(
+            v
+            for v in (
+                self.ctx.sensitivity,
+                self.ctx.elasticities,
+                self.ctx.screening,
+                self.ctx.parameters,
+            )
+        ):
             parts.append(self.sensitivity())
         if self.ctx.validation:
             parts.append(self.validation())
@@ -416,11 +459,13 @@ class _Page:
         return "".join(parts)
 
     #: the objectives and peaks in a designer's words: metric -> (name, display unit, factor)
-    PLAIN = (("delta_a", "peak slide acceleration", "m/s²", 1.0),
-             ("delta_v", "velocity non-uniformity in the working window", "", 1.0),
-             ("p_loss", "energy loss per cycle (friction and flywheel demand)", "J", 1.0),
-             ("peak_torque", "peak crank torque", "N·m", 1.0),
-             ("peak_bearing_force", "peak main-bearing force", "kN", 1e-3))
+    PLAIN = (
+        ("delta_a", "peak slide acceleration", "m/s²", 1.0),
+        ("delta_v", "velocity non-uniformity in the working window", "", 1.0),
+        ("p_loss", "energy loss per cycle (friction and flywheel demand)", "J", 1.0),
+        ("peak_torque", "peak crank torque", "N·m", 1.0),
+        ("peak_bearing_force", "peak main-bearing force", "kN", 1e-3),
+    )
 
     def _changes(self, keys: Sequence[str]) -> str:
         """``lowers the peak slide acceleration by 17.9 % (42.85 to 35.16 m/s²) and ...``."""
@@ -449,19 +494,29 @@ class _Page:
         peaks = self._changes(["peak_torque", "peak_bearing_force"])
         tail = f" It {peaks}." if peaks else ""
         if self.violated:
+
             def u(r):
                 return "" if r["unit"] == "1" else " " + esc(r["unit"])
+
             broken = "; ".join(
                 f"{esc(r['name'])} {num(r['bound'])}{u(r)} by <b>{num(-r['slack'])}{u(r)}</b> "
-                f"(it is {num(r['value'])}{u(r)})" for r in self.violated)
-            return (f"<b>No design found that keeps to every limit:</b> the best found "
-                    f"violates {broken}. Against the baseline it {goals}.{tail} It is not a "
-                    f"design to build while a limit is violated.")
+                f"(it is {num(r['value'])}{u(r)})"
+                for r in self.violated
+            )
+            return (
+                f"<b>No design found that keeps to every limit:</b> the best found "
+                f"violates {broken}. Against the baseline it {goals}.{tail} It is not a "
+                f"design to build while a limit is violated."
+            )
         if self.label1 != "optimum":
-            return (f"<b>The solver could not verify an optimum.</b> The best found keeps to "
-                    f"every limit and, against the baseline, {goals}.{tail}")
-        return (f"<b>The optimised design</b> {goals} against the baseline, and keeps to "
-                f"every limit.{tail}")
+            return (
+                f"<b>The solver could not verify an optimum.</b> The best found keeps to "
+                f"every limit and, against the baseline, {goals}.{tail}"
+            )
+        return (
+            f"<b>The optimised design</b> {goals} against the baseline, and keeps to "
+            f"every limit.{tail}"
+        )
 
     def summary(self) -> str:
         opt = self.ctx.optimum
@@ -477,19 +532,32 @@ class _Page:
                 f"{'' if ok is None else (' (success)' if ok else ' (not a verified optimum)')}"
                 f", {esc(field(opt, 'message', ''))}; objective f = {num(self.m1['objective'])}"
                 f" [1] against {num(self.m0['objective'])} [1] at the baseline "
-                f"({pct(self.m1['objective'], self.m0['objective'])} %).")
+                f"({pct(self.m1['objective'], self.m0['objective'])} %)."
+            )
         w = getattr(self.prob, "weights", {})
-        items.append("Objective f = " + " + ".join(
-            f"{num(w.get(k, 0), 3)} · {k}/{num((self.prob.normalisation or {}).get(k), 4)}"
-            for k in F.OBJECTIVES) + " (each term divided by its normalisation, SI units).")
+        items.append(
+            "Objective f = "
+            + " + ".join(
+                f"{num(w.get(k, 0), 3)} · {k}/{num((self.prob.normalisation or {}).get(k), 4)}"
+                for k in F.OBJECTIVES
+            )
+            + " (each term divided by its normalisation, SI units)."
+        )
         cons = [F.CONSTRAINT_LABELS.get(c.kind, (c.kind, "", 1.0)) for c in self.prob.constraints]
         if cons:
-            items.append("Constraints: " + "; ".join(
-                f"{esc(lab)} {num(c.bound * k)}{'' if u == '1' else ' ' + esc(u)}"
-                for (lab, u, k), c in
-                zip(cons, self.prob.constraints, strict=True)) + ".")
-        return self.section("summary", "Summary", f'<p class="lead">{lead}</p><ul>' + "".join(
-            f"<li>{i}</li>" for i in items) + "</ul>")
+            items.append(
+                "Constraints: "
+                + "; ".join(
+                    f"{esc(lab)} {num(c.bound * k)}{'' if u == '1' else ' ' + esc(u)}"
+                    for (lab, u, k), c in zip(cons, self.prob.constraints, strict=True)
+                )
+                + "."
+            )
+        return self.section(
+            "summary",
+            "Summary",
+            f'<p class="lead">{lead}</p><ul>' + "".join(f"<li>{i}</li>" for i in items) + "</ul>",
+        )
 
     def design(self) -> str:
         v0 = F.design_values(self.prob, self.x0)
@@ -506,8 +574,11 @@ class _Page:
                     change = f"{v1[v.name] - v0[v.name]:+.4g} {unit}".replace("-", "−")
                 row += [num(v1[v.name]), change]
             rows.append(row + [bounds])
-        head = ["parameter", "unit", "baseline"] + (
-            [self.label1, "change [%]"] if v1 is not None else []) + ["bounds [unit]"]
+        head = (
+            ["parameter", "unit", "baseline"]
+            + ([self.label1, "change [%]"] if v1 is not None else [])
+            + ["bounds [unit]"]
+        )
         t1 = table(head, rows, "data", numeric=range(2, len(head) - 1))
         mrows = []
         for key, (label, unit, k) in F.METRICS.items():
@@ -518,52 +589,86 @@ class _Page:
                 row += [num(self.m1[key] * k), pct(self.m1[key], self.m0[key])]
             mrows.append(row)
         mhead = ["measure", "unit", "baseline"] + (
-            [self.label1, "change [%]"] if self.m1 is not None else [])
+            [self.label1, "change [%]"] if self.m1 is not None else []
+        )
         t2 = table(mhead, mrows, "data", numeric=range(2, len(mhead)))
         crow, ccls = [], []
         for name, x in (("baseline", self.x0), (self.label1, self.x1)):
             if x is None:
                 continue
             for r in F.constraint_rows(self.prob, x):
-                crow.append([name, r["name"], num(r["value"]), num(r["bound"]), r["unit"],
-                             num(r["slack"]), "violated" if r["violated"] else (
-                                 "active" if r["active"] else "inactive")])
+                crow.append(
+                    [
+                        name,
+                        r["name"],
+                        num(r["value"]),
+                        num(r["bound"]),
+                        r["unit"],
+                        num(r["slack"]),
+                        "violated" if r["violated"] else ("active" if r["active"] else "inactive"),
+                    ]
+                )
                 ccls.append("violated" if r["violated"] else ("active" if r["active"] else ""))
-        t3 = table(["design", "constraint or bound", "value", "limit", "unit", "slack",
-                    "state"], crow, "data", numeric=(2, 3, 5), row_cls=ccls) if crow else ""
+        t3 = (
+            table(
+                ["design", "constraint or bound", "value", "limit", "unit", "slack", "state"],
+                crow,
+                "data",
+                numeric=(2, 3, 5),
+                row_cls=ccls,
+            )
+            if crow
+            else ""
+        )
         designs = [("baseline", self.x0, F.BASE_STYLE)]
         if self.x1 is not None:
             designs.append((self.label1, self.x1, F.OPT_STYLE))
-        drawing = self.fig(F.mechanism_figure(self.prob, designs,
-                                              title="The drive to scale (drag the slider or "
-                                                    "press turn)"), "fig-drive")
-        content = ("<h3>Design variables (the study's Table 1)</h3>" + t1
-                   + "<h3>The drive</h3>" + drawing
-                   + "<h3>Performance measures (the study's Table 2)</h3>" + t2
-                   + ("<h3>Constraints</h3>" + t3 if t3 else ""))
+        drawing = self.fig(
+            F.mechanism_figure(
+                self.prob, designs, title="The drive to scale (drag the slider or press turn)"
+            ),
+            "fig-drive",
+        )
+        content = (
+            "<h3>Design variables (the study's Table 1)</h3>"
+            + t1
+            + "<h3>The drive</h3>"
+            + drawing
+            + "<h3>Performance measures (the study's Table 2)</h3>"
+            + t2
+            + ("<h3>Constraints</h3>" + t3 if t3 else "")
+        )
         title = "Design: baseline" + ("" if self.x1 is None else f" and {self.label1}")
         return self.section("design", title, content)
 
     def motion(self) -> str:
-        f = F.motion_figure(self.designs(), title="Slide motion of station 0, baseline "
-                            f"against {self.label1}")
-        return self.section("motion", "Slide motion s, v, a, j (the study's Figures 1-3)",
-                            self.fig(f, "fig-motion"))
+        f = F.motion_figure(
+            self.designs(), title=f"Slide motion of station 0, baseline against {self.label1}"
+        )
+        return self.section(
+            "motion", "Slide motion s, v, a, j (the study's Figures 1-3)", self.fig(f, "fig-motion")
+        )
 
     def torque(self) -> str:
         f = F.torque_figure(self.designs(), title="Input torque at constant crank speed")
-        return self.section("torque", "Crank torque (the study's Figure 4)",
-                            self.fig(f, "fig-torque"),
-                            "Torque at the crank, positive in the direction of rotation, with "
-                            "the inertia of every link, gravity, friction and the process "
-                            "loads of all stations.")
+        return self.section(
+            "torque",
+            "Crank torque (the study's Figure 4)",
+            self.fig(f, "fig-torque"),
+            "Torque at the crank, positive in the direction of rotation, with "
+            "the inertia of every link, gravity, friction and the process "
+            "loads of all stations.",
+        )
 
     def forces(self) -> str:
         f = F.forces_figure(self.designs(), title="Forces and bearing reactions")
-        return self.section("forces", "Forces and bearing reactions",
-                            self.fig(f, "fig-forces"),
-                            "Main-bearing load (all stations), axial rod force and slide "
-                            "guide force of each station.")
+        return self.section(
+            "forces",
+            "Forces and bearing reactions",
+            self.fig(f, "fig-forces"),
+            "Main-bearing load (all stations), axial rod force and slide "
+            "guide force of each station.",
+        )
 
     def loads(self) -> str:
         M = self.torque_capacity()
@@ -579,14 +684,34 @@ class _Page:
                 p = self.prob.press(x)
                 margin = np.atleast_1d(np.real(p.load_margin(M)))
                 for k, st in enumerate(F.station_names(p)):
-                    rows.append([name, st, num(margin[k]),
-                                 "under the curve" if margin[k] >= 1 else "EXCEEDS the curve"])
-        t = table(["design", "station", "smallest allowable / load [1]", "verdict"], rows,
-                  "data", numeric=(2,)) if rows else ""
-        intro = ("The allowable force M / |ds/dψ| of the drive's torque capacity M rises "
-                 "toward BDC; every station's load must stay under it where it acts.")
-        return self.section("loads", "Process loads and the allowable force curve",
-                            self.fig(f, "fig-loads") + t, intro)
+                    rows.append(
+                        [
+                            name,
+                            st,
+                            num(margin[k]),
+                            "under the curve" if margin[k] >= 1 else "EXCEEDS the curve",
+                        ]
+                    )
+        t = (
+            table(
+                ["design", "station", "smallest allowable / load [1]", "verdict"],
+                rows,
+                "data",
+                numeric=(2,),
+            )
+            if rows
+            else ""
+        )
+        intro = (
+            "The allowable force M / |ds/dψ| of the drive's torque capacity M rises "
+            "toward BDC; every station's load must stay under it where it acts."
+        )
+        return self.section(
+            "loads",
+            "Process loads and the allowable force curve",
+            self.fig(f, "fig-loads") + t,
+            intro,
+        )
 
     def energy(self) -> str:
         mets = [("baseline", self.m0, F.BASE_STYLE)]
@@ -601,29 +726,43 @@ class _Page:
                 row += [num(self.m1[key]), pct(self.m1[key], self.m0[key])]
             rows.append(row)
         head = ["quantity", "unit", "baseline"] + (
-            [self.label1, "change [%]"] if self.m1 is not None else [])
-        return self.section("energy", "Energy per cycle", self.fig(f, "fig-energy")
-                            + table(head, rows, "data", numeric=range(2, len(head))),
-                            "Input work = process work + friction work; the motor work counts "
-                            "only positive torque (no regeneration); the flywheel energy is the "
-                            "peak-to-peak of the cumulative integral of T − T_mean.")
+            [self.label1, "change [%]"] if self.m1 is not None else []
+        )
+        return self.section(
+            "energy",
+            "Energy per cycle",
+            self.fig(f, "fig-energy") + table(head, rows, "data", numeric=range(2, len(head))),
+            "Input work = process work + friction work; the motor work counts "
+            "only positive torque (no regeneration); the flywheel energy is the "
+            "peak-to-peak of the cumulative integral of T − T_mean.",
+        )
 
     def convergence(self) -> str:
         opt = self.ctx.optimum
         f = F.convergence_figure(field(opt, "history"))
         kkt = field(opt, "kkt")
         timing = field(opt, "timing") or {}
-        rows = [["status", str(getattr(field(opt, "status"), "name", field(opt, "status")))],
-                ["message", str(field(opt, "message", ""))],
-                ["iterations", num(field(opt, "nit"))],
-                ["function / gradient evaluations",
-                 f"{num(field(opt, 'nfev'))} / {num(field(opt, 'njev'))}"],
-                ["QP back end", str(field(opt, "backend", "—"))],
-                ["max constraint violation [1]", num(field(opt, "max_violation"))]]
+        rows = [
+            ["status", str(getattr(field(opt, "status"), "name", field(opt, "status")))],
+            ["message", str(field(opt, "message", ""))],
+            ["iterations", num(field(opt, "nit"))],
+            [
+                "function / gradient evaluations",
+                f"{num(field(opt, 'nfev'))} / {num(field(opt, 'njev'))}",
+            ],
+            ["QP back end", str(field(opt, "backend", "—"))],
+            ["max constraint violation [1]", num(field(opt, "max_violation"))],
+        ]
         if kkt is not None:
-            rows.append(["KKT stationarity / feasibility / complementarity [1]",
-                         " / ".join(num(field(kkt, k)) for k in
-                                    ("stationarity", "feasibility", "complementarity"))])
+            rows.append(
+                [
+                    "KKT stationarity / feasibility / complementarity [1]",
+                    " / ".join(
+                        num(field(kkt, k))
+                        for k in ("stationarity", "feasibility", "complementarity")
+                    ),
+                ]
+            )
         from pressopt.scp.solver import TIMING_COUNTS
 
         times = {k: v for k, v in timing.items() if k not in TIMING_COUNTS}
@@ -631,10 +770,14 @@ class _Page:
         if times:
             rows.append(["time [s]", ", ".join(f"{k} {num(v, 3)}" for k, v in times.items())])
         if counts:
-            rows.append(["counts", ", ".join(f"{k} {num(int(round(float(v))))}"
-                                             for k, v in counts.items())])
-        return self.section("convergence", "Solver convergence", self.fig(f, "fig-convergence")
-                            + table(["", "value"], rows, "kv"))
+            rows.append(
+                ["counts", ", ".join(f"{k} {num(int(round(float(v))))}" for k, v in counts.items())]
+            )
+        return self.section(
+            "convergence",
+            "Solver convergence",
+            self.fig(f, "fig-convergence") + table(["", "value"], rows, "kv"),
+        )
 
     # ----- the front
     def _front_points(self) -> tuple[list[dict], int | None, int | None]:
@@ -642,8 +785,11 @@ class _Page:
         X = np.atleast_2d(np.asarray(field(front, "X"), dtype=float))
         Fv = np.atleast_2d(np.asarray(field(front, "F"), dtype=float))
         names = field(front, "objectives")
-        self.objectives = tuple(names) if names is not None and len(names) == Fv.shape[1] \
-            else F.OBJECTIVES[:Fv.shape[1]]
+        self.objectives = (
+            tuple(names)
+            if names is not None and len(names) == Fv.shape[1]
+            else F.OBJECTIVES[: Fv.shape[1]]
+        )
         results = field(front, "results")
         status = field(front, "status")
         kinds = field(front, "kinds")
@@ -654,14 +800,14 @@ class _Page:
             st_name = str(getattr(st, "name", st)) if st is not None else "—"
             ok = field(res, "success")
             if ok is None:
-                ok = st is None or st_name.lower() in ("converged", "ok", "success", "optimal",
-                                                       "0")
+                ok = st is None or st_name.lower() in ("converged", "ok", "success", "optimal", "0")
             finite = bool(np.all(np.isfinite(Fv[i])))
             label = f"front point {i}"
             if kinds is not None and i < len(kinds) and kinds[i] == "anchor":
                 label += " (anchor)"
-            points.append(self._point(label, "front", X[i], Fv[i], bool(ok) and finite,
-                                      st_name, finite))
+            points.append(
+                self._point(label, "front", X[i], Fv[i], bool(ok) and finite, st_name, finite)
+            )
             if hasattr(front, "target_text"):  # every weight (target) that led to the design
                 points[-1]["targets"] = front.target_text(i)
                 points[-1]["solves"] = len(front.members[i])
@@ -680,21 +826,40 @@ class _Page:
                     break
             else:
                 f1 = np.array([self.m1.get(k, np.nan) for k in self.objectives])
-                points.append(self._point(f"chosen design ({self.label1})", "chosen", self.x1, f1,
-                                          True, str(getattr(field(self.ctx.optimum, "status"),
-                                                            "name", "—")), True))
+                points.append(
+                    self._point(
+                        f"chosen design ({self.label1})",
+                        "chosen",
+                        self.x1,
+                        f1,
+                        True,
+                        str(getattr(field(self.ctx.optimum, "status"), "name", "—")),
+                        True,
+                    )
+                )
                 chosen = len(points) - 1
         return points, knee, chosen
 
     def _point(self, label, kind, x, f, ok, status, finite) -> dict:
-        p = {"label": label, "kind": kind, "ok": ok, "status": status, "finite": finite,
-             "objectives": {k: (float(v) * F.objective_axis(k)[2] if math.isfinite(v) else None)
-                            for k, v in zip(self.objectives, f, strict=True)},
-             "design": {}, "constraints": [], "curves": None}
+        p = {
+            "label": label,
+            "kind": kind,
+            "ok": ok,
+            "status": status,
+            "finite": finite,
+            "objectives": {
+                k: (float(v) * F.objective_axis(k)[2] if math.isfinite(v) else None)
+                for k, v in zip(self.objectives, f, strict=True)
+            },
+            "design": {},
+            "constraints": [],
+            "curves": None,
+        }
         try:
             p["design"] = {n: float(v) for n, v in F.design_values(self.prob, x).items()}
-            p["constraints"] = [r for r in F.constraint_rows(self.prob, x) if r["active"]
-                                or r["violated"]]
+            p["constraints"] = [
+                r for r in F.constraint_rows(self.prob, x) if r["active"] or r["violated"]
+            ]
             c = F.design_curves(self.prob, x, *F.STEP["front"])
             p["curves"] = {k: v for k, v in c.items() if k not in ("stations", "process")}
         except Exception as exc:  # noqa: BLE001  (a failed point is reported, not dropped)
@@ -706,22 +871,33 @@ class _Page:
         points, knee, chosen = self._front_points()
         plotted = [i for i, p in enumerate(points) if p["finite"] and p["curves"] is not None]
         ok = [i for i in plotted if points[i]["ok"] and points[i]["kind"] == "front"]
-        initial = knee if knee is not None else (chosen if chosen is not None else (
-            ok[0] if ok else (plotted[0] if plotted else 0)))
+        initial = (
+            knee
+            if knee is not None
+            else (
+                chosen if chosen is not None else (ok[0] if ok else (plotted[0] if plotted else 0))
+            )
+        )
         for p in points:  # the plots read only finite points
             if not p["finite"]:
                 p["ok"] = False
         parts = []
         n_front = sum(1 for p in points if p["kind"] == "front")
         solves = getattr(front, "n_solves", n_front)
-        info = [f"{n_front} distinct points" + (f" from {solves} solves (a design that "
-                                                 "several weights reach is one point)"
-                                                 if solves != n_front else ""),
-                f"{len(ok)} verified (solver converged)"]
+        info = [
+            f"{n_front} distinct points"
+            + (
+                f" from {solves} solves (a design that several weights reach is one point)"
+                if solves != n_front
+                else ""
+            ),
+            f"{len(ok)} verified (solver converged)",
+        ]
         if hasattr(front, "hypervolume"):
             try:
-                info.append(f"hypervolume {num(float(front.hypervolume()))} "
-                            "(normalised objectives) [1]")
+                info.append(
+                    f"hypervolume {num(float(front.hypervolume()))} (normalised objectives) [1]"
+                )
             except Exception:  # noqa: BLE001
                 pass
         if knee is not None:
@@ -733,76 +909,152 @@ class _Page:
         obj = self.objectives
         front_figs = []
         if len(obj) == 3:
-            parts.append(self.fig(F.pareto_3d_figure(vis, self.free, obj, knee, chosen,
-                                                     initial), "fig-front-3d"))
+            parts.append(
+                self.fig(
+                    F.pareto_3d_figure(vis, self.free, obj, knee, chosen, initial), "fig-front-3d"
+                )
+            )
             front_figs.append("fig-front-3d")
         if len(obj) >= 2:
-            parts.append(self.fig(F.pareto_2d_figure(vis, self.free, obj, knee, chosen,
-                                                     initial), "fig-front-2d"))
+            parts.append(
+                self.fig(
+                    F.pareto_2d_figure(vis, self.free, obj, knee, chosen, initial), "fig-front-2d"
+                )
+            )
             front_figs.append("fig-front-2d")
         if ok:
             parts.append(self.fig(F.parallel_figure(vis, self.free, obj), "fig-front-parallel"))
         # the detail view of the selected point
         sel = points[initial]
         sel_c = dict(sel["curves"], stations=self.c0["stations"]) if sel["curves"] else self.c0
-        designs = [("baseline", self.c0, F.BASE_STYLE), ("selected point", sel_c,
-                                                          SELECTED_STYLE)]
+        designs = [("baseline", self.c0, F.BASE_STYLE), ("selected point", sel_c, SELECTED_STYLE)]
         detail = (
             '<div class="detail"><h3>Selected point: <span id="front-detail-label">'
-            f'{esc(sel["label"])}</span></h3>'
+            f"{esc(sel['label'])}</span></h3>"
             '<p class="intro">Click a point in the 3-D front or a projection: the tables and '
-            'the figures below show that design against the baseline.</p>'
+            "the figures below show that design against the baseline.</p>"
             '<div class="cols"><div>'
-            + table(["design variable / objective", "value", "unit"], [], "data",
-                    numeric=(1,), tbody_id="front-detail-design")
+            + table(
+                ["design variable / objective", "value", "unit"],
+                [],
+                "data",
+                numeric=(1,),
+                tbody_id="front-detail-design",
+            )
             + "</div><div>"
-            + table(["active constraint or bound", "value", "limit", "unit", "slack", "state"],
-                    [], "data", numeric=(1, 2, 4), tbody_id="front-detail-constraints")
+            + table(
+                ["active constraint or bound", "value", "limit", "unit", "slack", "state"],
+                [],
+                "data",
+                numeric=(1, 2, 4),
+                tbody_id="front-detail-constraints",
+            )
             + "</div></div>"
-            + self.fig(F.motion_figure(designs, "selected point", "Motion of the selected "
-                                       "point", height=560), "fig-detail-motion")
-            + self.fig(F.torque_figure(designs, "selected point", "Crank torque of the selected"
-                                       " point", height=360), "fig-detail-torque")
-            + self.fig(F.forces_figure(designs, "selected point", "Forces of the selected "
-                                       "point", height=680), "fig-detail-forces")
-            + "</div>")
+            + self.fig(
+                F.motion_figure(
+                    designs, "selected point", "Motion of the selected point", height=560
+                ),
+                "fig-detail-motion",
+            )
+            + self.fig(
+                F.torque_figure(
+                    designs, "selected point", "Crank torque of the selected point", height=360
+                ),
+                "fig-detail-torque",
+            )
+            + self.fig(
+                F.forces_figure(
+                    designs, "selected point", "Forces of the selected point", height=680
+                ),
+                "fig-detail-forces",
+            )
+            + "</div>"
+        )
         parts.append(detail)
         heads = [F.axis_title(k) for k in obj]
         var_heads = [f"{n} [{u}]" for n, _, u in self.free]
-        rows = [[p["label"], p["status"]] + [num(p["objectives"][k]) for k in obj]
-                + [num(p["design"].get(n)) for n, _, _ in self.free] for p in points]
+        rows = [
+            [p["label"], p["status"]]
+            + [num(p["objectives"][k]) for k in obj]
+            + [num(p["design"].get(n)) for n, _, _ in self.free]
+            for p in points
+        ]
         extra = []
         if any("targets" in p for p in points):  # the weights behind each (merged) point
             extra = [front.target_label]
             for r, p in zip(rows, points, strict=True):
                 r.append(p.get("targets", ""))
-        parts.append("<details><summary>All points of the front (table)</summary>" + table(
-            ["point", "status", *heads, *var_heads, *extra], rows, "data",
-            numeric=range(2, 2 + len(heads) + len(var_heads))) + "</details>")
+        parts.append(
+            "<details><summary>All points of the front (table)</summary>"
+            + table(
+                ["point", "status", *heads, *var_heads, *extra],
+                rows,
+                "data",
+                numeric=range(2, 2 + len(heads) + len(var_heads)),
+            )
+            + "</details>"
+        )
         bad = [p for p in points if not p["ok"] and p["kind"] == "front"]
         if bad:
-            parts.append("<h3>Points the solver did not verify</h3>" + table(
-                ["point", "status", *heads, "note"],
-                [[p["label"], p["status"]] + [num(p["objectives"][k]) for k in obj]
-                 + [p.get("error", "kept, not dropped; drawn as a grey x" if p["finite"]
-                          else "no objective values: not drawn")] for p in bad],
-                "data", numeric=range(2, 2 + len(obj))))
+            parts.append(
+                "<h3>Points the solver did not verify</h3>"
+                + table(
+                    ["point", "status", *heads, "note"],
+                    [
+                        [p["label"], p["status"]]
+                        + [num(p["objectives"][k]) for k in obj]
+                        + [
+                            p.get(
+                                "error",
+                                "kept, not dropped; drawn as a grey x"
+                                if p["finite"]
+                                else "no objective values: not drawn",
+                            )
+                        ]
+                        for p in bad
+                    ],
+                    "data",
+                    numeric=range(2, 2 + len(obj)),
+                )
+            )
         self.blob = {
             "stations": self.c0["stations"],
-            "variables": [{"name": n, "label": lab, "unit": u} for n, lab, u in
-                          [(v.name, *F.variable_label(v.name, self.prob.base)) for v in
-                           self.prob.space.variables]],
-            "objectives": [{"name": k, "label": F.METRICS.get(k, (k,))[0],
-                            "unit": F.objective_axis(k)[1]} for k in obj],
-            "units": {"angle": "deg", "s": "mm", "v": "m/s", "a": "m/s^2", "j": "m/s^3",
-                      "torque": "N*m", "bearing": "kN", "rod": "kN", "guide": "kN"},
-            "points": points, "knee": knee, "chosen": chosen, "initial": initial,
+            "variables": [
+                {"name": n, "label": lab, "unit": u}
+                for n, lab, u in [
+                    (v.name, *F.variable_label(v.name, self.prob.base))
+                    for v in self.prob.space.variables
+                ]
+            ],
+            "objectives": [
+                {"name": k, "label": F.METRICS.get(k, (k,))[0], "unit": F.objective_axis(k)[1]}
+                for k in obj
+            ],
+            "units": {
+                "angle": "deg",
+                "s": "mm",
+                "v": "m/s",
+                "a": "m/s^2",
+                "j": "m/s^3",
+                "torque": "N*m",
+                "bearing": "kN",
+                "rod": "kN",
+                "guide": "kN",
+            },
+            "points": points,
+            "knee": knee,
+            "chosen": chosen,
+            "initial": initial,
             "front_figures": front_figs,
             "detail_figures": ["fig-detail-motion", "fig-detail-torque", "fig-detail-forces"],
         }
-        return self.section("pareto", "Pareto front", "".join(parts),
-                            "Each point is a local optimum of the three objectives; hover for "
-                            "its design. The knee point and the chosen design are marked.")
+        return self.section(
+            "pareto",
+            "Pareto front",
+            "".join(parts),
+            "Each point is a local optimum of the three objectives; hover for "
+            "its design. The knee point and the chosen design are marked.",
+        )
 
     # ----- sensitivity
     def sensitivity(self) -> str:
@@ -833,8 +1085,10 @@ class _Page:
                 if field(r, "first_order") == "curved":
                     notes.append("first order not reliable: the curve bends within the move")
                 elif field(r, "first_order") == "active-set change":
-                    notes.append("first order not reliable: the active set changes within "
-                                 "the move (" + ", ".join(field(r, "changes", ())) + ")")
+                    notes.append(
+                        "first order not reliable: the active set changes within "
+                        "the move (" + ", ".join(field(r, "changes", ())) + ")"
+                    )
                 name = str(field(r, "name", "—"))
                 name = F.CONSTRAINT_LABELS.get(name, (name,))[0].rstrip(" ≥≤")
                 slope = field(r, "slope")  # df*/db, one sign convention for every limit
@@ -842,16 +1096,45 @@ class _Page:
                     slope = field(r, "multiplier")
                 # an inactive limit's slope and changes of f are zero up to round-off
                 f_scale = abs(self.m1["objective"]) if self.m1 is not None else 1.0
-                slope, pred, res = (slope if active else _zero(slope, 1.0), _zero(pred, f_scale),
-                                    _zero(res, f_scale))
-                rows.append([name, limit.strip(), num(active), num(slope), num(pred), num(res),
-                             "—" if agree is None else f"{100 * float(agree):.2f}",
-                             "; ".join(notes) or "—", str(field(r, "sentence", "") or "")])
+                slope, pred, res = (
+                    slope if active else _zero(slope, 1.0),
+                    _zero(pred, f_scale),
+                    _zero(res, f_scale),
+                )
+                rows.append(
+                    [
+                        name,
+                        limit.strip(),
+                        num(active),
+                        num(slope),
+                        num(pred),
+                        num(res),
+                        "—" if agree is None else f"{100 * float(agree):.2f}",
+                        "; ".join(notes) or "—",
+                        str(field(r, "sentence", "") or ""),
+                    ]
+                )
                 cls.append("active" if active else "")
-            parts.append("<h3>Constraints and bounds: multipliers</h3>" + table(
-                ["constraint", "limit [unit]", "active", "slope df*/db [f per SI unit of the "
-                 "limit]", "predicted Δf [1]", "re-solved Δf [1]", "difference [%]", "flags",
-                 "meaning"], rows, "data", numeric=(3, 4, 5, 6), row_cls=cls))
+            parts.append(
+                "<h3>Constraints and bounds: multipliers</h3>"
+                + table(
+                    [
+                        "constraint",
+                        "limit [unit]",
+                        "active",
+                        "slope df*/db [f per SI unit of the limit]",
+                        "predicted Δf [1]",
+                        "re-solved Δf [1]",
+                        "difference [%]",
+                        "flags",
+                        "meaning",
+                    ],
+                    rows,
+                    "data",
+                    numeric=(3, 4, 5, 6),
+                    row_cls=cls,
+                )
+            )
         pars = _records(self.ctx.parameters)
         if pars:
             parts.append("<h3>Model parameters: post-optimal sensitivity</h3>")
@@ -859,26 +1142,47 @@ class _Page:
             rows = []
             for r in pars:
                 agree = field(r, "agreement")
-                unit, k = DISPLAY_OF_SI.get(str(field(r, "unit", "") or "1"),
-                                            (str(field(r, "unit", "") or "1"), 1.0))
+                unit, k = DISPLAY_OF_SI.get(
+                    str(field(r, "unit", "") or "1"), (str(field(r, "unit", "") or "1"), 1.0)
+                )
                 der, res = _float(field(r, "derivative")), _float(field(r, "resolved"))
                 if max(abs(der), abs(res)) < 1e-10:
                     agree = None
-                rows.append([str(field(r, "name")), unit, num(_float(field(r, "value")) * k),
-                             num(der / k), num(field(r, "elasticity")),
-                             num(None if field(r, "resolved") is None else res / k),
-                             "—" if agree is None else f"{100 * float(agree):.2f}"])
-            parts.append(table(["parameter", "unit", "value [unit]",
-                                "df*/dp [f per unit]", "elasticity [1]",
-                                "re-solved df*/dp [f per unit]", "difference [%]"], rows,
-                               "data", numeric=(2, 3, 4, 5, 6)))
+                rows.append(
+                    [
+                        str(field(r, "name")),
+                        unit,
+                        num(_float(field(r, "value")) * k),
+                        num(der / k),
+                        num(field(r, "elasticity")),
+                        num(None if field(r, "resolved") is None else res / k),
+                        "—" if agree is None else f"{100 * float(agree):.2f}",
+                    ]
+                )
+            parts.append(
+                table(
+                    [
+                        "parameter",
+                        "unit",
+                        "value [unit]",
+                        "df*/dp [f per unit]",
+                        "elasticity [1]",
+                        "re-solved df*/dp [f per unit]",
+                        "difference [%]",
+                    ],
+                    rows,
+                    "data",
+                    numeric=(2, 3, 4, 5, 6),
+                )
+            )
         el = _elasticity_matrices(self.ctx.elasticities)
         if el:
             parts.append("<h3>Local influence of the design variables (elasticities)</h3>")
         for k, (label, variables, metrics, Z) in enumerate(el):
             title = "Elasticities (x / m) ∂m/∂x" + (f" at the {label}" if label else "")
-            parts.append(self.fig(F.elasticity_figure(Z, variables, metrics, title),
-                                  f"fig-elasticity-{k}"))
+            parts.append(
+                self.fig(F.elasticity_figure(Z, variables, metrics, title), f"fig-elasticity-{k}")
+            )
         scr = _records(self.ctx.screening)
         if scr:
             top: dict[str, float] = {}  # each metric's largest mu*: the scale of its round-off
@@ -887,19 +1191,37 @@ class _Page:
                 top[m] = max(top.get(m, 0.0), abs(_float(field(r, "mu_star"))))
             parts.append("<h3>Global screening (Morris)</h3>")
             parts.append(self.fig(F.screening_figure(scr), "fig-screening"))
-            parts.append(table(
-                ["metric", "variable", "μ* [metric unit per variable range]",
-                 "σ [metric unit per variable range]"],
-                [[str(field(r, "metric")), str(field(r, "variable")),
-                  num(_zero(field(r, "mu_star"), top[str(field(r, "metric"))])),
-                  num(_zero(field(r, "sigma"), top[str(field(r, "metric"))]))] for r in scr],
-                "data", numeric=(2, 3)))
-        return self.section("sensitivity", "Sensitivity", "".join(parts),
-                            "Multipliers: the change of the optimal objective per unit change of "
-                            "a limit, checked by re-solving with the limit moved. Parameters: "
-                            "df*/dp by the envelope theorem. Elasticities: percent change of a "
-                            "metric per percent change of a variable. Morris screening: global "
-                            "influence over the design space.")
+            parts.append(
+                table(
+                    [
+                        "metric",
+                        "variable",
+                        "μ* [metric unit per variable range]",
+                        "σ [metric unit per variable range]",
+                    ],
+                    [
+                        [
+                            str(field(r, "metric")),
+                            str(field(r, "variable")),
+                            num(_zero(field(r, "mu_star"), top[str(field(r, "metric"))])),
+                            num(_zero(field(r, "sigma"), top[str(field(r, "metric"))])),
+                        ]
+                        for r in scr
+                    ],
+                    "data",
+                    numeric=(2, 3),
+                )
+            )
+        return self.section(
+            "sensitivity",
+            "Sensitivity",
+            "".join(parts),
+            "Multipliers: the change of the optimal objective per unit change of "
+            "a limit, checked by re-solving with the limit moved. Parameters: "
+            "df*/dp by the envelope theorem. Elasticities: percent change of a "
+            "metric per percent change of a variable. Morris screening: global "
+            "influence over the design space.",
+        )
 
     def paper(self) -> str:
         rows, cls = [], []
@@ -912,80 +1234,144 @@ class _Page:
                     verdict = abs(float(comp) - float(paper)) <= 0.02 * abs(float(paper))
                 except (TypeError, ValueError):
                     verdict = None
-            rows.append([str(field(r, "quantity", "")), _as_reported(paper), num(comp),
-                         str(field(r, "unit", "") or "1"),
-                         "—" if verdict is None else ("yes" if verdict else "no"),
-                         str(field(r, "note", "") or "")])
+            rows.append(
+                [
+                    str(field(r, "quantity", "")),
+                    _as_reported(paper),
+                    num(comp),
+                    str(field(r, "unit", "") or "1"),
+                    "—" if verdict is None else ("yes" if verdict else "no"),
+                    str(field(r, "note", "") or ""),
+                ]
+            )
             cls.append("notrepro" if verdict is False else "")
-        t = table(["quantity", "paper", "computed", "unit", "reproduced (2 %)", "why"], rows,
-                  "data", numeric=(1, 2), row_cls=cls)
-        return self.section("paper", "The source study's figures beside the computed ones", t,
-                            "The source study states its designs but several of its figures "
-                            "do not follow from them (its Eq. (2) lacks a square root, Eq. (3) "
-                            "is garbled, Eq. (4) is no energy, Tables 1 and 2 contradict the "
-                            "stated designs). Each row says whether pressopt reproduces the "
-                            "figure and why not.")
+        t = table(
+            ["quantity", "paper", "computed", "unit", "reproduced (2 %)", "why"],
+            rows,
+            "data",
+            numeric=(1, 2),
+            row_cls=cls,
+        )
+        return self.section(
+            "paper",
+            "The source study's figures beside the computed ones",
+            t,
+            "The source study states its designs but several of its figures "
+            "do not follow from them (its Eq. (2) lacks a square root, Eq. (3) "
+            "is garbled, Eq. (4) is no energy, Tables 1 and 2 contradict the "
+            "stated designs). Each row says whether pressopt reproduces the "
+            "figure and why not.",
+        )
 
     def validation(self) -> str:
         """The baseline against a bench recording (pressopt.validation)."""
         from .. import validation as V
 
         res = self.ctx.validation
-        intro = ("The baseline drive against a bench recording: the crank motion recovered "
-                 "from the recording, each signal resampled to crank angle and compared cycle "
-                 "by cycle with the model at the measured speed, the harmonics and the "
-                 "spectrum, and the parameters calibrated by least squares with 95 % "
-                 "confidence intervals. Deviations are in % of the model's peak.")
+        intro = (
+            "The baseline drive against a bench recording: the crank motion recovered "
+            "from the recording, each signal resampled to crank angle and compared cycle "
+            "by cycle with the model at the measured speed, the harmonics and the "
+            "spectrum, and the parameters calibrated by least squares with 95 % "
+            "confidence intervals. Deviations are in % of the model's peak."
+        )
         if "error" in res:
-            return self.section("validation", "Validation against measurements",
-                                f'<p class="error">The recording could not be used: '
-                                f'{esc(res["error"])}</p>', intro)
+            return self.section(
+                "validation",
+                "Validation against measurements",
+                f'<p class="error">The recording could not be used: {esc(res["error"])}</p>',
+                intro,
+            )
         rec, m = res["recording"], res["motion"]
         parts = []
         chans = ", ".join(f"{k} [{u}]" if u else k for k, u in rec["channels"].items())
         fl = m["speed_fluctuation"]
-        rows = [["recording", Path(rec["path"]).name, ""],
-                ["samples", num(rec["samples"]), ""], ["sampling rate", num(rec["fs"]), "Hz"],
-                ["duration", num(rec["duration"]), "s"], ["channels", chans, ""],
-                ["crank motion from", m["source"], ""],
-                ["complete cycles", num(m["cycles"]), ""],
-                ["mean crank speed (model)", f"{num(m['mean_speed_rpm'])} "
-                                             f"({num(m['model_speed_rpm'])})", "rpm"],
-                ["speed fluctuation (w_max − w_min) / w_mean",
-                 num(float(np.mean(fl)) if fl else None), "1"],
-                ["phase offset recording to model", num(m["offset_deg"]), "deg"]]
+        rows = [
+            ["recording", Path(rec["path"]).name, ""],
+            ["samples", num(rec["samples"]), ""],
+            ["sampling rate", num(rec["fs"]), "Hz"],
+            ["duration", num(rec["duration"]), "s"],
+            ["channels", chans, ""],
+            ["crank motion from", m["source"], ""],
+            ["complete cycles", num(m["cycles"]), ""],
+            [
+                "mean crank speed (model)",
+                f"{num(m['mean_speed_rpm'])} ({num(m['model_speed_rpm'])})",
+                "rpm",
+            ],
+            [
+                "speed fluctuation (w_max − w_min) / w_mean",
+                num(float(np.mean(fl)) if fl else None),
+                "1",
+            ],
+            ["phase offset recording to model", num(m["offset_deg"]), "deg"],
+        ]
         if m.get("sensor_gain") is not None:
-            rows += [["potentiometer gain (motion fit)", num(m["sensor_gain"]), "1"],
-                     ["potentiometer zero (motion fit)", num(m["sensor_zero_mm"]), "mm"]]
-        parts.append("<h3>Recording and crank motion</h3>"
-                     + table(["", "value", "unit"], rows, "kv", numeric=(1,)))
+            rows += [
+                ["potentiometer gain (motion fit)", num(m["sensor_gain"]), "1"],
+                ["potentiometer zero (motion fit)", num(m["sensor_zero_mm"]), "mm"],
+            ]
+        parts.append(
+            "<h3>Recording and crank motion</h3>"
+            + table(["", "value", "unit"], rows, "kv", numeric=(1,))
+        )
         if res.get("notes"):  # lost samples re-timed, a calibration not done, ...
             parts.append("<ul>" + "".join(f"<li>{esc(n)}</li>" for n in res["notes"]) + "</ul>")
         crow = []
         for k, c in res["comparison"].items():
-            crow.append([k, num(c["cycles"]), num(c["rms_pct"], 3), num(c["peak_pct"], 3),
-                         num(c["mean_rms_pct"], 3), num(c["worst_angle_deg"], 3),
-                         num(c["scatter_pct"], 3)])
-        parts.append("<h3>Deviation from the model</h3>" + table(
-            ["signal", "cycles", "RMS per cycle [%]", "peak per cycle [%]",
-             "mean cycle RMS [%]", "largest at [deg]", "cycle-to-cycle scatter [%]"],
-            crow, "data", numeric=(1, 2, 3, 4, 5, 6)))
+            crow.append(
+                [
+                    k,
+                    num(c["cycles"]),
+                    num(c["rms_pct"], 3),
+                    num(c["peak_pct"], 3),
+                    num(c["mean_rms_pct"], 3),
+                    num(c["worst_angle_deg"], 3),
+                    num(c["scatter_pct"], 3),
+                ]
+            )
+        parts.append(
+            "<h3>Deviation from the model</h3>"
+            + table(
+                [
+                    "signal",
+                    "cycles",
+                    "RMS per cycle [%]",
+                    "peak per cycle [%]",
+                    "mean cycle RMS [%]",
+                    "largest at [deg]",
+                    "cycle-to-cycle scatter [%]",
+                ],
+                crow,
+                "data",
+                numeric=(1, 2, 3, 4, 5, 6),
+            )
+        )
         sp = res.get("spectrum")
         if sp:
             ch = sp.get("channel", "acceleration")
             u, k = V.SPECTRUM_DISPLAY[ch]
             u = u.replace("^2", "²")
-            srow = [[str(o), num(k * a), num(k * b), pct(a, b)] for o, a, b in
-                    zip(sp["orders"][:6], sp["measured"][:6], sp["model"][:6], strict=True)]
+            srow = [
+                [str(o), num(k * a), num(k * b), pct(a, b)]
+                for o, a, b in zip(
+                    sp["orders"][:6], sp["measured"][:6], sp["model"][:6], strict=True
+                )
+            ]
             parts.append(
                 f"<h3>Harmonics and spectrum of the {esc(ch)}</h3>"
-                + table(["crank order", f"measured [{u}]", f"model [{u}]", "difference [%]"],
-                        srow, "data", numeric=(1, 2, 3))
+                + table(
+                    ["crank order", f"measured [{u}]", f"model [{u}]", "difference [%]"],
+                    srow,
+                    "data",
+                    numeric=(1, 2, 3),
+                )
                 + f"<p>Crank frequency {num(sp['crank_frequency_hz'])} Hz; the model's "
-                  f"harmonics end at {num(sp['model_harmonics_end_hz'])} Hz; largest residual "
-                  f"peak above them at <b>{num(sp['residual_peak_hz'])} Hz</b> (residual RMS "
-                  f"{num(k * sp['residual_rms'])} {u}): vibration the rigid model does not "
-                  f"contain.</p>")
+                f"harmonics end at {num(sp['model_harmonics_end_hz'])} Hz; largest residual "
+                f"peak above them at <b>{num(sp['residual_peak_hz'])} Hz</b> (residual RMS "
+                f"{num(k * sp['residual_rms'])} {u}): vibration the rigid model does not "
+                f"contain.</p>"
+            )
         cal = {k: v for k, v in (res.get("calibration") or {}).items() if not k.startswith("_")}
         if cal:
             krow = []
@@ -993,46 +1379,85 @@ class _Page:
                 label, unit, f = V.PARAMETER_DISPLAY[k]
                 ci = v.get("ci95")
                 study = v.get("study")
-                krow.append([label, unit, num(f * v["value"], 6),
-                             "—" if v.get("stderr") is None else num(f * v["stderr"], 2),
-                             "—" if not ci else f"{num(f * ci[0], 6)} … {num(f * ci[1], 6)}",
-                             "—" if study is None else num(f * study, 6),
-                             "given" if not v.get("fitted", True) else
-                             v.get("derived", "fitted")])
-            parts.append("<h3>Calibrated parameters</h3>" + table(
-                ["parameter", "unit", "estimate", "standard error", "95 % interval",
-                 "study value", ""], krow, "data", numeric=(2, 3, 4, 5)))
+                krow.append(
+                    [
+                        label,
+                        unit,
+                        num(f * v["value"], 6),
+                        "—" if v.get("stderr") is None else num(f * v["stderr"], 2),
+                        "—" if not ci else f"{num(f * ci[0], 6)} … {num(f * ci[1], 6)}",
+                        "—" if study is None else num(f * study, 6),
+                        "given" if not v.get("fitted", True) else v.get("derived", "fitted"),
+                    ]
+                )
+            parts.append(
+                "<h3>Calibrated parameters</h3>"
+                + table(
+                    [
+                        "parameter",
+                        "unit",
+                        "estimate",
+                        "standard error",
+                        "95 % interval",
+                        "study value",
+                        "",
+                    ],
+                    krow,
+                    "data",
+                    numeric=(2, 3, 4, 5),
+                )
+            )
         for key, fig, caption in V.figure_list(res):
             parts.append(self.fig(fig, f"fig-validation-{key}", caption))
-        parts.append("<h3>The source study's claim of deviations below 5 %</h3><ul>"
-                     + "".join(f"<li>{esc(n)}</li>" for n in res.get("claim", [])) + "</ul>")
-        return self.section("validation", "Validation against measurements", "".join(parts),
-                            intro)
+        parts.append(
+            "<h3>The source study's claim of deviations below 5 %</h3><ul>"
+            + "".join(f"<li>{esc(n)}</li>" for n in res.get("claim", []))
+            + "</ul>"
+        )
+        return self.section("validation", "Validation against measurements", "".join(parts), intro)
 
     def provenance(self) -> str:
         ctx = self.ctx
-        rows = [["pressopt version", ctx.version], ["study", ctx.study_name],
-                ["study file SHA-256", ctx.study_hash],
-                ["crank-angle grid of the curves", "every {:g} deg, every {:g} deg where the dies "
-                 "work (front points: {:g} and {:g} deg)".format(*F.STEP["figure"],
-                                                                *F.STEP["front"])]]
+        rows = [
+            ["pressopt version", ctx.version],
+            ["study", ctx.study_name],
+            ["study file SHA-256", ctx.study_hash],
+            [
+                "crank-angle grid of the curves",
+                "every {:g} deg, every {:g} deg where the dies "
+                "work (front points: {:g} and {:g} deg)".format(
+                    *F.STEP["figure"], *F.STEP["front"]
+                ),
+            ],
+        ]
         text = ""
         if ctx.study_text:
-            text = ("<details><summary>Study file</summary><pre>" + esc(ctx.study_text)
-                    + "</pre></details>")
+            text = (
+                "<details><summary>Study file</summary><pre>"
+                + esc(ctx.study_text)
+                + "</pre></details>"
+            )
         return self.section("provenance", "Provenance", table(["", "value"], rows, "kv") + text)
 
     def scripts(self) -> str:
         if self.blob is None:
             return ""
         blob = _json_for_script(_clean(self.blob))
-        return (f'<script type="application/json" id="{FRONT_BLOB_ID}">{blob}</script>\n'
-                f"<script>{FRONT_JS}</script>")
+        return (
+            f'<script type="application/json" id="{FRONT_BLOB_ID}">{blob}</script>\n'
+            f"<script>{FRONT_JS}</script>"
+        )
 
 
 #: SI unit of a record -> (display unit, factor from SI)
-DISPLAY_OF_SI = {"m": ("mm", 1e3), "rad/s": ("rpm", 30 / math.pi), "rad": ("deg", 180 / math.pi),
-                 "N": ("kN", 1e-3), "N*m": ("N·m", 1.0), "N m": ("N·m", 1.0)}
+DISPLAY_OF_SI = {
+    "m": ("mm", 1e3),
+    "rad/s": ("rpm", 30 / math.pi),
+    "rad": ("deg", 180 / math.pi),
+    "N": ("kN", 1e-3),
+    "N*m": ("N·m", 1.0),
+    "N m": ("N·m", 1.0),
+}
 
 
 def _float(v: Any) -> float:
@@ -1064,8 +1489,9 @@ def _records(obj: Any) -> list:
     return list(recs if recs is not None else obj)
 
 
-def _elasticity_matrices(obj: Any, label: str = "") -> list[tuple[str, list[str], list[str],
-                                                                 Array]]:
+def _elasticity_matrices(
+    obj: Any, label: str = ""
+) -> list[tuple[str, list[str], list[str], Array]]:
     """Normalise the accepted elasticity forms to ``(label, variables, metrics, Z)``.
 
     Accepted: ``{metric: {variable: value}}``; ``{label: {metric: {variable: value}}}``;
@@ -1079,8 +1505,10 @@ def _elasticity_matrices(obj: Any, label: str = "") -> list[tuple[str, list[str]
         vals = list(obj.values())
         if vals and all(isinstance(v, list | tuple) for v in vals):
             return [m for k, v in obj.items() for m in _elasticity_matrices(v, str(k))]
-        if vals and all(isinstance(v, Mapping) and v and all(
-                isinstance(w, Mapping) for w in v.values()) for v in vals):
+        if vals and all(
+            isinstance(v, Mapping) and v and all(isinstance(w, Mapping) for w in v.values())
+            for v in vals
+        ):
             return [m for k, v in obj.items() for m in _elasticity_matrices(v, str(k))]
         metrics = [str(m) for m in obj]
         variables = list(dict.fromkeys(str(v) for row in obj.values() for v in row))
@@ -1088,8 +1516,12 @@ def _elasticity_matrices(obj: Any, label: str = "") -> list[tuple[str, list[str]
         return [(label, variables, metrics, Z)] if metrics else []
     groups: dict[str, dict[str, dict[str, float]]] = {}
     for r in _records(obj):
-        at = str(next((field(r, k) for k in ("at", "point", "where", "label")
-                       if field(r, k) is not None), label))
+        at = str(
+            next(
+                (field(r, k) for k in ("at", "point", "where", "label") if field(r, k) is not None),
+                label,
+            )
+        )
         row = groups.setdefault(at, {}).setdefault(str(field(r, "metric")), {})
         el = field(r, "elasticity")
         if isinstance(el, Mapping):  # one record per metric

@@ -53,19 +53,25 @@ def servo_curves(job, n: int = 3601) -> dict:
     for key, x in (("optimum", res.x), ("constant", prob.constant())):
         press, y = prob.split(x)
         wd, _ = prob.profile.motion(th, y)
-        out[key] = {"theta": th, "time": np.ravel(prob.profile.time(th, y)),
-                    "speed": np.ravel(wd), "torque": np.ravel(prob.torque(x, th))}
+        out[key] = {
+            "theta": th,
+            "time": np.ravel(prob.profile.time(th, y)),
+            "speed": np.ravel(wd),
+            "torque": np.ravel(prob.torque(x, th)),
+        }
     return out
 
 
 def _fig_html(fig: go.Figure, fig_id: str, caption: str) -> str:
     spec = json.dumps(json.loads(fig.to_json()), allow_nan=False).replace("</", "<\\/")
     height = fig.layout.height or 420
-    return (f'<figure class="plot"><div id="{fig_id}" class="plotly-graph-div" '
-            f'style="height:{int(height)}px;width:100%"></div>'
-            f"<figcaption>{esc(caption)}</figcaption></figure>\n"
-            f"<script>(function(){{var s={spec};Plotly.newPlot({json.dumps(fig_id)},"
-            f"s.data,s.layout,{json.dumps(PLOTLY_CONFIG)});}})();</script>\n")
+    return (
+        f'<figure class="plot"><div id="{fig_id}" class="plotly-graph-div" '
+        f'style="height:{int(height)}px;width:100%"></div>'
+        f"<figcaption>{esc(caption)}</figcaption></figure>\n"
+        f"<script>(function(){{var s={spec};Plotly.newPlot({json.dumps(fig_id)},"
+        f"s.data,s.layout,{json.dumps(PLOTLY_CONFIG)});}})();</script>\n"
+    )
 
 
 def _figures(job, curves) -> list[str]:
@@ -73,56 +79,129 @@ def _figures(job, curves) -> list[str]:
     opt, const = curves["optimum"], curves["constant"]
     figs = []
     f = go.Figure()
-    f.add_scatter(x=np.degrees(const["theta"]), y=const["speed"] * RPM, name="constant speed",
-                  line={"dash": "dash", "color": "#888"})
-    f.add_scatter(x=np.degrees(opt["theta"]), y=opt["speed"] * RPM, name="optimised profile",
-                  line={"color": "#1f5fa8"})
+    f.add_scatter(
+        x=np.degrees(const["theta"]),
+        y=const["speed"] * RPM,
+        name="constant speed",
+        line={"dash": "dash", "color": "#888"},
+    )
+    f.add_scatter(
+        x=np.degrees(opt["theta"]),
+        y=opt["speed"] * RPM,
+        name="optimised profile",
+        line={"color": "#1f5fa8"},
+    )
     knots = job.result.profile.knots
-    f.add_scatter(x=np.degrees(knots), y=job.result.profile.speed_of(job.result.values) * RPM,
-                  mode="markers", name="knots", marker={"size": 6, "color": "#1f5fa8"})
-    f.update_layout(height=380, xaxis_title="crank angle from TDC [deg]",
-                    yaxis_title="crank speed [rpm]", margin={"t": 30})
-    figs.append(_fig_html(f, "servo-profile", "The crank speed over the crank angle: the "
-                          "optimised profile (its knots marked) against constant speed at "
-                          "the same strokes per minute."))
+    f.add_scatter(
+        x=np.degrees(knots),
+        y=job.result.profile.speed_of(job.result.values) * RPM,
+        mode="markers",
+        name="knots",
+        marker={"size": 6, "color": "#1f5fa8"},
+    )
+    f.update_layout(
+        height=380,
+        xaxis_title="crank angle from TDC [deg]",
+        yaxis_title="crank speed [rpm]",
+        margin={"t": 30},
+    )
+    figs.append(
+        _fig_html(
+            f,
+            "servo-profile",
+            "The crank speed over the crank angle: the "
+            "optimised profile (its knots marked) against constant speed at "
+            "the same strokes per minute.",
+        )
+    )
     f = go.Figure()
-    f.add_scatter(x=const["time"], y=const["torque"], name="constant speed",
-                  line={"dash": "dash", "color": "#888"})
-    f.add_scatter(x=opt["time"], y=opt["torque"], name="optimised profile",
-                  line={"color": "#1f5fa8"})
+    f.add_scatter(
+        x=const["time"],
+        y=const["torque"],
+        name="constant speed",
+        line={"dash": "dash", "color": "#888"},
+    )
+    f.add_scatter(
+        x=opt["time"], y=opt["torque"], name="optimised profile", line={"color": "#1f5fa8"}
+    )
     T = float(opt["time"][-1])
-    for lim, name, dash in ((m.peak_torque, "peak torque limit", "dot"),
-                            (m.rms_torque, "RMS torque limit", "dashdot")):
+    for lim, name, dash in (
+        (m.peak_torque, "peak torque limit", "dot"),
+        (m.rms_torque, "RMS torque limit", "dashdot"),
+    ):
         if math.isfinite(lim):
             for sgn in (1, -1):
-                f.add_scatter(x=[0, T], y=[sgn * lim] * 2, mode="lines", name=name,
-                              showlegend=sgn > 0, line={"dash": dash, "color": "#c0392b"})
-    f.update_layout(height=400, xaxis_title="time from TDC [s]",
-                    yaxis_title="motor torque [N·m]", margin={"t": 30})
-    figs.append(_fig_html(f, "servo-torque", "Motor torque over one cycle's time against "
-                          "the motor's limits."))
+                f.add_scatter(
+                    x=[0, T],
+                    y=[sgn * lim] * 2,
+                    mode="lines",
+                    name=name,
+                    showlegend=sgn > 0,
+                    line={"dash": dash, "color": "#c0392b"},
+                )
+    f.update_layout(
+        height=400,
+        xaxis_title="time from TDC [s]",
+        yaxis_title="motor torque [N·m]",
+        margin={"t": 30},
+    )
+    figs.append(
+        _fig_html(
+            f, "servo-torque", "Motor torque over one cycle's time against the motor's limits."
+        )
+    )
     f = go.Figure()
-    for key, style, name in (("constant", {"color": "#888", "size": 3}, "constant speed"),
-                             ("optimum", {"color": "#1f5fa8", "size": 3}, "optimised profile")):
+    for key, style, name in (
+        ("constant", {"color": "#888", "size": 3}, "constant speed"),
+        ("optimum", {"color": "#1f5fa8", "size": 3}, "optimised profile"),
+    ):
         c = curves[key]
-        f.add_scatter(x=c["speed"] * m.ratio * RPM, y=np.abs(c["torque"]), mode="markers",
-                      marker=style, name=name)
+        f.add_scatter(
+            x=c["speed"] * m.ratio * RPM,
+            y=np.abs(c["torque"]),
+            mode="markers",
+            marker=style,
+            name=name,
+        )
     if m.envelope is not None:
         w, tq = m.envelope
-        f.add_scatter(x=np.asarray(w) * RPM, y=tq, mode="lines", name="torque–speed envelope",
-                      line={"color": "#c0392b"})
+        f.add_scatter(
+            x=np.asarray(w) * RPM,
+            y=tq,
+            mode="lines",
+            name="torque–speed envelope",
+            line={"color": "#c0392b"},
+        )
     elif math.isfinite(m.peak_torque):
-        top = m.max_speed if math.isfinite(m.max_speed) else float(
-            np.max(curves["optimum"]["speed"]) * m.ratio * 1.1)
-        f.add_scatter(x=[0, top * RPM], y=[m.peak_torque] * 2, mode="lines",
-                      name="peak torque", line={"color": "#c0392b"})
+        top = (
+            m.max_speed
+            if math.isfinite(m.max_speed)
+            else float(np.max(curves["optimum"]["speed"]) * m.ratio * 1.1)
+        )
+        f.add_scatter(
+            x=[0, top * RPM],
+            y=[m.peak_torque] * 2,
+            mode="lines",
+            name="peak torque",
+            line={"color": "#c0392b"},
+        )
     if math.isfinite(m.max_speed):
         f.add_vline(x=m.max_speed * RPM, line_dash="dot", line_color="#c0392b")
-    f.update_layout(height=400, xaxis_title="motor speed [rpm]",
-                    yaxis_title="|motor torque| [N·m]", margin={"t": 30})
-    figs.append(_fig_html(f, "servo-envelope", "The operating points of one cycle on the "
-                          "motor's torque–speed plane, with its envelope (or peak torque) "
-                          "and speed limit."))
+    f.update_layout(
+        height=400,
+        xaxis_title="motor speed [rpm]",
+        yaxis_title="|motor torque| [N·m]",
+        margin={"t": 30},
+    )
+    figs.append(
+        _fig_html(
+            f,
+            "servo-envelope",
+            "The operating points of one cycle on the "
+            "motor's torque–speed plane, with its envelope (or peak torque) "
+            "and speed limit.",
+        )
+    )
     return figs
 
 
@@ -138,22 +217,30 @@ def render_servo(job) -> str:
     for key, label, unit, sc in MEASURE_ROWS:
         if key in m:
             rows.append([label, unit, num(m[key] * sc), num(c.get(key, float("nan")) * sc)])
-    measures = table(["measure", "unit", "optimised", "constant speed"], rows,
-                     numeric=(2, 3))
+    measures = table(["measure", "unit", "optimised", "constant speed"], rows, numeric=(2, 3))
     act = active_limits(job)
-    limits = (table(["limit", "value", "bound", "multiplier"],
-                    [[a["limit"], num(a["value"]), num(a["bound"]), num(a["multiplier"])]
-                     for a in act], numeric=(1, 2, 3))
-              if act else "<p>No limit is active at the optimum.</p>")
+    limits = (
+        table(
+            ["limit", "value", "bound", "multiplier"],
+            [[a["limit"], num(a["value"]), num(a["bound"]), num(a["multiplier"])] for a in act],
+            numeric=(1, 2, 3),
+        )
+        if act
+        else "<p>No limit is active at the optimum.</p>"
+    )
     mot = s.motor
-    motor_rows = [["gear ratio", num(mot.ratio)],
-                  ["rotor inertia [kg·m²]", num(mot.rotor_inertia)],
-                  ["shaft and gear inertia [kg·m²]", num(mot.shaft_inertia)],
-                  ["gear efficiency (motoring / regenerating)",
-                   f"{num(mot.efficiency)} / {num(mot.eta_regen)}"],
-                  ["peak torque [N·m]", num(mot.peak_torque)],
-                  ["RMS torque [N·m]", num(mot.rms_torque)],
-                  ["max speed [rpm]", num(mot.max_speed * RPM)]]
+    motor_rows = [
+        ["gear ratio", num(mot.ratio)],
+        ["rotor inertia [kg·m²]", num(mot.rotor_inertia)],
+        ["shaft and gear inertia [kg·m²]", num(mot.shaft_inertia)],
+        [
+            "gear efficiency (motoring / regenerating)",
+            f"{num(mot.efficiency)} / {num(mot.eta_regen)}",
+        ],
+        ["peak torque [N·m]", num(mot.peak_torque)],
+        ["RMS torque [N·m]", num(mot.rms_torque)],
+        ["max speed [rpm]", num(mot.max_speed * RPM)],
+    ]
     curves = servo_curves(job)
     figs = "".join(_figures(job, curves))
     ok = "ok" if res.feasible else "failed"
@@ -175,7 +262,7 @@ def render_servo(job) -> str:
 <section id="servo-status"><h2>Profile optimisation</h2>
 <p class="{ok}">{esc(res.message)}</p>
 <p>{prob.n} parameters ({res.profile.knots.size} knots placed by the process events
-{'and the feedforward shape' if res.profile.basis is not None else ''}), objective
+{"and the feedforward shape" if res.profile.basis is not None else ""}), objective
 {esc(s.objective)}, {num(60.0 / prob.cycle_time)} strokes per minute, solved in
 {num(res.seconds, 3)} s.</p></section>
 <section id="servo-motor"><h2>Motor and gear</h2>

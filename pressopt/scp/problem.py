@@ -124,8 +124,9 @@ class Problem:
     ub: Array | None = None
     x_scale: Array | None = None
 
-    def add_objective(self, term: SmoothTerm | Aggregation | OffsetAggregation,
-                      weight: float = 1.0) -> Problem:
+    def add_objective(
+        self, term: SmoothTerm | Aggregation | OffsetAggregation, weight: float = 1.0
+    ) -> Problem:
         """Append ``weight * term`` to the objective; returns ``self``."""
         if isinstance(term, OffsetAggregation):
             self.objective.append((float(weight), term.smooth))
@@ -239,8 +240,10 @@ class Model:
             elif isinstance(con, AggregationConstraint):
                 agg = con.agg
                 if agg.smooth and con.offset is not None:
-                    raise ModelError(f"constraint {con.name!r}: an offset needs a max-type "
-                                     "aggregation (add a smooth one to the offset term)")
+                    raise ModelError(
+                        f"constraint {con.name!r}: an offset needs a max-type "
+                        "aggregation (add a smooth one to the offset term)"
+                    )
                 if agg.smooth:
                     self.blocks.append(("linagg", agg, 1))
                 else:
@@ -251,8 +254,9 @@ class Model:
                             f"constraint on {agg!r} is not convex: bound max-type aggregations "
                             "above and min below"
                         )
-                    self.blocks.append(("epi", agg, 1) if con.offset is None
-                                       else ("offset", con.offset, 1))
+                    self.blocks.append(
+                        ("epi", agg, 1) if con.offset is None else ("offset", con.offset, 1)
+                    )
                     self.epi_rows.append((p, [(family(agg, ch), c) for ch, c in fams]))
                     if con.offset is not None:  # a row with x-coefficients too
                         self.offset_rows.append(p)
@@ -345,9 +349,7 @@ class Model:
             if isinstance(term, SmoothTerm):
                 gv = np.asarray(term.grad(x), dtype=float).ravel()
                 if gv.shape != (n,):
-                    raise ModelError(
-                        f"gradient of {term.name!r} has shape {gv.shape}, want {(n,)}"
-                    )
+                    raise ModelError(f"gradient of {term.name!r} has shape {gv.shape}, want {(n,)}")
                 g += w * gv
             else:
                 g += w * (term.weights @ term.signal.jacobian(x, term.signal.grid))
@@ -401,8 +403,12 @@ class Model:
         """
         pt = self.evaluate(x0)  # with unit scales
         fs = max(1.0, float(np.abs(pt.g).max(initial=0.0)))
-        ks = np.array([max(1.0, float(np.abs(ev.pJ if ev.J is None else ev.J).max(initial=0.0)))
-                       for ev in pt.fam]).reshape(self.K)
+        ks = np.array(
+            [
+                max(1.0, float(np.abs(ev.pJ if ev.J is None else ev.J).max(initial=0.0)))
+                for ev in pt.fam
+            ]
+        ).reshape(self.K)
         # a row's gradient in the scaled variables: d (A) and the scaled epigraph variables
         # (E_soft * ks); an aggregation constraint thus gets a unit coefficient on its tau,
         # so that its multiplier, the elastic penalty and the multipliers of the signal

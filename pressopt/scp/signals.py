@@ -209,9 +209,19 @@ class Signal:
         finally:
             np.seterr(**np_err)
 
-    def _refine(self, x: Array, t0: Array, lo: Array, hi: Array, sigma: Array, v0: Array,
-                vnb: tuple[Array, Array] | None, tol: float, btol: float,
-                ftol: float) -> tuple[Array, Array, int]:
+    def _refine(
+        self,
+        x: Array,
+        t0: Array,
+        lo: Array,
+        hi: Array,
+        sigma: Array,
+        v0: Array,
+        vnb: tuple[Array, Array] | None,
+        tol: float,
+        btol: float,
+        ftol: float,
+    ) -> tuple[Array, Array, int]:
         """The iteration of :meth:`refine_peaks` (floating-point warnings off)."""
         t = t0.copy()
         fp_first = None
@@ -262,8 +272,7 @@ class Signal:
             keep = ~done
             if it + 1 < REFINE_MAXITER and self.d2t is None:
                 f_prev, t_prev = f[keep], tl[keep]
-            live, tl, lol, hil, sgl = (live[keep], t_new[keep], lol[keep], hil[keep],
-                                       sgl[keep])
+            live, tl, lol, hil, sgl = (live[keep], t_new[keep], lol[keep], hil[keep], sgl[keep])
         g = self.grid
         if self.period is not None:
             t = g[0] + np.mod(t - g[0], self.period)
@@ -343,9 +352,7 @@ class FamilyEval:
     J: Array | None = None
     pJ: Array | None = None
 
-    def rows(
-        self, grid: Array, lo: Array, hi: Array
-    ) -> tuple[Array, Array, Array, Array]:
+    def rows(self, grid: Array, lo: Array, hi: Array) -> tuple[Array, Array, Array, Array]:
         """Candidate QP rows that may be active for a step in the box ``[lo, hi]``.
 
         A row ``r`` is pruned when its largest linearised value over the box,

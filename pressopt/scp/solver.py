@@ -206,9 +206,7 @@ class _State:
     def __init__(self) -> None:
         self.t_model = self.t_update = self.t_qp = 0.0
         self.nqp = 0
-        self.hist: dict[str, list] = {
-            k: [] for k in IterationLog.__dataclass_fields__
-        }
+        self.hist: dict[str, list] = {k: [] for k in IterationLog.__dataclass_fields__}
 
 
 def _box(model: Model, x: Array, radius: float) -> tuple[Array, Array, Array, Array]:
@@ -345,8 +343,14 @@ class _Builder:
         return res
 
 
-def _kkt(model: Model, pt: Point, q: QPData, res: QPResult, bsides: tuple[Array, Array],
-         builder: _Builder) -> KKT:
+def _kkt(
+    model: Model,
+    pt: Point,
+    q: QPData,
+    res: QPResult,
+    bsides: tuple[Array, Array],
+    builder: _Builder,
+) -> KKT:
     """KKT residuals at ``pt`` with the QP multipliers; trust-region duals count as residual."""
     sh = builder.shape
     nu = res.nu
@@ -398,8 +402,9 @@ def _warm_hessian(model: Model, H: Array) -> Array | None:
     """
     H = np.asarray(H, dtype=float)
     if H.shape != (model.n, model.n) or not np.all(np.isfinite(H)):
-        raise ModelError(f"warm_start.hessian must be a finite ({model.n}, {model.n}) array, "
-                         f"got shape {H.shape}")
+        raise ModelError(
+            f"warm_start.hessian must be a finite ({model.n}, {model.n}) array, got shape {H.shape}"
+        )
     Bs = _psd(H * np.outer(model.D, model.D) / model.f_scale, floor=1e-8)
     return Bs if np.any(Bs != 0) else None
 
@@ -507,8 +512,9 @@ def solve(
     model = Model(problem, x0, xs)
     x = np.clip(x0, model.lb, model.ub)
     st = _State()
-    opts = Options(tol=tol, max_iter=max_iter, radius=radius, hessian=hessian,
-                   max_rows=max_rows, soc=soc)
+    opts = Options(
+        tol=tol, max_iter=max_iter, radius=radius, hessian=hessian, max_rows=max_rows, soc=soc
+    )
     t0 = time.perf_counter()
     try:
         pt = model.calibrate(x)
@@ -585,14 +591,18 @@ def solve(
                     # for want of trust region, and the last steps did not reduce it either
                     # (a first-order critical point of the violation may be a maximum of it)
                     stalled = len(viol_seen) > INFEAS_STALL and (
-                        viol_seen[-INFEAS_STALL - 1] - viol_x
-                        <= INFEAS_TOL * max(1.0, viol_x))
-                    if (best_lin > tol and stalled
-                            and viol_x - best_lin <= INFEAS_TOL * max(1.0, viol_x)
-                            and kf.stationarity <= max(tol, INFEAS_TOL)):
+                        viol_seen[-INFEAS_STALL - 1] - viol_x <= INFEAS_TOL * max(1.0, viol_x)
+                    )
+                    if (
+                        best_lin > tol
+                        and stalled
+                        and viol_x - best_lin <= INFEAS_TOL * max(1.0, viol_x)
+                        and kf.stationarity <= max(tol, INFEAS_TOL)
+                    ):
                         status = Status.INFEASIBLE
-                        infeas_reason = (f"the l1 violation is stationary (residual "
-                                         f"{kf.stationarity:.1e})")
+                        infeas_reason = (
+                            f"the l1 violation is stationary (residual {kf.stationarity:.1e})"
+                        )
                         break
                     achievable = viol_x - best_lin
                     if achievable <= STEER_NOISE * max(1.0, viol_x):
@@ -607,9 +617,13 @@ def solve(
                     # the QP trade feasibility for objective, even at a KKT point.
                     slack = max(tol * 1e-2, STEER_NOISE * max(1.0, viol_x))
                     while mu < MU_MAX and (
-                        (achievable > 0 and (
-                            viol_x - lin < STEER_EPS1 * achievable
-                            or mu * viol_x - res.model(q) < STEER_EPS2 * mu * achievable))
+                        (
+                            achievable > 0
+                            and (
+                                viol_x - lin < STEER_EPS1 * achievable
+                                or mu * viol_x - res.model(q) < STEER_EPS2 * mu * achievable
+                            )
+                        )
                         or (achievable == 0 and lin - best_lin > slack)
                     ):
                         mu *= MU_GROW
@@ -642,8 +656,10 @@ def solve(
         tiny = pred <= PRED_TINY * max(1.0, abs(phi_x))
         if tiny and float(np.abs(res.d).max(initial=0.0)) <= STEP_TINY:
             status = Status.STEP_TOO_SMALL
-            message = (f"step too small: the QP predicts no decrease of the merit "
-                       f"(KKT residual {kkt.max:.2e} > {tol:g})")
+            message = (
+                f"step too small: the QP predicts no decrease of the merit "
+                f"(KKT residual {kkt.max:.2e} > {tol:g})"
+            )
             break
         nit += 1
         d = res.d
@@ -666,12 +682,14 @@ def solve(
             same = phi_t <= phi_x + ROUNDING * max(1.0, abs(phi_x)) or (
                 pt_t is not None
                 and pt_t.phi_obj <= pt.phi_obj + ROUNDING * max(1.0, abs(pt.phi_obj))
-                and float(pt_t.viol.sum()) <= max(viol_x, 1e-2 * tol))
+                and float(pt_t.viol.sum()) <= max(viol_x, 1e-2 * tol)
+            )
             rho = 1.0 if same else -1.0
         # second-order correction: after a rejected step, or after a step that loses to the
         # constraint curvature (violation grew; ratio below the expansion threshold)
-        worse = pt_t is not None and (rho < RHO_ACCEPT or (
-            rho < RHO_EXPAND and pt_t.viol.sum() > viol_x + tol))
+        worse = pt_t is not None and (
+            rho < RHO_ACCEPT or (rho < RHO_EXPAND and pt_t.viol.sum() > viol_x + tol)
+        )
         if worse and opts.soc and model.p + model.K > 0 and not tiny:
             x_c, pt_c, phi_c = _soc(model, builder, pt, pt_t, q, res, cands, st)
             if pt_c is not None and phi_c < phi_t and (phi_x - phi_c) / pred >= RHO_ACCEPT:
@@ -718,18 +736,24 @@ def solve(
         no_progress = no_progress + 1 if Delta <= Delta_old and Delta < STALL_RADIUS else 0
         # unbounded: full steps of the largest region between feasible points, each as good
         # as the model predicted, and the model sees no minimum along the step
-        unlimited = (accepted and step >= 0.99 * RADIUS_MAX and rho > RHO_EXPAND
-                     and float(pt.viol.sum()) <= tol
-                     and 0.5 * float(d @ q.B @ d) <= UNBOUNDED_CURVATURE * pred)
+        unlimited = (
+            accepted
+            and step >= 0.99 * RADIUS_MAX
+            and rho > RHO_EXPAND
+            and float(pt.viol.sum()) <= tol
+            and 0.5 * float(d @ q.B @ d) <= UNBOUNDED_CURVATURE * pred
+        )
         far = far + 1 if unlimited else 0
         log(accepted)
         if far >= UNBOUNDED_ITERS:
             status = Status.UNBOUNDED
-            message = (f"unbounded: the objective decreases without limit on the feasible set "
-                       f"(f = {_fun(model, pt):.6g} after {far} steps of the largest trust "
-                       f"region, {RADIUS_MAX:g} scaled units, each predicted by a model "
-                       f"without a minimum along it); bound the variables or check the "
-                       f"objective's sign and the x_scale")
+            message = (
+                f"unbounded: the objective decreases without limit on the feasible set "
+                f"(f = {_fun(model, pt):.6g} after {far} steps of the largest trust "
+                f"region, {RADIUS_MAX:g} scaled units, each predicted by a model "
+                f"without a minimum along it); bound the variables or check the "
+                f"objective's sign and the x_scale"
+            )
             break
         if eval_failures >= MAX_EVAL_FAILURES:
             status = Status.EVALUATION_FAILED
@@ -741,8 +765,10 @@ def solve(
             break
         if no_progress >= STALL_ITERS and Delta < STALL_RADIUS:
             status = Status.STEP_TOO_SMALL
-            message = (f"step too small: trust radius below {STALL_RADIUS:g} for {no_progress} "
-                       f"iterations ({Delta:.1e}, KKT residual {kkt.max:.2e})")
+            message = (
+                f"step too small: trust radius below {STALL_RADIUS:g} for {no_progress} "
+                f"iterations ({Delta:.1e}, KKT residual {kkt.max:.2e})"
+            )
             break
     if status is Status.STEP_TOO_SMALL:
         dlo, dhi, blo_on, bhi_on = _box(model, pt.x, max(Delta, CHECK_RADIUS))
@@ -753,18 +779,22 @@ def solve(
             viol_x = float(pt.viol.sum())
             if kkt.max <= tol:
                 status = Status.CONVERGED
-                message = (f"converged: KKT residual {kkt.max:.2e} <= {tol:g} (tested after the "
-                           "trust region reached rounding level)")
+                message = (
+                    f"converged: KKT residual {kkt.max:.2e} <= {tol:g} (tested after the "
+                    "trust region reached rounding level)"
+                )
             elif viol_x > tol and model.p:
                 # stuck while violated: infeasible if no step of the region reduces the
                 # linearised violation either (the feasibility QP)
                 qf = QPData(**{**q.__dict__, "g": 0 * q.g, "B": 0 * q.B, "w": 0 * q.w, "mu": 1.0})
                 rf = builder.solve(qf, cands, st)
-                if rf.status.ok and float(rf.s.sum()) > tol and (
-                        viol_x - float(rf.s.sum()) <= INFEAS_TOL * max(1.0, viol_x)):
+                if (
+                    rf.status.ok
+                    and float(rf.s.sum()) > tol
+                    and (viol_x - float(rf.s.sum()) <= INFEAS_TOL * max(1.0, viol_x))
+                ):
                     status = Status.INFEASIBLE
-                    infeas_reason = ("no step reduces the violation (trust region at rounding "
-                                     "level)")
+                    infeas_reason = "no step reduces the violation (trust region at rounding level)"
                 elif rf.status.ok and (probe := _probe(model, pt, rf.d, st)) is None:
                     # the linearisation promises a reduction that no nearby point delivers:
                     # a local minimum of the violation as evaluated, where the model is not
@@ -775,35 +805,47 @@ def solve(
                         f"{PROBE_STEPS[0]:g} to {PROBE_STEPS[-1]:g}, scaled, along every "
                         "coordinate and the feasibility step), although the linearisation "
                         f"predicts a reduction of {viol_x - float(rf.s.sum()):.2e}: the model "
-                        "is not smooth here or its derivatives disagree with its values")
+                        "is not smooth here or its derivatives disagree with its values"
+                    )
                 else:
-                    message += (f"; violation {_phys_violation(model, pt):.3e} remains "
-                                "(largest constraint, physical units)")
+                    message += (
+                        f"; violation {_phys_violation(model, pt):.3e} remains "
+                        "(largest constraint, physical units)"
+                    )
                     if rf.status.ok:
-                        message += (f"; a probe step of {probe[0]:g} (scaled) reduces the l1 "
-                                    f"violation from {viol_x:.6e} to {probe[1]:.6e}, which the QP "
-                                    "steps did not find: the model is not smooth here "
-                                    "or its derivatives disagree with its values")
+                        message += (
+                            f"; a probe step of {probe[0]:g} (scaled) reduces the l1 "
+                            f"violation from {viol_x:.6e} to {probe[1]:.6e}, which the QP "
+                            "steps did not find: the model is not smooth here "
+                            "or its derivatives disagree with its values"
+                        )
     if status is Status.INFEASIBLE:
         pt = best[1] if best[0] < pt.viol.sum() else pt
         vmax = float(pt.viol.max(initial=0.0))
-        message = (f"locally infeasible: {infeas_reason}; least violation "
-                   f"{_phys_violation(model, pt):.3e} (largest constraint, physical units)")
+        message = (
+            f"locally infeasible: {infeas_reason}; least violation "
+            f"{_phys_violation(model, pt):.3e} (largest constraint, physical units)"
+        )
         kkt = KKT(kkt.stationarity, vmax, kkt.complementarity)
         res_ok = res if res is not None and res.status.ok else None
     else:
         res_ok = res if res is not None and res.status.ok else None
     if status is Status.CONVERGED and kkt.feasibility > tol:  # pragma: no cover - guarded
         status = Status.MAX_ITER
-    mult = _multipliers(model, pt, q, res_ok, builder, cands if res_ok else None,
-                        (blo_on, bhi_on))
+    mult = _multipliers(model, pt, q, res_ok, builder, cands if res_ok else None, (blo_on, bhi_on))
     hist = {k: np.array(v) for k, v in st.hist.items()}
-    timing = {"model": st.t_model, "update": st.t_update, "qp": st.t_qp,
-              "total": time.perf_counter() - t_start, "qp_solves": st.nqp,
-              "fallbacks": builder.sub.fallbacks,
-              "qp_param": getattr(builder.sub.qp, "t_param", 0.0),
-              "qp_core": builder.t_core_done + builder.sub.core_time(), "setup": t_setup,
-              "model_setup": t_model_setup}
+    timing = {
+        "model": st.t_model,
+        "update": st.t_update,
+        "qp": st.t_qp,
+        "total": time.perf_counter() - t_start,
+        "qp_solves": st.nqp,
+        "fallbacks": builder.sub.fallbacks,
+        "qp_param": getattr(builder.sub.qp, "t_param", 0.0),
+        "qp_core": builder.t_core_done + builder.sub.core_time(),
+        "setup": t_setup,
+        "model_setup": t_model_setup,
+    }
     return SCPResult(
         x=pt.x.copy(),
         fun=_fun(model, pt),
@@ -867,8 +909,9 @@ def _phys_violation(model: Model, pt: Point) -> float:
     return float((pt.viol / model.r_scale).max(initial=0.0))
 
 
-def _grad_L(model: Model, pt: Point, res: QPResult, q: QPData, cands: list,
-            builder: _Builder) -> Array:
+def _grad_L(
+    model: Model, pt: Point, res: QPResult, q: QPData, cands: list, builder: _Builder
+) -> Array:
     """Scaled gradient of the Lagrangian at ``pt`` with the QP multipliers of ``res``."""
     gL = pt.g + pt.A.T @ res.lam
     for k, cand in enumerate(cands):
@@ -883,8 +926,16 @@ def _grad_L(model: Model, pt: Point, res: QPResult, q: QPData, cands: list,
     return gL
 
 
-def _soc(model: Model, builder: _Builder, pt: Point, pt_t: Point, q: QPData, res: QPResult,
-         cands: list, st: _State) -> tuple[Array, Point | None, float]:
+def _soc(
+    model: Model,
+    builder: _Builder,
+    pt: Point,
+    pt_t: Point,
+    q: QPData,
+    res: QPResult,
+    cands: list,
+    st: _State,
+) -> tuple[Array, Point | None, float]:
     """Second-order correction: re-solve with constraint constants taken at the trial point.
 
     The constants become ``c(x + d) - A d`` (N&W (2006), eq. (18.37)), for the constraint
@@ -917,9 +968,15 @@ def _soc(model: Model, builder: _Builder, pt: Point, pt_t: Point, q: QPData, res
     return x_c, pt_c, pt_c.phi_obj + q.mu * float(pt_c.viol.sum())
 
 
-def _multipliers(model: Model, pt: Point, q: QPData | None, res: QPResult | None,
-                 builder: _Builder, cands: list | None,
-                 bsides: tuple[Array, Array]) -> Multipliers:
+def _multipliers(
+    model: Model,
+    pt: Point,
+    q: QPData | None,
+    res: QPResult | None,
+    builder: _Builder,
+    cands: list | None,
+    bsides: tuple[Array, Array],
+) -> Multipliers:
     """Physical multipliers from the scaled QP duals."""
     lam = np.zeros(model.p) if res is None else res.lam * model.r_scale * model.f_scale
     cons, row = [], 0
@@ -940,7 +997,12 @@ def _multipliers(model: Model, pt: Point, q: QPData | None, res: QPResult | None
         y = np.zeros(cands[k][0].size)
         np.add.at(y, pick, res.y_sig[sl])
         act = y > 0
-        peaks.append(PeakMultipliers(
-            fam.signal.name, cands[k][2][act], cands[k][3][act],
-            y[act] * model.f_scale / model.fam_scale[k]))
+        peaks.append(
+            PeakMultipliers(
+                fam.signal.name,
+                cands[k][2][act],
+                cands[k][3][act],
+                y[act] * model.f_scale / model.fam_scale[k],
+            )
+        )
     return Multipliers(cons, nu, peaks)

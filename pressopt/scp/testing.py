@@ -63,24 +63,38 @@ def _ineq(f: Callable, j: Callable) -> dict:
 def hs006() -> TestProblem:
     """HS6: min (1 - x1)^2 s.t. 10 (x2 - x1^2) = 0; x* = (1, 1), f* = 0 (HS p. 29)."""
     return TestProblem(
-        "HS6", "Hock & Schittkowski (1981), problem 6",
+        "HS6",
+        "Hock & Schittkowski (1981), problem 6",
         lambda x: (1 - x[0]) ** 2,
         lambda x: np.array([-2 * (1 - x[0]), 0.0]),
-        np.array([-1.2, 1.0]), np.array([1.0, 1.0]), 0.0,
-        [_eq(lambda x: np.array([10 * (x[1] - x[0] ** 2)]),
-             lambda x: np.array([[-20 * x[0], 10.0]]))],
+        np.array([-1.2, 1.0]),
+        np.array([1.0, 1.0]),
+        0.0,
+        [
+            _eq(
+                lambda x: np.array([10 * (x[1] - x[0] ** 2)]),
+                lambda x: np.array([[-20 * x[0], 10.0]]),
+            )
+        ],
     )
 
 
 def hs007() -> TestProblem:
     """HS7: min ln(1 + x1^2) - x2 s.t. (1 + x1^2)^2 + x2^2 = 4; x* = (0, sqrt 3), f* = -sqrt 3."""
     return TestProblem(
-        "HS7", "Hock & Schittkowski (1981), problem 7",
+        "HS7",
+        "Hock & Schittkowski (1981), problem 7",
         lambda x: np.log1p(x[0] ** 2) - x[1],
         lambda x: np.array([2 * x[0] / (1 + x[0] ** 2), -1.0]),
-        np.array([2.0, 2.0]), np.array([0.0, np.sqrt(3.0)]), -np.sqrt(3.0),
-        [_eq(lambda x: np.array([(1 + x[0] ** 2) ** 2 + x[1] ** 2 - 4]),
-             lambda x: np.array([[4 * x[0] * (1 + x[0] ** 2), 2 * x[1]]]))],
+        np.array([2.0, 2.0]),
+        np.array([0.0, np.sqrt(3.0)]),
+        -np.sqrt(3.0),
+        [
+            _eq(
+                lambda x: np.array([(1 + x[0] ** 2) ** 2 + x[1] ** 2 - 4]),
+                lambda x: np.array([[4 * x[0] * (1 + x[0] ** 2), 2 * x[1]]]),
+            )
+        ],
     )
 
 
@@ -90,12 +104,14 @@ def hs021() -> TestProblem:
     x* = (2, 0), f* = -99.96; the start (-1, -1) violates the bounds.
     """
     return TestProblem(
-        "HS21", "Hock & Schittkowski (1981), problem 21",
+        "HS21",
+        "Hock & Schittkowski (1981), problem 21",
         lambda x: 0.01 * x[0] ** 2 + x[1] ** 2 - 100,
         lambda x: np.array([0.02 * x[0], 2 * x[1]]),
-        np.array([-1.0, -1.0]), np.array([2.0, 0.0]), -99.96,
-        [_ineq(lambda x: np.array([10 * x[0] - x[1] - 10]),
-               lambda x: np.array([[10.0, -1.0]]))],
+        np.array([-1.0, -1.0]),
+        np.array([2.0, 0.0]),
+        -99.96,
+        [_ineq(lambda x: np.array([10 * x[0] - x[1] - 10]), lambda x: np.array([[10.0, -1.0]]))],
         [(2.0, 50.0), (-50.0, 50.0)],
         hess=lambda x: np.diag([0.02, 2.0]),
         con_hess=(_zero_hess(2),),
@@ -107,12 +123,19 @@ def hs035() -> TestProblem:
     H = np.array([[4.0, 2.0, 2.0], [2.0, 4.0, 0.0], [2.0, 0.0, 2.0]])
     c = np.array([-8.0, -6.0, -4.0])
     return TestProblem(
-        "HS35", "Hock & Schittkowski (1981), problem 35",
+        "HS35",
+        "Hock & Schittkowski (1981), problem 35",
         lambda x: 9 + c @ x + 0.5 * x @ H @ x,
         lambda x: c + H @ x,
-        np.array([0.5, 0.5, 0.5]), np.array([4 / 3, 7 / 9, 4 / 9]), 1 / 9,
-        [_ineq(lambda x: np.array([3 - x[0] - x[1] - 2 * x[2]]),
-               lambda x: np.array([[-1.0, -1.0, -2.0]]))],
+        np.array([0.5, 0.5, 0.5]),
+        np.array([4 / 3, 7 / 9, 4 / 9]),
+        1 / 9,
+        [
+            _ineq(
+                lambda x: np.array([3 - x[0] - x[1] - 2 * x[2]]),
+                lambda x: np.array([[-1.0, -1.0, -2.0]]),
+            )
+        ],
         [(0.0, None)] * 3,
         hess=lambda x: H,
         con_hess=(_zero_hess(3),),
@@ -125,16 +148,36 @@ def hs071() -> TestProblem:
     x* = (1, 4.7429994, 3.8211503, 1.3794082), f* = 17.0140173.
     """
     return TestProblem(
-        "HS71", "Hock & Schittkowski (1981), problem 71",
+        "HS71",
+        "Hock & Schittkowski (1981), problem 71",
         lambda x: x[0] * x[3] * (x[0] + x[1] + x[2]) + x[2],
-        lambda x: np.array([x[3] * (2 * x[0] + x[1] + x[2]), x[0] * x[3],
-                            x[0] * x[3] + 1, x[0] * (x[0] + x[1] + x[2])]),
+        lambda x: np.array(
+            [
+                x[3] * (2 * x[0] + x[1] + x[2]),
+                x[0] * x[3],
+                x[0] * x[3] + 1,
+                x[0] * (x[0] + x[1] + x[2]),
+            ]
+        ),
         np.array([1.0, 5.0, 5.0, 1.0]),
-        np.array([1.0, 4.7429994, 3.8211503, 1.3794082]), 17.0140173,
-        [_ineq(lambda x: np.array([np.prod(x) - 25.0]),
-               lambda x: np.array([[x[1] * x[2] * x[3], x[0] * x[2] * x[3],
-                                    x[0] * x[1] * x[3], x[0] * x[1] * x[2]]])),
-         _eq(lambda x: np.array([x @ x - 40.0]), lambda x: 2 * x[None, :])],
+        np.array([1.0, 4.7429994, 3.8211503, 1.3794082]),
+        17.0140173,
+        [
+            _ineq(
+                lambda x: np.array([np.prod(x) - 25.0]),
+                lambda x: np.array(
+                    [
+                        [
+                            x[1] * x[2] * x[3],
+                            x[0] * x[2] * x[3],
+                            x[0] * x[1] * x[3],
+                            x[0] * x[1] * x[2],
+                        ]
+                    ]
+                ),
+            ),
+            _eq(lambda x: np.array([x @ x - 40.0]), lambda x: 2 * x[None, :]),
+        ],
         [(1.0, 5.0)] * 4,
     )
 
@@ -145,10 +188,13 @@ def maratos(theta: float = 0.8) -> TestProblem:
     x* = (1, 0), f* = -1; started on the circle at angle ``theta`` [rad].
     """
     return TestProblem(
-        "Maratos", "Nocedal & Wright (2006), Example 15.4",
+        "Maratos",
+        "Nocedal & Wright (2006), Example 15.4",
         lambda x: 2 * (x @ x - 1) - x[0],
         lambda x: 4 * x - np.array([1.0, 0.0]),
-        np.array([np.cos(theta), np.sin(theta)]), np.array([1.0, 0.0]), -1.0,
+        np.array([np.cos(theta), np.sin(theta)]),
+        np.array([1.0, 0.0]),
+        -1.0,
         [_eq(lambda x: np.array([x @ x - 1.0]), lambda x: 2 * x[None, :])],
         hess=lambda x: 4 * np.eye(2),
         con_hess=(lambda x, v: 2 * v[0] * np.eye(2),),
@@ -161,11 +207,15 @@ def rosenbrock_disk() -> TestProblem:
     digits below are from the KKT system solved to 1e-14.
     """
     return TestProblem(
-        "Rosenbrock-disk", "MathWorks, Optimization Toolbox: fmincon on the unit disk",
+        "Rosenbrock-disk",
+        "MathWorks, Optimization Toolbox: fmincon on the unit disk",
         lambda x: 100 * (x[1] - x[0] ** 2) ** 2 + (1 - x[0]) ** 2,
-        lambda x: np.array([-400 * x[0] * (x[1] - x[0] ** 2) - 2 * (1 - x[0]),
-                            200 * (x[1] - x[0] ** 2)]),
-        np.array([0.0, 0.0]), np.array([0.78641515, 0.61769831]), 0.04567481,
+        lambda x: np.array(
+            [-400 * x[0] * (x[1] - x[0] ** 2) - 2 * (1 - x[0]), 200 * (x[1] - x[0] ** 2)]
+        ),
+        np.array([0.0, 0.0]),
+        np.array([0.78641515, 0.61769831]),
+        0.04567481,
         [_ineq(lambda x: np.array([1 - x @ x]), lambda x: -2 * x[None, :])],
     )
 

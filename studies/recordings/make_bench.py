@@ -32,25 +32,56 @@ MOTOR_CONSTANT, CURRENT_ZERO = 6.0, 3.0  # N m/A, A
 def main() -> Path:
     press = load_study(HERE.parent / "paper.toml").press()
     rec, truth = synthetic_recording(
-        press, duration=4 * 0.24, fs=2000.0, fluctuation=0.04, theta0=0.5, noise_s=2e-5,
-        noise_a=0.3, gain_s=1.01, zero_s=2.5e-3, gain_a=0.98, zero_a=0.0,
-        resonance=(180.0, 0.02, 5.0), counts_per_rev=CPR, encoder_offset=math.radians(-20.0),
-        stiffness=STIFFNESS, motor_constant=MOTOR_CONSTANT, current_zero=CURRENT_ZERO,
-        noise_current=0.2, seed=7)
+        press,
+        duration=4 * 0.24,
+        fs=2000.0,
+        fluctuation=0.04,
+        theta0=0.5,
+        noise_s=2e-5,
+        noise_a=0.3,
+        gain_s=1.01,
+        zero_s=2.5e-3,
+        gain_a=0.98,
+        zero_a=0.0,
+        resonance=(180.0, 0.02, 5.0),
+        counts_per_rev=CPR,
+        encoder_offset=math.radians(-20.0),
+        stiffness=STIFFNESS,
+        motor_constant=MOTOR_CONSTANT,
+        current_zero=CURRENT_ZERO,
+        noise_current=0.2,
+        seed=7,
+    )
     # the LabVIEW file holds the two analogue channels (the encoder went to a counter input)
-    write_lvm(HERE / "bench.lvm", rec.t, {"Displacement": (rec.displacement, "mm"),
-                                          "Acceleration": (rec.acceleration, "m/s^2"),
-                                          "Motor current": (rec.current, "A")},
-              operator="bench", segments=2)
+    write_lvm(
+        HERE / "bench.lvm",
+        rec.t,
+        {
+            "Displacement": (rec.displacement, "mm"),
+            "Acceleration": (rec.acceleration, "m/s^2"),
+            "Motor current": (rec.current, "A"),
+        },
+        operator="bench",
+        segments=2,
+    )
     return write_csv(
-        HERE / "bench.csv", rec.t,
-        {"displacement": (rec.displacement, "mm"), "acceleration": (rec.acceleration, "m/s^2"),
-         "encoder": (rec.encoder, "count"), "motor current": (rec.current, "A")},
-        meta={"counts_per_rev": CPR, "source": "synthetic, studies/recordings/make_bench.py",
-              "drive": "studies/paper.toml baseline, fluctuation 4 %, stiffness 200 kN/mm",
-              "sensors": "potentiometer gain 1.01 zero 2.5 mm; accelerometer gain 0.98; "
-                         "180 Hz mode zeta 0.02 5 m/s^2 at BDC; encoder index 20 deg after TDC; "
-                         "motor current = crank torque / 6 N*m/A + 3 A"})
+        HERE / "bench.csv",
+        rec.t,
+        {
+            "displacement": (rec.displacement, "mm"),
+            "acceleration": (rec.acceleration, "m/s^2"),
+            "encoder": (rec.encoder, "count"),
+            "motor current": (rec.current, "A"),
+        },
+        meta={
+            "counts_per_rev": CPR,
+            "source": "synthetic, studies/recordings/make_bench.py",
+            "drive": "studies/paper.toml baseline, fluctuation 4 %, stiffness 200 kN/mm",
+            "sensors": "potentiometer gain 1.01 zero 2.5 mm; accelerometer gain 0.98; "
+            "180 Hz mode zeta 0.02 5 m/s^2 at BDC; encoder index 20 deg after TDC; "
+            "motor current = crank torque / 6 N*m/A + 3 A",
+        },
+    )
 
 
 if __name__ == "__main__":

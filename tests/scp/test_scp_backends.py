@@ -128,8 +128,9 @@ def test_osqp_backend_solves_the_crank_slider_problem_without_fallback():
     np.testing.assert_allclose(got.x, ref.x, rtol=1e-9)
 
 
-@pytest.mark.parametrize(("backend", "path"), [("clarabel", "direct"), ("osqp", "direct"),
-                                                ("clarabel", "cvxpy")])
+@pytest.mark.parametrize(
+    ("backend", "path"), [("clarabel", "direct"), ("osqp", "direct"), ("clarabel", "cvxpy")]
+)
 def test_timing_splits_the_back_end_time_out_of_the_qp_time(backend, path):
     """``qp_core`` (the solver's own calls) is positive and within ``qp`` (all QP work),
     which is within the total."""

@@ -32,16 +32,29 @@ REF_TOL = {"HS71": 5e-7}
 
 
 def _slsqp(p: T.TestProblem):
-    return scipy_minimize(p.fun, p.x0, jac=p.jac, constraints=p.constraints, bounds=p.bounds,
-                          method="SLSQP", options={"ftol": 1e-14, "maxiter": 1000})
+    return scipy_minimize(
+        p.fun,
+        p.x0,
+        jac=p.jac,
+        constraints=p.constraints,
+        bounds=p.bounds,
+        method="SLSQP",
+        options={"ftol": 1e-14, "maxiter": 1000},
+    )
 
 
 @pytest.mark.parametrize("backend", ["clarabel", "osqp"])
 @pytest.mark.parametrize("make", PROBLEMS, ids=lambda f: f.__name__)
 def test_reaches_known_optimum_and_agrees_with_slsqp(make, backend):
     p = make()
-    res = minimize(p.fun, p.x0, jac=p.jac, constraints=p.constraints, bounds=p.bounds,
-                   options={"backend": backend})
+    res = minimize(
+        p.fun,
+        p.x0,
+        jac=p.jac,
+        constraints=p.constraints,
+        bounds=p.bounds,
+        options={"backend": backend},
+    )
     assert res.status is Status.CONVERGED, res.message
     assert res.success
     assert res.kkt.max <= 1e-8
@@ -82,8 +95,17 @@ def test_second_order_correction_keeps_maratos_fast():
 def test_cvxpy_and_direct_paths_give_the_same_iterates():
     """The DPP cvxpy model and the direct back-end path solve the same QP."""
     p = T.hs071()
-    runs = [minimize(p.fun, p.x0, jac=p.jac, constraints=p.constraints, bounds=p.bounds,
-                     options={"path": path, "backend": "clarabel"}) for path in ("cvxpy", "direct")]
+    runs = [
+        minimize(
+            p.fun,
+            p.x0,
+            jac=p.jac,
+            constraints=p.constraints,
+            bounds=p.bounds,
+            options={"path": path, "backend": "clarabel"},
+        )
+        for path in ("cvxpy", "direct")
+    ]
     assert runs[0].nit == runs[1].nit
     np.testing.assert_allclose(runs[0].history.x, runs[1].history.x, atol=1e-8)
     np.testing.assert_allclose(runs[0].history.radius, runs[1].history.radius)

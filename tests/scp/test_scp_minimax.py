@@ -58,8 +58,9 @@ def test_structured_form_needs_far_fewer_evaluations_than_slsqp_on_the_max():
         i = int(np.argmax(np.abs(v)))
         return np.sign(v[i]) * sig.jac(x, g[i : i + 1])[0]
 
-    ref = scipy_minimize(fmax, x0, jac=gmax, method="SLSQP",
-                         options={"ftol": 1e-12, "maxiter": 500})
+    ref = scipy_minimize(
+        fmax, x0, jac=gmax, method="SLSQP", options={"ftol": 1e-12, "maxiter": 500}
+    )
     res = solve(Problem(4).add_objective(sig.maxabs()), x0)
     assert res.success
     assert res.nfev * 10 < ref.nfev
@@ -87,8 +88,11 @@ def test_grid_maxima_make_false_minima_that_refined_peaks_remove():
     refined peak the objective is smooth and SCP reaches x = 0 from every start."""
     sig = _phase_signal()
     g = sig.grid
-    prob = Problem(1).add_objective(sig.max()).add_objective(
-        SmoothTerm(lambda x: 0.1 * x[0] ** 2, lambda x: np.array([0.2 * x[0]])))
+    prob = (
+        Problem(1)
+        .add_objective(sig.max())
+        .add_objective(SmoothTerm(lambda x: 0.1 * x[0] ** 2, lambda x: np.array([0.2 * x[0]])))
+    )
     starts = np.linspace(-0.04, 0.04, 10)
     stuck = 0
     for x0 in starts:
@@ -99,7 +103,9 @@ def test_grid_maxima_make_false_minima_that_refined_peaks_remove():
             lambda x: np.cos(g - x[0]).max() + 0.1 * x[0] ** 2,
             [x0],
             jac=lambda x: np.array([np.sin(g - x[0])[np.argmax(np.cos(g - x[0]))] + 0.2 * x[0]]),
-            method="SLSQP", options={"ftol": 1e-12})
+            method="SLSQP",
+            options={"ftol": 1e-12},
+        )
         stuck += abs(ref.x[0]) > 1e-3
     assert stuck >= 5
 
@@ -121,8 +127,11 @@ def test_aggregation_constraint_bounds_the_continuous_peak():
 def test_ptp_and_min_aggregations():
     """max s - min s of a quartic in cos t (grid misses the extrema) and a min >= bound."""
     sig = T.chebyshev_signal(4, 360)
-    prob = Problem(4).add_objective(sig.ptp()).add_objective(
-        SmoothTerm(lambda x: 0.01 * x @ x, lambda x: 0.02 * x))
+    prob = (
+        Problem(4)
+        .add_objective(sig.ptp())
+        .add_objective(SmoothTerm(lambda x: 0.01 * x @ x, lambda x: 0.02 * x))
+    )
     prob.add_constraint(AggregationConstraint(sig.min(), lb=-0.3))
     res = solve(prob, np.array([0.2, 0.1, -0.5, 0.0]))
     assert res.success, res.message
@@ -143,10 +152,14 @@ def test_ptp_and_min_aggregations():
         return np.vstack([np.hstack([-J, o, zc]), np.hstack([J, zc, -o]), np.hstack([J, zc, zc])])
 
     z0 = np.concatenate([res.x, [v.max(), v.min()]])
-    ref = scipy_minimize(lambda z: z[4] - z[5] + 0.01 * z[:4] @ z[:4],
-                         z0, jac=lambda z: np.concatenate([0.02 * z[:4], [1.0, -1.0]]),
-                         constraints=[{"type": "ineq", "fun": cons, "jac": cjac}],
-                         method="SLSQP", options={"ftol": 1e-14, "maxiter": 300})
+    ref = scipy_minimize(
+        lambda z: z[4] - z[5] + 0.01 * z[:4] @ z[:4],
+        z0,
+        jac=lambda z: np.concatenate([0.02 * z[:4], [1.0, -1.0]]),
+        constraints=[{"type": "ineq", "fun": cons, "jac": cjac}],
+        method="SLSQP",
+        options={"ftol": 1e-14, "maxiter": 300},
+    )
     assert abs(ref.fun - res.fun) < 1e-8
 
 
@@ -205,10 +218,14 @@ def test_unrefined_signal_solves_the_sampled_problem_with_row_generation():
         J = base.jac(z[:4], g)
         return np.vstack([np.hstack([-J, np.ones((m, 1))]), np.hstack([J, np.ones((m, 1))])])
 
-    ref = scipy_minimize(lambda z: z[4], np.concatenate([np.zeros(4), [1.0]]),
-                         jac=lambda z: np.eye(5)[4], method="SLSQP",
-                         constraints=[{"type": "ineq", "fun": cons, "jac": cjac}],
-                         options={"ftol": 1e-14, "maxiter": 200})
+    ref = scipy_minimize(
+        lambda z: z[4],
+        np.concatenate([np.zeros(4), [1.0]]),
+        jac=lambda z: np.eye(5)[4],
+        method="SLSQP",
+        constraints=[{"type": "ineq", "fun": cons, "jac": cjac}],
+        options={"ftol": 1e-14, "maxiter": 200},
+    )
     assert ref.success
     assert abs(res.fun - ref.fun) < 1e-10
     assert abs(res.fun - np.abs(base.fun(res.x, g)).max()) < 1e-14  # the sampled maximum
@@ -224,12 +241,19 @@ def _slide_acceleration(m: int = 360) -> Signal:
     w2 = OMEGA**2
     return Signal(
         lambda x, t: -x[0] * w2 * (np.cos(t) + x[0] / x[1] * np.cos(2 * t)),
-        lambda x, t: np.stack([-w2 * (np.cos(t) + 2 * x[0] / x[1] * np.cos(2 * t)),
-                               w2 * (x[0] / x[1]) ** 2 * np.cos(2 * t)], axis=1),
+        lambda x, t: np.stack(
+            [
+                -w2 * (np.cos(t) + 2 * x[0] / x[1] * np.cos(2 * t)),
+                w2 * (x[0] / x[1]) ** 2 * np.cos(2 * t),
+            ],
+            axis=1,
+        ),
         np.arange(m) * 2 * np.pi / m + 0.3 * np.pi / m,  # no sample at TDC
         dt=lambda x, t: x[0] * w2 * (np.sin(t) + 2 * x[0] / x[1] * np.sin(2 * t)),
         d2t=lambda x, t: x[0] * w2 * (np.cos(t) + 4 * x[0] / x[1] * np.cos(2 * t)),
-        period=2 * np.pi, name="slide acceleration")
+        period=2 * np.pi,
+        name="slide acceleration",
+    )
 
 
 @pytest.mark.parametrize("backend", ["clarabel", "osqp"])
@@ -248,8 +272,9 @@ def test_crank_slider_shortest_rod_under_an_acceleration_cap(backend):
     np.testing.assert_allclose(res.x, [r, l_star], rtol=1e-9)
     lam = res.multipliers.constraints[0][0]
     np.testing.assert_allclose(lam, l_star**2 / (r**2 * OMEGA**2), rtol=1e-7)
-    np.testing.assert_allclose(res.multipliers.bounds[0], -lam * OMEGA**2 * (1 + 2 * r / l_star),
-                               rtol=1e-7)
+    np.testing.assert_allclose(
+        res.multipliers.bounds[0], -lam * OMEGA**2 * (1 + 2 * r / l_star), rtol=1e-7
+    )
     assert res.multipliers.bounds[1] == pytest.approx(0.0, abs=1e-9)
 
 
@@ -283,22 +308,35 @@ def test_aggregation_constraint_with_a_smooth_offset(backend):
     2 |x|: the row is linearised in x1 and exact in the epigraph of the peak-to-peak.
     Against SLSQP on the closed form x1 + 2 |x| <= 2, optimum and multiplier."""
     grid = np.arange(360) * 2 * np.pi / 360
-    sig = Signal(lambda x, t: x[0] * np.cos(t) + x[1] * np.sin(t),
-                 lambda x, t: np.stack([np.cos(t), np.sin(t)], axis=-1), grid,
-                 dt=lambda x, t: -x[0] * np.sin(t) + x[1] * np.cos(t),
-                 d2t=lambda x, t: -x[0] * np.cos(t) - x[1] * np.sin(t),
-                 period=2 * np.pi, name="circle")
-    obj = SmoothTerm(lambda x: (x[0] - 2) ** 2 + (x[1] - 2) ** 2,
-                     lambda x: np.array([2 * (x[0] - 2), 2 * (x[1] - 2)]))
+    sig = Signal(
+        lambda x, t: x[0] * np.cos(t) + x[1] * np.sin(t),
+        lambda x, t: np.stack([np.cos(t), np.sin(t)], axis=-1),
+        grid,
+        dt=lambda x, t: -x[0] * np.sin(t) + x[1] * np.cos(t),
+        d2t=lambda x, t: -x[0] * np.cos(t) - x[1] * np.sin(t),
+        period=2 * np.pi,
+        name="circle",
+    )
+    obj = SmoothTerm(
+        lambda x: (x[0] - 2) ** 2 + (x[1] - 2) ** 2,
+        lambda x: np.array([2 * (x[0] - 2), 2 * (x[1] - 2)]),
+    )
     off = SmoothTerm(lambda x: x[1], lambda x: np.array([0.0, 1.0]))
-    prob = Problem(2).add_objective(obj).add_constraint(
-        AggregationConstraint(sig.ptp(), ub=2.0, offset=off, name="x1 + ptp"))
+    prob = (
+        Problem(2)
+        .add_objective(obj)
+        .add_constraint(AggregationConstraint(sig.ptp(), ub=2.0, offset=off, name="x1 + ptp"))
+    )
     res = solve(prob, np.array([0.1, 0.1]), backend=backend)
     assert res.status is Status.CONVERGED, res.message
-    ref = scipy_minimize(obj.fun, [0.1, 0.1], jac=obj.grad, method="SLSQP",
-                         constraints=[{"type": "ineq",
-                                       "fun": lambda x: 2 - x[1] - 2 * np.hypot(*x)}],
-                         options={"ftol": 1e-14, "maxiter": 200})
+    ref = scipy_minimize(
+        obj.fun,
+        [0.1, 0.1],
+        jac=obj.grad,
+        method="SLSQP",
+        constraints=[{"type": "ineq", "fun": lambda x: 2 - x[1] - 2 * np.hypot(*x)}],
+        options={"ftol": 1e-14, "maxiter": 200},
+    )
     np.testing.assert_allclose(res.x, ref.x, atol=1e-8)
     assert abs(res.x[1] + 2 * np.hypot(*res.x) - 2) < 1e-10  # active
     # KKT of the closed form: grad f = -lam grad g, g = x1 + 2|x|

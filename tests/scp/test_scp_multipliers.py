@@ -20,14 +20,26 @@ DELTA = 1e-5
 def _hs071(shift_prod=0.0, shift_sum=0.0, lb1=1.0):
     p = T.hs071()
     cons = [
-        NonlinearConstraint(lambda x: np.prod(x), 25.0 + shift_prod, np.inf,
-                            jac=lambda x: p.constraints[0]["jac"](x)),
-        NonlinearConstraint(lambda x: x @ x, 40.0 + shift_sum, 40.0 + shift_sum,
-                            jac=lambda x: 2 * x[None, :]),
+        NonlinearConstraint(
+            lambda x: np.prod(x),
+            25.0 + shift_prod,
+            np.inf,
+            jac=lambda x: p.constraints[0]["jac"](x),
+        ),
+        NonlinearConstraint(
+            lambda x: x @ x, 40.0 + shift_sum, 40.0 + shift_sum, jac=lambda x: 2 * x[None, :]
+        ),
     ]
     bounds = [(lb1, 5.0)] + [(1.0, 5.0)] * 3
-    return minimize(p.fun, p.x0, jac=p.jac, constraints=cons, bounds=bounds,
-                    tol=1e-10, options={"backend": "clarabel"})
+    return minimize(
+        p.fun,
+        p.x0,
+        jac=p.jac,
+        constraints=cons,
+        bounds=bounds,
+        tol=1e-10,
+        options={"backend": "clarabel"},
+    )
 
 
 def _fd(solve_at):
@@ -42,9 +54,11 @@ def test_hs071_constraint_and_bound_multipliers_match_finite_differences():
     nu_1 = base.multipliers.bounds[0]
     assert lam_prod < 0 and nu_1 < 0  # active lower sides
     np.testing.assert_allclose(base.multipliers.bounds[1:], 0.0, atol=1e-9)  # inactive
-    for lam, at in ((lam_prod, lambda d: _hs071(shift_prod=d)),
-                    (lam_sum, lambda d: _hs071(shift_sum=d)),
-                    (nu_1, lambda d: _hs071(lb1=1.0 + d))):
+    for lam, at in (
+        (lam_prod, lambda d: _hs071(shift_prod=d)),
+        (lam_sum, lambda d: _hs071(shift_sum=d)),
+        (nu_1, lambda d: _hs071(lb1=1.0 + d)),
+    ):
         np.testing.assert_allclose(_fd(at), -lam, rtol=1e-3)
 
 
@@ -55,8 +69,9 @@ def test_aggregation_constraint_multiplier_matches_finite_differences(backend):
     c = np.array([0.3, -0.1, -0.4, 0.2])
 
     def run(u):
-        prob = Problem(4).add_objective(SmoothTerm(lambda x: (x - c) @ (x - c),
-                                                   lambda x: 2 * (x - c)))
+        prob = Problem(4).add_objective(
+            SmoothTerm(lambda x: (x - c) @ (x - c), lambda x: 2 * (x - c))
+        )
         prob.add_constraint(AggregationConstraint(sig.maxabs(), ub=u))
         res = solve(prob, np.zeros(4), backend=backend, tol=1e-10)
         assert res.success, res.message

@@ -16,10 +16,16 @@ def _steep_multiplier_problem() -> Problem:
     stays 10 in the solver's scaled units: ten times the initial penalty.
     """
     prob = Problem(2)
-    prob.add_objective(SmoothTerm(lambda x: -x[1] + 0.5 * x[0] ** 2,
-                                  lambda x: np.array([x[0], -1.0])))
-    prob.add_constraint(Constraint(lambda x: np.array([0.1 * x[1] + 0.05 * x[0] ** 2]),
-                                   lambda x: np.array([[0.1 * x[0], 0.1]]), ub=0.1))
+    prob.add_objective(
+        SmoothTerm(lambda x: -x[1] + 0.5 * x[0] ** 2, lambda x: np.array([x[0], -1.0]))
+    )
+    prob.add_constraint(
+        Constraint(
+            lambda x: np.array([0.1 * x[1] + 0.05 * x[0] ** 2]),
+            lambda x: np.array([[0.1 * x[0], 0.1]]),
+            ub=0.1,
+        )
+    )
     return prob
 
 
@@ -50,13 +56,19 @@ def _disk(radius: float, a: float = 1.0, c: float = 1.0) -> Problem:
 
     def g(y):
         x = y / a
-        return c / a * np.array([-400 * x[0] * (x[1] - x[0] ** 2) - 2 * (1 - x[0]),
-                                 200 * (x[1] - x[0] ** 2)])
+        return (
+            c
+            / a
+            * np.array(
+                [-400 * x[0] * (x[1] - x[0] ** 2) - 2 * (1 - x[0]), 200 * (x[1] - x[0] ** 2)]
+            )
+        )
 
     prob = Problem(2)
     prob.add_objective(SmoothTerm(f, g))
-    prob.add_constraint(Constraint(lambda y: np.array([y @ y]), lambda y: 2 * y[None, :],
-                                   ub=(a * radius) ** 2))
+    prob.add_constraint(
+        Constraint(lambda y: np.array([y @ y]), lambda y: 2 * y[None, :], ub=(a * radius) ** 2)
+    )
     return prob
 
 
@@ -89,8 +101,9 @@ def test_result_hessian_is_the_curvature_in_physical_units():
     the Hessian itself), whatever the variable scaling (x_scale 100 and 0.01 here)."""
     H = np.array([[4.0, 1.0], [1.0, 3.0]])
     prob = Problem(2, x_scale=np.array([100.0, 0.01]))
-    prob.add_objective(SmoothTerm(lambda x: 0.5 * x @ H @ x - x[0], lambda x: H @ x - [1, 0],
-                                  hess=lambda x: H))
+    prob.add_objective(
+        SmoothTerm(lambda x: 0.5 * x @ H @ x - x[0], lambda x: H @ x - [1, 0], hess=lambda x: H)
+    )
     r = solve(prob, np.array([1.0, 1.0]), hessian="exact")
     assert r.success
     np.testing.assert_allclose(r.hessian, H, rtol=1e-12)
@@ -127,17 +140,22 @@ def test_minimize_takes_a_warm_start_option():
         return 100 * (x[1] - x[0] ** 2) ** 2 + (1 - x[0]) ** 2
 
     def jac(x):
-        return np.array([-400 * x[0] * (x[1] - x[0] ** 2) - 2 * (1 - x[0]),
-                         200 * (x[1] - x[0] ** 2)])
+        return np.array(
+            [-400 * x[0] * (x[1] - x[0] ** 2) - 2 * (1 - x[0]), 200 * (x[1] - x[0] ** 2)]
+        )
 
     def disk(r):
-        return [{"type": "ineq", "fun": lambda x: np.array([r**2 - x @ x]),
-                 "jac": lambda x: -2 * x[None, :]}]
+        return [
+            {
+                "type": "ineq",
+                "fun": lambda x: np.array([r**2 - x @ x]),
+                "jac": lambda x: -2 * x[None, :],
+            }
+        ]
 
     first = minimize(fun, np.zeros(2), jac=jac, constraints=disk(1.0))
     cold = minimize(fun, first.x, jac=jac, constraints=disk(1.01))
-    warm = minimize(fun, first.x, jac=jac, constraints=disk(1.01),
-                    options={"warm_start": first})
+    warm = minimize(fun, first.x, jac=jac, constraints=disk(1.01), options={"warm_start": first})
     assert warm.success and cold.success and warm.nit < cold.nit
     np.testing.assert_allclose(warm.x, cold.x, atol=1e-7)
 
@@ -151,12 +169,18 @@ def test_starts_near_the_optimum_converge_with_constraint_values_at_rounding_noi
     former thresholds, ratio tests down to 1e-14 and rounding 1e-14: 24); the merit's
     noise there is the penalty (100) times the constraint's noise."""
     prob = Problem(2)
-    prob.add_objective(SmoothTerm(lambda x: -x[1] + 0.5 * x[0] ** 2,
-                                  lambda x: np.array([x[0], -1.0])))
-    prob.add_constraint(Constraint(
-        lambda x: np.array([0.1 * x[1] + 0.05 * x[0] ** 2
-                            + 1e-14 * np.sin(1e12 * x[0] + 7e11 * x[1])]),
-        lambda x: np.array([[0.1 * x[0], 0.1]]), ub=0.1))
+    prob.add_objective(
+        SmoothTerm(lambda x: -x[1] + 0.5 * x[0] ** 2, lambda x: np.array([x[0], -1.0]))
+    )
+    prob.add_constraint(
+        Constraint(
+            lambda x: np.array(
+                [0.1 * x[1] + 0.05 * x[0] ** 2 + 1e-14 * np.sin(1e12 * x[0] + 7e11 * x[1])]
+            ),
+            lambda x: np.array([[0.1 * x[0], 0.1]]),
+            ub=0.1,
+        )
+    )
     rng = np.random.default_rng(0)
     failed = 0
     for _ in range(100):
