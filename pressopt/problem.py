@@ -197,6 +197,10 @@ def _guard(fun):
 
 
 # ----- constraints ---------------------------------------------------------------
+#: the zoom search of :meth:`DesignProblem.peak`: angles a round, and the bracket [rad] at
+#: which it stops (each round narrows the bracket 16-fold)
+PEAK_POINTS = 33
+PEAK_XTOL = 1e-10
 #: a constraint or variable bound whose gap (slack) is at most this, relative to its scale
 #: (the bound's magnitude, a variable's reference value), is active: the one test of the
 #: solver's results, the sensitivities, the explorer and the report [1]
@@ -719,27 +723,30 @@ class DesignProblem:
     ) -> tuple[float, float]:
         """Continuous maximum of ``signal(p, theta)`` over the cycle, and its angle [rad].
 
-        The best point of the response grid (dense where the dies work), refined by
-        Brent's method between its neighbours: the peak that the torque and bearing
-        constraints take, and every reported peak (:meth:`metrics`, the report). A
-        minimum is the peak of ``-signal``; ``values`` is the signal on that grid, when
-        known.
+        The best point of the response grid (dense where the dies work), refined between
+        its neighbours by a zoom search: each round evaluates ``PEAK_POINTS`` angles across
+        the bracket in one call of ``signal`` (one drive evaluation, not one per angle as a
+        scalar search needs) and keeps the best one's neighbours, until the bracket is
+        below ``PEAK_XTOL``; a kinked peak (a load's knot) is found as well as a smooth one.
+        This is the peak that the torque and bearing constraints take, and every reported
+        peak (:meth:`metrics`, the report). A minimum is the peak of ``-signal``;
+        ``values`` is the signal on that grid, when known.
         """
-        from scipy.optimize import minimize_scalar
-
         grid = self._response_grid()
         g = np.real(np.asarray(signal(p, grid) if values is None else values))
         i = int(np.argmax(g))
         lo = grid[i - 1] if i > 0 else grid[-1] - TWO_PI
         hi = grid[i + 1] if i + 1 < grid.size else grid[0] + TWO_PI
-
-        def neg(th):
-            return -float(np.real(np.asarray(signal(p, np.array([th])))[0]))
-
-        res = minimize_scalar(neg, bounds=(lo, hi), method="bounded", options={"xatol": 1e-10})
-        if -res.fun > g[i]:
-            return float(-res.fun), float(res.x) % TWO_PI
-        return float(g[i]), float(grid[i])
+        best, at = float(g[i]), float(grid[i])
+        while hi - lo > PEAK_XTOL:
+            t = np.linspace(lo, hi, PEAK_POINTS)
+            v = np.real(np.asarray(signal(p, t), dtype=complex)).reshape(-1)
+            v = np.where(np.isfinite(v), v, -np.inf)
+            k = int(np.argmax(v))
+            if v[k] > best:
+                best, at = float(v[k]), float(t[k])
+            lo, hi = t[max(k - 1, 0)], t[min(k + 1, PEAK_POINTS - 1)]
+        return best, at % TWO_PI
 
     def violation(self, x) -> float:
         """Largest violation of any constraint, relative to its bound's scale [1]."""
