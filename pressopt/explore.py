@@ -1303,35 +1303,31 @@ def summary_lines(curve: PriceCurve, summary: dict, cold_nit: int) -> list[str]:
 def write_outputs(folder, problem: DesignProblem, curves: Sequence) -> list:
     """``explore.json`` (every curve in display units, with its checks' summary) and
     ``explore.csv`` (one row per point) in ``folder``; returns their paths."""
+    doc = {"curves": [curve_json(problem, c, s) for c, s in curves]}
+    rows = [r for c, _ in curves for r in curve_rows(problem, c)]
+    return write_tables(folder, "explore", doc, rows)
+
+
+def write_tables(folder, stem: str, doc: dict, rows: list[dict]) -> list:
+    """``stem.json`` (``doc``, JSON-ready: non-finite numbers as null) and ``stem.csv``
+    (``rows``, the union of their keys as columns) in ``folder``, each written aside and
+    moved into place; returns their paths."""
     import csv
     import json
-    import math
     from pathlib import Path
+
+    from .store import jsonable
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-
-    def plain(v):
-        if isinstance(v, dict):
-            return {str(k): plain(x) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [plain(x) for x in v]
-        if isinstance(v, np.generic):
-            v = v.item()
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        return v
-
-    doc = {"curves": [curve_json(problem, c, s) for c, s in curves]}
-    path_json = folder / "explore.json"
+    path_json = folder / f"{stem}.json"
     tmp = path_json.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(plain(doc), indent=1, allow_nan=False))
+    tmp.write_text(json.dumps(jsonable(doc), indent=1, allow_nan=False))
     tmp.replace(path_json)
-    rows = [r for c, _ in curves for r in curve_rows(problem, c)]
     cols: list[str] = []
     for r in rows:
         cols += [k for k in r if k not in cols]
-    path_csv = folder / "explore.csv"
+    path_csv = folder / f"{stem}.csv"
     tmp = path_csv.with_suffix(".csv.tmp")
     with tmp.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=cols)

@@ -41,8 +41,8 @@ import numpy.typing as npt
 
 from ._typing import Array
 from .errors import PressoptError, StudyError
-from .problem import DesignProblem, DesignSpace
-from .sensitivity import ACTIVE_TOL, bound_derivative, limit_gaps
+from .problem import ACTIVE_TOL, DesignProblem, DesignSpace
+from .sensitivity import bound_derivative, limit_gaps
 
 __all__ = [
     "MAP_POINTS",
@@ -874,40 +874,7 @@ def summary_lines(problem: DesignProblem, fm: FeasibilityMap) -> list[str]:
 
 def write_outputs(folder, problem: DesignProblem, maps: Sequence[FeasibilityMap]) -> list:
     """``maps.json`` and ``maps.csv`` in ``folder``; returns their paths."""
-    import csv
-    import json
-    import math
-    from pathlib import Path
-
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-
-    def plain(v):
-        if isinstance(v, dict):
-            return {str(k): plain(x) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [plain(x) for x in v]
-        if isinstance(v, np.generic):
-            v = v.item()
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        return v
+    from .explore import write_tables
 
     doc = {"maps": [map_json(problem, m) for m in maps]}
-    pj = folder / "maps.json"
-    tmp = pj.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(plain(doc), indent=1, allow_nan=False))
-    tmp.replace(pj)
-    rows = [r for m in maps for r in map_rows(problem, m)]
-    cols: list[str] = []
-    for r in rows:
-        cols += [k for k in r if k not in cols]
-    pc = folder / "maps.csv"
-    tmp = pc.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=cols)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: "" if r.get(k) is None else r.get(k) for k in cols})
-    tmp.replace(pc)
-    return [pj, pc]
+    return write_tables(folder, "maps", doc, [r for m in maps for r in map_rows(problem, m)])

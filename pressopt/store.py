@@ -115,23 +115,23 @@ class Record:
     created: float = 0.0
 
 
-def _jsonable(v: Any) -> Any:
+def jsonable(v: Any) -> Any:
     """Numbers and arrays to JSON (non-finite floats as None, arrays as lists)."""
     if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
+        return {str(k): jsonable(x) for k, x in v.items()}
     if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
+        return [jsonable(x) for x in v]
     if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
+        return jsonable(v.tolist())
     if isinstance(v, np.generic):
-        return _jsonable(v.item())
+        return jsonable(v.item())
     if isinstance(v, float) and not math.isfinite(v):
         return None
     return v
 
 
 def dumps(v: Any) -> str:
-    return json.dumps(_jsonable(v), allow_nan=False)
+    return json.dumps(jsonable(v), allow_nan=False)
 
 
 # ----- the payload encoding ------------------------------------------------------------
