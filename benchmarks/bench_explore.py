@@ -5,7 +5,8 @@ limit active at the optimum it prints the curve's wall time (the continuation so
 directions, the boundary solve included, the measures of each point not) against one cold
 optimisation from the study's start design (best of ``--repeat``, each on a fresh problem so
 that no cached evaluation is reused), the iterations per point, the largest KKT residual,
-and the independent checks of :func:`pressopt.explore.verify`: cold solves from three starts
+and the independent checks of :func:`pressopt.analysis.explore.verify`: cold solves from
+three starts
 at every fifth point (no lower branch) and the slope by central differences of re-solves
 against the multiplier.
 """
@@ -22,7 +23,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
-from pressopt import explore as E  # noqa: E402
+from pressopt.analysis import explore as E  # noqa: E402
 from pressopt.scp import solve  # noqa: E402
 from pressopt.study import load_study  # noqa: E402
 

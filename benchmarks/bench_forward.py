@@ -16,10 +16,10 @@ import time
 
 import numpy as np
 
-from pressopt.dynamics import Friction, Masses
-from pressopt.forward import MotorLine, simulate
-from pressopt.loads import BlankingLoad, DrawingLoad
-from pressopt.press import Press, Station
+from pressopt.model.dynamics import Friction, Masses
+from pressopt.model.forward import MotorLine, simulate
+from pressopt.model.loads import BlankingLoad, DrawingLoad
+from pressopt.model.press import Press, Station
 
 OMEGA = 250 * np.pi / 30
 MASSES = Masses(

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from pressopt.mechanism import CrankSlider
+from pressopt.model.mechanism import CrankSlider
 
 N_DESIGNS, N_ANGLES, REPEAT = 10_000, 360, 7
 

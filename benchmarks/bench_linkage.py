@@ -13,9 +13,9 @@ Full cycle at 360 crank angles for the three templates:
   (what an optimiser iteration costs);
 * sensitivities: all design derivatives of s, ds, d2s and the torque.
 
-Then the link drives as press models (:class:`~pressopt.linkage_press.LinkagePress`):
+Then the link drives as press models (:class:`~pressopt.model.linkage_press.LinkagePress`):
 the cycle energies (Gauss panels split at every kink) and their exact gradient, beside
-the closed-form :class:`~pressopt.press.Press`; and a knuckle-joint design problem
+the closed-form :class:`~pressopt.model.press.Press`; and a knuckle-joint design problem
 solved by the SCP solver and by scipy's SLSQP from the same start (wall time, model
 evaluations, optimum).
 """
@@ -26,8 +26,8 @@ import time
 
 import numpy as np
 
-from pressopt.mechanism.crank_slider import CrankSlider
-from pressopt.mechanism.templates import crank_slider, knuckle_joint, six_bar
+from pressopt.model.mechanism.crank_slider import CrankSlider
+from pressopt.model.mechanism.templates import crank_slider, knuckle_joint, six_bar
 
 THETA = np.linspace(0.0, 2 * np.pi, 360, endpoint=False)
 OMEGA = 26.2
@@ -103,11 +103,11 @@ def main() -> None:
 
 
 def press_models() -> None:
-    from pressopt.derivatives import design_jacobian
-    from pressopt.dynamics import Friction, Masses
-    from pressopt.linkage_press import LinkagePress
-    from pressopt.loads import BlankingLoad
-    from pressopt.press import Press, Station
+    from pressopt.model.derivatives import design_jacobian
+    from pressopt.model.dynamics import Friction, Masses
+    from pressopt.model.linkage_press import LinkagePress
+    from pressopt.model.loads import BlankingLoad
+    from pressopt.model.press import Press, Station
 
     load = BlankingLoad(peak_force=20e3, thickness=0.002, contact_height=0.004)
     st = (Station(load, 0), Station(load, 1))
@@ -147,10 +147,10 @@ def press_models() -> None:
 def knuckle_problem() -> None:
     from scipy.optimize import minimize
 
-    from pressopt.linkage_press import LinkagePress
-    from pressopt.loads import BlankingLoad
-    from pressopt.press import Station
-    from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+    from pressopt.design.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+    from pressopt.model.linkage_press import LinkagePress
+    from pressopt.model.loads import BlankingLoad
+    from pressopt.model.press import Station
     from pressopt.scp import solve
 
     drive = knuckle_joint(pin_friction=(0.03, 0.02), guide_mu=0.05)

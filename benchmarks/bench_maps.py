@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from pressopt import feasibility as M  # noqa: E402
+from pressopt.analysis import feasibility as M  # noqa: E402
 from pressopt.scp import solve  # noqa: E402
 from pressopt.study import load_study  # noqa: E402
 

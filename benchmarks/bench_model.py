@@ -34,7 +34,7 @@ CHILD = r"""
 import json, sys, time
 import numpy as np
 import pressopt
-import pressopt.press
+import pressopt.model.press
 from pressopt.study import load_study
 print(pressopt.__file__, file=sys.stderr)
 
@@ -57,9 +57,9 @@ def best(f, budget=1.0, least=5):
     return min(ts)
 
 
-def cold(f):  # the kink roots found anew each time (pressopt.press keeps the last ones)
+def cold(f):  # the kink roots found anew each time (pressopt.model.press keeps the last ones)
     def g():
-        getattr(pressopt.press, "_KINK_CACHE", {}).clear()
+        getattr(pressopt.model.press, "_KINK_CACHE", {}).clear()
         return f()
     return g
 

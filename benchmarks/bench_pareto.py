@@ -32,9 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pressopt import pareto
-from pressopt.press import Press
-from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from pressopt.analysis import pareto
+from pressopt.design.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from pressopt.model.press import Press
 from pressopt.study import load_study
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -40,9 +40,9 @@ import numpy as np  # noqa: E402
 from scipy.optimize import NonlinearConstraint  # noqa: E402
 from scipy.optimize import minimize as scipy_minimize  # noqa: E402
 
-from pressopt.optimize import minimize  # noqa: E402
 from pressopt.scp import AggregationConstraint, Problem, Signal, SmoothTerm, solve  # noqa: E402
 from pressopt.scp import testing as T  # noqa: E402
+from pressopt.scp.minimize import minimize  # noqa: E402
 
 FINE = np.linspace(0.0, 2 * np.pi, 200_001)
 SOLVED_TOL = 1e-6
@@ -514,7 +514,7 @@ def qp_bench(repeat: int) -> None:
     import osqp
     import scipy.sparse as sp
 
-    from pressopt.scp.problem import Model
+    from pressopt.scp.model import Model
     from pressopt.scp.solver import Options, _Builder
     from pressopt.scp.subproblem import CvxpyQP, DirectQP
 
@@ -587,7 +587,7 @@ def canonical_bench(repeat: int) -> None:
     slots) and at the 720-row epigraph QP."""
     import cvxpy as cp
 
-    from pressopt.scp.problem import Model
+    from pressopt.scp.model import Model
     from pressopt.scp.solver import Options, _Builder
     from pressopt.scp.subproblem import CvxpyQP, DirectQP
 
@@ -663,7 +663,7 @@ def osqp_scaling_bench() -> None:
     import osqp
     import scipy.sparse as sp
 
-    from pressopt.scp.problem import Model
+    from pressopt.scp.model import Model
     from pressopt.scp.solver import Options, _Builder
     from pressopt.scp.subproblem import DirectQP
 

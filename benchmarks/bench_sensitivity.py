@@ -23,10 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pressopt.press import Press
-from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
-from pressopt.scp import solve
-from pressopt.sensitivity import (
+from pressopt.analysis.sensitivity import (
     DEFAULT_PARAMETERS,
     METRICS,
     constraint_sensitivity,
@@ -34,6 +31,9 @@ from pressopt.sensitivity import (
     morris_screening,
     parameter_sensitivity,
 )
+from pressopt.design.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from pressopt.model.press import Press
+from pressopt.scp import solve
 from pressopt.study import load_study
 
 ROOT = Path(__file__).resolve().parents[1]

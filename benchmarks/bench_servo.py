@@ -2,7 +2,7 @@
 
     PYTHONPATH=. python benchmarks/bench_servo.py [--nodes 7200] [--study studies/servo.toml]
 
-The collocation benchmark solves the same problem as :class:`pressopt.servo_problem.
+The collocation benchmark solves the same problem as :class:`pressopt.design.servo_problem.
 ProfileProblem` with no profile form at all: the unknowns are the squared crank speeds
 ``u_j = theta_dot^2`` at ``N`` even crank angles over the cycle (0.05 deg at N = 7200:
 about 0.03 ms of the 240 ms cycle), the acceleration is the central difference
@@ -30,7 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog, lsq_linear
 
-from pressopt.servo_run import prepare, solve_job
+from pressopt.app.servo_run import prepare, solve_job
 from pressopt.study import load_study
 
 H = 1e-30

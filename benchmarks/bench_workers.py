@@ -36,8 +36,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pressopt import cli
-from pressopt.cli import Runner
+from pressopt.app import cli
+from pressopt.app.cli import Runner
 from pressopt.study import parse_study
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -13,19 +13,19 @@ import importlib
 
 __version__ = "0.1.0"
 
-from .dynamics import Friction, Masses
+from .design.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 from .errors import AssemblyError, ConvergenceError, ModelError, PressoptError, StudyError
-from .loads import BlankingLoad, DrawingLoad, NoLoad, TabulatedLoad
-from .mechanism import CrankSlider, Kinematics
-from .press import Press, Station
-from .problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from .model.dynamics import Friction, Masses
+from .model.loads import BlankingLoad, DrawingLoad, NoLoad, TabulatedLoad
+from .model.mechanism import CrankSlider, Kinematics
+from .model.press import Press, Station
 
 #: names served lazily (PEP 562): their modules import cvxpy, plotly or SALib
 _LAZY = {
-    "minimize": "pressopt.optimize",
+    "minimize": "pressopt.scp.minimize",
     "scp": "pressopt.scp",
-    "pareto": "pressopt.pareto",
-    "sensitivity": "pressopt.sensitivity",
+    "pareto": "pressopt.analysis.pareto",
+    "sensitivity": "pressopt.analysis.sensitivity",
     "report": "pressopt.report",
 }
 

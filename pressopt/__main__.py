@@ -1,7 +1,7 @@
-"""``python -m pressopt``: the ``pressopt`` command (see :mod:`pressopt.cli`)."""
+"""``python -m pressopt``: the ``pressopt`` command (see :mod:`pressopt.app.cli`)."""
 
 import sys
 
-from pressopt.cli import main
+from pressopt.app.cli import main
 
 sys.exit(main())

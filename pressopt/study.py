@@ -1,4 +1,4 @@
-"""Study files: TOML → :class:`Study` dataclasses → :class:`~pressopt.problem.DesignProblem`.
+"""Study files: TOML → :class:`Study` dataclasses → :class:`~pressopt.design.problem.DesignProblem`.
 
 A study file states one press design study in the units people write (``"50 mm"``,
 ``"250 rpm"``, ``"12 deg"``): the drive, its masses and friction, the stations and
@@ -25,15 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from .dynamics import Friction, Masses
-from .errors import ModelError, PressoptError, StudyError
-from .linkage_press import LinkagePress
-from .loads import BlankingLoad, DrawingLoad, ProcessLoad, TabulatedLoad
-from .measures import CRANK_SLIDER_VARIABLES, EXTRA_EXAMPLES, LIMITS, MEASURES
-from .mechanism.crank_slider import CrankSlider
-from .mechanism.templates import TEMPLATES, template
-from .press import Press, Station
-from .problem import (
+from .design.measures import CRANK_SLIDER_VARIABLES, EXTRA_EXAMPLES, LIMITS, MEASURES
+from .design.problem import (
     CONSTRAINTS,
     CRANK_SLIDER_ONLY,
     OBJECTIVES,
@@ -42,6 +35,13 @@ from .problem import (
     DesignSpace,
     Variable,
 )
+from .errors import ModelError, PressoptError, StudyError
+from .model.dynamics import Friction, Masses
+from .model.linkage_press import LinkagePress
+from .model.loads import BlankingLoad, DrawingLoad, ProcessLoad, TabulatedLoad
+from .model.mechanism.crank_slider import CrankSlider
+from .model.mechanism.templates import TEMPLATES, template
+from .model.press import Press, Station
 from .units import UNITS, quantity_text, to_si, units_of
 
 __all__ = [
@@ -59,11 +59,11 @@ __all__ = [
 ]
 
 #: study-file name of each design variable → field of Press (views of
-#: :data:`pressopt.measures.CRANK_SLIDER_VARIABLES`)
+#: :data:`pressopt.design.measures.CRANK_SLIDER_VARIABLES`)
 DRIVE_VARIABLES = {v.key: v.name for v in CRANK_SLIDER_VARIABLES.values()}
 #: SI dimension and display unit of each drive key
 DRIVE_UNITS = {v.key: (v.unit, v.display) for v in CRANK_SLIDER_VARIABLES.values()}
-#: drive kinds: the closed-form crank–slider, or a linkage template (pressopt.mechanism)
+#: drive kinds: the closed-form crank–slider, or a linkage template (pressopt.model.mechanism)
 DRIVE_KINDS = ("crank_slider", "knuckle_joint", "six_bar")
 #: unit of a template variable -> its SI dimension
 _TEMPLATE_DIMS = {"mm": "m", "deg": "rad"}
@@ -86,7 +86,7 @@ NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 # keys of the constraint tables beside `bound` and `enabled`, per kind, with dimensions; a
 # valid bound of each kind (for messages; the limits of studies/paper.toml): views of
-# pressopt.measures.LIMITS
+# pressopt.design.measures.LIMITS
 _CONSTRAINT_EXTRA: dict[str, dict[str, str]] = {
     k: dict(lim.extra) for k, lim in LIMITS.items() if lim.extra
 }
@@ -168,7 +168,7 @@ class SensitivitySettings:
     constraints: bool = True  # multipliers of the constraints and active variable bounds
     relax: float = 0.1  # relative move of each limit for the prediction and the re-solve
     verify: bool = True  # re-solve with each limit (parameter) moved
-    parameters: tuple[str, ...] | None = None  # None: pressopt.sensitivity's defaults
+    parameters: tuple[str, ...] | None = None  # None: pressopt.analysis.sensitivity's defaults
     elasticities: bool = True
     screening: int = 0  # Morris trajectories (0: off)
     seed: int = 1
@@ -176,13 +176,14 @@ class SensitivitySettings:
 
 @dataclass(frozen=True)
 class ExploreSettings:
-    """``[explore]``: the price curves of ``pressopt explore`` (pressopt.explore)."""
+    """``[explore]``: the price curves of ``pressopt explore`` (pressopt.analysis.explore)."""
 
     active: bool = True  # every limit active at the optimum
-    limits: tuple = ()  # pressopt.explore.LimitRange: more limits, or ranges of the active
+    limits: tuple = ()  # pressopt.analysis.explore.LimitRange: more limits, or ranges of the active
     points: int = 21  # points of each curve, the optimum included
     check_every: int = 5  # cold re-solves from several starts at every k-th point (0: none)
-    maps: tuple = ()  # pressopt.feasibility.MapRange: feasibility maps of pairs of variables
+    #: feasibility maps of pairs of variables (pressopt.analysis.feasibility.MapRange)
+    maps: tuple = ()
     map_mode: str = "projection"  # or "slice" (the others at the optimum, not re-optimised)
 
 
@@ -215,9 +216,9 @@ class ValidationSettings:
 @dataclass(frozen=True)
 class ServoSettings:
     """The ``[servo]`` table: the drive turned by a servo motor through a gear, and its
-    motion profile optimisation (:mod:`pressopt.servo_run`)."""
+    motion profile optimisation (:mod:`pressopt.app.servo_run`)."""
 
-    motor: Any  # pressopt.servo.ServoMotor
+    motor: Any  # pressopt.model.servo.ServoMotor
     strokes_per_minute: float | None = None  # None: the drive's speed
     objective: str = "peak_torque"
     knots: int = 31
@@ -262,7 +263,7 @@ class Study:
     servo: ServoSettings | None = None  # a servo drive's profile optimisation
 
     def press(self) -> Press | LinkagePress:
-        """The baseline press (a :class:`~pressopt.linkage_press.LinkagePress` for a link
+        """The baseline press (a :class:`~pressopt.model.linkage_press.LinkagePress` for a link
         drive)."""
         d = self.drive
         if d.kind != "crank_slider":
@@ -311,7 +312,7 @@ class Study:
         )
 
     def problem(self) -> DesignProblem:
-        """The study's :class:`~pressopt.problem.DesignProblem` (base = the drive)."""
+        """The study's :class:`~pressopt.design.problem.DesignProblem` (base = the drive)."""
         return DesignProblem(
             self.press(),
             self.space(),
@@ -444,7 +445,7 @@ def _quantity(
 
 
 #: the largest and smallest non-zero size of a number in a study file [SI]: far beyond any
-#: press (pressopt.plausibility), and far inside floating point, so that products and
+#: press (pressopt.design.plausibility), and far inside floating point, so that products and
 #: powers of a few of them stay finite (1e308)
 MAGNITUDE = (1e-30, 1e30)
 
@@ -689,8 +690,8 @@ def _parse(raw: bytes | str, path: str | Path | None) -> Study:
 
 def _servo(t: _Table, file: str) -> ServoSettings:
     """The ``[servo]`` table (motor, gear, profile, limits; MODEL.md "Servo drive")."""
-    from .servo import PROFILE_FORMS, ServoMotor
-    from .servo_problem import SERVO_LIMITS, SERVO_OBJECTIVES
+    from .design.servo_problem import SERVO_LIMITS, SERVO_OBJECTIVES
+    from .model.servo import PROFILE_FORMS, ServoMotor
 
     def names(v):
         if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
@@ -1180,7 +1181,7 @@ def _sensitivity(t: _Table) -> SensitivitySettings:
 
 
 def _explore(t: _Table) -> ExploreSettings:
-    from .explore import LimitRange
+    from .analysis.explore import LimitRange
 
     def limits(v):
         if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
@@ -1194,7 +1195,7 @@ def _explore(t: _Table) -> ExploreSettings:
             raise _Bad(str(exc)) from None
 
     def maps(v):
-        from .feasibility import MapRange
+        from .analysis.feasibility import MapRange
 
         if not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
             raise _Bad(
@@ -1314,7 +1315,7 @@ def _validation(t: _Table, path: str | Path | None, kind: str) -> ValidationSett
 
 
 #: SI dimension and display unit of each metric of DesignProblem.metrics (a view of
-#: :data:`pressopt.measures.MEASURES`)
+#: :data:`pressopt.design.measures.MEASURES`)
 METRIC_UNITS: dict[str, tuple[str, str]] = {
     m.name: (m.unit, m.text_unit) for m in MEASURES.values()
 }
@@ -1427,7 +1428,7 @@ def check_parameters(study: Study, problem: DesignProblem) -> None:
     if not study.sensitivity.parameters:
         return
     try:
-        from .sensitivity import parameter
+        from .analysis.sensitivity import parameter
     except ImportError:  # pragma: no cover - the module ships with pressopt
         return
     for i, name in enumerate(study.sensitivity.parameters):

@@ -1710,7 +1710,7 @@ def calibrate(
     ``compliance = 0``, rigid). ``scipy.optimize.least_squares``; confidence intervals from
     the Jacobian at the solution, ``(J^T J)^-1 sigma^2``.
     """
-    from .mechanism.crank_slider import CrankSlider
+    from .model.mechanism.crank_slider import CrankSlider
 
     bad = [p for p in params if p not in CALIBRATION_PARAMETERS]
     if bad:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pressopt.metrics import (
+from pressopt.model.metrics import (
     acceleration_irregularity,
     peak_acceleration,
     velocity_nonuniformity,

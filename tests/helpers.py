@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pressopt.dynamics import Friction, Masses
-from pressopt.loads import BlankingLoad, DrawingLoad
-from pressopt.press import Press, Station
-from pressopt.problem import ConstraintSpec
+from pressopt.design.problem import ConstraintSpec
+from pressopt.model.dynamics import Friction, Masses
+from pressopt.model.loads import BlankingLoad, DrawingLoad
+from pressopt.model.press import Press, Station
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER_STUDY = ROOT / "studies" / "paper.toml"

@@ -1,4 +1,4 @@
-"""The pressopt command (pressopt.cli): exit codes, help, a reduced study end to end,
+"""The pressopt command (pressopt.app.cli): exit codes, help, a reduced study end to end,
 identical results with worker processes, and a run killed mid-sweep that resumes."""
 
 import csv
@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from helpers import TINY, assert_peak, brute_max
 
-from pressopt.cli import COMMANDS, main
+from pressopt.app.cli import COMMANDS, main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -262,7 +262,7 @@ def test_the_start_line_names_the_study_files_variables(tmp_path, capsys, monkey
     """Issue 5 (messages): "optimising 5 variables (r, l, e, omega, phi)": the study file
     and the tables say speed. And a run that reuses the optimum, or `pressopt report`
     (which computes nothing), does not say it is optimising."""
-    from pressopt.cli import Runner
+    from pressopt.app.cli import Runner
     from pressopt.study import parse_study
 
     study = parse_study(TINY + '[design.speed]\nbounds = ["240 rpm", "260 rpm"]\n', "t.toml")
@@ -813,7 +813,7 @@ def test_an_edited_record_is_computed_again(tmp_path, capsys):
 def test_a_folder_in_use_is_named_and_left_alone(tmp_path, capsys):
     """Issue item 2: two runs on one output folder both computed everything. The second
     says which process holds the folder and exits 4, before it opens the store."""
-    from pressopt.folder import FolderLock
+    from pressopt.app.folder import FolderLock
 
     out = tmp_path / "out"
     with FolderLock(out):
@@ -826,7 +826,7 @@ def test_a_folder_in_use_is_named_and_left_alone(tmp_path, capsys):
 def test_wait_runs_once_the_folder_is_free(tmp_path, capsys):
     import threading
 
-    from pressopt.folder import FolderLock
+    from pressopt.app.folder import FolderLock
 
     out = tmp_path / "out"
     held = FolderLock(out)

@@ -1,4 +1,4 @@
-"""Closed-form crank–slider kinematics (pressopt.mechanism.crank_slider)."""
+"""Closed-form crank–slider kinematics (pressopt.model.mechanism.crank_slider)."""
 
 import numpy as np
 import pytest
@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from pressopt.errors import AssemblyError, ModelError
-from pressopt.mechanism import CrankSlider
+from pressopt.model.mechanism import CrankSlider
 
 BASE = dict(r=0.050, l=0.200, e=0.006)  # source study baseline (MODEL.md)
 OMEGA = 250 * np.pi / 30  # 250 rpm

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from helpers import BLANK, DRAW, FRICTION, MASSES
 
-from pressopt.derivatives import DESIGN_VARIABLES, complex_step_jacobian, design_jacobian
-from pressopt.press import Press, Station
+from pressopt.model.derivatives import DESIGN_VARIABLES, complex_step_jacobian, design_jacobian
+from pressopt.model.press import Press, Station
 
 BASE = dict(r=0.05, l=0.2, e=0.006, omega=26.18, phi=np.radians(15))
 STEPS = dict(r=1e-5, l=1e-5, e=1e-5, omega=1e-4, phi=1e-4)  # 4th order: truncation ~h^4

@@ -1,9 +1,9 @@
-"""Every drive conforms to the common interface (pressopt.mechanism.DriveMechanism)."""
+"""Every drive conforms to the common interface (pressopt.model.mechanism.DriveMechanism)."""
 
 import numpy as np
 import pytest
 
-from pressopt.mechanism import (
+from pressopt.model.mechanism import (
     CrankSlider,
     CrankSliderLinkage,
     DriveMechanism,

@@ -1,13 +1,13 @@
-"""Inverse dynamics and energy of the press drive (pressopt.dynamics, pressopt.press)."""
+"""Inverse dynamics and energy of the press drive (pressopt.model.dynamics and .press)."""
 
 import numpy as np
 import pytest
 from helpers import BLANK, DRAW, FRICTION, MASSES
 
-from pressopt.dynamics import Friction, Masses, station_dynamics
-from pressopt.loads import BlankingLoad
-from pressopt.mechanism import CrankSlider
-from pressopt.press import Press, Station
+from pressopt.model.dynamics import Friction, Masses, station_dynamics
+from pressopt.model.loads import BlankingLoad
+from pressopt.model.mechanism import CrankSlider
+from pressopt.model.press import Press, Station
 from pressopt.units import G
 
 OMEGA = 250 * np.pi / 30

@@ -1,4 +1,5 @@
-"""The constraint explorer (pressopt.explore): price curves checked against independent results.
+"""The constraint explorer (pressopt.analysis.explore): price curves checked against
+independent results.
 
 * ``toy``: a crank-slider with r and omega free and only the peak acceleration as the
   objective. With e = 0 the peak is at TDC, ``max|a| = r omega^2 (1 + r/l)`` (MODEL.md,
@@ -15,9 +16,9 @@ import numpy as np
 import pytest
 from helpers import RPM, base
 
-from pressopt import explore as E
+from pressopt.analysis import explore as E
+from pressopt.design.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 from pressopt.errors import StudyError
-from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 from pressopt.scp import solve
 
 L = 0.2
@@ -254,7 +255,7 @@ def test_paper_price_curves_meet_the_bars(paper):
     assert (("feed_window_min",), ("phi_max",)) in names
 
 
-# ----- first-order statements (pressopt.sensitivity.first_order_check) ------------------------
+# ----- first-order statements (pressopt.analysis.sensitivity.first_order_check) ------------
 @pytest.mark.parametrize(
     "b0, relax, flag",
     [
@@ -264,7 +265,7 @@ def test_paper_price_curves_meet_the_bars(paper):
     ],
 )
 def test_first_order_statements_say_when_they_hold(b0, relax, flag):
-    from pressopt.sensitivity import constraint_sensitivity
+    from pressopt.analysis.sensitivity import constraint_sensitivity
 
     prob = toy_problem(b0)
     res = solve(prob.to_scp(), np.array([0.05, 260 * RPM]), **OPTS)
@@ -315,7 +316,7 @@ def _pressopt(*args):
 
 
 def test_explore_command_refuses_an_unknown_limit(tmp_path, capsys):
-    from pressopt.cli import main
+    from pressopt.app.cli import main
 
     study = _tiny(tmp_path)
     code = main(

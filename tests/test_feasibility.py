@@ -1,4 +1,4 @@
-"""Feasibility maps (pressopt.feasibility) against closed forms and cold solves.
+"""Feasibility maps (pressopt.analysis.feasibility) against closed forms and cold solves.
 
 The toy: a crank-slider (e = 0, one phase) with r, l and omega free and only the peak
 acceleration as the objective, ``max|a| = r omega^2 (1 + r/l)`` at TDC (MODEL.md). Two
@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from helpers import RPM, base
 
-from pressopt import feasibility as M
+from pressopt.analysis import feasibility as M
+from pressopt.design.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 from pressopt.errors import StudyError
-from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 from pressopt.scp import solve
 
 H = 0.015
@@ -412,7 +412,7 @@ def _pressopt(*args):
 def test_explore_command_refuses_a_wrong_map(tmp_path, capsys):
     from helpers import TINY
 
-    from pressopt.cli import main
+    from pressopt.app.cli import main
 
     f = tmp_path / "tiny.toml"
     f.write_text(TINY)

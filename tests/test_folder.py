@@ -1,4 +1,4 @@
-"""The output folder (pressopt.folder): its lock (one command at a time, released however
+"""The output folder (pressopt.app.folder): its lock (one command at a time, released however
 the holder ends) and its one consistent set of result files (written aside, moved into
 place together, finished by the next command when a commit was killed half-way)."""
 
@@ -12,9 +12,9 @@ import time
 
 import pytest
 
-from pressopt import folder as fo
+from pressopt.app import folder as fo
+from pressopt.app.folder import FAILED_DIR, MANIFEST_NAME, FolderLock, OutputSet, recover
 from pressopt.errors import FolderBusy
-from pressopt.folder import FAILED_DIR, MANIFEST_NAME, FolderLock, OutputSet, recover
 
 
 # ----- the lock (issue item 2) ----------------------------------------------------------
@@ -45,7 +45,7 @@ def test_wait_waits_for_the_holder(tmp_path):
 
 HOLDER = """
 import sys, time
-from pressopt.folder import FolderLock
+from pressopt.app.folder import FolderLock
 lock = FolderLock(sys.argv[1])
 print("held", flush=True)
 time.sleep(600)

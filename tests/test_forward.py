@@ -1,4 +1,4 @@
-"""Forward dynamics of the press drive (pressopt.forward).
+"""Forward dynamics of the press drive (pressopt.model.forward).
 
 References: the equation of motion is checked against its own invariants (energy
 conservation in a free run, the work balance with a motor), two independent
@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 from helpers import BLANK, DRAW, FRICTION, MASSES
 
-from pressopt.dynamics import Friction, Masses
 from pressopt.errors import ModelError
-from pressopt.forward import (
+from pressopt.model.dynamics import Friction, Masses
+from pressopt.model.forward import (
     MotorLine,
     SimulationStatus,
     fluctuation_curve,
@@ -30,8 +30,8 @@ from pressopt.forward import (
     speed_fluctuation,
     steady_state,
 )
-from pressopt.loads import BlankingLoad
-from pressopt.press import Press, Station
+from pressopt.model.loads import BlankingLoad
+from pressopt.model.press import Press, Station
 
 OMEGA = 250 * np.pi / 30  # the study's 250 rpm
 # a high-slip press motor (NEMA design D-like, 8 % slip) geared 1:1 for simplicity

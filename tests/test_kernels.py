@@ -1,4 +1,4 @@
-"""The compiled kernels (pressopt.kernels) against independent computations.
+"""The compiled kernels (pressopt.model.kernels) against independent computations.
 
 The Newton–Euler check of the reactions is in test_dynamics.py; here: the complex step
 through the kernel (its tangent-form primitives and the friction fixed point's tangent by
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from helpers import BLANK, DRAW, FRICTION, MASSES
 
-from pressopt.press import Press, PressModel, Station
+from pressopt.model.press import Press, PressModel, Station
 
 OMEGA = 250 * np.pi / 30
 STATIONS = [Station(BLANK, 0), Station(DRAW, 1)]

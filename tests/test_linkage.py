@@ -1,7 +1,7 @@
 """General planar linkage solver and the link-drive templates.
 
-References: the closed-form crank–slider (pressopt.mechanism.CrankSlider and the
-Newton–Euler model pressopt.dynamics.station_dynamics); finite differences of
+References: the closed-form crank–slider (pressopt.model.mechanism.CrankSlider and the
+Newton–Euler model pressopt.model.dynamics.station_dynamics); finite differences of
 positions and energies (helpers.central_difference, Fornberg 1988); the power
 balance T psi_dot = dE/dt + P_process + P_friction (MODEL.md).
 """
@@ -14,8 +14,8 @@ from helpers import central_difference
 from scipy.optimize import brentq
 
 from pressopt.errors import AssemblyError, ConvergenceError, ModelError
-from pressopt.mechanism.crank_slider import CrankSlider
-from pressopt.mechanism.linkage import (
+from pressopt.model.mechanism.crank_slider import CrankSlider
+from pressopt.model.mechanism.linkage import (
     GROUND,
     Body,
     BodyTorque,
@@ -30,7 +30,7 @@ from pressopt.mechanism.linkage import (
     Spring,
     StrokeError,
 )
-from pressopt.mechanism.templates import crank_slider, knuckle_joint, six_bar
+from pressopt.model.mechanism.templates import crank_slider, knuckle_joint, six_bar
 
 OMEGA = 26.2  # crank speed of the study [rad/s]
 # crank angles from TDC; the half-degree offset keeps the dead centres (where a
@@ -104,7 +104,7 @@ def test_crank_slider_kinematics_equal_closed_form(r, l, e):
 
 @pytest.mark.parametrize("friction", [False, True])
 def test_crank_slider_dynamics_equal_newton_euler(friction):
-    dyn_mod = pytest.importorskip("pressopt.dynamics")
+    dyn_mod = pytest.importorskip("pressopt.model.dynamics")
     r, l, e, mc, mr, ms = 0.05, 0.2, 0.006, 2.0, 6.0, 50.0
     opts = dict(r=r, l=l, e=e, crank_mass=mc, rod_mass=mr, slide_mass=ms, process=bump())
     fric = dyn_mod.Friction()
@@ -661,7 +661,7 @@ def test_template_kinematics_carry_the_pins_as_the_closed_form():
 
 
 def test_templates_by_kind_with_design_variables_bounds_and_units():
-    from pressopt.mechanism.templates import TEMPLATES, template
+    from pressopt.model.mechanism.templates import TEMPLATES, template
 
     for kind, cls in TEMPLATES.items():
         d = template(kind)
@@ -675,7 +675,7 @@ def test_templates_by_kind_with_design_variables_bounds_and_units():
 
 
 def test_derivatives_with_respect_to_the_drawn_joints_of_any_mechanism():
-    from pressopt.mechanism.linkage import joint_builder, sensitivities
+    from pressopt.model.mechanism.linkage import joint_builder, sensitivities
 
     bodies, joints, B = crank_slider_parts()
     m = Mechanism(bodies, joints, "crank", ("slide", B), process=bump(2e4))

@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from pressopt.derivatives import design_jacobian
-from pressopt.dynamics import Friction, Masses
+from pressopt.design.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 from pressopt.errors import ModelError, StudyError
-from pressopt.linkage_press import LinkagePress
-from pressopt.loads import BlankingLoad
-from pressopt.mechanism.templates import crank_slider, knuckle_joint, six_bar
-from pressopt.press import Press, Station
-from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from pressopt.model.derivatives import design_jacobian
+from pressopt.model.dynamics import Friction, Masses
+from pressopt.model.linkage_press import LinkagePress
+from pressopt.model.loads import BlankingLoad
+from pressopt.model.mechanism.templates import crank_slider, knuckle_joint, six_bar
+from pressopt.model.press import Press, Station
 
 OMEGA = 250 * np.pi / 30
 LOAD = BlankingLoad(peak_force=20e3, thickness=0.002, contact_height=0.004)
@@ -332,7 +332,7 @@ def test_pressopt_run_on_a_knuckle_joint_study_writes_the_report(tmp_path):
 def test_forward_dynamics_of_a_six_bar_press():
     """Free run: energy conserved; with a motor, friction and a load: motor work =
     change of energy + process work + friction work."""
-    from pressopt.forward import MotorLine, simulate
+    from pressopt.model.forward import MotorLine, simulate
 
     free = LinkagePress(six_bar(), omega=OMEGA, flywheel=0.5)
     res = simulate(

@@ -1,4 +1,4 @@
-"""Process load profiles (pressopt.loads)."""
+"""Process load profiles (pressopt.model.loads)."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ from helpers import complex_step
 from scipy.integrate import quad
 
 from pressopt.errors import ModelError
-from pressopt.loads import BlankingLoad, DrawingLoad, NoLoad, TabulatedLoad
+from pressopt.model.loads import BlankingLoad, DrawingLoad, NoLoad, TabulatedLoad
 
 LOADS = [
     BlankingLoad(60e3, 0.002, 0.005),

@@ -1,12 +1,14 @@
-"""The registry of measures and limits (pressopt.measures): every table is a view of it."""
+"""The registry of measures and limits (pressopt.design.measures): every table is a view of it."""
 
 import math
 
 import numpy as np
 import pytest
 
-from pressopt import measures, problem, sensitivity, study
-from pressopt.measures import (
+from pressopt import study
+from pressopt.analysis import sensitivity
+from pressopt.design import measures, problem
+from pressopt.design.measures import (
     CRANK_SLIDER_VARIABLES,
     LIMITS,
     MEASURES,
@@ -250,7 +252,7 @@ def _old_terminal_rows(prob, x):
 
 
 def _loaded_problem(paper_study):
-    from pressopt.problem import ConstraintSpec
+    from pressopt.design.problem import ConstraintSpec
 
     prob = paper_study.problem()
     extra = [
@@ -293,7 +295,7 @@ def test_the_terminal_rows_are_the_report_rows_in_text_units(paper_study):
 
 def test_a_design_is_shown_once(paper_study):
     """The terminal's and the report's design values are one function's."""
-    from pressopt.cli import design_display, design_units
+    from pressopt.app.cli import design_display, design_units
     from pressopt.report import figures as F
 
     prob = paper_study.problem()

@@ -1,4 +1,4 @@
-"""Pareto fronts (pressopt.pareto): dominance, sweeps on fronts known in closed form,
+"""Pareto fronts (pressopt.analysis.pareto): dominance, sweeps on fronts known in closed form,
 front quality, and a small press front of verified local optima."""
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ from helpers import TINY, base
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from pressopt import pareto
+from pressopt.analysis import pareto
+from pressopt.design.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 from pressopt.errors import StudyError
-from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 from pressopt.scp import Problem, SmoothTerm, Status
 
 
@@ -712,7 +712,7 @@ def _tiny():
 
 
 def _run_front(study, out, **kw):
-    from pressopt.cli import Runner
+    from pressopt.app.cli import Runner
 
     runner = Runner(study, out, quiet=True, **kw)
     try:
@@ -760,7 +760,7 @@ def test_parallel_front_is_the_serial_front(tiny_serial, tmp_path, where):
 @pytest.mark.slow
 def test_resume_reuses_a_finished_anchor(tiny_serial, tmp_path, monkeypatch):
     """A run stopped after one anchor of the front: --resume solves only the others."""
-    from pressopt import cli
+    from pressopt.app import cli
 
     study, ref, _, _, _ = tiny_serial
     runner = cli.Runner(study, tmp_path, quiet=True)
@@ -801,7 +801,7 @@ def test_resume_reuses_a_finished_anchor(tiny_serial, tmp_path, monkeypatch):
 def test_spare_tasks_run_ahead_and_are_adopted_not_repeated():
     """Executor: a spare still running when its map ends is adopted by a later map, so
     each task starts once; at most one task per worker is in flight."""
-    from pressopt import cli
+    from pressopt.app import cli
 
     study = _tiny()
     text = study.text
@@ -834,7 +834,7 @@ def test_spare_tasks_run_ahead_and_are_adopted_not_repeated():
 def test_an_abandoned_spare_stops_and_frees_its_worker(tmp_path):
     """A spare anchor nobody needs stops at its next accepted step (its flag file), and
     the executor goes on with the next sweep."""
-    from pressopt import cli
+    from pressopt.app import cli
 
     study = _tiny()
     names = list(study.pareto.objectives)
@@ -867,7 +867,7 @@ def test_an_abandoned_spare_stops_and_frees_its_worker(tmp_path):
 @pytest.mark.slow
 def test_spares_can_wait_for_a_need():
     """Executor.map(spare_when=...): no spare starts before a record shows the need."""
-    from pressopt import cli
+    from pressopt.app import cli
 
     study = _tiny()
     x = study.start()
@@ -894,7 +894,7 @@ def test_a_failed_anchor_falls_back_to_the_start_design(tmp_path, monkeypatch):
     (pareto/anchors-from-start); each set is stored merged, no part left over."""
     import dataclasses
 
-    from pressopt import cli
+    from pressopt.app import cli
 
     study = _tiny()
     names = list(study.pareto.objectives)

@@ -1,4 +1,4 @@
-"""Physical plausibility of a study (pressopt.plausibility): values no mechanical press has
+"""Physical plausibility of a study (pressopt.design.plausibility): values no mechanical press has
 are named with their plausible range, warned about, and with --strict a study error."""
 
 from pathlib import Path
@@ -6,9 +6,9 @@ from pathlib import Path
 import pytest
 from helpers import MINIMAL, STUDIES, replace_line
 
-from pressopt.cli import main
+from pressopt.app.cli import main
+from pressopt.design.plausibility import PLAUSIBLE, check, implausible
 from pressopt.errors import StudyError
-from pressopt.plausibility import PLAUSIBLE, check, implausible
 from pressopt.study import load_study, parse_study
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,11 +1,11 @@
-"""The press design problem (pressopt.problem): derivatives, constraints, optimum."""
+"""The press design problem (pressopt.design.problem): derivatives, constraints, optimum."""
 
 import numpy as np
 import pytest
 from helpers import ALL, RPM, assert_peak, base, brute_max, fd
 
+from pressopt.design.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 from pressopt.errors import StudyError
-from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
 
 SPACE = DesignSpace(
     [
@@ -165,7 +165,7 @@ def test_cumulative_work_is_the_flywheel_energy_signal():
     """E(theta) = int_0^theta (T - T_mean): its interpolant is exact at the quadrature nodes,
     closes over the cycle, has the torque as its angle derivative, and its peak-to-peak is
     the flywheel energy of Press.energy."""
-    from pressopt.pareto import term_value
+    from pressopt.analysis.pareto import term_value
 
     p = base()
     E, W = p.cycle_work()

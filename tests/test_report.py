@@ -23,8 +23,8 @@ import pytest
 from browser import DevTools, chromium, console_errors, needs_chromium, open_report
 from helpers import assert_peak, brute_max, paper_study, plotly_specs
 
-from pressopt.press import Press
-from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from pressopt.design.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from pressopt.model.press import Press
 from pressopt.report import ReportContext, paper_figures, render, write_report
 from pressopt.report.html import FRONT_BLOB_ID
 
@@ -825,9 +825,9 @@ def test_report_in_headless_chromium(page):
 
 
 def test_renders_the_records_of_pareto_and_sensitivity(context, tmp_path):
-    """The real result classes (pressopt.pareto, pressopt.sensitivity) render, duck-typed."""
-    pareto = pytest.importorskip("pressopt.pareto")
-    sensitivity = pytest.importorskip("pressopt.sensitivity")
+    """The real result classes (pressopt.analysis.pareto and .sensitivity) render, duck-typed."""
+    pareto = pytest.importorskip("pressopt.analysis.pareto")
+    sensitivity = pytest.importorskip("pressopt.analysis.sensitivity")
     from pressopt.scp import Status
 
     prob, X = context.problem, context.front.X[:4]

@@ -1,4 +1,5 @@
-"""Post-optimal sensitivity (pressopt.sensitivity): multipliers and envelope checked by re-solves.
+"""Post-optimal sensitivity (pressopt.analysis.sensitivity): multipliers and envelope checked
+by re-solves.
 
 Two reduced forms of the paper problem keep the file fast:
 
@@ -14,11 +15,7 @@ import numpy as np
 import pytest
 from helpers import ALL, RPM, base, fd
 
-from pressopt.errors import StudyError
-from pressopt.loads import BlankingLoad
-from pressopt.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
-from pressopt.scp import Status, solve
-from pressopt.sensitivity import (
+from pressopt.analysis.sensitivity import (
     METRICS,
     ScaledLoad,
     constraint_sensitivity,
@@ -29,6 +26,10 @@ from pressopt.sensitivity import (
     parameter_sensitivity,
     trust_region_bound,
 )
+from pressopt.design.problem import ConstraintSpec, DesignProblem, DesignSpace, Variable
+from pressopt.errors import StudyError
+from pressopt.model.loads import BlankingLoad
+from pressopt.scp import Status, solve
 
 AGREE = 0.02  # issue 5: multiplier and envelope predictions within 2 % of the re-solves
 OMEGA = (0.95 * 250 * RPM, 1.05 * 250 * RPM)
@@ -268,7 +269,7 @@ def test_morris_screening_ranks_phi_as_non_influential_on_delta_a():
 
 def test_morris_batch_matches_exact_metrics():
     """The vectorised screening metrics agree with the exact ones of the problem."""
-    from pressopt.sensitivity import _batch_metrics
+    from pressopt.analysis.sensitivity import _batch_metrics
 
     prob = DesignProblem(base(), space(("r", "l", "omega", "phi")))
     X = np.array([prob.space.vector(prob.base), [0.04, 0.3, 25.0, 0.3]])

@@ -15,11 +15,11 @@ import pytest
 from helpers import central_difference
 from scipy.integrate import quad
 
-from pressopt.dynamics import Friction, Masses
 from pressopt.errors import ModelError
-from pressopt.loads import BlankingLoad, DrawingLoad
-from pressopt.press import Press, Station
-from pressopt.servo import (
+from pressopt.model.dynamics import Friction, Masses
+from pressopt.model.loads import BlankingLoad, DrawingLoad
+from pressopt.model.press import Press, Station
+from pressopt.model.servo import (
     ServoMotor,
     SpeedProfile,
     cam_table,
@@ -441,7 +441,7 @@ def servo_press(**kw):
 
 
 def test_a_motor_too_slow_for_the_cycle_time_is_refused():
-    from pressopt.servo_problem import ProfileProblem
+    from pressopt.design.servo_problem import ProfileProblem
 
     p = servo_press()
     prof = SpeedProfile(event_knots(p, 12))
@@ -452,7 +452,7 @@ def test_a_motor_too_slow_for_the_cycle_time_is_refused():
 
 def servo_profile(p, n_knots=31):
     """31 knots by the process events and the feedforward shape: 32 parameters."""
-    from pressopt.servo import feedforward_basis
+    from pressopt.model.servo import feedforward_basis
 
     return SpeedProfile(
         event_knots(p, n_knots, heights=[0.015], spacing=np.radians(0.3)),
@@ -462,8 +462,8 @@ def servo_profile(p, n_knots=31):
 
 @pytest.mark.parametrize("basis", [False, True])
 def test_profile_problem_derivatives_match_finite_differences(basis):
-    from pressopt.problem import DesignSpace, Variable
-    from pressopt.servo_problem import ProfileProblem
+    from pressopt.design.problem import DesignSpace, Variable
+    from pressopt.design.servo_problem import ProfileProblem
 
     p = servo_press()
     prof = servo_profile(p, 16) if basis else SpeedProfile(event_knots(p, 16, heights=[0.015]))
@@ -519,7 +519,7 @@ def test_feedforward_shape_holds_the_torque_at_the_bound_without_friction():
 def test_profile_optimisation_lowers_the_peak_torque_at_the_cycle_time():
     """Paper press with friction, 32 parameters: the peak motor torque within 5 % of its
     lower bound (net work / (2 pi i) of the optimised cycle), in a few seconds."""
-    from pressopt.servo_problem import ProfileProblem
+    from pressopt.design.servo_problem import ProfileProblem
 
     p = servo_press()
     pp = ProfileProblem(p, SERVO, servo_profile(p), 60 / 250, objective="peak_torque", limits=())
@@ -538,7 +538,7 @@ def test_profile_optimisation_lowers_the_peak_torque_at_the_cycle_time():
 
 
 def test_a_limit_no_profile_can_meet_is_named():
-    from pressopt.servo_problem import ProfileProblem
+    from pressopt.design.servo_problem import ProfileProblem
 
     p = servo_press()
     motor = ServoMotor(
@@ -594,8 +594,8 @@ def test_servo_study_mistakes_are_named(tmp_path, servo, match):
 
 
 def test_servo_study_with_a_motor_too_slow_stops_before_solving(tmp_path):
+    from pressopt.app.servo_run import prepare
     from pressopt.errors import StudyError
-    from pressopt.servo_run import prepare
 
     st = _servo_study(tmp_path, servo='[servo]\nratio = 8.0\nmax_speed = "1500 rpm"\n')
     with pytest.raises(StudyError, match="servo: the motor cannot reach the cycle time"):
@@ -607,7 +607,7 @@ def test_servo_outputs_cam_table_json_and_page(tmp_path):
     import csv
     import json
 
-    from pressopt.servo_run import prepare, solve_job, write_outputs
+    from pressopt.app.servo_run import prepare, solve_job, write_outputs
 
     st = _servo_study(
         tmp_path,

@@ -1,4 +1,4 @@
-"""The results store (pressopt.store): round trips, isolation by study, atomic records,
+"""The results store (pressopt.app.store): round trips, isolation by study, atomic records,
 payloads as data that cannot run code (bit for bit), checksums, damaged stores."""
 
 import dataclasses
@@ -14,8 +14,8 @@ import time
 import numpy as np
 import pytest
 
+from pressopt.app.store import STORE_NAME, Record, ResultStore, decode, encode, set_aside
 from pressopt.errors import StoreError
-from pressopt.store import STORE_NAME, Record, ResultStore, decode, encode, set_aside
 
 
 def rec(key, **kw):
@@ -99,7 +99,7 @@ def test_wal_mode_and_bad_files(tmp_path):
 
 WRITER = """
 import sys, numpy as np
-from pressopt.store import ResultStore, Record
+from pressopt.app.store import ResultStore, Record
 st = ResultStore(sys.argv[1], "h")
 i = 0
 while True:
@@ -283,7 +283,7 @@ def _assert_identical(a, b, where="payload"):
 
 def _payloads():
     """One object of every kind a store holds, with awkward numbers in it."""
-    from pressopt import pareto, sensitivity
+    from pressopt.analysis import pareto, sensitivity
     from pressopt.scp import solver
     from pressopt.scp.solver import SCPResult, Status
 
@@ -411,6 +411,19 @@ def test_only_known_types_are_stored_or_built(tmp_path):
         with pytest.raises(ValueError):
             decode(doc)
     assert decode(encode({"$": 1})) == {"$": 1}
+
+
+def test_a_store_written_before_the_subpackages_is_read():
+    """Payloads name their classes by module; a store written when ``pressopt.feasibility``
+    (now ``pressopt.analysis.feasibility``) was a top-level module still decodes."""
+    from pressopt.analysis.feasibility import MapRange
+
+    m = MapRange(("r", "l"), (("40 mm", None), (None, None)), 5)
+    doc = encode(m)
+    assert doc["type"] == "pressopt.analysis.feasibility:MapRange"
+    assert decode({**doc, "type": "pressopt.feasibility:MapRange"}) == m
+    with pytest.raises(ValueError, match="unknown type"):
+        decode({**doc, "type": "pressopt.elsewhere:MapRange"})
 
 
 # ----- damaged stores (issue item 7) --------------------------------------------------

@@ -16,10 +16,10 @@ from helpers import MINIMAL, STUDIES, replace_line
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pressopt.dynamics import Friction, Masses
+from pressopt.design.plausibility import check, implausible
 from pressopt.errors import StudyError
-from pressopt.loads import BlankingLoad, DrawingLoad
-from pressopt.plausibility import check, implausible
+from pressopt.model.dynamics import Friction, Masses
+from pressopt.model.loads import BlankingLoad, DrawingLoad
 from pressopt.study import check_parameters, load_study, parse_study
 from pressopt.units import UNITS
 

@@ -14,7 +14,7 @@ from browser import DevTools, chromium, console_errors, needs_chromium, open_rep
 from helpers import plotly_specs
 
 from pressopt.errors import StudyError
-from pressopt.press import Press
+from pressopt.model.press import Press
 from pressopt.validation import (
     Recording,
     RecordingError,
@@ -347,7 +347,7 @@ def test_inverted_sensor_reading_the_height():
 
 
 def test_validate_command(tmp_path, capsys):
-    from pressopt.cli import main
+    from pressopt.app.cli import main
 
     rc = main(
         [
@@ -373,7 +373,7 @@ def test_validate_command(tmp_path, capsys):
 
 
 def test_validate_command_names_the_bad_line(tmp_path, capsys):
-    from pressopt.cli import main
+    from pressopt.app.cli import main
 
     bad = tmp_path / "bad.csv"
     bad.write_text(HEAD + "0,1,2\n0.001,1,2\n0.0005,1,2\n0.002,1,2\n")
@@ -383,7 +383,7 @@ def test_validate_command_names_the_bad_line(tmp_path, capsys):
 
 def test_large_fluctuation_with_a_third_order_term():
     """18 % once a revolution plus 3 % three times a revolution (three stations' loads; the
-    paper's press with a 0.5 kW motor fluctuates by about 19 % in pressopt.forward): the
+    paper's press with a 0.5 kW motor fluctuates by about 19 % in pressopt.model.forward): the
     recovered speed follows, and the acceleration model at the measured speed stays within
     the accelerometer noise (0.2 m/s^2 = 0.47 % of the peak)."""
     rec, truth = synthetic_recording(
@@ -778,7 +778,7 @@ def test_bench_study_recovers_the_bench(bench_validation):
 
 
 def test_validate_command_takes_the_study_recording(tmp_path, capsys):
-    from pressopt.cli import main
+    from pressopt.app.cli import main
 
     assert main(["validate", str(BENCH_STUDY), "-o", str(tmp_path), "--no-report"]) == 0
     out = capsys.readouterr().out
@@ -1067,7 +1067,7 @@ def _slow_study(tmp_path, extra=""):
 
 
 def test_validate_command_refuses_lost_samples_or_re_times_them(tmp_path, slow_run, capsys):
-    from pressopt.cli import main
+    from pressopt.app.cli import main
 
     _, rec, _, keep = slow_run
     study = _slow_study(tmp_path)
@@ -1115,7 +1115,7 @@ def test_residual_spectrum_from_the_displacement_without_an_accelerometer(tmp_pa
     no acceleration channel, and says so; the report labels it in mm."""
     import json
 
-    from pressopt.cli import main
+    from pressopt.app.cli import main
     from pressopt.report import ReportContext, render
     from pressopt.study import load_study
 
@@ -1159,7 +1159,7 @@ def test_residual_spectrum_from_the_displacement_without_an_accelerometer(tmp_pa
 
 # ----- what the command says: a calibration not done, the recording, hints, numbers -----------
 def test_lvm_encoder_without_counts_per_rev_hints_the_option(tmp_path, bench_encoder, capsys):
-    from pressopt.cli import main
+    from pressopt.app.cli import main
     from pressopt.validation import write_lvm
 
     rec, _, _ = bench_encoder
@@ -1200,7 +1200,7 @@ def test_calibrate_without_an_encoder_says_why(tmp_path, capsys):
     would come from the displacement itself), and the summary and JSON say so."""
     import json
 
-    from pressopt.cli import main
+    from pressopt.app.cli import main
 
     lvm = ROOT / "studies" / "recordings" / "bench.lvm"
     assert (
@@ -1244,7 +1244,7 @@ def test_command_line_recording_stands_in_for_the_study_one(tmp_path, capsys):
     """A [validation] table with the sensor's settings and no recording: the study loads,
     `pressopt validate STUDY RECORDING` uses the recording given, without one it says what
     is missing, and the report commands warn that there is no validation section."""
-    from pressopt.cli import Out, _validation_first, main
+    from pressopt.app.cli import Out, _validation_first, main
     from pressopt.study import load_study
 
     study = tmp_path / "s.toml"
@@ -1301,7 +1301,7 @@ def test_messages_print_plain_numbers(tmp_path):
         with pytest.raises(ModelError) as exc:
             Press(**args)
         msgs.append(str(exc.value))
-    from pressopt.dynamics import Friction, Masses
+    from pressopt.model.dynamics import Friction, Masses
 
     for make in (lambda: Masses(crank=-1.0), lambda: Friction(guide=np.float64(2.0))):
         with pytest.raises(ModelError) as exc:

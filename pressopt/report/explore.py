@@ -443,7 +443,7 @@ def explore_section(page) -> str:
     )
 
 
-# ----- feasibility maps (pressopt.feasibility) ----------------------------------------------
+# ----- feasibility maps (pressopt.analysis.feasibility) -------------------------------------
 INFEASIBLE_FILL = "rgba(134, 142, 150, 0.45)"
 BOUNDARY_COLORS = (
     "#c92a2a",
@@ -485,12 +485,12 @@ def map_figure(
 ) -> go.Figure:
     """One feasibility map: contours of the objective where feasible, the infeasible
     region shaded, each constraint's boundary as a labelled line (its zero level,
-    :meth:`~pressopt.feasibility.FeasibilityMap.boundary_field`), markers for the
+    :meth:`~pressopt.analysis.feasibility.FeasibilityMap.boundary_field`), markers for the
     optimum, the baseline and the Pareto front's designs (their values of the pair).
 
     Trace order: 0 the objective, 1 the infeasible region, then one per boundary drawn,
     then the grid points, the front, the baseline and the optimum."""
-    from pressopt.sensitivity import _DISPLAY
+    from pressopt.analysis.sensitivity import _DISPLAY
 
     vu, vv = (problem.space.free[j] for j in fm.grid.index)
     ku, kv = (_unit_factor(x) for x in (vu, vv))

@@ -25,9 +25,9 @@ import plotly.graph_objects as go
 import plotly.io as pio
 from plotly.subplots import make_subplots
 
-from pressopt import measures
-from pressopt.measures import LIMITS, MEASURES, SNAP, VARIABLE_LABELS, constraint_rows
-from pressopt.measures import variable_label as variable_label
+from pressopt.design import measures
+from pressopt.design.measures import LIMITS, MEASURES, SNAP, VARIABLE_LABELS, constraint_rows
+from pressopt.design.measures import variable_label as variable_label
 
 from .._typing import Array
 
@@ -97,7 +97,8 @@ def _real(x) -> float:
 # ----- numbers of one design ------------------------------------------------------
 def design_values(problem, x) -> dict[str, float]:
     """Every design variable of ``press(x)`` (free and fixed) in its display unit, a value
-    within round-off of a bound shown as that bound (:func:`pressopt.measures.display_values`).
+    within round-off of a bound shown as that bound
+    (:func:`pressopt.design.measures.display_values`).
     """
     p = problem.press(np.asarray(x, dtype=float))
     return measures.display_values(p, problem.space.variables)

@@ -91,10 +91,10 @@ class ReportContext:
     output_dir : str or Path, optional
         Where :func:`write_report` writes ``report.html`` when given no file.
     explore : list, optional
-        Price curves (:class:`pressopt.explore.PriceCurve`, or ``(curve, summary)``
+        Price curves (:class:`pressopt.analysis.explore.PriceCurve`, or ``(curve, summary)``
         pairs): a section with one slider per curve.
     maps : list, optional
-        Feasibility maps (:class:`pressopt.feasibility.FeasibilityMap`): a section with
+        Feasibility maps (:class:`pressopt.analysis.feasibility.FeasibilityMap`): a section with
         one figure per map.
     validation : dict, optional
         The baseline against a bench recording: the result of
@@ -1496,7 +1496,7 @@ def _elasticity_matrices(
 
     Accepted: ``{metric: {variable: value}}``; ``{label: {metric: {variable: value}}}``;
     ``{label: [records]}``; records ``metric, elasticity: {variable: value}`` (as
-    :class:`pressopt.sensitivity.Elasticity`) or ``variable, metric, value`` with an
+    :class:`pressopt.analysis.sensitivity.Elasticity`) or ``variable, metric, value`` with an
     optional ``at`` label.
     """
     if obj is None:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from pressopt.metrics import WORKING_WINDOW
+from pressopt.model.metrics import WORKING_WINDOW
 
 __all__ = ["PAPER_DESIGNS", "paper_figures"]
 

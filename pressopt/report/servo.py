@@ -209,7 +209,7 @@ def render_servo(job) -> str:
     """The servo page as a string."""
     import plotly.offline
 
-    from ..servo_run import active_limits
+    from ..app.servo_run import active_limits
 
     res, prob, s = job.result, job.problem, job.study.servo
     m, c = res.measures, res.constant

@@ -18,13 +18,13 @@ The structured form (what the press-design layer uses)::
 ``res`` is an :class:`SCPResult`: ``x, fun, status, message, success, nit, nfev, njev``,
 ``multipliers`` (per constraint, per bound, and the peak rows of each signal family, in
 physical units with ``df*/d(bound) = -multiplier``), ``kkt`` (scaled residuals) and
-``history``. The scipy-compatible front is :func:`pressopt.optimize.minimize`.
+``history``. The scipy-compatible front is :func:`pressopt.scp.minimize.minimize`.
 """
 
 from __future__ import annotations
 
 from pressopt.scp.backends import QP_BACKENDS, QPStatus, register
-from pressopt.scp.problem import (
+from pressopt.scp.model import (
     AggregationConstraint,
     Constraint,
     EvaluationError,

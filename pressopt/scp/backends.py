@@ -219,7 +219,7 @@ class OSQP(QPBackend):
     active set exactly. So ADMM runs to :data:`OSQP_EPS_POLISH` and polishes; where the
     polish fails it goes on (warm) to :data:`OSQP_EPS` and polishes again, and where that
     fails too it runs alone to :data:`OSQP_EPS_ADMM`. The QP arrives scaled (variables and
-    rows, see :mod:`pressopt.scp.problem`; an aggregation constraint has a unit coefficient
+    rows, see :mod:`pressopt.scp.model`; an aggregation constraint has a unit coefficient
     on its epigraph variable, so the multipliers are of order one and :data:`OSQP_RHO`
     starts there); OSQP's own Ruiz equilibration on top of that made ADMM stall at its
     iteration limit on the 720-row crank-slider epigraph QP (``benchmarks/bench_scp.py``),

@@ -22,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from pressopt.errors import ModelError
-from pressopt.scp.problem import EvaluationError, Model, Point, Problem
+from pressopt.scp.model import EvaluationError, Model, Point, Problem
 from pressopt.scp.subproblem import QPData, QPResult, QPShape, Subproblem
 
 from .._typing import Array
@@ -458,7 +458,7 @@ def solve(
     callback: Callable[[Array], object] | None = None,
     warm_start: SCPResult | None = None,
 ) -> SCPResult:
-    """Minimise a structured :class:`~pressopt.scp.problem.Problem` by trust-region SCP.
+    """Minimise a structured :class:`~pressopt.scp.model.Problem` by trust-region SCP.
 
     Parameters
     ----------

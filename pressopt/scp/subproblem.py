@@ -1,6 +1,6 @@
 """The trust-region QP of one SCP iteration, modelled once per problem shape.
 
-In scaled variables (see :mod:`pressopt.scp.problem`) the QP at an iterate is::
+In scaled variables (see :mod:`pressopt.scp.model`) the QP at an iterate is::
 
     minimise    g'd + 1/2 d'Bd + w'e + mu * sum(s)
     subject to  G_r d - e_k(r) <= -c_r                 signal rows (epigraph families)

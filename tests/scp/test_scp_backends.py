@@ -8,7 +8,7 @@ import pytest
 from pressopt.scp import Problem, Signal, Status, solve
 from pressopt.scp import testing as T
 from pressopt.scp.backends import QP_BACKENDS, QPStatus
-from pressopt.scp.problem import Model
+from pressopt.scp.model import Model
 from pressopt.scp.solver import Options, _Builder
 from pressopt.scp.subproblem import CvxpyQP, DirectQP
 

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize as scipy_minimize
 
-from pressopt.optimize import minimize
 from pressopt.scp import Status
 from pressopt.scp import testing as T
+from pressopt.scp.minimize import minimize
 
 # problem   source                                         known optimum x*, f*
 # HS6       Hock & Schittkowski (1981), No. 6               (1, 1), 0

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from scipy.optimize import NonlinearConstraint
 
-from pressopt.optimize import minimize
 from pressopt.scp import AggregationConstraint, Problem, SmoothTerm, solve
 from pressopt.scp import testing as T
+from pressopt.scp.minimize import minimize
 
 DELTA = 1e-5
 

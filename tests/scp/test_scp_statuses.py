@@ -10,9 +10,9 @@ import pytest
 from scipy.optimize import Bounds, LinearConstraint, NonlinearConstraint
 
 from pressopt.errors import ModelError
-from pressopt.optimize import minimize
 from pressopt.scp import Constraint, Problem, SmoothTerm, Status, solve
 from pressopt.scp import testing as T
+from pressopt.scp.minimize import minimize
 
 
 def _quad(x):
@@ -194,7 +194,7 @@ def test_every_backend_failing_is_a_subproblem_failure(monkeypatch):
 
 def test_import_pressopt_does_not_import_cvxpy_or_solvers():
     code = (
-        "import sys, pressopt, pressopt.scp, pressopt.optimize; "
+        "import sys, pressopt, pressopt.scp, pressopt.scp.minimize; "
         "bad = [m for m in ('cvxpy', 'clarabel', 'osqp') if m in sys.modules]; "
         "print(bad); sys.exit(1 if bad else 0)"
     )

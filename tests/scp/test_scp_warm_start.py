@@ -134,7 +134,7 @@ def test_a_warm_start_without_curvature_starts_cold(curvature):
 
 
 def test_minimize_takes_a_warm_start_option():
-    from pressopt.optimize import minimize
+    from pressopt.scp.minimize import minimize
 
     def fun(x):
         return 100 * (x[1] - x[0] ** 2) ** 2 + (1 - x[0]) ** 2

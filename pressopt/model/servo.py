@@ -38,8 +38,8 @@ from functools import cached_property
 
 import numpy as np
 
-from ._typing import Array
-from .errors import ModelError, shown
+from .._typing import Array
+from ..errors import ModelError, shown
 from .press import TWO_PI, PressModel, gauss_legendre
 
 __all__ = [
@@ -561,7 +561,7 @@ def feedforward_basis(
 
     At constant speed ``w`` the crank torque is ``T0(theta)``; its cumulative deviation
     from the mean, ``E(theta) = int_0^theta (T0 - mean T0)`` (the energy a flywheel
-    buffers: :class:`~pressopt.press.CycleWork`), is the work the drive's kinetic energy
+    buffers: :class:`~pressopt.model.press.CycleWork`), is the work the drive's kinetic energy
     must give and take back for the motor torque to stay at the mean. Without friction
     ``T = d/dtheta (J u / 2) + V' + Q`` with ``u = theta_dot^2`` and ``J(theta)`` the
     drive's effective inertia plus ``J_s + J_m i^2``; at constant speed

@@ -34,7 +34,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from .errors import FolderBusy
+from ..errors import FolderBusy
 
 __all__ = [
     "FolderLock",

@@ -53,9 +53,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from ._typing import Array
-from .errors import ModelError, StudyError
-from .scp import (
+from .._typing import Array
+from ..errors import ModelError, StudyError
+from ..scp import (
     Aggregation,
     AggregationConstraint,
     Constraint,
@@ -67,7 +67,7 @@ from .scp import (
     Status,
     solve,
 )
-from .scp.signals import Family
+from ..scp.signals import Family
 
 __all__ = [
     "Objectives",
@@ -195,12 +195,12 @@ class Objectives:
 
     @classmethod
     def from_design(cls, problem, objectives: Sequence[str] | None = None) -> Objectives:
-        """From a :class:`~pressopt.problem.DesignProblem` (its ``to_scp`` builds each QP).
+        """From a :class:`~pressopt.design.problem.DesignProblem` (its ``to_scp`` builds each QP).
 
         The objectives are evaluated with ``problem.objective_values`` and each point's
         metrics with ``problem.metrics``.
         """
-        from .problem import OBJECTIVES
+        from ..design.problem import OBJECTIVES
 
         names = tuple(OBJECTIVES if objectives is None else objectives)
         bad = [k for k in names if k not in OBJECTIVES]

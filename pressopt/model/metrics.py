@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._typing import Array
-from .errors import ModelError
+from .._typing import Array
+from ..errors import ModelError
 
 __all__ = [
     "WORKING_WINDOW",

@@ -1,10 +1,10 @@
 """The constraint explorer: price curves of the limits of a design problem.
 
 A *price curve* is the optimal objective ``f*(b)`` of a
-:class:`~pressopt.problem.DesignProblem` as one of its limits ``b`` moves (a
+:class:`~pressopt.design.problem.DesignProblem` as one of its limits ``b`` moves (a
 constraint's bound, or a free variable's bound), traced by warm-started continuation
 from the optimum in both directions. Along it: the design ``x*(b)``, the measures,
-the slope ``df*/db`` from the multipliers (:func:`pressopt.sensitivity.bound_derivative`,
+the slope ``df*/db`` from the multipliers (:func:`pressopt.analysis.sensitivity.bound_derivative`,
 one sign convention for every limit), the limits and cycle peaks that bind, and the
 *active-set changes* between points (another limit becomes active, one leaves, a
 peak of a maximum over the cycle moves to another angle), each named and located.
@@ -35,10 +35,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._typing import Array
-from .errors import PressoptError, StudyError
-from .problem import ACTIVE_TOL as ACTIVE_TOL
-from .problem import DesignProblem
+from .._typing import Array
+from ..design.problem import ACTIVE_TOL as ACTIVE_TOL
+from ..design.problem import DesignProblem
+from ..errors import PressoptError, StudyError
+from ..units import UNITS
 from .sensitivity import (
     _DISPLAY,
     active_peaks,
@@ -48,7 +49,6 @@ from .sensitivity import (
     peak_changes,
     peak_label,
 )
-from .units import UNITS
 
 __all__ = [
     "Limit",
@@ -114,7 +114,7 @@ class Limit:
 
     @property
     def parameter(self) -> str:
-        """Its name as a :func:`pressopt.sensitivity.parameter`."""
+        """Its name as a :func:`pressopt.analysis.sensitivity.parameter`."""
         return f"bound.{self.name}" if self.kind == "constraint" else self.name
 
     def display(self, value: float) -> float:
@@ -238,9 +238,10 @@ class CurvePoint:
     wall : float
         Its wall time [s].
     active : tuple of str
-        The limits active there (:func:`pressopt.sensitivity.active_limits`).
+        The limits active there (:func:`pressopt.analysis.sensitivity.active_limits`).
     peaks : tuple
-        The binding cycle peaks ``(signal, sigma, t)`` (:func:`~pressopt.sensitivity.active_peaks`).
+        The binding cycle peaks ``(signal, sigma, t)``
+        (:func:`~pressopt.analysis.sensitivity.active_peaks`).
     gaps : dict
         Relative slack of every limit.
     prices : dict
@@ -580,7 +581,7 @@ def _point(
 
 
 def _solve(problem: DesignProblem, x0, options: dict, warm=None):
-    from .scp import solve
+    from ..scp import solve
 
     opts = dict(options)
     return solve(problem.to_scp(), np.asarray(x0, dtype=float), warm_start=warm, **opts)
@@ -602,7 +603,7 @@ def optimum_point(problem: DesignProblem, lim: Limit, result, metrics: bool = Tr
 # ----- the boundary --------------------------------------------------------------------------
 def _components_signal(fun, jac, m: int, name: str):
     """``max_k fun(x)[k]`` as an SCP aggregation: a signal over the component index."""
-    from .scp import Signal
+    from ..scp import Signal
 
     size = max(m, 3)  # a signal needs three samples; repeated components tie
 
@@ -620,7 +621,7 @@ def _components_signal(fun, jac, m: int, name: str):
 def _boundary_problem(problem: DesignProblem, lim: Limit):
     """``min max_k h_k(x)`` subject to the other limits: the limit's function ``h``, its
     sign chosen so that a smaller value is tighter."""
-    from .scp import AggregationConstraint, Constraint, SmoothTerm
+    from ..scp import AggregationConstraint, Constraint, SmoothTerm
 
     prob = problem.to_scp(weights={})
     n = problem.n
@@ -683,7 +684,7 @@ def boundary(problem: DesignProblem, lim: Limit, x0, options: dict | None = None
     boundary is solved from the design found (the variables the limit does not pin
     down take their best values), and that optimum is the boundary's design and ``fun``.
     """
-    from .scp import solve
+    from ..scp import solve
 
     t0 = time.perf_counter()
     prob = _boundary_problem(problem, lim)
@@ -744,7 +745,7 @@ def trace(
     timing : dict
         ``trace`` [s] and ``nit`` of every solve of this direction.
     """
-    from .scp import Status
+    from ..scp import Status
 
     opts = dict(options or {})
     opts.setdefault("max_iter", CONTINUATION_ITER)
@@ -1095,8 +1096,8 @@ class LimitRange:
 
     def resolve(self, problem: DesignProblem) -> tuple[Limit, float | None, float | None]:
         """The limit and its range [SI] in ``problem``."""
-        from .problem import CONSTRAINTS
-        from .units import to_si
+        from ..design.problem import CONSTRAINTS
+        from ..units import to_si
 
         lim = limit(problem, self.name)
         if lim.kind == "constraint":
@@ -1316,7 +1317,7 @@ def write_tables(folder, stem: str, doc: dict, rows: list[dict]) -> list:
     import json
     from pathlib import Path
 
-    from .store import jsonable
+    from ..app.store import jsonable
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

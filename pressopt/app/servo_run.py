@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ModelError, StudyError
-from .press import TWO_PI
-from .servo import SpeedProfile, cam_table, event_knots, feedforward_basis
-from .servo_problem import ProfileProblem, ProfileResult
+from ..design.servo_problem import ProfileProblem, ProfileResult
+from ..errors import ModelError, StudyError
+from ..model.press import TWO_PI
+from ..model.servo import SpeedProfile, cam_table, event_knots, feedforward_basis
 
 __all__ = ["ServoJob", "prepare", "run_servo", "write_cam_csv", "CAM_COLUMNS"]
 
@@ -50,7 +50,7 @@ class ServoJob:
 
 
 def prepare(study) -> ServoJob:
-    """The study's :class:`~pressopt.servo_problem.ProfileProblem` (raises StudyError on a
+    """The study's :class:`~pressopt.design.servo_problem.ProfileProblem` (raises StudyError on a
     setup that cannot work: a motor too slow for the cycle time, a speed profile that
     would reverse the crank)."""
     s = study.servo
@@ -197,7 +197,7 @@ def write_outputs(job: ServoJob, folder: Path) -> list[Path]:
     if res.feasible:
         tab = cam_table(res.profile, res.values, s.motor.ratio, s.cam_step)
         files.append(write_cam_csv(folder / "servo_cam.csv", tab))
-    from .report.servo import write_servo_report
+    from ..report.servo import write_servo_report
 
     files.append(write_servo_report(folder / "servo.html", job))
     return files

@@ -1,13 +1,13 @@
 """A press whose stations are driven by a linkage drive (knuckle joint, six-bar, ...).
 
-:class:`LinkagePress` is to a :class:`~pressopt.mechanism.LinkageDrive` template
-what :class:`~pressopt.press.Press` is to the closed-form crank–slider: stations
+:class:`LinkagePress` is to a :class:`~pressopt.model.mechanism.LinkageDrive` template
+what :class:`~pressopt.model.press.Press` is to the closed-form crank–slider: stations
 on one crankshaft (station ``k`` leads station 0 by ``k phi``), one process load
 per station, the inverse dynamics of the whole drive, cycle energies by
 Gauss–Legendre panels split at every kink, stroke angles, feed window, allowable
-force. All of that is shared (:class:`~pressopt.press.PressModel`); this module
+force. All of that is shared (:class:`~pressopt.model.press.PressModel`); this module
 supplies the drive: the general linkage solver of
-:mod:`pressopt.mechanism.linkage`.
+:mod:`pressopt.model.mechanism.linkage`.
 
 The design is the template's variables (link lengths, ground points) plus the
 crank speed ``omega`` and the phase ``phi``. A batch of designs is a batch of
@@ -33,15 +33,15 @@ from functools import cached_property
 
 import numpy as np
 
-from ._typing import Array
+from .._typing import Array
+from ..errors import ModelError, shown
+from ..units import TWO_PI
 from .derivatives import COMPLEX_STEP
 from .dynamics import StationDynamics, norm2
-from .errors import ModelError, shown
 from .mechanism.base import SlideRates
 from .mechanism.linkage import GROUND, Mechanism, Prismatic, Revolute, load_function
 from .mechanism.templates import LinkageDrive
 from .press import DriveResponse, PressModel, Station
-from .units import TWO_PI
 
 __all__ = ["LinkagePress", "LinkageMotion"]
 

@@ -16,22 +16,57 @@ so complex-step derivatives of the integrals are exact, boundary terms included.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property, lru_cache
+from types import MappingProxyType
 
 import numpy as np
 
-from ._typing import Array
+from .._typing import Array
+from ..errors import ModelError, shown
+from ..units import TWO_PI
 from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
 from .dynamics import CompiledDrive, DriveForces, Friction, Masses, StationDynamics, norm2
-from .errors import ModelError, shown
 from .loads import ProcessLoad
-from .measures import CRANK_SLIDER_VARIABLES
 from .mechanism.crank_slider import CrankSlider, check_finite
-from .units import TWO_PI
 
-__all__ = ["Press", "PressModel", "Station", "DriveResponse", "CycleEnergy"]
+__all__ = [
+    "Press",
+    "PressModel",
+    "Station",
+    "DriveResponse",
+    "CycleEnergy",
+    "CRANK_SLIDER_VARIABLES",
+    "DesignQuantity",
+]
+
+
+@dataclass(frozen=True)
+class DesignQuantity:
+    """A design variable of the crank–slider (a field of :class:`~pressopt.model.press.Press`).
+
+    ``key`` is its study-file name (``speed`` for ``omega``); ``unit`` SI, ``display``
+    the unit of study files, tables and reports.
+    """
+
+    name: str
+    key: str
+    unit: str
+    display: str
+    label: str
+
+
+#: the crank–slider's design variables, in the model's order
+CRANK_SLIDER_VARIABLES: Mapping[str, DesignQuantity] = MappingProxyType(
+    {
+        "r": DesignQuantity("r", "r", "m", "mm", "crank radius r"),
+        "l": DesignQuantity("l", "l", "m", "mm", "connecting-rod length l"),
+        "e": DesignQuantity("e", "e", "m", "mm", "eccentricity e"),
+        "omega": DesignQuantity("omega", "speed", "rad/s", "rpm", "crank speed ω"),
+        "phi": DesignQuantity("phi", "phi", "rad", "deg", "phase angle φ between stations"),
+    }
+)
 
 N_GAUSS = 20  # Gauss-Legendre nodes per panel
 ROOT_TOL = 1e-12  # kink angles [rad]: a kink misplaced by d costs O(d^2) in a cycle integral
@@ -73,7 +108,7 @@ class Station:
 class DriveResponse:
     """The whole drive at station-0 crank angles ``theta`` (shapes ``batch + (n,)``).
 
-    ``stations`` is a sequence of :class:`~pressopt.dynamics.StationDynamics`; a
+    ``stations`` is a sequence of :class:`~pressopt.model.dynamics.StationDynamics`; a
     model may pass a callable that builds it on first use instead (the
     crank–slider press does: the shaft's sums come straight from its compiled
     kernel, and most callers never look at a station). ``total_friction_power``,
@@ -161,7 +196,7 @@ class PressModel:
     """What every press model shares: stations on one shaft, cycle integrals, ratings.
 
     A subclass (:class:`Press`, the closed-form crank–slider, or
-    :class:`~pressopt.linkage_press.LinkagePress`, any linkage drive) provides the
+    :class:`~pressopt.model.linkage_press.LinkagePress`, any linkage drive) provides the
     fields ``omega``, ``phi``, ``stations`` and
 
     * ``slide_derivatives(theta, order)``: ``[s, ds/dtheta, ...]`` of one station at
@@ -531,10 +566,10 @@ class CycleWork:
     def peak_to_peak(self, n_fine: int = 64) -> Array:
         """``max E - min E`` over the cycle [J], the flywheel energy demand.
 
-        The extremes are found on the real parts (:func:`pressopt.kernels.cumulative_extremes`:
-        the best of ``n_fine`` points per panel, then Newton on ``E' = 0``); ``E`` is
-        evaluated there in the design's dtype, so its complex-step derivative is ``dE/dp``
-        at the extremum (Danskin).
+        The extremes are found on the real parts
+        (:func:`pressopt.model.kernels.cumulative_extremes`: the best of ``n_fine`` points
+        per panel, then Newton on ``E' = 0``); ``E`` is evaluated there in the design's
+        dtype, so its complex-step derivative is ``dE/dp`` at the extremum (Danskin).
         """
         from .kernels import cumulative_extremes
 
@@ -581,7 +616,7 @@ class CycleWork:
 
     @cached_property
     def _kernel_tables(self) -> tuple[Array, ...]:
-        """The panels as :func:`pressopt.kernels.cumulative_at` takes them (contiguous, one
+        """The panels as :func:`pressopt.model.kernels.cumulative_at` takes them (contiguous, one
         row a design): made once, for every :meth:`at` of this cycle."""
         batch, P = self.half.shape[:-1], self.half.shape[-1]
         g = self.coef.shape[-1]
@@ -668,7 +703,7 @@ class Press(PressModel):
         """Slide motion of station ``station`` at station-0 angles ``theta`` from TDC.
 
         Station ``k`` is at ``theta + k phi``; returns a
-        :class:`~pressopt.mechanism.Kinematics` (``s, v, a, j`` ...).
+        :class:`~pressopt.model.mechanism.Kinematics` (``s, v, a, j`` ...).
         """
         off = np.asarray(self.station_offset(self.stations[station]))[..., None]
         return self.geometry.kinematics(np.atleast_1d(theta) + off, self.omega)

@@ -17,8 +17,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ._typing import Array
-from .errors import ModelError
+from .._typing import Array
+from ..errors import ModelError
 
 __all__ = ["ProcessLoad", "BlankingLoad", "DrawingLoad", "TabulatedLoad", "NoLoad"]
 

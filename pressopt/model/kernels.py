@@ -1,6 +1,6 @@
 """Compiled kernel of the crank–slider press's inverse dynamics (numba).
 
-The formulas are those of :mod:`pressopt.dynamics` (its module docstring
+The formulas are those of :mod:`pressopt.model.dynamics` (its module docstring
 derives them), written per crank angle so that numba compiles them to one loop
 over designs, angles and stations: the Coulomb friction fixed point runs per
 point until that point has converged, and nothing is allocated per iteration.
@@ -306,7 +306,7 @@ def _station(design, par, sp, cp, w_d, w_dd, knots, coef, n_knots, tol, max_iter
         Fp = given if n_knots < 0 else _load_force(X - x_bdc, knots, coef, n_knots)
     else:
         Fp = 0.0 * X
-    # Newton–Euler (pressopt.dynamics): the reactions are affine in the friction
+    # Newton–Euler (pressopt.model.dynamics): the reactions are affine in the friction
     # magnitudes (|R_A|, |R_B|, |N|) = (a, b_, n_): By = By0 + mu_g s_v n_ and
     # Bx = Bx0 + ca a + cb b_ + (dBx - dAx) / den (By - By0), R_A = R_B + (kx, ky)
     aAx = -rs * w_d**2 + r * cp * w_dd
@@ -598,7 +598,7 @@ def _legendre_series(t, c, n):
 
 @njit(cache=True, error_model="numpy")
 def cumulative_extremes(coef, ic, half, start, t_fine, iters):
-    """Where ``E(theta)`` of :class:`pressopt.press.CycleWork` is largest and smallest.
+    """Where ``E(theta)`` of :class:`pressopt.model.press.CycleWork` is largest and smallest.
 
     ``coef`` (B, P, g): Legendre coefficients of ``E' = T - T_mean`` on each panel;
     ``ic`` (B, P, g + 1): of ``E``'s antiderivative part, so that on panel ``p``
@@ -661,7 +661,7 @@ def cumulative_extremes(coef, ic, half, start, t_fine, iters):
 
 @njit(cache=True, error_model="numpy")
 def cumulative_at(up, centre, half, start, coef, ic, t, order, out):
-    """``d^k E / d theta^k`` of :class:`pressopt.press.CycleWork` at angles ``t`` (n,) in
+    """``d^k E / d theta^k`` of :class:`pressopt.model.press.CycleWork` at angles ``t`` (n,) in
     [0, 2 pi), into ``out`` (B, n).
 
     ``up`` (B, P): real panel ends; a point is on the first panel that ends after it

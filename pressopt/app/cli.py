@@ -8,7 +8,7 @@
     pressopt pareto studies/paper.toml --workers 2 --resume
 
 Every evaluation and optimisation goes into the results store of the output
-folder (:mod:`pressopt.store`); ``--resume`` reuses each finished task, so an
+folder (:mod:`pressopt.app.store`); ``--resume`` reuses each finished task, so an
 interrupted run (Ctrl-C, a killed process) loses nothing it finished. Sweeps
 (Pareto points, sensitivity re-solves) run on ``--workers N`` local processes or
 on a Dask cluster (``--scheduler ADDRESS``) with the same results as a serial run:
@@ -23,7 +23,7 @@ pressopt process uses the output folder (``--wait`` waits for it); 130 interrupt
 (128 + the signal's number).
 
 The output folder holds one consistent set of result files with a ``manifest.json``
-naming them (:mod:`pressopt.folder`); a failed run (exit 1) keeps the last complete
+naming them (:mod:`pressopt.app.folder`); a failed run (exit 1) keeps the last complete
 set and writes its own into ``failed/``.
 """
 
@@ -44,12 +44,18 @@ from typing import Any
 
 import numpy as np
 
-from .errors import FolderBusy, PressoptError, StoreError, StudyError
+from ..design.measures import (
+    CRANK_SLIDER_VARIABLES,
+    LIMITS,
+    MEASURES,
+    constraint_rows,
+    display_values,
+)
+from ..errors import FolderBusy, PressoptError, StoreError, StudyError
+from ..study import Study, load_study
+from ..units import UNITS, to_si
 from .folder import KNOWN_OUTPUTS, FolderLock, OutputSet, read_manifest, recover
-from .measures import CRANK_SLIDER_VARIABLES, LIMITS, MEASURES, constraint_rows, display_values
 from .store import Record, ResultStore, set_aside
-from .study import Study, load_study
-from .units import UNITS, to_si
 
 __all__ = ["main", "COMMANDS", "Runner"]
 
@@ -73,7 +79,7 @@ SUMMARY_METRICS = (
 
 def _version() -> str:
     try:
-        from . import __version__
+        from .. import __version__
 
         return __version__
     except ImportError:  # pragma: no cover
@@ -86,7 +92,8 @@ def _unit_scale(unit: str) -> float:
 
 
 def metric_display(name: str, value: float | None) -> tuple[float | None, str]:
-    """A metric [SI] in its text unit (:data:`pressopt.measures.MEASURES`; "1" if unknown)."""
+    """A metric [SI] in its text unit (:data:`~pressopt.design.measures.MEASURES`; "1" if
+    unknown)."""
     m = MEASURES.get(name)
     if m is None:
         return (None if value is None or not np.isfinite(value) else float(value)), "1"
@@ -110,7 +117,7 @@ def design_units(press) -> dict[str, str]:
 
 def design_display(press) -> dict[str, float]:
     """The drive values of a press in their display units (``r [mm]``, ...), by study-file
-    name (:func:`pressopt.measures.display_values`)."""
+    name (:func:`pressopt.design.measures.display_values`)."""
     return {_key(f): v for f, v in display_values(press).items()}
 
 
@@ -178,7 +185,7 @@ def _context(text: str, path: str | None) -> tuple[Study, Any]:
 
     key = hashlib.sha256(text.encode()).hexdigest()
     if key not in _CONTEXT:
-        from .study import parse_study
+        from ..study import parse_study
 
         study = parse_study(text, path)
         _CONTEXT.clear()
@@ -230,7 +237,7 @@ def _result_record(key: str, problem, res, wall: float, data: dict | None = None
 
 def run_task(text: str, path: str | None, spec: dict) -> Record:
     """Compute one task of a study (pure: the same spec gives the same record)."""
-    from .scp import solve
+    from ..scp import solve
 
     study, problem = _context(text, path)
     kind, key = spec["kind"], spec["key"]
@@ -261,7 +268,7 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
         )
         return _result_record(key, problem, res, time.perf_counter() - t0)
     if kind == "anchor":  # one objective's anchor; Runner.pareto merges them
-        from . import pareto
+        from ..analysis import pareto
 
         stop = {"callback": _stopper(spec["stop"])} if spec.get("stop") else {}
         try:
@@ -297,7 +304,7 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
             payload=pt,
         )
     if kind == "front_point":
-        from . import pareto
+        from ..analysis import pareto
 
         obj = pareto.Objectives.from_design(problem, spec["objectives"])
         prob = obj.build(spec["coef"], spec["bounds"])
@@ -338,7 +345,7 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
             {"limit": spec["limit"], "new_bound": spec["new_bound"]},
         )
     if kind == "parameter":
-        from . import sensitivity
+        from ..analysis import sensitivity
 
         recs = sensitivity.parameter_sensitivity(
             problem,
@@ -358,7 +365,7 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
             payload=recs,
         )
     if kind == "elasticities":
-        from . import sensitivity
+        from ..analysis import sensitivity
 
         out = {
             label: sensitivity.elasticities(problem, np.asarray(x, dtype=float))
@@ -372,7 +379,7 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
             payload=out,
         )
     if kind == "screening":
-        from . import sensitivity
+        from ..analysis import sensitivity
 
         recs = sensitivity.morris_screening(
             problem, metrics=spec["metrics"], n_trajectories=spec["trajectories"], seed=spec["seed"]
@@ -384,8 +391,8 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
             data={"records": [asdict(r) for r in recs]},
             payload=recs,
         )
-    if kind in ("explore_trace", "explore_check"):  # price curves (pressopt.explore)
-        from . import explore
+    if kind in ("explore_trace", "explore_check"):  # price curves (pressopt.analysis.explore)
+        from ..analysis import explore
 
         if kind == "explore_trace":
             pts, bnd, timing = explore.run_trace(problem, spec["result"], spec, opts)
@@ -418,8 +425,8 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
             data=_plain(out),
             payload=out,
         )
-    if kind in ("map_line", "map_slice"):  # feasibility maps (pressopt.feasibility)
-        from . import feasibility
+    if kind in ("map_line", "map_slice"):  # feasibility maps (pressopt.analysis.feasibility)
+        from ..analysis import feasibility
 
         if kind == "map_slice":
             grid = feasibility.grid_of(problem, spec)
@@ -461,7 +468,7 @@ def _stopper(path: str) -> Callable[[Any], None]:
 
 def _moved_problem(problem, spec: dict):
     """The problem with one limit moved (a constraint's bound or a variable's bound)."""
-    from .problem import DesignSpace
+    from ..design.problem import DesignSpace
 
     if spec["limit"] == "constraint":
         specs = list(problem.constraints)
@@ -482,7 +489,7 @@ def _warm(text: str, path: str | None) -> None:
     this leaves in the caches changes no result)."""
     try:
         study, problem = _context(text, path)
-        from .scp import solve
+        from ..scp import solve
 
         solve(problem.to_scp(), study.start(), **{**_solve_options(study), "max_iter": 1})
     except Exception:  # noqa: BLE001 - pragma: no cover - the first task reports it
@@ -739,8 +746,10 @@ class Results:
     failures: list[str] = field(default_factory=list)
     label: str = "optimum"  # the second design's name ("design" for evaluate --set)
     validation: dict | None = None  # the [validation] comparison ({"error": ...}: failed)
-    explore: list | None = None  # price curves: [(PriceCurve, summary dict)] (pressopt.explore)
-    maps: list | None = None  # feasibility maps: [FeasibilityMap] (pressopt.feasibility)
+    explore: list | None = (
+        None  # price curves: [(PriceCurve, summary dict)] (pressopt.analysis.explore)
+    )
+    maps: list | None = None  # feasibility maps: [FeasibilityMap] (pressopt.analysis.feasibility)
 
 
 class Runner:
@@ -947,7 +956,7 @@ class Runner:
         return self.study.start()
 
     def pareto(self) -> Any:
-        from . import pareto
+        from ..analysis import pareto
 
         st = self.study.pareto
         names = list(st.objectives)
@@ -1055,7 +1064,7 @@ class Runner:
         merged into one record ``prefix`` when all are done (a finished anchor of an
         interrupted run is reused). In parallel, the anchors under ``spare`` (from
         ``spare_x0``, needed if one from ``x0`` fails) start as soon as one fails."""
-        from . import pareto
+        from ..analysis import pareto
 
         rec = self._cached(prefix)
         if rec is not None or not self.compute:
@@ -1106,8 +1115,8 @@ class Runner:
         return rec
 
     def _front(self, anc, points: list[Record], specs: list[dict], method: str):
-        from . import pareto
-        from .scp import Status
+        from ..analysis import pareto
+        from ..scp import Status
 
         n = self.problem.n
         res = list(anc.results) + [p.payload for p in points]
@@ -1141,7 +1150,7 @@ class Runner:
         )
 
     def sensitivity(self) -> None:
-        from . import sensitivity as sens
+        from ..analysis import sensitivity as sens
 
         st = self.study.sensitivity
         opt = self.results.optimum
@@ -1211,7 +1220,7 @@ class Runner:
     def explore(self, extra=()) -> list | None:
         """Price curves of the limits active at the optimum and of those named, two tasks
         per curve (its directions), then the cold checks of every k-th point."""
-        from . import explore as E
+        from ..analysis import explore as E
 
         st = self.study.explore
         opt = self.results.optimum
@@ -1293,7 +1302,7 @@ class Runner:
         """The maps to draw (``[explore] maps`` and ``extra``, MapRange), their pairs and
         ranges checked against the problem: ``[(names, ranges, n)]``; a pair named twice
         keeps the later one. The default pair needs the optimum (``x``)."""
-        from . import feasibility as FM
+        from ..analysis import feasibility as FM
 
         out = []
         x = self._start()
@@ -1304,9 +1313,9 @@ class Runner:
         return out
 
     def maps(self, extra=(), mode: str | None = None, stored=None) -> list | None:
-        """Feasibility maps (pressopt.feasibility): a projection is its column through the
+        """Feasibility maps (pressopt.analysis.feasibility): a projection is its column through the
         optimum (one task), then one task a row seeded from it; a slice one task."""
-        from . import feasibility as FM
+        from ..analysis import feasibility as FM
 
         mode = mode or self.study.explore.map_mode
         want = self.map_ranges(extra) if stored is None else stored
@@ -1377,7 +1386,7 @@ class Runner:
 
     def _verify_limits(self, recs: list, res) -> list:
         """Re-solve with each limit moved out (one task per limit)."""
-        from . import sensitivity as sens
+        from ..analysis import sensitivity as sens
 
         specs, where = [], []
         for i, r in enumerate(recs):
@@ -1515,7 +1524,7 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
 
 def write_outputs(runner: Runner, out: Path) -> list[Path]:
     """results.json and the CSV files (designs, front, sensitivity) in the folder ``out``
-    (the set being written aside: :class:`pressopt.folder.OutputSet`)."""
+    (the set being written aside: :class:`pressopt.app.folder.OutputSet`)."""
     R, problem, study = runner.results, runner.problem, runner.study
     out.mkdir(parents=True, exist_ok=True)
     written = []
@@ -1652,7 +1661,7 @@ def paper_figures(runner: Runner) -> list[dict]:
         )
     if runner.study.source_figures:
         try:
-            from .report import paper_figures as source
+            from ..report import paper_figures as source
         except ImportError:
             runner.out.warn("report.source_figures needs pressopt.report: left out")
             return out
@@ -1675,7 +1684,7 @@ def _elasticity_table(el: dict | None) -> dict | None:
 def write_report(runner: Runner, out: Path) -> Path | None:
     """The HTML report in the folder ``out``, if this pressopt has :mod:`pressopt.report`."""
     try:
-        from . import report
+        from .. import report
     except ImportError:
         runner.out.info(
             "the HTML report is not available in this pressopt (no "
@@ -1880,7 +1889,7 @@ def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
     ``[validation]`` comparison comes first, so that a recording that cannot be used
     stops the command before anything is computed or written."""
     study = load_study(args.study)
-    from .study import check_parameters
+    from ..study import check_parameters
 
     _plausible(study, Out(args.quiet, getattr(args, "verbose", False)), args.strict)
     checked, failure = _validation_first(study, Out(args.quiet)) if validation else (None, None)
@@ -1909,8 +1918,9 @@ def _runner(args, compute: bool = True, validation: bool = False) -> Runner:
 
 
 def _plausible(study: Study, out: Out, strict: bool) -> None:
-    """Warn about values no press has (pressopt.plausibility); ``--strict``: a study error."""
-    from .plausibility import check
+    """Warn about values no press has (:mod:`pressopt.design.plausibility`); ``--strict``: a
+    study error."""
+    from ..design.plausibility import check
 
     found = check(study, strict)
     for msg in found:
@@ -1927,7 +1937,7 @@ def _plausible(study: Study, out: Out, strict: bool) -> None:
             "; plausibility: "
             + (f"{len(found)} value(s) outside" if found else "every value inside")
             + " the ranges of a press "
-            "(pressopt.plausibility)"
+            "(pressopt.design.plausibility)"
         )
     )
 
@@ -1949,7 +1959,7 @@ def _validation_first(study: Study, out: Out) -> tuple[dict | None, str | None]:
             f"one with pressopt validate STUDY.toml RECORDING)"
         )
         return None, None
-    from .validation import study_validation
+    from ..validation import study_validation
 
     try:
         return study_validation(study), None
@@ -2079,7 +2089,7 @@ def cmd_check(args) -> int:
     study = load_study(args.study)
     _plausible(study, Out(args.quiet), args.strict)
     problem = study.problem()
-    from .study import check_parameters
+    from ..study import check_parameters
 
     check_parameters(study, problem)
     if not args.quiet:
@@ -2188,7 +2198,7 @@ def cmd_run(args) -> int:
         if study.sensitivity.enabled:
             runner.sensitivity()
         code = _finish(runner, args, report=True)
-        if servo is not None:  # the motion profile (pressopt.servo_run)
+        if servo is not None:  # the motion profile (pressopt.app.servo_run)
             from .servo_run import run_servo
 
             code = max(code, run_servo(servo, runner.output, runner.out))
@@ -2244,10 +2254,10 @@ def _stored_maps(runner: Runner) -> dict[str, list]:
 
 
 def cmd_explore(args) -> int:
-    """The whole study as ``run``, then the price curves of its limits (pressopt.explore)
-    and the feasibility maps asked for (pressopt.feasibility)."""
-    from . import explore as E
-    from . import feasibility as FM
+    """The whole study as ``run``, then the price curves of its limits (pressopt.analysis.explore)
+    and the feasibility maps asked for (pressopt.analysis.feasibility)."""
+    from ..analysis import explore as E
+    from ..analysis import feasibility as FM
 
     runner = _runner(args, validation=True)
     try:
@@ -2286,7 +2296,7 @@ def cmd_explore(args) -> int:
 
 
 def _explore_finish(runner: Runner, code: int) -> int:
-    from . import explore as E
+    from ..analysis import explore as E
 
     R = runner.results
     if not R.explore and not R.maps:
@@ -2299,7 +2309,7 @@ def _explore_finish(runner: Runner, code: int) -> int:
             for line in E.summary_lines(curve, summary, R.optimum.nit):
                 runner.out.result(line)
     if R.maps:
-        from . import feasibility as FM
+        from ..analysis import feasibility as FM
 
         files += FM.write_outputs(runner.output, runner.problem, R.maps)
         runner.out.result("feasibility maps (pressopt explore --map):")
@@ -2375,13 +2385,13 @@ def _add_evaluate(p):
 
 
 def _add_validate(p):
-    from .validation import cli_arguments
+    from ..validation import cli_arguments
 
     cli_arguments(p)
 
 
 def cmd_validate(args) -> int:
-    from .validation import cli_run
+    from ..validation import cli_run
 
     return cli_run(args)
 

@@ -1,7 +1,7 @@
 """Post-optimal sensitivity of the press design problem (MODEL.md, issue 5).
 
 Four questions a designer asks of an optimum ``x*`` of a
-:class:`~pressopt.problem.DesignProblem` solved by :func:`pressopt.scp.solve`:
+:class:`~pressopt.design.problem.DesignProblem` solved by :func:`pressopt.scp.solve`:
 
 * :func:`constraint_sensitivity` -- which constraints (and variable bounds) bind,
   their multipliers, and what relaxing each bound is worth ("relaxing the 1 %
@@ -35,15 +35,15 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 import numpy.typing as npt
 
-from ._typing import Array
-from .derivatives import COMPLEX_STEP
-from .dynamics import Friction
-from .errors import StudyError, shown
-from .loads import ProcessLoad
-from .measures import LIMITS, MEASURES
-from .press import Press, Station, gauss_legendre
-from .problem import ACTIVE_TOL, CONSTRAINTS, DesignProblem, DesignSpace
-from .units import TWO_PI, UNITS
+from .._typing import Array
+from ..design.measures import LIMITS, MEASURES
+from ..design.problem import ACTIVE_TOL, CONSTRAINTS, DesignProblem, DesignSpace
+from ..errors import StudyError, shown
+from ..model.derivatives import COMPLEX_STEP
+from ..model.dynamics import Friction
+from ..model.loads import ProcessLoad
+from ..model.press import Press, Station, gauss_legendre
+from ..units import TWO_PI, UNITS
 
 __all__ = [
     "ConstraintSensitivity",
@@ -76,12 +76,12 @@ RADIUS_COLLAPSED = 1e-8  # scaled trust radius below which the region binds any 
 H = COMPLEX_STEP
 
 #: text unit and label of each constraint kind (bounds are SI inside; a view of
-#: :data:`pressopt.measures.LIMITS`)
+#: :data:`pressopt.design.measures.LIMITS`)
 _DISPLAY = {k: (lim.text_unit, lim.limit_label) for k, lim in LIMITS.items()}
 assert set(_DISPLAY) == set(CONSTRAINTS)
 
 #: signals of the constraints that the SCP form takes as maxima over the cycle (their SCP
-#: signal's name and ``pick(press, theta)``: :attr:`pressopt.measures.ConstraintKind.signal`)
+#: signal's name and ``pick(press, theta)``: :attr:`pressopt.design.measures.ConstraintKind.signal`)
 _SIGNALS: dict[str, tuple[str, Callable[[Press, Array], Array]]] = {
     k: lim.signal for k, lim in LIMITS.items() if lim.signal is not None
 }
@@ -111,7 +111,7 @@ def trust_region_bound(result) -> bool:
     ----------
     result : pressopt.scp.SCPResult
     """
-    from .scp import Status
+    from ..scp import Status
 
     h = result.history
     at_radius = False
@@ -124,7 +124,7 @@ def trust_region_bound(result) -> bool:
 
 
 def _kkt_point(result) -> bool:
-    from .scp import Status
+    from ..scp import Status
 
     return result.status is Status.CONVERGED and result.kkt.max <= result.tol
 
@@ -154,7 +154,7 @@ def _check_result(problem: DesignProblem, result) -> None:
 
 def _resolve(problem: DesignProblem, x0, result, options: dict | None):
     """Re-solve a nearby problem from ``x0``, warm-started with the curvature of ``result``."""
-    from .scp import solve
+    from ..scp import solve
 
     opts = {
         "backend": result.backend,
@@ -1254,7 +1254,7 @@ def _impact_speed(problem, x):
 
 def _exact_metric(how: str, arg: str) -> Callable:
     """The exact value and gradient ``(problem, x) -> (m, dm/dx)`` of
-    :attr:`pressopt.measures.Measure.exact`."""
+    :attr:`pressopt.design.measures.Measure.exact`."""
     if how == "objective":
         return _objective_metric
     if how == "term":
@@ -1271,7 +1271,7 @@ def _exact_metric(how: str, arg: str) -> Callable:
 
 
 #: metric name -> (SI unit, exact value and gradient ``(problem, x) -> (m, dm/dx)``): the
-#: measures of :data:`pressopt.measures.MEASURES` with an exact gradient, the objective first
+#: measures of :data:`pressopt.design.measures.MEASURES` with an exact gradient, the objective first
 METRICS: dict[str, tuple[str, Callable]] = {
     m.name: (m.unit, _exact_metric(*m.exact))
     for m in sorted(MEASURES.values(), key=lambda m: m.name != "objective")

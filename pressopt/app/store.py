@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import StoreError
+from ..errors import StoreError
 
 __all__ = [
     "Record",
@@ -144,23 +144,31 @@ PAYLOAD_TYPES = frozenset(
         "pressopt.scp.solver:Multipliers",
         "pressopt.scp.solver:PeakMultipliers",
         "pressopt.scp.solver:Status",
-        "pressopt.pareto:ParetoFront",
-        "pressopt.pareto:_Point",  # _Point: an anchor's solve
-        "pressopt.sensitivity:ParameterSensitivity",
-        "pressopt.sensitivity:Elasticity",
-        "pressopt.sensitivity:MorrisIndex",
-        "pressopt.sensitivity:ConstraintSensitivity",
-        "pressopt.explore:PriceCurve",
-        "pressopt.explore:CurvePoint",
-        "pressopt.explore:Limit",
-        "pressopt.explore:ActiveSetChange",
-        "pressopt.explore:Boundary",
-        "pressopt.feasibility:FeasibilityMap",
-        "pressopt.feasibility:MapPoint",
-        "pressopt.feasibility:MapGrid",
-        "pressopt.feasibility:MapRange",
+        "pressopt.analysis.pareto:ParetoFront",
+        "pressopt.analysis.pareto:_Point",  # _Point: an anchor's solve
+        "pressopt.analysis.sensitivity:ParameterSensitivity",
+        "pressopt.analysis.sensitivity:Elasticity",
+        "pressopt.analysis.sensitivity:MorrisIndex",
+        "pressopt.analysis.sensitivity:ConstraintSensitivity",
+        "pressopt.analysis.explore:PriceCurve",
+        "pressopt.analysis.explore:CurvePoint",
+        "pressopt.analysis.explore:Limit",
+        "pressopt.analysis.explore:ActiveSetChange",
+        "pressopt.analysis.explore:Boundary",
+        "pressopt.analysis.feasibility:FeasibilityMap",
+        "pressopt.analysis.feasibility:MapPoint",
+        "pressopt.analysis.feasibility:MapGrid",
+        "pressopt.analysis.feasibility:MapRange",
     }
 )
+#: where the classes of stores written before the package's subpackages now live
+#: (``pressopt.pareto`` became ``pressopt.analysis.pareto``, ...): such a store is read
+MOVED_MODULES = {
+    "pressopt.pareto": "pressopt.analysis.pareto",
+    "pressopt.sensitivity": "pressopt.analysis.sensitivity",
+    "pressopt.explore": "pressopt.analysis.explore",
+    "pressopt.feasibility": "pressopt.analysis.feasibility",
+}
 _NUMERIC = "biufc"  # numpy dtype kinds a payload may hold: bool, int, uint, float, complex
 _NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
 
@@ -236,6 +244,9 @@ def encode(v: Any) -> Any:
 
 
 def _payload_type(name: Any) -> type:
+    if isinstance(name, str) and ":" in name:
+        module, _, qualname = name.partition(":")
+        name = f"{MOVED_MODULES.get(module, module)}:{qualname}"
     if name not in PAYLOAD_TYPES:
         raise Damaged(f"unknown type {name!r}")
     module, qualname = name.split(":")
@@ -333,7 +344,7 @@ def _damage(exc: sqlite3.DatabaseError) -> bool:
 def set_aside(folder: str | Path) -> Path | None:
     """Move the results store of ``folder`` aside (``results.sqlite.old``, replacing an
     earlier one, with its write-ahead log) for ``--fresh``; the new name, or None when
-    there is no store. The caller holds the folder's lock (:mod:`pressopt.folder`)."""
+    there is no store. The caller holds the folder's lock (:mod:`pressopt.app.folder`)."""
     path = Path(folder) / STORE_NAME
     old = path.with_name(STORE_NAME + ".old")
     if not path.exists():

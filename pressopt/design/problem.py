@@ -1,6 +1,6 @@
 """The press design problem: design space, objectives, constraints (MODEL.md).
 
-``DesignSpace`` maps the solver's vector to a :class:`~pressopt.press.Press` and
+``DesignSpace`` maps the solver's vector to a :class:`~pressopt.model.press.Press` and
 back, in one place: each variable has bounds [SI], a display unit, a scale and a
 flag to fix it. ``DesignProblem`` states the study's problem::
 
@@ -24,13 +24,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ._typing import Array
-from .derivatives import COMPLEX_STEP, DESIGN_VARIABLES
-from .errors import AssemblyError, ModelError, StudyError, shown
+from .._typing import Array
+from ..errors import AssemblyError, ModelError, StudyError, shown
+from ..model.derivatives import COMPLEX_STEP, DESIGN_VARIABLES
+from ..model.metrics import WORKING_WINDOW
+from ..model.press import Press, PressModel, gauss_legendre
+from ..units import TWO_PI, UNITS
 from .measures import CRANK_SLIDER_VARIABLES, LIMITS
-from .metrics import WORKING_WINDOW
-from .press import Press, PressModel, gauss_legendre
-from .units import TWO_PI, UNITS
 
 __all__ = [
     "Variable",
@@ -43,13 +43,13 @@ __all__ = [
 ]
 
 #: display units of the design variables (SI inside; a view of
-#: :data:`pressopt.measures.CRANK_SLIDER_VARIABLES`)
+#: :data:`pressopt.design.measures.CRANK_SLIDER_VARIABLES`)
 VARIABLE_UNITS = {v.name: v.display for v in CRANK_SLIDER_VARIABLES.values()}
 OBJECTIVES = ("delta_a", "delta_v", "p_loss")
 N_CYCLE = 360  # crank-angle grid of cycle signals
 N_WINDOW = 61  # grid of the working window
 #: the signals ``signal(press, theta)`` of the peak constraints (:meth:`DesignProblem.peak`;
-#: :attr:`pressopt.measures.ConstraintKind.signal`)
+#: :attr:`pressopt.design.measures.ConstraintKind.signal`)
 PEAK_SIGNALS = {k: lim.signal[1] for k, lim in LIMITS.items() if lim.signal is not None}
 #: constraints written in the crank–slider's closed form (r, l, e)
 CRANK_SLIDER_ONLY = ("rod_ratio_min", "assembly_margin_min")
@@ -205,8 +205,9 @@ PEAK_XTOL = 1e-10
 #: (the bound's magnitude, a variable's reference value), is active: the one test of the
 #: solver's results, the sensitivities, the explorer and the report [1]
 ACTIVE_TOL = 1e-6
-#: constraint kinds and the SI unit of their bound (a view of :data:`pressopt.measures.LIMITS`,
-#: where each kind's formula, sense, labels and study keys are)
+#: constraint kinds and the SI unit of their bound (a view of
+#: :data:`pressopt.design.measures.LIMITS`, where each kind's formula, sense, labels and
+#: study keys are)
 CONSTRAINTS = {k: lim.unit for k, lim in LIMITS.items()}
 
 
@@ -262,7 +263,7 @@ class DesignProblem:
     Parameters
     ----------
     base : Press or LinkagePress
-        Any :class:`~pressopt.press.PressModel`: the closed-form crank–slider or a
+        Any :class:`~pressopt.model.press.PressModel`: the closed-form crank–slider or a
         linkage drive.
         The base design (its fields outside the design space stay fixed).
     space : DesignSpace
@@ -569,7 +570,7 @@ class DesignProblem:
 
     def friction_term(self):
         """Friction work per cycle [J] as a smooth SCP term."""
-        from .scp import SmoothTerm
+        from ..scp import SmoothTerm
 
         def fun(x):
             return float(np.real(self._work(x, False)[0].friction_work))
@@ -584,7 +585,7 @@ class DesignProblem:
         peak-to-peak aggregation is the flywheel energy demand, kept exact (epigraph rows
         for its maximum and minimum) instead of a smooth term that kinks where the
         extremes move from one crank angle to another."""
-        from .scp import Signal
+        from ..scp import Signal
 
         def fun(x, t):
             return np.real(self._work(x, False)[1].at(t))
@@ -819,7 +820,7 @@ class DesignProblem:
 
     def acceleration_signal(self):
         """Slide acceleration over the cycle as an SCP signal, exact in angle and design."""
-        from .scp import Signal
+        from ..scp import Signal
 
         def fun(x, t):
             return np.real(self.acceleration(x, t))
@@ -853,7 +854,7 @@ class DesignProblem:
         """``pick(press, theta)`` (a response of the drive at crank angles) as an SCP
         :class:`~pressopt.scp.Signal` on ``grid``: values, exact design Jacobian and angle
         derivatives."""
-        from .scp import Signal
+        from ..scp import Signal
 
         def fun(x, t):
             return np.real(pick(self.press(np.asarray(x, dtype=float)), np.asarray(t)))
@@ -869,14 +870,14 @@ class DesignProblem:
 
     def objective_term(self, key: str):
         """One objective as an SCP term (unnormalised, SI): an Aggregation or a SmoothTerm."""
-        from .scp import SmoothTerm
+        from ..scp import SmoothTerm
 
         if key not in OBJECTIVES:
             raise StudyError(f"unknown objective {key!r}; known: {OBJECTIVES}")
         if key == "delta_a":
             return self.acceleration_signal().maxabs()
         if key == "p_loss":  # friction work + the exact peak-to-peak of E(theta)
-            from .scp import OffsetAggregation
+            from ..scp import OffsetAggregation
 
             return OffsetAggregation(
                 self.flywheel_signal().ptp(), self.friction_term(), name="p_loss"
@@ -907,7 +908,7 @@ class DesignProblem:
             ``{objective: upper bound [SI]}``: objectives bounded as constraints
             (epsilon-constraint sweeps).
         """
-        from .scp import AggregationConstraint, Constraint, OffsetAggregation, Problem, SmoothTerm
+        from ..scp import AggregationConstraint, Constraint, OffsetAggregation, Problem, SmoothTerm
 
         prob = Problem(n=self.n, lb=self.space.lower, ub=self.space.upper, x_scale=self.space.scale)
         w = self.weights if weights is None else weights

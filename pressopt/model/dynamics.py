@@ -17,7 +17,7 @@ friction moment ``mu rho |R|`` against the relative rotation of its two links;
 the guide carries ``mu_g |N|`` against the sliding. The moments change the
 reactions they depend on, so the equations are solved consistently by a
 fixed-point iteration at each angle (the map contracts with a factor of order
-``mu rho / l``), in the compiled kernel of :mod:`pressopt.kernels`. Main-bearing
+``mu rho / l``), in the compiled kernel of :mod:`pressopt.model.kernels`. Main-bearing
 friction changes no reaction, only the torque, and is added on the summed shaft load.
 
 Equations (rod: mass ``m_r``, centre ``G`` at ``c_r`` from A, centroidal inertia
@@ -39,11 +39,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ._typing import Array
-from .errors import ConvergenceError, ModelError, shown
+from .._typing import Array
+from ..errors import ConvergenceError, ModelError, shown
+from ..units import G
 from .loads import ProcessLoad
 from .mechanism.crank_slider import CrankSlider, check_finite
-from .units import G
 
 __all__ = ["Masses", "Friction", "StationDynamics", "station_dynamics", "sign"]
 
@@ -252,7 +252,7 @@ class DriveForces:
 
     ``station_fields``: shape ``(N_STATION_FIELDS, n_stations) + shape``;
     ``shaft_fields``: ``(N_SHAFT_FIELDS,) + shape`` (names in
-    :mod:`pressopt.kernels`). :meth:`station` builds one station's
+    :mod:`pressopt.model.kernels`). :meth:`station` builds one station's
     :class:`StationDynamics` (its energies and rod force) from them on demand.
     """
 
@@ -535,7 +535,7 @@ class CompiledDrive:
     def kink_roots(self, lo, hi, which, omega, root_tol: float, iters: int) -> Array:
         """Zeros of the kink signals (0: shaft torque, ``k + 1``: station ``k``'s guide
         force) in the brackets ``[lo, hi]`` (``batch + (m,)``) at constant speed ``omega``
-        (``batch``), by the compiled Illinois method (:func:`pressopt.kernels.kink_roots`).
+        (``batch``), by the compiled Illinois method (:func:`pressopt.model.kernels.kink_roots`).
         Real designs only."""
         from .kernels import kink_roots
 

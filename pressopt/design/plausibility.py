@@ -41,8 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import StudyError
-from .units import UNITS, quantity_text
+from ..errors import StudyError
+from ..units import UNITS, quantity_text
 
 __all__ = ["Plausible", "PLAUSIBLE", "implausible", "check"]
 

@@ -3,15 +3,15 @@
 The optimiser, the Pareto tools and the report need the same few things of any
 drive; :class:`DriveMechanism` states them as a protocol (structural typing: a class
 conforms by having the members, no inheritance needed). Both the closed-form
-:class:`~pressopt.mechanism.CrankSlider` and every
-:class:`~pressopt.mechanism.LinkageDrive` template conform.
+:class:`~pressopt.model.mechanism.CrankSlider` and every
+:class:`~pressopt.model.mechanism.LinkageDrive` template conform.
 """
 
 from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
-from .._typing import Array
+from ..._typing import Array
 
 __all__ = ["DriveMechanism", "SlideMotion", "SlideRates"]
 
@@ -58,7 +58,7 @@ class SlideRates:
     @property
     def j(self) -> Array:
         if len(self.ds) < 4:
-            from ..errors import ModelError
+            from ...errors import ModelError
 
             raise ModelError("the jerk needs the third derivative (kinematics order=3)")
         return self.ds[3] * self.omega**3

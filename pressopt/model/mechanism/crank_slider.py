@@ -29,8 +29,8 @@ from math import comb
 
 import numpy as np
 
-from .._typing import Array
-from ..errors import AssemblyError, ModelError, shown
+from ..._typing import Array
+from ...errors import AssemblyError, ModelError, shown
 from .base import SlideRates
 
 __all__ = ["CrankSlider", "Kinematics", "pin_height_derivatives"]
@@ -251,7 +251,7 @@ class CrankSlider:
         """Default exploration bounds [m]: r and l within a factor 2, |e| below l - r.
 
         Every design in the box assembles when ``l_min > r_max + |e|_max``; a study
-        sets its own bounds (:class:`pressopt.problem.DesignSpace`).
+        sets its own bounds (:class:`pressopt.design.problem.DesignSpace`).
         """
         r, l, e = (float(np.real(np.max(x))) for x in (self.r, self.l, self.e))
         e_max = max(abs(e), 0.25 * (l - r))

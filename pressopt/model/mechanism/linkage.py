@@ -78,10 +78,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._typing import Array
+from ..._typing import Array
+from ...errors import AssemblyError, ConvergenceError, ModelError, shown
+from ...units import G
 from ..derivatives import COMPLEX_STEP
-from ..errors import AssemblyError, ConvergenceError, ModelError, shown
-from ..units import G
 from .base import SlideRates
 
 __all__ = [
@@ -435,7 +435,7 @@ class LinkageKinematics(SlideRates):
     dead : DeadCentres
         TDC and BDC of the drive.
     pressure_angle, crank_pin, wrist_pin : ndarray or None
-        Filled in by the drive templates (:mod:`pressopt.mechanism.templates`):
+        Filled in by the drive templates (:mod:`pressopt.model.mechanism.templates`):
         the slide link's angle to the guide [rad] (n,), the crank pin and the slide
         pin [m] (2, n).
     """

@@ -43,7 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from .units import UNITS
+from ..model.press import CRANK_SLIDER_VARIABLES, DesignQuantity
+from ..units import UNITS
 
 __all__ = [
     "Measure",
@@ -85,7 +86,7 @@ class Measure:
     text_unit : str
         The unit of the terminal, the CSV files and ``results.json``.
     exact : (str, str), optional
-        How :mod:`pressopt.sensitivity` takes its exact value and gradient:
+        How :mod:`pressopt.analysis.sensitivity` takes its exact value and gradient:
         ``("objective", "")`` the weighted objective, ``("term", key)`` an objective
         term, ``("press", attr)`` an attribute of the press, ``("energy", field)`` a
         field of ``press.energy()``, ``("peak", kind)`` the refined cycle maximum of
@@ -181,21 +182,6 @@ class ConstraintKind:
         if text:
             return value / _text_scale(self.table_unit or self.text_unit)
         return value * self.factor
-
-
-@dataclass(frozen=True)
-class DesignQuantity:
-    """A design variable of the crank–slider (a field of :class:`~pressopt.press.Press`).
-
-    ``key`` is its study-file name (``speed`` for ``omega``); ``unit`` SI, ``display``
-    the unit of study files, tables and reports.
-    """
-
-    name: str
-    key: str
-    unit: str
-    display: str
-    label: str
 
 
 def _registry(*entries) -> Mapping[str, Any]:
@@ -447,15 +433,6 @@ LIMITS: Mapping[str, ConstraintKind] = _registry(
 #: a valid value of each extra key of a constraint's table (for messages)
 EXTRA_EXAMPLES = {"target": '"100 mm"', "height": '"15 mm"', "torque_capacity": '"800 N*m"'}
 
-#: the crank–slider's design variables, in the model's order
-CRANK_SLIDER_VARIABLES: Mapping[str, DesignQuantity] = _registry(
-    DesignQuantity("r", "r", "m", "mm", "crank radius r"),
-    DesignQuantity("l", "l", "m", "mm", "connecting-rod length l"),
-    DesignQuantity("e", "e", "m", "mm", "eccentricity e"),
-    DesignQuantity("omega", "speed", "rad/s", "rpm", "crank speed ω"),
-    DesignQuantity("phi", "phi", "rad", "deg", "phase angle φ between stations"),
-)
-
 #: design variable -> (label, display unit) (a view of :data:`CRANK_SLIDER_VARIABLES`)
 VARIABLE_LABELS = {v.name: (v.label, v.display) for v in CRANK_SLIDER_VARIABLES.values()}
 
@@ -509,7 +486,7 @@ def constraint_rows(problem, x, text: bool = False) -> list[dict[str, Any]]:
 
     The one table of a design's limits: the report's (``text=False``: its labels and
     units) and the terminal's (``text=True``: named by kind, in the table units).
-    ``active`` when the slack is below :data:`~pressopt.problem.ACTIVE_TOL` relative to
+    ``active`` when the slack is below :data:`~pressopt.design.problem.ACTIVE_TOL` relative to
     the bound's scale; ``violated`` below minus that; a slack within 1e-9 of the scale
     is rounding, zero. Two-sided and vector constraints report their tightest side.
 

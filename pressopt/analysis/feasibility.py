@@ -11,7 +11,7 @@ and, at each grid point, one of
   the multipliers of the two fixed bounds;
 * ``"slice"`` (cheaper): the model evaluated with the other variables kept at the
   optimum, the whole grid as one batch of designs
-  (:meth:`~pressopt.problem.DesignProblem.objective_values_batch`).
+  (:meth:`~pressopt.design.problem.DesignProblem.objective_values_batch`).
 
 A projection is solved in chains, each point warm-started from its neighbour (the
 design and the curvature of its solve): first the column through the optimum (from the
@@ -39,9 +39,9 @@ from types import SimpleNamespace
 import numpy as np
 import numpy.typing as npt
 
-from ._typing import Array
-from .errors import PressoptError, StudyError
-from .problem import ACTIVE_TOL, DesignProblem, DesignSpace
+from .._typing import Array
+from ..design.problem import ACTIVE_TOL, DesignProblem, DesignSpace
+from ..errors import PressoptError, StudyError
 from .sensitivity import bound_derivative, limit_gaps
 
 __all__ = [
@@ -147,8 +147,8 @@ class MapRange:
     def resolve(self, problem: DesignProblem, x) -> tuple[tuple[str, str], list]:
         """The pair and its ranges [SI] in ``problem`` (``x``: the optimum, for the
         default pair)."""
+        from ..units import UNITS, to_si
         from .explore import spaced
-        from .units import UNITS, to_si
 
         names = self.names or default_pair(problem, x)
         out = []
@@ -291,11 +291,11 @@ class MapPoint:
         where feasible.
     gaps : dict
         Every constraint's relative slack at ``x`` (< 0: violated;
-        :func:`pressopt.sensitivity.limit_gaps`).
+        :func:`pressopt.analysis.sensitivity.limit_gaps`).
     values : dict
         Every constraint's value at ``x`` [SI of its bound]: its tightest component (the
         largest for ``g <= b``, the smallest for ``g >= b``, the largest ``|dev|`` of the
-        stroke tolerance; :meth:`pressopt.explore.Limit.value_of`).
+        stroke tolerance; :meth:`pressopt.analysis.explore.Limit.value_of`).
     grad : (float, float)
         ``df*/du, df*/dv`` from the multipliers of the pair's bounds (projection, where
         feasible; NaN else).
@@ -359,7 +359,7 @@ def solve_point(
     starts BFGS, or None) until one converges. An infeasible verdict is tried once more
     from the last start (the optimum: the minimum-violation point is local); the design
     with the least violation is kept."""
-    from .scp import Status, solve
+    from ..scp import Status, solve
 
     t0 = time.perf_counter()
     u, w = float(grid.u[j]), float(grid.v[i])
@@ -779,7 +779,7 @@ def _gaps_batch(problem: DesignProblem, X: Array) -> tuple[dict[str, Array], dic
 def map_json(problem: DesignProblem, fm: FeasibilityMap) -> dict:
     """The map in display units, for maps.json (``grad``: df*/du, df*/dv per display
     unit)."""
-    from .units import UNITS
+    from ..units import UNITS
 
     vu, vv = (problem.space.free[j] for j in fm.grid.index)
     ku, kv = UNITS[vu.unit][0], UNITS[vv.unit][0]

@@ -1,7 +1,7 @@
 """Parameterised press drives built on the general linkage solver.
 
 * :class:`CrankSliderLinkage` — the offset crank–slider of MODEL.md, through the
-  general solver (identical to :class:`~pressopt.mechanism.CrankSlider`).
+  general solver (identical to :class:`~pressopt.model.mechanism.CrankSlider`).
 * :class:`KnuckleJointDrive` — a knuckle-joint (toggle) drive: the crank pushes the
   knee of a toggle through a connecting rod; the toggle straightens near BDC.
 * :class:`SixBarDrive` — a six-bar (Watt II) link drive: crank, coupler, a ternary
@@ -10,8 +10,8 @@
 
 Each template has its own design variables (lengths and ground-point
 coordinates, with bounds and units), defaults for a press of about 100 mm
-stroke, and a ``build(x)`` that returns the :class:`~pressopt.mechanism.linkage.Mechanism`
-for any design vector (complex-safe, so :func:`~pressopt.mechanism.linkage.sensitivities`
+stroke, and a ``build(x)`` that returns the :class:`~pressopt.model.mechanism.linkage.Mechanism`
+for any design vector (complex-safe, so :func:`~pressopt.model.mechanism.linkage.sensitivities`
 gives exact derivatives). Link masses follow the lengths: every link is a uniform
 bar of a given mass per unit length (MODEL.md); the crank also carries the
 flywheel inertia; the slide is a point mass at its pin.
@@ -26,9 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._typing import Array
-from ..errors import AssemblyError, ModelError, shown
-from ..units import G
+from ..._typing import Array
+from ...errors import AssemblyError, ModelError, shown
+from ...units import G
 from .linkage import (
     GROUND,
     Body,
@@ -183,7 +183,7 @@ class LinkageDrive:
         """A copy with some design variables or options changed.
 
         If this drive's mechanism has been solved, the copy's solution starts from it
-        (see ``warm`` of :class:`~pressopt.mechanism.linkage.Mechanism`).
+        (see ``warm`` of :class:`~pressopt.model.mechanism.linkage.Mechanism`).
         """
         vals = dict(zip(self.names, self.x, strict=True)) | self.options | changes
         new = type(self)(**vals)
@@ -236,7 +236,7 @@ class LinkageDrive:
         As :meth:`Mechanism.kinematics`, with ``pressure_angle`` (see
         :meth:`pressure_angle`) [rad] and ``crank_pin``, ``wrist_pin`` (the crank pin A
         and the slide pin) [m], shape (2, n), filled in as in
-        :class:`~pressopt.mechanism.Kinematics`.
+        :class:`~pressopt.model.mechanism.Kinematics`.
         """
         kin = self.mechanism.kinematics(theta, omega, order=order)
         m = kin.config.mechanism
@@ -267,7 +267,7 @@ class LinkageDrive:
     def sensitivities(self, theta, omega, outputs=None, friction=True):
         """Outputs and their exact derivatives with respect to the design variables.
 
-        See :func:`~pressopt.mechanism.linkage.sensitivities`; derivative arrays have
+        See :func:`~pressopt.model.mechanism.linkage.sensitivities`; derivative arrays have
         shape ``(n_variables,) + value.shape`` in the order of :attr:`names`.
         """
         return sensitivities(
@@ -308,7 +308,7 @@ class CrankSliderLinkage(LinkageDrive):
     ``O`` (ground–crank), ``A`` (crank–rod), ``B`` (rod–slide), ``guide``
     (ground–slide, vertical, through B). Reactions: force of ``a`` on ``b``, so
     ``O``: frame on crank, ``A``: crank on rod, ``B``: rod on slide (as
-    :mod:`pressopt.dynamics`).
+    :mod:`pressopt.model.dynamics`).
 
     Options: ``crank_density``, ``rod_density`` [kg/m] (uniform bars whose masses
     follow r and l; defaults 60 and 40 kg/m), or ``crank_mass``/``rod_mass`` [kg]:

@@ -18,7 +18,7 @@ import numpy.typing as npt
 
 from pressopt.errors import ModelError
 
-from ._typing import Array
+from .._typing import Array
 
 _OPTIONS = (
     "maxiter",
@@ -53,7 +53,7 @@ def _constraint(con: Any, n: int, index: int) -> Any:
     """Convert one scipy constraint to a :class:`pressopt.scp.Constraint`."""
     from scipy.optimize import LinearConstraint, NonlinearConstraint
 
-    from pressopt.scp.problem import Constraint
+    from pressopt.scp.model import Constraint
 
     name = f"constraints[{index}]"
     if isinstance(con, dict):
@@ -146,7 +146,7 @@ def minimize(
         ``multipliers.constraints[i]`` belongs to ``constraints[i]``; the sign convention is
         ``L = f + sum lam c``: ``lam <= 0`` on an active ``'ineq'`` (``c(x) >= 0``).
     """
-    from pressopt.scp.problem import Problem, SmoothTerm
+    from pressopt.scp.model import Problem, SmoothTerm
     from pressopt.scp.solver import solve
 
     if str(method).lower() != "scp":

@@ -2,7 +2,7 @@
 
 One degree of freedom, the crank angle ``psi`` (MODEL.md, "Dynamics"). The
 drive torque the press needs at a motion state ``(theta, theta_dot, theta_ddot)``
-is :meth:`pressopt.press.Press.response` (inverse dynamics with friction); the
+is :meth:`pressopt.model.press.Press.response` (inverse dynamics with friction); the
 motor delivers ``T_m(theta_dot)`` from its linearised torque-speed line
 (:class:`MotorLine`). The equation of motion is the balance
 
@@ -51,10 +51,10 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 from scipy.optimize import brentq
 
-from ._typing import Array
-from .errors import ConvergenceError, ModelError
+from .._typing import Array
+from ..errors import ConvergenceError, ModelError
+from ..units import TWO_PI
 from .press import Press, PressModel
-from .units import TWO_PI
 
 __all__ = [
     "MotorLine",
@@ -286,7 +286,7 @@ class FlywheelSizing:
 
     ``classical = dE_max / (delta_max w_mean^2) - rest_inertia`` with
     ``dE_max`` the press's flywheel energy at the operating speed
-    (:attr:`pressopt.press.CycleEnergy.flywheel_energy`) and ``rest_inertia`` the
+    (:attr:`pressopt.model.press.CycleEnergy.flywheel_energy`) and ``rest_inertia`` the
     cycle-mean inertia of the links plus the motor rotor at the crank.
     ``exact`` is the flywheel for which the simulated steady cycle has
     ``delta = delta_max``.

@@ -14,7 +14,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from ._typing import Array
+from .._typing import Array
 
 __all__ = ["DESIGN_VARIABLES", "COMPLEX_STEP", "design_jacobian", "complex_step_jacobian"]
 

@@ -1,8 +1,8 @@
 """Servo motion-profile optimisation on the SCP solver, alone or with the linkage.
 
 The vector of the solver is ``x = (design, values)``: the free design variables of a
-:class:`~pressopt.problem.DesignSpace` (none for a profile-only problem) and the ``K``
-knot values of the log crank speed (:class:`~pressopt.servo.SpeedProfile`). The problem::
+:class:`~pressopt.design.problem.DesignSpace` (none for a profile-only problem) and the ``K``
+knot values of the log crank speed (:class:`~pressopt.model.servo.SpeedProfile`). The problem::
 
     minimise    max |tau_m|  or  RMS tau_m  (or a weighted sum of both, each scaled)
     subject to  Tc(values) = cycle time        (fixed strokes per minute)
@@ -14,7 +14,7 @@ knot values of the log crank speed (:class:`~pressopt.servo.SpeedProfile`). The 
 
 Exact derivatives: the complex step through the whole model (design and values in one
 batch), with the motion's kink angles held at those of the real design (no boundary term,
-:mod:`pressopt.servo`); crank-angle derivatives of the torque signal by the complex step
+:mod:`pressopt.model.servo`); crank-angle derivatives of the torque signal by the complex step
 in the angle.
 """
 
@@ -24,12 +24,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._typing import Array
-from .derivatives import COMPLEX_STEP
-from .errors import ModelError, StudyError, shown
-from .press import TWO_PI, PressModel
-from .problem import DesignSpace
-from .servo import (
+from .._typing import Array
+from ..errors import ModelError, StudyError, shown
+from ..model.derivatives import COMPLEX_STEP
+from ..model.press import TWO_PI, PressModel
+from ..model.servo import (
     ReversalError,
     ServoMotor,
     SpeedProfile,
@@ -38,6 +37,7 @@ from .servo import (
     motor_torque_at,
     servo_cycle,
 )
+from .problem import DesignSpace
 
 __all__ = ["ProfileProblem", "ProfileResult", "SERVO_OBJECTIVES", "SERVO_LIMITS"]
 
@@ -88,7 +88,7 @@ class ProfileResult:
     @property
     def feasible(self) -> bool:
         """Every limit and the cycle time met (converged or not)."""
-        from .scp import Status
+        from ..scp import Status
 
         return self.status is not Status.INFEASIBLE
 
@@ -250,7 +250,7 @@ class ProfileProblem:
         return self._cached(("kinks", x.tobytes()), make)
 
     def cycle(self, x):
-        """The :class:`~pressopt.servo.ServoCycle` of a real ``x``."""
+        """The :class:`~pressopt.model.servo.ServoCycle` of a real ``x``."""
         x = np.asarray(x, dtype=float)
 
         def make():
@@ -293,7 +293,7 @@ class ProfileProblem:
     def _signal(self, pick, name, refine: bool = True):
         """A signal over the crank angle of ``pick(press, values, theta)``; with ``refine``
         its peaks are refined between the grid points (complex step in the angle)."""
-        from .scp import Signal
+        from ..scp import Signal
 
         def fun(x, t):
             press, y = self.split(np.asarray(x, dtype=float))
@@ -357,7 +357,7 @@ class ProfileProblem:
 
     def to_scp(self):
         """The problem in the structured form of :mod:`pressopt.scp`."""
-        from .scp import AggregationConstraint, Constraint, Problem, SmoothTerm
+        from ..scp import AggregationConstraint, Constraint, Problem, SmoothTerm
 
         prob = Problem(n=self.n, lb=self.lower, ub=self.upper, x_scale=self.scale)
         tsig = self.torque_signal(REFINE_OBJECTIVE)
@@ -445,7 +445,7 @@ class ProfileProblem:
         self, x, feed_height: float | None = None, dwell_distance: float | None = None
     ) -> dict[str, float]:
         """Every reported measure of the profile ``x`` [SI]."""
-        from .servo import contact_speed, dwell_time, feed_time
+        from ..model.servo import contact_speed, dwell_time, feed_time
 
         x = np.asarray(x, dtype=float)
         press, y = self.split(x)
@@ -498,7 +498,7 @@ class ProfileProblem:
         """
         import time
 
-        from .scp import Status, solve
+        from ..scp import Status, solve
 
         x0 = self.start() if x0 is None else np.asarray(x0, dtype=float)
         t0 = time.perf_counter()
@@ -586,7 +586,7 @@ class ProfileProblem:
 def _guarded(fun):
     """``fun`` returning NaN where a trial profile would reverse the crank: the SCP solver
     rejects such a step and shrinks its trust region (as for a linkage that cannot
-    assemble, :func:`pressopt.problem._guard`)."""
+    assemble, :func:`pressopt.design.problem._guard`)."""
     last: dict = {}
 
     def wrapped(x, *args):
@@ -610,7 +610,7 @@ def _sets(motor: ServoMotor, key: str) -> bool:
 
 def _aggregate(agg, x) -> float:
     """The exact value of an aggregation at ``x`` (its families' refined suprema)."""
-    from .scp.signals import Family
+    from ..scp.signals import Family
 
     total = 0.0
     for channels, coef in agg.families():

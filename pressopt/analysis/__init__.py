@@ -1,0 +1,1 @@
+"""What is done with optima: Pareto fronts, sensitivities, price curves, feasibility maps."""

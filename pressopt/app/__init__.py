@@ -1,0 +1,1 @@
+"""The application: tasks, executors, runner, results store, output folder, command line."""

@@ -1,0 +1,1 @@
+"""The design problem: measures, variables, limits and objectives of a drive."""
