@@ -2385,13 +2385,13 @@ def _add_evaluate(p):
 
 
 def _add_validate(p):
-    from ..validation import cli_arguments
+    from .validate_command import cli_arguments
 
     cli_arguments(p)
 
 
 def cmd_validate(args) -> int:
-    from ..validation import cli_run
+    from .validate_command import cli_run
 
     return cli_run(args)
 

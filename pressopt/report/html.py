@@ -1265,7 +1265,8 @@ class _Page:
 
     def validation(self) -> str:
         """The baseline against a bench recording (pressopt.validation)."""
-        from .. import validation as V
+        from ..validation.summary import PARAMETER_DISPLAY, SPECTRUM_DISPLAY
+        from .validation import figure_list
 
         res = self.ctx.validation
         intro = (
@@ -1350,7 +1351,7 @@ class _Page:
         sp = res.get("spectrum")
         if sp:
             ch = sp.get("channel", "acceleration")
-            u, k = V.SPECTRUM_DISPLAY[ch]
+            u, k = SPECTRUM_DISPLAY[ch]
             u = u.replace("^2", "²")
             srow = [
                 [str(o), num(k * a), num(k * b), pct(a, b)]
@@ -1376,7 +1377,7 @@ class _Page:
         if cal:
             krow = []
             for k, v in cal.items():
-                label, unit, f = V.PARAMETER_DISPLAY[k]
+                label, unit, f = PARAMETER_DISPLAY[k]
                 ci = v.get("ci95")
                 study = v.get("study")
                 krow.append(
@@ -1407,7 +1408,7 @@ class _Page:
                     numeric=(2, 3, 4, 5),
                 )
             )
-        for key, fig, caption in V.figure_list(res):
+        for key, fig, caption in figure_list(res):
             parts.append(self.fig(fig, f"fig-validation-{key}", caption))
         parts.append(
             "<h3>The source study's claim of deviations below 5 %</h3><ul>"
