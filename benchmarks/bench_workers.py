@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from pressopt.app import cli
-from pressopt.app.cli import Runner
+from pressopt.app.runner import Runner
 from pressopt.study import parse_study
 
 ROOT = Path(__file__).resolve().parents[1]

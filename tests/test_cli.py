@@ -262,7 +262,7 @@ def test_the_start_line_names_the_study_files_variables(tmp_path, capsys, monkey
     """Issue 5 (messages): "optimising 5 variables (r, l, e, omega, phi)": the study file
     and the tables say speed. And a run that reuses the optimum, or `pressopt report`
     (which computes nothing), does not say it is optimising."""
-    from pressopt.app.cli import Runner
+    from pressopt.app.runner import Runner
     from pressopt.study import parse_study
 
     study = parse_study(TINY + '[design.speed]\nbounds = ["240 rpm", "260 rpm"]\n', "t.toml")

@@ -295,7 +295,7 @@ def test_the_terminal_rows_are_the_report_rows_in_text_units(paper_study):
 
 def test_a_design_is_shown_once(paper_study):
     """The terminal's and the report's design values are one function's."""
-    from pressopt.app.cli import design_display, design_units
+    from pressopt.app.console import design_display, design_units
     from pressopt.report import figures as F
 
     prob = paper_study.problem()

@@ -712,7 +712,7 @@ def _tiny():
 
 
 def _run_front(study, out, **kw):
-    from pressopt.app.cli import Runner
+    from pressopt.app.runner import Runner
 
     runner = Runner(study, out, quiet=True, **kw)
     try:
@@ -760,15 +760,17 @@ def test_parallel_front_is_the_serial_front(tiny_serial, tmp_path, where):
 @pytest.mark.slow
 def test_resume_reuses_a_finished_anchor(tiny_serial, tmp_path, monkeypatch):
     """A run stopped after one anchor of the front: --resume solves only the others."""
-    from pressopt.app import cli
+    from pressopt.app import executor as app_executor
+    from pressopt.app import runner as app_runner
+    from pressopt.app import tasks as app_tasks
 
     study, ref, _, _, _ = tiny_serial
-    runner = cli.Runner(study, tmp_path, quiet=True)
+    runner = app_runner.Runner(study, tmp_path, quiet=True)
     try:
         runner.optimum()
         names = list(study.pareto.objectives)
         runner.store.put(
-            cli.run_task(
+            app_tasks.run_task(
                 runner.text,
                 runner.path,
                 dict(
@@ -783,12 +785,14 @@ def test_resume_reuses_a_finished_anchor(tiny_serial, tmp_path, monkeypatch):
     finally:
         runner.close()
     ran = []
-    run_task = cli.run_task
-    monkeypatch.setattr(
-        cli,
-        "run_task",
-        lambda text, path, spec: (ran.append(spec["key"]), run_task(text, path, spec))[1],
-    )
+    run_task = app_tasks.run_task
+
+    def counted(text, path, spec):
+        ran.append(spec["key"])
+        return run_task(text, path, spec)
+
+    for module in (app_executor, app_runner):  # the serial executor's calls and the runner's
+        monkeypatch.setattr(module, "run_task", counted)
     front, keys, computed, reused = _run_front(study, tmp_path, resume=True)
     assert "optimum" not in ran and f"pareto/anchors/{names[0]}" not in ran
     assert f"pareto/anchors/{names[1]}" in ran and reused == 2  # the optimum, one anchor
@@ -801,14 +805,15 @@ def test_resume_reuses_a_finished_anchor(tiny_serial, tmp_path, monkeypatch):
 def test_spare_tasks_run_ahead_and_are_adopted_not_repeated():
     """Executor: a spare still running when its map ends is adopted by a later map, so
     each task starts once; at most one task per worker is in flight."""
-    from pressopt.app import cli
+    from pressopt.app import executor as app_executor
+    from pressopt.app import tasks as app_tasks
 
     study = _tiny()
     text = study.text
     x = study.start()
     specs = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist()) for i in range(5)]
-    serial = {s["key"]: cli.run_task(text, None, s) for s in specs}
-    ex = cli.Executor(2)
+    serial = {s["key"]: app_tasks.run_task(text, None, s) for s in specs}
+    ex = app_executor.Executor(2)
     submitted, in_flight = [], []
     submit = ex._submit
 
@@ -834,7 +839,8 @@ def test_spare_tasks_run_ahead_and_are_adopted_not_repeated():
 def test_an_abandoned_spare_stops_and_frees_its_worker(tmp_path):
     """A spare anchor nobody needs stops at its next accepted step (its flag file), and
     the executor goes on with the next sweep."""
-    from pressopt.app import cli
+    from pressopt.app import executor as app_executor
+    from pressopt.app import tasks as app_tasks
 
     study = _tiny()
     names = list(study.pareto.objectives)
@@ -847,9 +853,9 @@ def test_an_abandoned_spare_stops_and_frees_its_worker(tmp_path):
     )
     flag = tmp_path / "stop"
     flag.touch()
-    rec = cli.run_task(study.text, None, {**spec, "stop": str(flag)})
+    rec = app_tasks.run_task(study.text, None, {**spec, "stop": str(flag)})
     assert rec.status == "ABANDONED" and not rec.success
-    ex = cli.Executor(2)
+    ex = app_executor.Executor(2)
     x = study.start()
     ev = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist()) for i in range(3)]
     spares = [{**spec, "key": f"s/{k}", "index": k} for k in range(len(names))]
@@ -867,12 +873,12 @@ def test_an_abandoned_spare_stops_and_frees_its_worker(tmp_path):
 @pytest.mark.slow
 def test_spares_can_wait_for_a_need():
     """Executor.map(spare_when=...): no spare starts before a record shows the need."""
-    from pressopt.app import cli
+    from pressopt.app import executor as app_executor
 
     study = _tiny()
     x = study.start()
     ev = [dict(kind="evaluate", key=f"e/{i}", x=(x * (1 + 0.01 * i)).tolist()) for i in range(4)]
-    ex = cli.Executor(2)
+    ex = app_executor.Executor(2)
     submitted = []
     submit = ex._submit
     ex._submit = lambda text, path, spec: (submitted.append(spec["key"]), submit(text, path, spec))[
@@ -894,11 +900,13 @@ def test_a_failed_anchor_falls_back_to_the_start_design(tmp_path, monkeypatch):
     (pareto/anchors-from-start); each set is stored merged, no part left over."""
     import dataclasses
 
-    from pressopt.app import cli
+    from pressopt.app import executor as app_executor
+    from pressopt.app import runner as app_runner
+    from pressopt.app import tasks as app_tasks
 
     study = _tiny()
     names = list(study.pareto.objectives)
-    run_task = cli.run_task
+    run_task = app_tasks.run_task
 
     def failing(text, path, spec):
         rec = run_task(text, path, spec)
@@ -909,11 +917,12 @@ def test_a_failed_anchor_falls_back_to_the_start_design(tmp_path, monkeypatch):
             rec.status, rec.success = "MAX_ITER", False
         return rec
 
-    monkeypatch.setattr(cli, "run_task", failing)
+    for module in (app_executor, app_runner):
+        monkeypatch.setattr(module, "run_task", failing)
     front, keys, _, _ = _run_front(study, tmp_path)
     assert {"pareto/anchors", "pareto/anchors-from-start"} <= keys
     assert not [k for k in keys if k.startswith(("pareto/anchors/", "pareto/anchors-from-start/"))]
-    runner = cli.Runner(study, tmp_path, quiet=True, compute=False)
+    runner = app_runner.Runner(study, tmp_path, quiet=True, compute=False)
     try:
         first, second = (
             runner.store.get(k) for k in ("pareto/anchors", "pareto/anchors-from-start")

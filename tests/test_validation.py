@@ -1244,7 +1244,9 @@ def test_command_line_recording_stands_in_for_the_study_one(tmp_path, capsys):
     """A [validation] table with the sensor's settings and no recording: the study loads,
     `pressopt validate STUDY RECORDING` uses the recording given, without one it says what
     is missing, and the report commands warn that there is no validation section."""
-    from pressopt.app.cli import Out, _validation_first, main
+    from pressopt.app.cli import main
+    from pressopt.app.console import Out
+    from pressopt.app.runner import validation_first
     from pressopt.study import load_study
 
     study = tmp_path / "s.toml"
@@ -1273,7 +1275,7 @@ def test_command_line_recording_stands_in_for_the_study_one(tmp_path, capsys):
     assert main(["validate", str(study)]) == 2
     err = capsys.readouterr().err
     assert "no recording" in err and "[validation] recording" in err, err
-    assert _validation_first(load_study(study), Out(False)) == (None, None)
+    assert validation_first(load_study(study), Out(False)) == (None, None)
     assert "names no recording: the report has no validation section" in capsys.readouterr().err
 
 
