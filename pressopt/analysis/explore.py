@@ -1317,7 +1317,7 @@ def write_tables(folder, stem: str, doc: dict, rows: list[dict]) -> list:
     import json
     from pathlib import Path
 
-    from ..app.store import jsonable
+    from ..jsondata import jsonable
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..design.servo_problem import ProfileProblem, ProfileResult
+from ..design.servo_problem import ProfileProblem, ProfileResult, active_limits
 from ..errors import ModelError, StudyError
 from ..model.press import TWO_PI
 from ..model.servo import SpeedProfile, cam_table, event_knots, feedforward_basis
@@ -105,25 +105,6 @@ def write_cam_csv(path: Path, table: dict) -> Path:
     return path
 
 
-def active_limits(job: ServoJob) -> list[dict]:
-    """The limits at their bound at the optimum, each with its multiplier (the rate at
-    which the objective would fall per unit of relaxed limit)."""
-    res = job.result
-    if res is None or res.scp is None:
-        return []
-    prob = job.problem
-    names = ["cycle_time"] + [k for k in prob.limits for _ in ((0, 1) if k == "envelope" else (0,))]
-    out = []
-    values = prob.limit_values(res.x)
-    for name, lam in zip(names, res.scp.multipliers.constraints, strict=False):
-        lam = float(np.sum(np.abs(np.asarray(lam))))
-        if lam <= 1e-9:
-            continue
-        value, bound = values.get(name, (res.measures.get("cycle_time"), prob.cycle_time))
-        out.append({"limit": name, "value": value, "bound": bound, "multiplier": lam})
-    return out
-
-
 def summary(job: ServoJob) -> dict:
     """Everything servo.json holds."""
     res, prob, s = job.result, job.problem, job.study.servo
@@ -166,7 +147,7 @@ def summary(job: ServoJob) -> dict:
             if prob.space is None
             else dict(zip(prob.space.names, res.x[: prob.nd].tolist(), strict=True)),
         },
-        "active_limits": active_limits(job),
+        "active_limits": active_limits(job.problem, job.result),
     }
 
 
@@ -220,7 +201,7 @@ def run_servo(job: ServoJob, folder: Path, out) -> int:
         f"{c['rms_torque']:.4g}); energy drawn {m['drawn_energy']:.4g} J per cycle "
         f"({c['drawn_energy']:.4g}), with regeneration {m['net_energy']:.4g} J"
     )
-    for a in active_limits(job):
+    for a in active_limits(job.problem, job.result):
         out.result(f"  active limit {a['limit']}: multiplier {a['multiplier']:.4g}")
     out.result("wrote " + ", ".join(str(p) for p in files))
     if not res.feasible:

@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import StoreError
+from ..jsondata import jsonable
 
 __all__ = [
     "Record",
@@ -113,21 +114,6 @@ class Record:
     data: dict[str, Any] = field(default_factory=dict)
     payload: Any = None  # the result object (SCPResult, ...): PAYLOAD_TYPES, arrays, ...
     created: float = 0.0
-
-
-def jsonable(v: Any) -> Any:
-    """Numbers and arrays to JSON (non-finite floats as None, arrays as lists)."""
-    if isinstance(v, dict):
-        return {str(k): jsonable(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return jsonable(v.tolist())
-    if isinstance(v, np.generic):
-        return jsonable(v.item())
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
 
 
 def dumps(v: Any) -> str:

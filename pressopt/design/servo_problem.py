@@ -39,7 +39,7 @@ from ..model.servo import (
 )
 from .problem import DesignSpace
 
-__all__ = ["ProfileProblem", "ProfileResult", "SERVO_OBJECTIVES", "SERVO_LIMITS"]
+__all__ = ["ProfileProblem", "ProfileResult", "SERVO_OBJECTIVES", "SERVO_LIMITS", "active_limits"]
 
 #: objectives of a profile optimisation: name -> (label, unit)
 SERVO_OBJECTIVES = {
@@ -616,3 +616,22 @@ def _aggregate(agg, x) -> float:
     for channels, coef in agg.families():
         total += coef * Family(agg.signal, channels).values(x).value
     return total
+
+
+def active_limits(problem: ProfileProblem, result: ProfileResult | None) -> list[dict]:
+    """The limits at their bound at the optimum, each with its multiplier (the rate at
+    which the objective would fall per unit of relaxed limit)."""
+    if result is None or result.scp is None:
+        return []
+    names = ["cycle_time"] + [
+        k for k in problem.limits for _ in ((0, 1) if k == "envelope" else (0,))
+    ]
+    out = []
+    values = problem.limit_values(result.x)
+    for name, lam in zip(names, result.scp.multipliers.constraints, strict=False):
+        lam = float(np.sum(np.abs(np.asarray(lam))))
+        if lam <= 1e-9:
+            continue
+        value, bound = values.get(name, (result.measures.get("cycle_time"), problem.cycle_time))
+        out.append({"limit": name, "value": value, "bound": bound, "multiplier": lam})
+    return out

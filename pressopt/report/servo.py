@@ -209,7 +209,7 @@ def render_servo(job) -> str:
     """The servo page as a string."""
     import plotly.offline
 
-    from ..app.servo_run import active_limits
+    from ..design.servo_problem import active_limits
 
     res, prob, s = job.result, job.problem, job.study.servo
     m, c = res.measures, res.constant
@@ -218,7 +218,7 @@ def render_servo(job) -> str:
         if key in m:
             rows.append([label, unit, num(m[key] * sc), num(c.get(key, float("nan")) * sc)])
     measures = table(["measure", "unit", "optimised", "constant speed"], rows, numeric=(2, 3))
-    act = active_limits(job)
+    act = active_limits(prob, res)
     limits = (
         table(
             ["limit", "value", "bound", "multiplier"],
