@@ -425,6 +425,33 @@ def test_explore_command_refuses_a_wrong_map(tmp_path, capsys):
     assert not (out / "maps.json").exists() and not (out / "report.html").exists()
 
 
+def test_explore_maps_only_computes_a_map_and_no_curve(tmp_path, capsys):
+    """``--maps-only``: the map (here the default pair of a two-variable study), no price
+    curve, front or sensitivity; it excludes ``--curves-only``."""
+    import json
+
+    from helpers import TINY
+
+    from pressopt.app.cli import main
+
+    f = tmp_path / "tiny.toml"
+    f.write_text(TINY)
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit):
+        main(["explore", str(f), "--maps-only", "--curves-only", "-q", "-o", str(out)])
+    assert "not allowed with argument" in capsys.readouterr().err
+    args = ["explore", str(f), "--maps-only", "--slice", "-q", "-o", str(out)]
+    assert main([*args, "--map", "l,e:3"]) == 0
+    (m,) = json.loads((out / "maps.json").read_text())["maps"]
+    assert m["names"] == ["l", "e"] and m["mode"] == "slice" and len(m["points"]) == 9
+    assert not (out / "curves.json").exists()
+    doc = json.loads((out / "results.json").read_text())
+    assert doc.get("front") is None and not any((doc.get("sensitivity") or {}).values())
+    assert main(args) == 0  # no map named: the default pair
+    (m,) = json.loads((out / "maps.json").read_text())["maps"]
+    assert sorted(m["names"]) == ["e", "l"]
+
+
 @pytest.mark.slow
 def test_explore_command_maps_resume_and_run_on_workers(tmp_path):
     import json

@@ -488,6 +488,8 @@ def cmd_explore(args) -> int:
             )
         runner.explore_limits(extra)  # a wrong name or range stops here, before any work
         maps = [FM.MapRange.parse(t) for t in args.map or []]
+        if args.maps_only and not maps and not runner.study.explore.maps:
+            maps = [FM.MapRange.parse("auto")]  # the two variables of largest effect
         if args.slice:
             runner.study = replace(
                 runner.study, explore=replace(runner.study.explore, map_mode="slice")
@@ -498,11 +500,13 @@ def cmd_explore(args) -> int:
         study = runner.study
         runner.baseline()
         runner.optimum()
-        if study.pareto.enabled and not args.curves_only:
+        alone = args.curves_only or args.maps_only
+        if study.pareto.enabled and not alone:
             runner.pareto()
-        if study.sensitivity.enabled and not args.curves_only:
+        if study.sensitivity.enabled and not alone:
             runner.sensitivity()
-        runner.explore(extra)
+        if not args.maps_only:
+            runner.explore(extra)
         runner.maps(maps)
         code = _finish(runner, args, report=True)
         return _explore_finish(runner, code)
@@ -560,11 +564,20 @@ def _add_explore(p):
         help="cold re-solves from three starts at every K-th point (0: none; "
         "default [explore] check_every, 5)",
     )
-    p.add_argument(
+    only = p.add_mutually_exclusive_group()
+    only.add_argument(
         "--curves-only",
         action="store_true",
         dest="curves_only",
         help="skip the Pareto front and the sensitivities (the curves and the report only)",
+    )
+    only.add_argument(
+        "--maps-only",
+        action="store_true",
+        dest="maps_only",
+        help="only the feasibility maps (those of --map and the study's [explore] maps; "
+        "none named: the two variables of largest effect), no curves, front or "
+        "sensitivities",
     )
     p.add_argument(
         "--map",
