@@ -703,6 +703,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``pressopt`` argument parser: ``--version`` and one subcommand per :data:`COMMANDS`
+    entry, each with its handler as ``run``."""
     parser = _Parser(
         prog="pressopt",
         description="Design optimisation of mechanical press drives from a TOML study file:\n"

@@ -20,6 +20,7 @@ from ..units import UNITS
 
 # ----- display ------------------------------------------------------------------------
 def text_unit_scale(unit: str) -> float:
+    """SI value of one ``unit`` (:data:`~pressopt.units.UNITS`); 1 for a unit it does not know."""
     return UNITS[unit][0] if unit in UNITS else 1.0
 
 
@@ -54,6 +55,8 @@ def design_display(press) -> dict[str, float]:
 
 
 def format_value(v: float | None) -> str:
+    """A number for the terminal's tables: 4 significant digits in exponent form below 1e-3
+    or from 1e5 on, else 4, 2 or 1 decimals by size; ``-`` for none or non-finite."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
     a = abs(v)
@@ -70,6 +73,7 @@ class Out:
         self.verbose = verbose and not quiet
 
     def info(self, msg: str) -> None:
+        """Progress to stderr, unless ``quiet``."""
         if not self.quiet:
             print(msg, file=sys.stderr, flush=True)
 
@@ -81,12 +85,16 @@ class Out:
             tqdm.write(msg, file=sys.stderr)
 
     def warn(self, msg: str) -> None:
+        """A warning to stderr (``pressopt: warning: ...``), even when ``quiet``."""
         print(f"pressopt: warning: {msg}", file=sys.stderr, flush=True)
 
     def result(self, msg: str) -> None:
+        """A result to stdout, even when ``quiet``."""
         print(msg, flush=True)
 
     def bar(self, total: int, desc: str, unit: str = "task"):
+        """A progress bar on stderr of ``total`` ``unit``s (tqdm), or one that shows nothing
+        when ``quiet`` or ``total <= 0``; the caller closes it."""
         if self.quiet or total <= 0:
             return _NoBar()
         from tqdm.auto import tqdm
@@ -109,6 +117,8 @@ class _NoBar:
 
 # ----- outputs --------------------------------------------------------------------------------
 def plain(v: Any) -> Any:
+    """``v`` as plain JSON data: dataclasses and dicts to dicts (string keys), tuples and
+    arrays to lists, numpy scalars to Python numbers, non-finite floats to ``None``."""
     if is_dataclass(v) and not isinstance(v, type):
         return plain(asdict(v))
     if isinstance(v, dict):

@@ -199,6 +199,8 @@ class Executor:
         return self._pool
 
     def close(self) -> None:
+        """Stop the workers (local ones are terminated, not waited for, while a task still
+        runs), disconnect from the cluster and drop every task not collected."""
         running = [f for f in [*self._flight.values(), *self._stopping] if not f.done()]
         self._flight.clear()
         self._stopping.clear()

@@ -132,6 +132,7 @@ class FolderLock:
             return "another pressopt process"
 
     def release(self) -> None:
+        """Release the lock (closing its file); releasing twice does nothing."""
         if self._fd is not None:
             os.close(self._fd)  # closing the file releases its lock
             self._fd = None
@@ -269,6 +270,7 @@ class OutputSet:
         return _apply(self.folder)
 
     def discard(self) -> None:
+        """Drop the set: delete :attr:`dir` with what was written in it, nothing else."""
         import shutil
 
         shutil.rmtree(self.dir, ignore_errors=True)

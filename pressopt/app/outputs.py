@@ -305,6 +305,8 @@ def write_report(runner: Runner, out: Path) -> Path | None:
 
 # ----- the summary table --------------------------------------------------------------------
 def constraint_table(runner: Runner) -> str:
+    """The enabled constraints for the terminal: unit, bound, then the value of the baseline
+    and of the optimum in text units, each ``ok`` or ``VIOLATED``."""
     R, problem = runner.results, runner.problem
     designs = [("baseline", R.baseline)]
     if R.optimum is not None and R.optimum.x:
@@ -330,6 +332,8 @@ def constraint_table(runner: Runner) -> str:
 
 
 def summary_table(runner: Runner) -> str:
+    """The design variables and the summary metrics of the baseline and the optimum, side
+    by side in text units, for the terminal."""
     R, problem = runner.results, runner.problem
     base = R.baseline
     opt = R.optimum if (R.optimum is not None and R.optimum.x) else None
@@ -386,6 +390,7 @@ SUMMARY_METRICS = (
 
 
 def pressopt_version() -> str:
+    """The installed pressopt's version, ``"unknown"`` if it has none."""
     try:
         from .. import __version__
 

@@ -101,13 +101,16 @@ class Runner:
 
     @property
     def text(self) -> str:
+        """The study file's text (what the workers parse)."""
         return self.study.text
 
     @property
     def path(self) -> str | None:
+        """The study file's path, ``None`` for a study not read from a file."""
         return str(self.study.path) if self.study.path else None
 
     def close(self) -> None:
+        """Stop the workers, close the store and release the folder's lock."""
         self.executor.close()
         if self.store is not None:
             self.store.close()
@@ -210,6 +213,8 @@ class Runner:
 
     # ----- steps -------------------------------------------------------------------------------
     def baseline(self) -> Record:
+        """The evaluation of the study's baseline design (reused if stored; computed here
+        even when nothing else may be)."""
         if self.results.baseline is None:
             x = self.problem.space.vector(self.problem.base)
             self.results.baseline = self.one(
@@ -222,6 +227,8 @@ class Runner:
         return self.results.baseline
 
     def optimum(self) -> Record | None:
+        """The optimisation from the start design (reused if stored), ``None`` if it is
+        neither stored nor to be computed; a failed one is listed in ``failures``."""
         if self.results.optimum is None:
             if self.compute and not self._known("optimum"):  # not when it is reused
                 by_field = {f[0]: k for k, f in self.study.drive.variables.items()}
@@ -244,6 +251,11 @@ class Runner:
         return self.study.start()
 
     def pareto(self) -> Any:
+        """The Pareto front of ``[pareto]``, one point a design, or ``None`` without one.
+
+        Anchors from the optimum (from the start design if those fail), then one
+        weighted-sum or epsilon-constraint solve a point, each from its nearest anchor.
+        """
         from ..analysis import pareto
 
         st = self.study.pareto
@@ -438,6 +450,8 @@ class Runner:
         )
 
     def sensitivity(self) -> None:
+        """The steps of ``[sensitivity]``, into ``results``: constraint and parameter
+        sensitivities at a successful optimum, elasticities, screening."""
         from ..analysis import sensitivity as sens
 
         st = self.study.sensitivity

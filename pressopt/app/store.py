@@ -354,6 +354,9 @@ class ResultStore:
         The database file, or a folder (then ``folder/results.sqlite``).
     study_hash : str
         Records are read and written for this study only.
+    study_name, study_text : str
+        The study's name and file text, recorded with ``study_hash`` when a name is given
+        (:meth:`other_versions` counts the other hashes of a name).
     warn : callable, optional
         Called with one line for each damaged record found (it is then computed again).
     """
@@ -538,6 +541,7 @@ class ResultStore:
             )
 
     def keys(self, prefix: str = "") -> list[str]:
+        """The study's record keys under a key prefix, oldest first."""
         with self._sql():
             rows = self.conn.execute(
                 "SELECT key FROM tasks WHERE study_hash = ? AND key LIKE ? ESCAPE '\\' "
@@ -607,6 +611,7 @@ class ResultStore:
             return None
 
     def close(self) -> None:
+        """Close the database; closing twice does nothing."""
         self._close_quietly()
 
     def __enter__(self) -> ResultStore:

@@ -341,6 +341,8 @@ def warm(text: str, path: str | None) -> None:
 
 
 def worker_init(text: str | None = None, path: str | None = None) -> None:
+    """Initialiser of a local worker: ignore Ctrl-C and hangups, then :func:`warm` on the
+    study's ``text`` if given."""
     # pragma: no cover - runs in worker processes
     # Ctrl-C and a hangup reach the whole process group: the parent's to handle (it stops
     # the workers). SIGTERM keeps its default: it is how the parent stops them.
@@ -352,4 +354,5 @@ def worker_init(text: str | None = None, path: str | None = None) -> None:
 
 
 def worker_ready() -> bool:  # pragma: no cover - runs in worker processes
+    """A no-op task that makes the pool start a worker; returns True."""
     return True

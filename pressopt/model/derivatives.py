@@ -54,6 +54,9 @@ def design_jacobian(
         whose first axis is that batch.
     variables : sequence of str
         Names of the fields to differentiate with respect to.
+    h : float
+        Complex step, in the units of each field (default ``1e-30``: any ``h`` below
+        about ``1e-20`` gives the same, exact to rounding).
 
     Returns
     -------

@@ -239,6 +239,7 @@ class CycleStats:
 
     @property
     def count(self) -> int:
+        """Number of complete cycles."""
         return int(self.t_start.size)
 
 
@@ -272,6 +273,7 @@ class ForwardResult:
 
     @property
     def success(self) -> bool:
+        """Whether the simulation ran to its end (``status`` is ``SUCCESS``)."""
         return self.status is SimulationStatus.SUCCESS
 
     @property
@@ -305,6 +307,7 @@ class FlywheelSizing:
 
     @property
     def success(self) -> bool:
+        """Whether the search for ``exact`` converged (``status`` is ``SUCCESS``)."""
         return self.status is SimulationStatus.SUCCESS
 
     @property
@@ -1047,6 +1050,13 @@ def simulate(
         Fixed-step classical RK4, or scipy ``solve_ivp(integrator)`` with
         ``rtol`` and ``atol`` (``atol`` relative to the state's scale: 1 rad,
         ``omega0``, ``J omega0^2``).
+    rtol : float
+        Relative tolerance of the adaptive integrator, in (0, 1); unused by RK4.
+    atol : float
+        Absolute tolerance of the adaptive integrator, in (0, 1), as a fraction of
+        each state's scale (see ``method``); unused by RK4.
+    integrator : {"DOP853", "RK45", "Radau", "BDF", "LSODA"}
+        The ``solve_ivp`` method of ``method="adaptive"``.
     theta0 : float
         Initial station-0 crank angle from TDC [rad].
     omega0 : float, optional

@@ -174,6 +174,8 @@ class BlankingLoad(ProcessLoad):
         (defaults 0.3 and 0.6, typical of mild steel).
     reverse : float
         Snap-through load as a fraction of the peak, ``0 <= reverse < 1``.
+    name : str
+        A label for reports and error messages.
     """
 
     kind = "blanking"
@@ -230,6 +232,8 @@ class DrawingLoad(ProcessLoad):
         Fraction of the depth over which the force builds up (default 0.15).
     rise : float
         Relative increase of the force from the end of the ramp to BDC (default 0.1).
+    name : str
+        A label for reports and error messages.
     """
 
     kind = "drawing"

@@ -121,19 +121,31 @@ def minimize(
     Parameters
     ----------
     fun : callable ``fun(x, *args) -> float`` (or ``(float, ndarray)`` with ``jac=True``)
+        The objective; with ``jac=True`` it returns the value and the gradient together.
     x0 : array_like, shape (n,)
+        Starting point (raveled); it need not be feasible.
     args : tuple
+        Extra arguments passed to ``fun``, ``jac`` and ``hess``.
     method : {"scp"}
+        The trust-region sequential convex programming method, the only one offered.
     jac : callable ``jac(x, *args) -> ndarray, shape (n,)`` or True
         Exact gradient; finite differences are not offered.
     hess : callable ``hess(x, *args) -> ndarray, shape (n, n)``, optional
         With it and a ``hess`` on every ``NonlinearConstraint``, the PSD part of the exact
         Hessian of the Lagrangian is the QP curvature (else damped BFGS).
     bounds : scipy.optimize.Bounds or sequence of (lo, hi), optional
+        Bounds on the variables; ``None`` in a pair (or no bounds) is unbounded. A
+        sequence has one pair per variable.
     constraints : dict, NonlinearConstraint, LinearConstraint or a sequence of them
+        scipy's forms: a dict with ``'type'`` (``'eq'``: ``c(x) = 0``, ``'ineq'``:
+        ``c(x) >= 0``), ``'fun'``, an exact ``'jac'`` and optional ``'args'``; a
+        ``NonlinearConstraint`` with a callable ``jac`` (and optional ``hess``); a
+        ``LinearConstraint``.
     tol : float, optional
         KKT tolerance (scaled), default 1e-8.
     callback : callable ``callback(x)``, optional
+        Called with a copy of the iterate after each accepted step; its return value
+        is ignored.
     options : dict, optional
         ``maxiter`` (200), ``backend`` ("clarabel" or "osqp"), ``path`` ("direct" or
         "cvxpy"), ``radius`` (1.0), ``x_scale``, ``max_rows`` (32), ``soc`` (True),

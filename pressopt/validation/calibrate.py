@@ -42,6 +42,8 @@ class Calibration:
     fixed: dict[str, float] = field(default_factory=dict)  # given, not fitted [SI]
 
     def interval(self, name: str, level: float = 0.95) -> tuple[float, float]:
+        """Two-sided normal-approximation confidence interval of ``name`` at ``level``:
+        estimate -/+ ``z stderr`` [SI]."""
         from scipy.stats import norm
 
         z = float(norm.ppf(0.5 + level / 2))
@@ -49,6 +51,8 @@ class Calibration:
 
     @property
     def correlation(self) -> Array:
+        """Correlation matrix of the estimates (``cov`` over the standard errors), in the
+        order of ``names``."""
         d = np.sqrt(np.diag(self.cov))
         return self.cov / np.outer(d, d)
 

@@ -35,6 +35,9 @@ def model_signals(press, motion: CrankMotion, t, torque: bool = False) -> dict[s
 
 
 def slide_load_at(press, theta, omega, theta_ddot) -> Array:
+    """:func:`slide_load` [N] at crank angles ``theta`` from TDC [rad], crank speeds
+    ``omega`` [rad/s] and angular accelerations ``theta_ddot`` [rad/s^2]; shaped like
+    ``theta``."""
     th = np.asarray(theta, dtype=float)
     st = press.response(th.ravel(), psi_dot=np.ravel(omega), psi_ddot=np.ravel(theta_ddot))
     return np.reshape(-np.asarray(st.stations[0].wrist_pin_force)[1], th.shape)
@@ -84,6 +87,7 @@ class SignalComparison:
 
     @property
     def deviation(self) -> Array:
+        """``measured - model``, shape ``(n_cycles, n_angles)`` [SI unit of the signal]."""
         return self.measured - self.model
 
     @property
@@ -114,6 +118,7 @@ class SignalComparison:
 
     @property
     def mean_peak_pct(self) -> float:
+        """Largest deviation of the mean cycle [% of the model's peak]."""
         return float(100.0 * np.max(np.abs(self.mean_deviation)) / self.peak)
 
     @property
@@ -130,6 +135,9 @@ class SignalComparison:
         return float(100.0 * np.sqrt(np.mean(np.var(self.measured, axis=0, ddof=1))) / self.peak)
 
     def summary(self) -> dict[str, float]:
+        """The comparison in a few numbers: cycles, per-cycle RMS and peak deviation
+        (means over the cycles), those of the mean cycle, scatter [%] and the mean
+        cycle's worst angle [deg]."""
         return {
             "cycles": len(self.cycles),
             "rms_pct": float(self.rms_pct.mean()),

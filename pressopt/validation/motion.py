@@ -44,6 +44,7 @@ class CrankMotion:
         return self.angle_residual if self.source != "displacement" else self.residual
 
     def angle(self, t) -> Array:
+        """Crank angle ``theta`` from TDC, unwrapped, at times ``t`` [rad]."""
         return self.spline(np.asarray(t, dtype=float))
 
     def speed(self, t) -> Array:
@@ -60,6 +61,7 @@ class CrankMotion:
 
     @property
     def revolutions(self) -> float:
+        """Crank revolutions over the recording, ``|theta(t1) - theta(t0)| / 2 pi`` [1]."""
         return float(abs(self.spline(self.t1) - self.spline(self.t0)) / TWO_PI)
 
     def time_at(self, theta) -> Array:
@@ -78,11 +80,15 @@ class CrankMotion:
 
     @property
     def tdc_times(self) -> Array:
+        """Times of the TDCs that bound the complete cycles [s]: ``len(cycles) + 1`` of
+        them, none without a complete cycle."""
         ks = self.cycles
         return self.time_at(TWO_PI * np.r_[ks, ks[-1] + 1]) if len(ks) else np.empty(0)
 
     @property
     def mean_speed(self) -> float:
+        """Mean crank speed over the recording, ``(theta(t1) - theta(t0)) / (t1 - t0)``
+        [rad/s]."""
         return float((self.spline(self.t1) - self.spline(self.t0)) / (self.t1 - self.t0))
 
     def speed_fluctuation(self, n: int = 720) -> Array:
@@ -118,6 +124,8 @@ def _period(t: Array, x: Array) -> float:
 
 
 def slide_derivatives(geom, theta, order=1):
+    """``[s, ds/dtheta, ..., d^order s/dtheta^order]`` of a drive geometry at crank angles
+    ``theta`` from TDC [m/rad^k], each shaped like ``theta``."""
     _, ds, _, _ = geom.geometry(theta, order=order)
     return [np.reshape(d, np.shape(theta)) for d in ds]
 
@@ -170,12 +178,19 @@ def crank_motion(
     Parameters
     ----------
     rec : Recording
+        The bench recording: an encoder, crank-angle or displacement channel at least.
     press : Press
         The model of the drive (station 0's geometry is used).
     knots_per_rev : int or "auto"
         Spline knots per revolution: the finest speed variation followed. ``"auto"`` picks
         the one of ``KNOTS_PER_REV`` with the smallest Bayesian information criterion, so a
         noisy sensor gets a stiffer spline and a fast fluctuation a finer one.
+    offset : float, optional
+        Phase of the recorded angle [rad]: the model angle from TDC is ``theta_recorded -
+        offset``, taken as given (no fit). Unused without an encoder or crank-angle channel.
+    fit_offset : bool
+        Without ``offset``: fit the phase (and the sensor's gain and zero) to the
+        displacement channel, if there is one; else the phase is 0.
     """
     per_rev = _samples_per_rev(rec, press)
     if knots_per_rev == "auto":

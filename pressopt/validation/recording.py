@@ -75,6 +75,8 @@ def unit_scale(unit: str, dimension: str) -> float | None:
 
 
 def known_units(dimension: str) -> list[str]:
+    """The units, sorted, that a channel of ``dimension`` (its SI unit, e.g. ``"m"``) may
+    be written in."""
     own = {u for u, (_, d) in UNITS.items() if d == dimension}
     return sorted(own | set(_EXTRA.get(dimension, {})))
 
@@ -135,6 +137,7 @@ class Recording:
 
     @property
     def duration(self) -> float:
+        """Time from the first sample to the last [s]."""
         return float(self.t[-1] - self.t[0])
 
     def __len__(self) -> int:
@@ -199,6 +202,7 @@ def read_recording(
     Parameters
     ----------
     path : str or Path
+        The CSV or ``.lvm`` file.
     counts_per_rev : float, optional
         Encoder counts per crank revolution (else from the header ``counts_per_rev``).
     sample_rate : float, optional

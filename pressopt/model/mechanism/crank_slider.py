@@ -186,6 +186,7 @@ class CrankSlider:
     # ----- dead centres and characteristic values --------------------------------
     @property
     def batch_shape(self) -> tuple[int, ...]:
+        """Shape of the design batch: ``r``, ``l`` and ``e`` broadcast (``()`` for one design)."""
         return self.r.shape
 
     @property
@@ -244,6 +245,7 @@ class CrankSlider:
 
     @property
     def units(self) -> list[str]:
+        """Display units of ``r``, ``l`` and ``e`` (all mm)."""
         return ["mm", "mm", "mm"]
 
     @property
