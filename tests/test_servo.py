@@ -518,7 +518,7 @@ def test_feedforward_shape_holds_the_torque_at_the_bound_without_friction():
 @pytest.mark.slow
 def test_profile_optimisation_lowers_the_peak_torque_at_the_cycle_time():
     """Paper press with friction, 32 parameters: the peak motor torque within 5 % of its
-    lower bound (net work / (2 pi i) of the optimised cycle), in a few seconds."""
+    lower bound (net work / (2 pi i) of the optimised cycle), converged in a few seconds."""
     from pressopt.servo_problem import ProfileProblem
 
     p = servo_press()
@@ -526,7 +526,10 @@ def test_profile_optimisation_lowers_the_peak_torque_at_the_cycle_time():
     assert pp.n == 32
     res = pp.solve(max_iter=60, tol=1e-6)
     m, c = res.measures, res.constant
-    assert res.feasible
+    # the solver's own convergence test, in a few steps (the curvature estimate of the
+    # sampled minimax stays sane: the flat torque plateau does not stall it)
+    assert res.success, res.message
+    assert res.scp.nit <= 10
     assert m["cycle_time"] == pytest.approx(60 / 250, rel=1e-6)
     assert m["torque_bound"] < m["peak_torque"] < 1.05 * m["torque_bound"]
     assert m["peak_torque"] < 0.05 * c["peak_torque"]

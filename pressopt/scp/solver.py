@@ -424,10 +424,20 @@ def _row_grad(model: Model, pt_new: Point, k: int, t: Array, sg: Array) -> Array
     so the update sees the curvature of the peak function; other rows keep their point.
     """
     ev = pt_new.fam[k]
-    sig = model.families[k].signal
+    fam = model.families[k]
+    sig = fam.signal
     out = np.zeros((t.size, model.n))
     near = np.zeros(t.size, bool)
-    if ev.pt.size:
+    if not sig.refine and ev.J is not None:
+        # a discretised signal: each row is its own grid sample, whose gradient at the new
+        # point is on the grid already; following a neighbouring sample that became the
+        # local maximum would mix two rows' gradients into the curvature estimate
+        j = np.searchsorted(sig.grid, t)
+        on = (j < sig.grid.size) & (sig.grid[np.minimum(j, sig.grid.size - 1)] == t)
+        c = np.argmax(np.asarray(fam.channels, float)[None, :] == sg[:, None], axis=1)
+        out[on] = ev.J[c[on], j[on]]
+        near = on
+    elif ev.pt.size:
         dist = np.abs(ev.pt[None, :] - t[:, None])
         if sig.period is not None:
             dist = np.minimum(dist, sig.period - dist)

@@ -343,3 +343,34 @@ def test_aggregation_constraint_with_a_smooth_offset(backend):
     gg = np.array([0.0, 1.0]) + 2 * res.x / np.hypot(*res.x)
     lam = -obj.grad(res.x) @ gg / (gg @ gg)
     assert abs(res.multipliers.constraints[0][0] - lam) < 1e-6 * abs(lam)
+
+
+def test_rows_of_an_unrefined_signal_keep_their_own_gradient_in_the_curvature_update():
+    """The curvature update takes each signal row's gradient at the new point. A refined
+    row follows its hill's peak (Danskin); a row of an unrefined signal is one grid sample
+    of the discretised problem, so its gradient is the sample's own, even where a
+    neighbouring sample became the local maximum. Borrowing the neighbour's gradient there
+    (the old rule) put differences between two rows into the BFGS pair: on the servo
+    profile's flat torque plateau the matrix grew to 1e9 and the steps to 1e-6."""
+    from pressopt.scp.problem import Model
+    from pressopt.scp.solver import _row_grad
+
+    m = 24
+    grid = np.arange(m) * 2 * np.pi / m
+
+    def fun(x, t):  # a signal whose x-gradient varies quickly with t
+        return np.cos(t - x[0]) + x[1] * np.sin(5 * t)
+
+    def jac(x, t):
+        return np.stack([np.sin(t - x[0]), np.sin(5 * t)], axis=-1)
+
+    sig = Signal(fun, jac, grid, period=2 * np.pi, name="samples")
+    assert not sig.refine
+    x = np.array([0.3, 0.05])
+    model = Model(Problem(2).add_objective(sig.maxabs()), x, None)
+    pt = model.calibrate(x)
+    sg = np.concatenate([np.ones(m), -np.ones(m)])
+    t = np.concatenate([grid, grid])
+    got = _row_grad(model, pt, 0, t, sg)
+    want = sg[:, None] * jac(x, t) * (model.D / model.fam_scale[0])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)
