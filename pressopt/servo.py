@@ -459,6 +459,11 @@ def event_knots(
         if hs:
             ang = np.real(np.ravel(real.downstroke_angle(np.array(hs))))
             ev += [float(ang.min()) - off - spacing, float(ang.max()) - off + spacing]
+    return _spread_knots(ev, n_knots, spacing)
+
+
+def _spread_knots(ev, n_knots: int, spacing: float) -> Array:
+    """``n_knots`` knots from the event angles ``ev`` (see :func:`event_knots`)."""
     ev = np.sort(np.mod(np.array(ev), TWO_PI))
     keep = [ev[0]]
     for a in ev[1:]:
@@ -633,11 +638,17 @@ def kink_angles(
     values = np.asarray(np.real(values), dtype=float)
     n_gauss = profile.n_gauss if n_gauss is None else n_gauss
     bp = np.concatenate([np.real(np.ravel(press.breakpoints())), profile.breakpoints])
+    return _sign_roots(lambda th: _kink_signals(press, motor, profile, values, th), bp, n_gauss)
+
+
+def _sign_roots(signals, bp: Array, n_gauss: int) -> Array:
+    """Zeros of the rows of ``signals(nodes)`` over one period [rad]: sign changes between
+    consecutive Gauss nodes and panel ends of the breakpoints ``bp``, closed by Illinois."""
     nodes, _ = _panels(bp, n_gauss)
     # the panel ends too: a zero between a panel's end and its last node is no jump
     nodes = np.sort(np.concatenate([nodes, np.mod(bp, TWO_PI)]))
     nodes = np.append(nodes, nodes[0] + TWO_PI)
-    sig = _kink_signals(press, motor, profile, values, nodes)  # (k, n)
+    sig = signals(nodes)  # (k, n)
     sig = sig.reshape(sig.shape[0], -1)
     change = np.sign(sig[:, :-1]) * np.sign(sig[:, 1:]) < 0
     which, at = np.nonzero(change)
@@ -654,7 +665,7 @@ def kink_angles(
         x = x_new
         if done:
             break
-        fx = _kink_signals(press, motor, profile, values, x)[which, cols]
+        fx = signals(x)[which, cols]
         left = np.sign(fx) == np.sign(flo)
         fhi = np.where(left & (side > 0), 0.5 * fhi, fhi)
         flo = np.where(~left & (side < 0), 0.5 * flo, flo)
@@ -669,10 +680,15 @@ def kink_angles(
 @dataclass
 class ServoCycle:
     """One cycle of a servo drive at the quadrature nodes (arrays ``batch + (N,)``) and its
-    integral measures (arrays ``batch``)."""
+    integral measures (arrays ``batch``).
 
-    nodes: Array  # crank angles from TDC [rad]
-    weights: Array  # Gauss weights in the angle [rad]
+    Rotary mode: the nodes are crank angles and ``dt = d theta / theta_dot``. Pendulum mode
+    (``phase_speed`` given): the nodes are phases of the swing (:class:`PendulumProfile`),
+    ``dt = d phi / phi_dot``, and the crank speed ``theta_dot`` changes sign.
+    """
+
+    nodes: Array  # crank angles from TDC [rad] (pendulum: phases)
+    weights: Array  # Gauss weights in the angle [rad] (pendulum: in the phase)
     theta_dot: Array  # [rad/s]
     theta_ddot: Array  # [rad/s^2]
     crank_torque: Array  # drive torque, the shaft and gear inertia excluded [N m]
@@ -680,11 +696,12 @@ class ServoCycle:
     friction_power: Array  # [W]
     process_power: Array  # [W]
     ratio: float = field(default=1.0)
+    phase_speed: Array | None = None  # pendulum: d phi / dt [rad/s]
 
     @cached_property
     def dt(self) -> Array:
-        """Time weights ``d theta / theta_dot`` [s]."""
-        return self.weights / self.theta_dot
+        """Time weights ``d theta / theta_dot`` (pendulum ``d phi / phi_dot``) [s]."""
+        return self.weights / (self.theta_dot if self.phase_speed is None else self.phase_speed)
 
     @cached_property
     def cycle_time(self) -> Array:
@@ -692,7 +709,9 @@ class ServoCycle:
 
     @property
     def strokes_per_minute(self) -> Array:
-        return 60.0 / self.cycle_time
+        """Strokes per minute: one per cycle (rotary), one per swing, two per cycle
+        (pendulum)."""
+        return (60.0 if self.phase_speed is None else 120.0) / self.cycle_time
 
     @cached_property
     def rms_torque(self) -> Array:
@@ -702,12 +721,17 @@ class ServoCycle:
     @property
     def net_energy(self) -> Array:
         """``int tau_m i theta_dot dt = int tau_m i d theta`` [J] (full regeneration)."""
+        if self.phase_speed is not None:
+            return self.ratio * np.sum(self.dt * self.motor_torque * self.theta_dot, axis=-1)
         return self.ratio * np.sum(self.weights * self.motor_torque, axis=-1)
 
     @property
     def drawn_energy(self) -> Array:
-        """``int max(tau_m i theta_dot, 0) dt`` [J] (no regeneration; theta_dot > 0)."""
+        """``int max(tau_m i theta_dot, 0) dt`` [J] (no regeneration)."""
         tm = self.motor_torque
+        if self.phase_speed is not None:
+            pw = tm * self.theta_dot
+            return self.ratio * np.sum(self.dt * np.where(np.real(pw) > 0, pw, 0.0), axis=-1)
         return self.ratio * np.sum(self.weights * np.where(np.real(tm) > 0, tm, 0.0), axis=-1)
 
     @property
@@ -721,6 +745,8 @@ class ServoCycle:
     @property
     def crank_work(self) -> Array:
         """``int T d theta`` [J]."""
+        if self.phase_speed is not None:
+            return np.sum(self.dt * self.crank_torque * self.theta_dot, axis=-1)
         return np.sum(self.weights * self.crank_torque, axis=-1)
 
 
@@ -795,3 +821,359 @@ def cam_table(profile: SpeedProfile, values, ratio: float, step: float) -> dict[
         "crank_acceleration": wdd,
         "motor_angle": ratio * th,
     }
+
+
+# ----- pendulum mode --------------------------------------------------------------------
+class PendulumProfile:
+    """Pendulum mode: the crank swings between two angles on either side of BDC.
+
+    The crank angle is ``theta(phi) = c - d cos(phi)`` (``c = (a + b) / 2``, ``d = (b - a) / 2``
+    for the swing ``(a, b)``, angles from TDC) of the swing's phase ``phi``, and the phase
+    is a rotary profile (:class:`SpeedProfile`: ``phi_dot`` a periodic spline of ``phi``,
+    the time ``t(phi) = int d phi / phi_dot``). Over one cycle the phase turns once: on
+    ``(0, pi)`` the crank swings forward from ``a`` through BDC to ``b``, on ``(pi, 2 pi)``
+    back; each swing is one stroke (two strokes a cycle). The reversals are exact:
+    ``theta_dot = d sin(phi) phi_dot`` is zero at ``phi = 0, pi`` and nowhere else, so the
+    swing reaches both ends and never overshoots, whatever the phase's profile::
+
+        theta_dot  = d sin(phi) phi_dot
+        theta_ddot = d cos(phi) phi_dot^2 + d sin(phi) phi_ddot
+
+    Parameters
+    ----------
+    swing : (a, b)
+        The crank angles of the reversals from TDC [rad], ``0 < a < b < 2 pi``.
+    knots, form, basis
+        Of the phase's profile (:class:`SpeedProfile`).
+    """
+
+    def __init__(self, swing, knots, form: str = "square", basis=None):
+        a, b = (float(np.real(v)) for v in swing)
+        if not (np.isfinite(a) and np.isfinite(b) and 0.0 < a < b < TWO_PI):
+            raise ModelError(
+                "pendulum profile: the swing must be two crank angles 0 < a < b < 360 deg "
+                f"from TDC, got {np.degrees(a):.6g} deg and {np.degrees(b):.6g} deg"
+            )
+        self.swing = (a, b)
+        self.centre, self.half = 0.5 * (a + b), 0.5 * (b - a)
+        self.phase = SpeedProfile(knots, form=form, basis=basis)
+        self.form, self.knots, self.basis = form, self.phase.knots, self.phase.basis
+        self.n_gauss = self.phase.n_gauss
+
+    @property
+    def size(self) -> int:
+        return self.phase.size
+
+    @property
+    def travel(self) -> float:
+        """Crank travel per cycle, ``2 (b - a)`` [rad]."""
+        return 4.0 * self.half
+
+    @property
+    def breakpoints(self) -> Array:
+        """The phase profile's breakpoints and the reversals ``0, pi`` [rad] (Coulomb
+        friction reverses there)."""
+        return np.union1d(np.mod(self.phase.breakpoints, TWO_PI), [0.0, np.pi])
+
+    def values_of(self, speed, coefficient: float = 0.0) -> Array:
+        """Parameters of a phase speed [rad/s] (see :meth:`SpeedProfile.values_of`)."""
+        return self.phase.values_of(speed, coefficient)
+
+    def angle(self, phi) -> Array:
+        """Crank angle from TDC [rad] at the phases ``phi``."""
+        return self.centre - self.half * np.cos(phi)
+
+    def phases(self, theta) -> tuple[Array, Array]:
+        """The phases at which the crank passes ``theta`` forward (in ``[0, pi]``) and back
+        (in ``[pi, 2 pi]``); NaN outside the swing."""
+        c = (self.centre - np.asarray(theta, dtype=float)) / self.half
+        with np.errstate(invalid="ignore"):
+            f = np.where(np.abs(c) <= 1.0, np.arccos(np.clip(c, -1.0, 1.0)), np.nan)
+        return f, TWO_PI - f
+
+    def crank_motion(self, phi, values) -> tuple[Array, Array, Array]:
+        """Crank angle, speed and acceleration ``(theta, theta_dot, theta_ddot)`` at the
+        phases ``phi`` (complex-step safe in the values and the phase)."""
+        wd, wdd = self.phase.motion(phi, values)
+        sn, cs = self.half * np.sin(phi), self.half * np.cos(phi)
+        return self.angle(phi) + 0.0 * wd, sn * wd, cs * wd * wd + sn * wdd
+
+    def motion(self, phi, values) -> tuple[Array, Array]:
+        """Crank speed and acceleration at the phases (as :meth:`SpeedProfile.motion`)."""
+        return self.crank_motion(phi, values)[1:]
+
+    def cycle_time(self, values) -> Array:
+        """Duration of a cycle, two swings [s]."""
+        return self.phase.cycle_time(values)
+
+    def time(self, phi, values) -> Array:
+        """Time from the reversal at ``a`` [s] at the phases ``phi``."""
+        return self.phase.time(phi, values)
+
+    def interval_times(self, values) -> Array:
+        return self.phase.interval_times(values)
+
+    def angle_at(self, t, values, iters: int = 30) -> Array:
+        """The phase at the times ``t`` [s] (:meth:`SpeedProfile.angle_at`)."""
+        return self.phase.angle_at(t, values, iters)
+
+
+def mirror_press(press: PressModel) -> PressModel:
+    """The drive's mirror image across the vertical through the crank centre: offset and
+    station phase negated. A crank turning backward at ``theta`` in ``press`` moves as the
+    mirror's crank turning forward at ``2 pi - theta``: every position, velocity and force
+    mirrors, the slide's height and speed stay, the torque changes sign. Only the
+    crank–slider (:class:`~pressopt.press.Press`) has this closed form here."""
+    from .press import Press
+
+    if not isinstance(press, Press):
+        raise ModelError(
+            f"pendulum mode needs a crank-slider drive (its mirror image runs the swing "
+            f"back); {type(press).__name__} drives are supported in rotary mode only"
+        )
+    return press.with_(e=-press.e, phi=-press.phi)
+
+
+@dataclass
+class SignedResponse:
+    """Inverse dynamics at crank speeds of either sign (:func:`signed_response`)."""
+
+    torque: Array
+    friction_power: Array
+    process_power: Array
+    guide_forces: list
+
+
+def signed_response(press, mirror, theta, theta_dot, theta_ddot) -> SignedResponse:
+    """Inverse dynamics of the drive at crank speeds of either sign.
+
+    Forward motion (``theta_dot > 0``) on the drive itself; backward motion on its mirror
+    image (:func:`mirror_press`) at ``(2 pi - theta, -theta_dot, -theta_ddot)``, the torque
+    negated. Coulomb friction then opposes the backward motion, and the loads act where
+    the slide moves down on the way back (the mirror's down-stroke). A speed of exactly
+    zero (a reversal) is taken as the limit from its side of the swing.
+    """
+    th, wd, wdd = np.broadcast_arrays(theta, theta_dot, theta_ddot)
+    back = np.real(wd) < 0
+    tiny = 1e-12
+    wf = np.where(back | (np.real(wd) < tiny), tiny + 0.0 * wd, wd)
+    wb = np.where(~back, tiny + 0.0 * wd, -wd)
+    rf = press.response(th, wf, wdd)
+    rb = mirror.response(TWO_PI - th, wb, -wdd)
+
+    def pick(f, b):
+        return np.where(back, b, f)
+
+    guide = []
+    if getattr(press.friction, "guide", 0) > 0:
+        guide = [
+            pick(
+                np.broadcast_to(sf.guide_force, th.shape),
+                -np.broadcast_to(sb.guide_force, th.shape),
+            )
+            for sf, sb in zip(rf.stations, rb.stations, strict=True)
+        ]
+    return SignedResponse(
+        torque=pick(rf.torque, -rb.torque),
+        friction_power=pick(rf.friction_power, rb.friction_power),
+        process_power=pick(rf.process_power, rb.process_power),
+        guide_forces=guide,
+    )
+
+
+def pendulum_torque_at(press, mirror, motor: ServoMotor, profile: PendulumProfile, values, phi):
+    """Motor torque at the phases ``phi``: ``(tau_m, theta_dot, theta_ddot, response)``."""
+    th, wd, wdd = profile.crank_motion(phi, values)
+    resp = signed_response(press, mirror, th, wd, wdd)
+    return motor.torque(resp.torque, wd, wdd), wd, wdd, resp
+
+
+def pendulum_breakpoints(press, mirror, profile: PendulumProfile) -> Array:
+    """Phases where a pendulum cycle's integrands may kink [rad]: the profile's, and the
+    drive's analytic breakpoints inside the swing, forward on the drive, back on its
+    mirror."""
+    a, b = profile.swing
+    fwd = np.real(np.ravel(press.real_design().breakpoints()))
+    bwd = TWO_PI - np.real(np.ravel(mirror.real_design().breakpoints()))
+    fwd, bwd = fwd[(fwd > a) & (fwd < b)], bwd[(bwd > a) & (bwd < b)]
+    return np.concatenate([profile.breakpoints, profile.phases(fwd)[0], profile.phases(bwd)[1]])
+
+
+def pendulum_kinks(press, mirror, motor, profile: PendulumProfile, values) -> Array:
+    """Kinks that the motion reveals (zeros of the crank-side and motor torque and of the
+    guide forces), as phases [rad], on one real profile."""
+    values = np.asarray(np.real(values), dtype=float)
+
+    def signals(phi):
+        tm, wd, wdd, resp = pendulum_torque_at(press, mirror, motor, profile, values, phi)
+        sig = [resp.torque + motor.shaft_inertia * wdd, tm] + list(resp.guide_forces)
+        return np.stack([np.broadcast_to(s, np.shape(tm)) for s in sig])
+
+    return _sign_roots(signals, pendulum_breakpoints(press, mirror, profile), profile.n_gauss)
+
+
+def pendulum_cycle(press, mirror, motor, profile: PendulumProfile, values, kinks=None):
+    """One pendulum cycle (two swings) of the profile ``values``: a :class:`ServoCycle` on
+    phase nodes (``phase_speed`` set)."""
+    values = np.asarray(values)
+    if kinks is None:
+        kinks = pendulum_kinks(
+            press, mirror, motor, profile, np.real(values).reshape(-1, profile.size)[0]
+        )
+    bp = np.concatenate([pendulum_breakpoints(press, mirror, profile), np.asarray(kinks, float)])
+    bp = np.broadcast_to(bp, values.shape[:-1] + bp.shape)
+    nodes, weights = _panels(bp, profile.n_gauss)
+    tm, wd, wdd, resp = pendulum_torque_at(press, mirror, motor, profile, values, nodes)
+    phase_speed = profile.phase.motion(nodes, values)[0]
+    return ServoCycle(
+        nodes=nodes,
+        weights=weights,
+        theta_dot=wd,
+        theta_ddot=wdd,
+        crank_torque=resp.torque,
+        motor_torque=tm,
+        friction_power=resp.friction_power,
+        process_power=resp.process_power,
+        ratio=motor.ratio,
+        phase_speed=phase_speed,
+    )
+
+
+def pendulum_swing(press: PressModel, stroke: float) -> tuple[float, float]:
+    """The swing of a pendulum stroke: the crank angles on either side of BDC where the
+    slide is ``stroke`` above BDC (down-stroke and up-stroke crossings) [rad]."""
+    real = press.real_design()
+    H = float(np.min(np.real(real.stroke)))
+    if not (np.isfinite(stroke) and 0.0 < stroke < H):
+        raise ModelError(
+            f"pendulum stroke must be in (0, {H * 1e3:.6g}) mm (the drive's full stroke), "
+            f"got {shown(stroke * 1e3)} mm"
+        )
+    a = float(np.real(np.ravel(real.downstroke_angle(stroke))[0]))
+    b = float(np.real(np.ravel(real.upstroke_angle(stroke))[0]))
+    return a, b
+
+
+def pendulum_grid(press, mirror, profile: PendulumProfile, n: int = 360, per_window: int = 60):
+    """Phases of the signals: even over the cycle (half a step off the reversals), dense
+    across each station's load window on both swings, and the breakpoints off the
+    reversals."""
+    step = TWO_PI / n
+    pts = [(np.arange(n) + 0.5) * step]
+    a, b = profile.swing
+    for drive, side in ((press, 0), (mirror, 1)):
+        real = drive.real_design()
+        H = float(np.min(np.real(real.stroke)))
+        for st in real.stations:
+            if st.load is None or st.load.peak_force <= 0:
+                continue
+            hs = np.array([h for h in st.load.knots if 0 < h < H])
+            if hs.size == 0:
+                continue
+            ang = np.real(np.ravel(real.downstroke_angle(hs))) - float(
+                np.real(np.ravel(real.station_offset(st))[0])
+            )
+            if side:
+                ang = TWO_PI - ang
+            lo, hi = np.radians(1.0), np.radians(1.0)
+            th = np.clip(np.linspace(ang.min() - lo, ang.max() + hi, per_window), a, b)
+            ph = profile.phases(th)[side]
+            pts.append(ph[np.isfinite(ph)])
+    bp = pendulum_breakpoints(press, mirror, profile)
+    pts.append(bp)
+    g = np.unique(np.mod(np.concatenate(pts), TWO_PI))
+    off = np.minimum(np.abs(g), np.minimum(np.abs(g - np.pi), np.abs(TWO_PI - g)))
+    g = g[off > 1e-6]  # the reversals themselves: the torque jumps there (friction)
+    keep = np.diff(np.append(g, g[0] + TWO_PI)) > 1e-7
+    return g[keep]
+
+
+def pendulum_cam_table(profile: PendulumProfile, values, ratio: float, step: float):
+    """The pendulum motion as a cam table (columns as :func:`cam_table`): over one cycle,
+    two swings, from the reversal at the swing's first end."""
+    v = np.asarray(values, dtype=float)
+    Tc = float(profile.cycle_time(v))
+    if not (np.isfinite(step) and 0 < step <= Tc):
+        raise ModelError(
+            f"cam table: the time step must be in (0, {Tc:.6g}] s, got {shown(step)} s"
+        )
+    n = int(np.ceil(Tc / step - 1e-9))
+    t = Tc * np.arange(n + 1) / n
+    phi = profile.angle_at(t, v)
+    th, wd, wdd = profile.crank_motion(phi, v)
+    return {
+        "time": t,
+        "crank_angle": th,
+        "crank_speed": wd,
+        "crank_acceleration": wdd,
+        "motor_angle": ratio * th,
+    }
+
+
+def _window_time(profile: PendulumProfile, values, lo, hi) -> Array:
+    """Time per cycle in which the crank is within ``[lo, hi]`` (station-0 angles inside the
+    swing) [s]: once on the forward swing, once on the way back."""
+    f_lo, b_lo = profile.phases(lo)
+    f_hi, b_hi = profile.phases(hi)
+    t = profile.time(np.array([f_lo, f_hi, b_hi, b_lo], dtype=float), values)
+    return (t[..., 1] - t[..., 0]) + (t[..., 3] - t[..., 2])
+
+
+def pendulum_contact_speed(press, mirror, profile: PendulumProfile, values, height, station=0):
+    """Slide speed [m/s] where station ``station`` passes ``height`` above BDC moving down:
+    the larger in magnitude of the forward swing's and the backward swing's."""
+    out = []
+    for drive, side in ((press, 0), (mirror, 1)):
+        st = drive.stations[station]
+        th = float(np.real(np.ravel(drive.downstroke_angle(height))[0]))  # the station's own
+        th0 = th - float(np.real(np.ravel(drive.station_offset(st))[0]))
+        ds = drive.slide_derivatives(np.array([th]), 1)[1][..., 0]
+        phi = profile.phases(np.array([th0 if side == 0 else TWO_PI - th0]))[side]
+        wd = profile.motion(phi, values)[0][..., 0]
+        out.append(ds * (wd if side == 0 else -wd))  # the mirror's crank turns at -theta_dot
+    return out[0] if abs(float(np.real(out[0]))) >= abs(float(np.real(out[1]))) else out[1]
+
+
+def pendulum_dwell_time(press, profile: PendulumProfile, values, distance) -> Array:
+    """Time per stroke within ``distance`` of BDC [s] (station 0; the mean of the two
+    swings)."""
+    lo = float(np.real(np.ravel(press.downstroke_angle(distance))[0]))
+    hi = float(np.real(np.ravel(press.upstroke_angle(distance))[0]))
+    return 0.5 * _window_time(profile, values, lo, hi)
+
+
+def pendulum_feed_time(press, profile: PendulumProfile, values, height) -> Array:
+    """Time per stroke in which every punch is more than ``height`` above BDC [s] (the mean
+    of the two swings; the feed windows lie around the reversals). The stations are below
+    from the earliest down-stroke crossing to the latest up-stroke crossing (as
+    :func:`feed_time`); zero when a punch stays below over the whole swing."""
+    down = np.real(np.ravel(press.downstroke_angle(height)))[0]
+    up = np.real(np.ravel(press.upstroke_angle(height)))[0]
+    offs = [float(np.real(np.ravel(press.station_offset(st))[0])) for st in press.stations]
+    lo, hi = float(down - max(offs)), float(up - min(offs))
+    a, b = profile.swing
+    Tc = profile.cycle_time(values)
+    if lo <= a or hi >= b:
+        return 0.0 * Tc
+    return 0.5 * (Tc - _window_time(profile, values, lo, hi))
+
+
+def pendulum_knots(
+    press,
+    profile_swing: tuple[float, float],
+    n_knots: int,
+    heights: Sequence[float] = (),
+    spacing: float = np.radians(1.0),
+) -> Array:
+    """Knots of a pendulum's phase profile placed by the process events [rad]: the
+    reversals, the drive's breakpoints inside the swing (load knots, BDC) on both swings,
+    and the crossings of ``heights``; spread as :func:`event_knots` spreads them."""
+    mirror = mirror_press(press)
+    shape = PendulumProfile(profile_swing, np.linspace(0.0, TWO_PI, 4, endpoint=False))
+    ev = list(pendulum_breakpoints(press, mirror, shape))
+    real = press.real_design()
+    for h in heights:
+        for ang in (real.downstroke_angle(h), real.upstroke_angle(h)):
+            f, b = shape.phases(np.real(np.ravel(ang)))
+            ev += [float(v) for v in np.concatenate([f, b]) if np.isfinite(v)]
+    return _spread_knots(ev, n_knots, spacing)

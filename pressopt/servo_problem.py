@@ -30,12 +30,18 @@ from .errors import ModelError, StudyError, shown
 from .press import TWO_PI, PressModel
 from .problem import DesignSpace
 from .servo import (
+    PendulumProfile,
     ReversalError,
     ServoMotor,
     SpeedProfile,
     dense_grid,
     kink_angles,
+    mirror_press,
     motor_torque_at,
+    pendulum_cycle,
+    pendulum_grid,
+    pendulum_kinks,
+    pendulum_torque_at,
     servo_cycle,
 )
 
@@ -136,6 +142,15 @@ class ProfileProblem:
         self.press, self.motor, self.profile = press, motor, profile
         self.cycle_time = float(cycle_time)
         self.space = space
+        self.pendulum = isinstance(profile, PendulumProfile)
+        self.mirror = None
+        if self.pendulum:
+            if space is not None:
+                raise ModelError(
+                    "servo profile (pendulum): co-design of the linkage is supported in "
+                    "rotary mode only; set codesign = false"
+                )
+            self.mirror = mirror_press(press)
         weights = {objective: 1.0} if isinstance(objective, str) else dict(objective)
         bad = set(weights) - set(SERVO_OBJECTIVES)
         if bad or not weights:
@@ -155,15 +170,22 @@ class ProfileProblem:
                 f"rad/s, got {shown(self.min_speed)} rad/s"
             )
         top = motor.max_speed / motor.ratio
-        if mean >= top:
+        # the mean crank speed: a turn (rotary) or the swing's travel (pendulum) per cycle
+        crank_mean = (profile.travel if self.pendulum else TWO_PI) / self.cycle_time
+        if crank_mean >= top:
+            spm = (120.0 if self.pendulum else 60.0) / self.cycle_time
             raise ModelError(
-                f"the motor cannot reach the cycle time: {60 / self.cycle_time:.6g} strokes "
-                f"per minute need a mean crank speed of {mean:.6g} rad/s, the motor's "
+                f"the motor cannot reach the cycle time: {spm:.6g} strokes "
+                f"per minute need a mean crank speed of {crank_mean:.6g} rad/s, the motor's "
                 f"{motor.max_speed:.6g} rad/s through the gear ratio {motor.ratio:.6g} give "
                 f"{top:.6g} rad/s at most"
             )
-        self.max_speed = min(top, 20.0 * mean)
-        self.grid = dense_grid(press, step=TWO_PI / n_grid, per_window=N_WINDOW)
+        # bounds of the profile's speed values (pendulum: of the swing's phase speed)
+        self.max_speed = 20.0 * mean if self.pendulum else min(top, 20.0 * mean)
+        if self.pendulum:
+            self.grid = pendulum_grid(press, self.mirror, profile, n=n_grid, per_window=N_WINDOW)
+        else:
+            self.grid = dense_grid(press, step=TWO_PI / n_grid, per_window=N_WINDOW)
         self.nd = 0 if space is None else len(space.free)
         self.n = self.nd + profile.size
         self._cache: dict = {}
@@ -245,6 +267,8 @@ class ProfileProblem:
 
         def make():
             press, y = self.split(x)
+            if self.pendulum:
+                return pendulum_kinks(press, self.mirror, self.motor, self.profile, y)
             return kink_angles(press, self.motor, self.profile, y)
 
         return self._cached(("kinks", x.tobytes()), make)
@@ -255,7 +279,7 @@ class ProfileProblem:
 
         def make():
             press, y = self.split(x)
-            return servo_cycle(press, self.motor, self.profile, y, kinks=self.kinks(x))
+            return self._cycle_of(press, y, self.kinks(x))
 
         return self._cached(("cycle", x.tobytes()), make)
 
@@ -266,9 +290,21 @@ class ProfileProblem:
         def make():
             X = x[None, :] + 1j * COMPLEX_STEP * np.eye(self.n)
             press, y = self.split(X)
-            return servo_cycle(press, self.motor, self.profile, y, kinks=self.kinks(x))
+            return self._cycle_of(press, y, self.kinks(x))
 
         return self._cached(("batch", x.tobytes()), make)
+
+    def _cycle_of(self, press, y, kinks):
+        if self.pendulum:
+            return pendulum_cycle(press, self.mirror, self.motor, self.profile, y, kinks=kinks)
+        return servo_cycle(press, self.motor, self.profile, y, kinks=kinks)
+
+    def torque_at(self, press, y, t):
+        """``(tau_m, theta_dot, theta_ddot)`` at the profile's coordinates ``t`` (crank
+        angles; pendulum: phases of the swing)."""
+        if self.pendulum:
+            return pendulum_torque_at(press, self.mirror, self.motor, self.profile, y, t)[:3]
+        return motor_torque_at(press, self.motor, self.profile, y, t)[:3]
 
     # ----- terms --------------------------------------------------------------------
     def rms(self, x) -> float:
@@ -288,7 +324,7 @@ class ProfileProblem:
     def torque(self, x, theta) -> Array:
         """Motor torque at the angles ``theta`` (any dtype of ``x``)."""
         press, y = self.split(x)
-        return motor_torque_at(press, self.motor, self.profile, y, np.asarray(theta))[0]
+        return self.torque_at(press, y, np.asarray(theta))[0]
 
     def _signal(self, pick, name, refine: bool = True):
         """A signal over the crank angle of ``pick(press, values, theta)``; with ``refine``
@@ -319,21 +355,26 @@ class ProfileProblem:
         )
 
     def torque_signal(self, refine: bool = True):
-        m, pr = self.motor, self.profile
         return self._signal(
-            lambda p, y, t: motor_torque_at(p, m, pr, y, t)[0], "motor torque [N m]", refine
+            lambda p, y, t: self.torque_at(p, y, t)[0], "motor torque [N m]", refine
         )
 
     def speed_signal(self):
         i, pr = self.motor.ratio, self.profile
         return self._signal(lambda p, y, t: i * pr.motion(t, y)[0], "motor speed [rad/s]")
 
+    def speed_peak(self):
+        """The aggregation of the motor speed's peak: its largest value (rotary), its
+        largest magnitude (pendulum: the crank reverses)."""
+        sig = self.speed_signal()
+        return sig.maxabs() if self.pendulum else sig.max()
+
     def envelope_signals(self):
-        m, pr = self.motor, self.profile
+        m = self.motor
 
         def excess(sign):
             def pick(p, y, t):
-                tm, wd, _, _ = motor_torque_at(p, m, pr, y, t)
+                tm, wd, _ = self.torque_at(p, y, t)
                 return sign * tm - m.envelope_torque(m.ratio * wd)
 
             return pick
@@ -398,9 +439,7 @@ class ProfileProblem:
                 )
             elif key == "max_speed":
                 prob.add_constraint(
-                    AggregationConstraint(
-                        self.speed_signal().max(), ub=m.max_speed, name="max_speed"
-                    )
+                    AggregationConstraint(self.speed_peak(), ub=m.max_speed, name="max_speed")
                 )
             elif key == "envelope":
                 up, down = self.envelope_signals()
@@ -413,10 +452,10 @@ class ProfileProblem:
         return prob
 
     def power_signal(self):
-        m, pr = self.motor, self.profile
+        m = self.motor
 
         def pick(p, y, t):
-            tm, wd, _, _ = motor_torque_at(p, m, pr, y, t)
+            tm, wd, _ = self.torque_at(p, y, t)
             return tm * m.ratio * wd
 
         return self._signal(pick, "motor power [W]")
@@ -432,7 +471,7 @@ class ProfileProblem:
             elif key == "rms_torque":
                 out[key] = (self.rms(x), m.rms_torque)
             elif key == "max_speed":
-                out[key] = (float(_aggregate(self.speed_signal().max(), x)), m.max_speed)
+                out[key] = (float(_aggregate(self.speed_peak(), x)), m.max_speed)
             elif key == "envelope":
                 up, down = self.envelope_signals()
                 out[key] = (
@@ -451,10 +490,12 @@ class ProfileProblem:
         press, y = self.split(x)
         c = self.cycle(x)
         m = self.motor
+        if self.pendulum:
+            return self._pendulum_measures(x, feed_height, dwell_distance)
         out = {
             "peak_torque": self.peak_torque(x),
             "rms_torque": float(c.rms_torque),
-            "peak_speed": float(_aggregate(self.speed_signal().max(), x)),
+            "peak_speed": float(_aggregate(self.speed_peak(), x)),
             "peak_power": float(_aggregate(self.power_signal().maxabs(), x)),
             "drawn_energy": float(c.drawn_energy),
             "net_energy": float(c.net_energy),
@@ -479,6 +520,46 @@ class ProfileProblem:
             out["feed_time"] = float(np.real(feed_time(press, self.profile, y, feed_height)))
         if dwell_distance is not None:
             out["dwell_time"] = float(np.real(dwell_time(press, self.profile, y, dwell_distance)))
+        return out
+
+    def _pendulum_measures(self, x, feed_height, dwell_distance) -> dict[str, float]:
+        """The measures of a pendulum profile (per stroke where a cycle holds two)."""
+        from .servo import pendulum_contact_speed, pendulum_dwell_time, pendulum_feed_time
+
+        press, y = self.split(x)
+        c = self.cycle(x)
+        m, pr = self.motor, self.profile
+        a, b = pr.swing
+        bdc = float(np.real(press.theta_bdc))
+        s_a, s_b, s_bdc = np.real(press.slide_derivatives(np.array([a, b, bdc]), 0)[0])
+        H = float(np.min(np.real(press.stroke)))
+        out = {
+            "peak_torque": self.peak_torque(x),
+            "rms_torque": float(c.rms_torque),
+            "peak_speed": float(_aggregate(self.speed_peak(), x)),
+            "peak_power": float(_aggregate(self.power_signal().maxabs(), x)),
+            "drawn_energy": float(c.drawn_energy),
+            "net_energy": float(c.net_energy),
+            "friction_work": float(c.friction_work),
+            "process_work": float(c.process_work),
+            "cycle_time": float(c.cycle_time),
+            "strokes_per_minute": float(c.strokes_per_minute),
+            # the motor's work per cycle over its travel: |net| <= i max|tau_m| 2 (b - a)
+            "torque_bound": float(c.net_energy) / (pr.travel * m.ratio),
+            "swing": b - a,
+            "pendulum_stroke": float(min(abs(s_bdc - s_a), abs(s_bdc - s_b))),
+        }
+        for k, st in enumerate(press.stations):
+            if st.load is not None and 0 < st.load.contact_height < H:
+                out[f"contact_speed_{k}"] = float(
+                    np.real(
+                        pendulum_contact_speed(press, self.mirror, pr, y, st.load.contact_height, k)
+                    )
+                )
+        if feed_height is not None:
+            out["feed_time"] = float(np.real(pendulum_feed_time(press, pr, y, feed_height)))
+        if dwell_distance is not None:
+            out["dwell_time"] = float(np.real(pendulum_dwell_time(press, pr, y, dwell_distance)))
         return out
 
     def solve(
@@ -572,12 +653,15 @@ class ProfileProblem:
         m = self.motor
         if "peak_torque" in self.limits:
             work = sum(st.load.work for st in self.press.stations if st.load is not None)
-            bound = work / (TWO_PI * m.ratio)
+            travel = TWO_PI
+            if self.pendulum:  # two strokes a cycle, the crank's travel 2 (b - a)
+                work, travel = 2.0 * work, self.profile.travel
+            bound = work / (travel * m.ratio)
             if m.peak_torque < bound:
                 out.append(
                     f"peak_torque: the limit {m.peak_torque:.6g} N m is below the "
-                    f"process work per cycle over 2 pi times the gear ratio, "
-                    f"{work:.6g} J / (2 pi x {m.ratio:.6g}) = {bound:.6g} N m, the "
+                    f"process work per cycle over the crank's travel times the gear ratio, "
+                    f"{work:.6g} J / ({travel:.6g} rad x {m.ratio:.6g}) = {bound:.6g} N m, the "
                     "least peak torque of any profile"
                 )
         return out

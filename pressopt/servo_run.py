@@ -25,7 +25,16 @@ import numpy as np
 
 from .errors import ModelError, StudyError
 from .press import TWO_PI
-from .servo import SpeedProfile, cam_table, event_knots, feedforward_basis
+from .servo import (
+    PendulumProfile,
+    SpeedProfile,
+    cam_table,
+    event_knots,
+    feedforward_basis,
+    pendulum_cam_table,
+    pendulum_knots,
+    pendulum_swing,
+)
 from .servo_problem import ProfileProblem, ProfileResult
 
 __all__ = ["ServoJob", "prepare", "run_servo", "write_cam_csv", "CAM_COLUMNS"]
@@ -62,9 +71,16 @@ def prepare(study) -> ServoJob:
     file = study.path or "<study>"
     try:
         heights = [s.feed_height] if s.feed_height is not None else []
-        knots = event_knots(press, s.knots, heights=heights, spacing=np.radians(0.3))
-        basis = feedforward_basis(press, s.motor, cycle_time, form=s.form) if s.basis else None
-        profile = SpeedProfile(knots, form=s.form, basis=basis)
+        if s.mode == "pendulum":
+            cycle_time = 2.0 * cycle_time  # a cycle swings there and back: two strokes
+            swing = pendulum_swing(press, s.pendulum_stroke)
+            _check_pendulum(press, s, swing)
+            knots = pendulum_knots(press, swing, s.knots, heights=heights, spacing=np.radians(0.3))
+            profile = PendulumProfile(swing, knots, form=s.form)
+        else:
+            knots = event_knots(press, s.knots, heights=heights, spacing=np.radians(0.3))
+            basis = feedforward_basis(press, s.motor, cycle_time, form=s.form) if s.basis else None
+            profile = SpeedProfile(knots, form=s.form, basis=basis)
         problem = ProfileProblem(
             press,
             s.motor,
@@ -78,6 +94,27 @@ def prepare(study) -> ServoJob:
     except ModelError as exc:
         raise StudyError(f"{file}: servo: {exc}") from None
     return ServoJob(study, problem)
+
+
+def _check_pendulum(press, s, swing) -> None:
+    """A pendulum stroke must lift every punch off the strip (above its contact height) and
+    above the feed height at both ends of the swing, or a swing is no stroke."""
+    from .servo import mirror_press
+
+    mirror_press(press)  # a crank-slider drive (the mirror image runs the swing back)
+    h = s.pendulum_stroke
+    for k, st in enumerate(press.stations):
+        if st.load is not None and st.load.peak_force > 0 and st.load.contact_height >= h:
+            raise ModelError(
+                f"pendulum_stroke {h * 1e3:.6g} mm is not above the contact height "
+                f"{st.load.contact_height * 1e3:.6g} mm of station {k} ({st.name}): its punch "
+                "would not leave the strip between strokes; raise pendulum_stroke"
+            )
+    if s.feed_height is not None and s.feed_height >= h:
+        raise ModelError(
+            f"pendulum_stroke {h * 1e3:.6g} mm is not above the feed height "
+            f"{s.feed_height * 1e3:.6g} mm: the strip could not be fed; raise pendulum_stroke"
+        )
 
 
 def _measure_args(study) -> dict:
@@ -134,8 +171,9 @@ def summary(job: ServoJob) -> dict:
         "feasible": res.feasible,
         "seconds": res.seconds,
         "settings": {
-            "strokes_per_minute": 60.0 / prob.cycle_time,
+            "strokes_per_minute": (120.0 if prob.pendulum else 60.0) / prob.cycle_time,
             "cycle_time": prob.cycle_time,
+            "pendulum_stroke": s.pendulum_stroke if s.mode == "pendulum" else None,
             "objective": s.objective,
             "knots": s.knots,
             "basis": s.basis,
@@ -195,7 +233,8 @@ def write_outputs(job: ServoJob, folder: Path) -> list[Path]:
     )
     files.append(path)
     if res.feasible:
-        tab = cam_table(res.profile, res.values, s.motor.ratio, s.cam_step)
+        make = pendulum_cam_table if isinstance(res.profile, PendulumProfile) else cam_table
+        tab = make(res.profile, res.values, s.motor.ratio, s.cam_step)
         files.append(write_cam_csv(folder / "servo_cam.csv", tab))
     from .report.servo import write_servo_report
 
@@ -209,14 +248,17 @@ def run_servo(job: ServoJob, folder: Path, out) -> int:
     res = solve_job(job)
     files = write_outputs(job, folder)
     m, c = res.measures, res.constant
+    pendulum = job.problem.pendulum
+    base = "harmonic swing" if pendulum else "constant speed"
+    bound = "net work / (i x crank travel)" if pendulum else "net work / (2 pi i)"
     out.result("")
     out.result(f"servo profile ({job.problem.n} parameters, {res.seconds:.1f} s): {res.message}")
     out.result(
-        f"  peak motor torque {m['peak_torque']:.4g} N m (constant speed "
-        f"{c['peak_torque']:.4g}; bound net work / (2 pi i) {m['torque_bound']:.4g})"
+        f"  peak motor torque {m['peak_torque']:.4g} N m ({base} "
+        f"{c['peak_torque']:.4g}; bound {bound} {m['torque_bound']:.4g})"
     )
     out.result(
-        f"  RMS motor torque {m['rms_torque']:.4g} N m (constant speed "
+        f"  RMS motor torque {m['rms_torque']:.4g} N m ({base} "
         f"{c['rms_torque']:.4g}); energy drawn {m['drawn_energy']:.4g} J per cycle "
         f"({c['drawn_energy']:.4g}), with regeneration {m['net_energy']:.4g} J"
     )

@@ -230,7 +230,8 @@ class ServoSettings:
     cam_step: float = 1e-3
     codesign: bool = False
     max_iter: int = 60
-    mode: str = "rotary"
+    mode: str = "rotary"  # or "pendulum": the crank swings to and fro through BDC
+    pendulum_stroke: float | None = None  # pendulum: slide height above BDC at the reversals
 
 
 @dataclass
@@ -733,21 +734,52 @@ def _servo(t: _Table, file: str) -> ServoSettings:
     except ModelError as exc:
         raise StudyError(f"{file}: servo: {exc}") from None
     spm = t.get("strokes_per_minute", _number(lo=0.0, lo_open=True), default=None)
+    mode = t.get("mode", _string(("rotary", "pendulum")), default="rotary")
+    pendulum = mode == "pendulum"
+    stroke = t.get(
+        "pendulum_stroke",
+        _quantity("m", lo=0.0, lo_open=True, example='"40 mm"'),
+        default=None,
+        hint='the slide height above BDC at both reversals of the swing, e.g. "40 mm"',
+    )
+    if pendulum and stroke is None:
+        raise StudyError(
+            f"{file}: servo.pendulum_stroke is needed in pendulum mode: the slide height "
+            'above BDC at both reversals of the swing, e.g. pendulum_stroke = "40 mm"'
+        )
+    if not pendulum and stroke is not None:
+        raise StudyError(
+            f'{file}: servo.pendulum_stroke applies to mode = "pendulum" only '
+            '(the mode is "rotary")'
+        )
+    basis = t.get("basis", _boolean, default=not pendulum)
+    if pendulum and basis:
+        raise StudyError(
+            f"{file}: servo.basis: the feedforward shape is a rotary profile's; set "
+            "basis = false in pendulum mode"
+        )
+    codesign = t.get("codesign", _boolean, default=False)
+    if pendulum and codesign:
+        raise StudyError(
+            f"{file}: servo.codesign: co-design of the linkage is supported in rotary mode "
+            "only; set codesign = false in pendulum mode"
+        )
     out = ServoSettings(
         motor=motor,
         strokes_per_minute=spm,
         objective=t.get("objective", _string(tuple(SERVO_OBJECTIVES)), default="peak_torque"),
         knots=t.get("knots", _number(lo=3, hi=200, integer=True), default=31),
-        basis=t.get("basis", _boolean, default=True),
+        basis=basis,
         form=t.get("form", _string(PROFILE_FORMS), default="square"),
         limits=t.get("limits", names, default=tuple(SERVO_LIMITS)),
         min_speed=t.get("min_speed", _quantity("rad/s", lo=0.0, lo_open=True), default=None),
         feed_height=t.get("feed_height", _quantity("m", lo=0.0, lo_open=True), default=None),
         dwell_distance=t.get("dwell_distance", _quantity("m", lo=0.0, lo_open=True), default=None),
         cam_step=t.get("cam_step", _quantity("s", lo=0.0, lo_open=True), default=1e-3),
-        codesign=t.get("codesign", _boolean, default=False),
+        codesign=codesign,
         max_iter=t.get("max_iter", _number(lo=1, integer=True), default=60),
-        mode=t.get("mode", _string(("rotary",)), default="rotary"),
+        mode=mode,
+        pendulum_stroke=stroke,
     )
     t.done()
     return out

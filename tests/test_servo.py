@@ -583,7 +583,21 @@ def test_servo_study_table_is_parsed_in_si(tmp_path):
     [
         ('[servo]\nratio = 8.0\ncolour = "red"\n', "unknown key 'servo.colour'"),
         ("[servo]\nratio = -2.0\n", "servo.ratio = -2.0: must be > 0"),
-        ('[servo]\nratio = 8.0\nmode = "pendulum"\n', "servo.mode.*allowed: \\['rotary'\\]"),
+        ('[servo]\nratio = 8.0\nmode = "swing"\n', "servo.mode.*\\['rotary', 'pendulum'\\]"),
+        ('[servo]\nratio = 8.0\nmode = "pendulum"\n', "servo.pendulum_stroke is needed"),
+        ('[servo]\nratio = 8.0\npendulum_stroke = "40 mm"\n', "applies to mode"),
+        (
+            '[servo]\nratio = 8.0\nmode = "pendulum"\npendulum_stroke = "-4 mm"\n',
+            "servo.pendulum_stroke.*must be > 0",
+        ),
+        (
+            '[servo]\nratio = 8.0\nmode = "pendulum"\npendulum_stroke = "40 mm"\nbasis = true\n',
+            "feedforward shape is a rotary",
+        ),
+        (
+            '[servo]\nratio = 8.0\nmode = "pendulum"\npendulum_stroke = "40 mm"\ncodesign = true\n',
+            "rotary mode only",
+        ),
         ('[servo]\nratio = 8.0\nlimits = ["peak_torque", "noise"]\n', "unknown limit 'noise'"),
         ('[servo]\nratio = 8.0\nenvelope = { speed = ["0 rpm", "10 rpm"] }\n', "needs both"),
         ("[servo]\nratio = 8.0\nefficiency = 1.5\n", "servo.efficiency = 1.5: must be <= 1"),
@@ -688,3 +702,304 @@ def test_forward_dynamics_under_the_motor_torque_reproduce_the_profile():
     assert sol.success
     np.testing.assert_allclose(sol.y[0], th[::400], atol=1e-6)
     assert sol.y[0][-1] == pytest.approx(2 * np.pi, abs=1e-6)
+
+
+# ----- pendulum mode -------------------------------------------------------------------
+def _pendulum(p, stroke=0.040, n_knots=16):
+    from pressopt.servo import PendulumProfile, pendulum_knots, pendulum_swing
+
+    swing = pendulum_swing(p, stroke)
+    return PendulumProfile(swing, pendulum_knots(p, swing, n_knots, heights=[0.015]))
+
+
+def _swaying(prof, mean, amp=0.3):
+    k = prof.knots
+    return prof.values_of(mean * np.exp(amp * np.sin(k + 0.4) + 0.3 * amp * np.cos(2 * k)))
+
+
+def test_pendulum_swing_reverses_exactly_at_the_stroke_height():
+    from pressopt.servo import pendulum_swing
+
+    p = servo_press()
+    a, b = pendulum_swing(p, 0.040)
+    H = float(p.stroke)
+    s = p.slide_derivatives(np.array([a, b, float(p.theta_bdc)]), 0)[0][..., :]
+    np.testing.assert_allclose(s[2] - s[:2], 0.040, atol=1e-12)  # 40 mm above BDC
+    assert a < float(p.theta_bdc) < b
+    prof = _pendulum(p)
+    y = _swaying(prof, 2 * np.pi / 0.4)
+    phi = np.linspace(0, 2 * np.pi, 2001)
+    th, wd, _ = prof.crank_motion(phi, y)
+    assert th.min() == pytest.approx(a, abs=1e-12) and th.max() == pytest.approx(b, abs=1e-12)
+    assert np.all(wd[(phi > 1e-9) & (phi < np.pi - 1e-9)] > 0)  # forward, then back
+    assert np.all(wd[(phi > np.pi + 1e-9) & (phi < 2 * np.pi - 1e-9)] < 0)
+    with pytest.raises(ModelError, match=r"pendulum stroke must be in \(0, 100.048\) mm"):
+        pendulum_swing(p, 1.2 * H)
+
+
+def test_pendulum_derivatives_match_finite_differences_in_time():
+    """theta_dot and theta_ddot of the phase form against central differences of the crank
+    angle over the time (angle_at inverts t(phi))."""
+    p = servo_press()
+    prof = _pendulum(p)
+    y = _swaying(prof, 2 * np.pi / 0.4)
+    t = np.linspace(0.01, 0.39, 9) * float(prof.cycle_time(y)) / 0.4
+    h = 1e-5
+
+    def theta(tt):
+        return prof.crank_motion(prof.angle_at(np.atleast_1d(tt), y), y)[0]
+
+    _, wd, wdd = prof.crank_motion(prof.angle_at(t, y), y)
+    np.testing.assert_allclose(wd, (theta(t + h) - theta(t - h)) / (2 * h), rtol=1e-7, atol=1e-6)
+    np.testing.assert_allclose(
+        wdd, (theta(t + h) - 2 * theta(t) + theta(t - h)) / h**2, rtol=2e-4, atol=2e-2
+    )
+
+
+def test_backward_motion_without_friction_or_loads_depends_on_the_speed_squared():
+    """Without friction and loads the drive's torque is J(theta) theta_ddot + J'(theta)
+    theta_dot^2 / 2 + V'(theta): the same at -theta_dot as at +theta_dot. The mirror image
+    that runs the swing back must give exactly that."""
+    from pressopt.servo import mirror_press, signed_response
+
+    p = servo_press(friction=Friction(), stations=(Station(),))
+    th = np.linspace(0.2, 6.0, 11)
+    w, a = np.full(11, 17.0), np.linspace(-300, 300, 11)
+    back = signed_response(p, mirror_press(p), th, -w, a).torque
+    np.testing.assert_allclose(back, p.response(th, w, a).torque, rtol=1e-12, atol=1e-10)
+
+
+def test_backward_motion_with_friction_dissipates_and_mirrors_the_slide():
+    from pressopt.servo import mirror_press, signed_response
+
+    p = servo_press()
+    m = mirror_press(p)
+    th = np.linspace(0.2, 6.0, 13)
+    s, ds = p.slide_derivatives(th, 1)[:2]
+    s2, ds2 = m.slide_derivatives(2 * np.pi - th, 1)[:2]
+    np.testing.assert_allclose(s2, s, atol=1e-15)
+    np.testing.assert_allclose(ds2, -ds, atol=1e-15)
+    r = signed_response(p, m, th, np.full(13, -20.0), np.zeros(13))
+    assert np.all(r.friction_power > 0)
+    # friction opposes the motion: it raises the torque needed going back (T theta_dot)
+    free = signed_response(
+        p.with_(friction=Friction()), mirror_press(p.with_(friction=Friction())), th, -20.0, 0.0
+    )
+    np.testing.assert_allclose(
+        (r.torque - free.torque) * -20.0, r.friction_power, rtol=0.25, atol=5.0
+    )
+
+
+@pytest.mark.parametrize("friction", [Friction(), FRICTION])
+def test_pendulum_energy_balance_and_two_strokes_of_process_work(friction):
+    """Over a cycle (two swings) the crank's work is the friction work plus the process work
+    (kinetic and potential energy return), the process work is each load's work twice (a
+    stroke on each swing), and the motor's net energy is the crank work over the gear."""
+    from pressopt.servo import mirror_press, pendulum_cycle
+
+    p = servo_press(friction=friction)
+    prof = _pendulum(p)
+    motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05)
+    y = _swaying(prof, 2 * np.pi / 0.4)
+    c = pendulum_cycle(p, mirror_press(p), motor, prof, y)
+    loads = sum(st.load.work for st in p.stations)
+    assert float(c.process_work) == pytest.approx(2 * loads, rel=1e-9)
+    assert float(c.crank_work) == pytest.approx(float(c.friction_work + c.process_work), rel=1e-9)
+    if friction.guide == 0:
+        assert float(c.friction_work) == 0.0
+        assert float(c.net_energy) == pytest.approx(float(c.crank_work), rel=1e-9)
+    assert float(c.cycle_time) == pytest.approx(float(prof.cycle_time(y)), rel=1e-12)
+    assert float(c.strokes_per_minute) == pytest.approx(120 / float(c.cycle_time))
+
+
+def test_pendulum_feed_and_dwell_times_against_a_fine_sampling():
+    from pressopt.servo import pendulum_dwell_time, pendulum_feed_time
+
+    p = servo_press()
+    prof = _pendulum(p)
+    y = _swaying(prof, 2 * np.pi / 0.4)
+    Tc = float(prof.cycle_time(y))
+    t = (np.arange(400000) + 0.5) * Tc / 400000
+    th = prof.crank_motion(prof.angle_at(t, y), y)[0]
+    s = p.slide_derivatives(th, 0)[0]
+    above = (float(p.stroke) - s) > 0.015  # station 0 (phi = 0: every station)
+    near = (float(p.stroke) - s) < 0.002
+    assert float(pendulum_feed_time(p, prof, y, 0.015)) == pytest.approx(
+        0.5 * Tc * above.mean(), abs=2 * Tc / 400000
+    )
+    assert float(pendulum_dwell_time(p, prof, y, 0.002)) == pytest.approx(
+        0.5 * Tc * near.mean(), abs=2 * Tc / 400000
+    )
+
+
+def test_pendulum_problem_derivatives_match_finite_differences():
+    from pressopt.servo import pendulum_breakpoints, pendulum_cycle
+    from pressopt.servo_problem import ProfileProblem
+
+    p = servo_press()
+    prof = _pendulum(p, n_knots=12)
+    pp = ProfileProblem(p, SERVO, prof, 0.4, limits=())
+    x = _swaying(prof, 2 * np.pi / 0.4)
+    # phases off the kinks (load knots, reversals): a difference across one is no derivative
+    bp = np.concatenate([pendulum_breakpoints(p, pp.mirror, prof), pp.kinks(x)])
+    th = pp.grid[::37]
+    th = th[np.min(np.abs(th[:, None] - bp[None, :]), axis=1) > 1e-3]
+    h = 1e-6 * np.abs(x)
+    E = np.eye(x.size)
+
+    def fd(f):
+        return np.stack(
+            [(f(x + h[j] * E[j]) - f(x - h[j] * E[j])) / (2 * h[j]) for j in range(x.size)], axis=-1
+        )
+
+    # the kinks held at x for the differences too: the integrand is continuous there
+    kinks = pp.kinks(x)
+
+    def rms(z):
+        return pendulum_cycle(p, pp.mirror, SERVO, prof, z, kinks=kinks).rms_torque
+
+    np.testing.assert_allclose(pp.rms_grad(x), fd(rms), rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(
+        pp.cycle_time_jac(x)[0], fd(lambda z: pp.cycle_time_of(z)[0]), rtol=1e-6, atol=1e-12
+    )
+    sig = pp.torque_signal()
+    np.testing.assert_allclose(
+        sig.jacobian(x, th), fd(lambda z: sig.values(z, th)), rtol=1e-5, atol=1e-7
+    )
+    d = central_difference(lambda tt: sig.values(x, tt), th, 1e-5)
+    np.testing.assert_allclose(sig.dt(x, th), d, rtol=1e-6, atol=1e-6)
+
+
+def test_a_pendulum_stroke_that_does_not_lift_the_punches_is_refused(tmp_path):
+    from pressopt.errors import StudyError
+    from pressopt.servo_run import prepare
+
+    st = _servo_study(
+        tmp_path,
+        servo='[servo]\nratio = 8.0\nmode = "pendulum"\npendulum_stroke = "3 mm"\nbasis = false\n',
+    )
+    with pytest.raises(StudyError, match="not above the contact height 4 mm of station 0"):
+        prepare(st)
+    st = _servo_study(
+        tmp_path,
+        servo='[servo]\nratio = 8.0\nmode = "pendulum"\npendulum_stroke = "13 mm"\n'
+        'feed_height = "15 mm"\n',
+    )
+    with pytest.raises(StudyError, match="not above the feed height 15 mm"):
+        prepare(st)
+
+
+def test_pendulum_mode_needs_a_crank_slider():
+    from pressopt.servo import mirror_press
+
+    class Other:
+        pass
+
+    with pytest.raises(ModelError, match="pendulum mode needs a crank-slider.*Other"):
+        mirror_press(Other())
+
+
+@pytest.mark.slow
+def test_forward_dynamics_reproduce_the_pendulum_swing():
+    """The motor torque of a pendulum profile, fed into the equation of motion as a function
+    of time and integrated through both reversals (scipy DOP853), gives back the crank
+    angle within 1e-6 rad over a cycle. The right-hand side is independent of the mirror
+    image: without friction and loads the torque depends on theta_dot^2, so the drive at
+    |theta_dot| gives it (J from its response at unit acceleration)."""
+    from scipy.integrate import solve_ivp
+    from scipy.interpolate import CubicSpline
+
+    from pressopt.servo import mirror_press, pendulum_torque_at
+
+    p = servo_press(friction=Friction(), stations=(Station(),))
+    motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05)
+    prof = _pendulum(servo_press())
+    y = _swaying(prof, 2 * np.pi / 0.4)
+    Tc = float(prof.cycle_time(y))
+    t = np.linspace(0.0, Tc, 40001)
+    phi = prof.angle_at(t, y)
+    tau = pendulum_torque_at(p, mirror_press(p), motor, prof, y, phi)[0]
+    drive = CubicSpline(t, tau)
+    i, Jm = motor.ratio, motor.shaft_inertia + motor.reflected_inertia
+
+    def rhs(_t, state):
+        a, w = state
+        ww = np.array([max(abs(w), 1e-9)])
+        T0 = p.response(np.array([a]), ww, 0.0).torque[0]
+        J = p.response(np.array([a]), ww, 1.0).torque[0] - T0
+        return [w, (i * drive(_t) - T0) / (J + Jm)]
+
+    th0 = prof.crank_motion(np.array([0.0]), y)[0][0]
+    sol = solve_ivp(
+        rhs, (0.0, Tc), [th0, 0.0], method="DOP853", rtol=1e-12, atol=1e-12, t_eval=t[::400]
+    )
+    want = prof.crank_motion(phi[::400], y)[0]
+    assert np.max(np.abs(sol.y[0] - want)) < 1e-6
+
+
+@pytest.mark.slow
+def test_pendulum_profile_optimisation_lowers_the_peak_torque():
+    """The pendulum's peak motor torque falls below the harmonic swing's (constant phase
+    speed), stays above the bound net work / (i x crank travel), at the cycle time."""
+    from pressopt.servo_problem import ProfileProblem
+
+    p = servo_press()
+    prof = _pendulum(p, n_knots=24)
+    motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05)
+    pp = ProfileProblem(p, motor, prof, 0.4, objective="peak_torque", limits=())
+    res = pp.solve(max_iter=40, tol=1e-6)
+    m, c = res.measures, res.constant
+    assert res.feasible
+    assert m["cycle_time"] == pytest.approx(0.4, rel=1e-6)
+    assert m["strokes_per_minute"] == pytest.approx(300.0, rel=1e-6)
+    assert m["torque_bound"] < m["peak_torque"] < 0.8 * c["peak_torque"]
+    phi = np.linspace(1e-7, 2 * np.pi - 1e-7, 20001)
+    assert np.max(np.abs(pp.torque(res.x, phi))) <= m["peak_torque"] * (1 + 1e-6)
+
+
+def test_pendulum_study_sets_the_swing_and_two_strokes_a_cycle():
+    from pathlib import Path
+
+    from pressopt.servo import PendulumProfile
+    from pressopt.servo_run import prepare
+    from pressopt.study import load_study
+
+    st = load_study(Path(__file__).parents[1] / "studies" / "servo_pendulum.toml")
+    job = prepare(st)
+    prob = job.problem
+    assert prob.pendulum and isinstance(prob.profile, PendulumProfile)
+    assert prob.n == 32 and prob.cycle_time == pytest.approx(2 * 60 / 300)
+    p = st.press()
+    a, b = prob.profile.swing
+    s = p.slide_derivatives(np.array([a, b, float(p.theta_bdc)]), 0)[0]
+    np.testing.assert_allclose(np.abs(s[2] - s[:2]), 0.020, atol=1e-12)
+    m = prob.measures(prob.start(), feed_height=0.015, dwell_distance=0.002)
+    assert m["strokes_per_minute"] == pytest.approx(300.0)
+    assert m["pendulum_stroke"] == pytest.approx(0.020, abs=1e-12)
+    assert 0 < m["feed_time"] < 0.5 * prob.cycle_time
+
+
+@pytest.mark.slow
+def test_pendulum_study_writes_a_cam_table_that_reverses_and_closes(tmp_path):
+    import csv
+    import json
+    from pathlib import Path
+
+    from pressopt.servo_run import prepare, solve_job, write_outputs
+    from pressopt.study import load_study
+
+    st = load_study(Path(__file__).parents[1] / "studies" / "servo_pendulum.toml")
+    job = prepare(st)
+    res = solve_job(job)
+    assert res.success, res.message
+    assert res.measures["peak_torque"] < 0.5 * res.constant["peak_torque"]
+    assert res.measures["torque_bound"] < res.measures["peak_torque"]
+    write_outputs(job, tmp_path)
+    js = json.loads((tmp_path / "servo.json").read_text())
+    assert js["settings"]["mode"] == "pendulum" and js["feasible"]
+    rows = list(csv.reader((tmp_path / "servo_cam.csv").open()))
+    v = np.array(rows[1:], float)
+    a, b = np.degrees(res.profile.swing)
+    assert v[0, 1] == pytest.approx(a, abs=1e-9) and v[-1, 1] == pytest.approx(a, abs=1e-9)
+    assert v[:, 1].max() == pytest.approx(b, abs=1e-3) and abs(v[0, 2]) < 1e-9
+    assert 'id="servo-profile"' in (tmp_path / "servo.html").read_text()

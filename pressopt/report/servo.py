@@ -41,6 +41,8 @@ MEASURE_ROWS = (
     ("contact_speed_2", "slide speed at die contact, station 2", "m/s", 1.0),
     ("feed_time", "feed time (every punch above the feed height)", "s", 1.0),
     ("dwell_time", "dwell near BDC", "s", 1.0),
+    ("pendulum_stroke", "pendulum stroke (slide above BDC at the reversals)", "mm", 1e3),
+    ("swing", "swing of the crank (pendulum)", "deg", 180.0 / math.pi),
 )
 
 
@@ -54,7 +56,8 @@ def servo_curves(job, n: int = 3601) -> dict:
         press, y = prob.split(x)
         wd, _ = prob.profile.motion(th, y)
         out[key] = {
-            "theta": th,
+            # pendulum: th are the swing's phases; the crank angle follows from them
+            "theta": prob.profile.angle(th) if prob.pendulum else th,
             "time": np.ravel(prob.profile.time(th, y)),
             "speed": np.ravel(wd),
             "torque": np.ravel(prob.torque(x, th)),
@@ -91,10 +94,12 @@ def _figures(job, curves) -> list[str]:
         name="optimised profile",
         line={"color": "#1f5fa8"},
     )
-    knots = job.result.profile.knots
+    pr, knots = job.result.profile, job.result.profile.knots
+    pendulum = job.problem.pendulum
     f.add_scatter(
-        x=np.degrees(knots),
-        y=job.result.profile.speed_of(job.result.values) * RPM,
+        x=np.degrees(pr.angle(knots) if pendulum else knots),
+        y=(pr.motion(knots, job.result.values)[0] if pendulum else pr.speed_of(job.result.values))
+        * RPM,
         mode="markers",
         name="knots",
         marker={"size": 6, "color": "#1f5fa8"},
@@ -111,7 +116,13 @@ def _figures(job, curves) -> list[str]:
             "servo-profile",
             "The crank speed over the crank angle: the "
             "optimised profile (its knots marked) against constant speed at "
-            "the same strokes per minute.",
+            "the same strokes per minute."
+            + (
+                " Pendulum mode: the crank swings forward (speed > 0) and back (< 0); "
+                "'constant speed' is the harmonic swing, a constant phase speed."
+                if pendulum
+                else ""
+            ),
         )
     )
     f = go.Figure()
