@@ -313,6 +313,25 @@ class ProfileProblem:
     def rms_grad(self, x) -> Array:
         return np.imag(self.cycle_batch(x).rms_torque) / COMPLEX_STEP
 
+    def rms_hessian(self, x) -> Array:
+        """Gauss–Newton Hessian of the RMS motor torque [physical units], PSD.
+
+        ``RMS = |r|`` with ``r_j = sqrt(dt_j / Tc) tau_j`` at the quadrature nodes; with
+        the Jacobian ``J`` of ``r`` (the time weights held) the Hessian of ``|r|`` is
+        ``J^T (I - rhat rhat^T) J / |r|`` (exact where ``tau`` is affine in ``x``, as the
+        square form without friction makes it). It starts the curvature estimate of the
+        SCP solver: the identity it has otherwise is far off in the 32 correlated knot
+        values, and the quasi-Newton updates learn the rest.
+        """
+        c, cb = self.cycle(x), self.cycle_batch(x)
+        w = np.sqrt(c.dt / c.cycle_time)
+        r = w * c.motor_torque
+        J = (w * np.imag(cb.motor_torque) / COMPLEX_STEP).T  # (N, n)
+        norm = float(np.linalg.norm(r))
+        rh = r / norm
+        Jr = rh @ J
+        return (J.T @ J - np.outer(Jr, Jr)) / norm
+
     def cycle_time_of(self, x) -> Array:
         return np.atleast_1d(self.profile.cycle_time(self.split(x)[1]))
 
@@ -598,6 +617,13 @@ class ProfileProblem:
                 measures=self.measures(x0, **measure_args),
                 constant=self.measures(self.constant(), **measure_args),
             )
+        # a pure RMS objective: its Gauss-Newton matrix starts the curvature estimate
+        h0 = None
+        if set(self.weights) == {"rms_torque"}:
+            try:
+                h0 = self.rms_hessian(x0) * self.weights["rms_torque"]
+            except ReversalError:
+                h0 = None
         res = solve(
             self.to_scp(),
             x0,
@@ -606,6 +632,7 @@ class ProfileProblem:
             max_iter=max_iter,
             radius=radius,
             max_rows=max_rows,
+            initial_hessian=h0,
         )
         seconds = time.perf_counter() - t0
         press, y = self.split(res.x)

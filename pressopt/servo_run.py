@@ -56,6 +56,7 @@ class ServoJob:
     study: object
     problem: ProfileProblem
     result: ProfileResult | None = None
+    front: list | None = None  # solve_front's points
 
 
 def prepare(study) -> ServoJob:
@@ -126,6 +127,49 @@ def solve_job(job: ServoJob) -> ProfileResult:
     s = job.study.servo
     job.result = job.problem.solve(max_iter=s.max_iter, tol=1e-6, **_measure_args(job.study))
     return job.result
+
+
+def solve_front(job: ServoJob) -> list[dict]:
+    """The front of strokes per minute against the least RMS motor torque (``[servo.front]``).
+
+    Each point fixes the cycle time (an equality of the problem) and minimises the RMS
+    motor torque under the motor's limits: the epsilon-constraint method with the
+    strokes per minute as the constraint, solved point by point from each problem's own
+    start. A point where no profile meets the limits stays on the list as infeasible,
+    with the violated limit named. Empty without a front.
+    """
+    import copy
+    from dataclasses import replace
+
+    s = job.study.servo
+    if s.front is None:
+        return []
+    lo, hi, n = s.front
+    points = []
+    for spm in np.linspace(lo, hi, n):
+        study = copy.copy(job.study)
+        study.servo = replace(s, strokes_per_minute=float(spm), objective="rms_torque")
+        try:
+            sub = prepare(study)
+        except StudyError as exc:  # e.g. a motor too slow for this cycle time
+            point = {"strokes_per_minute": float(spm), "feasible": False, "message": str(exc)}
+            points.append(point)
+            continue
+        res = sub.problem.solve(max_iter=s.max_iter, tol=1e-6, **_measure_args(study))
+        points.append(
+            {
+                "strokes_per_minute": float(spm),
+                "feasible": bool(res.feasible),
+                "converged": bool(res.success),
+                "message": res.message,
+                "rms_torque": res.measures["rms_torque"],
+                "peak_torque": res.measures["peak_torque"],
+                "drawn_energy": res.measures["drawn_energy"],
+                "seconds": res.seconds,
+            }
+        )
+    job.front = points
+    return points
 
 
 def write_cam_csv(path: Path, table: dict) -> Path:
@@ -205,6 +249,7 @@ def summary(job: ServoJob) -> dict:
             else dict(zip(prob.space.names, res.x[: prob.nd].tolist(), strict=True)),
         },
         "active_limits": active_limits(job),
+        "front": job.front or [],
     }
 
 
@@ -246,6 +291,7 @@ def run_servo(job: ServoJob, folder: Path, out) -> int:
     """Solve the servo job, write its files, print its summary; the exit code (1 when no
     feasible profile was found)."""
     res = solve_job(job)
+    front = solve_front(job)
     files = write_outputs(job, folder)
     m, c = res.measures, res.constant
     pendulum = job.problem.pendulum
@@ -264,6 +310,12 @@ def run_servo(job: ServoJob, folder: Path, out) -> int:
     )
     for a in active_limits(job):
         out.result(f"  active limit {a['limit']}: multiplier {a['multiplier']:.4g}")
+    if front:
+        out.result("  front, strokes per minute -> least RMS motor torque [N m]:")
+        for pt in front:
+            rms = f"{pt['rms_torque']:.4g}" if pt.get("rms_torque") is not None else "-"
+            tag = "" if pt["feasible"] else "  (infeasible)"
+            out.result(f"    {pt['strokes_per_minute']:.6g} -> {rms}{tag}")
     out.result("wrote " + ", ".join(str(p) for p in files))
     if not res.feasible:
         out.warn(f"servo: {res.message}")

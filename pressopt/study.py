@@ -232,6 +232,8 @@ class ServoSettings:
     max_iter: int = 60
     mode: str = "rotary"  # or "pendulum": the crank swings to and fro through BDC
     pendulum_stroke: float | None = None  # pendulum: slide height above BDC at the reversals
+    # a front of strokes per minute against the least RMS motor torque: (lo, hi, points)
+    front: tuple[float, float, int] | None = None
 
 
 @dataclass
@@ -764,6 +766,17 @@ def _servo(t: _Table, file: str) -> ServoSettings:
             f"{file}: servo.codesign: co-design of the linkage is supported in rotary mode "
             "only; set codesign = false in pendulum mode"
         )
+    front = None
+    ft = t.table("front")
+    if ft.data:
+        spm_range = ft.get(
+            "strokes_per_minute",
+            _front_range,
+            hint="the range of the front, e.g. strokes_per_minute = [150, 350]",
+        )
+        points = ft.get("points", _number(lo=2, hi=50, integer=True), default=6)
+        front = (spm_range[0], spm_range[1], points)
+    ft.done()
     out = ServoSettings(
         motor=motor,
         strokes_per_minute=spm,
@@ -780,9 +793,22 @@ def _servo(t: _Table, file: str) -> ServoSettings:
         max_iter=t.get("max_iter", _number(lo=1, integer=True), default=60),
         mode=mode,
         pendulum_stroke=stroke,
+        front=front,
     )
     t.done()
     return out
+
+
+def _front_range(v) -> tuple[float, float]:
+    """``[lo, hi]`` strokes per minute of a servo front, 0 < lo < hi."""
+    ok = (
+        isinstance(v, list)
+        and len(v) == 2
+        and all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+    )
+    if not ok or not (math.isfinite(v[0]) and math.isfinite(v[1]) and 0 < v[0] < v[1]):
+        raise _Bad("must be two numbers of strokes per minute, 0 < low < high, e.g. [150, 350]")
+    return float(v[0]), float(v[1])
 
 
 def _drive(t: _Table) -> Drive:

@@ -576,6 +576,7 @@ def test_servo_study_table_is_parsed_in_si(tmp_path):
     assert s.motor.envelope[0][1] == pytest.approx(3000 * RPM)
     assert s.strokes_per_minute == 250 and s.feed_height == pytest.approx(0.015)
     assert s.cam_step == pytest.approx(1e-3) and s.knots == 31 and s.basis
+    assert s.front == (150.0, 350.0, 5) and s.mode == "rotary" and s.pendulum_stroke is None
 
 
 @pytest.mark.parametrize(
@@ -586,6 +587,15 @@ def test_servo_study_table_is_parsed_in_si(tmp_path):
         ('[servo]\nratio = 8.0\nmode = "swing"\n', "servo.mode.*\\['rotary', 'pendulum'\\]"),
         ('[servo]\nratio = 8.0\nmode = "pendulum"\n', "servo.pendulum_stroke is needed"),
         ('[servo]\nratio = 8.0\npendulum_stroke = "40 mm"\n', "applies to mode"),
+        (
+            "[servo]\nratio = 8.0\n[servo.front]\nstrokes_per_minute = [300, 200]\n",
+            r"servo.front.strokes_per_minute.*0 < low < high",
+        ),
+        (
+            "[servo]\nratio = 8.0\n[servo.front]\nstrokes_per_minute = [100, 200]\npoints = 1\n",
+            "servo.front.points = 1: must be >= 2",
+        ),
+        ("[servo]\nratio = 8.0\n[servo.front]\npoints = 3\n", "strokes_per_minute is missing"),
         (
             '[servo]\nratio = 8.0\nmode = "pendulum"\npendulum_stroke = "-4 mm"\n',
             "servo.pendulum_stroke.*must be > 0",
@@ -1003,3 +1013,82 @@ def test_pendulum_study_writes_a_cam_table_that_reverses_and_closes(tmp_path):
     assert v[0, 1] == pytest.approx(a, abs=1e-9) and v[-1, 1] == pytest.approx(a, abs=1e-9)
     assert v[:, 1].max() == pytest.approx(b, abs=1e-3) and abs(v[0, 2]) < 1e-9
     assert 'id="servo-profile"' in (tmp_path / "servo.html").read_text()
+
+
+def test_rms_gauss_newton_hessian_is_exact_where_the_torque_is_affine():
+    """Without friction the square form's torque is affine in the knot values, so with the
+    time weights held the Gauss-Newton matrix is the Hessian of |r|: second differences
+    along random directions agree; it is positive semidefinite."""
+    from pressopt.servo_problem import ProfileProblem
+
+    p = servo_press(friction=Friction())
+    prof = servo_profile(p, 15)
+    motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05)
+    pp = ProfileProblem(p, motor, prof, 60 / 250, objective="rms_torque", limits=())
+    x = pp.start()
+    x[:-1] *= np.exp(0.2 * np.sin(prof.knots))
+    H = pp.rms_hessian(x)
+    assert np.min(np.linalg.eigvalsh(H)) > -1e-9 * np.max(np.abs(H))
+    c = pp.cycle(x)
+    nodes, w = c.nodes, c.dt / c.cycle_time
+
+    def f(z):
+        return np.sqrt(np.sum(w * pp.torque(z, nodes) ** 2))
+
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        v = rng.standard_normal(x.size) * pp.scale
+        h = 1e-5  # small against |r| / |J v|: |r + h J v| is not quadratic in h
+        d2 = (f(x + h * v) - 2 * f(x) + f(x - h * v)) / h**2
+        assert v @ H @ v == pytest.approx(d2, rel=1e-4)
+
+
+@pytest.mark.slow
+def test_rms_profile_optimisation_converges_near_the_collocation_bound():
+    """The RMS objective from the Gauss-Newton start converges in a few steps; the RMS is
+    within 0.1 % of benchmarks/bench_servo.py's direct-collocation bound, 1.0575 N m (the
+    solver alone: the limits of the study are inactive)."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from pressopt.servo_run import prepare
+    from pressopt.study import load_study
+
+    st = load_study(Path(__file__).parents[1] / "studies" / "servo.toml")
+    st.servo = replace(st.servo, objective="rms_torque", limits=())
+    job = prepare(st)
+    res = job.problem.solve(max_iter=20, tol=1e-6)
+    assert res.success, res.message
+    assert res.scp.nit <= 8
+    assert res.measures["rms_torque"] == pytest.approx(1.0575, rel=1e-3)
+
+
+@pytest.mark.slow
+def test_servo_front_of_strokes_per_minute_against_rms_torque(tmp_path):
+    """Each point of the front is a converged RMS optimum at its cycle time; the least RMS
+    torque rises with the strokes per minute here (the inertia torques grow with the
+    speed squared); the page shows the front."""
+    import json
+
+    from pressopt.servo_run import prepare, solve_front, solve_job, write_outputs
+
+    st = _servo_study(
+        tmp_path,
+        servo='[servo]\nratio = 8.0\nrotor_inertia = "0.0047 kg*m^2"\n'
+        'shaft_inertia = "0.05 kg*m^2"\nrms_torque = "11 N*m"\nknots = 31\n'
+        "[servo.front]\nstrokes_per_minute = [200, 300]\npoints = 3\n",
+    )
+    job = prepare(st)
+    solve_job(job)
+    front = solve_front(job)
+    assert [p["strokes_per_minute"] for p in front] == [200.0, 250.0, 300.0]
+    assert all(p["feasible"] and p["converged"] for p in front)
+    rms = [p["rms_torque"] for p in front]
+    assert rms[0] < rms[1] < rms[2]
+    # the front's point at the study's rate is the RMS optimum there: no worse than the
+    # peak-torque optimum's RMS
+    assert rms[1] <= job.result.measures["rms_torque"] * (1 + 1e-9)
+    write_outputs(job, tmp_path / "out")
+    js = json.loads((tmp_path / "out" / "servo.json").read_text())
+    assert len(js["front"]) == 3
+    assert 'id="servo-front"' in (tmp_path / "out" / "servo.html").read_text()

@@ -213,7 +213,56 @@ def _figures(job, curves) -> list[str]:
             "and speed limit.",
         )
     )
+    front = getattr(job, "front", None) or []
+    if front:
+        figs.append(_front_figure(front, m))
     return figs
+
+
+def _front_figure(front: list, motor) -> str:
+    """The least RMS motor torque over the strokes per minute (the servo front)."""
+    f = go.Figure()
+    ok = [p for p in front if p["feasible"] and p.get("rms_torque") is not None]
+    bad = [p for p in front if not p["feasible"] and p.get("rms_torque") is not None]
+    f.add_scatter(
+        x=[p["strokes_per_minute"] for p in ok],
+        y=[p["rms_torque"] for p in ok],
+        mode="lines+markers",
+        name="least RMS torque (limits met)",
+        line={"color": "#1f5fa8"},
+        text=[f"peak {p['peak_torque']:.4g} N·m" for p in ok],
+    )
+    if bad:
+        f.add_scatter(
+            x=[p["strokes_per_minute"] for p in bad],
+            y=[p["rms_torque"] for p in bad],
+            mode="markers",
+            name="no profile meets the limits",
+            marker={"symbol": "x", "size": 9, "color": "#c0392b"},
+            text=[p["message"] for p in bad],
+        )
+    if math.isfinite(motor.rms_torque):
+        xs = [p["strokes_per_minute"] for p in front]
+        f.add_scatter(
+            x=[min(xs), max(xs)],
+            y=[motor.rms_torque] * 2,
+            mode="lines",
+            name="RMS torque limit",
+            line={"dash": "dashdot", "color": "#c0392b"},
+        )
+    f.update_layout(
+        height=380,
+        xaxis_title="strokes per minute [1/min]",
+        yaxis_title="least RMS motor torque [N·m]",
+        margin={"t": 30},
+    )
+    return _fig_html(
+        f,
+        "servo-front",
+        "The front of strokes per minute against the least RMS motor torque: each point "
+        "an optimised profile at that cycle time under the motor's limits (RMS torque "
+        "as the objective); the motor's continuous-torque limit shown.",
+    )
 
 
 def render_servo(job) -> str:

@@ -467,6 +467,7 @@ def solve(
     x_scale: npt.ArrayLike | None = None,
     callback: Callable[[Array], object] | None = None,
     warm_start: SCPResult | None = None,
+    initial_hessian: npt.ArrayLike | None = None,
 ) -> SCPResult:
     """Minimise a structured :class:`~pressopt.scp.problem.Problem` by trust-region SCP.
 
@@ -502,6 +503,11 @@ def solve(
         the Hessian of the Lagrangian) starts the BFGS matrix instead of the identity, so
         that a re-solve from ``result.x`` converges at the rate the first solve ended with.
         Ignored with ``hessian="exact"``.
+    initial_hessian : array_like, shape (n, n), optional
+        An estimate of the Hessian of the Lagrangian at ``x0`` [physical units], e.g. a
+        Gauss–Newton matrix of a least-squares objective: it starts the BFGS matrix
+        instead of the identity (made positive definite as a warm start's is). Ignored
+        with ``hessian="exact"`` or a ``warm_start``.
 
     Returns
     -------
@@ -539,6 +545,10 @@ def solve(
     warm = False
     if hessian == "bfgs" and warm_start is not None and warm_start.hessian is not None:
         B_warm = _warm_hessian(model, warm_start.hessian)
+        warm = B_warm is not None
+        B = B_warm if warm else B
+    elif hessian == "bfgs" and initial_hessian is not None:
+        B_warm = _warm_hessian(model, initial_hessian)
         warm = B_warm is not None
         B = B_warm if warm else B
     mu = MU_INIT
