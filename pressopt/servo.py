@@ -956,6 +956,38 @@ def signed_response(press, mirror, theta, theta_dot, theta_ddot) -> SignedRespon
     th, wd, wdd = np.broadcast_arrays(theta, theta_dot, theta_ddot)
     back = np.real(wd) < 0
     tiny = 1e-12
+    rows = back.reshape(-1, back.shape[-1]) if back.ndim else back.reshape(1, 1)
+    if back.ndim and np.all(rows == rows[:1]):
+        # the same nodes forward and back in every row of the batch (the usual case, the
+        # phases shared): each side of the swing evaluated once, on its own nodes
+        f, b = np.flatnonzero(~rows[0]), np.flatnonzero(rows[0])
+        parts = []
+        if f.size:
+            wf = wd[..., f]
+            wf = np.where(np.real(wf) < tiny, tiny + 0.0 * wf, wf)
+            parts.append((f, press.response(th[..., f], wf, wdd[..., f]), 1.0))
+        if b.size:
+            parts.append((b, mirror.response(TWO_PI - th[..., b], -wd[..., b], -wdd[..., b]), -1.0))
+
+        def gather(get, flip):
+            vals = [(i, np.broadcast_to(get(r), th[..., i].shape), sg) for i, r, sg in parts]
+            out = np.zeros(th.shape, dtype=np.result_type(*[v for _, v, _ in vals]))
+            for i, v, sg in vals:
+                out[..., i] = sg * v if flip else v
+            return out
+
+        guide = []
+        if getattr(press.friction, "guide", 0) > 0:
+            guide = [
+                gather(lambda r, k=k: r.stations[k].guide_force, True)
+                for k in range(len(press.stations))
+            ]
+        return SignedResponse(
+            torque=gather(lambda r: r.torque, True),
+            friction_power=gather(lambda r: r.friction_power, False),
+            process_power=gather(lambda r: r.process_power, False),
+            guide_forces=guide,
+        )
     wf = np.where(back | (np.real(wd) < tiny), tiny + 0.0 * wd, wd)
     wb = np.where(~back, tiny + 0.0 * wd, -wd)
     rf = press.response(th, wf, wdd)
