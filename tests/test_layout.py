@@ -102,3 +102,31 @@ def test_the_checks_see_a_wrong_import(tmp_path):
     assert ("pressopt.model.probe", "plotly") in edges
     assert ("pressopt.model.probe", "pressopt.app.cli") in edges
     assert _layer("pressopt.analysis.pareto")[0] > _layer("pressopt.model.probe")[0]
+
+
+def test_every_import_of_the_package_resolves():
+    """Lazy imports inside functions run only on their path: each names a module, or a
+    name of a module, that exists (a moved module leaves no stale relative import)."""
+    import importlib
+    import importlib.util
+
+    def resolves(target: str) -> bool:
+        try:
+            if importlib.util.find_spec(target) is not None:
+                return True
+        except ModuleNotFoundError:
+            pass
+        parent, _, name = target.rpartition(".")
+        try:
+            return hasattr(importlib.import_module(parent), name)
+        except ModuleNotFoundError:
+            return False
+
+    missing = sorted(
+        {
+            f"{path.relative_to(PACKAGE)} imports {target}"
+            for path, _, target in _edges()
+            if target.startswith("pressopt") and not resolves(target)
+        }
+    )
+    assert not missing, "\n".join(missing)

@@ -26,7 +26,16 @@ import numpy as np
 from ..design.servo_problem import ProfileProblem, ProfileResult, active_limits
 from ..errors import ModelError, StudyError
 from ..model.press import TWO_PI
-from ..model.servo import SpeedProfile, cam_table, event_knots, feedforward_basis
+from ..model.servo import (
+    PendulumProfile,
+    SpeedProfile,
+    cam_table,
+    event_knots,
+    feedforward_basis,
+    pendulum_cam_table,
+    pendulum_knots,
+    pendulum_swing,
+)
 
 __all__ = ["ServoJob", "prepare", "run_servo", "write_cam_csv", "CAM_COLUMNS"]
 
@@ -47,6 +56,7 @@ class ServoJob:
     study: object
     problem: ProfileProblem
     result: ProfileResult | None = None
+    front: list | None = None  # solve_front's points
 
 
 def prepare(study) -> ServoJob:
@@ -62,9 +72,16 @@ def prepare(study) -> ServoJob:
     file = study.path or "<study>"
     try:
         heights = [s.feed_height] if s.feed_height is not None else []
-        knots = event_knots(press, s.knots, heights=heights, spacing=np.radians(0.3))
-        basis = feedforward_basis(press, s.motor, cycle_time, form=s.form) if s.basis else None
-        profile = SpeedProfile(knots, form=s.form, basis=basis)
+        if s.mode == "pendulum":
+            cycle_time = 2.0 * cycle_time  # a cycle swings there and back: two strokes
+            swing = pendulum_swing(press, s.pendulum_stroke)
+            _check_pendulum(press, s, swing)
+            knots = pendulum_knots(press, swing, s.knots, heights=heights, spacing=np.radians(0.3))
+            profile = PendulumProfile(swing, knots, form=s.form)
+        else:
+            knots = event_knots(press, s.knots, heights=heights, spacing=np.radians(0.3))
+            basis = feedforward_basis(press, s.motor, cycle_time, form=s.form) if s.basis else None
+            profile = SpeedProfile(knots, form=s.form, basis=basis)
         problem = ProfileProblem(
             press,
             s.motor,
@@ -80,6 +97,27 @@ def prepare(study) -> ServoJob:
     return ServoJob(study, problem)
 
 
+def _check_pendulum(press, s, swing) -> None:
+    """A pendulum stroke must lift every punch off the strip (above its contact height) and
+    above the feed height at both ends of the swing, or a swing is no stroke."""
+    from ..model.servo import mirror_press
+
+    mirror_press(press)  # a crank-slider drive (the mirror image runs the swing back)
+    h = s.pendulum_stroke
+    for k, st in enumerate(press.stations):
+        if st.load is not None and st.load.peak_force > 0 and st.load.contact_height >= h:
+            raise ModelError(
+                f"pendulum_stroke {h * 1e3:.6g} mm is not above the contact height "
+                f"{st.load.contact_height * 1e3:.6g} mm of station {k} ({st.name}): its punch "
+                "would not leave the strip between strokes; raise pendulum_stroke"
+            )
+    if s.feed_height is not None and s.feed_height >= h:
+        raise ModelError(
+            f"pendulum_stroke {h * 1e3:.6g} mm is not above the feed height "
+            f"{s.feed_height * 1e3:.6g} mm: the strip could not be fed; raise pendulum_stroke"
+        )
+
+
 def _measure_args(study) -> dict:
     s = study.servo
     return {"feed_height": s.feed_height, "dwell_distance": s.dwell_distance}
@@ -89,6 +127,49 @@ def solve_job(job: ServoJob) -> ProfileResult:
     s = job.study.servo
     job.result = job.problem.solve(max_iter=s.max_iter, tol=1e-6, **_measure_args(job.study))
     return job.result
+
+
+def solve_front(job: ServoJob) -> list[dict]:
+    """The front of strokes per minute against the least RMS motor torque (``[servo.front]``).
+
+    Each point fixes the cycle time (an equality of the problem) and minimises the RMS
+    motor torque under the motor's limits: the epsilon-constraint method with the
+    strokes per minute as the constraint, solved point by point from each problem's own
+    start. A point where no profile meets the limits stays on the list as infeasible,
+    with the violated limit named. Empty without a front.
+    """
+    import copy
+    from dataclasses import replace
+
+    s = job.study.servo
+    if s.front is None:
+        return []
+    lo, hi, n = s.front
+    points = []
+    for spm in np.linspace(lo, hi, n):
+        study = copy.copy(job.study)
+        study.servo = replace(s, strokes_per_minute=float(spm), objective="rms_torque")
+        try:
+            sub = prepare(study)
+        except StudyError as exc:  # e.g. a motor too slow for this cycle time
+            point = {"strokes_per_minute": float(spm), "feasible": False, "message": str(exc)}
+            points.append(point)
+            continue
+        res = sub.problem.solve(max_iter=s.max_iter, tol=1e-6, **_measure_args(study))
+        points.append(
+            {
+                "strokes_per_minute": float(spm),
+                "feasible": bool(res.feasible),
+                "converged": bool(res.success),
+                "message": res.message,
+                "rms_torque": res.measures["rms_torque"],
+                "peak_torque": res.measures["peak_torque"],
+                "drawn_energy": res.measures["drawn_energy"],
+                "seconds": res.seconds,
+            }
+        )
+    job.front = points
+    return points
 
 
 def write_cam_csv(path: Path, table: dict) -> Path:
@@ -115,8 +196,9 @@ def summary(job: ServoJob) -> dict:
         "feasible": res.feasible,
         "seconds": res.seconds,
         "settings": {
-            "strokes_per_minute": 60.0 / prob.cycle_time,
+            "strokes_per_minute": (120.0 if prob.pendulum else 60.0) / prob.cycle_time,
             "cycle_time": prob.cycle_time,
+            "pendulum_stroke": s.pendulum_stroke if s.mode == "pendulum" else None,
             "objective": s.objective,
             "knots": s.knots,
             "basis": s.basis,
@@ -148,6 +230,7 @@ def summary(job: ServoJob) -> dict:
             else dict(zip(prob.space.names, res.x[: prob.nd].tolist(), strict=True)),
         },
         "active_limits": active_limits(job.problem, job.result),
+        "front": job.front or [],
     }
 
 
@@ -176,7 +259,8 @@ def write_outputs(job: ServoJob, folder: Path) -> list[Path]:
     )
     files.append(path)
     if res.feasible:
-        tab = cam_table(res.profile, res.values, s.motor.ratio, s.cam_step)
+        make = pendulum_cam_table if isinstance(res.profile, PendulumProfile) else cam_table
+        tab = make(res.profile, res.values, s.motor.ratio, s.cam_step)
         files.append(write_cam_csv(folder / "servo_cam.csv", tab))
     from ..report.servo import write_servo_report
 
@@ -188,21 +272,31 @@ def run_servo(job: ServoJob, folder: Path, out) -> int:
     """Solve the servo job, write its files, print its summary; the exit code (1 when no
     feasible profile was found)."""
     res = solve_job(job)
+    front = solve_front(job)
     files = write_outputs(job, folder)
     m, c = res.measures, res.constant
+    pendulum = job.problem.pendulum
+    base = "harmonic swing" if pendulum else "constant speed"
+    bound = "net work / (i x crank travel)" if pendulum else "net work / (2 pi i)"
     out.result("")
     out.result(f"servo profile ({job.problem.n} parameters, {res.seconds:.1f} s): {res.message}")
     out.result(
-        f"  peak motor torque {m['peak_torque']:.4g} N m (constant speed "
-        f"{c['peak_torque']:.4g}; bound net work / (2 pi i) {m['torque_bound']:.4g})"
+        f"  peak motor torque {m['peak_torque']:.4g} N m ({base} "
+        f"{c['peak_torque']:.4g}; bound {bound} {m['torque_bound']:.4g})"
     )
     out.result(
-        f"  RMS motor torque {m['rms_torque']:.4g} N m (constant speed "
+        f"  RMS motor torque {m['rms_torque']:.4g} N m ({base} "
         f"{c['rms_torque']:.4g}); energy drawn {m['drawn_energy']:.4g} J per cycle "
         f"({c['drawn_energy']:.4g}), with regeneration {m['net_energy']:.4g} J"
     )
     for a in active_limits(job.problem, job.result):
         out.result(f"  active limit {a['limit']}: multiplier {a['multiplier']:.4g}")
+    if front:
+        out.result("  front, strokes per minute -> least RMS motor torque [N m]:")
+        for pt in front:
+            rms = f"{pt['rms_torque']:.4g}" if pt.get("rms_torque") is not None else "-"
+            tag = "" if pt["feasible"] else "  (infeasible)"
+            out.result(f"    {pt['strokes_per_minute']:.6g} -> {rms}{tag}")
     out.result("wrote " + ", ".join(str(p) for p in files))
     if not res.feasible:
         out.warn(f"servo: {res.message}")

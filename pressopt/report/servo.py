@@ -41,6 +41,8 @@ MEASURE_ROWS = (
     ("contact_speed_2", "slide speed at die contact, station 2", "m/s", 1.0),
     ("feed_time", "feed time (every punch above the feed height)", "s", 1.0),
     ("dwell_time", "dwell near BDC", "s", 1.0),
+    ("pendulum_stroke", "pendulum stroke (slide above BDC at the reversals)", "mm", 1e3),
+    ("swing", "swing of the crank (pendulum)", "deg", 180.0 / math.pi),
 )
 
 
@@ -54,7 +56,8 @@ def servo_curves(job, n: int = 3601) -> dict:
         press, y = prob.split(x)
         wd, _ = prob.profile.motion(th, y)
         out[key] = {
-            "theta": th,
+            # pendulum: th are the swing's phases; the crank angle follows from them
+            "theta": prob.profile.angle(th) if prob.pendulum else th,
             "time": np.ravel(prob.profile.time(th, y)),
             "speed": np.ravel(wd),
             "torque": np.ravel(prob.torque(x, th)),
@@ -91,10 +94,12 @@ def _figures(job, curves) -> list[str]:
         name="optimised profile",
         line={"color": "#1f5fa8"},
     )
-    knots = job.result.profile.knots
+    pr, knots = job.result.profile, job.result.profile.knots
+    pendulum = job.problem.pendulum
     f.add_scatter(
-        x=np.degrees(knots),
-        y=job.result.profile.speed_of(job.result.values) * RPM,
+        x=np.degrees(pr.angle(knots) if pendulum else knots),
+        y=(pr.motion(knots, job.result.values)[0] if pendulum else pr.speed_of(job.result.values))
+        * RPM,
         mode="markers",
         name="knots",
         marker={"size": 6, "color": "#1f5fa8"},
@@ -111,7 +116,13 @@ def _figures(job, curves) -> list[str]:
             "servo-profile",
             "The crank speed over the crank angle: the "
             "optimised profile (its knots marked) against constant speed at "
-            "the same strokes per minute.",
+            "the same strokes per minute."
+            + (
+                " Pendulum mode: the crank swings forward (speed > 0) and back (< 0); "
+                "'constant speed' is the harmonic swing, a constant phase speed."
+                if pendulum
+                else ""
+            ),
         )
     )
     f = go.Figure()
@@ -202,7 +213,56 @@ def _figures(job, curves) -> list[str]:
             "and speed limit.",
         )
     )
+    front = getattr(job, "front", None) or []
+    if front:
+        figs.append(_front_figure(front, m))
     return figs
+
+
+def _front_figure(front: list, motor) -> str:
+    """The least RMS motor torque over the strokes per minute (the servo front)."""
+    f = go.Figure()
+    ok = [p for p in front if p["feasible"] and p.get("rms_torque") is not None]
+    bad = [p for p in front if not p["feasible"] and p.get("rms_torque") is not None]
+    f.add_scatter(
+        x=[p["strokes_per_minute"] for p in ok],
+        y=[p["rms_torque"] for p in ok],
+        mode="lines+markers",
+        name="least RMS torque (limits met)",
+        line={"color": "#1f5fa8"},
+        text=[f"peak {p['peak_torque']:.4g} N·m" for p in ok],
+    )
+    if bad:
+        f.add_scatter(
+            x=[p["strokes_per_minute"] for p in bad],
+            y=[p["rms_torque"] for p in bad],
+            mode="markers",
+            name="no profile meets the limits",
+            marker={"symbol": "x", "size": 9, "color": "#c0392b"},
+            text=[p["message"] for p in bad],
+        )
+    if math.isfinite(motor.rms_torque):
+        xs = [p["strokes_per_minute"] for p in front]
+        f.add_scatter(
+            x=[min(xs), max(xs)],
+            y=[motor.rms_torque] * 2,
+            mode="lines",
+            name="RMS torque limit",
+            line={"dash": "dashdot", "color": "#c0392b"},
+        )
+    f.update_layout(
+        height=380,
+        xaxis_title="strokes per minute [1/min]",
+        yaxis_title="least RMS motor torque [N·m]",
+        margin={"t": 30},
+    )
+    return _fig_html(
+        f,
+        "servo-front",
+        "The front of strokes per minute against the least RMS motor torque: each point "
+        "an optimised profile at that cycle time under the motor's limits (RMS torque "
+        "as the objective); the motor's continuous-torque limit shown.",
+    )
 
 
 def render_servo(job) -> str:

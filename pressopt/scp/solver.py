@@ -424,10 +424,20 @@ def _row_grad(model: Model, pt_new: Point, k: int, t: Array, sg: Array) -> Array
     so the update sees the curvature of the peak function; other rows keep their point.
     """
     ev = pt_new.fam[k]
-    sig = model.families[k].signal
+    fam = model.families[k]
+    sig = fam.signal
     out = np.zeros((t.size, model.n))
     near = np.zeros(t.size, bool)
-    if ev.pt.size:
+    if not sig.refine and ev.J is not None:
+        # a discretised signal: each row is its own grid sample, whose gradient at the new
+        # point is on the grid already; following a neighbouring sample that became the
+        # local maximum would mix two rows' gradients into the curvature estimate
+        j = np.searchsorted(sig.grid, t)
+        on = (j < sig.grid.size) & (sig.grid[np.minimum(j, sig.grid.size - 1)] == t)
+        c = np.argmax(np.asarray(fam.channels, float)[None, :] == sg[:, None], axis=1)
+        out[on] = ev.J[c[on], j[on]]
+        near = on
+    elif ev.pt.size:
         dist = np.abs(ev.pt[None, :] - t[:, None])
         if sig.period is not None:
             dist = np.minimum(dist, sig.period - dist)
@@ -457,6 +467,7 @@ def solve(
     x_scale: npt.ArrayLike | None = None,
     callback: Callable[[Array], object] | None = None,
     warm_start: SCPResult | None = None,
+    initial_hessian: npt.ArrayLike | None = None,
 ) -> SCPResult:
     """Minimise a structured :class:`~pressopt.scp.model.Problem` by trust-region SCP.
 
@@ -492,6 +503,11 @@ def solve(
         the Hessian of the Lagrangian) starts the BFGS matrix instead of the identity, so
         that a re-solve from ``result.x`` converges at the rate the first solve ended with.
         Ignored with ``hessian="exact"``.
+    initial_hessian : array_like, shape (n, n), optional
+        An estimate of the Hessian of the Lagrangian at ``x0`` [physical units], e.g. a
+        Gauss–Newton matrix of a least-squares objective: it starts the BFGS matrix
+        instead of the identity (made positive definite as a warm start's is). Ignored
+        with ``hessian="exact"`` or a ``warm_start``.
 
     Returns
     -------
@@ -529,6 +545,10 @@ def solve(
     warm = False
     if hessian == "bfgs" and warm_start is not None and warm_start.hessian is not None:
         B_warm = _warm_hessian(model, warm_start.hessian)
+        warm = B_warm is not None
+        B = B_warm if warm else B
+    elif hessian == "bfgs" and initial_hessian is not None:
+        B_warm = _warm_hessian(model, initial_hessian)
         warm = B_warm is not None
         B = B_warm if warm else B
     mu = MU_INIT
