@@ -1092,3 +1092,35 @@ def test_servo_front_of_strokes_per_minute_against_rms_torque(tmp_path):
     js = json.loads((tmp_path / "out" / "servo.json").read_text())
     assert len(js["front"]) == 3
     assert 'id="servo-front"' in (tmp_path / "out" / "servo.html").read_text()
+
+
+@pytest.mark.slow
+def test_servo_files_are_part_of_the_commands_result_set(tmp_path):
+    """``pressopt run`` of a servo study names servo.json, the cam table and servo.html
+    in the set's manifest with the main job's files; a profile that cannot meet its
+    limits makes the run fail (exit 1): its set goes into ``failed/``, with the servo
+    files that say why, and the last complete set stays."""
+    import json
+
+    from pressopt.app.cli import main
+
+    small = (
+        '[servo]\nratio = 8.0\nrotor_inertia = "0.0047 kg*m^2"\n'
+        'shaft_inertia = "0.05 kg*m^2"\npeak_torque = "33 N*m"\n'
+        'max_speed = "4500 rpm"\nknots = 11\nmax_iter = 4\n'
+    )
+    st = _servo_study(tmp_path, servo=small)
+    out = tmp_path / "out"
+    assert main(["run", str(st.path), "-q", "-o", str(out)]) == 0
+    doc = json.loads((out / "manifest.json").read_text())
+    assert doc["complete"] and {"servo.json", "servo_cam.csv", "servo.html"} <= set(doc["files"])
+    assert {"report.html", "results.json"} <= set(doc["files"])
+    (tmp_path / "s.toml").write_text(
+        st.path.read_text().replace('peak_torque = "33 N*m"', 'peak_torque = "0.05 N*m"')
+    )
+    assert main(["run", str(st.path), "-q", "-o", str(out)]) == 1
+    failed = json.loads((out / "failed" / "manifest.json").read_text())
+    assert not failed["complete"] and "servo.json" in failed["files"]
+    assert any(f.startswith("servo:") for f in failed["failures"])
+    assert not json.loads((out / "failed" / "servo.json").read_text())["feasible"]
+    assert json.loads((out / "manifest.json").read_text()) == doc  # the complete set stays

@@ -192,10 +192,17 @@ def _plausible(study: Study, out: Out, strict: bool) -> None:
     )
 
 
-def _finish(runner: Runner, args, report: bool = True, need_front: bool = False) -> int:
+def _finish(
+    runner: Runner,
+    args,
+    report: bool = True,
+    need_front: bool = False,
+    extra: Callable[[Path], tuple[list[Path], bool]] | None = None,
+) -> int:
     """Write the command's result set (aside, then into place together: a run that
     failed leaves the last complete set and puts its own in ``failed/``), print the
-    summary, and return the exit code."""
+    summary, and return the exit code. ``extra(folder)`` writes more files of the set
+    (the servo profile's): their paths, and whether they succeeded."""
     R = runner.results
     outputs = OutputSet(runner.output)
     try:
@@ -213,8 +220,10 @@ def _finish(runner: Runner, args, report: bool = True, need_front: bool = False)
                 report_failed, path = True, None
             if path is not None:
                 written.append(path)
-        written += write_outputs(runner, outputs.dir)
+        extra_files, extra_ok = ([], True) if extra is None else extra(outputs.dir)
+        written += write_outputs(runner, outputs.dir) + extra_files
         failed = (R.optimum is not None and not R.optimum.success) or report_failed
+        failed = failed or not extra_ok
         if args.strict and R.failures:
             failed = True
         if need_front and (R.front is None or not np.any(R.front.success)):
@@ -412,12 +421,19 @@ def cmd_run(args) -> int:
             runner.pareto()
         if study.sensitivity.enabled:
             runner.sensitivity()
-        code = _finish(runner, args, report=True)
-        if servo is not None:  # the motion profile (pressopt.app.servo_run)
-            from .servo_run import run_servo
+        if servo is None:
+            return _finish(runner, args, report=True)
+        from . import servo_run  # the motion profile: its files in the same result set
 
-            code = max(code, run_servo(servo, runner.output, runner.out))
-        return code
+        servo_run.solve(servo)
+
+        def write_servo(folder: Path) -> tuple[list[Path], bool]:
+            if not servo.result.feasible:
+                runner.results.failures.append(f"servo: {servo.result.message}")
+            return servo_run.write_outputs(servo, folder), servo.result.feasible
+
+        code = _finish(runner, args, report=True, extra=write_servo)
+        return max(code, servo_run.print_summary(servo, runner.out))
     finally:
         runner.close()
 

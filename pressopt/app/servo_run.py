@@ -2,7 +2,9 @@
 
 ``pressopt run STUDY.toml`` calls :func:`prepare` before the main job (so that a servo
 setup that cannot work stops the command before anything is computed) and
-:func:`run_servo` after it. The job optimises the crank motion profile of the study's
+:func:`solve` after it, whose files (:func:`write_outputs`) are part of the command's
+result set (named in its ``manifest.json``; a profile that fails puts the set into
+``failed/``). The job optimises the crank motion profile of the study's
 drive (and, with ``codesign = true``, the drive's free design variables with it) at the
 study's strokes per minute under the motor's limits, and writes into the output folder:
 
@@ -37,7 +39,16 @@ from ..model.servo import (
     pendulum_swing,
 )
 
-__all__ = ["ServoJob", "prepare", "run_servo", "write_cam_csv", "CAM_COLUMNS"]
+__all__ = [
+    "ServoJob",
+    "prepare",
+    "solve",
+    "write_outputs",
+    "print_summary",
+    "run_servo",
+    "write_cam_csv",
+    "CAM_COLUMNS",
+]
 
 #: the cam table's columns: (key of servo.cam_table, header, scale from SI)
 CAM_COLUMNS = (
@@ -271,9 +282,22 @@ def write_outputs(job: ServoJob, folder: Path) -> list[Path]:
 def run_servo(job: ServoJob, folder: Path, out) -> int:
     """Solve the servo job, write its files, print its summary; the exit code (1 when no
     feasible profile was found)."""
+    solve(job)
+    return print_summary(job, out, write_outputs(job, folder))
+
+
+def solve(job: ServoJob) -> ProfileResult:
+    """The profile and, when the study asks for it, the strokes-per-minute front."""
     res = solve_job(job)
-    front = solve_front(job)
-    files = write_outputs(job, folder)
+    solve_front(job)
+    return res
+
+
+def print_summary(job: ServoJob, out, files: list[Path] | None = None) -> int:
+    """What the terminal shows of a solved job (``files``: where its outputs went, when
+    not named with the command's result set); the exit code (1 when no feasible profile
+    was found)."""
+    res, front = job.result, job.front
     m, c = res.measures, res.constant
     pendulum = job.problem.pendulum
     base = "harmonic swing" if pendulum else "constant speed"
@@ -297,7 +321,8 @@ def run_servo(job: ServoJob, folder: Path, out) -> int:
             rms = f"{pt['rms_torque']:.4g}" if pt.get("rms_torque") is not None else "-"
             tag = "" if pt["feasible"] else "  (infeasible)"
             out.result(f"    {pt['strokes_per_minute']:.6g} -> {rms}{tag}")
-    out.result("wrote " + ", ".join(str(p) for p in files))
+    if files:
+        out.result("wrote " + ", ".join(str(p) for p in files))
     if not res.feasible:
         out.warn(f"servo: {res.message}")
         return 1
