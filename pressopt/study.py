@@ -111,6 +111,8 @@ class Drive:
 
     @property
     def variables(self) -> dict[str, tuple[str, str, str]]:
+        """The drive kind's design variables: study-file name -> (model field, SI unit,
+        display unit)."""
         return drive_variables(self.kind)
 
     def value(self, name: str) -> float:
@@ -144,11 +146,15 @@ class DesignVariable:
 
     @property
     def unit(self) -> str:
+        """The variable's display unit (``mm``, ``rpm``, ``deg``, ...)."""
         return drive_variables(self.kind)[self.name][2]
 
 
 @dataclass(frozen=True)
 class SolverSettings:
+    """The ``[solver]`` table: the QP back end, the KKT tolerance and the iteration limit
+    of the SCP solver."""
+
     backend: str = "clarabel"
     tol: float = 1e-8
     max_iter: int = 200
@@ -156,6 +162,9 @@ class SolverSettings:
 
 @dataclass(frozen=True)
 class ParetoSettings:
+    """The ``[pareto]`` table: whether a front is traced, by which method, with how many
+    points, over which objectives."""
+
     enabled: bool = True
     method: str = "weighted_sum"
     points: int = 12
@@ -164,6 +173,9 @@ class ParetoSettings:
 
 @dataclass(frozen=True)
 class SensitivitySettings:
+    """The ``[sensitivity]`` table: which multipliers, parameter sensitivities and
+    screenings are computed after the optimum, and how far each limit is moved."""
+
     enabled: bool = True
     constraints: bool = True  # multipliers of the constraints and active variable bounds
     relax: float = 0.1  # relative move of each limit for the prediction and the re-solve
@@ -289,6 +301,8 @@ class Study:
         )
 
     def space(self) -> DesignSpace:
+        """The study's design space: its free variables in the drive's order (a link drive's
+        others listed too, fixed at the drive's values)."""
         order = {n: i for i, n in enumerate(self.drive.variables)}
         vs = sorted(self.variables, key=lambda v: order[v.name])
         link = self.drive.kind != "crank_slider"
@@ -331,6 +345,8 @@ class Study:
         return np.array([by_field[n].start for n in self.space().names])
 
     def output_dir(self, override: str | Path | None = None) -> Path:
+        """The output folder: ``override`` (``-o``), else the study's ``[output] folder``,
+        else ``reports/<study name>``."""
         if override is not None:
             return Path(override)
         return self.output if self.output is not None else Path("reports") / self.name

@@ -237,16 +237,22 @@ class ProfileProblem:
 
     @property
     def lower(self) -> Array:
+        """Lower bounds of ``x`` [SI]: the drive's free variables, then the profile's values
+        (the least crank speed or its coefficient bound)."""
         d = [] if self.space is None else self.space.lower
         return np.concatenate([d, self.profile.values_of(self.min_speed, COEF_BOUNDS[0])])
 
     @property
     def upper(self) -> Array:
+        """Upper bounds of ``x`` [SI]: the drive's free variables, then the profile's values
+        (the motor's speed over the gear ratio or its coefficient bound)."""
         d = [] if self.space is None else self.space.upper
         return np.concatenate([d, self.profile.values_of(self.max_speed, COEF_BOUNDS[1])])
 
     @property
     def scale(self) -> Array:
+        """Typical magnitudes of ``x`` [SI] for the trust region: the design space's scales,
+        then the profile's values at constant speed."""
         d = [] if self.space is None else self.space.scale
         ref = self.profile.values_of(TWO_PI / self.cycle_time, 1.0)
         ref = np.abs(ref) if self.profile.form == "square" else np.ones(self.profile.size)
@@ -263,6 +269,9 @@ class ProfileProblem:
         return hit
 
     def kinks(self, x) -> Array:
+        """The crank angles [rad] where the cycle's integrands have a kink at the real design
+        ``x`` (the gear efficiency switching with the torque's sign, the guide friction
+        reversing), cached: the cycle's quadrature panels end there."""
         x = np.asarray(x, dtype=float)
 
         def make():
@@ -308,9 +317,11 @@ class ProfileProblem:
 
     # ----- terms --------------------------------------------------------------------
     def rms(self, x) -> float:
+        """The RMS motor torque over the cycle [N*m], time-weighted (MODEL.md, Servo drive)."""
         return float(self.cycle(x).rms_torque)
 
     def rms_grad(self, x) -> Array:
+        """The gradient of :meth:`rms` by the complex step [N*m per unit of x]."""
         return np.imag(self.cycle_batch(x).rms_torque) / COMPLEX_STEP
 
     def rms_hessian(self, x) -> Array:
@@ -333,9 +344,13 @@ class ProfileProblem:
         return (J.T @ J - np.outer(Jr, Jr)) / norm
 
     def cycle_time_of(self, x) -> Array:
+        """The cycle time of the profile of ``x`` [s], as a one-element array (the equality
+        of the problem)."""
         return np.atleast_1d(self.profile.cycle_time(self.split(x)[1]))
 
     def cycle_time_jac(self, x) -> Array:
+        """The Jacobian of :meth:`cycle_time_of`, shape ``(1, n)`` [s per unit of x], by the
+        complex step."""
         x = np.asarray(x, dtype=float)
         X = x[None, :] + 1j * COMPLEX_STEP * np.eye(self.n)
         return (np.imag(self.profile.cycle_time(self.split(X)[1])) / COMPLEX_STEP)[None, :]
@@ -374,11 +389,15 @@ class ProfileProblem:
         )
 
     def torque_signal(self, refine: bool = True):
+        """The motor torque over the cycle as an SCP signal [N*m] (``refine``: its extremes
+        refined between grid points)."""
         return self._signal(
             lambda p, y, t: self.torque_at(p, y, t)[0], "motor torque [N m]", refine
         )
 
     def speed_signal(self):
+        """The motor speed over the cycle as an SCP signal [rad/s]: the gear ratio times the
+        crank speed."""
         i, pr = self.motor.ratio, self.profile
         return self._signal(lambda p, y, t: i * pr.motion(t, y)[0], "motor speed [rad/s]")
 
@@ -389,6 +408,8 @@ class ProfileProblem:
         return sig.maxabs() if self.pendulum else sig.max()
 
     def envelope_signals(self):
+        """The torque above the motor's torque–speed envelope [N*m], driving and braking (two
+        signals, each at most zero for a profile inside the envelope)."""
         m = self.motor
 
         def excess(sign):
@@ -471,6 +492,8 @@ class ProfileProblem:
         return prob
 
     def power_signal(self):
+        """The motor's mechanical power over the cycle as an SCP signal [W] (torque times
+        motor speed; negative while regenerating)."""
         m = self.motor
 
         def pick(p, y, t):

@@ -160,6 +160,7 @@ class ServoMotor:
 
     @property
     def eta_regen(self) -> float:
+        """The gear efficiency while regenerating [1]: its own, else the forward one."""
         return self.efficiency if self.regen_efficiency is None else self.regen_efficiency
 
     @property
@@ -705,6 +706,7 @@ class ServoCycle:
 
     @cached_property
     def cycle_time(self) -> Array:
+        """The time of one cycle [s]: the sum of the time steps."""
         return np.sum(self.dt, axis=-1)
 
     @property
@@ -736,10 +738,12 @@ class ServoCycle:
 
     @property
     def friction_work(self) -> Array:
+        """The work of friction over the cycle [J] (time integral of the friction power)."""
         return np.sum(self.dt * self.friction_power, axis=-1)
 
     @property
     def process_work(self) -> Array:
+        """The work of the process loads over the cycle [J] (time integral of their power)."""
         return np.sum(self.dt * self.process_power, axis=-1)
 
     @property

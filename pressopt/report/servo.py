@@ -342,6 +342,8 @@ relaxed limit.</p>
 
 
 def write_servo_report(path: Path, job) -> Path:
+    """Write the servo page of a solved ``job`` to ``path`` (replaced whole, never half
+    written); its path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = render_servo(job)
