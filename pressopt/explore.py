@@ -72,6 +72,10 @@ SPAN = 2.0  # default range: the limit divided and multiplied by this (half to t
 CONTINUATION_ITER = 40  # iteration cap of a continuation step (a cold solve is retried)
 BRANCH_TOL = 1e-7  # relative drop of f* that a cold start must beat to be a better branch
 FD_AGREE = 0.02  # the curve's finite-difference slope against the multiplier (the issue)
+PREDICT_TOL = 1e-4  # scaled error of the predictor at the last point below which it is
+# the first start of the next (one step from it then reaches the tolerance, measured on the
+# paper study: from 3e-5 in one step to 1e-10; from 1e-3 two or three steps, as from the
+# previous design)
 
 
 # ----- limits ----------------------------------------------------------------------------
@@ -728,10 +732,12 @@ def trace(
 ) -> tuple[list[CurvePoint], Boundary | None, dict]:
     """The curve from the optimum ``result`` through ``targets`` (ordered away from it).
 
-    Each point starts from a secant predictor through the two points before it (from
-    the optimum for the first), with the curvature of the previous solve
-    (``warm_start``). A point that does not converge is solved again from the previous
-    design, then cold. When tightening, a point that is infeasible (or fails each way)
+    Each point starts from the previous design or from a secant (parabola) predictor
+    through the points before it, whichever :func:`_starts` expects to cost fewer model
+    evaluations, with the curvature of the previous solve (``warm_start``), and stops at
+    the first point whose KKT residual is within the tolerance (``stop="objective"`` of
+    :func:`pressopt.scp.solve`). A point that does not converge is solved again from the
+    other start, then cold. When tightening, a point that is infeasible (or fails each way)
     triggers the minimum-violation solve (:func:`boundary`); if the boundary lies before
     that point, the remaining targets are spread again between the last feasible point
     and the boundary, and the boundary ends the curve.
@@ -749,11 +755,13 @@ def trace(
     opts = dict(options or {})
     opts.setdefault("max_iter", CONTINUATION_ITER)
     opts["max_iter"] = min(int(opts["max_iter"]), CONTINUATION_ITER)
+    # a violation within the tolerance does not ask for one more iteration (scp.solve)
+    opts.setdefault("stop", "objective")
     t_start = time.perf_counter()
     targets = [float(b) for b in targets]
     if tighten is None:
         tighten = bool(targets) and _beyond(lim, targets[0], lim.bound)
-    prev = [(lim.bound, np.asarray(result.x, dtype=float), result)]
+    prev = [(lim.bound, np.asarray(result.x, dtype=float), result, np.inf)]
     points: list[CurvePoint] = []
     found: Boundary | None = None
     nit = 0
@@ -761,13 +769,9 @@ def trace(
     while k < len(targets):
         b = targets[k]
         moved = lim.set(problem, b)
-        b1, x1, r1 = prev[-1][0], prev[-1][1], prev[-1][2]
-        x0 = x1
-        if len(prev) >= 2:  # extrapolation through the last two or three designs
-            x0 = _extrapolate([q[0] for q in prev[-3:]], [q[1] for q in prev[-3:]], b)
-            x0 = np.clip(x0, moved.space.lower, moved.space.upper)
+        b1, x1 = prev[-1][0], prev[-1][1]
         t0 = time.perf_counter()
-        tries = [(x0, r1), (x1, r1), (x1, None)] if len(prev) >= 2 else [(x1, r1), (x1, None)]
+        tries, pred = _starts(moved, prev, b)
         res = None
         for start, warm in tries:
             res = _solve(moved, start, opts, warm)
@@ -778,7 +782,7 @@ def trace(
         if res.success:
             pt = _point(moved, lim, b, res, wall, metrics=metrics)
             points.append(pt)
-            prev.append((b, pt.x, res))
+            prev.append((b, pt.x, res, _predictor_error(moved, pred, pt.x)))
             k += 1
             continue
         if tighten and found is None:
@@ -824,13 +828,56 @@ def trace(
                 if res.success:
                     pt = _point(moved, lim, b, res, wall, metrics=metrics)
                     points.append(pt)
-                    prev.append((b, pt.x, res))
+                    prev.append((b, pt.x, res, _predictor_error(moved, pred, pt.x)))
                     k += 1
                     continue
         points.append(_point(moved, lim, b, res, wall, metrics=False))
         k += 1
     timing = {"trace": time.perf_counter() - t_start, "nit": nit}
     return points, found, timing
+
+
+def _starts(moved: DesignProblem, prev: Sequence[tuple], b: float) -> tuple[list, Array | None]:
+    """The starts ``(x0, warm)`` of a continuation step to ``b`` in the order tried, and the
+    predictor (None for the first step of a direction).
+
+    ``prev`` holds ``(bound, design, result, error)`` of the points so far, ``error`` the
+    scaled distance of the point's solution from its predictor (:func:`_predictor_error`).
+    Two first starts, both with the previous solve's curvature (``warm_start``):
+
+    * the *predictor*: the secant or parabola through the last two or three designs at
+      ``b``, clipped to the bounds. Its evaluation costs one model evaluation; where it
+      lies within :data:`PREDICT_TOL` of the curve the solve needs at most one step, and
+      none where it lies within the tolerance;
+    * the *previous design*: the problem's value cache holds its evaluation (values and
+      derivatives, from the last iteration of the previous solve), so the first model
+      costs nothing, and the first QP step, with the limit moved in the linearisation,
+      is the tangent predictor (the Newton step of the KKT conditions from the previous
+      point); a second step corrects it.
+
+    The predictor goes first where it proved accurate at the last point (its error at
+    most :data:`PREDICT_TOL`), or where a moved variable bound cuts the previous design off
+    (a start away from it needs an evaluation either way); else the previous design. Then
+    the other one, and last the previous design without the curvature (a cold start).
+    """
+    x1, r1, err = prev[-1][1], prev[-1][2], prev[-1][3]
+    lo, hi = moved.space.lower, moved.space.upper
+    x1c = np.clip(x1, lo, hi)
+    if len(prev) < 2:
+        return [(x1c, r1), (x1c, None)], None
+    bs, xs = [q[0] for q in prev[-3:]], [q[1] for q in prev[-3:]]
+    pred = np.clip(_extrapolate(bs, xs, b), lo, hi)
+    inside = bool(np.all((x1 >= lo) & (x1 <= hi)))
+    if err <= PREDICT_TOL or not inside:
+        return [(pred, r1), (x1c, r1), (x1c, None)], pred
+    return [(x1, r1), (pred, r1), (x1, None)], pred
+
+
+def _predictor_error(moved: DesignProblem, pred: Array | None, x: Array) -> float:
+    """``max |x - pred|`` in units of the variables' scales (inf without a predictor)."""
+    if pred is None:
+        return np.inf
+    return float(np.max(np.abs(np.asarray(x) - pred) / moved.space.scale))
 
 
 def _extrapolate(bs: Sequence[float], xs: Sequence[Array], b: float) -> Array:

@@ -200,6 +200,35 @@ def test_variable_bound_curve(toy):
     assert not c.changes and c.boundary is None
 
 
+def test_continuation_starts_from_the_predictor_only_where_it_proved_accurate(toy):
+    """The previous design (its evaluation in the problem's cache) is the first start,
+    unless the predictor was within PREDICT_TOL at the last point or a moved variable
+    bound cuts the previous design off; the other one follows, then a cold start."""
+    prob, res = toy
+    lim = E.limit(prob, "r_min")
+    x = np.asarray(res.x, float)
+    pts = [(R_LO, x, res, np.inf), (R_LO - 0.001, x - [0.001, 0], res)]
+    moved = lim.set(prob, R_LO - 0.002)
+    pred_x = x - [0.002, 0]
+    (s1, w1), (s2, w2), (s3, w3) = E._starts(moved, [*pts[:1], (*pts[1], 1.0)], R_LO - 0.002)[0]
+    np.testing.assert_allclose(s1, x - [0.001, 0])  # the predictor's last error was large
+    np.testing.assert_allclose(s2, pred_x, rtol=1e-12)
+    assert w1 is res and w2 is res and w3 is None
+    first = E._starts(moved, [*pts[:1], (*pts[1], 0.5 * E.PREDICT_TOL)], R_LO - 0.002)[0]
+    np.testing.assert_allclose(first[0][0], pred_x, rtol=1e-12)  # it was accurate
+    # tightening r >= lb beyond the previous design: the predictor first, clipped
+    up = lim.set(prob, R_LO + 0.002)
+    pts = [(R_LO, x, res, np.inf), (R_LO + 0.001, x + [0.001, 0], res, 1.0)]
+    tries, pred = E._starts(up, pts, R_LO + 0.002)
+    np.testing.assert_allclose(tries[0][0], x + [0.002, 0], rtol=1e-12)
+    np.testing.assert_allclose(tries[1][0], x + [0.002, 0], rtol=1e-12)  # the clipped design
+    assert E._predictor_error(up, pred, x + [0.002, 0]) == 0.0
+    assert E._predictor_error(up, None, x) == np.inf
+    # the first step of a direction: the previous design, warm and then cold
+    tries, pred = E._starts(up, pts[:1], R_LO + 0.001)
+    assert pred is None and len(tries) == 2 and tries[1][1] is None
+
+
 # ----- the paper study --------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def paper():

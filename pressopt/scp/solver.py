@@ -198,6 +198,7 @@ class Options:
     hessian: str = "bfgs"
     max_rows: int = 32
     soc: bool = True
+    stop: str = "merit"
 
 
 class _State:
@@ -454,6 +455,7 @@ def solve(
     hessian: str = "bfgs",
     max_rows: int = 32,
     soc: bool = True,
+    stop: str = "merit",
     x_scale: npt.ArrayLike | None = None,
     callback: Callable[[Array], object] | None = None,
     warm_start: SCPResult | None = None,
@@ -482,6 +484,14 @@ def solve(
     soc : bool
         Try a second-order correction when a step is rejected, or when it increased the
         violation and its ratio is below the expansion threshold.
+    stop : {"merit", "objective"}
+        The second test of convergence, beside a KKT residual within ``tol``: the QP step
+        from the point predicts a decrease of the merit (``"merit"``: objective and
+        penalty times the violation) below a hundredth of ``tol`` (relative to the
+        merit). With ``"objective"`` the penalty's part is left out: a violation already
+        within ``tol`` (the KKT residual's feasibility) does not ask for another
+        iteration, where the penalty times a violation of 1e-10 would (re-solves from a
+        nearby solution, as a continuation's, end one iteration earlier).
     x_scale : array_like, shape (n,), optional
         Typical magnitudes of the variables.
     callback : callable ``callback(x)``, optional
@@ -506,6 +516,8 @@ def solve(
         raise ModelError(f"x0 holds NaN or inf at indices {bad}")
     if hessian not in ("bfgs", "exact"):
         raise ValueError(f"unknown hessian {hessian!r}; known: ['bfgs', 'exact']")
+    if stop not in ("merit", "objective"):
+        raise ValueError(f"unknown stop {stop!r}; known: ['merit', 'objective']")
     if not (tol > 0 and radius > 0 and max_iter >= 0 and max_rows >= 1):
         raise ValueError("tol and radius must be > 0, max_iter >= 0 and max_rows >= 1")
     xs = None if x_scale is None else np.asarray(x_scale, dtype=float)
@@ -513,7 +525,13 @@ def solve(
     x = np.clip(x0, model.lb, model.ub)
     st = _State()
     opts = Options(
-        tol=tol, max_iter=max_iter, radius=radius, hessian=hessian, max_rows=max_rows, soc=soc
+        tol=tol,
+        max_iter=max_iter,
+        radius=radius,
+        hessian=hessian,
+        max_rows=max_rows,
+        soc=soc,
+        stop=stop,
     )
     t0 = time.perf_counter()
     try:
@@ -646,8 +664,11 @@ def solve(
         pred = mu * viol_x - res.model(q)
         # converged when the KKT residual is small and the QP step would not improve the
         # merit by more than a fraction of the tolerance (where the curvature term of the QP
-        # is small, as at a vertex of a minimax problem, the residual alone under-reports)
-        if kkt.max <= tol and pred <= PRED_CONVERGED * tol * max(1.0, abs(phi_x)):
+        # is small, as at a vertex of a minimax problem, the residual alone under-reports);
+        # with stop="objective" the penalty's share (mu times a violation within tol) is
+        # left out of the prediction
+        pred_stop = pred - mu * viol_x if opts.stop == "objective" else pred
+        if kkt.max <= tol and pred_stop <= PRED_CONVERGED * tol * max(1.0, abs(phi_x)):
             status, message = Status.CONVERGED, f"converged: KKT residual {kkt.max:.2e} <= {tol:g}"
             break
         if nit >= max_iter:

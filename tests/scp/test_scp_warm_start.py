@@ -191,3 +191,26 @@ def test_starts_near_the_optimum_converge_with_constraint_values_at_rounding_noi
             failed += 1
             np.testing.assert_allclose(r.x, [0.0, 1.0], atol=1e-6)  # where it stopped
     assert failed <= 5, failed
+
+
+@pytest.mark.parametrize("offset", [1e-9, 5e-9])
+def test_stop_objective_ends_where_only_the_penalty_predicts_a_decrease(offset):
+    """At (0, 1 + offset) the constraint is violated by offset/10 (within tol) and the KKT
+    residual is within tol: the merit stop takes one more step, because the penalty (at
+    least twice lambda = 10) times the violation predicts a decrease above a hundredth of
+    tol; the objective stop ends there (nit 0), a KKT point within tol."""
+    x0 = np.array([0.0, 1.0 + offset])
+    merit = solve(_steep_multiplier_problem(), x0)
+    obj = solve(_steep_multiplier_problem(), x0, stop="objective")
+    assert merit.success and merit.nit == 1
+    assert obj.success and obj.nit == 0 and obj.kkt.max <= 1e-8
+    np.testing.assert_allclose(obj.x, [0.0, 1.0], atol=1.01 * offset)
+    np.testing.assert_allclose(obj.multipliers.constraints[0], [10.0], rtol=1e-6)
+    # further out the residual is above tol: both stops take the step
+    far = solve(_steep_multiplier_problem(), np.array([0.0, 1.0 + 2e-8]), stop="objective")
+    assert far.success and far.nit == 1
+
+
+def test_an_unknown_stop_is_an_error():
+    with pytest.raises(ValueError, match="unknown stop 'kkt'; known: \\['merit', 'objective'\\]"):
+        solve(_steep_multiplier_problem(), np.zeros(2), stop="kkt")
