@@ -26,7 +26,10 @@ independent of each other, which is how the command line runs them (one task a r
 
 The default pair (:func:`default_pair`) is the two free variables whose first-order
 effect on the objective across their ranges, ``|df/dx_j| (ub_j - lb_j)`` at the optimum,
-is largest.
+is largest. The default range of each axis (:func:`default_window`) is the variable's
+feasible extent (its minimum and maximum subject to every limit), widened by
+:data:`MAP_MARGIN` of it beyond each end that a limit sets, within the bounds: the map
+holds the feasible region and its boundary instead of a sliver of the bounds.
 """
 
 from __future__ import annotations
@@ -51,6 +54,8 @@ __all__ = [
     "MapPoint",
     "FeasibilityMap",
     "default_pair",
+    "feasible_extent",
+    "default_window",
     "map_grid",
     "fix",
     "solve_point",
@@ -63,6 +68,11 @@ __all__ = [
 ]
 
 MAP_POINTS = 15  # grid points along each variable
+MAP_MARGIN = 0.25  # a default axis reaches this fraction of the variable's feasible extent
+# beyond each end that a limit sets (so that the map shows the boundary and some of the
+# infeasible side), clipped to the variable's bounds
+MAP_MIN_EXTENT = 0.05  # ... the extent counted at least this fraction of the bounds' width
+# (a variable that the limits pin to a point still gets a window)
 MAP_ITER = 60  # iteration cap of a warm-started point (a cold retry gets the study's)
 MODES = ("projection", "slice")
 
@@ -93,7 +103,7 @@ class MapRange:
     """A map as a study or the command line names it: ``U[=LO:HI],V[=LO:HI][:N]``.
 
     ``names`` is ``None`` for :func:`default_pair`'s (``"auto"``, or ``":N"``); ``lo``,
-    ``hi`` quantities with a unit (``"45 mm"``) or None for the variable's bounds; ``n``
+    ``hi`` quantities with a unit (``"45 mm"``) or None for :func:`default_window`'s; ``n``
     the points along each variable (None: :data:`MAP_POINTS`).
     """
 
@@ -212,14 +222,75 @@ class MapGrid:
         )
 
 
+def feasible_extent(
+    problem: DesignProblem, x, name: str, options: dict | None = None
+) -> tuple[float, float, tuple[bool, bool]]:
+    """The smallest and the largest value of the free variable ``name`` that a feasible
+    design can have, and whether a limit (not the variable's bound) sets each end.
+
+    Two solves from ``x`` (a feasible design, the optimum): the variable itself
+    minimised, then maximised, subject to every limit (the minimum-violation problem of
+    its bound, :func:`pressopt.explore.boundary`'s), each a local extreme of the
+    feasible set's projection onto the variable. An end whose solve fails is the
+    variable's bound (reported as not set by a limit).
+    """
+    from .explore import _boundary_problem, limit
+    from .scp import solve
+
+    j = problem.space.names.index(name)
+    var = problem.space.free[j]
+    opts = {"backend": "clarabel", "tol": 1e-8} | {
+        k: v for k, v in (options or {}).items() if k in ("backend", "tol", "max_iter")
+    }
+    x = np.clip(np.asarray(x, dtype=float), problem.space.lower, problem.space.upper)
+    ends, limited = [], []
+    eps = 1e-9 * var.ref
+    for side, bound in (("max", var.lower), ("min", var.upper)):
+        # the upper bound's problem minimises x_j (its tightest value), the lower's maximises
+        res = solve(_boundary_problem(problem, limit(problem, f"{name}_{side}")), x, **opts)
+        value = float(res.x[j]) if res.success else bound
+        ends.append(value)
+        limited.append(bool(res.success and abs(value - bound) > eps))
+    return ends[0], ends[1], (limited[0], limited[1])
+
+
+def default_window(
+    problem: DesignProblem, x, name: str, options: dict | None = None
+) -> tuple[float, float]:
+    """The default range of a map axis [SI]: the variable's feasible extent
+    (:func:`feasible_extent`), widened by :data:`MAP_MARGIN` of it beyond each end a limit
+    sets, within the variable's bounds.
+
+    A map over a variable's whole bounds can hold its feasible region in a sliver: in
+    the paper study, the 1 % stroke tolerance keeps r within 49.35 to 50.52 mm of
+    its 45 to 55 mm, two grid columns of fifteen. An end the variable's bound sets stays
+    that bound; the extent counts as at least :data:`MAP_MIN_EXTENT` of the bounds'
+    width (a variable the limits pin to a point still gets a window around it).
+    """
+    var = problem.space.free[problem.space.names.index(name)]
+    lo_f, hi_f, (lim_lo, lim_hi) = feasible_extent(problem, x, name, options)
+    pad = MAP_MARGIN * max(hi_f - lo_f, MAP_MIN_EXTENT * (var.upper - var.lower))
+    lo = max(var.lower, lo_f - pad) if lim_lo else var.lower
+    hi = min(var.upper, hi_f + pad) if lim_hi else var.upper
+    return float(lo), float(hi)
+
+
 def map_grid(
-    problem: DesignProblem, x, names: Sequence[str], ranges=None, n: int = MAP_POINTS
+    problem: DesignProblem,
+    x,
+    names: Sequence[str],
+    ranges=None,
+    n: int = MAP_POINTS,
+    options: dict | None = None,
+    window: bool = True,
 ) -> MapGrid:
     """The grid over ``names`` through ``x`` (the optimum).
 
-    Each axis spans its range (default: the variable's bounds) in ``n`` equal steps,
-    and the node nearest the optimum's value moves onto it, so that the optimum is a
-    grid node (its chains start there) unless it lies outside the range.
+    Each axis spans its range in ``n`` equal steps, and the node nearest the optimum's
+    value moves onto it, so that the optimum is a grid node (its chains start there)
+    unless it lies outside the range. An end of a range not given (None) is that of
+    :func:`default_window` (two solves an axis, with ``options``' back end and
+    tolerance), or with ``window=False`` the variable's bound.
     """
     x = np.asarray(x, dtype=float)
     names = tuple(names)
@@ -237,8 +308,12 @@ def map_grid(
     axes, at = [], []
     for j, (lo, hi) in zip(idx, ranges, strict=True):
         var = problem.space.free[j]
-        lo = var.lower if lo is None else float(lo)
-        hi = var.upper if hi is None else float(hi)
+        if window and (lo is None or hi is None):
+            w_lo, w_hi = default_window(problem, x, var.name, options)
+        else:
+            w_lo, w_hi = var.lower, var.upper
+        lo = w_lo if lo is None else float(lo)
+        hi = w_hi if hi is None else float(hi)
         if not (np.isfinite(lo) and np.isfinite(hi) and lo < hi):
             raise StudyError(
                 f"map {var.name}: the range [{var.display(lo):.6g}, "
@@ -529,6 +604,7 @@ class FeasibilityMap:
         if self.mode == "slice":
             return np.where((g >= -self.tol) & (g < tiny), tiny, g)
         out = np.where(g < -tiny, g, np.where(g > ACTIVE_TOL, g, 1.0))
+        u, v = self.grid.u, self.grid.v
         ni, nj = g.shape
         for i in range(ni):
             for j in range(nj):
@@ -541,7 +617,11 @@ class FeasibilityMap:
                         continue
                     e = tiny
                     if 0 <= i2 < ni and 0 <= j2 < nj and g[i2, j2] < g[i1, j1]:
-                        e = max(2 * g[i1, j1] - g[i2, j2], tiny)  # the secant through i2, i1
+                        # the secant through the nodes 2 and 1 at this node (the grid is not
+                        # uniform where the optimum's node moved onto its value)
+                        c0, c1, c2 = (v[i], v[i1], v[i2]) if di else (u[j], u[j1], u[j2])
+                        slope = (g[i1, j1] - g[i2, j2]) / (c1 - c2)
+                        e = max(g[i1, j1] + slope * (c0 - c1), tiny)
                     best = e if best is None else max(best, e)
                 if best is not None:
                     out[i, j] = best
@@ -691,7 +771,7 @@ def projection_map(
     t0 = time.perf_counter()
     opts = {"backend": result.backend, "tol": result.tol} | dict(options or {})
     names = tuple(names) if names else default_pair(problem, result.x)
-    grid = map_grid(problem, result.x, names, ranges, n)
+    grid = map_grid(problem, result.x, names, ranges, n, options=opts)
     tasks = map_tasks(problem, result, grid)
     column = run_line(problem, result, tasks[0], opts)
     rows = [run_line(problem, result, t, opts, seed=column[t["k"]]) for t in tasks[1:]]
@@ -716,7 +796,7 @@ def slice_map(
     x = np.asarray(x, dtype=float)
     if grid is None:
         names = tuple(names) if names else default_pair(problem, x)
-        grid = map_grid(problem, x, names, ranges, n)
+        grid = map_grid(problem, x, names, ranges, n, options={"tol": tol})
     U, V = np.meshgrid(grid.u, grid.v)  # (n_v, n_u)
     X = np.tile(x, (U.size, 1))
     X[:, grid.index[0]] = U.ravel()

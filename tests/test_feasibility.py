@@ -139,7 +139,7 @@ def test_default_pair_is_the_largest_effect_across_the_ranges(toy):
 
 def test_grid_passes_through_the_optimum(toy):
     prob, res = toy
-    g = M.map_grid(prob, res.x, ("l", "omega"), n=15)
+    g = M.map_grid(prob, res.x, ("l", "omega"), n=15, window=False)
     assert g.u[0] == L_LO and g.v[0] == W_LO and g.v[-1] == W_HI
     assert g.u[-1] == res.x[1] == pytest.approx(L_HI, rel=1e-12)  # the optimum's l
     assert g.at is not None
@@ -151,6 +151,66 @@ def test_grid_passes_through_the_optimum(toy):
     assert M.map_grid(prob, res.x, ("r", "l"), [(0.045, 0.05), (None, None)], n=5).at is None
     with pytest.raises(StudyError, match="not a free design variable"):
         M.map_grid(prob, res.x, ("r", "e"))
+
+
+def test_feasible_extent_and_default_window_are_the_closed_forms(toy):
+    """The feasible designs reach l down to L_min (r at r_hi just meets the window) and
+    omega down to s, each up to its bound; r reaches down to R(l_hi) (the longest rod),
+    up to its bound. A default axis spans that extent and MAP_MARGIN of it beyond each
+    end a limit sets, within the bounds."""
+    prob, res = toy
+    lo, hi, limited = M.feasible_extent(prob, res.x, "l", OPTS)
+    assert lo == pytest.approx(l_min(), rel=1e-7) and hi == pytest.approx(L_HI, rel=1e-12)
+    assert limited == (True, False)
+    lo, hi, limited = M.feasible_extent(prob, res.x, "omega", OPTS)
+    assert lo == pytest.approx(S, rel=1e-9) and hi == pytest.approx(W_HI, rel=1e-12)
+    assert limited == (True, False)
+    lo, hi, limited = M.feasible_extent(prob, res.x, "r", OPTS)
+    assert lo == pytest.approx(r_star(L_HI), rel=1e-7) and hi == pytest.approx(R_HI, rel=1e-12)
+    assert limited == (True, False)
+    pad = M.MAP_MARGIN * (W_HI - S)
+    assert M.default_window(prob, res.x, "omega", OPTS) == pytest.approx((S - pad, W_HI))
+    lo = max(R_LO, r_star(L_HI) - M.MAP_MARGIN * (R_HI - r_star(L_HI)))
+    assert M.default_window(prob, res.x, "r", OPTS) == pytest.approx((lo, R_HI))
+    # l's margin would reach below its bound: the bound
+    assert l_min() - M.MAP_MARGIN * (L_HI - l_min()) < L_LO
+    assert M.default_window(prob, res.x, "l", OPTS) == pytest.approx((L_LO, L_HI))
+    # the grid's default: the window; a given end is kept, the other from the window
+    g = M.map_grid(prob, res.x, ("l", "omega"), n=15, options=OPTS)
+    assert g.v[0] == pytest.approx(S - M.MAP_MARGIN * (W_HI - S)) and g.v[-1] == W_HI
+    assert g.at is not None and g.v[g.at[0]] == res.x[2]
+    g = M.map_grid(prob, res.x, ("omega", "r"), [(None, 290 * RPM), (0.05, None)], 5, OPTS)
+    assert g.u[0] == pytest.approx(S - M.MAP_MARGIN * (W_HI - S)) and g.u[-1] == 290 * RPM
+    assert g.v[0] == 0.05 and g.v[-1] == R_HI
+    # a variable the limits pin to a point: a window of MAP_MIN_EXTENT of its bounds
+    pinned = prob.with_(
+        constraints=[*prob.constraints, ConstraintSpec("strokes_per_minute_min", W_HI)]
+    )
+    lo, hi = M.default_window(pinned, [res.x[0], res.x[1], W_HI], "omega", OPTS)
+    assert hi == W_HI
+    assert lo == pytest.approx(W_HI - M.MAP_MARGIN * M.MAP_MIN_EXTENT * (W_HI - W_LO))
+
+
+def test_boundary_field_on_a_grid_that_is_not_uniform():
+    """A projection's slack, linear in v and violated below v = 1.0, zero (active) above:
+    the field's zero level is at 1.0 on a grid whose node nearest 1.0 moved onto it
+    (as map_grid moves the optimum's), whether that node moved up or down (down: a
+    secant taken on uniform steps overshoots to a positive field, 0.2 at 1.0, and puts
+    the crossing at 0.88)."""
+    for v in ([0.2, 0.7, 1.0, 1.3, 1.6], [0.0, 0.25, 0.5, 1.0, 1.5]):
+        v = np.array(v)
+        grid = M.MapGrid(("a", "b"), (0, 1), np.array([0.0, 1.0]), v, None)
+        pts = [
+            [
+                M.MapPoint(i, j, u, w, np.zeros(2), 0.0, w >= 1.0, 0.0, {"k": min(w - 1.0, 0.0)})
+                for j, u in enumerate(grid.u)
+            ]
+            for i, w in enumerate(v)
+        ]
+        f = M.FeasibilityMap(grid, "projection", pts, ("k",)).boundary_field("k")[:, 0]
+        k = int(np.flatnonzero(f[:-1] * f[1:] < 0)[0])
+        at = v[k] - f[k] * (v[k + 1] - v[k]) / (f[k + 1] - f[k])
+        assert at == pytest.approx(1.0, abs=1e-8), (v, f)
 
 
 def test_small_projection_is_the_closed_form(toy):
