@@ -732,8 +732,8 @@ def trace(
 ) -> tuple[list[CurvePoint], Boundary | None, dict]:
     """The curve from the optimum ``result`` through ``targets`` (ordered away from it).
 
-    Each point starts from the previous design or from a secant (parabola) predictor
-    through the points before it, whichever :func:`_starts` expects to cost fewer model
+    Each point starts from the previous design or from a polynomial predictor through
+    the points before it, whichever :func:`_starts` expects to cost fewer model
     evaluations, with the curvature of the previous solve (``warm_start``), and stops at
     the first point whose KKT residual is within the tolerance (``stop="objective"`` of
     :func:`pressopt.scp.solve`). A point that does not converge is solved again from the
@@ -764,6 +764,7 @@ def trace(
     prev = [(lim.bound, np.asarray(result.x, dtype=float), result, np.inf)]
     points: list[CurvePoint] = []
     found: Boundary | None = None
+    anchor = None  # the boundary's (bound, design) once found: the predictor interpolates
     nit = 0
     k = 0
     while k < len(targets):
@@ -771,7 +772,7 @@ def trace(
         moved = lim.set(problem, b)
         b1, x1 = prev[-1][0], prev[-1][1]
         t0 = time.perf_counter()
-        tries, pred = _starts(moved, prev, b)
+        tries, pred = _starts(moved, prev, b, anchor)
         res = None
         for start, warm in tries:
             res = _solve(moved, start, opts, warm)
@@ -796,6 +797,7 @@ def trace(
                 rest = len(targets) - k
                 new = list(np.linspace(b1, found.bound, rest + 1)[1:-1])
                 targets = targets[:k] + new
+                anchor = (found.bound, np.asarray(found.x, dtype=float))
                 bp = CurvePoint(
                     bound=found.bound,
                     x=found.x,
@@ -837,7 +839,9 @@ def trace(
     return points, found, timing
 
 
-def _starts(moved: DesignProblem, prev: Sequence[tuple], b: float) -> tuple[list, Array | None]:
+def _starts(
+    moved: DesignProblem, prev: Sequence[tuple], b: float, anchor: tuple | None = None
+) -> tuple[list, Array | None]:
     """The starts ``(x0, warm)`` of a continuation step to ``b`` in the order tried, and the
     predictor (None for the first step of a direction).
 
@@ -845,8 +849,10 @@ def _starts(moved: DesignProblem, prev: Sequence[tuple], b: float) -> tuple[list
     scaled distance of the point's solution from its predictor (:func:`_predictor_error`).
     Two first starts, both with the previous solve's curvature (``warm_start``):
 
-    * the *predictor*: the secant or parabola through the last two or three designs at
-      ``b``, clipped to the bounds. Its evaluation costs one model evaluation; where it
+    * the *predictor*: the polynomial through the last two to four designs at ``b`` (from
+      the secant to the cubic; once the boundary is found, through the last two and the
+      boundary's design, an interpolation), clipped to the bounds. It costs one model
+      evaluation; where it
       lies within :data:`PREDICT_TOL` of the curve the solve needs at most one step, and
       none where it lies within the tolerance;
     * the *previous design*: the problem's value cache holds its evaluation (values and
@@ -856,19 +862,22 @@ def _starts(moved: DesignProblem, prev: Sequence[tuple], b: float) -> tuple[list
       point); a second step corrects it.
 
     The predictor goes first where it proved accurate at the last point (its error at
-    most :data:`PREDICT_TOL`), or where a moved variable bound cuts the previous design off
-    (a start away from it needs an evaluation either way); else the previous design. Then
-    the other one, and last the previous design without the curvature (a cold start).
+    most :data:`PREDICT_TOL`), where it interpolates, or where a moved variable bound cuts
+    the previous design off (a start away from it needs an evaluation either way); else
+    the previous design. Then the other one, and last the previous design without the
+    curvature (a cold start).
     """
     x1, r1, err = prev[-1][1], prev[-1][2], prev[-1][3]
     lo, hi = moved.space.lower, moved.space.upper
     x1c = np.clip(x1, lo, hi)
     if len(prev) < 2:
         return [(x1c, r1), (x1c, None)], None
-    bs, xs = [q[0] for q in prev[-3:]], [q[1] for q in prev[-3:]]
+    bs, xs = [q[0] for q in prev[-4:]], [q[1] for q in prev[-4:]]
+    if anchor is not None:  # between the last points and the boundary: interpolation
+        bs, xs = [*bs[-2:], anchor[0]], [*xs[-2:], anchor[1]]
     pred = np.clip(_extrapolate(bs, xs, b), lo, hi)
     inside = bool(np.all((x1 >= lo) & (x1 <= hi)))
-    if err <= PREDICT_TOL or not inside:
+    if err <= PREDICT_TOL or not inside or anchor is not None:
         return [(pred, r1), (x1c, r1), (x1c, None)], pred
     return [(x1, r1), (pred, r1), (x1, None)], pred
 
@@ -882,7 +891,8 @@ def _predictor_error(moved: DesignProblem, pred: Array | None, x: Array) -> floa
 
 def _extrapolate(bs: Sequence[float], xs: Sequence[Array], b: float) -> Array:
     """The Lagrange polynomial through ``(bs[i], xs[i])`` at ``b`` (the predictor of a
-    continuation step: the secant through two designs, the parabola through three)."""
+    continuation step: the secant through two designs, the parabola through three, the
+    cubic through four)."""
     out = np.zeros_like(np.asarray(xs[0], dtype=float))
     for i, (bi, xi) in enumerate(zip(bs, xs, strict=True)):
         w = 1.0

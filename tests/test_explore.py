@@ -227,6 +227,19 @@ def test_continuation_starts_from_the_predictor_only_where_it_proved_accurate(to
     # the first step of a direction: the previous design, warm and then cold
     tries, pred = E._starts(up, pts[:1], R_LO + 0.001)
     assert pred is None and len(tries) == 2 and tries[1][1] is None
+    # with the boundary found, the predictor interpolates through the last two designs
+    # and the boundary's, and goes first
+    pts = [(R_LO, x, res, np.inf), (R_LO - 0.001, x - [0.001, 0], res, 1.0)]
+    anchor = (R_LO - 0.004, x - [0.004, 0])
+    tries, pred = E._starts(moved, pts, R_LO - 0.002, anchor)
+    np.testing.assert_allclose(pred, pred_x, rtol=1e-12)
+    np.testing.assert_allclose(tries[0][0], pred_x, rtol=1e-12)
+    # the cubic through four designs is exact for designs cubic in the bound
+    bs = R_LO - 0.001 * np.arange(4)
+    pts = [(bi, x + [0, 1e3 * (bi - R_LO) ** 3], res, 1.0) for bi in bs]
+    b = R_LO - 0.004
+    pred = E._starts(lim.set(prob, b), pts, b)[1]
+    np.testing.assert_allclose(pred, x + [0, 1e3 * (b - R_LO) ** 3], rtol=1e-12)
 
 
 # ----- the paper study --------------------------------------------------------------------
