@@ -4,8 +4,9 @@ Run ``python benchmarks/bench_explore.py [STUDY.toml] [--points 21] [--repeat 3]
 [--baseline DIR] [--rounds 2] [--no-verify]``. For each limit active at the optimum it
 prints the curve's wall time (the continuation solves of both directions, the boundary
 solve included, the measures of each point not) against one cold optimisation from the
-study's start design (best of ``--repeat``, each on a fresh problem so that no cached
-evaluation is reused), the same ratio in model evaluations (cycle-work evaluations of
+study's start design (best of ``--repeat``, each on a fresh problem and without the kink
+roots the press module keeps per design, so that no cached evaluation is reused; the
+curves start without them too), the same ratio in model evaluations (cycle-work evaluations of
 the press, values and complex-step derivative batches: a count the machine's load does
 not change), the iterations per point, the largest KKT residual, and the independent
 checks of :func:`pressopt.explore.verify`: cold solves from three starts at every fifth
@@ -39,6 +40,7 @@ def measure(study_path: str, points: int, repeat: int, verify: bool) -> dict:
     import numpy as np
 
     from pressopt import explore as E
+    from pressopt import press
     from pressopt import problem as P
     from pressopt.scp import solve
     from pressopt.study import load_study
@@ -52,6 +54,10 @@ def measure(study_path: str, points: int, repeat: int, verify: bool) -> dict:
         return work(self, x, grad)
 
     P.DesignProblem._work = counted
+
+    def fresh() -> None:  # the kink roots kept per design between problems: none
+        getattr(press, "_KINK_CACHE", {}).clear()
+
     study = load_study(study_path)
     opts = {
         "backend": study.solver.backend,
@@ -63,6 +69,7 @@ def measure(study_path: str, points: int, repeat: int, verify: bool) -> dict:
     for _ in range(repeat):
         prob = study.problem()
         count.update(values=0, derivatives=0)
+        fresh()
         t0 = time.perf_counter()
         res = solve(prob.to_scp(), study.start(), **opts)
         cold.append(time.perf_counter() - t0)
@@ -76,6 +83,7 @@ def measure(study_path: str, points: int, repeat: int, verify: bool) -> dict:
     ]
     for lim in E.default_limits(prob, res.x):
         count.update(values=0, derivatives=0)
+        fresh()
         c = E.price_curve(study.problem(), res, lim, n=points, options=opts, metrics=False)
         evals = count["values"] + count["derivatives"]
         solved = [p for p in c.points if p.kind == "grid"]
