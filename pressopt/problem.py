@@ -310,6 +310,7 @@ class DesignProblem:
             )
         self._cache: dict = {}
         self._presses: dict = {}
+        self._slides: dict = {}  # slide derivatives per design and angles (their own room)
         self._grid: Array | None = None
         if self.normalisation is None:
             x0 = self.space.vector(self.base)
@@ -342,9 +343,19 @@ class DesignProblem:
 
     # ----- signals over the crank angle ----------------------------------------
     def slide_derivatives(self, x, theta, order: int) -> list[Array]:
-        """``d^k s / d theta^k`` for ``k <= order`` at angles ``theta`` [m/rad^k]."""
-        p = self.press(x)
-        return p.slide_derivatives(np.atleast_1d(theta), order)
+        """``d^k s / d theta^k`` for ``k <= order`` at angles ``theta`` [m/rad^k], cached
+        per design and angles: a re-solve from a design the solver evaluated before (a
+        continuation step from the previous point) refines the same signal peaks at the
+        same angles again."""
+        x = np.asarray(x)
+        t = np.atleast_1d(np.asarray(theta))
+        ck = ("slide", x.dtype.str, x.shape, x.tobytes(), t.dtype.str, t.tobytes(), order)
+        hit = self._slides.get(ck)
+        if hit is None:
+            hit = self._slides[ck] = self.press(x).slide_derivatives(t, order)
+            if len(self._slides) > 256:
+                self._slides.pop(next(iter(self._slides)))
+        return hit
 
     def acceleration(self, x, theta) -> Array:
         p = self.press(x)
@@ -770,7 +781,7 @@ class DesignProblem:
             and tuple(new.window) == tuple(self.window)
             and new.n_cycle == self.n_cycle
         ):
-            new._cache, new._presses = self._cache, self._presses
+            new._cache, new._presses, new._slides = self._cache, self._presses, self._slides
         return new
 
     # ----- solver forms -----------------------------------------------------------
