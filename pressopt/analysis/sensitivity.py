@@ -77,8 +77,9 @@ H = COMPLEX_STEP
 
 #: text unit and label of each constraint kind (bounds are SI inside; a view of
 #: :data:`pressopt.design.measures.LIMITS`)
-_DISPLAY = {k: (lim.text_unit, lim.limit_label) for k, lim in LIMITS.items()}
-assert set(_DISPLAY) == set(CONSTRAINTS)
+#: limit kind -> (text unit, limit label) (a view of :data:`~pressopt.design.measures.LIMITS`)
+LIMIT_DISPLAY = {k: (lim.text_unit, lim.limit_label) for k, lim in LIMITS.items()}
+assert set(LIMIT_DISPLAY) == set(CONSTRAINTS)
 
 #: signals of the constraints that the SCP form takes as maxima over the cycle (their SCP
 #: signal's name and ``pick(press, theta)``: :attr:`pressopt.design.measures.ConstraintKind.signal`)
@@ -666,7 +667,7 @@ def constraint_sensitivity(
         dlo = -delta if np.isfinite(lo) else 0.0
         pred = -float(np.sum(np.maximum(lam, 0.0) * dhi + np.minimum(lam, 0.0) * dlo))
         new_bound = spec.bound + delta if spec.upper else spec.bound - delta
-        unit, label = _DISPLAY[spec.kind]
+        unit, label = LIMIT_DISPLAY[spec.kind]
         rec = dict(
             name=spec.kind,
             kind=spec.kind,

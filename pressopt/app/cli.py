@@ -504,8 +504,11 @@ def cmd_explore(args) -> int:
             )
         runner.explore_limits(extra)  # a wrong name or range stops here, before any work
         maps = [FM.MapRange.parse(t) for t in args.map or []]
-        if args.maps_only and not maps and not runner.study.explore.maps:
-            maps = [FM.MapRange.parse("auto")]  # the two variables of largest effect
+        if args.maps_only:
+            if args.limit:
+                raise StudyError("--maps-only draws the feasibility maps alone: leave out --limit")
+            if not maps and not runner.study.explore.maps:
+                maps = [FM.MapRange.parse("auto")]  # the two variables of largest effect
         if args.slice:
             runner.study = replace(
                 runner.study, explore=replace(runner.study.explore, map_mode="slice")
@@ -604,7 +607,8 @@ def _add_explore(p):
         help="a feasibility map of two design variables (repeatable): f*, the "
         "feasible region and every limit's boundary over a grid through the "
         "optimum, the other variables re-optimised at each point; each "
-        "variable optionally U=LO:HI (default its bounds), N points a "
+        "variable optionally U=LO:HI (default its feasible extent and a quarter "
+        "of it beyond each end a limit sets, within its bounds), N points a "
         "variable (default 15); --map alone: the two with the largest "
         "effect at the optimum, e.g. --map r,omega:11 "
         '--map "l=200 mm:400 mm,phi"',

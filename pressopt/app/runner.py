@@ -628,7 +628,10 @@ class Runner:
             self.out.warn("no successful optimum: no feasibility maps")
             return None
         res = opt.payload
-        grids = [FM.map_grid(self.problem, res.x, names, rng, n) for names, rng, n in want]
+        opts = {"backend": self.study.solver.backend, "tol": self.study.solver.tol}
+        grids = [
+            FM.map_grid(self.problem, res.x, names, rng, n, options=opts) for names, rng, n in want
+        ]
         self.out.info(
             f"feasibility maps ({mode}) of "
             + ", ".join(f"{g.names[0]} x {g.names[1]} ({g.u.size} x {g.v.size})" for g in grids)

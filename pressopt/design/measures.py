@@ -12,7 +12,7 @@ are views of it under their old names:
 
 * ``problem.CONSTRAINTS`` (kind -> SI unit), ``problem.PEAK_SIGNALS`` and
   ``sensitivity._SIGNALS`` (:attr:`ConstraintKind.signal`), ``ConstraintSpec.upper``;
-* ``sensitivity._DISPLAY`` (kind -> text unit and limit label: the sentences, the
+* ``sensitivity.LIMIT_DISPLAY`` (kind -> text unit and limit label: the sentences, the
   explorer) and ``sensitivity.METRICS`` (:attr:`Measure.exact`);
 * ``report.figures.METRICS``, ``CONSTRAINT_LABELS`` and ``VARIABLE_LABELS`` (labels,
   display units, factors);

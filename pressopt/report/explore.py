@@ -377,7 +377,7 @@ if(D.curves.length){show(0,D.curves[0].start);}
 
 def explore_section(page) -> str:
     """The section's HTML (figures through the page's registry, the data, the script)."""
-    from .html import _json_for_script, esc
+    from .html import esc, json_for_script
 
     ctx = page.ctx
     data = explore_data(page.prob, ctx.explore)
@@ -427,7 +427,7 @@ def explore_section(page) -> str:
     parts.append("<h3>The slider's design</h3>" + _table(data))
     parts.append(page.fig(drive_figure(data), "fig-explore-drive"))
     parts.append(page.fig(motion_figure(data), "fig-explore-motion"))
-    blob = _json_for_script(data)
+    blob = json_for_script(data)
     parts.append(f'<script type="application/json" id="{EXPLORE_BLOB_ID}">{blob}</script>')
     parts.append(f"<script>{JS}</script>")
     return page.section(
@@ -490,7 +490,7 @@ def map_figure(
 
     Trace order: 0 the objective, 1 the infeasible region, then one per boundary drawn,
     then the grid points, the front, the baseline and the optimum."""
-    from pressopt.analysis.sensitivity import _DISPLAY
+    from pressopt.analysis.sensitivity import LIMIT_DISPLAY
 
     vu, vv = (problem.space.free[j] for j in fm.grid.index)
     ku, kv = (_unit_factor(x) for x in (vu, vv))
@@ -538,7 +538,7 @@ def map_figure(
     )
     for k, kind in enumerate(fm.constraints):
         z = fm.boundary_field(kind)
-        label = _DISPLAY.get(kind, ("", kind))[1]
+        label = LIMIT_DISPLAY.get(kind, ("", kind))[1]
         at = _crossing(u, v, z)
         if at is None:
             continue  # no boundary of this limit on the map

@@ -207,7 +207,7 @@ def table(
     )
 
 
-def _json_for_script(obj: Any) -> str:
+def json_for_script(obj: Any) -> str:
     """JSON that is safe inside a ``<script>`` element (no ``</``, no NaN)."""
     return (
         json.dumps(obj, allow_nan=False, separators=(",", ":"), ensure_ascii=False)
@@ -299,7 +299,7 @@ class _Figures:
                 self.template = text
             if text == self.template:
                 del d["layout"]["template"]
-        spec = _json_for_script(d)
+        spec = json_for_script(d)
         cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
         return (
             f'<figure class="plot"><div id="{fig_id}" class="plotly-graph-div pressopt-figure" '
@@ -1443,7 +1443,7 @@ class _Page:
     def scripts(self) -> str:
         if self.blob is None:
             return ""
-        blob = _json_for_script(_clean(self.blob))
+        blob = json_for_script(_clean(self.blob))
         return (
             f'<script type="application/json" id="{FRONT_BLOB_ID}">{blob}</script>\n'
             f"<script>{FRONT_JS}</script>"
