@@ -507,6 +507,8 @@ def test_explore_maps_only_computes_a_map_and_no_curve(tmp_path, capsys):
     assert not (out / "curves.json").exists()
     doc = json.loads((out / "results.json").read_text())
     assert doc.get("front") is None and not any((doc.get("sensitivity") or {}).values())
+    out_text = capsys.readouterr().out  # e's optimum lies within round-off of its bound 0
+    assert "0 to 10 mm" in out_text and "e-1" not in out_text.split("feasibility maps")[1]
     assert main(args) == 0  # no map named: the default pair
     (m,) = json.loads((out / "maps.json").read_text())["maps"]
     assert sorted(m["names"]) == ["e", "l"]

@@ -199,7 +199,7 @@ def test_the_old_tables_are_views_of_the_registry():
     assert problem.CONSTRAINTS == CONSTRAINTS
     assert problem.VARIABLE_UNITS == {k: u for k, (_, u) in VARIABLE_LABELS.items()}
     assert set(problem.PEAK_SIGNALS) == {"torque_max", "bearing_force_max"}
-    assert sensitivity._DISPLAY == SENTENCE_UNITS
+    assert sensitivity.LIMIT_DISPLAY == SENTENCE_UNITS
     assert {k: v[0] for k, v in sensitivity.METRICS.items()} == SENSITIVITY_METRICS
     assert list(sensitivity.METRICS) == list(SENSITIVITY_METRICS)
     assert {k: name for k, (name, _) in sensitivity._SIGNALS.items()} == {

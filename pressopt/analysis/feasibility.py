@@ -930,15 +930,21 @@ def map_rows(problem: DesignProblem, fm: FeasibilityMap) -> list[dict]:
 
 def summary_lines(problem: DesignProblem, fm: FeasibilityMap) -> list[str]:
     """What the command line prints for one map."""
+    from ..design.measures import snapped
+
     vu, vv = (problem.space.free[j] for j in fm.grid.index)
+    u0, u1, v0, v1 = (
+        snapped(var, float(ax[k]))
+        for var, ax in ((vu, fm.grid.u), (vv, fm.grid.v))
+        for k in (0, -1)
+    )
     n = fm.feasible.size
     f = fm.fun
     fin = np.isfinite(f)
     head = (
         f"  {fm.names[0]} x {fm.names[1]} ({fm.mode}, {fm.grid.u.size} x "
-        f"{fm.grid.v.size}: {vu.display(fm.grid.u[0]):.5g} to "
-        f"{vu.display(fm.grid.u[-1]):.5g} {vu.unit}, {vv.display(fm.grid.v[0]):.5g} to "
-        f"{vv.display(fm.grid.v[-1]):.5g} {vv.unit}): {int(fm.feasible.sum())} of {n} "
+        f"{fm.grid.v.size}: {vu.display(u0):.5g} to {vu.display(u1):.5g} {vu.unit}, "
+        f"{vv.display(v0):.5g} to {vv.display(v1):.5g} {vv.unit}): {int(fm.feasible.sum())} of {n} "
         "points feasible"
     )
     if fin.any():

@@ -473,12 +473,18 @@ def display_values(press, variables=None) -> dict[str, float]:
             out[name] = float(np.real(getattr(press, name))) / _text_scale(units[name])
         return out
     for v in variables:
-        val = float(np.real(np.asarray(getattr(press, v.name))))
-        for b in (v.lower, v.upper):
-            if abs(val - b) <= SNAP * v.ref:
-                val = b
+        val = snapped(v, float(np.real(np.asarray(getattr(press, v.name)))))
         out[v.name] = val / UNITS[variable_label(v.name, press)[1]][0]
     return out
+
+
+def snapped(variable, value: float) -> float:
+    """``value`` [SI] of a design variable, or its bound when within round-off of it
+    (``SNAP`` of the variable's reference value)."""
+    for b in (variable.lower, variable.upper):
+        if abs(value - b) <= SNAP * variable.ref:
+            return b
+    return value
 
 
 def constraint_rows(problem, x, text: bool = False) -> list[dict[str, Any]]:
