@@ -1115,6 +1115,11 @@ def test_servo_files_are_part_of_the_commands_result_set(tmp_path):
     doc = json.loads((out / "manifest.json").read_text())
     assert doc["complete"] and {"servo.json", "servo_cam.csv", "servo.html"} <= set(doc["files"])
     assert {"report.html", "results.json"} <= set(doc["files"])
+    page = (out / "report.html").read_text(encoding="utf-8")  # the study report's section
+    sec = page[page.index('<section id="servo">') :].split("</section>")[0]
+    assert 'href="servo.html"' in sec and 'href="servo_cam.csv"' in sec
+    js = json.loads((out / "servo.json").read_text())
+    assert f"{js['optimum']['peak_torque']:.4g}" in sec and "constant speed" in sec
     (tmp_path / "s.toml").write_text(
         st.path.read_text().replace('peak_torque = "33 N*m"', 'peak_torque = "0.05 N*m"')
     )

@@ -426,6 +426,7 @@ def cmd_run(args) -> int:
         from . import servo_run  # the motion profile: its files in the same result set
 
         servo_run.solve(servo)
+        runner.results.servo = servo_run.summary(servo)
 
         def write_servo(folder: Path) -> tuple[list[Path], bool]:
             if not servo.result.feasible:

@@ -296,6 +296,7 @@ def write_report(runner: Runner, out: Path) -> Path | None:
         "validation": report_validation(runner),
         "explore": R.explore,
         "maps": R.maps,
+        "servo": R.servo,
     }
     ctx = Ctx(**{k: v for k, v in {**ctx_args, **extra}.items() if k in known})
     path = out / "report.html"

@@ -40,6 +40,7 @@ class Results:
         None  # price curves: [(PriceCurve, summary dict)] (pressopt.analysis.explore)
     )
     maps: list | None = None  # feasibility maps: [FeasibilityMap] (pressopt.analysis.feasibility)
+    servo: dict | None = None  # the servo profile's summary (pressopt.app.servo_run.summary)
 
 
 class Runner:

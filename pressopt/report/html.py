@@ -99,7 +99,10 @@ class ReportContext:
     validation : dict, optional
         The baseline against a bench recording: the result of
         :func:`pressopt.validation.validate` (or ``study_validation``), or ``{"error":
-        message}`` when the recording could not be used.
+        message}`` when the recording could not be used.    servo : dict, optional
+        The servo motion profile of a ``[servo]`` study (what ``servo.json`` holds,
+        :func:`pressopt.app.servo_run.summary`): a section with its figures beside constant
+        speed, its active limits and front, and links to ``servo.html`` and the cam table.
     """
 
     study_name: str
@@ -120,6 +123,7 @@ class ReportContext:
     validation: Mapping[str, Any] | None = None
     explore: Sequence[Any] | None = None
     maps: Sequence[Any] | None = None
+    servo: Mapping[str, Any] | None = None
 
 
 def write_report(path: str | Path | None, context: ReportContext) -> Path:
@@ -453,6 +457,10 @@ class _Page:
             from .explore import maps_section
 
             parts.append(maps_section(self))
+        if self.ctx.servo:  # the servo motion profile (report/servo.py)
+            from .servo import servo_section
+
+            parts.append(servo_section(self))
         if self.ctx.paper_figures:
             parts.append(self.paper())
         parts.append(self.provenance())

@@ -19,7 +19,7 @@ import plotly.graph_objects as go
 
 from .html import CSS, PLOTLY_CONFIG, esc, num, table
 
-__all__ = ["write_servo_report", "render_servo", "servo_curves", "MEASURE_ROWS"]
+__all__ = ["write_servo_report", "render_servo", "servo_curves", "servo_section", "MEASURE_ROWS"]
 
 RPM = 30.0 / math.pi
 #: measures of the table: (key, label, unit, scale from SI)
@@ -351,3 +351,69 @@ def write_servo_report(path: Path, job) -> Path:
     tmp.write_text(text, encoding="utf-8")
     tmp.replace(path)
     return path
+
+
+#: the figures of the study report's servo section: measure key of MEASURE_ROWS
+SECTION_ROWS = (
+    "peak_torque",
+    "rms_torque",
+    "torque_bound",
+    "peak_speed",
+    "peak_power",
+    "drawn_energy",
+    "net_energy",
+    "strokes_per_minute",
+)
+
+
+def servo_section(page) -> str:
+    """The study report's section on the servo motion profile (``page.ctx.servo``: the
+    summary of servo.json): the optimised profile's figures beside constant speed (or
+    the harmonic swing), the active limits, the front, and links to its own page and cam
+    table, which the same run writes beside the report."""
+    sv = page.ctx.servo
+    m, c = sv.get("optimum") or {}, sv.get("constant_speed") or {}
+    pendulum = (sv.get("settings") or {}).get("mode") == "pendulum"
+    rows = []
+    labels = {k: (label, unit, sc) for k, label, unit, sc in MEASURE_ROWS}
+    for key in SECTION_ROWS:
+        if key not in m:
+            continue
+        label, unit, sc = labels[key]
+        if key == "torque_bound" and pendulum:
+            label = "lower bound of the peak torque, net work / (i × crank travel)"
+        cv = c.get(key)
+        rows.append([label, unit, num(m[key] * sc), num(None if cv is None else cv * sc)])
+    base = "harmonic swing" if pendulum else "constant speed"
+    parts = [table(["measure", "unit", "optimised", base], rows, numeric=(2, 3))]
+    act = sv.get("active_limits") or []
+    if act:
+        parts.append(
+            table(
+                ["active limit", "value", "bound", "multiplier"],
+                [[a["limit"], num(a["value"]), num(a["bound"]), num(a["multiplier"])] for a in act],
+                numeric=(1, 2, 3),
+            )
+        )
+    front = sv.get("front") or []
+    if front:
+        parts.append(
+            table(
+                ["strokes per minute", "least RMS motor torque [N·m]", "converged"],
+                [
+                    [num(p["strokes_per_minute"]), num(p.get("rms_torque")), num(p["converged"])]
+                    for p in front
+                ],
+                numeric=(0, 1),
+            )
+        )
+    status = esc(str(sv.get("status", "")))
+    state = "a feasible profile" if sv.get("feasible") else "no feasible profile"
+    intro = (
+        f"The crank's motion profile optimised under the motor's limits ({status}: "
+        f"{state}, {int((sv.get('settings') or {}).get('parameters', 0))} parameters). "
+        "The profile's curves, the torque–speed envelope and the motor torque over time "
+        'are on <a href="servo.html">its own page</a>; the electronic cam table is '
+        '<a href="servo_cam.csv">servo_cam.csv</a>.'
+    )
+    return page.section("servo", "Servo motion profile", "".join(parts), intro)
