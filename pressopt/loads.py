@@ -76,10 +76,7 @@ class ProcessLoad:
         h, f = np.r_[h, h[-1] + pad], np.r_[f, 0.0]
         self.name = name
         self.heights, self.forces = h, f
-        from scipy.interpolate import PchipInterpolator  # lazy: keeps `import pressopt` light
-
-        self._pp = PchipInterpolator(h, f, extrapolate=False)
-        self._c = self._pp.c  # (4, n-1), highest power first
+        self._c = _pchip_coefficients(h, f)  # (4, n-1), highest power first
 
     # ----- evaluation ---------------------------------------------------------
     @property
@@ -96,7 +93,7 @@ class ProcessLoad:
     def peak_force(self) -> float:
         """Largest force of the profile [N]."""
         hh = np.linspace(self.heights[0], self.heights[-1], 2001)
-        return float(max(np.nanmax(self._pp(hh)), np.max(self.forces)))
+        return float(max(np.max(_pchip_values(self.heights, self._c, hh)), np.max(self.forces)))
 
     def _eval(self, h, nu: int):
         x = self.heights
@@ -134,7 +131,7 @@ class ProcessLoad:
         It does not depend on the drive: the slide passes every height once on the
         way down.
         """
-        return float(self._pp.integrate(max(self.heights[0], 0.0), self.heights[-1]))
+        return _pchip_integral(self.heights, self._c, max(self.heights[0], 0.0))
 
     def __repr__(self) -> str:
         return (
@@ -258,6 +255,65 @@ class TabulatedLoad(ProcessLoad):
     """A user's force–height table (e.g. a measured tonnage curve), PCHIP-interpolated (C1)."""
 
     kind = "table"
+
+
+# ----- PCHIP (scipy.interpolate.PchipInterpolator's arithmetic, without its import) --------
+def _pchip_coefficients(x: Array, y: Array) -> Array:
+    """Piecewise-cubic coefficients ``(4, n - 1)`` (highest power first, in powers of
+    ``h - x[i]``) of the monotone PCHIP interpolant of ``y(x)``: Fritsch & Carlson (1980),
+    SIAM J. Numer. Anal. 17, the derivatives by the weighted harmonic mean of the slopes
+    and the one-sided three-point end rule of Moler, *Numerical Computing with MATLAB*,
+    §3.6 (``pchiptx``). The operations of ``scipy.interpolate.PchipInterpolator`` one by
+    one, so the coefficients are equal to the last bit (tests/test_loads.py), while a run
+    need not import scipy.interpolate (with scipy.optimize, scipy.linalg and
+    scipy.special behind it, about 0.4 s)."""
+    hk = x[1:] - x[:-1]
+    mk = (y[1:] - y[:-1]) / hk
+    if y.size == 2:  # two points: the line
+        dk = np.array([mk[0], mk[0]])
+    else:
+        smk = np.sign(mk)
+        condition = (smk[1:] != smk[:-1]) | (mk[1:] == 0) | (mk[:-1] == 0)
+        w1 = 2 * hk[1:] + hk[:-1]
+        w2 = hk[1:] + 2 * hk[:-1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            whmean = (w1 / mk[:-1] + w2 / mk[1:]) / (w1 + w2)
+        dk = np.zeros_like(y)
+        dk[1:-1][~condition] = 1.0 / whmean[~condition]
+        dk[0] = _pchip_end(hk[0], hk[1], mk[0], mk[1])
+        dk[-1] = _pchip_end(hk[-1], hk[-2], mk[-1], mk[-2])
+    slope = np.diff(y) / hk  # scipy's CubicHermiteSpline
+    t = (dk[:-1] + dk[1:] - 2 * slope) / hk
+    return np.stack((t / hk, (slope - dk[:-1]) / hk - t, dk[:-1], y[:-1]))
+
+
+def _pchip_end(h0: float, h1: float, m0: float, m1: float) -> float:
+    """One-sided three-point derivative at an end, kept shape-preserving."""
+    d = ((2 * h0 + h1) * m0 - h0 * m1) / (h0 + h1)
+    if np.sign(d) != np.sign(m0):
+        return 0.0
+    if np.sign(m0) != np.sign(m1) and abs(d) > 3.0 * abs(m0):
+        return 3.0 * m0
+    return d
+
+
+def _pchip_values(x: Array, c: Array, h: Array) -> Array:
+    """The piecewise cubic at ``h`` inside ``[x[0], x[-1]]``, summed from the lowest power
+    up as scipy's ``PPoly`` evaluates it."""
+    i = np.clip(np.searchsorted(x, h, side="right") - 1, 0, x.size - 2)
+    s = h - x[i]
+    s2 = s * s
+    return c[3, i] + c[2, i] * s + c[1, i] * s2 + c[0, i] * (s2 * s)
+
+
+def _pchip_integral(x: Array, c: Array, a: float) -> float:
+    """``int_a^x[-1]`` of the piecewise cubic, ``x[0] <= a``, in closed form per piece."""
+    s = np.diff(x)
+    full = ((c[0] * s / 4 + c[1] / 3) * s + c[2] / 2) * s * s + c[3] * s
+    i = int(np.clip(np.searchsorted(x, a, side="right") - 1, 0, x.size - 2))
+    u = a - x[i]  # the part of piece i below a
+    below = ((c[0, i] * u / 4 + c[1, i] / 3) * u + c[2, i] / 2) * u * u + c[3, i] * u
+    return float(np.sum(full[i:]) - below)
 
 
 def _positive(name: str, what: str, value: float) -> None:

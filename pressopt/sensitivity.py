@@ -18,7 +18,7 @@ Four questions a designer asks of an optimum ``x*`` of a
   design variable on each metric (the study's design-of-experiments question,
   answered exactly by the complex step in the design).
 * :func:`morris_screening` -- a global screening over the design space (Morris
-  elementary effects, SALib), with vectorised evaluation of the samples.
+  elementary effects, as SALib computes them), with vectorised evaluation of the samples.
 
 Multipliers follow :class:`pressopt.scp.Multipliers`: ``L = f + sum lam_i c_i +
 sum nu_j x_j``, ``lam > 0`` at an active upper bound, ``lam < 0`` at an active
@@ -42,7 +42,7 @@ from .errors import StudyError, shown
 from .loads import ProcessLoad
 from .measures import LIMITS, MEASURES
 from .press import Press, Station, gauss_legendre
-from .problem import ACTIVE_TOL, CONSTRAINTS, DesignProblem, DesignSpace
+from .problem import ACTIVE_TOL, CONSTRAINTS, PEAK_POINTS, PEAK_XTOL, DesignProblem, DesignSpace
 from .units import TWO_PI, UNITS
 
 __all__ = [
@@ -182,12 +182,11 @@ def _refined_max(problem: DesignProblem, kind: str, x) -> tuple[float, float]:
     """Continuous maximum over the cycle of a signal constraint's signal, and its angle [rad].
 
     A 1/8-degree grid plus the press's kink angles (dead centres, load knots) as
-    candidates, then Brent's method on the bracket of the best one (Brent (1973),
-    *Algorithms for minimization without derivatives*, ch. 5): process-load peaks
-    are narrower than the problem's cycle grid.
+    candidates, then the zoom search of :meth:`DesignProblem.peak` on the bracket of the
+    best one (``PEAK_POINTS`` angles a round in one evaluation of the drive, until the
+    bracket is below ``PEAK_XTOL``): process-load peaks are narrower than the problem's
+    cycle grid.
     """
-    from scipy.optimize import minimize_scalar
-
     x = np.asarray(x, dtype=float)
     pick = _SIGNALS[kind][1]
     p = problem.press(x)
@@ -197,16 +196,17 @@ def _refined_max(problem: DesignProblem, kind: str, x) -> tuple[float, float]:
     k = int(np.argmax(vals))
     t0, best = float(cand[k]), float(vals[k])
     step = TWO_PI / N_PEAK
-    res = minimize_scalar(
-        lambda t: -float(np.real(pick(p, np.array([t]))[0])),
-        bounds=(t0 - step, t0 + step),
-        method="bounded",
-        options={"xatol": 1e-12},
-    )
-    if -res.fun > best:
-        t0, best = float(res.x), float(-res.fun)
+    lo, hi = t0 - step, t0 + step
+    while hi - lo > PEAK_XTOL:
+        ts = np.linspace(lo, hi, PEAK_POINTS)
+        v = np.real(np.asarray(pick(p, ts), dtype=complex)).reshape(-1)
+        v = np.where(np.isfinite(v), v, -np.inf)
+        k = int(np.argmax(v))
+        if v[k] > best:
+            t0, best = float(ts[k]), float(v[k])
+        lo, hi = ts[max(k - 1, 0)], ts[min(k + 1, PEAK_POINTS - 1)]
 
-    # Newton on dT/dt = 0 (slope by the complex step in the angle, exact): Brent's
+    # Newton on dT/dt = 0 (slope by the complex step in the angle, exact): the zoom's
     # point is only as good as a comparison of values, ~sqrt(rounding / curvature)
     # away from the peak, and Danskin's derivative needs the peak itself
     def slope(t):
@@ -803,7 +803,7 @@ class ScaledLoad(ProcessLoad):
         self._load, self._factor = base, factor
         self.name, self.kind = base.name, base.kind
         self.heights, self.forces = base.heights, base.forces
-        self._pp, self._c = base._pp, base._c
+        self._c = base._c
 
     def profile(self) -> tuple[Array, Array]:
         heights, coef = self._load.profile()
@@ -1488,8 +1488,9 @@ class MorrisIndex:
     ----------
     metric, variable : str
     mu, mu_star, sigma, mu_star_conf : float
-        SALib's statistics of the elementary effects, in units of the metric per
-        unit fraction of the variable's range (the sampling is on the unit cube).
+        The statistics of the elementary effects (:func:`morris_analyze`), in units of
+        the metric per unit fraction of the variable's range (the sampling is on the unit
+        cube).
     mu_star_rel : float
         ``mu_star`` over the mean ``|m|`` of the samples [1].
     """
@@ -1503,6 +1504,80 @@ class MorrisIndex:
     mu_star_rel: float
 
 
+#: the standard normal quantile of a two-sided 95 % interval, scipy.stats.norm.ppf(0.975)
+Z_95 = 1.959963984540054
+MORRIS_RESAMPLES = 100  # bootstrap resamples of mu_star_conf (SALib's default)
+
+
+def morris_sample(lower: Array, upper: Array, n_trajectories: int, num_levels: int, seed) -> Array:
+    """Morris' one-at-a-time trajectories on a ``num_levels`` grid of the box
+    ``[lower, upper]``, shape ``(n_trajectories * (n + 1), n)``.
+
+    Morris (1991), Technometrics 33, 161-174: each trajectory starts at a random grid
+    point ``x*`` (levels ``0 .. 1 - delta`` in steps of ``1 / (num_levels - 1)``,
+    ``delta = num_levels / (2 (num_levels - 1))``) and moves each variable once by
+    ``+-delta``, in a random order. The draws are SALib's (``SALib.sample.morris.sample``
+    without groups or optimised trajectories, SALib 1.6): one ``numpy`` generator from
+    ``seed``, and per trajectory the order (a shuffled identity), the directions and the
+    start, in that sequence; so the samples are SALib's to the last bit
+    (tests/test_sensitivity.py) without importing SALib, which brings pandas and
+    scipy.stats (about 1 s) to a run.
+    """
+    rng = np.random.default_rng(seed)
+    k = lower.size
+    delta = num_levels / (2.0 * (num_levels - 1))
+    grid = np.linspace(0, 1 - delta, int(num_levels / 2))
+    B = np.tril(np.ones([k + 1, k], dtype=int), -1)
+    J = np.ones((k + 1, k))
+    out = np.empty((n_trajectories, k + 1, k))
+    for i in range(n_trajectories):
+        P = np.eye(k, k)
+        rng.shuffle(P)
+        D = np.diag(rng.choice([-1, 1], k))
+        x_star = rng.choice(grid, k)
+        out[i] = x_star + (delta / 2.0) * (np.matmul(np.matmul(2.0 * B, P.T) - J, D) + J)
+    X = out.reshape(n_trajectories * (k + 1), k)
+    return X * (upper - lower) + lower
+
+
+def morris_analyze(X: Array, y: Array, num_levels: int, seed) -> dict[str, Array]:
+    """``mu``, ``mu_star``, ``sigma`` and ``mu_star_conf`` of the elementary effects of
+    the trajectories ``X`` (:func:`morris_sample`) with outputs ``y``, per variable.
+
+    The elementary effect of variable ``j`` in a trajectory is ``(y(x_j + delta) -
+    y(x_j)) / delta`` (on the unit cube); ``mu`` and ``mu_star`` are the mean effect and
+    mean absolute effect over the trajectories (Campolongo, Cariboni & Saltelli (2007),
+    Environ. Model. Softw. 22, 1509), ``sigma`` the standard deviation (``ddof = 1``) and
+    ``mu_star_conf`` the half-width of the 95 % bootstrap interval of ``mu_star``. As
+    ``SALib.analyze.morris.analyze`` (SALib 1.6, unscaled, ungrouped, 100 resamples from
+    a generator seeded by ``seed``), operation for operation.
+    """
+    rng = np.random.default_rng(seed)
+    k = X.shape[1]
+    delta = num_levels / (2.0 * (num_levels - 1))
+    r = y.size // (k + 1)
+    Xt, yt = X.reshape(r, k + 1, k), y.reshape(r, k + 1)
+    dX = Xt[:, 1:, :] - Xt[:, :-1, :]  # (r, k steps, k variables): one moves per step
+    var = np.argmax(dX != 0, axis=2)
+    up = np.take_along_axis(dX, var[..., None], 2)[..., 0] > 0
+    hi = np.where(up, yt[:, 1:], yt[:, :-1])  # y where the variable is high, and low
+    lo = np.where(up, yt[:, :-1], yt[:, 1:])
+    rows = np.arange(r)[:, None]
+    y_hi, y_lo = np.empty((r, k)), np.empty((r, k))
+    y_hi[rows, var], y_lo[rows, var] = hi, lo
+    ee = (y_hi.T - y_lo.T) / delta  # (k, r), laid out as SALib's
+    conf = np.empty(k)
+    for j in range(k):
+        idx = rng.integers(r, size=(MORRIS_RESAMPLES, r))
+        conf[j] = Z_95 * np.average(np.abs(ee[j][idx]), axis=1).std(ddof=1)
+    return {
+        "mu": np.average(ee, 1),
+        "mu_star": np.average(np.abs(ee), 1),
+        "sigma": np.std(ee, axis=1, ddof=1),
+        "mu_star_conf": conf,
+    }
+
+
 def morris_screening(
     problem: DesignProblem,
     metrics: Sequence[str] = ("delta_a",),
@@ -1510,7 +1585,7 @@ def morris_screening(
     num_levels: int = 4,
     seed: int | None = None,
 ) -> list[MorrisIndex]:
-    """Global screening of the free design variables by the Morris method (SALib).
+    """Global screening of the free design variables by the Morris method.
 
     Samples ``n_trajectories * (n + 1)`` designs on a ``num_levels`` grid of the
     design space and evaluates them in one vectorised batch.
@@ -1532,9 +1607,6 @@ def morris_screening(
     list of MorrisIndex
         Per metric, per free variable.
     """
-    from SALib.analyze import morris as morris_analyze
-    from SALib.sample import morris as morris_sample
-
     if not (isinstance(n_trajectories, int | np.integer) and n_trajectories >= 2):
         raise StudyError(f"n_trajectories must be an integer >= 2, got {n_trajectories!r}")
     if not (isinstance(num_levels, int | np.integer) and num_levels >= 2 and num_levels % 2 == 0):
@@ -1543,20 +1615,15 @@ def morris_screening(
     if bad:
         raise StudyError(f"unknown metrics {bad}; known: {sorted(METRICS)}")
     space = problem.space
-    spec = {
-        "num_vars": problem.n,
-        "names": list(space.names),
-        "bounds": [[float(v.lower), float(v.upper)] for v in space.free],
-    }
     fixed_width = [v.name for v in space.free if not v.upper > v.lower]
     if fixed_width:
         raise StudyError(f"variables {fixed_width} have equal bounds: fix them for screening")
-    X = morris_sample.sample(spec, n_trajectories, num_levels=num_levels, seed=seed)
+    X = morris_sample(space.lower, space.upper, n_trajectories, num_levels, seed)
     Y = _batch_metrics(problem, X, metrics)
     out = []
     for m in metrics:
         y = Y[m]
-        Si = morris_analyze.analyze(spec, X, y, num_levels=num_levels, seed=seed)
+        Si = morris_analyze(X, y, num_levels, seed)
         scale = float(np.mean(np.abs(y)))
         for i, name in enumerate(space.names):
             out.append(

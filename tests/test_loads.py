@@ -81,3 +81,35 @@ def test_drawing_holds_to_bdc():
 def test_bad_profiles_are_rejected(make, words):
     with pytest.raises(ModelError, match=words):
         make()
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_pchip_coefficients_values_and_work_are_scipys(seed):
+    """The load profile's own PCHIP (pressopt.loads) equals scipy's PchipInterpolator:
+    coefficients and values to the last bit, the integral to rounding."""
+    from scipy.interpolate import PchipInterpolator
+
+    from pressopt.loads import _pchip_coefficients, _pchip_integral, _pchip_values
+
+    rng = np.random.default_rng(seed)
+    for _ in range(40):
+        n = int(rng.integers(2, 12))
+        x = np.cumsum(rng.random(n) + 0.01) - 0.3
+        y = rng.normal(size=n) * rng.choice([0, 1], n)  # flat pieces and sign changes
+        pp = PchipInterpolator(x, y, extrapolate=False)
+        c = _pchip_coefficients(x, y)
+        assert np.array_equal(c, pp.c)
+        h = np.linspace(x[0], x[-1], 301)
+        assert np.array_equal(_pchip_values(x, c, h), pp(h))
+        a = max(x[0], 0.0)
+        if a < x[-1]:
+            assert _pchip_integral(x, c, a) == pytest.approx(
+                pp.integrate(a, x[-1]), rel=1e-13, abs=1e-14
+            )
+
+
+def test_profile_work_is_the_integral_of_the_force():
+    """The work of a profile against a fine trapezoidal integral of its force."""
+    ld = BlankingLoad(12e3, 0.0015, 0.004, reverse=0.1)
+    h = np.linspace(0.0, ld.heights[-1], 200001)
+    assert ld.work == pytest.approx(np.trapezoid(ld.force(h), h), rel=1e-8)

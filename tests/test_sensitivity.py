@@ -266,6 +266,57 @@ def test_morris_screening_ranks_phi_as_non_influential_on_delta_a():
     assert ranking[0] == "r" and ranking[-1] == "phi"
 
 
+@pytest.mark.parametrize(
+    "k, n_traj, levels, seed", [(5, 20, 4, 0), (3, 7, 6, 11), (1, 4, 2, 5), (7, 30, 4, 2)]
+)
+def test_morris_sampling_and_statistics_are_salibs(k, n_traj, levels, seed):
+    """pressopt's Morris trajectories and statistics equal SALib's to the last bit (the
+    same draws from the same generator, the same operations), so a screening does not
+    depend on SALib being installed, nor change with it."""
+    ms = pytest.importorskip("SALib.sample.morris")
+    ma = pytest.importorskip("SALib.analyze.morris")
+    from pressopt.sensitivity import morris_analyze, morris_sample
+
+    lo = np.arange(k) * 0.3 + 0.1
+    hi = lo + np.arange(1, k + 1) * 0.7
+    spec = {
+        "num_vars": k,
+        "names": [f"v{i}" for i in range(k)],
+        "bounds": [[a, b] for a, b in zip(lo, hi, strict=True)],
+    }
+    X = morris_sample(lo, hi, n_traj, levels, seed)
+    assert np.array_equal(X, ms.sample(spec, n_traj, num_levels=levels, seed=seed))
+    y = np.sin(X @ np.arange(1, k + 1)) + X[:, 0] ** 2
+    ours = morris_analyze(X, y, levels, seed)
+    ref = ma.analyze(spec, X, y, num_levels=levels, seed=seed)
+    for key, v in ours.items():
+        assert np.array_equal(v, np.asarray(ref[key])), key
+
+
+def test_morris_constant_is_the_normal_quantile():
+    stats = pytest.importorskip("scipy.stats")
+    from pressopt.sensitivity import Z_95
+
+    assert stats.norm.ppf(0.975) == Z_95
+
+
+def test_morris_effects_of_a_linear_function_are_its_slopes():
+    """y = sum c_j u_j on the unit cube: every elementary effect of u_j is c_j exactly
+    (an independent check of the effects' signs and the step delta)."""
+    from pressopt.sensitivity import morris_analyze, morris_sample
+
+    c = np.array([2.0, -3.0, 0.5])
+    X = morris_sample(np.zeros(3), np.ones(3), 12, 4, 7)
+    st = morris_analyze(X, X @ c, 4, 7)
+    np.testing.assert_allclose(st["mu"], c, rtol=1e-12)
+    np.testing.assert_allclose(st["mu_star"], np.abs(c), rtol=1e-12)
+    np.testing.assert_allclose(st["sigma"], 0.0, atol=1e-12)
+    # every trajectory moves each variable once by delta = 2/3 (4 levels), on the grid
+    steps = np.diff(X.reshape(12, 4, 3), axis=1)
+    assert np.all(np.count_nonzero(steps, axis=2) == 1)
+    np.testing.assert_allclose(np.abs(steps[steps != 0]), 2.0 / 3.0, rtol=1e-14)
+
+
 def test_morris_batch_matches_exact_metrics():
     """The vectorised screening metrics agree with the exact ones of the problem."""
     from pressopt.sensitivity import _batch_metrics
