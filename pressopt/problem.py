@@ -839,12 +839,21 @@ class DesignProblem:
 
             return d
 
+        def d34(x, t):  # jerk and its rate from one evaluation of the geometry
+            try:
+                om = float(np.real(self.press(x).omega))
+                d = self.slide_derivatives(x, t, 4)
+            except AssemblyError:
+                return np.full(np.shape(t), np.nan), np.full(np.shape(t), np.nan)
+            return np.real(d[3]) * om**2, np.real(d[4]) * om**2
+
         return Signal(
             _guard(fun),
             _guard(jac),
             self.cycle_grid(),
             dt=_guard(deriv(3)),
             d2t=_guard(deriv(4)),
+            dt2=d34,
             period=TWO_PI,
             name="slide acceleration [m/s^2]",
         )

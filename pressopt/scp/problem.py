@@ -272,6 +272,10 @@ class Model:
         if np.any(self.lo > self.hi):
             raise ModelError("a constraint has lb > ub")
         self.K = len(self.families)
+        groups: dict[int, list[int]] = {}  # families by signal, in order
+        for k, fam in enumerate(self.families):
+            groups.setdefault(id(fam.signal), []).append(k)
+        self.signal_groups = list(groups.values())
         self.w_fam_raw = np.array(self.w_fam, float)
         # scales, set by calibrate()
         self.f_scale = 1.0
@@ -324,8 +328,12 @@ class Model:
             row += m
         self._check(v, "a constraint")
         fams, tau = [], np.zeros(self.K)
+        evs: dict[int, FamilyEval] = {}
+        for group in self.signal_groups:  # the families of one signal together
+            group_evs = Family.evaluate([self.families[k] for k in group], x)
+            evs.update(zip(group, group_evs, strict=True))
         for k, fam in enumerate(self.families):
-            ev = fam.values(x)
+            ev = evs[k]
             self._check(ev.s, f"signal {fam.signal.name!r}")
             sc = self.fam_scale[k]
             ev.s, ev.ps, ev.value = ev.s / sc, ev.ps / sc, ev.value / sc

@@ -65,6 +65,9 @@ class Signal:
         First and second derivative of ``s`` with respect to ``t``. With ``dt`` (and
         ``d2t``, else a secant on ``dt``) the extrema are refined to the continuous ones;
         without ``dt`` the grid extrema are used as they are (``refine=False``).
+    dt2 : callable ``(x, t) -> (ndarray, ndarray)``, optional
+        Both derivatives from one evaluation (equal to ``dt`` and ``d2t``), where that is
+        cheaper than two: each Newton step of the refinement then costs one call.
     period : float, optional
         Period of the signal in ``t`` (e.g. ``2 * pi`` for a crank angle). The grid is then
         one period, and a point at ``grid[0] + period`` is dropped as a duplicate. Without a
@@ -83,6 +86,7 @@ class Signal:
         d2t: Callable[[Array, Array], Array] | None = None,
         period: float | None = None,
         name: str = "signal",
+        dt2: Callable[[Array, Array], tuple[Array, Array]] | None = None,
     ) -> None:
         t = np.asarray(grid, dtype=float).ravel()
         if t.size < 3 or not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
@@ -92,7 +96,9 @@ class Signal:
                 raise ModelError(f"signal {name!r}: grid spans more than the period {period}")
             if np.isclose(t[-1] - t[0], period, rtol=1e-12, atol=0.0):
                 t = t[:-1]  # the closing point repeats the first sample
-        self.fun, self.jac, self.dt, self.d2t = fun, jac, dt, d2t
+        if dt2 is not None and (dt is None or d2t is None):
+            raise ModelError(f"signal {name!r}: dt2 needs dt and d2t (their values together)")
+        self.fun, self.jac, self.dt, self.d2t, self.dt2 = fun, jac, dt, d2t, dt2
         self.grid, self.period, self.name = t, period, name
         self.refine = dt is not None
         gaps = np.diff(t) if period is None else np.diff(np.append(t, t[0] + period))
@@ -240,9 +246,15 @@ class Signal:
         f_prev = t_prev = None
         ncalls = 0
         for it in range(REFINE_MAXITER):
-            f = sgl * np.asarray(self.dt(x, tl), dtype=float)
+            if self.dt2 is not None:  # both derivatives from one evaluation
+                d1, d2 = self.dt2(x, tl)
+                f = sgl * np.asarray(d1, dtype=float)
+            else:
+                f = sgl * np.asarray(self.dt(x, tl), dtype=float)
             ncalls += 1
-            if self.d2t is not None:
+            if self.dt2 is not None:
+                fp = sgl * np.asarray(d2, dtype=float)
+            elif self.d2t is not None:
                 fp = sgl * np.asarray(self.d2t(x, tl), dtype=float)
             elif f_prev is not None:  # secant; NaN (bisection) where it has no base
                 fp = np.where(tl != t_prev, (f - f_prev) / (tl - t_prev), np.nan)
@@ -408,34 +420,53 @@ class Family:
 
     def values(self, x: Array) -> FamilyEval:
         """Grid values and refined peaks at ``x`` (no Jacobians)."""
-        sig = self.signal
+        return self.evaluate([self], x)[0]
+
+    @staticmethod
+    def evaluate(families: list[Family], x: Array) -> list[FamilyEval]:
+        """:meth:`values` of families of one signal (the max and min families of a
+        peak-to-peak) at ``x``: the grid values once, and every family's peaks refined
+        in one :meth:`Signal.refine_peaks` (each candidate's iteration is its own, so the
+        peaks are those of one family at a time)."""
+        sig = families[0].signal
         s = sig.values(x, sig.grid)
         left, right = sig._nb
-        signs = np.array(self.channels, float)
-        S = signs[:, None] * s[None, :]
-        is_max = (S > S[:, left]) & (S >= S[:, right])
-        if sig.period is None:
-            is_max[:, 0] = S[:, 0] >= S[:, 1]
-            is_max[:, -1] = S[:, -1] > S[:, -2]
-        for c in range(signs.size):
-            if not is_max[c].any():  # constant signal
-                is_max[c, int(np.argmax(S[c]))] = True
-        if not np.isfinite(s).all():
-            is_max[:] = False
-        ch, pgrid = np.nonzero(is_max)  # channel by channel, increasing t
-        psig = signs[ch]
+        parts = []
+        for fam in families:
+            signs = np.array(fam.channels, float)
+            S = signs[:, None] * s[None, :]
+            is_max = (S > S[:, left]) & (S >= S[:, right])
+            if sig.period is None:
+                is_max[:, 0] = S[:, 0] >= S[:, 1]
+                is_max[:, -1] = S[:, -1] > S[:, -2]
+            for c in range(signs.size):
+                if not is_max[c].any():  # constant signal
+                    is_max[c, int(np.argmax(S[c]))] = True
+            if not np.isfinite(s).all():
+                is_max[:] = False
+            ch, pgrid = np.nonzero(is_max)  # channel by channel, increasing t
+            parts.append((signs, S, pgrid, signs[ch]))
+        pgrid = np.concatenate([p[2] for p in parts])
+        psig = np.concatenate([p[3] for p in parts])
         v0 = psig * s[pgrid]
         vnb = (psig * s[left[pgrid]], psig * s[right[pgrid]])
         pt, ps, _ = sig.refine_peaks(x, pgrid, psig, v0, vnb)
-        return FamilyEval(
-            value=float(max(S.max(), ps.max(initial=-np.inf))),
-            s=S,
-            pt=pt,
-            psig=psig,
-            ps=ps,
-            pgrid=pgrid,
-            channel_signs=signs,
-        )
+        out, start = [], 0
+        for signs, S, pg, sg in parts:
+            sl = slice(start, start + pg.size)
+            start += pg.size
+            out.append(
+                FamilyEval(
+                    value=float(max(S.max(), ps[sl].max(initial=-np.inf))),
+                    s=S,
+                    pt=pt[sl],
+                    psig=sg,
+                    ps=ps[sl],
+                    pgrid=pg,
+                    channel_signs=signs,
+                )
+            )
+        return out
 
     def jacobians(self, x: Array, ev: FamilyEval) -> None:
         """Fill ``ev.J`` (grid) and ``ev.pJ`` (peaks) at ``x``."""

@@ -343,3 +343,52 @@ def test_aggregation_constraint_with_a_smooth_offset(backend):
     gg = np.array([0.0, 1.0]) + 2 * res.x / np.hypot(*res.x)
     lam = -obj.grad(res.x) @ gg / (gg @ gg)
     assert abs(res.multipliers.constraints[0][0] - lam) < 1e-6 * abs(lam)
+
+
+def test_families_of_one_signal_evaluated_together_equal_each_alone():
+    """Family.evaluate (the max and min families of a peak to peak, one grid evaluation and
+    one refinement) gives each family's peaks exactly as its own values() does."""
+    sig = T.chebyshev_signal(4, 90)
+    x = np.array([0.1, 0.05, -0.9, 0.02])
+    fams = [Family(sig, (1,)), Family(sig, (-1,)), Family(sig, (1, -1))]
+    together = Family.evaluate(fams, x)
+    for fam, ev in zip(fams, together, strict=True):
+        alone = fam.values(x)
+        assert ev.value == alone.value
+        for name in ("s", "pt", "psig", "ps", "pgrid"):
+            np.testing.assert_array_equal(getattr(ev, name), getattr(alone, name))
+
+
+def test_refinement_with_both_derivatives_from_one_call():
+    """A signal's dt2 (both angle derivatives at once) refines to the same peaks as dt and
+    d2t called one by one, with one callback call a Newton step; dt2 alone is refused."""
+    base = T.chebyshev_signal(4, 90)
+    calls = []
+
+    def dt2(x, t):
+        calls.append(t.size)
+        return base.dt(x, t), base.d2t(x, t)
+
+    sig = Signal(base.fun, base.jac, base.grid, dt=base.dt, d2t=base.d2t, dt2=dt2, period=2 * np.pi)
+    x = np.array([0.1, 0.05, -0.9, 0.02])
+    ev, ref = Family(sig, (1, -1)).values(x), Family(base, (1, -1)).values(x)
+    np.testing.assert_array_equal(ev.pt, ref.pt)
+    np.testing.assert_array_equal(ev.ps, ref.ps)
+    assert calls
+    with pytest.raises(ValueError, match="dt2 needs dt and d2t"):
+        Signal(base.fun, base.jac, base.grid, dt2=dt2, period=2 * np.pi)
+
+
+def test_acceleration_signal_dt2_is_its_dt_and_d2t():
+    from pressopt.press import Press
+    from pressopt.problem import DesignProblem, default_space
+
+    prob = DesignProblem(
+        Press(r=0.05, l=0.2, e=0.006, omega=26.0),
+        default_space(Press(r=0.05, l=0.2, e=0.006, omega=26.0)),
+    )
+    sig = prob.acceleration_signal()
+    x, t = prob.space.vector(prob.base), np.linspace(0.1, 6.0, 17)
+    d1, d2 = sig.dt2(x, t)
+    np.testing.assert_array_equal(d1, sig.dt(x, t))
+    np.testing.assert_array_equal(d2, sig.d2t(x, t))
