@@ -307,13 +307,23 @@ def _pchip_values(x: Array, c: Array, h: Array) -> Array:
 
 
 def _pchip_integral(x: Array, c: Array, a: float) -> float:
-    """``int_a^x[-1]`` of the piecewise cubic, ``x[0] <= a``, in closed form per piece."""
-    s = np.diff(x)
-    full = ((c[0] * s / 4 + c[1] / 3) * s + c[2] / 2) * s * s + c[3] * s
-    i = int(np.clip(np.searchsorted(x, a, side="right") - 1, 0, x.size - 2))
-    u = a - x[i]  # the part of piece i below a
-    below = ((c[0, i] * u / 4 + c[1, i] / 3) * u + c[2, i] / 2) * u * u + c[3, i] * u
-    return float(np.sum(full[i:]) - below)
+    """``int_a^x[-1]`` of the piecewise cubic, ``x[0] <= a``: each piece's antiderivative
+    summed from the lowest power up, piece after piece, as scipy's ``PPoly.integrate``
+    does (equal to the last bit)."""
+    i0 = int(np.clip(np.searchsorted(x, a, side="right") - 1, 0, x.size - 2))
+
+    def anti(s: float, i: int) -> float:
+        res, z = 0.0, s
+        for kp in range(4):
+            res = res + c[3 - kp, i] * z * (1.0 / (kp + 1))
+            z = z * s
+        return res
+
+    total = 0.0
+    for i in range(i0, x.size - 1):
+        va = anti(a - x[i], i) if i == i0 else 0.0
+        total = total + (anti(x[i + 1] - x[i], i) - va)
+    return float(total)
 
 
 def _positive(name: str, what: str, value: float) -> None:

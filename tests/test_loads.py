@@ -86,7 +86,7 @@ def test_bad_profiles_are_rejected(make, words):
 @pytest.mark.parametrize("seed", range(6))
 def test_pchip_coefficients_values_and_work_are_scipys(seed):
     """The load profile's own PCHIP (pressopt.loads) equals scipy's PchipInterpolator:
-    coefficients and values to the last bit, the integral to rounding."""
+    coefficients, values and the integral to the last bit."""
     from scipy.interpolate import PchipInterpolator
 
     from pressopt.loads import _pchip_coefficients, _pchip_integral, _pchip_values
@@ -103,9 +103,7 @@ def test_pchip_coefficients_values_and_work_are_scipys(seed):
         assert np.array_equal(_pchip_values(x, c, h), pp(h))
         a = max(x[0], 0.0)
         if a < x[-1]:
-            assert _pchip_integral(x, c, a) == pytest.approx(
-                pp.integrate(a, x[-1]), rel=1e-13, abs=1e-14
-            )
+            assert _pchip_integral(x, c, a) == pp.integrate(a, x[-1])
 
 
 def test_profile_work_is_the_integral_of_the_force():
