@@ -21,17 +21,15 @@ import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .dynamics import Friction, Masses
 from .errors import ModelError, PressoptError, StudyError
-from .linkage_press import LinkagePress
 from .loads import BlankingLoad, DrawingLoad, ProcessLoad, TabulatedLoad
 from .measures import CRANK_SLIDER_VARIABLES, EXTRA_EXAMPLES, LIMITS, MEASURES
 from .mechanism.crank_slider import CrankSlider
-from .mechanism.templates import TEMPLATES, template
 from .press import Press, Station
 from .problem import (
     CONSTRAINTS,
@@ -43,6 +41,9 @@ from .problem import (
     Variable,
 )
 from .units import UNITS, quantity_text, to_si, units_of
+
+if TYPE_CHECKING:
+    from .linkage_press import LinkagePress
 
 __all__ = [
     "Study",
@@ -69,13 +70,21 @@ DRIVE_KINDS = ("crank_slider", "knuckle_joint", "six_bar")
 _TEMPLATE_DIMS = {"mm": "m", "deg": "rad"}
 
 
+def _templates() -> dict:
+    """The linkage templates (:data:`pressopt.mechanism.templates.TEMPLATES`), imported
+    when a study names a link drive: a crank–slider study does without them."""
+    from .mechanism.templates import TEMPLATES
+
+    return TEMPLATES
+
+
 def drive_variables(kind: str) -> dict[str, tuple[str, str, str]]:
     """Design variables of a drive kind: study-file name -> (model field, SI dimension,
     display unit). The crank–slider's are ``r, l, e, speed, phi``; a linkage template's
     are its own (link lengths, ground points, angles) and ``speed, phi``."""
     if kind == "crank_slider":
         return {k: (f, *DRIVE_UNITS[k]) for k, f in DRIVE_VARIABLES.items()}
-    cls = TEMPLATES[kind]
+    cls = _templates()[kind]
     out = {v.name: (v.name, _TEMPLATE_DIMS[v.unit], v.unit) for v in cls.VARIABLES}
     shared = (CRANK_SLIDER_VARIABLES["omega"], CRANK_SLIDER_VARIABLES["phi"])
     return out | {v.key: (v.name, v.unit, v.display) for v in shared}
@@ -122,6 +131,8 @@ class Drive:
 
     def template(self):
         """The linkage template of a link drive (its own variables at the base values)."""
+        from .mechanism.templates import template
+
         return template(self.kind, **dict(self.params), **dict(self.options))
 
 
@@ -266,6 +277,8 @@ class Study:
         drive)."""
         d = self.drive
         if d.kind != "crank_slider":
+            from .linkage_press import LinkagePress
+
             return LinkagePress(
                 d.template(),
                 omega=d.omega,
@@ -777,7 +790,7 @@ def _drive(t: _Table) -> Drive:
 def _link_drive(t: _Table, kind: str) -> Drive:
     """A linkage template's variables (defaults: the template's), speed and phase."""
     params = []
-    for v in TEMPLATES[kind].VARIABLES:
+    for v in _templates()[kind].VARIABLES:
         dim = _TEMPLATE_DIMS[v.unit]
         params.append(
             (
@@ -1034,7 +1047,7 @@ def _design(t: _Table, drive: Drive, file: str) -> tuple[DesignVariable, ...]:
         s = UNITS[unit][0]
         base = drive.value(name)
         tv = (
-            {u.name: u for u in TEMPLATES[drive.kind].VARIABLES}
+            {u.name: u for u in _templates()[drive.kind].VARIABLES}
             if drive.kind != "crank_slider"
             else {}
         )

@@ -6,28 +6,50 @@
 - :mod:`.templates`: parameterised link drives (crank–slider, knuckle joint, six-bar).
 """
 
+import importlib
+
 from .base import DriveMechanism, SlideMotion
 from .crank_slider import CrankSlider, Kinematics
-from .linkage import (
-    Body,
-    BranchError,
-    ClosureError,
-    DOFError,
-    Mechanism,
-    Prismatic,
-    Revolute,
-    SingularPositionError,
-    StrokeError,
-)
-from .templates import (
-    TEMPLATES,
-    CrankSliderLinkage,
-    KnuckleJointDrive,
-    LinkageDrive,
-    SixBarDrive,
-    TemplateVariable,
-    template,
-)
+
+#: names served lazily (PEP 562): the general linkage solver and its templates are some
+#: 2600 lines that a crank–slider study never runs
+_LAZY = {
+    **dict.fromkeys(
+        (
+            "Body",
+            "BranchError",
+            "ClosureError",
+            "DOFError",
+            "Mechanism",
+            "Prismatic",
+            "Revolute",
+            "SingularPositionError",
+            "StrokeError",
+        ),
+        "pressopt.mechanism.linkage",
+    ),
+    **dict.fromkeys(
+        (
+            "TEMPLATES",
+            "CrankSliderLinkage",
+            "KnuckleJointDrive",
+            "LinkageDrive",
+            "SixBarDrive",
+            "TemplateVariable",
+            "template",
+        ),
+        "pressopt.mechanism.templates",
+    ),
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'pressopt.mechanism' has no attribute {name!r}")
+
 
 __all__ = [
     "TEMPLATES",
