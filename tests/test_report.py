@@ -736,6 +736,20 @@ def test_report_in_headless_chromium(page):
         # every trace drew something: SVG paths for 2-D plots, a canvas for WebGL ones
         assert dt.js("document.querySelectorAll('#fig-front-3d canvas').length") > 0
         assert dt.js("document.querySelectorAll('#fig-motion .scatterlayer .trace').length") == 8
+        # the drive's animation: a frame moves the slide and keeps the traces' styles
+        dt.js(
+            "(() => { window.__turned = false; Plotly.animate('fig-drive', ['90'], {mode: "
+            "'immediate', frame: {duration: 0, redraw: false}, transition: {duration: 0}})"
+            ".then(() => { window.__turned = true; }); return 1; })()"
+        )
+        dt.wait("window.__turned === true", timeout=10)
+        drive = dt.js(
+            "(() => { const g = document.getElementById('fig-drive'); return {y: g.data[1].y[0],"
+            " frame: g._transitionData._frameHash['90'].data[1].y[0], symbol: "
+            "g.data[1].marker.symbol, mode: g.data[0].mode}; })()"
+        )
+        assert drive["y"] == pytest.approx(drive["frame"])
+        assert drive["symbol"] == "square" and drive["mode"] == "lines+markers"
         # a real click on a front point in the first projection
         initial = blob["initial"]
         assert dt.js("document.body.getAttribute('data-selected-point')") == str(initial)
@@ -944,3 +958,34 @@ def test_a_trace_type_outside_the_bundle_gets_plotlys_full_bundle():
     assert "contour" in BUNDLED_TRACES and "pressopt bundle" in ours[:200]
     full = plotly_js(frozenset({"scatter", "sankey"}))
     assert full == plotly.offline.get_plotlyjs() and len(full) > len(ours)
+
+
+def test_mechanism_frames_carry_only_the_moving_coordinates():
+    """Each frame of the mechanism animation holds the x and y of the moving traces (links
+    and slide of each design; plotly.js keeps the traces' styles), and the first frame is
+    the drawing the figure starts with."""
+    from pressopt.report import figures as F
+
+    prob = DesignProblem(
+        Press(r=0.05, l=0.2, e=0.006, omega=26.0),
+        DesignSpace([Variable("r", 0.045, 0.055), Variable("l", 0.15, 0.4)]),
+    )
+    x = prob.space.vector(prob.base)
+    styles = ({"color": "#333", "dash": "dash"}, {"color": "#c00", "dash": "solid"})
+    fig = F.mechanism_figure(
+        prob, [("baseline", x, styles[0]), ("optimum", x * [1.02, 1.5], styles[1])], step=30.0
+    )
+    d = json.loads(fig.to_json())
+    assert len(d["frames"]) == 12
+    for fr in d["frames"]:
+        assert fr["traces"] == [0, 1, 2, 3]
+        assert all(set(t) == {"type", "x", "y"} for t in fr["data"])
+    for k in range(4):
+        for axis in ("x", "y"):
+            assert d["frames"][0]["data"][k][axis] == d["data"][k][axis]
+    # the slide of the first design sits on its guide line (x = e) at the rod's lower end,
+    # 90 deg after TDC [mm]
+    links, slide = d["frames"][3]["data"][0], d["frames"][3]["data"][1]
+    assert slide["x"][0] == pytest.approx(6.0, abs=1e-9)
+    rod_end = [v for v in links["y"] if v is not None][-1]
+    assert slide["y"][0] == pytest.approx(rod_end, abs=1e-9)

@@ -388,6 +388,17 @@ def mechanism_figure(
         sk = problem.press(np.asarray(x, dtype=float)).skeleton(th)
         shapes.append((label, style, sk))
 
+    def coordinates(i):
+        """The moving traces' coordinates at angle ``i``: the links, the slide [mm]."""
+        out = []
+        for _, _, sk in shapes:
+            xs, ys = [], []
+            for pts in sk["links"].values():
+                xs += list(pts[0, :, i] * 1e3) + [None]
+                ys += list(pts[1, :, i] * 1e3) + [None]
+            out += [(xs, ys), ([sk["slide"][0, i] * 1e3], [sk["slide"][1, i] * 1e3])]
+        return out
+
     def traces(i):
         out = []
         for label, style, sk in shapes:
@@ -453,8 +464,14 @@ def mechanism_figure(
             )
         )
     n_moving = 2 * len(shapes)
+    # a frame carries only what moves (plotly.js merges it into the traces, which keep
+    # their styles): a tenth of the figure's objects to build and validate
     fig.frames = [
-        go.Frame(data=traces(i), traces=list(range(n_moving)), name=f"{a:g}")
+        go.Frame(
+            data=[go.Scatter(x=xs, y=ys) for xs, ys in coordinates(i)],
+            traces=list(range(n_moving)),
+            name=f"{a:g}",
+        )
         for i, a in enumerate(angles)
     ]
     fig.update_layout(

@@ -301,12 +301,18 @@ class _Figures:
                 del d["layout"]["template"]
         spec = _json_for_script(d)
         cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
+        config = json.dumps(PLOTLY_CONFIG)
+        if "frames" in d:  # an animation (the drive's slider): the frames go to plotly.js too
+            call = (
+                f"Plotly.newPlot({json.dumps(fig_id)},{{data:s.data,layout:"
+                f"pressoptLayout(s.layout),frames:s.frames,config:{config}}});"
+            )
+        else:
+            call = f"Plotly.newPlot({json.dumps(fig_id)},s.data,pressoptLayout(s.layout),{config});"
         return (
             f'<figure class="plot"><div id="{fig_id}" class="plotly-graph-div pressopt-figure" '
             f'style="height:{int(height)}px;width:100%"></div>{cap}</figure>\n'
-            f"<script>(function(){{var s={spec};"
-            f"Plotly.newPlot({json.dumps(fig_id)},s.data,pressoptLayout(s.layout),"
-            f"{json.dumps(PLOTLY_CONFIG)});}})();</script>\n"
+            f"<script>(function(){{var s={spec};{call}}})();</script>\n"
         )
 
     def template_script(self) -> str:
