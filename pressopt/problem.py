@@ -983,6 +983,11 @@ class DesignProblem:
             )
 
         def motion(name):
+            if isinstance(p, Press):  # kin.v, kin.a, kin.j of the crank–slider, term by term,
+                # without the rest of its kinematics (rod angle, pins): bit for bit the same
+                k = {"v": 1, "a": 2, "j": 3}[name]
+                om = np.asarray(p.omega)[..., None]
+                return lambda q, t: q.slide_derivatives(np.atleast_1d(t), k)[k] * om**k
             return lambda q, t: getattr(q.kinematics(t), name)
 
         a_ptp = peak(motion("a"), k.a) - peak(motion("a"), k.a, -1.0)
