@@ -25,6 +25,7 @@ def main() -> None:
     study = load_study(Path(__file__).parents[1] / "studies" / "paper.toml")
     x0 = study.start()
     study.problem().objective_gradient(x0)  # imports and compiled kernels, outside the timing
+    solve(study.problem().to_scp(), x0, max_iter=0)  # the QP back end's imports (scipy.sparse)
     prob = study.problem()  # each solver gets a fresh problem: no values cached by another
     t = time.perf_counter()
     res = solve(prob.to_scp(), x0)
