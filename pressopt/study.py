@@ -21,7 +21,7 @@ import re
 import tomllib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -37,12 +37,13 @@ from .design.problem import (
 )
 from .errors import ModelError, PressoptError, StudyError
 from .model.dynamics import Friction, Masses
-from .model.linkage_press import LinkagePress
 from .model.loads import BlankingLoad, DrawingLoad, ProcessLoad, TabulatedLoad
 from .model.mechanism.crank_slider import CrankSlider
-from .model.mechanism.templates import TEMPLATES, template
 from .model.press import Press, Station
 from .units import UNITS, quantity_text, to_si, units_of
+
+if TYPE_CHECKING:
+    from .model.linkage_press import LinkagePress
 
 __all__ = [
     "Study",
@@ -69,13 +70,21 @@ DRIVE_KINDS = ("crank_slider", "knuckle_joint", "six_bar")
 _TEMPLATE_DIMS = {"mm": "m", "deg": "rad"}
 
 
+def _templates() -> dict:
+    """The linkage templates (:data:`pressopt.model.mechanism.templates.TEMPLATES`), imported
+    when a study names a link drive: a crank–slider study does without them."""
+    from .model.mechanism.templates import TEMPLATES
+
+    return TEMPLATES
+
+
 def drive_variables(kind: str) -> dict[str, tuple[str, str, str]]:
     """Design variables of a drive kind: study-file name -> (model field, SI dimension,
     display unit). The crank–slider's are ``r, l, e, speed, phi``; a linkage template's
     are its own (link lengths, ground points, angles) and ``speed, phi``."""
     if kind == "crank_slider":
         return {k: (f, *DRIVE_UNITS[k]) for k, f in DRIVE_VARIABLES.items()}
-    cls = TEMPLATES[kind]
+    cls = _templates()[kind]
     out = {v.name: (v.name, _TEMPLATE_DIMS[v.unit], v.unit) for v in cls.VARIABLES}
     shared = (CRANK_SLIDER_VARIABLES["omega"], CRANK_SLIDER_VARIABLES["phi"])
     return out | {v.key: (v.name, v.unit, v.display) for v in shared}
@@ -124,6 +133,8 @@ class Drive:
 
     def template(self):
         """The linkage template of a link drive (its own variables at the base values)."""
+        from .model.mechanism.templates import template
+
         return template(self.kind, **dict(self.params), **dict(self.options))
 
 
@@ -282,6 +293,8 @@ class Study:
         drive)."""
         d = self.drive
         if d.kind != "crank_slider":
+            from .model.linkage_press import LinkagePress
+
             return LinkagePress(
                 d.template(),
                 omega=d.omega,
@@ -852,7 +865,7 @@ def _drive(t: _Table) -> Drive:
 def _link_drive(t: _Table, kind: str) -> Drive:
     """A linkage template's variables (defaults: the template's), speed and phase."""
     params = []
-    for v in TEMPLATES[kind].VARIABLES:
+    for v in _templates()[kind].VARIABLES:
         dim = _TEMPLATE_DIMS[v.unit]
         params.append(
             (
@@ -1109,7 +1122,7 @@ def _design(t: _Table, drive: Drive, file: str) -> tuple[DesignVariable, ...]:
         s = UNITS[unit][0]
         base = drive.value(name)
         tv = (
-            {u.name: u for u in TEMPLATES[drive.kind].VARIABLES}
+            {u.name: u for u in _templates()[drive.kind].VARIABLES}
             if drive.kind != "crank_slider"
             else {}
         )

@@ -851,12 +851,21 @@ class DesignProblem:
 
             return d
 
+        def d34(x, t):  # jerk and its rate from one evaluation of the geometry
+            try:
+                om = float(np.real(self.press(x).omega))
+                d = self.slide_derivatives(x, t, 4)
+            except AssemblyError:
+                return np.full(np.shape(t), np.nan), np.full(np.shape(t), np.nan)
+            return np.real(d[3]) * om**2, np.real(d[4]) * om**2
+
         return Signal(
             _guard(fun),
             _guard(jac),
             self.cycle_grid(),
             dt=_guard(deriv(3)),
             d2t=_guard(deriv(4)),
+            dt2=d34,
             period=TWO_PI,
             name="slide acceleration [m/s^2]",
         )
@@ -986,6 +995,11 @@ class DesignProblem:
             )
 
         def motion(name):
+            if isinstance(p, Press):  # kin.v, kin.a, kin.j of the crank–slider, term by term,
+                # without the rest of its kinematics (rod angle, pins): bit for bit the same
+                k = {"v": 1, "a": 2, "j": 3}[name]
+                om = np.asarray(p.omega)[..., None]
+                return lambda q, t: q.slide_derivatives(np.atleast_1d(t), k)[k] * om**k
             return lambda q, t: getattr(q.kinematics(t), name)
 
         a_ptp = peak(motion("a"), k.a) - peak(motion("a"), k.a, -1.0)
