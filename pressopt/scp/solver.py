@@ -17,6 +17,7 @@ import enum
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -453,6 +454,87 @@ def _row_grad(model: Model, pt_new: Point, k: int, t: Array, sg: Array) -> Array
     return out
 
 
+@dataclass
+class _Steered:
+    """The QP step after steering, the penalty parameter, and a stop (a status and why)."""
+
+    res: Any
+    mu: float
+    status: Status | None = None
+    reason: str = ""
+
+
+def _steer(model, pt, q, res, builder, cands, st, bounds_on, viol_x, viol_seen, mu, tol):
+    """Steering of the penalty parameter (Byrd, Nocedal & Waltz (2008), Optim. Methods
+    Softw. 23, 197-213): when the QP step leaves linearised violation, the best linearised
+    violation within the region (a feasibility QP) says what a step can achieve, and ``mu``
+    grows until the step achieves a fair share of it; the feasibility QP's stationarity
+    also tells a locally infeasible problem. ``q.mu`` follows ``mu``."""
+    lin = float(res.s.sum())
+    if lin <= tol * 1e-2:
+        return _Steered(res, mu)
+    # steering (BNW 2008): the best linearised violation within the region
+    qf = QPData(**{**q.__dict__, "g": 0 * q.g, "B": 0 * q.B, "w": 0 * q.w, "mu": 1.0})
+    rf = builder.solve(qf, cands, st)
+    if not rf.status.ok:
+        return _Steered(res, mu)
+    best_lin = float(rf.s.sum())
+    # stationarity of the l1 violation: the KKT residual of the feasibility QP
+    kf = _kkt(model, pt, qf, rf, bounds_on, builder)
+    # locally infeasible: the linearisation cannot reduce the violation, not
+    # for want of trust region, and the last steps did not reduce it either
+    # (a first-order critical point of the violation may be a maximum of it)
+    stalled = len(viol_seen) > INFEAS_STALL and (
+        viol_seen[-INFEAS_STALL - 1] - viol_x <= INFEAS_TOL * max(1.0, viol_x)
+    )
+    if (
+        best_lin > tol
+        and stalled
+        and viol_x - best_lin <= INFEAS_TOL * max(1.0, viol_x)
+        and kf.stationarity <= max(tol, INFEAS_TOL)
+    ):
+        return _Steered(
+            res,
+            mu,
+            Status.INFEASIBLE,
+            f"the l1 violation is stationary (residual {kf.stationarity:.1e})",
+        )
+    achievable = viol_x - best_lin
+    if achievable <= STEER_NOISE * max(1.0, viol_x):
+        achievable = 0.0  # QP noise: no reduction to steer towards
+    if mu >= MU_MAX and viol_x > tol and achievable > 0:
+        return _Steered(res, mu, Status.INFEASIBLE, "the penalty parameter reached its limit")
+    # with nothing to reduce (a feasible point, or no better linearisation),
+    # the step must not add linearised violation beyond the best: BNW's
+    # (3.5) with m(0) = m(d_inf). Else a penalty below the multipliers makes
+    # the QP trade feasibility for objective, even at a KKT point.
+    slack = max(tol * 1e-2, STEER_NOISE * max(1.0, viol_x))
+    while mu < MU_MAX and (
+        (
+            achievable > 0
+            and (
+                viol_x - lin < STEER_EPS1 * achievable
+                or mu * viol_x - res.model(q) < STEER_EPS2 * mu * achievable
+            )
+        )
+        or (achievable == 0 and lin - best_lin > slack)
+    ):
+        mu *= MU_GROW
+        q.mu = mu
+        res = builder.solve(q, cands, st)
+        if not res.status.ok:
+            break
+        lin = float(res.s.sum())
+    if not res.status.ok:
+        return _Steered(
+            res,
+            mu,
+            Status.SUBPROBLEM_FAILED,
+            f"QP solver failure ({res.status.value}) with every back end",
+        )
+    return _Steered(res, mu)
+
+
 def solve(
     problem: Problem,
     x0: npt.ArrayLike,
@@ -616,64 +698,16 @@ def solve(
             break
         viol_x = float(pt.viol.sum())
         if model.p:
-            lin = float(res.s.sum())
-            if lin > tol * 1e-2:
-                # steering (BNW 2008): the best linearised violation within the region
-                qf = QPData(**{**q.__dict__, "g": 0 * q.g, "B": 0 * q.B, "w": 0 * q.w, "mu": 1.0})
-                rf = builder.solve(qf, cands, st)
-                if rf.status.ok:
-                    best_lin = float(rf.s.sum())
-                    # stationarity of the l1 violation: the KKT residual of the feasibility QP
-                    kf = _kkt(model, pt, qf, rf, (blo_on, bhi_on), builder)
-                    # locally infeasible: the linearisation cannot reduce the violation, not
-                    # for want of trust region, and the last steps did not reduce it either
-                    # (a first-order critical point of the violation may be a maximum of it)
-                    stalled = len(viol_seen) > INFEAS_STALL and (
-                        viol_seen[-INFEAS_STALL - 1] - viol_x <= INFEAS_TOL * max(1.0, viol_x)
-                    )
-                    if (
-                        best_lin > tol
-                        and stalled
-                        and viol_x - best_lin <= INFEAS_TOL * max(1.0, viol_x)
-                        and kf.stationarity <= max(tol, INFEAS_TOL)
-                    ):
-                        status = Status.INFEASIBLE
-                        infeas_reason = (
-                            f"the l1 violation is stationary (residual {kf.stationarity:.1e})"
-                        )
-                        break
-                    achievable = viol_x - best_lin
-                    if achievable <= STEER_NOISE * max(1.0, viol_x):
-                        achievable = 0.0  # QP noise: no reduction to steer towards
-                    if mu >= MU_MAX and viol_x > tol and achievable > 0:
-                        status = Status.INFEASIBLE
-                        infeas_reason = "the penalty parameter reached its limit"
-                        break
-                    # with nothing to reduce (a feasible point, or no better linearisation),
-                    # the step must not add linearised violation beyond the best: BNW's
-                    # (3.5) with m(0) = m(d_inf). Else a penalty below the multipliers makes
-                    # the QP trade feasibility for objective, even at a KKT point.
-                    slack = max(tol * 1e-2, STEER_NOISE * max(1.0, viol_x))
-                    while mu < MU_MAX and (
-                        (
-                            achievable > 0
-                            and (
-                                viol_x - lin < STEER_EPS1 * achievable
-                                or mu * viol_x - res.model(q) < STEER_EPS2 * mu * achievable
-                            )
-                        )
-                        or (achievable == 0 and lin - best_lin > slack)
-                    ):
-                        mu *= MU_GROW
-                        q.mu = mu
-                        res = builder.solve(q, cands, st)
-                        if not res.status.ok:
-                            break
-                        lin = float(res.s.sum())
-                    if not res.status.ok:
-                        status = Status.SUBPROBLEM_FAILED
-                        message = f"QP solver failure ({res.status.value}) with every back end"
-                        break
+            steered = _steer(
+                model, pt, q, res, builder, cands, st, (blo_on, bhi_on), viol_x, viol_seen, mu, tol
+            )
+            res, mu = steered.res, steered.mu
+            if steered.status is Status.INFEASIBLE:
+                status, infeas_reason = steered.status, steered.reason
+                break
+            if steered.status is not None:
+                status, message = steered.status, steered.reason
+                break
             if res.s.sum() <= tol * 1e-2:
                 mu = max(mu, MU_MARGIN * float(np.abs(res.lam).max(initial=0.0)))
                 q.mu = mu
