@@ -846,54 +846,16 @@ def solve(
             )
             break
     if status is Status.STEP_TOO_SMALL:
-        dlo, dhi, blo_on, bhi_on = _box(model, pt.x, max(Delta, CHECK_RADIUS))
-        q, cands = builder.data(pt, B, mu, dlo, dhi)
-        res = builder.solve(q, cands, st)
-        if res.status.ok:
-            kkt = _kkt(model, pt, q, res, (blo_on, bhi_on), builder)
-            viol_x = float(pt.viol.sum())
-            if kkt.max <= tol:
-                status = Status.CONVERGED
-                message = (
-                    f"converged: KKT residual {kkt.max:.2e} <= {tol:g} (tested after the "
-                    "trust region reached rounding level)"
-                )
-            elif viol_x > tol and model.p:
-                # stuck while violated: infeasible if no step of the region reduces the
-                # linearised violation either (the feasibility QP)
-                qf = QPData(**{**q.__dict__, "g": 0 * q.g, "B": 0 * q.B, "w": 0 * q.w, "mu": 1.0})
-                rf = builder.solve(qf, cands, st)
-                if (
-                    rf.status.ok
-                    and float(rf.s.sum()) > tol
-                    and (viol_x - float(rf.s.sum()) <= INFEAS_TOL * max(1.0, viol_x))
-                ):
-                    status = Status.INFEASIBLE
-                    infeas_reason = "no step reduces the violation (trust region at rounding level)"
-                elif rf.status.ok and (probe := _probe(model, pt, rf.d, st)) is None:
-                    # the linearisation promises a reduction that no nearby point delivers:
-                    # a local minimum of the violation as evaluated, where the model is not
-                    # smooth (a jump) or its derivatives disagree with its values
-                    status = Status.INFEASIBLE
-                    infeas_reason = (
-                        "no nearby point reduces the violation (probe steps of "
-                        f"{PROBE_STEPS[0]:g} to {PROBE_STEPS[-1]:g}, scaled, along every "
-                        "coordinate and the feasibility step), although the linearisation "
-                        f"predicts a reduction of {viol_x - float(rf.s.sum()):.2e}: the model "
-                        "is not smooth here or its derivatives disagree with its values"
-                    )
-                else:
-                    message += (
-                        f"; violation {_phys_violation(model, pt):.3e} remains "
-                        "(largest constraint, physical units)"
-                    )
-                    if rf.status.ok:
-                        message += (
-                            f"; a probe step of {probe[0]:g} (scaled) reduces the l1 "
-                            f"violation from {viol_x:.6e} to {probe[1]:.6e}, which the QP "
-                            "steps did not find: the model is not smooth here "
-                            "or its derivatives disagree with its values"
-                        )
+        stuck = _stuck_check(
+            model, pt, B, mu, Delta, builder, st, tol, status, message, infeas_reason, kkt
+        )
+        status, message, infeas_reason, kkt = (
+            stuck.status,
+            stuck.message,
+            stuck.infeas_reason,
+            stuck.kkt,
+        )
+        q, res, cands, (blo_on, bhi_on) = stuck.q, stuck.res, stuck.cands, stuck.bounds_on
     if status is Status.INFEASIBLE:
         pt = best[1] if best[0] < pt.viol.sum() else pt
         vmax = float(pt.viol.max(initial=0.0))
@@ -938,6 +900,77 @@ def solve(
         tol=tol,
         hessian=B * model.f_scale / np.outer(model.D, model.D),
     )
+
+
+@dataclass
+class _Stuck:
+    """What the last check of a stuck solve found: the status, its message and reason, and
+    the QP at the last point (its data, step, candidates and active bounds)."""
+
+    status: Status
+    message: str
+    infeas_reason: str
+    kkt: KKT
+    q: Any
+    res: Any
+    cands: Any
+    bounds_on: tuple
+
+
+def _stuck_check(model, pt, B, mu, Delta, builder, st, tol, status, message, infeas_reason, kkt):
+    """The last check of a solve whose trust region reached rounding level: the KKT
+    residual of the QP in a region of ``CHECK_RADIUS`` (converged after all?), and, while
+    violated, whether any step of the region or any nearby point reduces the violation
+    (locally infeasible) or which probe step does (the model is not smooth there)."""
+    dlo, dhi, blo_on, bhi_on = _box(model, pt.x, max(Delta, CHECK_RADIUS))
+    q, cands = builder.data(pt, B, mu, dlo, dhi)
+    res = builder.solve(q, cands, st)
+    if res.status.ok:
+        kkt = _kkt(model, pt, q, res, (blo_on, bhi_on), builder)
+        viol_x = float(pt.viol.sum())
+        if kkt.max <= tol:
+            status = Status.CONVERGED
+            message = (
+                f"converged: KKT residual {kkt.max:.2e} <= {tol:g} (tested after the "
+                "trust region reached rounding level)"
+            )
+        elif viol_x > tol and model.p:
+            # stuck while violated: infeasible if no step of the region reduces the
+            # linearised violation either (the feasibility QP)
+            qf = QPData(**{**q.__dict__, "g": 0 * q.g, "B": 0 * q.B, "w": 0 * q.w, "mu": 1.0})
+            rf = builder.solve(qf, cands, st)
+            if (
+                rf.status.ok
+                and float(rf.s.sum()) > tol
+                and (viol_x - float(rf.s.sum()) <= INFEAS_TOL * max(1.0, viol_x))
+            ):
+                status = Status.INFEASIBLE
+                infeas_reason = "no step reduces the violation (trust region at rounding level)"
+            elif rf.status.ok and (probe := _probe(model, pt, rf.d, st)) is None:
+                # the linearisation promises a reduction that no nearby point delivers:
+                # a local minimum of the violation as evaluated, where the model is not
+                # smooth (a jump) or its derivatives disagree with its values
+                status = Status.INFEASIBLE
+                infeas_reason = (
+                    "no nearby point reduces the violation (probe steps of "
+                    f"{PROBE_STEPS[0]:g} to {PROBE_STEPS[-1]:g}, scaled, along every "
+                    "coordinate and the feasibility step), although the linearisation "
+                    f"predicts a reduction of {viol_x - float(rf.s.sum()):.2e}: the model "
+                    "is not smooth here or its derivatives disagree with its values"
+                )
+            else:
+                message += (
+                    f"; violation {_phys_violation(model, pt):.3e} remains "
+                    "(largest constraint, physical units)"
+                )
+                if rf.status.ok:
+                    message += (
+                        f"; a probe step of {probe[0]:g} (scaled) reduces the l1 "
+                        f"violation from {viol_x:.6e} to {probe[1]:.6e}, which the QP "
+                        "steps did not find: the model is not smooth here "
+                        "or its derivatives disagree with its values"
+                    )
+    return _Stuck(status, message, infeas_reason, kkt, q, res, cands, (blo_on, bhi_on))
 
 
 def _probe(model: Model, pt: Point, d: Array, st: _State) -> tuple[float, float] | None:
