@@ -292,6 +292,7 @@ class ActiveSetChange:
 
     @property
     def text(self) -> str:
+        """The change in words: which limits become active and which leave the set."""
         parts = []
         if self.enter:
             parts.append(
@@ -364,18 +365,22 @@ class PriceCurve:
 
     @property
     def optimum(self) -> CurvePoint:
+        """The point at the limit's own value, the given optimum (``kind == "optimum"``)."""
         return next(p for p in self.points if p.kind == "optimum")
 
     @property
     def bounds(self) -> Array:
+        """The limit's value at each point, ascending [SI]."""
         return np.array([p.bound for p in self.points])
 
     @property
     def funs(self) -> Array:
+        """``f*`` at each point."""
         return np.array([p.fun for p in self.points])
 
     @property
     def slopes(self) -> Array:
+        """``df*/db`` at each point [units of f per SI unit of the limit]; NaN at a boundary."""
         return np.array([p.slope for p in self.points])
 
     def near_change(self, lo: float, hi: float) -> bool:
@@ -951,9 +956,11 @@ def price_curve(
     Parameters
     ----------
     problem : DesignProblem
+        The problem whose limit moves.
     result : pressopt.scp.SCPResult
         The optimum of ``problem`` (a solve of ``problem.to_scp()``).
     lim : Limit or str
+        The limit, or its name (:func:`limit`).
     lo, hi : float, optional
         The range [SI]; default :func:`plan`'s.
     n : int

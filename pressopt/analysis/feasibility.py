@@ -211,6 +211,7 @@ class MapGrid:
 
     @property
     def shape(self) -> tuple[int, int]:
+        """``(n_v, n_u)``: rows by columns."""
         return (self.v.size, self.u.size)
 
     @property
@@ -563,6 +564,7 @@ class FeasibilityMap:
 
     @property
     def names(self) -> tuple[str, str]:
+        """The two variables, ``u``'s then ``v``'s."""
         return self.grid.names
 
     @property
@@ -572,14 +574,17 @@ class FeasibilityMap:
 
     @property
     def feasible(self) -> npt.NDArray[np.bool_]:
+        """Where every limit holds (:attr:`MapPoint.feasible`)."""
         return self._array(lambda p: p.feasible).astype(bool)
 
     @property
     def failed(self) -> npt.NDArray[np.bool_]:
+        """Where neither a feasible optimum nor infeasibility was found (see MapPoint.failed)."""
         return self._array(lambda p: p.failed).astype(bool)
 
     @property
     def violation(self) -> Array:
+        """The largest relative violation at each point's design, 0 where feasible."""
         return self._array(lambda p: p.violation)
 
     def gaps(self, kind: str) -> Array:

@@ -163,6 +163,7 @@ class Objectives:
 
     @property
     def m(self) -> int:
+        """The number of objectives."""
         return len(self.names)
 
     @classmethod
@@ -279,7 +280,9 @@ def nondominated(F: npt.ArrayLike, valid: npt.ArrayLike | None = None) -> Array:
     Parameters
     ----------
     F : array_like, shape (n, m)
+        Objective values, one row per point.
     valid : array_like of bool, shape (n,), optional
+        Rows that take part (default: all).
 
     Returns
     -------
@@ -318,6 +321,7 @@ def coincident(
     tol : float
         Tolerance, a fraction of ``scale`` [1] (:data:`MERGE_TOL`).
     valid : array_like of bool, shape (n,), optional
+        Rows that take part (default: all).
 
     Returns
     -------
@@ -871,6 +875,8 @@ def anchors(
     Parameters
     ----------
     problem : DesignProblem or Objectives
+        The problem: a design problem (its objectives, constraints and normalisation) or
+        its :class:`Objectives`.
     objectives : sequence of str, optional
         Names of the objectives (a DesignProblem: default all three).
     x0 : array_like, shape (n,), optional
@@ -920,6 +926,8 @@ def anchor(
     Parameters
     ----------
     problem : DesignProblem or Objectives
+        The problem: a design problem (its objectives, constraints and normalisation) or
+        its :class:`Objectives`.
     k : int
         Index of the objective.
     objectives, x0, augment, **solve_options
@@ -953,9 +961,12 @@ def anchor_front(
     Parameters
     ----------
     problem : DesignProblem or Objectives
+        The problem: a design problem (its objectives, constraints and normalisation) or
+        its :class:`Objectives`.
     points : sequence of _Point
         Point ``k`` is the anchor of objective ``k``.
     objectives : sequence of str, optional
+        Names of the objectives (see :func:`anchors`).
     t0 : (float, float), optional
         Wall and CPU clocks at the start (:attr:`ParetoFront.wall_time`; default: now).
     metrics : bool
@@ -1094,9 +1105,12 @@ def weighted_sum(
     Parameters
     ----------
     problem : DesignProblem or Objectives
+        The problem: a design problem (its objectives, constraints and normalisation) or
+        its :class:`Objectives`.
     divisions : int, optional
         Lattice divisions ``H`` (``C(H + m - 1, m - 1)`` points).
     objectives : sequence of str, optional
+        Names of the objectives (see :func:`anchors`).
     n_points : int, optional
         Instead of ``divisions``: the smallest lattice with at least this many points.
     anchor_front : ParetoFront, optional
@@ -1167,9 +1181,12 @@ def epsilon_constraint(
     Parameters
     ----------
     problem : DesignProblem or Objectives
+        The problem: a design problem (its objectives, constraints and normalisation) or
+        its :class:`Objectives`.
     levels : int
         Bound levels per constrained objective (``levels ** (m - 1)`` subproblems).
     objectives : sequence of str, optional
+        Names of the objectives (see :func:`anchors`).
     primary : str, optional
         The minimised objective (default: the first).
     anchor_front, x0, augment, retries, metrics, progress, **solve_options
@@ -1253,9 +1270,12 @@ def nbi(
     Parameters
     ----------
     problem : DesignProblem or Objectives
+        The problem: a design problem (its objectives, constraints and normalisation) or
+        its :class:`Objectives`.
     divisions, n_points : int, optional
         Lattice of ``beta`` (see :func:`weighted_sum`); its corners are the anchors.
     objectives : sequence of str, optional
+        Names of the objectives (see :func:`anchors`).
     plane : {"auto", "chim", "simplex"}
         ``"chim"``: the hull of the anchors; ``"simplex"``: the unit simplex of the
         normalised objectives (``Phi = I``, for coincident anchors, whose CHIM is
@@ -1341,6 +1361,8 @@ def refine(
     Parameters
     ----------
     problem : DesignProblem or Objectives
+        The problem: a design problem (its objectives, constraints and normalisation) or
+        its :class:`Objectives`.
     front : ParetoFront
         A front of ``problem`` with its utopia and nadir (any method).
     n_new : int

@@ -118,6 +118,7 @@ def trust_region_bound(result) -> bool:
     Parameters
     ----------
     result : pressopt.scp.SCPResult
+        A finished solve: its status, KKT residuals, ``tol`` and iteration history.
     """
     from ..scp import Status
 
@@ -313,6 +314,7 @@ def bound_derivative(problem: DesignProblem, result, bound: tuple[int, str]) -> 
     Parameters
     ----------
     problem : DesignProblem
+        The problem that ``result`` solves.
     result : pressopt.scp.SCPResult
         A solve of ``problem.to_scp()``.
     bound : (int, str)
@@ -622,6 +624,7 @@ def constraint_sensitivity(
     Parameters
     ----------
     problem : DesignProblem
+        The problem that ``result`` solves.
     result : pressopt.scp.SCPResult
         A solve of ``problem.to_scp()`` (multipliers in the order of
         ``problem.constraints``).
@@ -814,21 +817,26 @@ class ScaledLoad(ProcessLoad):
         self._c = base._c
 
     def profile(self) -> tuple[Array, Array]:
+        """The knots [m] and the piecewise-cubic coefficients of the load, times the factor."""
         heights, coef = self._load.profile()
         return heights, self._factor * coef
 
     def force(self, h) -> Array:
+        """Force on the slide at heights ``h`` above BDC, times the factor [N]."""
         return self._factor * self._load.force(h)
 
     def dforce(self, h) -> Array:
+        """dF/dh, times the factor [N/m]."""
         return self._factor * self._load.dforce(h)
 
     @property
     def work(self):
+        """Process work of one down-stroke, times the factor [J]."""
         return self._factor * self._load.work
 
     @property
     def peak_force(self) -> float:
+        """Largest force of the profile, times the factor's real part [N]."""
         return float(np.real(self._factor)) * self._load.peak_force
 
 
@@ -1144,6 +1152,7 @@ def parameter_sensitivity(
     Parameters
     ----------
     problem : DesignProblem
+        The problem that ``result`` solves.
     result : pressopt.scp.SCPResult
         A solve of ``problem.to_scp()``.
     parameters : sequence of str or Parameter
@@ -1338,6 +1347,7 @@ def elasticities(
     Parameters
     ----------
     problem : DesignProblem
+        The problem: its free variables, base design and model.
     x : array_like, shape (n,), optional
         The design [SI]; default the base design.
     metrics : sequence of str
@@ -1390,9 +1400,11 @@ def elasticity_records(
     Parameters
     ----------
     problem : DesignProblem
+        The problem: its free variables and model.
     designs : dict
         ``{label: x}``, each ``x`` of shape ``(n,)`` [SI].
     metrics : sequence of str
+        Names in :data:`METRICS`.
 
     Returns
     -------
@@ -1601,6 +1613,7 @@ def morris_screening(
     Parameters
     ----------
     problem : DesignProblem
+        The problem: its free variables, whose bounds span the sampled space, and model.
     metrics : sequence of str
         Names in :data:`METRICS` (``impact_speed`` needs a loaded station).
     n_trajectories : int

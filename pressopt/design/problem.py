@@ -90,6 +90,7 @@ class Variable:
 
     @property
     def unit(self) -> str:
+        """Display unit: ``display_unit``, else the variable's in :data:`VARIABLE_UNITS`."""
         return self.display_unit or VARIABLE_UNITS[self.name]
 
     def display(self, value: float) -> float:
@@ -121,18 +122,22 @@ class DesignSpace:
 
     @property
     def names(self) -> tuple[str, ...]:
+        """Names of the free variables, in the order of the vector."""
         return tuple(v.name for v in self.free)
 
     @property
     def lower(self) -> Array:
+        """Lower bounds of the free variables [SI]."""
         return np.array([v.lower for v in self.free])
 
     @property
     def upper(self) -> Array:
+        """Upper bounds of the free variables [SI]."""
         return np.array([v.upper for v in self.free])
 
     @property
     def scale(self) -> Array:
+        """Scales of the free variables for the solver [SI] (:attr:`Variable.ref`)."""
         return np.array([v.ref for v in self.free])
 
     def vector(self, press: Press) -> Array:
@@ -321,6 +326,7 @@ class DesignProblem:
     # ----- mapping -------------------------------------------------------------
     @property
     def n(self) -> int:
+        """Number of free variables: the length of the solver's vector."""
         return len(self.space.free)
 
     def press(self, x) -> Press:
@@ -359,11 +365,13 @@ class DesignProblem:
         return hit
 
     def acceleration(self, x, theta) -> Array:
+        """Slide acceleration ``omega^2 d^2s/dtheta^2`` at angles ``theta`` [m/s^2]."""
         p = self.press(x)
         om = np.asarray(p.omega)[..., None]
         return self.slide_derivatives(x, theta, 2)[2] * om**2
 
     def velocity(self, x, theta) -> Array:
+        """Slide velocity ``omega ds/dtheta`` at angles ``theta`` [m/s]."""
         p = self.press(x)
         om = np.asarray(p.omega)[..., None]
         return self.slide_derivatives(x, theta, 1)[1] * om
@@ -632,6 +640,7 @@ class DesignProblem:
         return sum(w * vals[k] / self.normalisation[k] for k, w in self.weights.items())
 
     def objective_gradient(self, x) -> Array:
+        """Exact gradient of :meth:`objective` in the free variables [1/SI]."""
         terms = self.objective_terms(x)
         return sum(w * terms[k][1] / self.normalisation[k] for k, w in self.weights.items())
 
@@ -709,6 +718,7 @@ class DesignProblem:
         )
 
     def constraint_bounds(self, spec: ConstraintSpec) -> tuple[float, float]:
+        """Bounds ``(lo, hi)`` on ``g`` of a constraint (one infinite; ``±b`` for the stroke)."""
         if spec.kind == "stroke_tolerance":
             return -spec.bound, spec.bound
         return (-np.inf, spec.bound) if spec.upper else (spec.bound, np.inf)

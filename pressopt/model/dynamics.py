@@ -126,16 +126,19 @@ class Masses:
                 )
 
     def crank_mass(self, r):
+        """Crank mass at crank radius ``r`` [kg] (fixed, or by its scaling law)."""
         if self.crank_ref_length is None:
             return self.crank + 0 * r
         return self.crank * (r / self.crank_ref_length) ** self.crank_exponent
 
     def rod_mass(self, l):
+        """Rod mass at rod length ``l`` [kg] (fixed, or by its scaling law)."""
         if self.rod_ref_length is None:
             return self.rod + 0 * l
         return self.rod * (l / self.rod_ref_length) ** self.rod_exponent
 
     def with_(self, **changes) -> Masses:
+        """A copy with some fields replaced (``masses.with_(flywheel=2.0)``)."""
         return replace(self, **changes)
 
 
@@ -174,6 +177,7 @@ class Friction:
 
     @property
     def is_zero(self) -> bool:
+        """True if no friction acts: zero coefficient or radius at each pin, zero at the guide."""
         return (
             self.main_bearing * self.main_bearing_radius == 0
             and self.crank_pin * self.crank_pin_radius == 0
@@ -230,6 +234,7 @@ def station_dynamics(
     cs : CrankSlider
         Geometry (a batch of designs allowed).
     masses, friction : Masses, Friction
+        Masses and inertias of the links; Coulomb friction of the pins and the guide.
     load : ProcessLoad or None
         Process load of the station (force versus height above BDC).
     theta : array_like
@@ -237,6 +242,8 @@ def station_dynamics(
     psi_dot, psi_ddot : array_like
         Crank speed [rad/s] (> 0) and acceleration [rad/s^2], broadcast against
         ``batch + (n,)``.
+    gravity : float
+        Acceleration of gravity, acting downward [m/s^2] (default: standard gravity).
 
     Returns
     -------

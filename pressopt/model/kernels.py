@@ -393,7 +393,12 @@ def drive_forces(
     tol, max_iter : float, int
         Tolerance and iteration limit of the friction fixed point (:func:`_station`).
     out : (N_STATION_FIELDS, S, B, n) array
+        Filled with each station's fields (:data:`STATION_FIELDS`) at every design and
+        angle.
     shaft : (N_SHAFT_FIELDS, B, n) array
+        Filled with the shaft's (:data:`SHAFT_FIELDS`): torque with main-bearing friction
+        and flywheel [N m], main-bearing force ``Ox, Oy`` [N], all friction power and the
+        main bearing's [W].
 
     Returns
     -------

@@ -153,14 +153,17 @@ class DriveResponse:
 
     @property
     def process_power(self) -> Array:
+        """Power absorbed by the processes, summed over the stations [W]."""
         return sum(s.process_power for s in self.stations)
 
     @property
     def kinetic_energy(self) -> Array:
+        """Kinetic energy of the stations' links (crank without flywheel, rod, slide) [J]."""
         return sum(s.kinetic_energy for s in self.stations)
 
     @property
     def potential_energy(self) -> Array:
+        """Gravitational potential energy of the stations' links, relative to O [J]."""
         return sum(s.potential_energy for s in self.stations)
 
 
@@ -683,6 +686,7 @@ class Press(PressModel):
 
     @cached_property
     def geometry(self) -> CrankSlider:
+        """The closed-form crank–slider of ``r``, ``l``, ``e``."""
         return CrankSlider(self.r, self.l, self.e)
 
     def with_(self, **changes) -> Press:
@@ -691,12 +695,14 @@ class Press(PressModel):
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
+        """Shape of the design batch: ``r, l, e, omega, phi`` broadcast (``()`` for one)."""
         return np.broadcast_shapes(
             self.geometry.batch_shape, np.shape(self.omega), np.shape(self.phi)
         )
 
     @property
     def stroke(self) -> Array:
+        """Stroke ``H = X_TDC - X_BDC`` [m]."""
         return self.geometry.stroke
 
     def kinematics(self, theta, station: int = 0):
@@ -710,14 +716,17 @@ class Press(PressModel):
 
     @property
     def theta_bdc(self) -> Array:
+        """Crank angle from TDC to BDC, the down-stroke angle [rad] (> pi for e > 0)."""
         return self.geometry.theta_bdc
 
     @property
     def time_ratio(self) -> Array:
+        """Down-stroke angle / up-stroke angle [1]."""
         return self.geometry.time_ratio
 
     @property
     def max_pressure_angle(self) -> Array:
+        """Largest rod angle to the slide axis over the cycle, ``asin((r + |e|) / l)`` [rad]."""
         return self.geometry.max_pressure_angle
 
     @property
@@ -727,10 +736,12 @@ class Press(PressModel):
 
     @property
     def dtype(self):
+        """Dtype of the design: float, or complex under a complex step."""
         return np.result_type(self.r, self.l, self.e, self.omega, self.phi, float)
 
     @property
     def frictionless(self) -> bool:
+        """True if no pin and no guide has friction (:attr:`Friction.is_zero`)."""
         return self.friction.is_zero
 
     def with_flywheel(self, inertia: float) -> Press:

@@ -767,6 +767,7 @@ def objective_axis(key: str) -> tuple[str, str, float]:
 
 
 def axis_title(key: str) -> str:
+    """Axis title of an objective of a front: ``"label [unit]"`` (:func:`objective_axis`)."""
     label, unit, _ = objective_axis(key)
     return f"{label} [{unit}]"
 

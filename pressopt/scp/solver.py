@@ -476,6 +476,7 @@ def solve(
     Parameters
     ----------
     problem : Problem
+        Objective terms, constraints and variable bounds.
     x0 : array_like, shape (n,)
         Start point [SI]; moved into the bounds if outside.
     backend : {"clarabel", "osqp"}
@@ -485,6 +486,7 @@ def solve(
     tol : float
         Tolerance of the scaled KKT residuals (stationarity, feasibility, complementarity).
     max_iter : int
+        Iteration limit, >= 0; reaching it ends the solve with ``Status.MAX_ITER``.
     radius : float
         Initial trust-region radius (inf-norm, scaled variables).
     hessian : {"bfgs", "exact"}
