@@ -928,6 +928,36 @@ class Mechanism:
                 red = (rr, rp, rc, T, P, np.linalg.pinv(At), U[:, 2 * nb :].T)
             _STRUCTURES[key] = red
         self._red = _STRUCTURES[key]
+        self._kernel_args: dict = {}
+
+    def _karg(self, dt) -> tuple | None:
+        """This mechanism as the compiled kernels (:mod:`pressopt.linkage_kernels`) take
+        it, for numbers of type ``dt``; None without the elimination of the translations
+        (then the numpy path of :class:`_Solver` solves)."""
+        if self._red is None:
+            return None
+        dt = np.dtype(dt)
+        a = self._kernel_args.get(dt.char)
+        if a is None:
+            rr, rp, rc, T, P, Ap, Nl = self._red
+
+            def i(v):
+                return np.ascontiguousarray(v, dtype=np.int64)
+
+            a = (
+                dt.type(self.psi_ref),
+                i(self._gidx),
+                np.ascontiguousarray(self._gloc, dtype=dt),
+                *(i(v) for v in (self._ra, self._rb, self._pa, self._pb)),
+                int(self._ic),
+                int(self._nr),
+                int(self._np),
+                *(i(v) for v in (rr, rp, rc, T, P)),
+                np.ascontiguousarray(Ap, dtype=float),
+                np.ascontiguousarray(Nl, dtype=float),
+            )
+            self._kernel_args[dt.char] = a
+        return a
 
     def _find_loops(self) -> list[tuple[list[int], str]]:
         """Fundamental loops of the joint graph: (joint indices, description)."""
@@ -1327,17 +1357,26 @@ class Mechanism:
         pred[..., 0] += c * shift[:, 0] - s * shift[:, 1]
         pred[..., 1] += s * shift[:, 0] + c * shift[:, 1]
         pred[:, self._ic - 1, 2] = self.psi_ref - opsi
-        q, F, J, ok, _ = self._newton(pred, opsi)
         L = self.length_scale
+        ka = self._karg(float)
+        if ka is not None:
+            from ..linkage_kernels import closure
+
+            tol = NEWTON_TOL * L
+            q, q1, q2, q3, J, ok, _, had, sgn = closure(pred, opsi, *ka, tol, NEWTON_MAX_ITER, 0, 3)
+        else:
+            q, F, J, ok, _ = self._newton(pred, opsi)
         scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
         jump = np.max(np.abs((q - pred).reshape(len(opsi), -1) * scale))
         if not np.all(ok) or jump > BRANCH_JUMP * 0.1:
             return None
-        lin = _Solver(self, J)
-        had, sgn = lin.hadamard()
+        if ka is None:
+            lin = _Solver(self, J)
+            had, sgn = lin.hadamard()
         if np.any(sgn != osgn) or np.any(had < SINGULAR_RATIO):
             return None
-        q1, q2, q3, _ = self._derivs(J, q, order=3, lin=lin)
+        if ka is None:
+            q1, q2, q3, _ = self._derivs(J, q, order=3, lin=lin)
         return opsi.copy(), q, q1, q2, q3, osgn
 
     def _diagnose(self, psi_c, h, qc, q1c, q2c, sgn0):
@@ -1401,13 +1440,15 @@ class Mechanism:
         self._seed_step = np.minimum(t, 1 - t) * dh
         return pred
 
-    def _solve_real(self, psi) -> tuple[Array, Array, _Solver]:
-        """Converged poses (n, n_bodies, 3), Jacobian and its solver at real angles (n,).
+    def _solve_real(self, psi) -> tuple:
+        """Converged poses (n, n_bodies, 3), Jacobian, its solver (None when the compiled
+        kernels solve) and the first three derivatives of the poses (None when the numpy
+        path solves) at real angles (n,).
 
         The last few solutions are kept: kinematics, dynamics and derivatives on the
         same grid solve the closure once.
         """
-        psi = np.atleast_1d(np.asarray(psi, dtype=float))
+        psi = np.ascontiguousarray(np.atleast_1d(np.asarray(psi, dtype=float)))
         key = psi.tobytes()
         if key in self._cache:
             return self._cache[key]
@@ -1417,21 +1458,35 @@ class Mechanism:
         self._cache[key] = out
         return out
 
-    def _solve_fresh(self, psi) -> tuple[Array, Array, _Solver]:
-        pred = self._seed(psi)
-        q, F, J, ok, _ = self._newton(pred, psi, chord=1)
-        sgn0 = self._nodes[5]
-        if not np.all(ok):
-            i = int(np.flatnonzero(~ok)[0])
-            self._fail(
-                psi[i], q[i : i + 1], F[i : i + 1], "Newton from the continuation does not converge"
-            )
+    def _solve_fresh(self, psi) -> tuple:
+        ka = self._karg(float)
         L = self.length_scale
-        scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
-        jump = np.max(np.abs((q - pred).reshape(q.shape[0], -1) * scale), axis=-1)
-        hstep = np.abs(self._seed_step)
-        lin = _Solver(self, J)
-        had, sgn = lin.hadamard()
+        derivs = lin = None
+        why = "Newton from the continuation does not converge"
+        if ka is not None:  # the compiled kernel: seed, Newton, checks' data, derivatives
+            from ..linkage_kernels import solve_fresh
+
+            nodes = self._continuation()
+            q, q1, q2, q3, J, ok, had, sgn, jump, hstep = solve_fresh(
+                psi, *nodes[:5], _HERMITE7, *ka, NEWTON_TOL * L, NEWTON_MAX_ITER, 1, 3,
+                np.array([1 / L, 1 / L, 1.0]),
+            )  # fmt: skip
+            derivs = (q1, q2, q3)
+            if not np.all(ok):
+                i = int(np.flatnonzero(~ok)[0])
+                self._fail(psi[i], q[i : i + 1], self._phi(q[i : i + 1], psi[i : i + 1]), why)
+        else:
+            pred = self._seed(psi)
+            q, F, J, ok, _ = self._newton(pred, psi, chord=1)
+            if not np.all(ok):
+                i = int(np.flatnonzero(~ok)[0])
+                self._fail(psi[i], q[i : i + 1], F[i : i + 1], why)
+            scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
+            jump = np.max(np.abs((q - pred).reshape(q.shape[0], -1) * scale), axis=-1)
+            hstep = np.abs(self._seed_step)
+            lin = _Solver(self, J)
+            had, sgn = lin.hadamard()
+        sgn0 = self._nodes[5]
         bad = (jump > BRANCH_JUMP * np.maximum(hstep, 1e-3)) | (sgn != sgn0)
         if np.any(bad):
             i = int(np.flatnonzero(bad)[0])
@@ -1446,7 +1501,7 @@ class Mechanism:
                 f"at crank angle psi = {np.degrees(psi[i]):.6g} deg",
                 float(psi[i]),
             )
-        return q, J, lin
+        return q, J, lin, derivs
 
     def configuration(self, psi, order: int = 2, _seed: Mechanism | None = None) -> Configuration:
         """Solve the positions and their crank-angle derivatives at crank angles ``psi``.
@@ -1473,14 +1528,27 @@ class Mechanism:
                 f"psi must be a 1-D array of finite crank angles [rad], got shape {psi.shape}"
             )
         if _seed is None:
-            q, J, lin = self._solve_real(psi)
+            q, J, lin, derivs = self._solve_real(psi)
         else:
-            q0, _, _ = _seed._solve_real(np.real(psi))
-            F, J = self._phi_jac(q0, psi)
-            q = q0 - _Solver(self, J).solve(F).reshape(q0.shape)
-            _, J = self._phi_jac(q, psi)
-            lin = None
-        q1, q2, q3, lin = self._derivs(J, q, order, lin)
+            q0 = _seed._solve_real(np.real(psi))[0]
+            dt = np.result_type(q0, psi, self._gloc, self.psi_ref)
+            ka = self._karg(dt)
+            lin = derivs = None
+            if ka is not None:  # one Newton step of the perturbed system, compiled
+                from ..linkage_kernels import closure
+
+                q, q1, q2, q3, J, *_ = closure(
+                    q0.astype(dt), psi.astype(dt), *ka, -1.0, 1, 0, order
+                )
+                derivs = (q1, q2, q3)
+            else:
+                F, J = self._phi_jac(q0, psi)
+                q = q0 - _Solver(self, J).solve(F).reshape(q0.shape)
+                _, J = self._phi_jac(q, psi)
+        if derivs is None:
+            q1, q2, q3, lin = self._derivs(J, q, order, lin)
+        else:
+            q1, q2, q3 = derivs[0], derivs[1], derivs[2] if order >= 3 else None
         c = Configuration(psi, q, q1, q2, q3, J, self)
         c._lin = lin
         return c
@@ -1760,19 +1828,24 @@ class Mechanism:
                 Q = Q.astype(complex)
             add_force(bsl, rxs, rys, 0 * Fp, Fp)
         rhs0 = Q[:, 1:, :].reshape(N, -1) - self._mdiag * qdd.reshape(N, -1)
-        lin = c._lin if getattr(c, "_lin", None) is not None else _Solver(self, c.jac)
         iterations = 0
         use_f = friction and self._friction
-        lam = lin.solve_t(rhs0, reuse=use_f)
-        if use_f:
-            lam, iterations, geo = self._friction_solve(c, qf, vf, rhs0, lam, lin)
         nr, npr = self._nr, self._np
+        dk = np.result_type(c.jac, rhs0, self._gloc, self._mu_r, self._mu_p)
+        ka = self._karg(dk)
+        if ka is not None:  # the compiled kernel: multipliers and friction per angle
+            lam, fm, ff, fpow, iterations = self._multipliers(c, qd, rhs0, use_f, dk, ka)
+        else:
+            lin = c._lin if getattr(c, "_lin", None) is not None else _Solver(self, c.jac)
+            lam = lin.solve_t(rhs0, reuse=use_f)
+            if use_f:
+                lam, iterations, geo = self._friction_solve(c, qf, vf, rhs0, lam, lin)
         Rx, Ry = lam[:, 0 : 2 * nr : 2], lam[:, 1 : 2 * nr : 2]
         h1, h2 = lam[:, 2 * nr : 2 * nr + 2 * npr : 2], lam[:, 2 * nr + 1 : 2 * nr + 2 * npr : 2]
         torque = lam[:, -1]
-        if use_f:
+        if use_f and ka is None:
             fm, ff, fpow = self._friction_terms(geo, Rx, Ry, -h1)
-        else:
+        elif not use_f:
             fm, ff, fpow = np.zeros((N, nr)), np.zeros((N, npr)), np.zeros(N)
         wdn = wd[:, 0, 0]
         power = torque * wdn
@@ -1803,6 +1876,31 @@ class Mechanism:
             kinematics=None,
             iterations=iterations,
         )
+
+    def _multipliers(self, c, qd, rhs0, use_f, dt, ka):
+        """Multipliers and friction terms (moments on the pins' ``a`` bodies, guide forces,
+        power) and the friction iterations, by :func:`pressopt.linkage_kernels.multipliers`
+        (per angle what :meth:`_friction_solve` does for all at once)."""
+        from ..linkage_kernels import multipliers
+
+        (_, gidx, gloc, ra, rb, pa, pb, _, nr, npr, *red) = ka
+
+        def a(v):
+            return np.ascontiguousarray(v, dtype=dt)
+
+        lam, fm, ff, fpow, its, status, change = multipliers(
+            a(c.jac), a(c.q), a(qd), a(rhs0), gidx, gloc, ra, rb, pa, pb, nr, npr, *red,
+            a(self._mu_r), a(self._mu_p), bool(use_f), FRICTION_TOL, FRICTION_MAX_ITER,
+        )  # fmt: skip
+        if np.any(status != 0):
+            i = int(np.nanargmax(np.where(status != 0, change, -1.0)))
+            raise ConvergenceError(
+                f"mechanism {self.name!r}: the friction iteration did not converge in "
+                f"{its[i]} steps (relative change {change[i]:.3g} at psi = "
+                f"{np.degrees(np.real(c.psi[i])):.6g} deg); mu x pin radius is too large for "
+                f"the link lengths"
+            )
+        return lam, fm, ff, fpow, int(its.max(initial=0))
 
     def _friction_geometry(self, qf, vf):
         """What the friction forces depend on besides the reactions (fixed per pose)."""
