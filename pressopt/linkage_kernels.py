@@ -39,21 +39,25 @@ _OPT = dict(cache=True, error_model="numpy")
 
 
 @njit(**_OPT)
-def _gather(q, gidx, gloc, rx, ry, X, Y):
-    """Rotated local vectors of every gathered point and the positions of their bodies."""
+def _gather(q, gidx, gloc, rx, ry, X, Y, cs, sn):
+    """Rotated local vectors of every gathered point and the positions of their bodies
+    (``cs``, ``sn``: work space for the cosine and sine of each body's angle, ground
+    first)."""
+    cs[0] = 1.0
+    sn[0] = 0.0
+    for b in range(q.shape[0]):
+        cs[b + 1] = _cos(q[b, 2])
+        sn[b + 1] = _sin(q[b, 2])
     for g in range(gidx.size):
         b = gidx[g]
         lx, ly = gloc[g, 0], gloc[g, 1]
+        c, s = cs[b], sn[b]
+        rx[g] = c * lx - s * ly
+        ry[g] = s * lx + c * ly
         if b == 0:
-            rx[g] = lx
-            ry[g] = ly
             X[g] = 0.0 * lx
             Y[g] = 0.0 * lx
         else:
-            ph = q[b - 1, 2]
-            c, s = _cos(ph), _sin(ph)
-            rx[g] = c * lx - s * ly
-            ry[g] = s * lx + c * ly
             X[g] = q[b - 1, 0]
             Y[g] = q[b - 1, 1]
 
@@ -77,7 +81,7 @@ def _rates(r, gidx, xd, yd, w):
 def _phi_jac(q, psi, psi_ref, gidx, gloc, ra, rb, pa, pb, ic, nr, npr, F, J, want_jac, w):
     """Residual ``F`` (m,) and, with ``want_jac``, the Jacobian ``J`` (m, n) at one pose."""
     rx, ry, X, Y = w[0], w[1], w[2], w[3]
-    _gather(q, gidx, gloc, rx, ry, X, Y)
+    _gather(q, gidx, gloc, rx, ry, X, Y, w[12], w[13])
     m = F.size
     for k in range(nr):
         ia, ib = k, nr + k
@@ -309,7 +313,7 @@ def _solve_t(f, lam, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv, z, v):
 def _gamma(q, q1, gidx, gloc, nr, npr, out, w):
     """``gamma`` (m,) with ``Phi_q q'' = -gamma`` (see ``Mechanism._gamma``)."""
     rx, ry, X, Y, xd, yd, om = w[0], w[1], w[2], w[3], w[4], w[5], w[6]
-    _gather(q, gidx, gloc, rx, ry, X, Y)
+    _gather(q, gidx, gloc, rx, ry, X, Y, w[12], w[13])
     _rates(q1, gidx, xd, yd, om)
     out[:] = 0.0
     for k in range(nr):
@@ -335,11 +339,10 @@ def _gamma(q, q1, gidx, gloc, nr, npr, out, w):
 
 @njit(**_OPT)
 def _gamma3(q, q1, q2, gidx, gloc, nr, npr, out, w):
-    """``gamma_3`` (m,) with ``Phi_q q''' = -gamma_3`` (see ``Mechanism._gamma3``)."""
+    """``gamma_3`` (m,) with ``Phi_q q''' = -gamma_3`` (see ``Mechanism._gamma3``), right
+    after :func:`_gamma` at the same pose (whose gathered vectors and rates it reuses)."""
     rx, ry, X, Y, xd, yd, om = w[0], w[1], w[2], w[3], w[4], w[5], w[6]
     xdd, ydd, al, tx, ty = w[7], w[8], w[9], w[10], w[11]
-    _gather(q, gidx, gloc, rx, ry, X, Y)
-    _rates(q1, gidx, xd, yd, om)
     _rates(q2, gidx, xdd, ydd, al)
     for g in range(gidx.size):
         c1, w3 = -3 * om[g] * al[g], om[g] * om[g] * om[g]
@@ -439,7 +442,7 @@ def closure(
     c = np.zeros(nb, dtype=dt)
     x = np.zeros(n, dtype=dt)
     g = np.zeros(m, dtype=dt)
-    w = np.zeros((12, gidx.size), dtype=dt)
+    w = np.zeros((14, max(gidx.size, nb + 1)), dtype=dt)
     have = False
     nchord = 0
     it = 0
@@ -599,7 +602,7 @@ def multipliers(
     piv = np.zeros(nb, dtype=np.int64)
     z = np.zeros(nb, dtype=dt)
     v = np.zeros(T.size, dtype=dt)
-    w = np.zeros((7, G), dtype=dt)
+    w = np.zeros((14, max(G, nb + 1)), dtype=dt)
     C = np.zeros((nk, n), dtype=dt)
     K = np.zeros((N, nk, m), dtype=dt)
     new = np.zeros(m, dtype=dt)
@@ -615,7 +618,7 @@ def multipliers(
         if not friction:
             continue
         rx, ry, X, Y, xd, yd, om = w[0], w[1], w[2], w[3], w[4], w[5], w[6]
-        _gather(q[i], gidx, gloc, rx, ry, X, Y)
+        _gather(q[i], gidx, gloc, rx, ry, X, Y, w[12], w[13])
         _rates(qd[i], gidx, xd, yd, om)
         C[:, :] = 0.0
         for k in range(nr):

@@ -362,22 +362,26 @@ def _point_derivatives(c: Configuration, b: int, loc) -> list[Array]:
         w = np.broadcast_to(np.asarray(loc, dtype=c.q.dtype)[:, None] + 0 * c.psi, (2, n))
         z = np.zeros((2, n), dtype=c.q.dtype)
         return [w, z, z] + ([z] if c.q3 is not None else [])
-    x, y, ph = (c.q[:, b - 1, k] for k in range(3))
+    qb, q1, q2 = c.q[:, b - 1], c.q1[:, b - 1], c.q2[:, b - 1]
+    x, y, ph = qb[:, 0], qb[:, 1], qb[:, 2]
     cs, sn = np.cos(ph), np.sin(ph)
     rx, ry = cs * loc[0] - sn * loc[1], sn * loc[0] + cs * loc[1]
-    w0 = np.stack([x + rx, y + ry])
-    x1, y1, p1 = (c.q1[:, b - 1, k] for k in range(3))
-    x2, y2, p2 = (c.q2[:, b - 1, k] for k in range(3))
-    w1 = np.stack([x1 - p1 * ry, y1 + p1 * rx])
-    w2 = np.stack([x2 - p2 * ry - p1 * p1 * rx, y2 + p2 * rx - p1 * p1 * ry])
-    out = [w0, w1, w2]
-    if c.q3 is not None:
-        x3, y3, p3 = (c.q3[:, b - 1, k] for k in range(3))
+    x1, y1, p1 = q1[:, 0], q1[:, 1], q1[:, 2]
+    x2, y2, p2 = q2[:, 0], q2[:, 1], q2[:, 2]
+    third = c.q3 is not None
+    dt = np.result_type(rx, q1, q2, *((c.q3,) if third else ()))
+    out = np.empty((4 if third else 3, 2, n), dtype=dt)  # one block, no stacking
+    out[0, 0], out[0, 1] = x + rx, y + ry
+    out[1, 0], out[1, 1] = x1 - p1 * ry, y1 + p1 * rx
+    p11 = p1 * p1
+    out[2, 0], out[2, 1] = x2 - p2 * ry - p11 * rx, y2 + p2 * rx - p11 * ry
+    if third:
+        q3 = c.q3[:, b - 1]
+        x3, y3, p3 = q3[:, 0], q3[:, 1], q3[:, 2]
         # d/dpsi of (-p2 ry - p1^2 rx) with ry' = p1 rx, rx' = -p1 ry
-        w3x = x3 - p3 * ry - 3 * p1 * p2 * rx + p1**3 * ry
-        w3y = y3 + p3 * rx - 3 * p1 * p2 * ry - p1**3 * rx
-        out.append(np.stack([w3x, w3y]))
-    return out
+        out[3, 0] = x3 - p3 * ry - 3 * p1 * p2 * rx + p1**3 * ry
+        out[3, 1] = y3 + p3 * rx - 3 * p1 * p2 * ry - p1**3 * rx
+    return list(out)
 
 
 @dataclass(frozen=True)
@@ -779,6 +783,7 @@ class Mechanism:
         self._compile()
         self._nodes = None
         self._dead = None
+        self._dead_seeded: tuple | None = None  # (seed, its dead centres on this design)
         self._warm = warm
         self._cache: dict = {}
         self._warm_dead = None
@@ -1568,12 +1573,16 @@ class Mechanism:
         if _seed is None and self._dead is not None:
             return self._dead
         if _seed is not None:
+            if self._dead_seeded is not None and self._dead_seeded[0] is _seed:
+                return self._dead_seeded[1]
             base = _seed.dead_centres()
             psi = np.array([base.psi_tdc, base.psi_bdc])
             c = self.configuration(psi, _seed=_seed)
             y = self._slide_y(c)
             psi_c = psi - y[1] / y[2]  # one Newton step: the implicit derivative of y' = 0
-            return DeadCentres(psi_c[0], psi_c[1], y[0][0], y[0][1])
+            dc = DeadCentres(psi_c[0], psi_c[1], y[0][0], y[0][1])
+            self._dead_seeded = (_seed, dc)  # the seed's solution does not change
+            return dc
         nodes_psi, nq, nq1, nq2, nq3, _ = self._continuation()
         y = self._slide_y(Configuration(nodes_psi, nq, nq1, nq2, nq3, None, self))
         y1 = y[1][:-1]  # the last node is the first one, a revolution on
