@@ -33,7 +33,7 @@ from numba import njit
 
 from .kernels import _abs, _cos, _sign, _sin, _sqrt
 
-__all__ = ["solve_fresh", "closure", "multipliers"]
+__all__ = ["solve_fresh", "closure", "dynamics"]
 
 _OPT = dict(cache=True, error_model="numpy")
 
@@ -570,25 +570,74 @@ def solve_fresh(
 
 
 @njit(**_OPT)
-def multipliers(
-    J, q, qd, rhs0, gidx, gloc, ra, rb, pa, pb, nr, npr,
+def dynamics(
+    J, q, q1, q2, wd, wdd, Fp, Qx, mass, grav, bsl, ls, gidx, gloc, ra, rb, pa, pb, nr, npr,
     rr, rp, rc, T, P, Ap, Nl, mu_r, mu_p, friction, tol, maxit,
 ):  # fmt: skip
-    """Lagrange multipliers ``J^T lam = rhs0 + Q_f(lam)`` at each angle, with the Coulomb
-    friction ``Q_f = C |R(lam)|`` of ``Mechanism._friction_solve`` found by its fixed
-    point ``lam = lam_0 + K |R(lam)|`` (``friction``), iterated over all angles together
+    """Inverse dynamics at each angle (``Mechanism._dynamics``): the applied forces
+    (gravity ``grav`` along ``-y``, the process force ``Fp`` along ``+y`` at the point
+    ``ls`` of body ``bsl``, the other loads ``Qx`` (N, n_bodies + 1, 3)), the Lagrange
+    multipliers ``J^T lam = Q - M q_tt + Q_f(lam)`` with the Coulomb friction
+    ``Q_f = C |R(lam)|`` of ``Mechanism._friction_solve`` found by its fixed point
+    ``lam = lam_0 + K |R(lam)|`` (``friction``), iterated over all angles together
     until all have converged, and the friction terms.
 
-    Returns ``(lam, m_a, f_b, power, iterations, status, change)``: ``m_a`` the friction
-    moments on the pins' ``a`` bodies (N, nr), ``f_b`` the guide friction forces on the
-    sliders along the axis (N, npr), ``power`` the friction power (N,); ``status`` 0
-    converged, 1 diverging, 2 not converged in ``maxit`` steps; ``change`` the last
-    relative change per angle.
+    Returns ``(lam, m_a, f_b, power, iterations, status, change, energies)``: ``m_a``
+    the friction moments on the pins' ``a`` bodies (N, nr), ``f_b`` the guide friction
+    forces on the sliders along the axis (N, npr), ``power`` the friction power (N,);
+    ``status`` 0 converged, 1 diverging, 2 not converged in ``maxit`` steps; ``change``
+    the last relative change per angle; ``energies`` (7, N): kinetic energy and its
+    rate, gravity's potential energy and its rate, ``q'^T M q'`` and its ``psi``
+    derivative, the slide point's vertical velocity.
     """
     N, nb = q.shape[0], q.shape[1]
     n, m = 3 * nb, 2 * nr + 2 * npr + 1
     nk = nr + npr
     dt = J.dtype
+    rhs0 = np.zeros((N, n), dtype=dt)
+    en = np.zeros((7, N), dtype=dt)
+    qd = np.zeros((N, nb, 3), dtype=dt)
+    for i in range(N):
+        w1, w2 = wd[i], wdd[i]
+        ke = 0.0 * w1
+        ker = 0.0 * w1
+        pe = 0.0 * w1
+        per = 0.0 * w1
+        je = 0.0 * w1
+        jd = 0.0 * w1
+        ph = q[i, bsl - 1, 2]
+        cs, sn = _cos(ph), _sin(ph)
+        rxs, rys = cs * ls[0] - sn * ls[1], sn * ls[0] + cs * ls[1]
+        fp = Fp[i]
+        for b in range(nb):
+            mgb = mass[b + 1, 0] * grav
+            for k in range(3):
+                vel = q1[i, b, k] * w1
+                acc = q2[i, b, k] * w1 * w1 + q1[i, b, k] * w2
+                qd[i, b, k] = vel
+                md = mass[b + 1, k]
+                f = Qx[i, b + 1, k] - mgb if k == 1 else Qx[i, b + 1, k]
+                if b == bsl - 1:  # the process force at the slide point
+                    if k == 0:
+                        f += 0.0 * fp
+                    elif k == 1:
+                        f += fp
+                    else:
+                        f += rxs * fp - rys * (0.0 * fp)
+                rhs0[i, 3 * b + k] = f - md * acc
+                ke += md * (vel * vel)
+                ker += md * (vel * acc)
+                je += md * (q1[i, b, k] * q1[i, b, k])
+                jd += md * (q1[i, b, k] * q2[i, b, k])
+            pe += mgb * q[i, b, 1]
+            per += mgb * qd[i, b, 1]
+        en[0, i] = 0.5 * ke
+        en[1, i] = ker
+        en[2, i] = pe
+        en[3, i] = per
+        en[4, i] = je
+        en[5, i] = 2 * jd
+        en[6, i] = qd[i, bsl - 1, 1] + qd[i, bsl - 1, 2] * rxs
     lam = np.zeros((N, m), dtype=dt)
     lam0 = np.zeros((N, m), dtype=dt)
     fm = np.zeros((N, nr), dtype=dt)
@@ -712,4 +761,4 @@ def multipliers(
                 p += mu_p[k] * nmag * _abs(vrel[i, k])
             fpow[i] = p
     its = np.full(N, it, dtype=np.int64)
-    return lam, fm, ff, fpow, its, status, change
+    return lam, fm, ff, fpow, its, status, change, en

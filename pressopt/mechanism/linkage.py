@@ -330,15 +330,28 @@ class Configuration:
         list of ndarray, each shape (2, n)
             ``[w, dw/dpsi, d2w/dpsi2]`` (and the third if ``q3`` was computed) [m/rad^k].
         """
+        memo = self.__dict__.setdefault("_points", {})  # the same point, asked again
+        try:
+            got = memo.get((body, at))
+        except TypeError:  # an unhashable location
+            got = None
+        if got is not None:
+            return list(got)
         m = self.mechanism
         b = m._body_index(body)
+        key = (body, at)
         if isinstance(at, str):
             pts = m.bodies[b - 1].points if b > 0 else {}
             if at not in pts:
                 raise ModelError(f"body {body!r} has no point {at!r}; points: {sorted(pts)}")
             at = pts[at]
         loc = np.asarray(_pt(at)) - m._origin[b]
-        return _point_derivatives(self, b, loc)
+        out = _point_derivatives(self, b, loc)
+        try:
+            memo[key] = out
+        except TypeError:
+            pass
+        return list(out)
 
     def angle(self, body: str) -> list[Array]:
         """Rotation of ``body`` from the drawing (CCW) and its ``psi`` derivatives [rad/rad^k]."""
@@ -1763,6 +1776,8 @@ class Mechanism:
     ) -> LinkageDynamics:
         process = self._process if process is _OWN else process
         N = c.psi.shape[0]
+        if not self.loads and self._karg(np.result_type(self._gloc, float)) is not None:
+            return self._dynamics_compiled(c, psi_dot, psi_ddot, friction, y_bdc, process)
         nb = len(self.bodies)
         wd = np.broadcast_to(np.asarray(psi_dot), (N,))[:, None, None]
         wdd = np.broadcast_to(np.asarray(psi_ddot), (N,))[:, None, None]
@@ -1843,7 +1858,7 @@ class Mechanism:
         dk = np.result_type(c.jac, rhs0, self._gloc, self._mu_r, self._mu_p)
         ka = self._karg(dk)
         if ka is not None:  # the compiled kernel: multipliers and friction per angle
-            lam, fm, ff, fpow, iterations = self._multipliers(c, qd, rhs0, use_f, dk, ka)
+            lam, fm, ff, fpow, iterations = self._multipliers(c, Q, wd, wdd, use_f, dk, ka)
         else:
             lin = c._lin if getattr(c, "_lin", None) is not None else _Solver(self, c.jac)
             lam = lin.solve_t(rhs0, reuse=use_f)
@@ -1886,21 +1901,67 @@ class Mechanism:
             iterations=iterations,
         )
 
-    def _multipliers(self, c, qd, rhs0, use_f, dt, ka):
-        """Multipliers and friction terms (moments on the pins' ``a`` bodies, guide forces,
-        power) and the friction iterations, by :func:`pressopt.linkage_kernels.multipliers`
-        (per angle what :meth:`_friction_solve` does for all at once)."""
-        from ..linkage_kernels import multipliers
+    def _dynamics_compiled(self, c, psi_dot, psi_ddot, friction, y_bdc, process):
+        """:meth:`_dynamics` by :func:`pressopt.linkage_kernels.dynamics` (gravity and
+        the process load; a mechanism with other loads takes the numpy path)."""
+        from ..linkage_kernels import dynamics
 
-        (_, gidx, gloc, ra, rb, pa, pb, _, nr, npr, *red) = ka
+        N = c.psi.shape[0]
+        nr, npr = self._nr, self._np
+        use_f = friction and self._friction
+        wd = np.broadcast_to(np.asarray(psi_dot), (N,))
+        wdd = np.broadcast_to(np.asarray(psi_ddot), (N,))
+        slide = c.point(*self.slide)
+        if process is None:
+            Fp = np.zeros(N, dtype=np.result_type(c.q, c.q1, c.q2, wd, wdd, self._mass))
+        else:  # +y while the slide moves down
+            Fp = np.where(np.real(slide[1][1]) < 0, np.asarray(process(slide[0][1] - y_bdc)), 0.0)
+        dt = np.result_type(c.jac, c.q1, c.q2, wd, wdd, Fp, self._mass, self._mu_r, self._mu_p)
+        (_, gidx, gloc, ra, rb, pa, pb, _, _, _, *red) = self._karg(dt)
+        bsl = self._index[self.slide[0]]
+        ls = np.asarray(self.slide[1]) - self._origin[bsl]
 
         def a(v):
             return np.ascontiguousarray(v, dtype=dt)
 
-        lam, fm, ff, fpow, its, status, change = multipliers(
-            a(c.jac), a(c.q), a(qd), a(rhs0), gidx, gloc, ra, rb, pa, pb, nr, npr, *red,
+        lam, fm, ff, fpow, its, status, change, en = dynamics(
+            a(c.jac), a(c.q), a(c.q1), a(c.q2), a(wd), a(wdd), a(Fp),
+            np.zeros((N, len(self.bodies) + 1, 3), dtype=dt), a(self._mass), float(self.gravity),
+            bsl, a(ls), gidx, gloc, ra, rb, pa, pb, nr, npr, *red,
             a(self._mu_r), a(self._mu_p), bool(use_f), FRICTION_TOL, FRICTION_MAX_ITER,
         )  # fmt: skip
+        self._friction_failed(c, status, change, its)
+        if not use_f:
+            fm, ff, fpow = np.zeros((N, nr)), np.zeros((N, npr)), np.zeros(N)
+        torque = lam[:, -1]
+        h1, h2 = lam[:, 2 * nr : 2 * nr + 2 * npr : 2], lam[:, 2 * nr + 1 : 2 * nr + 2 * npr : 2]
+        return LinkageDynamics(
+            theta=c.psi,
+            psi=c.psi,
+            psi_dot=wd,
+            psi_ddot=wdd,
+            torque=torque,
+            reactions={n: lam[:, 2 * k : 2 * k + 2].T for k, n in enumerate(self.rev_names)},
+            guide_normal={n: -h1[:, k] for k, n in enumerate(self.pri_names)},
+            guide_moment={n: -h2[:, k] for k, n in enumerate(self.pri_names)},
+            guide_friction={n: ff[:, k] for k, n in enumerate(self.pri_names)},
+            friction_moment={n: -fm[:, k] for k, n in enumerate(self.rev_names)},
+            process_force=Fp,
+            power=torque * wd,
+            process_power=-Fp * en[6],
+            friction_power=fpow,
+            kinetic_energy=en[0],
+            potential_energy=en[2],
+            energy_rate=en[1] + en[3],
+            effective_inertia=en[4],
+            effective_inertia_d=en[5],
+            multipliers=lam,
+            kinematics=None,
+            iterations=int(its.max(initial=0)) if use_f else 0,
+        )
+
+    def _friction_failed(self, c, status, change, its) -> None:
+        """Raise if the friction iteration of the compiled kernel did not converge."""
         if np.any(status != 0):
             i = int(np.nanargmax(np.where(status != 0, change, -1.0)))
             raise ConvergenceError(
@@ -1909,6 +1970,28 @@ class Mechanism:
                 f"{np.degrees(np.real(c.psi[i])):.6g} deg); mu x pin radius is too large for "
                 f"the link lengths"
             )
+
+    def _multipliers(self, c, Q, wd, wdd, use_f, dt, ka):
+        """Multipliers and friction terms (moments on the pins' ``a`` bodies, guide forces,
+        power) and the friction iterations under the applied forces ``Q`` (N, n_bodies +
+        1, 3), by :func:`pressopt.linkage_kernels.dynamics` (per angle what
+        :meth:`_friction_solve` does for all at once)."""
+        from ..linkage_kernels import dynamics
+
+        (_, gidx, gloc, ra, rb, pa, pb, _, nr, npr, *red) = ka
+        N = Q.shape[0]
+
+        def a(v):
+            return np.ascontiguousarray(v, dtype=dt)
+
+        lam, fm, ff, fpow, its, status, change, _ = dynamics(
+            a(c.jac), a(c.q), a(c.q1), a(c.q2), a(np.broadcast_to(wd[:, 0, 0], (N,))),
+            a(np.broadcast_to(wdd[:, 0, 0], (N,))), np.zeros(N, dtype=dt), a(Q),
+            a(self._mass), 0.0, self._ic, np.zeros(2, dtype=dt), gidx, gloc, ra, rb, pa, pb,
+            nr, npr, *red, a(self._mu_r), a(self._mu_p), bool(use_f), FRICTION_TOL,
+            FRICTION_MAX_ITER,
+        )  # fmt: skip
+        self._friction_failed(c, status, change, its)
         return lam, fm, ff, fpow, int(its.max(initial=0))
 
     def _friction_geometry(self, qf, vf):
