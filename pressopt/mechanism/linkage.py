@@ -557,6 +557,14 @@ def _cinv(A):
     return Ari - 1j * (Ari @ np.imag(A) @ Ari)
 
 
+def _kernel_array(v, dt) -> Array:
+    """``v`` as a compiled kernel takes it: of type ``dt``, contiguous and writable (a
+    read-only view would be another type, compiled anew)."""
+    if isinstance(v, np.ndarray) and v.dtype == dt and v.flags.c_contiguous and v.flags.writeable:
+        return v
+    return np.array(v, dtype=dt)
+
+
 class _Solver:
     """Linear solves with the constraint Jacobian ``J`` at ``N`` poses (batched).
 
@@ -1458,25 +1466,26 @@ class Mechanism:
         self._seed_step = np.minimum(t, 1 - t) * dh
         return pred
 
-    def _solve_real(self, psi) -> tuple:
+    def _solve_real(self, psi, order: int = 2) -> tuple:
         """Converged poses (n, n_bodies, 3), Jacobian, its solver (None when the compiled
         kernels solve) and the first three derivatives of the poses (None when the numpy
-        path solves) at real angles (n,).
+        path solves; up to the ``order``-th) at real angles (n,).
 
         The last few solutions are kept: kinematics, dynamics and derivatives on the
         same grid solve the closure once.
         """
-        psi = np.ascontiguousarray(np.atleast_1d(np.asarray(psi, dtype=float)))
+        psi = np.array(np.atleast_1d(psi), dtype=float)  # a writable copy (one kernel type)
         key = psi.tobytes()
-        if key in self._cache:
-            return self._cache[key]
-        out = self._solve_fresh(psi)
-        if len(self._cache) >= 8:
+        got = self._cache.get(key)
+        if got is not None and got[1] >= order:
+            return got[0]
+        out = self._solve_fresh(psi, order)
+        if got is None and len(self._cache) >= 8:
             self._cache.pop(next(iter(self._cache)))
-        self._cache[key] = out
+        self._cache[key] = (out, order)
         return out
 
-    def _solve_fresh(self, psi) -> tuple:
+    def _solve_fresh(self, psi, order: int = 3) -> tuple:
         ka = self._karg(float)
         L = self.length_scale
         derivs = lin = None
@@ -1486,7 +1495,7 @@ class Mechanism:
 
             nodes = self._continuation()
             q, q1, q2, q3, J, ok, had, sgn, jump, hstep = solve_fresh(
-                psi, *nodes[:5], _HERMITE7, *ka, NEWTON_TOL * L, NEWTON_MAX_ITER, 1, 3,
+                psi, *nodes[:5], _HERMITE7, *ka, NEWTON_TOL * L, NEWTON_MAX_ITER, 1, order,
                 np.array([1 / L, 1 / L, 1.0]),
             )  # fmt: skip
             derivs = (q1, q2, q3)
@@ -1546,7 +1555,7 @@ class Mechanism:
                 f"psi must be a 1-D array of finite crank angles [rad], got shape {psi.shape}"
             )
         if _seed is None:
-            q, J, lin, derivs = self._solve_real(psi)
+            q, J, lin, derivs = self._solve_real(psi, order)
         else:
             q0 = _seed._solve_real(np.real(psi))[0]
             dt = np.result_type(q0, psi, self._gloc, self.psi_ref)
@@ -1921,8 +1930,8 @@ class Mechanism:
         bsl = self._index[self.slide[0]]
         ls = np.asarray(self.slide[1]) - self._origin[bsl]
 
-        def a(v):
-            return np.ascontiguousarray(v, dtype=dt)
+        def a(v):  # contiguous and writable: one compiled version per number type
+            return _kernel_array(v, dt)
 
         lam, fm, ff, fpow, its, status, change, en = dynamics(
             a(c.jac), a(c.q), a(c.q1), a(c.q2), a(wd), a(wdd), a(Fp),
@@ -1981,8 +1990,8 @@ class Mechanism:
         (_, gidx, gloc, ra, rb, pa, pb, _, nr, npr, *red) = ka
         N = Q.shape[0]
 
-        def a(v):
-            return np.ascontiguousarray(v, dtype=dt)
+        def a(v):  # contiguous and writable: one compiled version per number type
+            return _kernel_array(v, dt)
 
         lam, fm, ff, fpow, its, status, change, _ = dynamics(
             a(c.jac), a(c.q), a(c.q1), a(c.q2), a(np.broadcast_to(wd[:, 0, 0], (N,))),
