@@ -139,10 +139,11 @@ def _phi_jac(q, psi, psi_ref, gidx, gloc, ra, rb, pa, pb, ic, nr, npr, F, J, wan
 
 
 @njit(**_OPT)
-def _factor(J, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv):
+def _factor(J, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv, ratio):
     """The reduced system ``R`` of :class:`~pressopt.mechanism.linkage._Solver` and its LU
     factors in place (partial pivoting on the real parts). Returns ``(|det R| / prod of
-    column norms, sign det R)`` from the real parts; ``(0, 0)`` if a pivot vanishes."""
+    column norms, sign det R)`` from the real parts (the ratio only with ``ratio``, else
+    1); ``(0, 0)`` if a pivot vanishes."""
     nb = P.size
     k0 = Nl.shape[0]
     npr = rp.size
@@ -151,7 +152,9 @@ def _factor(J, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv):
         for j in range(nb):
             s = 0.0 * J[0, 0]
             for k in range(rr.size):
-                s += Ap[i, k] * J[rr[k], P[j]]
+                a = Ap[i, k]
+                if a != 0.0:  # Ap and Nl are sparse (pin incidences)
+                    s += a * J[rr[k], P[j]]
             M[i, j] = s
     for i in range(npr):
         for j in range(T.size):
@@ -160,7 +163,9 @@ def _factor(J, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv):
         for i in range(k0):
             s = 0.0 * J[0, 0]
             for k in range(rr.size):
-                s += Nl[i, k] * J[rr[k], P[j]]
+                a = Nl[i, k]
+                if a != 0.0:
+                    s += a * J[rr[k], P[j]]
             R[i, j] = s
         for i in range(npr):
             s = J[rp[i], P[j]]
@@ -170,12 +175,13 @@ def _factor(J, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv):
         for i in range(rc.size):
             R[k0 + npr + i, j] = J[rc[i], P[j]]
     logcn = 0.0
-    for j in range(nb):
-        s = 0.0
-        for i in range(nb):
-            v = R[i, j].real
-            s += v * v
-        logcn += 0.5 * np.log(s)
+    if ratio:
+        for j in range(nb):
+            s = 0.0
+            for i in range(nb):
+                v = R[i, j].real
+                s += v * v
+            logcn += 0.5 * np.log(s)
     sgn = 1.0
     logdet = 0.0
     for j in range(nb):
@@ -197,7 +203,8 @@ def _factor(J, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv):
         d = R[j, j]
         if d.real < 0.0:
             sgn = -sgn
-        logdet += np.log(abs(d.real))
+        if ratio:
+            logdet += np.log(abs(d.real))
         for i in range(j + 1, nb):
             f = R[i, j] / d
             R[i, j] = f
@@ -257,12 +264,16 @@ def _solve(b, x, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv, u, c):
     for i in range(T.size):
         s = 0.0 * b[0]
         for k in range(rr.size):
-            s += Ap[i, k] * b[rr[k]]
+            a = Ap[i, k]
+            if a != 0.0:
+                s += a * b[rr[k]]
         u[i] = s
     for i in range(k0):
         s = 0.0 * b[0]
         for k in range(rr.size):
-            s += Nl[i, k] * b[rr[k]]
+            a = Nl[i, k]
+            if a != 0.0:
+                s += a * b[rr[k]]
         c[i] = s
     for i in range(npr):
         s = b[rp[i]]
@@ -299,9 +310,13 @@ def _solve_t(f, lam, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv, z, v):
     for k in range(rr.size):
         s = 0.0 * z[0]
         for i in range(T.size):
-            s += Ap[i, k] * v[i]
+            a = Ap[i, k]
+            if a != 0.0:
+                s += a * v[i]
         for i in range(k0):
-            s += Nl[i, k] * z[i]
+            a = Nl[i, k]
+            if a != 0.0:
+                s += a * z[i]
         lam[rr[k]] = s
     for j in range(npr):
         lam[rp[j]] = z[k0 + j]
@@ -474,7 +489,7 @@ def closure(
             nchord += 1
         else:
             for i in range(N):
-                _, sg = _factor(Jo[i], rr, rp, rc, T, P, Ap, Nl, R[i], M[i], Bt[i], piv[i])
+                _, sg = _factor(Jo[i], rr, rp, rc, T, P, Ap, Nl, R[i], M[i], Bt[i], piv[i], False)
                 bad[i] = sg == 0.0
             have = True
         for i in range(N):
@@ -487,7 +502,7 @@ def closure(
                     qo[i, b, k] -= x[3 * b + k]
         it += 1
     for i in range(N):
-        h, sg = _factor(Jo[i], rr, rp, rc, T, P, Ap, Nl, R[i], M[i], Bt[i], piv[i])
+        h, sg = _factor(Jo[i], rr, rp, rc, T, P, Ap, Nl, R[i], M[i], Bt[i], piv[i], True)
         had[i], sgn[i] = h, sg
         if sg == 0.0:
             ok[i] = False
@@ -661,7 +676,7 @@ def dynamics(
     scale = np.zeros(N)
     scale_im = np.zeros(N)
     for i in range(N):
-        _factor(J[i], rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv)
+        _factor(J[i], rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv, False)
         _solve_t(rhs0[i], lam0[i], rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv, z, v)
         lam[i, :] = lam0[i]
         if not friction:
