@@ -330,15 +330,28 @@ class Configuration:
         list of ndarray, each shape (2, n)
             ``[w, dw/dpsi, d2w/dpsi2]`` (and the third if ``q3`` was computed) [m/rad^k].
         """
+        memo = self.__dict__.setdefault("_points", {})  # the same point, asked again
+        try:
+            got = memo.get((body, at))
+        except TypeError:  # an unhashable location
+            got = None
+        if got is not None:
+            return list(got)
         m = self.mechanism
         b = m._body_index(body)
+        key = (body, at)
         if isinstance(at, str):
             pts = m.bodies[b - 1].points if b > 0 else {}
             if at not in pts:
                 raise ModelError(f"body {body!r} has no point {at!r}; points: {sorted(pts)}")
             at = pts[at]
         loc = np.asarray(_pt(at)) - m._origin[b]
-        return _point_derivatives(self, b, loc)
+        out = _point_derivatives(self, b, loc)
+        try:
+            memo[key] = out
+        except TypeError:
+            pass
+        return list(out)
 
     def angle(self, body: str) -> list[Array]:
         """Rotation of ``body`` from the drawing (CCW) and its ``psi`` derivatives [rad/rad^k]."""
@@ -362,22 +375,26 @@ def _point_derivatives(c: Configuration, b: int, loc) -> list[Array]:
         w = np.broadcast_to(np.asarray(loc, dtype=c.q.dtype)[:, None] + 0 * c.psi, (2, n))
         z = np.zeros((2, n), dtype=c.q.dtype)
         return [w, z, z] + ([z] if c.q3 is not None else [])
-    x, y, ph = (c.q[:, b - 1, k] for k in range(3))
+    qb, q1, q2 = c.q[:, b - 1], c.q1[:, b - 1], c.q2[:, b - 1]
+    x, y, ph = qb[:, 0], qb[:, 1], qb[:, 2]
     cs, sn = np.cos(ph), np.sin(ph)
     rx, ry = cs * loc[0] - sn * loc[1], sn * loc[0] + cs * loc[1]
-    w0 = np.stack([x + rx, y + ry])
-    x1, y1, p1 = (c.q1[:, b - 1, k] for k in range(3))
-    x2, y2, p2 = (c.q2[:, b - 1, k] for k in range(3))
-    w1 = np.stack([x1 - p1 * ry, y1 + p1 * rx])
-    w2 = np.stack([x2 - p2 * ry - p1 * p1 * rx, y2 + p2 * rx - p1 * p1 * ry])
-    out = [w0, w1, w2]
-    if c.q3 is not None:
-        x3, y3, p3 = (c.q3[:, b - 1, k] for k in range(3))
+    x1, y1, p1 = q1[:, 0], q1[:, 1], q1[:, 2]
+    x2, y2, p2 = q2[:, 0], q2[:, 1], q2[:, 2]
+    third = c.q3 is not None
+    dt = np.result_type(rx, q1, q2, *((c.q3,) if third else ()))
+    out = np.empty((4 if third else 3, 2, n), dtype=dt)  # one block, no stacking
+    out[0, 0], out[0, 1] = x + rx, y + ry
+    out[1, 0], out[1, 1] = x1 - p1 * ry, y1 + p1 * rx
+    p11 = p1 * p1
+    out[2, 0], out[2, 1] = x2 - p2 * ry - p11 * rx, y2 + p2 * rx - p11 * ry
+    if third:
+        q3 = c.q3[:, b - 1]
+        x3, y3, p3 = q3[:, 0], q3[:, 1], q3[:, 2]
         # d/dpsi of (-p2 ry - p1^2 rx) with ry' = p1 rx, rx' = -p1 ry
-        w3x = x3 - p3 * ry - 3 * p1 * p2 * rx + p1**3 * ry
-        w3y = y3 + p3 * rx - 3 * p1 * p2 * ry - p1**3 * rx
-        out.append(np.stack([w3x, w3y]))
-    return out
+        out[3, 0] = x3 - p3 * ry - 3 * p1 * p2 * rx + p1**3 * ry
+        out[3, 1] = y3 + p3 * rx - 3 * p1 * p2 * ry - p1**3 * rx
+    return list(out)
 
 
 @dataclass(frozen=True)
@@ -538,6 +555,14 @@ def _cinv(A):
         return np.linalg.inv(A)
     Ari = np.linalg.inv(np.real(A))
     return Ari - 1j * (Ari @ np.imag(A) @ Ari)
+
+
+def _kernel_array(v, dt) -> Array:
+    """``v`` as a compiled kernel takes it: of type ``dt``, contiguous and writable (a
+    read-only view would be another type, compiled anew)."""
+    if isinstance(v, np.ndarray) and v.dtype == dt and v.flags.c_contiguous and v.flags.writeable:
+        return v
+    return np.array(v, dtype=dt)
 
 
 class _Solver:
@@ -779,6 +804,7 @@ class Mechanism:
         self._compile()
         self._nodes = None
         self._dead = None
+        self._dead_seeded: tuple | None = None  # (seed, its dead centres on this design)
         self._warm = warm
         self._cache: dict = {}
         self._warm_dead = None
@@ -928,6 +954,36 @@ class Mechanism:
                 red = (rr, rp, rc, T, P, np.linalg.pinv(At), U[:, 2 * nb :].T)
             _STRUCTURES[key] = red
         self._red = _STRUCTURES[key]
+        self._kernel_args: dict = {}
+
+    def _karg(self, dt) -> tuple | None:
+        """This mechanism as the compiled kernels (:mod:`pressopt.model.linkage_kernels`) take
+        it, for numbers of type ``dt``; None without the elimination of the translations
+        (then the numpy path of :class:`_Solver` solves)."""
+        if self._red is None:
+            return None
+        dt = np.dtype(dt)
+        a = self._kernel_args.get(dt.char)
+        if a is None:
+            rr, rp, rc, T, P, Ap, Nl = self._red
+
+            def i(v):
+                return np.ascontiguousarray(v, dtype=np.int64)
+
+            a = (
+                dt.type(self.psi_ref),
+                i(self._gidx),
+                np.ascontiguousarray(self._gloc, dtype=dt),
+                *(i(v) for v in (self._ra, self._rb, self._pa, self._pb)),
+                int(self._ic),
+                int(self._nr),
+                int(self._np),
+                *(i(v) for v in (rr, rp, rc, T, P)),
+                np.ascontiguousarray(Ap, dtype=float),
+                np.ascontiguousarray(Nl, dtype=float),
+            )
+            self._kernel_args[dt.char] = a
+        return a
 
     def _find_loops(self) -> list[tuple[list[int], str]]:
         """Fundamental loops of the joint graph: (joint indices, description)."""
@@ -1327,17 +1383,26 @@ class Mechanism:
         pred[..., 0] += c * shift[:, 0] - s * shift[:, 1]
         pred[..., 1] += s * shift[:, 0] + c * shift[:, 1]
         pred[:, self._ic - 1, 2] = self.psi_ref - opsi
-        q, F, J, ok, _ = self._newton(pred, opsi)
         L = self.length_scale
+        ka = self._karg(float)
+        if ka is not None:
+            from ..linkage_kernels import closure
+
+            tol = NEWTON_TOL * L
+            q, q1, q2, q3, J, ok, _, had, sgn = closure(pred, opsi, *ka, tol, NEWTON_MAX_ITER, 0, 3)
+        else:
+            q, F, J, ok, _ = self._newton(pred, opsi)
         scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
         jump = np.max(np.abs((q - pred).reshape(len(opsi), -1) * scale))
         if not np.all(ok) or jump > BRANCH_JUMP * 0.1:
             return None
-        lin = _Solver(self, J)
-        had, sgn = lin.hadamard()
+        if ka is None:
+            lin = _Solver(self, J)
+            had, sgn = lin.hadamard()
         if np.any(sgn != osgn) or np.any(had < SINGULAR_RATIO):
             return None
-        q1, q2, q3, _ = self._derivs(J, q, order=3, lin=lin)
+        if ka is None:
+            q1, q2, q3, _ = self._derivs(J, q, order=3, lin=lin)
         return opsi.copy(), q, q1, q2, q3, osgn
 
     def _diagnose(self, psi_c, h, qc, q1c, q2c, sgn0):
@@ -1401,37 +1466,54 @@ class Mechanism:
         self._seed_step = np.minimum(t, 1 - t) * dh
         return pred
 
-    def _solve_real(self, psi) -> tuple[Array, Array, _Solver]:
-        """Converged poses (n, n_bodies, 3), Jacobian and its solver at real angles (n,).
+    def _solve_real(self, psi, order: int = 2) -> tuple:
+        """Converged poses (n, n_bodies, 3), Jacobian, its solver (None when the compiled
+        kernels solve) and the first three derivatives of the poses (None when the numpy
+        path solves; up to the ``order``-th) at real angles (n,).
 
         The last few solutions are kept: kinematics, dynamics and derivatives on the
         same grid solve the closure once.
         """
-        psi = np.atleast_1d(np.asarray(psi, dtype=float))
+        psi = np.array(np.atleast_1d(psi), dtype=float)  # a writable copy (one kernel type)
         key = psi.tobytes()
-        if key in self._cache:
-            return self._cache[key]
-        out = self._solve_fresh(psi)
-        if len(self._cache) >= 8:
+        got = self._cache.get(key)
+        if got is not None and got[1] >= order:
+            return got[0]
+        out = self._solve_fresh(psi, order)
+        if got is None and len(self._cache) >= 8:
             self._cache.pop(next(iter(self._cache)))
-        self._cache[key] = out
+        self._cache[key] = (out, order)
         return out
 
-    def _solve_fresh(self, psi) -> tuple[Array, Array, _Solver]:
-        pred = self._seed(psi)
-        q, F, J, ok, _ = self._newton(pred, psi, chord=1)
-        sgn0 = self._nodes[5]
-        if not np.all(ok):
-            i = int(np.flatnonzero(~ok)[0])
-            self._fail(
-                psi[i], q[i : i + 1], F[i : i + 1], "Newton from the continuation does not converge"
-            )
+    def _solve_fresh(self, psi, order: int = 3) -> tuple:
+        ka = self._karg(float)
         L = self.length_scale
-        scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
-        jump = np.max(np.abs((q - pred).reshape(q.shape[0], -1) * scale), axis=-1)
-        hstep = np.abs(self._seed_step)
-        lin = _Solver(self, J)
-        had, sgn = lin.hadamard()
+        derivs = lin = None
+        why = "Newton from the continuation does not converge"
+        if ka is not None:  # the compiled kernel: seed, Newton, checks' data, derivatives
+            from ..linkage_kernels import solve_fresh
+
+            nodes = self._continuation()
+            q, q1, q2, q3, J, ok, had, sgn, jump, hstep = solve_fresh(
+                psi, *nodes[:5], _HERMITE7, *ka, NEWTON_TOL * L, NEWTON_MAX_ITER, 1, order,
+                np.array([1 / L, 1 / L, 1.0]),
+            )  # fmt: skip
+            derivs = (q1, q2, q3)
+            if not np.all(ok):
+                i = int(np.flatnonzero(~ok)[0])
+                self._fail(psi[i], q[i : i + 1], self._phi(q[i : i + 1], psi[i : i + 1]), why)
+        else:
+            pred = self._seed(psi)
+            q, F, J, ok, _ = self._newton(pred, psi, chord=1)
+            if not np.all(ok):
+                i = int(np.flatnonzero(~ok)[0])
+                self._fail(psi[i], q[i : i + 1], F[i : i + 1], why)
+            scale = np.tile([1 / L, 1 / L, 1.0], len(self.bodies))
+            jump = np.max(np.abs((q - pred).reshape(q.shape[0], -1) * scale), axis=-1)
+            hstep = np.abs(self._seed_step)
+            lin = _Solver(self, J)
+            had, sgn = lin.hadamard()
+        sgn0 = self._nodes[5]
         bad = (jump > BRANCH_JUMP * np.maximum(hstep, 1e-3)) | (sgn != sgn0)
         if np.any(bad):
             i = int(np.flatnonzero(bad)[0])
@@ -1446,7 +1528,7 @@ class Mechanism:
                 f"at crank angle psi = {np.degrees(psi[i]):.6g} deg",
                 float(psi[i]),
             )
-        return q, J, lin
+        return q, J, lin, derivs
 
     def configuration(self, psi, order: int = 2, _seed: Mechanism | None = None) -> Configuration:
         """Solve the positions and their crank-angle derivatives at crank angles ``psi``.
@@ -1473,14 +1555,27 @@ class Mechanism:
                 f"psi must be a 1-D array of finite crank angles [rad], got shape {psi.shape}"
             )
         if _seed is None:
-            q, J, lin = self._solve_real(psi)
+            q, J, lin, derivs = self._solve_real(psi, order)
         else:
-            q0, _, _ = _seed._solve_real(np.real(psi))
-            F, J = self._phi_jac(q0, psi)
-            q = q0 - _Solver(self, J).solve(F).reshape(q0.shape)
-            _, J = self._phi_jac(q, psi)
-            lin = None
-        q1, q2, q3, lin = self._derivs(J, q, order, lin)
+            q0 = _seed._solve_real(np.real(psi))[0]
+            dt = np.result_type(q0, psi, self._gloc, self.psi_ref)
+            ka = self._karg(dt)
+            lin = derivs = None
+            if ka is not None:  # one Newton step of the perturbed system, compiled
+                from ..linkage_kernels import closure
+
+                q, q1, q2, q3, J, *_ = closure(
+                    q0.astype(dt), psi.astype(dt), *ka, -1.0, 1, 0, order
+                )
+                derivs = (q1, q2, q3)
+            else:
+                F, J = self._phi_jac(q0, psi)
+                q = q0 - _Solver(self, J).solve(F).reshape(q0.shape)
+                _, J = self._phi_jac(q, psi)
+        if derivs is None:
+            q1, q2, q3, lin = self._derivs(J, q, order, lin)
+        else:
+            q1, q2, q3 = derivs[0], derivs[1], derivs[2] if order >= 3 else None
         c = Configuration(psi, q, q1, q2, q3, J, self)
         c._lin = lin
         return c
@@ -1500,12 +1595,16 @@ class Mechanism:
         if _seed is None and self._dead is not None:
             return self._dead
         if _seed is not None:
+            if self._dead_seeded is not None and self._dead_seeded[0] is _seed:
+                return self._dead_seeded[1]
             base = _seed.dead_centres()
             psi = np.array([base.psi_tdc, base.psi_bdc])
             c = self.configuration(psi, _seed=_seed)
             y = self._slide_y(c)
             psi_c = psi - y[1] / y[2]  # one Newton step: the implicit derivative of y' = 0
-            return DeadCentres(psi_c[0], psi_c[1], y[0][0], y[0][1])
+            dc = DeadCentres(psi_c[0], psi_c[1], y[0][0], y[0][1])
+            self._dead_seeded = (_seed, dc)  # the seed's solution does not change
+            return dc
         nodes_psi, nq, nq1, nq2, nq3, _ = self._continuation()
         y = self._slide_y(Configuration(nodes_psi, nq, nq1, nq2, nq3, None, self))
         y1 = y[1][:-1]  # the last node is the first one, a revolution on
@@ -1686,6 +1785,8 @@ class Mechanism:
     ) -> LinkageDynamics:
         process = self._process if process is _OWN else process
         N = c.psi.shape[0]
+        if not self.loads and self._karg(np.result_type(self._gloc, float)) is not None:
+            return self._dynamics_compiled(c, psi_dot, psi_ddot, friction, y_bdc, process)
         nb = len(self.bodies)
         wd = np.broadcast_to(np.asarray(psi_dot), (N,))[:, None, None]
         wdd = np.broadcast_to(np.asarray(psi_ddot), (N,))[:, None, None]
@@ -1760,19 +1861,24 @@ class Mechanism:
                 Q = Q.astype(complex)
             add_force(bsl, rxs, rys, 0 * Fp, Fp)
         rhs0 = Q[:, 1:, :].reshape(N, -1) - self._mdiag * qdd.reshape(N, -1)
-        lin = c._lin if getattr(c, "_lin", None) is not None else _Solver(self, c.jac)
         iterations = 0
         use_f = friction and self._friction
-        lam = lin.solve_t(rhs0, reuse=use_f)
-        if use_f:
-            lam, iterations, geo = self._friction_solve(c, qf, vf, rhs0, lam, lin)
         nr, npr = self._nr, self._np
+        dk = np.result_type(c.jac, rhs0, self._gloc, self._mu_r, self._mu_p)
+        ka = self._karg(dk)
+        if ka is not None:  # the compiled kernel: multipliers and friction per angle
+            lam, fm, ff, fpow, iterations = self._multipliers(c, Q, wd, wdd, use_f, dk, ka)
+        else:
+            lin = c._lin if getattr(c, "_lin", None) is not None else _Solver(self, c.jac)
+            lam = lin.solve_t(rhs0, reuse=use_f)
+            if use_f:
+                lam, iterations, geo = self._friction_solve(c, qf, vf, rhs0, lam, lin)
         Rx, Ry = lam[:, 0 : 2 * nr : 2], lam[:, 1 : 2 * nr : 2]
         h1, h2 = lam[:, 2 * nr : 2 * nr + 2 * npr : 2], lam[:, 2 * nr + 1 : 2 * nr + 2 * npr : 2]
         torque = lam[:, -1]
-        if use_f:
+        if use_f and ka is None:
             fm, ff, fpow = self._friction_terms(geo, Rx, Ry, -h1)
-        else:
+        elif not use_f:
             fm, ff, fpow = np.zeros((N, nr)), np.zeros((N, npr)), np.zeros(N)
         wdn = wd[:, 0, 0]
         power = torque * wdn
@@ -1803,6 +1909,99 @@ class Mechanism:
             kinematics=None,
             iterations=iterations,
         )
+
+    def _dynamics_compiled(self, c, psi_dot, psi_ddot, friction, y_bdc, process):
+        """:meth:`_dynamics` by :func:`pressopt.model.linkage_kernels.dynamics` (gravity and
+        the process load; a mechanism with other loads takes the numpy path)."""
+        from ..linkage_kernels import dynamics
+
+        N = c.psi.shape[0]
+        nr, npr = self._nr, self._np
+        use_f = friction and self._friction
+        wd = np.broadcast_to(np.asarray(psi_dot), (N,))
+        wdd = np.broadcast_to(np.asarray(psi_ddot), (N,))
+        slide = c.point(*self.slide)
+        if process is None:
+            Fp = np.zeros(N, dtype=np.result_type(c.q, c.q1, c.q2, wd, wdd, self._mass))
+        else:  # +y while the slide moves down
+            Fp = np.where(np.real(slide[1][1]) < 0, np.asarray(process(slide[0][1] - y_bdc)), 0.0)
+        dt = np.result_type(c.jac, c.q1, c.q2, wd, wdd, Fp, self._mass, self._mu_r, self._mu_p)
+        (_, gidx, gloc, ra, rb, pa, pb, _, _, _, *red) = self._karg(dt)
+        bsl = self._index[self.slide[0]]
+        ls = np.asarray(self.slide[1]) - self._origin[bsl]
+
+        def a(v):  # contiguous and writable: one compiled version per number type
+            return _kernel_array(v, dt)
+
+        lam, fm, ff, fpow, its, status, change, en = dynamics(
+            a(c.jac), a(c.q), a(c.q1), a(c.q2), a(wd), a(wdd), a(Fp),
+            np.zeros((N, len(self.bodies) + 1, 3), dtype=dt), a(self._mass), float(self.gravity),
+            bsl, a(ls), gidx, gloc, ra, rb, pa, pb, nr, npr, *red,
+            a(self._mu_r), a(self._mu_p), bool(use_f), FRICTION_TOL, FRICTION_MAX_ITER,
+        )  # fmt: skip
+        self._friction_failed(c, status, change, its)
+        if not use_f:
+            fm, ff, fpow = np.zeros((N, nr)), np.zeros((N, npr)), np.zeros(N)
+        torque = lam[:, -1]
+        h1, h2 = lam[:, 2 * nr : 2 * nr + 2 * npr : 2], lam[:, 2 * nr + 1 : 2 * nr + 2 * npr : 2]
+        return LinkageDynamics(
+            theta=c.psi,
+            psi=c.psi,
+            psi_dot=wd,
+            psi_ddot=wdd,
+            torque=torque,
+            reactions={n: lam[:, 2 * k : 2 * k + 2].T for k, n in enumerate(self.rev_names)},
+            guide_normal={n: -h1[:, k] for k, n in enumerate(self.pri_names)},
+            guide_moment={n: -h2[:, k] for k, n in enumerate(self.pri_names)},
+            guide_friction={n: ff[:, k] for k, n in enumerate(self.pri_names)},
+            friction_moment={n: -fm[:, k] for k, n in enumerate(self.rev_names)},
+            process_force=Fp,
+            power=torque * wd,
+            process_power=-Fp * en[6],
+            friction_power=fpow,
+            kinetic_energy=en[0],
+            potential_energy=en[2],
+            energy_rate=en[1] + en[3],
+            effective_inertia=en[4],
+            effective_inertia_d=en[5],
+            multipliers=lam,
+            kinematics=None,
+            iterations=int(its.max(initial=0)) if use_f else 0,
+        )
+
+    def _friction_failed(self, c, status, change, its) -> None:
+        """Raise if the friction iteration of the compiled kernel did not converge."""
+        if np.any(status != 0):
+            i = int(np.nanargmax(np.where(status != 0, change, -1.0)))
+            raise ConvergenceError(
+                f"mechanism {self.name!r}: the friction iteration did not converge in "
+                f"{its[i]} steps (relative change {change[i]:.3g} at psi = "
+                f"{np.degrees(np.real(c.psi[i])):.6g} deg); mu x pin radius is too large for "
+                f"the link lengths"
+            )
+
+    def _multipliers(self, c, Q, wd, wdd, use_f, dt, ka):
+        """Multipliers and friction terms (moments on the pins' ``a`` bodies, guide forces,
+        power) and the friction iterations under the applied forces ``Q`` (N, n_bodies +
+        1, 3), by :func:`pressopt.model.linkage_kernels.dynamics` (per angle what
+        :meth:`_friction_solve` does for all at once)."""
+        from ..linkage_kernels import dynamics
+
+        (_, gidx, gloc, ra, rb, pa, pb, _, nr, npr, *red) = ka
+        N = Q.shape[0]
+
+        def a(v):  # contiguous and writable: one compiled version per number type
+            return _kernel_array(v, dt)
+
+        lam, fm, ff, fpow, its, status, change, _ = dynamics(
+            a(c.jac), a(c.q), a(c.q1), a(c.q2), a(np.broadcast_to(wd[:, 0, 0], (N,))),
+            a(np.broadcast_to(wdd[:, 0, 0], (N,))), np.zeros(N, dtype=dt), a(Q),
+            a(self._mass), 0.0, self._ic, np.zeros(2, dtype=dt), gidx, gloc, ra, rb, pa, pb,
+            nr, npr, *red, a(self._mu_r), a(self._mu_p), bool(use_f), FRICTION_TOL,
+            FRICTION_MAX_ITER,
+        )  # fmt: skip
+        self._friction_failed(c, status, change, its)
+        return lam, fm, ff, fpow, int(its.max(initial=0))
 
     def _friction_geometry(self, qf, vf):
         """What the friction forces depend on besides the reactions (fixed per pose)."""
