@@ -1,4 +1,4 @@
-"""The compiled linkage kernels (pressopt.model.linkage_kernels) against the numpy path.
+"""The compiled linkage kernels (pressopt.model.mechanism.linkage.compiled) against the numpy path.
 
 The numpy path of :class:`~pressopt.model.mechanism.linkage.Mechanism` (batched Newton with
 numpy's linear solves, the friction fixed point over all angles at once) is what

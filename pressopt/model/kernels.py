@@ -55,7 +55,7 @@ N_SHAFT_FIELDS = len(SHAFT_FIELDS)
 
 
 @njit(cache=True, error_model="numpy")
-def _sign(x):
+def cs_sign(x):
     """Sign of the real part (the complex step never flips a sign)."""
     v = x.real
     if v > 0.0:
@@ -73,15 +73,15 @@ def _sign(x):
 # argument takes the general one. Real arguments are untouched.
 
 
-def _sqrt(z):
+def cs_sqrt(z):
     return np.sqrt(z)
 
 
-def _sin(z):
+def cs_sin(z):
     return np.sin(z)
 
 
-def _cos(z):
+def cs_cos(z):
     return np.cos(z)
 
 
@@ -89,11 +89,11 @@ def _inv(z):
     return 1.0 / z
 
 
-def _abs(z):
+def cs_abs(z):
     return np.sqrt(z * z)
 
 
-@overload(_sqrt)
+@overload(cs_sqrt)
 def _sqrt_impl(z):
     if isinstance(z, types.Complex):
 
@@ -108,7 +108,7 @@ def _sqrt_impl(z):
     return lambda z: np.sqrt(z)
 
 
-@overload(_sin)
+@overload(cs_sin)
 def _sin_impl(z):
     if isinstance(z, types.Complex):
 
@@ -121,7 +121,7 @@ def _sin_impl(z):
     return lambda z: np.sin(z)
 
 
-@overload(_cos)
+@overload(cs_cos)
 def _cos_impl(z):
     if isinstance(z, types.Complex):
 
@@ -134,7 +134,7 @@ def _cos_impl(z):
     return lambda z: np.cos(z)
 
 
-@overload(_abs)
+@overload(cs_abs)
 def _abs_impl(z):
     """``sqrt(z^2)``: ``|x|`` for real ``z``, ``z sign(Re z)`` (its analytic branch) for a
     complex step."""
@@ -199,7 +199,7 @@ def _fixed_point(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter):
     while True:
         it += 1
         q = Bx0 + ca * a_ + cb * b_
-        sig = _sign(q)
+        sig = cs_sign(q)
         Bx = q * (inv_p if sig > 0 else inv_m)
         By = By0 + dn * (sig * Bx)
         Rx, Ry = Bx + kx, By + ky
@@ -245,13 +245,13 @@ def _friction_magnitudes_impl(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, m
         )
         # the map at (a, b) in complex arithmetic (its imaginary part is g) ...
         q = Bx0 + ca * a + cb * b
-        sig = _sign(q)
+        sig = cs_sign(q)
         inv = inv_p if sig > 0 else inv_m
         Bx = q * inv
         By = By0 + dn * (sig * Bx)
         Rx, Ry = Bx + kx, By + ky
-        nA = _sqrt(Rx * Rx + Ry * Ry)
-        nB = _sqrt(Bx * Bx + By * By)
+        nA = cs_sqrt(Rx * Rx + Ry * Ry)
+        nB = cs_sqrt(Bx * Bx + By * By)
         # ... and its Jacobian in (a, b) on the real parts
         bxa, bxb = (ca * inv).real, (cb * inv).real  # dBx/da, dBx/db (= dRx/d.)
         bya, byb = (dn * sig).real * bxa, (dn * sig).real * bxb  # dBy/d. (= dRy/d.)
@@ -294,7 +294,7 @@ def _station(design, par, sp, cp, w_d, w_dd, knots, coef, n_knots, tol, max_iter
     # pin_height_derivatives(order=2) and CrankSlider.rod_angle, term by term
     rs, rc = r * sp, r * cp
     u = rs - e
-    w0 = _sqrt(l * l - u * u)
+    w0 = cs_sqrt(l * l - u * u)
     inv_w = _inv(w0)
     w1 = -(u * rc) * inv_w
     w2 = (-(u * -rs) - rc * rc - w1 * w1) * inv_w
@@ -302,7 +302,7 @@ def _station(design, par, sp, cp, w_d, w_dd, knots, coef, n_knots, tol, max_iter
     b1 = rc * inv_w
     b2 = (-rs * w0 - rc * (-u * rc * inv_w)) * (inv_w * inv_w)
     vB = X1 * w_d
-    if _sign(vB) < 0:
+    if cs_sign(vB) < 0:
         Fp = given if n_knots < 0 else _load_force(X - x_bdc, knots, coef, n_knots)
     else:
         Fp = 0.0 * X
@@ -321,9 +321,9 @@ def _station(design, par, sp, cp, w_d, w_dd, knots, coef, n_knots, tol, max_iter
     dBx, dBy = -(1 - f_r) * u, (1 - f_r) * w
     den = dBy - dAy
     inv_den = _inv(den)
-    s_A = _sign(-w_d - bd)
-    s_B = _sign(bd)
-    s_v = _sign(vB)
+    s_A = cs_sign(-w_d - bd)
+    s_B = cs_sign(bd)
+    s_v = cs_sign(vB)
     By0 = m_s * (aB + g) - Fp
     Bx0 = (J_r * bdd - dAx * (m_r * aGy + m_r * g + By0) + dAy * m_r * aGx + dBx * By0) * inv_den
     kx, ky = m_r * aGx, m_r * aGy + m_r * g
@@ -340,22 +340,22 @@ def _station(design, par, sp, cp, w_d, w_dd, knots, coef, n_knots, tol, max_iter
         inv_p, inv_m = _inv(1.0 - gam), _inv(1.0 + gam)  # 1 / (1 - sigma gam)
         a_, b_, it = _friction_magnitudes(Bx0, By0, kx, ky, ca, cb, inv_p, inv_m, dn, tol, max_iter)
         q = Bx0 + ca * a_ + cb * b_  # the reactions of the converged magnitudes
-        sig = _sign(q)
+        sig = cs_sign(q)
         Bx = q * (inv_p if sig > 0 else inv_m)
         By = By0 + dn * (sig * Bx)
         Rx, Ry = Bx + kx, By + ky
-    absA = _sqrt(Rx * Rx + Ry * Ry)
-    absB = _sqrt(Bx * Bx + By * By)
-    absN = _abs(Bx)
+    absA = cs_sqrt(Rx * Rx + Ry * Ry)
+    absB = cs_sqrt(Bx * Bx + By * By)
+    absN = cs_abs(Bx)
     c_r = c_c * _inv(r)
     aCx, aCy = c_r * aAx, c_r * aAy
     Ox = m_c * aCx + Rx
     Oy = m_c * aCy + Ry + m_c * g
     T = J_c * w_dd - (rs * Ry - rc * Rx) - m_c * g * c_r * rs - mu_A * rho_A * absA * s_A
     fpow = (
-        mu_A * rho_A * absA * _abs(-w_d - bd)
-        + mu_B * rho_B * absB * _abs(bd)
-        + mu_g * absN * _abs(vB)
+        mu_A * rho_A * absA * cs_abs(-w_d - bd)
+        + mu_B * rho_B * absB * cs_abs(bd)
+        + mu_g * absN * cs_abs(vB)
     )
     return (T, Rx, Ry, Bx, By, Ox, Oy, fpow, Fp, X, X1, X2, sp, cp, b1, b2), it
 
@@ -364,8 +364,11 @@ def _station(design, par, sp, cp, w_d, w_dd, knots, coef, n_knots, tol, max_iter
 def _shaft(par, w_d, w_dd, T, Ox, Oy, fpow):
     """Shaft torque, main-bearing friction power (of the summed station loads)."""
     mu_O, rho_O, flywheel = par[7], par[8], par[9]
-    load = _sqrt(Ox * Ox + Oy * Oy)
-    return (T + mu_O * rho_O * load * _sign(w_d) + flywheel * w_dd, mu_O * rho_O * load * _abs(w_d))
+    load = cs_sqrt(Ox * Ox + Oy * Oy)
+    return (
+        T + mu_O * rho_O * load * cs_sign(w_d) + flywheel * w_dd,
+        mu_O * rho_O * load * cs_abs(w_d),
+    )
 
 
 @njit(cache=True, error_model="numpy")
@@ -417,11 +420,11 @@ def drive_forces(
         psi_tdc, phi = design[b, 3], design[b, 5]
         for s in range(ns):
             lead = index[s] * phi + psi_tdc
-            lead_s[s], lead_c[s] = _sin(lead), _cos(lead)
+            lead_s[s], lead_c[s] = cs_sin(lead), cs_cos(lead)
         for j in range(n):
             w_d = wd[b, j] if per_angle_wd else wd[b, 0]
             w_dd = wdd[b, j] if per_angle_wdd else wdd[b, 0]
-            st, ct = _sin(theta[b, j]), _cos(theta[b, j])
+            st, ct = cs_sin(theta[b, j]), cs_cos(theta[b, j])
             T = 0.0 * theta[b, j] * design[b, 0]
             Ox, Oy, fpow = T, T, T
             for s in range(ns):
@@ -472,8 +475,8 @@ def _kink_signal(which, x, w_d, design, par, index, knots, coef, n_knots, tol, m
         fields, it = _station(
             design,
             par,
-            _sin(psi),
-            _cos(psi),
+            cs_sin(psi),
+            cs_cos(psi),
             w_d,
             0.0 * w_d,
             knots[s],
@@ -534,7 +537,7 @@ def kink_roots(
                     k, x, wd[b], design[b], par, index, knots, coef, n_knots, tol, max_iter
                 )
                 worst = max(worst, it)
-                left = _sign(fx) == _sign(fa)  # the root is in [x, c]
+                left = cs_sign(fx) == cs_sign(fa)  # the root is in [x, c]
                 # Illinois: halve the retained end's value when the same end is kept twice
                 if left:
                     if side > 0:

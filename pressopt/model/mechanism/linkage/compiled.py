@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .kernels import _abs, _cos, _sign, _sin, _sqrt
+from ...kernels import cs_abs, cs_cos, cs_sign, cs_sin, cs_sqrt
 
 __all__ = ["solve_fresh", "closure", "dynamics"]
 
@@ -46,8 +46,8 @@ def _gather(q, gidx, gloc, rx, ry, X, Y, cs, sn):
     cs[0] = 1.0
     sn[0] = 0.0
     for b in range(q.shape[0]):
-        cs[b + 1] = _cos(q[b, 2])
-        sn[b + 1] = _sin(q[b, 2])
+        cs[b + 1] = cs_cos(q[b, 2])
+        sn[b + 1] = cs_sin(q[b, 2])
     for g in range(gidx.size):
         b = gidx[g]
         lx, ly = gloc[g, 0], gloc[g, 1]
@@ -140,7 +140,7 @@ def _phi_jac(q, psi, psi_ref, gidx, gloc, ra, rb, pa, pb, ic, nr, npr, F, J, wan
 
 @njit(**_OPT)
 def _factor(J, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv, ratio):
-    """The reduced system ``R`` of :class:`~pressopt.model.mechanism.linkage._Solver` and its LU
+    """The reduced system ``R`` of :class:`~.closure.ReducedSolver` and its LU
     factors in place (partial pivoting on the real parts). Returns ``(|det R| / prod of
     column norms, sign det R)`` from the real parts (the ratio only with ``ratio``, else
     1); ``(0, 0)`` if a pivot vanishes."""
@@ -259,7 +259,7 @@ def _lu_solve_t(R, piv, c):
 
 @njit(**_OPT)
 def _solve(b, x, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv, u, c):
-    """``x`` (n,) with ``J x = b`` (m,): translations eliminated as in ``_Solver.solve``."""
+    """``x`` (n,) with ``J x = b`` (m,): translations eliminated as in ``ReducedSolver.solve``."""
     k0, npr = Nl.shape[0], rp.size
     for i in range(T.size):
         s = 0.0 * b[0]
@@ -294,7 +294,7 @@ def _solve(b, x, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv, u, c):
 
 @njit(**_OPT)
 def _solve_t(f, lam, rr, rp, rc, T, P, Ap, Nl, R, M, Bt, piv, z, v):
-    """``lam`` (m,) with ``J^T lam = f`` (n,), as ``_Solver.solve_t``."""
+    """``lam`` (m,) with ``J^T lam = f`` (n,), as ``ReducedSolver.solve_t``."""
     k0, npr = Nl.shape[0], rp.size
     for j in range(P.size):
         s = f[P[j]]
@@ -621,7 +621,7 @@ def dynamics(
         je = 0.0 * w1
         jd = 0.0 * w1
         ph = q[i, bsl - 1, 2]
-        cs, sn = _cos(ph), _sin(ph)
+        cs, sn = cs_cos(ph), cs_sin(ph)
         rxs, rys = cs * ls[0] - sn * ls[1], sn * ls[0] + cs * ls[1]
         fp = Fp[i]
         for b in range(nb):
@@ -688,7 +688,7 @@ def dynamics(
         for k in range(nr):
             a, b = ra[k], rb[k]
             rel[i, k] = om[k] - om[nr + k]
-            s = mu_r[k] * _sign(rel[i, k])
+            s = mu_r[k] * cs_sign(rel[i, k])
             if a > 0:
                 C[k, 3 * (a - 1) + 2] -= s
             if b > 0:
@@ -704,7 +704,7 @@ def dynamics(
             vax = xd[ia] - om[ia] * (wby - Y[ia])
             vay = yd[ia] + om[ia] * (wbx - X[ia])
             vrel[i, k] = ux * (vbx - vax) + uy * (vby - vay)
-            s = -mu_p[k] * _sign(vrel[i, k])
+            s = -mu_p[k] * cs_sign(vrel[i, k])
             fx, fy = s * ux, s * uy
             j = nr + k
             if b > 0:
@@ -738,9 +738,9 @@ def dynamics(
                 cur = lam[i]
                 for k in range(nr):
                     Rx, Ry = cur[2 * k], cur[2 * k + 1]
-                    mg[k] = _sqrt(Rx * Rx + Ry * Ry)
+                    mg[k] = cs_sqrt(Rx * Rx + Ry * Ry)
                 for k in range(npr):
-                    mg[nr + k] = _abs(cur[2 * nr + 2 * k])
+                    mg[nr + k] = cs_abs(cur[2 * nr + 2 * k])
                 ch = 0.0
                 ch_im = 0.0
                 for r in range(m):
@@ -767,13 +767,13 @@ def dynamics(
             p = 0.0 * cur[0]
             for k in range(nr):
                 Rx, Ry = cur[2 * k], cur[2 * k + 1]
-                mag = _sqrt(Rx * Rx + Ry * Ry)
-                fm[i, k] = -mu_r[k] * mag * _sign(rel[i, k])
-                p += mu_r[k] * mag * _abs(rel[i, k])
+                mag = cs_sqrt(Rx * Rx + Ry * Ry)
+                fm[i, k] = -mu_r[k] * mag * cs_sign(rel[i, k])
+                p += mu_r[k] * mag * cs_abs(rel[i, k])
             for k in range(npr):
-                nmag = _abs(cur[2 * nr + 2 * k])
-                ff[i, k] = -mu_p[k] * nmag * _sign(vrel[i, k])
-                p += mu_p[k] * nmag * _abs(vrel[i, k])
+                nmag = cs_abs(cur[2 * nr + 2 * k])
+                ff[i, k] = -mu_p[k] * nmag * cs_sign(vrel[i, k])
+                p += mu_p[k] * nmag * cs_abs(vrel[i, k])
             fpow[i] = p
     its = np.full(N, it, dtype=np.int64)
     return lam, fm, ff, fpow, its, status, change, en
