@@ -168,10 +168,12 @@ class LinkagePress(PressModel):
     # ----- the design ------------------------------------------------------------
     @property
     def design_variables(self) -> tuple[str, ...]:
+        """The drive's variables (:attr:`LinkageDrive.names`), then ``omega`` and ``phi``."""
         return tuple(self.drive.names) + ("omega", "phi")
 
     @property
     def variable_units(self) -> dict[str, str]:
+        """Display unit of each design variable: the drive's, ``rpm`` and ``deg``."""
         return dict(zip(self.drive.names, self.drive.units, strict=True)) | {
             "omega": "rpm",
             "phi": "deg",
@@ -192,22 +194,27 @@ class LinkagePress(PressModel):
         return replace(self, **changes)
 
     def real_design(self) -> LinkagePress:
+        """A copy with the real parts of ``x``, ``omega`` and ``phi`` (no complex step)."""
         return replace(self, x=np.real(self.x), omega=np.real(self.omega), phi=np.real(self.phi))
 
     @property
     def batch_shape(self) -> tuple[int, ...]:
+        """Shape of the design batch: ``x`` less its last axis, ``omega``, ``phi`` broadcast."""
         return np.broadcast_shapes(self.x.shape[:-1], np.shape(self.omega), np.shape(self.phi))
 
     @property
     def dtype(self):
+        """Dtype of the design: float, or complex under a complex step."""
         return np.result_type(self.x, self.omega, self.phi, float)
 
     @property
     def shaft_inertia(self) -> float:
+        """Inertia turning with the crankshaft besides the links (flywheel) [kg m^2]."""
         return self.flywheel
 
     @property
     def frictionless(self) -> bool:
+        """True if no joint of the drive has friction (zero ``mu`` or pin radius)."""
         m = self.drive.mechanism
         return all(np.real(j.mu) == 0 or np.real(getattr(j, "radius", 1.0)) == 0 for j in m.joints)
 
@@ -305,14 +312,17 @@ class LinkagePress(PressModel):
 
     @property
     def stroke(self) -> Array:
+        """Slide stroke, TDC to BDC [m], an array of :attr:`batch_shape`."""
         return self._dead("stroke")
 
     @property
     def theta_bdc(self) -> Array:
+        """Crank angle from TDC to BDC, the down-stroke angle [rad]."""
         return self._dead("theta_bdc")
 
     @property
     def time_ratio(self) -> Array:
+        """Down-stroke angle / up-stroke angle [1]."""
         return self._dead("time_ratio")
 
     @property

@@ -165,6 +165,7 @@ class LinkageDrive:
     # ----- design space -------------------------------------------------------------
     @property
     def names(self) -> list[str]:
+        """Names of the design variables, in the order of the design vector ``x``."""
         return [v.name for v in self.VARIABLES]
 
     @property
@@ -177,6 +178,7 @@ class LinkageDrive:
 
     @property
     def units(self) -> list[str]:
+        """Display unit of each design variable (``"mm"``, ``"deg"``), as :attr:`names`."""
         return [v.unit for v in self.VARIABLES]
 
     def with_(self, **changes) -> LinkageDrive:
@@ -192,6 +194,7 @@ class LinkageDrive:
         return new
 
     def values(self, x=None) -> dict:
+        """The design variables of ``x`` (default: this drive's) by name [SI]."""
         x = self.x if x is None else x
         return dict(zip(self.names, x, strict=True))
 
@@ -204,6 +207,7 @@ class LinkageDrive:
 
     @property
     def mechanism(self) -> Mechanism:
+        """The mechanism of this drive's design, built on first use and kept."""
         if self._mech is None:
             self._mech = self.build(self.x)
         return self._mech
@@ -216,18 +220,22 @@ class LinkageDrive:
 
     @property
     def psi_tdc(self) -> float:
+        """Crank angle of TDC from the upward vertical [rad], in ``(-pi, pi]``."""
         return self.mechanism.psi_tdc
 
     @property
     def psi_bdc(self) -> float:
+        """Crank angle of BDC from the upward vertical [rad], within a turn after ``psi_tdc``."""
         return self.mechanism.psi_bdc
 
     @property
     def theta_bdc(self) -> float:
+        """Crank angle from TDC to BDC, the down-stroke angle [rad]."""
         return self.mechanism.theta_bdc
 
     @property
     def time_ratio(self) -> float:
+        """Down-stroke angle / up-stroke angle [1]."""
         return self.mechanism.time_ratio
 
     def kinematics(self, theta, omega, order: int = 3) -> LinkageKinematics:
@@ -330,6 +338,15 @@ class CrankSliderLinkage(LinkageDrive):
     }
 
     def build(self, x=None, warm: Mechanism | None = None) -> Mechanism:
+        """The crank–slider of design ``x = (r, l, e)`` [m] (default: this drive's).
+
+        Drawn at ``psi = 0``; complex-safe. ``warm``: as :meth:`LinkageDrive.build`.
+
+        Raises
+        ------
+        AssemblyError
+            The design cannot assemble: ``l <= r + |e|``.
+        """
         r, l, e = self.x if x is None else x
         if np.real(l) <= np.real(r) + abs(np.real(e)):
             raise AssemblyError(
@@ -400,6 +417,17 @@ class KnuckleJointDrive(LinkageDrive):
     SLIDE_LINK = ("lower", "K2", "S")
 
     def build(self, x=None, warm: Mechanism | None = None) -> Mechanism:
+        """The knuckle-joint drive of design ``x = (r, l, a, b, x_g, y_g, x_s)`` [m].
+
+        Default: this drive's design. Drawn at ``psi = 0`` with the knee on the
+        ``knee_side`` branch; complex-safe. ``warm``: as :meth:`LinkageDrive.build`.
+
+        Raises
+        ------
+        AssemblyError
+            The drawing cannot assemble: the rod and the upper toggle link cannot meet
+            at the knee, or the lower toggle link cannot reach the slide line.
+        """
         r, l, a, b, xg, yg, xs = self.x if x is None else x
         o = self.options
         O, A, Gp = (0.0, 0.0), (0.0 * r, r), (xg, yg)
@@ -480,6 +508,18 @@ class SixBarDrive(LinkageDrive):
     SLIDE_LINK = ("rod", "C", "S")
 
     def build(self, x=None, warm: Mechanism | None = None) -> Mechanism:
+        """The six-bar drive of design ``x = (r, l, g1, g2, gamma, x_g, y_g, L, x_s)``.
+
+        Lengths and coordinates [m], ``gamma`` [rad]; default: this drive's design.
+        Drawn at ``psi = 0`` with B on the ``lever_side`` branch; complex-safe.
+        ``warm``: as :meth:`LinkageDrive.build`.
+
+        Raises
+        ------
+        AssemblyError
+            The drawing cannot assemble: the coupler and the lever arm G–B cannot
+            meet at B, or the rod cannot reach the slide line.
+        """
         r, l, g1, g2, gamma, xg, yg, L, xs = self.x if x is None else x
         o = self.options
         O, A, Gp = (0.0, 0.0), (0.0 * r, r), (xg, yg)
