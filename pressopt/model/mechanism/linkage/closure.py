@@ -762,14 +762,18 @@ class LoopClosure:
 
     @property
     def psi_tdc(self) -> float:
+        """Crank angle ``psi`` of the slide's top dead centre [rad] (from the upward
+        vertical, MODEL.md)."""
         return self.dead_centres().psi_tdc
 
     @property
     def psi_bdc(self) -> float:
+        """Crank angle ``psi`` of the slide's bottom dead centre [rad]."""
         return self.dead_centres().psi_bdc
 
     @property
     def time_ratio(self) -> float:
+        """Time of the down-stroke over the up-stroke at constant crank speed [1]."""
         return self.dead_centres().time_ratio
 
     def kinematics(

@@ -45,6 +45,9 @@ def sensitivities(
         Include friction in the dynamics.
     base : Mechanism, optional
         ``build(x)`` if already built (and solved): it is reused.
+    h : float
+        The complex step of the residuals' partial derivatives (default
+        :data:`~pressopt.model.derivatives.COMPLEX_STEP`).
 
     Returns
     -------

@@ -25,6 +25,8 @@ _OWN = object()  # "the mechanism's own process load"
 
 
 def load_function(load):
+    """The process load as a function ``force(h)`` of the height above BDC [N]: ``load``
+    itself if callable, its ``.force`` if it has one, None for no load; else a ModelError."""
     if load is None:
         return None
     if hasattr(load, "force"):

@@ -424,6 +424,7 @@ class Mechanism(LoopClosure, LinkageForces):
 
     @property
     def body_names(self) -> list[str]:
+        """The moving bodies' names, in pose order (``"ground"`` not among them)."""
         return self._names[1:]
 
     def reference_pose(self) -> Array:
