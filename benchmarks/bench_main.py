@@ -43,7 +43,7 @@ def run(tree: Path, study: Path, out: Path) -> float:
     env = dict(os.environ, PYTHONPATH=str(tree))
     t = time.perf_counter()
     done = subprocess.run(
-        [sys.executable, "-m", "pressopt.app.cli", "run", str(study), "-o", str(out)],
+        [sys.executable, "-m", "pressopt", "run", str(study), "-o", str(out)],
         env=env,
         cwd=tempfile.gettempdir(),
         check=True,

@@ -34,8 +34,11 @@ CHILD = r"""
 import json, sys, time
 import numpy as np
 import pressopt
-import pressopt.model.press
 from pressopt.study import load_study
+try:
+    from pressopt.model import press as press_module
+except ImportError:  # a tree from before the subpackages
+    from pressopt import press as press_module
 print(pressopt.__file__, file=sys.stderr)
 
 study = load_study(sys.argv[1])
@@ -59,7 +62,7 @@ def best(f, budget=1.0, least=5):
 
 def cold(f):  # the kink roots found anew each time (pressopt.model.press keeps the last ones)
     def g():
-        getattr(pressopt.model.press, "_KINK_CACHE", {}).clear()
+        getattr(press_module, "_KINK_CACHE", {}).clear()
         return f()
     return g
 
