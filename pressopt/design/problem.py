@@ -33,6 +33,7 @@ from ..units import TWO_PI, UNITS
 from .measures import CRANK_SLIDER_VARIABLES, LIMITS
 
 __all__ = [
+    "nan_where",
     "Variable",
     "DesignSpace",
     "ConstraintSpec",
@@ -177,8 +178,10 @@ def default_space(press: Press, rel: float = 0.25, phi_max: float = np.radians(3
     return DesignSpace(sorted(vs, key=lambda v: order[v.name]))
 
 
-def _guard(fun):
-    """``fun`` returning NaN where the design cannot assemble (a linkage's trial step).
+def nan_where(fun, errors: tuple[type[Exception], ...] = (AssemblyError,)):
+    """``fun`` returning NaN where it raises one of ``errors``: by default where the design
+    cannot assemble (a linkage's trial step), for a servo profile where a trial profile
+    would reverse the crank.
 
     The SCP solver rejects a trial point whose model values are not finite and
     shrinks its trust region, so a step out of a link drive's assembly range is
@@ -190,7 +193,7 @@ def _guard(fun):
     def wrapped(x, *args):
         try:
             out = fun(x, *args)
-        except AssemblyError:
+        except errors:
             shape = last.get("shape", ())
             if args:
                 shape = (np.size(args[0]),) + tuple(shape[1:])
@@ -597,7 +600,7 @@ class DesignProblem:
         def grad(x):
             return np.imag(self._work(x, True)[0].friction_work) / COMPLEX_STEP
 
-        return SmoothTerm(fun=_guard(fun), grad=_guard(grad), name="friction work")
+        return SmoothTerm(fun=nan_where(fun), grad=nan_where(grad), name="friction work")
 
     def flywheel_signal(self):
         """``E(theta)``, the cumulative work of ``T - T_mean`` [J], as an SCP signal: its
@@ -619,11 +622,11 @@ class DesignProblem:
             return np.real(self._work(x, False)[1].at(t, 2))
 
         return Signal(
-            _guard(fun),
-            _guard(jac),
+            nan_where(fun),
+            nan_where(jac),
             self.cycle_grid(),
-            dt=_guard(dt),
-            d2t=_guard(d2t),
+            dt=nan_where(dt),
+            d2t=nan_where(d2t),
             period=TWO_PI,
             name="cumulative work E [J]",
         )
@@ -870,11 +873,11 @@ class DesignProblem:
             return np.real(d[3]) * om**2, np.real(d[4]) * om**2
 
         return Signal(
-            _guard(fun),
-            _guard(jac),
+            nan_where(fun),
+            nan_where(jac),
             self.cycle_grid(),
-            dt=_guard(deriv(3)),
-            d2t=_guard(deriv(4)),
+            dt=nan_where(deriv(3)),
+            d2t=nan_where(deriv(4)),
             dt2=d34,
             period=TWO_PI,
             name="slide acceleration [m/s^2]",
@@ -896,7 +899,9 @@ class DesignProblem:
             p = self.press(np.asarray(x, dtype=float))
             return np.imag(pick(p, np.asarray(t) + 1j * COMPLEX_STEP)) / COMPLEX_STEP
 
-        return Signal(_guard(fun), _guard(jac), grid, dt=_guard(dt), period=period, name=name)
+        return Signal(
+            nan_where(fun), nan_where(jac), grid, dt=nan_where(dt), period=period, name=name
+        )
 
     def objective_term(self, key: str):
         """One objective as an SCP term (unnormalised, SI): an Aggregation or a SmoothTerm."""
@@ -913,8 +918,8 @@ class DesignProblem:
                 self.flywheel_signal().ptp(), self.friction_term(), name="p_loss"
             )
         return SmoothTerm(
-            fun=_guard(lambda x: self._term(x, key, grad=False)[0]),
-            grad=_guard(lambda x: self._term(x, key)[1]),
+            fun=nan_where(lambda x: self._term(x, key, grad=False)[0]),
+            grad=nan_where(lambda x: self._term(x, key)[1]),
             name=key,
         )
 
@@ -982,7 +987,9 @@ class DesignProblem:
                 prob.add_constraint(AggregationConstraint(sig.max(), ub=hi, name=spec.kind))
             else:
                 f, J = self._spec_value_jac(spec)
-                prob.add_constraint(Constraint(_guard(f), _guard(J), lb=lo, ub=hi, name=spec.kind))
+                prob.add_constraint(
+                    Constraint(nan_where(f), nan_where(J), lb=lo, ub=hi, name=spec.kind)
+                )
         return prob
 
     def metrics(self, x) -> dict[str, float]:

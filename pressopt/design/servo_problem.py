@@ -43,7 +43,7 @@ from ..model.servo import (
     pendulum_torque_at,
     servo_cycle,
 )
-from .problem import DesignSpace
+from .problem import DesignSpace, nan_where
 
 __all__ = ["ProfileProblem", "ProfileResult", "SERVO_OBJECTIVES", "SERVO_LIMITS", "active_limits"]
 
@@ -720,21 +720,8 @@ class ProfileProblem:
 def _guarded(fun):
     """``fun`` returning NaN where a trial profile would reverse the crank: the SCP solver
     rejects such a step and shrinks its trust region (as for a linkage that cannot
-    assemble, :func:`pressopt.design.problem._guard`)."""
-    last: dict = {}
-
-    def wrapped(x, *args):
-        try:
-            out = fun(x, *args)
-        except ReversalError:
-            shape = last.get("shape", ())
-            if args:
-                shape = (np.size(args[0]),) + tuple(shape[1:])
-            return np.full(shape, np.nan)
-        last["shape"] = np.shape(out)
-        return out
-
-    return wrapped
+    assemble, :func:`pressopt.design.problem.nan_where`)."""
+    return nan_where(fun, (ReversalError,))
 
 
 def _sets(motor: ServoMotor, key: str) -> bool:
