@@ -358,8 +358,7 @@ def _parse_set(items: list[str] | None, study: Study, problem) -> np.ndarray | N
 
 
 def cmd_evaluate(args) -> int:
-    runner = _runner(args)
-    try:
+    with _runner(args) as runner:
         runner.baseline()
         x = _parse_set(args.set, runner.study, runner.problem)
         if x is not None:
@@ -370,45 +369,33 @@ def cmd_evaluate(args) -> int:
             runner.results.optimum = rec
             runner.results.label = "design"
         return _finish(runner, args, report=False)
-    finally:
-        runner.close()
 
 
 def cmd_optimize(args) -> int:
-    runner = _runner(args)
-    try:
+    with _runner(args) as runner:
         runner.baseline()
         runner.optimum()
         return _finish(runner, args, report=False)
-    finally:
-        runner.close()
 
 
 def cmd_pareto(args) -> int:
-    runner = _runner(args)
-    try:
+    with _runner(args) as runner:
         runner.baseline()
         runner.optimum()
         runner.pareto()
         return _finish(runner, args, report=False, need_front=True)
-    finally:
-        runner.close()
 
 
 def cmd_sensitivity(args) -> int:
-    runner = _runner(args)
-    try:
+    with _runner(args) as runner:
         runner.baseline()
         runner.optimum()
         runner.sensitivity()
         return _finish(runner, args, report=False)
-    finally:
-        runner.close()
 
 
 def cmd_run(args) -> int:
-    runner = _runner(args, validation=True)
-    try:
+    with _runner(args, validation=True) as runner:
         study = runner.study
         servo = None
         if study.servo is not None:  # a servo drive: checked before anything is computed
@@ -435,14 +422,11 @@ def cmd_run(args) -> int:
 
         code = _finish(runner, args, report=True, extra=write_servo)
         return max(code, servo_run.print_summary(servo, runner.out))
-    finally:
-        runner.close()
 
 
 def cmd_report(args) -> int:
     """The report and result files from the store only (nothing is computed)."""
-    runner = _runner(args, compute=False, validation=True)
-    try:
+    with _runner(args, compute=False, validation=True) as runner:
         if "baseline" not in runner.store:
             raise StudyError(
                 f"{runner.store.path}: no results of this study file (sha256 "
@@ -462,8 +446,6 @@ def cmd_report(args) -> int:
             maps = runner.results.maps or []
             runner.results.maps = maps + (runner.maps(mode=mode, stored=want) or [])
         return _finish(runner, args, report=True)
-    finally:
-        runner.close()
 
 
 def _stored_maps(runner: Runner) -> dict[str, list]:
@@ -491,8 +473,7 @@ def cmd_explore(args) -> int:
     from ..analysis import explore as E
     from ..analysis import feasibility as FM
 
-    runner = _runner(args, validation=True)
-    try:
+    with _runner(args, validation=True) as runner:
         extra = [E.LimitRange.parse(t) for t in args.limit or []]
         if args.points is not None:
             extra = [e if e.n else replace(e, n=args.points) for e in extra]
@@ -530,8 +511,6 @@ def cmd_explore(args) -> int:
         runner.maps(maps)
         code = _finish(runner, args, report=True)
         return _explore_finish(runner, code)
-    finally:
-        runner.close()
 
 
 def _explore_finish(runner: Runner, code: int) -> int:

@@ -110,6 +110,12 @@ class Runner:
         """The study file's path, ``None`` for a study not read from a file."""
         return str(self.study.path) if self.study.path else None
 
+    def __enter__(self) -> Runner:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def close(self) -> None:
         """Stop the workers, close the store and release the folder's lock."""
         self.executor.close()
