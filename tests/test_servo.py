@@ -714,6 +714,43 @@ def test_forward_dynamics_under_the_motor_torque_reproduce_the_profile():
     assert sol.y[0][-1] == pytest.approx(2 * np.pi, abs=1e-6)
 
 
+@pytest.mark.slow
+def test_forward_dynamics_reproduce_the_profile_of_a_link_drive():
+    """The same check on the knuckle-joint press of studies/knuckle.toml (its linkage's
+    inverse dynamics at variable speed, frictionless): the motor torque of a profile,
+    integrated forward in time, gives back the profile's crank angle within 1e-6 rad."""
+    from pathlib import Path
+
+    from scipy.integrate import solve_ivp
+    from scipy.interpolate import CubicSpline
+
+    from pressopt.study import load_study
+
+    p = load_study(Path(__file__).parents[1] / "studies" / "knuckle.toml").press()
+    p = p.with_(drive=p.drive.with_(pin_friction=None, guide_mu=0.0))
+    motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05)
+    prof = SpeedProfile(event_knots(p, 15))
+    y = prof.values_of(2 * np.pi / 1.0, 1.0) * (1.0 + 0.1 * np.cos(prof.knots))  # 60 spm
+    t = np.linspace(0.0, float(prof.cycle_time(y)), 40001)
+    th = prof.angle_at(t, y)
+    drive = CubicSpline(t, motor_torque_at(p, motor, prof, y, th)[0])
+    i, Jm = motor.ratio, motor.shaft_inertia + motor.reflected_inertia
+
+    def rhs(_t, state):
+        a, w = state
+        T0 = p.response(np.array([a]), np.array([w]), 0.0).torque[0]
+        J = p.response(np.array([a]), np.array([w]), 1.0).torque[0] - T0
+        return [w, (i * drive(_t) - T0) / (J + Jm)]
+
+    w0 = prof.motion(np.array([0.0]), y)[0][0]
+    sol = solve_ivp(
+        rhs, (0.0, t[-1]), [0.0, w0], method="DOP853", rtol=1e-12, atol=1e-12, t_eval=t[::400]
+    )
+    assert sol.success
+    np.testing.assert_allclose(sol.y[0], th[::400], atol=1e-6)
+    assert sol.y[0][-1] == pytest.approx(2 * np.pi, abs=1e-6)
+
+
 # ----- pendulum mode -------------------------------------------------------------------
 def _pendulum(p, stroke=0.040, n_knots=16):
     from pressopt.model.servo import PendulumProfile, pendulum_knots, pendulum_swing
