@@ -68,7 +68,9 @@ def _mechanisms(drive: LinkageDrive) -> OrderedDict:
 
 
 def _stack(items: list, batch: tuple[int, ...]) -> Array:
-    """Per-design arrays (each ``tail``) -> ``batch + tail``."""
+    """Per-design arrays (each ``tail``) -> ``batch + tail`` (a new array)."""
+    if len(items) == 1:  # one design, the optimiser's usual case: a copy, no stacking
+        return np.array(items[0]).reshape(batch + np.shape(items[0]))
     return np.stack(items).reshape(batch + np.shape(items[0]))
 
 
