@@ -412,7 +412,7 @@ def cmd_run(args) -> int:
             return _finish(runner, args, report=True)
         from . import servo_run  # the motion profile: its files in the same result set
 
-        servo_run.solve(servo)
+        servo_run.solve(servo, runner)
         runner.results.servo = servo_run.summary(servo)
 
         def write_servo(folder: Path) -> tuple[list[Path], bool]:

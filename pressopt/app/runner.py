@@ -162,6 +162,15 @@ class Runner:
         self.out.detail(task_line(rec, "computed"))
         return rec
 
+    def reuse(self, key: str) -> Record | None:
+        """The stored record of ``key`` when this run may reuse it (``--resume``, or a
+        command that computes nothing), else None."""
+        return self._cached(key)
+
+    def keep(self, rec: Record) -> None:
+        """Store a record computed outside the task functions (the servo profile)."""
+        self._put(rec)
+
     def _put(self, rec: Record, replaces: Iterable[str] = (), computed: bool = True) -> None:
         self.store.put(rec, replaces)
         self._records[rec.key] = rec

@@ -38,6 +38,7 @@ from ..model.servo import (
     pendulum_knots,
     pendulum_swing,
 )
+from .store import Record
 
 __all__ = [
     "ServoJob",
@@ -286,11 +287,47 @@ def run_servo(job: ServoJob, folder: Path, out) -> int:
     return print_summary(job, out, write_outputs(job, folder))
 
 
-def solve(job: ServoJob) -> ProfileResult:
-    """The profile and, when the study asks for it, the strokes-per-minute front."""
-    res = solve_job(job)
-    solve_front(job)
-    return res
+#: the results-store keys of the servo profile and its front
+PROFILE_KEY, FRONT_KEY = "servo/profile", "servo/front"
+
+
+def solve(job: ServoJob, runner=None) -> ProfileResult:
+    """The profile and, when the study asks for it, the strokes-per-minute front.
+
+    With a ``runner`` (:class:`~pressopt.app.runner.Runner`) each is a record of its
+    results store: ``--resume`` reuses the profile's solver result (the measures are
+    evaluated anew at its design, exactly) and the front's points, instead of solving."""
+    margs = _measure_args(job.study)
+    rec = runner.reuse(PROFILE_KEY) if runner is not None else None
+    if rec is not None and rec.payload is not None:
+        job.result = job.problem.result_of(rec.payload, rec.timing.get("wall", 0.0), **margs)
+    else:
+        res = solve_job(job)
+        if runner is not None and res.scp is not None:
+            runner.keep(
+                Record(
+                    PROFILE_KEY,
+                    "servo",
+                    status=res.status.name,
+                    success=bool(res.success),
+                    message=res.message,
+                    x=[float(v) for v in res.x],
+                    nit=int(res.scp.nit),
+                    timing={"wall": float(res.seconds)},
+                    payload=res.scp,
+                )
+            )
+    rec = runner.reuse(FRONT_KEY) if runner is not None else None
+    if rec is not None:
+        job.front = list(rec.data.get("points", []))
+    else:
+        solve_front(job)
+        if runner is not None and job.study.servo.front is not None:
+            wall = sum(float(p.get("seconds") or 0.0) for p in job.front)
+            runner.keep(
+                Record(FRONT_KEY, "servo", data={"points": job.front}, timing={"wall": wall})
+            )
+    return job.result
 
 
 def print_summary(job: ServoJob, out, files: list[Path] | None = None) -> int:

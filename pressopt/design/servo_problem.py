@@ -657,7 +657,15 @@ class ProfileProblem:
             max_rows=max_rows,
             initial_hessian=h0,
         )
-        seconds = time.perf_counter() - t0
+        return self.result_of(res, time.perf_counter() - t0, **measure_args)
+
+    def result_of(self, res, seconds: float = 0.0, **measure_args) -> ProfileResult:
+        """The :class:`ProfileResult` of a solver result ``res`` (an SCPResult of
+        :meth:`to_scp`, computed now or read from a results store): the model and its
+        measures at ``res.x``, INFEASIBLE where a limit or the cycle time is missed;
+        ``seconds`` is the solve's wall time [s]."""
+        from ..scp import Status
+
         press, y = self.split(res.x)
         measures = self.measures(res.x, **measure_args)
         violated = [
