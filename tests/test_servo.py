@@ -774,6 +774,17 @@ def test_a_resumed_servo_run_reuses_the_profile_and_the_front(tmp_path, capsys):
     assert main(["run", str(st.path), "-o", str(out), "--resume"]) == 0
     text = capsys.readouterr().out
     assert "0 computed" in text and (out / "servo.json").read_text() == first
+    # the front's points are tasks: on two worker processes they are the same
+    two = tmp_path / "two"
+    assert main(["run", str(st.path), "-q", "-o", str(two), "--workers", "2"]) == 0
+
+    def points(folder):
+        return [
+            {k: v for k, v in p.items() if k != "seconds"}
+            for p in json.loads((folder / "servo.json").read_text())["front"]
+        ]
+
+    assert points(two) == points(out)
 
 
 # ----- pendulum mode -------------------------------------------------------------------

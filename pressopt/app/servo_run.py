@@ -141,47 +141,52 @@ def solve_job(job: ServoJob) -> ProfileResult:
     return job.result
 
 
+def front_rates(job: ServoJob) -> list[float]:
+    """The strokes per minute of the front's points (``[servo.front]``; none without)."""
+    s = job.study.servo
+    if s.front is None:
+        return []
+    lo, hi, n = s.front
+    return [float(v) for v in np.linspace(lo, hi, n)]
+
+
+def front_point(study, spm: float) -> dict:
+    """One point of the front: the least RMS motor torque at ``spm`` strokes per minute
+    under the motor's limits (a plain dict: it is a record of the results store)."""
+    import copy
+    from dataclasses import replace
+
+    s = study.servo
+    sub_study = copy.copy(study)
+    sub_study.servo = replace(s, strokes_per_minute=float(spm), objective="rms_torque")
+    try:
+        sub = prepare(sub_study)
+    except StudyError as exc:  # e.g. a motor too slow for this cycle time
+        return {"strokes_per_minute": float(spm), "feasible": False, "message": str(exc)}
+    res = sub.problem.solve(max_iter=s.max_iter, tol=1e-6, **_measure_args(sub_study))
+    return {
+        "strokes_per_minute": float(spm),
+        "feasible": bool(res.feasible),
+        "converged": bool(res.success),
+        "message": res.message,
+        "rms_torque": res.measures["rms_torque"],
+        "peak_torque": res.measures["peak_torque"],
+        "drawn_energy": res.measures["drawn_energy"],
+        "seconds": res.seconds,
+    }
+
+
 def solve_front(job: ServoJob) -> list[dict]:
     """The front of strokes per minute against the least RMS motor torque (``[servo.front]``).
 
     Each point fixes the cycle time (an equality of the problem) and minimises the RMS
     motor torque under the motor's limits: the epsilon-constraint method with the
     strokes per minute as the constraint, solved point by point from each problem's own
-    start. A point where no profile meets the limits stays on the list as infeasible,
-    with the violated limit named. Empty without a front.
+    start (:func:`front_point`). A point where no profile meets the limits stays on the
+    list as infeasible, with the violated limit named. Empty without a front.
     """
-    import copy
-    from dataclasses import replace
-
-    s = job.study.servo
-    if s.front is None:
-        return []
-    lo, hi, n = s.front
-    points = []
-    for spm in np.linspace(lo, hi, n):
-        study = copy.copy(job.study)
-        study.servo = replace(s, strokes_per_minute=float(spm), objective="rms_torque")
-        try:
-            sub = prepare(study)
-        except StudyError as exc:  # e.g. a motor too slow for this cycle time
-            point = {"strokes_per_minute": float(spm), "feasible": False, "message": str(exc)}
-            points.append(point)
-            continue
-        res = sub.problem.solve(max_iter=s.max_iter, tol=1e-6, **_measure_args(study))
-        points.append(
-            {
-                "strokes_per_minute": float(spm),
-                "feasible": bool(res.feasible),
-                "converged": bool(res.success),
-                "message": res.message,
-                "rms_torque": res.measures["rms_torque"],
-                "peak_torque": res.measures["peak_torque"],
-                "drawn_energy": res.measures["drawn_energy"],
-                "seconds": res.seconds,
-            }
-        )
-    job.front = points
-    return points
+    job.front = [front_point(job.study, spm) for spm in front_rates(job)]
+    return job.front
 
 
 def write_cam_csv(path: Path, table: dict) -> Path:
@@ -287,8 +292,8 @@ def run_servo(job: ServoJob, folder: Path, out) -> int:
     return print_summary(job, out, write_outputs(job, folder))
 
 
-#: the results-store keys of the servo profile and its front
-PROFILE_KEY, FRONT_KEY = "servo/profile", "servo/front"
+#: the results-store key of the servo profile (its front's points: servo/front/<spm>)
+PROFILE_KEY = "servo/profile"
 
 
 def solve(job: ServoJob, runner=None) -> ProfileResult:
@@ -296,7 +301,8 @@ def solve(job: ServoJob, runner=None) -> ProfileResult:
 
     With a ``runner`` (:class:`~pressopt.app.runner.Runner`) each is a record of its
     results store: ``--resume`` reuses the profile's solver result (the measures are
-    evaluated anew at its design, exactly) and the front's points, instead of solving."""
+    evaluated anew at its design, exactly) and the front's points, instead of solving;
+    the points are tasks of the runner's executor (``--workers``, Dask)."""
     margs = _measure_args(job.study)
     rec = runner.reuse(PROFILE_KEY) if runner is not None else None
     if rec is not None and rec.payload is not None:
@@ -317,16 +323,15 @@ def solve(job: ServoJob, runner=None) -> ProfileResult:
                     payload=res.scp,
                 )
             )
-    rec = runner.reuse(FRONT_KEY) if runner is not None else None
-    if rec is not None:
-        job.front = list(rec.data.get("points", []))
-    else:
+    if runner is None:
         solve_front(job)
-        if runner is not None and job.study.servo.front is not None:
-            wall = sum(float(p.get("seconds") or 0.0) for p in job.front)
-            runner.keep(
-                Record(FRONT_KEY, "servo", data={"points": job.front}, timing={"wall": wall})
-            )
+    else:  # each point a task: reused on --resume, run on the workers of --workers
+        specs = [
+            {"kind": "servo_point", "key": f"servo/front/{spm:.9g}", "strokes_per_minute": spm}
+            for spm in front_rates(job)
+        ]
+        recs = runner.many(specs, "servo front") if specs else {}
+        job.front = [recs[s["key"]].data for s in specs if s["key"] in recs]
     return job.result
 
 

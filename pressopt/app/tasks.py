@@ -293,6 +293,19 @@ def run_task(text: str, path: str | None, spec: dict) -> Record:
             },
             payload=pts,
         )
+    if kind == "servo_point":  # a point of a servo study's front (pressopt.app.servo_run)
+        from .servo_run import front_point
+
+        point = front_point(study, spec["strokes_per_minute"])
+        return Record(
+            key=key,
+            kind="optimisation",
+            status="OK" if point.get("converged") else "FAILED",
+            success=bool(point.get("converged")),
+            message=str(point.get("message", "")),
+            timing={"wall": time.perf_counter() - t0},
+            data=point,
+        )
     raise StudyError(f"unknown task kind {kind!r}")  # pragma: no cover
 
 
