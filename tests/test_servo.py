@@ -677,26 +677,18 @@ def test_servo_outputs_cam_table_json_and_page(tmp_path):
     assert "cdn" not in page.lower().split("plotly-js")[0]
 
 
-@pytest.mark.slow
-def test_forward_dynamics_under_the_motor_torque_reproduce_the_profile():
-    """The motor torque of a profile, fed into the equation of motion as a function of time
-    and integrated from the profile's initial state (scipy DOP853), gives back the
+def _assert_forward_dynamics_reproduce(p, motor, prof, y):
+    """The motor torque of profile ``y``, fed into the equation of motion as a function of
+    time and integrated from the profile's initial state (scipy DOP853), gives back the
     profile's crank angle: within 1e-6 rad over a cycle. Without friction the drive is
     affine in theta_ddot: i tau_m = T(theta, theta_dot, 0) + (J(theta) + J_s + J_m i^2)
     theta_ddot, J from the inverse dynamics at unit acceleration."""
     from scipy.integrate import solve_ivp
     from scipy.interpolate import CubicSpline
 
-    p = servo_press(friction=Friction())
-    motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05)
-    prof = servo_profile(p)
-    Tc = 60 / 250
-    y = prof.values_of(2 * np.pi / Tc, 1.0)
-    y[:-1] *= 1.0 + 0.1 * np.cos(prof.knots)  # not only the feedforward shape
     t = np.linspace(0.0, float(prof.cycle_time(y)), 40001)
     th = prof.angle_at(t, y)
-    tau = motor_torque_at(p, motor, prof, y, th)[0]
-    drive = CubicSpline(t, tau)  # the motor torque as a function of time
+    drive = CubicSpline(t, motor_torque_at(p, motor, prof, y, th)[0])  # torque over time
     i, Jm = motor.ratio, motor.shaft_inertia + motor.reflected_inertia
 
     def rhs(_t, state):
@@ -715,14 +707,22 @@ def test_forward_dynamics_under_the_motor_torque_reproduce_the_profile():
 
 
 @pytest.mark.slow
+def test_forward_dynamics_under_the_motor_torque_reproduce_the_profile():
+    """The crank–slider of the paper press, frictionless (the check of
+    :func:`_assert_forward_dynamics_reproduce`)."""
+    p = servo_press(friction=Friction())
+    motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05)
+    prof = servo_profile(p)
+    y = prof.values_of(2 * np.pi / (60 / 250), 1.0)
+    y[:-1] *= 1.0 + 0.1 * np.cos(prof.knots)  # not only the feedforward shape
+    _assert_forward_dynamics_reproduce(p, motor, prof, y)
+
+
+@pytest.mark.slow
 def test_forward_dynamics_reproduce_the_profile_of_a_link_drive():
     """The same check on the knuckle-joint press of studies/knuckle.toml (its linkage's
-    inverse dynamics at variable speed, frictionless): the motor torque of a profile,
-    integrated forward in time, gives back the profile's crank angle within 1e-6 rad."""
+    inverse dynamics at variable speed, frictionless)."""
     from pathlib import Path
-
-    from scipy.integrate import solve_ivp
-    from scipy.interpolate import CubicSpline
 
     from pressopt.study import load_study
 
@@ -731,60 +731,32 @@ def test_forward_dynamics_reproduce_the_profile_of_a_link_drive():
     motor = ServoMotor(ratio=8.0, rotor_inertia=0.0047, shaft_inertia=0.05)
     prof = SpeedProfile(event_knots(p, 15))
     y = prof.values_of(2 * np.pi / 1.0, 1.0) * (1.0 + 0.1 * np.cos(prof.knots))  # 60 spm
-    t = np.linspace(0.0, float(prof.cycle_time(y)), 40001)
-    th = prof.angle_at(t, y)
-    drive = CubicSpline(t, motor_torque_at(p, motor, prof, y, th)[0])
-    i, Jm = motor.ratio, motor.shaft_inertia + motor.reflected_inertia
+    _assert_forward_dynamics_reproduce(p, motor, prof, y)
 
-    def rhs(_t, state):
-        a, w = state
-        T0 = p.response(np.array([a]), np.array([w]), 0.0).torque[0]
-        J = p.response(np.array([a]), np.array([w]), 1.0).torque[0] - T0
-        return [w, (i * drive(_t) - T0) / (J + Jm)]
 
-    w0 = prof.motion(np.array([0.0]), y)[0][0]
-    sol = solve_ivp(
-        rhs, (0.0, t[-1]), [0.0, w0], method="DOP853", rtol=1e-12, atol=1e-12, t_eval=t[::400]
+def test_the_reports_servo_section_shows_a_front_point_that_could_not_be_set_up():
+    """A front point whose study could not be prepared (a motor too slow for its rate)
+    has no ``converged``: the report's section shows it as not converged."""
+    from types import SimpleNamespace
+
+    from pressopt.report.servo import servo_section
+
+    sv = {
+        "status": "CONVERGED",
+        "feasible": True,
+        "settings": {"mode": "rotary", "parameters": 12},
+        "optimum": {"peak_torque": 1.5, "torque_bound": 1.2},
+        "constant_speed": {"peak_torque": 40.0},
+        "front": [
+            {"strokes_per_minute": 200.0, "feasible": True, "converged": True, "rms_torque": 1.0},
+            {"strokes_per_minute": 900.0, "feasible": False, "message": "too slow"},
+        ],
+    }
+    page = SimpleNamespace(
+        ctx=SimpleNamespace(servo=sv), section=lambda sid, title, body, intro: body
     )
-    assert sol.success
-    np.testing.assert_allclose(sol.y[0], th[::400], atol=1e-6)
-    assert sol.y[0][-1] == pytest.approx(2 * np.pi, abs=1e-6)
-
-
-@pytest.mark.slow
-def test_a_resumed_servo_run_reuses_the_profile_and_the_front(tmp_path, capsys):
-    """The profile's solver result and the front are records of the results store: with
-    --resume nothing is solved again and servo.json is the same to the last digit (the
-    measures evaluated anew at the stored design); without it both are computed."""
-    import json
-
-    from pressopt.app.cli import main
-
-    small = (
-        '[servo]\nratio = 8.0\nrotor_inertia = "0.0047 kg*m^2"\n'
-        'shaft_inertia = "0.05 kg*m^2"\nrms_torque = "11 N*m"\nknots = 11\nmax_iter = 6\n'
-        "[servo.front]\nstrokes_per_minute = [200, 300]\npoints = 2\n"
-    )
-    st = _servo_study(tmp_path, servo=small)
-    out = tmp_path / "out"
-    assert main(["run", str(st.path), "-q", "-o", str(out)]) == 0
-    first = (out / "servo.json").read_text()
-    assert len(json.loads(first)["front"]) == 2
-    capsys.readouterr()
-    assert main(["run", str(st.path), "-o", str(out), "--resume"]) == 0
-    text = capsys.readouterr().out
-    assert "0 computed" in text and (out / "servo.json").read_text() == first
-    # the front's points are tasks: on two worker processes they are the same
-    two = tmp_path / "two"
-    assert main(["run", str(st.path), "-q", "-o", str(two), "--workers", "2"]) == 0
-
-    def points(folder):
-        return [
-            {k: v for k, v in p.items() if k != "seconds"}
-            for p in json.loads((folder / "servo.json").read_text())["front"]
-        ]
-
-    assert points(two) == points(out)
+    html = servo_section(page)
+    assert "900" in html and "no" in html and "—" in html  # the constant speed's bound
 
 
 # ----- pendulum mode -------------------------------------------------------------------

@@ -265,6 +265,29 @@ def _front_figure(front: list, motor) -> str:
     )
 
 
+def measures_table(m: dict, c: dict, keys=None, base: str = "constant speed", relabel=None) -> str:
+    """The measures of :data:`MEASURE_ROWS` found in ``m`` (the optimum's, SI) beside
+    ``c`` (those of ``base``, constant speed or the harmonic swing) in their display
+    units; ``keys``: only these; ``relabel``: other labels by key."""
+    rows = []
+    for key, label, unit, sc in MEASURE_ROWS:
+        if key not in m or (keys is not None and key not in keys):
+            continue
+        label = (relabel or {}).get(key, label)
+        rows.append([label, unit, num(m[key] * sc), num(c.get(key, float("nan")) * sc)])
+    return table(["measure", "unit", "optimised", base], rows, numeric=(2, 3))
+
+
+def limits_table(act: list[dict], head: str = "limit") -> str:
+    """The active limits (:func:`~pressopt.design.servo_problem.active_limits`): value,
+    bound and multiplier."""
+    return table(
+        [head, "value", "bound", "multiplier"],
+        [[a["limit"], num(a["value"]), num(a["bound"]), num(a["multiplier"])] for a in act],
+        numeric=(1, 2, 3),
+    )
+
+
 def render_servo(job) -> str:
     """The servo page as a string."""
     import plotly.offline
@@ -273,21 +296,9 @@ def render_servo(job) -> str:
 
     res, prob, s = job.result, job.problem, job.study.servo
     m, c = res.measures, res.constant
-    rows = []
-    for key, label, unit, sc in MEASURE_ROWS:
-        if key in m:
-            rows.append([label, unit, num(m[key] * sc), num(c.get(key, float("nan")) * sc)])
-    measures = table(["measure", "unit", "optimised", "constant speed"], rows, numeric=(2, 3))
+    measures = measures_table(m, c)
     act = active_limits(prob, res)
-    limits = (
-        table(
-            ["limit", "value", "bound", "multiplier"],
-            [[a["limit"], num(a["value"]), num(a["bound"]), num(a["multiplier"])] for a in act],
-            numeric=(1, 2, 3),
-        )
-        if act
-        else "<p>No limit is active at the optimum.</p>"
-    )
+    limits = limits_table(act) if act else "<p>No limit is active at the optimum.</p>"
     mot = s.motor
     motor_rows = [
         ["gear ratio", num(mot.ratio)],
@@ -374,34 +385,27 @@ def servo_section(page) -> str:
     sv = page.ctx.servo
     m, c = sv.get("optimum") or {}, sv.get("constant_speed") or {}
     pendulum = (sv.get("settings") or {}).get("mode") == "pendulum"
-    rows = []
-    labels = {k: (label, unit, sc) for k, label, unit, sc in MEASURE_ROWS}
-    for key in SECTION_ROWS:
-        if key not in m:
-            continue
-        label, unit, sc = labels[key]
-        if key == "torque_bound" and pendulum:
-            label = "lower bound of the peak torque, net work / (i × crank travel)"
-        cv = c.get(key)
-        rows.append([label, unit, num(m[key] * sc), num(None if cv is None else cv * sc)])
     base = "harmonic swing" if pendulum else "constant speed"
-    parts = [table(["measure", "unit", "optimised", base], rows, numeric=(2, 3))]
+    relabel = (
+        {"torque_bound": "lower bound of the peak torque, net work / (i × crank travel)"}
+        if pendulum
+        else None
+    )
+    parts = [measures_table(m, c, SECTION_ROWS, base, relabel)]
     act = sv.get("active_limits") or []
     if act:
-        parts.append(
-            table(
-                ["active limit", "value", "bound", "multiplier"],
-                [[a["limit"], num(a["value"]), num(a["bound"]), num(a["multiplier"])] for a in act],
-                numeric=(1, 2, 3),
-            )
-        )
+        parts.append(limits_table(act, "active limit"))
     front = sv.get("front") or []
     if front:
         parts.append(
             table(
                 ["strokes per minute", "least RMS motor torque [N·m]", "converged"],
                 [
-                    [num(p["strokes_per_minute"]), num(p.get("rms_torque")), num(p["converged"])]
+                    [
+                        num(p["strokes_per_minute"]),
+                        num(p.get("rms_torque")),
+                        num(bool(p.get("converged"))),
+                    ]
                     for p in front
                 ],
                 numeric=(0, 1),
