@@ -759,6 +759,42 @@ def test_the_reports_servo_section_shows_a_front_point_that_could_not_be_set_up(
     assert "900" in html and "no" in html and "—" in html  # the constant speed's bound
 
 
+@pytest.mark.slow
+def test_a_resumed_servo_run_reuses_the_profile_and_the_front(tmp_path, capsys):
+    """The profile's solver result and the front are records of the results store: with
+    --resume nothing is solved again and servo.json is the same to the last digit (the
+    measures evaluated anew at the stored design); without it both are computed."""
+    import json
+
+    from pressopt.app.cli import main
+
+    small = (
+        '[servo]\nratio = 8.0\nrotor_inertia = "0.0047 kg*m^2"\n'
+        'shaft_inertia = "0.05 kg*m^2"\nrms_torque = "11 N*m"\nknots = 11\nmax_iter = 6\n'
+        "[servo.front]\nstrokes_per_minute = [200, 300]\npoints = 2\n"
+    )
+    st = _servo_study(tmp_path, servo=small)
+    out = tmp_path / "out"
+    assert main(["run", str(st.path), "-q", "-o", str(out)]) == 0
+    first = (out / "servo.json").read_text()
+    assert len(json.loads(first)["front"]) == 2
+    capsys.readouterr()
+    assert main(["run", str(st.path), "-o", str(out), "--resume"]) == 0
+    text = capsys.readouterr().out
+    assert "0 computed" in text and (out / "servo.json").read_text() == first
+    # the front's points are tasks: on two worker processes they are the same
+    two = tmp_path / "two"
+    assert main(["run", str(st.path), "-q", "-o", str(two), "--workers", "2"]) == 0
+
+    def points(folder):
+        return [
+            {k: v for k, v in p.items() if k != "seconds"}
+            for p in json.loads((folder / "servo.json").read_text())["front"]
+        ]
+
+    assert points(two) == points(out)
+
+
 # ----- pendulum mode -------------------------------------------------------------------
 def _pendulum(p, stroke=0.040, n_knots=16):
     from pressopt.model.servo import PendulumProfile, pendulum_knots, pendulum_swing
